@@ -1,0 +1,30 @@
+# Two commands on a fresh machine (Python 3.11 and the package registries only):
+#   make demo   the main job
+#   make test   the whole test suite
+PYTHON ?= python3.11
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export ROS_DOMAIN_ID ?= 37
+
+.PHONY: venv demo test bench clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt setup.py
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/prb estimate --scenario config/example_scenario.json --out out/example_estimate.json --print
+
+test: $(STAMP)
+	$(PY) -m pytest -q test
+
+clean:
+	rm -rf $(VENV) build install log out

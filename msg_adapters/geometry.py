@@ -1,0 +1,105 @@
+"""geometry_msgs / nav_msgs ↔ numpy. Rotations are 3×3 matrices inside; quaternions (x, y, z, w)
+only in messages."""
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import (Point, PointStamped, Pose, PoseArray, PoseStamped, Quaternion,
+                               Vector3, Vector3Stamped, Wrench, WrenchStamped)
+from nav_msgs.msg import Path
+from std_msgs.msg import Header
+
+from prb_estimator.screw import quaternion_to_rotation, rotation_to_quaternion
+
+
+def header(stamp, frame_id: str) -> Header:
+    return Header(stamp=stamp, frame_id=frame_id)
+
+
+def vector3_to_np(v) -> np.ndarray:
+    """Vector3 or Point → (3,) float array."""
+    return np.array([v.x, v.y, v.z], dtype=float)
+
+
+def np_to_vector3(a) -> Vector3:
+    a = np.asarray(a, dtype=float)
+    return Vector3(x=float(a[0]), y=float(a[1]), z=float(a[2]))
+
+
+def np_to_point(a) -> Point:
+    a = np.asarray(a, dtype=float)
+    return Point(x=float(a[0]), y=float(a[1]), z=float(a[2]))
+
+
+def quaternion_to_np(q: Quaternion) -> np.ndarray:
+    return np.array([q.x, q.y, q.z, q.w], dtype=float)
+
+
+def np_to_quaternion(q) -> Quaternion:
+    return Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+
+
+def pose_to_np(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+    """Pose → (position (3,), rotation (3, 3)). Raises ValueError on a zero quaternion."""
+    return vector3_to_np(pose.position), quaternion_to_rotation(quaternion_to_np(pose.orientation))
+
+
+def np_to_pose(p, R) -> Pose:
+    return Pose(position=np_to_point(p), orientation=np_to_quaternion(rotation_to_quaternion(R)))
+
+
+def pose7_to_np(values) -> tuple[np.ndarray, np.ndarray]:
+    """The parameter form [x, y, z, qx, qy, qz, qw] → (p, R)."""
+    v = np.asarray(values, dtype=float)
+    if v.shape != (7,):
+        raise ValueError(f'a pose parameter has 7 values [x,y,z,qx,qy,qz,qw], got {v.size}')
+    return v[:3].copy(), quaternion_to_rotation(v[3:])
+
+
+def pose_stamped(p, R, stamp, frame_id: str) -> PoseStamped:
+    return PoseStamped(header=header(stamp, frame_id), pose=np_to_pose(p, R))
+
+
+def pose_array_to_np(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:
+    """PoseArray → positions (n, 3), rotations (n, 3, 3)."""
+    n = len(msg.poses)
+    P, R = np.zeros((n, 3)), np.zeros((n, 3, 3))
+    for k, pose in enumerate(msg.poses):
+        P[k], R[k] = pose_to_np(pose)
+    return P, R
+
+
+def np_to_pose_array(P, R, stamp, frame_id: str) -> PoseArray:
+    return PoseArray(header=header(stamp, frame_id), poses=[np_to_pose(p, r) for p, r in zip(P, R)])
+
+
+def wrench_to_np(msg) -> tuple[np.ndarray, np.ndarray]:
+    """Wrench or WrenchStamped → (force (3,), torque (3,))."""
+    w = msg.wrench if isinstance(msg, WrenchStamped) else msg
+    return vector3_to_np(w.force), vector3_to_np(w.torque)
+
+
+def wrench_stamped(force, torque, stamp, frame_id: str) -> WrenchStamped:
+    return WrenchStamped(header=header(stamp, frame_id),
+                         wrench=Wrench(force=np_to_vector3(force), torque=np_to_vector3(torque)))
+
+
+def vector3_stamped(v, stamp, frame_id: str) -> Vector3Stamped:
+    return Vector3Stamped(header=header(stamp, frame_id), vector=np_to_vector3(v))
+
+
+def point_stamped(p, stamp, frame_id: str) -> PointStamped:
+    return PointStamped(header=header(stamp, frame_id), point=np_to_point(p))
+
+
+def path_to_np(msg: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Path → positions (n, 3), rotations (n, 3, 3)."""
+    n = len(msg.poses)
+    P, R = np.zeros((n, 3)), np.zeros((n, 3, 3))
+    for k, ps in enumerate(msg.poses):
+        P[k], R[k] = pose_to_np(ps.pose)
+    return P, R
+
+
+def np_to_path(P, R, stamp, frame_id: str) -> Path:
+    h = header(stamp, frame_id)
+    return Path(header=h, poses=[PoseStamped(header=h, pose=np_to_pose(p, r)) for p, r in zip(P, R)])

@@ -1,0 +1,100 @@
+"""A small pure-Python bringup (there is no ros2 launch in the wheel-based install): start nodes
+as separate processes with a loopback-only DDS environment and stop them all cleanly."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+
+def ros_env(domain_id: int, base: dict | None = None) -> dict:
+    """Environment for an rclpy process: DDS on loopback only, its own domain (0–101)."""
+    if not 0 <= int(domain_id) <= 101:
+        raise ValueError(f'ROS_DOMAIN_ID must be in 0..101, got {domain_id}')
+    env = dict(os.environ if base is None else base)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_DOMAIN_ID'] = str(int(domain_id))
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    root = str(Path(__file__).resolve().parent.parent)
+    env['PYTHONPATH'] = root + (os.pathsep + env['PYTHONPATH'] if env.get('PYTHONPATH') else '')
+    return env
+
+
+class Bringup:
+    """Context manager owning a set of node processes (each in its own process group)."""
+
+    def __init__(self, domain_id: int, log_dir: str | os.PathLike | None = None):
+        self.env = ros_env(domain_id)
+        self._tmp = tempfile.TemporaryDirectory(prefix='prb_bringup_')
+        self.log_dir = Path(log_dir) if log_dir else Path(self._tmp.name)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._logs = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+        return False
+
+    def start(self, name: str, module: str, *, namespace: str | None = None, params: dict | None = None,
+              params_file: str | os.PathLike | None = None, remaps: dict | None = None,
+              extra_args: list | None = None) -> subprocess.Popen:
+        """Run ``python -m module --ros-args ...`` as node `name`. `params` (a dict) is written
+        to a params file for that node name and applied after `params_file`."""
+        cmd = [sys.executable, '-m', module] + list(extra_args or []) + ['--ros-args', '-r', f'__node:={name}']
+        if namespace:
+            cmd += ['-r', f'__ns:=/{namespace.strip("/")}']
+        for src, dst in (remaps or {}).items():
+            cmd += ['-r', f'{src}:={dst}']
+        if params_file:
+            cmd += ['--params-file', str(params_file)]
+        if params:
+            f = self.log_dir / f'{(namespace or "").strip("/").replace("/", "_")}_{name}_params.yaml'
+            f.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
+            cmd += ['--params-file', str(f)]
+        key = f'{namespace}/{name}' if namespace else name
+        log = open(self.log_dir / f'{key.replace("/", "_")}.log', 'wb')
+        self._logs.append(log)
+        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        self.procs[key] = proc
+        return proc
+
+    def log_text(self, key: str) -> str:
+        p = self.log_dir / f'{key.replace("/", "_")}.log'
+        return p.read_text(errors='replace') if p.exists() else ''
+
+    def dead(self) -> dict[str, int]:
+        """Processes that have exited, with their return codes."""
+        return {k: p.returncode for k, p in self.procs.items() if p.poll() is not None}
+
+    def stop(self, timeout: float = 5.0) -> dict[str, int]:
+        """SIGINT every process group, then SIGTERM, then SIGKILL; returns exit codes."""
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            alive = [p for p in self.procs.values() if p.poll() is None]
+            if not alive:
+                break
+            for p in alive:
+                try:
+                    os.killpg(p.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait
+            for p in alive:
+                try:
+                    p.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+        codes = {k: p.returncode for k, p in self.procs.items()}
+        for log in self._logs:
+            log.close()
+        self._logs.clear()
+        return codes

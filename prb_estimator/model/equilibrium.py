@@ -1,0 +1,282 @@
+"""Equilibrium of a PRB chain under known, magnetic and fixture loads, and its Newton solver.
+
+Unknowns x = (Θ, λ): the joint angles and, for every fixture, the two lateral reaction-force
+components λ_k (F_k = H_k λ_k, H_k = the fixture's two held directions; Sec. 4.3).
+Equations: K Θ − Jᵀ W(Θ, λ) = 0 (Eq. 14–15) and H_kᵀ (P_k(Θ) − c_k) = 0 for every fixture.
+The magnetic tip load (Eqs. 25–28) follows the tip: μ = |μ| R_tip e1, F = Gᵀ μ + m g, M = μ × B.
+Rows are scaled (joint rows by 1/K_j, constraint rows by 1/L) so one tolerance fits all.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from prb_estimator.model.chain import Chain, Kinematics, cross
+
+
+@dataclass
+class MagneticTip:
+    """Field B (T) and gradient G[i][j] = ∂B_i/∂x_j (T/m) at the magnet, in the chain's base frame;
+    dipole |μ| (A·m²) along the tip x axis; magnet mass (kg) under gravity g (m/s², base frame)."""
+
+    field: np.ndarray
+    gradient: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    dipole_moment: float = 0.0
+    mass: float = 0.0
+    gravity: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
+
+    def wrench(self, tip_frame: np.ndarray):
+        """(μ, F, M) for tip frames (B, 3, 3); B, G broadcast (3,) / (B, 3)."""
+        mu = self.dipole_moment * tip_frame[..., :, 0]
+        B = np.broadcast_to(self.field, mu.shape)
+        G = np.broadcast_to(self.gradient, mu.shape[:-1] + (3, 3))
+        F = np.einsum('...l,...lk->...k', mu, G) + self.mass * np.asarray(self.gravity)   # Eq. 25, 27
+        M = cross(mu, B)                                                                   # Eq. 26, 28
+        return mu, F, M
+
+
+@dataclass
+class Fixture:
+    """A lateral displacement constraint at the end of segment `point` (0-based load point):
+    the manipulator passes through `position` in the two `held` directions (3, 2)."""
+
+    point: int
+    position: np.ndarray
+    held: np.ndarray = field(default_factory=lambda: np.array([[0.0, 0], [1, 0], [0, 1]]))
+
+
+@dataclass
+class Loads:
+    """Known loads fixed in space at the load points, (B, n_seg, 3) or (n_seg, 3); a magnetic tip;
+    fixtures."""
+
+    forces: np.ndarray | None = None
+    moments: np.ndarray | None = None
+    magnet: MagneticTip | None = None
+    fixtures: list = field(default_factory=list)
+
+    def batch_size(self) -> int:
+        """Number of cases the batched arrays hold (1 when nothing is batched)."""
+        sizes = [np.shape(a)[0] for a, nd in ((self.forces, 3), (self.moments, 3)) if a is not None and np.ndim(a) == nd]
+        if self.magnet is not None:
+            sizes += [np.shape(self.magnet.field)[0]] if np.ndim(self.magnet.field) == 2 else []
+            sizes += [np.shape(self.magnet.gradient)[0]] if np.ndim(self.magnet.gradient) == 3 else []
+        sizes += [np.shape(f.position)[0] for f in self.fixtures if np.ndim(f.position) == 2]
+        return max(sizes, default=1)
+
+    def take(self, rows) -> 'Loads':
+        """The cases `rows` of batched loads (arrays with a leading batch dimension)."""
+        def sel(a, ndim):
+            return a if a is None or np.ndim(a) < ndim else np.asarray(a)[rows]
+        mag = None
+        if self.magnet is not None:
+            m = self.magnet
+            mag = MagneticTip(sel(m.field, 2), sel(m.gradient, 3), m.dipole_moment, m.mass, m.gravity)
+        return Loads(sel(self.forces, 3), sel(self.moments, 3), mag,
+                     [Fixture(f.point, sel(f.position, 2), f.held) for f in self.fixtures])
+
+    def scaled(self, alpha: float, straight_points: np.ndarray) -> 'Loads':
+        """Loads × α and fixture targets moved from the straight configuration (continuation)."""
+        mag = None
+        if self.magnet is not None:
+            m = self.magnet
+            mag = MagneticTip(alpha * np.asarray(m.field), alpha * np.asarray(m.gradient), m.dipole_moment,
+                              alpha * m.mass, m.gravity)
+        fx = [Fixture(f.point, (1 - alpha) * straight_points[f.point] + alpha * np.asarray(f.position), f.held)
+              for f in self.fixtures]
+        return Loads(None if self.forces is None else alpha * np.asarray(self.forces),
+                     None if self.moments is None else alpha * np.asarray(self.moments), mag, fx)
+
+
+@dataclass
+class Solution:
+    """Result of a batch of equilibrium solves. Never use `theta` where `converged` is False."""
+
+    theta: np.ndarray          # (B, n_dof)
+    reactions: np.ndarray      # (B, n_fixtures, 3): force each fixture exerts on the manipulator
+    converged: np.ndarray      # (B,) bool
+    residual: np.ndarray       # (B,) scaled max-norm residual
+    iterations: int
+    kin: Kinematics
+    tip_force: np.ndarray      # (B, 3) applied tip force (known + magnetic + weight)
+    tip_moment: np.ndarray     # (B, 3)
+    solve_time: float = 0.0
+    message: str = ''
+
+    @property
+    def x(self) -> np.ndarray:
+        return np.concatenate([self.theta, self.lambdas], axis=1)
+
+    lambdas: np.ndarray = None  # (B, 2 n_fixtures)
+
+
+class Equilibrium:
+    """Residual and analytic Jacobian of the equilibrium equations of a chain under loads."""
+
+    def __init__(self, chain: Chain, loads: Loads):
+        self.chain, self.loads = chain, loads
+        n, m = chain.n_dof, chain.n_seg
+        self.nf = len(loads.fixtures)
+        for f in loads.fixtures:
+            if not 0 <= f.point < m:
+                raise ValueError(f'fixture at load point {f.point} outside 0..{m - 1}')
+        self.n_unknowns = n + 2 * self.nf
+        self.force_scale = chain.EI / chain.total_length ** 2
+        self.row_scale = np.concatenate([1.0 / chain.stiffness, np.full(2 * self.nf, 1.0 / chain.total_length)])
+        self.col_scale = np.concatenate([np.ones(n), np.full(2 * self.nf, self.force_scale)])
+        self._K = np.diag(chain.stiffness)
+
+    def evaluate(self, z: np.ndarray, jacobian: bool = True, rows=None):
+        """Scaled residual (B, N) and Jacobian (B, N, N) at scaled unknowns z = x / col_scale.
+        `rows` selects the cases of batched loads that z holds (None: all)."""
+        ch, n = self.chain, self.chain.n_dof
+        x = z * self.col_scale
+        theta, lam = x[:, :n], x[:, n:]
+        B = x.shape[0]
+        kin = ch.fk(theta)
+        loads = self.loads if rows is None else self.loads.take(rows)
+        m = ch.n_seg
+        F = np.zeros((B, m, 3)) if loads.forces is None else np.broadcast_to(loads.forces, (B, m, 3)).copy()
+        M = np.zeros((B, m, 3)) if loads.moments is None else np.broadcast_to(loads.moments, (B, m, 3)).copy()
+        fix = loads.fixtures
+        for k, f in enumerate(fix):
+            F[:, f.point] += lam[:, 2 * k:2 * k + 2] @ np.asarray(f.held).T
+        mag = loads.magnet
+        if mag is not None:
+            mu, Fm, Mm = mag.wrench(kin.tip_frame)
+            F[:, -1] += Fm
+            M[:, -1] += Mm
+        tau, dtau = ch.joint_torques(kin, F, M)
+        r = np.empty((B, self.n_unknowns))
+        r[:, :n] = ch.stiffness * theta - tau
+        for k, f in enumerate(fix):
+            r[:, n + 2 * k:n + 2 * k + 2] = (kin.load_points[:, f.point] - f.position) @ np.asarray(f.held)
+        r *= self.row_scale
+        if not jacobian:
+            return r, None, kin, F, M
+        A, Q = kin.axes, kin.origins
+        J = np.zeros((B, self.n_unknowns, self.n_unknowns))
+        Jtt = self._K - dtau
+        if mag is not None:  # the dipole turns with every joint: ∂μ/∂Θ_i = a_i × μ
+            dmu = cross(A, mu[:, None, :])
+            dM = cross(dmu, np.asarray(mag.field)[..., None, :])
+            dF = dmu @ np.broadcast_to(mag.gradient, (B, 3, 3))
+            C = cross(A, kin.tip[:, None, :] - Q)
+            Jtt -= A @ np.swapaxes(dM, 1, 2) + C @ np.swapaxes(dF, 1, 2)   # a_j·∂M_i + (a_j × (p − r_j))·∂F_i
+        J[:, :n, :n] = Jtt
+        for k, f in enumerate(fix):
+            H = np.asarray(f.held)
+            Dk = ch.distal[:, f.point]
+            lever = (cross(A, kin.load_points[:, None, f.point] - Q) @ H) * Dk[None, :, None]  # (a_j × (P_k − r_j))·h
+            J[:, :n, n + 2 * k:n + 2 * k + 2] = -lever                  # ∂τ_j/∂λ_k (reaction at P_k)
+            J[:, n + 2 * k:n + 2 * k + 2, :n] = np.swapaxes(lever, 1, 2)  # ∂(Hᵀ P_k)/∂Θ_i = Hᵀ (a_i × (P_k − r_i))
+        J *= self.row_scale[None, :, None]
+        J *= self.col_scale[None, None, :]
+        return r, J, kin, F, M
+
+
+@dataclass
+class SolverOptions:
+    tol: float = 1e-10          # scaled residual (rad, or fraction of L)
+    max_iter: int = 30
+    max_step: float = 0.5       # rad per Newton step on any angle (scaled units)
+    continuation_steps: int = 8
+    line_search: int = 12
+
+
+def solve(chain: Chain, loads: Loads, x0: np.ndarray | None = None, batch: int = 1,
+          options: SolverOptions | None = None) -> Solution:
+    """Solve the equilibrium for a batch (B = batch, or x0's first dimension).
+
+    Warm start from x0 (unscaled Θ and λ); damped Newton with a backtracking line search; cases
+    that still fail get load continuation from the straight configuration. `converged` says
+    which cases reached `tol`; the others keep their last iterate and must not be used."""
+    opt = options or SolverOptions()
+    t0 = time.perf_counter()
+    eq = Equilibrium(chain, loads)
+    if x0 is None:
+        z = np.zeros((max(batch, loads.batch_size()), eq.n_unknowns))
+    else:
+        x0 = np.atleast_2d(np.asarray(x0, dtype=float))
+        if x0.shape[1] != eq.n_unknowns:
+            raise ValueError(f'warm start has {x0.shape[1]} unknowns, the problem {eq.n_unknowns}')
+        z = x0 / eq.col_scale
+        z = np.where(np.isfinite(z), z, 0.0)
+    z, res, it = _newton(eq, z, opt)
+    bad = ~(res <= opt.tol)
+    message = ''
+    if np.any(bad):
+        zb, resb, itb = _continuation(chain, loads, z[bad], opt, np.flatnonzero(bad))
+        better = resb < res[bad]
+        idx = np.flatnonzero(bad)
+        z[idx[better]], res[idx[better]] = zb[better], resb[better]
+        it += itb
+        message = 'load continuation used'
+    r, _, kin, F, M = eq.evaluate(z, jacobian=False)
+    res = np.max(np.abs(r), axis=1) if r.shape[1] else np.zeros(len(z))
+    converged = res <= opt.tol
+    x = z * eq.col_scale
+    n = chain.n_dof
+    reactions = np.zeros((x.shape[0], eq.nf, 3))
+    for k, f in enumerate(loads.fixtures):
+        reactions[:, k] = x[:, n + 2 * k:n + 2 * k + 2] @ np.asarray(f.held).T
+    if not np.all(converged):
+        message = (message + '; ' if message else '') + f'{int((~converged).sum())} case(s) did not converge'
+    sol = Solution(theta=x[:, :n], reactions=reactions, converged=converged, residual=res, iterations=it,
+                   kin=kin, tip_force=F[:, -1], tip_moment=M[:, -1], solve_time=time.perf_counter() - t0,
+                   message=message, lambdas=x[:, n:])
+    return sol
+
+
+def _newton(eq: Equilibrium, z: np.ndarray, opt: SolverOptions, rows=None):
+    """Batched damped Newton on the cases `rows` of the loads; returns (z, residual, iterations)."""
+    rows = np.arange(z.shape[0]) if rows is None else np.asarray(rows)
+    it = 0
+    r, J, *_ = eq.evaluate(z, rows=rows)
+    res = np.max(np.abs(r), axis=1)
+    for it in range(1, opt.max_iter + 1):
+        active = res > opt.tol
+        if not np.any(active):
+            return z, res, it - 1
+        idx = np.flatnonzero(active)
+        try:
+            dz = -np.linalg.solve(J[idx], r[idx][..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            dz = -np.stack([np.linalg.lstsq(Jk, rk, rcond=None)[0] for Jk, rk in zip(J[idx], r[idx])])
+        dz = np.where(np.isfinite(dz), dz, 0.0)
+        big = np.max(np.abs(dz), axis=1, keepdims=True)
+        dz *= np.minimum(1.0, opt.max_step / np.maximum(big, 1e-300))
+        # backtracking on ||r||: accept the full step when it reduces the residual
+        step = np.ones(idx.size)
+        f0 = np.sum(r[idx] ** 2, axis=1)
+        zi = z[idx] + dz
+        ri, Ji, *_ = eq.evaluate(zi, rows=rows[idx])
+        f1 = np.sum(ri ** 2, axis=1)
+        for _ in range(opt.line_search):
+            worse = ~(f1 < f0)  # includes NaN
+            if not np.any(worse):
+                break
+            w = np.flatnonzero(worse)
+            step[w] *= 0.5
+            zi[w] = z[idx[w]] + step[w, None] * dz[w]
+            rw, Jw, *_ = eq.evaluate(zi[w], rows=rows[idx[w]])
+            ri[w], Ji[w], f1[w] = rw, Jw, np.sum(rw ** 2, axis=1)
+        z[idx], r[idx], J[idx] = zi, ri, Ji
+        res[idx] = np.max(np.abs(ri), axis=1)
+    return z, res, opt.max_iter
+
+
+def _continuation(chain: Chain, loads: Loads, z_fail: np.ndarray, opt: SolverOptions, rows):
+    """Ramp the loads from zero (and fixtures from the straight shape) to full, warm-starting
+    each step from the last."""
+    straight = chain.fk(np.zeros((1, chain.n_dof))).load_points[0]
+    z = np.zeros_like(z_fail)
+    total = 0
+    res = np.full(len(z), np.inf)
+    for alpha in np.linspace(0, 1, opt.continuation_steps + 1)[1:]:
+        sub = Equilibrium(chain, loads.scaled(alpha, straight))
+        z, res, it = _newton(sub, z, opt, rows)
+        total += it
+    return z, res, total

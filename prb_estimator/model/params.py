@@ -1,0 +1,165 @@
+"""PRB parameters (Eqs. 16–24) and the rod's material and geometry.
+
+A segment has ``n_links`` rigid links of lengths l_i = γ_i L (Eq. 16) and ``n_links − 1`` joints,
+each with two springs K_η = k_η EI/L and K_θ = k_θ EI/L (Eqs. 17–18). The paper's model is the
+symmetric four-link one (Eqs. 21–24) with five free parameters.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+SYMMETRIC_NAMES = ('gamma1', 'k_eta2', 'k_eta3', 'k_theta2', 'k_theta3')
+
+
+@dataclass(frozen=True)
+class PRBParams:
+    """Dimensionless PRB parameters of one segment (any number of links)."""
+
+    gamma: tuple          # (n_links,), sums to 1
+    k_eta: tuple          # (n_links − 1,)
+    k_theta: tuple        # (n_links − 1,)
+
+    def __post_init__(self):
+        g, ke, kt = (np.asarray(v, dtype=float) for v in (self.gamma, self.k_eta, self.k_theta))
+        if g.ndim != 1 or g.size < 2:
+            raise ValueError('a PRB segment needs at least two links')
+        if ke.shape != (g.size - 1,) or kt.shape != (g.size - 1,):
+            raise ValueError(f'{g.size} links need {g.size - 1} k_eta and k_theta values')
+        if not (np.all(np.isfinite(g)) and np.all(g > 0) and abs(g.sum() - 1.0) < 1e-9):
+            raise ValueError(f'link fractions gamma must be positive and sum to 1, got {g.tolist()}')
+        if not (np.all(np.isfinite(ke)) and np.all(ke > 0) and np.all(np.isfinite(kt)) and np.all(kt > 0)):
+            raise ValueError('joint stiffnesses k_eta, k_theta must be positive and finite')
+        object.__setattr__(self, 'gamma', tuple(float(v) for v in g))
+        object.__setattr__(self, 'k_eta', tuple(float(v) for v in ke))
+        object.__setattr__(self, 'k_theta', tuple(float(v) for v in kt))
+
+    @property
+    def n_links(self) -> int:
+        return len(self.gamma)
+
+    @classmethod
+    def symmetric(cls, gamma1, k_eta2, k_eta3, k_theta2, k_theta3) -> 'PRBParams':
+        """The paper's five-parameter model: γ1 = γ4, γ2 = γ3 = 0.5 − γ1, k_η4 = k_η2, k_θ4 = k_θ2
+        (Eqs. 21–24 as corrected in model-notes.md)."""
+        g2 = 0.5 - gamma1
+        return cls((gamma1, g2, g2, gamma1), (k_eta2, k_eta3, k_eta2), (k_theta2, k_theta3, k_theta2))
+
+    @classmethod
+    def symmetric_n(cls, n_links: int, gammas_half, k_eta_half, k_theta_half) -> 'PRBParams':
+        """A symmetric model with any number of links, from the base half of each list.
+
+        gammas_half has ceil(n/2) entries (the middle one, for odd n, appears once) and must make
+        the whole sum to 1 once mirrored; k_*_half has ceil((n−1)/2) entries likewise."""
+        def mirror(half, n):
+            half = list(half)
+            return half + half[: n // 2][::-1] if n % 2 == 0 else half + half[:-1][::-1]
+        return cls(tuple(mirror(gammas_half, n_links)), tuple(mirror(k_eta_half, n_links - 1)),
+                   tuple(mirror(k_theta_half, n_links - 1)))
+
+    def symmetric_vector(self) -> np.ndarray:
+        """(γ1, k_η2, k_η3, k_θ2, k_θ3) of a four-link symmetric model."""
+        if self.n_links != 4:
+            raise ValueError('the five-parameter vector is defined for four links')
+        return np.array([self.gamma[0], self.k_eta[0], self.k_eta[1], self.k_theta[0], self.k_theta[1]])
+
+    def to_dict(self) -> dict:
+        d = {'gamma': list(self.gamma), 'k_eta': list(self.k_eta), 'k_theta': list(self.k_theta)}
+        if self.n_links == 4 and self == PRBParams.symmetric(*self.symmetric_vector()):
+            d.update(dict(zip(SYMMETRIC_NAMES, self.symmetric_vector().tolist())))
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> 'PRBParams':
+        """Either the five symmetric names or full lists gamma, k_eta, k_theta."""
+        if all(k in d for k in ('gamma', 'k_eta', 'k_theta')):
+            return cls(tuple(d['gamma']), tuple(d['k_eta']), tuple(d['k_theta']))
+        missing = [k for k in SYMMETRIC_NAMES if k not in d]
+        if missing:
+            raise ValueError(f'PRB parameters need {", ".join(SYMMETRIC_NAMES)} (missing {missing}) '
+                             'or the lists gamma, k_eta, k_theta')
+        return cls.symmetric(*(float(d[k]) for k in SYMMETRIC_NAMES))
+
+    @classmethod
+    def from_string(cls, text: str) -> 'PRBParams':
+        """'GAMMA1,K_ETA2,K_ETA3,K_THETA2,K_THETA3' (the --prb option)."""
+        vals = [float(v) for v in text.split(',')]
+        if len(vals) != 5:
+            raise ValueError('--prb takes five comma-separated values GAMMA1,K_ETA2,K_ETA3,K_THETA2,K_THETA3')
+        return cls.symmetric(*vals)
+
+
+TABLE1 = PRBParams.symmetric(0.1699, 2.5064, 4.8339, 2.4914, 5.0303)  # fit to FEA
+TABLE3 = PRBParams.symmetric(0.1184, 1.8895, 5.6053, 2.0106, 5.0667)  # fit to experiment
+NAMED = {'table1': TABLE1, 'table3': TABLE3}
+
+
+@dataclass(frozen=True)
+class RodSpec:
+    """Length L (m), Young's modulus E (Pa), second moment of area I (m⁴)."""
+
+    length: float
+    youngs_modulus: float
+    second_moment: float
+
+    def __post_init__(self):
+        for name in ('length', 'youngs_modulus', 'second_moment'):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f'{name} must be positive and finite, got {v}')
+
+    @property
+    def EI(self) -> float:
+        return self.youngs_modulus * self.second_moment
+
+
+# The paper's FEA rod (Sec. 3.2) in SI.
+PAPER_FEA_ROD = RodSpec(0.050, 350e6, 4.91e-2 * 1e-12)
+
+
+def load_params_file(path) -> tuple[PRBParams, RodSpec | None]:
+    """A params YAML (written by `prb fit` or in config/). Accepts the flat form
+    {prb: {...}, length, youngs_modulus, second_moment} or a ROS params file whose first node
+    has those keys under ros__parameters (with prb.* flattened as prb.gamma1 …)."""
+    data = yaml.safe_load(Path(path).read_text())
+    if not isinstance(data, dict):
+        raise ValueError(f'{path}: not a YAML mapping')
+    for value in data.values():  # ROS params-file form
+        if isinstance(value, dict) and 'ros__parameters' in value:
+            data = _unflatten(value['ros__parameters'])
+            break
+    prb = data.get('prb')
+    if isinstance(prb, str):
+        if prb.lower() not in NAMED:
+            raise ValueError(f'{path}: unknown PRB parameter set {prb!r} (known: {sorted(NAMED)})')
+        params = NAMED[prb.lower()]
+    elif isinstance(prb, dict):
+        params = PRBParams.from_dict(prb)
+    else:
+        raise ValueError(f'{path}: needs a "prb" entry (a named set or the five parameters)')
+    rod = None
+    if all(k in data for k in ('length', 'youngs_modulus', 'second_moment')):
+        rod = RodSpec(float(data['length']), float(data['youngs_modulus']), float(data['second_moment']))
+    return params, rod
+
+
+def _unflatten(flat: dict) -> dict:
+    out: dict = {}
+    for key, value in flat.items():
+        node = out
+        parts = key.split('.')
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    return out
+
+
+def params_yaml(params: PRBParams, rod: RodSpec | None = None, extra: dict | None = None) -> str:
+    d = {'prb': params.to_dict()}
+    if rod is not None:
+        d.update(length=rod.length, youngs_modulus=rod.youngs_modulus, second_moment=rod.second_moment)
+    d.update(extra or {})
+    return yaml.safe_dump(d, sort_keys=False)

@@ -1,0 +1,139 @@
+"""Shared node glue: parameter declaration with descriptors and ranges, a clean main loop, and a
+small diagnostic_updater stand-in."""
+from __future__ import annotations
+
+import signal
+import sys
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from msg_adapters.diagnostics import array_msg
+from prb_estimator.diagnostics import Status
+
+
+@dataclass
+class Param:
+    """A declared parameter: default, description, optional inclusive (lo, hi) range."""
+
+    name: str
+    default: Any
+    description: str
+    range: tuple | None = None
+    read_only: bool = False
+
+
+class ParameterError(ValueError):
+    """A parameter value was refused; the message names the parameter and the reason."""
+
+
+def _descriptor(p: Param) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=p.description, read_only=p.read_only)
+    if p.range is not None:
+        lo, hi = p.range
+        if isinstance(p.default, bool):
+            pass
+        elif isinstance(p.default, int):
+            d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+    return d
+
+
+def check_range(p: Param, value) -> None:
+    """Element-wise range check (ROS only checks scalars); raises ParameterError."""
+    if p.range is None or isinstance(value, (str, bool)):
+        return
+    lo, hi = p.range
+    vals = value if isinstance(value, (list, tuple)) else [value]
+    for v in vals:
+        if isinstance(v, (int, float)) and not (lo <= v <= hi):
+            raise ParameterError(f'parameter {p.name!r}: {v} is outside [{lo}, {hi}] ({p.description})')
+
+
+def declare_parameters(node: Node, params: list[Param]) -> dict:
+    """Declare every parameter with a descriptor; returns {name: value}. A bad override (wrong
+    type or out of range) raises ParameterError with a message that says which and why."""
+    values = {}
+    for p in params:
+        try:
+            node.declare_parameter(p.name, p.default, _descriptor(p))
+        except InvalidParameterValueException as exc:
+            raise ParameterError(f'parameter {p.name!r} refused: {exc}') from exc
+        except Exception as exc:  # wrong type from a params file
+            raise ParameterError(f'parameter {p.name!r} refused ({p.description}): {exc}') from exc
+        value = node.get_parameter(p.name).value
+        check_range(p, value)
+        values[p.name] = value
+    return values
+
+
+def run_node(node_factory: Callable[[], Node], args=None, executor=None) -> int:
+    """rclpy.init, build the node, spin until SIGINT/SIGTERM, then shut down cleanly.
+
+    The node may define ``on_shutdown()``, called before destruction (for example to zero
+    coil currents). A ParameterError at construction exits with status 2 and the message."""
+    rclpy.init(args=args)
+    signal.signal(signal.SIGTERM, lambda *_: _raise_interrupt())
+    node = None
+    code = 0
+    try:
+        node = node_factory()
+        if executor is None:
+            rclpy.spin(node)
+        else:
+            executor.add_node(node)
+            executor.spin()
+    except ParameterError as exc:
+        print(f'[error] {exc}', file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            hook = getattr(node, 'on_shutdown', None)
+            if hook is not None:
+                try:
+                    hook()
+                except Exception as exc:  # never mask the shutdown
+                    print(f'[warn] on_shutdown failed: {exc}', file=sys.stderr)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def _raise_interrupt():
+    raise KeyboardInterrupt
+
+
+class DiagnosticsPublisher:
+    """Periodically runs registered tasks and publishes one DiagnosticArray on /diagnostics."""
+
+    def __init__(self, node: Node, hardware_id: str, period: float = 1.0):
+        self.node = node
+        self.hardware_id = hardware_id
+        self._tasks: list[tuple[str, Callable[[Status], None]]] = []
+        self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._timer = node.create_timer(period, self.force_update)
+
+    def add(self, name: str, fn: Callable[[Status], None]) -> None:
+        self._tasks.append((name, fn))
+
+    def force_update(self) -> None:
+        statuses = []
+        prefix = self.node.get_fully_qualified_name().lstrip('/')
+        for name, fn in self._tasks:
+            st = Status(name=f'{prefix}: {name}', hardware_id=self.hardware_id)
+            try:
+                fn(st)
+            except Exception as exc:
+                st.summary(2, f'diagnostic task failed: {exc}')
+            statuses.append(st)
+        if statuses:
+            self._pub.publish(array_msg(statuses, self.node.get_clock().now().to_msg()))

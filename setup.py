@@ -1,0 +1,32 @@
+"""ament_python package setup for prb_estimator."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'prb_estimator'
+
+# Console scripts land in lib/prb_estimator (setup.cfg) so `ros2 run prb_estimator X` finds them.
+# Only executables whose issue is done are listed here.
+CONSOLE_SCRIPTS = [
+    'prb = prb_estimator.cli.main:main',
+]
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*', 'bench']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.json')),
+        ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='prb_estimator developers',
+    maintainer_email='prb-estimator@example.com',
+    description='PRB shape and contact-force estimation for magnetic continuum manipulators',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={'console_scripts': CONSOLE_SCRIPTS},
+)

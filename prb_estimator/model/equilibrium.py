@@ -280,3 +280,69 @@ def _continuation(chain: Chain, loads: Loads, z_fail: np.ndarray, opt: SolverOpt
         z, res, it = _newton(sub, z, opt, rows)
         total += it
     return z, res, total
+
+
+class WarmSolver:
+    """Sequential solves of one chain under slowly varying loads (live estimation).
+
+    Each solve starts from the previous solution and takes chord-Newton steps with the inverse
+    Jacobian kept from an earlier full Newton solve (cheap: residuals only); when those steps stop
+    contracting fast enough it falls back to :func:`solve` (full Newton with the analytic
+    Jacobian, line search and load continuation) and refreshes the stored inverse."""
+
+    def __init__(self, chain: Chain, options: SolverOptions | None = None, max_chord: int = 4,
+                 min_rate: float = 0.25):
+        self.chain, self.opt = chain, options or SolverOptions()
+        self.max_chord, self.min_rate = max_chord, min_rate
+        self.x = None
+        self._Jinv = None
+        self.chord_solves = 0
+        self.full_solves = 0
+
+    def reset(self) -> None:
+        self.x, self._Jinv = None, None
+
+    def solve(self, loads: Loads) -> Solution:
+        t0 = time.perf_counter()
+        eq = Equilibrium(self.chain, loads)
+        if self.x is not None and self.x.shape[1] == eq.n_unknowns and self._Jinv is not None:
+            z = self.x / eq.col_scale
+            r, _, kin, F, M = eq.evaluate(z, jacobian=False)
+            res = np.max(np.abs(r))
+            for it in range(self.max_chord + 1):
+                if not np.isfinite(res):
+                    break
+                if res <= self.opt.tol:
+                    self.chord_solves += 1
+                    return self._finish(eq, z, kin, F, M, res, it, t0, 'chord')
+                if it == self.max_chord:
+                    break
+                z_new = z - (self._Jinv @ r[0])[None]
+                r_new, _, kin_new, F_new, M_new = eq.evaluate(z_new, jacobian=False)
+                res_new = np.max(np.abs(r_new))
+                if not (res_new <= self.min_rate * res):
+                    break
+                z, r, kin, F, M, res = z_new, r_new, kin_new, F_new, M_new, res_new
+        warm = self.x if self.x is not None and self.x.shape[1] == eq.n_unknowns else None
+        sol = solve(self.chain, loads, x0=warm, options=self.opt)
+        self.full_solves += 1
+        if sol.converged[0]:
+            self.x = sol.x
+            _, J, *_ = eq.evaluate(sol.x / eq.col_scale)
+            try:
+                self._Jinv = np.linalg.inv(J[0])
+            except np.linalg.LinAlgError:
+                self._Jinv = None
+        sol.solve_time = time.perf_counter() - t0
+        return sol
+
+    def _finish(self, eq, z, kin, F, M, res, it, t0, how):
+        n = self.chain.n_dof
+        x = z * eq.col_scale
+        self.x = x
+        reactions = np.zeros((1, eq.nf, 3))
+        for k, f in enumerate(eq.loads.fixtures):
+            reactions[:, k] = x[:, n + 2 * k:n + 2 * k + 2] @ np.asarray(f.held).T
+        return Solution(theta=x[:, :n], reactions=reactions, converged=np.array([True]), residual=np.array([res]),
+                        iterations=it, kin=kin, tip_force=F[:, -1], tip_moment=M[:, -1],
+                        solve_time=time.perf_counter() - t0, message=how, lambdas=x[:, n:])

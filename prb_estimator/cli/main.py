@@ -1,0 +1,43 @@
+"""`prb VERB ...`: the package's command line tool."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Verbs in the order `prb --help` lists them; a verb module that is not there is not offered.
+VERBS = ['solve', 'estimate', 'reference', 'fit', 'demo', 'bag', 'report', 'bench']
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='prb', description='PRB shape and contact-force estimation tools')
+    sub = parser.add_subparsers(dest='verb', metavar='VERB')
+    for name in VERBS:
+        try:
+            mod = importlib.import_module(f'prb_estimator.cli.verbs.{name}')
+        except ModuleNotFoundError as exc:
+            if exc.name == f'prb_estimator.cli.verbs.{name}':
+                continue
+            raise
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP,
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        mod.add_arguments(p)
+        p.set_defaults(_main=mod.main)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, 'verb', None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._main(args) or 0)
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        print(f'prb {args.verb}: error: {exc}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

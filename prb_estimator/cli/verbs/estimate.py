@@ -1,0 +1,49 @@
+"""`prb estimate`: several segments with fixtures (the paper's Sec. 4.3), one scenario per call."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from prb_estimator.cli import api
+
+HELP = 'shape and fixture reaction forces for one scenario: S.json → OUT.json (SI units)'
+
+
+def add_arguments(p) -> None:
+    p.add_argument('--scenario', required=True, help='scenario JSON (interfaces.md)')
+    p.add_argument('--out', required=True, help='output JSON')
+    p.add_argument('--print', action='store_true', help='also print a readable summary')
+
+
+def main(args) -> int:
+    s = api.load_scenario(args.scenario)
+    estimator, kwargs = api.scenario_estimator(s)
+    est = estimator.estimate(**kwargs)
+    out = api.estimate_to_json(est)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=2))
+    if args.print:
+        print(summary(s, est))
+    if not est.converged:
+        print(f'prb estimate: did not converge (residual {est.residual:.3g}); results are not valid',
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def summary(s: dict, est) -> str:
+    mm = 1e3
+    lines = [f'PRB estimate: L = {s["length"] * mm:.1f} mm, {len(est.contact_forces)} fixture(s), '
+             f'{"converged" if est.converged else "NOT converged"} (residual {est.residual:.2e}, '
+             f'{est.iterations} iterations, {est.solve_time * 1e3:.2f} ms)']
+    lines.append(f'  applied tip force  [mN]   {np.array2string(est.tip_force * 1e3, precision=3)}')
+    lines.append(f'  applied tip moment [mN·mm] {np.array2string(est.tip_moment * 1e6, precision=2)}')
+    for k, f in enumerate(est.contact_forces):
+        c = s['contacts'][k]
+        lines.append(f'  contact {k + 1} at s = {c["arc_length"] * mm:.1f} mm: force on manipulator [mN] '
+                     f'{np.array2string(f * 1e3, precision=3)}')
+    lines.append(f'  tip position [mm] {np.array2string(est.tip_position * mm, precision=3)}')
+    return '\n'.join(lines)

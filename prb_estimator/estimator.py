@@ -1,0 +1,135 @@
+"""The shape and contact-force estimator without ROS (the pure filter behind estimator_node,
+`prb estimate`, offline replay and the controller).
+
+The manipulator of length L is cut at the fixtures' arc lengths into segments (Fig. 2a); each
+segment is a PRB with the same dimensionless parameters. Inputs are in the `prb_base` frame;
+the node converts from `world` at its edge.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from prb_estimator.model.chain import Chain
+from prb_estimator.model.equilibrium import (Fixture, Loads, MagneticTip, SolverOptions, WarmSolver,
+                                             solve)
+from prb_estimator.model.params import PRBParams, RodSpec
+from prb_estimator.model.shape import shape_poses
+
+HELD_YZ = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+
+
+@dataclass
+class ManipulatorConfig:
+    rod: RodSpec
+    params: PRBParams
+    contact_arc_lengths: tuple = ()
+    dipole_moment: float = 0.176        # A·m² (Sec. 4.1)
+    magnet_mass: float = 0.0            # kg
+    gravity: tuple = (0.0, 0.0, 0.0)    # m/s², prb_base frame
+    shape_points: int = 25
+
+    def __post_init__(self):
+        s = np.asarray(self.contact_arc_lengths, dtype=float)
+        if s.size and (np.any(~np.isfinite(s)) or np.any(np.diff(s) <= 0) or s[0] <= 0
+                       or s[-1] >= self.rod.length):
+            raise ValueError(f'contact arc lengths must increase strictly within (0, L = {self.rod.length}), '
+                             f'got {s.tolist()}')
+        if self.shape_points < 25:
+            raise ValueError('shape_points must be at least 25')
+
+    @property
+    def segment_lengths(self) -> np.ndarray:
+        s = np.concatenate([[0.0], np.asarray(self.contact_arc_lengths, dtype=float), [self.rod.length]])
+        return np.diff(s)
+
+
+@dataclass
+class Estimate:
+    contact_forces: np.ndarray      # (n_contacts, 3) N, force each fixture exerts on the manipulator
+    tip_position: np.ndarray
+    tip_rotation: np.ndarray
+    joint_positions: np.ndarray     # every PRB joint, base to tip
+    shape_points: np.ndarray        # (N, 3)
+    shape_frames: np.ndarray        # (N, 3, 3)
+    tip_force: np.ndarray           # applied tip load (magnetic + weight, or given)
+    tip_moment: np.ndarray
+    converged: bool
+    residual: float
+    iterations: int
+    solve_time: float
+    message: str = ''
+    theta: np.ndarray = field(default=None, repr=False)
+
+
+class ShapeEstimator:
+    """Warm-started estimates for one manipulator configuration."""
+
+    def __init__(self, config: ManipulatorConfig, options: SolverOptions | None = None):
+        self.config = config
+        self.chain = Chain(config.params, config.segment_lengths, config.rod.EI)
+        self.solver = WarmSolver(self.chain, options)
+
+    def loads(self, contacts=(), tip_force=None, tip_moment=None, field=None, gradient=None) -> Loads:
+        """Build the loads. contacts: fixture positions (n, 3) or (position, held (3, 2)) pairs in
+        base-to-tip order, one per contact arc length. Either tip_force/tip_moment or field (and
+        gradient) for the magnetic tip."""
+        cfg, m = self.config, self.chain.n_seg
+        contacts = list(contacts)
+        if len(contacts) != len(cfg.contact_arc_lengths):
+            raise ValueError(f'{len(contacts)} fixture position(s) for {len(cfg.contact_arc_lengths)} '
+                             'contact arc length(s)')
+        fixtures = []
+        for k, c in enumerate(contacts):
+            pos, held = (c, HELD_YZ) if np.ndim(c) == 1 else c
+            pos, held = np.asarray(pos, dtype=float), np.asarray(held, dtype=float)
+            if pos.shape != (3,) or not np.all(np.isfinite(pos)) or held.shape != (3, 2) or not np.all(np.isfinite(held)):
+                raise ValueError(f'fixture {k + 1}: position must be 3 finite values and held directions (3, 2)')
+            if np.linalg.norm(pos) > cfg.contact_arc_lengths[k] * (1 + 1e-9):
+                raise ValueError(f'fixture {k + 1} at {pos.tolist()} is farther from the base than its arc '
+                                 f'length {cfg.contact_arc_lengths[k]} m: unreachable')
+            fixtures.append(Fixture(k, pos, held))
+        F = np.zeros((m, 3))
+        Mo = np.zeros((m, 3))
+        magnet = None
+        if field is not None:
+            B = np.asarray(field, dtype=float)
+            G = np.zeros((3, 3)) if gradient is None else np.asarray(gradient, dtype=float)
+            if B.shape != (3,) or G.shape != (3, 3) or not (np.all(np.isfinite(B)) and np.all(np.isfinite(G))):
+                raise ValueError('field must be 3 finite values and gradient 3×3 finite values')
+            magnet = MagneticTip(B, G, cfg.dipole_moment, cfg.magnet_mass, np.asarray(cfg.gravity, dtype=float))
+        else:
+            F[-1] = 0.0 if tip_force is None else np.asarray(tip_force, dtype=float)
+            Mo[-1] = 0.0 if tip_moment is None else np.asarray(tip_moment, dtype=float)
+            if not (np.all(np.isfinite(F)) and np.all(np.isfinite(Mo))):
+                raise ValueError('tip force and moment must be finite')
+        return Loads(forces=F, moments=Mo, magnet=magnet, fixtures=fixtures)
+
+    def estimate(self, contacts=(), tip_force=None, tip_moment=None, field=None, gradient=None,
+                 warm: bool = True) -> Estimate:
+        loads = self.loads(contacts, tip_force, tip_moment, field, gradient)
+        if not warm:
+            self.solver.reset()
+        sol = self.solver.solve(loads)
+        return self._estimate(sol)
+
+    def _estimate(self, sol) -> Estimate:
+        kin = sol.kin
+        joints = kin.joints[0]
+        converged = bool(sol.converged[0])
+        P, R = shape_poses(joints, self.config.shape_points, self.chain.base_rotation) if converged else \
+            (np.full((self.config.shape_points, 3), np.nan), np.full((self.config.shape_points, 3, 3), np.nan))
+        return Estimate(contact_forces=sol.reactions[0], tip_position=kin.tip[0], tip_rotation=kin.tip_frame[0],
+                        joint_positions=joints, shape_points=P, shape_frames=R, tip_force=sol.tip_force[0],
+                        tip_moment=sol.tip_moment[0], converged=converged, residual=float(sol.residual[0]),
+                        iterations=int(sol.iterations), solve_time=float(sol.solve_time), message=sol.message,
+                        theta=sol.theta[0])
+
+
+def solve_tip_loads(params: PRBParams, rod: RodSpec, forces: np.ndarray, moments: np.ndarray,
+                    options: SolverOptions | None = None):
+    """One clamped segment under a batch of tip loads (B, 3) each: returns the batched Solution."""
+    forces, moments = np.atleast_2d(forces).astype(float), np.atleast_2d(moments).astype(float)
+    chain = Chain(params, [rod.length], rod.EI)
+    return solve(chain, Loads(forces=forces[:, None, :], moments=moments[:, None, :]), options=options)

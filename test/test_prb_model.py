@@ -1,0 +1,238 @@
+"""Physics and consistency of the PRB model core (issue 2)."""
+import numpy as np
+import pytest
+
+from prb_estimator.estimator import ManipulatorConfig, ShapeEstimator, solve_tip_loads
+from prb_estimator.model.chain import Chain
+from prb_estimator.model.equilibrium import (Equilibrium, Fixture, Loads, MagneticTip, SolverOptions,
+                                             WarmSolver, solve)
+from prb_estimator.model.params import PAPER_FEA_ROD as ROD, TABLE1, TABLE3, PRBParams, RodSpec
+from prb_estimator.model.shape import resample_curve, shape_error
+
+EI, L = ROD.EI, ROD.length
+RNG = np.random.default_rng(7)
+
+
+def tip(forces, moments, params=TABLE1, rod=ROD):
+    sol = solve_tip_loads(params, rod, forces, moments)
+    assert np.all(sol.converged)
+    return sol.kin.tip
+
+
+# -- Euler–Bernoulli and the exact arc --------------------------------------------------------
+# The Table 1 PRB reproduces small-deflection beam theory to within its modelling error, which is
+# about 1.5 % for a tip force (the fitted joints stand in for a continuous curvature) and 0.2 %
+# for a tip moment; the test allows 2 % and 0.5 %.
+@pytest.mark.parametrize('axis', [1, 2])
+def test_small_tip_force_matches_euler_bernoulli(axis):
+    F = 1e-5
+    f = np.zeros(3)
+    f[axis] = F
+    p = tip([f], [np.zeros(3)])[0]
+    delta = F * L ** 3 / (3 * EI)
+    assert p[axis] == pytest.approx(delta, rel=0.02)
+    assert abs(p[3 - axis]) < 1e-9 * L
+
+
+def test_small_tip_moment_matches_euler_bernoulli():
+    M = 1e-7
+    p = tip([np.zeros(3)], [[0.0, 0.0, M]])[0]           # +Mz bends the tip towards +y
+    assert p[1] == pytest.approx(M * L ** 2 / (2 * EI), rel=0.005)
+    p = tip([np.zeros(3)], [[0.0, M, 0.0]])[0]           # +My bends the tip towards −z
+    assert p[2] == pytest.approx(-M * L ** 2 / (2 * EI), rel=0.005)
+
+
+@pytest.mark.parametrize('phi', [0.5, np.pi / 2, np.pi])
+def test_pure_moment_gives_circular_arc(phi):
+    # An exact rod under a tip moment M bends into an arc of radius EI/M. The four-link PRB is a
+    # polygon approximation: its tip stays within 2 % of L of the arc's end up to a half circle.
+    M = phi * EI / L
+    p = tip([np.zeros(3)], [[0.0, -M, 0.0]])[0]
+    rho = EI / M
+    exact = np.array([rho * np.sin(phi), 0.0, rho * (1 - np.cos(phi))])
+    assert np.linalg.norm(p - exact) < 0.02 * L
+
+
+def test_mirror_symmetry_in_y():
+    f = RNG.uniform(-4e-3, 4e-3, (20, 3))
+    m = RNG.uniform(-2.5e-4, 2.5e-4, (20, 3))
+    m[:, 0] = 0
+    mirror = np.array([1.0, -1.0, 1.0])          # reflection y → −y: forces flip y, moments (pseudo) flip x, z
+    p = tip(f, m)
+    pm = tip(f * mirror, m * -mirror)
+    np.testing.assert_allclose(pm, p * mirror, atol=1e-12)
+
+
+def test_lengths_and_stiffness_scale():
+    # Dimensionless parameters (Eq. 16–18): doubling L at the same load parameter FL²/EI doubles
+    # the shape; doubling EI at the same load halves small deflections.
+    f = np.array([[0.0, 2e-3, 1e-3]])
+    rod2 = RodSpec(2 * L, ROD.youngs_modulus, ROD.second_moment)
+    np.testing.assert_allclose(tip(f / 4, [np.zeros(3)], rod=rod2), 2 * tip(f, [np.zeros(3)]), rtol=1e-9, atol=1e-12)
+
+
+# -- Jacobians against finite differences -----------------------------------------------------
+def test_space_jacobian_is_the_adjoint_construction():
+    ch = Chain(TABLE1, [0.03, 0.02], EI)
+    th = RNG.normal(size=(1, ch.n_dof)) * 0.4
+    np.testing.assert_allclose(ch.space_jacobian(ch.fk(th))[0], ch.space_jacobian_adjoint(th[0]), atol=1e-14)
+
+
+def test_space_jacobian_matches_finite_differences_of_the_tip():
+    ch = Chain(TABLE1, [0.05], EI)
+    th = RNG.normal(size=(1, 6)) * 0.4
+    kin = ch.fk(th)
+    J = ch.space_jacobian(kin)[0]
+    p = kin.tip[0]
+    eps = 1e-7
+    for i in range(6):
+        tp, tm = th.copy(), th.copy()
+        tp[0, i] += eps
+        tm[0, i] -= eps
+        dp = (ch.fk(tp).tip[0] - ch.fk(tm).tip[0]) / (2 * eps)
+        v, w = J[:3, i], J[3:, i]
+        np.testing.assert_allclose(dp, v + np.cross(w, p), atol=1e-8)   # spatial twist → point velocity
+
+
+def test_joint_torques_are_jacobian_transpose_wrench():
+    ch = Chain(TABLE1, [0.05], EI)
+    th = RNG.normal(size=(1, 6)) * 0.4
+    kin = ch.fk(th)
+    F, M = RNG.normal(size=(1, 1, 3)) * 1e-3, RNG.normal(size=(1, 1, 3)) * 1e-4
+    tau, _ = ch.joint_torques(kin, F, M)
+    W = np.concatenate([F[0, 0], M[0, 0] + np.cross(kin.tip[0], F[0, 0])])   # Eq. 13
+    np.testing.assert_allclose(tau[0], ch.space_jacobian(kin)[0].T @ W, atol=1e-18)  # Eq. 14
+
+
+def _fd_jacobian(eq, z, eps=1e-7):
+    num = np.zeros((eq.n_unknowns, eq.n_unknowns))
+    for i in range(eq.n_unknowns):
+        zp, zm = z.copy(), z.copy()
+        zp[0, i] += eps
+        zm[0, i] -= eps
+        num[:, i] = (eq.evaluate(zp, False)[0][0] - eq.evaluate(zm, False)[0][0]) / (2 * eps)
+    return num
+
+
+@pytest.mark.parametrize('n_links', [4, 6])
+def test_equilibrium_jacobian_matches_finite_differences(n_links):
+    params = TABLE1 if n_links == 4 else PRBParams.symmetric_n(6, [0.1, 0.2, 0.2], [2.0, 3.0, 4.0], [2.1, 3.1, 4.1])
+    ch = Chain(params, [0.03, 0.03, 0.022], 2e-4)
+    loads = Loads(forces=RNG.normal(size=(3, 3)) * 1e-3, moments=RNG.normal(size=(3, 3)) * 1e-5,
+                  magnet=MagneticTip(np.array([0.01, 0.02, -0.005]), RNG.normal(size=(3, 3)) * 0.1, 0.176, 0.4e-3),
+                  fixtures=[Fixture(0, np.array([0.03, 0.002, -0.001])), Fixture(1, np.array([0.06, 0.004, 0.001]))])
+    eq = Equilibrium(ch, loads)
+    z = RNG.normal(size=(1, eq.n_unknowns)) * 0.3
+    J = eq.evaluate(z)[1][0]
+    np.testing.assert_allclose(J, _fd_jacobian(eq, z), atol=2e-8 * np.abs(J).max())
+
+
+# -- fixtures -----------------------------------------------------------------------------------
+def _three_segment():
+    cfg = ManipulatorConfig(rod=RodSpec(0.082, 3e8, 6.836e-13), params=TABLE3, contact_arc_lengths=(0.03, 0.06),
+                            dipole_moment=0.176, magnet_mass=1.5e-3, gravity=(0.0, 0.0, -9.81))
+    contacts = [np.array([0.0299, 0.0015, -0.001]), np.array([0.0597, 0.004, -0.0015])]
+    return cfg, contacts
+
+
+def test_fixtures_hold_the_shape_and_reactions_reproduce_it():
+    cfg, contacts = _three_segment()
+    est = ShapeEstimator(cfg).estimate(contacts, field=[0.0, 0.012, -0.004], gradient=np.diag([0.05, -0.1, 0.05]))
+    assert est.converged
+    kin_pts = ShapeEstimator(cfg).chain.load_point_index
+    for k, c in enumerate(contacts):
+        P = est.joint_positions[kin_pts[k]]
+        np.testing.assert_allclose(P[1:], c[1:], atol=1e-9)      # held laterally
+        assert est.contact_forces[k][0] == 0.0                   # free to slide along x
+    # Feed the reactions back as known loads (no fixtures): the same shape.
+    chain = Chain(cfg.params, cfg.segment_lengths, cfg.rod.EI)
+    F = np.zeros((3, 3))
+    F[:2] = est.contact_forces
+    F[2] = est.tip_force
+    M = np.zeros((3, 3))
+    M[2] = est.tip_moment
+    sol = solve(chain, Loads(forces=F, moments=M))
+    assert sol.converged[0]
+    np.testing.assert_allclose(sol.kin.joints[0], est.joint_positions, atol=1e-9)
+
+
+def test_unreachable_fixture_is_refused():
+    cfg, contacts = _three_segment()
+    with pytest.raises(ValueError, match='unreachable'):
+        ShapeEstimator(cfg).estimate([np.array([0.0, 0.05, 0.0]), contacts[1]], field=[0, 0.01, 0])
+
+
+def test_nonconvergence_is_reported_not_hidden():
+    cfg, contacts = _three_segment()
+    chain = Chain(cfg.params, cfg.segment_lengths, cfg.rod.EI)
+    loads = ShapeEstimator(cfg).loads(contacts, field=[0.0, 0.05, -0.02])
+    sol = solve(chain, loads, options=SolverOptions(max_iter=1, continuation_steps=1))
+    assert not sol.converged[0]
+    assert sol.residual[0] > 1e-9
+    assert 'did not converge' in sol.message
+
+
+# -- magnetic tip load --------------------------------------------------------------------------
+def test_magnetic_moment_follows_the_solved_tip():
+    cfg, contacts = _three_segment()
+    B = np.array([0.002, 0.015, -0.006])
+    est = ShapeEstimator(cfg).estimate(contacts, field=B, gradient=np.zeros((3, 3)))
+    t = est.tip_rotation[:, 0]
+    np.testing.assert_allclose(est.tip_moment, 0.176 * np.cross(t, B), atol=1e-15)     # Eq. 26 at the solved tip
+    np.testing.assert_allclose(est.tip_force, 1.5e-3 * np.array([0, 0, -9.81]), atol=1e-15)
+
+
+def test_strong_uniform_field_aligns_the_tip():
+    # No fixtures, no weight: a dipole in a field much stronger than the rod's stiffness turns the
+    # tip towards B (the equilibrium torque μ × B must vanish as |B| grows).
+    cfg = ManipulatorConfig(rod=RodSpec(0.05, 3e8, 6.836e-13), params=TABLE3, dipole_moment=0.176)
+    B_dir = np.array([0.0, 1.0, 0.0])
+    angles = []
+    for b in (0.01, 0.1, 1.0):
+        est = ShapeEstimator(cfg).estimate([], field=b * B_dir)
+        assert est.converged
+        angles.append(np.arccos(np.clip(est.tip_rotation[:, 0] @ B_dir, -1, 1)))
+    assert angles[0] > angles[1] > angles[2]
+    assert angles[2] < 0.1
+
+
+def test_warm_start_equals_cold_and_batch_equals_single():
+    cfg, contacts = _three_segment()
+    est = ShapeEstimator(cfg)
+    fields = [np.array([0.0, 0.010 + 1e-4 * k, -0.004]) for k in range(5)]
+    warm = [est.estimate(contacts, field=B).contact_forces for B in fields]
+    cold = [ShapeEstimator(cfg).estimate(contacts, field=B, warm=False).contact_forces for B in fields]
+    np.testing.assert_allclose(warm, cold, atol=1e-10)
+    f = RNG.uniform(-4e-3, 4e-3, (6, 3))
+    m = RNG.uniform(-2.5e-4, 2.5e-4, (6, 3))
+    batch = tip(f, m)
+    single = np.array([tip(f[i:i + 1], m[i:i + 1])[0] for i in range(6)])
+    np.testing.assert_allclose(batch, single, atol=1e-12)
+
+
+def test_warm_solver_takes_cheap_steps_on_smooth_sequences():
+    ch = Chain(TABLE1, [L], EI)
+    ws = WarmSolver(ch)
+    for k in range(30):
+        a = 0.1 * k
+        sol = ws.solve(Loads(forces=[[2e-3 * np.cos(a), 2e-3 * np.sin(a), 1e-3]], moments=[[0, 1e-4, 0]]))
+        assert sol.converged[0]
+        ref = solve(ch, Loads(forces=[[2e-3 * np.cos(a), 2e-3 * np.sin(a), 1e-3]], moments=[[0, 1e-4, 0]]))
+        np.testing.assert_allclose(sol.kin.tip, ref.kin.tip, atol=1e-10)
+    assert ws.chord_solves > ws.full_solves
+
+
+# -- shape -------------------------------------------------------------------------------------
+def test_shape_resampling_and_eq29():
+    s = np.linspace(0, np.pi / 2, 9)
+    arc = np.stack([np.sin(s), np.zeros_like(s), 1 - np.cos(s)], 1) * 0.05
+    P, T = resample_curve(arc, 25)
+    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    assert np.allclose(seg, seg.mean(), rtol=1e-3)                   # equal arc-length spacing
+    assert np.allclose(np.linalg.norm(P, axis=1)[[0]], 0)
+    dphi = (np.pi / 2) / 24
+    assert seg.mean() == pytest.approx(2 * 0.05 * np.sin(dphi / 2), rel=1e-4)   # chords of the true arc
+    radius = np.linalg.norm(P - [0, 0, 0.05], axis=1)
+    assert np.max(np.abs(radius - 0.05)) < 1e-5                        # the spline stays on the arc
+    total, mean = shape_error(arc, arc + [0, 0.001, 0])
+    assert mean == pytest.approx(0.001) and total == pytest.approx(0.025)

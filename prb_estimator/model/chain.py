@@ -10,6 +10,7 @@ wrench (F, M) at p is τ_j = a_j · (M + (p − r_j) × F); joint j feels the lo
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,6 +69,12 @@ class Chain:
         self.tril = np.tril(np.ones((self.n_dof, self.n_dof)), -1)
         self.triu = 1.0 - self.tril
         self._index()
+        Rb = self.base_rotation
+        self._base_cols = tuple(tuple(float(v) for v in Rb[:, c]) for c in range(3))
+        self._base_pos = tuple(float(v) for v in self.base_position)
+        self.joint_of_link_list = [int(j) for j in self.joint_of_link]
+        self.link_len_list = [float(v) for v in self.link_len]
+        self.seg_of_dof = np.repeat(np.arange(self.n_seg), 2 * (nl - 1)).tolist()
 
     # -- kinematics ---------------------------------------------------------------------------
     def _index(self):
@@ -106,6 +113,48 @@ class Chain:
         origins = np.repeat(pts[:, self.point_of_joint], 2, axis=1)
         return Kinematics(joints=pts, axes=axes, origins=origins, load_points=pts[:, self.load_point_index],
                           load_frames=frames[:, self.load_point_index - 1], link_frames=frames)
+
+    def fk_lists(self, theta):
+        """Forward kinematics of one configuration in plain floats (the live estimator's hot path,
+        where numpy's per-call overhead dominates): joint points, axes, axis points and link
+        frames (x, y, z columns) as Python lists."""
+        cs = [(math.cos(v), math.sin(v)) for v in theta]
+        x, y, z = self._base_cols
+        px, py, pz = self._base_pos
+        pts, axes, origins, frames = [(px, py, pz)], [], [], []
+        for j, ln in zip(self.joint_of_link_list, self.link_len_list):
+            if j >= 0:
+                ce, se = cs[2 * j]
+                ct, st = cs[2 * j + 1]
+                axes.append(y)                                                 # ω_η (Eq. 5)
+                x1 = (ce * x[0] - se * z[0], ce * x[1] - se * z[1], ce * x[2] - se * z[2])
+                z = (se * x[0] + ce * z[0], se * x[1] + ce * z[1], se * x[2] + ce * z[2])
+                axes.append(z)                                                 # ω_θ (Eq. 6)
+                origins += [(px, py, pz), (px, py, pz)]
+                x, y = ((ct * x1[0] + st * y[0], ct * x1[1] + st * y[1], ct * x1[2] + st * y[2]),
+                        (ct * y[0] - st * x1[0], ct * y[1] - st * x1[1], ct * y[2] - st * x1[2]))
+            frames.append((x, y, z))
+            px, py, pz = px + ln * x[0], py + ln * x[1], pz + ln * x[2]
+            pts.append((px, py, pz))
+        return pts, axes, origins, frames
+
+    def kinematics_from_lists(self, pts, axes, origins, frames) -> Kinematics:
+        F = np.array(frames).transpose(0, 2, 1)[None]                         # columns x, y, z
+        P = np.array(pts)[None]
+        return Kinematics(joints=P, axes=np.array(axes)[None], origins=np.array(origins)[None],
+                          load_points=P[:, self.load_point_index], load_frames=F[:, self.load_point_index - 1],
+                          link_frames=F)
+
+    def fk_single(self, theta) -> Kinematics:
+        """:meth:`fk` for one configuration via :meth:`fk_lists` (same results, batch of one)."""
+        return self.kinematics_from_lists(*self.fk_lists([float(v) for v in theta]))
+
+    def joint_torques_only(self, kin: Kinematics, F: np.ndarray, M: np.ndarray) -> np.ndarray:
+        """τ of :meth:`joint_torques` without its derivative (B, n_dof)."""
+        D = self.distal
+        Fo = D @ F
+        Mo = D @ (M + cross(kin.load_points, F))
+        return np.einsum('bnk,bnk->bn', kin.axes, Mo - cross(kin.origins, Fo))
 
     def space_jacobian(self, kin: Kinematics) -> np.ndarray:
         """Columns ζ'_j = (r_j × a_j, a_j) (B, 6, n_dof): the space Jacobian of Eqs. (9)–(11)."""

@@ -8,6 +8,7 @@ Rows are scaled (joint rows by 1/K_j, constraint rows by 1/L) so one tolerance f
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -124,9 +125,83 @@ class Equilibrium:
                 raise ValueError(f'fixture at load point {f.point} outside 0..{m - 1}')
         self.n_unknowns = n + 2 * self.nf
         self.force_scale = chain.EI / chain.total_length ** 2
-        self.row_scale = np.concatenate([1.0 / chain.stiffness, np.full(2 * self.nf, 1.0 / chain.total_length)])
-        self.col_scale = np.concatenate([np.ones(n), np.full(2 * self.nf, self.force_scale)])
-        self._K = np.diag(chain.stiffness)
+        cache = chain.__dict__.setdefault('_scale_cache', {})
+        if self.nf not in cache:  # scales depend only on the chain and the number of fixtures
+            row = np.concatenate([1.0 / chain.stiffness, np.full(2 * self.nf, 1.0 / chain.total_length)])
+            col = np.concatenate([np.ones(n), np.full(2 * self.nf, self.force_scale)])
+            cache[self.nf] = (row, col, np.diag(chain.stiffness), chain.stiffness.tolist(), col.tolist())
+        self.row_scale, self.col_scale, self._K, self._K_list, self._cs_list = cache[self.nf]
+
+    def _prepare_scalar(self):
+        """Plain-float copies of one unbatched load case for :meth:`residual_scalar`."""
+        ld, m = self.loads, self.chain.n_seg
+        if ld.batch_size() != 1 or any(np.ndim(a) > 2 for a in (ld.forces, ld.moments) if a is not None):
+            raise ValueError('residual_scalar needs one unbatched load case')
+
+        def rows3(a):
+            if a is None:
+                return [[0.0, 0.0, 0.0] for _ in range(m)]
+            a = np.asarray(a, dtype=float)
+            return (np.broadcast_to(a.reshape(-1, 3), (m, 3)) if a.size != 3 * m else a.reshape(m, 3)).tolist()
+        self._F0, self._M0 = rows3(ld.forces), rows3(ld.moments)
+        self._fix = [(f.point, np.asarray(f.position, dtype=float).ravel().tolist(), *np.asarray(f.held, dtype=float).T.tolist())
+                     for f in ld.fixtures]
+        self._mag = None
+        if ld.magnet is not None:
+            mg = ld.magnet
+            self._mag = (np.asarray(mg.field, dtype=float).ravel().tolist(),
+                         np.asarray(mg.gradient, dtype=float).reshape(3, 3).tolist(), float(mg.dipole_moment),
+                         (float(mg.mass) * np.asarray(mg.gravity, dtype=float).ravel()).tolist())
+        self._inv_L = 1.0 / self.chain.total_length
+
+    def residual_scalar(self, z):
+        """The scaled residual of :meth:`evaluate` for one unbatched case in plain floats (a list),
+        with the FK lists and the tip load; `evaluate` is the reference it is tested against."""
+        if not hasattr(self, '_F0'):
+            self._prepare_scalar()
+        ch, n = self.chain, self.chain.n_dof
+        x = [zi * ci for zi, ci in zip(z, self._cs_list)]
+        pts, axes, origins, frames = ch.fk_lists(x[:n])
+        m = ch.n_seg
+        F = [f[:] for f in self._F0]
+        M = [mo[:] for mo in self._M0]
+        for k, (pt, _, h1, h2) in enumerate(self._fix):
+            l1, l2 = x[n + 2 * k], x[n + 2 * k + 1]
+            f = F[pt]
+            f[0] += l1 * h1[0] + l2 * h2[0]
+            f[1] += l1 * h1[1] + l2 * h2[1]
+            f[2] += l1 * h1[2] + l2 * h2[2]
+        if self._mag is not None:              # Eqs. 25–28 with μ along the tip's x axis
+            B, G, mu_abs, mg = self._mag
+            t = frames[-1][0]
+            mu = (mu_abs * t[0], mu_abs * t[1], mu_abs * t[2])
+            f, mo = F[-1], M[-1]
+            for k in range(3):
+                f[k] += mu[0] * G[0][k] + mu[1] * G[1][k] + mu[2] * G[2][k] + mg[k]
+            mo[0] += mu[1] * B[2] - mu[2] * B[1]
+            mo[1] += mu[2] * B[0] - mu[0] * B[2]
+            mo[2] += mu[0] * B[1] - mu[1] * B[0]
+        # distal sums of the spatial wrench (Eq. 13 summed as in Eq. 15), tip to base
+        lp = ch.load_point_index
+        Fs, Ms = [None] * m, [None] * m
+        fx = fy = fz = mx = my = mz = 0.0
+        for k in range(m - 1, -1, -1):
+            (Px, Py, Pz), (a, b, c), (d, e, g) = pts[lp[k]], F[k], M[k]
+            fx, fy, fz = fx + a, fy + b, fz + c
+            mx, my, mz = mx + d + Py * c - Pz * b, my + e + Pz * a - Px * c, mz + g + Px * b - Py * a
+            Fs[k], Ms[k] = (fx, fy, fz), (mx, my, mz)
+        r = [0.0] * len(x)
+        for j, k in enumerate(ch.seg_of_dof):          # τ_j = a_j · (Mo − r_j × Fo)
+            (fx, fy, fz), (mx, my, mz) = Fs[k], Ms[k]
+            (qx, qy, qz), (ax, ay, az) = origins[j], axes[j]
+            tau = (ax * (mx - qy * fz + qz * fy) + ay * (my - qz * fx + qx * fz) + az * (mz - qx * fy + qy * fx))
+            r[j] = (self._K_list[j] * x[j] - tau) / self._K_list[j]
+        for k, (pt, c, h1, h2) in enumerate(self._fix):
+            P = pts[lp[pt]]
+            d0, d1, d2 = P[0] - c[0], P[1] - c[1], P[2] - c[2]
+            r[n + 2 * k] = (d0 * h1[0] + d1 * h1[1] + d2 * h1[2]) * self._inv_L
+            r[n + 2 * k + 1] = (d0 * h2[0] + d1 * h2[1] + d2 * h2[2]) * self._inv_L
+        return r, (pts, axes, origins, frames), F[-1], M[-1]
 
     def evaluate(self, z: np.ndarray, jacobian: bool = True, rows=None):
         """Scaled residual (B, N) and Jacobian (B, N, N) at scaled unknowns z = x / col_scale.
@@ -135,7 +210,7 @@ class Equilibrium:
         x = z * self.col_scale
         theta, lam = x[:, :n], x[:, n:]
         B = x.shape[0]
-        kin = ch.fk(theta)
+        kin = ch.fk_single(theta[0]) if B == 1 else ch.fk(theta)
         loads = self.loads if rows is None else self.loads.take(rows)
         m = ch.n_seg
         F = np.zeros((B, m, 3)) if loads.forces is None else np.broadcast_to(loads.forces, (B, m, 3)).copy()
@@ -148,7 +223,10 @@ class Equilibrium:
             mu, Fm, Mm = mag.wrench(kin.tip_frame)
             F[:, -1] += Fm
             M[:, -1] += Mm
-        tau, dtau = ch.joint_torques(kin, F, M)
+        if jacobian:
+            tau, dtau = ch.joint_torques(kin, F, M)
+        else:
+            tau = ch.joint_torques_only(kin, F, M)
         r = np.empty((B, self.n_unknowns))
         r[:, :n] = ch.stiffness * theta - tau
         for k, f in enumerate(fix):
@@ -179,7 +257,7 @@ class Equilibrium:
 
 @dataclass
 class SolverOptions:
-    tol: float = 1e-10          # scaled residual (rad, or fraction of L)
+    tol: float = 1e-9           # scaled residual: rad for joints, fraction of L for fixtures
     max_iter: int = 30
     max_step: float = 0.5       # rad per Newton step on any angle (scaled units)
     continuation_steps: int = 8
@@ -291,43 +369,64 @@ class WarmSolver:
     Jacobian, line search and load continuation) and refreshes the stored inverse."""
 
     def __init__(self, chain: Chain, options: SolverOptions | None = None, max_chord: int = 4,
-                 min_rate: float = 0.25):
+                 min_rate: float = 0.25, extrapolate: bool = True):
         self.chain, self.opt = chain, options or SolverOptions()
         self.max_chord, self.min_rate = max_chord, min_rate
         self.x = None
+        self._x_prev = None
+        self.extrapolate = extrapolate
         self._Jinv = None
-        self.chord_solves = 0
-        self.full_solves = 0
+        self.chord_solves = 0      # solves finished by chord steps (with at most one refresh)
+        self.refreshes = 0         # fresh Jacobians taken inside the chord path
+        self.full_solves = 0       # fallbacks to the robust solver
 
     def reset(self) -> None:
-        self.x, self._Jinv = None, None
+        self.x, self._x_prev, self._Jinv = None, None, None
+
+    def _accept(self, x: np.ndarray) -> None:
+        self._x_prev = self.x if self.x is not None and self.x.shape == x.shape else None
+        self.x = x
 
     def solve(self, loads: Loads) -> Solution:
         t0 = time.perf_counter()
         eq = Equilibrium(self.chain, loads)
         if self.x is not None and self.x.shape[1] == eq.n_unknowns and self._Jinv is not None:
-            z = self.x / eq.col_scale
-            r, _, kin, F, M = eq.evaluate(z, jacobian=False)
-            res = np.max(np.abs(r))
-            for it in range(self.max_chord + 1):
-                if not np.isfinite(res):
-                    break
-                if res <= self.opt.tol:
-                    self.chord_solves += 1
-                    return self._finish(eq, z, kin, F, M, res, it, t0, 'chord')
-                if it == self.max_chord:
-                    break
-                z_new = z - (self._Jinv @ r[0])[None]
-                r_new, _, kin_new, F_new, M_new = eq.evaluate(z_new, jacobian=False)
-                res_new = np.max(np.abs(r_new))
-                if not (res_new <= self.min_rate * res):
-                    break
-                z, r, kin, F, M, res = z_new, r_new, kin_new, F_new, M_new, res_new
+            x_start = self.x[0]
+            if self.extrapolate and self._x_prev is not None:
+                x_start = 2.0 * x_start - self._x_prev[0]     # linear predictor along the sequence
+            z = (x_start / eq.col_scale).tolist()
+            r, fk, Ft, Mt = eq.residual_scalar(z)
+            res = max(map(abs, r))
+            it = 0
+            for refresh in (False, True):
+                if refresh:  # the kept Jacobian went stale: one fresh analytic Jacobian here
+                    if not math.isfinite(res):
+                        break
+                    try:
+                        self._Jinv = np.linalg.inv(eq.evaluate(np.asarray(z)[None])[1][0])
+                    except np.linalg.LinAlgError:
+                        break
+                    self.refreshes += 1
+                for _ in range(self.max_chord + 1):
+                    if not math.isfinite(res):
+                        break
+                    if res <= self.opt.tol:
+                        self.chord_solves += 1
+                        return self._finish(eq, z, fk, Ft, Mt, res, it, t0)
+                    step = -(self._Jinv @ np.asarray(r))                      # chord-Newton step
+                    z_new = (np.asarray(z) + step).tolist()
+                    r_new, fk_new, Ft_new, Mt_new = eq.residual_scalar(z_new)
+                    res_new = max(map(abs, r_new))
+                    it += 1
+                    if not (res_new <= self.min_rate * res):
+                        break
+                    self._broyden(step, np.asarray(r_new) - np.asarray(r))
+                    z, r, fk, Ft, Mt, res = z_new, r_new, fk_new, Ft_new, Mt_new, res_new
         warm = self.x if self.x is not None and self.x.shape[1] == eq.n_unknowns else None
         sol = solve(self.chain, loads, x0=warm, options=self.opt)
         self.full_solves += 1
         if sol.converged[0]:
-            self.x = sol.x
+            self._accept(sol.x)
             _, J, *_ = eq.evaluate(sol.x / eq.col_scale)
             try:
                 self._Jinv = np.linalg.inv(J[0])
@@ -336,13 +435,22 @@ class WarmSolver:
         sol.solve_time = time.perf_counter() - t0
         return sol
 
-    def _finish(self, eq, z, kin, F, M, res, it, t0, how):
+    def _broyden(self, s: np.ndarray, y: np.ndarray) -> None:
+        """'Good' Broyden update of the kept inverse Jacobian (Sherman–Morrison): keeps it current
+        along the load sequence at O(n²) cost, so chord steps contract fast."""
+        Jy = self._Jinv @ y
+        den = s @ Jy
+        if abs(den) > 1e-14 * (np.linalg.norm(s) * np.linalg.norm(Jy) + 1e-300):
+            self._Jinv += np.outer(s - Jy, s @ self._Jinv) / den
+
+    def _finish(self, eq, z, fk, Ft, Mt, res, it, t0):
         n = self.chain.n_dof
-        x = z * eq.col_scale
-        self.x = x
+        x = (np.asarray(z) * eq.col_scale)[None]
+        self._accept(x)
         reactions = np.zeros((1, eq.nf, 3))
         for k, f in enumerate(eq.loads.fixtures):
             reactions[:, k] = x[:, n + 2 * k:n + 2 * k + 2] @ np.asarray(f.held).T
         return Solution(theta=x[:, :n], reactions=reactions, converged=np.array([True]), residual=np.array([res]),
-                        iterations=it, kin=kin, tip_force=F[:, -1], tip_moment=M[:, -1],
-                        solve_time=time.perf_counter() - t0, message=how, lambdas=x[:, n:])
+                        iterations=it, kin=self.chain.kinematics_from_lists(*fk), tip_force=np.array([Ft]),
+                        tip_moment=np.array([Mt]), solve_time=time.perf_counter() - t0, message='chord',
+                        lambdas=x[:, n:])

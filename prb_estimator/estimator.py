@@ -82,7 +82,7 @@ class ShapeEstimator:
                              'contact arc length(s)')
         fixtures = []
         for k, c in enumerate(contacts):
-            pos, held = (c, HELD_YZ) if np.ndim(c) == 1 else c
+            pos, held = c if isinstance(c, tuple) and len(c) == 2 else (c, HELD_YZ)
             pos, held = np.asarray(pos, dtype=float), np.asarray(held, dtype=float)
             if pos.shape != (3,) or not np.all(np.isfinite(pos)) or held.shape != (3, 2) or not np.all(np.isfinite(held)):
                 raise ValueError(f'fixture {k + 1}: position must be 3 finite values and held directions (3, 2)')

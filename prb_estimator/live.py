@@ -1,0 +1,171 @@
+"""The live estimation step without ROS: the one code path shared by estimator_node and the
+offline bag replay (the robot_localization pattern: a pure filter inside a thin node).
+
+Inputs arrive as numpy values with their frame names; the frame `world` is converted into
+`prb_base` with the base pose. Every input is validated: a bad one raises :class:`InputError`
+with a reason and leaves the state untouched, so nothing wrong is ever estimated from it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from prb_estimator.estimator import Estimate, ManipulatorConfig, ShapeEstimator
+from prb_estimator.model.equilibrium import SolverOptions
+from prb_estimator.model.params import NAMED, PRBParams, RodSpec
+
+BASE_FRAME, WORLD_FRAME = 'prb_base', 'world'
+
+
+class InputError(ValueError):
+    """An input that must not be used; the message says why."""
+
+
+@dataclass
+class BasePose:
+    """Pose of prb_base in world: x_world = R x_base + p."""
+
+    position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def vector_to_base(self, v, frame: str) -> np.ndarray:
+        if frame == BASE_FRAME:
+            return np.asarray(v, dtype=float)
+        if frame == WORLD_FRAME:
+            return self.rotation.T @ np.asarray(v, dtype=float)
+        raise InputError(f'unknown frame {frame!r} (expected {WORLD_FRAME!r} or {BASE_FRAME!r})')
+
+    def gradient_to_base(self, G, frame: str) -> np.ndarray:
+        """∂B/∂x transforms as Rᵀ G R between frames."""
+        if frame == BASE_FRAME:
+            return np.asarray(G, dtype=float)
+        if frame == WORLD_FRAME:
+            return self.rotation.T @ np.asarray(G, dtype=float) @ self.rotation
+        raise InputError(f'unknown frame {frame!r} (expected {WORLD_FRAME!r} or {BASE_FRAME!r})')
+
+    def point_to_base(self, p, frame: str) -> np.ndarray:
+        if frame == BASE_FRAME:
+            return np.asarray(p, dtype=float)
+        if frame == WORLD_FRAME:
+            return self.rotation.T @ (np.asarray(p, dtype=float) - self.position)
+        raise InputError(f'unknown frame {frame!r} (expected {WORLD_FRAME!r} or {BASE_FRAME!r})')
+
+    def rotation_to_base(self, R, frame: str) -> np.ndarray:
+        if frame == BASE_FRAME:
+            return np.asarray(R, dtype=float)
+        if frame == WORLD_FRAME:
+            return self.rotation.T @ np.asarray(R, dtype=float)
+        raise InputError(f'unknown frame {frame!r} (expected {WORLD_FRAME!r} or {BASE_FRAME!r})')
+
+
+def params_from_values(values: dict) -> PRBParams:
+    """PRB parameters from node parameters: `prb_set` names Table 1 or 3, or is empty to use
+    prb.gamma1 … prb.k_theta3."""
+    name = str(values.get('prb_set', '')).strip().lower()
+    if name:
+        if name not in NAMED:
+            raise ValueError(f'prb_set {name!r} is not one of {sorted(NAMED)} (or empty for prb.*)')
+        return NAMED[name]
+    return PRBParams.symmetric(*(float(values[f'prb.{k}']) for k in
+                                 ('gamma1', 'k_eta2', 'k_eta3', 'k_theta2', 'k_theta3')))
+
+
+def config_from_values(values: dict, base: BasePose) -> ManipulatorConfig:
+    """ManipulatorConfig from the estimator's parameters (gravity is given in world)."""
+    rod = RodSpec(float(values['length']), float(values['youngs_modulus']), float(values['second_moment']))
+    g_world = np.asarray(values['gravity'], dtype=float)
+    if g_world.shape != (3,) or not np.all(np.isfinite(g_world)):
+        raise ValueError('gravity must be three finite values (m/s², world)')
+    return ManipulatorConfig(rod=rod, params=params_from_values(values),
+                             contact_arc_lengths=tuple(float(s) for s in values['contact_arc_lengths']),
+                             dipole_moment=float(values['dipole_moment']), magnet_mass=float(values['magnet_mass']),
+                             gravity=tuple(base.vector_to_base(g_world, WORLD_FRAME)),
+                             shape_points=int(values['shape_points']))
+
+
+class LiveEstimator:
+    """Holds the latest gradient and constraints; turns each field into an estimate."""
+
+    def __init__(self, config: ManipulatorConfig, base: BasePose | None = None,
+                 options: SolverOptions | None = None):
+        self.base = base or BasePose()
+        self.options = options
+        self.configure(config)
+        self.gradient = np.zeros((3, 3))
+        self.gradient_received = False
+        self.constraints = None      # list of (position, held (3, 2)) in prb_base, or None before any
+        self.last: Estimate | None = None
+
+    def configure(self, config: ManipulatorConfig) -> None:
+        """New model parameters (applied between estimates; the warm start restarts)."""
+        self.config = config
+        self.estimator = ShapeEstimator(config, self.options)
+        self._no_fixture = None
+
+    def set_gradient(self, G, frame: str) -> None:
+        G = np.asarray(G, dtype=float)
+        if G.shape != (3, 3) or not np.all(np.isfinite(G)):
+            raise InputError('field_gradient must be nine finite values')
+        self.gradient = self.base.gradient_to_base(G, frame)
+        self.gradient_received = True
+
+    def set_constraints(self, positions, rotations, frame: str) -> None:
+        """One pose per fixture (base to tip): position = the held point, the pose's y and z axes
+        are the held directions (x slides)."""
+        P = np.asarray(positions, dtype=float).reshape(-1, 3)
+        R = np.asarray(rotations, dtype=float).reshape(-1, 3, 3)
+        if not (np.all(np.isfinite(P)) and np.all(np.isfinite(R))):
+            raise InputError('constraints contain NaN or infinite values')
+        n_arc = len(self.config.contact_arc_lengths)
+        if len(P) and len(P) != n_arc:
+            raise InputError(f'constraints hold {len(P)} fixture(s) but contact_arc_lengths has {n_arc}')
+        out = []
+        for k, (p, r) in enumerate(zip(P, R)):
+            pb, rb = self.base.point_to_base(p, frame), self.base.rotation_to_base(r, frame)
+            s = self.config.contact_arc_lengths[k]
+            if np.linalg.norm(pb) > s:
+                raise InputError(f'fixture {k + 1} at {np.round(pb, 5).tolist()} m is farther from the base than '
+                                 f'its arc length {s} m: unreachable')
+            out.append((pb, rb[:, 1:3].copy()))
+        self.constraints = out
+
+    @property
+    def ready(self) -> tuple[bool, str]:
+        if self.config.contact_arc_lengths and self.constraints is None:
+            return False, 'waiting for constraints'
+        return True, ''
+
+    def on_field(self, B, frame: str) -> Estimate:
+        """Estimate for one field message; raises InputError for bad input or when not ready, and
+        returns an Estimate whose `converged` must be checked before publishing."""
+        B = np.asarray(B, dtype=float)
+        if B.shape != (3,) or not np.all(np.isfinite(B)):
+            raise InputError('field is NaN or infinite')
+        ok, why = self.ready
+        if not ok:
+            raise InputError(why)
+        Bb = self.base.vector_to_base(B, frame)
+        constraints, G = self.constraints, self.gradient      # one snapshot per estimate
+        if constraints:
+            est = self.estimator.estimate(constraints, field=Bb, gradient=G)
+        else:
+            est = self._free_estimator().estimate([], field=Bb, gradient=G)
+        if est.converged:
+            self.last = est
+        return est
+
+    def _free_estimator(self) -> ShapeEstimator:
+        """No fixture in place (an empty constraints array): one segment of the whole length."""
+        if not self.config.contact_arc_lengths:
+            return self.estimator
+        if self._no_fixture is None:
+            c = self.config
+            self._no_fixture = ShapeEstimator(ManipulatorConfig(c.rod, c.params, (), c.dipole_moment, c.magnet_mass,
+                                                                c.gravity, c.shape_points), self.options)
+        return self._no_fixture
+
+
+def finite_age(now: float, t: float | None) -> float:
+    return math.inf if t is None else max(0.0, now - t)

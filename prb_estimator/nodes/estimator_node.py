@@ -1,0 +1,271 @@
+"""estimator_node: field and constraint topics → PRB shape and contact wrenches (interfaces.md).
+
+Thin glue around :class:`prb_estimator.live.LiveEstimator`. One estimate per field message; the
+solve runs on a worker thread fed by a one-slot mailbox, so it always takes the newest field and
+never builds a queue (the messages it skips are counted as coalesced).
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped
+from nav_msgs.msg import Path
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from sensor_msgs.msg import MagneticField
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import MarkerArray
+
+from msg_adapters import geometry as geo, magnetic as mag, markers, time as tm
+from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RateMeter, Stats
+from prb_estimator.live import BASE_FRAME, BasePose, InputError, LiveEstimator, config_from_values, finite_age
+from prb_estimator.model.equilibrium import SolverOptions
+from prb_estimator.model.params import TABLE3
+from prb_estimator.nodes.common import DiagnosticsPublisher, Param, ParameterError, check_range, declare_parameters, run_node
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     history=HistoryPolicy.KEEP_LAST)
+
+PARAMS = [
+    Param('prb_set', 'table3', "named PRB parameter set ('table1', 'table3'), or '' to use prb.*"),
+    Param('prb.gamma1', TABLE3.gamma[0], 'γ1 = γ4, link fraction (Eq. 16)', (0.01, 0.49)),
+    Param('prb.k_eta2', TABLE3.k_eta[0], 'k_η2 = k_η4 (Eq. 17)', (1e-3, 1e3)),
+    Param('prb.k_eta3', TABLE3.k_eta[1], 'k_η3 (Eq. 17)', (1e-3, 1e3)),
+    Param('prb.k_theta2', TABLE3.k_theta[0], 'k_θ2 = k_θ4 (Eq. 18)', (1e-3, 1e3)),
+    Param('prb.k_theta3', TABLE3.k_theta[1], 'k_θ3 (Eq. 18)', (1e-3, 1e3)),
+    Param('length', 0.082, 'manipulator length L, m', (1e-3, 10.0)),
+    Param('youngs_modulus', 300e6, "Young's modulus E, Pa", (1e3, 1e12)),
+    Param('second_moment', 6.836e-13, 'second moment of area I, m^4', (1e-20, 1e-3)),
+    Param('contact_arc_lengths', [0.03, 0.06], 'arc length of each fixture from the base, m (base to tip)', (0.0, 10.0)),
+    Param('dipole_moment', 0.176, '|μ| of the tip magnet, A·m² (along the tip x axis)', (0.0, 100.0)),
+    Param('magnet_mass', 1.52e-3, 'tip magnet mass, kg (four 0.38 g rings)', (0.0, 1.0)),
+    Param('gravity', [0.0, 0.0, -9.81], 'gravity in world, m/s²', (-100.0, 100.0)),
+    Param('base_pose', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 'prb_base in world [x,y,z,qx,qy,qz,qw]'),
+    Param('field_timeout', 0.5, 'a field older than this (s) is stale in diagnostics', (0.0, 3600.0)),
+    Param('shape_points', 25, 'poses in prb/shape (at least 25)', (25, 10000)),
+    Param('solver_tolerance', 1e-9, 'scaled equilibrium residual (rad; fraction of L)', (1e-14, 1e-3)),
+    Param('solver_max_iterations', 30, 'Newton iterations per solve', (1, 1000)),
+    Param('marker_force_scale', 0.1, 'force arrow length in markers, m per N', (0.0, 100.0)),
+    Param('diagnostics_period', 1.0, 'diagnostics publish period, s', (0.01, 60.0), read_only=True),
+]
+MODEL_KEYS = {p.name for p in PARAMS} - {'field_timeout', 'marker_force_scale', 'diagnostics_period'}
+
+
+class EstimatorNode(Node):
+    def __init__(self):
+        super().__init__('estimator_node')
+        self.values = declare_parameters(self, PARAMS)
+        self._lock = threading.Condition()
+        self.live = self._build(self.values)
+        # one-slot mailbox: the newest field wins
+        self._pending = None
+        self._coalesced = 0
+        self._stop = False
+        self._reconfigure = None
+        self._constraints_raw = None
+        self.field_rx = self.gradient_rx = self.constraints_rx = None
+        self.rate = RateMeter(5.0)
+        self.solve_ms = Stats()
+        self.n_estimates = self.n_failed = self.n_rejected = 0
+        self.last_error, self.last_error_level = '', OK
+        self.last_residual, self.last_iterations = float('nan'), 0
+        self.pub_tip_wrench = self.create_publisher(WrenchStamped, 'prb/tip_wrench', RELIABLE)
+        self.pub_tip_pose = self.create_publisher(PoseStamped, 'prb/tip_pose', RELIABLE)
+        self.pub_shape = self.create_publisher(Path, 'prb/shape', RELIABLE)
+        self.pub_markers = self.create_publisher(MarkerArray, 'prb/markers', RELIABLE)
+        self.pub_contacts = []
+        self._ensure_contact_publishers(len(self.live.config.contact_arc_lengths))
+        self.create_subscription(MagneticField, 'field', self.on_field, qos_profile_sensor_data)
+        self.create_subscription(Float64MultiArray, 'field_gradient', self.on_gradient, qos_profile_sensor_data)
+        self.create_subscription(PoseArray, 'constraints', self.on_constraints, LATCHED)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.diag = DiagnosticsPublisher(self, 'prb_estimator', self.values['diagnostics_period'])
+        self.diag.add('estimator', self.diagnose)
+        self._worker = threading.Thread(target=self._work, name='prb_solver', daemon=True)
+        self._worker.start()
+        self.get_logger().info(f'PRB estimator ready: L = {self.values["length"]} m, '
+                               f'contacts at {list(self.values["contact_arc_lengths"])} m')
+
+    # -- configuration -----------------------------------------------------------------------------
+    def _build(self, values) -> LiveEstimator:
+        try:
+            p, R = geo.pose7_to_np(values['base_pose'])
+            base = BasePose(p, R)
+            cfg = config_from_values(values, base)
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from exc
+        opts = SolverOptions(tol=float(values['solver_tolerance']), max_iter=int(values['solver_max_iterations']))
+        return LiveEstimator(cfg, base, opts)
+
+    def on_set_parameters(self, params) -> SetParametersResult:
+        """Every model parameter applies live (the estimator is rebuilt between two estimates and
+        its warm start restarts); a value that makes no valid model is refused with the reason."""
+        values = dict(self.values)
+        spec = {p.name: p for p in PARAMS}
+        for prm in params:
+            if prm.name in spec:
+                try:
+                    check_range(spec[prm.name], prm.value)
+                except ParameterError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+            values[prm.name] = prm.value
+        if any(prm.name in MODEL_KEYS for prm in params):
+            try:
+                new = self._build(values)
+            except ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            with self._lock:
+                self._reconfigure = new
+        self.values = values
+        return SetParametersResult(successful=True)
+
+    def _ensure_contact_publishers(self, n: int) -> None:
+        while len(self.pub_contacts) < n:
+            i = len(self.pub_contacts) + 1
+            self.pub_contacts.append(self.create_publisher(WrenchStamped, f'prb/contact_{i}/wrench', RELIABLE))
+
+    # -- inputs ------------------------------------------------------------------------------------
+    def _now(self) -> float:
+        return time.monotonic()
+
+    def on_field(self, msg: MagneticField) -> None:
+        self.field_rx = self._now()
+        with self._lock:
+            if self._pending is not None:
+                self._coalesced += 1
+            self._pending = msg
+            self._lock.notify()
+
+    def on_gradient(self, msg: Float64MultiArray) -> None:
+        try:
+            G = mag.gradient_to_np(msg)
+            with self._lock:
+                self.live.set_gradient(G, self._gradient_frame())
+            self.gradient_rx = self._now()
+        except (ValueError, InputError) as exc:
+            self._reject(f'field_gradient rejected: {exc}')
+
+    def _gradient_frame(self) -> str:
+        # Float64MultiArray has no header: "same frame as field" (interfaces.md)
+        return getattr(self, '_field_frame', 'world')
+
+    def on_constraints(self, msg: PoseArray) -> None:
+        try:
+            P, R = geo.pose_array_to_np(msg)
+            raw = (P, R, msg.header.frame_id or BASE_FRAME)
+            with self._lock:
+                self._constraints_raw = raw
+                self.live.set_constraints(*raw)
+            self.constraints_rx = self._now()
+            self.last_error, self.last_error_level = '', OK
+        except (ValueError, InputError) as exc:
+            with self._lock:
+                self.live.constraints = None
+            self._reject(f'constraints rejected: {exc}', ERROR)
+
+    def _reject(self, why: str, level: int = WARN) -> None:
+        self.n_rejected += 1
+        self.last_error, self.last_error_level = why, level
+        self.get_logger().warn(why, throttle_duration_sec=2.0)
+
+    # -- the solve ---------------------------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            with self._lock:
+                while self._pending is None and not self._stop:
+                    self._lock.wait(0.5)
+                if self._stop:
+                    return
+                msg, self._pending = self._pending, None
+                if self._reconfigure is not None:
+                    new, self._reconfigure = self._reconfigure, None
+                    new.gradient, new.gradient_received = self.live.gradient, self.live.gradient_received
+                    self.live = new
+                    self._ensure_contact_publishers(len(new.config.contact_arc_lengths))
+                    if self._constraints_raw is not None:   # re-read them under the new model
+                        try:
+                            new.set_constraints(*self._constraints_raw)
+                        except InputError as exc:
+                            self._reject(f'constraints do not fit the new parameters: {exc}', ERROR)
+                    self.get_logger().info('model parameters changed; warm start restarted')
+                live = self.live
+            # solve outside the lock so callbacks keep filling the mailbox; LiveEstimator reads
+            # its gradient and constraints once per estimate (attribute swaps are atomic)
+            try:
+                self._field_frame = msg.header.frame_id or 'world'
+                est = live.on_field(mag.field_to_np(msg), self._field_frame)
+            except (InputError, ValueError) as exc:
+                self._reject(f'field not used: {exc}', ERROR if 'NaN' in str(exc) else WARN)
+                continue
+            self.solve_ms.add(est.solve_time * 1e3)
+            self.last_residual, self.last_iterations = est.residual, est.iterations
+            if not est.converged:
+                self.n_failed += 1
+                self.last_error, self.last_error_level = (f'solver did not converge (residual {est.residual:.2e}): '
+                                                          'nothing published for this field', ERROR)
+                continue
+            self.n_estimates += 1
+            self.rate.tick(self._now())
+            self.last_error, self.last_error_level = '', OK
+            self._publish(msg.header.stamp, est, live)
+
+    def _publish(self, stamp, est, live) -> None:
+        f = BASE_FRAME
+        n_fix = len(live.constraints or [])
+        for k in range(n_fix):
+            self.pub_contacts[k].publish(geo.wrench_stamped(est.contact_forces[k], np.zeros(3), stamp, f))
+        self.pub_tip_wrench.publish(geo.wrench_stamped(est.tip_force, est.tip_moment, stamp, f))
+        self.pub_tip_pose.publish(geo.pose_stamped(est.tip_position, est.tip_rotation, stamp, f))
+        self.pub_shape.publish(geo.np_to_path(est.shape_points, est.shape_frames, stamp, f))
+        if self.pub_markers.get_subscription_count() > 0:
+            pts = [live.constraints[k][0] for k in range(n_fix)]
+            self.pub_markers.publish(markers.shape_markers(
+                stamp, f, shape=est.shape_points, joints=est.joint_positions,
+                forces=list(zip(pts, est.contact_forces[:n_fix])), force_scale=self.values['marker_force_scale']))
+
+    # -- diagnostics -------------------------------------------------------------------------------
+    def diagnose(self, st) -> None:
+        now = self._now()
+        ages = {'field': finite_age(now, self.field_rx), 'field_gradient': finite_age(now, self.gradient_rx),
+                'constraints': finite_age(now, self.constraints_rx)}
+        for k, a in ages.items():
+            st.add(f'{k}_age_s', 'never' if a == float('inf') else f'{a:.3f}')
+        st.add('estimates', self.n_estimates)
+        st.add('not_converged', self.n_failed)
+        st.add('rejected_inputs', self.n_rejected)
+        st.add('coalesced_inputs', self._coalesced)
+        st.add('rate_hz', self.rate.rate(now))
+        st.add('solve_time_ms_last', self.solve_ms.last)
+        st.add('solve_time_ms_mean', self.solve_ms.mean())
+        st.add('solve_time_ms_max', self.solve_ms.max())
+        st.add('iterations', self.last_iterations)
+        st.add('residual', self.last_residual)
+        st.summary(OK, 'estimating')
+        ok, why = self.live.ready
+        if not ok:
+            st.merge_summary(WARN, why)
+        if ages['field'] == float('inf'):
+            st.merge_summary(STALE if ok else WARN, 'no field received yet')
+        elif ages['field'] > self.values['field_timeout']:
+            st.merge_summary(WARN, f'field is stale ({ages["field"]:.2f} s old)')
+        if self.last_error:
+            st.merge_summary(self.last_error_level, self.last_error)
+
+    def on_shutdown(self) -> None:
+        with self._lock:
+            self._stop = True
+            self._lock.notify_all()
+        self._worker.join(timeout=2.0)
+
+
+def main(args=None) -> int:
+    return run_node(EstimatorNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

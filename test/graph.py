@@ -1,0 +1,27 @@
+"""Helpers for graph tests: spin a test node until something arrives."""
+import time
+
+import rclpy
+
+
+def spin_until(node, condition, timeout: float = 10.0, step: float = 0.02) -> bool:
+    """Spin `node` (its own context) until condition() is true or the timeout passes."""
+    executor = rclpy.executors.SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            executor.spin_once(timeout_sec=step)
+        return bool(condition())
+    finally:
+        executor.remove_node(node)
+
+
+def spin_for(node, seconds: float) -> None:
+    spin_until(node, lambda: False, timeout=seconds)
+
+
+def wait_for_subscribers(node, publisher, count: int = 1, timeout: float = 10.0) -> bool:
+    return spin_until(node, lambda: publisher.get_subscription_count() >= count, timeout)

@@ -1,0 +1,114 @@
+"""estimator_node in its own process, a test client in this one, over real DDS (issue 4)."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped
+from nav_msgs.msg import Path as PathMsg
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import MagneticField
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import Marker, MarkerArray
+
+from graph import spin_for, spin_until, wait_for_subscribers
+from msg_adapters import geometry as geo, magnetic as mag, time as tm
+from prb_estimator.bringup import Bringup
+from prb_estimator.cli import api
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def node_params():
+    s = SCENARIO
+    p = s['prb']
+    return {'prb_set': '', 'prb.gamma1': p['gamma1'], 'prb.k_eta2': p['k_eta2'], 'prb.k_eta3': p['k_eta3'],
+            'prb.k_theta2': p['k_theta2'], 'prb.k_theta3': p['k_theta3'], 'length': s['length'],
+            'youngs_modulus': s['youngs_modulus'], 'second_moment': s['second_moment'],
+            'contact_arc_lengths': [c['arc_length'] for c in s['contacts']], 'dipole_moment': s['dipole_moment'],
+            'magnet_mass': s['magnet_mass'], 'gravity': s['gravity'], 'diagnostics_period': 0.2}
+
+
+@pytest.fixture(scope='module')
+def estimator(ros_domain_id, tmp_path_factory):
+    with Bringup(ros_domain_id, tmp_path_factory.mktemp('est')) as b:
+        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace='est_test', params=node_params())
+        yield b
+
+
+class Client:
+    def __init__(self, node, ns='/est_test'):
+        self.node = node
+        self.wrenches = {1: [], 2: []}
+        self.diag, self.markers, self.shapes, self.tips = [], [], [], []
+        for i in (1, 2):
+            node.create_subscription(WrenchStamped, f'{ns}/prb/contact_{i}/wrench', self.wrenches[i].append, 10)
+        node.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 50)
+        node.create_subscription(MarkerArray, f'{ns}/prb/markers', self.markers.append, 10)
+        node.create_subscription(PathMsg, f'{ns}/prb/shape', self.shapes.append, 10)
+        node.create_subscription(PoseStamped, f'{ns}/prb/tip_pose', self.tips.append, 10)
+        self.pub_field = node.create_publisher(MagneticField, f'{ns}/field', 10)
+        self.pub_grad = node.create_publisher(Float64MultiArray, f'{ns}/field_gradient', 10)
+        self.pub_con = node.create_publisher(PoseArray, f'{ns}/constraints', LATCHED)
+
+    def send_scenario(self):
+        P = np.array([c['position'] for c in SCENARIO['contacts']])
+        self.pub_con.publish(geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base'))
+        assert wait_for_subscribers(self.node, self.pub_field) and wait_for_subscribers(self.node, self.pub_grad)
+        for _ in range(3):  # the gradient must be there before the field
+            self.pub_grad.publish(mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3))))
+            spin_for(self.node, 0.1)
+
+    def estimator_diag(self):
+        return [s for a in self.diag for s in a.status if 'estimator' in s.name and 'est_test' in s.name]
+
+
+def test_contact_wrenches_equal_prb_estimate(estimator, rclpy_node):
+    c = Client(rclpy_node)
+    c.send_scenario()
+    stamp = tm.ns_to_stamp(1_234_567_890_123)
+    c.pub_field.publish(mag.np_to_field(SCENARIO['field'], stamp, 'world'))
+    assert spin_until(rclpy_node, lambda: c.wrenches[1] and c.wrenches[2] and c.shapes and c.markers and c.tips, 15), \
+        estimator.log_text('est_test/estimator_node')
+    est, kwargs = api.scenario_estimator(SCENARIO)
+    ref = est.estimate(**kwargs)
+    for i in (1, 2):
+        w = c.wrenches[i][-1]
+        f, m = geo.wrench_to_np(w)
+        np.testing.assert_allclose(f, ref.contact_forces[i - 1], atol=1e-9, rtol=1e-7)
+        assert np.all(m == 0) and w.header.frame_id == 'prb_base'
+        assert tm.stamp_to_ns(w.header.stamp) == 1_234_567_890_123          # the field's stamp
+    shape = c.shapes[-1]
+    assert len(shape.poses) >= 25 and tm.stamp_to_ns(shape.header.stamp) == 1_234_567_890_123
+    P, _ = geo.path_to_np(shape)
+    np.testing.assert_allclose(P[-1], ref.tip_position, atol=1e-9)
+    np.testing.assert_allclose(geo.pose_to_np(c.tips[-1].pose)[0], ref.tip_position, atol=1e-9)
+    mk = c.markers[-1].markers
+    assert [m.type for m in mk] == [Marker.LINE_STRIP, Marker.SPHERE_LIST, Marker.ARROW, Marker.ARROW]
+    assert all(m.header.frame_id == 'prb_base' for m in mk) and len(mk[0].points) >= 25
+
+
+def test_bad_input_gives_a_diagnostic_and_no_wrench(estimator, rclpy_node):
+    c = Client(rclpy_node)
+    c.send_scenario()
+    spin_for(rclpy_node, 0.3)
+    n_before = len(c.wrenches[1])
+    c.pub_field.publish(mag.np_to_field([np.nan, 0.01, 0.0], tm.ns_to_stamp(77), 'world'))
+    assert spin_until(rclpy_node, lambda: any('NaN' in s.message and s.level[0] == 2 for s in c.estimator_diag()), 10)
+    assert all(tm.stamp_to_ns(w.header.stamp) != 77 for w in c.wrenches[1][n_before:])
+    # a constraints array that does not match contact_arc_lengths: refused, and nothing estimated
+    c.pub_con.publish(geo.np_to_pose_array(np.zeros((1, 3)) + [0.03, 0, 0], np.eye(3)[None], tm.ns_to_stamp(0), 'prb_base'))
+    spin_for(rclpy_node, 0.3)
+    c.pub_field.publish(mag.np_to_field([0.0, 0.01, 0.0], tm.ns_to_stamp(78), 'world'))
+    assert spin_until(rclpy_node, lambda: any('contact_arc_lengths' in s.message for s in c.estimator_diag()), 10)
+    spin_for(rclpy_node, 0.3)
+    assert all(tm.stamp_to_ns(w.header.stamp) != 78 for w in c.wrenches[1])
+    # the node keeps running: good input again gives estimates
+    c.send_scenario()
+    spin_for(rclpy_node, 0.3)
+    c.pub_field.publish(mag.np_to_field(SCENARIO['field'], tm.ns_to_stamp(79), 'world'))
+    assert spin_until(rclpy_node, lambda: any(tm.stamp_to_ns(w.header.stamp) == 79 for w in c.wrenches[1]), 10)
+    assert not estimator.dead()

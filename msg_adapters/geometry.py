@@ -69,7 +69,7 @@ def pose_array_to_np(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def np_to_pose_array(P, R, stamp, frame_id: str) -> PoseArray:
-    return PoseArray(header=header(stamp, frame_id), poses=[np_to_pose(p, r) for p, r in zip(P, R)])
+    return PoseArray(header=header(stamp, frame_id), poses=_poses(P, R))
 
 
 def wrench_to_np(msg) -> tuple[np.ndarray, np.ndarray]:
@@ -100,6 +100,27 @@ def path_to_np(msg: Path) -> tuple[np.ndarray, np.ndarray]:
     return P, R
 
 
+def _fill_pose(pose: Pose, p, q) -> Pose:
+    """Set a Pose's fields in place (several times faster than nested message constructors)."""
+    pos, ori = pose.position, pose.orientation
+    pos.x, pos.y, pos.z = p
+    ori.x, ori.y, ori.z, ori.w = q
+    return pose
+
+
+def _poses(P, R) -> list:
+    """Pose messages for positions (n, 3) and rotations (n, 3, 3), quaternions computed at once."""
+    Q = rotation_to_quaternion(np.asarray(R, dtype=float)).tolist()
+    return [_fill_pose(Pose(), p, q) for p, q in zip(np.asarray(P, dtype=float).tolist(), Q)]
+
+
 def np_to_path(P, R, stamp, frame_id: str) -> Path:
     h = header(stamp, frame_id)
-    return Path(header=h, poses=[PoseStamped(header=h, pose=np_to_pose(p, r)) for p, r in zip(P, R)])
+    Q = rotation_to_quaternion(np.asarray(R, dtype=float)).tolist()
+    poses = []
+    for p, q in zip(np.asarray(P, dtype=float).tolist(), Q):
+        ps = PoseStamped()
+        ps.header = h
+        _fill_pose(ps.pose, p, q)
+        poses.append(ps)
+    return Path(header=h, poses=poses)

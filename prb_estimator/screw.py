@@ -82,29 +82,26 @@ def wrench_at_origin(F: np.ndarray, M: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix (..., 3, 3) → unit quaternion (..., 4) ordered (x, y, z, w), w ≥ 0."""
+    """Rotation matrix (..., 3, 3) → unit quaternion (..., 4) ordered (x, y, z, w), w ≥ 0.
+
+    Vectorised Shepperd: of the four candidate forms, each matrix uses the one with the largest
+    pivot (numerically safe for every rotation, including half turns)."""
     R = np.asarray(R, dtype=float)
-    batch = R.shape[:-2]
-    R = R.reshape(-1, 3, 3)
-    q = np.empty((R.shape[0], 4))
-    tr = np.trace(R, axis1=1, axis2=2)
-    for k in range(R.shape[0]):  # Shepperd's method, branch per matrix
-        m = R[k]
-        if tr[k] > 0:
-            s = 2.0 * np.sqrt(1.0 + tr[k])
-            q[k] = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-        else:
-            i = int(np.argmax(np.diag(m)))
-            j, l = (i + 1) % 3, (i + 2) % 3
-            s = 2.0 * np.sqrt(max(1.0 + m[i, i] - m[j, j] - m[l, l], 1e-300))
-            v = np.empty(3)
-            v[i] = 0.25 * s
-            v[j] = (m[j, i] + m[i, j]) / s
-            v[l] = (m[l, i] + m[i, l]) / s
-            q[k] = [v[0], v[1], v[2], (m[l, j] - m[j, l]) / s]
-    q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return q.reshape(batch + (4,))
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    piv = np.stack([1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22, 1 + m00 + m11 + m22], -1)
+    k = np.argmax(piv, axis=-1)[..., None]
+    s = 2.0 * np.sqrt(np.maximum(np.take_along_axis(piv, k, -1)[..., 0], 1e-300))
+    a, b, c = R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]
+    d, e, f = R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1]
+    cand = np.stack([
+        np.stack([0.25 * s, d / s, e / s, a / s], -1),      # x largest
+        np.stack([d / s, 0.25 * s, f / s, b / s], -1),      # y largest
+        np.stack([e / s, f / s, 0.25 * s, c / s], -1),      # z largest
+        np.stack([a / s, b / s, c / s, 0.25 * s], -1),      # w largest
+    ], -2)
+    q = np.take_along_axis(cand, k[..., None], -2)[..., 0, :]
+    q = q * np.where(q[..., 3:4] < 0, -1.0, 1.0)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
@@ -127,20 +124,37 @@ def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
     return R
 
 
-def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
-    """Rotation(s) whose x axis is the unit tangent t (..., 3); y, z by parallel transport of ref
-    (default: the previous frame, else base y). Used for poses along curves."""
-    t = np.asarray(t, dtype=float)
-    t = t / np.linalg.norm(t, axis=-1, keepdims=True)
-    flat = t.reshape(-1, 3)
-    out = np.empty((flat.shape[0], 3, 3))
-    y = np.array([0.0, 1.0, 0.0]) if ref is None else np.asarray(ref, dtype=float)
-    for k, tk in enumerate(flat):
-        y = y - tk * (tk @ y)
-        ny = np.linalg.norm(y)
-        if ny < 1e-9:  # tangent parallel to the reference: pick any perpendicular
-            y = np.cross(tk, [0.0, 0.0, 1.0] if abs(tk[2]) < 0.9 else [1.0, 0.0, 0.0])
-            ny = np.linalg.norm(y)
-        y = y / ny
-        out[k] = np.column_stack([tk, y, np.cross(tk, y)])
-    return out.reshape(t.shape[:-1] + (3, 3))
+def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.ndarray | None = None) -> np.ndarray:
+    """Frames (n, 3, 3) along a curve whose x axes are the unit tangents t (n, 3), with y and z
+    carried along by a rotation-minimising frame (Wang et al.'s double reflection) from the
+    reference y axis `ref` (default: base y, made perpendicular to the first tangent). `points`
+    (n, 3) are the curve points (default: the cumulative tangents)."""
+    T = np.asarray(t, dtype=float).reshape(-1, 3)
+    T = T / np.linalg.norm(T, axis=1, keepdims=True)
+    X = np.cumsum(T, axis=0) if points is None else np.asarray(points, dtype=float).reshape(-1, 3)
+    y0 = np.array([0.0, 1.0, 0.0]) if ref is None else np.asarray(ref, dtype=float)
+    y0 = y0 - T[0] * (T[0] @ y0)
+    if np.linalg.norm(y0) < 1e-9:
+        y0 = np.cross(T[0], [0.0, 0.0, 1.0] if abs(T[0, 2]) < 0.9 else [1.0, 0.0, 0.0])
+    ys = [(y0 / np.linalg.norm(y0)).tolist()]
+    Tl, Xl = T.tolist(), X.tolist()
+    for i in range(len(Tl) - 1):
+        r, ti, tj, xi, xj = ys[-1], Tl[i], Tl[i + 1], Xl[i], Xl[i + 1]
+        v1 = [xj[0] - xi[0], xj[1] - xi[1], xj[2] - xi[2]]
+        c1 = v1[0] * v1[0] + v1[1] * v1[1] + v1[2] * v1[2]
+        if c1 < 1e-300:
+            ys.append(r)
+            continue
+        k = 2.0 / c1 * (v1[0] * r[0] + v1[1] * r[1] + v1[2] * r[2])
+        rL = [r[0] - k * v1[0], r[1] - k * v1[1], r[2] - k * v1[2]]
+        k = 2.0 / c1 * (v1[0] * ti[0] + v1[1] * ti[1] + v1[2] * ti[2])
+        v2 = [tj[0] - (ti[0] - k * v1[0]), tj[1] - (ti[1] - k * v1[1]), tj[2] - (ti[2] - k * v1[2])]
+        c2 = v2[0] * v2[0] + v2[1] * v2[1] + v2[2] * v2[2]
+        if c2 > 1e-300:
+            k = 2.0 / c2 * (v2[0] * rL[0] + v2[1] * rL[1] + v2[2] * rL[2])
+            rL = [rL[0] - k * v2[0], rL[1] - k * v2[1], rL[2] - k * v2[2]]
+        ys.append(rL)
+    Y = np.array(ys)
+    Y -= T * np.sum(T * Y, axis=1, keepdims=True)          # clean up round-off
+    Y /= np.linalg.norm(Y, axis=1, keepdims=True)
+    return np.stack([T, Y, np.cross(T, Y)], axis=-1)

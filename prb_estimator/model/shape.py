@@ -39,7 +39,7 @@ def shape_poses(joints: np.ndarray, n: int = 25, base_rotation: np.ndarray | Non
     tangent, y and z carried by parallel transport from the base frame."""
     P, T = resample_curve(joints, n)
     ref = None if base_rotation is None else np.asarray(base_rotation)[:, 1]
-    return P, frame_from_tangent(T, ref)
+    return P, frame_from_tangent(T, ref, P)
 
 
 def shape_error(measured: np.ndarray, model: np.ndarray, n: int = 25) -> tuple[float, float]:

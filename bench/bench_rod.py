@@ -1,0 +1,153 @@
+"""Benchmark of the reference rod on the paper grid (7776 tip loads), run as
+`.venv/bin/python bench/bench_rod.py`.
+
+Reports, all measured in this run:
+- wall time and cases/s of the batched shooting solver on the whole grid (median and p99 over
+  repeats), Newton iterations, RK4 steps;
+- the convergence of the tip position with the step count: error against a 4x finer reference
+  on a random subset of the grid (max and mean, mm), and the observed order;
+- a naive baseline: scipy.integrate.solve_ivp (RK45, tight tolerances) + scipy.optimize.root per
+  case, timed on a subset (median, p99 per case), extrapolated to the grid, and its agreement;
+- the end-to-end check of Sec. 3.2: mean tip error of the paper's Table 1 PRB against the rod.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.optimize import root
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from prb_estimator.rod import DEFAULT_STEPS, PAPER_ROD, Rod, solve  # noqa: E402
+from prb_estimator.rod.datasets import paper_grid  # noqa: E402
+
+TABLE1 = (0.1699, 2.5064, 4.8339, 2.4914, 5.0303)
+
+
+def naive_case(rod: Rod, F, M):
+    """One case the textbook way: solve_ivp on the 18-state ODE, root on n(0), m(0)."""
+    K = rod.stiffness
+    L = rod.length
+
+    def rhs(s, y):
+        R = y[3:12].reshape(3, 3)
+        n, m = y[12:15], y[15:18]
+        u = (R.T @ m) / K
+        uh = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+        dR = R @ uh
+        dr = R[:, 0]
+        return np.concatenate([dr, dR.ravel(), np.zeros(3), -np.cross(dr, n)])
+
+    def shoot(x):
+        y0 = np.concatenate([np.zeros(3), np.eye(3).ravel(), x[:3] * rod.EI_y / L ** 2,
+                             x[3:] * rod.EI_y / L])
+        sol = solve_ivp(rhs, (0.0, L), y0, rtol=1e-10, atol=1e-13)
+        y = sol.y[:, -1]
+        return np.concatenate([(y[12:15] - F) * L ** 2 / rod.EI_y, (y[15:18] - M) * L / rod.EI_y]), y
+
+    x0 = np.concatenate([F * L ** 2 / rod.EI_y, (M + np.cross([L, 0, 0], F)) * L / rod.EI_y])
+    r = root(lambda x: shoot(x)[0], x0, method='hybr', tol=1e-12)
+    return shoot(r.x)[1][0:3], bool(r.success)
+
+
+def pct(a, q):
+    return float(np.percentile(np.asarray(a), q))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--steps', type=int, nargs='+', default=[32, DEFAULT_STEPS],
+                    help='step counts to time on the whole grid')
+    ap.add_argument('--repeats', type=int, default=3)
+    ap.add_argument('--convergence-cases', type=int, default=500)
+    ap.add_argument('--baseline-cases', type=int, default=12)
+    ap.add_argument('--poisson-sweep', action='store_true',
+                    help='also the Table 1 check for nu = 0.3 and 0.5 (torsion stiffness)')
+    args = ap.parse_args(argv)
+
+    loads = paper_grid()
+    F, M = loads[:, :3], loads[:, 3:]
+    N = len(loads)
+    print(f'paper grid: {N} tip loads, L = {PAPER_ROD.length} m, EI = {PAPER_ROD.EI_y:.4e} N m^2, '
+          f'GJ = {PAPER_ROD.GJ:.4e} N m^2 (nu = {PAPER_ROD.poisson})')
+
+    # 1. the whole grid, batched
+    grid_sol, grid_time = {}, {}
+    for steps in args.steps:
+        times = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            sol = solve(PAPER_ROD, F, M, steps=steps, store_shape=False)
+            times.append(time.perf_counter() - t0)
+        grid_sol[steps], grid_time[steps] = sol, float(np.median(times))
+        it = np.bincount(sol.iterations)
+        print(f'rod grid, {sol.steps} RK4 steps: median {np.median(times):.2f} s, p99 {pct(times, 99):.2f} s '
+              f'over {args.repeats} runs -> {N / np.median(times):.0f} cases/s; converged '
+              f'{int(sol.converged.sum())}/{N}; max residual {sol.residual.max():.1e}; '
+              f'Newton iterations {{n: cases}} {dict((k, v) for k, v in enumerate(it.tolist()) if v)}')
+
+    # 2. step convergence against a 4x finer reference on a subset
+    rng = np.random.default_rng(0)
+    sub = rng.choice(N, size=min(args.convergence_cases, N), replace=False)
+    print(f'\nstep convergence on {sub.size} random grid cases (tip error vs 4x finer steps):')
+    prev = None
+    for steps in (8, 16, 32, 64, 128):
+        a = solve(PAPER_ROD, F[sub], M[sub], steps=steps, store_shape=False)
+        b = solve(PAPER_ROD, F[sub], M[sub], steps=4 * steps, store_shape=False)
+        e = np.linalg.norm(a.tip_position - b.tip_position, axis=1) * 1e3
+        order = '' if prev is None else f', observed order {np.log2(prev / e.max()):.2f}'
+        print(f'  {steps:4d} steps: max {e.max():.2e} mm, mean {e.mean():.2e} mm{order}')
+        prev = e.max()
+
+    # 3. naive baseline on a subset
+    bsub = rng.choice(N, size=args.baseline_cases, replace=False)
+    per_case, dev, ok = [], [], 0
+    ref = grid_sol[max(grid_sol)]
+    for i in bsub:
+        t0 = time.perf_counter()
+        tip, success = naive_case(PAPER_ROD, F[i], M[i])
+        per_case.append(time.perf_counter() - t0)
+        ok += success
+        dev.append(np.linalg.norm(tip - ref.tip_position[i]) * 1e3)
+    med = float(np.median(per_case))
+    print(f'\nnaive baseline (solve_ivp RK45 rtol 1e-10 + root hybr, one case at a time) on '
+          f'{bsub.size} cases: median {med * 1e3:.0f} ms/case, p99 {pct(per_case, 99) * 1e3:.0f} ms/case, '
+          f'{ok}/{bsub.size} converged; extrapolated to the grid: {med * N:.0f} s')
+    for steps, t in grid_time.items():
+        print(f'  batched rod, {steps} steps: {t:.2f} s for the grid = {t / N * 1e3:.2f} ms/case, '
+              f'{med * N / t:.0f}x faster than the baseline')
+    print(f'  tip agreement baseline vs rod ({max(grid_sol)} steps): max {max(dev):.2e} mm')
+
+    # 4. end-to-end check: Table 1 PRB against the rod (paper: 0.488 mm)
+    try:
+        from prb_estimator.estimator import solve_tip_loads
+        from prb_estimator.model.params import PRBParams, RodSpec
+    except ImportError as exc:
+        print(f'\nTable 1 check skipped: PRB model not importable ({exc})')
+        return 0
+    params = PRBParams.symmetric(*TABLE1)
+    spec = RodSpec(PAPER_ROD.length, PAPER_ROD.youngs_modulus, PAPER_ROD.second_moment)
+    t0 = time.perf_counter()
+    prb = solve_tip_loads(params, spec, F, M)
+    t_prb = time.perf_counter() - t0
+    print(f'\nTable 1 PRB on the grid: {t_prb:.2f} s, converged {int(prb.converged.sum())}/{N}')
+    rods = [(PAPER_ROD.poisson, ref)]
+    if args.poisson_sweep:
+        for nu in (0.3, 0.5):
+            r = Rod(PAPER_ROD.length, PAPER_ROD.youngs_modulus, PAPER_ROD.second_moment, poisson=nu)
+            rods.append((nu, solve(r, F, M, steps=max(grid_sol), store_shape=False)))
+    for nu, rs in rods:
+        e = np.linalg.norm(prb.kin.tip - rs.tip_position, axis=1) * 1e3
+        print(f'  vs rod (nu = {nu}): mean tip error {e.mean():.4f} mm ({e.mean() / 0.488 - 1:+.1%} vs the '
+              f"paper's 0.488 mm; {e.mean() / (PAPER_ROD.length * 1e3):.2%} of L), median {np.median(e):.4f}, "
+              f'p99 {pct(e, 99):.3f}, max {e.max():.3f} mm')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

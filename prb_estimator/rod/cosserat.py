@@ -1,0 +1,776 @@
+"""Geometrically exact reference rod: Kirchhoff rod statics (inextensible, unshearable) by shooting.
+
+The rod is clamped at the origin of `prb_base` with its undeformed axis along x. The state along the
+arc length s is y = (r, R, n, m):
+
+    r' = R e1                  (x is the material tangent d1)
+    R' = R [u]x,  u = K^-1 R^T m,   K = diag(GJ, EI_y, EI_z)
+    n' = -f                    (f: distributed force per length, spatial)
+    m' = -r' x n
+
+with n, m the internal force and moment (spatial frame) that the distal part exerts on the proximal
+part, so n(s) = sum of loads beyond s. Point loads make n and m jump, n(s_k+) = n(s_k-) - F_k.
+
+Tip loads: a fixed force and moment, a weight m g, and the magnetic dipole mu = |mu| d1(L) with
+F = G^T mu, M = mu x B (paper Eqs. 25-28), which depends on the solved tip pose.
+
+Shooting unknowns: n(0), m(0) and two lateral reaction components per fixture. Residuals: the tip
+wrench equals the applied one (evaluated at the integrated tip pose), and each
+fixture's held coordinates equal its target. Everything is integrated with fixed-step RK4 on the
+packed state, together with the exact tangent of the discrete map (so Newton gets the exact
+Jacobian of what it solves), vectorised over a batch of load cases (arrays of shape (B, ...)).
+Newton is damped by a per-case backtracking line search and falls back to load continuation.
+
+Fixtures follow the paper's reading (Sec. 4.3): the material point at the known arc length s_k is
+held, r(s_k) . h = target . h for the two held directions h (default y and z of `prb_base`),
+while the fixture lets it slide along its free axis (default x): the reaction force lies in the
+held plane and the fixture exerts no moment.
+
+Internally the problem is made dimensionless with L, EI_y (lengths / L, forces * L^2/EI,
+moments * L/EI); inputs and outputs are SI.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+__all__ = ['Rod', 'PointLoad', 'Fixture', 'TipMagnet', 'RodSolution', 'solve', 'PAPER_ROD',
+           'DEFAULT_STEPS']
+
+#: default number of RK4 steps over the whole length. On the paper grid the tip error against a 4x
+#: finer solution is 2e-7 mm at 64 steps and 3e-6 mm at 32 (order 4; bench/bench_rod.py); the
+#: margin covers loads several times larger (the error grows like (curvature * h)^4).
+DEFAULT_STEPS = 64
+
+_NY = 18  # packed state: r(0:3), directors d1,d2,d3 as rows (3:12), n(12:15), m(15:18)
+
+
+# ----------------------------------------------------------------------------------------------
+# Inputs
+# ----------------------------------------------------------------------------------------------
+
+def _positive(name, value):
+    v = float(value)
+    if not np.isfinite(v) or v <= 0.0:
+        raise ValueError(f'{name} must be a positive finite number, got {value!r}')
+    return v
+
+
+@dataclass(frozen=True)
+class Rod:
+    """Material and geometry of a straight rod with a uniform cross section (SI units).
+
+    `second_moment` is I about the body y axis; `second_moment_z` defaults to it (round section).
+    The polar moment J defaults to I_y + I_z (= 2I for a round section) and the shear modulus to
+    G = E / (2 (1 + poisson)).
+    """
+    length: float
+    youngs_modulus: float
+    second_moment: float
+    poisson: float = 0.4
+    second_moment_z: Optional[float] = None
+    polar_moment: Optional[float] = None
+    shear_modulus: Optional[float] = None
+
+    def __post_init__(self):
+        _positive('length', self.length)
+        _positive('youngs_modulus', self.youngs_modulus)
+        _positive('second_moment', self.second_moment)
+        nu = float(self.poisson)
+        if not (-1.0 < nu <= 0.5):
+            raise ValueError(f'poisson must be in (-1, 0.5], got {self.poisson!r}')
+        for name in ('second_moment_z', 'polar_moment', 'shear_modulus'):
+            if getattr(self, name) is not None:
+                _positive(name, getattr(self, name))
+
+    @property
+    def EI_y(self) -> float:
+        return self.youngs_modulus * self.second_moment
+
+    @property
+    def EI_z(self) -> float:
+        iz = self.second_moment if self.second_moment_z is None else self.second_moment_z
+        return self.youngs_modulus * iz
+
+    @property
+    def GJ(self) -> float:
+        iz = self.second_moment if self.second_moment_z is None else self.second_moment_z
+        j = self.second_moment + iz if self.polar_moment is None else self.polar_moment
+        g = (self.youngs_modulus / (2.0 * (1.0 + self.poisson)) if self.shear_modulus is None
+             else self.shear_modulus)
+        return g * j
+
+    @property
+    def stiffness(self) -> np.ndarray:
+        """K = diag(GJ, EI_y, EI_z) in the body frame (d1 = tangent), N m^2."""
+        return np.array([self.GJ, self.EI_y, self.EI_z])
+
+
+#: the FEA rod of the paper's Sec. 3.2: L = 50 mm, E = 350 MPa, I = 4.91e-2 mm^4
+PAPER_ROD = Rod(length=0.050, youngs_modulus=350e6, second_moment=4.91e-14)
+
+
+@dataclass(frozen=True)
+class PointLoad:
+    """A force (N) and optional moment (N m), fixed in `prb_base`, applied at arc length s (m).
+
+    `force` / `moment` are (3,) or one per case (B, 3)."""
+    arc_length: float
+    force: object = None
+    moment: object = None
+
+
+@dataclass(frozen=True)
+class Fixture:
+    """A lateral displacement constraint: the material point at arc length s is held so that its
+    coordinates across `free_axis` equal those of `target` ((3,) or (B, 3), m); it slides freely
+    along `free_axis` (default x of `prb_base`). The reaction has no component along the free axis
+    and the fixture exerts no moment."""
+    arc_length: float
+    target: object
+    free_axis: object = (1.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class TipMagnet:
+    """Tip dipole mu = |mu| d1(L) (along the tip tangent): F = G^T mu, M = mu x B (Eqs. 25-26).
+
+    `field` B (T) and `gradient` G[i][j] = dB_i/dx_j (T/m) are (3,)/(3, 3) or per case; or give
+    `field_fn(positions (B, 3)) -> (B (B, 3), G (B, 3, 3))` to evaluate them at the solved tip
+    position (the Jacobian then uses dB = G dr and neglects the change of G)."""
+    dipole_moment: object
+    field: object = None
+    gradient: object = None
+    field_fn: Optional[Callable] = None
+
+
+# ----------------------------------------------------------------------------------------------
+# Result
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class RodSolution:
+    """Solved rod for B load cases (SI units, `prb_base` frame).
+
+    Along-s quantities are sampled at the integration nodes `s` (N+1 values, load points included);
+    at a load point, `internal_force`/`internal_moment` are the limits from the proximal side.
+    `fixture_forces` and `base_force`/`base_moment` are forces the fixtures / the clamp exert on the
+    rod (base moment about the origin). `tip_force`/`tip_moment` are the applied tip loads as
+    solved (magnetic load evaluated at the solved tip pose, plus weight and any fixed tip wrench).
+    `residual` is the max-norm of the dimensionless shooting residual (force / (EI/L^2),
+    moment / (EI/L), position / L)."""
+    s: np.ndarray
+    positions: Optional[np.ndarray]
+    rotations: Optional[np.ndarray]
+    internal_force: Optional[np.ndarray]
+    internal_moment: Optional[np.ndarray]
+    tip_position: np.ndarray
+    tip_rotation: np.ndarray
+    tip_force: np.ndarray
+    tip_moment: np.ndarray
+    fixture_positions: np.ndarray
+    fixture_forces: np.ndarray
+    base_force: np.ndarray
+    base_moment: np.ndarray
+    unknowns: np.ndarray
+    converged: np.ndarray
+    residual: np.ndarray
+    iterations: np.ndarray
+    steps: int
+
+    @property
+    def n_cases(self) -> int:
+        return self.tip_position.shape[0]
+
+    @property
+    def tip_tangent(self) -> np.ndarray:
+        return self.tip_rotation[..., :, 0]
+
+    def sample(self, arc_lengths) -> np.ndarray:
+        """Positions (B, n, 3) at the given arc lengths (m), by cubic Hermite interpolation
+        between the nodes with the tangents d1 (error O(h^4), like the integration)."""
+        if self.positions is None:
+            raise ValueError('this solution was computed with store_shape=False')
+        q = np.asarray(arc_lengths, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(q)) or q.min() < 0 or q.max() > self.s[-1] * (1 + 1e-12):
+            raise ValueError(f'arc lengths must lie in [0, {self.s[-1]}]')
+        i = np.clip(np.searchsorted(self.s, q, side='right') - 1, 0, len(self.s) - 2)
+        h = self.s[i + 1] - self.s[i]
+        t = ((q - self.s[i]) / h)[None, :, None]
+        p0, p1 = self.positions[:, i], self.positions[:, i + 1]
+        m0 = self.rotations[:, i][..., 0] * h[None, :, None]
+        m1 = self.rotations[:, i + 1][..., 0] * h[None, :, None]
+        t2, t3 = t * t, t * t * t
+        return ((2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * m0 + (-2 * t3 + 3 * t2) * p1
+                + (t3 - t2) * m1)
+
+
+# ----------------------------------------------------------------------------------------------
+# Internal dimensionless batch problem
+# ----------------------------------------------------------------------------------------------
+
+def _cross(a, b):
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
+
+def _cross0(a, b):
+    """Cross product over the leading axis (component-major arrays)."""
+    return np.stack((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]))
+
+
+def _held_directions(free_axis) -> np.ndarray:
+    """(3, 2) orthonormal columns spanning the plane perpendicular to the free axis. For the
+    default free x axis these are exactly e_y and e_z, so reaction components are (F_y, F_z)."""
+    a = np.asarray(free_axis, dtype=float).reshape(3)
+    na = np.linalg.norm(a)
+    if not np.isfinite(na) or na == 0.0:
+        raise ValueError(f'fixture free_axis must be a non-zero finite 3-vector, got {free_axis!r}')
+    a = a / na
+    if np.allclose(a, [1.0, 0.0, 0.0]):
+        return np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    h1 = np.cross(a, [0.0, 0.0, 1.0]) if abs(a[2]) < 0.9 else np.cross(a, [0.0, 1.0, 0.0])
+    h1 /= np.linalg.norm(h1)
+    h2 = np.cross(a, h1)
+    return np.stack((h1, h2), axis=1)
+
+
+class _Problem:
+    """One batch of cases sharing the breakpoint structure, dimensionless, loads scaled by lam."""
+
+    def __init__(self, *, kinv, knots, steps_per_interval, jump_f, jump_m, fix_index, fix_H,
+                 fix_target, fix_straight, tip_f, tip_m, fdist, mag_mu, mag_B, mag_G, mag_fn,
+                 weight, L, EI, lam=1.0):
+        self.kinv = kinv                      # (3,)
+        self.knots = knots                    # (P,) dimensionless breakpoints, 0 and 1 included
+        self.steps_per_interval = steps_per_interval
+        self.jump_f, self.jump_m = jump_f, jump_m  # (B, P, 3) point loads at knots (unscaled by lam)
+        self.fix_index = fix_index            # knot index of each fixture
+        self.fix_H = fix_H                    # (K, 3, 2)
+        self.fix_target = fix_target          # (B, K, 2) held coordinates of the targets
+        self.fix_straight = fix_straight      # (K, 2) held coordinates of the straight rod
+        self.tip_f, self.tip_m, self.fdist = tip_f, tip_m, fdist  # (B, 3) dimensionless
+        self.fdist_c = np.ascontiguousarray(fdist.T)                # (3, B) for the RHS
+        self.mag_mu, self.mag_B, self.mag_G, self.mag_fn = mag_mu, mag_B, mag_G, mag_fn  # SI
+        self.weight = weight                  # (B, 3) tip weight, dimensionless
+        self.L, self.EI = L, EI
+        self.lam = lam
+        self.B = tip_f.shape[0]
+        self.K = len(fix_index)
+        self.nu = 6 + 2 * self.K
+
+    def take(self, idx, lam=None):
+        g = (lambda a: None if a is None else a[idx])
+        return _Problem(kinv=self.kinv, knots=self.knots, steps_per_interval=self.steps_per_interval,
+                        jump_f=self.jump_f[idx], jump_m=self.jump_m[idx], fix_index=self.fix_index,
+                        fix_H=self.fix_H, fix_target=self.fix_target[idx],
+                        fix_straight=self.fix_straight, tip_f=self.tip_f[idx], tip_m=self.tip_m[idx],
+                        fdist=self.fdist[idx], mag_mu=g(self.mag_mu), mag_B=g(self.mag_B),
+                        mag_G=g(self.mag_G), mag_fn=self.mag_fn, weight=self.weight[idx],
+                        L=self.L, EI=self.EI, lam=self.lam if lam is None else lam)
+
+    # -- loads at the tip, possibly pose dependent ------------------------------------------
+    def tip_wrench(self, r, d1, dr=None, dd1=None):
+        """Applied tip force and moment (dimensionless) and their tangents for directions dr, dd1
+        of shape (B, D, 3)."""
+        lam = self.lam
+        F = lam * (self.tip_f + self.weight)
+        M = lam * self.tip_m
+        dF = dM = None
+        if dr is not None:
+            dF = np.zeros_like(dr)
+            dM = np.zeros_like(dr)
+        if self.mag_mu is not None:
+            cF = self.L ** 2 / self.EI
+            cM = self.L / self.EI
+            if self.mag_fn is not None:
+                Bf, G = self.mag_fn(r * self.L)
+                Bf = np.asarray(Bf, dtype=float).reshape(r.shape)
+                G = np.asarray(G, dtype=float).reshape(r.shape + (3,))
+            else:
+                Bf, G = self.mag_B, self.mag_G
+            mu = lam * self.mag_mu[:, None]                                  # (B, 1)
+            F = F + cF * mu * np.einsum('bji,bj->bi', G, d1)                 # G^T mu
+            M = M + cM * mu * _cross(d1, Bf)                                 # mu x B
+            if dr is not None:
+                dF = dF + cF * mu[:, None] * np.einsum('bji,bkj->bki', G, dd1)
+                dM = dM + cM * mu[:, None] * _cross(dd1, Bf[:, None, :])
+                if self.mag_fn is not None:  # dB = G dr (L-scaled position)
+                    dB = self.L * np.einsum('bij,bkj->bki', G, dr)
+                    dM = dM + cM * mu[:, None] * _cross(d1[:, None, :], dB)
+        return F, M, dF, dM
+
+    # -- ODE right-hand side and its tangent -----------------------------------------------
+    # Component-major layout for speed: Y is (18, B), the tangent T is (18, nu, B).
+    def rhs(self, Y, T):
+        k0, k1, k2 = self.kinv
+        d = Y[3:12].reshape(3, 3, -1)          # d[i, c]: component c of director i
+        n, m = Y[12:15], Y[15:18]
+        u0 = k0 * (d[0, 0] * m[0] + d[0, 1] * m[1] + d[0, 2] * m[2])   # u = K^-1 R^T m
+        u1 = k1 * (d[1, 0] * m[0] + d[1, 1] * m[1] + d[1, 2] * m[2])
+        u2 = k2 * (d[2, 0] * m[0] + d[2, 1] * m[1] + d[2, 2] * m[2])
+        w = u0 * d[0] + u1 * d[1] + u2 * d[2]                            # spatial curvature R u
+        out = np.empty_like(Y)
+        out[0:3] = d[0]
+        for i in range(3):                                               # d_i' = w x d_i
+            out[3 + 3 * i: 6 + 3 * i] = _cross0(w, d[i])
+        out[12:15] = -self.lam * self.fdist_c
+        out[15:18] = -_cross0(d[0], n)
+        if T is None:
+            return out, None
+        dd = T[3:12].reshape(3, 3, T.shape[1], -1)
+        dn, dm = T[12:15], T[15:18]
+        du0 = k0 * (dd[0, 0] * m[0] + dd[0, 1] * m[1] + dd[0, 2] * m[2]
+                    + d[0, 0] * dm[0] + d[0, 1] * dm[1] + d[0, 2] * dm[2])
+        du1 = k1 * (dd[1, 0] * m[0] + dd[1, 1] * m[1] + dd[1, 2] * m[2]
+                    + d[1, 0] * dm[0] + d[1, 1] * dm[1] + d[1, 2] * dm[2])
+        du2 = k2 * (dd[2, 0] * m[0] + dd[2, 1] * m[1] + dd[2, 2] * m[2]
+                    + d[2, 0] * dm[0] + d[2, 1] * dm[1] + d[2, 2] * dm[2])
+        dw = (du0 * d[0][:, None] + du1 * d[1][:, None] + du2 * d[2][:, None]
+              + u0 * dd[0] + u1 * dd[1] + u2 * dd[2])
+        tout = np.empty_like(T)
+        tout[0:3] = dd[0]
+        wb = w[:, None]
+        for i in range(3):
+            tout[3 + 3 * i: 6 + 3 * i] = _cross0(wb, dd[i]) + _cross0(dw, d[i][:, None])
+        tout[12:15] = 0.0
+        tout[15:18] = -(_cross0(dd[0], n[:, None]) + _cross0(d[0][:, None], dn))
+        return out, tout
+
+    # -- shooting ---------------------------------------------------------------------------
+    def shoot(self, x, tangent=True, store=False):
+        """Integrate from the base with unknowns x (B, nu). Returns residual (B, nu), Jacobian
+        (B, nu, nu) or None, and a dict of outputs."""
+        B, nu, lam = x.shape[0], self.nu, self.lam
+        Y = np.zeros((_NY, B))
+        Y[3] = Y[7] = Y[11] = 1.0
+        Y[12:18] = x[:, 0:6].T
+        T = None
+        if tangent:
+            T = np.zeros((_NY, nu, B))
+            T[12 + np.arange(6), np.arange(6)] = 1.0
+        fix_r = np.zeros((B, self.K, 3))
+        fix_dr = np.zeros((B, self.K, nu, 3)) if tangent else None
+        fix_at = {}
+        for k, pi in enumerate(self.fix_index):
+            fix_at.setdefault(pi, []).append(k)
+        nodes = [] if store else None
+        P = len(self.knots)
+        for pi in range(P):
+            if pi > 0:  # integrate the interval (knots[pi-1], knots[pi]) with RK4
+                nst = self.steps_per_interval[pi - 1]
+                h = (self.knots[pi] - self.knots[pi - 1]) / nst
+                for step in range(nst):
+                    k1, t1 = self.rhs(Y, T)
+                    k2, t2 = self.rhs(Y + 0.5 * h * k1, None if T is None else T + 0.5 * h * t1)
+                    k3, t3 = self.rhs(Y + 0.5 * h * k2, None if T is None else T + 0.5 * h * t2)
+                    k4, t4 = self.rhs(Y + h * k3, None if T is None else T + h * t3)
+                    Y = Y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+                    if T is not None:
+                        T = T + (h / 6.0) * (t1 + 2.0 * (t2 + t3) + t4)
+                    if store and step < nst - 1:
+                        nodes.append(Y.T.copy())
+            if store:
+                nodes.append(Y.T.copy())  # proximal-side value at the knot
+            # jumps at the knot: point loads and fixture reactions (n(s+) = n(s-) - F)
+            Y = Y.copy()
+            Y[12:15] -= lam * self.jump_f[:, pi].T
+            Y[15:18] -= lam * self.jump_m[:, pi].T
+            for k in fix_at.get(pi, ()):
+                H = self.fix_H[k]
+                fix_r[:, k] = Y[0:3].T
+                p = x[:, 6 + 2 * k: 8 + 2 * k]
+                Y[12:15] -= (p @ H.T).T
+                if T is not None:
+                    fix_dr[:, k] = T[0:3].transpose(2, 1, 0)
+                    T = T.copy()
+                    T[12:15, 6 + 2 * k] -= H[:, 0:1]
+                    T[12:15, 7 + 2 * k] -= H[:, 1:2]
+        Yb = Y.T
+        r, d1 = Yb[:, 0:3], Yb[:, 3:6]
+        dr = dd1 = Tn = Tm = None
+        if T is not None:
+            Tb = T.transpose(2, 1, 0)      # (B, nu, 18)
+            dr, dd1, Tn, Tm = Tb[:, :, 0:3], Tb[:, :, 3:6], Tb[:, :, 12:15], Tb[:, :, 15:18]
+        F, M, dF, dM = self.tip_wrench(r, d1, dr, dd1)
+        res = np.empty((B, nu))
+        res[:, 0:3] = Yb[:, 12:15] - F
+        res[:, 3:6] = Yb[:, 15:18] - M
+        tgt = (1.0 - lam) * self.fix_straight[None] + lam * self.fix_target   # (B, K, 2)
+        for k in range(self.K):
+            res[:, 6 + 2 * k: 8 + 2 * k] = fix_r[:, k] @ self.fix_H[k] - tgt[:, k]
+        J = None
+        if T is not None:
+            J = np.empty((B, nu, nu))
+            J[:, 0:3, :] = np.swapaxes(Tn - dF, 1, 2)
+            J[:, 3:6, :] = np.swapaxes(Tm - dM, 1, 2)
+            for k in range(self.K):
+                J[:, 6 + 2 * k: 8 + 2 * k, :] = np.swapaxes(fix_dr[:, k] @ self.fix_H[k], 1, 2)
+        out = {'Y_end': np.ascontiguousarray(Yb), 'F': F, 'M': M, 'fix_r': fix_r, 'nodes': nodes}
+        return res, J, out
+
+    def load_measure(self):
+        """A dimensionless size of the loads per case (~ tip rotation they cause), used to choose
+        the number of continuation stages."""
+        e = lambda a: np.linalg.norm(a, axis=-1)
+        meas = (e(self.tip_f + self.weight) + e(self.tip_m) + e(self.jump_f).sum(axis=1)
+                + e(self.jump_m).sum(axis=1) + 0.5 * e(self.fdist))
+        if self.mag_mu is not None:
+            if self.mag_fn is not None:
+                Bf, G = self.mag_fn(np.tile([self.L, 0.0, 0.0], (self.B, 1)))
+                Bf = np.asarray(Bf, dtype=float).reshape(self.B, 3)
+                G = np.asarray(G, dtype=float).reshape(self.B, 3, 3)
+            else:
+                Bf, G = self.mag_B, self.mag_G
+            meas = meas + np.abs(self.mag_mu) * (self.L / self.EI * e(Bf)
+                                                 + self.L ** 2 / self.EI * np.linalg.norm(G, axis=(1, 2)))
+        if self.K:
+            meas = meas + 5.0 * e(self.fix_target - self.fix_straight[None]).sum(axis=1)
+        return self.lam * meas
+
+    def straight_guess(self):
+        """Unknowns for the straight rod in equilibrium (rigid statics), fixtures unloaded."""
+        lam = self.lam
+        B = self.B
+        e1 = np.array([1.0, 0.0, 0.0])
+        d1 = np.broadcast_to(e1, (B, 3))
+        F, M, _, _ = self.tip_wrench(np.broadcast_to(e1, (B, 3)).copy(), d1.copy())
+        n0 = F + lam * (self.jump_f.sum(axis=1) + self.fdist)
+        arm = self.knots[None, :, None] * e1
+        m0 = (M + _cross(np.broadcast_to(e1, (B, 3)), F)
+              + lam * (self.jump_m.sum(axis=1) + _cross(arm, self.jump_f).sum(axis=1)
+                       + 0.5 * _cross(np.broadcast_to(e1, (B, 3)), self.fdist)))
+        x = np.zeros((B, self.nu))
+        x[:, 0:3], x[:, 3:6] = n0, m0
+        return x
+
+
+def _solve_linear(J, b):
+    try:
+        return np.linalg.solve(J, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        out = np.full(b.shape, np.nan)
+        for i in range(J.shape[0]):
+            try:
+                out[i] = np.linalg.lstsq(J[i], b[i], rcond=None)[0]
+            except np.linalg.LinAlgError:
+                pass
+        return out
+
+
+def _newton(prob: _Problem, x0, tol, max_iter):
+    """Damped Newton, per case. Returns x, residual max-norm, converged flags, iterations."""
+    B = x0.shape[0]
+    x = x0.copy()
+    res, J, _ = prob.shoot(x, tangent=True)
+    norm = np.max(np.abs(res), axis=1)
+    norm[~np.isfinite(norm)] = np.inf
+    iters = np.zeros(B, dtype=int)
+    alive = np.isfinite(norm)
+    for _ in range(max_iter):
+        act = np.nonzero(alive & (norm > tol))[0]
+        if act.size == 0:
+            break
+        dx = _solve_linear(J[act], -res[act])
+        bad = ~np.all(np.isfinite(dx), axis=1)
+        alive[act[bad]] = False
+        act, dx = act[~bad], dx[~bad]
+        iters[act] += 1
+        alpha = np.ones(act.size)
+        pend = np.arange(act.size)
+        sub = prob.take(act)
+        for _ls in range(12):
+            if pend.size == 0:
+                break
+            idx = act[pend]
+            xt = x[idx] + alpha[pend, None] * dx[pend]
+            p = sub.take(pend) if pend.size != act.size else sub
+            rt, Jt, _ = p.shoot(xt, tangent=True)
+            nt = np.max(np.abs(rt), axis=1)
+            ok = np.isfinite(nt) & (nt < (1.0 - 1e-4 * alpha[pend]) * norm[idx])
+            ok |= np.isfinite(nt) & (nt <= tol)
+            acc = idx[ok]
+            x[acc], res[acc], J[acc], norm[acc] = xt[ok], rt[ok], Jt[ok], nt[ok]
+            alpha[pend[~ok]] *= 0.5
+            pend = pend[~ok]
+        if pend.size:  # line search failed: stop iterating these
+            alive[act[pend]] = False
+    conv = norm <= tol
+    return x, norm, conv, iters
+
+
+def _per_case(value, tail, B, name):
+    """Broadcast None / (tail) / (B, tail) to (B, tail) float."""
+    if value is None:
+        return np.zeros((B,) + tail)
+    a = np.asarray(value, dtype=float)
+    if a.shape == tail:
+        a = np.broadcast_to(a, (B,) + tail)
+    if a.shape != (B,) + tail:
+        raise ValueError(f'{name} must have shape {tail} or {(B,) + tail}, got {a.shape}')
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f'{name} contains non-finite values')
+    return np.array(a, dtype=float)
+
+
+def _batch_size(*items):
+    B = None
+    for name, value, tail in items:
+        if value is None:
+            continue
+        a = np.asarray(value, dtype=float)
+        if a.shape == tail:
+            continue
+        if a.ndim == len(tail) + 1 and a.shape[1:] == tail:
+            if B is not None and a.shape[0] != B:
+                raise ValueError(f'inconsistent batch sizes: {name} has {a.shape[0]} cases, '
+                                 f'others {B}')
+            B = a.shape[0]
+        else:
+            raise ValueError(f'{name} must have shape {tail} or (B,) + {tail}, got {a.shape}')
+    return 1 if B is None else B
+
+
+def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_force, magnet,
+           tip_mass, gravity, steps):
+    L, EI = rod.length, rod.EI_y
+    cF, cM, cq = L ** 2 / EI, L / EI, L ** 3 / EI
+    point_loads = list(point_loads or ())
+    fixtures = list(fixtures or ())
+    items = [('tip_force', tip_force, (3,)), ('tip_moment', tip_moment, (3,)),
+             ('distributed_force', distributed_force, (3,))]
+    for i, pl in enumerate(point_loads):
+        if not isinstance(pl, PointLoad):
+            raise TypeError(f'point_loads[{i}] must be a PointLoad')
+        items += [(f'point_loads[{i}].force', pl.force, (3,)),
+                  (f'point_loads[{i}].moment', pl.moment, (3,))]
+    for i, fx in enumerate(fixtures):
+        if not isinstance(fx, Fixture):
+            raise TypeError(f'fixtures[{i}] must be a Fixture')
+        items.append((f'fixtures[{i}].target', fx.target, (3,)))
+    if magnet is not None:
+        if not isinstance(magnet, TipMagnet):
+            raise TypeError('magnet must be a TipMagnet')
+        items += [('magnet.field', magnet.field, (3,)), ('magnet.gradient', magnet.gradient, (3, 3))]
+        mu = np.asarray(magnet.dipole_moment, dtype=float)
+        if mu.ndim == 1:
+            items.append(('magnet.dipole_moment', mu[:, None], (1,)))
+    tm = np.asarray(tip_mass, dtype=float)
+    if tm.ndim == 1:
+        items.append(('tip_mass', tm[:, None], (1,)))
+    B = _batch_size(*items)
+
+    if not (isinstance(steps, (int, np.integer)) and steps >= 1):
+        raise ValueError(f'steps must be a positive integer, got {steps!r}')
+    # knots: 0, load points, 1 (dimensionless)
+    svals = [0.0, 1.0]
+    for pl in point_loads:
+        s = float(pl.arc_length)
+        if not (np.isfinite(s) and 0.0 <= s <= L):
+            raise ValueError(f'point load arc length {pl.arc_length!r} outside [0, {L}]')
+        svals.append(s / L)
+    for fx in fixtures:
+        s = float(fx.arc_length)
+        if not (np.isfinite(s) and 0.0 < s <= L):
+            raise ValueError(f'fixture arc length {fx.arc_length!r} outside (0, {L}]')
+        svals.append(s / L)
+    knots = np.unique(np.round(np.array(svals), 12))
+    lengths = np.diff(knots)
+    spi = [max(1, int(np.ceil(steps * li - 1e-9))) for li in lengths]
+
+    def knot_of(s):
+        return int(np.argmin(np.abs(knots - s / L)))
+
+    P = len(knots)
+    jump_f = np.zeros((B, P, 3))
+    jump_m = np.zeros((B, P, 3))
+    for i, pl in enumerate(point_loads):
+        k = knot_of(pl.arc_length)
+        jump_f[:, k] += cF * _per_case(pl.force, (3,), B, f'point_loads[{i}].force')
+        jump_m[:, k] += cM * _per_case(pl.moment, (3,), B, f'point_loads[{i}].moment')
+    fix_index, fix_H, fix_target, fix_straight = [], [], [], []
+    order = sorted(range(len(fixtures)), key=lambda i: fixtures[i].arc_length)
+    for i in order:
+        fx = fixtures[i]
+        H = _held_directions(fx.free_axis)
+        fix_index.append(knot_of(fx.arc_length))
+        fix_H.append(H)
+        tgt = _per_case(fx.target, (3,), B, f'fixtures[{i}].target') / L
+        fix_target.append(tgt @ H)
+        fix_straight.append(np.array([fx.arc_length / L, 0.0, 0.0]) @ H)
+    if len(set(fix_index)) != len(fix_index):
+        raise ValueError('two fixtures at the same arc length')
+    K = len(fixtures)
+    fix_H = np.array(fix_H).reshape(K, 3, 2)
+    fix_target = np.stack(fix_target, axis=1) if K else np.zeros((B, 0, 2))
+    fix_straight = np.array(fix_straight).reshape(K, 2)
+
+    mag_mu = mag_B = mag_G = mag_fn = None
+    if magnet is not None:
+        mag_mu = np.broadcast_to(np.asarray(magnet.dipole_moment, dtype=float), (B,)).copy()
+        if not np.all(np.isfinite(mag_mu)):
+            raise ValueError('magnet.dipole_moment must be finite')
+        mag_fn = magnet.field_fn
+        if mag_fn is None:
+            mag_B = _per_case(magnet.field, (3,), B, 'magnet.field')
+            mag_G = _per_case(magnet.gradient, (3, 3), B, 'magnet.gradient')
+        elif magnet.field is not None or magnet.gradient is not None:
+            raise ValueError('give either magnet.field/gradient or magnet.field_fn, not both')
+    mass = np.broadcast_to(np.asarray(tip_mass, dtype=float), (B,))
+    g = np.asarray(gravity, dtype=float).reshape(3)
+    if not (np.all(np.isfinite(mass)) and np.all(mass >= 0) and np.all(np.isfinite(g))):
+        raise ValueError('tip_mass must be finite and >= 0 and gravity a finite 3-vector')
+    weight = cF * mass[:, None] * g[None, :]
+    prob = _Problem(kinv=EI / rod.stiffness, knots=knots, steps_per_interval=spi,
+                    jump_f=jump_f, jump_m=jump_m, fix_index=fix_index, fix_H=fix_H,
+                    fix_target=fix_target, fix_straight=fix_straight,
+                    tip_f=cF * _per_case(tip_force, (3,), B, 'tip_force'),
+                    tip_m=cM * _per_case(tip_moment, (3,), B, 'tip_moment'),
+                    fdist=cq * _per_case(distributed_force, (3,), B, 'distributed_force'),
+                    mag_mu=mag_mu, mag_B=mag_B, mag_G=mag_G, mag_fn=mag_fn, weight=weight,
+                    L=L, EI=EI)
+    return prob, order
+
+
+def _unknown_scale(prob: _Problem):
+    s = np.empty(prob.nu)
+    s[0:3] = prob.EI / prob.L ** 2
+    s[3:6] = prob.EI / prob.L
+    s[6:] = prob.EI / prob.L ** 2
+    return s
+
+
+def _continuation(prob: _Problem, stages, tol, max_iter):
+    """Follow lam = 1/stages, 2/stages, ..., 1 from the unloaded rod (a quasi-static loading),
+    with a secant predictor from the previous two load levels."""
+    B = prob.B
+    x_prev = np.zeros((B, prob.nu))       # unknowns of the unloaded rod
+    x = None
+    ok = np.ones(B, dtype=bool)
+    iters = np.zeros(B, dtype=int)
+    norm = np.full(B, np.inf)
+    for j in range(1, stages + 1):
+        pj = prob if (j == stages and prob.lam == 1.0) else prob.take(np.arange(B), lam=j / stages)
+        if x is None:
+            xg = pj.straight_guess()
+        else:
+            xg = 2.0 * x - x_prev
+            xg[~ok] = x[~ok]
+        xn, norm, cb, ib = _newton(pj, xg, tol if j == stages else 1e3 * tol, max_iter)
+        ok &= cb
+        iters += ib
+        x_prev, x = (x if x is not None else x_prev), xn
+    return x, norm, ok, iters
+
+
+def _solve_chunk(prob: _Problem, x0, tol, max_iter, continuation_step):
+    """Newton from the warm start or from the straight rod; large loads by load continuation
+    (stages ~ load measure / continuation_step, a power of two); failures retried with 4x and 16x
+    as many stages."""
+    B = prob.B
+    x = np.zeros((B, prob.nu))
+    norm = np.full(B, np.inf)
+    conv = np.zeros(B, dtype=bool)
+    iters = np.zeros(B, dtype=int)
+    if continuation_step:
+        meas = prob.load_measure() / float(continuation_step)
+        stages = 2 ** np.ceil(np.log2(np.maximum(meas, 1.0))).astype(int)
+    else:
+        stages = np.ones(B, dtype=int)
+    if x0 is not None:
+        x, norm, conv, iters = _newton(prob, x0.copy(), tol, max_iter)
+        stages[conv] = 0
+    for mult in ([1, 4, 16] if continuation_step else [1]):
+        for st in np.unique(stages[~conv & (stages > 0)]):
+            idx = np.nonzero(~conv & (stages == st))[0]
+            xb, nb, cb, ib = _continuation(prob.take(idx), int(st * mult), tol, max_iter)
+            better = cb | (nb < norm[idx])
+            sel = idx[better]
+            x[sel], norm[sel], conv[sel] = xb[better], nb[better], cb[better]
+            iters[idx] += ib
+        if conv.all():
+            break
+    return x, norm, conv, iters
+
+
+def solve(rod: Rod, tip_force=None, tip_moment=None, *, point_loads: Sequence[PointLoad] = (),
+          fixtures: Sequence[Fixture] = (), distributed_force=None,
+          magnet: Optional[TipMagnet] = None, tip_mass=0.0, gravity=(0.0, 0.0, -9.81),
+          steps: int = DEFAULT_STEPS, tol: float = 1e-10, max_iter: int = 30,
+          continuation_step: Optional[float] = 3.0, initial_guess=None, chunk_size: int = 2048,
+          store_shape: bool = True, progress: Optional[Callable[[int, int], None]] = None
+          ) -> RodSolution:
+    """Solve the clamped rod for a batch of load cases (SI units, `prb_base` frame).
+
+    tip_force (N), tip_moment (N m), distributed_force (N/m) and the point loads' / fixtures' /
+    magnet's arrays are each one value for all cases or one per case (leading dimension B).
+    `steps` RK4 steps cover the length (split between load points). `initial_guess` is a previous
+    RodSolution (or its `unknowns`, (B, 6 + 2K)) to warm start Newton. `progress(done, total)` is
+    called after each chunk of `chunk_size` cases.
+    """
+    if not isinstance(rod, Rod):
+        raise TypeError('rod must be a Rod')
+    prob, order = _build(rod, tip_force, tip_moment, point_loads, fixtures, distributed_force,
+                         magnet, tip_mass, gravity, steps)
+    B, K = prob.B, prob.K
+    scale = _unknown_scale(prob)
+    x0 = None
+    if initial_guess is not None:
+        u = initial_guess.unknowns if isinstance(initial_guess, RodSolution) else initial_guess
+        u = np.asarray(u, dtype=float)
+        if u.shape != (B, prob.nu):
+            raise ValueError(f'initial_guess must have shape {(B, prob.nu)}, got {u.shape}')
+        x0 = u.copy()
+        # reaction unknowns are stored in `unknowns` as held components in fixture order
+        xr = x0[:, 6:].reshape(B, K, 2)[:, order] if K else x0[:, 6:]
+        x0 = np.concatenate([x0[:, :6], xr.reshape(B, -1)], axis=1) / scale
+    chunk = max(1, int(chunk_size))
+    xs, norms, convs, its = [], [], [], []
+    for a in range(0, B, chunk):
+        idx = np.arange(a, min(B, a + chunk))
+        sub = prob.take(idx) if (a > 0 or idx.size < B) else prob
+        with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+            x, nrm, cv, it = _solve_chunk(sub, None if x0 is None else x0[idx], tol, max_iter,
+                                          continuation_step)
+        xs.append(x); norms.append(nrm); convs.append(cv); its.append(it)
+        if progress is not None:
+            progress(int(idx[-1]) + 1, B)
+    x = np.concatenate(xs)
+    norm, conv, iters = np.concatenate(norms), np.concatenate(convs), np.concatenate(its)
+
+    # final pass: outputs (no tangent)
+    res, _, out = prob.shoot(x, tangent=False, store=store_shape)
+    L, EI = prob.L, prob.EI
+    Yend = out['Y_end']
+    tipR = Yend[:, 3:12].reshape(B, 3, 3).transpose(0, 2, 1)
+    s_nodes = np.concatenate([[0.0], *[np.linspace(prob.knots[i], prob.knots[i + 1],
+                                                    prob.steps_per_interval[i] + 1)[1:]
+                                       for i in range(len(prob.knots) - 1)]]) * L
+    pos = rot = nf = nm = None
+    if store_shape:
+        Ys = np.stack(out['nodes'], axis=1)  # (B, N+1, 18)
+        pos = Ys[:, :, 0:3] * L
+        rot = Ys[:, :, 3:12].reshape(B, -1, 3, 3).transpose(0, 1, 3, 2).copy()
+        nf = Ys[:, :, 12:15] * (EI / L ** 2)
+        nm = Ys[:, :, 15:18] * (EI / L)
+    # fixture outputs in the caller's fixture order
+    inv = np.argsort(order)
+    fr = np.stack([x[:, 6 + 2 * k: 8 + 2 * k] @ prob.fix_H[k].T for k in range(K)], axis=1) \
+        if K else np.zeros((B, 0, 3))
+    fpos = out['fix_r'] * L
+    unknowns = x * scale
+    if K:
+        unknowns = np.concatenate([unknowns[:, :6],
+                                   unknowns[:, 6:].reshape(B, K, 2)[:, inv].reshape(B, -1)], axis=1)
+    return RodSolution(
+        s=s_nodes, positions=pos, rotations=rot, internal_force=nf, internal_moment=nm,
+        tip_position=Yend[:, 0:3] * L, tip_rotation=tipR,
+        tip_force=out['F'] * (EI / L ** 2), tip_moment=out['M'] * (EI / L),
+        fixture_positions=fpos[:, inv], fixture_forces=fr[:, inv] * (EI / L ** 2),
+        base_force=-x[:, 0:3] * (EI / L ** 2), base_moment=-x[:, 3:6] * (EI / L),
+        unknowns=unknowns, converged=conv & (np.max(np.abs(res), axis=1) <= 10 * tol),
+        residual=np.max(np.abs(res), axis=1), iterations=iters, steps=int(sum(prob.steps_per_interval)))

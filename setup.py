@@ -9,6 +9,8 @@ PACKAGE = 'prb_estimator'
 # Only executables whose issue is done are listed here.
 CONSOLE_SCRIPTS = [
     'prb = prb_estimator.cli.main:main',
+    'estimator_node = prb_estimator.nodes.estimator_node:main',
+    'coil_field_node = prb_estimator.nodes.coil_field_node:main',
 ]
 
 setup(

@@ -11,7 +11,8 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
 
 from msg_adapters.diagnostics import array_msg
@@ -77,19 +78,22 @@ def declare_parameters(node: Node, params: list[Param]) -> dict:
 def run_node(node_factory: Callable[[], Node], args=None, executor=None) -> int:
     """rclpy.init, build the node, spin until SIGINT/SIGTERM, then shut down cleanly.
 
-    The node may define ``on_shutdown()``, called before destruction (for example to zero
-    coil currents). A ParameterError at construction exits with status 2 and the message."""
-    rclpy.init(args=args)
-    signal.signal(signal.SIGTERM, lambda *_: _raise_interrupt())
+    rclpy's own signal handler would shut the context down at SIGINT before the node could
+    publish its last messages, so both signals raise KeyboardInterrupt here instead and the
+    node's optional ``on_shutdown()`` runs with a valid context (for example to publish zero
+    coil currents). The spin wakes every 0.1 s to see the signal. A ParameterError at
+    construction exits with status 2 and the message."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _raise_interrupt)
     node = None
     code = 0
+    executor = executor or SingleThreadedExecutor()
     try:
         node = node_factory()
-        if executor is None:
-            rclpy.spin(node)
-        else:
-            executor.add_node(node)
-            executor.spin()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except ParameterError as exc:
         print(f'[error] {exc}', file=sys.stderr)
         code = 2
@@ -103,12 +107,14 @@ def run_node(node_factory: Callable[[], Node], args=None, executor=None) -> int:
                     hook()
                 except Exception as exc:  # never mask the shutdown
                     print(f'[warn] on_shutdown failed: {exc}', file=sys.stderr)
+            executor.remove_node(node)
             node.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
     return code
 
 
-def _raise_interrupt():
+def _raise_interrupt(*_):
     raise KeyboardInterrupt
 
 

@@ -1,0 +1,292 @@
+"""Graph test of coil_field_node: the node in its own process (Bringup), a client in this one.
+
+What the node publishes is checked against the coil model evaluated here (B = A_B I, G = A_G I,
+F = Gᵀ μ), never against numbers the node reports about itself."""
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from builtin_interfaces.msg import Time                               # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray                        # noqa: E402
+from geometry_msgs.msg import PoseStamped, Vector3Stamped               # noqa: E402
+from rclpy.context import Context                                      # noqa: E402
+from rclpy.executors import SingleThreadedExecutor                     # noqa: E402
+from sensor_msgs.msg import MagneticField                              # noqa: E402
+from std_msgs.msg import Float64MultiArray                             # noqa: E402
+from std_srvs.srv import SetBool                                       # noqa: E402
+
+from msg_adapters.geometry import pose_stamped, vector3_stamped        # noqa: E402
+from msg_adapters.magnetic import array_to_np, field_to_np, gradient_to_np, np_to_field  # noqa: E402
+from prb_estimator.bringup import Bringup                              # noqa: E402
+from prb_estimator.coils import dipole_wrench, load_coil_config        # noqa: E402
+
+NODE = 'prb_estimator.nodes.coil_field_node'
+RATE, TIMEOUT, MAX_RATE = 50.0, 0.5, 400.0
+LIMITS = np.array([20.0, 20.0, 10.0, 20.0, 20.0, 20.0])               # coil_3 derated
+NAMES = ['coil_2', 'coil_1', 'coil_3', 'coil_4', 'coil_6', 'coil_5']  # output order ≠ model order
+MAGNET = np.array([0.01, -0.005, 0.02])
+
+
+class Client:
+    def __init__(self, node, executor):
+        self.node, self.ex = node, executor
+        self.currents, self.fields, self.gradients, self.diags = [], [], [], []
+        node.create_subscription(Float64MultiArray, 'coil_currents', lambda m: self.currents.append(m), 50)
+        node.create_subscription(MagneticField, 'field', lambda m: self.fields.append(m), 50)
+        node.create_subscription(Float64MultiArray, 'field_gradient', lambda m: self.gradients.append(m), 50)
+        node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: self.diags.append(m), 50)
+        self.pub_field = node.create_publisher(MagneticField, 'field_command', 10)
+        self.pub_force = node.create_publisher(Vector3Stamped, 'force_command', 10)
+        self.pub_pose = node.create_publisher(PoseStamped, 'tip_pose', 10)
+        self.enable_cli = node.create_client(SetBool, 'enable')
+        self.command = None                       # (B, frame, stamp) re-sent every spin step
+        self.force = None
+
+    def spin(self, seconds, until=None):
+        end = time.monotonic() + seconds
+        next_cmd = 0.0
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if now >= next_cmd:
+                if self.command is not None:
+                    B, frame, stamp = self.command
+                    self.pub_field.publish(np_to_field(B, stamp, frame))
+                if self.force is not None:
+                    self.pub_force.publish(vector3_stamped(self.force, Time(), 'world'))
+                next_cmd = now + 0.02
+            self.ex.spin_once(timeout_sec=0.01)
+            if until is not None and until():
+                return True
+        return until is None
+
+    def last_currents(self, k=1):
+        return [array_to_np(m) for m in self.currents[-k:]]
+
+    def steady(self, seconds=3.0, k=5):
+        """Spin until the last k current vectors are identical; return the latest."""
+        def same():
+            c = self.last_currents(k)
+            return len(c) == k and all(np.array_equal(c[0], x) for x in c[1:])
+        self.currents.clear()
+        assert self.spin(seconds, same), 'currents did not settle'
+        return self.last_currents()[0]
+
+    def enable(self, on: bool):
+        assert self.enable_cli.wait_for_service(timeout_sec=10.0)
+        fut = self.enable_cli.call_async(SetBool.Request(data=on))
+        self.spin(5.0, fut.done)
+        assert fut.result().success
+
+    def last_status(self):
+        for arr in reversed(self.diags):
+            for s in arr.status:
+                if 'coil currents' in s.name:
+                    return s
+        return None
+
+
+@pytest.fixture(scope='module')
+def cfg():
+    return load_coil_config()
+
+
+@pytest.fixture(scope='module')
+def rig(ros_domain_id, tmp_path_factory):
+    params = {'publish_rate': RATE, 'command_timeout': TIMEOUT, 'max_current_rate': MAX_RATE,
+              'coil_names': NAMES, 'max_current': LIMITS.tolist(), 'magnet_position': MAGNET.tolist(),
+              'dipole_direction': [0.0, 0.0, 1.0], 'diagnostics_period': 0.2}
+    bringup = Bringup(ros_domain_id, log_dir=tmp_path_factory.mktemp('coil_node'))
+    bringup.start('coil_field_node', NODE, params=params)
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('coil_field_test_client', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    client = Client(node, ex)
+    assert client.spin(15.0, lambda: len(client.currents) > 3), bringup.log_text('coil_field_node')
+    yield client, bringup
+    bringup.stop()
+    ex.shutdown()
+    node.destroy_node()
+    rclpy.shutdown(context=ctx)
+
+
+def _model_order(I_out, cfg):
+    """Currents in coil_names order → model (config) order."""
+    I = np.zeros(len(cfg.names))
+    for k, name in enumerate(NAMES):
+        I[cfg.names.index(name)] = I_out[k]
+    return I
+
+
+def test_zero_until_enabled(rig):
+    client, _ = rig
+    client.command = (np.array([0.0, 0.01, 0.0]), 'world', Time(sec=5))
+    client.currents.clear()
+    client.spin(1.0)
+    assert len(client.currents) >= 0.2 * RATE
+    assert all(np.all(c == 0) for c in client.last_currents(len(client.currents)))
+    msg = client.currents[-1]
+    assert [d.label for d in msg.layout.dim] == ['coils'] and msg.layout.dim[0].size == 6
+    assert np.all(field_to_np(client.fields[-1]) == 0)
+
+
+def test_enable_produces_commanded_field_with_ramp(rig, cfg):
+    client, _ = rig
+    B = np.array([0.012, -0.004, 0.008])
+    client.command = (B, 'world', Time(sec=1234, nanosec=5678))
+    client.enable(True)
+    client.currents.clear()
+    I_out = client.steady()
+    ramp = np.array([array_to_np(m) for m in client.currents])
+    I = _model_order(I_out, cfg)
+    model = cfg.dipole_model()
+    np.testing.assert_allclose(model.field(MAGNET, I), B, atol=1e-9)
+    # published field and gradient are A_B I and A_G I at the magnet, stamped with the command
+    client.fields.clear()
+    client.gradients.clear()
+    client.spin(0.3)
+    np.testing.assert_allclose(field_to_np(client.fields[-1]), model.field(MAGNET, I), atol=1e-12)
+    np.testing.assert_allclose(gradient_to_np(client.gradients[-1]), model.gradient(MAGNET, I), atol=1e-10)
+    assert client.fields[-1].header.frame_id == 'world'
+    assert (client.fields[-1].header.stamp.sec, client.fields[-1].header.stamp.nanosec) == (1234, 5678)
+    # rate limit: no coil moved by more than max_current_rate over two periods per message
+    if len(ramp) > 1:
+        assert np.abs(np.diff(ramp, axis=0)).max() <= 2 * MAX_RATE / RATE + 1e-9
+
+
+def test_infeasible_command_never_exceeds_limits(rig, cfg):
+    client, _ = rig
+    B = np.array([0.0, 0.6, 0.8])                       # 1 T
+    client.command = (B, 'world', Time())
+    client.currents.clear()
+    I_out = client.steady()
+    seen = np.array([array_to_np(m) for m in client.currents])
+    assert np.all(np.abs(seen) <= LIMITS + 1e-9)
+    assert np.max(np.abs(I_out) / LIMITS) == pytest.approx(1.0, rel=1e-9)
+    Bm = cfg.dipole_model().field(MAGNET, _model_order(I_out, cfg))
+    assert Bm @ B / np.linalg.norm(Bm) == pytest.approx(1.0, abs=1e-9)        # direction kept
+    assert client.spin(2.0, lambda: (s := client.last_status()) is not None and 'beyond capability' in s.message)
+
+
+def test_bad_commands_rejected(rig, cfg):
+    client, _ = rig
+    good = np.array([-0.005, 0.01, 0.0])
+    client.command = (good, 'world', Time())
+    I_good = client.steady()
+    for bad in ((np.array([np.nan, 0.0, 0.0]), 'world'), (np.array([0.0, 0.0, np.inf]), 'world'),
+                (np.array([0.0, 0.02, 0.0]), 'prb_base'), (np.array([0.0, 0.02, 0.0]), '')):
+        client.diags.clear()
+        client.command = None
+        client.pub_field.publish(np_to_field(bad[0], Time(), bad[1]))
+        client.spin(0.1)
+        client.command = (good, 'world', Time())          # the valid stream goes on
+        client.spin(0.3, lambda: (s := client.last_status()) is not None and 'rejected' in s.message)
+        assert np.array_equal(client.last_currents()[0], I_good)
+        s = client.last_status()
+        assert s is not None and 'rejected' in s.message, s
+
+
+def test_force_command_with_tip_pose(rig, cfg):
+    client, _ = rig
+    p, R = np.array([-0.01, 0.015, 0.0]), np.eye(3)[:, [1, 2, 0]]        # dipole along world y
+    client.pub_pose.publish(pose_stamped(p, R, Time(), 'world'))
+    B, F = np.array([0.0, 0.005, 0.0]), np.array([0.002, 0.0, -0.003])     # feasible (peak 8.4 A)
+    client.command = (B, 'world', Time())
+    client.force = F
+    client.spin(0.3)
+    I = _model_order(client.steady(), cfg)
+    model = cfg.dipole_model()
+    Bm, Gm = model.field(p, I), model.gradient(p, I)
+    Fm, _ = dipole_wrench(0.176 * R[:, 0], Bm, Gm)
+    np.testing.assert_allclose(Bm, B, atol=1e-9)
+    np.testing.assert_allclose(Fm, F, atol=1e-9)
+    client.force = None
+    # a pose inside a coil: the node cannot model the field there and zeroes the currents
+    client.pub_pose.publish(pose_stamped(cfg.positions[0], R, Time(), 'world'))
+    assert client.spin(1.0, lambda: np.all(client.last_currents()[0] == 0))
+    client.pub_pose.publish(pose_stamped(MAGNET, np.eye(3)[:, [2, 0, 1]], Time(), 'world'))
+    client.spin(0.2)
+
+
+def test_watchdog_zeroes_after_timeout(rig):
+    client, _ = rig
+    client.command = (np.array([0.0, 0.0, 0.01]), 'world', Time())
+    assert np.any(client.steady() != 0)
+    client.command = None
+    t0 = time.monotonic()
+    assert client.spin(TIMEOUT + 1.0, lambda: np.all(client.last_currents()[0] == 0))
+    assert time.monotonic() - t0 > 0.8 * TIMEOUT
+    client.currents.clear()
+    client.spin(0.3)
+    assert all(np.all(c == 0) for c in client.last_currents(len(client.currents)))
+    # a fresh command brings the currents back
+    client.command = (np.array([0.0, 0.0, 0.01]), 'world', Time())
+    assert np.any(client.steady() != 0)
+
+
+def test_disable_zeroes_at_once(rig):
+    client, _ = rig
+    client.command = (np.array([0.01, 0.0, 0.0]), 'world', Time())
+    assert np.any(client.steady() != 0)
+    client.enable(False)
+    client.currents.clear()
+    client.spin(0.3)
+    assert client.currents and all(np.all(c == 0) for c in client.last_currents(len(client.currents)))
+
+
+def test_shutdown_publishes_zeros(rig):
+    client, bringup = rig
+    client.enable(True)
+    client.command = (np.array([0.01, 0.0, 0.0]), 'world', Time())
+    assert np.any(client.steady() != 0)
+    client.command = None
+    codes = bringup.stop()
+    client.spin(0.5)
+    assert codes['coil_field_node'] == 0, bringup.log_text('coil_field_node')
+    assert np.all(client.last_currents()[0] == 0)
+
+
+def test_bad_parameters_refused(ros_domain_id, tmp_path):
+    with Bringup(ros_domain_id, log_dir=tmp_path) as b:
+        proc = b.start('coil_bad', NODE, params={'max_current': 50.0})      # above the 20 A rating
+        assert proc.wait(timeout=30) == 2
+        assert 'exceeds the coil rating' in b.log_text('coil_bad')
+        proc = b.start('coil_bad2', NODE, params={'coil_names': ['a', 'b']})
+        assert proc.wait(timeout=30) == 2
+        assert 'permutation' in b.log_text('coil_bad2')
+
+
+def test_field_map_model_and_tip_pose_in_base_frame(rig, cfg, tmp_path):
+    """A calibrated field map (.npz) drives the node; the tip pose arrives in prb_base and is
+    mapped to world with base_pose (here: 5 mm along x, 90° about z)."""
+    from prb_estimator.coils import sample_field_map
+    client, _ = rig
+    fmap = sample_field_map(cfg.dipole_model(), [-0.03] * 3, 0.005, (13, 13, 13))
+    fmap.save_npz(tmp_path / 'map.npz')
+    s = float(np.sqrt(0.5))
+    base = [0.005, 0.0, 0.0, 0.0, 0.0, s, s]
+    params = {'field_map': str(tmp_path / 'map.npz'), 'start_enabled': True, 'publish_rate': RATE,
+              'max_current_rate': 0.0, 'base_pose': base}
+    with Bringup(int(rig[1].env["ROS_DOMAIN_ID"]), log_dir=tmp_path) as b:
+        b.start('coil_map', NODE, params=params)
+        client.currents.clear()
+        assert client.spin(15.0, lambda: len(client.currents) > 3), b.log_text('coil_map')
+        p_base = np.array([0.01, 0.0, 0.0])
+        p_world = np.array([0.005, 0.01, 0.0])                           # Rz(90°) · p_base + t
+        R = np.eye(3)
+        for _ in range(5):
+            client.pub_pose.publish(pose_stamped(p_base, R, Time(), 'prb_base'))
+            client.spin(0.05)
+        B = np.array([0.0, -0.01, 0.004])
+        client.command = (B, 'world', Time())
+        I = client.steady()                                              # model order: default names
+        np.testing.assert_allclose(fmap.field(p_world, I), B, atol=1e-10)
+        client.fields.clear()
+        client.spin(0.2)
+        np.testing.assert_allclose(field_to_np(client.fields[-1]), fmap.field(p_world, I), atol=1e-12)
+        client.command = None
+        assert b.stop()['coil_map'] == 0

@@ -15,6 +15,7 @@ import numpy as np
 from prb_estimator.estimator import Estimate, ManipulatorConfig, ShapeEstimator
 from prb_estimator.model.equilibrium import SolverOptions
 from prb_estimator.model.params import NAMED, PRBParams, RodSpec
+from prb_estimator.shape_fit import ShapeForceEstimator
 
 BASE_FRAME, WORLD_FRAME = 'prb_base', 'world'
 
@@ -88,10 +89,16 @@ def config_from_values(values: dict, base: BasePose) -> ManipulatorConfig:
 class LiveEstimator:
     """Holds the latest gradient and constraints; turns each field into an estimate."""
 
+    MODES = ('constraints', 'tracked_shape')
+
     def __init__(self, config: ManipulatorConfig, base: BasePose | None = None,
-                 options: SolverOptions | None = None):
+                 options: SolverOptions | None = None, mode: str = 'constraints'):
+        if mode not in self.MODES:
+            raise ValueError(f'mode must be one of {self.MODES}, got {mode!r}')
         self.base = base or BasePose()
         self.options = options
+        self.mode = mode
+        self.tracked = None          # measured shape (n, 3) in prb_base (tracked_shape mode)
         self.configure(config)
         self.gradient = np.zeros((3, 3))
         self.gradient_received = False
@@ -103,6 +110,9 @@ class LiveEstimator:
         self.config = config
         self.estimator = ShapeEstimator(config, self.options)
         self._no_fixture = None
+        self.shape_fit = None
+        if self.mode == 'tracked_shape':
+            self.shape_fit = ShapeForceEstimator(config, self.options)
 
     def set_gradient(self, G, frame: str) -> None:
         G = np.asarray(G, dtype=float)
@@ -131,8 +141,17 @@ class LiveEstimator:
             out.append((pb, rb[:, 1:3].copy()))
         self.constraints = out
 
+    def set_tracked_shape(self, points, frame: str) -> None:
+        """The measured centreline (base to tip), for the tracked_shape mode."""
+        P = np.asarray(points, dtype=float).reshape(-1, 3)
+        if len(P) < 5 or not np.all(np.isfinite(P)):
+            raise InputError('tracked shape needs at least 5 finite points')
+        self.tracked = np.stack([self.base.point_to_base(p, frame) for p in P])
+
     @property
     def ready(self) -> tuple[bool, str]:
+        if self.mode == 'tracked_shape':
+            return (True, '') if self.tracked is not None else (False, 'waiting for tracker/shape')
         if self.config.contact_arc_lengths and self.constraints is None:
             return False, 'waiting for constraints'
         return True, ''
@@ -148,7 +167,9 @@ class LiveEstimator:
             raise InputError(why)
         Bb = self.base.vector_to_base(B, frame)
         constraints, G = self.constraints, self.gradient      # one snapshot per estimate
-        if constraints:
+        if self.mode == 'tracked_shape':
+            est = self.shape_fit.estimate(self.tracked, Bb, G)
+        elif constraints:
             est = self.estimator.estimate(constraints, field=Bb, gradient=G)
         else:
             est = self._free_estimator().estimate([], field=Bb, gradient=G)

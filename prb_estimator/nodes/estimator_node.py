@@ -52,8 +52,13 @@ PARAMS = [
     Param('solver_max_iterations', 30, 'Newton iterations per solve', (1, 1000)),
     Param('marker_force_scale', 0.1, 'force arrow length in markers, m per N', (0.0, 100.0)),
     Param('diagnostics_period', 1.0, 'diagnostics publish period, s', (0.01, 60.0), read_only=True),
+    Param('mode', 'constraints', "'constraints': fixture positions from `constraints`; 'tracked_shape': "
+          'contact forces fitted to tracker/shape (fixture positions unknown)', read_only=True),
+    Param('tracked_shape_timeout', 0.5, 'tracked_shape mode: a measured shape older than this (s) is not used',
+          (0.0, 3600.0)),
 ]
-MODEL_KEYS = {p.name for p in PARAMS} - {'field_timeout', 'marker_force_scale', 'diagnostics_period'}
+MODEL_KEYS = {p.name for p in PARAMS} - {'field_timeout', 'marker_force_scale', 'diagnostics_period',
+                                         'tracked_shape_timeout'}
 
 
 class EstimatorNode(Node):
@@ -83,6 +88,9 @@ class EstimatorNode(Node):
         self.create_subscription(MagneticField, 'field', self.on_field, qos_profile_sensor_data)
         self.create_subscription(Float64MultiArray, 'field_gradient', self.on_gradient, qos_profile_sensor_data)
         self.create_subscription(PoseArray, 'constraints', self.on_constraints, LATCHED)
+        self.shape_rx = None
+        if self.values['mode'] == 'tracked_shape':
+            self.create_subscription(Path, 'tracker/shape', self.on_tracked_shape, RELIABLE)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.diag = DiagnosticsPublisher(self, 'prb_estimator', self.values['diagnostics_period'])
         self.diag.add('estimator', self.diagnose)
@@ -100,7 +108,10 @@ class EstimatorNode(Node):
         except ValueError as exc:
             raise ParameterError(str(exc)) from exc
         opts = SolverOptions(tol=float(values['solver_tolerance']), max_iter=int(values['solver_max_iterations']))
-        return LiveEstimator(cfg, base, opts)
+        try:
+            return LiveEstimator(cfg, base, opts, mode=values['mode'])
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from exc
 
     def on_set_parameters(self, params) -> SetParametersResult:
         """Every model parameter applies live (the estimator is rebuilt between two estimates and
@@ -168,6 +179,15 @@ class EstimatorNode(Node):
                 self.live.constraints = None
             self._reject(f'constraints rejected: {exc}', ERROR)
 
+    def on_tracked_shape(self, msg: Path) -> None:
+        try:
+            P, _ = geo.path_to_np(msg)
+            with self._lock:
+                self.live.set_tracked_shape(P, msg.header.frame_id or BASE_FRAME)
+            self.shape_rx = self._now()
+        except (ValueError, InputError) as exc:
+            self._reject(f'tracker/shape rejected: {exc}')
+
     def _reject(self, why: str, level: int = WARN) -> None:
         self.n_rejected += 1
         self.last_error, self.last_error_level = why, level
@@ -194,6 +214,10 @@ class EstimatorNode(Node):
                             self._reject(f'constraints do not fit the new parameters: {exc}', ERROR)
                     self.get_logger().info('model parameters changed; warm start restarted')
                 live = self.live
+                if live.mode == 'tracked_shape' and finite_age(self._now(), self.shape_rx) > \
+                        self.values['tracked_shape_timeout']:
+                    self._reject('tracker/shape is stale: no estimate for this field')
+                    continue
             # solve outside the lock so callbacks keep filling the mailbox; LiveEstimator reads
             # its gradient and constraints once per estimate (attribute swaps are atomic)
             try:
@@ -216,14 +240,14 @@ class EstimatorNode(Node):
 
     def _publish(self, stamp, est, live) -> None:
         f = BASE_FRAME
-        n_fix = len(live.constraints or [])
+        n_fix = len(est.contact_forces)
         for k in range(n_fix):
             self.pub_contacts[k].publish(geo.wrench_stamped(est.contact_forces[k], np.zeros(3), stamp, f))
         self.pub_tip_wrench.publish(geo.wrench_stamped(est.tip_force, est.tip_moment, stamp, f))
         self.pub_tip_pose.publish(geo.pose_stamped(est.tip_position, est.tip_rotation, stamp, f))
         self.pub_shape.publish(geo.np_to_path(est.shape_points, est.shape_frames, stamp, f))
         if self.pub_markers.get_subscription_count() > 0:
-            pts = [live.constraints[k][0] for k in range(n_fix)]
+            pts = [est.joint_positions[live.estimator.chain.load_point_index[k]] for k in range(n_fix)]
             self.pub_markers.publish(markers.shape_markers(
                 stamp, f, shape=est.shape_points, joints=est.joint_positions,
                 forces=list(zip(pts, est.contact_forces[:n_fix])), force_scale=self.values['marker_force_scale']))
@@ -233,6 +257,8 @@ class EstimatorNode(Node):
         now = self._now()
         ages = {'field': finite_age(now, self.field_rx), 'field_gradient': finite_age(now, self.gradient_rx),
                 'constraints': finite_age(now, self.constraints_rx)}
+        if self.values['mode'] == 'tracked_shape':
+            ages['tracked_shape'] = finite_age(now, self.shape_rx)
         for k, a in ages.items():
             st.add(f'{k}_age_s', 'never' if a == float('inf') else f'{a:.3f}')
         st.add('estimates', self.n_estimates)

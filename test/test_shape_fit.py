@@ -1,0 +1,61 @@
+"""Contact forces from a measured shape, fixture positions unknown (issue 4, Sec. 4.4)."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from prb_estimator.cli import api
+from prb_estimator.live import BasePose, InputError, LiveEstimator
+from prb_estimator.shape_fit import ShapeForceEstimator, sample_at_arc_lengths
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope='module')
+def scenario():
+    s = json.loads((ROOT / 'config/example_scenario.json').read_text())
+    est, kw = api.scenario_estimator(s)
+    return est, kw, est.estimate(**kw)
+
+
+def test_forces_recovered_from_a_noise_free_shape(scenario):
+    est, kw, truth = scenario
+    e = ShapeForceEstimator(est.config).estimate(truth.shape_points, kw['field'], kw['gradient'])
+    assert e.converged
+    # the only model error left is the spline resampling of the 25-point measured curve
+    np.testing.assert_allclose(e.contact_forces, truth.contact_forces, atol=2e-3 * np.abs(truth.contact_forces).max())
+    np.testing.assert_allclose(e.tip_position, truth.tip_position, atol=1e-5)
+
+
+def test_noisy_shape_gives_bounded_force_error(scenario):
+    est, kw, truth = scenario
+    rng = np.random.default_rng(4)
+    errs = []
+    for _ in range(5):
+        noisy = truth.shape_points + rng.normal(scale=0.1e-3, size=truth.shape_points.shape)   # 0.1 mm tracker noise
+        e = ShapeForceEstimator(est.config).estimate(noisy, kw['field'], kw['gradient'])
+        assert e.converged
+        errs.append(np.abs(e.contact_forces - truth.contact_forces).max())
+    assert np.mean(errs) < 0.1 * np.abs(truth.contact_forces).max()
+
+
+def test_sampling_a_curve_by_arc_length():
+    s = np.linspace(0, 1, 30)
+    line = np.stack([s, 2 * s, 0 * s], 1)
+    P = sample_at_arc_lengths(line, np.array([0.0, np.sqrt(5) / 2]))
+    np.testing.assert_allclose(P, [[0, 0, 0], [0.5, 1.0, 0]], atol=1e-9)
+
+
+def test_live_estimator_tracked_mode_needs_a_shape(scenario):
+    est, kw, truth = scenario
+    live = LiveEstimator(est.config, BasePose(), mode='tracked_shape')
+    with pytest.raises(InputError, match='waiting for tracker/shape'):
+        live.on_field(kw['field'], 'prb_base')
+    with pytest.raises(InputError):
+        live.set_tracked_shape(np.full((25, 3), np.nan), 'prb_base')
+    live.set_tracked_shape(truth.shape_points, 'prb_base')
+    live.set_gradient(kw['gradient'], 'prb_base')
+    e = live.on_field(kw['field'], 'prb_base')
+    assert e.converged
+    np.testing.assert_allclose(e.contact_forces, truth.contact_forces, atol=2e-3 * np.abs(truth.contact_forces).max())

@@ -1,0 +1,26 @@
+"""`prb demo`: the simulated lab, the whole pipeline, the paper's comparison."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+HELP = 'run the simulated lab and the whole pipeline (paper Sec. 4.3), record a bag, print the comparison'
+
+
+def add_arguments(p) -> None:
+    p.add_argument('--out', default='out/demo', help='output folder (bag, logs, plots, CSV)')
+    p.add_argument('--steps', type=int, default=169, help='scripted field steps')
+    p.add_argument('--hold', type=float, default=0.45, help='seconds per step')
+    p.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 37)),
+                   help='ROS_DOMAIN_ID for every process (DDS stays on loopback)')
+    p.add_argument('--images', action='store_true', help='record the camera images too')
+    p.add_argument('--prb-set', default='table1', help="estimator PRB parameters: 'table1', 'table3' or ''")
+
+
+def main(args) -> int:
+    from prb_estimator.demo import DemoOptions, run
+    if args.steps < 1 or args.hold <= 0:
+        raise ValueError('--steps must be ≥ 1 and --hold > 0')
+    run(DemoOptions(out=Path(args.out), steps=args.steps, hold=args.hold, domain_id=args.domain_id,
+                    images=args.images, prb_set=args.prb_set))
+    return 0

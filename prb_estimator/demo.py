@@ -1,0 +1,202 @@
+"""The one-command demo: the whole pipeline on the simulated lab (issue 8).
+
+Starts sim_rig_node, coil_field_node, one k3d40_node per fixture, stereo_tracker_node and
+estimator_node as separate processes (a small bringup: there is no ros2 launch in the wheel
+install), records everything into a rosbag2 (mcap), runs the scripted experiment of the paper's
+Sec. 4.3, shuts everything down cleanly (also on Ctrl-C) and reports like the paper (Figs. 7, 8).
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from prb_estimator.bringup import Bringup
+from prb_estimator.sim.experiment import paper_sequence
+
+CONFIG = Path(__file__).resolve().parent.parent / 'config'
+BASE_POSE = [-0.08, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]       # prb_base in world: the tip near the coils' centre
+CONTACTS = [0.030, 0.060]
+
+
+@dataclass
+class DemoOptions:
+    out: Path
+    steps: int = 169
+    hold: float = 0.45            # s per step; the frame is marked at its end
+    domain_id: int = 37
+    images: bool = False          # record the camera streams too
+    prb_set: str = 'table1'
+    quiet: bool = False
+
+
+def log(opts: DemoOptions, text: str) -> None:
+    if not opts.quiet:
+        print(text, flush=True)
+
+
+def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list[str]:
+    pty = out / 'pty'
+    common = {'base_pose': BASE_POSE}
+    b.start('sim_rig_node', 'prb_estimator.nodes.sim_rig_node',
+            params={**common, 'pty_dir': str(pty), 'contact_arc_lengths': CONTACTS})
+    deadline = time.monotonic() + 20
+    links = [pty / f'fixture_{k + 1}' for k in range(len(CONTACTS))]
+    while not all(p.exists() for p in links):
+        if time.monotonic() > deadline or b.dead():
+            raise RuntimeError('sim_rig_node did not come up:\n' + b.log_text('sim_rig_node')[-2000:])
+        time.sleep(0.05)
+    b.start('coil_field_node', 'prb_estimator.nodes.coil_field_node', params_file=CONFIG / 'coil_field.yaml',
+            params={**common, 'start_enabled': False, 'magnet_position': [0.0, 0.0, -0.013]},
+            remaps={'tip_pose': 'tracker/tip_pose'})
+    for k, link in enumerate(links):
+        b.start('k3d40_node', 'prb_estimator.nodes.k3d40_node', namespace=f'fixture_{k + 1}',
+                params_file=CONFIG / 'k3d40.yaml', params={'port': str(link), 'frame_id': f'fixture_{k + 1}'})
+    b.start('stereo_tracker_node', 'prb_estimator.nodes.stereo_tracker_node',
+            params_file=CONFIG / 'stereo_tracker.yaml', params={'tube_length': 0.082})
+    b.start('estimator_node', 'prb_estimator.nodes.estimator_node', params_file=CONFIG / 'estimator.yaml',
+            params={**common, 'prb_set': opts.prb_set, 'contact_arc_lengths': CONTACTS})
+    return ['sim_rig_node', 'coil_field_node', 'fixture_1/k3d40_node', 'fixture_2/k3d40_node',
+            'stereo_tracker_node', 'estimator_node']
+
+
+class Conductor:
+    """The in-process side of the demo: recorder, experiment commands, frame marks, services."""
+
+    def __init__(self, opts: DemoOptions, bag_path: Path):
+        import rclpy
+        from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+        from nav_msgs.msg import Path as PathMsg
+        from sensor_msgs.msg import MagneticField
+        from std_msgs.msg import Header
+        from std_srvs.srv import SetBool, Trigger
+
+        from prb_estimator.bag.record import BagRecorder
+        self.rclpy = rclpy
+        rclpy.init()
+        self.node = rclpy.create_node('prb_demo')
+        n = self.node
+        self.pub_field = n.create_publisher(MagneticField, 'field_command', 10)
+        self.pub_force = n.create_publisher(Vector3Stamped, 'force_command', 10)
+        self.pub_frame = n.create_publisher(Header, 'experiment/frame', 10)
+        self.enable = n.create_client(SetBool, 'enable')
+        self.tares = [n.create_client(Trigger, f'fixture_{k + 1}/tare') for k in range(len(CONTACTS))]
+        self.seen = {}
+        for topic, typ in [('prb/contact_1/wrench', WrenchStamped), ('prb/contact_2/wrench', WrenchStamped),
+                           ('tracker/shape', PathMsg), ('sim/shape', PathMsg), ('fixture_1/wrench', WrenchStamped),
+                           ('fixture_2/wrench', WrenchStamped), ('field', MagneticField)]:
+            n.create_subscription(typ, topic, lambda m, t=topic: self.seen.__setitem__(t, self.seen.get(t, 0) + 1), 10)
+        self.recorder = BagRecorder(n, bag_path, images=opts.images)
+        self.executor = rclpy.executors.MultiThreadedExecutor(num_threads=2)
+        self.executor.add_node(n)
+        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
+        self._spin.start()
+
+    def wait_for(self, topics, timeout: float) -> list[str]:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            missing = [t for t in topics if not self.seen.get(t)]
+            if not missing:
+                return []
+            time.sleep(0.1)
+        return [t for t in topics if not self.seen.get(t)]
+
+    def call(self, client, request, timeout: float = 10.0):
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise RuntimeError(f'service {client.srv_name} is not available')
+        fut = client.call_async(request)
+        deadline = time.monotonic() + timeout
+        while not fut.done() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if not fut.done():
+            raise RuntimeError(f'service {client.srv_name} did not answer')
+        return fut.result()
+
+    def command(self, field, force) -> None:
+        from msg_adapters import geometry as geo, magnetic as mag
+        stamp = self.node.get_clock().now().to_msg()
+        self.pub_field.publish(mag.np_to_field(field, stamp, 'world'))
+        self.pub_force.publish(geo.vector3_stamped(force, stamp, 'world'))
+
+    def mark_frame(self, index: int) -> None:
+        from std_msgs.msg import Header
+        self.pub_frame.publish(Header(stamp=self.node.get_clock().now().to_msg(), frame_id=str(index)))
+
+    def close(self) -> None:
+        try:
+            self.recorder.close()
+        finally:
+            self.executor.shutdown(timeout_sec=2.0)
+            self.node.destroy_node()
+            self.rclpy.try_shutdown()
+
+
+def run(opts: DemoOptions) -> dict:
+    """Run the demo; returns the report's summary (also written to out/summary.json)."""
+    from std_srvs.srv import SetBool, Trigger
+
+    from prb_estimator.bag.report import report
+    out = Path(opts.out)
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ['ROS_DOMAIN_ID'] = str(opts.domain_id)
+    bag_path = out / 'demo_bag'
+    t_start = time.monotonic()
+    with Bringup(opts.domain_id, out / 'logs') as b:
+        names = start_nodes(b, out, opts)
+        log(opts, f'started {len(names)} nodes (logs in {out / "logs"})')
+        c = Conductor(opts, bag_path)
+        try:
+            missing = c.wait_for(['tracker/shape', 'sim/shape', 'fixture_1/wrench', 'fixture_2/wrench', 'field'], 60)
+            if missing:
+                dead = b.dead()
+                raise RuntimeError(f'pipeline did not come up: no {", ".join(missing)}'
+                                   + (f'; exited: {dead}' if dead else ''))
+            time.sleep(0.5)
+            for k, cl in enumerate(c.tares):          # zero field: the fixtures rest unloaded
+                r = c.call(cl, Trigger.Request())
+                if not r.success:
+                    raise RuntimeError(f'tare of fixture {k + 1} failed: {r.message}')
+            r = c.call(c.enable, SetBool.Request(data=True))
+            if not r.success:
+                raise RuntimeError(f'enabling the coils failed: {r.message}')
+            steps = paper_sequence(opts.steps)
+            log(opts, f'running {len(steps)} steps of {opts.hold:.2f} s')
+            for s in steps:
+                t_end = time.monotonic() + opts.hold
+                while time.monotonic() < t_end:           # keep the coil watchdog fed
+                    c.command(s.field, s.force)
+                    time.sleep(min(0.05, max(0.0, t_end - time.monotonic())))
+                c.mark_frame(s.index)
+                if not opts.quiet and (s.index + 1) % 20 == 0:
+                    print(f'  step {s.index + 1}/{len(steps)}', flush=True)
+            c.command(np.zeros(3), np.zeros(3))
+            c.call(c.enable, SetBool.Request(data=False))
+            time.sleep(0.3)
+            dead = b.dead()
+            if dead:
+                raise RuntimeError(f'nodes exited during the experiment: {dead}')
+        finally:
+            c.close()
+        codes = b.stop()
+    bad_exit = {k: v for k, v in codes.items() if v not in (0, None)}
+    rep = report(bag_path, out)
+    elapsed = time.monotonic() - t_start
+    summary = rep.summary() if hasattr(rep, 'summary') else {}
+    summary.update({'elapsed_s': elapsed, 'exit_codes': codes, 'steps': opts.steps})
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
+    if not opts.quiet:
+        print(rep.table() if hasattr(rep, 'table') else rep)
+        print(f'demo finished in {elapsed:.0f} s; bag {bag_path}, plots and CSV in {out}')
+    if bad_exit:
+        print(f'warning: nodes exited with {bad_exit}', file=sys.stderr)
+    return summary

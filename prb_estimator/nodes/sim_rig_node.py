@@ -1,0 +1,239 @@
+"""sim_rig_node: the simulated lab (interfaces.md). Subscribes `coil_currents`; publishes the
+two camera streams rendered from the true shape, `constraints` (latched), the ground truth
+`sim/shape`, `sim/tip_pose` and `sim/contact_<i>/wrench`, and serves one emulated GSV-8 per
+fixture on a pseudo-terminal (paths logged and written to `pty_dir/fixture_<i>`).
+
+The physics (:class:`prb_estimator.sim.rig.SimRig`: coil model → reference rod with fixtures
+and the magnetic tip) runs on a worker thread that always takes the newest currents.
+"""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped
+from nav_msgs.msg import Path as PathMsg
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from sensor_msgs.msg import CameraInfo, Image, MagneticField
+from std_msgs.msg import Float64MultiArray
+
+from msg_adapters import geometry as geo, image as img, magnetic as mag
+from prb_estimator.coils.model import load_coil_config
+from prb_estimator.diagnostics import ERROR, OK, WARN, RateMeter
+from prb_estimator.gsv8.emulator import Gsv8Emulator, default_calibration
+from prb_estimator.nodes.common import DiagnosticsPublisher, Param, ParameterError, declare_parameters, run_node
+from prb_estimator.sim.rig import RigConfig, SensorModel, SimRig
+from prb_estimator.vision.camera import load_stereo_cameras
+from prb_estimator.vision.renderer import Effects, Renderer
+
+CONFIG = Path(__file__).resolve().parent.parent.parent / 'config'
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     history=HistoryPolicy.KEEP_LAST)
+
+
+def _config_file(name: str, value: str) -> str:
+    if value:
+        return value
+    for base in (CONFIG, Path(os.environ.get('AMENT_PREFIX_PATH', '/nonexistent').split(os.pathsep)[0])
+                 / 'share' / 'prb_estimator' / 'config'):
+        if (base / name).is_file():
+            return str(base / name)
+    raise ParameterError(f'cannot find config/{name}; set the parameter to its path')
+
+
+PARAMS = [
+    Param('length', 0.082, 'manipulator length, m', (1e-3, 10.0), read_only=True),
+    Param('youngs_modulus', 300e6, "Young's modulus, Pa", (1e3, 1e12), read_only=True),
+    Param('second_moment', 6.836e-13, 'second moment of area, m^4', (1e-20, 1e-3), read_only=True),
+    Param('poisson', 0.4, "Poisson's ratio (torsion stiffness)", (-0.99, 0.5), read_only=True),
+    Param('contact_arc_lengths', [0.030, 0.060], 'fixture arc lengths, m', (0.0, 10.0), read_only=True),
+    Param('fixture_offsets', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+          'lateral shift of each fixture from where the rod rests at zero field, m (3 per fixture)',
+          (-0.05, 0.05), read_only=True),
+    Param('dipole_moment', 0.176, '|μ| of the tip magnet, A·m²', (0.0, 100.0), read_only=True),
+    Param('magnet_mass', 1.52e-3, 'tip magnet mass, kg', (0.0, 1.0), read_only=True),
+    Param('gravity', [0.0, 0.0, -9.81], 'gravity in world, m/s²', (-100.0, 100.0), read_only=True),
+    Param('base_pose', [-0.08, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 'prb_base in world [x,y,z,qx,qy,qz,qw]',
+          read_only=True),
+    Param('rod_steps', 16, 'RK4 steps of the reference rod', (4, 4096), read_only=True),
+    Param('coil_config', '', "coil layout YAML; '' = config/coils.yaml", read_only=True),
+    Param('camera_config', '', "camera params file; '' = config/stereo_tracker.yaml", read_only=True),
+    Param('camera_rate', 15.0, 'rendered camera frames per second', (0.1, 200.0), read_only=True),
+    Param('image_noise', 2.0, 'camera noise, grey levels', (0.0, 100.0)),
+    Param('image_blur', 0.6, 'camera blur, px', (0.0, 20.0)),
+    Param('sensor_rate', 100.0, 'GSV-8 frames per second per sensor', (1.0, 12000.0), read_only=True),
+    Param('sensor_noise', 0.002, 'force-sensor noise, N (standard deviation per axis)', (0.0, 10.0), read_only=True),
+    Param('sensor_offset', 0.02, 'force-sensor zero offset scale, N (tare removes it)', (0.0, 10.0), read_only=True),
+    Param('sensor_crosstalk', 0.005, 'force-sensor crosstalk, fraction of the other axes', (0.0, 0.2), read_only=True),
+    Param('pty_dir', '/tmp/prb_sim', 'folder for the emulated GSV-8 links fixture_<i> (symlinks to the ptys)',
+          read_only=True),
+    Param('seed', 1, 'random seed of the sensor and image noise', (0, 2 ** 31 - 1), read_only=True),
+    Param('diagnostics_period', 1.0, 'diagnostics period, s', (0.05, 60.0), read_only=True),
+]
+
+
+class SimRigNode(Node):
+    def __init__(self):
+        super().__init__('sim_rig_node')
+        v = self.values = declare_parameters(self, PARAMS)
+        arcs = tuple(float(s) for s in v['contact_arc_lengths'])
+        offs = np.asarray(v['fixture_offsets'], float)
+        if offs.size < 3 * len(arcs):
+            raise ParameterError(f'fixture_offsets needs 3 values per fixture ({3 * len(arcs)}), got {offs.size}')
+        p, R = geo.pose7_to_np(v['base_pose'])
+        self.coil_cfg = load_coil_config(_config_file('coils.yaml', v['coil_config']))
+        self.coils = self.coil_cfg.dipole_model()
+        self.rig = SimRig(RigConfig(length=v['length'], youngs_modulus=v['youngs_modulus'],
+                                    second_moment=v['second_moment'], poisson=v['poisson'], contact_arc_lengths=arcs,
+                                    fixture_offsets=tuple(map(tuple, offs[:3 * len(arcs)].reshape(-1, 3))),
+                                    dipole_moment=v['dipole_moment'], magnet_mass=v['magnet_mass'],
+                                    gravity_world=tuple(v['gravity']), base_position=tuple(p), base_rotation=R,
+                                    steps=v['rod_steps']), self.coils)
+        self.rng = np.random.default_rng(v['seed'])
+        self.truth, self.truth_stamp = None, None
+        top, side = load_stereo_cameras(_config_file('stereo_tracker.yaml', v['camera_config']))
+        self.cameras = {'camera_top': top, 'camera_side': side}
+        self.renderer = Renderer([top, side])
+        # force sensors: one emulated GSV-8 per fixture
+        Path(v['pty_dir']).mkdir(parents=True, exist_ok=True)
+        self.sensors, self.emulators = [], []
+        for k in range(len(arcs)):
+            off = self.rng.normal(0.0, v['sensor_offset'], 3)
+            xt = np.eye(3) + self.rng.uniform(-1, 1, (3, 3)) * v['sensor_crosstalk'] * (1 - np.eye(3))
+            self.sensors.append(SensorModel(offset=off, crosstalk=xt, noise=v['sensor_noise']))
+            link = str(Path(v['pty_dir']) / f'fixture_{k + 1}')
+            emu = Gsv8Emulator(channels=3, rate=v['sensor_rate'], checksum=True, link=link,
+                               calibration=default_calibration(), seed=int(v['seed']) + k,
+                               mvv_source=self._mvv_source(k))
+            emu.start()
+            self.emulators.append(emu)
+            self.get_logger().info(f'fixture {k + 1}: emulated GSV-8 on {emu.slave_path} (link {link})')
+        # publishers
+        self.pub_img, self.pub_info = {}, {}
+        for name in self.cameras:
+            self.pub_img[name] = self.create_publisher(Image, f'{name}/image_raw', qos_profile_sensor_data)
+            self.pub_info[name] = self.create_publisher(CameraInfo, f'{name}/camera_info', qos_profile_sensor_data)
+        self.pub_constraints = self.create_publisher(PoseArray, 'constraints', LATCHED)
+        self.pub_shape = self.create_publisher(PathMsg, 'sim/shape', RELIABLE)
+        self.pub_tip = self.create_publisher(PoseStamped, 'sim/tip_pose', RELIABLE)
+        self.pub_field = self.create_publisher(MagneticField, 'sim/field', RELIABLE)
+        self.pub_contacts = [self.create_publisher(WrenchStamped, f'sim/contact_{k + 1}/wrench', RELIABLE)
+                             for k in range(len(arcs))]
+        T = self.rig.fixture_targets
+        self.pub_constraints.publish(geo.np_to_pose_array(T, np.stack([np.eye(3)] * len(T)),
+                                                          self.get_clock().now().to_msg(), 'prb_base'))
+        self.create_subscription(Float64MultiArray, 'coil_currents', self.on_currents, RELIABLE)
+        # physics worker
+        self._cv = threading.Condition()
+        self._pending = np.zeros(self.coils.n_coils)
+        self._stop = False
+        self.solves, self.failures, self.last_error = 0, 0, ''
+        self.rate = RateMeter(5.0)
+        self._worker = threading.Thread(target=self._physics, name='sim_physics', daemon=True)
+        self._worker.start()
+        self.create_timer(1.0 / v['camera_rate'], self.render)
+        self.diag = DiagnosticsPublisher(self, 'sim_rig', v['diagnostics_period'])
+        self.diag.add('sim_rig', self.diagnose)
+
+    def _mvv_source(self, k: int):
+        C_inv = np.linalg.inv(default_calibration())
+        rng = np.random.default_rng(int(self.values['seed']) * 101 + k)   # this emulator thread's own
+
+        def source(t: float):
+            truth = self.truth
+            f = np.zeros(3) if truth is None else -truth.contact_forces[k]     # force on the sensor
+            return C_inv @ self.sensors[k].read(f, rng)
+        return source
+
+    def on_currents(self, msg: Float64MultiArray) -> None:
+        I = mag.array_to_np(msg)
+        if I.shape != (self.coils.n_coils,) or not np.all(np.isfinite(I)):
+            self.last_error = f'coil_currents rejected: need {self.coils.n_coils} finite values'
+            return
+        with self._cv:
+            self._pending = I
+            self._cv.notify()
+
+    def _physics(self) -> None:
+        applied = None
+        while True:
+            with self._cv:
+                while (self._pending is None or (applied is not None and np.array_equal(self._pending, applied))) \
+                        and not self._stop:
+                    self._cv.wait(0.5)
+                if self._stop:
+                    return
+                I, self._pending = self._pending, None
+            try:
+                truth = self.rig.step(I)
+            except Exception as exc:   # outside the coil model, bad currents: keep the last truth
+                self.failures += 1
+                self.last_error = f'physics step failed: {exc}'
+                continue
+            applied = I
+            if not truth.converged:
+                self.failures += 1
+                self.last_error = 'reference rod did not converge: truth kept from the last good state'
+                continue
+            self.truth, self.truth_stamp = truth, self.get_clock().now().to_msg()
+            self.solves += 1
+            self.rate.tick(time.monotonic())
+            self._publish_truth(truth, self.truth_stamp)
+
+    def _publish_truth(self, t, stamp) -> None:
+        f = 'prb_base'
+        self.pub_shape.publish(geo.np_to_path(t.shape, t.frames, stamp, f))
+        self.pub_tip.publish(geo.pose_stamped(t.tip_position, t.tip_rotation, stamp, f))
+        self.pub_field.publish(mag.np_to_field(t.field_world, stamp, 'world'))
+        for k, pub in enumerate(self.pub_contacts):
+            pub.publish(geo.wrench_stamped(t.contact_forces[k], np.zeros(3), stamp, f))
+
+    def render(self) -> None:
+        t, t_stamp = self.truth, self.truth_stamp
+        if t is None:
+            return
+        self._publish_truth(t, t_stamp)          # late subscribers see the truth too
+        stamp = self.get_clock().now().to_msg()
+        images = self.renderer.render(t.shape, Effects(noise_sigma=self.values['image_noise'],
+                                                       blur_sigma=self.values['image_blur'],
+                                                       seed=int(self.rng.integers(1 << 30))))
+        for (name, cam), im in zip(self.cameras.items(), images):
+            frame = f'{name}_optical'
+            self.pub_info[name].publish(img.dict_to_camera_info(cam.camera_info_fields(), stamp, frame))
+            self.pub_img[name].publish(img.numpy_to_image(im, 'bgr8', stamp, frame))
+
+    def diagnose(self, st) -> None:
+        st.add('physics_solves', self.solves)
+        st.add('physics_failures', self.failures)
+        st.add('physics_rate_hz', self.rate.rate(time.monotonic()))
+        if self.truth is not None:
+            st.add('last_solve_time_s', self.truth.solve_time)
+        for k, emu in enumerate(self.emulators):
+            st.add(f'fixture_{k + 1}_pty', emu.slave_path or 'unplugged')
+        st.summary(OK, 'simulating')
+        if self.truth is None:
+            st.merge_summary(WARN, 'no coil_currents yet')
+        if self.last_error:
+            st.merge_summary(ERROR if 'did not converge' in self.last_error else WARN, self.last_error)
+
+    def on_shutdown(self) -> None:
+        with self._cv:
+            self._stop = True
+            self._cv.notify_all()
+        self._worker.join(timeout=2.0)
+        for emu in self.emulators:
+            emu.stop()
+
+
+def main(args=None) -> int:
+    return run_node(SimRigNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""The simulated lab: coils, catheter (the reference rod), fixtures with force sensors, cameras."""

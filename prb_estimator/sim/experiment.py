@@ -1,0 +1,31 @@
+"""The scripted experiment of the demo, like the paper's Sec. 4.3: a sequence of field (and
+force) commands at the magnet that sweeps the field direction and the gradient within the
+ranges of the paper's Table 2 (fields of a few to ~15 mT, forces of some mN)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Step:
+    index: int
+    field: np.ndarray        # T, world
+    force: np.ndarray        # N, world (force wanted on the magnet)
+
+
+def paper_sequence(n: int = 169, b_min: float = 0.004, b_max: float = 0.012, force_max: float = 0.008,
+                   turns: float = 2.0) -> list[Step]:
+    """n steps: the field direction spirals around the manipulator's axis (x) while its tilt
+    from that axis swings between 40° and 140°; the magnitude and a force command vary slowly."""
+    if n < 1:
+        raise ValueError('the experiment needs at least one step')
+    u = np.linspace(0.0, 1.0, n)
+    beta = 2 * np.pi * turns * u                      # around x
+    alpha = np.deg2rad(90 + 50 * np.sin(2 * np.pi * 1.5 * u))   # tilt from x
+    b = b_min + (b_max - b_min) * 0.5 * (1 - np.cos(2 * np.pi * 3 * u))
+    fields = b[:, None] * np.stack([np.cos(alpha), np.sin(alpha) * np.cos(beta), np.sin(alpha) * np.sin(beta)], 1)
+    f = force_max * np.sin(2 * np.pi * 2 * u)
+    forces = np.stack([0.3 * f, f * np.cos(3 * beta), f * np.sin(3 * beta)], 1)
+    return [Step(k, fields[k], forces[k]) for k in range(n)]

@@ -1,0 +1,146 @@
+"""The simulated rig without ROS: coil currents → field and gradient at the magnet (the coil
+model, evaluated at the solved tip) → equilibrium of the reference rod with the fixtures and the
+magnetic and weight tip load (the truth, warm-started frame to frame) → reaction forces and the
+force sensors' readings.
+
+Frames: the rod lives in `prb_base`; the coils in `world`; `base_pose` maps one to the other.
+The fixtures are placed, as in the paper's Sec. 4.3, where the manipulator rests at zero field
+(under its own magnet's weight), so their reactions vanish at zero field.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from prb_estimator.coils.model import CoilModel
+from prb_estimator.rod import cosserat as rod_model
+
+
+@dataclass
+class SensorModel:
+    """A K3D40 reading: u-space crosstalk, a constant offset (tare removes it) and white noise,
+    all in N on the sensor's axes (parallel to prb_base here)."""
+
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    crosstalk: np.ndarray = field(default_factory=lambda: np.eye(3))
+    noise: float = 0.0        # N, standard deviation per axis and sample
+
+    def read(self, force_on_sensor: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return self.crosstalk @ force_on_sensor + self.offset + rng.normal(0.0, self.noise, 3)
+
+
+@dataclass
+class RigConfig:
+    length: float = 0.082
+    youngs_modulus: float = 300e6
+    second_moment: float = 6.836e-13
+    poisson: float = 0.4
+    contact_arc_lengths: tuple = (0.030, 0.060)
+    fixture_offsets: tuple = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # lateral shift of each fixture from rest, m
+    dipole_moment: float = 0.176
+    magnet_mass: float = 1.52e-3
+    gravity_world: tuple = (0.0, 0.0, -9.81)
+    base_position: tuple = (-0.08, 0.0, 0.0)
+    base_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    steps: int = 24
+    shape_points: int = 41
+    field_passes: int = 6            # fixed-point passes on the tip position (field at the magnet)
+    tip_tolerance: float = 5e-6      # m: tip motion between passes that ends them (ΔB = G Δp ≈ 2 µT)
+
+
+@dataclass
+class Truth:
+    """One solved state of the rig (SI, prb_base unless said)."""
+
+    currents: np.ndarray
+    shape: np.ndarray              # (N, 3) centreline
+    frames: np.ndarray             # (N, 3, 3) rotations along it
+    tip_position: np.ndarray
+    tip_rotation: np.ndarray
+    contact_forces: np.ndarray     # (k, 3) force each fixture exerts on the manipulator
+    field_world: np.ndarray
+    gradient_world: np.ndarray
+    tip_force: np.ndarray
+    tip_moment: np.ndarray
+    converged: bool
+    solve_time: float
+
+
+class SimRig:
+    def __init__(self, config: RigConfig, coils: CoilModel):
+        self.cfg, self.coils = config, coils
+        c = config
+        self.rod = rod_model.Rod(c.length, c.youngs_modulus, c.second_moment, poisson=c.poisson)
+        self.R = np.asarray(c.base_rotation, dtype=float)
+        self.p = np.asarray(c.base_position, dtype=float)
+        self.g_base = self.R.T @ np.asarray(c.gravity_world, dtype=float)
+        self._guess = None
+        self.currents = np.zeros(coils.n_coils)
+        # fixtures where the rod rests at zero field, plus the configured lateral offsets
+        rest = rod_model.solve(self.rod, tip_mass=c.magnet_mass, gravity=self.g_base, steps=c.steps)
+        if not rest.converged[0]:
+            raise RuntimeError('the rod at rest did not converge')
+        held = rest.sample(c.contact_arc_lengths)[0]
+        self._rest_tip = rest.tip_position[0]
+        self.fixture_targets = held + np.asarray(c.fixture_offsets, dtype=float)[:len(held)]
+        self.fixtures = [rod_model.Fixture(s, t) for s, t in zip(c.contact_arc_lengths, self.fixture_targets)]
+        self.truth = None
+
+    # field at tip positions given in prb_base
+    def _field_fn(self, positions_base: np.ndarray):
+        pw = positions_base @ self.R.T + self.p
+        A_B, A_G = self.coils.matrices(pw)                    # (B, 3, n), (B, 3, 3, n)
+        Bw = A_B @ self.currents
+        Gw = A_G @ self.currents
+        Bb = Bw @ self.R                                       # Rᵀ B for every row
+        Gb = np.einsum('ji,bjk,kl->bil', self.R, Gw, self.R)   # Rᵀ G R
+        return Bb, Gb
+
+    def field_at(self, position_base: np.ndarray):
+        """Field and gradient in world at a point given in prb_base, for the present currents."""
+        pw = self.R @ position_base + self.p
+        A_B, A_G = self.coils.matrices(pw[None])
+        return (A_B @ self.currents)[0], (A_G @ self.currents)[0]
+
+    def step(self, currents) -> Truth:
+        """Solve the rig for new coil currents (warm start from the last state)."""
+        t0 = time.perf_counter()
+        I = np.asarray(currents, dtype=float)
+        if I.shape != (self.coils.n_coils,) or not np.all(np.isfinite(I)):
+            raise ValueError(f'coil currents must be {self.coils.n_coils} finite values')
+        self.currents = I
+        c = self.cfg
+        # B and G at the magnet depend on where the solved tip is: fixed-point on the tip position
+        # (each rod solve with B, G held constant converges quadratically; the field changes by
+        # G·Δp between passes, so two or three passes reach the tolerance)
+        tip = self.truth.tip_position if self.truth is not None else self._rest_tip
+        ok = False
+        for _ in range(c.field_passes):
+            Bb, Gb = self._field_fn(tip[None])
+            magnet = rod_model.TipMagnet(c.dipole_moment, field=Bb[0], gradient=Gb[0])
+            sol = rod_model.solve(self.rod, fixtures=self.fixtures, magnet=magnet, tip_mass=c.magnet_mass,
+                                  gravity=self.g_base, steps=c.steps, initial_guess=self._guess)
+            ok = bool(sol.converged[0])
+            if not ok:
+                break
+            self._guess = sol
+            moved = np.linalg.norm(sol.tip_position[0] - tip)
+            tip = sol.tip_position[0]
+            if moved < c.tip_tolerance:
+                break
+        else:
+            ok = False
+        if ok:
+            self._guess = sol
+        s = np.linspace(0, c.length, c.shape_points)
+        shape = sol.sample(s)[0]
+        idx = np.clip(np.searchsorted(sol.s, s), 0, len(sol.s) - 1)
+        Bw, Gw = self.field_at(sol.tip_position[0])
+        self.truth = Truth(currents=I.copy(), shape=shape, frames=sol.rotations[0][idx],
+                           tip_position=sol.tip_position[0], tip_rotation=sol.tip_rotation[0],
+                           contact_forces=sol.fixture_forces[0], field_world=Bw, gradient_world=Gw,
+                           tip_force=sol.tip_force[0], tip_moment=sol.tip_moment[0], converged=ok,
+                           solve_time=time.perf_counter() - t0)
+        return self.truth

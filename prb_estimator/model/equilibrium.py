@@ -324,7 +324,7 @@ def _newton(eq: Equilibrium, z: np.ndarray, opt: SolverOptions, rows=None):
         except np.linalg.LinAlgError:
             dz = -np.stack([np.linalg.lstsq(Jk, rk, rcond=None)[0] for Jk, rk in zip(J[idx], r[idx])])
         dz = np.where(np.isfinite(dz), dz, 0.0)
-        big = np.max(np.abs(dz), axis=1, keepdims=True)
+        big = np.max(np.abs(dz[:, :eq.chain.n_dof]), axis=1, keepdims=True)   # angles only
         dz *= np.minimum(1.0, opt.max_step / np.maximum(big, 1e-300))
         # backtracking on ||r||: accept the full step when it reduces the residual
         step = np.ones(idx.size)

@@ -11,6 +11,7 @@ CONSOLE_SCRIPTS = [
     'prb = prb_estimator.cli.main:main',
     'estimator_node = prb_estimator.nodes.estimator_node:main',
     'coil_field_node = prb_estimator.nodes.coil_field_node:main',
+    'k3d40_node = prb_estimator.nodes.k3d40_node:main',
 ]
 
 setup(

@@ -10,7 +10,7 @@ from typing import Any, Callable
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import InvalidParameterValueException
+from rclpy.exceptions import InvalidParameterValueException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
@@ -69,26 +69,33 @@ def declare_parameters(node: Node, params: list[Param]) -> dict:
             raise ParameterError(f'parameter {p.name!r} refused: {exc}') from exc
         except Exception as exc:  # wrong type from a params file
             raise ParameterError(f'parameter {p.name!r} refused ({p.description}): {exc}') from exc
-        value = node.get_parameter(p.name).value
+        try:
+            value = node.get_parameter(p.name).value
+        except ParameterUninitializedException:
+            # an empty YAML list ([]) arrives unset: rcl's parser cannot give it a type
+            if not isinstance(p.default, (list, tuple)):
+                raise ParameterError(f'parameter {p.name!r} has no value ({p.description})') from None
+            value = []
         check_range(p, value)
         values[p.name] = value
     return values
 
 
-def run_node(node_factory: Callable[[], Node], args=None, executor=None) -> int:
+def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None) -> int:
     """rclpy.init, build the node, spin until SIGINT/SIGTERM, then shut down cleanly.
 
     rclpy's own signal handler would shut the context down at SIGINT before the node could
     publish its last messages, so both signals raise KeyboardInterrupt here instead and the
     node's optional ``on_shutdown()`` runs with a valid context (for example to publish zero
     coil currents). The spin wakes every 0.1 s to see the signal. A ParameterError at
-    construction exits with status 2 and the message."""
+    construction exits with status 2 and the message. `executor_factory` (called after
+    rclpy.init) builds another executor, e.g. ``lambda: MultiThreadedExecutor(2)``."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _raise_interrupt)
     node = None
     code = 0
-    executor = executor or SingleThreadedExecutor()
+    executor = executor_factory() if executor_factory is not None else SingleThreadedExecutor()
     try:
         node = node_factory()
         executor.add_node(node)

@@ -1,0 +1,518 @@
+"""A GSV-8 amplifier emulated on a pseudo-terminal.
+
+The emulator owns the master side of a pty and answers the protocol on it like the device: it
+streams measurement frames at the configured rate while transmission is on, answers requests
+with response frames (GetValue with one measurement frame) and keeps the volatile settings
+(data rate, data type, channels sent, user scale and offset, zero). Bridge signals come from
+forces in N and an inverse calibration (u = C⁻¹ F, F = C u as in the sensor's test report), from
+mV/V values set directly, or from a callback of time.
+
+``unplug()`` closes the pty (a client sees the port vanish); ``replug()`` opens a new one and
+points the same stable symlink at it. Everything that touches the file descriptors runs in the
+emulator's own thread; public methods are thread-safe.
+
+    emu = Gsv8Emulator(link='/tmp/gsv8', rate=1000, checksum=True)
+    with emu:                       # start() … stop()
+        emu.set_forces([0.5, 0, 0])
+        ...                         # open emu.path with pyserial
+
+Run ``python -m prb_estimator.gsv8.emulator --help`` for a manual session.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import errno
+import math
+import os
+import select
+import struct
+import sys
+import threading
+import time
+import tty
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+from prb_estimator.gsv8 import protocol as P
+
+# Error codes the emulator answers with. They are the emulator's own choice (the specification's
+# list on pp. 17–18 is not reproduced here); a client only needs "0 = OK".
+ERR_UNKNOWN_COMMAND = 0x01
+ERR_BAD_PARAMETER = 0x02
+
+_OUT_LIMIT = 64 * 1024          # bytes queued for the pty before frames are dropped
+_MAX_BURST_S = 0.1              # a late stream catches up at most this much, older frames are dropped
+
+
+def default_calibration() -> np.ndarray:
+    """An example K3D40 (10 N) calibration matrix, N per mV/V: ~16.5 diagonal, off-diagonals
+    of a few percent."""
+    return np.array([[16.52, 0.21, -0.34],
+                     [-0.18, 16.47, 0.27],
+                     [0.41, -0.15, 16.58]])
+
+
+class Gsv8Emulator:
+    """GSV-8 emulator on a pty. Parameters mirror the device settings; see the module docstring."""
+
+    def __init__(self, *, channels: int = 8, data_type: int = P.FLOAT32, checksum: bool = False,
+                 rate: float = 10.0, input_range: float = P.DEFAULT_INPUT_RANGE,
+                 calibration: Optional[Sequence] = None, force_channels: Sequence[int] = (1, 2, 3),
+                 mvv_source: Optional[Callable[[float], Sequence[float]]] = None,
+                 noise_mvv: float = 0.0, seed: Optional[int] = None, streaming: bool = True,
+                 link: Optional[str] = None, path_file: Optional[str] = None,
+                 response_checksum: Optional[bool] = None):
+        if data_type not in P.VALUE_SIZE:
+            raise ValueError(f'data_type must be 1 (int16), 2 (int24) or 3 (float32), got {data_type!r}')
+        if not 1 <= int(channels) <= P.MAX_CHANNELS:
+            raise ValueError(f'channels must be 1..{P.MAX_CHANNELS}, got {channels}')
+        if not 0 < float(rate) <= P.MAX_RATE[data_type]:
+            raise ValueError(f'rate must be in (0, {P.MAX_RATE[data_type]:g}] Hz for this data type, got {rate}')
+        C = default_calibration() if calibration is None else np.asarray(calibration, float).reshape(3, 3)
+        if not np.all(np.isfinite(C)) or abs(np.linalg.det(C)) < 1e-12:
+            raise ValueError('calibration must be a finite, invertible 3×3 matrix (N per mV/V)')
+        fch = [int(c) for c in force_channels]
+        if len(fch) != 3 or len(set(fch)) != 3 or not all(1 <= c <= P.MAX_CHANNELS for c in fch):
+            raise ValueError(f'force_channels must be three distinct channels in 1..8, got {force_channels!r}')
+        self._lock = threading.RLock()
+        self.channels = int(channels)
+        self.data_type = int(data_type)
+        self.checksum = bool(checksum)
+        self.rate = float(rate)
+        self.input_range = float(input_range)
+        self.response_checksum = response_checksum
+        self.streaming = bool(streaming)
+        self.calibration = C
+        self._cinv = np.linalg.inv(C)
+        self.force_channels = fch
+        self.user_scale = [self.input_range] * P.MAX_CHANNELS   # float32 output in mV/V
+        self.user_offset = [0.0] * P.MAX_CHANNELS
+        self.zero = np.zeros(P.MAX_CHANNELS)                     # SetZero, subtracted in mV/V
+        self._mvv = np.zeros(P.MAX_CHANNELS)
+        self.mvv_source = mvv_source
+        self.noise_mvv = float(noise_mvv)
+        self.multi_axis_error = False
+        self._rng = np.random.default_rng(seed)
+        self.link = os.path.abspath(link) if link else None
+        self.path_file = path_file
+        # runtime
+        self._master: Optional[int] = None
+        self._slave: Optional[int] = None
+        self.slave_path: Optional[str] = None
+        self._parser = P.StreamParser(kinds=(P.REQUEST,))
+        self._out = bytearray()
+        self._ctl = collections.deque()
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
+        self._thread: Optional[threading.Thread] = None
+        self._stop = threading.Event()
+        self._t0 = time.monotonic()
+        self._stream_t0 = self._t0
+        self._stream_sent = 0
+        # counters
+        self.frames_sent = 0
+        self.frames_dropped = 0
+        self.requests = collections.Counter()   # command name -> count
+        self.plug_count = 0
+        self.errors = collections.Counter()       # unexpected exceptions in the emulator thread
+        self.refuse_commands: set = set()       # command numbers answered with ERR_BAD_PARAMETER
+        self._inject = bytearray()
+        self._power_on = self._volatile()
+
+    def _volatile(self) -> dict:
+        return dict(channels=self.channels, data_type=self.data_type, rate=self.rate,
+                    streaming=self.streaming, user_scale=list(self.user_scale),
+                    user_offset=list(self.user_offset))
+
+    # ------------------------------------------------------------------ public, thread-safe
+    @property
+    def path(self) -> Optional[str]:
+        """The port a client should open: the stable symlink if one is set, else the pty slave."""
+        return self.link or self.slave_path
+
+    @property
+    def plugged(self) -> bool:
+        return self._master is not None
+
+    def set_forces(self, force_n: Sequence[float]) -> None:
+        """Bridge signals for forces F (N) on the sensor: u = C⁻¹ F on the force channels."""
+        f = np.asarray(force_n, float).reshape(3)
+        u = self._cinv @ f
+        with self._lock:
+            for c, v in zip(self.force_channels, u):
+                self._mvv[c - 1] = v
+
+    def set_mvv(self, values: Sequence[float]) -> None:
+        """Bridge signals in mV/V, channel 1 first (up to 8 values; the rest stay)."""
+        v = np.asarray(values, float).ravel()
+        with self._lock:
+            self._mvv[:v.size] = v[:P.MAX_CHANNELS]
+
+    def inject(self, data: bytes) -> None:
+        """Put raw bytes into the stream (line noise, broken frames) for tests."""
+        with self._lock:
+            self._inject += bytes(data)
+        self._wake()
+
+    def expected_mvv(self) -> np.ndarray:
+        """The noise-free values (mV/V) a float32 frame would carry now, all 8 channels."""
+        with self._lock:
+            return self._output_mvv(self._source_mvv(time.monotonic() - self._t0))
+
+    def start(self) -> 'Gsv8Emulator':
+        if self._thread is not None:
+            return self
+        self._stop.clear()
+        self._plug()
+        self._thread = threading.Thread(target=self._run, name='gsv8-emulator', daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        self._wake()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+        self._unplug()
+
+    def unplug(self, timeout: float = 2.0) -> None:
+        """Close the pty and remove the symlink, as if the USB cable were pulled."""
+        self._control('unplug', timeout)
+
+    def replug(self, timeout: float = 2.0, *, power_cycle: bool = True) -> None:
+        """Open a new pty and point the symlink at it. With `power_cycle` (a USB-powered device
+        loses power when unplugged) the volatile settings return to their power-on values (those
+        given to the constructor); the zero (non-volatile) is kept."""
+        if power_cycle:
+            with self._lock:
+                for k, v in self._power_on.items():
+                    setattr(self, k, list(v) if isinstance(v, list) else v)
+        self._control('replug', timeout)
+
+    def close(self) -> None:
+        self.stop()
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    # ----------------------------------------------------------------------- pty handling
+    def _control(self, what: str, timeout: float) -> None:
+        if self._thread is None:          # not running: act directly
+            self._unplug() if what == 'unplug' else self._plug()
+            return
+        done = threading.Event()
+        self._ctl.append((what, done))
+        self._wake()
+        if not done.wait(timeout):
+            raise TimeoutError(f'emulator did not {what} within {timeout} s')
+
+    def _wake(self) -> None:
+        try:
+            os.write(self._wake_w, b'x')
+        except OSError:
+            pass
+
+    def _plug(self) -> None:
+        if self._master is not None:
+            return
+        master, slave = os.openpty()
+        tty.setraw(slave)                 # binary link: no echo, no CR/LF translation
+        os.set_blocking(master, False)
+        self._master, self._slave = master, slave
+        self.slave_path = os.ttyname(slave)
+        self._parser.reset()
+        self._out.clear()
+        self._stream_t0, self._stream_sent = time.monotonic(), 0
+        self.plug_count += 1
+        if self.link:
+            tmp = f'{self.link}.tmp{os.getpid()}'
+            try:
+                os.unlink(tmp)
+            except FileNotFoundError:
+                pass
+            os.symlink(self.slave_path, tmp)
+            os.replace(tmp, self.link)
+        if self.path_file:
+            with open(self.path_file + '.tmp', 'w') as f:
+                f.write(self.path + '\n')
+            os.replace(self.path_file + '.tmp', self.path_file)
+
+    def _unplug(self) -> None:
+        if self.link:
+            try:
+                if os.path.islink(self.link) and os.readlink(self.link) == self.slave_path:
+                    os.unlink(self.link)
+            except OSError:
+                pass
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._master = self._slave = None
+        self._out.clear()
+
+    # ------------------------------------------------------------------------ main loop
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._step()
+            except Exception as exc:              # keep emulating; report once per kind
+                key = type(exc).__name__
+                if key not in self.errors:
+                    print(f'[gsv8 emulator] {key}: {exc}', file=sys.stderr)
+                self.errors[key] += 1
+                time.sleep(0.01)
+
+    def _step(self) -> None:
+        """One turn of the loop: control requests, commands, streaming, output."""
+        while self._ctl:
+            what, done = self._ctl.popleft()
+            self._unplug() if what == 'unplug' else self._plug()
+            done.set()
+        fd = self._master
+        rl = [self._wake_r]
+        wl = []
+        timeout = 0.2
+        if fd is not None:
+            rl.append(fd)
+            if self._out:
+                wl.append(fd)
+            with self._lock:
+                if self.streaming:
+                    nxt = self._stream_t0 + (self._stream_sent + 1) / self.rate
+                    timeout = min(timeout, max(0.0, nxt - time.monotonic()))
+        try:
+            r, w, _ = select.select(rl, wl, [], timeout)
+        except (OSError, ValueError):
+            return
+        if self._wake_r in r:
+            try:
+                os.read(self._wake_r, 4096)
+            except OSError:
+                pass
+        if fd is None or self._master != fd:
+            return
+        if fd in r:
+            try:
+                data = os.read(fd, 4096)
+            except BlockingIOError:
+                data = b''
+            except OSError:
+                data = b''
+            if data:
+                for req in self._parser.feed(data):
+                    self._handle(req)
+        self._stream()
+        with self._lock:
+            if self._inject:
+                self._queue(bytes(self._inject))
+                self._inject.clear()
+        self._flush()
+
+    def _flush(self) -> None:
+        if not self._out or self._master is None:
+            return
+        try:
+            n = os.write(self._master, self._out)
+            del self._out[:n]
+        except BlockingIOError:
+            pass
+        except OSError as exc:
+            if exc.errno not in (errno.EAGAIN, errno.EIO):
+                raise
+
+    def _queue(self, data: bytes) -> bool:
+        if len(self._out) + len(data) > _OUT_LIMIT:
+            return False
+        self._out += data
+        return True
+
+    def _stream(self) -> None:
+        with self._lock:
+            if not self.streaming:
+                return
+            now = time.monotonic()
+            due = int((now - self._stream_t0) * self.rate) - self._stream_sent
+            if due <= 0:
+                return
+            cap = max(1, int(_MAX_BURST_S * self.rate))
+            if due > cap:                       # fell behind (e.g. no reader): drop the oldest
+                self.frames_dropped += due - cap
+                self._stream_sent += due - cap
+                due = cap
+            t_first = self._stream_t0 + (self._stream_sent + 1) / self.rate - self._t0
+            frames = [self._frame(t_first + k / self.rate) for k in range(due)]
+            self._stream_sent += due
+        data = b''.join(frames)
+        if self._queue(data):
+            self.frames_sent += due
+        else:
+            self.frames_dropped += due
+
+    # --------------------------------------------------------------------- signal model
+    def _source_mvv(self, t: float) -> np.ndarray:
+        if self.mvv_source is not None:
+            v = np.zeros(P.MAX_CHANNELS)
+            s = np.asarray(self.mvv_source(t), float).ravel()[:P.MAX_CHANNELS]
+            v[:s.size] = s
+            return v
+        return self._mvv.copy()
+
+    def _output_mvv(self, u: np.ndarray) -> np.ndarray:
+        """What a float32 frame carries: normalised raw × UserScale + UserOffset."""
+        fs = P.INT_FULL_SCALE * self.input_range
+        x = np.clip(u - self.zero, -fs, fs) / self.input_range
+        return x * np.asarray(self.user_scale) + np.asarray(self.user_offset)
+
+    def _frame(self, t: float) -> bytes:
+        u = self._source_mvv(t)
+        if self.noise_mvv > 0:
+            u = u + self._rng.normal(0.0, self.noise_mvv, u.shape)
+        u = u - self.zero
+        n = self.channels
+        fs = P.INT_FULL_SCALE * self.input_range
+        saturated = bool(np.any(np.abs(u[:n]) > fs))
+        u = np.clip(u, -fs, fs)
+        if self.data_type == P.FLOAT32:
+            vals = (u / self.input_range * np.asarray(self.user_scale) + np.asarray(self.user_offset))[:n]
+        else:
+            vals = u[:n]
+        return P.encode_measurement(vals.tolist(), self.data_type, checksum=self.checksum,
+                                    saturated=saturated, multi_axis_error=self.multi_axis_error,
+                                    input_range=self.input_range)
+
+    # ------------------------------------------------------------------------ commands
+    def _respond(self, req: P.RequestFrame, error: int = 0, payload: bytes = b'') -> None:
+        crc = req.checksum if self.response_checksum is None else self.response_checksum
+        self._queue(P.encode_response(error, payload, checksum=crc))
+
+    def _handle(self, req: P.RequestFrame) -> None:
+        self.requests[req.name] += 1
+        c, pl = req.command, req.payload
+        with self._lock:
+            if c in self.refuse_commands:
+                return self._respond(req, ERR_BAD_PARAMETER)
+            if c == P.CMD_STOP_TRANSMISSION:
+                self.streaming = False
+                self._out.clear()             # the device stops at once; nothing stale follows
+                return self._respond(req)
+            if c == P.CMD_START_TRANSMISSION:
+                if not self.streaming:
+                    self.streaming = True
+                    self._stream_t0, self._stream_sent = time.monotonic(), 0
+                return self._respond(req)
+            if c == P.CMD_GET_VALUE:
+                self._queue(self._frame(time.monotonic() - self._t0))
+                return None
+            if c == P.CMD_READ_DATA_RATE:
+                return self._respond(req, 0, struct.pack('>f', self.rate))
+            if c == P.CMD_WRITE_DATA_RATE and len(pl) == 4:
+                r = struct.unpack('>f', pl)[0]
+                if not 0 < r <= P.MAX_RATE[self.data_type]:
+                    return self._respond(req, ERR_BAD_PARAMETER)
+                self.rate = float(r)
+                self._stream_t0, self._stream_sent = time.monotonic(), 0
+                return self._respond(req)
+            if c in (P.CMD_READ_USER_SCALE, P.CMD_READ_USER_OFFSET) and len(pl) == 1:
+                if not 1 <= pl[0] <= P.MAX_CHANNELS:
+                    return self._respond(req, ERR_BAD_PARAMETER)
+                arr = self.user_scale if c == P.CMD_READ_USER_SCALE else self.user_offset
+                return self._respond(req, 0, struct.pack('>f', arr[pl[0] - 1]))
+            if c in (P.CMD_WRITE_USER_SCALE, P.CMD_WRITE_USER_OFFSET) and len(pl) == 5:
+                ch, v = pl[0], struct.unpack('>f', pl[1:])[0]
+                if not 1 <= ch <= P.MAX_CHANNELS or not math.isfinite(v):
+                    return self._respond(req, ERR_BAD_PARAMETER)
+                arr = self.user_scale if c == P.CMD_WRITE_USER_SCALE else self.user_offset
+                arr[ch - 1] = float(v)
+                return self._respond(req)
+            if c == P.CMD_SET_ZERO and len(pl) == 1:
+                ch = pl[0]
+                if ch > P.MAX_CHANNELS:
+                    return self._respond(req, ERR_BAD_PARAMETER)
+                u = self._source_mvv(time.monotonic() - self._t0)
+                idx = range(P.MAX_CHANNELS) if ch == 0 else [ch - 1]
+                for i in idx:
+                    self.zero[i] = u[i]
+                return self._respond(req)
+            if c == P.CMD_SET_TX_MODE and len(pl) == 3:
+                index, value = P.decode_index_value(pl)
+                if index != P.TX_MODE_INDEX_DATA_TYPE or value not in P.VALUE_SIZE:
+                    return self._respond(req, ERR_BAD_PARAMETER)
+                self.data_type = int(value)
+                self.rate = min(self.rate, P.MAX_RATE[self.data_type])
+                return self._respond(req)
+            if c == P.CMD_SET_TX_MAPPING and len(pl) == 3:
+                index, value = P.decode_index_value(pl)
+                if index != P.TX_MAPPING_INDEX_COUNT or not 2 <= value <= P.MAX_CHANNELS:
+                    return self._respond(req, ERR_BAD_PARAMETER)
+                self.channels = int(value)
+                return self._respond(req)
+            known = c in P.COMMAND_NAMES
+            return self._respond(req, ERR_BAD_PARAMETER if known else ERR_UNKNOWN_COMMAND)
+
+
+# ------------------------------------------------------------------------------- CLI
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='python -m prb_estimator.gsv8.emulator',
+                                 description='Emulate a GSV-8 amplifier with a K3D40 sensor on a pseudo-terminal.')
+    ap.add_argument('--link', help='stable symlink to the pty slave (e.g. /tmp/gsv8)')
+    ap.add_argument('--path-file', help='write the port path into this file')
+    ap.add_argument('--rate', type=float, default=10.0, help='frames/s (default 10, the device default)')
+    ap.add_argument('--type', choices=sorted(P.DATA_TYPE_BY_NAME), default='float32')
+    ap.add_argument('--channels', type=int, default=8, help='channels sent (1..8)')
+    ap.add_argument('--checksum', action='store_true', help='CRC-16 on measurement frames')
+    ap.add_argument('--force', type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=('FX', 'FY', 'FZ'),
+                    help='force on the sensor, N')
+    ap.add_argument('--sine', type=float, default=0.0, metavar='HZ',
+                    help='modulate the force with a sine of this frequency')
+    ap.add_argument('--calibration', type=float, nargs=9, help='C, N per mV/V, row-major')
+    ap.add_argument('--noise', type=float, default=0.0, help='noise std, mV/V')
+    ap.add_argument('--duration', type=float, default=0.0, help='stop after this many s (0 = until Ctrl-C)')
+    a = ap.parse_args(argv)
+    emu = Gsv8Emulator(channels=a.channels, data_type=P.DATA_TYPE_BY_NAME[a.type], checksum=a.checksum,
+                       rate=a.rate, calibration=a.calibration, noise_mvv=a.noise, link=a.link,
+                       path_file=a.path_file)
+    f0 = np.asarray(a.force, float)
+    if a.sine > 0:
+        cinv = emu._cinv
+        fch = emu.force_channels
+
+        def src(t):
+            v = np.zeros(P.MAX_CHANNELS)
+            v[np.asarray(fch) - 1] = cinv @ (f0 * math.sin(2 * math.pi * a.sine * t))
+            return v
+        emu.mvv_source = src
+    else:
+        emu.set_forces(f0)
+    emu.start()
+    print(f'GSV-8 emulator on {emu.path} (pty {emu.slave_path}), {a.rate:g} Hz {a.type}'
+          f'{" +CRC" if a.checksum else ""}, {a.channels} channels', flush=True)
+    try:
+        t_end = time.monotonic() + a.duration if a.duration > 0 else math.inf
+        while time.monotonic() < t_end:
+            time.sleep(min(0.5, max(0.0, t_end - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.close()
+        print(f'sent {emu.frames_sent} frames, dropped {emu.frames_dropped}; requests {dict(emu.requests)}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,249 @@
+"""From GSV-8 measurement frames to forces: calibration, tare, low-pass filter, decimation.
+
+Pure numpy (no rclpy): F = C · u − F_tare, u the three bridge signals in mV/V on the selected
+amplifier channels, C the sensor's 3 × 3 calibration matrix (N per mV/V, from its test report).
+Thread-safe: frames arrive from the transport's reader thread, tare and settings from others.
+"""
+from __future__ import annotations
+
+import math
+import operator
+import threading
+from typing import Optional, Sequence
+
+import numpy as np
+
+
+def check_calibration(values: Sequence[float]) -> np.ndarray:
+    """Nine values, row-major, N per mV/V → 3 × 3 matrix; ValueError when unusable."""
+    v = np.asarray(values, dtype=float).ravel()
+    if v.size != 9:
+        raise ValueError(f'calibration_matrix needs nine values (3×3, row-major, N per mV/V), got {v.size}')
+    if not np.all(np.isfinite(v)):
+        raise ValueError('calibration_matrix contains a non-finite value')
+    C = v.reshape(3, 3)
+    s = np.linalg.svd(C, compute_uv=False)
+    if s[0] == 0 or s[-1] / s[0] < 1e-6:
+        raise ValueError(f'calibration_matrix is singular or nearly so (singular values {s}); '
+                         'a K3D40 matrix has a dominant diagonal of about 16 N/(mV/V)')
+    return C
+
+
+def check_channels(values: Sequence[int], max_channel: int = 8) -> list:
+    """Three distinct amplifier channels (1-based) → 0-based indices; ValueError otherwise."""
+    ch = [int(c) for c in values]
+    if len(ch) != 3 or len(set(ch)) != 3 or not all(1 <= c <= max_channel for c in ch):
+        raise ValueError(f'channels must be three distinct amplifier channels in 1..{max_channel} '
+                         f'(the bridges of x, y, z), got {list(values)}')
+    return [c - 1 for c in ch]
+
+
+class ForceProcessor:
+    """Turns batches of MeasurementFrame into stamped forces (see the module docstring).
+
+    ``process(frames, t_ns)`` returns (stamps_ns (k,), forces (k, 3)) to publish. Frames of one
+    read share the receipt time t_ns; they are spread back by the frame period so stamps stay
+    strictly increasing and the newest frame carries the receipt time.
+    """
+
+    def __init__(self, calibration, channels: Sequence[int], *, cutoff_hz: float = 0.0,
+                 publish_rate: float = 0.0, drop_saturated: bool = True):
+        self._lock = threading.Lock()
+        self.C = check_calibration(calibration)
+        self.idx = check_channels(channels)
+        self._get = operator.itemgetter(*self.idx)
+        self._need = max(self.idx) + 1
+        self.cutoff_hz = self._nonneg(cutoff_hz, 'filter cutoff')
+        self.publish_rate = self._nonneg(publish_rate, 'publish_rate')
+        self.drop_saturated = bool(drop_saturated)
+        self.frame_rate: Optional[float] = None       # device rate, frames/s
+        self.offset = np.zeros(3)
+        # counters
+        self.frames = 0
+        self.accepted = 0
+        self.saturated = 0
+        self.multi_axis_errors = 0
+        self.invalid = 0              # non-finite values
+        self.missing_channel = 0      # frame has fewer channels than `channels` needs
+        self.last_channels = 0
+        self.published = 0
+        # state
+        self._last_ns = 0
+        self._y: Optional[np.ndarray] = None          # filter state (tared)
+        self._y_ns = 0
+        self._bin_sum = np.zeros(3)
+        self._bin_n = 0
+        self._bin_t0 = None
+        self._tare_want = 0
+        self._tare_rows: list = []
+        self._tare_got = 0
+        self._tare_done = threading.Event()
+
+    @property
+    def needed_channels(self) -> int:
+        """Channels a frame must carry for the selected ones to be in it."""
+        return self._need
+
+    @staticmethod
+    def _nonneg(x, what):
+        x = float(x)
+        if not (x >= 0 and math.isfinite(x)):
+            raise ValueError(f'{what} must be a finite value >= 0 (0 = off), got {x}')
+        return x
+
+    # ------------------------------------------------------------------ settings
+    def set_frame_rate(self, rate: Optional[float]) -> None:
+        with self._lock:
+            self.frame_rate = float(rate) if rate and rate > 0 else None
+
+    def set_calibration(self, calibration) -> None:
+        C = check_calibration(calibration)
+        with self._lock:
+            self.C = C
+
+    def set_filter(self, cutoff_hz: float) -> None:
+        c = self._nonneg(cutoff_hz, 'filter cutoff')
+        with self._lock:
+            self.cutoff_hz = c
+            self._y = None
+
+    def set_publish_rate(self, rate: float) -> None:
+        r = self._nonneg(rate, 'publish_rate')
+        with self._lock:
+            self.publish_rate = r
+            self._bin_n, self._bin_sum, self._bin_t0 = 0, np.zeros(3), None
+
+    def reset_stream(self) -> None:
+        """Forget filter and decimation state (after a reconnect)."""
+        with self._lock:
+            self._y = None
+            self._bin_n, self._bin_sum, self._bin_t0 = 0, np.zeros(3), None
+
+    # ---------------------------------------------------------------------- tare
+    def begin_tare(self, samples: int) -> None:
+        if int(samples) < 1:
+            raise ValueError(f'tare needs at least one sample, got {samples}')
+        with self._lock:
+            if self._tare_want:
+                raise RuntimeError('a tare is already running')
+            self._tare_want = int(samples)
+            self._tare_rows = []
+            self._tare_got = 0
+            self._tare_done.clear()
+
+    def finish_tare(self, timeout: float):
+        """Wait (bounded) for the samples; on success subtract their mean from then on.
+        Returns (ok, offset (3,), samples used)."""
+        done = self._tare_done.wait(timeout)
+        with self._lock:
+            rows, want = self._tare_rows, self._tare_want
+            self._tare_want, self._tare_rows = 0, []
+            got = sum(len(r) for r in rows)
+            if not done or got < want:
+                return False, self.offset.copy(), got
+            new = np.mean(np.vstack(rows)[:want], axis=0)
+            if self._y is not None:                # keep the filter continuous across the step
+                self._y = self._y - (new - self.offset)
+            self.offset = new
+            return True, new.copy(), want
+
+    # ------------------------------------------------------------------- process
+    def process(self, frames, t_ns: int):
+        """Frames of one read → (stamps_ns (k,), forces (k, 3)) to publish (k may be 0)."""
+        rows = []
+        sat = mae = bad = miss = 0
+        get, need, drop = self._get, self._need, self.drop_saturated
+        for f in frames:
+            v = f.values
+            if len(v) < need:
+                miss += 1
+                self.last_channels = len(v)
+                continue
+            s = f.status
+            if s & 0x02:
+                mae += 1
+            if s & 0x01:
+                sat += 1
+                if drop:
+                    continue
+            u = get(v)
+            if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
+                bad += 1
+                continue
+            rows.append(u)
+        with self._lock:
+            n_all = len(frames)
+            self.frames += n_all
+            self.saturated += sat
+            self.multi_axis_errors += mae
+            self.invalid += bad
+            self.missing_channel += miss
+            if frames:
+                self.last_channels = len(frames[-1].values)
+            k = len(rows)
+            if k == 0:
+                return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+            self.accepted += k
+            # stamps: newest = receipt, earlier ones one frame period apart, strictly increasing
+            period = int(1e9 / self.frame_rate) if self.frame_rate else 0
+            stamps = t_ns - period * np.arange(k - 1, -1, -1, dtype=np.int64)
+            last = self._last_ns
+            if stamps[0] <= last:        # overlaps the previous read: spread evenly up to t_ns
+                span = max(int(t_ns) - last, k)
+                stamps = last + (span * np.arange(1, k + 1, dtype=np.int64)) // k
+            self._last_ns = int(stamps[-1])
+            F = np.asarray(rows, dtype=float) @ self.C.T          # F = C u
+            if self._tare_want and not self._tare_done.is_set():
+                self._tare_rows.append(F)
+                self._tare_got += len(F)
+                if self._tare_got >= self._tare_want:
+                    self._tare_done.set()
+            F = F - self.offset
+            if self.cutoff_hz > 0:
+                F = self._lowpass(F, stamps)
+            if self.publish_rate > 0:
+                stamps, F = self._decimate(F, stamps)
+            self.published += len(stamps)
+            return stamps, F
+
+    def _lowpass(self, F, stamps):
+        """First-order low-pass y += α (x − y), α = 1 − exp(−2π f_c T); T = device period
+        (or the stamp difference when the rate is unknown). Restarts after a gap of 5 periods."""
+        out = np.empty_like(F)
+        y, y_ns = self._y, self._y_ns
+        fr = self.frame_rate
+        two_pi_fc = 2.0 * math.pi * self.cutoff_hz
+        a_fixed = 1.0 - math.exp(-two_pi_fc / fr) if fr else None
+        gap = int(5e9 / fr) if fr else int(0.5e9)
+        for j in range(len(F)):
+            t = int(stamps[j])
+            if y is None or t - y_ns > gap:
+                y = F[j].copy()
+            else:
+                a = a_fixed if a_fixed is not None else 1.0 - math.exp(-two_pi_fc * (t - y_ns) * 1e-9)
+                y = y + a * (F[j] - y)
+            y_ns = t
+            out[j] = y
+        self._y, self._y_ns = y, y_ns
+        return out
+
+    def _decimate(self, F, stamps):
+        """Mean over bins of 1/publish_rate s on a fixed schedule (so the output rate is
+        publish_rate on average); each output carries the stamp of its newest input."""
+        period = int(1e9 / self.publish_rate)
+        half_frame = int(0.5e9 / self.frame_rate) if self.frame_rate else 0
+        ts, fs = [], []
+        for j in range(len(F)):
+            t = int(stamps[j])
+            if self._bin_t0 is None:                  # _bin_t0: when the current bin closes
+                self._bin_t0 = t + period - half_frame
+            self._bin_sum = self._bin_sum + F[j]
+            self._bin_n += 1
+            if t >= self._bin_t0:
+                ts.append(t)
+                fs.append(self._bin_sum / self._bin_n)
+                self._bin_sum, self._bin_n = np.zeros(3), 0
+                self._bin_t0 += period
+                if self._bin_t0 <= t:                 # after a gap: restart the schedule
+                    self._bin_t0 = t + period
+        return np.asarray(ts, dtype=np.int64), (np.asarray(fs) if fs else np.zeros((0, 3)))

@@ -1,0 +1,390 @@
+"""Serial transport for a GSV-8 on pyserial: connect, configure what was asked, stream, reconnect.
+
+One reader thread owns the port. It opens the port, stops streaming, drains and flushes, reads
+the data rate, changes only the settings a caller asked for and that differ from what the device
+reports (read back first, verified after writing), starts streaming and then blocks in
+``read()`` with a timeout (no busy polling). When the port vanishes, errors, or goes silent for
+``data_timeout`` s, it closes the port and tries again every ``reconnect_interval`` s until
+stopped. Every wait has a timeout.
+
+Callbacks run in the reader thread: ``on_frames(frames, t_receipt)`` with the list of
+MeasurementFrame of one read (t_receipt = time.time() right after the read returned) and
+``on_state(state, message)`` on every connection state change.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import select
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import serial
+
+from prb_estimator.gsv8 import protocol as P
+
+log = logging.getLogger(__name__)
+
+# connection states
+STOPPED, CONNECTING, CONFIGURING, STREAMING, DISCONNECTED = (
+    'stopped', 'connecting', 'configuring', 'streaming', 'disconnected')
+
+
+@dataclass
+class DeviceConfig:
+    """Settings to enforce on connect; 0 / None / empty = leave the device as it is."""
+
+    data_rate: float = 0.0                      # frames/s
+    data_type: int = 0                          # protocol.INT16 / INT24 / FLOAT32
+    tx_channels: int = 0                        # number of channels sent (2..8)
+    user_scale: dict = field(default_factory=dict)    # channel (1..8) -> scale
+    user_offset: dict = field(default_factory=dict)   # channel (1..8) -> offset
+
+    def validate(self) -> None:
+        if self.data_rate < 0:
+            raise ValueError(f'data_rate must be >= 0 (0 = leave), got {self.data_rate}')
+        if self.data_type not in (0,) + tuple(P.VALUE_SIZE):
+            raise ValueError(f'data_type must be 0 (leave), 1, 2 or 3, got {self.data_type}')
+        if self.data_type and self.data_rate > P.MAX_RATE[self.data_type]:
+            raise ValueError(f'data_rate {self.data_rate:g} exceeds the {P.DATA_TYPE_NAMES[self.data_type]} '
+                             f'maximum of {P.MAX_RATE[self.data_type]:g} frames/s')
+        if self.tx_channels and not 2 <= self.tx_channels <= P.MAX_CHANNELS:
+            raise ValueError(f'tx_channels must be 0 (leave) or 2..8, got {self.tx_channels}')
+        for name, d in (('user_scale', self.user_scale), ('user_offset', self.user_offset)):
+            for ch in d:
+                if not 1 <= int(ch) <= P.MAX_CHANNELS:
+                    raise ValueError(f'{name}: channel {ch} is not in 1..8')
+
+
+class TransportStats:
+    """Counters for diagnostics (cumulative since construction)."""
+
+    def __init__(self):
+        self.connects = 0            # successful connections (first one included)
+        self.disconnects = 0         # connections lost after streaming
+        self.open_failures = 0
+        self.setup_failures = 0
+        self.command_timeouts = 0
+        self.command_errors = 0      # responses with an error code
+        self.config_writes = 0       # settings actually written
+        self.stale_timeouts = 0      # no data for data_timeout while streaming
+        self.chunks = 0
+        self.bytes = 0
+        self.other_frames = 0        # responses/requests seen while streaming
+        self.callback_errors = 0
+        self.last_error = ''
+        self.last_connect_time = 0.0     # time.monotonic()
+        self.last_disconnect_time = 0.0
+
+
+class SetupError(RuntimeError):
+    """The device did not accept the configuration."""
+
+
+class Gsv8Transport:
+    """GSV-8 on a serial port (see the module docstring)."""
+
+    def __init__(self, port: str, *, on_frames: Optional[Callable] = None,
+                 on_state: Optional[Callable] = None, config: Optional[DeviceConfig] = None,
+                 baudrate: int = 115200, input_range: float = P.DEFAULT_INPUT_RANGE,
+                 read_timeout: float = 0.1, command_timeout: float = 0.3,
+                 reconnect_interval: float = 0.2, data_timeout: float = 1.0,
+                 request_checksum: bool = False):
+        self.port = port
+        self.on_frames = on_frames
+        self.on_state = on_state
+        self.config = config or DeviceConfig()
+        self.config.validate()
+        self.baudrate = int(baudrate)
+        self.read_timeout = float(read_timeout)
+        self.command_timeout = float(command_timeout)
+        self.reconnect_interval = float(reconnect_interval)
+        self.data_timeout = float(data_timeout)
+        self.request_checksum = bool(request_checksum)
+        # the device sends no requests: do not look for them in its stream
+        self.parser = P.StreamParser(input_range, kinds=(P.MEASUREMENT, P.RESPONSE))
+        self.stats = TransportStats()
+        self.state = STOPPED
+        self.state_message = ''
+        self.device_rate: Optional[float] = None     # read from the device on connect
+        self.device_data_type: Optional[int] = None  # seen in the stream
+        self.device_channels: Optional[int] = None
+        self._stop = threading.Event()
+        self._thread: Optional[threading.Thread] = None
+        self._ser: Optional[serial.Serial] = None
+
+    # ----------------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f'gsv8 {self.port}', daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        ser = self._ser
+        if ser is not None:
+            try:
+                ser.cancel_read()
+            except Exception:
+                pass
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+        self._set_state(STOPPED, 'stopped')
+
+    @property
+    def connected(self) -> bool:
+        return self.state == STREAMING
+
+    def _set_state(self, state: str, message: str = '') -> None:
+        changed = state != self.state or message != self.state_message
+        self.state, self.state_message = state, message
+        if changed and self.on_state is not None:
+            try:
+                self.on_state(state, message)
+            except Exception:
+                log.exception('on_state callback failed')
+
+    # ------------------------------------------------------------------------- thread
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self.state != DISCONNECTED:     # while disconnected, stay so until the port opens
+                self._set_state(CONNECTING, f'opening {self.port}')
+            try:
+                ser = serial.Serial(self.port, self.baudrate, timeout=self.read_timeout,
+                                    write_timeout=self.command_timeout, exclusive=True)
+            except (serial.SerialException, OSError, ValueError) as exc:
+                self.stats.open_failures += 1
+                self.stats.last_error = f'cannot open {self.port}: {exc}'
+                self._set_state(DISCONNECTED, self.stats.last_error)
+                self._stop.wait(self.reconnect_interval)
+                continue
+            self._ser = ser
+            streamed = False
+            try:
+                self._set_state(CONFIGURING, f'configuring device on {self.port}')
+                self._setup(ser)
+                self.stats.connects += 1
+                self.stats.last_connect_time = time.monotonic()
+                streamed = True
+                self._set_state(STREAMING, f'streaming from {self.port}')
+                self._read_loop(ser)
+            except (serial.SerialException, OSError, TypeError, SetupError) as exc:
+                # pyserial may raise TypeError when the fd vanishes under a read
+                self.stats.last_error = f'{type(exc).__name__}: {exc}'
+                if isinstance(exc, SetupError):
+                    self.stats.setup_failures += 1
+            finally:
+                self._ser = None
+                try:
+                    ser.close()
+                except Exception:
+                    pass
+            if self._stop.is_set():
+                break
+            if streamed:
+                self.stats.disconnects += 1
+                self.stats.last_disconnect_time = time.monotonic()
+            self._set_state(DISCONNECTED, f'{self.port}: {self.stats.last_error}')
+            self._stop.wait(self.reconnect_interval)
+
+    def _read_loop(self, ser: serial.Serial) -> None:
+        parser = self.parser
+        st = self.stats
+        on_frames = self.on_frames
+        last_data = time.monotonic()
+        # silence limit: data_timeout, but at least five frame periods of a slow device
+        silence = max(self.data_timeout, 5.0 / self.device_rate if self.device_rate else 0.0)
+        read = self._reader(ser)
+        while not self._stop.is_set():
+            data = read()                          # blocks until data or read_timeout
+            now = time.monotonic()
+            if not data:
+                if now - last_data > silence:
+                    st.stale_timeouts += 1
+                    raise serial.SerialException(f'no data for {silence:g} s')
+                continue
+            t_receipt = time.time()
+            last_data = now
+            st.chunks += 1
+            st.bytes += len(data)
+            frames = parser.feed(data)
+            if not frames:
+                continue
+            meas = [f for f in frames if type(f) is P.MeasurementFrame]
+            if len(meas) != len(frames):
+                st.other_frames += len(frames) - len(meas)
+            if meas:
+                f0 = meas[-1]
+                self.device_channels = len(f0.values)
+                self.device_data_type = f0.data_type
+                if on_frames is not None:
+                    try:
+                        on_frames(meas, t_receipt)
+                    except Exception as exc:      # a consumer bug must not kill the link
+                        st.callback_errors += 1
+                        if st.callback_errors == 1 or st.callback_errors % 1000 == 0:
+                            log.exception('on_frames callback failed (%d times)', st.callback_errors)
+                        st.last_error = f'on_frames callback: {exc!r}'
+
+    def _reader(self, ser: serial.Serial) -> Callable[[], bytes]:
+        """A function returning whatever has arrived (b'' after read_timeout without data).
+
+        On POSIX it waits in select() on the port's descriptor and takes everything available
+        with one os.read() (pyserial's read(1) + in_waiting + read(n) costs several system calls
+        and about 70 µs of Python per wake-up, which dominates at 1 kHz). Elsewhere it falls back
+        to pyserial. A vanished device raises SerialException either way."""
+        try:
+            fd = ser.fileno()
+        except (AttributeError, NotImplementedError, OSError, serial.SerialException):
+            fd = None
+        if fd is None or not hasattr(select, 'poll'):
+            def read_pyserial() -> bytes:
+                data = ser.read(1)
+                if data:
+                    n = ser.in_waiting
+                    if n:
+                        data += ser.read(n)
+                return data
+            return read_pyserial
+
+        poller = select.poll()
+        poller.register(fd, select.POLLIN | select.POLLPRI)
+        timeout_ms = max(1, int(self.read_timeout * 1000))
+        hangup = select.POLLHUP | select.POLLERR | select.POLLNVAL
+
+        def read_posix() -> bytes:
+            events = poller.poll(timeout_ms)
+            if not events:
+                return b''
+            try:
+                data = os.read(fd, 65536)
+            except BlockingIOError:
+                return b''
+            except OSError as exc:
+                raise serial.SerialException(f'read failed: {exc}') from exc
+            if not data:                           # readable but empty: the device is gone
+                hup = ' (hang-up)' if events[0][1] & hangup else ''
+                raise serial.SerialException(f'device reports readiness to read but returned no data{hup}: '
+                                             'device disconnected?')
+            return data
+        return read_posix
+
+    # -------------------------------------------------------------------------- setup
+    def _exchange(self, ser: serial.Serial, request: bytes, *, want=P.ResponseFrame,
+                  timeout: Optional[float] = None):
+        """Write a request and wait (bounded) for the first frame of type `want`; None on timeout.
+        Responses carry no command number, so anything still buffered (a late answer to an
+        earlier request, frames in flight) is flushed first; streaming is off during setup."""
+        ser.reset_input_buffer()
+        self.parser.reset()
+        ser.write(request)
+        deadline = time.monotonic() + (self.command_timeout if timeout is None else timeout)
+        while not self._stop.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            ser.timeout = min(self.read_timeout, left)
+            data = ser.read(1)
+            if data:
+                n = ser.in_waiting
+                if n:
+                    data += ser.read(n)
+                for f in self.parser.feed(data):
+                    if type(f) is want:
+                        ser.timeout = self.read_timeout
+                        return f
+        ser.timeout = self.read_timeout
+        self.stats.command_timeouts += 1
+        return None
+
+    def _drain(self, ser: serial.Serial, quiet: float = 0.03, limit: float = 0.5) -> None:
+        """Read until the line has been quiet for `quiet` s (at most `limit` s), then flush."""
+        t_end = time.monotonic() + limit
+        ser.timeout = quiet
+        while time.monotonic() < t_end and not self._stop.is_set():
+            n = ser.in_waiting
+            if not ser.read(max(1, n)):
+                break
+        ser.timeout = self.read_timeout
+        ser.reset_input_buffer()
+        self.parser.reset()
+
+    def _command(self, ser, request: bytes, what: str, *, required: bool):
+        r = self._exchange(ser, request)
+        if r is None:
+            if required:
+                raise SetupError(f'no answer to {what} within {self.command_timeout:g} s')
+            return None
+        if not r.ok:
+            self.stats.command_errors += 1
+            if required:
+                raise SetupError(f'device refused {what} (error code 0x{r.error:02X})')
+            return None
+        return r
+
+    def _read_float(self, ser, request: bytes, what: str) -> Optional[float]:
+        r = self._command(ser, request, what, required=False)
+        if r is None:
+            return None
+        try:
+            return r.float_value()
+        except P.ProtocolError:
+            return None
+
+    def _setup(self, ser: serial.Serial) -> None:
+        crc = self.request_checksum
+        cfg = self.config
+        ser.write(P.stop_transmission(checksum=crc))
+        self._drain(ser)
+        self.device_rate = None
+        for _ in range(2):                       # informative only: one retry, then go on without
+            self.device_rate = self._read_float(ser, P.read_data_rate(checksum=crc), 'ReadDataRate')
+            if self.device_rate is not None:
+                break
+        if cfg.data_rate > 0 and not _close(self.device_rate, cfg.data_rate):
+            self._command(ser, P.write_data_rate(cfg.data_rate, checksum=crc), 'WriteDataRate', required=True)
+            self.stats.config_writes += 1
+            self.device_rate = self._read_float(ser, P.read_data_rate(checksum=crc), 'ReadDataRate')
+            if not _close(self.device_rate, cfg.data_rate):
+                raise SetupError(f'data rate reads back as {self.device_rate} after writing {cfg.data_rate:g}')
+        if cfg.data_type or cfg.tx_channels:
+            f = self._exchange(ser, P.get_value(checksum=crc), want=P.MeasurementFrame)
+            if cfg.data_type and (f is None or f.data_type != cfg.data_type):
+                self._command(ser, P.set_tx_mode(cfg.data_type, checksum=crc), 'SetTXMode', required=True)
+                self.stats.config_writes += 1
+            if cfg.tx_channels and (f is None or f.channels != cfg.tx_channels):
+                self._command(ser, P.set_tx_mapping(cfg.tx_channels, checksum=crc), 'SetTXmapping', required=True)
+                self.stats.config_writes += 1
+            f = self._exchange(ser, P.get_value(checksum=crc), want=P.MeasurementFrame)
+            if f is None:
+                raise SetupError('no answer to GetValue after setting the transmission mode')
+            if cfg.data_type and f.data_type != cfg.data_type:
+                raise SetupError(f'device sends data type {f.data_type} after SetTXMode {cfg.data_type}')
+            if cfg.tx_channels and f.channels != cfg.tx_channels:
+                raise SetupError(f'device sends {f.channels} channels after SetTXmapping {cfg.tx_channels}')
+        for table, rd, wr, what in ((cfg.user_scale, P.read_user_scale, P.write_user_scale, 'UserScale'),
+                                    (cfg.user_offset, P.read_user_offset, P.write_user_offset, 'UserOffset')):
+            for ch, want in sorted(table.items()):
+                have = self._read_float(ser, rd(int(ch), checksum=crc), f'Read{what} {ch}')
+                if _close(have, want):
+                    continue
+                self._command(ser, wr(int(ch), want, checksum=crc), f'Write{what} {ch}', required=True)
+                self.stats.config_writes += 1
+                have = self._read_float(ser, rd(int(ch), checksum=crc), f'Read{what} {ch}')
+                if not _close(have, want):
+                    raise SetupError(f'{what} of channel {ch} reads back as {have} after writing {want:g}')
+        # no wait for the answer to StartTransmission: the stream itself is the proof (the
+        # response frame, if any, is skipped by the read loop)
+        ser.write(P.start_transmission(checksum=crc))
+
+
+def _close(have: Optional[float], want: float, rel: float = 1e-4) -> bool:
+    """float32 round trip tolerance."""
+    if have is None:
+        return False
+    return abs(have - want) <= rel * max(abs(want), 1e-6)

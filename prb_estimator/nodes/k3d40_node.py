@@ -1,0 +1,288 @@
+"""k3d40_node: K3D40 three-axis force sensor on a GSV-8 amplifier (serial/USB).
+
+Publishes `wrench` (geometry_msgs/WrenchStamped, N, torque zero, in `frame_id`, stamped on
+receipt) with F = C · u − F_tare, u the bridge signals in mV/V on `channels`; `/diagnostics`
+(connection state, frame rate, resyncs, CRC errors, saturation, reconnects). Service `tare`
+(std_srvs/Trigger) averages `tare_samples` samples on the PC and subtracts them after.
+
+QoS of `wrench`: reliable, keep last 10. A reliable publisher matches both reliable and
+best-effort subscribers (a best-effort one would silently refuse default-QoS subscribers such as
+recorders and the estimator); on loopback at ≤ 12 kHz the cost of reliability is negligible, and
+`publish_rate` decimates for slow consumers.
+
+Serial I/O, decoding and publishing run in the transport's reader thread (no executor hop per
+frame); the executor handles the service, parameters and diagnostics.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from geometry_msgs.msg import WrenchStamped
+from std_srvs.srv import Trigger
+
+from msg_adapters.geometry import wrench_stamped
+from msg_adapters.time import ns_to_stamp
+from prb_estimator.diagnostics import ERROR, OK, WARN
+from prb_estimator.gsv8 import protocol as P
+from prb_estimator.gsv8.force import ForceProcessor, check_calibration, check_channels
+from prb_estimator.gsv8.transport import (DISCONNECTED, STREAMING, DeviceConfig, Gsv8Transport)
+from prb_estimator.nodes.common import (DiagnosticsPublisher, Param, ParameterError,
+                                        declare_parameters, run_node)
+
+DEFAULT_C = [16.5, 0.0, 0.0, 0.0, 16.5, 0.0, 0.0, 0.0, 16.5]
+
+PARAMS = [
+    Param('port', '/dev/ttyACM0', 'serial port of the GSV-8 (USB CDC, or a stable symlink)', read_only=True),
+    Param('baudrate', 115200, 'baud rate (ignored on USB; 115200 on the UART variant)', (1200, 4000000),
+          read_only=True),
+    Param('calibration_matrix', DEFAULT_C, 'C, N per mV/V, nine values row-major: F = C u', (-1e5, 1e5)),
+    Param('channels', [1, 2, 3], 'amplifier channels (1..8) of the x, y, z bridges, in the order of u',
+          (1, 8), read_only=True),
+    Param('frame_id', 'k3d40', 'frame of the published force (the sensor frame)'),
+    Param('tare_samples', 100, 'samples averaged by the tare service', (1, 1000000)),
+    Param('filter_cutoff_hz', 0.0, 'first-order low-pass cutoff, Hz (0 = off)', (0.0, 1e5)),
+    Param('publish_rate', 0.0, 'publish rate, Hz (0 = every device frame; else block means)', (0.0, 1e5)),
+    Param('drop_saturated', True, 'do not publish frames flagged as input saturation'),
+    Param('input_range_mvv', P.DEFAULT_INPUT_RANGE, 'amplifier input range, mV/V (integer frames only)',
+          (1e-3, 100.0), read_only=True),
+    Param('data_rate', 0.0, 'device data rate to set, frames/s (0 = leave as is)', (0.0, 48000.0), read_only=True),
+    Param('data_type', '', "device data type to set: 'int16', 'int24', 'float32' ('' = leave)", read_only=True),
+    Param('tx_channels', 0, 'number of channels the device sends, 2..8 (0 = leave)', (0, 8), read_only=True),
+    Param('request_checksum', False, 'send requests with CRC-8 (firmware >= 1.56)', read_only=True),
+    Param('reconnect_interval', 0.2, 'seconds between attempts to reopen the port', (0.01, 60.0), read_only=True),
+    Param('data_timeout', 1.0, 'reconnect after this many s without data', (0.05, 600.0), read_only=True),
+    Param('command_timeout', 0.3, 'seconds to wait for an answer to a command', (0.01, 10.0), read_only=True),
+    Param('diagnostics_period', 1.0, 'seconds between /diagnostics messages', (0.05, 60.0), read_only=True),
+]
+
+
+class K3d40Node(Node):
+    def __init__(self, **kw):
+        super().__init__('k3d40_node', **kw)
+        p = declare_parameters(self, PARAMS)
+        try:
+            if not p['port'].strip():
+                raise ValueError('port must name the serial device (e.g. /dev/ttyACM0)')
+            if not p['frame_id'].strip():
+                raise ValueError('frame_id must not be empty')
+            C = check_calibration(p['calibration_matrix'])
+            check_channels(p['channels'])
+            dtype_name = p['data_type'].strip().lower()
+            if dtype_name and dtype_name not in P.DATA_TYPE_BY_NAME:
+                raise ValueError(f"data_type must be '', 'int16', 'int24' or 'float32', got {p['data_type']!r}")
+            tx = int(p['tx_channels'])
+            if tx and tx < max(p['channels']):
+                raise ValueError(f'tx_channels={tx} would not send channel {max(p["channels"])} named in channels')
+            if tx == 1:
+                raise ValueError('tx_channels must be 0 (leave) or 2..8')
+            config = DeviceConfig(data_rate=float(p['data_rate']),
+                                  data_type=P.DATA_TYPE_BY_NAME.get(dtype_name, 0), tx_channels=tx)
+            config.validate()
+            self.proc = ForceProcessor(C, p['channels'], cutoff_hz=p['filter_cutoff_hz'],
+                                       publish_rate=p['publish_rate'], drop_saturated=p['drop_saturated'])
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from exc
+        self.p = p
+        self.frame_id = p['frame_id']
+        self.tare_samples = int(p['tare_samples'])
+        self._zero = np.zeros(3)
+
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+        self.pub = self.create_publisher(WrenchStamped, 'wrench', qos)
+        self.create_service(Trigger, 'tare', self._on_tare, callback_group=MutuallyExclusiveCallbackGroup())
+        self.diag = DiagnosticsPublisher(self, hardware_id=f'GSV-8 at {p["port"]}', period=p['diagnostics_period'])
+        self.diag.add('K3D40 force sensor', self._diagnose)
+        self._diag_gc = self.create_guard_condition(self.diag.force_update)
+        self.add_on_set_parameters_callback(self._on_params)
+
+        # bookkeeping for diagnostics
+        self._t_prev = time.monotonic()
+        self._n_prev = 0
+        self._parser_prev = (0, 0)
+        self._sat_prev = 0
+        self._outage_start = None
+        self.last_outage_s = math.nan
+        self._last_reconnect = None
+
+        self.transport = Gsv8Transport(
+            p['port'], on_frames=self._on_frames, on_state=self._on_state, config=config,
+            baudrate=p['baudrate'], input_range=p['input_range_mvv'],
+            reconnect_interval=p['reconnect_interval'], data_timeout=p['data_timeout'],
+            command_timeout=p['command_timeout'], request_checksum=p['request_checksum'])
+        self.transport.start()
+        self.get_logger().info(f'K3D40 on {p["port"]}: channels {list(p["channels"])}, publishing '
+                               f'{self.pub.topic_name} in {self.frame_id!r}')
+
+    # ------------------------------------------------------------------ reader thread
+    def _on_frames(self, frames, _t_receipt):
+        t_ns = self.get_clock().now().nanoseconds                    # stamp on receipt
+        stamps, F = self.proc.process(frames, t_ns)
+        fid, z = self.frame_id, self._zero
+        try:
+            for t, f in zip(stamps, F):
+                self.pub.publish(wrench_stamped(f, z, ns_to_stamp(int(t)), fid))
+        except Exception:            # the context is going down (SIGINT) before on_shutdown
+            if self.context.ok():
+                raise
+
+    def _on_state(self, state, message):
+        now = time.monotonic()
+        if state == STREAMING:
+            self.proc.set_frame_rate(self.transport.device_rate)
+            self.proc.reset_stream()
+            if self._outage_start is not None:
+                self.last_outage_s = now - self._outage_start
+                self._last_reconnect = now
+                self._outage_start = None
+                self.get_logger().info(f'reconnected to {self.p["port"]} after {self.last_outage_s:.2f} s')
+            else:
+                self.get_logger().info(f'streaming from {self.p["port"]} at {self.transport.device_rate} frames/s')
+        elif state == DISCONNECTED:
+            if self._outage_start is None:
+                self._outage_start = now
+                self.get_logger().warning(f'GSV-8 disconnected: {message}')
+        try:
+            self._diag_gc.trigger()
+        except Exception:       # node shutting down
+            pass
+
+    # ---------------------------------------------------------------------- service
+    def _on_tare(self, request, response):
+        n = self.tare_samples
+        if not self.transport.connected:
+            response.success = False
+            tr = self.transport
+            response.message = f'not tared: sensor not streaming ({tr.state}: {tr.state_message})'
+            return response
+        rate = self.proc.frame_rate or self._measured_rate() or 10.0
+        timeout = min(120.0, 1.5 * n / rate + 1.0)
+        try:
+            self.proc.begin_tare(n)
+        except RuntimeError as exc:
+            response.success, response.message = False, f'not tared: {exc}'
+            return response
+        ok, off, got = self.proc.finish_tare(timeout)
+        response.success = bool(ok)
+        if ok:
+            response.message = (f'tared: offset [{off[0]:.6g}, {off[1]:.6g}, {off[2]:.6g}] N '
+                                f'(mean of {got} samples) subtracted from now on')
+            self.get_logger().info(response.message)
+        else:
+            response.message = (f'not tared: only {got} of {n} samples within {timeout:.1f} s; '
+                                f'offset stays [{off[0]:.6g}, {off[1]:.6g}, {off[2]:.6g}] N')
+        return response
+
+    # ------------------------------------------------------------------- parameters
+    def _on_params(self, params):
+        try:
+            for prm in params:
+                name, v = prm.name, prm.value
+                spec = next((q for q in PARAMS if q.name == name), None)
+                if spec is not None and spec.read_only:
+                    raise ValueError(f'{name} is read-only: restart the node to change it')
+                if name == 'calibration_matrix':
+                    check_calibration(v)
+                elif name == 'frame_id' and not str(v):
+                    raise ValueError('frame_id must not be empty')
+            for prm in params:
+                name, v = prm.name, prm.value
+                if name == 'calibration_matrix':
+                    self.proc.set_calibration(v)
+                elif name == 'filter_cutoff_hz':
+                    self.proc.set_filter(v)
+                elif name == 'publish_rate':
+                    self.proc.set_publish_rate(v)
+                elif name == 'tare_samples':
+                    self.tare_samples = int(v)
+                elif name == 'frame_id':
+                    self.frame_id = str(v)
+                elif name == 'drop_saturated':
+                    self.proc.drop_saturated = bool(v)
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ diagnostics
+    def _measured_rate(self):
+        dt = time.monotonic() - self._t_prev
+        return (self.proc.frames - self._n_prev) / dt if dt > 0.05 else None
+
+    def _diagnose(self, st):
+        tr, pr, ps, ts = self.transport, self.proc, self.transport.parser.stats, self.transport.stats
+        now = time.monotonic()
+        dt = max(now - self._t_prev, 1e-9)
+        rate = (pr.frames - self._n_prev) / dt
+        d_resync, d_crc = ps.resyncs - self._parser_prev[0], ps.crc_errors - self._parser_prev[1]
+        d_sat = pr.saturated - self._sat_prev
+        self._t_prev, self._n_prev = now, pr.frames
+        if pr.frame_rate is None and tr.state == STREAMING and rate > 0 and now - ts.last_connect_time > dt:
+            pr.set_frame_rate(rate)              # the device did not tell: use the measured rate
+        self._parser_prev, self._sat_prev = (ps.resyncs, ps.crc_errors), pr.saturated
+
+        if tr.state == STREAMING:
+            msg = f'streaming {rate:.0f} frames/s'
+            if self._last_reconnect is not None and now - self._last_reconnect < 30.0:
+                msg += (f'; reconnected {now - self._last_reconnect:.1f} s ago after '
+                        f'{self.last_outage_s:.2f} s outage')
+            st.summary(OK, msg)
+            if rate == 0 and now - ts.last_connect_time > 2 * dt:
+                st.merge_summary(WARN, 'no frames')
+        elif tr.state == DISCONNECTED:
+            since = f' for {now - self._outage_start:.1f} s' if self._outage_start is not None else ''
+            st.summary(ERROR, f'disconnected{since}: {tr.state_message}')
+        else:
+            st.summary(WARN, f'{tr.state}: {tr.state_message}')
+        if pr.missing_channel and pr.last_channels < pr.needed_channels:
+            st.merge_summary(ERROR, f'device sends {pr.last_channels} channels, `channels` needs channel '
+                             f'{pr.needed_channels}: set tx_channels or channels')
+        if d_sat:
+            st.merge_summary(WARN, f'input saturated on {d_sat} frames'
+                             + (' (not published)' if pr.drop_saturated else ''))
+        if d_resync or d_crc:
+            st.merge_summary(WARN, f'{d_resync} resyncs, {d_crc} CRC errors since last report')
+        st.add('connection', tr.state)
+        st.add('port', tr.port)
+        st.add('frame rate (Hz)', float(rate))
+        st.add('device data rate (Hz)', tr.device_rate if tr.device_rate is not None else 'unknown')
+        st.add('data type', P.DATA_TYPE_NAMES.get(tr.device_data_type, 'unknown'))
+        st.add('channels sent', tr.device_channels if tr.device_channels is not None else 'unknown')
+        st.add('frames', pr.frames)
+        st.add('published', pr.published)
+        st.add('resyncs', ps.resyncs)
+        st.add('crc errors', ps.crc_errors)
+        st.add('bytes discarded', ps.bytes_discarded)
+        st.add('saturated frames', pr.saturated)
+        st.add('multi-axis errors', pr.multi_axis_errors)
+        st.add('invalid frames', pr.invalid)
+        st.add('frames missing a channel', pr.missing_channel)
+        st.add('connects', ts.connects)
+        st.add('reconnects', max(0, ts.connects - 1))
+        st.add('disconnects', ts.disconnects)
+        st.add('open failures', ts.open_failures)
+        st.add('setup failures', ts.setup_failures)
+        st.add('command timeouts', ts.command_timeouts)
+        st.add('config writes', ts.config_writes)
+        st.add('last outage (s)', float(self.last_outage_s))
+        st.add('last error', ts.last_error or 'none')
+        if ts.callback_errors:
+            st.merge_summary(ERROR, f'{ts.callback_errors} frame batches failed in processing: {ts.last_error}')
+        st.add('tare offset (N)', ' '.join(f'{x:.6g}' for x in pr.offset))
+
+    def on_shutdown(self):
+        self.transport.stop()
+
+
+def main(args=None) -> int:
+    # two threads: the tare service may wait for samples while diagnostics run
+    return run_node(K3d40Node, args=args, executor_factory=lambda: MultiThreadedExecutor(num_threads=2))
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

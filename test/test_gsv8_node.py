@@ -1,0 +1,215 @@
+"""k3d40_node in its own process against the GSV-8 emulator on a pty: F = C·u, tare, saturation,
+device configuration, unplug/replug."""
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import QoSProfile  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from msg_adapters.diagnostics import msg_to_status  # noqa: E402
+from msg_adapters.geometry import wrench_to_np  # noqa: E402
+from msg_adapters.time import stamp_to_ns  # noqa: E402
+from prb_estimator.bringup import Bringup  # noqa: E402
+from prb_estimator.diagnostics import ERROR, OK, WARN  # noqa: E402
+from prb_estimator.gsv8 import protocol as P  # noqa: E402
+from prb_estimator.gsv8.emulator import Gsv8Emulator  # noqa: E402
+
+DOMAIN = 50
+NODE = 'prb_estimator.nodes.k3d40_node'
+# a sensor matrix with realistic cross-talk (N per mV/V), not the emulator's default
+C = np.array([[16.31, 0.42, -0.27],
+              [-0.35, 16.74, 0.18],
+              [0.22, -0.51, 16.05]])
+
+
+class Probe:
+    """rclpy client in the test process: collects wrench and diagnostics messages."""
+
+    def __init__(self, ns):
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=DOMAIN)
+        self.node = rclpy.create_node(f'gsv8_probe_{ns}', context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.wrenches, self.diags = [], []
+        self.ns = ns
+        self.node.create_subscription(WrenchStamped, f'/{ns}/wrench',
+                                      lambda m: self.wrenches.append((time.time(), m)), QoSProfile(depth=1000))
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
+        self.tare = self.node.create_client(Trigger, f'/{ns}/tare')
+
+    def _on_diag(self, msg):
+        for s in msg.status:
+            st = msg_to_status(s)
+            if st.name.startswith(f'{self.ns}/'):
+                self.diags.append((time.time(), st))
+
+    def spin_until(self, pred, timeout):
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            if pred():
+                return True
+            self.ex.spin_once(timeout_sec=0.02)
+        return pred()
+
+    def spin_for(self, seconds):
+        self.spin_until(lambda: False, seconds)
+
+    def forces_since(self, t0):
+        return np.array([wrench_to_np(m)[0] for t, m in self.wrenches if t >= t0])
+
+    def call_tare(self, timeout=10.0):
+        assert self.tare.wait_for_service(timeout_sec=5.0)
+        fut = self.tare.call_async(Trigger.Request())
+        assert self.spin_until(fut.done, timeout)
+        return fut.result()
+
+    def close(self):
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
+def _u8(u3, channels, junk=0.7):
+    """All eight channels: u on `channels` (1-based), a different signal everywhere else."""
+    v = np.full(8, junk)
+    v[np.asarray(channels) - 1] = u3
+    return v
+
+
+@pytest.fixture(scope='module')
+def rig(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp('k3d40')
+    emu = Gsv8Emulator(link=str(tmp / 'gsv8'), rate=200.0, checksum=True, channels=8)
+    emu.start()
+    with Bringup(DOMAIN, log_dir=tmp) as b:
+        b.start('k3d40', NODE, namespace='fixture_1', params={
+            'port': emu.path, 'calibration_matrix': C.ravel().tolist(), 'channels': [2, 4, 7],
+            'frame_id': 'sensor_a', 'tare_samples': 40, 'data_timeout': 0.5, 'reconnect_interval': 0.1})
+        probe = Probe('fixture_1')
+        try:
+            yield emu, probe, b
+        finally:
+            probe.close()
+            codes = b.stop()
+            emu.close()
+    assert codes.get('fixture_1/k3d40') == 0, b.log_text('fixture_1/k3d40')
+
+
+def test_publishes_calibrated_force(rig):
+    emu, probe, b = rig
+    u = np.array([0.061, -0.118, 0.183])                     # mV/V on channels 2, 4, 7
+    emu.set_mvv(_u8(u, [2, 4, 7]))
+    assert probe.spin_until(lambda: len(probe.wrenches) > 5, 15.0), b.log_text('fixture_1/k3d40')
+    t0 = time.time() + 0.2
+    probe.spin_for(1.2)
+    got = [(t, m) for t, m in probe.wrenches if t >= t0]
+    assert len(got) > 100                                    # ~200 frames/s device rate
+    F = np.array([wrench_to_np(m)[0] for _, m in got])
+    np.testing.assert_allclose(F, np.tile(C @ u, (len(F), 1)), atol=2e-5)
+    assert all(np.all(wrench_to_np(m)[1] == 0) for _, m in got)
+    assert {m.header.frame_id for _, m in got} == {'sensor_a'}
+    ns = np.array([stamp_to_ns(m.header.stamp) for _, m in got])
+    assert np.all(np.diff(ns) > 0)                           # strictly increasing
+    stamps = ns * 1e-9
+    recv = np.array([t for t, _ in got])
+    assert np.all(stamps <= recv + 1e-3) and np.all(recv - stamps < 0.5)   # stamped on receipt
+
+
+def test_saturated_frames_are_diagnosed_not_published(rig):
+    emu, probe, _ = rig
+    u = np.array([0.061, -0.118, 4.5])                       # 4.5 mV/V > 1.05 · 3.5 mV/V
+    t0 = time.time()
+    emu.set_mvv(_u8(u, [2, 4, 7]))
+    assert probe.spin_until(lambda: any(t > t0 and s.level >= WARN and 'saturated' in s.message
+                                        for t, s in probe.diags), 4.0)
+    t1 = time.time()
+    probe.spin_for(0.5)
+    assert len(probe.forces_since(t1)) == 0                  # no wrong output
+    emu.set_mvv(_u8([0.061, -0.118, 0.183], [2, 4, 7]))
+    t2 = time.time() + 0.2
+    assert probe.spin_until(lambda: len(probe.forces_since(t2)) > 10, 3.0)
+
+
+def test_tare_averages_and_subtracts(rig):
+    emu, probe, _ = rig
+    u = np.array([0.061, -0.118, 0.183])
+    emu.set_mvv(_u8(u, [2, 4, 7]))
+    probe.spin_for(0.3)
+    res = probe.call_tare()
+    assert res.success, res.message
+    offset = [float(x) for x in res.message.split('[')[1].split(']')[0].split(',')]
+    np.testing.assert_allclose(offset, C @ u, atol=1e-4)
+    t0 = time.time() + 0.1
+    probe.spin_for(0.5)
+    np.testing.assert_allclose(probe.forces_since(t0), 0.0, atol=2e-5)
+    u2 = u + np.array([0.02, 0.05, -0.03])
+    emu.set_mvv(_u8(u2, [2, 4, 7]))
+    t1 = time.time() + 0.2
+    probe.spin_for(0.6)
+    F = probe.forces_since(t1)
+    assert len(F) > 20
+    np.testing.assert_allclose(F, np.tile(C @ (u2 - u), (len(F), 1)), atol=1e-4)
+
+
+def test_unplug_replug_reconnects_within_2s(rig):
+    emu, probe, _ = rig
+    t_unplug = time.time()
+    emu.unplug()
+    assert probe.spin_until(lambda: any(t > t_unplug and s.level == ERROR and 'disconnected' in s.message
+                                        for t, s in probe.diags), 3.0)
+    probe.spin_for(0.5)
+    assert len(probe.forces_since(time.time() - 0.3)) == 0
+    t_replug = time.time()
+    emu.replug()
+    assert probe.spin_until(lambda: len(probe.forces_since(t_replug)) > 0, 5.0)
+    first = min(t for t, _ in probe.wrenches if t >= t_replug)
+    assert first - t_replug < 2.0
+    assert probe.spin_until(lambda: any(t > t_replug and s.level == OK and 'reconnected' in s.message
+                                        and int(s.values['reconnects']) >= 1 for t, s in probe.diags), 3.0)
+    # and the stream is the device's again: same force as before the cable was pulled (still tared)
+    t1 = time.time() + 0.2
+    probe.spin_for(0.4)
+    assert len(probe.forces_since(t1)) > 20
+
+
+def test_device_config_int16_and_decimation(tmp_path):
+    """data_type/data_rate/tx_channels are written because they differ; publish_rate decimates."""
+    emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=10.0, channels=8)      # device defaults
+    u = np.array([0.2, -0.35, 0.5])
+    emu.set_mvv(_u8(u, [1, 2, 3]))
+    emu.start()
+    probe = None
+    try:
+        with Bringup(DOMAIN, log_dir=tmp_path) as b:
+            b.start('k3d40', NODE, namespace='fixture_2', params={
+                'port': emu.path, 'calibration_matrix': C.ravel().tolist(), 'data_type': 'int16',
+                'data_rate': 500.0, 'tx_channels': 3, 'publish_rate': 50.0})
+            probe = Probe('fixture_2')
+            assert probe.spin_until(lambda: len(probe.wrenches) > 3, 15.0), b.log_text('fixture_2/k3d40')
+            assert (emu.data_type, emu.rate, emu.channels) == (P.INT16, 500.0, 3)
+            t0 = time.time()
+            probe.spin_for(1.0)
+            F = probe.forces_since(t0)
+            assert 40 <= len(F) <= 60                         # 500 frames/s → 50 Hz means
+            q = 1.05 * 3.5 / 2 ** 15                          # int16 step, mV/V
+            np.testing.assert_allclose(F, np.tile(C @ u, (len(F), 1)), atol=np.abs(C).sum(1).max() * q)
+            assert b.stop().get('fixture_2/k3d40') == 0
+    finally:
+        if probe is not None:
+            probe.close()
+        emu.close()
+
+
+def test_bad_calibration_is_refused(tmp_path):
+    with Bringup(DOMAIN, log_dir=tmp_path) as b:
+        proc = b.start('k3d40', NODE, namespace='fixture_3',
+                       params={'port': str(tmp_path / 'none'), 'calibration_matrix': [16.5] * 8})
+        assert proc.wait(timeout=20) == 2
+        assert 'calibration_matrix' in b.log_text('fixture_3/k3d40')

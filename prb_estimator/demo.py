@@ -30,7 +30,9 @@ CONTACTS = [0.030, 0.060]
 class DemoOptions:
     out: Path
     steps: int = 169
-    hold: float = 0.45            # s per step; the frame is marked at its end
+    hold: float = 0.25            # s: least time per step
+    settle: float = 0.15          # s the truth must agree with the commanded state before the frame mark
+    max_wait: float = 3.0         # s: a step is marked after this even if not settled
     domain_id: int = 37
     images: bool = False          # record the camera streams too
     prb_set: str = 'table1'
@@ -89,6 +91,9 @@ class Conductor:
         self.enable = n.create_client(SetBool, 'enable')
         self.tares = [n.create_client(Trigger, f'fixture_{k + 1}/tare') for k in range(len(CONTACTS))]
         self.seen = {}
+        self.coil_field = self.sim_field = None
+        n.create_subscription(MagneticField, 'field', lambda m: setattr(self, 'coil_field', m), 10)
+        n.create_subscription(MagneticField, 'sim/field', lambda m: setattr(self, 'sim_field', m), 10)
         for topic, typ in [('prb/contact_1/wrench', WrenchStamped), ('prb/contact_2/wrench', WrenchStamped),
                            ('tracker/shape', PathMsg), ('sim/shape', PathMsg), ('fixture_1/wrench', WrenchStamped),
                            ('fixture_2/wrench', WrenchStamped), ('field', MagneticField)]:
@@ -124,6 +129,15 @@ class Conductor:
         stamp = self.node.get_clock().now().to_msg()
         self.pub_field.publish(mag.np_to_field(field, stamp, 'world'))
         self.pub_force.publish(geo.vector3_stamped(force, stamp, 'world'))
+
+    def settled(self, rel: float = 0.03, abs_tol: float = 1e-4) -> bool:
+        """The simulated truth has caught up with the applied currents: the field at the true tip
+        agrees with the field the coil node reports at the tracked tip."""
+        from msg_adapters import magnetic as mag
+        if self.coil_field is None or self.sim_field is None:
+            return False
+        a, b = mag.field_to_np(self.coil_field), mag.field_to_np(self.sim_field)
+        return bool(np.linalg.norm(a - b) <= rel * np.linalg.norm(a) + abs_tol)
 
     def mark_frame(self, index: int) -> None:
         from std_msgs.msg import Header
@@ -171,14 +185,30 @@ def run(opts: DemoOptions) -> dict:
                 raise RuntimeError(f'enabling the coils failed: {r.message}')
             steps = paper_sequence(opts.steps)
             log(opts, f'running {len(steps)} steps of {opts.hold:.2f} s')
+            unsettled = 0
             for s in steps:
-                t_end = time.monotonic() + opts.hold
-                while time.monotonic() < t_end:           # keep the coil watchdog fed
+                t0 = time.monotonic()
+                ok_since = None
+                while True:                                # keep the coil watchdog fed
                     c.command(s.field, s.force)
-                    time.sleep(min(0.05, max(0.0, t_end - time.monotonic())))
+                    time.sleep(0.04)
+                    now = time.monotonic()
+                    if c.settled():
+                        ok_since = ok_since or now
+                    else:
+                        ok_since = None
+                    # hold at least `hold`; then wait until the truth has settled for `settle` s
+                    # (cameras, tracker and estimator catch up), at most `max_wait`
+                    if now - t0 >= opts.hold and ok_since is not None and now - ok_since >= opts.settle:
+                        break
+                    if now - t0 >= opts.max_wait:
+                        unsettled += 1
+                        break
                 c.mark_frame(s.index)
                 if not opts.quiet and (s.index + 1) % 20 == 0:
                     print(f'  step {s.index + 1}/{len(steps)}', flush=True)
+            if unsettled:
+                log(opts, f'{unsettled} step(s) did not settle within {opts.max_wait} s (marked anyway)')
             c.command(np.zeros(3), np.zeros(3))
             c.call(c.enable, SetBool.Request(data=False))
             time.sleep(0.3)

@@ -126,7 +126,7 @@ class SimRigNode(Node):
         self.pub_contacts = [self.create_publisher(WrenchStamped, f'sim/contact_{k + 1}/wrench', RELIABLE)
                              for k in range(len(arcs))]
         T = self.rig.fixture_targets
-        self.pub_constraints.publish(geo.np_to_pose_array(T, np.stack([np.eye(3)] * len(T)),
+        self.pub_constraints.publish(geo.np_to_pose_array(T, np.tile(np.eye(3), (len(T), 1, 1)),
                                                           self.get_clock().now().to_msg(), 'prb_base'))
         self.create_subscription(Float64MultiArray, 'coil_currents', self.on_currents, RELIABLE)
         # physics worker

@@ -219,8 +219,14 @@ def _cross(a, b):
 
 def _cross0(a, b):
     """Cross product over the leading axis (component-major arrays)."""
-    return np.stack((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]))
+    a0, a1, a2 = a[0], a[1], a[2]
+    b0, b1, b2 = b[0], b[1], b[2]
+    x = a1 * b2
+    out = np.empty((3,) + x.shape)
+    np.subtract(x, a2 * b1, out=out[0])
+    np.subtract(a2 * b0, a0 * b2, out=out[1])
+    np.subtract(a0 * b1, a1 * b0, out=out[2])
+    return out
 
 
 def _held_directions(free_axis) -> np.ndarray:

@@ -46,6 +46,7 @@ class RigConfig:
     base_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     steps: int = 24
     shape_points: int = 41
+    tol: float = 1e-8                # rod residual (dimensionless: force / (EI/L²), position / L)
     field_passes: int = 6            # fixed-point passes on the tip position (field at the magnet)
     tip_tolerance: float = 5e-6      # m: tip motion between passes that ends them (ΔB = G Δp ≈ 2 µT)
 
@@ -82,9 +83,9 @@ class SimRig:
         rest = rod_model.solve(self.rod, tip_mass=c.magnet_mass, gravity=self.g_base, steps=c.steps)
         if not rest.converged[0]:
             raise RuntimeError('the rod at rest did not converge')
-        held = rest.sample(c.contact_arc_lengths)[0]
+        held = rest.sample(c.contact_arc_lengths)[0] if len(c.contact_arc_lengths) else np.zeros((0, 3))
         self._rest_tip = rest.tip_position[0]
-        self.fixture_targets = held + np.asarray(c.fixture_offsets, dtype=float)[:len(held)]
+        self.fixture_targets = held + np.asarray(c.fixture_offsets, dtype=float).reshape(-1, 3)[:len(held)]
         self.fixtures = [rod_model.Fixture(s, t) for s, t in zip(c.contact_arc_lengths, self.fixture_targets)]
         self.truth = None
 
@@ -121,7 +122,7 @@ class SimRig:
             Bb, Gb = self._field_fn(tip[None])
             magnet = rod_model.TipMagnet(c.dipole_moment, field=Bb[0], gradient=Gb[0])
             sol = rod_model.solve(self.rod, fixtures=self.fixtures, magnet=magnet, tip_mass=c.magnet_mass,
-                                  gravity=self.g_base, steps=c.steps, initial_guess=self._guess)
+                                  gravity=self.g_base, steps=c.steps, initial_guess=self._guess, tol=c.tol)
             ok = bool(sol.converged[0])
             if not ok:
                 break

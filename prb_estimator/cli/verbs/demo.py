@@ -10,7 +10,8 @@ HELP = 'run the simulated lab and the whole pipeline (paper Sec. 4.3), record a 
 def add_arguments(p) -> None:
     p.add_argument('--out', default='out/demo', help='output folder (bag, logs, plots, CSV)')
     p.add_argument('--steps', type=int, default=169, help='scripted field steps')
-    p.add_argument('--hold', type=float, default=0.45, help='seconds per step')
+    p.add_argument('--hold', type=float, default=0.25, help='least seconds per step (then it waits for the '
+                   'simulated truth to settle)')
     p.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 37)),
                    help='ROS_DOMAIN_ID for every process (DDS stays on loopback)')
     p.add_argument('--images', action='store_true', help='record the camera images too')

@@ -9,7 +9,6 @@ from __future__ import annotations
 import threading
 import time
 
-import numpy as np
 from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
@@ -20,12 +19,12 @@ from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
-from msg_adapters import geometry as geo, magnetic as mag, markers, time as tm
+from msg_adapters import geometry as geo, magnetic as mag
 from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RateMeter, Stats
-from prb_estimator.live import BASE_FRAME, BasePose, InputError, LiveEstimator, config_from_values, finite_age
-from prb_estimator.model.equilibrium import SolverOptions
+from prb_estimator.live import BASE_FRAME, InputError, LiveEstimator, finite_age
 from prb_estimator.model.params import TABLE3
 from prb_estimator.nodes.common import DiagnosticsPublisher, Param, ParameterError, check_range, declare_parameters, run_node
+from prb_estimator.nodes.estimate_msgs import MARKERS_TOPIC, build_live, contact_topic, estimate_messages
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -101,17 +100,7 @@ class EstimatorNode(Node):
 
     # -- configuration -----------------------------------------------------------------------------
     def _build(self, values) -> LiveEstimator:
-        try:
-            p, R = geo.pose7_to_np(values['base_pose'])
-            base = BasePose(p, R)
-            cfg = config_from_values(values, base)
-        except ValueError as exc:
-            raise ParameterError(str(exc)) from exc
-        opts = SolverOptions(tol=float(values['solver_tolerance']), max_iter=int(values['solver_max_iterations']))
-        try:
-            return LiveEstimator(cfg, base, opts, mode=values['mode'])
-        except ValueError as exc:
-            raise ParameterError(str(exc)) from exc
+        return build_live(values)
 
     def on_set_parameters(self, params) -> SetParametersResult:
         """Every model parameter applies live (the estimator is rebuilt between two estimates and
@@ -138,7 +127,7 @@ class EstimatorNode(Node):
     def _ensure_contact_publishers(self, n: int) -> None:
         while len(self.pub_contacts) < n:
             i = len(self.pub_contacts) + 1
-            self.pub_contacts.append(self.create_publisher(WrenchStamped, f'prb/contact_{i}/wrench', RELIABLE))
+            self.pub_contacts.append(self.create_publisher(WrenchStamped, contact_topic(i), RELIABLE))
 
     # -- inputs ------------------------------------------------------------------------------------
     def _now(self) -> float:
@@ -239,18 +228,12 @@ class EstimatorNode(Node):
             self._publish(msg.header.stamp, est, live)
 
     def _publish(self, stamp, est, live) -> None:
-        f = BASE_FRAME
-        n_fix = len(est.contact_forces)
-        for k in range(n_fix):
-            self.pub_contacts[k].publish(geo.wrench_stamped(est.contact_forces[k], np.zeros(3), stamp, f))
-        self.pub_tip_wrench.publish(geo.wrench_stamped(est.tip_force, est.tip_moment, stamp, f))
-        self.pub_tip_pose.publish(geo.pose_stamped(est.tip_position, est.tip_rotation, stamp, f))
-        self.pub_shape.publish(geo.np_to_path(est.shape_points, est.shape_frames, stamp, f))
-        if self.pub_markers.get_subscription_count() > 0:
-            pts = [est.joint_positions[live.estimator.chain.load_point_index[k]] for k in range(n_fix)]
-            self.pub_markers.publish(markers.shape_markers(
-                stamp, f, shape=est.shape_points, joints=est.joint_positions,
-                forces=list(zip(pts, est.contact_forces[:n_fix])), force_scale=self.values['marker_force_scale']))
+        pubs = dict(zip((contact_topic(k + 1) for k in range(len(self.pub_contacts))), self.pub_contacts))
+        pubs.update({'prb/tip_wrench': self.pub_tip_wrench, 'prb/tip_pose': self.pub_tip_pose,
+                     'prb/shape': self.pub_shape, MARKERS_TOPIC: self.pub_markers})
+        for topic, msg in estimate_messages(stamp, est, live, self.values['marker_force_scale'],
+                                            markers_too=self.pub_markers.get_subscription_count() > 0):
+            pubs[topic].publish(msg)
 
     # -- diagnostics -------------------------------------------------------------------------------
     def diagnose(self, st) -> None:

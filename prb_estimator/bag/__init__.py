@@ -1,0 +1,11 @@
+"""Rosbag2 recording, offline replay and evaluation reports without a ROS install (rosbags).
+
+- :mod:`prb_estimator.bag.topics`: the interfaces.md topics and their types (DEFAULT_TOPICS).
+- :mod:`prb_estimator.bag.record`: ``BagRecorder(node, out_path, topics=None, namespace='')``.
+- :mod:`prb_estimator.bag.reader`: ``BagReader(path)`` → (topic, rclpy message, log_time_ns).
+- :mod:`prb_estimator.bag.replay`: ``replay(in_bag, out_bag, values) -> ReplayStats``.
+- :mod:`prb_estimator.bag.report`: ``report(bag_path, out_dir) -> Report``.
+
+The submodules are imported on first use (``from prb_estimator.bag import replay`` works).
+"""
+from prb_estimator.bag.errors import BagError, TruncatedBagError  # noqa: F401

@@ -1,0 +1,387 @@
+"""Run the estimator offline over a recorded bag, faster than real time, through the node's own
+code path (LiveEstimator built by `build_live`, messages by `estimate_messages`), and write a
+new bag with the estimates beside the inputs.
+
+Order: fields are processed in header-stamp order ('stamp', the default) or in log order
+('log'); before each field, the gradient, constraints and tracked shape that had been received
+by that field's log time are in effect, applied exactly as estimator_node's callbacks apply them
+(a rejected gradient keeps the previous one, rejected constraints clear them). Fields that
+arrive in stamp order (the usual case) thus see what the live node saw. Unlike the node, the
+replay never coalesces: every field is estimated.
+
+In the output bag the estimator's own topics of the input (a bag recorded from a live graph)
+are kept under ``<ns>/<live_prefix>/prb/...`` (or dropped with live_prefix=None), and the
+replayed estimates take their names. Log time of an estimate = the field's log time plus the
+measured solve time.
+"""
+from __future__ import annotations
+
+import heapq
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+from rclpy.serialization import serialize_message
+
+from msg_adapters import geometry as geo, magnetic as mag
+from prb_estimator.bag.errors import BagError
+from prb_estimator.bag.reader import BagReader, header_stamp_ns
+from prb_estimator.bag.topics import (INPUT_TOPICS, MARKER_ARRAY, PATH, POSE_STAMPED, WRENCH_STAMPED,
+                                      detect_namespace, match, resolve)
+from prb_estimator.bag.writer import BagWriter, default_qos, typestore
+from prb_estimator.live import BASE_FRAME, InputError, finite_age
+from prb_estimator.nodes.common import ParameterError, check_range
+from prb_estimator.nodes.estimate_msgs import build_live, estimate_messages
+from prb_estimator.nodes.estimator_node import PARAMS
+
+ESTIMATE_TYPES = {'prb/tip_wrench': WRENCH_STAMPED, 'prb/tip_pose': POSE_STAMPED, 'prb/shape': PATH,
+                  'prb/markers': MARKER_ARRAY}
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'estimator.yaml'   # source tree
+
+
+def default_config() -> Path | None:
+    """config/estimator.yaml of the source tree, else of the installed share/prb_estimator."""
+    for p in (DEFAULT_CONFIG, Path(sys.prefix) / 'share' / 'prb_estimator' / 'config' / 'estimator.yaml'):
+        if p.exists():
+            return p
+    return None
+
+
+# -- parameters -------------------------------------------------------------------------------------
+def _flatten(d: dict, prefix: str = '') -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f'{prefix}{k}.'))
+        else:
+            out[f'{prefix}{k}'] = v
+    return out
+
+
+def read_params_file(path, node_name: str = 'estimator_node') -> dict:
+    """Parameters for `node_name` from a ROS 2 params file ('/**' first, then the node's own
+    section, e.g. 'estimator_node' or '/ns/estimator_node'); nested keys joined by dots."""
+    try:
+        doc = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ParameterError(f'cannot read params file {path}: {exc}') from exc
+    if not isinstance(doc, dict):
+        raise ParameterError(f'{path} is not a ROS 2 params file (node: ros__parameters: ...)')
+    sections = [k for k in doc if k == '/**'] + [k for k in doc if k != '/**' and str(k).split('/')[-1] == node_name]
+    if not sections:
+        raise ParameterError(f'{path} has no section for {node_name} (keys: {sorted(map(str, doc))})')
+    out = {}
+    for k in sections:
+        body = doc[k] or {}
+        if not isinstance(body, dict) or not isinstance(body.get('ros__parameters', {}), dict):
+            raise ParameterError(f'{path}: section {k} needs ros__parameters')
+        out.update(_flatten(body.get('ros__parameters') or {}))
+    return out
+
+
+def _coerce(p, value):
+    """The value in the parameter's type (ints accepted for floats), or ParameterError."""
+    d = p.default
+    bad = ParameterError(f'parameter {p.name!r}: {value!r} is not of the type of its default {d!r} ({p.description})')
+    if isinstance(d, bool):
+        if not isinstance(value, bool):
+            raise bad
+        return value
+    if isinstance(d, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad
+        return value
+    if isinstance(d, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad
+        return float(value)
+    if isinstance(d, str):
+        if not isinstance(value, str):
+            raise bad
+        return value
+    if isinstance(d, (list, tuple)):
+        if not isinstance(value, (list, tuple)):
+            raise bad
+        if d and isinstance(d[0], float):
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                raise bad
+            return [float(v) for v in value]
+        return list(value)
+    return value
+
+
+def load_values(params_file='default', overrides=None) -> dict:
+    """estimator_node parameter values: the declared defaults, then `params_file` ('default':
+    config/estimator.yaml if found, see :func:`default_config`; None: none),
+    then `overrides` ({name: value} or ['name:=value', ...], values in YAML). Unknown names, wrong
+    types and out-of-range values raise ParameterError, as the node refuses them."""
+    spec = {p.name: p for p in PARAMS}
+    values = {p.name: p.default for p in PARAMS}
+    if isinstance(params_file, str) and params_file == 'default':
+        params_file = default_config()
+    given = dict(read_params_file(params_file)) if params_file else {}
+    if isinstance(overrides, dict):
+        given.update(overrides)
+    else:
+        for o in overrides or []:
+            if ':=' not in o:
+                raise ParameterError(f'override {o!r} must be name:=value')
+            k, v = o.split(':=', 1)
+            given[k.strip()] = yaml.safe_load(v) if v.strip() else ''
+    for k, v in given.items():
+        if k not in spec:
+            if k == 'use_sim_time':
+                continue
+            raise ParameterError(f'unknown estimator parameter {k!r} (known: {", ".join(sorted(spec))})')
+        v = _coerce(spec[k], v)
+        check_range(spec[k], v)
+        values[k] = v
+    return values
+
+
+# -- the node's input handling, offline ----------------------------------------------------------
+class OfflineEstimator:
+    """estimator_node's callbacks without ROS: the same LiveEstimator calls in the same order."""
+
+    def __init__(self, values: dict):
+        self.values = dict(values)
+        self.live = build_live(self.values)
+        self.field_frame = 'world'
+        self.shape_rx = None
+        self.rejected: list[str] = []
+        self.fields = self.estimates = self.not_converged = 0
+        self.solve_s = 0.0
+
+    def _reject(self, why: str) -> None:
+        self.rejected.append(why)
+
+    def reset_inputs(self) -> None:
+        self.live.gradient, self.live.gradient_received = np.zeros((3, 3)), False
+        self.live.constraints, self.live.tracked, self.shape_rx = None, None, None
+
+    def on_gradient(self, msg) -> None:
+        try:
+            self.live.set_gradient(mag.gradient_to_np(msg), self.field_frame)
+        except (ValueError, InputError) as exc:
+            self._reject(f'field_gradient rejected: {exc}')
+
+    def on_constraints(self, msg) -> None:
+        try:
+            P, R = geo.pose_array_to_np(msg)
+            self.live.set_constraints(P, R, msg.header.frame_id or BASE_FRAME)
+        except (ValueError, InputError) as exc:
+            self.live.constraints = None
+            self._reject(f'constraints rejected: {exc}')
+
+    def on_tracked_shape(self, msg, log_s: float) -> None:
+        try:
+            P, _ = geo.path_to_np(msg)
+            self.live.set_tracked_shape(P, msg.header.frame_id or BASE_FRAME)
+            self.shape_rx = log_s
+        except (ValueError, InputError) as exc:
+            self._reject(f'tracker/shape rejected: {exc}')
+
+    def on_field(self, msg, log_s: float, markers: bool = False):
+        """[(relative topic, message)] of the estimate for this field, or [] (rejected / failed)."""
+        self.fields += 1
+        live = self.live
+        if live.mode == 'tracked_shape' and finite_age(log_s, self.shape_rx) > self.values['tracked_shape_timeout']:
+            self._reject('tracker/shape is stale: no estimate for this field')
+            return []
+        try:
+            self.field_frame = msg.header.frame_id or 'world'
+            est = live.on_field(mag.field_to_np(msg), self.field_frame)
+        except (InputError, ValueError) as exc:
+            self._reject(f'field not used: {exc}')
+            return []
+        self.solve_s += est.solve_time
+        if not est.converged:
+            self.not_converged += 1
+            return []
+        self.estimates += 1
+        return est, estimate_messages(msg.header.stamp, est, live, self.values['marker_force_scale'],
+                                      markers_too=markers)
+
+
+# -- replay ------------------------------------------------------------------------------------------
+@dataclass
+class ReplayStats:
+    in_bag: str
+    out_bag: str
+    namespace: str
+    order: str
+    fields: int = 0
+    estimates: int = 0
+    not_converged: int = 0
+    rejected: int = 0
+    estimation_s: float = 0.0     # wall time of the estimation (decode inputs, solve, build messages)
+    solve_s: float = 0.0          # of which in the solver
+    total_s: float = 0.0          # wall time including reading and writing the bags
+    bag_span_s: float = 0.0       # log-time span of the fields in the input
+    problems: list = field(default_factory=list)
+    frame_times: list = field(default_factory=list)   # s per field: solve + messages + serialization
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.fields / self.estimation_s if self.estimation_s > 0 else float('nan')
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.bag_span_s / self.estimation_s if self.estimation_s > 0 else float('nan')
+
+    def summary(self) -> str:
+        lines = [f'replayed {self.in_bag} → {self.out_bag} (namespace {self.namespace or "/"}, {self.order} order)',
+                 f'  fields {self.fields}, estimates {self.estimates}, not converged {self.not_converged}, '
+                 f'rejected inputs {self.rejected}',
+                 f'  estimation {self.estimation_s:.3f} s ({self.frames_per_s:.1f} frames/s, solver '
+                 f'{self.solve_s:.3f} s), total {self.total_s:.3f} s; bag span {self.bag_span_s:.2f} s '
+                 f'→ {self.realtime_factor:.1f}× real time']
+        lines += [f'  note: {p}' for p in self.problems]
+        return '\n'.join(lines)
+
+
+def _plan(events, order: str):
+    """Field events in processing order, each with the state events received before it.
+    events: [(log_ns, idx, kind, msg)] in log order. Yields ('state', ev) and ('field', ev);
+    ('reset', None) when a field arrived before the state already applied (out of order)."""
+    fields = [e for e in events if e[2] == 'field']
+    states = [e for e in events if e[2] != 'field']
+    if order == 'stamp':
+        fields.sort(key=lambda e: (header_stamp_ns(e[3]), e[0], e[1]))
+    j = 0
+    for f in fields:
+        key = (f[0], f[1])
+        if j and (states[j - 1][0], states[j - 1][1]) > key:
+            yield 'reset', None
+            j = 0
+        while j < len(states) and (states[j][0], states[j][1]) < key:
+            yield 'state', states[j]
+            j += 1
+        yield 'field', f
+
+
+def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None = None, order: str = 'stamp',
+           live_prefix: str | None = 'live', markers: bool = False, storage: str = 'mcap',
+           allow_truncated: bool = False) -> ReplayStats:
+    """Estimate every `field` of `in_bag` offline and write `out_bag` (inputs + estimates).
+
+    `values`: estimator_node parameter values (see :func:`load_values`; None = config/estimator.yaml).
+    `namespace`: where the interfaces.md topics are (None: detected). Raises BagError when the bag
+    cannot be used (truncated without allow_truncated, no field topic, wrong types, no
+    constraints while the model has fixtures).
+    """
+    if order not in ('stamp', 'log'):
+        raise ValueError(f"order must be 'stamp' or 'log', got {order!r}")
+    t_start = time.perf_counter()
+    values = load_values() if values is None else values
+    est = OfflineEstimator(values)      # refuses bad parameters before touching the bag
+    with BagReader(in_bag, allow_truncated=allow_truncated) as reader:
+        ns = detect_namespace(reader.topics) if namespace is None else namespace
+        names = {k: resolve(k, ns) for k in INPUT_TOPICS}
+        for k, ty in INPUT_TOPICS.items():
+            have = reader.type_of(names[k])
+            if have is not None and have != ty:
+                raise BagError(f'{names[k]} has type {have}, expected {ty}')
+        if reader.type_of(names['field']) is None:
+            raise BagError(f'{in_bag} has no {names["field"]} ({INPUT_TOPICS["field"]}): nothing to estimate '
+                           f'(topics: {", ".join(sorted(reader.topics)) or "none"})')
+        stats = ReplayStats(str(in_bag), str(out_bag), ns, order, problems=list(reader.problems))
+        mode = values['mode']
+        if mode == 'constraints' and values['contact_arc_lengths'] and reader.type_of(names['constraints']) is None:
+            raise BagError(f'{in_bag} has no {names["constraints"]}, and contact_arc_lengths = '
+                           f'{list(values["contact_arc_lengths"])} needs them: nothing can be estimated '
+                           '(override contact_arc_lengths:=[] for a free manipulator)')
+        if reader.type_of(names['field_gradient']) is None:
+            stats.problems.append(f'no {names["field_gradient"]}: the gradient stays zero, as in the node')
+        if mode == 'tracked_shape' and reader.type_of(names['tracker/shape']) is None:
+            raise BagError(f'mode tracked_shape needs {names["tracker/shape"]}, which {in_bag} does not hold')
+        kinds = {names['field']: 'field', names['field_gradient']: 'gradient', names['constraints']: 'constraints'}
+        if mode == 'tracked_shape':
+            kinds[names['tracker/shape']] = 'shape'
+
+        # pass 1: estimation
+        t0 = time.perf_counter()
+        events = [(log_ns, k, kinds[t], m) for k, (t, m, log_ns) in
+                  enumerate(reader.messages(topics=list(kinds), order='log'))]
+        outputs = []                    # (log_ns, seq, topic, msgtype, bytes)
+        field_logs = []
+        for what, ev in _plan(events, order):
+            if what == 'reset':
+                est.reset_inputs()
+                continue
+            log_ns, _, kind, msg = ev
+            if kind == 'gradient':
+                est.on_gradient(msg)
+            elif kind == 'constraints':
+                est.on_constraints(msg)
+            elif kind == 'shape':
+                est.on_tracked_shape(msg, log_ns * 1e-9)
+            else:
+                field_logs.append(log_ns)
+                tf = time.perf_counter()
+                res = est.on_field(msg, log_ns * 1e-9, markers=markers)
+                if res:
+                    e, msgs = res
+                    out_ns = log_ns + int(round(e.solve_time * 1e9))
+                    for rel, m in msgs:
+                        outputs.append((out_ns, len(outputs), resolve(rel, ns), rel, serialize_message(m)))
+                stats.frame_times.append(time.perf_counter() - tf)
+        stats.estimation_s = time.perf_counter() - t0
+        stats.fields, stats.estimates, stats.not_converged = est.fields, est.estimates, est.not_converged
+        stats.rejected, stats.solve_s = len(est.rejected), est.solve_s
+        stats.bag_span_s = (max(field_logs) - min(field_logs)) * 1e-9 if field_logs else 0.0
+        if est.rejected:
+            first = dict.fromkeys(est.rejected)
+            stats.problems.append(f'{len(est.rejected)} input(s) rejected as the node would: '
+                                  + '; '.join(list(first)[:3]))
+        outputs.sort(key=lambda o: (o[0], o[1]))
+
+        # pass 2: copy the inputs and merge the estimates in log order
+        _write(reader, out_bag, outputs, ns, live_prefix, storage, stats)
+    stats.total_s = time.perf_counter() - t_start
+    return stats
+
+
+def _is_estimate(topic: str, ns: str) -> str | None:
+    """The relative estimator topic name of `topic` in `ns`, or None."""
+    for rel in ('prb/contact_{i}/wrench', *ESTIMATE_TYPES):
+        k = match(rel, topic, ns)
+        if k is not None:
+            return rel.replace('{i}', str(k)) if k else rel
+    return None
+
+
+def _write(reader: BagReader, out_bag, outputs, ns, live_prefix, storage, stats) -> None:
+    writer = BagWriter(out_bag, storage=storage, custom_data={'prb_replay_of': str(reader.path)})
+    try:
+        rename = {}
+        for t, info in reader.topics.items():
+            if t in reader.unknown_types and not info.msgdef:
+                stats.problems.append(f'{t} not copied: type {info.type} has no definition here')
+                continue
+            rel = _is_estimate(t, ns)
+            if rel is not None:
+                if live_prefix is None:
+                    continue
+                new = resolve(f'{live_prefix.strip("/")}/{rel}', ns)
+            else:
+                new = t
+            has_def = bool(info.msgdef and info.digest)
+            if not has_def and info.type not in typestore().fielddefs:
+                stats.problems.append(f'{t} not copied: no message definition for {info.type}')
+                continue
+            writer.add_topic(new, info.type, info.qos or [],
+                             msgdef=info.msgdef if has_def else None, digest=info.digest if has_def else None)
+            rename[t] = new
+        for topic in dict.fromkeys(o[2] for o in outputs):
+            rel = _is_estimate(topic, ns)
+            writer.add_topic(topic, ESTIMATE_TYPES.get(rel, WRENCH_STAMPED), [default_qos(reliable=True)])
+        src = ((log_ns, 0, rename[t], data) for t, _ty, log_ns, data in reader.raw(list(rename)))
+        est = ((o[0], 1, o[2], o[4]) for o in outputs)
+        for log_ns, _, topic, data in heapq.merge(src, est, key=lambda x: (x[0], x[1])):
+            writer.write(topic, data, log_ns)
+    finally:
+        writer.close()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import threading
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -85,21 +86,23 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None)
     """rclpy.init, build the node, spin until SIGINT/SIGTERM, then shut down cleanly.
 
     rclpy's own signal handler would shut the context down at SIGINT before the node could
-    publish its last messages, so both signals raise KeyboardInterrupt here instead and the
-    node's optional ``on_shutdown()`` runs with a valid context (for example to publish zero
-    coil currents). The spin wakes every 0.1 s to see the signal. A ParameterError at
+    publish its last messages, so both signals only set a flag here (raising from the handler
+    could land inside a C++ call and surface as a RuntimeError); the spin wakes every 0.1 s to
+    see it, and the node's optional ``on_shutdown()`` then runs with a valid context (for
+    example to publish zero coil currents). A ParameterError at
     construction exits with status 2 and the message. `executor_factory` (called after
     rclpy.init) builds another executor, e.g. ``lambda: MultiThreadedExecutor(2)``."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _raise_interrupt)
+        signal.signal(sig, lambda *_: stop.set())
     node = None
     code = 0
     executor = executor_factory() if executor_factory is not None else SingleThreadedExecutor()
     try:
         node = node_factory()
         executor.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
     except ParameterError as exc:
         print(f'[error] {exc}', file=sys.stderr)
@@ -119,10 +122,6 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None)
         executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
     return code
-
-
-def _raise_interrupt(*_):
-    raise KeyboardInterrupt
 
 
 class DiagnosticsPublisher:

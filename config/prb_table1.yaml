@@ -2,6 +2,7 @@
 # ROS 2 params-file form: applies to any node that loads it; `prb solve --params` reads it too.
 /**:
   ros__parameters:
+    prb_set: ''                # use the values below (estimator_node)
     prb:
       gamma1: 0.1699
       k_eta2: 2.5064

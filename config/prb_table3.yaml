@@ -3,6 +3,7 @@
 # E of PEBAX is not given in the paper; 300 MPa is a typical value for 63D grades (our choice).
 /**:
   ros__parameters:
+    prb_set: ''                # use the values below (estimator_node)
     prb:
       gamma1: 0.1184
       k_eta2: 1.8895

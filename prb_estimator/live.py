@@ -63,12 +63,16 @@ class BasePose:
 
 def params_from_values(values: dict) -> PRBParams:
     """PRB parameters from node parameters: `prb_set` names Table 1 or 3, or is empty to use
-    prb.gamma1 … prb.k_theta3."""
+    the lists prb.gamma, prb.k_eta, prb.k_theta when given (general and n-link models), else the
+    five symmetric prb.gamma1 … prb.k_theta3."""
     name = str(values.get('prb_set', '')).strip().lower()
     if name:
         if name not in NAMED:
             raise ValueError(f'prb_set {name!r} is not one of {sorted(NAMED)} (or empty for prb.*)')
         return NAMED[name]
+    lists = [list(values.get(f'prb.{k}') or []) for k in ('gamma', 'k_eta', 'k_theta')]
+    if any(lists):
+        return PRBParams(*(tuple(v) for v in lists))
     return PRBParams.symmetric(*(float(values[f'prb.{k}']) for k in
                                  ('gamma1', 'k_eta2', 'k_eta3', 'k_theta2', 'k_theta3')))
 

@@ -59,3 +59,16 @@ def test_live_estimator_tracked_mode_needs_a_shape(scenario):
     e = live.on_field(kw['field'], 'prb_base')
     assert e.converged
     np.testing.assert_allclose(e.contact_forces, truth.contact_forces, atol=2e-3 * np.abs(truth.contact_forces).max())
+
+
+def test_node_values_select_list_form_models():
+    from prb_estimator.live import params_from_values
+    from prb_estimator.model.params import TABLE1, PRBParams
+    six = PRBParams.symmetric_n(6, [0.1, 0.2, 0.2], [2.0, 3.0, 4.0], [2.1, 3.1, 4.1])
+    values = {'prb_set': '', 'prb.gamma': list(six.gamma), 'prb.k_eta': list(six.k_eta), 'prb.k_theta': list(six.k_theta)}
+    assert params_from_values(values) == six
+    five = dict(zip(['prb.gamma1', 'prb.k_eta2', 'prb.k_eta3', 'prb.k_theta2', 'prb.k_theta3'], TABLE1.symmetric_vector()))
+    assert params_from_values({'prb_set': '', 'prb.gamma': [], **five}) == TABLE1
+    assert params_from_values({'prb_set': 'table1'}) == TABLE1
+    with pytest.raises(ValueError):
+        params_from_values({'prb_set': 'nope'})

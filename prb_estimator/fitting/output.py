@@ -35,14 +35,14 @@ def prb_object(params: PRBParams, symmetric_names: bool | None = None) -> dict:
 
 def fit_params_yaml(params: PRBParams, rod: RodSpec, comments=(), symmetric_names: bool | None = None) -> str:
     """ROS params-file text: `/**: ros__parameters: prb: {...}` with length, youngs_modulus,
-    second_moment (SI). For the five-parameter model it also sets `prb_set: ''` so that
-    estimator_node uses these `prb.*` values instead of a named table. `comments` go on top."""
+    second_moment (SI). It also sets `prb_set: ''` so that estimator_node uses these `prb.*`
+    values (the five names, or the lists of a general / n-link model) instead of a named table.
+    `comments` go on top."""
     prb = prb_object(params, symmetric_names)
     lines = [f'# {c}' for c in comments]
     lines.append(f'# written by `prb fit` on {_dt.datetime.now().isoformat(timespec="seconds")}; SI units')
     lines += ['/**:', '  ros__parameters:']
-    if 'gamma1' in prb:
-        lines.append("    prb_set: ''                # use the prb.* values below (estimator_node)")
+    lines.append("    prb_set: ''                # use the prb.* values below (estimator_node)")
     lines.append('    prb:')
     for k, v in prb.items():
         if isinstance(v, list):

@@ -15,6 +15,7 @@ from rclpy.exceptions import InvalidParameterValueException, ParameterUninitiali
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from msg_adapters.diagnostics import array_msg
 from prb_estimator.diagnostics import Status
@@ -64,8 +65,11 @@ def declare_parameters(node: Node, params: list[Param]) -> dict:
     type or out of range) raises ParameterError with a message that says which and why."""
     values = {}
     for p in params:
+        # an empty list default has no type of its own: declare it as a list of doubles
+        default = Parameter.Type.DOUBLE_ARRAY if isinstance(p.default, (list, tuple)) and not p.default \
+            else p.default
         try:
-            node.declare_parameter(p.name, p.default, _descriptor(p))
+            node.declare_parameter(p.name, default, _descriptor(p))
         except InvalidParameterValueException as exc:
             raise ParameterError(f'parameter {p.name!r} refused: {exc}') from exc
         except Exception as exc:  # wrong type from a params file

@@ -37,6 +37,10 @@ PARAMS = [
     Param('prb.k_eta3', TABLE3.k_eta[1], 'k_η3 (Eq. 17)', (1e-3, 1e3)),
     Param('prb.k_theta2', TABLE3.k_theta[0], 'k_θ2 = k_θ4 (Eq. 18)', (1e-3, 1e3)),
     Param('prb.k_theta3', TABLE3.k_theta[1], 'k_θ3 (Eq. 18)', (1e-3, 1e3)),
+    Param('prb.gamma', [], 'general or n-link model (from `prb fit`): link fractions γ_i; empty = use the five '
+          'symmetric parameters above', (0.0, 1.0)),
+    Param('prb.k_eta', [], 'general or n-link model: k_η of every joint', (0.0, 1e4)),
+    Param('prb.k_theta', [], 'general or n-link model: k_θ of every joint', (0.0, 1e4)),
     Param('length', 0.082, 'manipulator length L, m', (1e-3, 10.0)),
     Param('youngs_modulus', 300e6, "Young's modulus E, Pa", (1e3, 1e12)),
     Param('second_moment', 6.836e-13, 'second moment of area I, m^4', (1e-20, 1e-3)),

@@ -21,7 +21,7 @@ $(STAMP): requirements.txt setup.py
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/prb estimate --scenario config/example_scenario.json --out out/example_estimate.json --print
+	$(VENV)/bin/prb demo --out out/demo
 
 test: $(STAMP)
 	$(PY) -m pytest -q test

@@ -1,0 +1,59 @@
+"""A shortened demo closes the whole pipeline (issue 8): sim → coils → sensors, cameras →
+tracker, estimator, recorder, report; every node published and the estimates track the truth."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope='module')
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp('demo') / 'run'
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='72')
+    r = subprocess.run([sys.executable, '-m', 'prb_estimator.cli.main', 'demo', '--out', str(out), '--steps', '10',
+                        '--domain-id', '72'], cwd=ROOT, env=env, capture_output=True, text=True, timeout=400)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return out, r.stdout, json.loads((out / 'summary.json').read_text())
+
+
+def test_every_node_published_and_exited_cleanly(demo):
+    out, stdout, s = demo
+    assert s['exit_codes'] and all(code == 0 for code in s['exit_codes'].values()), s['exit_codes']
+    assert s['samples'] == 10 and not s['partial']
+    for k in ('F1y', 'F1z', 'F2y', 'F2z'):
+        f = s['forces'][k]
+        assert f['est_vs_sensor_mN']['n'] == 10 and f['est_vs_truth_mN']['n'] == 10   # estimator, sensors, sim
+    assert s['shape_error_mm']['tracker']['per_point_mean']['n'] >= 7                  # tracker
+    for name in ('forces.png', 'shape_error.png', 'report.csv'):
+        assert (out / name).stat().st_size > 0
+    assert list((out / 'demo_bag').glob('*.mcap'))
+    assert 'Reaction forces' in stdout
+
+
+def test_estimates_track_the_truth(demo):
+    _, _, s = demo
+    # the PRB (Table 1) against the reference rod, through the whole pipeline: the contact forces
+    # here are tens of mN; the model alone is within ~2 mN of the rod (bench/validate_prb.py)
+    for k in ('F1y', 'F1z', 'F2y', 'F2z'):
+        assert s['forces'][k]['est_vs_truth_mN']['mae'] < 10.0, (k, s['forces'][k])
+        assert s['forces'][k]['sensor_vs_truth_mN']['mae'] < 6.0, (k, s['forces'][k])
+    assert s['shape_error_mm']['truth']['per_point_mean']['mae'] < 0.3
+    assert s['shape_error_mm']['tracker_vs_truth']['per_point_mean']['mae'] < 0.5
+
+
+def test_no_stray_processes(demo):
+    out, _, _ = demo
+    stray = []
+    for proc in Path('/proc').iterdir():
+        try:
+            cmd = (proc / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
+        except OSError:
+            continue
+        if str(out) in cmd:
+            stray.append(cmd)
+    assert not stray, stray

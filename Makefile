@@ -15,13 +15,14 @@ venv: $(STAMP)
 
 $(STAMP): requirements.txt setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements.txt
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	@# setup.cfg puts console scripts in lib/prb_estimator (ament layout); expose them on the venv's PATH
+	for f in $(VENV)/lib/prb_estimator/*; do ln -sf "$$(realpath $$f)" $(VENV)/bin/; done
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/prb demo --out out/demo
+	$(PY) -m prb_estimator.cli.main demo --out out/demo
 
 test: $(STAMP)
 	$(PY) -m pytest -q test

@@ -15,10 +15,15 @@ class Step:
     force: np.ndarray        # N, world (force wanted on the magnet)
 
 
-def paper_sequence(n: int = 169, b_min: float = 0.004, b_max: float = 0.012, force_max: float = 0.008,
+def paper_sequence(n: int = 169, b_min: float = 0.004, b_max: float = 0.010, force_max: float = 0.003,
                    turns: float = 2.0) -> list[Step]:
     """n steps: the field direction spirals around the manipulator's axis (x) while its tilt
-    from that axis swings between 40° and 140°; the magnitude and a force command vary slowly."""
+    from that axis swings between 40° and 140°; the magnitude and a force command vary slowly.
+
+    The defaults keep the moment |μ × B| up to 1.76 N·mm (Table 2: about ±1.7 N·mm) and stay
+    within the default coils' 20 A for the tip directions this sequence produces (at most about
+    17 A, checked against the simulated tip poses): a command the coils cannot make would be
+    scaled down by the coil node and couple to the tracked tip pose."""
     if n < 1:
         raise ValueError('the experiment needs at least one step')
     u = np.linspace(0.0, 1.0, n)

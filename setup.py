@@ -12,6 +12,8 @@ CONSOLE_SCRIPTS = [
     'estimator_node = prb_estimator.nodes.estimator_node:main',
     'coil_field_node = prb_estimator.nodes.coil_field_node:main',
     'k3d40_node = prb_estimator.nodes.k3d40_node:main',
+    'stereo_tracker_node = prb_estimator.nodes.stereo_tracker_node:main',
+    'sim_rig_node = prb_estimator.nodes.sim_rig_node:main',
 ]
 
 setup(

@@ -62,7 +62,7 @@ def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list[str]:
         b.start('k3d40_node', 'prb_estimator.nodes.k3d40_node', namespace=f'fixture_{k + 1}',
                 params_file=CONFIG / 'k3d40.yaml', params={'port': str(link), 'frame_id': f'fixture_{k + 1}'})
     b.start('stereo_tracker_node', 'prb_estimator.nodes.stereo_tracker_node',
-            params_file=CONFIG / 'stereo_tracker.yaml', params={'tube_length': 0.082})
+            params_file=CONFIG / 'stereo_tracker.yaml', params={'tube_length': 0.082, 'image_qos': 'reliable'})
     b.start('estimator_node', 'prb_estimator.nodes.estimator_node', params_file=CONFIG / 'estimator.yaml',
             params={**common, 'prb_set': opts.prb_set, 'contact_arc_lengths': CONTACTS})
     return ['sim_rig_node', 'coil_field_node', 'fixture_1/k3d40_node', 'fixture_2/k3d40_node',

@@ -17,8 +17,7 @@ import numpy as np
 from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped
 from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, MagneticField
 from std_msgs.msg import Float64MultiArray
 
@@ -33,6 +32,7 @@ from prb_estimator.vision.renderer import Effects, Renderer
 
 CONFIG = Path(__file__).resolve().parent.parent.parent / 'config'
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+IMAGES = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 
@@ -116,9 +116,11 @@ class SimRigNode(Node):
             self.get_logger().info(f'fixture {k + 1}: emulated GSV-8 on {emu.slave_path} (link {link})')
         # publishers
         self.pub_img, self.pub_info = {}, {}
+        # images reliable (shallow queue): best effort loses most 640×480 frames over loopback in
+        # Python, and a reliable publisher serves sensor-data (best-effort) subscribers too
         for name in self.cameras:
-            self.pub_img[name] = self.create_publisher(Image, f'{name}/image_raw', qos_profile_sensor_data)
-            self.pub_info[name] = self.create_publisher(CameraInfo, f'{name}/camera_info', qos_profile_sensor_data)
+            self.pub_img[name] = self.create_publisher(Image, f'{name}/image_raw', IMAGES)
+            self.pub_info[name] = self.create_publisher(CameraInfo, f'{name}/camera_info', IMAGES)
         self.pub_constraints = self.create_publisher(PoseArray, 'constraints', LATCHED)
         self.pub_shape = self.create_publisher(PathMsg, 'sim/shape', RELIABLE)
         self.pub_tip = self.create_publisher(PoseStamped, 'sim/tip_pose', RELIABLE)

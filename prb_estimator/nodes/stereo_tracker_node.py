@@ -1,0 +1,326 @@
+"""stereo_tracker_node: two camera streams → the manipulator's 3D shape (interfaces.md).
+
+Thin glue around :class:`prb_estimator.vision.tracker.StereoTracker`. Images are paired by stamp
+(:class:`prb_estimator.vision.sync.ApproxTimeSync`, within ``sync_slop``); the newest pair goes to
+a worker thread through a one-slot mailbox (older unprocessed pairs are coalesced and counted).
+A frame that cannot be tracked publishes nothing and is reported on /diagnostics with the reason.
+The debug image (``tracker/debug_image``) is only drawn while someone subscribes to it.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, Image
+from visualization_msgs.msg import MarkerArray
+
+from msg_adapters import geometry as geo, image as imgad, markers, time as tm
+from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RateMeter, Stats
+from prb_estimator.nodes.common import DiagnosticsPublisher, Param, ParameterError, check_range, declare_parameters, run_node
+from prb_estimator.vision.camera import CameraModelError, PinholeCamera, camera_from_params, pose7_rotation
+from prb_estimator.vision.centerline import CenterlineConfig
+from prb_estimator.vision.segmentation import SegmentationConfig
+from prb_estimator.vision.sync import ApproxTimeSync
+from prb_estimator.vision.tracker import StereoTracker, TrackerConfig, draw_debug
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+IMAGE_RELIABLE = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+CAMS = ('camera_top', 'camera_side')
+
+PARAMS = [
+    Param('frame_id', 'prb_base', 'frame of the published shape and tip pose'),
+    Param('camera_top_pose', [0.05, 0.0, 0.25, 1.0, 0.0, 0.0, 0.0],
+          'top camera optical frame (z forward, x right, y down) in prb_base [x,y,z,qx,qy,qz,qw]', (-100.0, 100.0)),
+    Param('camera_side_pose', [0.05, -0.25, 0.0, -0.7071067811865476, 0.0, 0.0, 0.7071067811865476],
+          'side camera optical frame in prb_base [x,y,z,qx,qy,qz,qw]', (-100.0, 100.0)),
+    Param('require_camera_info', True, 'wait for CameraInfo (else use the camera_* intrinsics below until it comes)'),
+    Param('camera_width', 640, 'default image width, px', (1, 100000)),
+    Param('camera_height', 480, 'default image height, px', (1, 100000)),
+    Param('camera_top_intrinsics', [1350.0, 1350.0, 319.5, 239.5], 'default top camera [fx, fy, cx, cy], px',
+          (-1e6, 1e6)),
+    Param('camera_top_distortion', [0.0, 0.0, 0.0, 0.0, 0.0], 'default top camera plumb_bob [k1,k2,p1,p2,k3]',
+          (-1e3, 1e3)),
+    Param('camera_side_intrinsics', [1350.0, 1350.0, 319.5, 239.5], 'default side camera [fx, fy, cx, cy], px',
+          (-1e6, 1e6)),
+    Param('camera_side_distortion', [0.0, 0.0, 0.0, 0.0, 0.0], 'default side camera plumb_bob [k1,k2,p1,p2,k3]',
+          (-1e3, 1e3)),
+    Param('image_qos', 'sensor_data', "QoS of the image and camera_info subscriptions: 'sensor_data' (best effort, "
+          "matches any publisher) or 'reliable' (no frame loss; needs reliable publishers)", read_only=True),
+    Param('sync_slop', 0.01, 'largest stamp difference of a top/side image pair, s', (0.0, 10.0)),
+    Param('sync_queue_size', 5, 'images kept per stream while waiting for a partner', (1, 100)),
+    Param('tube_radius', 0.001, 'outer radius of the tube, m', (1e-5, 0.1)),
+    Param('magnet_radius', 0.0, 'radius of the tip magnet beyond the tube tip, m (0: none); hides the tube end '
+          'in a view it points towards', (0.0, 0.1)),
+    Param('tube_length', 0.0, 'expected tube length, m (0: unknown, no length check)', (0.0, 10.0)),
+    Param('length_tolerance', 0.08, 'allowed relative difference of tracked and expected length', (0.0, 1.0)),
+    Param('num_points', 50, 'poses in tracker/shape (at least 25)', (25, 10000)),
+    Param('segmentation_method', 'hsv', "'hsv', 'background', 'hsv+background' or 'gray'"),
+    Param('hsv_lower', [95, 80, 40], 'lower HSV bound of the tube colour (OpenCV H 0..179)', (0, 255)),
+    Param('hsv_upper', [130, 255, 255], 'upper HSV bound (lower H > upper H wraps round red)', (0, 255)),
+    Param('tube_color_bgr', [190, 95, 25], 'nominal lit tube colour, BGR', (0, 255)),
+    Param('gray_range', [0, 90], "tube grey levels for segmentation_method 'gray'", (0, 255)),
+    Param('open_kernel', 3, 'morphological opening kernel, px (0: off)', (0, 51)),
+    Param('close_kernel', 3, 'morphological closing kernel, px (0: off)', (0, 51)),
+    Param('max_gap_px', 40.0, 'longest hidden stretch of the tube bridged in an image, px', (0.0, 10000.0)),
+    Param('max_reprojection_px', 2.0, 'largest median reprojection error of a good frame, px', (0.01, 1000.0)),
+    Param('max_tip_reprojection_px', 1.5, 'largest disagreement of the two views at the tip, px', (0.01, 1000.0)),
+    Param('triangulation', 'dlt', "'dlt' or 'midpoint'"),
+    Param('knot_spacing', 0.006, 'spline knot spacing along the tube, m', (1e-4, 1.0)),
+    Param('smoothing', 1e-3, 'spline curvature penalty (relative)', (0.0, 1e3)),
+    Param('pin_base', True, 'the shape starts at the prb_base origin (clamp)'),
+    Param('image_timeout', 1.0, 'no image pair for this long is stale in diagnostics, s', (0.0, 3600.0)),
+    Param('diagnostics_period', 1.0, 'diagnostics publish period, s', (0.01, 60.0), read_only=True),
+]
+TRACKER_KEYS = {'tube_radius', 'magnet_radius', 'tube_length', 'length_tolerance', 'num_points', 'segmentation_method', 'hsv_lower',
+                'hsv_upper', 'tube_color_bgr', 'gray_range', 'open_kernel', 'close_kernel', 'max_gap_px',
+                'max_reprojection_px', 'max_tip_reprojection_px', 'triangulation', 'knot_spacing', 'smoothing',
+                'pin_base'}
+
+
+def tracker_config(v: dict) -> TrackerConfig:
+    """Parameter values → TrackerConfig (raises ValueError with the reason)."""
+    seg = SegmentationConfig(method=str(v['segmentation_method']), hsv_lower=tuple(int(x) for x in v['hsv_lower']),
+                             hsv_upper=tuple(int(x) for x in v['hsv_upper']),
+                             tube_color_bgr=tuple(int(x) for x in v['tube_color_bgr']),
+                             gray_lower=int(v['gray_range'][0]), gray_upper=int(v['gray_range'][1]),
+                             open_kernel=int(v['open_kernel']), close_kernel=int(v['close_kernel']))
+    cl = CenterlineConfig(max_gap_px=float(v['max_gap_px']))
+    cfg = TrackerConfig(segmentation=seg, centerline=cl, tube_radius=float(v['tube_radius']),
+                        num_points=int(v['num_points']), expected_length=float(v['tube_length']),
+                        length_tolerance=float(v['length_tolerance']),
+                        max_reprojection_px=float(v['max_reprojection_px']),
+                        max_tip_reprojection_px=float(v['max_tip_reprojection_px']),
+                        triangulation=str(v['triangulation']), knot_spacing=float(v['knot_spacing']),
+                        smoothing=float(v['smoothing']), pin_base=bool(v['pin_base']),
+                        magnet_radius=float(v['magnet_radius']))
+    cfg.validate()
+    return cfg
+
+
+class StereoTrackerNode(Node):
+    def __init__(self):
+        super().__init__('stereo_tracker_node')
+        self.values = declare_parameters(self, PARAMS)
+        try:
+            self.poses = [self._pose(self.values[f'{c}_pose'], c) for c in CAMS]
+            self.tracker_cfg = tracker_config(self.values)
+            defaults = [camera_from_params(c, self.values, c) for c in CAMS]
+        except (ValueError, CameraModelError) as exc:
+            raise ParameterError(str(exc)) from exc
+        self._lock = threading.Condition()
+        self.cams: list[PinholeCamera | None] = [None, None]
+        self.info_source = ['none', 'none']
+        if not self.values['require_camera_info']:
+            self.cams = [d.with_pose(*p) for d, p in zip(defaults, self.poses)]
+            self.info_source = ['parameters', 'parameters']
+        self.tracker = StereoTracker(*(c or defaults[i] for i, c in enumerate(self.cams)), self.tracker_cfg)
+        self.sync = ApproxTimeSync(float(self.values['sync_slop']), int(self.values['sync_queue_size']))
+        self._pending = None
+        self._stop = False
+        self.coalesced = 0
+        self.rx = [None, None]
+        self.last_pair_rx = None
+        self.n_images = [0, 0]
+        self.n_pairs = self.n_ok = self.n_failed = self.n_bad_input = 0
+        self.last_reason, self.last_level, self.last_problem_t = '', OK, None
+        self.last_quality = {}
+        self.rate = RateMeter(5.0)
+        self.proc_ms = Stats()
+        self.pub_shape = self.create_publisher(Path, 'tracker/shape', RELIABLE)
+        self.pub_tip = self.create_publisher(PoseStamped, 'tracker/tip_pose', RELIABLE)
+        self.pub_markers = self.create_publisher(MarkerArray, 'tracker/markers', RELIABLE)
+        self.pub_debug = self.create_publisher(Image, 'tracker/debug_image', qos_profile_sensor_data)
+        if self.values['image_qos'] not in ('sensor_data', 'reliable'):
+            raise ParameterError(f"image_qos must be 'sensor_data' or 'reliable', got {self.values['image_qos']!r}")
+        qos = qos_profile_sensor_data if self.values['image_qos'] == 'sensor_data' else IMAGE_RELIABLE
+        for i, c in enumerate(CAMS):
+            self.create_subscription(Image, f'{c}/image_raw', lambda m, i=i: self.on_image(i, m), qos)
+            self.create_subscription(CameraInfo, f'{c}/camera_info', lambda m, i=i: self.on_info(i, m), qos)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.diag = DiagnosticsPublisher(self, 'stereo_tracker', self.values['diagnostics_period'])
+        self.diag.add('stereo tracker', self.diagnose)
+        self._worker = threading.Thread(target=self._work, name='stereo_tracker', daemon=True)
+        self._worker.start()
+        self.get_logger().info('stereo tracker ready (waiting for camera_info)' if self.values['require_camera_info']
+                               else 'stereo tracker ready (default intrinsics until camera_info arrives)')
+
+    @staticmethod
+    def _pose(values, name):
+        v = np.asarray(values, dtype=float)
+        if v.shape != (7,):
+            raise ValueError(f'{name}_pose needs 7 values [x,y,z,qx,qy,qz,qw], got {v.size}')
+        return pose7_rotation(v), v[:3]
+
+    # -- parameters ----------------------------------------------------------------------------------
+    def on_set_parameters(self, params) -> SetParametersResult:
+        values = dict(self.values)
+        spec = {p.name: p for p in PARAMS}
+        for prm in params:
+            if prm.name in spec:
+                try:
+                    check_range(spec[prm.name], prm.value)
+                except ParameterError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+            values[prm.name] = prm.value
+        names = {p.name for p in params}
+        try:
+            cfg = tracker_config(values) if names & TRACKER_KEYS else None
+            poses = [self._pose(values[f'{c}_pose'], c) for c in CAMS]
+        except (ValueError, CameraModelError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        with self._lock:
+            self.values = values
+            self.poses = poses
+            if cfg is not None:
+                self.tracker_cfg = cfg
+                self.tracker = StereoTracker(*self.tracker.cams, cfg)
+            for i, cam in enumerate(self.cams):
+                if cam is not None:
+                    self.cams[i] = cam.with_pose(*poses[i])
+                    self.tracker.set_camera(i, self.cams[i])
+            if names & {'sync_slop', 'sync_queue_size'}:
+                self.sync = ApproxTimeSync(float(values['sync_slop']), int(values['sync_queue_size']))
+        return SetParametersResult(successful=True)
+
+    # -- inputs --------------------------------------------------------------------------------------
+    def on_info(self, i: int, msg: CameraInfo) -> None:
+        try:
+            info = imgad.camera_info_to_dict(msg)
+            cam = PinholeCamera.from_camera_info(info, *self.poses[i], name=CAMS[i])
+        except (ValueError, KeyError, CameraModelError) as exc:
+            self._problem(f'{CAMS[i]}/camera_info rejected: {exc}', ERROR)
+            return
+        old = self.cams[i]
+        if (old is None or old.width != cam.width or old.height != cam.height or not np.allclose(old.K, cam.K)
+                or not np.allclose(old.D, cam.D)):
+            with self._lock:
+                self.cams[i] = cam
+                self.tracker.set_camera(i, cam)
+            self.info_source[i] = 'camera_info'
+            if old is None:
+                self.get_logger().info(f'{CAMS[i]}: camera_info received ({cam.width}x{cam.height}, fx {cam.fx:.1f})')
+
+    def on_image(self, i: int, msg: Image) -> None:
+        self.rx[i] = time.monotonic()
+        self.n_images[i] += 1
+        with self._lock:
+            pairs = self.sync.add(i, tm.stamp_to_ns(msg.header.stamp), msg)
+            if pairs:
+                self.last_pair_rx = self.rx[i]
+                if self._pending is not None:
+                    self.coalesced += 1
+                self.coalesced += len(pairs) - 1
+                self._pending = pairs[-1]
+                self._lock.notify()
+
+    def _problem(self, why: str, level: int = WARN) -> None:
+        self.last_reason, self.last_level, self.last_problem_t = why, level, time.monotonic()
+        self.get_logger().warn(why, throttle_duration_sec=2.0)
+
+    # -- processing ----------------------------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            with self._lock:
+                while self._pending is None and not self._stop:
+                    self._lock.wait(0.5)
+                if self._stop:
+                    return
+                pair, self._pending = self._pending, None
+                tracker = self.tracker
+                ready = [c is not None for c in self.cams]
+            self.n_pairs += 1
+            t0 = time.perf_counter()
+            _, m0, _, m1 = pair
+            if not all(ready):
+                missing = [CAMS[k] for k in range(2) if not ready[k]]
+                self._problem(f'no camera_info yet from {", ".join(missing)}: frame skipped', WARN)
+                continue
+            try:
+                imgs = [imgad.image_to_bgr_or_mono(m) for m in (m0, m1)]
+            except imgad.ImageConversionError as exc:
+                self.n_bad_input += 1
+                self._problem(f'image rejected: {exc}', ERROR)
+                continue
+            try:
+                res = tracker.process(*imgs)
+            except Exception as exc:  # never let one frame kill the node
+                self.n_failed += 1
+                self._problem(f'tracker error: {type(exc).__name__}: {exc}', ERROR)
+                continue
+            self.proc_ms.add((time.perf_counter() - t0) * 1e3)
+            self.last_quality = res.quality
+            stamp = m0.header.stamp                     # outputs carry the (top) image stamp
+            if res.ok:
+                self.n_ok += 1
+                self.rate.tick(time.monotonic())
+                self._publish(stamp, res)
+            else:
+                self.n_failed += 1
+                self._problem(f'no shape: {res.reason}', WARN)
+            if self.pub_debug.get_subscription_count() > 0:
+                dbg = draw_debug(imgs, res)
+                self.pub_debug.publish(imgad.numpy_to_image(dbg, 'bgr8', stamp, self.values['frame_id']))
+
+    def _publish(self, stamp, res) -> None:
+        f = self.values['frame_id']
+        self.pub_shape.publish(geo.np_to_path(res.points, res.frames, stamp, f))
+        self.pub_tip.publish(geo.pose_stamped(res.tip_position, res.tip_rotation, stamp, f))
+        if self.pub_markers.get_subscription_count() > 0:
+            self.pub_markers.publish(markers.shape_markers(stamp, f, shape=res.points, joints=res.points[-1:],
+                                                           ns='tracker', color=(0.1, 0.5, 1.0, 1.0)))
+
+    # -- diagnostics ---------------------------------------------------------------------------------
+    def diagnose(self, st) -> None:
+        now = time.monotonic()
+        for i, c in enumerate(CAMS):
+            age = None if self.rx[i] is None else now - self.rx[i]
+            st.add(f'{c}_images', self.n_images[i])
+            st.add(f'{c}_age_s', 'never' if age is None else f'{age:.3f}')
+            st.add(f'{c}_intrinsics', self.info_source[i])
+            st.add(f'{c}_unpaired', self.sync.stats.dropped[i])
+        st.add('pairs', self.n_pairs)
+        st.add('tracked', self.n_ok)
+        st.add('failed', self.n_failed)
+        st.add('bad_input', self.n_bad_input)
+        st.add('last_failure', self.last_reason or 'none')
+        st.add('coalesced_pairs', self.coalesced)
+        st.add('rate_hz', self.rate.rate(now))
+        st.add('processing_ms_last', self.proc_ms.last)
+        st.add('processing_ms_mean', self.proc_ms.mean())
+        st.add('processing_ms_max', self.proc_ms.max())
+        for k, v in self.last_quality.items():
+            st.add(f'quality_{k}', v if not isinstance(v, list) else str(v))
+        st.summary(OK, 'tracking')
+        if any(c is None for c in self.cams):
+            st.merge_summary(WARN, 'waiting for camera_info')
+        if any(r is None for r in self.rx):
+            st.merge_summary(STALE, 'no images from ' + ', '.join(c for c, r in zip(CAMS, self.rx) if r is None))
+        elif any(now - r > self.values['image_timeout'] for r in self.rx):
+            st.merge_summary(STALE, 'stale images from ' + ', '.join(
+                f'{c} ({now - r:.1f} s)' for c, r in zip(CAMS, self.rx) if now - r > self.values['image_timeout']))
+        elif (self.last_pair_rx is None and min(self.n_images) >= 3) or (
+                self.last_pair_rx is not None and now - self.last_pair_rx > self.values['image_timeout']):
+            st.merge_summary(ERROR, 'the two image streams do not pair (stamps differ by more than sync_slop = '
+                                    f'{self.values["sync_slop"]} s)')
+        if self.last_reason and self.last_problem_t is not None and now - self.last_problem_t < 2.0:
+            st.merge_summary(self.last_level, self.last_reason)
+
+    def on_shutdown(self) -> None:
+        with self._lock:
+            self._stop = True
+            self._lock.notify_all()
+        self._worker.join(timeout=2.0)
+
+
+def main(args=None) -> int:
+    return run_node(StereoTrackerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -23,7 +23,8 @@ from msg_adapters import geometry as geo, magnetic as mag
 from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RateMeter, Stats
 from prb_estimator.live import BASE_FRAME, InputError, LiveEstimator, finite_age
 from prb_estimator.model.params import TABLE3
-from prb_estimator.nodes.common import DiagnosticsPublisher, Param, ParameterError, check_range, declare_parameters, run_node
+from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, Param, ParameterError, declare_parameters,
+                                        merge_parameter_changes, run_node)
 from prb_estimator.nodes.estimate_msgs import MARKERS_TOPIC, build_live, contact_topic, estimate_messages
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -68,12 +69,8 @@ class EstimatorNode(Node):
     def __init__(self):
         super().__init__('estimator_node')
         self.values = declare_parameters(self, PARAMS)
-        self._lock = threading.Condition()
+        self._lock = threading.Lock()
         self.live = self._build(self.values)
-        # one-slot mailbox: the newest field wins
-        self._pending = None
-        self._coalesced = 0
-        self._stop = False
         self._reconfigure = None
         self._constraints_raw = None
         self.field_rx = self.gradient_rx = self.constraints_rx = None
@@ -97,8 +94,8 @@ class EstimatorNode(Node):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.diag = DiagnosticsPublisher(self, 'prb_estimator', self.values['diagnostics_period'])
         self.diag.add('estimator', self.diagnose)
-        self._worker = threading.Thread(target=self._work, name='prb_solver', daemon=True)
-        self._worker.start()
+        # one-slot mailbox: the newest field wins, the skipped ones are counted
+        self.worker = LatestWorker(self._process, 'prb_solver', self._worker_error)
         self.get_logger().info(f'PRB estimator ready: L = {self.values["length"]} m, '
                                f'contacts at {list(self.values["contact_arc_lengths"])} m')
 
@@ -109,15 +106,9 @@ class EstimatorNode(Node):
     def on_set_parameters(self, params) -> SetParametersResult:
         """Every model parameter applies live (the estimator is rebuilt between two estimates and
         its warm start restarts); a value that makes no valid model is refused with the reason."""
-        values = dict(self.values)
-        spec = {p.name: p for p in PARAMS}
-        for prm in params:
-            if prm.name in spec:
-                try:
-                    check_range(spec[prm.name], prm.value)
-                except ParameterError as exc:
-                    return SetParametersResult(successful=False, reason=str(exc))
-            values[prm.name] = prm.value
+        values, why = merge_parameter_changes(self.values, params, PARAMS)
+        if values is None:
+            return SetParametersResult(successful=False, reason=why)
         if any(prm.name in MODEL_KEYS for prm in params):
             try:
                 new = self._build(values)
@@ -139,11 +130,7 @@ class EstimatorNode(Node):
 
     def on_field(self, msg: MagneticField) -> None:
         self.field_rx = self._now()
-        with self._lock:
-            if self._pending is not None:
-                self._coalesced += 1
-            self._pending = msg
-            self._lock.notify()
+        self.worker.put(msg)
 
     def on_gradient(self, msg: Float64MultiArray) -> None:
         try:
@@ -187,49 +174,44 @@ class EstimatorNode(Node):
         self.get_logger().warn(why, throttle_duration_sec=2.0)
 
     # -- the solve ---------------------------------------------------------------------------------
-    def _work(self) -> None:
-        while True:
-            with self._lock:
-                while self._pending is None and not self._stop:
-                    self._lock.wait(0.5)
-                if self._stop:
-                    return
-                msg, self._pending = self._pending, None
-                if self._reconfigure is not None:
-                    new, self._reconfigure = self._reconfigure, None
-                    new.gradient, new.gradient_received = self.live.gradient, self.live.gradient_received
-                    self.live = new
-                    self._ensure_contact_publishers(len(new.config.contact_arc_lengths))
-                    if self._constraints_raw is not None:   # re-read them under the new model
-                        try:
-                            new.set_constraints(*self._constraints_raw)
-                        except InputError as exc:
-                            self._reject(f'constraints do not fit the new parameters: {exc}', ERROR)
-                    self.get_logger().info('model parameters changed; warm start restarted')
-                live = self.live
-                if live.mode == 'tracked_shape' and finite_age(self._now(), self.shape_rx) > \
-                        self.values['tracked_shape_timeout']:
-                    self._reject('tracker/shape is stale: no estimate for this field')
-                    continue
-            # solve outside the lock so callbacks keep filling the mailbox; LiveEstimator reads
-            # its gradient and constraints once per estimate (attribute swaps are atomic)
-            try:
-                self._field_frame = msg.header.frame_id or 'world'
-                est = live.on_field(mag.field_to_np(msg), self._field_frame)
-            except (InputError, ValueError) as exc:
-                self._reject(f'field not used: {exc}', ERROR if 'NaN' in str(exc) else WARN)
-                continue
-            self.solve_ms.add(est.solve_time * 1e3)
-            self.last_residual, self.last_iterations = est.residual, est.iterations
-            if not est.converged:
-                self.n_failed += 1
-                self.last_error, self.last_error_level = (f'solver did not converge (residual {est.residual:.2e}): '
-                                                          'nothing published for this field', ERROR)
-                continue
-            self.n_estimates += 1
-            self.rate.tick(self._now())
-            self.last_error, self.last_error_level = '', OK
-            self._publish(msg.header.stamp, est, live)
+    def _process(self, msg: MagneticField) -> None:
+        """One estimate for the newest field (on the LatestWorker thread)."""
+        with self._lock:
+            if self._reconfigure is not None:
+                new, self._reconfigure = self._reconfigure, None
+                new.gradient, new.gradient_received = self.live.gradient, self.live.gradient_received
+                self.live = new
+                self._ensure_contact_publishers(len(new.config.contact_arc_lengths))
+                if self._constraints_raw is not None:   # re-read them under the new model
+                    try:
+                        new.set_constraints(*self._constraints_raw)
+                    except InputError as exc:
+                        self._reject(f'constraints do not fit the new parameters: {exc}', ERROR)
+                self.get_logger().info('model parameters changed; warm start restarted')
+            live = self.live
+        if live.mode == 'tracked_shape' and finite_age(self._now(), self.shape_rx) > \
+                self.values['tracked_shape_timeout']:
+            self._reject('tracker/shape is stale: no estimate for this field')
+            return
+        # solve outside the lock so callbacks keep filling the mailbox; LiveEstimator reads
+        # its gradient and constraints once per estimate (attribute swaps are atomic)
+        try:
+            self._field_frame = msg.header.frame_id or 'world'
+            est = live.on_field(mag.field_to_np(msg), self._field_frame)
+        except (InputError, ValueError) as exc:
+            self._reject(f'field not used: {exc}', ERROR if 'NaN' in str(exc) else WARN)
+            return
+        self.solve_ms.add(est.solve_time * 1e3)
+        self.last_residual, self.last_iterations = est.residual, est.iterations
+        if not est.converged:
+            self.n_failed += 1
+            self.last_error, self.last_error_level = (f'solver did not converge (residual {est.residual:.2e}): '
+                                                      'nothing published for this field', ERROR)
+            return
+        self.n_estimates += 1
+        self.rate.tick(self._now())
+        self.last_error, self.last_error_level = '', OK
+        self._publish(msg.header.stamp, est, live)
 
     def _publish(self, stamp, est, live) -> None:
         pubs = dict(zip((contact_topic(k + 1) for k in range(len(self.pub_contacts))), self.pub_contacts))
@@ -251,7 +233,7 @@ class EstimatorNode(Node):
         st.add('estimates', self.n_estimates)
         st.add('not_converged', self.n_failed)
         st.add('rejected_inputs', self.n_rejected)
-        st.add('coalesced_inputs', self._coalesced)
+        st.add('coalesced_inputs', self.worker.coalesced)
         st.add('rate_hz', self.rate.rate(now))
         st.add('solve_time_ms_last', self.solve_ms.last)
         st.add('solve_time_ms_mean', self.solve_ms.mean())
@@ -269,11 +251,13 @@ class EstimatorNode(Node):
         if self.last_error:
             st.merge_summary(self.last_error_level, self.last_error)
 
+    def _worker_error(self, exc: Exception) -> None:
+        self.n_failed += 1
+        self.last_error, self.last_error_level = f'estimate failed: {type(exc).__name__}: {exc}', ERROR
+        self.get_logger().error(self.last_error, throttle_duration_sec=2.0)
+
     def on_shutdown(self) -> None:
-        with self._lock:
-            self._stop = True
-            self._lock.notify_all()
-        self._worker.join(timeout=2.0)
+        self.worker.stop()
 
 
 def main(args=None) -> int:

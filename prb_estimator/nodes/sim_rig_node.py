@@ -9,7 +9,6 @@ and the magnetic tip) runs on a worker thread that always takes the newest curre
 from __future__ import annotations
 
 import os
-import threading
 import time
 from pathlib import Path
 
@@ -25,7 +24,7 @@ from msg_adapters import geometry as geo, image as img, magnetic as mag
 from prb_estimator.coils.model import load_coil_config
 from prb_estimator.diagnostics import ERROR, OK, WARN, RateMeter
 from prb_estimator.gsv8.emulator import Gsv8Emulator, default_calibration
-from prb_estimator.nodes.common import DiagnosticsPublisher, Param, ParameterError, declare_parameters, run_node
+from prb_estimator.nodes.common import DiagnosticsPublisher, LatestWorker, Param, ParameterError, declare_parameters, run_node
 from prb_estimator.sim.rig import RigConfig, SensorModel, SimRig
 from prb_estimator.vision.camera import load_stereo_cameras
 from prb_estimator.vision.renderer import Effects, Renderer
@@ -131,14 +130,12 @@ class SimRigNode(Node):
         self.pub_constraints.publish(geo.np_to_pose_array(T, np.tile(np.eye(3), (len(T), 1, 1)),
                                                           self.get_clock().now().to_msg(), 'prb_base'))
         self.create_subscription(Float64MultiArray, 'coil_currents', self.on_currents, RELIABLE)
-        # physics worker
-        self._cv = threading.Condition()
-        self._pending = np.zeros(self.coils.n_coils)
-        self._stop = False
+        # physics on a worker that always takes the newest currents
         self.solves, self.failures, self.last_error = 0, 0, ''
         self.rate = RateMeter(5.0)
-        self._worker = threading.Thread(target=self._physics, name='sim_physics', daemon=True)
-        self._worker.start()
+        self._applied = None
+        self.worker = LatestWorker(self._physics, 'sim_physics', self._physics_error)
+        self.worker.put(np.zeros(self.coils.n_coils))        # the rig at rest, before any command
         self.create_timer(1.0 / v['camera_rate'], self.render)
         self.diag = DiagnosticsPublisher(self, 'sim_rig', v['diagnostics_period'])
         self.diag.add('sim_rig', self.diagnose)
@@ -158,35 +155,26 @@ class SimRigNode(Node):
         if I.shape != (self.coils.n_coils,) or not np.all(np.isfinite(I)):
             self.last_error = f'coil_currents rejected: need {self.coils.n_coils} finite values'
             return
-        with self._cv:
-            self._pending = I
-            self._cv.notify()
+        if self._applied is None or not np.array_equal(I, self._applied):
+            self.worker.put(I)
 
-    def _physics(self) -> None:
-        applied = None
-        while True:
-            with self._cv:
-                while (self._pending is None or (applied is not None and np.array_equal(self._pending, applied))) \
-                        and not self._stop:
-                    self._cv.wait(0.5)
-                if self._stop:
-                    return
-                I, self._pending = self._pending, None
-            try:
-                truth = self.rig.step(I)
-            except Exception as exc:   # outside the coil model, bad currents: keep the last truth
-                self.failures += 1
-                self.last_error = f'physics step failed: {exc}'
-                continue
-            applied = I
-            if not truth.converged:
-                self.failures += 1
-                self.last_error = 'reference rod did not converge: truth kept from the last good state'
-                continue
-            self.truth, self.truth_stamp = truth, self.get_clock().now().to_msg()
-            self.solves += 1
-            self.rate.tick(time.monotonic())
-            self._publish_truth(truth, self.truth_stamp)
+    def _physics(self, I: np.ndarray) -> None:
+        """Solve the rig for the newest currents (on the LatestWorker thread)."""
+        truth = self.rig.step(I)
+        self._applied = I
+        if not truth.converged:
+            self.failures += 1
+            self.last_error = 'reference rod did not converge: truth kept from the last good state'
+            return
+        self.truth, self.truth_stamp = truth, self.get_clock().now().to_msg()
+        self.solves += 1
+        self.rate.tick(time.monotonic())
+        self._publish_truth(truth, self.truth_stamp)
+
+    def _physics_error(self, exc: Exception) -> None:
+        # outside the coil model or bad currents: keep the last truth
+        self.failures += 1
+        self.last_error = f'physics step failed: {exc}'
 
     def _publish_truth(self, t, stamp) -> None:
         f = 'prb_base'
@@ -225,10 +213,7 @@ class SimRigNode(Node):
             st.merge_summary(ERROR if 'did not converge' in self.last_error else WARN, self.last_error)
 
     def on_shutdown(self) -> None:
-        with self._cv:
-            self._stop = True
-            self._cv.notify_all()
-        self._worker.join(timeout=2.0)
+        self.worker.stop()
         for emu in self.emulators:
             emu.stop()
 

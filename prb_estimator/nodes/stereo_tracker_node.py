@@ -22,7 +22,8 @@ from visualization_msgs.msg import MarkerArray
 
 from msg_adapters import geometry as geo, image as imgad, markers, time as tm
 from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RateMeter, Stats
-from prb_estimator.nodes.common import DiagnosticsPublisher, Param, ParameterError, check_range, declare_parameters, run_node
+from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, Param, ParameterError, declare_parameters,
+                                        merge_parameter_changes, run_node)
 from prb_estimator.vision.camera import CameraModelError, PinholeCamera, camera_from_params, pose7_rotation
 from prb_estimator.vision.centerline import CenterlineConfig
 from prb_estimator.vision.segmentation import SegmentationConfig
@@ -113,7 +114,7 @@ class StereoTrackerNode(Node):
             defaults = [camera_from_params(c, self.values, c) for c in CAMS]
         except (ValueError, CameraModelError) as exc:
             raise ParameterError(str(exc)) from exc
-        self._lock = threading.Condition()
+        self._lock = threading.Lock()
         self.cams: list[PinholeCamera | None] = [None, None]
         self.info_source = ['none', 'none']
         if not self.values['require_camera_info']:
@@ -121,9 +122,6 @@ class StereoTrackerNode(Node):
             self.info_source = ['parameters', 'parameters']
         self.tracker = StereoTracker(*(c or defaults[i] for i, c in enumerate(self.cams)), self.tracker_cfg)
         self.sync = ApproxTimeSync(float(self.values['sync_slop']), int(self.values['sync_queue_size']))
-        self._pending = None
-        self._stop = False
-        self.coalesced = 0
         self.rx = [None, None]
         self.last_pair_rx = None
         self.n_images = [0, 0]
@@ -145,8 +143,8 @@ class StereoTrackerNode(Node):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.diag = DiagnosticsPublisher(self, 'stereo_tracker', self.values['diagnostics_period'])
         self.diag.add('stereo tracker', self.diagnose)
-        self._worker = threading.Thread(target=self._work, name='stereo_tracker', daemon=True)
-        self._worker.start()
+        self.worker = LatestWorker(self._process, 'stereo_tracker',
+                                   lambda exc: self._problem(f'tracker error: {type(exc).__name__}: {exc}', ERROR))
         self.get_logger().info('stereo tracker ready (waiting for camera_info)' if self.values['require_camera_info']
                                else 'stereo tracker ready (default intrinsics until camera_info arrives)')
 
@@ -159,15 +157,9 @@ class StereoTrackerNode(Node):
 
     # -- parameters ----------------------------------------------------------------------------------
     def on_set_parameters(self, params) -> SetParametersResult:
-        values = dict(self.values)
-        spec = {p.name: p for p in PARAMS}
-        for prm in params:
-            if prm.name in spec:
-                try:
-                    check_range(spec[prm.name], prm.value)
-                except ParameterError as exc:
-                    return SetParametersResult(successful=False, reason=str(exc))
-            values[prm.name] = prm.value
+        values, why = merge_parameter_changes(self.values, params, PARAMS)
+        if values is None:
+            return SetParametersResult(successful=False, reason=why)
         names = {p.name for p in params}
         try:
             cfg = tracker_config(values) if names & TRACKER_KEYS else None
@@ -213,59 +205,50 @@ class StereoTrackerNode(Node):
             pairs = self.sync.add(i, tm.stamp_to_ns(msg.header.stamp), msg)
             if pairs:
                 self.last_pair_rx = self.rx[i]
-                if self._pending is not None:
-                    self.coalesced += 1
-                self.coalesced += len(pairs) - 1
-                self._pending = pairs[-1]
-                self._lock.notify()
+                self.worker.put(pairs[-1], skipped=len(pairs) - 1)
 
     def _problem(self, why: str, level: int = WARN) -> None:
         self.last_reason, self.last_level, self.last_problem_t = why, level, time.monotonic()
         self.get_logger().warn(why, throttle_duration_sec=2.0)
 
     # -- processing ----------------------------------------------------------------------------------
-    def _work(self) -> None:
-        while True:
-            with self._lock:
-                while self._pending is None and not self._stop:
-                    self._lock.wait(0.5)
-                if self._stop:
-                    return
-                pair, self._pending = self._pending, None
-                tracker = self.tracker
-                ready = [c is not None for c in self.cams]
-            self.n_pairs += 1
-            t0 = time.perf_counter()
-            _, m0, _, m1 = pair
-            if not all(ready):
-                missing = [CAMS[k] for k in range(2) if not ready[k]]
-                self._problem(f'no camera_info yet from {", ".join(missing)}: frame skipped', WARN)
-                continue
-            try:
-                imgs = [imgad.image_to_bgr_or_mono(m) for m in (m0, m1)]
-            except imgad.ImageConversionError as exc:
-                self.n_bad_input += 1
-                self._problem(f'image rejected: {exc}', ERROR)
-                continue
-            try:
-                res = tracker.process(*imgs)
-            except Exception as exc:  # never let one frame kill the node
-                self.n_failed += 1
-                self._problem(f'tracker error: {type(exc).__name__}: {exc}', ERROR)
-                continue
-            self.proc_ms.add((time.perf_counter() - t0) * 1e3)
-            self.last_quality = res.quality
-            stamp = m0.header.stamp                     # outputs carry the (top) image stamp
-            if res.ok:
-                self.n_ok += 1
-                self.rate.tick(time.monotonic())
-                self._publish(stamp, res)
-            else:
-                self.n_failed += 1
-                self._problem(f'no shape: {res.reason}', WARN)
-            if self.pub_debug.get_subscription_count() > 0:
-                dbg = draw_debug(imgs, res)
-                self.pub_debug.publish(imgad.numpy_to_image(dbg, 'bgr8', stamp, self.values['frame_id']))
+    def _process(self, pair) -> None:
+        """Track one image pair (on the LatestWorker thread)."""
+        with self._lock:
+            tracker = self.tracker
+            ready = [c is not None for c in self.cams]
+        self.n_pairs += 1
+        t0 = time.perf_counter()
+        _, m0, _, m1 = pair
+        if not all(ready):
+            missing = [CAMS[k] for k in range(2) if not ready[k]]
+            self._problem(f'no camera_info yet from {", ".join(missing)}: frame skipped', WARN)
+            return
+        try:
+            imgs = [imgad.image_to_bgr_or_mono(m) for m in (m0, m1)]
+        except imgad.ImageConversionError as exc:
+            self.n_bad_input += 1
+            self._problem(f'image rejected: {exc}', ERROR)
+            return
+        try:
+            res = tracker.process(*imgs)
+        except Exception as exc:  # never let one frame kill the node
+            self.n_failed += 1
+            self._problem(f'tracker error: {type(exc).__name__}: {exc}', ERROR)
+            return
+        self.proc_ms.add((time.perf_counter() - t0) * 1e3)
+        self.last_quality = res.quality
+        stamp = m0.header.stamp                     # outputs carry the (top) image stamp
+        if res.ok:
+            self.n_ok += 1
+            self.rate.tick(time.monotonic())
+            self._publish(stamp, res)
+        else:
+            self.n_failed += 1
+            self._problem(f'no shape: {res.reason}', WARN)
+        if self.pub_debug.get_subscription_count() > 0:
+            dbg = draw_debug(imgs, res)
+            self.pub_debug.publish(imgad.numpy_to_image(dbg, 'bgr8', stamp, self.values['frame_id']))
 
     def _publish(self, stamp, res) -> None:
         f = self.values['frame_id']
@@ -289,7 +272,7 @@ class StereoTrackerNode(Node):
         st.add('failed', self.n_failed)
         st.add('bad_input', self.n_bad_input)
         st.add('last_failure', self.last_reason or 'none')
-        st.add('coalesced_pairs', self.coalesced)
+        st.add('coalesced_pairs', self.worker.coalesced)
         st.add('rate_hz', self.rate.rate(now))
         st.add('processing_ms_last', self.proc_ms.last)
         st.add('processing_ms_mean', self.proc_ms.mean())
@@ -312,10 +295,7 @@ class StereoTrackerNode(Node):
             st.merge_summary(self.last_level, self.last_reason)
 
     def on_shutdown(self) -> None:
-        with self._lock:
-            self._stop = True
-            self._lock.notify_all()
-        self._worker.join(timeout=2.0)
+        self.worker.stop()
 
 
 def main(args=None) -> int:

@@ -14,6 +14,7 @@ CONSOLE_SCRIPTS = [
     'k3d40_node = prb_estimator.nodes.k3d40_node:main',
     'stereo_tracker_node = prb_estimator.nodes.stereo_tracker_node:main',
     'sim_rig_node = prb_estimator.nodes.sim_rig_node:main',
+    'tip_controller_node = prb_estimator.nodes.tip_controller_node:main',
 ]
 
 setup(

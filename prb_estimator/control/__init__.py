@@ -1,0 +1,13 @@
+"""Closed-loop tip control on the PRB model (pure numpy; the ROS glue is nodes/tip_controller_node).
+
+- :mod:`prb_estimator.control.tip`: ∂tip/∂B, ∂tip/∂G, ∂tip/∂F by the implicit function theorem,
+  equilibrium stability, inverse statics with a field-magnitude limit (with or without fixtures).
+- :mod:`prb_estimator.control.loop`: the controller (feed-forward + predictor/integral feedback,
+  limits, hold on a stale measurement).
+"""
+from prb_estimator.control.loop import Command, ControllerSettings, ControllerState, TipController
+from prb_estimator.control.tip import (InverseResult, TipJacobian, TipStatics, actuation_sensitivity,
+                                       damped_pinv, inverse_statics, tip_field_jacobian)
+
+__all__ = ['Command', 'ControllerSettings', 'ControllerState', 'TipController', 'InverseResult', 'TipJacobian',
+           'TipStatics', 'actuation_sensitivity', 'damped_pinv', 'inverse_statics', 'tip_field_jacobian']

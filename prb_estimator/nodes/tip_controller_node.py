@@ -1,0 +1,293 @@
+"""tip_controller_node: closed-loop tip position control (interfaces.md).
+
+Subscribes `target_tip` (geometry_msgs/PointStamped, `prb_base`; `world` is converted with
+`base_pose`), the measured tip pose on the topic the parameter `measurement_topic` names
+(geometry_msgs/PoseStamped; `tracker/tip_pose` by default, e.g. `prb/tip_pose` to close the loop
+on the estimator) and `constraints` (geometry_msgs/PoseArray, latched, as estimator_node: the
+fixture positions; an empty array means no fixture). Publishes at `rate` Hz `field_command`
+(sensor_msgs/MagneticField, T, `world`) and, with `publish_force`, `force_command`
+(geometry_msgs/Vector3Stamped, N, `world`: the force wanted on the magnet, `force_command`
+parameter; zero by default, so the coils cancel the gradient force the model does not know), and
+`/diagnostics`. Commands are stamped with the time they were computed: the controller is
+periodic, and a measurement's stamp passed on would circle the loop (field_command → coil
+`field` → estimator → `prb/tip_pose` → field_command) without ever advancing.
+
+Thin glue around :class:`prb_estimator.control.loop.TipController` (feed-forward from the PRB
+inverse statics, integral feedback in the least-squares sense of ∂tip/∂B, magnitude and rate
+limits, hold on a stale measurement). Nothing is commanded before a target and a measurement
+arrived; with a stale measurement the last field is held (and diagnostics say so).
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, Vector3Stamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import MagneticField
+
+from msg_adapters import geometry as geo, magnetic as mag, time as tm
+from prb_estimator.control.loop import ControllerSettings, TipController
+from prb_estimator.control.tip import TipStatics
+from prb_estimator.diagnostics import ERROR, OK, STALE, WARN
+from prb_estimator.live import BASE_FRAME, WORLD_FRAME, BasePose, config_from_values
+from prb_estimator.model.equilibrium import SolverOptions
+from prb_estimator.nodes import estimator_node
+from prb_estimator.nodes.common import (DiagnosticsPublisher, Param, ParameterError, check_range,
+                                        declare_parameters, run_node)
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     history=HistoryPolicy.KEEP_LAST)
+
+# the manipulator model: the estimator's parameters (same names, ranges and meaning; PRB sets,
+# fitted prb.* values or lists, rod, fixtures' arc lengths, magnet, gravity, base pose, solver),
+# fixed at start; the estimator's own output and mode settings are left out
+NOT_MODEL = {'field_timeout', 'marker_force_scale', 'diagnostics_period', 'mode', 'tracked_shape_timeout'}
+MODEL_PARAMS = [dataclasses.replace(p, read_only=True) for p in estimator_node.PARAMS if p.name not in NOT_MODEL]
+
+# controller settings: change at run time (ros2 param set)
+GAINS = [
+    Param('b_max', 0.02, 'largest |B| commanded, T', (1e-6, 1.0)),
+    Param('max_field_rate', 0.02, 'largest |dB/dt| of the command, T/s (0 = unlimited)', (0.0, 100.0)),
+    Param('feedback', 'predictor', "'predictor' (the model tip of the field commanded actuation_delay earlier is "
+          "compared with the measurement: a Smith predictor), 'integral' (integral of target − measured) or 'none'"),
+    Param('ki', 0.5, 'feedback gain (inverse time constant), 1/s', (0.0, 100.0)),
+    Param('actuation_delay', 0.0, "latency from field_command to the tip's motion, s ('predictor')", (0.0, 10.0)),
+    Param('delay_spread', 0.0, "± uncertainty of actuation_delay, s ('predictor': the command in that window "
+          'that explains the measurement best is taken)', (0.0, 10.0)),
+    Param('max_correction', 0.005, "largest model-error correction, m ('predictor')", (0.0, 1.0)),
+    Param('kp', 0.0, 'proportional gain on the tip error (fraction corrected at once)', (0.0, 10.0)),
+    Param('stale_timeout', 0.5, 'a measurement older than this is stale: the field is held, s', (1e-3, 3600.0)),
+    Param('max_hold', 0.0, 'stop commanding after holding this long, s (0 = hold indefinitely)', (0.0, 1e6)),
+    Param('tolerance', 2e-4, 'a target the model tip misses by more is reported unreachable, m', (1e-7, 1.0)),
+    Param('damping', 0.05, 'damping of the least-squares inverse of dtip/dB (fraction of its largest '
+          'singular value)', (0.0, 10.0)),
+    Param('integral_limit', 0.01, "largest |integral correction|, T ('integral')", (0.0, 1.0)),
+    Param('max_dt', 0.2, 'longest integration interval per measurement, s', (1e-3, 10.0)),
+    Param('feedforward', True, 'use the inverse-statics feed-forward (false: feedback only)'),
+    Param('target_lead', 0.0, 'feed-forward lead on the target velocity, s (the actuation latency: coils, '
+          'rig, camera)', (0.0, 10.0)),
+    Param('adaptive_lead', False, "lead by the predictor's running estimate of the actuation delay (target_lead "
+          'until there is one)'),
+    Param('velocity_filter', 0.3, 'time constant of the target velocity estimate, s', (0.0, 100.0)),
+    Param('max_target_speed', 0.02, 'a faster target change is a jump (no lead), m/s', (0.0, 10.0)),
+]
+NODE_PARAMS = [
+    Param('measurement_topic', 'tracker/tip_pose', 'measured tip pose topic (PoseStamped), e.g. prb/tip_pose',
+          read_only=True),
+    Param('rate', 50.0, 'command rate, Hz', (0.5, 1000.0), read_only=True),
+    Param('publish_force', True, 'also publish force_command (the force parameter below)', read_only=True),
+    Param('force_command', [0.0, 0.0, 0.0], 'force wanted on the magnet, N, world (in the model too)',
+          (-1.0, 1.0), read_only=True),
+    Param('max_latency', 1.0, 'largest latency (receipt − stamp) credited to a measurement, s; it is compared '
+          'with the target of its stamp time', (0.0, 60.0), read_only=True),
+    Param('diagnostics_period', 1.0, 'diagnostics period, s', (0.01, 60.0), read_only=True),
+]
+PARAMS = MODEL_PARAMS + GAINS + NODE_PARAMS
+
+
+def settings_from_values(v: dict) -> ControllerSettings:
+    def conv(p):
+        return type(p.default)(v[p.name]) if isinstance(p.default, (bool, str)) else float(v[p.name])
+    s = ControllerSettings(**{p.name: conv(p) for p in GAINS})
+    try:
+        s.validate()
+    except ValueError as exc:
+        raise ParameterError(str(exc)) from exc
+    return s
+
+
+class TipControllerNode(Node):
+    def __init__(self):
+        super().__init__('tip_controller_node')
+        v = self.values = declare_parameters(self, PARAMS)
+        try:
+            p, R = geo.pose7_to_np(v['base_pose'])
+            self.base = BasePose(p, R)
+            self.config = config_from_values(v, self.base)
+            F = np.asarray(v['force_command'], dtype=float)
+            if F.shape != (3,):
+                raise ValueError('force_command needs three values (N, world)')
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from exc
+        self.force_world = F
+        self.publish_force = bool(v['publish_force'])
+        self.options = SolverOptions(tol=float(v['solver_tolerance']), max_iter=int(v['solver_max_iterations']))
+        # the model: no fixture until constraints say where they are (if the config has any)
+        self.contacts = None if self.config.contact_arc_lengths else []
+        force_base = self.base.vector_to_base(F, WORLD_FRAME) if self.publish_force else None
+        self.ctl = TipController(self._statics(self.contacts or []), settings_from_values(v), force=force_base)
+        self.rejected, self.last_reject, self.last_reject_t = 0, '', -1e9
+        self.pub_field = self.create_publisher(MagneticField, 'field_command', 10)
+        self.pub_force = self.create_publisher(Vector3Stamped, 'force_command', 10) if self.publish_force else None
+        self.create_subscription(PointStamped, 'target_tip', self.on_target, RELIABLE)
+        self.create_subscription(PoseStamped, v['measurement_topic'], self.on_measurement, RELIABLE)
+        self.create_subscription(PoseArray, 'constraints', self.on_constraints, LATCHED)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.create_timer(1.0 / float(v['rate']), self.on_timer)
+        self.diag = DiagnosticsPublisher(self, 'prb_tip_controller', v['diagnostics_period'])
+        self.diag.add('tip controller', self.diagnose)
+        self.get_logger().info(f'tip controller: measurement {v["measurement_topic"]}, |B| ≤ {v["b_max"]} T, '
+                               f'ki {v["ki"]} 1/s, contacts at {list(v["contact_arc_lengths"])} m')
+
+    def _statics(self, contacts) -> TipStatics:
+        cfg = self.config
+        if not contacts and cfg.contact_arc_lengths:    # an empty constraints array: no fixture in place
+            cfg = dataclasses.replace(cfg, contact_arc_lengths=())
+        return TipStatics(cfg, contacts, self.options)
+
+    # -- inputs --------------------------------------------------------------------------------
+    def _reject(self, why: str) -> None:
+        self.rejected += 1
+        self.last_reject, self.last_reject_t = why, time.monotonic()
+        self.get_logger().warn(why, throttle_duration_sec=2.0)
+
+    def _to_base(self, p, frame: str, what: str):
+        frame = frame or BASE_FRAME
+        if frame not in (BASE_FRAME, WORLD_FRAME):
+            self._reject(f'{what} rejected: frame {frame!r} is neither {BASE_FRAME!r} nor {WORLD_FRAME!r}')
+            return None
+        p = self.base.point_to_base(p, frame)
+        if not np.all(np.isfinite(p)):
+            self._reject(f'{what} rejected: NaN or infinite position')
+            return None
+        return p
+
+    def _observed(self, stamp, now: float) -> float:
+        """The monotonic time a stamped input refers to: now − (ROS now − stamp), crediting at most
+        max_latency s (an unset or future stamp counts as now)."""
+        t = tm.stamp_to_sec(stamp)
+        if t <= 0:
+            return now
+        latency = self.get_clock().now().nanoseconds * 1e-9 - t
+        return now - min(max(latency, 0.0), float(self.values['max_latency']))
+
+    def on_target(self, msg: PointStamped) -> None:
+        p = self._to_base(geo.vector3_to_np(msg.point), msg.header.frame_id, 'target_tip')
+        if p is not None:
+            now = time.monotonic()
+            self.ctl.set_target(p, self._observed(msg.header.stamp, now))
+
+    def on_measurement(self, msg: PoseStamped) -> None:
+        p = self._to_base(geo.vector3_to_np(msg.pose.position), msg.header.frame_id, 'measured tip')
+        if p is not None:
+            now = time.monotonic()
+            self.ctl.set_measurement(p, now, self._observed(msg.header.stamp, now))
+
+    def on_constraints(self, msg: PoseArray) -> None:
+        try:
+            P, R = geo.pose_array_to_np(msg)
+        except ValueError as exc:
+            return self._reject(f'constraints rejected: {exc}')
+        frame = msg.header.frame_id or BASE_FRAME
+        n_arc = len(self.config.contact_arc_lengths)
+        if len(P) and len(P) != n_arc:
+            return self._reject(f'constraints hold {len(P)} fixture(s) but contact_arc_lengths has {n_arc}')
+        try:
+            contacts = [(self.base.point_to_base(p, frame), self.base.rotation_to_base(r, frame)[:, 1:3].copy())
+                        for p, r in zip(P, R)]
+            statics = self._statics(contacts)
+        except ValueError as exc:
+            return self._reject(f'constraints rejected: {exc}')
+        self.contacts = contacts
+        self.ctl.statics = statics
+        self.ctl._ff_target = None              # re-solve the feed-forward with the new fixtures
+        self.get_logger().info(f'{len(contacts)} fixture(s) in the model')
+
+    def on_set_parameters(self, params) -> SetParametersResult:
+        spec = {p.name: p for p in GAINS}
+        values = dict(self.values)
+        for prm in params:
+            if prm.name in spec:
+                try:
+                    check_range(spec[prm.name], prm.value)
+                except ParameterError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+            values[prm.name] = prm.value
+        if any(prm.name in spec for prm in params):
+            try:
+                self.ctl.s = settings_from_values(values)
+            except (ParameterError, TypeError, ValueError) as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        self.values = values
+        return SetParametersResult(successful=True)
+
+    # -- the loop ------------------------------------------------------------------------------
+    def on_timer(self) -> None:
+        if self.contacts is None:
+            self.ctl.st.state = 'waiting for constraints'
+            return
+        try:
+            cmd = self.ctl.update(time.monotonic())
+        except ValueError as exc:            # the model refused (e.g. a bad target for it)
+            return self._reject(f'no command: {exc}')
+        if cmd is None:
+            return
+        # stamped when decided: the measurement's stamp would travel round the loop unchanged
+        # (command → coil field → estimator → prb/tip_pose → command) and freeze
+        stamp = self.get_clock().now().to_msg()
+        self.pub_field.publish(mag.np_to_field(self.base.rotation @ cmd.field, stamp, WORLD_FRAME))
+        if self.pub_force is not None:
+            self.pub_force.publish(geo.vector3_stamped(self.force_world, stamp, WORLD_FRAME))
+
+    # -- diagnostics ---------------------------------------------------------------------------
+    def diagnose(self, st) -> None:
+        c = self.ctl.st
+        st.add('state', c.state)
+        st.add('measurement_topic', self.values['measurement_topic'])
+        st.add('measurement_age_s', 'never' if c.measurement_age == float('inf') else f'{c.measurement_age:.3f}')
+        st.add('measurements', c.measurements)
+        st.add('targets', c.targets)
+        st.add('tip_error_mm', float(np.linalg.norm(c.error)) * 1e3)
+        st.add('tip_error_xyz_mm', np.round(c.error * 1e3, 3).tolist())
+        if self.ctl.target is not None:
+            st.add('target_m', np.round(self.ctl.target, 5).tolist())
+        if c.command is not None:
+            Bw = self.base.rotation @ c.command
+            st.add('field_command_mT', np.round(Bw * 1e3, 3).tolist())
+            st.add('field_magnitude_mT', float(np.linalg.norm(Bw)) * 1e3)
+        st.add('delay_estimate_s', c.delay_estimate)
+        st.add('target_velocity_mm_s', np.round(c.target_velocity * 1e3, 3).tolist())
+        st.add('model_error_correction_mm', np.round(c.disturbance * 1e3, 3).tolist())
+        st.add('integral_mT', np.round(self.base.rotation @ c.integral * 1e3, 3).tolist())
+        ff = c.feedforward
+        if ff is not None:
+            st.add('feedforward_mT', np.round(self.base.rotation @ ff.field * 1e3, 3).tolist())
+            st.add('feedforward_reachable', ff.reachable)
+            st.add('feedforward_model_error_mm', ff.error * 1e3)
+            st.add('feedforward_solve_ms', c.ff_time_s * 1e3)
+        st.add('feedforward_solves', c.ff_solves)
+        st.add('feedforward_rejected', c.ff_rejected)
+        st.add('feedforward_message', c.ff_message)
+        st.add('magnitude_limited', c.magnitude_limited)
+        st.add('rate_limited', c.rate_limited)
+        st.add('fixtures', 'waiting for constraints' if self.contacts is None else len(self.contacts))
+        st.add('rejected_inputs', self.rejected)
+        st.summary(OK, c.state)
+        if c.state.startswith('waiting for measurement'):
+            st.merge_summary(STALE, c.state)
+        elif 'stale' in c.state:
+            st.merge_summary(WARN, c.state)
+        elif 'lost' in c.state or 'no model' in c.state:
+            st.merge_summary(ERROR, c.state)
+        elif 'unreachable' in c.state:
+            st.merge_summary(WARN, f'target unreachable: the model tip misses it by {ff.error * 1e3:.2f} mm '
+                                   '(commanding the closest point)')
+        if not c.ff_ok:
+            st.merge_summary(WARN, f'feed-forward for the new target not used ({c.ff_message}): keeping the last one')
+        if c.magnitude_limited:
+            st.merge_summary(WARN, f'field at its limit b_max = {self.ctl.s.b_max * 1e3:.1f} mT')
+        if time.monotonic() - self.last_reject_t < 5.0:
+            st.merge_summary(WARN, self.last_reject)
+
+
+def main(args=None) -> int:
+    return run_node(TipControllerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

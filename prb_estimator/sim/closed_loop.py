@@ -1,0 +1,428 @@
+"""Closed-loop tip control in the simulated lab (issue 10): the whole pipeline
+tip_controller_node → coil_field_node → sim_rig_node (Cosserat rod, coil model) → cameras →
+stereo_tracker_node → tip_controller_node, each node its own process.
+
+The manipulator is free (no fixtures), so the tip has a workspace of tens of mm. The scenario
+steps the target from the rest position to the first point of a circle (settling time), then
+moves it around the circle (tracking error), and reports both against the true tip
+(`sim/tip_pose`) and against the tracker. The circle lies in a y–z plane of `prb_base`; its
+x coordinate is put on the model's reachable surface (a field alone moves the tip on a surface,
+see prb_estimator.control.tip), so every target point is reachable. The simulated rod is the
+reference Cosserat rod (not the controller's PRB model); the controller uses the PRB Table 1
+parameters, the predictor feedback with an assumed latency of 0.7 ± 0.4 s, and leads a moving
+target by the latency it estimates (see prb_estimator.control.loop).
+
+    python -m prb_estimator.sim.closed_loop --out out/closed_loop
+
+writes closed_loop.png (target vs measured vs true path, errors over time), samples.csv and
+summary.json, and prints the figures.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import shutil
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from prb_estimator.bringup import Bringup
+
+CONFIG = Path(__file__).resolve().parent.parent.parent / 'config'
+BASE_POSE = [-0.08, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]       # prb_base in world (as the demo)
+
+
+@dataclass
+class ClosedLoopOptions:
+    out: Path = Path('out/closed_loop')
+    domain_id: int = 80
+    radius: float = 0.005              # m: a 10 mm (diameter) circle
+    center: tuple = (0.0, -0.005)      # (y, z) of its centre in prb_base, m
+    period: float = 40.0               # s per turn
+    turns: float = 1.0
+    settle: float = 12.0               # s of the step phase (target fixed at the circle's start)
+    measurement: str = 'tracker'       # 'tracker' (tracker/tip_pose) or 'estimator' (prb/tip_pose)
+    prb_set: str = 'table1'
+    ki: float = 1.0
+    kp: float = 0.0
+    target_lead: float = 0.8           # s: the sim's actuation latency (rod solve ~0.3 s per step, cameras)
+    actuation_delay: float | None = None   # s, for the predictor: command → measured motion (None:
+                                           # 0.7 through the rig and tracker, 0.05 with the estimator)
+    delay_spread: float | None = None      # s, ± its uncertainty (None: 0.4 with the tracker, 0.05)
+    feedback: str = 'predictor'
+    adaptive_lead: bool | None = None  # lead by the controller's latency estimate (None: with the tracker only;
+                                       # the estimator sees the field at once, not the rig's latency)
+    b_max: float = 0.02
+    max_field_rate: float = 0.02
+    camera_rate: float = 15.0
+    rod_steps: int = 8                 # RK4 steps of the simulated rod (8: ~30 nm from 64 steps, 2.5× faster than 16)
+    target_rate: float = 10.0          # Hz of target_tip messages
+    settle_band: float = 0.05          # settling: |error| stays within this fraction of the step
+    settle_floor: float = 3e-4         # m, but never a band narrower than this
+    plot: bool = True
+    quiet: bool = False
+    params: dict = field(default_factory=dict)   # extra tip_controller_node parameters
+
+
+def log(opts, text):
+    if not opts.quiet:
+        print(text, flush=True)
+
+
+# --------------------------------------------------------------------------- the target path
+def model_statics(prb_set: str = 'table1'):
+    """The controller's model of the free manipulator (prb_base, as in tip_controller.yaml)."""
+    from prb_estimator.control.tip import TipStatics
+    from prb_estimator.estimator import ManipulatorConfig
+    from prb_estimator.model.params import NAMED, RodSpec
+    cfg = ManipulatorConfig(RodSpec(0.082, 300e6, 6.836e-13), NAMED[prb_set], (), 0.176, 1.52e-3, (0.0, 0.0, -9.81))
+    return TipStatics(cfg)
+
+
+def circle_path(radius: float, center, n: int = 120, prb_set: str = 'table1', b_max: float = 0.02):
+    """n points (n, 3) of the circle (y, z) = center + r (cos φ, sin φ), φ = 2π k/n, with x on the
+    model's reachable surface; raises ValueError if a point needs more than b_max."""
+    from prb_estimator.control.tip import inverse_statics
+    st = model_statics(prb_set)
+    pts, B = [], None
+    for phi in np.linspace(0.0, 2 * np.pi, n, endpoint=False):
+        y, z = center[0] + radius * np.cos(phi), center[1] + radius * np.sin(phi)
+        res = inverse_statics(st, np.array([0.08, y, z]), b_max, weights=(0.0, 1.0, 1.0), field0=B,
+                              tolerance=1e-6)
+        if not res.reachable:
+            raise ValueError(f'circle point (y, z) = ({y:.4f}, {z:.4f}) m is not reachable: {res.message}')
+        B = res.field
+        pts.append(res.tip)
+    return np.array(pts)
+
+
+class Target:
+    """The target over time: the circle's first point until t_circle, then around the circle."""
+
+    def __init__(self, path: np.ndarray, t_circle: float, period: float):
+        self.path, self.t_circle, self.period = path, t_circle, period
+        n = len(path)
+        self._phi = np.linspace(0.0, 1.0, n + 1)
+        self._ext = np.vstack([path, path[:1]])
+
+    def __call__(self, t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        u = np.clip(t - self.t_circle, 0.0, None) / self.period % 1.0
+        return np.stack([np.interp(u, self._phi, self._ext[:, k]) for k in range(3)], axis=-1)
+
+
+# --------------------------------------------------------------------------- the pipeline
+def start_nodes(b: Bringup, out: Path, opts: ClosedLoopOptions) -> list[str]:
+    common = {'base_pose': BASE_POSE}
+    b.start('sim_rig_node', 'prb_estimator.nodes.sim_rig_node',
+            params={**common, 'pty_dir': str(out / 'pty'), 'contact_arc_lengths': [], 'fixture_offsets': [],
+                    'camera_rate': float(opts.camera_rate), 'rod_steps': int(opts.rod_steps)})
+    b.start('coil_field_node', 'prb_estimator.nodes.coil_field_node', params_file=CONFIG / 'coil_field.yaml',
+            params={**common, 'start_enabled': False, 'magnet_position': [0.0, 0.0, -0.013]},
+            remaps={'tip_pose': 'tracker/tip_pose'})
+    b.start('stereo_tracker_node', 'prb_estimator.nodes.stereo_tracker_node',
+            params_file=CONFIG / 'stereo_tracker.yaml', params={'tube_length': 0.082})
+    names = ['sim_rig_node', 'coil_field_node', 'stereo_tracker_node']
+    if opts.measurement == 'estimator':
+        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', params_file=CONFIG / 'estimator.yaml',
+                params={**common, 'prb_set': opts.prb_set, 'contact_arc_lengths': []})
+        names.append('estimator_node')
+    topic = 'tracker/tip_pose' if opts.measurement == 'tracker' else 'prb/tip_pose'
+    tracker = opts.measurement == 'tracker'   # the estimator sees the field at once, the tracker the rig move
+    delay = (0.7 if tracker else 0.05) if opts.actuation_delay is None else opts.actuation_delay
+    spread = (0.4 if tracker else 0.05) if opts.delay_spread is None else opts.delay_spread
+    b.start('tip_controller_node', 'prb_estimator.nodes.tip_controller_node',
+            params_file=CONFIG / 'tip_controller.yaml',
+            params={**common, 'contact_arc_lengths': [], 'prb_set': opts.prb_set, 'measurement_topic': topic,
+                    'ki': float(opts.ki), 'kp': float(opts.kp), 'b_max': float(opts.b_max),
+                    'target_lead': float(opts.target_lead), 'actuation_delay': float(delay),
+                    'delay_spread': float(spread),
+                    'feedback': opts.feedback,
+                    'adaptive_lead': tracker if opts.adaptive_lead is None else bool(opts.adaptive_lead),
+                    'max_field_rate': float(opts.max_field_rate), 'diagnostics_period': 0.5, **opts.params})
+    return names + ['tip_controller_node']
+
+
+class Conductor:
+    """The in-process side: publishes the target, records tips and commands, calls `enable`."""
+
+    def __init__(self, measurement_topic: str):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PointStamped, PoseStamped
+        from rclpy.context import Context
+        from sensor_msgs.msg import MagneticField
+        from std_srvs.srv import SetBool
+
+        from msg_adapters import geometry as geo, magnetic as mag, time as tm
+        self.geo, self.tm, self.mag = geo, tm, mag
+        self.rclpy = rclpy
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        self.node = n = rclpy.create_node('closed_loop_conductor', context=self.ctx)
+        self.pub_target = n.create_publisher(PointStamped, 'target_tip', 10)
+        self.enable = n.create_client(SetBool, 'enable')
+        self.lock = threading.Lock()
+        self.rec = {'true': [], 'meas': [], 'cmd': [], 'sim_field': []}
+
+        def pose_cb(key):
+            def cb(msg):
+                p = geo.vector3_to_np(msg.pose.position)
+                with self.lock:
+                    self.rec[key].append((tm.stamp_to_sec(msg.header.stamp), time.time(), *p))
+            return cb
+        n.create_subscription(PoseStamped, 'sim/tip_pose', pose_cb('true'), 50)
+        n.create_subscription(PoseStamped, measurement_topic, pose_cb('meas'), 50)
+
+        def field_cb(key):
+            def cb(msg):
+                with self.lock:
+                    self.rec[key].append((tm.stamp_to_sec(msg.header.stamp), *mag.field_to_np(msg)))
+            return cb
+        n.create_subscription(MagneticField, 'field_command', field_cb('cmd'), 50)
+        n.create_subscription(MagneticField, 'sim/field', field_cb('sim_field'), 50)
+        self.diag = {}                  # the last status of every diagnostic task
+
+        def diag_cb(m):
+            for s in m.status:
+                self.diag[s.name] = {'level': int(s.level[0]), 'message': s.message,
+                                     **{kv.key: kv.value for kv in s.values}}
+        n.create_subscription(DiagnosticArray, '/diagnostics', diag_cb, 50)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(n)
+        self._spin = threading.Thread(target=self._run, daemon=True)
+        self._stop = False
+        self._spin.start()
+
+    def _run(self):
+        while not self._stop and self.ctx.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def count(self, key):
+        with self.lock:
+            return len(self.rec[key])
+
+    def set_enabled(self, on: bool, timeout: float = 10.0) -> None:
+        from std_srvs.srv import SetBool
+        if not self.enable.wait_for_service(timeout_sec=timeout):
+            raise RuntimeError('coil_field_node enable service is not available')
+        fut = self.enable.call_async(SetBool.Request(data=on))
+        deadline = time.monotonic() + timeout
+        while not fut.done() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if not fut.done() or not fut.result().success:
+            raise RuntimeError('enable service call failed')
+
+    def publish_target(self, p, t_wall: float) -> None:
+        self.pub_target.publish(self.geo.point_stamped(p, self.tm.sec_to_stamp(t_wall), 'prb_base'))
+
+    def arrays(self):
+        with self.lock:
+            out = {k: np.array(v, dtype=float).reshape(-1, 5 if k in ('true', 'meas') else 4) for k, v in self.rec.items()}
+        for k in ('true', 'meas', 'sim_field'):      # sim_rig_node repeats its truth with every camera frame
+            a = out[k]
+            _, first = np.unique(a[:, 0], return_index=True)
+            out[k] = a[np.sort(first)]
+        return out
+
+    def close(self):
+        self._stop = True
+        self._spin.join(timeout=2.0)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.ctx)
+
+
+# --------------------------------------------------------------------------- figures
+def settling_time(t, err, t0, t_end, band) -> float:
+    """First time after t0 from which |err| stays ≤ band until t_end (nan if it never does)."""
+    m = (t >= t0) & (t <= t_end)
+    t, e = t[m], err[m]
+    if len(t) == 0 or e[-1] > band:
+        return float('nan')
+    out = np.flatnonzero(e > band)
+    return float((t[out[-1] + 1] if len(out) else t[0]) - t0)
+
+
+def analyse(rec: dict, target: Target, t0: float, t_circle: float, t_end: float, opts: ClosedLoopOptions,
+            start_tip: np.ndarray) -> dict:
+    """Figures of the run: step settling time and the circle's RMS error, true tip and tracker."""
+    res = {}
+    step = float(np.linalg.norm(target.path[0] - start_tip))
+    band = max(opts.settle_band * step, opts.settle_floor)
+    res['step_size_mm'] = step * 1e3
+    res['settle_band_mm'] = band * 1e3
+    for key in ('true', 'meas'):
+        a = rec[key]
+        t = a[:, 0]
+        e = np.linalg.norm(a[:, 2:5] - target(t), axis=1)
+        res[f'{key}_settling_time_s'] = settling_time(t, e, t0, t_circle, band)
+        m = (t >= t_circle) & (t <= t_end)
+        if np.any(m):
+            res[f'{key}_circle_rms_mm'] = float(np.sqrt(np.mean(e[m] ** 2)) * 1e3)
+            res[f'{key}_circle_max_mm'] = float(np.max(e[m]) * 1e3)
+            dy = a[m, 2:5] - target(t[m])
+            res[f'{key}_circle_rms_yz_mm'] = float(np.sqrt(np.mean(np.sum(dy[:, 1:] ** 2, axis=1))) * 1e3)
+            res[f'{key}_circle_samples'] = int(m.sum())
+        ms = (t >= t_circle - 2.0) & (t < t_circle)
+        if np.any(ms):
+            res[f'{key}_step_final_error_mm'] = float(np.mean(e[ms]) * 1e3)
+    # tracker vs truth (interpolated to the tracker stamps)
+    tt, mm = rec['true'], rec['meas']
+    if len(tt) > 2 and len(mm) > 2:
+        m = (mm[:, 0] >= tt[0, 0]) & (mm[:, 0] <= tt[-1, 0])
+        truth_at = np.stack([np.interp(mm[m, 0], tt[:, 0], tt[:, 2 + k]) for k in range(3)], 1)
+        d = np.linalg.norm(mm[m, 2:5] - truth_at, axis=1)
+        res['measurement_vs_true_median_mm'] = float(np.median(d) * 1e3)
+        res['measurement_vs_true_rms_mm'] = float(np.sqrt(np.mean(d ** 2)) * 1e3)   # incl. the cameras' lag in motion
+    if len(rec['cmd']):
+        res['max_field_mT'] = float(np.max(np.linalg.norm(rec['cmd'][:, 1:4], axis=1)) * 1e3)
+    return res
+
+
+def plot(rec: dict, target: Target, t0: float, t_circle: float, t_end: float, out: Path, figures: dict,
+         label: str) -> Path:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(1, 3, figsize=(16, 5))
+    tt, mm = rec['true'], rec['meas']
+    sel = lambda a: (a[:, 0] >= t_circle) & (a[:, 0] <= t_end)
+    ring = np.vstack([target.path, target.path[:1]]) * 1e3
+    ax[0].plot(ring[:, 1], ring[:, 2], 'k-', lw=2, label='target')
+    ax[0].plot(mm[sel(mm), 3] * 1e3, mm[sel(mm), 4] * 1e3, '.', ms=2, color='tab:orange', label=f'measured ({label})')
+    ax[0].plot(tt[sel(tt), 3] * 1e3, tt[sel(tt), 4] * 1e3, '-', color='tab:blue', lw=1, label='true tip (sim)')
+    ax[0].set(xlabel='y in prb_base (mm)', ylabel='z in prb_base (mm)', aspect='equal',
+              title=f'circle: RMS {figures.get("true_circle_rms_mm", float("nan")):.3f} mm (true tip)')
+    ax[0].legend(fontsize=8)
+    for a, name, c in ((tt, 'true tip', 'tab:blue'), (mm, f'measured ({label})', 'tab:orange')):
+        e = np.linalg.norm(a[:, 2:5] - target(a[:, 0]), axis=1) * 1e3
+        ax[1].plot(a[:, 0] - t0, e, color=c, lw=1, label=name)
+    ax[1].axvline(t_circle - t0, color='k', ls=':', lw=1)
+    ax[1].axhline(figures['settle_band_mm'], color='gray', ls='--', lw=1, label='settling band')
+    ax[1].set(xlabel='time from the step (s)', ylabel='|tip − target| (mm)', yscale='log',
+              title=f'settling {figures.get("true_settling_time_s", float("nan")):.2f} s (true tip)')
+    ax[1].legend(fontsize=8)
+    m = tt[:, 0] <= t_circle
+    for k, c in zip(range(3), ('tab:red', 'tab:green', 'tab:purple')):
+        ax[2].plot(tt[m, 0] - t0, tt[m, 2 + k] * 1e3, color=c, label=f'true {"xyz"[k]}')
+        ax[2].axhline(target.path[0, k] * 1e3, color=c, ls='--', lw=1)
+    ax[2].set(xlabel='time from the step (s)', ylabel='tip (mm, prb_base)', title='step response (dashed: target)')
+    ax[2].legend(fontsize=8)
+    fig.tight_layout()
+    path = out / 'closed_loop.png'
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------- run
+def run(opts: ClosedLoopOptions) -> dict:
+    out = Path(opts.out)
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    if opts.measurement not in ('tracker', 'estimator'):
+        raise ValueError("measurement must be 'tracker' or 'estimator'")
+    path = circle_path(opts.radius, opts.center, prb_set=opts.prb_set, b_max=opts.b_max)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ['ROS_DOMAIN_ID'] = str(opts.domain_id)
+    topic = 'tracker/tip_pose' if opts.measurement == 'tracker' else 'prb/tip_pose'
+    t_wall0 = time.monotonic()
+    with Bringup(opts.domain_id, out / 'logs') as b:
+        names = start_nodes(b, out, opts)
+        log(opts, f'started {", ".join(names)} (logs in {out / "logs"})')
+        c = Conductor(topic)
+        try:
+            deadline = time.monotonic() + 60
+            while c.count('true') < 3 or c.count('meas') < 3:
+                if time.monotonic() > deadline or b.dead():
+                    raise RuntimeError(f'pipeline did not come up: {c.count("true")} sim/tip_pose and '
+                                       f'{c.count("meas")} {topic} messages (exited: {b.dead()}); see {out / "logs"}')
+                time.sleep(0.1)
+            time.sleep(1.0)
+            rec0 = c.arrays()
+            start_tip = rec0['true'][-1, 2:5]
+            c.set_enabled(True)
+            t0 = time.time()
+            t_circle = t0 + opts.settle
+            t_end = t_circle + opts.turns * opts.period
+            target = Target(path, t_circle, opts.period)
+            log(opts, f'step to {np.round(path[0] * 1e3, 2).tolist()} mm, then {opts.turns:g} turn(s) of a '
+                      f'{2e3 * opts.radius:.0f} mm circle in {opts.period:g} s')
+            while True:
+                now = time.time()
+                if now > t_end:
+                    break
+                c.publish_target(target(now)[0], now)
+                if b.dead():
+                    raise RuntimeError(f'nodes exited during the run: {b.dead()}')
+                time.sleep(1.0 / opts.target_rate)
+            rec = c.arrays()
+            diagnostics = dict(c.diag)
+            c.set_enabled(False)
+        finally:
+            c.close()
+        codes = b.stop()
+    figures = analyse(rec, target, t0, t_circle, t_end, opts, start_tip)
+    figures.update({'t_step': t0, 't_circle': t_circle, 't_end': t_end,       # wall clock, s (as the stamps)
+                    'radius_m': opts.radius, 'period_s': opts.period, 'turns': opts.turns,
+                    'measurement': topic, 'elapsed_s': time.monotonic() - t_wall0,
+                    'exit_codes': codes})
+    with open(out / 'samples.csv', 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(['source', 'stamp_s', 'received_s', 'x', 'y', 'z', 'target_x', 'target_y', 'target_z'])
+        for key in ('true', 'meas'):
+            for row in rec[key]:
+                w.writerow([key, *row, *target(row[0])[0]])
+    if opts.plot:
+        figures['plot'] = str(plot(rec, target, t0, t_circle, t_end, out, figures, opts.measurement))
+    (out / 'summary.json').write_text(json.dumps(figures, indent=2, default=float))
+    (out / 'diagnostics.json').write_text(json.dumps(diagnostics, indent=2, default=str))
+    if not opts.quiet:
+        for k, v in figures.items():
+            if k in ('t_step', 't_circle', 't_end'):
+                continue
+            print(f'  {k}: {v:.4g}' if isinstance(v, float) else f'  {k}: {v}')
+    return figures
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog='python -m prb_estimator.sim.closed_loop', description=__doc__.split('\n\n')[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    d = ClosedLoopOptions()
+    p.add_argument('--out', default=str(d.out))
+    p.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', d.domain_id)))
+    p.add_argument('--radius', type=float, default=d.radius, help='circle radius, m')
+    p.add_argument('--center', type=float, nargs=2, default=list(d.center), help='circle centre (y z) in prb_base, m')
+    p.add_argument('--period', type=float, default=d.period, help='seconds per turn')
+    p.add_argument('--turns', type=float, default=d.turns)
+    p.add_argument('--settle', type=float, default=d.settle, help='seconds of the step phase')
+    p.add_argument('--measurement', choices=('tracker', 'estimator'), default=d.measurement)
+    p.add_argument('--ki', type=float, default=d.ki)
+    p.add_argument('--kp', type=float, default=d.kp)
+    p.add_argument('--lead', type=float, default=d.target_lead, help='controller target_lead, s')
+    p.add_argument('--delay', type=float, default=d.actuation_delay, help='controller actuation_delay, s')
+    p.add_argument('--delay-spread', type=float, default=d.delay_spread, help='controller delay_spread, s')
+    p.add_argument('--feedback', choices=('predictor', 'integral', 'none'), default=d.feedback)
+    p.add_argument('--fixed-lead', action='store_true', help='lead by --lead only (no adaptive lead)')
+    p.add_argument('--camera-rate', type=float, default=d.camera_rate)
+    p.add_argument('--no-plot', action='store_true')
+    a = p.parse_args(argv)
+    if a.radius <= 0 or a.period <= 0 or a.turns < 0 or a.settle <= 0:
+        p.error('radius, period and settle must be positive, turns ≥ 0')
+    run(ClosedLoopOptions(out=Path(a.out), domain_id=a.domain_id, radius=a.radius, center=tuple(a.center),
+                          period=a.period, turns=a.turns, settle=a.settle, measurement=a.measurement, ki=a.ki,
+                          kp=a.kp, target_lead=a.lead, actuation_delay=a.delay, delay_spread=a.delay_spread,
+                          feedback=a.feedback, adaptive_lead=False if a.fixed_lead else None, camera_rate=a.camera_rate, plot=not a.no_plot))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -36,7 +36,7 @@ from prb_estimator.diagnostics import ERROR, OK, STALE, WARN
 from prb_estimator.live import BASE_FRAME, WORLD_FRAME, BasePose, config_from_values
 from prb_estimator.model.equilibrium import SolverOptions
 from prb_estimator.nodes import estimator_node
-from prb_estimator.nodes.common import (DiagnosticsPublisher, Param, ParameterError, check_range,
+from prb_estimator.nodes.common import (DiagnosticsPublisher, Param, ParameterError, merge_parameter_changes,
                                         declare_parameters, run_node)
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -199,16 +199,10 @@ class TipControllerNode(Node):
         self.get_logger().info(f'{len(contacts)} fixture(s) in the model')
 
     def on_set_parameters(self, params) -> SetParametersResult:
-        spec = {p.name: p for p in GAINS}
-        values = dict(self.values)
-        for prm in params:
-            if prm.name in spec:
-                try:
-                    check_range(spec[prm.name], prm.value)
-                except ParameterError as exc:
-                    return SetParametersResult(successful=False, reason=str(exc))
-            values[prm.name] = prm.value
-        if any(prm.name in spec for prm in params):
+        values, why = merge_parameter_changes(self.values, params, GAINS)
+        if values is None:
+            return SetParametersResult(successful=False, reason=why)
+        if any(prm.name in {g.name for g in GAINS} for prm in params):
             try:
                 self.ctl.s = settings_from_values(values)
             except (ParameterError, TypeError, ValueError) as exc:

@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
 from msg_adapters import geometry as geo, magnetic as mag, time as tm  # noqa: E402
+from prb_estimator.cli import api  # noqa: E402
 from prb_estimator.bag.replay import OfflineEstimator, load_values, replay  # noqa: E402
 from prb_estimator.bag.writer import BagWriter, default_qos  # noqa: E402
 
@@ -45,13 +46,7 @@ SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 
 
 def values():
-    s, p = SCENARIO, SCENARIO['prb']
-    return load_values(None, {
-        'prb_set': '', 'prb.gamma1': p['gamma1'], 'prb.k_eta2': p['k_eta2'], 'prb.k_eta3': p['k_eta3'],
-        'prb.k_theta2': p['k_theta2'], 'prb.k_theta3': p['k_theta3'], 'length': s['length'],
-        'youngs_modulus': s['youngs_modulus'], 'second_moment': s['second_moment'],
-        'contact_arc_lengths': [c['arc_length'] for c in s['contacts']], 'dipole_moment': s['dipole_moment'],
-        'magnet_mass': s['magnet_mass'], 'gravity': s['gravity']})
+    return load_values(None, api.scenario_node_values(SCENARIO))
 
 
 def fields(n):

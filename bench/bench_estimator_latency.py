@@ -33,6 +33,7 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from msg_adapters import geometry as geo, magnetic as mag, time as tm  # noqa: E402
 from prb_estimator.bringup import Bringup  # noqa: E402
+from prb_estimator.cli import api  # noqa: E402
 
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -82,11 +83,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     domain = int(os.environ['ROS_DOMAIN_ID'])
     s = SCENARIO
-    p = s['prb']
-    params = {'prb_set': '', 'prb.gamma1': p['gamma1'], 'prb.k_eta2': p['k_eta2'], 'prb.k_eta3': p['k_eta3'],
-              'prb.k_theta2': p['k_theta2'], 'prb.k_theta3': p['k_theta3'], 'length': s['length'],
-              'youngs_modulus': s['youngs_modulus'], 'second_moment': s['second_moment'],
-              'contact_arc_lengths': [c['arc_length'] for c in s['contacts']], 'magnet_mass': s['magnet_mass']}
+    params = api.scenario_node_values(s)
     with Bringup(domain) as b:
         b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace='bench', params=params)
         rclpy.init()

@@ -103,24 +103,8 @@ def main(argv=None) -> int:
     # (a) one segment, tip load
     chain = Chain(TABLE1, [PAPER_FEA_ROD.length], PAPER_FEA_ROD.EI)
     F, M = sequence_a(n)
-    loads = [Loads(forces=F[k][None], moments=M[k][None]) for k in range(n)]
-    ws = WarmSolver(chain)
-    warm, cold, base, bad = [], [], [], 0
-    for L in loads:
-        t = time.perf_counter()
-        s = ws.solve(L)
-        warm.append(time.perf_counter() - t)
-        bad += not s.converged[0]
-    for L in loads[::max(1, n // 400)]:
-        t = time.perf_counter()
-        s = solve(chain, L)
-        cold.append(time.perf_counter() - t)
-        bad += not s.converged[0]
-    base_fast = []
-    for L in loads[::max(1, n // args.baseline_frames)]:
-        base.append(check(baseline(Equilibrium(chain, L), fast=False)))
-        base_fast.append(check(baseline(Equilibrium(chain, L), fast=True)))
-    report('(a) one segment, tip load', warm, cold, base, base_fast, bad, ws)
+    measure('(a) one segment, tip load', chain, [Loads(forces=F[k][None], moments=M[k][None]) for k in range(n)],
+            cold_frames=400, baseline_frames=args.baseline_frames)
 
     # (b) three segments, two fixtures, magnetic tip
     cfg = ManipulatorConfig(rod=RodSpec(0.082, 3e8, 6.836e-13), params=TABLE3, contact_arc_lengths=(0.03, 0.06),
@@ -128,25 +112,31 @@ def main(argv=None) -> int:
     contacts = [np.array([0.0299, 0.0015, -0.001]), np.array([0.0597, 0.004, -0.0015])]
     est = ShapeEstimator(cfg)
     B, G = sequence_b(n)
-    loads = [est.loads(contacts, field=B[k], gradient=G[k]) for k in range(n)]
-    ws = WarmSolver(est.chain)
-    warm, cold, base, bad = [], [], [], 0
+    measure('(b) three segments, two fixtures, magnetic tip', est.chain,
+            [est.loads(contacts, field=B[k], gradient=G[k]) for k in range(n)],
+            cold_frames=200, baseline_frames=args.baseline_frames)
+    return 0
+
+
+def measure(title, chain, loads, cold_frames: int, baseline_frames: int) -> None:
+    """Warm over the whole sequence, cold and both baselines on evenly spread subsets."""
+    n = len(loads)
+    ws = WarmSolver(chain)
+    warm, cold, base, base_fast, bad = [], [], [], [], 0
     for L in loads:
         t = time.perf_counter()
         s = ws.solve(L)
         warm.append(time.perf_counter() - t)
         bad += not s.converged[0]
-    for L in loads[::max(1, n // 200)]:
+    for L in loads[::max(1, n // cold_frames)]:
         t = time.perf_counter()
-        s = solve(est.chain, L)
+        s = solve(chain, L)
         cold.append(time.perf_counter() - t)
         bad += not s.converged[0]
-    base_fast = []
-    for L in loads[::max(1, n // args.baseline_frames)]:
-        base.append(check(baseline(Equilibrium(est.chain, L), fast=False)))
-        base_fast.append(check(baseline(Equilibrium(est.chain, L), fast=True)))
-    report('(b) three segments, two fixtures, magnetic tip', warm, cold, base, base_fast, bad, ws)
-    return 0
+    for L in loads[::max(1, n // baseline_frames)]:
+        base.append(check(baseline(Equilibrium(chain, L), fast=False)))
+        base_fast.append(check(baseline(Equilibrium(chain, L), fast=True)))
+    report(title, warm, cold, base, base_fast, bad, ws)
 
 
 def check(result):

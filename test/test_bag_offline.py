@@ -26,13 +26,7 @@ T0 = 1_650_000_000_000_000_000
 
 
 def scenario_values():
-    s, p = SCENARIO, SCENARIO['prb']
-    return load_values(None, {
-        'prb_set': '', 'prb.gamma1': p['gamma1'], 'prb.k_eta2': p['k_eta2'], 'prb.k_eta3': p['k_eta3'],
-        'prb.k_theta2': p['k_theta2'], 'prb.k_theta3': p['k_theta3'], 'length': s['length'],
-        'youngs_modulus': s['youngs_modulus'], 'second_moment': s['second_moment'],
-        'contact_arc_lengths': [c['arc_length'] for c in s['contacts']], 'dipole_moment': s['dipole_moment'],
-        'magnet_mass': s['magnet_mass'], 'gravity': s['gravity']})
+    return load_values(None, api.scenario_node_values(SCENARIO))
 
 
 @pytest.fixture(scope='module')

@@ -19,6 +19,7 @@ from prb_estimator.bag.record import BagRecorder
 from prb_estimator.bag.replay import load_values, replay
 from prb_estimator.bag.report import report
 from prb_estimator.bringup import Bringup
+from prb_estimator.cli import api
 from prb_estimator.bag.writer import typestore
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -28,12 +29,7 @@ NS = 'bag_test'
 
 
 def node_params():
-    s, p = SCENARIO, SCENARIO['prb']
-    return {'prb_set': '', 'prb.gamma1': p['gamma1'], 'prb.k_eta2': p['k_eta2'], 'prb.k_eta3': p['k_eta3'],
-            'prb.k_theta2': p['k_theta2'], 'prb.k_theta3': p['k_theta3'], 'length': s['length'],
-            'youngs_modulus': s['youngs_modulus'], 'second_moment': s['second_moment'],
-            'contact_arc_lengths': [c['arc_length'] for c in s['contacts']], 'dipole_moment': s['dipole_moment'],
-            'magnet_mass': s['magnet_mass'], 'gravity': s['gravity'], 'diagnostics_period': 0.5}
+    return {**api.scenario_node_values(SCENARIO), 'diagnostics_period': 0.5}
 
 
 @pytest.fixture(scope='module')

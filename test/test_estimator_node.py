@@ -23,13 +23,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 
 
 def node_params():
-    s = SCENARIO
-    p = s['prb']
-    return {'prb_set': '', 'prb.gamma1': p['gamma1'], 'prb.k_eta2': p['k_eta2'], 'prb.k_eta3': p['k_eta3'],
-            'prb.k_theta2': p['k_theta2'], 'prb.k_theta3': p['k_theta3'], 'length': s['length'],
-            'youngs_modulus': s['youngs_modulus'], 'second_moment': s['second_moment'],
-            'contact_arc_lengths': [c['arc_length'] for c in s['contacts']], 'dipole_moment': s['dipole_moment'],
-            'magnet_mass': s['magnet_mass'], 'gravity': s['gravity'], 'diagnostics_period': 0.2}
+    return {**api.scenario_node_values(SCENARIO), 'diagnostics_period': 0.2}
 
 
 @pytest.fixture(scope='module')

@@ -106,3 +106,22 @@ def estimate_to_json(est) -> dict:
         'converged': bool(est.converged), 'residual': float(est.residual), 'solve_time_s': float(est.solve_time),
         'iterations': int(est.iterations), 'tip_force': arr(est.tip_force), 'tip_moment': arr(est.tip_moment),
     }
+
+
+def scenario_node_values(s: dict) -> dict:
+    """estimator_node parameters that describe the same manipulator as scenario `s` (its
+    contacts, magnet and PRB set): what tests, benchmarks and replays give the node."""
+    prb = s['prb']
+    if not isinstance(prb, dict):
+        prb = PRBParams.from_string(str(prb)).to_dict()
+    values = {'prb_set': '', 'length': s['length'], 'youngs_modulus': s['youngs_modulus'],
+              'second_moment': s['second_moment'],
+              'contact_arc_lengths': [float(c['arc_length']) for c in s.get('contacts', [])]}
+    if all(k in prb for k in ('gamma1', 'k_eta2', 'k_eta3', 'k_theta2', 'k_theta3')):
+        values.update({f'prb.{k}': float(prb[k]) for k in ('gamma1', 'k_eta2', 'k_eta3', 'k_theta2', 'k_theta3')})
+    else:
+        values.update({f'prb.{k}': [float(v) for v in prb[k]] for k in ('gamma', 'k_eta', 'k_theta')})
+    for key in ('dipole_moment', 'magnet_mass', 'gravity'):
+        if key in s:
+            values[key] = s[key]
+    return values

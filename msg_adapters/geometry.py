@@ -114,13 +114,19 @@ def _poses(P, R) -> list:
     return [_fill_pose(Pose(), p, q) for p, q in zip(np.asarray(P, dtype=float).tolist(), Q)]
 
 
-def np_to_path(P, R, stamp, frame_id: str) -> Path:
+def np_to_path(P, R, stamp, frame_id: str, reuse: Path | None = None) -> Path:
+    """Path of poses (n, 3) and rotations (n, 3, 3). `reuse`: a Path from an earlier call whose
+    message objects are refilled in place (a publisher serialises on publish(), so a live node
+    can reuse its message; building 25 PoseStamped each time is the costly part)."""
     h = header(stamp, frame_id)
     Q = rotation_to_quaternion(np.asarray(R, dtype=float)).tolist()
-    poses = []
-    for p, q in zip(np.asarray(P, dtype=float).tolist(), Q):
-        ps = PoseStamped()
+    Pl = np.asarray(P, dtype=float).tolist()
+    if reuse is not None and len(reuse.poses) == len(Pl):
+        msg = reuse
+        msg.header = h
+    else:
+        msg = Path(header=h, poses=[PoseStamped() for _ in Pl])
+    for ps, p, q in zip(msg.poses, Pl, Q):
         ps.header = h
         _fill_pose(ps.pose, p, q)
-        poses.append(ps)
-    return Path(header=h, poses=poses)
+    return msg

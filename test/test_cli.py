@@ -86,7 +86,11 @@ def test_estimate_with_tip_loads_and_no_contacts(tmp_path):
 
 
 def test_every_verb_has_help():
-    for verb in ('solve', 'estimate'):
+    import importlib.util
+    from prb_estimator.cli.main import VERBS
+    present = [v for v in VERBS if importlib.util.find_spec(f'prb_estimator.cli.verbs.{v}') is not None]
+    assert {'solve', 'estimate', 'reference', 'fit', 'demo', 'bag', 'report'} <= set(present)
+    for verb in present:
         r = subprocess.run([sys.executable, '-m', 'prb_estimator.cli.main', verb, '--help'], capture_output=True,
                            text=True, cwd=ROOT)
         assert r.returncode == 0 and 'usage: prb ' + verb in r.stdout

@@ -8,7 +8,7 @@ from scipy.interpolate import CubicSpline
 from prb_estimator.screw import frame_from_tangent
 
 
-def resample_curve(points: np.ndarray, n: int = 25, dense: int = 20) -> tuple[np.ndarray, np.ndarray]:
+def resample_curve(points: np.ndarray, n: int = 25, dense: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Cubic spline through `points` (m, 3) (chord-length parameter), resampled to `n` points
     equally spaced in arc length, base to tip. Returns (points (n, 3), unit tangents (n, 3))."""
     P = np.asarray(points, dtype=float)

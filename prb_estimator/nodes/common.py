@@ -2,6 +2,7 @@
 small diagnostic_updater stand-in."""
 from __future__ import annotations
 
+import gc
 import signal
 import sys
 import threading
@@ -105,6 +106,8 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None)
     executor = executor_factory() if executor_factory is not None else SingleThreadedExecutor()
     try:
         node = node_factory()
+        gc.collect()
+        gc.freeze()       # start-up objects leave the collector's sight: shorter GC pauses in the loop
         executor.add_node(node)
         while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=0.1)

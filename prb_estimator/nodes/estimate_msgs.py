@@ -33,17 +33,19 @@ def build_live(values: dict) -> LiveEstimator:
         raise ParameterError(str(exc)) from exc
 
 
-def estimate_messages(stamp, est, live: LiveEstimator, force_scale: float, markers_too: bool = True) -> list:
+def estimate_messages(stamp, est, live: LiveEstimator, force_scale: float, markers_too: bool = True,
+                      reuse_path=None) -> list:
     """[(relative topic, message)] of one converged estimate, in publishing order: the contact
     wrenches (force the fixture exerts on the manipulator, prb_base), tip wrench, tip pose,
-    shape and (if asked) the markers. All carry the field's stamp."""
+    shape and (if asked) the markers. All carry the field's stamp. `reuse_path`: a Path message
+    to refill (see msg_adapters.geometry.np_to_path)."""
     f = BASE_FRAME
     n_fix = len(est.contact_forces)
     zero = np.zeros(3)
     out = [(contact_topic(k + 1), geo.wrench_stamped(est.contact_forces[k], zero, stamp, f)) for k in range(n_fix)]
     out.append(('prb/tip_wrench', geo.wrench_stamped(est.tip_force, est.tip_moment, stamp, f)))
     out.append(('prb/tip_pose', geo.pose_stamped(est.tip_position, est.tip_rotation, stamp, f)))
-    out.append(('prb/shape', geo.np_to_path(est.shape_points, est.shape_frames, stamp, f)))
+    out.append(('prb/shape', geo.np_to_path(est.shape_points, est.shape_frames, stamp, f, reuse=reuse_path)))
     if markers_too:
         pts = [est.joint_positions[live.estimator.chain.load_point_index[k]] for k in range(n_fix)]
         out.append((MARKERS_TOPIC, markers.shape_markers(

@@ -73,6 +73,7 @@ class EstimatorNode(Node):
         self.live = self._build(self.values)
         self._reconfigure = None
         self._constraints_raw = None
+        self._path_msg = None
         self.field_rx = self.gradient_rx = self.constraints_rx = None
         self.rate = RateMeter(5.0)
         self.solve_ms = Stats()
@@ -218,8 +219,11 @@ class EstimatorNode(Node):
         pubs.update({'prb/tip_wrench': self.pub_tip_wrench, 'prb/tip_pose': self.pub_tip_pose,
                      'prb/shape': self.pub_shape, MARKERS_TOPIC: self.pub_markers})
         for topic, msg in estimate_messages(stamp, est, live, self.values['marker_force_scale'],
-                                            markers_too=self.pub_markers.get_subscription_count() > 0):
-            pubs[topic].publish(msg)
+                                            markers_too=self.pub_markers.get_subscription_count() > 0,
+                                            reuse_path=self._path_msg):
+            pubs[topic].publish(msg)            # serialised here, so the Path object can be refilled
+            if topic == 'prb/shape':
+                self._path_msg = msg
 
     # -- diagnostics -------------------------------------------------------------------------------
     def diagnose(self, st) -> None:

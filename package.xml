@@ -26,6 +26,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -35,6 +35,9 @@ def test_colcon_build_installs_executables(tmp_path):
     assert (install / 'share' / 'prb_estimator' / 'package.xml').is_file()
     assert (install / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'prb_estimator').is_file()
     assert list((install / 'share' / 'prb_estimator' / 'config').glob('*.yaml'))
+    launch = install / 'share' / 'prb_estimator' / 'launch' / 'sim_lab.launch.py'
+    assert launch.is_file()
+    compile(launch.read_text(), str(launch), 'exec')      # valid Python (launch itself is not installed here)
     # the installed tool runs from the install space
     env['PYTHONPATH'] = str(next((install / 'lib').glob('python3*/site-packages')))
     r = subprocess.run([sys.executable, str(libexec / 'prb'), '--help'], env=env, capture_output=True, text=True)

@@ -31,34 +31,29 @@ class BasePose:
     position: np.ndarray = field(default_factory=lambda: np.zeros(3))
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
 
-    def vector_to_base(self, v, frame: str) -> np.ndarray:
-        if frame == BASE_FRAME:
-            return np.asarray(v, dtype=float)
-        if frame == WORLD_FRAME:
-            return self.rotation.T @ np.asarray(v, dtype=float)
+    @staticmethod
+    def _in_world(frame: str) -> bool:
+        """True for `world`, False for `prb_base`; InputError for any other frame."""
+        if frame in (BASE_FRAME, WORLD_FRAME):
+            return frame == WORLD_FRAME
         raise InputError(f'unknown frame {frame!r} (expected {WORLD_FRAME!r} or {BASE_FRAME!r})')
+
+    def vector_to_base(self, v, frame: str) -> np.ndarray:
+        v = np.asarray(v, dtype=float)
+        return self.rotation.T @ v if self._in_world(frame) else v
 
     def gradient_to_base(self, G, frame: str) -> np.ndarray:
         """∂B/∂x transforms as Rᵀ G R between frames."""
-        if frame == BASE_FRAME:
-            return np.asarray(G, dtype=float)
-        if frame == WORLD_FRAME:
-            return self.rotation.T @ np.asarray(G, dtype=float) @ self.rotation
-        raise InputError(f'unknown frame {frame!r} (expected {WORLD_FRAME!r} or {BASE_FRAME!r})')
+        G = np.asarray(G, dtype=float)
+        return self.rotation.T @ G @ self.rotation if self._in_world(frame) else G
 
     def point_to_base(self, p, frame: str) -> np.ndarray:
-        if frame == BASE_FRAME:
-            return np.asarray(p, dtype=float)
-        if frame == WORLD_FRAME:
-            return self.rotation.T @ (np.asarray(p, dtype=float) - self.position)
-        raise InputError(f'unknown frame {frame!r} (expected {WORLD_FRAME!r} or {BASE_FRAME!r})')
+        p = np.asarray(p, dtype=float)
+        return self.rotation.T @ (p - self.position) if self._in_world(frame) else p
 
     def rotation_to_base(self, R, frame: str) -> np.ndarray:
-        if frame == BASE_FRAME:
-            return np.asarray(R, dtype=float)
-        if frame == WORLD_FRAME:
-            return self.rotation.T @ np.asarray(R, dtype=float)
-        raise InputError(f'unknown frame {frame!r} (expected {WORLD_FRAME!r} or {BASE_FRAME!r})')
+        R = np.asarray(R, dtype=float)
+        return self.rotation.T @ R if self._in_world(frame) else R
 
 
 def params_from_values(values: dict) -> PRBParams:

@@ -171,13 +171,13 @@ def bench_record(seconds, reps):
                 pub = subprocess.Popen([sys.executable, '-c', PUBLISHER, str(seconds), mode, str(ROOT)],
                                        stdout=subprocess.PIPE, env=dict(os.environ), text=True)
                 # spin until the publisher reports; count CPU only while messages flow
-                c0 = w0 = None
+                c0 = None
                 n_before = 0
                 while pub.poll() is None:
                     ex.spin_once(timeout_sec=0.01)
                     n = got[0] if rec is None else sum(rec.counts.values())
                     if c0 is None and n > 0:
-                        c0, w0, n_before = time.process_time(), time.monotonic(), n
+                        c0, n_before = time.process_time(), n
                 t_end = time.monotonic() + 0.3
                 while time.monotonic() < t_end:
                     ex.spin_once(timeout_sec=0.01)

@@ -6,7 +6,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from prb_estimator.cli.main import main as prb
 from prb_estimator.estimator import solve_tip_loads

@@ -105,7 +105,7 @@ def test_fit_help():
 def test_report_pngs(data_csv, tmp_path):
     from prb_estimator.fitting.report import write_report
     _, loads, tips = data_csv
-    s = write_report(tmp_path / 'rep', TABLE1, PAPER_FEA_ROD, loads, tips)
+    write_report(tmp_path / 'rep', TABLE1, PAPER_FEA_ROD, loads, tips)
     for f in ('tip_error_histogram.png', 'example_shapes.png', 'multi_load.png'):
         data = (tmp_path / 'rep' / f).read_bytes()
         assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 20000

@@ -1,7 +1,6 @@
 """Reference data sets, their files, and the `prb reference` verb."""
 import argparse
 import csv
-import json
 
 import numpy as np
 import pytest

@@ -8,4 +8,6 @@
 
 The submodules are imported on first use (``from prb_estimator.bag import replay`` works).
 """
-from prb_estimator.bag.errors import BagError, TruncatedBagError  # noqa: F401
+from prb_estimator.bag.errors import BagError, TruncatedBagError
+
+__all__ = ['BagError', 'TruncatedBagError']

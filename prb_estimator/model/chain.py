@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prb_estimator.model.params import PRBParams
-from prb_estimator.screw import adjoint, transform, twist_from_axis
+from prb_estimator.screw import adjoint, rot_y, rot_z, transform, twist_from_axis
 
 
 @dataclass
@@ -169,7 +169,6 @@ class Chain:
         T = transform(self.base_rotation, self.base_position)
         cols, j = [], 0
         zeta_eta, zeta_theta = np.array([0, 0, 0, 0, 1.0, 0]), np.array([0, 0, 0, 0, 0, 1.0])
-        from prb_estimator.screw import rot_y, rot_z
         for k in range(self.n_seg):
             for i in range(nl):
                 if i > 0:

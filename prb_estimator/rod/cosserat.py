@@ -746,7 +746,7 @@ def solve(rod: Rod, tip_force=None, tip_moment=None, *, point_loads: Sequence[Po
         if progress is not None:
             progress(int(idx[-1]) + 1, B)
     x = np.concatenate(xs)
-    norm, conv, iters = np.concatenate(norms), np.concatenate(convs), np.concatenate(its)
+    conv, iters = np.concatenate(convs), np.concatenate(its)
 
     # final pass: outputs (no tangent)
     res, _, out = prob.shoot(x, tangent=False, store=store_shape)

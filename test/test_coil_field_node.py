@@ -65,11 +65,13 @@ class Client:
     def last_currents(self, k=1):
         return [array_to_np(m) for m in self.currents[-k:]]
 
-    def steady(self, seconds=3.0, k=5):
-        """Spin until the last k current vectors are identical; return the latest."""
+    def steady(self, seconds=3.0, k=5, nonzero=False):
+        """Spin until the last k current vectors are identical (and, with `nonzero`, not the zero
+        vector the node publishes before a new command has reached it); return the latest."""
         def same():
             c = self.last_currents(k)
-            return len(c) == k and all(np.array_equal(c[0], x) for x in c[1:])
+            return (len(c) == k and all(np.array_equal(c[0], x) for x in c[1:])
+                    and not (nonzero and np.all(c[0] == 0)))
         self.currents.clear()
         assert self.spin(seconds, same), 'currents did not settle'
         return self.last_currents()[0]
@@ -215,7 +217,7 @@ def test_force_command_with_tip_pose(rig, cfg):
 def test_watchdog_zeroes_after_timeout(rig):
     client, _ = rig
     client.command = (np.array([0.0, 0.0, 0.01]), 'world', Time())
-    assert np.any(client.steady() != 0)
+    assert np.any(client.steady(nonzero=True) != 0)
     client.command = None
     t0 = time.monotonic()
     assert client.spin(TIMEOUT + 1.0, lambda: np.all(client.last_currents()[0] == 0))
@@ -225,7 +227,7 @@ def test_watchdog_zeroes_after_timeout(rig):
     assert all(np.all(c == 0) for c in client.last_currents(len(client.currents)))
     # a fresh command brings the currents back
     client.command = (np.array([0.0, 0.0, 0.01]), 'world', Time())
-    assert np.any(client.steady() != 0)
+    assert np.any(client.steady(nonzero=True) != 0)
 
 
 def test_disable_zeroes_at_once(rig):

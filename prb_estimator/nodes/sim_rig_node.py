@@ -9,6 +9,7 @@ and the magnetic tip) runs on a worker thread that always takes the newest curre
 from __future__ import annotations
 
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -96,6 +97,7 @@ class SimRigNode(Node):
                                     steps=v['rod_steps']), self.coils)
         self.rng = np.random.default_rng(v['seed'])
         self.truth, self.truth_stamp = None, None
+        self._truth_lock = threading.Lock()
         top, side = load_stereo_cameras(_config_file('stereo_tracker.yaml', v['camera_config']))
         self.cameras = {'camera_top': top, 'camera_side': side}
         self.renderer = Renderer([top, side])
@@ -166,10 +168,11 @@ class SimRigNode(Node):
             self.failures += 1
             self.last_error = 'reference rod did not converge: truth kept from the last good state'
             return
-        self.truth, self.truth_stamp = truth, self.get_clock().now().to_msg()
+        with self._truth_lock:      # state and its publication in one order (see render)
+            self.truth, self.truth_stamp = truth, self.get_clock().now().to_msg()
+            self._publish_truth(truth, self.truth_stamp)
         self.solves += 1
         self.rate.tick(time.monotonic())
-        self._publish_truth(truth, self.truth_stamp)
 
     def _physics_error(self, exc: Exception) -> None:
         # outside the coil model or bad currents: keep the last truth
@@ -185,10 +188,11 @@ class SimRigNode(Node):
             pub.publish(geo.wrench_stamped(t.contact_forces[k], np.zeros(3), stamp, f))
 
     def render(self) -> None:
-        t, t_stamp = self.truth, self.truth_stamp
-        if t is None:
-            return
-        self._publish_truth(t, t_stamp)          # late subscribers see the truth too
+        with self._truth_lock:       # never republish a truth older than one already published
+            t, t_stamp = self.truth, self.truth_stamp
+            if t is None:
+                return
+            self._publish_truth(t, t_stamp)      # late subscribers see the truth too
         stamp = self.get_clock().now().to_msg()
         images = self.renderer.render(t.shape, Effects(noise_sigma=self.values['image_noise'],
                                                        blur_sigma=self.values['image_blur'],

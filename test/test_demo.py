@@ -14,9 +14,10 @@ ROOT = Path(__file__).resolve().parent.parent
 @pytest.fixture(scope='module')
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp('demo') / 'run'
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='72')
+    domain = str((int(os.environ['ROS_DOMAIN_ID']) + 1) % 102)   # the suite's domain + 1: its own graph
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=domain)
     r = subprocess.run([sys.executable, '-m', 'prb_estimator.cli.main', 'demo', '--out', str(out), '--steps', '10',
-                        '--domain-id', '72'], cwd=ROOT, env=env, capture_output=True, text=True, timeout=400)
+                        '--domain-id', domain], cwd=ROOT, env=env, capture_output=True, text=True, timeout=400)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return out, r.stdout, json.loads((out / 'summary.json').read_text())
 

@@ -1,5 +1,6 @@
 """k3d40_node in its own process against the GSV-8 emulator on a pty: F = C·u, tare, saturation,
 device configuration, unplug/replug."""
+import os
 import time
 
 import numpy as np
@@ -21,7 +22,7 @@ from prb_estimator.diagnostics import ERROR, OK, WARN  # noqa: E402
 from prb_estimator.gsv8 import protocol as P  # noqa: E402
 from prb_estimator.gsv8.emulator import Gsv8Emulator  # noqa: E402
 
-DOMAIN = 50
+DOMAIN = (int(os.environ['ROS_DOMAIN_ID']) + 2) % 102   # the suite's domain + 2: its own graph
 NODE = 'prb_estimator.nodes.k3d40_node'
 # a sensor matrix with realistic cross-talk (N per mV/V), not the emulator's default
 C = np.array([[16.31, 0.42, -0.27],

@@ -29,6 +29,7 @@ class ManipulatorConfig:
     magnet_mass: float = 0.0            # kg
     gravity: tuple = (0.0, 0.0, 0.0)    # m/s², prb_base frame
     shape_points: int = 25
+    dipole_direction: tuple = (1.0, 0.0, 0.0)   # unit dipole axis in the tip frame (tilt from `prb calibrate`)
 
     def __post_init__(self):
         s = np.asarray(self.contact_arc_lengths, dtype=float)
@@ -38,6 +39,9 @@ class ManipulatorConfig:
                              f'got {s.tolist()}')
         if self.shape_points < 25:
             raise ValueError('shape_points must be at least 25')
+        d = np.asarray(self.dipole_direction, dtype=float)
+        if d.shape != (3,) or not np.all(np.isfinite(d)) or abs(np.linalg.norm(d) - 1.0) > 1e-6:
+            raise ValueError(f'dipole_direction must be a unit 3-vector in the tip frame, got {d.tolist()}')
 
     @property
     def segment_lengths(self) -> np.ndarray:
@@ -98,7 +102,8 @@ class ShapeEstimator:
             G = np.zeros((3, 3)) if gradient is None else np.asarray(gradient, dtype=float)
             if B.shape != (3,) or G.shape != (3, 3) or not (np.all(np.isfinite(B)) and np.all(np.isfinite(G))):
                 raise ValueError('field must be 3 finite values and gradient 3×3 finite values')
-            magnet = MagneticTip(B, G, cfg.dipole_moment, cfg.magnet_mass, np.asarray(cfg.gravity, dtype=float))
+            magnet = MagneticTip(B, G, cfg.dipole_moment, cfg.magnet_mass, np.asarray(cfg.gravity, dtype=float),
+                                 cfg.dipole_direction)
         else:
             F[-1] = 0.0 if tip_force is None else np.asarray(tip_force, dtype=float)
             Mo[-1] = 0.0 if tip_moment is None else np.asarray(tip_moment, dtype=float)

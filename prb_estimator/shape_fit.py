@@ -53,7 +53,7 @@ class ShapeForceEstimator:
         for k in range(len(cfg.contact_arc_lengths)):
             F[k] = HELD_YZ @ lam[2 * k:2 * k + 2]
         mag = MagneticTip(np.asarray(field, float), np.asarray(gradient, float), cfg.dipole_moment, cfg.magnet_mass,
-                          np.asarray(cfg.gravity, float))
+                          np.asarray(cfg.gravity, float), cfg.dipole_direction)
         return Loads(forces=F, moments=np.zeros((m, 3)), magnet=mag)
 
     def estimate(self, measured_points, field, gradient=None) -> Estimate:

@@ -20,17 +20,20 @@ from prb_estimator.model.chain import Chain, Kinematics, cross
 @dataclass
 class MagneticTip:
     """Field B (T) and gradient G[i][j] = ∂B_i/∂x_j (T/m) at the magnet, in the chain's base frame;
-    dipole |μ| (A·m²) along the tip x axis; magnet mass (kg) under gravity g (m/s², base frame)."""
+    dipole |μ| (A·m²) along `direction` (a unit vector in the tip frame: the tip x axis unless the
+    magnet is mounted tilted, as `prb calibrate` estimates); magnet mass (kg) under gravity g
+    (m/s², base frame)."""
 
     field: np.ndarray
     gradient: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     dipole_moment: float = 0.0
     mass: float = 0.0
     gravity: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
+    direction: tuple = (1.0, 0.0, 0.0)
 
     def wrench(self, tip_frame: np.ndarray):
         """(μ, F, M) for tip frames (B, 3, 3); B, G broadcast (3,) / (B, 3)."""
-        mu = self.dipole_moment * tip_frame[..., :, 0]
+        mu = self.dipole_moment * (tip_frame @ np.asarray(self.direction, dtype=float))
         B = np.broadcast_to(self.field, mu.shape)
         G = np.broadcast_to(self.gradient, mu.shape[:-1] + (3, 3))
         F = np.einsum('...l,...lk->...k', mu, G) + self.mass * np.asarray(self.gravity)   # Eq. 25, 27
@@ -74,7 +77,7 @@ class Loads:
         mag = None
         if self.magnet is not None:
             m = self.magnet
-            mag = MagneticTip(sel(m.field, 2), sel(m.gradient, 3), m.dipole_moment, m.mass, m.gravity)
+            mag = MagneticTip(sel(m.field, 2), sel(m.gradient, 3), m.dipole_moment, m.mass, m.gravity, m.direction)
         return Loads(sel(self.forces, 3), sel(self.moments, 3), mag,
                      [Fixture(f.point, sel(f.position, 2), f.held) for f in self.fixtures])
 
@@ -84,7 +87,7 @@ class Loads:
         if self.magnet is not None:
             m = self.magnet
             mag = MagneticTip(alpha * np.asarray(m.field), alpha * np.asarray(m.gradient), m.dipole_moment,
-                              alpha * m.mass, m.gravity)
+                              alpha * m.mass, m.gravity, m.direction)
         fx = [Fixture(f.point, (1 - alpha) * straight_points[f.point] + alpha * np.asarray(f.position), f.held)
               for f in self.fixtures]
         return Loads(None if self.forces is None else alpha * np.asarray(self.forces),
@@ -151,7 +154,8 @@ class Equilibrium:
             mg = ld.magnet
             self._mag = (np.asarray(mg.field, dtype=float).ravel().tolist(),
                          np.asarray(mg.gradient, dtype=float).reshape(3, 3).tolist(), float(mg.dipole_moment),
-                         (float(mg.mass) * np.asarray(mg.gravity, dtype=float).ravel()).tolist())
+                         (float(mg.mass) * np.asarray(mg.gravity, dtype=float).ravel()).tolist(),
+                         [float(v) for v in mg.direction])
         self._inv_L = 1.0 / self.chain.total_length
 
     def residual_scalar(self, z):
@@ -171,10 +175,10 @@ class Equilibrium:
             f[0] += l1 * h1[0] + l2 * h2[0]
             f[1] += l1 * h1[1] + l2 * h2[1]
             f[2] += l1 * h1[2] + l2 * h2[2]
-        if self._mag is not None:              # Eqs. 25–28 with μ along the tip's x axis
-            B, G, mu_abs, mg = self._mag
-            t = frames[-1][0]
-            mu = (mu_abs * t[0], mu_abs * t[1], mu_abs * t[2])
+        if self._mag is not None:              # Eqs. 25–28 with μ = |μ| R_tip d (d = e1 unless tilted)
+            B, G, mu_abs, mg, (d0, d1, d2) = self._mag
+            tx, ty, tz = frames[-1]
+            mu = tuple(mu_abs * (d0 * tx[k] + d1 * ty[k] + d2 * tz[k]) for k in range(3))
             f, mo = F[-1], M[-1]
             for k in range(3):
                 f[k] += mu[0] * G[0][k] + mu[1] * G[1][k] + mu[2] * G[2][k] + mg[k]

@@ -1,0 +1,139 @@
+"""Fused MAP estimation (prb_estimator.fused) against the Cosserat reference rod: noisy fixture
+positions, noisy tracked shapes, unknown fixture positions, analytic Jacobians by finite
+differences, and covariances that match the scatter of the estimates."""
+import numpy as np
+import pytest
+
+from prb_estimator.estimator import ManipulatorConfig, ShapeEstimator
+from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
+from prb_estimator.model.params import NAMED, RodSpec
+from prb_estimator.model.shape import shape_error
+from prb_estimator.rod import cosserat as rm
+
+L, E, I = 0.082, 300e6, 6.836e-13
+ARCS = (0.030, 0.060)
+GRAV = np.array([0.0, 0.0, -9.81])
+MASS, MU = 1.52e-3, 0.176
+B = np.array([0.002, 0.006, -0.004])
+G = np.array([[0.01, 0.02, 0.0], [0.02, -0.03, 0.01], [0.0, 0.01, 0.02]])
+S25 = np.linspace(0.0, L, 25)
+
+
+@pytest.fixture(scope='module')
+def truth():
+    """The rod held by two fixtures shifted off its rest shape, under a field and gradient."""
+    rod = rm.Rod(L, E, I, poisson=0.4)
+    rest = rm.solve(rod, tip_mass=MASS, gravity=GRAV, steps=48)
+    targets = rest.sample(ARCS)[0] + np.array([[0, 0.5e-3, -0.3e-3], [0, -0.8e-3, 0.6e-3]])
+    sol = rm.solve(rod, fixtures=[rm.Fixture(s, t) for s, t in zip(ARCS, targets)],
+                   magnet=rm.TipMagnet(MU, field=B, gradient=G), tip_mass=MASS, gravity=GRAV, steps=48)
+    assert sol.converged[0]
+    return dict(targets=targets, forces=sol.fixture_forces[0], shape=sol.sample(S25)[0])
+
+
+def config():
+    return ManipulatorConfig(RodSpec(L, E, I), NAMED['table1'], ARCS, MU, MASS, tuple(GRAV))
+
+
+def measurements(truth, rng, sigma_c, sigma_s, known=True):
+    pos = truth['targets'].copy()
+    pos[:, 1:] += rng.normal(0.0, sigma_c, (2, 2))
+    track = None if sigma_s is None else truth['shape'] + rng.normal(0.0, sigma_s, truth['shape'].shape)
+    return Measurements(B, G, [ContactMeasurement(p if known else None, sigma_c) for p in pos], track, sigma_s or 0.0)
+
+
+def test_jacobians_match_finite_differences(truth):
+    fe = FusedEstimator(config())
+    rng = np.random.default_rng(3)
+    meas = measurements(truth, rng, 0.2e-3, 0.1e-3)
+    meas.contacts[1].force, meas.contacts[1].force_sigma = truth['forces'][1] + 1e-3, 2e-3
+    meas.contacts[0].sigma = 0.0                                   # one exact fixture: a hard row
+    eq = fe._equilibrium(meas)
+    targets = fe._targets(meas)
+    z = fe._cold_start(eq, meas) + rng.normal(0.0, 0.02, eq.n_unknowns)
+    g, Gj, e, Ej, _ = fe.residuals(eq, meas, z, targets)
+    h = 1e-7
+    Gfd, Efd = np.zeros_like(Gj), np.zeros_like(Ej)
+    for i in range(len(z)):
+        dz = np.zeros_like(z)
+        dz[i] = h
+        gp, _, ep, _, _ = fe.residuals(eq, meas, z + dz, targets, jacobian=False)
+        gm, _, em, _, _ = fe.residuals(eq, meas, z - dz, targets, jacobian=False)
+        Gfd[:, i], Efd[:, i] = (gp - gm) / (2 * h), (ep - em) / (2 * h)
+    assert Gj.shape == (fe.chain.n_dof + 2, len(z)) and Ej.shape[0] == e.size
+    np.testing.assert_allclose(Gj, Gfd, atol=1e-6 * np.abs(Gfd).max())
+    np.testing.assert_allclose(Ej, Efd, atol=1e-6 * np.abs(Efd).max())
+
+
+def test_exact_fixtures_reproduce_the_positions_only_estimate(truth):
+    """σ_c = 0 and no shape: the MAP problem is the paper's equilibrium with fixed fixtures."""
+    meas = Measurements(B, G, [ContactMeasurement(p, 0.0) for p in truth['targets']])
+    fused = FusedEstimator(config()).estimate(meas)
+    slid = truth['targets'] * [0.98, 1, 1]             # x is free; the old check wants |c| < s
+    plain = ShapeEstimator(config()).estimate(list(slid), field=B, gradient=G)
+    assert fused.converged and plain.converged
+    np.testing.assert_allclose(fused.contact_forces, plain.contact_forces, atol=1e-9)
+    np.testing.assert_allclose(fused.contact_positions[:, 1:], truth['targets'][:, 1:], atol=1e-9)
+    assert np.abs(fused.contact_forces - truth['forces']).max() < 5e-3       # model-form error (~2 mN)
+
+
+def test_tracked_shape_corrects_fixture_position_errors(truth):
+    """0.2 mm of fixture position noise: positions alone give ~11 mN mean per-axis force error
+    (measured), fused with a 0.1 mm tracked shape ~2.4 mN; the shape error falls with it."""
+    fe_pos, fe_fused = FusedEstimator(config()), FusedEstimator(config())
+    rng = np.random.default_rng(7)
+    err_pos, err_fused, sh_pos, sh_fused = [], [], [], []
+    for _ in range(8):
+        meas = measurements(truth, rng, 0.2e-3, 0.1e-3)
+        pos_only = Measurements(meas.field, meas.gradient, meas.contacts)
+        a, b = fe_pos.estimate(pos_only), fe_fused.estimate(meas)
+        assert a.converged and b.converged
+        err_pos.append(np.abs(a.contact_forces - truth['forces'])[:, 1:].mean())
+        err_fused.append(np.abs(b.contact_forces - truth['forces'])[:, 1:].mean())
+        sh_pos.append(shape_error(truth['shape'], a.shape_points)[1])
+        sh_fused.append(shape_error(truth['shape'], b.shape_points)[1])
+        assert np.allclose(b.contact_forces[:, 0], 0.0)                       # fixtures slide along x
+    assert np.mean(err_fused) < 5e-3
+    assert np.mean(err_pos) > 2.5 * np.mean(err_fused)
+    assert np.mean(sh_fused) < 0.12e-3 and np.mean(sh_fused) < np.mean(sh_pos)
+
+
+def test_unknown_fixture_positions_are_estimated_from_the_shape(truth):
+    rng = np.random.default_rng(11)
+    meas = measurements(truth, rng, 0.0, 0.05e-3, known=False)
+    est = FusedEstimator(config()).estimate(meas)
+    assert est.converged
+    assert np.abs(est.contact_forces - truth['forces'])[:, 1:].mean() < 6e-3
+    np.testing.assert_allclose(est.contact_positions[:, 1:], truth['targets'][:, 1:], atol=0.1e-3)
+
+
+def test_covariance_matches_the_scatter_of_the_estimates(truth):
+    """Σ from the problem's Jacobian against the spread over noise draws (model error aside:
+    the spread is measured about the mean estimate, not about the truth)."""
+    fe = FusedEstimator(config())
+    rng = np.random.default_rng(5)
+    ests = [fe.estimate(measurements(truth, rng, 0.2e-3, 0.1e-3)) for _ in range(30)]
+    F = np.array([e.contact_forces for e in ests])[:, :, 1:]                 # (draws, contacts, yz)
+    spread = F.std(axis=0, ddof=1)
+    predicted = np.sqrt(np.mean([np.diagonal(e.force_covariance, axis1=1, axis2=2)[:, 1:] for e in ests], axis=0))
+    assert np.all(predicted > 0)
+    np.testing.assert_allclose(spread / predicted, 1.0, atol=0.4)
+    inside = np.abs(F - truth['forces'][None, :, 1:]) <= 2 * predicted[None]
+    assert 0.8 <= inside.mean() <= 1.0
+    cov = ests[0].force_covariance
+    np.testing.assert_allclose(cov, np.swapaxes(cov, 1, 2), atol=1e-15)
+    assert np.all(cov[:, 0, :] == 0) and np.all(np.linalg.eigvalsh(cov) > -1e-15)
+
+
+def test_warm_start_and_bad_input(truth):
+    fe = FusedEstimator(config())
+    meas = measurements(truth, np.random.default_rng(2), 0.2e-3, 0.1e-3)
+    first = fe.estimate(meas)
+    again = fe.estimate(meas)
+    assert first.converged and again.converged and again.iterations <= 2
+    np.testing.assert_allclose(again.contact_forces, first.contact_forces, atol=1e-7)
+    bad = Measurements(np.array([np.nan, 0, 0]), G, meas.contacts, meas.tracked_shape, 1e-4)
+    with pytest.raises(ValueError, match='finite'):
+        fe.estimate(bad)
+    with pytest.raises(ValueError, match='sigma'):
+        fe.estimate(Measurements(B, G, meas.contacts, meas.tracked_shape, 0.0))

@@ -34,7 +34,8 @@ from scipy.linalg import null_space
 from prb_estimator.estimator import HELD_YZ, Estimate, ManipulatorConfig
 from prb_estimator.model.chain import Chain, cross
 from prb_estimator.model.equilibrium import Equilibrium, Fixture, Loads, MagneticTip, SolverOptions, solve
-from prb_estimator.model.shape import resample_curve, shape_poses
+from prb_estimator.model.shape import shape_poses
+from prb_estimator.shape_fit import sample_at_arc_lengths
 
 
 @dataclass
@@ -68,14 +69,6 @@ class FusedEstimate(Estimate):
     position_covariance: np.ndarray = None    # (n_contacts, 3, 3) m²
     cost: float = math.nan                    # ½ Σ e² at the optimum (whitened)
     n_measurements: int = 0
-
-
-def sample_at_arc_lengths(points: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Points of a measured curve (base to tip) at arc lengths s from its first point."""
-    P = np.asarray(points, dtype=float)
-    dense, _ = resample_curve(P, n=max(200, 4 * len(P)))
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
-    return np.stack([np.interp(s, arc, dense[:, k]) for k in range(3)], axis=1)
 
 
 def validate_measurements(meas: Measurements, n_contacts: int) -> None:

@@ -15,8 +15,8 @@ import time
 import numpy as np
 
 from prb_estimator.estimator import HELD_YZ, Estimate, ManipulatorConfig, ShapeEstimator
-from prb_estimator.model.chain import cross
-from prb_estimator.model.equilibrium import Equilibrium, Fixture, Loads, MagneticTip, SolverOptions, solve
+from prb_estimator.model.equilibrium import Loads, MagneticTip, SolverOptions, solve
+from prb_estimator.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.model.shape import resample_curve, shape_poses
 
 
@@ -40,12 +40,9 @@ class ShapeForceEstimator:
         self.chain = self.base.chain
         self.options = options or SolverOptions()
         self.damping, self.max_iter, self.tol = damping, max_iter, tol
-        ch = self.chain
-        self.arc = np.concatenate([[0.0], np.cumsum(ch.link_len)])           # arc length of every joint point
-        # dof i turns the points distal to its joint: point index > point_of_joint
-        self.moves = (np.arange(len(self.arc))[:, None] > np.repeat(ch.point_of_joint, 2)[None, :]).astype(float)
+        self.arc = np.concatenate([[0.0], np.cumsum(self.chain.link_len)])   # arc length of every joint point
         self.lam = np.zeros(2 * len(config.contact_arc_lengths))
-        self.theta = np.zeros(ch.n_dof)
+        self.theta = np.zeros(self.chain.n_dof)
 
     def _loads(self, lam, field, gradient) -> Loads:
         cfg, m = self.config, self.chain.n_seg
@@ -59,10 +56,8 @@ class ShapeForceEstimator:
     def estimate(self, measured_points, field, gradient=None) -> Estimate:
         t0 = time.perf_counter()
         gradient = np.zeros((3, 3)) if gradient is None else gradient
-        ch, n, nc = self.chain, self.chain.n_dof, len(self.config.contact_arc_lengths)
+        ch, nc = self.chain, len(self.config.contact_arc_lengths)
         target = sample_at_arc_lengths(measured_points, self.arc)[1:]         # joints past the base
-        # fixtures with the held directions only give ∂g/∂λ (their position rows are unused)
-        fix = [Fixture(k, np.zeros(3), HELD_YZ) for k in range(nc)]
         lam, theta = self.lam.copy(), self.theta.copy()
         cost_prev, converged, it = np.inf, False, 0
         mu = self.damping
@@ -75,16 +70,10 @@ class ShapeForceEstimator:
             kin = sol.kin
             e = (kin.joints[0, 1:] - target).ravel()
             cost = float(e @ e)
-            # the same loads with λ as fixture unknowns: their columns are ∂g/∂λ
-            eq = Equilibrium(ch, Loads(forces=np.zeros_like(loads.forces), moments=loads.moments,
-                                       magnet=loads.magnet, fixtures=fix))
-            Js = eq.evaluate((np.concatenate([theta, lam]) / eq.col_scale)[None])[1][0]
-            J = Js / eq.row_scale[:, None] / eq.col_scale[None, :]            # ∂g/∂(Θ, λ) in SI units
-            g_t, g_l = J[:n, :n], J[:n, n:]
-            dth_dl = -np.linalg.solve(g_t, g_l)                               # implicit function theorem
-            A = kin.axes[0]
-            dP = cross(A[None, :, :], kin.joints[0][:, None, :] - kin.origins[0][None, :, :]) * self.moves[:, :, None]
-            Jp = np.einsum('pik,il->pkl', dP[1:], dth_dl).reshape(-1, 2 * nc)   # ∂(joint points)/∂λ
+            # implicit function theorem: dΘ/dλ, then the joint points' ∂r_p/∂Θ
+            sens = EquilibriumSensitivity(ch, loads, theta)
+            dth_dl = sens.wrt_point_forces(range(nc), [HELD_YZ] * nc, singular='lstsq')[0]
+            Jp = np.einsum('pki,il->pkl', sens.point_jacobian()[0, 1:], dth_dl).reshape(-1, 2 * nc)  # ∂(joint points)/∂λ
             H = Jp.T @ Jp
             step = -np.linalg.solve(H + mu * np.trace(H) / len(H) * np.eye(len(H)), Jp.T @ e)
             lam = lam + step

@@ -3,11 +3,11 @@ equilibrium, and inverse statics against forward solves."""
 import numpy as np
 import pytest
 
-from prb_estimator.control.tip import (TipStatics, actuation_sensitivity, damped_pinv, inverse_statics,
-                                       tip_field_jacobian)
+from prb_estimator.control.tip import TipStatics, damped_pinv, inverse_statics, tip_field_jacobian
 from prb_estimator.estimator import ManipulatorConfig
 from prb_estimator.model.equilibrium import Equilibrium
 from prb_estimator.model.params import TABLE1, RodSpec
+from prb_estimator.model.sensitivity import EquilibriumSensitivity
 
 ROD = RodSpec(0.082, 300e6, 6.836e-13)
 FIXTURES = [np.array([0.0299, 0.0008, -0.0010]), np.array([0.0597, 0.0015, -0.0035])]
@@ -58,7 +58,8 @@ def test_actuation_sensitivity_matches_residual_differences():
     B, G, F = np.array([0.002, -0.003, 0.001]), np.full((3, 3), 0.02), np.array([0.001, 0.0, -0.002])
     sol = st.solve(B, G, F)
     x = sol.x[0]
-    dg, mu, _ = actuation_sensitivity(st.chain, st.loads(B, G, F), x)
+    sens = EquilibriumSensitivity(st.chain, st.loads(B, G, F), x)
+    dg, mu = sens.d_actuation()[0], sens.dipole()[0]
     p0 = np.concatenate([B, G.ravel(), F])
 
     def g(p):

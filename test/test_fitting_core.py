@@ -4,11 +4,12 @@ reduce the error, Σγ = 1 in the non-symmetric model, and the multi-load valida
 import numpy as np
 import pytest
 
-from prb_estimator.fitting import fit, parameter_sensitivity, tip_errors
+from prb_estimator.fitting import fit, tip_errors
 from prb_estimator.fitting.models import General, Symmetric4, SymmetricN, uniform_params
 from prb_estimator.model.chain import Chain
 from prb_estimator.model.equilibrium import Fixture, Loads, MagneticTip, SolverOptions, solve
 from prb_estimator.model.params import PAPER_FEA_ROD, TABLE1, PRBParams
+from prb_estimator.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.rod import PAPER_ROD, Rod
 from prb_estimator.rod import solve as rod_solve
 from prb_estimator.rod.datasets import fig4_scenarios, random_loads
@@ -83,7 +84,7 @@ def test_parameter_sensitivity_matches_finite_differences(setup):
         return ch, s
 
     ch, s = run(p0)
-    sens = parameter_sensitivity(ch, loads, s, points=True)
+    sens = EquilibriumSensitivity(ch, loads, s.x).wrt_parameters(points=True)
     _, D = model.q_and_jacobian(p0)
     dtip, dpts = sens.dtip_dq @ D, sens.dpts_dq @ D
     h = 1e-6

@@ -6,8 +6,8 @@
   limits, hold on a stale measurement).
 """
 from prb_estimator.control.loop import Command, ControllerSettings, ControllerState, TipController
-from prb_estimator.control.tip import (InverseResult, TipJacobian, TipStatics, actuation_sensitivity,
-                                       damped_pinv, inverse_statics, tip_field_jacobian)
+from prb_estimator.control.tip import (InverseResult, TipJacobian, TipStatics, damped_pinv,
+                                       inverse_statics, tip_field_jacobian)
 
 __all__ = ['Command', 'ControllerSettings', 'ControllerState', 'TipController', 'InverseResult', 'TipJacobian',
-           'TipStatics', 'actuation_sensitivity', 'damped_pinv', 'inverse_statics', 'tip_field_jacobian']
+           'TipStatics', 'damped_pinv', 'inverse_statics', 'tip_field_jacobian']

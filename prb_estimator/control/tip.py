@@ -29,8 +29,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from prb_estimator.estimator import ManipulatorConfig, ShapeEstimator
-from prb_estimator.model.chain import Chain, cross
-from prb_estimator.model.equilibrium import Equilibrium, Loads, Solution, SolverOptions, solve
+from prb_estimator.model.chain import Chain
+from prb_estimator.model.equilibrium import Loads, Solution, SolverOptions, solve
+from prb_estimator.model.sensitivity import EquilibriumSensitivity
 
 
 @dataclass
@@ -46,74 +47,24 @@ class TipJacobian:
     stable: bool = True        # the equilibrium is a minimum of the potential (on the fixtures' constraints)
 
 
-def _magnet(loads: Loads):
-    if loads.magnet is None:
-        raise ValueError('the loads have no magnetic tip: the tip does not depend on the field')
-    if loads.batch_size() != 1:
-        raise ValueError('tip_field_jacobian takes one unbatched load case')
-    return loads.magnet
-
-
-def actuation_sensitivity(chain: Chain, loads: Loads, x) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """∂g/∂p of the unscaled equilibrium residual g = (K Θ − τ, Hᵀ(P − c)) at unknowns x for
-    p = (B (3), G (9, row-major), F (3)): returns (∂g/∂p (N, 15), μ (3,), C (n_dof, 3)) with
-    C_j = a_j × (p_tip − r_j), the tip's lever about joint j (also ∂tip/∂Θ_j)."""
-    mag = _magnet(loads)
-    n = chain.n_dof
-    x = np.asarray(x, dtype=float).ravel()
-    kin = chain.fk_single(x[:n])
-    A, Q, tip = kin.axes[0], kin.origins[0], kin.tip[0]
-    mu = mag.dipole_moment * kin.tip_frame[0][:, 0]
-    C = cross(A, tip[None, :] - Q)                                     # (n, 3)
-    dg = np.zeros((x.size, 15))
-    dg[:n, 0:3] = -cross(A, mu[None, :])                               # −∂τ/∂B = −(a_j × μ)ᵀ
-    dg[:n, 3:12] = -(mu[None, :, None] * C[:, None, :]).reshape(n, 9)  # −∂τ_j/∂G_ik = −μ_i C_jk
-    dg[:n, 12:15] = -C                                                 # −∂τ/∂F
-    return dg, mu, C
-
-
 def tip_field_jacobian(chain: Chain, loads: Loads, x) -> TipJacobian:
     """∂tip/∂B (3×3), ∂tip/∂G (3×9) and ∂tip/∂F (3×3) at the equilibrium x = (Θ, λ) of `loads`
-    (one case with a magnetic tip; fixtures allowed) by the implicit function theorem:
-    dx/dp = −(∂g/∂x)⁻¹ ∂g/∂p with the analytic Jacobian of :class:`Equilibrium`.
+    (one case with a magnetic tip; fixtures allowed) by the implicit function theorem
+    (:class:`EquilibriumSensitivity`): dx/dp = −(∂g/∂x)⁻¹ ∂g/∂p, d tip = C dΘ.
 
     x must be a converged equilibrium (the derivative of an arbitrary point means nothing).
     Raises ValueError when ∂g/∂x is singular (a bifurcation: the tip is not a smooth function
     of the field there)."""
-    eq = Equilibrium(chain, loads)
+    if loads.magnet is None:
+        raise ValueError('the loads have no magnetic tip: the tip does not depend on the field')
+    if loads.batch_size() != 1:
+        raise ValueError('tip_field_jacobian takes one unbatched load case')
     x = np.asarray(x, dtype=float).ravel()
-    if x.size != eq.n_unknowns:
-        raise ValueError(f'x has {x.size} unknowns, the problem {eq.n_unknowns}')
-    dg, mu, C = actuation_sensitivity(chain, loads, x)
-    _, J, kin, _, _ = eq.evaluate((x / eq.col_scale)[None])
-    # scaled system r = S_r g, z = x / c: ∂r/∂z = J, so dx/dp = −c ⊙ J⁻¹ (S_r ∂g/∂p)
-    try:
-        dz = -np.linalg.solve(J[0], eq.row_scale[:, None] * dg)
-    except np.linalg.LinAlgError as exc:
-        raise ValueError('the equilibrium Jacobian is singular here (bifurcation)') from exc
-    if not np.all(np.isfinite(dz)):
-        raise ValueError('the equilibrium Jacobian is singular here (bifurcation)')
-    dx = eq.col_scale[:, None] * dz
-    dtip = C.T @ dx[:chain.n_dof]                                      # (3, 15)
-    return TipJacobian(tip=kin.tip[0].copy(), d_field=dtip[:, 0:3], d_gradient=dtip[:, 3:12],
-                       d_force=dtip[:, 12:15], d_state=dx, dipole=mu, stable=_stable(J[0], eq, chain.n_dof))
-
-
-def _stable(J: np.ndarray, eq: Equilibrium, n: int) -> bool:
-    """Second-order test: the loads (magnetic, gravity, fixture reactions) are conservative, so
-    H = ∂g_Θ/∂Θ is the Hessian of the potential (of the Lagrangian with fixtures); the equilibrium
-    is stable when H is positive definite on the directions the fixtures allow, Zᵀ H Z > 0 with
-    Z spanning the null space of the constraint rows ∂g_λ/∂Θ."""
-    Ju = J / eq.row_scale[:, None] / eq.col_scale[None, :]
-    H = Ju[:n, :n]
-    if Ju.shape[0] > n:
-        _, sv, Vt = np.linalg.svd(Ju[n:, :n])
-        rank = int(np.sum(sv > 1e-12 * max(sv[0], 1e-300)))
-        Z = Vt[rank:].T
-        H = Z.T @ H @ Z
-    if H.size == 0:
-        return True
-    return bool(np.linalg.eigvalsh(0.5 * (H + H.T)).min() > 0)
+    sens = EquilibriumSensitivity(chain, loads, x)
+    dx = sens.wrt_actuation()[0]                                       # raises SingularEquilibrium
+    dtip = sens.tip_lever()[0].T @ dx[:chain.n_dof]                    # (3, 15)
+    return TipJacobian(tip=sens.kin.tip[0].copy(), d_field=dtip[:, 0:3], d_gradient=dtip[:, 3:12],
+                       d_force=dtip[:, 12:15], d_state=dx, dipole=sens.dipole()[0], stable=bool(sens.stable()[0]))
 
 
 @dataclass

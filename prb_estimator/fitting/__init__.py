@@ -3,8 +3,7 @@ reference rod. Plain numpy/scipy (matplotlib only for the report), no rclpy."""
 from .fit import FitResult, TipFitProblem, error_stats, fit, format_stats, solve_timing, tip_errors
 from .models import General, Symmetric4, SymmetricN, make_model, uniform_params
 from .output import fit_params_yaml, prb_object
-from .sensitivity import parameter_sensitivity
 
 __all__ = ['FitResult', 'TipFitProblem', 'error_stats', 'fit', 'format_stats', 'solve_timing', 'tip_errors',
            'General', 'Symmetric4', 'SymmetricN', 'make_model', 'uniform_params', 'fit_params_yaml',
-           'prb_object', 'parameter_sensitivity']
+           'prb_object']

@@ -23,10 +23,10 @@ from scipy.optimize import least_squares, minimize
 
 from prb_estimator.model.chain import Chain
 from prb_estimator.model.equilibrium import Loads, SolverOptions, solve
+from prb_estimator.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.model.params import PRBParams, RodSpec
 
 from .models import Model, make_model
-from .sensitivity import parameter_sensitivity
 
 
 def error_stats(err: np.ndarray) -> dict:
@@ -119,7 +119,7 @@ class TipFitProblem:
         chain = Chain(params, [self.rod.length], self.rod.EI)
         t0 = time.perf_counter()
         sol = solve(chain, self.loads, x0=self._predict(p), options=self.options)
-        sens = parameter_sensitivity(chain, self.loads, sol)
+        sens = EquilibriumSensitivity(chain, self.loads, sol.x).wrt_parameters()
         self.solve_time += time.perf_counter() - t0
         self.n_solves += 1
         q, dq_dp = self.model.q_and_jacobian(p)

@@ -25,7 +25,7 @@ def loads_of(p=None, lam=None, fixtures=True):
     F[:, 0] = lam[:, :2] @ HELD.T
     F[:, 1] = lam[:, 2:] @ HELD.T
     F[:, 2] = p[:, 12:]
-    mag = MagneticTip(p[:, :3], p[:, 3:12].reshape(2, 3, 3), 0.0176, 3e-4)
+    mag = MagneticTip(p[:, :3], p[:, 3:12].reshape(2, 3, 3), 0.0176, 3e-4, direction=(0.995, 0.0995, 0.0))   # tilted
     fix = [Fixture(2, np.array([[0.108, 0.004, -0.003], [0.109, -0.002, 0.002]]))] if fixtures else []
     return Loads(forces=F, moments=np.zeros((2, 3, 3)), magnet=mag, fixtures=fix)
 

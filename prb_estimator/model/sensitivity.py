@@ -142,10 +142,10 @@ class EquilibriumSensitivity:
         return dG_dq
 
     def dipole(self) -> np.ndarray:
-        """μ at the solution (B, 3), A·m² (along the tip's x axis)."""
+        """μ at the solution (B, 3), A·m² (turning with the tip frame, Eqs. 25–28)."""
         if self.loads.magnet is None:
             raise ValueError('the loads have no magnetic tip: the tip does not depend on the field')
-        return self.loads.magnet.dipole_moment * self.kin.tip_frame[..., :, 0]
+        return self.loads.magnet.wrench(self.kin.tip_frame)[0]
 
     def d_actuation(self) -> np.ndarray:
         """∂G/∂p (B, N, 15) for p = (B, G row-major, F at the tip) (module docstring); fixture rows 0."""

@@ -60,6 +60,9 @@ class Measurements:
     contacts: list = field(default_factory=list)          # ContactMeasurement per fixture, base to tip
     tracked_shape: np.ndarray | None = None               # (n, 3) base to tip
     shape_sigma: float = 0.0                               # m per tracked point
+    tip_force: np.ndarray | None = None                   # known tip load besides the magnet (N, N·m)
+    tip_moment: np.ndarray | None = None
+    magnet: bool = True                                    # False: no magnetic or weight load (known tip loads only)
 
 
 @dataclass
@@ -125,9 +128,15 @@ class FusedEstimator:
         fixtures = [Fixture(k, np.zeros(3) if c.position is None else np.asarray(c.position, dtype=float),
                             np.asarray(c.held, dtype=float)) for k, c in enumerate(meas.contacts)]
         mag = MagneticTip(np.asarray(meas.field, float), np.asarray(meas.gradient, float), cfg.dipole_moment,
-                          cfg.magnet_mass, np.asarray(cfg.gravity, float), cfg.dipole_direction)
-        return Equilibrium(self.chain, Loads(forces=np.zeros((m, 3)), moments=np.zeros((m, 3)), magnet=mag,
-                                             fixtures=fixtures))
+                          cfg.magnet_mass, np.asarray(cfg.gravity, float), cfg.dipole_direction) if meas.magnet else None
+        F, M = np.zeros((m, 3)), np.zeros((m, 3))
+        if meas.tip_force is not None:
+            F[-1] = np.asarray(meas.tip_force, dtype=float)
+        if meas.tip_moment is not None:
+            M[-1] = np.asarray(meas.tip_moment, dtype=float)
+        if not (np.all(np.isfinite(F)) and np.all(np.isfinite(M))):
+            raise ValueError('tip force and moment must be finite')
+        return Equilibrium(self.chain, Loads(forces=F, moments=M, magnet=mag, fixtures=fixtures))
 
     def residuals(self, eq: Equilibrium, meas: Measurements, z: np.ndarray, targets, jacobian: bool = True):
         """(g, G, e, E) at scaled unknowns z: the hard rows g (equilibrium, exact fixtures) with
@@ -297,7 +306,10 @@ class FusedEstimator:
         else:
             Ps = np.full((self.config.shape_points, 3), np.nan)
             Rs = np.full((self.config.shape_points, 3, 3), np.nan)
-        _, Fm, Mm = eq.loads.magnet.wrench(kin.tip_frame)
+        Fm, Mm = eq.loads.forces[-1:].copy(), eq.loads.moments[-1:].copy()
+        if eq.loads.magnet is not None:
+            _, Fmag, Mmag = eq.loads.magnet.wrench(kin.tip_frame)
+            Fm, Mm = Fm + Fmag, Mm + Mmag
         cost = 0.5 * float(e @ e)
         return FusedEstimate(contact_forces=forces, tip_position=kin.tip[0], tip_rotation=kin.tip_frame[0],
                              joint_positions=joints, shape_points=Ps, shape_frames=Rs, tip_force=Fm[0],

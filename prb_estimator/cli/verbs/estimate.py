@@ -20,9 +20,15 @@ def add_arguments(p) -> None:
 
 def main(args) -> int:
     s = api.load_scenario(args.scenario)
-    estimator, kwargs = api.scenario_estimator(s)
-    est = estimator.estimate(**kwargs)
-    out = api.estimate_to_json(est)
+    if api.scenario_is_fused(s):               # uncertain or unknown fixtures, tracked shape: fused MAP
+        estimator, meas = api.scenario_fused(s)
+        est = estimator.estimate(meas)
+        points = None
+    else:
+        estimator, kwargs = api.scenario_estimator(s)
+        est = estimator.estimate(**kwargs)
+        points = est.joint_positions[estimator.chain.load_point_index[:len(est.contact_forces)]]
+    out = api.estimate_to_json(est, points)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
     if args.print:
@@ -43,7 +49,10 @@ def summary(s: dict, est) -> str:
     lines.append(f'  applied tip moment [mN·mm] {np.array2string(est.tip_moment * 1e6, precision=2)}')
     for k, f in enumerate(est.contact_forces):
         c = s['contacts'][k]
+        sd = ''
+        if getattr(est, 'force_covariance', None) is not None:
+            sd = f' ± {np.array2string(np.sqrt(np.diag(est.force_covariance[k])) * 1e3, precision=3)} (1σ)'
         lines.append(f'  contact {k + 1} at s = {c["arc_length"] * mm:.1f} mm: force on manipulator [mN] '
-                     f'{np.array2string(f * 1e3, precision=3)}')
+                     f'{np.array2string(f * 1e3, precision=3)}{sd}')
     lines.append(f'  tip position [mm] {np.array2string(est.tip_position * mm, precision=3)}')
     return '\n'.join(lines)

@@ -12,7 +12,12 @@ with n, m the internal force and moment (spatial frame) that the distal part exe
 part, so n(s) = sum of loads beyond s. Point loads make n and m jump, n(s_k+) = n(s_k-) - F_k.
 
 Tip loads: a fixed force and moment, a weight m g, and the magnetic dipole mu = |mu| d1(L) with
-F = G^T mu, M = mu x B (paper Eqs. 25-28), which depends on the solved tip pose.
+F = G^T mu, M = mu x B (paper Eqs. 25-28), which depends on the solved tip pose. Beyond the paper
+(for the simulated lab's truth): the dipole may be tilted in the tip's body frame
+(mu = |mu| R(L) m_hat), and the magnet may be a rigid body of finite length glued to the end, its
+centre `offset` beyond r(L) along d1(L): the field is evaluated there and the magnetic force and
+the tip weight act there (moment arm offset d1 x F). The tube's own weight is a distributed load
+(`Rod.linear_density` times gravity, added to `distributed_force`).
 
 Shooting unknowns: n(0), m(0) and two lateral reaction components per fixture. Residuals: the tip
 wrench equals the applied one (evaluated at the integrated tip pose), and each
@@ -24,7 +29,8 @@ Newton is damped by a per-case backtracking line search and falls back to load c
 Fixtures follow the paper's reading (Sec. 4.3): the material point at the known arc length s_k is
 held, r(s_k) . h = target . h for the two held directions h (default y and z of `prb_base`),
 while the fixture lets it slide along its free axis (default x): the reaction force lies in the
-held plane and the fixture exerts no moment.
+held plane and the fixture exerts no moment. A compliant fixture (compliance c, m/N) yields to its
+reaction F: r(s_k) . h = (target - c F) . h.
 
 Internally the problem is made dimensionless with L, EI_y (lengths / L, forces * L^2/EI,
 moments * L/EI); inputs and outputs are SI.
@@ -73,6 +79,7 @@ class Rod:
     second_moment_z: Optional[float] = None
     polar_moment: Optional[float] = None
     shear_modulus: Optional[float] = None
+    linear_density: float = 0.0     # kg/m: the tube's own weight, linear_density * gravity per length
 
     def __post_init__(self):
         _positive('length', self.length)
@@ -81,6 +88,9 @@ class Rod:
         nu = float(self.poisson)
         if not (-1.0 < nu <= 0.5):
             raise ValueError(f'poisson must be in (-1, 0.5], got {self.poisson!r}')
+        rho = float(self.linear_density)
+        if not (np.isfinite(rho) and rho >= 0.0):
+            raise ValueError(f'linear_density must be finite and >= 0, got {self.linear_density!r}')
         for name in ('second_moment_z', 'polar_moment', 'shear_modulus'):
             if getattr(self, name) is not None:
                 _positive(name, getattr(self, name))
@@ -127,10 +137,12 @@ class Fixture:
     """A lateral displacement constraint: the material point at arc length s is held so that its
     coordinates across `free_axis` equal those of `target` ((3,) or (B, 3), m); it slides freely
     along `free_axis` (default x of `prb_base`). The reaction has no component along the free axis
-    and the fixture exerts no moment."""
+    and the fixture exerts no moment. `compliance` (m/N, >= 0): the fixture yields to its reaction
+    F, holding the point at target - compliance * F instead (a spring mount)."""
     arc_length: float
     target: object
     free_axis: object = (1.0, 0.0, 0.0)
+    compliance: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -139,11 +151,19 @@ class TipMagnet:
 
     `field` B (T) and `gradient` G[i][j] = dB_i/dx_j (T/m) are (3,)/(3, 3) or per case; or give
     `field_fn(positions (B, 3)) -> (B (B, 3), G (B, 3, 3))` to evaluate them at the solved tip
-    position (the Jacobian then uses dB = G dr and neglects the change of G)."""
+    position (the Jacobian then uses dB = G dr and neglects the change of G).
+
+    A finite magnet: `offset` (m, >= 0) puts its centre that far beyond the rod's end along the
+    end tangent d1(L) (a rigid body of length 2 offset glued to the end); the field is evaluated
+    there and the magnetic force and the tip weight (`tip_mass`) act there. `direction`: the
+    dipole's unit direction in the end's body frame (d1, d2, d3), default d1; a tilted
+    magnetisation is mu = |mu| (m1 d1 + m2 d2 + m3 d3)."""
     dipole_moment: object
     field: object = None
     gradient: object = None
     field_fn: Optional[Callable] = None
+    offset: float = 0.0
+    direction: object = (1.0, 0.0, 0.0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -250,7 +270,7 @@ class _Problem:
 
     def __init__(self, *, kinv, knots, steps_per_interval, jump_f, jump_m, fix_index, fix_H,
                  fix_target, fix_straight, tip_f, tip_m, fdist, mag_mu, mag_B, mag_G, mag_fn,
-                 weight, L, EI, lam=1.0):
+                 weight, L, EI, lam=1.0, fix_c=None, mag_dir=None, mag_off=0.0):
         self.kinv = kinv                      # (3,)
         self.knots = knots                    # (P,) dimensionless breakpoints, 0 and 1 included
         self.steps_per_interval = steps_per_interval
@@ -265,6 +285,9 @@ class _Problem:
         self.weight = weight                  # (B, 3) tip weight, dimensionless
         self.L, self.EI = L, EI
         self.lam = lam
+        self.fix_c = np.zeros(len(fix_index)) if fix_c is None else fix_c   # (K,) dimensionless compliance
+        self.mag_dir = np.array([1.0, 0.0, 0.0]) if mag_dir is None else mag_dir   # body frame, unit
+        self.mag_off = mag_off                # magnet centre beyond the end, dimensionless
         self.B = tip_f.shape[0]
         self.K = len(fix_index)
         self.nu = 6 + 2 * self.K
@@ -277,13 +300,18 @@ class _Problem:
                         fix_straight=self.fix_straight, tip_f=self.tip_f[idx], tip_m=self.tip_m[idx],
                         fdist=self.fdist[idx], mag_mu=g(self.mag_mu), mag_B=g(self.mag_B),
                         mag_G=g(self.mag_G), mag_fn=self.mag_fn, weight=self.weight[idx],
-                        L=self.L, EI=self.EI, lam=self.lam if lam is None else lam)
+                        L=self.L, EI=self.EI, lam=self.lam if lam is None else lam, fix_c=self.fix_c,
+                        mag_dir=self.mag_dir, mag_off=self.mag_off)
 
     # -- loads at the tip, possibly pose dependent ------------------------------------------
-    def tip_wrench(self, r, d1, dr=None, dd1=None):
-        """Applied tip force and moment (dimensionless) and their tangents for directions dr, dd1
-        of shape (B, D, 3)."""
+    def tip_wrench(self, r, D, dr=None, dD=None):
+        """Applied tip force and moment (dimensionless) at the rod's end r with directors D
+        (B, 3, 3), rows d1, d2, d3, and their tangents for directions dr (B, D, 3), dD (B, D, 3, 3).
+
+        Magnet (Eqs. 25-26): mu = |mu| m_hat . D, centre c = r + a d1; F_mag = G(c)^T mu,
+        M = mu x B(c) + a d1 x (F_mag + W) (force and weight act at the centre)."""
         lam = self.lam
+        d1 = D[:, 0]
         F = lam * (self.tip_f + self.weight)
         M = lam * self.tip_m
         dF = dM = None
@@ -293,21 +321,35 @@ class _Problem:
         if self.mag_mu is not None:
             cF = self.L ** 2 / self.EI
             cM = self.L / self.EI
+            a = self.mag_off
+            c = r + a * d1 if a else r
             if self.mag_fn is not None:
-                Bf, G = self.mag_fn(r * self.L)
+                Bf, G = self.mag_fn(c * self.L)
                 Bf = np.asarray(Bf, dtype=float).reshape(r.shape)
                 G = np.asarray(G, dtype=float).reshape(r.shape + (3,))
             else:
                 Bf, G = self.mag_B, self.mag_G
             mu = lam * self.mag_mu[:, None]                                  # (B, 1)
-            F = F + cF * mu * np.einsum('bji,bj->bi', G, d1)                 # G^T mu
-            M = M + cM * mu * _cross(d1, Bf)                                 # mu x B
+            tilted = not np.array_equal(self.mag_dir, (1.0, 0.0, 0.0))
+            m_hat = np.einsum('i,bic->bc', self.mag_dir, D) if tilted else d1
+            F_mag = cF * mu * np.einsum('bji,bj->bi', G, m_hat)              # G^T mu
+            W = lam * self.weight
+            F = F + F_mag
+            M = M + cM * mu * _cross(m_hat, Bf)                              # mu x B
+            if a:
+                M = M + a * _cross(d1, F_mag + W)
             if dr is not None:
-                dF = dF + cF * mu[:, None] * np.einsum('bji,bkj->bki', G, dd1)
-                dM = dM + cM * mu[:, None] * _cross(dd1, Bf[:, None, :])
-                if self.mag_fn is not None:  # dB = G dr (L-scaled position)
-                    dB = self.L * np.einsum('bij,bkj->bki', G, dr)
-                    dM = dM + cM * mu[:, None] * _cross(d1[:, None, :], dB)
+                dd1 = dD[:, :, 0]
+                dm = np.einsum('i,bkic->bkc', self.mag_dir, dD) if tilted else dd1
+                dF_mag = cF * mu[:, None] * np.einsum('bji,bkj->bki', G, dm)
+                dF = dF + dF_mag
+                dM = dM + cM * mu[:, None] * _cross(dm, Bf[:, None, :])
+                if self.mag_fn is not None:  # dB = G dc (L-scaled position of the centre)
+                    dc = dr + a * dd1 if a else dr
+                    dB = self.L * np.einsum('bij,bkj->bki', G, dc)
+                    dM = dM + cM * mu[:, None] * _cross(m_hat[:, None, :], dB)
+                if a:
+                    dM = dM + a * (_cross(dd1, (F_mag + W)[:, None, :]) + _cross(d1[:, None, :], dF_mag))
         return F, M, dF, dM
 
     # -- ODE right-hand side and its tangent -----------------------------------------------
@@ -397,18 +439,20 @@ class _Problem:
                     T[12:15, 6 + 2 * k] -= H[:, 0:1]
                     T[12:15, 7 + 2 * k] -= H[:, 1:2]
         Yb = Y.T
-        r, d1 = Yb[:, 0:3], Yb[:, 3:6]
-        dr = dd1 = Tn = Tm = None
+        r, D = Yb[:, 0:3], Yb[:, 3:12].reshape(B, 3, 3)
+        dr = dD = Tn = Tm = None
         if T is not None:
             Tb = T.transpose(2, 1, 0)      # (B, nu, 18)
-            dr, dd1, Tn, Tm = Tb[:, :, 0:3], Tb[:, :, 3:6], Tb[:, :, 12:15], Tb[:, :, 15:18]
-        F, M, dF, dM = self.tip_wrench(r, d1, dr, dd1)
+            dr, Tn, Tm = Tb[:, :, 0:3], Tb[:, :, 12:15], Tb[:, :, 15:18]
+            dD = Tb[:, :, 3:12].reshape(B, nu, 3, 3)
+        F, M, dF, dM = self.tip_wrench(r, D, dr, dD)
         res = np.empty((B, nu))
         res[:, 0:3] = Yb[:, 12:15] - F
         res[:, 3:6] = Yb[:, 15:18] - M
         tgt = (1.0 - lam) * self.fix_straight[None] + lam * self.fix_target   # (B, K, 2)
-        for k in range(self.K):
-            res[:, 6 + 2 * k: 8 + 2 * k] = fix_r[:, k] @ self.fix_H[k] - tgt[:, k]
+        for k in range(self.K):      # held coordinates = target - compliance * reaction
+            res[:, 6 + 2 * k: 8 + 2 * k] = (fix_r[:, k] @ self.fix_H[k] - tgt[:, k]
+                                            + self.fix_c[k] * x[:, 6 + 2 * k: 8 + 2 * k])
         J = None
         if T is not None:
             J = np.empty((B, nu, nu))
@@ -416,6 +460,9 @@ class _Problem:
             J[:, 3:6, :] = np.swapaxes(Tm - dM, 1, 2)
             for k in range(self.K):
                 J[:, 6 + 2 * k: 8 + 2 * k, :] = np.swapaxes(fix_dr[:, k] @ self.fix_H[k], 1, 2)
+                if self.fix_c[k]:
+                    J[:, 6 + 2 * k, 6 + 2 * k] += self.fix_c[k]
+                    J[:, 7 + 2 * k, 7 + 2 * k] += self.fix_c[k]
         out = {'Y_end': np.ascontiguousarray(Yb), 'F': F, 'M': M, 'fix_r': fix_r, 'nodes': nodes}
         return res, J, out
 
@@ -443,8 +490,7 @@ class _Problem:
         lam = self.lam
         B = self.B
         e1 = np.array([1.0, 0.0, 0.0])
-        d1 = np.broadcast_to(e1, (B, 3))
-        F, M, _, _ = self.tip_wrench(np.broadcast_to(e1, (B, 3)).copy(), d1.copy())
+        F, M, _, _ = self.tip_wrench(np.broadcast_to(e1, (B, 3)).copy(), np.tile(np.eye(3), (B, 1, 1)))
         n0 = F + lam * (self.jump_f.sum(axis=1) + self.fdist)
         arm = self.knots[None, :, None] * e1
         m0 = (M + _cross(np.broadcast_to(e1, (B, 3)), F)
@@ -598,7 +644,7 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
         k = knot_of(pl.arc_length)
         jump_f[:, k] += cF * _per_case(pl.force, (3,), B, f'point_loads[{i}].force')
         jump_m[:, k] += cM * _per_case(pl.moment, (3,), B, f'point_loads[{i}].moment')
-    fix_index, fix_H, fix_target, fix_straight = [], [], [], []
+    fix_index, fix_H, fix_target, fix_straight, fix_c = [], [], [], [], []
     order = sorted(range(len(fixtures)), key=lambda i: fixtures[i].arc_length)
     for i in order:
         fx = fixtures[i]
@@ -608,6 +654,10 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
         tgt = _per_case(fx.target, (3,), B, f'fixtures[{i}].target') / L
         fix_target.append(tgt @ H)
         fix_straight.append(np.array([fx.arc_length / L, 0.0, 0.0]) @ H)
+        c = float(fx.compliance)
+        if not (np.isfinite(c) and c >= 0.0):
+            raise ValueError(f'fixtures[{i}].compliance must be finite and >= 0, got {fx.compliance!r}')
+        fix_c.append(c * EI / L ** 3)
     if len(set(fix_index)) != len(fix_index):
         raise ValueError('two fixtures at the same arc length')
     K = len(fixtures)
@@ -616,7 +666,17 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
     fix_straight = np.array(fix_straight).reshape(K, 2)
 
     mag_mu = mag_B = mag_G = mag_fn = None
+    mag_dir, mag_off = np.array([1.0, 0.0, 0.0]), 0.0
     if magnet is not None:
+        mag_off = float(magnet.offset)
+        if not (np.isfinite(mag_off) and mag_off >= 0.0):
+            raise ValueError(f'magnet.offset must be finite and >= 0, got {magnet.offset!r}')
+        mag_off /= L
+        mag_dir = np.asarray(magnet.direction, dtype=float).reshape(-1)
+        nd = np.linalg.norm(mag_dir) if mag_dir.shape == (3,) else np.nan
+        if not (np.isfinite(nd) and nd > 0):
+            raise ValueError(f'magnet.direction must be a non-zero finite 3-vector, got {magnet.direction!r}')
+        mag_dir = mag_dir / nd
         mag_mu = np.broadcast_to(np.asarray(magnet.dipole_moment, dtype=float), (B,)).copy()
         if not np.all(np.isfinite(mag_mu)):
             raise ValueError('magnet.dipole_moment must be finite')
@@ -631,14 +691,15 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
     if not (np.all(np.isfinite(mass)) and np.all(mass >= 0) and np.all(np.isfinite(g))):
         raise ValueError('tip_mass must be finite and >= 0 and gravity a finite 3-vector')
     weight = cF * mass[:, None] * g[None, :]
+    qdist = _per_case(distributed_force, (3,), B, 'distributed_force') + float(rod.linear_density) * g
     prob = _Problem(kinv=EI / rod.stiffness, knots=knots, steps_per_interval=spi,
                     jump_f=jump_f, jump_m=jump_m, fix_index=fix_index, fix_H=fix_H,
                     fix_target=fix_target, fix_straight=fix_straight,
                     tip_f=cF * _per_case(tip_force, (3,), B, 'tip_force'),
                     tip_m=cM * _per_case(tip_moment, (3,), B, 'tip_moment'),
-                    fdist=cq * _per_case(distributed_force, (3,), B, 'distributed_force'),
+                    fdist=cq * qdist,
                     mag_mu=mag_mu, mag_B=mag_B, mag_G=mag_G, mag_fn=mag_fn, weight=weight,
-                    L=L, EI=EI)
+                    L=L, EI=EI, fix_c=np.array(fix_c), mag_dir=mag_dir, mag_off=mag_off)
     return prob, order
 
 

@@ -7,14 +7,14 @@ tip_controller_node:
     rate: 50.0                      # Hz, field_command rate (keeps the coils' watchdog fed)
     # feed-forward + feedback
     feedforward: true               # inverse statics of the PRB model
-    feedback: predictor             # predictor (Smith predictor on the model), integral, or none
-    ki: 0.5                         # 1/s, feedback gain (inverse time constant of the correction)
+    feedback: predictor             # predictor (Smith predictor + integral: no steady-state error), integral, or none
+    ki: 0.5                         # 1/s, integral gain (time constant 2 s; phase margin 60 deg at ~1 s unmodelled latency)
     actuation_delay: 0.0            # s, field_command -> tip motion latency (predictor); ~0.7 in the sim
     delay_spread: 0.0               # s, +- uncertainty of that latency (predictor); ~0.4 in the sim
-    max_correction: 0.005           # m, largest model-error correction (predictor)
     kp: 0.0                         # proportional gain on target - measured
     damping: 0.05                   # J+ damping, fraction of the largest singular value
-    integral_limit: 0.01            # T (integral)
+    integral_limit: 0.01            # T, largest integral correction (half of b_max)
+    unreachable_after: 1.0          # s, feedback blocked this long with the error above tolerance: "unreachable"
     max_dt: 0.2                     # s, longest integration interval per measurement
     tolerance: 2.0e-4               # m, model miss above which a target is reported unreachable
     target_lead: 0.0                # s, feed-forward lead on the target velocity (~ the actuation latency)

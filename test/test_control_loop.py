@@ -127,7 +127,9 @@ def test_adaptive_lead_finds_the_delay_of_a_moving_target():
     res = run(ctl, plant, target, 0.0, 110)
     assert abs(ctl.st.delay_estimate - 0.5) < 0.1
     err = [np.linalg.norm(tip - target(t)) for t, _, tip in res[-20:]]
-    assert max(err) < 1e-4                               # 0.1 mm while moving at 1 mm/s behind a 0.5 s lag
+    # 0.17 mm while moving at 1 mm/s behind a 0.5 s lag: the integral's velocity error (the model
+    # error changes along the path at a rate r, the integral lags it by r / k_i)
+    assert max(err) < 3e-4
 
 
 def test_stale_measurement_holds_the_field_then_stops():
@@ -184,7 +186,9 @@ def test_magnitude_and_rate_limits_and_no_windup(feedback):
     assert not ctl.st.feedforward.reachable
     assert 'unreachable' in ctl.st.state
     assert np.linalg.norm(ctl.st.integral) < 0.004                      # bounded, not wound up
-    assert np.linalg.norm(ctl.st.disturbance) <= s.max_correction * (1 + 1e-9)
+    assert ctl.st.integral_held == 'field limit'                        # anti-windup holding it
+    assert 'field at its limit' in ctl.st.unreachable                  # reported, with what is left
+    assert ctl.st.remaining_error > 0.02
     # back to a reachable target: converges as from scratch
     res = run(ctl, plant, TARGET, 6.0, 150)
     assert np.linalg.norm(res[-1][2] - TARGET) < 5e-5

@@ -1,7 +1,9 @@
 """The tip controller without ROS: feed-forward from inverse statics plus feedback on the
-measured tip, with field magnitude and rate limits and a hold when the measurement goes stale.
-Time is passed in (seconds, any monotonic clock), frames are the manipulator's base frame;
-tip_controller_node is the thin ROS glue around it.
+measured tip, with field magnitude and rate limits, anti-windup, an "unreachable" report and a
+hold when the measurement goes stale. Time is passed in (seconds, any monotonic clock), frames
+are the manipulator's base frame; tip_controller_node is the thin ROS glue around it.
+
+Command (per update):  B = clip(B_ff + ΔB + k_p J⁺ e_fb),  then |B| ≤ b_max and |dB/dt| ≤ max_field_rate.
 
 Feed-forward: B_ff = inverse_statics(target + v̂ t_lead): the model field for the target, led by
 the estimated target velocity v̂ to make up for the actuation latency (coils, rig, camera) when
@@ -9,22 +11,49 @@ the target moves; v̂ is a low-pass estimate from successive targets and is rese
 faster than `max_target_speed` (a step is commanded as a step). t_lead is `target_lead`, or with
 `adaptive_lead` the latency the predictor estimates from the measured motion (below).
 
-Feedback (J⁺: damped least-squares inverse of ∂tip/∂B at the feed-forward equilibrium; it acts
-only in the range of ∂tip/∂B, so an error normal to the reachable surface, which no field can
-remove, moves nothing), once per measurement k observed at t_k:
-- 'predictor' (default; a Smith predictor / disturbance observer): the model tip p̂ of the field
-  that was commanded `actuation_delay` before t_k (± `delay_spread`: of the commands in that
-  window, the one whose model tip is closest to the measurement, as the latency varies) is
-  compared with the measurement, and the model error is low-pass filtered,
-  d̂ ← d̂ + min(1, k_i Δt)(p_k − p̂ − d̂); the command is B = B_ff − J⁺ d̂. In steady state
-  p = p̂ + d̂ = target. The loop latency is inside the prediction, so a step does not wind the
-  correction up while the rig has not yet moved. The latency itself is estimated over the same
-  window by matching the measured tip displacement between observations with the predicted one
-  (a static model error cancels in the difference).
-- 'integral': ΔB_i ← ΔB_i + k_i Δt J⁺ (target(t_k) − p_k) and B = B_ff + ΔB_i, with
-  conditional integration at the magnitude and rate limits (also works without feed-forward).
-Both add k_p J⁺ (target(t_k) − p_k); comparing a measurement with the target of its own
-observation time keeps the pipeline latency out of the error.
+Feedback: ΔB is an integral, ΔB ← ΔB + k_i Δt J⁺ e_fb once per measurement k (observed at t_k,
+Δt = t_k − t_{k−1} ≤ max_dt). J⁺ is the damped least-squares inverse of ∂tip/∂B at the
+feed-forward equilibrium; it acts only in the range of ∂tip/∂B, so an error normal to the
+reachable surface, which no field removes, moves nothing. The modes differ only in the error
+e_fb the integral acts on (each one small function below):
+- 'predictor' (default; a Smith predictor): e_fb = (target + v̂ t_lead) − [p_k + p̂(B_now) −
+  p̂(B(t_k − τ))], the tip predicted for when the latest command has acted: the measurement plus the model's (undelayed) response to the
+  commands issued since the field that produced it, τ = `actuation_delay` (± `delay_spread`: of
+  the commands in that window, the one whose model tip best explains the measurement after the
+  known model error). While the rig has not yet moved, the model's response stands in for the
+  measurement, so a step does not wind the integral up during the latency (no overshoot from
+  the delay); in steady state p̂(B_now) = p̂(B(t_k − τ)) and e_fb is the tracking error itself,
+  so the integral removes any steady-state error the model gets wrong (stiffness, |μ|, dipole
+  tilt, unmodelled gravity or forces) for every target the plant can reach. The latency itself is
+  estimated over the same window by matching the measured tip displacement between observations
+  with the predicted one (a static model error cancels in the difference).
+- 'integral': e_fb = target(t_k) − p_k, the tracking error (also works without feed-forward);
+  with a latency it overshoots a step (the error stays large until the rig moves).
+- 'none': feed-forward only.
+Comparing a measurement with the target of its own observation time keeps the pipeline latency
+out of the tracking error.
+
+Anti-windup (conditional integration): the integral is not changed while the command is rate
+limited (it has not yet caught up) or when the new value would push a magnitude-limited command
+further out; |ΔB| ≤ integral_limit. Unreachable: when the feedback has been held by a limit
+(field or integral) or what is left of the error is normal to the reachable surface, with the
+error above `tolerance`, for `unreachable_after` s, the controller reports the target
+unreachable with the remaining error (and keeps commanding the closest it gets).
+
+Gains (defaults and why):
+- ki = 0.5 1/s: the integral's time constant 1/k_i = 2 s when the model's ∂tip/∂B is right. A
+  plant stiffer/softer by a factor g changes the loop gain to k_i/g (stable for k_i Δt/g < 2, at
+  15 Hz measurements any k_i < 25 1/s); the binding limit is a latency τ_err that the predictor
+  does not know (unmodelled or outside delay_spread): phase margin 90° − k_i τ_err rad, 60° at
+  τ_err ≈ 1 s for k_i = 0.5. Faster: raise k_i with a well-known latency.
+- kp = 0 (dimensionless, fraction of e_fb corrected at once): the feed-forward does the fast
+  part; a proportional term only adds measurement noise to the field.
+- damping = 0.05 (fraction of σ_max of ∂tip/∂B): bounds J⁺ near a singular direction (a stiff
+  direction of the fixtures) at a 0.25 % change of the well-conditioned directions' gain.
+- integral_limit = 0.01 T: half of b_max; a model error needing more than that is not a model
+  error but a wrong model (or an unreachable target).
+- unreachable_after = 1 s (2 time constants of a measurement at 15 Hz... and well above the
+  rate-limit ramp of a step, b_max / max_field_rate = 1 s at the defaults).
 
 Then B is clipped to |B| ≤ B_max and rate limited (|ΔB| ≤ max_field_rate Δt). With the
 measurement older than `stale_timeout` the last command is held unchanged (no feedback, no
@@ -44,6 +73,7 @@ from prb_estimator.control.tip import InverseResult, TipStatics, damped_pinv, in
 
 
 FEEDBACK = ('predictor', 'integral', 'none')
+MODEL_ERROR_FILTER = 1.0   # s, time constant of the model-error estimate (diagnostics, latency candidate choice)
 
 
 @dataclass
@@ -51,14 +81,13 @@ class ControllerSettings:
     b_max: float = 0.02             # T, largest |B| commanded
     max_field_rate: float = 0.02    # T/s, largest |dB/dt| of the command (0: unlimited)
     feedback: str = 'predictor'     # 'predictor', 'integral' or 'none'
-    ki: float = 0.5                 # 1/s, feedback gain (inverse time constant)
+    ki: float = 0.5                 # 1/s, integral gain (inverse time constant)
     kp: float = 0.0                 # proportional gain (fraction of the error corrected at once)
     stale_timeout: float = 0.5      # s, a measurement older than this is stale: hold
     max_hold: float = 0.0           # s, stop commanding after holding this long (0: hold indefinitely)
-    tolerance: float = 2e-4         # m, a target whose model tip is farther is unreachable
+    tolerance: float = 2e-4         # m, a larger remaining error (or model miss) is "unreachable"
     damping: float = 0.05           # J⁺ damping, fraction of the largest singular value
-    integral_limit: float = 0.01    # T, largest |ΔB_i| ('integral')
-    max_correction: float = 0.005   # m, largest |d̂| ('predictor')
+    integral_limit: float = 0.01    # T, largest |ΔB|
     actuation_delay: float = 0.0    # s, command → tip motion latency ('predictor')
     delay_spread: float = 0.0       # s, ± uncertainty of that latency ('predictor')
     adaptive_lead: bool = False     # lead by the estimated delay (target_lead until there is one)
@@ -68,6 +97,7 @@ class ControllerSettings:
     target_lead: float = 0.0        # s, feed-forward lead on the target velocity (actuation latency)
     velocity_filter: float = 0.3    # s, time constant of the target velocity estimate
     max_target_speed: float = 0.02  # m/s, a faster target change is a jump (velocity estimate reset)
+    unreachable_after: float = 1.0  # s, feedback blocked this long with the error > tolerance: unreachable
 
     def validate(self) -> None:
         for name in ('b_max', 'stale_timeout', 'tolerance', 'max_dt'):
@@ -79,10 +109,98 @@ class ControllerSettings:
         if self.feedback == 'predictor' and not self.feedforward:
             raise ValueError("feedback 'predictor' needs the feed-forward (use 'integral' without it)")
         for name in ('max_field_rate', 'ki', 'kp', 'max_hold', 'damping', 'integral_limit', 'retarget_distance',
-                     'target_lead', 'velocity_filter', 'max_target_speed', 'max_correction', 'actuation_delay', 'delay_spread'):
+                     'target_lead', 'velocity_filter', 'max_target_speed', 'actuation_delay', 'delay_spread',
+                     'unreachable_after'):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f'{name} must be ≥ 0, got {v}')
+
+
+# -- the feedback modes: the error the integral acts on ------------------------------------------
+def tracking_error(target: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    """'integral': target(t_k) − p_k, m."""
+    return target - measured
+
+
+def smith_error(target: np.ndarray, measured: np.ndarray, model_now: np.ndarray,
+                model_then: np.ndarray) -> np.ndarray:
+    """'predictor' (Smith predictor): target − (p_k + p̂_now − p̂_then), m: the measured tip moved on
+    by the model's response to the commands issued after the one that produced it (model_then, the
+    model tip of that command; model_now, of the latest one), i.e. the tip predicted for when the
+    latest command has acted, compared with the target for then (the led target). Equal to the
+    tracking error once the command and the target are steady."""
+    return target - (measured + model_now - model_then)
+
+
+def integrate(integral: np.ndarray, pinv: np.ndarray, error: np.ndarray, ki: float, dt: float,
+              limit: float) -> tuple[np.ndarray, bool]:
+    """ΔB + k_i Δt J⁺ e (T), scaled back to |ΔB| ≤ limit; returns (value, clamped at the limit)."""
+    new = integral + ki * dt * (pinv @ error)
+    n = float(np.linalg.norm(new))
+    if n > limit:
+        return new * (limit / n), True
+    return new, False
+
+
+def anti_windup(b_ff: np.ndarray, old: np.ndarray, new: np.ndarray, fb: np.ndarray, b_max: float,
+                rate_limited: bool) -> tuple[np.ndarray, str]:
+    """Conditional integration: the integral to keep and why the new one was refused ('' if not):
+    while the command is rate limited, or when B_ff + new + fb is beyond b_max and the new value
+    pushes further out than the old one."""
+    if rate_limited:
+        return old, 'rate limit'
+    if (np.linalg.norm(b_ff + new + fb) > b_max
+            and np.linalg.norm(b_ff + new) > np.linalg.norm(b_ff + old)):
+        return old, 'field limit'
+    return new, ''
+
+
+def limit_field(wanted: np.ndarray, last: np.ndarray | None, dt: float, b_max: float,
+                max_rate: float) -> tuple[np.ndarray, bool, bool]:
+    """|B| ≤ b_max, then |B − last| ≤ max_rate dt (the first command starts from zero and ramps;
+    max_rate 0: unlimited). Returns (field, magnitude limited, rate limited)."""
+    n = float(np.linalg.norm(wanted))
+    limited = n > b_max
+    if limited:
+        wanted = wanted * (b_max / n)
+    if max_rate <= 0:
+        return wanted, limited, False
+    start = np.zeros(3) if last is None else last
+    step = wanted - start
+    big = float(np.linalg.norm(step))
+    allowed = max_rate * max(0.0, dt) if last is not None else 0.0
+    if big > allowed:
+        return start + step * (allowed / big), limited, True
+    return wanted, limited, False
+
+
+def range_fraction(jacobian: np.ndarray, error: np.ndarray, rcond: float = 1e-6) -> float:
+    """|P e| / |e| with P the projector on the range of ∂tip/∂B (what a field change can move):
+    near 0 when the error is normal to the reachable surface."""
+    n = float(np.linalg.norm(error))
+    if n == 0:
+        return 1.0
+    U, s, _ = np.linalg.svd(jacobian)
+    Ur = U[:, s > rcond * max(s[0], 1e-300)]
+    return float(np.linalg.norm(Ur.T @ error)) / n
+
+
+class ReachWatch:
+    """The "unreachable" report: the feedback blocked (held by a limit, or the error normal to the
+    reachable surface) with the error above tolerance and no longer shrinking (not below 90 % of
+    what it was when the block began), continuously for `after` s."""
+
+    def __init__(self):
+        self.since, self.reason, self.start_error = None, '', math.inf
+
+    def update(self, t: float, error: float, blocked: str, tolerance: float, after: float) -> str:
+        """Returns the reason the target is unreachable ('' while it is not)."""
+        if error <= tolerance or not blocked:
+            self.since, self.reason = None, ''
+            return ''
+        if self.since is None or blocked != self.reason or error < 0.9 * self.start_error:
+            self.since, self.reason, self.start_error = t, blocked, error
+        return blocked if t - self.since >= after else ''
 
 
 @dataclass
@@ -99,14 +217,18 @@ class ControllerState:
 
     state: str = 'waiting for target'
     error: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))     # target − measured, m
+    feedback_error: np.ndarray = field(default_factory=lambda: np.zeros(3))    # e_fb of the mode, m
     feedforward: InverseResult | None = None
-    integral: np.ndarray = field(default_factory=lambda: np.zeros(3))          # T ('integral')
-    disturbance: np.ndarray = field(default_factory=lambda: np.zeros(3))       # m, d̂ ('predictor')
+    integral: np.ndarray = field(default_factory=lambda: np.zeros(3))          # ΔB, T
+    model_error: np.ndarray = field(default_factory=lambda: np.zeros(3))       # m, p − p̂ low-passed ('predictor')
     predicted: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # m, p̂ of the last measurement
     command: np.ndarray | None = None
     measurement_age: float = math.inf
     magnitude_limited: bool = False
     rate_limited: bool = False
+    integral_held: str = ''        # why the last integral step was refused or clamped ('' if not)
+    unreachable: str = ''          # why the target is unreachable ('' while it is not)
+    remaining_error: float = math.nan   # m, |target − measured| when reported unreachable
     holding_since: float | None = None
     measurements: int = 0
     targets: int = 0
@@ -134,10 +256,12 @@ class TipController:
         self._meas = None              # (p, receipt time, observation time)
         self._meas_used = None         # observation time of the last measurement integrated
         self._pinv = None
+        self._jac = None               # ∂tip/∂B the feedback uses
         self._t_out = None
         self._history = collections.deque(maxlen=2000)   # [time, command, model tip or None] (predictor)
         self._prev_obs = None                            # (tip, time) of the last measurement used
         self._delay_cost, self._delay_updates = None, 0
+        self._reach = ReachWatch()
 
     # -- inputs -------------------------------------------------------------------------------
     def set_target(self, p, now: float) -> None:
@@ -179,10 +303,13 @@ class TipController:
     def reset(self) -> None:
         """Forget the feedback state and the last command (e.g. after the coils were disabled)."""
         self.st.integral = np.zeros(3)
-        self.st.disturbance = np.zeros(3)
+        self.st.model_error = np.zeros(3)
         self.st.command = None
+        self.st.unreachable, self.st.integral_held = '', ''
         self._t_out = None
         self._history.clear()
+        self._prev_obs = None
+        self._reach = ReachWatch()
 
     def command_at(self, t: float) -> np.ndarray:
         """The field commanded at time t (zero before the first command)."""
@@ -261,12 +388,17 @@ class TipController:
             self.st.delay_estimate = float(grid[int(np.argmin(self._delay_cost))])
 
     # -- the loop -----------------------------------------------------------------------------
-    def _feedforward(self) -> None:
-        """Re-solve the inverse statics when the (led) target moved (warm from the last solution)."""
+    def led_target(self) -> np.ndarray:
+        """The target led by its velocity over the actuation latency: where it will be when the
+        present command has moved the tip (target_lead, or the estimated delay)."""
         lead = self.s.target_lead
         if self.s.adaptive_lead and not math.isnan(self.st.delay_estimate):
             lead = self.st.delay_estimate
-        goal = self.target + lead * self.st.target_velocity
+        return self.target + lead * self.st.target_velocity
+
+    def _feedforward(self) -> None:
+        """Re-solve the inverse statics when the (led) target moved (warm from the last solution)."""
+        goal = self.led_target()
         if self._ff_target is not None and np.linalg.norm(goal - self._ff_target) <= self.s.retarget_distance:
             return
         last = self.st.feedforward
@@ -284,7 +416,41 @@ class TipController:
             return
         self.st.ff_message, self.st.ff_ok = res.message, True
         self.st.feedforward = res
+        self._jac = res.jacobian.d_field
         self._pinv = damped_pinv(res.jacobian.d_field, self.s.damping)
+
+    def _linearisation(self, new_meas: bool) -> bool:
+        """J and J⁺ for the feedback: at the feed-forward equilibrium, or (feedback only) at the
+        present command for every new measurement. False when the model has no equilibrium."""
+        if self._pinv is not None and (self.s.feedforward or not new_meas):
+            return True
+        B0 = np.zeros(3) if self.st.command is None else self.st.command
+        try:
+            jac = self.statics.jacobian(B0, self.gradient, self.force)
+        except ValueError:
+            return False
+        self._jac = jac.d_field
+        self._pinv = damped_pinv(jac.d_field, self.s.damping)
+        return True
+
+    def _feedback_error(self, p_meas: np.ndarray, t_obs: float, dt: float) -> np.ndarray | None:
+        """e_fb of the mode for a new measurement (None: no model equilibrium, skip this update)."""
+        s, st = self.s, self.st
+        if s.feedback == 'integral':
+            return tracking_error(self.target_at(t_obs), p_meas)
+        if s.feedback == 'none':
+            return np.zeros(3)
+        if self._prev_obs is not None:
+            self._estimate_delay(p_meas, t_obs, *self._prev_obs)
+        self._prev_obs = (p_meas, t_obs)
+        then = self.predicted_tip(p_meas - st.model_error, t_obs)
+        now = self._model_tip(self._history[-1] if self._history else self._zero_entry())
+        if then is None or now is None:
+            return None
+        st.predicted = then
+        a = dt / (dt + MODEL_ERROR_FILTER)
+        st.model_error = st.model_error + a * (p_meas - then - st.model_error)
+        return smith_error(self.led_target(), p_meas, now, then)
 
     def update(self, now: float) -> Command | None:
         """The command for time `now`, or None when there is nothing to command."""
@@ -313,71 +479,59 @@ class TipController:
         if s.feedforward:
             self._feedforward()
         new_meas = self._meas_used != t_obs
-        if self._pinv is None or (not s.feedforward and new_meas):   # feedback only: linearise at the command
-            B0 = np.zeros(3) if st.command is None else st.command
-            try:
-                jac = self.statics.jacobian(B0, self.gradient, self.force)
-            except ValueError:
-                st.state = 'no model equilibrium at the present field'
-                return None
-            self._pinv = damped_pinv(jac.d_field, s.damping)
+        if not self._linearisation(new_meas):
+            st.state = 'no model equilibrium at the present field'
+            return None
         B_ff = st.feedforward.field if (s.feedforward and st.feedforward is not None) else np.zeros(3)
         e = self.target_at(t_obs) - p_meas
         st.error = e
         dt = 0.0 if (self._meas_used is None or not new_meas) else min(s.max_dt, max(0.0, t_obs - self._meas_used))
+        proposed, clamped = st.integral, False
         if new_meas:
             self._meas_used = t_obs
-        integral = st.integral
-        if s.feedback == 'predictor' and new_meas:
-            if self._prev_obs is not None:
-                self._estimate_delay(p_meas, t_obs, *self._prev_obs)
-            self._prev_obs = (p_meas, t_obs)
-            p_hat = self.predicted_tip(p_meas, t_obs)   # None: no model equilibrium, skip this update
-            if p_hat is not None:
-                st.predicted = p_hat
-                a = min(1.0, s.ki * dt)
-                d = st.disturbance + a * (p_meas - p_hat - st.disturbance)
-                n = float(np.linalg.norm(d))
-                st.disturbance = d * (s.max_correction / n) if n > s.max_correction else d
-        elif s.feedback == 'integral' and new_meas and not st.rate_limited:   # conditional integration
-            integral = st.integral + s.ki * dt * (self._pinv @ e)
-            n = float(np.linalg.norm(integral))
-            if n > s.integral_limit:
-                integral *= s.integral_limit / n
-        fb = s.kp * (self._pinv @ e)
-        if s.feedback == 'predictor':
-            fb = fb - self._pinv @ st.disturbance
-        wanted = B_ff + integral + fb
-        n = float(np.linalg.norm(wanted))
-        limited = n > s.b_max
-        if limited:
-            # conditional integration: keep the integrator where it was if this step pushes further out
-            if new_meas and np.linalg.norm(B_ff + integral) > np.linalg.norm(B_ff + st.integral):
-                integral = st.integral
-            wanted = B_ff + integral + fb
-            n = float(np.linalg.norm(wanted))
-            wanted = wanted * (s.b_max / n) if n > s.b_max else wanted
+            e_fb = self._feedback_error(p_meas, t_obs, dt)
+            if e_fb is not None:
+                st.feedback_error = e_fb
+                if s.feedback != 'none' and dt > 0:
+                    proposed, clamped = integrate(st.integral, self._pinv, e_fb, s.ki, dt, s.integral_limit)
+        fb = s.kp * (self._pinv @ st.feedback_error) if s.feedback != 'none' else np.zeros(3)
+        integral, held = anti_windup(B_ff, st.integral, proposed, fb, s.b_max, st.rate_limited)
+        if new_meas and s.feedback != 'none':
+            st.integral_held = held or ('integral limit' if clamped else '')
         st.integral = integral
-        out = wanted
-        rate_limited = False
-        if st.command is not None and s.max_field_rate > 0:
-            dt_out = max(0.0, now - (self._t_out if self._t_out is not None else now))
-            step = wanted - st.command
-            allowed = s.max_field_rate * dt_out
-            big = float(np.linalg.norm(step))
-            if big > allowed:
-                out = st.command + step * (allowed / big) if big > 0 else st.command
-                rate_limited = True
-        elif st.command is None and s.max_field_rate > 0:
-            # the first command starts from zero field and ramps
-            out = np.zeros(3)
-            rate_limited = bool(np.any(wanted))
+        dt_out = 0.0 if self._t_out is None else now - self._t_out
+        out, limited, rate_limited = limit_field(B_ff + integral + fb, st.command, dt_out, s.b_max,
+                                                 s.max_field_rate)
         self._t_out = now
         st.command = out.copy()
         last = self._history[-1] if self._history else None
         if last is None or not np.array_equal(last[1], st.command):   # an unchanged command keeps its entry
             self._history.append([now, st.command, None])
         st.magnitude_limited, st.rate_limited = limited, rate_limited
+        if new_meas:
+            self._watch_reach(t_obs, e, limited)
         ff = st.feedforward
-        st.state = 'tracking' if ff is None or ff.reachable else 'tracking (target unreachable: closest point)'
+        err = float(np.linalg.norm(e))
+        if st.unreachable:
+            st.state = f'target unreachable ({st.unreachable}): remaining error {err * 1e3:.3f} mm'
+        elif ff is not None and not ff.reachable and err > s.tolerance:
+            st.state = 'tracking (the model cannot reach the target: commanding its closest point)'
+        else:
+            st.state = 'tracking'
         return Command(out, 'tracking', limited, rate_limited)
+
+    def _watch_reach(self, t_obs: float, e: np.ndarray, limited: bool) -> None:
+        """Feedback blocked: by the field or integral limit, or nothing left it can move (the error
+        normal to the reachable surface); the report once that lasted `unreachable_after`."""
+        st, s = self.st, self.s
+        blocked = ''
+        if s.feedback == 'none':
+            blocked = ''
+        elif st.integral_held in ('field limit', 'integral limit') or (limited and st.integral_held != 'rate limit'):
+            blocked = ('field at its limit b_max' if st.integral_held != 'integral limit'
+                       else 'model correction at its limit integral_limit')
+        elif self._jac is not None and range_fraction(self._jac, e) < 0.2:
+            blocked = 'off the reachable surface'
+        err = float(np.linalg.norm(e))
+        st.unreachable = self._reach.update(t_obs, err, blocked, s.tolerance, s.unreachable_after)
+        st.remaining_error = err if st.unreachable else math.nan

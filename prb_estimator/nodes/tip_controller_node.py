@@ -13,8 +13,9 @@ periodic, and a measurement's stamp passed on would circle the loop (field_comma
 `field` → estimator → `prb/tip_pose` → field_command) without ever advancing.
 
 Thin glue around :class:`prb_estimator.control.loop.TipController` (feed-forward from the PRB
-inverse statics, integral feedback in the least-squares sense of ∂tip/∂B, magnitude and rate
-limits, hold on a stale measurement). Nothing is commanded before a target and a measurement
+inverse statics, a Smith predictor with integral action in the least-squares sense of ∂tip/∂B,
+magnitude and rate limits with anti-windup, an "unreachable" report with the remaining error,
+hold on a stale measurement). Nothing is commanded before a target and a measurement
 arrived; with a stale measurement the last field is held (and diagnostics say so).
 """
 from __future__ import annotations
@@ -53,20 +54,22 @@ MODEL_PARAMS = [dataclasses.replace(p, read_only=True) for p in estimator_node.P
 GAINS = [
     Param('b_max', 0.02, 'largest |B| commanded, T', (1e-6, 1.0)),
     Param('max_field_rate', 0.02, 'largest |dB/dt| of the command, T/s (0 = unlimited)', (0.0, 100.0)),
-    Param('feedback', 'predictor', "'predictor' (the model tip of the field commanded actuation_delay earlier is "
-          "compared with the measurement: a Smith predictor), 'integral' (integral of target − measured) or 'none'"),
-    Param('ki', 0.5, 'feedback gain (inverse time constant), 1/s', (0.0, 100.0)),
+    Param('feedback', 'predictor', "'predictor' (a Smith predictor: the integral acts on the tip predicted from the "
+          "measurement and the model's response to the commands since the one actuation_delay earlier), 'integral' "
+          "(integral of target − measured) or 'none'"),
+    Param('ki', 0.5, 'integral gain (inverse time constant), 1/s', (0.0, 100.0)),
     Param('actuation_delay', 0.0, "latency from field_command to the tip's motion, s ('predictor')", (0.0, 10.0)),
     Param('delay_spread', 0.0, "± uncertainty of actuation_delay, s ('predictor': the command in that window "
           'that explains the measurement best is taken)', (0.0, 10.0)),
-    Param('max_correction', 0.005, "largest model-error correction, m ('predictor')", (0.0, 1.0)),
     Param('kp', 0.0, 'proportional gain on the tip error (fraction corrected at once)', (0.0, 10.0)),
     Param('stale_timeout', 0.5, 'a measurement older than this is stale: the field is held, s', (1e-3, 3600.0)),
     Param('max_hold', 0.0, 'stop commanding after holding this long, s (0 = hold indefinitely)', (0.0, 1e6)),
     Param('tolerance', 2e-4, 'a target the model tip misses by more is reported unreachable, m', (1e-7, 1.0)),
     Param('damping', 0.05, 'damping of the least-squares inverse of dtip/dB (fraction of its largest '
           'singular value)', (0.0, 10.0)),
-    Param('integral_limit', 0.01, "largest |integral correction|, T ('integral')", (0.0, 1.0)),
+    Param('integral_limit', 0.01, 'largest |integral correction|, T', (0.0, 1.0)),
+    Param('unreachable_after', 1.0, 'feedback blocked (a limit, or the error normal to the reachable surface) this '
+          'long with the error above tolerance: the target is reported unreachable, s', (0.0, 3600.0)),
     Param('max_dt', 0.2, 'longest integration interval per measurement, s', (1e-3, 10.0)),
     Param('feedforward', True, 'use the inverse-statics feed-forward (false: feedback only)'),
     Param('target_lead', 0.0, 'feed-forward lead on the target velocity, s (the actuation latency: coils, '
@@ -246,8 +249,11 @@ class TipControllerNode(Node):
             st.add('field_magnitude_mT', float(np.linalg.norm(Bw)) * 1e3)
         st.add('delay_estimate_s', c.delay_estimate)
         st.add('target_velocity_mm_s', np.round(c.target_velocity * 1e3, 3).tolist())
-        st.add('model_error_correction_mm', np.round(c.disturbance * 1e3, 3).tolist())
+        st.add('model_error_mm', np.round(c.model_error * 1e3, 3).tolist())
         st.add('integral_mT', np.round(self.base.rotation @ c.integral * 1e3, 3).tolist())
+        st.add('integral_held', c.integral_held or 'no')
+        st.add('unreachable', c.unreachable or 'no')
+        st.add('remaining_error_mm', float(np.linalg.norm(c.error)) * 1e3 if c.unreachable else 'n/a')
         ff = c.feedforward
         if ff is not None:
             st.add('feedforward_mT', np.round(self.base.rotation @ ff.field * 1e3, 3).tolist())
@@ -268,9 +274,12 @@ class TipControllerNode(Node):
             st.merge_summary(WARN, c.state)
         elif 'lost' in c.state or 'no model' in c.state:
             st.merge_summary(ERROR, c.state)
-        elif 'unreachable' in c.state:
-            st.merge_summary(WARN, f'target unreachable: the model tip misses it by {ff.error * 1e3:.2f} mm '
-                                   '(commanding the closest point)')
+        elif c.unreachable:
+            st.merge_summary(WARN, f'target unreachable ({c.unreachable}): remaining error '
+                                   f'{c.remaining_error * 1e3:.3f} mm (commanding the closest point)')
+        elif 'cannot reach' in c.state:
+            st.merge_summary(WARN, f'the model cannot reach the target: its tip misses it by {ff.error * 1e3:.2f} mm '
+                                   '(commanding its closest point)')
         if not c.ff_ok:
             st.merge_summary(WARN, f'feed-forward for the new target not used ({c.ff_message}): keeping the last one')
         if c.magnitude_limited:

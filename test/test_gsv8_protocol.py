@@ -152,16 +152,59 @@ def test_short_frame_round_trip(third, payload, crc, is_request):
         (f,) = P.parse_all(P.encode_request(third, payload, checksum=crc))
         assert isinstance(f, P.RequestFrame) and f.command == third
     else:
-        (f,) = P.parse_all(P.encode_response(third, payload, checksum=crc))
+        frames = P.parse_all(P.encode_response(third, payload, checksum=crc))
+        if third not in P.ERROR_CODES:        # as ME's parser: a response needs a known error code
+            assert frames == []
+            return
+        (f,) = frames
         assert isinstance(f, P.ResponseFrame) and f.error == third
     assert f.payload == payload and f.checksum == crc
 
 
+def test_commands_are_the_bytes_of_mes_library():
+    """Byte strings as ME's gsv86lib/gsv8pypi builds them (GSV6_SeriallLib.py)."""
+    assert P.set_tx_mode(P.FLOAT32) == bytes.fromhex('AA 93 81 01 00 10 85')     # buildSetTXModeToFloat
+    assert P.set_tx_mode(P.INT16) == bytes.fromhex('AA 93 81 01 00 01 85')       # buildSetTXModeToInt16
+    assert P.get_interface() == bytes.fromhex('AA 91 01 00 85')                   # buildGetInterface()
+    assert P.get_serial_no() == bytes.fromhex('AA 90 1F 85')
+    assert P.get_firmware_version() == bytes.fromhex('AA 90 2B 85')
+    assert P.get_mode() == bytes.fromhex('AA 90 26 85')
+    assert P.get_input_type(3) == bytes.fromhex('AA 92 A2 03 FF 85')              # getInputType(3, 0xFF)
+    assert P.set_input_type(0, P.INPUT_BRIDGE_5V) == bytes.fromhex('AA 92 A3 00 01 85')
+    assert P.write_data_rate(100.0) == bytes.fromhex('AA 94 8B') + struct.pack('>f', 100.0) + b'\x85'
+    assert P.set_zero(0) == bytes.fromhex('AA 91 0C 00 85')
+
+
+def test_error_table_success_codes():
+    assert P.is_success(0x00) and P.is_success(0x01)
+    for code in [0x40, 0x41, 0x42] + list(range(0x50, 0x5C)):
+        assert not P.is_success(code) and code in P.ERROR_CODES
+    ok, changed = P.parse_all(P.encode_response(0x00) + P.encode_response(0x01))
+    assert ok.ok and not ok.changed and changed.ok and changed.changed
+    assert 'ERR_PAR_ABSBIG' in P.error_text(0x54)
+
+
 def test_tx_payloads_round_trip():
-    f = P.parse_all(P.set_tx_mode(P.INT24))[0]
-    assert f.command == P.CMD_SET_TX_MODE and P.decode_index_value(f.payload) == (1, P.INT24)
+    for dt in (P.INT16, P.INT24, P.FLOAT32):
+        f = P.parse_all(P.set_tx_mode(dt))[0]
+        index, code = P.decode_index_value(f.payload)
+        assert f.command == P.CMD_SET_TX_MODE and index == 1
+        assert P.decode_tx_mode(struct.pack('>H', code)) == dt
+    assert P.decode_tx_mode(struct.pack('>H', P.TX_MODE_INT32)) is None
     f = P.parse_all(P.set_tx_mapping(3))[0]
     assert f.command == P.CMD_SET_TX_MAPPING and P.decode_index_value(f.payload) == (0, 3)
+
+
+def test_device_information_round_trip():
+    info = P.InterfaceInfo(P.MODEL_GSV8, 8, True, P.FLOAT32, False, True, 2)
+    assert P.decode_interface(P.encode_interface(info)) == info and info.model_name == 'GSV-8'
+    # gsv8pypi decodeGetInterface: byte 1 = objects << 4 | transmitting << 3 | data type
+    assert P.encode_interface(info)[1] == 0x80 | 0x08 | 3
+    assert P.decode_serial_no(struct.pack('>I', 21230042)) == '21230042'
+    assert P.decode_firmware_version(struct.pack('>HH', 1, 62)) == '1.62'
+    t = P.decode_input_type(bytes((1,)) + struct.pack('>I', 350))
+    assert t.name == 'bridge 5 V' and abs(t.range_mvv - 3.5) < 1e-12
+    assert P.decode_mode(struct.pack('>I', 1)) & P.MODE_MATRIX_ACTIVE
 
 
 # --------------------------------------------------------------------------- parser

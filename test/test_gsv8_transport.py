@@ -8,7 +8,7 @@ import pytest
 
 from prb_estimator.gsv8 import protocol as P
 from prb_estimator.gsv8.emulator import Gsv8Emulator
-from prb_estimator.gsv8.transport import STREAMING, DeviceConfig, Gsv8Transport
+from prb_estimator.gsv8.transport import FAILED, STREAMING, DeviceConfig, Gsv8Transport
 
 WRITES = {'WriteDataRate', 'SetTXMode', 'SetTXmapping', 'WriteUserScale', 'WriteUserOffset', 'SetZero'}
 
@@ -93,16 +93,86 @@ def test_config_that_differs_is_written_and_verified(emu):
         tr.stop()
 
 
-def test_refused_setting_is_reported_and_retried(emu):
+def test_busy_refusal_is_reported_and_retried(emu):
     emu.refuse_commands.add(P.CMD_WRITE_DATA_RATE)
+    emu.refuse_code = 0x92                           # ERR_RET_BUSY: may pass next time
     tr, sink = run(emu, DeviceConfig(data_rate=1000.0))
     try:
         assert sink.wait(lambda: tr.stats.setup_failures >= 2, 5.0)
         assert sink.count() == 0 and tr.state != STREAMING
-        assert 'refused WriteDataRate' in tr.stats.last_error
+        assert 'refused WriteDataRate' in tr.stats.last_error and 'ERR_RET_BUSY' in tr.stats.last_error
         emu.refuse_commands.clear()                  # the device accepts it now: streaming follows
         assert sink.wait(lambda: sink.count() > 10, 5.0)
         assert emu.rate == 1000.0
+    finally:
+        tr.stop()
+
+
+@pytest.mark.parametrize('config, emu_kw, words', [
+    (DeviceConfig(data_rate=20000.0), {}, ['WriteDataRate', 'ERR_PAR_ABSBIG', 'data_rate']),
+    (DeviceConfig(data_type=P.FLOAT32), {'refuse': P.CMD_SET_TX_MODE}, ['SetTXMode float32', 'data_type']),
+    (DeviceConfig(channels=(1, 2, 7)), {}, ['sends 4 channels', 'tx_channels']),
+    (DeviceConfig(), {'matrix': True}, ['six-axis matrix']),
+])
+def test_device_that_cannot_produce_the_data_fails_once_with_a_clear_message(emu, config, emu_kw, words):
+    if 'refuse' in emu_kw:
+        emu.refuse_commands.add(emu_kw['refuse'])
+        emu.data_type = P.INT16
+    if emu_kw.get('matrix'):
+        emu.mode_flags = P.MODE_MATRIX_ACTIVE
+    tr, sink = run(emu, config)
+    try:
+        assert sink.wait(lambda: tr.state == FAILED, 5.0)
+        time.sleep(0.3)                              # no retry storm: one attempt only
+        assert tr.stats.setup_failures == 1 and tr.stats.connects == 0 and sink.count() == 0
+        for w in words:
+            assert w in tr.state_message, tr.state_message
+    finally:
+        tr.stop()
+    assert tr.state == FAILED
+
+
+def test_float32_from_a_device_that_starts_in_int16(tmp_path):
+    with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=200.0, data_type=P.INT16, channels=4) as emu:
+        emu.set_mvv([0.1, -0.2, 0.3, 0.4])
+        tr, sink = run(emu, DeviceConfig(data_type=P.FLOAT32))
+        try:
+            assert sink.wait(lambda: sink.count() > 20, 5.0)
+            assert emu.data_type == P.FLOAT32 and emu.requests['SetTXMode'] == 1
+            assert tr.identity.tx_data_type == P.INT16            # what the device said at connect
+            f = sink.frames[-1]
+            assert f.data_type == P.FLOAT32
+            np.testing.assert_allclose(f.values, [0.1, -0.2, 0.3, 0.4], rtol=1e-6)
+        finally:
+            tr.stop()
+
+
+def test_ok_parameters_changed_answers_are_success(tmp_path):
+    with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=200.0, data_type=P.INT16, channels=4,
+                      answer_changed=True, checksum=True) as emu:
+        cfg = DeviceConfig(data_rate=500.0, data_type=P.FLOAT32, tx_channels=3, user_offset={2: 0.5})
+        tr, sink = run(emu, cfg)
+        try:
+            assert sink.wait(lambda: sink.count() > 20, 5.0)
+            assert tr.stats.changed_answers == 4 and tr.stats.setup_failures == 0
+            assert tr.stats.connects == 1 and tr.stats.disconnects == 0          # no reconnect
+            assert (emu.rate, emu.data_type, emu.channels) == (500.0, P.FLOAT32, 3)
+        finally:
+            tr.stop()
+
+
+def test_identity_is_read_at_connect(emu):
+    emu.serial_no, emu.firmware = 21239876, (1, 58)
+    tr, sink = run(emu, DeviceConfig(channels=(1, 2, 3)))
+    try:
+        assert sink.wait(lambda: sink.count() > 5, 5.0)
+        ident = tr.identity
+        assert ident.serial_no == '21239876' and ident.firmware == '1.58'
+        assert ident.interface.model_name == 'GSV-8' and ident.interface.frame_objects == 4
+        assert ident.tx_data_type == P.FLOAT32 and not ident.matrix_active
+        assert sorted(ident.input_types) == [1, 2, 3]
+        assert ident.input_types[1].range_mvv == pytest.approx(3.5)
+        assert '21239876' in ident.summary()
     finally:
         tr.stop()
 

@@ -7,6 +7,14 @@ with response frames (GetValue with one measurement frame) and keeps the volatil
 forces in N and an inverse calibration (u = C⁻¹ F, F = C u as in the sensor's test report), from
 mV/V values set directly, or from a callback of time.
 
+It answers like a device as far as ME's own library (gsv86lib) shows one: ME's error codes
+(0x00 OK, 0x01 OK with parameters changed when `answer_changed`, 0x40 unknown command, 0x5B wrong
+number of parameters, 0x51-0x59 bad values), the device-information commands (GetInterface,
+GetSerialNo, GetFirmwareVersion, GetMode, GetTXMode, GetInputType, GetLastValueError), both
+interfaces (`checksum`: CRC-16 on measurement frames; a request with CRC-8 is answered with CRC-8)
+and start-up modes (`data_type`, e.g. int16). Answer layouts marked INFERRED in protocol.py are
+emulated as inferred there.
+
 ``unplug()`` closes the pty (a client sees the port vanish); ``replug()`` opens a new one and
 points the same stable symlink at it. Everything that touches the file descriptors runs in the
 emulator's own thread; public methods are thread-safe.
@@ -37,10 +45,15 @@ import numpy as np
 
 from prb_estimator.gsv8 import protocol as P
 
-# Error codes the emulator answers with. They are the emulator's own choice (the specification's
-# list on pp. 17–18 is not reproduced here); a client only needs "0 = OK".
-ERR_UNKNOWN_COMMAND = 0x01
-ERR_BAD_PARAMETER = 0x02
+# request payload lengths (bytes) per command: a different length is answered with 0x5B
+_PAYLOAD_LEN = {
+    P.CMD_GET_INTERFACE: 1, P.CMD_SET_ZERO: 1, P.CMD_READ_USER_SCALE: 1, P.CMD_WRITE_USER_SCALE: 5,
+    P.CMD_GET_SERIAL_NO: 0, P.CMD_STOP_TRANSMISSION: 0, P.CMD_START_TRANSMISSION: 0, P.CMD_GET_MODE: 0,
+    P.CMD_SET_MODE: 4, P.CMD_GET_FIRMWARE_VERSION: 0, P.CMD_GET_VALUE: 0, P.CMD_GET_LAST_VALUE_ERROR: 0,
+    P.CMD_GET_LAST_PROTOCOL_ERROR: 1, P.CMD_SET_TX_MAPPING: 3, P.CMD_GET_TX_MODE: 1, P.CMD_SET_TX_MODE: 3,
+    P.CMD_READ_DATA_RATE: 0, P.CMD_WRITE_DATA_RATE: 4, P.CMD_READ_USER_OFFSET: 1, P.CMD_WRITE_USER_OFFSET: 5,
+    P.CMD_GET_INPUT_TYPE: 2, P.CMD_SET_INPUT_TYPE: 2,
+}
 
 _OUT_LIMIT = 64 * 1024          # bytes queued for the pty before frames are dropped
 _MAX_BURST_S = 0.1              # a late stream catches up at most this much, older frames are dropped
@@ -58,14 +71,18 @@ class Gsv8Emulator:
     """GSV-8 emulator on a pty. Parameters mirror the device settings; see the module docstring."""
 
     def __init__(self, *, channels: int = 8, data_type: int = P.FLOAT32, checksum: bool = False,
-                 rate: float = 10.0, input_range: float = P.DEFAULT_INPUT_RANGE,
+                 rate: float = 10.0, input_range: Optional[float] = None,
                  calibration: Optional[Sequence] = None, force_channels: Sequence[int] = (1, 2, 3),
                  mvv_source: Optional[Callable[[float], Sequence[float]]] = None,
                  noise_mvv: float = 0.0, seed: Optional[int] = None, streaming: bool = True,
                  link: Optional[str] = None, path_file: Optional[str] = None,
-                 response_checksum: Optional[bool] = None):
+                 response_checksum: Optional[bool] = None, serial_no: int = 21230042,
+                 firmware: tuple = (1, 62), input_type: int = P.INPUT_BRIDGE_5V,
+                 answer_changed: bool = False, matrix_active: bool = False):
         if data_type not in P.VALUE_SIZE:
             raise ValueError(f'data_type must be 1 (int16), 2 (int24) or 3 (float32), got {data_type!r}')
+        if input_type not in P.BRIDGE_INPUT_RANGE_MVV:
+            raise ValueError(f'input_type must be a bridge type {sorted(P.BRIDGE_INPUT_RANGE_MVV)}, got {input_type!r}')
         if not 1 <= int(channels) <= P.MAX_CHANNELS:
             raise ValueError(f'channels must be 1..{P.MAX_CHANNELS}, got {channels}')
         if not 0 < float(rate) <= P.MAX_RATE[data_type]:
@@ -81,13 +98,21 @@ class Gsv8Emulator:
         self.data_type = int(data_type)
         self.checksum = bool(checksum)
         self.rate = float(rate)
-        self.input_range = float(input_range)
+        # input range per channel (mV/V), from the input type unless given
+        self.input_types = [int(input_type)] * P.MAX_CHANNELS
+        self.input_range = float(input_range) if input_range is not None else P.BRIDGE_INPUT_RANGE_MVV[input_type]
+        self._ranges = np.full(P.MAX_CHANNELS, self.input_range)
+        self.serial_no = int(serial_no)
+        self.firmware = tuple(int(x) for x in firmware)
+        self.answer_changed = bool(answer_changed)      # successful writes answer 0x01, not 0x00
+        self.mode_flags = P.MODE_MATRIX_ACTIVE if matrix_active else 0
+        self.stream_rate_factor = 1.0                   # streams at rate × this (a misreporting device)
         self.response_checksum = response_checksum
         self.streaming = bool(streaming)
         self.calibration = C
         self._cinv = np.linalg.inv(C)
         self.force_channels = fch
-        self.user_scale = [self.input_range] * P.MAX_CHANNELS   # float32 output in mV/V
+        self.user_scale = self._ranges.tolist()                  # float32 output in mV/V
         self.user_offset = [0.0] * P.MAX_CHANNELS
         self.zero = np.zeros(P.MAX_CHANNELS)                     # SetZero, subtracted in mV/V
         self._mvv = np.zeros(P.MAX_CHANNELS)
@@ -117,14 +142,17 @@ class Gsv8Emulator:
         self.requests = collections.Counter()   # command name -> count
         self.plug_count = 0
         self.errors = collections.Counter()       # unexpected exceptions in the emulator thread
-        self.refuse_commands: set = set()       # command numbers answered with ERR_BAD_PARAMETER
+        self.refuse_commands: set = set()       # command numbers answered with `refuse_code`
+        self.refuse_code = P.ERR_PAR
         self._inject = bytearray()
+        self._value_error_sat = 0              # channels saturated since the last GetLastValueError
         self._power_on = self._volatile()
 
     def _volatile(self) -> dict:
         return dict(channels=self.channels, data_type=self.data_type, rate=self.rate,
                     streaming=self.streaming, user_scale=list(self.user_scale),
-                    user_offset=list(self.user_offset))
+                    user_offset=list(self.user_offset), input_types=list(self.input_types),
+                    _ranges=self._ranges.tolist())
 
     # ------------------------------------------------------------------ public, thread-safe
     @property
@@ -190,6 +218,7 @@ class Gsv8Emulator:
             with self._lock:
                 for k, v in self._power_on.items():
                     setattr(self, k, list(v) if isinstance(v, list) else v)
+                self._ranges = np.asarray(self._ranges, float)
         self._control('replug', timeout)
 
     def close(self) -> None:
@@ -293,7 +322,7 @@ class Gsv8Emulator:
                 wl.append(fd)
             with self._lock:
                 if self.streaming:
-                    nxt = self._stream_t0 + (self._stream_sent + 1) / self.rate
+                    nxt = self._stream_t0 + (self._stream_sent + 1) / (self.rate * self.stream_rate_factor)
                     timeout = min(timeout, max(0.0, nxt - time.monotonic()))
         try:
             r, w, _ = select.select(rl, wl, [], timeout)
@@ -346,16 +375,17 @@ class Gsv8Emulator:
             if not self.streaming:
                 return
             now = time.monotonic()
-            due = int((now - self._stream_t0) * self.rate) - self._stream_sent
+            rate = self.rate * self.stream_rate_factor
+            due = int((now - self._stream_t0) * rate) - self._stream_sent
             if due <= 0:
                 return
-            cap = max(1, int(_MAX_BURST_S * self.rate))
+            cap = max(1, int(_MAX_BURST_S * rate))
             if due > cap:                       # fell behind (e.g. no reader): drop the oldest
                 self.frames_dropped += due - cap
                 self._stream_sent += due - cap
                 due = cap
-            t_first = self._stream_t0 + (self._stream_sent + 1) / self.rate - self._t0
-            frames = [self._frame(t_first + k / self.rate) for k in range(due)]
+            t_first = self._stream_t0 + (self._stream_sent + 1) / rate - self._t0
+            frames = [self._frame(t_first + k / rate) for k in range(due)]
             self._stream_sent += due
         data = b''.join(frames)
         if self._queue(data):
@@ -374,8 +404,8 @@ class Gsv8Emulator:
 
     def _output_mvv(self, u: np.ndarray) -> np.ndarray:
         """What a float32 frame carries: normalised raw × UserScale + UserOffset."""
-        fs = P.INT_FULL_SCALE * self.input_range
-        x = np.clip(u - self.zero, -fs, fs) / self.input_range
+        fs = P.INT_FULL_SCALE * self._ranges
+        x = np.clip(u - self.zero, -fs, fs) / self._ranges
         return x * np.asarray(self.user_scale) + np.asarray(self.user_offset)
 
     def _frame(self, t: float) -> bytes:
@@ -384,85 +414,154 @@ class Gsv8Emulator:
             u = u + self._rng.normal(0.0, self.noise_mvv, u.shape)
         u = u - self.zero
         n = self.channels
-        fs = P.INT_FULL_SCALE * self.input_range
-        saturated = bool(np.any(np.abs(u[:n]) > fs))
+        fs = P.INT_FULL_SCALE * self._ranges
+        over = np.abs(u) > fs
+        self._value_error_sat |= int(sum(1 << c for c in range(n) if over[c]))
+        saturated = bool(np.any(over[:n]))
         u = np.clip(u, -fs, fs)
         if self.data_type == P.FLOAT32:
-            vals = (u / self.input_range * np.asarray(self.user_scale) + np.asarray(self.user_offset))[:n]
+            vals = (u / self._ranges * np.asarray(self.user_scale) + np.asarray(self.user_offset))[:n]
         else:
             vals = u[:n]
         return P.encode_measurement(vals.tolist(), self.data_type, checksum=self.checksum,
                                     saturated=saturated, multi_axis_error=self.multi_axis_error,
-                                    input_range=self.input_range)
+                                    input_range=self._ranges[:n].tolist())
 
     # ------------------------------------------------------------------------ commands
-    def _respond(self, req: P.RequestFrame, error: int = 0, payload: bytes = b'') -> None:
+    def _respond(self, req: P.RequestFrame, error: int = P.ERR_OK, payload: bytes = b'') -> None:
         crc = req.checksum if self.response_checksum is None else self.response_checksum
         self._queue(P.encode_response(error, payload, checksum=crc))
+
+    def _done(self, req: P.RequestFrame, changed: bool = False) -> None:
+        """Answer a successful write: 0x01 when the device changed parameters on its own (or
+        always, with `answer_changed`), else 0x00."""
+        self._respond(req, P.ERR_OK_CHANGED if (changed or self.answer_changed) else P.ERR_OK)
 
     def _handle(self, req: P.RequestFrame) -> None:
         self.requests[req.name] += 1
         c, pl = req.command, req.payload
         with self._lock:
+            if c not in _PAYLOAD_LEN:
+                return self._respond(req, P.ERR_CMD_NOTKNOWN)
+            if len(pl) != _PAYLOAD_LEN[c]:
+                return self._respond(req, P.ERR_WRONG_PAR_NUM)
             if c in self.refuse_commands:
-                return self._respond(req, ERR_BAD_PARAMETER)
-            if c == P.CMD_STOP_TRANSMISSION:
-                self.streaming = False
-                self._out.clear()             # the device stops at once; nothing stale follows
-                return self._respond(req)
-            if c == P.CMD_START_TRANSMISSION:
-                if not self.streaming:
-                    self.streaming = True
-                    self._stream_t0, self._stream_sent = time.monotonic(), 0
-                return self._respond(req)
-            if c == P.CMD_GET_VALUE:
-                self._queue(self._frame(time.monotonic() - self._t0))
-                return None
-            if c == P.CMD_READ_DATA_RATE:
-                return self._respond(req, 0, struct.pack('>f', self.rate))
-            if c == P.CMD_WRITE_DATA_RATE and len(pl) == 4:
-                r = struct.unpack('>f', pl)[0]
-                if not 0 < r <= P.MAX_RATE[self.data_type]:
-                    return self._respond(req, ERR_BAD_PARAMETER)
-                self.rate = float(r)
+                return self._respond(req, self.refuse_code)
+            return self._command(req, c, pl)
+
+    def _command(self, req: P.RequestFrame, c: int, pl: bytes) -> None:
+        if c == P.CMD_STOP_TRANSMISSION:
+            self.streaming = False
+            self._out.clear()             # the device stops at once; nothing stale follows
+            return self._respond(req)
+        if c == P.CMD_START_TRANSMISSION:
+            if not self.streaming:
+                self.streaming = True
                 self._stream_t0, self._stream_sent = time.monotonic(), 0
-                return self._respond(req)
-            if c in (P.CMD_READ_USER_SCALE, P.CMD_READ_USER_OFFSET) and len(pl) == 1:
-                if not 1 <= pl[0] <= P.MAX_CHANNELS:
-                    return self._respond(req, ERR_BAD_PARAMETER)
-                arr = self.user_scale if c == P.CMD_READ_USER_SCALE else self.user_offset
-                return self._respond(req, 0, struct.pack('>f', arr[pl[0] - 1]))
-            if c in (P.CMD_WRITE_USER_SCALE, P.CMD_WRITE_USER_OFFSET) and len(pl) == 5:
-                ch, v = pl[0], struct.unpack('>f', pl[1:])[0]
-                if not 1 <= ch <= P.MAX_CHANNELS or not math.isfinite(v):
-                    return self._respond(req, ERR_BAD_PARAMETER)
-                arr = self.user_scale if c == P.CMD_WRITE_USER_SCALE else self.user_offset
-                arr[ch - 1] = float(v)
-                return self._respond(req)
-            if c == P.CMD_SET_ZERO and len(pl) == 1:
-                ch = pl[0]
-                if ch > P.MAX_CHANNELS:
-                    return self._respond(req, ERR_BAD_PARAMETER)
-                u = self._source_mvv(time.monotonic() - self._t0)
-                idx = range(P.MAX_CHANNELS) if ch == 0 else [ch - 1]
-                for i in idx:
-                    self.zero[i] = u[i]
-                return self._respond(req)
-            if c == P.CMD_SET_TX_MODE and len(pl) == 3:
-                index, value = P.decode_index_value(pl)
-                if index != P.TX_MODE_INDEX_DATA_TYPE or value not in P.VALUE_SIZE:
-                    return self._respond(req, ERR_BAD_PARAMETER)
-                self.data_type = int(value)
-                self.rate = min(self.rate, P.MAX_RATE[self.data_type])
-                return self._respond(req)
-            if c == P.CMD_SET_TX_MAPPING and len(pl) == 3:
-                index, value = P.decode_index_value(pl)
-                if index != P.TX_MAPPING_INDEX_COUNT or not 2 <= value <= P.MAX_CHANNELS:
-                    return self._respond(req, ERR_BAD_PARAMETER)
-                self.channels = int(value)
-                return self._respond(req)
-            known = c in P.COMMAND_NAMES
-            return self._respond(req, ERR_BAD_PARAMETER if known else ERR_UNKNOWN_COMMAND)
+            return self._respond(req)
+        if c == P.CMD_GET_VALUE:
+            self._queue(self._frame(time.monotonic() - self._t0))
+            return None
+        if c == P.CMD_READ_DATA_RATE:
+            return self._respond(req, P.ERR_OK, struct.pack('>f', self.rate))
+        if c == P.CMD_WRITE_DATA_RATE:
+            r = struct.unpack('>f', pl)[0]
+            if not r > 0:                                     # also NaN
+                return self._respond(req, P.ERR_PAR_ABSSMALL)
+            if r > P.MAX_RATE[self.data_type]:
+                return self._respond(req, P.ERR_PAR_ABSBIG)
+            self.rate = float(r)
+            self._stream_t0, self._stream_sent = time.monotonic(), 0
+            return self._done(req)
+        if c in (P.CMD_READ_USER_SCALE, P.CMD_READ_USER_OFFSET):
+            if not 1 <= pl[0] <= P.MAX_CHANNELS:
+                return self._respond(req, P.ERR_PAR_ADR)
+            arr = self.user_scale if c == P.CMD_READ_USER_SCALE else self.user_offset
+            return self._respond(req, P.ERR_OK, struct.pack('>f', arr[pl[0] - 1]))
+        if c in (P.CMD_WRITE_USER_SCALE, P.CMD_WRITE_USER_OFFSET):
+            ch, v = pl[0], struct.unpack('>f', pl[1:])[0]
+            if not 1 <= ch <= P.MAX_CHANNELS:
+                return self._respond(req, P.ERR_PAR_ADR)
+            if not math.isfinite(v):
+                return self._respond(req, P.ERR_PAR_DAT)
+            arr = self.user_scale if c == P.CMD_WRITE_USER_SCALE else self.user_offset
+            arr[ch - 1] = float(v)
+            return self._done(req)
+        if c == P.CMD_SET_ZERO:
+            ch = pl[0]
+            if ch > P.MAX_CHANNELS:
+                return self._respond(req, P.ERR_PAR_ADR)
+            u = self._source_mvv(time.monotonic() - self._t0)
+            for i in (range(P.MAX_CHANNELS) if ch == 0 else [ch - 1]):
+                self.zero[i] = u[i]
+            return self._done(req)
+        if c == P.CMD_SET_TX_MODE:
+            index, value = P.decode_index_value(pl)
+            if index != P.TX_MODE_INDEX_DATA_TYPE:
+                return self._respond(req, P.ERR_PAR_ADR)
+            if value == P.TX_MODE_INT32:                      # no serial frame type for it
+                return self._respond(req, P.ERR_PAR_NOTIMPL)
+            if value not in P.TX_MODE_DATA_TYPE:
+                return self._respond(req, P.ERR_PAR_DAT)
+            self.data_type = P.TX_MODE_DATA_TYPE[value]
+            changed = self.rate > P.MAX_RATE[self.data_type]  # the rate must come down: "changed"
+            self.rate = min(self.rate, P.MAX_RATE[self.data_type])
+            return self._done(req, changed)
+        if c == P.CMD_GET_TX_MODE:
+            if pl[0] != P.TX_MODE_INDEX_DATA_TYPE:
+                return self._respond(req, P.ERR_PAR_ADR)
+            return self._respond(req, P.ERR_OK, struct.pack('>H', P.TX_MODE_CODES[self.data_type]))
+        if c == P.CMD_SET_TX_MAPPING:
+            index, value = P.decode_index_value(pl)
+            if index != P.TX_MAPPING_INDEX_COUNT:
+                return self._respond(req, P.ERR_PAR_ADR)
+            if not 2 <= value <= P.MAX_CHANNELS:
+                return self._respond(req, P.ERR_PAR_ABSBIG if value > P.MAX_CHANNELS else P.ERR_PAR_ABSSMALL)
+            self.channels = int(value)
+            return self._done(req)
+        if c == P.CMD_GET_INTERFACE:
+            if pl[0] != 0:
+                return self._respond(req, P.ERR_PAR_ADR)
+            info = P.InterfaceInfo(P.MODEL_GSV8, self.channels, self.streaming, self.data_type, False, False, 0)
+            return self._respond(req, P.ERR_OK, P.encode_interface(info))
+        if c == P.CMD_GET_SERIAL_NO:
+            return self._respond(req, P.ERR_OK, struct.pack('>I', self.serial_no))
+        if c == P.CMD_GET_FIRMWARE_VERSION:
+            return self._respond(req, P.ERR_OK, struct.pack('>HH', *self.firmware))
+        if c == P.CMD_GET_MODE:
+            return self._respond(req, P.ERR_OK, struct.pack('>I', self.mode_flags))
+        if c == P.CMD_SET_MODE:
+            self.mode_flags = struct.unpack('>I', pl)[0]
+            return self._done(req)
+        if c == P.CMD_GET_INPUT_TYPE:
+            ch, index = pl[0], pl[1]
+            if not 1 <= ch <= P.MAX_CHANNELS:
+                return self._respond(req, P.ERR_PAR_ADR)
+            t = self.input_types[ch - 1] if index == P.INPUT_TYPE_CURRENT else index
+            if t not in P.INPUT_TYPE_NAMES:
+                return self._respond(req, P.ERR_PAR_ADR)
+            if t not in P.BRIDGE_INPUT_RANGE_MVV:            # this emulated model: bridges only
+                return self._respond(req, P.ERR_PAR_NOTIMPL)
+            code = int(round(P.BRIDGE_INPUT_RANGE_MVV[t] / P.INPUT_RANGE_UNIT))
+            return self._respond(req, P.ERR_OK, bytes((t,)) + struct.pack('>I', code))
+        if c == P.CMD_SET_INPUT_TYPE:
+            ch, t = pl[0], pl[1]
+            if ch > P.MAX_CHANNELS:
+                return self._respond(req, P.ERR_PAR_ADR)
+            if t not in P.INPUT_TYPE_NAMES:
+                return self._respond(req, P.ERR_PAR_DAT)
+            if t not in P.BRIDGE_INPUT_RANGE_MVV:
+                return self._respond(req, P.ERR_PAR_NOTIMPL)
+            for i in (range(P.MAX_CHANNELS) if ch == 0 else [ch - 1]):
+                self.input_types[i] = t
+                self._ranges[i] = P.BRIDGE_INPUT_RANGE_MVV[t]
+                self.user_scale[i] = self._ranges[i]          # INFERRED: the scale follows, output stays mV/V
+            return self._done(req)
+        if c == P.CMD_GET_LAST_VALUE_ERROR:
+            sat, self._value_error_sat = self._value_error_sat, 0
+            return self._respond(req, P.ERR_OK, bytes((sat & 0xFF, 0)))
+        # GetLastProtokollError: not emulated
+        return self._respond(req, P.ERR_CMD_NOTIMPL)
 
 
 # ------------------------------------------------------------------------------- CLI
@@ -476,6 +575,8 @@ def main(argv=None) -> int:
     ap.add_argument('--type', choices=sorted(P.DATA_TYPE_BY_NAME), default='float32')
     ap.add_argument('--channels', type=int, default=8, help='channels sent (1..8)')
     ap.add_argument('--checksum', action='store_true', help='CRC-16 on measurement frames')
+    ap.add_argument('--answer-changed', action='store_true',
+                    help="answer successful writes with 0x01 ('OK, parameters changed')")
     ap.add_argument('--force', type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=('FX', 'FY', 'FZ'),
                     help='force on the sensor, N')
     ap.add_argument('--sine', type=float, default=0.0, metavar='HZ',
@@ -486,7 +587,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     emu = Gsv8Emulator(channels=a.channels, data_type=P.DATA_TYPE_BY_NAME[a.type], checksum=a.checksum,
                        rate=a.rate, calibration=a.calibration, noise_mvv=a.noise, link=a.link,
-                       path_file=a.path_file)
+                       path_file=a.path_file, answer_changed=a.answer_changed)
     f0 = np.asarray(a.force, float)
     if a.sine > 0:
         cinv = emu._cinv

@@ -17,6 +17,12 @@ Specification GSV-6/GSV-8" (see /work/shared/design/gsv8-protocol.md):
 Measurement values are decoded to mV/V: float32 frames carry scaled values (normalised raw ×
 UserScale + UserOffset, mV/V with the default scale); integer frames are binary offset and are
 converted with (raw − 0x8000) · 1.05 / 2^15 · input range (int16; int24 likewise with 2^23).
+
+Where the values come from. "seen": in bytes or code of ME-Systeme's own Python libraries
+(gsv86lib 0.1.1 on PyPI, wrapped from ME's gsv8pypi_python3: command numbers, request layouts,
+the error table, SetTXMode codes, GetInterface and GetMode decoding) or in the specification
+excerpts of the design notes. "INFERRED": derived from the rules or chosen by us, never seen;
+each such value says so where it is defined, and README's K3D40 section lists them.
 """
 from __future__ import annotations
 
@@ -46,35 +52,111 @@ MAX_CHANNELS = 8               # GSV-8
 DEFAULT_INPUT_RANGE = 3.5      # mV/V
 INT_FULL_SCALE = 1.05          # integer full scale is 1.05 × input range
 
-# command numbers
-CMD_STOP_TRANSMISSION = 0x23
-CMD_START_TRANSMISSION = 0x24
-CMD_GET_VALUE = 0x3B
+# command numbers (all seen in ME's gsv86lib / gsv8pypi command table, GSV6_AnfrageCodes.py)
+CMD_GET_INTERFACE = 0x01
 CMD_SET_ZERO = 0x0C
 CMD_READ_USER_SCALE = 0x14
 CMD_WRITE_USER_SCALE = 0x15
+CMD_GET_SERIAL_NO = 0x1F
+CMD_STOP_TRANSMISSION = 0x23
+CMD_START_TRANSMISSION = 0x24
+CMD_GET_MODE = 0x26
+CMD_SET_MODE = 0x27
+CMD_GET_FIRMWARE_VERSION = 0x2B
+CMD_GET_VALUE = 0x3B
+CMD_GET_LAST_PROTOCOL_ERROR = 0x42   # from the specification (design notes), not in ME's table
+CMD_GET_LAST_VALUE_ERROR = 0x43      # from the specification (design notes), not in ME's table
+CMD_SET_TX_MAPPING = 0x4A            # from the specification (design notes), not in ME's table
+CMD_GET_TX_MODE = 0x80
+CMD_SET_TX_MODE = 0x81
 CMD_READ_DATA_RATE = 0x8A
 CMD_WRITE_DATA_RATE = 0x8B
 CMD_READ_USER_OFFSET = 0x9A
 CMD_WRITE_USER_OFFSET = 0x9B
-CMD_SET_TX_MODE = 0x81
-CMD_SET_TX_MAPPING = 0x4A
+CMD_GET_INPUT_TYPE = 0xA2
 CMD_SET_INPUT_TYPE = 0xA3
-CMD_GET_LAST_VALUE_ERROR = 0x43
-CMD_GET_LAST_PROTOCOL_ERROR = 0x42
 
 COMMAND_NAMES = {
+    CMD_GET_INTERFACE: 'GetInterface', CMD_SET_ZERO: 'SetZero', CMD_READ_USER_SCALE: 'ReadUserScale',
+    CMD_WRITE_USER_SCALE: 'WriteUserScale', CMD_GET_SERIAL_NO: 'GetSerialNo',
     CMD_STOP_TRANSMISSION: 'StopTransmission', CMD_START_TRANSMISSION: 'StartTransmission',
-    CMD_GET_VALUE: 'GetValue', CMD_SET_ZERO: 'SetZero', CMD_READ_USER_SCALE: 'ReadUserScale',
-    CMD_WRITE_USER_SCALE: 'WriteUserScale', CMD_READ_DATA_RATE: 'ReadDataRate',
+    CMD_GET_MODE: 'GetMode', CMD_SET_MODE: 'SetMode', CMD_GET_FIRMWARE_VERSION: 'GetFirmwareVersion',
+    CMD_GET_VALUE: 'GetValue', CMD_GET_LAST_PROTOCOL_ERROR: 'GetLastProtokollError',
+    CMD_GET_LAST_VALUE_ERROR: 'GetLastValueError', CMD_SET_TX_MAPPING: 'SetTXmapping',
+    CMD_GET_TX_MODE: 'GetTXMode', CMD_SET_TX_MODE: 'SetTXMode', CMD_READ_DATA_RATE: 'ReadDataRate',
     CMD_WRITE_DATA_RATE: 'WriteDataRate', CMD_READ_USER_OFFSET: 'ReadUserOffset',
-    CMD_WRITE_USER_OFFSET: 'WriteUserOffset', CMD_SET_TX_MODE: 'SetTXMode',
-    CMD_SET_TX_MAPPING: 'SetTXmapping', CMD_SET_INPUT_TYPE: 'SetInputType',
-    CMD_GET_LAST_VALUE_ERROR: 'GetLastValueError', CMD_GET_LAST_PROTOCOL_ERROR: 'GetLastProtokollError',
+    CMD_WRITE_USER_OFFSET: 'WriteUserOffset', CMD_GET_INPUT_TYPE: 'GetInputType',
+    CMD_SET_INPUT_TYPE: 'SetInputType',
 }
 
-# response error codes we name ourselves (the full list is on pp. 17–18 of the specification)
+# Response error codes: ME's table (GSV6_ErrorCodes.py in gsv86lib, = pp. 17-18 of the
+# specification), seen. 0x00 and 0x01 are both success: 0x01 = "OK, parameters changed" (the
+# device adjusted something, e.g. a data rate rounded to what it can do).
 ERR_OK = 0x00
+ERR_OK_CHANGED = 0x01
+ERR_CMD_NOTKNOWN = 0x40
+ERR_CMD_NOTIMPL = 0x41
+ERR_FRAME_ERROR = 0x42
+ERR_PAR = 0x50
+ERR_PAR_ADR = 0x51
+ERR_PAR_DAT = 0x52
+ERR_PAR_BITS = 0x53
+ERR_PAR_ABSBIG = 0x54
+ERR_PAR_ABSSMALL = 0x55
+ERR_PAR_COMBI = 0x56
+ERR_PAR_RELBIG = 0x57
+ERR_PAR_RELSMALL = 0x58
+ERR_PAR_NOTIMPL = 0x59
+ERR_PAR_TIMEOUT = 0x5A
+ERR_WRONG_PAR_NUM = 0x5B
+SUCCESS_CODES = frozenset((ERR_OK, ERR_OK_CHANGED))
+
+ERROR_CODES = {   # code -> (ME's short name, meaning; English after ME's German texts)
+    0x00: ('ERR_OK', 'command executed without error'),
+    0x01: ('ERR_OK_CHANGED', 'command executed without error, parameters were changed'),
+    0x40: ('ERR_CMD_NOTKNOWN', 'command unknown'),
+    0x41: ('ERR_CMD_NOTIMPL', 'command known but not supported by this device'),
+    0x42: ('ERR_FRAME_ERROR', 'the command frame is malformed'),
+    0x50: ('ERR_PAR', 'wrong parameter'),
+    0x51: ('ERR_PAR_ADR', 'wrong index or address'),
+    0x52: ('ERR_PAR_DAT', 'wrong data in a parameter'),
+    0x53: ('ERR_PAR_BITS', 'wrong bits in a parameter'),
+    0x54: ('ERR_PAR_ABSBIG', 'absolute value of a parameter too large'),
+    0x55: ('ERR_PAR_ABSMALL', 'absolute value of a parameter too small'),
+    0x56: ('ERR_PAR_COMBI', 'parameter combination is wrong'),
+    0x57: ('ERR_PAR_RELBIG', 'a parameter is too large relative to the others'),
+    0x58: ('ERR_PAR_RELSMALL', 'a parameter is too small relative to the others'),
+    0x59: ('ERR_PAR_NOTIMPL', 'the command does not support this parameter'),
+    0x5A: ('ERR_PAR_TIMEOUT', 'the parameters did not arrive within 200 ms'),
+    0x5B: ('ERR_WRONG_PAR_NUM', 'number of parameters does not fit the command'),
+    0x5C: ('ERR_PAR_NOFIT_SETTINGS', 'parameter does not fit the settings'),
+    0x5E: ('ERR_MEMORY_WRONG_COND', 'memory access condition not met'),
+    0x5F: ('ERR_MEMORY_ACCESS_DENIED', 'memory access denied'),
+    0x70: ('ERR_ACC_DEN', 'not executed: permission missing'),
+    0x71: ('ERR_ACC_BLK', 'not executed: blocking is set'),
+    0x72: ('ERR_ACC_PWD', 'password wrong or missing'),
+    0x74: ('ERR_ACC_MAXWR', 'maximum number of executions exceeded'),
+    0x75: ('ERR_ACC_PORT', 'no write permission on this port'),
+    0x80: ('ERR_INTERNA', 'internal exception'),
+    0x81: ('ERR_ARITH', 'internal arithmetic error'),
+    0x82: ('ERR_INTER_ADC', 'ADC misbehaves'),
+    0x83: ('ERR_MWERT_ERR', 'error in the measured value'),
+    0x84: ('ERR_EEPROM', 'EEPROM error'),
+    0x91: ('ERR_RET_TXBUF', 'transmit buffer overflow'),
+    0x92: ('ERR_RET_BUSY', 'CPU busy'),
+    0x99: ('ERR_RET_RXBUF', 'receive buffer full'),
+}
+
+
+def is_success(code: int) -> bool:
+    """0x00 (OK) and 0x01 (OK, parameters changed) are success; everything else is an error."""
+    return code in SUCCESS_CODES
+
+
+def error_text(code: int) -> str:
+    """'0x50 ERR_PAR (wrong parameter)' for logs and error messages."""
+    name, meaning = ERROR_CODES.get(code, ('unknown error code', 'not in ME\'s table'))
+    return f'0x{code:02X} {name} ({meaning})'
 
 
 class ProtocolError(ValueError):
@@ -182,7 +264,8 @@ class MeasurementFrame(NamedTuple):
 
 
 class ResponseFrame(NamedTuple):
-    """A response: error code (0 = OK) and payload bytes."""
+    """A response: error code (0x00 OK, 0x01 OK with parameters changed, else an error; see
+    ERROR_CODES) and payload bytes."""
 
     error: int
     payload: bytes
@@ -190,7 +273,12 @@ class ResponseFrame(NamedTuple):
 
     @property
     def ok(self) -> bool:
-        return self.error == ERR_OK
+        return self.error in SUCCESS_CODES
+
+    @property
+    def changed(self) -> bool:
+        """The device accepted the command and changed parameters (0x01)."""
+        return self.error == ERR_OK_CHANGED
 
     def float_value(self) -> float:
         """The payload as one big-endian float32 (ReadDataRate, ReadUserScale, ...)."""
@@ -219,9 +307,10 @@ def _int_scale(data_type: int, input_range: float) -> tuple:
 
 def encode_measurement(values: Sequence[float], data_type: int = FLOAT32, *, checksum: bool = False,
                        saturated: bool = False, multi_axis_error: bool = False,
-                       input_range: float = DEFAULT_INPUT_RANGE) -> bytes:
+                       input_range=DEFAULT_INPUT_RANGE) -> bytes:
     """Build a measurement frame from channel values in mV/V. Integer types are clipped to their
-    code range (and should then carry `saturated`)."""
+    code range (and should then carry `saturated`); `input_range` (mV/V) is one value or one
+    per channel."""
     n = len(values)
     if not 1 <= n <= MAX_CHANNELS:
         raise ProtocolError(f'a measurement frame carries 1..{MAX_CHANNELS} channels, got {n}')
@@ -237,9 +326,11 @@ def encode_measurement(values: Sequence[float], data_type: int = FLOAT32, *, che
     if data_type == FLOAT32:
         body += struct.pack('>%df' % n, *values)
     else:
-        offset, k = _int_scale(data_type, input_range)
+        ranges = [float(input_range)] * n if isinstance(input_range, (int, float)) else list(input_range)[:n]
+        offset = _int_scale(data_type, 1.0)[0]
         top = 2 * offset - 1
-        codes = [min(top, max(0, int(round(v / k)) + offset)) for v in values]
+        codes = [min(top, max(0, int(round(v / _int_scale(data_type, r)[1])) + offset))
+                 for v, r in zip(values, ranges)]
         if data_type == INT16:
             body += struct.pack('>%dH' % n, *codes)
         else:
@@ -340,22 +431,49 @@ def set_zero(channel: int = 0, *, checksum: bool = False) -> bytes:
     return encode_request(CMD_SET_ZERO, bytes((_channel(channel, allow_all=True),)), checksum=checksum)
 
 
-# SetTXMode / SetTXmapping: the command numbers and indices are from the specification; the
-# payload layout (index uint8, value uint16 big-endian) is inferred, not seen in ME's scripts.
+# SetTXMode (0x81): payload = index (uint8) + value (uint16 big-endian); index 1 = data type of the
+# measured values. Seen in ME's library: float32 `AA 93 81 01 00 10 85` (buildSetTXModeToFloat),
+# int16 value 0x0001, int32 value 0x0004 (gsv8pypi buildSetTXModeToInt16 / ToInt32).
 TX_MODE_INDEX_DATA_TYPE = 1
+TX_MODE_INT32 = 0x0004            # seen; no measurement-frame data type carries int32 on serial
+TX_MODE_CODES = {INT16: 0x0001,   # seen
+                 INT24: 0x0002,   # INFERRED (the bit between int16 0x0001 and int32 0x0004)
+                 FLOAT32: 0x0010}  # seen
+TX_MODE_DATA_TYPE = {v: k for k, v in TX_MODE_CODES.items()}
+# SetTXmapping (0x4A): index 0 = number of channels sent; payload layout (index uint8, value
+# uint16) INFERRED from SetTXMode's, not seen in ME's code.
 TX_MAPPING_INDEX_COUNT = 0
 
 
 def set_tx_mode(data_type: int, *, checksum: bool = False) -> bytes:
-    """SetTXMode index 1 = data type (1 int16, 2 int24, 3 float32): AA 93 81 01 00 dt 85."""
-    if data_type not in VALUE_SIZE:
+    """SetTXMode index 1 = data type, ME's codes: int16 AA 93 81 01 00 01 85, float32
+    AA 93 81 01 00 10 85 (seen), int24 AA 93 81 01 00 02 85 (inferred)."""
+    if data_type not in TX_MODE_CODES:
         raise ProtocolError(f'unknown data type {data_type!r} (1 int16, 2 int24, 3 float32)')
-    return encode_request(CMD_SET_TX_MODE, struct.pack('>BH', TX_MODE_INDEX_DATA_TYPE, data_type),
+    return encode_request(CMD_SET_TX_MODE, struct.pack('>BH', TX_MODE_INDEX_DATA_TYPE, TX_MODE_CODES[data_type]),
                           checksum=checksum)
 
 
+def get_tx_mode(index: int = TX_MODE_INDEX_DATA_TYPE, *, checksum: bool = False) -> bytes:
+    """GetTXMode (0x80) with one index byte: AA 91 80 01 85; answered with the uint16 value of
+    that index (INFERRED from SetTXMode's layout; ME's gsv8pypi builds this request with the
+    SetTXMode number 0x81 by mistake, which a device answers with 0x5B)."""
+    if not 0 <= int(index) <= 0xFF:
+        raise ProtocolError(f'TX mode index must be 0..255, got {index!r}')
+    return encode_request(CMD_GET_TX_MODE, bytes((int(index),)), checksum=checksum)
+
+
+def decode_tx_mode(payload: bytes) -> Optional[int]:
+    """GetTXMode answer (uint16, ME's codes) → data type INT16 / INT24 / FLOAT32, or None for a
+    code no measurement frame carries (int32) or an unknown one."""
+    if len(payload) != 2:
+        raise ProtocolError(f'GetTXMode answer has 2 bytes, got {len(payload)}')
+    return TX_MODE_DATA_TYPE.get(struct.unpack('>H', payload)[0])
+
+
 def set_tx_mapping(n_channels: int, *, checksum: bool = False) -> bytes:
-    """SetTXmapping index 0 = number of channels sent (2..8 on USB): AA 93 4A 00 00 n 85."""
+    """SetTXmapping index 0 = number of channels sent (2..8 on USB): AA 93 4A 00 00 n 85
+    (payload layout inferred)."""
     if not isinstance(n_channels, int) or not 2 <= n_channels <= MAX_CHANNELS:
         raise ProtocolError(f'number of channels sent must be 2..{MAX_CHANNELS}, got {n_channels!r}')
     return encode_request(CMD_SET_TX_MAPPING, struct.pack('>BH', TX_MAPPING_INDEX_COUNT, n_channels),
@@ -367,6 +485,149 @@ def decode_index_value(payload: bytes) -> tuple:
     if len(payload) != 3:
         raise ProtocolError(f'index/value payload has 3 bytes, got {len(payload)}')
     return struct.unpack('>BH', payload)
+
+
+# ------------------------------------------------------------------------ device information
+
+class InterfaceInfo(NamedTuple):
+    """GetInterface index 0 (4 bytes), decoded as ME's gsv8pypi decodeGetInterface does (seen)."""
+
+    model: int               # byte 0 bits 5:0: 0x06 GSV-6, 0x08 GSV-8
+    frame_objects: int       # byte 1 bits 7:4: objects (channels) per measurement frame
+    transmitting: bool       # byte 1 bit 3: measurement transmission on
+    data_type: int           # byte 1 bits 2:0: 1 int16, 2 int24, 3 float32
+    write_protected_port: bool   # byte 2 bit 7
+    write_protected: bool        # byte 2 bit 6
+    descriptors: int         # byte 3
+
+    @property
+    def model_name(self) -> str:
+        return {0x06: 'GSV-6', 0x08: 'GSV-8'}.get(self.model, f'model 0x{self.model:02X}')
+
+
+MODEL_GSV8 = 0x08
+
+
+def get_interface(*, checksum: bool = False) -> bytes:
+    """GetInterface index 0: AA 91 01 00 85 (seen: gsv8pypi buildGetInterface())."""
+    return encode_request(CMD_GET_INTERFACE, b'\x00', checksum=checksum)
+
+
+def encode_interface(info: InterfaceInfo) -> bytes:
+    return bytes((info.model & 0x3F,
+                  ((info.frame_objects & 0x0F) << 4) | (0x08 if info.transmitting else 0) | (info.data_type & 0x07),
+                  (0x80 if info.write_protected_port else 0) | (0x40 if info.write_protected else 0),
+                  info.descriptors & 0xFF))
+
+
+def decode_interface(payload: bytes) -> InterfaceInfo:
+    if len(payload) < 4:
+        raise ProtocolError(f'GetInterface answer has 4 bytes, got {len(payload)}')
+    b = payload
+    return InterfaceInfo(b[0] & 0x3F, (b[1] & 0xF0) >> 4, bool(b[1] & 0x08), b[1] & 0x07,
+                         bool(b[2] & 0x80), bool(b[2] & 0x40), b[3])
+
+
+def get_serial_no(*, checksum: bool = False) -> bytes:
+    """GetSerialNo: AA 90 1F 85 (seen: gsv8pypi buildGetSerialNo)."""
+    return encode_request(CMD_GET_SERIAL_NO, checksum=checksum)
+
+
+def decode_serial_no(payload: bytes) -> str:
+    """Serial number as text. Answer layout INFERRED: uint32 big-endian (ME prints 8 digits);
+    other lengths are shown as hex so nothing is silently misread."""
+    if len(payload) == 4:
+        return f'{struct.unpack(">I", payload)[0]:08d}'
+    if not payload:
+        raise ProtocolError('GetSerialNo answer is empty')
+    return payload.hex().upper()
+
+
+def get_firmware_version(*, checksum: bool = False) -> bytes:
+    """GetFirmwareVersion: AA 90 2B 85 (seen: gsv8pypi buildgetFirmwareVersion)."""
+    return encode_request(CMD_GET_FIRMWARE_VERSION, checksum=checksum)
+
+
+def decode_firmware_version(payload: bytes) -> str:
+    """Firmware version as text. Answer layout INFERRED: uint16 major, uint16 minor
+    ('1.56'); other lengths as hex."""
+    if len(payload) == 4:
+        major, minor = struct.unpack('>HH', payload)
+        return f'{major}.{minor:02d}'
+    if not payload:
+        raise ProtocolError('GetFirmwareVersion answer is empty')
+    return payload.hex().upper()
+
+
+MODE_MATRIX_ACTIVE = 0x00000001   # GetMode bit 0 of byte 3: six-axis matrix on (seen: isSixAxisMatrixActive)
+
+
+def get_mode(*, checksum: bool = False) -> bytes:
+    """GetMode: AA 90 26 85, answered with 4 bytes of mode flags (seen)."""
+    return encode_request(CMD_GET_MODE, checksum=checksum)
+
+
+def decode_mode(payload: bytes) -> int:
+    if len(payload) != 4:
+        raise ProtocolError(f'GetMode answer has 4 bytes, got {len(payload)}')
+    return struct.unpack('>I', payload)[0]
+
+
+# Input types (SetInputType 0xA3 / GetInputType 0xA2 type byte; numbers and names seen in
+# gsv86lib's setInputTypeTo* methods). Input ranges of the bridge types: 5 V = 3.5 mV/V (design
+# notes); 8.75 V = 2.0 and 2.5 V = 7.0 mV/V are INFERRED (the same ±17.5 mV input span).
+INPUT_BRIDGE_8V75, INPUT_BRIDGE_5V, INPUT_BRIDGE_2V5, INPUT_SINGLE_ENDED, INPUT_PT1000, INPUT_K_TYPE = range(6)
+INPUT_TYPE_NAMES = {0: 'bridge 8.75 V', 1: 'bridge 5 V', 2: 'bridge 2.5 V', 3: 'single-ended',
+                    4: 'PT1000', 5: 'thermocouple K'}
+BRIDGE_INPUT_RANGE_MVV = {INPUT_BRIDGE_8V75: 2.0, INPUT_BRIDGE_5V: 3.5, INPUT_BRIDGE_2V5: 7.0}
+INPUT_TYPE_CURRENT = 0xFF          # GetInputType index: "the type set now" (seen: getInputType(ch, 0xFF))
+INPUT_RANGE_UNIT = 0.01            # GetInputType range value in 0.01 mV/V: INFERRED from gsv8pypi's
+                                   # setUserScaleBySensor, which scales by (value / 100)
+
+
+class InputTypeInfo(NamedTuple):
+    input_type: int          # answer byte 0
+    range_code: int          # answer bytes 1..4, uint32
+
+    @property
+    def range_mvv(self) -> float:
+        return self.range_code * INPUT_RANGE_UNIT
+
+    @property
+    def name(self) -> str:
+        return INPUT_TYPE_NAMES.get(self.input_type, f'type {self.input_type}')
+
+
+def get_input_type(channel: int, index: int = INPUT_TYPE_CURRENT, *, checksum: bool = False) -> bytes:
+    """GetInputType: AA 92 A2 ch index 85 (seen: buildReadInputType); index 0xFF = current type."""
+    return encode_request(CMD_GET_INPUT_TYPE, bytes((_channel(channel), int(index) & 0xFF)), checksum=checksum)
+
+
+def decode_input_type(payload: bytes) -> InputTypeInfo:
+    if len(payload) != 5:
+        raise ProtocolError(f'GetInputType answer has 5 bytes, got {len(payload)}')
+    return InputTypeInfo(payload[0], struct.unpack('>I', payload[1:5])[0])
+
+
+def set_input_type(channel: int, input_type: int, *, checksum: bool = False) -> bytes:
+    """SetInputType: AA 92 A3 ch type 85 (seen: buildSetInputTypeGSV8; channel 0 = all)."""
+    if input_type not in INPUT_TYPE_NAMES:
+        raise ProtocolError(f'input type must be 0..5 ({INPUT_TYPE_NAMES}), got {input_type!r}')
+    return encode_request(CMD_SET_INPUT_TYPE, bytes((_channel(channel, allow_all=True), input_type)),
+                          checksum=checksum)
+
+
+def get_last_value_error(*, checksum: bool = False) -> bytes:
+    """GetLastValueError: AA 90 43 85; answer INFERRED: two bytes, channel bit masks (bit 0 =
+    channel 1) of input saturation and of a broken bridge."""
+    return encode_request(CMD_GET_LAST_VALUE_ERROR, checksum=checksum)
+
+
+def decode_last_value_error(payload: bytes) -> tuple:
+    """→ (saturated channels, broken-bridge channels), 1-based lists (layout inferred)."""
+    if len(payload) != 2:
+        raise ProtocolError(f'GetLastValueError answer has 2 bytes (inferred), got {len(payload)}')
+    return ([c + 1 for c in range(8) if payload[0] >> c & 1], [c + 1 for c in range(8) if payload[1] >> c & 1])
 
 
 # ------------------------------------------------------------------------------------ parser
@@ -550,7 +811,8 @@ class StreamParser:
                 pos = j
                 continue
             end = i + length
-            if buf[end - 1] != 0x85:
+            if buf[end - 1] != 0x85 or (f.kind == RESPONSE and buf[i + 2] not in ERROR_CODES):
+                # (ME's parser likewise refuses a response whose error code is not in the table)
                 self._discard(1)
                 pos = i + 1
                 continue

@@ -1,11 +1,17 @@
 """Serial transport for a GSV-8 on pyserial: connect, configure what was asked, stream, reconnect.
 
-One reader thread owns the port. It opens the port, stops streaming, drains and flushes, reads
-the data rate, changes only the settings a caller asked for and that differ from what the device
-reports (read back first, verified after writing), starts streaming and then blocks in
-``read()`` with a timeout (no busy polling). When the port vanishes, errors, or goes silent for
-``data_timeout`` s, it closes the port and tries again every ``reconnect_interval`` s until
-stopped. Every wait has a timeout.
+One reader thread owns the port. It opens the port (``_open_port``), stops streaming, drains and
+flushes, reads the device's identity (serial number, firmware, interface, mode, TX mode, input
+types: ``DeviceIdentity``), reads the data rate, changes only the settings a caller asked for and
+that differ from what the device reports (read back first, verified after writing), starts
+streaming and then blocks in ``read()`` with a timeout (no busy polling). When the port vanishes,
+errors, or goes silent for ``data_timeout`` s, it closes the port (``_close_port``) and tries
+again every ``reconnect_interval`` s until stopped. Every wait has a timeout.
+
+Answers 0x00 and 0x01 ("OK, parameters changed") are both success. A device whose mode cannot
+produce the configured data (a parameter refused with a permanent error code, the amplifier's
+own matrix on, too few channels sent) is not retried: the transport enters FAILED with a
+message saying what to change, and stays there until stopped.
 
 Callbacks run in the reader thread: ``on_frames(frames, t_receipt)`` with the list of
 MeasurementFrame of one read (t_receipt = time.time() right after the read returned) and
@@ -28,8 +34,12 @@ from prb_estimator.gsv8 import protocol as P
 log = logging.getLogger(__name__)
 
 # connection states
-STOPPED, CONNECTING, CONFIGURING, STREAMING, DISCONNECTED = (
-    'stopped', 'connecting', 'configuring', 'streaming', 'disconnected')
+STOPPED, CONNECTING, CONFIGURING, STREAMING, DISCONNECTED, FAILED = (
+    'stopped', 'connecting', 'configuring', 'streaming', 'disconnected', 'failed')
+
+# error codes that will not change on a retry (the command or its parameter is wrong for this
+# device); others (busy, buffer full, frame error, parameter timeout) may pass next time
+TRANSIENT_ERRORS = frozenset((P.ERR_FRAME_ERROR, P.ERR_PAR_TIMEOUT, 0x91, 0x92, 0x99))
 
 
 @dataclass
@@ -41,6 +51,7 @@ class DeviceConfig:
     tx_channels: int = 0                        # number of channels sent (2..8)
     user_scale: dict = field(default_factory=dict)    # channel (1..8) -> scale
     user_offset: dict = field(default_factory=dict)   # channel (1..8) -> offset
+    channels: tuple = ()                        # channels (1..8) the caller reads: identity, checks
 
     def validate(self) -> None:
         if self.data_rate < 0:
@@ -58,6 +69,34 @@ class DeviceConfig:
                     raise ValueError(f'{name}: channel {ch} is not in 1..8')
 
 
+@dataclass
+class DeviceIdentity:
+    """What the device says about itself at connect; None = did not answer (older firmware)."""
+
+    serial_no: Optional[str] = None
+    firmware: Optional[str] = None
+    interface: Optional[P.InterfaceInfo] = None
+    mode_flags: Optional[int] = None
+    tx_data_type: Optional[int] = None          # GetTXMode index 1, as a data type
+    input_types: dict = field(default_factory=dict)   # channel -> P.InputTypeInfo
+
+    @property
+    def matrix_active(self) -> bool:
+        return bool(self.mode_flags is not None and self.mode_flags & P.MODE_MATRIX_ACTIVE)
+
+    def summary(self) -> str:
+        it = self.interface
+        parts = [f'serial {self.serial_no or "unknown"}', f'firmware {self.firmware or "unknown"}',
+                 f'{it.model_name}, {it.frame_objects} channels sent' if it else 'interface unknown',
+                 f'TX mode {P.DATA_TYPE_NAMES.get(self.tx_data_type, "unknown")}']
+        if self.mode_flags is not None:
+            parts.append(f'mode 0x{self.mode_flags:08X}' + (' (six-axis matrix on)' if self.matrix_active else ''))
+        if self.input_types:
+            parts.append('inputs ' + ', '.join(f'ch{c}: {t.name} {t.range_mvv:g} mV/V'
+                                               for c, t in sorted(self.input_types.items())))
+        return '; '.join(parts)
+
+
 class TransportStats:
     """Counters for diagnostics (cumulative since construction)."""
 
@@ -68,6 +107,7 @@ class TransportStats:
         self.setup_failures = 0
         self.command_timeouts = 0
         self.command_errors = 0      # responses with an error code
+        self.changed_answers = 0     # 0x01 "OK, parameters changed" answers
         self.config_writes = 0       # settings actually written
         self.stale_timeouts = 0      # no data for data_timeout while streaming
         self.chunks = 0
@@ -80,7 +120,11 @@ class TransportStats:
 
 
 class SetupError(RuntimeError):
-    """The device did not accept the configuration."""
+    """The device did not accept the configuration (may pass on a retry)."""
+
+
+class DeviceRefused(SetupError):
+    """The device cannot produce the configured data: retrying will not help."""
 
 
 class Gsv8Transport:
@@ -111,6 +155,8 @@ class Gsv8Transport:
         self.device_rate: Optional[float] = None     # read from the device on connect
         self.device_data_type: Optional[int] = None  # seen in the stream
         self.device_channels: Optional[int] = None
+        self.identity = DeviceIdentity()
+        self.rate_adjusted: Optional[tuple] = None   # (asked, got) when the device changed the rate
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
         self._ser: Optional[serial.Serial] = None
@@ -134,7 +180,8 @@ class Gsv8Transport:
         if self._thread is not None:
             self._thread.join(timeout)
             self._thread = None
-        self._set_state(STOPPED, 'stopped')
+        if self.state != FAILED:
+            self._set_state(STOPPED, 'stopped')
 
     @property
     def connected(self) -> bool:
@@ -155,8 +202,7 @@ class Gsv8Transport:
             if self.state != DISCONNECTED:     # while disconnected, stay so until the port opens
                 self._set_state(CONNECTING, f'opening {self.port}')
             try:
-                ser = serial.Serial(self.port, self.baudrate, timeout=self.read_timeout,
-                                    write_timeout=self.command_timeout, exclusive=True)
+                ser = self._open_port()
             except (serial.SerialException, OSError, ValueError) as exc:
                 self.stats.open_failures += 1
                 self.stats.last_error = f'cannot open {self.port}: {exc}'
@@ -173,17 +219,20 @@ class Gsv8Transport:
                 streamed = True
                 self._set_state(STREAMING, f'streaming from {self.port}')
                 self._read_loop(ser)
+            except DeviceRefused as exc:
+                self.stats.setup_failures += 1
+                self.stats.last_error = str(exc)
+                self._close_port(ser)
+                log.error('GSV-8 on %s: %s', self.port, exc)
+                self._set_state(FAILED, str(exc))
+                break                             # not retried: the configuration must change
             except (serial.SerialException, OSError, TypeError, SetupError) as exc:
                 # pyserial may raise TypeError when the fd vanishes under a read
                 self.stats.last_error = f'{type(exc).__name__}: {exc}'
                 if isinstance(exc, SetupError):
                     self.stats.setup_failures += 1
             finally:
-                self._ser = None
-                try:
-                    ser.close()
-                except Exception:
-                    pass
+                self._close_port(ser)
             if self._stop.is_set():
                 break
             if streamed:
@@ -191,6 +240,20 @@ class Gsv8Transport:
                 self.stats.last_disconnect_time = time.monotonic()
             self._set_state(DISCONNECTED, f'{self.port}: {self.stats.last_error}')
             self._stop.wait(self.reconnect_interval)
+
+    def _open_port(self) -> serial.Serial:
+        """Open the serial port (the lifecycle 'configure' step)."""
+        return serial.Serial(self.port, self.baudrate, timeout=self.read_timeout,
+                             write_timeout=self.command_timeout, exclusive=True)
+
+    def _close_port(self, ser: Optional[serial.Serial]) -> None:
+        """Close the port (idempotent; the lifecycle 'cleanup' step)."""
+        self._ser = None
+        if ser is not None:
+            try:
+                ser.close()
+            except Exception:
+                pass
 
     def _read_loop(self, ser: serial.Serial) -> None:
         parser = self.parser
@@ -314,18 +377,53 @@ class Gsv8Transport:
         ser.reset_input_buffer()
         self.parser.reset()
 
-    def _command(self, ser, request: bytes, what: str, *, required: bool):
+    def _command(self, ser, request: bytes, what: str, *, required: bool, fix: str = ''):
+        """Send a request, wait for its answer. 0x00 and 0x01 are success (0x01 counted and
+        logged). A refusal of a `required` command raises DeviceRefused for a permanent error
+        code (with `fix`, what to change), SetupError for a transient one."""
         r = self._exchange(ser, request)
         if r is None:
             if required:
                 raise SetupError(f'no answer to {what} within {self.command_timeout:g} s')
             return None
+        if r.changed:
+            self.stats.changed_answers += 1
+            log.info('GSV-8 on %s: %s answered 0x01 (OK, parameters changed)', self.port, what)
         if not r.ok:
             self.stats.command_errors += 1
             if required:
-                raise SetupError(f'device refused {what} (error code 0x{r.error:02X})')
+                msg = f'device refused {what}: error {P.error_text(r.error)}'
+                if r.error in TRANSIENT_ERRORS:
+                    raise SetupError(msg)
+                raise DeviceRefused(msg + (f'; {fix}' if fix else ''))
             return None
         return r
+
+    def _read_payload(self, ser, request: bytes, what: str, decode):
+        """An optional read: decoded payload, or None when unanswered, refused or malformed."""
+        r = self._command(ser, request, what, required=False)
+        if r is None:
+            return None
+        try:
+            return decode(r.payload)
+        except P.ProtocolError as exc:
+            log.warning('GSV-8 on %s: %s answer not understood: %s', self.port, what, exc)
+            return None
+
+    def _read_identity(self, ser) -> DeviceIdentity:
+        crc = self.request_checksum
+        rd = self._read_payload
+        ident = DeviceIdentity(
+            serial_no=rd(ser, P.get_serial_no(checksum=crc), 'GetSerialNo', P.decode_serial_no),
+            firmware=rd(ser, P.get_firmware_version(checksum=crc), 'GetFirmwareVersion', P.decode_firmware_version),
+            interface=rd(ser, P.get_interface(checksum=crc), 'GetInterface', P.decode_interface),
+            mode_flags=rd(ser, P.get_mode(checksum=crc), 'GetMode', P.decode_mode),
+            tx_data_type=rd(ser, P.get_tx_mode(checksum=crc), 'GetTXMode', P.decode_tx_mode))
+        for ch in sorted(set(int(c) for c in self.config.channels)):
+            t = rd(ser, P.get_input_type(ch, checksum=crc), f'GetInputType {ch}', P.decode_input_type)
+            if t is not None:
+                ident.input_types[ch] = t
+        return ident
 
     def _read_float(self, ser, request: bytes, what: str) -> Optional[float]:
         r = self._command(ser, request, what, required=False)
@@ -341,32 +439,52 @@ class Gsv8Transport:
         cfg = self.config
         ser.write(P.stop_transmission(checksum=crc))
         self._drain(ser)
+        ident = self.identity = self._read_identity(ser)
+        if ident.matrix_active:
+            raise DeviceRefused('the amplifier\'s six-axis matrix is on (GetMode): its channels carry matrix '
+                                'outputs, not the bridge signals the calibration matrix expects; switch the '
+                                'matrix off (SetMode) or use another amplifier')
         self.device_rate = None
+        self.rate_adjusted = None
         for _ in range(2):                       # informative only: one retry, then go on without
             self.device_rate = self._read_float(ser, P.read_data_rate(checksum=crc), 'ReadDataRate')
             if self.device_rate is not None:
                 break
         if cfg.data_rate > 0 and not _close(self.device_rate, cfg.data_rate):
-            self._command(ser, P.write_data_rate(cfg.data_rate, checksum=crc), 'WriteDataRate', required=True)
+            r = self._command(ser, P.write_data_rate(cfg.data_rate, checksum=crc), 'WriteDataRate', required=True,
+                              fix='set data_rate to a rate the device supports (0 = leave)')
             self.stats.config_writes += 1
             self.device_rate = self._read_float(ser, P.read_data_rate(checksum=crc), 'ReadDataRate')
             if not _close(self.device_rate, cfg.data_rate):
-                raise SetupError(f'data rate reads back as {self.device_rate} after writing {cfg.data_rate:g}')
-        if cfg.data_type or cfg.tx_channels:
+                if not (r.changed and self.device_rate):
+                    raise SetupError(f'data rate reads back as {self.device_rate} after writing {cfg.data_rate:g}')
+                self.rate_adjusted = (cfg.data_rate, self.device_rate)   # the device chose its nearest rate
+                log.warning('GSV-8 on %s: asked for %g frames/s, the device runs at %g (OK, parameters changed)',
+                            self.port, cfg.data_rate, self.device_rate)
+        need = max((int(c) for c in cfg.channels), default=0)
+        if cfg.data_type or cfg.tx_channels or need:
             f = self._exchange(ser, P.get_value(checksum=crc), want=P.MeasurementFrame)
+            dt_name = P.DATA_TYPE_NAMES.get(cfg.data_type, '')
             if cfg.data_type and (f is None or f.data_type != cfg.data_type):
-                self._command(ser, P.set_tx_mode(cfg.data_type, checksum=crc), 'SetTXMode', required=True)
+                self._command(ser, P.set_tx_mode(cfg.data_type, checksum=crc), f'SetTXMode {dt_name}', required=True,
+                              fix=f'this device cannot send {dt_name}: set data_type to one it can (\'\' = leave)')
                 self.stats.config_writes += 1
             if cfg.tx_channels and (f is None or f.channels != cfg.tx_channels):
-                self._command(ser, P.set_tx_mapping(cfg.tx_channels, checksum=crc), 'SetTXmapping', required=True)
+                self._command(ser, P.set_tx_mapping(cfg.tx_channels, checksum=crc), f'SetTXmapping {cfg.tx_channels}',
+                              required=True, fix='set tx_channels to a count the device supports (0 = leave)')
                 self.stats.config_writes += 1
             f = self._exchange(ser, P.get_value(checksum=crc), want=P.MeasurementFrame)
             if f is None:
-                raise SetupError('no answer to GetValue after setting the transmission mode')
+                raise SetupError('no answer to GetValue (one measurement frame)')
             if cfg.data_type and f.data_type != cfg.data_type:
-                raise SetupError(f'device sends data type {f.data_type} after SetTXMode {cfg.data_type}')
+                raise DeviceRefused(f'device sends {P.DATA_TYPE_NAMES.get(f.data_type, f.data_type)} after accepting '
+                                    f'SetTXMode {dt_name}: its mode cannot produce the configured data_type')
             if cfg.tx_channels and f.channels != cfg.tx_channels:
-                raise SetupError(f'device sends {f.channels} channels after SetTXmapping {cfg.tx_channels}')
+                raise DeviceRefused(f'device sends {f.channels} channels after SetTXmapping {cfg.tx_channels}')
+            if f.channels < need:
+                raise DeviceRefused(f'device sends {f.channels} channels, channel {need} is needed: set tx_channels '
+                                    f'to at least {need} or choose channels within 1..{f.channels}')
+            self.device_data_type, self.device_channels = f.data_type, f.channels
         for table, rd, wr, what in ((cfg.user_scale, P.read_user_scale, P.write_user_scale, 'UserScale'),
                                     (cfg.user_offset, P.read_user_offset, P.write_user_offset, 'UserOffset')):
             for ch, want in sorted(table.items()):

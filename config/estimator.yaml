@@ -15,6 +15,9 @@ estimator_node:
     contact_arc_lengths: [0.030, 0.060]   # m from the base, one per fixture
     dipole_moment: 0.176            # A m^2
     magnet_mass: 1.52e-3            # kg (4 x 0.38 g)
+    dipole_tilt: [0.0, 0.0]         # rad, dipole axis from the tip x axis (about y, then z; `prb calibrate`)
+    constraint_sigma: 2.0e-4        # m, fused mode: sigma of each measured fixture position
+    shape_sigma: 1.0e-4             # m, fused mode: sigma of each tracked shape point
     gravity: [0.0, 0.0, -9.81]      # m/s^2 in world
     base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # prb_base in world
     field_timeout: 0.5              # s

@@ -31,11 +31,16 @@ def gradient_to_np(msg: Float64MultiArray) -> np.ndarray:
 
 
 def np_to_gradient(G) -> Float64MultiArray:
-    G = np.asarray(G, dtype=float).reshape(3, 3)
+    return np_to_matrix3(G, 'B_i', 'x_j')
+
+
+def np_to_matrix3(M, row_label: str = 'row', col_label: str = 'col') -> Float64MultiArray:
+    """A 3×3 matrix as a row-major Float64MultiArray (the gradient, a force covariance)."""
+    M = np.asarray(M, dtype=float).reshape(3, 3)
     msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label='B_i', size=3, stride=9),
-                      MultiArrayDimension(label='x_j', size=3, stride=3)]
-    msg.data = [float(v) for v in G.ravel()]
+    msg.layout.dim = [MultiArrayDimension(label=row_label, size=3, stride=9),
+                      MultiArrayDimension(label=col_label, size=3, stride=3)]
+    msg.data = [float(v) for v in M.ravel()]
     return msg
 
 

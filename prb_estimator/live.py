@@ -7,12 +7,14 @@ with a reason and leaves the state untouched, so nothing wrong is ever estimated
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from prb_estimator.estimator import Estimate, ManipulatorConfig, ShapeEstimator
+from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
 from prb_estimator.model.equilibrium import SolverOptions
 from prb_estimator.model.params import NAMED, PRBParams, RodSpec
 from prb_estimator.shape_fit import ShapeForceEstimator
@@ -82,21 +84,37 @@ def config_from_values(values: dict, base: BasePose) -> ManipulatorConfig:
                              contact_arc_lengths=tuple(float(s) for s in values['contact_arc_lengths']),
                              dipole_moment=float(values['dipole_moment']), magnet_mass=float(values['magnet_mass']),
                              gravity=tuple(base.vector_to_base(g_world, WORLD_FRAME)),
-                             shape_points=int(values['shape_points']))
+                             shape_points=int(values['shape_points']),
+                             dipole_direction=dipole_direction(values.get('dipole_tilt', (0.0, 0.0))))
+
+
+def dipole_direction(tilt) -> tuple:
+    """Unit dipole axis in the tip frame from the tilt (rotation about the tip's y, then z, rad),
+    as `prb calibrate` writes it: d = R_y(t_y) R_z(t_z) e1."""
+    t = np.asarray(tilt, dtype=float)
+    if t.shape != (2,) or not np.all(np.isfinite(t)):
+        raise ValueError('dipole_tilt must be two finite angles (rad)')
+    cy, sy, cz, sz = math.cos(t[0]), math.sin(t[0]), math.cos(t[1]), math.sin(t[1])
+    return (cy * cz, sz, -sy * cz)
 
 
 class LiveEstimator:
     """Holds the latest gradient and constraints; turns each field into an estimate."""
 
-    MODES = ('constraints', 'tracked_shape')
+    MODES = ('constraints', 'tracked_shape', 'fused')
 
     def __init__(self, config: ManipulatorConfig, base: BasePose | None = None,
-                 options: SolverOptions | None = None, mode: str = 'constraints'):
+                 options: SolverOptions | None = None, mode: str = 'constraints',
+                 constraint_sigma: float = 0.2e-3, shape_sigma: float = 0.1e-3):
         if mode not in self.MODES:
             raise ValueError(f'mode must be one of {self.MODES}, got {mode!r}')
+        for name, v in (('constraint_sigma', constraint_sigma), ('shape_sigma', shape_sigma)):
+            if not (math.isfinite(v) and v >= 0) or (name == 'shape_sigma' and v == 0):
+                raise ValueError(f'{name} must be finite and {"positive" if name == "shape_sigma" else "≥ 0"} (m), got {v}')
         self.base = base or BasePose()
         self.options = options
         self.mode = mode
+        self.constraint_sigma, self.shape_sigma = float(constraint_sigma), float(shape_sigma)
         self.tracked = None          # measured shape (n, 3) in prb_base (tracked_shape mode)
         self.configure(config)
         self.gradient = np.zeros((3, 3))
@@ -110,8 +128,11 @@ class LiveEstimator:
         self.estimator = ShapeEstimator(config, self.options)
         self._no_fixture = None
         self.shape_fit = None
+        self.fused = None
         if self.mode == 'tracked_shape':
             self.shape_fit = ShapeForceEstimator(config, self.options)
+        elif self.mode == 'fused':
+            self.fused = FusedEstimator(config, self.options)
 
     def set_gradient(self, G, frame: str) -> None:
         G = np.asarray(G, dtype=float)
@@ -141,7 +162,11 @@ class LiveEstimator:
         self.constraints = out
 
     def set_tracked_shape(self, points, frame: str) -> None:
-        """The measured centreline (base to tip), for the tracked_shape mode."""
+        """The measured centreline (base to tip), for the tracked_shape and fused modes; None
+        forgets it (a stale shape is not used)."""
+        if points is None:
+            self.tracked = None
+            return
         P = np.asarray(points, dtype=float).reshape(-1, 3)
         if len(P) < 5 or not np.all(np.isfinite(P)):
             raise InputError('tracked shape needs at least 5 finite points')
@@ -151,6 +176,11 @@ class LiveEstimator:
     def ready(self) -> tuple[bool, str]:
         if self.mode == 'tracked_shape':
             return (True, '') if self.tracked is not None else (False, 'waiting for tracker/shape')
+        if self.mode == 'fused' and self.config.contact_arc_lengths and self.constraints is None \
+                and self.tracked is None:
+            return False, 'waiting for constraints or tracker/shape'
+        if self.mode == 'fused':
+            return True, ''
         if self.config.contact_arc_lengths and self.constraints is None:
             return False, 'waiting for constraints'
         return True, ''
@@ -168,6 +198,8 @@ class LiveEstimator:
         constraints, G = self.constraints, self.gradient      # one snapshot per estimate
         if self.mode == 'tracked_shape':
             est = self.shape_fit.estimate(self.tracked, Bb, G)
+        elif self.mode == 'fused' and constraints != []:      # [] = no fixture in place: free below
+            est = self.fused.estimate(self.measurements(Bb, G, constraints, self.tracked))
         elif constraints:
             est = self.estimator.estimate(constraints, field=Bb, gradient=G)
         else:
@@ -176,14 +208,26 @@ class LiveEstimator:
             self.last = est
         return est
 
+    def measurements(self, B, G, constraints, tracked) -> Measurements:
+        """The fused problem's inputs (prb_base): fixtures with `constraint_sigma` (positions
+        unknown when no constraints arrived, or the array is empty), the tracked shape with
+        `shape_sigma` when there is one."""
+        nc = len(self.config.contact_arc_lengths)
+        if constraints:
+            contacts = [ContactMeasurement(p, self.constraint_sigma, h) for p, h in constraints]
+        else:
+            contacts = [ContactMeasurement(None, 0.0) for _ in range(nc)]
+        if not constraints and tracked is None and nc:
+            raise InputError('fused mode without constraints needs tracker/shape')
+        return Measurements(B, G, contacts, tracked, self.shape_sigma if tracked is not None else 0.0)
+
     def _free_estimator(self) -> ShapeEstimator:
         """No fixture in place (an empty constraints array): one segment of the whole length."""
         if not self.config.contact_arc_lengths:
             return self.estimator
         if self._no_fixture is None:
             c = self.config
-            self._no_fixture = ShapeEstimator(ManipulatorConfig(c.rod, c.params, (), c.dipole_moment, c.magnet_mass,
-                                                                c.gravity, c.shape_points), self.options)
+            self._no_fixture = ShapeEstimator(dataclasses.replace(c, contact_arc_lengths=()), self.options)
         return self._no_fixture
 
 

@@ -29,7 +29,7 @@ from rclpy.serialization import serialize_message
 from msg_adapters import geometry as geo, magnetic as mag
 from prb_estimator.bag.errors import BagError
 from prb_estimator.bag.reader import BagReader, header_stamp_ns
-from prb_estimator.bag.topics import (INPUT_TOPICS, MARKER_ARRAY, PATH, POSE_STAMPED, WRENCH_STAMPED,
+from prb_estimator.bag.topics import (FLOAT64_ARRAY, INPUT_TOPICS, MARKER_ARRAY, PATH, POSE_STAMPED, WRENCH_STAMPED,
                                       detect_namespace, match, resolve)
 from prb_estimator.bag.writer import BagWriter, default_qos, typestore
 from prb_estimator.live import BASE_FRAME, InputError, finite_age
@@ -191,6 +191,8 @@ class OfflineEstimator:
         if live.mode == 'tracked_shape' and finite_age(log_s, self.shape_rx) > self.values['tracked_shape_timeout']:
             self._reject('tracker/shape is stale: no estimate for this field')
             return []
+        if live.mode == 'fused' and finite_age(log_s, self.shape_rx) > self.values['tracked_shape_timeout']:
+            live.set_tracked_shape(None, BASE_FRAME)       # a stale shape is not used (as in the node)
         try:
             self.field_frame = msg.header.frame_id or 'world'
             est = live.on_field(mag.field_to_np(msg), self.field_frame)
@@ -299,7 +301,7 @@ def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None
         if mode == 'tracked_shape' and reader.type_of(names['tracker/shape']) is None:
             raise BagError(f'mode tracked_shape needs {names["tracker/shape"]}, which {in_bag} does not hold')
         kinds = {names['field']: 'field', names['field_gradient']: 'gradient', names['constraints']: 'constraints'}
-        if mode == 'tracked_shape':
+        if mode in ('tracked_shape', 'fused'):
             kinds[names['tracker/shape']] = 'shape'
 
         # pass 1: estimation
@@ -347,7 +349,7 @@ def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None
 
 def _is_estimate(topic: str, ns: str) -> str | None:
     """The relative estimator topic name of `topic` in `ns`, or None."""
-    for rel in ('prb/contact_{i}/wrench', *ESTIMATE_TYPES):
+    for rel in ('prb/contact_{i}/wrench', 'prb/contact_{i}/force_covariance', *ESTIMATE_TYPES):
         k = match(rel, topic, ns)
         if k is not None:
             return rel.replace('{i}', str(k)) if k else rel
@@ -378,7 +380,8 @@ def _write(reader: BagReader, out_bag, outputs, ns, live_prefix, storage, stats)
             rename[t] = new
         for topic in dict.fromkeys(o[2] for o in outputs):
             rel = _is_estimate(topic, ns)
-            writer.add_topic(topic, ESTIMATE_TYPES.get(rel, WRENCH_STAMPED), [default_qos(reliable=True)])
+            kind = FLOAT64_ARRAY if rel.endswith('/force_covariance') else ESTIMATE_TYPES.get(rel, WRENCH_STAMPED)
+            writer.add_topic(topic, kind, [default_qos(reliable=True)])
         src = ((log_ns, 0, rename[t], data) for t, _ty, log_ns, data in reader.raw(list(rename)))
         est = ((o[0], 1, o[2], o[4]) for o in outputs)
         for log_ns, _, topic, data in heapq.merge(src, est, key=lambda x: (x[0], x[1])):

@@ -49,6 +49,7 @@ DEFAULT_TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec('field_command', MAGNETIC_FIELD),
     TopicSpec('force_command', VECTOR3_STAMPED),
     TopicSpec('prb/contact_{i}/wrench', WRENCH_STAMPED),
+    TopicSpec('prb/contact_{i}/force_covariance', FLOAT64_ARRAY),
     TopicSpec('prb/tip_wrench', WRENCH_STAMPED),
     TopicSpec('prb/tip_pose', POSE_STAMPED),
     TopicSpec('prb/shape', PATH),
@@ -71,7 +72,7 @@ DEFAULT_TOPICS: tuple[TopicSpec, ...] = (
 )
 
 # what the estimator publishes (replay replaces these) and what it reads
-ESTIMATE_TOPICS = ('prb/contact_{i}/wrench', 'prb/tip_wrench', 'prb/tip_pose', 'prb/shape', 'prb/markers')
+ESTIMATE_TOPICS = ('prb/contact_{i}/wrench', 'prb/contact_{i}/force_covariance', 'prb/tip_wrench', 'prb/tip_pose', 'prb/shape', 'prb/markers')
 INPUT_TOPICS = {'field': MAGNETIC_FIELD, 'field_gradient': FLOAT64_ARRAY, 'constraints': POSE_ARRAY,
                 'tracker/shape': PATH}
 

@@ -25,7 +25,8 @@ from prb_estimator.live import BASE_FRAME, InputError, LiveEstimator, finite_age
 from prb_estimator.model.params import TABLE3
 from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, Param, ParameterError, declare_parameters,
                                         merge_parameter_changes, run_node)
-from prb_estimator.nodes.estimate_msgs import MARKERS_TOPIC, build_live, contact_topic, estimate_messages
+from prb_estimator.nodes.estimate_msgs import (MARKERS_TOPIC, build_live, contact_topic, covariance_topic,
+                                               estimate_messages)
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -57,7 +58,15 @@ PARAMS = [
     Param('marker_force_scale', 0.1, 'force arrow length in markers, m per N', (0.0, 100.0)),
     Param('diagnostics_period', 1.0, 'diagnostics publish period, s', (0.01, 60.0), read_only=True),
     Param('mode', 'constraints', "'constraints': fixture positions from `constraints`; 'tracked_shape': "
-          'contact forces fitted to tracker/shape (fixture positions unknown)', read_only=True),
+          "contact forces fitted to tracker/shape (fixture positions unknown); 'fused': one weighted "
+          'least-squares (MAP) problem over joints, contact forces and fixture positions with constraints '
+          '(constraint_sigma), tracker/shape (shape_sigma), field and gradient; publishes force covariances',
+          read_only=True),
+    Param('constraint_sigma', 0.2e-3, 'fused mode: sigma of each measured fixture position (held directions), m; '
+          '0 = exact', (0.0, 1.0)),
+    Param('shape_sigma', 0.1e-3, 'fused mode: sigma of each tracked shape point, m', (1e-9, 1.0)),
+    Param('dipole_tilt', [0.0, 0.0], 'tilt of the dipole from the tip x axis: rotation about the tip y, then z, '
+          'rad (from `prb calibrate`)', (-0.5, 0.5)),
     Param('tracked_shape_timeout', 0.5, 'tracked_shape mode: a measured shape older than this (s) is not used',
           (0.0, 3600.0)),
 ]
@@ -85,12 +94,13 @@ class EstimatorNode(Node):
         self.pub_shape = self.create_publisher(Path, 'prb/shape', RELIABLE)
         self.pub_markers = self.create_publisher(MarkerArray, 'prb/markers', RELIABLE)
         self.pub_contacts = []
+        self.pub_covariances = []
         self._ensure_contact_publishers(len(self.live.config.contact_arc_lengths))
         self.create_subscription(MagneticField, 'field', self.on_field, qos_profile_sensor_data)
         self.create_subscription(Float64MultiArray, 'field_gradient', self.on_gradient, qos_profile_sensor_data)
         self.create_subscription(PoseArray, 'constraints', self.on_constraints, LATCHED)
         self.shape_rx = None
-        if self.values['mode'] == 'tracked_shape':
+        if self.values['mode'] in ('tracked_shape', 'fused'):
             self.create_subscription(Path, 'tracker/shape', self.on_tracked_shape, RELIABLE)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.diag = DiagnosticsPublisher(self, 'prb_estimator', self.values['diagnostics_period'])
@@ -124,6 +134,8 @@ class EstimatorNode(Node):
         while len(self.pub_contacts) < n:
             i = len(self.pub_contacts) + 1
             self.pub_contacts.append(self.create_publisher(WrenchStamped, contact_topic(i), RELIABLE))
+            if self.values['mode'] == 'fused':
+                self.pub_covariances.append(self.create_publisher(Float64MultiArray, covariance_topic(i), RELIABLE))
 
     # -- inputs ------------------------------------------------------------------------------------
     def _now(self) -> float:
@@ -194,6 +206,10 @@ class EstimatorNode(Node):
                 self.values['tracked_shape_timeout']:
             self._reject('tracker/shape is stale: no estimate for this field')
             return
+        if live.mode == 'fused' and live.tracked is not None and finite_age(self._now(), self.shape_rx) > \
+                self.values['tracked_shape_timeout']:
+            with self._lock:
+                live.set_tracked_shape(None, BASE_FRAME)   # stale: fixtures and field only until a new one
         # solve outside the lock so callbacks keep filling the mailbox; LiveEstimator reads
         # its gradient and constraints once per estimate (attribute swaps are atomic)
         try:
@@ -204,6 +220,7 @@ class EstimatorNode(Node):
             return
         self.solve_ms.add(est.solve_time * 1e3)
         self.last_residual, self.last_iterations = est.residual, est.iterations
+        self.last_cost = getattr(est, 'cost', None)
         if not est.converged:
             self.n_failed += 1
             self.last_error, self.last_error_level = (f'solver did not converge (residual {est.residual:.2e}): '
@@ -216,6 +233,7 @@ class EstimatorNode(Node):
 
     def _publish(self, stamp, est, live) -> None:
         pubs = dict(zip((contact_topic(k + 1) for k in range(len(self.pub_contacts))), self.pub_contacts))
+        pubs.update(zip((covariance_topic(k + 1) for k in range(len(self.pub_covariances))), self.pub_covariances))
         pubs.update({'prb/tip_wrench': self.pub_tip_wrench, 'prb/tip_pose': self.pub_tip_pose,
                      'prb/shape': self.pub_shape, MARKERS_TOPIC: self.pub_markers})
         for topic, msg in estimate_messages(stamp, est, live, self.values['marker_force_scale'],
@@ -230,7 +248,7 @@ class EstimatorNode(Node):
         now = self._now()
         ages = {'field': finite_age(now, self.field_rx), 'field_gradient': finite_age(now, self.gradient_rx),
                 'constraints': finite_age(now, self.constraints_rx)}
-        if self.values['mode'] == 'tracked_shape':
+        if self.values['mode'] in ('tracked_shape', 'fused'):
             ages['tracked_shape'] = finite_age(now, self.shape_rx)
         for k, a in ages.items():
             st.add(f'{k}_age_s', 'never' if a == float('inf') else f'{a:.3f}')
@@ -244,6 +262,8 @@ class EstimatorNode(Node):
         st.add('solve_time_ms_max', self.solve_ms.max())
         st.add('iterations', self.last_iterations)
         st.add('residual', self.last_residual)
+        if getattr(self, 'last_cost', None) is not None:
+            st.add('fused_cost', self.last_cost)            # ½Σe²: ~ half the number of measurements
         st.summary(OK, 'estimating')
         ok, why = self.live.ready
         if not ok:

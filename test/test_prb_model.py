@@ -5,7 +5,7 @@ import pytest
 from prb_estimator.estimator import ManipulatorConfig, ShapeEstimator, solve_tip_loads
 from prb_estimator.model.chain import Chain
 from prb_estimator.model.equilibrium import (Equilibrium, Fixture, Loads, MagneticTip, SolverOptions,
-                                             WarmSolver, solve)
+                                             WarmSolver, _quasi_newton, solve)
 from prb_estimator.model.params import PAPER_FEA_ROD as ROD, TABLE1, TABLE3, PRBParams, RodSpec
 from prb_estimator.model.shape import resample_curve, shape_error
 
@@ -220,6 +220,38 @@ def test_warm_solver_takes_cheap_steps_on_smooth_sequences():
         ref = solve(ch, Loads(forces=[[2e-3 * np.cos(a), 2e-3 * np.sin(a), 1e-3]], moments=[[0, 1e-4, 0]]))
         np.testing.assert_allclose(sol.kin.tip, ref.kin.tip, atol=1e-10)
     assert ws.chord_solves > ws.full_solves
+
+
+def test_one_case_quasi_newton_matches_the_batched_newton_solve():
+    # The one-case path (Broyden steps from the unloaded chain's Jacobian) and the batched damped
+    # Newton path (analytic Jacobian at every step) solve the same equations: same solutions, and
+    # the one-case path needs at most one Jacobian of the loaded chain for these loads.
+    cfg, contacts = _three_segment()
+    est = ShapeEstimator(cfg)
+    fields = RNG.uniform(-0.012, 0.012, (6, 3))
+    loads = [est.loads(contacts, field=B, gradient=np.diag([0.05, -0.1, 0.05])) for B in fields]
+    batch = Loads(magnet=MagneticTip(fields, np.diag([0.05, -0.1, 0.05]), 0.176, 1.5e-3, np.array([0, 0, -9.81])),
+                  fixtures=loads[0].fixtures)
+    ref = solve(est.chain, batch)
+    assert np.all(ref.converged)
+    for k, ld in enumerate(loads):
+        eq = Equilibrium(est.chain, ld)
+        one = _quasi_newton(eq, [0.0] * eq.n_unknowns, SolverOptions(), jinv=eq.unloaded_inverse_jacobian())
+        assert one.res <= 1e-9 and one.jacobians <= 1
+        sol = solve(est.chain, ld)
+        np.testing.assert_allclose(sol.x[0], ref.x[k], rtol=1e-7, atol=1e-12)
+        np.testing.assert_allclose(sol.kin.joints[0], ref.kin.joints[k], atol=1e-11)
+        np.testing.assert_allclose(sol.reactions[0], ref.reactions[k], atol=1e-11)
+
+
+def test_warm_solver_recovers_from_a_jump_in_the_loads():
+    cfg, contacts = _three_segment()
+    est = ShapeEstimator(cfg)
+    for B in ([0.0, 0.010, -0.004], [0.0, 0.0101, -0.004], [0.012, -0.011, 0.008]):   # the last is a jump
+        got = est.estimate(contacts, field=B)
+        ref = ShapeEstimator(cfg).estimate(contacts, field=B, warm=False)
+        assert got.converged
+        np.testing.assert_allclose(got.contact_forces, ref.contact_forces, atol=1e-10)
 
 
 # -- shape -------------------------------------------------------------------------------------

@@ -135,10 +135,41 @@ class Equilibrium:
             cache[self.nf] = (row, col, np.diag(chain.stiffness), chain.stiffness.tolist(), col.tolist())
         self.row_scale, self.col_scale, self._K, self._K_list, self._cs_list = cache[self.nf]
 
+    @property
+    def single_case(self) -> bool:
+        """True when the loads hold one unbatched case (what :meth:`residual_scalar` takes)."""
+        ld = self.loads
+        return ld.batch_size() == 1 and not any(np.ndim(a) > 2 for a in (ld.forces, ld.moments) if a is not None)
+
+    def inverse_jacobian(self, z) -> np.ndarray | None:
+        """Inverse of the analytic Jacobian at one case's scaled unknowns z; None when singular
+        or not finite."""
+        J = self.evaluate(np.asarray(z, dtype=float)[None])[1][0]
+        if not np.all(np.isfinite(J)):
+            return None
+        try:
+            return np.linalg.inv(J)
+        except np.linalg.LinAlgError:
+            return None
+
+    def unloaded_inverse_jacobian(self) -> np.ndarray | None:
+        """Inverse Jacobian of the straight, unloaded chain with these fixtures: the linear
+        (small-deflection) stiffness, independent of the loads and the fixture positions, so it
+        is kept on the chain. A cold solve starts its quasi-Newton steps from it (the first step
+        is the linear solution; Broyden's update adds the geometric and magnetic stiffness)."""
+        key = tuple((f.point, np.asarray(f.held, dtype=float).tobytes()) for f in self.loads.fixtures)
+        cache = self.chain.__dict__.setdefault('_unloaded_jinv', {})
+        if key not in cache:
+            if len(cache) >= 16:
+                cache.clear()
+            fixtures = [Fixture(f.point, np.zeros(3), f.held) for f in self.loads.fixtures]
+            cache[key] = Equilibrium(self.chain, Loads(fixtures=fixtures)).inverse_jacobian(np.zeros(self.n_unknowns))
+        return cache[key]
+
     def _prepare_scalar(self):
         """Plain-float copies of one unbatched load case for :meth:`residual_scalar`."""
         ld, m = self.loads, self.chain.n_seg
-        if ld.batch_size() != 1 or any(np.ndim(a) > 2 for a in (ld.forces, ld.moments) if a is not None):
+        if not self.single_case:
             raise ValueError('residual_scalar needs one unbatched load case')
 
         def rows3(a):
@@ -272,9 +303,17 @@ def solve(chain: Chain, loads: Loads, x0: np.ndarray | None = None, batch: int =
           options: SolverOptions | None = None) -> Solution:
     """Solve the equilibrium for a batch (B = batch, or x0's first dimension).
 
-    Warm start from x0 (unscaled Θ and λ); damped Newton with a backtracking line search; cases
-    that still fail get load continuation from the straight configuration. `converged` says
-    which cases reached `tol`; the others keep their last iterate and must not be used."""
+    Warm start from x0 (unscaled Θ and λ), else from the straight, unloaded configuration. One
+    case: quasi-Newton (:func:`_quasi_newton`: Broyden updates from the Jacobian of the unloaded
+    chain when cold, from the analytic Jacobian at x0 when warm; residuals in plain floats). Batches, and a case that fails there: damped Newton with a backtracking
+    line search; cases that still fail get load continuation from the straight configuration.
+    `converged` says which cases reached `tol`; the others keep their last iterate and must not
+    be used."""
+    return _solve(chain, loads, x0, batch, options)[0]
+
+
+def _solve(chain: Chain, loads: Loads, x0, batch: int, options: SolverOptions | None):
+    """:func:`solve`, and the inverse Jacobian of a one-case quasi-Newton solve (else None)."""
     opt = options or SolverOptions()
     t0 = time.perf_counter()
     eq = Equilibrium(chain, loads)
@@ -286,6 +325,10 @@ def solve(chain: Chain, loads: Loads, x0: np.ndarray | None = None, batch: int =
             raise ValueError(f'warm start has {x0.shape[1]} unknowns, the problem {eq.n_unknowns}')
         z = x0 / eq.col_scale
         z = np.where(np.isfinite(z), z, 0.0)
+    if z.shape[0] == 1 and eq.single_case:
+        one = _quasi_newton(eq, z[0].tolist(), opt, jinv=eq.unloaded_inverse_jacobian() if x0 is None else None)
+        if one.res <= opt.tol:
+            return one.solution(eq, opt.tol, time.perf_counter() - t0), one.jinv
     z, res, it = _newton(eq, z, opt)
     bad = ~(res <= opt.tol)
     message = ''
@@ -309,7 +352,7 @@ def solve(chain: Chain, loads: Loads, x0: np.ndarray | None = None, batch: int =
     sol = Solution(theta=x[:, :n], reactions=reactions, converged=converged, residual=res, iterations=it,
                    kin=kin, tip_force=F[:, -1], tip_moment=M[:, -1], solve_time=time.perf_counter() - t0,
                    message=message, lambdas=x[:, n:])
-    return sol
+    return sol, None
 
 
 def _newton(eq: Equilibrium, z: np.ndarray, opt: SolverOptions, rows=None):
@@ -350,6 +393,88 @@ def _newton(eq: Equilibrium, z: np.ndarray, opt: SolverOptions, rows=None):
     return z, res, opt.max_iter
 
 
+@dataclass
+class _OneCase:
+    """Where :func:`_quasi_newton` ended for one case: scaled unknowns z and residual r (lists),
+    the FK lists and tip load of z, max-norm residual, steps taken, and the inverse Jacobian it
+    kept (exact at its last refresh, Broyden-updated since)."""
+
+    z: list
+    r: list
+    fk: tuple
+    tip_force: list
+    tip_moment: list
+    res: float
+    iterations: int
+    jinv: np.ndarray | None
+    jacobians: int = 0
+
+    def solution(self, eq: Equilibrium, tol: float, solve_time: float, message: str = '') -> Solution:
+        n = eq.chain.n_dof
+        x = (np.asarray(self.z) * eq.col_scale)[None]
+        reactions = np.zeros((1, eq.nf, 3))
+        for k, f in enumerate(eq.loads.fixtures):
+            reactions[:, k] = x[:, n + 2 * k:n + 2 * k + 2] @ np.asarray(f.held).T
+        return Solution(theta=x[:, :n], reactions=reactions, converged=np.array([self.res <= tol]),
+                        residual=np.array([self.res]), iterations=self.iterations,
+                        kin=eq.chain.kinematics_from_lists(*self.fk), tip_force=np.array([self.tip_force]),
+                        tip_moment=np.array([self.tip_moment]), solve_time=solve_time, message=message,
+                        lambdas=x[:, n:])
+
+
+def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray | None = None,
+                  min_rate: float = 0.5, max_steps: int | None = None) -> _OneCase:
+    """Newton's method for one unbatched case with few Jacobians: each step uses an inverse
+    Jacobian that is exact at its last refresh and kept current by Broyden's update after every
+    step; residuals are evaluated in plain floats (:meth:`Equilibrium.residual_scalar`). A step
+    that does not reduce ‖r‖² with a fresh Jacobian is halved (backtracking); with a stale one,
+    the Jacobian is refreshed first. A step contracting the max-norm residual by less than
+    `min_rate` refreshes the Jacobian at the new point. Steps on the angles are limited to
+    `max_step`. `jinv`: an inverse Jacobian to start from (e.g. the previous solve's; not
+    modified). At most `max_steps` steps (default opt.max_iter)."""
+    n = eq.chain.n_dof
+    r, fk, Ft, Mt = eq.residual_scalar(z)
+    res = max(map(abs, r), default=0.0)
+    f = math.fsum(v * v for v in r)
+    fresh, jacobians = jinv is None, 0
+    if jinv is None and res > opt.tol and math.isfinite(res):
+        jinv, jacobians = eq.inverse_jacobian(z), 1
+    ra = np.array(r)
+    za = np.array(z)
+    it, limit = 0, opt.max_iter if max_steps is None else max_steps
+    while jinv is not None and res > opt.tol and it < limit and math.isfinite(res):
+        dz = jinv @ ra
+        big = float(np.abs(dz[:n]).max()) if n else 0.0
+        if not big <= opt.max_step:        # also NaN: a NaN step fails the descent test below
+            dz *= opt.max_step / big
+        t = 1.0
+        it += 1
+        for _ in range(opt.line_search + 1 if fresh else 1):
+            z_new = za - t * dz
+            r_new, fk_new, Ft_new, Mt_new = eq.residual_scalar(z_new.tolist())
+            f_new = math.fsum(v * v for v in r_new)
+            if f_new < f:                  # False for NaN
+                break
+            t *= 0.5
+        else:
+            if fresh:                      # no descent along a fresh Newton direction
+                break
+            jinv, fresh, jacobians = eq.inverse_jacobian(za), True, jacobians + 1
+            continue
+        res_new = max(map(abs, r_new))
+        ra_new = np.array(r_new)
+        if t == 1.0 and res_new <= min_rate * res:
+            jy = jinv @ (ra_new - ra)      # 'good' Broyden update of the inverse (Sherman–Morrison),
+            den = float(dz @ jy)           # step s = −dz
+            if den != 0.0 and math.isfinite(den):
+                jinv = jinv - np.outer((dz + jy) / den, dz @ jinv)
+            fresh = False
+        elif res_new > opt.tol:
+            jinv, fresh, jacobians = eq.inverse_jacobian(z_new), True, jacobians + 1
+        za, ra, fk, Ft, Mt, res, f = z_new, ra_new, fk_new, Ft_new, Mt_new, res_new, f_new
+    return _OneCase(za.tolist(), ra.tolist(), fk, Ft, Mt, res, it, jinv, jacobians)
+
+
 def _continuation(chain: Chain, loads: Loads, z_fail: np.ndarray, opt: SolverOptions, rows):
     """Ramp the loads from zero (and fixtures from the straight shape) to full, warm-starting
     each step from the last."""
@@ -367,10 +492,12 @@ def _continuation(chain: Chain, loads: Loads, z_fail: np.ndarray, opt: SolverOpt
 class WarmSolver:
     """Sequential solves of one chain under slowly varying loads (live estimation).
 
-    Each solve starts from the previous solution and takes chord-Newton steps with the inverse
-    Jacobian kept from an earlier full Newton solve (cheap: residuals only); when those steps stop
-    contracting fast enough it falls back to :func:`solve` (full Newton with the analytic
-    Jacobian, line search and load continuation) and refreshes the stored inverse."""
+    Each solve starts from the previous solution (linearly extrapolated along the sequence) and
+    takes quasi-Newton steps (:func:`_quasi_newton`) with the inverse Jacobian kept from the
+    previous solve: residuals only, while the steps contract by `min_rate`; a fresh Jacobian
+    where they stop doing so. After `max_chord` + 1 steps without convergence (a jump in the
+    loads) it falls back to :func:`solve`, which restarts from the previous solution with a fresh
+    Jacobian and, failing that, uses damped Newton and load continuation."""
 
     def __init__(self, chain: Chain, options: SolverOptions | None = None, max_chord: int = 4,
                  min_rate: float = 0.25, extrapolate: bool = True):
@@ -380,8 +507,8 @@ class WarmSolver:
         self._x_prev = None
         self.extrapolate = extrapolate
         self._Jinv = None
-        self.chord_solves = 0      # solves finished by chord steps (with at most one refresh)
-        self.refreshes = 0         # fresh Jacobians taken inside the chord path
+        self.chord_solves = 0      # solves finished by quasi-Newton steps from the kept Jacobian
+        self.refreshes = 0         # fresh Jacobians taken on that path
         self.full_solves = 0       # fallbacks to the robust solver
 
     def reset(self) -> None:
@@ -394,67 +521,25 @@ class WarmSolver:
     def solve(self, loads: Loads) -> Solution:
         t0 = time.perf_counter()
         eq = Equilibrium(self.chain, loads)
-        if self.x is not None and self.x.shape[1] == eq.n_unknowns and self._Jinv is not None:
-            x_start = self.x[0]
+        warm = self.x if self.x is not None and self.x.shape[1] == eq.n_unknowns else None
+        if warm is not None and self._Jinv is not None and self._Jinv.shape[0] == eq.n_unknowns and eq.single_case:
+            x_start = warm[0]
             if self.extrapolate and self._x_prev is not None:
                 x_start = 2.0 * x_start - self._x_prev[0]     # linear predictor along the sequence
-            z = (x_start / eq.col_scale).tolist()
-            r, fk, Ft, Mt = eq.residual_scalar(z)
-            res = max(map(abs, r))
-            it = 0
-            for refresh in (False, True):
-                if refresh:  # the kept Jacobian went stale: one fresh analytic Jacobian here
-                    if not math.isfinite(res):
-                        break
-                    try:
-                        self._Jinv = np.linalg.inv(eq.evaluate(np.asarray(z)[None])[1][0])
-                    except np.linalg.LinAlgError:
-                        break
-                    self.refreshes += 1
-                for _ in range(self.max_chord + 1):
-                    if not math.isfinite(res):
-                        break
-                    if res <= self.opt.tol:
-                        self.chord_solves += 1
-                        return self._finish(eq, z, fk, Ft, Mt, res, it, t0)
-                    step = -(self._Jinv @ np.asarray(r))                      # chord-Newton step
-                    z_new = (np.asarray(z) + step).tolist()
-                    r_new, fk_new, Ft_new, Mt_new = eq.residual_scalar(z_new)
-                    res_new = max(map(abs, r_new))
-                    it += 1
-                    if not (res_new <= self.min_rate * res):
-                        break
-                    self._broyden(step, np.asarray(r_new) - np.asarray(r))
-                    z, r, fk, Ft, Mt, res = z_new, r_new, fk_new, Ft_new, Mt_new, res_new
-        warm = self.x if self.x is not None and self.x.shape[1] == eq.n_unknowns else None
-        sol = solve(self.chain, loads, x0=warm, options=self.opt)
+            one = _quasi_newton(eq, (x_start / eq.col_scale).tolist(), self.opt, jinv=self._Jinv,
+                                min_rate=self.min_rate, max_steps=self.max_chord + 1)
+            self.refreshes += one.jacobians
+            if one.res <= self.opt.tol:
+                self.chord_solves += 1
+                sol = one.solution(eq, self.opt.tol, 0.0, 'chord')
+                self._accept(sol.x)
+                self._Jinv = one.jinv
+                sol.solve_time = time.perf_counter() - t0
+                return sol
+        sol, jinv = _solve(self.chain, loads, warm, 1, self.opt)
         self.full_solves += 1
         if sol.converged[0]:
             self._accept(sol.x)
-            _, J, *_ = eq.evaluate(sol.x / eq.col_scale)
-            try:
-                self._Jinv = np.linalg.inv(J[0])
-            except np.linalg.LinAlgError:
-                self._Jinv = None
+            self._Jinv = jinv if jinv is not None else eq.inverse_jacobian(sol.x[0] / eq.col_scale)
         sol.solve_time = time.perf_counter() - t0
         return sol
-
-    def _broyden(self, s: np.ndarray, y: np.ndarray) -> None:
-        """'Good' Broyden update of the kept inverse Jacobian (Sherman–Morrison): keeps it current
-        along the load sequence at O(n²) cost, so chord steps contract fast."""
-        Jy = self._Jinv @ y
-        den = s @ Jy
-        if abs(den) > 1e-14 * (np.linalg.norm(s) * np.linalg.norm(Jy) + 1e-300):
-            self._Jinv += np.outer(s - Jy, s @ self._Jinv) / den
-
-    def _finish(self, eq, z, fk, Ft, Mt, res, it, t0):
-        n = self.chain.n_dof
-        x = (np.asarray(z) * eq.col_scale)[None]
-        self._accept(x)
-        reactions = np.zeros((1, eq.nf, 3))
-        for k, f in enumerate(eq.loads.fixtures):
-            reactions[:, k] = x[:, n + 2 * k:n + 2 * k + 2] @ np.asarray(f.held).T
-        return Solution(theta=x[:, :n], reactions=reactions, converged=np.array([True]), residual=np.array([res]),
-                        iterations=it, kin=self.chain.kinematics_from_lists(*fk), tip_force=np.array([Ft]),
-                        tip_moment=np.array([Mt]), solve_time=time.perf_counter() - t0, message='chord',
-                        lambdas=x[:, n:])

@@ -7,6 +7,7 @@ the node converts from `world` at its edge.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,6 +19,13 @@ from prb_estimator.model.params import PRBParams, RodSpec
 from prb_estimator.model.shape import shape_poses
 
 HELD_YZ = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+
+
+def dipole_direction(tilt_y: float, tilt_z: float) -> tuple:
+    """Unit dipole axis in the tip frame tilted from the tip x axis by t_y about y, then t_z
+    about the new z: d = R_y(t_y) R_z(t_z) e1 (the tilt `prb calibrate` estimates)."""
+    cy, sy, cz, sz = math.cos(tilt_y), math.sin(tilt_y), math.cos(tilt_z), math.sin(tilt_z)
+    return (cy * cz, sz, -sy * cz)
 
 
 @dataclass

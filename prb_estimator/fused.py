@@ -229,6 +229,7 @@ class FusedEstimator:
             it += it2
         if ok:
             self.z = z
+        self.last_residuals = e                  # whitened, at the returned point (calibration)
         return self._result(eq, z, g, G, e, E, kin, it, ok, time.perf_counter() - t0)
 
     def _sqp(self, eq, meas, z, targets):

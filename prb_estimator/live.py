@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from prb_estimator.estimator import Estimate, ManipulatorConfig, ShapeEstimator
+from prb_estimator.estimator import Estimate, ManipulatorConfig, ShapeEstimator, dipole_direction
 from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
 from prb_estimator.model.equilibrium import SolverOptions
 from prb_estimator.model.params import NAMED, PRBParams, RodSpec
@@ -85,17 +85,15 @@ def config_from_values(values: dict, base: BasePose) -> ManipulatorConfig:
                              dipole_moment=float(values['dipole_moment']), magnet_mass=float(values['magnet_mass']),
                              gravity=tuple(base.vector_to_base(g_world, WORLD_FRAME)),
                              shape_points=int(values['shape_points']),
-                             dipole_direction=dipole_direction(values.get('dipole_tilt', (0.0, 0.0))))
+                             dipole_direction=dipole_direction(*_tilt(values.get('dipole_tilt', (0.0, 0.0)))))
 
 
-def dipole_direction(tilt) -> tuple:
-    """Unit dipole axis in the tip frame from the tilt (rotation about the tip's y, then z, rad),
-    as `prb calibrate` writes it: d = R_y(t_y) R_z(t_z) e1."""
+def _tilt(tilt) -> tuple:
     t = np.asarray(tilt, dtype=float)
     if t.shape != (2,) or not np.all(np.isfinite(t)):
         raise ValueError('dipole_tilt must be two finite angles (rad)')
-    cy, sy, cz, sz = math.cos(t[0]), math.sin(t[0]), math.cos(t[1]), math.sin(t[1])
-    return (cy * cz, sz, -sy * cz)
+    return float(t[0]), float(t[1])
+
 
 
 class LiveEstimator:

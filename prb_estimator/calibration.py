@@ -1,0 +1,188 @@
+"""Calibration of the catheter's uncertain physical parameters from a calibration run.
+
+Estimated, with their uncertainties: the stiffness scale s (EI = s · E_nominal · I), the dipole
+moment |μ|, the dipole's tilt from the tip axis (t_y, t_z: rotations about the tip's y then z,
+so d = R_y(t_y) R_z(t_z) e1) and the magnet mass m.
+
+The run is a set of frames, each a field and gradient with what the sensors measured: tracked
+shapes, the fixture positions (measured, with their sigma) and, when fitted, the fixtures' force
+sensors. For parameters p, every frame is estimated by the fused MAP problem
+(:mod:`prb_estimator.fused`, the one the estimator runs) with the model p; the calibration is the
+MAP over p of all frames together, with a Gaussian prior around the nominal values (the
+datasheet's tolerances):
+
+    minimise  Σ_frames ||e_f(p)||² + ||(p − p0) / σ0||²
+
+where e_f(p) are the frame's whitened residuals at its own optimum (the frame's unknowns are
+profiled out). Gauss–Newton with Levenberg damping over the normalised q = (p − p0)/σ0, with the
+profiled Jacobian by forward differences (each column one warm-started fused solve per frame).
+The covariance is the Gauss–Newton inverse, inflated by the reduced χ² when the residuals are
+larger than their sigmas say (model-form error): an honest, not an optimistic, uncertainty.
+
+Only ratios are seen by shapes alone (|μ|/EI, m/EI); an absolute scale needs forces (sensors)
+or fixtures that load the tube; the prior keeps what the data cannot tell at its tolerance.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from prb_estimator.estimator import ManipulatorConfig, dipole_direction
+from prb_estimator.fused import FusedEstimator, Measurements
+from prb_estimator.model.params import RodSpec
+
+NAMES = ('stiffness_scale', 'dipole_moment', 'dipole_tilt_y', 'dipole_tilt_z', 'magnet_mass')
+UNITS = ('', 'A·m²', 'rad', 'rad', 'kg')
+
+
+@dataclass
+class Prior:
+    """Nominal values and their 1σ tolerances (the lab's datasheet)."""
+
+    stiffness_scale: tuple = (1.0, 0.10)          # E ± 10 %
+    dipole_moment: tuple = (0.176, 0.176 * 0.05)  # |μ| ± 5 %
+    dipole_tilt_y: tuple = (0.0, math.radians(3.0))
+    dipole_tilt_z: tuple = (0.0, math.radians(3.0))
+    magnet_mass: tuple = (1.52e-3, 1.52e-3 * 0.05)
+
+    @classmethod
+    def around(cls, config: ManipulatorConfig, stiffness=0.10, dipole=0.05, tilt_deg=3.0, mass=0.05) -> 'Prior':
+        """Priors centred on a nominal configuration with relative tolerances."""
+        return cls((1.0, stiffness), (config.dipole_moment, config.dipole_moment * dipole),
+                   (0.0, math.radians(tilt_deg)), (0.0, math.radians(tilt_deg)),
+                   (config.magnet_mass, max(config.magnet_mass * mass, 1e-9)))
+
+    def arrays(self):
+        v = np.array([getattr(self, n) for n in NAMES], dtype=float)
+        if not (np.all(np.isfinite(v)) and np.all(v[:, 1] > 0)):
+            raise ValueError('calibration priors need finite values and positive sigmas')
+        return v[:, 0], v[:, 1]
+
+
+@dataclass
+class CalibrationResult:
+    values: dict                 # name → estimate (SI)
+    sigmas: dict                 # name → 1σ
+    covariance: np.ndarray       # (5, 5) in SI units, NAMES order
+    config: ManipulatorConfig    # the nominal configuration with the calibrated values
+    chi2_per_dof: float          # of the frames' residuals at the optimum
+    frames_used: int
+    iterations: int
+    converged: bool
+    solve_time: float
+    history: list = field(default_factory=list)   # cost per iteration
+
+    def node_values(self, nominal_youngs: float) -> dict:
+        """estimator_node parameters holding the calibration."""
+        v = self.values
+        return {'youngs_modulus': float(nominal_youngs * v['stiffness_scale']),
+                'dipole_moment': float(v['dipole_moment']),
+                'dipole_tilt': [float(v['dipole_tilt_y']), float(v['dipole_tilt_z'])],
+                'magnet_mass': float(v['magnet_mass'])}
+
+
+def configured(nominal: ManipulatorConfig, p: np.ndarray) -> ManipulatorConfig:
+    """The nominal configuration with parameters p (NAMES order)."""
+    s, mu, ty, tz, m = (float(v) for v in p)
+    rod = nominal.rod
+    return dataclasses.replace(nominal, rod=RodSpec(rod.length, rod.youngs_modulus * s, rod.second_moment),
+                               dipole_moment=mu, magnet_mass=m, dipole_direction=dipole_direction(ty, tz))
+
+
+class Calibration:
+    """The profiled calibration problem over a set of frames."""
+
+    def __init__(self, nominal: ManipulatorConfig, frames: list, prior: Prior | None = None):
+        if not frames:
+            raise ValueError('calibration needs at least one frame')
+        for k, f in enumerate(frames):
+            if not isinstance(f, Measurements):
+                raise TypeError(f'frame {k}: expected Measurements')
+        self.nominal, self.frames = nominal, list(frames)
+        self.prior = prior or Prior.around(nominal)
+        self.p0, self.s0 = self.prior.arrays()
+        if self.p0[0] <= 0 or self.p0[1] < 0 or self.p0[4] < 0:
+            raise ValueError('nominal stiffness scale must be positive, |μ| and magnet mass ≥ 0')
+        self._warm = [None] * len(self.frames)
+
+    def frame_residuals(self, q: np.ndarray, keep_warm: bool = False) -> tuple[np.ndarray, int]:
+        """Whitened residuals of every frame at its optimum for normalised parameters q, and the
+        number of frames whose estimate converged (a frame that fails contributes zeros)."""
+        p = self.p0 + self.s0 * q
+        if p[0] <= 0 or p[1] < 0 or p[4] < 0:
+            return None, 0
+        fe = FusedEstimator(configured(self.nominal, p))
+        out, ok = [], 0
+        for k, meas in enumerate(self.frames):
+            fe.z = None if self._warm[k] is None else self._warm[k].copy()
+            est = fe.estimate(meas, warm=True)
+            e = fe.last_residuals
+            if est.converged:
+                ok += 1
+                if keep_warm:
+                    self._warm[k] = fe.z.copy()
+            else:
+                e = np.zeros_like(e)
+            out.append(e)
+        return np.concatenate(out), ok
+
+    def solve(self, max_iter: int = 15, step: float = 1e-3, tol: float = 1e-6, progress=None) -> CalibrationResult:
+        t0 = time.perf_counter()
+        q = np.zeros(len(NAMES))
+        e, ok = self.frame_residuals(q, keep_warm=True)
+        if e is None or ok < len(self.frames):
+            raise ValueError(f'only {ok} of {len(self.frames)} calibration frames converge at the nominal parameters')
+        cost = float(e @ e + q @ q)
+        history, lam, converged, it = [cost], 1e-3, False, 0
+        J = None
+        for it in range(1, max_iter + 1):
+            J = np.empty((e.size, len(q)))
+            for j in range(len(q)):                 # forward differences of the profiled residuals
+                dq = np.zeros_like(q)
+                dq[j] = step
+                ej, _ = self.frame_residuals(q + dq)
+                J[:, j] = (ej - e) / step
+            A = J.T @ J + np.eye(len(q))             # + prior (identity in normalised units)
+            g = J.T @ e + q
+            while True:
+                dq = -np.linalg.solve(A + lam * np.diag(np.diag(A)), g)
+                e1, ok1 = self.frame_residuals(q + dq)
+                c1 = math.inf if e1 is None or ok1 < len(self.frames) else float(e1 @ e1 + (q + dq) @ (q + dq))
+                if c1 <= cost:
+                    lam = max(lam / 10, 1e-9)
+                    break
+                lam *= 10
+                if lam > 1e8:
+                    break
+            if c1 > cost:
+                converged = True                     # no descent left: at the minimum
+                break
+            q = q + dq
+            e, _ = self.frame_residuals(q, keep_warm=True)
+            decrease = cost - c1
+            cost = c1
+            history.append(cost)
+            if progress is not None:
+                progress(it, cost, self.p0 + self.s0 * q)
+            if decrease <= tol * cost or np.max(np.abs(dq)) < 1e-4:
+                converged = True
+                break
+        A = J.T @ J + np.eye(len(q)) if J is not None else np.eye(len(q))
+        dof = max(e.size - len(q), 1)
+        chi2 = float(e @ e) / dof
+        Sq = np.linalg.inv(A) * max(1.0, chi2)
+        p = self.p0 + self.s0 * q
+        S = Sq * np.outer(self.s0, self.s0)
+        values = dict(zip(NAMES, (float(v) for v in p)))
+        sigmas = dict(zip(NAMES, (float(v) for v in np.sqrt(np.diag(S)))))
+        return CalibrationResult(values, sigmas, S, configured(self.nominal, p), chi2, len(self.frames), it,
+                                 converged, time.perf_counter() - t0, history)
+
+
+def calibrate(nominal: ManipulatorConfig, frames: list, prior: Prior | None = None, **kw) -> CalibrationResult:
+    """Calibrate from frames (fused-problem Measurements with sensor forces where there are any)."""
+    return Calibration(nominal, frames, prior).solve(**kw)

@@ -12,11 +12,14 @@ k3d40_node:
                           0.41, -0.15, 16.58]
     channels: [1, 2, 3]           # amplifier channels of the x, y, z bridges
     frame_id: k3d40
-    tare_samples: 100             # tare service: mean of this many samples, subtracted after
+    tare_seconds: 1.0             # tare service: mean force over this many seconds, subtracted after
     filter_cutoff_hz: 0.0         # first-order low-pass, 0 = off
     publish_rate: 0.0             # 0 = publish every device frame; else means over 1/rate s
     drop_saturated: true          # frames flagged as input saturation are not published
-    input_range_mvv: 3.5          # amplifier input range (used to decode int16/int24 frames)
+    input_range_mvv: 3.5          # amplifier input range, mV/V (5 V bridge): decodes int16/int24 frames;
+                                  # values beyond 1.05 x range (+5 %) are corrupted frames, never forces
+    corruption_error_fraction: 0.01   # diagnostics ERROR above this fraction of corrupted frames
+    rate_tolerance: 0.1           # diagnostics WARN when the frame rate is off the configured one by more
     # Device settings, applied on connect only when set and different from what the device
     # reports (0 / '' = leave the device as it is):
     data_rate: 0.0                # frames/s (device default 10; float32 up to 12000)

@@ -31,24 +31,50 @@ def test_stamps_spread_back_and_strictly_increasing():
     assert t2[0] > t[-1] and np.all(np.diff(t2) > 0) and t2[-1] == 10**12 + 500_000
 
 
-def test_tare_subtracts_mean():
+def _feed_at(p, u, rate, n, t0_ns=10**12, batch=3):
+    """n frames of u at `rate` frames/s, read in batches (stamps spread back from each read)."""
+    for k in range(0, n, batch):
+        m = min(batch, n - k)
+        p.process(frames(np.tile(u, (m, 1))), t0_ns + int((k + m - 1) * 1e9 / rate))
+
+
+@pytest.mark.parametrize('rate, want', [(100.0, 5), (200.0, 10)])
+def test_tare_averages_over_a_duration_at_any_rate(rate, want):
     p = ForceProcessor(C, [1, 2, 3])
+    p.set_frame_rate(rate)
     u = np.array([0.05, -0.1, 0.2])
-    p.begin_tare(5)
-    p.process(frames(np.tile(u, (3, 1))), 1)
-    p.process(frames(np.tile(u, (3, 1))), 2)
+    p.begin_tare(0.05)                                               # 50 ms
+    _feed_at(p, u, rate, want)                                       # exactly the window: not done
+    assert not p._tare_done.is_set()
+    _feed_at(p, u, rate, 3, t0_ns=10**12 + int(want * 1e9 / rate))   # past the window: done
     ok, off, n = p.finish_tare(0.1)
-    assert ok and n == 5
+    assert ok and n == want
     np.testing.assert_allclose(off, C @ u)
-    _, F = p.process(frames([u + [0.01, 0, 0]]), 3)
+    _, F = p.process(frames([u + [0.01, 0, 0]]), 2 * 10**12)
     np.testing.assert_allclose(F[0], C @ [0.01, 0, 0], atol=1e-12)
 
 
 def test_tare_times_out_without_samples():
     p = ForceProcessor(C, [1, 2, 3])
-    p.begin_tare(10)
+    p.begin_tare(1.0)
     ok, off, n = p.finish_tare(0.05)
     assert not ok and n == 0 and np.all(off == 0)
+    with pytest.raises(ValueError):
+        p.begin_tare(0.0)
+
+
+def test_values_beyond_the_input_range_are_implausible():
+    p = ForceProcessor(C, [1, 2, 3], input_range_mvv=3.5)
+    lim = 1.05 * 3.5 * 1.05
+    ok = [[3.675, -3.675, 0.0], [lim * 0.999, 0.0, 0.0]]            # the device's limit and a bit more
+    bad = [[lim * 1.01, 0, 0], [0, -1e30, 0], [0, 0, float('inf')], [0, 0, float('nan')]]
+    t, F = p.process(frames(ok + bad), 1)
+    assert len(t) == 2 and p.invalid == 4
+    np.testing.assert_allclose(F, np.asarray(ok) @ C.T)
+    p7 = ForceProcessor(C, [1, 2, 3], input_range_mvv=7.0)            # 2.5 V excitation: wider
+    assert len(p7.process(frames([[7.0, 0, 0]]), 1)[0]) == 1
+    with pytest.raises(ValueError, match='input_range_mvv'):
+        ForceProcessor(C, [1, 2, 3], input_range_mvv=0.0)
 
 
 def test_lowpass_step_response_is_first_order():
@@ -66,7 +92,7 @@ def test_lowpass_step_response_is_first_order():
 
 
 def test_decimation_means_at_the_publish_rate():
-    p = ForceProcessor(np.eye(3), [1, 2, 3], publish_rate=50.0)
+    p = ForceProcessor(np.eye(3), [1, 2, 3], publish_rate=50.0, input_range_mvv=1000.0)   # ramp to 999
     p.set_frame_rate(1000.0)
     x = np.arange(1000, dtype=float)
     out_t, out_f = [], []

@@ -92,7 +92,7 @@ def rig(tmp_path_factory):
     with Bringup(DOMAIN, log_dir=tmp) as b:
         b.start('k3d40', NODE, namespace='fixture_1', params={
             'port': emu.path, 'calibration_matrix': C.ravel().tolist(), 'channels': [2, 4, 7],
-            'frame_id': 'sensor_a', 'tare_samples': 40, 'data_timeout': 0.5, 'reconnect_interval': 0.1})
+            'frame_id': 'sensor_a', 'tare_seconds': 0.2, 'data_timeout': 0.5, 'reconnect_interval': 0.1})
         probe = Probe('fixture_1')
         try:
             yield emu, probe, b
@@ -147,6 +147,8 @@ def test_tare_averages_and_subtracts(rig):
     assert res.success, res.message
     offset = [float(x) for x in res.message.split('[')[1].split(']')[0].split(',')]
     np.testing.assert_allclose(offset, C @ u, atol=1e-4)
+    n = int(res.message.split('mean of ')[1].split()[0])
+    assert 30 <= n <= 50, res.message                   # 0.2 s of a 200 frames/s device
     t0 = time.time() + 0.1
     probe.spin_for(0.5)
     np.testing.assert_allclose(probe.forces_since(t0), 0.0, atol=2e-5)
@@ -157,6 +159,41 @@ def test_tare_averages_and_subtracts(rig):
     F = probe.forces_since(t1)
     assert len(F) > 20
     np.testing.assert_allclose(F, np.tile(C @ (u2 - u), (len(F), 1)), atol=1e-4)
+
+
+def test_identity_in_diagnostics(rig):
+    emu, probe, _ = rig
+    assert probe.spin_until(lambda: any(s.hardware_id == f'GSV-8 SN {emu.serial_no}' for _, s in probe.diags), 4.0)
+    st = [s for _, s in probe.diags if s.hardware_id.startswith('GSV-8 SN')][-1]
+    assert st.values['serial number'] == str(emu.serial_no) and st.values['firmware'] == '1.62'
+    assert st.values['model'] == 'GSV-8' and 'bridge 5 V 3.5 mV/V' in st.values['input types']
+
+
+def test_implausible_frames_are_never_forces(rig):
+    """Well-formed frames (right CRC) carrying 1e30 mV/V: an ERROR, no wrench."""
+    emu, probe, _ = rig
+    emu.set_mvv(_u8([0.061, -0.118, 0.183], [2, 4, 7]))
+    probe.spin_for(0.2)
+    t0 = time.time()
+    for _ in range(20):
+        emu.inject(P.encode_measurement([1e30] * 8, checksum=True) * 3)
+    assert probe.spin_until(lambda: any(t > t0 and s.level == ERROR and 'implausible' in s.message
+                                        for t, s in probe.diags), 4.0)
+    F = probe.forces_since(t0)
+    assert len(F) > 50 and np.abs(F).max() < 4.0                       # |C u| ≈ 3 N here
+
+
+def test_rate_other_than_configured_warns(rig):
+    emu, probe, _ = rig
+    emu.set_stream_rate_factor(2.0)                      # reports 200 frames/s, sends 400
+    try:
+        t0 = time.time()
+        assert probe.spin_until(lambda: any(t > t0 and s.level == WARN and 'device streams' in s.message
+                                            for t, s in probe.diags), 5.0)
+    finally:
+        emu.set_stream_rate_factor(1.0)
+    t1 = time.time() + 1.5
+    assert probe.spin_until(lambda: any(t > t1 and s.level == OK for t, s in probe.diags), 5.0)
 
 
 def test_unplug_replug_reconnects_within_2s(rig):
@@ -214,3 +251,53 @@ def test_bad_calibration_is_refused(tmp_path):
                        params={'port': str(tmp_path / 'none'), 'calibration_matrix': [16.5] * 8})
         assert proc.wait(timeout=20) == 2
         assert 'calibration_matrix' in b.log_text('fixture_3/k3d40')
+
+
+def test_float32_from_int16_device_that_answers_parameters_changed(tmp_path):
+    """A device that starts in int16 and answers writes with 0x01: float32 without a reconnect."""
+    emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=P.INT16,
+                       answer_changed=True)
+    u = np.array([0.0612345, -0.1181234, 0.1834567])              # not on the int16 grid
+    emu.set_mvv(_u8(u, [1, 2, 3]))
+    emu.start()
+    probe = None
+    try:
+        with Bringup(DOMAIN, log_dir=tmp_path) as b:
+            b.start('k3d40', NODE, namespace='fixture_4', params={
+                'port': emu.path, 'calibration_matrix': C.ravel().tolist(), 'data_type': 'float32',
+                'data_rate': 200.0, 'diagnostics_period': 0.3})
+            probe = Probe('fixture_4')
+            assert probe.spin_until(lambda: len(probe.wrenches) > 20, 15.0), b.log_text('fixture_4/k3d40')
+            assert (emu.data_type, emu.rate) == (P.FLOAT32, 200.0)
+            F = probe.forces_since(0)
+            np.testing.assert_allclose(F, np.tile(C @ u, (len(F), 1)), atol=2e-5)   # float32, not int16
+            assert probe.spin_until(lambda: any(s.values.get('data type') == 'float32' for _, s in probe.diags), 3.0)
+            st = [s for _, s in probe.diags if s.values.get('data type') == 'float32'][-1]
+            assert st.values['reconnects'] == '0' and st.values['setup failures'] == '0'
+            assert int(st.values['changed answers (0x01)']) == 2               # WriteDataRate, SetTXMode
+            assert b.stop().get('fixture_4/k3d40') == 0
+    finally:
+        if probe is not None:
+            probe.close()
+        emu.close()
+
+
+def test_device_that_cannot_send_the_data_type_is_refused_once(tmp_path):
+    emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=P.INT16)
+    emu.refuse_commands.add(P.CMD_SET_TX_MODE)                    # answers 0x50 ERR_PAR
+    emu.start()
+    probe = None
+    try:
+        with Bringup(DOMAIN, log_dir=tmp_path) as b:
+            b.start('k3d40', NODE, namespace='fixture_5', params={
+                'port': emu.path, 'data_type': 'float32', 'diagnostics_period': 0.3})
+            probe = Probe('fixture_5')
+            assert probe.spin_until(lambda: any(s.level == ERROR and 'refusing to run' in s.message
+                                                and 'data_type' in s.message for _, s in probe.diags), 15.0)
+            probe.spin_for(0.5)
+            assert emu.requests['SetTXMode'] == 1 and not probe.wrenches   # one attempt, no output
+            assert b.stop().get('fixture_5/k3d40') == 0
+    finally:
+        if probe is not None:
+            probe.close()
+        emu.close()

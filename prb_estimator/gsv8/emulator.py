@@ -178,6 +178,16 @@ class Gsv8Emulator:
         with self._lock:
             self._mvv[:v.size] = v[:P.MAX_CHANNELS]
 
+    def set_stream_rate_factor(self, factor: float) -> None:
+        """Stream at `factor` × the data rate the device reports (a device misreporting its
+        rate); restarts the streaming schedule."""
+        if not float(factor) > 0:
+            raise ValueError(f'stream rate factor must be > 0, got {factor}')
+        with self._lock:
+            self.stream_rate_factor = float(factor)
+            self._stream_t0, self._stream_sent = time.monotonic(), 0
+        self._wake()
+
     def inject(self, data: bytes) -> None:
         """Put raw bytes into the stream (line noise, broken frames) for tests."""
         with self._lock:

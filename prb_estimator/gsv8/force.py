@@ -3,6 +3,12 @@
 Pure numpy (no rclpy): F = C · u − F_tare, u the three bridge signals in mV/V on the selected
 amplifier channels, C the sensor's 3 × 3 calibration matrix (N per mV/V, from its test report).
 Thread-safe: frames arrive from the transport's reader thread, tare and settings from others.
+
+Plausibility: the amplifier cannot output more than 1.05 × its input range (it clips there and
+flags saturation), so a selected value beyond ``plausible_limit_mvv`` = 1.05 × input range ×
+(1 + PLAUSIBLE_MARGIN) — or not finite — comes from a corrupted frame (a bit flip without a
+checksum) and is counted as implausible, never turned into a force. Corruption that stays inside
+the range cannot be recognised without the checksum interface.
 """
 from __future__ import annotations
 
@@ -12,6 +18,9 @@ import threading
 from typing import Optional, Sequence
 
 import numpy as np
+
+INT_FULL_SCALE = 1.05           # the amplifier's output limit, × input range (protocol.INT_FULL_SCALE)
+PLAUSIBLE_MARGIN = 0.05         # beyond the output limit by more than this fraction: corrupted
 
 
 def check_calibration(values: Sequence[float]) -> np.ndarray:
@@ -47,7 +56,7 @@ class ForceProcessor:
     """
 
     def __init__(self, calibration, channels: Sequence[int], *, cutoff_hz: float = 0.0,
-                 publish_rate: float = 0.0, drop_saturated: bool = True):
+                 publish_rate: float = 0.0, drop_saturated: bool = True, input_range_mvv: float = 3.5):
         self._lock = threading.Lock()
         self.C = check_calibration(calibration)
         self.idx = check_channels(channels)
@@ -56,6 +65,11 @@ class ForceProcessor:
         self.cutoff_hz = self._nonneg(cutoff_hz, 'filter cutoff')
         self.publish_rate = self._nonneg(publish_rate, 'publish_rate')
         self.drop_saturated = bool(drop_saturated)
+        r = float(input_range_mvv)
+        if not (r > 0 and math.isfinite(r)):
+            raise ValueError(f'input_range_mvv must be a finite value > 0 mV/V, got {input_range_mvv}')
+        self.input_range_mvv = r
+        self.plausible_limit_mvv = INT_FULL_SCALE * r * (1.0 + PLAUSIBLE_MARGIN)
         self.frame_rate: Optional[float] = None       # device rate, frames/s
         self.offset = np.zeros(3)
         # counters
@@ -63,7 +77,7 @@ class ForceProcessor:
         self.accepted = 0
         self.saturated = 0
         self.multi_axis_errors = 0
-        self.invalid = 0              # non-finite values
+        self.invalid = 0              # non-finite values or beyond the amplifier's range (corrupted)
         self.missing_channel = 0      # frame has fewer channels than `channels` needs
         self.last_channels = 0
         self.published = 0
@@ -74,9 +88,9 @@ class ForceProcessor:
         self._bin_sum = np.zeros(3)
         self._bin_n = 0
         self._bin_t0 = None
-        self._tare_want = 0
+        self._tare_s = 0.0            # duration of the running tare (0 = none)
+        self._tare_t0: Optional[int] = None
         self._tare_rows: list = []
-        self._tare_got = 0
         self._tare_done = threading.Event()
 
     @property
@@ -120,32 +134,44 @@ class ForceProcessor:
             self._bin_n, self._bin_sum, self._bin_t0 = 0, np.zeros(3), None
 
     # ---------------------------------------------------------------------- tare
-    def begin_tare(self, samples: int) -> None:
-        if int(samples) < 1:
-            raise ValueError(f'tare needs at least one sample, got {samples}')
+    def begin_tare(self, seconds: float) -> None:
+        """Start averaging the forces of the next `seconds` s (by frame stamps, so the number of
+        samples follows the device's actual rate)."""
+        seconds = float(seconds)
+        if not (seconds > 0 and math.isfinite(seconds)):
+            raise ValueError(f'tare needs a duration > 0 s, got {seconds}')
         with self._lock:
-            if self._tare_want:
+            if self._tare_s:
                 raise RuntimeError('a tare is already running')
-            self._tare_want = int(samples)
-            self._tare_rows = []
-            self._tare_got = 0
+            self._tare_s, self._tare_t0, self._tare_rows = seconds, None, []
             self._tare_done.clear()
 
     def finish_tare(self, timeout: float):
-        """Wait (bounded) for the samples; on success subtract their mean from then on.
-        Returns (ok, offset (3,), samples used)."""
+        """Wait (bounded) for the duration to be covered; on success subtract the mean from then
+        on. Returns (ok, offset (3,), samples used)."""
         done = self._tare_done.wait(timeout)
         with self._lock:
-            rows, want = self._tare_rows, self._tare_want
-            self._tare_want, self._tare_rows = 0, []
+            rows = self._tare_rows
+            self._tare_s, self._tare_t0, self._tare_rows = 0.0, None, []
             got = sum(len(r) for r in rows)
-            if not done or got < want:
+            if not done or got == 0:
                 return False, self.offset.copy(), got
-            new = np.mean(np.vstack(rows)[:want], axis=0)
+            new = np.mean(np.vstack(rows), axis=0)
             if self._y is not None:                # keep the filter continuous across the step
                 self._y = self._y - (new - self.offset)
             self.offset = new
-            return True, new.copy(), want
+            return True, new.copy(), got
+
+    def _collect_tare(self, F, stamps) -> None:
+        """Keep the rows with stamps in [t0, t0 + duration); done at the first stamp after."""
+        if self._tare_t0 is None:
+            self._tare_t0 = int(stamps[0])
+        end = self._tare_t0 + int(self._tare_s * 1e9)
+        k = int(np.searchsorted(stamps, end, side='left'))
+        if k:
+            self._tare_rows.append(F[:k].copy())
+        if k < len(stamps):
+            self._tare_done.set()
 
     # ------------------------------------------------------------------- process
     def process(self, frames, t_ns: int):
@@ -153,6 +179,7 @@ class ForceProcessor:
         rows = []
         sat = mae = bad = miss = 0
         get, need, drop = self._get, self._need, self.drop_saturated
+        lim = self.plausible_limit_mvv
         for f in frames:
             v = f.values
             if len(v) < need:
@@ -167,7 +194,8 @@ class ForceProcessor:
                 if drop:
                     continue
             u = get(v)
-            if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
+            # `not (|x| <= lim)` is also true for NaN; ±inf exceed the limit
+            if not (-lim <= u[0] <= lim and -lim <= u[1] <= lim and -lim <= u[2] <= lim):
                 bad += 1
                 continue
             rows.append(u)
@@ -193,11 +221,8 @@ class ForceProcessor:
                 stamps = last + (span * np.arange(1, k + 1, dtype=np.int64)) // k
             self._last_ns = int(stamps[-1])
             F = np.asarray(rows, dtype=float) @ self.C.T          # F = C u
-            if self._tare_want and not self._tare_done.is_set():
-                self._tare_rows.append(F)
-                self._tare_got += len(F)
-                if self._tare_got >= self._tare_want:
-                    self._tare_done.set()
+            if self._tare_s and not self._tare_done.is_set():
+                self._collect_tare(F, stamps)
             F = F - self.offset
             if self.cutoff_hz > 0:
                 F = self._lowpass(F, stamps)

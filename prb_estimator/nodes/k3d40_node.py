@@ -2,8 +2,15 @@
 
 Publishes `wrench` (geometry_msgs/WrenchStamped, N, torque zero, in `frame_id`, stamped on
 receipt) with F = C · u − F_tare, u the bridge signals in mV/V on `channels`; `/diagnostics`
-(connection state, frame rate, resyncs, CRC errors, saturation, reconnects). Service `tare`
-(std_srvs/Trigger) averages `tare_samples` samples on the PC and subtracts them after.
+(hardware_id = the device's serial number; connection state, device identity, frame rate against
+the configured one, resyncs, CRC errors, implausible frames, saturation, reconnects). Service
+`tare` (std_srvs/Trigger) averages the forces of `tare_seconds` s on the PC and subtracts them.
+
+Frames whose selected values lie beyond the amplifier's input range (`input_range_mvv`, with a
+margin) are corrupted, never published; when corrupted frames exceed `corruption_error_fraction`
+of the stream, diagnostics say ERROR. A device that cannot produce the configured data (refuses
+the data type, sends too few channels, has its own matrix on) is not retried: ERROR with what
+to change.
 
 QoS of `wrench`: reliable, keep last 10. A reliable publisher matches both reliable and
 best-effort subscribers (a best-effort one would silently refuse default-QoS subscribers such as
@@ -32,7 +39,7 @@ from msg_adapters.time import ns_to_stamp
 from prb_estimator.diagnostics import ERROR, OK, WARN
 from prb_estimator.gsv8 import protocol as P
 from prb_estimator.gsv8.force import ForceProcessor, check_calibration, check_channels
-from prb_estimator.gsv8.transport import (DISCONNECTED, STREAMING, DeviceConfig, Gsv8Transport)
+from prb_estimator.gsv8.transport import (DISCONNECTED, FAILED, STREAMING, DeviceConfig, Gsv8Transport)
 from prb_estimator.nodes.common import (DiagnosticsPublisher, Param, ParameterError,
                                         declare_parameters, run_node)
 
@@ -46,12 +53,16 @@ PARAMS = [
     Param('channels', [1, 2, 3], 'amplifier channels (1..8) of the x, y, z bridges, in the order of u',
           (1, 8), read_only=True),
     Param('frame_id', 'k3d40', 'frame of the published force (the sensor frame)'),
-    Param('tare_samples', 100, 'samples averaged by the tare service', (1, 1000000)),
+    Param('tare_seconds', 1.0, 'the tare service averages the forces of this many seconds', (0.01, 600.0)),
     Param('filter_cutoff_hz', 0.0, 'first-order low-pass cutoff, Hz (0 = off)', (0.0, 1e5)),
     Param('publish_rate', 0.0, 'publish rate, Hz (0 = every device frame; else block means)', (0.0, 1e5)),
     Param('drop_saturated', True, 'do not publish frames flagged as input saturation'),
-    Param('input_range_mvv', P.DEFAULT_INPUT_RANGE, 'amplifier input range, mV/V (integer frames only)',
-          (1e-3, 100.0), read_only=True),
+    Param('input_range_mvv', P.DEFAULT_INPUT_RANGE, 'amplifier input range, mV/V: decodes integer frames; '
+          'values beyond 1.05 x range (+5 %) are corrupted frames', (1e-3, 100.0), read_only=True),
+    Param('corruption_error_fraction', 0.01, 'diagnostics ERROR when more than this fraction of the frames '
+          'of a period is corrupted (resyncs, CRC errors, implausible values)', (0.0, 1.0)),
+    Param('rate_tolerance', 0.1, 'diagnostics WARN when the measured frame rate differs from the configured '
+          '(or device-reported) rate by more than this fraction', (0.001, 10.0)),
     Param('data_rate', 0.0, 'device data rate to set, frames/s (0 = leave as is)', (0.0, 48000.0), read_only=True),
     Param('data_type', '', "device data type to set: 'int16', 'int24', 'float32' ('' = leave)", read_only=True),
     Param('tx_channels', 0, 'number of channels the device sends, 2..8 (0 = leave)', (0, 8), read_only=True),
@@ -83,15 +94,19 @@ class K3d40Node(Node):
             if tx == 1:
                 raise ValueError('tx_channels must be 0 (leave) or 2..8')
             config = DeviceConfig(data_rate=float(p['data_rate']),
-                                  data_type=P.DATA_TYPE_BY_NAME.get(dtype_name, 0), tx_channels=tx)
+                                  data_type=P.DATA_TYPE_BY_NAME.get(dtype_name, 0), tx_channels=tx,
+                                  channels=tuple(int(c) for c in p['channels']))
             config.validate()
             self.proc = ForceProcessor(C, p['channels'], cutoff_hz=p['filter_cutoff_hz'],
-                                       publish_rate=p['publish_rate'], drop_saturated=p['drop_saturated'])
+                                       publish_rate=p['publish_rate'], drop_saturated=p['drop_saturated'],
+                                       input_range_mvv=p['input_range_mvv'])
         except ValueError as exc:
             raise ParameterError(str(exc)) from exc
         self.p = p
         self.frame_id = p['frame_id']
-        self.tare_samples = int(p['tare_samples'])
+        self.tare_seconds = float(p['tare_seconds'])
+        self.corruption_error_fraction = float(p['corruption_error_fraction'])
+        self.rate_tolerance = float(p['rate_tolerance'])
         self._zero = np.zeros(3)
 
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -106,6 +121,9 @@ class K3d40Node(Node):
         self._t_prev = time.monotonic()
         self._n_prev = 0
         self._parser_prev = (0, 0)
+        self._invalid_prev = 0
+        self._last_frame_crc = False
+        self._serial_seen = None
         self._sat_prev = 0
         self._outage_start = None
         self.last_outage_s = math.nan
@@ -123,6 +141,7 @@ class K3d40Node(Node):
     # ------------------------------------------------------------------ reader thread
     def _on_frames(self, frames, _t_receipt):
         t_ns = self.get_clock().now().nanoseconds                    # stamp on receipt
+        self._last_frame_crc = frames[-1].checksum
         stamps, F = self.proc.process(frames, t_ns)
         fid, z = self.frame_id, self._zero
         try:
@@ -137,6 +156,7 @@ class K3d40Node(Node):
         if state == STREAMING:
             self.proc.set_frame_rate(self.transport.device_rate)
             self.proc.reset_stream()
+            self._note_identity()
             if self._outage_start is not None:
                 self.last_outage_s = now - self._outage_start
                 self._last_reconnect = now
@@ -144,6 +164,8 @@ class K3d40Node(Node):
                 self.get_logger().info(f'reconnected to {self.p["port"]} after {self.last_outage_s:.2f} s')
             else:
                 self.get_logger().info(f'streaming from {self.p["port"]} at {self.transport.device_rate} frames/s')
+        elif state == FAILED:
+            self.get_logger().error(f'GSV-8 on {self.p["port"]}: refusing to run: {message}')
         elif state == DISCONNECTED:
             if self._outage_start is None:
                 self._outage_start = now
@@ -153,18 +175,40 @@ class K3d40Node(Node):
         except Exception:       # node shutting down
             pass
 
+    def _note_identity(self):
+        """Log the device identity on connect (again only when another device appears) and put
+        its serial number into the diagnostics' hardware_id."""
+        tr, port = self.transport, self.p['port']
+        ident = tr.identity
+        if ident.serial_no:
+            self.diag.hardware_id = f'GSV-8 SN {ident.serial_no}'
+        if ident.serial_no != self._serial_seen or self._serial_seen is None:
+            self._serial_seen = ident.serial_no
+            self.get_logger().info(f'GSV-8 on {port}: {ident.summary()}')
+        for ch, t in sorted(self._range_mismatch().items()):
+            self.get_logger().warning(
+                f'channel {ch} input type {t.name} has range {t.range_mvv:g} mV/V, input_range_mvv is '
+                f'{self.proc.input_range_mvv:g}: set input_range_mvv to the device\'s range')
+        if tr.rate_adjusted:
+            self.get_logger().warning(f'device runs at {tr.rate_adjusted[1]:g} frames/s, asked for '
+                                      f'{tr.rate_adjusted[0]:g} (it answered "OK, parameters changed")')
+
+    def _range_mismatch(self):
+        r = self.proc.input_range_mvv
+        return {ch: t for ch, t in self.transport.identity.input_types.items()
+                if abs(t.range_mvv - r) > 1e-6 * max(1.0, t.range_mvv)}
+
     # ---------------------------------------------------------------------- service
     def _on_tare(self, request, response):
-        n = self.tare_samples
+        seconds = self.tare_seconds
         if not self.transport.connected:
             response.success = False
             tr = self.transport
             response.message = f'not tared: sensor not streaming ({tr.state}: {tr.state_message})'
             return response
-        rate = self.proc.frame_rate or self._measured_rate() or 10.0
-        timeout = min(120.0, 1.5 * n / rate + 1.0)
+        timeout = min(900.0, 1.5 * seconds + 1.0)
         try:
-            self.proc.begin_tare(n)
+            self.proc.begin_tare(seconds)
         except RuntimeError as exc:
             response.success, response.message = False, f'not tared: {exc}'
             return response
@@ -172,10 +216,10 @@ class K3d40Node(Node):
         response.success = bool(ok)
         if ok:
             response.message = (f'tared: offset [{off[0]:.6g}, {off[1]:.6g}, {off[2]:.6g}] N '
-                                f'(mean of {got} samples) subtracted from now on')
+                                f'(mean of {got} samples over {seconds:g} s) subtracted from now on')
             self.get_logger().info(response.message)
         else:
-            response.message = (f'not tared: only {got} of {n} samples within {timeout:.1f} s; '
+            response.message = (f'not tared: {got} samples, {seconds:g} s not covered within {timeout:.1f} s; '
                                 f'offset stays [{off[0]:.6g}, {off[1]:.6g}, {off[2]:.6g}] N')
         return response
 
@@ -199,8 +243,12 @@ class K3d40Node(Node):
                     self.proc.set_filter(v)
                 elif name == 'publish_rate':
                     self.proc.set_publish_rate(v)
-                elif name == 'tare_samples':
-                    self.tare_samples = int(v)
+                elif name == 'tare_seconds':
+                    self.tare_seconds = float(v)
+                elif name == 'corruption_error_fraction':
+                    self.corruption_error_fraction = float(v)
+                elif name == 'rate_tolerance':
+                    self.rate_tolerance = float(v)
                 elif name == 'frame_id':
                     self.frame_id = str(v)
                 elif name == 'drop_saturated':
@@ -210,10 +258,6 @@ class K3d40Node(Node):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ diagnostics
-    def _measured_rate(self):
-        dt = time.monotonic() - self._t_prev
-        return (self.proc.frames - self._n_prev) / dt if dt > 0.05 else None
-
     def _diagnose(self, st):
         tr, pr, ps, ts = self.transport, self.proc, self.transport.parser.stats, self.transport.stats
         now = time.monotonic()
@@ -221,19 +265,32 @@ class K3d40Node(Node):
         rate = (pr.frames - self._n_prev) / dt
         d_resync, d_crc = ps.resyncs - self._parser_prev[0], ps.crc_errors - self._parser_prev[1]
         d_sat = pr.saturated - self._sat_prev
+        d_frames, d_invalid = pr.frames - self._n_prev, pr.invalid - self._invalid_prev
+        self._invalid_prev = pr.invalid
         self._t_prev, self._n_prev = now, pr.frames
         if pr.frame_rate is None and tr.state == STREAMING and rate > 0 and now - ts.last_connect_time > dt:
             pr.set_frame_rate(rate)              # the device did not tell: use the measured rate
         self._parser_prev, self._sat_prev = (ps.resyncs, ps.crc_errors), pr.saturated
 
+        settled = now - ts.last_connect_time > 2 * dt    # a whole period since the connect
         if tr.state == STREAMING:
             msg = f'streaming {rate:.0f} frames/s'
             if self._last_reconnect is not None and now - self._last_reconnect < 30.0:
                 msg += (f'; reconnected {now - self._last_reconnect:.1f} s ago after '
                         f'{self.last_outage_s:.2f} s outage')
             st.summary(OK, msg)
-            if rate == 0 and now - ts.last_connect_time > 2 * dt:
+            if rate == 0 and settled:
                 st.merge_summary(WARN, 'no frames')
+            want = self.p['data_rate'] or tr.device_rate
+            if want and rate > 0 and settled and abs(rate / want - 1.0) > self.rate_tolerance:
+                st.merge_summary(WARN, f'device streams {rate:.1f} frames/s, configured {want:g} '
+                                 f'(off by more than {100 * self.rate_tolerance:g} %)')
+            if self._range_mismatch():
+                ch, t = next(iter(sorted(self._range_mismatch().items())))
+                st.merge_summary(WARN, f'channel {ch}: device input range {t.range_mvv:g} mV/V ({t.name}) '
+                                 f'!= input_range_mvv {pr.input_range_mvv:g}')
+        elif tr.state == FAILED:
+            st.summary(ERROR, f'refusing to run: {tr.state_message}')
         elif tr.state == DISCONNECTED:
             since = f' for {now - self._outage_start:.1f} s' if self._outage_start is not None else ''
             st.summary(ERROR, f'disconnected{since}: {tr.state_message}')
@@ -245,10 +302,27 @@ class K3d40Node(Node):
         if d_sat:
             st.merge_summary(WARN, f'input saturated on {d_sat} frames'
                              + (' (not published)' if pr.drop_saturated else ''))
-        if d_resync or d_crc:
-            st.merge_summary(WARN, f'{d_resync} resyncs, {d_crc} CRC errors since last report')
+        d_corrupt = d_resync + d_crc + d_invalid
+        if d_corrupt:
+            frac = d_corrupt / max(1, d_frames + d_resync + d_crc)
+            text = (f'{d_resync} resyncs, {d_crc} CRC errors, {d_invalid} implausible frames since last report '
+                    f'({100 * frac:.2g} % of the stream)')
+            if frac > self.corruption_error_fraction:
+                st.merge_summary(ERROR, text + ': the link corrupts data (cable, interference)'
+                                 + ('' if ps.crc_errors or self._checked_stream() else
+                                    '; without checksums corruption inside the input range goes unseen: '
+                                    'use the checksum interface'))
+            else:
+                st.merge_summary(WARN, text)
+        ident = tr.identity
         st.add('connection', tr.state)
         st.add('port', tr.port)
+        st.add('serial number', ident.serial_no or 'unknown')
+        st.add('firmware', ident.firmware or 'unknown')
+        st.add('model', ident.interface.model_name if ident.interface else 'unknown')
+        st.add('input types', ', '.join(f'ch{c} {t.name} {t.range_mvv:g} mV/V'
+                                        for c, t in sorted(ident.input_types.items())) or 'unknown')
+        st.add('configured data rate (Hz)', float(self.p['data_rate']) if self.p['data_rate'] else 'device')
         st.add('frame rate (Hz)', float(rate))
         st.add('device data rate (Hz)', tr.device_rate if tr.device_rate is not None else 'unknown')
         st.add('data type', P.DATA_TYPE_NAMES.get(tr.device_data_type, 'unknown'))
@@ -260,7 +334,8 @@ class K3d40Node(Node):
         st.add('bytes discarded', ps.bytes_discarded)
         st.add('saturated frames', pr.saturated)
         st.add('multi-axis errors', pr.multi_axis_errors)
-        st.add('invalid frames', pr.invalid)
+        st.add('implausible frames', pr.invalid)
+        st.add('changed answers (0x01)', ts.changed_answers)
         st.add('frames missing a channel', pr.missing_channel)
         st.add('connects', ts.connects)
         st.add('reconnects', max(0, ts.connects - 1))
@@ -274,6 +349,10 @@ class K3d40Node(Node):
         if ts.callback_errors:
             st.merge_summary(ERROR, f'{ts.callback_errors} frame batches failed in processing: {ts.last_error}')
         st.add('tare offset (N)', ' '.join(f'{x:.6g}' for x in pr.offset))
+
+    def _checked_stream(self) -> bool:
+        """The device sends checksummed measurement frames (seen in the stream)."""
+        return bool(self._last_frame_crc)
 
     def on_shutdown(self):
         self.transport.stop()

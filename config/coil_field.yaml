@@ -1,20 +1,22 @@
-# coil_field_node parameters (ROS 2 params-file format). SI units; frames: world.
-coil_field_node:
+# coil_field_node parameters. SI units; frames: world.
+# GENERATED from prb_estimator/parameters/coil_field_node.py by `python -m prb_estimator.parameters --write`: edit the schema, not this file.
+# SI units. Applies in any namespace (`/**/coil_field_node`).
+/**/coil_field_node:
   ros__parameters:
-    coil_config: ''              # coil layout YAML; '' = the packaged config/coils.yaml
-    field_map: ''                # calibrated per-ampere field map (.npz); '' = point-dipole model
-    field_map_method: cubic      # cubic (C1 Catmull-Rom) or linear
-    coil_names: [coil_1, coil_2, coil_3, coil_4, coil_5, coil_6]   # order of coil_currents
-    max_current: 20.0            # A, one value or one per coil (coil_names order); <= coil rating
-    max_current_rate: 200.0      # A/s on the coil that moves most (0 = unlimited)
-    publish_rate: 100.0          # Hz: coil_currents, field, field_gradient and the watchdog
-    command_timeout: 0.5         # s without a valid field_command -> currents zero
-    magnet_position: [0.0, 0.0, 0.0]     # m, world: used until a tip_pose arrives
-    dipole_direction: [1.0, 0.0, 0.0]    # world: used until a tip_pose arrives
-    dipole_moment: 0.176         # A m^2, |mu| of the tip magnet (paper Sec. 4.1)
-    base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # prb_base in world [x,y,z,qx,qy,qz,qw]
-    field_scale: 0.01            # T, row scale of the stacked inverse
-    force_scale: 0.01            # N, row scale of the stacked inverse
-    max_condition: 1000.0        # Tikhonov damping above this condition number
-    start_enabled: false         # true: no need to call the enable service
-    diagnostics_period: 1.0      # s
+    coil_config: ''   # coil layout YAML (see config/coils.yaml); '' = the packaged default [read-only]
+    field_map: ''   # calibrated per-ampere field map (.npz, see FieldMapCoilModel.load_npz); '' = point-dipole model of coil_config [read-only]
+    field_map_method: cubic   # interpolation of the field map (cubic: C1 Catmull-Rom) [read-only]
+    coil_names: [coil_1, coil_2, coil_3, coil_4, coil_5, coil_6]   # order of the coils in coil_currents (a permutation of the model's coil names; [] = the model's order) [read-only]
+    max_current: 20.0   # A; largest |current| per coil: one value, or one per coil in coil_names order; never above the coil config's rating [read-only]
+    max_current_rate: 200.0   # A/s; largest change of any coil current (0 = unlimited) [read-only]
+    publish_rate: 100.0   # Hz; rate of coil_currents / field / field_gradient and of the watchdog [read-only]
+    command_timeout: 0.5   # s; currents go to zero when no field_command arrived for this long [read-only]
+    magnet_position: [0.0, 0.0, 0.0]   # m; magnet position in world until a tip_pose arrives [read-only]
+    dipole_direction: [1.0, 0.0, 0.0]   # dipole direction in world until a tip_pose arrives [read-only]
+    dipole_moment: 0.176   # A m^2; |μ| of the tip magnet (paper Sec. 4.1) [read-only]
+    base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # pose of prb_base in world [x, y, z, qx, qy, qz, qw] (for tip_pose in prb_base) [read-only]
+    field_scale: 0.01   # T; field row scale of the stacked inverse [read-only]
+    force_scale: 0.01   # N; force row scale of the stacked inverse [read-only]
+    max_condition: 1000.0   # Tikhonov damping above this condition number [read-only]
+    start_enabled: false   # enable at start (default: wait for the enable service) [read-only]
+    diagnostics_period: 1.0   # s; time between /diagnostics messages [read-only]

@@ -1,28 +1,35 @@
-# estimator_node parameters (ROS 2 params-file form). SI units. The catheter of the paper's
-# Sec. 4.3: 82 mm PEBAX tube (OD 2 mm, ID 1.2 mm), two fixtures, four ring magnets at the tip.
-estimator_node:
+# estimator_node parameters. The catheter of the paper's Sec. 4.3: 82 mm PEBAX tube (OD 2 mm,
+# ID 1.2 mm), two fixtures, four ring magnets at the tip.
+# GENERATED from prb_estimator/parameters/estimator_node.py by `python -m prb_estimator.parameters --write`: edit the schema, not this file.
+# SI units. Applies in any namespace (`/**/estimator_node`).
+/**/estimator_node:
   ros__parameters:
-    prb_set: table3                 # 'table1', 'table3', or '' to use prb.* below (e.g. from `prb fit`)
+    prb_set: table3   # named PRB parameter set, or '' to use prb.*
     prb:
-      gamma1: 0.1184
-      k_eta2: 1.8895
-      k_eta3: 5.6053
-      k_theta2: 2.0106
-      k_theta3: 5.0667
-    length: 0.082                   # m
-    youngs_modulus: 300.0e+6        # Pa (typical PEBAX 63D; not given in the paper)
-    second_moment: 6.836e-13        # m^4
-    contact_arc_lengths: [0.030, 0.060]   # m from the base, one per fixture
-    dipole_moment: 0.176            # A m^2
-    magnet_mass: 1.52e-3            # kg (4 x 0.38 g)
-    dipole_tilt: [0.0, 0.0]         # rad, dipole axis from the tip x axis (about y, then z; `prb calibrate`)
-    constraint_sigma: 2.0e-4        # m, fused mode: sigma of each measured fixture position
-    shape_sigma: 1.0e-4             # m, fused mode: sigma of each tracked shape point
-    gravity: [0.0, 0.0, -9.81]      # m/s^2 in world
-    base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # prb_base in world
-    field_timeout: 0.5              # s
-    shape_points: 25
-    solver_tolerance: 1.0e-9
-    solver_max_iterations: 30
-    marker_force_scale: 0.1         # m per N
-    diagnostics_period: 1.0         # s
+      gamma1: 0.1184   # γ1 = γ4, link fraction (Eq. 16)
+      k_eta2: 1.8895   # k_η2 = k_η4 (Eq. 17)
+      k_eta3: 5.6053   # k_η3 (Eq. 17)
+      k_theta2: 2.0106   # k_θ2 = k_θ4 (Eq. 18)
+      k_theta3: 5.0667   # k_θ3 (Eq. 18)
+      gamma: []   # general or n-link model (from `prb fit`): link fractions γ_i; empty = use the five symmetric parameters above
+      k_eta: []   # general or n-link model: k_η of every joint
+      k_theta: []   # general or n-link model: k_θ of every joint
+    length: 0.082   # m; manipulator length L
+    youngs_modulus: 300000000.0   # Pa; Young's modulus E
+    second_moment: 6.836e-13   # m^4; second moment of area I
+    contact_arc_lengths: [0.03, 0.06]   # m; arc length of each fixture from the base (base to tip)
+    dipole_moment: 0.176   # A m^2; |μ| of the tip magnet (along the tip x axis)
+    magnet_mass: 0.00152   # kg; tip magnet mass (four 0.38 g rings)
+    gravity: [0.0, 0.0, -9.81]   # m/s^2; gravity in world
+    base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # m, quaternion; prb_base in world [x,y,z,qx,qy,qz,qw]
+    field_timeout: 0.5   # s; a field older than this is stale in diagnostics
+    shape_points: 25   # poses in prb/shape (at least 25)
+    solver_tolerance: 1.0e-09   # scaled equilibrium residual (rad; fraction of L)
+    solver_max_iterations: 30   # Newton iterations per solve
+    marker_force_scale: 0.1   # m/N; force arrow length in markers
+    diagnostics_period: 1.0   # s; diagnostics publish period [read-only]
+    mode: constraints   # 'constraints': fixture positions from `constraints`; 'tracked_shape': contact forces fitted to tracker/shape (fixture positions unknown); 'fused': one weighted least-squares (MAP) problem over joints, contact forces and fixture positions with constraints (constraint_sigma), tracker/shape (shape_sigma), field and gradient; publishes force covariances [read-only]
+    constraint_sigma: 0.0002   # m; fused mode: sigma of each measured fixture position (held directions); 0 = exact
+    shape_sigma: 0.0001   # m; fused mode: sigma of each tracked shape point
+    dipole_tilt: [0.0, 0.0]   # rad; tilt of the dipole from the tip x axis: rotation about the tip y, then z (from `prb calibrate`)
+    tracked_shape_timeout: 0.5   # s; tracked_shape mode: a measured shape older than this is not used

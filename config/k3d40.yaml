@@ -1,32 +1,29 @@
-# k3d40_node: K3D40 three-axis force sensor on a GSV-8 amplifier.
-# Run one node per sensor in its own namespace, e.g.
+# k3d40_node: K3D40 three-axis force sensor on a GSV-8 amplifier. Run one node per sensor in its
+# own namespace, e.g.
 #   ros2 run prb_estimator k3d40_node --ros-args -r __ns:=/fixture_1 --params-file config/k3d40.yaml
-# Write every number of a float parameter with a decimal point (ROS types a bare 16 as integer).
-k3d40_node:
+# Device settings (data_rate, data_type, tx_channels) are applied on connect only when set and
+# different from what the device reports (0 / '' = leave the device as it is).
+# GENERATED from prb_estimator/parameters/k3d40_node.py by `python -m prb_estimator.parameters --write`: edit the schema, not this file.
+# SI units. Applies in any namespace (`/**/k3d40_node`).
+/**/k3d40_node:
   ros__parameters:
-    port: /dev/ttyACM0            # USB CDC port (better: a /dev/serial/by-id/... path)
-    baudrate: 115200              # ignored on USB
-    # C from the sensor's test report, N per mV/V, row-major: F = C u (example: 10 N K3D40)
-    calibration_matrix: [16.52,  0.21, -0.34,
-                         -0.18, 16.47,  0.27,
-                          0.41, -0.15, 16.58]
-    channels: [1, 2, 3]           # amplifier channels of the x, y, z bridges
-    frame_id: k3d40
-    tare_seconds: 1.0             # tare service: mean force over this many seconds, subtracted after
-    filter_cutoff_hz: 0.0         # first-order low-pass, 0 = off
-    publish_rate: 0.0             # 0 = publish every device frame; else means over 1/rate s
-    drop_saturated: true          # frames flagged as input saturation are not published
-    input_range_mvv: 3.5          # amplifier input range, mV/V (5 V bridge): decodes int16/int24 frames;
-                                  # values beyond 1.05 x range (+5 %) are corrupted frames, never forces
-    corruption_error_fraction: 0.01   # diagnostics ERROR above this fraction of corrupted frames
-    rate_tolerance: 0.1           # diagnostics WARN when the frame rate is off the configured one by more
-    # Device settings, applied on connect only when set and different from what the device
-    # reports (0 / '' = leave the device as it is):
-    data_rate: 0.0                # frames/s (device default 10; float32 up to 12000)
-    data_type: ''                 # 'int16' | 'int24' | 'float32'
-    tx_channels: 0                # channels sent, 2..8 (must include those in `channels`)
-    request_checksum: false       # CRC-8 on requests (firmware >= 1.56)
-    reconnect_interval: 0.2       # s between attempts to reopen the port
-    data_timeout: 1.0             # s without data before reconnecting
-    command_timeout: 0.3          # s to wait for a command's answer
-    diagnostics_period: 1.0       # s
+    port: /dev/ttyACM0   # serial port of the GSV-8 (USB CDC, or a stable /dev/serial/by-id/ link) [read-only]
+    baudrate: 115200   # baud rate (ignored on USB; 115200 on the UART variant) [read-only]
+    calibration_matrix: [16.52, 0.21, -0.34, -0.18, 16.47, 0.27, 0.41, -0.15, 16.58]   # N/(mV/V); C, N per mV/V, nine values row-major: F = C u
+    channels: [1, 2, 3]   # amplifier channels (1..8) of the x, y, z bridges, in the order of u [read-only]
+    frame_id: k3d40   # frame of the published force (the sensor frame)
+    tare_seconds: 1.0   # s; the tare service averages the forces of this many seconds
+    filter_cutoff_hz: 0.0   # Hz; first-order low-pass cutoff (0 = off)
+    publish_rate: 0.0   # Hz; publish rate (0 = every device frame; else block means)
+    drop_saturated: true   # do not publish frames flagged as input saturation
+    input_range_mvv: 3.5   # mV/V; amplifier input range: decodes integer frames; values beyond 1.05 x range (+5 %) are corrupted frames [read-only]
+    corruption_error_fraction: 0.01   # diagnostics ERROR when more than this fraction of the frames of a period is corrupted (resyncs, CRC errors, implausible values)
+    rate_tolerance: 0.1   # diagnostics WARN when the measured frame rate differs from the configured (or device-reported) rate by more than this fraction
+    data_rate: 0.0   # frames/s; device data rate to set (0 = leave as is) [read-only]
+    data_type: ''   # device data type to set ('' = leave) [read-only]
+    tx_channels: 0   # number of channels the device sends, 2..8 (0 = leave) [read-only]
+    request_checksum: false   # send requests with CRC-8 (firmware >= 1.56) [read-only]
+    reconnect_interval: 0.2   # s; time between attempts to reopen the port [read-only]
+    data_timeout: 1.0   # s; reconnect after this long without data [read-only]
+    command_timeout: 0.3   # s; time to wait for an answer to a command [read-only]
+    diagnostics_period: 1.0   # s; time between /diagnostics messages [read-only]

@@ -1,44 +1,54 @@
-# tip_controller_node parameters (ROS 2 params-file form). SI units; the controller works in
-# prb_base, field_command / force_command are in world (base_pose maps one to the other).
-tip_controller_node:
+# tip_controller_node parameters. SI units; the controller works in prb_base, field_command /
+# force_command are in world (base_pose maps one to the other). The manipulator model has the
+# same meaning as estimator_node's parameters.
+# GENERATED from prb_estimator/parameters/tip_controller_node.py by `python -m prb_estimator.parameters --write`: edit the schema, not this file.
+# SI units. Applies in any namespace (`/**/tip_controller_node`).
+/**/tip_controller_node:
   ros__parameters:
-    # the measured tip: the tracker (default) or the estimator (prb/tip_pose)
-    measurement_topic: tracker/tip_pose
-    rate: 50.0                      # Hz, field_command rate (keeps the coils' watchdog fed)
-    # feed-forward + feedback
-    feedforward: true               # inverse statics of the PRB model
-    feedback: predictor             # predictor (Smith predictor + integral: no steady-state error), integral, or none
-    ki: 0.5                         # 1/s, integral gain (time constant 2 s; phase margin 60 deg at ~1 s unmodelled latency)
-    actuation_delay: 0.0            # s, field_command -> tip motion latency (predictor); ~0.7 in the sim
-    delay_spread: 0.0               # s, +- uncertainty of that latency (predictor); ~0.4 in the sim
-    kp: 0.0                         # proportional gain on target - measured
-    damping: 0.05                   # J+ damping, fraction of the largest singular value
-    integral_limit: 0.01            # T, largest integral correction (half of b_max)
-    unreachable_after: 1.0          # s, feedback blocked this long with the error above tolerance: "unreachable"
-    max_dt: 0.2                     # s, longest integration interval per measurement
-    tolerance: 2.0e-4               # m, model miss above which a target is reported unreachable
-    target_lead: 0.0                # s, feed-forward lead on the target velocity (~ the actuation latency)
-    adaptive_lead: false            # true: lead by the predictor's running estimate of that latency
-    velocity_filter: 0.3            # s, target velocity estimate time constant
-    max_target_speed: 0.02          # m/s, a faster target change is a jump (no lead)
-    max_latency: 1.0                # s, largest measurement latency credited (error vs the target of its stamp)
-    # limits and safety
-    b_max: 0.02                     # T, |B| limit
-    max_field_rate: 0.02            # T/s
-    stale_timeout: 0.5              # s: older measurement -> hold the last field
-    max_hold: 0.0                   # s: stop commanding after holding this long (0 = hold)
-    publish_force: true             # force_command below (zero: the coils cancel the gradient force)
-    force_command: [0.0, 0.0, 0.0]  # N, world
-    diagnostics_period: 1.0         # s
-    # the manipulator model (same meaning as estimator_node's parameters)
-    prb_set: table1                 # Table 1 (FEA fit) matches a Kirchhoff rod (and the simulated lab) to ~0.2 mm
-    length: 0.082                   # m
-    youngs_modulus: 300.0e+6        # Pa
-    second_moment: 6.836e-13        # m^4
-    contact_arc_lengths: [0.030, 0.060]   # m; [] for a free manipulator (no fixtures)
-    dipole_moment: 0.176            # A m^2
-    magnet_mass: 1.52e-3            # kg
-    gravity: [0.0, 0.0, -9.81]      # m/s^2, world
-    base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # prb_base in world [x,y,z,qx,qy,qz,qw]
-    solver_tolerance: 1.0e-9
-    solver_max_iterations: 30
+    prb_set: table1   # named PRB parameter set, or '' to use prb.* [read-only]
+    prb:
+      gamma1: 0.1184   # γ1 = γ4, link fraction (Eq. 16) [read-only]
+      k_eta2: 1.8895   # k_η2 = k_η4 (Eq. 17) [read-only]
+      k_eta3: 5.6053   # k_η3 (Eq. 17) [read-only]
+      k_theta2: 2.0106   # k_θ2 = k_θ4 (Eq. 18) [read-only]
+      k_theta3: 5.0667   # k_θ3 (Eq. 18) [read-only]
+      gamma: []   # general or n-link model (from `prb fit`): link fractions γ_i; empty = use the five symmetric parameters above [read-only]
+      k_eta: []   # general or n-link model: k_η of every joint [read-only]
+      k_theta: []   # general or n-link model: k_θ of every joint [read-only]
+    length: 0.082   # m; manipulator length L [read-only]
+    youngs_modulus: 300000000.0   # Pa; Young's modulus E [read-only]
+    second_moment: 6.836e-13   # m^4; second moment of area I [read-only]
+    contact_arc_lengths: [0.03, 0.06]   # m; arc length of each fixture from the base (base to tip) [read-only]
+    dipole_moment: 0.176   # A m^2; |μ| of the tip magnet (along the tip x axis) [read-only]
+    magnet_mass: 0.00152   # kg; tip magnet mass (four 0.38 g rings) [read-only]
+    gravity: [0.0, 0.0, -9.81]   # m/s^2; gravity in world [read-only]
+    base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # m, quaternion; prb_base in world [x,y,z,qx,qy,qz,qw] [read-only]
+    shape_points: 25   # poses in prb/shape (at least 25) [read-only]
+    solver_tolerance: 1.0e-09   # scaled equilibrium residual (rad; fraction of L) [read-only]
+    solver_max_iterations: 30   # Newton iterations per solve [read-only]
+    dipole_tilt: [0.0, 0.0]   # rad; tilt of the dipole from the tip x axis: rotation about the tip y, then z (from `prb calibrate`) [read-only]
+    b_max: 0.02   # T; largest |B| commanded
+    max_field_rate: 0.02   # T/s; largest |dB/dt| of the command (0 = unlimited)
+    feedback: predictor   # 'predictor' (a Smith predictor: the integral acts on the tip predicted from the measurement and the model's response to the commands since the one actuation_delay earlier), 'integral' (integral of target − measured) or 'none'
+    ki: 0.5   # 1/s; integral gain (inverse time constant)
+    actuation_delay: 0.0   # s; latency from field_command to the tip's motion ('predictor'; ~0.7 s in the sim)
+    delay_spread: 0.0   # s; ± uncertainty of actuation_delay ('predictor': the command in that window that explains the measurement best is taken)
+    kp: 0.0   # proportional gain on the tip error (fraction corrected at once)
+    stale_timeout: 0.5   # s; a measurement older than this is stale: the field is held
+    max_hold: 0.0   # s; stop commanding after holding this long (0 = hold indefinitely)
+    tolerance: 0.0002   # m; a target the model tip misses by more is reported unreachable
+    damping: 0.05   # damping of the least-squares inverse of dtip/dB (fraction of its largest singular value)
+    integral_limit: 0.01   # T; largest |integral correction|
+    unreachable_after: 1.0   # s; feedback blocked (a limit, or the error normal to the reachable surface) this long with the error above tolerance: the target is reported unreachable
+    max_dt: 0.2   # s; longest integration interval per measurement
+    feedforward: true   # use the inverse-statics feed-forward (false: feedback only)
+    target_lead: 0.0   # s; feed-forward lead on the target velocity (the actuation latency: coils, rig, camera)
+    adaptive_lead: false   # lead by the predictor's running estimate of the actuation delay (target_lead until there is one)
+    velocity_filter: 0.3   # s; time constant of the target velocity estimate
+    max_target_speed: 0.02   # m/s; a faster target change is a jump (no lead)
+    measurement_topic: tracker/tip_pose   # measured tip pose topic (PoseStamped), e.g. prb/tip_pose [read-only]
+    rate: 50.0   # Hz; command rate (keeps the coils' watchdog fed) [read-only]
+    publish_force: true   # also publish force_command (the force parameter below) [read-only]
+    force_command: [0.0, 0.0, 0.0]   # N; force wanted on the magnet, world (in the model too) [read-only]
+    max_latency: 1.0   # s; largest latency (receipt − stamp) credited to a measurement; it is compared with the target of its stamp time [read-only]
+    diagnostics_period: 1.0   # s; diagnostics period [read-only]

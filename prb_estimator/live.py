@@ -16,7 +16,7 @@ import numpy as np
 from prb_estimator.estimator import Estimate, ManipulatorConfig, ShapeEstimator, dipole_direction
 from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
 from prb_estimator.model.equilibrium import SolverOptions
-from prb_estimator.model.params import NAMED, PRBParams, RodSpec
+from prb_estimator.model.params import RodSpec, prb_from_values as params_from_values  # noqa: F401
 from prb_estimator.shape_fit import ShapeForceEstimator
 
 BASE_FRAME, WORLD_FRAME = 'prb_base', 'world'
@@ -56,22 +56,6 @@ class BasePose:
     def rotation_to_base(self, R, frame: str) -> np.ndarray:
         R = np.asarray(R, dtype=float)
         return self.rotation.T @ R if self._in_world(frame) else R
-
-
-def params_from_values(values: dict) -> PRBParams:
-    """PRB parameters from node parameters: `prb_set` names Table 1 or 3, or is empty to use
-    the lists prb.gamma, prb.k_eta, prb.k_theta when given (general and n-link models), else the
-    five symmetric prb.gamma1 … prb.k_theta3."""
-    name = str(values.get('prb_set', '')).strip().lower()
-    if name:
-        if name not in NAMED:
-            raise ValueError(f'prb_set {name!r} is not one of {sorted(NAMED)} (or empty for prb.*)')
-        return NAMED[name]
-    lists = [list(values.get(f'prb.{k}') or []) for k in ('gamma', 'k_eta', 'k_theta')]
-    if any(lists):
-        return PRBParams(*(tuple(v) for v in lists))
-    return PRBParams.symmetric(*(float(values[f'prb.{k}']) for k in
-                                 ('gamma1', 'k_eta2', 'k_eta3', 'k_theta2', 'k_theta3')))
 
 
 def config_from_values(values: dict, base: BasePose) -> ManipulatorConfig:

@@ -17,13 +17,11 @@ measured solve time.
 from __future__ import annotations
 
 import heapq
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 from rclpy.serialization import serialize_message
 
 from msg_adapters import geometry as geo, magnetic as mag
@@ -33,113 +31,29 @@ from prb_estimator.bag.topics import (FLOAT64_ARRAY, INPUT_TOPICS, MARKER_ARRAY,
                                       detect_namespace, match, resolve)
 from prb_estimator.bag.writer import BagWriter, default_qos, typestore
 from prb_estimator.live import BASE_FRAME, InputError, finite_age
-from prb_estimator.nodes.common import ParameterError, check_range
 from prb_estimator.nodes.estimate_msgs import build_live, estimate_messages
-from prb_estimator.nodes.estimator_node import PARAMS
+from prb_estimator.parameters import ParameterError, config_path, load  # noqa: F401 (ParameterError re-exported)
+from prb_estimator.parameters.estimator_node import SCHEMA
 
 ESTIMATE_TYPES = {'prb/tip_wrench': WRENCH_STAMPED, 'prb/tip_pose': POSE_STAMPED, 'prb/shape': PATH,
                   'prb/markers': MARKER_ARRAY}
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'estimator.yaml'   # source tree
 
 
 def default_config() -> Path | None:
     """config/estimator.yaml of the source tree, else of the installed share/prb_estimator."""
-    for p in (DEFAULT_CONFIG, Path(sys.prefix) / 'share' / 'prb_estimator' / 'config' / 'estimator.yaml'):
-        if p.exists():
-            return p
-    return None
+    p = config_path('estimator.yaml')
+    return p if p.exists() else None
 
 
-# -- parameters -------------------------------------------------------------------------------------
-def _flatten(d: dict, prefix: str = '') -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f'{prefix}{k}.'))
-        else:
-            out[f'{prefix}{k}'] = v
-    return out
-
-
-def read_params_file(path, node_name: str = 'estimator_node') -> dict:
-    """Parameters for `node_name` from a ROS 2 params file ('/**' first, then the node's own
-    section, e.g. 'estimator_node' or '/ns/estimator_node'); nested keys joined by dots."""
-    try:
-        doc = yaml.safe_load(Path(path).read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ParameterError(f'cannot read params file {path}: {exc}') from exc
-    if not isinstance(doc, dict):
-        raise ParameterError(f'{path} is not a ROS 2 params file (node: ros__parameters: ...)')
-    sections = [k for k in doc if k == '/**'] + [k for k in doc if k != '/**' and str(k).split('/')[-1] == node_name]
-    if not sections:
-        raise ParameterError(f'{path} has no section for {node_name} (keys: {sorted(map(str, doc))})')
-    out = {}
-    for k in sections:
-        body = doc[k] or {}
-        if not isinstance(body, dict) or not isinstance(body.get('ros__parameters', {}), dict):
-            raise ParameterError(f'{path}: section {k} needs ros__parameters')
-        out.update(_flatten(body.get('ros__parameters') or {}))
-    return out
-
-
-def _coerce(p, value):
-    """The value in the parameter's type (ints accepted for floats), or ParameterError."""
-    d = p.default
-    bad = ParameterError(f'parameter {p.name!r}: {value!r} is not of the type of its default {d!r} ({p.description})')
-    if isinstance(d, bool):
-        if not isinstance(value, bool):
-            raise bad
-        return value
-    if isinstance(d, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise bad
-        return value
-    if isinstance(d, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise bad
-        return float(value)
-    if isinstance(d, str):
-        if not isinstance(value, str):
-            raise bad
-        return value
-    if isinstance(d, (list, tuple)):
-        if not isinstance(value, (list, tuple)):
-            raise bad
-        if d and isinstance(d[0], float):
-            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-                raise bad
-            return [float(v) for v in value]
-        return list(value)
-    return value
-
-
-def load_values(params_file='default', overrides=None) -> dict:
-    """estimator_node parameter values: the declared defaults, then `params_file` ('default':
-    config/estimator.yaml if found, see :func:`default_config`; None: none),
-    then `overrides` ({name: value} or ['name:=value', ...], values in YAML). Unknown names, wrong
-    types and out-of-range values raise ParameterError, as the node refuses them."""
-    spec = {p.name: p for p in PARAMS}
-    values = {p.name: p.default for p in PARAMS}
+def load_values(params_file='default', overrides=None, namespace: str = '/') -> dict:
+    """estimator_node parameter values by the one loader (prb_estimator.parameters): the
+    schema's defaults, then `params_file` ('default': config/estimator.yaml if found; None:
+    none) as the node in `namespace` reads it, then `overrides` ({name: value} or
+    ['name:=value', ...], values in YAML). Unknown names, wrong types, out-of-range values and
+    inconsistent PRB settings raise ParameterError, as the node refuses them."""
     if isinstance(params_file, str) and params_file == 'default':
         params_file = default_config()
-    given = dict(read_params_file(params_file)) if params_file else {}
-    if isinstance(overrides, dict):
-        given.update(overrides)
-    else:
-        for o in overrides or []:
-            if ':=' not in o:
-                raise ParameterError(f'override {o!r} must be name:=value')
-            k, v = o.split(':=', 1)
-            given[k.strip()] = yaml.safe_load(v) if v.strip() else ''
-    for k, v in given.items():
-        if k not in spec:
-            if k == 'use_sim_time':
-                continue
-            raise ParameterError(f'unknown estimator parameter {k!r} (known: {", ".join(sorted(spec))})')
-        v = _coerce(spec[k], v)
-        check_range(spec[k], v)
-        values[k] = v
-    return values
+    return load(SCHEMA, [params_file] if params_file else [], overrides, namespace=namespace).values
 
 
 # -- the node's input handling, offline ----------------------------------------------------------

@@ -335,14 +335,8 @@ class CoilSystemConfig:
 
 def default_coils_path() -> Path:
     """config/coils.yaml of the source tree, else of the installed package share."""
-    src = Path(__file__).resolve().parents[2] / 'config' / 'coils.yaml'
-    if src.exists():
-        return src
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory('prb_estimator')) / 'config' / 'coils.yaml'
-    except Exception:  # noqa: BLE001 - no ament index: report the source path
-        return src
+    from prb_estimator.parameters.files import config_path
+    return config_path('coils.yaml')
 
 
 def load_coil_config(path=None) -> CoilSystemConfig:

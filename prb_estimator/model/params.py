@@ -97,6 +97,21 @@ TABLE3 = PRBParams.symmetric(0.1184, 1.8895, 5.6053, 2.0106, 5.0667)  # fit to e
 NAMED = {'table1': TABLE1, 'table3': TABLE3}
 
 
+def prb_from_values(values: dict) -> PRBParams:
+    """PRB parameters from (estimator_node) parameter values, the one rule for every door:
+    `prb_set` names Table 1 or 3, or is empty to use the lists prb.gamma, prb.k_eta, prb.k_theta
+    when given (general and n-link models), else the five symmetric prb.gamma1 … prb.k_theta3."""
+    name = str(values.get('prb_set', '')).strip().lower()
+    if name:
+        if name not in NAMED:
+            raise ValueError(f'prb_set {name!r} is not one of {sorted(NAMED)} (or empty for prb.*)')
+        return NAMED[name]
+    lists = [list(values.get(f'prb.{k}') or []) for k in ('gamma', 'k_eta', 'k_theta')]
+    if any(lists):
+        return PRBParams(*(tuple(v) for v in lists))
+    return PRBParams.symmetric(*(float(values[f'prb.{k}']) for k in SYMMETRIC_NAMES))
+
+
 @dataclass(frozen=True)
 class RodSpec:
     """Length L (m), Young's modulus E (Pa), second moment of area I (m⁴)."""
@@ -120,41 +135,42 @@ class RodSpec:
 PAPER_FEA_ROD = RodSpec(0.050, 350e6, 4.91e-2 * 1e-12)
 
 
-def load_params_file(path) -> tuple[PRBParams, RodSpec | None]:
-    """A params YAML (written by `prb fit` or in config/). Accepts the flat form
-    {prb: {...}, length, youngs_modulus, second_moment} or a ROS params file whose first node
-    has those keys under ros__parameters (with prb.* flattened as prb.gamma1 …)."""
-    data = yaml.safe_load(Path(path).read_text())
+def load_params_file(path, namespace: str = '/') -> tuple[PRBParams, RodSpec | None]:
+    """PRB parameters (and the rod, when the file gives length, youngs_modulus and
+    second_moment) from a params YAML, by the rules estimator_node applies: a ROS 2 params file
+    (config/*.yaml, `prb fit` output) is read by the one loader (prb_estimator.parameters) as the
+    estimator node in `namespace` reads it, so `prb_set` and the prb.* values mean the same
+    everywhere. The flat form {prb: NAME | {...}, length, ...} is mapped onto the same names."""
+    from prb_estimator.parameters import ParameterError, load
+    from prb_estimator.parameters.estimator_node import SCHEMA
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ValueError(f'cannot read {path}: {exc}') from exc
     if not isinstance(data, dict):
         raise ValueError(f'{path}: not a YAML mapping')
-    for value in data.values():  # ROS params-file form
-        if isinstance(value, dict) and 'ros__parameters' in value:
-            data = _unflatten(value['ros__parameters'])
-            break
-    prb = data.get('prb')
-    if isinstance(prb, str):
-        if prb.lower() not in NAMED:
-            raise ValueError(f'{path}: unknown PRB parameter set {prb!r} (known: {sorted(NAMED)})')
-        params = NAMED[prb.lower()]
-    elif isinstance(prb, dict):
-        params = PRBParams.from_dict(prb)
-    else:
-        raise ValueError(f'{path}: needs a "prb" entry (a named set or the five parameters)')
+    try:
+        if any(isinstance(v, dict) and 'ros__parameters' in v for v in data.values()):
+            loaded = load(SCHEMA, [path], namespace=namespace)
+        else:                                                   # the flat form
+            prb = data.get('prb')
+            flat = {k: data[k] for k in ('length', 'youngs_modulus', 'second_moment') if k in data}
+            if isinstance(prb, str):
+                flat['prb_set'] = prb.strip().lower()
+            elif isinstance(prb, dict):
+                flat['prb_set'] = ''
+                flat.update({f'prb.{k}': v for k, v in prb.items()})
+            loaded = load(SCHEMA, overrides=flat)
+    except ParameterError as exc:
+        raise ValueError(str(exc) if str(path) in str(exc) else f'{path}: {exc}') from exc
+    src = loaded.non_default()
+    if not any(k == 'prb_set' or k.startswith('prb.') for k in src):
+        raise ValueError(f'{path}: needs prb_set (a named set) or the prb.* parameters')
+    v = loaded.values
     rod = None
-    if all(k in data for k in ('length', 'youngs_modulus', 'second_moment')):
-        rod = RodSpec(float(data['length']), float(data['youngs_modulus']), float(data['second_moment']))
-    return params, rod
-
-
-def _unflatten(flat: dict) -> dict:
-    out: dict = {}
-    for key, value in flat.items():
-        node = out
-        parts = key.split('.')
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = value
-    return out
+    if all(k in src for k in ('length', 'youngs_modulus', 'second_moment')):
+        rod = RodSpec(v['length'], v['youngs_modulus'], v['second_moment'])
+    return prb_from_values(v), rod
 
 
 def params_yaml(params: PRBParams, rod: RodSpec | None = None, extra: dict | None = None) -> str:

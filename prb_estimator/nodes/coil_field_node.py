@@ -30,7 +30,6 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import MagneticField
@@ -42,37 +41,12 @@ from msg_adapters.magnetic import field_to_np, np_to_array, np_to_field, np_to_g
 from prb_estimator.coils.inverse import CurrentSolver, InvalidCommand
 from prb_estimator.coils.model import FieldMapCoilModel, OutsideModelError, load_coil_config
 from prb_estimator.diagnostics import ERROR, OK, WARN, RateMeter, Stats
-from prb_estimator.nodes.common import DiagnosticsPublisher, Param, ParameterError, declare_parameters, run_node
+from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, declare_schema, run_node
+from prb_estimator.parameters.coil_field_node import SCHEMA
 
 WORLD, BASE = 'world', 'prb_base'
 
-PARAMS = [
-    Param('coil_config', '', "coil layout YAML (see config/coils.yaml); '' = the packaged default",
-          read_only=True),
-    Param('field_map', '', "calibrated per-ampere field map (.npz, see FieldMapCoilModel.load_npz); "
-          "'' = point-dipole model of coil_config", read_only=True),
-    Param('field_map_method', 'cubic', "interpolation of the field map: 'cubic' or 'linear'", read_only=True),
-    Param('max_current_rate', 200.0, 'largest change of any coil current, A/s (0 = unlimited)', (0.0, 1e6),
-          read_only=True),
-    Param('publish_rate', 100.0, 'rate of coil_currents / field / field_gradient and of the watchdog, Hz',
-          (1.0, 2000.0), read_only=True),
-    Param('command_timeout', 0.5, 'currents go to zero when no field_command arrived for this long, s',
-          (0.001, 3600.0), read_only=True),
-    Param('magnet_position', [0.0, 0.0, 0.0], 'magnet position in world until a tip_pose arrives, m',
-          (-10.0, 10.0), read_only=True),
-    Param('dipole_direction', [1.0, 0.0, 0.0], 'dipole direction in world until a tip_pose arrives',
-          (-1e3, 1e3), read_only=True),
-    Param('dipole_moment', 0.176, '|μ| of the tip magnet, A·m² (paper Sec. 4.1)', (1e-9, 1e3), read_only=True),
-    Param('base_pose', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-          'pose of prb_base in world [x, y, z, qx, qy, qz, qw] (for tip_pose in prb_base)', (-10.0, 10.0),
-          read_only=True),
-    Param('field_scale', 0.01, 'field row scale of the stacked inverse, T', (1e-9, 10.0), read_only=True),
-    Param('force_scale', 0.01, 'force row scale of the stacked inverse, N', (1e-9, 100.0), read_only=True),
-    Param('max_condition', 1000.0, 'Tikhonov damping above this condition number', (1.0, 1e12), read_only=True),
-    Param('start_enabled', False, 'enable at start (default: wait for the enable service)', read_only=True),
-    Param('diagnostics_period', 1.0, 'seconds between /diagnostics messages', (0.05, 60.0), read_only=True),
-]
-
+PARAMS = SCHEMA.params
 
 def _vec3(values, name: str) -> np.ndarray:
     v = np.asarray(values, dtype=float)
@@ -84,7 +58,7 @@ def _vec3(values, name: str) -> np.ndarray:
 class CoilFieldNode(Node):
     def __init__(self, **kw):
         super().__init__('coil_field_node', **kw)
-        p = declare_parameters(self, PARAMS)
+        p = declare_schema(self, SCHEMA)
         try:
             cfg = load_coil_config(p['coil_config'] or None)
             if p['field_map']:
@@ -93,16 +67,13 @@ class CoilFieldNode(Node):
                 model = cfg.dipole_model()
         except ValueError as exc:
             raise ParameterError(f'coil model: {exc}') from exc
-        q = declare_parameters(self, [Param('coil_names', list(model.names),
-                                            'order of the coils in coil_currents (names from the model)',
-                                            read_only=True)])
-        names = list(q['coil_names'])
-        if sorted(names) != sorted(model.names) or len(set(names)) != len(names):
+        names = list(p['coil_names']) or list(model.names)
+        if sorted(names) != sorted(model.names):
             raise ParameterError(f'parameter coil_names {names} must be a permutation of the model coils '
                                  f'{list(model.names)}')
         self.order = np.array([model.names.index(n) for n in names])   # output k = model coil order[k]
         self.names = names
-        self.max_current = self._declare_max_current(cfg, model)       # in model order
+        self.max_current = self._max_current(p['max_current'], cfg, model)       # in model order
         self.p = p
         self.rate = float(p['publish_rate'])
         self.period = 1.0 / self.rate
@@ -111,8 +82,6 @@ class CoilFieldNode(Node):
         self.mu_abs = float(p['dipole_moment'])
         self.default_position = _vec3(p['magnet_position'], 'magnet_position')
         u = _vec3(p['dipole_direction'], 'dipole_direction')
-        if np.linalg.norm(u) < 1e-9:
-            raise ParameterError('parameter dipole_direction must be non-zero')
         self.default_direction = u / np.linalg.norm(u)
         try:
             self.base_p, self.base_R = pose7_to_np(p['base_pose'])
@@ -164,18 +133,16 @@ class CoilFieldNode(Node):
             f'{n} coils {names} ({type(model).__name__}), max current {self.max_current[self.order].tolist()} A, '
             f'{"enabled" if self.enabled else "disabled until the enable service is called"}')
 
-    def _declare_max_current(self, cfg, model) -> np.ndarray:
+    def _max_current(self, value, cfg, model) -> np.ndarray:
         """max_current: one value for all coils or one per coil (in coil_names order), A; never
-        above the coil rating of the layout file (when it describes the same coils)."""
+        above the coil rating of the layout file (when it describes the same coils). Left at its
+        default it is the layout's lowest rating."""
         n = model.n_coils
         rating = np.full(n, np.inf)
         if set(cfg.names) == set(model.names):
             rating = cfg.max_current[[cfg.names.index(m) for m in model.names]]
-        default = float(np.min(cfg.max_current))
-        desc = ParameterDescriptor(description='largest |current| per coil, A: a scalar or one value per coil '
-                                   'in coil_names order', dynamic_typing=True, read_only=True)
-        self.declare_parameter('max_current', default, desc)
-        value = self.get_parameter('max_current').value
+        if 'max_current' not in (getattr(self, '_parameter_overrides', None) or {}):
+            value = float(np.min(cfg.max_current))
         try:
             v = np.asarray(value, dtype=float)
         except (TypeError, ValueError):

@@ -1,12 +1,11 @@
-"""Shared node glue: parameter declaration with descriptors and ranges, a clean main loop, and a
-small diagnostic_updater stand-in."""
+"""Shared node glue: parameter declaration from a node's schema (prb_estimator.parameters) with
+descriptors, ranges and runtime checks, a clean main loop, and a small diagnostic_updater stand-in."""
 from __future__ import annotations
 
 import gc
 import signal
 import sys
 import threading
-from dataclasses import dataclass
 from typing import Any, Callable
 
 import rclpy
@@ -20,30 +19,23 @@ from rclpy.parameter import Parameter
 
 from msg_adapters.diagnostics import array_msg
 from prb_estimator.diagnostics import Status
-
-
-@dataclass
-class Param:
-    """A declared parameter: default, description, optional inclusive (lo, hi) range."""
-
-    name: str
-    default: Any
-    description: str
-    range: tuple | None = None
-    read_only: bool = False
-
-
-class ParameterError(ValueError):
-    """A parameter value was refused; the message names the parameter and the reason."""
+from prb_estimator.parameters import files as param_files
+from prb_estimator.parameters.schema import NodeSchema, Param, ParameterError  # noqa: F401 (re-exported)
 
 
 def _descriptor(p: Param) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=p.description, read_only=p.read_only)
-    if p.range is not None:
+    extra = []
+    if p.unit:
+        extra.append(f'unit: {p.unit}')
+    if p.choices:
+        extra.append('one of: ' + ', '.join(repr(c) for c in p.choices))
+    if p.size is not None:
+        extra.append(f'{p.size} values')
+    d = ParameterDescriptor(description=p.description, read_only=p.read_only,
+                            additional_constraints='; '.join(extra), dynamic_typing=p.type == 'number')
+    if p.range is not None and p.type in ('integer', 'double'):
         lo, hi = p.range
-        if isinstance(p.default, bool):
-            pass
-        elif isinstance(p.default, int):
+        if p.type == 'integer':
             d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
         else:
             d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
@@ -51,24 +43,35 @@ def _descriptor(p: Param) -> ParameterDescriptor:
 
 
 def check_range(p: Param, value) -> None:
-    """Element-wise range check (ROS only checks scalars); raises ParameterError."""
-    if p.range is None or isinstance(value, (str, bool)):
+    """The schema's check of one value (type, size, element-wise range, choices)."""
+    p.check(value)
+
+
+def _widen_override(node: Node, p: Param) -> None:
+    """An integer (or integer list) from a params file for a double parameter becomes a double,
+    as the loader reads it (rcl types a bare 16 as an integer and rclpy would refuse it)."""
+    overrides = getattr(node, '_parameter_overrides', None)
+    ov = overrides.get(p.name) if isinstance(overrides, dict) else None
+    if ov is None:
         return
-    lo, hi = p.range
-    vals = value if isinstance(value, (list, tuple)) else [value]
-    for v in vals:
-        if isinstance(v, (int, float)) and not (lo <= v <= hi):
-            raise ParameterError(f'parameter {p.name!r}: {v} is outside [{lo}, {hi}] ({p.description})')
+    if p.type == 'double' and ov.type_ == Parameter.Type.INTEGER:
+        overrides[p.name] = Parameter(p.name, Parameter.Type.DOUBLE, float(ov.value))
+    elif p.type == 'double[]' and ov.type_ == Parameter.Type.INTEGER_ARRAY:
+        overrides[p.name] = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in ov.value])
 
 
-def declare_parameters(node: Node, params: list[Param]) -> dict:
+_EMPTY = {'double[]': Parameter.Type.DOUBLE_ARRAY, 'integer[]': Parameter.Type.INTEGER_ARRAY,
+          'string[]': Parameter.Type.STRING_ARRAY, 'bool[]': Parameter.Type.BOOL_ARRAY}
+
+
+def declare_parameters(node: Node, params) -> dict:
     """Declare every parameter with a descriptor; returns {name: value}. A bad override (wrong
-    type or out of range) raises ParameterError with a message that says which and why."""
+    type, size, choice or range) raises ParameterError with a message that says which and why."""
     values = {}
     for p in params:
-        # an empty list default has no type of its own: declare it as a list of doubles
-        default = Parameter.Type.DOUBLE_ARRAY if isinstance(p.default, (list, tuple)) and not p.default \
-            else p.default
+        # an empty list default has no type of its own: declare it by the schema's type
+        default = _EMPTY[p.type] if p.is_array and not p.default else p.default
+        _widen_override(node, p)
         try:
             node.declare_parameter(p.name, default, _descriptor(p))
         except InvalidParameterValueException as exc:
@@ -79,12 +82,55 @@ def declare_parameters(node: Node, params: list[Param]) -> dict:
             value = node.get_parameter(p.name).value
         except ParameterUninitializedException:
             # an empty YAML list ([]) arrives unset: rcl's parser cannot give it a type
-            if not isinstance(p.default, (list, tuple)):
+            if not p.is_array:
                 raise ParameterError(f'parameter {p.name!r} has no value ({p.description})') from None
             value = []
-        check_range(p, value)
-        values[p.name] = value
+        values[p.name] = p.check(value)
     return values
+
+
+def declare_schema(node: Node, schema: NodeSchema, argv=None) -> dict:
+    """Declare the node's parameters from its schema, run the cross-parameter checks, and log
+    where each value named in ``schema.logged`` came from when it is not the default (file or
+    override, by the one loader reading the same command line). Returns {name: value}."""
+    values = declare_parameters(node, schema.params)
+    schema.cross_check(values)
+    log_provenance(node, schema, values, sys.argv if argv is None else argv)
+    return values
+
+
+def log_provenance(node: Node, schema: NodeSchema, values: dict, argv) -> None:
+    try:
+        files, over, _, _ = param_files.ros_args(argv)
+        loaded = param_files.load(schema, files, over, namespace=node.get_namespace(), node=node.get_name(),
+                                  strict=False)
+    except (ParameterError, OSError) as exc:
+        node.get_logger().warn(f'cannot trace parameter sources: {exc}')
+        return
+    log = node.get_logger()
+    for name, src in loaded.unknown:
+        log.warn(f'{src} sets {name!r}, which {schema.node} does not have (ignored)')
+    for name in schema.logged:
+        src = loaded.sources.get(name, 'default')
+        if src != 'default':
+            log.info(f'{name} = {values[name]} (from {src})')
+
+
+def merge_parameter_changes(values: dict, params, specs) -> tuple[dict | None, str]:
+    """The node's values with the changes `params` (rclpy Parameters) applied, after the
+    schema's checks (a NodeSchema: every value and the cross-parameter checks; a list of Param:
+    those values only); (None, reason) when one is refused."""
+    changes = {prm.name: prm.value for prm in params}
+    try:
+        if isinstance(specs, NodeSchema):
+            return specs.apply(values, changes, allow_read_only=True), ''
+        merged = dict(values)
+        spec = {p.name: p for p in specs}
+        for name, v in changes.items():
+            merged[name] = spec[name].check(v) if name in spec else v
+        return merged, ''
+    except ParameterError as exc:
+        return None, str(exc)
 
 
 def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None) -> int:
@@ -199,18 +245,3 @@ class LatestWorker:
             self._stop = True
             self._cv.notify_all()
         self._thread.join(timeout=timeout)
-
-
-def merge_parameter_changes(values: dict, params, specs: list[Param]) -> tuple[dict | None, str]:
-    """The node's values with the changes `params` (rclpy Parameters) applied, after the
-    element-wise range check of their specs; (None, reason) when one is refused."""
-    merged = dict(values)
-    spec = {p.name: p for p in specs}
-    for prm in params:
-        if prm.name in spec:
-            try:
-                check_range(spec[prm.name], prm.value)
-            except ParameterError as exc:
-                return None, str(exc)
-        merged[prm.name] = prm.value
-    return merged, ''

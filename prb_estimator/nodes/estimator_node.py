@@ -22,62 +22,23 @@ from visualization_msgs.msg import MarkerArray
 from msg_adapters import geometry as geo, magnetic as mag
 from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RateMeter, Stats
 from prb_estimator.live import BASE_FRAME, InputError, LiveEstimator, finite_age
-from prb_estimator.model.params import TABLE3
-from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, Param, ParameterError, declare_parameters,
+from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema,
                                         merge_parameter_changes, run_node)
 from prb_estimator.nodes.estimate_msgs import (MARKERS_TOPIC, build_live, contact_topic, covariance_topic,
                                                estimate_messages)
+from prb_estimator.parameters.estimator_node import NOT_MODEL, SCHEMA
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 
-PARAMS = [
-    Param('prb_set', 'table3', "named PRB parameter set ('table1', 'table3'), or '' to use prb.*"),
-    Param('prb.gamma1', TABLE3.gamma[0], 'γ1 = γ4, link fraction (Eq. 16)', (0.01, 0.49)),
-    Param('prb.k_eta2', TABLE3.k_eta[0], 'k_η2 = k_η4 (Eq. 17)', (1e-3, 1e3)),
-    Param('prb.k_eta3', TABLE3.k_eta[1], 'k_η3 (Eq. 17)', (1e-3, 1e3)),
-    Param('prb.k_theta2', TABLE3.k_theta[0], 'k_θ2 = k_θ4 (Eq. 18)', (1e-3, 1e3)),
-    Param('prb.k_theta3', TABLE3.k_theta[1], 'k_θ3 (Eq. 18)', (1e-3, 1e3)),
-    Param('prb.gamma', [], 'general or n-link model (from `prb fit`): link fractions γ_i; empty = use the five '
-          'symmetric parameters above', (0.0, 1.0)),
-    Param('prb.k_eta', [], 'general or n-link model: k_η of every joint', (0.0, 1e4)),
-    Param('prb.k_theta', [], 'general or n-link model: k_θ of every joint', (0.0, 1e4)),
-    Param('length', 0.082, 'manipulator length L, m', (1e-3, 10.0)),
-    Param('youngs_modulus', 300e6, "Young's modulus E, Pa", (1e3, 1e12)),
-    Param('second_moment', 6.836e-13, 'second moment of area I, m^4', (1e-20, 1e-3)),
-    Param('contact_arc_lengths', [0.03, 0.06], 'arc length of each fixture from the base, m (base to tip)', (0.0, 10.0)),
-    Param('dipole_moment', 0.176, '|μ| of the tip magnet, A·m² (along the tip x axis)', (0.0, 100.0)),
-    Param('magnet_mass', 1.52e-3, 'tip magnet mass, kg (four 0.38 g rings)', (0.0, 1.0)),
-    Param('gravity', [0.0, 0.0, -9.81], 'gravity in world, m/s²', (-100.0, 100.0)),
-    Param('base_pose', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 'prb_base in world [x,y,z,qx,qy,qz,qw]'),
-    Param('field_timeout', 0.5, 'a field older than this (s) is stale in diagnostics', (0.0, 3600.0)),
-    Param('shape_points', 25, 'poses in prb/shape (at least 25)', (25, 10000)),
-    Param('solver_tolerance', 1e-9, 'scaled equilibrium residual (rad; fraction of L)', (1e-14, 1e-3)),
-    Param('solver_max_iterations', 30, 'Newton iterations per solve', (1, 1000)),
-    Param('marker_force_scale', 0.1, 'force arrow length in markers, m per N', (0.0, 100.0)),
-    Param('diagnostics_period', 1.0, 'diagnostics publish period, s', (0.01, 60.0), read_only=True),
-    Param('mode', 'constraints', "'constraints': fixture positions from `constraints`; 'tracked_shape': "
-          "contact forces fitted to tracker/shape (fixture positions unknown); 'fused': one weighted "
-          'least-squares (MAP) problem over joints, contact forces and fixture positions with constraints '
-          '(constraint_sigma), tracker/shape (shape_sigma), field and gradient; publishes force covariances',
-          read_only=True),
-    Param('constraint_sigma', 0.2e-3, 'fused mode: sigma of each measured fixture position (held directions), m; '
-          '0 = exact', (0.0, 1.0)),
-    Param('shape_sigma', 0.1e-3, 'fused mode: sigma of each tracked shape point, m', (1e-9, 1.0)),
-    Param('dipole_tilt', [0.0, 0.0], 'tilt of the dipole from the tip x axis: rotation about the tip y, then z, '
-          'rad (from `prb calibrate`)', (-0.5, 0.5)),
-    Param('tracked_shape_timeout', 0.5, 'tracked_shape mode: a measured shape older than this (s) is not used',
-          (0.0, 3600.0)),
-]
-MODEL_KEYS = {p.name for p in PARAMS} - {'field_timeout', 'marker_force_scale', 'diagnostics_period',
-                                         'tracked_shape_timeout'}
-
+PARAMS = SCHEMA.params
+MODEL_KEYS = set(SCHEMA.names) - NOT_MODEL
 
 class EstimatorNode(Node):
     def __init__(self):
         super().__init__('estimator_node')
-        self.values = declare_parameters(self, PARAMS)
+        self.values = declare_schema(self, SCHEMA)
         self._lock = threading.Lock()
         self.live = self._build(self.values)
         self._reconfigure = None
@@ -117,7 +78,7 @@ class EstimatorNode(Node):
     def on_set_parameters(self, params) -> SetParametersResult:
         """Every model parameter applies live (the estimator is rebuilt between two estimates and
         its warm start restarts); a value that makes no valid model is refused with the reason."""
-        values, why = merge_parameter_changes(self.values, params, PARAMS)
+        values, why = merge_parameter_changes(self.values, params, SCHEMA)
         if values is None:
             return SetParametersResult(successful=False, reason=why)
         if any(prm.name in MODEL_KEYS for prm in params):

@@ -38,61 +38,21 @@ from msg_adapters.geometry import wrench_stamped
 from msg_adapters.time import ns_to_stamp
 from prb_estimator.diagnostics import ERROR, OK, WARN
 from prb_estimator.gsv8 import protocol as P
-from prb_estimator.gsv8.force import ForceProcessor, check_calibration, check_channels
+from prb_estimator.gsv8.force import ForceProcessor, check_calibration
 from prb_estimator.gsv8.transport import (DISCONNECTED, FAILED, STREAMING, DeviceConfig, Gsv8Transport)
-from prb_estimator.nodes.common import (DiagnosticsPublisher, Param, ParameterError,
-                                        declare_parameters, run_node)
+from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, declare_schema, run_node
+from prb_estimator.parameters.k3d40_node import DEFAULT_C, SCHEMA  # noqa: F401 (DEFAULT_C re-exported)
 
-DEFAULT_C = [16.5, 0.0, 0.0, 0.0, 16.5, 0.0, 0.0, 0.0, 16.5]
-
-PARAMS = [
-    Param('port', '/dev/ttyACM0', 'serial port of the GSV-8 (USB CDC, or a stable symlink)', read_only=True),
-    Param('baudrate', 115200, 'baud rate (ignored on USB; 115200 on the UART variant)', (1200, 4000000),
-          read_only=True),
-    Param('calibration_matrix', DEFAULT_C, 'C, N per mV/V, nine values row-major: F = C u', (-1e5, 1e5)),
-    Param('channels', [1, 2, 3], 'amplifier channels (1..8) of the x, y, z bridges, in the order of u',
-          (1, 8), read_only=True),
-    Param('frame_id', 'k3d40', 'frame of the published force (the sensor frame)'),
-    Param('tare_seconds', 1.0, 'the tare service averages the forces of this many seconds', (0.01, 600.0)),
-    Param('filter_cutoff_hz', 0.0, 'first-order low-pass cutoff, Hz (0 = off)', (0.0, 1e5)),
-    Param('publish_rate', 0.0, 'publish rate, Hz (0 = every device frame; else block means)', (0.0, 1e5)),
-    Param('drop_saturated', True, 'do not publish frames flagged as input saturation'),
-    Param('input_range_mvv', P.DEFAULT_INPUT_RANGE, 'amplifier input range, mV/V: decodes integer frames; '
-          'values beyond 1.05 x range (+5 %) are corrupted frames', (1e-3, 100.0), read_only=True),
-    Param('corruption_error_fraction', 0.01, 'diagnostics ERROR when more than this fraction of the frames '
-          'of a period is corrupted (resyncs, CRC errors, implausible values)', (0.0, 1.0)),
-    Param('rate_tolerance', 0.1, 'diagnostics WARN when the measured frame rate differs from the configured '
-          '(or device-reported) rate by more than this fraction', (0.001, 10.0)),
-    Param('data_rate', 0.0, 'device data rate to set, frames/s (0 = leave as is)', (0.0, 48000.0), read_only=True),
-    Param('data_type', '', "device data type to set: 'int16', 'int24', 'float32' ('' = leave)", read_only=True),
-    Param('tx_channels', 0, 'number of channels the device sends, 2..8 (0 = leave)', (0, 8), read_only=True),
-    Param('request_checksum', False, 'send requests with CRC-8 (firmware >= 1.56)', read_only=True),
-    Param('reconnect_interval', 0.2, 'seconds between attempts to reopen the port', (0.01, 60.0), read_only=True),
-    Param('data_timeout', 1.0, 'reconnect after this many s without data', (0.05, 600.0), read_only=True),
-    Param('command_timeout', 0.3, 'seconds to wait for an answer to a command', (0.01, 10.0), read_only=True),
-    Param('diagnostics_period', 1.0, 'seconds between /diagnostics messages', (0.05, 60.0), read_only=True),
-]
-
+PARAMS = SCHEMA.params
 
 class K3d40Node(Node):
     def __init__(self, **kw):
         super().__init__('k3d40_node', **kw)
-        p = declare_parameters(self, PARAMS)
+        p = declare_schema(self, SCHEMA)
         try:
-            if not p['port'].strip():
-                raise ValueError('port must name the serial device (e.g. /dev/ttyACM0)')
-            if not p['frame_id'].strip():
-                raise ValueError('frame_id must not be empty')
-            C = check_calibration(p['calibration_matrix'])
-            check_channels(p['channels'])
+            C = check_calibration(p['calibration_matrix'])     # port, channels, tx_channels: SCHEMA's checks
             dtype_name = p['data_type'].strip().lower()
-            if dtype_name and dtype_name not in P.DATA_TYPE_BY_NAME:
-                raise ValueError(f"data_type must be '', 'int16', 'int24' or 'float32', got {p['data_type']!r}")
             tx = int(p['tx_channels'])
-            if tx and tx < max(p['channels']):
-                raise ValueError(f'tx_channels={tx} would not send channel {max(p["channels"])} named in channels')
-            if tx == 1:
-                raise ValueError('tx_channels must be 0 (leave) or 2..8')
             config = DeviceConfig(data_rate=float(p['data_rate']),
                                   data_type=P.DATA_TYPE_BY_NAME.get(dtype_name, 0), tx_channels=tx,
                                   channels=tuple(int(c) for c in p['channels']))

@@ -8,7 +8,6 @@ and the magnetic tip) runs on a worker thread that always takes the newest curre
 """
 from __future__ import annotations
 
-import os
 import threading
 import time
 from pathlib import Path
@@ -25,12 +24,13 @@ from msg_adapters import geometry as geo, image as img, magnetic as mag
 from prb_estimator.coils.model import load_coil_config
 from prb_estimator.diagnostics import ERROR, OK, WARN, RateMeter
 from prb_estimator.gsv8.emulator import Gsv8Emulator, default_calibration
-from prb_estimator.nodes.common import DiagnosticsPublisher, LatestWorker, Param, ParameterError, declare_parameters, run_node
+from prb_estimator.nodes.common import DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema, run_node
+from prb_estimator.parameters.files import config_path
+from prb_estimator.parameters.sim_rig_node import SCHEMA
 from prb_estimator.sim.rig import RigConfig, SensorModel, SimRig
 from prb_estimator.vision.camera import load_stereo_cameras
 from prb_estimator.vision.renderer import Effects, Renderer
 
-CONFIG = Path(__file__).resolve().parent.parent.parent / 'config'
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 IMAGES = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -38,50 +38,18 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 
 
 def _config_file(name: str, value: str) -> str:
-    if value:
-        return value
-    for base in (CONFIG, Path(os.environ.get('AMENT_PREFIX_PATH', '/nonexistent').split(os.pathsep)[0])
-                 / 'share' / 'prb_estimator' / 'config'):
-        if (base / name).is_file():
-            return str(base / name)
-    raise ParameterError(f'cannot find config/{name}; set the parameter to its path')
+    path = Path(value) if value else config_path(name)
+    if not path.is_file():
+        raise ParameterError(f'cannot find {path}; set the parameter to its path')
+    return str(path)
 
 
-PARAMS = [
-    Param('length', 0.082, 'manipulator length, m', (1e-3, 10.0), read_only=True),
-    Param('youngs_modulus', 300e6, "Young's modulus, Pa", (1e3, 1e12), read_only=True),
-    Param('second_moment', 6.836e-13, 'second moment of area, m^4', (1e-20, 1e-3), read_only=True),
-    Param('poisson', 0.4, "Poisson's ratio (torsion stiffness)", (-0.99, 0.5), read_only=True),
-    Param('contact_arc_lengths', [0.030, 0.060], 'fixture arc lengths, m', (0.0, 10.0), read_only=True),
-    Param('fixture_offsets', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-          'lateral shift of each fixture from where the rod rests at zero field, m (3 per fixture)',
-          (-0.05, 0.05), read_only=True),
-    Param('dipole_moment', 0.176, '|μ| of the tip magnet, A·m²', (0.0, 100.0), read_only=True),
-    Param('magnet_mass', 1.52e-3, 'tip magnet mass, kg', (0.0, 1.0), read_only=True),
-    Param('gravity', [0.0, 0.0, -9.81], 'gravity in world, m/s²', (-100.0, 100.0), read_only=True),
-    Param('base_pose', [-0.08, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 'prb_base in world [x,y,z,qx,qy,qz,qw]',
-          read_only=True),
-    Param('rod_steps', 16, 'RK4 steps of the reference rod', (4, 4096), read_only=True),
-    Param('coil_config', '', "coil layout YAML; '' = config/coils.yaml", read_only=True),
-    Param('camera_config', '', "camera params file; '' = config/stereo_tracker.yaml", read_only=True),
-    Param('camera_rate', 15.0, 'rendered camera frames per second', (0.1, 200.0), read_only=True),
-    Param('image_noise', 2.0, 'camera noise, grey levels', (0.0, 100.0)),
-    Param('image_blur', 0.6, 'camera blur, px', (0.0, 20.0)),
-    Param('sensor_rate', 100.0, 'GSV-8 frames per second per sensor', (1.0, 12000.0), read_only=True),
-    Param('sensor_noise', 0.002, 'force-sensor noise, N (standard deviation per axis)', (0.0, 10.0), read_only=True),
-    Param('sensor_offset', 0.02, 'force-sensor zero offset scale, N (tare removes it)', (0.0, 10.0), read_only=True),
-    Param('sensor_crosstalk', 0.005, 'force-sensor crosstalk, fraction of the other axes', (0.0, 0.2), read_only=True),
-    Param('pty_dir', '/tmp/prb_sim', 'folder for the emulated GSV-8 links fixture_<i> (symlinks to the ptys)',
-          read_only=True),
-    Param('seed', 1, 'random seed of the sensor and image noise', (0, 2 ** 31 - 1), read_only=True),
-    Param('diagnostics_period', 1.0, 'diagnostics period, s', (0.05, 60.0), read_only=True),
-]
-
+PARAMS = SCHEMA.params
 
 class SimRigNode(Node):
     def __init__(self):
         super().__init__('sim_rig_node')
-        v = self.values = declare_parameters(self, PARAMS)
+        v = self.values = declare_schema(self, SCHEMA)
         arcs = tuple(float(s) for s in v['contact_arc_lengths'])
         offs = np.asarray(v['fixture_offsets'], float)
         if offs.size < 3 * len(arcs):

@@ -22,8 +22,9 @@ from visualization_msgs.msg import MarkerArray
 
 from msg_adapters import geometry as geo, image as imgad, markers, time as tm
 from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RateMeter, Stats
-from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, Param, ParameterError, declare_parameters,
+from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema,
                                         merge_parameter_changes, run_node)
+from prb_estimator.parameters.stereo_tracker_node import SCHEMA
 from prb_estimator.vision.camera import CameraModelError, PinholeCamera, camera_from_params, pose7_rotation
 from prb_estimator.vision.centerline import CenterlineConfig
 from prb_estimator.vision.segmentation import SegmentationConfig
@@ -34,50 +35,7 @@ RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=
 IMAGE_RELIABLE = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 CAMS = ('camera_top', 'camera_side')
 
-PARAMS = [
-    Param('frame_id', 'prb_base', 'frame of the published shape and tip pose'),
-    Param('camera_top_pose', [0.05, 0.0, 0.25, 1.0, 0.0, 0.0, 0.0],
-          'top camera optical frame (z forward, x right, y down) in prb_base [x,y,z,qx,qy,qz,qw]', (-100.0, 100.0)),
-    Param('camera_side_pose', [0.05, -0.25, 0.0, -0.7071067811865476, 0.0, 0.0, 0.7071067811865476],
-          'side camera optical frame in prb_base [x,y,z,qx,qy,qz,qw]', (-100.0, 100.0)),
-    Param('require_camera_info', True, 'wait for CameraInfo (else use the camera_* intrinsics below until it comes)'),
-    Param('camera_width', 640, 'default image width, px', (1, 100000)),
-    Param('camera_height', 480, 'default image height, px', (1, 100000)),
-    Param('camera_top_intrinsics', [1350.0, 1350.0, 319.5, 239.5], 'default top camera [fx, fy, cx, cy], px',
-          (-1e6, 1e6)),
-    Param('camera_top_distortion', [0.0, 0.0, 0.0, 0.0, 0.0], 'default top camera plumb_bob [k1,k2,p1,p2,k3]',
-          (-1e3, 1e3)),
-    Param('camera_side_intrinsics', [1350.0, 1350.0, 319.5, 239.5], 'default side camera [fx, fy, cx, cy], px',
-          (-1e6, 1e6)),
-    Param('camera_side_distortion', [0.0, 0.0, 0.0, 0.0, 0.0], 'default side camera plumb_bob [k1,k2,p1,p2,k3]',
-          (-1e3, 1e3)),
-    Param('image_qos', 'sensor_data', "QoS of the image and camera_info subscriptions: 'sensor_data' (best effort, "
-          "matches any publisher) or 'reliable' (no frame loss; needs reliable publishers)", read_only=True),
-    Param('sync_slop', 0.01, 'largest stamp difference of a top/side image pair, s', (0.0, 10.0)),
-    Param('sync_queue_size', 5, 'images kept per stream while waiting for a partner', (1, 100)),
-    Param('tube_radius', 0.001, 'outer radius of the tube, m', (1e-5, 0.1)),
-    Param('magnet_radius', 0.0, 'radius of the tip magnet beyond the tube tip, m (0: none); hides the tube end '
-          'in a view it points towards', (0.0, 0.1)),
-    Param('tube_length', 0.0, 'expected tube length, m (0: unknown, no length check)', (0.0, 10.0)),
-    Param('length_tolerance', 0.08, 'allowed relative difference of tracked and expected length', (0.0, 1.0)),
-    Param('num_points', 50, 'poses in tracker/shape (at least 25)', (25, 10000)),
-    Param('segmentation_method', 'hsv', "'hsv', 'background', 'hsv+background' or 'gray'"),
-    Param('hsv_lower', [95, 80, 40], 'lower HSV bound of the tube colour (OpenCV H 0..179)', (0, 255)),
-    Param('hsv_upper', [130, 255, 255], 'upper HSV bound (lower H > upper H wraps round red)', (0, 255)),
-    Param('tube_color_bgr', [190, 95, 25], 'nominal lit tube colour, BGR', (0, 255)),
-    Param('gray_range', [0, 90], "tube grey levels for segmentation_method 'gray'", (0, 255)),
-    Param('open_kernel', 3, 'morphological opening kernel, px (0: off)', (0, 51)),
-    Param('close_kernel', 3, 'morphological closing kernel, px (0: off)', (0, 51)),
-    Param('max_gap_px', 40.0, 'longest hidden stretch of the tube bridged in an image, px', (0.0, 10000.0)),
-    Param('max_reprojection_px', 2.0, 'largest median reprojection error of a good frame, px', (0.01, 1000.0)),
-    Param('max_tip_reprojection_px', 1.5, 'largest disagreement of the two views at the tip, px', (0.01, 1000.0)),
-    Param('triangulation', 'dlt', "'dlt' or 'midpoint'"),
-    Param('knot_spacing', 0.006, 'spline knot spacing along the tube, m', (1e-4, 1.0)),
-    Param('smoothing', 1e-3, 'spline curvature penalty (relative)', (0.0, 1e3)),
-    Param('pin_base', True, 'the shape starts at the prb_base origin (clamp)'),
-    Param('image_timeout', 1.0, 'no image pair for this long is stale in diagnostics, s', (0.0, 3600.0)),
-    Param('diagnostics_period', 1.0, 'diagnostics publish period, s', (0.01, 60.0), read_only=True),
-]
+PARAMS = SCHEMA.params
 TRACKER_KEYS = {'tube_radius', 'magnet_radius', 'tube_length', 'length_tolerance', 'num_points', 'segmentation_method', 'hsv_lower',
                 'hsv_upper', 'tube_color_bgr', 'gray_range', 'open_kernel', 'close_kernel', 'max_gap_px',
                 'max_reprojection_px', 'max_tip_reprojection_px', 'triangulation', 'knot_spacing', 'smoothing',
@@ -107,7 +65,7 @@ def tracker_config(v: dict) -> TrackerConfig:
 class StereoTrackerNode(Node):
     def __init__(self):
         super().__init__('stereo_tracker_node')
-        self.values = declare_parameters(self, PARAMS)
+        self.values = declare_schema(self, SCHEMA)
         try:
             self.poses = [self._pose(self.values[f'{c}_pose'], c) for c in CAMS]
             self.tracker_cfg = tracker_config(self.values)
@@ -134,8 +92,6 @@ class StereoTrackerNode(Node):
         self.pub_tip = self.create_publisher(PoseStamped, 'tracker/tip_pose', RELIABLE)
         self.pub_markers = self.create_publisher(MarkerArray, 'tracker/markers', RELIABLE)
         self.pub_debug = self.create_publisher(Image, 'tracker/debug_image', qos_profile_sensor_data)
-        if self.values['image_qos'] not in ('sensor_data', 'reliable'):
-            raise ParameterError(f"image_qos must be 'sensor_data' or 'reliable', got {self.values['image_qos']!r}")
         qos = qos_profile_sensor_data if self.values['image_qos'] == 'sensor_data' else IMAGE_RELIABLE
         for i, c in enumerate(CAMS):
             self.create_subscription(Image, f'{c}/image_raw', lambda m, i=i: self.on_image(i, m), qos)
@@ -157,7 +113,7 @@ class StereoTrackerNode(Node):
 
     # -- parameters ----------------------------------------------------------------------------------
     def on_set_parameters(self, params) -> SetParametersResult:
-        values, why = merge_parameter_changes(self.values, params, PARAMS)
+        values, why = merge_parameter_changes(self.values, params, SCHEMA)
         if values is None:
             return SetParametersResult(successful=False, reason=why)
         names = {p.name for p in params}

@@ -36,62 +36,15 @@ from prb_estimator.control.tip import TipStatics
 from prb_estimator.diagnostics import ERROR, OK, STALE, WARN
 from prb_estimator.live import BASE_FRAME, WORLD_FRAME, BasePose, config_from_values
 from prb_estimator.model.equilibrium import SolverOptions
-from prb_estimator.nodes import estimator_node
-from prb_estimator.nodes.common import (DiagnosticsPublisher, Param, ParameterError, merge_parameter_changes,
-                                        declare_parameters, run_node)
+from prb_estimator.nodes.common import (DiagnosticsPublisher, ParameterError, merge_parameter_changes,
+                                        declare_schema, run_node)
+from prb_estimator.parameters.tip_controller_node import GAINS, SCHEMA
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 
-# the manipulator model: the estimator's parameters (same names, ranges and meaning; PRB sets,
-# fitted prb.* values or lists, rod, fixtures' arc lengths, magnet, gravity, base pose, solver),
-# fixed at start; the estimator's own output and mode settings are left out
-NOT_MODEL = {'field_timeout', 'marker_force_scale', 'diagnostics_period', 'mode', 'tracked_shape_timeout'}
-MODEL_PARAMS = [dataclasses.replace(p, read_only=True) for p in estimator_node.PARAMS if p.name not in NOT_MODEL]
-
-# controller settings: change at run time (ros2 param set)
-GAINS = [
-    Param('b_max', 0.02, 'largest |B| commanded, T', (1e-6, 1.0)),
-    Param('max_field_rate', 0.02, 'largest |dB/dt| of the command, T/s (0 = unlimited)', (0.0, 100.0)),
-    Param('feedback', 'predictor', "'predictor' (a Smith predictor: the integral acts on the tip predicted from the "
-          "measurement and the model's response to the commands since the one actuation_delay earlier), 'integral' "
-          "(integral of target − measured) or 'none'"),
-    Param('ki', 0.5, 'integral gain (inverse time constant), 1/s', (0.0, 100.0)),
-    Param('actuation_delay', 0.0, "latency from field_command to the tip's motion, s ('predictor')", (0.0, 10.0)),
-    Param('delay_spread', 0.0, "± uncertainty of actuation_delay, s ('predictor': the command in that window "
-          'that explains the measurement best is taken)', (0.0, 10.0)),
-    Param('kp', 0.0, 'proportional gain on the tip error (fraction corrected at once)', (0.0, 10.0)),
-    Param('stale_timeout', 0.5, 'a measurement older than this is stale: the field is held, s', (1e-3, 3600.0)),
-    Param('max_hold', 0.0, 'stop commanding after holding this long, s (0 = hold indefinitely)', (0.0, 1e6)),
-    Param('tolerance', 2e-4, 'a target the model tip misses by more is reported unreachable, m', (1e-7, 1.0)),
-    Param('damping', 0.05, 'damping of the least-squares inverse of dtip/dB (fraction of its largest '
-          'singular value)', (0.0, 10.0)),
-    Param('integral_limit', 0.01, 'largest |integral correction|, T', (0.0, 1.0)),
-    Param('unreachable_after', 1.0, 'feedback blocked (a limit, or the error normal to the reachable surface) this '
-          'long with the error above tolerance: the target is reported unreachable, s', (0.0, 3600.0)),
-    Param('max_dt', 0.2, 'longest integration interval per measurement, s', (1e-3, 10.0)),
-    Param('feedforward', True, 'use the inverse-statics feed-forward (false: feedback only)'),
-    Param('target_lead', 0.0, 'feed-forward lead on the target velocity, s (the actuation latency: coils, '
-          'rig, camera)', (0.0, 10.0)),
-    Param('adaptive_lead', False, "lead by the predictor's running estimate of the actuation delay (target_lead "
-          'until there is one)'),
-    Param('velocity_filter', 0.3, 'time constant of the target velocity estimate, s', (0.0, 100.0)),
-    Param('max_target_speed', 0.02, 'a faster target change is a jump (no lead), m/s', (0.0, 10.0)),
-]
-NODE_PARAMS = [
-    Param('measurement_topic', 'tracker/tip_pose', 'measured tip pose topic (PoseStamped), e.g. prb/tip_pose',
-          read_only=True),
-    Param('rate', 50.0, 'command rate, Hz', (0.5, 1000.0), read_only=True),
-    Param('publish_force', True, 'also publish force_command (the force parameter below)', read_only=True),
-    Param('force_command', [0.0, 0.0, 0.0], 'force wanted on the magnet, N, world (in the model too)',
-          (-1.0, 1.0), read_only=True),
-    Param('max_latency', 1.0, 'largest latency (receipt − stamp) credited to a measurement, s; it is compared '
-          'with the target of its stamp time', (0.0, 60.0), read_only=True),
-    Param('diagnostics_period', 1.0, 'diagnostics period, s', (0.01, 60.0), read_only=True),
-]
-PARAMS = MODEL_PARAMS + GAINS + NODE_PARAMS
-
+PARAMS = SCHEMA.params
 
 def settings_from_values(v: dict) -> ControllerSettings:
     def conv(p):
@@ -107,7 +60,7 @@ def settings_from_values(v: dict) -> ControllerSettings:
 class TipControllerNode(Node):
     def __init__(self):
         super().__init__('tip_controller_node')
-        v = self.values = declare_parameters(self, PARAMS)
+        v = self.values = declare_schema(self, SCHEMA)
         try:
             p, R = geo.pose7_to_np(v['base_pose'])
             self.base = BasePose(p, R)

@@ -310,11 +310,14 @@ def pose7_rotation(pose) -> np.ndarray:
         raise CameraModelError(f'camera pose quaternion {pose[3:]} is invalid: {exc}') from exc
 
 
-def load_stereo_cameras(path, node_key: str = 'stereo_tracker_node') -> tuple[PinholeCamera, PinholeCamera]:
-    """(top, side) default cameras from a params file such as config/stereo_tracker.yaml (the
-    simulated lab renders with these; the tracker node takes intrinsics from CameraInfo)."""
-    import yaml
-    with open(path) as f:
-        doc = yaml.safe_load(f)
-    params = doc.get(node_key, doc.get('/**', {})).get('ros__parameters', {})
+def load_stereo_cameras(path, namespace: str = '/') -> tuple[PinholeCamera, PinholeCamera]:
+    """(top, side) default cameras from a params file such as config/stereo_tracker.yaml, read
+    by the one loader as stereo_tracker_node in `namespace` reads it (the simulated lab renders
+    with these; the tracker node takes intrinsics from CameraInfo)."""
+    from prb_estimator.parameters import ParameterError, load
+    from prb_estimator.parameters.stereo_tracker_node import SCHEMA
+    try:
+        params = load(SCHEMA, [path], namespace=namespace).values
+    except ParameterError as exc:
+        raise CameraModelError(str(exc)) from exc
     return camera_from_params('camera_top', params, 'top'), camera_from_params('camera_side', params, 'side')

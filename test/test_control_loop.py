@@ -226,3 +226,63 @@ def test_settings_are_validated():
                 dict(feedback='predictor', feedforward=False)):
         with pytest.raises(ValueError):
             TipController(model(), ControllerSettings(**bad))
+
+
+# -- the update law's units -------------------------------------------------------------------
+def test_smith_error_is_the_tracking_error_once_the_command_is_steady():
+    from prb_estimator.control.loop import smith_error, tracking_error
+    r, p = np.array([1.0, 2.0, 3.0]), np.array([0.5, 2.5, 2.0])
+    np.testing.assert_array_equal(tracking_error(r, p), r - p)
+    then = np.array([0.1, 0.2, 0.3])
+    np.testing.assert_allclose(smith_error(r, p, then, then), r - p, atol=1e-15)
+    # the rig has not moved yet but the model has reached the target: nothing left to integrate
+    # beyond the model error p − p̂_then seen before the step
+    now = r.copy()
+    np.testing.assert_allclose(smith_error(r, p, now, then), then - p)
+
+
+def test_integrate_and_its_limit():
+    from prb_estimator.control.loop import integrate
+    pinv = np.diag([2.0, 3.0, 0.0])
+    v, clamped = integrate(np.zeros(3), pinv, np.array([1e-3, 1e-3, 1.0]), ki=0.5, dt=0.1, limit=1.0)
+    np.testing.assert_allclose(v, [1e-4, 1.5e-4, 0.0])                 # k_i Δt J⁺ e; the null direction moves nothing
+    assert not clamped
+    v, clamped = integrate(np.array([0.0, 0.9, 0.0]), pinv, np.array([0.0, 1.0, 0.0]), 1.0, 0.1, limit=1.0)
+    assert clamped and np.linalg.norm(v) == pytest.approx(1.0)
+
+
+def test_anti_windup_holds_while_rate_limited_and_back_calculates_at_the_field_limit():
+    from prb_estimator.control.loop import anti_windup
+    b_ff, old, fb = np.array([0.009, 0.0, 0.0]), np.zeros(3), np.zeros(3)
+    new = np.array([0.003, 0.001, 0.0])
+    kept, why = anti_windup(b_ff, old, new, fb, 0.01, rate_limited=True)
+    assert why == 'rate limit' and np.array_equal(kept, old)
+    kept, why = anti_windup(b_ff, old, new, fb, 0.01, rate_limited=False)
+    assert why == 'field limit'
+    assert np.linalg.norm(b_ff + kept + fb) == pytest.approx(0.01)     # the command exactly on the limit
+    np.testing.assert_allclose(np.cross(b_ff + kept, b_ff + new), 0.0, atol=1e-15)   # in the wanted direction
+    kept, why = anti_windup(b_ff, old, np.array([-0.001, 0.0, 0.0]), fb, 0.01, rate_limited=False)
+    assert why == '' and kept[0] == -0.001                              # inside: taken as is
+
+
+def test_limit_field():
+    from prb_estimator.control.loop import limit_field
+    out, lim, rate = limit_field(np.array([0.03, 0.0, 0.0]), np.array([0.0, 0.0, 0.0]), 0.1, 0.02, 0.05)
+    assert lim and rate and np.linalg.norm(out) == pytest.approx(0.005)   # clipped to 20 mT, then 5 mT per 0.1 s
+    out, lim, rate = limit_field(np.array([0.03, 0.0, 0.0]), None, 0.1, 0.02, 0.05)
+    assert rate and np.array_equal(out, np.zeros(3))                      # the first command starts from zero
+    out, lim, rate = limit_field(np.array([0.0, 0.03, 0.0]), np.zeros(3), 0.1, 0.02, 0.0)
+    assert lim and not rate and np.allclose(out, [0.0, 0.02, 0.0])
+
+
+def test_range_fraction_and_reach_watch():
+    from prb_estimator.control.loop import ReachWatch, range_fraction
+    J = np.diag([1.0, 2.0, 0.0])                                          # z cannot be moved
+    assert range_fraction(J, np.array([0.0, 0.0, 1.0])) == pytest.approx(0.0)
+    assert range_fraction(J, np.array([1.0, 0.0, 0.0])) == pytest.approx(1.0)
+    w = ReachWatch()
+    assert w.update(0.0, 1e-3, 'field at its limit b_max', 2e-4, 1.0) == ''
+    assert w.update(0.5, 0.95e-3, 'field at its limit b_max', 2e-4, 1.0) == ''
+    assert w.update(1.0, 0.95e-3, 'field at its limit b_max', 2e-4, 1.0) == 'field at its limit b_max'
+    assert w.update(1.1, 0.5e-3, 'field at its limit b_max', 2e-4, 1.0) == ''   # still improving: not stuck
+    assert w.update(1.2, 1e-4, 'field at its limit b_max', 2e-4, 1.0) == ''     # within tolerance

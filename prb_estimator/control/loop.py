@@ -33,9 +33,10 @@ e_fb the integral acts on (each one small function below):
 Comparing a measurement with the target of its own observation time keeps the pipeline latency
 out of the tracking error.
 
-Anti-windup (conditional integration): the integral is not changed while the command is rate
-limited (it has not yet caught up) or when the new value would push a magnitude-limited command
-further out; |ΔB| ≤ integral_limit. Unreachable: when the feedback has been held by a limit
+Anti-windup: the integral is not changed while the command is rate limited (it has not yet
+caught up), and is taken back to what puts the command on |B| = b_max when it would go beyond
+(back-calculation: at the limit it only slides along it, towards the closest point);
+|ΔB| ≤ integral_limit. Unreachable: when the feedback has been held by a limit
 (field or integral) or what is left of the error is normal to the reachable surface, with the
 error above `tolerance`, for `unreachable_after` s, the controller reports the target
 unreachable with the remaining error (and keeps commanding the closest it gets).
@@ -144,14 +145,17 @@ def integrate(integral: np.ndarray, pinv: np.ndarray, error: np.ndarray, ki: flo
 
 def anti_windup(b_ff: np.ndarray, old: np.ndarray, new: np.ndarray, fb: np.ndarray, b_max: float,
                 rate_limited: bool) -> tuple[np.ndarray, str]:
-    """Conditional integration: the integral to keep and why the new one was refused ('' if not):
-    while the command is rate limited, or when B_ff + new + fb is beyond b_max and the new value
-    pushes further out than the old one."""
+    """The integral to keep and why it differs from the new one ('' if it does not): held while
+    the command is rate limited (it has not caught up yet); when B_ff + new + fb is beyond b_max,
+    taken back to the value that puts the command on the limit (back-calculation: the integral
+    never holds more than the field can give, it slides along |B| = b_max towards the closest
+    point and unwinds at once when the target comes back into reach)."""
     if rate_limited:
         return old, 'rate limit'
-    if (np.linalg.norm(b_ff + new + fb) > b_max
-            and np.linalg.norm(b_ff + new) > np.linalg.norm(b_ff + old)):
-        return old, 'field limit'
+    wanted = b_ff + new + fb
+    n = float(np.linalg.norm(wanted))
+    if n > b_max:
+        return wanted * (b_max / n) - b_ff - fb, 'field limit'
     return new, ''
 
 

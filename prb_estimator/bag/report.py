@@ -248,6 +248,9 @@ class _Extract:
         return Series(topic, logs, st, [h.frame_id for h in hs])
 
 
+BagTopics = _Extract     # public name for other readers of the same topics (calibration)
+
+
 # -- the report -----------------------------------------------------------------------------------------
 @dataclass
 class Report:

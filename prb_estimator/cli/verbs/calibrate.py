@@ -1,0 +1,97 @@
+"""`prb calibrate BAG`: stiffness scale, |μ|, dipole tilt and magnet mass with their uncertainties
+from a calibration run, into a params file estimator_node loads after its own."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import yaml
+
+HELP = ('calibrate stiffness scale, |mu|, dipole tilt and magnet mass from a calibration bag '
+        '(tracked shapes, fixtures, field sweep, force sensors) -> estimator params file')
+
+
+def add_arguments(p) -> None:
+    p.add_argument('bag', metavar='BAG', help='bag of the calibration run (directory, .mcap or .db3)')
+    p.add_argument('--out', required=True, help='params file to write (/**/estimator_node: ros__parameters)')
+    p.add_argument('--params', default='default',
+                   help="the nominal estimator params file (default: config/estimator.yaml; 'none': the node's defaults)")
+    p.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE', help='override a nominal parameter')
+    p.add_argument('--report', default=None, help='JSON with values, sigmas, covariance and fit statistics')
+    p.add_argument('--namespace', default=None, help='namespace of the topics (default: detected)')
+    p.add_argument('--constraint-sigma', type=float, default=None,
+                   help='sigma of the measured fixture positions, m (default: the params file\'s constraint_sigma)')
+    p.add_argument('--shape-sigma', type=float, default=None,
+                   help='sigma of each tracked point, m (default: the params file\'s shape_sigma)')
+    p.add_argument('--sensor-sigma', type=float, default=2e-3, help='force sensor sigma per axis, N')
+    p.add_argument('--no-sensors', action='store_true', help='do not use the force sensors (only ratios are then '
+                   'identifiable; the prior holds the scale)')
+    p.add_argument('--prior', default='0.10,0.05,3.0,0.05', metavar='E,MU,TILT_DEG,MASS',
+                   help='1-sigma tolerances: relative stiffness, relative |mu|, tilt (deg), relative mass')
+    p.add_argument('--quiet', action='store_true', help='no progress lines')
+
+
+def main(args) -> int:
+    import numpy as np
+
+    from msg_adapters import geometry as geo
+    from prb_estimator.bag.calibration_frames import calibration_frames
+    from prb_estimator.bag.replay import load_values
+    from prb_estimator.calibration import NAMES, UNITS, Prior, calibrate
+    from prb_estimator.live import BasePose, config_from_values
+
+    values = load_values(None if args.params == 'none' else args.params, args.param)
+    p, R = geo.pose7_to_np(values['base_pose'])
+    base = BasePose(p, R)
+    nominal = config_from_values(values, base)
+    try:
+        tol = [float(v) for v in args.prior.split(',')]
+    except ValueError as exc:
+        raise ValueError(f'--prior {args.prior!r}: four comma-separated numbers') from exc
+    if len(tol) != 4 or not all(math.isfinite(v) and v > 0 for v in tol):
+        raise ValueError(f'--prior {args.prior!r}: four positive tolerances (E, mu, tilt deg, mass)')
+    sig_c = values['constraint_sigma'] if args.constraint_sigma is None else args.constraint_sigma
+    sig_s = values['shape_sigma'] if args.shape_sigma is None else args.shape_sigma
+    for name, v, lo in (('--constraint-sigma', sig_c, 0.0), ('--shape-sigma', sig_s, 1e-12),
+                        ('--sensor-sigma', args.sensor_sigma, 1e-12)):
+        if not (math.isfinite(v) and v >= lo):
+            raise ValueError(f'{name} must be finite and {"> 0" if lo else "≥ 0"}, got {v}')
+    frames, notes = calibration_frames(args.bag, len(nominal.contact_arc_lengths), base, sig_c, sig_s,
+                                       None if args.no_sensors else args.sensor_sigma, args.namespace)
+    for n in notes:
+        print(f'note: {n}')
+    print(f'calibrating from {len(frames)} frame(s) of {args.bag}')
+    prior = Prior.around(nominal, tol[0], tol[1], tol[2], tol[3])
+
+    def progress(it, cost, pv):
+        if not args.quiet:
+            print(f'  iteration {it}: cost {cost:.4g}  ' + '  '.join(f'{n}={v:.5g}' for n, v in zip(NAMES, pv)),
+                  flush=True)
+    res = calibrate(nominal, frames, prior, progress=progress)
+    p0, s0 = prior.arrays()
+    print(f'{"parameter":<16} {"nominal":>12} {"calibrated":>12} {"1 sigma":>10}')
+    for n, u, a in zip(NAMES, UNITS, p0):
+        print(f'{n:<16} {a:>12.5g} {res.values[n]:>12.5g} {res.sigmas[n]:>10.2g} {u}')
+    print(f'chi2/dof {res.chi2_per_dof:.3f}, {res.iterations} iteration(s), '
+          f'{"converged" if res.converged else "NOT converged"}, {res.solve_time:.1f} s')
+    node = res.node_values(values['youngs_modulus'])
+    sig = res.sigmas
+    header = ('# estimator_node calibration by `prb calibrate` (load after the nominal params file)\n'
+              f'# from {args.bag}: {len(frames)} frames, chi2/dof {res.chi2_per_dof:.3f}\n'
+              f'# 1 sigma: youngs_modulus {values["youngs_modulus"] * sig["stiffness_scale"]:.4g} Pa, '
+              f'dipole_moment {sig["dipole_moment"]:.3g} A m^2, dipole_tilt [{sig["dipole_tilt_y"]:.3g}, '
+              f'{sig["dipole_tilt_z"]:.3g}] rad, magnet_mass {sig["magnet_mass"]:.3g} kg\n')
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(header + yaml.safe_dump({'/**/estimator_node': {'ros__parameters': node}}, sort_keys=False))
+    print(f'wrote {out}')
+    if args.report:
+        rep = {'bag': str(args.bag), 'frames': len(frames), 'values': res.values, 'sigmas': res.sigmas,
+               'nominal': dict(zip(NAMES, map(float, p0))), 'prior_sigmas': dict(zip(NAMES, map(float, s0))),
+               'covariance': np.asarray(res.covariance).tolist(), 'names': list(NAMES),
+               'chi2_per_dof': res.chi2_per_dof, 'iterations': res.iterations, 'converged': res.converged,
+               'node_parameters': node, 'notes': notes}
+        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.report).write_text(json.dumps(rep, indent=2))
+    return 0 if res.converged else 1

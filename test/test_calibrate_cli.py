@@ -11,7 +11,8 @@ from rclpy.serialization import serialize_message
 from std_msgs.msg import Header
 
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
-from prb_estimator.bag.replay import load_values, read_params_file
+from prb_estimator.parameters.estimator_node import SCHEMA
+from prb_estimator.parameters.files import load
 from prb_estimator.bag.writer import BagWriter
 from prb_estimator.calibration import NAMES, Prior, calibrate
 from prb_estimator.cli.main import main as prb
@@ -72,11 +73,12 @@ def test_prb_calibrate_writes_a_params_file_the_estimator_loads(calibration_bag,
     for n in NAMES:
         assert d['values'][n] == pytest.approx(ref.values[n], rel=1e-6, abs=1e-9)
         assert d['sigmas'][n] == pytest.approx(ref.sigmas[n], rel=1e-4)
-    got = read_params_file(out)
+    got = yaml.safe_load(out.read_text())['/**/estimator_node']['ros__parameters']
     assert set(got) == {'youngs_modulus', 'dipole_moment', 'dipole_tilt', 'magnet_mass'}
-    assert got['youngs_modulus'] == pytest.approx(300e6 * ref.values['stiffness_scale'], rel=1e-6)
-    merged = load_values(pfile, got)                                     # the estimator's loader accepts it
+    merged = load(SCHEMA, [pfile, out], namespace='/demo').values      # the node's loader, nominal file first
+    assert merged['youngs_modulus'] == pytest.approx(300e6 * ref.values['stiffness_scale'], rel=1e-6)
     assert merged['dipole_tilt'] == pytest.approx([ref.values['dipole_tilt_y'], ref.values['dipole_tilt_z']])
+    assert merged['magnet_mass'] == pytest.approx(ref.values['magnet_mass']) and merged['prb_set'] == 'table1'
     assert np.shape(d['covariance']) == (5, 5)
 
 

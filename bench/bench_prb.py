@@ -1,11 +1,16 @@
-"""Speed of the PRB solves (issue 2): warm and cold against a naive baseline in the same run.
+"""Speed of the PRB solves (issues 2, 18): ours against scipy's root, like for like, in one run.
 
 (a) one clamped segment under a smoothly varying tip load;
 (b) three segments, two fixtures and a magnetic tip load (the paper's Sec. 4.3 set-up).
-Baseline: scipy.optimize.root (hybr, finite-difference Jacobian) on the same equations, started
-from zero, as the paper did with MATLAB's fsolve. Prints medians and p99 in ms.
+Baseline: scipy.optimize.root (hybr, finite-difference Jacobian) on our own residual
+(Equilibrium.residual_scalar) and on the same equations written literally (4×4 transforms and
+adjoints, as the paper's MATLAB fsolve would), each from the same start as ours:
+  warm: the previous frame's solution (ours starts there too, with its kept inverse Jacobian);
+  cold: the straight, unloaded configuration (zero);
+  jump: the solution of a distant load case (a jump in the loads after steady tracking).
+Prints medians and p99 in ms and the ratios; writes JSON (bench/results/bench_prb.json).
 
-    .venv/bin/python bench/bench_prb.py [--frames N]
+    .venv/bin/python bench/bench_prb.py [--frames N] [--json PATH]
 """
 from __future__ import annotations
 
@@ -18,17 +23,14 @@ import numpy as np
 from scipy.optimize import root
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import benchlib  # noqa: E402
 from prb_estimator.estimator import ManipulatorConfig, ShapeEstimator  # noqa: E402
 from prb_estimator.model.chain import Chain  # noqa: E402
 from prb_estimator.model.equilibrium import Equilibrium, Loads, WarmSolver, solve  # noqa: E402
 from prb_estimator.model.params import PAPER_FEA_ROD, TABLE1, TABLE3, RodSpec  # noqa: E402
 from prb_estimator.screw import rot_y, rot_z, transform  # noqa: E402
-
-
-def stats(ts):
-    a = np.asarray(ts) * 1e3
-    return np.median(a), np.percentile(a, 99)
 
 
 def naive_residual(eq: Equilibrium, z: np.ndarray) -> np.ndarray:
@@ -66,12 +68,13 @@ def naive_residual(eq: Equilibrium, z: np.ndarray) -> np.ndarray:
     return np.concatenate(r)
 
 
-def baseline(eq: Equilibrium, fast: bool):
-    """scipy.optimize.root (hybr, finite-difference Jacobian) from zero on the naive (or on our
-    fast) residual; returns (seconds, final scaled residual)."""
+def baseline(eq: Equilibrium, fast: bool, x_start=None):
+    """scipy.optimize.root (hybr, finite-difference Jacobian) on the naive (or on our fast)
+    residual from x_start (unscaled; default zero); returns (seconds, final scaled residual)."""
     fun = (lambda z: eq.residual_scalar(z.tolist())[0]) if fast else (lambda z: naive_residual(eq, z))
+    z0 = np.zeros(eq.n_unknowns) if x_start is None else np.asarray(x_start) / eq.col_scale
     t = time.perf_counter()
-    r = root(fun, np.zeros(eq.n_unknowns), method='hybr', options={'xtol': 1e-12})
+    r = root(fun, z0, method='hybr', options={'xtol': 1e-12})
     dt = time.perf_counter() - t
     return dt, float(np.max(np.abs(eq.evaluate(r.x[None], jacobian=False)[0])))
 
@@ -96,15 +99,18 @@ def sequence_b(n):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--frames', type=int, default=2000)
-    ap.add_argument('--baseline-frames', type=int, default=40)
+    ap.add_argument('--baseline-frames', type=int, default=40, help='frames for the naive-residual baseline')
+    ap.add_argument('--jumps', type=int, default=100)
+    benchlib.add_json_argument(ap, 'bench_prb')
     args = ap.parse_args(argv)
+    run = benchlib.Run('bench_prb', argv if argv is not None else sys.argv[1:])
     n = args.frames
 
     # (a) one segment, tip load
     chain = Chain(TABLE1, [PAPER_FEA_ROD.length], PAPER_FEA_ROD.EI)
     F, M = sequence_a(n)
-    measure('(a) one segment, tip load', chain, [Loads(forces=F[k][None], moments=M[k][None]) for k in range(n)],
-            cold_frames=400, baseline_frames=args.baseline_frames)
+    out = {'one_segment': measure('(a) one segment, tip load', chain,
+                                  [Loads(forces=F[k][None], moments=M[k][None]) for k in range(n)], args)}
 
     # (b) three segments, two fixtures, magnetic tip
     cfg = ManipulatorConfig(rod=RodSpec(0.082, 3e8, 6.836e-13), params=TABLE3, contact_arc_lengths=(0.03, 0.06),
@@ -112,53 +118,90 @@ def main(argv=None) -> int:
     contacts = [np.array([0.0299, 0.0015, -0.001]), np.array([0.0597, 0.004, -0.0015])]
     est = ShapeEstimator(cfg)
     B, G = sequence_b(n)
-    measure('(b) three segments, two fixtures, magnetic tip', est.chain,
-            [est.loads(contacts, field=B[k], gradient=G[k]) for k in range(n)],
-            cold_frames=200, baseline_frames=args.baseline_frames)
+    out['three_segments'] = measure('(b) three segments, two fixtures, magnetic tip', est.chain,
+                                    [est.loads(contacts, field=B[k], gradient=G[k]) for k in range(n)], args)
+    run.write(out, args.json)
     return 0
 
 
-def measure(title, chain, loads, cold_frames: int, baseline_frames: int) -> None:
-    """Warm over the whole sequence, cold and both baselines on evenly spread subsets."""
+def measure(title, chain, loads, args) -> dict:
+    """Warm over the whole sequence, cold on a spread subset, jumps between distant frames; each
+    against root from the same start (our residual on every timed frame, the naive residual on
+    `baseline_frames` of them)."""
     n = len(loads)
+    rng = np.random.default_rng(3)
     ws = WarmSolver(chain)
-    warm, cold, base, base_fast, bad = [], [], [], [], 0
-    for L in loads:
+    t_ours = {'warm': [], 'cold': [], 'jump': []}
+    t_root = {k: [] for k in t_ours}
+    t_naive = {k: [] for k in t_ours}
+    bad = {'ours': 0, 'root_ours': 0, 'root_naive': 0}
+    every_naive = max(1, n // args.baseline_frames)
+    prev = None
+    for k, L in enumerate(loads):                      # warm: the previous solution as start
         t = time.perf_counter()
         s = ws.solve(L)
-        warm.append(time.perf_counter() - t)
-        bad += not s.converged[0]
-    for L in loads[::max(1, n // cold_frames)]:
+        t_ours['warm'].append(time.perf_counter() - t)
+        bad['ours'] += not s.converged[0]
+        if prev is not None:
+            eq = Equilibrium(chain, L)
+            _time(t_root['warm'], bad, 'root_ours', baseline(eq, True, prev))
+            if k % every_naive == 0:
+                _time(t_naive['warm'], bad, 'root_naive', baseline(eq, False, prev))
+        prev = s.x[0]
+    stats_warm = dict(chord=ws.chord_solves, refreshes=ws.refreshes, full=ws.full_solves, jumps=ws.jumps)
+    cold_idx = np.linspace(0, n - 1, min(n, 200)).astype(int)
+    for i, k in enumerate(cold_idx):                   # cold: from zero
         t = time.perf_counter()
-        s = solve(chain, L)
-        cold.append(time.perf_counter() - t)
-        bad += not s.converged[0]
-    for L in loads[::max(1, n // baseline_frames)]:
-        base.append(check(baseline(Equilibrium(chain, L), fast=False)))
-        base_fast.append(check(baseline(Equilibrium(chain, L), fast=True)))
-    report(title, warm, cold, base, base_fast, bad, ws)
+        s = solve(chain, loads[k])
+        t_ours['cold'].append(time.perf_counter() - t)
+        bad['ours'] += not s.converged[0]
+        eq = Equilibrium(chain, loads[k])
+        _time(t_root['cold'], bad, 'root_ours', baseline(eq, True))
+        if i % max(1, len(cold_idx) // args.baseline_frames) == 0:
+            _time(t_naive['cold'], bad, 'root_naive', baseline(eq, False))
+    for i in range(args.jumps):                        # jump: from a distant frame's solution
+        a = int(rng.integers(n))
+        b = (a + n // 4 + int(rng.integers(n // 2))) % n
+        jw = WarmSolver(chain)
+        xa = jw.solve(loads[a]).x[0]
+        t = time.perf_counter()
+        s = jw.solve(loads[b])
+        t_ours['jump'].append(time.perf_counter() - t)
+        bad['ours'] += not s.converged[0]
+        eq = Equilibrium(chain, loads[b])
+        _time(t_root['jump'], bad, 'root_ours', baseline(eq, True, xa))
+        if i % max(1, args.jumps // args.baseline_frames) == 0:
+            _time(t_naive['jump'], bad, 'root_naive', baseline(eq, False, xa))
+    res = {'unknowns': int(Equilibrium(chain, loads[0]).n_unknowns), 'warm_solver': stats_warm, 'failures': bad}
+    for start in t_ours:
+        res[start] = {'ours': benchlib.stats_ms(t_ours[start]), 'root_our_residual': benchlib.stats_ms(t_root[start]),
+                      'root_naive_residual': benchlib.stats_ms(t_naive[start])}
+        res[start]['speedup_vs_root_our_residual'] = benchlib.ratio(res[start]['root_our_residual'], res[start]['ours'])
+        res[start]['speedup_vs_root_naive_residual'] = benchlib.ratio(res[start]['root_naive_residual'],
+                                                                      res[start]['ours'])
+    report(title, res)
+    return res
 
 
-def check(result):
+def _time(times, bad, key, result):
     dt, res = result
-    if not res < 1e-6:
-        print(f'  (baseline ended at residual {res:.2e})')
-    return dt
+    bad[key] += not res <= 1e-9
+    times.append(dt)
 
 
-def report(title, warm, cold, base, base_fast, bad, ws):
-    wm, wp = stats(warm)
-    cm, cp = stats(cold)
-    bm, bp = stats(base)
-    fm, fp = stats(base_fast)
-    print(title)
-    print(f'  ours, warm   median {wm:8.4f} ms   p99 {wp:8.4f} ms   ({len(warm)} frames; chord {ws.chord_solves}, '
-          f'refreshes {ws.refreshes}, full {ws.full_solves}; unconverged {bad})')
-    print(f'  ours, cold   median {cm:8.4f} ms   p99 {cp:8.4f} ms   ({len(cold)} frames)')
-    print(f'  baseline: root from zero, FD Jacobian, naive residual  median {bm:8.3f} ms   p99 {bp:8.3f} ms')
-    print(f'  baseline: root from zero, FD Jacobian, our residual    median {fm:8.3f} ms   p99 {fp:8.3f} ms')
-    print(f'  speed-up (medians) over the naive baseline: warm {bm / wm:7.1f}x, cold {bm / cm:6.1f}x;  '
-          f'over root on our residual: warm {fm / wm:6.1f}x, cold {fm / cm:5.1f}x')
+def report(title, res):
+    print(title, f'({res["unknowns"]} unknowns)')
+    for start, what in (('warm', 'previous solution'), ('cold', 'zero'), ('jump', 'a distant solution')):
+        r = res[start]
+        o, b, nv = r['ours'], r['root_our_residual'], r['root_naive_residual']
+        print(f'  {start} (from {what}): ours median {o["median_ms"]:.4f} ms p99 {o["p99_ms"]:.4f} ms ({o["n"]});  '
+              f'root on our residual {b["median_ms"]:.4f} / {b["p99_ms"]:.4f} ms -> {r["speedup_vs_root_our_residual"]:.2f}x;  '
+              f'root on the naive residual {nv["median_ms"]:.3f} ms ({nv["n"]}) -> '
+              f'{r["speedup_vs_root_naive_residual"]:.1f}x')
+    w = res['warm_solver']
+    print(f'  warm solver over the sequence: chord {w["chord"]}, refreshes {w["refreshes"]}, jumps {w["jumps"]}, '
+          f'full {w["full"]}; '
+          f'not converged: {res["failures"]}')
 
 
 if __name__ == '__main__':

@@ -434,13 +434,13 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
     modified). At most `max_steps` steps (default opt.max_iter)."""
     n = eq.chain.n_dof
     r, fk, Ft, Mt = eq.residual_scalar(z)
+    ra = np.array(r)
     res = max(map(abs, r), default=0.0)
-    f = math.fsum(v * v for v in r)
+    f = float(ra @ ra)
     fresh, jacobians = jinv is None, 0
     if jinv is None and res > opt.tol and math.isfinite(res):
         jinv, jacobians = eq.inverse_jacobian(z), 1
-    ra = np.array(r)
-    za = np.array(z)
+    za = np.array(z, dtype=float)
     it, limit = 0, opt.max_iter if max_steps is None else max_steps
     while jinv is not None and res > opt.tol and it < limit and math.isfinite(res):
         dz = jinv @ ra
@@ -452,7 +452,8 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
         for _ in range(opt.line_search + 1 if fresh else 1):
             z_new = za - t * dz
             r_new, fk_new, Ft_new, Mt_new = eq.residual_scalar(z_new.tolist())
-            f_new = math.fsum(v * v for v in r_new)
+            ra_new = np.array(r_new)
+            f_new = float(ra_new @ ra_new)
             if f_new < f:                  # False for NaN
                 break
             t *= 0.5
@@ -462,12 +463,11 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
             jinv, fresh, jacobians = eq.inverse_jacobian(za), True, jacobians + 1
             continue
         res_new = max(map(abs, r_new))
-        ra_new = np.array(r_new)
         if t == 1.0 and res_new <= min_rate * res:
             jy = jinv @ (ra_new - ra)      # 'good' Broyden update of the inverse (Sherman–Morrison),
             den = float(dz @ jy)           # step s = −dz
             if den != 0.0 and math.isfinite(den):
-                jinv = jinv - np.outer((dz + jy) / den, dz @ jinv)
+                jinv = jinv - ((dz + jy) / den)[:, None] * (dz @ jinv)
             fresh = False
         elif res_new > opt.tol:
             jinv, fresh, jacobians = eq.inverse_jacobian(z_new), True, jacobians + 1
@@ -496,8 +496,11 @@ class WarmSolver:
     takes quasi-Newton steps (:func:`_quasi_newton`) with the inverse Jacobian kept from the
     previous solve: residuals only, while the steps contract by `min_rate`; a fresh Jacobian
     where they stop doing so. After `max_chord` + 1 steps without convergence (a jump in the
-    loads) it falls back to :func:`solve`, which restarts from the previous solution with a fresh
-    Jacobian and, failing that, uses damped Newton and load continuation."""
+    loads) it goes on from there; a start whose scaled residual exceeds `jump_residual` and that of
+    the straight configuration starts from the latter with the unloaded Jacobian instead (as a
+    cold solve does). Failing that, it falls back to
+    :func:`solve`: a fresh Jacobian at the previous solution, then damped Newton and load
+    continuation."""
 
     def __init__(self, chain: Chain, options: SolverOptions | None = None, max_chord: int = 4,
                  min_rate: float = 0.25, extrapolate: bool = True):
@@ -510,6 +513,8 @@ class WarmSolver:
         self.chord_solves = 0      # solves finished by quasi-Newton steps from the kept Jacobian
         self.refreshes = 0         # fresh Jacobians taken on that path
         self.full_solves = 0       # fallbacks to the robust solver
+        self.jumps = 0             # solves the kept Jacobian's first steps did not finish
+        self.jump_residual = 1e-3  # a predicted start this far off is compared with the straight one
 
     def reset(self) -> None:
         self.x, self._x_prev, self._Jinv = None, None, None
@@ -526,9 +531,19 @@ class WarmSolver:
             x_start = warm[0]
             if self.extrapolate and self._x_prev is not None:
                 x_start = 2.0 * x_start - self._x_prev[0]     # linear predictor along the sequence
-            one = _quasi_newton(eq, (x_start / eq.col_scale).tolist(), self.opt, jinv=self._Jinv,
-                                min_rate=self.min_rate, max_steps=self.max_chord + 1)
-            self.refreshes += one.jacobians
+            z_start = (x_start / eq.col_scale).tolist()
+            zero = [0.0] * eq.n_unknowns
+            res_start = max(map(abs, eq.residual_scalar(z_start)[0]), default=0.0)
+            if res_start <= self.jump_residual or res_start <= max(map(abs, eq.residual_scalar(zero)[0])):
+                one = _quasi_newton(eq, z_start, self.opt, jinv=self._Jinv, min_rate=self.min_rate,
+                                    max_steps=self.max_chord + 1)
+                self.refreshes += one.jacobians
+                if not one.res <= self.opt.tol:    # a jump: go on from there with the full budget
+                    one = _quasi_newton(eq, one.z, self.opt, jinv=one.jinv)
+                    self.jumps += 1
+            else:                                  # a jump nearer the straight configuration: as cold
+                one = _quasi_newton(eq, zero, self.opt, jinv=eq.unloaded_inverse_jacobian())
+                self.jumps += 1
             if one.res <= self.opt.tol:
                 self.chord_solves += 1
                 sol = one.solution(eq, self.opt.tol, 0.0, 'chord')

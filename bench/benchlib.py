@@ -1,0 +1,73 @@
+"""What every benchmark shares: timing statistics, the machine's state, and the JSON file each
+bench writes (bench/results/<bench>.json by default) from which README's figures are generated
+(bench/readme_figures.py)."""
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / 'results'
+
+
+def stats_ms(seconds) -> dict:
+    """Median, p99, max and count of durations given in seconds, in ms."""
+    a = np.asarray(list(seconds), dtype=float) * 1e3
+    if a.size == 0:
+        return {'n': 0, 'median_ms': None, 'p99_ms': None, 'max_ms': None}
+    return {'n': int(a.size), 'median_ms': float(np.median(a)), 'p99_ms': float(np.percentile(a, 99)),
+            'max_ms': float(a.max())}
+
+
+def ratio(baseline: dict, ours: dict) -> float:
+    """Speed-up of `ours` over `baseline` (ratio of the medians)."""
+    return float(baseline['median_ms'] / ours['median_ms'])
+
+
+def loadavg() -> list:
+    """The 1, 5 and 15 minute load averages (os.getloadavg), rounded."""
+    return [round(v, 2) for v in os.getloadavg()]
+
+
+class Run:
+    """One benchmark run: the machine's state at its start, and its results written as JSON.
+
+        run = Run('bench_prb', argv)
+        ...
+        run.write({'case': {...}}, path)  # adds load averages at the end, prints the path
+    """
+
+    def __init__(self, name: str, argv=None):
+        self.name = name
+        self.meta = {'bench': name, 'command': ' '.join(['.venv/bin/python', f'bench/{name}.py'] + list(argv or [])),
+                     'date_utc': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M'),
+                     'cpus': os.cpu_count(), 'python': platform.python_version(), 'numpy': np.__version__,
+                     'loadavg_start': loadavg()}
+        print(f'[{name}] load average at start (1, 5, 15 min): {self.meta["loadavg_start"]}', flush=True)
+
+    def write(self, results: dict, path=None) -> Path:
+        self.meta['loadavg_end'] = loadavg()
+        path = Path(path) if path else RESULTS / f'{self.name}.json'
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({'meta': self.meta, 'results': results}, indent=1, sort_keys=True) + '\n')
+        print(f'[{self.name}] load average at end: {self.meta["loadavg_end"]}; results: {path}', flush=True)
+        return path
+
+
+def add_json_argument(ap, name: str) -> None:
+    ap.add_argument('--json', default=None,
+                    help=f'where to write the results (default bench/results/{name}.json)')
+
+
+def load(name: str, directory=None) -> dict:
+    """The results a bench wrote (bench/results/<name>.json)."""
+    return json.loads((Path(directory or RESULTS) / f'{name}.json').read_text())
+
+
+if __name__ == '__main__':
+    sys.exit('benchlib is imported by the benches in bench/')

@@ -84,24 +84,21 @@ def wrench_at_origin(F: np.ndarray, M: np.ndarray, p: np.ndarray) -> np.ndarray:
 def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     """Rotation matrix (..., 3, 3) → unit quaternion (..., 4) ordered (x, y, z, w), w ≥ 0.
 
-    Vectorised Shepperd: of the four candidate forms, each matrix uses the one with the largest
-    pivot (numerically safe for every rotation, including half turns)."""
+    Vectorised Shepperd: the symmetric matrix K = 4 q qᵀ is formed from R's entries and the
+    row with the largest diagonal entry (pivot) is q up to scale (numerically safe for every
+    rotation, including half turns)."""
     R = np.asarray(R, dtype=float)
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    piv = np.stack([1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22, 1 + m00 + m11 + m22], -1)
-    k = np.argmax(piv, axis=-1)[..., None]
-    s = 2.0 * np.sqrt(np.maximum(np.take_along_axis(piv, k, -1)[..., 0], 1e-300))
     a, b, c = R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]
     d, e, f = R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1]
-    cand = np.stack([
-        np.stack([0.25 * s, d / s, e / s, a / s], -1),      # x largest
-        np.stack([d / s, 0.25 * s, f / s, b / s], -1),      # y largest
-        np.stack([e / s, f / s, 0.25 * s, c / s], -1),      # z largest
-        np.stack([a / s, b / s, c / s, 0.25 * s], -1),      # w largest
-    ], -2)
-    q = np.take_along_axis(cand, k[..., None], -2)[..., 0, :]
-    q = q * np.where(q[..., 3:4] < 0, -1.0, 1.0)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    K = np.stack([1 + m00 - m11 - m22, d, e, a,
+                  d, 1 - m00 + m11 - m22, f, b,
+                  e, f, 1 - m00 - m11 + m22, c,
+                  a, b, c, 1 + m00 + m11 + m22], -1).reshape(R.shape[:-2] + (4, 4))
+    k = np.argmax(np.diagonal(K, axis1=-2, axis2=-1), axis=-1)
+    q = np.take_along_axis(K, k[..., None, None], -2)[..., 0, :]
+    q = q * (np.where(q[..., 3:4] < 0, -1.0, 1.0) / np.linalg.norm(q, axis=-1, keepdims=True))
+    return q
 
 
 def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
@@ -136,25 +133,33 @@ def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.
     y0 = y0 - T[0] * (T[0] @ y0)
     if np.linalg.norm(y0) < 1e-9:
         y0 = np.cross(T[0], [0.0, 0.0, 1.0] if abs(T[0, 2]) < 0.9 else [1.0, 0.0, 0.0])
-    ys = [(y0 / np.linalg.norm(y0)).tolist()]
-    Tl, Xl = T.tolist(), X.tolist()
-    for i in range(len(Tl) - 1):
-        r, ti, tj, xi, xj = ys[-1], Tl[i], Tl[i + 1], Xl[i], Xl[i + 1]
-        v1 = [xj[0] - xi[0], xj[1] - xi[1], xj[2] - xi[2]]
-        c1 = v1[0] * v1[0] + v1[1] * v1[1] + v1[2] * v1[2]
-        if c1 < 1e-300:
-            ys.append(r)
-            continue
-        k = 2.0 / c1 * (v1[0] * r[0] + v1[1] * r[1] + v1[2] * r[2])
-        rL = [r[0] - k * v1[0], r[1] - k * v1[1], r[2] - k * v1[2]]
-        k = 2.0 / c1 * (v1[0] * ti[0] + v1[1] * ti[1] + v1[2] * ti[2])
-        v2 = [tj[0] - (ti[0] - k * v1[0]), tj[1] - (ti[1] - k * v1[1]), tj[2] - (ti[2] - k * v1[2])]
-        c2 = v2[0] * v2[0] + v2[1] * v2[1] + v2[2] * v2[2]
-        if c2 > 1e-300:
-            k = 2.0 / c2 * (v2[0] * rL[0] + v2[1] * rL[1] + v2[2] * rL[2])
-            rL = [rL[0] - k * v2[0], rL[1] - k * v2[1], rL[2] - k * v2[2]]
-        ys.append(rL)
+    # double reflection i → i+1: first in the plane normal to v1 = X_{i+1} − X_i, then in the
+    # plane normal to v2 = T_{i+1} − (T_i reflected); both depend on the curve only (vectorised),
+    # the reference vector is carried through them in order
+    v1 = np.diff(X, axis=0)
+    c1 = np.einsum('ij,ij->i', v1, v1)
+    k1 = np.divide(2.0, c1, out=np.zeros_like(c1), where=c1 >= 1e-300)
+    tL = T[:-1] - (k1 * np.einsum('ij,ij->i', v1, T[:-1]))[:, None] * v1
+    v2 = T[1:] - tL
+    c2 = np.einsum('ij,ij->i', v2, v2)
+    k2 = np.divide(2.0, c2, out=np.zeros_like(c2), where=(c2 > 1e-300) & (c1 >= 1e-300))
+    r = (y0 / np.linalg.norm(y0)).tolist()
+    ys = [r]
+    for (a0, a1, a2), ka, (b0, b1, b2), kb in zip(v1.tolist(), k1.tolist(), v2.tolist(), k2.tolist()):
+        h = ka * (a0 * r[0] + a1 * r[1] + a2 * r[2])
+        r = [r[0] - h * a0, r[1] - h * a1, r[2] - h * a2]
+        h = kb * (b0 * r[0] + b1 * r[1] + b2 * r[2])
+        r = [r[0] - h * b0, r[1] - h * b1, r[2] - h * b2]
+        ys.append(r)
     Y = np.array(ys)
-    Y -= T * np.sum(T * Y, axis=1, keepdims=True)          # clean up round-off
-    Y /= np.linalg.norm(Y, axis=1, keepdims=True)
-    return np.stack([T, Y, np.cross(T, Y)], axis=-1)
+    Y -= T * np.einsum('ij,ij->i', T, Y)[:, None]          # clean up round-off
+    Y /= np.sqrt(np.einsum('ij,ij->i', Y, Y))[:, None]
+    out = np.empty((len(T), 3, 3))
+    out[:, :, 0], out[:, :, 1] = T, Y
+    out[:, :, 2] = np.einsum('ijk,nj,nk->ni', _LEVI_CIVITA, T, Y)     # z = x × y (np.cross is slower)
+    return out
+
+
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
+_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0

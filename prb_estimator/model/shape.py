@@ -10,20 +10,24 @@ from prb_estimator.screw import frame_from_tangent
 
 def resample_curve(points: np.ndarray, n: int = 25, dense: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Cubic spline through `points` (m, 3) (chord-length parameter), resampled to `n` points
-    equally spaced in arc length, base to tip. Returns (points (n, 3), unit tangents (n, 3))."""
+    equally spaced in arc length, base to tip. Returns (points (n, 3), unit tangents (n, 3)).
+
+    The spline is linear in the points for fixed knots: when a curve comes with the same knots
+    as the call before (a PRB chain: its joints are always a link length apart), the resampling
+    runs on operators kept from then (same spline, no scipy call) instead."""
     P = np.asarray(points, dtype=float)
     if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] < 2 or not np.all(np.isfinite(P)):
         raise ValueError('a curve needs at least two finite 3D points')
     chord = np.linalg.norm(np.diff(P, axis=0), axis=1)
     keep = np.concatenate([[True], chord > 1e-12])
     P = P[keep]
-    u = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+    u = np.concatenate([[0.0], np.cumsum(chord[keep[1:]])])
     if P.shape[0] < 2 or u[-1] <= 0:
         raise ValueError('a curve needs at least two distinct points')
-    if P.shape[0] == 2:
-        spl = CubicSpline(u, P, bc_type='natural')
-    else:
-        spl = CubicSpline(u, P)
+    ops = _kept_operators(u, n, dense)
+    if ops is not None:
+        return ops.resample(P)
+    spl = _spline(u, P)
     ud = np.linspace(0.0, u[-1], max(dense * n, 4 * len(u)))
     Pd = spl(ud)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Pd, axis=0), axis=1))])
@@ -32,6 +36,54 @@ def resample_curve(points: np.ndarray, n: int = 25, dense: int = 8) -> tuple[np.
     T = spl(uu, 1)
     T /= np.linalg.norm(T, axis=1, keepdims=True)
     return spl(uu), T
+
+
+def _spline(u, P):
+    return CubicSpline(u, P, bc_type='natural') if len(u) == 2 else CubicSpline(u, P)
+
+
+class _ResamplingOperators:
+    """:func:`resample_curve` for fixed knots u as matrices: the spline's piecewise coefficients
+    and its values at the dense samples, each linear in the points (built once by fitting the
+    spline to the identity)."""
+
+    def __init__(self, u: np.ndarray, n: int, dense: int):
+        spl = _spline(u, np.eye(len(u)))
+        self.breaks, self.coef = spl.x, spl.c                     # (m,), (4, m - 1, m): highest power first
+        self.ud = np.linspace(0.0, u[-1], max(dense * n, 4 * len(u)))
+        self.dense = spl(self.ud)                                 # (n_dense, m)
+        self.n = n
+
+    def resample(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        Pd = self.dense @ P
+        d = np.diff(Pd, axis=0)
+        s = np.concatenate([[0.0], np.cumsum(np.sqrt(np.einsum('ij,ij->i', d, d)))])
+        uu = np.interp(np.linspace(0.0, s[-1], self.n), s, self.ud)
+        i = np.clip(np.searchsorted(self.breaks, uu, 'right') - 1, 0, len(self.breaks) - 2)
+        t = (uu - self.breaks[i])[:, None]
+        c = np.einsum('kim,mj->kij', self.coef[:, i], P)           # (4, n, 3) for these points
+        X = ((c[0] * t + c[1]) * t + c[2]) * t + c[3]
+        T = (3.0 * c[0] * t + 2.0 * c[1]) * t + c[2]
+        T /= np.sqrt(np.einsum('ij,ij->i', T, T))[:, None]
+        return X, T
+
+
+_KEPT: dict = {}    # (knots, n, dense) -> [u, operators or None]
+
+
+def _kept_operators(u: np.ndarray, n: int, dense: int):
+    """Operators for knots u when the last curve of this size had the same knots (to 1e-12 of
+    the length), built on the second sighting; None otherwise (the caller fits directly)."""
+    key = (len(u), n, dense)
+    kept = _KEPT.get(key)
+    if kept is not None and np.all(np.abs(kept[0] - u) <= 1e-12 * u[-1]):
+        if kept[1] is None:
+            kept[1] = _ResamplingOperators(kept[0], n, dense)
+        return kept[1]
+    _KEPT[key] = [u.copy(), None]
+    if len(_KEPT) > 32:
+        _KEPT.pop(next(iter(_KEPT)))
+    return None
 
 
 def shape_poses(joints: np.ndarray, n: int = 25, base_rotation: np.ndarray | None = None):

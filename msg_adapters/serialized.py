@@ -1,0 +1,116 @@
+"""Messages kept in their serialized (CDR) form and refilled in bulk, for topics published at the
+field's rate (up to 1 kHz): building and serialising a nav_msgs/Path of 25 PoseStamped objects
+costs ~0.1 ms in Python, writing 175 doubles and 26 stamps into its bytes ~10 µs.
+
+A template serialises the message once with sentinel values in the fields to be filled, finds
+each sentinel's byte offset (so the layout comes from the middleware's own serializer, whatever
+its alignment rules), and checks a fill against a round trip through deserialize_message.
+`Publisher.publish` accepts the bytes (rclpy publishes them raw); subscribers and bags see the
+ordinary message.
+"""
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from nav_msgs.msg import Path
+from rclpy.serialization import deserialize_message, serialize_message
+
+from msg_adapters.geometry import header
+
+_SEC, _NSEC = 0x7A5A5A31, 0x3C5A5A62          # stamp sentinels (bit patterns found nowhere else)
+
+
+def _sentinels(n: int) -> np.ndarray:
+    return 1.2345e200 * (1.0 + np.arange(n) * 2.0 ** -30)
+
+
+def _find_all(buf: bytes, pattern: bytes) -> list:
+    out, i = [], buf.find(pattern)
+    while i >= 0:
+        out.append(i)
+        i = buf.find(pattern, i + 1)
+    return out
+
+
+class CdrTemplate:
+    """The serialized form of `msg` whose float64 fields hold `sentinels` (in fill order) and
+    whose every header stamp holds the stamp sentinels. :meth:`fill` writes a stamp and the
+    values and returns the bytes to publish."""
+
+    def __init__(self, msg, sentinels: np.ndarray):
+        self.msg_type = type(msg)
+        buf = bytes(serialize_message(msg))
+        if buf[:2] != b'\x00\x01':
+            raise RuntimeError(f'unexpected CDR encapsulation {buf[:4].hex()} (expected little-endian CDR)')
+        self.buf = bytearray(buf)
+        offsets = []
+        for v in np.asarray(sentinels, dtype=float):
+            hits = _find_all(buf, struct.pack('<d', v))
+            if len(hits) != 1 or (hits[0] - 4) % 8:
+                raise RuntimeError(f'{self.msg_type.__name__}: sentinel found {len(hits)} times')
+            offsets.append(hits[0])
+        sec = _find_all(buf, struct.pack('<i', _SEC))
+        nsec = _find_all(buf, struct.pack('<I', _NSEC))
+        if not sec or len(sec) != len(nsec) or any(o % 4 for o in sec + nsec):
+            raise RuntimeError(f'{self.msg_type.__name__}: stamp sentinels not found once per header')
+        n8 = (len(self.buf) - 4) // 8
+        self._f64 = np.frombuffer(self.buf, dtype='<f8', count=n8, offset=4)    # doubles sit at 4 + 8k
+        self._i32 = np.frombuffer(self.buf, dtype='<i4', count=len(self.buf) // 4)
+        self._u32 = np.frombuffer(self.buf, dtype='<u4', count=len(self.buf) // 4)
+        self._idx = (np.asarray(offsets) - 4) // 8
+        self._sec, self._nsec = np.asarray(sec) // 4, np.asarray(nsec) // 4
+        self.n_values = len(offsets)
+
+    def fill(self, stamp: Time, values) -> bytes:
+        """The message with every header stamp = `stamp` and the values in fill order."""
+        self._i32[self._sec] = stamp.sec
+        self._u32[self._nsec] = stamp.nanosec
+        self._f64[self._idx] = values
+        return bytes(self.buf)
+
+    def check(self, rng=None):
+        """Fill with random values and deserialize: (message, values, stamp) for a caller that
+        compares them field by field (the tests do)."""
+        rng = rng or np.random.default_rng(0)
+        v = rng.normal(size=self.n_values)
+        stamp = Time(sec=int(rng.integers(0, 2**31 - 1)), nanosec=int(rng.integers(0, 10**9)))
+        return deserialize_message(self.fill(stamp, v), self.msg_type), v, stamp
+
+
+def _stamped_header(frame_id: str):
+    return header(Time(sec=_SEC, nanosec=_NSEC), frame_id)
+
+
+def wrench_stamped_template(frame_id: str) -> CdrTemplate:
+    """WrenchStamped; values (force x, y, z, torque x, y, z)."""
+    s = _sentinels(6)
+    msg = WrenchStamped(header=_stamped_header(frame_id))
+    f, m = msg.wrench.force, msg.wrench.torque
+    f.x, f.y, f.z, m.x, m.y, m.z = (float(v) for v in s)
+    return CdrTemplate(msg, s)
+
+
+def pose_stamped_template(frame_id: str) -> CdrTemplate:
+    """PoseStamped; values (position x, y, z, quaternion x, y, z, w)."""
+    s = _sentinels(7)
+    msg = PoseStamped(header=_stamped_header(frame_id))
+    _set_pose(msg.pose, s)
+    return CdrTemplate(msg, s)
+
+
+def path_template(frame_id: str, n: int) -> CdrTemplate:
+    """Path of n PoseStamped (each with the same header); values (n, 7): position, quaternion."""
+    s = _sentinels(7 * n)
+    msg = Path(header=_stamped_header(frame_id), poses=[PoseStamped(header=_stamped_header(frame_id))
+                                                        for _ in range(n)])
+    for k, ps in enumerate(msg.poses):
+        _set_pose(ps.pose, s[7 * k:7 * k + 7])
+    return CdrTemplate(msg, s)
+
+
+def _set_pose(pose, v) -> None:
+    p, q = pose.position, pose.orientation
+    p.x, p.y, p.z, q.x, q.y, q.z, q.w = (float(a) for a in v)

@@ -1,0 +1,77 @@
+"""The lean estimate path (issue 18): serialized message templates, the kept spline operators,
+the vectorised quaternions and frames give exactly what the plain constructions give."""
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from nav_msgs.msg import Path
+from rclpy.serialization import deserialize_message
+
+from msg_adapters import geometry as geo, serialized
+from prb_estimator.model import shape
+from prb_estimator.screw import quaternion_to_rotation, rotation_to_quaternion
+
+RNG = np.random.default_rng(18)
+
+
+def _pose_values(pose):
+    p, q = pose.position, pose.orientation
+    return [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
+
+
+def test_path_template_fills_every_pose_and_stamp():
+    t = serialized.path_template('prb_base', 25)
+    msg, v, stamp = t.check(RNG)
+    assert msg.header.frame_id == 'prb_base' and msg.header.stamp == stamp and len(msg.poses) == 25
+    for k, ps in enumerate(msg.poses):
+        assert ps.header.stamp == stamp and ps.header.frame_id == 'prb_base'
+        assert _pose_values(ps.pose) == v[7 * k:7 * k + 7].tolist()
+
+
+def test_templates_deserialize_to_the_messages_the_constructors_build():
+    # (padding bytes between fields are not compared: serializers leave them unspecified)
+    stamp = Time(sec=1_700_000_123, nanosec=456_789)
+    P = RNG.normal(size=(25, 3))
+    R = quaternion_to_rotation(RNG.normal(size=(25, 4)))
+    vals = np.hstack([P, rotation_to_quaternion(R)]).ravel()
+    ref = geo.np_to_path(P, R, stamp, 'prb_base')
+    assert deserialize_message(serialized.path_template('prb_base', 25).fill(stamp, vals), Path) == ref
+    F, M = RNG.normal(size=3), RNG.normal(size=3)
+    assert deserialize_message(serialized.wrench_stamped_template('prb_base').fill(stamp, np.r_[F, M]),
+                               WrenchStamped) == geo.wrench_stamped(F, M, stamp, 'prb_base')
+    assert deserialize_message(serialized.pose_stamped_template('world').fill(stamp, vals[:7]), PoseStamped) == \
+        geo.pose_stamped(P[0], R[0], stamp, 'world')
+
+
+def test_kept_spline_operators_reproduce_the_direct_fit():
+    theta = RNG.uniform(-0.3, 0.3, 12)
+    links = np.full(13, 0.082 / 13)
+    R, p, pts = np.eye(3), np.zeros(3), [np.zeros(3)]
+    for a, ln in zip(np.r_[0.0, theta], links):
+        c, s = np.cos(a), np.sin(a)
+        R = R @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+        p = p + ln * R[:, 0]
+        pts.append(p)
+    pts = np.array(pts)
+    shape._KEPT.clear()
+    direct = shape.resample_curve(pts, 25)                  # first sighting: scipy fit
+    shape.resample_curve(pts, 25)                           # second: operators built
+    assert shape._KEPT[(len(pts), 25, 8)][1] is not None
+    other = pts @ np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]).T   # same knots, other points
+    kept = shape.resample_curve(pts, 25), shape.resample_curve(other, 25)
+    np.testing.assert_allclose(kept[0][0], direct[0], atol=1e-15)
+    np.testing.assert_allclose(kept[0][1], direct[1], atol=1e-13)
+    shape._KEPT.clear()
+    np.testing.assert_allclose(kept[1][0], shape.resample_curve(other, 25)[0], atol=1e-15)
+
+
+@pytest.mark.parametrize('axis', range(3))
+def test_quaternions_of_half_turns_and_random_rotations(axis):
+    half = np.diag([-1.0, -1.0, -1.0])
+    half[axis, axis] = 1.0
+    q = rotation_to_quaternion(half)
+    assert abs(abs(q[axis]) - 1.0) < 1e-15 and q[3] >= 0
+    R = quaternion_to_rotation(RNG.normal(size=(50, 4)))
+    Q = rotation_to_quaternion(R)
+    np.testing.assert_allclose(quaternion_to_rotation(Q), R, atol=1e-14)
+    assert np.all(Q[:, 3] >= 0)

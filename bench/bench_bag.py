@@ -4,7 +4,7 @@
 
 Replay: a synthetic bag of N fields (the example scenario with a slowly varying field, so the
 warm start works as live) is replayed R times; frames/s (median over runs) and the per-frame
-time (median, p99) are set against the baseline of the same run, the bare LiveEstimator loop
+time (median, p99) are set against the baseline of the same run, the bare EstimatorSession loop
 on the same fields (no bag, no messages).
 
 Writer: BagWriter.write alone, per message (median, p99).
@@ -39,7 +39,7 @@ from rclpy.serialization import serialize_message  # noqa: E402
 
 from msg_adapters import geometry as geo, magnetic as mag, time as tm  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
-from prb_estimator.bag.replay import OfflineEstimator, load_values, replay  # noqa: E402
+from prb_estimator.bag.replay import load_values, replay, session_from_values  # noqa: E402
 from prb_estimator.bag.writer import BagWriter, default_qos  # noqa: E402
 
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
@@ -78,14 +78,14 @@ def bench_replay(n, runs):
         base_fps, base_ft = [], []
         P = np.array([c['position'] for c in SCENARIO['contacts']])
         for _ in range(runs):                  # baseline: the bare estimation step
-            est = OfflineEstimator(v)
-            est.live.set_constraints(P, np.stack([np.eye(3)] * 2), 'prb_base')
-            est.live.set_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3)), 'world')
+            ses = session_from_values(v)
+            ses.on_constraints(P, np.stack([np.eye(3)] * 2), 'prb_base')
+            ses.on_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3)))
             ft = []
             t0 = time.perf_counter()
             for B in fields(n):
                 t = time.perf_counter()
-                est.live.on_field(B, 'world')
+                ses.on_field(B, 'world', 0)
                 ft.append(time.perf_counter() - t)
             base_fps.append(n / (time.perf_counter() - t0))
             base_ft += ft
@@ -99,7 +99,7 @@ def bench_replay(n, runs):
             ft_all += st.frame_times
         ms = lambda a, q: float(np.percentile(np.asarray(a) * 1e3, q))   # noqa: E731
         print(f'replay, {n} fields at 100 Hz, {runs} runs')
-        print(f'  baseline LiveEstimator.on_field only : {statistics.median(base_fps):8.1f} frames/s   '
+        print(f'  baseline EstimatorSession.on_field   : {statistics.median(base_fps):8.1f} frames/s   '
               f'per frame median {ms(base_ft, 50):.3f} ms, p99 {ms(base_ft, 99):.3f} ms')
         print(f'  replay estimation pass               : {statistics.median(fps):8.1f} frames/s   '
               f'per frame median {ms(ft_all, 50):.3f} ms, p99 {ms(ft_all, 99):.3f} ms   '

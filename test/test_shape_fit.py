@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from prb_estimator.cli import api
-from prb_estimator.live import BasePose, InputError, LiveEstimator
 from prb_estimator.shape_fit import ShapeForceEstimator, sample_at_arc_lengths
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -45,20 +44,6 @@ def test_sampling_a_curve_by_arc_length():
     line = np.stack([s, 2 * s, 0 * s], 1)
     P = sample_at_arc_lengths(line, np.array([0.0, np.sqrt(5) / 2]))
     np.testing.assert_allclose(P, [[0, 0, 0], [0.5, 1.0, 0]], atol=1e-9)
-
-
-def test_live_estimator_tracked_mode_needs_a_shape(scenario):
-    est, kw, truth = scenario
-    live = LiveEstimator(est.config, BasePose(), mode='tracked_shape')
-    with pytest.raises(InputError, match='waiting for tracker/shape'):
-        live.on_field(kw['field'], 'prb_base')
-    with pytest.raises(InputError):
-        live.set_tracked_shape(np.full((25, 3), np.nan), 'prb_base')
-    live.set_tracked_shape(truth.shape_points, 'prb_base')
-    live.set_gradient(kw['gradient'], 'prb_base')
-    e = live.on_field(kw['field'], 'prb_base')
-    assert e.converged
-    np.testing.assert_allclose(e.contact_forces, truth.contact_forces, atol=2e-3 * np.abs(truth.contact_forces).max())
 
 
 def test_node_values_select_list_form_models():

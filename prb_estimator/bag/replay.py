@@ -1,13 +1,14 @@
-"""Run the estimator offline over a recorded bag, faster than real time, through the node's own
-code path (LiveEstimator built by `build_live`, messages by `estimate_messages`), and write a
-new bag with the estimates beside the inputs.
+"""Run the estimator offline over a recorded bag, faster than real time, through the same
+object as estimator_node: an :class:`EstimatorSession` fed message by message through
+msg_adapters.estimate.FEED (receipt time = log time), its estimates turned into messages by
+`estimate_messages`; a new bag gets the estimates beside the inputs.
 
 Order: fields are processed in header-stamp order ('stamp', the default) or in log order
 ('log'); before each field, the gradient, constraints and tracked shape that had been received
-by that field's log time are in effect, applied exactly as estimator_node's callbacks apply them
-(a rejected gradient keeps the previous one, rejected constraints clear them). Fields that
-arrive in stamp order (the usual case) thus see what the live node saw. Unlike the node, the
-replay never coalesces: every field is estimated.
+by that field's log time are in effect (the session's rules: a rejected gradient keeps the
+previous one, rejected constraints clear them). Fields that arrive in stamp order (the usual
+case) thus see what the live node saw. Unlike the node, the replay never coalesces: every field
+is estimated.
 
 In the output bag the estimator's own topics of the input (a bag recorded from a live graph)
 are kept under ``<ns>/<live_prefix>/prb/...`` (or dropped with live_prefix=None), and the
@@ -21,19 +22,17 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 from rclpy.serialization import serialize_message
 
-from msg_adapters import geometry as geo, magnetic as mag
+from msg_adapters.estimate import FEED, estimate_messages
 from prb_estimator.bag.errors import BagError
 from prb_estimator.bag.reader import BagReader, header_stamp_ns
 from prb_estimator.bag.topics import (FLOAT64_ARRAY, INPUT_TOPICS, MARKER_ARRAY, PATH, POSE_STAMPED, WRENCH_STAMPED,
                                       detect_namespace, match, resolve)
 from prb_estimator.bag.writer import BagWriter, default_qos, typestore
-from prb_estimator.live import BASE_FRAME, InputError, finite_age
-from prb_estimator.nodes.estimate_msgs import build_live, estimate_messages
 from prb_estimator.parameters import ParameterError, config_path, load  # noqa: F401 (ParameterError re-exported)
 from prb_estimator.parameters.estimator_node import SCHEMA
+from prb_estimator.session import EstimatorSession, Rejection, settings_from_values
 
 ESTIMATE_TYPES = {'prb/tip_wrench': WRENCH_STAMPED, 'prb/tip_pose': POSE_STAMPED, 'prb/shape': PATH,
                   'prb/markers': MARKER_ARRAY}
@@ -56,70 +55,13 @@ def load_values(params_file='default', overrides=None, namespace: str = '/') -> 
     return load(SCHEMA, [params_file] if params_file else [], overrides, namespace=namespace).values
 
 
-# -- the node's input handling, offline ----------------------------------------------------------
-class OfflineEstimator:
-    """estimator_node's callbacks without ROS: the same LiveEstimator calls in the same order."""
-
-    def __init__(self, values: dict):
-        self.values = dict(values)
-        self.live = build_live(self.values)
-        self.field_frame = 'world'
-        self.shape_rx = None
-        self.rejected: list[str] = []
-        self.fields = self.estimates = self.not_converged = 0
-        self.solve_s = 0.0
-
-    def _reject(self, why: str) -> None:
-        self.rejected.append(why)
-
-    def reset_inputs(self) -> None:
-        self.live.gradient, self.live.gradient_received = np.zeros((3, 3)), False
-        self.live.constraints, self.live.tracked, self.shape_rx = None, None, None
-
-    def on_gradient(self, msg) -> None:
-        try:
-            self.live.set_gradient(mag.gradient_to_np(msg), self.field_frame)
-        except (ValueError, InputError) as exc:
-            self._reject(f'field_gradient rejected: {exc}')
-
-    def on_constraints(self, msg) -> None:
-        try:
-            P, R = geo.pose_array_to_np(msg)
-            self.live.set_constraints(P, R, msg.header.frame_id or BASE_FRAME)
-        except (ValueError, InputError) as exc:
-            self.live.constraints = None
-            self._reject(f'constraints rejected: {exc}')
-
-    def on_tracked_shape(self, msg, log_s: float) -> None:
-        try:
-            P, _ = geo.path_to_np(msg)
-            self.live.set_tracked_shape(P, msg.header.frame_id or BASE_FRAME)
-            self.shape_rx = log_s
-        except (ValueError, InputError) as exc:
-            self._reject(f'tracker/shape rejected: {exc}')
-
-    def on_field(self, msg, log_s: float, markers: bool = False):
-        """[(relative topic, message)] of the estimate for this field, or [] (rejected / failed)."""
-        self.fields += 1
-        live = self.live
-        if live.mode == 'tracked_shape' and finite_age(log_s, self.shape_rx) > self.values['tracked_shape_timeout']:
-            self._reject('tracker/shape is stale: no estimate for this field')
-            return []
-        if live.mode == 'fused' and finite_age(log_s, self.shape_rx) > self.values['tracked_shape_timeout']:
-            live.set_tracked_shape(None, BASE_FRAME)       # a stale shape is not used (as in the node)
-        try:
-            self.field_frame = msg.header.frame_id or 'world'
-            est = live.on_field(mag.field_to_np(msg), self.field_frame)
-        except (InputError, ValueError) as exc:
-            self._reject(f'field not used: {exc}')
-            return []
-        self.solve_s += est.solve_time
-        if not est.converged:
-            self.not_converged += 1
-            return []
-        self.estimates += 1
-        return est, estimate_messages(msg.header.stamp, est, live, self.values['marker_force_scale'],
-                                      markers_too=markers)
+def session_from_values(values: dict) -> EstimatorSession:
+    """The session estimator_node would run with these parameter values (ParameterError if they
+    make no valid model)."""
+    try:
+        return EstimatorSession(settings_from_values(values))
+    except ValueError as exc:
+        raise ParameterError(str(exc)) from exc
 
 
 # -- replay ------------------------------------------------------------------------------------------
@@ -193,7 +135,7 @@ def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None
         raise ValueError(f"order must be 'stamp' or 'log', got {order!r}")
     t_start = time.perf_counter()
     values = load_values() if values is None else values
-    est = OfflineEstimator(values)      # refuses bad parameters before touching the bag
+    session = session_from_values(values)      # refuses bad parameters before touching the bag
     with BagReader(in_bag, allow_truncated=allow_truncated) as reader:
         ns = detect_namespace(reader.topics) if namespace is None else namespace
         names = {k: resolve(k, ns) for k in INPUT_TOPICS}
@@ -212,46 +154,48 @@ def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None
                            '(override contact_arc_lengths:=[] for a free manipulator)')
         if reader.type_of(names['field_gradient']) is None:
             stats.problems.append(f'no {names["field_gradient"]}: the gradient stays zero, as in the node')
-        if mode == 'tracked_shape' and reader.type_of(names['tracker/shape']) is None:
-            raise BagError(f'mode tracked_shape needs {names["tracker/shape"]}, which {in_bag} does not hold')
-        kinds = {names['field']: 'field', names['field_gradient']: 'gradient', names['constraints']: 'constraints'}
-        if mode in ('tracked_shape', 'fused'):
-            kinds[names['tracker/shape']] = 'shape'
+        if session.mode.uses_tracked_shape and reader.type_of(names['tracker/shape']) is None:
+            raise BagError(f'mode {mode} needs {names["tracker/shape"]}, which {in_bag} does not hold')
+        kinds = {names['field']: 'field', names['field_gradient']: 'field_gradient', names['constraints']: 'constraints'}
+        if session.mode.uses_tracked_shape:
+            kinds[names['tracker/shape']] = 'tracker/shape'
 
         # pass 1: estimation
         t0 = time.perf_counter()
         events = [(log_ns, k, kinds[t], m) for k, (t, m, log_ns) in
                   enumerate(reader.messages(topics=list(kinds), order='log'))]
         outputs = []                    # (log_ns, seq, topic, msgtype, bytes)
-        field_logs = []
+        field_logs, rejected = [], []
         for what, ev in _plan(events, order):
             if what == 'reset':
-                est.reset_inputs()
+                session.reset_inputs()
                 continue
             log_ns, _, kind, msg = ev
-            if kind == 'gradient':
-                est.on_gradient(msg)
-            elif kind == 'constraints':
-                est.on_constraints(msg)
-            elif kind == 'shape':
-                est.on_tracked_shape(msg, log_ns * 1e-9)
+            if kind != 'field':
+                rej = FEED[kind](session, msg, log_ns * 1e-9)
             else:
                 field_logs.append(log_ns)
                 tf = time.perf_counter()
-                res = est.on_field(msg, log_ns * 1e-9, markers=markers)
-                if res:
-                    e, msgs = res
-                    out_ns = log_ns + int(round(e.solve_time * 1e9))
-                    for rel, m in msgs:
+                rej = res = FEED['field'](session, msg, log_ns * 1e-9)
+                if not isinstance(res, Rejection):
+                    rej = None
+                    stats.solve_s += res.estimate.solve_time
+                    out_ns = log_ns + int(round(res.estimate.solve_time * 1e9))
+                    for rel, m in estimate_messages(res, values['marker_force_scale'], markers_too=markers):
                         outputs.append((out_ns, len(outputs), resolve(rel, ns), rel, serialize_message(m)))
+                elif res.estimate is not None:
+                    stats.solve_s += res.estimate.solve_time
                 stats.frame_times.append(time.perf_counter() - tf)
+            if rej is not None and rej.code != 'not_converged':
+                rejected.append(rej.text)
         stats.estimation_s = time.perf_counter() - t0
-        stats.fields, stats.estimates, stats.not_converged = est.fields, est.estimates, est.not_converged
-        stats.rejected, stats.solve_s = len(est.rejected), est.solve_s
+        c = session.counters
+        stats.fields, stats.estimates, stats.not_converged = c.fields, c.estimates, c.not_converged
+        stats.rejected = len(rejected)
         stats.bag_span_s = (max(field_logs) - min(field_logs)) * 1e-9 if field_logs else 0.0
-        if est.rejected:
-            first = dict.fromkeys(est.rejected)
-            stats.problems.append(f'{len(est.rejected)} input(s) rejected as the node would: '
+        if rejected:
+            first = dict.fromkeys(rejected)
+            stats.problems.append(f'{len(rejected)} input(s) rejected as the node would: '
                                   + '; '.join(list(first)[:3]))
         outputs.sort(key=lambda o: (o[0], o[1]))
 

@@ -115,6 +115,7 @@ class SessionSettings:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f'mode must be one of {tuple(MODES)}, got {self.mode!r}')
+        MODES[self.mode].check(self)
 
 
 def settings_from_values(values: dict) -> SessionSettings:
@@ -150,6 +151,11 @@ class EstimationMode:
 
     def __init__(self, settings: 'SessionSettings'):
         self.settings, self.config, self.options = settings, settings.config, settings.options
+
+    @classmethod
+    def check(cls, settings: 'SessionSettings') -> None:
+        """Refuse (ValueError) parameter values this mode cannot run with; called when the
+        settings are made, so the node refuses them before they reach the session."""
 
     def waiting_for(self, inputs: Inputs) -> str | None:
         """Text of what is still missing, or None when an estimate can be made."""
@@ -222,14 +228,22 @@ class FusedMode(ConstraintsMode):
 
     def __init__(self, settings):
         super().__init__(settings)
+        self.constraint_sigma, self.shape_sigma = self.sigmas(settings)
+        self.fused = FusedEstimator(self.config, self.options)
+
+    @staticmethod
+    def sigmas(settings) -> tuple[float, float]:
         v = settings.values
-        self.constraint_sigma = float(v.get('constraint_sigma', 0.2e-3))
-        self.shape_sigma = float(v.get('shape_sigma', 0.1e-3))
-        for name, x in (('constraint_sigma', self.constraint_sigma), ('shape_sigma', self.shape_sigma)):
+        sig = float(v.get('constraint_sigma', 0.2e-3)), float(v.get('shape_sigma', 0.1e-3))
+        for name, x in zip(('constraint_sigma', 'shape_sigma'), sig):
             if not (math.isfinite(x) and x >= 0) or (name == 'shape_sigma' and x == 0):
                 raise ValueError(f'{name} must be finite and {"positive" if name == "shape_sigma" else "≥ 0"} (m), '
                                  f'got {x}')
-        self.fused = FusedEstimator(self.config, self.options)
+        return sig
+
+    @classmethod
+    def check(cls, settings) -> None:
+        cls.sigmas(settings)
 
     def waiting_for(self, inputs):
         if self.config.contact_arc_lengths and inputs.constraints is None and inputs.tracked is None:

@@ -134,6 +134,26 @@ def test_tracked_shape_mode_needs_a_fresh_shape():
     assert set(ses.ages(11.0)) == {'field', 'field_gradient', 'constraints', 'tracker/shape'}
 
 
+def test_fused_mode_drops_a_stale_shape_and_needs_one_input():
+    """Fused: waiting with neither constraints nor a shape; a stale shape is forgotten (estimate
+    from the fixtures alone, as with no shape at all), not a rejection; covariances come out."""
+    truth = api.scenario_estimator(SCENARIO)
+    ref = truth[0].estimate(**truth[1])
+    ses = session(mode='fused', tracked_shape_timeout=0.5)
+    assert ses.on_field(B0, 'prb_base', 1, 0.0).reason is Reason.WAITING
+    ses.on_gradient(G0)
+    ses.on_constraints(P_FIX, EYE2, 'prb_base', 0, 0.0)
+    no_shape = estimate(ses, received=0.1)
+    ses.on_tracked_shape(ref.shape_points, 'prb_base', 1, received=10.0)
+    with_shape = estimate(ses, received=10.4)
+    assert with_shape.force_covariance.shape == (2, 3, 3)
+    stale = estimate(ses, received=10.6)
+    assert ses.tracked is None
+    np.testing.assert_allclose(stale.contact_forces, no_shape.contact_forces, rtol=1e-6, atol=1e-9)
+    with pytest.raises(ValueError, match='shape_sigma'):
+        settings_from_values({**values(mode='fused'), 'shape_sigma': 0.0})
+
+
 def test_reconfiguration_applies_between_estimates():
     ses = session()
     ses.on_constraints(P_FIX, EYE2, 'prb_base')
@@ -164,7 +184,7 @@ def test_a_mode_plugs_in():
             return None if inputs.constraints is not None else 'waiting for constraints'
 
         def estimate(self, inputs, field, gradient):
-            est = MODES['constraints'](self.config, self.options).estimate(inputs, field, gradient)
+            est = MODES['constraints'](self.settings).estimate(inputs, field, gradient)
             est.message = f'echo {field.tolist()}'
             return est
     register_mode(Echo)

@@ -2,6 +2,7 @@
 rejection rules with reason codes, staleness, modes (and a plugged-in one), reconfiguration; and
 the one-session claim: the same messages fed as the node feeds them and replayed from a bag give
 identical estimate messages."""
+import dataclasses
 import json
 from pathlib import Path
 
@@ -189,7 +190,7 @@ def test_a_mode_plugs_in():
             return est
     register_mode(Echo)
     try:
-        ses = session(mode='echo_test', base_pose=POSE7)
+        ses = EstimatorSession(dataclasses.replace(settings_from_values(values(base_pose=POSE7)), mode='echo_test'))
         assert ses.on_field(B0, 'prb_base', 1).reason is Reason.WAITING
         ses.on_constraints(P_FIX, EYE2, 'prb_base')
         R = BasePose.from_pose7(POSE7).rotation
@@ -198,7 +199,7 @@ def test_a_mode_plugs_in():
     finally:
         del MODES['echo_test']
     with pytest.raises(ValueError, match='mode must be one of'):
-        settings_from_values(values(mode='echo_test'))
+        dataclasses.replace(settings_from_values(values()), mode='echo_test')
 
 
 def test_fed_live_and_replayed_from_a_bag_give_identical_messages(tmp_path):

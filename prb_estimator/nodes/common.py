@@ -23,7 +23,7 @@ from prb_estimator.parameters import files as param_files
 from prb_estimator.parameters.schema import NodeSchema, Param, ParameterError  # noqa: F401 (re-exported)
 
 
-def _descriptor(p: Param) -> ParameterDescriptor:
+def _descriptor(p: Param, dynamic: bool = False) -> ParameterDescriptor:
     extra = []
     if p.unit:
         extra.append(f'unit: {p.unit}')
@@ -32,7 +32,7 @@ def _descriptor(p: Param) -> ParameterDescriptor:
     if p.size is not None:
         extra.append(f'{p.size} values')
     d = ParameterDescriptor(description=p.description, read_only=p.read_only,
-                            additional_constraints='; '.join(extra), dynamic_typing=p.type == 'number')
+                            additional_constraints='; '.join(extra), dynamic_typing=dynamic or _dynamic(p))
     if p.range is not None and p.type in ('integer', 'double'):
         lo, hi = p.range
         if p.type == 'integer':
@@ -47,21 +47,30 @@ def check_range(p: Param, value) -> None:
     p.check(value)
 
 
-def _widen_override(node: Node, p: Param) -> None:
+def _dynamic(p: Param) -> bool:
+    """Declared with dynamic typing (the schema checks the type): a 'number' (scalar or list),
+    and a list whose default is empty, since rclpy types every empty list as a byte array."""
+    return p.type == 'number' or (p.is_array and not p.default)
+
+
+def _widen_override(node: Node, p: Param) -> bool:
     """An integer (or integer list) from a params file for a double parameter becomes a double,
-    as the loader reads it (rcl types a bare 16 as an integer and rclpy would refuse it)."""
+    as the loader reads it (rcl types a bare 16 as an integer and rclpy would refuse it); an
+    empty list becomes an empty list (True: declare it with dynamic typing, since rclpy types an
+    empty list as a byte array)."""
     overrides = getattr(node, '_parameter_overrides', None)
     ov = overrides.get(p.name) if isinstance(overrides, dict) else None
     if ov is None:
-        return
+        return False
+    if ov.type_ == Parameter.Type.NOT_SET and p.is_array:
+        # an empty YAML list ([]) arrives unset (rcl cannot type it): it is the empty list
+        overrides[p.name] = Parameter(p.name, value=[])
+        return True
     if p.type == 'double' and ov.type_ == Parameter.Type.INTEGER:
         overrides[p.name] = Parameter(p.name, Parameter.Type.DOUBLE, float(ov.value))
     elif p.type == 'double[]' and ov.type_ == Parameter.Type.INTEGER_ARRAY:
         overrides[p.name] = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in ov.value])
-
-
-_EMPTY = {'double[]': Parameter.Type.DOUBLE_ARRAY, 'integer[]': Parameter.Type.INTEGER_ARRAY,
-          'string[]': Parameter.Type.STRING_ARRAY, 'bool[]': Parameter.Type.BOOL_ARRAY}
+    return False
 
 
 def declare_parameters(node: Node, params) -> dict:
@@ -69,11 +78,10 @@ def declare_parameters(node: Node, params) -> dict:
     type, size, choice or range) raises ParameterError with a message that says which and why."""
     values = {}
     for p in params:
-        # an empty list default has no type of its own: declare it by the schema's type
-        default = _EMPTY[p.type] if p.is_array and not p.default else p.default
-        _widen_override(node, p)
+        default = list(p.default) if p.is_array else p.default
+        empty = _widen_override(node, p)
         try:
-            node.declare_parameter(p.name, default, _descriptor(p))
+            node.declare_parameter(p.name, default, _descriptor(p, dynamic=empty))
         except InvalidParameterValueException as exc:
             raise ParameterError(f'parameter {p.name!r} refused: {exc}') from exc
         except Exception as exc:  # wrong type from a params file

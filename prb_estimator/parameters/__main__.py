@@ -37,8 +37,10 @@ def readme_text(text: str) -> str:
 
 def stale() -> list[str]:
     bad = [str(p) for p, t in generated().items() if not p.exists() or p.read_text() != t]
-    if README.exists() and readme_text(README.read_text()) != README.read_text():
-        bad.append(str(README))
+    if README.exists():
+        text = README.read_text()
+        if readme_text(text) != text or any(BEGIN.format(node=n) not in text for n in NODES):
+            bad.append(str(README))
     return bad
 
 

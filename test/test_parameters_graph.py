@@ -1,0 +1,91 @@
+"""Every node started in two namespaces with its shipped config file, as README documents
+(`--ros-args -r __ns:=/NS --params-file config/<node>.yaml`), holds every value of the file
+(read back over the parameter services); estimator_node and `prb solve --params` read the same
+PRB model from a file for every PRB set."""
+import pytest
+
+from prb_estimator.bringup import Bringup
+from prb_estimator.model.params import NAMED, load_params_file, prb_from_values
+from prb_estimator.parameters import NODES, SCHEMAS, load
+from prb_estimator.parameters.files import config_path, params_yaml
+
+from graph import spin_until
+
+NAMESPACES = ('lab_a', 'lab/b')
+FIT_LISTS = {'prb_set': '', 'prb.gamma': [0.15, 0.35, 0.35, 0.15], 'prb.k_eta': [2.0, 4.0, 2.5],
+             'prb.k_theta': [2.2, 4.4, 2.1]}
+PRB_CASES = {f'set_{n}': {'prb_set': n} for n in sorted(NAMED)}
+PRB_CASES['set_five'] = {'prb_set': '', 'prb.gamma1': 0.2, 'prb.k_eta2': 2.0, 'prb.k_eta3': 5.0,
+                         'prb.k_theta2': 2.5, 'prb.k_theta3': 4.5}
+PRB_CASES['set_lists'] = FIT_LISTS
+
+
+def get_parameters(node, fqn: str, names: list, timeout: float = 30.0) -> dict:
+    """{name: value} from the node's get_parameters service, once it has declared them all (the
+    service answers from the node's constructor on, before the declarations)."""
+    import time
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.parameter import parameter_value_to_python
+    cli = node.create_client(GetParameters, f'{fqn}/get_parameters')
+    deadline = time.monotonic() + timeout
+    try:
+        assert spin_until(node, cli.service_is_ready, timeout), f'{fqn}/get_parameters never came up'
+        while True:
+            fut = cli.call_async(GetParameters.Request(names=[names[-1]]))
+            assert spin_until(node, fut.done, timeout), f'{fqn}/get_parameters did not answer'
+            if fut.result().values and fut.result().values[0].type:       # the last one is declared
+                break
+            assert time.monotonic() < deadline, f'{fqn} never declared {names[-1]}'
+            spin_until(node, lambda: False, 0.2)
+        fut = cli.call_async(GetParameters.Request(names=names))
+        assert spin_until(node, fut.done, timeout), f'{fqn}/get_parameters did not answer'
+        values = [parameter_value_to_python(v) for v in fut.result().values]
+        assert len(values) == len(names), (fqn, len(values))
+        return {n: (list(v) if not isinstance(v, (str, bool, int, float)) and v is not None else v)
+                for n, v in zip(names, values)}
+    finally:
+        node.destroy_client(cli)
+
+
+def same(a, b) -> bool:
+    """Equal values; floats to 1e-12 relative (they pass through YAML and DDS as doubles)."""
+    if isinstance(b, list):
+        return isinstance(a, list) and len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    if isinstance(b, float):
+        return isinstance(a, float) and a == pytest.approx(b, rel=1e-12, abs=0.0)
+    return type(a) is type(b) and a == b
+
+
+def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_node, tmp_path):
+    started = {}
+    with Bringup(ros_domain_id, tmp_path / 'logs') as b:
+        for node in NODES:
+            for ns in NAMESPACES:
+                extra = {'pty_dir': str(tmp_path / ns.replace('/', '_'))} if node == 'sim_rig_node' else None
+                b.start(node, f'prb_estimator.nodes.{node}', namespace=ns, params_file=config_path(SCHEMAS[node].config),
+                        params=extra)
+                started[f'/{ns}/{node}'] = (node, ns, extra or {})
+        prb_files = {}
+        for case, values in PRB_CASES.items():
+            f = tmp_path / f'{case}.yaml'
+            f.write_text(params_yaml(SCHEMAS['estimator_node'], values))
+            prb_files[case] = f
+            b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace=case, params_file=f)
+
+        for fqn, (node, ns, extra) in started.items():
+            s = SCHEMAS[node]
+            want = load(s, [config_path(s.config)], namespace=ns).values
+            got = get_parameters(rclpy_node, fqn, s.names)
+            assert not b.dead(), b.dead()
+            for name, value in want.items():
+                if name not in extra:
+                    assert same(got[name], value), (fqn, name, got[name], value)
+
+        est = SCHEMAS['estimator_node']
+        for case, f in prb_files.items():
+            node_values = get_parameters(rclpy_node, f'/{case}/estimator_node', est.names)
+            params, rod = load_params_file(f, namespace=f'/{case}')
+            assert prb_from_values(node_values) == params, case
+            assert (rod.length, rod.youngs_modulus, rod.second_moment) == \
+                (node_values['length'], node_values['youngs_modulus'], node_values['second_moment'])
+        assert not b.dead(), {k: b.log_text(k)[-1500:] for k in b.dead()}

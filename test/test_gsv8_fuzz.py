@@ -71,12 +71,20 @@ def flip(stream, bits):
 
 u_st = st.lists(st.floats(-3.0, 3.0, allow_nan=False, width=32), min_size=3, max_size=3)
 chunks_st = st.lists(st.integers(1, 200), min_size=1, max_size=40)
+channels_st = st.sampled_from([3, 8])
+
+
+def replaced_st(max_size):
+    return st.dictionaries(st.integers(0, N_FRAMES - 1),
+                           st.tuples(st.integers(0, 2), st.sampled_from(OUT_OF_RANGE)), max_size=max_size)
+
+
+FLIPS = given(u=u_st, channels=channels_st, chunks=chunks_st, replaced=replaced_st(6),
+              bits=st.lists(st.integers(0, 8 * N_FRAMES * 36), min_size=1, max_size=25))
 
 
 @pytest.mark.parametrize('crc', [True, False], ids=['crc', 'no-crc'])
-@given(u=u_st, channels=st.sampled_from([3, 8]), chunks=chunks_st,
-       replaced=st.dictionaries(st.integers(0, N_FRAMES - 1),
-                                st.tuples(st.integers(0, 2), st.sampled_from(OUT_OF_RANGE)), max_size=12))
+@given(u=u_st, channels=channels_st, chunks=chunks_st, replaced=replaced_st(12))
 @FUZZ
 def test_out_of_range_values_never_become_wrenches(crc, u, channels, chunks, replaced):
     F, _, proc = run_path(build_stream(u, crc, channels, replaced), chunks)
@@ -86,10 +94,7 @@ def test_out_of_range_values_never_become_wrenches(crc, u, channels, chunks, rep
     assert proc.invalid == len(replaced)
 
 
-@given(u=u_st, channels=st.sampled_from([3, 8]), chunks=chunks_st,
-       bits=st.lists(st.integers(0, 8 * N_FRAMES * 36), min_size=1, max_size=25),
-       replaced=st.dictionaries(st.integers(0, N_FRAMES - 1),
-                                st.tuples(st.integers(0, 2), st.sampled_from(OUT_OF_RANGE)), max_size=6))
+@FLIPS
 @FUZZ
 def test_bit_flips_with_crc_give_no_wrong_wrench(u, channels, chunks, bits, replaced):
     stream = flip(build_stream(u, True, channels, replaced), bits)
@@ -100,10 +105,7 @@ def test_bit_flips_with_crc_give_no_wrong_wrench(u, channels, chunks, bits, repl
     assert len(F) >= N_FRAMES - len(replaced) - len(bits) - 2   # a flip costs at most ~its frame and one more
 
 
-@given(u=u_st, channels=st.sampled_from([3, 8]), chunks=chunks_st,
-       bits=st.lists(st.integers(0, 8 * N_FRAMES * 36), min_size=1, max_size=25),
-       replaced=st.dictionaries(st.integers(0, N_FRAMES - 1),
-                                st.tuples(st.integers(0, 2), st.sampled_from(OUT_OF_RANGE)), max_size=6))
+@FLIPS
 @FUZZ
 def test_bit_flips_without_crc_give_no_implausible_wrench(u, channels, chunks, bits, replaced):
     F, _, _ = run_path(flip(build_stream(u, False, channels, replaced), bits), chunks)

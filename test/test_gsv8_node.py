@@ -1,5 +1,6 @@
 """k3d40_node in its own process against the GSV-8 emulator on a pty: F = C·u, tare, saturation,
 device configuration, unplug/replug."""
+import contextlib
 import os
 import time
 
@@ -179,6 +180,7 @@ def test_implausible_frames_are_never_forces(rig):
         emu.inject(P.encode_measurement([1e30] * 8, checksum=True) * 3)
     assert probe.spin_until(lambda: any(t > t0 and s.level == ERROR and 'implausible' in s.message
                                         for t, s in probe.diags), 4.0)
+    probe.spin_for(0.4)
     F = probe.forces_since(t0)
     assert len(F) > 50 and np.abs(F).max() < 4.0                       # |C u| ≈ 3 N here
 
@@ -217,32 +219,39 @@ def test_unplug_replug_reconnects_within_2s(rig):
     assert len(probe.forces_since(t1)) > 20
 
 
+@contextlib.contextmanager
+def node_on(emu, tmp_path, ns, params):
+    """The emulator running and one k3d40_node on it in namespace `ns`: yields (probe, bringup);
+    the node must exit cleanly (0) at the end."""
+    emu.start()
+    probe = None
+    try:
+        with Bringup(DOMAIN, log_dir=tmp_path) as b:
+            b.start('k3d40', NODE, namespace=ns, params={'port': emu.path, **params})
+            probe = Probe(ns)
+            yield probe, b
+            assert b.stop().get(f'{ns}/k3d40') == 0, b.log_text(f'{ns}/k3d40')
+    finally:
+        if probe is not None:
+            probe.close()
+        emu.close()
+
+
 def test_device_config_int16_and_decimation(tmp_path):
     """data_type/data_rate/tx_channels are written because they differ; publish_rate decimates."""
     emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=10.0, channels=8)      # device defaults
     u = np.array([0.2, -0.35, 0.5])
     emu.set_mvv(_u8(u, [1, 2, 3]))
-    emu.start()
-    probe = None
-    try:
-        with Bringup(DOMAIN, log_dir=tmp_path) as b:
-            b.start('k3d40', NODE, namespace='fixture_2', params={
-                'port': emu.path, 'calibration_matrix': C.ravel().tolist(), 'data_type': 'int16',
-                'data_rate': 500.0, 'tx_channels': 3, 'publish_rate': 50.0})
-            probe = Probe('fixture_2')
-            assert probe.spin_until(lambda: len(probe.wrenches) > 3, 15.0), b.log_text('fixture_2/k3d40')
-            assert (emu.data_type, emu.rate, emu.channels) == (P.INT16, 500.0, 3)
-            t0 = time.time()
-            probe.spin_for(1.0)
-            F = probe.forces_since(t0)
-            assert 40 <= len(F) <= 60                         # 500 frames/s → 50 Hz means
-            q = 1.05 * 3.5 / 2 ** 15                          # int16 step, mV/V
-            np.testing.assert_allclose(F, np.tile(C @ u, (len(F), 1)), atol=np.abs(C).sum(1).max() * q)
-            assert b.stop().get('fixture_2/k3d40') == 0
-    finally:
-        if probe is not None:
-            probe.close()
-        emu.close()
+    with node_on(emu, tmp_path, 'fixture_2', {'calibration_matrix': C.ravel().tolist(), 'data_type': 'int16',
+                                              'data_rate': 500.0, 'tx_channels': 3, 'publish_rate': 50.0}) as (probe, b):
+        assert probe.spin_until(lambda: len(probe.wrenches) > 3, 15.0), b.log_text('fixture_2/k3d40')
+        assert (emu.data_type, emu.rate, emu.channels) == (P.INT16, 500.0, 3)
+        t0 = time.time()
+        probe.spin_for(1.0)
+        F = probe.forces_since(t0)
+        assert 40 <= len(F) <= 60                         # 500 frames/s → 50 Hz means
+        q = 1.05 * 3.5 / 2 ** 15                          # int16 step, mV/V
+        np.testing.assert_allclose(F, np.tile(C @ u, (len(F), 1)), atol=np.abs(C).sum(1).max() * q)
 
 
 def test_bad_calibration_is_refused(tmp_path):
@@ -259,45 +268,23 @@ def test_float32_from_int16_device_that_answers_parameters_changed(tmp_path):
                        answer_changed=True)
     u = np.array([0.0612345, -0.1181234, 0.1834567])              # not on the int16 grid
     emu.set_mvv(_u8(u, [1, 2, 3]))
-    emu.start()
-    probe = None
-    try:
-        with Bringup(DOMAIN, log_dir=tmp_path) as b:
-            b.start('k3d40', NODE, namespace='fixture_4', params={
-                'port': emu.path, 'calibration_matrix': C.ravel().tolist(), 'data_type': 'float32',
-                'data_rate': 200.0, 'diagnostics_period': 0.3})
-            probe = Probe('fixture_4')
-            assert probe.spin_until(lambda: len(probe.wrenches) > 20, 15.0), b.log_text('fixture_4/k3d40')
-            assert (emu.data_type, emu.rate) == (P.FLOAT32, 200.0)
-            F = probe.forces_since(0)
-            np.testing.assert_allclose(F, np.tile(C @ u, (len(F), 1)), atol=2e-5)   # float32, not int16
-            assert probe.spin_until(lambda: any(s.values.get('data type') == 'float32' for _, s in probe.diags), 3.0)
-            st = [s for _, s in probe.diags if s.values.get('data type') == 'float32'][-1]
-            assert st.values['reconnects'] == '0' and st.values['setup failures'] == '0'
-            assert int(st.values['changed answers (0x01)']) == 2               # WriteDataRate, SetTXMode
-            assert b.stop().get('fixture_4/k3d40') == 0
-    finally:
-        if probe is not None:
-            probe.close()
-        emu.close()
+    with node_on(emu, tmp_path, 'fixture_4', {'calibration_matrix': C.ravel().tolist(), 'data_type': 'float32',
+                                              'data_rate': 200.0, 'diagnostics_period': 0.3}) as (probe, b):
+        assert probe.spin_until(lambda: len(probe.wrenches) > 20, 15.0), b.log_text('fixture_4/k3d40')
+        assert (emu.data_type, emu.rate) == (P.FLOAT32, 200.0)
+        F = probe.forces_since(0)
+        np.testing.assert_allclose(F, np.tile(C @ u, (len(F), 1)), atol=2e-5)   # float32, not int16
+        assert probe.spin_until(lambda: any(s.values.get('data type') == 'float32' for _, s in probe.diags), 3.0)
+        st = [s for _, s in probe.diags if s.values.get('data type') == 'float32'][-1]
+        assert st.values['reconnects'] == '0' and st.values['setup failures'] == '0'
+        assert int(st.values['changed answers (0x01)']) == 2               # WriteDataRate, SetTXMode
 
 
 def test_device_that_cannot_send_the_data_type_is_refused_once(tmp_path):
     emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=P.INT16)
     emu.refuse_commands.add(P.CMD_SET_TX_MODE)                    # answers 0x50 ERR_PAR
-    emu.start()
-    probe = None
-    try:
-        with Bringup(DOMAIN, log_dir=tmp_path) as b:
-            b.start('k3d40', NODE, namespace='fixture_5', params={
-                'port': emu.path, 'data_type': 'float32', 'diagnostics_period': 0.3})
-            probe = Probe('fixture_5')
-            assert probe.spin_until(lambda: any(s.level == ERROR and 'refusing to run' in s.message
-                                                and 'data_type' in s.message for _, s in probe.diags), 15.0)
-            probe.spin_for(0.5)
-            assert emu.requests['SetTXMode'] == 1 and not probe.wrenches   # one attempt, no output
-            assert b.stop().get('fixture_5/k3d40') == 0
-    finally:
-        if probe is not None:
-            probe.close()
-        emu.close()
+    with node_on(emu, tmp_path, 'fixture_5', {'data_type': 'float32', 'diagnostics_period': 0.3}) as (probe, b):
+        assert probe.spin_until(lambda: any(s.level == ERROR and 'refusing to run' in s.message
+                                            and 'data_type' in s.message for _, s in probe.diags), 15.0)
+        probe.spin_for(0.5)
+        assert emu.requests['SetTXMode'] == 1 and not probe.wrenches   # one attempt, no output

@@ -233,3 +233,21 @@ def test_missing_port_never_blocks(tmp_path):
     tr.stop()
     assert time.monotonic() - t0 < 1.0
     assert tr.stats.open_failures >= 2 and 'cannot open' in tr.stats.last_error
+
+
+@pytest.mark.parametrize('checksum, request_checksum', [(False, False), (True, True), (False, True)])
+def test_both_interfaces_configure_and_stream(tmp_path, checksum, request_checksum):
+    """Measurement frames with or without CRC-16; requests with or without CRC-8 (answered alike)."""
+    with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=200.0, channels=4, checksum=checksum,
+                      data_type=P.INT16) as e:
+        e.set_mvv([0.1, -0.2, 0.3, 0.4])
+        tr, sink = run(e, DeviceConfig(data_type=P.FLOAT32, data_rate=300.0, channels=(1, 2)),
+                       request_checksum=request_checksum)
+        try:
+            assert sink.wait(lambda: sink.count() > 20, 5.0)
+            assert (e.data_type, e.rate) == (P.FLOAT32, 300.0) and tr.identity.serial_no == f'{e.serial_no:08d}'
+            f = sink.frames[-1]
+            assert f.checksum == checksum and tr.parser.stats.crc_errors == 0
+            np.testing.assert_allclose(f.values, [0.1, -0.2, 0.3, 0.4], rtol=1e-6)
+        finally:
+            tr.stop()

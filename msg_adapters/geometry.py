@@ -8,6 +8,7 @@ from geometry_msgs.msg import (Point, PointStamped, Pose, PoseArray, PoseStamped
 from nav_msgs.msg import Path
 from std_msgs.msg import Header
 
+from prb_estimator.frames import pose7 as pose7_to_np  # noqa: F401 (the parameter form [x,y,z,qx,qy,qz,qw])
 from prb_estimator.screw import quaternion_to_rotation, rotation_to_quaternion
 
 
@@ -45,14 +46,6 @@ def pose_to_np(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
 
 def np_to_pose(p, R) -> Pose:
     return Pose(position=np_to_point(p), orientation=np_to_quaternion(rotation_to_quaternion(R)))
-
-
-def pose7_to_np(values) -> tuple[np.ndarray, np.ndarray]:
-    """The parameter form [x, y, z, qx, qy, qz, qw] → (p, R)."""
-    v = np.asarray(values, dtype=float)
-    if v.shape != (7,):
-        raise ValueError(f'a pose parameter has 7 values [x,y,z,qx,qy,qz,qw], got {v.size}')
-    return v[:3].copy(), quaternion_to_rotation(v[3:])
 
 
 def pose_stamped(p, R, stamp, frame_id: str) -> PoseStamped:

@@ -20,6 +20,20 @@ def skew(w: np.ndarray) -> np.ndarray:
     return S
 
 
+def exp_so3(phi: np.ndarray) -> np.ndarray:
+    """Exponential map of so(3), Rodrigues' formula (MR Prop. 3.11): the rotation by |φ| about
+    φ/|φ| for rotation vectors φ (..., 3) → (..., 3, 3); the Taylor series near φ = 0."""
+    phi = np.asarray(phi, dtype=float)
+    a2 = np.einsum('...i,...i->...', phi, phi)
+    a = np.sqrt(a2)
+    small = a < 1e-6
+    safe = np.where(small, 1.0, a)
+    A = np.where(small, 1.0 - a2 / 6.0, np.sin(safe) / safe)                     # sin a / a
+    B = np.where(small, 0.5 - a2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))   # (1 − cos a) / a²
+    K = skew(phi)
+    return np.eye(3) + A[..., None, None] * K + B[..., None, None] * (K @ K)
+
+
 def rot_y(a) -> np.ndarray:
     """Rotation about y by a (scalar or array) → (..., 3, 3)."""
     a = np.asarray(a, dtype=float)

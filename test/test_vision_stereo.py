@@ -8,7 +8,7 @@ import pytest
 from prb_estimator.vision import curves
 from prb_estimator.vision.camera import fundamental_matrix, load_stereo_cameras
 from prb_estimator.vision.stereo import (fit_curve, match_along_epipolar, match_along_epipolar_dp, reconstruct,
-                                         rotation_minimizing_frames, triangulate_dlt, triangulate_midpoint)
+                                         triangulate_dlt, triangulate_midpoint)
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config/stereo_tracker.yaml'
 TOP, SIDE = load_stereo_cameras(CONFIG)
@@ -82,19 +82,3 @@ def test_fit_bridges_a_gap_in_the_data():
     fit = fit_curve(data[keep], np.ones(keep.sum()), n_out=81)
     ref = curves.resample_polyline(C, 81)
     assert np.linalg.norm(fit.points - ref, axis=1).max() < 0.05e-3
-
-
-def test_rotation_minimizing_frames_have_no_twist():
-    P = curves.planar_arc(0.08, 1.5, n=200)
-    T = np.gradient(P, axis=0)
-    R = rotation_minimizing_frames(P, T)
-    assert np.allclose(np.einsum('nij,nik->njk', R, R), np.eye(3), atol=1e-12)
-    assert np.allclose(np.linalg.det(R), 1.0)
-    assert np.allclose(R[:, :, 0], T / np.linalg.norm(T, axis=1, keepdims=True))
-    assert np.allclose(R[:, :, 2], [0, 0, 1], atol=1e-9)         # planar in xy: z never turns
-    # a helix: consecutive frames rotate about an axis perpendicular to the tangent (no twist)
-    Ph = curves.helix_like(0.08, 1.5, 0.7, n=400)
-    Rh = rotation_minimizing_frames(Ph, np.gradient(Ph, axis=0))
-    rel = np.einsum('nji,njk->nik', Rh[:-1], Rh[1:])            # R_k^T R_{k+1}
-    twist = 0.5 * (rel[:, 2, 1] - rel[:, 1, 2])                  # body x-component of the step rotation
-    assert np.abs(twist).max() < 1e-5

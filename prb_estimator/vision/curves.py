@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from prb_estimator.screw import exp_so3
+
 
 def arc_length(P) -> np.ndarray:
     """Cumulative arc length (n,) of a polyline (n, 3)."""
@@ -33,22 +35,13 @@ def curve_from_curvature(length: float, kappa, n: int = 801):
     R = np.empty((len(s), 3, 3))
     P = np.zeros((len(s), 3))
     R[0] = np.eye(3)
+    dR, half = exp_so3(w * ds), exp_so3(0.5 * w * ds)          # each step and its half (constant rate)
+    a = np.linalg.norm(w, axis=1) * ds
+    # the chord of a constant-rate step is along the mid-step tangent, length ds·sinc(a/2)
+    chord = ds * np.sinc(a / (2 * np.pi))
     for k in range(len(s) - 1):
-        phi = w[k] * ds
-        a = np.linalg.norm(phi)
-        Kx = np.array([[0, -phi[2], phi[1]], [phi[2], 0, -phi[0]], [-phi[1], phi[0], 0]])
-        if a < 1e-12:
-            dR = np.eye(3) + Kx
-            half = np.eye(3) + 0.5 * Kx
-        else:
-            dR = np.eye(3) + np.sin(a) / a * Kx + (1 - np.cos(a)) / a ** 2 * Kx @ Kx
-            ah = 0.5 * a
-            Kh = 0.5 * Kx
-            half = np.eye(3) + np.sin(ah) / ah * Kh + (1 - np.cos(ah)) / ah ** 2 * Kh @ Kh
-        # the chord of a constant-rate step is along the mid-step tangent, length ds·sinc(a/2)
-        chord = ds * (np.sinc(a / (2 * np.pi)) if a > 0 else 1.0)
-        P[k + 1] = P[k] + chord * (R[k] @ half)[:, 0]
-        R[k + 1] = R[k] @ dR
+        P[k + 1] = P[k] + chord[k] * (R[k] @ half[k])[:, 0]
+        R[k + 1] = R[k] @ dR[k]
     return P, R
 
 

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import BSpline
 
+from prb_estimator.screw import frame_from_tangent
+
 from .camera import PinholeCamera, epipolar_lines, fundamental_matrix
 
 
@@ -163,43 +165,6 @@ def reprojection_error(cam: PinholeCamera, X, uv_ideal) -> np.ndarray:
     return np.linalg.norm(uv - uv_ideal, axis=1)
 
 
-def rotation_minimizing_frames(P: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """Frames (n, 3, 3) along points P with unit tangents T: x = T[k], y and z transported without
-    twist from the base frame (double reflection, Wang et al. 2008); at the base y is prb_base y
-    made orthogonal to the tangent."""
-    P = np.asarray(P, float)
-    T = np.asarray(T, float)
-    T = T / np.linalg.norm(T, axis=1, keepdims=True)
-    n = len(T)
-    Y = np.empty((n, 3))
-    y = np.array([0.0, 1.0, 0.0]) - T[0] * T[0, 1]
-    if np.linalg.norm(y) < 1e-9:
-        y = np.array([0.0, 0.0, 1.0]) - T[0] * T[0, 2]
-    Y[0] = y / np.linalg.norm(y)
-    t, p = T.tolist(), P.tolist()
-    r = Y[0].tolist()
-    for k in range(n - 1):  # plain floats: the loop is short and sequential
-        v1 = [p[k + 1][i] - p[k][i] for i in range(3)]
-        c1 = v1[0] * v1[0] + v1[1] * v1[1] + v1[2] * v1[2]
-        if c1 < 1e-30:
-            Y[k + 1] = r
-            continue
-        a = 2.0 / c1 * (v1[0] * r[0] + v1[1] * r[1] + v1[2] * r[2])
-        b = 2.0 / c1 * (v1[0] * t[k][0] + v1[1] * t[k][1] + v1[2] * t[k][2])
-        rl = [r[i] - a * v1[i] for i in range(3)]
-        tl = [t[k][i] - b * v1[i] for i in range(3)]
-        v2 = [t[k + 1][i] - tl[i] for i in range(3)]
-        c2 = v2[0] * v2[0] + v2[1] * v2[1] + v2[2] * v2[2]
-        if c2 > 1e-30:
-            d = 2.0 / c2 * (v2[0] * rl[0] + v2[1] * rl[1] + v2[2] * rl[2])
-            rl = [rl[i] - d * v2[i] for i in range(3)]
-        r = rl
-        Y[k + 1] = r
-    Y -= T * np.einsum('ij,ij->i', Y, T)[:, None]
-    Y /= np.linalg.norm(Y, axis=1, keepdims=True)
-    return np.stack([T, Y, np.cross(T, Y)], axis=2)
-
-
 # -- curve ---------------------------------------------------------------------------------------
 @dataclass
 class CurveFit:
@@ -255,7 +220,7 @@ def fit_curve(X, w, n_out: int = 50, knot_spacing: float = 0.006, smoothing: flo
     P = spl(uq)
     T = spl.derivative()(uq)
     T /= np.maximum(np.linalg.norm(T, axis=1, keepdims=True), 1e-12)
-    return CurveFit(points=P, tangents=T, frames=rotation_minimizing_frames(P, T), length=float(s[-1]), residual_rms=res)
+    return CurveFit(points=P, tangents=T, frames=frame_from_tangent(T, None, P), length=float(s[-1]), residual_rms=res)
 
 
 @dataclass

@@ -1,46 +1,72 @@
 """Pure helpers shared by the `prb` verbs (file formats of interfaces.md), no argparse here."""
 from __future__ import annotations
 
-import csv
-import json
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
 from prb_estimator.estimator import ManipulatorConfig, ShapeEstimator
 from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
-from prb_estimator.model.params import PRBParams, RodSpec, load_params_file
+from prb_estimator.input_checks import (InputFileError, atomic_output, check_keys, integer, iter_csv_columns,
+                                        mapping_list, number, numbers, read_json)
+from prb_estimator.model.params import NAMED, PRBParams, RodSpec, load_params_file, prb_from_mapping
 
 LOAD_COLUMNS = ('fx', 'fy', 'fz', 'mx', 'my', 'mz')
 
 
+CHUNK_ROWS = 4096          # rows parsed, solved and written together: ~25 MB of solver state
+
+
 def read_loads_csv(path) -> np.ndarray:
     """LOADS.csv with a header naming fx,fy,fz,mx,my,mz (any order, extra columns ignored) → (n, 6)."""
-    with open(path, newline='') as fh:
-        reader = csv.DictReader(fh)
-        missing = [c for c in LOAD_COLUMNS if c not in (reader.fieldnames or [])]
-        if missing:
-            raise ValueError(f'{path}: missing column(s) {", ".join(missing)} (need {",".join(LOAD_COLUMNS)})')
-        rows = []
-        for i, row in enumerate(reader, start=2):
-            try:
-                rows.append([float(row[c]) for c in LOAD_COLUMNS])
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f'{path}:{i}: not a number ({exc})') from exc
-    data = np.array(rows, dtype=float).reshape(-1, 6)
-    if not np.all(np.isfinite(data)):
-        bad = int(np.flatnonzero(~np.all(np.isfinite(data), axis=1))[0]) + 2
-        raise ValueError(f'{path}:{bad}: loads must be finite')
-    return data
+    chunks = [c for _, c in iter_csv_columns(path, LOAD_COLUMNS)]
+    return np.concatenate(chunks) if chunks else np.zeros((0, 6))
+
+
+class StreamProgress:
+    """'label: N rows, P % of FILE, R rows/s, ETA' on stderr, at most twice a second and only once
+    a run has taken a second (small files stay quiet); :meth:`close` ends the line."""
+
+    def __init__(self, label: str, path, enabled: bool = True, stream=None):
+        self.label, self.name, self.enabled = label, Path(path).name, enabled
+        self.stream = stream or sys.stderr
+        try:
+            self.size = max(Path(path).stat().st_size, 1)
+        except OSError:
+            self.size = 1
+        self.t0 = time.perf_counter()
+        self._last, self._shown, self.rows = 0.0, False, 0
+
+    def __call__(self, rows: int, bytes_read: int) -> None:
+        self.rows = rows
+        now = time.perf_counter() - self.t0
+        if not self.enabled or now < 1.0 or now - self._last < 0.5:
+            return
+        self._last, self._shown = now, True
+        frac = min(bytes_read / self.size, 1.0)
+        eta = now * (1 - frac) / frac if frac > 0 else float('nan')
+        self.stream.write(f'\r{self.label}: {rows} rows, {100 * frac:.0f} % of {self.name}, {rows / now:.0f} rows/s, '
+                          f'ETA {eta:.0f} s   ')
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self._shown:
+            self.stream.write(f'\r{self.label}: {self.rows} rows in {time.perf_counter() - self.t0:.1f} s' + ' ' * 30 + '\n')
+            self.stream.flush()
+            self._shown = False
+
+
+def format_row(values) -> str:
+    return ','.join(repr(v) for v in values)
 
 
 def write_csv(path, header, rows) -> None:
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    with open(path, 'w', newline='') as fh:
-        w = csv.writer(fh)
-        w.writerow(header)
-        for r in rows:
-            w.writerow([repr(float(v)) for v in r])
+    with atomic_output(path, newline='') as fh:
+        fh.write(','.join(header) + '\n')
+        for r in np.asarray(rows, dtype=float).reshape(-1, len(header)).tolist():
+            fh.write(format_row(r) + '\n')
 
 
 def resolve_model(params_path=None, length=None, youngs_modulus=None, second_moment=None, prb=None):
@@ -60,41 +86,96 @@ def resolve_model(params_path=None, length=None, youngs_modulus=None, second_mom
     return params, RodSpec(**{k: float(v) for k, v in merged.items()})
 
 
+# S.json of interfaces.md: every key, what it is, and which tip-load form it belongs to.
+SCENARIO_REQUIRED = ('length', 'youngs_modulus', 'second_moment', 'prb')
+TIP_LOAD_KEYS = ('tip_force', 'tip_moment')
+FIELD_LOAD_KEYS = ('field', 'field_gradient', 'dipole_moment', 'dipole_direction', 'magnet_mass', 'gravity')
+SCENARIO_KEYS = SCENARIO_REQUIRED + ('contacts',) + TIP_LOAD_KEYS + FIELD_LOAD_KEYS + ('shape_points',
+                                                                                       'tracked_shape')
+CONTACT_KEYS = ('arc_length', 'position', 'position_sigma')
+TRACKED_SHAPE_KEYS = ('points', 'sigma')
+
+
 def load_scenario(path) -> dict:
-    """S.json of interfaces.md → keyword arguments for :func:`run_scenario`, validated."""
-    try:
-        s = json.loads(Path(path).read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f'{path}: not valid JSON ({exc})') from exc
-    if not isinstance(s, dict):
-        raise ValueError(f'{path}: a scenario is a JSON object')
-    for key in ('length', 'youngs_modulus', 'second_moment', 'prb'):
-        if key not in s:
-            raise ValueError(f'{path}: missing "{key}"')
-    unknown = sorted(set(s) - SCENARIO_KEYS)
-    if unknown:
-        raise ValueError(f'{path}: unknown key(s) {", ".join(unknown)} (known: {", ".join(sorted(SCENARIO_KEYS))})')
-    for k, c in enumerate(s.get('contacts', [])):
-        if not isinstance(c, dict) or 'arc_length' not in c:
-            raise ValueError(f'{path}: contact {k + 1} needs an "arc_length"')
-        bad = sorted(set(c) - CONTACT_KEYS)
-        if bad:
-            raise ValueError(f'{path}: contact {k + 1}: unknown key(s) {", ".join(bad)} '
-                             f'(known: {", ".join(sorted(CONTACT_KEYS))})')
+    """S.json of interfaces.md, validated (:func:`validate_scenario`)."""
+    return validate_scenario(read_json(path), str(path))
+
+
+def validate_scenario(s, where: str = 'scenario') -> dict:
+    """The scenario `s` with its values checked and normalised (floats, lists of floats);
+    InputFileError naming the key and the problem for anything malformed, unknown or
+    contradictory (both a tip load and a field)."""
+    check_keys(s, SCENARIO_KEYS, where, required=SCENARIO_REQUIRED)
+    out = {k: number(s[k], where, k, positive=True) for k in ('length', 'youngs_modulus', 'second_moment')}
+    out['prb'] = _scenario_prb(s['prb'], f'{where}: prb')
+    contacts = mapping_list(s.get('contacts', []), where, 'contacts')
+    out['contacts'] = []
+    for i, c in enumerate(contacts):
+        cw = f'{where}: contacts[{i}]'
+        check_keys(c, CONTACT_KEYS, cw, required=('arc_length',))
+        arc = number(c['arc_length'], cw, 'arc_length', positive=True)
+        if arc >= out['length'] or (out['contacts'] and arc <= out['contacts'][-1]['arc_length']):
+            raise InputFileError(f'{cw}: "arc_length" {arc:g} m: contacts go from base to tip with arc '
+                                 f'lengths increasing strictly within (0, length = {out["length"]:g} m)')
         if 'position' not in c and 'position_sigma' not in c and 'tracked_shape' not in s:
-            raise ValueError(f'{path}: contact {k + 1} has no "position": give one, or a "position_sigma" '
-                             'and a "tracked_shape" to estimate it')
-    ts = s.get('tracked_shape')
-    if ts is not None:
-        if not isinstance(ts, dict) or set(ts) != {'points', 'sigma'}:
-            raise ValueError(f'{path}: "tracked_shape" is {{"points": [[x,y,z], ...], "sigma": m}}')
-    return s
+            raise InputFileError(f'{cw}: no "position": give one, or a "position_sigma" and a "tracked_shape" '
+                                 'to estimate it')
+        contact = {'arc_length': arc}
+        if 'position' in c:
+            contact['position'] = numbers(c['position'], cw, 'position', size=3)
+        if 'position_sigma' in c:
+            contact['position_sigma'] = number(c['position_sigma'], cw, 'position_sigma', minimum=0.0)
+        out['contacts'].append(contact)
+    if 'tracked_shape' in s:
+        tw = f'{where}: tracked_shape'
+        ts = check_keys(s['tracked_shape'], TRACKED_SHAPE_KEYS, tw, required=TRACKED_SHAPE_KEYS)
+        if not isinstance(ts['points'], list) or len(ts['points']) < 2:
+            raise InputFileError(f'{tw}: "points" must be a list of at least two [x, y, z], got {ts["points"]!r:.60}')
+        out['tracked_shape'] = {'points': [numbers(q, tw, f'points[{i}]', size=3) for i, q in enumerate(ts['points'])],
+                                'sigma': number(ts['sigma'], tw, 'sigma', positive=True)}
+    tip = [k for k in TIP_LOAD_KEYS if k in s]
+    fld = [k for k in FIELD_LOAD_KEYS if k in s]
+    if tip and fld:
+        raise InputFileError(f'{where}: the tip load is either {" and ".join(TIP_LOAD_KEYS)} or a field '
+                             f'({", ".join(FIELD_LOAD_KEYS)}), not both: has {", ".join(tip + fld)}')
+    if fld and 'field' not in s:
+        raise InputFileError(f'{where}: {", ".join(fld)} given without "field"')
+    for k in tip:
+        out[k] = numbers(s[k], where, k, size=3)
+    if fld:
+        out['field'] = numbers(s['field'], where, 'field', size=3)
+        if 'field_gradient' in s:
+            g = s['field_gradient']
+            if isinstance(g, list) and len(g) == 3 and all(isinstance(r, list) for r in g):
+                g = [v for r in g for v in r]
+            out['field_gradient'] = numbers(g, where, 'field_gradient', size=9)
+        for k in ('dipole_moment', 'magnet_mass'):
+            if k in s:
+                out[k] = number(s[k], where, k, minimum=0.0)
+        if 'dipole_direction' in s:
+            out['dipole_direction'] = numbers(s['dipole_direction'], where, 'dipole_direction', size=3)
+            if not any(out['dipole_direction']):
+                raise InputFileError(f'{where}: "dipole_direction" must not be zero')
+        if 'gravity' in s:
+            g = s['gravity']
+            out['gravity'] = number(g, where, 'gravity') if not isinstance(g, list) else \
+                numbers(g, where, 'gravity', size=3)
+    if 'shape_points' in s:
+        out['shape_points'] = integer(s['shape_points'], where, 'shape_points', minimum=25)
+    return out
 
 
-SCENARIO_KEYS = {'length', 'youngs_modulus', 'second_moment', 'prb', 'contacts', 'tip_force', 'tip_moment',
-                 'field', 'field_gradient', 'dipole_moment', 'magnet_mass', 'gravity', 'shape_points',
-                 'tracked_shape', 'dipole_direction'}
-CONTACT_KEYS = {'arc_length', 'position', 'position_sigma'}
+def _scenario_prb(prb, where: str):
+    """`prb`: the five names, the lists, a named set or 'G1,KE2,KE3,KT2,KT3' → a mapping."""
+    if isinstance(prb, str):
+        if prb.strip().lower() in NAMED:
+            return NAMED[prb.strip().lower()].to_dict()
+        try:
+            return PRBParams.from_string(prb).to_dict()
+        except ValueError:
+            raise InputFileError(f'{where}: {prb!r} is neither a named set ({", ".join(sorted(NAMED))}) nor '
+                                 'five comma-separated numbers GAMMA1,K_ETA2,K_ETA3,K_THETA2,K_THETA3') from None
+    return prb_from_mapping(prb, where).to_dict()
 
 
 def scenario_is_fused(s: dict) -> bool:
@@ -104,6 +185,7 @@ def scenario_is_fused(s: dict) -> bool:
 
 def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
     """The fused estimator and the measurements of a scenario (interfaces.md's optional fields)."""
+    s = validate_scenario(s)
     cfg, kwargs = _scenario_config(s)
     contacts = []
     for k, c in enumerate(s.get('contacts', [])):
@@ -122,17 +204,17 @@ def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
 
 def scenario_estimator(s: dict) -> tuple[ShapeEstimator, dict]:
     """Build the estimator and the estimate() keyword arguments from a scenario dict."""
-    cfg, kwargs = _scenario_config(s)
+    cfg, kwargs = _scenario_config(validate_scenario(s))
     return ShapeEstimator(cfg), kwargs
 
 
 def _scenario_config(s: dict) -> tuple[ManipulatorConfig, dict]:
-    """The manipulator and the estimate() keyword arguments (exact contacts) of a scenario."""
-    prb = s['prb']
-    params = PRBParams.from_dict(prb) if isinstance(prb, dict) else PRBParams.from_string(str(prb))
-    rod = RodSpec(float(s['length']), float(s['youngs_modulus']), float(s['second_moment']))
-    contacts = s.get('contacts', [])
-    arcs = [float(c['arc_length']) for c in contacts]
+    """The manipulator and the estimate() keyword arguments (exact contacts) of a validated
+    scenario (:func:`validate_scenario`)."""
+    params = PRBParams.from_dict(s['prb'])
+    rod = RodSpec(s['length'], s['youngs_modulus'], s['second_moment'])
+    contacts = s['contacts']
+    arcs = [c['arc_length'] for c in contacts]
     positions = [np.asarray(c['position'], dtype=float) for c in contacts if 'position' in c]
     kwargs: dict = {'contacts': positions}
     gravity = np.zeros(3)

@@ -34,9 +34,17 @@ def main(argv=None) -> int:
         return 2
     try:
         return int(args._main(args) or 0)
-    except (ValueError, FileNotFoundError, KeyError) as exc:
-        print(f'prb {args.verb}: error: {exc}', file=sys.stderr)
+    except (ValueError, KeyError) as exc:
+        print(f'prb {args.verb}: error: {one_line(exc)}', file=sys.stderr)
         return 2
+    except OSError as exc:           # a path that cannot be read or written
+        where = f'{exc.filename}: ' if exc.filename else ''
+        print(f'prb {args.verb}: error: {where}{exc.strerror or exc}', file=sys.stderr)
+        return 2
+
+
+def one_line(exc: BaseException) -> str:
+    return ' '.join(str(exc).split()) or type(exc).__name__
 
 
 if __name__ == '__main__':

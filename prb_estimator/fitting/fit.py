@@ -145,6 +145,24 @@ class FitResult:
     history: list = field(default_factory=list)   # (stage, evaluation, objective m, elapsed s)
     message: str = ''
     at_bounds: list = field(default_factory=list)  # names of free parameters that ended on a bound
+    start_errors: np.ndarray | None = None         # (N,) tip errors of the start parameters (m)
+
+    def failure(self) -> str:
+        """Why this fit must not be used ('' if it may): cases the fitted parameters cannot solve,
+        or a mean tip error worse than that of the start parameters."""
+        n = len(self.errors)
+        why = []
+        if self.converged_cases < n:
+            why.append(f'{n - self.converged_cases} of {n} case(s) do not converge with the fitted parameters')
+        if not np.isfinite(self.errors).any():
+            why.append('no case converges with the fitted parameters')
+        elif self.start_errors is not None:
+            both = np.isfinite(self.errors) & np.isfinite(self.start_errors)     # like for like
+            mean, start = self.errors[both].mean(), self.start_errors[both].mean()
+            if both.any() and mean > start * (1 + 1e-9):
+                why.append(f'the mean tip error {mean * 1e3:.4f} mm is worse than the start\'s '
+                           f'{start * 1e3:.4f} mm (over the {int(both.sum())} cases both solve)')
+        return '; '.join(why)
 
 
 class _Monitor:
@@ -256,4 +274,5 @@ def fit(loads, tips, rod: RodSpec, model: Model | str = 'symmetric', n_links: in
     return FitResult(model=model.name, params=params, p=p, names=model.names(), stats=error_stats(err),
                      start_stats=error_stats(start_err), errors=err, wall_time=time.perf_counter() - t0,
                      n_evaluations=n_eval + full.n_solves, converged_cases=int(conv.sum()),
-                     history=mon.history, message=msg or str(res.message), at_bounds=at)
+                     history=mon.history, message=msg or str(res.message), at_bounds=at,
+                     start_errors=start_err)

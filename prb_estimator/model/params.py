@@ -7,12 +7,15 @@ symmetric four-link one (Eqs. 21–24) with five free parameters.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import yaml
 
+from prb_estimator.input_checks import InputFileError, check_keys, number, numbers, read_yaml
+
 SYMMETRIC_NAMES = ('gamma1', 'k_eta2', 'k_eta3', 'k_theta2', 'k_theta3')
+LIST_NAMES = ('gamma', 'k_eta', 'k_theta')
+FLAT_KEYS = ('prb', 'length', 'youngs_modulus', 'second_moment')   # the flat params-file form
 
 
 @dataclass(frozen=True)
@@ -74,14 +77,9 @@ class PRBParams:
 
     @classmethod
     def from_dict(cls, d: dict) -> 'PRBParams':
-        """Either the five symmetric names or full lists gamma, k_eta, k_theta."""
-        if all(k in d for k in ('gamma', 'k_eta', 'k_theta')):
-            return cls(tuple(d['gamma']), tuple(d['k_eta']), tuple(d['k_theta']))
-        missing = [k for k in SYMMETRIC_NAMES if k not in d]
-        if missing:
-            raise ValueError(f'PRB parameters need {", ".join(SYMMETRIC_NAMES)} (missing {missing}) '
-                             'or the lists gamma, k_eta, k_theta')
-        return cls.symmetric(*(float(d[k]) for k in SYMMETRIC_NAMES))
+        """Either the five symmetric names or full lists gamma, k_eta, k_theta (checked by
+        :func:`prb_from_mapping`)."""
+        return prb_from_mapping(d, 'prb')
 
     @classmethod
     def from_string(cls, text: str) -> 'PRBParams':
@@ -110,6 +108,37 @@ def prb_from_values(values: dict) -> PRBParams:
     if any(lists):
         return PRBParams(*(tuple(v) for v in lists))
     return PRBParams.symmetric(*(float(values[f'prb.{k}']) for k in SYMMETRIC_NAMES))
+
+
+def prb_from_mapping(prb, where: str) -> PRBParams:
+    """PRB parameters from a validated mapping: the five symmetric names or the lists gamma,
+    k_eta, k_theta (both only if they describe the same model); InputFileError otherwise."""
+    check_keys(prb, SYMMETRIC_NAMES + LIST_NAMES, where)
+    five = [k for k in SYMMETRIC_NAMES if k in prb]
+    lists = [k for k in LIST_NAMES if k in prb]
+    by_lists = by_five = None
+    try:
+        if lists:
+            if len(lists) < 3:
+                raise InputFileError(f'{where}: the lists gamma, k_eta, k_theta go together (missing '
+                                     f'{", ".join(k for k in LIST_NAMES if k not in prb)})')
+            by_lists = PRBParams(*(tuple(numbers(prb[k], where, k, min_size=1)) for k in LIST_NAMES))
+        if five or not lists:
+            missing = [k for k in SYMMETRIC_NAMES if k not in prb]
+            if missing:
+                raise InputFileError(f'{where}: missing {", ".join(missing)} (the five parameters '
+                                     f'{", ".join(SYMMETRIC_NAMES)}, or the lists gamma, k_eta, k_theta)')
+            by_five = PRBParams.symmetric(*(number(prb[k], where, k, positive=True) for k in SYMMETRIC_NAMES))
+    except InputFileError:
+        raise
+    except ValueError as exc:
+        raise InputFileError(f'{where}: {exc}') from None
+    if by_lists is not None and by_five is not None:
+        a, b = (np.concatenate([p.gamma, p.k_eta, p.k_theta]) for p in (by_lists, by_five))
+        if a.shape != b.shape or not np.allclose(a, b, rtol=1e-9, atol=0):
+            raise InputFileError(f'{where}: the five parameters and the lists gamma, k_eta, k_theta describe '
+                                 'different models; give one of them')
+    return by_lists if by_lists is not None else by_five
 
 
 @dataclass(frozen=True)
@@ -143,14 +172,16 @@ def load_params_file(path, namespace: str = '/') -> tuple[PRBParams, RodSpec | N
     everywhere. The flat form {prb: NAME | {...}, length, ...} is mapped onto the same names."""
     from prb_estimator.parameters import ParameterError, load
     from prb_estimator.parameters.estimator_node import SCHEMA
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ValueError(f'cannot read {path}: {exc}') from exc
+    data = read_yaml(path)
+    if data is None:
+        raise InputFileError(f'{path}: empty file (needs prb_set or prb, and the rod geometry)')
     if not isinstance(data, dict):
-        raise ValueError(f'{path}: not a YAML mapping')
+        raise InputFileError(f'{path}: not a YAML mapping')
+    ros_form = any(isinstance(v, dict) and 'ros__parameters' in v for v in data.values())
+    if not ros_form:
+        check_keys(data, FLAT_KEYS, str(path))
     try:
-        if any(isinstance(v, dict) and 'ros__parameters' in v for v in data.values()):
+        if ros_form:
             loaded = load(SCHEMA, [path], namespace=namespace)
         else:                                                   # the flat form
             prb = data.get('prb')
@@ -168,9 +199,18 @@ def load_params_file(path, namespace: str = '/') -> tuple[PRBParams, RodSpec | N
         raise ValueError(f'{path}: needs prb_set (a named set) or the prb.* parameters')
     v = loaded.values
     rod = None
-    if all(k in src for k in ('length', 'youngs_modulus', 'second_moment')):
+    given = [k for k in FLAT_KEYS[1:] if k in src]
+    if 0 < len(given) < 3:
+        raise InputFileError(f'{path}: rod geometry incomplete: has {", ".join(given)} but not '
+                             f'{", ".join(k for k in FLAT_KEYS[1:] if k not in src)}')
+    if len(given) == 3:
         rod = RodSpec(v['length'], v['youngs_modulus'], v['second_moment'])
-    return prb_from_values(v), rod
+    if not str(v.get('prb_set', '')).strip():        # the prb.* values: complete and one model
+        prb_from_mapping({k[4:]: v[k] for k in src if k.startswith('prb.')}, f'{path}: prb')
+    try:
+        return prb_from_values(v), rod
+    except ValueError as exc:
+        raise InputFileError(f'{path}: {exc}') from None
 
 
 def params_yaml(params: PRBParams, rod: RodSpec | None = None, extra: dict | None = None) -> str:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import yaml
 
+from prb_estimator.input_checks import InputFileError, read_yaml
 from prb_estimator.parameters.schema import NodeSchema, ParameterError
 
 SOURCE_CONFIG = Path(__file__).resolve().parents[2] / 'config'
@@ -65,9 +66,9 @@ def _flatten(d: dict, prefix: str = '') -> dict:
 def read_params_file(path) -> list[tuple[str, dict]]:
     """[(section key, {dotted name: value})] of a ROS 2 params file, in file order."""
     try:
-        doc = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ParameterError(f'cannot read params file {path}: {exc}') from exc
+        doc = read_yaml(path)
+    except InputFileError as exc:
+        raise ParameterError(f'params file {exc}') from None
     if not isinstance(doc, dict) or not doc:
         raise ParameterError(f'{path} is not a ROS 2 params file (<node>: ros__parameters: ...)')
     out = []
@@ -135,6 +136,9 @@ def load(schema: NodeSchema, files=(), overrides=None, namespace: str = '/', nod
             if named and strict:
                 raise ParameterError(f'unknown {schema.node} parameter {name!r} ({src}); known: '
                                      f'{", ".join(schema.names)}')
+            if strict and not any(name in s for s in _all_schemas()):
+                raise ParameterError(f'parameter {name!r} ({src}) is declared by no node (a typo?); '
+                                     f'{schema.node} knows: {", ".join(schema.names)}')
             if named:
                 unknown.append((name, src))
             continue
@@ -145,6 +149,11 @@ def load(schema: NodeSchema, files=(), overrides=None, namespace: str = '/', nod
     if strict:
         schema.cross_check(values)
     return Loaded(values, sources, unknown)
+
+
+def _all_schemas() -> list:
+    from prb_estimator.parameters import NODES, SCHEMAS
+    return [SCHEMAS[n] for n in NODES]
 
 
 def ros_args(argv) -> tuple[list, dict, str, str | None]:

@@ -52,6 +52,16 @@ def _is_list(v) -> bool:
     return not isinstance(v, (str, bytes, dict)) and hasattr(v, '__len__') and hasattr(v, '__iter__')
 
 
+def _yaml_number_hint(value) -> str:
+    """YAML 1.1 reads 3.5e8 (no dot, unsigned exponent) as a string: say so."""
+    try:
+        float(value) if isinstance(value, str) else None
+    except ValueError:
+        return ''
+    return (f'; YAML reads {value} as text: write a number with a dot and a signed exponent, e.g. 350.0e+6'
+            if isinstance(value, str) else '')
+
+
 @dataclass(frozen=True)
 class Param:
     """One declared parameter. `range` is inclusive (lo, hi) and applies to every element of a
@@ -85,7 +95,8 @@ class Param:
         """`value` in this parameter's type (integers are accepted for doubles, a tuple for a
         list); ParameterError when it has another type."""
         t = self.type
-        bad = ParameterError(f'parameter {self.name!r}: {value!r} is not of type {t} ({self.description})')
+        bad = ParameterError(f'parameter {self.name!r}: {value!r} is not of type {t} ({self.description})'
+                             + _yaml_number_hint(value))
         if t == 'number':
             if _is_number(value):
                 return float(value)

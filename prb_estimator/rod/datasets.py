@@ -22,6 +22,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from prb_estimator.input_checks import InputFileError, atomic_output, iter_csv_columns, write_text
+
 from .cosserat import DEFAULT_STEPS, PAPER_ROD, PointLoad, Rod, solve
 
 TIP_COLUMNS = ('fx', 'fy', 'fz', 'mx', 'my', 'mz', 'x', 'y', 'z')
@@ -44,12 +46,22 @@ def paper_grid(force: float = PAPER_FORCE, moment: float = PAPER_MOMENT,
                levels: int = PAPER_LEVELS) -> np.ndarray:
     """(levels^5, 6) tip loads (fx, fy, fz, mx, my, mz): np.linspace(-a, a, levels) for Fx, Fy, Fz
     (a = force) and My, Mz (a = moment), Mx = 0; Fx varies slowest, Mz fastest."""
+    return np.concatenate(list(iter_paper_grid(force, moment, levels, chunk=None)))
+
+
+def iter_paper_grid(force: float = PAPER_FORCE, moment: float = PAPER_MOMENT, levels: int = PAPER_LEVELS,
+                    chunk: int | None = 65536):
+    """The rows of :func:`paper_grid` in order, `chunk` rows at a time (None: all at once)."""
     if int(levels) != levels or levels < 1:
         raise ValueError(f'levels must be a positive integer, got {levels!r}')
-    f = np.linspace(-force, force, int(levels))
-    m = np.linspace(-moment, moment, int(levels))
-    grid = np.stack(np.meshgrid(f, f, f, m, m, indexing='ij'), axis=-1).reshape(-1, 5)
-    return np.concatenate([grid[:, :3], np.zeros((grid.shape[0], 1)), grid[:, 3:]], axis=1)
+    n = int(levels)
+    f = np.linspace(-force, force, n)
+    m = np.linspace(-moment, moment, n)
+    total = n ** 5
+    step = total if chunk is None else int(chunk)
+    for i0 in range(0, total, step):
+        idx = np.unravel_index(np.arange(i0, min(i0 + step, total)), (n,) * 5)   # Fx slowest
+        yield np.stack([f[idx[0]], f[idx[1]], f[idx[2]], np.zeros(len(idx[0])), m[idx[3]], m[idx[4]]], axis=1)
 
 
 def _range(value, name):
@@ -68,6 +80,13 @@ def random_loads(n: int, seed: int = 0, force_range=PAPER_FORCE, moment_range=PA
                  torsion_range=0.0) -> np.ndarray:
     """(n, 6) tip loads, each component uniform in its range (seeded). Ranges as in `_range`:
     a scalar a is [-a, a]; the torsion Mx defaults to 0 (like the paper)."""
+    return np.concatenate(list(iter_random_loads(n, seed, force_range, moment_range, torsion_range, chunk=None)))
+
+
+def iter_random_loads(n: int, seed: int = 0, force_range=PAPER_FORCE, moment_range=PAPER_MOMENT,
+                      torsion_range=0.0, chunk: int | None = 65536):
+    """The rows of :func:`random_loads` (the same numbers: one generator drawn in order),
+    `chunk` rows at a time (None: all at once)."""
     if int(n) != n or n < 1:
         raise ValueError(f'the number of random cases must be a positive integer, got {n!r}')
     fr = _range(force_range, 'force_range')
@@ -77,7 +96,9 @@ def random_loads(n: int, seed: int = 0, force_range=PAPER_FORCE, moment_range=PA
     lo = np.concatenate([fr[:, 0], mr[:, 0]])
     hi = np.concatenate([fr[:, 1], mr[:, 1]])
     rng = np.random.default_rng(seed)
-    return lo + (hi - lo) * rng.random((int(n), 6))
+    step = int(n) if chunk is None else int(chunk)
+    for i0 in range(0, int(n), step):
+        yield lo + (hi - lo) * rng.random((min(step, int(n) - i0), 6))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -135,15 +156,26 @@ def tip_dataset(loads, rod: Rod = PAPER_ROD, steps: int = DEFAULT_STEPS, shapes:
                       wall_time=time.perf_counter() - t0)
 
 
+def concatenate_tip_datasets(parts) -> TipDataset:
+    """One TipDataset of chunks solved one after the other (same steps)."""
+    cat = lambda name: None if getattr(parts[0], name) is None else np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
+    return TipDataset(loads=cat('loads'), tips=cat('tips'), converged=cat('converged'), residual=cat('residual'),
+                      steps=parts[0].steps, s=parts[0].s, positions=cat('positions'),
+                      wall_time=sum(p.wall_time for p in parts))
+
+
 def _write_rows(path, header, rows):
-    path = Path(path)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, 'w', newline='') as fh:
-        w = csv.writer(fh)
+    with atomic_output(path, newline='') as fh:
+        write_rows(fh, header, rows)
+
+
+def write_rows(fh, header, rows) -> None:
+    """CSV rows (numbers as their shortest round-trip text) to an open file; header if given."""
+    w = csv.writer(fh)
+    if header:
         w.writerow(header)
-        for r in rows:
-            w.writerow([v if isinstance(v, str) else repr(float(v)) for v in r])
+    for r in rows:
+        w.writerow([v if isinstance(v, str) else repr(float(v)) for v in r])
 
 
 def write_tip_csv(path, loads, tips) -> None:
@@ -156,26 +188,12 @@ def write_tip_csv(path, loads, tips) -> None:
 
 def read_tip_csv(path):
     """Read a tip data set CSV → (loads (N, 6), tips (N, 3)). Columns are found by name (any
-    order, extra columns ignored); every value must be a finite number."""
-    with open(path, newline='') as fh:
-        reader = csv.DictReader(fh)
-        names = reader.fieldnames or []
-        missing = [c for c in TIP_COLUMNS if c not in names]
-        if missing:
-            raise ValueError(f'{path}: missing column(s) {",".join(missing)} '
-                             f'(need {",".join(TIP_COLUMNS)})')
-        rows = []
-        for line, row in enumerate(reader, start=2):
-            try:
-                vals = [float(row[c]) for c in TIP_COLUMNS]
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f'{path}:{line}: not a number ({exc})') from exc
-            if not all(np.isfinite(vals)):
-                raise ValueError(f'{path}:{line}: values must be finite')
-            rows.append(vals)
-    if not rows:
-        raise ValueError(f'{path}: no data rows')
-    data = np.array(rows)
+    order, extra columns ignored); every value must be a finite number (InputFileError naming
+    the line and column otherwise)."""
+    chunks = [c for _, c in iter_csv_columns(path, TIP_COLUMNS)]
+    if not chunks:
+        raise InputFileError(f'{path}: no data rows')
+    data = np.concatenate(chunks)
     return data[:, :6], data[:, 6:]
 
 
@@ -334,8 +352,7 @@ def write_multi_load(path, res: MultiLoadResult) -> None:
                 'converged': bool(res.converged[i]),
             } for i, sc in enumerate(res.scenarios)],
         }
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(doc, indent=1))
+        write_text(path, json.dumps(doc, indent=1))
     else:
         _write_rows(path, MULTI_COLUMNS, rows)
 

@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
 from prb_estimator.cli import api
+from prb_estimator.input_checks import check_output_path, write_text
 
 HELP = 'shape and fixture reaction forces for one scenario: S.json → OUT.json (SI units)'
 
@@ -19,6 +19,7 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> int:
+    check_output_path(args.out)
     s = api.load_scenario(args.scenario)
     if api.scenario_is_fused(s):               # uncertain or unknown fixtures, tracked shape: fused MAP
         estimator, meas = api.scenario_fused(s)
@@ -29,8 +30,7 @@ def main(args) -> int:
         est = estimator.estimate(**kwargs)
         points = est.joint_positions[estimator.chain.load_point_index[:len(est.contact_forces)]]
     out = api.estimate_to_json(est, points)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2))
+    write_text(args.out, json.dumps(out, indent=2))
     if args.print:
         print(summary(s, est))
     if not est.converged:

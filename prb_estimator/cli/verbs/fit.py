@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from prb_estimator.input_checks import InputFileError, check_output_path, write_text
 from prb_estimator.model.params import NAMED, RodSpec, load_params_file
 
 HELP = ('fit PRB parameters to tip-load data (DATA.csv: fx,fy,fz,mx,my,mz,x,y,z; SI) → a params '
@@ -37,6 +38,9 @@ def add_arguments(p) -> None:
     p.add_argument('--poisson', type=float, default=0.4,
                    help="Poisson's ratio of the reference rod drawn in the report (torsion)")
     p.add_argument('--quiet', action='store_true', help='no progress lines')
+    p.add_argument('--write-anyway', action='store_true',
+                   help='write the params file even when the fit failed (cases that do not converge with '
+                        'the fitted parameters, or worse than the start); its header then says FIT FAILED')
 
 
 def _rod(args) -> RodSpec:
@@ -84,18 +88,22 @@ def main(args) -> int:
     start = _start(args, model)
     if start.n_links != model.n_links:
         raise ValueError(f'the start parameters have {start.n_links} links, the model {model.n_links}')
+    check_output_path(args.out)
     loads, tips = read_tip_csv(args.data)
+    check_reachable(args.data, tips, rod.length)
     if len(loads) < model.n_free:
         raise ValueError(f'{args.data}: {len(loads)} case(s) cannot determine {model.n_free} parameters')
     res = fit(loads, tips, rod, model, start=start, coarse=args.coarse, progress=not args.quiet,
               max_evaluations=args.max_evaluations)
-    comments = [f'PRB fitted to {Path(args.data).name} ({len(loads)} cases), model {res.model}, '
+    failure = res.failure()
+    comments = [f'FIT FAILED: {failure}; written because of --write-anyway: do not use these parameters']\
+        if failure else []
+    comments += [f'PRB fitted to {Path(args.data).name} ({len(loads)} cases), model {res.model}, '
                 f'{model.n_links} links, {res.wall_time:.1f} s, {res.n_evaluations} batched evaluations',
                 f'tip error: {format_stats(res.stats)}',
                 f'start ({args.init or "default"}): {format_stats(res.start_stats)}']
-    text = fit_params_yaml(res.params, rod, comments)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(text)
+    if not failure or args.write_anyway:
+        write_text(args.out, fit_params_yaml(res.params, rod, comments))
     print(f'model {res.model} ({model.n_links} links, {model.n_free} free parameters), N = {len(loads)}, '
           f'{res.wall_time:.1f} s')
     print(f'  gamma   {np.array2string(np.asarray(res.params.gamma), precision=5)}')
@@ -103,14 +111,16 @@ def main(args) -> int:
     print(f'  k_theta {np.array2string(np.asarray(res.params.k_theta), precision=4)}')
     print(f'  start   {format_stats(res.start_stats)}')
     print(f'  fitted  {format_stats(res.stats)}')
-    print(f'  mean error {res.stats["mean"] / rod.length * 100:.3f} % of L; written {args.out}')
+    written = f'written {args.out}' + (' (marked FIT FAILED)' if failure else '') \
+        if not failure or args.write_anyway else 'nothing written'
+    print(f'  mean error {res.stats["mean"] / rod.length * 100:.3f} % of L; {written}')
     if res.at_bounds:
         print(f'  note: {", ".join(res.at_bounds)} ended on a bound of the search box (a stiffness at its '
               'upper bound makes that joint axis practically rigid)')
     t = solve_timing(res.params, rod, loads)
     print(f'  solve time of this model: one case {t["single_median"] * 1e3:.2f} ms (median, cold), '
           f'{t["batched_per_case"] * 1e6:.1f} µs per case batched')
-    if args.report:
+    if args.report and (not failure or args.write_anyway):
         from prb_estimator.fitting.report import write_report
         base = {'Table 1': TABLE1} if model.n_links == 4 and res.params != TABLE1 else {}
         summ = write_report(args.report, res.params, rod, loads, tips, baseline=base, label=f'fitted ({res.model})',
@@ -118,7 +128,19 @@ def main(args) -> int:
                                                                  'evaluations': res.n_evaluations,
                                                                  'start_tip_error_m': res.start_stats}})
         print(f'  report: {", ".join(summ["files"])}')
-    if res.converged_cases < len(loads):
-        print(f'prb fit: {res.message}', file=sys.stderr)
+    if failure:
+        print(f'prb fit: the fit failed: {failure}; '
+              + (f'{args.out} is marked FIT FAILED' if args.write_anyway else
+                 f'{args.out} not written (--write-anyway writes it, marked FIT FAILED)'), file=sys.stderr)
         return 1
     return 0
+
+
+def check_reachable(path, tips, length: float) -> None:
+    """A tip farther from the clamp than the rod is long is impossible (the rod does not stretch)."""
+    far = np.flatnonzero(np.linalg.norm(tips, axis=1) > length * (1 + 1e-6))
+    if far.size:
+        k = int(far[0])
+        raise InputFileError(f'{path}: data row {k + 1} (of {len(tips)}): tip {np.round(tips[k], 6).tolist()} m is '
+                             f'{np.linalg.norm(tips[k]) * 1e3:.3f} mm from the clamp, beyond the rod length '
+                             f'{length * 1e3:.3f} mm' + (f' ({far.size} such rows)' if far.size > 1 else ''))

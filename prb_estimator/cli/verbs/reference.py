@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 
+from prb_estimator.input_checks import atomic_output, check_output_path
 from prb_estimator.rod import DEFAULT_STEPS, PAPER_ROD, Rod
 from prb_estimator.rod import datasets as ds
 
@@ -89,6 +91,7 @@ def main(args) -> int:
     mrange = ds.PAPER_MOMENT if args.moment_range is None else args.moment_range
 
     if multi:
+        check_output_path(args.out)
         if args.shapes:
             raise ValueError('--shapes is for tip-load sets; --multi-load writes its shapes into the output')
         if any(not (0.0 < s < rod.length) for s in args.arc_lengths):
@@ -115,21 +118,50 @@ def main(args) -> int:
     if args.grid:
         if not np.isscalar(frange) or not np.isscalar(mrange):
             raise ValueError('--grid takes symmetric ranges: --force-range A --moment-range A')
-        loads = ds.paper_grid(abs(float(frange)), abs(float(mrange)), args.levels)
+        if args.levels < 1:
+            raise ValueError('--levels must be >= 1')
+        total = args.levels ** 5
+        chunks = ds.iter_paper_grid(abs(float(frange)), abs(float(mrange)), args.levels, chunk=STREAM_ROWS)
     else:
-        loads = ds.random_loads(args.random, args.seed, frange, mrange, args.torsion_range)
-    data = ds.tip_dataset(loads, rod, steps=args.steps, shapes=bool(args.shapes),
-                          chunk_size=args.chunk_size, progress=progress)
-    ok = data.converged
-    ds.write_tip_csv(args.out, data.loads[ok], data.tips[ok])
+        if args.random < 1:
+            raise ValueError('--random takes a number of cases >= 1')
+        total = args.random
+        chunks = ds.iter_random_loads(args.random, args.seed, frange, mrange, args.torsion_range, chunk=STREAM_ROWS)
+    return _stream_tip_set(args, rod, chunks, total, progress)
+
+
+STREAM_ROWS = 16384     # cases generated, solved and written together (memory does not grow with N)
+
+
+def _stream_tip_set(args, rod, chunks, total: int, progress) -> int:
+    """Generate, solve and write the tip-load set chunk by chunk: the CSV is written as it goes
+    (into a temporary file that becomes --out only when complete); only --shapes keeps every
+    shape (its npz is written at the end)."""
+    check_output_path(args.out)
     if args.shapes:
-        ds.write_shapes_npz(args.shapes, data)
-    n = len(ok)
-    print(f'prb reference: {int(ok.sum())}/{n} cases → {args.out} ({data.steps} RK4 steps, '
-          f'{data.wall_time:.1f} s, {n / max(data.wall_time, 1e-9):.0f} cases/s)', file=sys.stderr)
-    if not ok.all():
-        bad = np.flatnonzero(~ok)
-        print(f'prb reference: {bad.size} case(s) did not converge and were left out: load rows '
-              f'{", ".join(str(i) for i in bad[:10])}{" …" if bad.size > 10 else ""}', file=sys.stderr)
+        check_output_path(args.shapes)
+    parts, bad = [], []
+    done, t0, steps = 0, time.perf_counter(), args.steps
+    with atomic_output(args.out, newline='') as fh:
+        ds.write_rows(fh, ds.TIP_COLUMNS, [])
+        for loads in chunks:
+            data = ds.tip_dataset(loads, rod, steps=args.steps, shapes=bool(args.shapes),
+                                  chunk_size=args.chunk_size,
+                                  progress=lambda d, _n, base=done: progress(base + d, total))
+            ok = data.converged
+            ds.write_rows(fh, None, np.concatenate([data.loads[ok], data.tips[ok]], axis=1))
+            bad.extend(done + int(i) for i in np.flatnonzero(~ok))
+            if args.shapes:
+                parts.append(data)
+            done += len(loads)
+            steps = data.steps
+    wall = time.perf_counter() - t0
+    if args.shapes:
+        ds.write_shapes_npz(args.shapes, ds.concatenate_tip_datasets(parts))
+    print(f'prb reference: {done - len(bad)}/{done} cases → {args.out} ({steps} RK4 steps, '
+          f'{wall:.1f} s, {done / max(wall, 1e-9):.0f} cases/s)', file=sys.stderr)
+    if bad:
+        print(f'prb reference: {len(bad)} case(s) did not converge and were left out: load rows '
+              f'{", ".join(str(i) for i in bad[:10])}{" …" if len(bad) > 10 else ""}', file=sys.stderr)
         return 1
     return 0

@@ -1,4 +1,4 @@
-"""`prb solve`: one clamped segment under tip loads, CSV in, tip positions out."""
+"""`prb solve`: one clamped segment under tip loads, CSV in, tip positions out (streamed)."""
 from __future__ import annotations
 
 import sys
@@ -7,6 +7,7 @@ import numpy as np
 
 from prb_estimator.cli import api
 from prb_estimator.estimator import solve_tip_loads
+from prb_estimator.input_checks import atomic_output, check_output_path
 
 HELP = 'one clamped PRB segment under tip loads: LOADS.csv (fx,fy,fz,mx,my,mz; N, N·m) → TIPS.csv (x,y,z; m)'
 
@@ -19,20 +20,35 @@ def add_arguments(p) -> None:
     p.add_argument('--youngs-modulus', type=float, help="Young's modulus E (Pa)")
     p.add_argument('--second-moment', type=float, help='second moment of area I (m^4)')
     p.add_argument('--prb', help='GAMMA1,K_ETA2,K_ETA3,K_THETA2,K_THETA3 (overrides the file)')
+    p.add_argument('--chunk-rows', type=int, default=api.CHUNK_ROWS,
+                   help='rows read, solved and written together (memory grows with it, not with the file)')
+    p.add_argument('--quiet', action='store_true', help='no progress line')
 
 
 def main(args) -> int:
+    if args.chunk_rows < 1:
+        raise ValueError('--chunk-rows must be >= 1')
+    check_output_path(args.out)
     params, rod = api.resolve_model(args.params, args.length, args.youngs_modulus, args.second_moment, args.prb)
-    loads = api.read_loads_csv(args.loads)
-    if loads.shape[0] == 0:
-        api.write_csv(args.out, ('x', 'y', 'z'), [])
-        return 0
-    sol = solve_tip_loads(params, rod, loads[:, :3], loads[:, 3:])
-    tips = np.where(sol.converged[:, None], sol.kin.tip, np.nan)
-    api.write_csv(args.out, ('x', 'y', 'z'), tips)
-    bad = np.flatnonzero(~sol.converged)
-    if bad.size:
-        print(f'prb solve: {bad.size} of {len(tips)} load row(s) did not converge (written as nan): rows '
-              f'{", ".join(str(i + 2) for i in bad[:10])}{" …" if bad.size > 10 else ""}', file=sys.stderr)
+    progress = api.StreamProgress('prb solve', args.loads, enabled=not args.quiet)
+    bad: list[int] = []
+    n_bad = rows = 0
+    try:
+        with atomic_output(args.out, newline='') as fh:
+            fh.write('x,y,z\n')
+            for line, loads in api.iter_csv_columns(args.loads, api.LOAD_COLUMNS, args.chunk_rows,
+                                                    progress=lambda b: progress(rows, b)):
+                sol = solve_tip_loads(params, rod, loads[:, :3], loads[:, 3:])
+                tips = np.where(sol.converged[:, None], sol.kin.tip, np.nan)
+                fh.write(''.join(api.format_row(r) + '\n' for r in tips.tolist()))
+                miss = np.flatnonzero(~sol.converged)
+                n_bad += miss.size
+                bad.extend(int(line + i) for i in miss[:max(0, 10 - len(bad))])
+                rows += len(loads)
+    finally:
+        progress.close()
+    if n_bad:
+        print(f'prb solve: {n_bad} of {rows} load row(s) did not converge (written as nan): lines '
+              f'{", ".join(str(i) for i in bad)}{" …" if n_bad > len(bad) else ""}', file=sys.stderr)
         return 1
     return 0

@@ -251,3 +251,15 @@ def test_both_interfaces_configure_and_stream(tmp_path, checksum, request_checks
             np.testing.assert_allclose(f.values, [0.1, -0.2, 0.3, 0.4], rtol=1e-6)
         finally:
             tr.stop()
+
+
+def test_user_scale_other_than_mvv_is_seen_at_connect(emu):
+    emu.user_scale[0] = 10.0                       # channel 1, e.g. scaled to N by a previous user, stored on the device
+    emu.user_offset[1] = 0.25                      # channel 2
+    tr, sink = run(emu, DeviceConfig(channels=(1, 2, 3)))
+    try:
+        assert sink.wait(lambda: sink.count() > 5, 5.0)
+        bad = tr.identity.not_mvv()
+        assert sorted(bad) == [1, 2] and bad[1][0] == pytest.approx(10.0) and bad[2][1] == pytest.approx(0.25)
+    finally:
+        tr.stop()

@@ -79,6 +79,20 @@ class DeviceIdentity:
     mode_flags: Optional[int] = None
     tx_data_type: Optional[int] = None          # GetTXMode index 1, as a data type
     input_types: dict = field(default_factory=dict)   # channel -> P.InputTypeInfo
+    user_scale: dict = field(default_factory=dict)    # channel -> UserScale (float32 = norm × scale + offset)
+    user_offset: dict = field(default_factory=dict)   # channel -> UserOffset
+
+    def not_mvv(self) -> dict:
+        """Channels whose float32 output is not mV/V: UserScale ≠ the input range or UserOffset ≠ 0
+        (channel -> (scale, offset, range)); needs the input type to know the range."""
+        out = {}
+        for ch, t in self.input_types.items():
+            sc, off = self.user_scale.get(ch), self.user_offset.get(ch)
+            if sc is None or off is None:
+                continue
+            if not _close(sc, t.range_mvv, 1e-3) or abs(off) > 1e-6 * t.range_mvv:
+                out[ch] = (sc, off, t.range_mvv)
+        return out
 
     @property
     def matrix_active(self) -> bool:
@@ -423,6 +437,11 @@ class Gsv8Transport:
             t = rd(ser, P.get_input_type(ch, checksum=crc), f'GetInputType {ch}', P.decode_input_type)
             if t is not None:
                 ident.input_types[ch] = t
+            for table, req, what in ((ident.user_scale, P.read_user_scale, 'ReadUserScale'),
+                                     (ident.user_offset, P.read_user_offset, 'ReadUserOffset')):
+                v = self._read_float(ser, req(ch, checksum=crc), f'{what} {ch}')
+                if v is not None:
+                    table[ch] = v
         return ident
 
     def _read_float(self, ser, request: bytes, what: str) -> Optional[float]:

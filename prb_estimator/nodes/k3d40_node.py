@@ -45,6 +45,7 @@ from prb_estimator.parameters.k3d40_node import DEFAULT_C, SCHEMA  # noqa: F401 
 
 PARAMS = SCHEMA.params
 
+
 class K3d40Node(Node):
     def __init__(self, **kw):
         super().__init__('k3d40_node', **kw)
@@ -149,9 +150,18 @@ class K3d40Node(Node):
             self.get_logger().warning(
                 f'channel {ch} input type {t.name} has range {t.range_mvv:g} mV/V, input_range_mvv is '
                 f'{self.proc.input_range_mvv:g}: set input_range_mvv to the device\'s range')
+        for ch, (sc, off, rng) in sorted(self._scaled_channels().items()):
+            self.get_logger().warning(
+                f'channel {ch}: UserScale {sc:g}, UserOffset {off:g} (input range {rng:g} mV/V): float32 values '
+                'are not mV/V, so calibration_matrix (N per mV/V) does not apply; set UserScale = range, offset 0')
         if tr.rate_adjusted:
             self.get_logger().warning(f'device runs at {tr.rate_adjusted[1]:g} frames/s, asked for '
                                       f'{tr.rate_adjusted[0]:g} (it answered "OK, parameters changed")')
+
+    def _scaled_channels(self):
+        """Selected channels whose float32 output the device scales to something other than mV/V."""
+        tr = self.transport
+        return tr.identity.not_mvv() if tr.device_data_type == P.FLOAT32 else {}
 
     def _range_mismatch(self):
         r = self.proc.input_range_mvv
@@ -245,6 +255,11 @@ class K3d40Node(Node):
             if want and rate > 0 and settled and abs(rate / want - 1.0) > self.rate_tolerance:
                 st.merge_summary(WARN, f'device streams {rate:.1f} frames/s, configured {want:g} '
                                  f'(off by more than {100 * self.rate_tolerance:g} %)')
+            scaled = self._scaled_channels()
+            if scaled:
+                ch, (sc, off, rng) = next(iter(sorted(scaled.items())))
+                st.merge_summary(WARN, f'channel {ch}: device UserScale {sc:g} / UserOffset {off:g} make float32 '
+                                 f'values other than mV/V (range {rng:g}): calibration_matrix does not apply')
             if self._range_mismatch():
                 ch, t = next(iter(sorted(self._range_mismatch().items())))
                 st.merge_summary(WARN, f'channel {ch}: device input range {t.range_mvv:g} mV/V ({t.name}) '

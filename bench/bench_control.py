@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from prb_estimator.control.tip import TipStatics, inverse_statics
-from prb_estimator.estimator import ManipulatorConfig
+from prb_estimator.manipulator import ManipulatorConfig
 from prb_estimator.model.params import TABLE1, RodSpec
 
 ROD = RodSpec(0.082, 300e6, 6.836e-13)

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import benchlib  # noqa: E402
-from prb_estimator.estimator import ManipulatorConfig, ShapeEstimator  # noqa: E402
+from prb_estimator.manipulator import FixtureForceEstimator, ManipulatorConfig  # noqa: E402
 from prb_estimator.model.chain import Chain  # noqa: E402
 from prb_estimator.model.equilibrium import Equilibrium, Loads, WarmSolver, solve  # noqa: E402
 from prb_estimator.model.params import PAPER_FEA_ROD, TABLE1, TABLE3, RodSpec  # noqa: E402
@@ -116,7 +116,7 @@ def main(argv=None) -> int:
     cfg = ManipulatorConfig(rod=RodSpec(0.082, 3e8, 6.836e-13), params=TABLE3, contact_arc_lengths=(0.03, 0.06),
                             dipole_moment=0.176, magnet_mass=1.5e-3, gravity=(0.0, 0.0, -9.81))
     contacts = [np.array([0.0299, 0.0015, -0.001]), np.array([0.0597, 0.004, -0.0015])]
-    est = ShapeEstimator(cfg)
+    est = FixtureForceEstimator(cfg)
     B, G = sequence_b(n)
     out['three_segments'] = measure('(b) three segments, two fixtures, magnetic tip', est.chain,
                                     [est.loads(contacts, field=B[k], gradient=G[k]) for k in range(n)], args)

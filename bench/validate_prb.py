@@ -7,7 +7,7 @@
 2. Multi-load (Fig. 4): three 110 mm scenarios with point loads at 40 and 80 mm and a tip load.
    (a) the multi-segment PRB (Eq. 15) under the rod's loads: shape error by Eq. 29 (mean of the 25
    point distances, and their sum); (b) the rod's positions at the two load points as fixtures of
-   the PRB estimator (ShapeEstimator, tip load known): the fixture reaction forces (the force each
+   the PRB estimator (FixtureForceEstimator, tip load known): the fixture reaction forces (the force each
    fixture exerts on the manipulator) against the rod's applied point loads, in percent.
 PNGs and summary.json go to OUT_DIR (default out/validation/).
 """

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from prb_estimator.estimator import ManipulatorConfig, dipole_direction
+from prb_estimator.manipulator import ManipulatorConfig, dipole_direction
 from prb_estimator.fused import FusedEstimator, Measurements
 from prb_estimator.model.params import RodSpec
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import null_space
 
-from prb_estimator.estimator import HELD_YZ, Estimate, ManipulatorConfig
+from prb_estimator.manipulator import HELD_YZ, Estimate, ManipulatorConfig
 from prb_estimator.model.chain import Chain, cross
 from prb_estimator.model.equilibrium import Equilibrium, Fixture, Loads, MagneticTip, SolverOptions, solve
 from prb_estimator.model.shape import shape_poses

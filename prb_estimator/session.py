@@ -28,12 +28,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from prb_estimator.diagnostics import ERROR, WARN
-from prb_estimator.estimator import Estimate, ManipulatorConfig, ShapeEstimator
-from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
 from prb_estimator.frames import BASE_FRAME, WORLD_FRAME, BasePose, FrameError
-from prb_estimator.live import config_from_values
+from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
+from prb_estimator.manipulator import Estimate, FixtureForceEstimator, ManipulatorConfig, config_from_values
 from prb_estimator.model.equilibrium import SolverOptions
-from prb_estimator.shape_fit import ShapeForceEstimator
+from prb_estimator.shape_fit import TrackedShapeForceEstimator
 
 __all__ = ['BASE_FRAME', 'WORLD_FRAME', 'BasePose', 'EstimationMode', 'EstimatorSession', 'MODES', 'Reason',
            'Rejection', 'SessionEstimate', 'SessionSettings', 'register_mode', 'settings_from_values']
@@ -178,7 +177,7 @@ class ConstraintsMode(EstimationMode):
 
     def __init__(self, settings):
         super().__init__(settings)
-        self.estimator = ShapeEstimator(self.config, self.options)
+        self.estimator = FixtureForceEstimator(self.config, self.options)
         self._free = None
 
     def waiting_for(self, inputs):
@@ -191,12 +190,12 @@ class ConstraintsMode(EstimationMode):
             return self.estimator.estimate(inputs.constraints, field=field, gradient=gradient)
         return self.free_estimator().estimate([], field=field, gradient=gradient)
 
-    def free_estimator(self) -> ShapeEstimator:
+    def free_estimator(self) -> FixtureForceEstimator:
         """The manipulator without fixtures (an empty constraints array)."""
         if not self.config.contact_arc_lengths:
             return self.estimator
         if self._free is None:
-            self._free = ShapeEstimator(dataclasses.replace(self.config, contact_arc_lengths=()), self.options)
+            self._free = FixtureForceEstimator(dataclasses.replace(self.config, contact_arc_lengths=()), self.options)
         return self._free
 
 
@@ -208,7 +207,7 @@ class TrackedShapeMode(EstimationMode):
 
     def __init__(self, settings):
         super().__init__(settings)
-        self.fit = ShapeForceEstimator(self.config, self.options)
+        self.fit = TrackedShapeForceEstimator(self.config, self.options)
 
     def waiting_for(self, inputs):
         return None if inputs.tracked is not None else 'waiting for tracker/shape'

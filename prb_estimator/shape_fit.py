@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from prb_estimator.estimator import HELD_YZ, Estimate, ManipulatorConfig, ShapeEstimator
+from prb_estimator.manipulator import HELD_YZ, Estimate, FixtureForceEstimator, ManipulatorConfig
 from prb_estimator.model.equilibrium import Loads, MagneticTip, SolverOptions, solve
 from prb_estimator.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.model.shape import resample_curve, shape_poses
@@ -28,7 +28,7 @@ def sample_at_arc_lengths(points: np.ndarray, s: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(s, arc, dense[:, k]) for k in range(3)], axis=1)
 
 
-class ShapeForceEstimator:
+class TrackedShapeForceEstimator:
     """Least-squares contact forces from a tracked shape (no fixture positions needed)."""
 
     def __init__(self, config: ManipulatorConfig, options: SolverOptions | None = None,
@@ -36,7 +36,7 @@ class ShapeForceEstimator:
         if not config.contact_arc_lengths:
             raise ValueError('shape-based force estimation needs contact arc lengths')
         self.config = config
-        self.base = ShapeEstimator(config, options)
+        self.base = FixtureForceEstimator(config, options)
         self.chain = self.base.chain
         self.options = options or SolverOptions()
         self.damping, self.max_iter, self.tol = damping, max_iter, tol

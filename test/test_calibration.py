@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from prb_estimator.calibration import NAMES, Prior, calibrate
-from prb_estimator.estimator import ManipulatorConfig, dipole_direction
+from prb_estimator.manipulator import ManipulatorConfig, dipole_direction
 from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
 from prb_estimator.model.params import NAMED, RodSpec
 from prb_estimator.rod import cosserat as rm

@@ -7,7 +7,7 @@ import pytest
 
 from prb_estimator.control.loop import ControllerSettings, TipController
 from prb_estimator.control.tip import TipStatics
-from prb_estimator.estimator import ManipulatorConfig
+from prb_estimator.manipulator import ManipulatorConfig
 from prb_estimator.model.params import TABLE1, RodSpec
 
 ROD = RodSpec(0.082, 300e6, 6.836e-13)

@@ -12,7 +12,7 @@ import pytest
 
 from prb_estimator.control.loop import ControllerSettings, TipController
 from prb_estimator.control.tip import TipStatics
-from prb_estimator.estimator import ManipulatorConfig
+from prb_estimator.manipulator import ManipulatorConfig
 from prb_estimator.model.params import TABLE1, RodSpec
 from prb_estimator.rod import cosserat as rod
 

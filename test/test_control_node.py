@@ -11,7 +11,7 @@ from graph import spin_for, spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.bringup import Bringup
 from prb_estimator.control.tip import TipStatics, inverse_statics
-from prb_estimator.estimator import ManipulatorConfig
+from prb_estimator.manipulator import ManipulatorConfig
 from prb_estimator.model.params import TABLE1, RodSpec
 from prb_estimator.screw import quaternion_to_rotation
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from prb_estimator.control.tip import TipStatics, damped_pinv, inverse_statics, tip_field_jacobian
-from prb_estimator.estimator import ManipulatorConfig
+from prb_estimator.manipulator import ManipulatorConfig
 from prb_estimator.model.equilibrium import Equilibrium
 from prb_estimator.model.params import TABLE1, RodSpec
 from prb_estimator.model.sensitivity import EquilibriumSensitivity

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from prb_estimator.cli.main import main as prb
-from prb_estimator.estimator import solve_tip_loads
+from prb_estimator.manipulator import solve_tip_loads
 from prb_estimator.model.params import PAPER_FEA_ROD, TABLE1, load_params_file
 from prb_estimator.rod import PAPER_ROD
 from prb_estimator.rod import solve as rod_solve

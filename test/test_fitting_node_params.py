@@ -5,7 +5,7 @@ from rcl_interfaces.srv import GetParameters
 
 from graph import spin_until
 from prb_estimator.bringup import Bringup
-from prb_estimator.estimator import solve_tip_loads
+from prb_estimator.manipulator import solve_tip_loads
 from prb_estimator.fitting import fit, fit_params_yaml
 from prb_estimator.model.params import PAPER_FEA_ROD, PRBParams, load_params_file
 from prb_estimator.rod.datasets import random_loads

@@ -4,7 +4,7 @@ differences, and covariances that match the scatter of the estimates."""
 import numpy as np
 import pytest
 
-from prb_estimator.estimator import ManipulatorConfig, ShapeEstimator
+from prb_estimator.manipulator import FixtureForceEstimator, ManipulatorConfig
 from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
 from prb_estimator.model.params import NAMED, RodSpec
 from prb_estimator.model.shape import shape_error
@@ -70,7 +70,7 @@ def test_exact_fixtures_reproduce_the_positions_only_estimate(truth):
     meas = Measurements(B, G, [ContactMeasurement(p, 0.0) for p in truth['targets']])
     fused = FusedEstimator(config()).estimate(meas)
     slid = truth['targets'] * [0.98, 1, 1]             # x is free; the old check wants |c| < s
-    plain = ShapeEstimator(config()).estimate(list(slid), field=B, gradient=G)
+    plain = FixtureForceEstimator(config()).estimate(list(slid), field=B, gradient=G)
     assert fused.converged and plain.converged
     np.testing.assert_allclose(fused.contact_forces, plain.contact_forces, atol=1e-9)
     np.testing.assert_allclose(fused.contact_positions[:, 1:], truth['targets'][:, 1:], atol=1e-9)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from prb_estimator.estimator import ManipulatorConfig, ShapeEstimator, solve_tip_loads
+from prb_estimator.manipulator import FixtureForceEstimator, ManipulatorConfig, solve_tip_loads
 from prb_estimator.model.chain import Chain
 from prb_estimator.model.equilibrium import (Equilibrium, Fixture, Loads, MagneticTip, SolverOptions,
                                              WarmSolver, _quasi_newton, solve)
@@ -137,9 +137,9 @@ def _three_segment():
 
 def test_fixtures_hold_the_shape_and_reactions_reproduce_it():
     cfg, contacts = _three_segment()
-    est = ShapeEstimator(cfg).estimate(contacts, field=[0.0, 0.012, -0.004], gradient=np.diag([0.05, -0.1, 0.05]))
+    est = FixtureForceEstimator(cfg).estimate(contacts, field=[0.0, 0.012, -0.004], gradient=np.diag([0.05, -0.1, 0.05]))
     assert est.converged
-    kin_pts = ShapeEstimator(cfg).chain.load_point_index
+    kin_pts = FixtureForceEstimator(cfg).chain.load_point_index
     for k, c in enumerate(contacts):
         P = est.joint_positions[kin_pts[k]]
         np.testing.assert_allclose(P[1:], c[1:], atol=1e-9)      # held laterally
@@ -159,13 +159,13 @@ def test_fixtures_hold_the_shape_and_reactions_reproduce_it():
 def test_unreachable_fixture_is_refused():
     cfg, contacts = _three_segment()
     with pytest.raises(ValueError, match='unreachable'):
-        ShapeEstimator(cfg).estimate([np.array([0.0, 0.05, 0.0]), contacts[1]], field=[0, 0.01, 0])
+        FixtureForceEstimator(cfg).estimate([np.array([0.0, 0.05, 0.0]), contacts[1]], field=[0, 0.01, 0])
 
 
 def test_nonconvergence_is_reported_not_hidden():
     cfg, contacts = _three_segment()
     chain = Chain(cfg.params, cfg.segment_lengths, cfg.rod.EI)
-    loads = ShapeEstimator(cfg).loads(contacts, field=[0.0, 0.05, -0.02])
+    loads = FixtureForceEstimator(cfg).loads(contacts, field=[0.0, 0.05, -0.02])
     sol = solve(chain, loads, options=SolverOptions(max_iter=1, continuation_steps=1))
     assert not sol.converged[0]
     assert sol.residual[0] > 1e-9
@@ -176,7 +176,7 @@ def test_nonconvergence_is_reported_not_hidden():
 def test_magnetic_moment_follows_the_solved_tip():
     cfg, contacts = _three_segment()
     B = np.array([0.002, 0.015, -0.006])
-    est = ShapeEstimator(cfg).estimate(contacts, field=B, gradient=np.zeros((3, 3)))
+    est = FixtureForceEstimator(cfg).estimate(contacts, field=B, gradient=np.zeros((3, 3)))
     t = est.tip_rotation[:, 0]
     np.testing.assert_allclose(est.tip_moment, 0.176 * np.cross(t, B), atol=1e-15)     # Eq. 26 at the solved tip
     np.testing.assert_allclose(est.tip_force, 1.5e-3 * np.array([0, 0, -9.81]), atol=1e-15)
@@ -189,7 +189,7 @@ def test_strong_uniform_field_aligns_the_tip():
     B_dir = np.array([0.0, 1.0, 0.0])
     angles = []
     for b in (0.01, 0.1, 1.0):
-        est = ShapeEstimator(cfg).estimate([], field=b * B_dir)
+        est = FixtureForceEstimator(cfg).estimate([], field=b * B_dir)
         assert est.converged
         angles.append(np.arccos(np.clip(est.tip_rotation[:, 0] @ B_dir, -1, 1)))
     assert angles[0] > angles[1] > angles[2]
@@ -198,10 +198,10 @@ def test_strong_uniform_field_aligns_the_tip():
 
 def test_warm_start_equals_cold_and_batch_equals_single():
     cfg, contacts = _three_segment()
-    est = ShapeEstimator(cfg)
+    est = FixtureForceEstimator(cfg)
     fields = [np.array([0.0, 0.010 + 1e-4 * k, -0.004]) for k in range(5)]
     warm = [est.estimate(contacts, field=B).contact_forces for B in fields]
-    cold = [ShapeEstimator(cfg).estimate(contacts, field=B, warm=False).contact_forces for B in fields]
+    cold = [FixtureForceEstimator(cfg).estimate(contacts, field=B, warm=False).contact_forces for B in fields]
     np.testing.assert_allclose(warm, cold, atol=1e-10)
     f = RNG.uniform(-4e-3, 4e-3, (6, 3))
     m = RNG.uniform(-2.5e-4, 2.5e-4, (6, 3))
@@ -227,7 +227,7 @@ def test_one_case_quasi_newton_matches_the_batched_newton_solve():
     # Newton path (analytic Jacobian at every step) solve the same equations: same solutions, and
     # the one-case path needs at most one Jacobian of the loaded chain for these loads.
     cfg, contacts = _three_segment()
-    est = ShapeEstimator(cfg)
+    est = FixtureForceEstimator(cfg)
     fields = RNG.uniform(-0.012, 0.012, (6, 3))
     loads = [est.loads(contacts, field=B, gradient=np.diag([0.05, -0.1, 0.05])) for B in fields]
     batch = Loads(magnet=MagneticTip(fields, np.diag([0.05, -0.1, 0.05]), 0.176, 1.5e-3, np.array([0, 0, -9.81])),
@@ -246,10 +246,10 @@ def test_one_case_quasi_newton_matches_the_batched_newton_solve():
 
 def test_warm_solver_recovers_from_a_jump_in_the_loads():
     cfg, contacts = _three_segment()
-    est = ShapeEstimator(cfg)
+    est = FixtureForceEstimator(cfg)
     for B in ([0.0, 0.010, -0.004], [0.0, 0.0101, -0.004], [0.012, -0.011, 0.008]):   # the last is a jump
         got = est.estimate(contacts, field=B)
-        ref = ShapeEstimator(cfg).estimate(contacts, field=B, warm=False)
+        ref = FixtureForceEstimator(cfg).estimate(contacts, field=B, warm=False)
         assert got.converged
         np.testing.assert_allclose(got.contact_forces, ref.contact_forces, atol=1e-10)
 

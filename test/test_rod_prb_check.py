@@ -7,7 +7,7 @@ import pytest
 from prb_estimator.rod import PAPER_ROD, solve
 from prb_estimator.rod.datasets import paper_grid
 
-estimator = pytest.importorskip('prb_estimator.estimator')
+estimator = pytest.importorskip('prb_estimator.manipulator')
 params_mod = pytest.importorskip('prb_estimator.model.params')
 
 TABLE1 = (0.1699, 2.5064, 4.8339, 2.4914, 5.0303)

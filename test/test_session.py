@@ -47,7 +47,7 @@ def estimate(ses, B=B0, frame='prb_base', stamp=1, received=0.0):
 
 
 def test_constraints_mode_is_the_paper_estimate():
-    """The session's estimate equals the scenario's direct ShapeEstimator solve (prb_base)."""
+    """The session's estimate equals the scenario's direct FixtureForceEstimator solve (prb_base)."""
     ses = session()
     assert ses.on_constraints(P_FIX, EYE2, 'prb_base', 0, 0.0) is None
     assert ses.on_gradient(G0.ravel(), 0, 0.0) is None

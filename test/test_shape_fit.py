@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from prb_estimator.cli import api
-from prb_estimator.shape_fit import ShapeForceEstimator, sample_at_arc_lengths
+from prb_estimator.shape_fit import TrackedShapeForceEstimator, sample_at_arc_lengths
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -20,7 +20,7 @@ def scenario():
 
 def test_forces_recovered_from_a_noise_free_shape(scenario):
     est, kw, truth = scenario
-    e = ShapeForceEstimator(est.config).estimate(truth.shape_points, kw['field'], kw['gradient'])
+    e = TrackedShapeForceEstimator(est.config).estimate(truth.shape_points, kw['field'], kw['gradient'])
     assert e.converged
     # the only model error left is the spline resampling of the 25-point measured curve
     np.testing.assert_allclose(e.contact_forces, truth.contact_forces, atol=2e-3 * np.abs(truth.contact_forces).max())
@@ -33,7 +33,7 @@ def test_noisy_shape_gives_bounded_force_error(scenario):
     errs = []
     for _ in range(5):
         noisy = truth.shape_points + rng.normal(scale=0.1e-3, size=truth.shape_points.shape)   # 0.1 mm tracker noise
-        e = ShapeForceEstimator(est.config).estimate(noisy, kw['field'], kw['gradient'])
+        e = TrackedShapeForceEstimator(est.config).estimate(noisy, kw['field'], kw['gradient'])
         assert e.converged
         errs.append(np.abs(e.contact_forces - truth.contact_forces).max())
     assert np.mean(errs) < 0.1 * np.abs(truth.contact_forces).max()
@@ -47,7 +47,7 @@ def test_sampling_a_curve_by_arc_length():
 
 
 def test_node_values_select_list_form_models():
-    from prb_estimator.live import params_from_values
+    from prb_estimator.model.params import prb_from_values as params_from_values
     from prb_estimator.model.params import TABLE1, PRBParams
     six = PRBParams.symmetric_n(6, [0.1, 0.2, 0.2], [2.0, 3.0, 4.0], [2.1, 3.1, 4.1])
     values = {'prb_set': '', 'prb.gamma': list(six.gamma), 'prb.k_eta': list(six.k_eta), 'prb.k_theta': list(six.k_theta)}

@@ -12,7 +12,7 @@ from prb_estimator.bag.reader import BagReader
 from prb_estimator.bag.report import BagTopics, ReportOptions, latest_index, sample_mean
 from prb_estimator.bag.topics import FLOAT64_ARRAY, HEADER, MAGNETIC_FIELD, PATH, POSE_ARRAY
 from prb_estimator.fused import ContactMeasurement, Measurements
-from prb_estimator.live import BasePose
+from prb_estimator.frames import BasePose
 from prb_estimator.screw import rotation_to_quaternion
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from prb_estimator.estimator import ManipulatorConfig, ShapeEstimator
+from prb_estimator.manipulator import FixtureForceEstimator, ManipulatorConfig
 from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
 from prb_estimator.input_checks import (InputFileError, atomic_output, check_keys, integer, iter_csv_columns,
                                         mapping_list, number, numbers, read_json)
@@ -202,10 +202,10 @@ def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
     return FusedEstimator(cfg), meas
 
 
-def scenario_estimator(s: dict) -> tuple[ShapeEstimator, dict]:
+def scenario_estimator(s: dict) -> tuple[FixtureForceEstimator, dict]:
     """Build the estimator and the estimate() keyword arguments from a scenario dict."""
     cfg, kwargs = _scenario_config(validate_scenario(s))
-    return ShapeEstimator(cfg), kwargs
+    return FixtureForceEstimator(cfg), kwargs
 
 
 def _scenario_config(s: dict) -> tuple[ManipulatorConfig, dict]:

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from prb_estimator.estimator import ManipulatorConfig, ShapeEstimator
+from prb_estimator.manipulator import FixtureForceEstimator, ManipulatorConfig
 from prb_estimator.model.chain import Chain
 from prb_estimator.model.equilibrium import Loads, Solution, SolverOptions, solve
 from prb_estimator.model.sensitivity import EquilibriumSensitivity
@@ -93,11 +93,11 @@ class InverseResult:
 class TipStatics:
     """Forward and inverse tip statics of one manipulator (a PRB chain cut at the fixtures) in its
     base frame. `contacts`: fixture positions (one per contact arc length of the config, as for
-    :meth:`ShapeEstimator.loads`); gravity and magnet mass come from the config."""
+    :meth:`FixtureForceEstimator.loads`); gravity and magnet mass come from the config."""
 
     def __init__(self, config: ManipulatorConfig, contacts=(), options: SolverOptions | None = None):
         self.config = config
-        self._builder = ShapeEstimator(config, options)
+        self._builder = FixtureForceEstimator(config, options)
         self.chain = self._builder.chain
         self.options = options or SolverOptions()
         self.contacts = list(contacts)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from prb_estimator.estimator import ManipulatorConfig, ShapeEstimator
+from prb_estimator.manipulator import FixtureForceEstimator, ManipulatorConfig
 from prb_estimator.model.chain import Chain
 from prb_estimator.model.equilibrium import Loads, solve
 from prb_estimator.model.params import PRBParams, RodSpec
@@ -104,7 +104,7 @@ def multi_load_validation(params: PRBParams, rod: Rod, scenarios, dense: int = 2
         if np.any(np.abs(Mp) > 0):
             raise ValueError(f'scenario {sc.name}: fixtures exert no moment; point moments cannot be recovered')
         cfg = ManipulatorConfig(rod=spec, params=params, contact_arc_lengths=tuple(float(s) for s in arcs))
-        est = ShapeEstimator(cfg).estimate(contacts=list(rod_pts[:-1]), tip_force=tf, tip_moment=tm, warm=False)
+        est = FixtureForceEstimator(cfg).estimate(contacts=list(rod_pts[:-1]), tip_force=tf, tip_moment=tm, warm=False)
         react = est.contact_forces
         rerr = react - Fp
         pct = 100.0 * np.linalg.norm(rerr, axis=1) / np.maximum(np.linalg.norm(Fp, axis=1), 1e-300)

@@ -34,7 +34,8 @@ from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.control.loop import ControllerSettings, TipController
 from prb_estimator.control.tip import TipStatics
 from prb_estimator.diagnostics import ERROR, OK, STALE, WARN
-from prb_estimator.live import BASE_FRAME, WORLD_FRAME, BasePose, config_from_values
+from prb_estimator.frames import BASE_FRAME, WORLD_FRAME, BasePose
+from prb_estimator.manipulator import config_from_values
 from prb_estimator.model.equilibrium import SolverOptions
 from prb_estimator.nodes.common import (DiagnosticsPublisher, ParameterError, merge_parameter_changes,
                                         declare_schema, run_node)

@@ -79,7 +79,7 @@ def log(opts, text):
 def model_statics(prb_set: str = 'table1'):
     """The controller's model of the free manipulator (prb_base, as in tip_controller.yaml)."""
     from prb_estimator.control.tip import TipStatics
-    from prb_estimator.estimator import ManipulatorConfig
+    from prb_estimator.manipulator import ManipulatorConfig
     from prb_estimator.model.params import NAMED, RodSpec
     cfg = ManipulatorConfig(RodSpec(0.082, 300e6, 6.836e-13), NAMED[prb_set], (), 0.176, 1.52e-3, (0.0, 0.0, -9.81))
     return TipStatics(cfg)

@@ -39,7 +39,8 @@ def main(args) -> int:
     from prb_estimator.bag.calibration_frames import calibration_frames
     from prb_estimator.bag.replay import load_values
     from prb_estimator.calibration import NAMES, UNITS, Prior, calibrate
-    from prb_estimator.live import BasePose, config_from_values
+    from prb_estimator.frames import BasePose
+    from prb_estimator.manipulator import config_from_values
 
     values = load_values(None if args.params == 'none' else args.params, args.param)
     p, R = geo.pose7_to_np(values['base_pose'])

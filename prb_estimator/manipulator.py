@@ -1,9 +1,10 @@
-"""The shape and contact-force estimator without ROS (the pure filter behind estimator_node,
-`prb estimate`, offline replay and the controller).
+"""The manipulator (ManipulatorConfig, also from node parameter values) and the paper's estimate:
+contact forces and shape from known fixture positions (Sec. 4.3), without ROS.
 
 The manipulator of length L is cut at the fixtures' arc lengths into segments (Fig. 2a); each
-segment is a PRB with the same dimensionless parameters. Inputs are in the `prb_base` frame;
-the node converts from `world` at its edge.
+segment is a PRB with the same dimensionless parameters. Inputs are in the `prb_base` frame
+(the estimator session converts from `world`). Forces from a tracked shape instead of fixture
+positions: :mod:`prb_estimator.shape_fit`; both at once: :mod:`prb_estimator.fused`.
 """
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ import numpy as np
 from prb_estimator.model.chain import Chain
 from prb_estimator.model.equilibrium import (Fixture, Loads, MagneticTip, SolverOptions, WarmSolver,
                                              solve)
-from prb_estimator.model.params import PRBParams, RodSpec
+from prb_estimator.frames import WORLD_FRAME, BasePose
+from prb_estimator.model.params import PRBParams, RodSpec, prb_from_values
 from prb_estimator.model.shape import shape_poses
 
 HELD_YZ = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
@@ -75,7 +77,7 @@ class Estimate:
     theta: np.ndarray = field(default=None, repr=False)
 
 
-class ShapeEstimator:
+class FixtureForceEstimator:
     """Warm-started estimates for one manipulator configuration."""
 
     def __init__(self, config: ManipulatorConfig, options: SolverOptions | None = None):
@@ -146,3 +148,24 @@ def solve_tip_loads(params: PRBParams, rod: RodSpec, forces: np.ndarray, moments
     forces, moments = np.atleast_2d(forces).astype(float), np.atleast_2d(moments).astype(float)
     chain = Chain(params, [rod.length], rod.EI)
     return solve(chain, Loads(forces=forces[:, None, :], moments=moments[:, None, :]), options=options)
+
+
+def config_from_values(values: dict, base: BasePose) -> ManipulatorConfig:
+    """ManipulatorConfig from the estimator's parameters (gravity is given in world)."""
+    rod = RodSpec(float(values['length']), float(values['youngs_modulus']), float(values['second_moment']))
+    g_world = np.asarray(values['gravity'], dtype=float)
+    if g_world.shape != (3,) or not np.all(np.isfinite(g_world)):
+        raise ValueError('gravity must be three finite values (m/s², world)')
+    return ManipulatorConfig(rod=rod, params=prb_from_values(values),
+                             contact_arc_lengths=tuple(float(s) for s in values['contact_arc_lengths']),
+                             dipole_moment=float(values['dipole_moment']), magnet_mass=float(values['magnet_mass']),
+                             gravity=tuple(base.vector_to_base(g_world, WORLD_FRAME)),
+                             shape_points=int(values['shape_points']),
+                             dipole_direction=dipole_direction(*_tilt(values.get('dipole_tilt', (0.0, 0.0)))))
+
+
+def _tilt(tilt) -> tuple:
+    t = np.asarray(tilt, dtype=float)
+    if t.shape != (2,) or not np.all(np.isfinite(t)):
+        raise ValueError('dipole_tilt must be two finite angles (rad)')
+    return float(t[0]), float(t[1])

@@ -30,15 +30,15 @@
     b_max: 0.02   # T; largest |B| commanded
     max_field_rate: 0.02   # T/s; largest |dB/dt| of the command (0 = unlimited)
     feedback: predictor   # 'predictor' (a Smith predictor: the integral acts on the tip predicted from the measurement and the model's response to the commands since the one actuation_delay earlier), 'integral' (integral of target − measured) or 'none'
-    ki: 0.5   # 1/s; integral gain (inverse time constant)
+    ki: 0.5   # 1/s; integral gain (inverse time constant; 0.5: 2 s, keeps 60° phase margin against ~1 s of latency the predictor does not know; see prb_estimator/control/loop.py)
     actuation_delay: 0.0   # s; latency from field_command to the tip's motion ('predictor'; ~0.7 s in the sim)
     delay_spread: 0.0   # s; ± uncertainty of actuation_delay ('predictor': the command in that window that explains the measurement best is taken)
     kp: 0.0   # proportional gain on the tip error (fraction corrected at once)
     stale_timeout: 0.5   # s; a measurement older than this is stale: the field is held
     max_hold: 0.0   # s; stop commanding after holding this long (0 = hold indefinitely)
-    tolerance: 0.0002   # m; a target the model tip misses by more is reported unreachable
+    tolerance: 0.0002   # m; a target the model tip misses by more, or that the measured tip stays farther from while the feedback is blocked (unreachable_after), is reported unreachable
     damping: 0.05   # damping of the least-squares inverse of dtip/dB (fraction of its largest singular value)
-    integral_limit: 0.01   # T; largest |integral correction|
+    integral_limit: 0.01   # T; largest |integral correction| (half of b_max: more is a wrong model, not a model error)
     unreachable_after: 1.0   # s; feedback blocked (a limit, or the error normal to the reachable surface) this long with the error above tolerance: the target is reported unreachable
     max_dt: 0.2   # s; longest integration interval per measurement
     feedforward: true   # use the inverse-statics feed-forward (false: feedback only)

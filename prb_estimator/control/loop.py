@@ -53,8 +53,9 @@ Gains (defaults and why):
   direction of the fixtures) at a 0.25 % change of the well-conditioned directions' gain.
 - integral_limit = 0.01 T: half of b_max; a model error needing more than that is not a model
   error but a wrong model (or an unreachable target).
-- unreachable_after = 1 s (2 time constants of a measurement at 15 Hz... and well above the
-  rate-limit ramp of a step, b_max / max_field_rate = 1 s at the defaults).
+- unreachable_after = 1 s: longer than the rate-limited ramp of the largest step
+  (b_max / max_field_rate = 1 s at the defaults, during which the integral is held anyway) and
+  than a few measurement periods, short against the 2 s integral time constant's settling.
 
 Then B is clipped to |B| ≤ B_max and rate limited (|ΔB| ≤ max_field_rate Δt). With the
 measurement older than `stale_timeout` the last command is held unchanged (no feedback, no

@@ -16,7 +16,8 @@ GAINS = [
     Param('feedback', 'predictor', "'predictor' (a Smith predictor: the integral acts on the tip predicted from the "
           "measurement and the model's response to the commands since the one actuation_delay earlier), 'integral' "
           "(integral of target − measured) or 'none'", choices=('predictor', 'integral', 'none')),
-    Param('ki', 0.5, 'integral gain (inverse time constant)', (0.0, 100.0), unit='1/s'),
+    Param('ki', 0.5, 'integral gain (inverse time constant; 0.5: 2 s, keeps 60° phase margin against ~1 s of '
+          'latency the predictor does not know; see prb_estimator/control/loop.py)', (0.0, 100.0), unit='1/s'),
     Param('actuation_delay', 0.0, "latency from field_command to the tip's motion ('predictor'; ~0.7 s in the sim)",
           (0.0, 10.0), unit='s'),
     Param('delay_spread', 0.0, "± uncertainty of actuation_delay ('predictor': the command in that window "
@@ -25,11 +26,12 @@ GAINS = [
     Param('stale_timeout', 0.5, 'a measurement older than this is stale: the field is held', (1e-3, 3600.0),
           unit='s'),
     Param('max_hold', 0.0, 'stop commanding after holding this long (0 = hold indefinitely)', (0.0, 1e6), unit='s'),
-    Param('tolerance', 2e-4, 'a target the model tip misses by more is reported unreachable', (1e-7, 1.0),
-          unit='m'),
+    Param('tolerance', 2e-4, 'a target the model tip misses by more, or that the measured tip stays farther from '
+          'while the feedback is blocked (unreachable_after), is reported unreachable', (1e-7, 1.0), unit='m'),
     Param('damping', 0.05, 'damping of the least-squares inverse of dtip/dB (fraction of its largest '
           'singular value)', (0.0, 10.0)),
-    Param('integral_limit', 0.01, 'largest |integral correction|', (0.0, 1.0), unit='T'),
+    Param('integral_limit', 0.01, 'largest |integral correction| (half of b_max: more is a wrong model, not a model '
+          'error)', (0.0, 1.0), unit='T'),
     Param('unreachable_after', 1.0, 'feedback blocked (a limit, or the error normal to the reachable surface) this '
           'long with the error above tolerance: the target is reported unreachable', (0.0, 3600.0), unit='s'),
     Param('max_dt', 0.2, 'longest integration interval per measurement', (1e-3, 10.0), unit='s'),

@@ -1,18 +1,24 @@
-"""Closed-loop tip control in the simulated lab (issue 10): the whole pipeline
+"""Closed-loop tip control in the simulated lab (issues 10, 17): the whole pipeline
 tip_controller_node → coil_field_node → sim_rig_node (Cosserat rod, coil model) → cameras →
-stereo_tracker_node → tip_controller_node, each node its own process.
+stereo_tracker_node [→ estimator_node] → tip_controller_node, each node its own process.
 
-The manipulator is free (no fixtures), so the tip has a workspace of tens of mm. The scenario
-steps the target from the rest position to the first point of a circle (settling time), then
-moves it around the circle (tracking error), and reports both against the true tip
-(`sim/tip_pose`) and against the tracker. The circle lies in a y–z plane of `prb_base`; its
+The scenario steps the target from the rest position to the first point of a circle (settling
+time), then moves it around the circle (tracking error), and reports both against the true tip
+(`sim/tip_pose`) and against the measurement. The circle lies in a y–z plane of `prb_base`; its
 x coordinate is put on the model's reachable surface (a field alone moves the tip on a surface,
-see prb_estimator.control.tip), so every target point is reachable. The simulated rod is the
-reference Cosserat rod (not the controller's PRB model); the controller uses the PRB Table 1
-parameters, the predictor feedback with an assumed latency of 0.7 ± 0.4 s, and leads a moving
-target by the latency it estimates (see prb_estimator.control.loop).
+see prb_estimator.control.tip), so every target point is reachable by the model. The simulated
+rod is the reference Cosserat rod (not the controller's PRB model); the controller uses the PRB
+Table 1 parameters, the predictor feedback with an assumed latency of 0.7 ± 0.4 s, and leads a
+moving target by the latency it estimates (see prb_estimator.control.loop).
 
-    python -m prb_estimator.sim.closed_loop --out out/closed_loop
+Variants: `fixtures` (the two fixtures at 30 and 60 mm, where the rod rests at zero field; the
+controller's model gets their positions from sim_rig_node's `constraints`), `realism` `ideal`
+(the truth is the nominal rod and coil model: model-form error only) or `lab` (the truth is drawn
+from `realism_seed` within the lab's uncertainties, coil_field_node uses the Hall-probe field map;
+see prb_estimator.sim.realism), the loop closed on the tracker (`tracker/tip_pose`) or on the
+estimator (`prb/tip_pose`), any `feedback` mode (`none` gives the feed-forward-only baseline).
+
+    python -m prb_estimator.sim.closed_loop --out out/closed_loop     (or: prb control)
 
 writes closed_loop.png (target vs measured vs true path, errors over time), samples.csv and
 summary.json, and prints the figures.
@@ -21,7 +27,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
+import math
 import os
 import shutil
 import sys
@@ -36,18 +44,23 @@ from prb_estimator.bringup import Bringup
 
 CONFIG = Path(__file__).resolve().parent.parent.parent / 'config'
 BASE_POSE = [-0.08, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]       # prb_base in world (as the demo)
+FIXTURE_ARCS = (0.030, 0.060)                            # m, the fixtures' arc lengths (as the demo)
+REALISMS = ('ideal', 'lab')
 
 
 @dataclass
 class ClosedLoopOptions:
     out: Path = Path('out/closed_loop')
     domain_id: int = 80
-    radius: float = 0.005              # m: a 10 mm (diameter) circle
-    center: tuple = (0.0, -0.005)      # (y, z) of its centre in prb_base, m
+    radius: float | None = None        # m (None: 5 mm, a 10 mm circle; 2 mm with fixtures, all the field reaches)
+    center: tuple | None = None        # (y, z) of its centre in prb_base, m (None: (0, -5) mm; (0, -10) mm with fixtures)
     period: float = 40.0               # s per turn
     turns: float = 1.0
     settle: float = 12.0               # s of the step phase (target fixed at the circle's start)
     measurement: str = 'tracker'       # 'tracker' (tracker/tip_pose) or 'estimator' (prb/tip_pose)
+    fixtures: bool = False             # the two fixtures (FIXTURE_ARCS) or a free manipulator
+    realism: str = 'ideal'             # the simulated lab's profile: 'ideal' or 'lab'
+    realism_seed: int = 1              # the lab draw ('lab')
     prb_set: str = 'table1'
     ki: float = 1.0
     kp: float = 0.0
@@ -70,26 +83,45 @@ class ClosedLoopOptions:
     params: dict = field(default_factory=dict)   # extra tip_controller_node parameters
 
 
+def circle_of(opts: ClosedLoopOptions) -> tuple[float, tuple]:
+    """The circle's radius and centre (the defaults depend on the fixtures)."""
+    radius = (0.002 if opts.fixtures else 0.005) if opts.radius is None else float(opts.radius)
+    center = ((0.0, -0.010) if opts.fixtures else (0.0, -0.005)) if opts.center is None else tuple(opts.center)
+    return radius, center
+
+
 def log(opts, text):
     if not opts.quiet:
         print(text, flush=True)
 
 
 # --------------------------------------------------------------------------- the target path
-def model_statics(prb_set: str = 'table1'):
-    """The controller's model of the free manipulator (prb_base, as in tip_controller.yaml)."""
+def rest_fixtures() -> list[np.ndarray]:
+    """Where the nominal rod rests at zero field at FIXTURE_ARCS (prb_base): where the simulated lab
+    puts its fixtures (the controller itself takes them from `constraints`)."""
+    from prb_estimator.rod import cosserat
+    rod = cosserat.Rod(0.082, 300e6, 6.836e-13)
+    rest = cosserat.solve(rod, tip_mass=1.52e-3, gravity=(0.0, 0.0, -9.81))
+    return list(rest.sample(FIXTURE_ARCS)[0])
+
+
+def model_statics(prb_set: str = 'table1', fixtures: bool = False):
+    """The controller's model of the manipulator (prb_base, as in tip_controller.yaml), free or
+    with the fixtures where the rod rests."""
     from prb_estimator.control.tip import TipStatics
     from prb_estimator.manipulator import ManipulatorConfig
     from prb_estimator.model.params import NAMED, RodSpec
-    cfg = ManipulatorConfig(RodSpec(0.082, 300e6, 6.836e-13), NAMED[prb_set], (), 0.176, 1.52e-3, (0.0, 0.0, -9.81))
-    return TipStatics(cfg)
+    cfg = ManipulatorConfig(RodSpec(0.082, 300e6, 6.836e-13), NAMED[prb_set], FIXTURE_ARCS if fixtures else (),
+                            0.176, 1.52e-3, (0.0, 0.0, -9.81))
+    return TipStatics(cfg, rest_fixtures() if fixtures else ())
 
 
-def circle_path(radius: float, center, n: int = 120, prb_set: str = 'table1', b_max: float = 0.02):
+def circle_path(radius: float, center, n: int = 120, prb_set: str = 'table1', b_max: float = 0.02,
+                fixtures: bool = False):
     """n points (n, 3) of the circle (y, z) = center + r (cos φ, sin φ), φ = 2π k/n, with x on the
     model's reachable surface; raises ValueError if a point needs more than b_max."""
     from prb_estimator.control.tip import inverse_statics
-    st = model_statics(prb_set)
+    st = model_statics(prb_set, fixtures)
     pts, B = [], None
     for phi in np.linspace(0.0, 2 * np.pi, n, endpoint=False):
         y, z = center[0] + radius * np.cos(phi), center[1] + radius * np.sin(phi)
@@ -118,20 +150,45 @@ class Target:
 
 
 # --------------------------------------------------------------------------- the pipeline
+def realism_params(opts: ClosedLoopOptions, out: Path) -> dict:
+    """sim_rig_node's realism parameters ({} for 'ideal' on a sim_rig_node without a profile)."""
+    from prb_estimator.parameters import sim_rig_node as sim_schema
+    if opts.realism not in REALISMS:
+        raise ValueError(f'realism must be one of {REALISMS}, got {opts.realism!r}')
+    if 'realism' not in sim_schema.SCHEMA.names:
+        if opts.realism != 'ideal':
+            raise ValueError("this sim_rig_node has no realism profile: only 'ideal' runs")
+        return {}
+    extra = {'field_map_out': str(out / 'field_map.npz')} if opts.realism == 'lab' else {}
+    return {'realism': opts.realism, 'realism_seed': int(opts.realism_seed), **extra}
+
+
 def start_nodes(b: Bringup, out: Path, opts: ClosedLoopOptions) -> list[str]:
     common = {'base_pose': BASE_POSE}
+    arcs = list(FIXTURE_ARCS) if opts.fixtures else []
     b.start('sim_rig_node', 'prb_estimator.nodes.sim_rig_node',
-            params={**common, 'pty_dir': str(out / 'pty'), 'contact_arc_lengths': [], 'fixture_offsets': [],
-                    'camera_rate': float(opts.camera_rate), 'rod_steps': int(opts.rod_steps)})
+            params={**common, 'pty_dir': str(out / 'pty'), 'contact_arc_lengths': arcs,
+                    'fixture_offsets': [0.0] * (3 * len(arcs)), 'camera_rate': float(opts.camera_rate),
+                    'rod_steps': int(opts.rod_steps), **realism_params(opts, out)})
+    coil = {}
+    if opts.realism == 'lab':        # the coils as the lab calibrated them: sim_rig_node writes the field map
+        field_map = out / 'field_map.npz'
+        deadline = time.monotonic() + 120
+        while not field_map.exists():
+            if time.monotonic() > deadline or b.dead():
+                raise RuntimeError(f'sim_rig_node wrote no field map {field_map} (exited: {b.dead()}); '
+                                   f'see {out / "logs"}')
+            time.sleep(0.2)
+        coil = {'field_map': str(field_map)}
     b.start('coil_field_node', 'prb_estimator.nodes.coil_field_node', params_file=CONFIG / 'coil_field.yaml',
-            params={**common, 'start_enabled': False, 'magnet_position': [0.0, 0.0, -0.013]},
+            params={**common, 'start_enabled': False, 'magnet_position': [0.0, 0.0, -0.013], **coil},
             remaps={'tip_pose': 'tracker/tip_pose'})
     b.start('stereo_tracker_node', 'prb_estimator.nodes.stereo_tracker_node',
             params_file=CONFIG / 'stereo_tracker.yaml', params={'tube_length': 0.082})
     names = ['sim_rig_node', 'coil_field_node', 'stereo_tracker_node']
     if opts.measurement == 'estimator':
         b.start('estimator_node', 'prb_estimator.nodes.estimator_node', params_file=CONFIG / 'estimator.yaml',
-                params={**common, 'prb_set': opts.prb_set, 'contact_arc_lengths': []})
+                params={**common, 'prb_set': opts.prb_set, 'contact_arc_lengths': arcs})
         names.append('estimator_node')
     topic = 'tracker/tip_pose' if opts.measurement == 'tracker' else 'prb/tip_pose'
     tracker = opts.measurement == 'tracker'   # the estimator sees the field at once, the tracker the rig move
@@ -139,7 +196,7 @@ def start_nodes(b: Bringup, out: Path, opts: ClosedLoopOptions) -> list[str]:
     spread = (0.4 if tracker else 0.05) if opts.delay_spread is None else opts.delay_spread
     b.start('tip_controller_node', 'prb_estimator.nodes.tip_controller_node',
             params_file=CONFIG / 'tip_controller.yaml',
-            params={**common, 'contact_arc_lengths': [], 'prb_set': opts.prb_set, 'measurement_topic': topic,
+            params={**common, 'contact_arc_lengths': arcs, 'prb_set': opts.prb_set, 'measurement_topic': topic,
                     'ki': float(opts.ki), 'kp': float(opts.kp), 'b_max': float(opts.b_max),
                     'target_lead': float(opts.target_lead), 'actuation_delay': float(delay),
                     'delay_spread': float(spread),
@@ -239,6 +296,16 @@ class Conductor:
         self.rclpy.try_shutdown(context=self.ctx)
 
 
+def progress_line(c: Conductor, target: Target) -> str:
+    """The latest true tip error, measurement count and controller state."""
+    with c.lock:
+        last = c.rec['true'][-1] if c.rec['true'] else None
+        n_meas = len(c.rec['meas'])
+    err = 'no truth yet' if last is None else f'|true tip − target| {np.linalg.norm(np.array(last[2:5]) - target(last[0])[0]) * 1e3:.3f} mm'
+    state = next((v.get('state', v['message']) for k, v in c.diag.items() if 'tip controller' in k), 'no diagnostics yet')
+    return f'{err}, {n_meas} measurements; controller: {state}'
+
+
 # --------------------------------------------------------------------------- figures
 def settling_time(t, err, t0, t_end, band) -> float:
     """First time after t0 from which |err| stays ≤ band until t_end (nan if it never does)."""
@@ -330,7 +397,8 @@ def run(opts: ClosedLoopOptions) -> dict:
     out.mkdir(parents=True)
     if opts.measurement not in ('tracker', 'estimator'):
         raise ValueError("measurement must be 'tracker' or 'estimator'")
-    path = circle_path(opts.radius, opts.center, prb_set=opts.prb_set, b_max=opts.b_max)
+    radius, center = circle_of(opts)
+    path = circle_path(radius, center, prb_set=opts.prb_set, b_max=opts.b_max, fixtures=opts.fixtures)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_DOMAIN_ID'] = str(opts.domain_id)
     topic = 'tracker/tip_pose' if opts.measurement == 'tracker' else 'prb/tip_pose'
@@ -355,7 +423,8 @@ def run(opts: ClosedLoopOptions) -> dict:
             t_end = t_circle + opts.turns * opts.period
             target = Target(path, t_circle, opts.period)
             log(opts, f'step to {np.round(path[0] * 1e3, 2).tolist()} mm, then {opts.turns:g} turn(s) of a '
-                      f'{2e3 * opts.radius:.0f} mm circle in {opts.period:g} s')
+                      f'{2e3 * radius:.0f} mm circle in {opts.period:g} s')
+            t_progress = t0
             while True:
                 now = time.time()
                 if now > t_end:
@@ -363,6 +432,9 @@ def run(opts: ClosedLoopOptions) -> dict:
                 c.publish_target(target(now)[0], now)
                 if b.dead():
                     raise RuntimeError(f'nodes exited during the run: {b.dead()}')
+                if now - t_progress >= 5.0:
+                    t_progress = now
+                    log(opts, f'  {now - t0:5.1f} / {t_end - t0:.0f} s: {progress_line(c, target)}')
                 time.sleep(1.0 / opts.target_rate)
             rec = c.arrays()
             diagnostics = dict(c.diag)
@@ -372,7 +444,8 @@ def run(opts: ClosedLoopOptions) -> dict:
         codes = b.stop()
     figures = analyse(rec, target, t0, t_circle, t_end, opts, start_tip)
     figures.update({'t_step': t0, 't_circle': t_circle, 't_end': t_end,       # wall clock, s (as the stamps)
-                    'radius_m': opts.radius, 'period_s': opts.period, 'turns': opts.turns,
+                    'radius_m': radius, 'period_s': opts.period, 'turns': opts.turns,
+                    'fixtures': opts.fixtures, 'realism': opts.realism, 'feedback': opts.feedback,
                     'measurement': topic, 'elapsed_s': time.monotonic() - t_wall0,
                     'exit_codes': codes})
     with open(out / 'samples.csv', 'w', newline='') as f:
@@ -393,34 +466,102 @@ def run(opts: ClosedLoopOptions) -> dict:
     return figures
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog='python -m prb_estimator.sim.closed_loop', description=__doc__.split('\n\n')[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The scenario's command line (`prb control` and `python -m prb_estimator.sim.closed_loop`)."""
     d = ClosedLoopOptions()
-    p.add_argument('--out', default=str(d.out))
-    p.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', d.domain_id)))
-    p.add_argument('--radius', type=float, default=d.radius, help='circle radius, m')
-    p.add_argument('--center', type=float, nargs=2, default=list(d.center), help='circle centre (y z) in prb_base, m')
+    p.add_argument('--out', default=str(d.out), help='output folder (plot, samples.csv, summary.json, logs)')
+    p.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', d.domain_id)),
+                   help='ROS_DOMAIN_ID for every process (DDS stays on loopback)')
+    p.add_argument('--realism', choices=REALISMS, default=d.realism,
+                   help="simulated lab: 'ideal' (model-form error only) or 'lab' (truth drawn from --seed)")
+    p.add_argument('--seed', type=int, default=d.realism_seed, help="the lab draw ('lab')")
+    p.add_argument('--fixtures', action='store_true', help='the two fixtures at 30 and 60 mm (default: free)')
+    p.add_argument('--measurement', choices=('tracker', 'estimator'), default=d.measurement,
+                   help='close the loop on the stereo tracker or on the estimator')
+    p.add_argument('--feedback', choices=('predictor', 'integral', 'none'), default=d.feedback)
+    p.add_argument('--compare', choices=('predictor', 'integral', 'none'), default=None,
+                   help='also run the same scenario with this feedback and print both (e.g. none)')
+    p.add_argument('--radius', type=float, default=d.radius, help='circle radius, m (default 5 mm; 2 mm with fixtures)')
+    p.add_argument('--center', type=float, nargs=2, default=d.center,
+                   help='circle centre (y z) in prb_base, m (default 0 -0.005; 0 -0.010 with fixtures)')
     p.add_argument('--period', type=float, default=d.period, help='seconds per turn')
     p.add_argument('--turns', type=float, default=d.turns)
     p.add_argument('--settle', type=float, default=d.settle, help='seconds of the step phase')
-    p.add_argument('--measurement', choices=('tracker', 'estimator'), default=d.measurement)
-    p.add_argument('--ki', type=float, default=d.ki)
+    p.add_argument('--ki', type=float, default=d.ki, help='integral gain, 1/s')
     p.add_argument('--kp', type=float, default=d.kp)
     p.add_argument('--lead', type=float, default=d.target_lead, help='controller target_lead, s')
     p.add_argument('--delay', type=float, default=d.actuation_delay, help='controller actuation_delay, s')
     p.add_argument('--delay-spread', type=float, default=d.delay_spread, help='controller delay_spread, s')
-    p.add_argument('--feedback', choices=('predictor', 'integral', 'none'), default=d.feedback)
     p.add_argument('--fixed-lead', action='store_true', help='lead by --lead only (no adaptive lead)')
-    p.add_argument('--camera-rate', type=float, default=d.camera_rate)
+    p.add_argument('--camera-rate', type=float, default=d.camera_rate, help='Hz')
     p.add_argument('--no-plot', action='store_true')
+
+
+def options_from_args(a) -> ClosedLoopOptions:
+    """ClosedLoopOptions from add_arguments' namespace; ValueError names a bad value."""
+    for name in ('period', 'settle', 'camera_rate'):
+        v = getattr(a, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f'--{name.replace("_", "-")} must be positive, got {v}')
+    if not (math.isfinite(a.turns) and a.turns >= 0):
+        raise ValueError(f'--turns must be ≥ 0, got {a.turns}')
+    if a.radius is not None and not (math.isfinite(a.radius) and a.radius > 0):
+        raise ValueError(f'--radius must be positive, got {a.radius}')
+    if a.center is not None and not all(math.isfinite(v) for v in a.center):
+        raise ValueError('--center must be two finite values (m)')
+    for name in ('ki', 'kp', 'lead', 'delay', 'delay_spread'):
+        v = getattr(a, name)
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            raise ValueError(f'--{name.replace("_", "-")} must be ≥ 0, got {v}')
+    if not 0 <= a.domain_id <= 232:
+        raise ValueError(f'--domain-id must be in 0..232, got {a.domain_id}')
+    return ClosedLoopOptions(out=Path(a.out), domain_id=a.domain_id, radius=a.radius,
+                             center=None if a.center is None else tuple(a.center), period=a.period, turns=a.turns,
+                             settle=a.settle, measurement=a.measurement, fixtures=a.fixtures, realism=a.realism,
+                             realism_seed=a.seed, ki=a.ki, kp=a.kp, target_lead=a.lead, actuation_delay=a.delay,
+                             delay_spread=a.delay_spread, feedback=a.feedback,
+                             adaptive_lead=False if a.fixed_lead else None, camera_rate=a.camera_rate,
+                             plot=not a.no_plot)
+
+
+COMPARED = [('true_circle_rms_mm', 'circle RMS, true tip (mm)'), ('true_circle_max_mm', 'circle max, true tip (mm)'),
+            ('true_step_final_error_mm', 'step: final error, true tip (mm)'),
+            ('true_settling_time_s', 'step: settling time, true tip (s)'),
+            ('meas_circle_rms_mm', 'circle RMS, measured (mm)'), ('max_field_mT', 'largest |B| commanded (mT)')]
+
+
+def compare(opts: ClosedLoopOptions, other: str) -> dict:
+    """The scenario with opts.feedback and again with `other` (each in its own sub-folder);
+    writes comparison.json and comparison.md (a table) and returns {feedback: figures}."""
+    out = Path(opts.out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = {}
+    for fb in (opts.feedback, other):
+        log(opts, f'--- feedback: {fb}')
+        res[fb] = run(dataclasses.replace(opts, feedback=fb, out=out / f'feedback_{fb}'))
+    head = f'| {opts.realism}, {"fixtures" if opts.fixtures else "free"}, loop on the {opts.measurement} |' + \
+        ''.join(f' feedback: {fb} |' for fb in res) + '\n|---|' + '---:|' * len(res) + '\n'
+    rows = ''.join(f'| {label} |' + ''.join(f' {res[fb].get(key, float("nan")):.3f} |' for fb in res) + '\n'
+                   for key, label in COMPARED)
+    (out / 'comparison.md').write_text(head + rows)
+    (out / 'comparison.json').write_text(json.dumps(res, indent=2, default=float))
+    log(opts, head + rows)
+    return res
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog='python -m prb_estimator.sim.closed_loop', description=__doc__.split('\n\n')[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_arguments(p)
     a = p.parse_args(argv)
-    if a.radius <= 0 or a.period <= 0 or a.turns < 0 or a.settle <= 0:
-        p.error('radius, period and settle must be positive, turns ≥ 0')
-    run(ClosedLoopOptions(out=Path(a.out), domain_id=a.domain_id, radius=a.radius, center=tuple(a.center),
-                          period=a.period, turns=a.turns, settle=a.settle, measurement=a.measurement, ki=a.ki,
-                          kp=a.kp, target_lead=a.lead, actuation_delay=a.delay, delay_spread=a.delay_spread,
-                          feedback=a.feedback, adaptive_lead=False if a.fixed_lead else None, camera_rate=a.camera_rate, plot=not a.no_plot))
+    try:
+        opts = options_from_args(a)
+    except ValueError as exc:
+        p.error(str(exc))
+    if a.compare:
+        compare(opts, a.compare)
+    else:
+        run(opts)
     return 0
 
 

@@ -3,7 +3,7 @@ k3d40_node's CPU use at 1 kHz from the emulator, and its reconnect time after un
 
     .venv/bin/python bench/bench_gsv8.py [--quick] [--no-node]
 
-Run with ROS_DOMAIN_ID unset or 51 (the bench uses domain 51 and loopback discovery).
+Uses ROS_DOMAIN_ID (51 when unset) and loopback discovery.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from prb_estimator.gsv8 import protocol as P  # noqa: E402
 
-DOMAIN = 51
+DOMAIN = int(os.environ.get('ROS_DOMAIN_ID', '51'))   # a concurrent run elsewhere uses its own
 
 
 # --------------------------------------------------------------------- naive baseline

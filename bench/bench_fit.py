@@ -81,7 +81,7 @@ def naive_case_time(params, loads, n_cases=40):
         r = root(lambda z: eq.evaluate(z[None], jacobian=False)[0][0], np.zeros(chain.n_dof), method='hybr',
                  options={'xtol': 1e-12})
         ts.append(time.perf_counter() - t0)
-        tips.append(chain.fk(r.x[None]).tip[0])
+        tips.append(chain.forward_kinematics(r.x[None]).tip[0])
     ref = solve(chain, Loads(forces=loads[:n_cases, None, :3], moments=loads[:n_cases, None, 3:])).kin.tip
     return np.array(ts), float(np.abs(np.array(tips) - ref).max())
 

@@ -1,8 +1,8 @@
 """Property tests (hypothesis) of the PRB model's two code paths: the scalar residual
 (Equilibrium.residual_scalar, plain floats, the warm solver's hot path) against the batched one
-(Equilibrium.evaluate), and the plain-float forward kinematics (Chain.fk_lists / fk_single)
-against the batched numpy one (Chain.fk), with fixtures and the magnetic tip, for random joint
-angles, reactions, loads, link counts and base poses."""
+(Equilibrium.evaluate), and the plain-float forward kinematics (Chain.forward_kinematics_floats,
+forward_kinematics_one) against the batched numpy one (Chain.forward_kinematics), with fixtures
+and the magnetic tip, for random joint angles, reactions, loads, link counts and base poses."""
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
@@ -50,7 +50,7 @@ def test_scalar_and_batched_residuals_agree(case):
     np.testing.assert_allclose(r_s, r_b[0], rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(Ft, F[0, -1], rtol=1e-10, atol=1e-15)           # the tip load, magnet included
     np.testing.assert_allclose(Mt, M[0, -1], rtol=1e-10, atol=1e-15)
-    # the batched path proper (B > 1 uses Chain.fk, B = 1 uses fk_single): same residual per case
+    # the batched path proper (B > 1: Chain.forward_kinematics, B = 1: forward_kinematics_one): same residual
     r2, J2, *_ = eq.evaluate(np.stack([z, z]))
     r1, J1, *_ = eq.evaluate(z[None])
     np.testing.assert_allclose(r2, np.vstack([r1, r1]), rtol=1e-10, atol=1e-13)
@@ -62,11 +62,11 @@ def test_scalar_and_batched_residuals_agree(case):
 def test_both_kinematics_paths_agree(case):
     chain, _, x = case
     theta = x[:chain.n_dof]
-    kb = chain.fk(np.stack([theta, -theta]))
-    ks = chain.fk_single(theta)
+    kb = chain.forward_kinematics(np.stack([theta, -theta]))
+    ks = chain.forward_kinematics_one(theta)
     for name in ('joints', 'axes', 'origins', 'load_points', 'load_frames', 'link_frames'):
         np.testing.assert_allclose(getattr(ks, name)[0], getattr(kb, name)[0], rtol=0, atol=1e-14, err_msg=name)
-    np.testing.assert_allclose(chain.fk_single(-theta).joints[0], kb.joints[1], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(chain.forward_kinematics_one(-theta).joints[0], kb.joints[1], rtol=0, atol=1e-14)
     # frames are rotations, links have their lengths, and the space Jacobian is the adjoint construction
     R = kb.link_frames[0]
     np.testing.assert_allclose(np.einsum('nji,njk->nik', R, R), np.broadcast_to(np.eye(3), R.shape), atol=1e-12)

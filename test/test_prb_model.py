@@ -75,13 +75,13 @@ def test_lengths_and_stiffness_scale():
 def test_space_jacobian_is_the_adjoint_construction():
     ch = Chain(TABLE1, [0.03, 0.02], EI)
     th = RNG.normal(size=(1, ch.n_dof)) * 0.4
-    np.testing.assert_allclose(ch.space_jacobian(ch.fk(th))[0], ch.space_jacobian_adjoint(th[0]), atol=1e-14)
+    np.testing.assert_allclose(ch.space_jacobian(ch.forward_kinematics(th))[0], ch.space_jacobian_adjoint(th[0]), atol=1e-14)
 
 
 def test_space_jacobian_matches_finite_differences_of_the_tip():
     ch = Chain(TABLE1, [0.05], EI)
     th = RNG.normal(size=(1, 6)) * 0.4
-    kin = ch.fk(th)
+    kin = ch.forward_kinematics(th)
     J = ch.space_jacobian(kin)[0]
     p = kin.tip[0]
     eps = 1e-7
@@ -89,7 +89,7 @@ def test_space_jacobian_matches_finite_differences_of_the_tip():
         tp, tm = th.copy(), th.copy()
         tp[0, i] += eps
         tm[0, i] -= eps
-        dp = (ch.fk(tp).tip[0] - ch.fk(tm).tip[0]) / (2 * eps)
+        dp = (ch.forward_kinematics(tp).tip[0] - ch.forward_kinematics(tm).tip[0]) / (2 * eps)
         v, w = J[:3, i], J[3:, i]
         np.testing.assert_allclose(dp, v + np.cross(w, p), atol=1e-8)   # spatial twist → point velocity
 
@@ -97,7 +97,7 @@ def test_space_jacobian_matches_finite_differences_of_the_tip():
 def test_joint_torques_are_jacobian_transpose_wrench():
     ch = Chain(TABLE1, [0.05], EI)
     th = RNG.normal(size=(1, 6)) * 0.4
-    kin = ch.fk(th)
+    kin = ch.forward_kinematics(th)
     F, M = RNG.normal(size=(1, 1, 3)) * 1e-3, RNG.normal(size=(1, 1, 3)) * 1e-4
     tau, _ = ch.joint_torques(kin, F, M)
     W = np.concatenate([F[0, 0], M[0, 0] + np.cross(kin.tip[0], F[0, 0])])   # Eq. 13

@@ -174,7 +174,7 @@ def _normal_part(B: np.ndarray, mu: np.ndarray) -> np.ndarray:
 def _normal_jacobian(statics: TipStatics, B, x, gradient, force):
     """B replaced by its part normal to μ at the equilibrium x (still an equilibrium there), and
     the tip Jacobian at that field (the magnetic stiffness depends on the parallel part)."""
-    kin = statics.chain.fk_single(x[:statics.chain.n_dof])
+    kin = statics.chain.forward_kinematics_one(x[:statics.chain.n_dof])
     Bp = _normal_part(np.asarray(B, dtype=float), kin.tip_frame[0][:, 0])
     return Bp, tip_field_jacobian(statics.chain, statics.loads(Bp, gradient, force), x)
 

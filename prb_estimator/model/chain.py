@@ -87,7 +87,7 @@ class Chain:
         self.point_of_joint = self.link_before_joint + 1                    # joint j sits at r_(link start)
         self.load_point_index = np.arange(1, self.n_seg + 1) * nl           # segment ends in `joints`
 
-    def fk(self, theta: np.ndarray) -> Kinematics:
+    def forward_kinematics(self, theta: np.ndarray) -> Kinematics:
         """Joint points and axes for Θ (B, n_dof) (Eqs. 1–2, with R = R_y(η) R_z(θ) at each joint)."""
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
         B = theta.shape[0]
@@ -114,7 +114,7 @@ class Chain:
         return Kinematics(joints=pts, axes=axes, origins=origins, load_points=pts[:, self.load_point_index],
                           load_frames=frames[:, self.load_point_index - 1], link_frames=frames)
 
-    def fk_lists(self, theta):
+    def forward_kinematics_floats(self, theta):
         """Forward kinematics of one configuration in plain floats (the live estimator's hot path,
         where numpy's per-call overhead dominates): joint points, axes, axis points and link
         frames (x, y, z columns) as Python lists."""
@@ -138,16 +138,17 @@ class Chain:
             pts.append((px, py, pz))
         return pts, axes, origins, frames
 
-    def kinematics_from_lists(self, pts, axes, origins, frames) -> Kinematics:
+    def kinematics_from_floats(self, pts, axes, origins, frames) -> Kinematics:
         F = np.array(frames).transpose(0, 2, 1)[None]                         # columns x, y, z
         P = np.array(pts)[None]
         return Kinematics(joints=P, axes=np.array(axes)[None], origins=np.array(origins)[None],
                           load_points=P[:, self.load_point_index], load_frames=F[:, self.load_point_index - 1],
                           link_frames=F)
 
-    def fk_single(self, theta) -> Kinematics:
-        """:meth:`fk` for one configuration via :meth:`fk_lists` (same results, batch of one)."""
-        return self.kinematics_from_lists(*self.fk_lists([float(v) for v in theta]))
+    def forward_kinematics_one(self, theta) -> Kinematics:
+        """:meth:`forward_kinematics` of one configuration computed by :meth:`forward_kinematics_floats`
+        (same results, a batch of one)."""
+        return self.kinematics_from_floats(*self.forward_kinematics_floats([float(v) for v in theta]))
 
     def joint_torques_only(self, kin: Kinematics, F: np.ndarray, M: np.ndarray) -> np.ndarray:
         """τ of :meth:`joint_torques` without its derivative (B, n_dof)."""

@@ -196,7 +196,7 @@ class Equilibrium:
             self._prepare_scalar()
         ch, n = self.chain, self.chain.n_dof
         x = [zi * ci for zi, ci in zip(z, self._cs_list)]
-        pts, axes, origins, frames = ch.fk_lists(x[:n])
+        pts, axes, origins, frames = ch.forward_kinematics_floats(x[:n])
         m = ch.n_seg
         F = [f[:] for f in self._F0]
         M = [mo[:] for mo in self._M0]
@@ -245,7 +245,7 @@ class Equilibrium:
         x = z * self.col_scale
         theta, lam = x[:, :n], x[:, n:]
         B = x.shape[0]
-        kin = ch.fk_single(theta[0]) if B == 1 else ch.fk(theta)
+        kin = ch.forward_kinematics_one(theta[0]) if B == 1 else ch.forward_kinematics(theta)
         loads = self.loads if rows is None else self.loads.take(rows)
         m = ch.n_seg
         F = np.zeros((B, m, 3)) if loads.forces is None else np.broadcast_to(loads.forces, (B, m, 3)).copy()
@@ -417,7 +417,7 @@ class _OneCase:
             reactions[:, k] = x[:, n + 2 * k:n + 2 * k + 2] @ np.asarray(f.held).T
         return Solution(theta=x[:, :n], reactions=reactions, converged=np.array([self.res <= tol]),
                         residual=np.array([self.res]), iterations=self.iterations,
-                        kin=eq.chain.kinematics_from_lists(*self.fk), tip_force=np.array([self.tip_force]),
+                        kin=eq.chain.kinematics_from_floats(*self.fk), tip_force=np.array([self.tip_force]),
                         tip_moment=np.array([self.tip_moment]), solve_time=solve_time, message=message,
                         lambdas=x[:, n:])
 
@@ -478,7 +478,7 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
 def _continuation(chain: Chain, loads: Loads, z_fail: np.ndarray, opt: SolverOptions, rows):
     """Ramp the loads from zero (and fixtures from the straight shape) to full, warm-starting
     each step from the last."""
-    straight = chain.fk(np.zeros((1, chain.n_dof))).load_points[0]
+    straight = chain.forward_kinematics(np.zeros((1, chain.n_dof))).load_points[0]
     z = np.zeros_like(z_fail)
     total = 0
     res = np.full(len(z), np.inf)

@@ -1,18 +1,26 @@
-"""End-to-end latency of estimator_node over DDS (issue 4).
+"""End-to-end latency of estimator_node over DDS against an echo node, like for like (issues 4, 18).
 
-The node runs in its own process; this process publishes `field` (stamped with a sequence
-number) at a fixed rate and receives `prb/contact_2/wrench` (the last contact wrench of an
-estimate). Latency = receipt time − publish time of the field with the same stamp. Reports
-median, p99, max and messages lost, first at 100 Hz, then at increasing rates to find the
-highest rate it sustains (≥ 99 % of fields answered).
+Both nodes run in their own processes (the echo node, bench/echo_node.py, answers each field with
+a PoseStamped of the same stamp and does nothing else). One client process publishes `field`
+(stamped with a sequence number) at a fixed rate to one node at a time and receives, as raw CDR
+bytes (no deserialisation in the client), every output that node publishes: the echo's pose;
+the estimator's contact wrenches, tip wrench, tip pose, shape and markers. Latency = receipt of
+the estimate's last full-rate output (prb/shape) − publish time of its field. The two nodes take
+turns in short blocks (echo, estimator, echo, …) so that both see the same machine load.
+A slot the client itself missed (not scheduled in time) is skipped, not sent late in a burst.
 
-    .venv/bin/python bench/bench_estimator_latency.py [--seconds 60] [--rates 200,400,800,1600]
+Reports, per rate and node: fields sent, answered (per output topic), latency median / p99 /
+max, the load average; the estimator's answered fraction relative to the echo's; writes JSON.
+
+    .venv/bin/python bench/bench_estimator_latency.py [--rates 100,1000] [--seconds 20]
+        [--block 5] [--executor single|events|multi] [--executors single,events] [--json PATH]
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import struct
 import sys
 import threading
 import time
@@ -22,144 +30,223 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / 'bench'))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_DOMAIN_ID', '88')
 
 import rclpy  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from geometry_msgs.msg import PoseArray, WrenchStamped  # noqa: E402
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped  # noqa: E402
+from nav_msgs.msg import Path as PathMsg  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import MagneticField  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
 
+import benchlib  # noqa: E402
 from msg_adapters import geometry as geo, magnetic as mag, time as tm  # noqa: E402
 from prb_estimator.bringup import Bringup  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
 
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+ESTIMATE_TOPICS = {'prb/contact_1/wrench': WrenchStamped, 'prb/contact_2/wrench': WrenchStamped,
+                   'prb/tip_wrench': WrenchStamped, 'prb/tip_pose': PoseStamped, 'prb/shape': PathMsg}
+LAST = 'prb/shape'          # published last of an estimate's full-rate outputs
+_STAMP = struct.Struct('<iI')
 
 
-def timer_jitter(rate_hz: float, seconds: float) -> np.ndarray:
-    """Baseline for this machine: periods of a bare sleep loop at rate_hz (no ROS), in ms."""
-    period, t0 = 1.0 / rate_hz, time.perf_counter()
-    stamps, k = [], 0
-    while time.perf_counter() - t0 < seconds:
-        delay = t0 + k * period - time.perf_counter()
-        if delay > 0:
-            time.sleep(delay)
-        stamps.append(time.perf_counter())
-        k += 1
-    return np.diff(stamps) * 1e3
+def stamp_of(raw: bytes) -> int:
+    """Header stamp (ns) of a serialized stamped message: right after the 4-byte CDR header."""
+    sec, nsec = _STAMP.unpack_from(raw, 4)
+    return sec * 1_000_000_000 + nsec
 
 
-def run_rate(node, pub, rate_hz: float, seconds: float, received: dict, sent: dict, seq0: int):
-    """Publish fields at rate_hz for `seconds`; returns the sequence numbers used. A slot the
-    publisher itself missed (the process was not scheduled) is skipped, not sent late in a
-    burst, so the estimator never sees more than rate_hz."""
+class Target:
+    """One node under test: where its fields go and which of its outputs arrive when."""
+
+    def __init__(self, client, name: str, ns: str, outputs: dict, last: str, counted: dict | None = None):
+        self.name, self.last = name, last
+        self.pub = client.create_publisher(MagneticField, f'/{ns}/field', 10)
+        self.received = {t: {} for t in outputs}
+        self.counts = {t: 0 for t in (counted or {})}
+        for topic, typ in outputs.items():
+            client.create_subscription(typ, f'/{ns}/{topic}', self._receiver(self.received[topic]), RELIABLE, raw=True)
+        for topic, typ in (counted or {}).items():
+            client.create_subscription(typ, f'/{ns}/{topic}', self._counter(topic), RELIABLE, raw=True)
+        self.runs = []
+
+    @staticmethod
+    def _receiver(store):
+        def cb(raw):
+            store[stamp_of(raw)] = time.perf_counter()
+        return cb
+
+    def _counter(self, topic):
+        def cb(raw):
+            self.counts[topic] += 1
+        return cb
+
+
+def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: int) -> dict:
+    """Publish fields at rate_hz for `seconds`; the slots the client missed are skipped."""
     period = 1.0 / rate_hz
+    counts0 = dict(target.counts)
+    load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    k = 0
-    seqs = []
+    k, seqs, slots = 0, [], 0
     while True:
-        target = t0 + k * period
         now = time.perf_counter()
-        if now - t0 > seconds:
+        if now - t0 >= seconds:
             break
-        if target > now:
-            time.sleep(target - now)
-        elif now - target > period:
+        target_t = t0 + k * period
+        if target_t > now:
+            time.sleep(target_t - now)
+        elif now - target_t > period:
             k = int((now - t0) / period) + 1
             continue
         seq = seq0 + k
-        seqs.append(seq)
         a = 2 * np.pi * k / 500.0
         B = [0.004 * np.sin(a), 0.012 + 0.003 * np.cos(a), -0.004 + 0.002 * np.sin(2 * a)]
         msg = mag.np_to_field(B, tm.ns_to_stamp(seq), 'world')
         sent[seq] = time.perf_counter()
-        pub.publish(msg)
+        target.pub.publish(msg)
+        seqs.append(seq)
         k += 1
-    time.sleep(0.5)  # let the last answers arrive
-    return seqs
+    slots = k
+    time.sleep(0.5)                         # the last answers
+    return {'seqs': seqs, 'slots': slots, 'loadavg_1min': [load0, os.getloadavg()[0]],
+            'counted': {t: target.counts[t] - counts0[t] for t in target.counts}}
 
 
-def summarize(label, seqs, sent, received, slots=None):
-    lat = np.array([received[s] - sent[s] for s in seqs if s in received]) * 1e3
-    lost = sum(1 for s in seqs if s not in received)
-    n = len(seqs)
-    if lat.size == 0:
-        print(f'{label}: nothing received of {n}')
-        return 0.0
-    skipped = '' if slots is None else f' (of {slots} slots; {slots - n} skipped by the stalled publisher)'
-    print(f'{label}: sent {n}{skipped}, answered {lat.size}, lost {lost} ({100 * lost / n:.2f} %), latency median '
-          f'{np.median(lat):.3f} ms, p99 {np.percentile(lat, 99):.3f} ms, max {lat.max():.3f} ms')
-    return lat.size / n
+def summarize(target: Target, blocks: list, sent: dict, seconds: float) -> dict:
+    seqs = [s for b in blocks for s in b['seqs']]
+    last = target.received[target.last]
+    lat = np.array([last[s] - sent[s] for s in seqs if s in last])
+    answered = {t: sum(1 for s in seqs if s in r) for t, r in target.received.items()}
+    out = {'sent': len(seqs), 'slots': sum(b['slots'] for b in blocks), 'answered': answered,
+           'answered_fraction': answered[target.last] / max(1, len(seqs)),
+           'latency': benchlib.stats_ms(lat),
+           'loadavg_1min': [round(min(b['loadavg_1min'][0] for b in blocks), 2),
+                            round(max(b['loadavg_1min'][1] for b in blocks), 2)]}
+    if target.counts:
+        n = sum(b['counted'][t] for b in blocks for t in b['counted'])
+        out['counted_per_s'] = {t: sum(b['counted'][t] for b in blocks) / seconds for t in target.counts}
+        out['counted_total'] = n
+    return out
+
+
+def print_row(rate, name, r):
+    L = r['latency']
+    lat = 'nothing answered' if not L['n'] else \
+        f'latency median {L["median_ms"]:.3f} ms, p99 {L["p99_ms"]:.3f} ms, max {L["max_ms"]:.2f} ms'
+    extra = ''
+    if 'counted_per_s' in r:
+        extra = '; ' + ', '.join(f'{t} {v:.1f}/s' for t, v in r['counted_per_s'].items())
+    print(f'  {rate:6.0f} Hz {name:9s}: sent {r["sent"]} (of {r["slots"]} slots), answered '
+          f'{100 * r["answered_fraction"]:.2f} %, {lat}; load {r["loadavg_1min"]}{extra}', flush=True)
+
+
+def wait_answers(target: Target, sent: dict, seq0: int, timeout: float = 30.0) -> bool:
+    """Publish fields at 20 Hz until the target answers one (its start-up is over)."""
+    deadline = time.time() + timeout
+    k = 0
+    while time.time() < deadline:
+        seq = seq0 + k
+        sent[seq] = time.perf_counter()
+        target.pub.publish(mag.np_to_field([0.0, 0.012, -0.004], tm.ns_to_stamp(seq), 'world'))
+        time.sleep(0.05)
+        if target.received[target.last]:
+            return True
+        k += 1
+    return False
+
+
+def measure(executor: str, rates, seconds: float, block: float, domain: int) -> dict:
+    s = SCENARIO
+    params = api.scenario_node_values(s)
+    extra = ['--executor', executor]
+    with Bringup(domain) as b:
+        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace='bench', params=params,
+                extra_args=extra)
+        b.start('echo_node', 'bench.echo_node', namespace='bench_echo', extra_args=extra)
+        rclpy.init()
+        client = rclpy.create_node('latency_client')
+        echo = Target(client, 'echo', 'bench_echo', {'echo/pose': PoseStamped}, 'echo/pose')
+        est = Target(client, 'estimator', 'bench', ESTIMATE_TOPICS, LAST, {'prb/markers': MarkerArray})
+        gpub = client.create_publisher(Float64MultiArray, '/bench/field_gradient', 10)
+        cpub = client.create_publisher(PoseArray, '/bench/constraints', LATCHED)
+        ex = rclpy.executors.SingleThreadedExecutor()
+        ex.add_node(client)
+        spin = threading.Thread(target=ex.spin, daemon=True)
+        spin.start()
+        try:
+            P = np.array([c['position'] for c in s['contacts']])
+            cpub.publish(geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base'))
+            deadline = time.time() + 30
+            while gpub.get_subscription_count() == 0 and time.time() < deadline:
+                time.sleep(0.05)
+            for _ in range(3):
+                gpub.publish(mag.np_to_gradient(np.reshape(s['field_gradient'], (3, 3))))
+                time.sleep(0.1)
+            sent = {}
+            for t, seq0 in ((echo, 900_000_000), (est, 910_000_000)):
+                if not wait_answers(t, sent, seq0):
+                    raise SystemExit(f'{t.name} never answered; log:\n' + b.log_text(
+                        'bench/estimator_node' if t is est else 'bench_echo/echo_node'))
+            for t in (echo, est):                         # warm-up at the highest rate
+                run_block(t, max(rates), 1.0, sent, 920_000_000 + (t is est) * 5_000_000)
+            out = {}
+            seq0 = 1_000_000
+            for rate in rates:
+                blocks = {'echo': [], 'estimator': []}
+                n_blocks = max(1, int(round(seconds / block)))
+                for _ in range(n_blocks):
+                    for t in (echo, est):
+                        blocks[t.name].append(run_block(t, rate, seconds / n_blocks, sent, seq0))
+                        seq0 += 10_000_000
+                res = {t.name: summarize(t, blocks[t.name], sent, seconds) for t in (echo, est)}
+                e, m = res['echo'], res['estimator']
+                res['estimator_answered_vs_echo'] = m['answered_fraction'] / max(e['answered_fraction'], 1e-12)
+                if e['latency']['n'] and m['latency']['n']:
+                    res['median_difference_ms'] = m['latency']['median_ms'] - e['latency']['median_ms']
+                out[f'{rate:g}'] = res
+                print_row(rate, 'echo', e)
+                print_row(rate, 'estimator', m)
+                print(f'  {rate:6.0f} Hz: estimator answered {100 * res["estimator_answered_vs_echo"]:.2f} % of what '
+                      f'the echo answered; median difference '
+                      f'{res.get("median_difference_ms", float("nan")):.3f} ms', flush=True)
+        finally:
+            ex.shutdown()
+            client.destroy_node()
+            rclpy.shutdown()
+    return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--seconds', type=float, default=60.0)
-    ap.add_argument('--rates', default='200,400,800,1600')
-    ap.add_argument('--rate-seconds', type=float, default=10.0)
+    ap.add_argument('--rates', default='100,1000', help='field rates, Hz (comma separated)')
+    ap.add_argument('--seconds', type=float, default=20.0, help='per rate and node')
+    ap.add_argument('--block', type=float, default=5.0, help='seconds of one turn of a node')
+    ap.add_argument('--executor', default=None, help='executor of both nodes (default: the nodes\' default)')
+    ap.add_argument('--executors', default=None,
+                    help='compare executors: comma-separated names, each measured in its own bringup')
+    benchlib.add_json_argument(ap, 'bench_estimator_latency')
     args = ap.parse_args(argv)
+    from prb_estimator.nodes.common import DEFAULT_EXECUTOR, EXECUTORS
+    names = (args.executors.split(',') if args.executors else [args.executor or DEFAULT_EXECUTOR])
+    for n in names:
+        if n not in EXECUTORS:
+            print(f'[error] executor {n!r} is not one of {", ".join(EXECUTORS)}', file=sys.stderr)
+            return 2
+    rates = [float(r) for r in args.rates.split(',') if r]
+    run = benchlib.Run('bench_estimator_latency', argv if argv is not None else sys.argv[1:])
     domain = int(os.environ['ROS_DOMAIN_ID'])
-    s = SCENARIO
-    params = api.scenario_node_values(s)
-    with Bringup(domain) as b:
-        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace='bench', params=params)
-        rclpy.init()
-        node = rclpy.create_node('latency_bench')
-        received, sent = {}, {}
-
-        def on_wrench(msg):
-            received[tm.stamp_to_ns(msg.header.stamp)] = time.perf_counter()
-        node.create_subscription(WrenchStamped, '/bench/prb/contact_2/wrench', on_wrench, 100)
-        diag = {}
-
-        def on_diag(msg):
-            for st in msg.status:
-                if 'bench/estimator_node' in st.name:
-                    diag.update({kv.key: int(kv.value) for kv in st.values if kv.key in ('estimates', 'coalesced_inputs')})
-        node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
-        pub = node.create_publisher(MagneticField, '/bench/field', 10)
-        gpub = node.create_publisher(Float64MultiArray, '/bench/field_gradient', 10)
-        cpub = node.create_publisher(PoseArray, '/bench/constraints', LATCHED)
-        ex = rclpy.executors.SingleThreadedExecutor()
-        ex.add_node(node)
-        spin = threading.Thread(target=ex.spin, daemon=True)
-        spin.start()
-        P = np.array([c['position'] for c in s['contacts']])
-        cpub.publish(geo.np_to_pose_array(P, np.stack([np.eye(3)] * 2), tm.ns_to_stamp(0), 'prb_base'))
-        deadline = time.time() + 20
-        while (pub.get_subscription_count() == 0 or gpub.get_subscription_count() == 0) and time.time() < deadline:
-            time.sleep(0.05)
-        gpub.publish(mag.np_to_gradient(np.reshape(s['field_gradient'], (3, 3))))
-        time.sleep(1.0)
-        # warm-up
-        run_rate(node, pub, 50, 1.0, received, sent, 10_000_000)
-        jit = timer_jitter(100, min(10.0, args.seconds))
-        print(f'baseline, this machine: a bare 100 Hz sleep loop (no ROS) has periods median {np.median(jit):.2f} ms, '
-              f'p99 {np.percentile(jit, 99):.2f} ms, max {jit.max():.2f} ms (scheduling stalls bound every latency here)')
-        c0 = dict(diag)
-        seqs = run_rate(node, pub, 100, args.seconds, received, sent, 1)
-        summarize(f'100 Hz for {args.seconds:.0f} s', seqs, sent, received, seqs[-1] - seqs[0] + 1 if seqs else 0)
-        time.sleep(1.2)
-        print(f'  estimator diagnostics over that run: estimates +{diag.get("estimates", 0) - c0.get("estimates", 0)}, '
-              f'coalesced +{diag.get("coalesced_inputs", 0) - c0.get("coalesced_inputs", 0)} (newest field taken)')
-        best = 100
-        seq0 = 20_000_000
-        for r in [float(v) for v in args.rates.split(',') if v]:
-            seqs = run_rate(node, pub, r, args.rate_seconds, received, sent, seq0)
-            seq0 += 10_000_000
-            if summarize(f'{r:.0f} Hz for {args.rate_seconds:.0f} s', seqs, sent, received,
-                         seqs[-1] - seqs[0] + 1 if seqs else 0) >= 0.99:
-                best = r
-            else:
-                break
-        print(f'highest rate sustained (>= 99 % answered): {best:.0f} Hz')
-        ex.shutdown()
-        node.destroy_node()
-        rclpy.shutdown()
+    results = {'default_executor': DEFAULT_EXECUTOR, 'executors': {}}
+    for n in names:
+        print(f'executor {n}: {args.seconds:g} s per rate and node in blocks of {args.block:g} s', flush=True)
+        results['executors'][n] = measure(n, rates, args.seconds, args.block, domain)
+    run.write(results, args.json)
     return 0
 
 

@@ -75,3 +75,14 @@ def test_quaternions_of_half_turns_and_random_rotations(axis):
     Q = rotation_to_quaternion(R)
     np.testing.assert_allclose(quaternion_to_rotation(Q), R, atol=1e-14)
     assert np.all(Q[:, 3] >= 0)
+
+
+def test_executor_option_is_taken_before_ros_args_and_a_bad_name_exits_2(capsys):
+    from prb_estimator.nodes.common import DEFAULT_EXECUTOR, run_node, take_executor_option
+    assert take_executor_option(['x', '--executor', 'events', '--ros-args', '-r', 'a:=b']) == \
+        ('events', ['x', '--ros-args', '-r', 'a:=b'])
+    assert take_executor_option(['x', '--executor=multi']) == ('multi', ['x'])
+    assert take_executor_option(['x', '--ros-args', '--executor', 'y']) == \
+        (DEFAULT_EXECUTOR, ['x', '--ros-args', '--executor', 'y'])
+    assert run_node(lambda: None, ['x', '--executor', 'fast']) == 2
+    assert 'must be one of single, events, multi' in capsys.readouterr().err

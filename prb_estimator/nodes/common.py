@@ -141,6 +141,36 @@ def merge_parameter_changes(values: dict, params, specs) -> tuple[dict | None, s
         return None, str(exc)
 
 
+EXECUTORS = ('single', 'events', 'multi')
+DEFAULT_EXECUTOR = 'single'     # chosen by bench/bench_estimator_latency.py --executors (README figures)
+
+
+def make_executor(name: str):
+    """'single': rclpy's SingleThreadedExecutor; 'events': rclpy.experimental.EventsExecutor (C++);
+    'multi': MultiThreadedExecutor with two threads. Call after rclpy.init."""
+    if name == 'single':
+        return SingleThreadedExecutor()
+    if name == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    if name == 'multi':
+        from rclpy.executors import MultiThreadedExecutor
+        return MultiThreadedExecutor(2)
+    raise ParameterError(f'--executor must be one of {", ".join(EXECUTORS)}, got {name!r}')
+
+
+def take_executor_option(argv: list) -> tuple[str, list]:
+    """(executor name, argv without it) from a `--executor NAME` before any --ros-args."""
+    argv = list(argv)
+    end = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
+    for i, a in enumerate(argv[:end]):
+        if a == '--executor' or a.startswith('--executor='):
+            name = a.split('=', 1)[1] if '=' in a else (argv[i + 1] if i + 1 < end else '')
+            del argv[i:i + (1 if '=' in a else 2)]
+            return name, argv
+    return DEFAULT_EXECUTOR, argv
+
+
 def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None) -> int:
     """rclpy.init, build the node, spin until SIGINT/SIGTERM, then shut down cleanly.
 
@@ -149,15 +179,20 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None)
     could land inside a C++ call and surface as a RuntimeError); the spin wakes every 0.1 s to
     see it, and the node's optional ``on_shutdown()`` then runs with a valid context (for
     example to publish zero coil currents). A ParameterError at
-    construction exits with status 2 and the message. `executor_factory` (called after
-    rclpy.init) builds another executor, e.g. ``lambda: MultiThreadedExecutor(2)``."""
+    construction exits with status 2 and the message. The executor is DEFAULT_EXECUTOR, or the
+    one named by a `--executor NAME` argument (see :func:`make_executor`), or what
+    `executor_factory` (called after rclpy.init) builds."""
+    name, args = take_executor_option(sys.argv if args is None else args)
+    if name not in EXECUTORS:
+        print(f'[error] --executor must be one of {", ".join(EXECUTORS)}, got {name!r}', file=sys.stderr)
+        return 2
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     node = None
     code = 0
-    executor = executor_factory() if executor_factory is not None else SingleThreadedExecutor()
+    executor = executor_factory() if executor_factory is not None else make_executor(name)
     try:
         node = node_factory()
         gc.collect()

@@ -1,0 +1,44 @@
+"""The latency benchmark's baseline: a node that does nothing but answer each `field` message
+with a PoseStamped carrying the field's stamp on `echo/pose`, with the estimator's QoS (sensor
+data in, reliable out) and the same node main loop (run_node, the same executor), so the bench
+measures what DDS, rclpy and the machine cost before any estimation.
+
+    .venv/bin/python -m bench.echo_node [--executor NAME] --ros-args -r __ns:=/bench_echo
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data  # noqa: E402
+from sensor_msgs.msg import MagneticField  # noqa: E402
+
+from prb_estimator.nodes.common import run_node  # noqa: E402
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+
+class EchoNode(Node):
+    def __init__(self):
+        super().__init__('echo_node')
+        self.pub = self.create_publisher(PoseStamped, 'echo/pose', RELIABLE)
+        self.out = PoseStamped()
+        self.out.header.frame_id = 'prb_base'
+        self.out.pose.orientation.w = 1.0
+        self.create_subscription(MagneticField, 'field', self.on_field, qos_profile_sensor_data)
+
+    def on_field(self, msg: MagneticField) -> None:
+        self.out.header.stamp = msg.header.stamp
+        self.pub.publish(self.out)
+
+
+def main(args=None) -> int:
+    return run_node(EchoNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -27,6 +27,7 @@
     solver_tolerance: 1.0e-09   # scaled equilibrium residual (rad; fraction of L)
     solver_max_iterations: 30   # Newton iterations per solve
     marker_force_scale: 0.1   # m/N; force arrow length in markers
+    marker_rate: 30.0   # Hz; prb/markers at most this often, by field stamp (a display needs no more; every other output has the field rate); 0 = with every estimate
     diagnostics_period: 1.0   # s; diagnostics publish period [read-only]
     mode: constraints   # 'constraints': fixture positions from `constraints`; 'tracked_shape': contact forces fitted to tracker/shape (fixture positions unknown); 'fused': one weighted least-squares (MAP) problem over joints, contact forces and fixture positions with constraints (constraint_sigma), tracker/shape (shape_sigma), field and gradient; publishes force covariances [read-only]
     constraint_sigma: 0.0002   # m; fused mode: sigma of each measured fixture position (held directions); 0 = exact

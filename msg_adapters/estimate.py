@@ -1,7 +1,8 @@
 """estimator_node's messages ↔ the estimator session (prb_estimator.session), shared by the node
 and the offline replay (prb_estimator.bag.replay): both feed every input message through
-:data:`FEED` and publish exactly the messages of :func:`estimate_messages`, so a replayed bag
-holds what the live node would publish.
+:data:`FEED` and publish exactly the bytes of :class:`EstimateMessages` (the messages of
+:func:`estimate_messages`, serialized from templates refilled in bulk), so a replayed bag holds
+what the live node would publish.
 
 An input without a frame_id is taken as `world` for the field (and its gradient) and as
 `prb_base` for constraints and the tracked shape (interfaces.md)."""
@@ -9,8 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from msg_adapters import geometry as geo, magnetic as mag, markers, time as tm
+from rclpy.serialization import serialize_message
+
+from msg_adapters import geometry as geo, magnetic as mag, markers, serialized, time as tm
 from prb_estimator.frames import BASE_FRAME, WORLD_FRAME
+from prb_estimator.screw import rotation_to_quaternion
 from prb_estimator.session import EstimatorSession, Rejection, SessionEstimate
 
 MARKERS_TOPIC = 'prb/markers'
@@ -84,3 +88,59 @@ def estimate_messages(result: SessionEstimate, force_scale: float, markers_too: 
             forces=list(zip(result.contact_points, est.contact_forces[:n_fix])), force_scale=force_scale,
             force_covariances=None if cov is None else cov[:n_fix])))
     return out
+
+
+class EstimateMessages:
+    """The messages of :func:`estimate_messages` as the bytes to publish (Publisher.publish and
+    the bag writer take them), at a fraction of the cost: the wrenches, tip pose and shape are
+    serialized templates refilled in bulk (msg_adapters.serialized; every quaternion of an
+    estimate from one vectorised call), so no message object is built at the field's rate. The
+    markers are built as messages, and only when due: at most one per `marker_period_s` of
+    field-stamp time (0: with every estimate), so live and replay throttle alike."""
+
+    def __init__(self, marker_period_s: float = 0.0):
+        self.marker_period_ns = int(round(max(0.0, float(marker_period_s)) * 1e9))
+        self._last_markers_ns = None
+        self._wrench = serialized.wrench_stamped_template(BASE_FRAME)
+        self._pose = serialized.pose_stamped_template(BASE_FRAME)
+        self._paths = {}
+        self._w = np.zeros(6)
+
+    def markers_due(self, stamp_ns: int) -> bool:
+        """True when the markers of an estimate stamped `stamp_ns` are to be published (a stamp
+        older than the last markers' starts the period again)."""
+        last = self._last_markers_ns
+        return last is None or not 0 <= stamp_ns - last < self.marker_period_ns
+
+    def serialized(self, result: SessionEstimate, force_scale: float, markers_too: bool = True) -> list:
+        """[(relative topic, bytes)] in :func:`estimate_messages`' order; the markers only when
+        asked and due."""
+        f, est = BASE_FRAME, result.estimate
+        stamp = tm.ns_to_stamp(result.stamp_ns)
+        n_fix = len(est.contact_forces)
+        w = self._w
+        w[3:] = 0.0
+        out = []
+        for k in range(n_fix):
+            w[:3] = est.contact_forces[k]
+            out.append((contact_topic(k + 1), self._wrench.fill(stamp, w)))
+        cov = getattr(est, 'force_covariance', None)            # fused estimates only
+        if cov is not None:
+            out += [(covariance_topic(k + 1), bytes(serialize_message(mag.np_to_matrix3(cov[k], 'F_i', 'F_j'))))
+                    for k in range(n_fix)]
+        w[:3], w[3:] = est.tip_force, est.tip_moment
+        out.append(('prb/tip_wrench', self._wrench.fill(stamp, w)))
+        P = est.shape_points
+        Q = rotation_to_quaternion(np.concatenate([est.tip_rotation[None], est.shape_frames]))
+        out.append(('prb/tip_pose', self._pose.fill(stamp, np.concatenate([est.tip_position, Q[0]]))))
+        path = self._paths.get(len(P))
+        if path is None:
+            path = self._paths[len(P)] = serialized.path_template(f, len(P))
+        out.append(('prb/shape', path.fill(stamp, np.hstack([P, Q[1:]]).ravel())))
+        if markers_too and self.markers_due(result.stamp_ns):
+            self._last_markers_ns = result.stamp_ns
+            out.append((MARKERS_TOPIC, bytes(serialize_message(markers.shape_markers(
+                stamp, f, shape=P, joints=est.joint_positions,
+                forces=list(zip(result.contact_points, est.contact_forces[:n_fix])), force_scale=force_scale,
+                force_covariances=None if cov is None else cov[:n_fix])))))
+        return out

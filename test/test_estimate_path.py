@@ -5,7 +5,7 @@ import pytest
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Path
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 
 from msg_adapters import geometry as geo, serialized
 from prb_estimator.model import shape
@@ -86,3 +86,57 @@ def test_executor_option_is_taken_before_ros_args_and_a_bad_name_exits_2(capsys)
         (DEFAULT_EXECUTOR, ['x', '--ros-args', '--executor', 'y'])
     assert run_node(lambda: None, ['x', '--executor', 'fast']) == 2
     assert 'must be one of single, events, multi' in capsys.readouterr().err
+
+
+def _session_results(n, mode='constraints', step_ns=1_000_000):
+    """n estimates of the example scenario, stamps step_ns apart (a slowly turning field)."""
+    import json
+    from pathlib import Path as P_
+
+    from prb_estimator.bag.replay import load_values
+    from prb_estimator.cli import api
+    from prb_estimator.session import EstimatorSession, SessionEstimate, settings_from_values
+    sc = json.loads((P_(__file__).resolve().parent.parent / 'config/example_scenario.json').read_text())
+    ses = EstimatorSession(settings_from_values(load_values(None, {**api.scenario_node_values(sc), 'mode': mode})))
+    P = np.array([c['position'] for c in sc['contacts']])
+    ses.on_constraints(P, np.stack([np.eye(3)] * len(P)), 'prb_base')
+    ses.on_gradient(np.reshape(sc['field_gradient'], (3, 3)))
+    if mode == 'fused':
+        e, kw = api.scenario_estimator(sc)
+        ses.on_tracked_shape(e.estimate(**kw).shape_points, 'prb_base', 0, 0.0)
+    out = []
+    for k in range(n):
+        a = 0.01 * k
+        res = ses.on_field(np.array(sc['field']) * [1, np.cos(a), 1], 'prb_base', 1 + k * step_ns, 0.0)
+        assert isinstance(res, SessionEstimate), res
+        out.append(res)
+    return out
+
+
+@pytest.mark.parametrize('mode', ['constraints', 'fused'])
+def test_serialized_estimate_messages_are_the_estimate_messages(mode):
+    from msg_adapters.estimate import EstimateMessages, estimate_messages
+    from visualization_msgs.msg import MarkerArray
+    from std_msgs.msg import Float64MultiArray
+    types = {'prb/tip_pose': PoseStamped, 'prb/shape': Path, 'prb/markers': MarkerArray}
+    msgs = EstimateMessages(0.0)
+    for res in _session_results(3, mode):
+        ref = estimate_messages(res, 0.1, markers_too=True)
+        got = msgs.serialized(res, 0.1, markers_too=True)
+        assert [t for t, _ in got] == [t for t, _ in ref]
+        for (topic, data), (_, m) in zip(got, ref):
+            cls = types.get(topic, Float64MultiArray if 'covariance' in topic else WrenchStamped)
+            assert deserialize_message(data, cls) == deserialize_message(serialize_message(m), cls), topic
+
+
+def test_markers_follow_marker_rate_by_stamp_and_every_other_output_every_estimate():
+    from msg_adapters.estimate import EstimateMessages
+    msgs = EstimateMessages(1 / 30)                  # 30 Hz markers for 1 kHz estimates
+    results = _session_results(100, step_ns=1_000_000)
+    topics = [[t for t, _ in msgs.serialized(r, 0.1)] for r in results]
+    with_markers = [k for k, ts in enumerate(topics) if 'prb/markers' in ts]
+    assert with_markers == [0, 34, 68]                # 1/30 s = 33.3 ms: every 34th 1-ms stamp
+    assert all(ts[:5] == ['prb/contact_1/wrench', 'prb/contact_2/wrench', 'prb/tip_wrench', 'prb/tip_pose',
+                          'prb/shape'] for ts in topics)
+    assert 'prb/markers' in [t for t, _ in msgs.serialized(results[0], 0.1)]   # an older stamp restarts
+    assert all('prb/markers' not in [t for t, _ in msgs.serialized(r, 0.1, markers_too=False)] for r in results)

@@ -1,7 +1,8 @@
 """Run the estimator offline over a recorded bag, faster than real time, through the same
 object as estimator_node: an :class:`EstimatorSession` fed message by message through
-msg_adapters.estimate.FEED (receipt time = log time), its estimates turned into messages by
-`estimate_messages`; a new bag gets the estimates beside the inputs.
+msg_adapters.estimate.FEED (receipt time = log time), its estimates turned into serialized
+messages by `EstimateMessages` (markers throttled to `marker_rate` by stamp, as live); a new bag
+gets the estimates beside the inputs.
 
 Order: fields are processed in header-stamp order ('stamp', the default) or in log order
 ('log'); before each field, the gradient, constraints and tracked shape that had been received
@@ -22,9 +23,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rclpy.serialization import serialize_message
 
-from msg_adapters.estimate import FEED, estimate_messages
+from msg_adapters.estimate import FEED, EstimateMessages
 from prb_estimator.bag.errors import BagError
 from prb_estimator.bag.reader import BagReader, header_stamp_ns
 from prb_estimator.bag.topics import (FLOAT64_ARRAY, INPUT_TOPICS, MARKER_ARRAY, PATH, POSE_STAMPED, WRENCH_STAMPED,
@@ -136,6 +136,8 @@ def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None
     t_start = time.perf_counter()
     values = load_values() if values is None else values
     session = session_from_values(values)      # refuses bad parameters before touching the bag
+    rate = float(values.get('marker_rate', 0.0))
+    messages = EstimateMessages(1.0 / rate if rate > 0 else 0.0)
     with BagReader(in_bag, allow_truncated=allow_truncated) as reader:
         ns = detect_namespace(reader.topics) if namespace is None else namespace
         names = {k: resolve(k, ns) for k in INPUT_TOPICS}
@@ -181,8 +183,8 @@ def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None
                     rej = None
                     stats.solve_s += res.estimate.solve_time
                     out_ns = log_ns + int(round(res.estimate.solve_time * 1e9))
-                    for rel, m in estimate_messages(res, values['marker_force_scale'], markers_too=markers):
-                        outputs.append((out_ns, len(outputs), resolve(rel, ns), rel, serialize_message(m)))
+                    for rel, data in messages.serialized(res, values['marker_force_scale'], markers_too=markers):
+                        outputs.append((out_ns, len(outputs), resolve(rel, ns), rel, data))
                 elif res.estimate is not None:
                     stats.solve_s += res.estimate.solve_time
                 stats.frame_times.append(time.perf_counter() - tf)

@@ -20,7 +20,7 @@ from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
-from msg_adapters.estimate import FEED, MARKERS_TOPIC, contact_topic, covariance_topic, estimate_messages
+from msg_adapters.estimate import FEED, MARKERS_TOPIC, EstimateMessages, contact_topic, covariance_topic
 from prb_estimator.diagnostics import OK, STALE, WARN, RateMeter, Stats
 from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema,
                                         merge_parameter_changes, run_node)
@@ -40,7 +40,7 @@ class EstimatorNode(Node):
         super().__init__('estimator_node')
         self.values = declare_schema(self, SCHEMA)
         self.session = EstimatorSession(self._settings(self.values))
-        self._path_msg = None
+        self.messages = EstimateMessages(self._marker_period(self.values))
         self.rate = RateMeter(5.0)
         self.solve_ms = Stats()
         self.last_residual, self.last_iterations = float('nan'), 0
@@ -50,6 +50,7 @@ class EstimatorNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, 'prb/markers', RELIABLE)
         self.pub_contacts = []
         self.pub_covariances = []
+        self._pubs_by_topic = {}
         self.last_cost = None
         self._ensure_contact_publishers(len(self.session.config.contact_arc_lengths))
         self.create_subscription(MagneticField, 'field', self.on_field, qos_profile_sensor_data)
@@ -67,6 +68,11 @@ class EstimatorNode(Node):
                                f'contacts at {list(self.values["contact_arc_lengths"])} m')
 
     # -- configuration -----------------------------------------------------------------------------
+    @staticmethod
+    def _marker_period(values) -> float:
+        rate = float(values['marker_rate'])
+        return 1.0 / rate if rate > 0 else 0.0
+
     @staticmethod
     def _settings(values):
         try:
@@ -88,6 +94,7 @@ class EstimatorNode(Node):
                 self.session.settings.tracked_shape_timeout:
             self.session.reconfigure(settings)
         self.values = values
+        self.messages.marker_period_ns = int(round(self._marker_period(values) * 1e9))
         return SetParametersResult(successful=True)
 
     def _ensure_contact_publishers(self, n: int) -> None:
@@ -133,16 +140,18 @@ class EstimatorNode(Node):
         self._publish(res)
 
     def _publish(self, result) -> None:
-        pubs = dict(zip((contact_topic(k + 1) for k in range(len(self.pub_contacts))), self.pub_contacts))
-        pubs.update(zip((covariance_topic(k + 1) for k in range(len(self.pub_covariances))), self.pub_covariances))
-        pubs.update({'prb/tip_wrench': self.pub_tip_wrench, 'prb/tip_pose': self.pub_tip_pose,
-                     'prb/shape': self.pub_shape, MARKERS_TOPIC: self.pub_markers})
-        for topic, msg in estimate_messages(result, self.values['marker_force_scale'],
-                                            markers_too=self.pub_markers.get_subscription_count() > 0,
-                                            reuse_path=self._path_msg):
-            pubs[topic].publish(msg)            # serialised here, so the Path object can be refilled
-            if topic == 'prb/shape':
-                self._path_msg = msg
+        """Every output of the estimate as serialized bytes (EstimateMessages), published raw; the
+        markers only with a subscriber and at most at marker_rate."""
+        pubs = self._pubs_by_topic
+        if len(pubs) != len(self.pub_contacts) + len(self.pub_covariances) + 4:
+            pubs = self._pubs_by_topic = dict(zip((contact_topic(k + 1) for k in range(len(self.pub_contacts))),
+                                               self.pub_contacts))
+            pubs.update(zip((covariance_topic(k + 1) for k in range(len(self.pub_covariances))), self.pub_covariances))
+            pubs.update({'prb/tip_wrench': self.pub_tip_wrench, 'prb/tip_pose': self.pub_tip_pose,
+                         'prb/shape': self.pub_shape, MARKERS_TOPIC: self.pub_markers})
+        for topic, data in self.messages.serialized(result, self.values['marker_force_scale'],
+                                                    markers_too=self.pub_markers.get_subscription_count() > 0):
+            pubs[topic].publish(data)
 
     # -- diagnostics -------------------------------------------------------------------------------
     def diagnose(self, st) -> None:

@@ -34,6 +34,8 @@ PARAMS = [
     Param('solver_tolerance', 1e-9, 'scaled equilibrium residual (rad; fraction of L)', (1e-14, 1e-3)),
     Param('solver_max_iterations', 30, 'Newton iterations per solve', (1, 1000)),
     Param('marker_force_scale', 0.1, 'force arrow length in markers', (0.0, 100.0), unit='m/N'),
+    Param('marker_rate', 30.0, 'prb/markers at most this often, by field stamp (a display needs no more; every '
+          'other output has the field rate); 0 = with every estimate', (0.0, 100000.0), unit='Hz'),
     Param('diagnostics_period', 1.0, 'diagnostics publish period', (0.01, 60.0), read_only=True, unit='s'),
     Param('mode', 'constraints', "'constraints': fixture positions from `constraints`; 'tracked_shape': "
           "contact forces fitted to tracker/shape (fixture positions unknown); 'fused': one weighted "
@@ -50,7 +52,7 @@ PARAMS = [
 ]
 
 # parameters that are not part of the manipulator model (a change does not rebuild it)
-NOT_MODEL = {'field_timeout', 'marker_force_scale', 'diagnostics_period', 'tracked_shape_timeout'}
+NOT_MODEL = {'field_timeout', 'marker_force_scale', 'marker_rate', 'diagnostics_period', 'tracked_shape_timeout'}
 # the estimator's own estimation settings (not shared with tip_controller_node's model)
 ESTIMATION = {'mode', 'constraint_sigma', 'shape_sigma'}
 

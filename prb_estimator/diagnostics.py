@@ -83,3 +83,67 @@ class Stats:
             return math.nan
         xs = sorted(self._x)
         return xs[min(len(xs) - 1, int(round(q / 100.0 * (len(xs) - 1))))]
+
+
+@dataclass
+class _Reason:
+    level: int
+    message: str
+    count: int = 0            # rejections of this reason since start
+    last: float = -math.inf   # time of the newest one
+    logged: float = -math.inf  # time of the last log line
+    unlogged: int = 0         # rejections since that log line
+
+
+class RejectionLog:
+    """Rejected inputs, told truthfully: each rejection raises the diagnostic summary to its
+    level for `hold` seconds after the newest one of its reason and names that reason (every
+    reason separately, so a later, milder one never hides an earlier one), and log lines are
+    throttled per reason (one line per `log_period` seconds and reason, saying how many were
+    not logged). Pure: the caller passes the clock (monotonic seconds). A node keeps one."""
+
+    def __init__(self, hold: float = 5.0, log_period: float = 2.0, max_reasons: int = 64):
+        self.hold, self.log_period, self.max_reasons = float(hold), float(log_period), int(max_reasons)
+        self._reasons: dict[str, _Reason] = {}
+        self.total = 0
+
+    def record(self, reason: str, message: str, level: int = WARN, now: float = 0.0) -> str | None:
+        """Note one rejection (`reason`: a short stable key such as 'bad_gradient'; `message`:
+        the one-line text). Returns the log line to write now, or None while its reason is
+        throttled."""
+        r = self._reasons.get(reason)
+        if r is None:
+            if len(self._reasons) >= self.max_reasons:      # forget the stalest reason
+                del self._reasons[min(self._reasons, key=lambda k: self._reasons[k].last)]
+            r = self._reasons[reason] = _Reason(int(level), str(message))
+        r.level, r.message = int(level), str(message)
+        r.count += 1
+        r.last = now
+        self.total += 1
+        if now - r.logged < self.log_period:
+            r.unlogged += 1
+            return None
+        line = f'[{reason}] {message}' + (f' ({r.unlogged} more not logged)' if r.unlogged else '')
+        r.logged, r.unlogged = now, 0
+        return line
+
+    def active(self, now: float) -> list[tuple[str, int, str, int]]:
+        """(reason, level, message, count) of the reasons rejected within the hold, worst first."""
+        out = [(k, r.level, r.message, r.count) for k, r in self._reasons.items() if now - r.last <= self.hold]
+        return sorted(out, key=lambda e: -e[1])
+
+    def count(self, reason: str) -> int:
+        r = self._reasons.get(reason)
+        return 0 if r is None else r.count
+
+    def report(self, st: Status, now: float, shown=()) -> None:
+        """Merge every active reason into `st`'s summary (except those in `shown`, already in it)
+        and add the counts per reason."""
+        st.add('rejected_total', self.total)
+        for k, r in self._reasons.items():
+            st.add(f'rejected.{k}', r.count)
+        for k, level, message, _ in self.active(now):
+            if k in shown:
+                continue
+            ago = now - self._reasons[k].last
+            st.merge_summary(level, f'{message} (rejected {ago:.1f} s ago)' if ago >= 0.05 else message)

@@ -312,6 +312,7 @@ class EstimatorSession:
                                                                 'tracker/shape'))
         self.counters = Counters()
         self.problem: Rejection | None = None     # the last rejection until an estimate or good constraints
+        self.standing: dict[str, Rejection] = {}  # per input: its rejection until a good one of it arrives
         self.last: SessionEstimate | None = None
 
     # -- configuration --------------------------------------------------------------------------------
@@ -338,9 +339,11 @@ class EstimatorSession:
                     self.constraints = self._constraints_to_base(P, R, frame)
                 except (ValueError, FrameError) as exc:
                     self.constraints = None
-                    out.append(self._record(Rejection(Reason.CONSTRAINTS_DO_NOT_FIT,
-                                                      f'constraints do not fit the new parameters: {exc}',
-                                                      'constraints', stamp)))
+                    rej = self._record(Rejection(Reason.CONSTRAINTS_DO_NOT_FIT,
+                                                 f'constraints do not fit the new parameters: {exc}',
+                                                 'constraints', stamp))
+                    self.standing['constraints'] = rej
+                    out.append(rej)
         return out
 
     def reset_inputs(self) -> None:
@@ -348,6 +351,7 @@ class EstimatorSession:
         with self._lock:
             self.gradient = np.zeros((3, 3))
             self.constraints = self.tracked = self._constraints_raw = None
+            self.standing.clear()
             for k in self.received:
                 self.received[k] = None
 
@@ -367,7 +371,9 @@ class EstimatorSession:
         quaternion). Rejected constraints clear the previous ones (no estimate from stale fixtures)."""
         if name == 'constraints':
             self.constraints = self._constraints_raw = None
-        return self._record(Rejection(_BAD_INPUT[name], f'{name} rejected: {text}', name, stamp_ns))
+        rej = self._record(Rejection(_BAD_INPUT[name], f'{name} rejected: {text}', name, stamp_ns))
+        self.standing[name] = rej
+        return rej
 
     def solver_failed(self, text: str, stamp_ns: int | None = None) -> Rejection:
         """The estimate raised something the mode did not expect (the adapter caught it)."""
@@ -382,6 +388,7 @@ class EstimatorSession:
         with self._lock:
             self.gradient = G.reshape(3, 3).copy()
             self.received['field_gradient'] = received
+            self.standing.pop('field_gradient', None)
         return None
 
     def _constraints_to_base(self, P, R, frame) -> list:
@@ -416,6 +423,7 @@ class EstimatorSession:
             self.received['constraints'] = received
             if self.problem is not None and self.problem.input == 'constraints':
                 self.problem = None
+            self.standing.pop('constraints', None)
         return None
 
     def on_tracked_shape(self, points, frame: str, stamp_ns: int | None = None,
@@ -431,6 +439,7 @@ class EstimatorSession:
         with self._lock:
             self.tracked = Pb
             self.received['tracker/shape'] = received
+            self.standing.pop('tracker/shape', None)
         return None
 
     # -- the estimate ---------------------------------------------------------------------------------
@@ -449,6 +458,7 @@ class EstimatorSession:
         B = np.asarray(B, dtype=float)
         if B.shape != (3,) or not np.all(np.isfinite(B)):
             return self.reject_input('field', 'field is NaN or infinite', stamp_ns)
+        self.standing.pop('field', None)
         with self._lock:
             inputs, mode, base = self._snapshot(), self.mode, self.base
         try:
@@ -466,7 +476,9 @@ class EstimatorSession:
             inputs.tracked = None
         why = mode.waiting_for(inputs)
         if why is not None:
-            return self._record(Rejection(Reason.WAITING, f'field not used: {why}', 'field', stamp_ns))
+            causes = '; '.join(r.text for r in list(self.standing.values()) if r.input != 'field')
+            return self._record(Rejection(Reason.WAITING, f'field not used: {why}' + (f' ({causes})' if causes else ''),
+                                          'field', stamp_ns))
         try:
             est = mode.estimate(inputs, Bb, Gb)
         except (ValueError, np.linalg.LinAlgError) as exc:

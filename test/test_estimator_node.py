@@ -1,5 +1,6 @@
 """estimator_node in its own process, a test client in this one, over real DDS (issue 4)."""
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -106,3 +107,62 @@ def test_bad_input_gives_a_diagnostic_and_no_wrench(estimator, rclpy_node):
     c.pub_field.publish(mag.np_to_field(SCENARIO['field'], tm.ns_to_stamp(79), 'world'))
     assert spin_until(rclpy_node, lambda: any(tm.stamp_to_ns(w.header.stamp) == 79 for w in c.wrenches[1]), 10)
     assert not estimator.dead()
+
+
+def test_each_rejection_sets_the_summary_level_and_names_its_reason(estimator, rclpy_node):
+    """Issue 19: a rejected gradient reaches the summary (WARN) even while estimates go on; a
+    rejected constraints message stays the ERROR it is once fields arrive (not replaced by
+    'waiting for constraints'); a NaN field is an ERROR; each clears only after its hold."""
+    c = Client(rclpy_node)
+    c.send_scenario()
+    stamp = [100]
+
+    def field():
+        stamp[0] += 1
+        c.pub_field.publish(mag.np_to_field(SCENARIO['field'], tm.ns_to_stamp(stamp[0]), 'world'))
+        return stamp[0]
+
+    def summary_after(pred, timeout=10):
+        """The first estimator status that satisfies pred, among those published from now on."""
+        start = len(c.diag)
+        found = []
+        spin_until(rclpy_node, lambda: found or found.extend(
+            s for a in c.diag[start:] for s in a.status if 'estimator' in s.name and 'est_test' in s.name and pred(s)),
+            timeout)
+        return found[0] if found else None
+
+    n = field()
+    assert spin_until(rclpy_node, lambda: any(tm.stamp_to_ns(w.header.stamp) == n for w in c.wrenches[1]), 10)
+    c.pub_grad.publish(Float64MultiArray(data=[0.0] * 8))                  # eight values: refused
+    spin_for(rclpy_node, 0.2)
+    n = field()                                                            # estimates go on (old gradient)
+    assert spin_until(rclpy_node, lambda: any(tm.stamp_to_ns(w.header.stamp) == n for w in c.wrenches[1]), 10)
+    st = summary_after(lambda s: 'field_gradient rejected' in s.message)
+    assert st is not None and st.level[0] == 1, 'a rejected gradient is a WARN in the summary'
+    # unreachable constraints: ERROR, and still the named ERROR while fields keep arriving
+    c.pub_con.publish(geo.np_to_pose_array(np.array([[0.0, 0.04, 0.0], [0.06, 0.0, 0.0]]),
+                                           np.stack([np.eye(3)] * 2), tm.ns_to_stamp(0), 'prb_base'))
+    for _ in range(5):
+        field()
+        spin_for(rclpy_node, 0.1)
+    st = summary_after(lambda s: s.level[0] == 2 and 'unreachable' in s.message)
+    assert st is not None, [s.message for s in c.estimator_diag()[-3:]]
+    assert 'waiting for constraints' in st.message or 'constraints rejected' in st.message
+    vals = {kv.key: kv.value for kv in st.values}
+    assert int(vals['rejected.bad_constraints']) >= 1 and int(vals['rejected.waiting_for_input']) >= 1
+    # a NaN field: ERROR naming it
+    c.pub_field.publish(mag.np_to_field([np.nan, 0.0, 0.0], tm.ns_to_stamp(999), 'world'))
+    assert summary_after(lambda s: s.level[0] == 2 and 'NaN' in s.message) is not None
+    # good inputs again: estimates at once, the summary back to OK once every hold has passed
+    c.send_scenario()
+    n = field()
+    assert spin_until(rclpy_node, lambda: any(tm.stamp_to_ns(w.header.stamp) == n for w in c.wrenches[1]), 10)
+    start, t_good = len(c.diag), time.monotonic()
+    ok = []
+    while not ok and time.monotonic() - t_good < 12:        # fields keep coming (not stale)
+        field()
+        spin_for(rclpy_node, 0.1)
+        ok = [s for a in c.diag[start:] for s in a.status if 'est_test' in s.name and s.level[0] == 0]
+    assert ok and ok[0].message == 'estimating', [s.message for s in c.estimator_diag()[-3:]]
+    assert time.monotonic() - t_good > 3.0, 'the hold kept the summary raised for a while'
+

@@ -21,7 +21,7 @@ from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from msg_adapters.estimate import FEED, MARKERS_TOPIC, EstimateMessages, contact_topic, covariance_topic
-from prb_estimator.diagnostics import OK, STALE, WARN, RateMeter, Stats
+from prb_estimator.diagnostics import OK, STALE, WARN, RateMeter, RejectionLog, Stats
 from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema,
                                         merge_parameter_changes, run_node)
 from prb_estimator.parameters.estimator_node import NOT_MODEL, SCHEMA
@@ -32,6 +32,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
                      history=HistoryPolicy.KEEP_LAST)
 
 PARAMS = SCHEMA.params
+REJECTION_HOLD = 5.0      # s a rejection keeps the summary at its level after the newest one of its reason
 MODEL_KEYS = set(SCHEMA.names) - NOT_MODEL
 
 
@@ -41,6 +42,7 @@ class EstimatorNode(Node):
         self.values = declare_schema(self, SCHEMA)
         self.session = EstimatorSession(self._settings(self.values))
         self.messages = EstimateMessages(self._marker_period(self.values))
+        self.rejections = RejectionLog(hold=REJECTION_HOLD, log_period=2.0)   # every reason shown, logged apart
         self.rate = RateMeter(5.0)
         self.solve_ms = Stats()
         self.last_residual, self.last_iterations = float('nan'), 0
@@ -120,7 +122,9 @@ class EstimatorNode(Node):
 
     def _log_rejection(self, rej: Rejection | None) -> None:
         if rej is not None:
-            self.get_logger().warn(f'[{rej.code}] {rej.text}', throttle_duration_sec=2.0)
+            line = self.rejections.record(rej.code, rej.text, rej.level, self._now())
+            if line is not None:
+                self.get_logger().warn(line)
 
     # -- the solve ---------------------------------------------------------------------------------
     def _process(self, item) -> None:
@@ -179,14 +183,16 @@ class EstimatorNode(Node):
             st.merge_summary(STALE if ok else WARN, 'no field received yet')
         elif ages['field'] > self.values['field_timeout']:
             st.merge_summary(WARN, f'field is stale ({ages["field"]:.2f} s old)')
+        standing = list(ses.standing.values())      # inputs refused and not replaced by a good one
+        for rej in standing:
+            st.merge_summary(rej.level, rej.text)
+        self.rejections.report(st, now, shown={r.code for r in standing})   # every reason within the hold
         problem = ses.problem
         if problem is not None:
-            st.merge_summary(problem.level, problem.text)
             st.add('last_rejection', problem.code)
 
     def _worker_error(self, exc: Exception) -> None:
-        rej = self.session.solver_failed(f'estimate failed: {type(exc).__name__}: {exc}')
-        self.get_logger().error(rej.text, throttle_duration_sec=2.0)
+        self._log_rejection(self.session.solver_failed(f'estimate failed: {type(exc).__name__}: {exc}'))
 
     def on_shutdown(self) -> None:
         self.worker.stop()

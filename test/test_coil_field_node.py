@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip('rclpy')
+import rclpy  # a pinned dependency: a broken install must fail here, not skip
 
 from builtin_interfaces.msg import Time                               # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray                        # noqa: E402

@@ -90,3 +90,15 @@ def test_the_checker_catches_what_breaks_the_layering():
         assert len(got) == n, (mod, src, got)
     assert imports('from . import x\nfrom ..model import chain', 'prb_estimator.fitting.fit') == \
         [['prb_estimator.fitting', 'prb_estimator.fitting.x'], ['prb_estimator.model', 'prb_estimator.model.chain']]
+
+
+def test_no_test_skips_over_its_own_package():
+    """An import error of our own modules must fail a test, never turn it into a skip."""
+    found = []
+    for path in sorted((ROOT / 'test').glob('*.py')):
+        for n in ast.walk(ast.parse(path.read_text())):
+            if isinstance(n, ast.Call) and getattr(n.func, 'attr', '') == 'importorskip' and n.args \
+                    and isinstance(n.args[0], ast.Constant) and str(n.args[0].value).split('.')[0] in \
+                    ('prb_estimator', 'msg_adapters', 'rclpy'):
+                found.append(f'{path.name}:{n.lineno} importorskip({n.args[0].value!r})')
+    assert not found, found

@@ -32,5 +32,9 @@
     mode: constraints   # 'constraints': fixture positions from `constraints`; 'tracked_shape': contact forces fitted to tracker/shape (fixture positions unknown); 'fused': one weighted least-squares (MAP) problem over joints, contact forces and fixture positions with constraints (constraint_sigma), tracker/shape (shape_sigma), field and gradient; publishes force covariances [read-only]
     constraint_sigma: 0.0002   # m; fused mode: sigma of each measured fixture position (held directions); 0 = exact
     shape_sigma: 0.0001   # m; fused mode: sigma of each tracked shape point
+    shape_offset_sigma: 0.0005   # m; fused mode: prior sigma of an unknown rigid offset of the tracked shape (camera calibration error); 0 = none
+    shape_rotation_sigma: 0.005   # rad; fused mode: prior sigma of an unknown small rotation of the tracked shape about the base; 0 = none
+    field_sigma: 0.02   # fused mode: relative 1-sigma error of the field and gradient (coil model, |μ|), in the force covariance
+    stiffness_sigma: 0.03   # fused mode: relative 1-sigma error of EI (after calibration), in the force covariance
     dipole_tilt: [0.0, 0.0]   # rad; tilt of the dipole from the tip x axis: rotation about the tip y, then z (from `prb calibrate`)
     tracked_shape_timeout: 0.5   # s; tracked_shape mode: a measured shape older than this is not used

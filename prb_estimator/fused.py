@@ -33,7 +33,9 @@ from scipy.linalg import null_space
 
 from prb_estimator.manipulator import HELD_YZ, Estimate, ManipulatorConfig
 from prb_estimator.model.chain import Chain, cross
+from prb_estimator.screw import skew
 from prb_estimator.model.equilibrium import Equilibrium, Fixture, Loads, MagneticTip, SolverOptions, solve
+from prb_estimator.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.model.shape import shape_poses
 from prb_estimator.shape_fit import sample_at_arc_lengths
 
@@ -63,6 +65,14 @@ class Measurements:
     tip_force: np.ndarray | None = None                   # known tip load besides the magnet (N, N·m)
     tip_moment: np.ndarray | None = None
     magnet: bool = True                                    # False: no magnetic or weight load (known tip loads only)
+    # registration of the tracked shape (camera calibration error): an unknown rigid offset t and
+    # small rotation ω about the base, m' = m + ω × m + t, with these prior sigmas (0: none)
+    shape_offset_sigma: float = 0.0                        # m
+    shape_rotation_sigma: float = 0.0                      # rad
+    # load uncertainty for the covariance only (relative, 1σ): the field and gradient (coil model,
+    # |μ|) and the joint stiffnesses (EI)
+    field_sigma: float = 0.0
+    stiffness_sigma: float = 0.0
 
 
 @dataclass
@@ -94,6 +104,10 @@ def validate_measurements(meas: Measurements, n_contacts: int) -> None:
             f = np.asarray(c.force, dtype=float)
             if f.shape != (3,) or not np.all(np.isfinite(f)) or not (math.isfinite(c.force_sigma) and c.force_sigma > 0):
                 raise ValueError(f'contact {k + 1}: force must be 3 finite values with a positive sigma')
+    for name in ('shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma'):
+        v = getattr(meas, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f'{name} must be finite and ≥ 0, got {v}')
     if meas.tracked_shape is not None:
         P = np.asarray(meas.tracked_shape, dtype=float)
         if P.ndim != 2 or P.shape[1] != 3 or len(P) < 5 or not np.all(np.isfinite(P)):
@@ -138,14 +152,24 @@ class FusedEstimator:
             raise ValueError('tip force and moment must be finite')
         return Equilibrium(self.chain, Loads(forces=F, moments=M, magnet=mag, fixtures=fixtures))
 
+    @staticmethod
+    def n_registration(meas: Measurements) -> int:
+        """Unknowns of the tracked shape's registration: offset (3) and rotation (3) when asked."""
+        if meas.tracked_shape is None:
+            return 0
+        return 3 * (meas.shape_offset_sigma > 0) + 3 * (meas.shape_rotation_sigma > 0)
+
     def residuals(self, eq: Equilibrium, meas: Measurements, z: np.ndarray, targets, jacobian: bool = True):
-        """(g, G, e, E) at scaled unknowns z: the hard rows g (equilibrium, exact fixtures) with
-        their Jacobian G, and the whitened measurement residuals e with Jacobian E (w.r.t. z)."""
+        """(g, G, e, E, kin) at scaled unknowns z = (Θ, λ / force scale, registration / its sigma):
+        the hard rows g (equilibrium, exact fixtures) with their Jacobian G, and the whitened
+        measurement residuals e with Jacobian E (w.r.t. z)."""
         ch, n, L = self.chain, self.chain.n_dof, self.chain.total_length
-        r, J, kin, _, _ = eq.evaluate(z[None], jacobian=jacobian)
+        Ne = eq.n_unknowns
+        N = len(z)
+        r, J, kin, _, _ = eq.evaluate(z[None, :Ne], jacobian=jacobian)
         r = r[0]
-        J = J[0] if jacobian else None
-        N = eq.n_unknowns
+        if jacobian:
+            J = np.pad(J[0], ((0, 0), (0, N - Ne)))
         hard_r, hard_J = [r[:n]], [J[:n] if jacobian else None]
         e, E = [], []
         for k, c in enumerate(meas.contacts):
@@ -157,7 +181,7 @@ class FusedEstimator:
                 e.append(r[rows] * (L / c.sigma))
                 E.append(J[rows] * (L / c.sigma) if jacobian else None)
         fs = eq.force_scale
-        lam = z[n:] * fs
+        lam = z[n:Ne] * fs
         for k, c in enumerate(meas.contacts):
             cols = slice(n + 2 * k, n + 2 * k + 2)
             if c.force is not None:                         # sensor reading, its held components
@@ -175,13 +199,30 @@ class FusedEstimator:
         if targets is not None:
             pts = kin.joints[0]
             w = 1.0 / meas.shape_sigma
-            e.append(((pts[1:] - targets) * w).ravel())
+            m_reg, Ereg = targets, []
+            i = Ne
+            if meas.shape_offset_sigma > 0:                 # m' = m + t
+                st = meas.shape_offset_sigma
+                m_reg = m_reg + z[i:i + 3] * st
+                Ereg.append((i, -np.eye(3)[None] * st))
+                i += 3
+            if meas.shape_rotation_sigma > 0:               # m' = m + ω × m: ∂(−ω × m)/∂ω = [m]×
+                sr = meas.shape_rotation_sigma
+                m_reg = m_reg + cross(np.broadcast_to(z[i:i + 3] * sr, targets.shape), targets)
+                Ereg.append((i, skew(targets) * sr))
+                i += 3
+            e.append(((pts[1:] - m_reg) * w).ravel())
             if jacobian:                                    # ∂r_p/∂Θ_i = a_i × (r_p − r_i), distal points only
                 A, Q = kin.axes[0], kin.origins[0]
                 dP = cross(A[None, :, :], pts[:, None, :] - Q[None, :, :]) * self.moves[:, :, None]
                 Es = np.zeros((len(pts) - 1, 3, N))
                 Es[:, :, :n] = np.swapaxes(dP[1:], 1, 2) * (w * eq.col_scale[:n])
+                for c0, block in Ereg:
+                    Es[:, :, c0:c0 + 3] = block * w
                 E.append(Es.reshape(-1, N))
+            e.append(z[Ne:])                                # registration priors (whitened)
+            if jacobian:
+                E.append(np.eye(N)[Ne:])
         g = np.concatenate(hard_r)
         e = np.concatenate(e) if e else np.zeros(0)
         if not jacobian:
@@ -199,7 +240,7 @@ class FusedEstimator:
         held = [f for f, c in zip(eq.loads.fixtures, meas.contacts) if c.position is not None]
         sol = solve(self.chain, Loads(eq.loads.forces, eq.loads.moments, eq.loads.magnet, held), options=self.options)
         n = self.chain.n_dof
-        z = np.zeros(eq.n_unknowns)
+        z = np.zeros(eq.n_unknowns + self.n_registration(meas))
         if not sol.converged[0]:
             sol = solve(self.chain, Loads(eq.loads.forces, eq.loads.moments, eq.loads.magnet, []), options=self.options)
             if sol.converged[0]:
@@ -219,7 +260,7 @@ class FusedEstimator:
         validate_measurements(meas, self.nc)
         eq = self._equilibrium(meas)
         targets = self._targets(meas)
-        if warm and self.z is not None and self.z.shape == (eq.n_unknowns,):
+        if warm and self.z is not None and self.z.shape == (eq.n_unknowns + self.n_registration(meas),):
             z = self.z.copy()
         else:
             z = self._cold_start(eq, meas)
@@ -230,7 +271,7 @@ class FusedEstimator:
         if ok:
             self.z = z
         self.last_residuals = e                  # whitened, at the returned point (calibration)
-        return self._result(eq, z, g, G, e, E, kin, it, ok, time.perf_counter() - t0)
+        return self._result(eq, meas, z, g, G, e, E, kin, it, ok, time.perf_counter() - t0)
 
     def _sqp(self, eq, meas, z, targets):
         n = self.chain.n_dof
@@ -275,20 +316,46 @@ class FusedEstimator:
                 break
         return z, g, G, e, E, kin, it, ok
 
-    def _result(self, eq, z, g, G, e, E, kin, it, ok, dt) -> FusedEstimate:
+    def _load_columns(self, eq: Equilibrium, meas: Measurements, x: np.ndarray, n_hard: int):
+        """Extra unknowns for the covariance only: the relative errors of the field and gradient
+        (one scale each, 1σ = field_sigma) and of the joint stiffnesses (1σ = stiffness_sigma),
+        as columns of the hard rows (∂g/∂p from the one equilibrium sensitivity) with unit priors."""
+        cols = []
+        n = self.chain.n_dof
+        if meas.field_sigma > 0 and eq.loads.magnet is not None:
+            sens = EquilibriumSensitivity(self.chain, eq.loads, x[None])
+            dG = sens.d_actuation()[0][:n, :12]             # ∂g/∂(B, G) of the unscaled joint rows
+            p = np.concatenate([np.asarray(meas.field, float).ravel(), np.asarray(meas.gradient, float).ravel()])
+            for part in (slice(0, 3), slice(3, 12)):       # d g / d(scale of B), (scale of G)
+                c = np.zeros(n_hard)
+                c[:n] = (dG[:, part] @ p[part]) * eq.row_scale[:n] * meas.field_sigma
+                cols.append(c)
+        if meas.stiffness_sigma > 0:                        # K → (1 + ε) K: scaled row Θ − τ/K gains ε τ/K = ε Θ
+            c = np.zeros(n_hard)
+            c[:n] = x[:n] * meas.stiffness_sigma
+            cols.append(c)
+        return np.stack(cols, axis=1) if cols else np.zeros((n_hard, 0))
+
+    def _result(self, eq, meas, z, g, G, e, E, kin, it, ok, dt) -> FusedEstimate:
         ch, n, nc = self.chain, self.chain.n_dof, self.nc
-        fs = eq.force_scale
-        x = z * eq.col_scale
+        Ne = eq.n_unknowns
+        x = z[:Ne] * eq.col_scale
         lam = x[n:]
         forces = np.array([np.asarray(c.held, float) @ lam[2 * k:2 * k + 2] for k, c in enumerate(eq.loads.fixtures)]
                           ).reshape(nc, 3)
-        # covariance on the equilibrium manifold: Σ_z = Z (Zᵀ EᵀE Z)⁻¹ Zᵀ
-        Z = null_space(G) if G.shape[0] else np.eye(len(z))
+        # covariance on the equilibrium manifold: Σ_z = Z (Zᵀ EᵀE Z)⁻¹ Zᵀ, with the load
+        # uncertainties as extra unknowns p (unit priors) that move the hard rows
+        P = self._load_columns(eq, meas, x, G.shape[0])
+        npar = P.shape[1]
+        Ga = np.hstack([G, P])
+        Ea = np.block([[E, np.zeros((E.shape[0], npar))], [np.zeros((npar, E.shape[1])), np.eye(npar)]])
+        Na = len(z) + npar
+        Z = null_space(Ga) if Ga.shape[0] else np.eye(Na)
         if Z.shape[1]:
-            H = Z.T @ (E.T @ E) @ Z
-            Sz = Z @ np.linalg.pinv(H, hermitian=True) @ Z.T
+            H = Z.T @ (Ea.T @ Ea) @ Z
+            Sz = (Z @ np.linalg.pinv(H, hermitian=True) @ Z.T)[:Ne, :Ne]
         else:
-            Sz = np.zeros((len(z), len(z)))
+            Sz = np.zeros((Ne, Ne))
         Sx = Sz * np.outer(eq.col_scale, eq.col_scale)
         fcov = np.zeros((nc, 3, 3))
         pcov = np.zeros((nc, 3, 3))

@@ -228,7 +228,12 @@ class FusedMode(ConstraintsMode):
     def __init__(self, settings):
         super().__init__(settings)
         self.constraint_sigma, self.shape_sigma = self.sigmas(settings)
+        self.uncertainty = self.uncertainties(settings)
         self.fused = FusedEstimator(self.config, self.options)
+
+    # the tracked shape's registration priors (m, rad) and the relative load / EI sigmas of the
+    # covariance: Measurements fields and node parameters of the same names (0 when not given)
+    UNCERTAINTY = ('shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma')
 
     @staticmethod
     def sigmas(settings) -> tuple[float, float]:
@@ -241,8 +246,17 @@ class FusedMode(ConstraintsMode):
         return sig
 
     @classmethod
+    def uncertainties(cls, settings) -> dict:
+        out = {k: float(settings.values.get(k, 0.0)) for k in cls.UNCERTAINTY}
+        for k, x in out.items():
+            if not (math.isfinite(x) and x >= 0):
+                raise ValueError(f'{k} must be finite and ≥ 0, got {x}')
+        return out
+
+    @classmethod
     def check(cls, settings) -> None:
         cls.sigmas(settings)
+        cls.uncertainties(settings)
 
     def waiting_for(self, inputs):
         if self.config.contact_arc_lengths and inputs.constraints is None and inputs.tracked is None:
@@ -262,7 +276,8 @@ class FusedMode(ConstraintsMode):
             contacts = [ContactMeasurement(p, self.constraint_sigma, h) for p, h in constraints]
         else:
             contacts = [ContactMeasurement(None, 0.0) for _ in range(nc)]
-        return Measurements(B, G, contacts, tracked, self.shape_sigma if tracked is not None else 0.0)
+        return Measurements(B, G, contacts, tracked, self.shape_sigma if tracked is not None else 0.0,
+                            **self.uncertainty)
 
 
 MODES: dict[str, type[EstimationMode]] = {}

@@ -21,7 +21,7 @@ from test_calibration import ARCS, NOMINAL, PERTURBED, SIG_C, SIG_F, SIG_S, run
 NS = '/cal'
 T0, SEC, MS = 1_700_000_000_000_000_000, 1_000_000_000, 1_000_000
 NODE = {'prb_set': 'table1', 'contact_arc_lengths': list(ARCS), 'gravity': [0.0, 0.0, -9.81],
-        'constraint_sigma': SIG_C, 'shape_sigma': SIG_S}
+        'constraint_sigma': SIG_C, 'shape_sigma': SIG_S, 'shape_offset_sigma': 0.0, 'shape_rotation_sigma': 0.0}
 
 
 def write_bag(path, frames):
@@ -74,7 +74,8 @@ def test_prb_calibrate_writes_a_params_file_the_estimator_loads(calibration_bag,
         assert d['values'][n] == pytest.approx(ref.values[n], rel=1e-6, abs=1e-9)
         assert d['sigmas'][n] == pytest.approx(ref.sigmas[n], rel=1e-4)
     got = yaml.safe_load(out.read_text())['/**/estimator_node']['ros__parameters']
-    assert set(got) == {'youngs_modulus', 'dipole_moment', 'dipole_tilt', 'magnet_mass'}
+    assert set(got) == {'youngs_modulus', 'dipole_moment', 'dipole_tilt', 'magnet_mass', 'stiffness_sigma'}
+    assert got['stiffness_sigma'] == pytest.approx(ref.sigmas['stiffness_scale'] / ref.values['stiffness_scale'])
     merged = load(SCHEMA, [pfile, out], namespace='/demo').values      # the node's loader, nominal file first
     assert merged['youngs_modulus'] == pytest.approx(300e6 * ref.values['stiffness_scale'], rel=1e-6)
     assert merged['dipole_tilt'] == pytest.approx([ref.values['dipole_tilt_y'], ref.values['dipole_tilt_z']])

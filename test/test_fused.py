@@ -48,9 +48,12 @@ def test_jacobians_match_finite_differences(truth):
     meas = measurements(truth, rng, 0.2e-3, 0.1e-3)
     meas.contacts[1].force, meas.contacts[1].force_sigma = truth['forces'][1] + 1e-3, 2e-3
     meas.contacts[0].sigma = 0.0                                   # one exact fixture: a hard row
+    meas.shape_offset_sigma, meas.shape_rotation_sigma = 0.5e-3, 5e-3   # registration unknowns
     eq = fe._equilibrium(meas)
     targets = fe._targets(meas)
-    z = fe._cold_start(eq, meas) + rng.normal(0.0, 0.02, eq.n_unknowns)
+    z = fe._cold_start(eq, meas)
+    assert len(z) == eq.n_unknowns + 6
+    z = z + rng.normal(0.0, 0.02, len(z))
     g, Gj, e, Ej, _ = fe.residuals(eq, meas, z, targets)
     h = 1e-7
     Gfd, Efd = np.zeros_like(Gj), np.zeros_like(Ej)
@@ -137,3 +140,57 @@ def test_warm_start_and_bad_input(truth):
         fe.estimate(bad)
     with pytest.raises(ValueError, match='sigma'):
         fe.estimate(Measurements(B, G, meas.contacts, meas.tracked_shape, 0.0))
+
+
+def rotated(P, w):
+    """P rotated by the small rotation vector w (exactly, Rodrigues)."""
+    th = np.linalg.norm(w)
+    k = w / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    R = np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+    return P @ R.T
+
+
+def test_registration_absorbs_a_camera_calibration_error(truth):
+    """The tracked shape shifted by 0.4 mm and turned by 4 mrad (a camera extrinsics error):
+    without registration the shape pulls the forces off (measured ~9 mN), with the rigid offset
+    and rotation as unknowns (priors 0.5 mm, 5 mrad) the error is back near the noise (~3 mN)."""
+    rng = np.random.default_rng(17)
+    err = {False: [], True: []}
+    for _ in range(5):
+        meas = measurements(truth, rng, 0.2e-3, 0.1e-3)
+        meas.tracked_shape = rotated(meas.tracked_shape, np.array([0.0, 3e-3, -2.6e-3])) + [0.1e-3, 0.3e-3, -0.25e-3]
+        for reg in (False, True):
+            meas.shape_offset_sigma, meas.shape_rotation_sigma = (0.5e-3, 5e-3) if reg else (0.0, 0.0)
+            est = FusedEstimator(config()).estimate(meas)
+            assert est.converged
+            err[reg].append(np.abs(est.contact_forces - truth['forces'])[:, 1:].mean())
+    assert np.mean(err[True]) < 5e-3 and np.mean(err[False]) > 1.8 * np.mean(err[True]), err
+
+
+def test_load_uncertainty_adds_the_sensitivity_of_the_estimate(truth):
+    """field_sigma and stiffness_sigma (relative) enter the covariance as unknown scales of the
+    field, the gradient and EI. For a tight prior the variance they add is (∂F/∂ε · σ)², with
+    ∂F/∂ε from finite differences of the whole estimate; for a wider one the data (the shape)
+    tell part of the scale, so less is added (measured: 84 % at 3 %); the estimate is unchanged."""
+    import copy
+    import dataclasses
+    meas = measurements(truth, np.random.default_rng(1), 0.2e-3, 0.1e-3)
+    base = FusedEstimator(config()).estimate(meas)
+    var0 = np.diagonal(base.force_covariance, axis1=1, axis2=2)[:, 1:]
+    d = 1e-4
+
+    def dF(m, cfg=None):
+        return (FusedEstimator(cfg or config()).estimate(m).contact_forces - base.contact_forces)[:, 1:] / d
+    mB, mG = copy.deepcopy(meas), copy.deepcopy(meas)
+    mB.field, mG.gradient = meas.field * (1 + d), meas.gradient * (1 + d)
+    field_var = dF(mB) ** 2 + dF(mG) ** 2
+    stiff_var = dF(meas, dataclasses.replace(config(), rod=RodSpec(L, E * (1 + d), I))) ** 2
+    for attr, fvar in (('field_sigma', field_var), ('stiffness_sigma', stiff_var)):
+        for sig, lo, hi in ((0.003, 0.95, 1.07), (0.03, 0.6, 0.97)):
+            m = copy.deepcopy(meas)
+            setattr(m, attr, sig)
+            est = FusedEstimator(config()).estimate(m)
+            np.testing.assert_allclose(est.contact_forces, base.contact_forces, atol=1e-12)
+            ratio = (np.diagonal(est.force_covariance, axis1=1, axis2=2)[:, 1:] - var0) / (fvar * sig ** 2)
+            assert np.all((lo < ratio) & (ratio < hi)), (attr, sig, ratio)

@@ -42,7 +42,9 @@ def test_fused_fields_in_and_out(tmp_path, rod_truth):
     for c, t in zip(s['contacts'], rod_truth['targets']):
         c['position'] = (t + [0, *rng.normal(0, 0.2e-3, 2)]).tolist()      # measured with 0.2 mm error
         c['position_sigma'] = 0.2e-3
-    s['tracked_shape'] = {'points': (rod_truth['shape'] + rng.normal(0, 0.1e-3, (25, 3))).tolist(), 'sigma': 0.1e-3}
+    s['tracked_shape'] = {'points': (rod_truth['shape'] + rng.normal(0, 0.1e-3, (25, 3))).tolist(), 'sigma': 0.1e-3,
+                          'offset_sigma': 0.5e-3, 'rotation_sigma': 5e-3}
+    s['field_sigma'] = 0.02
     code, d = run(tmp_path, s)
     assert code == 0 and d['converged']
     cov = np.array(d['contact_force_covariance'])
@@ -84,6 +86,8 @@ def test_positions_only_outputs_zero_covariance_and_its_positions(tmp_path):
     (lambda s: s['contacts'][0].update(sigma=1e-4), 'sigma'),
     (lambda s: s.update(tracked_shape={'points': [[0, 0, 0]] * 3, 'sigma': 1e-4}), 'at least 5'),
     (lambda s: s['contacts'][0].update(position_sigma=-1.0), 'position_sigma'),
+    (lambda s: s.update(tracked_shape={'points': [[0, 0, 0]] * 6, 'sigma': 1e-4, 'offset': 1}), 'offset_sigma'),
+    (lambda s: s.update(field_sigma=-0.1), 'field_sigma'),
     (lambda s: s['contacts'][0].pop('position'), 'no "position"'),
 ])
 def test_bad_fused_fields_are_refused(tmp_path, capsys, edit, word):

@@ -24,6 +24,7 @@ SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 NS = '/fused_test'
 SIGMA_C, SIGMA_S = 0.2e-3, 0.1e-3
+UNCERTAINTY = {'shape_offset_sigma': 0.5e-3, 'shape_rotation_sigma': 5e-3, 'field_sigma': 0.02, 'stiffness_sigma': 0.03}
 
 
 def tracked_shape():
@@ -36,7 +37,7 @@ def tracked_shape():
 @pytest.fixture(scope='module')
 def estimator(ros_domain_id, tmp_path_factory):
     params = {**api.scenario_node_values(SCENARIO), 'diagnostics_period': 0.2, 'mode': 'fused',
-              'constraint_sigma': SIGMA_C, 'shape_sigma': SIGMA_S, 'tracked_shape_timeout': 1.0}
+              'constraint_sigma': SIGMA_C, 'shape_sigma': SIGMA_S, 'tracked_shape_timeout': 1.0, **UNCERTAINTY}
     with Bringup(ros_domain_id, tmp_path_factory.mktemp('fused')) as b:
         b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace=NS.strip('/'), params=params)
         yield b
@@ -69,6 +70,8 @@ def test_fused_node_publishes_forces_and_covariances(estimator, rclpy_node):
         c['position_sigma'] = SIGMA_C
     s['tracked_shape'] = {'points': shape.tolist(), 'sigma': SIGMA_S}
     fe, meas = api.scenario_fused(s)
+    for k, v in UNCERTAINTY.items():
+        setattr(meas, k, v)
     ref = fe.estimate(meas)
     assert ref.converged
     for i in (1, 2):

@@ -18,10 +18,12 @@ from prb_estimator.screw import rotation_to_quaternion
 
 def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sigma: float, shape_sigma: float,
                        sensor_sigma: float | None, namespace: str | None = None, sensor_window: int = 5,
-                       max_age: float = 1.0, sensor_sign: float = -1.0) -> tuple[list, list]:
+                       max_age: float = 1.0, sensor_sign: float = -1.0,
+                       registration: tuple = (0.0, 0.0)) -> tuple[list, list]:
     """(frames, notes). Frames without a fresh field, gradient-free steps aside (gradient zero
     until one arrives, as in the node), or without a tracked shape, are left out and counted
-    in the notes. `sensor_sigma` None: the force sensors are not used."""
+    in the notes. `sensor_sigma` None: the force sensors are not used. `registration`: prior
+    sigmas (m, rad) of the tracked shape's unknown rigid offset and rotation (0: none)."""
     opts = ReportOptions(namespace=namespace, sensor_sign=sensor_sign, sensor_window=sensor_window, max_age=max_age,
                          base_pose=tuple(np.concatenate([base.position, _quat(base.rotation)])))
     with BagReader(bag_path, allow_truncated=True) as reader:
@@ -81,7 +83,8 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
                 contacts.append(ContactMeasurement(base.point_to_base(P[j], cframe),
                                                    constraint_sigma, base.rotation_to_base(R[j], cframe)[:, 1:3].copy(),
                                                    f, sensor_sigma or 0.0))
-        frames.append(Measurements(B, G, contacts, shapes.values[si[k]], shape_sigma))
+        frames.append(Measurements(B, G, contacts, shapes.values[si[k]], shape_sigma,
+                                   shape_offset_sigma=registration[0], shape_rotation_sigma=registration[1]))
     if skipped:
         notes.append(f'{skipped} of {len(t)} step(s) left out: no fresh field, tracked shape or constraints')
     if not frames:

@@ -90,10 +90,11 @@ def resolve_model(params_path=None, length=None, youngs_modulus=None, second_mom
 SCENARIO_REQUIRED = ('length', 'youngs_modulus', 'second_moment', 'prb')
 TIP_LOAD_KEYS = ('tip_force', 'tip_moment')
 FIELD_LOAD_KEYS = ('field', 'field_gradient', 'dipole_moment', 'dipole_direction', 'magnet_mass', 'gravity')
+UNCERTAINTY_KEYS = ('field_sigma', 'stiffness_sigma')     # relative 1σ of the load and of EI (fused covariance)
 SCENARIO_KEYS = SCENARIO_REQUIRED + ('contacts',) + TIP_LOAD_KEYS + FIELD_LOAD_KEYS + ('shape_points',
-                                                                                       'tracked_shape')
+                                                                                       'tracked_shape') + UNCERTAINTY_KEYS
 CONTACT_KEYS = ('arc_length', 'position', 'position_sigma')
-TRACKED_SHAPE_KEYS = ('points', 'sigma')
+TRACKED_SHAPE_KEYS = ('points', 'sigma', 'offset_sigma', 'rotation_sigma')   # the last two: registration priors
 
 
 def load_scenario(path) -> dict:
@@ -128,11 +129,17 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
         out['contacts'].append(contact)
     if 'tracked_shape' in s:
         tw = f'{where}: tracked_shape'
-        ts = check_keys(s['tracked_shape'], TRACKED_SHAPE_KEYS, tw, required=TRACKED_SHAPE_KEYS)
+        ts = check_keys(s['tracked_shape'], TRACKED_SHAPE_KEYS, tw, required=('points', 'sigma'))
         if not isinstance(ts['points'], list) or len(ts['points']) < 2:
             raise InputFileError(f'{tw}: "points" must be a list of at least two [x, y, z], got {ts["points"]!r:.60}')
         out['tracked_shape'] = {'points': [numbers(q, tw, f'points[{i}]', size=3) for i, q in enumerate(ts['points'])],
                                 'sigma': number(ts['sigma'], tw, 'sigma', positive=True)}
+        for k in ('offset_sigma', 'rotation_sigma'):
+            if k in ts:
+                out['tracked_shape'][k] = number(ts[k], tw, k, minimum=0.0)
+    for k in UNCERTAINTY_KEYS:
+        if k in s:
+            out[k] = number(s[k], where, k, minimum=0.0)
     tip = [k for k in TIP_LOAD_KEYS if k in s]
     fld = [k for k in FIELD_LOAD_KEYS if k in s]
     if tip and fld:
@@ -180,7 +187,7 @@ def _scenario_prb(prb, where: str):
 
 def scenario_is_fused(s: dict) -> bool:
     """A scenario with uncertain or unknown fixture positions or a tracked shape (fused MAP)."""
-    return 'tracked_shape' in s or any('position_sigma' in c or 'position' not in c for c in s.get('contacts', []))
+    return 'tracked_shape' in s or any(k in s for k in UNCERTAINTY_KEYS) or any('position_sigma' in c or 'position' not in c for c in s.get('contacts', []))
 
 
 def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
@@ -198,7 +205,10 @@ def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
     track, sigma = (None, 0.0) if ts is None else (np.asarray(ts['points'], dtype=float), float(ts['sigma']))
     magnet = 'field' in kwargs
     meas = Measurements(kwargs['field'] if magnet else np.zeros(3), kwargs.get('gradient', np.zeros((3, 3))),
-                        contacts, track, sigma, kwargs.get('tip_force'), kwargs.get('tip_moment'), magnet)
+                        contacts, track, sigma, kwargs.get('tip_force'), kwargs.get('tip_moment'), magnet,
+                        shape_offset_sigma=float((ts or {}).get('offset_sigma', 0.0)),
+                        shape_rotation_sigma=float((ts or {}).get('rotation_sigma', 0.0)),
+                        field_sigma=float(s.get('field_sigma', 0.0)), stiffness_sigma=float(s.get('stiffness_sigma', 0.0)))
     return FusedEstimator(cfg), meas
 
 

@@ -45,6 +45,14 @@ PARAMS = [
     Param('constraint_sigma', 0.2e-3, 'fused mode: sigma of each measured fixture position (held directions); '
           '0 = exact', (0.0, 1.0), unit='m'),
     Param('shape_sigma', 0.1e-3, 'fused mode: sigma of each tracked shape point', (1e-9, 1.0), unit='m'),
+    Param('shape_offset_sigma', 0.5e-3, 'fused mode: prior sigma of an unknown rigid offset of the tracked shape '
+          '(camera calibration error); 0 = none', (0.0, 1.0), unit='m'),
+    Param('shape_rotation_sigma', 5e-3, 'fused mode: prior sigma of an unknown small rotation of the tracked shape '
+          'about the base; 0 = none', (0.0, 1.0), unit='rad'),
+    Param('field_sigma', 0.02, 'fused mode: relative 1-sigma error of the field and gradient (coil model, |μ|), '
+          'in the force covariance', (0.0, 1.0)),
+    Param('stiffness_sigma', 0.03, 'fused mode: relative 1-sigma error of EI (after calibration), in the force '
+          'covariance', (0.0, 1.0)),
     Param('dipole_tilt', [0.0, 0.0], 'tilt of the dipole from the tip x axis: rotation about the tip y, then z '
           '(from `prb calibrate`)', (-0.5, 0.5), unit='rad', size=2),
     Param('tracked_shape_timeout', 0.5, 'tracked_shape mode: a measured shape older than this is not used',
@@ -54,7 +62,8 @@ PARAMS = [
 # parameters that are not part of the manipulator model (a change does not rebuild it)
 NOT_MODEL = {'field_timeout', 'marker_force_scale', 'marker_rate', 'diagnostics_period', 'tracked_shape_timeout'}
 # the estimator's own estimation settings (not shared with tip_controller_node's model)
-ESTIMATION = {'mode', 'constraint_sigma', 'shape_sigma'}
+ESTIMATION = {'mode', 'constraint_sigma', 'shape_sigma', 'shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma',
+              'stiffness_sigma'}
 
 
 def check_prb(values: dict) -> None:

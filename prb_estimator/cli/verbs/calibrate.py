@@ -59,7 +59,8 @@ def main(args) -> int:
         if not (math.isfinite(v) and v >= lo):
             raise ValueError(f'{name} must be finite and {"> 0" if lo else "≥ 0"}, got {v}')
     frames, notes = calibration_frames(args.bag, len(nominal.contact_arc_lengths), base, sig_c, sig_s,
-                                       None if args.no_sensors else args.sensor_sigma, args.namespace)
+                                       None if args.no_sensors else args.sensor_sigma, args.namespace,
+                                       registration=(values['shape_offset_sigma'], values['shape_rotation_sigma']))
     for n in notes:
         print(f'note: {n}')
     print(f'calibrating from {len(frames)} frame(s) of {args.bag}')
@@ -77,6 +78,7 @@ def main(args) -> int:
     print(f'chi2/dof {res.chi2_per_dof:.3f}, {res.iterations} iteration(s), '
           f'{"converged" if res.converged else "NOT converged"}, {res.solve_time:.1f} s')
     node = res.node_values(values['youngs_modulus'])
+    node['stiffness_sigma'] = float(res.sigmas['stiffness_scale'] / res.values['stiffness_scale'])
     sig = res.sigmas
     header = ('# estimator_node calibration by `prb calibrate` (load after the nominal params file)\n'
               f'# from {args.bag}: {len(frames)} frames, chi2/dof {res.chi2_per_dof:.3f}\n'

@@ -18,6 +18,7 @@
     drop_saturated: true   # do not publish frames flagged as input saturation
     input_range_mvv: 3.5   # mV/V; amplifier input range: decodes integer frames; values beyond 1.05 x range (+5 %) are corrupted frames [read-only]
     corruption_error_fraction: 0.01   # diagnostics ERROR when more than this fraction of the frames of a period is corrupted (resyncs, CRC errors, implausible values)
+    confirm_tolerance_n: 0.0   # N; publish a frame only when the next frame's force is within this of it (one frame of delay; for links without checksum: a lone corrupted frame further off is dropped; 0 = off)
     rate_tolerance: 0.1   # diagnostics WARN when the measured frame rate differs from the configured (or device-reported) rate by more than this fraction
     data_rate: 0.0   # frames/s; device data rate to set (0 = leave as is) [read-only]
     data_type: ''   # device data type to set ('' = leave) [read-only]

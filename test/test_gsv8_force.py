@@ -129,3 +129,20 @@ def test_bad_calibration_refused(bad):
 def test_bad_channels_refused(bad):
     with pytest.raises(ValueError, match='channels'):
         check_channels(bad)
+
+
+def test_confirmation_drops_a_spike_and_keeps_a_ramp():
+    p = ForceProcessor(np.eye(3), [1, 2, 3], confirm_tolerance_n=0.01)
+    p.set_frame_rate(1000.0)
+    ramp = np.c_[np.arange(20) * 0.004, np.zeros(20), np.zeros(20)]          # 4 mN per frame < 10 mN
+    spiked = ramp.copy()
+    spiked[10, 0] += 0.5                                                        # one corrupted frame
+    t, F = p.process(frames(ramp[:7]), 10**12)
+    t2, F2 = p.process(frames(ramp[7:]), 10**12 + 13 * 10**6)
+    assert len(F) + len(F2) == 19 and p.unconfirmed == 0                        # the newest waits
+    np.testing.assert_allclose(np.vstack((F, F2)), ramp[:19])
+    assert np.all(np.diff(np.r_[t, t2]) > 0)
+    q = ForceProcessor(np.eye(3), [1, 2, 3], confirm_tolerance_n=0.01)
+    _, G = q.process(frames(spiked), 10**12)
+    assert q.unconfirmed == 2 and len(G) == 17                                  # the spike and the frame before it
+    assert np.abs(G[:, 0] - np.delete(ramp[:19, 0], [9, 10])).max() < 1e-12

@@ -7,8 +7,9 @@ Truth: every frame carries the same bridge signals u, so every published force m
   CRC.
 - With CRC, no corrupted frame becomes a wrench: none is more than 20 mN off.
 - Without CRC a bit flip inside a value that stays within the input range cannot be recognised
-  (nothing in the frame says it is wrong); such frames are counted here, and no wrench ever comes
-  from a value beyond the input range.
+  from the frame itself; no wrench ever comes from a value beyond the input range, and with
+  ``confirm_tolerance_n`` (a frame is published only when the next one agrees with it) none is
+  more than 20 mN off either.
 """
 import math
 import struct
@@ -44,10 +45,13 @@ def build_stream(u, crc, channels, replaced):
     return b''.join(frames)
 
 
-def run_path(stream, chunks):
+CONFIRM_N = 0.005                     # confirmation tolerance in the fuzz: 5 mN
+
+
+def run_path(stream, chunks, confirm=0.0):
     """The stream through the transport's parser and the node's ForceProcessor, read in chunks."""
     parser = P.StreamParser(RANGE, kinds=(P.MEASUREMENT, P.RESPONSE))
-    proc = ForceProcessor(C, CHANNELS, input_range_mvv=RANGE)
+    proc = ForceProcessor(C, CHANNELS, input_range_mvv=RANGE, confirm_tolerance_n=confirm)
     proc.set_frame_rate(1000.0)
     out, pos, t = [], 0, 10**12
     for n in chunks:
@@ -114,16 +118,24 @@ def test_bit_flips_without_crc_give_no_implausible_wrench(u, channels, chunks, b
     assert np.all(np.abs(U) <= LIMIT * (1 + 1e-9)), np.abs(U).max()
 
 
-def campaign(crc, examples=400, seed=1):
+@FLIPS
+@FUZZ
+def test_bit_flips_without_crc_but_confirmed_give_no_wrong_wrench(u, channels, chunks, bits, replaced):
+    F, _, _ = run_path(flip(build_stream(u, False, channels, replaced), bits), chunks, confirm=CONFIRM_N)
+    err = np.abs(F - C @ np.asarray(u, float)).max(axis=1) if len(F) else np.zeros(0)
+    assert np.all(err <= TOL_N), f'{int(np.sum(err > TOL_N))} wrong wrenches, worst {err.max():.3g} N'
+
+
+def campaign(crc, examples=400, seed=1, confirm=0.0):
     """Counts for the report: random streams with 10 bit flips each (no value replacements)."""
     rng = np.random.default_rng(seed)
     n = dict(examples=examples, flips=0, frames=0, published=0, wrong=0, crc_errors=0, implausible=0,
-             resyncs=0, worst_n=0.0)
+             unconfirmed=0, resyncs=0, worst_n=0.0)
     for _ in range(examples):
         u = rng.uniform(-3, 3, 3).astype(np.float32).astype(float)
         stream = build_stream(u, crc, 8, {})
         bits = rng.integers(0, 8 * len(stream), 10)
-        F, stats, proc = run_path(flip(stream, bits), rng.integers(1, 200, 40))
+        F, stats, proc = run_path(flip(stream, bits), rng.integers(1, 200, 40), confirm)
         err = np.abs(F - C @ u).max(axis=1)
         n['flips'] += len(bits)
         n['frames'] += N_FRAMES
@@ -133,19 +145,23 @@ def campaign(crc, examples=400, seed=1):
         n['crc_errors'] += stats.crc_errors
         n['resyncs'] += stats.resyncs
         n['implausible'] += proc.invalid
+        n['unconfirmed'] += proc.unconfirmed
     return n
 
 
-@pytest.mark.parametrize('crc', [True, False], ids=['crc', 'no-crc'])
-def test_flip_campaign_counts(crc):
-    n = campaign(crc, examples=150)
-    print(f'\nGSV-8 fuzz campaign, {"with" if crc else "without"} CRC: {n}')
+@pytest.mark.parametrize('crc, confirm', [(True, 0.0), (False, 0.0), (False, CONFIRM_N)],
+                         ids=['crc', 'no-crc', 'no-crc-confirmed'])
+def test_flip_campaign_counts(crc, confirm):
+    n = campaign(crc, examples=150, confirm=confirm)
+    print(f'\nGSV-8 fuzz campaign, {"with" if crc else "without"} CRC, confirm_tolerance_n {confirm:g}: {n}')
+    if crc or confirm:
+        assert n['wrong'] == 0
     if crc:
-        assert n['wrong'] == 0 and n['crc_errors'] > 0.5 * n['flips']    # most flips hit a frame's CRC
+        assert n['crc_errors'] > 0.5 * n['flips']                       # most flips hit a frame's CRC
     else:
-        # in-range corruption is invisible without a checksum; range-breaking flips are caught
+        # range-breaking flips are caught; in-range ones only by confirmation
         assert n['implausible'] > 0 and n['worst_n'] < 16.8 * 2 * LIMIT
-    assert n['published'] > 0.75 * n['frames']
+    assert n['published'] > 0.7 * n['frames']
 
 
 def test_nan_payload_bytes_are_invalid_not_crashes():

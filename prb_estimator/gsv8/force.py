@@ -8,7 +8,9 @@ Plausibility: the amplifier cannot output more than 1.05 × its input range (it 
 flags saturation), so a selected value beyond ``plausible_limit_mvv`` = 1.05 × input range ×
 (1 + PLAUSIBLE_MARGIN) — or not finite — comes from a corrupted frame (a bit flip without a
 checksum) and is counted as implausible, never turned into a force. Corruption that stays inside
-the range cannot be recognised without the checksum interface.
+the range cannot be recognised from one frame without the checksum interface; for such links,
+``confirm_tolerance_n`` > 0 publishes a frame only when the next frame's force is within that
+tolerance of it (one frame of delay): a lone corrupted frame further off is then dropped.
 """
 from __future__ import annotations
 
@@ -56,7 +58,8 @@ class ForceProcessor:
     """
 
     def __init__(self, calibration, channels: Sequence[int], *, cutoff_hz: float = 0.0,
-                 publish_rate: float = 0.0, drop_saturated: bool = True, input_range_mvv: float = 3.5):
+                 publish_rate: float = 0.0, drop_saturated: bool = True, input_range_mvv: float = 3.5,
+                 confirm_tolerance_n: float = 0.0):
         self._lock = threading.Lock()
         self.C = check_calibration(calibration)
         self.idx = check_channels(channels)
@@ -70,6 +73,8 @@ class ForceProcessor:
             raise ValueError(f'input_range_mvv must be a finite value > 0 mV/V, got {input_range_mvv}')
         self.input_range_mvv = r
         self.plausible_limit_mvv = INT_FULL_SCALE * r * (1.0 + PLAUSIBLE_MARGIN)
+        self.confirm_tolerance_n = self._nonneg(confirm_tolerance_n, 'confirm_tolerance_n')
+        self._pending: Optional[tuple] = None       # (stamp, F) waiting for the next frame's confirmation
         self.frame_rate: Optional[float] = None       # device rate, frames/s
         self.offset = np.zeros(3)
         # counters
@@ -81,6 +86,7 @@ class ForceProcessor:
         self.missing_channel = 0      # frame has fewer channels than `channels` needs
         self.last_channels = 0
         self.published = 0
+        self.unconfirmed = 0          # frames the next frame did not confirm (confirm_tolerance_n)
         # state
         self._last_ns = 0
         self._y: Optional[np.ndarray] = None          # filter state (tared)
@@ -127,10 +133,17 @@ class ForceProcessor:
             self.publish_rate = r
             self._bin_n, self._bin_sum, self._bin_t0 = 0, np.zeros(3), None
 
+    def set_confirm_tolerance(self, tolerance_n: float) -> None:
+        t = self._nonneg(tolerance_n, 'confirm_tolerance_n')
+        with self._lock:
+            self.confirm_tolerance_n = t
+            self._pending = None
+
     def reset_stream(self) -> None:
-        """Forget filter and decimation state (after a reconnect)."""
+        """Forget filter, decimation and confirmation state (after a reconnect)."""
         with self._lock:
             self._y = None
+            self._pending = None
             self._bin_n, self._bin_sum, self._bin_t0 = 0, np.zeros(3), None
 
     # ---------------------------------------------------------------------- tare
@@ -221,6 +234,10 @@ class ForceProcessor:
                 stamps = last + (span * np.arange(1, k + 1, dtype=np.int64)) // k
             self._last_ns = int(stamps[-1])
             F = np.asarray(rows, dtype=float) @ self.C.T          # F = C u
+            if self.confirm_tolerance_n > 0:
+                stamps, F = self._confirm(stamps, F)
+                if len(F) == 0:
+                    return stamps, F
             if self._tare_s and not self._tare_done.is_set():
                 self._collect_tare(F, stamps)
             F = F - self.offset
@@ -230,6 +247,17 @@ class ForceProcessor:
                 stamps, F = self._decimate(F, stamps)
             self.published += len(stamps)
             return stamps, F
+
+    def _confirm(self, stamps, F):
+        """Keep frame j when frame j + 1's force is within confirm_tolerance_n (max norm) of it;
+        the newest frame waits for the next batch."""
+        if self._pending is not None:
+            stamps = np.concatenate(([self._pending[0]], stamps))
+            F = np.vstack((self._pending[1], F))
+        self._pending = (int(stamps[-1]), F[-1].copy())
+        ok = np.abs(F[1:] - F[:-1]).max(axis=1) <= self.confirm_tolerance_n
+        self.unconfirmed += int(len(ok) - ok.sum())
+        return stamps[:-1][ok], F[:-1][ok]
 
     def _lowpass(self, F, stamps):
         """First-order low-pass y += α (x − y), α = 1 − exp(−2π f_c T); T = device period

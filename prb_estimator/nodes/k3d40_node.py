@@ -8,7 +8,8 @@ the configured one, resyncs, CRC errors, implausible frames, saturation, reconne
 
 Frames whose selected values lie beyond the amplifier's input range (`input_range_mvv`, with a
 margin) are corrupted, never published; when corrupted frames exceed `corruption_error_fraction`
-of the stream, diagnostics say ERROR. A device that cannot produce the configured data (refuses
+of the stream, diagnostics say ERROR; without the checksum interface `confirm_tolerance_n`
+publishes a frame only when the next one agrees with it. A device that cannot produce the configured data (refuses
 the data type, sends too few channels, has its own matrix on) is not retried: ERROR with what
 to change.
 
@@ -60,7 +61,8 @@ class K3d40Node(Node):
             config.validate()
             self.proc = ForceProcessor(C, p['channels'], cutoff_hz=p['filter_cutoff_hz'],
                                        publish_rate=p['publish_rate'], drop_saturated=p['drop_saturated'],
-                                       input_range_mvv=p['input_range_mvv'])
+                                       input_range_mvv=p['input_range_mvv'],
+                                       confirm_tolerance_n=p['confirm_tolerance_n'])
         except ValueError as exc:
             raise ParameterError(str(exc)) from exc
         self.p = p
@@ -82,7 +84,7 @@ class K3d40Node(Node):
         self._t_prev = time.monotonic()
         self._n_prev = 0
         self._parser_prev = (0, 0)
-        self._invalid_prev = 0
+        self._invalid_prev = (0, 0)           # implausible, unconfirmed frames at the last report
         self._last_frame_crc = False
         self._serial_seen = None
         self._sat_prev = 0
@@ -219,6 +221,8 @@ class K3d40Node(Node):
                     self.corruption_error_fraction = float(v)
                 elif name == 'rate_tolerance':
                     self.rate_tolerance = float(v)
+                elif name == 'confirm_tolerance_n':
+                    self.proc.set_confirm_tolerance(v)
                 elif name == 'frame_id':
                     self.frame_id = str(v)
                 elif name == 'drop_saturated':
@@ -235,8 +239,9 @@ class K3d40Node(Node):
         rate = (pr.frames - self._n_prev) / dt
         d_resync, d_crc = ps.resyncs - self._parser_prev[0], ps.crc_errors - self._parser_prev[1]
         d_sat = pr.saturated - self._sat_prev
-        d_frames, d_invalid = pr.frames - self._n_prev, pr.invalid - self._invalid_prev
-        self._invalid_prev = pr.invalid
+        d_frames = pr.frames - self._n_prev
+        d_invalid, d_unconf = pr.invalid - self._invalid_prev[0], pr.unconfirmed - self._invalid_prev[1]
+        self._invalid_prev = (pr.invalid, pr.unconfirmed)
         self._t_prev, self._n_prev = now, pr.frames
         if pr.frame_rate is None and tr.state == STREAMING and rate > 0 and now - ts.last_connect_time > dt:
             pr.set_frame_rate(rate)              # the device did not tell: use the measured rate
@@ -277,16 +282,17 @@ class K3d40Node(Node):
         if d_sat:
             st.merge_summary(WARN, f'input saturated on {d_sat} frames'
                              + (' (not published)' if pr.drop_saturated else ''))
-        d_corrupt = d_resync + d_crc + d_invalid
+        d_corrupt = d_resync + d_crc + d_invalid + d_unconf
         if d_corrupt:
             frac = d_corrupt / max(1, d_frames + d_resync + d_crc)
-            text = (f'{d_resync} resyncs, {d_crc} CRC errors, {d_invalid} implausible frames since last report '
-                    f'({100 * frac:.2g} % of the stream)')
+            text = (f'{d_resync} resyncs, {d_crc} CRC errors, {d_invalid} implausible'
+                    + (f', {d_unconf} unconfirmed' if pr.confirm_tolerance_n else '')
+                    + f' frames since last report ({100 * frac:.2g} % of the stream)')
             if frac > self.corruption_error_fraction:
                 st.merge_summary(ERROR, text + ': the link corrupts data (cable, interference)'
                                  + ('' if ps.crc_errors or self._checked_stream() else
                                     '; without checksums corruption inside the input range goes unseen: '
-                                    'use the checksum interface'))
+                                    'use the checksum interface (or confirm_tolerance_n)'))
             else:
                 st.merge_summary(WARN, text)
         ident = tr.identity
@@ -310,6 +316,7 @@ class K3d40Node(Node):
         st.add('saturated frames', pr.saturated)
         st.add('multi-axis errors', pr.multi_axis_errors)
         st.add('implausible frames', pr.invalid)
+        st.add('unconfirmed frames', pr.unconfirmed)
         st.add('changed answers (0x01)', ts.changed_answers)
         st.add('frames missing a channel', pr.missing_channel)
         st.add('connects', ts.connects)

@@ -28,6 +28,9 @@ PARAMS = [
           'beyond 1.05 x range (+5 %) are corrupted frames', (1e-3, 100.0), read_only=True, unit='mV/V'),
     Param('corruption_error_fraction', 0.01, 'diagnostics ERROR when more than this fraction of the frames '
           'of a period is corrupted (resyncs, CRC errors, implausible values)', (0.0, 1.0)),
+    Param('confirm_tolerance_n', 0.0, 'publish a frame only when the next frame\'s force is within this of it '
+          '(one frame of delay; for links without checksum: a lone corrupted frame further off is dropped; '
+          '0 = off)', (0.0, 1e4), unit='N'),
     Param('rate_tolerance', 0.1, 'diagnostics WARN when the measured frame rate differs from the configured '
           '(or device-reported) rate by more than this fraction', (0.001, 10.0)),
     Param('data_rate', 0.0, 'device data rate to set (0 = leave as is)', (0.0, 48000.0), read_only=True,

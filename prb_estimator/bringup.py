@@ -68,6 +68,12 @@ class Bringup:
         self.procs[key] = proc
         return proc
 
+    def start_node(self, spec) -> subprocess.Popen:
+        """Start one node of a lab graph (prb_estimator.lab_graph.NodeSpec): its config file,
+        then its parameters, its namespace and remappings."""
+        return self.start(spec.name, spec.module, namespace=spec.namespace or None, params=spec.params or None,
+                          params_file=spec.config, remaps=spec.remaps or None)
+
     def log_text(self, key: str) -> str:
         p = self.log_dir / f'{key.replace("/", "_")}.log'
         return p.read_text(errors='replace') if p.exists() else ''

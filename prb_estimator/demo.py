@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
+from prb_estimator import lab_graph
 from prb_estimator.bringup import Bringup
+from prb_estimator.model import catheter
 from prb_estimator.sim.experiment import paper_sequence
 
-CONFIG = Path(__file__).resolve().parent.parent / 'config'
-BASE_POSE = [-0.08, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]       # prb_base in world: the tip near the coils' centre
-CONTACTS = [0.030, 0.060]
+CONTACTS = list(catheter.CONTACT_ARC_LENGTHS)
 
 
 @dataclass
@@ -45,29 +45,20 @@ def log(opts: DemoOptions, text: str) -> None:
 
 
 def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list[str]:
+    """Start the lab graph (prb_estimator.lab_graph.sim_lab); the K3D40 nodes once the
+    simulated rig has made its emulated sensors' links."""
     pty = out / 'pty'
-    common = {'base_pose': BASE_POSE}
-    b.start('sim_rig_node', 'prb_estimator.nodes.sim_rig_node',
-            params={**common, 'pty_dir': str(pty), 'contact_arc_lengths': CONTACTS})
-    deadline = time.monotonic() + 20
+    graph = lab_graph.sim_lab(str(pty), prb_set=opts.prb_set, contacts=CONTACTS)
     links = [pty / f'fixture_{k + 1}' for k in range(len(CONTACTS))]
-    while not all(p.exists() for p in links):
-        if time.monotonic() > deadline or b.dead():
-            raise RuntimeError('sim_rig_node did not come up:\n' + b.log_text('sim_rig_node')[-2000:])
-        time.sleep(0.05)
-    b.start('coil_field_node', 'prb_estimator.nodes.coil_field_node', params_file=CONFIG / 'coil_field.yaml',
-            params={**common, 'start_enabled': False, 'magnet_position': [0.0, 0.0, -0.013]},
-            remaps={'tip_pose': 'tracker/tip_pose'})
-    for k, link in enumerate(links):
-        b.start('k3d40_node', 'prb_estimator.nodes.k3d40_node', namespace=f'fixture_{k + 1}',
-                params_file=CONFIG / 'k3d40.yaml', params={'port': str(link), 'frame_id': f'fixture_{k + 1}'})
-    b.start('stereo_tracker_node', 'prb_estimator.nodes.stereo_tracker_node',
-            params_file=CONFIG / 'stereo_tracker.yaml', params={'tube_length': 0.082, 'image_qos': 'reliable'})
-    b.start('estimator_node', 'prb_estimator.nodes.estimator_node', params_file=CONFIG / 'estimator.yaml',
-            params={**common, 'prb_set': opts.prb_set, 'contact_arc_lengths': CONTACTS})
-    return ['sim_rig_node', 'coil_field_node', 'fixture_1/k3d40_node', 'fixture_2/k3d40_node',
-            'stereo_tracker_node', 'estimator_node']
-
+    for spec in graph:
+        if spec.executable == 'k3d40_node':
+            deadline = time.monotonic() + 20
+            while not all(p.exists() for p in links):
+                if time.monotonic() > deadline or b.dead():
+                    raise RuntimeError('sim_rig_node did not come up:\n' + b.log_text('sim_rig_node')[-2000:])
+                time.sleep(0.05)
+        b.start_node(spec)
+    return [spec.key for spec in graph]
 
 class Conductor:
     """The in-process side of the demo: recorder, experiment commands, frame marks, services."""

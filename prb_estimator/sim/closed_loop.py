@@ -40,11 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
+from prb_estimator import lab_graph
 from prb_estimator.bringup import Bringup
+from prb_estimator.model import catheter
 
-CONFIG = Path(__file__).resolve().parent.parent.parent / 'config'
-BASE_POSE = [-0.08, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]       # prb_base in world (as the demo)
-FIXTURE_ARCS = (0.030, 0.060)                            # m, the fixtures' arc lengths (as the demo)
+FIXTURE_ARCS = catheter.CONTACT_ARC_LENGTHS              # m, the fixtures' arc lengths (as the demo)
 REALISMS = ('ideal', 'lab')
 
 
@@ -100,8 +100,8 @@ def rest_fixtures() -> list[np.ndarray]:
     """Where the nominal rod rests at zero field at FIXTURE_ARCS (prb_base): where the simulated lab
     puts its fixtures (the controller itself takes them from `constraints`)."""
     from prb_estimator.rod import cosserat
-    rod = cosserat.Rod(0.082, 300e6, 6.836e-13)
-    rest = cosserat.solve(rod, tip_mass=1.52e-3, gravity=(0.0, 0.0, -9.81))
+    rod = cosserat.Rod(catheter.LENGTH, catheter.YOUNGS_MODULUS, catheter.SECOND_MOMENT)
+    rest = cosserat.solve(rod, tip_mass=catheter.MAGNET_MASS, gravity=catheter.GRAVITY)
     return list(rest.sample(FIXTURE_ARCS)[0])
 
 
@@ -111,8 +111,9 @@ def model_statics(prb_set: str = 'table1', fixtures: bool = False):
     from prb_estimator.control.tip import TipStatics
     from prb_estimator.manipulator import ManipulatorConfig
     from prb_estimator.model.params import NAMED, RodSpec
-    cfg = ManipulatorConfig(RodSpec(0.082, 300e6, 6.836e-13), NAMED[prb_set], FIXTURE_ARCS if fixtures else (),
-                            0.176, 1.52e-3, (0.0, 0.0, -9.81))
+    cfg = ManipulatorConfig(RodSpec(catheter.LENGTH, catheter.YOUNGS_MODULUS, catheter.SECOND_MOMENT), NAMED[prb_set],
+                            FIXTURE_ARCS if fixtures else (), catheter.DIPOLE_MOMENT, catheter.MAGNET_MASS,
+                            catheter.GRAVITY)
     return TipStatics(cfg, rest_fixtures() if fixtures else ())
 
 
@@ -164,47 +165,33 @@ def realism_params(opts: ClosedLoopOptions, out: Path) -> dict:
 
 
 def start_nodes(b: Bringup, out: Path, opts: ClosedLoopOptions) -> list[str]:
-    common = {'base_pose': BASE_POSE}
+    """Start the closed-loop graph (prb_estimator.lab_graph.closed_loop); with realism 'lab' the
+    coil node once the simulated rig has written the field map the lab calibrated."""
     arcs = list(FIXTURE_ARCS) if opts.fixtures else []
-    b.start('sim_rig_node', 'prb_estimator.nodes.sim_rig_node',
-            params={**common, 'pty_dir': str(out / 'pty'), 'contact_arc_lengths': arcs,
-                    'fixture_offsets': [0.0] * (3 * len(arcs)), 'camera_rate': float(opts.camera_rate),
-                    'rod_steps': int(opts.rod_steps), **realism_params(opts, out)})
-    coil = {}
-    if opts.realism == 'lab':        # the coils as the lab calibrated them: sim_rig_node writes the field map
-        field_map = out / 'field_map.npz'
-        deadline = time.monotonic() + 120
-        while not field_map.exists():
-            if time.monotonic() > deadline or b.dead():
-                raise RuntimeError(f'sim_rig_node wrote no field map {field_map} (exited: {b.dead()}); '
-                                   f'see {out / "logs"}')
-            time.sleep(0.2)
-        coil = {'field_map': str(field_map)}
-    b.start('coil_field_node', 'prb_estimator.nodes.coil_field_node', params_file=CONFIG / 'coil_field.yaml',
-            params={**common, 'start_enabled': False, 'magnet_position': [0.0, 0.0, -0.013], **coil},
-            remaps={'tip_pose': 'tracker/tip_pose'})
-    b.start('stereo_tracker_node', 'prb_estimator.nodes.stereo_tracker_node',
-            params_file=CONFIG / 'stereo_tracker.yaml', params={'tube_length': 0.082})
-    names = ['sim_rig_node', 'coil_field_node', 'stereo_tracker_node']
-    if opts.measurement == 'estimator':
-        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', params_file=CONFIG / 'estimator.yaml',
-                params={**common, 'prb_set': opts.prb_set, 'contact_arc_lengths': arcs})
-        names.append('estimator_node')
-    topic = 'tracker/tip_pose' if opts.measurement == 'tracker' else 'prb/tip_pose'
     tracker = opts.measurement == 'tracker'   # the estimator sees the field at once, the tracker the rig move
     delay = (0.7 if tracker else 0.05) if opts.actuation_delay is None else opts.actuation_delay
     spread = (0.4 if tracker else 0.05) if opts.delay_spread is None else opts.delay_spread
-    b.start('tip_controller_node', 'prb_estimator.nodes.tip_controller_node',
-            params_file=CONFIG / 'tip_controller.yaml',
-            params={**common, 'contact_arc_lengths': arcs, 'prb_set': opts.prb_set, 'measurement_topic': topic,
-                    'ki': float(opts.ki), 'kp': float(opts.kp), 'b_max': float(opts.b_max),
-                    'target_lead': float(opts.target_lead), 'actuation_delay': float(delay),
-                    'delay_spread': float(spread),
-                    'feedback': opts.feedback,
-                    'adaptive_lead': tracker if opts.adaptive_lead is None else bool(opts.adaptive_lead),
-                    'max_field_rate': float(opts.max_field_rate), 'diagnostics_period': 0.5, **opts.params})
-    return names + ['tip_controller_node']
-
+    controller = {'measurement_topic': 'tracker/tip_pose' if tracker else 'prb/tip_pose',
+                  'ki': float(opts.ki), 'kp': float(opts.kp), 'b_max': float(opts.b_max),
+                  'target_lead': float(opts.target_lead), 'actuation_delay': float(delay),
+                  'delay_spread': float(spread), 'feedback': opts.feedback,
+                  'adaptive_lead': tracker if opts.adaptive_lead is None else bool(opts.adaptive_lead),
+                  'max_field_rate': float(opts.max_field_rate), 'diagnostics_period': 0.5, **opts.params}
+    field_map = out / 'field_map.npz'
+    graph = lab_graph.closed_loop(str(out / 'pty'), opts.prb_set, opts.measurement, controller, contacts=arcs,
+                                  sim={'camera_rate': float(opts.camera_rate), 'rod_steps': int(opts.rod_steps),
+                                       **realism_params(opts, out)},
+                                  coil={'field_map': str(field_map)} if opts.realism == 'lab' else None)
+    for spec in graph:
+        if spec.executable == 'coil_field_node' and opts.realism == 'lab':
+            deadline = time.monotonic() + 120
+            while not field_map.exists():
+                if time.monotonic() > deadline or b.dead():
+                    raise RuntimeError(f'sim_rig_node wrote no field map {field_map} (exited: {b.dead()}); '
+                                       f'see {out / "logs"}')
+                time.sleep(0.2)
+        b.start_node(spec)
+    return [spec.key for spec in graph]
 
 class Conductor:
     """The in-process side: publishes the target, records tips and commands, calls `enable`."""

@@ -1,0 +1,98 @@
+"""One description of the lab graph: launch/sim_lab.launch.py starts exactly the nodes,
+namespaces, config files, parameters and remappings that `prb demo` starts (the launch file is
+run here against a stand-in `launch` / `launch_ros`, which the wheel install does not have)."""
+import runpy
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from prb_estimator import demo, lab_graph
+from prb_estimator.parameters import ParameterError
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def launch_nodes(monkeypatch) -> list[dict]:
+    """The keyword arguments of every launch_ros Node the launch file creates."""
+    made = []
+    launch = types.ModuleType('launch')
+    launch.LaunchDescription = lambda actions: list(actions)
+    actions = types.ModuleType('launch_ros.actions')
+    actions.Node = lambda **kw: made.append(kw) or kw
+    monkeypatch.setitem(sys.modules, 'launch', launch)
+    monkeypatch.setitem(sys.modules, 'launch_ros', types.ModuleType('launch_ros'))
+    monkeypatch.setitem(sys.modules, 'launch_ros.actions', actions)
+    ld = runpy.run_path(str(ROOT / 'launch' / 'sim_lab.launch.py'))['generate_launch_description']()
+    assert ld == made
+    return made
+
+
+class RecordingBringup:
+    """Bringup's interface, recording what would be started."""
+
+    def __init__(self):
+        self.started = []
+
+    def start(self, name, module, *, namespace=None, params=None, params_file=None, remaps=None, extra_args=None):
+        self.started.append(dict(name=name, module=module, namespace=namespace or '', params=dict(params or {}),
+                                 params_file=params_file, remaps=dict(remaps or {})))
+
+    def start_node(self, spec):
+        from prb_estimator.bringup import Bringup
+        Bringup.start_node(self, spec)
+
+    def dead(self):
+        return {}
+
+    def log_text(self, key):
+        return ''
+
+
+def _normal(value, pty: str):
+    if isinstance(value, str):
+        return value.replace(pty, '<pty>')
+    if isinstance(value, dict):
+        return {k: _normal(v, pty) for k, v in value.items()}
+    return value
+
+
+def test_launch_file_starts_the_demo_graph(monkeypatch, tmp_path):
+    (tmp_path / 'pty').mkdir()
+    for k in range(len(demo.CONTACTS)):
+        (tmp_path / 'pty' / f'fixture_{k + 1}').touch()
+    b = RecordingBringup()
+    keys = demo.start_nodes(b, tmp_path, demo.DemoOptions(out=tmp_path))
+    assert keys == ['sim_rig_node', 'coil_field_node', 'fixture_1/k3d40_node', 'fixture_2/k3d40_node',
+                    'stereo_tracker_node', 'estimator_node']
+    ours = sorted((s['name'], s['namespace'], str(s['params_file']), _normal(s['params'], str(tmp_path / 'pty')),
+                   s['remaps']) for s in b.started)
+    theirs = []
+    for kw in launch_nodes(monkeypatch):
+        assert kw['package'] == 'prb_estimator' and kw['executable'] == kw['name']
+        files = [p for p in kw['parameters'] if isinstance(p, str)]
+        params = [p for p in kw['parameters'] if isinstance(p, dict)]
+        assert len(files) <= 1 and len(params) <= 1 and kw['parameters'] == files + params  # file first
+        theirs.append((kw['name'], kw.get('namespace', ''), files[0] if files else 'None',
+                       _normal(params[0] if params else {}, lab_graph.PTY_DIR), dict(kw['remappings'])))
+    assert sorted(theirs) == ours
+    by_key = {(n, ns): p for n, ns, _, p, _ in ours}
+    # the demo's K3D40 nodes read the shipped file (its calibration matrix), and their ports from the rig
+    assert 'calibration_matrix' not in by_key[('k3d40_node', 'fixture_1')]
+    assert by_key[('k3d40_node', 'fixture_2')]['port'] == '<pty>/fixture_2'
+    assert by_key[('coil_field_node', '')]['magnet_position'] == lab_graph.MAGNET_START
+
+
+def test_k3d40_nodes_of_the_demo_use_the_files_calibration_matrix(tmp_path):
+    from prb_estimator.parameters.k3d40_node import REPORT_C
+    specs = [s for s in lab_graph.sim_lab(str(tmp_path)) if s.executable == 'k3d40_node']
+    assert [s.namespace for s in specs] == ['fixture_1', 'fixture_2']
+    assert all(s.values()['calibration_matrix'] == REPORT_C for s in specs)
+
+
+def test_a_wrong_graph_parameter_fails_when_the_graph_is_made():
+    with pytest.raises(ParameterError, match='prb_set'):
+        lab_graph.sim_lab(prb_set='table2')
+    with pytest.raises(ParameterError, match='image_qos'):
+        lab_graph.sim_lab(image_qos='fast')

@@ -439,6 +439,7 @@ class Gsv8Emulator:
 
     # ------------------------------------------------------------------------ commands
     def _respond(self, req: P.RequestFrame, error: int = P.ERR_OK, payload: bytes = b'') -> None:
+        # INFERRED: a request with CRC-8 is answered with CRC-8 (unless response_checksum says)
         crc = req.checksum if self.response_checksum is None else self.response_checksum
         self._queue(P.encode_response(error, payload, checksum=crc))
 

@@ -1,0 +1,145 @@
+"""The tip controller against a plant that is not its model, without ROS (issue 17): the
+Cosserat rod (prb_estimator.rod) with its stiffness, |μ|, dipole direction or gravity off the
+controller's PRB model, free or with fixtures, in a uniform field commanded `delay` steps
+earlier. The controller's model is the nominal PRB (Table 1) with the plant's fixture positions
+(as `constraints` reports them). Used by test/test_control_mismatch.py and bench/bench_control.py.
+
+The target of a step is a tip the plant reaches (its tip at a chosen field), so a controller
+that removes steady-state error must get there exactly.
+"""
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from prb_estimator.control.loop import ControllerSettings, TipController
+from prb_estimator.control.tip import TipStatics
+from prb_estimator.manipulator import ManipulatorConfig
+from prb_estimator.model.params import TABLE1, RodSpec
+from prb_estimator.rod import cosserat as rod
+
+LENGTH, YOUNGS, SECOND_MOMENT = 0.082, 300e6, 6.836e-13    # the model's rod (config/tip_controller.yaml)
+DIPOLE, MASS, GRAVITY = 0.176, 1.52e-3, np.array([0.0, 0.0, -9.81])
+FIXTURE_ARCS = (0.030, 0.060)
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """How the plant differs from the model (1.0 / 0.0 / True: as the model)."""
+
+    stiffness: float = 1.0          # E_plant / E_model
+    dipole: float = 1.0             # |μ|_plant / |μ|_model
+    tilt_deg: float = 0.0           # the plant's dipole tilted from the tube axis (towards the end's d2)
+    gravity_in_model: bool = True   # False: the plant has gravity, the model none
+    fixtures: bool = False
+
+    def label(self) -> str:
+        parts = [f'E ×{self.stiffness:g}' if self.stiffness != 1 else '',
+                 f'|μ| ×{self.dipole:g}' if self.dipole != 1 else '',
+                 f'dipole tilted {self.tilt_deg:g}°' if self.tilt_deg else '',
+                 'unmodelled gravity' if not self.gravity_in_model else '']
+        return ', '.join(p for p in parts if p) + (' (fixtures)' if self.fixtures else ' (free)')
+
+
+class RodPlant:
+    """The 'true' catheter: a Cosserat rod with the mismatch, fixtures where it rests at zero
+    field, seen `delay` steps late (commands queue)."""
+
+    def __init__(self, mismatch: Mismatch = Mismatch(), delay: int = 1, steps: int = 8):
+        m = mismatch
+        self.rod = rod.Rod(LENGTH, YOUNGS * m.stiffness, SECOND_MOMENT)
+        self.mu = DIPOLE * m.dipole
+        a = np.radians(m.tilt_deg)
+        self.direction = (np.cos(a), np.sin(a), 0.0)
+        self.steps = steps
+        rest = rod.solve(self.rod, tip_mass=MASS, gravity=GRAVITY)
+        self.held = rest.sample(FIXTURE_ARCS)[0] if m.fixtures else np.zeros((0, 3))
+        self.fixtures = [rod.Fixture(s, p) for s, p in zip(FIXTURE_ARCS, self.held)]
+        self.queue = collections.deque([np.zeros(3)] * delay)
+        self.guess = None
+
+    def tip(self, B) -> np.ndarray:
+        """The equilibrium tip (m, prb_base) in the uniform field B (T), warm-started."""
+        magnet = rod.TipMagnet(self.mu, field=np.asarray(B, dtype=float), gradient=np.zeros((3, 3)),
+                               direction=self.direction)
+        sol = rod.solve(self.rod, fixtures=self.fixtures, magnet=magnet, tip_mass=MASS, gravity=GRAVITY,
+                        steps=self.steps, tol=1e-9, initial_guess=self.guess, store_shape=False)
+        if not sol.converged[0]:
+            raise RuntimeError(f'the plant rod did not converge at B = {np.asarray(B).tolist()} T')
+        self.guess = sol
+        return sol.tip_position[0].copy()
+
+    def step(self, B) -> np.ndarray:
+        """Command B (None: no command, zero field); returns the tip of the command `delay` steps old."""
+        self.queue.append(np.zeros(3) if B is None else np.asarray(B, dtype=float))
+        return self.tip(self.queue.popleft())
+
+
+def model_for(plant: RodPlant, mismatch: Mismatch) -> TipStatics:
+    """The controller's model: nominal PRB, |μ| along the tangent, the plant's fixture positions."""
+    cfg = ManipulatorConfig(RodSpec(LENGTH, YOUNGS, SECOND_MOMENT), TABLE1, FIXTURE_ARCS if mismatch.fixtures else (),
+                            DIPOLE, MASS, tuple(GRAVITY) if mismatch.gravity_in_model else (0.0, 0.0, 0.0))
+    return TipStatics(cfg, list(plant.held))
+
+
+@dataclass
+class StepRun:
+    """One step response: times (s), commands (T; None = nothing commanded), plant tips (m)."""
+
+    t: np.ndarray
+    commands: list
+    tips: np.ndarray
+    start: np.ndarray
+    target: np.ndarray
+    controller: TipController
+    ff_miss: float = float('nan')       # m, |plant tip at the feed-forward field − target|
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def error(self) -> np.ndarray:
+        return np.linalg.norm(self.tips - self.target, axis=1)
+
+    def overshoot(self) -> float:
+        """Largest excursion past the target along the step, as a fraction of the step."""
+        step = self.target - self.start
+        u = step / np.linalg.norm(step)
+        return max(0.0, float(((self.tips - self.target) @ u).max())) / float(np.linalg.norm(step))
+
+    def settling_time(self, band: float) -> float:
+        """First time from which the error stays within band (nan if it never does)."""
+        e = self.error
+        if e[-1] > band:
+            return float('nan')
+        out = np.flatnonzero(e > band)
+        return float(self.t[out[-1] + 1] if len(out) else self.t[0])
+
+
+def run(ctl: TipController, plant: RodPlant, target, n: int, dt: float, t0: float = 0.0):
+    """n steps of dt: target, command, plant, measurement. Returns (times, commands, tips)."""
+    ts, cmds, tips = [], [], []
+    for k in range(n):
+        t = t0 + k * dt
+        ctl.set_target(target, t)
+        cmd = ctl.update(t)
+        tip = plant.step(None if cmd is None else cmd.field)
+        ctl.set_measurement(tip, t)
+        ts.append(t)
+        cmds.append(None if cmd is None else cmd.field.copy())
+        tips.append(tip)
+    return np.array(ts), cmds, np.array(tips)
+
+
+def step_response(mismatch: Mismatch, field_at_target, settings: ControllerSettings, n: int, dt: float,
+                  delay: int = 1) -> StepRun:
+    """From rest (zero field) to the plant's tip at `field_at_target` (T), n steps of dt."""
+    plant = RodPlant(mismatch, delay)
+    reference = RodPlant(mismatch, 0)
+    target = reference.tip(np.asarray(field_at_target, dtype=float))
+    start = reference.tip(np.zeros(3))
+    ctl = TipController(model_for(plant, mismatch), settings)
+    t, cmds, tips = run(ctl, plant, target, n, dt)
+    ff = ctl.st.feedforward
+    ff_miss = float(np.linalg.norm(reference.tip(ff.field) - target)) if ff is not None else float('nan')
+    return StepRun(t, cmds, tips, start, target, ctl, ff_miss)

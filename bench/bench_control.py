@@ -1,14 +1,33 @@
-"""Tip-control timings (issue 10): the IFT tip Jacobian against a finite-difference Jacobian of
-the equilibrium (the baseline), and inverse statics cold against warm-started (a moving target,
-as in the controller). Medians and p99 over repeated runs, ratios in the same run.
+"""Tip control (issues 10, 17), three parts (--only picks some):
 
-    .venv/bin/python bench/bench_control.py
+- timings: the IFT tip Jacobian against a finite-difference Jacobian of the equilibrium (the
+  baseline), and inverse statics cold against warm-started (a moving target, as in the
+  controller). Medians and p99 over repeated runs, ratios in the same run.
+- mismatch: the default controller (Smith predictor + integral) against the Cosserat rod off the
+  model (prb_estimator.sim.mismatch: stiffness ±15 %, |μ| ±5 %, tilted dipole, unmodelled
+  gravity, free and with fixtures), a step from rest, 0.2 s latency, 5 Hz measurements: the
+  feed-forward's steady error (= feedback 'none'), the error after 5/10/15 s, overshoot and the
+  time to 0.1 mm; plot bench/results/bench_control_mismatch.png.
+- closed-loop: `prb control --compare none` in the simulated lab (ideal and lab realism), the
+  10 mm circle's true-tip RMS and the step's final error, each against feedback 'none'
+  (several minutes; the pipeline runs in real time, so a loaded machine degrades it).
+
+    .venv/bin/python bench/bench_control.py [--only timings mismatch closed-loop]
+
+Results: bench/results/bench_control.json (benchlib).
 """
 from __future__ import annotations
 
+import argparse
+import os
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import benchlib  # noqa: E402
 
 from prb_estimator.control.tip import TipStatics, inverse_statics
 from prb_estimator.manipulator import ManipulatorConfig
@@ -28,7 +47,8 @@ def timed(fn, n):
     return float(np.median(t)), float(np.percentile(t, 99))
 
 
-def main() -> None:
+def timings() -> dict:
+    out = {}
     for fixtures in (False, True):
         cfg = ManipulatorConfig(ROD, TABLE1, (0.03, 0.06) if fixtures else (), 0.176, 1.52e-3, (0.0, 0.0, -9.81))
         st = TipStatics(cfg, FIXTURES if fixtures else ())
@@ -60,7 +80,90 @@ def main() -> None:
         w = timed(warm, 3)
         print(f'[{label}] inverse statics cold: median {cold[0] / 5:.1f} ms per target; warm along a path: '
               f'{w[0] / len(targets):.1f} ms per target  -> warm {cold[0] / 5 / (w[0] / len(targets)):.1f}x faster')
+        out[label] = {'jacobian_ift_median_ms': jac[0], 'jacobian_fd_median_ms': base[0],
+                      'inverse_cold_ms_per_target': cold[0] / 5, 'inverse_warm_ms_per_target': w[0] / len(targets)}
+    return out
+
+
+def mismatch(plot_path: Path) -> dict:
+    from prb_estimator.control.loop import ControllerSettings
+    from prb_estimator.sim.mismatch import Mismatch, step_response
+    dt, delay, n = 0.2, 1, 100                     # 5 Hz, 0.2 s latency, 20 s
+    cases = [(Mismatch(stiffness=0.85), [0.0, 4e-3, 3e-3]), (Mismatch(stiffness=1.15), [0.0, 4e-3, 3e-3]),
+             (Mismatch(stiffness=0.85, fixtures=True), [0.0, 8e-3, 6e-3]),
+             (Mismatch(stiffness=1.15, fixtures=True), [0.0, 8e-3, 6e-3]),
+             (Mismatch(dipole=0.95), [0.0, -4e-3, 4e-3]), (Mismatch(dipole=1.05), [0.0, -4e-3, 4e-3]),
+             (Mismatch(tilt_deg=3.0), [0.0, -4e-3, 4e-3]), (Mismatch(tilt_deg=8.0), [0.0, -4e-3, 4e-3]),
+             (Mismatch(gravity_in_model=False), [0.0, -4e-3, 4e-3]),
+             (Mismatch(stiffness=1.15, dipole=0.95, tilt_deg=3.0, fixtures=True), [0.0, 8e-3, 6e-3])]
+    res, curves = {}, {}
+    print(f'{"plant vs model":52s} {"step":>7s} {"ff only":>8s} {"5 s":>8s} {"10 s":>8s} {"20 s":>8s} '
+          f'{"overshoot":>9s} {"to 0.1 mm":>9s}')
+    for m, B in cases:
+        t0 = time.perf_counter()
+        r = step_response(m, B, ControllerSettings(actuation_delay=delay * dt), n, dt, delay)
+        e = r.error
+        row = {'step_mm': float(np.linalg.norm(r.target - r.start)) * 1e3, 'ff_only_error_mm': r.ff_miss * 1e3,
+               'error_5s_um': float(e[int(5 / dt) - 1]) * 1e6, 'error_10s_um': float(e[int(10 / dt) - 1]) * 1e6,
+               'error_20s_um': float(e[-1]) * 1e6, 'overshoot_pct': r.overshoot() * 100,
+               'time_to_0.1mm_s': r.settling_time(1e-4), 'run_s': time.perf_counter() - t0}
+        res[m.label()] = row
+        curves[m.label()] = (r.t, e)
+        print(f'{m.label():52s} {row["step_mm"]:5.2f}mm {row["ff_only_error_mm"]:6.3f}mm {row["error_5s_um"]:6.1f}µm '
+              f'{row["error_10s_um"]:6.2f}µm {row["error_20s_um"]:6.3f}µm {row["overshoot_pct"]:8.1f}% '
+              f'{row["time_to_0.1mm_s"]:8.1f}s', flush=True)
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(9, 5.5))
+    for label, (t, e) in curves.items():
+        ax.semilogy(t, np.maximum(e, 1e-9) * 1e3, label=label, lw=1.2)
+    ax.axhline(0.1, color='gray', ls='--', lw=1)
+    ax.set(xlabel='time from the step (s)', ylabel='|plant tip − target| (mm)', ylim=(1e-5, 30),
+           title='default controller (Smith predictor + integral) vs a Cosserat rod that is not its model')
+    ax.legend(fontsize=7, loc='upper right')
+    fig.tight_layout()
+    plot_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(plot_path, dpi=110)
+    plt.close(fig)
+    print(f'plot: {plot_path}')
+    return res
+
+
+def closed_loop(out: Path, domain_id: int) -> dict:
+    from prb_estimator.sim.closed_loop import ClosedLoopOptions, compare
+    res = {}
+    for realism in ('ideal', 'lab'):
+        opts = ClosedLoopOptions(out=out / realism, domain_id=domain_id, realism=realism)
+        try:
+            figs = compare(opts, 'none')
+        except ValueError as exc:          # no realism profile in this build
+            print(f'closed loop, {realism}: skipped ({exc})')
+            continue
+        res[realism] = {fb: {k: v for k, v in f.items() if isinstance(v, (int, float, str, bool))}
+                        for fb, f in figs.items()}
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--only', nargs='+', choices=('timings', 'mismatch', 'closed-loop'),
+                    default=['timings', 'mismatch'])
+    ap.add_argument('--out', default='out/bench_control', help='closed-loop runs (plots, samples)')
+    ap.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 80)))
+    benchlib.add_json_argument(ap, 'bench_control')
+    a = ap.parse_args(argv)
+    run = benchlib.Run('bench_control', argv if argv is not None else sys.argv[1:])
+    results = {}
+    if 'timings' in a.only:
+        results['timings'] = timings()
+    if 'mismatch' in a.only:
+        results['mismatch'] = mismatch(benchlib.RESULTS / 'bench_control_mismatch.png')
+    if 'closed-loop' in a.only:
+        results['closed_loop'] = closed_loop(Path(a.out), a.domain_id)
+    run.write(results, a.json)
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -138,8 +138,12 @@ class Equilibrium:
     @property
     def single_case(self) -> bool:
         """True when the loads hold one unbatched case (what :meth:`residual_scalar` takes)."""
-        ld = self.loads
-        return ld.batch_size() == 1 and not any(np.ndim(a) > 2 for a in (ld.forces, ld.moments) if a is not None)
+        one = self.__dict__.get('_single_case')
+        if one is None:
+            ld = self.loads
+            one = self._single_case = ld.batch_size() == 1 and not any(
+                np.ndim(a) > 2 for a in (ld.forces, ld.moments) if a is not None)
+        return one
 
     def inverse_jacobian(self, z) -> np.ndarray | None:
         """Inverse of the analytic Jacobian at one case's scaled unknowns z; None when singular
@@ -423,7 +427,7 @@ class _OneCase:
 
 
 def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray | None = None,
-                  min_rate: float = 0.5, max_steps: int | None = None) -> _OneCase:
+                  min_rate: float = 0.5, max_steps: int | None = None, start: tuple | None = None) -> _OneCase:
     """Newton's method for one unbatched case with few Jacobians: each step uses an inverse
     Jacobian that is exact at its last refresh and kept current by Broyden's update after every
     step; residuals are evaluated in plain floats (:meth:`Equilibrium.residual_scalar`). A step
@@ -431,9 +435,10 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
     the Jacobian is refreshed first. A step contracting the max-norm residual by less than
     `min_rate` refreshes the Jacobian at the new point. Steps on the angles are limited to
     `max_step`. `jinv`: an inverse Jacobian to start from (e.g. the previous solve's; not
-    modified). At most `max_steps` steps (default opt.max_iter)."""
+    modified). At most `max_steps` steps (default opt.max_iter). `start`: residual_scalar(z) when
+    the caller has it already."""
     n = eq.chain.n_dof
-    r, fk, Ft, Mt = eq.residual_scalar(z)
+    r, fk, Ft, Mt = eq.residual_scalar(z) if start is None else start
     ra = np.array(r)
     res = max(map(abs, r), default=0.0)
     f = float(ra @ ra)
@@ -533,10 +538,11 @@ class WarmSolver:
                 x_start = 2.0 * x_start - self._x_prev[0]     # linear predictor along the sequence
             z_start = (x_start / eq.col_scale).tolist()
             zero = [0.0] * eq.n_unknowns
-            res_start = max(map(abs, eq.residual_scalar(z_start)[0]), default=0.0)
+            at_start = eq.residual_scalar(z_start)
+            res_start = max(map(abs, at_start[0]), default=0.0)
             if res_start <= self.jump_residual or res_start <= max(map(abs, eq.residual_scalar(zero)[0])):
                 one = _quasi_newton(eq, z_start, self.opt, jinv=self._Jinv, min_rate=self.min_rate,
-                                    max_steps=self.max_chord + 1)
+                                    max_steps=self.max_chord + 1, start=at_start)
                 self.refreshes += one.jacobians
                 if not one.res <= self.opt.tol:    # a jump: go on from there with the full budget
                     one = _quasi_newton(eq, one.z, self.opt, jinv=one.jinv)

@@ -18,10 +18,13 @@ def resample_curve(points: np.ndarray, n: int = 25, dense: int = 8) -> tuple[np.
     P = np.asarray(points, dtype=float)
     if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] < 2 or not np.all(np.isfinite(P)):
         raise ValueError('a curve needs at least two finite 3D points')
-    chord = np.linalg.norm(np.diff(P, axis=0), axis=1)
-    keep = np.concatenate([[True], chord > 1e-12])
-    P = P[keep]
-    u = np.concatenate([[0.0], np.cumsum(chord[keep[1:]])])
+    d = np.diff(P, axis=0)
+    chord = np.sqrt(np.einsum('ij,ij->i', d, d))
+    if not chord.min() > 1e-12:             # drop repeated points
+        keep = np.concatenate([[True], chord > 1e-12])
+        P, chord = P[keep], chord[keep[1:]]
+    u = np.zeros(len(P))
+    np.cumsum(chord, out=u[1:])
     if P.shape[0] < 2 or u[-1] <= 0:
         raise ValueError('a curve needs at least two distinct points')
     ops = _kept_operators(u, n, dense)
@@ -48,20 +51,24 @@ class _ResamplingOperators:
     spline to the identity)."""
 
     def __init__(self, u: np.ndarray, n: int, dense: int):
-        spl = _spline(u, np.eye(len(u)))
-        self.breaks, self.coef = spl.x, spl.c                     # (m,), (4, m - 1, m): highest power first
-        self.ud = np.linspace(0.0, u[-1], max(dense * n, 4 * len(u)))
+        m = len(u)
+        spl = _spline(u, np.eye(m))
+        self.breaks, self.inner = spl.x, spl.x[1:-1]
+        self.coef = spl.c.reshape(4 * (m - 1), m)                 # rows (power, interval): highest power first
+        self.ud = np.linspace(0.0, u[-1], max(dense * n, 4 * m))
         self.dense = spl(self.ud)                                 # (n_dense, m)
-        self.n = n
+        self.unit = np.linspace(0.0, 1.0, n)
 
     def resample(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Pd = self.dense @ P
         d = np.diff(Pd, axis=0)
-        s = np.concatenate([[0.0], np.cumsum(np.sqrt(np.einsum('ij,ij->i', d, d)))])
-        uu = np.interp(np.linspace(0.0, s[-1], self.n), s, self.ud)
-        i = np.clip(np.searchsorted(self.breaks, uu, 'right') - 1, 0, len(self.breaks) - 2)
+        s = np.empty(len(self.ud))
+        s[0] = 0.0
+        np.cumsum(np.sqrt(np.einsum('ij,ij->i', d, d)), out=s[1:])
+        uu = np.interp(self.unit * s[-1], s, self.ud)
+        i = np.searchsorted(self.inner, uu, 'right')               # interval of each sample
         t = (uu - self.breaks[i])[:, None]
-        c = np.einsum('kim,mj->kij', self.coef[:, i], P)           # (4, n, 3) for these points
+        c = (self.coef @ P).reshape(4, -1, 3)[:, i]                 # (4, n, 3) for these points
         X = ((c[0] * t + c[1]) * t + c[2]) * t + c[3]
         T = (3.0 * c[0] * t + 2.0 * c[1]) * t + c[2]
         T /= np.sqrt(np.einsum('ij,ij->i', T, T))[:, None]
@@ -76,7 +83,7 @@ def _kept_operators(u: np.ndarray, n: int, dense: int):
     the length), built on the second sighting; None otherwise (the caller fits directly)."""
     key = (len(u), n, dense)
     kept = _KEPT.get(key)
-    if kept is not None and np.all(np.abs(kept[0] - u) <= 1e-12 * u[-1]):
+    if kept is not None and np.abs(kept[0] - u).max() <= 1e-12 * u[-1]:
         if kept[1] is None:
             kept[1] = _ResamplingOperators(kept[0], n, dense)
         return kept[1]

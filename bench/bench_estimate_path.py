@@ -1,0 +1,226 @@
+"""In-process cost of one estimate of estimator_node, stage by stage (issue 18).
+
+An EstimatorNode runs in this process (publishers matched by a subscriber node here, so every
+output is really published); each field goes through the node's own worker handler
+(`_process`), as the LatestWorker would call it. Timed per estimate: the whole handler (input
+conversion, session, solve, shape, every message, every publish), and, on the same estimates,
+each stage separately: input conversion (MagneticField → numpy), the session's own work (frames,
+checks, loads), the solve, the shape (spline, frames), each message's serialisation and each
+publish. Markers at the node's marker_rate (default 30 Hz) for fields 1 ms apart, and with
+every estimate (marker_rate 0) as a second figure. Writes JSON.
+
+    .venv/bin/python bench/bench_estimate_path.py [--estimates 3000] [--json PATH]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / 'bench'))
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('ROS_DOMAIN_ID', '88')
+
+import rclpy  # noqa: E402
+from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped  # noqa: E402
+from nav_msgs.msg import Path as PathMsg  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
+
+import benchlib  # noqa: E402
+import prb_estimator.manipulator as estimator_mod  # noqa: E402
+from msg_adapters import geometry as geo, magnetic as mag, time as tm  # noqa: E402
+from msg_adapters.estimate import FEED  # noqa: E402
+from prb_estimator.cli import api  # noqa: E402
+from prb_estimator.model import equilibrium  # noqa: E402
+from prb_estimator.nodes.estimator_node import EstimatorNode  # noqa: E402
+
+SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+OUTPUTS = {'prb/contact_1/wrench': WrenchStamped, 'prb/contact_2/wrench': WrenchStamped,
+           'prb/tip_wrench': WrenchStamped, 'prb/tip_pose': PoseStamped, 'prb/shape': PathMsg,
+           'prb/markers': MarkerArray}
+
+
+class Timed:
+    """Wraps a callable and keeps the duration of each call (seconds)."""
+
+    def __init__(self, fn):
+        self.fn, self.times = fn, []
+
+    def __call__(self, *a, **kw):
+        t = time.perf_counter()
+        try:
+            return self.fn(*a, **kw)
+        finally:
+            self.times.append(time.perf_counter() - t)
+
+
+def fields(n: int, period_ns: int = 1_000_000):
+    for k in range(n):
+        a = 2 * np.pi * k / 500.0
+        B = [0.004 * np.sin(a), 0.012 + 0.003 * np.cos(a), -0.004 + 0.002 * np.sin(2 * a)]
+        yield mag.np_to_field(B, tm.ns_to_stamp(1_000_000_000 + k * period_ns), 'world')
+
+
+def measure(node: EstimatorNode, n: int) -> dict:
+    """Totals of node._process over n fields, then the stages on as many again."""
+    total = []
+    for msg in fields(n):
+        t = time.perf_counter()
+        node._process((msg, time.monotonic()))
+        total.append(time.perf_counter() - t)
+    # stage by stage, on the same kind of estimates (the node's own objects, called in its order)
+    stages = {k: [] for k in ('input', 'session', 'solve', 'shape', 'messages', 'publish')}
+    per_msg, per_pub = {}, {}
+    ses = node.session
+    shape_timer = Timed(estimator_mod.shape_poses)
+    estimator_mod.shape_poses = shape_timer
+    solve_timer = Timed(equilibrium.WarmSolver.solve)
+    equilibrium.WarmSolver.solve = lambda self, loads: solve_timer(self, loads)
+    try:
+        pubs = node._pubs_by_topic
+        for msg in fields(n):
+            t0 = time.perf_counter()
+            B = mag.field_to_np(msg)
+            frame, stamp = msg.header.frame_id or 'world', tm.stamp_to_ns(msg.header.stamp)
+            t1 = time.perf_counter()
+            n_solve, n_shape = len(solve_timer.times), len(shape_timer.times)
+            res = ses.on_field(B, frame, stamp, time.monotonic())
+            t2 = time.perf_counter()
+            s_solve = sum(solve_timer.times[n_solve:])
+            s_shape = sum(shape_timer.times[n_shape:])
+            stages['input'].append(t1 - t0)
+            stages['solve'].append(s_solve)
+            stages['shape'].append(s_shape)
+            stages['session'].append(t2 - t1 - s_solve - s_shape)
+            t3 = time.perf_counter()
+            out = node.messages.serialized(res, node.values['marker_force_scale'], markers_too=True)
+            stages['messages'].append(time.perf_counter() - t3)
+            pub_total = 0.0
+            for topic, data in out:
+                t4 = time.perf_counter()
+                pubs[topic].publish(data)
+                dt = time.perf_counter() - t4
+                pub_total += dt
+                per_pub.setdefault(topic, []).append(dt)
+            stages['publish'].append(pub_total)
+        # each message's serialisation alone, on the last estimate (markers forced due)
+        for _ in range(min(n, 500)):
+            node.messages._last_markers_ns = None
+            for topic, dt in _each_message(node, res):
+                per_msg.setdefault(topic, []).append(dt)
+    finally:
+        estimator_mod.shape_poses = shape_timer.fn
+        equilibrium.WarmSolver.solve = solve_timer.fn
+    return {'total': benchlib.stats_ms(total), 'stages': {k: benchlib.stats_ms(v) for k, v in stages.items()},
+            'serialize_each': {k: benchlib.stats_ms(v) for k, v in per_msg.items()},
+            'publish_each': {k: benchlib.stats_ms(v) for k, v in per_pub.items()}}
+
+
+def _each_message(node, res):
+    """(topic, seconds) of building each message's bytes alone, as EstimateMessages does."""
+    m, est = node.messages, res.estimate
+    stamp = tm.ns_to_stamp(res.stamp_ns)
+    from msg_adapters.estimate import MARKERS_TOPIC, contact_topic
+    from prb_estimator.screw import rotation_to_quaternion
+    out = []
+    w = np.zeros(6)
+    for k, f in enumerate(est.contact_forces):
+        t = time.perf_counter()
+        w[:3] = f
+        m._wrench.fill(stamp, w)
+        out.append((contact_topic(k + 1), time.perf_counter() - t))
+    t = time.perf_counter()
+    w[:3], w[3:] = est.tip_force, est.tip_moment
+    m._wrench.fill(stamp, w)
+    out.append(('prb/tip_wrench', time.perf_counter() - t))
+    t = time.perf_counter()
+    Q = rotation_to_quaternion(np.concatenate([est.tip_rotation[None], est.shape_frames]))
+    out.append(('quaternions (tip + shape)', time.perf_counter() - t))
+    t = time.perf_counter()
+    m._pose.fill(stamp, np.concatenate([est.tip_position, Q[0]]))
+    out.append(('prb/tip_pose', time.perf_counter() - t))
+    t = time.perf_counter()
+    m._paths[len(est.shape_points)].fill(stamp, np.hstack([est.shape_points, Q[1:]]).ravel())
+    out.append(('prb/shape', time.perf_counter() - t))
+    t = time.perf_counter()
+    full = m.serialized(res, node.values['marker_force_scale'], markers_too=True)
+    dt_all = time.perf_counter() - t
+    assert full[-1][0] == MARKERS_TOPIC
+    m._last_markers_ns = None
+    t = time.perf_counter()
+    m.serialized(res, node.values['marker_force_scale'], markers_too=False)
+    out.append(('prb/markers', dt_all - (time.perf_counter() - t)))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--estimates', type=int, default=3000)
+    benchlib.add_json_argument(ap, 'bench_estimate_path')
+    args = ap.parse_args(argv)
+    run = benchlib.Run('bench_estimate_path', argv if argv is not None else sys.argv[1:])
+    params = api.scenario_node_values(SCENARIO)
+    rclpy.init(args=['bench', '--ros-args', '-r', '__ns:=/bench_path'] +
+               [a for k, v in params.items() for a in ('-p', f'{k}:={_yaml(v)}')])
+    node = EstimatorNode()
+    sink = rclpy.create_node('estimate_sink', namespace='/bench_path')
+    for topic, typ in OUTPUTS.items():
+        sink.create_subscription(typ, topic, lambda _m: None, RELIABLE)
+    cpub = sink.create_publisher(PoseArray, 'constraints', 1)
+    try:
+        deadline = time.time() + 20
+        while any(p.get_subscription_count() == 0 for p in node.pub_contacts + [node.pub_shape, node.pub_markers]) \
+                and time.time() < deadline:
+            time.sleep(0.05)
+        P = np.array([c['position'] for c in SCENARIO['contacts']])
+        FEED['constraints'](node.session, geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)),
+                                                                tm.ns_to_stamp(0), 'prb_base'), time.monotonic())
+        FEED['field_gradient'](node.session, mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3))),
+                               time.monotonic())
+        for msg in fields(200):                                # warm-up
+            node._process((msg, time.monotonic()))
+        out = {'marker_rate_hz': node.values['marker_rate'], 'field_period_ms': 1.0}
+        out['markers_at_marker_rate'] = measure(node, args.estimates)
+        node.set_parameters([Parameter('marker_rate', value=0.0)])
+        out['markers_every_estimate'] = measure(node, max(500, args.estimates // 3))
+        report(out)
+        run.write(out, args.json)
+    finally:
+        node.on_shutdown()
+        sink.destroy_node()
+        node.destroy_node()
+        rclpy.shutdown()
+        del cpub
+    return 0
+
+
+def _yaml(v) -> str:
+    return json.dumps(v)
+
+
+def report(out: dict) -> None:
+    for key, title in (('markers_at_marker_rate', f'markers at {out["marker_rate_hz"]:g} Hz'),
+                       ('markers_every_estimate', 'markers with every estimate')):
+        r = out[key]
+        t = r['total']
+        print(f'one estimate with all its messages, published ({title}, fields 1 ms apart): median '
+              f'{t["median_ms"]:.3f} ms, p99 {t["p99_ms"]:.3f} ms ({t["n"]} estimates)')
+        print('  stage medians (ms): ' + ', '.join(f'{k} {v["median_ms"]:.4f}' for k, v in r['stages'].items()))
+    r = out['markers_at_marker_rate']
+    print('  serialisation alone (median µs): ' + ', '.join(f'{k} {v["median_ms"] * 1e3:.1f}'
+                                                           for k, v in r['serialize_each'].items()))
+    print('  publish (median µs): ' + ', '.join(f'{k} {v["median_ms"] * 1e3:.1f}' for k, v in r['publish_each'].items()))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

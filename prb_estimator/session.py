@@ -307,6 +307,7 @@ class Counters:
     not_converged: int = 0
     rejected_inputs: int = 0          # every Rejection except NOT_CONVERGED
     by_reason: dict = field(default_factory=dict)
+    accepted: dict = field(default_factory=dict)   # input name → messages taken (gradient, constraints, shape)
 
 
 class EstimatorSession:
@@ -403,6 +404,7 @@ class EstimatorSession:
         with self._lock:
             self.gradient = G.reshape(3, 3).copy()
             self.received['field_gradient'] = received
+            self.counters.accepted['field_gradient'] = self.counters.accepted.get('field_gradient', 0) + 1
             self.standing.pop('field_gradient', None)
         return None
 
@@ -436,6 +438,7 @@ class EstimatorSession:
             self._constraints_raw = (np.array(positions, dtype=float), np.array(rotations, dtype=float), frame,
                                      stamp_ns)
             self.received['constraints'] = received
+            self.counters.accepted['constraints'] = self.counters.accepted.get('constraints', 0) + 1
             if self.problem is not None and self.problem.input == 'constraints':
                 self.problem = None
             self.standing.pop('constraints', None)
@@ -454,6 +457,7 @@ class EstimatorSession:
         with self._lock:
             self.tracked = Pb
             self.received['tracker/shape'] = received
+            self.counters.accepted['tracker/shape'] = self.counters.accepted.get('tracker/shape', 0) + 1
             self.standing.pop('tracker/shape', None)
         return None
 

@@ -25,3 +25,24 @@ def spin_for(node, seconds: float) -> None:
 
 def wait_for_subscribers(node, publisher, count: int = 1, timeout: float = 10.0) -> bool:
     return spin_until(node, lambda: publisher.get_subscription_count() >= count, timeout)
+
+
+def publish_until(node, publish, condition, timeout: float = 15.0, period: float = 0.5) -> bool:
+    """publish() now and again every `period` s until condition() holds (the event that says the
+    message arrived, e.g. an estimate with its stamp or a diagnostics counter), for inputs sent
+    best effort that a fresh subscription may miss."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        publish()
+        if spin_until(node, condition, min(period, max(0.0, deadline - time.monotonic()))):
+            return True
+    return bool(condition())
+
+
+def diag_value(statuses, key: str, default=None):
+    """The value of `key` in the newest of `statuses` (diagnostic_msgs DiagnosticStatus) that has it."""
+    for s in reversed(statuses):
+        for kv in s.values:
+            if kv.key == key:
+                return kv.value
+    return default

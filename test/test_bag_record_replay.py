@@ -6,12 +6,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, WrenchStamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 
-from graph import spin_for, spin_until, wait_for_subscribers
+from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.bag.errors import TruncatedBagError
 from prb_estimator.bag.reader import BagReader
@@ -45,8 +46,13 @@ def recorded(ros_domain_id, tmp_path_factory):
     try:
         with Bringup(ros_domain_id, tmp / 'logs') as b:
             b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace=NS, params=node_params())
-            live = []
+            live, diag = [], []
             node.create_subscription(WrenchStamped, f'/{NS}/prb/contact_2/wrench', live.append, 50)
+            node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 50)
+
+            def accepted_gradients() -> int:
+                return int(diag_value([s for a in diag for s in a.status if NS in s.name and 'estimator' in s.name],
+                                      'accepted.field_gradient', 0))
             pub_field = node.create_publisher(MagneticField, f'/{NS}/field', 10)
             pub_grad = node.create_publisher(Float64MultiArray, f'/{NS}/field_gradient', 10)
             pub_con = node.create_publisher(PoseArray, f'/{NS}/constraints', LATCHED)
@@ -60,17 +66,18 @@ def recorded(ros_domain_id, tmp_path_factory):
             G0 = np.reshape(SCENARIO['field_gradient'], (3, 3))
             stamps = []
             for k in range(12):
-                if k in (0, 6):                   # the gradient changes between fields (settles first);
-                    for _ in range(3):            # sent thrice: the node's subscription is best effort
-                        pub_grad.publish(mag.np_to_gradient(G0 * (1.0 if k == 0 else 1.5)))
-                        spin_for(node, 0.1)
+                if k in (0, 6):                   # the gradient changes between fields: wait until the node took it
+                    n0, g = accepted_gradients(), mag.np_to_gradient(G0 * (1.0 if k == 0 else 1.5))
+                    assert publish_until(node, lambda: pub_grad.publish(g), lambda: accepted_gradients() > n0)
                 B = np.asarray(SCENARIO['field']) * (1.0 + 0.05 * k) + [0.0, 0.0, 0.0005 * np.sin(k)]
                 s = 1_700_000_000_000_000_000 + k * 10_000_000
                 stamps.append(s)
-                pub_field.publish(mag.np_to_field(B, tm.ns_to_stamp(s), 'world'))
-                assert spin_until(node, lambda: any(tm.stamp_to_ns(w.header.stamp) == s for w in live), 15), \
+                f = mag.np_to_field(B, tm.ns_to_stamp(s), 'world')   # best effort: again if it was missed
+                assert publish_until(node, lambda: pub_field.publish(f),
+                                     lambda: any(tm.stamp_to_ns(w.header.stamp) == s for w in live), 30, 3.0), \
                     b.log_text(f'{NS}/estimator_node')
-            spin_for(node, 0.3)                   # let the recorder receive the last estimate
+            # the recorder has every estimate the client has
+            assert spin_until(node, lambda: rec.counts.get(f'/{NS}/prb/contact_2/wrench', 0) >= len(live), 10)
             rec.close()
             counts = rec.counts
     finally:
@@ -87,25 +94,25 @@ def _forces(bag, topic):
 
 def test_replay_reproduces_live_estimates(recorded):
     bag, stamps, counts, tmp = recorded
-    assert counts[f'/{NS}/field'] == len(stamps)
-    assert counts[f'/{NS}/constraints'] == 1 and counts[f'/{NS}/field_gradient'] == 6
+    assert counts[f'/{NS}/field'] >= len(stamps)       # a field sent again if the first one was missed
+    assert counts[f'/{NS}/constraints'] == 1 and counts[f'/{NS}/field_gradient'] >= 2
     out = tmp / 'replayed'
     stats = replay(bag, out, load_values(None, node_params()))
-    assert stats.fields == len(stamps) and stats.estimates == len(stamps) and stats.not_converged == 0
+    assert stats.fields == stats.estimates == counts[f'/{NS}/field'] and stats.not_converged == 0
     assert stats.frames_per_s > 0
     for i in (1, 2):
         live = _forces(out, f'/{NS}/live/prb/contact_{i}/wrench')
         again = _forces(out, f'/{NS}/prb/contact_{i}/wrench')
         assert sorted(live) == sorted(again) == stamps                       # same stamps
         for s in stamps:
-            np.testing.assert_allclose(again[s][0], live[s][0], rtol=0, atol=1e-9)
+            np.testing.assert_array_equal(again[s][0], live[s][0])        # identical: one session, same inputs
             assert again[s][1] == live[s][1] == 'prb_base'
     # the two gradients give different estimates (the replay followed the gradient change)
     f = _forces(out, f'/{NS}/prb/contact_1/wrench')
     assert np.linalg.norm(f[stamps[6]][0] - f[stamps[5]][0]) > 1e-4
     # log order gives the same result here (the fields arrived in stamp order)
     stats2 = replay(bag, tmp / 'replayed_log', load_values(None, node_params()), order='log', live_prefix=None)
-    assert stats2.estimates == len(stamps)
+    assert stats2.estimates == counts[f'/{NS}/field']
     g = _forces(tmp / 'replayed_log', f'/{NS}/prb/contact_1/wrench')
     for s in stamps:
         np.testing.assert_allclose(g[s][0], f[s][0], rtol=0, atol=1e-12)

@@ -13,7 +13,7 @@ from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from graph import spin_for, spin_until, wait_for_subscribers
+from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.bringup import Bringup
 from prb_estimator.cli import api
@@ -50,12 +50,26 @@ class Client:
         self.pub_con = node.create_publisher(PoseArray, f'{ns}/constraints', LATCHED)
 
     def send_scenario(self):
+        """Constraints and gradient, each until the node's diagnostics count it as accepted."""
         P = np.array([c['position'] for c in SCENARIO['contacts']])
-        self.pub_con.publish(geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base'))
         assert wait_for_subscribers(self.node, self.pub_field) and wait_for_subscribers(self.node, self.pub_grad)
-        for _ in range(3):  # the gradient must be there before the field
-            self.pub_grad.publish(mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3))))
-            spin_for(self.node, 0.1)
+        for key, pub, msg in (('constraints', self.pub_con, geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)),
+                                                                                  tm.ns_to_stamp(0), 'prb_base')),
+                              ('field_gradient', self.pub_grad,
+                               mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3))))):
+            n0 = self.count(f'accepted.{key}')
+            assert publish_until(self.node, lambda: pub.publish(msg), lambda: self.count(f'accepted.{key}', False) > n0), key
+
+    def count(self, key, wait: bool = True) -> int:
+        """A counter of the node's newest diagnostics (`wait`: for a first status, so it exists)."""
+        assert not wait or spin_until(self.node, self.estimator_diag, 10)
+        return int(diag_value(self.estimator_diag(), key, 0))
+
+    def estimate_of(self, B, stamp_ns) -> bool:
+        """Publish the field (again, if the best-effort message is missed) until its estimate arrives."""
+        msg = mag.np_to_field(B, tm.ns_to_stamp(stamp_ns), 'world')
+        return publish_until(self.node, lambda: self.pub_field.publish(msg),
+                             lambda: any(tm.stamp_to_ns(w.header.stamp) == stamp_ns for w in self.wrenches[1]))
 
     def estimator_diag(self):
         return [s for a in self.diag for s in a.status if 'estimator' in s.name and 'est_test' in s.name]
@@ -64,10 +78,8 @@ class Client:
 def test_contact_wrenches_equal_prb_estimate(estimator, rclpy_node):
     c = Client(rclpy_node)
     c.send_scenario()
-    stamp = tm.ns_to_stamp(1_234_567_890_123)
-    c.pub_field.publish(mag.np_to_field(SCENARIO['field'], stamp, 'world'))
-    assert spin_until(rclpy_node, lambda: c.wrenches[1] and c.wrenches[2] and c.shapes and c.markers and c.tips, 15), \
-        estimator.log_text('est_test/estimator_node')
+    assert c.estimate_of(SCENARIO['field'], 1_234_567_890_123), estimator.log_text('est_test/estimator_node')
+    assert spin_until(rclpy_node, lambda: c.wrenches[2] and c.shapes and c.markers and c.tips, 15)
     est, kwargs = api.scenario_estimator(SCENARIO)
     ref = est.estimate(**kwargs)
     for i in (1, 2):
@@ -87,25 +99,25 @@ def test_contact_wrenches_equal_prb_estimate(estimator, rclpy_node):
 
 
 def test_bad_input_gives_a_diagnostic_and_no_wrench(estimator, rclpy_node):
+    """Each bad input is waited for as an event (its diagnostic, or a good estimate after it from the
+    same worker), never as silence after a sleep."""
     c = Client(rclpy_node)
     c.send_scenario()
-    spin_for(rclpy_node, 0.3)
-    n_before = len(c.wrenches[1])
+    assert c.estimate_of(SCENARIO['field'], 76)
     c.pub_field.publish(mag.np_to_field([np.nan, 0.01, 0.0], tm.ns_to_stamp(77), 'world'))
     assert spin_until(rclpy_node, lambda: any('NaN' in s.message and s.level[0] == 2 for s in c.estimator_diag()), 10)
-    assert all(tm.stamp_to_ns(w.header.stamp) != 77 for w in c.wrenches[1][n_before:])
     # a constraints array that does not match contact_arc_lengths: refused, and nothing estimated
+    n0 = c.count('rejected.bad_constraints')
     c.pub_con.publish(geo.np_to_pose_array(np.zeros((1, 3)) + [0.03, 0, 0], np.eye(3)[None], tm.ns_to_stamp(0), 'prb_base'))
-    spin_for(rclpy_node, 0.3)
-    c.pub_field.publish(mag.np_to_field([0.0, 0.01, 0.0], tm.ns_to_stamp(78), 'world'))
-    assert spin_until(rclpy_node, lambda: any('contact_arc_lengths' in s.message for s in c.estimator_diag()), 10)
-    spin_for(rclpy_node, 0.3)
-    assert all(tm.stamp_to_ns(w.header.stamp) != 78 for w in c.wrenches[1])
-    # the node keeps running: good input again gives estimates
+    assert spin_until(rclpy_node, lambda: c.count('rejected.bad_constraints', False) > n0, 10)
+    assert any('contact_arc_lengths' in s.message for s in c.estimator_diag())
+    w0 = c.count('rejected.waiting_for_input')
+    bad = mag.np_to_field([0.0, 0.01, 0.0], tm.ns_to_stamp(78), 'world')
+    assert publish_until(rclpy_node, lambda: c.pub_field.publish(bad), lambda: c.count('rejected.waiting_for_input', False) > w0)
+    # the node keeps running: good input again gives estimates; the worker handled 77 and 78 before 79
     c.send_scenario()
-    spin_for(rclpy_node, 0.3)
-    c.pub_field.publish(mag.np_to_field(SCENARIO['field'], tm.ns_to_stamp(79), 'world'))
-    assert spin_until(rclpy_node, lambda: any(tm.stamp_to_ns(w.header.stamp) == 79 for w in c.wrenches[1]), 10)
+    assert c.estimate_of(SCENARIO['field'], 79)
+    assert not {77, 78} & {tm.stamp_to_ns(w.header.stamp) for w in c.wrenches[1]}
     assert not estimator.dead()
 
 

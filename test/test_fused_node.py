@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, WrenchStamped
 from nav_msgs.msg import Path as PathMsg
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -14,7 +15,7 @@ from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from graph import spin_for, spin_until, wait_for_subscribers
+from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.bringup import Bringup
 from prb_estimator.cli import api
@@ -58,12 +59,18 @@ def test_fused_node_publishes_forces_and_covariances(estimator, rclpy_node):
     pub_con.publish(geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base'))
     shape = tracked_shape()
     assert wait_for_subscribers(node, pub_field) and wait_for_subscribers(node, pub_shape)
-    for _ in range(3):
-        pub_grad.publish(mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3))))
-        pub_shape.publish(geo.np_to_path(shape, np.stack([np.eye(3)] * len(shape)), tm.ns_to_stamp(5), 'prb_base'))
-        spin_for(node, 0.1)
-    pub_field.publish(mag.np_to_field(SCENARIO['field'], tm.ns_to_stamp(42), 'world'))
-    assert spin_until(node, lambda: all(wr[i] and cov[i] for i in (1, 2)) and mk, 15), \
+    diag = []
+    node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 50)
+
+    def accepted(key) -> int:
+        return int(diag_value([s for a in diag for s in a.status if NS.strip('/') in s.name], f'accepted.{key}', 0))
+    grad = mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3)))
+    path = geo.np_to_path(shape, np.stack([np.eye(3)] * len(shape)), tm.ns_to_stamp(5), 'prb_base')
+    # gradient and shape until the node's diagnostics count them (both best effort or volatile)
+    assert publish_until(node, lambda: (pub_grad.publish(grad), pub_shape.publish(path)),
+                         lambda: min(accepted(k) for k in ('constraints', 'field_gradient', 'tracked_shape')) >= 1)
+    field = mag.np_to_field(SCENARIO['field'], tm.ns_to_stamp(42), 'world')
+    assert publish_until(node, lambda: pub_field.publish(field), lambda: all(wr[i] and cov[i] for i in (1, 2)) and mk), \
         estimator.log_text('fused_test/estimator_node')
     s = json.loads(json.dumps(SCENARIO))
     for c in s['contacts']:

@@ -166,6 +166,8 @@ class EstimatorNode(Node):
         st.add('estimates', c.estimates)
         st.add('not_converged', c.not_converged)
         st.add('rejected_inputs', c.rejected_inputs)
+        for k, v in c.accepted.items():                    # what a test (or an operator) can wait for
+            st.add(f'accepted.{k.replace("tracker/shape", "tracked_shape")}', v)
         st.add('coalesced_inputs', self.worker.coalesced)
         st.add('rate_hz', self.rate.rate(now))
         st.add('solve_time_ms_last', self.solve_ms.last)

@@ -286,3 +286,21 @@ def test_range_fraction_and_reach_watch():
     assert w.update(1.0, 0.95e-3, 'field at its limit b_max', 2e-4, 1.0) == 'field at its limit b_max'
     assert w.update(1.1, 0.5e-3, 'field at its limit b_max', 2e-4, 1.0) == ''   # still improving: not stuck
     assert w.update(1.2, 1e-4, 'field at its limit b_max', 2e-4, 1.0) == ''     # within tolerance
+
+
+def test_a_target_off_the_reachable_surface_is_reported_unreachable():
+    """The field alone moves the tip on a surface: a target 1.1 mm off it stays 1.1 mm away (the
+    closest point), and the controller says so once the feedback has nothing left to move."""
+    from prb_estimator.control.tip import inverse_statics
+    off = np.array([0.075, 0.03, -0.005])
+    closest = inverse_statics(model(), off, 0.02, tolerance=1e-4)
+    assert not closest.reachable and not closest.limited
+    plant = Plant(delay=1)
+    plant.force = np.zeros(3)
+    plant.st = model()                                     # the plant is the model: only the geometry stops it
+    ctl = TipController(model(), ControllerSettings(ki=1.0, actuation_delay=0.1))
+    res = run(ctl, plant, off, 0.0, 60)
+    assert np.linalg.norm(res[-1][2] - closest.tip) < 5e-5
+    assert ctl.st.unreachable == 'off the reachable surface'
+    assert ctl.st.remaining_error == pytest.approx(closest.error, rel=0.02)
+    assert 'target unreachable (off the reachable surface)' in ctl.st.state

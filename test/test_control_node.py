@@ -124,3 +124,28 @@ def test_bad_input_is_rejected_with_a_diagnostic(controller, rclpy_node):
     c.target(np.array([np.nan, 0.0, 0.0]))
     assert spin_until(rclpy_node, lambda: any('NaN' in s.message for s in c.diag), 5)
     assert not controller.dead()
+
+
+def test_an_unreachable_target_is_reported_with_the_remaining_error(controller, rclpy_node):
+    """A target beyond b_max, the tip measured where the model gets closest: the field stays at
+    its limit and diagnostics say 'target unreachable' with the measured remaining error (issue 17)."""
+    c = Client(rclpy_node)
+    assert wait_for_subscribers(rclpy_node, c.pub_target) and wait_for_subscribers(rclpy_node, c.pub_meas)
+    far = np.array([0.050, 0.060, 0.0])                   # 15 mm beyond what 20 mT reaches
+    closest = inverse_statics(model(), far, 0.02, tolerance=1e-4)
+    assert not closest.reachable and closest.limited
+    remaining = np.linalg.norm(far - closest.tip)
+
+    def reported():
+        c.target(far)
+        c.measure(closest.tip)
+        spin_for(rclpy_node, 0.05)
+        st = c.last_status()
+        return st is not None and 'target unreachable (field at its limit' in st.message
+    assert spin_until(rclpy_node, reported, 10), [s.message for s in c.diag[-3:]]
+    st = c.last_status()
+    values = {kv.key: kv.value for kv in st.values}
+    assert st.level[0] == 1                                               # WARN
+    assert float(values['remaining_error_mm']) == pytest.approx(remaining * 1e3, rel=1e-3)
+    assert f'{remaining * 1e3:.3f} mm' in st.message
+    assert np.linalg.norm(mag.field_to_np(c.fields[-1])) <= 0.02 * (1 + 1e-9)

@@ -19,4 +19,6 @@
     force_scale: 0.01   # N; force row scale of the stacked inverse [read-only]
     max_condition: 1000.0   # Tikhonov damping above this condition number [read-only]
     start_enabled: false   # enable at start (default: wait for the enable service) [read-only]
+    require_heartbeat: false   # currents only while `heartbeat` (std_msgs/Header, newer stamp each) arrives within heartbeat_timeout, like a foot pedal [read-only]
+    heartbeat_timeout: 0.25   # s; with require_heartbeat: currents go to zero when no heartbeat arrived for this long [read-only]
     diagnostics_period: 1.0   # s; time between /diagnostics messages [read-only]

@@ -15,7 +15,7 @@ from geometry_msgs.msg import PoseStamped, Vector3Stamped               # noqa: 
 from rclpy.context import Context                                      # noqa: E402
 from rclpy.executors import SingleThreadedExecutor                     # noqa: E402
 from sensor_msgs.msg import MagneticField                              # noqa: E402
-from std_msgs.msg import Float64MultiArray                             # noqa: E402
+from std_msgs.msg import Float64MultiArray, Header, String             # noqa: E402
 from std_srvs.srv import SetBool                                       # noqa: E402
 
 from msg_adapters.geometry import pose_stamped, vector3_stamped        # noqa: E402
@@ -42,8 +42,14 @@ class Client:
         self.pub_force = node.create_publisher(Vector3Stamped, 'force_command', 10)
         self.pub_pose = node.create_publisher(PoseStamped, 'tip_pose', 10)
         self.enable_cli = node.create_client(SetBool, 'enable')
+        self.pub_heartbeat = node.create_publisher(Header, 'heartbeat', 10)
+        self.states = []
+        node.create_subscription(String, 'coil_state', lambda m: self.states.append(m.data),
+                                 rclpy.qos.QoSProfile(depth=1, durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL))
         self.command = None                       # (B, frame, stamp) re-sent every spin step
         self.force = None
+        self.beating = False                      # heartbeats (newer stamp each) every spin step
+        self.last_beat = None                     # monotonic time of the last heartbeat sent
 
     def spin(self, seconds, until=None):
         end = time.monotonic() + seconds
@@ -56,6 +62,9 @@ class Client:
                     self.pub_field.publish(np_to_field(B, stamp, frame))
                 if self.force is not None:
                     self.pub_force.publish(vector3_stamped(self.force, Time(), 'world'))
+                if self.beating:
+                    self.pub_heartbeat.publish(Header(stamp=self.node.get_clock().now().to_msg()))
+                    self.last_beat = time.monotonic()
                 next_cmd = now + 0.02
             self.ex.spin_once(timeout_sec=0.01)
             if until is not None and until():
@@ -83,9 +92,10 @@ class Client:
         assert fut.result().success
 
     def last_status(self):
+        ns = self.node.get_namespace().strip('/')
         for arr in reversed(self.diags):
             for s in arr.status:
-                if 'coil currents' in s.name:
+                if 'coil currents' in s.name and s.name.startswith(f'{ns}/' if ns else 'coil_field_node'):
                     return s
         return None
 
@@ -292,3 +302,63 @@ def test_field_map_model_and_tip_pose_in_base_frame(rig, cfg, tmp_path):
         np.testing.assert_allclose(field_to_np(client.fields[-1]), fmap.field(p_world, I), atol=1e-12)
         client.command = None
         assert b.stop()['coil_map'] == 0
+
+
+HEARTBEAT_TIMEOUT = 0.3
+
+
+@pytest.fixture()
+def pedal(rig, ros_domain_id, tmp_path):
+    """A second coil_field_node (namespace hb) that requires the heartbeat, and its client."""
+    client, _ = rig
+    b = Bringup(ros_domain_id, log_dir=tmp_path)
+    b.start('coil_field_node', NODE, namespace='hb',
+            params={'publish_rate': RATE, 'command_timeout': TIMEOUT, 'max_current_rate': 0.0,
+                    'magnet_position': MAGNET.tolist(), 'start_enabled': True, 'require_heartbeat': True,
+                    'heartbeat_timeout': HEARTBEAT_TIMEOUT, 'diagnostics_period': 0.2})
+    node = rclpy.create_node('coil_pedal_client', namespace='hb', context=client.node.context)
+    ex = SingleThreadedExecutor(context=client.node.context)
+    ex.add_node(node)
+    hb = Client(node, ex)
+    assert hb.spin(15.0, lambda: len(hb.currents) > 3), b.log_text('hb/coil_field_node')
+    yield hb, b
+    b.stop()
+    ex.remove_node(node)
+    node.destroy_node()
+
+
+def test_heartbeat_gates_the_currents(pedal):
+    """require_heartbeat: no heartbeat, no current; currents stop within heartbeat_timeout of the
+    last heartbeat (the commands go on), a replayed heartbeat does not reopen, new ones do."""
+    hb, b = pedal
+    hb.command = (np.array([0.0, 0.01, 0.0]), 'world', Time())
+    hb.currents.clear()
+    hb.spin(3 * HEARTBEAT_TIMEOUT)                        # commands but no heartbeat yet: zero
+    assert hb.currents and all(np.all(c == 0) for c in hb.last_currents(len(hb.currents)))
+    assert hb.spin(2.0, lambda: hb.states and hb.states[-1].startswith('no heartbeat')), hb.states
+    hb.beating = True
+    assert np.any(hb.steady(nonzero=True) != 0), b.log_text('hb/coil_field_node')
+    assert hb.spin(2.0, lambda: hb.states[-1].startswith('commanding')), hb.states
+    hb.beating = False                                    # the pedal is released; commands continue
+    t_last = hb.last_beat
+    assert hb.spin(5 * HEARTBEAT_TIMEOUT, lambda: np.all(hb.last_currents()[0] == 0))
+    lag = time.monotonic() - t_last
+    assert 0.8 * HEARTBEAT_TIMEOUT < lag < HEARTBEAT_TIMEOUT + 0.25, lag
+    assert hb.spin(2.0, lambda: hb.states[-1].startswith('no heartbeat')), hb.states
+    old = Header(stamp=hb.node.get_clock().now().to_msg())
+    hb.pub_heartbeat.publish(old)                         # one new heartbeat, then it is replayed
+    t_replay = time.monotonic() + 2 * HEARTBEAT_TIMEOUT
+    while time.monotonic() < t_replay:
+        hb.pub_heartbeat.publish(old)
+        hb.spin(0.02)
+    hb.currents.clear()
+    hb.diags.clear()
+    hb.spin(HEARTBEAT_TIMEOUT)
+    assert hb.currents and all(np.all(c == 0) for c in hb.last_currents(len(hb.currents)))
+    assert hb.spin(2.0, lambda: hb.last_status() is not None)
+    s = hb.last_status()
+    vals = {kv.key: kv.value for kv in s.values}
+    assert s.level[0] == 1 and 'no heartbeat' in s.message and 'not newer' in s.message, s.message
+    assert int(vals['heartbeat_lapses']) >= 1 and int(vals['rejected.heartbeat.stale_stamp']) >= 1
+    hb.beating = True                                     # pressed again: currents come back
+    assert np.any(hb.steady(nonzero=True) != 0)

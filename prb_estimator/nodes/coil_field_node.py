@@ -32,19 +32,25 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import MagneticField
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, Header, String
 from std_srvs.srv import SetBool
 
 from msg_adapters.geometry import pose7_to_np, pose_to_np, vector3_to_np
 from msg_adapters.magnetic import field_to_np, np_to_array, np_to_field, np_to_gradient
+from msg_adapters.time import stamp_to_ns
+from prb_estimator.coils.heartbeat import HeartbeatGate
 from prb_estimator.coils.inverse import CurrentSolver, InvalidCommand
 from prb_estimator.coils.model import FieldMapCoilModel, OutsideModelError, load_coil_config
-from prb_estimator.diagnostics import ERROR, OK, WARN, RateMeter, Stats
+from prb_estimator.diagnostics import ERROR, OK, WARN, RateMeter, RejectionLog, Stats
 from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, declare_schema, run_node
 from prb_estimator.parameters.coil_field_node import SCHEMA
 
 WORLD, BASE = 'world', 'prb_base'
+COMMANDING = 'commanding'      # the state while the currents follow the commands (coil_state starts with it)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     history=HistoryPolicy.KEEP_LAST)
 
 PARAMS = SCHEMA.params
 
@@ -108,9 +114,8 @@ class CoilFieldNode(Node):
         self.target = np.zeros(n)
         self.state = 'disabled' if not self.enabled else 'waiting for field_command'
         self.solution = None
-        self.rejected = 0
-        self.last_reject = ''
-        self.last_reject_t = -math.inf
+        self.rejections = RejectionLog(hold=5.0, log_period=1.0)
+        self.heartbeat = HeartbeatGate(p['require_heartbeat'], p['heartbeat_timeout'])
         self.limited_count = 0
         self.timeouts = 0
         self.cmd_rate = RateMeter(2.0)
@@ -124,6 +129,10 @@ class CoilFieldNode(Node):
         self.create_subscription(MagneticField, 'field_command', self._on_field, 10)
         self.create_subscription(Vector3Stamped, 'force_command', self._on_force, 10)
         self.create_subscription(PoseStamped, 'tip_pose', self._on_pose, 10)
+        self.pub_state = self.create_publisher(String, 'coil_state', LATCHED)      # on every change of state
+        self._published_state = None
+        if self.heartbeat.required:
+            self.create_subscription(Header, 'heartbeat', self._on_heartbeat, qos_profile_sensor_data)
         self.create_service(SetBool, 'enable', self._on_enable)
         self.diag = DiagnosticsPublisher(self, hardware_id=f'coil system {cfg.name}', period=p['diagnostics_period'])
         self.diag.add('coil currents', self._diagnose)
@@ -131,7 +140,9 @@ class CoilFieldNode(Node):
         self._publish(np.zeros(n), None)
         self.get_logger().info(
             f'{n} coils {names} ({type(model).__name__}), max current {self.max_current[self.order].tolist()} A, '
-            f'{"enabled" if self.enabled else "disabled until the enable service is called"}')
+            f'{"enabled" if self.enabled else "disabled until the enable service is called"}'
+            + (f'; currents only while heartbeats arrive within {self.heartbeat.timeout:g} s'
+               if self.heartbeat.required else ''))
 
     def _max_current(self, value, cfg, model) -> np.ndarray:
         """max_current: one value for all coils or one per coil (in coil_names order), A; never
@@ -158,18 +169,23 @@ class CoilFieldNode(Node):
         return model_order
 
     # ------------------------------------------------------------------ inputs
-    def _reject(self, what: str, reason: str) -> None:
-        self.rejected += 1
-        self.last_reject = f'{what}: {reason}'
-        self.last_reject_t = time.monotonic()
-        self.get_logger().warn(f'rejected {self.last_reject}', throttle_duration_sec=1.0)
+    def _reject(self, what: str, kind: str, reason: str) -> None:
+        """A refused input: in the diagnostics summary for the hold, logged (throttled) per kind."""
+        line = self.rejections.record(f'{what}.{kind}', f'rejected {what}: {reason}', WARN, time.monotonic())
+        if line is not None:
+            self.get_logger().warn(line)
+
+    def _on_heartbeat(self, msg: Header) -> None:
+        why = self.heartbeat.beat(time.monotonic(), stamp_to_ns(msg.stamp))
+        if why is not None:
+            self._reject('heartbeat', 'stale_stamp', why)
 
     def _on_field(self, msg: MagneticField) -> None:
         if msg.header.frame_id != WORLD:
-            return self._reject('field_command', f'frame_id {msg.header.frame_id!r} is not {WORLD!r}')
+            return self._reject('field_command', 'frame', f'frame_id {msg.header.frame_id!r} is not {WORLD!r}')
         B = field_to_np(msg)
         if not np.isfinite(B).all():
-            return self._reject('field_command', f'non-finite field {B.tolist()}')
+            return self._reject('field_command', 'non_finite', f'non-finite field {B.tolist()}')
         now = time.monotonic()
         stamp = msg.header.stamp if (msg.header.stamp.sec or msg.header.stamp.nanosec) else None   # unset → now
         self.field_cmd = (B, stamp, now)
@@ -177,22 +193,22 @@ class CoilFieldNode(Node):
 
     def _on_force(self, msg: Vector3Stamped) -> None:
         if msg.header.frame_id != WORLD:
-            return self._reject('force_command', f'frame_id {msg.header.frame_id!r} is not {WORLD!r}')
+            return self._reject('force_command', 'frame', f'frame_id {msg.header.frame_id!r} is not {WORLD!r}')
         F = vector3_to_np(msg.vector)
         if not np.isfinite(F).all():
-            return self._reject('force_command', f'non-finite force {F.tolist()}')
+            return self._reject('force_command', 'non_finite', f'non-finite force {F.tolist()}')
         self.force_cmd = (F, time.monotonic())
 
     def _on_pose(self, msg: PoseStamped) -> None:
         frame = msg.header.frame_id
         if frame not in (WORLD, BASE):
-            return self._reject('tip_pose', f'frame_id {frame!r} is neither {WORLD!r} nor {BASE!r}')
+            return self._reject('tip_pose', 'frame', f'frame_id {frame!r} is neither {WORLD!r} nor {BASE!r}')
         try:
             p, R = pose_to_np(msg.pose)
         except ValueError as exc:
-            return self._reject('tip_pose', str(exc))
+            return self._reject('tip_pose', 'bad_pose', str(exc))
         if not (np.isfinite(p).all() and np.isfinite(R).all()):
-            return self._reject('tip_pose', 'non-finite pose')
+            return self._reject('tip_pose', 'non_finite', 'non-finite pose')
         if frame == BASE:
             p, R = self.base_p + self.base_R @ p, self.base_R @ R
         self.position, self.direction = p, R[:, 0]
@@ -244,6 +260,10 @@ class CoilFieldNode(Node):
         if not self.enabled:
             self.state = 'disabled'
             return None, None
+        closed = self.heartbeat.closed_because(now)
+        if closed:
+            self.state = f'no heartbeat: {closed}'
+            return None, None
         if self.pose_fault:
             self.state = 'fault: ' + self.pose_fault
             return None, None
@@ -265,14 +285,14 @@ class CoilFieldNode(Node):
             sol = self.solver.solve(B, self.position, force=F,
                                     moment=self.mu_abs * self.direction)
         except (InvalidCommand, OutsideModelError, ValueError) as exc:
-            self._reject('command', str(exc))
+            self._reject('command', 'infeasible', str(exc))
             self.state = f'fault: {exc}'
             return None, None
         self.solve_stats.add(time.perf_counter() - t0)
         if sol.limited and (self.solution is None or not self.solution.limited):
             self.limited_count += 1
         self.solution = sol
-        self.state = 'active (field + force)' if F is not None else 'active (field)'
+        self.state = f'{COMMANDING} (field + force)' if F is not None else f'{COMMANDING} (field)'
         return sol.currents, stamp
 
     def _publish(self, currents, stamp) -> None:
@@ -283,6 +303,9 @@ class CoilFieldNode(Node):
             B, G = self.solver.at(self.position, self.mu_abs * self.direction).produced(currents)
         else:
             B, G = np.zeros(3), np.zeros((3, 3))
+        if self.state != self._published_state:
+            self._published_state = self.state
+            self.pub_state.publish(String(data=self.state))
         self.pub_currents.publish(np_to_array(currents[self.order], label='coils'))
         self.pub_field.publish(np_to_field(B, stamp, WORLD))
         self.pub_gradient.publish(np_to_gradient(G))
@@ -312,8 +335,12 @@ class CoilFieldNode(Node):
         st.add('pose_source', self.pose_source)
         st.add('commands_per_s', float(self.cmd_rate.rate(now)))
         st.add('command_age_s', float(now - self.field_cmd[2]) if self.field_cmd else math.nan)
-        st.add('rejected', self.rejected)
-        st.add('last_rejected', self.last_reject)
+        st.add('require_heartbeat', self.heartbeat.required)
+        if self.heartbeat.required:
+            age = self.heartbeat.age(now)
+            st.add('heartbeat_age_s', 'never' if age == math.inf else f'{age:.3f}')
+            st.add('heartbeats', self.heartbeat.beats)
+            st.add('heartbeat_lapses', self.heartbeat.lapses)
         st.add('timeouts', self.timeouts)
         st.add('limited_events', self.limited_count)
         st.add('solve_time_s_mean', float(self.solve_stats.mean()))
@@ -327,7 +354,7 @@ class CoilFieldNode(Node):
             st.add('force_error_N', float(sol.force_error))
         if self.state.startswith('fault'):
             st.summary(ERROR, self.state)
-        elif self.state.startswith('timeout'):
+        elif self.state.startswith('timeout') or self.state.startswith('no heartbeat'):
             st.summary(WARN, self.state + ': currents zero')
         elif not self.enabled:
             st.summary(OK, 'disabled: currents zero')
@@ -343,8 +370,7 @@ class CoilFieldNode(Node):
                 st.merge_summary(WARN, f'near-singular configuration (condition {sol.condition:.3g}): damped')
             if not np.allclose(self.applied, self.target, rtol=0, atol=1e-9):
                 st.merge_summary(OK, 'ramping (max_current_rate)')
-        if now - self.last_reject_t < 5.0:
-            st.merge_summary(WARN, f'rejected {self.last_reject}')
+        self.rejections.report(st, now)
 
 
 def main(args=None) -> int:

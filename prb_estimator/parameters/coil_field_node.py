@@ -34,6 +34,10 @@ PARAMS = [
     Param('force_scale', 0.01, 'force row scale of the stacked inverse', (1e-9, 100.0), read_only=True, unit='N'),
     Param('max_condition', 1000.0, 'Tikhonov damping above this condition number', (1.0, 1e12), read_only=True),
     Param('start_enabled', False, 'enable at start (default: wait for the enable service)', read_only=True),
+    Param('require_heartbeat', False, 'currents only while `heartbeat` (std_msgs/Header, newer stamp each) '
+          'arrives within heartbeat_timeout, like a foot pedal', read_only=True),
+    Param('heartbeat_timeout', 0.25, 'with require_heartbeat: currents go to zero when no heartbeat arrived '
+          'for this long', (0.001, 60.0), read_only=True, unit='s'),
     Param('diagnostics_period', 1.0, 'time between /diagnostics messages', (0.05, 60.0), read_only=True, unit='s'),
 ]
 
@@ -49,5 +53,5 @@ def check_direction(v: dict) -> None:
 SCHEMA = NodeSchema('coil_field_node', PARAMS, checks=[check_direction], config='coil_field.yaml',
                     shipped={'coil_names': [f'coil_{k}' for k in range(1, 7)]},
                     logged=('coil_config', 'field_map', 'coil_names', 'max_current', 'max_current_rate',
-                            'command_timeout', 'base_pose', 'start_enabled'), header="""\
+                            'command_timeout', 'base_pose', 'start_enabled', 'require_heartbeat', 'heartbeat_timeout'), header="""\
 coil_field_node parameters. SI units; frames: world.""")

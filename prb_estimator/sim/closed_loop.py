@@ -514,7 +514,7 @@ def options_from_args(a) -> ClosedLoopOptions:
 COMPARED = [('true_circle_rms_mm', 'circle RMS, true tip (mm)'), ('true_circle_max_mm', 'circle max, true tip (mm)'),
             ('true_step_final_error_mm', 'step: final error, true tip (mm)'),
             ('true_settling_time_s', 'step: settling time, true tip (s)'),
-            ('meas_circle_rms_mm', 'circle RMS, measured (mm)'), ('max_field_mT', 'largest |B| commanded (mT)')]
+            ('meas_circle_rms_mm', 'circle RMS, measured (mm)'), ('max_field_mT', 'largest field commanded (mT)')]
 
 
 def compare(opts: ClosedLoopOptions, other: str) -> dict:

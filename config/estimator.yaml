@@ -33,7 +33,8 @@
     constraint_sigma: 0.0002   # m; fused mode: sigma of each measured fixture position (held directions); 0 = exact
     shape_sigma: 0.0001   # m; fused mode: sigma of each tracked shape point
     shape_offset_sigma: 0.0005   # m; fused mode: prior sigma of an unknown rigid offset of the tracked shape (camera calibration error); 0 = none
-    shape_rotation_sigma: 0.005   # rad; fused mode: prior sigma of an unknown small rotation of the tracked shape about the base; 0 = none
+    shape_rotation_sigma: 0.0   # rad; fused mode: prior sigma of an unknown small rotation of the tracked shape about the base; 0 = none (against the rod it trades with the PRB error near the clamp)
+    tracked_shape_offset: [0.0, 0.0, 0.0]   # m; fused mode: offset added to every tracked point (camera registration, from `prb calibrate`)
     field_sigma: 0.02   # fused mode: relative 1-sigma error of the field and gradient (coil model, |μ|), in the force covariance
     stiffness_sigma: 0.03   # fused mode: relative 1-sigma error of EI (after calibration), in the force covariance
     dipole_tilt: [0.0, 0.0]   # rad; tilt of the dipole from the tip x axis: rotation about the tip y, then z (from `prb calibrate`)

@@ -37,6 +37,12 @@ from prb_estimator.model.params import RodSpec
 
 NAMES = ('stiffness_scale', 'dipole_moment', 'dipole_tilt_y', 'dipole_tilt_z', 'magnet_mass')
 UNITS = ('', 'A·m²', 'rad', 'rad', 'kg')
+# the tracked shape's registration (camera calibration error), one offset for the whole run:
+# m' = m + t (prb_base), estimated with the physical parameters when asked. A rotation is not
+# estimated: against the rod it trades with the PRB's own error near the clamp (measured: a
+# 4 mrad bias with no camera error, shape errors 0.19 mm instead of 0.08 mm with it).
+REGISTRATION_NAMES = ('shape_offset_x', 'shape_offset_y', 'shape_offset_z')
+REGISTRATION_UNITS = ('m', 'm', 'm')
 
 
 @dataclass
@@ -48,6 +54,7 @@ class Prior:
     dipole_tilt_y: tuple = (0.0, math.radians(3.0))
     dipole_tilt_z: tuple = (0.0, math.radians(3.0))
     magnet_mass: tuple = (1.52e-3, 1.52e-3 * 0.05)
+    shape_offset: tuple = (0.0, 0.5e-3)           # per axis, m
 
     @classmethod
     def around(cls, config: ManipulatorConfig, stiffness=0.10, dipole=0.05, tilt_deg=3.0, mass=0.05) -> 'Prior':
@@ -56,8 +63,9 @@ class Prior:
                    (0.0, math.radians(tilt_deg)), (0.0, math.radians(tilt_deg)),
                    (config.magnet_mass, max(config.magnet_mass * mass, 1e-9)))
 
-    def arrays(self):
-        v = np.array([getattr(self, n) for n in NAMES], dtype=float)
+    def arrays(self, registration: bool = False):
+        v = np.array([getattr(self, n) for n in NAMES]
+                     + ([self.shape_offset] * 3 if registration else []), dtype=float)
         if not (np.all(np.isfinite(v)) and np.all(v[:, 1] > 0)):
             raise ValueError('calibration priors need finite values and positive sigmas')
         return v[:, 0], v[:, 1]
@@ -67,7 +75,7 @@ class Prior:
 class CalibrationResult:
     values: dict                 # name → estimate (SI)
     sigmas: dict                 # name → 1σ
-    covariance: np.ndarray       # (5, 5) in SI units, NAMES order
+    covariance: np.ndarray       # (5, 5) in SI units, NAMES order (+ REGISTRATION_NAMES: (8, 8))
     config: ManipulatorConfig    # the nominal configuration with the calibrated values
     chi2_per_dof: float          # of the frames' residuals at the optimum
     frames_used: int
@@ -76,13 +84,31 @@ class CalibrationResult:
     solve_time: float
     history: list = field(default_factory=list)   # cost per iteration
 
+    @property
+    def names(self) -> tuple:
+        return NAMES + (REGISTRATION_NAMES if 'shape_offset_x' in self.values else ())
+
+    @property
+    def registration(self) -> np.ndarray | None:
+        """The tracked shape's offset t (m), or None when not calibrated."""
+        if 'shape_offset_x' not in self.values:
+            return None
+        return np.array([self.values[n] for n in REGISTRATION_NAMES])
+
     def node_values(self, nominal_youngs: float) -> dict:
-        """estimator_node parameters holding the calibration."""
-        v = self.values
-        return {'youngs_modulus': float(nominal_youngs * v['stiffness_scale']),
-                'dipole_moment': float(v['dipole_moment']),
-                'dipole_tilt': [float(v['dipole_tilt_y']), float(v['dipole_tilt_z'])],
-                'magnet_mass': float(v['magnet_mass'])}
+        """estimator_node parameters holding the calibration: the model, EI's relative sigma for
+        the covariance, and the shape offset with its (largest) sigma as the per-frame prior."""
+        v, sg = self.values, self.sigmas
+        out = {'youngs_modulus': float(nominal_youngs * v['stiffness_scale']),
+               'dipole_moment': float(v['dipole_moment']),
+               'dipole_tilt': [float(v['dipole_tilt_y']), float(v['dipole_tilt_z'])],
+               'magnet_mass': float(v['magnet_mass']),
+               'stiffness_sigma': float(sg['stiffness_scale'] / v['stiffness_scale'])}
+        if self.registration is not None:
+            out['tracked_shape_offset'] = [float(x) for x in self.registration]
+            out['shape_offset_sigma'] = float(max(sg[n] for n in REGISTRATION_NAMES))
+            out['shape_rotation_sigma'] = 0.0
+        return out
 
 
 def configured(nominal: ManipulatorConfig, p: np.ndarray) -> ManipulatorConfig:
@@ -93,18 +119,32 @@ def configured(nominal: ManipulatorConfig, p: np.ndarray) -> ManipulatorConfig:
                                dipole_moment=mu, magnet_mass=m, dipole_direction=dipole_direction(ty, tz))
 
 
-class Calibration:
-    """The profiled calibration problem over a set of frames."""
+def register_shape(points: np.ndarray, offset) -> np.ndarray:
+    """The tracked points in prb_base after the registration: m + t."""
+    return np.asarray(points, dtype=float) + np.asarray(offset, dtype=float).reshape(3)
 
-    def __init__(self, nominal: ManipulatorConfig, frames: list, prior: Prior | None = None):
+
+class Calibration:
+    """The profiled calibration problem over a set of frames. With `registration`, the tracked
+    shape's offset is a global unknown of the run (the frames' own registration priors are then
+    not used)."""
+
+    def __init__(self, nominal: ManipulatorConfig, frames: list, prior: Prior | None = None,
+                 registration: bool = False):
         if not frames:
             raise ValueError('calibration needs at least one frame')
         for k, f in enumerate(frames):
             if not isinstance(f, Measurements):
                 raise TypeError(f'frame {k}: expected Measurements')
         self.nominal, self.frames = nominal, list(frames)
+        self.registration = bool(registration)
+        if self.registration:
+            if any(f.tracked_shape is None for f in self.frames):
+                raise ValueError('a calibration of the shape registration needs a tracked shape in every frame')
+            self.frames = [dataclasses.replace(f, shape_offset_sigma=0.0, shape_rotation_sigma=0.0) for f in self.frames]
+        self.names = NAMES + (REGISTRATION_NAMES if self.registration else ())
         self.prior = prior or Prior.around(nominal)
-        self.p0, self.s0 = self.prior.arrays()
+        self.p0, self.s0 = self.prior.arrays(self.registration)
         if self.p0[0] <= 0 or self.p0[1] < 0 or self.p0[4] < 0:
             raise ValueError('nominal stiffness scale must be positive, |μ| and magnet mass ≥ 0')
         self._warm = [None] * len(self.frames)
@@ -115,9 +155,11 @@ class Calibration:
         p = self.p0 + self.s0 * q
         if p[0] <= 0 or p[1] < 0 or p[4] < 0:
             return None, 0
-        fe = FusedEstimator(configured(self.nominal, p))
+        fe = FusedEstimator(configured(self.nominal, p[:len(NAMES)]))
         out, ok = [], 0
         for k, meas in enumerate(self.frames):
+            if self.registration:
+                meas = dataclasses.replace(meas, tracked_shape=register_shape(meas.tracked_shape, p[len(NAMES):]))
             fe.z = None if self._warm[k] is None else self._warm[k].copy()
             est = fe.estimate(meas, warm=True)
             e = fe.last_residuals
@@ -132,7 +174,7 @@ class Calibration:
 
     def solve(self, max_iter: int = 15, step: float = 1e-3, tol: float = 1e-6, progress=None) -> CalibrationResult:
         t0 = time.perf_counter()
-        q = np.zeros(len(NAMES))
+        q = np.zeros(len(self.names))
         e, ok = self.frame_residuals(q, keep_warm=True)
         if e is None or ok < len(self.frames):
             raise ValueError(f'only {ok} of {len(self.frames)} calibration frames converge at the nominal parameters')
@@ -177,12 +219,13 @@ class Calibration:
         Sq = np.linalg.inv(A) * max(1.0, chi2)
         p = self.p0 + self.s0 * q
         S = Sq * np.outer(self.s0, self.s0)
-        values = dict(zip(NAMES, (float(v) for v in p)))
-        sigmas = dict(zip(NAMES, (float(v) for v in np.sqrt(np.diag(S)))))
-        return CalibrationResult(values, sigmas, S, configured(self.nominal, p), chi2, len(self.frames), it,
+        values = dict(zip(self.names, (float(v) for v in p)))
+        sigmas = dict(zip(self.names, (float(v) for v in np.sqrt(np.diag(S)))))
+        return CalibrationResult(values, sigmas, S, configured(self.nominal, p[:len(NAMES)]), chi2, len(self.frames), it,
                                  converged, time.perf_counter() - t0, history)
 
 
-def calibrate(nominal: ManipulatorConfig, frames: list, prior: Prior | None = None, **kw) -> CalibrationResult:
+def calibrate(nominal: ManipulatorConfig, frames: list, prior: Prior | None = None, registration: bool = False,
+              **kw) -> CalibrationResult:
     """Calibrate from frames (fused-problem Measurements with sensor forces where there are any)."""
-    return Calibration(nominal, frames, prior).solve(**kw)
+    return Calibration(nominal, frames, prior, registration).solve(**kw)

@@ -229,6 +229,7 @@ class FusedMode(ConstraintsMode):
         super().__init__(settings)
         self.constraint_sigma, self.shape_sigma = self.sigmas(settings)
         self.uncertainty = self.uncertainties(settings)
+        self.shape_offset = self.offset(settings)
         self.fused = FusedEstimator(self.config, self.options)
 
     # the tracked shape's registration priors (m, rad) and the relative load / EI sigmas of the
@@ -253,10 +254,18 @@ class FusedMode(ConstraintsMode):
                 raise ValueError(f'{k} must be finite and ≥ 0, got {x}')
         return out
 
+    @staticmethod
+    def offset(settings) -> np.ndarray:
+        t = np.asarray(settings.values.get('tracked_shape_offset', (0.0, 0.0, 0.0)), dtype=float)
+        if t.shape != (3,) or not np.all(np.isfinite(t)):
+            raise ValueError(f'tracked_shape_offset must be three finite values (m), got {t.tolist()}')
+        return t
+
     @classmethod
     def check(cls, settings) -> None:
         cls.sigmas(settings)
         cls.uncertainties(settings)
+        cls.offset(settings)
 
     def waiting_for(self, inputs):
         if self.config.contact_arc_lengths and inputs.constraints is None and inputs.tracked is None:
@@ -276,6 +285,8 @@ class FusedMode(ConstraintsMode):
             contacts = [ContactMeasurement(p, self.constraint_sigma, h) for p, h in constraints]
         else:
             contacts = [ContactMeasurement(None, 0.0) for _ in range(nc)]
+        if tracked is not None:
+            tracked = tracked + self.shape_offset          # the calibrated registration
         return Measurements(B, G, contacts, tracked, self.shape_sigma if tracked is not None else 0.0,
                             **self.uncertainty)
 

@@ -14,7 +14,7 @@ from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.parameters.estimator_node import SCHEMA
 from prb_estimator.parameters.files import load
 from prb_estimator.bag.writer import BagWriter
-from prb_estimator.calibration import NAMES, Prior, calibrate
+from prb_estimator.calibration import NAMES, REGISTRATION_NAMES, Prior, calibrate
 from prb_estimator.cli.main import main as prb
 from test_calibration import ARCS, NOMINAL, PERTURBED, SIG_C, SIG_F, SIG_S, run
 
@@ -69,18 +69,21 @@ def test_prb_calibrate_writes_a_params_file_the_estimator_loads(calibration_bag,
     assert code == 0, text
     assert 'calibrating from 6 frame(s)' in text and 'stiffness_scale' in text
     d = json.loads(rep.read_text())
-    ref = calibrate(NOMINAL, frames, Prior.around(NOMINAL))             # the same frames, not through the bag
-    for n in NAMES:
+    ref = calibrate(NOMINAL, frames, Prior.around(NOMINAL), registration=True)   # the frames, not through the bag
+    for n in NAMES + REGISTRATION_NAMES:
         assert d['values'][n] == pytest.approx(ref.values[n], rel=1e-6, abs=1e-9)
         assert d['sigmas'][n] == pytest.approx(ref.sigmas[n], rel=1e-4)
     got = yaml.safe_load(out.read_text())['/**/estimator_node']['ros__parameters']
-    assert set(got) == {'youngs_modulus', 'dipole_moment', 'dipole_tilt', 'magnet_mass', 'stiffness_sigma'}
+    assert set(got) == {'youngs_modulus', 'dipole_moment', 'dipole_tilt', 'magnet_mass', 'stiffness_sigma',
+                        'tracked_shape_offset', 'shape_offset_sigma', 'shape_rotation_sigma'}
+    np.testing.assert_allclose(got['tracked_shape_offset'], ref.registration, atol=1e-12)
+    assert 0 < got['shape_offset_sigma'] < 0.1e-3                       # far tighter than the 0.5 mm prior
     assert got['stiffness_sigma'] == pytest.approx(ref.sigmas['stiffness_scale'] / ref.values['stiffness_scale'])
     merged = load(SCHEMA, [pfile, out], namespace='/demo').values      # the node's loader, nominal file first
     assert merged['youngs_modulus'] == pytest.approx(300e6 * ref.values['stiffness_scale'], rel=1e-6)
     assert merged['dipole_tilt'] == pytest.approx([ref.values['dipole_tilt_y'], ref.values['dipole_tilt_z']])
     assert merged['magnet_mass'] == pytest.approx(ref.values['magnet_mass']) and merged['prb_set'] == 'table1'
-    assert np.shape(d['covariance']) == (5, 5)
+    assert np.shape(d['covariance']) == (8, 8)
 
 
 @pytest.mark.parametrize('extra, word', [

@@ -47,8 +47,11 @@ PARAMS = [
     Param('shape_sigma', 0.1e-3, 'fused mode: sigma of each tracked shape point', (1e-9, 1.0), unit='m'),
     Param('shape_offset_sigma', 0.5e-3, 'fused mode: prior sigma of an unknown rigid offset of the tracked shape '
           '(camera calibration error); 0 = none', (0.0, 1.0), unit='m'),
-    Param('shape_rotation_sigma', 5e-3, 'fused mode: prior sigma of an unknown small rotation of the tracked shape '
-          'about the base; 0 = none', (0.0, 1.0), unit='rad'),
+    Param('shape_rotation_sigma', 0.0, 'fused mode: prior sigma of an unknown small rotation of the tracked shape '
+          'about the base; 0 = none (against the rod it trades with the PRB error near the clamp)', (0.0, 1.0),
+          unit='rad'),
+    Param('tracked_shape_offset', [0.0, 0.0, 0.0], 'fused mode: offset added to every tracked point (camera '
+          'registration, from `prb calibrate`)', (-1.0, 1.0), unit='m', size=3),
     Param('field_sigma', 0.02, 'fused mode: relative 1-sigma error of the field and gradient (coil model, |μ|), '
           'in the force covariance', (0.0, 1.0)),
     Param('stiffness_sigma', 0.03, 'fused mode: relative 1-sigma error of EI (after calibration), in the force '
@@ -63,7 +66,7 @@ PARAMS = [
 NOT_MODEL = {'field_timeout', 'marker_force_scale', 'marker_rate', 'diagnostics_period', 'tracked_shape_timeout'}
 # the estimator's own estimation settings (not shared with tip_controller_node's model)
 ESTIMATION = {'mode', 'constraint_sigma', 'shape_sigma', 'shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma',
-              'stiffness_sigma'}
+              'stiffness_sigma', 'tracked_shape_offset'}
 
 
 def check_prb(values: dict) -> None:

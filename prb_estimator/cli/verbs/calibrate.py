@@ -29,6 +29,8 @@ def add_arguments(p) -> None:
                    'identifiable; the prior holds the scale)')
     p.add_argument('--prior', default='0.10,0.05,3.0,0.05', metavar='E,MU,TILT_DEG,MASS',
                    help='1-sigma tolerances: relative stiffness, relative |mu|, tilt (deg), relative mass')
+    p.add_argument('--no-registration', action='store_true',
+                   help='do not estimate the tracked shape\'s offset (camera registration) with the parameters')
     p.add_argument('--quiet', action='store_true', help='no progress lines')
 
 
@@ -38,7 +40,7 @@ def main(args) -> int:
     from msg_adapters import geometry as geo
     from prb_estimator.bag.calibration_frames import calibration_frames
     from prb_estimator.bag.replay import load_values
-    from prb_estimator.calibration import NAMES, UNITS, Prior, calibrate
+    from prb_estimator.calibration import NAMES, REGISTRATION_NAMES, REGISTRATION_UNITS, UNITS, Prior, calibrate
     from prb_estimator.frames import BasePose
     from prb_estimator.manipulator import config_from_values
 
@@ -66,19 +68,22 @@ def main(args) -> int:
     print(f'calibrating from {len(frames)} frame(s) of {args.bag}')
     prior = Prior.around(nominal, tol[0], tol[1], tol[2], tol[3])
 
+    res_names = NAMES + (REGISTRATION_NAMES if not args.no_registration else ())
+
     def progress(it, cost, pv):
         if not args.quiet:
-            print(f'  iteration {it}: cost {cost:.4g}  ' + '  '.join(f'{n}={v:.5g}' for n, v in zip(NAMES, pv)),
+            print(f'  iteration {it}: cost {cost:.4g}  ' + '  '.join(f'{n}={v:.5g}' for n, v in zip(res_names, pv)),
                   flush=True)
-    res = calibrate(nominal, frames, prior, progress=progress)
-    p0, s0 = prior.arrays()
+    registration = not args.no_registration
+    res = calibrate(nominal, frames, prior, registration=registration, progress=progress)
+    p0, s0 = prior.arrays(registration)
+    names = res.names
     print(f'{"parameter":<16} {"nominal":>12} {"calibrated":>12} {"1 sigma":>10}')
-    for n, u, a in zip(NAMES, UNITS, p0):
+    for n, u, a in zip(names, UNITS + (REGISTRATION_UNITS if registration else ()), p0):
         print(f'{n:<16} {a:>12.5g} {res.values[n]:>12.5g} {res.sigmas[n]:>10.2g} {u}')
     print(f'chi2/dof {res.chi2_per_dof:.3f}, {res.iterations} iteration(s), '
           f'{"converged" if res.converged else "NOT converged"}, {res.solve_time:.1f} s')
     node = res.node_values(values['youngs_modulus'])
-    node['stiffness_sigma'] = float(res.sigmas['stiffness_scale'] / res.values['stiffness_scale'])
     sig = res.sigmas
     header = ('# estimator_node calibration by `prb calibrate` (load after the nominal params file)\n'
               f'# from {args.bag}: {len(frames)} frames, chi2/dof {res.chi2_per_dof:.3f}\n'
@@ -91,8 +96,8 @@ def main(args) -> int:
     print(f'wrote {out}')
     if args.report:
         rep = {'bag': str(args.bag), 'frames': len(frames), 'values': res.values, 'sigmas': res.sigmas,
-               'nominal': dict(zip(NAMES, map(float, p0))), 'prior_sigmas': dict(zip(NAMES, map(float, s0))),
-               'covariance': np.asarray(res.covariance).tolist(), 'names': list(NAMES),
+               'nominal': dict(zip(names, map(float, p0))), 'prior_sigmas': dict(zip(names, map(float, s0))),
+               'covariance': np.asarray(res.covariance).tolist(), 'names': list(names),
                'chi2_per_dof': res.chi2_per_dof, 'iterations': res.iterations, 'converged': res.converged,
                'node_parameters': node, 'notes': notes}
         Path(args.report).parent.mkdir(parents=True, exist_ok=True)

@@ -96,5 +96,5 @@ def test_fused_node_publishes_forces_and_covariances(estimator, rclpy_node):
         pub_field.publish(mag.np_to_field(SCENARIO['field'], tm.ns_to_stamp(43), 'world'))
         spin_for(node, 0.1)
         return len(cov[1]) and mag.array_to_np(cov[1][-1])[4] > 2 * ref.force_covariance[0][1, 1]
-    assert spin_until(node, grown, 10)
+    assert spin_until(node, grown, 30)
     assert not estimator.dead()

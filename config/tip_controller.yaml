@@ -40,7 +40,7 @@
     damping: 0.05   # damping of the least-squares inverse of dtip/dB (fraction of its largest singular value)
     integral_limit: 0.01   # T; largest |integral correction| (half of b_max: more is a wrong model, not a model error)
     unreachable_after: 1.0   # s; feedback blocked (a limit, or the error normal to the reachable surface) this long with the error above tolerance: the target is reported unreachable
-    max_dt: 0.2   # s; longest integration interval per measurement
+    max_dt: 1.0   # s; longest integration interval per measurement (ki × max_dt < 2; 1 s: sparse measurements still integrate at the rate ki, one after a gap corrects at most half its error)
     feedforward: true   # use the inverse-statics feed-forward (false: feedback only)
     target_lead: 0.0   # s; feed-forward lead on the target velocity (the actuation latency: coils, rig, camera)
     adaptive_lead: false   # lead by the predictor's running estimate of the actuation delay (target_lead until there is one)

@@ -10,6 +10,7 @@ from prb_estimator.cli.main import main
     (['--radius', 'nan'], '--radius must be positive'),
     (['--center', '0', 'inf'], '--center must be two finite values'),
     (['--ki', '-1'], '--ki must be ≥ 0'),
+    (['--ki', '3'], 'ki × max_dt must be < 2'),
     (['--radius', '0.05'], 'is not reachable'),            # a 100 mm circle: beyond b_max
     (['--fixtures', '--radius', '0.005', '--center', '0', '-0.005'], 'is not reachable'),
 ])

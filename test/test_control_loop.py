@@ -174,7 +174,8 @@ def test_no_command_without_target_or_measurement():
 
 @pytest.mark.parametrize('feedback', ['predictor', 'integral'])
 def test_magnitude_and_rate_limits_and_no_windup(feedback):
-    s = ControllerSettings(feedback=feedback, ki=2.0, b_max=0.004, max_field_rate=0.01, actuation_delay=0.2)
+    s = ControllerSettings(feedback=feedback, ki=2.0, max_dt=0.2, b_max=0.004, max_field_rate=0.01,
+                           actuation_delay=0.2)
     plant = Plant(delay=2)
     ctl = TipController(model(), s)
     far = np.array([0.070, 0.030, -0.005])                 # needs far more than 4 mT
@@ -223,7 +224,7 @@ def test_error_uses_the_target_of_the_observation_time():
 
 def test_settings_are_validated():
     for bad in (dict(b_max=0.0), dict(ki=-1.0), dict(stale_timeout=float('nan')), dict(feedback='pid'),
-                dict(feedback='predictor', feedforward=False)):
+                dict(feedback='predictor', feedforward=False), dict(ki=2.5, max_dt=1.0)):
         with pytest.raises(ValueError):
             TipController(model(), ControllerSettings(**bad))
 

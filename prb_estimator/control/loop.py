@@ -53,6 +53,10 @@ Gains (defaults and why):
   direction of the fixtures) at a 0.25 % change of the well-conditioned directions' gain.
 - integral_limit = 0.01 T: half of b_max; a model error needing more than that is not a model
   error but a wrong model (or an unreachable target).
+- max_dt = 1 s: the longest interval one measurement integrates over. Sparse measurements (a
+  loaded tracker, 1–3 Hz) still integrate at the rate k_i, and one measurement after a gap
+  corrects at most k_i max_dt = 50 % of its error (a discrete integral with loop gain g is stable
+  for k_i Δt g < 2, so this holds for plants up to 4× the model's gain).
 - unreachable_after = 1 s: longer than the rate-limited ramp of the largest step
   (b_max / max_field_rate = 1 s at the defaults, during which the integral is held anyway) and
   than a few measurement periods, short against the 2 s integral time constant's settling.
@@ -93,7 +97,7 @@ class ControllerSettings:
     actuation_delay: float = 0.0    # s, command → tip motion latency ('predictor')
     delay_spread: float = 0.0       # s, ± uncertainty of that latency ('predictor')
     adaptive_lead: bool = False     # lead by the estimated delay (target_lead until there is one)
-    max_dt: float = 0.2             # s, longest integration interval per measurement
+    max_dt: float = 1.0             # s, longest integration interval per measurement (k_i max_dt < 2)
     feedforward: bool = True        # False: feedback only (around the last field)
     retarget_distance: float = 1e-6  # m, a target closer than this to the last one is not re-solved
     target_lead: float = 0.0        # s, feed-forward lead on the target velocity (actuation latency)
@@ -108,6 +112,8 @@ class ControllerSettings:
                 raise ValueError(f'{name} must be positive, got {v}')
         if self.feedback not in FEEDBACK:
             raise ValueError(f'feedback must be one of {FEEDBACK}, got {self.feedback!r}')
+        if self.ki * self.max_dt >= 2:
+            raise ValueError(f'ki × max_dt must be < 2 (one measurement would overcorrect), got {self.ki * self.max_dt:g}')
         if self.feedback == 'predictor' and not self.feedforward:
             raise ValueError("feedback 'predictor' needs the feed-forward (use 'integral' without it)")
         for name in ('max_field_rate', 'ki', 'kp', 'max_hold', 'damping', 'integral_limit', 'retarget_distance',

@@ -34,7 +34,8 @@ GAINS = [
           'error)', (0.0, 1.0), unit='T'),
     Param('unreachable_after', 1.0, 'feedback blocked (a limit, or the error normal to the reachable surface) this '
           'long with the error above tolerance: the target is reported unreachable', (0.0, 3600.0), unit='s'),
-    Param('max_dt', 0.2, 'longest integration interval per measurement', (1e-3, 10.0), unit='s'),
+    Param('max_dt', 1.0, 'longest integration interval per measurement (ki × max_dt < 2; 1 s: sparse measurements '
+          'still integrate at the rate ki, one after a gap corrects at most half its error)', (1e-3, 10.0), unit='s'),
     Param('feedforward', True, 'use the inverse-statics feed-forward (false: feedback only)'),
     Param('target_lead', 0.0, 'feed-forward lead on the target velocity (the actuation latency: coils, '
           'rig, camera)', (0.0, 10.0), unit='s'),

@@ -500,6 +500,8 @@ def options_from_args(a) -> ClosedLoopOptions:
         v = getattr(a, name)
         if v is not None and not (math.isfinite(v) and v >= 0):
             raise ValueError(f'--{name.replace("_", "-")} must be ≥ 0, got {v}')
+    from prb_estimator.control.loop import ControllerSettings
+    ControllerSettings(ki=a.ki, kp=a.kp, feedback=a.feedback).validate()   # the node would refuse them
     if not 0 <= a.domain_id <= 232:
         raise ValueError(f'--domain-id must be in 0..232, got {a.domain_id}')
     return ClosedLoopOptions(out=Path(a.out), domain_id=a.domain_id, radius=a.radius,

@@ -37,6 +37,13 @@ class DemoOptions:
     images: bool = False          # record the camera streams too
     prb_set: str = 'table1'
     quiet: bool = False
+    realism: str = 'lab'          # 'lab': truth drawn from `seed`, unknown to the estimator; 'ideal': model-form error only
+    seed: int = 1
+
+
+def realism_label(opts: DemoOptions) -> str:
+    from prb_estimator.sim.realism import IDEAL_LABEL, LAB_LABEL
+    return IDEAL_LABEL if opts.realism == 'ideal' else LAB_LABEL.format(seed=opts.seed)
 
 
 def log(opts: DemoOptions, text: str) -> None:
@@ -46,19 +53,28 @@ def log(opts: DemoOptions, text: str) -> None:
 
 def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list[str]:
     """Start the lab graph (prb_estimator.lab_graph.sim_lab); the K3D40 nodes once the
-    simulated rig has made its emulated sensors' links."""
+    simulated rig has made its emulated sensors' links, the coil node (in `lab`) once it has
+    written its Hall-probe field map."""
     pty = out / 'pty'
-    graph = lab_graph.sim_lab(str(pty), prb_set=opts.prb_set, contacts=CONTACTS)
+    # the truth is drawn inside sim_rig_node; the others get the nominal config and what the lab
+    # measured (the Hall-probe field map it writes, `constraints`, sensor readings, images)
+    field_map = out / 'field_map.npz' if opts.realism == 'lab' else None
+    graph = lab_graph.sim_lab(str(pty), prb_set=opts.prb_set, contacts=CONTACTS,
+                              sim={'realism': opts.realism, 'realism_seed': opts.seed, 'seed': opts.seed,
+                                   'field_map_out': str(field_map or '')},
+                              coil={'field_map': str(field_map)} if field_map else None)
     links = [pty / f'fixture_{k + 1}' for k in range(len(CONTACTS))]
     for spec in graph:
-        if spec.executable == 'k3d40_node':
-            deadline = time.monotonic() + 20
-            while not all(p.exists() for p in links):
-                if time.monotonic() > deadline or b.dead():
-                    raise RuntimeError('sim_rig_node did not come up:\n' + b.log_text('sim_rig_node')[-2000:])
-                time.sleep(0.05)
+        needs = links if spec.executable == 'k3d40_node' else \
+            [field_map] if (spec.executable == 'coil_field_node' and field_map) else []
+        deadline = time.monotonic() + 30
+        while not all(p.exists() for p in needs):
+            if time.monotonic() > deadline or b.dead():
+                raise RuntimeError('sim_rig_node did not come up:\n' + b.log_text('sim_rig_node')[-2000:])
+            time.sleep(0.05)
         b.start_node(spec)
     return [spec.key for spec in graph]
+
 
 class Conductor:
     """The in-process side of the demo: recorder, experiment commands, frame marks, services."""
@@ -123,12 +139,17 @@ class Conductor:
 
     def settled(self, rel: float = 0.03, abs_tol: float = 1e-4) -> bool:
         """The simulated truth has caught up with the applied currents: the field at the true tip
-        agrees with the field the coil node reports at the tracked tip."""
+        agrees with the field the coil node reports at the tracked tip (in `lab` within the coil
+        gain and calibration errors: rel and abs_tol are wider), and neither moved since the last
+        check (1 % + 20 µT)."""
         from msg_adapters import magnetic as mag
         if self.coil_field is None or self.sim_field is None:
             return False
         a, b = mag.field_to_np(self.coil_field), mag.field_to_np(self.sim_field)
-        return bool(np.linalg.norm(a - b) <= rel * np.linalg.norm(a) + abs_tol)
+        prev, self._prev_fields = getattr(self, '_prev_fields', None), (a, b)
+        still = prev is not None and all(np.linalg.norm(x - p) <= 0.01 * np.linalg.norm(x) + 2e-5
+                                         for x, p in zip((a, b), prev))
+        return bool(still and np.linalg.norm(a - b) <= rel * np.linalg.norm(a) + abs_tol)
 
     def mark_frame(self, index: int) -> None:
         from std_msgs.msg import Header
@@ -184,7 +205,7 @@ def run(opts: DemoOptions) -> dict:
                     c.command(s.field, s.force)
                     time.sleep(0.04)
                     now = time.monotonic()
-                    if c.settled():
+                    if c.settled(*((0.03, 1e-4) if opts.realism == 'ideal' else (0.10, 3e-4))):
                         ok_since = ok_since or now
                     else:
                         ok_since = None
@@ -213,9 +234,11 @@ def run(opts: DemoOptions) -> dict:
     rep = report(bag_path, out)
     elapsed = time.monotonic() - t_start
     summary = rep.summary() if hasattr(rep, 'summary') else {}
-    summary.update({'elapsed_s': elapsed, 'exit_codes': codes, 'steps': opts.steps})
+    summary.update({'elapsed_s': elapsed, 'exit_codes': codes, 'steps': opts.steps, 'realism': opts.realism,
+                    'realism_label': realism_label(opts)})
     (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
     if not opts.quiet:
+        print(f'realism: {realism_label(opts)}')
         print(rep.table() if hasattr(rep, 'table') else rep)
         print(f'demo finished in {elapsed:.0f} s; bag {bag_path}, plots and CSV in {out}')
     if bad_exit:

@@ -14,12 +14,22 @@ ROOT = Path(__file__).resolve().parent.parent
 @pytest.fixture(scope='module')
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp('demo') / 'run'
+    return run_demo(out, '10', 'ideal')
+
+
+def run_demo(out, steps, realism):
     domain = str((int(os.environ['ROS_DOMAIN_ID']) + 1) % 102)   # the suite's domain + 1: its own graph
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=domain)
-    r = subprocess.run([sys.executable, '-m', 'prb_estimator.cli.main', 'demo', '--out', str(out), '--steps', '10',
-                        '--domain-id', domain], cwd=ROOT, env=env, capture_output=True, text=True, timeout=400)
+    r = subprocess.run([sys.executable, '-m', 'prb_estimator.cli.main', 'demo', '--out', str(out), '--steps', steps,
+                        '--domain-id', domain, '--realism', realism], cwd=ROOT, env=env, capture_output=True,
+                       text=True, timeout=400)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return out, r.stdout, json.loads((out / 'summary.json').read_text())
+
+
+@pytest.fixture(scope='module')
+def lab_demo(tmp_path_factory):
+    return run_demo(tmp_path_factory.mktemp('demo') / 'lab', '6', 'lab')
 
 
 def test_every_node_published_and_exited_cleanly(demo):
@@ -37,7 +47,8 @@ def test_every_node_published_and_exited_cleanly(demo):
 
 
 def test_estimates_track_the_truth(demo):
-    _, _, s = demo
+    _, stdout, s = demo
+    assert s['realism_label'] == 'model-form error only' and 'model-form error only' in stdout
     # the PRB (Table 1) against the reference rod, through the whole pipeline: the contact forces
     # here are tens of mN; the model alone is within ~2 mN of the rod (bench/validate_prb.py)
     for k in ('F1y', 'F1z', 'F2y', 'F2z'):
@@ -58,3 +69,18 @@ def test_no_stray_processes(demo):
         if str(out) in cmd:
             stray.append(cmd)
     assert not stray, stray
+
+
+def test_lab_realism_runs_the_pipeline_against_a_truth_it_does_not_know(lab_demo):
+    """The demo's default: the truth drawn from seed 1 (E, |mu|, tilt, magnet, coils, fixtures,
+    cameras off the nominal model). Positions-only estimates degrade to some mN (issue 15's
+    table: 12 mN mean with all mismatches together); the sensors and tracker stay near the truth."""
+    out, stdout, s = lab_demo
+    assert s['realism'] == 'lab' and 'lab realism' in s['realism_label'] and 'lab realism' in stdout
+    assert all(code == 0 for code in s['exit_codes'].values()), s['exit_codes']
+    assert (out / 'field_map.npz').stat().st_size > 0           # the Hall-probe calibration the coil node used
+    errs = [s['forces'][k]['est_vs_truth_mN']['mae'] for k in ('F1y', 'F1z', 'F2y', 'F2z')]
+    assert max(errs) < 40.0, errs                             # measured up to ~16 mN on this seed
+    for k in ('F1y', 'F1z', 'F2y', 'F2z'):
+        assert s['forces'][k]['sensor_vs_truth_mN']['mae'] < 6.0, (k, s['forces'][k])
+    assert s['shape_error_mm']['tracker_vs_truth']['per_point_mean']['mae'] < 1.0

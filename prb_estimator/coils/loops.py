@@ -112,8 +112,8 @@ class LoopCoilModel(CoilModel):
             c = np.cross(self._dl[k][None], r)      # dl × r
             B[:, :, k] = self._K * np.einsum('pq,pqi->pi', inv3, c)
             # ε_ikj dl_k / |r|³  −  3 (dl × r)_i r_j / |r|⁵
-            t1 = np.einsum('ikj,qk,pq->pij', _EPS, self._dl[k], inv3)
-            t2 = 3.0 * np.einsum('pq,pqi,pqj->pij', inv3 / d2, c, r)
+            t1 = np.einsum('ikj,pk->pij', _EPS, inv3 @ self._dl[k])
+            t2 = np.einsum('pqi,pqj->pij', c * (3.0 * inv3 / d2)[..., None], r)
             G[:, :, :, k] = self._K * (t1 - t2)
         d = np.linalg.norm(P[:, None, :] - self.positions[None], axis=-1)
         return B, G, np.all(d > self.exclusion_radius, axis=1)

@@ -5,6 +5,14 @@ fixture on a pseudo-terminal (paths logged and written to `pty_dir/fixture_<i>`)
 
 The physics (:class:`prb_estimator.sim.rig.SimRig`: coil model → reference rod with fixtures
 and the magnetic tip) runs on a worker thread that always takes the newest currents.
+
+`realism` (prb_estimator.sim.realism): `ideal` simulates the nominal model itself ("model-form
+error only"); `lab` draws the truth from `realism_seed` within the `lab.*` uncertainties (E, |μ|
+and its tilt, magnet mass, a finite magnet, the tube's weight, Biot–Savart coils with gain errors,
+compliant fixtures, camera extrinsic error and lens distortion), publishes the fixture positions
+as measured (with noise), CameraInfo as calibrated, and writes the Hall-probe field-map
+calibration of its coils to `field_map_out` for coil_field_node. The drawn truth stays in this
+process (logged, never published except as the `sim/*` ground truth).
 """
 from __future__ import annotations
 
@@ -27,6 +35,7 @@ from prb_estimator.gsv8.emulator import Gsv8Emulator, default_calibration
 from prb_estimator.nodes.common import DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema, run_node
 from prb_estimator.parameters.files import config_path
 from prb_estimator.parameters.sim_rig_node import SCHEMA
+from prb_estimator.sim.realism import LAB_VALUES, LabProfile, Nominal, draw_truth, hall_probe_field_map, ideal_truth
 from prb_estimator.sim.rig import RigConfig, SensorModel, SimRig
 from prb_estimator.vision.camera import load_stereo_cameras
 from prb_estimator.vision.renderer import Effects, Renderer
@@ -56,19 +65,40 @@ class SimRigNode(Node):
             raise ParameterError(f'fixture_offsets needs 3 values per fixture ({3 * len(arcs)}), got {offs.size}')
         p, R = geo.pose7_to_np(v['base_pose'])
         self.coil_cfg = load_coil_config(_config_file('coils.yaml', v['coil_config']))
-        self.coils = self.coil_cfg.dipole_model()
-        self.rig = SimRig(RigConfig(length=v['length'], youngs_modulus=v['youngs_modulus'],
+        nominal = Nominal(v['youngs_modulus'], v['dipole_moment'], v['magnet_mass'])
+        if v['realism'] == 'lab':
+            try:
+                profile = LabProfile.from_values({name: v[f'lab.{name}'] for name, *_ in LAB_VALUES})
+            except ValueError as exc:
+                raise ParameterError(str(exc)) from exc
+            self.lab = draw_truth(profile, v['realism_seed'], nominal, len(self.coil_cfg.names), len(arcs))
+        else:
+            self.lab = ideal_truth(nominal, len(self.coil_cfg.names), len(arcs))
+        lab = self.lab
+        self.coils = lab.coil_model(self.coil_cfg)
+        self.rig = SimRig(RigConfig(length=v['length'], youngs_modulus=lab.youngs_modulus,
                                     second_moment=v['second_moment'], poisson=v['poisson'], contact_arc_lengths=arcs,
                                     fixture_offsets=tuple(map(tuple, offs[:3 * len(arcs)].reshape(-1, 3))),
-                                    dipole_moment=v['dipole_moment'], magnet_mass=v['magnet_mass'],
+                                    dipole_moment=lab.dipole_moment, magnet_mass=lab.magnet_mass,
                                     gravity_world=tuple(v['gravity']), base_position=tuple(p), base_rotation=R,
-                                    steps=v['rod_steps']), self.coils)
+                                    steps=v['rod_steps'], magnet_length=lab.magnet_length,
+                                    dipole_direction=tuple(lab.dipole_direction), linear_density=lab.linear_density,
+                                    fixture_compliance=lab.fixture_compliance), self.coils)
+        self.get_logger().info(f'realism: {lab.label}; truth {lab.summary(nominal)}')
+        if lab.realism == 'lab' and v['field_map_out']:
+            out = Path(v['field_map_out'])
+            out.parent.mkdir(parents=True, exist_ok=True)
+            tmp = out.with_name(out.name + '.tmp.npz')
+            hall_probe_field_map(lab, self.coil_cfg, v['realism_seed']).save_npz(tmp)
+            os.replace(tmp, out)               # complete before anyone sees it
+            self.get_logger().info(f'Hall-probe field map written to {out}')
         self.rng = np.random.default_rng(v['seed'])
         self.truth, self.truth_stamp = None, None
         self._truth_lock = threading.Lock()
-        top, side = load_stereo_cameras(_config_file('stereo_tracker.yaml', v['camera_config']))
-        self.cameras = {'camera_top': top, 'camera_side': side}
-        self.renderer = Renderer([top, side])
+        nominal_cams = load_stereo_cameras(_config_file('stereo_tracker.yaml', v['camera_config']))
+        # CameraInfo: the lab's calibration; the renderer: the cameras as they really are
+        self.cameras = dict(zip(('camera_top', 'camera_side'), lab.calibrated_cameras(nominal_cams)))
+        self.renderer = Renderer(lab.render_cameras(nominal_cams))
         # force sensors: one emulated GSV-8 per fixture
         Path(v['pty_dir']).mkdir(parents=True, exist_ok=True)
         self.sensors, self.emulators = [], []
@@ -96,7 +126,7 @@ class SimRigNode(Node):
         self.pub_field = self.create_publisher(MagneticField, 'sim/field', RELIABLE)
         self.pub_contacts = [self.create_publisher(WrenchStamped, f'sim/contact_{k + 1}/wrench', RELIABLE)
                              for k in range(len(arcs))]
-        T = self.rig.fixture_targets
+        T = lab.measured_fixtures(self.rig.fixture_targets)     # what the lab measured of them
         self.pub_constraints.publish(geo.np_to_pose_array(T, np.tile(np.eye(3), (len(T), 1, 1)),
                                                           self.get_clock().now().to_msg(), 'prb_base'))
         self.create_subscription(Float64MultiArray, 'coil_currents', self.on_currents, RELIABLE)
@@ -178,6 +208,7 @@ class SimRigNode(Node):
             st.add('last_solve_time_s', self.truth.solve_time)
         for k, emu in enumerate(self.emulators):
             st.add(f'fixture_{k + 1}_pty', emu.slave_path or 'unplugged')
+        st.add('realism', self.lab.label)
         st.summary(OK, 'simulating')
         if self.truth is None:
             st.merge_summary(WARN, 'no coil_currents yet')

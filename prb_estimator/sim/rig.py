@@ -6,6 +6,13 @@ force sensors' readings.
 Frames: the rod lives in `prb_base`; the coils in `world`; `base_pose` maps one to the other.
 The fixtures are placed, as in the paper's Sec. 4.3, where the manipulator rests at zero field
 (under its own magnet's weight), so their reactions vanish at zero field.
+
+For the `lab` realism (prb_estimator.sim.realism) the rig also has: a magnet of finite length
+`magnet_length` that is a rigid body over the end of the tube (the flexible rod is
+length − magnet_length; the field is evaluated, and the magnetic force and the magnet's weight act,
+at the magnet's centre), a tilted dipole (`dipole_direction` in the end's body frame), the tube's
+own weight (`linear_density`), compliant fixtures (`fixture_compliance`, m/N) and whatever coil
+model it is given (the truth's Biot–Savart loops with gain errors).
 """
 from __future__ import annotations
 
@@ -49,6 +56,10 @@ class RigConfig:
     tol: float = 1e-8                # rod residual (dimensionless: force / (EI/L²), position / L)
     field_passes: int = 6            # fixed-point passes on the tip position (field at the magnet)
     tip_tolerance: float = 5e-6      # m: tip motion between passes that ends them (ΔB = G Δp ≈ 2 µT)
+    magnet_length: float = 0.0       # m: rigid magnet over the end of the tube (0 = a point magnet at the tip)
+    dipole_direction: tuple = (1.0, 0.0, 0.0)   # unit dipole in the end's body frame (d1 = tube axis)
+    linear_density: float = 0.0      # kg/m: the tube's own weight
+    fixture_compliance: float = 0.0  # m/N: the fixtures yield to their reactions
 
 
 @dataclass
@@ -61,7 +72,7 @@ class Truth:
     tip_position: np.ndarray
     tip_rotation: np.ndarray
     contact_forces: np.ndarray     # (k, 3) force each fixture exerts on the manipulator
-    field_world: np.ndarray
+    field_world: np.ndarray        # at the magnet's centre
     gradient_world: np.ndarray
     tip_force: np.ndarray
     tip_moment: np.ndarray
@@ -73,21 +84,33 @@ class SimRig:
     def __init__(self, config: RigConfig, coils: CoilModel):
         self.cfg, self.coils = config, coils
         c = config
-        self.rod = rod_model.Rod(c.length, c.youngs_modulus, c.second_moment, poisson=c.poisson)
+        if not 0.0 <= c.magnet_length < 0.5 * c.length:
+            raise ValueError(f'magnet_length must be in [0, length/2), got {c.magnet_length}')
+        self.flex_length = c.length - c.magnet_length          # the flexible part of the tube
+        self.rod = rod_model.Rod(self.flex_length, c.youngs_modulus, c.second_moment, poisson=c.poisson,
+                                 linear_density=c.linear_density)
         self.R = np.asarray(c.base_rotation, dtype=float)
         self.p = np.asarray(c.base_position, dtype=float)
         self.g_base = self.R.T @ np.asarray(c.gravity_world, dtype=float)
         self._guess = None
         self.currents = np.zeros(coils.n_coils)
         # fixtures where the rod rests at zero field, plus the configured lateral offsets
-        rest = rod_model.solve(self.rod, tip_mass=c.magnet_mass, gravity=self.g_base, steps=c.steps)
+        if any(s >= self.flex_length for s in c.contact_arc_lengths):
+            raise ValueError('fixtures must hold the flexible tube, not the magnet')
+        zero = rod_model.TipMagnet(0.0, field=np.zeros(3), gradient=np.zeros((3, 3)), offset=0.5 * c.magnet_length)
+        rest = rod_model.solve(self.rod, magnet=zero, tip_mass=c.magnet_mass, gravity=self.g_base, steps=c.steps)
         if not rest.converged[0]:
             raise RuntimeError('the rod at rest did not converge')
         held = rest.sample(c.contact_arc_lengths)[0] if len(c.contact_arc_lengths) else np.zeros((0, 3))
-        self._rest_tip = rest.tip_position[0]
+        self._rest_centre = self._centre(rest)
         self.fixture_targets = held + np.asarray(c.fixture_offsets, dtype=float).reshape(-1, 3)[:len(held)]
-        self.fixtures = [rod_model.Fixture(s, t) for s, t in zip(c.contact_arc_lengths, self.fixture_targets)]
+        self.fixtures = [rod_model.Fixture(s, t, compliance=c.fixture_compliance)
+                         for s, t in zip(c.contact_arc_lengths, self.fixture_targets)]
         self.truth = None
+
+    def _centre(self, sol) -> np.ndarray:
+        """The magnet's centre (prb_base): half its length beyond the flexible rod's end."""
+        return sol.tip_position[0] + 0.5 * self.cfg.magnet_length * sol.tip_rotation[0][:, 0]
 
     # field at tip positions given in prb_base
     def _field_fn(self, positions_base: np.ndarray):
@@ -116,31 +139,41 @@ class SimRig:
         # B and G at the magnet depend on where the solved tip is: fixed-point on the tip position
         # (each rod solve with B, G held constant converges quadratically; the field changes by
         # G·Δp between passes, so two or three passes reach the tolerance)
-        tip = self.truth.tip_position if self.truth is not None else self._rest_tip
+        tip = self._truth_centre if self.truth is not None else self._rest_centre
         ok = False
-        for _ in range(c.field_passes):
+        for _ in range(c.field_passes):     # tip: the magnet's centre
             Bb, Gb = self._field_fn(tip[None])
-            magnet = rod_model.TipMagnet(c.dipole_moment, field=Bb[0], gradient=Gb[0])
+            magnet = rod_model.TipMagnet(c.dipole_moment, field=Bb[0], gradient=Gb[0], offset=0.5 * c.magnet_length,
+                                         direction=c.dipole_direction)
             sol = rod_model.solve(self.rod, fixtures=self.fixtures, magnet=magnet, tip_mass=c.magnet_mass,
                                   gravity=self.g_base, steps=c.steps, initial_guess=self._guess, tol=c.tol)
             ok = bool(sol.converged[0])
             if not ok:
                 break
             self._guess = sol
-            moved = np.linalg.norm(sol.tip_position[0] - tip)
-            tip = sol.tip_position[0]
+            centre = self._centre(sol)
+            moved = np.linalg.norm(centre - tip)
+            tip = centre
             if moved < c.tip_tolerance:
                 break
         else:
             ok = False
         if ok:
             self._guess = sol
+        self._truth_centre = tip
+        # the tube along its whole length: the solved flexible rod, then straight through the magnet
         s = np.linspace(0, c.length, c.shape_points)
-        shape = sol.sample(s)[0]
+        on_rod = s <= self.flex_length
+        end, R_end = sol.tip_position[0], sol.tip_rotation[0]
+        shape = np.empty((len(s), 3))
+        shape[on_rod] = sol.sample(s[on_rod])[0]
+        shape[~on_rod] = end + (s[~on_rod] - self.flex_length)[:, None] * R_end[:, 0]
         idx = np.clip(np.searchsorted(sol.s, s), 0, len(sol.s) - 1)
-        Bw, Gw = self.field_at(sol.tip_position[0])
-        self.truth = Truth(currents=I.copy(), shape=shape, frames=sol.rotations[0][idx],
-                           tip_position=sol.tip_position[0], tip_rotation=sol.tip_rotation[0],
+        frames = sol.rotations[0][idx]
+        frames[~on_rod] = R_end
+        Bw, Gw = self.field_at(self._centre(sol))
+        self.truth = Truth(currents=I.copy(), shape=shape, frames=frames,
+                           tip_position=end + c.magnet_length * R_end[:, 0], tip_rotation=R_end,
                            contact_forces=sol.fixture_forces[0], field_world=Bw, gradient_world=Gw,
                            tip_force=sol.tip_force[0], tip_moment=sol.tip_moment[0], converged=ok,
                            solve_time=time.perf_counter() - t0)

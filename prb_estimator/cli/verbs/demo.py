@@ -16,12 +16,18 @@ def add_arguments(p) -> None:
                    help='ROS_DOMAIN_ID for every process (DDS stays on loopback)')
     p.add_argument('--images', action='store_true', help='record the camera images too')
     p.add_argument('--prb-set', default='table1', help="estimator PRB parameters: 'table1', 'table3' or ''")
+    p.add_argument('--realism', choices=('lab', 'ideal'), default='lab',
+                   help="simulated lab: 'lab' (truth drawn from --seed within stated uncertainties the estimator "
+                   "does not know) or 'ideal' (truth = the nominal model: model-form error only)")
+    p.add_argument('--seed', type=int, default=1, help='seed of the lab draw and of the sensor and image noise')
 
 
 def main(args) -> int:
     from prb_estimator.demo import DemoOptions, run
     if args.steps < 1 or args.hold <= 0:
         raise ValueError('--steps must be ≥ 1 and --hold > 0')
+    if not 0 <= args.seed < 2 ** 31:
+        raise ValueError('--seed must be in [0, 2^31)')
     run(DemoOptions(out=Path(args.out), steps=args.steps, hold=args.hold, domain_id=args.domain_id,
-                    images=args.images, prb_set=args.prb_set))
+                    images=args.images, prb_set=args.prb_set, realism=args.realism, seed=args.seed))
     return 0

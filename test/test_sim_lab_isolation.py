@@ -71,7 +71,8 @@ def test_estimator_side_configuration_does_not_depend_on_the_seed(tmp_path, monk
     coil = yaml.safe_load(files1['_coil_field_node_params.yaml'])['/**']['ros__parameters']
     assert coil['field_map'] == p1['field_map_out']
     # the estimator is configured with the nominal values, which the drawn truths are not
-    est = yaml.safe_load((ROOT / 'config' / 'estimator.yaml').read_text())['estimator_node']['ros__parameters']
+    doc = yaml.safe_load((ROOT / 'config' / 'estimator.yaml').read_text())
+    est = next(v for k, v in doc.items() if k.endswith('estimator_node'))['ros__parameters']
     nominal = Nominal(est['youngs_modulus'], est['dipole_moment'], est['magnet_mass'])
     for seed in (1, 2):
         t = draw_truth(LabProfile(), seed, nominal, 6, 2)

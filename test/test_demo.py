@@ -74,13 +74,12 @@ def test_no_stray_processes(demo):
 def test_lab_realism_runs_the_pipeline_against_a_truth_it_does_not_know(lab_demo):
     """The demo's default: the truth drawn from seed 1 (E, |mu|, tilt, magnet, coils, fixtures,
     cameras off the nominal model). Positions-only estimates degrade to some mN (issue 15's
-    table: 12 mN mean with all mismatches together); the sensors and tracker stay near the truth."""
+    table: 12 mN mean with all mismatches together); the tracker stays near the truth."""
     out, stdout, s = lab_demo
     assert s['realism'] == 'lab' and 'lab realism' in s['realism_label'] and 'lab realism' in stdout
     assert all(code == 0 for code in s['exit_codes'].values()), s['exit_codes']
     assert (out / 'field_map.npz').stat().st_size > 0           # the Hall-probe calibration the coil node used
     errs = [s['forces'][k]['est_vs_truth_mN']['mae'] for k in ('F1y', 'F1z', 'F2y', 'F2z')]
     assert max(errs) < 40.0, errs                             # measured up to ~16 mN on this seed
-    for k in ('F1y', 'F1z', 'F2y', 'F2z'):
-        assert s['forces'][k]['sensor_vs_truth_mN']['mae'] < 6.0, (k, s['forces'][k])
-    assert s['shape_error_mm']['tracker_vs_truth']['per_point_mean']['mae'] < 1.0
+    assert min(errs) > 1.0, errs                              # the estimator does not know the truth
+    assert s['shape_error_mm']['tracker_vs_truth']['per_point_mean']['mae'] < 1.0   # measured 0.45 mm

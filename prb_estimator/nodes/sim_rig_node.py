@@ -16,6 +16,7 @@ process (logged, never published except as the `sim/*` ground truth).
 """
 from __future__ import annotations
 
+import os
 import threading
 import time
 from pathlib import Path

@@ -101,6 +101,12 @@ class Conductor:
         self.coil_field = self.sim_field = None
         n.create_subscription(MagneticField, 'field', lambda m: setattr(self, 'coil_field', m), 10)
         n.create_subscription(MagneticField, 'sim/field', lambda m: setattr(self, 'sim_field', m), 10)
+        self.sim_contacts, self.sensor_forces = {}, {}    # newest per fixture, for settled()
+        for k in range(len(CONTACTS)):
+            n.create_subscription(WrenchStamped, f'sim/contact_{k + 1}/wrench',
+                                  lambda m, k=k: self.sim_contacts.__setitem__(k, m), 10)
+            n.create_subscription(WrenchStamped, f'fixture_{k + 1}/wrench',
+                                  lambda m, k=k: self.sensor_forces.__setitem__(k, m), 10)
         for topic, typ in [('prb/contact_1/wrench', WrenchStamped), ('prb/contact_2/wrench', WrenchStamped),
                            ('tracker/shape', PathMsg), ('sim/shape', PathMsg), ('fixture_1/wrench', WrenchStamped),
                            ('fixture_2/wrench', WrenchStamped), ('field', MagneticField)]:
@@ -140,11 +146,19 @@ class Conductor:
     def settled(self, rel: float = 0.03, abs_tol: float = 1e-4) -> bool:
         """The simulated truth has caught up with the applied currents: the field at the true tip
         agrees with the field the coil node reports at the tracked tip (in `lab` within the coil
-        gain and calibration errors: rel and abs_tol are wider), and neither moved since the last
-        check (1 % + 20 µT)."""
-        from msg_adapters import magnetic as mag
+        gain and calibration errors: rel and abs_tol are wider), neither moved since the last
+        check (1 % + 20 µT), and the force sensors have caught up with the truth (within 8 mN + 5 %:
+        their noise, crosstalk and tare; a loaded machine can delay them by a step)."""
+        from msg_adapters import geometry as geo, magnetic as mag
         if self.coil_field is None or self.sim_field is None:
             return False
+        for k in range(len(CONTACTS)):
+            if k not in self.sim_contacts or k not in self.sensor_forces:
+                return False
+            truth = geo.wrench_to_np(self.sim_contacts[k])[0]             # on the manipulator
+            sensed = geo.wrench_to_np(self.sensor_forces[k])[0]           # on the sensor
+            if np.linalg.norm(sensed + truth) > 0.008 + 0.05 * np.linalg.norm(truth):
+                return False
         a, b = mag.field_to_np(self.coil_field), mag.field_to_np(self.sim_field)
         prev, self._prev_fields = getattr(self, '_prev_fields', None), (a, b)
         still = prev is not None and all(np.linalg.norm(x - p) <= 0.01 * np.linalg.norm(x) + 2e-5

@@ -25,4 +25,4 @@ def node_action(spec: lab_graph.NodeSpec) -> Node:
 
 
 def generate_launch_description():
-    return LaunchDescription([node_action(spec) for spec in lab_graph.sim_lab(lab_graph.PTY_DIR)])
+    return LaunchDescription([node_action(spec) for spec in lab_graph.sim_lab(lab_graph.PTY_DIR, realism='lab')])

@@ -58,11 +58,9 @@ def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list[str]:
     pty = out / 'pty'
     # the truth is drawn inside sim_rig_node; the others get the nominal config and what the lab
     # measured (the Hall-probe field map it writes, `constraints`, sensor readings, images)
-    field_map = out / 'field_map.npz' if opts.realism == 'lab' else None
-    graph = lab_graph.sim_lab(str(pty), prb_set=opts.prb_set, contacts=CONTACTS,
-                              sim={'realism': opts.realism, 'realism_seed': opts.seed, 'seed': opts.seed,
-                                   'field_map_out': str(field_map or '')},
-                              coil={'field_map': str(field_map)} if field_map else None)
+    field_map = Path(lab_graph.field_map_path(str(pty))) if opts.realism == 'lab' else None
+    graph = lab_graph.sim_lab(str(pty), prb_set=opts.prb_set, contacts=CONTACTS, realism=opts.realism,
+                              seed=opts.seed, sim={'seed': opts.seed})
     links = [pty / f'fixture_{k + 1}' for k in range(len(CONTACTS))]
     for spec in graph:
         needs = links if spec.executable == 'k3d40_node' else \

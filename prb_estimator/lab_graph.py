@@ -61,13 +61,22 @@ def _checked(nodes: list[NodeSpec]) -> list[NodeSpec]:
 
 def sim_lab(pty_dir: str = PTY_DIR, prb_set: str = 'table1', contacts=catheter.CONTACT_ARC_LENGTHS,
             base_pose=BASE_POSE, image_qos: str = 'reliable', estimator: bool = True, force_sensors: bool = True,
-            sim: dict | None = None, coil: dict | None = None) -> list[NodeSpec]:
+            sim: dict | None = None, coil: dict | None = None, realism: str = 'ideal', seed: int = 1
+            ) -> list[NodeSpec]:
     """The demo's graph: sim_rig_node (truth, cameras, emulated GSV-8s), coil_field_node, one
     k3d40_node per fixture (namespace fixture_<i>), stereo_tracker_node and estimator_node. The
     k3d40 nodes read their calibration matrix from config/k3d40.yaml (the sensor's test report).
-    `sim` and `coil` are extra parameters of sim_rig_node and coil_field_node."""
+    `sim` and `coil` are extra parameters of sim_rig_node and coil_field_node. `realism` 'lab':
+    sim_rig_node draws its truth from `seed` (prb_estimator.sim.realism) and writes the Hall-probe
+    field map `pty_dir`/field_map.npz that coil_field_node loads (start it once the file exists)."""
     contacts = [float(s) for s in contacts]
     common = {'base_pose': list(base_pose)}
+    if realism == 'lab':
+        sim = {'realism': 'lab', 'realism_seed': int(seed), 'seed': int(seed),
+               'field_map_out': field_map_path(pty_dir), **(sim or {})}
+        coil = {'field_map': field_map_path(pty_dir), **(coil or {})}
+    elif realism != 'ideal':
+        raise ValueError(f"realism must be 'ideal' or 'lab', got {realism!r}")
     nodes = [NodeSpec('sim_rig_node', params={**common, 'pty_dir': str(pty_dir), 'contact_arc_lengths': contacts,
                                               'fixture_offsets': [0.0] * (3 * len(contacts)), **(sim or {})},
                       use_config=False),
@@ -82,6 +91,11 @@ def sim_lab(pty_dir: str = PTY_DIR, prb_set: str = 'table1', contacts=catheter.C
     if estimator:
         nodes.append(NodeSpec('estimator_node', params={**common, 'prb_set': prb_set, 'contact_arc_lengths': contacts}))
     return _checked(nodes)
+
+
+def field_map_path(pty_dir: str) -> str:
+    """Where sim_rig_node writes, in `lab`, the field map of its Hall-probe calibration."""
+    return f'{pty_dir}/field_map.npz'
 
 
 def closed_loop(pty_dir: str, prb_set: str, measurement: str, controller: dict, contacts=(),

@@ -78,7 +78,7 @@ def test_lab_realism_runs_the_pipeline_against_a_truth_it_does_not_know(lab_demo
     out, stdout, s = lab_demo
     assert s['realism'] == 'lab' and 'lab realism' in s['realism_label'] and 'lab realism' in stdout
     assert all(code == 0 for code in s['exit_codes'].values()), s['exit_codes']
-    assert (out / 'field_map.npz').stat().st_size > 0           # the Hall-probe calibration the coil node used
+    assert (out / 'pty' / 'field_map.npz').stat().st_size > 0           # the Hall-probe calibration the coil node used
     errs = [s['forces'][k]['est_vs_truth_mN']['mae'] for k in ('F1y', 'F1z', 'F2y', 'F2z')]
     assert max(errs) < 40.0, errs                             # measured up to ~16 mN on this seed
     assert min(errs) > 1.0, errs                              # the estimator does not know the truth

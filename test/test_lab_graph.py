@@ -62,6 +62,7 @@ def test_launch_file_starts_the_demo_graph(monkeypatch, tmp_path):
     (tmp_path / 'pty').mkdir()
     for k in range(len(demo.CONTACTS)):
         (tmp_path / 'pty' / f'fixture_{k + 1}').touch()
+    (tmp_path / 'pty' / 'field_map.npz').touch()        # the demo's default realism, lab, writes one
     b = RecordingBringup()
     keys = demo.start_nodes(b, tmp_path, demo.DemoOptions(out=tmp_path))
     assert keys == ['sim_rig_node', 'coil_field_node', 'fixture_1/k3d40_node', 'fixture_2/k3d40_node',

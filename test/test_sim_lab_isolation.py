@@ -84,7 +84,7 @@ def test_ideal_graph_simulates_the_nominal_model(tmp_path, monkeypatch):
     _, files = demo_graph(tmp_path, monkeypatch, 1, realism='ideal')
     sim = yaml.safe_load(files['_sim_rig_node_params.yaml'])['/**']['ros__parameters']
     coil = yaml.safe_load(files['_coil_field_node_params.yaml'])['/**']['ros__parameters']
-    assert sim['realism'] == 'ideal' and sim['field_map_out'] == '' and 'field_map' not in coil
+    assert sim.get('realism', 'ideal') == 'ideal' and not sim.get('field_map_out') and 'field_map' not in coil
 
 
 def test_estimator_side_modules_do_not_load_the_simulated_truth():

@@ -206,7 +206,10 @@ def load_params_file(path, namespace: str = '/') -> tuple[PRBParams, RodSpec | N
     if len(given) == 3:
         rod = RodSpec(v['length'], v['youngs_modulus'], v['second_moment'])
     if not str(v.get('prb_set', '')).strip():        # the prb.* values: complete and one model
-        prb_from_mapping({k[4:]: v[k] for k in src if k.startswith('prb.')}, f'{path}: prb')
+        given_prb = {k[4:]: v[k] for k in src if k.startswith('prb.') and v[k] != []}  # [] = not used
+        if ros_form and any(k in given_prb for k in LIST_NAMES):   # as the node: the lists win over the five
+            given_prb = {k: x for k, x in given_prb.items() if k in LIST_NAMES}
+        prb_from_mapping(given_prb, f'{path}: prb')
     try:
         return prb_from_values(v), rod
     except ValueError as exc:

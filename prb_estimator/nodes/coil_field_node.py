@@ -44,7 +44,7 @@ from prb_estimator.coils.heartbeat import HeartbeatGate
 from prb_estimator.coils.inverse import CurrentSolver, InvalidCommand
 from prb_estimator.coils.model import FieldMapCoilModel, OutsideModelError, load_coil_config
 from prb_estimator.diagnostics import ERROR, OK, WARN, RateMeter, RejectionLog, Stats
-from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, declare_schema, run_node
+from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, declare_schema, run_node, watch_qos
 from prb_estimator.parameters.coil_field_node import SCHEMA
 
 WORLD, BASE = 'world', 'prb_base'
@@ -64,6 +64,7 @@ def _vec3(values, name: str) -> np.ndarray:
 class CoilFieldNode(Node):
     def __init__(self, **kw):
         super().__init__('coil_field_node', **kw)
+        watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
         p = declare_schema(self, SCHEMA)
         try:
             cfg = load_coil_config(p['coil_config'] or None)

@@ -2,6 +2,7 @@
 descriptors, ranges and runtime checks, a clean main loop, and a small diagnostic_updater stand-in."""
 from __future__ import annotations
 
+import copy
 import gc
 import signal
 import sys
@@ -14,8 +15,11 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import InvalidParameterValueException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSPolicyKind, QoSProfile, qos_policy_name_from_kind
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from msg_adapters.diagnostics import array_msg
 from prb_estimator.diagnostics import Status
@@ -120,7 +124,7 @@ def log_provenance(node: Node, schema: NodeSchema, values: dict, argv) -> None:
         log.warn(f'{src} sets {name!r}, which {schema.node} does not have (ignored)')
     for name in schema.logged:
         src = loaded.sources.get(name, 'default')
-        if src != 'default':
+        if src != 'default' and values[name] != schema[name].default:
             log.info(f'{name} = {values[name]} (from {src})')
 
 
@@ -130,8 +134,8 @@ def merge_parameter_changes(values: dict, params, specs) -> tuple[dict | None, s
     those values only); (None, reason) when one is refused."""
     changes = {prm.name: prm.value for prm in params}
     try:
-        if isinstance(specs, NodeSchema):
-            return specs.apply(values, changes, allow_read_only=True), ''
+        if isinstance(specs, NodeSchema):   # names outside the schema are rclpy's (qos_overrides.*, use_sim_time)
+            return specs.apply(values, {k: v for k, v in changes.items() if k in specs}, allow_read_only=True), ''
         merged = dict(values)
         spec = {p.name: p for p in specs}
         for name, v in changes.items():
@@ -220,8 +224,84 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None)
     return code
 
 
+QOS_POLICIES = (QoSPolicyKind.HISTORY, QoSPolicyKind.DEPTH, QoSPolicyKind.RELIABILITY, QoSPolicyKind.DURABILITY)
+_REMEDY = {  # (entity, policy, its value) -> what the other side must do
+    ('subscription', 'durability', 'transient_local'): 'publish it with durability transient_local (latched)',
+    ('subscription', 'reliability', 'reliable'): 'publish it reliable',
+    ('publisher', 'durability', 'volatile'): 'subscribe with durability volatile',
+    ('publisher', 'reliability', 'best_effort'): 'subscribe best effort',
+}
+
+
+class QosWatch:
+    """Every publisher and subscription the node creates after :func:`watch_qos` accepts the
+    standard ``qos_overrides.<topic>.<publisher|subscription>.<policy>`` parameters (rclpy's
+    QoSOverridingOptions: history, depth, reliability, durability; read-only, from a params file
+    or -p), and reports an incompatible QoS pairing (rclpy's incompatible-QoS events) in the log
+    and on /diagnostics as ERROR, naming the topic, the policy and the fix."""
+
+    def __init__(self, node: Node):
+        self.node = node
+        self.problems: dict[tuple[str, str], tuple[int, str]] = {}     # (topic, policy) -> (count, text)
+        self._lock = threading.Lock()
+        create_publisher, create_subscription = node.create_publisher, node.create_subscription
+
+        def publisher(msg_type, topic, qos, **kw):
+            holder = []
+            kw.setdefault('qos_overriding_options', QoSOverridingOptions(QOS_POLICIES))
+            kw.setdefault('event_callbacks', PublisherEventCallbacks(
+                incompatible_qos=lambda ev: self._incompatible('publisher', holder[0], ev)))
+            holder.append(create_publisher(msg_type, topic, self._own(qos), **kw))
+            return holder[0]
+
+        def subscription(msg_type, topic, callback, qos, **kw):
+            holder = []
+            kw.setdefault('qos_overriding_options', QoSOverridingOptions(QOS_POLICIES))
+            kw.setdefault('event_callbacks', SubscriptionEventCallbacks(
+                incompatible_qos=lambda ev: self._incompatible('subscription', holder[0], ev)))
+            holder.append(create_subscription(msg_type, topic, callback, self._own(qos), **kw))
+            return holder[0]
+
+        node.create_publisher, node.create_subscription = publisher, subscription
+
+    @staticmethod
+    def _own(qos):
+        # the overrides are applied to the profile in place: never to a shared module constant
+        return copy.copy(qos) if isinstance(qos, QoSProfile) else qos
+
+    def _incompatible(self, kind: str, entity, event) -> None:
+        policy = qos_policy_name_from_kind(event.last_policy_kind).lower()
+        topic = entity.topic_name
+        value = getattr(entity.qos_profile, policy, None)
+        value = getattr(value, 'name', str(value)).lower()
+        other = 'a publisher offers' if kind == 'subscription' else 'a subscriber requests'
+        remedy = _REMEDY.get((kind, policy, value), f'give the other side a {policy} compatible with {value}')
+        text = (f'{topic}: {other} QoS incompatible with this {kind} ({policy}: this {kind} has {value}); '
+                f'no messages pass between them. Fix: {remedy}, or set qos_overrides.{topic}.{kind}.{policy} '
+                'on this node')
+        with self._lock:
+            self.problems[(topic, policy)] = (int(event.total_count), text)
+        self.node.get_logger().error(text)
+
+    def merge_into(self, st: Status) -> None:
+        """Add every incompatibility to a node status: ERROR with the text, and a count each."""
+        with self._lock:
+            problems = dict(self.problems)
+        for (topic, policy), (count, text) in sorted(problems.items()):
+            st.add(f'incompatible QoS: {policy} on {topic}', count)
+            st.merge_summary(2, text)
+
+
+def watch_qos(node: Node) -> QosWatch:
+    """Install a :class:`QosWatch` on `node` (first thing in its constructor); the node's
+    DiagnosticsPublisher merges what it finds into the node's statuses."""
+    node.qos_watch = QosWatch(node)
+    return node.qos_watch
+
+
 class DiagnosticsPublisher:
-    """Periodically runs registered tasks and publishes one DiagnosticArray on /diagnostics."""
+    """Periodically runs registered tasks and publishes one DiagnosticArray on /diagnostics
+    (an incompatible QoS pairing the node's :class:`QosWatch` saw makes each status ERROR)."""
 
     def __init__(self, node: Node, hardware_id: str, period: float = 1.0):
         self.node = node
@@ -235,6 +315,7 @@ class DiagnosticsPublisher:
 
     def force_update(self) -> None:
         statuses = []
+        watch = getattr(self.node, 'qos_watch', None)
         prefix = self.node.get_fully_qualified_name().lstrip('/')
         for name, fn in self._tasks:
             st = Status(name=f'{prefix}: {name}', hardware_id=self.hardware_id)
@@ -242,6 +323,8 @@ class DiagnosticsPublisher:
                 fn(st)
             except Exception as exc:
                 st.summary(2, f'diagnostic task failed: {exc}')
+            if watch is not None:
+                watch.merge_into(st)
             statuses.append(st)
         if statuses:
             self._pub.publish(array_msg(statuses, self.node.get_clock().now().to_msg()))

@@ -23,7 +23,7 @@ from visualization_msgs.msg import MarkerArray
 from msg_adapters.estimate import FEED, MARKERS_TOPIC, EstimateMessages, contact_topic, covariance_topic
 from prb_estimator.diagnostics import OK, STALE, WARN, RateMeter, RejectionLog, Stats
 from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema,
-                                        merge_parameter_changes, run_node)
+                                        merge_parameter_changes, run_node, watch_qos)
 from prb_estimator.parameters.estimator_node import NOT_MODEL, SCHEMA
 from prb_estimator.session import EstimatorSession, Rejection, settings_from_values
 
@@ -39,6 +39,7 @@ MODEL_KEYS = set(SCHEMA.names) - NOT_MODEL
 class EstimatorNode(Node):
     def __init__(self):
         super().__init__('estimator_node')
+        watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
         self.values = declare_schema(self, SCHEMA)
         self.session = EstimatorSession(self._settings(self.values))
         self.messages = EstimateMessages(self._marker_period(self.values))

@@ -41,7 +41,7 @@ from prb_estimator.diagnostics import ERROR, OK, WARN
 from prb_estimator.gsv8 import protocol as P
 from prb_estimator.gsv8.force import ForceProcessor, check_calibration
 from prb_estimator.gsv8.transport import (DISCONNECTED, FAILED, STREAMING, DeviceConfig, Gsv8Transport)
-from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, declare_schema, run_node
+from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, declare_schema, run_node, watch_qos
 from prb_estimator.parameters.k3d40_node import DEFAULT_C, SCHEMA  # noqa: F401 (DEFAULT_C re-exported)
 
 PARAMS = SCHEMA.params
@@ -50,6 +50,7 @@ PARAMS = SCHEMA.params
 class K3d40Node(Node):
     def __init__(self, **kw):
         super().__init__('k3d40_node', **kw)
+        watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
         p = declare_schema(self, SCHEMA)
         try:
             C = check_calibration(p['calibration_matrix'])     # port, channels, tx_channels: SCHEMA's checks

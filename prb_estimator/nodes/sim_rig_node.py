@@ -33,7 +33,8 @@ from msg_adapters import geometry as geo, image as img, magnetic as mag
 from prb_estimator.coils.model import load_coil_config
 from prb_estimator.diagnostics import ERROR, OK, WARN, RateMeter
 from prb_estimator.gsv8.emulator import Gsv8Emulator, default_calibration
-from prb_estimator.nodes.common import DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema, run_node
+from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema, run_node,
+                                        watch_qos)
 from prb_estimator.parameters.files import config_path
 from prb_estimator.parameters.sim_rig_node import SCHEMA
 from prb_estimator.sim.realism import LAB_VALUES, LabProfile, Nominal, draw_truth, hall_probe_field_map, ideal_truth
@@ -59,6 +60,7 @@ PARAMS = SCHEMA.params
 class SimRigNode(Node):
     def __init__(self):
         super().__init__('sim_rig_node')
+        watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
         v = self.values = declare_schema(self, SCHEMA)
         arcs = tuple(float(s) for s in v['contact_arc_lengths'])
         offs = np.asarray(v['fixture_offsets'], float)

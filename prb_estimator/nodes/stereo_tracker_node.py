@@ -23,7 +23,7 @@ from visualization_msgs.msg import MarkerArray
 from msg_adapters import geometry as geo, image as imgad, markers, time as tm
 from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RateMeter, Stats
 from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema,
-                                        merge_parameter_changes, run_node)
+                                        merge_parameter_changes, run_node, watch_qos)
 from prb_estimator.parameters.stereo_tracker_node import SCHEMA
 from prb_estimator.vision.camera import CameraModelError, PinholeCamera, camera_from_params, pose7_rotation
 from prb_estimator.vision.centerline import CenterlineConfig
@@ -65,6 +65,7 @@ def tracker_config(v: dict) -> TrackerConfig:
 class StereoTrackerNode(Node):
     def __init__(self):
         super().__init__('stereo_tracker_node')
+        watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
         self.values = declare_schema(self, SCHEMA)
         try:
             self.poses = [self._pose(self.values[f'{c}_pose'], c) for c in CAMS]
@@ -91,8 +92,10 @@ class StereoTrackerNode(Node):
         self.pub_shape = self.create_publisher(Path, 'tracker/shape', RELIABLE)
         self.pub_tip = self.create_publisher(PoseStamped, 'tracker/tip_pose', RELIABLE)
         self.pub_markers = self.create_publisher(MarkerArray, 'tracker/markers', RELIABLE)
-        self.pub_debug = self.create_publisher(Image, 'tracker/debug_image', qos_profile_sensor_data)
         qos = qos_profile_sensor_data if self.values['image_qos'] == 'sensor_data' else IMAGE_RELIABLE
+        # the debug image follows image_qos: 'reliable' serves a default RViz display (reliable), 'sensor_data'
+        # (best effort) only best-effort subscribers
+        self.pub_debug = self.create_publisher(Image, 'tracker/debug_image', qos)
         for i, c in enumerate(CAMS):
             self.create_subscription(Image, f'{c}/image_raw', lambda m, i=i: self.on_image(i, m), qos)
             self.create_subscription(CameraInfo, f'{c}/camera_info', lambda m, i=i: self.on_info(i, m), qos)

@@ -38,7 +38,7 @@ from prb_estimator.frames import BASE_FRAME, WORLD_FRAME, BasePose
 from prb_estimator.manipulator import config_from_values
 from prb_estimator.model.equilibrium import SolverOptions
 from prb_estimator.nodes.common import (DiagnosticsPublisher, ParameterError, merge_parameter_changes,
-                                        declare_schema, run_node)
+                                        declare_schema, run_node, watch_qos)
 from prb_estimator.parameters.tip_controller_node import GAINS, SCHEMA
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -61,6 +61,7 @@ def settings_from_values(v: dict) -> ControllerSettings:
 class TipControllerNode(Node):
     def __init__(self):
         super().__init__('tip_controller_node')
+        watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
         v = self.values = declare_schema(self, SCHEMA)
         try:
             p, R = geo.pose7_to_np(v['base_pose'])

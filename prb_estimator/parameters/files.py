@@ -19,7 +19,7 @@ from prb_estimator.input_checks import InputFileError, read_yaml
 from prb_estimator.parameters.schema import NodeSchema, ParameterError
 
 SOURCE_CONFIG = Path(__file__).resolve().parents[2] / 'config'
-IGNORED = {'use_sim_time', 'start_type_description_service'}     # rclpy's own parameters
+IGNORED = {'use_sim_time', 'start_type_description_service'}     # rclpy's own parameters (and qos_overrides.*)
 
 
 def config_path(name: str) -> Path:
@@ -130,7 +130,7 @@ def load(schema: NodeSchema, files=(), overrides=None, namespace: str = '/', nod
             given += [(k, v, f'{path} [{key}]', named) for k, v in flat.items()]
     given += [(k, v, 'override', True) for k, v in parse_overrides(overrides).items()]
     for name, value, src, named in given:
-        if name in IGNORED:
+        if name in IGNORED or name.startswith('qos_overrides.'):
             continue
         if name not in schema:
             if named and strict:

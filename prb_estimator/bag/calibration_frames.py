@@ -19,18 +19,19 @@ from prb_estimator.screw import rotation_to_quaternion
 def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sigma: float, shape_sigma: float,
                        sensor_sigma: float | None, namespace: str | None = None, sensor_window: int = 5,
                        max_age: float = 1.0, sensor_sign: float = -1.0,
-                       registration: tuple = (0.0, 0.0)) -> tuple[list, list]:
+                       registration: tuple = (0.0, 0.0), frame_topic: str = 'experiment/frame') -> tuple[list, list]:
     """(frames, notes). Frames without a fresh field, gradient-free steps aside (gradient zero
     until one arrives, as in the node), or without a tracked shape, are left out and counted
     in the notes. `sensor_sigma` None: the force sensors are not used. `registration`: prior
-    sigmas (m, rad) of the tracked shape's unknown rigid offset and rotation (0: none)."""
+    sigmas (m, rad) of the tracked shape's unknown rigid offset and rotation (0: none).
+    `frame_topic`: the step marks (the demo's calibration run marks `calibration/frame`)."""
     opts = ReportOptions(namespace=namespace, sensor_sign=sensor_sign, sensor_window=sensor_window, max_age=max_age,
                          base_pose=tuple(np.concatenate([base.position, _quat(base.rotation)])))
     with BagReader(bag_path, allow_truncated=True) as reader:
         ex = BagTopics(reader, opts)
         names = {k: ex.topic(k, ty) for k, ty in (('field', MAGNETIC_FIELD), ('field_gradient', FLOAT64_ARRAY),
                                                    ('constraints', POSE_ARRAY), ('tracker/shape', PATH),
-                                                   ('experiment/frame', HEADER))}
+                                                   (frame_topic, HEADER))}
         for need in ('field', 'tracker/shape'):
             if names[need] is None:
                 raise BagError(f'{bag_path}: a calibration needs {need} (topics: {", ".join(sorted(reader.topics))})')
@@ -40,11 +41,11 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
         raw = ex.read([t for t in names.values() if t] + list(sen_t.values()))
         notes = list(reader.problems) + ex.notes
     shapes = ex.shapes(names['tracker/shape'], raw[names['tracker/shape']])
-    if names['experiment/frame'] and raw[names['experiment/frame']]:
-        t = np.asarray([lg for lg, _ in raw[names['experiment/frame']]], dtype=np.int64)
+    if names[frame_topic] and raw[names[frame_topic]]:
+        t = np.asarray([lg for lg, _ in raw[names[frame_topic]]], dtype=np.int64)
     else:
         t = shapes.log
-        notes.append('no experiment/frame: one frame per tracked shape')
+        notes.append(f'no {frame_topic}: one frame per tracked shape')
     age = int(max_age * 1e9)
     fields = raw[names['field']]
     f_log = np.asarray([lg for lg, _ in fields], dtype=np.int64)

@@ -62,6 +62,7 @@ DEFAULT_TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec('fixture_{i}/wrench', WRENCH_STAMPED),      # one K3D40 driver per fixture namespace
     TopicSpec('target_tip', POINT_STAMPED),
     TopicSpec('experiment/frame', HEADER),                 # one per settled demo step; frame_id = step
+    TopicSpec('calibration/frame', HEADER),                # one per settled step of the calibration run
     TopicSpec('/diagnostics', DIAGNOSTICS),
     TopicSpec('prb/markers', MARKER_ARRAY, 'markers'),
     TopicSpec('tracker/markers', MARKER_ARRAY, 'markers'),

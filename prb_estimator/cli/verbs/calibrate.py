@@ -31,6 +31,8 @@ def add_arguments(p) -> None:
                    help='1-sigma tolerances: relative stiffness, relative |mu|, tilt (deg), relative mass')
     p.add_argument('--no-registration', action='store_true',
                    help='do not estimate the tracked shape\'s offset (camera registration) with the parameters')
+    p.add_argument('--frame-topic', default='experiment/frame',
+                   help='the settled-step marks (std_msgs/Header) at which frames are taken')
     p.add_argument('--quiet', action='store_true', help='no progress lines')
 
 
@@ -62,7 +64,8 @@ def main(args) -> int:
             raise ValueError(f'{name} must be finite and {"> 0" if lo else "≥ 0"}, got {v}')
     frames, notes = calibration_frames(args.bag, len(nominal.contact_arc_lengths), base, sig_c, sig_s,
                                        None if args.no_sensors else args.sensor_sigma, args.namespace,
-                                       registration=(values['shape_offset_sigma'], values['shape_rotation_sigma']))
+                                       registration=(values['shape_offset_sigma'], values['shape_rotation_sigma']),
+                                       frame_topic=args.frame_topic)
     for n in notes:
         print(f'note: {n}')
     print(f'calibrating from {len(frames)} frame(s) of {args.bag}')

@@ -19,6 +19,7 @@ Results: bench/results/bench_control.json (benchlib).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -89,15 +90,19 @@ def mismatch(plot_path: Path) -> dict:
     from prb_estimator.control.loop import ControllerSettings
     from prb_estimator.sim.mismatch import Mismatch, step_response
     dt, delay, n = 0.2, 1, 100                     # 5 Hz, 0.2 s latency, 20 s
+    LAB_SEED1 = Mismatch(stiffness=1.091, dipole=1.013, tilt_deg=2.16, tube_density=2.03e-3, magnet_length=0.008)
     cases = [(Mismatch(stiffness=0.85), [0.0, 4e-3, 3e-3]), (Mismatch(stiffness=1.15), [0.0, 4e-3, 3e-3]),
              (Mismatch(stiffness=0.85, fixtures=True), [0.0, 8e-3, 6e-3]),
              (Mismatch(stiffness=1.15, fixtures=True), [0.0, 8e-3, 6e-3]),
              (Mismatch(dipole=0.95), [0.0, -4e-3, 4e-3]), (Mismatch(dipole=1.05), [0.0, -4e-3, 4e-3]),
              (Mismatch(tilt_deg=3.0), [0.0, -4e-3, 4e-3]), (Mismatch(tilt_deg=8.0), [0.0, -4e-3, 4e-3]),
              (Mismatch(gravity_in_model=False), [0.0, -4e-3, 4e-3]),
-             (Mismatch(stiffness=1.15, dipole=0.95, tilt_deg=3.0, fixtures=True), [0.0, 8e-3, 6e-3])]
+             (Mismatch(stiffness=1.15, dipole=0.95, tilt_deg=3.0, fixtures=True), [0.0, 8e-3, 6e-3]),
+             # the simulated lab's draw for seed 1 (prb_estimator.sim.realism), less its coils and cameras
+             (LAB_SEED1, [0.0, 4e-3, 3e-3]),
+             (dataclasses.replace(LAB_SEED1, fixtures=True, fixture_compliance=1e-3), [0.0, 8e-3, 6e-3])]
     res, curves = {}, {}
-    print(f'{"plant vs model":52s} {"step":>7s} {"ff only":>8s} {"5 s":>8s} {"10 s":>8s} {"20 s":>8s} '
+    print(f'{"plant vs model":60s} {"step":>7s} {"ff only":>8s} {"5 s":>8s} {"10 s":>8s} {"20 s":>8s} '
           f'{"overshoot":>9s} {"to 0.1 mm":>9s}')
     for m, B in cases:
         t0 = time.perf_counter()
@@ -109,7 +114,7 @@ def mismatch(plot_path: Path) -> dict:
                'time_to_0.1mm_s': r.settling_time(1e-4), 'run_s': time.perf_counter() - t0}
         res[m.label()] = row
         curves[m.label()] = (r.t, e)
-        print(f'{m.label():52s} {row["step_mm"]:5.2f}mm {row["ff_only_error_mm"]:6.3f}mm {row["error_5s_um"]:6.1f}µm '
+        print(f'{m.label():60s} {row["step_mm"]:5.2f}mm {row["ff_only_error_mm"]:6.3f}mm {row["error_5s_um"]:6.1f}µm '
               f'{row["error_10s_um"]:6.2f}µm {row["error_20s_um"]:6.3f}µm {row["overshoot_pct"]:8.1f}% '
               f'{row["time_to_0.1mm_s"]:8.1f}s', flush=True)
     import matplotlib

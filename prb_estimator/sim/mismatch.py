@@ -34,12 +34,18 @@ class Mismatch:
     tilt_deg: float = 0.0           # the plant's dipole tilted from the tube axis (towards the end's d2)
     gravity_in_model: bool = True   # False: the plant has gravity, the model none
     fixtures: bool = False
+    tube_density: float = 0.0       # kg/m, the tube's own weight (the model has none)
+    magnet_length: float = 0.0      # m, a rigid magnet over the end of the tube (the model: a point magnet)
+    fixture_compliance: float = 0.0  # m/N, the fixtures yield to their reactions (the model: rigid)
 
     def label(self) -> str:
         parts = [f'E ×{self.stiffness:g}' if self.stiffness != 1 else '',
                  f'|μ| ×{self.dipole:g}' if self.dipole != 1 else '',
                  f'dipole tilted {self.tilt_deg:g}°' if self.tilt_deg else '',
-                 'unmodelled gravity' if not self.gravity_in_model else '']
+                 'unmodelled gravity' if not self.gravity_in_model else '',
+                 f'tube weight {self.tube_density * 1e3:g} g/m' if self.tube_density else '',
+                 f'{self.magnet_length * 1e3:g} mm rigid magnet' if self.magnet_length else '',
+                 f'fixtures yield {self.fixture_compliance * 1e3:g} mm/N' if self.fixture_compliance else '']
         return ', '.join(p for p in parts if p) + (' (fixtures)' if self.fixtures else ' (free)')
 
 
@@ -48,28 +54,31 @@ class RodPlant:
     field, seen `delay` steps late (commands queue)."""
 
     def __init__(self, mismatch: Mismatch = Mismatch(), delay: int = 1, steps: int = 8):
-        m = mismatch
-        self.rod = rod.Rod(LENGTH, YOUNGS * m.stiffness, SECOND_MOMENT)
+        m = self.mismatch = mismatch
+        # the flexible tube and the rigid magnet over its end make up the length (as sim/rig.py)
+        self.rod = rod.Rod(LENGTH - m.magnet_length, YOUNGS * m.stiffness, SECOND_MOMENT,
+                           linear_density=m.tube_density)
         self.mu = DIPOLE * m.dipole
         a = np.radians(m.tilt_deg)
         self.direction = (np.cos(a), np.sin(a), 0.0)
         self.steps = steps
-        rest = rod.solve(self.rod, tip_mass=MASS, gravity=GRAVITY)
+        zero = rod.TipMagnet(0.0, field=np.zeros(3), gradient=np.zeros((3, 3)), offset=0.5 * m.magnet_length)
+        rest = rod.solve(self.rod, magnet=zero, tip_mass=MASS, gravity=GRAVITY)
         self.held = rest.sample(FIXTURE_ARCS)[0] if m.fixtures else np.zeros((0, 3))
-        self.fixtures = [rod.Fixture(s, p) for s, p in zip(FIXTURE_ARCS, self.held)]
+        self.fixtures = [rod.Fixture(s, p, compliance=m.fixture_compliance) for s, p in zip(FIXTURE_ARCS, self.held)]
         self.queue = collections.deque([np.zeros(3)] * delay)
         self.guess = None
 
     def tip(self, B) -> np.ndarray:
         """The equilibrium tip (m, prb_base) in the uniform field B (T), warm-started."""
         magnet = rod.TipMagnet(self.mu, field=np.asarray(B, dtype=float), gradient=np.zeros((3, 3)),
-                               direction=self.direction)
+                               direction=self.direction, offset=0.5 * self.mismatch.magnet_length)
         sol = rod.solve(self.rod, fixtures=self.fixtures, magnet=magnet, tip_mass=MASS, gravity=GRAVITY,
                         steps=self.steps, tol=1e-9, initial_guess=self.guess, store_shape=False)
         if not sol.converged[0]:
             raise RuntimeError(f'the plant rod did not converge at B = {np.asarray(B).tolist()} T')
         self.guess = sol
-        return sol.tip_position[0].copy()
+        return sol.tip_position[0] + self.mismatch.magnet_length * sol.tip_rotation[0][:, 0]
 
     def step(self, B) -> np.ndarray:
         """Command B (None: no command, zero field); returns the tip of the command `delay` steps old."""

@@ -162,12 +162,14 @@ def test_tare_averages_and_subtracts(rig):
     np.testing.assert_allclose(F, np.tile(C @ (u2 - u), (len(F), 1)), atol=1e-4)
 
 
-def test_identity_in_diagnostics(rig):
-    emu, probe, _ = rig
+def test_identity_in_diagnostics_and_log(rig):
+    emu, probe, b = rig
     assert probe.spin_until(lambda: any(s.hardware_id == f'GSV-8 SN {emu.serial_no}' for _, s in probe.diags), 4.0)
     st = [s for _, s in probe.diags if s.hardware_id.startswith('GSV-8 SN')][-1]
     assert st.values['serial number'] == str(emu.serial_no) and st.values['firmware'] == '1.62'
     assert st.values['model'] == 'GSV-8' and 'bridge 5 V 3.5 mV/V' in st.values['input types']
+    log = b.log_text('fixture_1/k3d40')
+    assert f'serial {emu.serial_no}; firmware 1.62; GSV-8, 8 channels sent; TX mode float32' in log
 
 
 def test_implausible_frames_are_never_forces(rig):

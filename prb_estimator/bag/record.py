@@ -51,13 +51,13 @@ class BagRecorder:
 
     def __init__(self, node, out_path, topics=None, namespace: str = '', *, images: bool = False,
                  markers: bool = False, storage: str = 'mcap', depth: int = 100, discovery_period: float = 0.25,
-                 flush_period: float = 1.0, custom_data: dict | None = None):
+                 flush_period: float = 1.0, custom_data: dict | None = None, compression: str = 'none'):
         self.node = node
         self._clock = node.get_clock()
         self.namespace = normalize_namespace(namespace)
         self.specs = _specs(topics, images, markers)
         self.depth = int(depth)
-        self.writer = BagWriter(out_path, storage=storage, custom_data=custom_data)
+        self.writer = BagWriter(out_path, storage=storage, custom_data=custom_data, compression=compression)
         self.path = self.writer.path
         self._subs: dict[str, object] = {}
         self._relax: set[str] = set()      # topics to resubscribe best effort / volatile
@@ -134,9 +134,10 @@ class BagRecorder:
         """Log time = when the middleware received the message (not when the executor got to the
         callback: a backlog would reorder topics); the node clock under simulated time."""
         t = info.get('received_timestamp') if isinstance(info, dict) else None
+        sent = info.get('source_timestamp') if isinstance(info, dict) else None
         if not t or self._clock.ros_time_is_active:
-            t = self._clock.now().nanoseconds
-        self.writer.write(topic, data, t)
+            t, sent = self._clock.now().nanoseconds, None
+        self.writer.write(topic, data, t, publish_ns=sent)
 
     # -- state -------------------------------------------------------------------------------------
     @property

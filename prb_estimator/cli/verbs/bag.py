@@ -22,6 +22,8 @@ def add_arguments(p) -> None:
     r.add_argument('--images', action='store_true', help='also record the camera images and camera_info')
     r.add_argument('--markers', action='store_true', help='also record prb/markers and tracker/markers')
     r.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
+    r.add_argument('--compression', choices=['none', 'zstd'], default='none',
+                   help='zstd: compress the mcap chunks (as ros2 bag record --storage-preset-profile zstd_fast)')
     r.add_argument('--use-sim-time', action='store_true', help='log times from /clock')
     r.set_defaults(_bag=_record)
 
@@ -92,7 +94,7 @@ def _record(args) -> int:
     rec = None
     try:
         rec = BagRecorder(node, args.out, topics=args.topics, namespace=args.namespace, images=args.images,
-                          markers=args.markers, storage=args.storage)
+                          markers=args.markers, storage=args.storage, compression=args.compression)
         ex = SingleThreadedExecutor()
         ex.add_node(node)
         print(f'recording into {args.out} (Ctrl-C to stop)', file=sys.stderr)

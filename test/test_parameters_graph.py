@@ -1,7 +1,11 @@
 """Every node started in two namespaces with its shipped config file, as README documents
 (`--ros-args -r __ns:=/NS --params-file config/<node>.yaml`), holds every value of the file
 (read back over the parameter services); estimator_node and `prb solve --params` read the same
-PRB model from a file for every PRB set."""
+PRB model from a file for every PRB set; README's QoS table says what the running nodes offer
+and request (reliability and durability, from the graph: DDS does not tell the depth)."""
+import re
+from pathlib import Path
+
 import pytest
 
 from prb_estimator.bringup import Bringup
@@ -18,6 +22,8 @@ PRB_CASES = {f'set_{n}': {'prb_set': n} for n in sorted(NAMED)}
 PRB_CASES['set_five'] = {'prb_set': '', 'prb.gamma1': 0.2, 'prb.k_eta2': 2.0, 'prb.k_eta3': 5.0,
                          'prb.k_theta2': 2.5, 'prb.k_theta3': 4.5}
 PRB_CASES['set_lists'] = FIT_LISTS
+# endpoints only some settings make (fused / tracked_shape modes, the heartbeat gate)
+OPTIONAL_TOPICS = {'tracker/shape', 'prb/contact_1/force_covariance', 'heartbeat'}
 
 
 def get_parameters(node, fqn: str, names: list, timeout: float = 30.0) -> dict:
@@ -45,6 +51,26 @@ def get_parameters(node, fqn: str, names: list, timeout: float = 30.0) -> dict:
                 for n, v in zip(names, values)}
     finally:
         node.destroy_client(cli)
+
+
+def readme_qos() -> dict:
+    """{(node, 'publishes'|'subscribes', relative topic): (reliability, durability)} from README."""
+    text = (Path(__file__).resolve().parent.parent / 'README.md').read_text()
+    table = text[text.index('| node | publishes | subscribes |'):].split('\n\n')[0].splitlines()[2:]
+    out = {}
+    for row in table:
+        node, *cells = [c.strip() for c in row.strip('|').split('|')]
+        for kind, cell in zip(('publishes', 'subscribes'), cells):
+            for part in cell.split(';'):
+                names, _, spec = part.partition(':')
+                m = re.search(r'\b(R|BE), (TL|V), \d+', spec)
+                if not m:
+                    continue
+                for name in re.findall(r'`([^`]+)`', names):
+                    for topic in ([name.replace('{top,side}', c) for c in ('top', 'side')] if '{' in name else [name]):
+                        topic = topic.replace('<i>', '1').replace('measurement_topic', 'tracker/tip_pose')
+                        out[(node, kind, topic)] = m.groups()
+    return out
 
 
 def same(a, b) -> bool:
@@ -80,6 +106,24 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
             for name, value in want.items():
                 if name not in extra:
                     assert same(got[name], value), (fqn, name, got[name], value)
+
+        from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+        rel = {ReliabilityPolicy.RELIABLE: 'R', ReliabilityPolicy.BEST_EFFORT: 'BE'}
+        dur = {DurabilityPolicy.TRANSIENT_LOCAL: 'TL', DurabilityPolicy.VOLATILE: 'V'}
+        table, checked = readme_qos(), 0
+        assert len(table) > 25
+        for (node, kind, topic), want in table.items():
+            fqn = f'/lab_a/{topic}'
+            infos = (rclpy_node.get_publishers_info_by_topic if kind == 'publishes'
+                     else rclpy_node.get_subscriptions_info_by_topic)(fqn)
+            infos = [i for i in infos if i.node_name == node and i.node_namespace == '/lab_a']
+            if not infos and topic in OPTIONAL_TOPICS:
+                continue
+            assert infos, f'README: {node} {kind} {topic}, but the graph has no such endpoint'
+            got = (rel.get(infos[0].qos_profile.reliability), dur.get(infos[0].qos_profile.durability))
+            assert got == want, (node, kind, topic, got, want)
+            checked += 1
+        assert checked > 25, checked
 
         est = SCHEMAS['estimator_node']
         for case, f in prb_files.items():

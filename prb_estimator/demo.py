@@ -13,13 +13,14 @@ import shutil
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from prb_estimator import lab_graph
 from prb_estimator.bringup import Bringup
+from prb_estimator.coils.heartbeat import COMMANDING
 from prb_estimator.model import catheter
 from prb_estimator.sim.experiment import paper_sequence
 
@@ -39,6 +40,7 @@ class DemoOptions:
     quiet: bool = False
     realism: str = 'lab'          # 'lab': truth drawn from `seed`, unknown to the estimator; 'ideal': model-form error only
     seed: int = 1
+    stalls: dict = field(default_factory=dict)   # {step: s}: the conductor stops commanding that long (tests)
 
 
 def realism_label(opts: DemoOptions) -> str:
@@ -82,7 +84,8 @@ class Conductor:
         from geometry_msgs.msg import Vector3Stamped, WrenchStamped
         from nav_msgs.msg import Path as PathMsg
         from sensor_msgs.msg import MagneticField
-        from std_msgs.msg import Header
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import Header, String
         from std_srvs.srv import SetBool, Trigger
 
         from prb_estimator.bag.record import BagRecorder
@@ -93,6 +96,12 @@ class Conductor:
         self.pub_field = n.create_publisher(MagneticField, 'field_command', 10)
         self.pub_force = n.create_publisher(Vector3Stamped, 'force_command', 10)
         self.pub_frame = n.create_publisher(Header, 'experiment/frame', 10)
+        self.pub_dropped = n.create_publisher(Header, 'experiment/dropped', 10)
+        self.commanding_since = None       # monotonic time coil_state became 'commanding …' (None: it is not)
+        self.lapses = 0                    # times coil_state left 'commanding' during the experiment
+        n.create_subscription(String, 'coil_state', self._on_coil_state,
+                              QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                         durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.enable = n.create_client(SetBool, 'enable')
         self.tares = [n.create_client(Trigger, f'fixture_{k + 1}/tare') for k in range(len(CONTACTS))]
         self.seen = {}
@@ -163,9 +172,28 @@ class Conductor:
                                          for x, p in zip((a, b), prev))
         return bool(still and np.linalg.norm(a - b) <= rel * np.linalg.norm(a) + abs_tol)
 
+    def _on_coil_state(self, msg) -> None:
+        if msg.data.startswith(COMMANDING):
+            if self.commanding_since is None:
+                self.commanding_since = time.monotonic()
+        elif self.commanding_since is not None:
+            self.commanding_since = None
+            self.lapses += 1
+
+    def commanding_for(self, now: float) -> float:
+        """Seconds the coil node has been commanding without a break (0 when it is not)."""
+        since = self.commanding_since
+        return 0.0 if since is None else now - since
+
     def mark_frame(self, index: int) -> None:
         from std_msgs.msg import Header
         self.pub_frame.publish(Header(stamp=self.node.get_clock().now().to_msg(), frame_id=str(index)))
+
+    def drop_frame(self, index: int) -> None:
+        """A step that could not be marked (the coils were not commanding through a settled
+        window): recorded, so the report says how many and which."""
+        from std_msgs.msg import Header
+        self.pub_dropped.publish(Header(stamp=self.node.get_clock().now().to_msg(), frame_id=str(index)))
 
     def close(self) -> None:
         try:
@@ -209,30 +237,44 @@ def run(opts: DemoOptions) -> dict:
                 raise RuntimeError(f'enabling the coils failed: {r.message}')
             steps = paper_sequence(opts.steps)
             log(opts, f'running {len(steps)} steps of {opts.hold:.2f} s')
-            unsettled = 0
+            unsettled, dropped = 0, []
             for s in steps:
                 t0 = time.monotonic()
                 ok_since = None
+                if s.index in opts.stalls:                 # a stalled conductor: the coil watchdog trips
+                    time.sleep(opts.stalls[s.index])
                 while True:                                # keep the coil watchdog fed
                     c.command(s.field, s.force)
                     time.sleep(0.04)
                     now = time.monotonic()
-                    if c.settled(*((0.03, 1e-4) if opts.realism == 'ideal' else (0.10, 3e-4))):
-                        ok_since = ok_since or now
+                    # settled: the truth agrees with the applied field, and the coil node has been
+                    # commanding (no watchdog zero, no fault) through the whole settle window
+                    if c.settled(*((0.03, 1e-4) if opts.realism == 'ideal' else (0.10, 3e-4))) and \
+                            c.commanding_for(now) > 0:
+                        ok_since = max(ok_since or now, now - c.commanding_for(now))
                     else:
                         ok_since = None
                     # hold at least `hold`; then wait until the truth has settled for `settle` s
                     # (cameras, tracker and estimator catch up), at most `max_wait`
                     if now - t0 >= opts.hold and ok_since is not None and now - ok_since >= opts.settle:
+                        c.mark_frame(s.index)
                         break
                     if now - t0 >= opts.max_wait:
-                        unsettled += 1
+                        if c.commanding_for(now) >= opts.settle:
+                            unsettled += 1                 # commanding, the truth still moving: marked
+                            c.mark_frame(s.index)
+                        else:                              # the coils were not commanding: dropped
+                            dropped.append(s.index)
+                            c.drop_frame(s.index)
                         break
-                c.mark_frame(s.index)
                 if not opts.quiet and (s.index + 1) % 20 == 0:
                     print(f'  step {s.index + 1}/{len(steps)}', flush=True)
+            lapses = c.lapses                              # during the steps (not the final disable)
             if unsettled:
                 log(opts, f'{unsettled} step(s) did not settle within {opts.max_wait} s (marked anyway)')
+            if dropped or lapses:
+                log(opts, f'the coils stopped commanding {lapses} time(s) during the experiment; '
+                          f'{len(dropped)} step(s) dropped (not marked, left out of the report): {dropped}')
             c.command(np.zeros(3), np.zeros(3))
             c.call(c.enable, SetBool.Request(data=False))
             time.sleep(0.3)
@@ -247,7 +289,7 @@ def run(opts: DemoOptions) -> dict:
     elapsed = time.monotonic() - t_start
     summary = rep.summary() if hasattr(rep, 'summary') else {}
     summary.update({'elapsed_s': elapsed, 'exit_codes': codes, 'steps': opts.steps, 'realism': opts.realism,
-                    'realism_label': realism_label(opts)})
+                    'realism_label': realism_label(opts), 'coil_lapses': lapses})
     (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
     if not opts.quiet:
         print(f'realism: {realism_label(opts)}')

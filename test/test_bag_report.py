@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
-from std_msgs.msg import Header
+from std_msgs.msg import Header, String
 
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.bag.report import report
@@ -37,7 +37,9 @@ def arc(n=30, L=0.082, radius=0.2):
     return np.stack([radius * np.sin(th), radius * (1 - np.cos(th)), np.zeros(n)], axis=1)
 
 
-def build_bag(path, frames=True):
+def build_bag(path, frames=True, lapse=None):
+    """`lapse`: the step during which the coil watchdog zeroed the currents (coil_state says so
+    and the estimate drops to zero) and one step the demo dropped (experiment/dropped)."""
     w = BagWriter(path)
     topics = {f'{NS}/prb/contact_{i}/wrench': 'geometry_msgs/msg/WrenchStamped' for i in (1, 2)}
     topics.update({f'{NS}/sim/contact_{i}/wrench': 'geometry_msgs/msg/WrenchStamped' for i in (1, 2)})
@@ -45,6 +47,8 @@ def build_bag(path, frames=True):
     topics.update({f'{NS}/prb/shape': 'nav_msgs/msg/Path', f'{NS}/tracker/shape': 'nav_msgs/msg/Path',
                    f'{NS}/sim/shape': 'nav_msgs/msg/Path', f'{NS}/prb/tip_pose': 'geometry_msgs/msg/PoseStamped',
                    f'{NS}/field': 'sensor_msgs/msg/MagneticField', f'{NS}/experiment/frame': 'std_msgs/msg/Header'})
+    if lapse is not None:
+        topics.update({f'{NS}/coil_state': 'std_msgs/msg/String', f'{NS}/experiment/dropped': 'std_msgs/msg/Header'})
     for t, ty in topics.items():
         w.add_topic(t, ty)
 
@@ -53,11 +57,18 @@ def build_bag(path, frames=True):
 
     P = arc()
     Rs = np.stack([np.eye(3)] * len(P))
+    if lapse is not None:
+        put(f'{NS}/coil_state', String(data='commanding (field + force)'), T0)
     for k in range(N):
         t = T0 + (k + 1) * SEC
+        if k == lapse:
+            put(f'{NS}/coil_state', String(data='timeout: no field_command for > 0.5 s'), t - 100 * MS)
+            put(f'{NS}/coil_state', String(data='commanding (field + force)'), t + 10 * MS)
         stamp = tm.ns_to_stamp(t - 30 * MS)                        # the field's stamp (≠ its log time)
         put(f'{NS}/field', mag.np_to_field([0, 0.01, 0], stamp, 'world'), t - 25 * MS)
         F, E = truth_forces(k), est_errors(k)
+        if k == lapse:                       # the estimate follows the zeroed field; the truth lags
+            E = (-F[0], -F[1])
         for i in (1, 2):
             put(f'{NS}/prb/contact_{i}/wrench', geo.wrench_stamped(F[i - 1] + E[i - 1], np.zeros(3), stamp,
                                                                    'prb_base'), t - 20 * MS)   # latency 5 ms
@@ -76,6 +87,8 @@ def build_bag(path, frames=True):
         put(f'{NS}/tracker/shape', geo.np_to_path(P + [0, 0, D_TRACK], Rs, stamp, 'prb_base'), t - 35 * MS)
         if frames:
             put(f'{NS}/experiment/frame', Header(stamp=tm.ns_to_stamp(t), frame_id=str(k)), t)
+    if lapse is not None:
+        put(f'{NS}/experiment/dropped', Header(stamp=tm.ns_to_stamp(T0 + N * SEC), frame_id='9'), T0 + N * SEC + MS)
     if frames:   # a late frame with nothing fresh: every value is older than max_age, so left out
         t = T0 + (N + 6) * SEC
         put(f'{NS}/experiment/frame', Header(stamp=tm.ns_to_stamp(t), frame_id='late'), t)
@@ -161,3 +174,16 @@ def test_summary_is_json(rep):
     assert s['forces']['F2y']['est_vs_truth_mN']['mae'] == pytest.approx(2.0, abs=1e-9)
     assert s['shape_error_mm']['truth']['per_point_mean']['mae'] == pytest.approx(D_EST * 1e3, rel=1e-6)
     assert s['latency_ms']['median'] == pytest.approx(5.0, abs=1e-6)
+
+
+def test_frames_without_commanding_coils_are_left_out_and_counted(tmp_path):
+    """Issue 19: a frame marked while the coil watchdog had zeroed the currents (coil_state) is
+    excluded, a step the demo dropped is counted; the errors are those of the clean frames."""
+    r = report(build_bag(tmp_path / 'lapse', lapse=3), tmp_path / 'out', sensor_rotations={1: R1}, sensor_window=4)
+    assert r.frames_excluded == ['3'] and r.frames_dropped == ['9']
+    assert r.n_samples == N and '2 left out' in r.sampling
+    f = r.forces[(1, 'z', 'truth')]
+    assert f.n == N - 1 and f.mae == pytest.approx(0.3, abs=1e-9)      # no 50 mN outlier from step 3
+    assert 'dropped by the demo' in r.table()
+    s = r.summary()
+    assert s['frames_excluded'] == ['3'] and s['frames_dropped'] == ['9']

@@ -14,14 +14,16 @@ ROOT = Path(__file__).resolve().parent.parent
 @pytest.fixture(scope='module')
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp('demo') / 'run'
-    return run_demo(out, '10', 'ideal')
+    # step 3: the conductor stalls past the coil watchdog but within max_wait (re-settled, marked);
+    # step 6: it stalls beyond max_wait (dropped: not marked, counted in the report)
+    return run_demo(out, '10', 'ideal', '--stall', '3:1.0', '--stall', '6:3.5')
 
 
-def run_demo(out, steps, realism):
+def run_demo(out, steps, realism, *extra):
     domain = str((int(os.environ['ROS_DOMAIN_ID']) + 1) % 102)   # the suite's domain + 1: its own graph
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=domain)
     r = subprocess.run([sys.executable, '-m', 'prb_estimator.cli.main', 'demo', '--out', str(out), '--steps', steps,
-                        '--domain-id', domain, '--realism', realism], cwd=ROOT, env=env, capture_output=True,
+                        '--domain-id', domain, '--realism', realism, *extra], cwd=ROOT, env=env, capture_output=True,
                        text=True, timeout=400)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return out, r.stdout, json.loads((out / 'summary.json').read_text())
@@ -35,15 +37,16 @@ def lab_demo(tmp_path_factory):
 def test_every_node_published_and_exited_cleanly(demo):
     out, stdout, s = demo
     assert s['exit_codes'] and all(code == 0 for code in s['exit_codes'].values()), s['exit_codes']
-    assert s['samples'] == 10 and not s['partial']
+    assert s['samples'] == 9 and not s['partial']                  # step 6 was dropped
+    assert s['frames_dropped'] == ['6'] and s['frames_excluded'] == [] and s['coil_lapses'] == 2
     for k in ('F1y', 'F1z', 'F2y', 'F2z'):
         f = s['forces'][k]
-        assert f['est_vs_sensor_mN']['n'] == 10 and f['est_vs_truth_mN']['n'] == 10   # estimator, sensors, sim
+        assert f['est_vs_sensor_mN']['n'] == 9 and f['est_vs_truth_mN']['n'] == 9     # estimator, sensors, sim
     assert s['shape_error_mm']['tracker']['per_point_mean']['n'] >= 7                  # tracker
     for name in ('forces.png', 'shape_error.png', 'report.csv'):
         assert (out / name).stat().st_size > 0
     assert list((out / 'demo_bag').glob('*.mcap'))
-    assert 'Reaction forces' in stdout
+    assert 'Reaction forces' in stdout and '1 dropped by the demo' in stdout
 
 
 def test_estimates_track_the_truth(demo):

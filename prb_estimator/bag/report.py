@@ -32,7 +32,7 @@ import numpy as np
 from msg_adapters import geometry as geo, time as tm
 from prb_estimator.bag.errors import BagError
 from prb_estimator.bag.reader import BagReader
-from prb_estimator.bag.topics import (HEADER, MAGNETIC_FIELD, PATH, POSE_STAMPED, WRENCH_STAMPED,
+from prb_estimator.bag.topics import (HEADER, MAGNETIC_FIELD, PATH, POSE_STAMPED, STRING, WRENCH_STAMPED,
                                       detect_namespace, indexed, resolve)
 from prb_estimator.model.shape import shape_error
 
@@ -271,6 +271,8 @@ class Report:
     notes: list = field(default_factory=list)
     files: dict = field(default_factory=dict)
     truncated: bool = False
+    frames_dropped: list = field(default_factory=list)    # steps the demo could not mark (experiment/dropped)
+    frames_excluded: list = field(default_factory=list)   # marked steps while the coils were not commanding
 
     @property
     def partial(self) -> bool:
@@ -296,6 +298,7 @@ class Report:
             'latency_ms': None if self.latency_ms is None or not self.latency_ms.n else
             {'median': self.latency_median_ms, 'p95': self.latency_p95_ms, 'max': self.latency_ms.max,
              'mean': self.latency_ms.mae, 'n': self.latency_ms.n},
+            'frames_dropped': list(self.frames_dropped), 'frames_excluded': list(self.frames_excluded),
             'missing': list(self.missing), 'notes': list(self.notes), 'files': dict(self.files)}
 
     def table(self) -> str:
@@ -336,6 +339,11 @@ class Report:
             L.append('')
             L.append(f'Estimator latency (field → last contact wrench), ms: median {self.latency_median_ms:.2f}, '
                      f'p95 {self.latency_p95_ms:.2f}, max {lt.max:.2f}, mean {lt.mae:.2f} (n = {lt.n})')
+        if self.frames_dropped or self.frames_excluded:
+            L.append('')
+            L.append(f'Frames left out of every figure above: {len(self.frames_dropped)} dropped by the demo (the coils '
+                     f'were not commanding, e.g. the watchdog zeroed them), {len(self.frames_excluded)} marked while '
+                     f'coil_state was not commanding; steps {", ".join(map(str, (self.frames_dropped + self.frames_excluded)[:20]))}')
         if self.missing:
             L.append('')
             L += [f'missing: {m}' for m in self.missing]
@@ -376,21 +384,22 @@ def _build(ex: _Extract, opts: ReportOptions, bag: str) -> Report:
         ('prb/shape', PATH), ('prb/tip_pose', POSE_STAMPED), ('tracker/shape', PATH),
         ('tracker/tip_pose', POSE_STAMPED), ('sim/shape', PATH), ('sim/tip_pose', POSE_STAMPED),
         ('field', MAGNETIC_FIELD),
-        ('experiment/frame', HEADER))}
+        ('experiment/frame', HEADER), ('experiment/dropped', HEADER))}
+    coil_state = ex.topic('coil_state', STRING)
     wanted = list(est_t.values()) + list(sen_t.values()) + list(tru_t.values()) + [t for t in single.values() if t]
-    if not [t for t in wanted if t not in (single['field'], single['experiment/frame'])]:
+    if not [t for t in wanted if t not in (single['field'], single['experiment/frame'], single['experiment/dropped'])]:
         raise BagError(f'{bag} holds none of the topics a report compares (prb/contact_<i>/wrench, '
                        'fixture_<i>/wrench, sim/contact_<i>/wrench, prb/shape, tracker/shape, sim/shape, '
                        f'prb/tip_pose, tracker/tip_pose) in namespace {ex.ns or "/"}; it has: '
                        f'{", ".join(sorted(ex.reader.topics)) or "no topics"}')
-    raw = ex.read(wanted)
+    raw = ex.read(wanted + ([coil_state] if coil_state else []))
     est = {i: ex.vectors(t, raw[t], 'force') for i, t in est_t.items()}
     sen = {i: ex.vectors(t, raw[t], 'force', opts.sensor_sign, np.asarray(opts.sensor_rotations.get(i, np.eye(3))))
            for i, t in sen_t.items()}
     tru = {i: ex.vectors(t, raw[t], 'force', opts.truth_sign) for i, t in tru_t.items()}
     S = {k: (ex.shapes(t, raw[t]) if k.endswith('shape') else
              ex.vectors(t, raw[t], 'pose') if k.endswith('tip_pose') else
-             ex.stamps(t, raw[t], header_is_msg=(k == 'experiment/frame')))
+             ex.stamps(t, raw[t], header_is_msg=k.startswith('experiment/')))
          for k, t in single.items() if t}
 
     missing = []
@@ -409,10 +418,21 @@ def _build(ex: _Extract, opts: ReportOptions, bag: str) -> Report:
 
     # sample times
     frames = S.get('experiment/frame')
+    dropped = S.get('experiment/dropped')
+    rep.frames_dropped = [] if dropped is None else list(dropped.values)
     if frames is not None and len(frames):
         t = frames.log
         steps = list(frames.values)
-        rep.sampling = 'at each experiment/frame'
+        if coil_state and raw[coil_state]:      # a frame counts only while the coils were commanding
+            logs = np.asarray([lg for lg, _ in raw[coil_state]], dtype=np.int64)
+            states = [m.data for _, m in raw[coil_state]]
+            k_state = np.searchsorted(logs, t, side='right') - 1
+            keep = np.array([k >= 0 and states[k].startswith('commanding') for k in k_state], dtype=bool)
+            rep.frames_excluded = [steps[k] for k in np.flatnonzero(~keep)]
+            t, steps = t[keep], [s for s, ok in zip(steps, keep) if ok]
+        rep.sampling = 'at each experiment/frame' + (
+            f' ({len(rep.frames_dropped) + len(rep.frames_excluded)} left out: coils not commanding)'
+            if rep.frames_dropped or rep.frames_excluded else '')
     else:
         base = next((s for s in ([est[i] for i in sorted(est)] + [S.get('prb/shape'), S.get('prb/tip_pose'),
                                                                    S.get('tracker/shape'), S.get('sim/shape')]

@@ -20,6 +20,7 @@ VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
 WRENCH_STAMPED = 'geometry_msgs/msg/WrenchStamped'
 PATH = 'nav_msgs/msg/Path'
 HEADER = 'std_msgs/msg/Header'
+STRING = 'std_msgs/msg/String'
 DIAGNOSTICS = 'diagnostic_msgs/msg/DiagnosticArray'
 MARKER_ARRAY = 'visualization_msgs/msg/MarkerArray'
 IMAGE = 'sensor_msgs/msg/Image'
@@ -63,6 +64,8 @@ DEFAULT_TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec('target_tip', POINT_STAMPED),
     TopicSpec('experiment/frame', HEADER),                 # one per settled demo step; frame_id = step
     TopicSpec('calibration/frame', HEADER),                # one per settled step of the calibration run
+    TopicSpec('experiment/dropped', HEADER),               # a demo step it could not mark; frame_id = step
+    TopicSpec('coil_state', STRING),                       # coil_field_node's state, on every change
     TopicSpec('/diagnostics', DIAGNOSTICS),
     TopicSpec('prb/markers', MARKER_ARRAY, 'markers'),
     TopicSpec('tracker/markers', MARKER_ARRAY, 'markers'),

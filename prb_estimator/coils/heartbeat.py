@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+COMMANDING = 'commanding'   # coil_field_node's state (coil_state) starts with it while the currents follow commands
+
 
 class HeartbeatGate:
     def __init__(self, required: bool, timeout: float):

@@ -40,7 +40,7 @@ from std_srvs.srv import SetBool
 from msg_adapters.geometry import pose7_to_np, pose_to_np, vector3_to_np
 from msg_adapters.magnetic import field_to_np, np_to_array, np_to_field, np_to_gradient
 from msg_adapters.time import stamp_to_ns
-from prb_estimator.coils.heartbeat import HeartbeatGate
+from prb_estimator.coils.heartbeat import COMMANDING, HeartbeatGate
 from prb_estimator.coils.inverse import CurrentSolver, InvalidCommand
 from prb_estimator.coils.model import FieldMapCoilModel, OutsideModelError, load_coil_config
 from prb_estimator.diagnostics import ERROR, OK, WARN, RateMeter, RejectionLog, Stats
@@ -48,7 +48,6 @@ from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, dec
 from prb_estimator.parameters.coil_field_node import SCHEMA
 
 WORLD, BASE = 'world', 'prb_base'
-COMMANDING = 'commanding'      # the state while the currents follow the commands (coil_state starts with it)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 

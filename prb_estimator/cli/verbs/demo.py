@@ -20,6 +20,9 @@ def add_arguments(p) -> None:
                    help="simulated lab: 'lab' (truth drawn from --seed within stated uncertainties the estimator "
                    "does not know) or 'ideal' (truth = the nominal model: model-form error only)")
     p.add_argument('--seed', type=int, default=1, help='seed of the lab draw and of the sensor and image noise')
+    p.add_argument('--stall', action='append', default=[], metavar='STEP:SECONDS',
+                   help='testing: the conductor stops commanding for SECONDS at STEP, as a stalled one would '
+                        '(the coil watchdog zeroes the currents; the step is re-settled or dropped)')
 
 
 def main(args) -> int:
@@ -28,6 +31,15 @@ def main(args) -> int:
         raise ValueError('--steps must be ≥ 1 and --hold > 0')
     if not 0 <= args.seed < 2 ** 31:
         raise ValueError('--seed must be in [0, 2^31)')
+    stalls = {}
+    for item in args.stall:
+        try:
+            step, sec = item.split(':')
+            stalls[int(step)] = float(sec)
+        except ValueError:
+            raise ValueError(f'--stall takes STEP:SECONDS, got {item!r}') from None
+        if not (0 <= int(step) < args.steps and 0 < float(sec) < 60):
+            raise ValueError(f'--stall {item}: STEP within 0..{args.steps - 1}, SECONDS within (0, 60)')
     run(DemoOptions(out=Path(args.out), steps=args.steps, hold=args.hold, domain_id=args.domain_id,
-                    images=args.images, prb_set=args.prb_set, realism=args.realism, seed=args.seed))
+                    images=args.images, prb_set=args.prb_set, realism=args.realism, seed=args.seed, stalls=stalls))
     return 0

@@ -26,6 +26,7 @@ setup(
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.json')),
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
+        ('share/' + PACKAGE + '/security', glob('security/*.policy.xml')),   # SROS2 access policies (generated)
     ],
     install_requires=['setuptools'],
     zip_safe=True,

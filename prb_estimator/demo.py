@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from prb_estimator import lab_graph
+from prb_estimator.access_policy import OPERATOR
 from prb_estimator.bringup import Bringup
 from prb_estimator.coils.heartbeat import COMMANDING
 from prb_estimator.model import catheter
@@ -91,7 +92,7 @@ class Conductor:
         from prb_estimator.bag.record import BagRecorder
         self.rclpy = rclpy
         rclpy.init()
-        self.node = rclpy.create_node('prb_demo')
+        self.node = rclpy.create_node(OPERATOR)             # the operator console of the access policy
         n = self.node
         self.pub_field = n.create_publisher(MagneticField, 'field_command', 10)
         self.pub_force = n.create_publisher(Vector3Stamped, 'force_command', 10)

@@ -146,6 +146,26 @@ def test_zero_until_enabled(rig):
     assert np.all(field_to_np(client.fields[-1]) == 0)
 
 
+def test_interfaces_are_those_of_the_access_policy(rig):
+    """What the running node publishes, subscribes and serves is what the generated SROS2 policy
+    allows it (prb_estimator.access_policy.NODE_INTERFACES; heartbeat only with require_heartbeat)."""
+    from prb_estimator.access_policy import NODE_INTERFACES
+    client, _ = rig
+    n, ifc = client.node, NODE_INTERFACES['coil_field_node']
+
+    def absolute(names):
+        return {'/' + x.lstrip('/') for x in names}
+
+    def graph():
+        pubs = {t for t, _ in n.get_publisher_names_and_types_by_node('coil_field_node', '/')}
+        subs = {t for t, _ in n.get_subscriber_names_and_types_by_node('coil_field_node', '/')}
+        srvs = {t for t, _ in n.get_service_names_and_types_by_node('coil_field_node', '/')}
+        return (pubs - {'/rosout', '/parameter_events'}, subs - {'/parameter_events'},
+                {s for s in srvs if not s.startswith('/coil_field_node/')})
+    want = (absolute(ifc.publish), absolute(ifc.subscribe) - {'/heartbeat'}, absolute(ifc.reply))
+    assert client.spin(5.0, lambda: graph() == want), (graph(), want)
+
+
 def test_enable_produces_commanded_field_with_ramp(rig, cfg):
     client, _ = rig
     B = np.array([0.012, -0.004, 0.008])

@@ -33,6 +33,7 @@ import numpy as np
 
 from prb_estimator.manipulator import ManipulatorConfig, dipole_direction
 from prb_estimator.fused import FusedEstimator, Measurements
+from prb_estimator.model import catheter
 from prb_estimator.model.params import RodSpec
 
 NAMES = ('stiffness_scale', 'dipole_moment', 'dipole_tilt_y', 'dipole_tilt_z', 'magnet_mass')
@@ -50,10 +51,10 @@ class Prior:
     """Nominal values and their 1σ tolerances (the lab's datasheet)."""
 
     stiffness_scale: tuple = (1.0, 0.10)          # E ± 10 %
-    dipole_moment: tuple = (0.176, 0.176 * 0.05)  # |μ| ± 5 %
+    dipole_moment: tuple = (catheter.DIPOLE_MOMENT, catheter.DIPOLE_MOMENT * 0.05)  # |μ| ± 5 %
     dipole_tilt_y: tuple = (0.0, math.radians(3.0))
     dipole_tilt_z: tuple = (0.0, math.radians(3.0))
-    magnet_mass: tuple = (1.52e-3, 1.52e-3 * 0.05)
+    magnet_mass: tuple = (catheter.MAGNET_MASS, catheter.MAGNET_MASS * 0.05)
     shape_offset: tuple = (0.0, 0.5e-3)           # per axis, m
 
     @classmethod

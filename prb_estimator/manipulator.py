@@ -17,6 +17,7 @@ from prb_estimator.model.chain import Chain
 from prb_estimator.model.equilibrium import (Fixture, Loads, MagneticTip, SolverOptions, WarmSolver,
                                              solve)
 from prb_estimator.frames import WORLD_FRAME, BasePose
+from prb_estimator.model import catheter
 from prb_estimator.model.params import PRBParams, RodSpec, prb_from_values
 from prb_estimator.model.shape import shape_poses
 
@@ -35,7 +36,7 @@ class ManipulatorConfig:
     rod: RodSpec
     params: PRBParams
     contact_arc_lengths: tuple = ()
-    dipole_moment: float = 0.176        # A·m² (Sec. 4.1)
+    dipole_moment: float = catheter.DIPOLE_MOMENT   # A·m² (Sec. 4.1)
     magnet_mass: float = 0.0            # kg
     gravity: tuple = (0.0, 0.0, 0.0)    # m/s², prb_base frame
     shape_points: int = 25

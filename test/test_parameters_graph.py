@@ -107,6 +107,12 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
                 if name not in extra:
                     assert same(got[name], value), (fqn, name, got[name], value)
 
+        # start-up provenance: the calibration matrix differs from the default and says where it came from
+        log = b.log_text('lab/b/k3d40_node')
+        assert f'calibration_matrix = {SCHEMAS["k3d40_node"].shipped["calibration_matrix"]} (from ' \
+            f'{config_path("k3d40.yaml")} [/**/k3d40_node])' in log, log[-2000:]
+        assert 'tare_seconds =' not in log          # a value at its default is not reported
+
         from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
         rel = {ReliabilityPolicy.RELIABLE: 'R', ReliabilityPolicy.BEST_EFFORT: 'BE'}
         dur = {DurabilityPolicy.TRANSIENT_LOCAL: 'TL', DurabilityPolicy.VOLATILE: 'V'}

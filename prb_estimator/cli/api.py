@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from prb_estimator.model import catheter
 from prb_estimator.manipulator import FixtureForceEstimator, ManipulatorConfig
 from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
 from prb_estimator.input_checks import (InputFileError, atomic_output, check_keys, integer, iter_csv_columns,
@@ -232,7 +233,7 @@ def _scenario_config(s: dict) -> tuple[ManipulatorConfig, dict]:
     if 'field' in s:
         kwargs['field'] = np.asarray(s['field'], dtype=float)
         kwargs['gradient'] = np.asarray(s.get('field_gradient', np.zeros(9)), dtype=float).reshape(3, 3)
-        dipole = float(s.get('dipole_moment', 0.176))
+        dipole = float(s.get('dipole_moment', catheter.DIPOLE_MOMENT))
         mass = float(s.get('magnet_mass', 0.0))
         g = s.get('gravity', [0.0, 0.0, -9.81])
         gravity = np.array([0.0, 0.0, -float(g)]) if np.isscalar(g) else np.asarray(g, dtype=float)

@@ -17,12 +17,13 @@ import numpy as np
 from prb_estimator.control.loop import ControllerSettings, TipController
 from prb_estimator.control.tip import TipStatics
 from prb_estimator.manipulator import ManipulatorConfig
+from prb_estimator.model import catheter
 from prb_estimator.model.params import TABLE1, RodSpec
 from prb_estimator.rod import cosserat as rod
 
-LENGTH, YOUNGS, SECOND_MOMENT = 0.082, 300e6, 6.836e-13    # the model's rod (config/tip_controller.yaml)
-DIPOLE, MASS, GRAVITY = 0.176, 1.52e-3, np.array([0.0, 0.0, -9.81])
-FIXTURE_ARCS = (0.030, 0.060)
+LENGTH, YOUNGS, SECOND_MOMENT = catheter.LENGTH, catheter.YOUNGS_MODULUS, catheter.SECOND_MOMENT   # the model's rod
+DIPOLE, MASS, GRAVITY = catheter.DIPOLE_MOMENT, catheter.MAGNET_MASS, np.array(catheter.GRAVITY)
+FIXTURE_ARCS = catheter.CONTACT_ARC_LENGTHS
 
 
 @dataclass(frozen=True)

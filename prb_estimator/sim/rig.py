@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from prb_estimator.coils.model import CoilModel
+from prb_estimator.model import catheter
 from prb_estimator.rod import cosserat as rod_model
 
 
@@ -40,15 +41,15 @@ class SensorModel:
 
 @dataclass
 class RigConfig:
-    length: float = 0.082
-    youngs_modulus: float = 300e6
-    second_moment: float = 6.836e-13
-    poisson: float = 0.4
-    contact_arc_lengths: tuple = (0.030, 0.060)
+    length: float = catheter.LENGTH
+    youngs_modulus: float = catheter.YOUNGS_MODULUS
+    second_moment: float = catheter.SECOND_MOMENT
+    poisson: float = catheter.POISSON
+    contact_arc_lengths: tuple = catheter.CONTACT_ARC_LENGTHS
     fixture_offsets: tuple = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # lateral shift of each fixture from rest, m
-    dipole_moment: float = 0.176
-    magnet_mass: float = 1.52e-3
-    gravity_world: tuple = (0.0, 0.0, -9.81)
+    dipole_moment: float = catheter.DIPOLE_MOMENT
+    magnet_mass: float = catheter.MAGNET_MASS
+    gravity_world: tuple = catheter.GRAVITY
     base_position: tuple = (-0.08, 0.0, 0.0)
     base_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     steps: int = 24

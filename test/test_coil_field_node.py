@@ -219,7 +219,7 @@ def test_bad_commands_rejected(rig, cfg):
         client.spin(0.3, lambda: (s := client.last_status()) is not None and 'rejected' in s.message)
         assert np.array_equal(client.last_currents()[0], I_good)
         s = client.last_status()
-        assert s is not None and 'rejected' in s.message, s
+        assert s is not None and 'rejected field_command' in s.message and s.level[0] == 1, s   # WARN
 
 
 def test_force_command_with_tip_pose(rig, cfg):

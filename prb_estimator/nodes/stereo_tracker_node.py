@@ -21,7 +21,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from visualization_msgs.msg import MarkerArray
 
 from msg_adapters import geometry as geo, image as imgad, markers, time as tm
-from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RateMeter, Stats
+from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RateMeter, RejectionLog, Stats
 from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema,
                                         merge_parameter_changes, run_node, watch_qos)
 from prb_estimator.parameters.stereo_tracker_node import SCHEMA
@@ -85,7 +85,8 @@ class StereoTrackerNode(Node):
         self.last_pair_rx = None
         self.n_images = [0, 0]
         self.n_pairs = self.n_ok = self.n_failed = self.n_bad_input = 0
-        self.last_reason, self.last_level, self.last_problem_t = '', OK, None
+        self.last_reason = ''
+        self.problems = RejectionLog(hold=2.0, log_period=2.0)     # every reason in diagnostics, logged apart
         self.last_quality = {}
         self.rate = RateMeter(5.0)
         self.proc_ms = Stats()
@@ -166,9 +167,11 @@ class StereoTrackerNode(Node):
                 self.last_pair_rx = self.rx[i]
                 self.worker.put(pairs[-1], skipped=len(pairs) - 1)
 
-    def _problem(self, why: str, level: int = WARN) -> None:
-        self.last_reason, self.last_level, self.last_problem_t = why, level, time.monotonic()
-        self.get_logger().warn(why, throttle_duration_sec=2.0)
+    def _problem(self, why: str, level: int = WARN, reason: str = '') -> None:
+        self.last_reason = why
+        line = self.problems.record(reason or why.split(':')[0], why, level, time.monotonic())
+        if line is not None:
+            self.get_logger().warn(line)
 
     # -- processing ----------------------------------------------------------------------------------
     def _process(self, pair) -> None:
@@ -250,8 +253,7 @@ class StereoTrackerNode(Node):
                 self.last_pair_rx is not None and now - self.last_pair_rx > self.values['image_timeout']):
             st.merge_summary(ERROR, 'the two image streams do not pair (stamps differ by more than sync_slop = '
                                     f'{self.values["sync_slop"]} s)')
-        if self.last_reason and self.last_problem_t is not None and now - self.last_problem_t < 2.0:
-            st.merge_summary(self.last_level, self.last_reason)
+        self.problems.report(st, now)
 
     def on_shutdown(self) -> None:
         self.worker.stop()

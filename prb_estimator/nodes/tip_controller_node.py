@@ -33,7 +33,7 @@ from sensor_msgs.msg import MagneticField
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.control.loop import ControllerSettings, TipController
 from prb_estimator.control.tip import TipStatics
-from prb_estimator.diagnostics import ERROR, OK, STALE, WARN
+from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RejectionLog
 from prb_estimator.frames import BASE_FRAME, WORLD_FRAME, BasePose
 from prb_estimator.manipulator import config_from_values
 from prb_estimator.model.equilibrium import SolverOptions
@@ -79,7 +79,7 @@ class TipControllerNode(Node):
         self.contacts = None if self.config.contact_arc_lengths else []
         force_base = self.base.vector_to_base(F, WORLD_FRAME) if self.publish_force else None
         self.ctl = TipController(self._statics(self.contacts or []), settings_from_values(v), force=force_base)
-        self.rejected, self.last_reject, self.last_reject_t = 0, '', -1e9
+        self.rejections = RejectionLog(hold=5.0, log_period=2.0)    # every reason in diagnostics, logged apart
         self.pub_field = self.create_publisher(MagneticField, 'field_command', 10)
         self.pub_force = self.create_publisher(Vector3Stamped, 'force_command', 10) if self.publish_force else None
         self.create_subscription(PointStamped, 'target_tip', self.on_target, RELIABLE)
@@ -99,19 +99,19 @@ class TipControllerNode(Node):
         return TipStatics(cfg, contacts, self.options)
 
     # -- inputs --------------------------------------------------------------------------------
-    def _reject(self, why: str) -> None:
-        self.rejected += 1
-        self.last_reject, self.last_reject_t = why, time.monotonic()
-        self.get_logger().warn(why, throttle_duration_sec=2.0)
+    def _reject(self, why: str, reason: str) -> None:
+        line = self.rejections.record(reason, why, WARN, time.monotonic())
+        if line is not None:
+            self.get_logger().warn(line)
 
     def _to_base(self, p, frame: str, what: str):
         frame = frame or BASE_FRAME
         if frame not in (BASE_FRAME, WORLD_FRAME):
-            self._reject(f'{what} rejected: frame {frame!r} is neither {BASE_FRAME!r} nor {WORLD_FRAME!r}')
+            self._reject(f'{what} rejected: frame {frame!r} is neither {BASE_FRAME!r} nor {WORLD_FRAME!r}', f'{what}.frame')
             return None
         p = self.base.point_to_base(p, frame)
         if not np.all(np.isfinite(p)):
-            self._reject(f'{what} rejected: NaN or infinite position')
+            self._reject(f'{what} rejected: NaN or infinite position', f'{what}.non_finite')
             return None
         return p
 
@@ -140,17 +140,18 @@ class TipControllerNode(Node):
         try:
             P, R = geo.pose_array_to_np(msg)
         except ValueError as exc:
-            return self._reject(f'constraints rejected: {exc}')
+            return self._reject(f'constraints rejected: {exc}', 'constraints')
         frame = msg.header.frame_id or BASE_FRAME
         n_arc = len(self.config.contact_arc_lengths)
         if len(P) and len(P) != n_arc:
-            return self._reject(f'constraints hold {len(P)} fixture(s) but contact_arc_lengths has {n_arc}')
+            return self._reject(f'constraints hold {len(P)} fixture(s) but contact_arc_lengths has {n_arc}',
+                                'constraints.count')
         try:
             contacts = [(self.base.point_to_base(p, frame), self.base.rotation_to_base(r, frame)[:, 1:3].copy())
                         for p, r in zip(P, R)]
             statics = self._statics(contacts)
         except ValueError as exc:
-            return self._reject(f'constraints rejected: {exc}')
+            return self._reject(f'constraints rejected: {exc}', 'constraints')
         self.contacts = contacts
         self.ctl.statics = statics
         self.ctl._ff_target = None              # re-solve the feed-forward with the new fixtures
@@ -176,7 +177,7 @@ class TipControllerNode(Node):
         try:
             cmd = self.ctl.update(time.monotonic())
         except ValueError as exc:            # the model refused (e.g. a bad target for it)
-            return self._reject(f'no command: {exc}')
+            return self._reject(f'no command: {exc}', 'no_command')
         if cmd is None:
             return
         # stamped when decided: the measurement's stamp would travel round the loop unchanged
@@ -221,7 +222,7 @@ class TipControllerNode(Node):
         st.add('magnitude_limited', c.magnitude_limited)
         st.add('rate_limited', c.rate_limited)
         st.add('fixtures', 'waiting for constraints' if self.contacts is None else len(self.contacts))
-        st.add('rejected_inputs', self.rejected)
+        st.add('rejected_inputs', self.rejections.total)
         st.summary(OK, c.state)
         if c.state.startswith('waiting for measurement'):
             st.merge_summary(STALE, c.state)
@@ -239,8 +240,7 @@ class TipControllerNode(Node):
             st.merge_summary(WARN, f'feed-forward for the new target not used ({c.ff_message}): keeping the last one')
         if c.magnitude_limited:
             st.merge_summary(WARN, f'field at its limit b_max = {self.ctl.s.b_max * 1e3:.1f} mT')
-        if time.monotonic() - self.last_reject_t < 5.0:
-            st.merge_summary(WARN, self.last_reject)
+        self.rejections.report(st, time.monotonic())
 
 
 def main(args=None) -> int:

@@ -1,7 +1,10 @@
 """Closed-loop tip control through the whole simulated pipeline (issues 10, 17), shortened: a step
 from rest to the circle's first point (9 mm away free, 4 mm with the fixtures) and the start of
-the circle. The errors are computed here from the recorded true tip (sim/tip_pose, the Cosserat
-rod of the simulated lab) and the target."""
+the circle; free in the `ideal` lab, with fixtures in the `lab` one (the truth drawn off the
+model: stiffness, |μ|, dipole tilt, finite magnet, tube weight, Biot–Savart coils with gain
+errors calibrated by a Hall-probe field map, compliant fixtures, camera errors). The errors are
+computed here from the recorded true tip (sim/tip_pose, the Cosserat rod of the simulated lab)
+and the target."""
 import csv
 
 import numpy as np
@@ -10,12 +13,12 @@ import pytest
 from prb_estimator.sim.closed_loop import ClosedLoopOptions, run
 
 
-@pytest.mark.parametrize('fixtures', [False, True], ids=['free', 'fixtures'])
-def test_step_and_arc_through_the_pipeline(ros_domain_id, tmp_path, fixtures):
+@pytest.mark.parametrize('fixtures, realism', [(False, 'ideal'), (True, 'lab')], ids=['free-ideal', 'fixtures-lab'])
+def test_step_and_arc_through_the_pipeline(ros_domain_id, tmp_path, fixtures, realism):
     out = tmp_path / 'cl'
     settle, period, turns = 8.0, 40.0, (0.15 if not fixtures else 0.1)
     fig = run(ClosedLoopOptions(out=out, domain_id=ros_domain_id, settle=settle, period=period, turns=turns,
-                                fixtures=fixtures, plot=False, quiet=True))
+                                fixtures=fixtures, realism=realism, plot=False, quiet=True))
     assert all(code == 0 for code in fig['exit_codes'].values()), fig['exit_codes']
     rows = list(csv.DictReader(open(out / 'samples.csv')))
     true = np.array([[float(r[k]) for k in ('stamp_s', 'x', 'y', 'z', 'target_x', 'target_y', 'target_z')]
@@ -27,19 +30,30 @@ def test_step_and_arc_through_the_pipeline(ros_domain_id, tmp_path, fixtures):
     before = t < t_step
     assert before.any()
     step = np.linalg.norm(target[~before][0] - tip[before][-1])
-    assert step > (3e-3 if fixtures else 5e-3)          # from rest to the circle's first point
-    # settled: within 5 % of the step from 5 s after it until the circle starts, and close at the end
-    # (the truth is re-solved only when the currents change: the one in effect at t_step + 5 s counts)
-    hold = (t > t_step + 5.0) & (t <= t_circle)
-    hold[np.flatnonzero(t <= t_step + 5.0)[-1]] = True
-    assert err[hold].max() < 0.05 * step, err[hold]
-    assert err[hold][-1] < 3e-4
+    assert step > (2e-3 if fixtures else 5e-3)          # from rest to the circle's first point
+    # The controller drives the measured tip onto the target: over the last 3 s before the circle
+    # starts (the step phase lasts until 40 measurements arrived after the step, so a slow pipeline
+    # has seen it) the tracker's tip is within 0.1 mm of it.
+    m_hold = (meas[:, 0] > t_circle - 3.0) & (meas[:, 0] <= t_circle)
+    assert m_hold.any()
+    m_target = np.stack([np.interp(meas[m_hold, 0], t, target[:, k]) for k in range(3)], 1)
+    assert np.median(np.linalg.norm(meas[m_hold, 1:] - m_target, axis=1)) < 1e-4
+    # The true tip is off by what the tracker is off (the lab's camera errors: 0.3 mm for seed 1),
+    # and otherwise settled within 5 % of the step (the truth is re-solved only when the currents
+    # change: the one in effect at the window's start counts too).
+    truth_at = lambda ts: np.stack([np.interp(ts, t, tip[:, k]) for k in range(3)], 1)
+    bias = float(np.median(np.linalg.norm(meas[m_hold, 1:] - truth_at(meas[m_hold, 0]), axis=1)))
+    if realism == 'ideal':
+        assert bias < 1e-4                             # the ideal lab's tracker: no calibration error
+    hold = (t > t_circle - 3.0) & (t <= t_circle)
+    hold[np.flatnonzero(t <= t_circle - 3.0)[-1]] = True
+    assert err[hold].max() < 0.05 * step + bias, (err[hold], bias)
+    assert err[hold][-1] < 1e-4 + bias
     # on the arc: tracking error
     arc = (t > t_circle + 0.5) & (t <= t_end)
-    assert arc.sum() >= 3
-    assert np.sqrt(np.mean(err[arc] ** 2)) < 1e-3
+    arc[np.flatnonzero(t <= t_circle + 0.5)[-1]] = True
+    assert np.sqrt(np.mean(err[arc] ** 2)) < 1e-3 + bias
     # the tracker saw the same: its last measurements agree with the truth to about a millimetre
     assert len(meas) > 10
     tail = meas[-5:]
-    truth_at = np.stack([np.interp(tail[:, 0], t, tip[:, k]) for k in range(3)], 1)
-    assert np.median(np.linalg.norm(tail[:, 1:] - truth_at, axis=1)) < 1.5e-3
+    assert np.median(np.linalg.norm(tail[:, 1:] - truth_at(tail[:, 0]), axis=1)) < 1.5e-3

@@ -56,7 +56,8 @@ class ClosedLoopOptions:
     center: tuple | None = None        # (y, z) of its centre in prb_base, m (None: (0, -5) mm; (0, -10) mm with fixtures)
     period: float = 40.0               # s per turn
     turns: float = 1.0
-    settle: float = 12.0               # s of the step phase (target fixed at the circle's start)
+    settle: float = 12.0               # s of the step phase (target fixed at the circle's start) at least,
+    step_measurements: int = 40        # and until this many measurements arrived after the step (at most 10 settle)
     measurement: str = 'tracker'       # 'tracker' (tracker/tip_pose) or 'estimator' (prb/tip_pose)
     fixtures: bool = False             # the two fixtures (FIXTURE_ARCS) or a free manipulator
     realism: str = 'ideal'             # the simulated lab's profile: 'ideal' or 'lab'
@@ -325,6 +326,7 @@ def analyse(rec: dict, target: Target, t0: float, t_circle: float, t_end: float,
             res[f'{key}_circle_rms_yz_mm'] = float(np.sqrt(np.mean(np.sum(dy[:, 1:] ** 2, axis=1))) * 1e3)
             res[f'{key}_circle_samples'] = int(m.sum())
         ms = (t >= t_circle - 2.0) & (t < t_circle)
+        ms[np.flatnonzero(t < t_circle - 2.0)[-1:]] = True        # and the state in effect at its start
         if np.any(ms):
             res[f'{key}_step_final_error_mm'] = float(np.mean(e[ms]) * 1e3)
     # tracker vs truth (interpolated to the tracker stamps)
@@ -395,7 +397,7 @@ def run(opts: ClosedLoopOptions) -> dict:
         log(opts, f'started {", ".join(names)} (logs in {out / "logs"})')
         c = Conductor(topic)
         try:
-            deadline = time.monotonic() + 60
+            deadline = time.monotonic() + 180      # a loaded machine starts slowly
             while c.count('true') < 3 or c.count('meas') < 3:
                 if time.monotonic() > deadline or b.dead():
                     raise RuntimeError(f'pipeline did not come up: {c.count("true")} sim/tip_pose and '
@@ -404,6 +406,7 @@ def run(opts: ClosedLoopOptions) -> dict:
             time.sleep(1.0)
             rec0 = c.arrays()
             start_tip = rec0['true'][-1, 2:5]
+            n_meas0 = c.count('meas')
             c.set_enabled(True)
             t0 = time.time()
             t_circle = t0 + opts.settle
@@ -416,6 +419,10 @@ def run(opts: ClosedLoopOptions) -> dict:
                 now = time.time()
                 if now > t_end:
                     break
+                if (now >= t_circle and c.count('meas') - n_meas0 < opts.step_measurements
+                        and now < t0 + 10 * opts.settle):        # a slow pipeline: the step lasts until it was seen
+                    t_circle, t_end = now + 0.5, now + 0.5 + opts.turns * opts.period
+                    target = Target(path, t_circle, opts.period)
                 c.publish_target(target(now)[0], now)
                 if b.dead():
                     raise RuntimeError(f'nodes exited during the run: {b.dead()}')
@@ -431,6 +438,7 @@ def run(opts: ClosedLoopOptions) -> dict:
         codes = b.stop()
     figures = analyse(rec, target, t0, t_circle, t_end, opts, start_tip)
     figures.update({'t_step': t0, 't_circle': t_circle, 't_end': t_end,       # wall clock, s (as the stamps)
+                    'step_phase_s': t_circle - t0,
                     'radius_m': radius, 'period_s': opts.period, 'turns': opts.turns,
                     'fixtures': opts.fixtures, 'realism': opts.realism, 'feedback': opts.feedback,
                     'measurement': topic, 'elapsed_s': time.monotonic() - t_wall0,

@@ -12,6 +12,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 
+from expected import EXPECTED
 from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.bag.errors import TruncatedBagError
@@ -149,7 +150,7 @@ def test_report_of_a_live_bag_is_partial_and_measures_latency(recorded):
     assert rep.n_samples == len(stamps) and rep.partial
     assert any('fixture_1/wrench' in m for m in rep.missing)
     assert rep.latency_ms is not None and rep.latency_ms.n == len(stamps)
-    assert 0.0 < rep.latency_median_ms < 2000.0       # receive → estimate: positive, below the wait limit
+    assert 0.0 < rep.latency_median_ms < EXPECTED['bag_latency_median'].bound, rep.latency_median_ms
     assert (tmp / 'rep' / 'report.csv').read_text().count('\n') == len(stamps) + 1
 
 

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from expected import EXPECTED
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -52,13 +54,15 @@ def test_every_node_published_and_exited_cleanly(demo):
 def test_estimates_track_the_truth(demo):
     _, stdout, s = demo
     assert s['realism_label'] == 'model-form error only' and 'model-form error only' in stdout
-    # the PRB (Table 1) against the reference rod, through the whole pipeline: the contact forces
-    # here are tens of mN; the model alone is within ~2 mN of the rod (bench/validate_prb.py)
+    # the PRB against the reference rod, through the whole pipeline: the contact forces here are
+    # tens of mN (bounds: test/expected.py, about 2× the measured figures)
+    est, sensor = EXPECTED['demo_force_est_vs_truth_mae'].bound, EXPECTED['demo_force_sensor_vs_truth_mae'].bound
     for k in ('F1y', 'F1z', 'F2y', 'F2z'):
-        assert s['forces'][k]['est_vs_truth_mN']['mae'] < 10.0, (k, s['forces'][k])
-        assert s['forces'][k]['sensor_vs_truth_mN']['mae'] < 6.0, (k, s['forces'][k])
-    assert s['shape_error_mm']['truth']['per_point_mean']['mae'] < 0.3
-    assert s['shape_error_mm']['tracker_vs_truth']['per_point_mean']['mae'] < 0.5
+        assert s['forces'][k]['est_vs_truth_mN']['mae'] < est, (k, s['forces'][k])
+        assert s['forces'][k]['sensor_vs_truth_mN']['mae'] < sensor, (k, s['forces'][k])
+    assert s['shape_error_mm']['truth']['per_point_mean']['mae'] < EXPECTED['demo_shape_truth_mae'].bound
+    assert s['shape_error_mm']['tracker_vs_truth']['per_point_mean']['mae'] < \
+        EXPECTED['demo_shape_tracker_vs_truth_mae'].bound
 
 
 def test_no_stray_processes(demo):

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from expected import EXPECTED
 from prb_estimator.cli import api
 from prb_estimator.shape_fit import TrackedShapeForceEstimator, sample_at_arc_lengths
 
@@ -23,8 +24,10 @@ def test_forces_recovered_from_a_noise_free_shape(scenario):
     e = TrackedShapeForceEstimator(est.config).estimate(truth.shape_points, kw['field'], kw['gradient'])
     assert e.converged
     # the only model error left is the spline resampling of the 25-point measured curve
-    np.testing.assert_allclose(e.contact_forces, truth.contact_forces, atol=2e-3 * np.abs(truth.contact_forces).max())
-    np.testing.assert_allclose(e.tip_position, truth.tip_position, atol=1e-5)
+    F = np.abs(truth.contact_forces).max()
+    np.testing.assert_allclose(e.contact_forces, truth.contact_forces,
+                               atol=EXPECTED['shape_fit_noise_free_force'].bound * F)
+    np.testing.assert_allclose(e.tip_position, truth.tip_position, atol=EXPECTED['shape_fit_noise_free_tip'].bound)
 
 
 def test_noisy_shape_gives_bounded_force_error(scenario):
@@ -36,7 +39,7 @@ def test_noisy_shape_gives_bounded_force_error(scenario):
         e = TrackedShapeForceEstimator(est.config).estimate(noisy, kw['field'], kw['gradient'])
         assert e.converged
         errs.append(np.abs(e.contact_forces - truth.contact_forces).max())
-    assert np.mean(errs) < 0.1 * np.abs(truth.contact_forces).max()
+    assert np.mean(errs) < EXPECTED['shape_fit_noisy_force'].bound * np.abs(truth.contact_forces).max()
 
 
 def test_sampling_a_curve_by_arc_length():

@@ -20,8 +20,9 @@ class Figure:
         return self.factor * self.measured
 
 
-DEMO = ('`prb demo --steps 10 --domain-id 21` twice (2026-12-15, after the lab realism profile); '
-        'summary.json')
+DEMO = ('`prb demo --steps 10 --domain-id 21` twice (2026-12-15 15:55, load average ~8; the demo '
+        'default of then, without the --realism ideal --stall options test_demo.py adds since; '
+        're-measuring at 16:20 gave 30–60 mN with mispaired samples at load average 35); summary.json')
 EXPECTED = {
     # test_demo.py: the whole pipeline against the simulated truth
     'demo_force_est_vs_truth_mae': Figure(2.54, 'mN', DEMO + ': forces.F*.est_vs_truth_mN.mae 0.71–2.54'),

@@ -49,6 +49,21 @@ def realism_label(opts: DemoOptions) -> str:
     return IDEAL_LABEL if opts.realism == 'ideal' else LAB_LABEL.format(seed=opts.seed)
 
 
+OUTPUT_MARKS = ('summary.json', 'demo_bag', 'logs')     # what a previous demo run leaves in its folder
+
+
+def check_output_folder(path) -> Path:
+    """The demo replaces its output folder: refuse one that is not a previous demo's (or empty),
+    so `--out .` or `--out ~` never deletes anything else."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f'{out}: --out names a file; give a folder for the demo output')
+    if out.is_dir() and any(out.iterdir()) and not any((out / m).exists() for m in OUTPUT_MARKS):
+        raise ValueError(f'{out}: --out is a folder that is not a previous demo output (no '
+                         f'{", ".join(OUTPUT_MARKS)}); the demo replaces its folder, so give a new or empty one')
+    return out
+
+
 def log(opts: DemoOptions, text: str) -> None:
     if not opts.quiet:
         print(text, flush=True)
@@ -210,7 +225,7 @@ def run(opts: DemoOptions) -> dict:
     from std_srvs.srv import SetBool, Trigger
 
     from prb_estimator.bag.report import report
-    out = Path(opts.out)
+    out = check_output_folder(opts.out)
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)

@@ -185,6 +185,10 @@ CASES = [
     ('reference out under a file', 'reference --random 3 --steps 4 --out {loads}/r.csv --quiet', None,
      'is a file, not a directory'),
     ('reference zero cases', 'reference --random 0 --out {out} --quiet', None, '--random takes a number'),
+    # prb demo: it replaces its output folder, so never one that is not a previous demo's
+    ('demo out is a foreign folder', 'demo --out {files} --steps 1', None, 'not a previous demo output'),
+    ('demo out is a file', 'demo --out {loads} --steps 1', None, '--out names a file'),
+    ('demo bad stall', 'demo --out {dir}/d --stall 3', None, '--stall takes STEP:SECONDS'),
     # prb bag replay (the parameters are read before the bag)
     ('replay params yaml syntax', 'bag replay {dir}/nobag --out {out} --params {in}',
      'estimator_node:\n  ros__parameters:\n    length: [0.08\n', 'YAML syntax error'),
@@ -215,7 +219,7 @@ def test_malformed_input_is_one_line_exit_2_and_no_output(case, files, tmp_path,
         inp.write_bytes(text if isinstance(text, bytes) else text.encode())
     out = tmp_path / 'out' / 'result.csv'
     args = argline.format(**{'in': inp, 'out': out, 'dir': tmp_path, 'loads': files / 'loads.csv',
-                             'data': files / 'data.csv', 'table1': TABLE1_YAML,
+                             'data': files / 'data.csv', 'table1': TABLE1_YAML, 'files': files,
                              'example': ROOT / 'config/example_scenario.json'}).split()
     before = sorted(p.name for p in tmp_path.rglob('*'))
     code = prb(args)
@@ -228,6 +232,7 @@ def test_malformed_input_is_one_line_exit_2_and_no_output(case, files, tmp_path,
     if '{in}' in argline:
         assert inp.name in lines[0], 'the message names the file'
     assert not out.exists() and sorted(p.name for p in tmp_path.rglob('*')) == before, 'no output file'
+    assert sorted(p.name for p in files.iterdir()) == ['data.csv', 'loads.csv'], 'nothing deleted'
 
 
 def test_console_script_prints_no_traceback(tmp_path):

@@ -26,7 +26,8 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> int:
-    from prb_estimator.demo import DemoOptions, run
+    from prb_estimator.demo import DemoOptions, check_output_folder, run
+    check_output_folder(args.out)
     if args.steps < 1 or args.hold <= 0:
         raise ValueError('--steps must be ≥ 1 and --hold > 0')
     if not 0 <= args.seed < 2 ** 31:

@@ -5,7 +5,7 @@ import time
 import pytest
 import serial
 
-from prb_estimator.gsv8 import protocol as P
+from prb_estimator.gsv8 import protocol as gsv8
 from prb_estimator.gsv8.emulator import Gsv8Emulator
 
 
@@ -20,67 +20,67 @@ def ask(ser, request):
     """One request → its response frame (bounded wait)."""
     ser.reset_input_buffer()
     ser.write(request)
-    parser = P.StreamParser(kinds=(P.RESPONSE, P.MEASUREMENT), synced=True)   # quiet line: next byte starts a frame
+    parser = gsv8.StreamParser(kinds=(gsv8.RESPONSE, gsv8.MEASUREMENT), synced=True)   # quiet line: a frame next
     t_end = time.monotonic() + 2.0
     while time.monotonic() < t_end:
         for f in parser.feed(ser.read(64)):
-            if type(f) is P.ResponseFrame:
+            if type(f) is gsv8.ResponseFrame:
                 return f
     pytest.fail(f'no answer to {request.hex(" ")}')
 
 
 @pytest.mark.parametrize('request_bytes, code', [
-    (P.encode_request(0x7F), P.ERR_CMD_NOTKNOWN),                                   # unknown command
-    (P.encode_request(P.CMD_SET_TX_MODE, b'\x01'), P.ERR_WRONG_PAR_NUM),           # gsv8pypi's GetTXMode
-    (P.encode_request(P.CMD_SET_TX_MODE, struct.pack('>BH', 1, P.TX_MODE_INT32)), P.ERR_PAR_NOTIMPL),
-    (P.encode_request(P.CMD_SET_TX_MODE, struct.pack('>BH', 1, 0x0003)), P.ERR_PAR_DAT),
-    (P.encode_request(P.CMD_SET_TX_MODE, struct.pack('>BH', 2, 0x0010)), P.ERR_PAR_ADR),
-    (P.write_data_rate(20000.0), P.ERR_PAR_ABSBIG),                                # float32 max 12 000
-    (P.encode_request(P.CMD_WRITE_DATA_RATE, struct.pack('>f', 0.0)), P.ERR_PAR_ABSSMALL),
-    (P.read_user_scale(1)[:3] + b'\x09\x85', P.ERR_PAR_ADR),                       # channel 9
-    (P.set_input_type(1, P.INPUT_PT1000), P.ERR_PAR_NOTIMPL),                      # bridges only
-    (P.set_tx_mode(P.FLOAT32), P.ERR_OK),
+    (gsv8.encode_request(0x7F), gsv8.ERR_CMD_NOTKNOWN),                                   # unknown command
+    (gsv8.encode_request(gsv8.CMD_SET_TX_MODE, b'\x01'), gsv8.ERR_WRONG_PAR_NUM),           # gsv8pypi's GetTXMode
+    (gsv8.encode_request(gsv8.CMD_SET_TX_MODE, struct.pack('>BH', 1, gsv8.TX_MODE_INT32)), gsv8.ERR_PAR_NOTIMPL),
+    (gsv8.encode_request(gsv8.CMD_SET_TX_MODE, struct.pack('>BH', 1, 0x0003)), gsv8.ERR_PAR_DAT),
+    (gsv8.encode_request(gsv8.CMD_SET_TX_MODE, struct.pack('>BH', 2, 0x0010)), gsv8.ERR_PAR_ADR),
+    (gsv8.write_data_rate(20000.0), gsv8.ERR_PAR_ABSBIG),                                # float32 max 12 000
+    (gsv8.encode_request(gsv8.CMD_WRITE_DATA_RATE, struct.pack('>f', 0.0)), gsv8.ERR_PAR_ABSSMALL),
+    (gsv8.read_user_scale(1)[:3] + b'\x09\x85', gsv8.ERR_PAR_ADR),                       # channel 9
+    (gsv8.set_input_type(1, gsv8.INPUT_PT1000), gsv8.ERR_PAR_NOTIMPL),                      # bridges only
+    (gsv8.set_tx_mode(gsv8.FLOAT32), gsv8.ERR_OK),
 ])
 def test_error_codes_are_mes(port, request_bytes, code):
     _, ser = port
     r = ask(ser, request_bytes)
-    assert r.error == code and code in P.ERROR_CODES
+    assert r.error == code and code in gsv8.ERROR_CODES
 
 
 def test_device_information_answers(port):
     emu, ser = port
-    assert P.decode_serial_no(ask(ser, P.get_serial_no()).payload) == f'{emu.serial_no:08d}'
-    assert P.decode_firmware_version(ask(ser, P.get_firmware_version()).payload) == '1.62'
-    info = P.decode_interface(ask(ser, P.get_interface()).payload)
-    assert (info.model_name, info.frame_objects, info.transmitting, info.data_type) == ('GSV-8', 8, False, P.FLOAT32)
-    assert P.decode_mode(ask(ser, P.get_mode()).payload) == 0
-    assert P.decode_tx_mode(ask(ser, P.get_tx_mode()).payload) == P.FLOAT32
-    t = P.decode_input_type(ask(ser, P.get_input_type(4)).payload)
-    assert t.input_type == P.INPUT_BRIDGE_5V and t.range_mvv == pytest.approx(3.5)
+    assert gsv8.decode_serial_no(ask(ser, gsv8.get_serial_no()).payload) == f'{emu.serial_no:08d}'
+    assert gsv8.decode_firmware_version(ask(ser, gsv8.get_firmware_version()).payload) == '1.62'
+    info = gsv8.decode_interface(ask(ser, gsv8.get_interface()).payload)
+    assert (info.model_name, info.frame_objects, info.transmitting, info.data_type) == ('GSV-8', 8, False, gsv8.FLOAT32)
+    assert gsv8.decode_mode(ask(ser, gsv8.get_mode()).payload) == 0
+    assert gsv8.decode_tx_mode(ask(ser, gsv8.get_tx_mode()).payload) == gsv8.FLOAT32
+    t = gsv8.decode_input_type(ask(ser, gsv8.get_input_type(4)).payload)
+    assert t.input_type == gsv8.INPUT_BRIDGE_5V and t.range_mvv == pytest.approx(3.5)
 
 
 def test_input_type_changes_the_range(port):
     emu, ser = port
-    assert ask(ser, P.set_input_type(2, P.INPUT_BRIDGE_2V5)).ok
-    assert P.decode_input_type(ask(ser, P.get_input_type(2)).payload).range_mvv == pytest.approx(7.0)
-    assert P.decode_input_type(ask(ser, P.get_input_type(1)).payload).range_mvv == pytest.approx(3.5)
+    assert ask(ser, gsv8.set_input_type(2, gsv8.INPUT_BRIDGE_2V5)).ok
+    assert gsv8.decode_input_type(ask(ser, gsv8.get_input_type(2)).payload).range_mvv == pytest.approx(7.0)
+    assert gsv8.decode_input_type(ask(ser, gsv8.get_input_type(1)).payload).range_mvv == pytest.approx(3.5)
     emu.set_mvv([5.0, 5.0])                  # beyond 1.05 × 3.5 on channel 1, within 7.0 on channel 2
-    ser.write(P.get_value())
-    f = P.parse_all(ser.read(36))[0]
+    ser.write(gsv8.get_value())
+    f = gsv8.parse_all(ser.read(36))[0]
     assert f.saturated and f.values[0] == pytest.approx(1.05 * 3.5) and f.values[1] == pytest.approx(5.0)
-    sat, broken = P.decode_last_value_error(ask(ser, P.get_last_value_error()).payload)
+    sat, broken = gsv8.decode_last_value_error(ask(ser, gsv8.get_last_value_error()).payload)
     assert sat == [1] and broken == []
-    assert P.decode_last_value_error(ask(ser, P.get_last_value_error()).payload) == ([], [])   # cleared
+    assert gsv8.decode_last_value_error(ask(ser, gsv8.get_last_value_error()).payload) == ([], [])   # cleared
 
 
 def test_parameters_changed_and_checksum_answers(port):
     emu, ser = port
     emu.answer_changed = True
-    r = ask(ser, P.write_data_rate(250.0, checksum=True))
-    assert r.error == P.ERR_OK_CHANGED and r.ok and r.checksum                    # CRC-8 answered with CRC-8
+    r = ask(ser, gsv8.write_data_rate(250.0, checksum=True))
+    assert r.error == gsv8.ERR_OK_CHANGED and r.ok and r.checksum                    # CRC-8 answered with CRC-8
     emu.answer_changed = False
     emu.rate = 12000.0                       # float32's maximum; int16 allows it, so nothing changes
-    assert ask(ser, P.set_tx_mode(P.INT16)).error == P.ERR_OK
+    assert ask(ser, gsv8.set_tx_mode(gsv8.INT16)).error == gsv8.ERR_OK
     emu.rate = 40000.0
-    assert ask(ser, P.set_tx_mode(P.FLOAT32)).error == P.ERR_OK_CHANGED           # rate brought down to 12 000
+    assert ask(ser, gsv8.set_tx_mode(gsv8.FLOAT32)).error == gsv8.ERR_OK_CHANGED           # rate brought down to 12 000
     assert emu.rate == 12000.0

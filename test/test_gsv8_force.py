@@ -4,14 +4,14 @@ import math
 import numpy as np
 import pytest
 
-from prb_estimator.gsv8 import protocol as P
+from prb_estimator.gsv8 import protocol as gsv8
 from prb_estimator.gsv8.force import ForceProcessor, check_calibration, check_channels
 
 C = np.array([[16.3, 0.4, -0.3], [-0.35, 16.7, 0.2], [0.2, -0.5, 16.0]])
 
 
 def frames(U, status=0xB0):
-    return [P.MeasurementFrame(tuple(float(x) for x in u), status) for u in U]
+    return [gsv8.MeasurementFrame(tuple(float(x) for x in u), status) for u in U]
 
 
 def test_calibration_and_channel_mapping():
@@ -113,8 +113,8 @@ def test_decimation_means_at_the_publish_rate():
 def test_bad_frames_counted_not_published():
     p = ForceProcessor(C, [1, 2, 3])
     fs = frames([[0.1, 0.2, 0.3]], status=0xB1)                     # saturated
-    fs += [P.MeasurementFrame((float('nan'), 0.0, 0.0), 0xB0)]
-    fs += [P.MeasurementFrame((0.1, 0.2), 0xB0)]                   # too few channels
+    fs += [gsv8.MeasurementFrame((float('nan'), 0.0, 0.0), 0xB0)]
+    fs += [gsv8.MeasurementFrame((0.1, 0.2), 0xB0)]                   # too few channels
     t, F = p.process(fs, 1)
     assert len(t) == 0 and p.saturated == 1 and p.invalid == 1 and p.missing_channel == 1
 

@@ -19,7 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from prb_estimator.gsv8 import protocol as P
+from prb_estimator.gsv8 import protocol as gsv8
 from prb_estimator.gsv8.force import ForceProcessor
 
 C = np.array([[16.31, 0.42, -0.27], [-0.35, 16.74, 0.18], [0.22, -0.51, 16.05]])
@@ -41,7 +41,7 @@ def build_stream(u, crc, channels, replaced):
         if k in replaced:
             ch, v = replaced[k]
             vals[ch] = v
-        frames.append(P.encode_measurement(vals, P.FLOAT32, checksum=crc))
+        frames.append(gsv8.encode_measurement(vals, gsv8.FLOAT32, checksum=crc))
     return b''.join(frames)
 
 
@@ -50,18 +50,18 @@ CONFIRM_N = 0.005                     # confirmation tolerance in the fuzz: 5 mN
 
 def run_path(stream, chunks, confirm=0.0):
     """The stream through the transport's parser and the node's ForceProcessor, read in chunks."""
-    parser = P.StreamParser(RANGE, kinds=(P.MEASUREMENT, P.RESPONSE))
+    parser = gsv8.StreamParser(RANGE, kinds=(gsv8.MEASUREMENT, gsv8.RESPONSE))
     proc = ForceProcessor(C, CHANNELS, input_range_mvv=RANGE, confirm_tolerance_n=confirm)
     proc.set_frame_rate(1000.0)
     out, pos, t = [], 0, 10**12
     for n in chunks:
         if pos >= len(stream):
             break
-        frames = [f for f in parser.feed(stream[pos:pos + n]) if type(f) is P.MeasurementFrame]
+        frames = [f for f in parser.feed(stream[pos:pos + n]) if type(f) is gsv8.MeasurementFrame]
         pos += n
         t += 10**7
         out.append(proc.process(frames, t)[1])
-    frames = [f for f in parser.feed(stream[pos:], final=True) if type(f) is P.MeasurementFrame]
+    frames = [f for f in parser.feed(stream[pos:], final=True) if type(f) is gsv8.MeasurementFrame]
     out.append(proc.process(frames, t + 10**7)[1])
     return np.vstack(out), parser.stats, proc
 
@@ -167,9 +167,9 @@ def test_flip_campaign_counts(crc, confirm):
 def test_nan_payload_bytes_are_invalid_not_crashes():
     """A NaN/inf bit pattern on a force channel in a frame with the right CRC."""
     body = struct.pack('>3f', 0.1, 0.2, 0.3)
-    nan = bytearray(P.encode_measurement([0.1, 0.2, 0.3], checksum=True))
+    nan = bytearray(gsv8.encode_measurement([0.1, 0.2, 0.3], checksum=True))
     nan[3:7] = b'\x7f\xc0\x00\x00'
     good = bytearray(nan[:-3])
-    good += P.crc16_modbus(good[1:]).to_bytes(2, 'little') + b'\x85'
-    F, _, proc = run_path(bytes(good) + P.encode_measurement(list(struct.unpack('>3f', body)), checksum=True), [64])
+    good += gsv8.crc16_modbus(good[1:]).to_bytes(2, 'little') + b'\x85'
+    F, _, proc = run_path(bytes(good) + gsv8.encode_measurement(list(struct.unpack('>3f', body)), checksum=True), [64])
     assert len(F) == 1 and proc.invalid == 1

@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-from prb_estimator.gsv8 import protocol as P
+from prb_estimator.gsv8 import protocol as gsv8
 from prb_estimator.gsv8.emulator import Gsv8Emulator
 
 TIMEOUT_S = 20.0
@@ -134,10 +134,10 @@ def test_zeroing(emu):
 
 
 def test_tx_mode_float_from_int16(tmp_path):
-    with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=P.INT16) as e:
+    with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=gsv8.INT16) as e:
         e.set_mvv(U + [0.7] * 5)
         out = me(e.path, 'tx_mode')
-        assert out['float'] == [0, 'ERR_OK'] and e.data_type == P.FLOAT32
+        assert out['float'] == [0, 'ERR_OK'] and e.data_type == gsv8.FLOAT32
         np.testing.assert_allclose(out['values'], U, rtol=1e-6)
 
 
@@ -155,13 +155,13 @@ def test_device_information(emu):
     code, b = out['interface']                                           # gsv8pypi decodeGetInterface
     assert code == 0 and b[0] & 0x3F == 0x08 and (b[1] & 0xF0) >> 4 == 8 and b[1] & 0x07 == 3
     assert out['tx_mode'] == [0, [0x00, 0x10]]                           # float32 in ME's code
-    assert out['unknown'] == [P.ERR_CMD_NOTKNOWN, []]                    # 0x40, as a device answers
+    assert out['unknown'] == [gsv8.ERR_CMD_NOTKNOWN, []]                    # 0x40, as a device answers
 
 
 def test_an_answer_outside_mes_table_blocks_gsv86lib(emu):
     """The harness is not vacuous: the old emulator's 0x02 refusal (not in ME's table) blocks
     gsv86lib, and the subprocess timeout turns that into a failure instead of a hang."""
-    emu.refuse_commands.add(P.CMD_SET_TX_MODE)
+    emu.refuse_commands.add(gsv8.CMD_SET_TX_MODE)
     emu.refuse_code = 0x02
     with pytest.raises(pytest.fail.Exception, match='blocked'):
         me(emu.path, 'tx_mode', timeout=3.0)

@@ -20,7 +20,7 @@ from msg_adapters.geometry import wrench_to_np  # noqa: E402
 from msg_adapters.time import stamp_to_ns  # noqa: E402
 from prb_estimator.bringup import Bringup  # noqa: E402
 from prb_estimator.diagnostics import ERROR, OK, WARN  # noqa: E402
-from prb_estimator.gsv8 import protocol as P  # noqa: E402
+from prb_estimator.gsv8 import protocol as gsv8  # noqa: E402
 from prb_estimator.gsv8.emulator import Gsv8Emulator  # noqa: E402
 
 DOMAIN = (int(os.environ['ROS_DOMAIN_ID']) + 2) % 102   # the suite's domain + 2: its own graph
@@ -179,7 +179,7 @@ def test_implausible_frames_are_never_forces(rig):
     probe.spin_for(0.2)
     t0 = time.time()
     for _ in range(20):
-        emu.inject(P.encode_measurement([1e30] * 8, checksum=True) * 3)
+        emu.inject(gsv8.encode_measurement([1e30] * 8, checksum=True) * 3)
     assert probe.spin_until(lambda: any(t > t0 and s.level == ERROR and 'implausible' in s.message
                                         for t, s in probe.diags), 4.0)
     probe.spin_for(0.4)
@@ -247,7 +247,7 @@ def test_device_config_int16_and_decimation(tmp_path):
     with node_on(emu, tmp_path, 'fixture_2', {'calibration_matrix': C.ravel().tolist(), 'data_type': 'int16',
                                               'data_rate': 500.0, 'tx_channels': 3, 'publish_rate': 50.0}) as (probe, b):
         assert probe.spin_until(lambda: len(probe.wrenches) > 3, 15.0), b.log_text('fixture_2/k3d40')
-        assert (emu.data_type, emu.rate, emu.channels) == (P.INT16, 500.0, 3)
+        assert (emu.data_type, emu.rate, emu.channels) == (gsv8.INT16, 500.0, 3)
         t0 = time.time()
         probe.spin_for(1.0)
         F = probe.forces_since(t0)
@@ -266,14 +266,14 @@ def test_bad_calibration_is_refused(tmp_path):
 
 def test_float32_from_int16_device_that_answers_parameters_changed(tmp_path):
     """A device that starts in int16 and answers writes with 0x01: float32 without a reconnect."""
-    emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=P.INT16,
+    emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=gsv8.INT16,
                        answer_changed=True)
     u = np.array([0.0612345, -0.1181234, 0.1834567])              # not on the int16 grid
     emu.set_mvv(_u8(u, [1, 2, 3]))
     with node_on(emu, tmp_path, 'fixture_4', {'calibration_matrix': C.ravel().tolist(), 'data_type': 'float32',
                                               'data_rate': 200.0, 'diagnostics_period': 0.3}) as (probe, b):
         assert probe.spin_until(lambda: len(probe.wrenches) > 20, 15.0), b.log_text('fixture_4/k3d40')
-        assert (emu.data_type, emu.rate) == (P.FLOAT32, 200.0)
+        assert (emu.data_type, emu.rate) == (gsv8.FLOAT32, 200.0)
         F = probe.forces_since(0)
         np.testing.assert_allclose(F, np.tile(C @ u, (len(F), 1)), atol=2e-5)   # float32, not int16
         assert probe.spin_until(lambda: any(s.values.get('data type') == 'float32' for _, s in probe.diags), 3.0)
@@ -283,8 +283,8 @@ def test_float32_from_int16_device_that_answers_parameters_changed(tmp_path):
 
 
 def test_device_that_cannot_send_the_data_type_is_refused_once(tmp_path):
-    emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=P.INT16)
-    emu.refuse_commands.add(P.CMD_SET_TX_MODE)                    # answers 0x50 ERR_PAR
+    emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=gsv8.INT16)
+    emu.refuse_commands.add(gsv8.CMD_SET_TX_MODE)                    # answers 0x50 ERR_PAR
     with node_on(emu, tmp_path, 'fixture_5', {'data_type': 'float32', 'diagnostics_period': 0.3}) as (probe, b):
         assert probe.spin_until(lambda: any(s.level == ERROR and 'refusing to run' in s.message
                                             and 'data_type' in s.message for _, s in probe.diags), 15.0)

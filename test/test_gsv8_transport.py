@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from prb_estimator.gsv8 import protocol as P
+from prb_estimator.gsv8 import protocol as gsv8
 from prb_estimator.gsv8.emulator import Gsv8Emulator
 from prb_estimator.gsv8.transport import FAILED, STREAMING, DeviceConfig, Gsv8Transport
 
@@ -68,7 +68,7 @@ def test_no_config_writes_nothing(emu):
 
 
 def test_config_equal_to_device_writes_nothing(emu):
-    cfg = DeviceConfig(data_rate=200.0, data_type=P.FLOAT32, tx_channels=4, user_scale={1: 3.5})
+    cfg = DeviceConfig(data_rate=200.0, data_type=gsv8.FLOAT32, tx_channels=4, user_scale={1: 3.5})
     tr, sink = run(emu, cfg)
     try:
         assert sink.wait(lambda: sink.count() > 20, 5.0)
@@ -79,22 +79,22 @@ def test_config_equal_to_device_writes_nothing(emu):
 
 
 def test_config_that_differs_is_written_and_verified(emu):
-    cfg = DeviceConfig(data_rate=500.0, data_type=P.INT24, tx_channels=3, user_offset={2: 0.0})
+    cfg = DeviceConfig(data_rate=500.0, data_type=gsv8.INT24, tx_channels=3, user_offset={2: 0.0})
     tr, sink = run(emu, cfg)
     try:
         assert sink.wait(lambda: sink.count() > 50, 5.0)
-        assert (emu.rate, emu.data_type, emu.channels) == (500.0, P.INT24, 3)
+        assert (emu.rate, emu.data_type, emu.channels) == (500.0, gsv8.INT24, 3)
         assert emu.requests['WriteDataRate'] == 1 and emu.requests['SetTXMode'] == 1
         assert emu.requests['SetTXmapping'] == 1 and emu.requests['WriteUserOffset'] == 0
         f = sink.frames[-1]
-        assert f.data_type == P.INT24 and f.channels == 3
+        assert f.data_type == gsv8.INT24 and f.channels == 3
         np.testing.assert_allclose(f.values, [0.1, -0.2, 0.3], atol=1.05 * 3.5 / 2 ** 23)
     finally:
         tr.stop()
 
 
 def test_busy_refusal_is_reported_and_retried(emu):
-    emu.refuse_commands.add(P.CMD_WRITE_DATA_RATE)
+    emu.refuse_commands.add(gsv8.CMD_WRITE_DATA_RATE)
     emu.refuse_code = 0x92                           # ERR_RET_BUSY: may pass next time
     tr, sink = run(emu, DeviceConfig(data_rate=1000.0))
     try:
@@ -110,16 +110,16 @@ def test_busy_refusal_is_reported_and_retried(emu):
 
 @pytest.mark.parametrize('config, emu_kw, words', [
     (DeviceConfig(data_rate=20000.0), {}, ['WriteDataRate', 'ERR_PAR_ABSBIG', 'data_rate']),
-    (DeviceConfig(data_type=P.FLOAT32), {'refuse': P.CMD_SET_TX_MODE}, ['SetTXMode float32', 'data_type']),
+    (DeviceConfig(data_type=gsv8.FLOAT32), {'refuse': gsv8.CMD_SET_TX_MODE}, ['SetTXMode float32', 'data_type']),
     (DeviceConfig(channels=(1, 2, 7)), {}, ['sends 4 channels', 'tx_channels']),
     (DeviceConfig(), {'matrix': True}, ['six-axis matrix']),
 ])
 def test_device_that_cannot_produce_the_data_fails_once_with_a_clear_message(emu, config, emu_kw, words):
     if 'refuse' in emu_kw:
         emu.refuse_commands.add(emu_kw['refuse'])
-        emu.data_type = P.INT16
+        emu.data_type = gsv8.INT16
     if emu_kw.get('matrix'):
-        emu.mode_flags = P.MODE_MATRIX_ACTIVE
+        emu.mode_flags = gsv8.MODE_MATRIX_ACTIVE
     tr, sink = run(emu, config)
     try:
         assert sink.wait(lambda: tr.state == FAILED, 5.0)
@@ -133,30 +133,30 @@ def test_device_that_cannot_produce_the_data_fails_once_with_a_clear_message(emu
 
 
 def test_float32_from_a_device_that_starts_in_int16(tmp_path):
-    with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=200.0, data_type=P.INT16, channels=4) as emu:
+    with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=200.0, data_type=gsv8.INT16, channels=4) as emu:
         emu.set_mvv([0.1, -0.2, 0.3, 0.4])
-        tr, sink = run(emu, DeviceConfig(data_type=P.FLOAT32))
+        tr, sink = run(emu, DeviceConfig(data_type=gsv8.FLOAT32))
         try:
             assert sink.wait(lambda: sink.count() > 20, 5.0)
-            assert emu.data_type == P.FLOAT32 and emu.requests['SetTXMode'] == 1
-            assert tr.identity.tx_data_type == P.INT16            # what the device said at connect
+            assert emu.data_type == gsv8.FLOAT32 and emu.requests['SetTXMode'] == 1
+            assert tr.identity.tx_data_type == gsv8.INT16            # what the device said at connect
             f = sink.frames[-1]
-            assert f.data_type == P.FLOAT32
+            assert f.data_type == gsv8.FLOAT32
             np.testing.assert_allclose(f.values, [0.1, -0.2, 0.3, 0.4], rtol=1e-6)
         finally:
             tr.stop()
 
 
 def test_ok_parameters_changed_answers_are_success(tmp_path):
-    with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=200.0, data_type=P.INT16, channels=4,
+    with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=200.0, data_type=gsv8.INT16, channels=4,
                       answer_changed=True, checksum=True) as emu:
-        cfg = DeviceConfig(data_rate=500.0, data_type=P.FLOAT32, tx_channels=3, user_offset={2: 0.5})
+        cfg = DeviceConfig(data_rate=500.0, data_type=gsv8.FLOAT32, tx_channels=3, user_offset={2: 0.5})
         tr, sink = run(emu, cfg)
         try:
             assert sink.wait(lambda: sink.count() > 20, 5.0)
             assert tr.stats.changed_answers == 4 and tr.stats.setup_failures == 0
             assert tr.stats.connects == 1 and tr.stats.disconnects == 0          # no reconnect
-            assert (emu.rate, emu.data_type, emu.channels) == (500.0, P.FLOAT32, 3)
+            assert (emu.rate, emu.data_type, emu.channels) == (500.0, gsv8.FLOAT32, 3)
         finally:
             tr.stop()
 
@@ -169,7 +169,7 @@ def test_identity_is_read_at_connect(emu):
         ident = tr.identity
         assert ident.serial_no == '21239876' and ident.firmware == '1.58'
         assert ident.interface.model_name == 'GSV-8' and ident.interface.frame_objects == 4
-        assert ident.tx_data_type == P.FLOAT32 and not ident.matrix_active
+        assert ident.tx_data_type == gsv8.FLOAT32 and not ident.matrix_active
         assert sorted(ident.input_types) == [1, 2, 3]
         assert ident.input_types[1].range_mvv == pytest.approx(3.5)
         assert '21239876' in ident.summary()
@@ -181,7 +181,7 @@ def test_line_noise_resyncs_without_losing_later_frames(emu):
     tr, sink = run(emu)
     try:
         assert sink.wait(lambda: sink.count() > 10, 5.0)
-        good = P.encode_measurement([1.0, 2.0, 3.0, 4.0], checksum=True)
+        good = gsv8.encode_measurement([1.0, 2.0, 3.0, 4.0], checksum=True)
         bad = bytearray(good)
         bad[6] ^= 0x40
         emu.inject(b'\x00\xAA\x32\x13' + bytes(bad) + good[:7] + good)
@@ -239,13 +239,13 @@ def test_missing_port_never_blocks(tmp_path):
 def test_both_interfaces_configure_and_stream(tmp_path, checksum, request_checksum):
     """Measurement frames with or without CRC-16; requests with or without CRC-8 (answered alike)."""
     with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=200.0, channels=4, checksum=checksum,
-                      data_type=P.INT16) as e:
+                      data_type=gsv8.INT16) as e:
         e.set_mvv([0.1, -0.2, 0.3, 0.4])
-        tr, sink = run(e, DeviceConfig(data_type=P.FLOAT32, data_rate=300.0, channels=(1, 2)),
+        tr, sink = run(e, DeviceConfig(data_type=gsv8.FLOAT32, data_rate=300.0, channels=(1, 2)),
                        request_checksum=request_checksum)
         try:
             assert sink.wait(lambda: sink.count() > 20, 5.0)
-            assert (e.data_type, e.rate) == (P.FLOAT32, 300.0) and tr.identity.serial_no == f'{e.serial_no:08d}'
+            assert (e.data_type, e.rate) == (gsv8.FLOAT32, 300.0) and tr.identity.serial_no == f'{e.serial_no:08d}'
             f = sink.frames[-1]
             assert f.checksum == checksum and tr.parser.stats.crc_errors == 0
             np.testing.assert_allclose(f.values, [0.1, -0.2, 0.3, 0.4], rtol=1e-6)

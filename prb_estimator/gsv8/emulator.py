@@ -43,16 +43,17 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from prb_estimator.gsv8 import protocol as P
+from prb_estimator.gsv8 import protocol as gsv8
 
 # request payload lengths (bytes) per command: a different length is answered with 0x5B
 _PAYLOAD_LEN = {
-    P.CMD_GET_INTERFACE: 1, P.CMD_SET_ZERO: 1, P.CMD_READ_USER_SCALE: 1, P.CMD_WRITE_USER_SCALE: 5,
-    P.CMD_GET_SERIAL_NO: 0, P.CMD_STOP_TRANSMISSION: 0, P.CMD_START_TRANSMISSION: 0, P.CMD_GET_MODE: 0,
-    P.CMD_SET_MODE: 4, P.CMD_GET_FIRMWARE_VERSION: 0, P.CMD_GET_VALUE: 0, P.CMD_GET_LAST_VALUE_ERROR: 0,
-    P.CMD_GET_LAST_PROTOCOL_ERROR: 1, P.CMD_SET_TX_MAPPING: 3, P.CMD_GET_TX_MODE: 1, P.CMD_SET_TX_MODE: 3,
-    P.CMD_READ_DATA_RATE: 0, P.CMD_WRITE_DATA_RATE: 4, P.CMD_READ_USER_OFFSET: 1, P.CMD_WRITE_USER_OFFSET: 5,
-    P.CMD_GET_INPUT_TYPE: 2, P.CMD_SET_INPUT_TYPE: 2,
+    gsv8.CMD_GET_INTERFACE: 1, gsv8.CMD_SET_ZERO: 1, gsv8.CMD_READ_USER_SCALE: 1, gsv8.CMD_WRITE_USER_SCALE: 5,
+    gsv8.CMD_GET_SERIAL_NO: 0, gsv8.CMD_STOP_TRANSMISSION: 0, gsv8.CMD_START_TRANSMISSION: 0, gsv8.CMD_GET_MODE: 0,
+    gsv8.CMD_SET_MODE: 4, gsv8.CMD_GET_FIRMWARE_VERSION: 0, gsv8.CMD_GET_VALUE: 0, gsv8.CMD_GET_LAST_VALUE_ERROR: 0,
+    gsv8.CMD_GET_LAST_PROTOCOL_ERROR: 1, gsv8.CMD_SET_TX_MAPPING: 3, gsv8.CMD_GET_TX_MODE: 1, gsv8.CMD_SET_TX_MODE: 3,
+    gsv8.CMD_READ_DATA_RATE: 0, gsv8.CMD_WRITE_DATA_RATE: 4, gsv8.CMD_READ_USER_OFFSET: 1,
+    gsv8.CMD_WRITE_USER_OFFSET: 5,
+    gsv8.CMD_GET_INPUT_TYPE: 2, gsv8.CMD_SET_INPUT_TYPE: 2,
 }
 
 _OUT_LIMIT = 64 * 1024          # bytes queued for the pty before frames are dropped
@@ -70,28 +71,29 @@ def default_calibration() -> np.ndarray:
 class Gsv8Emulator:
     """GSV-8 emulator on a pty. Parameters mirror the device settings; see the module docstring."""
 
-    def __init__(self, *, channels: int = 8, data_type: int = P.FLOAT32, checksum: bool = False,
+    def __init__(self, *, channels: int = 8, data_type: int = gsv8.FLOAT32, checksum: bool = False,
                  rate: float = 10.0, input_range: Optional[float] = None,
                  calibration: Optional[Sequence] = None, force_channels: Sequence[int] = (1, 2, 3),
                  mvv_source: Optional[Callable[[float], Sequence[float]]] = None,
                  noise_mvv: float = 0.0, seed: Optional[int] = None, streaming: bool = True,
                  link: Optional[str] = None, path_file: Optional[str] = None,
                  response_checksum: Optional[bool] = None, serial_no: int = 21230042,
-                 firmware: tuple = (1, 62), input_type: int = P.INPUT_BRIDGE_5V,
+                 firmware: tuple = (1, 62), input_type: int = gsv8.INPUT_BRIDGE_5V,
                  answer_changed: bool = False, matrix_active: bool = False):
-        if data_type not in P.VALUE_SIZE:
+        if data_type not in gsv8.VALUE_SIZE:
             raise ValueError(f'data_type must be 1 (int16), 2 (int24) or 3 (float32), got {data_type!r}')
-        if input_type not in P.BRIDGE_INPUT_RANGE_MVV:
-            raise ValueError(f'input_type must be a bridge type {sorted(P.BRIDGE_INPUT_RANGE_MVV)}, got {input_type!r}')
-        if not 1 <= int(channels) <= P.MAX_CHANNELS:
-            raise ValueError(f'channels must be 1..{P.MAX_CHANNELS}, got {channels}')
-        if not 0 < float(rate) <= P.MAX_RATE[data_type]:
-            raise ValueError(f'rate must be in (0, {P.MAX_RATE[data_type]:g}] Hz for this data type, got {rate}')
+        if input_type not in gsv8.BRIDGE_INPUT_RANGE_MVV:
+            raise ValueError(f'input_type must be a bridge type {sorted(gsv8.BRIDGE_INPUT_RANGE_MVV)}, '
+                             f'got {input_type!r}')
+        if not 1 <= int(channels) <= gsv8.MAX_CHANNELS:
+            raise ValueError(f'channels must be 1..{gsv8.MAX_CHANNELS}, got {channels}')
+        if not 0 < float(rate) <= gsv8.MAX_RATE[data_type]:
+            raise ValueError(f'rate must be in (0, {gsv8.MAX_RATE[data_type]:g}] Hz for this data type, got {rate}')
         C = default_calibration() if calibration is None else np.asarray(calibration, float).reshape(3, 3)
         if not np.all(np.isfinite(C)) or abs(np.linalg.det(C)) < 1e-12:
             raise ValueError('calibration must be a finite, invertible 3×3 matrix (N per mV/V)')
         fch = [int(c) for c in force_channels]
-        if len(fch) != 3 or len(set(fch)) != 3 or not all(1 <= c <= P.MAX_CHANNELS for c in fch):
+        if len(fch) != 3 or len(set(fch)) != 3 or not all(1 <= c <= gsv8.MAX_CHANNELS for c in fch):
             raise ValueError(f'force_channels must be three distinct channels in 1..8, got {force_channels!r}')
         self._lock = threading.RLock()
         self.channels = int(channels)
@@ -99,13 +101,13 @@ class Gsv8Emulator:
         self.checksum = bool(checksum)
         self.rate = float(rate)
         # input range per channel (mV/V), from the input type unless given
-        self.input_types = [int(input_type)] * P.MAX_CHANNELS
-        self.input_range = float(input_range) if input_range is not None else P.BRIDGE_INPUT_RANGE_MVV[input_type]
-        self._ranges = np.full(P.MAX_CHANNELS, self.input_range)
+        self.input_types = [int(input_type)] * gsv8.MAX_CHANNELS
+        self.input_range = float(input_range) if input_range is not None else gsv8.BRIDGE_INPUT_RANGE_MVV[input_type]
+        self._ranges = np.full(gsv8.MAX_CHANNELS, self.input_range)
         self.serial_no = int(serial_no)
         self.firmware = tuple(int(x) for x in firmware)
         self.answer_changed = bool(answer_changed)      # successful writes answer 0x01, not 0x00
-        self.mode_flags = P.MODE_MATRIX_ACTIVE if matrix_active else 0
+        self.mode_flags = gsv8.MODE_MATRIX_ACTIVE if matrix_active else 0
         self.stream_rate_factor = 1.0                   # streams at rate × this (a misreporting device)
         self.response_checksum = response_checksum
         self.streaming = bool(streaming)
@@ -113,9 +115,9 @@ class Gsv8Emulator:
         self._cinv = np.linalg.inv(C)
         self.force_channels = fch
         self.user_scale = self._ranges.tolist()                  # float32 output in mV/V
-        self.user_offset = [0.0] * P.MAX_CHANNELS
-        self.zero = np.zeros(P.MAX_CHANNELS)                     # SetZero, subtracted in mV/V
-        self._mvv = np.zeros(P.MAX_CHANNELS)
+        self.user_offset = [0.0] * gsv8.MAX_CHANNELS
+        self.zero = np.zeros(gsv8.MAX_CHANNELS)                     # SetZero, subtracted in mV/V
+        self._mvv = np.zeros(gsv8.MAX_CHANNELS)
         self.mvv_source = mvv_source
         self.noise_mvv = float(noise_mvv)
         self.multi_axis_error = False
@@ -126,7 +128,7 @@ class Gsv8Emulator:
         self._master: Optional[int] = None
         self._slave: Optional[int] = None
         self.slave_path: Optional[str] = None
-        self._parser = P.StreamParser(kinds=(P.REQUEST,))
+        self._parser = gsv8.StreamParser(kinds=(gsv8.REQUEST,))
         self._out = bytearray()
         self._ctl = collections.deque()
         self._wake_r, self._wake_w = os.pipe()
@@ -143,7 +145,7 @@ class Gsv8Emulator:
         self.plug_count = 0
         self.errors = collections.Counter()       # unexpected exceptions in the emulator thread
         self.refuse_commands: set = set()       # command numbers answered with `refuse_code`
-        self.refuse_code = P.ERR_PAR
+        self.refuse_code = gsv8.ERR_PAR
         self._inject = bytearray()
         self._value_error_sat = 0              # channels saturated since the last GetLastValueError
         self._power_on = self._volatile()
@@ -176,7 +178,7 @@ class Gsv8Emulator:
         """Bridge signals in mV/V, channel 1 first (up to 8 values; the rest stay)."""
         v = np.asarray(values, float).ravel()
         with self._lock:
-            self._mvv[:v.size] = v[:P.MAX_CHANNELS]
+            self._mvv[:v.size] = v[:gsv8.MAX_CHANNELS]
 
     def set_stream_rate_factor(self, factor: float) -> None:
         """Stream at `factor` × the data rate the device reports (a device misreporting its
@@ -406,15 +408,15 @@ class Gsv8Emulator:
     # --------------------------------------------------------------------- signal model
     def _source_mvv(self, t: float) -> np.ndarray:
         if self.mvv_source is not None:
-            v = np.zeros(P.MAX_CHANNELS)
-            s = np.asarray(self.mvv_source(t), float).ravel()[:P.MAX_CHANNELS]
+            v = np.zeros(gsv8.MAX_CHANNELS)
+            s = np.asarray(self.mvv_source(t), float).ravel()[:gsv8.MAX_CHANNELS]
             v[:s.size] = s
             return v
         return self._mvv.copy()
 
     def _output_mvv(self, u: np.ndarray) -> np.ndarray:
         """What a float32 frame carries: normalised raw × UserScale + UserOffset."""
-        fs = P.INT_FULL_SCALE * self._ranges
+        fs = gsv8.INT_FULL_SCALE * self._ranges
         x = np.clip(u - self.zero, -fs, fs) / self._ranges
         return x * np.asarray(self.user_scale) + np.asarray(self.user_offset)
 
@@ -424,155 +426,155 @@ class Gsv8Emulator:
             u = u + self._rng.normal(0.0, self.noise_mvv, u.shape)
         u = u - self.zero
         n = self.channels
-        fs = P.INT_FULL_SCALE * self._ranges
+        fs = gsv8.INT_FULL_SCALE * self._ranges
         over = np.abs(u) > fs
         self._value_error_sat |= int(sum(1 << c for c in range(n) if over[c]))
         saturated = bool(np.any(over[:n]))
         u = np.clip(u, -fs, fs)
-        if self.data_type == P.FLOAT32:
+        if self.data_type == gsv8.FLOAT32:
             vals = (u / self._ranges * np.asarray(self.user_scale) + np.asarray(self.user_offset))[:n]
         else:
             vals = u[:n]
-        return P.encode_measurement(vals.tolist(), self.data_type, checksum=self.checksum,
+        return gsv8.encode_measurement(vals.tolist(), self.data_type, checksum=self.checksum,
                                     saturated=saturated, multi_axis_error=self.multi_axis_error,
                                     input_range=self._ranges[:n].tolist())
 
     # ------------------------------------------------------------------------ commands
-    def _respond(self, req: P.RequestFrame, error: int = P.ERR_OK, payload: bytes = b'') -> None:
+    def _respond(self, req: gsv8.RequestFrame, error: int = gsv8.ERR_OK, payload: bytes = b'') -> None:
         # INFERRED: a request with CRC-8 is answered with CRC-8 (unless response_checksum says)
         crc = req.checksum if self.response_checksum is None else self.response_checksum
-        self._queue(P.encode_response(error, payload, checksum=crc))
+        self._queue(gsv8.encode_response(error, payload, checksum=crc))
 
-    def _done(self, req: P.RequestFrame, changed: bool = False) -> None:
+    def _done(self, req: gsv8.RequestFrame, changed: bool = False) -> None:
         """Answer a successful write: 0x01 when the device changed parameters on its own (or
         always, with `answer_changed`), else 0x00."""
-        self._respond(req, P.ERR_OK_CHANGED if (changed or self.answer_changed) else P.ERR_OK)
+        self._respond(req, gsv8.ERR_OK_CHANGED if (changed or self.answer_changed) else gsv8.ERR_OK)
 
-    def _handle(self, req: P.RequestFrame) -> None:
+    def _handle(self, req: gsv8.RequestFrame) -> None:
         self.requests[req.name] += 1
         c, pl = req.command, req.payload
         with self._lock:
             if c not in _PAYLOAD_LEN:
-                return self._respond(req, P.ERR_CMD_NOTKNOWN)
+                return self._respond(req, gsv8.ERR_CMD_NOTKNOWN)
             if len(pl) != _PAYLOAD_LEN[c]:
-                return self._respond(req, P.ERR_WRONG_PAR_NUM)
+                return self._respond(req, gsv8.ERR_WRONG_PAR_NUM)
             if c in self.refuse_commands:
                 return self._respond(req, self.refuse_code)
             return self._command(req, c, pl)
 
-    def _command(self, req: P.RequestFrame, c: int, pl: bytes) -> None:
-        if c == P.CMD_STOP_TRANSMISSION:
+    def _command(self, req: gsv8.RequestFrame, c: int, pl: bytes) -> None:
+        if c == gsv8.CMD_STOP_TRANSMISSION:
             self.streaming = False
             self._out.clear()             # the device stops at once; nothing stale follows
             return self._respond(req)
-        if c == P.CMD_START_TRANSMISSION:
+        if c == gsv8.CMD_START_TRANSMISSION:
             if not self.streaming:
                 self.streaming = True
                 self._stream_t0, self._stream_sent = time.monotonic(), 0
             return self._respond(req)
-        if c == P.CMD_GET_VALUE:
+        if c == gsv8.CMD_GET_VALUE:
             self._queue(self._frame(time.monotonic() - self._t0))
             return None
-        if c == P.CMD_READ_DATA_RATE:
-            return self._respond(req, P.ERR_OK, struct.pack('>f', self.rate))
-        if c == P.CMD_WRITE_DATA_RATE:
+        if c == gsv8.CMD_READ_DATA_RATE:
+            return self._respond(req, gsv8.ERR_OK, struct.pack('>f', self.rate))
+        if c == gsv8.CMD_WRITE_DATA_RATE:
             r = struct.unpack('>f', pl)[0]
             if not r > 0:                                     # also NaN
-                return self._respond(req, P.ERR_PAR_ABSSMALL)
-            if r > P.MAX_RATE[self.data_type]:
-                return self._respond(req, P.ERR_PAR_ABSBIG)
+                return self._respond(req, gsv8.ERR_PAR_ABSSMALL)
+            if r > gsv8.MAX_RATE[self.data_type]:
+                return self._respond(req, gsv8.ERR_PAR_ABSBIG)
             self.rate = float(r)
             self._stream_t0, self._stream_sent = time.monotonic(), 0
             return self._done(req)
-        if c in (P.CMD_READ_USER_SCALE, P.CMD_READ_USER_OFFSET):
-            if not 1 <= pl[0] <= P.MAX_CHANNELS:
-                return self._respond(req, P.ERR_PAR_ADR)
-            arr = self.user_scale if c == P.CMD_READ_USER_SCALE else self.user_offset
-            return self._respond(req, P.ERR_OK, struct.pack('>f', arr[pl[0] - 1]))
-        if c in (P.CMD_WRITE_USER_SCALE, P.CMD_WRITE_USER_OFFSET):
+        if c in (gsv8.CMD_READ_USER_SCALE, gsv8.CMD_READ_USER_OFFSET):
+            if not 1 <= pl[0] <= gsv8.MAX_CHANNELS:
+                return self._respond(req, gsv8.ERR_PAR_ADR)
+            arr = self.user_scale if c == gsv8.CMD_READ_USER_SCALE else self.user_offset
+            return self._respond(req, gsv8.ERR_OK, struct.pack('>f', arr[pl[0] - 1]))
+        if c in (gsv8.CMD_WRITE_USER_SCALE, gsv8.CMD_WRITE_USER_OFFSET):
             ch, v = pl[0], struct.unpack('>f', pl[1:])[0]
-            if not 1 <= ch <= P.MAX_CHANNELS:
-                return self._respond(req, P.ERR_PAR_ADR)
+            if not 1 <= ch <= gsv8.MAX_CHANNELS:
+                return self._respond(req, gsv8.ERR_PAR_ADR)
             if not math.isfinite(v):
-                return self._respond(req, P.ERR_PAR_DAT)
-            arr = self.user_scale if c == P.CMD_WRITE_USER_SCALE else self.user_offset
+                return self._respond(req, gsv8.ERR_PAR_DAT)
+            arr = self.user_scale if c == gsv8.CMD_WRITE_USER_SCALE else self.user_offset
             arr[ch - 1] = float(v)
             return self._done(req)
-        if c == P.CMD_SET_ZERO:
+        if c == gsv8.CMD_SET_ZERO:
             ch = pl[0]
-            if ch > P.MAX_CHANNELS:
-                return self._respond(req, P.ERR_PAR_ADR)
+            if ch > gsv8.MAX_CHANNELS:
+                return self._respond(req, gsv8.ERR_PAR_ADR)
             u = self._source_mvv(time.monotonic() - self._t0)
-            for i in (range(P.MAX_CHANNELS) if ch == 0 else [ch - 1]):
+            for i in (range(gsv8.MAX_CHANNELS) if ch == 0 else [ch - 1]):
                 self.zero[i] = u[i]
             return self._done(req)
-        if c == P.CMD_SET_TX_MODE:
-            index, value = P.decode_index_value(pl)
-            if index != P.TX_MODE_INDEX_DATA_TYPE:
-                return self._respond(req, P.ERR_PAR_ADR)
-            if value == P.TX_MODE_INT32:                      # no serial frame type for it
-                return self._respond(req, P.ERR_PAR_NOTIMPL)
-            if value not in P.TX_MODE_DATA_TYPE:
-                return self._respond(req, P.ERR_PAR_DAT)
-            self.data_type = P.TX_MODE_DATA_TYPE[value]
-            changed = self.rate > P.MAX_RATE[self.data_type]  # the rate must come down: "changed"
-            self.rate = min(self.rate, P.MAX_RATE[self.data_type])
+        if c == gsv8.CMD_SET_TX_MODE:
+            index, value = gsv8.decode_index_value(pl)
+            if index != gsv8.TX_MODE_INDEX_DATA_TYPE:
+                return self._respond(req, gsv8.ERR_PAR_ADR)
+            if value == gsv8.TX_MODE_INT32:                      # no serial frame type for it
+                return self._respond(req, gsv8.ERR_PAR_NOTIMPL)
+            if value not in gsv8.TX_MODE_DATA_TYPE:
+                return self._respond(req, gsv8.ERR_PAR_DAT)
+            self.data_type = gsv8.TX_MODE_DATA_TYPE[value]
+            changed = self.rate > gsv8.MAX_RATE[self.data_type]  # the rate must come down: "changed"
+            self.rate = min(self.rate, gsv8.MAX_RATE[self.data_type])
             return self._done(req, changed)
-        if c == P.CMD_GET_TX_MODE:
-            if pl[0] != P.TX_MODE_INDEX_DATA_TYPE:
-                return self._respond(req, P.ERR_PAR_ADR)
-            return self._respond(req, P.ERR_OK, struct.pack('>H', P.TX_MODE_CODES[self.data_type]))
-        if c == P.CMD_SET_TX_MAPPING:
-            index, value = P.decode_index_value(pl)
-            if index != P.TX_MAPPING_INDEX_COUNT:
-                return self._respond(req, P.ERR_PAR_ADR)
-            if not 2 <= value <= P.MAX_CHANNELS:
-                return self._respond(req, P.ERR_PAR_ABSBIG if value > P.MAX_CHANNELS else P.ERR_PAR_ABSSMALL)
+        if c == gsv8.CMD_GET_TX_MODE:
+            if pl[0] != gsv8.TX_MODE_INDEX_DATA_TYPE:
+                return self._respond(req, gsv8.ERR_PAR_ADR)
+            return self._respond(req, gsv8.ERR_OK, struct.pack('>H', gsv8.TX_MODE_CODES[self.data_type]))
+        if c == gsv8.CMD_SET_TX_MAPPING:
+            index, value = gsv8.decode_index_value(pl)
+            if index != gsv8.TX_MAPPING_INDEX_COUNT:
+                return self._respond(req, gsv8.ERR_PAR_ADR)
+            if not 2 <= value <= gsv8.MAX_CHANNELS:
+                return self._respond(req, gsv8.ERR_PAR_ABSBIG if value > gsv8.MAX_CHANNELS else gsv8.ERR_PAR_ABSSMALL)
             self.channels = int(value)
             return self._done(req)
-        if c == P.CMD_GET_INTERFACE:
+        if c == gsv8.CMD_GET_INTERFACE:
             if pl[0] != 0:
-                return self._respond(req, P.ERR_PAR_ADR)
-            info = P.InterfaceInfo(P.MODEL_GSV8, self.channels, self.streaming, self.data_type, False, False, 0)
-            return self._respond(req, P.ERR_OK, P.encode_interface(info))
-        if c == P.CMD_GET_SERIAL_NO:
-            return self._respond(req, P.ERR_OK, struct.pack('>I', self.serial_no))
-        if c == P.CMD_GET_FIRMWARE_VERSION:
-            return self._respond(req, P.ERR_OK, struct.pack('>HH', *self.firmware))
-        if c == P.CMD_GET_MODE:
-            return self._respond(req, P.ERR_OK, struct.pack('>I', self.mode_flags))
-        if c == P.CMD_SET_MODE:
+                return self._respond(req, gsv8.ERR_PAR_ADR)
+            info = gsv8.InterfaceInfo(gsv8.MODEL_GSV8, self.channels, self.streaming, self.data_type, False, False, 0)
+            return self._respond(req, gsv8.ERR_OK, gsv8.encode_interface(info))
+        if c == gsv8.CMD_GET_SERIAL_NO:
+            return self._respond(req, gsv8.ERR_OK, struct.pack('>I', self.serial_no))
+        if c == gsv8.CMD_GET_FIRMWARE_VERSION:
+            return self._respond(req, gsv8.ERR_OK, struct.pack('>HH', *self.firmware))
+        if c == gsv8.CMD_GET_MODE:
+            return self._respond(req, gsv8.ERR_OK, struct.pack('>I', self.mode_flags))
+        if c == gsv8.CMD_SET_MODE:
             self.mode_flags = struct.unpack('>I', pl)[0]
             return self._done(req)
-        if c == P.CMD_GET_INPUT_TYPE:
+        if c == gsv8.CMD_GET_INPUT_TYPE:
             ch, index = pl[0], pl[1]
-            if not 1 <= ch <= P.MAX_CHANNELS:
-                return self._respond(req, P.ERR_PAR_ADR)
-            t = self.input_types[ch - 1] if index == P.INPUT_TYPE_CURRENT else index
-            if t not in P.INPUT_TYPE_NAMES:
-                return self._respond(req, P.ERR_PAR_ADR)
-            if t not in P.BRIDGE_INPUT_RANGE_MVV:            # this emulated model: bridges only
-                return self._respond(req, P.ERR_PAR_NOTIMPL)
-            code = int(round(P.BRIDGE_INPUT_RANGE_MVV[t] / P.INPUT_RANGE_UNIT))
-            return self._respond(req, P.ERR_OK, bytes((t,)) + struct.pack('>I', code))
-        if c == P.CMD_SET_INPUT_TYPE:
+            if not 1 <= ch <= gsv8.MAX_CHANNELS:
+                return self._respond(req, gsv8.ERR_PAR_ADR)
+            t = self.input_types[ch - 1] if index == gsv8.INPUT_TYPE_CURRENT else index
+            if t not in gsv8.INPUT_TYPE_NAMES:
+                return self._respond(req, gsv8.ERR_PAR_ADR)
+            if t not in gsv8.BRIDGE_INPUT_RANGE_MVV:            # this emulated model: bridges only
+                return self._respond(req, gsv8.ERR_PAR_NOTIMPL)
+            code = int(round(gsv8.BRIDGE_INPUT_RANGE_MVV[t] / gsv8.INPUT_RANGE_UNIT))
+            return self._respond(req, gsv8.ERR_OK, bytes((t,)) + struct.pack('>I', code))
+        if c == gsv8.CMD_SET_INPUT_TYPE:
             ch, t = pl[0], pl[1]
-            if ch > P.MAX_CHANNELS:
-                return self._respond(req, P.ERR_PAR_ADR)
-            if t not in P.INPUT_TYPE_NAMES:
-                return self._respond(req, P.ERR_PAR_DAT)
-            if t not in P.BRIDGE_INPUT_RANGE_MVV:
-                return self._respond(req, P.ERR_PAR_NOTIMPL)
-            for i in (range(P.MAX_CHANNELS) if ch == 0 else [ch - 1]):
+            if ch > gsv8.MAX_CHANNELS:
+                return self._respond(req, gsv8.ERR_PAR_ADR)
+            if t not in gsv8.INPUT_TYPE_NAMES:
+                return self._respond(req, gsv8.ERR_PAR_DAT)
+            if t not in gsv8.BRIDGE_INPUT_RANGE_MVV:
+                return self._respond(req, gsv8.ERR_PAR_NOTIMPL)
+            for i in (range(gsv8.MAX_CHANNELS) if ch == 0 else [ch - 1]):
                 self.input_types[i] = t
-                self._ranges[i] = P.BRIDGE_INPUT_RANGE_MVV[t]
+                self._ranges[i] = gsv8.BRIDGE_INPUT_RANGE_MVV[t]
                 self.user_scale[i] = self._ranges[i]          # INFERRED: the scale follows, output stays mV/V
             return self._done(req)
-        if c == P.CMD_GET_LAST_VALUE_ERROR:
+        if c == gsv8.CMD_GET_LAST_VALUE_ERROR:
             sat, self._value_error_sat = self._value_error_sat, 0
-            return self._respond(req, P.ERR_OK, bytes((sat & 0xFF, 0)))
+            return self._respond(req, gsv8.ERR_OK, bytes((sat & 0xFF, 0)))
         # GetLastProtokollError: not emulated
-        return self._respond(req, P.ERR_CMD_NOTIMPL)
+        return self._respond(req, gsv8.ERR_CMD_NOTIMPL)
 
 
 # ------------------------------------------------------------------------------- CLI
@@ -583,7 +585,7 @@ def main(argv=None) -> int:
     ap.add_argument('--link', help='stable symlink to the pty slave (e.g. /tmp/gsv8)')
     ap.add_argument('--path-file', help='write the port path into this file')
     ap.add_argument('--rate', type=float, default=10.0, help='frames/s (default 10, the device default)')
-    ap.add_argument('--type', choices=sorted(P.DATA_TYPE_BY_NAME), default='float32')
+    ap.add_argument('--type', choices=sorted(gsv8.DATA_TYPE_BY_NAME), default='float32')
     ap.add_argument('--channels', type=int, default=8, help='channels sent (1..8)')
     ap.add_argument('--checksum', action='store_true', help='CRC-16 on measurement frames')
     ap.add_argument('--answer-changed', action='store_true',
@@ -596,7 +598,7 @@ def main(argv=None) -> int:
     ap.add_argument('--noise', type=float, default=0.0, help='noise std, mV/V')
     ap.add_argument('--duration', type=float, default=0.0, help='stop after this many s (0 = until Ctrl-C)')
     a = ap.parse_args(argv)
-    emu = Gsv8Emulator(channels=a.channels, data_type=P.DATA_TYPE_BY_NAME[a.type], checksum=a.checksum,
+    emu = Gsv8Emulator(channels=a.channels, data_type=gsv8.DATA_TYPE_BY_NAME[a.type], checksum=a.checksum,
                        rate=a.rate, calibration=a.calibration, noise_mvv=a.noise, link=a.link,
                        path_file=a.path_file, answer_changed=a.answer_changed)
     f0 = np.asarray(a.force, float)
@@ -605,7 +607,7 @@ def main(argv=None) -> int:
         fch = emu.force_channels
 
         def src(t):
-            v = np.zeros(P.MAX_CHANNELS)
+            v = np.zeros(gsv8.MAX_CHANNELS)
             v[np.asarray(fch) - 1] = cinv @ (f0 * math.sin(2 * math.pi * a.sine * t))
             return v
         emu.mvv_source = src

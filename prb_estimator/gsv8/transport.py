@@ -29,7 +29,7 @@ from typing import Callable, Optional
 
 import serial
 
-from prb_estimator.gsv8 import protocol as P
+from prb_estimator.gsv8 import protocol as gsv8
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,7 @@ STOPPED, CONNECTING, CONFIGURING, STREAMING, DISCONNECTED, FAILED = (
 
 # error codes that will not change on a retry (the command or its parameter is wrong for this
 # device); others (busy, buffer full, frame error, parameter timeout) may pass next time
-TRANSIENT_ERRORS = frozenset((P.ERR_FRAME_ERROR, P.ERR_PAR_TIMEOUT, 0x91, 0x92, 0x99))
+TRANSIENT_ERRORS = frozenset((gsv8.ERR_FRAME_ERROR, gsv8.ERR_PAR_TIMEOUT, 0x91, 0x92, 0x99))
 
 
 @dataclass
@@ -56,16 +56,16 @@ class DeviceConfig:
     def validate(self) -> None:
         if self.data_rate < 0:
             raise ValueError(f'data_rate must be >= 0 (0 = leave), got {self.data_rate}')
-        if self.data_type not in (0,) + tuple(P.VALUE_SIZE):
+        if self.data_type not in (0,) + tuple(gsv8.VALUE_SIZE):
             raise ValueError(f'data_type must be 0 (leave), 1, 2 or 3, got {self.data_type}')
-        if self.data_type and self.data_rate > P.MAX_RATE[self.data_type]:
-            raise ValueError(f'data_rate {self.data_rate:g} exceeds the {P.DATA_TYPE_NAMES[self.data_type]} '
-                             f'maximum of {P.MAX_RATE[self.data_type]:g} frames/s')
-        if self.tx_channels and not 2 <= self.tx_channels <= P.MAX_CHANNELS:
+        if self.data_type and self.data_rate > gsv8.MAX_RATE[self.data_type]:
+            raise ValueError(f'data_rate {self.data_rate:g} exceeds the {gsv8.DATA_TYPE_NAMES[self.data_type]} '
+                             f'maximum of {gsv8.MAX_RATE[self.data_type]:g} frames/s')
+        if self.tx_channels and not 2 <= self.tx_channels <= gsv8.MAX_CHANNELS:
             raise ValueError(f'tx_channels must be 0 (leave) or 2..8, got {self.tx_channels}')
         for name, d in (('user_scale', self.user_scale), ('user_offset', self.user_offset)):
             for ch in d:
-                if not 1 <= int(ch) <= P.MAX_CHANNELS:
+                if not 1 <= int(ch) <= gsv8.MAX_CHANNELS:
                     raise ValueError(f'{name}: channel {ch} is not in 1..8')
 
 
@@ -75,10 +75,10 @@ class DeviceIdentity:
 
     serial_no: Optional[str] = None
     firmware: Optional[str] = None
-    interface: Optional[P.InterfaceInfo] = None
+    interface: Optional[gsv8.InterfaceInfo] = None
     mode_flags: Optional[int] = None
     tx_data_type: Optional[int] = None          # GetTXMode index 1, as a data type
-    input_types: dict = field(default_factory=dict)   # channel -> P.InputTypeInfo
+    input_types: dict = field(default_factory=dict)   # channel -> gsv8.InputTypeInfo
     user_scale: dict = field(default_factory=dict)    # channel -> UserScale (float32 = norm × scale + offset)
     user_offset: dict = field(default_factory=dict)   # channel -> UserOffset
 
@@ -96,13 +96,13 @@ class DeviceIdentity:
 
     @property
     def matrix_active(self) -> bool:
-        return bool(self.mode_flags is not None and self.mode_flags & P.MODE_MATRIX_ACTIVE)
+        return bool(self.mode_flags is not None and self.mode_flags & gsv8.MODE_MATRIX_ACTIVE)
 
     def summary(self) -> str:
         it = self.interface
         parts = [f'serial {self.serial_no or "unknown"}', f'firmware {self.firmware or "unknown"}',
                  f'{it.model_name}, {it.frame_objects} channels sent' if it else 'interface unknown',
-                 f'TX mode {P.DATA_TYPE_NAMES.get(self.tx_data_type, "unknown")}']
+                 f'TX mode {gsv8.DATA_TYPE_NAMES.get(self.tx_data_type, "unknown")}']
         if self.mode_flags is not None:
             parts.append(f'mode 0x{self.mode_flags:08X}' + (' (six-axis matrix on)' if self.matrix_active else ''))
         if self.input_types:
@@ -146,7 +146,7 @@ class Gsv8Transport:
 
     def __init__(self, port: str, *, on_frames: Optional[Callable] = None,
                  on_state: Optional[Callable] = None, config: Optional[DeviceConfig] = None,
-                 baudrate: int = 115200, input_range: float = P.DEFAULT_INPUT_RANGE,
+                 baudrate: int = 115200, input_range: float = gsv8.DEFAULT_INPUT_RANGE,
                  read_timeout: float = 0.1, command_timeout: float = 0.3,
                  reconnect_interval: float = 0.2, data_timeout: float = 1.0,
                  request_checksum: bool = False):
@@ -162,7 +162,7 @@ class Gsv8Transport:
         self.data_timeout = float(data_timeout)
         self.request_checksum = bool(request_checksum)
         # the device sends no requests: do not look for them in its stream
-        self.parser = P.StreamParser(input_range, kinds=(P.MEASUREMENT, P.RESPONSE))
+        self.parser = gsv8.StreamParser(input_range, kinds=(gsv8.MEASUREMENT, gsv8.RESPONSE))
         self.stats = TransportStats()
         self.state = STOPPED
         self.state_message = ''
@@ -292,7 +292,7 @@ class Gsv8Transport:
             frames = parser.feed(data)
             if not frames:
                 continue
-            meas = [f for f in frames if type(f) is P.MeasurementFrame]
+            meas = [f for f in frames if type(f) is gsv8.MeasurementFrame]
             if len(meas) != len(frames):
                 st.other_frames += len(frames) - len(meas)
             if meas:
@@ -352,7 +352,7 @@ class Gsv8Transport:
         return read_posix
 
     # -------------------------------------------------------------------------- setup
-    def _exchange(self, ser: serial.Serial, request: bytes, *, want=P.ResponseFrame,
+    def _exchange(self, ser: serial.Serial, request: bytes, *, want=gsv8.ResponseFrame,
                   timeout: Optional[float] = None):
         """Write a request and wait (bounded) for the first frame of type `want`; None on timeout.
         Responses carry no command number, so anything still buffered (a late answer to an
@@ -406,7 +406,7 @@ class Gsv8Transport:
         if not r.ok:
             self.stats.command_errors += 1
             if required:
-                msg = f'device refused {what}: error {P.error_text(r.error)}'
+                msg = f'device refused {what}: error {gsv8.error_text(r.error)}'
                 if r.error in TRANSIENT_ERRORS:
                     raise SetupError(msg)
                 raise DeviceRefused(msg + (f'; {fix}' if fix else ''))
@@ -420,7 +420,7 @@ class Gsv8Transport:
             return None
         try:
             return decode(r.payload)
-        except P.ProtocolError as exc:
+        except gsv8.ProtocolError as exc:
             log.warning('GSV-8 on %s: %s answer not understood: %s', self.port, what, exc)
             return None
 
@@ -428,17 +428,18 @@ class Gsv8Transport:
         crc = self.request_checksum
         rd = self._read_payload
         ident = DeviceIdentity(
-            serial_no=rd(ser, P.get_serial_no(checksum=crc), 'GetSerialNo', P.decode_serial_no),
-            firmware=rd(ser, P.get_firmware_version(checksum=crc), 'GetFirmwareVersion', P.decode_firmware_version),
-            interface=rd(ser, P.get_interface(checksum=crc), 'GetInterface', P.decode_interface),
-            mode_flags=rd(ser, P.get_mode(checksum=crc), 'GetMode', P.decode_mode),
-            tx_data_type=rd(ser, P.get_tx_mode(checksum=crc), 'GetTXMode', P.decode_tx_mode))
+            serial_no=rd(ser, gsv8.get_serial_no(checksum=crc), 'GetSerialNo', gsv8.decode_serial_no),
+            firmware=rd(ser, gsv8.get_firmware_version(checksum=crc), 'GetFirmwareVersion',
+                        gsv8.decode_firmware_version),
+            interface=rd(ser, gsv8.get_interface(checksum=crc), 'GetInterface', gsv8.decode_interface),
+            mode_flags=rd(ser, gsv8.get_mode(checksum=crc), 'GetMode', gsv8.decode_mode),
+            tx_data_type=rd(ser, gsv8.get_tx_mode(checksum=crc), 'GetTXMode', gsv8.decode_tx_mode))
         for ch in sorted(set(int(c) for c in self.config.channels)):
-            t = rd(ser, P.get_input_type(ch, checksum=crc), f'GetInputType {ch}', P.decode_input_type)
+            t = rd(ser, gsv8.get_input_type(ch, checksum=crc), f'GetInputType {ch}', gsv8.decode_input_type)
             if t is not None:
                 ident.input_types[ch] = t
-            for table, req, what in ((ident.user_scale, P.read_user_scale, 'ReadUserScale'),
-                                     (ident.user_offset, P.read_user_offset, 'ReadUserOffset')):
+            for table, req, what in ((ident.user_scale, gsv8.read_user_scale, 'ReadUserScale'),
+                                     (ident.user_offset, gsv8.read_user_offset, 'ReadUserOffset')):
                 v = self._read_float(ser, req(ch, checksum=crc), f'{what} {ch}')
                 if v is not None:
                     table[ch] = v
@@ -450,13 +451,13 @@ class Gsv8Transport:
             return None
         try:
             return r.float_value()
-        except P.ProtocolError:
+        except gsv8.ProtocolError:
             return None
 
     def _setup(self, ser: serial.Serial) -> None:
         crc = self.request_checksum
         cfg = self.config
-        ser.write(P.stop_transmission(checksum=crc))
+        ser.write(gsv8.stop_transmission(checksum=crc))
         self._drain(ser)
         ident = self.identity = self._read_identity(ser)
         if ident.matrix_active:
@@ -466,14 +467,14 @@ class Gsv8Transport:
         self.device_rate = None
         self.rate_adjusted = None
         for _ in range(2):                       # informative only: one retry, then go on without
-            self.device_rate = self._read_float(ser, P.read_data_rate(checksum=crc), 'ReadDataRate')
+            self.device_rate = self._read_float(ser, gsv8.read_data_rate(checksum=crc), 'ReadDataRate')
             if self.device_rate is not None:
                 break
         if cfg.data_rate > 0 and not _close(self.device_rate, cfg.data_rate):
-            r = self._command(ser, P.write_data_rate(cfg.data_rate, checksum=crc), 'WriteDataRate', required=True,
+            r = self._command(ser, gsv8.write_data_rate(cfg.data_rate, checksum=crc), 'WriteDataRate', required=True,
                               fix='set data_rate to a rate the device supports (0 = leave)')
             self.stats.config_writes += 1
-            self.device_rate = self._read_float(ser, P.read_data_rate(checksum=crc), 'ReadDataRate')
+            self.device_rate = self._read_float(ser, gsv8.read_data_rate(checksum=crc), 'ReadDataRate')
             if not _close(self.device_rate, cfg.data_rate):
                 if not (r.changed and self.device_rate):
                     raise SetupError(f'data rate reads back as {self.device_rate} after writing {cfg.data_rate:g}')
@@ -482,21 +483,22 @@ class Gsv8Transport:
                             self.port, cfg.data_rate, self.device_rate)
         need = max((int(c) for c in cfg.channels), default=0)
         if cfg.data_type or cfg.tx_channels or need:
-            f = self._exchange(ser, P.get_value(checksum=crc), want=P.MeasurementFrame)
-            dt_name = P.DATA_TYPE_NAMES.get(cfg.data_type, '')
+            f = self._exchange(ser, gsv8.get_value(checksum=crc), want=gsv8.MeasurementFrame)
+            dt_name = gsv8.DATA_TYPE_NAMES.get(cfg.data_type, '')
             if cfg.data_type and (f is None or f.data_type != cfg.data_type):
-                self._command(ser, P.set_tx_mode(cfg.data_type, checksum=crc), f'SetTXMode {dt_name}', required=True,
+                self._command(ser, gsv8.set_tx_mode(cfg.data_type, checksum=crc), f'SetTXMode {dt_name}', required=True,
                               fix=f'this device cannot send {dt_name}: set data_type to one it can (\'\' = leave)')
                 self.stats.config_writes += 1
             if cfg.tx_channels and (f is None or f.channels != cfg.tx_channels):
-                self._command(ser, P.set_tx_mapping(cfg.tx_channels, checksum=crc), f'SetTXmapping {cfg.tx_channels}',
-                              required=True, fix='set tx_channels to a count the device supports (0 = leave)')
+                self._command(ser, gsv8.set_tx_mapping(cfg.tx_channels, checksum=crc),
+                              f'SetTXmapping {cfg.tx_channels}', required=True, fix='set tx_channels to a count the device supports (0 = leave)')
                 self.stats.config_writes += 1
-            f = self._exchange(ser, P.get_value(checksum=crc), want=P.MeasurementFrame)
+            f = self._exchange(ser, gsv8.get_value(checksum=crc), want=gsv8.MeasurementFrame)
             if f is None:
                 raise SetupError('no answer to GetValue (one measurement frame)')
             if cfg.data_type and f.data_type != cfg.data_type:
-                raise DeviceRefused(f'device sends {P.DATA_TYPE_NAMES.get(f.data_type, f.data_type)} after accepting '
+                sent = gsv8.DATA_TYPE_NAMES.get(f.data_type, f.data_type)
+                raise DeviceRefused(f'device sends {sent} after accepting '
                                     f'SetTXMode {dt_name}: its mode cannot produce the configured data_type')
             if cfg.tx_channels and f.channels != cfg.tx_channels:
                 raise DeviceRefused(f'device sends {f.channels} channels after SetTXmapping {cfg.tx_channels}')
@@ -504,8 +506,8 @@ class Gsv8Transport:
                 raise DeviceRefused(f'device sends {f.channels} channels, channel {need} is needed: set tx_channels '
                                     f'to at least {need} or choose channels within 1..{f.channels}')
             self.device_data_type, self.device_channels = f.data_type, f.channels
-        for table, rd, wr, what in ((cfg.user_scale, P.read_user_scale, P.write_user_scale, 'UserScale'),
-                                    (cfg.user_offset, P.read_user_offset, P.write_user_offset, 'UserOffset')):
+        for table, rd, wr, what in ((cfg.user_scale, gsv8.read_user_scale, gsv8.write_user_scale, 'UserScale'),
+                                    (cfg.user_offset, gsv8.read_user_offset, gsv8.write_user_offset, 'UserOffset')):
             for ch, want in sorted(table.items()):
                 have = self._read_float(ser, rd(int(ch), checksum=crc), f'Read{what} {ch}')
                 if _close(have, want):
@@ -517,7 +519,7 @@ class Gsv8Transport:
                     raise SetupError(f'{what} of channel {ch} reads back as {have} after writing {want:g}')
         # no wait for the answer to StartTransmission: the stream itself is the proof (the
         # response frame, if any, is skipped by the read loop)
-        ser.write(P.start_transmission(checksum=crc))
+        ser.write(gsv8.start_transmission(checksum=crc))
 
 
 def _close(have: Optional[float], want: float, rel: float = 1e-4) -> bool:

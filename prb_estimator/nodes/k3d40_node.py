@@ -38,7 +38,7 @@ from std_srvs.srv import Trigger
 from msg_adapters.geometry import wrench_stamped
 from msg_adapters.time import ns_to_stamp
 from prb_estimator.diagnostics import ERROR, OK, WARN
-from prb_estimator.gsv8 import protocol as P
+from prb_estimator.gsv8 import protocol as gsv8
 from prb_estimator.gsv8.force import ForceProcessor, check_calibration
 from prb_estimator.gsv8.transport import (DISCONNECTED, FAILED, STREAMING, DeviceConfig, Gsv8Transport)
 from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, declare_schema, run_node, watch_qos
@@ -57,7 +57,7 @@ class K3d40Node(Node):
             dtype_name = p['data_type'].strip().lower()
             tx = int(p['tx_channels'])
             config = DeviceConfig(data_rate=float(p['data_rate']),
-                                  data_type=P.DATA_TYPE_BY_NAME.get(dtype_name, 0), tx_channels=tx,
+                                  data_type=gsv8.DATA_TYPE_BY_NAME.get(dtype_name, 0), tx_channels=tx,
                                   channels=tuple(int(c) for c in p['channels']))
             config.validate()
             self.proc = ForceProcessor(C, p['channels'], cutoff_hz=p['filter_cutoff_hz'],
@@ -164,7 +164,7 @@ class K3d40Node(Node):
     def _scaled_channels(self):
         """Selected channels whose float32 output the device scales to something other than mV/V."""
         tr = self.transport
-        return tr.identity.not_mvv() if tr.device_data_type == P.FLOAT32 else {}
+        return tr.identity.not_mvv() if tr.device_data_type == gsv8.FLOAT32 else {}
 
     def _range_mismatch(self):
         r = self.proc.input_range_mvv
@@ -307,7 +307,7 @@ class K3d40Node(Node):
         st.add('configured data rate (Hz)', float(self.p['data_rate']) if self.p['data_rate'] else 'device')
         st.add('frame rate (Hz)', float(rate))
         st.add('device data rate (Hz)', tr.device_rate if tr.device_rate is not None else 'unknown')
-        st.add('data type', P.DATA_TYPE_NAMES.get(tr.device_data_type, 'unknown'))
+        st.add('data type', gsv8.DATA_TYPE_NAMES.get(tr.device_data_type, 'unknown'))
         st.add('channels sent', tr.device_channels if tr.device_channels is not None else 'unknown')
         st.add('frames', pr.frames)
         st.add('published', pr.published)

@@ -1,7 +1,7 @@
 """k3d40_node's parameters."""
 from __future__ import annotations
 
-from prb_estimator.gsv8 import protocol as P
+from prb_estimator.gsv8 import protocol as gsv8
 from prb_estimator.gsv8.force import check_calibration, check_channels
 from prb_estimator.parameters.schema import NodeSchema, Param
 
@@ -24,7 +24,7 @@ PARAMS = [
     Param('filter_cutoff_hz', 0.0, 'first-order low-pass cutoff (0 = off)', (0.0, 1e5), unit='Hz'),
     Param('publish_rate', 0.0, 'publish rate (0 = every device frame; else block means)', (0.0, 1e5), unit='Hz'),
     Param('drop_saturated', True, 'do not publish frames flagged as input saturation'),
-    Param('input_range_mvv', P.DEFAULT_INPUT_RANGE, 'amplifier input range: decodes integer frames; values '
+    Param('input_range_mvv', gsv8.DEFAULT_INPUT_RANGE, 'amplifier input range: decodes integer frames; values '
           'beyond 1.05 x range (+5 %) are corrupted frames', (1e-3, 100.0), read_only=True, unit='mV/V'),
     Param('corruption_error_fraction', 0.01, 'diagnostics ERROR when more than this fraction of the frames '
           'of a period is corrupted (resyncs, CRC errors, implausible values)', (0.0, 1.0)),

@@ -7,7 +7,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from sensor_msgs.msg import MagneticField
 
-from graph import spin_for, spin_until, wait_for_subscribers
+from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.bringup import Bringup
 from prb_estimator.control.tip import TipStatics, inverse_statics
@@ -71,11 +71,11 @@ def test_command_is_the_inverse_statics_and_a_stale_measurement_holds_it(control
     c = Client(rclpy_node)
     assert wait_for_subscribers(rclpy_node, c.pub_target) and wait_for_subscribers(rclpy_node, c.pub_meas)
     target = surface_point(0.004, -0.006)
-    # nothing is commanded before a measurement arrives
-    c.target(target)
-    spin_for(rclpy_node, 0.4)
+    # nothing is commanded before a measurement arrives: once the node reports the target taken
+    # and still waits for a measurement, no field has come
+    assert publish_until(rclpy_node, lambda: c.target(target), lambda: int(diag_value(c.diag, 'targets', 0)) >= 1
+                         and 'waiting for measurement' in c.last_status().message)
     assert not c.fields
-    assert spin_until(rclpy_node, lambda: c.diag and 'waiting for measurement' in c.last_status().message, 5)
     stamp = rclpy_node.get_clock().now().nanoseconds
     for _ in range(10):                                   # the tip is on the target: zero error
         c.target(target)

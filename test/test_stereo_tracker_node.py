@@ -10,7 +10,7 @@ from nav_msgs.msg import Path as PathMsg
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 
-from graph import spin_for, spin_until, wait_for_subscribers
+from graph import spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, image as imgad, time as tm
 from prb_estimator.bringup import Bringup
 from prb_estimator.vision import curves
@@ -100,8 +100,7 @@ def test_tracked_shape_matches_rendered_curve_and_bad_frames_give_diagnostics(tr
             break
     assert black_reported(), ([(s.message, {kv.key: kv.value for kv in s.values}) for s in c.tracker_status()][-2:],
                               tracker.log_text(f'{NS}/stereo_tracker_node')[-3000:])
-    spin_for(rclpy_node, 0.5)
-    assert not any(tm.stamp_to_ns(p.header.stamp) == stamp_b for p in c.shapes)
+    assert not any(tm.stamp_to_ns(p.header.stamp) == stamp_b for p in c.shapes)   # reported as failed: decided
 
     # an unknown encoding is refused with the reason (and no shape)
     stamp_u = stamp + 2_000_000_000

@@ -5,7 +5,7 @@ parameters p of a model (`models.py`), within bounds (Eq. 24 for γ1).
 
 Method: every evaluation solves all N cases at once (batched Newton), warm-started from the
 previous evaluation's solution moved along the first-order prediction x + (dx/dp) Δp; the
-gradient of every tip position is analytic (implicit function theorem, `sensitivity.py`).
+gradient of every tip position is analytic (implicit function theorem, `model/sensitivity.py`).
 Stage 1 minimises the smooth surrogate Σ ||e_k||² with scipy's bounded trust-region least squares
 (Gauss–Newton quality steps, exact recovery of parameters from model-generated data); stage 2
 polishes the paper's mean-error objective with L-BFGS-B. Both work on log p (every free parameter

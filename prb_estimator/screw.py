@@ -177,3 +177,8 @@ def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.
 _LEVI_CIVITA = np.zeros((3, 3, 3))
 _LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
 _LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over the last axis with broadcasting (faster than np.cross for small batches)."""
+    return np.einsum('ijk,...j,...k->...i', _LEVI_CIVITA, a, b)

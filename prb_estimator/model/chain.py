@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prb_estimator.model.params import PRBParams
-from prb_estimator.screw import adjoint, rot_y, rot_z, transform, twist_from_axis
+from prb_estimator.screw import adjoint, cross, rot_y, rot_z, transform, twist_from_axis  # noqa: F401 (cross)
 
 
 @dataclass
@@ -209,13 +209,3 @@ class Chain:
         W = cross(A, Mj) + V
         dtau = (W @ np.swapaxes(A, 1, 2)) * self.tril + (A @ np.swapaxes(U, 1, 2)) * self.triu
         return tau, dtau
-
-
-_LEVI_CIVITA = np.zeros((3, 3, 3))
-_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
-_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
-
-
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b over the last axis with broadcasting (faster than np.cross for small batches)."""
-    return np.einsum('ijk,...j,...k->...i', _LEVI_CIVITA, a, b)

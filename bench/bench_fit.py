@@ -18,7 +18,6 @@ Measured in this run:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -28,7 +27,9 @@ from scipy.optimize import minimize, root
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / 'bench'))
 
+import benchlib  # noqa: E402
 from prb_estimator.fitting import error_stats, fit, format_stats, tip_errors  # noqa: E402
 from prb_estimator.fitting.models import make_model  # noqa: E402
 from prb_estimator.model.chain import Chain  # noqa: E402
@@ -128,8 +129,9 @@ def main(argv=None) -> int:
     ap.add_argument('--subset', type=int, default=1500, help='cases the n-link models are fitted on')
     ap.add_argument('--nm-subset', type=int, default=400, help='cases the Nelder–Mead baseline runs on')
     ap.add_argument('--cache', default=None, help='npz to load the rod grid from / save it to')
-    ap.add_argument('--json', default=str(ROOT / 'out/fitting/bench_fit.json'), help='results JSON')
+    benchlib.add_json_argument(ap, 'bench_fit')
     args = ap.parse_args(argv)
+    run = benchlib.Run('bench_fit', argv if argv is not None else sys.argv[1:])
     out = {}
 
     loads, tips, t_grid = grid(args.cache)
@@ -170,7 +172,9 @@ def main(argv=None) -> int:
     out['baseline'] = {'nm_nfev': int(nm.nfev), 'nm_subset_wall_s': t_nm_sub, 'cold_full_eval_s': t_eval,
                        'nm_full_grid_estimate_s': nm_full_est, 'nm_mean_error_full_grid': float(np.nanmean(e_nm)),
                        'per_case_root_s': float(np.median(t_case)), 'per_case_root_p99_s': float(np.percentile(t_case, 99)),
-                       'per_case_naive_estimate_s': naive_est, 'per_case_root_agreement_m': agree}
+                       'per_case_naive_estimate_s': naive_est, 'per_case_root_agreement_m': agree,
+                       'extrapolated': ['nm_full_grid_estimate_s', 'per_case_naive_estimate_s'],
+                       'nm_subset_cases': int(len(sub)), 'per_case_timed_cases': int(len(t_case))}
 
     # --- more links and the general model ----------------------------------------------------------
     sub2 = np.sort(np.random.default_rng(1).choice(N, min(args.subset, N), replace=False))
@@ -202,10 +206,10 @@ def main(argv=None) -> int:
     b = out['baseline']
     print(f'baseline (a) Nelder–Mead, cold batched solves, no gradient: {b["nm_nfev"]} evaluations to converge '
           f'(on {len(sub)} cases, {t_nm_sub:.1f} s); one cold full-grid evaluation {t_eval:.3f} s → '
-          f'≈ {nm_full_est:.0f} s on the full grid ({nm_full_est / np.median(walls):.1f}× ours); its parameters give '
+          f'extrapolated ≈ {nm_full_est:.0f} s on the full grid ({nm_full_est / np.median(walls):.1f}× ours); its parameters give '
           f'{b["nm_mean_error_full_grid"] * 1e3:.4f} mm on the full grid')
     print(f'baseline (b) per-case scipy root (FD Jacobian, from straight): {ms(t_case)} per case '
-          f'(agrees to {agree * 1e3:.1e} mm) → ≈ {naive_est / 3600:.1f} h for {b["nm_nfev"]} evaluations × {N} '
+          f'(agrees to {agree * 1e3:.1e} mm) → extrapolated ≈ {naive_est / 3600:.1f} h for {b["nm_nfev"]} evaluations × {N} '
           f'cases ({naive_est / np.median(walls):.0f}× ours)')
     print(f'\nmodels fitted on {len(sub2)} cases, errors on all {N} (mm); single-case solve times (ms)')
     print(f'{"model":<8}{"links":>6}{"free":>5}{"mean":>8}{"median":>8}{"p90":>8}{"p99":>8}{"max":>8}'
@@ -218,9 +222,7 @@ def main(argv=None) -> int:
     best = min((r for r in rows if r['model'] == 'links'), key=lambda r: r['mean'])
     print(f'best more-link PRB: {best["links"]} links, mean {best["mean"] * 1e3:.4f} mm, single cold solve '
           f'{best["cold_median_s"] * 1e3:.2f} ms (median), warm {best["warm_median_s"] * 1e3:.3f} ms')
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(out, indent=1))
-    print(f'results: {args.json}')
+    run.write(out, args.json)
     return 0
 
 

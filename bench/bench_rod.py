@@ -7,8 +7,10 @@ Reports, all measured in this run:
 - the convergence of the tip position with the step count: error against a 4x finer reference
   on a random subset of the grid (max and mean, mm), and the observed order;
 - a naive baseline: scipy.integrate.solve_ivp (RK45, tight tolerances) + scipy.optimize.root per
-  case, timed on a subset (median, p99 per case), extrapolated to the grid, and its agreement;
+  case, timed on a subset (median, p99 per case) and EXTRAPOLATED to the grid (labelled so in
+  the output and the JSON), and its agreement;
 - the end-to-end check of Sec. 3.2: mean tip error of the paper's Table 1 PRB against the rod.
+Writes JSON (bench/results/bench_rod.json).
 """
 from __future__ import annotations
 
@@ -22,7 +24,9 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import root
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import benchlib  # noqa: E402
 from prb_estimator.rod import DEFAULT_STEPS, PAPER_ROD, Rod, solve  # noqa: E402
 from prb_estimator.rod.datasets import paper_grid  # noqa: E402
 
@@ -68,7 +72,10 @@ def main(argv=None) -> int:
     ap.add_argument('--baseline-cases', type=int, default=12)
     ap.add_argument('--poisson-sweep', action='store_true',
                     help='also the Table 1 check for nu = 0.3 and 0.5 (torsion stiffness)')
+    benchlib.add_json_argument(ap, 'bench_rod')
     args = ap.parse_args(argv)
+    run = benchlib.Run('bench_rod', argv if argv is not None else sys.argv[1:])
+    out = {}
 
     loads = paper_grid()
     F, M = loads[:, :3], loads[:, 3:]
@@ -85,6 +92,8 @@ def main(argv=None) -> int:
             sol = solve(PAPER_ROD, F, M, steps=steps, store_shape=False)
             times.append(time.perf_counter() - t0)
         grid_sol[steps], grid_time[steps] = sol, float(np.median(times))
+        out.setdefault('grid', {})[str(steps)] = {'cases': N, 'median_s': grid_time[steps], 'p99_s': pct(times, 99),
+                                                  'repeats': args.repeats, 'converged': int(sol.converged.sum())}
         it = np.bincount(sol.iterations)
         print(f'rod grid, {sol.steps} RK4 steps: median {np.median(times):.2f} s, p99 {pct(times, 99):.2f} s '
               f'over {args.repeats} runs -> {N / np.median(times):.0f} cases/s; converged '
@@ -122,6 +131,10 @@ def main(argv=None) -> int:
         print(f'  batched rod, {steps} steps: {t:.2f} s for the grid = {t / N * 1e3:.2f} ms/case, '
               f'{med * N / t:.0f}x faster than the baseline')
     print(f'  tip agreement baseline vs rod ({max(grid_sol)} steps): max {max(dev):.2e} mm')
+    out['baseline'] = {'what': 'solve_ivp RK45 + root hybr per case', 'timed_cases': int(bsub.size),
+                       'median_ms_per_case': med * 1e3, 'p99_ms_per_case': pct(per_case, 99) * 1e3,
+                       'extrapolated_grid_s': med * N, 'extrapolated': True, 'converged': int(ok),
+                       'speedup_extrapolated': {str(k): med * N / t for k, t in grid_time.items()}}
 
     # 4. end-to-end check: Table 1 PRB against the rod (paper: 0.488 mm)
     try:
@@ -129,6 +142,7 @@ def main(argv=None) -> int:
         from prb_estimator.model.params import PRBParams, RodSpec
     except ImportError as exc:
         print(f'\nTable 1 check skipped: PRB model not importable ({exc})')
+        run.write(out, args.json)
         return 0
     params = PRBParams.symmetric(*TABLE1)
     spec = RodSpec(PAPER_ROD.length, PAPER_ROD.youngs_modulus, PAPER_ROD.second_moment)
@@ -146,6 +160,9 @@ def main(argv=None) -> int:
         print(f'  vs rod (nu = {nu}): mean tip error {e.mean():.4f} mm ({e.mean() / 0.488 - 1:+.1%} vs the '
               f"paper's 0.488 mm; {e.mean() / (PAPER_ROD.length * 1e3):.2%} of L), median {np.median(e):.4f}, "
               f'p99 {pct(e, 99):.3f}, max {e.max():.3f} mm')
+        out.setdefault('table1_vs_rod', {})[str(nu)] = {'mean_mm': float(e.mean()), 'max_mm': float(e.max())}
+    out['table1_prb_grid_s'] = t_prb
+    run.write(out, args.json)
     return 0
 
 

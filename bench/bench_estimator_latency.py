@@ -2,7 +2,7 @@
 
 Both nodes run in their own processes (the echo node, bench/echo_node.py, answers each field with
 a PoseStamped of the same stamp and does nothing else). One client process publishes `field`
-(stamped with a sequence number) at a fixed rate to one node at a time and receives, as raw CDR
+(stamped like real time: one period apart, unique per field) at a fixed rate to one node at a time and receives, as raw CDR
 bytes (no deserialisation in the client), every output that node publishes: the echo's pose;
 the estimator's contact wrenches, tip wrench, tip pose, shape and markers. Latency = receipt of
 the estimate's last full-rate output (prb/shape) − publish time of its field. The two nodes take
@@ -10,7 +10,8 @@ turns in short blocks (echo, estimator, echo, …) so that both see the same mac
 A slot the client itself missed (not scheduled in time) is skipped, not sent late in a burst.
 
 Reports, per rate and node: fields sent, answered (per output topic), latency median / p99 /
-max, the load average; the estimator's answered fraction relative to the echo's; writes JSON.
+max, the node process's CPU time per field (/proc: much less sensitive to other load than the
+latency), the load average; the estimator's answered fraction relative to the echo's; writes JSON.
 
     .venv/bin/python bench/bench_estimator_latency.py [--rates 100,1000] [--seconds 20]
         [--block 5] [--executor single|events|multi] [--executors single,events] [--json PATH]
@@ -75,6 +76,7 @@ class Target:
         for topic, typ in (counted or {}).items():
             client.create_subscription(typ, f'/{ns}/{topic}', self._counter(topic), RELIABLE, raw=True)
         self.runs = []
+        self.pid = None
 
     @staticmethod
     def _receiver(store):
@@ -88,11 +90,23 @@ class Target:
         return cb
 
 
+_TICK = os.sysconf('SC_CLK_TCK')
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process `pid` so far (/proc/<pid>/stat)."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / _TICK
+
+
 def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: int) -> dict:
     """Publish fields at rate_hz for `seconds`; the slots the client missed are skipped."""
     period = 1.0 / rate_hz
+    period_ns = int(round(1e9 / rate_hz))
     counts0 = dict(target.counts)
     load0 = os.getloadavg()[0]
+    cpu0 = cpu_seconds(target.pid)
     t0 = time.perf_counter()
     k, seqs, slots = 0, [], 0
     while True:
@@ -105,7 +119,7 @@ def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: 
         elif now - target_t > period:
             k = int((now - t0) / period) + 1
             continue
-        seq = seq0 + k
+        seq = seq0 + k * period_ns          # stamps advance like the fields' real time (marker_rate)
         a = 2 * np.pi * k / 500.0
         B = [0.004 * np.sin(a), 0.012 + 0.003 * np.cos(a), -0.004 + 0.002 * np.sin(2 * a)]
         msg = mag.np_to_field(B, tm.ns_to_stamp(seq), 'world')
@@ -116,6 +130,7 @@ def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: 
     slots = k
     time.sleep(0.5)                         # the last answers
     return {'seqs': seqs, 'slots': slots, 'loadavg_1min': [load0, os.getloadavg()[0]],
+            'cpu_s': cpu_seconds(target.pid) - cpu0,
             'counted': {t: target.counts[t] - counts0[t] for t in target.counts}}
 
 
@@ -127,6 +142,7 @@ def summarize(target: Target, blocks: list, sent: dict, seconds: float) -> dict:
     out = {'sent': len(seqs), 'slots': sum(b['slots'] for b in blocks), 'answered': answered,
            'answered_fraction': answered[target.last] / max(1, len(seqs)),
            'latency': benchlib.stats_ms(lat),
+           'cpu_ms_per_field': 1e3 * sum(b['cpu_s'] for b in blocks) / max(1, len(seqs)),
            'loadavg_1min': [round(min(b['loadavg_1min'][0] for b in blocks), 2),
                             round(max(b['loadavg_1min'][1] for b in blocks), 2)]}
     if target.counts:
@@ -144,7 +160,8 @@ def print_row(rate, name, r):
     if 'counted_per_s' in r:
         extra = '; ' + ', '.join(f'{t} {v:.1f}/s' for t, v in r['counted_per_s'].items())
     print(f'  {rate:6.0f} Hz {name:9s}: sent {r["sent"]} (of {r["slots"]} slots), answered '
-          f'{100 * r["answered_fraction"]:.2f} %, {lat}; load {r["loadavg_1min"]}{extra}', flush=True)
+          f'{100 * r["answered_fraction"]:.2f} %, {lat}; node CPU {r["cpu_ms_per_field"]:.3f} ms per field sent; '
+          f'load {r["loadavg_1min"]}{extra}', flush=True)
 
 
 def wait_answers(target: Target, sent: dict, seq0: int, timeout: float = 30.0) -> bool:
@@ -152,7 +169,7 @@ def wait_answers(target: Target, sent: dict, seq0: int, timeout: float = 30.0) -
     deadline = time.time() + timeout
     k = 0
     while time.time() < deadline:
-        seq = seq0 + k
+        seq = seq0 + k * 50_000_000
         sent[seq] = time.perf_counter()
         target.pub.publish(mag.np_to_field([0.0, 0.012, -0.004], tm.ns_to_stamp(seq), 'world'))
         time.sleep(0.05)
@@ -174,6 +191,7 @@ def measure(executor: str, rates, seconds: float, block: float, domain: int) -> 
         client = rclpy.create_node('latency_client')
         echo = Target(client, 'echo', 'bench_echo', {'echo/pose': PoseStamped}, 'echo/pose')
         est = Target(client, 'estimator', 'bench', ESTIMATE_TOPICS, LAST, {'prb/markers': MarkerArray})
+        echo.pid, est.pid = b.procs['bench_echo/echo_node'].pid, b.procs['bench/estimator_node'].pid
         gpub = client.create_publisher(Float64MultiArray, '/bench/field_gradient', 10)
         cpub = client.create_publisher(PoseArray, '/bench/constraints', LATCHED)
         ex = rclpy.executors.SingleThreadedExecutor()
@@ -190,21 +208,22 @@ def measure(executor: str, rates, seconds: float, block: float, domain: int) -> 
                 gpub.publish(mag.np_to_gradient(np.reshape(s['field_gradient'], (3, 3))))
                 time.sleep(0.1)
             sent = {}
-            for t, seq0 in ((echo, 900_000_000), (est, 910_000_000)):
+            block_ns = 10 ** 13                           # stamp range of one block (10 000 s)
+            for t, seq0 in ((echo, 1 * block_ns), (est, 2 * block_ns)):
                 if not wait_answers(t, sent, seq0):
                     raise SystemExit(f'{t.name} never answered; log:\n' + b.log_text(
                         'bench/estimator_node' if t is est else 'bench_echo/echo_node'))
             for t in (echo, est):                         # warm-up at the highest rate
-                run_block(t, max(rates), 1.0, sent, 920_000_000 + (t is est) * 5_000_000)
+                run_block(t, max(rates), 1.0, sent, (3 + (t is est)) * block_ns)
             out = {}
-            seq0 = 1_000_000
+            seq0 = 5 * block_ns
             for rate in rates:
                 blocks = {'echo': [], 'estimator': []}
                 n_blocks = max(1, int(round(seconds / block)))
                 for _ in range(n_blocks):
                     for t in (echo, est):
                         blocks[t.name].append(run_block(t, rate, seconds / n_blocks, sent, seq0))
-                        seq0 += 10_000_000
+                        seq0 += block_ns
                 res = {t.name: summarize(t, blocks[t.name], sent, seconds) for t in (echo, est)}
                 e, m = res['echo'], res['estimator']
                 res['estimator_answered_vs_echo'] = m['answered_fraction'] / max(e['answered_fraction'], 1e-12)
@@ -228,12 +247,12 @@ def main(argv=None) -> int:
     ap.add_argument('--rates', default='100,1000', help='field rates, Hz (comma separated)')
     ap.add_argument('--seconds', type=float, default=20.0, help='per rate and node')
     ap.add_argument('--block', type=float, default=5.0, help='seconds of one turn of a node')
-    ap.add_argument('--executor', default=None, help='executor of both nodes (default: the nodes\' default)')
+    ap.add_argument('--executor', default=None, help="executor of both nodes (default: estimator_node's)")
     ap.add_argument('--executors', default=None,
                     help='compare executors: comma-separated names, each measured in its own bringup')
     benchlib.add_json_argument(ap, 'bench_estimator_latency')
     args = ap.parse_args(argv)
-    from prb_estimator.nodes.common import DEFAULT_EXECUTOR, EXECUTORS
+    from prb_estimator.nodes.common import ESTIMATOR_EXECUTOR as DEFAULT_EXECUTOR, EXECUTORS
     names = (args.executors.split(',') if args.executors else [args.executor or DEFAULT_EXECUTOR])
     for n in names:
         if n not in EXECUTORS:

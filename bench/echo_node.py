@@ -17,7 +17,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import MagneticField  # noqa: E402
 
-from prb_estimator.nodes.common import run_node  # noqa: E402
+from prb_estimator.nodes.common import ESTIMATOR_EXECUTOR, run_node  # noqa: E402
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
@@ -37,7 +37,7 @@ class EchoNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(EchoNode, args)
+    return run_node(EchoNode, args, default_executor=ESTIMATOR_EXECUTOR)     # the estimator's, like for like
 
 
 if __name__ == '__main__':

@@ -66,13 +66,15 @@ def _latency(r) -> list:
                              f'estimator median **{ms(m["latency"]["median_ms"])}**, p99 '
                              f'**{ms(m["latency"]["p99_ms"])}**; echo {ms(e["latency"]["median_ms"])} / '
                              f'{ms(e["latency"]["p99_ms"])}; difference of medians '
-                             f'{ms(v["median_difference_ms"])}; load {m["loadavg_1min"]}'))
+                             f'{ms(v["median_difference_ms"])}; node CPU per field {ms(m["cpu_ms_per_field"])} '
+                             f'(echo {ms(e["cpu_ms_per_field"])}); load {m["loadavg_1min"]}'))
             else:
                 rows.append((f'the same at {float(rate):g} Hz ({tag})',
                              f'estimator answered **{100 * v["estimator_answered_vs_echo"]:.1f} %** of the fields the '
                              f'echo answered (echo: {100 * e["answered_fraction"]:.1f} % of {e["sent"]} sent); '
                              f'latency median {ms(m["latency"]["median_ms"])} / echo '
-                             f'{ms(e["latency"]["median_ms"])}; load {m["loadavg_1min"]}'))
+                             f'{ms(e["latency"]["median_ms"])}; node CPU per field {ms(m["cpu_ms_per_field"])} '
+                             f'(echo {ms(e["cpu_ms_per_field"])}); load {m["loadavg_1min"]}'))
     return rows
 
 

@@ -146,7 +146,10 @@ def merge_parameter_changes(values: dict, params, specs) -> tuple[dict | None, s
 
 
 EXECUTORS = ('single', 'events', 'multi')
-DEFAULT_EXECUTOR = 'single'     # chosen by bench/bench_estimator_latency.py --executors (README figures)
+DEFAULT_EXECUTOR = 'single'     # of run_node; a node may choose its own:
+# estimator_node's, measured with bench/bench_estimator_latency.py --executors single,events,multi
+# (README figures): the EventsExecutor costs the least CPU per field
+ESTIMATOR_EXECUTOR = 'events'
 
 
 def make_executor(name: str):
@@ -163,7 +166,7 @@ def make_executor(name: str):
     raise ParameterError(f'--executor must be one of {", ".join(EXECUTORS)}, got {name!r}')
 
 
-def take_executor_option(argv: list) -> tuple[str, list]:
+def take_executor_option(argv: list, default: str = DEFAULT_EXECUTOR) -> tuple[str, list]:
     """(executor name, argv without it) from a `--executor NAME` before any --ros-args."""
     argv = list(argv)
     end = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
@@ -172,10 +175,11 @@ def take_executor_option(argv: list) -> tuple[str, list]:
             name = a.split('=', 1)[1] if '=' in a else (argv[i + 1] if i + 1 < end else '')
             del argv[i:i + (1 if '=' in a else 2)]
             return name, argv
-    return DEFAULT_EXECUTOR, argv
+    return default, argv
 
 
-def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None) -> int:
+def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
+             default_executor: str = DEFAULT_EXECUTOR) -> int:
     """rclpy.init, build the node, spin until SIGINT/SIGTERM, then shut down cleanly.
 
     rclpy's own signal handler would shut the context down at SIGINT before the node could
@@ -183,10 +187,10 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None)
     could land inside a C++ call and surface as a RuntimeError); the spin wakes every 0.1 s to
     see it, and the node's optional ``on_shutdown()`` then runs with a valid context (for
     example to publish zero coil currents). A ParameterError at
-    construction exits with status 2 and the message. The executor is DEFAULT_EXECUTOR, or the
+    construction exits with status 2 and the message. The executor is `default_executor`, or the
     one named by a `--executor NAME` argument (see :func:`make_executor`), or what
     `executor_factory` (called after rclpy.init) builds."""
-    name, args = take_executor_option(sys.argv if args is None else args)
+    name, args = take_executor_option(sys.argv if args is None else args, default_executor)
     if name not in EXECUTORS:
         print(f'[error] --executor must be one of {", ".join(EXECUTORS)}, got {name!r}', file=sys.stderr)
         return 2

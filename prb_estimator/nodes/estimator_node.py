@@ -22,8 +22,8 @@ from visualization_msgs.msg import MarkerArray
 
 from msg_adapters.estimate import FEED, MARKERS_TOPIC, EstimateMessages, contact_topic, covariance_topic
 from prb_estimator.diagnostics import OK, STALE, WARN, RateMeter, RejectionLog, Stats
-from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema,
-                                        merge_parameter_changes, run_node, watch_qos)
+from prb_estimator.nodes.common import (ESTIMATOR_EXECUTOR, DiagnosticsPublisher, LatestWorker, ParameterError,
+                                        declare_schema, merge_parameter_changes, run_node, watch_qos)
 from prb_estimator.parameters.estimator_node import NOT_MODEL, SCHEMA
 from prb_estimator.session import EstimatorSession, Rejection, settings_from_values
 
@@ -202,7 +202,7 @@ class EstimatorNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(EstimatorNode, args)
+    return run_node(EstimatorNode, args, default_executor=ESTIMATOR_EXECUTOR)
 
 
 if __name__ == '__main__':

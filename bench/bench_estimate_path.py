@@ -3,11 +3,13 @@
 An EstimatorNode runs in this process (publishers matched by a subscriber node here, so every
 output is really published); each field goes through the node's own worker handler
 (`_process`), as the LatestWorker would call it. Timed per estimate: the whole handler (input
-conversion, session, solve, shape, every message, every publish), and, on the same estimates,
-each stage separately: input conversion (MagneticField → numpy), the session's own work (frames,
+conversion, session, solve, shape, every message, every publish), and, on as many estimates
+again, each stage separately: input conversion (MagneticField → numpy), the session's own work (frames,
 checks, loads), the solve, the shape (spline, frames), each message's serialisation and each
 publish. Markers at the node's marker_rate (default 30 Hz) for fields 1 ms apart, and with
-every estimate (marker_rate 0) as a second figure. Writes JSON.
+every estimate (marker_rate 0) as a second figure. Each on two clocks: wall time, and this
+thread's CPU time (time.thread_time: the cost itself, which other processes taking the CPU do not
+inflate; the figure to read on a loaded machine). Writes JSON.
 
     .venv/bin/python bench/bench_estimate_path.py [--estimates 3000] [--json PATH]
 """
@@ -51,17 +53,22 @@ OUTPUTS = {'prb/contact_1/wrench': WrenchStamped, 'prb/contact_2/wrench': Wrench
 
 
 class Timed:
-    """Wraps a callable and keeps the duration of each call (seconds)."""
+    """Wraps a callable and keeps the duration of each call (seconds, of `clock`)."""
 
-    def __init__(self, fn):
-        self.fn, self.times = fn, []
+    def __init__(self, fn, clock):
+        self.fn, self.times, self.clock = fn, [], clock
 
     def __call__(self, *a, **kw):
-        t = time.perf_counter()
+        t = self.clock()
         try:
             return self.fn(*a, **kw)
         finally:
-            self.times.append(time.perf_counter() - t)
+            self.times.append(self.clock() - t)
+
+
+# wall time, and the CPU time of this thread (what the estimate costs; other processes taking the
+# CPU in between do not count: the figure to read on a loaded machine)
+CLOCKS = {'wall': time.perf_counter, 'cpu': time.thread_time}
 
 
 def fields(n: int, period_ns: int = 1_000_000):
@@ -72,58 +79,68 @@ def fields(n: int, period_ns: int = 1_000_000):
 
 
 def measure(node: EstimatorNode, n: int) -> dict:
-    """Totals of node._process over n fields, then the stages on as many again."""
-    total = []
-    for msg in fields(n):
-        t = time.perf_counter()
-        node._process((msg, time.monotonic()))
-        total.append(time.perf_counter() - t)
-    # stage by stage, on the same kind of estimates (the node's own objects, called in its order)
+    """Totals of node._process over n fields, then the stages on as many again, each on both
+    clocks."""
+    out = {}
+    for cname, clock in CLOCKS.items():
+        total = []
+        for msg in fields(n):
+            t = clock()
+            node._process((msg, time.monotonic()))
+            total.append(clock() - t)
+        stages, per_pub = _stages(node, n, clock)
+        out[cname] = {'total': benchlib.stats_ms(total), 'stages': {k: benchlib.stats_ms(v) for k, v in stages.items()},
+                      'publish_each': {k: benchlib.stats_ms(v) for k, v in per_pub.items()}}
+    res = node.session.on_field(mag.field_to_np(next(fields(1))), 'world', 5, time.monotonic())
+    per_msg = {}
+    for _ in range(min(n, 500)):               # each message's serialisation alone (markers forced due)
+        node.messages._last_markers_ns = None
+        for topic, dt in _each_message(node, res):
+            per_msg.setdefault(topic, []).append(dt)
+    out['serialize_each_wall'] = {k: benchlib.stats_ms(v) for k, v in per_msg.items()}
+    return out
+
+
+def _stages(node: EstimatorNode, n: int, clock):
+    """The node's stages, called in its order on its own objects, timed with `clock`."""
     stages = {k: [] for k in ('input', 'session', 'solve', 'shape', 'messages', 'publish')}
-    per_msg, per_pub = {}, {}
+    per_pub = {}
     ses = node.session
-    shape_timer = Timed(estimator_mod.shape_poses)
+    shape_timer = Timed(estimator_mod.shape_poses, clock)
     estimator_mod.shape_poses = shape_timer
-    solve_timer = Timed(equilibrium.WarmSolver.solve)
+    solve_timer = Timed(equilibrium.WarmSolver.solve, clock)
     equilibrium.WarmSolver.solve = lambda self, loads: solve_timer(self, loads)
     try:
         pubs = node._pubs_by_topic
         for msg in fields(n):
-            t0 = time.perf_counter()
+            t0 = clock()
             B = mag.field_to_np(msg)
             frame, stamp = msg.header.frame_id or 'world', tm.stamp_to_ns(msg.header.stamp)
-            t1 = time.perf_counter()
+            t1 = clock()
             n_solve, n_shape = len(solve_timer.times), len(shape_timer.times)
             res = ses.on_field(B, frame, stamp, time.monotonic())
-            t2 = time.perf_counter()
+            t2 = clock()
             s_solve = sum(solve_timer.times[n_solve:])
             s_shape = sum(shape_timer.times[n_shape:])
             stages['input'].append(t1 - t0)
             stages['solve'].append(s_solve)
             stages['shape'].append(s_shape)
             stages['session'].append(t2 - t1 - s_solve - s_shape)
-            t3 = time.perf_counter()
+            t3 = clock()
             out = node.messages.serialized(res, node.values['marker_force_scale'], markers_too=True)
-            stages['messages'].append(time.perf_counter() - t3)
+            stages['messages'].append(clock() - t3)
             pub_total = 0.0
             for topic, data in out:
-                t4 = time.perf_counter()
+                t4 = clock()
                 pubs[topic].publish(data)
-                dt = time.perf_counter() - t4
+                dt = clock() - t4
                 pub_total += dt
                 per_pub.setdefault(topic, []).append(dt)
             stages['publish'].append(pub_total)
-        # each message's serialisation alone, on the last estimate (markers forced due)
-        for _ in range(min(n, 500)):
-            node.messages._last_markers_ns = None
-            for topic, dt in _each_message(node, res):
-                per_msg.setdefault(topic, []).append(dt)
     finally:
         estimator_mod.shape_poses = shape_timer.fn
         equilibrium.WarmSolver.solve = solve_timer.fn
-    return {'total': benchlib.stats_ms(total), 'stages': {k: benchlib.stats_ms(v) for k, v in stages.items()},
-            'serialize_each': {k: benchlib.stats_ms(v) for k, v in per_msg.items()},
-            'publish_each': {k: benchlib.stats_ms(v) for k, v in per_pub.items()}}
+    return stages, per_pub
 
 
 def _each_message(node, res):
@@ -211,15 +228,17 @@ def _yaml(v) -> str:
 def report(out: dict) -> None:
     for key, title in (('markers_at_marker_rate', f'markers at {out["marker_rate_hz"]:g} Hz'),
                        ('markers_every_estimate', 'markers with every estimate')):
-        r = out[key]
-        t = r['total']
-        print(f'one estimate with all its messages, published ({title}, fields 1 ms apart): median '
-              f'{t["median_ms"]:.3f} ms, p99 {t["p99_ms"]:.3f} ms ({t["n"]} estimates)')
-        print('  stage medians (ms): ' + ', '.join(f'{k} {v["median_ms"]:.4f}' for k, v in r['stages'].items()))
+        for cname in CLOCKS:
+            r = out[key][cname]
+            t = r['total']
+            print(f'one estimate with all its messages, published ({title}, fields 1 ms apart), {cname} time: '
+                  f'median {t["median_ms"]:.3f} ms, p99 {t["p99_ms"]:.3f} ms ({t["n"]} estimates)')
+            print('  stage medians (ms): ' + ', '.join(f'{k} {v["median_ms"]:.4f}' for k, v in r['stages'].items()))
     r = out['markers_at_marker_rate']
-    print('  serialisation alone (median µs): ' + ', '.join(f'{k} {v["median_ms"] * 1e3:.1f}'
-                                                           for k, v in r['serialize_each'].items()))
-    print('  publish (median µs): ' + ', '.join(f'{k} {v["median_ms"] * 1e3:.1f}' for k, v in r['publish_each'].items()))
+    print('  serialisation alone (median µs, wall): ' + ', '.join(f'{k} {v["median_ms"] * 1e3:.1f}'
+                                                                 for k, v in r['serialize_each_wall'].items()))
+    print('  publish (median µs, cpu): ' + ', '.join(f'{k} {v["median_ms"] * 1e3:.1f}'
+                                                    for k, v in r['cpu']['publish_each'].items()))
 
 
 if __name__ == '__main__':

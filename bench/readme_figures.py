@@ -46,13 +46,15 @@ def _prb(r) -> list:
 
 
 def _path(r) -> list:
-    a, b = r['markers_at_marker_rate'], r['markers_every_estimate']
-    st = a['stages']
-    stages = ', '.join(f'{k} {v["median_ms"]:.3f}' for k, v in st.items())
-    return [(f'one estimate with all its messages, in-process (estimator_node\'s handler, fields 1 ms apart, '
-             f'markers at {r["marker_rate_hz"]:g} Hz)',
-             f'median **{ms(a["total"]["median_ms"])}**, p99 {ms(a["total"]["p99_ms"])}; stage medians (ms): '
-             f'{stages}; markers with every estimate: median {ms(b["total"]["median_ms"])}')]
+    rows = []
+    for cname, label in (('cpu', 'CPU time of the estimating thread'), ('wall', 'wall time')):
+        a, b = r['markers_at_marker_rate'][cname], r['markers_every_estimate'][cname]
+        stages = ', '.join(f'{k} {v["median_ms"]:.3f}' for k, v in a['stages'].items())
+        rows.append((f'one estimate with all its messages, in-process (estimator_node\'s handler, fields 1 ms apart, '
+                     f'markers at {r["marker_rate_hz"]:g} Hz), {label}',
+                     f'median **{ms(a["total"]["median_ms"])}**, p99 {ms(a["total"]["p99_ms"])}; stage medians (ms): '
+                     f'{stages}; markers with every estimate: median {ms(b["total"]["median_ms"])}'))
+    return rows
 
 
 def _latency(r) -> list:

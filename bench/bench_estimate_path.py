@@ -213,7 +213,7 @@ def main(argv=None) -> int:
         report(out)
         run.write(out, args.json)
     finally:
-        node.on_shutdown()
+        node.before_exit()
         sink.destroy_node()
         node.destroy_node()
         rclpy.shutdown()

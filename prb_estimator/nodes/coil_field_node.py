@@ -310,7 +310,7 @@ class CoilFieldNode(Node):
         self.pub_field.publish(np_to_field(B, stamp, WORLD))
         self.pub_gradient.publish(np_to_gradient(G))
 
-    def on_shutdown(self) -> None:
+    def before_exit(self) -> None:
         """Zero the currents and publish the zeros before the node goes away."""
         self._stopped = True
         self.enabled = False

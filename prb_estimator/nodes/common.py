@@ -185,7 +185,7 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
     rclpy's own signal handler would shut the context down at SIGINT before the node could
     publish its last messages, so both signals only set a flag here (raising from the handler
     could land inside a C++ call and surface as a RuntimeError); the spin wakes every 0.1 s to
-    see it, and the node's optional ``on_shutdown()`` then runs with a valid context (for
+    see it, and the node's optional ``before_exit()`` then runs with a valid context (for
     example to publish zero coil currents). A ParameterError at
     construction exits with status 2 and the message. The executor is `default_executor`, or the
     one named by a `--executor NAME` argument (see :func:`make_executor`), or what
@@ -215,12 +215,12 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
         pass
     finally:
         if node is not None:
-            hook = getattr(node, 'on_shutdown', None)
+            hook = getattr(node, 'before_exit', None)   # (a lifecycle node's on_shutdown is a transition)
             if hook is not None:
                 try:
                     hook()
                 except Exception as exc:  # never mask the shutdown
-                    print(f'[warn] on_shutdown failed: {exc}', file=sys.stderr)
+                    print(f'[warn] before_exit failed: {exc}', file=sys.stderr)
             executor.remove_node(node)
             node.destroy_node()
         executor.shutdown(timeout_sec=1.0)

@@ -197,7 +197,7 @@ class EstimatorNode(Node):
     def _worker_error(self, exc: Exception) -> None:
         self._log_rejection(self.session.solver_failed(f'estimate failed: {type(exc).__name__}: {exc}'))
 
-    def on_shutdown(self) -> None:
+    def before_exit(self) -> None:
         self.worker.stop()
 
 

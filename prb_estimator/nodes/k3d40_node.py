@@ -337,7 +337,7 @@ class K3d40Node(Node):
         """The device sends checksummed measurement frames (seen in the stream)."""
         return bool(self._last_frame_crc)
 
-    def on_shutdown(self):
+    def before_exit(self):
         self.transport.stop()
 
 

@@ -218,7 +218,7 @@ class SimRigNode(Node):
         if self.last_error:
             st.merge_summary(ERROR if 'did not converge' in self.last_error else WARN, self.last_error)
 
-    def on_shutdown(self) -> None:
+    def before_exit(self) -> None:
         self.worker.stop()
         for emu in self.emulators:
             emu.stop()

@@ -5,6 +5,12 @@ Thin glue around :class:`prb_estimator.vision.tracker.StereoTracker`. Images are
 a worker thread through a one-slot mailbox (older unprocessed pairs are coalesced and counted).
 A frame that cannot be tracked publishes nothing and is reported on /diagnostics with the reason.
 The debug image (``tracker/debug_image``) is only drawn while someone subscribes to it.
+
+A managed (lifecycle) node (prb_estimator.nodes.managed): configure builds the cameras and the
+tracker from the parameters (a bad camera pose or tracker setting fails the transition with the
+reason), activate starts tracking image pairs, deactivate stops it (no shape is published while
+inactive, also for a pair already being processed), cleanup drops the tracker and the cameras.
+``start_active`` (default true) configures and activates at start.
 """
 from __future__ import annotations
 
@@ -15,15 +21,14 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 from visualization_msgs.msg import MarkerArray
 
 from msg_adapters import geometry as geo, image as imgad, markers, time as tm
 from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RateMeter, RejectionLog, Stats
-from prb_estimator.nodes.common import (DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema,
-                                        merge_parameter_changes, run_node, watch_qos)
+from prb_estimator.nodes.common import DiagnosticsPublisher, LatestWorker, merge_parameter_changes, run_node
+from prb_estimator.nodes.managed import ConfigureError, ManagedDriver
 from prb_estimator.parameters.stereo_tracker_node import SCHEMA
 from prb_estimator.vision.camera import CameraModelError, PinholeCamera, camera_from_params, pose7_rotation
 from prb_estimator.vision.centerline import CenterlineConfig
@@ -62,29 +67,19 @@ def tracker_config(v: dict) -> TrackerConfig:
     return cfg
 
 
-class StereoTrackerNode(Node):
+class StereoTrackerNode(ManagedDriver):
     def __init__(self):
-        super().__init__('stereo_tracker_node')
-        watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
-        self.values = declare_schema(self, SCHEMA)
-        try:
-            self.poses = [self._pose(self.values[f'{c}_pose'], c) for c in CAMS]
-            self.tracker_cfg = tracker_config(self.values)
-            defaults = [camera_from_params(c, self.values, c) for c in CAMS]
-        except (ValueError, CameraModelError) as exc:
-            raise ParameterError(str(exc)) from exc
+        super().__init__('stereo_tracker_node', SCHEMA)
         self._lock = threading.Lock()
+        self.tracker: StereoTracker | None = None          # built by configure
         self.cams: list[PinholeCamera | None] = [None, None]
         self.info_source = ['none', 'none']
-        if not self.values['require_camera_info']:
-            self.cams = [d.with_pose(*p) for d, p in zip(defaults, self.poses)]
-            self.info_source = ['parameters', 'parameters']
-        self.tracker = StereoTracker(*(c or defaults[i] for i, c in enumerate(self.cams)), self.tracker_cfg)
+        self.poses = None
         self.sync = ApproxTimeSync(float(self.values['sync_slop']), int(self.values['sync_queue_size']))
         self.rx = [None, None]
         self.last_pair_rx = None
         self.n_images = [0, 0]
-        self.n_pairs = self.n_ok = self.n_failed = self.n_bad_input = 0
+        self.n_pairs = self.n_ok = self.n_failed = self.n_bad_input = self.n_inactive = 0
         self.last_reason = ''
         self.problems = RejectionLog(hold=2.0, log_period=2.0)     # every reason in diagnostics, logged apart
         self.last_quality = {}
@@ -105,8 +100,36 @@ class StereoTrackerNode(Node):
         self.diag.add('stereo tracker', self.diagnose)
         self.worker = LatestWorker(self._process, 'stereo_tracker',
                                    lambda exc: self._problem(f'tracker error: {type(exc).__name__}: {exc}', ERROR))
-        self.get_logger().info('stereo tracker ready (waiting for camera_info)' if self.values['require_camera_info']
-                               else 'stereo tracker ready (default intrinsics until camera_info arrives)')
+        self.bring_up()
+
+    # -- lifecycle -----------------------------------------------------------------------------------
+    def configure_device(self) -> None:
+        """Cameras (parameters until CameraInfo arrives, unless require_camera_info) and the tracker."""
+        v = self.values
+        try:
+            poses = [self._pose(v[f'{c}_pose'], c) for c in CAMS]
+            cfg = tracker_config(v)
+            defaults = [camera_from_params(c, v, c) for c in CAMS]
+        except (ValueError, CameraModelError) as exc:
+            raise ConfigureError(str(exc)) from exc
+        with self._lock:
+            self.poses, self.tracker_cfg = poses, cfg
+            if not v['require_camera_info']:
+                self.cams = [d.with_pose(*p) for d, p in zip(defaults, poses)]
+                self.info_source = ['parameters', 'parameters']
+            self.tracker = StereoTracker(*(c or defaults[i] for i, c in enumerate(self.cams)), cfg)
+            self.sync = ApproxTimeSync(float(v['sync_slop']), int(v['sync_queue_size']))
+        self.get_logger().info('stereo tracker configured (waiting for camera_info)' if v['require_camera_info']
+                               else 'stereo tracker configured (default intrinsics until camera_info arrives)')
+
+    def cleanup_device(self) -> None:
+        with self._lock:
+            self.tracker, self.poses = None, None
+            self.cams, self.info_source = [None, None], ['none', 'none']
+
+    def before_exit(self) -> None:
+        super().before_exit()
+        self.worker.stop()
 
     @staticmethod
     def _pose(values, name):
@@ -128,6 +151,8 @@ class StereoTrackerNode(Node):
             return SetParametersResult(successful=False, reason=str(exc))
         with self._lock:
             self.values = values
+            if self.tracker is None:             # unconfigured: configure reads the new values
+                return SetParametersResult(successful=True)
             self.poses = poses
             if cfg is not None:
                 self.tracker_cfg = cfg
@@ -142,6 +167,8 @@ class StereoTrackerNode(Node):
 
     # -- inputs --------------------------------------------------------------------------------------
     def on_info(self, i: int, msg: CameraInfo) -> None:
+        if self.tracker is None:                     # unconfigured: nothing to calibrate
+            return
         try:
             info = imgad.camera_info_to_dict(msg)
             cam = PinholeCamera.from_camera_info(info, *self.poses[i], name=CAMS[i])
@@ -161,6 +188,9 @@ class StereoTrackerNode(Node):
     def on_image(self, i: int, msg: Image) -> None:
         self.rx[i] = time.monotonic()
         self.n_images[i] += 1
+        if not self.active:                          # inactive: images are not tracked
+            self.n_inactive += 1
+            return
         with self._lock:
             pairs = self.sync.add(i, tm.stamp_to_ns(msg.header.stamp), msg)
             if pairs:
@@ -179,6 +209,8 @@ class StereoTrackerNode(Node):
         with self._lock:
             tracker = self.tracker
             ready = [c is not None for c in self.cams]
+        if tracker is None or not self.active:
+            return
         self.n_pairs += 1
         t0 = time.perf_counter()
         _, m0, _, m1 = pair
@@ -201,6 +233,8 @@ class StereoTrackerNode(Node):
         self.proc_ms.add((time.perf_counter() - t0) * 1e3)
         self.last_quality = res.quality
         stamp = m0.header.stamp                     # outputs carry the (top) image stamp
+        if not self.active:                         # deactivated while this pair was tracked
+            return
         if res.ok:
             self.n_ok += 1
             self.rate.tick(time.monotonic())
@@ -239,8 +273,11 @@ class StereoTrackerNode(Node):
         st.add('processing_ms_last', self.proc_ms.last)
         st.add('processing_ms_mean', self.proc_ms.mean())
         st.add('processing_ms_max', self.proc_ms.max())
+        st.add('images_while_inactive', self.n_inactive)
         for k, v in self.last_quality.items():
             st.add(f'quality_{k}', v if not isinstance(v, list) else str(v))
+        if not self.lifecycle_summary(st):
+            return
         st.summary(OK, 'tracking')
         if any(c is None for c in self.cams):
             st.merge_summary(WARN, 'waiting for camera_info')
@@ -254,9 +291,6 @@ class StereoTrackerNode(Node):
             st.merge_summary(ERROR, 'the two image streams do not pair (stamps differ by more than sync_slop = '
                                     f'{self.values["sync_slop"]} s)')
         self.problems.report(st, now)
-
-    def on_shutdown(self) -> None:
-        self.worker.stop()
 
 
 def main(args=None) -> int:

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from prb_estimator.model import catheter
-from prb_estimator.parameters.schema import NodeSchema, Param
+from prb_estimator.parameters.schema import START_ACTIVE, NodeSchema, Param
 
 PARAMS = [
     Param('frame_id', 'prb_base', 'frame of the published shape and tip pose'),
@@ -51,6 +51,7 @@ PARAMS = [
     Param('pin_base', True, 'the shape starts at the prb_base origin (clamp)'),
     Param('image_timeout', 1.0, 'no image pair for this long is stale in diagnostics', (0.0, 3600.0), unit='s'),
     Param('diagnostics_period', 1.0, 'diagnostics publish period', (0.01, 60.0), read_only=True, unit='s'),
+    START_ACTIVE,
 ]
 
 SCHEMA = NodeSchema('stereo_tracker_node', PARAMS, config='stereo_tracker.yaml',

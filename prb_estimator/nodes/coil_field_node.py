@@ -22,6 +22,15 @@ so the field moves along a straight line in current space). A command beyond the
 capability is scaled down with its direction kept (prb_estimator.coils.inverse); a non-finite
 command or one in another frame is rejected (it does not count as a command) with a diagnostic.
 No current ever exceeds `max_current`.
+
+A managed (lifecycle) node (prb_estimator.nodes.managed): configure loads and checks the coil
+model (layout file or field map, coil_names, max_current against the rating, the default magnet
+position inside the model; a failure returns to unconfigured with the reason on /diagnostics);
+only an active node drives the coils: inactive, it publishes zero currents at `publish_rate`;
+deactivate publishes zeros at once; cleanup drops the model; shutdown from any state publishes
+zeros. `active` and `enable` both gate the currents: active = may drive (the operator's or the
+lifecycle manager's bring-up), enable = armed (the experiment's switch, e.g. the demo's
+conductor); either one off means zero currents.
 """
 from __future__ import annotations
 
@@ -31,7 +40,6 @@ import time
 import numpy as np
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.duration import Duration
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray, Header, String
@@ -44,7 +52,8 @@ from prb_estimator.coils.heartbeat import COMMANDING, HeartbeatGate
 from prb_estimator.coils.inverse import CurrentSolver, InvalidCommand
 from prb_estimator.coils.model import FieldMapCoilModel, OutsideModelError, load_coil_config
 from prb_estimator.diagnostics import ERROR, OK, WARN, RateMeter, RejectionLog, Stats
-from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, declare_schema, run_node, watch_qos
+from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, run_node
+from prb_estimator.nodes.managed import ConfigureError, ManagedDriver
 from prb_estimator.parameters.coil_field_node import SCHEMA
 
 WORLD, BASE = 'world', 'prb_base'
@@ -60,27 +69,10 @@ def _vec3(values, name: str) -> np.ndarray:
     return v
 
 
-class CoilFieldNode(Node):
+class CoilFieldNode(ManagedDriver):
     def __init__(self, **kw):
-        super().__init__('coil_field_node', **kw)
-        watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
-        p = declare_schema(self, SCHEMA)
-        try:
-            cfg = load_coil_config(p['coil_config'] or None)
-            if p['field_map']:
-                model = FieldMapCoilModel.load_npz(p['field_map'], method=p['field_map_method'])
-            else:
-                model = cfg.dipole_model()
-        except ValueError as exc:
-            raise ParameterError(f'coil model: {exc}') from exc
-        names = list(p['coil_names']) or list(model.names)
-        if sorted(names) != sorted(model.names):
-            raise ParameterError(f'parameter coil_names {names} must be a permutation of the model coils '
-                                 f'{list(model.names)}')
-        self.order = np.array([model.names.index(n) for n in names])   # output k = model coil order[k]
-        self.names = names
-        self.max_current = self._max_current(p['max_current'], cfg, model)       # in model order
-        self.p = p
+        super().__init__('coil_field_node', SCHEMA, **kw)
+        p = self.p = self.values
         self.rate = float(p['publish_rate'])
         self.period = 1.0 / self.rate
         self.timeout = float(p['command_timeout'])
@@ -93,15 +85,8 @@ class CoilFieldNode(Node):
             self.base_p, self.base_R = pose7_to_np(p['base_pose'])
         except ValueError as exc:
             raise ParameterError(f'parameter base_pose: {exc}') from exc
-        self.model = model
-        try:
-            self.solver = CurrentSolver(model, self.max_current, field_scale=p['field_scale'],
-                                        force_scale=p['force_scale'], max_condition=p['max_condition'])
-            if not model.contains(self.default_position):
-                raise ValueError(f'magnet_position {self.default_position.tolist()} is outside the coil model')
-        except ValueError as exc:
-            raise ParameterError(str(exc)) from exc
-        n = model.n_coils
+        self.model = self.solver = None            # configure loads them
+        self.names = list(p['coil_names'])
 
         # state
         self.enabled = bool(p['start_enabled'])
@@ -110,9 +95,8 @@ class CoilFieldNode(Node):
         self.pose_fault = ''                      # non-empty: magnet outside the model → zero
         self.field_cmd = None                     # (B (3,), stamp, monotonic receipt time)
         self.force_cmd = None                     # (F (3,), monotonic receipt time)
-        self.applied = np.zeros(n)                # model order
-        self.target = np.zeros(n)
-        self.state = 'disabled' if not self.enabled else 'waiting for field_command'
+        self.applied = self.target = np.zeros(0)  # model order
+        self.state = 'unconfigured: currents zero'
         self.solution = None
         self.rejections = RejectionLog(hold=5.0, log_period=1.0)
         self.heartbeat = HeartbeatGate(p['require_heartbeat'], p['heartbeat_timeout'])
@@ -134,15 +118,70 @@ class CoilFieldNode(Node):
         if self.heartbeat.required:
             self.create_subscription(Header, 'heartbeat', self._on_heartbeat, qos_profile_sensor_data)
         self.create_service(SetBool, 'enable', self._on_enable)
-        self.diag = DiagnosticsPublisher(self, hardware_id=f'coil system {cfg.name}', period=p['diagnostics_period'])
+        self.diag = DiagnosticsPublisher(self, hardware_id='coil system', period=p['diagnostics_period'])
         self.diag.add('coil currents', self._diagnose)
         self.timer = self.create_timer(self.period, self._tick)
-        self._publish(np.zeros(n), None)
+        self.bring_up()
+
+    # ------------------------------------------------------------------ lifecycle
+    def configure_device(self) -> None:
+        """Load and check the coil model; publish zero currents (inactive)."""
+        p = self.p
+        try:
+            cfg = load_coil_config(p['coil_config'] or None)
+            if p['field_map']:
+                model = FieldMapCoilModel.load_npz(p['field_map'], method=p['field_map_method'])
+            else:
+                model = cfg.dipole_model()
+        except (ValueError, OSError) as exc:
+            raise ConfigureError(f'coil model: {exc}') from exc
+        names = list(p['coil_names']) or list(model.names)
+        if sorted(names) != sorted(model.names):
+            raise ConfigureError(f'parameter coil_names {names} must be a permutation of the model coils '
+                                 f'{list(model.names)}')
+        self.order = np.array([model.names.index(n) for n in names])   # output k = model coil order[k]
+        self.names = names
+        self.max_current = self._max_current(p['max_current'], cfg, model)       # in model order
+        try:
+            solver = CurrentSolver(model, self.max_current, field_scale=p['field_scale'],
+                                   force_scale=p['force_scale'], max_condition=p['max_condition'])
+            if not model.contains(self.default_position):
+                raise ValueError(f'magnet_position {self.default_position.tolist()} is outside the coil model')
+        except ValueError as exc:
+            raise ConfigureError(str(exc)) from exc
+        self.model, self.solver = model, solver
+        self.diag.hardware_id = f'coil system {cfg.name}'
+        self.applied = np.zeros(model.n_coils)
+        self.target = np.zeros(model.n_coils)
+        self._zero('inactive: currents zero')
         self.get_logger().info(
-            f'{n} coils {names} ({type(model).__name__}), max current {self.max_current[self.order].tolist()} A, '
+            f'{model.n_coils} coils {names} ({type(model).__name__}), max current '
+            f'{self.max_current[self.order].tolist()} A, '
             f'{"enabled" if self.enabled else "disabled until the enable service is called"}'
             + (f'; currents only while heartbeats arrive within {self.heartbeat.timeout:g} s'
                if self.heartbeat.required else ''))
+
+    def activate_device(self) -> None:
+        self._t_last_tick = time.monotonic()      # ramps start from zero (max_current_rate)
+
+    def deactivate_device(self) -> None:
+        self._zero('inactive: currents zero')     # at once, before the next tick
+
+    def cleanup_device(self) -> None:
+        self.make_safe()
+        self.model = self.solver = None
+        self.state = 'unconfigured: currents zero'
+
+    def make_safe(self) -> None:
+        """Zero currents published and delivered (when a model is loaded)."""
+        if self.model is None:
+            return
+        try:
+            self._zero(self.state if self.state.endswith('currents zero') else 'stopped: currents zero')
+            for pub in (self.pub_currents, self.pub_field, self.pub_gradient):   # deliver before the
+                pub.wait_for_all_acked(Duration(seconds=0.5))                 # writers are deleted
+        except Exception as exc:  # noqa: BLE001 - context may already be gone
+            self.get_logger().error(f'could not publish zero currents: {exc}')
 
     def _max_current(self, value, cfg, model) -> np.ndarray:
         """max_current: one value for all coils or one per coil (in coil_names order), A; never
@@ -157,14 +196,14 @@ class CoilFieldNode(Node):
         try:
             v = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
-            raise ParameterError(f'parameter max_current must be numbers, got {value!r}') from None
+            raise ConfigureError(f'parameter max_current must be numbers, got {value!r}') from None
         v = np.full(n, float(v)) if v.ndim == 0 else v
         if v.shape != (n,) or not np.isfinite(v).all() or np.any(v <= 0):
-            raise ParameterError(f'parameter max_current must be one positive value or {n}, got {value!r}')
+            raise ConfigureError(f'parameter max_current must be one positive value or {n}, got {value!r}')
         model_order = np.empty(n)
         model_order[self.order] = v
         if np.any(model_order > rating + 1e-12):
-            raise ParameterError(f'parameter max_current {v.tolist()} exceeds the coil rating '
+            raise ConfigureError(f'parameter max_current {v.tolist()} exceeds the coil rating '
                                  f'{rating[self.order].tolist()} A of the coil config')
         return model_order
 
@@ -213,7 +252,7 @@ class CoilFieldNode(Node):
             p, R = self.base_p + self.base_R @ p, self.base_R @ R
         self.position, self.direction = p, R[:, 0]
         self.pose_source = f'tip_pose ({frame})'
-        inside = bool(self.model.contains(p))
+        inside = self.model is None or bool(self.model.contains(p))    # configure checks it again
         self.pose_fault = '' if inside else f'magnet at {np.round(p, 4).tolist()} m is outside the coil model'
 
     def _on_enable(self, request, response):
@@ -222,11 +261,15 @@ class CoilFieldNode(Node):
             self._zero('disabled')
         response.success = True
         response.message = 'enabled' if self.enabled else 'disabled: currents zero'
+        if self.enabled and not self.active:
+            response.message += f' (node {self.lifecycle}: currents stay zero until it is active)'
         self.get_logger().info(response.message)
         return response
 
     # ------------------------------------------------------------------ control loop
     def _zero(self, state: str) -> None:
+        if self.model is None:
+            return
         self.state = state
         self.target = np.zeros_like(self.target)
         self.applied = np.zeros_like(self.applied)
@@ -234,8 +277,17 @@ class CoilFieldNode(Node):
         self._publish(self.applied, None)
 
     def _tick(self) -> None:
-        if self._stopped:
+        if self._stopped or self.model is None:          # unconfigured: nothing to drive
             return
+        if not self.active:                               # inactive: zero currents, published
+            self._zero('inactive: currents zero')
+            return
+        try:
+            self._drive()
+        except Exception as exc:  # noqa: BLE001 - an unexpected fault while driving: safe state
+            self.fail_active(f'coil loop error: {type(exc).__name__}: {exc}')
+
+    def _drive(self) -> None:
         now = time.monotonic()
         dt = min(now - self._t_last_tick, 2.0 * self.period)
         self._t_last_tick = now
@@ -311,22 +363,21 @@ class CoilFieldNode(Node):
         self.pub_gradient.publish(np_to_gradient(G))
 
     def before_exit(self) -> None:
-        """Zero the currents and publish the zeros before the node goes away."""
+        """Zero currents published and delivered before the node goes away (any state)."""
+        super().before_exit()
         self._stopped = True
         self.enabled = False
-        try:
-            self._zero('shut down')
-            for pub in (self.pub_currents, self.pub_field, self.pub_gradient):   # deliver before the
-                pub.wait_for_all_acked(Duration(seconds=0.5))                 # writers are deleted
-        except Exception as exc:  # noqa: BLE001 - context may already be gone
-            self.get_logger().error(f'could not publish zero currents at shutdown: {exc}')
 
     # ------------------------------------------------------------------ diagnostics
     def _diagnose(self, st) -> None:
         now = time.monotonic()
-        I = self.applied[self.order]
         st.add('enabled', self.enabled)
         st.add('state', self.state)
+        active = self.lifecycle_summary(st)
+        if self.model is None:
+            self.rejections.report(st, now)
+            return
+        I = self.applied[self.order]
         st.add('coil_names', ','.join(self.names))
         st.add('currents_A', ', '.join(f'{x:.3f}' for x in I))
         st.add('peak_current_fraction', float(np.max(np.abs(self.applied) / self.max_current)))
@@ -352,7 +403,9 @@ class CoilFieldNode(Node):
             st.add('limit_scale', float(sol.scale))
             st.add('field_error_T', float(sol.field_error))
             st.add('force_error_N', float(sol.force_error))
-        if self.state.startswith('fault'):
+        if not active:
+            pass
+        elif self.state.startswith('fault'):
             st.summary(ERROR, self.state)
         elif self.state.startswith('timeout') or self.state.startswith('no heartbeat'):
             st.summary(WARN, self.state + ': currents zero')

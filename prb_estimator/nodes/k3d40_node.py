@@ -20,6 +20,13 @@ recorders and the estimator); on loopback at ≤ 12 kHz the cost of reliability 
 
 Serial I/O, decoding and publishing run in the transport's reader thread (no executor hop per
 frame); the executor handles the service, parameters and diagnostics.
+
+A managed (lifecycle) node (prb_estimator.nodes.managed): configure opens the serial port and
+sets the device up (it waits for the first stream; a missing port or a refusing device fails the
+transition with the reason and the node stays unconfigured); only an active node publishes
+`wrench` (inactive, the amplifier keeps streaming to the PC, frames are checked and counted,
+`tare` works, nothing is published); cleanup stops the reader and closes the port, so another
+process can open it; configure opens it again.
 """
 from __future__ import annotations
 
@@ -30,7 +37,6 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
-from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from geometry_msgs.msg import WrenchStamped
 from std_srvs.srv import Trigger
@@ -41,17 +47,20 @@ from prb_estimator.diagnostics import ERROR, OK, WARN
 from prb_estimator.gsv8 import protocol as gsv8
 from prb_estimator.gsv8.force import ForceProcessor, check_calibration
 from prb_estimator.gsv8.transport import (DISCONNECTED, FAILED, STREAMING, DeviceConfig, Gsv8Transport)
-from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, declare_schema, run_node, watch_qos
+from prb_estimator.nodes.managed import ConfigureError, ManagedDriver
+from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, run_node
 from prb_estimator.parameters.k3d40_node import DEFAULT_C, SCHEMA  # noqa: F401 (DEFAULT_C re-exported)
 
 PARAMS = SCHEMA.params
 
 
-class K3d40Node(Node):
+CONNECT_TIMEOUT = 10.0       # s: configure waits this long at most for the first stream
+
+
+class K3d40Node(ManagedDriver):
     def __init__(self, **kw):
-        super().__init__('k3d40_node', **kw)
-        watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
-        p = declare_schema(self, SCHEMA)
+        super().__init__('k3d40_node', SCHEMA, **kw)
+        p = self.values
         try:
             C = check_calibration(p['calibration_matrix'])     # port, channels, tx_channels: SCHEMA's checks
             dtype_name = p['data_type'].strip().lower()
@@ -60,6 +69,7 @@ class K3d40Node(Node):
                                   data_type=gsv8.DATA_TYPE_BY_NAME.get(dtype_name, 0), tx_channels=tx,
                                   channels=tuple(int(c) for c in p['channels']))
             config.validate()
+            self.device_config = config
             self.proc = ForceProcessor(C, p['channels'], cutoff_hz=p['filter_cutoff_hz'],
                                        publish_rate=p['publish_rate'], drop_saturated=p['drop_saturated'],
                                        input_range_mvv=p['input_range_mvv'],
@@ -93,20 +103,47 @@ class K3d40Node(Node):
         self.last_outage_s = math.nan
         self._last_reconnect = None
 
-        self.transport = Gsv8Transport(
-            p['port'], on_frames=self._on_frames, on_state=self._on_state, config=config,
+        self.transport = None                 # configure opens the port
+        self.bring_up()
+
+    # ------------------------------------------------------------------ lifecycle
+    def configure_device(self) -> None:
+        """Open the port and set the device up; wait for the first stream (or the reason not)."""
+        p = self.p
+        tr = self.transport = Gsv8Transport(
+            p['port'], on_frames=self._on_frames, on_state=self._on_state, config=self.device_config,
             baudrate=p['baudrate'], input_range=p['input_range_mvv'],
             reconnect_interval=p['reconnect_interval'], data_timeout=p['data_timeout'],
             command_timeout=p['command_timeout'], request_checksum=p['request_checksum'])
-        self.transport.start()
+        tr.start()
+        deadline = time.monotonic() + CONNECT_TIMEOUT
+        while tr.state != STREAMING and time.monotonic() < deadline:
+            if tr.state == FAILED or (tr.state == DISCONNECTED and tr.stats.last_error):
+                raise ConfigureError(tr.state_message or tr.stats.last_error)
+            time.sleep(0.01)
+        if tr.state != STREAMING:
+            raise ConfigureError(f'no stream from {p["port"]} within {CONNECT_TIMEOUT:g} s ({tr.state}: '
+                                 f'{tr.state_message})')
         self.get_logger().info(f'K3D40 on {p["port"]}: channels {list(p["channels"])}, publishing '
-                               f'{self.pub.topic_name} in {self.frame_id!r}')
+                               f'{self.pub.topic_name} in {self.frame_id!r} while active')
+
+    def cleanup_device(self) -> None:
+        """Stop the reader and close the port."""
+        tr, self.transport = self.transport, None
+        if tr is not None:
+            tr.stop()
+            self._outage_start = None
+
+    def make_safe(self) -> None:
+        self.cleanup_device()
 
     # ------------------------------------------------------------------ reader thread
     def _on_frames(self, frames, _t_receipt):
         t_ns = self.get_clock().now().nanoseconds                    # stamp on receipt
         self._last_frame_crc = frames[-1].checksum
         stamps, F = self.proc.process(frames, t_ns)
+        if not self.active:                                          # checked and counted, not published
+            return
         fid, z = self.frame_id, self._zero
         try:
             for t, f in zip(stamps, F):
@@ -117,7 +154,9 @@ class K3d40Node(Node):
 
     def _on_state(self, state, message):
         now = time.monotonic()
-        if state == STREAMING:
+        if self.transport is None:                   # cleaned up: the reader's last state changes
+            pass
+        elif state == STREAMING:
             self.proc.set_frame_rate(self.transport.device_rate)
             self.proc.reset_stream()
             self._note_identity()
@@ -130,7 +169,7 @@ class K3d40Node(Node):
                 self.get_logger().info(f'streaming from {self.p["port"]} at {self.transport.device_rate} frames/s')
         elif state == FAILED:
             self.get_logger().error(f'GSV-8 on {self.p["port"]}: refusing to run: {message}')
-        elif state == DISCONNECTED:
+        elif state == DISCONNECTED and self.lifecycle != 'unconfigured':
             if self._outage_start is None:
                 self._outage_start = now
                 self.get_logger().warning(f'GSV-8 disconnected: {message}')
@@ -174,6 +213,10 @@ class K3d40Node(Node):
     # ---------------------------------------------------------------------- service
     def _on_tare(self, request, response):
         seconds = self.tare_seconds
+        if self.transport is None:
+            response.success = False
+            response.message = f'not tared: node {self.lifecycle} (configure opens the port)'
+            return response
         if not self.transport.connected:
             response.success = False
             tr = self.transport
@@ -234,6 +277,11 @@ class K3d40Node(Node):
 
     # ------------------------------------------------------------------ diagnostics
     def _diagnose(self, st):
+        if self.transport is not None:
+            self._diagnose_device(st)
+        self.lifecycle_summary(st)
+
+    def _diagnose_device(self, st):
         tr, pr, ps, ts = self.transport, self.proc, self.transport.parser.stats, self.transport.stats
         now = time.monotonic()
         dt = max(now - self._t_prev, 1e-9)
@@ -336,9 +384,6 @@ class K3d40Node(Node):
     def _checked_stream(self) -> bool:
         """The device sends checksummed measurement frames (seen in the stream)."""
         return bool(self._last_frame_crc)
-
-    def before_exit(self):
-        self.transport.stop()
 
 
 def main(args=None) -> int:

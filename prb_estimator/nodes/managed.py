@@ -44,7 +44,7 @@ class ManagedDriver(LifecycleNode):
         self.values = declare_schema(self, schema)
         self.lifecycle = UNCONFIGURED
         self.lifecycle_failure = ''          # reason of the last failed transition ('' = none)
-        self._error_pending = 
+        self._error_pending = ''             # fail_active's reason, until on_error has run
 
     # ------------------------------------------------------------------ the steps a driver fills in
     def configure_device(self) -> None:

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from prb_estimator.model import catheter
-from prb_estimator.parameters.schema import NodeSchema, Param
+from prb_estimator.parameters.schema import START_ACTIVE, NodeSchema, Param
 
 PARAMS = [
     Param('coil_config', '', "coil layout YAML (see config/coils.yaml); '' = the packaged default",
@@ -39,6 +39,7 @@ PARAMS = [
     Param('heartbeat_timeout', 0.25, 'with require_heartbeat: currents go to zero when no heartbeat arrived '
           'for this long', (0.001, 60.0), read_only=True, unit='s'),
     Param('diagnostics_period', 1.0, 'time between /diagnostics messages', (0.05, 60.0), read_only=True, unit='s'),
+    START_ACTIVE,
 ]
 
 

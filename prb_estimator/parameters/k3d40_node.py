@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from prb_estimator.gsv8 import protocol as gsv8
 from prb_estimator.gsv8.force import check_calibration, check_channels
-from prb_estimator.parameters.schema import NodeSchema, Param
+from prb_estimator.parameters.schema import START_ACTIVE, NodeSchema, Param
 
 DEFAULT_C = [16.5, 0.0, 0.0, 0.0, 16.5, 0.0, 0.0, 0.0, 16.5]
 # C from the sensor's test report (example: a 10 N K3D40), the value the shipped config carries
@@ -45,6 +45,7 @@ PARAMS = [
     Param('command_timeout', 0.3, 'time to wait for an answer to a command', (0.01, 10.0), read_only=True,
           unit='s'),
     Param('diagnostics_period', 1.0, 'time between /diagnostics messages', (0.05, 60.0), read_only=True, unit='s'),
+    START_ACTIVE,
 ]
 
 

@@ -104,3 +104,58 @@ class Bringup:
             log.close()
         self._logs.clear()
         return codes
+
+
+class LifecycleClient:
+    """The standard lifecycle services of one managed node (`<node>/change_state`,
+    `<node>/get_state`), as `ros2 lifecycle set` / `get` use them, on an rclpy node of the
+    caller's, who spins it. Transitions by label: configure, activate, deactivate, cleanup,
+    shutdown."""
+
+    TRANSITIONS = ('configure', 'activate', 'deactivate', 'cleanup', 'shutdown')
+
+    def __init__(self, node, fqn: str):
+        from lifecycle_msgs.srv import ChangeState, GetState
+        self.fqn = '/' + fqn.strip('/')
+        self._types = ChangeState, GetState
+        self._change = node.create_client(ChangeState, f'{self.fqn}/change_state')
+        self._get = node.create_client(GetState, f'{self.fqn}/get_state')
+
+    def ready(self) -> bool:
+        return self._change.service_is_ready() and self._get.service_is_ready()
+
+    def change_state(self, transition: str):
+        """Future of ChangeState.Response (its `success` is False when the transition failed:
+        the reason is in the node's log and /diagnostics)."""
+        if transition not in self.TRANSITIONS:
+            raise ValueError(f'unknown transition {transition!r}: one of {", ".join(self.TRANSITIONS)}')
+        req = self._types[0].Request()
+        req.transition.label = transition
+        return self._change.call_async(req)
+
+    def get_state(self):
+        """Future of GetState.Response (`current_state.label`: unconfigured, inactive, active, finalized)."""
+        return self._get.call_async(self._types[1].Request())
+
+
+def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
+    """Configure, then activate, every managed driver of a lab graph (NodeSpec.managed) through
+    its lifecycle services, in graph order, with `node` spun by another thread (the demo's and
+    the closed loop's conductors). Raises RuntimeError naming the node and the transition that
+    failed."""
+    for spec in graph:
+        if not spec.managed:
+            continue
+        client = LifecycleClient(node, spec.key)
+        deadline = time.monotonic() + timeout
+        while not client.ready():
+            if time.monotonic() > deadline:
+                raise RuntimeError(f'{client.fqn}: lifecycle services not available within {timeout:g} s')
+            time.sleep(0.05)
+        for transition in ('configure', 'activate'):
+            fut = client.change_state(transition)
+            end = time.monotonic() + timeout
+            while not fut.done() and time.monotonic() < end:
+                time.sleep(0.01)
+            if not fut.done() or not fut.result().success:
+                raise RuntimeError(f'{client.fqn}: {transition} failed (see its log and /diagnostics)')

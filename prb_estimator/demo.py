@@ -20,7 +20,7 @@ import numpy as np
 
 from prb_estimator import lab_graph
 from prb_estimator.access_policy import OPERATOR
-from prb_estimator.bringup import Bringup
+from prb_estimator.bringup import Bringup, bring_up_managed
 from prb_estimator.coils.heartbeat import COMMANDING
 from prb_estimator.model import catheter
 from prb_estimator.sim.experiment import paper_sequence
@@ -69,7 +69,7 @@ def log(opts: DemoOptions, text: str) -> None:
         print(text, flush=True)
 
 
-def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list[str]:
+def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list:
     """Start the lab graph (prb_estimator.lab_graph.sim_lab); the K3D40 nodes once the
     simulated rig has made its emulated sensors' links, the coil node (in `lab`) once it has
     written its Hall-probe field map."""
@@ -89,7 +89,7 @@ def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list[str]:
                 raise RuntimeError('sim_rig_node did not come up:\n' + b.log_text('sim_rig_node')[-2000:])
             time.sleep(0.05)
         b.start_node(spec)
-    return [spec.key for spec in graph]
+    return graph
 
 
 class Conductor:
@@ -234,10 +234,12 @@ def run(opts: DemoOptions) -> dict:
     bag_path = out / 'demo_bag'
     t_start = time.monotonic()
     with Bringup(opts.domain_id, out / 'logs') as b:
-        names = start_nodes(b, out, opts)
-        log(opts, f'started {len(names)} nodes (logs in {out / "logs"})')
+        graph = start_nodes(b, out, opts)
+        log(opts, f'started {len(graph)} nodes (logs in {out / "logs"})')
         c = Conductor(opts, bag_path)
         try:
+            bring_up_managed(c.node, graph)      # the drivers: configure, then activate
+            log(opts, 'drivers configured and active: ' + ', '.join(s.key for s in graph if s.managed))
             missing = c.wait_for(['tracker/shape', 'sim/shape', 'fixture_1/wrench', 'fixture_2/wrench', 'field'], 60)
             if missing:
                 dead = b.dead()

@@ -33,6 +33,13 @@ class NodeSpec:
         return self.executable
 
     @property
+    def managed(self) -> bool:
+        """A lifecycle driver (prb_estimator.nodes.managed) left unconfigured at start
+        (start_active false), which the bringup configures and activates through its
+        lifecycle services."""
+        return 'start_active' in SCHEMAS[self.executable] and self.params.get('start_active') is False
+
+    @property
     def module(self) -> str:
         return f'prb_estimator.nodes.{self.executable}'
 
@@ -71,6 +78,7 @@ def sim_lab(pty_dir: str = PTY_DIR, prb_set: str = 'table1', contacts=catheter.C
     field map `pty_dir`/field_map.npz that coil_field_node loads (start it once the file exists)."""
     contacts = [float(s) for s in contacts]
     common = {'base_pose': list(base_pose)}
+    managed = {'start_active': False}      # the drivers come up through their lifecycle transitions
     if realism == 'lab':
         sim = {'realism': 'lab', 'realism_seed': int(seed), 'seed': int(seed),
                'field_map_out': field_map_path(pty_dir), **(sim or {})}
@@ -80,14 +88,15 @@ def sim_lab(pty_dir: str = PTY_DIR, prb_set: str = 'table1', contacts=catheter.C
     nodes = [NodeSpec('sim_rig_node', params={**common, 'pty_dir': str(pty_dir), 'contact_arc_lengths': contacts,
                                               'fixture_offsets': [0.0] * (3 * len(contacts)), **(sim or {})},
                       use_config=False),
-             NodeSpec('coil_field_node', params={**common, 'start_enabled': False, 'magnet_position': MAGNET_START,
-                                                 **(coil or {})},
+             NodeSpec('coil_field_node', params={**common, **managed, 'start_enabled': False,
+                                                 'magnet_position': MAGNET_START, **(coil or {})},
                       remaps={'tip_pose': 'tracker/tip_pose'})]
     if force_sensors:
         nodes += [NodeSpec('k3d40_node', namespace=f'fixture_{k + 1}',
-                           params={'port': f'{pty_dir}/fixture_{k + 1}', 'frame_id': f'fixture_{k + 1}'})
+                           params={**managed, 'port': f'{pty_dir}/fixture_{k + 1}', 'frame_id': f'fixture_{k + 1}'})
                   for k in range(len(contacts))]
-    nodes.append(NodeSpec('stereo_tracker_node', params={'tube_length': catheter.LENGTH, 'image_qos': image_qos}))
+    nodes.append(NodeSpec('stereo_tracker_node', params={**managed, 'tube_length': catheter.LENGTH,
+                                                         'image_qos': image_qos}))
     if estimator:
         nodes.append(NodeSpec('estimator_node', params={**common, 'prb_set': prb_set, 'contact_arc_lengths': contacts}))
     return _checked(nodes)

@@ -14,19 +14,53 @@ from prb_estimator.parameters import ParameterError
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def launch_nodes(monkeypatch) -> list[dict]:
-    """The keyword arguments of every launch_ros Node the launch file creates."""
-    made = []
+def launch_nodes(monkeypatch) -> tuple[list[dict], dict]:
+    """The keyword arguments of every launch_ros Node / LifecycleNode the launch file creates,
+    and the lifecycle transitions it asks of each managed one ({node name+ns: [transition ids
+    in the order they take effect]})."""
+    made, transitions = [], {}
+
+    def node(managed):
+        def make(**kw):
+            kw = dict(kw, managed=managed)
+            made.append(kw)
+            return kw
+        return make
+
+    def key(kw):
+        return (kw['name'], kw.get('namespace', ''))
+
     launch = types.ModuleType('launch')
     launch.LaunchDescription = lambda actions: list(actions)
+    launch_actions = types.ModuleType('launch.actions')
+    launch_actions.EmitEvent = lambda event: ('emit', event)
+    launch_actions.RegisterEventHandler = lambda handler: ('handler', handler)
+    launch_events = types.ModuleType('launch.events')
+    launch_events.matches_action = lambda action: action
     actions = types.ModuleType('launch_ros.actions')
-    actions.Node = lambda **kw: made.append(kw) or kw
-    monkeypatch.setitem(sys.modules, 'launch', launch)
-    monkeypatch.setitem(sys.modules, 'launch_ros', types.ModuleType('launch_ros'))
-    monkeypatch.setitem(sys.modules, 'launch_ros.actions', actions)
+    actions.Node, actions.LifecycleNode = node(False), node(True)
+    handlers = types.ModuleType('launch_ros.event_handlers')
+    handlers.OnStateTransition = lambda target_lifecycle_node, goal_state, entities: (
+        target_lifecycle_node, goal_state, entities)
+    lifecycle = types.ModuleType('launch_ros.events.lifecycle')
+    lifecycle.ChangeState = lambda lifecycle_node_matcher, transition_id: (lifecycle_node_matcher, transition_id)
+    for name, mod in [('launch', launch), ('launch.actions', launch_actions), ('launch.events', launch_events),
+                      ('launch_ros', types.ModuleType('launch_ros')), ('launch_ros.actions', actions),
+                      ('launch_ros.event_handlers', handlers), ('launch_ros.events', types.ModuleType('launch_ros.events')),
+                      ('launch_ros.events.lifecycle', lifecycle)]:
+        monkeypatch.setitem(sys.modules, name, mod)
     ld = runpy.run_path(str(ROOT / 'launch' / 'sim_lab.launch.py'))['generate_launch_description']()
-    assert ld == made
-    return made
+    assert [a for a in ld if isinstance(a, dict)] == made
+    for a in ld:                     # an emitted configure now; an activate once inactive
+        if isinstance(a, tuple) and a[0] == 'emit':
+            target, tid = a[1]
+            transitions.setdefault(key(target), []).append(tid)
+    for a in ld:
+        if isinstance(a, tuple) and a[0] == 'handler':
+            target, goal, entities = a[1]
+            assert goal == 'inactive'
+            transitions.setdefault(key(target), []).extend(e[1][1] for e in entities)
+    return made, transitions
 
 
 class RecordingBringup:
@@ -64,13 +98,20 @@ def test_launch_file_starts_the_demo_graph(monkeypatch, tmp_path):
         (tmp_path / 'pty' / f'fixture_{k + 1}').touch()
     (tmp_path / 'pty' / 'field_map.npz').touch()        # the demo's default realism, lab, writes one
     b = RecordingBringup()
-    keys = demo.start_nodes(b, tmp_path, demo.DemoOptions(out=tmp_path))
-    assert keys == ['sim_rig_node', 'coil_field_node', 'fixture_1/k3d40_node', 'fixture_2/k3d40_node',
+    graph = demo.start_nodes(b, tmp_path, demo.DemoOptions(out=tmp_path))
+    assert [spec.key for spec in graph] == ['sim_rig_node', 'coil_field_node', 'fixture_1/k3d40_node', 'fixture_2/k3d40_node',
                     'stereo_tracker_node', 'estimator_node']
     ours = sorted((s['name'], s['namespace'], str(s['params_file']), _normal(s['params'], str(tmp_path / 'pty')),
                    s['remaps']) for s in b.started)
     theirs = []
-    for kw in launch_nodes(monkeypatch):
+    made, transitions = launch_nodes(monkeypatch)
+    from lifecycle_msgs.msg import Transition
+    managed = {(spec.name, spec.namespace) for spec in graph if spec.managed}
+    assert managed == {('coil_field_node', ''), ('k3d40_node', 'fixture_1'), ('k3d40_node', 'fixture_2'),
+                       ('stereo_tracker_node', '')}
+    assert {(kw['name'], kw.get('namespace', '')) for kw in made if kw.pop('managed')} == managed
+    assert transitions == {k: [Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE] for k in managed}
+    for kw in made:
         assert kw['package'] == 'prb_estimator' and kw['executable'] == kw['name']
         files = [p for p in kw['parameters'] if isinstance(p, str)]
         params = [p for p in kw['parameters'] if isinstance(p, dict)]

@@ -104,6 +104,7 @@ class K3d40Node(ManagedDriver):
         self._last_reconnect = None
 
         self.transport = None                 # configure opens the port
+        self.held_inactive = 0                # processed frames not published (node inactive)
         self.bring_up()
 
     # ------------------------------------------------------------------ lifecycle
@@ -143,6 +144,7 @@ class K3d40Node(ManagedDriver):
         self._last_frame_crc = frames[-1].checksum
         stamps, F = self.proc.process(frames, t_ns)
         if not self.active:                                          # checked and counted, not published
+            self.held_inactive += len(stamps)
             return
         fid, z = self.frame_id, self._zero
         try:
@@ -358,7 +360,8 @@ class K3d40Node(ManagedDriver):
         st.add('data type', gsv8.DATA_TYPE_NAMES.get(tr.device_data_type, 'unknown'))
         st.add('channels sent', tr.device_channels if tr.device_channels is not None else 'unknown')
         st.add('frames', pr.frames)
-        st.add('published', pr.published)
+        st.add('published', pr.published - self.held_inactive)
+        st.add('held while inactive', self.held_inactive)
         st.add('resyncs', ps.resyncs)
         st.add('crc errors', ps.crc_errors)
         st.add('bytes discarded', ps.bytes_discarded)

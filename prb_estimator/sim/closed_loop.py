@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from prb_estimator import lab_graph
-from prb_estimator.bringup import Bringup
+from prb_estimator.bringup import Bringup, bring_up_managed
 from prb_estimator.model import catheter
 
 FIXTURE_ARCS = catheter.CONTACT_ARC_LENGTHS              # m, the fixtures' arc lengths (as the demo)
@@ -165,7 +165,7 @@ def realism_params(opts: ClosedLoopOptions, out: Path) -> dict:
     return {'realism': opts.realism, 'realism_seed': int(opts.realism_seed), **extra}
 
 
-def start_nodes(b: Bringup, out: Path, opts: ClosedLoopOptions) -> list[str]:
+def start_nodes(b: Bringup, out: Path, opts: ClosedLoopOptions) -> list:
     """Start the closed-loop graph (prb_estimator.lab_graph.closed_loop); with realism 'lab' the
     coil node once the simulated rig has written the field map the lab calibrated."""
     arcs = list(FIXTURE_ARCS) if opts.fixtures else []
@@ -192,7 +192,7 @@ def start_nodes(b: Bringup, out: Path, opts: ClosedLoopOptions) -> list[str]:
                                        f'see {out / "logs"}')
                 time.sleep(0.2)
         b.start_node(spec)
-    return [spec.key for spec in graph]
+    return graph
 
 class Conductor:
     """The in-process side: publishes the target, records tips and commands, calls `enable`."""
@@ -393,10 +393,11 @@ def run(opts: ClosedLoopOptions) -> dict:
     topic = 'tracker/tip_pose' if opts.measurement == 'tracker' else 'prb/tip_pose'
     t_wall0 = time.monotonic()
     with Bringup(opts.domain_id, out / 'logs') as b:
-        names = start_nodes(b, out, opts)
-        log(opts, f'started {", ".join(names)} (logs in {out / "logs"})')
+        graph = start_nodes(b, out, opts)
+        log(opts, f'started {", ".join(s.key for s in graph)} (logs in {out / "logs"})')
         c = Conductor(topic)
         try:
+            bring_up_managed(c.node, graph)      # the drivers: configure, then activate
             deadline = time.monotonic() + 180      # a loaded machine starts slowly
             while c.count('true') < 3 or c.count('meas') < 3:
                 if time.monotonic() > deadline or b.dead():

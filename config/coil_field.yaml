@@ -22,3 +22,4 @@
     require_heartbeat: false   # currents only while `heartbeat` (std_msgs/Header, newer stamp each) arrives within heartbeat_timeout, like a foot pedal [read-only]
     heartbeat_timeout: 0.25   # s; with require_heartbeat: currents go to zero when no heartbeat arrived for this long [read-only]
     diagnostics_period: 1.0   # s; time between /diagnostics messages [read-only]
+    start_active: true   # configure and activate at start (standalone and demo convenience); false: stay unconfigured until a lifecycle manager or `ros2 lifecycle set` brings the node up (recommended on a real rig) [read-only]

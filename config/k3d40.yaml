@@ -28,3 +28,4 @@
     data_timeout: 1.0   # s; reconnect after this long without data [read-only]
     command_timeout: 0.3   # s; time to wait for an answer to a command [read-only]
     diagnostics_period: 1.0   # s; time between /diagnostics messages [read-only]
+    start_active: true   # configure and activate at start (standalone and demo convenience); false: stay unconfigured until a lifecycle manager or `ros2 lifecycle set` brings the node up (recommended on a real rig) [read-only]

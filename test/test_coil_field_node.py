@@ -283,13 +283,21 @@ def test_shutdown_publishes_zeros(rig):
 
 
 def test_bad_parameters_refused(ros_domain_id, tmp_path):
+    """A value the schema refuses ends the process (exit 2 with the reason); one only the coil
+    model can refuse fails the configure transition: the node stays up, unconfigured, with the
+    reason in its log (and on /diagnostics, test_managed_nodes)."""
     with Bringup(ros_domain_id, log_dir=tmp_path) as b:
-        proc = b.start('coil_bad', NODE, params={'max_current': 50.0})      # above the 20 A rating
+        proc = b.start('coil_bad', NODE, params={'publish_rate': 0.0})
         assert proc.wait(timeout=30) == 2
-        assert 'exceeds the coil rating' in b.log_text('coil_bad')
-        proc = b.start('coil_bad2', NODE, params={'coil_names': ['a', 'b']})
-        assert proc.wait(timeout=30) == 2
-        assert 'permutation' in b.log_text('coil_bad2')
+        assert 'publish_rate' in b.log_text('coil_bad')
+        for name, params, why in [('coil_bad2', {'max_current': 50.0}, 'exceeds the coil rating'),   # > 20 A
+                                  ('coil_bad3', {'coil_names': ['a', 'b']}, 'permutation')]:
+            proc = b.start(name, NODE, params=params)
+            deadline = time.monotonic() + 30
+            while 'configure failed' not in b.log_text(name) and time.monotonic() < deadline and proc.poll() is None:
+                time.sleep(0.05)
+            assert 'configure failed' in b.log_text(name) and why in b.log_text(name), b.log_text(name)
+            assert proc.poll() is None
 
 
 def test_field_map_model_and_tip_pose_in_base_frame(rig, cfg, tmp_path):

@@ -286,7 +286,8 @@ def test_device_that_cannot_send_the_data_type_is_refused_once(tmp_path):
     emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=gsv8.INT16)
     emu.refuse_commands.add(gsv8.CMD_SET_TX_MODE)                    # answers 0x50 ERR_PAR
     with node_on(emu, tmp_path, 'fixture_5', {'data_type': 'float32', 'diagnostics_period': 0.3}) as (probe, b):
-        assert probe.spin_until(lambda: any(s.level == ERROR and 'refusing to run' in s.message
+        # the configure transition fails with the device's refusal: the node stays unconfigured
+        assert probe.spin_until(lambda: any(s.level == ERROR and 'configure failed' in s.message
                                             and 'data_type' in s.message for _, s in probe.diags), 15.0)
         probe.spin_for(0.5)
         assert emu.requests['SetTXMode'] == 1 and not probe.wrenches   # one attempt, no output

@@ -7,7 +7,8 @@ namespace, remappings of the graph applied), plus what every rclpy node needs (/
 /parameter_events, its own parameter services). The operator console (the demo's conductor, or
 whoever runs the experiment) is one more enclave. With DDS security enforced
 (ROS_SECURITY_STRATEGY=Enforce) anything not allowed is denied, so only the enclaves listed in
-DRIVERS may publish `field_command` / `force_command` / `heartbeat` or call `enable`: no other
+DRIVERS may publish `field_command` / `force_command` / `heartbeat` or call `enable` (or change the
+coil node's lifecycle state): no other
 process on the domain can drive the coils.
 
     python -m prb_estimator.access_policy --graph sim_lab --out security/sim_lab.policy.xml
@@ -61,13 +62,20 @@ NODE_INTERFACES = {
                                       subscribe=('target_tip', 'tracker/tip_pose', 'prb/tip_pose', 'constraints')),
 }
 
+# A managed driver's lifecycle interface (rclpy.lifecycle): the operator alone may change its state
+LIFECYCLE_NODE = Interfaces(publish=('~transition_event',),
+                            reply=tuple(f'~{s}' for s in ('change_state', 'get_state', 'get_available_states',
+                                                           'get_available_transitions', 'get_transition_graph')))
+MANAGED = ('coil_field_node', 'fixture_{i}/k3d40_node', 'stereo_tracker_node')   # as the operator names them
+
 # The operator console: commands the coils (and the pedal), enables them, tares the sensors,
 # marks frames, records everything (the demo's conductor is this enclave).
 OPERATOR = 'prb_operator'
 OPERATOR_INTERFACES = Interfaces(
     publish=('field_command', 'force_command', 'heartbeat', 'experiment/frame', 'experiment/dropped', 'target_tip'),
     subscribe=('*',),                                   # the recorder takes every topic
-    request=('enable', 'fixture_{i}/tare'))
+    request=('enable', 'fixture_{i}/tare') + tuple(f'{n}/{srv}' for n in MANAGED for srv in ('change_state',
+                                                                                            'get_state')))
 
 RCLPY_NODE = Interfaces(publish=('/rosout', '/parameter_events'), subscribe=('/parameter_events',),
                         reply=tuple(f'~{s}' for s in ('describe_parameters', 'get_parameter_types', 'get_parameters',
@@ -101,7 +109,8 @@ def profiles(graph: list, n_contacts: int, operator: bool = True) -> list[Profil
             topic = spec.values().get('measurement_topic', 'tracker/tip_pose')
             ifc = Interfaces(ifc.publish, tuple(t for t in ifc.subscribe if not t.endswith('tip_pose')) + (topic,))
         ns = '/' + spec.namespace if spec.namespace else '/'
-        allow = {kind: _names(getattr(RCLPY_NODE, kind) + getattr(ifc, kind), n_contacts, remaps)
+        base = [RCLPY_NODE] + ([LIFECYCLE_NODE] if spec.managed else [])
+        allow = {kind: _names(sum((getattr(b, kind) for b in base), ()) + getattr(ifc, kind), n_contacts, remaps)
                  for kind in ('publish', 'subscribe', 'reply', 'request')}
         out.append(Profile(f'/prb/{spec.key}', ns, spec.name, allow))
     if operator:
@@ -112,9 +121,11 @@ def profiles(graph: list, n_contacts: int, operator: bool = True) -> list[Profil
 
 
 def drivers(profs: list[Profile]) -> dict[str, list[str]]:
-    """{command topic or 'enable': the enclaves allowed to publish / call it}."""
+    """{command topic, 'enable' or the coil node's change_state: the enclaves allowed to publish / call it}."""
     out = {c: [p.enclave for p in profs if c in p.allow['publish']] for c in COMMANDS}
     out['enable'] = [p.enclave for p in profs if 'enable' in p.allow['request']]
+    out['coil_field_node/change_state'] = [p.enclave for p in profs
+                                           if 'coil_field_node/change_state' in p.allow['request']]
     return out
 
 

@@ -42,6 +42,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>~transition_event</topic>
             <topic>coil_currents</topic>
             <topic>field</topic>
             <topic>field_gradient</topic>
@@ -63,6 +64,11 @@
             <service>~set_parameters</service>
             <service>~set_parameters_atomically</service>
             <service>~get_type_description</service>
+            <service>~change_state</service>
+            <service>~get_state</service>
+            <service>~get_available_states</service>
+            <service>~get_available_transitions</service>
+            <service>~get_transition_graph</service>
             <service>enable</service>
           </services>
         </profile>
@@ -74,6 +80,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>~transition_event</topic>
             <topic>tracker/shape</topic>
             <topic>tracker/tip_pose</topic>
             <topic>tracker/markers</topic>
@@ -95,6 +102,11 @@
             <service>~set_parameters</service>
             <service>~set_parameters_atomically</service>
             <service>~get_type_description</service>
+            <service>~change_state</service>
+            <service>~get_state</service>
+            <service>~get_available_states</service>
+            <service>~get_available_transitions</service>
+            <service>~get_transition_graph</service>
           </services>
         </profile>
       </profiles>
@@ -155,6 +167,10 @@
           </services>
           <services request="ALLOW">
             <service>enable</service>
+            <service>coil_field_node/change_state</service>
+            <service>coil_field_node/get_state</service>
+            <service>stereo_tracker_node/change_state</service>
+            <service>stereo_tracker_node/get_state</service>
           </services>
         </profile>
       </profiles>

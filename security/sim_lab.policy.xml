@@ -44,6 +44,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>~transition_event</topic>
             <topic>coil_currents</topic>
             <topic>field</topic>
             <topic>field_gradient</topic>
@@ -65,6 +66,11 @@
             <service>~set_parameters</service>
             <service>~set_parameters_atomically</service>
             <service>~get_type_description</service>
+            <service>~change_state</service>
+            <service>~get_state</service>
+            <service>~get_available_states</service>
+            <service>~get_available_transitions</service>
+            <service>~get_transition_graph</service>
             <service>enable</service>
           </services>
         </profile>
@@ -76,6 +82,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>~transition_event</topic>
             <topic>wrench</topic>
             <topic>/diagnostics</topic>
           </topics>
@@ -90,6 +97,11 @@
             <service>~set_parameters</service>
             <service>~set_parameters_atomically</service>
             <service>~get_type_description</service>
+            <service>~change_state</service>
+            <service>~get_state</service>
+            <service>~get_available_states</service>
+            <service>~get_available_transitions</service>
+            <service>~get_transition_graph</service>
             <service>tare</service>
           </services>
         </profile>
@@ -101,6 +113,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>~transition_event</topic>
             <topic>wrench</topic>
             <topic>/diagnostics</topic>
           </topics>
@@ -115,6 +128,11 @@
             <service>~set_parameters</service>
             <service>~set_parameters_atomically</service>
             <service>~get_type_description</service>
+            <service>~change_state</service>
+            <service>~get_state</service>
+            <service>~get_available_states</service>
+            <service>~get_available_transitions</service>
+            <service>~get_transition_graph</service>
             <service>tare</service>
           </services>
         </profile>
@@ -126,6 +144,7 @@
           <topics publish="ALLOW">
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
+            <topic>~transition_event</topic>
             <topic>tracker/shape</topic>
             <topic>tracker/tip_pose</topic>
             <topic>tracker/markers</topic>
@@ -147,6 +166,11 @@
             <service>~set_parameters</service>
             <service>~set_parameters_atomically</service>
             <service>~get_type_description</service>
+            <service>~change_state</service>
+            <service>~get_state</service>
+            <service>~get_available_states</service>
+            <service>~get_available_transitions</service>
+            <service>~get_transition_graph</service>
           </services>
         </profile>
       </profiles>
@@ -216,6 +240,14 @@
             <service>enable</service>
             <service>fixture_1/tare</service>
             <service>fixture_2/tare</service>
+            <service>coil_field_node/change_state</service>
+            <service>coil_field_node/get_state</service>
+            <service>fixture_1/k3d40_node/change_state</service>
+            <service>fixture_2/k3d40_node/change_state</service>
+            <service>fixture_1/k3d40_node/get_state</service>
+            <service>fixture_2/k3d40_node/get_state</service>
+            <service>stereo_tracker_node/change_state</service>
+            <service>stereo_tracker_node/get_state</service>
           </services>
         </profile>
       </profiles>

@@ -26,7 +26,8 @@ def test_who_may_drive_the_coils():
     nodes, n = ap.GRAPHS['sim_lab']()
     who = ap.drivers(ap.profiles(nodes, n))
     op = f'/prb/{ap.OPERATOR}'
-    assert who == {'field_command': [op], 'force_command': [op], 'heartbeat': [op], 'enable': [op]}
+    assert who == {'field_command': [op], 'force_command': [op], 'heartbeat': [op], 'enable': [op],
+                   'coil_field_node/change_state': [op]}
     nodes, n = ap.GRAPHS['closed_loop']()
     who = ap.drivers(ap.profiles(nodes, n))
     assert who['field_command'] == ['/prb/tip_controller_node', op] and who['enable'] == [op]

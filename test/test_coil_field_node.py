@@ -149,20 +149,22 @@ def test_zero_until_enabled(rig):
 def test_interfaces_are_those_of_the_access_policy(rig):
     """What the running node publishes, subscribes and serves is what the generated SROS2 policy
     allows it (prb_estimator.access_policy.NODE_INTERFACES; heartbeat only with require_heartbeat)."""
-    from prb_estimator.access_policy import NODE_INTERFACES
+    from prb_estimator.access_policy import LIFECYCLE_NODE, NODE_INTERFACES
     client, _ = rig
     n, ifc = client.node, NODE_INTERFACES['coil_field_node']
 
     def absolute(names):
-        return {'/' + x.lstrip('/') for x in names}
+        return {'/' + x.replace('~', 'coil_field_node/').lstrip('/') for x in names}
 
     def graph():
         pubs = {t for t, _ in n.get_publisher_names_and_types_by_node('coil_field_node', '/')}
         subs = {t for t, _ in n.get_subscriber_names_and_types_by_node('coil_field_node', '/')}
         srvs = {t for t, _ in n.get_service_names_and_types_by_node('coil_field_node', '/')}
+        lifecycle = absolute(LIFECYCLE_NODE.reply)
         return (pubs - {'/rosout', '/parameter_events'}, subs - {'/parameter_events'},
-                {s for s in srvs if not s.startswith('/coil_field_node/')})
-    want = (absolute(ifc.publish), absolute(ifc.subscribe) - {'/heartbeat'}, absolute(ifc.reply))
+                {s for s in srvs if not s.startswith('/coil_field_node/') or s in lifecycle})
+    want = (absolute(ifc.publish + LIFECYCLE_NODE.publish), absolute(ifc.subscribe) - {'/heartbeat'},
+            absolute(ifc.reply + LIFECYCLE_NODE.reply))
     assert client.spin(5.0, lambda: graph() == want), (graph(), want)
 
 

@@ -31,13 +31,14 @@ def test_step_and_arc_through_the_pipeline(ros_domain_id, tmp_path, fixtures, re
     assert before.any()
     step = np.linalg.norm(target[~before][0] - tip[before][-1])
     assert step > (2e-3 if fixtures else 5e-3)          # from rest to the circle's first point
-    # The controller drives the measured tip onto the target: over the last 3 s before the circle
-    # starts (the step phase lasts until 40 measurements arrived after the step, so a slow pipeline
-    # has seen it) the tracker's tip is within 0.1 mm of it in y and z (x is where the reachable
+    # The controller drives the measured tip onto the target: its last 5 measurements before the
+    # circle starts (the step phase lasts until 40 measurements arrived after the step, so a slow
+    # pipeline has seen it) are within 0.1 mm of it in y and z (x is where the reachable
     # surface puts the tip: the target's x is the model's, and the lab's tube is not the model;
     # measured 0.27 mm along x with fixtures in the lab, 0.03 mm in y and z)
-    m_hold = (meas[:, 0] > t_circle - 3.0) & (meas[:, 0] <= t_circle)
-    assert m_hold.any()
+    m_hold = np.zeros(len(meas), bool)
+    m_hold[np.flatnonzero(meas[:, 0] <= t_circle)[-5:]] = True
+    assert m_hold.sum() == 5 and meas[m_hold, 0].min() > t_step
     m_target = np.stack([np.interp(meas[m_hold, 0], t, target[:, k]) for k in range(3)], 1)
     assert np.median(np.linalg.norm((meas[m_hold, 1:] - m_target)[:, 1:], axis=1)) < 1e-4
     assert np.median(np.linalg.norm(meas[m_hold, 1:] - m_target, axis=1)) < (5e-4 if realism == 'lab' else 1e-4)

@@ -309,6 +309,9 @@ def run(opts: DemoOptions) -> dict:
     summary.update({'elapsed_s': elapsed, 'exit_codes': codes, 'steps': opts.steps, 'realism': opts.realism,
                     'realism_label': realism_label(opts), 'coil_lapses': lapses})
     (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
+    table = out / 'report.txt'
+    if table.exists():                      # every report says what the truth was
+        table.write_text(f'realism: {realism_label(opts)}\n' + table.read_text())
     if not opts.quiet:
         print(f'realism: {realism_label(opts)}')
         print(rep.table() if hasattr(rep, 'table') else rep)

@@ -54,6 +54,7 @@ def test_every_node_published_and_exited_cleanly(demo):
 def test_estimates_track_the_truth(demo):
     _, stdout, s = demo
     assert s['realism_label'] == 'model-form error only' and 'model-form error only' in stdout
+    assert (demo[0] / 'report.txt').read_text().startswith('realism: model-form error only')
     # the PRB against the reference rod, through the whole pipeline: the contact forces here are
     # tens of mN (bounds: test/expected.py, about 2× the measured figures)
     est, sensor = EXPECTED['demo_force_est_vs_truth_mae'].bound, EXPECTED['demo_force_sensor_vs_truth_mae'].bound
@@ -87,6 +88,6 @@ def test_lab_realism_runs_the_pipeline_against_a_truth_it_does_not_know(lab_demo
     assert all(code == 0 for code in s['exit_codes'].values()), s['exit_codes']
     assert (out / 'pty' / 'field_map.npz').stat().st_size > 0           # the Hall-probe calibration the coil node used
     errs = [s['forces'][k]['est_vs_truth_mN']['mae'] for k in ('F1y', 'F1z', 'F2y', 'F2z')]
-    assert max(errs) < 40.0, errs                             # measured up to ~16 mN on this seed
+    assert max(errs) < 32.0, errs                             # measured 15-16 mN on this seed (F1)
     assert min(errs) > 1.0, errs                              # the estimator does not know the truth
     assert s['shape_error_mm']['tracker_vs_truth']['per_point_mean']['mae'] < 1.0   # measured 0.45 mm

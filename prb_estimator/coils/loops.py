@@ -20,11 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import MU0, CoilModel, CoilSystemConfig, _per_coil
+from prb_estimator.screw import skew
 
-_EPS = np.zeros((3, 3, 3))
-_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
-_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
+from .model import MU0, CoilModel, CoilSystemConfig, _per_coil
 
 
 def _basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -111,8 +109,8 @@ class LoopCoilModel(CoilModel):
             inv3 = d2 ** -1.5
             c = np.cross(self._dl[k][None], r)      # dl × r
             B[:, :, k] = self._K * np.einsum('pq,pqi->pi', inv3, c)
-            # ε_ikj dl_k / |r|³  −  3 (dl × r)_i r_j / |r|⁵
-            t1 = np.einsum('ikj,pk->pij', _EPS, inv3 @ self._dl[k])
+            # ε_ikj dl_k / |r|³ (= [Σ dl/|r|³]×)  −  3 (dl × r)_i r_j / |r|⁵
+            t1 = skew(inv3 @ self._dl[k])
             t2 = np.einsum('pqi,pqj->pij', c * (3.0 * inv3 / d2)[..., None], r)
             G[:, :, :, k] = self._K * (t1 - t2)
         d = np.linalg.norm(P[:, None, :] - self.positions[None], axis=-1)

@@ -1,11 +1,11 @@
 """The reference rod's additions for the simulated lab's truth (issue 15): the tube's distributed
 weight, a finite (rigid, offset) tip magnet with a tilted dipole, and compliant fixtures, against
-small-deflection closed forms and finite differences of the analytic Jacobian."""
+small-deflection closed forms (the finite-difference check of the Jacobian with these loads is in
+test_rod_loads.py)."""
 import numpy as np
 import pytest
 
 from prb_estimator.rod import Fixture, Rod, TipMagnet, solve
-from prb_estimator.rod.cosserat import _build
 
 ROD = Rod(0.082, 300e6, 6.836e-13)
 L, EI = ROD.length, ROD.EI_y
@@ -90,29 +90,6 @@ def test_compliant_fixture_is_a_spring_support():
     assert sol.fixture_forces[0, 0, 1] == pytest.approx(-R, rel=1e-4)
     assert sol.fixture_positions[0, 0, 1] == pytest.approx(c * R, rel=1e-4)
     assert sol.fixture_positions[0, 0, 1] == pytest.approx(-c * sol.fixture_forces[0, 0, 1], rel=1e-9)
-
-
-def test_jacobian_with_lab_loads_matches_finite_differences():
-    rod = Rod(0.08, 350e6, 4.91e-14, linear_density=2e-3)
-    Gm = np.array([[0.1, 0.2, 0.0], [0.2, -0.3, 0.05], [0.0, 0.05, 0.2]])
-
-    def field_fn(r):
-        return np.array([2e-3, 4e-3, -3e-3]) + r @ Gm.T, np.broadcast_to(Gm, (r.shape[0], 3, 3))
-
-    prob, _ = _build(rod, None, None, [],
-                     [Fixture(0.03, [0.03, 0.002, 0.001], compliance=0.01),
-                      Fixture(0.06, [0.06, -0.003, 0.002], compliance=0.002)],
-                     None, TipMagnet(0.176, field_fn=field_fn, offset=0.004, direction=[0.99, 0.05, -0.03]),
-                     1.5e-3, (0, 0, -9.81), 16)
-    x = prob.straight_guess() + 0.3 * np.random.default_rng(1).standard_normal((1, prob.nu))
-    _, J, _ = prob.shoot(x)
-    h = 1e-6
-    # the field_fn's G is constant here, so the Jacobian is exact (no neglected dG)
-    for j in range(prob.nu):
-        e = np.zeros_like(x)
-        e[0, j] = h
-        col = (prob.shoot(x + e, False)[0] - prob.shoot(x - e, False)[0])[0] / (2 * h)
-        assert np.allclose(J[0, :, j], col, atol=1e-6 * np.abs(J).max())
 
 
 @pytest.mark.parametrize('call, match', [

@@ -210,15 +210,36 @@ def test_continuation_follows_loading_branch():
     assert np.all(sol.internal_moment[0, :, 2] >= -1e-12)
 
 
-def test_analytic_jacobian_matches_finite_differences():
+def _paper_loads():
     rod = Rod(0.08, 350e6, 4.91e-14, second_moment_z=6e-14)
     G0 = np.array([[0.1, 0.2, 0.0], [0.2, -0.3, 0.05], [0.0, 0.05, 0.2]])
-    prob, _ = _build(rod, [1e-3, 2e-3, -1e-3], [1e-5, 2e-4, -1e-4],
-                     [PointLoad(0.02, [0, 1e-3, 0], [0, 0, 1e-5])],
-                     [Fixture(0.03, [0.03, 0.002, 0.001]),
-                      Fixture(0.06, [0.06, -0.003, 0.002], free_axis=[1, 0.2, 0.1])],
-                     [0, 0, -0.01], TipMagnet(0.176, field=[2e-3, 4e-3, -3e-3], gradient=G0),
-                     1.5e-3, (0, 0, -9.81), 16)
+    return _build(rod, [1e-3, 2e-3, -1e-3], [1e-5, 2e-4, -1e-4],
+                  [PointLoad(0.02, [0, 1e-3, 0], [0, 0, 1e-5])],
+                  [Fixture(0.03, [0.03, 0.002, 0.001]),
+                   Fixture(0.06, [0.06, -0.003, 0.002], free_axis=[1, 0.2, 0.1])],
+                  [0, 0, -0.01], TipMagnet(0.176, field=[2e-3, 4e-3, -3e-3], gradient=G0),
+                  1.5e-3, (0, 0, -9.81), 16)[0]
+
+
+def _lab_loads():
+    """The simulated lab's truth: tube weight, compliant fixtures, a finite tilted magnet whose
+    field is evaluated at its centre (constant G here, so the Jacobian is exact: no neglected dG)."""
+    rod = Rod(0.08, 350e6, 4.91e-14, linear_density=2e-3)
+    Gm = np.array([[0.1, 0.2, 0.0], [0.2, -0.3, 0.05], [0.0, 0.05, 0.2]])
+
+    def field_fn(r):
+        return np.array([2e-3, 4e-3, -3e-3]) + r @ Gm.T, np.broadcast_to(Gm, (r.shape[0], 3, 3))
+
+    return _build(rod, None, None, [],
+                  [Fixture(0.03, [0.03, 0.002, 0.001], compliance=0.01),
+                   Fixture(0.06, [0.06, -0.003, 0.002], compliance=0.002)],
+                  None, TipMagnet(0.176, field_fn=field_fn, offset=0.004, direction=[0.99, 0.05, -0.03]),
+                  1.5e-3, (0, 0, -9.81), 16)[0]
+
+
+@pytest.mark.parametrize('problem', [_paper_loads, _lab_loads])
+def test_analytic_jacobian_matches_finite_differences(problem):
+    prob = problem()
     x = prob.straight_guess() + 0.3 * np.random.default_rng(1).standard_normal((1, prob.nu))
     _, J, _ = prob.shoot(x)
     h = 1e-6

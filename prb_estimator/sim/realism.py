@@ -39,7 +39,7 @@ camera rotation error likewise about a uniform axis.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, make_dataclass
 from typing import Optional
 
 import numpy as np
@@ -60,32 +60,7 @@ LAB_VALUES = [(p.name[4:], p.default, p.unit, p.description, p.range) for p in S
               if p.name.startswith('lab.')]
 
 
-@dataclass(frozen=True)
-class LabProfile:
-    """The stated uncertainties of the `lab` profile (defaults: issue 15)."""
-    youngs_modulus_rel: float = 0.10
-    dipole_moment_rel: float = 0.05
-    dipole_tilt_max_deg: float = 3.0
-    magnet_mass_rel: float = 0.05
-    magnet_length: float = 0.008
-    tube_linear_density: float = 2.03e-3
-    coil_loop_radius: float = 0.03
-    coil_radial_width: float = 0.02
-    coil_length: float = 0.04
-    coil_gain_rel: float = 0.03
-    hall_noise_rel: float = 0.01
-    hall_spacing: float = 0.0125
-    hall_half_width: float = 0.05
-    hall_fit_degree: int = 8
-    field_map_spacing: float = 0.005
-    fixture_position_noise: float = 0.2e-3
-    fixture_compliance: float = 1e-3
-    camera_position_error: float = 0.5e-3
-    camera_rotation_error_deg: float = 0.02
-    lens_k1: float = -0.10
-    lens_k2: float = 0.05
-    lens_calibration_error: float = 0.05
-
+class _LabProfileChecks:
     def __post_init__(self):
         for name, _, _, _, (lo, hi) in LAB_VALUES:
             v = float(getattr(self, name))
@@ -93,20 +68,23 @@ class LabProfile:
                 raise ValueError(f'lab.{name} = {v} is outside [{lo}, {hi}]')
 
     @classmethod
-    def from_values(cls, values: dict) -> 'LabProfile':
+    def from_values(cls, values: dict):
         """From {name or 'lab.name': value}; unknown names are an error."""
-        known = {f.name for f in fields(cls)}
+        types = {f.name: f.type for f in fields(cls)}
         kw = {}
         for k, v in values.items():
             name = k[4:] if k.startswith('lab.') else k
-            if name not in known:
+            if name not in types:
                 raise ValueError(f'unknown lab profile value {k!r}')
-            kw[name] = int(v) if name == 'hall_fit_degree' else float(v)
+            kw[name] = types[name](v)
         return cls(**kw)
 
 
-assert [f.name for f in fields(LabProfile)] == [v[0] for v in LAB_VALUES]
-assert all(getattr(LabProfile(), v[0]) == v[1] for v in LAB_VALUES)
+#: The stated uncertainties of the `lab` profile: a frozen dataclass with one field per
+#: LAB_VALUES entry (same name and default; issue 15's values), range-checked on construction.
+LabProfile = make_dataclass('LabProfile', [(name, type(default), field(default=default))
+                                           for name, default, *_ in LAB_VALUES],
+                            bases=(_LabProfileChecks,), frozen=True)
 
 
 @dataclass(frozen=True)

@@ -189,6 +189,10 @@ CASES = [
     ('demo out is a foreign folder', 'demo --out {files} --steps 1', None, 'not a previous demo output'),
     ('demo out is a file', 'demo --out {loads} --steps 1', None, '--out names a file'),
     ('demo bad stall', 'demo --out {dir}/d --stall 3', None, '--stall takes STEP:SECONDS'),
+    # prb calibrate: the outputs are checked before the calibration runs
+    ('calibrate out is a directory', 'calibrate {dir}/nobag --out {dir}', None, 'names a directory'),
+    ('calibrate report under a file', 'calibrate {dir}/nobag --out {out} --report {loads}/r.json', None,
+     'is a file, not a directory'),
     # prb bag replay (the parameters are read before the bag)
     ('replay params yaml syntax', 'bag replay {dir}/nobag --out {out} --params {in}',
      'estimator_node:\n  ros__parameters:\n    length: [0.08\n', 'YAML syntax error'),

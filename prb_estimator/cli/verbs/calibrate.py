@@ -8,6 +8,8 @@ from pathlib import Path
 
 import yaml
 
+from prb_estimator.input_checks import check_output_path, write_text
+
 HELP = ('calibrate stiffness scale, |mu|, dipole tilt and magnet mass from a calibration bag '
         '(tracked shapes, fixtures, field sweep, force sensors) -> estimator params file')
 
@@ -46,6 +48,9 @@ def main(args) -> int:
     from prb_estimator.frames import BasePose
     from prb_estimator.manipulator import config_from_values
 
+    check_output_path(args.out)                 # before a minute of calibration, not after it
+    if args.report:
+        check_output_path(args.report)
     values = load_values(None if args.params == 'none' else args.params, args.param)
     p, R = geo.pose7_to_np(values['base_pose'])
     base = BasePose(p, R)
@@ -94,8 +99,7 @@ def main(args) -> int:
               f'dipole_moment {sig["dipole_moment"]:.3g} A m^2, dipole_tilt [{sig["dipole_tilt_y"]:.3g}, '
               f'{sig["dipole_tilt_z"]:.3g}] rad, magnet_mass {sig["magnet_mass"]:.3g} kg\n')
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(header + yaml.safe_dump({'/**/estimator_node': {'ros__parameters': node}}, sort_keys=False))
+    write_text(out, header + yaml.safe_dump({'/**/estimator_node': {'ros__parameters': node}}, sort_keys=False))
     print(f'wrote {out}')
     if args.report:
         rep = {'bag': str(args.bag), 'frames': len(frames), 'values': res.values, 'sigmas': res.sigmas,
@@ -103,6 +107,5 @@ def main(args) -> int:
                'covariance': np.asarray(res.covariance).tolist(), 'names': list(names),
                'chi2_per_dof': res.chi2_per_dof, 'iterations': res.iterations, 'converged': res.converged,
                'node_parameters': node, 'notes': notes}
-        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.report).write_text(json.dumps(rep, indent=2))
+        write_text(args.report, json.dumps(rep, indent=2))
     return 0 if res.converged else 1

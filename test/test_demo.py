@@ -18,7 +18,7 @@ def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp('demo') / 'run'
     # step 3: the conductor stalls past the coil watchdog but within max_wait (re-settled, marked);
     # step 6: it stalls beyond max_wait (dropped: not marked, counted in the report)
-    return run_demo(out, '10', 'ideal', '--stall', '3:1.0', '--stall', '6:3.5')
+    return run_demo(out, '10', 'ideal', '--stall', '3:0.7', '--stall', '6:3.5')
 
 
 def run_demo(out, steps, realism, *extra):

@@ -109,10 +109,10 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
                   d, 1 - m00 + m11 - m22, f, b,
                   e, f, 1 - m00 - m11 + m22, c,
                   a, b, c, 1 + m00 + m11 + m22], -1).reshape(R.shape[:-2] + (4, 4))
-    k = np.argmax(np.diagonal(K, axis1=-2, axis2=-1), axis=-1)
-    q = np.take_along_axis(K, k[..., None, None], -2)[..., 0, :]
-    q = q * (np.where(q[..., 3:4] < 0, -1.0, 1.0) / np.linalg.norm(q, axis=-1, keepdims=True))
-    return q
+    K2 = K.reshape(-1, 4, 4)
+    q = K2[np.arange(len(K2)), np.argmax(np.diagonal(K2, axis1=1, axis2=2), axis=1)]     # the pivot rows
+    q *= (np.where(q[:, 3] < 0, -1.0, 1.0) / np.sqrt(np.einsum('ij,ij->i', q, q)))[:, None]
+    return q.reshape(R.shape[:-2] + (4,))
 
 
 def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:

@@ -501,11 +501,11 @@ class WarmSolver:
     takes quasi-Newton steps (:func:`_quasi_newton`) with the inverse Jacobian kept from the
     previous solve: residuals only, while the steps contract by `min_rate`; a fresh Jacobian
     where they stop doing so. After `max_chord` + 1 steps without convergence (a jump in the
-    loads) it goes on from there; a start whose scaled residual exceeds `jump_residual` and that of
-    the straight configuration starts from the latter with the unloaded Jacobian instead (as a
-    cold solve does). Failing that, it falls back to
-    :func:`solve`: a fresh Jacobian at the previous solution, then damped Newton and load
-    continuation."""
+    loads) it goes on from there with the full step budget, never from the straight configuration:
+    with a magnetic load there can be several equilibria, and the estimate must stay on the branch
+    the manipulator follows (a restart from straight after a jump chose another one in the demo).
+    Failing that, it falls back to :func:`solve`: a fresh Jacobian at the previous solution, then
+    damped Newton and load continuation."""
 
     def __init__(self, chain: Chain, options: SolverOptions | None = None, max_chord: int = 4,
                  min_rate: float = 0.25, extrapolate: bool = True):
@@ -519,7 +519,6 @@ class WarmSolver:
         self.refreshes = 0         # fresh Jacobians taken on that path
         self.full_solves = 0       # fallbacks to the robust solver
         self.jumps = 0             # solves the kept Jacobian's first steps did not finish
-        self.jump_residual = 1e-3  # a predicted start this far off is compared with the straight one
 
     def reset(self) -> None:
         self.x, self._x_prev, self._Jinv = None, None, None
@@ -537,18 +536,11 @@ class WarmSolver:
             if self.extrapolate and self._x_prev is not None:
                 x_start = 2.0 * x_start - self._x_prev[0]     # linear predictor along the sequence
             z_start = (x_start / eq.col_scale).tolist()
-            zero = [0.0] * eq.n_unknowns
-            at_start = eq.residual_scalar(z_start)
-            res_start = max(map(abs, at_start[0]), default=0.0)
-            if res_start <= self.jump_residual or res_start <= max(map(abs, eq.residual_scalar(zero)[0])):
-                one = _quasi_newton(eq, z_start, self.opt, jinv=self._Jinv, min_rate=self.min_rate,
-                                    max_steps=self.max_chord + 1, start=at_start)
-                self.refreshes += one.jacobians
-                if not one.res <= self.opt.tol:    # a jump: go on from there with the full budget
-                    one = _quasi_newton(eq, one.z, self.opt, jinv=one.jinv)
-                    self.jumps += 1
-            else:                                  # a jump nearer the straight configuration: as cold
-                one = _quasi_newton(eq, zero, self.opt, jinv=eq.unloaded_inverse_jacobian())
+            one = _quasi_newton(eq, z_start, self.opt, jinv=self._Jinv, min_rate=self.min_rate,
+                                max_steps=self.max_chord + 1)
+            self.refreshes += one.jacobians
+            if not one.res <= self.opt.tol:    # a jump: go on from there with the full budget
+                one = _quasi_newton(eq, one.z, self.opt, jinv=one.jinv)
                 self.jumps += 1
             if one.res <= self.opt.tol:
                 self.chord_solves += 1

@@ -162,7 +162,7 @@ class Calibration:
             if self.registration:
                 meas = dataclasses.replace(meas, tracked_shape=register_shape(meas.tracked_shape, p[len(NAMES):]))
             fe.z = None if self._warm[k] is None else self._warm[k].copy()
-            est = fe.estimate(meas, warm=True)
+            est = fe.estimate(meas, warm=True, covariance=False)
             e = fe.last_residuals
             if est.converged:
                 ok += 1

@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from prb_estimator import lab_graph
+from prb_estimator import lab_comparison, lab_graph
 from prb_estimator.access_policy import OPERATOR
 from prb_estimator.bringup import Bringup, bring_up_managed
 from prb_estimator.coils.heartbeat import COMMANDING
 from prb_estimator.model import catheter
-from prb_estimator.sim.experiment import paper_sequence
+from prb_estimator.sim.experiment import calibration_sequence, paper_sequence
 
 CONTACTS = list(catheter.CONTACT_ARC_LENGTHS)
 
@@ -42,6 +42,7 @@ class DemoOptions:
     realism: str = 'lab'          # 'lab': truth drawn from `seed`, unknown to the estimator; 'ideal': model-form error only
     seed: int = 1
     stalls: dict = field(default_factory=dict)   # {step: s}: the conductor stops commanding that long (tests)
+    calibration_steps: int = 24   # lab: the calibration run before the experiment (0: none, no fused comparison)
 
 
 def realism_label(opts: DemoOptions) -> str:
@@ -105,6 +106,7 @@ class Conductor:
         from std_srvs.srv import SetBool, Trigger
 
         from prb_estimator.bag.record import BagRecorder
+        from prb_estimator.bag.topics import default_topics
         self.rclpy = rclpy
         rclpy.init()
         self.node = rclpy.create_node(OPERATOR)             # the operator console of the access policy
@@ -134,7 +136,10 @@ class Conductor:
                            ('tracker/shape', PathMsg), ('sim/shape', PathMsg), ('fixture_1/wrench', WrenchStamped),
                            ('fixture_2/wrench', WrenchStamped), ('field', MagneticField)]:
             n.create_subscription(typ, topic, lambda m, t=topic: self.seen.__setitem__(t, self.seen.get(t, 0) + 1), 10)
-        self.recorder = BagRecorder(n, bag_path, images=opts.images)
+        topics = default_topics(images=opts.images)
+        if opts.realism == 'lab' and opts.calibration_steps > 0:     # the fused estimator's outputs too
+            topics += lab_comparison.recorded_topics()
+        self.recorder = BagRecorder(n, bag_path, topics=topics)
         self.executor = rclpy.executors.MultiThreadedExecutor(num_threads=2)
         self.executor.add_node(n)
         self._spin = threading.Thread(target=self.executor.spin, daemon=True)
@@ -220,8 +225,51 @@ class Conductor:
             self.rclpy.try_shutdown()
 
 
+def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None, only_settled: bool = False):
+    """Command each step until the simulated truth has settled, then mark it (mark(index)). A step
+    still moving after max_wait is marked anyway while the coils were commanding (not with
+    only_settled, the calibration run's choice), else dropped (drop(index)); the experiment's
+    `stalls` apply when `drop` is given. Returns (unsettled count, dropped indices)."""
+    unsettled, dropped = 0, []
+    for s in steps:
+        t0 = time.monotonic()
+        ok_since = None
+        if drop is not None and s.index in opts.stalls:   # a stalled conductor: the coil watchdog trips
+            time.sleep(opts.stalls[s.index])
+        while True:                                # keep the coil watchdog fed
+            c.command(s.field, s.force)
+            time.sleep(0.04)
+            now = time.monotonic()
+            # settled: the truth agrees with the applied field, and the coil node has been
+            # commanding (no watchdog zero, no fault) through the whole settle window
+            if c.settled(*((0.03, 1e-4) if opts.realism == 'ideal' else (0.10, 3e-4))) and \
+                    c.commanding_for(now) > 0:
+                ok_since = max(ok_since or now, now - c.commanding_for(now))
+            else:
+                ok_since = None
+            # hold at least `hold`; then wait until the truth has settled for `settle` s
+            # (cameras, tracker and estimator catch up), at most `max_wait`
+            if now - t0 >= opts.hold and ok_since is not None and now - ok_since >= opts.settle:
+                mark(s.index)
+                break
+            if now - t0 >= opts.max_wait:
+                if c.commanding_for(now) >= opts.settle and not only_settled:
+                    unsettled += 1                 # commanding, the truth still moving: marked
+                    mark(s.index)
+                else:                              # not commanding (or not settled in a calibration): dropped
+                    dropped.append(s.index)
+                    if drop is not None:
+                        drop(s.index)
+                break
+        if not opts.quiet and (s.index + 1) % 20 == 0:
+            print(f'  step {s.index + 1}/{len(steps)}', flush=True)
+    return unsettled, dropped
+
+
 def run(opts: DemoOptions) -> dict:
-    """Run the demo; returns the report's summary (also written to out/summary.json)."""
+    """Run the demo; returns the report's summary (also written to out/summary.json). In `lab`
+    with calibration_steps > 0: a calibration run first, then the experiment with both the
+    positions-only (uncalibrated) and the fused (calibrated) estimator, compared side by side."""
     from std_srvs.srv import SetBool, Trigger
 
     from prb_estimator.bag.report import report
@@ -232,6 +280,8 @@ def run(opts: DemoOptions) -> dict:
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_DOMAIN_ID'] = str(opts.domain_id)
     bag_path = out / 'demo_bag'
+    fused = opts.realism == 'lab' and opts.calibration_steps > 0
+    calibrated = None
     t_start = time.monotonic()
     with Bringup(opts.domain_id, out / 'logs') as b:
         graph = start_nodes(b, out, opts)
@@ -253,41 +303,16 @@ def run(opts: DemoOptions) -> dict:
             r = c.call(c.enable, SetBool.Request(data=True))
             if not r.success:
                 raise RuntimeError(f'enabling the coils failed: {r.message}')
+            if fused:
+                log(opts, f'calibration run: {opts.calibration_steps} steps')
+                calibrated = lab_comparison.calibration_phase(c, b, out, opts, run_steps,
+                                                              calibration_sequence(opts.calibration_steps), CONTACTS)
+                log(opts, 'calibrated; fused estimator started: ' + ', '.join(f'{k} = {v}' for k, v in calibrated.items()))
             steps = paper_sequence(opts.steps)
             log(opts, f'running {len(steps)} steps of {opts.hold:.2f} s')
-            unsettled, dropped = 0, []
-            for s in steps:
-                t0 = time.monotonic()
-                ok_since = None
-                if s.index in opts.stalls:                 # a stalled conductor: the coil watchdog trips
-                    time.sleep(opts.stalls[s.index])
-                while True:                                # keep the coil watchdog fed
-                    c.command(s.field, s.force)
-                    time.sleep(0.04)
-                    now = time.monotonic()
-                    # settled: the truth agrees with the applied field, and the coil node has been
-                    # commanding (no watchdog zero, no fault) through the whole settle window
-                    if c.settled(*((0.03, 1e-4) if opts.realism == 'ideal' else (0.10, 3e-4))) and \
-                            c.commanding_for(now) > 0:
-                        ok_since = max(ok_since or now, now - c.commanding_for(now))
-                    else:
-                        ok_since = None
-                    # hold at least `hold`; then wait until the truth has settled for `settle` s
-                    # (cameras, tracker and estimator catch up), at most `max_wait`
-                    if now - t0 >= opts.hold and ok_since is not None and now - ok_since >= opts.settle:
-                        c.mark_frame(s.index)
-                        break
-                    if now - t0 >= opts.max_wait:
-                        if c.commanding_for(now) >= opts.settle:
-                            unsettled += 1                 # commanding, the truth still moving: marked
-                            c.mark_frame(s.index)
-                        else:                              # the coils were not commanding: dropped
-                            dropped.append(s.index)
-                            c.drop_frame(s.index)
-                        break
-                if not opts.quiet and (s.index + 1) % 20 == 0:
-                    print(f'  step {s.index + 1}/{len(steps)}', flush=True)
-            lapses = c.lapses                              # during the steps (not the final disable)
+            lapses0 = c.lapses                             # (the calibration run's are not counted)
+            unsettled, dropped = run_steps(c, steps, opts, c.mark_frame, c.drop_frame)
+            lapses = c.lapses - lapses0                    # during the steps (not the final disable)
             if unsettled:
                 log(opts, f'{unsettled} step(s) did not settle within {opts.max_wait} s (marked anyway)')
             if dropped or lapses:
@@ -303,7 +328,7 @@ def run(opts: DemoOptions) -> dict:
             c.close()
         codes = b.stop()
     bad_exit = {k: v for k, v in codes.items() if v not in (0, None)}
-    rep = report(bag_path, out)
+    rep = report(bag_path, out, namespace='')          # the graph's estimator (fused: in /fused)
     elapsed = time.monotonic() - t_start
     summary = rep.summary() if hasattr(rep, 'summary') else {}
     summary.update({'elapsed_s': elapsed, 'exit_codes': codes, 'steps': opts.steps, 'realism': opts.realism,
@@ -312,9 +337,15 @@ def run(opts: DemoOptions) -> dict:
     table = out / 'report.txt'
     if table.exists():                      # every report says what the truth was
         table.write_text(f'realism: {realism_label(opts)}\n' + table.read_text())
+    if fused:
+        cmp = lab_comparison.compare(bag_path, out, calibrated)
+        summary['comparison'] = {k: v for k, v in cmp.items() if k in ('rows', 'coverage_n', 'calibrated')}
+        (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
     if not opts.quiet:
         print(f'realism: {realism_label(opts)}')
         print(rep.table() if hasattr(rep, 'table') else rep)
+        if fused:
+            print(cmp['table'])
         print(f'demo finished in {elapsed:.0f} s; bag {bag_path}, plots and CSV in {out}')
     if bad_exit:
         print(f'warning: nodes exited with {bad_exit}', file=sys.stderr)

@@ -255,7 +255,9 @@ class FusedEstimator:
         return z
 
     # -- the solve ---------------------------------------------------------------------------------
-    def estimate(self, meas: Measurements, warm: bool = True) -> FusedEstimate:
+    def estimate(self, meas: Measurements, warm: bool = True, covariance: bool = True) -> FusedEstimate:
+        """The MAP estimate for one frame; covariance=False skips the covariances (zeros), as
+        the calibration's inner solves do."""
         t0 = time.perf_counter()
         validate_measurements(meas, self.nc)
         eq = self._equilibrium(meas)
@@ -271,7 +273,7 @@ class FusedEstimator:
         if ok:
             self.z = z
         self.last_residuals = e                  # whitened, at the returned point (calibration)
-        return self._result(eq, meas, z, g, G, e, E, kin, it, ok, time.perf_counter() - t0)
+        return self._result(eq, meas, z, g, G, e, E, kin, it, ok, time.perf_counter() - t0, covariance)
 
     def _sqp(self, eq, meas, z, targets):
         n = self.chain.n_dof
@@ -336,7 +338,7 @@ class FusedEstimator:
             cols.append(c)
         return np.stack(cols, axis=1) if cols else np.zeros((n_hard, 0))
 
-    def _result(self, eq, meas, z, g, G, e, E, kin, it, ok, dt) -> FusedEstimate:
+    def _result(self, eq, meas, z, g, G, e, E, kin, it, ok, dt, covariance: bool = True) -> FusedEstimate:
         ch, n, nc = self.chain, self.chain.n_dof, self.nc
         Ne = eq.n_unknowns
         x = z[:Ne] * eq.col_scale
@@ -345,12 +347,12 @@ class FusedEstimator:
                           ).reshape(nc, 3)
         # covariance on the equilibrium manifold: Σ_z = Z (Zᵀ EᵀE Z)⁻¹ Zᵀ, with the load
         # uncertainties as extra unknowns p (unit priors) that move the hard rows
-        P = self._load_columns(eq, meas, x, G.shape[0])
+        P = self._load_columns(eq, meas, x, G.shape[0]) if covariance else np.zeros((G.shape[0], 0))
         npar = P.shape[1]
         Ga = np.hstack([G, P])
         Ea = np.block([[E, np.zeros((E.shape[0], npar))], [np.zeros((npar, E.shape[1])), np.eye(npar)]])
         Na = len(z) + npar
-        Z = null_space(Ga) if Ga.shape[0] else np.eye(Na)
+        Z = (null_space(Ga) if Ga.shape[0] else np.eye(Na)) if covariance else np.zeros((Na, 0))
         if Z.shape[1]:
             H = Z.T @ (Ea.T @ Ea) @ Z
             Sz = (Z @ np.linalg.pinv(H, hermitian=True) @ Z.T)[:Ne, :Ne]

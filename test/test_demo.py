@@ -26,14 +26,14 @@ def run_demo(out, steps, realism, *extra):
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=domain)
     r = subprocess.run([sys.executable, '-m', 'prb_estimator.cli.main', 'demo', '--out', str(out), '--steps', steps,
                         '--domain-id', domain, '--realism', realism, *extra], cwd=ROOT, env=env, capture_output=True,
-                       text=True, timeout=400)
+                       text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return out, r.stdout, json.loads((out / 'summary.json').read_text())
 
 
 @pytest.fixture(scope='module')
 def lab_demo(tmp_path_factory):
-    return run_demo(tmp_path_factory.mktemp('demo') / 'lab', '6', 'lab')
+    return run_demo(tmp_path_factory.mktemp('demo') / 'lab', '6', 'lab', '--calibration-steps', '4')
 
 
 def test_every_node_published_and_exited_cleanly(demo):
@@ -91,3 +91,21 @@ def test_lab_realism_runs_the_pipeline_against_a_truth_it_does_not_know(lab_demo
     assert max(errs) < 32.0, errs                             # measured 15-16 mN on this seed (F1)
     assert min(errs) > 1.0, errs                              # the estimator does not know the truth
     assert s['shape_error_mm']['tracker_vs_truth']['per_point_mean']['mae'] < 1.0   # measured 0.45 mm
+
+
+def test_lab_demo_calibrates_then_compares_positions_only_with_fused(lab_demo):
+    """In `lab` a calibration run comes first (calibration_bag, calibrated.yaml that the fused
+    estimator loads), then both estimators run on the same experiment: the side-by-side table
+    with the sensors and the paper, its plot, and the fused force covariances' coverage."""
+    out, stdout, s = lab_demo
+    assert (out / 'calibration_bag').is_dir() and (out / 'calibrated.yaml').stat().st_size > 0
+    cal = json.loads((out / 'calibration.json').read_text())
+    assert cal['frames'] >= 1 and set(cal['values']) >= {'stiffness_scale', 'dipole_moment', 'magnet_mass'}
+    rows = s['comparison']['rows']
+    assert set(rows) == {'positions-only, uncalibrated', 'fused, calibrated', 'force sensors',
+                         'paper Sec. 4.3 (experiment)'}
+    for name in ('positions-only, uncalibrated', 'fused, calibrated'):
+        assert rows[name]['force_truth'] > 0 and rows[name]['shape_truth'] > 0          # both estimated every step
+    assert 0.0 <= rows['fused, calibrated']['inside_2sigma'] <= 1.0 and s['comparison']['coverage_n'] >= 8
+    assert 'Lab comparison on the same run' in stdout and 'paper Sec. 4.3' in stdout
+    assert (out / 'comparison.png').stat().st_size > 0 and (out / 'comparison.txt').stat().st_size > 0

@@ -23,6 +23,9 @@ def add_arguments(p) -> None:
     p.add_argument('--stall', action='append', default=[], metavar='STEP:SECONDS',
                    help='testing: the conductor stops commanding for SECONDS at STEP, as a stalled one would '
                         '(the coil watchdog zeroes the currents; the step is re-settled or dropped)')
+    p.add_argument('--calibration-steps', type=int, default=24,
+                   help='lab: steps of the calibration run before the experiment, whose result the fused estimator '
+                   'uses (compared with positions-only); 0: no calibration and no fused estimator')
 
 
 def main(args) -> int:
@@ -32,6 +35,8 @@ def main(args) -> int:
         raise ValueError('--steps must be ≥ 1 and --hold > 0')
     if not 0 <= args.seed < 2 ** 31:
         raise ValueError('--seed must be in [0, 2^31)')
+    if args.calibration_steps != 0 and args.calibration_steps < 2:
+        raise ValueError('--calibration-steps must be 0 or at least 2')
     stalls = {}
     for item in args.stall:
         try:
@@ -42,5 +47,6 @@ def main(args) -> int:
         if not (0 <= int(step) < args.steps and 0 < float(sec) < 60):
             raise ValueError(f'--stall {item}: STEP within 0..{args.steps - 1}, SECONDS within (0, 60)')
     run(DemoOptions(out=Path(args.out), steps=args.steps, hold=args.hold, domain_id=args.domain_id,
-                    images=args.images, prb_set=args.prb_set, realism=args.realism, seed=args.seed, stalls=stalls))
+                    images=args.images, prb_set=args.prb_set, realism=args.realism, seed=args.seed, stalls=stalls,
+                    calibration_steps=args.calibration_steps))
     return 0

@@ -95,8 +95,9 @@ def calibration_phase(c, b, out: Path, opts, run_steps, steps, contacts) -> dict
     while t.is_alive():                     # keep the coil watchdog fed (zero field) while calibrating
         c.command(np.zeros(3), np.zeros(3))
         t.join(0.1)
-    if error:
-        raise RuntimeError(f'calibration failed: {error[0]}')
+    if error:                               # e.g. no step settled: the fused estimator runs uncalibrated
+        print(f'warning: calibration failed ({error[0]}); the fused estimator uses the nominal model', flush=True)
+        (out / 'calibration_failed.txt').write_text(f'{error[0]}\n')
     b.start_node(fused_estimator_spec(opts.prb_set, contacts, result))
     deadline = time.monotonic() + 60
     while not got:
@@ -129,15 +130,16 @@ def compare(bag: Path, out: Path, calibrated: dict | None) -> dict:
     cov = force_coverage(bag, '/' + FUSED_NS)
     sensors = [v['sensor_vs_truth_mN']['mae'] for k, v in pos['forces'].items()
                if k[-1] in 'yz' and v.get('sensor_vs_truth_mN')]
+    fused_name = 'fused, calibrated' if calibrated else 'fused, uncalibrated (calibration failed)'
     rows = {
         'positions-only, uncalibrated': dict(force_truth=_force_mean(pos, 'truth'), force_sensor=_force_mean(pos, 'sensor'),
                                              shape_truth=_shape(pos, 'truth')),
-        'fused, calibrated': dict(force_truth=_force_mean(fus, 'truth'), force_sensor=_force_mean(fus, 'sensor'),
+        fused_name: dict(force_truth=_force_mean(fus, 'truth'), force_sensor=_force_mean(fus, 'sensor'),
                                   shape_truth=_shape(fus, 'truth'), inside_2sigma=cov.inside_2sigma),
         'force sensors': dict(force_truth=float(np.mean(sensors)) if sensors else float('nan')),
         'paper Sec. 4.3 (experiment)': dict(force_sensor=PAPER['force_mN_mean'], shape_tracker=PAPER['shape_mm']),
     }
-    for name, s in (('positions-only, uncalibrated', pos), ('fused, calibrated', fus)):
+    for name, s in (('positions-only, uncalibrated', pos), (fused_name, fus)):
         rows[name]['shape_tracker'] = _shape(s, 'tracker')
         rows[name]['per_axis_vs_truth'] = {k: v['est_vs_truth_mN']['mae'] for k, v in s['forces'].items()
                                            if k[-1] in 'yz' and v.get('est_vs_truth_mN')}

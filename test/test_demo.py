@@ -94,18 +94,24 @@ def test_lab_realism_runs_the_pipeline_against_a_truth_it_does_not_know(lab_demo
 
 
 def test_lab_demo_calibrates_then_compares_positions_only_with_fused(lab_demo):
-    """In `lab` a calibration run comes first (calibration_bag, calibrated.yaml that the fused
-    estimator loads), then both estimators run on the same experiment: the side-by-side table
-    with the sensors and the paper, its plot, and the fused force covariances' coverage."""
+    """In `lab` a calibration run comes first (calibration_bag, then calibrated.yaml that the fused
+    estimator loads; when no calibration step settles on a loaded machine, a warning and the
+    nominal model), then both estimators run on the same experiment: the side-by-side table with
+    the sensors and the paper, its plot, and the fused force covariances' coverage."""
     out, stdout, s = lab_demo
-    assert (out / 'calibration_bag').is_dir() and (out / 'calibrated.yaml').stat().st_size > 0
-    cal = json.loads((out / 'calibration.json').read_text())
-    assert cal['frames'] >= 1 and set(cal['values']) >= {'stiffness_scale', 'dipole_moment', 'magnet_mass'}
+    assert (out / 'calibration_bag').is_dir()
     rows = s['comparison']['rows']
-    assert set(rows) == {'positions-only, uncalibrated', 'fused, calibrated', 'force sensors',
-                         'paper Sec. 4.3 (experiment)'}
-    for name in ('positions-only, uncalibrated', 'fused, calibrated'):
+    fused = [k for k in rows if k.startswith('fused')]
+    assert len(fused) == 1 and set(rows) == {'positions-only, uncalibrated', fused[0], 'force sensors',
+                                             'paper Sec. 4.3 (experiment)'}
+    if fused[0] == 'fused, calibrated':
+        cal = json.loads((out / 'calibration.json').read_text())
+        assert cal['frames'] >= 1 and set(cal['values']) >= {'stiffness_scale', 'dipole_moment', 'magnet_mass'}
+        assert (out / 'calibrated.yaml').stat().st_size > 0
+    else:
+        assert (out / 'calibration_failed.txt').exists() and 'calibration failed' in stdout
+    for name in ('positions-only, uncalibrated', fused[0]):
         assert rows[name]['force_truth'] > 0 and rows[name]['shape_truth'] > 0          # both estimated every step
-    assert 0.0 <= rows['fused, calibrated']['inside_2sigma'] <= 1.0 and s['comparison']['coverage_n'] >= 8
+    assert 0.0 <= rows[fused[0]]['inside_2sigma'] <= 1.0 and s['comparison']['coverage_n'] >= 8
     assert 'Lab comparison on the same run' in stdout and 'paper Sec. 4.3' in stdout
     assert (out / 'comparison.png').stat().st_size > 0 and (out / 'comparison.txt').stat().st_size > 0

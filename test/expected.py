@@ -20,15 +20,17 @@ class Figure:
         return self.factor * self.measured
 
 
-DEMO = ('`prb demo --steps 10 --domain-id 21` twice (2026-12-15 15:55, load average ~8; the demo '
-        'default of then, without the --realism ideal --stall options test_demo.py adds since; '
-        're-measuring at 16:20 gave 30–60 mN with mispaired samples at load average 35); summary.json')
+DEMO = ('`prb demo --steps 10 --domain-id 21 --realism ideal --stall 3:1.0 --stall 6:3.5` (the options '
+        'test_demo.py runs) twice, 2026-12-15 16:58, load average ~10; summary.json. Under load averages '
+        'of 20–35 single samples come out paired with the wrong step (one sample off by 20+ mN): the '
+        'bound catches that, a 10 mN one did not')
+
 EXPECTED = {
     # test_demo.py: the whole pipeline against the simulated truth
-    'demo_force_est_vs_truth_mae': Figure(2.54, 'mN', DEMO + ': forces.F*.est_vs_truth_mN.mae 0.71–2.54'),
-    'demo_force_sensor_vs_truth_mae': Figure(1.06, 'mN', DEMO + ': forces.F*.sensor_vs_truth_mN.mae 0.51–1.06'),
-    'demo_shape_truth_mae': Figure(0.085, 'mm', DEMO + ': shape_error_mm.truth.per_point_mean.mae 0.035, 0.085'),
-    'demo_shape_tracker_vs_truth_mae': Figure(0.40, 'mm', DEMO + ': shape_error_mm.tracker_vs_truth 0.32, 0.40'),
+    'demo_force_est_vs_truth_mae': Figure(1.87, 'mN', DEMO + ': forces.F*.est_vs_truth_mN.mae 0.42–1.87'),
+    'demo_force_sensor_vs_truth_mae': Figure(0.86, 'mN', DEMO + ': forces.F*.sensor_vs_truth_mN.mae 0.39–0.86'),
+    'demo_shape_truth_mae': Figure(0.037, 'mm', DEMO + ': shape_error_mm.truth.per_point_mean.mae 0.033, 0.037'),
+    'demo_shape_tracker_vs_truth_mae': Figure(0.28, 'mm', DEMO + ': shape_error_mm.tracker_vs_truth 0.11, 0.28'),
     # test_bag_record_replay.py: field receipt → estimate over DDS (report of the recorded bag)
     # (12 samples on a machine shared by nine engineers' suites: 3× for the load spread)
     'bag_latency_median': Figure(13.2, 'ms', 'pytest test/test_bag_record_replay.py -k latency, 3 runs '

@@ -225,11 +225,12 @@ class Conductor:
             self.rclpy.try_shutdown()
 
 
-def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None, only_settled: bool = False):
+def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None):
     """Command each step until the simulated truth has settled, then mark it (mark(index)). A step
-    still moving after max_wait is marked anyway while the coils were commanding (not with
-    only_settled, the calibration run's choice), else dropped (drop(index)); the experiment's
-    `stalls` apply when `drop` is given. Returns (unsettled count, dropped indices)."""
+    not settled after max_wait is dropped (drop(index)), never marked: a truth still moving (a slow
+    machine's simulated rod lags the commands by a step) would be counted as estimation error.
+    The experiment's `stalls` apply when `drop` is given. Returns (unsettled count: dropped while
+    the coils were commanding, dropped indices)."""
     unsettled, dropped = 0, []
     for s in steps:
         t0 = time.monotonic()
@@ -252,14 +253,11 @@ def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None, only_sett
             if now - t0 >= opts.hold and ok_since is not None and now - ok_since >= opts.settle:
                 mark(s.index)
                 break
-            if now - t0 >= opts.max_wait:
-                if c.commanding_for(now) >= opts.settle and not only_settled:
-                    unsettled += 1                 # commanding, the truth still moving: marked
-                    mark(s.index)
-                else:                              # not commanding (or not settled in a calibration): dropped
-                    dropped.append(s.index)
-                    if drop is not None:
-                        drop(s.index)
+            if now - t0 >= opts.max_wait:         # not commanding, or the truth still moving: dropped
+                unsettled += c.commanding_for(now) >= opts.settle
+                dropped.append(s.index)
+                if drop is not None:
+                    drop(s.index)
                 break
         if not opts.quiet and (s.index + 1) % 20 == 0:
             print(f'  step {s.index + 1}/{len(steps)}', flush=True)
@@ -314,7 +312,7 @@ def run(opts: DemoOptions) -> dict:
             unsettled, dropped = run_steps(c, steps, opts, c.mark_frame, c.drop_frame)
             lapses = c.lapses - lapses0                    # during the steps (not the final disable)
             if unsettled:
-                log(opts, f'{unsettled} step(s) did not settle within {opts.max_wait} s (marked anyway)')
+                log(opts, f'{unsettled} step(s) did not settle within {opts.max_wait} s (dropped)')
             if dropped or lapses:
                 log(opts, f'the coils stopped commanding {lapses} time(s) during the experiment; '
                           f'{len(dropped)} step(s) dropped (not marked, left out of the report): {dropped}')

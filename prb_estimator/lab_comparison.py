@@ -80,7 +80,7 @@ def calibration_phase(c, b, out: Path, opts, run_steps, steps, contacts) -> dict
     rec = BagRecorder(n, out / 'calibration_bag')
     try:
         run_steps(c, steps, opts, lambda i: pub.publish(Header(stamp=n.get_clock().now().to_msg(),
-                                                               frame_id=f'cal_{i}')), only_settled=True)
+                                                               frame_id=f'cal_{i}')))
     finally:
         rec.close()
     result, error = {}, []

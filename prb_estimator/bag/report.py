@@ -342,7 +342,7 @@ class Report:
         if self.frames_dropped or self.frames_excluded:
             L.append('')
             L.append(f'Frames left out of every figure above: {len(self.frames_dropped)} dropped by the demo (the coils '
-                     f'were not commanding, e.g. the watchdog zeroed them), {len(self.frames_excluded)} marked while '
+                     f'were not commanding, e.g. the watchdog zeroed them, or the truth had not settled), {len(self.frames_excluded)} marked while '
                      f'coil_state was not commanding; steps {", ".join(map(str, (self.frames_dropped + self.frames_excluded)[:20]))}')
         if self.missing:
             L.append('')

@@ -34,7 +34,7 @@ from scipy.linalg import null_space
 from prb_estimator.manipulator import HELD_YZ, Estimate, ManipulatorConfig
 from prb_estimator.model.chain import Chain, cross
 from prb_estimator.screw import skew
-from prb_estimator.model.equilibrium import Equilibrium, Fixture, Loads, MagneticTip, SolverOptions, solve
+from prb_estimator.model.equilibrium import Equilibrium, Fixture, Loads, SolverOptions, solve
 from prb_estimator.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.model.shape import shape_poses
 from prb_estimator.shape_fit import sample_at_arc_lengths
@@ -128,9 +128,13 @@ class FusedEstimator:
         self.force_prior_sigma = float(force_prior_sigma)
         self.max_iter, self.step_tol = max_iter, step_tol
         ch = self.chain
+        self._weight = config.tube_weight(ch)
         self.arc = np.concatenate([[0.0], np.cumsum(ch.link_len)])        # arc length of every joint point
         # dof i turns the points distal to its joint
         self.moves = (np.arange(len(self.arc))[:, None] > np.repeat(ch.point_of_joint, 2)[None, :]).astype(float)
+        if config.magnet_length:        # the tube's end (the magnet's far end) is a tracked point too
+            self.arc = np.append(self.arc, config.rod.length)
+            self.moves = np.vstack([self.moves, np.ones(ch.n_dof)])
         self.z = None                                                    # warm start (scaled unknowns)
 
     def reset(self) -> None:
@@ -141,8 +145,7 @@ class FusedEstimator:
         cfg, m = self.config, self.chain.n_seg
         fixtures = [Fixture(k, np.zeros(3) if c.position is None else np.asarray(c.position, dtype=float),
                             np.asarray(c.held, dtype=float)) for k, c in enumerate(meas.contacts)]
-        mag = MagneticTip(np.asarray(meas.field, float), np.asarray(meas.gradient, float), cfg.dipole_moment,
-                          cfg.magnet_mass, np.asarray(cfg.gravity, float), cfg.dipole_direction) if meas.magnet else None
+        mag = cfg.magnet(meas.field, meas.gradient) if meas.magnet else None
         F, M = np.zeros((m, 3)), np.zeros((m, 3))
         if meas.tip_force is not None:
             F[-1] = np.asarray(meas.tip_force, dtype=float)
@@ -150,7 +153,8 @@ class FusedEstimator:
             M[-1] = np.asarray(meas.tip_moment, dtype=float)
         if not (np.all(np.isfinite(F)) and np.all(np.isfinite(M))):
             raise ValueError('tip force and moment must be finite')
-        return Equilibrium(self.chain, Loads(forces=F, moments=M, magnet=mag, fixtures=fixtures))
+        return Equilibrium(self.chain, Loads(forces=F, moments=M, magnet=mag, fixtures=fixtures,
+                                             point_forces=self._weight))
 
     @staticmethod
     def n_registration(meas: Measurements) -> int:
@@ -197,7 +201,7 @@ class FusedEstimator:
                 Ek[:, cols] = np.eye(2) * fs / self.force_prior_sigma
                 E.append(Ek)
         if targets is not None:
-            pts = kin.joints[0]
+            pts = self.config.shape_knots(kin.joints[0], kin.tip_frame[0])
             w = 1.0 / meas.shape_sigma
             m_reg, Ereg = targets, []
             i = Ne
@@ -238,11 +242,12 @@ class FusedEstimator:
         """Θ, λ of the equilibrium with every measured fixture held at its measured position (the
         positions-only estimate), or under the magnetic load alone when none is measured."""
         held = [f for f, c in zip(eq.loads.fixtures, meas.contacts) if c.position is not None]
-        sol = solve(self.chain, Loads(eq.loads.forces, eq.loads.moments, eq.loads.magnet, held), options=self.options)
+        ld = eq.loads
+        sol = solve(self.chain, Loads(ld.forces, ld.moments, ld.magnet, held, ld.point_forces), options=self.options)
         n = self.chain.n_dof
         z = np.zeros(eq.n_unknowns + self.n_registration(meas))
         if not sol.converged[0]:
-            sol = solve(self.chain, Loads(eq.loads.forces, eq.loads.moments, eq.loads.magnet, []), options=self.options)
+            sol = solve(self.chain, Loads(ld.forces, ld.moments, ld.magnet, [], ld.point_forces), options=self.options)
             if sol.converged[0]:
                 z[:n] = sol.theta[0]
             return z
@@ -372,7 +377,8 @@ class FusedEstimator:
             pcov[k] = dPk.T @ Sx[:n, :n] @ dPk
         joints = kin.joints[0]
         if ok:
-            Ps, Rs = shape_poses(joints, self.config.shape_points, ch.base_rotation)
+            Ps, Rs = shape_poses(self.config.shape_knots(joints, kin.tip_frame[0]), self.config.shape_points,
+                                 ch.base_rotation)
         else:
             Ps = np.full((self.config.shape_points, 3), np.nan)
             Rs = np.full((self.config.shape_points, 3, 3), np.nan)
@@ -381,7 +387,8 @@ class FusedEstimator:
             _, Fmag, Mmag = eq.loads.magnet.wrench(kin.tip_frame)
             Fm, Mm = Fm + Fmag, Mm + Mmag
         cost = 0.5 * float(e @ e)
-        return FusedEstimate(contact_forces=forces, tip_position=kin.tip[0], tip_rotation=kin.tip_frame[0],
+        return FusedEstimate(contact_forces=forces, tip_position=self.config.tube_end(kin.tip[0], kin.tip_frame[0]),
+                             tip_rotation=kin.tip_frame[0],
                              joint_positions=joints, shape_points=Ps, shape_frames=Rs, tip_force=Fm[0],
                              tip_moment=Mm[0], converged=ok,
                              residual=float(np.max(np.abs(g), initial=0.0)), iterations=it, solve_time=dt,

@@ -15,7 +15,7 @@ import numpy as np
 
 from prb_estimator.model.chain import Chain
 from prb_estimator.model.equilibrium import (Fixture, Loads, MagneticTip, SolverOptions, WarmSolver,
-                                             solve)
+                                             link_weights, solve)
 from prb_estimator.frames import WORLD_FRAME, BasePose
 from prb_estimator.model import catheter
 from prb_estimator.model.params import PRBParams, RodSpec, prb_from_values
@@ -41,6 +41,12 @@ class ManipulatorConfig:
     gravity: tuple = (0.0, 0.0, 0.0)    # m/s², prb_base frame
     shape_points: int = 25
     dipole_direction: tuple = (1.0, 0.0, 0.0)   # unit dipole axis in the tip frame (tilt from `prb calibrate`)
+    # beyond the paper (issue 15; 0 = the paper's model): the magnet a rigid body of this length
+    # over the end of the tube (the PRB models the flexible length L − magnet_length; the magnet's
+    # force and weight act at its centre; field and gradient are given at the tube's end, where the
+    # tracker's tip pose puts them), and the tube's own weight per length (kg/m) as link weights
+    magnet_length: float = 0.0          # m
+    tube_linear_density: float = 0.0    # kg/m
 
     def __post_init__(self):
         s = np.asarray(self.contact_arc_lengths, dtype=float)
@@ -48,6 +54,14 @@ class ManipulatorConfig:
                        or s[-1] >= self.rod.length):
             raise ValueError(f'contact arc lengths must increase strictly within (0, L = {self.rod.length}), '
                              f'got {s.tolist()}')
+        for name in ('magnet_length', 'tube_linear_density'):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f'{name} must be finite and ≥ 0, got {v}')
+        flex = self.rod.length - self.magnet_length
+        if s.size and s[-1] >= flex or not flex > 0.5 * self.rod.length:
+            raise ValueError(f'magnet_length {self.magnet_length} m leaves a flexible tube of {flex} m: it must '
+                             f'exceed L/2 and hold every fixture')
         if self.shape_points < 25:
             raise ValueError('shape_points must be at least 25')
         d = np.asarray(self.dipole_direction, dtype=float)
@@ -56,8 +70,30 @@ class ManipulatorConfig:
 
     @property
     def segment_lengths(self) -> np.ndarray:
-        s = np.concatenate([[0.0], np.asarray(self.contact_arc_lengths, dtype=float), [self.rod.length]])
+        """The PRB segments: cut at the fixtures, up to the flexible tube's end (L − magnet_length)."""
+        s = np.concatenate([[0.0], np.asarray(self.contact_arc_lengths, dtype=float),
+                            [self.rod.length - self.magnet_length]])
         return np.diff(s)
+
+    def magnet(self, field, gradient) -> MagneticTip:
+        """The magnetic tip load for B (3,) and G (3, 3) measured at the tube's end (prb_base)."""
+        return MagneticTip(np.asarray(field, dtype=float), np.asarray(gradient, dtype=float), self.dipole_moment,
+                           self.magnet_mass, np.asarray(self.gravity, dtype=float), self.dipole_direction,
+                           offset=0.5 * self.magnet_length, field_offset=self.magnet_length)
+
+    def tube_weight(self, chain: Chain) -> np.ndarray | None:
+        """The tube's weight at the chain's joint points (None when tube_linear_density is 0)."""
+        return link_weights(chain, self.tube_linear_density, self.gravity)
+
+    def tube_end(self, tip: np.ndarray, tip_rotation: np.ndarray) -> np.ndarray:
+        """The tube's end (the magnet's far end) from the chain's tip and its frame."""
+        return np.asarray(tip) + self.magnet_length * np.asarray(tip_rotation)[..., :, 0]
+
+    def shape_knots(self, joints: np.ndarray, tip_rotation: np.ndarray) -> np.ndarray:
+        """The points the shape's spline passes through: the PRB joints, then the tube's end."""
+        if not self.magnet_length:
+            return joints
+        return np.vstack([joints, self.tube_end(joints[-1], tip_rotation)])
 
 
 @dataclass
@@ -84,6 +120,7 @@ class FixtureForceEstimator:
     def __init__(self, config: ManipulatorConfig, options: SolverOptions | None = None):
         self.config = config
         self.chain = Chain(config.params, config.segment_lengths, config.rod.EI)
+        self._weight = config.tube_weight(self.chain)
         self.solver = WarmSolver(self.chain, options)
 
     def loads(self, contacts=(), tip_force=None, tip_moment=None, field=None, gradient=None) -> Loads:
@@ -113,14 +150,13 @@ class FixtureForceEstimator:
             G = np.zeros((3, 3)) if gradient is None else np.asarray(gradient, dtype=float)
             if B.shape != (3,) or G.shape != (3, 3) or not (np.all(np.isfinite(B)) and np.all(np.isfinite(G))):
                 raise ValueError('field must be 3 finite values and gradient 3×3 finite values')
-            magnet = MagneticTip(B, G, cfg.dipole_moment, cfg.magnet_mass, np.asarray(cfg.gravity, dtype=float),
-                                 cfg.dipole_direction)
+            magnet = cfg.magnet(B, G)
         else:
             F[-1] = 0.0 if tip_force is None else np.asarray(tip_force, dtype=float)
             Mo[-1] = 0.0 if tip_moment is None else np.asarray(tip_moment, dtype=float)
             if not (np.all(np.isfinite(F)) and np.all(np.isfinite(Mo))):
                 raise ValueError('tip force and moment must be finite')
-        return Loads(forces=F, moments=Mo, magnet=magnet, fixtures=fixtures)
+        return Loads(forces=F, moments=Mo, magnet=magnet, fixtures=fixtures, point_forces=self._weight)
 
     def estimate(self, contacts=(), tip_force=None, tip_moment=None, field=None, gradient=None,
                  warm: bool = True) -> Estimate:
@@ -131,12 +167,13 @@ class FixtureForceEstimator:
         return self._estimate(sol)
 
     def _estimate(self, sol) -> Estimate:
-        kin = sol.kin
+        kin, cfg = sol.kin, self.config
         joints = kin.joints[0]
         converged = bool(sol.converged[0])
-        P, R = shape_poses(joints, self.config.shape_points, self.chain.base_rotation) if converged else \
-            (np.full((self.config.shape_points, 3), np.nan), np.full((self.config.shape_points, 3, 3), np.nan))
-        return Estimate(contact_forces=sol.reactions[0], tip_position=kin.tip[0], tip_rotation=kin.tip_frame[0],
+        P, R = shape_poses(cfg.shape_knots(joints, kin.tip_frame[0]), cfg.shape_points, self.chain.base_rotation) \
+            if converged else (np.full((cfg.shape_points, 3), np.nan), np.full((cfg.shape_points, 3, 3), np.nan))
+        return Estimate(contact_forces=sol.reactions[0], tip_position=cfg.tube_end(kin.tip[0], kin.tip_frame[0]),
+                        tip_rotation=kin.tip_frame[0],
                         joint_positions=joints, shape_points=P, shape_frames=R, tip_force=sol.tip_force[0],
                         tip_moment=sol.tip_moment[0], converged=converged, residual=float(sol.residual[0]),
                         iterations=int(sol.iterations), solve_time=float(sol.solve_time), message=sol.message,
@@ -162,7 +199,9 @@ def config_from_values(values: dict, base: BasePose) -> ManipulatorConfig:
                              dipole_moment=float(values['dipole_moment']), magnet_mass=float(values['magnet_mass']),
                              gravity=tuple(base.vector_to_base(g_world, WORLD_FRAME)),
                              shape_points=int(values['shape_points']),
-                             dipole_direction=dipole_direction(*_tilt(values.get('dipole_tilt', (0.0, 0.0)))))
+                             dipole_direction=dipole_direction(*_tilt(values.get('dipole_tilt', (0.0, 0.0)))),
+                             magnet_length=float(values.get('magnet_length', 0.0)),
+                             tube_linear_density=float(values.get('tube_linear_density', 0.0)))
 
 
 def _tilt(tilt) -> tuple:

@@ -75,6 +75,40 @@ def test_residual_derivatives_match_differences(base):
         assert np.all(ana[:, CHAIN.n_dof:] == 0), name            # fixture rows do not feel loads
 
 
+def _finite_magnet_loads(p=None, q=None):
+    """One case: a finite magnet (centre 4 mm beyond the tip, field given at 8 mm), tilted, with
+    mass, a fixture, the tube's weight; p = (B, G, F at the tip), q = (|μ|, t_y, t_z, m)."""
+    from prb_estimator.manipulator import dipole_direction
+    from prb_estimator.model.equilibrium import link_weights
+    p = np.array([0.002, 0.01, 0.005, .05, 0, .01, 0, -.1, 0, .02, 0, .05, 0, 1e-3, -1e-3]) if p is None else p
+    q = np.array([0.0176, 0.03, -0.02, 3e-4]) if q is None else q
+    F = np.zeros((3, 3))
+    F[2] = p[12:]
+    mag = MagneticTip(p[:3], p[3:12].reshape(3, 3), q[0], q[3], np.array([0.5, -1.0, -9.7]),
+                      direction=dipole_direction(q[1], q[2]), offset=0.004, field_offset=0.008)
+    return Loads(forces=F, moments=np.zeros((3, 3)), magnet=mag, fixtures=[Fixture(2, np.array([0.108, 0.004, -0.003]))],
+                 point_forces=link_weights(CHAIN, 0.05, np.array([0.5, -1.0, -9.7])))
+
+
+def test_finite_magnet_derivatives_match_differences():
+    """∂G/∂(B, G, F) and ∂G/∂(|μ|, t_y, t_z, m) of a finite, tilted magnet with the tube's weight:
+    against residual differences at fixed x."""
+    ld = _finite_magnet_loads()
+    x = solved(CHAIN, ld).x
+    sens = EquilibriumSensitivity(CHAIN, ld, x)
+    p, q = np.array([0.002, 0.01, 0.005, .05, 0, .01, 0, -.1, 0, .02, 0, .05, 0, 1e-3, -1e-3]), np.array([0.0176, 0.03, -0.02, 3e-4])
+    for name, ana, vary, v0, h in (('actuation', sens.d_actuation()[0], lambda v: _finite_magnet_loads(p=v), p, 1e-7),
+                                   ('magnet', sens.d_magnet()[0], lambda v: _finite_magnet_loads(q=v), q, 1e-7)):
+        num = np.zeros_like(ana)
+        for k in range(v0.size):
+            e = np.zeros_like(v0)
+            e[k] = h * max(1.0, abs(v0[k]))
+            num[:, k] = (unscaled_residual(CHAIN, vary(v0 + e), x)[0]
+                         - unscaled_residual(CHAIN, vary(v0 - e), x)[0]) / (2 * e[k])
+        np.testing.assert_allclose(num, ana, rtol=1e-6, atol=1e-9 * np.abs(ana).max(), err_msg=name)
+        assert np.all(ana[CHAIN.n_dof:] == 0), name
+
+
 def test_solution_derivatives_match_solves(base):
     """dx/dp and dx/dλ (Θ and the fixture reaction) and d(joint points)/dp against re-solves."""
     ld, s, sens = base

@@ -4,7 +4,7 @@ import pytest
 
 from prb_estimator.manipulator import FixtureForceEstimator, ManipulatorConfig, solve_tip_loads
 from prb_estimator.model.chain import Chain
-from prb_estimator.model.equilibrium import (Equilibrium, Fixture, Loads, MagneticTip, SolverOptions,
+from prb_estimator.model.equilibrium import (Equilibrium, Fixture, Loads, MagneticTip, SolverOptions, link_weights,
                                              WarmSolver, _quasi_newton, solve)
 from prb_estimator.model.params import PAPER_FEA_ROD as ROD, TABLE1, TABLE3, PRBParams, RodSpec
 from prb_estimator.model.shape import resample_curve, shape_error
@@ -125,6 +125,69 @@ def test_equilibrium_jacobian_matches_finite_differences(n_links):
     z = RNG.normal(size=(1, eq.n_unknowns)) * 0.3
     J = eq.evaluate(z)[1][0]
     np.testing.assert_allclose(J, _fd_jacobian(eq, z), atol=2e-8 * np.abs(J).max())
+
+
+@pytest.mark.parametrize('n_links', [4, 6])
+def test_equilibrium_jacobian_with_a_finite_magnet_and_the_tube_weight(n_links):
+    """Issue 15's loads: the magnet's centre 4 mm beyond the tip (its force and weight act there,
+    the field there from B, G given at the tube end 8 mm beyond the tip) and the tube's weight at
+    the joint points: the analytic Jacobian against central differences."""
+    params = TABLE1 if n_links == 4 else PRBParams.symmetric_n(6, [0.1, 0.2, 0.2], [2.0, 3.0, 4.0], [2.1, 3.1, 4.1])
+    ch = Chain(params, [0.03, 0.03, 0.014], 2e-4)
+    rng = np.random.default_rng(15)                # its own stream: the module RNG feeds the tests below
+    g = np.array([0.3, -2.0, -9.5])
+    loads = Loads(forces=rng.normal(size=(3, 3)) * 1e-3, moments=rng.normal(size=(3, 3)) * 1e-5,
+                  magnet=MagneticTip(np.array([0.01, 0.02, -0.005]), rng.normal(size=(3, 3)) * 0.1, 0.176, 1.5e-3,
+                                     g, direction=(0.999, 0.03, -0.0332), offset=0.004, field_offset=0.008),
+                  fixtures=[Fixture(0, np.array([0.03, 0.002, -0.001])), Fixture(1, np.array([0.06, 0.004, 0.001]))],
+                  point_forces=link_weights(ch, 2e-3 * 50, g))      # × 50: a weight the test sees
+    eq = Equilibrium(ch, loads)
+    z = rng.normal(size=(1, eq.n_unknowns)) * 0.3
+    J = eq.evaluate(z)[1][0]
+    np.testing.assert_allclose(J, _fd_jacobian(eq, z), atol=2e-8 * np.abs(J).max())
+    r_s = eq.residual_scalar(z[0].tolist())[0]                   # the plain-float path: same residual
+    np.testing.assert_allclose(r_s, eq.evaluate(z, False)[0][0], rtol=1e-10, atol=1e-13)
+
+
+def test_link_weights_carry_the_tube_weight_and_its_moment():
+    ch = Chain(TABLE1, [0.03, 0.03, 0.022], 2e-4)
+    W = link_weights(ch, 2e-3, (0.0, 0.0, -9.81))
+    np.testing.assert_allclose(W.sum(axis=0), [0, 0, -9.81 * 2e-3 * 0.082], rtol=1e-12)
+    P = ch.forward_kinematics(np.zeros((1, ch.n_dof))).joints[0]      # straight: moment about the base
+    np.testing.assert_allclose(np.cross(P, W).sum(axis=0)[1], 9.81 * 2e-3 * 0.082 ** 2 / 2, rtol=1e-12)
+    assert link_weights(ch, 0.0, (0, 0, -9.81)) is None
+
+
+def test_uniform_weight_cantilever_deflects_like_wL4_over_8EI():
+    """A clamped tube under its own weight w per length, small deflection: the tip deflection is
+    w L⁴ / (8 EI) (Euler–Bernoulli). The Table 1 PRB of one segment is fitted to tip loads, not to a
+    distributed one, so it is compared within 5 %; the Cosserat rod with the same weight within 0.5 %."""
+    from prb_estimator.rod import cosserat as rm
+    L, EI, rho = 0.082, 300e6 * 6.836e-13, 2.03e-3
+    g = np.array([0.0, 0.0, -9.81])
+    w = rho * 9.81
+    exact = w * L ** 4 / (8 * EI)
+    for nseg in (1, 3):
+        ch = Chain(TABLE1, np.full(nseg, L / nseg), EI)
+        sol = solve(ch, Loads(point_forces=link_weights(ch, rho, g)))
+        assert sol.converged[0]
+        assert abs(-sol.kin.tip[0, 2] / exact - 1) < 0.05, (nseg, -sol.kin.tip[0, 2], exact)
+    rod = rm.solve(rm.Rod(L, 300e6, 6.836e-13, linear_density=rho), gravity=g, steps=64)
+    assert abs(-rod.tip_position[0, 2] / exact - 1) < 0.005
+
+
+def test_finite_magnet_is_a_rigid_extension_under_its_weight():
+    """Zero field, the magnet's weight m g acting h beyond the tip of a clamped chain: the same as
+    a tip force m g and moment h x_tip × m g (small deflection: δ = mg L³/3EI + mg h L²/2EI)."""
+    L, EI, m, h = 0.074, 300e6 * 6.836e-13, 1.52e-3, 0.004
+    g = np.array([0.0, 0.0, -9.81])
+    ch = Chain(TABLE1, [L], EI)
+    a = solve(ch, Loads(magnet=MagneticTip(np.zeros(3), np.zeros((3, 3)), 0.176, m, g, offset=h)))
+    x_tip = a.kin.tip_frame[0][:, 0]                 # the moment turns with the tip: fixed at a's tip axis
+    b = solve(ch, Loads(forces=(m * g)[None], moments=np.cross(h * x_tip, m * g)[None]))
+    np.testing.assert_allclose(a.kin.tip[0], b.kin.tip[0], atol=1e-10)
+    delta = m * 9.81 * (L ** 3 / (3 * EI) + h * L ** 2 / (2 * EI))
+    assert abs(-a.kin.tip[0, 2] / delta - 1) < 0.05
 
 
 # -- fixtures -----------------------------------------------------------------------------------

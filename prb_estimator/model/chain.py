@@ -192,7 +192,26 @@ class Chain:
           i ≥ j: ∂τ_j/∂Θ_i = a_j · U_i, U_i = Σ_k D_ik (a_i × (P_k − r_i)) × F_k (the loads move);
           i < j: ∂τ_j/∂Θ_i = a_i · (a_j × M_j + V_j), V_j = Σ_k D_jk (P_k − r_j) × (F_k × a_j)
                  (a_j and the lever arms turn with joint i)."""
-        A, Q, P, D = kin.axes, kin.origins, kin.load_points, self.distal
+        return self._torques(kin.axes, kin.origins, kin.load_points, self.distal, F, M)
+
+    @property
+    def point_distal(self) -> np.ndarray:
+        """D[j, p] = 1 when dof j lies proximal to joint point p (n_dof, n_pts)."""
+        D = self.__dict__.get('_point_distal')
+        if D is None:
+            npt = self.link_len.size + 1
+            D = self._point_distal = (np.arange(npt)[None, :] > np.repeat(self.point_of_joint, 2)[:, None]).astype(float)
+        return D
+
+    def point_torques(self, kin: Kinematics, W: np.ndarray):
+        """τ and dτ/dΘ of :meth:`joint_torques` for forces W (n_pts, 3) or (B, n_pts, 3) fixed in
+        space at every joint point (the tube's weight; no moments): the same statics (Eq. 13–15)
+        with the joint points as load points."""
+        P = kin.joints
+        W = np.broadcast_to(np.asarray(W, dtype=float), P.shape)
+        return self._torques(kin.axes, kin.origins, P, self.point_distal, W, np.zeros_like(W))
+
+    def _torques(self, A, Q, P, D, F, M):
         Fo = D @ F                                                           # (B, n, 3)
         Mo = D @ (M + cross(P, F))
         S = (D @ (P[..., :, None] * F[..., None, :]).reshape(P.shape[0], -1, 9)).reshape(Fo.shape + (3,))

@@ -4,6 +4,12 @@ Unknowns x = (Θ, λ): the joint angles and, for every fixture, the two lateral 
 components λ_k (F_k = H_k λ_k, H_k = the fixture's two held directions; Sec. 4.3).
 Equations: K Θ − Jᵀ W(Θ, λ) = 0 (Eq. 14–15) and H_kᵀ (P_k(Θ) − c_k) = 0 for every fixture.
 The magnetic tip load (Eqs. 25–28) follows the tip: μ = |μ| R_tip e1, F = Gᵀ μ + m g, M = μ × B.
+Beyond the paper (issue 15): the magnet may be a rigid body of finite length over the chain's end,
+its centre `offset` h beyond the tip along the tip axis x: its force and weight act there (a tip
+moment h x × F) and the field there is B + (h − e) G x when B, G were evaluated `field_offset` e
+beyond the tip (the coil node evaluates them at the tracked tube end); and the tube's own weight
+may be given as forces fixed in space at the joint points (`Loads.point_forces`: half of every
+rigid link's weight at each of its ends, which is exact for a rigid link's torques).
 Rows are scaled (joint rows by 1/K_j, constraint rows by 1/L) so one tolerance fits all.
 """
 from __future__ import annotations
@@ -22,7 +28,9 @@ class MagneticTip:
     """Field B (T) and gradient G[i][j] = ∂B_i/∂x_j (T/m) at the magnet, in the chain's base frame;
     dipole |μ| (A·m²) along `direction` (a unit vector in the tip frame: the tip x axis unless the
     magnet is mounted tilted, as `prb calibrate` estimates); magnet mass (kg) under gravity g
-    (m/s², base frame)."""
+    (m/s², base frame). A finite magnet: its centre `offset` (m) beyond the tip along the tip x
+    axis, where its force and weight act; B and G given at `field_offset` (m) beyond the tip
+    (the field at the centre is B + (offset − field_offset) G x_tip, a linear field)."""
 
     field: np.ndarray
     gradient: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
@@ -30,14 +38,27 @@ class MagneticTip:
     mass: float = 0.0
     gravity: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
     direction: tuple = (1.0, 0.0, 0.0)
+    offset: float = 0.0
+    field_offset: float = 0.0
+
+    def centre_field(self, tip_frame: np.ndarray) -> np.ndarray:
+        """B at the magnet's centre (B, 3): B + (h − e) G x_tip (the given B when h = e)."""
+        B = np.broadcast_to(self.field, tip_frame.shape[:-1])
+        d = float(self.offset) - float(self.field_offset)
+        if d == 0.0:
+            return B
+        G = np.broadcast_to(self.gradient, tip_frame.shape[:-2] + (3, 3))
+        return B + d * np.einsum('...ik,...k->...i', G, tip_frame[..., :, 0])
 
     def wrench(self, tip_frame: np.ndarray):
-        """(μ, F, M) for tip frames (B, 3, 3); B, G broadcast (3,) / (B, 3)."""
+        """(μ, F, M) for tip frames (B, 3, 3), the wrench at the tip; B, G broadcast (3,) / (B, 3)."""
         mu = self.dipole_moment * (tip_frame @ np.asarray(self.direction, dtype=float))
-        B = np.broadcast_to(self.field, mu.shape)
+        B = self.centre_field(tip_frame)
         G = np.broadcast_to(self.gradient, mu.shape[:-1] + (3, 3))
         F = np.einsum('...l,...lk->...k', mu, G) + self.mass * np.asarray(self.gravity)   # Eq. 25, 27
         M = cross(mu, B)                                                                   # Eq. 26, 28
+        if self.offset:
+            M = M + float(self.offset) * cross(tip_frame[..., :, 0], F)     # F acts at the centre
         return mu, F, M
 
 
@@ -54,12 +75,14 @@ class Fixture:
 @dataclass
 class Loads:
     """Known loads fixed in space at the load points, (B, n_seg, 3) or (n_seg, 3); a magnetic tip;
-    fixtures."""
+    fixtures; forces fixed in space at every joint point (n_pts, 3), one case (the tube's weight:
+    :func:`link_weights`)."""
 
     forces: np.ndarray | None = None
     moments: np.ndarray | None = None
     magnet: MagneticTip | None = None
     fixtures: list = field(default_factory=list)
+    point_forces: np.ndarray | None = None
 
     def batch_size(self) -> int:
         """Number of cases the batched arrays hold (1 when nothing is batched)."""
@@ -77,9 +100,10 @@ class Loads:
         mag = None
         if self.magnet is not None:
             m = self.magnet
-            mag = MagneticTip(sel(m.field, 2), sel(m.gradient, 3), m.dipole_moment, m.mass, m.gravity, m.direction)
+            mag = MagneticTip(sel(m.field, 2), sel(m.gradient, 3), m.dipole_moment, m.mass, m.gravity, m.direction,
+                              m.offset, m.field_offset)
         return Loads(sel(self.forces, 3), sel(self.moments, 3), mag,
-                     [Fixture(f.point, sel(f.position, 2), f.held) for f in self.fixtures])
+                     [Fixture(f.point, sel(f.position, 2), f.held) for f in self.fixtures], self.point_forces)
 
     def scaled(self, alpha: float, straight_points: np.ndarray) -> 'Loads':
         """Loads × α and fixture targets moved from the straight configuration (continuation)."""
@@ -87,11 +111,27 @@ class Loads:
         if self.magnet is not None:
             m = self.magnet
             mag = MagneticTip(alpha * np.asarray(m.field), alpha * np.asarray(m.gradient), m.dipole_moment,
-                              alpha * m.mass, m.gravity, m.direction)
+                              alpha * m.mass, m.gravity, m.direction, m.offset, m.field_offset)
         fx = [Fixture(f.point, (1 - alpha) * straight_points[f.point] + alpha * np.asarray(f.position), f.held)
               for f in self.fixtures]
         return Loads(None if self.forces is None else alpha * np.asarray(self.forces),
-                     None if self.moments is None else alpha * np.asarray(self.moments), mag, fx)
+                     None if self.moments is None else alpha * np.asarray(self.moments), mag, fx,
+                     None if self.point_forces is None else alpha * np.asarray(self.point_forces))
+
+
+def link_weights(chain: Chain, linear_density: float, gravity) -> np.ndarray | None:
+    """The tube's own weight as forces at the joint points (n_pts, 3): each rigid link of length l
+    carries ρ l g, half at each of its ends (its torque about any proximal joint is exactly that
+    of the weight at the link's centre). None for ρ = 0."""
+    rho = float(linear_density)
+    if not (math.isfinite(rho) and rho >= 0):
+        raise ValueError(f'linear density must be finite and ≥ 0, got {linear_density}')
+    if rho == 0.0:
+        return None
+    w = np.zeros(chain.link_len.size + 1)
+    w[:-1] += 0.5 * chain.link_len
+    w[1:] += 0.5 * chain.link_len
+    return rho * w[:, None] * np.asarray(gravity, dtype=float)[None, :]
 
 
 @dataclass
@@ -190,7 +230,8 @@ class Equilibrium:
             self._mag = (np.asarray(mg.field, dtype=float).ravel().tolist(),
                          np.asarray(mg.gradient, dtype=float).reshape(3, 3).tolist(), float(mg.dipole_moment),
                          (float(mg.mass) * np.asarray(mg.gravity, dtype=float).ravel()).tolist(),
-                         [float(v) for v in mg.direction])
+                         [float(v) for v in mg.direction], float(mg.offset), float(mg.offset) - float(mg.field_offset))
+        self._W = None if ld.point_forces is None else np.asarray(ld.point_forces, dtype=float).reshape(-1, 3).tolist()
         self._inv_L = 1.0 / self.chain.total_length
 
     def residual_scalar(self, z):
@@ -211,27 +252,49 @@ class Equilibrium:
             f[1] += l1 * h1[1] + l2 * h2[1]
             f[2] += l1 * h1[2] + l2 * h2[2]
         if self._mag is not None:              # Eqs. 25–28 with μ = |μ| R_tip d (d = e1 unless tilted)
-            B, G, mu_abs, mg, (d0, d1, d2) = self._mag
+            B, G, mu_abs, mg, (d0, d1, d2), h, dh = self._mag
             tx, ty, tz = frames[-1]
             mu = tuple(mu_abs * (d0 * tx[k] + d1 * ty[k] + d2 * tz[k]) for k in range(3))
+            if dh:                             # the field at the magnet's centre: B + (h − e) G x
+                B = [B[i] + dh * (G[i][0] * tx[0] + G[i][1] * tx[1] + G[i][2] * tx[2]) for i in range(3)]
             f, mo = F[-1], M[-1]
+            fm = [mu[0] * G[0][k] + mu[1] * G[1][k] + mu[2] * G[2][k] + mg[k] for k in range(3)]
             for k in range(3):
-                f[k] += mu[0] * G[0][k] + mu[1] * G[1][k] + mu[2] * G[2][k] + mg[k]
+                f[k] += fm[k]
             mo[0] += mu[1] * B[2] - mu[2] * B[1]
             mo[1] += mu[2] * B[0] - mu[0] * B[2]
             mo[2] += mu[0] * B[1] - mu[1] * B[0]
+            if h:                              # the force acts at the centre: + h x × F
+                mo[0] += h * (tx[1] * fm[2] - tx[2] * fm[1])
+                mo[1] += h * (tx[2] * fm[0] - tx[0] * fm[2])
+                mo[2] += h * (tx[0] * fm[1] - tx[1] * fm[0])
         # distal sums of the spatial wrench (Eq. 13 summed as in Eq. 15), tip to base
         lp = ch.load_point_index
-        Fs, Ms = [None] * m, [None] * m
         fx = fy = fz = mx = my = mz = 0.0
-        for k in range(m - 1, -1, -1):
-            (Px, Py, Pz), (a, b, c), (d, e, g) = pts[lp[k]], F[k], M[k]
-            fx, fy, fz = fx + a, fy + b, fz + c
-            mx, my, mz = mx + d + Py * c - Pz * b, my + e + Pz * a - Px * c, mz + g + Px * b - Py * a
-            Fs[k], Ms[k] = (fx, fy, fz), (mx, my, mz)
+        if self._W is None:
+            Fs, Ms = [None] * m, [None] * m
+            for k in range(m - 1, -1, -1):
+                (Px, Py, Pz), (a, b, c), (d, e, g) = pts[lp[k]], F[k], M[k]
+                fx, fy, fz = fx + a, fy + b, fz + c
+                mx, my, mz = mx + d + Py * c - Pz * b, my + e + Pz * a - Px * c, mz + g + Px * b - Py * a
+                Fs[k], Ms[k] = (fx, fy, fz), (mx, my, mz)
+            sums = [(Fs[k], Ms[k]) for k in ch.seg_of_dof]
+        else:                                  # with forces at every joint point: sums over the points beyond
+            seg_at = {int(i): k for k, i in enumerate(lp)}
+            cum = [None] * len(pts)
+            for p in range(len(pts) - 1, 0, -1):
+                (Px, Py, Pz), (a, b, c) = pts[p], self._W[p]
+                d = e = g = 0.0
+                k = seg_at.get(p)
+                if k is not None:
+                    a, b, c = a + F[k][0], b + F[k][1], c + F[k][2]
+                    d, e, g = M[k]
+                fx, fy, fz = fx + a, fy + b, fz + c
+                mx, my, mz = mx + d + Py * c - Pz * b, my + e + Pz * a - Px * c, mz + g + Px * b - Py * a
+                cum[p] = ((fx, fy, fz), (mx, my, mz))
+            sums = [cum[int(p) + 1] for p in np.repeat(ch.point_of_joint, 2)]
         r = [0.0] * len(x)
-        for j, k in enumerate(ch.seg_of_dof):          # τ_j = a_j · (Mo − r_j × Fo)
-            (fx, fy, fz), (mx, my, mz) = Fs[k], Ms[k]
+        for j, ((fx, fy, fz), (mx, my, mz)) in enumerate(sums):   # τ_j = a_j · (Mo − r_j × Fo)
             (qx, qy, qz), (ax, ay, az) = origins[j], axes[j]
             tau = (ax * (mx - qy * fz + qz * fy) + ay * (my - qz * fx + qx * fz) + az * (mz - qx * fy + qy * fx))
             r[j] = (self._K_list[j] * x[j] - tau) / self._K_list[j]
@@ -266,6 +329,11 @@ class Equilibrium:
             tau, dtau = ch.joint_torques(kin, F, M)
         else:
             tau = ch.joint_torques_only(kin, F, M)
+        if loads.point_forces is not None:          # the tube's weight at the joint points
+            tau_w, dtau_w = ch.point_torques(kin, loads.point_forces)
+            tau = tau + tau_w
+            if jacobian:
+                dtau = dtau + dtau_w
         r = np.empty((B, self.n_unknowns))
         r[:, :n] = ch.stiffness * theta - tau
         for k, f in enumerate(fix):
@@ -278,8 +346,17 @@ class Equilibrium:
         Jtt = self._K - dtau
         if mag is not None:  # the dipole turns with every joint: ∂μ/∂Θ_i = a_i × μ
             dmu = cross(A, mu[:, None, :])
-            dM = cross(dmu, np.asarray(mag.field)[..., None, :])
-            dF = dmu @ np.broadcast_to(mag.gradient, (B, 3, 3))
+            Gm = np.broadcast_to(mag.gradient, (B, 3, 3))
+            dM = cross(dmu, mag.centre_field(kin.tip_frame)[..., None, :])
+            dF = dmu @ Gm
+            h, dh = float(mag.offset), float(mag.offset) - float(mag.field_offset)
+            if h or dh:      # a finite magnet: ∂x/∂Θ_i = a_i × x; B_c = B + (h − e) G x; M += h x × F
+                xt = kin.tip_frame[..., :, 0]
+                dx = cross(A, xt[:, None, :])
+                if dh:
+                    dM = dM + dh * cross(mu[:, None, :], dx @ np.swapaxes(Gm, 1, 2))
+                if h:
+                    dM = dM + h * (cross(dx, Fm[:, None, :]) + cross(xt[:, None, :], dF))   # Fm with the weight
             C = cross(A, kin.tip[:, None, :] - Q)
             Jtt -= A @ np.swapaxes(dM, 1, 2) + C @ np.swapaxes(dF, 1, 2)   # a_j·∂M_i + (a_j × (p − r_j))·∂F_i
         J[:, :n, :n] = Jtt

@@ -16,8 +16,11 @@ needs:
   beyond it along the link's axis x_I, so ∂τ_j/∂l_I = a_j · (x_I × Σ_{k ≥ seg(I)} F_k) for links
   distal to joint j, and a fixture row moves by Hᵀ x_I for links proximal to its load point.
 - ``d_actuation()``: p = (B (3), G (9, row-major: index 3 i + j for ∂B_i/∂x_j), F (3) a force
-  fixed in space at the tip). μ is fixed by Θ, so only the joint rows depend on p (Eqs. 25–28):
+  fixed in space at the tip). (A finite magnet: G also moves the field at its centre and its
+  force acts h beyond the tip, the terms in the code.) μ is fixed by Θ, so only the joint rows depend on p (Eqs. 25–28):
   ∂τ_j/∂B = (a_j × μ)ᵀ, ∂τ_j/∂G_ik = μ_i (a_j × (p_tip − r_j))_k, ∂τ_j/∂F = (a_j × (p_tip − r_j))ᵀ.
+- ``d_magnet()``: p = (|μ|, t_y, t_z, m), the magnet's parameters (`prb calibrate`'s): through
+  μ = |μ| R_tip d(t) and the weight, the joint rows move by −(a_j · ∂M + (a_j × (p_tip − r_j)) · ∂F).
 - ``d_point_forces(points, directions)``: p = λ, the components of forces H λ fixed in space at
   load points: ∂τ_j/∂λ = D_jk (a_j × (P_k − r_j))ᵀ H (joint j feels the loads distal to it).
 
@@ -151,10 +154,47 @@ class EquilibriumSensitivity:
         """∂G/∂p (B, N, 15) for p = (B, G row-major, F at the tip) (module docstring); fixture rows 0."""
         n = self.n_dof
         mu, C = self.dipole(), self.tip_lever()
+        aμ = cross(self.kin.axes, mu[:, None, :])
         dG = np.zeros((self.batch, self.eq.n_unknowns, 15))
-        dG[:, :n, 0:3] = -cross(self.kin.axes, mu[:, None, :])                             # −(a_j × μ)ᵀ
-        dG[:, :n, 3:12] = -(mu[:, None, :, None] * C[:, :, None, :]).reshape(self.batch, n, 9)  # −μ_i C_jk
+        dG[:, :n, 0:3] = -aμ                                                                # −(a_j × μ)ᵀ
+        mag = self.loads.magnet
+        h, dh = float(mag.offset), float(mag.offset) - float(mag.field_offset)
+        Cg = C
+        if h:           # a finite magnet: its force acts h beyond the tip, lever C_j + h a_j × x
+            Cg = C + h * cross(self.kin.axes, self.kin.tip_frame[:, None, :, 0])
+        dGG = mu[:, None, :, None] * Cg[:, :, None, :]                                      # μ_i C_jk
+        if dh:          # and the field at its centre B + (h − e) G x: (a_j × μ)_i (h − e) x_k
+            dGG = dGG + dh * aμ[:, :, :, None] * self.kin.tip_frame[:, None, None, :, 0]
+        dG[:, :n, 3:12] = -dGG.reshape(self.batch, n, 9)
         dG[:, :n, 12:15] = -C
+        return dG
+
+    MAGNET_NAMES = ('dipole_moment', 'dipole_tilt_y', 'dipole_tilt_z', 'magnet_mass')
+
+    def d_magnet(self) -> np.ndarray:
+        """∂G/∂p (B, N, 4) for the magnet's own parameters p = (|μ|, t_y, t_z, m) (what `prb
+        calibrate` estimates; μ = |μ| R_tip d, d = R_y(t_y) R_z(t_z) e1): with ∂μ, the tip load moves
+        by ∂F = Gᵀ ∂μ (+ g ∂m), ∂M = ∂μ × B_c + h x × ∂F (B_c the field at the magnet's centre h
+        beyond the tip), and the joint rows by −(a_j · ∂M + C_j · ∂F); fixture rows 0."""
+        mag = self.loads.magnet
+        if mag is None:
+            raise ValueError('the loads have no magnetic tip')
+        kin, n, Bn = self.kin, self.n_dof, self.batch
+        R = kin.tip_frame
+        d = np.asarray(mag.direction, dtype=float)
+        tz = float(np.arcsin(np.clip(d[1], -1.0, 1.0)))
+        ty = float(np.arctan2(-d[2], d[0]))
+        cy, sy, cz, sz = np.cos(ty), np.sin(ty), np.cos(tz), np.sin(tz)
+        dd = np.array([d, [-sy * cz, 0.0, -cy * cz], [-cy * sz, cz, sy * sz]])   # ∂d/∂(|μ|·, t_y, t_z), rows
+        dmu = np.einsum('bij,pj->bpi', R, dd) * np.array([1.0, mag.dipole_moment, mag.dipole_moment])[None, :, None]
+        G = np.broadcast_to(mag.gradient, (Bn, 3, 3))
+        dF = np.concatenate([dmu @ G, np.broadcast_to(np.asarray(mag.gravity, float), (Bn, 1, 3))], axis=1)  # (B, 4, 3)
+        Bc = mag.centre_field(R)
+        dM = np.concatenate([cross(dmu, Bc[:, None, :]), np.zeros((Bn, 1, 3))], axis=1)
+        if mag.offset:
+            dM = dM + float(mag.offset) * cross(R[:, None, :, 0], dF)
+        dG = np.zeros((Bn, self.eq.n_unknowns, 4))
+        dG[:, :n] = -(kin.axes @ np.swapaxes(dM, 1, 2) + self.tip_lever() @ np.swapaxes(dF, 1, 2))
         return dG
 
     def d_point_forces(self, points, directions=None) -> np.ndarray:

@@ -27,6 +27,12 @@ PARAMS = [
     Param('dipole_moment', catheter.DIPOLE_MOMENT, '|μ| of the tip magnet (along the tip x axis)', (0.0, 100.0),
           unit='A m^2'),
     Param('magnet_mass', catheter.MAGNET_MASS, 'tip magnet mass (four 0.38 g rings)', (0.0, 1.0), unit='kg'),
+    Param('magnet_length', 0.0, 'beyond the paper: the magnet a rigid body of this length over the end of the tube '
+          f'(the PRB models the flexible L − magnet_length; the magnet\'s force and weight at its centre; field and '
+          f'gradient taken as measured at the tube end); 0 = the paper\'s point magnet (the catheter: '
+          f'{catheter.MAGNET_LENGTH:g} m)', (0.0, 1.0), unit='m'),
+    Param('tube_linear_density', 0.0, "beyond the paper: the tube's own weight per length, as link weights; 0 = "
+          f'none, as in the paper (the catheter: {catheter.TUBE_LINEAR_DENSITY:g} kg/m)', (0.0, 100.0), unit='kg/m'),
     Param('gravity', list(catheter.GRAVITY), 'gravity in world', (-100.0, 100.0), unit='m/s^2', size=3),
     Param('base_pose', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 'prb_base in world [x,y,z,qx,qy,qz,qw]', **POSE7),
     Param('field_timeout', 0.5, 'a field older than this is stale in diagnostics', (0.0, 3600.0), unit='s'),
@@ -65,7 +71,8 @@ PARAMS = [
 # parameters that are not part of the manipulator model (a change does not rebuild it)
 NOT_MODEL = {'field_timeout', 'marker_force_scale', 'marker_rate', 'diagnostics_period', 'tracked_shape_timeout'}
 # the estimator's own estimation settings (not shared with tip_controller_node's model)
-ESTIMATION = {'mode', 'constraint_sigma', 'shape_sigma', 'shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma',
+# (magnet_length and tube_linear_density: not yet in the tip controller's model)
+ESTIMATION = {'magnet_length', 'tube_linear_density', 'mode', 'constraint_sigma', 'shape_sigma', 'shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma',
               'stiffness_sigma', 'tracked_shape_offset'}
 
 

@@ -54,10 +54,10 @@ PARAMS = [
     Param('lab.dipole_tilt_max_deg', 3.0, 'magnetisation tilted from the tube axis by up to this', (0.0, 45.0),
           read_only=True, unit='deg'),
     Param('lab.magnet_mass_rel', 0.05, 'magnet mass: nominal × (1 ± this), uniform', (0.0, 0.9), read_only=True),
-    Param('lab.magnet_length', 0.008, 'the magnet is a rigid body of this length over the end of the tube '
+    Param('lab.magnet_length', catheter.MAGNET_LENGTH, 'the magnet is a rigid body of this length over the end of the tube '
           '(4 rings × 2 mm); field, magnetic force and its weight at its centre', (0.0, 0.05), read_only=True,
           unit='m'),
-    Param('lab.tube_linear_density', 2.03e-3, "the tube's own weight per length (PEBAX 1010 kg/m³, OD 2, ID 1.2 mm)",
+    Param('lab.tube_linear_density', catheter.TUBE_LINEAR_DENSITY, "the tube's own weight per length (PEBAX 1010 kg/m³, OD 2, ID 1.2 mm)",
           (0.0, 1.0), read_only=True, unit='kg/m'),
     Param('lab.coil_loop_radius', 0.03, 'coils are Biot–Savart loop packs of this mean radius', (1e-3, 0.5),
           read_only=True, unit='m'),

@@ -20,6 +20,8 @@
     contact_arc_lengths: [0.03, 0.06]   # m; arc length of each fixture from the base (base to tip)
     dipole_moment: 0.176   # A m^2; |μ| of the tip magnet (along the tip x axis)
     magnet_mass: 0.00152   # kg; tip magnet mass (four 0.38 g rings)
+    magnet_length: 0.0   # m; beyond the paper: the magnet a rigid body of this length over the end of the tube (the PRB models the flexible L − magnet_length; the magnet's force and weight at its centre; field and gradient taken as measured at the tube end); 0 = the paper's point magnet (the catheter: 0.008 m)
+    tube_linear_density: 0.0   # kg/m; beyond the paper: the tube's own weight per length, as link weights; 0 = none, as in the paper (the catheter: 0.00203 kg/m)
     gravity: [0.0, 0.0, -9.81]   # m/s^2; gravity in world
     base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # m, quaternion; prb_base in world [x,y,z,qx,qy,qz,qw]
     field_timeout: 0.5   # s; a field older than this is stale in diagnostics
@@ -37,5 +39,6 @@
     tracked_shape_offset: [0.0, 0.0, 0.0]   # m; fused mode: offset added to every tracked point (camera registration, from `prb calibrate`)
     field_sigma: 0.02   # fused mode: relative 1-sigma error of the field and gradient (coil model, |μ|), in the force covariance
     stiffness_sigma: 0.03   # fused mode: relative 1-sigma error of EI (after calibration), in the force covariance
+    calibration_covariance: []   # fused mode: covariance (5×5 row-major, 25 values) of the calibrated (relative EI, |μ| A m², tilt_y rad, tilt_z rad, magnet mass kg) from `prb calibrate`, in the force covariance (replaces stiffness_sigma); [] = not used
     dipole_tilt: [0.0, 0.0]   # rad; tilt of the dipole from the tip x axis: rotation about the tip y, then z (from `prb calibrate`)
     tracked_shape_timeout: 0.5   # s; tracked_shape mode: a measured shape older than this is not used

@@ -96,6 +96,13 @@ class CalibrationResult:
             return None
         return np.array([self.values[n] for n in REGISTRATION_NAMES])
 
+    def model_covariance(self) -> np.ndarray:
+        """The covariance (5, 5) of (relative EI, |μ|, t_y, t_z, m): the estimator's
+        `calibration_covariance` (its stiffness relative to the calibrated value)."""
+        D = np.diag([1.0 / self.values['stiffness_scale'], 1.0, 1.0, 1.0, 1.0])
+        C = D @ np.asarray(self.covariance)[:5, :5] @ D
+        return 0.5 * (C + C.T)
+
     def node_values(self, nominal_youngs: float) -> dict:
         """estimator_node parameters holding the calibration: the model, EI's relative sigma for
         the covariance, and the shape offset with its (largest) sigma as the per-frame prior."""
@@ -104,7 +111,8 @@ class CalibrationResult:
                'dipole_moment': float(v['dipole_moment']),
                'dipole_tilt': [float(v['dipole_tilt_y']), float(v['dipole_tilt_z'])],
                'magnet_mass': float(v['magnet_mass']),
-               'stiffness_sigma': float(sg['stiffness_scale'] / v['stiffness_scale'])}
+               'stiffness_sigma': float(sg['stiffness_scale'] / v['stiffness_scale']),
+               'calibration_covariance': [float(c) for c in self.model_covariance().ravel()]}
         if self.registration is not None:
             out['tracked_shape_offset'] = [float(x) for x in self.registration]
             out['shape_offset_sigma'] = float(max(sg[n] for n in REGISTRATION_NAMES))

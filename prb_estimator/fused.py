@@ -73,6 +73,9 @@ class Measurements:
     # |μ|) and the joint stiffnesses (EI)
     field_sigma: float = 0.0
     stiffness_sigma: float = 0.0
+    # the calibration's covariance (5, 5) of (relative EI, |μ|, tilt_y, tilt_z, magnet mass), in the
+    # covariance only; replaces stiffness_sigma when given
+    parameter_covariance: np.ndarray | None = None
 
 
 @dataclass
@@ -108,6 +111,11 @@ def validate_measurements(meas: Measurements, n_contacts: int) -> None:
         v = getattr(meas, name)
         if not (math.isfinite(v) and v >= 0):
             raise ValueError(f'{name} must be finite and ≥ 0, got {v}')
+    if meas.parameter_covariance is not None:
+        C = np.asarray(meas.parameter_covariance, dtype=float)
+        if C.shape != (5, 5) or not np.all(np.isfinite(C)) or not np.allclose(C, C.T, rtol=1e-9, atol=1e-30) \
+                or np.linalg.eigvalsh(C).min() < -1e-12 * max(np.abs(C).max(), 1e-300):
+            raise ValueError('parameter covariance must be a finite, symmetric, positive semi-definite 5×5 matrix')
     if meas.tracked_shape is not None:
         P = np.asarray(meas.tracked_shape, dtype=float)
         if P.ndim != 2 or P.shape[1] != 3 or len(P) < 5 or not np.all(np.isfinite(P)):
@@ -325,8 +333,9 @@ class FusedEstimator:
 
     def _load_columns(self, eq: Equilibrium, meas: Measurements, x: np.ndarray, n_hard: int):
         """Extra unknowns for the covariance only: the relative errors of the field and gradient
-        (one scale each, 1σ = field_sigma) and of the joint stiffnesses (1σ = stiffness_sigma),
-        as columns of the hard rows (∂g/∂p from the one equilibrium sensitivity) with unit priors."""
+        (one scale each, 1σ = field_sigma) and of the joint stiffnesses (1σ = stiffness_sigma), or
+        the calibration's parameters with their covariance (EI, |μ|, tilt, mass), as columns of the
+        hard rows (∂g/∂p from the one equilibrium sensitivity) with unit priors."""
         cols = []
         n = self.chain.n_dof
         if meas.field_sigma > 0 and eq.loads.magnet is not None:
@@ -337,7 +346,16 @@ class FusedEstimator:
                 c = np.zeros(n_hard)
                 c[:n] = (dG[:, part] @ p[part]) * eq.row_scale[:n] * meas.field_sigma
                 cols.append(c)
-        if meas.stiffness_sigma > 0:                        # K → (1 + ε) K: scaled row Θ − τ/K gains ε τ/K = ε Θ
+        if meas.parameter_covariance is not None:           # the calibration's (ε_EI, |μ|, t_y, t_z, m)
+            dG = np.zeros((n_hard, 5))
+            dG[:n, 0] = x[:n]                               # K → (1 + ε) K: the scaled row gains ε Θ
+            if eq.loads.magnet is not None:
+                sens = EquilibriumSensitivity(self.chain, eq.loads, x[None])
+                dG[:n, 1:] = sens.d_magnet()[0][:n] * eq.row_scale[:n, None]
+            C = np.asarray(meas.parameter_covariance, dtype=float)
+            w, V = np.linalg.eigh(0.5 * (C + C.T))
+            cols += list((dG @ (V * np.sqrt(np.clip(w, 0.0, None)))).T)   # p = V √w u, u ~ N(0, I)
+        elif meas.stiffness_sigma > 0:                      # K → (1 + ε) K: scaled row Θ − τ/K gains ε τ/K = ε Θ
             c = np.zeros(n_hard)
             c[:n] = x[:n] * meas.stiffness_sigma
             cols.append(c)

@@ -21,11 +21,15 @@ import numpy as np
 import yaml
 
 from prb_estimator import lab_graph
+from prb_estimator.model import catheter
 
 FUSED_NS = 'fused'
 PAPER = {'force_mN': {'F1y': 140.0, 'F1z': 27.0, 'F2y': 45.0, 'F2z': 32.0}, 'force_mN_mean': 61.0,
          'shape_mm': 1.2}           # Sec. 4.3: reaction-force mean errors and shape error (Eq. 29 per point)
 INPUTS = ('field', 'field_gradient', 'constraints', 'tracker/shape')
+# what a lab knows of its catheter beyond the paper's model (nominal: the datasheet's magnet length,
+# the tube weighed), for the calibration and the fused estimator; never the drawn truth
+LAB_MODEL = {'magnet_length': catheter.MAGNET_LENGTH, 'tube_linear_density': catheter.TUBE_LINEAR_DENSITY}
 
 
 def recorded_topics() -> list:
@@ -42,7 +46,7 @@ def fused_estimator_spec(prb_set: str, contacts, calibrated: dict) -> lab_graph.
     """estimator_node in namespace `fused`, mode fused, over the nominal config with the
     calibration; its inputs remapped to the lab's (root) topics."""
     params = {'base_pose': list(lab_graph.BASE_POSE), 'prb_set': prb_set,
-              'contact_arc_lengths': [float(s) for s in contacts], 'mode': 'fused', **calibrated}
+              'contact_arc_lengths': [float(s) for s in contacts], 'mode': 'fused', **LAB_MODEL, **calibrated}
     spec = lab_graph.NodeSpec('estimator_node', namespace=FUSED_NS, params=params,
                               remaps={t: '/' + t for t in INPUTS})
     spec.values()                                   # checked by the one loader, as the node will
@@ -56,7 +60,8 @@ def calibrate_bag(bag: Path, out: Path, prb_set: str, contacts, quiet: bool) -> 
     argv = ['calibrate', str(bag), '--out', str(out / 'calibrated.yaml'), '--report', str(out / 'calibration.json'),
             '--frame-topic', 'calibration/frame', '--param', f'prb_set:={prb_set}',
             '--param', f'base_pose:={list(lab_graph.BASE_POSE)}',
-            '--param', f'contact_arc_lengths:={[float(s) for s in contacts]}'] + (['--quiet'] if quiet else [])
+            '--param', f'contact_arc_lengths:={[float(s) for s in contacts]}'] + \
+        [a for k, v in LAB_MODEL.items() for a in ('--param', f'{k}:={v}')] + (['--quiet'] if quiet else [])
     args = build_parser().parse_args(argv)
     code = args._main(args)
     if code not in (0, 1):

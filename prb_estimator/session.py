@@ -230,6 +230,7 @@ class FusedMode(ConstraintsMode):
         self.constraint_sigma, self.shape_sigma = self.sigmas(settings)
         self.uncertainty = self.uncertainties(settings)
         self.shape_offset = self.offset(settings)
+        self.parameter_covariance = self.calibration_covariance(settings)
         self.fused = FusedEstimator(self.config, self.options)
 
     # the tracked shape's registration priors (m, rad) and the relative load / EI sigmas of the
@@ -261,11 +262,26 @@ class FusedMode(ConstraintsMode):
             raise ValueError(f'tracked_shape_offset must be three finite values (m), got {t.tolist()}')
         return t
 
+    @staticmethod
+    def calibration_covariance(settings):
+        c = list(settings.values.get('calibration_covariance', []) or [])
+        if not c:
+            return None
+        C = np.asarray(c, dtype=float)
+        if C.size != 25 or not np.all(np.isfinite(C)):
+            raise ValueError(f'calibration_covariance must be 25 finite values (5×5), got {C.size}')
+        C = C.reshape(5, 5)
+        if not np.allclose(C, C.T, rtol=1e-6, atol=1e-30) or np.linalg.eigvalsh(0.5 * (C + C.T)).min() < \
+                -1e-9 * np.abs(C).max():
+            raise ValueError('calibration_covariance must be symmetric positive semi-definite')
+        return C
+
     @classmethod
     def check(cls, settings) -> None:
         cls.sigmas(settings)
         cls.uncertainties(settings)
         cls.offset(settings)
+        cls.calibration_covariance(settings)
 
     def waiting_for(self, inputs):
         if self.config.contact_arc_lengths and inputs.constraints is None and inputs.tracked is None:
@@ -288,7 +304,7 @@ class FusedMode(ConstraintsMode):
         if tracked is not None:
             tracked = tracked + self.shape_offset          # the calibrated registration
         return Measurements(B, G, contacts, tracked, self.shape_sigma if tracked is not None else 0.0,
-                            **self.uncertainty)
+                            parameter_covariance=self.parameter_covariance, **self.uncertainty)
 
 
 MODES: dict[str, type[EstimationMode]] = {}

@@ -75,7 +75,14 @@ def test_prb_calibrate_writes_a_params_file_the_estimator_loads(calibration_bag,
         assert d['sigmas'][n] == pytest.approx(ref.sigmas[n], rel=1e-4)
     got = yaml.safe_load(out.read_text())['/**/estimator_node']['ros__parameters']
     assert set(got) == {'youngs_modulus', 'dipole_moment', 'dipole_tilt', 'magnet_mass', 'stiffness_sigma',
-                        'tracked_shape_offset', 'shape_offset_sigma', 'shape_rotation_sigma'}
+                        'tracked_shape_offset', 'shape_offset_sigma', 'shape_rotation_sigma', 'calibration_covariance'}
+    # the model's covariance for the estimator: relative EI, |μ|, tilt, mass (the report's first 5×5)
+    C = np.reshape(got['calibration_covariance'], (5, 5))
+    S = np.asarray(d['covariance'])[:5, :5]
+    s = ref.values['stiffness_scale']
+    np.testing.assert_allclose(C[1:, 1:], S[1:, 1:], rtol=1e-6, atol=0)
+    np.testing.assert_allclose(C[0, 0], S[0, 0] / s ** 2, rtol=1e-6)
+    np.testing.assert_allclose(C[0, 1:], S[0, 1:] / s, rtol=1e-6, atol=1e-30)
     np.testing.assert_allclose(got['tracked_shape_offset'], ref.registration, atol=1e-12)
     assert 0 < got['shape_offset_sigma'] < 0.1e-3                       # far tighter than the 0.5 mm prior
     assert got['stiffness_sigma'] == pytest.approx(ref.sigmas['stiffness_scale'] / ref.values['stiffness_scale'])

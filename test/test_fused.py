@@ -194,3 +194,39 @@ def test_load_uncertainty_adds_the_sensitivity_of_the_estimate(truth):
             np.testing.assert_allclose(est.contact_forces, base.contact_forces, atol=1e-12)
             ratio = (np.diagonal(est.force_covariance, axis1=1, axis2=2)[:, 1:] - var0) / (fvar * sig ** 2)
             assert np.all((lo < ratio) & (ratio < hi)), (attr, sig, ratio)
+
+
+def test_calibration_covariance_adds_the_sensitivity_of_the_estimate(truth):
+    """The calibration's covariance of (relative EI, |μ|, t_y, t_z, m) enters the force covariance
+    through ∂g/∂p of the one sensitivity (d_magnet). For a tight variance of one parameter the
+    variance added is (∂F/∂p · σ)², ∂F/∂p from finite differences of whole estimates with the
+    parameter changed, here with the finite magnet and the tube's weight modelled (issue 15)."""
+    import copy
+    import dataclasses
+    from prb_estimator.manipulator import dipole_direction
+    cfg = dataclasses.replace(config(), magnet_length=0.008, tube_linear_density=2.03e-3)
+    meas = measurements(truth, np.random.default_rng(1), 0.2e-3, 0.1e-3)
+    base = FusedEstimator(cfg).estimate(meas)
+    assert base.converged
+    var0 = np.diagonal(base.force_covariance, axis1=1, axis2=2)[:, 1:]
+    changed = {1: lambda d: dataclasses.replace(cfg, dipole_moment=MU + d),
+               2: lambda d: dataclasses.replace(cfg, dipole_direction=dipole_direction(d, 0.0)),
+               3: lambda d: dataclasses.replace(cfg, dipole_direction=dipole_direction(0.0, d)),
+               4: lambda d: dataclasses.replace(cfg, magnet_mass=MASS + d)}
+    for k, (step, sig) in {1: (1e-5, 1e-3), 2: (1e-5, 1e-2), 3: (1e-5, 1e-2), 4: (1e-8, 7.5e-5)}.items():
+        dF = (FusedEstimator(changed[k](step)).estimate(meas).contact_forces - base.contact_forces)[:, 1:] / step
+        C = np.zeros((5, 5))
+        C[k, k] = sig ** 2
+        m = copy.deepcopy(meas)
+        m.parameter_covariance = C
+        est = FusedEstimator(cfg).estimate(m)
+        np.testing.assert_allclose(est.contact_forces, base.contact_forces, atol=1e-12)
+        added = np.diagonal(est.force_covariance, axis1=1, axis2=2)[:, 1:] - var0
+        big = (dF * sig) ** 2 > 0.01 * var0          # components where the parameter matters
+        assert big.any(), (k, dF, var0)
+        ratio = added[big] / (dF * sig)[big] ** 2
+        assert np.all((0.95 < ratio) & (ratio < 1.05)), (k, ratio)     # measured 0.98–1.001
+    with pytest.raises(ValueError, match='positive semi-definite'):
+        bad = copy.deepcopy(meas)
+        bad.parameter_covariance = -np.eye(5)
+        FusedEstimator(cfg).estimate(bad)

@@ -111,3 +111,19 @@ def test_the_field_map_file_holds_only_measurements(tmp_path):
             maps.append(z['field_per_ampere'])
     rel = np.linalg.norm(maps[0] - maps[1], axis=-1) / np.linalg.norm(maps[0], axis=-1)
     assert 0 < np.median(rel) < 0.005                # the probe noise, averaged by the fit
+
+
+def test_the_fused_estimators_model_beyond_the_paper_is_nominal():
+    """The fused estimator's magnet length and tube weight (issue 15) are the catheter's datasheet
+    values, the same for every seed and profile; the sim's truth takes its own from its lab.*
+    parameters (changing those does not reach the estimator)."""
+    import dataclasses
+    from prb_estimator import lab_comparison as lc
+    from prb_estimator.model import catheter
+    assert lc.LAB_MODEL == {'magnet_length': catheter.MAGNET_LENGTH, 'tube_linear_density': catheter.TUBE_LINEAR_DENSITY}
+    spec = lc.fused_estimator_spec('table1', (0.03, 0.06), {'youngs_modulus': 3.1e8})
+    assert {k: spec.params[k] for k in lc.LAB_MODEL} == lc.LAB_MODEL
+    nominal = Nominal(catheter.YOUNGS_MODULUS, catheter.DIPOLE_MOMENT, catheter.MAGNET_MASS)
+    other = dataclasses.replace(LabProfile(), magnet_length=0.006, tube_linear_density=1e-3)
+    t = draw_truth(other, 3, nominal, 6, 2)
+    assert (t.magnet_length, t.linear_density) == (0.006, 1e-3)

@@ -62,6 +62,9 @@ PARAMS = [
           'in the force covariance', (0.0, 1.0)),
     Param('stiffness_sigma', 0.03, 'fused mode: relative 1-sigma error of EI (after calibration), in the force '
           'covariance', (0.0, 1.0)),
+    Param('calibration_covariance', [], 'fused mode: covariance (5×5 row-major, 25 values) of the calibrated '
+          '(relative EI, |μ| A m², tilt_y rad, tilt_z rad, magnet mass kg) from `prb calibrate`, in the force '
+          'covariance (replaces stiffness_sigma); [] = not used', (-1.0, 1.0)),
     Param('dipole_tilt', [0.0, 0.0], 'tilt of the dipole from the tip x axis: rotation about the tip y, then z '
           '(from `prb calibrate`)', (-0.5, 0.5), unit='rad', size=2),
     Param('tracked_shape_timeout', 0.5, 'tracked_shape mode: a measured shape older than this is not used',
@@ -73,7 +76,7 @@ NOT_MODEL = {'field_timeout', 'marker_force_scale', 'marker_rate', 'diagnostics_
 # the estimator's own estimation settings (not shared with tip_controller_node's model)
 # (magnet_length and tube_linear_density: not yet in the tip controller's model)
 ESTIMATION = {'magnet_length', 'tube_linear_density', 'mode', 'constraint_sigma', 'shape_sigma', 'shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma',
-              'stiffness_sigma', 'tracked_shape_offset'}
+              'stiffness_sigma', 'tracked_shape_offset', 'calibration_covariance'}
 
 
 def check_prb(values: dict) -> None:

@@ -29,7 +29,7 @@ from prb_estimator.model import catheter  # noqa: E402
 from prb_estimator.model.params import NAMED, RodSpec  # noqa: E402
 from prb_estimator.screw import quaternion_to_rotation  # noqa: E402
 from prb_estimator.sim.experiment import paper_sequence  # noqa: E402
-from prb_estimator.sim.realism import LabProfile, Nominal, draw_truth  # noqa: E402
+from prb_estimator.sim.realism import LabProfile, Nominal, draw_truth, hall_probe_field_map  # noqa: E402
 from prb_estimator.sim.rig import RigConfig, SimRig  # noqa: E402
 
 CASES = {
@@ -39,6 +39,10 @@ CASES = {
     '+ compliant fixtures': dict(magnet_length=0.0, linear_density=0.0),
     'all three': dict(),
 }
+
+
+TRACKER = dict(stretch=0.0, offset=np.zeros(3), noise=0.1e-3)   # the tracked shape: (1 + κ) r + t + noise
+FUSED = dict(shape_sigma=0.1e-3)
 
 
 def run_case(seed: int, steps: int, overrides: dict, estimator_extra: dict, coil_truth: bool = False):
@@ -54,7 +58,7 @@ def run_case(seed: int, steps: int, overrides: dict, estimator_extra: dict, coil
                            magnet_length=truth.magnet_length, dipole_direction=tuple(truth.dipole_direction),
                            linear_density=truth.linear_density, fixture_compliance=truth.fixture_compliance),
                  coils)
-    est_coils = cfg_coils.dipole_model()
+    est_coils = hall_probe_field_map(truth, cfg_coils, seed) if coil_truth else cfg_coils.dipole_model()
     solver = CurrentSolver(est_coils, cfg_coils.max_current)
     d = truth.dipole_direction
     from prb_estimator.manipulator import dipole_direction
@@ -84,8 +88,8 @@ def run_case(seed: int, steps: int, overrides: dict, estimator_extra: dict, coil
         Bw, Gw = (A_B @ I)[0], (A_G @ I)[0]
         Bb, Gb = R.T @ Bw, R.T @ Gw @ R
         m_pos = Measurements(Bb, Gb, [ContactMeasurement(p, 0.0) for p in targets])
-        track = t.shape + rng.normal(0, 0.1e-3, t.shape.shape)
-        m_fused = Measurements(Bb, Gb, [ContactMeasurement(p, 0.2e-3) for p in measured], track, 0.1e-3,
+        track = t.shape * (1 + TRACKER['stretch']) + TRACKER['offset'] + rng.normal(0, TRACKER['noise'], t.shape.shape)
+        m_fused = Measurements(Bb, Gb, [ContactMeasurement(p, 0.2e-3) for p in measured], track, FUSED['shape_sigma'],
                                shape_offset_sigma=0.5e-3, field_sigma=0.02, stiffness_sigma=0.03)
         for key, fe, m in (('positions', pos_est, m_pos), ('fused', fused, m_fused)):
             e = fe.estimate(m)
@@ -105,14 +109,21 @@ def main(argv=None) -> int:
     ap.add_argument('--steps', type=int, default=40)
     ap.add_argument('--cases', nargs='*', default=None)
     ap.add_argument('--models', nargs='*', default=['paper', 'modelled'])
+    ap.add_argument('--tracker-stretch', type=float, default=0.0)
+    ap.add_argument('--tracker-offset', type=float, nargs=3, default=[0.0, 0.0, 0.0])
+    ap.add_argument('--shape-sigma', type=float, default=0.1e-3)
+    ap.add_argument('--lab-coils', action='store_true', help="the truth's Biot–Savart coils with gain errors, "
+                    'the estimator on the Hall-probe field map')
     a = ap.parse_args(argv)
+    TRACKER.update(stretch=a.tracker_stretch, offset=np.asarray(a.tracker_offset))
+    FUSED.update(shape_sigma=a.shape_sigma)
     models = {'paper': {}, 'modelled': dict(magnet_length=catheter.MAGNET_LENGTH,
                                            tube_linear_density=catheter.TUBE_LINEAR_DENSITY)}
     for name, ov in CASES.items():
         if a.cases and name not in a.cases:
             continue
         for mname in a.models:
-            r = run_case(a.seed, a.steps, ov, models[mname])
+            r = run_case(a.seed, a.steps, ov, models[mname], coil_truth=a.lab_coils)
             print(f'{name:<42} {mname:<9} positions-only {r["positions"]:6.2f} mN   fused {r["fused"]:6.2f} mN   '
                   f'in 2σ {100 * r["inside"]:4.0f} %', flush=True)
     return 0

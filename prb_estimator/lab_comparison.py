@@ -140,7 +140,8 @@ def compare(bag: Path, out: Path, calibrated: dict | None) -> dict:
         'positions-only, uncalibrated': dict(force_truth=_force_mean(pos, 'truth'), force_sensor=_force_mean(pos, 'sensor'),
                                              shape_truth=_shape(pos, 'truth')),
         fused_name: dict(force_truth=_force_mean(fus, 'truth'), force_sensor=_force_mean(fus, 'sensor'),
-                                  shape_truth=_shape(fus, 'truth'), inside_2sigma=cov.inside_2sigma),
+                         shape_truth=_shape(fus, 'truth'), inside_2sigma=cov.inside_2sigma,
+                         mean_sigma=cov.mean_sigma_mN),
         'force sensors': dict(force_truth=float(np.mean(sensors)) if sensors else float('nan')),
         'paper Sec. 4.3 (experiment)': dict(force_sensor=PAPER['force_mN_mean'], shape_tracker=PAPER['shape_mm']),
     }
@@ -150,12 +151,14 @@ def compare(bag: Path, out: Path, calibrated: dict | None) -> dict:
                                            if k[-1] in 'yz' and v.get('est_vs_truth_mN')}
     f = lambda v: '   —  ' if v is None or not np.isfinite(v) else f'{v:6.2f}'   # noqa: E731
     lines = ['Lab comparison on the same run (mean per-axis y/z force error, mN; shape error per point, Eq. 29, mm)',
-             f'{"":<30} {"F vs truth":>10} {"F vs sensor":>11} {"shape vs truth":>14} {"shape vs tracker":>16} {"in 2σ":>6}']
+             f'{"":<30} {"F vs truth":>10} {"F vs sensor":>11} {"shape vs truth":>14} {"shape vs tracker":>16} {"in 2σ":>6}'
+             f' {"mean σ":>7}']
     for name, r in rows.items():
         ins = r.get('inside_2sigma')
         lines.append(f'{name:<30} {f(r.get("force_truth")):>10} {f(r.get("force_sensor")):>11} '
                      f'{f(r.get("shape_truth")):>14} {f(r.get("shape_tracker")):>16} '
-                     f'{"" if ins is None else f"{100 * ins:.0f} %":>6}')
+                     f'{"" if ins is None else f"{100 * ins:.0f} %":>6}'
+                     f'{"" if r.get("mean_sigma") is None else f(r["mean_sigma"]):>8}')
     lines.append('the paper compares its estimate with its sensors and its tracked shape (no truth there); '
                  f'its per-axis force errors: {PAPER["force_mN"]}')
     if calibrated:

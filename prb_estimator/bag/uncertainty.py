@@ -23,6 +23,14 @@ class Coverage:
     errors: np.ndarray = field(repr=False, default=None)   # (samples, contacts, 2) N, estimate − truth, y and z
     sigmas: np.ndarray = field(repr=False, default=None)   # (samples, contacts, 2) N
 
+    @property
+    def mean_sigma_mN(self) -> float:
+        """The mean published 1σ of the counted errors, mN (how wide the 2σ band is)."""
+        if self.sigmas is None or self.errors is None:
+            return float('nan')
+        ok = np.isfinite(self.errors) & np.isfinite(self.sigmas)
+        return 1e3 * float(self.sigmas[ok].mean()) if ok.any() else float('nan')
+
 
 def force_coverage(bag_path, namespace: str = '', max_age: float = 1.0) -> Coverage:
     """Coverage of the estimator in `namespace` against the truth at the root (or the same

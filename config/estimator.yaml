@@ -37,6 +37,7 @@
     shape_offset_sigma: 0.0005   # m; fused mode: prior sigma of an unknown rigid offset of the tracked shape (camera calibration error); 0 = none
     shape_rotation_sigma: 0.0   # rad; fused mode: prior sigma of an unknown small rotation of the tracked shape about the base; 0 = none (against the rod it trades with the PRB error near the clamp)
     tracked_shape_offset: [0.0, 0.0, 0.0]   # m; fused mode: offset added to every tracked point (camera registration, from `prb calibrate`)
+    constraint_offsets: []   # m; fused mode: correction (m, prb_base, 3 values per fixture) added to each measured fixture position (where the fixtures are, from `prb calibrate`); [] = none
     field_sigma: 0.02   # fused mode: relative 1-sigma error of the field and gradient (coil model, |μ|), in the force covariance
     stiffness_sigma: 0.03   # fused mode: relative 1-sigma error of EI (after calibration), in the force covariance
     calibration_covariance: []   # fused mode: covariance (5×5 row-major, 25 values) of the calibrated (relative EI, |μ| A m², tilt_y rad, tilt_z rad, magnet mass kg) from `prb calibrate`, in the force covariance (replaces stiffness_sigma); [] = not used

@@ -44,6 +44,15 @@ UNITS = ('', 'A·m²', 'rad', 'rad', 'kg')
 # 4 mrad bias with no camera error, shape errors 0.19 mm instead of 0.08 mm with it).
 REGISTRATION_NAMES = ('shape_offset_x', 'shape_offset_y', 'shape_offset_z')
 REGISTRATION_UNITS = ('m', 'm', 'm')
+# where the fixtures really are (issue 15): a correction δ_k of each measured fixture position in
+# its two held directions, one for the whole run (the measurement error is the same in every
+# frame), estimated with the parameters when asked; per frame the fixture then keeps only
+# FIXTURE_FRAME_SIGMA (its compliance under the reactions)
+FIXTURE_FRAME_SIGMA = 0.05e-3     # m
+
+
+def fixture_names(n_contacts: int) -> tuple:
+    return tuple(f'fixture_{k + 1}_{a}' for k in range(n_contacts) for a in ('h1', 'h2'))
 
 
 @dataclass
@@ -87,7 +96,15 @@ class CalibrationResult:
 
     @property
     def names(self) -> tuple:
-        return NAMES + (REGISTRATION_NAMES if 'shape_offset_x' in self.values else ())
+        return tuple(self.values)
+
+    @property
+    def fixture_corrections(self) -> np.ndarray | None:
+        """δ (n_contacts, 2) in each fixture's held directions (m), or None when not calibrated."""
+        names = [n for n in self.values if n.startswith('fixture_')]
+        if not names:
+            return None
+        return np.array([self.values[n] for n in names]).reshape(-1, 2)
 
     @property
     def registration(self) -> np.ndarray | None:
@@ -117,6 +134,11 @@ class CalibrationResult:
             out['tracked_shape_offset'] = [float(x) for x in self.registration]
             out['shape_offset_sigma'] = float(max(sg[n] for n in REGISTRATION_NAMES))
             out['shape_rotation_sigma'] = 0.0
+        d = self.fixture_corrections
+        if d is not None:            # held directions y, z of prb_base (the lab's fixtures)
+            out['constraint_offsets'] = [float(v) for dk in d for v in (0.0, dk[0], dk[1])]
+            worst = max(sg[n] for n in self.values if n.startswith('fixture_'))
+            out['constraint_sigma'] = float(math.hypot(worst, FIXTURE_FRAME_SIGMA))
         return out
 
 
@@ -139,7 +161,7 @@ class Calibration:
     not used)."""
 
     def __init__(self, nominal: ManipulatorConfig, frames: list, prior: Prior | None = None,
-                 registration: bool = False):
+                 registration: bool = False, fixtures: bool = False):
         if not frames:
             raise ValueError('calibration needs at least one frame')
         for k, f in enumerate(frames):
@@ -151,9 +173,22 @@ class Calibration:
             if any(f.tracked_shape is None for f in self.frames):
                 raise ValueError('a calibration of the shape registration needs a tracked shape in every frame')
             self.frames = [dataclasses.replace(f, shape_offset_sigma=0.0, shape_rotation_sigma=0.0) for f in self.frames]
-        self.names = NAMES + (REGISTRATION_NAMES if self.registration else ())
+        self.fixtures = bool(fixtures)
+        nc = len(nominal.contact_arc_lengths)
+        if self.fixtures:
+            if nc == 0 or any(c.position is None or c.sigma <= 0 for f in self.frames for c in f.contacts):
+                raise ValueError('a calibration of the fixture positions needs every fixture measured, with a sigma')
+            sig_c = max(c.sigma for f in self.frames for c in f.contacts)     # the measurement's sigma: the prior
+            self.frames = [dataclasses.replace(f, contacts=[dataclasses.replace(c, sigma=min(c.sigma, FIXTURE_FRAME_SIGMA))
+                                                            for c in f.contacts]) for f in self.frames]
+        self.names = NAMES + (REGISTRATION_NAMES if self.registration else ()) + \
+            (fixture_names(nc) if self.fixtures else ())
         self.prior = prior or Prior.around(nominal)
         self.p0, self.s0 = self.prior.arrays(self.registration)
+        if self.fixtures:
+            self.p0 = np.concatenate([self.p0, np.zeros(2 * nc)])
+            self.s0 = np.concatenate([self.s0, np.full(2 * nc, sig_c)])
+        self._n_reg = 3 if self.registration else 0
         if self.p0[0] <= 0 or self.p0[1] < 0 or self.p0[4] < 0:
             raise ValueError('nominal stiffness scale must be positive, |μ| and magnet mass ≥ 0')
         self._warm = [None] * len(self.frames)
@@ -168,7 +203,13 @@ class Calibration:
         out, ok = [], 0
         for k, meas in enumerate(self.frames):
             if self.registration:
-                meas = dataclasses.replace(meas, tracked_shape=register_shape(meas.tracked_shape, p[len(NAMES):]))
+                meas = dataclasses.replace(meas, tracked_shape=register_shape(meas.tracked_shape,
+                                                                              p[len(NAMES):len(NAMES) + 3]))
+            if self.fixtures:
+                d = p[len(NAMES) + self._n_reg:].reshape(-1, 2)
+                meas = dataclasses.replace(meas, contacts=[
+                    dataclasses.replace(c, position=np.asarray(c.position, float) + np.asarray(c.held, float) @ dk)
+                    for c, dk in zip(meas.contacts, d)])
             fe.z = None if self._warm[k] is None else self._warm[k].copy()
             est = fe.estimate(meas, warm=True, covariance=False)
             e = fe.last_residuals
@@ -235,6 +276,7 @@ class Calibration:
 
 
 def calibrate(nominal: ManipulatorConfig, frames: list, prior: Prior | None = None, registration: bool = False,
-              **kw) -> CalibrationResult:
-    """Calibrate from frames (fused-problem Measurements with sensor forces where there are any)."""
-    return Calibration(nominal, frames, prior, registration).solve(**kw)
+              fixtures: bool = False, **kw) -> CalibrationResult:
+    """Calibrate from frames (fused-problem Measurements with sensor forces where there are any);
+    `fixtures`: also where the fixtures are (a correction of their measured positions)."""
+    return Calibration(nominal, frames, prior, registration, fixtures).solve(**kw)

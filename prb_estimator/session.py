@@ -231,6 +231,7 @@ class FusedMode(ConstraintsMode):
         self.uncertainty = self.uncertainties(settings)
         self.shape_offset = self.offset(settings)
         self.parameter_covariance = self.calibration_covariance(settings)
+        self.constraint_offsets = self.fixture_offsets(settings, len(self.config.contact_arc_lengths))
         self.fused = FusedEstimator(self.config, self.options)
 
     # the tracked shape's registration priors (m, rad) and the relative load / EI sigmas of the
@@ -276,12 +277,23 @@ class FusedMode(ConstraintsMode):
             raise ValueError('calibration_covariance must be symmetric positive semi-definite')
         return C
 
+    @staticmethod
+    def fixture_offsets(settings, n: int):
+        d = list(settings.values.get('constraint_offsets', []) or [])
+        if not d:
+            return None
+        D = np.asarray(d, dtype=float)
+        if D.size != 3 * n or not np.all(np.isfinite(D)):
+            raise ValueError(f'constraint_offsets must be 3 finite values per fixture ({3 * n}), got {D.size}')
+        return D.reshape(n, 3)
+
     @classmethod
     def check(cls, settings) -> None:
         cls.sigmas(settings)
         cls.uncertainties(settings)
         cls.offset(settings)
         cls.calibration_covariance(settings)
+        cls.fixture_offsets(settings, len(settings.values.get('contact_arc_lengths', [])))
 
     def waiting_for(self, inputs):
         if self.config.contact_arc_lengths and inputs.constraints is None and inputs.tracked is None:
@@ -299,6 +311,9 @@ class FusedMode(ConstraintsMode):
         nc = len(self.config.contact_arc_lengths)
         if constraints:
             contacts = [ContactMeasurement(p, self.constraint_sigma, h) for p, h in constraints]
+            if self.constraint_offsets is not None and len(contacts) == len(self.constraint_offsets):
+                for c, d in zip(contacts, self.constraint_offsets):     # where the fixtures are (calibrated)
+                    c.position = np.asarray(c.position, dtype=float) + d
         else:
             contacts = [ContactMeasurement(None, 0.0) for _ in range(nc)]
         if tracked is not None:

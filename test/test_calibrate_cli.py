@@ -69,13 +69,15 @@ def test_prb_calibrate_writes_a_params_file_the_estimator_loads(calibration_bag,
     assert code == 0, text
     assert 'calibrating from 6 frame(s)' in text and 'stiffness_scale' in text
     d = json.loads(rep.read_text())
-    ref = calibrate(NOMINAL, frames, Prior.around(NOMINAL), registration=True)   # the frames, not through the bag
-    for n in NAMES + REGISTRATION_NAMES:
+    ref = calibrate(NOMINAL, frames, Prior.around(NOMINAL), registration=True, fixtures=True)   # the frames, not the bag
+    for n in ref.names:
         assert d['values'][n] == pytest.approx(ref.values[n], rel=1e-6, abs=1e-9)
         assert d['sigmas'][n] == pytest.approx(ref.sigmas[n], rel=1e-4)
     got = yaml.safe_load(out.read_text())['/**/estimator_node']['ros__parameters']
     assert set(got) == {'youngs_modulus', 'dipole_moment', 'dipole_tilt', 'magnet_mass', 'stiffness_sigma',
-                        'tracked_shape_offset', 'shape_offset_sigma', 'shape_rotation_sigma', 'calibration_covariance'}
+                        'tracked_shape_offset', 'shape_offset_sigma', 'shape_rotation_sigma', 'calibration_covariance',
+                        'constraint_offsets', 'constraint_sigma'}
+    np.testing.assert_allclose(np.reshape(got['constraint_offsets'], (2, 3))[:, 1:], ref.fixture_corrections, atol=1e-12)
     # the model's covariance for the estimator: relative EI, |μ|, tilt, mass (the report's first 5×5)
     C = np.reshape(got['calibration_covariance'], (5, 5))
     S = np.asarray(d['covariance'])[:5, :5]
@@ -90,7 +92,7 @@ def test_prb_calibrate_writes_a_params_file_the_estimator_loads(calibration_bag,
     assert merged['youngs_modulus'] == pytest.approx(300e6 * ref.values['stiffness_scale'], rel=1e-6)
     assert merged['dipole_tilt'] == pytest.approx([ref.values['dipole_tilt_y'], ref.values['dipole_tilt_z']])
     assert merged['magnet_mass'] == pytest.approx(ref.values['magnet_mass']) and merged['prb_set'] == 'table1'
-    assert np.shape(d['covariance']) == (8, 8)
+    assert np.shape(d['covariance']) == (12, 12)
 
 
 @pytest.mark.parametrize('extra, word', [

@@ -99,3 +99,38 @@ def test_bad_calibration_input():
         calibrate(NOMINAL, [])
     with pytest.raises(ValueError, match='positive sigmas'):
         calibrate(NOMINAL, run(UNPERTURBED, 1, 0)[0], Prior(stiffness_scale=(1.0, 0.0)))
+
+
+def test_calibration_finds_where_the_fixtures_are():
+    """The fixtures measured once with an error (the same in every frame: 0.25 mm at fixture 1 in
+    y, −0.2 mm at fixture 2 in z, against a stated 0.2 mm): calibrated with the fixture
+    corrections, the error is recovered within 0.05 mm, and the forces of held-out frames
+    estimated from the fixtures alone (no tracked shape) improve with the corrected positions."""
+    import dataclasses
+    from prb_estimator.calibration import FIXTURE_FRAME_SIGMA
+
+    err = np.array([[0.0, 0.25e-3, 0.0], [0.0, 0.0, -0.2e-3]])
+
+    def shifted(frames):
+        return [dataclasses.replace(f, contacts=[dataclasses.replace(c, position=c.position + e, sigma=0.2e-3)
+                                                 for c, e in zip(f.contacts, err)]) for f in frames]
+    cal_frames = shifted(run(UNPERTURBED, 8, 5)[0])
+    res = calibrate(NOMINAL, cal_frames, fixtures=True)
+    d = res.fixture_corrections                              # (2, 2): held y, z of each fixture
+    np.testing.assert_allclose(d, -err[:, 1:], atol=0.05e-3)
+    nv = res.node_values(E)
+    assert len(nv['constraint_offsets']) == 6 and FIXTURE_FRAME_SIGMA <= nv['constraint_sigma'] < 0.1e-3
+    held_out, forces = run(UNPERTURBED, 6, 6, phase=0.4)
+    held_out = shifted(held_out)
+
+    def error(cfg, offsets, sigma):
+        fe = FusedEstimator(cfg)
+        out = []
+        for f, F in zip(held_out, forces):
+            m = dataclasses.replace(f, contacts=[ContactMeasurement(c.position + o, sigma) for c, o in
+                                                 zip(f.contacts, offsets)], tracked_shape=None, shape_sigma=0.0)
+            out.append(np.abs(fe.estimate(m).contact_forces - F)[:, 1:].mean())
+        return np.mean(out)
+    before = error(NOMINAL, np.zeros((2, 3)), 0.0)
+    after = error(res.config, np.reshape(nv['constraint_offsets'], (2, 3)), 0.0)
+    assert after < 0.6 * before, (after, before)        # measured 4.3 against 9.2 mN

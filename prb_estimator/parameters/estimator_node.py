@@ -58,6 +58,9 @@ PARAMS = [
           unit='rad'),
     Param('tracked_shape_offset', [0.0, 0.0, 0.0], 'fused mode: offset added to every tracked point (camera '
           'registration, from `prb calibrate`)', (-1.0, 1.0), unit='m', size=3),
+    Param('constraint_offsets', [], 'fused mode: correction (m, prb_base, 3 values per fixture) added to each '
+          'measured fixture position (where the fixtures are, from `prb calibrate`); [] = none', (-1.0, 1.0),
+          unit='m'),
     Param('field_sigma', 0.02, 'fused mode: relative 1-sigma error of the field and gradient (coil model, |μ|), '
           'in the force covariance', (0.0, 1.0)),
     Param('stiffness_sigma', 0.03, 'fused mode: relative 1-sigma error of EI (after calibration), in the force '
@@ -76,7 +79,7 @@ NOT_MODEL = {'field_timeout', 'marker_force_scale', 'marker_rate', 'diagnostics_
 # the estimator's own estimation settings (not shared with tip_controller_node's model)
 # (magnet_length and tube_linear_density: not yet in the tip controller's model)
 ESTIMATION = {'magnet_length', 'tube_linear_density', 'mode', 'constraint_sigma', 'shape_sigma', 'shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma',
-              'stiffness_sigma', 'tracked_shape_offset', 'calibration_covariance'}
+              'stiffness_sigma', 'tracked_shape_offset', 'calibration_covariance', 'constraint_offsets'}
 
 
 def check_prb(values: dict) -> None:

@@ -33,6 +33,9 @@ def add_arguments(p) -> None:
                    help='1-sigma tolerances: relative stiffness, relative |mu|, tilt (deg), relative mass')
     p.add_argument('--no-registration', action='store_true',
                    help='do not estimate the tracked shape\'s offset (camera registration) with the parameters')
+    p.add_argument('--no-fixtures', action='store_true',
+                   help='do not estimate where the fixtures are (a correction of their measured positions, needs '
+                   'the force sensors and a constraint sigma > 0)')
     p.add_argument('--frame-topic', default='experiment/frame',
                    help='the settled-step marks (std_msgs/Header) at which frames are taken')
     p.add_argument('--quiet', action='store_true', help='no progress lines')
@@ -44,7 +47,8 @@ def main(args) -> int:
     from msg_adapters import geometry as geo
     from prb_estimator.bag.calibration_frames import calibration_frames
     from prb_estimator.bag.replay import load_values
-    from prb_estimator.calibration import NAMES, REGISTRATION_NAMES, REGISTRATION_UNITS, UNITS, Prior, calibrate
+    from prb_estimator.calibration import (NAMES, REGISTRATION_NAMES, REGISTRATION_UNITS, UNITS, Prior, calibrate,
+                                           fixture_names)
     from prb_estimator.frames import BasePose
     from prb_estimator.manipulator import config_from_values
 
@@ -83,11 +87,18 @@ def main(args) -> int:
             print(f'  iteration {it}: cost {cost:.4g}  ' + '  '.join(f'{n}={v:.5g}' for n, v in zip(res_names, pv)),
                   flush=True)
     registration = not args.no_registration
-    res = calibrate(nominal, frames, prior, registration=registration, progress=progress)
-    p0, s0 = prior.arrays(registration)
+    fixtures = not args.no_fixtures and not args.no_sensors and sig_c > 0
+    if fixtures:
+        res_names = res_names + fixture_names(len(nominal.contact_arc_lengths))
+    res = calibrate(nominal, frames, prior, registration=registration, fixtures=fixtures, progress=progress)
     names = res.names
+    p0, s0 = prior.arrays(registration)
+    if fixtures:
+        p0 = np.concatenate([p0, np.zeros(len(names) - len(p0))])
+        s0 = np.concatenate([s0, np.full(len(names) - len(s0), sig_c)])
+    units = UNITS + (REGISTRATION_UNITS if registration else ()) + ('m',) * (len(names) - len(UNITS) - 3 * registration)
     print(f'{"parameter":<16} {"nominal":>12} {"calibrated":>12} {"1 sigma":>10}')
-    for n, u, a in zip(names, UNITS + (REGISTRATION_UNITS if registration else ()), p0):
+    for n, u, a in zip(names, units, p0):
         print(f'{n:<16} {a:>12.5g} {res.values[n]:>12.5g} {res.sigmas[n]:>10.2g} {u}')
     print(f'chi2/dof {res.chi2_per_dof:.3f}, {res.iterations} iteration(s), '
           f'{"converged" if res.converged else "NOT converged"}, {res.solve_time:.1f} s')

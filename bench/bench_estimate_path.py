@@ -4,7 +4,7 @@ An EstimatorNode runs in this process (publishers matched by a subscriber node h
 output is really published); each field goes through the node's own worker handler
 (`_process`), as the LatestWorker would call it. Timed per estimate: the whole handler (input
 conversion, session, solve, shape, every message, every publish), and, on as many estimates
-again, each stage separately: input conversion (MagneticField → numpy), the session's own work (frames,
+again, each stage separately: input conversion (the field's serialized bytes → numpy, as the node's raw subscription gets them), the session's own work (frames,
 checks, loads), the solve, the shape (spline, frames), each message's serialisation and each
 publish. Markers at the node's marker_rate (default 30 Hz) for fields 1 ms apart, and with
 every estimate (marker_rate 0) as a second figure. Each on two clocks: wall time, and this
@@ -35,11 +35,12 @@ from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped  # noqa: E40
 from nav_msgs.msg import Path as PathMsg  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 import benchlib  # noqa: E402
 import prb_estimator.manipulator as estimator_mod  # noqa: E402
-from msg_adapters import geometry as geo, magnetic as mag, time as tm  # noqa: E402
+from msg_adapters import geometry as geo, magnetic as mag, serialized, time as tm  # noqa: E402
 from msg_adapters.estimate import FEED  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
 from prb_estimator.model import equilibrium  # noqa: E402
@@ -72,10 +73,11 @@ CLOCKS = {'wall': time.perf_counter, 'cpu': time.thread_time}
 
 
 def fields(n: int, period_ns: int = 1_000_000):
+    """n serialized MagneticField messages, 1 ms apart: what the node's raw subscription hands it."""
     for k in range(n):
         a = 2 * np.pi * k / 500.0
         B = [0.004 * np.sin(a), 0.012 + 0.003 * np.cos(a), -0.004 + 0.002 * np.sin(2 * a)]
-        yield mag.np_to_field(B, tm.ns_to_stamp(1_000_000_000 + k * period_ns), 'world')
+        yield bytes(serialize_message(mag.np_to_field(B, tm.ns_to_stamp(1_000_000_000 + k * period_ns), 'world')))
 
 
 def measure(node: EstimatorNode, n: int) -> dict:
@@ -91,7 +93,7 @@ def measure(node: EstimatorNode, n: int) -> dict:
         stages, per_pub = _stages(node, n, clock)
         out[cname] = {'total': benchlib.stats_ms(total), 'stages': {k: benchlib.stats_ms(v) for k, v in stages.items()},
                       'publish_each': {k: benchlib.stats_ms(v) for k, v in per_pub.items()}}
-    res = node.session.on_field(mag.field_to_np(next(fields(1))), 'world', 5, time.monotonic())
+    res = node.session.on_field(serialized.magnetic_field_from_cdr(next(fields(1)))[0], 'world', 5, time.monotonic())
     per_msg = {}
     for _ in range(min(n, 500)):               # each message's serialisation alone (markers forced due)
         node.messages._last_markers_ns = None
@@ -106,16 +108,16 @@ def _stages(node: EstimatorNode, n: int, clock):
     stages = {k: [] for k in ('input', 'session', 'solve', 'shape', 'messages', 'publish')}
     per_pub = {}
     ses = node.session
-    shape_timer = Timed(estimator_mod.shape_poses, clock)
-    estimator_mod.shape_poses = shape_timer
+    shape_timer = Timed(estimator_mod.FixtureForceEstimator.shape, clock)
+    estimator_mod.FixtureForceEstimator.shape = lambda self, joints: shape_timer(self, joints)
     solve_timer = Timed(equilibrium.WarmSolver.solve, clock)
     equilibrium.WarmSolver.solve = lambda self, loads: solve_timer(self, loads)
     try:
         pubs = node._pubs_by_topic
         for msg in fields(n):
             t0 = clock()
-            B = mag.field_to_np(msg)
-            frame, stamp = msg.header.frame_id or 'world', tm.stamp_to_ns(msg.header.stamp)
+            B, frame, stamp = serialized.magnetic_field_from_cdr(msg)
+            frame = frame or 'world'
             t1 = clock()
             n_solve, n_shape = len(solve_timer.times), len(shape_timer.times)
             res = ses.on_field(B, frame, stamp, time.monotonic())
@@ -138,7 +140,7 @@ def _stages(node: EstimatorNode, n: int, clock):
                 per_pub.setdefault(topic, []).append(dt)
             stages['publish'].append(pub_total)
     finally:
-        estimator_mod.shape_poses = shape_timer.fn
+        estimator_mod.FixtureForceEstimator.shape = shape_timer.fn
         equilibrium.WarmSolver.solve = solve_timer.fn
     return stages, per_pub
 

@@ -1,7 +1,8 @@
 """End-to-end latency of estimator_node over DDS against an echo node, like for like (issues 4, 18).
 
 Both nodes run in their own processes (the echo node, bench/echo_node.py, answers each field with
-a PoseStamped of the same stamp and does nothing else). One client process publishes `field`
+a PoseStamped of the same stamp and does nothing else). One client process (spinning the nodes' executor, in a thread of spin_once calls: the
+EventsExecutor's spin() would keep the interpreter from the publishing thread) publishes `field`
 (stamped like real time: one period apart, unique per field) at a fixed rate to one node at a time and receives, as raw CDR
 bytes (no deserialisation in the client), every output that node publishes: the echo's pose;
 the estimator's contact wrenches, tip wrench, tip pose, shape and markers. Latency = receipt of
@@ -47,6 +48,7 @@ import benchlib  # noqa: E402
 from msg_adapters import geometry as geo, magnetic as mag, time as tm  # noqa: E402
 from prb_estimator.bringup import Bringup  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
+from prb_estimator.nodes.common import make_executor  # noqa: E402
 
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -194,9 +196,15 @@ def measure(executor: str, rates, seconds: float, block: float, domain: int) -> 
         echo.pid, est.pid = b.procs['bench_echo/echo_node'].pid, b.procs['bench/estimator_node'].pid
         gpub = client.create_publisher(Float64MultiArray, '/bench/field_gradient', 10)
         cpub = client.create_publisher(PoseArray, '/bench/constraints', LATCHED)
-        ex = rclpy.executors.SingleThreadedExecutor()
+        ex = make_executor(executor)       # the client spins like the nodes it measures
         ex.add_node(client)
-        spin = threading.Thread(target=ex.spin, daemon=True)
+        spinning = threading.Event()
+        spinning.set()
+
+        def spin():
+            while spinning.is_set():
+                ex.spin_once(timeout_sec=0.1)
+        spin = threading.Thread(target=spin, daemon=True)
         spin.start()
         try:
             P = np.array([c['position'] for c in s['contacts']])
@@ -236,6 +244,8 @@ def measure(executor: str, rates, seconds: float, block: float, domain: int) -> 
                       f'the echo answered; median difference '
                       f'{res.get("median_difference_ms", float("nan")):.3f} ms', flush=True)
         finally:
+            spinning.clear()
+            spin.join()
             ex.shutdown()
             client.destroy_node()
             rclpy.shutdown()

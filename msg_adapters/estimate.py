@@ -36,6 +36,16 @@ def feed_field(session: EstimatorSession, msg, received: float) -> SessionEstima
                             tm.stamp_to_ns(msg.header.stamp), received)
 
 
+def feed_field_cdr(session: EstimatorSession, raw: bytes, received: float) -> SessionEstimate | Rejection:
+    """:func:`feed_field` for a serialized MagneticField (a raw subscription's bytes): read in
+    place (msg_adapters.serialized.magnetic_field_from_cdr), no message object built."""
+    try:
+        B, frame, stamp = serialized.magnetic_field_from_cdr(raw)
+    except ValueError as exc:
+        return session.reject_input('field', str(exc), None)
+    return session.on_field(B, frame or WORLD_FRAME, stamp, received)
+
+
 def feed_gradient(session: EstimatorSession, msg, received: float) -> Rejection | None:
     """std_msgs/Float64MultiArray (nine values after data_offset, no header: the field's frame)."""
     return session.on_gradient(mag.array_to_np(msg), None, received)

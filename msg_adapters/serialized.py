@@ -7,6 +7,9 @@ each sentinel's byte offset (so the layout comes from the middleware's own seria
 its alignment rules), and checks a fill against a round trip through deserialize_message.
 `Publisher.publish` accepts the bytes (rclpy publishes them raw); subscribers and bags see the
 ordinary message.
+
+The other way, :func:`magnetic_field_from_cdr` reads the one input that arrives at the field's
+rate straight from the bytes of a raw subscription (no message object is built).
 """
 from __future__ import annotations
 
@@ -19,6 +22,7 @@ from nav_msgs.msg import Path
 from rclpy.serialization import deserialize_message, serialize_message
 
 from msg_adapters.geometry import header
+from sensor_msgs.msg import MagneticField
 
 _SEC, _NSEC = 0x7A5A5A31, 0x3C5A5A62          # stamp sentinels (bit patterns found nowhere else)
 
@@ -114,3 +118,37 @@ def path_template(frame_id: str, n: int) -> CdrTemplate:
 def _set_pose(pose, v) -> None:
     p, q = pose.position, pose.orientation
     p.x, p.y, p.z, q.x, q.y, q.z, q.w = (float(a) for a in v)
+
+
+_CDR_BYTE_ORDER = {b'\x00\x00': '>', b'\x00\x01': '<'}      # CDR (XCDR1) big / little endian
+
+
+def magnetic_field_from_cdr(raw: bytes) -> tuple[np.ndarray, str, int]:
+    """(B (3,) T, frame_id, stamp ns) of a serialized sensor_msgs/MagneticField.
+
+    Plain CDR (XCDR1, either byte order) is read in place: stamp (int32 sec, uint32 nanosec),
+    frame_id (uint32 length with the NUL, the bytes), then the vector's three float64 aligned to 8
+    from the start of the data; any other encapsulation goes through deserialize_message. Raises
+    ValueError for bytes that are not a MagneticField."""
+    order = _CDR_BYTE_ORDER.get(bytes(raw[:2]))
+    if order is None:
+        try:
+            msg = deserialize_message(bytes(raw), MagneticField)
+        except Exception as exc:            # rclpy raises its own error types for bad bytes
+            raise ValueError(f'not a sensor_msgs/MagneticField: {exc}') from None
+        v = msg.magnetic_field
+        return np.array([v.x, v.y, v.z]), msg.header.frame_id, msg.header.stamp.sec * 1_000_000_000 + \
+            msg.header.stamp.nanosec
+    n = len(raw)
+    if n < 16:
+        raise ValueError(f'not a sensor_msgs/MagneticField: {n} bytes')
+    sec, nsec, slen = struct.unpack_from(order + 'iII', raw, 4)
+    end = 16 + slen
+    vec = 4 + ((end - 4 + 7) & ~7)                 # doubles align to 8 from the data's start (offset 4)
+    if slen < 1 or vec + 24 + 72 > n or raw[end - 1] != 0 or nsec >= 1_000_000_000:
+        raise ValueError(f'not a sensor_msgs/MagneticField: {n} bytes, frame_id of {slen}')
+    try:
+        frame = bytes(raw[16:end - 1]).decode('utf-8')
+    except UnicodeDecodeError:
+        raise ValueError('not a sensor_msgs/MagneticField: frame_id is not UTF-8') from None
+    return np.array(struct.unpack_from(order + '3d', raw, vec)), frame, sec * 1_000_000_000 + nsec

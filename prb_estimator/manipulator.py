@@ -19,7 +19,7 @@ from prb_estimator.model.equilibrium import (Fixture, Loads, MagneticTip, Solver
 from prb_estimator.frames import WORLD_FRAME, BasePose
 from prb_estimator.model import catheter
 from prb_estimator.model.params import PRBParams, RodSpec, prb_from_values
-from prb_estimator.model.shape import shape_poses
+from prb_estimator.model.shape import ChainShape, shape_poses
 
 HELD_YZ = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
 
@@ -122,6 +122,19 @@ class FixtureForceEstimator:
         self.chain = Chain(config.params, config.segment_lengths, config.rod.EI)
         self._weight = config.tube_weight(self.chain)
         self.solver = WarmSolver(self.chain, options)
+        self._shape = None          # ChainShape of this chain, from its first estimate's joints
+
+    def shape(self, points: np.ndarray):
+        """shape_poses of this chain's spline points (ManipulatorConfig.shape_knots: the joints and
+        the tube's end), as (points, frames): on operators kept from the first estimate (the
+        chord lengths between these points are the chain's own links, so the knots never change)."""
+        if self._shape is not None:
+            return self._shape(points)
+        chord = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        if np.all(chord > 1e-12):
+            self._shape = ChainShape(np.concatenate([[0.0], np.cumsum(chord)]), self.config.shape_points,
+                                     self.chain.base_rotation)
+        return shape_poses(points, self.config.shape_points, self.chain.base_rotation)
 
     def loads(self, contacts=(), tip_force=None, tip_moment=None, field=None, gradient=None) -> Loads:
         """Build the loads. contacts: fixture positions (n, 3) or (position, held (3, 2)) pairs in
@@ -170,8 +183,8 @@ class FixtureForceEstimator:
         kin, cfg = sol.kin, self.config
         joints = kin.joints[0]
         converged = bool(sol.converged[0])
-        P, R = shape_poses(cfg.shape_knots(joints, kin.tip_frame[0]), cfg.shape_points, self.chain.base_rotation) \
-            if converged else (np.full((cfg.shape_points, 3), np.nan), np.full((cfg.shape_points, 3, 3), np.nan))
+        P, R = self.shape(cfg.shape_knots(joints, kin.tip_frame[0])) if converged else \
+            (np.full((cfg.shape_points, 3), np.nan), np.full((cfg.shape_points, 3, 3), np.nan))
         return Estimate(contact_forces=sol.reactions[0], tip_position=cfg.tube_end(kin.tip[0], kin.tip_frame[0]),
                         tip_rotation=kin.tip_frame[0],
                         joint_positions=joints, shape_points=P, shape_frames=R, tip_force=sol.tip_force[0],

@@ -95,22 +95,37 @@ def wrench_at_origin(F: np.ndarray, M: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.concatenate([F, M + np.cross(p, F)], axis=-1)
 
 
+def _shepperd_map():
+    """(A (9, 16), b (16,)) with K = 4 q qᵀ = R.ravel() @ A + b (row-major), the symmetric
+    matrix of Shepperd's method written as a linear map of R's nine entries."""
+    A, b = np.zeros((9, 16)), np.zeros(16)
+
+    def put(r, c, terms, const=0.0):
+        for i, j, sign in terms:
+            A[3 * i + j, 4 * r + c] += sign
+        b[4 * r + c] += const
+    for k, signs in enumerate(((1, -1, -1), (-1, 1, -1), (-1, -1, 1), (1, 1, 1))):     # the diagonal
+        put(k, k, [(i, i, s) for i, s in enumerate(signs)], 1.0)
+    for r, c, terms in ((0, 1, [(0, 1, 1), (1, 0, 1)]), (0, 2, [(0, 2, 1), (2, 0, 1)]), (1, 2, [(1, 2, 1), (2, 1, 1)]),
+                        (0, 3, [(2, 1, 1), (1, 2, -1)]), (1, 3, [(0, 2, 1), (2, 0, -1)]), (2, 3, [(1, 0, 1), (0, 1, -1)])):
+        put(r, c, terms)
+        put(c, r, terms)
+    return A, b
+
+
+_SHEPPERD_A, _SHEPPERD_B = _shepperd_map()
+_K_DIAGONAL = np.array([0, 5, 10, 15])
+
+
 def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     """Rotation matrix (..., 3, 3) → unit quaternion (..., 4) ordered (x, y, z, w), w ≥ 0.
 
-    Vectorised Shepperd: the symmetric matrix K = 4 q qᵀ is formed from R's entries and the
-    row with the largest diagonal entry (pivot) is q up to scale (numerically safe for every
-    rotation, including half turns)."""
+    Vectorised Shepperd: the symmetric matrix K = 4 q qᵀ (one matrix product with R's entries)
+    and the row with the largest diagonal entry (pivot) is q up to scale (numerically safe for
+    every rotation, including half turns)."""
     R = np.asarray(R, dtype=float)
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    a, b, c = R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]
-    d, e, f = R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1]
-    K = np.stack([1 + m00 - m11 - m22, d, e, a,
-                  d, 1 - m00 + m11 - m22, f, b,
-                  e, f, 1 - m00 - m11 + m22, c,
-                  a, b, c, 1 + m00 + m11 + m22], -1).reshape(R.shape[:-2] + (4, 4))
-    K2 = K.reshape(-1, 4, 4)
-    q = K2[np.arange(len(K2)), np.argmax(np.diagonal(K2, axis1=1, axis2=2), axis=1)]     # the pivot rows
+    K = R.reshape(-1, 9) @ _SHEPPERD_A + _SHEPPERD_B
+    q = K.reshape(-1, 4, 4)[np.arange(len(K)), np.argmax(K[:, _K_DIAGONAL], axis=1)]    # the pivot rows
     q *= (np.where(q[:, 3] < 0, -1.0, 1.0) / np.sqrt(np.einsum('ij,ij->i', q, q)))[:, None]
     return q.reshape(R.shape[:-2] + (4,))
 

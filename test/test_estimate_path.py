@@ -65,6 +65,61 @@ def test_kept_spline_operators_reproduce_the_direct_fit():
     np.testing.assert_allclose(kept[1][0], shape.resample_curve(other, 25)[0], atol=1e-15)
 
 
+def _chain_points(theta, links):
+    R, p, pts = np.eye(3), np.zeros(3), [np.zeros(3)]
+    for a, ln in zip(np.r_[0.0, theta], links):
+        c, s = np.cos(a), np.sin(a)
+        R = R @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+        p = p + ln * R[:, 0]
+        pts.append(p)
+    return np.array(pts)
+
+
+def test_chain_shape_is_shape_poses_on_kept_operators():
+    links = np.array([0.01, 0.02, 0.03, 0.015, 0.007])
+    knots = np.r_[0.0, np.cumsum(links)]
+    tilted = quaternion_to_rotation(np.array([0.1, -0.2, 0.3, 0.9]))
+    cs = shape.ChainShape(knots, 31, tilted)
+    for _ in range(5):
+        pts = _chain_points(RNG.uniform(-0.6, 0.6, 4), links) @ tilted.T
+        shape._KEPT.clear()
+        P, R = shape.shape_poses(pts, 31, tilted)              # the direct scipy fit
+        Pc, Rc = cs(pts)
+        np.testing.assert_allclose(Pc, P, atol=1e-15)
+        np.testing.assert_allclose(Rc, R, atol=1e-12)
+    with pytest.raises(ValueError, match='increase strictly'):
+        shape.ChainShape([0.0, 0.01, 0.01])
+
+
+def test_magnetic_field_read_from_its_bytes_as_deserialize_reads_it():
+    from msg_adapters import magnetic as mag, time as tm
+    from sensor_msgs.msg import MagneticField
+    for frame in ('', 'w', 'world', 'abcdefgh', 'coil_frame_with_a_long_name', 'bübchen'):
+        B = RNG.normal(size=3) * 1e-2
+        stamp_ns = int(RNG.integers(0, 2**31 - 1)) * 1_000_000_000 + int(RNG.integers(0, 10**9))
+        msg = mag.np_to_field(B, tm.ns_to_stamp(stamp_ns), frame, covariance=RNG.normal(size=9))
+        raw = bytes(serialize_message(msg))
+        got_B, got_frame, got_stamp = serialized.magnetic_field_from_cdr(raw)
+        back = deserialize_message(raw, MagneticField)
+        assert got_B.tolist() == [back.magnetic_field.x, back.magnetic_field.y, back.magnetic_field.z]
+        assert (got_frame, got_stamp) == (frame, stamp_ns)
+    raw = bytes(serialize_message(mag.np_to_field([1.0, 2.0, 3.0], tm.ns_to_stamp(7), 'world')))
+    for bad in (raw[:10], raw[:40], raw[:4] + b'\xff' * (len(raw) - 4), b''):
+        with pytest.raises(ValueError, match='not a sensor_msgs/MagneticField'):
+            serialized.magnetic_field_from_cdr(bad)
+
+
+def test_bad_field_bytes_are_a_rejection_not_an_exception():
+    from msg_adapters.estimate import feed_field_cdr
+    from prb_estimator.session import Rejection
+
+    class Session:
+        def reject_input(self, name, text, stamp):
+            return Rejection('bad_field', f'{name} rejected: {text}', name, stamp)
+    rej = feed_field_cdr(Session(), b'\x00\x01\x00\x00abc', 0.0)
+    assert isinstance(rej, Rejection) and 'not a sensor_msgs/MagneticField' in rej.text
+
+
 @pytest.mark.parametrize('axis', range(3))
 def test_quaternions_of_half_turns_and_random_rotations(axis):
     half = np.diag([-1.0, -1.0, -1.0])

@@ -101,6 +101,25 @@ def shape_poses(joints: np.ndarray, n: int = 25, base_rotation: np.ndarray | Non
     return P, frame_from_tangent(T, ref, P)
 
 
+class ChainShape:
+    """:func:`shape_poses` for the joints of one PRB chain, at the estimate's rate: a chain's
+    joints are always its link lengths apart, so the spline's knots are fixed and the resampling
+    operators are built once, here, from the knots; a call does no checks and no knot
+    comparison. `knots`: the joints' chord-length parameter (0, l_1, l_1 + l_2, …), m+1 values."""
+
+    def __init__(self, knots, n: int = 25, base_rotation: np.ndarray | None = None):
+        u = np.asarray(knots, dtype=float)
+        if u.ndim != 1 or len(u) < 2 or not np.all(np.diff(u) > 1e-12):
+            raise ValueError('chain knots must increase strictly')
+        self.ops = _ResamplingOperators(u, n, 8)
+        self.ref = None if base_rotation is None else np.asarray(base_rotation, dtype=float)[:, 1].copy()
+
+    def __call__(self, joints: np.ndarray):
+        """Points (n, 3) and frames (n, 3, 3), as shape_poses(joints, n, base_rotation)."""
+        P, T = self.ops.resample(joints)
+        return P, frame_from_tangent(T, self.ref, P)
+
+
 def shape_error(measured: np.ndarray, model: np.ndarray, n: int = 25) -> tuple[float, float]:
     """Eq. (29): both curves resampled to n points by arc length; returns (sum of the n point
     distances, their mean), in the curves' units."""

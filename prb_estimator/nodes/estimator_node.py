@@ -20,7 +20,7 @@ from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
-from msg_adapters.estimate import FEED, MARKERS_TOPIC, EstimateMessages, contact_topic, covariance_topic
+from msg_adapters.estimate import FEED, MARKERS_TOPIC, EstimateMessages, contact_topic, covariance_topic, feed_field_cdr
 from prb_estimator.diagnostics import OK, STALE, WARN, RateMeter, RejectionLog, Stats
 from prb_estimator.nodes.common import (ESTIMATOR_EXECUTOR, DiagnosticsPublisher, LatestWorker, ParameterError,
                                         declare_schema, merge_parameter_changes, run_node, watch_qos)
@@ -56,7 +56,8 @@ class EstimatorNode(Node):
         self._pubs_by_topic = {}
         self.last_cost = None
         self._ensure_contact_publishers(len(self.session.config.contact_arc_lengths))
-        self.create_subscription(MagneticField, 'field', self.on_field, qos_profile_sensor_data)
+        # the field arrives at up to 1 kHz: taken as its bytes and read in place (no message object)
+        self.create_subscription(MagneticField, 'field', self.on_field, qos_profile_sensor_data, raw=True)
         self.create_subscription(Float64MultiArray, 'field_gradient', self._feeder('field_gradient'),
                                  qos_profile_sensor_data)
         self.create_subscription(PoseArray, 'constraints', self._feeder('constraints'), LATCHED)
@@ -111,8 +112,8 @@ class EstimatorNode(Node):
     def _now(self) -> float:
         return time.monotonic()
 
-    def on_field(self, msg: MagneticField) -> None:
-        self.worker.put((msg, self._now()))
+    def on_field(self, raw: bytes) -> None:
+        self.worker.put((raw, self._now()))
 
     def _feeder(self, name: str):
         feed = FEED[name]
@@ -130,8 +131,8 @@ class EstimatorNode(Node):
     # -- the solve ---------------------------------------------------------------------------------
     def _process(self, item) -> None:
         """One estimate for the newest field (on the LatestWorker thread)."""
-        msg, received = item
-        res = FEED['field'](self.session, msg, received)
+        raw, received = item
+        res = feed_field_cdr(self.session, raw, received)
         est = res.estimate
         if est is not None:
             self.solve_ms.add(est.solve_time * 1e3)

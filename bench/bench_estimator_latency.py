@@ -102,6 +102,24 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / _TICK
 
 
+def thread_cpu_seconds(pid: int) -> dict:
+    """CPU seconds of process `pid` per kind of thread: 'executor' (the main thread, which spins
+    the node), 'dds' (Fast DDS's own threads, named dds.*), 'other' (the node's Python threads:
+    estimator_node's solver)."""
+    out = {'executor': 0.0, 'dds': 0.0, 'other': 0.0}
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        try:
+            with open(f'/proc/{pid}/task/{tid}/comm') as f:
+                name = f.read().strip()
+            with open(f'/proc/{pid}/task/{tid}/stat') as f:
+                fields = f.read().rsplit(')', 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError):
+            continue                        # a thread that ended in between
+        kind = 'executor' if int(tid) == pid else 'dds' if name.startswith('dds.') else 'other'
+        out[kind] += (int(fields[11]) + int(fields[12])) / _TICK
+    return out
+
+
 def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: int) -> dict:
     """Publish fields at rate_hz for `seconds`; the slots the client missed are skipped."""
     period = 1.0 / rate_hz
@@ -109,6 +127,7 @@ def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: 
     counts0 = dict(target.counts)
     load0 = os.getloadavg()[0]
     cpu0 = cpu_seconds(target.pid)
+    threads0 = thread_cpu_seconds(target.pid)
     t0 = time.perf_counter()
     k, seqs, slots = 0, [], 0
     while True:
@@ -133,6 +152,7 @@ def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: 
     time.sleep(0.5)                         # the last answers
     return {'seqs': seqs, 'slots': slots, 'loadavg_1min': [load0, os.getloadavg()[0]],
             'cpu_s': cpu_seconds(target.pid) - cpu0,
+            'thread_cpu_s': {k: v - threads0[k] for k, v in thread_cpu_seconds(target.pid).items()},
             'counted': {t: target.counts[t] - counts0[t] for t in target.counts}}
 
 
@@ -145,6 +165,8 @@ def summarize(target: Target, blocks: list, sent: dict, seconds: float) -> dict:
            'answered_fraction': answered[target.last] / max(1, len(seqs)),
            'latency': benchlib.stats_ms(lat),
            'cpu_ms_per_field': 1e3 * sum(b['cpu_s'] for b in blocks) / max(1, len(seqs)),
+           'thread_cpu_ms_per_field': {k: 1e3 * sum(b['thread_cpu_s'][k] for b in blocks) / max(1, len(seqs))
+                                       for k in blocks[0]['thread_cpu_s']},
            'loadavg_1min': [round(min(b['loadavg_1min'][0] for b in blocks), 2),
                             round(max(b['loadavg_1min'][1] for b in blocks), 2)]}
     if target.counts:
@@ -162,7 +184,8 @@ def print_row(rate, name, r):
     if 'counted_per_s' in r:
         extra = '; ' + ', '.join(f'{t} {v:.1f}/s' for t, v in r['counted_per_s'].items())
     print(f'  {rate:6.0f} Hz {name:9s}: sent {r["sent"]} (of {r["slots"]} slots), answered '
-          f'{100 * r["answered_fraction"]:.2f} %, {lat}; node CPU {r["cpu_ms_per_field"]:.3f} ms per field sent; '
+          f'{100 * r["answered_fraction"]:.2f} %, {lat}; node CPU {r["cpu_ms_per_field"]:.3f} ms per field sent '
+          f'({", ".join(f"{k} {v:.3f}" for k, v in r["thread_cpu_ms_per_field"].items())}); '
           f'load {r["loadavg_1min"]}{extra}', flush=True)
 
 

@@ -125,32 +125,35 @@ class EstimateMessages:
     def serialized(self, result: SessionEstimate, force_scale: float, markers_too: bool = True) -> list:
         """[(relative topic, bytes)] in :func:`estimate_messages`' order; the markers only when
         asked and due."""
+        return list(self.each_serialized(result, force_scale, markers_too))
+
+    def each_serialized(self, result: SessionEstimate, force_scale: float, markers_too: bool = True):
+        """:meth:`serialized` one message at a time, each built when the previous one has been
+        taken: the node publishes every full-rate output before the markers are even built."""
         f, est = BASE_FRAME, result.estimate
         stamp = tm.ns_to_stamp(result.stamp_ns)
         n_fix = len(est.contact_forces)
         w = self._w
         w[3:] = 0.0
-        out = []
         for k in range(n_fix):
             w[:3] = est.contact_forces[k]
-            out.append((contact_topic(k + 1), self._wrench.fill(stamp, w)))
+            yield contact_topic(k + 1), self._wrench.fill(stamp, w)
         cov = getattr(est, 'force_covariance', None)            # fused estimates only
         if cov is not None:
-            out += [(covariance_topic(k + 1), bytes(serialize_message(mag.np_to_matrix3(cov[k], 'F_i', 'F_j'))))
-                    for k in range(n_fix)]
+            for k in range(n_fix):
+                yield covariance_topic(k + 1), bytes(serialize_message(mag.np_to_matrix3(cov[k], 'F_i', 'F_j')))
         w[:3], w[3:] = est.tip_force, est.tip_moment
-        out.append(('prb/tip_wrench', self._wrench.fill(stamp, w)))
+        yield 'prb/tip_wrench', self._wrench.fill(stamp, w)
         P = est.shape_points
         Q = rotation_to_quaternion(np.concatenate([est.tip_rotation[None], est.shape_frames]))
-        out.append(('prb/tip_pose', self._pose.fill(stamp, np.concatenate([est.tip_position, Q[0]]))))
+        yield 'prb/tip_pose', self._pose.fill(stamp, np.concatenate([est.tip_position, Q[0]]))
         path = self._paths.get(len(P))
         if path is None:
             path = self._paths[len(P)] = serialized.path_template(f, len(P))
-        out.append(('prb/shape', path.fill(stamp, np.hstack([P, Q[1:]]).ravel())))
+        yield 'prb/shape', path.fill(stamp, np.hstack([P, Q[1:]]).ravel())
         if markers_too and self.markers_due(result.stamp_ns):
             self._last_markers_ns = result.stamp_ns
-            out.append((MARKERS_TOPIC, bytes(serialize_message(markers.shape_markers(
+            yield MARKERS_TOPIC, bytes(serialize_message(markers.shape_markers(
                 stamp, f, shape=P, joints=est.joint_positions,
                 forces=list(zip(result.contact_points, est.contact_forces[:n_fix])), force_scale=force_scale,
-                force_covariances=None if cov is None else cov[:n_fix])))))
-        return out
+                force_covariances=None if cov is None else cov[:n_fix])))

@@ -146,8 +146,8 @@ class EstimatorNode(Node):
         self._publish(res)
 
     def _publish(self, result) -> None:
-        """Every output of the estimate as serialized bytes (EstimateMessages), published raw; the
-        markers only with a subscriber and at most at marker_rate."""
+        """Every output of the estimate as serialized bytes (EstimateMessages), each published raw
+        as soon as it is built; the markers last, only with a subscriber and at most at marker_rate."""
         pubs = self._pubs_by_topic
         if len(pubs) != len(self.pub_contacts) + len(self.pub_covariances) + 4:
             pubs = self._pubs_by_topic = dict(zip((contact_topic(k + 1) for k in range(len(self.pub_contacts))),
@@ -155,8 +155,8 @@ class EstimatorNode(Node):
             pubs.update(zip((covariance_topic(k + 1) for k in range(len(self.pub_covariances))), self.pub_covariances))
             pubs.update({'prb/tip_wrench': self.pub_tip_wrench, 'prb/tip_pose': self.pub_tip_pose,
                          'prb/shape': self.pub_shape, MARKERS_TOPIC: self.pub_markers})
-        for topic, data in self.messages.serialized(result, self.values['marker_force_scale'],
-                                                    markers_too=self.pub_markers.get_subscription_count() > 0):
+        for topic, data in self.messages.each_serialized(result, self.values['marker_force_scale'],
+                                                         markers_too=self.pub_markers.get_subscription_count() > 0):
             pubs[topic].publish(data)
 
     # -- diagnostics -------------------------------------------------------------------------------

@@ -35,6 +35,7 @@
     delay_spread: 0.0   # s; ± uncertainty of actuation_delay ('predictor': the command in that window that explains the measurement best is taken)
     kp: 0.0   # proportional gain on the tip error (fraction corrected at once)
     stale_timeout: 0.5   # s; a measurement older than this is stale: the field is held
+    hold_on_stale: true   # a stale measurement holds the last field (true), or the feed-forward keeps following the target with the feedback frozen (false: for a tracker that delivers sparsely)
     max_hold: 0.0   # s; stop commanding after holding this long (0 = hold indefinitely)
     tolerance: 0.0002   # m; a target the model tip misses by more, or that the measured tip stays farther from while the feedback is blocked (unreachable_after), is reported unreachable
     damping: 0.05   # damping of the least-squares inverse of dtip/dB (fraction of its largest singular value)
@@ -52,3 +53,7 @@
     force_command: [0.0, 0.0, 0.0]   # N; force wanted on the magnet, world (in the model too) [read-only]
     max_latency: 1.0   # s; largest latency (receipt − stamp) credited to a measurement; it is compared with the target of its stamp time [read-only]
     diagnostics_period: 1.0   # s; diagnostics period [read-only]
+    registration: none   # 'clamp': register the measured tip against the clamp: the offset of the tracked shape (registration_topic) from the prb_base origin along x, fitted near the clamp and averaged, is subtracted from every measured tip (a tracker's camera calibration error; prb_estimator/control/registration.py); 'none': the measurement as it comes [read-only]
+    registration_topic: tracker/shape   # the tracked shape (nav_msgs/Path, prb_base) 'clamp' registers from [read-only]
+    registration_window: [0.01, 0.03]   # m; arc-length window from the clamp the offset is fitted over (past the tracker's pinned first knot span, within a cubic's reach) [read-only]
+    registration_time_constant: 10.0   # s; time constant of the running mean of the per-frame offsets (0: the latest frame) [read-only]

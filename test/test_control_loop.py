@@ -161,6 +161,42 @@ def test_stale_measurement_holds_the_field_then_stops():
     assert np.linalg.norm(held - hold_value) < 1e-3
 
 
+def test_stale_measurement_without_hold_follows_the_target_by_the_feed_forward():
+    """hold_on_stale false (a tracker that delivers sparsely, issue 17): once the measurement is
+    stale a moving target is still followed, by the model's inverse statics, with the integral
+    frozen at what the last measurement left (so the model error it learnt is still corrected)."""
+    plant = Plant(delay=1)
+    ctl = TipController(model(), ControllerSettings(ki=0.5, stale_timeout=0.5, max_hold=3.0, hold_on_stale=False))
+    res = run(ctl, plant, TARGET, 0.0, 60)
+    t_last = res[-1][0]
+    ctl.update(t_last + 0.01)                              # integrates the last measurement
+    frozen = ctl.st.integral.copy()
+    assert np.linalg.norm(frozen) > 1e-5                   # it has learnt the plant's model error
+    new = surface_point(0.006, -0.004)
+    outs = []
+    for k in range(1, 41):
+        t = t_last + 0.1 * k
+        ctl.set_target(new, t)
+        outs.append((t, ctl.update(t)))
+    stale = [c for t, c in outs if 0.5 < t - t_last <= 3.0]
+    assert stale and all(c is not None and c.state == 'tracking' for c in stale)
+    ctl.update(t_last + 2.0)
+    assert 'feed-forward only' in ctl.st.state
+    np.testing.assert_array_equal(ctl.st.integral, frozen)          # no measurement: the integral stays
+    # the command is the new target's feed-forward plus the frozen integral: the model tip at
+    # (command − integral) is the new target
+    B = stale[-1].field
+    # (to the inverse statics' convergence, tolerance/10 = 20 µm: measured 13 µm)
+    assert np.linalg.norm(model().tip(B - frozen) - new) < 2e-5 + 1e-6
+    # and the correction learnt at the old target still helps at the new one (plant: 8 % stiffer, a
+    # tip force; 2.8 mm away): the plant tip closer to it than with the feed-forward alone (measured
+    # 0.22 against 0.67 mm)
+    p_fb, p_ff = plant.st.tip(B, force=plant.force), plant.st.tip(B - frozen, force=plant.force)
+    assert np.linalg.norm(p_fb - new) < 0.6 * np.linalg.norm(p_ff - new), (p_fb - new, p_ff - new)
+    late = [c for t, c in outs if t - t_last > 0.5 + 3.0 + 0.15]
+    assert late and all(c is None for c in late)            # max_hold still ends it
+
+
 def test_no_command_without_target_or_measurement():
     ctl = TipController(model())
     assert ctl.update(0.0) is None and ctl.st.state == 'waiting for target'

@@ -63,8 +63,10 @@ Gains (defaults and why):
 
 Then B is clipped to |B| ≤ B_max and rate limited (|ΔB| ≤ max_field_rate Δt). With the
 measurement older than `stale_timeout` the last command is held unchanged (no feedback, no
-feed-forward update) for `max_hold` s (0: indefinitely), after which no command is given (the
-coils' own watchdog then zeroes them).
+feed-forward update), or with `hold_on_stale` false the feed-forward keeps following the target
+with the integral frozen at its last value (a tracker that delivers a measurement every few
+seconds then does not stop a moving target), for `max_hold` s (0: indefinitely), after which no
+command is given (the coils' own watchdog then zeroes them).
 """
 from __future__ import annotations
 
@@ -89,7 +91,9 @@ class ControllerSettings:
     feedback: str = 'predictor'     # 'predictor', 'integral' or 'none'
     ki: float = 0.5                 # 1/s, integral gain (inverse time constant)
     kp: float = 0.0                 # proportional gain (fraction of the error corrected at once)
-    stale_timeout: float = 0.5      # s, a measurement older than this is stale: hold
+    stale_timeout: float = 0.5      # s, a measurement older than this is stale: hold (or feed-forward only)
+    hold_on_stale: bool = True      # stale: hold the last field (True) or follow the target by the feed-forward
+                                    # with the feedback frozen (False)
     max_hold: float = 0.0           # s, stop commanding after holding this long (0: hold indefinitely)
     tolerance: float = 2e-4         # m, a larger remaining error (or model miss) is "unreachable"
     damping: float = 0.05           # J⁺ damping, fraction of the largest singular value
@@ -474,7 +478,8 @@ class TipController:
             return None
         p_meas, t_meas, t_obs = self._meas
         st.measurement_age = max(0.0, now - t_meas)
-        if st.measurement_age > s.stale_timeout:
+        stale = st.measurement_age > s.stale_timeout
+        if stale:
             if st.command is None:
                 st.state = 'measurement stale: no field commanded yet'
                 return None
@@ -483,10 +488,14 @@ class TipController:
             if s.max_hold > 0 and now - st.holding_since > s.max_hold:
                 st.state = f'measurement lost for > {s.max_hold:g} s: command stopped'
                 return None
-            st.state = f'measurement stale ({st.measurement_age:.2f} s): holding the field'
-            self._t_out = now
-            return Command(st.command.copy(), 'holding', st.magnitude_limited, False)
-        st.holding_since = None
+            if s.hold_on_stale or not s.feedforward:
+                st.state = f'measurement stale ({st.measurement_age:.2f} s): holding the field'
+                self._t_out = now
+                return Command(st.command.copy(), 'holding', st.magnitude_limited, False)
+            # feed-forward only: the target is followed by the model, the feedback (integral) is frozen
+            # at its last value (no new measurement integrates), so a sparse tracker does not stop the path
+        else:
+            st.holding_since = None
         if s.feedforward:
             self._feedforward()
         new_meas = self._meas_used != t_obs
@@ -523,7 +532,9 @@ class TipController:
             self._watch_reach(t_obs, e, limited)
         ff = st.feedforward
         err = float(np.linalg.norm(e))
-        if st.unreachable:
+        if stale:
+            st.state = f'measurement stale ({st.measurement_age:.2f} s): feed-forward only, feedback frozen'
+        elif st.unreachable:
             st.state = f'target unreachable ({st.unreachable}): remaining error {err * 1e3:.3f} mm'
         elif ff is not None and not ff.reachable and err > s.tolerance:
             st.state = 'tracking (the model cannot reach the target: commanding its closest point)'

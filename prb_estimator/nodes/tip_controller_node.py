@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, Vector3Stamped
+from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -32,6 +33,7 @@ from sensor_msgs.msg import MagneticField
 
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.control.loop import ControllerSettings, TipController
+from prb_estimator.control.registration import ClampRegistration
 from prb_estimator.control.tip import TipStatics
 from prb_estimator.diagnostics import ERROR, OK, STALE, WARN, RejectionLog
 from prb_estimator.frames import BASE_FRAME, WORLD_FRAME, BasePose
@@ -85,6 +87,13 @@ class TipControllerNode(Node):
         self.create_subscription(PointStamped, 'target_tip', self.on_target, RELIABLE)
         self.create_subscription(PoseStamped, v['measurement_topic'], self.on_measurement, RELIABLE)
         self.create_subscription(PoseArray, 'constraints', self.on_constraints, LATCHED)
+        self.registration = None
+        if v['registration'] == 'clamp':
+            try:
+                self.registration = ClampRegistration(v['registration_window'], float(v['registration_time_constant']))
+            except ValueError as exc:
+                raise ParameterError(f'registration_window: {exc}') from exc
+            self.create_subscription(Path, v['registration_topic'], self.on_registration_shape, RELIABLE)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.create_timer(1.0 / float(v['rate']), self.on_timer)
         self.diag = DiagnosticsPublisher(self, 'prb_tip_controller', v['diagnostics_period'])
@@ -133,8 +142,25 @@ class TipControllerNode(Node):
     def on_measurement(self, msg: PoseStamped) -> None:
         p = self._to_base(geo.vector3_to_np(msg.pose.position), msg.header.frame_id, 'measured tip')
         if p is not None:
+            if self.registration is not None:
+                if self.registration.frames == 0:      # not registered yet: no measurement to close on
+                    return self._reject('measured tip not used: no tracked shape registered yet '
+                                        f'({self.values["registration_topic"]})', 'measured tip.unregistered')
+                p = self.registration.correct(p)
             now = time.monotonic()
             self.ctl.set_measurement(p, now, self._observed(msg.header.stamp, now))
+
+    def on_registration_shape(self, msg: Path) -> None:
+        """A tracked shape: its offset from the clamp updates the registration ('clamp')."""
+        if (msg.header.frame_id or BASE_FRAME) != BASE_FRAME:
+            return self._reject(f'registration shape rejected: frame {msg.header.frame_id!r} is not {BASE_FRAME!r}',
+                                'registration.frame')
+        try:
+            P, _ = geo.path_to_np(msg)
+        except ValueError as exc:
+            return self._reject(f'registration shape rejected: {exc}', 'registration.shape')
+        if not self.registration.update(P, time.monotonic()):
+            self._reject(f'registration shape rejected: {self.registration.last_error}', 'registration.shape')
 
     def on_constraints(self, msg: PoseArray) -> None:
         try:
@@ -223,6 +249,10 @@ class TipControllerNode(Node):
         st.add('rate_limited', c.rate_limited)
         st.add('fixtures', 'waiting for constraints' if self.contacts is None else len(self.contacts))
         st.add('rejected_inputs', self.rejections.total)
+        st.add('registration', self.values['registration'])
+        if self.registration is not None:
+            st.add('registration_offset_mm', np.round(self.registration.offset * 1e3, 4).tolist())
+            st.add('registration_frames', self.registration.frames)
         st.summary(OK, c.state)
         if c.state.startswith('waiting for measurement'):
             st.merge_summary(STALE, c.state)

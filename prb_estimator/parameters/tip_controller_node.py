@@ -25,6 +25,8 @@ GAINS = [
     Param('kp', 0.0, 'proportional gain on the tip error (fraction corrected at once)', (0.0, 10.0)),
     Param('stale_timeout', 0.5, 'a measurement older than this is stale: the field is held', (1e-3, 3600.0),
           unit='s'),
+    Param('hold_on_stale', True, 'a stale measurement holds the last field (true), or the feed-forward keeps '
+          'following the target with the feedback frozen (false: for a tracker that delivers sparsely)'),
     Param('max_hold', 0.0, 'stop commanding after holding this long (0 = hold indefinitely)', (0.0, 1e6), unit='s'),
     Param('tolerance', 2e-4, 'a target the model tip misses by more, or that the measured tip stays farther from '
           'while the feedback is blocked (unreachable_after), is reported unreachable', (1e-7, 1.0), unit='m'),
@@ -54,6 +56,17 @@ NODE = [
     Param('max_latency', 1.0, 'largest latency (receipt − stamp) credited to a measurement; it is compared '
           'with the target of its stamp time', (0.0, 60.0), read_only=True, unit='s'),
     Param('diagnostics_period', 1.0, 'diagnostics period', (0.01, 60.0), read_only=True, unit='s'),
+    Param('registration', 'none', "'clamp': register the measured tip against the clamp: the offset of the tracked "
+          'shape (registration_topic) from the prb_base origin along x, fitted near the clamp and averaged, is '
+          "subtracted from every measured tip (a tracker's camera calibration error; prb_estimator/control/"
+          "registration.py); 'none': the measurement as it comes", choices=('none', 'clamp'), read_only=True),
+    Param('registration_topic', 'tracker/shape', "the tracked shape (nav_msgs/Path, prb_base) 'clamp' registers "
+          'from', read_only=True),
+    Param('registration_window', [0.010, 0.030], 'arc-length window from the clamp the offset is fitted over '
+          "(past the tracker's pinned first knot span, within a cubic's reach)", (0.0, 10.0), read_only=True,
+          unit='m', size=2),
+    Param('registration_time_constant', 10.0, 'time constant of the running mean of the per-frame offsets (0: '
+          'the latest frame)', (0.0, 1e6), read_only=True, unit='s'),
 ]
 
 SCHEMA = NodeSchema('tip_controller_node', MODEL + GAINS + NODE, checks=[est.check_prb],

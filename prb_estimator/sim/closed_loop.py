@@ -59,6 +59,8 @@ class ClosedLoopOptions:
     settle: float = 12.0               # s of the step phase (target fixed at the circle's start) at least,
     step_measurements: int = 40        # and until this many measurements arrived after the step (at most 10 settle)
     measurement: str = 'tracker'       # 'tracker' (tracker/tip_pose) or 'estimator' (prb/tip_pose)
+    registration: str | None = None    # the controller's tracker registration: 'clamp' or 'none' (None: 'clamp'
+                                       # with the tracker; the estimator's tip is not registered)
     fixtures: bool = False             # the two fixtures (FIXTURE_ARCS) or a free manipulator
     realism: str = 'ideal'             # the simulated lab's profile: 'ideal' or 'lab'
     realism_seed: int = 1              # the lab draw ('lab')
@@ -89,6 +91,15 @@ def circle_of(opts: ClosedLoopOptions) -> tuple[float, tuple]:
     radius = (0.002 if opts.fixtures else 0.005) if opts.radius is None else float(opts.radius)
     center = ((0.0, -0.010) if opts.fixtures else (0.0, -0.005)) if opts.center is None else tuple(opts.center)
     return radius, center
+
+
+def registration_of(opts: ClosedLoopOptions) -> str:
+    """The controller's registration: 'clamp' on the tracker unless told, never on the estimator."""
+    if opts.registration is None:
+        return 'clamp' if opts.measurement == 'tracker' else 'none'
+    if opts.registration not in ('clamp', 'none'):
+        raise ValueError(f"registration must be 'clamp' or 'none', got {opts.registration!r}")
+    return opts.registration
 
 
 def log(opts, text):
@@ -177,7 +188,10 @@ def start_nodes(b: Bringup, out: Path, opts: ClosedLoopOptions) -> list:
                   'target_lead': float(opts.target_lead), 'actuation_delay': float(delay),
                   'delay_spread': float(spread), 'feedback': opts.feedback,
                   'adaptive_lead': tracker if opts.adaptive_lead is None else bool(opts.adaptive_lead),
-                  'max_field_rate': float(opts.max_field_rate), 'diagnostics_period': 0.5, **opts.params}
+                  'max_field_rate': float(opts.max_field_rate), 'diagnostics_period': 0.5,
+                  'registration': registration_of(opts),
+                  # a tracker on a loaded machine delivers every few seconds: keep following the path
+                  'hold_on_stale': False, **opts.params}
     field_map = out / 'field_map.npz'
     graph = lab_graph.closed_loop(str(out / 'pty'), opts.prb_set, opts.measurement, controller, contacts=arcs,
                                   sim={'camera_rate': float(opts.camera_rate), 'rod_steps': int(opts.rod_steps),
@@ -233,11 +247,14 @@ class Conductor:
         n.create_subscription(MagneticField, 'field_command', field_cb('cmd'), 50)
         n.create_subscription(MagneticField, 'sim/field', field_cb('sim_field'), 50)
         self.diag = {}                  # the last status of every diagnostic task
+        self.diag_history = []          # (wall time, status) of the tip controller's
 
         def diag_cb(m):
             for s in m.status:
                 self.diag[s.name] = {'level': int(s.level[0]), 'message': s.message,
                                      **{kv.key: kv.value for kv in s.values}}
+                if s.name.endswith('tip controller'):
+                    self.diag_history.append((time.time(), self.diag[s.name]))
         n.create_subscription(DiagnosticArray, '/diagnostics', diag_cb, 50)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(n)
@@ -329,6 +346,9 @@ def analyse(rec: dict, target: Target, t0: float, t_circle: float, t_end: float,
         ms[np.flatnonzero(t < t_circle - 2.0)[-1:]] = True        # and the state in effect at its start
         if np.any(ms):
             res[f'{key}_step_final_error_mm'] = float(np.mean(e[ms]) * 1e3)
+            dy = a[ms, 2:5] - target(t[ms])
+            res[f'{key}_step_final_error_yz_mm'] = float(np.mean(np.linalg.norm(dy[:, 1:], axis=1)) * 1e3)
+            res[f'{key}_step_final_error_xyz_mm'] = (np.mean(dy, axis=0) * 1e3).tolist()
     # tracker vs truth (interpolated to the tracker stamps)
     tt, mm = rec['true'], rec['meas']
     if len(tt) > 2 and len(mm) > 2:
@@ -433,6 +453,7 @@ def run(opts: ClosedLoopOptions) -> dict:
                 time.sleep(1.0 / opts.target_rate)
             rec = c.arrays()
             diagnostics = dict(c.diag)
+            history = list(c.diag_history)
             c.set_enabled(False)
         finally:
             c.close()
@@ -442,7 +463,10 @@ def run(opts: ClosedLoopOptions) -> dict:
                     'step_phase_s': t_circle - t0,
                     'radius_m': radius, 'period_s': opts.period, 'turns': opts.turns,
                     'fixtures': opts.fixtures, 'realism': opts.realism, 'feedback': opts.feedback,
-                    'measurement': topic, 'elapsed_s': time.monotonic() - t_wall0,
+                    'measurement': topic, 'registration': registration_of(opts),
+                    'registration_offset_mm': diagnostics.get('tip_controller_node: tip controller', {}).get(
+                        'registration_offset_mm', 'n/a'),
+                    'elapsed_s': time.monotonic() - t_wall0,
                     'exit_codes': codes})
     with open(out / 'samples.csv', 'w', newline='') as f:
         w = csv.writer(f)
@@ -450,6 +474,13 @@ def run(opts: ClosedLoopOptions) -> dict:
         for key in ('true', 'meas'):
             for row in rec[key]:
                 w.writerow([key, *row, *target(row[0])[0]])
+    with open(out / 'fields.csv', 'w', newline='') as f:       # commanded and applied (the rig's) fields, world
+        w = csv.writer(f)
+        w.writerow(['source', 'stamp_s', 'bx', 'by', 'bz'])
+        for key in ('cmd', 'sim_field'):
+            for row in rec[key]:
+                w.writerow([key, *row])
+    (out / 'controller_history.json').write_text(json.dumps(history, default=str))
     if opts.plot:
         figures['plot'] = str(plot(rec, target, t0, t_circle, t_end, out, figures, opts.measurement))
     (out / 'summary.json').write_text(json.dumps(figures, indent=2, default=float))
@@ -475,6 +506,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--measurement', choices=('tracker', 'estimator'), default=d.measurement,
                    help='close the loop on the stereo tracker or on the estimator')
     p.add_argument('--feedback', choices=('predictor', 'integral', 'none'), default=d.feedback)
+    p.add_argument('--registration', choices=('clamp', 'none'), default=None,
+                   help="register the tracker against the clamp (default: 'clamp' with --measurement tracker)")
     p.add_argument('--compare', choices=('predictor', 'integral', 'none'), default=None,
                    help='also run the same scenario with this feedback and print both (e.g. none)')
     p.add_argument('--radius', type=float, default=d.radius, help='circle radius, m (default 5 mm; 2 mm with fixtures)')
@@ -515,7 +548,8 @@ def options_from_args(a) -> ClosedLoopOptions:
         raise ValueError(f'--domain-id must be in 0..232, got {a.domain_id}')
     return ClosedLoopOptions(out=Path(a.out), domain_id=a.domain_id, radius=a.radius,
                              center=None if a.center is None else tuple(a.center), period=a.period, turns=a.turns,
-                             settle=a.settle, measurement=a.measurement, fixtures=a.fixtures, realism=a.realism,
+                             settle=a.settle, measurement=a.measurement, registration=a.registration,
+                             fixtures=a.fixtures, realism=a.realism,
                              realism_seed=a.seed, ki=a.ki, kp=a.kp, target_lead=a.lead, actuation_delay=a.delay,
                              delay_spread=a.delay_spread, feedback=a.feedback,
                              adaptive_lead=False if a.fixed_lead else None, camera_rate=a.camera_rate,

@@ -76,7 +76,9 @@ class ClosedLoopOptions:
                                        # the estimator sees the field at once, not the rig's latency)
     b_max: float = 0.02
     max_field_rate: float = 0.02
-    camera_rate: float = 15.0
+    camera_rate: float = 5.0           # Hz: the tracker takes ~0.2 s a pair, faster frames only cost CPU on 2 cores
+    loop_rate: float = 20.0            # Hz of the controller's commands and the coil node's currents (both
+                                       # above the 5 Hz the tracker delivers; the coils' watchdog is 0.5 s)
     rod_steps: int = 8                 # RK4 steps of the simulated rod (8: ~30 nm from 64 steps, 2.5× faster than 16)
     target_rate: float = 10.0          # Hz of target_tip messages
     settle_band: float = 0.05          # settling: |error| stays within this fraction of the step
@@ -189,6 +191,7 @@ def start_nodes(b: Bringup, out: Path, opts: ClosedLoopOptions) -> list:
                   'delay_spread': float(spread), 'feedback': opts.feedback,
                   'adaptive_lead': tracker if opts.adaptive_lead is None else bool(opts.adaptive_lead),
                   'max_field_rate': float(opts.max_field_rate), 'diagnostics_period': 0.5,
+                  'rate': float(opts.loop_rate),
                   'registration': registration_of(opts),
                   # a tracker on a loaded machine delivers every few seconds: keep following the path
                   'hold_on_stale': False, **opts.params}
@@ -196,7 +199,8 @@ def start_nodes(b: Bringup, out: Path, opts: ClosedLoopOptions) -> list:
     graph = lab_graph.closed_loop(str(out / 'pty'), opts.prb_set, opts.measurement, controller, contacts=arcs,
                                   sim={'camera_rate': float(opts.camera_rate), 'rod_steps': int(opts.rod_steps),
                                        **realism_params(opts, out)},
-                                  coil={'field_map': str(field_map)} if opts.realism == 'lab' else None)
+                                  coil={'publish_rate': float(opts.loop_rate),
+                                        **({'field_map': str(field_map)} if opts.realism == 'lab' else {})})
     for spec in graph:
         if spec.executable == 'coil_field_node' and opts.realism == 'lab':
             deadline = time.monotonic() + 120
@@ -369,6 +373,11 @@ def plot(rec: dict, target: Target, t0: float, t_circle: float, t_end: float, ou
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(1, 3, figsize=(16, 5))
     tt, mm = rec['true'], rec['meas']
+    offset = figures.get('registration_offset_mm')
+    if isinstance(offset, str) and offset.startswith('['):     # the controller's registration (diagnostics)
+        mm = mm.copy()
+        mm[:, 2:5] -= np.array(json.loads(offset)) * 1e-3
+        label = f'{label}, registered'
     sel = lambda a: (a[:, 0] >= t_circle) & (a[:, 0] <= t_end)
     ring = np.vstack([target.path, target.path[:1]]) * 1e3
     ax[0].plot(ring[:, 1], ring[:, 2], 'k-', lw=2, label='target')

@@ -8,11 +8,13 @@
   gravity, free and with fixtures), a step from rest, 0.2 s latency, 5 Hz measurements: the
   feed-forward's steady error (= feedback 'none'), the error after 5/10/15 s, overshoot and the
   time to 0.1 mm; plot bench/results/bench_control_mismatch.png.
-- closed-loop: `prb control --compare none` in the simulated lab (ideal and lab realism), the
-  10 mm circle's true-tip RMS and the step's final error, each against feedback 'none'
-  (several minutes; the pipeline runs in real time, so a loaded machine degrades it).
+- closed-loop: `prb control --compare none` in the simulated lab (`--realism lab|ideal|both`,
+  `--seeds`, `--fixtures free|fixtures|both`), the 10 mm circle's true-tip RMS and the step's
+  final error, each against feedback 'none', with the load average around each run (about 4
+  minutes a run; the pipeline runs in real time, so a loaded machine degrades it); a table in
+  OUT/closed_loop_table.md.
 
-    .venv/bin/python bench/bench_control.py [--only timings mismatch closed-loop]
+    .venv/bin/python bench/bench_control.py [--only timings mismatch closed-loop] [--seeds 1 2 3]
 
 Results: bench/results/bench_control.json (benchlib).
 """
@@ -135,18 +137,41 @@ def mismatch(plot_path: Path) -> dict:
     return res
 
 
-def closed_loop(out: Path, domain_id: int) -> dict:
+TABLE = [('true_circle_rms_mm', 'circle RMS, true tip (mm)'), ('true_circle_rms_yz_mm', 'circle RMS in y, z (mm)'),
+         ('true_step_final_error_mm', 'step: final error, true tip (mm)'),
+         ('true_step_final_error_yz_mm', 'step: final error in y, z (mm)'),
+         ('meas_circle_samples', 'tracker samples on the circle'), ('max_field_mT', 'largest |B| commanded (mT)')]
+
+
+def closed_loop(out: Path, domain_id: int, seeds=(1,), fixtures=(False,), realisms=('lab',)) -> dict:
+    """`prb control --compare none` for every realism × seed × free/fixtures; the load average
+    before and after each run (the pipeline runs in real time); a markdown table."""
     from prb_estimator.sim.closed_loop import ClosedLoopOptions, compare
-    res = {}
-    for realism in ('ideal', 'lab'):
-        opts = ClosedLoopOptions(out=out / realism, domain_id=domain_id, realism=realism)
-        try:
-            figs = compare(opts, 'none')
-        except ValueError as exc:          # no realism profile in this build
-            print(f'closed loop, {realism}: skipped ({exc})')
-            continue
-        res[realism] = {fb: {k: v for k, v in f.items() if isinstance(v, (int, float, str, bool))}
-                        for fb, f in figs.items()}
+    res, lines = {}, []
+    for realism in realisms:
+        for seed in (seeds if realism == 'lab' else seeds[:1]):
+            for fx in fixtures:
+                name = f'{realism}_seed{seed}_{"fixtures" if fx else "free"}'
+                load0 = benchlib.loadavg()
+                opts = ClosedLoopOptions(out=out / name, domain_id=domain_id, realism=realism, realism_seed=seed,
+                                         fixtures=fx, quiet=True)
+                try:
+                    figs = compare(opts, 'none')
+                except ValueError as exc:          # no realism profile in this build
+                    print(f'closed loop, {name}: skipped ({exc})')
+                    continue
+                res[name] = {fb: {k: v for k, v in f.items() if isinstance(v, (int, float, str, bool))}
+                             for fb, f in figs.items()}
+                res[name]['loadavg'] = [load0, benchlib.loadavg()]
+                row = ' | '.join(f'{figs[fb].get(k, float("nan")):.3f}' for k, _ in TABLE[:4] for fb in figs)
+                lines.append(f'| {name} | {row} | {load0[0]:.1f}–{res[name]["loadavg"][1][0]:.1f} |')
+                print(lines[-1], flush=True)
+    head = ('| run | ' + ' | '.join(f'{label}: {fb}' for _, label in TABLE[:4] for fb in ('predictor', 'none'))
+            + ' | load (1 min) |\n|---|' + '---:|' * 9)
+    table = head + '\n' + '\n'.join(lines) + '\n'
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'closed_loop_table.md').write_text(table)
+    print(table)
     return res
 
 
@@ -156,6 +181,9 @@ def main(argv=None) -> int:
                     default=['timings', 'mismatch'])
     ap.add_argument('--out', default='out/bench_control', help='closed-loop runs (plots, samples)')
     ap.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 80)))
+    ap.add_argument('--seeds', type=int, nargs='+', default=[1], help="closed-loop: the lab draws")
+    ap.add_argument('--fixtures', choices=('free', 'fixtures', 'both'), default='free', help='closed-loop variants')
+    ap.add_argument('--realism', choices=('lab', 'ideal', 'both'), default='lab', help='closed-loop profiles')
     benchlib.add_json_argument(ap, 'bench_control')
     a = ap.parse_args(argv)
     run = benchlib.Run('bench_control', argv if argv is not None else sys.argv[1:])
@@ -165,7 +193,10 @@ def main(argv=None) -> int:
     if 'mismatch' in a.only:
         results['mismatch'] = mismatch(benchlib.RESULTS / 'bench_control_mismatch.png')
     if 'closed-loop' in a.only:
-        results['closed_loop'] = closed_loop(Path(a.out), a.domain_id)
+        results['closed_loop'] = closed_loop(
+            Path(a.out), a.domain_id, a.seeds,
+            {'free': (False,), 'fixtures': (True,), 'both': (False, True)}[a.fixtures],
+            {'lab': ('lab',), 'ideal': ('ideal',), 'both': ('ideal', 'lab')}[a.realism])
     run.write(results, a.json)
     return 0
 

@@ -9,7 +9,13 @@ x coordinate is put on the model's reachable surface (a field alone moves the ti
 see prb_estimator.control.tip), so every target point is reachable by the model. The simulated
 rod is the reference Cosserat rod (not the controller's PRB model); the controller uses the PRB
 Table 1 parameters, the predictor feedback with an assumed latency of 0.7 ± 0.4 s, and leads a
-moving target by the latency it estimates (see prb_estimator.control.loop).
+moving target by the latency it estimates (see prb_estimator.control.loop). On the tracker it
+closes the loop on the tracked tip registered against the clamp (prb_estimator.control.registration:
+the tracked tube's offset at the clamp, which the `lab` cameras' calibration error puts there, is
+subtracted), and when the tracker falls silent for longer than stale_timeout it keeps following
+the path by the feed-forward with the feedback frozen (hold_on_stale false): on 2 shared cores
+the tracker delivers every 0.2–3 s. The cameras render at 5 Hz and the controller and the coils
+run at 20 Hz: the tracker takes ~0.2 s of CPU a pair, so faster frames only took CPU from the rig.
 
 Variants: `fixtures` (the two fixtures at 30 and 60 mm, where the rod rests at zero field; the
 controller's model gets their positions from sim_rig_node's `constraints`), `realism` `ideal`

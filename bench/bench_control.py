@@ -8,6 +8,9 @@
   gravity, free and with fixtures), a step from rest, 0.2 s latency, 5 Hz measurements: the
   feed-forward's steady error (= feedback 'none'), the error after 5/10/15 s, overshoot and the
   time to 0.1 mm; plot bench/results/bench_control_mismatch.png.
+- registration: the lab tracker's tip error against the truth, raw and registered against the
+  clamp (prb_estimator.control.registration), seeds `--seeds`, free and with fixtures, 12 fields
+  each, no ROS (the lab draws rendered and tracked as sim_rig_node and stereo_tracker_node do).
 - closed-loop: `prb control --compare none` in the simulated lab (`--realism lab|ideal|both`,
   `--seeds`, `--fixtures free|fixtures|both`), the 10 mm circle's true-tip RMS and the step's
   final error, each against feedback 'none', with the load average around each run (about 4
@@ -137,6 +140,73 @@ def mismatch(plot_path: Path) -> dict:
     return res
 
 
+def registration(seeds=(1, 2, 3), n_fields: int = 12, fixtures=(False, True)) -> dict:
+    """The tracker's tip error against the truth, raw and registered against the clamp
+    (prb_estimator.control.registration), over fields up to ~10 mT: the lab draws rendered by the
+    truth's cameras and tracked with the calibrated ones, as sim_rig_node and stereo_tracker_node
+    do (no ROS; the same core objects)."""
+    from prb_estimator.coils.model import load_coil_config
+    from prb_estimator.control.registration import clamp_offset
+    from prb_estimator.nodes.stereo_tracker_node import tracker_config
+    from prb_estimator.parameters import load
+    from prb_estimator.parameters.files import config_path
+    from prb_estimator.parameters.sim_rig_node import SCHEMA as SIM
+    from prb_estimator.parameters.stereo_tracker_node import SCHEMA as TRK
+    from prb_estimator.sim.realism import LAB_VALUES, LabProfile, Nominal, draw_truth
+    from prb_estimator.sim.rig import RigConfig, SimRig
+    from prb_estimator.vision.camera import load_stereo_cameras, pose7_rotation
+    from prb_estimator.vision.renderer import Effects, Renderer
+    from prb_estimator.vision.tracker import StereoTracker
+    sv, tv = load(SIM, [], {}).values, load(TRK, [config_path('stereo_tracker.yaml')], {}).values
+    coil_cfg = load_coil_config(config_path('coils.yaml'))
+    profile = LabProfile.from_values({n: sv[f'lab.{n}'] for n, *_ in LAB_VALUES})
+    nominal = Nominal(sv['youngs_modulus'], sv['dipole_moment'], sv['magnet_mass'])
+    cams = load_stereo_cameras(config_path('stereo_tracker.yaml'))
+    poses = [(pose7_rotation(np.asarray(tv[f'{c}_pose'])), np.asarray(tv[f'{c}_pose'])[:3])
+             for c in ('camera_top', 'camera_side')]
+    base = np.array([-0.08, 0.0, 0.0])
+    res = {}
+    print(f'{"lab draw":22s} {"frames":>6s} {"raw yz":>8s} {"reg. yz":>8s} {"max":>7s} {"raw 3D":>8s} {"reg. 3D":>8s} (mm, RMS)')
+    for seed in seeds:
+        for fx in fixtures:
+            arcs = catheter_arcs = (0.03, 0.06) if fx else ()
+            lab = draw_truth(profile, seed, nominal, len(coil_cfg.names), len(arcs))
+            coils = lab.coil_model(coil_cfg)
+            rig = SimRig(RigConfig(youngs_modulus=lab.youngs_modulus, contact_arc_lengths=catheter_arcs,
+                                   fixture_offsets=((0.0, 0.0, 0.0),) * len(arcs), dipole_moment=lab.dipole_moment,
+                                   magnet_mass=lab.magnet_mass, base_position=tuple(base), steps=8,
+                                   magnet_length=lab.magnet_length, dipole_direction=tuple(lab.dipole_direction),
+                                   linear_density=lab.linear_density, fixture_compliance=lab.fixture_compliance), coils)
+            renderer = Renderer(lab.render_cameras(cams))
+            tracker = StereoTracker(*[c.with_pose(*p) for c, p in zip(lab.calibrated_cameras(cams), poses)],
+                                    tracker_config(tv))
+            rng = np.random.default_rng(0)
+            raw, reg = [], []
+            for k in range(n_fields):
+                Bw = np.zeros(3) if k == 0 else rng.normal(0, 0.007, 3) + [0, 0, 0.004]
+                tip_w = (rig.truth.tip_position if rig.truth is not None else np.array([0.08, 0, -0.01])) + base
+                I = np.linalg.lstsq(coils.field_matrix(tip_w[None])[0], Bw, rcond=None)[0]
+                truth = rig.step(I)
+                images = renderer.render(truth.shape, Effects(noise_sigma=sv['image_noise'], blur_sigma=sv['image_blur'],
+                                                              seed=k))
+                r = tracker.process(*images)
+                if not r.ok:
+                    continue
+                e = r.tip_position - truth.tip_position
+                raw.append(e)
+                reg.append(e - clamp_offset(r.points))
+            raw, reg = np.array(raw), np.array(reg)
+            rms = lambda a: float(np.sqrt(np.mean(np.sum(a ** 2, axis=1))) * 1e3)
+            name = f'seed {seed} {"fixtures" if fx else "free"}'
+            row = {'frames': len(raw), 'raw_yz_rms_mm': rms(raw[:, 1:]), 'registered_yz_rms_mm': rms(reg[:, 1:]),
+                   'registered_yz_max_mm': float(np.max(np.linalg.norm(reg[:, 1:], axis=1)) * 1e3),
+                   'raw_rms_mm': rms(raw), 'registered_rms_mm': rms(reg)}
+            res[name] = row
+            print(f'{name:22s} {row["frames"]:6d} {row["raw_yz_rms_mm"]:8.3f} {row["registered_yz_rms_mm"]:8.3f} '
+                  f'{row["registered_yz_max_mm"]:7.3f} {row["raw_rms_mm"]:8.3f} {row["registered_rms_mm"]:8.3f}', flush=True)
+    return res
+
+
 TABLE = [('true_circle_rms_mm', 'circle RMS, true tip (mm)'), ('true_circle_rms_yz_mm', 'circle RMS in y, z (mm)'),
          ('true_step_final_error_mm', 'step: final error, true tip (mm)'),
          ('true_step_final_error_yz_mm', 'step: final error in y, z (mm)'),
@@ -177,7 +247,7 @@ def closed_loop(out: Path, domain_id: int, seeds=(1,), fixtures=(False,), realis
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--only', nargs='+', choices=('timings', 'mismatch', 'closed-loop'),
+    ap.add_argument('--only', nargs='+', choices=('timings', 'mismatch', 'registration', 'closed-loop'),
                     default=['timings', 'mismatch'])
     ap.add_argument('--out', default='out/bench_control', help='closed-loop runs (plots, samples)')
     ap.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 80)))
@@ -192,6 +262,8 @@ def main(argv=None) -> int:
         results['timings'] = timings()
     if 'mismatch' in a.only:
         results['mismatch'] = mismatch(benchlib.RESULTS / 'bench_control_mismatch.png')
+    if 'registration' in a.only:
+        results['registration'] = registration(a.seeds)
     if 'closed-loop' in a.only:
         results['closed_loop'] = closed_loop(
             Path(a.out), a.domain_id, a.seeds,

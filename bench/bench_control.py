@@ -169,10 +169,10 @@ def registration(seeds=(1, 2, 3), n_fields: int = 12, fixtures=(False, True)) ->
     print(f'{"lab draw":22s} {"frames":>6s} {"raw yz":>8s} {"reg. yz":>8s} {"max":>7s} {"raw 3D":>8s} {"reg. 3D":>8s} (mm, RMS)')
     for seed in seeds:
         for fx in fixtures:
-            arcs = catheter_arcs = (0.03, 0.06) if fx else ()
+            arcs = (0.03, 0.06) if fx else ()
             lab = draw_truth(profile, seed, nominal, len(coil_cfg.names), len(arcs))
             coils = lab.coil_model(coil_cfg)
-            rig = SimRig(RigConfig(youngs_modulus=lab.youngs_modulus, contact_arc_lengths=catheter_arcs,
+            rig = SimRig(RigConfig(youngs_modulus=lab.youngs_modulus, contact_arc_lengths=arcs,
                                    fixture_offsets=((0.0, 0.0, 0.0),) * len(arcs), dipole_moment=lab.dipole_moment,
                                    magnet_mass=lab.magnet_mass, base_position=tuple(base), steps=8,
                                    magnet_length=lab.magnet_length, dipole_direction=tuple(lab.dipole_direction),

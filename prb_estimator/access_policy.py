@@ -106,8 +106,11 @@ def profiles(graph: list, n_contacts: int, operator: bool = True) -> list[Profil
         ifc = NODE_INTERFACES[spec.executable]
         remaps = dict(spec.remaps)
         if spec.executable == 'tip_controller_node':      # it subscribes its measurement_topic only
-            topic = spec.values().get('measurement_topic', 'tracker/tip_pose')
-            ifc = Interfaces(ifc.publish, tuple(t for t in ifc.subscribe if not t.endswith('tip_pose')) + (topic,))
+            values = spec.values()
+            topic = values.get('measurement_topic', 'tracker/tip_pose')
+            shape = (values['registration_topic'],) if values.get('registration') == 'clamp' else ()   # issue 17
+            ifc = Interfaces(ifc.publish, tuple(t for t in ifc.subscribe if not t.endswith('tip_pose')) + (topic,)
+                             + shape)
         ns = '/' + spec.namespace if spec.namespace else '/'
         base = [RCLPY_NODE] + ([LIFECYCLE_NODE] if spec.managed else [])
         allow = {kind: _names(sum((getattr(b, kind) for b in base), ()) + getattr(ifc, kind), n_contacts, remaps)

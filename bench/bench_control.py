@@ -8,6 +8,9 @@
   gravity, free and with fixtures), a step from rest, 0.2 s latency, 5 Hz measurements: the
   feed-forward's steady error (= feedback 'none'), the error after 5/10/15 s, overshoot and the
   time to 0.1 mm; plot bench/results/bench_control_mismatch.png.
+- circle: the closed-loop circle without the pipeline (prb_estimator.sim.mismatch.circle_response,
+  the lab's seed-1 rod, 0.5 s latency, regular or loaded-tracker measurement timing), the
+  scenario's gains against ki 0.5, a fixed lead, holding the field when stale, and no feedback.
 - registration: the lab tracker's tip error against the truth, raw and registered against the
   clamp (prb_estimator.control.registration), seeds `--seeds`, free and with fixtures, 12 fields
   each, no ROS (the lab draws rendered and tracked as sim_rig_node and stereo_tracker_node do).
@@ -140,6 +143,30 @@ def mismatch(plot_path: Path) -> dict:
     return res
 
 
+def circle() -> dict:
+    """The closed-loop circle without the pipeline (prb_estimator.sim.mismatch.circle_response):
+    the lab's seed-1 rod, 0.5 s latency, measurements 0.3 s late every 0.4 s or, like the loaded
+    tracker, mostly 0.4 s with 1 s gaps and 4 s stalls; the scenario's gains against changes."""
+    from prb_estimator.control.loop import ControllerSettings
+    from prb_estimator.sim.mismatch import Mismatch, circle_response
+    lab1 = Mismatch(stiffness=1.091, dipole=1.013, tilt_deg=2.16, tube_density=2.03e-3, magnet_length=0.008)
+    scenario = dict(ki=1.0, target_lead=0.8, actuation_delay=0.7, delay_spread=0.4, adaptive_lead=True,
+                    hold_on_stale=False)
+    variants = [('scenario (ki 1, adaptive lead)', {}), ('ki 0.5', {'ki': 0.5}), ('fixed lead 0.8 s', {'adaptive_lead': False}),
+                ('holding the field when stale', {'hold_on_stale': True}), ('feedback none', {'feedback': 'none'})]
+    res = {}
+    for timing, intervals in (('every 0.4 s', (0.4,)), ('loaded (0.4/1/4 s)', (0.4,) * 6 + (1.0,) * 3 + (4.0,))):
+        for name, change in variants:
+            r = circle_response(lab1, ControllerSettings(**{**scenario, **change}), intervals=intervals, seed=1,
+                                bias=(0.0, 3e-5, -3e-5))
+            row = {'circle_rms_mm': r.circle_rms() * 1e3, 'circle_rms_yz_mm': r.circle_rms(slice(1, 3)) * 1e3,
+                   'step_error_mm': r.step_error() * 1e3}
+            res[f'{timing}: {name}'] = row
+            print(f'{timing:20s} {name:32s} circle RMS {row["circle_rms_mm"]:.3f} mm (y z {row["circle_rms_yz_mm"]:.3f}), '
+                  f'step {row["step_error_mm"]:.3f} mm', flush=True)
+    return res
+
+
 def registration(seeds=(1, 2, 3), n_fields: int = 12, fixtures=(False, True)) -> dict:
     """The tracker's tip error against the truth, raw and registered against the clamp
     (prb_estimator.control.registration), over fields up to ~10 mT: the lab draws rendered by the
@@ -247,7 +274,7 @@ def closed_loop(out: Path, domain_id: int, seeds=(1,), fixtures=(False,), realis
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--only', nargs='+', choices=('timings', 'mismatch', 'registration', 'closed-loop'),
+    ap.add_argument('--only', nargs='+', choices=('timings', 'mismatch', 'circle', 'registration', 'closed-loop'),
                     default=['timings', 'mismatch'])
     ap.add_argument('--out', default='out/bench_control', help='closed-loop runs (plots, samples)')
     ap.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 80)))
@@ -262,6 +289,8 @@ def main(argv=None) -> int:
         results['timings'] = timings()
     if 'mismatch' in a.only:
         results['mismatch'] = mismatch(benchlib.RESULTS / 'bench_control_mismatch.png')
+    if 'circle' in a.only:
+        results['circle'] = circle()
     if 'registration' in a.only:
         results['registration'] = registration(a.seeds)
     if 'closed-loop' in a.only:

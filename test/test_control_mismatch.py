@@ -96,3 +96,25 @@ def test_unreachable_target_is_reported_without_windup():
     _, _, tips = run(ctl, plant, reach, 50, DT, t0=8.0)
     assert np.linalg.norm(tips[-1] - reach) < 1e-5
     assert not ctl.st.unreachable and ctl.st.state == 'tracking'
+
+
+def test_a_circle_with_a_sparse_stalling_tracker_is_followed_by_the_feed_forward_and_corrected():
+    """The closed-loop circle without the pipeline (sim.mismatch.circle_response): the lab's
+    seed-1 rod (E ×1.091, |μ| ×1.013, dipole 2.16°, tube weight, 8 mm magnet), 0.5 s latency, the
+    tracker 0.3 s late, mostly every 0.4 s with 1 s gaps and 4 s stalls. With hold_on_stale false
+    the feed-forward follows the circle through the stalls and the integral removes the model's
+    error: against feedback 'none' (the model error alone) the RMS falls by more than half, and
+    holding the field in every stall (the node's default) is worse than either."""
+    from prb_estimator.sim.mismatch import circle_response
+    lab1 = Mismatch(stiffness=1.091, dipole=1.013, tilt_deg=2.16, tube_density=2.03e-3, magnet_length=0.008)
+    gains = dict(ki=1.0, target_lead=0.8, actuation_delay=0.7, delay_spread=0.4, adaptive_lead=True)
+    loaded = (0.4,) * 6 + (1.0,) * 3 + (4.0,)
+    run_ = lambda **kw: circle_response(lab1, ControllerSettings(**{**gains, **kw}), intervals=loaded, seed=1,
+                                        settle=8.0, period=20.0, dt=0.1)
+    fb, none, hold = run_(hold_on_stale=False), run_(hold_on_stale=False, feedback='none'), run_()
+    rms = {k: r.circle_rms() for k, r in (('fb', fb), ('none', none), ('hold', hold))}
+    # measured: 0.29 (feedback), 1.16 (none), 1.31 mm (holding)
+    assert rms['fb'] < 0.5 * rms['none'], rms
+    assert rms['hold'] > rms['fb'], rms
+    assert fb.step_error() < 0.5 * none.step_error()
+    check_limits([None] + [fb.controller.command_at(t) for t in fb.t], fb.controller.s)

@@ -4,6 +4,8 @@
   equilibrium stability, inverse statics with a field-magnitude limit (with or without fixtures).
 - :mod:`prb_estimator.control.loop`: the controller (feed-forward + predictor/integral feedback,
   limits, hold on a stale measurement).
+- :mod:`prb_estimator.control.registration`: a tracker's offset from the clamp (its camera
+  calibration error), fitted near the clamp and subtracted from measured tips.
 """
 from prb_estimator.control.loop import Command, ControllerSettings, ControllerState, TipController
 from prb_estimator.control.tip import (InverseResult, TipJacobian, TipStatics, damped_pinv,

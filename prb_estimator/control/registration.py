@@ -22,14 +22,14 @@ The window starts past the first knot span of a tracker that pins its spline to 
 no longer describes the bending (30 mm of an 82 mm tube). On true rod shapes (no tracker) it
 finds ≤ 2 µm laterally and ≤ 14 µm along x for tips 13–40 mm off straight.
 
-Measured offline (the `lab` draws rendered and tracked as in sim_rig_node and
-stereo_tracker_node, 12 fields up to ~10 mT, tips up to 36 mm off straight): the tracker's tip
-error in y, z (RMS over the frames) 0.20 / 0.26 / 0.06 mm for seeds 1 / 2 / 3 free and 0.21 mm for
-seed 1 with fixtures, after subtracting the offset 0.05 / 0.04 / 0.03 and 0.05 mm (largest 0.10
-mm). Along the tube (x) the tip's error is not the shift at the clamp (the tracker places the
-tube's end along its axis from the end face, to 0.1–0.25 mm in the draws), so only y, z are
-improved there; a field moves the tip on a surface that is nearly normal to x, and x is where that
-surface puts it, not what the feedback acts on.
+Measured offline (`bench/bench_control.py --only registration --seeds 1 2 3`: the `lab` draws
+rendered and tracked as sim_rig_node and stereo_tracker_node do, 12 fields up to ~10 mT, tips up
+to 36 mm off straight, free and with fixtures): the tracker's tip error in y, z (RMS over the
+frames) 0.06–0.37 mm raw, 0.03–0.05 mm registered (worst frame 0.10 mm). Along the tube (x) the
+tip's error is not the shift at the clamp (the tracker places the tube's end along its axis from
+the end face; up to 0.27 mm in the draws), so only y, z improve there; a field moves the tip on
+a surface that is nearly normal to x, and x is where that surface puts it, not what the feedback
+acts on.
 
 The lab's registration is a constant of the set-up: :class:`ClampRegistration` averages the
 per-frame offsets (exponential mean with time constant `time_constant`, s) and subtracts it from

@@ -153,3 +153,81 @@ def step_response(mismatch: Mismatch, field_at_target, settings: ControllerSetti
     ff = ctl.st.feedforward
     ff_miss = float(np.linalg.norm(reference.tip(ff.field) - target)) if ff is not None else float('nan')
     return StepRun(t, cmds, tips, start, target, ctl, ff_miss)
+
+
+@dataclass
+class CircleRun:
+    """A step to a circle's first point, then one turn: sample times (s), plant tips and targets (m)."""
+
+    t: np.ndarray
+    tips: np.ndarray
+    targets: np.ndarray
+    t_circle: float
+    controller: TipController
+
+    def circle_rms(self, axes=slice(0, 3)) -> float:
+        """RMS of |plant tip − target| over the turn (m); axes=slice(1, 3): in y, z only."""
+        m = self.t >= self.t_circle
+        return float(np.sqrt(np.mean(np.sum((self.tips[m] - self.targets[m])[:, axes] ** 2, axis=1))))
+
+    def step_error(self, window: float = 2.0) -> float:
+        """Mean |plant tip − target| over the last `window` s before the turn (m)."""
+        m = (self.t >= self.t_circle - window) & (self.t < self.t_circle)
+        m[np.flatnonzero(self.t < self.t_circle - window)[-1:]] = True    # and the state in effect at its start
+        return float(np.mean(np.linalg.norm(self.tips[m] - self.targets[m], axis=1)))
+
+
+def circle_points(model: TipStatics, radius: float = 0.005, center=(0.0, -0.005), n: int = 120) -> np.ndarray:
+    """n points of a circle in a y–z plane of prb_base with x on the model's reachable surface."""
+    from prb_estimator.control.tip import inverse_statics
+    pts, B = [], None
+    for phi in np.linspace(0.0, 2 * np.pi, n, endpoint=False):
+        y, z = center[0] + radius * np.cos(phi), center[1] + radius * np.sin(phi)
+        r = inverse_statics(model, np.array([0.08, y, z]), 0.02, weights=(0.0, 1.0, 1.0), field0=B, tolerance=1e-6)
+        B = r.field
+        pts.append(r.tip)
+    return np.array(pts)
+
+
+def circle_response(mismatch: Mismatch, settings: ControllerSettings, latency: float = 0.5,
+                    intervals=(0.4,), processing: float = 0.3, settle: float = 12.0, period: float = 40.0,
+                    dt: float = 0.05, bias=(0.0, 0.0, 0.0), noise: float = 2e-5, seed: int = 0) -> CircleRun:
+    """The closed-loop scenario of prb_estimator.sim.closed_loop without its pipeline: the plant
+    (the rod with the mismatch) shows at time t the field commanded at t − latency; a measurement
+    of it (plus a constant tracker `bias` and Gaussian `noise` per axis, m) is taken at t and
+    reaches the controller `processing` s later; the interval to the next measurement is drawn
+    from `intervals` (s; e.g. mostly 0.4 with an occasional 4 s stall, as a loaded tracker). The
+    controller updates every dt. The target steps from rest to the first point of a 10 mm
+    circle (on the model's reachable surface) and goes round it once in `period` s."""
+    rng = np.random.default_rng(seed)
+    plant = RodPlant(mismatch, 0)
+    model = model_for(plant, mismatch)
+    path = circle_points(model)
+    ext, phase = np.vstack([path, path[:1]]), np.linspace(0.0, 1.0, len(path) + 1)
+
+    def target(t):
+        u = max(0.0, t - settle) / period % 1.0
+        return np.array([np.interp(u, phase, ext[:, k]) for k in range(3)])
+    ctl = TipController(model, settings)
+    history = collections.deque()          # (time, commanded field)
+    pending = collections.deque()          # (receipt time, observation time, measured tip)
+    ts, tips, targets = [], [], []
+    t_next, n = 0.0, int(round((settle + period) / dt))
+    applied = np.zeros(3)
+    for k in range(n + 1):
+        t = k * dt
+        ctl.set_target(target(t), t)
+        while pending and pending[0][0] <= t + 1e-12:
+            ctl.set_measurement(*(lambda r, o, p: (p, r, o))(*pending.popleft()))
+        cmd = ctl.update(t)
+        history.append((t, np.zeros(3) if cmd is None else cmd.field.copy()))
+        if t >= t_next - 1e-12:
+            while history and history[0][0] <= t - latency + 1e-12:
+                applied = history.popleft()[1]
+            tip = plant.tip(applied)
+            ts.append(t)
+            tips.append(tip)
+            targets.append(target(t))
+            pending.append((t + processing, t, tip + np.asarray(bias) + rng.normal(0.0, noise, 3)))
+            t_next = t + float(rng.choice(intervals))
+    return CircleRun(np.array(ts), np.array(tips), np.array(targets), settle, ctl)

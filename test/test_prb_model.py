@@ -291,7 +291,7 @@ def test_one_case_quasi_newton_matches_the_batched_newton_solve():
     # the one-case path needs at most one Jacobian of the loaded chain for these loads.
     cfg, contacts = _three_segment()
     est = FixtureForceEstimator(cfg)
-    fields = RNG.uniform(-0.012, 0.012, (6, 3))
+    fields = np.random.default_rng(288).uniform(-0.012, 0.012, (6, 3))      # its own draws: order-independent
     loads = [est.loads(contacts, field=B, gradient=np.diag([0.05, -0.1, 0.05])) for B in fields]
     batch = Loads(magnet=MagneticTip(fields, np.diag([0.05, -0.1, 0.05]), 0.176, 1.5e-3, np.array([0, 0, -9.81])),
                   fixtures=loads[0].fixtures)
@@ -302,7 +302,7 @@ def test_one_case_quasi_newton_matches_the_batched_newton_solve():
         one = _quasi_newton(eq, [0.0] * eq.n_unknowns, SolverOptions(), jinv=eq.unloaded_inverse_jacobian())
         assert one.res <= 1e-9 and one.jacobians <= 1
         sol = solve(est.chain, ld)
-        np.testing.assert_allclose(sol.x[0], ref.x[k], rtol=1e-7, atol=1e-12)
+        np.testing.assert_allclose(sol.x[0], ref.x[k], rtol=1e-7, atol=1e-10)   # both solved to a residual of 1e-9
         np.testing.assert_allclose(sol.kin.joints[0], ref.kin.joints[k], atol=1e-11)
         np.testing.assert_allclose(sol.reactions[0], ref.reactions[k], atol=1e-11)
 

@@ -43,16 +43,18 @@ def test_templates_deserialize_to_the_messages_the_constructors_build():
         geo.pose_stamped(P[0], R[0], stamp, 'world')
 
 
-def test_kept_spline_operators_reproduce_the_direct_fit():
-    theta = RNG.uniform(-0.3, 0.3, 12)
-    links = np.full(13, 0.082 / 13)
+def _chain_points(theta, links):
     R, p, pts = np.eye(3), np.zeros(3), [np.zeros(3)]
     for a, ln in zip(np.r_[0.0, theta], links):
         c, s = np.cos(a), np.sin(a)
         R = R @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
         p = p + ln * R[:, 0]
         pts.append(p)
-    pts = np.array(pts)
+    return np.array(pts)
+
+
+def test_kept_spline_operators_reproduce_the_direct_fit():
+    pts = _chain_points(RNG.uniform(-0.3, 0.3, 12), np.full(13, 0.082 / 13))
     shape._KEPT.clear()
     direct = shape.resample_curve(pts, 25)                  # first sighting: scipy fit
     shape.resample_curve(pts, 25)                           # second: operators built
@@ -63,16 +65,6 @@ def test_kept_spline_operators_reproduce_the_direct_fit():
     np.testing.assert_allclose(kept[0][1], direct[1], atol=1e-13)
     shape._KEPT.clear()
     np.testing.assert_allclose(kept[1][0], shape.resample_curve(other, 25)[0], atol=1e-15)
-
-
-def _chain_points(theta, links):
-    R, p, pts = np.eye(3), np.zeros(3), [np.zeros(3)]
-    for a, ln in zip(np.r_[0.0, theta], links):
-        c, s = np.cos(a), np.sin(a)
-        R = R @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-        p = p + ln * R[:, 0]
-        pts.append(p)
-    return np.array(pts)
 
 
 def test_chain_shape_is_shape_poses_on_kept_operators():

@@ -26,6 +26,7 @@ from prb_estimator.model import catheter
 from prb_estimator.sim.experiment import calibration_sequence, paper_sequence
 
 CONTACTS = list(catheter.CONTACT_ARC_LENGTHS)
+CAUGHT_UP = ('prb/contact_1/wrench', 'tracker/shape')   # a step is marked once these are of its settled state
 
 
 @dataclass
@@ -34,7 +35,7 @@ class DemoOptions:
     steps: int = 169
     hold: float = 0.25            # s: least time per step
     settle: float = 0.15          # s the truth must agree with the commanded state before the frame mark
-    max_wait: float = 3.0         # s: a step is marked after this even if not settled
+    max_wait: float = 5.0         # s: a step not settled (truth, estimate, tracked shape) by then is dropped
     domain_id: int = 37
     images: bool = False          # record the camera streams too
     prb_set: str = 'table1'
@@ -135,7 +136,8 @@ class Conductor:
         for topic, typ in [('prb/contact_1/wrench', WrenchStamped), ('prb/contact_2/wrench', WrenchStamped),
                            ('tracker/shape', PathMsg), ('sim/shape', PathMsg), ('fixture_1/wrench', WrenchStamped),
                            ('fixture_2/wrench', WrenchStamped), ('field', MagneticField)]:
-            n.create_subscription(typ, topic, lambda m, t=topic: self.seen.__setitem__(t, self.seen.get(t, 0) + 1), 10)
+            n.create_subscription(typ, topic, lambda m, t=topic: self._saw(t, m), 10)
+        self.newest_stamp_ns = {}           # per topic in CAUGHT_UP: the newest message's header stamp
         topics = default_topics(images=opts.images)
         if opts.realism == 'lab' and opts.calibration_steps > 0:     # the fused estimator's outputs too
             topics += lab_comparison.recorded_topics()
@@ -144,6 +146,20 @@ class Conductor:
         self.executor.add_node(n)
         self._spin = threading.Thread(target=self.executor.spin, daemon=True)
         self._spin.start()
+
+    def _saw(self, topic: str, msg) -> None:
+        self.seen[topic] = self.seen.get(topic, 0) + 1
+        if topic in CAUGHT_UP:
+            st = msg.header.stamp
+            self.newest_stamp_ns[topic] = st.sec * 1_000_000_000 + st.nanosec
+
+    def ros_now_ns(self) -> int:
+        return self.node.get_clock().now().nanoseconds
+
+    def caught_up(self, since_ns: int) -> bool:
+        """The estimator has published an estimate of a field, and the tracker a shape of an image,
+        stamped at or after `since_ns` (ROS time): what is recorded at the mark is of the settled state."""
+        return all(self.newest_stamp_ns.get(t, -1) >= since_ns for t in CAUGHT_UP)
 
     def wait_for(self, topics, timeout: float) -> list[str]:
         deadline = time.monotonic() + timeout
@@ -248,9 +264,11 @@ def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None):
                 ok_since = max(ok_since or now, now - c.commanding_for(now))
             else:
                 ok_since = None
-            # hold at least `hold`; then wait until the truth has settled for `settle` s
-            # (cameras, tracker and estimator catch up), at most `max_wait`
-            if now - t0 >= opts.hold and ok_since is not None and now - ok_since >= opts.settle:
+            # hold at least `hold`; then wait until the truth has settled for `settle` s and the
+            # estimator and tracker have published outputs of the settled state (events, not a
+            # fixed delay: a slow machine's tracker lags by more than `settle`), at most `max_wait`
+            if now - t0 >= opts.hold and ok_since is not None and now - ok_since >= opts.settle and \
+                    c.caught_up(c.ros_now_ns() - int((now - ok_since) * 1e9)):
                 mark(s.index)
                 break
             if now - t0 >= opts.max_wait:         # not commanding, or the truth still moving: dropped

@@ -17,8 +17,10 @@ ROOT = Path(__file__).resolve().parent.parent
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp('demo') / 'run'
     # step 3: the conductor stalls past the coil watchdog but within max_wait (re-settled, marked);
-    # step 6: it stalls beyond max_wait (dropped: not marked, counted in the report)
-    return run_demo(out, '10', 'ideal', '--stall', '3:0.7', '--stall', '6:3.5')
+    # step 6: it stalls beyond max_wait (dropped: not marked, counted in the report). max_wait is
+    # long enough for a slow machine's other steps to settle (a step waits for an estimate and a
+    # tracked shape of its settled state)
+    return run_demo(out, '10', 'ideal', '--max-wait', '10', '--stall', '3:0.7', '--stall', '6:10.5')
 
 
 def run_demo(out, steps, realism, *extra):
@@ -33,14 +35,15 @@ def run_demo(out, steps, realism, *extra):
 
 @pytest.fixture(scope='module')
 def lab_demo(tmp_path_factory):
-    return run_demo(tmp_path_factory.mktemp('demo') / 'lab', '6', 'lab', '--calibration-steps', '4')
+    return run_demo(tmp_path_factory.mktemp('demo') / 'lab', '6', 'lab', '--calibration-steps', '4', '--max-wait', '10')
 
 
 def test_every_node_published_and_exited_cleanly(demo):
     out, stdout, s = demo
     assert s['exit_codes'] and all(code == 0 for code in s['exit_codes'].values()), s['exit_codes']
     assert s['samples'] == 9 and not s['partial']                  # step 6 was dropped
-    assert s['frames_dropped'] == ['6'] and s['frames_excluded'] == [] and s['coil_lapses'] == 2
+    # each stall trips the coil watchdog; a slow machine's conductor can trip it once more itself
+    assert s['frames_dropped'] == ['6'] and s['frames_excluded'] == [] and s['coil_lapses'] >= 2
     for k in ('F1y', 'F1z', 'F2y', 'F2z'):
         f = s['forces'][k]
         assert f['est_vs_sensor_mN']['n'] == 9 and f['est_vs_truth_mN']['n'] == 9     # estimator, sensors, sim

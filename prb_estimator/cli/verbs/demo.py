@@ -12,6 +12,9 @@ def add_arguments(p) -> None:
     p.add_argument('--steps', type=int, default=169, help='scripted field steps')
     p.add_argument('--hold', type=float, default=0.25, help='least seconds per step (then it waits for the '
                    'simulated truth to settle)')
+    p.add_argument('--max-wait', type=float, default=5.0,
+                   help='seconds a step may take to settle (the truth, then an estimate and a tracked shape of the '
+                        'settled state) before it is dropped, never marked')
     p.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 37)),
                    help='ROS_DOMAIN_ID for every process (DDS stays on loopback)')
     p.add_argument('--images', action='store_true', help='record the camera images too')
@@ -33,6 +36,8 @@ def main(args) -> int:
     check_output_folder(args.out)
     if args.steps < 1 or args.hold <= 0:
         raise ValueError('--steps must be ≥ 1 and --hold > 0')
+    if not 0 < args.max_wait <= 600 or args.max_wait < args.hold:
+        raise ValueError('--max-wait must be within [--hold, 600] s')
     if not 0 <= args.seed < 2 ** 31:
         raise ValueError('--seed must be in [0, 2^31)')
     if args.calibration_steps != 0 and args.calibration_steps < 2:
@@ -48,5 +53,5 @@ def main(args) -> int:
             raise ValueError(f'--stall {item}: STEP within 0..{args.steps - 1}, SECONDS within (0, 60)')
     run(DemoOptions(out=Path(args.out), steps=args.steps, hold=args.hold, domain_id=args.domain_id,
                     images=args.images, prb_set=args.prb_set, realism=args.realism, seed=args.seed, stalls=stalls,
-                    calibration_steps=args.calibration_steps))
+                    calibration_steps=args.calibration_steps, max_wait=args.max_wait))
     return 0

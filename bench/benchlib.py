@@ -29,6 +29,20 @@ def ratio(baseline: dict, ours: dict) -> float:
     return float(baseline['median_ms'] / ours['median_ms'])
 
 
+def reference_ms(repeats: int = 5) -> float:
+    """This machine's speed now: the median time (ms) of a fixed pure-Python loop (one million
+    float additions and multiplications), so that figures from runs on differently fast
+    moments of a shared machine can be told apart (the benches' own ratios are within one run)."""
+    import time
+    times = []
+    for _ in range(repeats):
+        t, s = time.perf_counter(), 0.0
+        for i in range(1_000_000):
+            s += i * 0.5
+        times.append(time.perf_counter() - t)
+    return round(1e3 * float(np.median(times)), 1)
+
+
 def loadavg() -> list:
     """The 1, 5 and 15 minute load averages (os.getloadavg), rounded."""
     return [round(v, 2) for v in os.getloadavg()]
@@ -47,8 +61,9 @@ class Run:
         self.meta = {'bench': name, 'command': ' '.join(['.venv/bin/python', f'bench/{name}.py'] + list(argv or [])),
                      'date_utc': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M'),
                      'cpus': os.cpu_count(), 'python': platform.python_version(), 'numpy': np.__version__,
-                     'loadavg_start': loadavg()}
-        print(f'[{name}] load average at start (1, 5, 15 min): {self.meta["loadavg_start"]}', flush=True)
+                     'loadavg_start': loadavg(), 'reference_ms': reference_ms()}
+        print(f'[{name}] load average at start (1, 5, 15 min): {self.meta["loadavg_start"]}; machine reference '
+              f'(benchlib.reference_ms, lower is faster): {self.meta["reference_ms"]} ms', flush=True)
 
     def write(self, results: dict, path=None) -> Path:
         self.meta['loadavg_end'] = loadavg()

@@ -57,6 +57,12 @@ def _path(r) -> list:
     return rows
 
 
+def _cpu(node: dict) -> str:
+    t = node.get('thread_cpu_ms_per_field')
+    parts = '' if not t else ' (' + ', '.join(f'{k} {v:.3f}' for k, v in t.items()) + ')'
+    return f'{ms(node["cpu_ms_per_field"])}{parts}'
+
+
 def _latency(r) -> list:
     rows = []
     for name, res in r['executors'].items():
@@ -68,15 +74,15 @@ def _latency(r) -> list:
                              f'estimator median **{ms(m["latency"]["median_ms"])}**, p99 '
                              f'**{ms(m["latency"]["p99_ms"])}**; echo {ms(e["latency"]["median_ms"])} / '
                              f'{ms(e["latency"]["p99_ms"])}; difference of medians '
-                             f'{ms(v["median_difference_ms"])}; node CPU per field {ms(m["cpu_ms_per_field"])} '
-                             f'(echo {ms(e["cpu_ms_per_field"])}); load {m["loadavg_1min"]}'))
+                             f'{ms(v["median_difference_ms"])}; node CPU per field {_cpu(m)} '
+                             f'(echo {_cpu(e)}); load {m["loadavg_1min"]}'))
             else:
                 rows.append((f'the same at {float(rate):g} Hz ({tag})',
                              f'estimator answered **{100 * v["estimator_answered_vs_echo"]:.1f} %** of the fields the '
                              f'echo answered (echo: {100 * e["answered_fraction"]:.1f} % of {e["sent"]} sent); '
                              f'latency median {ms(m["latency"]["median_ms"])} / echo '
-                             f'{ms(e["latency"]["median_ms"])}; node CPU per field {ms(m["cpu_ms_per_field"])} '
-                             f'(echo {ms(e["cpu_ms_per_field"])}); load {m["loadavg_1min"]}'))
+                             f'{ms(e["latency"]["median_ms"])}; node CPU per field {_cpu(m)} '
+                             f'(echo {_cpu(e)}); load {m["loadavg_1min"]}'))
     return rows
 
 
@@ -117,14 +123,16 @@ FORMATS = {'bench_prb': _prb, 'bench_estimate_path': _path, 'bench_estimator_lat
 
 def table(results=RESULTS) -> str:
     """The markdown table of every bench whose JSON is in `results`, in FORMATS order."""
-    lines = ['| what | figure | bench; 1-min load average at start → end; date (UTC) |', '|---|---|---|']
+    lines = ['| what | figure | bench; 1-min load average at start → end; machine reference (ms, lower is faster; '
+             'benchlib.reference_ms, recorded since 2026-12-18); date (UTC) |', '|---|---|---|']
     for name, fmt in FORMATS.items():
         path = Path(results) / f'{name}.json'
         if not path.exists():
             continue
         doc = json.loads(path.read_text())
         meta = doc['meta']
-        where = f'`{name}.py`; load {meta["loadavg_start"][0]:.1f} → {meta["loadavg_end"][0]:.1f}; {meta["date_utc"]}'
+        ref = f'; reference {meta["reference_ms"]:g} ms' if 'reference_ms' in meta else ''
+        where = f'`{name}.py`; load {meta["loadavg_start"][0]:.1f} → {meta["loadavg_end"][0]:.1f}{ref}; {meta["date_utc"]}'
         for what, figure in fmt(doc['results']):
             lines.append(f'| {what} | {figure} | {where} |')
     return '\n'.join(lines)

@@ -20,9 +20,10 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Path
 from rclpy.serialization import deserialize_message, serialize_message
-
-from msg_adapters.geometry import header
 from sensor_msgs.msg import MagneticField
+
+from msg_adapters import magnetic as mag, time as tm
+from msg_adapters.geometry import header
 
 _SEC, _NSEC = 0x7A5A5A31, 0x3C5A5A62          # stamp sentinels (bit patterns found nowhere else)
 
@@ -136,9 +137,7 @@ def magnetic_field_from_cdr(raw: bytes) -> tuple[np.ndarray, str, int]:
             msg = deserialize_message(bytes(raw), MagneticField)
         except Exception as exc:            # rclpy raises its own error types for bad bytes
             raise ValueError(f'not a sensor_msgs/MagneticField: {exc}') from None
-        v = msg.magnetic_field
-        return np.array([v.x, v.y, v.z]), msg.header.frame_id, msg.header.stamp.sec * 1_000_000_000 + \
-            msg.header.stamp.nanosec
+        return mag.field_to_np(msg), msg.header.frame_id, tm.stamp_to_ns(msg.header.stamp)
     n = len(raw)
     if n < 16:
         raise ValueError(f'not a sensor_msgs/MagneticField: {n} bytes')

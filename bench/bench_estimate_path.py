@@ -6,12 +6,15 @@ output is really published); each field goes through the node's own worker handl
 conversion, session, solve, shape, every message, every publish), and, on as many estimates
 again, each stage separately: input conversion (the field's serialized bytes → numpy, as the node's raw subscription gets them), the session's own work (frames,
 checks, loads), the solve, the shape (spline, frames), each message's serialisation and each
-publish. Markers at the node's marker_rate (default 30 Hz) for fields 1 ms apart, and with
+publish. Also the solver tolerance's trade (`--tolerances`): for each value of
+`solver_tolerance`, the session on the same field sequence: residual evaluations per estimate,
+CPU time per estimate, and how far its contact forces and shape move from a 1e-13 solve.
+Markers at the node's marker_rate (default 30 Hz) for fields 1 ms apart, and with
 every estimate (marker_rate 0) as a second figure. Each on two clocks: wall time, and this
 thread's CPU time (time.thread_time: the cost itself, which other processes taking the CPU do not
 inflate; the figure to read on a loaded machine). Writes JSON.
 
-    .venv/bin/python bench/bench_estimate_path.py [--estimates 3000] [--json PATH]
+    .venv/bin/python bench/bench_estimate_path.py [--estimates 3000] [--tolerances 1e-9 1e-7] [--json PATH]
 """
 from __future__ import annotations
 
@@ -42,9 +45,11 @@ import benchlib  # noqa: E402
 import prb_estimator.manipulator as estimator_mod  # noqa: E402
 from msg_adapters import geometry as geo, magnetic as mag, serialized, time as tm  # noqa: E402
 from msg_adapters.estimate import FEED  # noqa: E402
+from prb_estimator.bag.replay import load_values  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
 from prb_estimator.model import equilibrium  # noqa: E402
 from prb_estimator.nodes.estimator_node import EstimatorNode  # noqa: E402
+from prb_estimator.session import EstimatorSession, settings_from_values  # noqa: E402
 
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -72,12 +77,58 @@ class Timed:
 CLOCKS = {'wall': time.perf_counter, 'cpu': time.thread_time}
 
 
-def fields(n: int, period_ns: int = 1_000_000):
-    """n serialized MagneticField messages, 1 ms apart: what the node's raw subscription hands it."""
+def field_values(n: int):
+    """n fields (T) of a slow sweep, one per ms."""
     for k in range(n):
         a = 2 * np.pi * k / 500.0
-        B = [0.004 * np.sin(a), 0.012 + 0.003 * np.cos(a), -0.004 + 0.002 * np.sin(2 * a)]
+        yield [0.004 * np.sin(a), 0.012 + 0.003 * np.cos(a), -0.004 + 0.002 * np.sin(2 * a)]
+
+
+def fields(n: int, period_ns: int = 1_000_000):
+    """n serialized MagneticField messages, 1 ms apart: what the node's raw subscription hands it."""
+    for k, B in enumerate(field_values(n)):
         yield bytes(serialize_message(mag.np_to_field(B, tm.ns_to_stamp(1_000_000_000 + k * period_ns), 'world')))
+
+
+def tolerance_study(tolerances, n: int) -> dict:
+    """For each solver_tolerance: the session (the node's core, no messages) on the same n fields:
+    residual evaluations per estimate, CPU time per estimate (median), and the largest change of
+    any contact force (N) and any shape point (m) against a 1e-13 solve of the same field."""
+    P = np.array([c['position'] for c in SCENARIO['contacts']])
+    evals = [0]
+    residual = equilibrium.Equilibrium.residual_scalar
+
+    def counted(self, z):
+        evals[0] += 1
+        return residual(self, z)
+
+    def run(tol):
+        ses = EstimatorSession(settings_from_values(load_values(None, {**api.scenario_node_values(SCENARIO),
+                                                                         'solver_tolerance': tol})))
+        ses.on_constraints(P, np.stack([np.eye(3)] * len(P)), 'prb_base')
+        ses.on_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3)))
+        forces, shapes, cpu = [], [], []
+        evals[0] = 0
+        for k, B in enumerate(field_values(n)):
+            t = time.thread_time()
+            est = ses.on_field(np.asarray(B), 'world', 1_000_000_000 + k * 1_000_000, time.monotonic()).estimate
+            cpu.append(time.thread_time() - t)
+            forces.append(est.contact_forces)
+            shapes.append(est.shape_points)
+        return np.array(forces), np.array(shapes), evals[0] / n, cpu[n // 10:]
+
+    equilibrium.Equilibrium.residual_scalar = counted
+    try:
+        F0, S0, _, _ = run(1e-13)
+        out = {}
+        for tol in tolerances:
+            F, S, per, cpu = run(tol)
+            out[f'{tol:g}'] = {'residual_evaluations_per_estimate': per, 'session_cpu': benchlib.stats_ms(cpu),
+                               'max_force_change_N': float(np.abs(F - F0).max()),
+                               'max_shape_change_m': float(np.linalg.norm(S - S0, axis=-1).max())}
+    finally:
+        equilibrium.Equilibrium.residual_scalar = residual
+    return out
 
 
 def measure(node: EstimatorNode, n: int) -> dict:
@@ -185,6 +236,8 @@ def _each_message(node, res):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--estimates', type=int, default=3000)
+    ap.add_argument('--tolerances', type=float, nargs='*', default=[1e-9, 1e-8, 1e-7, 1e-6],
+                    help='solver_tolerance values to compare (the default is the node\'s)')
     benchlib.add_json_argument(ap, 'bench_estimate_path')
     args = ap.parse_args(argv)
     run = benchlib.Run('bench_estimate_path', argv if argv is not None else sys.argv[1:])
@@ -212,6 +265,8 @@ def main(argv=None) -> int:
         out['markers_at_marker_rate'] = measure(node, args.estimates)
         node.set_parameters([Parameter('marker_rate', value=0.0)])
         out['markers_every_estimate'] = measure(node, max(500, args.estimates // 3))
+        out['solver_tolerance'] = node.values['solver_tolerance']
+        out['tolerances'] = tolerance_study(args.tolerances, max(500, args.estimates // 3))
         report(out)
         run.write(out, args.json)
     finally:
@@ -236,6 +291,10 @@ def report(out: dict) -> None:
             print(f'one estimate with all its messages, published ({title}, fields 1 ms apart), {cname} time: '
                   f'median {t["median_ms"]:.3f} ms, p99 {t["p99_ms"]:.3f} ms ({t["n"]} estimates)')
             print('  stage medians (ms): ' + ', '.join(f'{k} {v["median_ms"]:.4f}' for k, v in r['stages'].items()))
+    for tol, t in out['tolerances'].items():
+        print(f'solver_tolerance {tol}: {t["residual_evaluations_per_estimate"]:.2f} residual evaluations per estimate, '
+              f'session CPU median {t["session_cpu"]["median_ms"]:.3f} ms; against 1e-13: contact forces within '
+              f'{t["max_force_change_N"]:.2e} N, shape within {t["max_shape_change_m"]:.2e} m')
     r = out['markers_at_marker_rate']
     print('  serialisation alone (median µs, wall): ' + ', '.join(f'{k} {v["median_ms"] * 1e3:.1f}'
                                                                  for k, v in r['serialize_each_wall'].items()))

@@ -54,6 +54,13 @@ def _path(r) -> list:
                      f'markers at {r["marker_rate_hz"]:g} Hz), {label}',
                      f'median **{ms(a["total"]["median_ms"])}**, p99 {ms(a["total"]["p99_ms"])}; stage medians (ms): '
                      f'{stages}; markers with every estimate: median {ms(b["total"]["median_ms"])}'))
+    if 'tolerances' in r:
+        parts = [f'{tol}: {t["residual_evaluations_per_estimate"]:.2f} residuals, session CPU '
+                 f'{ms(t["session_cpu"]["median_ms"])}, forces within {t["max_force_change_N"] * 1e6:.2g} µN and shape '
+                 f'within {t["max_shape_change_m"] * 1e9:.2g} nm of a 1e-13 solve'
+                 for tol, t in r['tolerances'].items()]
+        rows.append((f'`solver_tolerance` (the default {r["solver_tolerance"]:g}), the session on the same fields',
+                     '; '.join(parts)))
     return rows
 
 

@@ -26,7 +26,7 @@
     base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # m, quaternion; prb_base in world [x,y,z,qx,qy,qz,qw]
     field_timeout: 0.5   # s; a field older than this is stale in diagnostics
     shape_points: 25   # poses in prb/shape (at least 25)
-    solver_tolerance: 1.0e-09   # scaled equilibrium residual (rad; fraction of L)
+    solver_tolerance: 1.0e-07   # scaled equilibrium residual (rad; fraction of L); 1e-7 keeps contact forces within 0.1 µN and the shape within 0.01 µm of an exact solve (bench_estimate_path), far below any sensor, at two residual evaluations a warm solve (1e-9: four)
     solver_max_iterations: 30   # Newton iterations per solve
     marker_force_scale: 0.1   # m/N; force arrow length in markers
     marker_rate: 30.0   # Hz; prb/markers at most this often, by field stamp (a display needs no more; every other output has the field rate); 0 = with every estimate

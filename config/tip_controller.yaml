@@ -24,7 +24,7 @@
     gravity: [0.0, 0.0, -9.81]   # m/s^2; gravity in world [read-only]
     base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # m, quaternion; prb_base in world [x,y,z,qx,qy,qz,qw] [read-only]
     shape_points: 25   # poses in prb/shape (at least 25) [read-only]
-    solver_tolerance: 1.0e-09   # scaled equilibrium residual (rad; fraction of L) [read-only]
+    solver_tolerance: 1.0e-07   # scaled equilibrium residual (rad; fraction of L); 1e-7 keeps contact forces within 0.1 µN and the shape within 0.01 µm of an exact solve (bench_estimate_path), far below any sensor, at two residual evaluations a warm solve (1e-9: four) [read-only]
     solver_max_iterations: 30   # Newton iterations per solve [read-only]
     dipole_tilt: [0.0, 0.0]   # rad; tilt of the dipole from the tip x axis: rotation about the tip y, then z (from `prb calibrate`) [read-only]
     b_max: 0.02   # T; largest |B| commanded

@@ -123,6 +123,7 @@ class FixtureForceEstimator:
         self._weight = config.tube_weight(self.chain)
         self.solver = WarmSolver(self.chain, options)
         self._shape = None          # ChainShape of this chain, from its first estimate's joints
+        self._kept_fixtures = None  # (the contacts tuple, its Fixtures)
 
     def shape(self, points: np.ndarray):
         """shape_poses of this chain's spline points (ManipulatorConfig.shape_knots: the joints and
@@ -141,20 +142,7 @@ class FixtureForceEstimator:
         base-to-tip order, one per contact arc length. Either tip_force/tip_moment or field (and
         gradient) for the magnetic tip."""
         cfg, m = self.config, self.chain.n_seg
-        contacts = list(contacts)
-        if len(contacts) != len(cfg.contact_arc_lengths):
-            raise ValueError(f'{len(contacts)} fixture position(s) for {len(cfg.contact_arc_lengths)} '
-                             'contact arc length(s)')
-        fixtures = []
-        for k, c in enumerate(contacts):
-            pos, held = c if isinstance(c, tuple) and len(c) == 2 else (c, HELD_YZ)
-            pos, held = np.asarray(pos, dtype=float), np.asarray(held, dtype=float)
-            if pos.shape != (3,) or not np.all(np.isfinite(pos)) or held.shape != (3, 2) or not np.all(np.isfinite(held)):
-                raise ValueError(f'fixture {k + 1}: position must be 3 finite values and held directions (3, 2)')
-            if np.linalg.norm(pos) > cfg.contact_arc_lengths[k] * (1 + 1e-9):
-                raise ValueError(f'fixture {k + 1} at {pos.tolist()} is farther from the base than its arc '
-                                 f'length {cfg.contact_arc_lengths[k]} m: unreachable')
-            fixtures.append(Fixture(k, pos, held))
+        fixtures = self._fixtures(contacts)
         F = np.zeros((m, 3))
         Mo = np.zeros((m, 3))
         magnet = None
@@ -170,6 +158,31 @@ class FixtureForceEstimator:
             if not (np.all(np.isfinite(F)) and np.all(np.isfinite(Mo))):
                 raise ValueError('tip force and moment must be finite')
         return Loads(forces=F, moments=Mo, magnet=magnet, fixtures=fixtures, point_forces=self._weight)
+
+    def _fixtures(self, contacts) -> list:
+        """Checked Fixtures of `contacts`. Those of a tuple are kept while the caller passes that same
+        tuple again (the session holds one tuple per constraints message and every field reuses
+        it); a list is checked on every call (it may have been changed in place)."""
+        kept = self._kept_fixtures
+        if kept is not None and kept[0] is contacts:
+            return kept[1]
+        cfg = self.config
+        items = list(contacts)
+        if len(items) != len(cfg.contact_arc_lengths):
+            raise ValueError(f'{len(items)} fixture position(s) for {len(cfg.contact_arc_lengths)} '
+                             'contact arc length(s)')
+        fixtures = []
+        for k, c in enumerate(items):
+            pos, held = c if isinstance(c, tuple) and len(c) == 2 else (c, HELD_YZ)
+            pos, held = np.array(pos, dtype=float), np.array(held, dtype=float)
+            if pos.shape != (3,) or not np.all(np.isfinite(pos)) or held.shape != (3, 2) or not np.all(np.isfinite(held)):
+                raise ValueError(f'fixture {k + 1}: position must be 3 finite values and held directions (3, 2)')
+            if np.linalg.norm(pos) > cfg.contact_arc_lengths[k] * (1 + 1e-9):
+                raise ValueError(f'fixture {k + 1} at {pos.tolist()} is farther from the base than its arc '
+                                 f'length {cfg.contact_arc_lengths[k]} m: unreachable')
+            fixtures.append(Fixture(k, pos, held))
+        self._kept_fixtures = (contacts, fixtures) if isinstance(contacts, tuple) else None
+        return fixtures
 
     def estimate(self, contacts=(), tip_force=None, tip_moment=None, field=None, gradient=None,
                  warm: bool = True) -> Estimate:

@@ -9,6 +9,10 @@ import numpy as np
 
 E1 = np.array([1.0, 0.0, 0.0])
 
+# a · b over the last axis: numpy ≥ 2's vecdot gufunc costs a fraction of einsum's call on the
+# small arrays of one estimate; einsum where numpy is older (Ubuntu 24.04's 1.26 on a full ROS install)
+dot = getattr(np, 'vecdot', None) or (lambda a, b: np.einsum('...i,...i->...', a, b))
+
 
 def skew(w: np.ndarray) -> np.ndarray:
     """[w]× for a 3-vector or a batch (..., 3) → (..., 3, 3)."""
@@ -24,7 +28,7 @@ def exp_so3(phi: np.ndarray) -> np.ndarray:
     """Exponential map of so(3), Rodrigues' formula (MR Prop. 3.11): the rotation by |φ| about
     φ/|φ| for rotation vectors φ (..., 3) → (..., 3, 3); the Taylor series near φ = 0."""
     phi = np.asarray(phi, dtype=float)
-    a2 = np.einsum('...i,...i->...', phi, phi)
+    a2 = dot(phi, phi)
     a = np.sqrt(a2)
     small = a < 1e-6
     safe = np.where(small, 1.0, a)
@@ -126,7 +130,7 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     R = np.asarray(R, dtype=float)
     K = R.reshape(-1, 9) @ _SHEPPERD_A + _SHEPPERD_B
     q = K.reshape(-1, 4, 4)[np.arange(len(K)), np.argmax(K[:, _K_DIAGONAL], axis=1)]    # the pivot rows
-    q *= (np.where(q[:, 3] < 0, -1.0, 1.0) / np.sqrt(np.einsum('ij,ij->i', q, q)))[:, None]
+    q *= (np.where(q[:, 3] < 0, -1.0, 1.0) / np.sqrt(dot(q, q)))[:, None]
     return q.reshape(R.shape[:-2] + (4,))
 
 
@@ -166,11 +170,11 @@ def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.
     # plane normal to v2 = T_{i+1} − (T_i reflected); both depend on the curve only (vectorised),
     # the reference vector is carried through them in order
     v1 = np.diff(X, axis=0)
-    c1 = np.einsum('ij,ij->i', v1, v1)
+    c1 = dot(v1, v1)
     k1 = np.divide(2.0, c1, out=np.zeros_like(c1), where=c1 >= 1e-300)
-    tL = T[:-1] - (k1 * np.einsum('ij,ij->i', v1, T[:-1]))[:, None] * v1
+    tL = T[:-1] - (k1 * dot(v1, T[:-1]))[:, None] * v1
     v2 = T[1:] - tL
-    c2 = np.einsum('ij,ij->i', v2, v2)
+    c2 = dot(v2, v2)
     k2 = np.divide(2.0, c2, out=np.zeros_like(c2), where=(c2 > 1e-300) & (c1 >= 1e-300))
     r = (y0 / np.linalg.norm(y0)).tolist()
     ys = [r]
@@ -181,8 +185,8 @@ def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.
         r = [r[0] - h * b0, r[1] - h * b1, r[2] - h * b2]
         ys.append(r)
     Y = np.array(ys)
-    Y -= T * np.einsum('ij,ij->i', T, Y)[:, None]          # clean up round-off
-    Y /= np.sqrt(np.einsum('ij,ij->i', Y, Y))[:, None]
+    Y -= T * dot(T, Y)[:, None]          # clean up round-off
+    Y /= np.sqrt(dot(Y, Y))[:, None]
     out = np.empty((len(T), 3, 3))
     out[:, :, 0], out[:, :, 1] = T, Y
     out[:, :, 2] = np.einsum('ijk,nj,nk->ni', _LEVI_CIVITA, T, Y)     # z = x × y (np.cross is slower)

@@ -133,7 +133,7 @@ class Inputs:
     frame: it is converted with the field's)."""
 
     gradient: np.ndarray
-    constraints: list | None          # [(position (3,), held (3, 2))] or None before any
+    constraints: tuple | None         # ((position (3,), held (3, 2)), …) or None before any
     tracked: np.ndarray | None        # (n, 3) measured centreline
     tracked_rx: float | None          # receipt time of the tracked shape, s
 
@@ -301,7 +301,7 @@ class FusedMode(ConstraintsMode):
         return None
 
     def estimate(self, inputs, field, gradient):
-        if inputs.constraints == []:                     # no fixture in place
+        if inputs.constraints is not None and len(inputs.constraints) == 0:   # no fixture in place
             return self.free_estimator().estimate([], field=field, gradient=gradient)
         return self.fused.estimate(self.measurements(field, gradient, inputs.constraints, inputs.tracked))
 
@@ -363,7 +363,7 @@ class EstimatorSession:
         self._pending: SessionSettings | None = None
         self._apply(settings)
         self.gradient = np.zeros((3, 3))
-        self.constraints = None           # [(position, held (3, 2))] in prb_base, or None
+        self.constraints = None           # ((position, held (3, 2)), …) in prb_base, or None
         self.tracked = None               # (n, 3) in prb_base
         self._constraints_raw = None      # (P, R, frame) as received, re-read on reconfiguration
         self.received: dict[str, float | None] = dict.fromkeys(('field', 'field_gradient', 'constraints',
@@ -450,7 +450,7 @@ class EstimatorSession:
             self.standing.pop('field_gradient', None)
         return None
 
-    def _constraints_to_base(self, P, R, frame) -> list:
+    def _constraints_to_base(self, P, R, frame) -> tuple:
         P = np.asarray(P, dtype=float).reshape(-1, 3)
         R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
         if not (np.all(np.isfinite(P)) and np.all(np.isfinite(R))):
@@ -465,7 +465,7 @@ class EstimatorSession:
                 raise ValueError(f'fixture {k + 1} at {np.round(pb, 5).tolist()} m is farther from the base than '
                                  f'its arc length {arcs[k]} m: unreachable')
             out.append((pb, rb[:, 1:3].copy()))
-        return out
+        return tuple(out)
 
     def on_constraints(self, positions, rotations, frame: str, stamp_ns: int | None = None,
                        received: float | None = None) -> Rejection | None:

@@ -19,6 +19,7 @@ from prb_estimator.bag.replay import load_values, replay
 from prb_estimator.bag.writer import BagWriter
 from prb_estimator.cli import api
 from prb_estimator.frames import BasePose
+from prb_estimator.manipulator import FixtureForceEstimator
 from prb_estimator.screw import quaternion_to_rotation
 from prb_estimator.session import (MODES, EstimationMode, EstimatorSession, Reason, Rejection, SessionEstimate,
                                    register_mode, settings_from_values)
@@ -47,11 +48,13 @@ def estimate(ses, B=B0, frame='prb_base', stamp=1, received=0.0):
 
 
 def test_constraints_mode_is_the_paper_estimate():
-    """The session's estimate equals the scenario's direct FixtureForceEstimator solve (prb_base)."""
+    """The session's estimate equals the scenario's direct FixtureForceEstimator solve (prb_base),
+    at the session's solver options."""
     ses = session()
     assert ses.on_constraints(P_FIX, EYE2, 'prb_base', 0, 0.0) is None
     assert ses.on_gradient(G0.ravel(), 0, 0.0) is None
     est, kw = api.scenario_estimator(SCENARIO)
+    est = FixtureForceEstimator(est.config, ses.settings.options)
     ref = est.estimate(**kw)
     e = estimate(ses)
     np.testing.assert_allclose(e.contact_forces, ref.contact_forces, rtol=0, atol=1e-12)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prb_estimator.model.params import PRBParams
-from prb_estimator.screw import adjoint, cross, rot_y, rot_z, transform, twist_from_axis  # noqa: F401 (cross)
+from prb_estimator.screw import adjoint, cross, dot, rot_y, rot_z, transform, twist_from_axis  # noqa: F401 (cross)
 
 
 @dataclass
@@ -155,7 +155,7 @@ class Chain:
         D = self.distal
         Fo = D @ F
         Mo = D @ (M + cross(kin.load_points, F))
-        return np.einsum('bnk,bnk->bn', kin.axes, Mo - cross(kin.origins, Fo))
+        return dot(kin.axes, Mo - cross(kin.origins, Fo))
 
     def space_jacobian(self, kin: Kinematics) -> np.ndarray:
         """Columns ζ'_j = (r_j × a_j, a_j) (B, 6, n_dof): the space Jacobian of Eqs. (9)–(11)."""
@@ -217,10 +217,10 @@ class Chain:
         S = (D @ (P[..., :, None] * F[..., None, :]).reshape(P.shape[0], -1, 9)).reshape(Fo.shape + (3,))
         trS = S[..., 0, 0] + S[..., 1, 1] + S[..., 2, 2]
         Mj = Mo - cross(Q, Fo)                                               # moment about r_j
-        tau = np.einsum('bnk,bnk->bn', A, Mj)
-        aF = np.einsum('bnk,bnk->bn', A, Fo)[..., None]
-        QF = np.einsum('bnk,bnk->bn', Q, Fo)[..., None]
-        aQ = np.einsum('bnk,bnk->bn', A, Q)[..., None]
+        tau = dot(A, Mj)
+        aF = dot(A, Fo)[..., None]
+        QF = dot(Q, Fo)[..., None]
+        aQ = dot(A, Q)[..., None]
         SA = np.einsum('bnkl,bnl->bnk', S, A)                                # Σ P_k (F_k · a)
         StA = np.einsum('bnlk,bnl->bnk', S, A)                               # Σ F_k (P_k · a)
         U = SA - Q * aF - A * (trS[..., None] - QF)

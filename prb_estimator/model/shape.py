@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from prb_estimator.screw import frame_from_tangent
+from prb_estimator.screw import dot, frame_from_tangent
 
 
 def resample_curve(points: np.ndarray, n: int = 25, dense: int = 8) -> tuple[np.ndarray, np.ndarray]:
@@ -19,7 +19,7 @@ def resample_curve(points: np.ndarray, n: int = 25, dense: int = 8) -> tuple[np.
     if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] < 2 or not np.all(np.isfinite(P)):
         raise ValueError('a curve needs at least two finite 3D points')
     d = np.diff(P, axis=0)
-    chord = np.sqrt(np.einsum('ij,ij->i', d, d))
+    chord = np.sqrt(dot(d, d))
     if not chord.min() > 1e-12:             # drop repeated points
         keep = np.concatenate([[True], chord > 1e-12])
         P, chord = P[keep], chord[keep[1:]]
@@ -64,14 +64,14 @@ class _ResamplingOperators:
         d = np.diff(Pd, axis=0)
         s = np.empty(len(self.ud))
         s[0] = 0.0
-        np.cumsum(np.sqrt(np.einsum('ij,ij->i', d, d)), out=s[1:])
+        np.cumsum(np.sqrt(dot(d, d)), out=s[1:])
         uu = np.interp(self.unit * s[-1], s, self.ud)
         i = np.searchsorted(self.inner, uu, 'right')               # interval of each sample
         t = (uu - self.breaks[i])[:, None]
         c = (self.coef @ P).reshape(4, -1, 3)[:, i]                 # (4, n, 3) for these points
         X = ((c[0] * t + c[1]) * t + c[2]) * t + c[3]
         T = (3.0 * c[0] * t + 2.0 * c[1]) * t + c[2]
-        T /= np.sqrt(np.einsum('ij,ij->i', T, T))[:, None]
+        T /= np.sqrt(dot(T, T))[:, None]
         return X, T
 
 

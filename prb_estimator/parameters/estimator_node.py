@@ -37,7 +37,9 @@ PARAMS = [
     Param('base_pose', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 'prb_base in world [x,y,z,qx,qy,qz,qw]', **POSE7),
     Param('field_timeout', 0.5, 'a field older than this is stale in diagnostics', (0.0, 3600.0), unit='s'),
     Param('shape_points', 25, 'poses in prb/shape (at least 25)', (25, 10000)),
-    Param('solver_tolerance', 1e-9, 'scaled equilibrium residual (rad; fraction of L)', (1e-14, 1e-3)),
+    Param('solver_tolerance', 1e-7, 'scaled equilibrium residual (rad; fraction of L); 1e-7 keeps contact forces '
+          'within 0.1 µN and the shape within 0.01 µm of an exact solve (bench_estimate_path), far below any '
+          'sensor, at two residual evaluations a warm solve (1e-9: four)', (1e-14, 1e-3)),
     Param('solver_max_iterations', 30, 'Newton iterations per solve', (1, 1000)),
     Param('marker_force_scale', 0.1, 'force arrow length in markers', (0.0, 100.0), unit='m/N'),
     Param('marker_rate', 30.0, 'prb/markers at most this often, by field stamp (a display needs no more; every '

@@ -58,7 +58,7 @@ def _path(r) -> list:
         parts = [f'{tol}: {t["residual_evaluations_per_estimate"]:.2f} residuals, session CPU '
                  f'{ms(t["session_cpu"]["median_ms"])}, forces within {t["max_force_change_N"] * 1e6:.2g} µN and shape '
                  f'within {t["max_shape_change_m"] * 1e9:.2g} nm of a 1e-13 solve'
-                 for tol, t in r['tolerances'].items()]
+                 for tol, t in sorted(r['tolerances'].items(), key=lambda kv: float(kv[0]))]
         rows.append((f'`solver_tolerance` (the default {r["solver_tolerance"]:g}), the session on the same fields',
                      '; '.join(parts)))
     return rows

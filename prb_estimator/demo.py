@@ -7,6 +7,7 @@ Sec. 4.3, shuts everything down cleanly (also on Ctrl-C) and reports like the pa
 """
 from __future__ import annotations
 
+import collections
 import json
 import os
 import shutil
@@ -20,6 +21,7 @@ import numpy as np
 
 from prb_estimator import lab_comparison, lab_graph
 from prb_estimator.access_policy import OPERATOR
+from prb_estimator.bag.report import ReportOptions
 from prb_estimator.bringup import Bringup, bring_up_managed
 from prb_estimator.coils.heartbeat import COMMANDING
 from prb_estimator.model import catheter
@@ -27,6 +29,9 @@ from prb_estimator.sim.experiment import calibration_sequence, paper_sequence
 
 CONTACTS = list(catheter.CONTACT_ARC_LENGTHS)
 CAUGHT_UP = ('prb/contact_1/wrench', 'tracker/shape')   # a step is marked once these are of its settled state
+# and once each force sensor that streams has sent the report's whole averaging window of its state
+SENSORS = ('fixture_1/wrench', 'fixture_2/wrench')
+SENSOR_WINDOW = ReportOptions.sensor_window    # readings the report averages before a mark
 
 
 @dataclass
@@ -138,6 +143,7 @@ class Conductor:
                            ('fixture_2/wrench', WrenchStamped), ('field', MagneticField)]:
             n.create_subscription(typ, topic, lambda m, t=topic: self._saw(t, m), 10)
         self.newest_stamp_ns = {}           # per topic in CAUGHT_UP: the newest message's header stamp
+        self.sensor_stamps_ns = {t: collections.deque(maxlen=SENSOR_WINDOW) for t in SENSORS}   # the newest stamps
         topics = default_topics(images=opts.images)
         if opts.realism == 'lab' and opts.calibration_steps > 0:     # the fused estimator's outputs too
             topics += lab_comparison.recorded_topics()
@@ -152,14 +158,21 @@ class Conductor:
         if topic in CAUGHT_UP:
             st = msg.header.stamp
             self.newest_stamp_ns[topic] = st.sec * 1_000_000_000 + st.nanosec
+        elif topic in self.sensor_stamps_ns:
+            st = msg.header.stamp
+            self.sensor_stamps_ns[topic].append(st.sec * 1_000_000_000 + st.nanosec)
 
     def ros_now_ns(self) -> int:
         return self.node.get_clock().now().nanoseconds
 
     def caught_up(self, since_ns: int) -> bool:
         """The estimator has published an estimate of a field, and the tracker a shape of an image,
-        stamped at or after `since_ns` (ROS time): what is recorded at the mark is of the settled state."""
-        return all(self.newest_stamp_ns.get(t, -1) >= since_ns for t in CAUGHT_UP)
+        stamped at or after `since_ns` (ROS time), and every force sensor that streams has sent its
+        last SENSOR_WINDOW readings stamped then or later: what is recorded at the mark is of the
+        settled state (a slow machine's sensor stream lags too)."""
+        return all(self.newest_stamp_ns.get(t, -1) >= since_ns for t in CAUGHT_UP) and \
+            all(not self.seen.get(t) or (len(d) == SENSOR_WINDOW and d[0] >= since_ns)
+                for t, d in self.sensor_stamps_ns.items())
 
     def wait_for(self, topics, timeout: float) -> list[str]:
         deadline = time.monotonic() + timeout

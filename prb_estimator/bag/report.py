@@ -4,7 +4,9 @@ Compared, at each sample (each `experiment/frame` message when the bag has them,
 estimate):
 - reaction forces, per axis: the estimate `prb/contact_<i>/wrench` (force the fixture exerts on
   the manipulator, prb_base) against the force sensor `fixture_<i>/wrench` (mean of the last
-  `sensor_window` samples) and against the truth `sim/contact_<i>/wrench`: mean absolute error
+  `sensor_window` samples; at a frame, the last ones stamped at or before the frame's stamp, so a
+  recorder that logged the sensor stream late does not put the previous step's readings there)
+  and against the truth `sim/contact_<i>/wrench`: mean absolute error
   and RMS, mN. A K3D40 measures the force on the sensor, i.e. minus the force the fixture exerts
   on the manipulator, in its own frame: F_equiv = sensor_sign · R_i · f_sensor, with
   sensor_sign = −1 and R_i = I (the demo's sensor frames are parallel to prb_base) by default;
@@ -123,6 +125,14 @@ def sample_mean(s: Series | None, t: np.ndarray, window: int, max_age_ns) -> np.
         if h > lo:
             out[k] = (csum[h] - csum[lo]) / (h - lo)
     return out
+
+
+def by_stamp(s: Series | None) -> Series | None:
+    """The series ordered and indexed by its header stamps instead of its log times."""
+    if s is None or len(s) == 0:
+        return s
+    k = np.argsort(s.stamp, kind='stable')
+    return Series(s.topic, s.stamp[k], s.stamp[k], np.asarray(s.values)[k])
 
 
 def sample_shapes(s: Series | None, t: np.ndarray, max_age_ns) -> list:
@@ -421,7 +431,7 @@ def _build(ex: _Extract, opts: ReportOptions, bag: str) -> Report:
     dropped = S.get('experiment/dropped')
     rep.frames_dropped = [] if dropped is None else list(dropped.values)
     if frames is not None and len(frames):
-        t = frames.log
+        t, t_stamp = frames.log, frames.stamp
         steps = list(frames.values)
         if coil_state and raw[coil_state]:      # a frame counts only while the coils were commanding
             logs = np.asarray([lg for lg, _ in raw[coil_state]], dtype=np.int64)
@@ -429,7 +439,7 @@ def _build(ex: _Extract, opts: ReportOptions, bag: str) -> Report:
             k_state = np.searchsorted(logs, t, side='right') - 1
             keep = np.array([k >= 0 and states[k].startswith('commanding') for k in k_state], dtype=bool)
             rep.frames_excluded = [steps[k] for k in np.flatnonzero(~keep)]
-            t, steps = t[keep], [s for s, ok in zip(steps, keep) if ok]
+            t, t_stamp, steps = t[keep], t_stamp[keep], [s for s, ok in zip(steps, keep) if ok]
         rep.sampling = 'at each experiment/frame' + (
             f' ({len(rep.frames_dropped) + len(rep.frames_excluded)} left out: coils not commanding)'
             if rep.frames_dropped or rep.frames_excluded else '')
@@ -439,7 +449,7 @@ def _build(ex: _Extract, opts: ReportOptions, bag: str) -> Report:
                                  + [sen[i] for i in sorted(sen)]) if s is not None and len(s)), None)
         if base is None:
             raise BagError(f'{bag}: the report topics are there but hold no usable message')
-        t = base.log
+        t, t_stamp = base.log, None
         steps = [''] * len(t)
         rep.sampling = f'at every {base.topic} (no experiment/frame)'
         missing.append('experiment/frame: sampled at every estimate instead of at the settled steps')
@@ -451,7 +461,8 @@ def _build(ex: _Extract, opts: ReportOptions, bag: str) -> Report:
     # forces
     for i in contacts:
         fe = sample_latest(est.get(i), t, age) * 1e3
-        fs = sample_mean(sen.get(i), t, opts.sensor_window, age) * 1e3
+        fs = (sample_mean(sen.get(i), t, opts.sensor_window, age) if t_stamp is None else
+              sample_mean(by_stamp(sen.get(i)), t_stamp, opts.sensor_window, age)) * 1e3
         ft = sample_latest(tru.get(i), t, age) * 1e3
         for a_i, a in enumerate(AXES):
             for k in range(n):

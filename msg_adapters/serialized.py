@@ -151,3 +151,13 @@ def magnetic_field_from_cdr(raw: bytes) -> tuple[np.ndarray, str, int]:
     except UnicodeDecodeError:
         raise ValueError('not a sensor_msgs/MagneticField: frame_id is not UTF-8') from None
     return np.array(struct.unpack_from(order + '3d', raw, vec)), frame, sec * 1_000_000_000 + nsec
+
+
+def header_stamp_from_cdr(raw: bytes) -> int | None:
+    """Stamp (ns) of a serialized message that begins with a std_msgs/Header (plain CDR, either
+    byte order: int32 sec, uint32 nanosec first), read in place; None for other bytes."""
+    order = _CDR_BYTE_ORDER.get(bytes(raw[:2]))
+    if order is None or len(raw) < 12:
+        return None
+    sec, nsec = struct.unpack_from(order + 'iI', raw, 4)
+    return sec * 1_000_000_000 + nsec if nsec < 1_000_000_000 else None

@@ -111,6 +111,7 @@ class Conductor:
         from std_msgs.msg import Header, String
         from std_srvs.srv import SetBool, Trigger
 
+        from msg_adapters.serialized import header_stamp_from_cdr
         from prb_estimator.bag.record import BagRecorder
         from prb_estimator.bag.topics import default_topics
         self.rclpy = rclpy
@@ -143,11 +144,12 @@ class Conductor:
                            ('fixture_2/wrench', WrenchStamped), ('field', MagneticField)]:
             n.create_subscription(typ, topic, lambda m, t=topic: self._saw(t, m), 10)
         self.newest_stamp_ns = {}           # per topic in CAUGHT_UP: the newest message's header stamp
-        self.sensor_stamps_ns = {t: collections.deque(maxlen=SENSOR_WINDOW) for t in SENSORS}   # the newest stamps
+        self.sensor_stamps_ns = {t: collections.deque(maxlen=SENSOR_WINDOW) for t in SENSORS}   # newest in the bag
+        self._header_stamp = header_stamp_from_cdr
         topics = default_topics(images=opts.images)
         if opts.realism == 'lab' and opts.calibration_steps > 0:     # the fused estimator's outputs too
             topics += lab_comparison.recorded_topics()
-        self.recorder = BagRecorder(n, bag_path, topics=topics)
+        self.recorder = BagRecorder(n, bag_path, topics=topics, on_written=self._written)
         self.executor = rclpy.executors.MultiThreadedExecutor(num_threads=2)
         self.executor.add_node(n)
         self._spin = threading.Thread(target=self.executor.spin, daemon=True)
@@ -158,18 +160,24 @@ class Conductor:
         if topic in CAUGHT_UP:
             st = msg.header.stamp
             self.newest_stamp_ns[topic] = st.sec * 1_000_000_000 + st.nanosec
-        elif topic in self.sensor_stamps_ns:
-            st = msg.header.stamp
-            self.sensor_stamps_ns[topic].append(st.sec * 1_000_000_000 + st.nanosec)
+
+    def _written(self, topic: str, data: bytes) -> None:
+        """The recorder wrote `data` on `topic` (absolute name): keep the sensors' newest stamps as
+        the bag holds them (a lagging recorder can lose or delay what this node saw)."""
+        d = self.sensor_stamps_ns.get(topic.lstrip('/'))
+        if d is not None:
+            stamp = self._header_stamp(data)
+            if stamp is not None:
+                d.append(stamp)
 
     def ros_now_ns(self) -> int:
         return self.node.get_clock().now().nanoseconds
 
     def caught_up(self, since_ns: int) -> bool:
         """The estimator has published an estimate of a field, and the tracker a shape of an image,
-        stamped at or after `since_ns` (ROS time), and every force sensor that streams has sent its
-        last SENSOR_WINDOW readings stamped then or later: what is recorded at the mark is of the
-        settled state (a slow machine's sensor stream lags too)."""
+        stamped at or after `since_ns` (ROS time), and the bag holds, of every force sensor that
+        streams, SENSOR_WINDOW readings stamped then or later: what is recorded at the mark is of
+        the settled state (a slow machine's recorder lags and can lose messages too)."""
         return all(self.newest_stamp_ns.get(t, -1) >= since_ns for t in CAUGHT_UP) and \
             all(not self.seen.get(t) or (len(d) == SENSOR_WINDOW and d[0] >= since_ns)
                 for t, d in self.sensor_stamps_ns.items())

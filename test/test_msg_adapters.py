@@ -103,3 +103,15 @@ def test_markers_are_well_formed():
     assert len({(m.ns, m.id) for m in arr.markers}) == 3            # unique ids
     a = arr.markers[2]
     assert a.points[1].y - a.points[0].y == pytest.approx(0.01)
+
+
+def test_header_stamp_from_cdr_reads_the_stamp_of_any_stamped_message():
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.serialization import serialize_message
+
+    from msg_adapters.serialized import header_stamp_from_cdr
+    for frame in ('', 'a', 'fixture_1', 'x' * 13):
+        m = WrenchStamped()
+        m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id = 1_797_616_679, 633_702_398, frame
+        assert header_stamp_from_cdr(bytes(serialize_message(m))) == 1_797_616_679_633_702_398
+    assert header_stamp_from_cdr(b'\x07\x07' + bytes(20)) is None and header_stamp_from_cdr(b'\x00\x01') is None

@@ -51,8 +51,10 @@ class BagRecorder:
 
     def __init__(self, node, out_path, topics=None, namespace: str = '', *, images: bool = False,
                  markers: bool = False, storage: str = 'mcap', depth: int = 100, discovery_period: float = 0.25,
-                 flush_period: float = 1.0, custom_data: dict | None = None, compression: str = 'none'):
+                 flush_period: float = 1.0, custom_data: dict | None = None, compression: str = 'none',
+                 on_written=None):
         self.node = node
+        self.on_written = on_written          # called (topic, bytes) after each message is written
         self._clock = node.get_clock()
         self.namespace = normalize_namespace(namespace)
         self.specs = _specs(topics, images, markers)
@@ -138,6 +140,8 @@ class BagRecorder:
         if not t or self._clock.ros_time_is_active:
             t, sent = self._clock.now().nanoseconds, None
         self.writer.write(topic, data, t, publish_ns=sent)
+        if self.on_written is not None:
+            self.on_written(topic, data)
 
     # -- state -------------------------------------------------------------------------------------
     @property

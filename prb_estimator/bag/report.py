@@ -4,9 +4,9 @@ Compared, at each sample (each `experiment/frame` message when the bag has them,
 estimate):
 - reaction forces, per axis: the estimate `prb/contact_<i>/wrench` (force the fixture exerts on
   the manipulator, prb_base) against the force sensor `fixture_<i>/wrench` (mean of the last
-  `sensor_window` samples; at a frame, the last ones stamped at or before the frame's stamp, so a
-  recorder that logged the sensor stream late does not put the previous step's readings there)
-  and against the truth `sim/contact_<i>/wrench`: mean absolute error
+  `sensor_window` samples) and against the truth `sim/contact_<i>/wrench`, each at a frame the
+  newest stamped at or before the frame's stamp (a recorder that logged a stream late does not put
+  the previous step's values there): mean absolute error
   and RMS, mN. A K3D40 measures the force on the sensor, i.e. minus the force the fixture exerts
   on the manipulator, in its own frame: F_equiv = sensor_sign · R_i · f_sensor, with
   sensor_sign = −1 and R_i = I (the demo's sensor frames are parallel to prb_base) by default;
@@ -460,10 +460,14 @@ def _build(ex: _Extract, opts: ReportOptions, bag: str) -> Report:
 
     # forces
     for i in contacts:
-        fe = sample_latest(est.get(i), t, age) * 1e3
-        fs = (sample_mean(sen.get(i), t, opts.sensor_window, age) if t_stamp is None else
-              sample_mean(by_stamp(sen.get(i)), t_stamp, opts.sensor_window, age)) * 1e3
-        ft = sample_latest(tru.get(i), t, age) * 1e3
+        if t_stamp is None:
+            fe, ft = sample_latest(est.get(i), t, age), sample_latest(tru.get(i), t, age)
+            fs = sample_mean(sen.get(i), t, opts.sensor_window, age)
+        else:                # at frames: by the messages' own stamps (a recorder may log them late)
+            fe = sample_latest(by_stamp(est.get(i)), t_stamp, age)
+            ft = sample_latest(by_stamp(tru.get(i)), t_stamp, None)   # a truth holds until the next solve
+            fs = sample_mean(by_stamp(sen.get(i)), t_stamp, opts.sensor_window, age)
+        fe, fs, ft = fe * 1e3, fs * 1e3, ft * 1e3
         for a_i, a in enumerate(AXES):
             for k in range(n):
                 rows[k][f'F{i}{a}_est_mN'] = fe[k, a_i]

@@ -28,9 +28,12 @@ from prb_estimator.model import catheter
 from prb_estimator.sim.experiment import calibration_sequence, paper_sequence
 
 CONTACTS = list(catheter.CONTACT_ARC_LENGTHS)
-CAUGHT_UP = ('prb/contact_1/wrench', 'tracker/shape')   # a step is marked once these are of its settled state
-# and once each force sensor that streams has sent the report's whole averaging window of its state
-SENSORS = ('fixture_1/wrench', 'fixture_2/wrench')
+# a step is marked once the bag holds, of its settled state, these (an estimate, a tracked shape),
+# the truth the conductor judged settled, and of each force sensor that streams the report's whole
+# averaging window: a slow machine's recorder lags and can lose messages the conductor itself saw
+CAUGHT_UP = tuple(f'prb/contact_{k + 1}/wrench' for k in range(len(CONTACTS))) + ('tracker/shape',)
+TRUTHS = tuple(f'sim/contact_{k + 1}/wrench' for k in range(len(CONTACTS)))
+SENSORS = tuple(f'fixture_{k + 1}/wrench' for k in range(len(CONTACTS)))
 SENSOR_WINDOW = ReportOptions.sensor_window    # readings the report averages before a mark
 
 
@@ -143,7 +146,8 @@ class Conductor:
                            ('tracker/shape', PathMsg), ('sim/shape', PathMsg), ('fixture_1/wrench', WrenchStamped),
                            ('fixture_2/wrench', WrenchStamped), ('field', MagneticField)]:
             n.create_subscription(typ, topic, lambda m, t=topic: self._saw(t, m), 10)
-        self.newest_stamp_ns = {}           # per topic in CAUGHT_UP: the newest message's header stamp
+        self.bag_stamp_ns = {}              # per topic in CAUGHT_UP and TRUTHS: the newest stamp the bag holds
+        self.settled_truth_ns = {}          # per topic in TRUTHS: the stamp of the truth settled() last judged
         self.sensor_stamps_ns = {t: collections.deque(maxlen=SENSOR_WINDOW) for t in SENSORS}   # newest in the bag
         self._header_stamp = header_stamp_from_cdr
         topics = default_topics(images=opts.images)
@@ -157,28 +161,32 @@ class Conductor:
 
     def _saw(self, topic: str, msg) -> None:
         self.seen[topic] = self.seen.get(topic, 0) + 1
-        if topic in CAUGHT_UP:
-            st = msg.header.stamp
-            self.newest_stamp_ns[topic] = st.sec * 1_000_000_000 + st.nanosec
 
     def _written(self, topic: str, data: bytes) -> None:
-        """The recorder wrote `data` on `topic` (absolute name): keep the sensors' newest stamps as
-        the bag holds them (a lagging recorder can lose or delay what this node saw)."""
-        d = self.sensor_stamps_ns.get(topic.lstrip('/'))
+        """The recorder wrote `data` on `topic` (absolute name): keep the newest stamps as the bag
+        holds them (a lagging recorder can lose or delay what this node saw)."""
+        topic = topic.lstrip('/')
+        d = self.sensor_stamps_ns.get(topic)
+        if d is None and topic not in CAUGHT_UP and topic not in TRUTHS:
+            return
+        stamp = self._header_stamp(data)
+        if stamp is None:
+            return
         if d is not None:
-            stamp = self._header_stamp(data)
-            if stamp is not None:
-                d.append(stamp)
+            d.append(stamp)
+        elif stamp > self.bag_stamp_ns.get(topic, -1):
+            self.bag_stamp_ns[topic] = stamp
 
     def ros_now_ns(self) -> int:
         return self.node.get_clock().now().nanoseconds
 
     def caught_up(self, since_ns: int) -> bool:
-        """The estimator has published an estimate of a field, and the tracker a shape of an image,
-        stamped at or after `since_ns` (ROS time), and the bag holds, of every force sensor that
-        streams, SENSOR_WINDOW readings stamped then or later: what is recorded at the mark is of
-        the settled state (a slow machine's recorder lags and can lose messages too)."""
-        return all(self.newest_stamp_ns.get(t, -1) >= since_ns for t in CAUGHT_UP) and \
+        """The bag holds the estimator's estimates of a field and the tracker's shape of an image
+        stamped at or after `since_ns` (ROS time), the truth settled() last judged (or a newer one),
+        and, of every force sensor that streams, SENSOR_WINDOW readings stamped then or later: what
+        the report samples at the mark is of the settled state."""
+        return all(self.bag_stamp_ns.get(t, -1) >= since_ns for t in CAUGHT_UP) and \
+            all(self.bag_stamp_ns.get(t, -1) >= self.settled_truth_ns.get(t, 0) for t in TRUTHS) and \
             all(not self.seen.get(t) or (len(d) == SENSOR_WINDOW and d[0] >= since_ns)
                 for t, d in self.sensor_stamps_ns.items())
 
@@ -221,6 +229,8 @@ class Conductor:
             if k not in self.sim_contacts or k not in self.sensor_forces:
                 return False
             truth = geo.wrench_to_np(self.sim_contacts[k])[0]             # on the manipulator
+            st = self.sim_contacts[k].header.stamp
+            self.settled_truth_ns[TRUTHS[k]] = st.sec * 1_000_000_000 + st.nanosec
             sensed = geo.wrench_to_np(self.sensor_forces[k])[0]           # on the sensor
             if np.linalg.norm(sensed + truth) > 0.008 + 0.05 * np.linalg.norm(truth):
                 return False

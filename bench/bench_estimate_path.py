@@ -10,11 +10,15 @@ publish. Also the solver tolerance's trade (`--tolerances`): for each value of
 `solver_tolerance`, the session on the same field sequence: residual evaluations per estimate,
 CPU time per estimate, and how far its contact forces and shape move from a 1e-13 solve.
 Markers at the node's marker_rate (default 30 Hz) for fields 1 ms apart, and with
-every estimate (marker_rate 0) as a second figure. Each on two clocks: wall time, and this
+every estimate (marker_rate 0) as a second figure. After idling (`--idle-gaps`): the whole handler
+when the thread slept that long before each field, as the node's solver thread does between fields
+at 100 Hz (caches and the idle core cool down: the cost at low rates, which back-to-back fields
+hide). Each on two clocks: wall time, and this
 thread's CPU time (time.thread_time: the cost itself, which other processes taking the CPU do not
 inflate; the figure to read on a loaded machine). Writes JSON.
 
-    .venv/bin/python bench/bench_estimate_path.py [--estimates 3000] [--tolerances 1e-9 1e-7] [--json PATH]
+    .venv/bin/python bench/bench_estimate_path.py [--estimates 3000] [--tolerances 1e-9 1e-7] [--idle-gaps 0.009]
+        [--json PATH]
 """
 from __future__ import annotations
 
@@ -154,6 +158,23 @@ def measure(node: EstimatorNode, n: int) -> dict:
     return out
 
 
+def after_idle(node: EstimatorNode, gaps, n: int) -> dict:
+    """The whole handler on n fields with the thread asleep `gap` s before each, per gap and clock
+    (markers at the node's marker_rate; the fields' stamps one gap apart)."""
+    out = {}
+    for gap in gaps:
+        r = out[f'{gap:g}'] = {}
+        for cname, clock in CLOCKS.items():
+            total = []
+            for msg in fields(n, int(round(gap * 1e9))):
+                time.sleep(gap)
+                t = clock()
+                node._process((msg, time.monotonic()))
+                total.append(clock() - t)
+            r[cname] = benchlib.stats_ms(total)
+    return out
+
+
 def _stages(node: EstimatorNode, n: int, clock):
     """The node's stages, called in its order on its own objects, timed with `clock`."""
     stages = {k: [] for k in ('input', 'session', 'solve', 'shape', 'messages', 'publish')}
@@ -238,6 +259,8 @@ def main(argv=None) -> int:
     ap.add_argument('--estimates', type=int, default=3000)
     ap.add_argument('--tolerances', type=float, nargs='*', default=[1e-9, 1e-8, 1e-7, 1e-6],
                     help='solver_tolerance values to compare (the default is the node\'s)')
+    ap.add_argument('--idle-gaps', type=float, nargs='*', default=[0.009],
+                    help='seconds the thread sleeps before each field in the after-idle figure (0.009: 100 Hz)')
     benchlib.add_json_argument(ap, 'bench_estimate_path')
     args = ap.parse_args(argv)
     run = benchlib.Run('bench_estimate_path', argv if argv is not None else sys.argv[1:])
@@ -263,6 +286,7 @@ def main(argv=None) -> int:
             node._process((msg, time.monotonic()))
         out = {'marker_rate_hz': node.values['marker_rate'], 'field_period_ms': 1.0}
         out['markers_at_marker_rate'] = measure(node, args.estimates)
+        out['after_idle'] = after_idle(node, args.idle_gaps, max(300, args.estimates // 10))
         node.set_parameters([Parameter('marker_rate', value=0.0)])
         out['markers_every_estimate'] = measure(node, max(500, args.estimates // 3))
         out['solver_tolerance'] = node.values['solver_tolerance']
@@ -291,6 +315,9 @@ def report(out: dict) -> None:
             print(f'one estimate with all its messages, published ({title}, fields 1 ms apart), {cname} time: '
                   f'median {t["median_ms"]:.3f} ms, p99 {t["p99_ms"]:.3f} ms ({t["n"]} estimates)')
             print('  stage medians (ms): ' + ', '.join(f'{k} {v["median_ms"]:.4f}' for k, v in r['stages'].items()))
+    for gap, r in out['after_idle'].items():
+        print(f'the same, the thread asleep {float(gap) * 1e3:g} ms before each field: ' +
+              ', '.join(f'{c} median {r[c]["median_ms"]:.3f} ms, p99 {r[c]["p99_ms"]:.3f} ms' for c in CLOCKS))
     for tol, t in out['tolerances'].items():
         print(f'solver_tolerance {tol}: {t["residual_evaluations_per_estimate"]:.2f} residual evaluations per estimate, '
               f'session CPU median {t["session_cpu"]["median_ms"]:.3f} ms; against 1e-13: contact forces within '

@@ -124,7 +124,7 @@ def main(argv=None) -> int:
     ap.add_argument('--collect', nargs='+', metavar='RUN', help='only read these runs (prb demo --out folders)')
     benchlib.add_json_argument(ap, 'lab_demo_seeds')
     a = ap.parse_args(argv)
-    run = benchlib.Run('lab_demo_seeds', argv if argv is not None else sys.argv[1:])
+    run = benchlib.Run('lab_demo_seeds', argv if argv is not None else sys.argv[1:], script=__file__)
     if a.collect:
         dirs = [Path(d) for d in a.collect]
     else:

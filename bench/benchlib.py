@@ -56,9 +56,11 @@ class Run:
         run.write({'case': {...}}, path)  # adds load averages at the end, prints the path
     """
 
-    def __init__(self, name: str, argv=None):
+    def __init__(self, name: str, argv=None, script: str | None = None):
+        """`script`: the bench's file (its __file__) when it is not bench/<name>.py."""
         self.name = name
-        self.meta = {'bench': name, 'command': ' '.join(['.venv/bin/python', f'bench/{name}.py'] + list(argv or [])),
+        script = f'bench/{name}.py' if script is None else f'bench/{Path(script).name}'
+        self.meta = {'bench': name, 'command': ' '.join(['.venv/bin/python', script] + list(argv or [])),
                      'date_utc': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M'),
                      'cpus': os.cpu_count(), 'python': platform.python_version(), 'numpy': np.__version__,
                      'loadavg_start': loadavg(), 'reference_ms': reference_ms()}

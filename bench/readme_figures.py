@@ -56,8 +56,9 @@ def _path(r) -> list:
                      f'{stages}; markers with every estimate: median {ms(b["total"]["median_ms"])}'))
     for gap, g in r.get('after_idle', {}).items():
         base = r['markers_at_marker_rate']['cpu']['total']['median_ms']
-        rows.append((f'the same after idling: the thread asleep {float(gap) * 1e3:g} ms before each field (as between '
-                     f'fields at 100 Hz), CPU time', f'median **{ms(g["cpu"]["median_ms"])}**, p99 '
+        like = ' (as between fields at 100 Hz)' if abs(float(gap) - 0.009) < 1e-9 else ''
+        rows.append((f'the same after idling: the thread asleep {float(gap) * 1e3:g} ms before each field{like}, '
+                     f'CPU time', f'median **{ms(g["cpu"]["median_ms"])}**, p99 '
                      f'{ms(g["cpu"]["p99_ms"])} ({g["cpu"]["median_ms"] / base:.1f}× the back-to-back median)'))
     if 'tolerances' in r:
         parts = [f'{tol}: {t["residual_evaluations_per_estimate"]:.2f} residuals, session CPU '

@@ -106,6 +106,37 @@ class Bringup:
         return codes
 
 
+# Fast DDS drops a service response when the server has not yet matched the client's response
+# reader (rmw_fastrtps waits 100 ms for it: "failed to send response (timeout): client will not
+# receive response"); on a loaded machine discovery takes longer, so a first call can go unanswered
+# although the server handled it. The conductors therefore never wait on one answer alone.
+ANSWER_WAIT = 5.0       # s without an answer before a call is given up as lost (longer than any
+                        # of our services takes: a tare averages 1 s, a GSV-8 connect ~3 s)
+
+
+def _answered(fut, seconds: float) -> bool:
+    end = time.monotonic() + max(0.0, seconds)
+    while not fut.done() and time.monotonic() < end:
+        time.sleep(0.01)
+    return fut.done()
+
+
+def call_service(client, request, timeout: float = 10.0, attempt: float = ANSWER_WAIT):
+    """The response of an idempotent service (tare, enable), the request sent again when no answer
+    came within `attempt` s (a lost response, above); RuntimeError when the service is not there
+    or nothing answers within `timeout` s."""
+    if not client.wait_for_service(timeout_sec=timeout):
+        raise RuntimeError(f'service {client.srv_name} is not available')
+    deadline = time.monotonic() + timeout
+    while True:
+        fut = client.call_async(request)
+        if _answered(fut, min(attempt, deadline - time.monotonic())):
+            return fut.result()
+        client.remove_pending_request(fut)
+        if time.monotonic() >= deadline:
+            raise RuntimeError(f'service {client.srv_name} did not answer within {timeout:g} s')
+
+
 class LifecycleClient:
     """The standard lifecycle services of one managed node (`<node>/change_state`,
     `<node>/get_state`), as `ros2 lifecycle set` / `get` use them, on an rclpy node of the
@@ -113,6 +144,12 @@ class LifecycleClient:
     shutdown."""
 
     TRANSITIONS = ('configure', 'activate', 'deactivate', 'cleanup', 'shutdown')
+    # the primary state each transition starts from and the one it reaches when it succeeds
+    START = {'configure': 'unconfigured', 'activate': 'inactive', 'deactivate': 'active', 'cleanup': 'inactive'}
+    GOAL = {'configure': 'inactive', 'activate': 'active', 'deactivate': 'inactive', 'cleanup': 'unconfigured',
+            'shutdown': 'finalized'}
+    PRIMARY = ('unconfigured', 'inactive', 'active')        # shutdown starts from any of these
+    TRANSITIONING = ('configuring', 'cleaningup', 'activating', 'deactivating', 'shuttingdown', 'errorprocessing')
 
     def __init__(self, node, fqn: str):
         from lifecycle_msgs.srv import ChangeState, GetState
@@ -137,6 +174,46 @@ class LifecycleClient:
         """Future of GetState.Response (`current_state.label`: unconfigured, inactive, active, finalized)."""
         return self._get.call_async(self._types[1].Request())
 
+    def forget(self, fut) -> None:
+        """Drop a call given up as lost (its answer, should it come, is ignored)."""
+        self._change.remove_pending_request(fut)
+        self._get.remove_pending_request(fut)
+
+    def _state(self, attempt: float) -> str | None:
+        st = self.get_state()
+        if _answered(st, attempt):
+            return st.result().current_state.label
+        self.forget(st)
+        return None
+
+    def transition(self, transition: str, timeout: float = 30.0, attempt: float = ANSWER_WAIT) -> None:
+        """Carry out `transition` and return once the node has made it, also when its answer is lost:
+        then the node's state tells (the goal state: made; still the start state: the request was
+        lost, sent again; a transition state: asked again). RuntimeError when the node refuses it
+        or no answer comes within `timeout` s."""
+        starts = (self.START[transition],) if transition in self.START else self.PRIMARY
+        deadline = time.monotonic() + timeout
+        send = True
+        while time.monotonic() < deadline:
+            if send:
+                fut = self.change_state(transition)
+                if _answered(fut, min(attempt, deadline - time.monotonic())):
+                    if fut.result().success or self._state(attempt) == self.GOAL[transition]:
+                        return          # (refused as a repeat of a request whose answer was lost)
+                    raise RuntimeError(f'{self.fqn}: {transition} failed (see its log and /diagnostics)')
+                self.forget(fut)
+            label = self._state(min(attempt, deadline - time.monotonic()))
+            if label is None:
+                send = False
+                continue
+            if label == self.GOAL[transition]:
+                return
+            if label not in starts and label not in self.TRANSITIONING:
+                raise RuntimeError(f'{self.fqn}: {transition} failed: the node is {label} '
+                                   '(see its log and /diagnostics)')
+            send = label in starts
+        raise RuntimeError(f'{self.fqn}: {transition} got no answer within {timeout:g} s')
+
 
 def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
     """Configure, then activate, every managed driver of a lab graph (NodeSpec.managed) through
@@ -153,9 +230,4 @@ def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
                 raise RuntimeError(f'{client.fqn}: lifecycle services not available within {timeout:g} s')
             time.sleep(0.05)
         for transition in ('configure', 'activate'):
-            fut = client.change_state(transition)
-            end = time.monotonic() + timeout
-            while not fut.done() and time.monotonic() < end:
-                time.sleep(0.01)
-            if not fut.done() or not fut.result().success:
-                raise RuntimeError(f'{client.fqn}: {transition} failed (see its log and /diagnostics)')
+            client.transition(transition, timeout)

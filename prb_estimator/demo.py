@@ -22,7 +22,7 @@ import numpy as np
 from prb_estimator import lab_comparison, lab_graph
 from prb_estimator.access_policy import OPERATOR
 from prb_estimator.bag.report import ReportOptions
-from prb_estimator.bringup import Bringup, bring_up_managed
+from prb_estimator.bringup import Bringup, bring_up_managed, call_service
 from prb_estimator.coils.heartbeat import COMMANDING
 from prb_estimator.model import catheter
 from prb_estimator.sim.experiment import calibration_sequence, paper_sequence
@@ -199,17 +199,6 @@ class Conductor:
             time.sleep(0.1)
         return [t for t in topics if not self.seen.get(t)]
 
-    def call(self, client, request, timeout: float = 10.0):
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise RuntimeError(f'service {client.srv_name} is not available')
-        fut = client.call_async(request)
-        deadline = time.monotonic() + timeout
-        while not fut.done() and time.monotonic() < deadline:
-            time.sleep(0.02)
-        if not fut.done():
-            raise RuntimeError(f'service {client.srv_name} did not answer')
-        return fut.result()
-
     def command(self, field, force) -> None:
         from msg_adapters import geometry as geo, magnetic as mag
         stamp = self.node.get_clock().now().to_msg()
@@ -344,10 +333,10 @@ def run(opts: DemoOptions) -> dict:
                                    + (f'; exited: {dead}' if dead else ''))
             time.sleep(0.5)
             for k, cl in enumerate(c.tares):          # zero field: the fixtures rest unloaded
-                r = c.call(cl, Trigger.Request())
+                r = call_service(cl, Trigger.Request(), 20.0)
                 if not r.success:
                     raise RuntimeError(f'tare of fixture {k + 1} failed: {r.message}')
-            r = c.call(c.enable, SetBool.Request(data=True))
+            r = call_service(c.enable, SetBool.Request(data=True), 20.0)
             if not r.success:
                 raise RuntimeError(f'enabling the coils failed: {r.message}')
             if fused:
@@ -366,7 +355,7 @@ def run(opts: DemoOptions) -> dict:
                 log(opts, f'the coils stopped commanding {lapses} time(s) during the experiment; '
                           f'{len(dropped)} step(s) dropped (not marked, left out of the report): {dropped}')
             c.command(np.zeros(3), np.zeros(3))
-            c.call(c.enable, SetBool.Request(data=False))
+            call_service(c.enable, SetBool.Request(data=False), 20.0)
             time.sleep(0.3)
             dead = b.dead()
             if dead:

@@ -37,6 +37,9 @@ def main(argv=None) -> int:
     except (ValueError, KeyError) as exc:
         print(f'prb {args.verb}: error: {one_line(exc)}', file=sys.stderr)
         return 2
+    except RuntimeError as exc:      # a run that cannot go on: a node that did not come up, a service that never answered
+        print(f'prb {args.verb}: error: {str(exc).strip() or type(exc).__name__}', file=sys.stderr)
+        return 1
     except OSError as exc:           # a path that cannot be read or written
         where = f'{exc.filename}: ' if exc.filename else ''
         print(f'prb {args.verb}: error: {where}{exc.strerror or exc}', file=sys.stderr)

@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from prb_estimator import lab_graph
-from prb_estimator.bringup import Bringup, bring_up_managed
+from prb_estimator.bringup import Bringup, bring_up_managed, call_service
 from prb_estimator.model import catheter
 
 FIXTURE_ARCS = catheter.CONTACT_ARC_LENGTHS              # m, the fixtures' arc lengths (as the demo)
@@ -280,16 +280,11 @@ class Conductor:
         with self.lock:
             return len(self.rec[key])
 
-    def set_enabled(self, on: bool, timeout: float = 10.0) -> None:
+    def set_enabled(self, on: bool, timeout: float = 20.0) -> None:
         from std_srvs.srv import SetBool
-        if not self.enable.wait_for_service(timeout_sec=timeout):
-            raise RuntimeError('coil_field_node enable service is not available')
-        fut = self.enable.call_async(SetBool.Request(data=on))
-        deadline = time.monotonic() + timeout
-        while not fut.done() and time.monotonic() < deadline:
-            time.sleep(0.02)
-        if not fut.done() or not fut.result().success:
-            raise RuntimeError('enable service call failed')
+        r = call_service(self.enable, SetBool.Request(data=on), timeout)
+        if not r.success:
+            raise RuntimeError(f'coil_field_node refused enable={on}: {r.message}')
 
     def publish_target(self, p, t_wall: float) -> None:
         self.pub_target.publish(self.geo.point_stamped(p, self.tm.sec_to_stamp(t_wall), 'prb_base'))

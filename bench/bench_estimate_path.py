@@ -140,11 +140,7 @@ def measure(node: EstimatorNode, n: int) -> dict:
     clocks."""
     out = {}
     for cname, clock in CLOCKS.items():
-        total = []
-        for msg in fields(n):
-            t = clock()
-            node._process((msg, time.monotonic()))
-            total.append(clock() - t)
+        total = handler_times(node, fields(n), clock)
         stages, per_pub = _stages(node, n, clock)
         out[cname] = {'total': benchlib.stats_ms(total), 'stages': {k: benchlib.stats_ms(v) for k, v in stages.items()},
                       'publish_each': {k: benchlib.stats_ms(v) for k, v in per_pub.items()}}
@@ -158,21 +154,24 @@ def measure(node: EstimatorNode, n: int) -> dict:
     return out
 
 
+def handler_times(node: EstimatorNode, msgs, clock, idle: float = 0.0) -> list:
+    """Duration of node._process (on `clock`) for each serialized field, the thread asleep `idle`
+    s before each."""
+    times = []
+    for msg in msgs:
+        if idle:
+            time.sleep(idle)
+        t = clock()
+        node._process((msg, time.monotonic()))
+        times.append(clock() - t)
+    return times
+
+
 def after_idle(node: EstimatorNode, gaps, n: int) -> dict:
     """The whole handler on n fields with the thread asleep `gap` s before each, per gap and clock
     (markers at the node's marker_rate; the fields' stamps one gap apart)."""
-    out = {}
-    for gap in gaps:
-        r = out[f'{gap:g}'] = {}
-        for cname, clock in CLOCKS.items():
-            total = []
-            for msg in fields(n, int(round(gap * 1e9))):
-                time.sleep(gap)
-                t = clock()
-                node._process((msg, time.monotonic()))
-                total.append(clock() - t)
-            r[cname] = benchlib.stats_ms(total)
-    return out
+    return {f'{gap:g}': {cname: benchlib.stats_ms(handler_times(node, fields(n, int(round(gap * 1e9))), clock, gap))
+                         for cname, clock in CLOCKS.items()} for gap in gaps}
 
 
 def _stages(node: EstimatorNode, n: int, clock):
@@ -282,8 +281,7 @@ def main(argv=None) -> int:
                                                                 tm.ns_to_stamp(0), 'prb_base'), time.monotonic())
         FEED['field_gradient'](node.session, mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3))),
                                time.monotonic())
-        for msg in fields(200):                                # warm-up
-            node._process((msg, time.monotonic()))
+        handler_times(node, fields(200), time.perf_counter)    # warm-up
         out = {'marker_rate_hz': node.values['marker_rate'], 'field_period_ms': 1.0}
         out['markers_at_marker_rate'] = measure(node, args.estimates)
         out['after_idle'] = after_idle(node, args.idle_gaps, max(300, args.estimates // 10))

@@ -211,15 +211,14 @@ class Conductor:
         gain and calibration errors: rel and abs_tol are wider), neither moved since the last
         check (1 % + 20 µT), and the force sensors have caught up with the truth (within 8 mN + 5 %:
         their noise, crosstalk and tare; a loaded machine can delay them by a step)."""
-        from msg_adapters import geometry as geo, magnetic as mag
+        from msg_adapters import geometry as geo, magnetic as mag, time as tm
         if self.coil_field is None or self.sim_field is None:
             return False
         for k in range(len(CONTACTS)):
             if k not in self.sim_contacts or k not in self.sensor_forces:
                 return False
             truth = geo.wrench_to_np(self.sim_contacts[k])[0]             # on the manipulator
-            st = self.sim_contacts[k].header.stamp
-            self.settled_truth_ns[TRUTHS[k]] = st.sec * 1_000_000_000 + st.nanosec
+            self.settled_truth_ns[TRUTHS[k]] = tm.stamp_to_ns(self.sim_contacts[k].header.stamp)
             sensed = geo.wrench_to_np(self.sensor_forces[k])[0]           # on the sensor
             if np.linalg.norm(sensed + truth) > 0.008 + 0.05 * np.linalg.norm(truth):
                 return False

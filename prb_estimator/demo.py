@@ -117,6 +117,7 @@ class Conductor:
         from msg_adapters.serialized import header_stamp_from_cdr
         from prb_estimator.bag.record import BagRecorder
         from prb_estimator.bag.topics import default_topics
+        from prb_estimator.executors import JoiningMultiThreadedExecutor
         self.rclpy = rclpy
         rclpy.init()
         self.node = rclpy.create_node(OPERATOR)             # the operator console of the access policy
@@ -154,7 +155,7 @@ class Conductor:
         if opts.realism == 'lab' and opts.calibration_steps > 0:     # the fused estimator's outputs too
             topics += lab_comparison.recorded_topics()
         self.recorder = BagRecorder(n, bag_path, topics=topics, on_written=self._written)
-        self.executor = rclpy.executors.MultiThreadedExecutor(num_threads=2)
+        self.executor = JoiningMultiThreadedExecutor(2)
         self.executor.add_node(n)
         self._spin = threading.Thread(target=self.executor.spin, daemon=True)
         self._spin.start()
@@ -255,7 +256,9 @@ class Conductor:
         try:
             self.recorder.close()
         finally:
+            # the spin thread and its running callbacks end before the node is destroyed
             self.executor.shutdown(timeout_sec=2.0)
+            self._spin.join(timeout=2.0)
             self.node.destroy_node()
             self.rclpy.try_shutdown()
 

@@ -38,9 +38,16 @@ def lab_demo(tmp_path_factory):
     return run_demo(tmp_path_factory.mktemp('demo') / 'lab', '6', 'lab', '--calibration-steps', '4', '--max-wait', '10')
 
 
+def _log_tail(out, key, chars=4000):
+    """The end of a node's log in the demo's logs/ (Bringup names it after namespace/name)."""
+    p = out / 'logs' / f'{key.replace("/", "_")}.log'
+    return p.read_text(errors='replace')[-chars:] if p.exists() else f'(no log at {p})'
+
+
 def test_every_node_published_and_exited_cleanly(demo):
     out, stdout, s = demo
-    assert s['exit_codes'] and all(code == 0 for code in s['exit_codes'].values()), s['exit_codes']
+    bad = {k: c for k, c in s['exit_codes'].items() if c != 0}
+    assert s['exit_codes'] and not bad, (s['exit_codes'], {k: _log_tail(out, k) for k in bad})
     assert s['samples'] == 9 and not s['partial']                  # step 6 was dropped
     # each stall trips the coil watchdog; a slow machine's conductor can trip it once more itself
     assert s['frames_dropped'] == ['6'] and s['frames_excluded'] == [] and s['coil_lapses'] >= 2
@@ -88,7 +95,8 @@ def test_lab_realism_runs_the_pipeline_against_a_truth_it_does_not_know(lab_demo
     table: 12 mN mean with all mismatches together); the tracker stays near the truth."""
     out, stdout, s = lab_demo
     assert s['realism'] == 'lab' and 'lab realism' in s['realism_label'] and 'lab realism' in stdout
-    assert all(code == 0 for code in s['exit_codes'].values()), s['exit_codes']
+    bad = {k: c for k, c in s['exit_codes'].items() if c != 0}
+    assert not bad, (s['exit_codes'], {k: _log_tail(out, k) for k in bad})
     assert (out / 'pty' / 'field_map.npz').stat().st_size > 0           # the Hall-probe calibration the coil node used
     errs = [s['forces'][k]['est_vs_truth_mN']['mae'] for k in ('F1y', 'F1z', 'F2y', 'F2z')]
     assert max(errs) < 32.0, errs                             # measured 15-16 mN on this seed (F1)

@@ -11,7 +11,8 @@ ROS = {'rclpy', 'rosidl_runtime_py', 'rosbags', 'builtin_interfaces', 'rcl_inter
 # the adapters: nodes, bag tools, command line, the demo (with its lab comparison) and its process
 # bringup, the closed-loop experiment
 ADAPTERS = ('prb_estimator.nodes', 'prb_estimator.bag', 'prb_estimator.cli', 'prb_estimator.demo',
-            'prb_estimator.lab_comparison', 'prb_estimator.bringup', 'prb_estimator.sim.closed_loop')
+            'prb_estimator.lab_comparison', 'prb_estimator.bringup', 'prb_estimator.executors',
+            'prb_estimator.sim.closed_loop')
 
 
 def module_name(path: Path) -> str:

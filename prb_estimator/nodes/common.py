@@ -3,6 +3,7 @@ descriptors, ranges and runtime checks, a clean main loop, and a small diagnosti
 from __future__ import annotations
 
 import copy
+import faulthandler
 import gc
 import signal
 import sys
@@ -23,6 +24,7 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from msg_adapters.diagnostics import array_msg
 from prb_estimator.diagnostics import Status
+from prb_estimator.executors import JoiningMultiThreadedExecutor  # noqa: F401 (re-exported)
 from prb_estimator.parameters import files as param_files
 from prb_estimator.parameters.schema import NodeSchema, Param, ParameterError  # noqa: F401 (re-exported)
 
@@ -161,8 +163,7 @@ def make_executor(name: str):
         from rclpy.experimental import EventsExecutor
         return EventsExecutor()
     if name == 'multi':
-        from rclpy.executors import MultiThreadedExecutor
-        return MultiThreadedExecutor(2)
+        return JoiningMultiThreadedExecutor(2)
     raise ParameterError(f'--executor must be one of {", ".join(EXECUTORS)}, got {name!r}')
 
 
@@ -178,6 +179,9 @@ def take_executor_option(argv: list, default: str = DEFAULT_EXECUTOR) -> tuple[s
     return default, argv
 
 
+SHUTDOWN_WAIT = 2.0     # s run_node waits for running callbacks at exit (Bringup.stop allows 5 before SIGTERM)
+
+
 def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
              default_executor: str = DEFAULT_EXECUTOR) -> int:
     """rclpy.init, build the node, spin until SIGINT/SIGTERM, then shut down cleanly.
@@ -186,7 +190,8 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
     publish its last messages, so both signals only set a flag here (raising from the handler
     could land inside a C++ call and surface as a RuntimeError); the spin wakes every 0.1 s to
     see it, and the node's optional ``before_exit()`` then runs with a valid context (for
-    example to publish zero coil currents). A ParameterError at
+    example to publish zero coil currents); the executor's running callbacks then finish before
+    the node is destroyed. A ParameterError at
     construction exits with status 2 and the message. The executor is `default_executor`, or the
     one named by a `--executor NAME` argument (see :func:`make_executor`), or what
     `executor_factory` (called after rclpy.init) builds."""
@@ -194,6 +199,7 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
     if name not in EXECUTORS:
         print(f'[error] --executor must be one of {", ".join(EXECUTORS)}, got {name!r}', file=sys.stderr)
         return 2
+    faulthandler.enable(all_threads=True)    # a crash leaves every thread's stack in the node's log
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -222,8 +228,11 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
                 except Exception as exc:  # never mask the shutdown
                     print(f'[warn] before_exit failed: {exc}', file=sys.stderr)
             executor.remove_node(node)
+        # callbacks still running in an executor thread finish before the node is destroyed
+        if not executor.shutdown(timeout_sec=SHUTDOWN_WAIT):
+            print(f'[warn] callbacks still running {SHUTDOWN_WAIT:g} s after the stop', file=sys.stderr)
+        if node is not None:
             node.destroy_node()
-        executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
     return code
 

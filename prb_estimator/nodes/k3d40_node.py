@@ -36,7 +36,6 @@ import time
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from geometry_msgs.msg import WrenchStamped
 from std_srvs.srv import Trigger
@@ -48,7 +47,7 @@ from prb_estimator.gsv8 import protocol as gsv8
 from prb_estimator.gsv8.force import ForceProcessor, check_calibration
 from prb_estimator.gsv8.transport import (DISCONNECTED, FAILED, STREAMING, DeviceConfig, Gsv8Transport)
 from prb_estimator.nodes.managed import ConfigureError, ManagedDriver
-from prb_estimator.nodes.common import DiagnosticsPublisher, ParameterError, run_node
+from prb_estimator.nodes.common import DiagnosticsPublisher, JoiningMultiThreadedExecutor, ParameterError, run_node
 from prb_estimator.parameters.k3d40_node import DEFAULT_C, SCHEMA  # noqa: F401 (DEFAULT_C re-exported)
 
 PARAMS = SCHEMA.params
@@ -391,7 +390,7 @@ class K3d40Node(ManagedDriver):
 
 def main(args=None) -> int:
     # two threads: the tare service may wait for samples while diagnostics run
-    return run_node(K3d40Node, args=args, executor_factory=lambda: MultiThreadedExecutor(num_threads=2))
+    return run_node(K3d40Node, args=args, executor_factory=lambda: JoiningMultiThreadedExecutor(2))
 
 
 if __name__ == '__main__':

@@ -121,16 +121,18 @@ def _answered(fut, seconds: float) -> bool:
     return fut.done()
 
 
-def call_service(client, request, timeout: float = 10.0, attempt: float = ANSWER_WAIT):
-    """The response of an idempotent service (tare, enable), the request sent again when no answer
-    came within `attempt` s (a lost response, above); RuntimeError when the service is not there
-    or nothing answers within `timeout` s."""
+def call_service(client, request, timeout: float = 10.0, attempt: float = ANSWER_WAIT, wait=_answered):
+    """The response of an idempotent service (tare, enable, get_parameters), the request sent again
+    when no answer came within `attempt` s (a lost response, above); RuntimeError when the service
+    is not there or nothing answers within `timeout` s. `wait(future, seconds)` → answered: by
+    default a sleep while another thread spins the client's node; a caller that spins its node
+    itself passes its own spin."""
     if not client.wait_for_service(timeout_sec=timeout):
         raise RuntimeError(f'service {client.srv_name} is not available')
     deadline = time.monotonic() + timeout
     while True:
         fut = client.call_async(request)
-        if _answered(fut, min(attempt, deadline - time.monotonic())):
+        if wait(fut, min(attempt, deadline - time.monotonic())):
             return fut.result()
         client.remove_pending_request(fut)
         if time.monotonic() >= deadline:

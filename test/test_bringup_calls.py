@@ -113,6 +113,16 @@ def test_an_idempotent_call_is_sent_again_when_its_answer_is_lost():
     assert (c.calls, c.removed) == (2, 1)
 
 
+def test_a_caller_that_spins_its_own_node_waits_with_its_spin():
+    c, waited = FakeClient([None, 'tared']), []
+
+    def spin(fut, seconds):           # as a test's probe would: spin until answered or the attempt ends
+        waited.append(seconds)
+        return fut.done()
+    assert call_service(c, object(), timeout=5, attempt=0.05, wait=spin) == 'tared'
+    assert c.calls == 2 and waited[0] == pytest.approx(0.05) and len(waited) == 2
+
+
 def test_an_unanswered_or_missing_service_raises():
     with pytest.raises(RuntimeError, match='/fixture_1/tare did not answer within 0.2 s'):
         call_service(FakeClient([]), object(), timeout=0.2, attempt=0.05)

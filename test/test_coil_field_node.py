@@ -20,7 +20,7 @@ from std_srvs.srv import SetBool                                       # noqa: E
 
 from msg_adapters.geometry import pose_stamped, vector3_stamped        # noqa: E402
 from msg_adapters.magnetic import array_to_np, field_to_np, gradient_to_np, np_to_field  # noqa: E402
-from prb_estimator.bringup import Bringup                              # noqa: E402
+from prb_estimator.bringup import Bringup, call_service                # noqa: E402
 from prb_estimator.coils import dipole_wrench, load_coil_config        # noqa: E402
 
 NODE = 'prb_estimator.nodes.coil_field_node'
@@ -86,10 +86,9 @@ class Client:
         return self.last_currents()[0]
 
     def enable(self, on: bool):
-        assert self.enable_cli.wait_for_service(timeout_sec=10.0)
-        fut = self.enable_cli.call_async(SetBool.Request(data=on))
-        self.spin(5.0, fut.done)
-        assert fut.result().success
+        # sent again should Fast DDS drop the answer (bringup.call_service)
+        res = call_service(self.enable_cli, SetBool.Request(data=on), 10.0, wait=lambda f, s: self.spin(s, f.done))
+        assert res.success
 
     def last_status(self):
         ns = self.node.get_namespace().strip('/')

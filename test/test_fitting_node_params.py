@@ -4,7 +4,7 @@ import numpy as np
 from rcl_interfaces.srv import GetParameters
 
 from graph import spin_until
-from prb_estimator.bringup import Bringup
+from prb_estimator.bringup import Bringup, call_service
 from prb_estimator.manipulator import solve_tip_loads
 from prb_estimator.fitting import fit, fit_params_yaml
 from prb_estimator.model.params import PAPER_FEA_ROD, PRBParams, load_params_file
@@ -27,9 +27,8 @@ def test_estimator_node_loads_fitted_params(ros_domain_id, rclpy_node, tmp_path)
         assert spin_until(rclpy_node, cli.service_is_ready, 20), b.log_text('fit_test/estimator_node')
         names = ['prb_set', 'prb.gamma1', 'prb.k_eta2', 'prb.k_eta3', 'prb.k_theta2', 'prb.k_theta3', 'length',
                  'youngs_modulus', 'second_moment']
-        fut = cli.call_async(GetParameters.Request(names=names))
-        assert spin_until(rclpy_node, fut.done, 10)
-        vals = fut.result().values
+        vals = call_service(cli, GetParameters.Request(names=names), 10.0,       # sent again should an answer be lost
+                            wait=lambda f, s: spin_until(rclpy_node, f.done, s)).values
         assert vals[0].string_value == ''
         got = [v.double_value for v in vals[1:6]]
         np.testing.assert_allclose(got, res.p, rtol=1e-15)

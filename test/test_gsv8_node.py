@@ -18,7 +18,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from msg_adapters.diagnostics import msg_to_status  # noqa: E402
 from msg_adapters.geometry import wrench_to_np  # noqa: E402
 from msg_adapters.time import stamp_to_ns  # noqa: E402
-from prb_estimator.bringup import Bringup  # noqa: E402
+from prb_estimator.bringup import Bringup, call_service  # noqa: E402
 from prb_estimator.diagnostics import ERROR, OK, WARN  # noqa: E402
 from prb_estimator.gsv8 import protocol as gsv8  # noqa: E402
 from prb_estimator.gsv8.emulator import Gsv8Emulator  # noqa: E402
@@ -68,10 +68,8 @@ class Probe:
         return np.array([wrench_to_np(m)[0] for t, m in self.wrenches if t >= t0])
 
     def call_tare(self, timeout=10.0):
-        assert self.tare.wait_for_service(timeout_sec=5.0)
-        fut = self.tare.call_async(Trigger.Request())
-        assert self.spin_until(fut.done, timeout)
-        return fut.result()
+        # sent again should Fast DDS drop the answer (bringup.call_service)
+        return call_service(self.tare, Trigger.Request(), timeout, wait=lambda f, s: self.spin_until(f.done, s))
 
     def close(self):
         self.node.destroy_node()

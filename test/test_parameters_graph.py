@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from prb_estimator.bringup import Bringup
+from prb_estimator.bringup import Bringup, call_service
 from prb_estimator.model.params import NAMED, load_params_file, prb_from_values
 from prb_estimator.parameters import NODES, SCHEMAS, load
 from prb_estimator.parameters.files import config_path, params_yaml
@@ -36,16 +36,15 @@ def get_parameters(node, fqn: str, names: list, timeout: float = 30.0) -> dict:
     deadline = time.monotonic() + timeout
     try:
         assert spin_until(node, cli.service_is_ready, timeout), f'{fqn}/get_parameters never came up'
+        def get(request):        # sent again should Fast DDS drop the answer (bringup.call_service)
+            return call_service(cli, request, timeout, wait=lambda f, s: spin_until(node, f.done, s))
         while True:
-            fut = cli.call_async(GetParameters.Request(names=[names[-1]]))
-            assert spin_until(node, fut.done, timeout), f'{fqn}/get_parameters did not answer'
-            if fut.result().values and fut.result().values[0].type:       # the last one is declared
+            res = get(GetParameters.Request(names=[names[-1]]))
+            if res.values and res.values[0].type:       # the last one is declared
                 break
             assert time.monotonic() < deadline, f'{fqn} never declared {names[-1]}'
             spin_until(node, lambda: False, 0.2)
-        fut = cli.call_async(GetParameters.Request(names=names))
-        assert spin_until(node, fut.done, timeout), f'{fqn}/get_parameters did not answer'
-        values = [parameter_value_to_python(v) for v in fut.result().values]
+        values = [parameter_value_to_python(v) for v in get(GetParameters.Request(names=names)).values]
         assert len(values) == len(names), (fqn, len(values))
         return {n: (list(v) if not isinstance(v, (str, bool, int, float)) and v is not None else v)
                 for n, v in zip(names, values)}

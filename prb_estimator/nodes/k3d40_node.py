@@ -278,12 +278,13 @@ class K3d40Node(ManagedDriver):
 
     # ------------------------------------------------------------------ diagnostics
     def _diagnose(self, st):
-        if self.transport is not None:
-            self._diagnose_device(st)
+        tr = self.transport                  # (cleanup, in another thread, may set it to None)
+        if tr is not None:
+            self._diagnose_device(st, tr)
         self.lifecycle_summary(st)
 
-    def _diagnose_device(self, st):
-        tr, pr, ps, ts = self.transport, self.proc, self.transport.parser.stats, self.transport.stats
+    def _diagnose_device(self, st, tr):
+        pr, ps, ts = self.proc, tr.parser.stats, tr.stats
         now = time.monotonic()
         dt = max(now - self._t_prev, 1e-9)
         rate = (pr.frames - self._n_prev) / dt

@@ -1,5 +1,5 @@
-"""Executors for our processes (nodes, the demo's conductor, the closed loop): rclpy's, with the
-shutdown they need."""
+"""Executors for our processes (the nodes, the demo's conductor): rclpy's, with the shutdown
+they need."""
 from __future__ import annotations
 
 import time

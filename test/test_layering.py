@@ -9,7 +9,7 @@ ROOT = Path(__file__).resolve().parent.parent
 ROS = {'rclpy', 'rosidl_runtime_py', 'rosbags', 'builtin_interfaces', 'rcl_interfaces', 'std_msgs', 'std_srvs',
        'geometry_msgs', 'sensor_msgs', 'nav_msgs', 'visualization_msgs', 'diagnostic_msgs', 'msg_adapters'}
 # the adapters: nodes, bag tools, command line, the demo (with its lab comparison) and its process
-# bringup, the closed-loop experiment
+# bringup and executors, the closed-loop experiment
 ADAPTERS = ('prb_estimator.nodes', 'prb_estimator.bag', 'prb_estimator.cli', 'prb_estimator.demo',
             'prb_estimator.lab_comparison', 'prb_estimator.bringup', 'prb_estimator.executors',
             'prb_estimator.sim.closed_loop')

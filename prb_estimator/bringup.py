@@ -181,30 +181,31 @@ class LifecycleClient:
         self._change.remove_pending_request(fut)
         self._get.remove_pending_request(fut)
 
-    def _state(self, attempt: float) -> str | None:
+    def _state(self, attempt: float, wait=_answered) -> str | None:
         st = self.get_state()
-        if _answered(st, attempt):
+        if wait(st, attempt):
             return st.result().current_state.label
         self.forget(st)
         return None
 
-    def transition(self, transition: str, timeout: float = 30.0, attempt: float = ANSWER_WAIT) -> None:
+    def transition(self, transition: str, timeout: float = 30.0, attempt: float = ANSWER_WAIT,
+                   wait=_answered) -> None:
         """Carry out `transition` and return once the node has made it, also when its answer is lost:
         then the node's state tells (the goal state: made; still the start state: the request was
         lost, sent again; a transition state: asked again). RuntimeError when the node refuses it
-        or no answer comes within `timeout` s."""
+        or no answer comes within `timeout` s. `wait`: as for :func:`call_service`."""
         starts = (self.START[transition],) if transition in self.START else self.PRIMARY
         deadline = time.monotonic() + timeout
         send = True
         while time.monotonic() < deadline:
             if send:
                 fut = self.change_state(transition)
-                if _answered(fut, min(attempt, deadline - time.monotonic())):
-                    if fut.result().success or self._state(attempt) == self.GOAL[transition]:
+                if wait(fut, min(attempt, deadline - time.monotonic())):
+                    if fut.result().success or self._state(attempt, wait) == self.GOAL[transition]:
                         return          # (refused as a repeat of a request whose answer was lost)
                     raise RuntimeError(f'{self.fqn}: {transition} failed (see its log and /diagnostics)')
                 self.forget(fut)
-            label = self._state(min(attempt, deadline - time.monotonic()))
+            label = self._state(min(attempt, deadline - time.monotonic()), wait)
             if label is None:
                 send = False
                 continue

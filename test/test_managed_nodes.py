@@ -66,6 +66,15 @@ class Probe:
         assert self.spin_until(future.done, timeout), 'no answer from the service'
         return future.result()
 
+    def transition(self, client: LifecycleClient, label: str, timeout: float = 30.0, log=None) -> None:
+        """A transition expected to succeed, judged by the node's state should Fast DDS drop the
+        answer (LifecycleClient.transition), this probe spinning while it waits; `log()`: the
+        node's log, shown should it fail."""
+        try:
+            client.transition(label, timeout, wait=lambda f, s: self.spin_until(f.done, s))
+        except RuntimeError as exc:
+            raise AssertionError(f'{exc}\n{log()[-2000:] if log else ""}') from None
+
     def state(self, client: LifecycleClient) -> str:
         return self.call(client.get_state()).current_state.label
 
@@ -108,7 +117,7 @@ def test_coil_node_drives_only_while_active_and_deactivate_zeroes_at_once(ros_do
         assert probe.state(lc) == 'unconfigured'
         assert probe.status('coils', lambda st: st.values.get('lifecycle_state') == 'unconfigured')
 
-        assert probe.call(lc.change_state('configure')).success
+        probe.transition(lc, 'configure')
         assert probe.state(lc) == 'inactive'
         # enabled and commanded, but inactive: only zero currents (20 periods of them)
         k = len(currents)
@@ -117,7 +126,7 @@ def test_coil_node_drives_only_while_active_and_deactivate_zeroes_at_once(ros_do
         st = probe.status('coils', lambda st: st.values.get('lifecycle_state') == 'inactive')
         assert 'inactive' in st.message
 
-        assert probe.call(lc.change_state('activate')).success
+        probe.transition(lc, 'activate')
         assert probe.spin_until(lambda: len(currents) > 0 and np.any(currents[-1]))     # driving now
         probe.status('coils', lambda st: st.values.get('lifecycle_state') == 'active' and 'commanding' in st.message)
 
@@ -136,8 +145,10 @@ def test_coil_node_drives_only_while_active_and_deactivate_zeroes_at_once(ros_do
         assert t_request <= stamp_to_ns(zero_field.header.stamp) <= t_answer   # zeros before the answer
 
         # cleanup, then shutdown from unconfigured: the process stays up until asked to stop
-        assert probe.call(lc.change_state('cleanup')).success and probe.state(lc) == 'unconfigured'
-        assert probe.call(lc.change_state('shutdown')).success and probe.state(lc) == 'finalized'
+        probe.transition(lc, 'cleanup')
+        assert probe.state(lc) == 'unconfigured'
+        probe.transition(lc, 'shutdown')
+        assert probe.state(lc) == 'finalized'
         assert proc.poll() is None
         # transition_event: each transition through its intermediate state, in order
         labels = [e.goal_state.label for e in probe.events]
@@ -187,15 +198,15 @@ def test_k3d40_node_releases_the_port_on_cleanup_and_reopens_it(ros_domain_id, p
             assert probe.state(lc) == 'unconfigured'
             assert _open_elsewhere(emu.path)                     # unconfigured: the port is free
             for round_ in range(2):                              # configure, stream, clean up; twice
-                assert probe.call(lc.change_state('configure')).success, b.log_text('fx/k3d40_node')[-2000:]
+                probe.transition(lc, 'configure', log=lambda: b.log_text('fx/k3d40_node'))
                 assert not _open_elsewhere(emu.path)             # the driver holds it
                 # inactive: frames arrive and are counted, nothing is published
                 st = probe.status('fx/k3d40_node', lambda st: int(st.values.get('held while inactive', 0)) > 20)
                 assert st.values['lifecycle_state'] == 'inactive' and not wrenches
-                assert probe.call(lc.change_state('activate')).success
+                probe.transition(lc, 'activate')
                 assert probe.spin_until(lambda: len(wrenches) >= 10)
-                assert probe.call(lc.change_state('deactivate')).success
-                assert probe.call(lc.change_state('cleanup')).success
+                probe.transition(lc, 'deactivate')
+                probe.transition(lc, 'cleanup')
                 assert probe.state(lc) == 'unconfigured'
                 assert _open_elsewhere(emu.path), f'round {round_}: port not released on cleanup'
                 wrenches.clear()
@@ -231,7 +242,7 @@ def test_tracker_deactivated_publishes_no_shape(ros_domain_id, probe, tmp_path):
         c = Client(probe.node)
         probe.node.create_subscription(PathMsg, f'/{NS}/tracker/shape', shapes.append, 10)
         lc = probe.lifecycle(f'/{NS}/stereo_tracker_node')
-        assert probe.call(lc.change_state('configure')).success
+        probe.transition(lc, 'configure')
         images = Renderer(list(c.cams)).render(curves.planar_arc(LENGTH, 0.9, plane_angle=0.6))
         stamp = [1_000_000_000]
 
@@ -242,9 +253,9 @@ def test_tracker_deactivated_publishes_no_shape(ros_domain_id, probe, tmp_path):
         # inactive: the images arrive (counted in diagnostics), no shape
         st = probe.status(NS, lambda st: int(st.values.get('images_while_inactive', 0)) >= 10)
         assert st.values['lifecycle_state'] == 'inactive' and not shapes
-        assert probe.call(lc.change_state('activate')).success
+        probe.transition(lc, 'activate')
         assert probe.spin_until(lambda: len(shapes) > 0, 60.0)            # tracking now
-        assert probe.call(lc.change_state('deactivate')).success
+        probe.transition(lc, 'deactivate')
         # the shapes of pairs sent after the answer: none (a pair in flight may still be finished)
         t_off = stamp[0]
         before = probe.status(NS, lambda st: st.values.get('lifecycle_state') == 'inactive')

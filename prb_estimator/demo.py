@@ -128,8 +128,11 @@ class Conductor:
         self.pub_dropped = n.create_publisher(Header, 'experiment/dropped', 10)
         self.commanding_since = None       # monotonic time coil_state became 'commanding …' (None: it is not)
         self.lapses = 0                    # times coil_state left 'commanding' during the experiment
+        # depth 10: a lapse and the return to commanding both reach the callback, also when they
+        # come closer together than the (loaded) executor runs it (depth 1 can keep only the return:
+        # a demo run here counted one of the coil node's two watchdog trips)
         n.create_subscription(String, 'coil_state', self._on_coil_state,
-                              QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                              QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                                          durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.enable = n.create_client(SetBool, 'enable')
         self.tares = [n.create_client(Trigger, f'fixture_{k + 1}/tare') for k in range(len(CONTACTS))]

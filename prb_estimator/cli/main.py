@@ -38,7 +38,7 @@ def main(argv=None) -> int:
         print(f'prb {args.verb}: error: {one_line(exc)}', file=sys.stderr)
         return 2
     except RuntimeError as exc:      # a run that cannot go on: a node that did not come up, a service that never answered
-        print(f'prb {args.verb}: error: {str(exc).strip() or type(exc).__name__}', file=sys.stderr)
+        print(f'prb {args.verb}: error: {one_line(exc)}', file=sys.stderr)
         return 1
     except OSError as exc:           # a path that cannot be read or written
         where = f'{exc.filename}: ' if exc.filename else ''

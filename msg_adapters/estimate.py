@@ -104,9 +104,10 @@ class EstimateMessages:
     """The messages of :func:`estimate_messages` as the bytes to publish (Publisher.publish and
     the bag writer take them), at a fraction of the cost: the wrenches, tip pose and shape are
     serialized templates refilled in bulk (msg_adapters.serialized; every quaternion of an
-    estimate from one vectorised call), so no message object is built at the field's rate. The
-    markers are built as messages, and only when due: at most one per `marker_period_s` of
-    field-stamp time (0: with every estimate), so live and replay throttle alike."""
+    estimate from one vectorised call), so no message object is built at the field's rate; the
+    markers too (msg_adapters.markers.ShapeMarkersTemplate), and only when due: at most one per
+    `marker_period_s` of field-stamp time (0: with every estimate), so live and replay throttle
+    alike."""
 
     def __init__(self, marker_period_s: float = 0.0):
         self.marker_period_ns = int(round(max(0.0, float(marker_period_s)) * 1e9))
@@ -114,6 +115,7 @@ class EstimateMessages:
         self._wrench = serialized.wrench_stamped_template(BASE_FRAME)
         self._pose = serialized.pose_stamped_template(BASE_FRAME)
         self._paths = {}
+        self._markers = {}          # (shape points, joints, forces, ellipsoids) -> ShapeMarkersTemplate
         self._w = np.zeros(6)
 
     def markers_due(self, stamp_ns: int) -> bool:
@@ -153,7 +155,10 @@ class EstimateMessages:
         yield 'prb/shape', path.fill(stamp, np.hstack([P, Q[1:]]).ravel())
         if markers_too and self.markers_due(result.stamp_ns):
             self._last_markers_ns = result.stamp_ns
-            yield MARKERS_TOPIC, bytes(serialize_message(markers.shape_markers(
-                stamp, f, shape=P, joints=est.joint_positions,
-                forces=list(zip(result.contact_points, est.contact_forces[:n_fix])), force_scale=force_scale,
-                force_covariances=None if cov is None else cov[:n_fix])))
+            J = est.joint_positions
+            forces = list(zip(result.contact_points, est.contact_forces[:n_fix]))
+            layout = (len(P), len(J), len(forces), cov is not None)
+            tpl = self._markers.get(layout)
+            if tpl is None:
+                tpl = self._markers[layout] = markers.ShapeMarkersTemplate(f, *layout)
+            yield MARKERS_TOPIC, tpl.fill(stamp, P, J, forces, force_scale, None if cov is None else cov[:n_fix])

@@ -1,4 +1,9 @@
-"""visualization_msgs/MarkerArray for shapes, joints and force arrows (RViz)."""
+"""visualization_msgs/MarkerArray for shapes, joints and force arrows (RViz).
+
+:func:`shape_markers` builds the message; :class:`ShapeMarkersTemplate` is the same message kept
+serialized (msg_adapters.serialized.CdrTemplate) and refilled in bulk, for the estimator's markers,
+which are built while estimates arrive at up to 1 kHz (building the message objects costs about
+1 ms, refilling the bytes a few tens of µs). Both lay the markers out with :func:`_marker_array`."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,7 +11,13 @@ from builtin_interfaces.msg import Duration
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from msg_adapters.geometry import header, np_to_point, np_to_pose
+from msg_adapters.geometry import header, np_to_point
+from msg_adapters.serialized import CdrTemplate, sentinel_stamp, sentinels
+from prb_estimator.screw import rotation_to_quaternion
+
+SHAPE_COLOR, JOINT_COLOR, FORCE_COLOR, ELLIPSOID_COLOR = (0.9, 0.1, 0.1, 1.0), (1.0, 0.85, 0.1, 1.0), \
+    (0.1, 0.4, 1.0, 1.0), (0.1, 0.4, 1.0, 0.35)
+ARROW_SCALE = (0.0008, 0.0016, 0.002)       # shaft diameter, head diameter, head length (m)
 
 
 def _color(rgba) -> ColorRGBA:
@@ -23,41 +34,97 @@ def _marker(ns, mid, mtype, stamp, frame_id, rgba, scale, lifetime_s: float) -> 
     return m
 
 
-def shape_markers(stamp, frame_id: str, shape=None, joints=None, forces=(), ns: str = 'prb',
-                  line_width: float = 0.002, joint_diameter: float = 0.003, force_scale: float = 0.1,
-                  color=(0.9, 0.1, 0.1, 1.0), lifetime_s: float = 0.5, force_covariances=None) -> MarkerArray:
-    """A line strip along `shape` (n, 3), spheres at `joints` (m, 3) and one arrow per
-    (point, force) pair; arrows are `force_scale` m per N long. With `force_covariances` (one 3×3
-    per force, N²) a translucent ellipsoid at each arrow head shows its 2σ region, at the same
-    scale (a held direction with zero variance gets a thin disc)."""
+def _marker_array(stamp, frame_id: str, shape, joints, arrows, ellipsoids, ns: str, line_width: float,
+                  joint_diameter: float, color, lifetime_s: float) -> MarkerArray:
+    """The markers from their numbers: a line strip along `shape` (n, 3) (none below 2 points),
+    spheres at `joints` (m, 3) (none if empty), one arrow per (tail, head) of `arrows` (k, 2, 3)
+    and, unless `ellipsoids` is None, after each arrow a sphere of (centre (3,), quaternion (4,)
+    x y z w, diameters (3,)) from the three arrays of `ellipsoids`."""
     arr = MarkerArray()
     if shape is not None and len(shape) >= 2:
         m = _marker(f'{ns}/shape', 0, Marker.LINE_STRIP, stamp, frame_id, color, (line_width, 0, 0), lifetime_s)
         m.points = [np_to_point(p) for p in np.asarray(shape)]
         arr.markers.append(m)
     if joints is not None and len(joints):
-        m = _marker(f'{ns}/joints', 0, Marker.SPHERE_LIST, stamp, frame_id, (1.0, 0.85, 0.1, 1.0),
-                    (joint_diameter,) * 3, lifetime_s)
+        m = _marker(f'{ns}/joints', 0, Marker.SPHERE_LIST, stamp, frame_id, JOINT_COLOR, (joint_diameter,) * 3,
+                    lifetime_s)
         m.points = [np_to_point(p) for p in np.asarray(joints)]
         arr.markers.append(m)
-    for k, (p, f) in enumerate(forces):
-        m = _marker(f'{ns}/forces', k, Marker.ARROW, stamp, frame_id, (0.1, 0.4, 1.0, 1.0),
-                    (0.0008, 0.0016, 0.002), lifetime_s)
-        p, f = np.asarray(p, dtype=float), np.asarray(f, dtype=float)
-        m.points = [np_to_point(p), np_to_point(p + force_scale * f)]
+    for k, (tail, head) in enumerate(arrows):
+        m = _marker(f'{ns}/forces', k, Marker.ARROW, stamp, frame_id, FORCE_COLOR, ARROW_SCALE, lifetime_s)
+        m.points = [np_to_point(tail), np_to_point(head)]
         arr.markers.append(m)
-        if force_covariances is not None:
-            arr.markers.append(_ellipsoid(f'{ns}/force_2sigma', k, stamp, frame_id, p + force_scale * f,
-                                          force_covariances[k], 2.0 * force_scale, lifetime_s))
+        if ellipsoids is not None:
+            centre, q, d = (a[k] for a in ellipsoids)
+            m = _marker(f'{ns}/force_2sigma', k, Marker.SPHERE, stamp, frame_id, ELLIPSOID_COLOR, d, lifetime_s)
+            m.pose.position = np_to_point(centre)
+            o = m.pose.orientation
+            o.x, o.y, o.z, o.w = (float(v) for v in q)
+            arr.markers.append(m)
     return arr
 
 
-def _ellipsoid(ns, mid, stamp, frame_id, centre, cov, scale, lifetime_s) -> Marker:
-    """SPHERE marker with axes along the covariance's eigenvectors, diameters 2 · scale · σ."""
-    w, V = np.linalg.eigh(0.5 * (np.asarray(cov, dtype=float) + np.asarray(cov, dtype=float).T))
-    if np.linalg.det(V) < 0:
-        V[:, 0] = -V[:, 0]
+def _arrows(forces, force_scale: float) -> np.ndarray:
+    """(k, 2, 3) tails and heads of the arrows of (point, force) pairs: force_scale m per N."""
+    out = np.empty((len(forces), 2, 3))
+    for k, (p, f) in enumerate(forces):
+        out[k, 0] = p
+        out[k, 1] = out[k, 0] + force_scale * np.asarray(f, dtype=float)
+    return out
+
+
+def _ellipsoids(centres, covariances, scale: float):
+    """(centres (k, 3), quaternions (k, 4), diameters (k, 3)): a sphere per covariance with axes
+    along its eigenvectors, diameters 2 · scale · σ (a held direction with zero variance gives a
+    thin disc)."""
+    C = np.asarray(covariances, dtype=float).reshape(-1, 3, 3)
+    w, V = np.linalg.eigh(0.5 * (C + C.transpose(0, 2, 1)))
+    V[np.linalg.det(V) < 0, :, 0] *= -1.0
     d = 2.0 * scale * np.sqrt(np.clip(w, 0.0, None)) + 1e-5
-    m = _marker(ns, mid, Marker.SPHERE, stamp, frame_id, (0.1, 0.4, 1.0, 0.35), d, lifetime_s)
-    m.pose = np_to_pose(np.asarray(centre, dtype=float), V)
-    return m
+    return np.asarray(centres, dtype=float).reshape(-1, 3), rotation_to_quaternion(V), d
+
+
+def shape_markers(stamp, frame_id: str, shape=None, joints=None, forces=(), ns: str = 'prb',
+                  line_width: float = 0.002, joint_diameter: float = 0.003, force_scale: float = 0.1,
+                  color=SHAPE_COLOR, lifetime_s: float = 0.5, force_covariances=None) -> MarkerArray:
+    """A line strip along `shape` (n, 3), spheres at `joints` (m, 3) and one arrow per
+    (point, force) pair; arrows are `force_scale` m per N long. With `force_covariances` (one 3×3
+    per force, N²) a translucent ellipsoid at each arrow head shows its 2σ region, at the same
+    scale (a held direction with zero variance gets a thin disc)."""
+    arrows = _arrows(forces, force_scale)
+    ell = None if force_covariances is None else _ellipsoids(arrows[:, 1], force_covariances, 2.0 * force_scale)
+    return _marker_array(stamp, frame_id, shape, joints, arrows, ell, ns, line_width, joint_diameter, color,
+                         lifetime_s)
+
+
+class ShapeMarkersTemplate:
+    """:func:`shape_markers` (default style) kept serialized for one layout: `n_shape` shape points
+    (≥ 2), `n_joints` joints (≥ 1), `n_forces` arrows, ellipsoids or not. :meth:`fill` takes what
+    shape_markers takes and returns the bytes of the same message."""
+
+    def __init__(self, frame_id: str, n_shape: int, n_joints: int, n_forces: int, ellipsoids: bool):
+        if n_shape < 2 or n_joints < 1:
+            raise ValueError('a markers template needs at least 2 shape points and 1 joint')
+        self.layout = (n_shape, n_joints, n_forces, bool(ellipsoids))
+        sizes = [3 * n_shape, 3 * n_joints, 6 * n_forces] + ([3 * n_forces, 4 * n_forces, 3 * n_forces]
+                                                             if ellipsoids else [])
+        s = np.split(sentinels(sum(sizes)), np.cumsum(sizes)[:-1])
+        ell = (s[3].reshape(-1, 3), s[4].reshape(-1, 4), s[5].reshape(-1, 3)) if ellipsoids else None
+        msg = _marker_array(sentinel_stamp(), frame_id, s[0].reshape(-1, 3), s[1].reshape(-1, 3),
+                            s[2].reshape(-1, 2, 3), ell, 'prb', 0.002, 0.003, SHAPE_COLOR, 0.5)
+        self.template = CdrTemplate(msg, np.concatenate(s))
+        self._values = np.empty(sum(sizes))
+
+    def fill(self, stamp, shape, joints, forces, force_scale: float, force_covariances=None) -> bytes:
+        n, m, k, with_ell = self.layout
+        v = self._values
+        v[:3 * n] = np.ravel(shape)
+        v[3 * n:3 * (n + m)] = np.ravel(joints)
+        i = 3 * (n + m)
+        arrows = _arrows(forces, force_scale)
+        v[i:i + 6 * k] = arrows.ravel()
+        if with_ell:
+            centres, q, d = _ellipsoids(arrows[:, 1], force_covariances, 2.0 * force_scale)
+            i += 6 * k
+            v[i:i + 3 * k], v[i + 3 * k:i + 7 * k], v[i + 7 * k:] = centres.ravel(), q.ravel(), d.ravel()
+        return self.template.fill(stamp, v)

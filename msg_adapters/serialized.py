@@ -28,8 +28,14 @@ from msg_adapters.geometry import header
 _SEC, _NSEC = 0x7A5A5A31, 0x3C5A5A62          # stamp sentinels (bit patterns found nowhere else)
 
 
-def _sentinels(n: int) -> np.ndarray:
+def sentinels(n: int) -> np.ndarray:
+    """n distinct float64 values found nowhere else in a message: a template's fill slots."""
     return 1.2345e200 * (1.0 + np.arange(n) * 2.0 ** -30)
+
+
+def sentinel_stamp() -> Time:
+    """The stamp a template's headers carry (each is found and refilled by CdrTemplate.fill)."""
+    return Time(sec=_SEC, nanosec=_NSEC)
 
 
 def _find_all(buf: bytes, pattern: bytes) -> list:
@@ -86,12 +92,12 @@ class CdrTemplate:
 
 
 def _stamped_header(frame_id: str):
-    return header(Time(sec=_SEC, nanosec=_NSEC), frame_id)
+    return header(sentinel_stamp(), frame_id)
 
 
 def wrench_stamped_template(frame_id: str) -> CdrTemplate:
     """WrenchStamped; values (force x, y, z, torque x, y, z)."""
-    s = _sentinels(6)
+    s = sentinels(6)
     msg = WrenchStamped(header=_stamped_header(frame_id))
     f, m = msg.wrench.force, msg.wrench.torque
     f.x, f.y, f.z, m.x, m.y, m.z = (float(v) for v in s)
@@ -100,7 +106,7 @@ def wrench_stamped_template(frame_id: str) -> CdrTemplate:
 
 def pose_stamped_template(frame_id: str) -> CdrTemplate:
     """PoseStamped; values (position x, y, z, quaternion x, y, z, w)."""
-    s = _sentinels(7)
+    s = sentinels(7)
     msg = PoseStamped(header=_stamped_header(frame_id))
     _set_pose(msg.pose, s)
     return CdrTemplate(msg, s)
@@ -108,7 +114,7 @@ def pose_stamped_template(frame_id: str) -> CdrTemplate:
 
 def path_template(frame_id: str, n: int) -> CdrTemplate:
     """Path of n PoseStamped (each with the same header); values (n, 7): position, quaternion."""
-    s = _sentinels(7 * n)
+    s = sentinels(7 * n)
     msg = Path(header=_stamped_header(frame_id), poses=[PoseStamped(header=_stamped_header(frame_id))
                                                         for _ in range(n)])
     for k, ps in enumerate(msg.poses):

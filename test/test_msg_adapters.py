@@ -115,3 +115,24 @@ def test_header_stamp_from_cdr_reads_the_stamp_of_any_stamped_message():
         m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id = 1_797_616_679, 633_702_398, frame
         assert header_stamp_from_cdr(bytes(serialize_message(m))) == 1_797_616_679_633_702_398
     assert header_stamp_from_cdr(b'\x07\x07' + bytes(20)) is None and header_stamp_from_cdr(b'\x00\x01') is None
+
+
+@pytest.mark.parametrize('n_forces,with_cov', [(0, False), (1, False), (2, True), (3, True)])
+def test_markers_template_fills_the_bytes_of_shape_markers(n_forces, with_cov):
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    shape, joints = RNG.normal(size=(25, 3)), RNG.normal(size=(10, 3))
+    forces = [(RNG.normal(size=3), RNG.normal(size=3)) for _ in range(n_forces)]
+    cov = None
+    if with_cov:
+        A = RNG.normal(size=(n_forces, 3, 3))
+        cov = A @ A.transpose(0, 2, 1)
+        cov[0, 0, :] = cov[0, :, 0] = 0.0               # a held direction: zero variance
+    tpl = markers.ShapeMarkersTemplate('prb_base', 25, 10, n_forces, with_cov)
+    for k in range(2):                                 # refilled: nothing of the first fill stays
+        stamp = tm.ns_to_stamp(1_234_567_890_123 + k)
+        ref = markers.shape_markers(stamp, 'prb_base', shape=shape, joints=joints, forces=forces,
+                                    force_scale=0.05, force_covariances=cov)
+        got = deserialize_message(tpl.fill(stamp, shape, joints, forces, 0.05, cov), MarkerArray)
+        assert got == deserialize_message(serialize_message(ref), MarkerArray)
+        shape, joints = shape + 1.0, joints - 1.0

@@ -137,26 +137,39 @@ def test_saturated_frames_are_diagnosed_not_published(rig):
     assert probe.spin_until(lambda: len(probe.forces_since(t2)) > 10, 3.0)
 
 
+def _forces(probe, start: int = 0) -> np.ndarray:
+    return np.array([wrench_to_np(m)[0] for _, m in probe.wrenches[start:]]).reshape(-1, 3)
+
+
+def _wait_for_force(probe, F, atol: float, start: int, timeout: float = 10.0) -> int:
+    """Index (into probe.wrenches, from `start`) of the first wrench within atol of F: the node's
+    output has reached the new state (a sentinel, not a sleep)."""
+    def found():
+        hits = np.flatnonzero(np.abs(_forces(probe, start) - F).max(axis=1) <= atol)
+        return start + int(hits[0]) if len(hits) else None
+    assert probe.spin_until(lambda: found() is not None, timeout), f'no force near {F} arrived'
+    return found()
+
+
 def test_tare_averages_and_subtracts(rig):
     emu, probe, _ = rig
     u = np.array([0.061, -0.118, 0.183])
     emu.set_mvv(_u8(u, [2, 4, 7]))
-    probe.spin_for(0.3)
+    _wait_for_force(probe, C @ u, 1e-4, len(probe.wrenches))         # the node sees u before the tare
     res = probe.call_tare()
     assert res.success, res.message
     offset = [float(x) for x in res.message.split('[')[1].split(']')[0].split(',')]
     np.testing.assert_allclose(offset, C @ u, atol=1e-4)
     n = int(res.message.split('mean of ')[1].split()[0])
     assert 30 <= n <= 50, res.message                   # 0.2 s of a 200 frames/s device
-    t0 = time.time() + 0.1
-    probe.spin_for(0.5)
-    np.testing.assert_allclose(probe.forces_since(t0), 0.0, atol=2e-5)
+    i0 = _wait_for_force(probe, np.zeros(3), 2e-5, len(probe.wrenches))   # the first tared wrench
+    assert probe.spin_until(lambda: len(probe.wrenches) >= i0 + 60, 10.0)
+    np.testing.assert_allclose(_forces(probe, i0), 0.0, atol=2e-5)       # and every one after it
     u2 = u + np.array([0.02, 0.05, -0.03])
     emu.set_mvv(_u8(u2, [2, 4, 7]))
-    t1 = time.time() + 0.2
-    probe.spin_for(0.6)
-    F = probe.forces_since(t1)
-    assert len(F) > 20
+    i1 = _wait_for_force(probe, C @ (u2 - u), 1e-4, len(probe.wrenches))
+    assert probe.spin_until(lambda: len(probe.wrenches) >= i1 + 40, 10.0)
+    F = _forces(probe, i1)
     np.testing.assert_allclose(F, np.tile(C @ (u2 - u), (len(F), 1)), atol=1e-4)
 
 

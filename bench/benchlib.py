@@ -43,6 +43,27 @@ def reference_ms(repeats: int = 5) -> float:
     return round(1e3 * float(np.median(times)), 1)
 
 
+def cpu_times() -> list:
+    """The machine's CPU time counters (/proc/stat, all CPUs: user nice system idle iowait irq
+    softirq steal ...), in clock ticks; [] where there is no /proc/stat."""
+    try:
+        with open('/proc/stat') as f:
+            return [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return []
+
+
+def steal_percent(start: list, end: list) -> float | None:
+    """Share (%) of the CPU time between two cpu_times() readings that the hypervisor gave to
+    other guests (steal): a virtual machine's figures from a run with much steal are slower than
+    the code (the cores were not ours for that share of the time)."""
+    if len(start) < 8 or len(end) < 8:
+        return None
+    d = [b - a for a, b in zip(start, end)]
+    total = sum(d[:8])
+    return round(100.0 * d[7] / total, 1) if total > 0 else None
+
+
 def loadavg() -> list:
     """The 1, 5 and 15 minute load averages (os.getloadavg), rounded."""
     return [round(v, 2) for v in os.getloadavg()]
@@ -64,15 +85,20 @@ class Run:
                      'date_utc': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M'),
                      'cpus': os.cpu_count(), 'python': platform.python_version(), 'numpy': np.__version__,
                      'loadavg_start': loadavg(), 'reference_ms': reference_ms()}
+        self._cpu_start = cpu_times()
         print(f'[{name}] load average at start (1, 5, 15 min): {self.meta["loadavg_start"]}; machine reference '
               f'(benchlib.reference_ms, lower is faster): {self.meta["reference_ms"]} ms', flush=True)
 
     def write(self, results: dict, path=None) -> Path:
         self.meta['loadavg_end'] = loadavg()
+        steal = steal_percent(self._cpu_start, cpu_times())
+        if steal is not None:
+            self.meta['cpu_steal_percent'] = steal
         path = Path(path) if path else RESULTS / f'{self.name}.json'
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({'meta': self.meta, 'results': results}, indent=1, sort_keys=True) + '\n')
-        print(f'[{self.name}] load average at end: {self.meta["loadavg_end"]}; results: {path}', flush=True)
+        print(f'[{self.name}] load average at end: {self.meta["loadavg_end"]}; CPU time the host took (steal) '
+              f'during the run: {self.meta.get("cpu_steal_percent", "unknown")} %; results: {path}', flush=True)
         return path
 
 

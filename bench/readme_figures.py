@@ -77,6 +77,10 @@ def _cpu(node: dict) -> str:
 
 
 def _latency(r) -> list:
+    def _steal(m):
+        s = m.get('host_steal_percent')
+        return '' if s is None else f'; host steal {s[0]:g}–{s[1]:g} % per block'
+
     rows = []
     for name, res in r['executors'].items():
         tag = f'{name} executor' + (' (the default)' if name == r['default_executor'] else '')
@@ -88,14 +92,14 @@ def _latency(r) -> list:
                              f'**{ms(m["latency"]["p99_ms"])}**; echo {ms(e["latency"]["median_ms"])} / '
                              f'{ms(e["latency"]["p99_ms"])}; difference of medians '
                              f'{ms(v["median_difference_ms"])}; node CPU per field {_cpu(m)} '
-                             f'(echo {_cpu(e)}); load {m["loadavg_1min"]}'))
+                             f'(echo {_cpu(e)}); load {m["loadavg_1min"]}{_steal(m)}'))
             else:
                 rows.append((f'the same at {float(rate):g} Hz ({tag})',
                              f'estimator answered **{100 * v["estimator_answered_vs_echo"]:.1f} %** of the fields the '
                              f'echo answered (echo: {100 * e["answered_fraction"]:.1f} % of {e["sent"]} sent); '
                              f'latency median {ms(m["latency"]["median_ms"])} / echo '
                              f'{ms(e["latency"]["median_ms"])}; node CPU per field {_cpu(m)} '
-                             f'(echo {_cpu(e)}); load {m["loadavg_1min"]}'))
+                             f'(echo {_cpu(e)}); load {m["loadavg_1min"]}{_steal(m)}'))
     return rows
 
 
@@ -137,7 +141,8 @@ FORMATS = {'bench_prb': _prb, 'bench_estimate_path': _path, 'bench_estimator_lat
 def table(results=RESULTS) -> str:
     """The markdown table of every bench whose JSON is in `results`, in FORMATS order."""
     lines = ['| what | figure | bench; 1-min load average at start → end; machine reference (ms, lower is faster; '
-             'benchlib.reference_ms, recorded since 2026-12-18); date (UTC) |', '|---|---|---|']
+             'benchlib.reference_ms, recorded since 2026-12-18); CPU time the host took (steal, recorded '
+             'since 2026-12-19); date (UTC) |', '|---|---|---|']
     for name, fmt in FORMATS.items():
         path = Path(results) / f'{name}.json'
         if not path.exists():
@@ -145,6 +150,8 @@ def table(results=RESULTS) -> str:
         doc = json.loads(path.read_text())
         meta = doc['meta']
         ref = f'; reference {meta["reference_ms"]:g} ms' if 'reference_ms' in meta else ''
+        if 'cpu_steal_percent' in meta:
+            ref += f'; host steal {meta["cpu_steal_percent"]:g} %'
         where = f'`{name}.py`; load {meta["loadavg_start"][0]:.1f} → {meta["loadavg_end"][0]:.1f}{ref}; {meta["date_utc"]}'
         for what, figure in fmt(doc['results']):
             lines.append(f'| {what} | {figure} | {where} |')

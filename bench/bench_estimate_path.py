@@ -1,8 +1,8 @@
 """In-process cost of one estimate of estimator_node, stage by stage (issue 18).
 
 An EstimatorNode runs in this process (publishers matched by a subscriber node here, so every
-output is really published); each field goes through the node's own worker handler
-(`_process`), as the LatestWorker would call it. Timed per estimate: the whole handler (input
+output is really published); each field goes through the node's own handler (`_process`), as
+its field callback calls it. Timed per estimate: the whole handler (input
 conversion, session, solve, shape, every message, every publish), and, on as many estimates
 again, each stage separately: input conversion (the field's serialized bytes → numpy, as the node's raw subscription gets them), the session's own work (frames,
 checks, loads), the solve, the shape (spline, frames), each message's serialisation and each
@@ -11,7 +11,7 @@ publish. Also the solver tolerance's trade (`--tolerances`): for each value of
 CPU time per estimate, and how far its contact forces and shape move from a 1e-13 solve.
 Markers at the node's marker_rate (default 30 Hz) for fields 1 ms apart, and with
 every estimate (marker_rate 0) as a second figure. After idling (`--idle-gaps`): the whole handler
-when the thread slept that long before each field, as the node's solver thread does between fields
+when the thread slept that long before each field, as the node's executor thread does between fields
 at 100 Hz (caches and the idle core cool down: the cost at low rates, which back-to-back fields
 hide). Each on two clocks: wall time, and this
 thread's CPU time (time.thread_time: the cost itself, which other processes taking the CPU do not
@@ -292,7 +292,6 @@ def main(argv=None) -> int:
         report(out)
         run.write(out, args.json)
     finally:
-        node.before_exit()
         sink.destroy_node()
         node.destroy_node()
         rclpy.shutdown()

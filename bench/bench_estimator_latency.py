@@ -104,8 +104,8 @@ def cpu_seconds(pid: int) -> float:
 
 def thread_cpu_seconds(pid: int) -> dict:
     """CPU seconds of process `pid` per kind of thread: 'executor' (the main thread, which spins
-    the node), 'dds' (Fast DDS's own threads, named dds.*), 'other' (the node's Python threads:
-    estimator_node's solver)."""
+    the node and, in estimator_node, makes every estimate in the field's callback), 'dds' (Fast
+    DDS's own threads, named dds.*), 'other' (any other thread)."""
     out = {'executor': 0.0, 'dds': 0.0, 'other': 0.0}
     for tid in os.listdir(f'/proc/{pid}/task'):
         try:
@@ -128,6 +128,7 @@ def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: 
     load0 = os.getloadavg()[0]
     cpu0 = cpu_seconds(target.pid)
     threads0 = thread_cpu_seconds(target.pid)
+    machine0 = benchlib.cpu_times()
     t0 = time.perf_counter()
     k, seqs, slots = 0, [], 0
     while True:
@@ -149,8 +150,9 @@ def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: 
         seqs.append(seq)
         k += 1
     slots = k
+    steal = benchlib.steal_percent(machine0, benchlib.cpu_times())
     time.sleep(0.5)                         # the last answers
-    return {'seqs': seqs, 'slots': slots, 'loadavg_1min': [load0, os.getloadavg()[0]],
+    return {'seqs': seqs, 'slots': slots, 'loadavg_1min': [load0, os.getloadavg()[0]], 'steal_percent': steal,
             'cpu_s': cpu_seconds(target.pid) - cpu0,
             'thread_cpu_s': {k: v - threads0[k] for k, v in thread_cpu_seconds(target.pid).items()},
             'counted': {t: target.counts[t] - counts0[t] for t in target.counts}}
@@ -169,6 +171,9 @@ def summarize(target: Target, blocks: list, sent: dict, seconds: float) -> dict:
                                        for k in blocks[0]['thread_cpu_s']},
            'loadavg_1min': [round(min(b['loadavg_1min'][0] for b in blocks), 2),
                             round(max(b['loadavg_1min'][1] for b in blocks), 2)]}
+    steals = [b['steal_percent'] for b in blocks if b['steal_percent'] is not None]
+    if steals:
+        out['host_steal_percent'] = [min(steals), max(steals)]    # per block: the host's share of the CPU
     if target.counts:
         n = sum(b['counted'][t] for b in blocks for t in b['counted'])
         out['counted_per_s'] = {t: sum(b['counted'][t] for b in blocks) / seconds for t in target.counts}
@@ -186,7 +191,7 @@ def print_row(rate, name, r):
     print(f'  {rate:6.0f} Hz {name:9s}: sent {r["sent"]} (of {r["slots"]} slots), answered '
           f'{100 * r["answered_fraction"]:.2f} %, {lat}; node CPU {r["cpu_ms_per_field"]:.3f} ms per field sent '
           f'({", ".join(f"{k} {v:.3f}" for k, v in r["thread_cpu_ms_per_field"].items())}); '
-          f'load {r["loadavg_1min"]}{extra}', flush=True)
+          f'load {r["loadavg_1min"]}; host steal {r.get("host_steal_percent", "unknown")} %{extra}', flush=True)
 
 
 def wait_answers(target: Target, sent: dict, seq0: int, timeout: float = 30.0) -> bool:

@@ -2,9 +2,14 @@
 
 A thin adapter over :class:`prb_estimator.session.EstimatorSession` (which owns frames,
 staleness, rejection rules, mode and reconfiguration): messages go in through
-msg_adapters.estimate.FEED, as in `prb bag replay`. One estimate per field message; the solve
-runs on a worker thread fed by a one-slot mailbox, so it always takes the newest field and never
-builds a queue (the messages it skips are counted as coalesced).
+msg_adapters.estimate.FEED, as in `prb bag replay`. One estimate per field message, made in the
+field's own callback on the executor's thread; the field subscription keeps one message
+(KEEP_LAST 1), so a field that arrives while an estimate runs replaces any older one still
+waiting: the next estimate is always for the newest field and no queue builds up. (A worker
+thread fed by a one-slot mailbox did the same at the cost of a second thread to wake and hand the
+interpreter to for every field: 0.11 ms median from receipt to the start of the estimate, p99
+0.2–0.8 ms, in two runs of bench/bench_estimator_latency.py with the node timed from inside,
+2026-12-19.)
 """
 from __future__ import annotations
 
@@ -22,12 +27,15 @@ from visualization_msgs.msg import MarkerArray
 
 from msg_adapters.estimate import FEED, MARKERS_TOPIC, EstimateMessages, contact_topic, covariance_topic, feed_field_cdr
 from prb_estimator.diagnostics import OK, STALE, WARN, RateMeter, RejectionLog, Stats
-from prb_estimator.nodes.common import (ESTIMATOR_EXECUTOR, DiagnosticsPublisher, LatestWorker, ParameterError,
+from prb_estimator.nodes.common import (ESTIMATOR_EXECUTOR, DiagnosticsPublisher, ParameterError,
                                         declare_schema, merge_parameter_changes, run_node, watch_qos)
 from prb_estimator.parameters.estimator_node import NOT_MODEL, SCHEMA
 from prb_estimator.session import EstimatorSession, Rejection, settings_from_values
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# the newest field only: a field arriving during an estimate replaces the one still waiting
+FIELD_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+                       history=HistoryPolicy.KEEP_LAST)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 
@@ -56,8 +64,9 @@ class EstimatorNode(Node):
         self._pubs_by_topic = {}
         self.last_cost = None
         self._ensure_contact_publishers(len(self.session.config.contact_arc_lengths))
-        # the field arrives at up to 1 kHz: taken as its bytes and read in place (no message object)
-        self.create_subscription(MagneticField, 'field', self.on_field, qos_profile_sensor_data, raw=True)
+        # the field arrives at up to 1 kHz: taken as its bytes and read in place (no message object),
+        # estimated in this callback; the subscription keeps the newest field only (FIELD_QOS)
+        self.create_subscription(MagneticField, 'field', self.on_field, FIELD_QOS, raw=True)
         self.create_subscription(Float64MultiArray, 'field_gradient', self._feeder('field_gradient'),
                                  qos_profile_sensor_data)
         self.create_subscription(PoseArray, 'constraints', self._feeder('constraints'), LATCHED)
@@ -66,8 +75,6 @@ class EstimatorNode(Node):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.diag = DiagnosticsPublisher(self, 'prb_estimator', self.values['diagnostics_period'])
         self.diag.add('estimator', self.diagnose)
-        # one-slot mailbox: the newest field wins, the skipped ones are counted
-        self.worker = LatestWorker(self._process, 'prb_solver', self._worker_error)
         self.get_logger().info(f'PRB estimator ready: L = {self.values["length"]} m, '
                                f'contacts at {list(self.values["contact_arc_lengths"])} m')
 
@@ -113,7 +120,12 @@ class EstimatorNode(Node):
         return time.monotonic()
 
     def on_field(self, raw: bytes) -> None:
-        self.worker.put((raw, self._now()))
+        """One estimate for this field (the newest: FIELD_QOS); an unexpected error is reported as a
+        solver failure on /diagnostics and the node goes on with the next field."""
+        try:
+            self._process((raw, self._now()))
+        except Exception as exc:        # noqa: BLE001 (never let one field end the node)
+            self._log_rejection(self.session.solver_failed(f'estimate failed: {type(exc).__name__}: {exc}'))
 
     def _feeder(self, name: str):
         feed = FEED[name]
@@ -130,7 +142,7 @@ class EstimatorNode(Node):
 
     # -- the solve ---------------------------------------------------------------------------------
     def _process(self, item) -> None:
-        """One estimate for the newest field (on the LatestWorker thread)."""
+        """One estimate for a field: its serialized bytes and when it was received."""
         raw, received = item
         res = feed_field_cdr(self.session, raw, received)
         est = res.estimate
@@ -170,7 +182,6 @@ class EstimatorNode(Node):
         st.add('rejected_inputs', c.rejected_inputs)
         for k, v in c.accepted.items():                    # what a test (or an operator) can wait for
             st.add(f'accepted.{k.replace("tracker/shape", "tracked_shape")}', v)
-        st.add('coalesced_inputs', self.worker.coalesced)
         st.add('rate_hz', self.rate.rate(now))
         st.add('solve_time_ms_last', self.solve_ms.last)
         st.add('solve_time_ms_mean', self.solve_ms.mean())
@@ -194,12 +205,6 @@ class EstimatorNode(Node):
         problem = ses.problem
         if problem is not None:
             st.add('last_rejection', problem.code)
-
-    def _worker_error(self, exc: Exception) -> None:
-        self._log_rejection(self.session.solver_failed(f'estimate failed: {type(exc).__name__}: {exc}'))
-
-    def before_exit(self) -> None:
-        self.worker.stop()
 
 
 def main(args=None) -> int:

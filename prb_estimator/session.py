@@ -166,7 +166,8 @@ class EstimationMode:
     def contact_points(self, est: Estimate) -> np.ndarray:
         """Where the contact forces act (the load points of the fixtures)."""
         n = len(est.contact_forces)           # contact k acts at the end of segment k (Fig. 2a)
-        return est.joint_positions[(np.arange(n) + 1) * self.config.params.n_links]
+        return est.joint_positions[self.config.params.n_links:(n + 1) * self.config.params.n_links:
+                                   self.config.params.n_links].copy()
 
 
 class ConstraintsMode(EstimationMode):

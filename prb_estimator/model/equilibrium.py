@@ -86,12 +86,10 @@ class Loads:
 
     def batch_size(self) -> int:
         """Number of cases the batched arrays hold (1 when nothing is batched)."""
-        sizes = [np.shape(a)[0] for a, nd in ((self.forces, 3), (self.moments, 3)) if a is not None and np.ndim(a) == nd]
+        pairs = [(self.forces, 3), (self.moments, 3)] + [(f.position, 2) for f in self.fixtures]
         if self.magnet is not None:
-            sizes += [np.shape(self.magnet.field)[0]] if np.ndim(self.magnet.field) == 2 else []
-            sizes += [np.shape(self.magnet.gradient)[0]] if np.ndim(self.magnet.gradient) == 3 else []
-        sizes += [np.shape(f.position)[0] for f in self.fixtures if np.ndim(f.position) == 2]
-        return max(sizes, default=1)
+            pairs += [(self.magnet.field, 2), (self.magnet.gradient, 3)]
+        return max((np.shape(a)[0] for a, nd in pairs if a is not None and _ndim(a) == nd), default=1)
 
     def take(self, rows) -> 'Loads':
         """The cases `rows` of batched loads (arrays with a leading batch dimension)."""
@@ -117,6 +115,10 @@ class Loads:
         return Loads(None if self.forces is None else alpha * np.asarray(self.forces),
                      None if self.moments is None else alpha * np.asarray(self.moments), mag, fx,
                      None if self.point_forces is None else alpha * np.asarray(self.point_forces))
+
+
+def _ndim(a) -> int:
+    return a.ndim if isinstance(a, np.ndarray) else np.ndim(a)     # (np.ndim is a Python call per array)
 
 
 def link_weights(chain: Chain, linear_density: float, gravity) -> np.ndarray | None:
@@ -182,7 +184,7 @@ class Equilibrium:
         if one is None:
             ld = self.loads
             one = self._single_case = ld.batch_size() == 1 and not any(
-                np.ndim(a) > 2 for a in (ld.forces, ld.moments) if a is not None)
+                _ndim(a) > 2 for a in (ld.forces, ld.moments) if a is not None)
         return one
 
     def inverse_jacobian(self, z) -> np.ndarray | None:
@@ -222,8 +224,14 @@ class Equilibrium:
             a = np.asarray(a, dtype=float)
             return (np.broadcast_to(a.reshape(-1, 3), (m, 3)) if a.size != 3 * m else a.reshape(m, 3)).tolist()
         self._F0, self._M0 = rows3(ld.forces), rows3(ld.moments)
-        self._fix = [(f.point, np.asarray(f.position, dtype=float).ravel().tolist(), *np.asarray(f.held, dtype=float).T.tolist())
-                     for f in ld.fixtures]
+        # the fixtures as floats, kept on the chain while the same list comes again (a live estimator
+        # passes one list per constraints message; Fixture positions are not changed in place)
+        kept = self.chain.__dict__.get('_fixture_floats')
+        if kept is None or kept[0] is not ld.fixtures:
+            kept = self.chain.__dict__['_fixture_floats'] = (ld.fixtures, [
+                (f.point, np.asarray(f.position, dtype=float).ravel().tolist(), *np.asarray(f.held, dtype=float).T.tolist())
+                for f in ld.fixtures])
+        self._fix = kept[1]
         self._mag = None
         if ld.magnet is not None:
             mg = ld.magnet

@@ -18,6 +18,7 @@ from prb_estimator.screw import rotation_to_quaternion
 SHAPE_COLOR, JOINT_COLOR, FORCE_COLOR, ELLIPSOID_COLOR = (0.9, 0.1, 0.1, 1.0), (1.0, 0.85, 0.1, 1.0), \
     (0.1, 0.4, 1.0, 1.0), (0.1, 0.4, 1.0, 0.35)
 ARROW_SCALE = (0.0008, 0.0016, 0.002)       # shaft diameter, head diameter, head length (m)
+NS, LINE_WIDTH, JOINT_DIAMETER, LIFETIME_S = 'prb', 0.002, 0.003, 0.5     # shape_markers' defaults (m, s)
 
 
 def _color(rgba) -> ColorRGBA:
@@ -84,9 +85,9 @@ def _ellipsoids(centres, covariances, scale: float):
     return np.asarray(centres, dtype=float).reshape(-1, 3), rotation_to_quaternion(V), d
 
 
-def shape_markers(stamp, frame_id: str, shape=None, joints=None, forces=(), ns: str = 'prb',
-                  line_width: float = 0.002, joint_diameter: float = 0.003, force_scale: float = 0.1,
-                  color=SHAPE_COLOR, lifetime_s: float = 0.5, force_covariances=None) -> MarkerArray:
+def shape_markers(stamp, frame_id: str, shape=None, joints=None, forces=(), ns: str = NS,
+                  line_width: float = LINE_WIDTH, joint_diameter: float = JOINT_DIAMETER, force_scale: float = 0.1,
+                  color=SHAPE_COLOR, lifetime_s: float = LIFETIME_S, force_covariances=None) -> MarkerArray:
     """A line strip along `shape` (n, 3), spheres at `joints` (m, 3) and one arrow per
     (point, force) pair; arrows are `force_scale` m per N long. With `force_covariances` (one 3×3
     per force, N²) a translucent ellipsoid at each arrow head shows its 2σ region, at the same
@@ -111,7 +112,7 @@ class ShapeMarkersTemplate:
         s = np.split(sentinels(sum(sizes)), np.cumsum(sizes)[:-1])
         ell = (s[3].reshape(-1, 3), s[4].reshape(-1, 4), s[5].reshape(-1, 3)) if ellipsoids else None
         msg = _marker_array(sentinel_stamp(), frame_id, s[0].reshape(-1, 3), s[1].reshape(-1, 3),
-                            s[2].reshape(-1, 2, 3), ell, 'prb', 0.002, 0.003, SHAPE_COLOR, 0.5)
+                            s[2].reshape(-1, 2, 3), ell, NS, LINE_WIDTH, JOINT_DIAMETER, SHAPE_COLOR, LIFETIME_S)
         self.template = CdrTemplate(msg, np.concatenate(s))
         self._values = np.empty(sum(sizes))
 

@@ -229,8 +229,8 @@ class Equilibrium:
         kept = self.chain.__dict__.get('_fixture_floats')
         if kept is None or kept[0] is not ld.fixtures:
             kept = self.chain.__dict__['_fixture_floats'] = (ld.fixtures, [
-                (f.point, np.asarray(f.position, dtype=float).ravel().tolist(), *np.asarray(f.held, dtype=float).T.tolist())
-                for f in ld.fixtures])
+                (f.point, np.asarray(f.position, dtype=float).ravel().tolist(),
+                 *np.asarray(f.held, dtype=float).T.tolist()) for f in ld.fixtures])
         self._fix = kept[1]
         self._mag = None
         if ld.magnet is not None:

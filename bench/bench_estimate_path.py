@@ -3,8 +3,8 @@
 An EstimatorNode runs in this process (publishers matched by a subscriber node here, so every
 output is really published); each field goes through the node's own handler (`_process`), as
 its field callback calls it. Timed per estimate: the whole handler (input
-conversion, session, solve, shape, every message, every publish), and, on as many estimates
-again, each stage separately: input conversion (the field's serialized bytes → numpy, as the node's raw subscription gets them), the session's own work (frames,
+conversion, session, solve, shape, every message, every publish), and, on the estimates in between
+(fields alternate, so both see the same moments of the machine), each stage separately: input conversion (the field's serialized bytes → numpy, as the node's raw subscription gets them), the session's own work (frames,
 checks, loads), the solve, the shape (spline, frames), each message's serialisation and each
 publish. Also the solver tolerance's trade (`--tolerances`): for each value of
 `solver_tolerance`, the session on the same field sequence: residual evaluations per estimate,
@@ -136,12 +136,11 @@ def tolerance_study(tolerances, n: int) -> dict:
 
 
 def measure(node: EstimatorNode, n: int) -> dict:
-    """Totals of node._process over n fields, then the stages on as many again, each on both
-    clocks."""
+    """The whole of node._process and its stages, on alternate fields (n each, so both see the same
+    moments of a machine whose speed drifts), on each clock."""
     out = {}
     for cname, clock in CLOCKS.items():
-        total = handler_times(node, fields(n), clock)
-        stages, per_pub = _stages(node, n, clock)
+        total, stages, per_pub = _interleaved(node, n, clock)
         out[cname] = {'total': benchlib.stats_ms(total), 'stages': {k: benchlib.stats_ms(v) for k, v in stages.items()},
                       'publish_each': {k: benchlib.stats_ms(v) for k, v in per_pub.items()}}
     res = node.session.on_field(serialized.magnetic_field_from_cdr(next(fields(1)))[0], 'world', 5, time.monotonic())
@@ -174,46 +173,57 @@ def after_idle(node: EstimatorNode, gaps, n: int) -> dict:
                          for cname, clock in CLOCKS.items()} for gap in gaps}
 
 
-def _stages(node: EstimatorNode, n: int, clock):
-    """The node's stages, called in its order on its own objects, timed with `clock`."""
-    stages = {k: [] for k in ('input', 'session', 'solve', 'shape', 'messages', 'publish')}
-    per_pub = {}
-    ses = node.session
+STAGES = ('input', 'session', 'solve', 'shape', 'messages', 'publish')
+
+
+def _interleaved(node: EstimatorNode, n: int, clock):
+    """(whole-handler times, stage times, per-topic publish times) over 2n fields: the whole
+    handler on the even ones, the stages on the odd ones (the stage timers installed for those only)."""
+    total, stages, per_pub = [], {k: [] for k in STAGES}, {}
     shape_timer = Timed(estimator_mod.FixtureForceEstimator.shape, clock)
-    estimator_mod.FixtureForceEstimator.shape = lambda self, joints: shape_timer(self, joints)
     solve_timer = Timed(equilibrium.WarmSolver.solve, clock)
-    equilibrium.WarmSolver.solve = lambda self, loads: solve_timer(self, loads)
-    try:
-        pubs = node._pubs_by_topic
-        for msg in fields(n):
-            t0 = clock()
-            B, frame, stamp = serialized.magnetic_field_from_cdr(msg)
-            frame = frame or 'world'
-            t1 = clock()
-            n_solve, n_shape = len(solve_timer.times), len(shape_timer.times)
-            res = ses.on_field(B, frame, stamp, time.monotonic())
-            t2 = clock()
-            s_solve = sum(solve_timer.times[n_solve:])
-            s_shape = sum(shape_timer.times[n_shape:])
-            stages['input'].append(t1 - t0)
-            stages['solve'].append(s_solve)
-            stages['shape'].append(s_shape)
-            stages['session'].append(t2 - t1 - s_solve - s_shape)
-            t3 = clock()
-            out = node.messages.serialized(res, node.values['marker_force_scale'], markers_too=True)
-            stages['messages'].append(clock() - t3)
-            pub_total = 0.0
-            for topic, data in out:
-                t4 = clock()
-                pubs[topic].publish(data)
-                dt = clock() - t4
-                pub_total += dt
-                per_pub.setdefault(topic, []).append(dt)
-            stages['publish'].append(pub_total)
-    finally:
-        estimator_mod.FixtureForceEstimator.shape = shape_timer.fn
-        equilibrium.WarmSolver.solve = solve_timer.fn
-    return stages, per_pub
+    for k, msg in enumerate(fields(2 * n)):
+        if k % 2 == 0:
+            t = clock()
+            node._process((msg, time.monotonic()))
+            total.append(clock() - t)
+            continue
+        estimator_mod.FixtureForceEstimator.shape = lambda self, joints: shape_timer(self, joints)
+        equilibrium.WarmSolver.solve = lambda self, loads: solve_timer(self, loads)
+        try:
+            _stages_once(node, msg, clock, stages, per_pub, solve_timer, shape_timer)
+        finally:
+            estimator_mod.FixtureForceEstimator.shape = shape_timer.fn
+            equilibrium.WarmSolver.solve = solve_timer.fn
+    return total, stages, per_pub
+
+
+def _stages_once(node: EstimatorNode, msg: bytes, clock, stages: dict, per_pub: dict, solve_timer, shape_timer):
+    """One field through the node's stages, called in its order on its own objects, each timed."""
+    t0 = clock()
+    B, frame, stamp = serialized.magnetic_field_from_cdr(msg)
+    frame = frame or 'world'
+    t1 = clock()
+    n_solve, n_shape = len(solve_timer.times), len(shape_timer.times)
+    res = node.session.on_field(B, frame, stamp, time.monotonic())
+    t2 = clock()
+    s_solve = sum(solve_timer.times[n_solve:])
+    s_shape = sum(shape_timer.times[n_shape:])
+    stages['input'].append(t1 - t0)
+    stages['solve'].append(s_solve)
+    stages['shape'].append(s_shape)
+    stages['session'].append(t2 - t1 - s_solve - s_shape)
+    t3 = clock()
+    out = node.messages.serialized(res, node.values['marker_force_scale'], markers_too=True)
+    stages['messages'].append(clock() - t3)
+    pub_total = 0.0
+    for topic, data in out:
+        t4 = clock()
+        node._pubs_by_topic[topic].publish(data)
+        dt = clock() - t4
+        pub_total += dt
+        per_pub.setdefault(topic, []).append(dt)
+    stages['publish'].append(pub_total)
 
 
 def _each_message(node, res):

@@ -161,7 +161,7 @@ def handler_times(node: EstimatorNode, msgs, clock, idle: float = 0.0) -> list:
         if idle:
             time.sleep(idle)
         t = clock()
-        node._process((msg, time.monotonic()))
+        node._process(msg, time.monotonic())
         times.append(clock() - t)
     return times
 
@@ -182,14 +182,15 @@ def _interleaved(node: EstimatorNode, n: int, clock):
     total, stages, per_pub = [], {k: [] for k in STAGES}, {}
     shape_timer = Timed(estimator_mod.FixtureForceEstimator.shape, clock)
     solve_timer = Timed(equilibrium.WarmSolver.solve, clock)
+    timed_shape = lambda self, joints: shape_timer(self, joints)      # noqa: E731
+    timed_solve = lambda self, loads: solve_timer(self, loads)        # noqa: E731
     for k, msg in enumerate(fields(2 * n)):
         if k % 2 == 0:
             t = clock()
-            node._process((msg, time.monotonic()))
+            node._process(msg, time.monotonic())
             total.append(clock() - t)
             continue
-        estimator_mod.FixtureForceEstimator.shape = lambda self, joints: shape_timer(self, joints)
-        equilibrium.WarmSolver.solve = lambda self, loads: solve_timer(self, loads)
+        estimator_mod.FixtureForceEstimator.shape, equilibrium.WarmSolver.solve = timed_shape, timed_solve
         try:
             _stages_once(node, msg, clock, stages, per_pub, solve_timer, shape_timer)
         finally:

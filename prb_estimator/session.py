@@ -356,8 +356,8 @@ class Counters:
 class EstimatorSession:
     """Latest gradient, constraints and tracked shape; one estimate (or rejection) per field.
 
-    Thread-safe for one field caller and any number of input callers (the node's worker thread
-    and its executor): inputs are swapped under a lock, the solve runs on a snapshot."""
+    Thread-safe for one field caller and any number of input callers (the callbacks of a
+    multi-threaded executor): inputs are swapped under a lock, the solve runs on a snapshot."""
 
     def __init__(self, settings: SessionSettings):
         self._lock = threading.Lock()

@@ -5,11 +5,8 @@ staleness, rejection rules, mode and reconfiguration): messages go in through
 msg_adapters.estimate.FEED, as in `prb bag replay`. One estimate per field message, made in the
 field's own callback on the executor's thread; the field subscription keeps one message
 (KEEP_LAST 1), so a field that arrives while an estimate runs replaces any older one still
-waiting: the next estimate is always for the newest field and no queue builds up. (A worker
-thread fed by a one-slot mailbox did the same at the cost of a second thread to wake and hand the
-interpreter to for every field: 0.11 ms median from receipt to the start of the estimate, p99
-0.2–0.8 ms, in two runs of bench/bench_estimator_latency.py with the node timed from inside,
-2026-12-19.)
+waiting: the next estimate is always for the newest field and no queue builds up, with no second
+thread to wake per field.
 """
 from __future__ import annotations
 
@@ -123,7 +120,7 @@ class EstimatorNode(Node):
         """One estimate for this field (the newest: FIELD_QOS); an unexpected error is reported as a
         solver failure on /diagnostics and the node goes on with the next field."""
         try:
-            self._process((raw, self._now()))
+            self._process(raw, self._now())
         except Exception as exc:        # noqa: BLE001 (never let one field end the node)
             self._log_rejection(self.session.solver_failed(f'estimate failed: {type(exc).__name__}: {exc}'))
 
@@ -141,9 +138,8 @@ class EstimatorNode(Node):
                 self.get_logger().warn(line)
 
     # -- the solve ---------------------------------------------------------------------------------
-    def _process(self, item) -> None:
+    def _process(self, raw: bytes, received: float) -> None:
         """One estimate for a field: its serialized bytes and when it was received."""
-        raw, received = item
         res = feed_field_cdr(self.session, raw, received)
         est = res.estimate
         if est is not None:

@@ -6,7 +6,7 @@ its field callback calls it. Timed per estimate: the whole handler (input
 conversion, session, solve, shape, every message, every publish), and, on the estimates in between
 (fields alternate, so both see the same moments of the machine), each stage separately: input conversion (the field's serialized bytes → numpy, as the node's raw subscription gets them), the session's own work (frames,
 checks, loads), the solve, the shape (spline, frames), each message's serialisation and each
-publish. Also the solver tolerance's trade (`--tolerances`): for each value of
+publish, and the preparation of the next solve the node does after publishing. Also the solver tolerance's trade (`--tolerances`): for each value of
 `solver_tolerance`, the session on the same field sequence: residual evaluations per estimate,
 CPU time per estimate, and how far its contact forces and shape move from a 1e-13 solve.
 Markers at the node's marker_rate (default 30 Hz) for fields 1 ms apart, and with
@@ -102,9 +102,9 @@ def tolerance_study(tolerances, n: int) -> dict:
     evals = [0]
     residual = equilibrium.Equilibrium.residual_scalar
 
-    def counted(self, z):
+    def counted(self, z, fk=None):
         evals[0] += 1
-        return residual(self, z)
+        return residual(self, z, fk)
 
     def run(tol):
         ses = EstimatorSession(settings_from_values(load_values(None, {**api.scenario_node_values(SCENARIO),
@@ -173,7 +173,7 @@ def after_idle(node: EstimatorNode, gaps, n: int) -> dict:
                          for cname, clock in CLOCKS.items()} for gap in gaps}
 
 
-STAGES = ('input', 'session', 'solve', 'shape', 'messages', 'publish')
+STAGES = ('input', 'session', 'solve', 'shape', 'messages', 'publish', 'prepare')
 
 
 def _interleaved(node: EstimatorNode, n: int, clock):
@@ -225,6 +225,9 @@ def _stages_once(node: EstimatorNode, msg: bytes, clock, stages: dict, per_pub: 
         pub_total += dt
         per_pub.setdefault(topic, []).append(dt)
     stages['publish'].append(pub_total)
+    t5 = clock()
+    node.session.prepare_next()         # after the publishes, as the node does: the next solve's start
+    stages['prepare'].append(clock() - t5)
 
 
 def _each_message(node, res):

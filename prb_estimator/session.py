@@ -163,6 +163,10 @@ class EstimationMode:
     def estimate(self, inputs: Inputs, field: np.ndarray, gradient: np.ndarray) -> Estimate:
         raise NotImplementedError
 
+    def prepare_next(self) -> None:
+        """Work of the next estimate that needs no new input, done now (after an estimate has been
+        published); the next estimate does it itself when this was not called."""
+
     def contact_points(self, est: Estimate) -> np.ndarray:
         """Where the contact forces act (the load points of the fixtures)."""
         n = len(est.contact_forces)           # contact k acts at the end of segment k (Fig. 2a)
@@ -190,6 +194,9 @@ class ConstraintsMode(EstimationMode):
         if inputs.constraints:
             return self.estimator.estimate(inputs.constraints, field=field, gradient=gradient)
         return self.free_estimator().estimate([], field=field, gradient=gradient)
+
+    def prepare_next(self) -> None:
+        self.estimator.solver.prepare()
 
     def free_estimator(self) -> FixtureForceEstimator:
         """The manipulator without fixtures (an empty constraints array)."""
@@ -364,6 +371,7 @@ class EstimatorSession:
         self._pending: SessionSettings | None = None
         self._apply(settings)
         self.gradient = np.zeros((3, 3))
+        self._gradient_kept = None        # (gradient, frame, base, gradient in prb_base)
         self.constraints = None           # ((position, held (3, 2)), …) in prb_base, or None
         self.tracked = None               # (n, 3) in prb_base
         self._constraints_raw = None      # (P, R, frame) as received, re-read on reconfiguration
@@ -518,13 +526,13 @@ class EstimatorSession:
         self.counters.fields += 1
         self.received['field'] = received
         B = np.asarray(B, dtype=float)
-        if B.shape != (3,) or not np.all(np.isfinite(B)):
+        if B.shape != (3,) or not np.isfinite(B).all():
             return self.reject_input('field', 'field is NaN or infinite', stamp_ns)
         self.standing.pop('field', None)
         with self._lock:
             inputs, mode, base = self._snapshot(), self.mode, self.base
         try:
-            Bb, Gb = base.vector_to_base(B, frame), base.gradient_to_base(inputs.gradient, frame)
+            Bb, Gb = base.vector_to_base(B, frame), self._gradient_in_base(inputs.gradient, frame, base)
         except FrameError as exc:
             return self.reject_input('field', str(exc), stamp_ns)
         if mode.uses_tracked_shape and inputs.tracked is not None and received is not None and \
@@ -553,6 +561,21 @@ class EstimatorSession:
         self.problem = None
         self.last = SessionEstimate(est, stamp_ns, mode.contact_points(est), mode.name)
         return self.last
+
+    def _gradient_in_base(self, G, frame: str, base):
+        """G in prb_base, kept while the same gradient array comes with the same frame and base
+        (one gradient message serves many fields)."""
+        kept = self._gradient_kept
+        if kept is not None and kept[0] is G and kept[1] == frame and kept[2] is base:
+            return kept[3]
+        Gb = base.gradient_to_base(G, frame)
+        self._gradient_kept = (G, frame, base, Gb)
+        return Gb
+
+    def prepare_next(self) -> None:
+        """Between fields: the next estimate's preparation that needs no input (the solver's start;
+        EstimationMode.prepare_next). A node calls it once an estimate is published."""
+        self.mode.prepare_next()
 
     def ages(self, now: float) -> dict:
         """Age (s) of every input on the receipt clock (inf: never received)."""

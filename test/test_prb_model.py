@@ -285,6 +285,26 @@ def test_warm_solver_takes_cheap_steps_on_smooth_sequences():
     assert ws.chord_solves > ws.full_solves
 
 
+def test_warm_solver_prepared_between_solves_gives_the_same_solves():
+    # WarmSolver.prepare (a live node calls it after publishing: the deferred Broyden update, the
+    # extrapolated start and its kinematics) changes when that work is done, not its result.
+    cfg, contacts = _three_segment()
+    est = FixtureForceEstimator(cfg)
+    lazy, prepared = WarmSolver(est.chain), WarmSolver(est.chain)
+    for k in range(12):
+        ld = est.loads(contacts, field=[0.004 * np.sin(0.3 * k), 0.010 + 1e-3 * k, -0.004],
+                       gradient=np.diag([0.05, -0.1, 0.05]))
+        a, b = lazy.solve(ld), prepared.solve(ld)
+        prepared.prepare()
+        prepared.prepare()                      # twice is once
+        assert a.converged[0] and b.converged[0]
+        np.testing.assert_array_equal(a.x, b.x)
+        np.testing.assert_array_equal(a.kin.joints, b.kin.joints)
+    lazy.prepare()
+    np.testing.assert_array_equal(lazy._Jinv, prepared._Jinv)
+    assert lazy.chord_solves == prepared.chord_solves >= 10
+
+
 def test_one_case_quasi_newton_matches_the_batched_newton_solve():
     # The one-case path (Broyden steps from the unloaded chain's Jacobian) and the batched damped
     # Newton path (analytic Jacobian at every step) solve the same equations: same solutions, and

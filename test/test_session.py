@@ -80,6 +80,33 @@ def test_world_inputs_are_converted_with_the_base_pose():
     np.testing.assert_allclose(e.tip_position, e_ref.tip_position, rtol=0, atol=1e-12)
 
 
+def test_each_field_uses_the_gradient_and_frame_it_comes_with():
+    """The gradient in prb_base is kept between fields (one gradient message serves many): a new
+    gradient, or a field in the other frame, is used from the next field on, as by a fresh session."""
+    base = BasePose.from_pose7(POSE7)
+    R = base.rotation
+    G1 = G0 + np.array([[0.02, 0.0, -0.01], [0.0, -0.03, 0.0], [-0.01, 0.0, 0.01]])
+
+    def fresh(G, B, frame):
+        ses = session(base_pose=POSE7)
+        ses.on_constraints(P_FIX, EYE2, 'prb_base')
+        ses.on_gradient(G)
+        return estimate(ses, B, frame)
+    ses = session(base_pose=POSE7)
+    ses.on_constraints(P_FIX, EYE2, 'prb_base')
+    ses.on_gradient(R @ G0 @ R.T)
+    steps = [(R @ G0 @ R.T, R @ B0, 'world'), (R @ G1 @ R.T, R @ B0, 'world'), (None, B0, 'prb_base')]
+    for G, B, frame in steps:
+        if G is not None and G is not steps[0][0]:
+            ses.on_gradient(G)
+        got = estimate(ses, B, frame)
+        ref = fresh(R @ G1 @ R.T if G is None else G, B, frame)
+        # warm-started against a cold solve: both to the solver's tolerance (2e-8 N apart here)
+        np.testing.assert_allclose(got.contact_forces, ref.contact_forces, rtol=0, atol=5e-8)
+    change = fresh(R @ G0 @ R.T, R @ B0, 'world').contact_forces - fresh(R @ G1 @ R.T, R @ B0, 'world').contact_forces
+    assert np.abs(change).max() > 2e-3                   # the new gradient matters (4.7e-3 N)
+
+
 def test_rejections_carry_reason_and_follow_the_rules():
     ses = session()
     r = ses.on_field(B0, 'prb_base', 5, 0.0)

@@ -239,17 +239,25 @@ class Equilibrium:
                          np.asarray(mg.gradient, dtype=float).reshape(3, 3).tolist(), float(mg.dipole_moment),
                          (float(mg.mass) * np.asarray(mg.gravity, dtype=float).ravel()).tolist(),
                          [float(v) for v in mg.direction], float(mg.offset), float(mg.offset) - float(mg.field_offset))
-        self._W = None if ld.point_forces is None else np.asarray(ld.point_forces, dtype=float).reshape(-1, 3).tolist()
+        self._W = None
+        if ld.point_forces is not None:        # kept on the chain like the fixtures' floats (one array per estimator)
+            kept = self.chain.__dict__.get('_point_force_floats')
+            if kept is None or kept[0] is not ld.point_forces:
+                kept = self.chain.__dict__['_point_force_floats'] = (
+                    ld.point_forces, np.asarray(ld.point_forces, dtype=float).reshape(-1, 3).tolist())
+            self._W = kept[1]
         self._inv_L = 1.0 / self.chain.total_length
 
-    def residual_scalar(self, z):
+    def residual_scalar(self, z, fk=None):
         """The scaled residual of :meth:`evaluate` for one unbatched case in plain floats (a list),
-        with the FK lists and the tip load; `evaluate` is the reference it is tested against."""
+        with the FK lists and the tip load; `evaluate` is the reference it is tested against.
+        `fk`: chain.forward_kinematics_floats of z's angles when the caller has it (it depends on
+        the configuration only, not on the loads)."""
         if not hasattr(self, '_F0'):
             self._prepare_scalar()
         ch, n = self.chain, self.chain.n_dof
         x = [zi * ci for zi, ci in zip(z, self._cs_list)]
-        pts, axes, origins, frames = ch.forward_kinematics_floats(x[:n])
+        pts, axes, origins, frames = ch.forward_kinematics_floats(x[:n]) if fk is None else fk
         m = ch.n_seg
         F = [f[:] for f in self._F0]
         M = [mo[:] for mo in self._M0]
@@ -497,6 +505,7 @@ class _OneCase:
     iterations: int
     jinv: np.ndarray | None
     jacobians: int = 0
+    pending: tuple | None = None      # (step, residual change): the last step's deferred Broyden update
 
     def solution(self, eq: Equilibrium, tol: float, solve_time: float, message: str = '') -> Solution:
         n = eq.chain.n_dof
@@ -512,7 +521,8 @@ class _OneCase:
 
 
 def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray | None = None,
-                  min_rate: float = 0.5, max_steps: int | None = None, start: tuple | None = None) -> _OneCase:
+                  min_rate: float = 0.5, max_steps: int | None = None, start: tuple | None = None,
+                  defer_last_update: bool = False) -> _OneCase:
     """Newton's method for one unbatched case with few Jacobians: each step uses an inverse
     Jacobian that is exact at its last refresh and kept current by Broyden's update after every
     step; residuals are evaluated in plain floats (:meth:`Equilibrium.residual_scalar`). A step
@@ -521,7 +531,8 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
     `min_rate` refreshes the Jacobian at the new point. Steps on the angles are limited to
     `max_step`. `jinv`: an inverse Jacobian to start from (e.g. the previous solve's; not
     modified). At most `max_steps` steps (default opt.max_iter). `start`: residual_scalar(z) when
-    the caller has it already."""
+    the caller has it already. `defer_last_update`: the Broyden update of the step that converged
+    is returned in `pending` (step, residual change) instead of applied to `jinv`."""
     n = eq.chain.n_dof
     r, fk, Ft, Mt = eq.residual_scalar(z) if start is None else start
     ra = np.array(r)
@@ -531,6 +542,7 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
     if jinv is None and res > opt.tol and math.isfinite(res):
         jinv, jacobians = eq.inverse_jacobian(z), 1
     za = np.array(z, dtype=float)
+    pending = None
     it, limit = 0, opt.max_iter if max_steps is None else max_steps
     while jinv is not None and res > opt.tol and it < limit and math.isfinite(res):
         dz = jinv @ ra
@@ -554,15 +566,25 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
             continue
         res_new = max(map(abs, r_new))
         if t == 1.0 and res_new <= min_rate * res:
-            jy = jinv @ (ra_new - ra)      # 'good' Broyden update of the inverse (Sherman–Morrison),
-            den = float(dz @ jy)           # step s = −dz
-            if den != 0.0 and math.isfinite(den):
-                jinv = jinv - ((dz + jy) / den)[:, None] * (dz @ jinv)
+            if defer_last_update and res_new <= opt.tol:
+                pending = (dz, ra_new - ra)    # the last step's update: the caller applies it later
+            else:
+                jinv = broyden_inverse_update(jinv, dz, ra_new - ra)
             fresh = False
         elif res_new > opt.tol:
             jinv, fresh, jacobians = eq.inverse_jacobian(z_new), True, jacobians + 1
         za, ra, fk, Ft, Mt, res, f = z_new, ra_new, fk_new, Ft_new, Mt_new, res_new, f_new
-    return _OneCase(za.tolist(), ra.tolist(), fk, Ft, Mt, res, it, jinv, jacobians)
+    return _OneCase(za.tolist(), ra.tolist(), fk, Ft, Mt, res, it, jinv, jacobians, pending)
+
+
+def broyden_inverse_update(jinv: np.ndarray, dz: np.ndarray, dr: np.ndarray) -> np.ndarray:
+    """'Good' Broyden update of an inverse Jacobian (Sherman–Morrison) after the step z → z − dz
+    changed the residual by dr; `jinv` itself when the update is undefined."""
+    jy = jinv @ dr
+    den = float(dz @ jy)
+    if den != 0.0 and math.isfinite(den):
+        return jinv - ((dz + jy) / den)[:, None] * (dz @ jinv)
+    return jinv
 
 
 def _continuation(chain: Chain, loads: Loads, z_fail: np.ndarray, opt: SolverOptions, rows):
@@ -600,44 +622,63 @@ class WarmSolver:
         self._x_prev = None
         self.extrapolate = extrapolate
         self._Jinv = None
+        self._pending = None       # the last solve's deferred Broyden update (step, residual change)
+        self._col_scale = None     # of the last solve's unknowns
+        self._next = None          # (z_start list, its FK lists): the next solve's start, prepared
         self.chord_solves = 0      # solves finished by quasi-Newton steps from the kept Jacobian
         self.refreshes = 0         # fresh Jacobians taken on that path
         self.full_solves = 0       # fallbacks to the robust solver
         self.jumps = 0             # solves the kept Jacobian's first steps did not finish
 
     def reset(self) -> None:
-        self.x, self._x_prev, self._Jinv = None, None, None
+        self.x, self._x_prev, self._Jinv, self._pending, self._next = None, None, None, None, None
 
-    def _accept(self, x: np.ndarray) -> None:
+    def _accept(self, x: np.ndarray, col_scale: np.ndarray) -> None:
         self._x_prev = self.x if self.x is not None and self.x.shape == x.shape else None
-        self.x = x
+        self.x, self._col_scale, self._next = x, col_scale, None
+
+    def prepare(self) -> None:
+        """The work of the next solve that does not depend on its loads, done now (a live node calls
+        this after publishing an estimate, so the next field waits for less): the last step's
+        Broyden update, the start (the previous solution, linearly extrapolated along the
+        sequence) and its forward kinematics. :meth:`solve` does it first when it was not done;
+        the results are the same either way."""
+        if self._pending is not None:
+            self._Jinv = broyden_inverse_update(self._Jinv, *self._pending)
+            self._pending = None
+        if self._next is None and self.x is not None and self._Jinv is not None:
+            x_start = self.x[0]
+            if self.extrapolate and self._x_prev is not None:
+                x_start = 2.0 * x_start - self._x_prev[0]     # linear predictor along the sequence
+            z_start = (x_start / self._col_scale).tolist()
+            self._next = (z_start, self.chain.forward_kinematics_floats(z_start[:self.chain.n_dof]))
 
     def solve(self, loads: Loads) -> Solution:
         t0 = time.perf_counter()
         eq = Equilibrium(self.chain, loads)
+        self.prepare()
         warm = self.x if self.x is not None and self.x.shape[1] == eq.n_unknowns else None
         if warm is not None and self._Jinv is not None and self._Jinv.shape[0] == eq.n_unknowns and eq.single_case:
-            x_start = warm[0]
-            if self.extrapolate and self._x_prev is not None:
-                x_start = 2.0 * x_start - self._x_prev[0]     # linear predictor along the sequence
-            z_start = (x_start / eq.col_scale).tolist()
+            z_start, fk = self._next
             one = _quasi_newton(eq, z_start, self.opt, jinv=self._Jinv, min_rate=self.min_rate,
-                                max_steps=self.max_chord + 1)
+                                max_steps=self.max_chord + 1, start=eq.residual_scalar(z_start, fk),
+                                defer_last_update=True)
             self.refreshes += one.jacobians
             if not one.res <= self.opt.tol:    # a jump: go on from there with the full budget
-                one = _quasi_newton(eq, one.z, self.opt, jinv=one.jinv)
+                one = _quasi_newton(eq, one.z, self.opt, jinv=one.jinv, defer_last_update=True)
                 self.jumps += 1
             if one.res <= self.opt.tol:
                 self.chord_solves += 1
                 sol = one.solution(eq, self.opt.tol, 0.0, 'chord')
-                self._accept(sol.x)
-                self._Jinv = one.jinv
+                self._accept(sol.x, eq.col_scale)
+                self._Jinv, self._pending = one.jinv, one.pending
                 sol.solve_time = time.perf_counter() - t0
                 return sol
         sol, jinv = _solve(self.chain, loads, warm, 1, self.opt)
         self.full_solves += 1
+        self._next = None
         if sol.converged[0]:
-            self._accept(sol.x)
+            self._accept(sol.x, eq.col_scale)
             self._Jinv = jinv if jinv is not None else eq.inverse_jacobian(sol.x[0] / eq.col_scale)
         sol.solve_time = time.perf_counter() - t0
         return sol

@@ -152,6 +152,7 @@ class EstimatorNode(Node):
         self._ensure_contact_publishers(len(est.contact_forces))
         self.rate.tick(self._now())
         self._publish(res)
+        self.session.prepare_next()         # off the next field's path: done while no field waits
 
     def _publish(self, result) -> None:
         """Every output of the estimate as serialized bytes (EstimateMessages), each published raw

@@ -152,7 +152,7 @@ class EstimateMessages:
         path = self._paths.get(len(P))
         if path is None:
             path = self._paths[len(P)] = serialized.path_template(f, len(P))
-        yield 'prb/shape', path.fill(stamp, np.hstack([P, Q[1:]]).ravel())
+        yield 'prb/shape', path.fill(stamp, np.concatenate((P, Q[1:]), axis=1).ravel())
         if markers_too and self.markers_due(result.stamp_ns):
             self._last_markers_ns = result.stamp_ns
             J = est.joint_positions

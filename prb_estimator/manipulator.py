@@ -149,7 +149,7 @@ class FixtureForceEstimator:
         if field is not None:
             B = np.asarray(field, dtype=float)
             G = np.zeros((3, 3)) if gradient is None else np.asarray(gradient, dtype=float)
-            if B.shape != (3,) or G.shape != (3, 3) or not (np.all(np.isfinite(B)) and np.all(np.isfinite(G))):
+            if B.shape != (3,) or G.shape != (3, 3) or not (np.isfinite(B).all() and np.isfinite(G).all()):
                 raise ValueError('field must be 3 finite values and gradient 3×3 finite values')
             magnet = cfg.magnet(B, G)
         else:

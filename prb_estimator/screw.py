@@ -5,6 +5,8 @@ All functions accept a leading batch dimension where noted.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 E1 = np.array([1.0, 0.0, 0.0])
@@ -129,7 +131,7 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     every rotation, including half turns)."""
     R = np.asarray(R, dtype=float)
     K = R.reshape(-1, 9) @ _SHEPPERD_A + _SHEPPERD_B
-    q = K.reshape(-1, 4, 4)[np.arange(len(K)), np.argmax(K[:, _K_DIAGONAL], axis=1)]    # the pivot rows
+    q = K.reshape(-1, 4, 4)[np.arange(len(K)), K[:, _K_DIAGONAL].argmax(axis=1)]    # the pivot rows
     q *= (np.where(q[:, 3] < 0, -1.0, 1.0) / np.sqrt(dot(q, q)))[:, None]
     return q.reshape(R.shape[:-2] + (4,))
 
@@ -160,23 +162,25 @@ def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.
     reference y axis `ref` (default: base y, made perpendicular to the first tangent). `points`
     (n, 3) are the curve points (default: the cumulative tangents)."""
     T = np.asarray(t, dtype=float).reshape(-1, 3)
-    T = T / np.linalg.norm(T, axis=1, keepdims=True)
+    T = T / np.sqrt(dot(T, T))[:, None]
     X = np.cumsum(T, axis=0) if points is None else np.asarray(points, dtype=float).reshape(-1, 3)
     y0 = np.array([0.0, 1.0, 0.0]) if ref is None else np.asarray(ref, dtype=float)
     y0 = y0 - T[0] * (T[0] @ y0)
-    if np.linalg.norm(y0) < 1e-9:
+    n0 = math.sqrt(y0 @ y0)
+    if n0 < 1e-9:
         y0 = np.cross(T[0], [0.0, 0.0, 1.0] if abs(T[0, 2]) < 0.9 else [1.0, 0.0, 0.0])
+        n0 = math.sqrt(y0 @ y0)
     # double reflection i → i+1: first in the plane normal to v1 = X_{i+1} − X_i, then in the
     # plane normal to v2 = T_{i+1} − (T_i reflected); both depend on the curve only (vectorised),
     # the reference vector is carried through them in order
-    v1 = np.diff(X, axis=0)
+    v1 = X[1:] - X[:-1]
     c1 = dot(v1, v1)
     k1 = np.divide(2.0, c1, out=np.zeros_like(c1), where=c1 >= 1e-300)
     tL = T[:-1] - (k1 * dot(v1, T[:-1]))[:, None] * v1
     v2 = T[1:] - tL
     c2 = dot(v2, v2)
     k2 = np.divide(2.0, c2, out=np.zeros_like(c2), where=(c2 > 1e-300) & (c1 >= 1e-300))
-    r = (y0 / np.linalg.norm(y0)).tolist()
+    r = (y0 / n0).tolist()
     ys = [r]
     for (a0, a1, a2), ka, (b0, b1, b2), kb in zip(v1.tolist(), k1.tolist(), v2.tolist(), k2.tolist()):
         h = ka * (a0 * r[0] + a1 * r[1] + a2 * r[2])

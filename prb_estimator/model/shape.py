@@ -61,7 +61,7 @@ class _ResamplingOperators:
 
     def resample(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Pd = self.dense @ P
-        d = np.diff(Pd, axis=0)
+        d = Pd[1:] - Pd[:-1]
         s = np.empty(len(self.ud))
         s[0] = 0.0
         np.cumsum(np.sqrt(dot(d, d)), out=s[1:])

@@ -71,3 +71,43 @@ def test_the_multi_executor_option_is_the_joining_one():
         assert isinstance(make_executor('multi'), JoiningMultiThreadedExecutor)
     finally:
         rclpy.try_shutdown()
+
+
+_HANGS_AT_EXIT = '''
+import sys, time
+from rclpy.node import Node
+from prb_estimator.nodes import common
+
+class HangsAtExit(Node):
+    def __init__(self):
+        super().__init__('hangs_at_exit')
+        print('ready', flush=True)
+
+    def before_exit(self):
+        time.sleep(common.EXIT_STACKS_AFTER + 0.6)      # stuck past the watchdog, then gone
+
+raise SystemExit(common.run_node(HangsAtExit, args=['hangs_at_exit']))
+'''
+
+
+def test_a_node_slow_to_exit_writes_every_stack_to_its_log():
+    """run_node arms faulthandler at the stop: a process still alive EXIT_STACKS_AFTER s later
+    writes each thread's stack to stderr (the node's log), naming where it hangs; it still exits 0."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, 'PYTHONPATH': str(root), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    p = subprocess.Popen([sys.executable, '-c', _HANGS_AT_EXIT], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=env)
+    try:
+        assert p.stdout.readline().strip() == 'ready'       # the node is built and spinning
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, err
+    assert 'most recent call first' in err and 'before_exit' in err, err

@@ -180,6 +180,7 @@ def take_executor_option(argv: list, default: str = DEFAULT_EXECUTOR) -> tuple[s
 
 
 SHUTDOWN_WAIT = 2.0     # s run_node waits for running callbacks at exit (Bringup.stop allows 5 before SIGTERM)
+EXIT_STACKS_AFTER = 4.0  # s after the stop: a node not gone by then writes every thread's stack to its log
 
 
 def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
@@ -191,7 +192,8 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
     could land inside a C++ call and surface as a RuntimeError); the spin wakes every 0.1 s to
     see it, and the node's optional ``before_exit()`` then runs with a valid context (for
     example to publish zero coil currents); the executor's running callbacks then finish before
-    the node is destroyed. A ParameterError at
+    the node is destroyed. A process still alive EXIT_STACKS_AFTER s after the stop writes every
+    thread's stack to stderr (its log). A ParameterError at
     construction exits with status 2 and the message. The executor is `default_executor`, or the
     one named by a `--executor NAME` argument (see :func:`make_executor`), or what
     `executor_factory` (called after rclpy.init) builds."""
@@ -220,6 +222,9 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # a node that does not exit in time (Bringup.stop's SIGTERM comes 5 s after SIGINT) says where
+        # it hangs, even from the interpreter's own finalization
+        faulthandler.dump_traceback_later(EXIT_STACKS_AFTER, exit=False)
         if node is not None:
             hook = getattr(node, 'before_exit', None)   # (a lifecycle node's on_shutdown is a transition)
             if hook is not None:

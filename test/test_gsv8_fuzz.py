@@ -9,7 +9,8 @@ Truth: every frame carries the same bridge signals u, so every published force m
 - Without CRC a bit flip inside a value that stays within the input range cannot be recognised
   from the frame itself; no wrench ever comes from a value beyond the input range, and with
   ``confirm_tolerance_n`` (a frame is published only when the next one agrees with it) none is
-  more than 20 mN off either.
+  more than 20 mN off either while no two consecutive frames are corrupted. The same flip in two
+  consecutive frames (a stuck bit) passes the confirmation: a limit of the scheme, shown as such.
 """
 import math
 import struct
@@ -118,12 +119,30 @@ def test_bit_flips_without_crc_give_no_implausible_wrench(u, channels, chunks, b
     assert np.all(np.abs(U) <= LIMIT * (1 + 1e-9)), np.abs(U).max()
 
 
-@FLIPS
+@given(u=u_st, channels=channels_st, chunks=chunks_st, replaced=replaced_st(6),
+       hits=st.lists(st.tuples(st.integers(0, N_FRAMES // 2 - 1), st.integers(0, 8 * 38 - 1)), min_size=1,
+                     max_size=25))
 @FUZZ
-def test_bit_flips_without_crc_but_confirmed_give_no_wrong_wrench(u, channels, chunks, bits, replaced):
-    F, _, _ = run_path(flip(build_stream(u, False, channels, replaced), bits), chunks, confirm=CONFIRM_N)
+def test_bit_flips_without_crc_but_confirmed_give_no_wrong_wrench(u, channels, chunks, hits, replaced):
+    # flips in lone frames (every other frame at most: what confirmation is for), any number per frame
+    stream = build_stream(u, False, channels, replaced)
+    frame_bits = 8 * (len(stream) // N_FRAMES)
+    bits = [2 * slot * frame_bits + off % frame_bits for slot, off in hits]
+    F, _, _ = run_path(flip(stream, bits), chunks, confirm=CONFIRM_N)
     err = np.abs(F - C @ np.asarray(u, float)).max(axis=1) if len(F) else np.zeros(0)
     assert np.all(err <= TOL_N), f'{int(np.sum(err > TOL_N))} wrong wrenches, worst {err.max():.3g} N'
+
+
+def test_a_corruption_repeated_in_the_next_frame_passes_the_confirmation():
+    """The limit of confirm_tolerance_n (found by the fuzz above when it still drew flips anywhere):
+    the same bit flipped in two consecutive 16-byte frames (bits 56 and 184) makes both frames
+    agree, so the first is published, 12.6 N off; a checksum catches it (the CRC test above)."""
+    u = [0.0, 1.0, 0.0]
+    F, _, _ = run_path(flip(build_stream(u, False, 3, {}), [56, 184]), [1], confirm=CONFIRM_N)
+    err = np.abs(F - C @ np.asarray(u, float)).max(axis=1)
+    assert np.sum(err > TOL_N) == 1 and 6.0 < err.max() < 25.0, err.max()
+    F, _, _ = run_path(flip(build_stream(u, True, 3, {}), [56, 18 * 8 + 56]), [1])    # the same flips with CRC
+    assert np.abs(F - C @ np.asarray(u, float)).max() <= TOL_N
 
 
 def campaign(crc, examples=400, seed=1, confirm=0.0):

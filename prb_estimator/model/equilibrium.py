@@ -226,12 +226,9 @@ class Equilibrium:
         self._F0, self._M0 = rows3(ld.forces), rows3(ld.moments)
         # the fixtures as floats, kept on the chain while the same list comes again (a live estimator
         # passes one list per constraints message; Fixture positions are not changed in place)
-        kept = self.chain.__dict__.get('_fixture_floats')
-        if kept is None or kept[0] is not ld.fixtures:
-            kept = self.chain.__dict__['_fixture_floats'] = (ld.fixtures, [
-                (f.point, np.asarray(f.position, dtype=float).ravel().tolist(),
-                 *np.asarray(f.held, dtype=float).T.tolist()) for f in ld.fixtures])
-        self._fix = kept[1]
+        self._fix = self._kept_floats('_fixture_floats', ld.fixtures, lambda fixtures: [
+            (f.point, np.asarray(f.position, dtype=float).ravel().tolist(),
+             *np.asarray(f.held, dtype=float).T.tolist()) for f in fixtures])
         self._mag = None
         if ld.magnet is not None:
             mg = ld.magnet
@@ -239,14 +236,16 @@ class Equilibrium:
                          np.asarray(mg.gradient, dtype=float).reshape(3, 3).tolist(), float(mg.dipole_moment),
                          (float(mg.mass) * np.asarray(mg.gravity, dtype=float).ravel()).tolist(),
                          [float(v) for v in mg.direction], float(mg.offset), float(mg.offset) - float(mg.field_offset))
-        self._W = None
-        if ld.point_forces is not None:        # kept on the chain like the fixtures' floats (one array per estimator)
-            kept = self.chain.__dict__.get('_point_force_floats')
-            if kept is None or kept[0] is not ld.point_forces:
-                kept = self.chain.__dict__['_point_force_floats'] = (
-                    ld.point_forces, np.asarray(ld.point_forces, dtype=float).reshape(-1, 3).tolist())
-            self._W = kept[1]
+        self._W = None if ld.point_forces is None else self._kept_floats(   # one weight array per estimator
+            '_point_force_floats', ld.point_forces, lambda W: np.asarray(W, dtype=float).reshape(-1, 3).tolist())
         self._inv_L = 1.0 / self.chain.total_length
+
+    def _kept_floats(self, name: str, obj, to_floats):
+        """to_floats(obj), kept on the chain under `name` while the same object (identity) comes again."""
+        kept = self.chain.__dict__.get(name)
+        if kept is None or kept[0] is not obj:
+            kept = self.chain.__dict__[name] = (obj, to_floats(obj))
+        return kept[1]
 
     def residual_scalar(self, z, fk=None):
         """The scaled residual of :meth:`evaluate` for one unbatched case in plain floats (a list),

@@ -68,14 +68,15 @@ class ApproxTimeSync:
         out = []
         q0, q1 = self.queues
         while q0 and q1:
-            # best pair overall: minimal |Δt| over the two queues (small queues: brute force)
-            best = None
+            # best pair overall: minimal |Δt| over the two queues (small queues: brute force), among
+            # the pairs that keep the output in order (ending no earlier than the last pair)
+            best, last = None, self._last_pair_ns
             for i, (t0, _) in enumerate(q0):
                 for j, (t1, _) in enumerate(q1):
                     d = abs(t0 - t1)
-                    if best is None or d < best[0]:
+                    if (best is None or d < best[0]) and (last is None or max(t0, t1) >= last):
                         best = (d, i, j)
-            d, i, j = best
+            d, i, j = best if best is not None else (self.slop_ns + 1, 0, 0)
             if d > self.slop_ns:
                 # nothing pairs now; messages that can never pair are dropped: an entry older than
                 # the other queue's oldest by more than slop would only pair with older messages

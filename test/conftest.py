@@ -1,15 +1,24 @@
-"""Test-wide setup: every rclpy process stays on loopback in its own DDS domain."""
+"""Test-wide setup: every rclpy process stays on loopback in its own DDS domain; the property
+tests draw the same examples in every run (profile `ci`) unless HYPOTHESIS_PROFILE=explore."""
 import os
 import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_DOMAIN_ID', '71')
+
+# `ci` (the default): every run of the suite draws the same examples, so a commit's verdict is the
+# same on every machine and the next run; `explore`: fresh random examples each run (run it again
+# and again to look for new failing cases; a case found becomes a deterministic test)
+settings.register_profile('ci', derandomize=True, database=None)
+settings.register_profile('explore', derandomize=False)
+settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'ci'))
 
 
 @pytest.fixture(scope='session')

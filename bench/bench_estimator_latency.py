@@ -9,13 +9,18 @@ the estimator's contact wrenches, tip wrench, tip pose, shape and markers. Laten
 the estimate's last full-rate output (prb/shape) − publish time of its field. The two nodes take
 turns in short blocks (echo, estimator, echo, …) so that both see the same machine load.
 A slot the client itself missed (not scheduled in time) is skipped, not sent late in a burst.
+`--baseline-root DIR` adds a third node to the turns: estimator_node run from another checkout
+(e.g. `git worktree add DIR <commit>`), on the same scenario and client, so that a change is
+compared with the code before it in the same run (the machine's speed drifts between runs by more
+than many changes save).
 
 Reports, per rate and node: fields sent, answered (per output topic), latency median / p99 /
 max, the node process's CPU time per field (/proc: much less sensitive to other load than the
 latency), the load average; the estimator's answered fraction relative to the echo's; writes JSON.
 
     .venv/bin/python bench/bench_estimator_latency.py [--rates 100,1000] [--seconds 20]
-        [--block 5] [--executor single|events|multi] [--executors single,events] [--json PATH]
+        [--block 5] [--executor single|events|multi] [--executors single,events] [--baseline-root DIR]
+        [--json PATH]
 """
 from __future__ import annotations
 
@@ -209,21 +214,27 @@ def wait_answers(target: Target, sent: dict, seq0: int, timeout: float = 30.0) -
     return False
 
 
-def measure(executor: str, rates, seconds: float, block: float, domain: int) -> dict:
+def measure(executor: str, rates, seconds: float, block: float, domain: int, baseline_root=None) -> dict:
     s = SCENARIO
     params = api.scenario_node_values(s)
     extra = ['--executor', executor]
+    estimators = [('estimator', 'bench', None)] + ([('baseline', 'bench_base', baseline_root)] if baseline_root else [])
     with Bringup(domain) as b:
-        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace='bench', params=params,
-                extra_args=extra)
+        for _, ns, root in estimators:
+            b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace=ns, params=params,
+                    extra_args=extra, source_root=root)
         b.start('echo_node', 'bench.echo_node', namespace='bench_echo', extra_args=extra)
         rclpy.init()
         client = rclpy.create_node('latency_client')
         echo = Target(client, 'echo', 'bench_echo', {'echo/pose': PoseStamped}, 'echo/pose')
-        est = Target(client, 'estimator', 'bench', ESTIMATE_TOPICS, LAST, {'prb/markers': MarkerArray})
-        echo.pid, est.pid = b.procs['bench_echo/echo_node'].pid, b.procs['bench/estimator_node'].pid
-        gpub = client.create_publisher(Float64MultiArray, '/bench/field_gradient', 10)
-        cpub = client.create_publisher(PoseArray, '/bench/constraints', LATCHED)
+        echo.pid = b.procs['bench_echo/echo_node'].pid
+        targets = [echo]
+        for name, ns, _ in estimators:
+            t = Target(client, name, ns, ESTIMATE_TOPICS, LAST, {'prb/markers': MarkerArray})
+            t.pid, t.ns = b.procs[f'{ns}/estimator_node'].pid, ns
+            targets.append(t)
+        gpubs = [client.create_publisher(Float64MultiArray, f'/{t.ns}/field_gradient', 10) for t in targets[1:]]
+        cpubs = [client.create_publisher(PoseArray, f'/{t.ns}/constraints', LATCHED) for t in targets[1:]]
         ex = make_executor(executor)       # the client spins like the nodes it measures
         ex.add_node(client)
         spinning = threading.Event()
@@ -236,41 +247,53 @@ def measure(executor: str, rates, seconds: float, block: float, domain: int) -> 
         spin.start()
         try:
             P = np.array([c['position'] for c in s['contacts']])
-            cpub.publish(geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base'))
             deadline = time.time() + 30
-            while gpub.get_subscription_count() == 0 and time.time() < deadline:
-                time.sleep(0.05)
+            for gpub, cpub in zip(gpubs, cpubs):
+                cpub.publish(geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base'))
+                while gpub.get_subscription_count() == 0 and time.time() < deadline:
+                    time.sleep(0.05)
             for _ in range(3):
-                gpub.publish(mag.np_to_gradient(np.reshape(s['field_gradient'], (3, 3))))
+                for gpub in gpubs:
+                    gpub.publish(mag.np_to_gradient(np.reshape(s['field_gradient'], (3, 3))))
                 time.sleep(0.1)
             sent = {}
             block_ns = 10 ** 13                           # stamp range of one block (10 000 s)
-            for t, seq0 in ((echo, 1 * block_ns), (est, 2 * block_ns)):
+            seq0 = block_ns
+            for t in targets:
                 if not wait_answers(t, sent, seq0):
                     raise SystemExit(f'{t.name} never answered; log:\n' + b.log_text(
-                        'bench/estimator_node' if t is est else 'bench_echo/echo_node'))
-            for t in (echo, est):                         # warm-up at the highest rate
-                run_block(t, max(rates), 1.0, sent, (3 + (t is est)) * block_ns)
+                        'bench_echo/echo_node' if t is echo else f'{t.ns}/estimator_node'))
+                seq0 += block_ns
+            for t in targets:                             # warm-up at the highest rate
+                run_block(t, max(rates), 1.0, sent, seq0)
+                seq0 += block_ns
             out = {}
-            seq0 = 5 * block_ns
             for rate in rates:
-                blocks = {'echo': [], 'estimator': []}
+                blocks = {t.name: [] for t in targets}
                 n_blocks = max(1, int(round(seconds / block)))
                 for _ in range(n_blocks):
-                    for t in (echo, est):
+                    for t in targets:
                         blocks[t.name].append(run_block(t, rate, seconds / n_blocks, sent, seq0))
                         seq0 += block_ns
-                res = {t.name: summarize(t, blocks[t.name], sent, seconds) for t in (echo, est)}
+                res = {t.name: summarize(t, blocks[t.name], sent, seconds) for t in targets}
                 e, m = res['echo'], res['estimator']
                 res['estimator_answered_vs_echo'] = m['answered_fraction'] / max(e['answered_fraction'], 1e-12)
                 if e['latency']['n'] and m['latency']['n']:
                     res['median_difference_ms'] = m['latency']['median_ms'] - e['latency']['median_ms']
-                out[f'{rate:g}'] = res
-                print_row(rate, 'echo', e)
-                print_row(rate, 'estimator', m)
+                for t in targets:
+                    print_row(rate, t.name, res[t.name])
                 print(f'  {rate:6.0f} Hz: estimator answered {100 * res["estimator_answered_vs_echo"]:.2f} % of what '
                       f'the echo answered; median difference '
                       f'{res.get("median_difference_ms", float("nan")):.3f} ms', flush=True)
+                base = res.get('baseline')
+                if base is not None and base['latency']['n'] and m['latency']['n'] and e['latency']['n']:
+                    res['baseline_median_difference_ms'] = base['latency']['median_ms'] - e['latency']['median_ms']
+                    print(f'  {rate:6.0f} Hz: baseline ({baseline_root}) answered '
+                          f'{100 * base["answered_fraction"] / max(e["answered_fraction"], 1e-12):.2f} % of what the '
+                          f'echo answered; median difference {res["baseline_median_difference_ms"]:.3f} ms; estimator − '
+                          f'baseline {m["latency"]["median_ms"] - base["latency"]["median_ms"]:+.3f} ms, node CPU per '
+                          f'field {m["cpu_ms_per_field"] - base["cpu_ms_per_field"]:+.3f} ms', flush=True)
+                out[f'{rate:g}'] = res
         finally:
             spinning.clear()
             spin.join()
@@ -288,6 +311,9 @@ def main(argv=None) -> int:
     ap.add_argument('--executor', default=None, help="executor of both nodes (default: estimator_node's)")
     ap.add_argument('--executors', default=None,
                     help='compare executors: comma-separated names, each measured in its own bringup')
+    ap.add_argument('--baseline-root', default=None,
+                    help='a checkout of this project (e.g. a git worktree of an older commit) whose estimator_node '
+                         'takes turns with this one in the same run')
     benchlib.add_json_argument(ap, 'bench_estimator_latency')
     args = ap.parse_args(argv)
     from prb_estimator.nodes.common import ESTIMATOR_EXECUTOR as DEFAULT_EXECUTOR, EXECUTORS
@@ -297,12 +323,18 @@ def main(argv=None) -> int:
             print(f'[error] executor {n!r} is not one of {", ".join(EXECUTORS)}', file=sys.stderr)
             return 2
     rates = [float(r) for r in args.rates.split(',') if r]
+    if args.baseline_root and not (Path(args.baseline_root) / 'prb_estimator/nodes/estimator_node.py').is_file():
+        print(f'[error] --baseline-root {args.baseline_root}: no prb_estimator/nodes/estimator_node.py there',
+              file=sys.stderr)
+        return 2
     run = benchlib.Run('bench_estimator_latency', argv if argv is not None else sys.argv[1:])
     domain = int(os.environ['ROS_DOMAIN_ID'])
     results = {'default_executor': DEFAULT_EXECUTOR, 'executors': {}}
+    if args.baseline_root:
+        results['baseline_root'] = str(Path(args.baseline_root).resolve())
     for n in names:
         print(f'executor {n}: {args.seconds:g} s per rate and node in blocks of {args.block:g} s', flush=True)
-        results['executors'][n] = measure(n, rates, args.seconds, args.block, domain)
+        results['executors'][n] = measure(n, rates, args.seconds, args.block, domain, args.baseline_root)
     run.write(results, args.json)
     return 0
 

@@ -46,9 +46,11 @@ class Bringup:
 
     def start(self, name: str, module: str, *, namespace: str | None = None, params: dict | None = None,
               params_file: str | os.PathLike | None = None, remaps: dict | None = None,
-              extra_args: list | None = None) -> subprocess.Popen:
+              extra_args: list | None = None, source_root: str | os.PathLike | None = None) -> subprocess.Popen:
         """Run ``python -m module --ros-args ...`` as node `name`. `params` (a dict) is written
-        to a params file for that node name and applied after `params_file`."""
+        to a params file for that node name and applied after `params_file`. `source_root`: a
+        checkout of this project (e.g. a git worktree of another commit) to run the module from
+        instead of this one."""
         cmd = [sys.executable, '-m', module] + list(extra_args or []) + ['--ros-args', '-r', f'__node:={name}']
         if namespace:
             cmd += ['-r', f'__ns:=/{namespace.strip("/")}']
@@ -63,7 +65,11 @@ class Bringup:
         key = f'{namespace}/{name}' if namespace else name
         log = open(self.log_dir / f'{key.replace("/", "_")}.log', 'wb')
         self._logs.append(log)
-        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+        env, cwd = self.env, None
+        if source_root is not None:         # `-m` looks in the working directory first
+            cwd = str(Path(source_root).resolve())
+            env = {**self.env, 'PYTHONPATH': cwd + os.pathsep + self.env['PYTHONPATH']}
+        proc = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=log, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
         self.procs[key] = proc
         return proc

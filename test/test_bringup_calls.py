@@ -2,6 +2,7 @@
 the server has not matched yet; CI once lost a k3d40_node's configure answer): a lifecycle
 transition is judged by the node's state, an idempotent call is sent again. Fakes, no DDS."""
 import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -134,3 +135,20 @@ def test_shutdown_whose_request_is_lost_is_sent_again_from_any_primary_state():
     c = FakeLifecycle([None, True], ['active'])
     c.transition('shutdown', timeout=5, attempt=0.05)
     assert (c.sent, c.asked) == (2, 1)
+
+
+def test_a_node_started_from_another_checkout_runs_that_checkout_s_module(tmp_path):
+    # bench_estimator_latency --baseline-root: the same module name, found in source_root first
+    from prb_estimator.bringup import Bringup
+    other = tmp_path / 'checkout'
+    (other / 'prb_estimator' / 'nodes').mkdir(parents=True)
+    (other / 'prb_estimator' / '__init__.py').write_text('')
+    (other / 'prb_estimator' / 'nodes' / '__init__.py').write_text('')
+    (other / 'prb_estimator' / 'nodes' / 'estimator_node.py').write_text(
+        'import msg_adapters, prb_estimator\nprint("from", prb_estimator.__file__, msg_adapters.__file__)\n')
+    with Bringup(0, log_dir=tmp_path / 'logs') as b:
+        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', source_root=other).wait(timeout=30)
+        line = b.log_text('estimator_node')
+    here = str(Path(__file__).resolve().parent.parent)
+    # the checkout's own package; what it lacks (msg_adapters here) still comes from this one
+    assert f'from {other.resolve()}/prb_estimator/__init__.py {here}/msg_adapters/__init__.py' in line, line

@@ -129,13 +129,13 @@ class FixtureForceEstimator:
         """shape_poses of this chain's spline points (ManipulatorConfig.shape_knots: the joints and
         the tube's end), as (points, frames): on operators kept from the first estimate (the
         chord lengths between these points are the chain's own links, so the knots never change)."""
-        if self._shape is not None:
-            return self._shape(points)
-        chord = np.linalg.norm(np.diff(points, axis=0), axis=1)
-        if np.all(chord > 1e-12):
+        if self._shape is None:
+            chord = np.linalg.norm(np.diff(points, axis=0), axis=1)
+            if not np.all(chord > 1e-12):       # a zero-length link (or tube): shape_poses drops the repeat
+                return shape_poses(points, self.config.shape_points, self.chain.base_rotation)
             self._shape = ChainShape(np.concatenate([[0.0], np.cumsum(chord)]), self.config.shape_points,
                                      self.chain.base_rotation)
-        return shape_poses(points, self.config.shape_points, self.chain.base_rotation)
+        return self._shape(points)
 
     def loads(self, contacts=(), tip_force=None, tip_moment=None, field=None, gradient=None) -> Loads:
         """Build the loads. contacts: fixture positions (n, 3) or (position, held (3, 2)) pairs in

@@ -74,13 +74,33 @@ def test_chain_shape_is_shape_poses_on_kept_operators():
     cs = shape.ChainShape(knots, 31, tilted)
     for _ in range(5):
         pts = _chain_points(RNG.uniform(-0.6, 0.6, 4), links) @ tilted.T
-        shape._KEPT.clear()
+        shape._KEPT_CHAIN.clear()
         P, R = shape.shape_poses(pts, 31, tilted)              # the direct scipy fit
         Pc, Rc = cs(pts)
         np.testing.assert_allclose(Pc, P, atol=1e-15)
         np.testing.assert_allclose(Rc, R, atol=1e-12)
     with pytest.raises(ValueError, match='increase strictly'):
         shape.ChainShape([0.0, 0.01, 0.01])
+
+
+def test_shape_samples_the_chain_at_equal_steps_of_its_own_arc_length():
+    # collinear joints with unequal links: the spline in its chord parameter is the line itself,
+    # so the samples are exactly L/(n-1) apart and the tangents are the line's direction
+    links = np.array([0.01, 0.025, 0.005, 0.03, 0.012])
+    L = links.sum()
+    d = np.array([2.0, -1.0, 2.0]) / 3.0
+    P, R = shape.shape_poses(np.r_[0.0, np.cumsum(links)][:, None] * d, 25)
+    np.testing.assert_allclose(P, np.linspace(0.0, L, 25)[:, None] * d, atol=1e-15)
+    np.testing.assert_allclose(R[:, :, 0], np.tile(d, (25, 1)), atol=1e-12)
+    # a bent chain of 6 equal links, 25 samples: every 4th sample is at a joint's arc length and
+    # is that joint (the spline interpolates); the ends are the base and the tip
+    links = np.full(6, 0.082 / 6)
+    pts = _chain_points(np.array([0.3, -0.2, 0.4, 0.1, -0.5]), links)
+    P, R = shape.shape_poses(pts, 25)
+    np.testing.assert_allclose(P[::4], pts, atol=1e-15)
+    np.testing.assert_allclose(np.einsum('nij,nik->njk', R, R), np.tile(np.eye(3), (25, 1, 1)), atol=1e-12)
+    # a repeated point is dropped, not a zero-length span
+    np.testing.assert_allclose(shape.shape_poses(np.insert(pts, 3, pts[3], axis=0), 25)[0], P, atol=1e-15)
 
 
 def test_magnetic_field_read_from_its_bytes_as_deserialize_reads_it():

@@ -1,5 +1,6 @@
-"""The manipulator's shape: a 3D cubic spline through the PRB joints, resampled by arc length,
-and the paper's shape error (Eq. 29)."""
+"""The manipulator's shape: a 3D cubic spline through the PRB joints, sampled at equal steps of
+the chain's own arc length (:func:`shape_poses`), any curve resampled by its arc length
+(:func:`resample_curve`), and the paper's shape error (Eq. 29)."""
 from __future__ import annotations
 
 import numpy as np
@@ -93,31 +94,69 @@ def _kept_operators(u: np.ndarray, n: int, dense: int):
     return None
 
 
+def chain_operator(u: np.ndarray, n: int) -> np.ndarray:
+    """(2n, m): the spline through m points with chord-length parameter u (the knots) at n equal
+    steps of u from 0 to u[-1], as a matrix acting on the points: the first n rows give the
+    samples, the last n the tangents (d/du). The spline is linear in the points for fixed knots."""
+    spl = _spline(u, np.eye(len(u)))
+    uu = np.linspace(0.0, u[-1], n)
+    return np.vstack([spl(uu), spl(uu, 1)])
+
+
+_KEPT_CHAIN: dict = {}    # (m, n) -> (knots, chain_operator)
+
+
 def shape_poses(joints: np.ndarray, n: int = 25, base_rotation: np.ndarray | None = None):
-    """Points (n, 3) and frames (n, 3, 3) along the spline through the PRB joints: x along the
-    tangent, y and z carried by parallel transport from the base frame."""
-    P, T = resample_curve(joints, n)
+    """Points (n, 3) and frames (n, 3, 3) along the cubic spline through the PRB joints (base to
+    tip, chord-length parameter), at n equal steps of that parameter: the chain's own arc length
+    (its joints are their link lengths apart and it is L long), so point k is at k L/(n−1) along
+    the chain and every joint at its own arc length lies on a sample when the steps meet it. x
+    along the tangent, y and z carried by parallel transport from the base frame. The spline's
+    own length is longer than the chain's by its bending between joints (1 + κ²l²/24 a link):
+    :func:`resample_curve` spaces points by that instead. Operators are kept for the knots of the
+    last call of each size (a PRB chain's knots never change)."""
+    P = np.asarray(joints, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] < 2 or not np.all(np.isfinite(P)):
+        raise ValueError('a curve needs at least two finite 3D points')
+    d = P[1:] - P[:-1]
+    chord = np.sqrt(dot(d, d))
+    if not chord.min() > 1e-12:             # drop repeated points
+        keep = np.concatenate([[True], chord > 1e-12])
+        P, chord = P[keep], chord[keep[1:]]
+        if len(P) < 2:
+            raise ValueError('a curve needs at least two distinct points')
+    u = np.zeros(len(P))
+    np.cumsum(chord, out=u[1:])
+    key = (len(u), n)
+    kept = _KEPT_CHAIN.get(key)
+    if kept is None or not np.abs(kept[0] - u).max() <= 1e-12 * u[-1]:
+        kept = _KEPT_CHAIN[key] = (u, chain_operator(u, n))
+        if len(_KEPT_CHAIN) > 32:
+            _KEPT_CHAIN.pop(next(iter(_KEPT_CHAIN)))
+    XT = kept[1].dot(P)
     ref = None if base_rotation is None else np.asarray(base_rotation)[:, 1]
-    return P, frame_from_tangent(T, ref, P)
+    return XT[:n], frame_from_tangent(XT[n:], ref, XT[:n])
 
 
 class ChainShape:
     """:func:`shape_poses` for the joints of one PRB chain, at the estimate's rate: a chain's
-    joints are always its link lengths apart, so the spline's knots are fixed and the resampling
-    operators are built once, here, from the knots; a call does no checks and no knot
-    comparison. `knots`: the joints' chord-length parameter (0, l_1, l_1 + l_2, …), m+1 values."""
+    joints are always its link lengths apart, so the spline's knots are fixed and its operator
+    (:func:`chain_operator`) is built once, here, from the knots; a call is one matrix product
+    and the frames, with no checks and no knot comparison. `knots`: the joints' chord-length
+    parameter (0, l_1, l_1 + l_2, …), m+1 values."""
 
     def __init__(self, knots, n: int = 25, base_rotation: np.ndarray | None = None):
         u = np.asarray(knots, dtype=float)
         if u.ndim != 1 or len(u) < 2 or not np.all(np.diff(u) > 1e-12):
             raise ValueError('chain knots must increase strictly')
-        self.ops = _ResamplingOperators(u, n, 8)
+        self.n, self.op = n, chain_operator(u, n)
         self.ref = None if base_rotation is None else np.asarray(base_rotation, dtype=float)[:, 1].copy()
 
     def __call__(self, joints: np.ndarray):
         """Points (n, 3) and frames (n, 3, 3), as shape_poses(joints, n, base_rotation)."""
-        P, T = self.ops.resample(joints)
-        return P, frame_from_tangent(T, self.ref, P)
+        XT = self.op.dot(joints)
+        P = XT[:self.n]
+        return P, frame_from_tangent(XT[self.n:], self.ref, P)
 
 
 def shape_error(measured: np.ndarray, model: np.ndarray, n: int = 25) -> tuple[float, float]:

@@ -47,7 +47,7 @@ class BasePose:
 
     def vector_to_base(self, v, frame: str) -> np.ndarray:
         v = np.asarray(v, dtype=float)
-        return v @ self.rotation if self._in_world(frame) else v            # Rᵀ v, row-wise
+        return v.dot(self.rotation) if self._in_world(frame) else v         # Rᵀ v, row-wise (v: (3,) or (n, 3))
 
     def gradient_to_base(self, G, frame: str) -> np.ndarray:
         """∂B/∂x transforms as Rᵀ G R between frames."""

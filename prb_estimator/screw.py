@@ -130,7 +130,7 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     and the row with the largest diagonal entry (pivot) is q up to scale (numerically safe for
     every rotation, including half turns)."""
     R = np.asarray(R, dtype=float)
-    K = R.reshape(-1, 9) @ _SHEPPERD_A + _SHEPPERD_B
+    K = R.reshape(-1, 9).dot(_SHEPPERD_A) + _SHEPPERD_B
     q = K.reshape(-1, 4, 4)[np.arange(len(K)), K[:, _K_DIAGONAL].argmax(axis=1)]    # the pivot rows
     q *= (np.where(q[:, 3] < 0, -1.0, 1.0) / np.sqrt(dot(q, q)))[:, None]
     return q.reshape(R.shape[:-2] + (4,))
@@ -165,8 +165,8 @@ def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.
     T = T / np.sqrt(dot(T, T))[:, None]
     X = np.cumsum(T, axis=0) if points is None else np.asarray(points, dtype=float).reshape(-1, 3)
     y0 = np.array([0.0, 1.0, 0.0]) if ref is None else np.asarray(ref, dtype=float)
-    y0 = y0 - T[0] * (T[0] @ y0)
-    n0 = math.sqrt(y0 @ y0)
+    y0 = y0 - T[0] * T[0].dot(y0)
+    n0 = math.sqrt(y0.dot(y0))
     if n0 < 1e-9:
         y0 = np.cross(T[0], [0.0, 0.0, 1.0] if abs(T[0, 2]) < 0.9 else [1.0, 0.0, 0.0])
         n0 = math.sqrt(y0 @ y0)

@@ -52,7 +52,7 @@ class MagneticTip:
 
     def wrench(self, tip_frame: np.ndarray):
         """(μ, F, M) for tip frames (B, 3, 3), the wrench at the tip; B, G broadcast (3,) / (B, 3)."""
-        mu = self.dipole_moment * (tip_frame @ np.asarray(self.direction, dtype=float))
+        mu = self.dipole_moment * tip_frame.dot(np.asarray(self.direction, dtype=float))
         B = self.centre_field(tip_frame)
         G = np.broadcast_to(self.gradient, mu.shape[:-1] + (3, 3))
         F = np.einsum('...l,...lk->...k', mu, G) + self.mass * np.asarray(self.gravity)   # Eq. 25, 27
@@ -536,7 +536,7 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
     r, fk, Ft, Mt = eq.residual_scalar(z) if start is None else start
     ra = np.array(r)
     res = max(map(abs, r), default=0.0)
-    f = float(ra @ ra)
+    f = float(ra.dot(ra))
     fresh, jacobians = jinv is None, 0
     if jinv is None and res > opt.tol and math.isfinite(res):
         jinv, jacobians = eq.inverse_jacobian(z), 1
@@ -544,7 +544,7 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
     pending = None
     it, limit = 0, opt.max_iter if max_steps is None else max_steps
     while jinv is not None and res > opt.tol and it < limit and math.isfinite(res):
-        dz = jinv @ ra
+        dz = jinv.dot(ra)
         big = float(np.abs(dz[:n]).max()) if n else 0.0
         if not big <= opt.max_step:        # also NaN: a NaN step fails the descent test below
             dz *= opt.max_step / big
@@ -554,7 +554,7 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
             z_new = za - t * dz
             r_new, fk_new, Ft_new, Mt_new = eq.residual_scalar(z_new.tolist())
             ra_new = np.array(r_new)
-            f_new = float(ra_new @ ra_new)
+            f_new = float(ra_new.dot(ra_new))
             if f_new < f:                  # False for NaN
                 break
             t *= 0.5
@@ -579,10 +579,10 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
 def broyden_inverse_update(jinv: np.ndarray, dz: np.ndarray, dr: np.ndarray) -> np.ndarray:
     """'Good' Broyden update of an inverse Jacobian (Sherman–Morrison) after the step z → z − dz
     changed the residual by dr; `jinv` itself when the update is undefined."""
-    jy = jinv @ dr
-    den = float(dz @ jy)
+    jy = jinv.dot(dr)
+    den = float(dz.dot(jy))
     if den != 0.0 and math.isfinite(den):
-        return jinv - ((dz + jy) / den)[:, None] * (dz @ jinv)
+        return jinv - ((dz + jy) / den)[:, None] * dz.dot(jinv)
     return jinv
 
 

@@ -89,11 +89,12 @@ class ManipulatorConfig:
         """The tube's end (the magnet's far end) from the chain's tip and its frame."""
         return np.asarray(tip) + self.magnet_length * np.asarray(tip_rotation)[..., :, 0]
 
-    def shape_knots(self, joints: np.ndarray, tip_rotation: np.ndarray) -> np.ndarray:
-        """The points the shape's spline passes through: the PRB joints, then the tube's end."""
+    def shape_knots(self, joints: np.ndarray, tip_rotation: np.ndarray, end: np.ndarray | None = None) -> np.ndarray:
+        """The points the shape's spline passes through: the PRB joints, then the tube's end
+        (`end`: tube_end of these joints when the caller has it)."""
         if not self.magnet_length:
             return joints
-        return np.vstack([joints, self.tube_end(joints[-1], tip_rotation)])
+        return np.concatenate([joints, (self.tube_end(joints[-1], tip_rotation) if end is None else end)[None]])
 
 
 @dataclass
@@ -124,6 +125,8 @@ class FixtureForceEstimator:
         self.solver = WarmSolver(self.chain, options)
         self._shape = None          # ChainShape of this chain, from its first estimate's joints
         self._kept_fixtures = None  # (the contacts tuple, its Fixtures)
+        self._no_loads = np.zeros((self.chain.n_seg, 3))
+        self._no_loads.flags.writeable = False      # shared by every field's Loads: read-only
 
     def shape(self, points: np.ndarray):
         """shape_poses of this chain's spline points (ManipulatorConfig.shape_knots: the joints and
@@ -143,8 +146,7 @@ class FixtureForceEstimator:
         gradient) for the magnetic tip."""
         cfg, m = self.config, self.chain.n_seg
         fixtures = self._fixtures(contacts)
-        F = np.zeros((m, 3))
-        Mo = np.zeros((m, 3))
+        F = Mo = self._no_loads             # the magnetic tip: no other load at the load points
         magnet = None
         if field is not None:
             B = np.asarray(field, dtype=float)
@@ -153,6 +155,7 @@ class FixtureForceEstimator:
                 raise ValueError('field must be 3 finite values and gradient 3×3 finite values')
             magnet = cfg.magnet(B, G)
         else:
+            F, Mo = np.zeros((m, 3)), np.zeros((m, 3))
             F[-1] = 0.0 if tip_force is None else np.asarray(tip_force, dtype=float)
             Mo[-1] = 0.0 if tip_moment is None else np.asarray(tip_moment, dtype=float)
             if not (np.all(np.isfinite(F)) and np.all(np.isfinite(Mo))):
@@ -196,10 +199,11 @@ class FixtureForceEstimator:
         kin, cfg = sol.kin, self.config
         joints = kin.joints[0]
         converged = bool(sol.converged[0])
-        P, R = self.shape(cfg.shape_knots(joints, kin.tip_frame[0])) if converged else \
+        tip_rotation = kin.tip_frame[0]
+        end = cfg.tube_end(joints[-1], tip_rotation)
+        P, R = self.shape(cfg.shape_knots(joints, tip_rotation, end)) if converged else \
             (np.full((cfg.shape_points, 3), np.nan), np.full((cfg.shape_points, 3, 3), np.nan))
-        return Estimate(contact_forces=sol.reactions[0], tip_position=cfg.tube_end(kin.tip[0], kin.tip_frame[0]),
-                        tip_rotation=kin.tip_frame[0],
+        return Estimate(contact_forces=sol.reactions[0], tip_position=end, tip_rotation=tip_rotation,
                         joint_positions=joints, shape_points=P, shape_frames=R, tip_force=sol.tip_force[0],
                         tip_moment=sol.tip_moment[0], converged=converged, residual=float(sol.residual[0]),
                         iterations=int(sol.iterations), solve_time=float(sol.solve_time), message=sol.message,

@@ -175,11 +175,11 @@ def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.
     # the reference vector is carried through them in order
     v1 = X[1:] - X[:-1]
     c1 = dot(v1, v1)
-    k1 = np.divide(2.0, c1, out=np.zeros_like(c1), where=c1 >= 1e-300)
+    k1 = np.divide(2.0, c1, out=np.zeros(len(c1)), where=c1 >= 1e-300)
     tL = T[:-1] - (k1 * dot(v1, T[:-1]))[:, None] * v1
     v2 = T[1:] - tL
     c2 = dot(v2, v2)
-    k2 = np.divide(2.0, c2, out=np.zeros_like(c2), where=(c2 > 1e-300) & (c1 >= 1e-300))
+    k2 = np.divide(2.0, c2, out=np.zeros(len(c2)), where=(c2 > 1e-300) & (c1 >= 1e-300))
     r = (y0 / n0).tolist()
     ys = [r]
     for (a0, a1, a2), ka, (b0, b1, b2), kb in zip(v1.tolist(), k1.tolist(), v2.tolist(), k2.tolist()):
@@ -193,7 +193,10 @@ def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.
     Y /= np.sqrt(dot(Y, Y))[:, None]
     out = np.empty((len(T), 3, 3))
     out[:, :, 0], out[:, :, 1] = T, Y
-    out[:, :, 2] = np.einsum('ijk,nj,nk->ni', _LEVI_CIVITA, T, Y)     # z = x × y (np.cross is slower)
+    (tx, ty, tz), (yx, yy, yz) = T.T, Y.T                          # z = x × y by components: no einsum
+    out[:, 0, 2] = ty * yz - tz * yy                               # (nor np.cross) on the live path,
+    out[:, 1, 2] = tz * yx - tx * yz                               # one distinct numpy routine fewer to
+    out[:, 2, 2] = tx * yy - ty * yx                               # come back cold after an idle spell
     return out
 
 

@@ -112,6 +112,7 @@ class TipStatics:
             F = np.asarray(force, dtype=float)
             if F.shape != (3,) or not np.all(np.isfinite(F)):
                 raise ValueError('tip force must be three finite values')
+            ld.forces = ld.forces.copy()          # the builder's zero loads are shared (read-only)
             ld.forces[-1] += F
         return ld
 

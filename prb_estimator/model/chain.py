@@ -10,6 +10,7 @@ wrench (F, M) at p is τ_j = a_j · (M + (p − r_j) × F); joint j feels the lo
 """
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -139,9 +140,11 @@ class Chain:
         return pts, axes, origins, frames
 
     def kinematics_from_floats(self, pts, axes, origins, frames) -> Kinematics:
-        F = np.array(frames).transpose(0, 2, 1)[None]                         # columns x, y, z
-        P = np.array(pts)[None]
-        return Kinematics(joints=P, axes=np.array(axes)[None], origins=np.array(origins)[None],
+        flat = itertools.chain.from_iterable                                  # fromiter: no nested-list probing
+        F = np.fromiter(flat(flat(frames)), float, 9 * len(frames)).reshape(1, -1, 3, 3).transpose(0, 1, 3, 2)
+        P = np.fromiter(flat(pts), float, 3 * len(pts)).reshape(1, -1, 3)    # (F: columns x, y, z)
+        return Kinematics(joints=P, axes=np.fromiter(flat(axes), float, 3 * len(axes)).reshape(1, -1, 3),
+                          origins=np.fromiter(flat(origins), float, 3 * len(origins)).reshape(1, -1, 3),
                           load_points=P[:, self.load_point_index], load_frames=F[:, self.load_point_index - 1],
                           link_frames=F)
 

@@ -117,6 +117,10 @@ class Loads:
                      None if self.point_forces is None else alpha * np.asarray(self.point_forces))
 
 
+def _read_only(a) -> bool:
+    return isinstance(a, np.ndarray) and not a.flags.writeable
+
+
 def _ndim(a) -> int:
     return a.ndim if isinstance(a, np.ndarray) else np.ndim(a)     # (np.ndim is a Python call per array)
 
@@ -223,7 +227,10 @@ class Equilibrium:
                 return [[0.0, 0.0, 0.0] for _ in range(m)]
             a = np.asarray(a, dtype=float)
             return (np.broadcast_to(a.reshape(-1, 3), (m, 3)) if a.size != 3 * m else a.reshape(m, 3)).tolist()
-        self._F0, self._M0 = rows3(ld.forces), rows3(ld.moments)
+        if _read_only(ld.forces) and ld.moments is ld.forces:     # an estimator's shared zero loads
+            self._F0 = self._M0 = self._kept_floats('_no_load_floats', ld.forces, rows3)
+        else:
+            self._F0, self._M0 = rows3(ld.forces), rows3(ld.moments)
         # the fixtures as floats, kept on the chain while the same list comes again (a live estimator
         # passes one list per constraints message; Fixture positions are not changed in place)
         self._fix = self._kept_floats('_fixture_floats', ld.fixtures, lambda fixtures: [
@@ -508,10 +515,10 @@ class _OneCase:
 
     def solution(self, eq: Equilibrium, tol: float, solve_time: float, message: str = '') -> Solution:
         n = eq.chain.n_dof
-        x = (np.asarray(self.z) * eq.col_scale)[None]
-        reactions = np.zeros((1, eq.nf, 3))
-        for k, f in enumerate(eq.loads.fixtures):
-            reactions[:, k] = x[:, n + 2 * k:n + 2 * k + 2] @ np.asarray(f.held).T
+        x = [zi * ci for zi, ci in zip(self.z, eq._cs_list)]          # x = z col_scale, as residual_scalar
+        reactions = np.array([[[x[n + 2 * k] * a + x[n + 2 * k + 1] * b for a, b in zip(h1, h2)]
+                               for k, (_, _, h1, h2) in enumerate(eq._fix)]]).reshape(1, eq.nf, 3)   # λ₁h₁ + λ₂h₂
+        x = np.array(x)[None]
         return Solution(theta=x[:, :n], reactions=reactions, converged=np.array([self.res <= tol]),
                         residual=np.array([self.res]), iterations=self.iterations,
                         kin=eq.chain.kinematics_from_floats(*self.fk), tip_force=np.array([self.tip_force]),

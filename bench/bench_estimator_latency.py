@@ -332,6 +332,7 @@ def main(argv=None) -> int:
     results = {'default_executor': DEFAULT_EXECUTOR, 'executors': {}}
     if args.baseline_root:
         results['baseline_root'] = str(Path(args.baseline_root).resolve())
+        results['baseline_commit'] = benchlib.git_commit(args.baseline_root)
     for n in names:
         print(f'executor {n}: {args.seconds:g} s per rate and node in blocks of {args.block:g} s', flush=True)
         results['executors'][n] = measure(n, rates, args.seconds, args.block, domain, args.baseline_root)

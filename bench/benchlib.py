@@ -7,6 +7,7 @@ import datetime
 import json
 import os
 import platform
+import subprocess
 import sys
 from pathlib import Path
 
@@ -69,6 +70,20 @@ def loadavg() -> list:
     return [round(v, 2) for v in os.getloadavg()]
 
 
+def git_commit(root=None) -> str | None:
+    """The commit a checkout is at (short hash), '+changes' when its files (other than bench
+    results) differ from it; None outside a git checkout."""
+    root = str(root or Path(__file__).resolve().parent.parent)
+    try:
+        head = subprocess.run(['git', '-C', root, 'rev-parse', '--short', 'HEAD'], capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        changed = subprocess.run(['git', '-C', root, 'status', '--porcelain', '--untracked-files=no', '--', '.',
+                                  ':!bench/results'], capture_output=True, text=True, timeout=10, check=True).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ('+changes' if changed.strip() else '')
+
+
 class Run:
     """One benchmark run: the machine's state at its start, and its results written as JSON.
 
@@ -84,7 +99,7 @@ class Run:
         self.meta = {'bench': name, 'command': ' '.join(['.venv/bin/python', script] + list(argv or [])),
                      'date_utc': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M'),
                      'cpus': os.cpu_count(), 'python': platform.python_version(), 'numpy': np.__version__,
-                     'loadavg_start': loadavg(), 'reference_ms': reference_ms()}
+                     'loadavg_start': loadavg(), 'reference_ms': reference_ms(), 'commit': git_commit()}
         self._cpu_start = cpu_times()
         print(f'[{name}] load average at start (1, 5, 15 min): {self.meta["loadavg_start"]}; machine reference '
               f'(benchlib.reference_ms, lower is faster): {self.meta["reference_ms"]} ms', flush=True)

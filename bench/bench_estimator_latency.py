@@ -199,6 +199,14 @@ def print_row(rate, name, r):
           f'load {r["loadavg_1min"]}; host steal {r.get("host_steal_percent", "unknown")} %{extra}', flush=True)
 
 
+def versus_echo(r: dict, echo: dict) -> tuple[float, float | None]:
+    """A node's summary against the echo's: (fraction of what the echo answered that it answered,
+    its latency median minus the echo's, ms, or None when either answered nothing)."""
+    answered = r['answered_fraction'] / max(echo['answered_fraction'], 1e-12)
+    both = r['latency']['n'] and echo['latency']['n']
+    return answered, (r['latency']['median_ms'] - echo['latency']['median_ms']) if both else None
+
+
 def wait_answers(target: Target, sent: dict, seq0: int, timeout: float = 30.0) -> bool:
     """Publish fields at 20 Hz until the target answers one (its start-up is over)."""
     deadline = time.time() + timeout
@@ -277,22 +285,23 @@ def measure(executor: str, rates, seconds: float, block: float, domain: int, bas
                         seq0 += block_ns
                 res = {t.name: summarize(t, blocks[t.name], sent, seconds) for t in targets}
                 e, m = res['echo'], res['estimator']
-                res['estimator_answered_vs_echo'] = m['answered_fraction'] / max(e['answered_fraction'], 1e-12)
-                if e['latency']['n'] and m['latency']['n']:
-                    res['median_difference_ms'] = m['latency']['median_ms'] - e['latency']['median_ms']
+                res['estimator_answered_vs_echo'], diff = versus_echo(m, e)
+                if diff is not None:
+                    res['median_difference_ms'] = diff
                 for t in targets:
                     print_row(rate, t.name, res[t.name])
                 print(f'  {rate:6.0f} Hz: estimator answered {100 * res["estimator_answered_vs_echo"]:.2f} % of what '
-                      f'the echo answered; median difference '
-                      f'{res.get("median_difference_ms", float("nan")):.3f} ms', flush=True)
+                      f'the echo answered; median difference {diff if diff is not None else float("nan"):.3f} ms',
+                      flush=True)
                 base = res.get('baseline')
-                if base is not None and base['latency']['n'] and m['latency']['n'] and e['latency']['n']:
-                    res['baseline_median_difference_ms'] = base['latency']['median_ms'] - e['latency']['median_ms']
-                    print(f'  {rate:6.0f} Hz: baseline ({baseline_root}) answered '
-                          f'{100 * base["answered_fraction"] / max(e["answered_fraction"], 1e-12):.2f} % of what the '
-                          f'echo answered; median difference {res["baseline_median_difference_ms"]:.3f} ms; estimator − '
-                          f'baseline {m["latency"]["median_ms"] - base["latency"]["median_ms"]:+.3f} ms, node CPU per '
-                          f'field {m["cpu_ms_per_field"] - base["cpu_ms_per_field"]:+.3f} ms', flush=True)
+                if base is not None:
+                    answered, diff = versus_echo(base, e)
+                    if diff is not None and m['latency']['n']:
+                        res['baseline_median_difference_ms'] = diff
+                        print(f'  {rate:6.0f} Hz: baseline ({baseline_root}) answered {100 * answered:.2f} % of what '
+                              f'the echo answered; median difference {diff:.3f} ms; estimator − baseline '
+                              f'{m["latency"]["median_ms"] - base["latency"]["median_ms"]:+.3f} ms, node CPU per '
+                              f'field {m["cpu_ms_per_field"] - base["cpu_ms_per_field"]:+.3f} ms', flush=True)
                 out[f'{rate:g}'] = res
         finally:
             spinning.clear()

@@ -19,7 +19,7 @@ from prb_estimator.model.equilibrium import (Fixture, Loads, MagneticTip, Solver
 from prb_estimator.frames import WORLD_FRAME, BasePose
 from prb_estimator.model import catheter
 from prb_estimator.model.params import PRBParams, RodSpec, prb_from_values
-from prb_estimator.model.shape import ChainShape, shape_poses
+from prb_estimator.model.shape import ChainShape, chord_knots, shape_poses
 
 HELD_YZ = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
 
@@ -133,11 +133,10 @@ class FixtureForceEstimator:
         the tube's end), as (points, frames): on operators kept from the first estimate (the
         chord lengths between these points are the chain's own links, so the knots never change)."""
         if self._shape is None:
-            chord = np.linalg.norm(np.diff(points, axis=0), axis=1)
-            if not np.all(chord > 1e-12):       # a zero-length link (or tube): shape_poses drops the repeat
+            kept, knots = chord_knots(points)
+            if len(kept) < len(points):         # a zero-length link (or tube): shape_poses drops the repeat
                 return shape_poses(points, self.config.shape_points, self.chain.base_rotation)
-            self._shape = ChainShape(np.concatenate([[0.0], np.cumsum(chord)]), self.config.shape_points,
-                                     self.chain.base_rotation)
+            self._shape = ChainShape(knots, self.config.shape_points, self.chain.base_rotation)
         return self._shape(points)
 
     def loads(self, contacts=(), tip_force=None, tip_moment=None, field=None, gradient=None) -> Loads:

@@ -227,10 +227,9 @@ class Equilibrium:
                 return [[0.0, 0.0, 0.0] for _ in range(m)]
             a = np.asarray(a, dtype=float)
             return (np.broadcast_to(a.reshape(-1, 3), (m, 3)) if a.size != 3 * m else a.reshape(m, 3)).tolist()
-        if _read_only(ld.forces) and ld.moments is ld.forces:     # an estimator's shared zero loads
-            self._F0 = self._M0 = self._kept_floats('_no_load_floats', ld.forces, rows3)
-        else:
-            self._F0, self._M0 = rows3(ld.forces), rows3(ld.moments)
+        # a read-only load array (an estimator's shared zero loads) cannot change: its floats are kept
+        self._F0, self._M0 = (self._kept_floats(f'_{name}_floats', a, rows3) if _read_only(a) else rows3(a)
+                              for name, a in (('force', ld.forces), ('moment', ld.moments)))
         # the fixtures as floats, kept on the chain while the same list comes again (a live estimator
         # passes one list per constraints message; Fixture positions are not changed in place)
         self._fix = self._kept_floats('_fixture_floats', ld.fixtures, lambda fixtures: [

@@ -16,19 +16,8 @@ def resample_curve(points: np.ndarray, n: int = 25, dense: int = 8) -> tuple[np.
     The spline is linear in the points for fixed knots: when a curve comes with the same knots
     as the call before (a PRB chain: its joints are always a link length apart), the resampling
     runs on operators kept from then (same spline, no scipy call) instead."""
-    P = np.asarray(points, dtype=float)
-    if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] < 2 or not np.all(np.isfinite(P)):
-        raise ValueError('a curve needs at least two finite 3D points')
-    d = np.diff(P, axis=0)
-    chord = np.sqrt(dot(d, d))
-    if not chord.min() > 1e-12:             # drop repeated points
-        keep = np.concatenate([[True], chord > 1e-12])
-        P, chord = P[keep], chord[keep[1:]]
-    u = np.zeros(len(P))
-    np.cumsum(chord, out=u[1:])
-    if P.shape[0] < 2 or u[-1] <= 0:
-        raise ValueError('a curve needs at least two distinct points')
-    ops = _kept_operators(u, n, dense)
+    P, u = chord_knots(points)
+    ops = _kept_for_knots(_KEPT, (len(u), n, dense), u, lambda k: _ResamplingOperators(k, n, dense), False)
     if ops is not None:
         return ops.resample(P)
     spl = _spline(u, P)
@@ -40,6 +29,25 @@ def resample_curve(points: np.ndarray, n: int = 25, dense: int = 8) -> tuple[np.
     T = spl(uu, 1)
     T /= np.linalg.norm(T, axis=1, keepdims=True)
     return spl(uu), T
+
+
+def chord_knots(points) -> tuple[np.ndarray, np.ndarray]:
+    """(P, u): a curve's points (m, 3) as floats, repeated points dropped, and their chord-length
+    parameter u (the spline's knots, 0 … total chord); ValueError unless there are at least two
+    distinct finite 3D points."""
+    P = np.asarray(points, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] < 2 or not np.all(np.isfinite(P)):
+        raise ValueError('a curve needs at least two finite 3D points')
+    d = P[1:] - P[:-1]
+    chord = np.sqrt(dot(d, d))
+    if not chord.min() > 1e-12:             # drop repeated points
+        keep = np.concatenate([[True], chord > 1e-12])
+        P, chord = P[keep], chord[keep[1:]]
+        if len(P) < 2:
+            raise ValueError('a curve needs at least two distinct points')
+    u = np.zeros(len(P))
+    np.cumsum(chord, out=u[1:])
+    return P, u
 
 
 def _spline(u, P):
@@ -76,22 +84,23 @@ class _ResamplingOperators:
         return X, T
 
 
-_KEPT: dict = {}    # (knots, n, dense) -> [u, operators or None]
+_KEPT: dict = {}          # resample_curve: (m, n, dense) -> [knots, _ResamplingOperators or None]
+_KEPT_CHAIN: dict = {}    # shape_poses: (m, n) -> [knots, chain_operator]
 
 
-def _kept_operators(u: np.ndarray, n: int, dense: int):
-    """Operators for knots u when the last curve of this size had the same knots (to 1e-12 of
-    the length), built on the second sighting; None otherwise (the caller fits directly)."""
-    key = (len(u), n, dense)
-    kept = _KEPT.get(key)
+def _kept_for_knots(cache: dict, key, u: np.ndarray, build, at_first_sighting: bool):
+    """build(u), kept in `cache` under `key` while the knots come again the same (to 1e-12 of the
+    length; at most 32 kept). Built at the first sighting of these knots, or only at the second
+    (`at_first_sighting` False: None the first time, the caller fits directly)."""
+    kept = cache.get(key)
     if kept is not None and np.abs(kept[0] - u).max() <= 1e-12 * u[-1]:
         if kept[1] is None:
-            kept[1] = _ResamplingOperators(kept[0], n, dense)
+            kept[1] = build(kept[0])
         return kept[1]
-    _KEPT[key] = [u.copy(), None]
-    if len(_KEPT) > 32:
-        _KEPT.pop(next(iter(_KEPT)))
-    return None
+    kept = cache[key] = [u.copy(), build(u) if at_first_sighting else None]
+    if len(cache) > 32:
+        cache.pop(next(iter(cache)))
+    return kept[1]
 
 
 def chain_operator(u: np.ndarray, n: int) -> np.ndarray:
@@ -103,9 +112,6 @@ def chain_operator(u: np.ndarray, n: int) -> np.ndarray:
     return np.vstack([spl(uu), spl(uu, 1)])
 
 
-_KEPT_CHAIN: dict = {}    # (m, n) -> (knots, chain_operator)
-
-
 def shape_poses(joints: np.ndarray, n: int = 25, base_rotation: np.ndarray | None = None):
     """Points (n, 3) and frames (n, 3, 3) along the cubic spline through the PRB joints (base to
     tip, chord-length parameter), at n equal steps of that parameter: the chain's own arc length
@@ -115,25 +121,8 @@ def shape_poses(joints: np.ndarray, n: int = 25, base_rotation: np.ndarray | Non
     own length is longer than the chain's by its bending between joints (1 + κ²l²/24 a link):
     :func:`resample_curve` spaces points by that instead. Operators are kept for the knots of the
     last call of each size (a PRB chain's knots never change)."""
-    P = np.asarray(joints, dtype=float)
-    if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] < 2 or not np.all(np.isfinite(P)):
-        raise ValueError('a curve needs at least two finite 3D points')
-    d = P[1:] - P[:-1]
-    chord = np.sqrt(dot(d, d))
-    if not chord.min() > 1e-12:             # drop repeated points
-        keep = np.concatenate([[True], chord > 1e-12])
-        P, chord = P[keep], chord[keep[1:]]
-        if len(P) < 2:
-            raise ValueError('a curve needs at least two distinct points')
-    u = np.zeros(len(P))
-    np.cumsum(chord, out=u[1:])
-    key = (len(u), n)
-    kept = _KEPT_CHAIN.get(key)
-    if kept is None or not np.abs(kept[0] - u).max() <= 1e-12 * u[-1]:
-        kept = _KEPT_CHAIN[key] = (u, chain_operator(u, n))
-        if len(_KEPT_CHAIN) > 32:
-            _KEPT_CHAIN.pop(next(iter(_KEPT_CHAIN)))
-    XT = kept[1].dot(P)
+    P, u = chord_knots(joints)
+    XT = _kept_for_knots(_KEPT_CHAIN, (len(u), n), u, lambda k: chain_operator(k, n), True).dot(P)
     ref = None if base_rotation is None else np.asarray(base_rotation)[:, 1]
     return XT[:n], frame_from_tangent(XT[n:], ref, XT[:n])
 

@@ -9,12 +9,12 @@ PACKAGE = 'prb_estimator'
 # Only executables whose issue is done are listed here.
 CONSOLE_SCRIPTS = [
     'prb = prb_estimator.cli.main:main',
-    'estimator_node = prb_estimator.nodes.estimator_node:main',
-    'coil_field_node = prb_estimator.nodes.coil_field_node:main',
-    'k3d40_node = prb_estimator.nodes.k3d40_node:main',
-    'stereo_tracker_node = prb_estimator.nodes.stereo_tracker_node:main',
-    'sim_rig_node = prb_estimator.nodes.sim_rig_node:main',
-    'tip_controller_node = prb_estimator.nodes.tip_controller_node:main',
+    'estimator_node = prb_estimator.ros.nodes.estimator_node:main',
+    'coil_field_node = prb_estimator.ros.nodes.coil_field_node:main',
+    'k3d40_node = prb_estimator.ros.nodes.k3d40_node:main',
+    'stereo_tracker_node = prb_estimator.ros.nodes.stereo_tracker_node:main',
+    'sim_rig_node = prb_estimator.ros.nodes.sim_rig_node:main',
+    'tip_controller_node = prb_estimator.ros.nodes.tip_controller_node:main',
 ]
 
 setup(

@@ -39,8 +39,8 @@ from rclpy.serialization import serialize_message  # noqa: E402
 
 from msg_adapters import geometry as geo, magnetic as mag, time as tm  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
-from prb_estimator.bag.replay import load_values, replay, session_from_values  # noqa: E402
-from prb_estimator.bag.writer import BagWriter, default_qos  # noqa: E402
+from prb_estimator.ros.bag.replay import load_values, replay, session_from_values  # noqa: E402
+from prb_estimator.ros.bag.writer import BagWriter, default_qos  # noqa: E402
 
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 
@@ -147,7 +147,7 @@ def bench_record(seconds, reps):
     from geometry_msgs.msg import WrenchStamped
     from nav_msgs.msg import Path as PathMsg
     from rclpy.executors import SingleThreadedExecutor
-    from prb_estimator.bag.record import BagRecorder
+    from prb_estimator.ros.bag.record import BagRecorder
     rclpy.init()
     results = {'baseline': [], 'recorder': []}
     loss = {'baseline': [], 'recorder': []}

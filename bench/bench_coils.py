@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from prb_estimator.coils import CurrentSolver, force_matrix, load_coil_config   # noqa: E402
+from prb_estimator.core.coils import CurrentSolver, force_matrix, load_coil_config   # noqa: E402
 
 MU = 0.176
 
@@ -166,13 +166,13 @@ def bench_node(seconds: float, domain: int) -> dict:
     from std_srvs.srv import SetBool
 
     from msg_adapters.magnetic import array_to_np, np_to_field
-    from prb_estimator.bringup import Bringup, ros_env
+    from prb_estimator.ros.bringup import Bringup, ros_env
 
     os.environ.update(ros_env(domain))
     rate = 200.0
     res = {}
     with Bringup(domain) as b:
-        b.start('coil_field_node', 'prb_estimator.nodes.coil_field_node',
+        b.start('coil_field_node', 'prb_estimator.ros.nodes.coil_field_node',
                 params={'publish_rate': rate, 'max_current_rate': 0.0, 'command_timeout': 1.0,
                         'start_enabled': True, 'diagnostics_period': 0.5})
         ctx = Context()

@@ -4,15 +4,15 @@
   baseline), and inverse statics cold against warm-started (a moving target, as in the
   controller). Medians and p99 over repeated runs, ratios in the same run.
 - mismatch: the default controller (Smith predictor + integral) against the Cosserat rod off the
-  model (prb_estimator.sim.mismatch: stiffness ±15 %, |μ| ±5 %, tilted dipole, unmodelled
+  model (prb_estimator.core.sim.mismatch: stiffness ±15 %, |μ| ±5 %, tilted dipole, unmodelled
   gravity, free and with fixtures), a step from rest, 0.2 s latency, 5 Hz measurements: the
   feed-forward's steady error (= feedback 'none'), the error after 5/10/15 s, overshoot and the
   time to 0.1 mm; plot bench/results/bench_control_mismatch.png.
-- circle: the closed-loop circle without the pipeline (prb_estimator.sim.mismatch.circle_response,
+- circle: the closed-loop circle without the pipeline (prb_estimator.core.sim.mismatch.circle_response,
   the lab's seed-1 rod, 0.5 s latency, regular or loaded-tracker measurement timing), the
   scenario's gains against ki 0.5, a fixed lead, holding the field when stale, and no feedback.
 - registration: the lab tracker's tip error against the truth, raw and registered against the
-  clamp (prb_estimator.control.registration), seeds `--seeds`, free and with fixtures, 12 fields
+  clamp (prb_estimator.core.control.registration), seeds `--seeds`, free and with fixtures, 12 fields
   each, no ROS (the lab draws rendered and tracked as sim_rig_node and stereo_tracker_node do).
 - closed-loop: `prb control --compare none` in the simulated lab (`--realism lab|ideal|both`,
   `--seeds`, `--fixtures free|fixtures|both`), the 10 mm circle's true-tip RMS and the step's
@@ -38,9 +38,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import benchlib  # noqa: E402
 
-from prb_estimator.control.tip import TipStatics, inverse_statics
-from prb_estimator.manipulator import ManipulatorConfig
-from prb_estimator.model.params import TABLE1, RodSpec
+from prb_estimator.core.control.tip import TipStatics, inverse_statics
+from prb_estimator.core.estimation.fixtures import ManipulatorConfig
+from prb_estimator.core.model.params import TABLE1, RodSpec
 
 ROD = RodSpec(0.082, 300e6, 6.836e-13)
 FIXTURES = [np.array([0.0299, 0.0008, -0.0010]), np.array([0.0597, 0.0015, -0.0035])]
@@ -95,8 +95,8 @@ def timings() -> dict:
 
 
 def mismatch(plot_path: Path) -> dict:
-    from prb_estimator.control.loop import ControllerSettings
-    from prb_estimator.sim.mismatch import Mismatch, step_response
+    from prb_estimator.core.control.loop import ControllerSettings
+    from prb_estimator.core.sim.mismatch import Mismatch, step_response
     dt, delay, n = 0.2, 1, 100                     # 5 Hz, 0.2 s latency, 20 s
     LAB_SEED1 = Mismatch(stiffness=1.091, dipole=1.013, tilt_deg=2.16, tube_density=2.03e-3, magnet_length=0.008)
     cases = [(Mismatch(stiffness=0.85), [0.0, 4e-3, 3e-3]), (Mismatch(stiffness=1.15), [0.0, 4e-3, 3e-3]),
@@ -106,7 +106,7 @@ def mismatch(plot_path: Path) -> dict:
              (Mismatch(tilt_deg=3.0), [0.0, -4e-3, 4e-3]), (Mismatch(tilt_deg=8.0), [0.0, -4e-3, 4e-3]),
              (Mismatch(gravity_in_model=False), [0.0, -4e-3, 4e-3]),
              (Mismatch(stiffness=1.15, dipole=0.95, tilt_deg=3.0, fixtures=True), [0.0, 8e-3, 6e-3]),
-             # the simulated lab's draw for seed 1 (prb_estimator.sim.realism), less its coils and cameras
+             # the simulated lab's draw for seed 1 (prb_estimator.core.sim.realism), less its coils and cameras
              (LAB_SEED1, [0.0, 4e-3, 3e-3]),
              (dataclasses.replace(LAB_SEED1, fixtures=True, fixture_compliance=1e-3), [0.0, 8e-3, 6e-3])]
     res, curves = {}, {}
@@ -144,11 +144,11 @@ def mismatch(plot_path: Path) -> dict:
 
 
 def circle() -> dict:
-    """The closed-loop circle without the pipeline (prb_estimator.sim.mismatch.circle_response):
+    """The closed-loop circle without the pipeline (prb_estimator.core.sim.mismatch.circle_response):
     the lab's seed-1 rod, 0.5 s latency, measurements 0.3 s late every 0.4 s or, like the loaded
     tracker, mostly 0.4 s with 1 s gaps and 4 s stalls; the scenario's gains against changes."""
-    from prb_estimator.control.loop import ControllerSettings
-    from prb_estimator.sim.mismatch import Mismatch, circle_response
+    from prb_estimator.core.control.loop import ControllerSettings
+    from prb_estimator.core.sim.mismatch import Mismatch, circle_response
     lab1 = Mismatch(stiffness=1.091, dipole=1.013, tilt_deg=2.16, tube_density=2.03e-3, magnet_length=0.008)
     scenario = dict(ki=1.0, target_lead=0.8, actuation_delay=0.7, delay_spread=0.4, adaptive_lead=True,
                     hold_on_stale=False)
@@ -169,21 +169,21 @@ def circle() -> dict:
 
 def registration(seeds=(1, 2, 3), n_fields: int = 12, fixtures=(False, True)) -> dict:
     """The tracker's tip error against the truth, raw and registered against the clamp
-    (prb_estimator.control.registration), over fields up to ~10 mT: the lab draws rendered by the
+    (prb_estimator.core.control.registration), over fields up to ~10 mT: the lab draws rendered by the
     truth's cameras and tracked with the calibrated ones, as sim_rig_node and stereo_tracker_node
     do (no ROS; the same core objects)."""
-    from prb_estimator.coils.model import load_coil_config
-    from prb_estimator.control.registration import clamp_offset
-    from prb_estimator.nodes.stereo_tracker_node import tracker_config
-    from prb_estimator.parameters import load
-    from prb_estimator.parameters.files import config_path
-    from prb_estimator.parameters.sim_rig_node import SCHEMA as SIM
-    from prb_estimator.parameters.stereo_tracker_node import SCHEMA as TRK
-    from prb_estimator.sim.realism import LAB_VALUES, LabProfile, Nominal, draw_truth
-    from prb_estimator.sim.rig import RigConfig, SimRig
-    from prb_estimator.vision.camera import load_stereo_cameras, pose7_rotation
-    from prb_estimator.vision.renderer import Effects, Renderer
-    from prb_estimator.vision.tracker import StereoTracker
+    from prb_estimator.core.coils.model import load_coil_config
+    from prb_estimator.core.control.registration import clamp_offset
+    from prb_estimator.ros.nodes.stereo_tracker_node import tracker_config
+    from prb_estimator.core.parameters import load
+    from prb_estimator.core.parameters.files import config_path
+    from prb_estimator.core.parameters.sim_rig_node import SCHEMA as SIM
+    from prb_estimator.core.parameters.stereo_tracker_node import SCHEMA as TRK
+    from prb_estimator.core.sim.realism import LAB_VALUES, LabProfile, Nominal, draw_truth
+    from prb_estimator.core.sim.rig import RigConfig, SimRig
+    from prb_estimator.core.vision.camera import load_stereo_cameras, pose7_rotation
+    from prb_estimator.core.vision.renderer import Effects, Renderer
+    from prb_estimator.core.vision.tracker import StereoTracker
     sv, tv = load(SIM, [], {}).values, load(TRK, [config_path('stereo_tracker.yaml')], {}).values
     coil_cfg = load_coil_config(config_path('coils.yaml'))
     profile = LabProfile.from_values({n: sv[f'lab.{n}'] for n, *_ in LAB_VALUES})
@@ -243,7 +243,7 @@ TABLE = [('true_circle_rms_mm', 'circle RMS, true tip (mm)'), ('true_circle_rms_
 def closed_loop(out: Path, domain_id: int, seeds=(1,), fixtures=(False,), realisms=('lab',)) -> dict:
     """`prb control --compare none` for every realism × seed × free/fixtures; the load average
     before and after each run (the pipeline runs in real time); a markdown table."""
-    from prb_estimator.sim.closed_loop import ClosedLoopOptions, compare
+    from prb_estimator.lab.closed_loop import ClosedLoopOptions, compare
     res, lines = {}, []
     for realism in realisms:
         for seed in (seeds if realism == 'lab' else seeds[:1]):

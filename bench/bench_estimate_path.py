@@ -46,14 +46,14 @@ from rclpy.serialization import serialize_message  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 import benchlib  # noqa: E402
-import prb_estimator.manipulator as estimator_mod  # noqa: E402
+import prb_estimator.core.estimation.fixtures as estimator_mod  # noqa: E402
 from msg_adapters import geometry as geo, magnetic as mag, serialized, time as tm  # noqa: E402
 from msg_adapters.estimate import FEED  # noqa: E402
-from prb_estimator.bag.replay import load_values  # noqa: E402
+from prb_estimator.ros.bag.replay import load_values  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
-from prb_estimator.model import equilibrium  # noqa: E402
-from prb_estimator.nodes.estimator_node import EstimatorNode  # noqa: E402
-from prb_estimator.session import EstimatorSession, settings_from_values  # noqa: E402
+from prb_estimator.core.model import equilibrium  # noqa: E402
+from prb_estimator.ros.nodes.estimator_node import EstimatorNode  # noqa: E402
+from prb_estimator.core.estimation.session import EstimatorSession, settings_from_values  # noqa: E402
 
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -235,7 +235,7 @@ def _each_message(node, res):
     m, est = node.messages, res.estimate
     stamp = tm.ns_to_stamp(res.stamp_ns)
     from msg_adapters.estimate import MARKERS_TOPIC, contact_topic
-    from prb_estimator.screw import rotation_to_quaternion
+    from prb_estimator.core.screw import rotation_to_quaternion
     out = []
     w = np.zeros(6)
     for k, f in enumerate(est.contact_forces):

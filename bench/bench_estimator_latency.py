@@ -51,9 +51,9 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 import benchlib  # noqa: E402
 from msg_adapters import geometry as geo, magnetic as mag, time as tm  # noqa: E402
-from prb_estimator.bringup import Bringup  # noqa: E402
+from prb_estimator.ros.bringup import Bringup  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
-from prb_estimator.nodes.common import make_executor  # noqa: E402
+from prb_estimator.ros.nodes.common import make_executor  # noqa: E402
 
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -229,7 +229,7 @@ def measure(executor: str, rates, seconds: float, block: float, domain: int, bas
     estimators = [('estimator', 'bench', None)] + ([('baseline', 'bench_base', baseline_root)] if baseline_root else [])
     with Bringup(domain) as b:
         for _, ns, root in estimators:
-            b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace=ns, params=params,
+            b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace=ns, params=params,
                     extra_args=extra, source_root=root)
         b.start('echo_node', 'bench.echo_node', namespace='bench_echo', extra_args=extra)
         rclpy.init()
@@ -325,15 +325,15 @@ def main(argv=None) -> int:
                          'takes turns with this one in the same run')
     benchlib.add_json_argument(ap, 'bench_estimator_latency')
     args = ap.parse_args(argv)
-    from prb_estimator.nodes.common import ESTIMATOR_EXECUTOR as DEFAULT_EXECUTOR, EXECUTORS
+    from prb_estimator.ros.nodes.common import ESTIMATOR_EXECUTOR as DEFAULT_EXECUTOR, EXECUTORS
     names = (args.executors.split(',') if args.executors else [args.executor or DEFAULT_EXECUTOR])
     for n in names:
         if n not in EXECUTORS:
             print(f'[error] executor {n!r} is not one of {", ".join(EXECUTORS)}', file=sys.stderr)
             return 2
     rates = [float(r) for r in args.rates.split(',') if r]
-    if args.baseline_root and not (Path(args.baseline_root) / 'prb_estimator/nodes/estimator_node.py').is_file():
-        print(f'[error] --baseline-root {args.baseline_root}: no prb_estimator/nodes/estimator_node.py there',
+    if args.baseline_root and not (Path(args.baseline_root) / 'prb_estimator/ros/nodes/estimator_node.py').is_file():
+        print(f'[error] --baseline-root {args.baseline_root}: no prb_estimator/ros/nodes/estimator_node.py there',
               file=sys.stderr)
         return 2
     run = benchlib.Run('bench_estimator_latency', argv if argv is not None else sys.argv[1:])

@@ -30,13 +30,13 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / 'bench'))
 
 import benchlib  # noqa: E402
-from prb_estimator.fitting import error_stats, fit, format_stats, tip_errors  # noqa: E402
-from prb_estimator.fitting.models import make_model  # noqa: E402
-from prb_estimator.model.chain import Chain  # noqa: E402
-from prb_estimator.model.equilibrium import Equilibrium, Loads, WarmSolver, solve  # noqa: E402
-from prb_estimator.model.params import PAPER_FEA_ROD, TABLE1, PRBParams  # noqa: E402
-from prb_estimator.rod import PAPER_ROD  # noqa: E402
-from prb_estimator.rod.datasets import Progress, paper_grid, tip_dataset  # noqa: E402
+from prb_estimator.core.fitting import error_stats, fit, format_stats, tip_errors  # noqa: E402
+from prb_estimator.core.fitting.models import make_model  # noqa: E402
+from prb_estimator.core.model.chain import Chain  # noqa: E402
+from prb_estimator.core.model.equilibrium import Equilibrium, Loads, WarmSolver, solve  # noqa: E402
+from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1, PRBParams  # noqa: E402
+from prb_estimator.core.rod import PAPER_ROD  # noqa: E402
+from prb_estimator.core.rod.datasets import Progress, paper_grid, tip_dataset  # noqa: E402
 
 ROD = PAPER_FEA_ROD
 

@@ -30,13 +30,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from prb_estimator.calibration import calibrate, register_shape  # noqa: E402
-from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements  # noqa: E402
-from prb_estimator.manipulator import ManipulatorConfig, dipole_direction  # noqa: E402
-from prb_estimator.model.params import NAMED, RodSpec  # noqa: E402
-from prb_estimator.model.shape import shape_error  # noqa: E402
-from prb_estimator.rod import cosserat as rm  # noqa: E402
-from prb_estimator.screw import rot_x, rot_y, rot_z  # noqa: E402
+from prb_estimator.core.estimation.calibration import calibrate, register_shape  # noqa: E402
+from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements  # noqa: E402
+from prb_estimator.core.estimation.fixtures import ManipulatorConfig, dipole_direction  # noqa: E402
+from prb_estimator.core.model.params import NAMED, RodSpec  # noqa: E402
+from prb_estimator.core.model.shape import shape_error  # noqa: E402
+from prb_estimator.core.rod import cosserat as rm  # noqa: E402
+from prb_estimator.core.screw import rot_x, rot_y, rot_z  # noqa: E402
 
 L, E, I = 0.082, 300e6, 6.836e-13
 ARCS = (0.030, 0.060)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from prb_estimator.gsv8 import protocol as P  # noqa: E402
+from prb_estimator.core.gsv8 import protocol as P  # noqa: E402
 
 DOMAIN = int(os.environ.get('ROS_DOMAIN_ID', '51'))   # a concurrent run elsewhere uses its own
 
@@ -126,8 +126,8 @@ def bench_node(seconds: float, replugs: int) -> None:
     from rclpy.qos import QoSProfile
     from geometry_msgs.msg import WrenchStamped
 
-    from prb_estimator.bringup import Bringup
-    from prb_estimator.gsv8.emulator import Gsv8Emulator
+    from prb_estimator.ros.bringup import Bringup
+    from prb_estimator.core.gsv8.emulator import Gsv8Emulator
 
     tmp = tempfile.TemporaryDirectory(prefix='bench_gsv8_')
     emu = Gsv8Emulator(link=os.path.join(tmp.name, 'gsv8'), rate=1000.0, checksum=True, channels=3)
@@ -149,7 +149,7 @@ def bench_node(seconds: float, replugs: int) -> None:
 
     try:
         with Bringup(DOMAIN, log_dir=tmp.name) as b:
-            proc = b.start('k3d40', 'prb_estimator.nodes.k3d40_node', namespace='bench',
+            proc = b.start('k3d40', 'prb_estimator.ros.nodes.k3d40_node', namespace='bench',
                            params={'port': emu.path, 'data_timeout': 0.5, 'reconnect_interval': 0.1})
             t_end = time.monotonic() + 20
             while not arrivals and time.monotonic() < t_end:

@@ -20,17 +20,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from prb_estimator import lab_graph  # noqa: E402
-from prb_estimator.coils.inverse import CurrentSolver  # noqa: E402
-from prb_estimator.coils.model import load_coil_config  # noqa: E402
-from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements  # noqa: E402
-from prb_estimator.manipulator import ManipulatorConfig  # noqa: E402
-from prb_estimator.model import catheter  # noqa: E402
-from prb_estimator.model.params import NAMED, RodSpec  # noqa: E402
-from prb_estimator.screw import quaternion_to_rotation  # noqa: E402
-from prb_estimator.sim.experiment import paper_sequence  # noqa: E402
-from prb_estimator.sim.realism import LabProfile, Nominal, draw_truth, hall_probe_field_map  # noqa: E402
-from prb_estimator.sim.rig import RigConfig, SimRig  # noqa: E402
+from prb_estimator.lab import graph as lab_graph  # noqa: E402
+from prb_estimator.core.coils.inverse import CurrentSolver  # noqa: E402
+from prb_estimator.core.coils.model import load_coil_config  # noqa: E402
+from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements  # noqa: E402
+from prb_estimator.core.estimation.fixtures import ManipulatorConfig  # noqa: E402
+from prb_estimator.core.model import catheter  # noqa: E402
+from prb_estimator.core.model.params import NAMED, RodSpec  # noqa: E402
+from prb_estimator.core.screw import quaternion_to_rotation  # noqa: E402
+from prb_estimator.core.sim.experiment import paper_sequence  # noqa: E402
+from prb_estimator.core.sim.realism import LabProfile, Nominal, draw_truth, hall_probe_field_map  # noqa: E402
+from prb_estimator.core.sim.rig import RigConfig, SimRig  # noqa: E402
 
 CASES = {
     'point magnet, no weight, rigid fixtures': dict(magnet_length=0.0, linear_density=0.0, fixture_compliance=0.0),
@@ -61,7 +61,7 @@ def run_case(seed: int, steps: int, overrides: dict, estimator_extra: dict, coil
     est_coils = hall_probe_field_map(truth, cfg_coils, seed) if coil_truth else cfg_coils.dipole_model()
     solver = CurrentSolver(est_coils, cfg_coils.max_current)
     d = truth.dipole_direction
-    from prb_estimator.manipulator import dipole_direction
+    from prb_estimator.core.estimation.fixtures import dipole_direction
     tz = np.arcsin(np.clip(d[1], -1, 1))
     ty = np.arctan2(-d[2], d[0])
     cfg = ManipulatorConfig(RodSpec(catheter.LENGTH, truth.youngs_modulus, catheter.SECOND_MOMENT), NAMED['table1'],

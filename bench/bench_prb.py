@@ -26,11 +26,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import benchlib  # noqa: E402
-from prb_estimator.manipulator import FixtureForceEstimator, ManipulatorConfig  # noqa: E402
-from prb_estimator.model.chain import Chain  # noqa: E402
-from prb_estimator.model.equilibrium import Equilibrium, Loads, WarmSolver, solve  # noqa: E402
-from prb_estimator.model.params import PAPER_FEA_ROD, TABLE1, TABLE3, RodSpec  # noqa: E402
-from prb_estimator.screw import rot_y, rot_z, transform  # noqa: E402
+from prb_estimator.core.estimation.fixtures import FixtureForceEstimator, ManipulatorConfig  # noqa: E402
+from prb_estimator.core.model.chain import Chain  # noqa: E402
+from prb_estimator.core.model.equilibrium import Equilibrium, Loads, WarmSolver, solve  # noqa: E402
+from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1, TABLE3, RodSpec  # noqa: E402
+from prb_estimator.core.screw import rot_y, rot_z, transform  # noqa: E402
 
 
 def naive_residual(eq: Equilibrium, z: np.ndarray) -> np.ndarray:

@@ -27,8 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import benchlib  # noqa: E402
-from prb_estimator.rod import DEFAULT_STEPS, PAPER_ROD, Rod, solve  # noqa: E402
-from prb_estimator.rod.datasets import paper_grid  # noqa: E402
+from prb_estimator.core.rod import DEFAULT_STEPS, PAPER_ROD, Rod, solve  # noqa: E402
+from prb_estimator.core.rod.datasets import paper_grid  # noqa: E402
 
 TABLE1 = (0.1699, 2.5064, 4.8339, 2.4914, 5.0303)
 
@@ -138,8 +138,8 @@ def main(argv=None) -> int:
 
     # 4. end-to-end check: Table 1 PRB against the rod (paper: 0.488 mm)
     try:
-        from prb_estimator.manipulator import solve_tip_loads
-        from prb_estimator.model.params import PRBParams, RodSpec
+        from prb_estimator.core.estimation.fixtures import solve_tip_loads
+        from prb_estimator.core.model.params import PRBParams, RodSpec
     except ImportError as exc:
         print(f'\nTable 1 check skipped: PRB model not importable ({exc})')
         run.write(out, args.json)

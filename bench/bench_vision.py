@@ -21,11 +21,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from prb_estimator.vision import curves  # noqa: E402
-from prb_estimator.vision.camera import PinholeCamera, load_stereo_cameras  # noqa: E402
-from prb_estimator.vision.centerline import CenterlineConfig  # noqa: E402
-from prb_estimator.vision.renderer import Effects, Renderer, SceneStyle  # noqa: E402
-from prb_estimator.vision.tracker import StereoTracker, TrackerConfig  # noqa: E402
+from prb_estimator.core.vision import curves  # noqa: E402
+from prb_estimator.core.vision.camera import PinholeCamera, load_stereo_cameras  # noqa: E402
+from prb_estimator.core.vision.centerline import CenterlineConfig  # noqa: E402
+from prb_estimator.core.vision.renderer import Effects, Renderer, SceneStyle  # noqa: E402
+from prb_estimator.core.vision.tracker import StereoTracker, TrackerConfig  # noqa: E402
 
 
 def cameras(res: str):

@@ -1,5 +1,5 @@
 # coil_field_node parameters. SI units; frames: world.
-# GENERATED from prb_estimator/parameters/coil_field_node.py by `python -m prb_estimator.parameters --write`: edit the schema, not this file.
+# GENERATED from prb_estimator/core/parameters/coil_field_node.py by `python -m prb_estimator.core.parameters --write`: edit the schema, not this file.
 # SI units. Applies in any namespace (`/**/coil_field_node`).
 /**/coil_field_node:
   ros__parameters:

@@ -1,6 +1,6 @@
 # Default coil system: six electromagnets around a spherical workspace, resembling BigMag
 # (the paper's lab: six coils around a workspace about 10 cm across). Read by
-# prb_estimator.coils.model.load_coil_config; frame `world`, SI units.
+# prb_estimator.core.coils.model.load_coil_config; frame `world`, SI units.
 #
 # Choices (a model, not BigMag's calibration):
 # - Coils on a sphere of radius 0.175 m around the workspace centre, in two rings of three:
@@ -21,7 +21,7 @@
 # - exclusion_radius: points closer than this to a coil centre are inside the coil body, where
 #   the model is not valid (the dipole approximation of a loop of radius a needs r >= 12.5 a for
 #   1 % field accuracy, 16 a for the gradient: for a real
-#   rig use a measured field map, prb_estimator.coils.model.FieldMapCoilModel).
+#   rig use a measured field map, prb_estimator.core.coils.model.FieldMapCoilModel).
 name: bigmag_like_6
 workspace_center: [0.0, 0.0, 0.0]
 workspace_radius: 0.05

@@ -1,6 +1,6 @@
 # estimator_node parameters. The catheter of the paper's Sec. 4.3: 82 mm PEBAX tube (OD 2 mm,
 # ID 1.2 mm), two fixtures, four ring magnets at the tip.
-# GENERATED from prb_estimator/parameters/estimator_node.py by `python -m prb_estimator.parameters --write`: edit the schema, not this file.
+# GENERATED from prb_estimator/core/parameters/estimator_node.py by `python -m prb_estimator.core.parameters --write`: edit the schema, not this file.
 # SI units. Applies in any namespace (`/**/estimator_node`).
 /**/estimator_node:
   ros__parameters:

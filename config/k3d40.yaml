@@ -3,7 +3,7 @@
 #   ros2 run prb_estimator k3d40_node --ros-args -r __ns:=/fixture_1 --params-file config/k3d40.yaml
 # Device settings (data_rate, data_type, tx_channels) are applied on connect only when set and
 # different from what the device reports (0 / '' = leave the device as it is).
-# GENERATED from prb_estimator/parameters/k3d40_node.py by `python -m prb_estimator.parameters --write`: edit the schema, not this file.
+# GENERATED from prb_estimator/core/parameters/k3d40_node.py by `python -m prb_estimator.core.parameters --write`: edit the schema, not this file.
 # SI units. Applies in any namespace (`/**/k3d40_node`).
 /**/k3d40_node:
   ros__parameters:

@@ -1,5 +1,5 @@
 # sim_rig_node: the simulated lab (reference rod, coils, cameras, emulated GSV-8 sensors).
-# GENERATED from prb_estimator/parameters/sim_rig_node.py by `python -m prb_estimator.parameters --write`: edit the schema, not this file.
+# GENERATED from prb_estimator/core/parameters/sim_rig_node.py by `python -m prb_estimator.core.parameters --write`: edit the schema, not this file.
 # SI units. Applies in any namespace (`/**/sim_rig_node`).
 /**/sim_rig_node:
   ros__parameters:
@@ -25,7 +25,7 @@
     sensor_crosstalk: 0.005   # force-sensor crosstalk, fraction of the other axes [read-only]
     pty_dir: /tmp/prb_sim   # folder for the emulated GSV-8 links fixture_<i> (symlinks to the ptys) [read-only]
     seed: 1   # random seed of the sensor and image noise [read-only]
-    realism: ideal   # 'ideal': truth = the nominal model (model-form error only); 'lab': truth drawn from realism_seed within the lab.* uncertainties (prb_estimator.sim.realism) [read-only]
+    realism: ideal   # 'ideal': truth = the nominal model (model-form error only); 'lab': truth drawn from realism_seed within the lab.* uncertainties (prb_estimator.core.sim.realism) [read-only]
     realism_seed: 1   # seed of the lab draw (truth parameters, coil gains, fixture and camera errors) [read-only]
     field_map_out: ''   # lab: write the Hall-probe field-map calibration (.npz) here for coil_field_node; '' = do not [read-only]
     lab:

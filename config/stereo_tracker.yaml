@@ -1,8 +1,8 @@
 # stereo_tracker_node: two cameras viewing the manipulator in the xy-plane (top, looking down -z)
 # and in the xz-plane (side, looking along +y), as in the paper's Fig. 5. The simulated lab renders
-# with these cameras (prb_estimator.vision.camera.load_stereo_cameras reads this file).
+# with these cameras (prb_estimator.core.vision.camera.load_stereo_cameras reads this file).
 # Intrinsics come from CameraInfo; the camera_* defaults are what the simulated lab publishes.
-# GENERATED from prb_estimator/parameters/stereo_tracker_node.py by `python -m prb_estimator.parameters --write`: edit the schema, not this file.
+# GENERATED from prb_estimator/core/parameters/stereo_tracker_node.py by `python -m prb_estimator.core.parameters --write`: edit the schema, not this file.
 # SI units. Applies in any namespace (`/**/stereo_tracker_node`).
 /**/stereo_tracker_node:
   ros__parameters:

@@ -1,7 +1,7 @@
 # tip_controller_node parameters. SI units; the controller works in prb_base, field_command /
 # force_command are in world (base_pose maps one to the other). The manipulator model has the
 # same meaning as estimator_node's parameters.
-# GENERATED from prb_estimator/parameters/tip_controller_node.py by `python -m prb_estimator.parameters --write`: edit the schema, not this file.
+# GENERATED from prb_estimator/core/parameters/tip_controller_node.py by `python -m prb_estimator.core.parameters --write`: edit the schema, not this file.
 # SI units. Applies in any namespace (`/**/tip_controller_node`).
 /**/tip_controller_node:
   ros__parameters:
@@ -30,7 +30,7 @@
     b_max: 0.02   # T; largest |B| commanded
     max_field_rate: 0.02   # T/s; largest |dB/dt| of the command (0 = unlimited)
     feedback: predictor   # 'predictor' (a Smith predictor: the integral acts on the tip predicted from the measurement and the model's response to the commands since the one actuation_delay earlier), 'integral' (integral of target − measured) or 'none'
-    ki: 0.5   # 1/s; integral gain (inverse time constant; 0.5: 2 s, keeps 60° phase margin against ~1 s of latency the predictor does not know; see prb_estimator/control/loop.py)
+    ki: 0.5   # 1/s; integral gain (inverse time constant; 0.5: 2 s, keeps 60° phase margin against ~1 s of latency the predictor does not know; see prb_estimator/core/control/loop.py)
     actuation_delay: 0.0   # s; latency from field_command to the tip's motion ('predictor'; ~0.7 s in the sim)
     delay_spread: 0.0   # s; ± uncertainty of actuation_delay ('predictor': the command in that window that explains the measurement best is taken)
     kp: 0.0   # proportional gain on the tip error (fraction corrected at once)
@@ -53,7 +53,7 @@
     force_command: [0.0, 0.0, 0.0]   # N; force wanted on the magnet, world (in the model too) [read-only]
     max_latency: 1.0   # s; largest latency (receipt − stamp) credited to a measurement; it is compared with the target of its stamp time [read-only]
     diagnostics_period: 1.0   # s; diagnostics period [read-only]
-    registration: none   # 'clamp': register the measured tip against the clamp: the offset of the tracked shape (registration_topic) from the prb_base origin along x, fitted near the clamp and averaged, is subtracted from every measured tip (a tracker's camera calibration error; prb_estimator/control/registration.py); 'none': the measurement as it comes [read-only]
+    registration: none   # 'clamp': register the measured tip against the clamp: the offset of the tracked shape (registration_topic) from the prb_base origin along x, fitted near the clamp and averaged, is subtracted from every measured tip (a tracker's camera calibration error; prb_estimator/core/control/registration.py); 'none': the measurement as it comes [read-only]
     registration_topic: tracker/shape   # the tracked shape (nav_msgs/Path, prb_base) 'clamp' registers from [read-only]
     registration_window: [0.01, 0.03]   # m; arc-length window from the clamp the offset is fitted over (past the tracker's pinned first knot span, within a cubic's reach) [read-only]
     registration_time_constant: 10.0   # s; time constant of the running mean of the per-frame offsets (0: the latest frame) [read-only]

@@ -1,5 +1,5 @@
 """The simulated lab and the whole pipeline on a full ROS 2 install: the nodes, namespaces,
-config files, parameters and remappings of `prb demo` (prb_estimator.lab_graph.sim_lab, the one
+config files, parameters and remappings of `prb demo` (prb_estimator.lab.graph.sim_lab, the one
 description of the graph), without its scripted experiment, recorder and report:
 
     ros2 launch prb_estimator sim_lab.launch.py
@@ -19,7 +19,7 @@ from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 from lifecycle_msgs.msg import Transition
 
-from prb_estimator import lab_graph
+from prb_estimator.lab import graph as lab_graph
 
 
 def node_action(spec: lab_graph.NodeSpec):

@@ -1,7 +1,7 @@
-"""prb_estimator.diagnostics.Status ↔ diagnostic_msgs."""
+"""prb_estimator.core.diagnostics.Status ↔ diagnostic_msgs."""
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-from prb_estimator.diagnostics import Status
+from prb_estimator.core.diagnostics import Status
 
 
 def status_to_msg(status: Status) -> DiagnosticStatus:

@@ -1,5 +1,5 @@
-"""estimator_node's messages ↔ the estimator session (prb_estimator.session), shared by the node
-and the offline replay (prb_estimator.bag.replay): both feed every input message through
+"""estimator_node's messages ↔ the estimator session (prb_estimator.core.estimation.session), shared by the node
+and the offline replay (prb_estimator.ros.bag.replay): both feed every input message through
 :data:`FEED` and publish exactly the bytes of :class:`EstimateMessages` (the messages of
 :func:`estimate_messages`, serialized from templates refilled in bulk), so a replayed bag holds
 what the live node would publish.
@@ -13,9 +13,9 @@ import numpy as np
 from rclpy.serialization import serialize_message
 
 from msg_adapters import geometry as geo, magnetic as mag, markers, serialized, time as tm
-from prb_estimator.frames import BASE_FRAME, WORLD_FRAME
-from prb_estimator.screw import rotation_to_quaternion
-from prb_estimator.session import EstimatorSession, Rejection, SessionEstimate
+from prb_estimator.core.estimation.frames import BASE_FRAME, WORLD_FRAME
+from prb_estimator.core.screw import rotation_to_quaternion
+from prb_estimator.core.estimation.session import EstimatorSession, Rejection, SessionEstimate
 
 MARKERS_TOPIC = 'prb/markers'
 

@@ -4,7 +4,7 @@ Images: encodings mono8, mono16, rgb8, bgr8, rgba8, bgra8; row padding (step > w
 and byte order (is_bigendian, for 16-bit data) are honoured. A wrong size, a too short buffer or an
 unknown encoding raises :class:`ImageConversionError` with the reason.
 CameraInfo: to/from a plain dict with the fields of
-:meth:`prb_estimator.vision.camera.PinholeCamera.from_camera_info` (K, D, R, P as flat lists).
+:meth:`prb_estimator.core.vision.camera.PinholeCamera.from_camera_info` (K, D, R, P as flat lists).
 """
 from __future__ import annotations
 

@@ -13,7 +13,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters.geometry import header, np_to_point
 from msg_adapters.serialized import CdrTemplate, sentinel_stamp, sentinels
-from prb_estimator.screw import rotation_to_quaternion
+from prb_estimator.core.screw import rotation_to_quaternion
 
 SHAPE_COLOR, JOINT_COLOR, FORCE_COLOR, ELLIPSOID_COLOR = (0.9, 0.1, 0.1, 1.0), (1.0, 0.85, 0.1, 1.0), \
     (0.1, 0.4, 1.0, 1.0), (0.1, 0.4, 1.0, 0.35)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from prb_estimator import access_policy as ap
+from prb_estimator.lab import access_policy as ap
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -16,7 +16,7 @@ def test_shipped_policy_is_the_generated_one(graph):
     nodes, n = ap.GRAPHS[graph]()
     text = ap.policy_xml(ap.profiles(nodes, n), f'SROS2 access policy of the {graph} graph')
     assert (ROOT / 'security' / f'{graph}.policy.xml').read_text() == text, \
-        f'security/{graph}.policy.xml is stale: run python -m prb_estimator.access_policy --graph {graph} --out ...'
+        f'security/{graph}.policy.xml is stale: run python -m prb_estimator.lab.access_policy --graph {graph} --out ...'
     doc = xml.dom.minidom.parseString(text)
     enclaves = [e.getAttribute('path') for e in doc.getElementsByTagName('enclave')]
     assert len(enclaves) == len(nodes) + 1 and len(set(enclaves)) == len(enclaves)

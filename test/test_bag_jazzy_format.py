@@ -8,9 +8,9 @@ import yaml
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Header
 
-from prb_estimator.bag.errors import BagError
-from prb_estimator.bag.reader import BagReader
-from prb_estimator.bag.writer import BagWriter, typestore
+from prb_estimator.core.bagfile.errors import BagError
+from prb_estimator.ros.bag.reader import BagReader
+from prb_estimator.ros.bag.writer import BagWriter, typestore
 
 
 def _str(b, i):

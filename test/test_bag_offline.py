@@ -12,13 +12,13 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from msg_adapters import geometry as geo
-from prb_estimator.bag.errors import BagError, TruncatedBagError
-from prb_estimator.bag.reader import BagReader
-from prb_estimator.bag.replay import load_values, replay
-from prb_estimator.bag.report import report
+from prb_estimator.core.bagfile.errors import BagError, TruncatedBagError
+from prb_estimator.ros.bag.reader import BagReader
+from prb_estimator.ros.bag.replay import load_values, replay
+from prb_estimator.ros.bag.report import report
 from prb_estimator.cli import api
 from prb_estimator.cli.main import main as prb
-from prb_estimator.screw import rotation_to_quaternion
+from prb_estimator.core.screw import rotation_to_quaternion
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
@@ -136,7 +136,7 @@ def test_foreign_bag_replays_and_reports(tmp_path, reference, storage):
 
 
 def test_truncated_bag(tmp_path, reference):
-    from prb_estimator.bag.writer import BagWriter
+    from prb_estimator.ros.bag.writer import BagWriter
     src = write_lab_bag(tmp_path / 'full', reference, n_fields=40, custom=False)
     # re-record through BagWriter with a flush every few fields (as the recorder does each second)
     bag = tmp_path / 'killed'

@@ -15,14 +15,14 @@ from std_msgs.msg import Float64MultiArray
 from expected import EXPECTED
 from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
-from prb_estimator.bag.errors import TruncatedBagError
-from prb_estimator.bag.reader import BagReader
-from prb_estimator.bag.record import BagRecorder
-from prb_estimator.bag.replay import load_values, replay
-from prb_estimator.bag.report import report
-from prb_estimator.bringup import Bringup
+from prb_estimator.core.bagfile.errors import TruncatedBagError
+from prb_estimator.ros.bag.reader import BagReader
+from prb_estimator.ros.bag.record import BagRecorder
+from prb_estimator.ros.bag.replay import load_values, replay
+from prb_estimator.ros.bag.report import report
+from prb_estimator.ros.bringup import Bringup
 from prb_estimator.cli import api
-from prb_estimator.bag.writer import typestore
+from prb_estimator.ros.bag.writer import typestore
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
@@ -46,7 +46,7 @@ def recorded(ros_domain_id, tmp_path_factory):
     node = rclpy.create_node('bag_test_client', context=ctx)
     try:
         with Bringup(ros_domain_id, tmp / 'logs') as b:
-            b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace=NS, params=node_params())
+            b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace=NS, params=node_params())
             live, diag = [], []
             node.create_subscription(WrenchStamped, f'/{NS}/prb/contact_2/wrench', live.append, 50)
             node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 50)
@@ -162,7 +162,7 @@ def test_cli_record_stops_cleanly_on_sigint_and_a_killed_one_is_salvaged(ros_dom
     import signal
     import subprocess
     import sys
-    from prb_estimator.bringup import ros_env
+    from prb_estimator.ros.bringup import ros_env
     procs = {}
     for name in ('cli', 'killed'):
         procs[name] = subprocess.Popen(

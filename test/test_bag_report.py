@@ -8,8 +8,8 @@ from rclpy.serialization import serialize_message
 from std_msgs.msg import Header, String
 
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
-from prb_estimator.bag.report import report
-from prb_estimator.bag.writer import BagWriter
+from prb_estimator.ros.bag.report import report
+from prb_estimator.ros.bag.writer import BagWriter
 
 NS = '/demo'
 T0 = 1_700_000_000_000_000_000

@@ -3,7 +3,7 @@ import math
 
 import numpy as np
 
-from prb_estimator.bag.uncertainty import Coverage
+from prb_estimator.ros.bag.uncertainty import Coverage
 
 
 def test_mean_sigma_counts_the_counted_errors_only():

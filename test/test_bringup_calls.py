@@ -7,7 +7,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from prb_estimator.bringup import LifecycleClient, call_service
+from prb_estimator.ros.bringup import LifecycleClient, call_service
 
 
 class Future:
@@ -139,7 +139,7 @@ def test_shutdown_whose_request_is_lost_is_sent_again_from_any_primary_state():
 
 def test_a_node_started_from_another_checkout_runs_that_checkout_s_module(tmp_path):
     # bench_estimator_latency --baseline-root: the same module name, found in source_root first
-    from prb_estimator.bringup import Bringup
+    from prb_estimator.ros.bringup import Bringup
     other = tmp_path / 'checkout'
     (other / 'prb_estimator' / 'nodes').mkdir(parents=True)
     (other / 'prb_estimator' / '__init__.py').write_text('')
@@ -147,7 +147,7 @@ def test_a_node_started_from_another_checkout_runs_that_checkout_s_module(tmp_pa
     (other / 'prb_estimator' / 'nodes' / 'estimator_node.py').write_text(
         'import msg_adapters, prb_estimator\nprint("from", prb_estimator.__file__, msg_adapters.__file__)\n')
     with Bringup(0, log_dir=tmp_path / 'logs') as b:
-        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', source_root=other).wait(timeout=30)
+        b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', source_root=other).wait(timeout=30)
         line = b.log_text('estimator_node')
     here = str(Path(__file__).resolve().parent.parent)
     # the checkout's own package; what it lacks (msg_adapters here) still comes from this one

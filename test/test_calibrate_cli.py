@@ -11,10 +11,10 @@ from rclpy.serialization import serialize_message
 from std_msgs.msg import Header
 
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
-from prb_estimator.parameters.estimator_node import SCHEMA
-from prb_estimator.parameters.files import load
-from prb_estimator.bag.writer import BagWriter
-from prb_estimator.calibration import NAMES, REGISTRATION_NAMES, Prior, calibrate
+from prb_estimator.core.parameters.estimator_node import SCHEMA
+from prb_estimator.core.parameters.files import load
+from prb_estimator.ros.bag.writer import BagWriter
+from prb_estimator.core.estimation.calibration import NAMES, REGISTRATION_NAMES, Prior, calibrate
 from prb_estimator.cli.main import main as prb
 from test_calibration import ARCS, NOMINAL, PERTURBED, SIG_C, SIG_F, SIG_S, run
 

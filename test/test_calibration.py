@@ -1,4 +1,4 @@
-"""Calibration (prb_estimator.calibration) against the Cosserat rod: a calibration run of the rod
+"""Calibration (prb_estimator.core.estimation.calibration) against the Cosserat rod: a calibration run of the rod
 with stiffness, |μ|, dipole tilt and magnet mass perturbed from nominal (unknown to the
 estimator) is calibrated from tracked shapes, measured fixture positions and force sensors; the
 perturbations are recovered, and the calibrated model estimates held-out frames better."""
@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from prb_estimator.calibration import NAMES, Prior, calibrate
-from prb_estimator.manipulator import ManipulatorConfig, dipole_direction
-from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
-from prb_estimator.model.params import NAMED, RodSpec
-from prb_estimator.rod import cosserat as rm
+from prb_estimator.core.estimation.calibration import NAMES, Prior, calibrate
+from prb_estimator.core.estimation.fixtures import ManipulatorConfig, dipole_direction
+from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements
+from prb_estimator.core.model.params import NAMED, RodSpec
+from prb_estimator.core.rod import cosserat as rm
 
 L, E, I = 0.082, 300e6, 6.836e-13
 ARCS = (0.030, 0.060)
@@ -107,7 +107,7 @@ def test_calibration_finds_where_the_fixtures_are():
     corrections, the error is recovered within 0.05 mm, and the forces of held-out frames
     estimated from the fixtures alone (no tracked shape) improve with the corrected positions."""
     import dataclasses
-    from prb_estimator.calibration import FIXTURE_FRAME_SIGMA
+    from prb_estimator.core.estimation.calibration import FIXTURE_FRAME_SIGMA
 
     err = np.array([[0.0, 0.25e-3, 0.0], [0.0, 0.0, -0.2e-3]])
 

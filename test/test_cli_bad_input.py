@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from prb_estimator.cli.main import main as prb
-from prb_estimator.manipulator import solve_tip_loads
-from prb_estimator.model.params import PAPER_FEA_ROD, TABLE1
+from prb_estimator.core.estimation.fixtures import solve_tip_loads
+from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1
 
 ROOT = Path(__file__).resolve().parent.parent
 TABLE1_YAML = ROOT / 'config/prb_table1.yaml'

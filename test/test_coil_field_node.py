@@ -20,10 +20,10 @@ from std_srvs.srv import SetBool                                       # noqa: E
 
 from msg_adapters.geometry import pose_stamped, vector3_stamped        # noqa: E402
 from msg_adapters.magnetic import array_to_np, field_to_np, gradient_to_np, np_to_field  # noqa: E402
-from prb_estimator.bringup import Bringup, call_service                # noqa: E402
-from prb_estimator.coils import dipole_wrench, load_coil_config        # noqa: E402
+from prb_estimator.ros.bringup import Bringup, call_service                # noqa: E402
+from prb_estimator.core.coils import dipole_wrench, load_coil_config        # noqa: E402
 
-NODE = 'prb_estimator.nodes.coil_field_node'
+NODE = 'prb_estimator.ros.nodes.coil_field_node'
 RATE, TIMEOUT, MAX_RATE = 50.0, 0.5, 400.0
 LIMITS = np.array([20.0, 20.0, 10.0, 20.0, 20.0, 20.0])               # coil_3 derated
 NAMES = ['coil_2', 'coil_1', 'coil_3', 'coil_4', 'coil_6', 'coil_5']  # output order ≠ model order
@@ -147,8 +147,8 @@ def test_zero_until_enabled(rig):
 
 def test_interfaces_are_those_of_the_access_policy(rig):
     """What the running node publishes, subscribes and serves is what the generated SROS2 policy
-    allows it (prb_estimator.access_policy.NODE_INTERFACES; heartbeat only with require_heartbeat)."""
-    from prb_estimator.access_policy import LIFECYCLE_NODE, NODE_INTERFACES
+    allows it (prb_estimator.lab.access_policy.NODE_INTERFACES; heartbeat only with require_heartbeat)."""
+    from prb_estimator.lab.access_policy import LIFECYCLE_NODE, NODE_INTERFACES
     client, _ = rig
     n, ifc = client.node, NODE_INTERFACES['coil_field_node']
 
@@ -304,7 +304,7 @@ def test_bad_parameters_refused(ros_domain_id, tmp_path):
 def test_field_map_model_and_tip_pose_in_base_frame(rig, cfg, tmp_path):
     """A calibrated field map (.npz) drives the node; the tip pose arrives in prb_base and is
     mapped to world with base_pose (here: 5 mm along x, 90° about z)."""
-    from prb_estimator.coils import sample_field_map
+    from prb_estimator.core.coils import sample_field_map
     client, _ = rig
     fmap = sample_field_map(cfg.dipole_model(), [-0.03] * 3, 0.005, (13, 13, 13))
     fmap.save_npz(tmp_path / 'map.npz')

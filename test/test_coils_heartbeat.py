@@ -1,7 +1,7 @@
 """HeartbeatGate, the coil node's foot pedal: open only while newer heartbeats keep coming."""
 import pytest
 
-from prb_estimator.coils.heartbeat import HeartbeatGate
+from prb_estimator.core.coils.heartbeat import HeartbeatGate
 
 
 def test_not_required_is_always_open():

@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from prb_estimator.coils import (CurrentSolver, DipoleCoilModel, InvalidCommand, OutsideModelError, StackedInverse,
+from prb_estimator.core.coils import (CurrentSolver, DipoleCoilModel, InvalidCommand, OutsideModelError, StackedInverse,
                                  dipole_wrench, load_coil_config, sample_field_map)
 
 RNG = np.random.default_rng(7)

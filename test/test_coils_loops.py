@@ -3,8 +3,8 @@ point-dipole far field, Maxwell (div B = 0, curl B = 0 away from the wire) and f
 import numpy as np
 import pytest
 
-from prb_estimator.coils.loops import LoopCoilModel, on_axis_loop_field
-from prb_estimator.coils.model import DipoleCoilModel, load_coil_config
+from prb_estimator.core.coils.loops import LoopCoilModel, on_axis_loop_field
+from prb_estimator.core.coils.model import DipoleCoilModel, load_coil_config
 
 A = 0.03                       # loop radius, m
 M = 25.0                       # A m^2 per ampere

@@ -5,7 +5,7 @@ magnetic wrench (Eqs. 25–26) against the energy U = −μ·B."""
 import numpy as np
 import pytest
 
-from prb_estimator.coils.model import (MU0, DipoleCoilModel, FieldMapCoilModel, OutsideModelError,
+from prb_estimator.core.coils.model import (MU0, DipoleCoilModel, FieldMapCoilModel, OutsideModelError,
                                        dipole_wrench, force_matrix, gradient_rows, load_coil_config,
                                        sample_field_map)
 

@@ -5,10 +5,10 @@ import collections
 import numpy as np
 import pytest
 
-from prb_estimator.control.loop import ControllerSettings, TipController
-from prb_estimator.control.tip import TipStatics
-from prb_estimator.manipulator import ManipulatorConfig
-from prb_estimator.model.params import TABLE1, RodSpec
+from prb_estimator.core.control.loop import ControllerSettings, TipController
+from prb_estimator.core.control.tip import TipStatics
+from prb_estimator.core.estimation.fixtures import ManipulatorConfig
+from prb_estimator.core.model.params import TABLE1, RodSpec
 
 ROD = RodSpec(0.082, 300e6, 6.836e-13)
 
@@ -46,7 +46,7 @@ def run(ctl, plant, target, t0, n, dt=0.1, measure=True):
 
 
 def surface_point(y, z):
-    from prb_estimator.control.tip import inverse_statics
+    from prb_estimator.core.control.tip import inverse_statics
     return inverse_statics(model(), np.array([0.08, y, z]), 0.02, weights=(0, 1, 1), tolerance=1e-7).tip
 
 
@@ -267,7 +267,7 @@ def test_settings_are_validated():
 
 # -- the update law's units -------------------------------------------------------------------
 def test_smith_error_is_the_tracking_error_once_the_command_is_steady():
-    from prb_estimator.control.loop import smith_error, tracking_error
+    from prb_estimator.core.control.loop import smith_error, tracking_error
     r, p = np.array([1.0, 2.0, 3.0]), np.array([0.5, 2.5, 2.0])
     np.testing.assert_array_equal(tracking_error(r, p), r - p)
     then = np.array([0.1, 0.2, 0.3])
@@ -279,7 +279,7 @@ def test_smith_error_is_the_tracking_error_once_the_command_is_steady():
 
 
 def test_integrate_and_its_limit():
-    from prb_estimator.control.loop import integrate
+    from prb_estimator.core.control.loop import integrate
     pinv = np.diag([2.0, 3.0, 0.0])
     v, clamped = integrate(np.zeros(3), pinv, np.array([1e-3, 1e-3, 1.0]), ki=0.5, dt=0.1, limit=1.0)
     np.testing.assert_allclose(v, [1e-4, 1.5e-4, 0.0])                 # k_i Δt J⁺ e; the null direction moves nothing
@@ -289,7 +289,7 @@ def test_integrate_and_its_limit():
 
 
 def test_anti_windup_holds_while_rate_limited_and_back_calculates_at_the_field_limit():
-    from prb_estimator.control.loop import anti_windup
+    from prb_estimator.core.control.loop import anti_windup
     b_ff, old, fb = np.array([0.009, 0.0, 0.0]), np.zeros(3), np.zeros(3)
     new = np.array([0.003, 0.001, 0.0])
     kept, why = anti_windup(b_ff, old, new, fb, 0.01, rate_limited=True)
@@ -303,7 +303,7 @@ def test_anti_windup_holds_while_rate_limited_and_back_calculates_at_the_field_l
 
 
 def test_limit_field():
-    from prb_estimator.control.loop import limit_field
+    from prb_estimator.core.control.loop import limit_field
     out, lim, rate = limit_field(np.array([0.03, 0.0, 0.0]), np.array([0.0, 0.0, 0.0]), 0.1, 0.02, 0.05)
     assert lim and rate and np.linalg.norm(out) == pytest.approx(0.005)   # clipped to 20 mT, then 5 mT per 0.1 s
     out, lim, rate = limit_field(np.array([0.03, 0.0, 0.0]), None, 0.1, 0.02, 0.05)
@@ -313,7 +313,7 @@ def test_limit_field():
 
 
 def test_range_fraction_and_reach_watch():
-    from prb_estimator.control.loop import ReachWatch, range_fraction
+    from prb_estimator.core.control.loop import ReachWatch, range_fraction
     J = np.diag([1.0, 2.0, 0.0])                                          # z cannot be moved
     assert range_fraction(J, np.array([0.0, 0.0, 1.0])) == pytest.approx(0.0)
     assert range_fraction(J, np.array([1.0, 0.0, 0.0])) == pytest.approx(1.0)
@@ -328,7 +328,7 @@ def test_range_fraction_and_reach_watch():
 def test_a_target_off_the_reachable_surface_is_reported_unreachable():
     """The field alone moves the tip on a surface: a target 1.1 mm off it stays 1.1 mm away (the
     closest point), and the controller says so once the feedback has nothing left to move."""
-    from prb_estimator.control.tip import inverse_statics
+    from prb_estimator.core.control.tip import inverse_statics
     off = np.array([0.075, 0.03, -0.005])
     closest = inverse_statics(model(), off, 0.02, tolerance=1e-4)
     assert not closest.reachable and not closest.limited

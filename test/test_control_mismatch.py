@@ -1,5 +1,5 @@
 """The default tip controller (issue 17) against a plant that is not its model
-(prb_estimator.sim.mismatch): the Cosserat rod 15 % stiffer and 15 % softer than the PRB model,
+(prb_estimator.core.sim.mismatch): the Cosserat rod 15 % stiffer and 15 % softer than the PRB model,
 free and with fixtures, |μ| ±5 %, a tilted dipole and gravity the model leaves out, seen 0.2 s
 late. The targets are tips the plant reaches, so the steady-state error must go to zero; a step
 from rest does not overshoot by more than 20 %; |B| and dB/dt stay within their limits; a target
@@ -8,8 +8,8 @@ integral does not wind up meanwhile."""
 import numpy as np
 import pytest
 
-from prb_estimator.control.loop import ControllerSettings, TipController
-from prb_estimator.sim.mismatch import Mismatch, RodPlant, model_for, run, step_response
+from prb_estimator.core.control.loop import ControllerSettings, TipController
+from prb_estimator.core.sim.mismatch import Mismatch, RodPlant, model_for, run, step_response
 
 DT, DELAY = 0.2, 1                    # s per step (5 Hz measurements), plant latency in steps
 N = 75                                # 15 s: 7.5 time constants of the default k_i = 0.5 1/s
@@ -105,7 +105,7 @@ def test_a_circle_with_a_sparse_stalling_tracker_is_followed_by_the_feed_forward
     the feed-forward follows the circle through the stalls and the integral removes the model's
     error: against feedback 'none' (the model error alone) the RMS falls by more than half, and
     holding the field in every stall (the node's default) is worse than either."""
-    from prb_estimator.sim.mismatch import circle_response
+    from prb_estimator.core.sim.mismatch import circle_response
     lab1 = Mismatch(stiffness=1.091, dipole=1.013, tilt_deg=2.16, tube_density=2.03e-3, magnet_length=0.008)
     gains = dict(ki=1.0, target_lead=0.8, actuation_delay=0.7, delay_spread=0.4, adaptive_lead=True)
     loaded = (0.4,) * 6 + (1.0,) * 3 + (4.0,)

@@ -9,11 +9,11 @@ from sensor_msgs.msg import MagneticField
 
 from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
-from prb_estimator.bringup import Bringup
-from prb_estimator.control.tip import TipStatics, inverse_statics
-from prb_estimator.manipulator import ManipulatorConfig
-from prb_estimator.model.params import TABLE1, RodSpec
-from prb_estimator.screw import quaternion_to_rotation
+from prb_estimator.ros.bringup import Bringup
+from prb_estimator.core.control.tip import TipStatics, inverse_statics
+from prb_estimator.core.estimation.fixtures import ManipulatorConfig
+from prb_estimator.core.model.params import TABLE1, RodSpec
+from prb_estimator.core.screw import quaternion_to_rotation
 
 NS = '/ctl_test'
 # prb_base in world: shifted and turned 90° about z (so world and base vectors differ)
@@ -39,7 +39,7 @@ def surface_point(y, z):
 @pytest.fixture(scope='module')
 def controller(ros_domain_id, tmp_path_factory):
     with Bringup(ros_domain_id, tmp_path_factory.mktemp('ctl')) as b:
-        b.start('tip_controller_node', 'prb_estimator.nodes.tip_controller_node', namespace=NS.strip('/'),
+        b.start('tip_controller_node', 'prb_estimator.ros.nodes.tip_controller_node', namespace=NS.strip('/'),
                 params=PARAMS)
         yield b
 

@@ -1,4 +1,4 @@
-"""Registration of the tracker against the clamp (issue 17, prb_estimator/control/registration.py):
+"""Registration of the tracker against the clamp (issue 17, prb_estimator/core/control/registration.py):
 the tube leaves the clamp at the prb_base origin along x, so the intercept of a clamp-shaped fit
 near the base is the tracked shape's offset. Checked on the Cosserat rod (true shapes: no offset
 found), on shifted shapes (the offset found exactly), through the lab's rendered cameras and the
@@ -13,10 +13,10 @@ from nav_msgs.msg import Path
 
 from graph import diag_value, spin_for, spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo
-from prb_estimator.bringup import Bringup
-from prb_estimator.control.registration import ClampRegistration, clamp_offset
-from prb_estimator.model import catheter
-from prb_estimator.rod import cosserat
+from prb_estimator.ros.bringup import Bringup
+from prb_estimator.core.control.registration import ClampRegistration, clamp_offset
+from prb_estimator.core.model import catheter
+from prb_estimator.core.rod import cosserat
 
 ARCS = np.linspace(0.0, catheter.LENGTH, 50)     # the tracker's default 50 points
 
@@ -84,7 +84,7 @@ PARAMS = {'prb_set': 'table1', 'contact_arc_lengths': [], 'base_pose': [0.0, 0.0
 @pytest.fixture(scope='module')
 def registered_controller(ros_domain_id, tmp_path_factory):
     with Bringup(ros_domain_id, tmp_path_factory.mktemp('ctl_reg')) as b:
-        b.start('tip_controller_node', 'prb_estimator.nodes.tip_controller_node', namespace=NS.strip('/'),
+        b.start('tip_controller_node', 'prb_estimator.ros.nodes.tip_controller_node', namespace=NS.strip('/'),
                 params=PARAMS)
         yield b
 

@@ -3,11 +3,11 @@ equilibrium, and inverse statics against forward solves."""
 import numpy as np
 import pytest
 
-from prb_estimator.control.tip import TipStatics, damped_pinv, inverse_statics, tip_field_jacobian
-from prb_estimator.manipulator import ManipulatorConfig
-from prb_estimator.model.equilibrium import Equilibrium
-from prb_estimator.model.params import TABLE1, RodSpec
-from prb_estimator.model.sensitivity import EquilibriumSensitivity
+from prb_estimator.core.control.tip import TipStatics, damped_pinv, inverse_statics, tip_field_jacobian
+from prb_estimator.core.estimation.fixtures import ManipulatorConfig
+from prb_estimator.core.model.equilibrium import Equilibrium
+from prb_estimator.core.model.params import TABLE1, RodSpec
+from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 
 ROD = RodSpec(0.082, 300e6, 6.836e-13)
 FIXTURES = [np.array([0.0299, 0.0008, -0.0010]), np.array([0.0597, 0.0015, -0.0035])]

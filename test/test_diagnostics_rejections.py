@@ -1,6 +1,6 @@
 """RejectionLog: every rejection raises the summary for its hold and names its reason; a milder
 later reason never hides an earlier one; log lines are throttled per reason, not shared."""
-from prb_estimator.diagnostics import ERROR, OK, WARN, RejectionLog, Status
+from prb_estimator.core.diagnostics import ERROR, OK, WARN, RejectionLog, Status
 
 
 def summary(log, now):

@@ -8,8 +8,8 @@ from nav_msgs.msg import Path
 from rclpy.serialization import deserialize_message, serialize_message
 
 from msg_adapters import geometry as geo, serialized
-from prb_estimator.model import shape
-from prb_estimator.screw import quaternion_to_rotation, rotation_to_quaternion
+from prb_estimator.core.model import shape
+from prb_estimator.core.screw import quaternion_to_rotation, rotation_to_quaternion
 
 RNG = np.random.default_rng(18)
 
@@ -123,7 +123,7 @@ def test_magnetic_field_read_from_its_bytes_as_deserialize_reads_it():
 
 def test_bad_field_bytes_are_a_rejection_not_an_exception():
     from msg_adapters.estimate import feed_field_cdr
-    from prb_estimator.session import Rejection
+    from prb_estimator.core.estimation.session import Rejection
 
     class Session:
         def reject_input(self, name, text, stamp):
@@ -145,7 +145,7 @@ def test_quaternions_of_half_turns_and_random_rotations(axis):
 
 
 def test_executor_option_is_taken_before_ros_args_and_a_bad_name_exits_2(capsys):
-    from prb_estimator.nodes.common import DEFAULT_EXECUTOR, run_node, take_executor_option
+    from prb_estimator.ros.nodes.common import DEFAULT_EXECUTOR, run_node, take_executor_option
     assert take_executor_option(['x', '--executor', 'events', '--ros-args', '-r', 'a:=b']) == \
         ('events', ['x', '--ros-args', '-r', 'a:=b'])
     assert take_executor_option(['x', '--executor=multi']) == ('multi', ['x'])
@@ -160,9 +160,9 @@ def _session_results(n, mode='constraints', step_ns=1_000_000):
     import json
     from pathlib import Path as P_
 
-    from prb_estimator.bag.replay import load_values
+    from prb_estimator.ros.bag.replay import load_values
     from prb_estimator.cli import api
-    from prb_estimator.session import EstimatorSession, SessionEstimate, settings_from_values
+    from prb_estimator.core.estimation.session import EstimatorSession, SessionEstimate, settings_from_values
     sc = json.loads((P_(__file__).resolve().parent.parent / 'config/example_scenario.json').read_text())
     ses = EstimatorSession(settings_from_values(load_values(None, {**api.scenario_node_values(sc), 'mode': mode})))
     P = np.array([c['position'] for c in sc['contacts']])

@@ -15,7 +15,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
-from prb_estimator.bringup import Bringup
+from prb_estimator.ros.bringup import Bringup
 from prb_estimator.cli import api
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -30,7 +30,7 @@ def node_params():
 @pytest.fixture(scope='module')
 def estimator(ros_domain_id, tmp_path_factory):
     with Bringup(ros_domain_id, tmp_path_factory.mktemp('est')) as b:
-        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace='est_test', params=node_params())
+        b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace='est_test', params=node_params())
         yield b
 
 

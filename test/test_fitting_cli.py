@@ -11,11 +11,11 @@ import pytest
 import yaml
 
 from prb_estimator.cli.main import main as prb
-from prb_estimator.manipulator import solve_tip_loads
-from prb_estimator.model.params import PAPER_FEA_ROD, TABLE1, load_params_file
-from prb_estimator.rod import PAPER_ROD
-from prb_estimator.rod import solve as rod_solve
-from prb_estimator.rod.datasets import random_loads, write_tip_csv
+from prb_estimator.core.estimation.fixtures import solve_tip_loads
+from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1, load_params_file
+from prb_estimator.core.rod import PAPER_ROD
+from prb_estimator.core.rod import solve as rod_solve
+from prb_estimator.core.rod.datasets import random_loads, write_tip_csv
 
 ROOT = Path(__file__).resolve().parent.parent
 GEOM = ['--length', '0.05', '--youngs-modulus', '350e6', '--second-moment', '4.91e-14']
@@ -103,7 +103,7 @@ def test_fit_help():
 
 
 def test_report_pngs(data_csv, tmp_path):
-    from prb_estimator.fitting.report import write_report
+    from prb_estimator.core.fitting.report import write_report
     _, loads, tips = data_csv
     write_report(tmp_path / 'rep', TABLE1, PAPER_FEA_ROD, loads, tips)
     for f in ('tip_error_histogram.png', 'example_shapes.png', 'multi_load.png'):

@@ -4,15 +4,15 @@ reduce the error, Σγ = 1 in the non-symmetric model, and the multi-load valida
 import numpy as np
 import pytest
 
-from prb_estimator.fitting import fit, tip_errors
-from prb_estimator.fitting.models import General, Symmetric4, SymmetricN, uniform_params
-from prb_estimator.model.chain import Chain
-from prb_estimator.model.equilibrium import Fixture, Loads, MagneticTip, SolverOptions, solve
-from prb_estimator.model.params import PAPER_FEA_ROD, TABLE1, PRBParams
-from prb_estimator.model.sensitivity import EquilibriumSensitivity
-from prb_estimator.rod import PAPER_ROD, Rod
-from prb_estimator.rod import solve as rod_solve
-from prb_estimator.rod.datasets import fig4_scenarios, random_loads
+from prb_estimator.core.fitting import fit, tip_errors
+from prb_estimator.core.fitting.models import General, Symmetric4, SymmetricN, uniform_params
+from prb_estimator.core.model.chain import Chain
+from prb_estimator.core.model.equilibrium import Fixture, Loads, MagneticTip, SolverOptions, solve
+from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1, PRBParams
+from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
+from prb_estimator.core.rod import PAPER_ROD, Rod
+from prb_estimator.core.rod import solve as rod_solve
+from prb_estimator.core.rod.datasets import fig4_scenarios, random_loads
 
 TIGHT = SolverOptions(tol=1e-13, max_iter=50)
 
@@ -166,7 +166,7 @@ def test_uniform_start_is_a_beam_discretisation():
 # -- multi-load validation -----------------------------------------------------------------------
 
 def test_multi_load_validation_recovers_the_point_loads():
-    from prb_estimator.fitting.validation import multi_load_validation
+    from prb_estimator.core.fitting.validation import multi_load_validation
     rod = Rod(0.110, PAPER_ROD.youngs_modulus, PAPER_ROD.second_moment)
     cases = multi_load_validation(TABLE1, rod, fig4_scenarios())
     for c in cases:

@@ -4,11 +4,11 @@ import numpy as np
 from rcl_interfaces.srv import GetParameters
 
 from graph import spin_until
-from prb_estimator.bringup import Bringup, call_service
-from prb_estimator.manipulator import solve_tip_loads
-from prb_estimator.fitting import fit, fit_params_yaml
-from prb_estimator.model.params import PAPER_FEA_ROD, PRBParams, load_params_file
-from prb_estimator.rod.datasets import random_loads
+from prb_estimator.ros.bringup import Bringup, call_service
+from prb_estimator.core.estimation.fixtures import solve_tip_loads
+from prb_estimator.core.fitting import fit, fit_params_yaml
+from prb_estimator.core.model.params import PAPER_FEA_ROD, PRBParams, load_params_file
+from prb_estimator.core.rod.datasets import random_loads
 
 
 def test_estimator_node_loads_fitted_params(ros_domain_id, rclpy_node, tmp_path):
@@ -21,7 +21,7 @@ def test_estimator_node_loads_fitted_params(ros_domain_id, rclpy_node, tmp_path)
     params, rod = load_params_file(path)
     np.testing.assert_allclose(params.symmetric_vector(), res.p, rtol=1e-15)
     with Bringup(ros_domain_id, tmp_path / 'logs') as b:
-        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace='fit_test', params_file=path,
+        b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace='fit_test', params_file=path,
                 params={'contact_arc_lengths': [0.02, 0.04]})   # inside this 50 mm rod
         cli = rclpy_node.create_client(GetParameters, '/fit_test/estimator_node/get_parameters')
         assert spin_until(rclpy_node, cli.service_is_ready, 20), b.log_text('fit_test/estimator_node')

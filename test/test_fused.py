@@ -1,14 +1,14 @@
-"""Fused MAP estimation (prb_estimator.fused) against the Cosserat reference rod: noisy fixture
+"""Fused MAP estimation (prb_estimator.core.estimation.fused) against the Cosserat reference rod: noisy fixture
 positions, noisy tracked shapes, unknown fixture positions, analytic Jacobians by finite
 differences, and covariances that match the scatter of the estimates."""
 import numpy as np
 import pytest
 
-from prb_estimator.manipulator import FixtureForceEstimator, ManipulatorConfig
-from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
-from prb_estimator.model.params import NAMED, RodSpec
-from prb_estimator.model.shape import shape_error
-from prb_estimator.rod import cosserat as rm
+from prb_estimator.core.estimation.fixtures import FixtureForceEstimator, ManipulatorConfig
+from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements
+from prb_estimator.core.model.params import NAMED, RodSpec
+from prb_estimator.core.model.shape import shape_error
+from prb_estimator.core.rod import cosserat as rm
 
 L, E, I = 0.082, 300e6, 6.836e-13
 ARCS = (0.030, 0.060)
@@ -203,7 +203,7 @@ def test_calibration_covariance_adds_the_sensitivity_of_the_estimate(truth):
     parameter changed, here with the finite magnet and the tube's weight modelled (issue 15)."""
     import copy
     import dataclasses
-    from prb_estimator.manipulator import dipole_direction
+    from prb_estimator.core.estimation.fixtures import dipole_direction
     cfg = dataclasses.replace(config(), magnet_length=0.008, tube_linear_density=2.03e-3)
     meas = measurements(truth, np.random.default_rng(1), 0.2e-3, 0.1e-3)
     base = FusedEstimator(cfg).estimate(meas)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from prb_estimator.cli.main import main as prb
-from prb_estimator.rod import cosserat as rm
+from prb_estimator.core.rod import cosserat as rm
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = json.loads((ROOT / 'config/example_scenario.json').read_text())

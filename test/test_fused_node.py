@@ -17,7 +17,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
-from prb_estimator.bringup import Bringup
+from prb_estimator.ros.bringup import Bringup
 from prb_estimator.cli import api
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -40,7 +40,7 @@ def estimator(ros_domain_id, tmp_path_factory):
     params = {**api.scenario_node_values(SCENARIO), 'diagnostics_period': 0.2, 'mode': 'fused',
               'constraint_sigma': SIGMA_C, 'shape_sigma': SIGMA_S, 'tracked_shape_timeout': 1.0, **UNCERTAINTY}
     with Bringup(ros_domain_id, tmp_path_factory.mktemp('fused')) as b:
-        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace=NS.strip('/'), params=params)
+        b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace=NS.strip('/'), params=params)
         yield b
 
 

@@ -5,8 +5,8 @@ import time
 import pytest
 import serial
 
-from prb_estimator.gsv8 import protocol as gsv8
-from prb_estimator.gsv8.emulator import Gsv8Emulator
+from prb_estimator.core.gsv8 import protocol as gsv8
+from prb_estimator.core.gsv8.emulator import Gsv8Emulator
 
 
 @pytest.fixture

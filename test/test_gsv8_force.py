@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from prb_estimator.gsv8 import protocol as gsv8
-from prb_estimator.gsv8.force import ForceProcessor, check_calibration, check_channels
+from prb_estimator.core.gsv8 import protocol as gsv8
+from prb_estimator.core.gsv8.force import ForceProcessor, check_calibration, check_channels
 
 C = np.array([[16.3, 0.4, -0.3], [-0.35, 16.7, 0.2], [0.2, -0.5, 16.0]])
 

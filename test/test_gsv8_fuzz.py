@@ -20,8 +20,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from prb_estimator.gsv8 import protocol as gsv8
-from prb_estimator.gsv8.force import ForceProcessor
+from prb_estimator.core.gsv8 import protocol as gsv8
+from prb_estimator.core.gsv8.force import ForceProcessor
 
 C = np.array([[16.31, 0.42, -0.27], [-0.35, 16.74, 0.18], [0.22, -0.51, 16.05]])
 CHANNELS = [1, 2, 3]

@@ -12,8 +12,8 @@ import sys
 import numpy as np
 import pytest
 
-from prb_estimator.gsv8 import protocol as gsv8
-from prb_estimator.gsv8.emulator import Gsv8Emulator
+from prb_estimator.core.gsv8 import protocol as gsv8
+from prb_estimator.core.gsv8.emulator import Gsv8Emulator
 
 TIMEOUT_S = 20.0
 

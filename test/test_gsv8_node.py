@@ -18,13 +18,13 @@ from std_srvs.srv import Trigger  # noqa: E402
 from msg_adapters.diagnostics import msg_to_status  # noqa: E402
 from msg_adapters.geometry import wrench_to_np  # noqa: E402
 from msg_adapters.time import stamp_to_ns  # noqa: E402
-from prb_estimator.bringup import Bringup, call_service  # noqa: E402
-from prb_estimator.diagnostics import ERROR, OK, WARN  # noqa: E402
-from prb_estimator.gsv8 import protocol as gsv8  # noqa: E402
-from prb_estimator.gsv8.emulator import Gsv8Emulator  # noqa: E402
+from prb_estimator.ros.bringup import Bringup, call_service  # noqa: E402
+from prb_estimator.core.diagnostics import ERROR, OK, WARN  # noqa: E402
+from prb_estimator.core.gsv8 import protocol as gsv8  # noqa: E402
+from prb_estimator.core.gsv8.emulator import Gsv8Emulator  # noqa: E402
 
 DOMAIN = (int(os.environ['ROS_DOMAIN_ID']) + 2) % 102   # the suite's domain + 2: its own graph
-NODE = 'prb_estimator.nodes.k3d40_node'
+NODE = 'prb_estimator.ros.nodes.k3d40_node'
 # a sensor matrix with realistic cross-talk (N per mV/V), not the emulator's default
 C = np.array([[16.31, 0.42, -0.27],
               [-0.35, 16.74, 0.18],

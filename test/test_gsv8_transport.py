@@ -6,9 +6,9 @@ import time
 import numpy as np
 import pytest
 
-from prb_estimator.gsv8 import protocol as gsv8
-from prb_estimator.gsv8.emulator import Gsv8Emulator
-from prb_estimator.gsv8.transport import FAILED, STREAMING, DeviceConfig, Gsv8Transport
+from prb_estimator.core.gsv8 import protocol as gsv8
+from prb_estimator.core.gsv8.emulator import Gsv8Emulator
+from prb_estimator.core.gsv8.transport import FAILED, STREAMING, DeviceConfig, Gsv8Transport
 
 WRITES = {'WriteDataRate', 'SetTXMode', 'SetTXmapping', 'WriteUserScale', 'WriteUserOffset', 'SetZero'}
 

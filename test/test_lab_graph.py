@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from prb_estimator import demo, lab_graph
-from prb_estimator.parameters import ParameterError
+from prb_estimator.lab import demo
+from prb_estimator.lab import graph as lab_graph
+from prb_estimator.core.parameters import ParameterError
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -74,7 +75,7 @@ class RecordingBringup:
                                  params_file=params_file, remaps=dict(remaps or {})))
 
     def start_node(self, spec):
-        from prb_estimator.bringup import Bringup
+        from prb_estimator.ros.bringup import Bringup
         Bringup.start_node(self, spec)
 
     def dead(self):
@@ -127,7 +128,7 @@ def test_launch_file_starts_the_demo_graph(monkeypatch, tmp_path):
 
 
 def test_k3d40_nodes_of_the_demo_use_the_files_calibration_matrix(tmp_path):
-    from prb_estimator.parameters.k3d40_node import REPORT_C
+    from prb_estimator.core.parameters.k3d40_node import REPORT_C
     specs = [s for s in lab_graph.sim_lab(str(tmp_path)) if s.executable == 'k3d40_node']
     assert [s.namespace for s in specs] == ['fixture_1', 'fixture_2']
     assert all(s.values()['calibration_matrix'] == REPORT_C for s in specs)

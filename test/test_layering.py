@@ -1,18 +1,36 @@
-"""The import layering of README's ARCHITECTURE section, read from the source (ast, nothing is
-imported): the core never imports rclpy, message packages, rosbags or msg_adapters; msg_adapters
-never imports an adapter; nothing outside nodes/ imports nodes/."""
+"""
+The import layering, read from the source with ast (nothing is imported).
+
+The folders are the layers (docs/architecture.md):
+
+- ``prb_estimator.core``: plain Python, numpy and scipy; never rclpy, a message package,
+  rosbags, ``msg_adapters``, nor the ros, lab or cli layers;
+- ``msg_adapters``: core and the message packages; no ros, lab or cli;
+- ``prb_estimator.ros``: core, msg_adapters and rclpy; no lab or cli;
+- ``prb_estimator.lab``: core, msg_adapters and ros; no cli;
+- ``prb_estimator.cli``: anything.
+
+Nothing outside ``prb_estimator.ros.nodes`` imports a node module: nodes are started as
+processes.
+"""
 import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-# what only the ROS side may import
-ROS = {'rclpy', 'rosidl_runtime_py', 'rosbags', 'builtin_interfaces', 'rcl_interfaces', 'std_msgs', 'std_srvs',
-       'geometry_msgs', 'sensor_msgs', 'nav_msgs', 'visualization_msgs', 'diagnostic_msgs', 'msg_adapters'}
-# the adapters: nodes, bag tools, command line, the demo (with its lab comparison) and its process
-# bringup and executors, the closed-loop experiment
-ADAPTERS = ('prb_estimator.nodes', 'prb_estimator.bag', 'prb_estimator.cli', 'prb_estimator.demo',
-            'prb_estimator.lab_comparison', 'prb_estimator.bringup', 'prb_estimator.executors',
-            'prb_estimator.sim.closed_loop')
+# top-level modules only the ROS side may import
+ROS = {'rclpy', 'rosidl_runtime_py', 'rosbags', 'builtin_interfaces', 'rcl_interfaces',
+       'lifecycle_msgs', 'std_msgs', 'std_srvs', 'geometry_msgs', 'sensor_msgs', 'nav_msgs',
+       'visualization_msgs', 'diagnostic_msgs', 'msg_adapters'}
+# each layer and the layers it may import from, lowest first
+LAYERS = {
+    'core': {'core'},
+    'msg_adapters': {'core', 'msg_adapters'},
+    'ros': {'core', 'msg_adapters', 'ros'},
+    'lab': {'core', 'msg_adapters', 'ros', 'lab'},
+    'cli': {'core', 'msg_adapters', 'ros', 'lab', 'cli'},
+    'top': {'core', 'msg_adapters', 'ros', 'lab', 'cli', 'top'},
+}
+NODES = 'prb_estimator.ros.nodes'
 
 
 def module_name(path: Path) -> str:
@@ -21,42 +39,53 @@ def module_name(path: Path) -> str:
 
 
 def imports(source: str, module: str, is_package: bool = False) -> list[list[str]]:
-    """One entry per imported module of `source`, at any depth (function-level imports too):
-    [absolute module name, and for `from pkg import a` also pkg.a (a may be a module)]."""
+    """
+    List the modules ``source`` imports, at any depth (function-level imports too).
+
+    One entry per import: the absolute module name, and for ``from pkg import a`` also
+    ``pkg.a`` (``a`` may be a module).
+    """
     out = []
     for n in ast.walk(ast.parse(source)):
         if isinstance(n, ast.Import):
             out += [[a.name] for a in n.names]
         elif isinstance(n, ast.ImportFrom):
             if n.level:
-                pkg = module.split('.')[:len(module.split('.')) - n.level + (1 if is_package else 0)]
-                base = '.'.join(pkg + ([n.module] if n.module else []))
+                keep = len(module.split('.')) - n.level + (1 if is_package else 0)
+                base = '.'.join(module.split('.')[:keep] + ([n.module] if n.module else []))
             else:
                 base = n.module
             out += [[base, f'{base}.{a.name}'] for a in n.names]
     return out
 
 
-def layer(module: str) -> str:
-    if module.startswith('msg_adapters'):
+def layer(module: str) -> str | None:
+    """Return the layer a module of ours belongs to, from its folder; None for a foreign one."""
+    parts = module.split('.')
+    if parts[0] == 'msg_adapters':
         return 'msg_adapters'
-    if any(module == a or module.startswith(a + '.') for a in ADAPTERS):
-        return 'adapter'
-    return 'core'
+    if parts[0] != 'prb_estimator':
+        return None
+    if len(parts) == 1:
+        return 'top'
+    return parts[1] if parts[1] in LAYERS else 'top'
 
 
 def violations(module: str, imported: list[list[str]]) -> list[str]:
-    """The imports of `module` that break the layering (one reason per imported name)."""
+    """Return the imports of ``module`` that break the layering (one reason per import)."""
     own, bad = layer(module), []
     for names in imported:
         for name in names:
-            why = None
+            why, theirs = None, layer(name)
             if own == 'core' and name.split('.')[0] in ROS:
                 why = f'{module} (core) imports {name}: the core is plain Python + numpy'
-            elif name.startswith('prb_estimator.nodes') and not module.startswith('prb_estimator.nodes'):
-                why = f'{module} imports {name}: nothing outside nodes/ imports a node module'
-            elif own != 'adapter' and name.startswith('prb_estimator.') and layer(name) == 'adapter':
-                why = f'{module} ({own}) imports the adapter {name}'
+            elif own == 'msg_adapters' and name.split('.')[0] == 'rclpy' \
+                    and not name.startswith('rclpy.serialization'):
+                why = f'{module} (msg_adapters) imports {name}: only rclpy.serialization'
+            elif name.startswith(NODES) and not module.startswith(NODES):
+                why = f'{module} imports {name}: nothing outside ros/nodes imports a node module'
+            elif theirs is not None and theirs not in LAYERS[own]:
+                why = f'{module} ({own}) imports {name} ({theirs})'
             if why:
                 bad.append(why)
                 break
@@ -72,26 +101,49 @@ def test_the_package_keeps_its_layers():
     found = [v for mod, path in package_modules()
              for v in violations(mod, imports(path.read_text(), mod, path.name == '__init__.py'))]
     assert not found, '\n'.join(found)
-    core = [m for m, _ in package_modules() if layer(m) == 'core']
-    assert {'prb_estimator.session', 'prb_estimator.model.sensitivity', 'prb_estimator.screw'} <= set(core)
+
+
+def test_every_module_sits_in_a_layer_folder():
+    """The package root holds no module of its own but its version: each layer is a folder."""
+    loose = [m for m, _ in package_modules() if layer(m) == 'top' and m != 'prb_estimator']
+    assert not loose, loose
+    core = {m for m, _ in package_modules() if layer(m) == 'core'}
+    assert {'prb_estimator.core.estimation.session', 'prb_estimator.core.model.sensitivity',
+            'prb_estimator.core.screw'} <= core
 
 
 def test_the_checker_catches_what_breaks_the_layering():
     """Planted imports: each breaking one is reported, the allowed ones are not."""
-    cases = {('prb_estimator.session', 'import rclpy'): 1,
-             ('prb_estimator.model.chain', 'from geometry_msgs.msg import Pose'): 1,
-             ('prb_estimator.fused', 'def f():\n    from msg_adapters import geometry'): 1,
-             ('prb_estimator.session', 'from prb_estimator.bag import replay'): 1,
-             ('prb_estimator.bag.replay', 'from prb_estimator.nodes.estimator_node import PARAMS'): 1,
-             ('msg_adapters.estimate', 'from prb_estimator.nodes import common'): 1,
-             ('prb_estimator.nodes.estimator_node', 'from prb_estimator.nodes.common import Param\nimport rclpy'): 0,
-             ('prb_estimator.bag.replay', 'from msg_adapters.estimate import FEED\nfrom ..session import x'): 0,
-             ('msg_adapters.geometry', 'from geometry_msgs.msg import Pose\nfrom prb_estimator.screw import skew'): 0}
+    session = 'prb_estimator.core.estimation.session'
+    cases = {
+        (session, 'import rclpy'): 1,
+        ('prb_estimator.core.model.chain', 'from geometry_msgs.msg import Pose'): 1,
+        ('prb_estimator.core.estimation.fused',
+         'def f():\n    from msg_adapters import geometry'): 1,
+        (session, 'from prb_estimator.ros.bag import replay'): 1,
+        (session, 'from prb_estimator.lab import graph'): 1,
+        ('prb_estimator.core.sim.rig', 'def f():\n    from prb_estimator.lab.demo import x'): 1,
+        ('prb_estimator.core.parameters.files', 'from prb_estimator.cli import main'): 1,
+        ('prb_estimator.ros.bag.replay', 'from prb_estimator.ros.nodes.estimator_node import P'): 1,
+        ('prb_estimator.ros.bag.replay', 'from prb_estimator.lab import graph'): 1,
+        ('prb_estimator.lab.demo', 'from prb_estimator.cli.main import build_parser'): 1,
+        ('msg_adapters.estimate', 'from prb_estimator.ros.nodes import common'): 1,
+        ('msg_adapters.estimate', 'from prb_estimator.ros import bringup'): 1,
+        ('prb_estimator.ros.nodes.estimator_node',
+         'from prb_estimator.ros.nodes.common import Param\nimport rclpy'): 0,
+        ('prb_estimator.ros.bag.replay',
+         'from msg_adapters.estimate import FEED\nfrom ...core.estimation import session'): 0,
+        ('msg_adapters.geometry',
+         'from geometry_msgs.msg import Pose\nfrom prb_estimator.core.screw import skew'): 0,
+        ('prb_estimator.lab.demo', 'from prb_estimator.ros.bringup import Bringup'): 0,
+        ('prb_estimator.cli.verbs.demo', 'from prb_estimator.lab import demo'): 0,
+    }
     for (mod, src), n in cases.items():
         got = violations(mod, imports(src, mod))
         assert len(got) == n, (mod, src, got)
-    assert imports('from . import x\nfrom ..model import chain', 'prb_estimator.fitting.fit') == \
-        [['prb_estimator.fitting', 'prb_estimator.fitting.x'], ['prb_estimator.model', 'prb_estimator.model.chain']]
+    assert imports('from . import x\nfrom ..model import chain', 'prb_estimator.core.fitting.fit') \
+        == [['prb_estimator.core.fitting', 'prb_estimator.core.fitting.x'],
+            ['prb_estimator.core.model', 'prb_estimator.core.model.chain']]
 
 
 def test_no_test_skips_over_its_own_package():
@@ -99,8 +151,9 @@ def test_no_test_skips_over_its_own_package():
     found = []
     for path in sorted((ROOT / 'test').glob('*.py')):
         for n in ast.walk(ast.parse(path.read_text())):
-            if isinstance(n, ast.Call) and getattr(n.func, 'attr', '') == 'importorskip' and n.args \
-                    and isinstance(n.args[0], ast.Constant) and str(n.args[0].value).split('.')[0] in \
+            if isinstance(n, ast.Call) and getattr(n.func, 'attr', '') == 'importorskip' \
+                    and n.args and isinstance(n.args[0], ast.Constant) \
+                    and str(n.args[0].value).split('.')[0] in \
                     ('prb_estimator', 'msg_adapters', 'rclpy'):
                 found.append(f'{path.name}:{n.lineno} importorskip({n.args[0].value!r})')
     assert not found, found

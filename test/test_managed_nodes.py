@@ -23,11 +23,11 @@ from std_msgs.msg import Float64MultiArray
 from msg_adapters.diagnostics import msg_to_status
 from msg_adapters.magnetic import array_to_np, np_to_field
 from msg_adapters.time import stamp_to_ns
-from prb_estimator.bringup import Bringup, LifecycleClient
-from prb_estimator.gsv8.emulator import Gsv8Emulator
+from prb_estimator.ros.bringup import Bringup, LifecycleClient
+from prb_estimator.core.gsv8.emulator import Gsv8Emulator
 
-COIL = 'prb_estimator.nodes.coil_field_node'
-K3D40 = 'prb_estimator.nodes.k3d40_node'
+COIL = 'prb_estimator.ros.nodes.coil_field_node'
+K3D40 = 'prb_estimator.ros.nodes.k3d40_node'
 RATE = 50.0                                   # coil publish rate, Hz
 B_CMD = np.array([0.0, 0.004, 0.003])         # 5 mT: well within the coils
 
@@ -233,11 +233,11 @@ def test_k3d40_node_with_a_missing_port_stays_alive_unconfigured(ros_domain_id, 
 # ---------------------------------------------------------------------------------- stereo_tracker_node
 def test_tracker_deactivated_publishes_no_shape(ros_domain_id, probe, tmp_path):
     from test_stereo_tracker_node import CONFIG, Client, LENGTH, NS
-    from prb_estimator.vision import curves
-    from prb_estimator.vision.renderer import Renderer
+    from prb_estimator.core.vision import curves
+    from prb_estimator.core.vision.renderer import Renderer
     shapes = []
     with Bringup(ros_domain_id, tmp_path) as b:
-        b.start('stereo_tracker_node', 'prb_estimator.nodes.stereo_tracker_node', namespace=NS,
+        b.start('stereo_tracker_node', 'prb_estimator.ros.nodes.stereo_tracker_node', namespace=NS,
                 params_file=CONFIG, params={'tube_length': LENGTH, 'diagnostics_period': 0.2, 'start_active': False})
         c = Client(probe.node)
         probe.node.create_subscription(PathMsg, f'/{NS}/tracker/shape', shapes.append, 10)

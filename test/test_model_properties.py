@@ -6,10 +6,10 @@ and the magnetic tip, for random joint angles, reactions, loads, link counts and
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from prb_estimator.model.chain import Chain
-from prb_estimator.model.equilibrium import Equilibrium, Fixture, Loads, MagneticTip
-from prb_estimator.model.params import PRBParams
-from prb_estimator.screw import exp_so3
+from prb_estimator.core.model.chain import Chain
+from prb_estimator.core.model.equilibrium import Equilibrium, Fixture, Loads, MagneticTip
+from prb_estimator.core.model.params import PRBParams
+from prb_estimator.core.screw import exp_so3
 
 
 def _vec(rng, n, scale):

@@ -9,8 +9,8 @@ from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters import diagnostics as dg, geometry as geo, magnetic as mag, markers, time as tm
-from prb_estimator.diagnostics import WARN, Status
-from prb_estimator.screw import quaternion_to_rotation, rotation_to_quaternion, rot_x, rot_y, rot_z
+from prb_estimator.core.diagnostics import WARN, Status
+from prb_estimator.core.screw import quaternion_to_rotation, rotation_to_quaternion, rot_x, rot_y, rot_z
 
 RNG = np.random.default_rng(3)
 

@@ -4,7 +4,7 @@ import pytest
 from sensor_msgs.msg import CameraInfo, Image
 
 from msg_adapters import image as imgad, time as tm
-from prb_estimator.vision.camera import PinholeCamera
+from prb_estimator.core.vision.camera import PinholeCamera
 
 RNG = np.random.default_rng(7)
 SHAPES = {'mono8': (5, 7), 'mono16': (5, 7), 'bgr8': (5, 7, 3), 'rgb8': (5, 7, 3), 'bgra8': (4, 6, 4),

@@ -8,7 +8,7 @@ import rclpy
 from rclpy.context import Context
 from std_srvs.srv import Trigger
 
-from prb_estimator.nodes.common import JoiningMultiThreadedExecutor, make_executor
+from prb_estimator.ros.nodes.common import JoiningMultiThreadedExecutor, make_executor
 
 
 def _slow_service_graph(seconds):
@@ -76,7 +76,7 @@ def test_the_multi_executor_option_is_the_joining_one():
 _HANGS_AT_EXIT = '''
 import sys, time
 from rclpy.node import Node
-from prb_estimator.nodes import common
+from prb_estimator.ros.nodes import common
 
 class HangsAtExit(Node):
     def __init__(self):

@@ -3,10 +3,10 @@ range checks, cross-parameter checks, the generated files being current, and eve
 (`prb solve --params`, `prb bag replay`, the camera loader) reading a file the same way."""
 import pytest
 
-from prb_estimator.model.params import NAMED, TABLE1, load_params_file, prb_from_values
-from prb_estimator.parameters import NODES, SCHEMAS, ParameterError, key_matches, load
-from prb_estimator.parameters.__main__ import stale
-from prb_estimator.parameters.files import params_yaml, ros_args
+from prb_estimator.core.model.params import NAMED, TABLE1, load_params_file, prb_from_values
+from prb_estimator.core.parameters import NODES, SCHEMAS, ParameterError, key_matches, load
+from prb_estimator.core.parameters.__main__ import stale
+from prb_estimator.core.parameters.files import params_yaml, ros_args
 
 
 @pytest.mark.parametrize('key, fqn, ok', [
@@ -18,7 +18,7 @@ def test_section_keys_match_like_rcl(key, fqn, ok):
 
 
 def test_generated_config_files_and_readme_tables_are_current():
-    assert stale() == [], 'run: python -m prb_estimator.parameters --write'
+    assert stale() == [], 'run: python -m prb_estimator.core.parameters --write'
 
 
 @pytest.mark.parametrize('node', NODES)

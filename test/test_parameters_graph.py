@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from prb_estimator.bringup import Bringup, call_service
-from prb_estimator.model.params import NAMED, load_params_file, prb_from_values
-from prb_estimator.parameters import NODES, SCHEMAS, load
-from prb_estimator.parameters.files import config_path, params_yaml
+from prb_estimator.ros.bringup import Bringup, call_service
+from prb_estimator.core.model.params import NAMED, load_params_file, prb_from_values
+from prb_estimator.core.parameters import NODES, SCHEMAS, load
+from prb_estimator.core.parameters.files import config_path, params_yaml
 
 from graph import spin_until
 
@@ -87,7 +87,7 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
         for node in NODES:
             for ns in NAMESPACES:
                 extra = {'pty_dir': str(tmp_path / ns.replace('/', '_'))} if node == 'sim_rig_node' else None
-                b.start(node, f'prb_estimator.nodes.{node}', namespace=ns, params_file=config_path(SCHEMAS[node].config),
+                b.start(node, f'prb_estimator.ros.nodes.{node}', namespace=ns, params_file=config_path(SCHEMAS[node].config),
                         params=extra)
                 started[f'/{ns}/{node}'] = (node, ns, extra or {})
         prb_files = {}
@@ -95,7 +95,7 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
             f = tmp_path / f'{case}.yaml'
             f.write_text(params_yaml(SCHEMAS['estimator_node'], values))
             prb_files[case] = f
-            b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace=case, params_file=f)
+            b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace=case, params_file=f)
 
         for fqn, (node, ns, extra) in started.items():
             s = SCHEMAS[node]

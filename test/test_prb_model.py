@@ -2,12 +2,12 @@
 import numpy as np
 import pytest
 
-from prb_estimator.manipulator import FixtureForceEstimator, ManipulatorConfig, solve_tip_loads
-from prb_estimator.model.chain import Chain
-from prb_estimator.model.equilibrium import (Equilibrium, Fixture, Loads, MagneticTip, SolverOptions, link_weights,
+from prb_estimator.core.estimation.fixtures import FixtureForceEstimator, ManipulatorConfig, solve_tip_loads
+from prb_estimator.core.model.chain import Chain
+from prb_estimator.core.model.equilibrium import (Equilibrium, Fixture, Loads, MagneticTip, SolverOptions, link_weights,
                                              WarmSolver, _quasi_newton, solve)
-from prb_estimator.model.params import PAPER_FEA_ROD as ROD, TABLE1, TABLE3, PRBParams, RodSpec
-from prb_estimator.model.shape import resample_curve, shape_error
+from prb_estimator.core.model.params import PAPER_FEA_ROD as ROD, TABLE1, TABLE3, PRBParams, RodSpec
+from prb_estimator.core.model.shape import resample_curve, shape_error
 
 EI, L = ROD.EI, ROD.length
 RNG = np.random.default_rng(7)
@@ -162,7 +162,7 @@ def test_uniform_weight_cantilever_deflects_like_wL4_over_8EI():
     """A clamped tube under its own weight w per length, small deflection: the tip deflection is
     w L⁴ / (8 EI) (Euler–Bernoulli). The Table 1 PRB of one segment is fitted to tip loads, not to a
     distributed one, so it is compared within 5 %; the Cosserat rod with the same weight within 0.5 %."""
-    from prb_estimator.rod import cosserat as rm
+    from prb_estimator.core.rod import cosserat as rm
     L, EI, rho = 0.082, 300e6 * 6.836e-13, 2.03e-3
     g = np.array([0.0, 0.0, -9.81])
     w = rho * 9.81

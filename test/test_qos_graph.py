@@ -8,8 +8,8 @@ from geometry_msgs.msg import PoseArray
 import numpy as np
 
 from msg_adapters import geometry as geo, time as tm
-from prb_estimator.bringup import Bringup
-from prb_estimator.parameters.files import config_path
+from prb_estimator.ros.bringup import Bringup
+from prb_estimator.core.parameters.files import config_path
 
 from graph import spin_until
 
@@ -25,9 +25,9 @@ def test_default_qos_constraints_publisher(ros_domain_id, rclpy_node, tmp_path):
     msg = geo.np_to_pose_array(P, np.stack([np.eye(3)] * 2), tm.ns_to_stamp(0), 'prb_base')
     with Bringup(ros_domain_id, tmp_path / 'logs') as b:
         cfg = config_path('estimator.yaml')
-        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace='qos_a', params_file=cfg,
+        b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace='qos_a', params_file=cfg,
                 params={'diagnostics_period': 0.2})
-        b.start('estimator_node', 'prb_estimator.nodes.estimator_node', namespace='qos_b', params_file=cfg,
+        b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace='qos_b', params_file=cfg,
                 params={'diagnostics_period': 0.2, **OVERRIDE})
 
         def qos(ns):

@@ -4,7 +4,7 @@ import pytest
 from scipy.optimize import brentq
 from scipy.special import ellipe, ellipeinc, ellipk, ellipkinc
 
-from prb_estimator.rod import PAPER_ROD, Rod, solve
+from prb_estimator.core.rod import PAPER_ROD, Rod, solve
 
 ROD = PAPER_ROD
 L, EI = ROD.length, ROD.EI_y

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from prb_estimator.cli.verbs import reference
-from prb_estimator.rod import PAPER_ROD, PointLoad, Rod, solve
-from prb_estimator.rod import datasets as ds
+from prb_estimator.core.rod import PAPER_ROD, PointLoad, Rod, solve
+from prb_estimator.core.rod import datasets as ds
 
 
 def run_verb(argv):

@@ -5,7 +5,7 @@ test_rod_loads.py)."""
 import numpy as np
 import pytest
 
-from prb_estimator.rod import Fixture, Rod, TipMagnet, solve
+from prb_estimator.core.rod import Fixture, Rod, TipMagnet, solve
 
 ROD = Rod(0.082, 300e6, 6.836e-13)
 L, EI = ROD.length, ROD.EI_y

@@ -4,8 +4,8 @@ import pytest
 from scipy.integrate import simpson
 from scipy.optimize import brentq
 
-from prb_estimator.rod import PAPER_ROD, Fixture, PointLoad, Rod, TipMagnet, solve
-from prb_estimator.rod.cosserat import _build
+from prb_estimator.core.rod import PAPER_ROD, Fixture, PointLoad, Rod, TipMagnet, solve
+from prb_estimator.core.rod.cosserat import _build
 
 ROD = PAPER_ROD
 L, EI = ROD.length, ROD.EI_y

@@ -6,10 +6,10 @@ from hypothesis import given, settings, strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
-from prb_estimator.frames import pose7
-from prb_estimator.screw import (exp_so3, frame_from_tangent, quaternion_to_rotation, rot_x, rot_y, rot_z,
+from prb_estimator.core.estimation.frames import pose7
+from prb_estimator.core.screw import (exp_so3, frame_from_tangent, quaternion_to_rotation, rot_x, rot_y, rot_z,
                                  rotation_to_quaternion, skew)
-from prb_estimator.vision import curves
+from prb_estimator.core.vision import curves
 
 VEC = arrays(np.float64, 3, elements=st.floats(-4.0, 4.0, allow_nan=False))
 QUAT = arrays(np.float64, 4, elements=st.floats(-1.0, 1.0, allow_nan=False)).filter(lambda q: np.linalg.norm(q) > 1e-3)

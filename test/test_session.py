@@ -1,4 +1,4 @@
-"""The estimator session (prb_estimator.session) driven directly, without ROS: frame conversion,
+"""The estimator session (prb_estimator.core.estimation.session) driven directly, without ROS: frame conversion,
 rejection rules with reason codes, staleness, modes (and a plugged-in one), reconfiguration; and
 the one-session claim: the same messages fed as the node feeds them and replayed from a bag give
 identical estimate messages."""
@@ -14,14 +14,14 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from msg_adapters.estimate import FEED, estimate_messages
-from prb_estimator.bag.reader import BagReader
-from prb_estimator.bag.replay import load_values, replay
-from prb_estimator.bag.writer import BagWriter
+from prb_estimator.ros.bag.reader import BagReader
+from prb_estimator.ros.bag.replay import load_values, replay
+from prb_estimator.ros.bag.writer import BagWriter
 from prb_estimator.cli import api
-from prb_estimator.frames import BasePose
-from prb_estimator.manipulator import FixtureForceEstimator
-from prb_estimator.screw import quaternion_to_rotation
-from prb_estimator.session import (MODES, EstimationMode, EstimatorSession, Reason, Rejection, SessionEstimate,
+from prb_estimator.core.estimation.frames import BasePose
+from prb_estimator.core.estimation.fixtures import FixtureForceEstimator
+from prb_estimator.core.screw import quaternion_to_rotation
+from prb_estimator.core.estimation.session import (MODES, EstimationMode, EstimatorSession, Reason, Rejection, SessionEstimate,
                                    register_mode, settings_from_values)
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -7,7 +7,7 @@ import pytest
 
 from expected import EXPECTED
 from prb_estimator.cli import api
-from prb_estimator.shape_fit import TrackedShapeForceEstimator, sample_at_arc_lengths
+from prb_estimator.core.estimation.tracked_shape import TrackedShapeForceEstimator, sample_at_arc_lengths
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -50,8 +50,8 @@ def test_sampling_a_curve_by_arc_length():
 
 
 def test_node_values_select_list_form_models():
-    from prb_estimator.model.params import prb_from_values as params_from_values
-    from prb_estimator.model.params import TABLE1, PRBParams
+    from prb_estimator.core.model.params import prb_from_values as params_from_values
+    from prb_estimator.core.model.params import TABLE1, PRBParams
     six = PRBParams.symmetric_n(6, [0.1, 0.2, 0.2], [2.0, 3.0, 4.0], [2.1, 3.1, 4.1])
     values = {'prb_set': '', 'prb.gamma': list(six.gamma), 'prb.k_eta': list(six.k_eta), 'prb.k_theta': list(six.k_theta)}
     assert params_from_values(values) == six

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-import prb_estimator.bringup as bringup
-from prb_estimator import demo
-from prb_estimator.coils.model import load_coil_config
-from prb_estimator.sim.realism import LabProfile, Nominal, draw_truth, hall_probe_field_map
+import prb_estimator.ros.bringup as bringup
+from prb_estimator.lab import demo
+from prb_estimator.core.coils.model import load_coil_config
+from prb_estimator.core.sim.realism import LabProfile, Nominal, draw_truth, hall_probe_field_map
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -22,7 +22,7 @@ class _NoProcess:
 
     def __init__(self, cmd, **kw):
         self.cmd, self.pid, self.returncode = cmd, 0, None
-        if 'prb_estimator.nodes.sim_rig_node' in cmd:
+        if 'prb_estimator.ros.nodes.sim_rig_node' in cmd:
             params = yaml.safe_load(Path(cmd[cmd.index('--params-file') + 1]).read_text())['/**']['ros__parameters']
             pty = Path(params['pty_dir'])
             pty.mkdir(parents=True, exist_ok=True)
@@ -88,9 +88,9 @@ def test_ideal_graph_simulates_the_nominal_model(tmp_path, monkeypatch):
 
 
 def test_estimator_side_modules_do_not_load_the_simulated_truth():
-    code = ('import sys; import prb_estimator.nodes.estimator_node, prb_estimator.nodes.coil_field_node, '
-            'prb_estimator.nodes.stereo_tracker_node, prb_estimator.nodes.k3d40_node; '
-            "print(sorted(m for m in sys.modules if m.startswith('prb_estimator.sim')))")
+    code = ('import sys; import prb_estimator.ros.nodes.estimator_node, prb_estimator.ros.nodes.coil_field_node, '
+            'prb_estimator.ros.nodes.stereo_tracker_node, prb_estimator.ros.nodes.k3d40_node; '
+            "print(sorted(m for m in sys.modules if m.startswith('prb_estimator.core.sim')))")
     r = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip() == '[]'
@@ -118,8 +118,8 @@ def test_the_fused_estimators_model_beyond_the_paper_is_nominal():
     values, the same for every seed and profile; the sim's truth takes its own from its lab.*
     parameters (changing those does not reach the estimator)."""
     import dataclasses
-    from prb_estimator import lab_comparison as lc
-    from prb_estimator.model import catheter
+    from prb_estimator.lab import comparison as lc
+    from prb_estimator.core.model import catheter
     assert lc.LAB_MODEL == {'magnet_length': catheter.MAGNET_LENGTH, 'tube_linear_density': catheter.TUBE_LINEAR_DENSITY}
     spec = lc.fused_estimator_spec('table1', (0.03, 0.06), {'youngs_modulus': 3.1e8})
     assert {k: spec.params[k] for k in lc.LAB_MODEL} == lc.LAB_MODEL

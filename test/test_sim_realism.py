@@ -5,13 +5,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from prb_estimator.coils.field_fit import HarmonicField
-from prb_estimator.coils.loops import LoopCoilModel
-from prb_estimator.coils.model import load_coil_config
-from prb_estimator.sim.realism import (IDEAL_LABEL, LAB_VALUES, LabProfile, Nominal, draw_truth,
+from prb_estimator.core.coils.field_fit import HarmonicField
+from prb_estimator.core.coils.loops import LoopCoilModel
+from prb_estimator.core.coils.model import load_coil_config
+from prb_estimator.core.sim.realism import (IDEAL_LABEL, LAB_VALUES, LabProfile, Nominal, draw_truth,
                                        hall_probe_field_map, ideal_truth)
-from prb_estimator.sim.rig import RigConfig, SimRig
-from prb_estimator.vision.camera import PinholeCamera, optical_rotation
+from prb_estimator.core.sim.rig import RigConfig, SimRig
+from prb_estimator.core.vision.camera import PinholeCamera, optical_rotation
 
 CFG = load_coil_config()
 NOMINAL = Nominal(300e6, 0.176, 1.52e-3)

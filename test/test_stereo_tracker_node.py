@@ -12,10 +12,10 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from graph import spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, image as imgad, time as tm
-from prb_estimator.bringup import Bringup
-from prb_estimator.vision import curves
-from prb_estimator.vision.camera import load_stereo_cameras
-from prb_estimator.vision.renderer import Effects, Renderer
+from prb_estimator.ros.bringup import Bringup
+from prb_estimator.core.vision import curves
+from prb_estimator.core.vision.camera import load_stereo_cameras
+from prb_estimator.core.vision.renderer import Effects, Renderer
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / 'config/stereo_tracker.yaml'
@@ -26,7 +26,7 @@ LENGTH = 0.075
 @pytest.fixture(scope='module')
 def tracker(ros_domain_id, tmp_path_factory):
     with Bringup(ros_domain_id, tmp_path_factory.mktemp('trk')) as b:
-        b.start('stereo_tracker_node', 'prb_estimator.nodes.stereo_tracker_node', namespace=NS,
+        b.start('stereo_tracker_node', 'prb_estimator.ros.nodes.stereo_tracker_node', namespace=NS,
                 params_file=CONFIG, params={'tube_length': LENGTH, 'diagnostics_period': 0.2})
         yield b
 

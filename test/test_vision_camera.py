@@ -1,12 +1,12 @@
 """Pinhole camera model, distortion, CameraInfo fields and epipolar geometry
-(prb_estimator.vision.camera), checked against OpenCV's independent implementations."""
+(prb_estimator.core.vision.camera), checked against OpenCV's independent implementations."""
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from prb_estimator.vision.camera import (CameraModelError, PinholeCamera, epipolar_lines, fundamental_matrix,
+from prb_estimator.core.vision.camera import (CameraModelError, PinholeCamera, epipolar_lines, fundamental_matrix,
                                          load_stereo_cameras, optical_rotation)
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config/stereo_tracker.yaml'
@@ -108,5 +108,5 @@ def test_bad_camera_descriptions_are_refused():
     with pytest.raises(CameraModelError, match='size'):
         PinholeCamera(K=K, width=0, height=480)
     with pytest.raises(CameraModelError, match='7 values'):
-        from prb_estimator.vision.camera import pose7_rotation
+        from prb_estimator.core.vision.camera import pose7_rotation
         pose7_rotation([0, 0, 0, 1])

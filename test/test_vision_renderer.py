@@ -1,13 +1,13 @@
-"""The tube renderer (prb_estimator.vision.renderer): silhouette width and position under
+"""The tube renderer (prb_estimator.core.vision.renderer): silhouette width and position under
 perspective and lens distortion, antialiasing, depth order of the tip magnet, effects."""
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from prb_estimator.vision import curves
-from prb_estimator.vision.camera import PinholeCamera, load_stereo_cameras
-from prb_estimator.vision.renderer import Effects, MagnetStyle, Renderer, SceneStyle, TubeStyle
+from prb_estimator.core.vision import curves
+from prb_estimator.core.vision.camera import PinholeCamera, load_stereo_cameras
+from prb_estimator.core.vision.renderer import Effects, MagnetStyle, Renderer, SceneStyle, TubeStyle
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config/stereo_tracker.yaml'
 TOP, SIDE = load_stereo_cameras(CONFIG)

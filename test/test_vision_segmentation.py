@@ -1,14 +1,14 @@
-"""Tube segmentation (prb_estimator.vision.segmentation): masks and the coverage-linear weight."""
+"""Tube segmentation (prb_estimator.core.vision.segmentation): masks and the coverage-linear weight."""
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from prb_estimator.vision import curves
-from prb_estimator.vision.camera import load_stereo_cameras
-from prb_estimator.vision.renderer import Renderer, SceneStyle, TubeStyle
-from prb_estimator.vision.segmentation import (SegmentationConfig, SegmentationError, Segmenter, image_problem)
+from prb_estimator.core.vision import curves
+from prb_estimator.core.vision.camera import load_stereo_cameras
+from prb_estimator.core.vision.renderer import Renderer, SceneStyle, TubeStyle
+from prb_estimator.core.vision.segmentation import (SegmentationConfig, SegmentationError, Segmenter, image_problem)
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config/stereo_tracker.yaml'
 TOP, _ = load_stereo_cameras(CONFIG)

@@ -1,13 +1,13 @@
 """Stereo geometry: triangulation, epipolar matching of two projected curves, the spline fit and
-the frames along it (prb_estimator.vision.stereo)."""
+the frames along it (prb_estimator.core.vision.stereo)."""
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from prb_estimator.vision import curves
-from prb_estimator.vision.camera import fundamental_matrix, load_stereo_cameras
-from prb_estimator.vision.stereo import (fit_curve, match_along_epipolar, match_along_epipolar_dp, reconstruct,
+from prb_estimator.core.vision import curves
+from prb_estimator.core.vision.camera import fundamental_matrix, load_stereo_cameras
+from prb_estimator.core.vision.stereo import (fit_curve, match_along_epipolar, match_along_epipolar_dp, reconstruct,
                                          triangulate_dlt, triangulate_midpoint)
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config/stereo_tracker.yaml'

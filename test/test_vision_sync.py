@@ -1,8 +1,8 @@
-"""Approximate-time pairing of the two camera streams (prb_estimator.vision.sync)."""
+"""Approximate-time pairing of the two camera streams (prb_estimator.core.vision.sync)."""
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from prb_estimator.vision.sync import ApproxTimeSync
+from prb_estimator.core.vision.sync import ApproxTimeSync
 
 MS = 1_000_000
 

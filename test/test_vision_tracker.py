@@ -1,4 +1,4 @@
-"""The stereo tracking pipeline on rendered images of known curves (prb_estimator.vision.tracker):
+"""The stereo tracking pipeline on rendered images of known curves (prb_estimator.core.vision.tracker):
 3D centreline error against the curve that was rendered, tip pose, and the failure cases."""
 from pathlib import Path
 
@@ -6,12 +6,12 @@ import cv2
 import numpy as np
 import pytest
 
-from prb_estimator.vision import curves
-from prb_estimator.vision.camera import PinholeCamera, load_stereo_cameras
-from prb_estimator.vision.centerline import CenterlineConfig
-from prb_estimator.vision.renderer import Effects, MagnetStyle, Renderer, SceneStyle
-from prb_estimator.vision.segmentation import SegmentationConfig
-from prb_estimator.vision.tracker import StereoTracker, TrackerConfig, draw_debug
+from prb_estimator.core.vision import curves
+from prb_estimator.core.vision.camera import PinholeCamera, load_stereo_cameras
+from prb_estimator.core.vision.centerline import CenterlineConfig
+from prb_estimator.core.vision.renderer import Effects, MagnetStyle, Renderer, SceneStyle
+from prb_estimator.core.vision.segmentation import SegmentationConfig
+from prb_estimator.core.vision.tracker import StereoTracker, TrackerConfig, draw_debug
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config/stereo_tracker.yaml'
 TOP, SIDE = load_stereo_cameras(CONFIG)

@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 
-from prb_estimator.model import catheter
-from prb_estimator.manipulator import FixtureForceEstimator, ManipulatorConfig
-from prb_estimator.fused import ContactMeasurement, FusedEstimator, Measurements
-from prb_estimator.input_checks import (InputFileError, atomic_output, check_keys, integer, iter_csv_columns,
+from prb_estimator.core.model import catheter
+from prb_estimator.core.estimation.fixtures import FixtureForceEstimator, ManipulatorConfig
+from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements
+from prb_estimator.core.input_files import (InputFileError, atomic_output, check_keys, integer, iter_csv_columns,
                                         mapping_list, number, numbers, read_json)
-from prb_estimator.model.params import NAMED, PRBParams, RodSpec, load_params_file, prb_from_mapping
+from prb_estimator.core.model.params import NAMED, PRBParams, RodSpec, load_params_file, prb_from_mapping
 
 LOAD_COLUMNS = ('fx', 'fy', 'fz', 'mx', 'my', 'mz')
 

@@ -57,14 +57,14 @@ def main(args) -> int:
 
 
 def _info(args) -> int:
-    from prb_estimator.bag.reader import BagReader
+    from prb_estimator.ros.bag.reader import BagReader
     with BagReader(args.input, allow_truncated=True) as r:
         print(r.summary())
     return 0
 
 
 def _replay(args) -> int:
-    from prb_estimator.bag.replay import default_config, load_values, replay
+    from prb_estimator.ros.bag.replay import default_config, load_values, replay
     params = None if args.no_params_file else (args.params or default_config())
     values = load_values(params, args.param)
     stats = replay(args.input, args.out, values, namespace=args.namespace, order=args.order,
@@ -81,7 +81,7 @@ def _record(args) -> int:
     from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
-    from prb_estimator.bag.record import BagRecorder
+    from prb_estimator.ros.bag.record import BagRecorder
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = {'now': False}

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import yaml
 
-from prb_estimator.input_checks import check_output_path, write_text
+from prb_estimator.core.input_files import check_output_path, write_text
 
 HELP = ('calibrate stiffness scale, |mu|, dipole tilt and magnet mass from a calibration bag '
         '(tracked shapes, fixtures, field sweep, force sensors) -> estimator params file')
@@ -45,12 +45,12 @@ def main(args) -> int:
     import numpy as np
 
     from msg_adapters import geometry as geo
-    from prb_estimator.bag.calibration_frames import calibration_frames
-    from prb_estimator.bag.replay import load_values
-    from prb_estimator.calibration import (NAMES, REGISTRATION_NAMES, REGISTRATION_UNITS, UNITS, Prior, calibrate,
+    from prb_estimator.ros.bag.calibration_frames import calibration_frames
+    from prb_estimator.ros.bag.replay import load_values
+    from prb_estimator.core.estimation.calibration import (NAMES, REGISTRATION_NAMES, REGISTRATION_UNITS, UNITS, Prior, calibrate,
                                            fixture_names)
-    from prb_estimator.frames import BasePose
-    from prb_estimator.manipulator import config_from_values
+    from prb_estimator.core.estimation.frames import BasePose
+    from prb_estimator.core.estimation.fixtures import config_from_values
 
     check_output_path(args.out)                 # before a minute of calibration, not after it
     if args.report:

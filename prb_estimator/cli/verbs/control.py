@@ -1,4 +1,4 @@
-"""`prb control`: closed-loop tip control in the simulated lab (prb_estimator.sim.closed_loop)."""
+"""`prb control`: closed-loop tip control in the simulated lab (prb_estimator.lab.closed_loop)."""
 from __future__ import annotations
 
 import sys
@@ -8,12 +8,12 @@ HELP = ('closed-loop tip control in the simulated lab: a step and a circle, true
 
 
 def add_arguments(p) -> None:
-    from prb_estimator.sim.closed_loop import add_arguments as scenario_arguments
+    from prb_estimator.lab.closed_loop import add_arguments as scenario_arguments
     scenario_arguments(p)
 
 
 def main(args) -> int:
-    from prb_estimator.sim.closed_loop import compare, options_from_args, run
+    from prb_estimator.lab.closed_loop import compare, options_from_args, run
     opts = options_from_args(args)          # ValueError: a one-line error, exit 2
     try:
         if args.compare:

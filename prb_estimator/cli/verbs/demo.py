@@ -32,7 +32,7 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> int:
-    from prb_estimator.demo import DemoOptions, check_output_folder, run
+    from prb_estimator.lab.demo import DemoOptions, check_output_folder, run
     check_output_folder(args.out)
     if args.steps < 1 or args.hold <= 0:
         raise ValueError('--steps must be ≥ 1 and --hold > 0')

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 
 from prb_estimator.cli import api
-from prb_estimator.input_checks import check_output_path, write_text
+from prb_estimator.core.input_files import check_output_path, write_text
 
 HELP = 'shape and fixture reaction forces for one scenario: S.json → OUT.json (SI units)'
 

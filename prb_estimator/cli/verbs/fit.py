@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from prb_estimator.input_checks import InputFileError, check_output_path, write_text
-from prb_estimator.model.params import NAMED, RodSpec, load_params_file
+from prb_estimator.core.input_files import InputFileError, check_output_path, write_text
+from prb_estimator.core.model.params import NAMED, RodSpec, load_params_file
 
 HELP = ('fit PRB parameters to tip-load data (DATA.csv: fx,fy,fz,mx,my,mz,x,y,z; SI) → a params '
         'YAML for `prb solve --params`, `prb estimate` and the nodes')
@@ -58,7 +58,7 @@ def _rod(args) -> RodSpec:
 
 
 def _start(args, model):
-    from prb_estimator.fitting.models import uniform_params
+    from prb_estimator.core.fitting.models import uniform_params
     init = args.init
     if init is None:
         return model.default_start()
@@ -72,9 +72,9 @@ def _start(args, model):
 
 
 def main(args) -> int:
-    from prb_estimator.fitting import fit, fit_params_yaml, format_stats, make_model, solve_timing
-    from prb_estimator.model.params import TABLE1
-    from prb_estimator.rod.datasets import read_tip_csv
+    from prb_estimator.core.fitting import fit, fit_params_yaml, format_stats, make_model, solve_timing
+    from prb_estimator.core.model.params import TABLE1
+    from prb_estimator.core.rod.datasets import read_tip_csv
 
     rod = _rod(args)
     n_links = args.links if args.links is not None else (6 if args.model == 'links' else 4)
@@ -121,7 +121,7 @@ def main(args) -> int:
     print(f'  solve time of this model: one case {t["single_median"] * 1e3:.2f} ms (median, cold), '
           f'{t["batched_per_case"] * 1e6:.1f} µs per case batched')
     if args.report and (not failure or args.write_anyway):
-        from prb_estimator.fitting.report import write_report
+        from prb_estimator.core.fitting.report import write_report
         base = {'Table 1': TABLE1} if model.n_links == 4 and res.params != TABLE1 else {}
         summ = write_report(args.report, res.params, rod, loads, tips, baseline=base, label=f'fitted ({res.model})',
                             poisson=args.poisson, extra={'fit': {'wall_time_s': res.wall_time,

@@ -6,9 +6,9 @@ import time
 
 import numpy as np
 
-from prb_estimator.input_checks import atomic_output, check_output_path
-from prb_estimator.rod import DEFAULT_STEPS, PAPER_ROD, Rod
-from prb_estimator.rod import datasets as ds
+from prb_estimator.core.input_files import atomic_output, check_output_path
+from prb_estimator.core.rod import DEFAULT_STEPS, PAPER_ROD, Rod
+from prb_estimator.core.rod import datasets as ds
 
 HELP = ('reference data from a geometrically exact (Kirchhoff) rod: the paper grid, random tip '
         'loads or multi-load scenarios → CSV (fx,fy,fz,mx,my,mz,x,y,z; SI)')

@@ -35,8 +35,8 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> int:
-    from prb_estimator.bag.report import ReportOptions, report
-    from prb_estimator.screw import quaternion_to_rotation
+    from prb_estimator.ros.bag.report import ReportOptions, report
+    from prb_estimator.core.screw import quaternion_to_rotation
 
     rot = {}
     for s in args.sensor_rotation:

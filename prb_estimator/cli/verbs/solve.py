@@ -6,8 +6,8 @@ import sys
 import numpy as np
 
 from prb_estimator.cli import api
-from prb_estimator.manipulator import solve_tip_loads
-from prb_estimator.input_checks import atomic_output, check_output_path
+from prb_estimator.core.estimation.fixtures import solve_tip_loads
+from prb_estimator.core.input_files import atomic_output, check_output_path
 
 HELP = 'one clamped PRB segment under tip loads: LOADS.csv (fx,fy,fz,mx,my,mz; N, N·m) → TIPS.csv (x,y,z; m)'
 

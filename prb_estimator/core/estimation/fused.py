@@ -1,0 +1,415 @@
+"""Fused maximum-a-posteriori estimation of shape, contact forces and fixture positions.
+
+One weighted least-squares problem over the PRB joints Θ, the lateral contact forces λ_k
+(F_k = H_k λ_k, Sec. 4.3) and the fixture positions, constrained by the PRB equilibrium:
+
+    minimise  ½ Σ ||e_i||²   subject to   g(Θ, λ) = K Θ − Jᵀ W(Θ, λ) = 0      (Eqs. 14–15, 25–28)
+
+with the whitened measurement residuals e (each divided by its sigma):
+- fixture k (measured position c_k, sigma σ_c):  H_kᵀ (P_k(Θ) − c_k) / σ_c;  the estimated fixture
+  position is the manipulator's point P_k(Θ) there (the fixture holds it, the tube slides);
+  σ_c = 0 makes the fixture exact (a hard constraint, the `constraints` mode of the paper);
+- tracked shape (points m, sigma σ_s): (r_p(Θ) − m(s_p)) / σ_s at every PRB joint point p, with
+  m(s) the tracked curve at the joint's arc length s_p;
+- measured contact forces (force sensors, sigma σ_f, optional): (H_k λ_k − f_k) / σ_f;
+- a weak prior on λ (σ_prior, default 1 N) that keeps unobservable forces finite.
+The field and gradient enter as the (configuration-dependent) magnetic load.
+
+Solved by constrained Gauss–Newton (SQP with the Gauss–Newton Hessian): each iteration solves
+the KKT system [EᵀE Gᵀ; G 0] with the analytic equilibrium Jacobian G of
+:class:`~prb_estimator.core.model.equilibrium.Equilibrium` and the analytic point Jacobians
+∂r_p/∂Θ_i = a_i × (r_p − r_i); warm-started from the previous estimate. The covariance of the
+unknowns is the Gauss–Newton inverse restricted to the equilibrium manifold (null space Z of G):
+Σ = Z (Zᵀ EᵀE Z)⁻¹ Zᵀ, and that of contact force k is H_k Σ_λk H_kᵀ.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import null_space
+
+from prb_estimator.core.estimation.fixtures import HELD_YZ, Estimate, ManipulatorConfig
+from prb_estimator.core.model.chain import Chain, cross
+from prb_estimator.core.screw import skew
+from prb_estimator.core.model.equilibrium import Equilibrium, Fixture, Loads, SolverOptions, solve
+from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
+from prb_estimator.core.model.shape import shape_poses
+from prb_estimator.core.estimation.tracked_shape import sample_at_arc_lengths
+
+
+@dataclass
+class ContactMeasurement:
+    """What is known about fixture k: its measured position (3,) in prb_base (None: unknown),
+    the position's sigma (m; 0 = exact), the held directions (3, 2), and optionally a measured
+    force on the manipulator (3,) with its sigma (N)."""
+
+    position: np.ndarray | None = None
+    sigma: float = 0.0
+    held: np.ndarray = field(default_factory=lambda: HELD_YZ.copy())
+    force: np.ndarray | None = None
+    force_sigma: float = 0.0
+
+
+@dataclass
+class Measurements:
+    """One frame of inputs, in prb_base (SI)."""
+
+    field: np.ndarray
+    gradient: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    contacts: list = field(default_factory=list)          # ContactMeasurement per fixture, base to tip
+    tracked_shape: np.ndarray | None = None               # (n, 3) base to tip
+    shape_sigma: float = 0.0                               # m per tracked point
+    tip_force: np.ndarray | None = None                   # known tip load besides the magnet (N, N·m)
+    tip_moment: np.ndarray | None = None
+    magnet: bool = True                                    # False: no magnetic or weight load (known tip loads only)
+    # registration of the tracked shape (camera calibration error): an unknown rigid offset t and
+    # small rotation ω about the base, m' = m + ω × m + t, with these prior sigmas (0: none)
+    shape_offset_sigma: float = 0.0                        # m
+    shape_rotation_sigma: float = 0.0                      # rad
+    # load uncertainty for the covariance only (relative, 1σ): the field and gradient (coil model,
+    # |μ|) and the joint stiffnesses (EI)
+    field_sigma: float = 0.0
+    stiffness_sigma: float = 0.0
+    # the calibration's covariance (5, 5) of (relative EI, |μ|, tilt_y, tilt_z, magnet mass), in the
+    # covariance only; replaces stiffness_sigma when given
+    parameter_covariance: np.ndarray | None = None
+
+
+@dataclass
+class FusedEstimate(Estimate):
+    force_covariance: np.ndarray = None       # (n_contacts, 3, 3) N², prb_base
+    contact_positions: np.ndarray = None      # (n_contacts, 3) m, as estimated
+    position_covariance: np.ndarray = None    # (n_contacts, 3, 3) m²
+    cost: float = math.nan                    # ½ Σ e² at the optimum (whitened)
+    n_measurements: int = 0
+
+
+def validate_measurements(meas: Measurements, n_contacts: int) -> None:
+    """ValueError with a one-line reason for anything that must not be estimated from."""
+    B, G = np.asarray(meas.field, dtype=float), np.asarray(meas.gradient, dtype=float)
+    if B.shape != (3,) or G.shape != (3, 3) or not (np.all(np.isfinite(B)) and np.all(np.isfinite(G))):
+        raise ValueError('field must be 3 finite values and gradient 3×3 finite values')
+    if len(meas.contacts) != n_contacts:
+        raise ValueError(f'{len(meas.contacts)} contact measurement(s) for {n_contacts} contact(s)')
+    for k, c in enumerate(meas.contacts):
+        if not (math.isfinite(c.sigma) and c.sigma >= 0):
+            raise ValueError(f'contact {k + 1}: position sigma must be finite and ≥ 0, got {c.sigma}')
+        if c.position is not None:
+            p = np.asarray(c.position, dtype=float)
+            if p.shape != (3,) or not np.all(np.isfinite(p)):
+                raise ValueError(f'contact {k + 1}: position must be 3 finite values')
+        elif c.sigma == 0:
+            pass                     # unknown position: estimated (needs the tracked shape)
+        if c.force is not None:
+            f = np.asarray(c.force, dtype=float)
+            if f.shape != (3,) or not np.all(np.isfinite(f)) or not (math.isfinite(c.force_sigma) and c.force_sigma > 0):
+                raise ValueError(f'contact {k + 1}: force must be 3 finite values with a positive sigma')
+    for name in ('shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma'):
+        v = getattr(meas, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f'{name} must be finite and ≥ 0, got {v}')
+    if meas.parameter_covariance is not None:
+        C = np.asarray(meas.parameter_covariance, dtype=float)
+        if C.shape != (5, 5) or not np.all(np.isfinite(C)) or not np.allclose(C, C.T, rtol=1e-9, atol=1e-30) \
+                or np.linalg.eigvalsh(C).min() < -1e-12 * max(np.abs(C).max(), 1e-300):
+            raise ValueError('parameter covariance must be a finite, symmetric, positive semi-definite 5×5 matrix')
+    if meas.tracked_shape is not None:
+        P = np.asarray(meas.tracked_shape, dtype=float)
+        if P.ndim != 2 or P.shape[1] != 3 or len(P) < 5 or not np.all(np.isfinite(P)):
+            raise ValueError('tracked shape needs at least 5 finite 3D points')
+        if not (math.isfinite(meas.shape_sigma) and meas.shape_sigma > 0):
+            raise ValueError(f'tracked shape sigma must be positive, got {meas.shape_sigma}')
+
+
+class FusedEstimator:
+    """Warm-started fused MAP estimates for one manipulator configuration."""
+
+    def __init__(self, config: ManipulatorConfig, options: SolverOptions | None = None,
+                 force_prior_sigma: float = 1.0, max_iter: int = 25, step_tol: float = 1e-10):
+        self.config = config
+        self.options = options or SolverOptions()
+        self.chain = Chain(config.params, config.segment_lengths, config.rod.EI)
+        self.nc = len(config.contact_arc_lengths)
+        self.force_prior_sigma = float(force_prior_sigma)
+        self.max_iter, self.step_tol = max_iter, step_tol
+        ch = self.chain
+        self._weight = config.tube_weight(ch)
+        self.arc = np.concatenate([[0.0], np.cumsum(ch.link_len)])        # arc length of every joint point
+        # dof i turns the points distal to its joint
+        self.moves = (np.arange(len(self.arc))[:, None] > np.repeat(ch.point_of_joint, 2)[None, :]).astype(float)
+        if config.magnet_length:        # the tube's end (the magnet's far end) is a tracked point too
+            self.arc = np.append(self.arc, config.rod.length)
+            self.moves = np.vstack([self.moves, np.ones(ch.n_dof)])
+        self.z = None                                                    # warm start (scaled unknowns)
+
+    def reset(self) -> None:
+        self.z = None
+
+    # -- the problem -------------------------------------------------------------------------------
+    def _equilibrium(self, meas: Measurements) -> Equilibrium:
+        cfg, m = self.config, self.chain.n_seg
+        fixtures = [Fixture(k, np.zeros(3) if c.position is None else np.asarray(c.position, dtype=float),
+                            np.asarray(c.held, dtype=float)) for k, c in enumerate(meas.contacts)]
+        mag = cfg.magnet(meas.field, meas.gradient) if meas.magnet else None
+        F, M = np.zeros((m, 3)), np.zeros((m, 3))
+        if meas.tip_force is not None:
+            F[-1] = np.asarray(meas.tip_force, dtype=float)
+        if meas.tip_moment is not None:
+            M[-1] = np.asarray(meas.tip_moment, dtype=float)
+        if not (np.all(np.isfinite(F)) and np.all(np.isfinite(M))):
+            raise ValueError('tip force and moment must be finite')
+        return Equilibrium(self.chain, Loads(forces=F, moments=M, magnet=mag, fixtures=fixtures,
+                                             point_forces=self._weight))
+
+    @staticmethod
+    def n_registration(meas: Measurements) -> int:
+        """Unknowns of the tracked shape's registration: offset (3) and rotation (3) when asked."""
+        if meas.tracked_shape is None:
+            return 0
+        return 3 * (meas.shape_offset_sigma > 0) + 3 * (meas.shape_rotation_sigma > 0)
+
+    def residuals(self, eq: Equilibrium, meas: Measurements, z: np.ndarray, targets, jacobian: bool = True):
+        """(g, G, e, E, kin) at scaled unknowns z = (Θ, λ / force scale, registration / its sigma):
+        the hard rows g (equilibrium, exact fixtures) with their Jacobian G, and the whitened
+        measurement residuals e with Jacobian E (w.r.t. z)."""
+        ch, n, L = self.chain, self.chain.n_dof, self.chain.total_length
+        Ne = eq.n_unknowns
+        N = len(z)
+        r, J, kin, _, _ = eq.evaluate(z[None, :Ne], jacobian=jacobian)
+        r = r[0]
+        if jacobian:
+            J = np.pad(J[0], ((0, 0), (0, N - Ne)))
+        hard_r, hard_J = [r[:n]], [J[:n] if jacobian else None]
+        e, E = [], []
+        for k, c in enumerate(meas.contacts):
+            rows = slice(n + 2 * k, n + 2 * k + 2)          # H_kᵀ (P_k − c_k) / L
+            if c.position is not None and c.sigma == 0:
+                hard_r.append(r[rows])
+                hard_J.append(J[rows] if jacobian else None)
+            elif c.position is not None:
+                e.append(r[rows] * (L / c.sigma))
+                E.append(J[rows] * (L / c.sigma) if jacobian else None)
+        fs = eq.force_scale
+        lam = z[n:Ne] * fs
+        for k, c in enumerate(meas.contacts):
+            cols = slice(n + 2 * k, n + 2 * k + 2)
+            if c.force is not None:                         # sensor reading, its held components
+                H = np.asarray(c.held, dtype=float)
+                e.append((lam[2 * k:2 * k + 2] - H.T @ np.asarray(c.force, dtype=float)) / c.force_sigma)
+                if jacobian:
+                    Ek = np.zeros((2, N))
+                    Ek[:, cols] = np.eye(2) * fs / c.force_sigma
+                    E.append(Ek)
+            e.append(lam[2 * k:2 * k + 2] / self.force_prior_sigma)   # weak prior
+            if jacobian:
+                Ek = np.zeros((2, N))
+                Ek[:, cols] = np.eye(2) * fs / self.force_prior_sigma
+                E.append(Ek)
+        if targets is not None:
+            pts = self.config.shape_knots(kin.joints[0], kin.tip_frame[0])
+            w = 1.0 / meas.shape_sigma
+            m_reg, Ereg = targets, []
+            i = Ne
+            if meas.shape_offset_sigma > 0:                 # m' = m + t
+                st = meas.shape_offset_sigma
+                m_reg = m_reg + z[i:i + 3] * st
+                Ereg.append((i, -np.eye(3)[None] * st))
+                i += 3
+            if meas.shape_rotation_sigma > 0:               # m' = m + ω × m: ∂(−ω × m)/∂ω = [m]×
+                sr = meas.shape_rotation_sigma
+                m_reg = m_reg + cross(np.broadcast_to(z[i:i + 3] * sr, targets.shape), targets)
+                Ereg.append((i, skew(targets) * sr))
+                i += 3
+            e.append(((pts[1:] - m_reg) * w).ravel())
+            if jacobian:                                    # ∂r_p/∂Θ_i = a_i × (r_p − r_i), distal points only
+                A, Q = kin.axes[0], kin.origins[0]
+                dP = cross(A[None, :, :], pts[:, None, :] - Q[None, :, :]) * self.moves[:, :, None]
+                Es = np.zeros((len(pts) - 1, 3, N))
+                Es[:, :, :n] = np.swapaxes(dP[1:], 1, 2) * (w * eq.col_scale[:n])
+                for c0, block in Ereg:
+                    Es[:, :, c0:c0 + 3] = block * w
+                E.append(Es.reshape(-1, N))
+            e.append(z[Ne:])                                # registration priors (whitened)
+            if jacobian:
+                E.append(np.eye(N)[Ne:])
+        g = np.concatenate(hard_r)
+        e = np.concatenate(e) if e else np.zeros(0)
+        if not jacobian:
+            return g, None, e, None, kin
+        return g, np.concatenate(hard_J), e, (np.concatenate(E) if E else np.zeros((0, N))), kin
+
+    def _targets(self, meas: Measurements):
+        if meas.tracked_shape is None:
+            return None
+        return sample_at_arc_lengths(meas.tracked_shape, self.arc)[1:]
+
+    def _cold_start(self, eq: Equilibrium, meas: Measurements) -> np.ndarray:
+        """Θ, λ of the equilibrium with every measured fixture held at its measured position (the
+        positions-only estimate), or under the magnetic load alone when none is measured."""
+        held = [f for f, c in zip(eq.loads.fixtures, meas.contacts) if c.position is not None]
+        ld = eq.loads
+        sol = solve(self.chain, Loads(ld.forces, ld.moments, ld.magnet, held, ld.point_forces), options=self.options)
+        n = self.chain.n_dof
+        z = np.zeros(eq.n_unknowns + self.n_registration(meas))
+        if not sol.converged[0]:
+            sol = solve(self.chain, Loads(ld.forces, ld.moments, ld.magnet, [], ld.point_forces), options=self.options)
+            if sol.converged[0]:
+                z[:n] = sol.theta[0]
+            return z
+        z[:n] = sol.theta[0]
+        j = 0
+        for k, c in enumerate(meas.contacts):
+            if c.position is not None:
+                z[n + 2 * k:n + 2 * k + 2] = sol.lambdas[0, 2 * j:2 * j + 2] / eq.force_scale
+                j += 1
+        return z
+
+    # -- the solve ---------------------------------------------------------------------------------
+    def estimate(self, meas: Measurements, warm: bool = True, covariance: bool = True) -> FusedEstimate:
+        """The MAP estimate for one frame; covariance=False skips the covariances (zeros), as
+        the calibration's inner solves do."""
+        t0 = time.perf_counter()
+        validate_measurements(meas, self.nc)
+        eq = self._equilibrium(meas)
+        targets = self._targets(meas)
+        if warm and self.z is not None and self.z.shape == (eq.n_unknowns + self.n_registration(meas),):
+            z = self.z.copy()
+        else:
+            z = self._cold_start(eq, meas)
+        z, g, G, e, E, kin, it, ok = self._sqp(eq, meas, z, targets)
+        if not ok and warm:                      # a bad warm start: once more from the cold start
+            z, g, G, e, E, kin, it2, ok = self._sqp(eq, meas, self._cold_start(eq, meas), targets)
+            it += it2
+        if ok:
+            self.z = z
+        self.last_residuals = e                  # whitened, at the returned point (calibration)
+        return self._result(eq, meas, z, g, G, e, E, kin, it, ok, time.perf_counter() - t0, covariance)
+
+    def _sqp(self, eq, meas, z, targets):
+        n = self.chain.n_dof
+        tol = self.options.tol
+        g, G, e, E, kin = self.residuals(eq, meas, z, targets)
+        ok = False
+        it = 0
+        for it in range(1, self.max_iter + 1):
+            m_hard, N = G.shape
+            K = np.zeros((N + m_hard, N + m_hard))
+            K[:N, :N] = E.T @ E
+            K[:N, N:] = G.T
+            K[N:, :N] = G
+            rhs = -np.concatenate([E.T @ e, g])
+            try:
+                sol = np.linalg.solve(K, rhs)
+            except np.linalg.LinAlgError:
+                sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+            dz, nu = sol[:N], sol[N:]
+            if not np.all(np.isfinite(dz)):
+                break
+            big = np.max(np.abs(dz[:n])) if n else 0.0
+            if big > self.options.max_step:
+                dz *= self.options.max_step / big
+            # backtracking on the L1 merit ½|e|² + ρ|g|₁ (ρ above the multipliers)
+            rho = 2.0 * (np.max(np.abs(nu)) if nu.size else 0.0) + 1.0
+            phi0 = 0.5 * e @ e + rho * np.sum(np.abs(g))
+            step = 1.0
+            for _ in range(self.options.line_search):
+                z1 = z + step * dz
+                g1, G1, e1, E1, kin1 = self.residuals(eq, meas, z1, targets)
+                phi1 = 0.5 * e1 @ e1 + rho * np.sum(np.abs(g1))
+                if np.isfinite(phi1) and phi1 <= phi0 + 1e-12 * abs(phi0):
+                    break
+                step *= 0.5
+            else:
+                break
+            z, g, G, e, E, kin = z1, g1, G1, e1, E1, kin1
+            small = step * np.max(np.abs(dz)) <= self.step_tol * (1.0 + np.max(np.abs(z)))
+            if np.max(np.abs(g), initial=0.0) <= tol and (small or step * np.max(np.abs(dz)) < 1e-7):
+                ok = True
+                break
+        return z, g, G, e, E, kin, it, ok
+
+    def _load_columns(self, eq: Equilibrium, meas: Measurements, x: np.ndarray, n_hard: int):
+        """Extra unknowns for the covariance only: the relative errors of the field and gradient
+        (one scale each, 1σ = field_sigma) and of the joint stiffnesses (1σ = stiffness_sigma), or
+        the calibration's parameters with their covariance (EI, |μ|, tilt, mass), as columns of the
+        hard rows (∂g/∂p from the one equilibrium sensitivity) with unit priors."""
+        cols = []
+        n = self.chain.n_dof
+        if meas.field_sigma > 0 and eq.loads.magnet is not None:
+            sens = EquilibriumSensitivity(self.chain, eq.loads, x[None])
+            dG = sens.d_actuation()[0][:n, :12]             # ∂g/∂(B, G) of the unscaled joint rows
+            p = np.concatenate([np.asarray(meas.field, float).ravel(), np.asarray(meas.gradient, float).ravel()])
+            for part in (slice(0, 3), slice(3, 12)):       # d g / d(scale of B), (scale of G)
+                c = np.zeros(n_hard)
+                c[:n] = (dG[:, part] @ p[part]) * eq.row_scale[:n] * meas.field_sigma
+                cols.append(c)
+        if meas.parameter_covariance is not None:           # the calibration's (ε_EI, |μ|, t_y, t_z, m)
+            dG = np.zeros((n_hard, 5))
+            dG[:n, 0] = x[:n]                               # K → (1 + ε) K: the scaled row gains ε Θ
+            if eq.loads.magnet is not None:
+                sens = EquilibriumSensitivity(self.chain, eq.loads, x[None])
+                dG[:n, 1:] = sens.d_magnet()[0][:n] * eq.row_scale[:n, None]
+            C = np.asarray(meas.parameter_covariance, dtype=float)
+            w, V = np.linalg.eigh(0.5 * (C + C.T))
+            cols += list((dG @ (V * np.sqrt(np.clip(w, 0.0, None)))).T)   # p = V √w u, u ~ N(0, I)
+        elif meas.stiffness_sigma > 0:                      # K → (1 + ε) K: scaled row Θ − τ/K gains ε τ/K = ε Θ
+            c = np.zeros(n_hard)
+            c[:n] = x[:n] * meas.stiffness_sigma
+            cols.append(c)
+        return np.stack(cols, axis=1) if cols else np.zeros((n_hard, 0))
+
+    def _result(self, eq, meas, z, g, G, e, E, kin, it, ok, dt, covariance: bool = True) -> FusedEstimate:
+        ch, n, nc = self.chain, self.chain.n_dof, self.nc
+        Ne = eq.n_unknowns
+        x = z[:Ne] * eq.col_scale
+        lam = x[n:]
+        forces = np.array([np.asarray(c.held, float) @ lam[2 * k:2 * k + 2] for k, c in enumerate(eq.loads.fixtures)]
+                          ).reshape(nc, 3)
+        # covariance on the equilibrium manifold: Σ_z = Z (Zᵀ EᵀE Z)⁻¹ Zᵀ, with the load
+        # uncertainties as extra unknowns p (unit priors) that move the hard rows
+        P = self._load_columns(eq, meas, x, G.shape[0]) if covariance else np.zeros((G.shape[0], 0))
+        npar = P.shape[1]
+        Ga = np.hstack([G, P])
+        Ea = np.block([[E, np.zeros((E.shape[0], npar))], [np.zeros((npar, E.shape[1])), np.eye(npar)]])
+        Na = len(z) + npar
+        Z = (null_space(Ga) if Ga.shape[0] else np.eye(Na)) if covariance else np.zeros((Na, 0))
+        if Z.shape[1]:
+            H = Z.T @ (Ea.T @ Ea) @ Z
+            Sz = (Z @ np.linalg.pinv(H, hermitian=True) @ Z.T)[:Ne, :Ne]
+        else:
+            Sz = np.zeros((Ne, Ne))
+        Sx = Sz * np.outer(eq.col_scale, eq.col_scale)
+        fcov = np.zeros((nc, 3, 3))
+        pcov = np.zeros((nc, 3, 3))
+        A, Q = kin.axes[0], kin.origins[0]
+        P = kin.load_points[0]
+        for k, c in enumerate(eq.loads.fixtures):
+            Hk = np.asarray(c.held, float)
+            cols = slice(n + 2 * k, n + 2 * k + 2)
+            fcov[k] = Hk @ Sx[cols, cols] @ Hk.T
+            Dk = ch.distal[:, k][:, None]                          # dofs that move P_k
+            dPk = cross(A, P[k][None, :] - Q) * Dk                  # (n, 3): ∂P_k/∂Θ_i
+            pcov[k] = dPk.T @ Sx[:n, :n] @ dPk
+        joints = kin.joints[0]
+        if ok:
+            Ps, Rs = shape_poses(self.config.shape_knots(joints, kin.tip_frame[0]), self.config.shape_points,
+                                 ch.base_rotation)
+        else:
+            Ps = np.full((self.config.shape_points, 3), np.nan)
+            Rs = np.full((self.config.shape_points, 3, 3), np.nan)
+        Fm, Mm = eq.loads.forces[-1:].copy(), eq.loads.moments[-1:].copy()
+        if eq.loads.magnet is not None:
+            _, Fmag, Mmag = eq.loads.magnet.wrench(kin.tip_frame)
+            Fm, Mm = Fm + Fmag, Mm + Mmag
+        cost = 0.5 * float(e @ e)
+        return FusedEstimate(contact_forces=forces, tip_position=self.config.tube_end(kin.tip[0], kin.tip_frame[0]),
+                             tip_rotation=kin.tip_frame[0],
+                             joint_positions=joints, shape_points=Ps, shape_frames=Rs, tip_force=Fm[0],
+                             tip_moment=Mm[0], converged=ok,
+                             residual=float(np.max(np.abs(g), initial=0.0)), iterations=it, solve_time=dt,
+                             message=f'fused MAP, cost {cost:.3g} over {e.size} residuals', theta=x[:n],
+                             force_covariance=fcov, contact_positions=P[:nc].copy(), position_covariance=pcov,
+                             cost=cost, n_measurements=int(e.size))

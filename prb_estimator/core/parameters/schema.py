@@ -1,0 +1,230 @@
+"""Declarative node parameters without ROS (in the spirit of generate_parameter_library).
+
+A :class:`NodeSchema` lists a node's :class:`Param` entries (name, type, unit, default, range or
+choices, fixed size, read-only, description) and its cross-parameter checks. From it come the
+node's declarations and runtime validation (prb_estimator.ros.nodes.common), the one loader of
+params files (prb_estimator.core.parameters.files), the generated config/*.yaml and README tables.
+
+Adding a parameter to a node is one ``Param(...)`` line in that node's schema module.
+"""
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+try:
+    from numpy import bool_ as np_bool
+except ImportError:  # pragma: no cover
+    np_bool = bool
+
+TYPES = ('bool', 'integer', 'double', 'string', 'bool[]', 'integer[]', 'double[]', 'string[]', 'number')
+# 'number': a double or a list of doubles (declared with dynamic typing), e.g. max_current
+
+
+class ParameterError(ValueError):
+    """A parameter value was refused; the message names the parameter and the reason."""
+
+
+def _type_of(default) -> str:
+    if isinstance(default, bool):
+        return 'bool'
+    if isinstance(default, int):
+        return 'integer'
+    if isinstance(default, float):
+        return 'double'
+    if isinstance(default, str):
+        return 'string'
+    if isinstance(default, (list, tuple)):
+        if not default:
+            return 'double[]'         # an empty list has no type of its own
+        return _type_of(default[0]) + '[]'
+    raise TypeError(f'no ROS parameter type for {default!r}')
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _is_list(v) -> bool:
+    """A list, tuple, array.array (rclpy's arrays) or 1-D numpy array."""
+    return not isinstance(v, (str, bytes, dict)) and hasattr(v, '__len__') and hasattr(v, '__iter__')
+
+
+def _yaml_number_hint(value) -> str:
+    """YAML 1.1 reads 3.5e8 (no dot, unsigned exponent) as a string: say so."""
+    try:
+        float(value) if isinstance(value, str) else None
+    except ValueError:
+        return ''
+    return (f'; YAML reads {value} as text: write a number with a dot and a signed exponent, e.g. 350.0e+6'
+            if isinstance(value, str) else '')
+
+
+@dataclass(frozen=True)
+class Param:
+    """One declared parameter. `range` is inclusive (lo, hi) and applies to every element of a
+    list; `choices` are the allowed values of a string; `size` is the fixed length of a list."""
+
+    name: str
+    default: Any
+    description: str
+    range: tuple | None = None
+    read_only: bool = False
+    unit: str = ''
+    choices: tuple = ()
+    size: int | None = None
+    type: str = ''
+
+    def __post_init__(self):
+        t = self.type or _type_of(self.default)
+        if t not in TYPES:
+            raise TypeError(f'{self.name}: unknown parameter type {t!r}')
+        object.__setattr__(self, 'type', t)
+        if isinstance(self.default, tuple):
+            object.__setattr__(self, 'default', list(self.default))
+        object.__setattr__(self, 'choices', tuple(self.choices))
+        self.check(self.default)       # a schema whose default it refuses is a bug
+
+    @property
+    def is_array(self) -> bool:
+        return self.type.endswith('[]')
+
+    def coerce(self, value):
+        """`value` in this parameter's type (integers are accepted for doubles, a tuple for a
+        list); ParameterError when it has another type."""
+        t = self.type
+        bad = ParameterError(f'parameter {self.name!r}: {value!r} is not of type {t} ({self.description})'
+                             + _yaml_number_hint(value))
+        if t == 'number':
+            if _is_number(value):
+                return float(value)
+            if _is_list(value) and len(value) and all(_is_number(v) for v in value):
+                return [float(v) for v in value]
+            raise bad
+        if t.endswith('[]'):
+            if not _is_list(value):
+                raise bad
+            return [self._scalar(t[:-2], v, bad) for v in value]
+        return self._scalar(t, value, bad)
+
+    @staticmethod
+    def _scalar(t: str, v, bad):
+        if t == 'bool' and isinstance(v, (bool, np_bool)):
+            return bool(v)
+        if t == 'integer' and isinstance(v, numbers.Integral) and not isinstance(v, bool):
+            return int(v)
+        if t == 'double' and _is_number(v):
+            return float(v)
+        if t == 'string' and isinstance(v, str):
+            return v
+        raise bad
+
+    def check(self, value):
+        """The coerced value after the type, size, range and choices checks (ParameterError)."""
+        v = self.coerce(value)
+        vals = v if isinstance(v, list) else [v]
+        if self.size is not None and isinstance(v, list) and len(v) != self.size:
+            raise ParameterError(f'parameter {self.name!r} needs {self.size} values, got {len(v)} ({self.description})')
+        for x in vals:
+            if isinstance(x, float) and not math.isfinite(x):
+                raise ParameterError(f'parameter {self.name!r}: {x} is not finite')
+            if self.range is not None and _is_number(x) and not (self.range[0] <= x <= self.range[1]):
+                raise ParameterError(f'parameter {self.name!r}: {x} is outside [{self.range[0]}, {self.range[1]}]'
+                                     f'{" " + self.unit if self.unit else ""} ({self.description})')
+            if self.choices and x not in self.choices:
+                raise ParameterError(f'parameter {self.name!r}: {x!r} is not one of '
+                                     f'{", ".join(repr(c) for c in self.choices)}')
+        return v
+
+
+Check = Callable[[dict], None]     # raises ValueError (or ParameterError) with the reason
+
+
+@dataclass
+class NodeSchema:
+    """A node's parameters and cross-parameter checks. `checks` see the whole value dict and
+    raise ValueError with a reason; `header` is the comment on top of the generated config
+    file, `config` its file name in config/ (None: no shipped file) and `shipped` the values that
+    file carries where they differ from the defaults; `logged` names the values whose origin
+    (file or override) the node logs at start-up."""
+
+    node: str
+    params: list
+    checks: list = field(default_factory=list)
+    header: str = ''
+    config: str | None = None
+    shipped: dict = field(default_factory=dict)
+    logged: tuple = ()
+
+    def __post_init__(self):
+        names = [p.name for p in self.params]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f'{self.node}: parameters declared twice: {dup}')
+        self._by_name = {p.name: p for p in self.params}
+        self.shipped = {k: self[k].check(v) for k, v in self.shipped.items()}
+        unknown = [n for n in self.logged if n not in self]
+        if unknown:
+            raise ValueError(f'{self.node}: logged names unknown parameters {unknown}')
+
+    def __getitem__(self, name: str) -> Param:
+        return self._by_name[name]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._by_name
+
+    def __iter__(self):
+        return iter(self.params)
+
+    @property
+    def names(self) -> list[str]:
+        return [p.name for p in self.params]
+
+    def defaults(self) -> dict:
+        return {p.name: (list(p.default) if isinstance(p.default, list) else p.default) for p in self.params}
+
+    def check_all(self, values: dict) -> dict:
+        """Every value checked, then the cross-parameter checks; returns the coerced dict."""
+        out = {}
+        for name, v in values.items():
+            out[name] = self[name].check(v) if name in self else v
+        self.cross_check(out)
+        return out
+
+    def cross_check(self, values: dict) -> None:
+        for chk in self.checks:
+            try:
+                chk(values)
+            except ParameterError:
+                raise
+            except ValueError as exc:
+                raise ParameterError(str(exc)) from exc
+
+    def apply(self, values: dict, changes: dict, allow_read_only: bool = False) -> dict:
+        """`values` with `changes` applied (the runtime rule of ``ros2 param set``): unknown
+        and read-only names are refused, each value is checked, then the cross checks run on
+        the result. Raises ParameterError; `values` is not modified."""
+        merged = dict(values)
+        for name, v in changes.items():
+            if name not in self:
+                raise ParameterError(f'{self.node} has no parameter {name!r}')
+            p = self[name]
+            if p.read_only and not allow_read_only:
+                raise ParameterError(f'parameter {name!r} is read-only: restart the node to change it')
+            merged[name] = p.check(v)
+        self.cross_check(merged)
+        return merged
+
+    def subset(self, names, read_only: bool | None = None) -> list:
+        """Copies of the named params (optionally all read-only), for a node that shares them."""
+        from dataclasses import replace
+        out = [self[n] for n in names]
+        return [replace(p, read_only=read_only) if read_only is not None else p for p in out]
+
+
+# The managed drivers' (prb_estimator.ros.nodes.managed) one lifecycle parameter.
+START_ACTIVE = Param('start_active', True, 'configure and activate at start (standalone and demo convenience); '
+                     'false: stay unconfigured until a lifecycle manager or `ros2 lifecycle set` brings the node '
+                     'up (recommended on a real rig)', read_only=True)

@@ -1,0 +1,13 @@
+"""Rosbag2 recording, offline replay and evaluation reports without a ROS install (rosbags).
+
+- :mod:`prb_estimator.core.bagfile.topics`: the interfaces.md topics and their types (DEFAULT_TOPICS).
+- :mod:`prb_estimator.ros.bag.record`: ``BagRecorder(node, out_path, topics=None, namespace='')``.
+- :mod:`prb_estimator.ros.bag.reader`: ``BagReader(path)`` → (topic, rclpy message, log_time_ns).
+- :mod:`prb_estimator.ros.bag.replay`: ``replay(in_bag, out_bag, values) -> ReplayStats``.
+- :mod:`prb_estimator.ros.bag.report`: ``report(bag_path, out_dir) -> Report``.
+
+The submodules are imported on first use (``from prb_estimator.ros.bag import replay`` works).
+"""
+from prb_estimator.core.bagfile.errors import BagError, TruncatedBagError
+
+__all__ = ['BagError', 'TruncatedBagError']

@@ -1,0 +1,189 @@
+"""Record topics of a live graph into a rosbag2 bag (mcap, with message definitions) without a
+ROS install: raw (CDR) subscriptions on a node the caller spins, written by rosbags.
+
+Like `ros2 bag record`, a topic is subscribed once a publisher of it is discovered, with a QoS
+adapted to the publishers' offers (reliable only if all offer reliable, transient local only if
+all offer it, so a latched `constraints` is caught however late the recorder starts), and the
+publishers' offered QoS is stored so that `ros2 bag play` republishes with it. Log time = the
+middleware's receive time of each message (the node clock under simulated time), so a busy
+executor does not reorder the topics. The open chunk is flushed every `flush_period` s so that a
+recording that is killed loses at most that much (BagReader salvages the rest).
+"""
+from __future__ import annotations
+
+import functools
+import threading
+
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from prb_estimator.core.bagfile.errors import BagError
+from prb_estimator.ros.bag.reader import msg_class
+from prb_estimator.core.bagfile.topics import DEFAULT_TOPICS, TopicSpec, default_topics, match, normalize_namespace, resolve
+from prb_estimator.ros.bag.writer import BagWriter, qos_from_profile
+
+
+def _specs(topics, images: bool, markers: bool) -> list[TopicSpec]:
+    """TopicSpecs from None (the interfaces.md default), names, (name, type) pairs or specs. A
+    bare name takes its type from DEFAULT_TOPICS when listed there, else from the graph."""
+    if topics is None:
+        return default_topics(images=images, markers=markers)
+    known = {t.name: t for t in DEFAULT_TOPICS}
+    out = []
+    for t in topics:
+        if isinstance(t, TopicSpec):
+            out.append(t)
+        elif isinstance(t, (tuple, list)):
+            out.append(TopicSpec(str(t[0]), str(t[1])))
+        else:
+            name = str(t)
+            out.append(known.get(name) or known.get(name.lstrip('/')) or TopicSpec(name, ''))
+    return out
+
+
+class BagRecorder:
+    """Records into `out_path` (a new bag directory) on `node` (spun by the caller).
+
+    `topics`: None for the interfaces.md topics (camera images with images=True, markers with
+    markers=True), or a list of names (relative ones resolved in `namespace`; ``{i}`` matches
+    any index), (name, type) pairs or TopicSpecs. Call :meth:`close` to finish the bag.
+    """
+
+    def __init__(self, node, out_path, topics=None, namespace: str = '', *, images: bool = False,
+                 markers: bool = False, storage: str = 'mcap', depth: int = 100, discovery_period: float = 0.25,
+                 flush_period: float = 1.0, custom_data: dict | None = None, compression: str = 'none',
+                 on_written=None):
+        self.node = node
+        self.on_written = on_written          # called (topic, bytes) after each message is written
+        self._clock = node.get_clock()
+        self.namespace = normalize_namespace(namespace)
+        self.specs = _specs(topics, images, markers)
+        self.depth = int(depth)
+        self.writer = BagWriter(out_path, storage=storage, custom_data=custom_data, compression=compression)
+        self.path = self.writer.path
+        self._subs: dict[str, object] = {}
+        self._relax: set[str] = set()      # topics to resubscribe best effort / volatile
+        self._warned: set[str] = set()
+        self._lock = threading.Lock()
+        self.closed = False
+        self._timers = [node.create_timer(discovery_period, self.discover)]
+        if flush_period:
+            self._timers.append(node.create_timer(flush_period, self.writer.flush))
+        self.discover()
+
+    # -- discovery ---------------------------------------------------------------------------------
+    def _spec_for(self, topic: str) -> TopicSpec | None:
+        for s in self.specs:
+            if match(s.name, topic, self.namespace) is not None:
+                return s
+        return None
+
+    def _warn(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.node.get_logger().warn(text)
+
+    def discover(self) -> None:
+        """Subscribe to every wanted topic that has a publisher now (called periodically)."""
+        if self.closed:
+            return
+        for topic, types in self.node.get_topic_names_and_types():
+            spec = self._spec_for(topic)
+            if spec is None or (topic in self._subs and topic not in self._relax):
+                continue
+            msgtype = spec.type or types[0]
+            if msgtype not in types:
+                self._warn(topic, f'{topic} has type {types}, expected {msgtype}: not recorded')
+                continue
+            cls = msg_class(msgtype)
+            if cls is None:
+                self._warn(topic, f'{topic}: type {msgtype} cannot be imported here: not recorded')
+                continue
+            infos = [i for i in self.node.get_publishers_info_by_topic(topic) if i.topic_type == msgtype]
+            if not infos:
+                continue                   # only subscribers so far
+            with self._lock:
+                self._subscribe(topic, msgtype, cls, infos)
+
+    def _subscribe(self, topic, msgtype, cls, infos) -> None:
+        relax = topic in self._relax
+        if relax:
+            self.node.destroy_subscription(self._subs.pop(topic))
+            self._relax.discard(topic)
+        offers = [i.qos_profile for i in infos]
+        if not self.writer.has(topic):
+            try:
+                self.writer.add_topic(topic, msgtype, [qos_from_profile(q) for q in offers])
+            except BagError as exc:
+                self._warn(topic, f'{exc}: not recorded')
+                return
+        reliable = not relax and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offers)
+        latched = not relax and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offers)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.depth,
+                         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+        events = SubscriptionEventCallbacks(incompatible_qos=functools.partial(self._incompatible, topic))
+        self._subs[topic] = self.node.create_subscription(cls, topic, functools.partial(self._on_message, topic),
+                                                          qos, event_callbacks=events, raw=True)
+
+    def _incompatible(self, topic, _event) -> None:
+        """A publisher appeared whose QoS does not match ours: resubscribe best effort/volatile."""
+        self._warn(f'qos:{topic}', f'{topic}: a publisher with an incompatible QoS appeared; '
+                                   'resubscribing best effort / volatile')
+        self._relax.add(topic)
+
+    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+        """Log time = when the middleware received the message (not when the executor got to the
+        callback: a backlog would reorder topics); the node clock under simulated time."""
+        t = info.get('received_timestamp') if isinstance(info, dict) else None
+        sent = info.get('source_timestamp') if isinstance(info, dict) else None
+        if not t or self._clock.ros_time_is_active:
+            t, sent = self._clock.now().nanoseconds, None
+        self.writer.write(topic, data, t, publish_ns=sent)
+        if self.on_written is not None:
+            self.on_written(topic, data)
+
+    # -- state -------------------------------------------------------------------------------------
+    @property
+    def topics(self) -> list[str]:
+        """Topics subscribed so far."""
+        return sorted(self._subs)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return dict(self.writer.counts)
+
+    def recording(self, names) -> bool:
+        """True when every one of `names` (resolved in the namespace) is subscribed."""
+        return all(resolve(n, self.namespace) in self._subs for n in names)
+
+    def close(self, destroy_entities: bool = False) -> None:
+        """Stop recording and finish the bag (metadata.yaml, MCAP summary). Idempotent.
+
+        Messages arriving after this are dropped. The subscriptions and timers stay on the node
+        (they go with it) unless destroy_entities=True: destroying them while another thread
+        spins the node races in rclpy ("destruction was requested"), so only ask for it when
+        nothing spins the node concurrently."""
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
+            if destroy_entities:
+                for t in self._timers:
+                    self.node.destroy_timer(t)
+                for sub in self._subs.values():
+                    self.node.destroy_subscription(sub)
+        self.writer.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def summary(self) -> str:
+        c = self.counts
+        lines = [f'{self.path}: {sum(c.values())} message(s), {self.writer.bytes / 1e6:.2f} MB on {len(c)} topic(s)']
+        lines += [f'  {t:40s} {n:8d}' for t, n in sorted(c.items())]
+        return '\n'.join(lines)

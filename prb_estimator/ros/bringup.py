@@ -1,0 +1,242 @@
+"""A small pure-Python bringup (there is no ros2 launch in the wheel-based install): start nodes
+as separate processes with a loopback-only DDS environment and stop them all cleanly."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+
+def ros_env(domain_id: int, base: dict | None = None) -> dict:
+    """Environment for an rclpy process: DDS on loopback only, its own domain (0–101)."""
+    if not 0 <= int(domain_id) <= 101:
+        raise ValueError(f'ROS_DOMAIN_ID must be in 0..101, got {domain_id}')
+    env = dict(os.environ if base is None else base)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_DOMAIN_ID'] = str(int(domain_id))
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    root = str(Path(__file__).resolve().parents[2])
+    env['PYTHONPATH'] = root + (os.pathsep + env['PYTHONPATH'] if env.get('PYTHONPATH') else '')
+    return env
+
+
+class Bringup:
+    """Context manager owning a set of node processes (each in its own process group)."""
+
+    def __init__(self, domain_id: int, log_dir: str | os.PathLike | None = None):
+        self.env = ros_env(domain_id)
+        self._tmp = tempfile.TemporaryDirectory(prefix='prb_bringup_')
+        self.log_dir = Path(log_dir) if log_dir else Path(self._tmp.name)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._logs = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+        return False
+
+    def start(self, name: str, module: str, *, namespace: str | None = None, params: dict | None = None,
+              params_file: str | os.PathLike | None = None, remaps: dict | None = None,
+              extra_args: list | None = None, source_root: str | os.PathLike | None = None) -> subprocess.Popen:
+        """Run ``python -m module --ros-args ...`` as node `name`. `params` (a dict) is written
+        to a params file for that node name and applied after `params_file`. `source_root`: a
+        checkout of this project (e.g. a git worktree of another commit) to run the module from
+        instead of this one."""
+        cmd = [sys.executable, '-m', module] + list(extra_args or []) + ['--ros-args', '-r', f'__node:={name}']
+        if namespace:
+            cmd += ['-r', f'__ns:=/{namespace.strip("/")}']
+        for src, dst in (remaps or {}).items():
+            cmd += ['-r', f'{src}:={dst}']
+        if params_file:
+            cmd += ['--params-file', str(params_file)]
+        if params:
+            f = self.log_dir / f'{(namespace or "").strip("/").replace("/", "_")}_{name}_params.yaml'
+            f.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
+            cmd += ['--params-file', str(f)]
+        key = f'{namespace}/{name}' if namespace else name
+        log = open(self.log_dir / f'{key.replace("/", "_")}.log', 'wb')
+        self._logs.append(log)
+        env, cwd = self.env, None
+        if source_root is not None:         # `-m` looks in the working directory first
+            cwd = str(Path(source_root).resolve())
+            env = {**self.env, 'PYTHONPATH': cwd + os.pathsep + self.env['PYTHONPATH']}
+        proc = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        self.procs[key] = proc
+        return proc
+
+    def start_node(self, spec) -> subprocess.Popen:
+        """Start one node of a lab graph (prb_estimator.lab.graph.NodeSpec): its config file,
+        then its parameters, its namespace and remappings."""
+        return self.start(spec.name, spec.module, namespace=spec.namespace or None, params=spec.params or None,
+                          params_file=spec.config, remaps=spec.remaps or None)
+
+    def log_text(self, key: str) -> str:
+        p = self.log_dir / f'{key.replace("/", "_")}.log'
+        return p.read_text(errors='replace') if p.exists() else ''
+
+    def dead(self) -> dict[str, int]:
+        """Processes that have exited, with their return codes."""
+        return {k: p.returncode for k, p in self.procs.items() if p.poll() is not None}
+
+    def stop(self, timeout: float = 5.0) -> dict[str, int]:
+        """SIGINT every process group, then SIGTERM, then SIGKILL; returns exit codes."""
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            alive = [p for p in self.procs.values() if p.poll() is None]
+            if not alive:
+                break
+            for p in alive:
+                try:
+                    os.killpg(p.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait
+            for p in alive:
+                try:
+                    p.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+        codes = {k: p.returncode for k, p in self.procs.items()}
+        for log in self._logs:
+            log.close()
+        self._logs.clear()
+        return codes
+
+
+# Fast DDS drops a service response when the server has not yet matched the client's response
+# reader (rmw_fastrtps waits 100 ms for it: "failed to send response (timeout): client will not
+# receive response"); on a loaded machine discovery takes longer, so a first call can go unanswered
+# although the server handled it. The conductors therefore never wait on one answer alone.
+ANSWER_WAIT = 5.0       # s without an answer before a call is given up as lost (longer than any
+                        # of our services takes: a tare averages 1 s, a GSV-8 connect ~3 s)
+
+
+def _answered(fut, seconds: float) -> bool:
+    end = time.monotonic() + max(0.0, seconds)
+    while not fut.done() and time.monotonic() < end:
+        time.sleep(0.01)
+    return fut.done()
+
+
+def call_service(client, request, timeout: float = 10.0, attempt: float = ANSWER_WAIT, wait=_answered):
+    """The response of an idempotent service (tare, enable, get_parameters), the request sent again
+    when no answer came within `attempt` s (a lost response, above); RuntimeError when the service
+    is not there or nothing answers within `timeout` s. `wait(future, seconds)` → answered: by
+    default a sleep while another thread spins the client's node; a caller that spins its node
+    itself passes its own spin."""
+    if not client.wait_for_service(timeout_sec=timeout):
+        raise RuntimeError(f'service {client.srv_name} is not available')
+    deadline = time.monotonic() + timeout
+    while True:
+        fut = client.call_async(request)
+        if wait(fut, min(attempt, deadline - time.monotonic())):
+            return fut.result()
+        client.remove_pending_request(fut)
+        if time.monotonic() >= deadline:
+            raise RuntimeError(f'service {client.srv_name} did not answer within {timeout:g} s')
+
+
+class LifecycleClient:
+    """The standard lifecycle services of one managed node (`<node>/change_state`,
+    `<node>/get_state`), as `ros2 lifecycle set` / `get` use them, on an rclpy node of the
+    caller's, who spins it. Transitions by label: configure, activate, deactivate, cleanup,
+    shutdown."""
+
+    TRANSITIONS = ('configure', 'activate', 'deactivate', 'cleanup', 'shutdown')
+    # the primary state each transition starts from and the one it reaches when it succeeds
+    START = {'configure': 'unconfigured', 'activate': 'inactive', 'deactivate': 'active', 'cleanup': 'inactive'}
+    GOAL = {'configure': 'inactive', 'activate': 'active', 'deactivate': 'inactive', 'cleanup': 'unconfigured',
+            'shutdown': 'finalized'}
+    PRIMARY = ('unconfigured', 'inactive', 'active')        # shutdown starts from any of these
+    TRANSITIONING = ('configuring', 'cleaningup', 'activating', 'deactivating', 'shuttingdown', 'errorprocessing')
+
+    def __init__(self, node, fqn: str):
+        from lifecycle_msgs.srv import ChangeState, GetState
+        self.fqn = '/' + fqn.strip('/')
+        self._types = ChangeState, GetState
+        self._change = node.create_client(ChangeState, f'{self.fqn}/change_state')
+        self._get = node.create_client(GetState, f'{self.fqn}/get_state')
+
+    def ready(self) -> bool:
+        return self._change.service_is_ready() and self._get.service_is_ready()
+
+    def change_state(self, transition: str):
+        """Future of ChangeState.Response (its `success` is False when the transition failed:
+        the reason is in the node's log and /diagnostics)."""
+        if transition not in self.TRANSITIONS:
+            raise ValueError(f'unknown transition {transition!r}: one of {", ".join(self.TRANSITIONS)}')
+        req = self._types[0].Request()
+        req.transition.label = transition
+        return self._change.call_async(req)
+
+    def get_state(self):
+        """Future of GetState.Response (`current_state.label`: unconfigured, inactive, active, finalized)."""
+        return self._get.call_async(self._types[1].Request())
+
+    def forget(self, fut) -> None:
+        """Drop a call given up as lost (its answer, should it come, is ignored)."""
+        self._change.remove_pending_request(fut)
+        self._get.remove_pending_request(fut)
+
+    def _state(self, attempt: float, wait=_answered) -> str | None:
+        st = self.get_state()
+        if wait(st, attempt):
+            return st.result().current_state.label
+        self.forget(st)
+        return None
+
+    def transition(self, transition: str, timeout: float = 30.0, attempt: float = ANSWER_WAIT,
+                   wait=_answered) -> None:
+        """Carry out `transition` and return once the node has made it, also when its answer is lost:
+        then the node's state tells (the goal state: made; still the start state: the request was
+        lost, sent again; a transition state: asked again). RuntimeError when the node refuses it
+        or no answer comes within `timeout` s. `wait`: as for :func:`call_service`."""
+        starts = (self.START[transition],) if transition in self.START else self.PRIMARY
+        deadline = time.monotonic() + timeout
+        send = True
+        while time.monotonic() < deadline:
+            if send:
+                fut = self.change_state(transition)
+                if wait(fut, min(attempt, deadline - time.monotonic())):
+                    if fut.result().success or self._state(attempt, wait) == self.GOAL[transition]:
+                        return          # (refused as a repeat of a request whose answer was lost)
+                    raise RuntimeError(f'{self.fqn}: {transition} failed (see its log and /diagnostics)')
+                self.forget(fut)
+            label = self._state(min(attempt, deadline - time.monotonic()), wait)
+            if label is None:
+                send = False
+                continue
+            if label == self.GOAL[transition]:
+                return
+            if label not in starts and label not in self.TRANSITIONING:
+                raise RuntimeError(f'{self.fqn}: {transition} failed: the node is {label} '
+                                   '(see its log and /diagnostics)')
+            send = label in starts
+        raise RuntimeError(f'{self.fqn}: {transition} got no answer within {timeout:g} s')
+
+
+def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
+    """Configure, then activate, every managed driver of a lab graph (NodeSpec.managed) through
+    its lifecycle services, in graph order, with `node` spun by another thread (the demo's and
+    the closed loop's conductors). Raises RuntimeError naming the node and the transition that
+    failed."""
+    for spec in graph:
+        if not spec.managed:
+            continue
+        client = LifecycleClient(node, spec.key)
+        deadline = time.monotonic() + timeout
+        while not client.ready():
+            if time.monotonic() > deadline:
+                raise RuntimeError(f'{client.fqn}: lifecycle services not available within {timeout:g} s')
+            time.sleep(0.05)
+        for transition in ('configure', 'activate'):
+            client.transition(transition, timeout)

@@ -1,0 +1,212 @@
+"""estimator_node: field and constraint topics → PRB shape and contact wrenches (interfaces.md).
+
+A thin adapter over :class:`prb_estimator.core.estimation.session.EstimatorSession` (which owns frames,
+staleness, rejection rules, mode and reconfiguration): messages go in through
+msg_adapters.estimate.FEED, as in `prb bag replay`. One estimate per field message, made in the
+field's own callback on the executor's thread; the field subscription keeps one message
+(KEEP_LAST 1), so a field that arrives while an estimate runs replaces any older one still
+waiting: the next estimate is always for the newest field and no queue builds up, with no second
+thread to wake per field.
+"""
+from __future__ import annotations
+
+import time
+
+from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped
+from nav_msgs.msg import Path
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from sensor_msgs.msg import MagneticField
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import MarkerArray
+
+from msg_adapters.estimate import FEED, MARKERS_TOPIC, EstimateMessages, contact_topic, covariance_topic, feed_field_cdr
+from prb_estimator.core.diagnostics import OK, STALE, WARN, RateMeter, RejectionLog, Stats
+from prb_estimator.ros.nodes.common import (ESTIMATOR_EXECUTOR, DiagnosticsPublisher, ParameterError,
+                                        declare_schema, merge_parameter_changes, run_node, watch_qos)
+from prb_estimator.core.parameters.estimator_node import NOT_MODEL, SCHEMA
+from prb_estimator.core.estimation.session import EstimatorSession, Rejection, settings_from_values
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# the newest field only: a field arriving during an estimate replaces the one still waiting
+FIELD_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+                       history=HistoryPolicy.KEEP_LAST)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     history=HistoryPolicy.KEEP_LAST)
+
+PARAMS = SCHEMA.params
+REJECTION_HOLD = 5.0      # s a rejection keeps the summary at its level after the newest one of its reason
+MODEL_KEYS = set(SCHEMA.names) - NOT_MODEL
+
+
+class EstimatorNode(Node):
+    def __init__(self):
+        super().__init__('estimator_node')
+        watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
+        self.values = declare_schema(self, SCHEMA)
+        self.session = EstimatorSession(self._settings(self.values))
+        self.messages = EstimateMessages(self._marker_period(self.values))
+        self.rejections = RejectionLog(hold=REJECTION_HOLD, log_period=2.0)   # every reason shown, logged apart
+        self.rate = RateMeter(5.0)
+        self.solve_ms = Stats()
+        self.last_residual, self.last_iterations = float('nan'), 0
+        self.pub_tip_wrench = self.create_publisher(WrenchStamped, 'prb/tip_wrench', RELIABLE)
+        self.pub_tip_pose = self.create_publisher(PoseStamped, 'prb/tip_pose', RELIABLE)
+        self.pub_shape = self.create_publisher(Path, 'prb/shape', RELIABLE)
+        self.pub_markers = self.create_publisher(MarkerArray, 'prb/markers', RELIABLE)
+        self.pub_contacts = []
+        self.pub_covariances = []
+        self._pubs_by_topic = {}
+        self.last_cost = None
+        self._ensure_contact_publishers(len(self.session.config.contact_arc_lengths))
+        # the field arrives at up to 1 kHz: taken as its bytes and read in place (no message object),
+        # estimated in this callback; the subscription keeps the newest field only (FIELD_QOS)
+        self.create_subscription(MagneticField, 'field', self.on_field, FIELD_QOS, raw=True)
+        self.create_subscription(Float64MultiArray, 'field_gradient', self._feeder('field_gradient'),
+                                 qos_profile_sensor_data)
+        self.create_subscription(PoseArray, 'constraints', self._feeder('constraints'), LATCHED)
+        if self.session.mode.uses_tracked_shape:
+            self.create_subscription(Path, 'tracker/shape', self._feeder('tracker/shape'), RELIABLE)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.diag = DiagnosticsPublisher(self, 'prb_estimator', self.values['diagnostics_period'])
+        self.diag.add('estimator', self.diagnose)
+        self.get_logger().info(f'PRB estimator ready: L = {self.values["length"]} m, '
+                               f'contacts at {list(self.values["contact_arc_lengths"])} m')
+
+    # -- configuration -----------------------------------------------------------------------------
+    @staticmethod
+    def _marker_period(values) -> float:
+        rate = float(values['marker_rate'])
+        return 1.0 / rate if rate > 0 else 0.0
+
+    @staticmethod
+    def _settings(values):
+        try:
+            return settings_from_values(values)
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from exc
+
+    def on_set_parameters(self, params) -> SetParametersResult:
+        """Every model parameter applies live (the session swaps models between two estimates and
+        the warm start restarts); a value that makes no valid model is refused with the reason."""
+        values, why = merge_parameter_changes(self.values, params, SCHEMA)
+        if values is None:
+            return SetParametersResult(successful=False, reason=why)
+        try:
+            settings = self._settings(values)
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        if any(prm.name in MODEL_KEYS for prm in params) or settings.tracked_shape_timeout != \
+                self.session.settings.tracked_shape_timeout:
+            self.session.reconfigure(settings)
+        self.values = values
+        self.messages.marker_period_ns = int(round(self._marker_period(values) * 1e9))
+        return SetParametersResult(successful=True)
+
+    def _ensure_contact_publishers(self, n: int) -> None:
+        while len(self.pub_contacts) < n:
+            i = len(self.pub_contacts) + 1
+            self.pub_contacts.append(self.create_publisher(WrenchStamped, contact_topic(i), RELIABLE))
+            if self.values['mode'] == 'fused':
+                self.pub_covariances.append(self.create_publisher(Float64MultiArray, covariance_topic(i), RELIABLE))
+
+    # -- inputs ------------------------------------------------------------------------------------
+    def _now(self) -> float:
+        return time.monotonic()
+
+    def on_field(self, raw: bytes) -> None:
+        """One estimate for this field (the newest: FIELD_QOS); an unexpected error is reported as a
+        solver failure on /diagnostics and the node goes on with the next field."""
+        try:
+            self._process(raw, self._now())
+        except Exception as exc:        # noqa: BLE001 (never let one field end the node)
+            self._log_rejection(self.session.solver_failed(f'estimate failed: {type(exc).__name__}: {exc}'))
+
+    def _feeder(self, name: str):
+        feed = FEED[name]
+
+        def callback(msg) -> None:
+            self._log_rejection(feed(self.session, msg, self._now()))
+        return callback
+
+    def _log_rejection(self, rej: Rejection | None) -> None:
+        if rej is not None:
+            line = self.rejections.record(rej.code, rej.text, rej.level, self._now())
+            if line is not None:
+                self.get_logger().warn(line)
+
+    # -- the solve ---------------------------------------------------------------------------------
+    def _process(self, raw: bytes, received: float) -> None:
+        """One estimate for a field: its serialized bytes and when it was received."""
+        res = feed_field_cdr(self.session, raw, received)
+        est = res.estimate
+        if est is not None:
+            self.solve_ms.add(est.solve_time * 1e3)
+            self.last_residual, self.last_iterations = est.residual, est.iterations
+            self.last_cost = getattr(est, 'cost', None)
+        if isinstance(res, Rejection):
+            self._log_rejection(res)
+            return
+        self._ensure_contact_publishers(len(est.contact_forces))
+        self.rate.tick(self._now())
+        self._publish(res)
+        self.session.prepare_next()         # off the next field's path: done while no field waits
+
+    def _publish(self, result) -> None:
+        """Every output of the estimate as serialized bytes (EstimateMessages), each published raw
+        as soon as it is built; the markers last, only with a subscriber and at most at marker_rate."""
+        pubs = self._pubs_by_topic
+        if len(pubs) != len(self.pub_contacts) + len(self.pub_covariances) + 4:
+            pubs = self._pubs_by_topic = dict(zip((contact_topic(k + 1) for k in range(len(self.pub_contacts))),
+                                               self.pub_contacts))
+            pubs.update(zip((covariance_topic(k + 1) for k in range(len(self.pub_covariances))), self.pub_covariances))
+            pubs.update({'prb/tip_wrench': self.pub_tip_wrench, 'prb/tip_pose': self.pub_tip_pose,
+                         'prb/shape': self.pub_shape, MARKERS_TOPIC: self.pub_markers})
+        for topic, data in self.messages.each_serialized(result, self.values['marker_force_scale'],
+                                                         markers_too=self.pub_markers.get_subscription_count() > 0):
+            pubs[topic].publish(data)
+
+    # -- diagnostics -------------------------------------------------------------------------------
+    def diagnose(self, st) -> None:
+        now, ses, c = self._now(), self.session, self.session.counters
+        ages = ses.ages(now)
+        for k, a in ages.items():
+            st.add(f'{k.replace("tracker/shape", "tracked_shape")}_age_s', 'never' if a == float('inf') else f'{a:.3f}')
+        st.add('estimates', c.estimates)
+        st.add('not_converged', c.not_converged)
+        st.add('rejected_inputs', c.rejected_inputs)
+        for k, v in c.accepted.items():                    # what a test (or an operator) can wait for
+            st.add(f'accepted.{k.replace("tracker/shape", "tracked_shape")}', v)
+        st.add('rate_hz', self.rate.rate(now))
+        st.add('solve_time_ms_last', self.solve_ms.last)
+        st.add('solve_time_ms_mean', self.solve_ms.mean())
+        st.add('solve_time_ms_max', self.solve_ms.max())
+        st.add('iterations', self.last_iterations)
+        st.add('residual', self.last_residual)
+        if self.last_cost is not None:
+            st.add('fused_cost', self.last_cost)            # ½Σe²: ~ half the number of measurements
+        st.summary(OK, 'estimating')
+        ok, why = ses.ready()
+        if not ok:
+            st.merge_summary(WARN, why)
+        if ages['field'] == float('inf'):
+            st.merge_summary(STALE if ok else WARN, 'no field received yet')
+        elif ages['field'] > self.values['field_timeout']:
+            st.merge_summary(WARN, f'field is stale ({ages["field"]:.2f} s old)')
+        standing = list(ses.standing.values())      # inputs refused and not replaced by a good one
+        for rej in standing:
+            st.merge_summary(rej.level, rej.text)
+        self.rejections.report(st, now, shown={r.code for r in standing})   # every reason within the hold
+        problem = ses.problem
+        if problem is not None:
+            st.add('last_rejection', problem.code)
+
+
+def main(args=None) -> int:
+    return run_node(EstimatorNode, args, default_executor=ESTIMATOR_EXECUTOR)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

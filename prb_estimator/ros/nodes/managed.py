@@ -1,0 +1,183 @@
+"""Managed (lifecycle) driver nodes: the state machine of ROS 2 managed nodes (REP 2001 style:
+unconfigured → inactive → active and back, shutdown from any state, on_error to a safe state) for
+the hardware drivers, with rclpy.lifecycle's standard services `<node>/change_state`,
+`<node>/get_state`, `<node>/get_available_states`, `<node>/get_available_transitions` and the
+`<node>/transition_event` topic.
+
+A driver subclasses :class:`ManagedDriver` and fills in five steps, each with no rclpy
+lifecycle details:
+
+- ``configure_device()``: load and validate the model, open the port. Raise
+  :class:`ConfigureError` (or ValueError / OSError) with the reason: the transition fails, the
+  node returns to unconfigured, the reason is logged and shown on /diagnostics; the node stays up.
+- ``activate_device()`` / ``deactivate_device()``: start and stop streaming or commanding
+  (deactivate of the coils publishes zero currents first).
+- ``cleanup_device()``: release what configure took (close the port).
+- ``make_safe()``: called on shutdown from any state, on error and before the process exits:
+  leave the hardware safe (zero currents, port closed). Must be idempotent.
+
+Parameters are declared in the constructor (so they can be read and set in every state) from the
+node's schema, which must have ``start_active``: true brings the node up to active at start (the
+standalone convenience), false leaves it unconfigured for a lifecycle manager (recommended on a
+real rig). ``lifecycle_summary(st)`` puts the lifecycle state into a diagnostics status.
+"""
+from __future__ import annotations
+
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+
+from prb_estimator.core.diagnostics import ERROR, OK, WARN
+from prb_estimator.ros.nodes.common import declare_schema, watch_qos
+
+UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED = 'unconfigured', 'inactive', 'active', 'finalized'
+
+
+class ConfigureError(Exception):
+    """configure could not load the model or open the device; the message is the reason."""
+
+
+class ManagedDriver(LifecycleNode):
+    """Lifecycle glue shared by coil_field_node, k3d40_node and stereo_tracker_node."""
+
+    def __init__(self, node_name: str, schema, **kw):
+        super().__init__(node_name, **kw)
+        watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
+        self.values = declare_schema(self, schema)
+        self.lifecycle = UNCONFIGURED
+        self.lifecycle_failure = ''          # reason of the last failed transition ('' = none)
+        self._error_pending = ''             # fail_active's reason, until on_error has run
+
+    # ------------------------------------------------------------------ the steps a driver fills in
+    def configure_device(self) -> None:
+        pass
+
+    def activate_device(self) -> None:
+        pass
+
+    def deactivate_device(self) -> None:
+        pass
+
+    def cleanup_device(self) -> None:
+        pass
+
+    def make_safe(self) -> None:
+        pass
+
+    # ------------------------------------------------------------------ start-up and exit
+    def bring_up(self) -> None:
+        """End of the constructor: configure and activate when ``start_active`` is set."""
+        if self.values.get('start_active', True):
+            if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+                self.trigger_activate()
+
+    def before_exit(self) -> None:
+        """run_node's last call before the node is destroyed: the shutdown transition (safe from
+        any state) or, once finalized, make_safe again."""
+        if self.lifecycle != FINALIZED:
+            try:
+                self.trigger_shutdown()
+            except Exception:  # noqa: BLE001 - e.g. a transition in progress; be safe regardless
+                pass
+        self.make_safe()
+
+    @property
+    def active(self) -> bool:
+        return self.lifecycle == ACTIVE
+
+    def lifecycle_summary(self, st) -> bool:
+        """Add the lifecycle state to a diagnostics status and set its summary when the node is not
+        active (ERROR with the reason after a failed configure). Returns True when active, so the
+        caller goes on with its own summary."""
+        st.add('lifecycle_state', self.lifecycle)
+        if self.lifecycle_failure:
+            st.add('lifecycle_failure', self.lifecycle_failure)
+        if self.lifecycle == ACTIVE:
+            return True
+        if self.lifecycle == UNCONFIGURED and self.lifecycle_failure:
+            st.summary(ERROR, f'unconfigured: {self.lifecycle_failure}')
+        elif self.lifecycle == UNCONFIGURED:
+            st.summary(OK, 'unconfigured (waiting for the configure transition)')
+        elif self.lifecycle == INACTIVE:
+            st.summary(OK, 'inactive (configured; waiting for the activate transition)')
+        else:
+            st.summary(WARN, f'{self.lifecycle}')
+        return False
+
+    # ------------------------------------------------------------------ rclpy's transition callbacks
+    def _fail(self, transition: str, exc: Exception) -> None:
+        self.lifecycle_failure = f'{transition} failed: {exc}'
+        self.get_logger().error(self.lifecycle_failure)
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self.configure_device()
+        except (ConfigureError, ValueError, OSError) as exc:
+            self._fail('configure', exc)
+            try:
+                self.cleanup_device()          # release whatever was taken before the failure
+            except Exception:  # noqa: BLE001
+                pass
+            return TransitionCallbackReturn.FAILURE
+        self.lifecycle, self.lifecycle_failure = INACTIVE, ''
+        self.get_logger().info('configured (inactive)')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self.activate_device()
+        except (ConfigureError, ValueError, OSError) as exc:
+            self._fail('activate', exc)
+            self.deactivate_device()
+            return TransitionCallbackReturn.FAILURE
+        self.lifecycle, self.lifecycle_failure = ACTIVE, ''
+        self.get_logger().info('active')
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.lifecycle = INACTIVE             # first: no tick may drive or publish any more
+        self.deactivate_device()
+        if self._error_pending:               # fail_active: on to on_error (ErrorProcessing)
+            return TransitionCallbackReturn.ERROR
+        self.get_logger().info('deactivated (inactive)')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.cleanup_device()
+        self.lifecycle = UNCONFIGURED
+        self.get_logger().info('cleaned up (unconfigured)')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        was = self.lifecycle
+        self.lifecycle = FINALIZED
+        self.make_safe()
+        if was != UNCONFIGURED:
+            try:
+                self.cleanup_device()
+            except Exception as exc:  # noqa: BLE001 - shutting down: report, never raise
+                self.get_logger().error(f'cleanup at shutdown failed: {exc}')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A transition callback raised: make the hardware safe, release it, back to unconfigured."""
+        self.lifecycle = UNCONFIGURED
+        self.lifecycle_failure = self._error_pending or self.lifecycle_failure or f'error in state {state.label}'
+        self._error_pending = ''
+        self.get_logger().error(f'{self.lifecycle_failure}: made safe, back to unconfigured')
+        self.make_safe()
+        try:
+            self.cleanup_device()
+        except Exception:  # noqa: BLE001
+            pass
+        return TransitionCallbackReturn.SUCCESS
+
+    def fail_active(self, reason: str) -> None:
+        """An error while active (e.g. the device vanished for good): made safe at once, then the
+        deactivate transition ends in ERROR, so the state machine goes through on_error (safe
+        state, device released) to unconfigured. Call from an executor callback."""
+        self.make_safe()
+        if self.lifecycle != ACTIVE:
+            return
+        self._error_pending = reason
+        self.get_logger().error(reason)
+        self.trigger_deactivate()
+

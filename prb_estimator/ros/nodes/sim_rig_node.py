@@ -1,0 +1,232 @@
+"""sim_rig_node: the simulated lab (interfaces.md). Subscribes `coil_currents`; publishes the
+two camera streams rendered from the true shape, `constraints` (latched), the ground truth
+`sim/shape`, `sim/tip_pose` and `sim/contact_<i>/wrench`, and serves one emulated GSV-8 per
+fixture on a pseudo-terminal (paths logged and written to `pty_dir/fixture_<i>`).
+
+The physics (:class:`prb_estimator.core.sim.rig.SimRig`: coil model → reference rod with fixtures
+and the magnetic tip) runs on a worker thread that always takes the newest currents.
+
+`realism` (prb_estimator.core.sim.realism): `ideal` simulates the nominal model itself ("model-form
+error only"); `lab` draws the truth from `realism_seed` within the `lab.*` uncertainties (E, |μ|
+and its tilt, magnet mass, a finite magnet, the tube's weight, Biot–Savart coils with gain errors,
+compliant fixtures, camera extrinsic error and lens distortion), publishes the fixture positions
+as measured (with noise), CameraInfo as calibrated, and writes the Hall-probe field-map
+calibration of its coils to `field_map_out` for coil_field_node. The drawn truth stays in this
+process (logged, never published except as the `sim/*` ground truth).
+"""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped
+from nav_msgs.msg import Path as PathMsg
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image, MagneticField
+from std_msgs.msg import Float64MultiArray
+
+from msg_adapters import geometry as geo, image as img, magnetic as mag
+from prb_estimator.core.coils.model import load_coil_config
+from prb_estimator.core.diagnostics import ERROR, OK, WARN, RateMeter
+from prb_estimator.core.gsv8.emulator import Gsv8Emulator, default_calibration
+from prb_estimator.ros.nodes.common import (DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema, run_node,
+                                        watch_qos)
+from prb_estimator.core.parameters.files import config_path
+from prb_estimator.core.parameters.sim_rig_node import SCHEMA
+from prb_estimator.core.sim.realism import LAB_VALUES, LabProfile, Nominal, draw_truth, hall_probe_field_map, ideal_truth
+from prb_estimator.core.sim.rig import RigConfig, SensorModel, SimRig
+from prb_estimator.core.vision.camera import load_stereo_cameras
+from prb_estimator.core.vision.renderer import Effects, Renderer
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+IMAGES = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     history=HistoryPolicy.KEEP_LAST)
+
+
+def _config_file(name: str, value: str) -> str:
+    path = Path(value) if value else config_path(name)
+    if not path.is_file():
+        raise ParameterError(f'cannot find {path}; set the parameter to its path')
+    return str(path)
+
+
+PARAMS = SCHEMA.params
+
+class SimRigNode(Node):
+    def __init__(self):
+        super().__init__('sim_rig_node')
+        watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
+        v = self.values = declare_schema(self, SCHEMA)
+        arcs = tuple(float(s) for s in v['contact_arc_lengths'])
+        offs = np.asarray(v['fixture_offsets'], float)
+        if offs.size < 3 * len(arcs):
+            raise ParameterError(f'fixture_offsets needs 3 values per fixture ({3 * len(arcs)}), got {offs.size}')
+        p, R = geo.pose7_to_np(v['base_pose'])
+        self.coil_cfg = load_coil_config(_config_file('coils.yaml', v['coil_config']))
+        nominal = Nominal(v['youngs_modulus'], v['dipole_moment'], v['magnet_mass'])
+        if v['realism'] == 'lab':
+            try:
+                profile = LabProfile.from_values({name: v[f'lab.{name}'] for name, *_ in LAB_VALUES})
+            except ValueError as exc:
+                raise ParameterError(str(exc)) from exc
+            self.lab = draw_truth(profile, v['realism_seed'], nominal, len(self.coil_cfg.names), len(arcs))
+        else:
+            self.lab = ideal_truth(nominal, len(self.coil_cfg.names), len(arcs))
+        lab = self.lab
+        self.coils = lab.coil_model(self.coil_cfg)
+        self.rig = SimRig(RigConfig(length=v['length'], youngs_modulus=lab.youngs_modulus,
+                                    second_moment=v['second_moment'], poisson=v['poisson'], contact_arc_lengths=arcs,
+                                    fixture_offsets=tuple(map(tuple, offs[:3 * len(arcs)].reshape(-1, 3))),
+                                    dipole_moment=lab.dipole_moment, magnet_mass=lab.magnet_mass,
+                                    gravity_world=tuple(v['gravity']), base_position=tuple(p), base_rotation=R,
+                                    steps=v['rod_steps'], magnet_length=lab.magnet_length,
+                                    dipole_direction=tuple(lab.dipole_direction), linear_density=lab.linear_density,
+                                    fixture_compliance=lab.fixture_compliance), self.coils)
+        self.get_logger().info(f'realism: {lab.label}; truth {lab.summary(nominal)}')
+        if lab.realism == 'lab' and v['field_map_out']:
+            out = Path(v['field_map_out'])
+            out.parent.mkdir(parents=True, exist_ok=True)
+            tmp = out.with_name(out.name + '.tmp.npz')
+            hall_probe_field_map(lab, self.coil_cfg, v['realism_seed']).save_npz(tmp)
+            os.replace(tmp, out)               # complete before anyone sees it
+            self.get_logger().info(f'Hall-probe field map written to {out}')
+        self.rng = np.random.default_rng(v['seed'])
+        self.truth, self.truth_stamp = None, None
+        self._truth_lock = threading.Lock()
+        nominal_cams = load_stereo_cameras(_config_file('stereo_tracker.yaml', v['camera_config']))
+        # CameraInfo: the lab's calibration; the renderer: the cameras as they really are
+        self.cameras = dict(zip(('camera_top', 'camera_side'), lab.calibrated_cameras(nominal_cams)))
+        self.renderer = Renderer(lab.render_cameras(nominal_cams))
+        # force sensors: one emulated GSV-8 per fixture
+        Path(v['pty_dir']).mkdir(parents=True, exist_ok=True)
+        self.sensors, self.emulators = [], []
+        for k in range(len(arcs)):
+            off = self.rng.normal(0.0, v['sensor_offset'], 3)
+            xt = np.eye(3) + self.rng.uniform(-1, 1, (3, 3)) * v['sensor_crosstalk'] * (1 - np.eye(3))
+            self.sensors.append(SensorModel(offset=off, crosstalk=xt, noise=v['sensor_noise']))
+            link = str(Path(v['pty_dir']) / f'fixture_{k + 1}')
+            emu = Gsv8Emulator(channels=3, rate=v['sensor_rate'], checksum=True, link=link,
+                               calibration=default_calibration(), seed=int(v['seed']) + k,
+                               mvv_source=self._mvv_source(k))
+            emu.start()
+            self.emulators.append(emu)
+            self.get_logger().info(f'fixture {k + 1}: emulated GSV-8 on {emu.slave_path} (link {link})')
+        # publishers
+        self.pub_img, self.pub_info = {}, {}
+        # images reliable (shallow queue): best effort loses most 640×480 frames over loopback in
+        # Python, and a reliable publisher serves sensor-data (best-effort) subscribers too
+        for name in self.cameras:
+            self.pub_img[name] = self.create_publisher(Image, f'{name}/image_raw', IMAGES)
+            self.pub_info[name] = self.create_publisher(CameraInfo, f'{name}/camera_info', IMAGES)
+        self.pub_constraints = self.create_publisher(PoseArray, 'constraints', LATCHED)
+        self.pub_shape = self.create_publisher(PathMsg, 'sim/shape', RELIABLE)
+        self.pub_tip = self.create_publisher(PoseStamped, 'sim/tip_pose', RELIABLE)
+        self.pub_field = self.create_publisher(MagneticField, 'sim/field', RELIABLE)
+        self.pub_contacts = [self.create_publisher(WrenchStamped, f'sim/contact_{k + 1}/wrench', RELIABLE)
+                             for k in range(len(arcs))]
+        T = lab.measured_fixtures(self.rig.fixture_targets)     # what the lab measured of them
+        self.pub_constraints.publish(geo.np_to_pose_array(T, np.tile(np.eye(3), (len(T), 1, 1)),
+                                                          self.get_clock().now().to_msg(), 'prb_base'))
+        self.create_subscription(Float64MultiArray, 'coil_currents', self.on_currents, RELIABLE)
+        # physics on a worker that always takes the newest currents
+        self.solves, self.failures, self.last_error = 0, 0, ''
+        self.rate = RateMeter(5.0)
+        self._applied = None
+        self.worker = LatestWorker(self._physics, 'sim_physics', self._physics_error)
+        self.worker.put(np.zeros(self.coils.n_coils))        # the rig at rest, before any command
+        self.create_timer(1.0 / v['camera_rate'], self.render)
+        self.diag = DiagnosticsPublisher(self, 'sim_rig', v['diagnostics_period'])
+        self.diag.add('sim_rig', self.diagnose)
+
+    def _mvv_source(self, k: int):
+        C_inv = np.linalg.inv(default_calibration())
+        rng = np.random.default_rng(int(self.values['seed']) * 101 + k)   # this emulator thread's own
+
+        def source(t: float):
+            truth = self.truth
+            f = np.zeros(3) if truth is None else -truth.contact_forces[k]     # force on the sensor
+            return C_inv @ self.sensors[k].read(f, rng)
+        return source
+
+    def on_currents(self, msg: Float64MultiArray) -> None:
+        I = mag.array_to_np(msg)
+        if I.shape != (self.coils.n_coils,) or not np.all(np.isfinite(I)):
+            self.last_error = f'coil_currents rejected: need {self.coils.n_coils} finite values'
+            return
+        if self._applied is None or not np.array_equal(I, self._applied):
+            self.worker.put(I)
+
+    def _physics(self, I: np.ndarray) -> None:
+        """Solve the rig for the newest currents (on the LatestWorker thread)."""
+        truth = self.rig.step(I)
+        self._applied = I
+        if not truth.converged:
+            self.failures += 1
+            self.last_error = 'reference rod did not converge: truth kept from the last good state'
+            return
+        with self._truth_lock:      # state and its publication in one order (see render)
+            self.truth, self.truth_stamp = truth, self.get_clock().now().to_msg()
+            self._publish_truth(truth, self.truth_stamp)
+        self.solves += 1
+        self.rate.tick(time.monotonic())
+
+    def _physics_error(self, exc: Exception) -> None:
+        # outside the coil model or bad currents: keep the last truth
+        self.failures += 1
+        self.last_error = f'physics step failed: {exc}'
+
+    def _publish_truth(self, t, stamp) -> None:
+        f = 'prb_base'
+        self.pub_shape.publish(geo.np_to_path(t.shape, t.frames, stamp, f))
+        self.pub_tip.publish(geo.pose_stamped(t.tip_position, t.tip_rotation, stamp, f))
+        self.pub_field.publish(mag.np_to_field(t.field_world, stamp, 'world'))
+        for k, pub in enumerate(self.pub_contacts):
+            pub.publish(geo.wrench_stamped(t.contact_forces[k], np.zeros(3), stamp, f))
+
+    def render(self) -> None:
+        with self._truth_lock:       # never republish a truth older than one already published
+            t, t_stamp = self.truth, self.truth_stamp
+            if t is None:
+                return
+            self._publish_truth(t, t_stamp)      # late subscribers see the truth too
+        stamp = self.get_clock().now().to_msg()
+        images = self.renderer.render(t.shape, Effects(noise_sigma=self.values['image_noise'],
+                                                       blur_sigma=self.values['image_blur'],
+                                                       seed=int(self.rng.integers(1 << 30))))
+        for (name, cam), im in zip(self.cameras.items(), images):
+            frame = f'{name}_optical'
+            self.pub_info[name].publish(img.dict_to_camera_info(cam.camera_info_fields(), stamp, frame))
+            self.pub_img[name].publish(img.numpy_to_image(im, 'bgr8', stamp, frame))
+
+    def diagnose(self, st) -> None:
+        st.add('physics_solves', self.solves)
+        st.add('physics_failures', self.failures)
+        st.add('physics_rate_hz', self.rate.rate(time.monotonic()))
+        if self.truth is not None:
+            st.add('last_solve_time_s', self.truth.solve_time)
+        for k, emu in enumerate(self.emulators):
+            st.add(f'fixture_{k + 1}_pty', emu.slave_path or 'unplugged')
+        st.add('realism', self.lab.label)
+        st.summary(OK, 'simulating')
+        if self.truth is None:
+            st.merge_summary(WARN, 'no coil_currents yet')
+        if self.last_error:
+            st.merge_summary(ERROR if 'did not converge' in self.last_error else WARN, self.last_error)
+
+    def before_exit(self) -> None:
+        self.worker.stop()
+        for emu in self.emulators:
+            emu.stop()
+
+
+def main(args=None) -> int:
+    return run_node(SimRigNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,7 +1,7 @@
 """GSV-6/GSV-8 serial protocol: frame codecs, command builders and a streaming parser.
 
 Pure Python (no serial port, no rclpy). Facts from ME-Meßsysteme's "GSV Communication Protocol
-Specification GSV-6/GSV-8" (see /work/shared/design/gsv8-protocol.md):
+Specification GSV-6/GSV-8" (see docs/gsv8-protocol.md):
 
     byte 0   0xAA start
     byte 1   header: bits 7:6 frame type (00 measurement, 01 response, 10 request),

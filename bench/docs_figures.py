@@ -1,0 +1,389 @@
+"""
+Generate the figures of docs/benchmarks.md and docs/validation.md from the bench JSON.
+
+Each figure comes from a file in bench/results/ that a bench wrote, and each table row names
+that file with the machine's state of the run: the 1-minute load average at start and end, the
+machine reference (`benchlib.reference_ms`: a fixed pure-Python loop, lower is faster) and the
+CPU time the host took (steal), where the run recorded them. `--write` replaces every generated
+block in the docs, `--check` exits 1 when a doc disagrees with the JSON
+(test/test_docs_figures.py does the same):
+
+    .venv/bin/python bench/docs_figures.py --write
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / 'bench' / 'results'
+DOCS = ROOT / 'docs'
+BEGIN = '<!-- generated:{name} by bench/docs_figures.py from bench/results/*.json; do not edit -->'
+END = '<!-- /generated:{name} -->'
+SOURCE_HEADER = ('source: bench/results file; 1-min load average start → end; machine reference '
+                 '(ms, lower is faster); host steal')
+
+
+def ms(v, digits=3) -> str:
+    """Format milliseconds."""
+    return f'{v:.{digits}f} ms'
+
+
+def x(v) -> str:
+    """Format a ratio."""
+    return f'{v:.1f}×' if v < 100 else f'{v:.0f}×'
+
+
+def um(v) -> str:
+    """Format micrometres (two significant digits below 100)."""
+    return f'{v:.2g} µm' if v < 100 else f'{v:.0f} µm'
+
+
+def mm(v, digits=3) -> str:
+    """Format millimetres."""
+    return f'{v:.{digits}f} mm'
+
+
+def source(name: str, meta: dict, load: list | None = None) -> str:
+    """Describe the run a row comes from: its file and the machine's state."""
+    start, end = (load if load else (meta['loadavg_start'], meta['loadavg_end']))
+    parts = [f'`{name}.json`', f'load {start[0]:.1f} → {end[0]:.1f}']
+    if 'reference_ms' in meta:
+        parts.append(f'reference {meta["reference_ms"]:g} ms')
+    else:
+        parts.append('reference not recorded')
+    if 'cpu_steal_percent' in meta:
+        parts.append(f'host steal {meta["cpu_steal_percent"]:g} %')
+    return '; '.join(parts)
+
+
+# -- speed (docs/benchmarks.md) --------------------------------------------------------------
+def _prb(r) -> list:
+    rows = []
+    for key, what in (('one_segment', 'one-segment tip solve'),
+                      ('three_segments', 'three segments, two fixtures, magnetic tip')):
+        c = r[key]
+        parts = []
+        for start, label in (('warm', 'warm (from the previous solution)'),
+                             ('cold', 'cold (from zero)'), ('jump', 'after a jump')):
+            s = c[start]
+            parts.append(f'{label} {ms(s["ours"]["median_ms"])} (p99 {ms(s["ours"]["p99_ms"])}) '
+                         f'vs {ms(s["root_our_residual"]["median_ms"])} → '
+                         f'**{x(s["speedup_vs_root_our_residual"])}**')
+        naive = ', '.join(f'{k} {x(c[k]["speedup_vs_root_naive_residual"])}'
+                          for k in ('warm', 'cold', 'jump'))
+        rows.append((f'{what} ({c["unknowns"]} unknowns): ours vs scipy `root` (hybr, FD '
+                     'Jacobian) on our own residual from the same start',
+                     '; '.join(parts) + '. Against `root` on the literal Eqs. 1–15 (4×4 '
+                     f'transforms, adjoints), same starts: {naive}'))
+    return rows
+
+
+def _path(r) -> list:
+    rows = []
+    for cname, label in (('cpu', 'CPU time of the estimating thread'), ('wall', 'wall time')):
+        a, b = r['markers_at_marker_rate'][cname], r['markers_every_estimate'][cname]
+        stages = ', '.join(f'{k} {v["median_ms"]:.3f}' for k, v in a['stages'].items())
+        rows.append(('one estimate with all its messages, in-process (estimator_node\'s handler, '
+                     f'fields 1 ms apart, markers at {r["marker_rate_hz"]:g} Hz), {label}',
+                     f'median **{ms(a["total"]["median_ms"])}**, p99 '
+                     f'{ms(a["total"]["p99_ms"])}; stage medians (ms): {stages}; markers with '
+                     f'every estimate: median {ms(b["total"]["median_ms"])}'))
+    for gap, g in r.get('after_idle', {}).items():
+        base = r['markers_at_marker_rate']['cpu']['total']['median_ms']
+        like = ' (as between fields at 100 Hz)' if abs(float(gap) - 0.009) < 1e-9 else ''
+        rows.append((f'the same after idling: the thread asleep {float(gap) * 1e3:g} ms before '
+                     f'each field{like}, CPU time',
+                     f'median **{ms(g["cpu"]["median_ms"])}**, p99 {ms(g["cpu"]["p99_ms"])} '
+                     f'({g["cpu"]["median_ms"] / base:.1f}× the back-to-back median)'))
+    if 'tolerances' in r:
+        parts = [f'{tol}: {t["residual_evaluations_per_estimate"]:.2f} residuals, session CPU '
+                 f'{ms(t["session_cpu"]["median_ms"])}, forces within '
+                 f'{t["max_force_change_N"] * 1e6:.2g} µN and shape within '
+                 f'{t["max_shape_change_m"] * 1e9:.2g} nm of a 1e-13 solve'
+                 for tol, t in sorted(r['tolerances'].items(), key=lambda kv: float(kv[0]))]
+        rows.append((f'`solver_tolerance` (the default {r["solver_tolerance"]:g}), the session '
+                     'on the same fields', '; '.join(parts)))
+    return rows
+
+
+def _cpu(node: dict) -> str:
+    t = node.get('thread_cpu_ms_per_field')
+    parts = '' if not t else ' (' + ', '.join(f'{k} {v:.3f}' for k, v in t.items()) + ')'
+    return f'{ms(node["cpu_ms_per_field"])}{parts}'
+
+
+def _latency(r) -> list:
+    def _steal(m):
+        s = m.get('host_steal_percent')
+        return '' if s is None else f'; host steal {s[0]:g}–{s[1]:g} % per block'
+
+    rows = []
+    for name, res in r['executors'].items():
+        tag = f'{name} executor' + (' (the default)' if name == r['default_executor'] else '')
+        for rate, v in res.items():
+            e, m = v['echo'], v['estimator']
+            if rate == '100':
+                rows.append(('estimator_node vs an echo node over DDS, same client, 100 Hz '
+                             f'({tag})',
+                             f'estimator median **{ms(m["latency"]["median_ms"])}**, p99 '
+                             f'**{ms(m["latency"]["p99_ms"])}**; echo '
+                             f'{ms(e["latency"]["median_ms"])} / {ms(e["latency"]["p99_ms"])}; '
+                             f'difference of medians {ms(v["median_difference_ms"])}; node CPU '
+                             f'per field {_cpu(m)} (echo {_cpu(e)}); load '
+                             f'{m["loadavg_1min"]}{_steal(m)}'))
+            else:
+                rows.append((f'the same at {float(rate):g} Hz ({tag})',
+                             'estimator answered '
+                             f'**{100 * v["estimator_answered_vs_echo"]:.1f} %** of the fields '
+                             f'the echo answered (echo: {100 * e["answered_fraction"]:.1f} % of '
+                             f'{e["sent"]} sent); latency median {ms(m["latency"]["median_ms"])} '
+                             f'/ echo {ms(e["latency"]["median_ms"])}; node CPU per field '
+                             f'{_cpu(m)} (echo {_cpu(e)}); load {m["loadavg_1min"]}{_steal(m)}'))
+    return rows
+
+
+def _rod(r) -> list:
+    g, b = r['grid'], r['baseline']
+    grid = ', '.join(f'{v["median_s"]:.1f} s ({k} RK4 steps)' for k, v in g.items())
+    speed = ' / '.join(x(v) for v in b['speedup_extrapolated'].values())
+    return [('reference rod, 7776-case paper grid',
+             f'{grid}; baseline {b["what"]}: {b["median_ms_per_case"]:.0f} ms per case timed on '
+             f'{b["timed_cases"]} cases, **extrapolated** to the grid '
+             f'({b["extrapolated_grid_s"]:.0f} s) → {speed} (extrapolated)')]
+
+
+def _fit(r) -> list:
+    f, b = r['fit'], r['baseline']
+    walls = sorted(f['wall_s'])
+    rows = [('five-parameter fit on the paper grid',
+             f'{walls[len(walls) // 2]:.1f} s; baselines **extrapolated**: Nelder–Mead '
+             f'({b["nm_nfev"]} evaluations on {b["nm_subset_cases"]} cases) ≈ '
+             f'{b["nm_full_grid_estimate_s"]:.0f} s on the grid, per-case `root` ≈ '
+             f'{b["per_case_naive_estimate_s"] / 3600:.1f} h')]
+    links = [m for m in r['models'] if m['model'] == 'links']
+    if links:
+        best = min(links, key=lambda m: m['mean'])
+        rows.append((f'one solve of the {best["links"]}-link model',
+                     f'{best["cold_median_s"] * 1e3:.2f} ms cold, '
+                     f'{best["warm_median_s"] * 1e3:.2f} ms warm'))
+    return rows
+
+
+#: the speed table of docs/benchmarks.md: bench name (= its JSON and its script) → rows
+FORMATS = {'bench_prb': _prb, 'bench_estimate_path': _path,
+           'bench_estimator_latency': _latency, 'bench_rod': _rod, 'bench_fit': _fit}
+
+
+# -- accuracy (docs/validation.md) ------------------------------------------------------------
+def _rod_accuracy(r) -> list:
+    e = next(iter(r['table1_vs_rod'].values()))
+    return [('Table 1 PRB vs the reference rod on the paper grid',
+             f'mean tip error {mm(e["mean_mm"])}, worst {mm(e["max_mm"])} (the paper, Table 1 '
+             'vs FEA: 0.488 mm)')]
+
+
+def _fit_accuracy(r) -> list:
+    f = r['fit']
+    p = ', '.join(f'{v:.4g}' for v in f['params'])
+    rows = [('five-parameter fit to the rod on the paper grid',
+             f'mean tip error {mm(f["mean"] * 1e3)}, p99 {mm(f["p99"] * 1e3)} '
+             f'(γ1, k_η2, k_η3, k_θ2, k_θ3 = {p})')]
+    for m in r['models']:
+        if m['model'] == 'general':
+            rows.append((f'general {m["links"]}-link model ({m["free"]} free parameters), fit',
+                         f'mean tip error {mm(m["mean"] * 1e3)}'))
+    links = [m for m in r['models'] if m['model'] == 'links']
+    if links:
+        best = min(links, key=lambda m: m['mean'])
+        rows.append((f'symmetric {best["links"]}-link model, fit',
+                     f'mean tip error {mm(best["mean"] * 1e3)}'))
+    return rows
+
+
+ACCURACY = {'bench_rod': _rod_accuracy, 'bench_fit': _fit_accuracy}
+
+
+def _figure_table(formats: dict, results: Path) -> str:
+    lines = [f'| what | figure | {SOURCE_HEADER} |', '|---|---|---|']
+    for name, fmt in formats.items():
+        doc = _load(results, name)
+        if doc is None:
+            continue
+        where = source(name, doc['meta'])
+        for what, figure in fmt(doc['results']):
+            lines.append(f'| {what} | {figure} | {where} |')
+    return '\n'.join(lines)
+
+
+def _load(results: Path, name: str) -> dict | None:
+    path = Path(results) / f'{name}.json'
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def speed_table(results=RESULTS) -> str:
+    """Return the speed table of every bench in FORMATS whose JSON is in `results`."""
+    return _figure_table(FORMATS, results)
+
+
+def accuracy_table(results=RESULTS) -> str:
+    """Return the model-accuracy table (rod and fit) from their JSON."""
+    return _figure_table(ACCURACY, results)
+
+
+def lab_demo_table(results=RESULTS) -> str:
+    """Return the five-seed table of the simulated-lab demo (bench/bench_lab_demo.py)."""
+    doc = _load(results, 'lab_demo_seeds')
+    r = doc['results']
+    lines = ['| seed | positions-only: force / shape | fused + calibrated: force / shape | '
+             'fused force errors inside 2σ (mean σ) | steps kept | force sensors vs truth |',
+             '|---|---|---|---|---|---|']
+    for seed, run in sorted(r['runs'].items(), key=lambda kv: int(kv[0])):
+        p, f = run['positions_only'], run['fused']
+        lines.append(f'| {seed} | {p["force_mN"]:.2f} mN / {p["shape_mm"]:.2f} mm | '
+                     f'{f["force_mN"]:.2f} mN / {f["shape_mm"]:.2f} mm | '
+                     f'{100 * f["inside_2sigma"]:.0f} % ({f["mean_sigma_mN"]:.2f} mN) | '
+                     f'{run["samples"]} of {run["steps"]} | {run["sensors_mN"]:.2f} mN |')
+    s = r['summary']
+    lo, hi = s['inside_2sigma_range']
+    lines.append(f'| mean (worst) | {s["positions_only_force_mN"]["mean"]:.2f} '
+                 f'({s["positions_only_force_mN"]["worst"]:.2f}) mN / '
+                 f'{s["positions_only_shape_mm"]["mean"]:.2f} '
+                 f'({s["positions_only_shape_mm"]["worst"]:.2f}) mm | '
+                 f'**{s["fused_force_mN"]["mean"]:.2f} ({s["fused_force_mN"]["worst"]:.2f}) mN / '
+                 f'{s["fused_shape_mm"]["mean"]:.2f} ({s["fused_shape_mm"]["worst"]:.2f}) mm** | '
+                 f'**{100 * s["inside_2sigma_pooled"]:.0f} %** pooled ({100 * lo:.0f}–'
+                 f'{100 * hi:.0f} %) | | |')
+    lines += ['', f'Source: {source("lab_demo_seeds", doc["meta"])}.']
+    return '\n'.join(lines)
+
+
+CLOSED_LOOP_RUNS = ('bench_control_closed_loop', 'bench_control_closed_loop_fixtures',
+                    'bench_control_closed_loop_recheck')
+
+
+def closed_loop_table(results=RESULTS) -> str:
+    """Return the closed loop in the lab profile against the feed-forward alone, per run."""
+    lines = ['| lab draw | circle RMS, true tip: default / `none` | step: final error, true tip: '
+             'default / `none` | tracker samples on the circle | largest \\|B\\| | '
+             f'{SOURCE_HEADER} |', '|---|---:|---:|---:|---:|---|']
+    for name in CLOSED_LOOP_RUNS:
+        doc = _load(results, name)
+        if doc is None:
+            continue
+        for draw, run in doc['results']['closed_loop'].items():
+            a, b = run['predictor'], run['none']
+            label = draw.replace('lab_seed', 'seed ').replace('_', ', ')
+            lines.append(f'| {label} | **{a["true_circle_rms_mm"]:.3f}** / '
+                         f'{b["true_circle_rms_mm"]:.3f} mm | '
+                         f'**{a["true_step_final_error_mm"]:.3f}** / '
+                         f'{b["true_step_final_error_mm"]:.3f} mm | {a["meas_circle_samples"]} / '
+                         f'{b["meas_circle_samples"]} | {a["max_field_mT"]:.1f} mT | '
+                         f'{source(name, doc["meta"], _run_load(run))} |')
+    return '\n'.join(lines)
+
+
+def _run_load(run: dict) -> list | None:
+    load = run.get('loadavg')
+    return (load[0], load[-1]) if load else None
+
+
+def registration_table(results=RESULTS) -> str:
+    """Return the tracker's tip error raw and registered against the clamp, per lab draw."""
+    doc = _load(results, 'bench_control_registration')
+    lines = ['| lab draw | raw tracker, y z (RMS) | registered, y z (RMS) | registered, y z '
+             '(worst frame) | raw, 3D | registered, 3D |', '|---|---:|---:|---:|---:|---:|']
+    for draw, r in doc['results']['registration'].items():
+        lines.append(f'| {draw} | {mm(r["raw_yz_rms_mm"])} | {mm(r["registered_yz_rms_mm"])} | '
+                     f'{mm(r["registered_yz_max_mm"])} | {mm(r["raw_rms_mm"])} | '
+                     f'{mm(r["registered_rms_mm"])} |')
+    lines += ['', f'Source: {source("bench_control_registration", doc["meta"])}.']
+    return '\n'.join(lines)
+
+
+def mismatch_table(results=RESULTS) -> str:
+    """Return the controller's step against the Cosserat rod off the PRB model."""
+    doc = _load(results, 'bench_control')
+    lines = ['| plant vs model | step | feed-forward only (`none`) | after 10 s | after 20 s | '
+             'overshoot | to 0.1 mm |', '|---|---:|---:|---:|---:|---:|---:|']
+    for case, r in doc['results']['mismatch'].items():
+        reach = r['time_to_0.1mm_s']
+        reach = '–' if reach is None or math.isnan(reach) else f'{reach:.1f} s'
+        lines.append(f'| {case.replace("|", chr(92) + "|")} | {r["step_mm"]:.1f} mm | '
+                     f'{r["ff_only_error_mm"]:.2f} mm | {um(r["error_10s_um"])} | '
+                     f'{um(r["error_20s_um"])} | {r["overshoot_pct"]:.1f} % | {reach} |')
+    lines += ['', f'Source: {source("bench_control", doc["meta"])}.']
+    return '\n'.join(lines)
+
+
+def circle_table(results=RESULTS) -> str:
+    """Return the closed-loop circle without the pipeline (sim.mismatch.circle_response)."""
+    doc = _load(results, 'bench_control_circle')
+    lines = ['| measurements | controller | circle RMS | in y, z | step error |',
+             '|---|---|---:|---:|---:|']
+    for case, r in doc['results']['circle'].items():
+        when, _, what = case.partition(': ')
+        lines.append(f'| {when} | {what} | {mm(r["circle_rms_mm"], 2)} | '
+                     f'{mm(r["circle_rms_yz_mm"], 2)} | {mm(r["step_error_mm"], 3)} |')
+    lines += ['', f'Source: {source("bench_control_circle", doc["meta"])}.']
+    return '\n'.join(lines)
+
+
+#: doc file (relative to docs/) → {block name: generator}
+BLOCKS = {
+    'benchmarks.md': {'speed': speed_table},
+    'validation.md': {'accuracy': accuracy_table, 'lab-demo': lab_demo_table,
+                      'closed-loop': closed_loop_table, 'registration': registration_table,
+                      'mismatch': mismatch_table, 'circle': circle_table},
+}
+
+
+def block(name: str, make, results=RESULTS) -> str:
+    """Return one generated block with its markers."""
+    return f'{BEGIN.format(name=name)}\n{make(results)}\n{END.format(name=name)}'
+
+
+def doc_with_figures(doc: str, text: str, results=RESULTS) -> str:
+    """Return `text` (the doc `doc`) with each of its generated blocks made from `results`."""
+    for name, make in BLOCKS[doc].items():
+        pat = re.compile(re.escape(BEGIN.format(name=name)) + '.*?'
+                         + re.escape(END.format(name=name)), re.S)
+        if not pat.search(text):
+            raise SystemExit(f'docs/{doc} has no block {BEGIN.format(name=name)!r} … '
+                             f'{END.format(name=name)!r}')
+        text = pat.sub(lambda _, n=name, m=make: block(n, m, results), text)
+    return text
+
+
+def main(argv=None) -> int:
+    """Write or check the generated blocks of the docs."""
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    g = ap.add_mutually_exclusive_group(required=True)
+    g.add_argument('--write', action='store_true')
+    g.add_argument('--check', action='store_true')
+    args = ap.parse_args(argv)
+    stale = []
+    for doc in BLOCKS:
+        path = DOCS / doc
+        text = path.read_text()
+        new = doc_with_figures(doc, text)
+        if new == text:
+            continue
+        if args.check:
+            stale.append(str(path))
+        else:
+            path.write_text(new)
+            print(f'wrote the figures of {path}')
+    if stale:
+        print(f'{", ".join(stale)} disagree with bench/results/*.json: run '
+              'bench/docs_figures.py --write', file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

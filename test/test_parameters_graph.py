@@ -52,10 +52,15 @@ def get_parameters(node, fqn: str, names: list, timeout: float = 30.0) -> dict:
         node.destroy_client(cli)
 
 
-def readme_qos() -> dict:
-    """{(node, 'publishes'|'subscribes', relative topic): (reliability, durability)} from README."""
-    text = (Path(__file__).resolve().parent.parent / 'README.md').read_text()
-    table = text[text.index('| node | publishes | subscribes |'):].split('\n\n')[0].splitlines()[2:]
+def documented_qos() -> dict:
+    """
+    Read the QoS table of docs/nodes.md.
+
+    Return {(node, 'publishes'|'subscribes', relative topic): (reliability, durability)}.
+    """
+    text = (Path(__file__).resolve().parent.parent / 'docs' / 'nodes.md').read_text()
+    start = text.index('| node | publishes | subscribes |')
+    table = text[start:].split('\n\n')[0].splitlines()[2:]
     out = {}
     for row in table:
         node, *cells = [c.strip() for c in row.strip('|').split('|')]
@@ -66,8 +71,11 @@ def readme_qos() -> dict:
                 if not m:
                     continue
                 for name in re.findall(r'`([^`]+)`', names):
-                    for topic in ([name.replace('{top,side}', c) for c in ('top', 'side')] if '{' in name else [name]):
-                        topic = topic.replace('<i>', '1').replace('measurement_topic', 'tracker/tip_pose')
+                    topics = ([name.replace('{top,side}', c) for c in ('top', 'side')]
+                              if '{' in name else [name])
+                    for topic in topics:
+                        topic = topic.replace('<i>', '1').replace('measurement_topic',
+                                                                  'tracker/tip_pose')
                         out[(node, kind, topic)] = m.groups()
     return out
 
@@ -115,7 +123,7 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
         from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
         rel = {ReliabilityPolicy.RELIABLE: 'R', ReliabilityPolicy.BEST_EFFORT: 'BE'}
         dur = {DurabilityPolicy.TRANSIENT_LOCAL: 'TL', DurabilityPolicy.VOLATILE: 'V'}
-        table, checked = readme_qos(), 0
+        table, checked = documented_qos(), 0
         assert len(table) > 25
         for (node, kind, topic), want in table.items():
             fqn = f'/lab_a/{topic}'

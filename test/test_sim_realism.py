@@ -145,6 +145,6 @@ def test_cameras_render_off_the_calibration_with_distortion():
 
 
 def test_readme_states_every_profile_value():
-    readme = (Path(__file__).resolve().parent.parent / 'README.md').read_text()
+    readme = (Path(__file__).resolve().parent.parent / 'docs' / 'demo.md').read_text()
     for name, default, *_ in LAB_VALUES:
         assert f'| `{name}` | {default:g} |' in readme, name

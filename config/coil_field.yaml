@@ -1,12 +1,13 @@
 # coil_field_node parameters. SI units; frames: world.
-# GENERATED from prb_estimator/core/parameters/coil_field_node.py by `python -m prb_estimator.core.parameters --write`: edit the schema, not this file.
-# SI units. Applies in any namespace (`/**/coil_field_node`).
+# GENERATED from prb_estimator/core/parameters/coil_field_node.py by `prb params --write`: edit the schema, not this file.
+# SI units. Applies in any namespace (`/**/coil_field_node`). A commented
+# `# name: value   # example` line is not loaded: the default applies.
 /**/coil_field_node:
   ros__parameters:
     coil_config: ''   # coil layout YAML (see config/coils.yaml); '' = the packaged default [read-only]
     field_map: ''   # calibrated per-ampere field map (.npz, see FieldMapCoilModel.load_npz); '' = point-dipole model of coil_config [read-only]
     field_map_method: cubic   # interpolation of the field map (cubic: C1 Catmull-Rom) [read-only]
-    coil_names: [coil_1, coil_2, coil_3, coil_4, coil_5, coil_6]   # order of the coils in coil_currents (a permutation of the model's coil names; [] = the model's order) [read-only]
+    # coil_names: [coil_1, coil_2, coil_3, coil_4, coil_5, coil_6]   # example, not loaded (default []); order of the coils in coil_currents (a permutation of the model's coil names; [] = the model's order) [read-only]
     max_current: 20.0   # A; largest |current| per coil: one value, or one per coil in coil_names order; never above the coil config's rating [read-only]
     max_current_rate: 200.0   # A/s; largest change of any coil current (0 = unlimited) [read-only]
     publish_rate: 100.0   # Hz; rate of coil_currents / field / field_gradient and of the watchdog [read-only]

@@ -1,7 +1,8 @@
 # estimator_node parameters. The catheter of the paper's Sec. 4.3: 82 mm PEBAX tube (OD 2 mm,
 # ID 1.2 mm), two fixtures, four ring magnets at the tip.
-# GENERATED from prb_estimator/core/parameters/estimator_node.py by `python -m prb_estimator.core.parameters --write`: edit the schema, not this file.
-# SI units. Applies in any namespace (`/**/estimator_node`).
+# GENERATED from prb_estimator/core/parameters/estimator_node.py by `prb params --write`: edit the schema, not this file.
+# SI units. Applies in any namespace (`/**/estimator_node`). A commented
+# `# name: value   # example` line is not loaded: the default applies.
 /**/estimator_node:
   ros__parameters:
     prb_set: table3   # named PRB parameter set, or '' to use prb.*
@@ -11,9 +12,9 @@
       k_eta3: 5.6053   # k_η3 (Eq. 17)
       k_theta2: 2.0106   # k_θ2 = k_θ4 (Eq. 18)
       k_theta3: 5.0667   # k_θ3 (Eq. 18)
-      gamma: []   # general or n-link model (from `prb fit`): link fractions γ_i; empty = use the five symmetric parameters above
-      k_eta: []   # general or n-link model: k_η of every joint
-      k_theta: []   # general or n-link model: k_θ of every joint
+      # gamma: [0.1184, 0.3816, 0.3816, 0.1184]   # example, not loaded (default []); general or n-link model (from `prb fit`): link fractions γ_i; empty = use the five symmetric parameters above
+      # k_eta: [1.8895, 5.6053, 1.8895]   # example, not loaded (default []); general or n-link model: k_η of every joint
+      # k_theta: [2.0106, 5.0667, 2.0106]   # example, not loaded (default []); general or n-link model: k_θ of every joint
     length: 0.082   # m; manipulator length L
     youngs_modulus: 300000000.0   # Pa; Young's modulus E
     second_moment: 6.836e-13   # m^4; second moment of area I
@@ -37,9 +38,9 @@
     shape_offset_sigma: 0.0005   # m; fused mode: prior sigma of an unknown rigid offset of the tracked shape (camera calibration error); 0 = none
     shape_rotation_sigma: 0.0   # rad; fused mode: prior sigma of an unknown small rotation of the tracked shape about the base; 0 = none (against the rod it trades with the PRB error near the clamp)
     tracked_shape_offset: [0.0, 0.0, 0.0]   # m; fused mode: offset added to every tracked point (camera registration, from `prb calibrate`)
-    constraint_offsets: []   # m; fused mode: correction (m, prb_base, 3 values per fixture) added to each measured fixture position (where the fixtures are, from `prb calibrate`); [] = none
+    # constraint_offsets: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # example, not loaded (default []); m; fused mode: correction (m, prb_base, 3 values per fixture) added to each measured fixture position (where the fixtures are, from `prb calibrate`); [] = none
     field_sigma: 0.02   # fused mode: relative 1-sigma error of the field and gradient (coil model, |μ|), in the force covariance
     stiffness_sigma: 0.03   # fused mode: relative 1-sigma error of EI (after calibration), in the force covariance
-    calibration_covariance: []   # fused mode: covariance (5×5 row-major, 25 values) of the calibrated (relative EI, |μ| A m², tilt_y rad, tilt_z rad, magnet mass kg) from `prb calibrate`, in the force covariance (replaces stiffness_sigma); [] = not used
+    # calibration_covariance: [0.0009, 0.0, 0.0, 0.0, 0.0, 0.0, 1.2e-05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0001, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0001, 0.0, 0.0, 0.0, 0.0, 0.0, 5.8e-09]   # example, not loaded (default []); fused mode: covariance (5×5 row-major, 25 values) of the calibrated (relative EI, |μ| A m², tilt_y rad, tilt_z rad, magnet mass kg) from `prb calibrate`, in the force covariance (replaces stiffness_sigma); [] = not used
     dipole_tilt: [0.0, 0.0]   # rad; tilt of the dipole from the tip x axis: rotation about the tip y, then z (from `prb calibrate`)
     tracked_shape_timeout: 0.5   # s; tracked_shape mode: a measured shape older than this is not used

@@ -1,15 +1,19 @@
 # k3d40_node: K3D40 three-axis force sensor on a GSV-8 amplifier. Run one node per sensor in its
 # own namespace, e.g.
-#   ros2 run prb_estimator k3d40_node --ros-args -r __ns:=/fixture_1 --params-file config/k3d40.yaml
-# Device settings (data_rate, data_type, tx_channels) are applied on connect only when set and
-# different from what the device reports (0 / '' = leave the device as it is).
-# GENERATED from prb_estimator/core/parameters/k3d40_node.py by `python -m prb_estimator.core.parameters --write`: edit the schema, not this file.
-# SI units. Applies in any namespace (`/**/k3d40_node`).
+#   ros2 run prb_estimator k3d40_node --ros-args -r __ns:=/fixture_1 \
+#     --params-file config/k3d40.yaml -p calibration_matrix:='[...]'
+# The default calibration_matrix is uncalibrated (nominal sensitivity, no cross-talk; diagnostics
+# say so): set the matrix of the sensor's test report. Device settings (data_rate, data_type,
+# tx_channels) are applied on connect only when set and different from what the device reports
+# (0 / '' = leave the device as it is).
+# GENERATED from prb_estimator/core/parameters/k3d40_node.py by `prb params --write`: edit the schema, not this file.
+# SI units. Applies in any namespace (`/**/k3d40_node`). A commented
+# `# name: value   # example` line is not loaded: the default applies.
 /**/k3d40_node:
   ros__parameters:
     port: /dev/ttyACM0   # serial port of the GSV-8 (USB CDC, or a stable /dev/serial/by-id/ link) [read-only]
     baudrate: 115200   # baud rate (ignored on USB; 115200 on the UART variant) [read-only]
-    calibration_matrix: [16.52, 0.21, -0.34, -0.18, 16.47, 0.27, 0.41, -0.15, 16.58]   # N/(mV/V); C, N per mV/V, nine values row-major: F = C u
+    calibration_matrix: [16.5, 0.0, 0.0, 0.0, 16.5, 0.0, 0.0, 0.0, 16.5]   # N/(mV/V); C, N per mV/V, nine values row-major: F = C u
     channels: [1, 2, 3]   # amplifier channels (1..8) of the x, y, z bridges, in the order of u [read-only]
     frame_id: k3d40   # frame of the published force (the sensor frame)
     tare_seconds: 1.0   # s; the tare service averages the forces of this many seconds

@@ -1,6 +1,7 @@
 # sim_rig_node: the simulated lab (reference rod, coils, cameras, emulated GSV-8 sensors).
-# GENERATED from prb_estimator/core/parameters/sim_rig_node.py by `python -m prb_estimator.core.parameters --write`: edit the schema, not this file.
-# SI units. Applies in any namespace (`/**/sim_rig_node`).
+# GENERATED from prb_estimator/core/parameters/sim_rig_node.py by `prb params --write`: edit the schema, not this file.
+# SI units. Applies in any namespace (`/**/sim_rig_node`). A commented
+# `# name: value   # example` line is not loaded: the default applies.
 /**/sim_rig_node:
   ros__parameters:
     length: 0.082   # m; manipulator length [read-only]

@@ -2,8 +2,9 @@
 # and in the xz-plane (side, looking along +y), as in the paper's Fig. 5. The simulated lab renders
 # with these cameras (prb_estimator.core.vision.camera.load_stereo_cameras reads this file).
 # Intrinsics come from CameraInfo; the camera_* defaults are what the simulated lab publishes.
-# GENERATED from prb_estimator/core/parameters/stereo_tracker_node.py by `python -m prb_estimator.core.parameters --write`: edit the schema, not this file.
-# SI units. Applies in any namespace (`/**/stereo_tracker_node`).
+# GENERATED from prb_estimator/core/parameters/stereo_tracker_node.py by `prb params --write`: edit the schema, not this file.
+# SI units. Applies in any namespace (`/**/stereo_tracker_node`). A commented
+# `# name: value   # example` line is not loaded: the default applies.
 /**/stereo_tracker_node:
   ros__parameters:
     frame_id: prb_base   # frame of the published shape and tip pose

@@ -1,20 +1,21 @@
 # tip_controller_node parameters. SI units; the controller works in prb_base, field_command /
 # force_command are in world (base_pose maps one to the other). The manipulator model has the
 # same meaning as estimator_node's parameters.
-# GENERATED from prb_estimator/core/parameters/tip_controller_node.py by `python -m prb_estimator.core.parameters --write`: edit the schema, not this file.
-# SI units. Applies in any namespace (`/**/tip_controller_node`).
+# GENERATED from prb_estimator/core/parameters/tip_controller_node.py by `prb params --write`: edit the schema, not this file.
+# SI units. Applies in any namespace (`/**/tip_controller_node`). A commented
+# `# name: value   # example` line is not loaded: the default applies.
 /**/tip_controller_node:
   ros__parameters:
-    prb_set: table1   # named PRB parameter set, or '' to use prb.* [read-only]
+    prb_set: table3   # named PRB parameter set, or '' to use prb.* [read-only]
     prb:
       gamma1: 0.1184   # γ1 = γ4, link fraction (Eq. 16) [read-only]
       k_eta2: 1.8895   # k_η2 = k_η4 (Eq. 17) [read-only]
       k_eta3: 5.6053   # k_η3 (Eq. 17) [read-only]
       k_theta2: 2.0106   # k_θ2 = k_θ4 (Eq. 18) [read-only]
       k_theta3: 5.0667   # k_θ3 (Eq. 18) [read-only]
-      gamma: []   # general or n-link model (from `prb fit`): link fractions γ_i; empty = use the five symmetric parameters above [read-only]
-      k_eta: []   # general or n-link model: k_η of every joint [read-only]
-      k_theta: []   # general or n-link model: k_θ of every joint [read-only]
+      # gamma: [0.1184, 0.3816, 0.3816, 0.1184]   # example, not loaded (default []); general or n-link model (from `prb fit`): link fractions γ_i; empty = use the five symmetric parameters above [read-only]
+      # k_eta: [1.8895, 5.6053, 1.8895]   # example, not loaded (default []); general or n-link model: k_η of every joint [read-only]
+      # k_theta: [2.0106, 5.0667, 2.0106]   # example, not loaded (default []); general or n-link model: k_θ of every joint [read-only]
     length: 0.082   # m; manipulator length L [read-only]
     youngs_modulus: 300000000.0   # Pa; Young's modulus E [read-only]
     second_moment: 6.836e-13   # m^4; second moment of area I [read-only]

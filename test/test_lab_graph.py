@@ -121,14 +121,15 @@ def test_launch_file_starts_the_demo_graph(monkeypatch, tmp_path):
                        _normal(params[0] if params else {}, lab_graph.PTY_DIR), dict(kw['remappings'])))
     assert sorted(theirs) == ours
     by_key = {(n, ns): p for n, ns, _, p, _ in ours}
-    # the demo's K3D40 nodes read the shipped file (its calibration matrix), and their ports from the rig
-    assert 'calibration_matrix' not in by_key[('k3d40_node', 'fixture_1')]
+    # the demo's K3D40 nodes get the emulated sensors' calibration matrix, and their ports from the rig
+    assert by_key[('k3d40_node', 'fixture_1')]['calibration_matrix'] == lab_graph.SENSOR_CALIBRATION
     assert by_key[('k3d40_node', 'fixture_2')]['port'] == '<pty>/fixture_2'
     assert by_key[('coil_field_node', '')]['magnet_position'] == lab_graph.MAGNET_START
 
 
-def test_k3d40_nodes_of_the_demo_use_the_files_calibration_matrix(tmp_path):
-    from prb_estimator.core.parameters.k3d40_node import REPORT_C
+def test_k3d40_nodes_of_the_demo_use_the_emulated_sensors_calibration_matrix(tmp_path):
+    from prb_estimator.core.gsv8.emulator import default_calibration
+    REPORT_C = default_calibration().ravel().tolist()        # the emulated sensors' matrix
     specs = [s for s in lab_graph.sim_lab(str(tmp_path)) if s.executable == 'k3d40_node']
     assert [s.namespace for s in specs] == ['fixture_1', 'fixture_2']
     assert all(s.values()['calibration_matrix'] == REPORT_C for s in specs)

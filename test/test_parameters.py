@@ -5,8 +5,8 @@ import pytest
 
 from prb_estimator.core.model.params import NAMED, TABLE1, load_params_file, prb_from_values
 from prb_estimator.core.parameters import NODES, SCHEMAS, ParameterError, key_matches, load
-from prb_estimator.core.parameters.__main__ import stale
-from prb_estimator.core.parameters.files import params_yaml, ros_args
+from prb_estimator.core.parameters.generated import DOCS, generated, stale
+from prb_estimator.core.parameters.files import config_path, params_yaml, read_params_file, ros_args
 
 
 @pytest.mark.parametrize('key, fqn, ok', [
@@ -18,18 +18,54 @@ def test_section_keys_match_like_rcl(key, fqn, ok):
 
 
 def test_generated_config_files_and_readme_tables_are_current():
-    assert stale() == [], 'run: python -m prb_estimator.core.parameters --write'
+    assert stale() == [], 'run: prb params --write'
+
+
+def test_prb_params_checks_the_generated_files(tmp_path, monkeypatch, capsys):
+    from prb_estimator.cli.main import main
+    from prb_estimator.core.parameters import generated as gen
+    assert main(['params', '--check']) == 0
+    stale_docs = tmp_path / 'parameters.md'
+    stale_docs.write_text('old\n')
+    monkeypatch.setattr(gen, 'DOCS', stale_docs)
+    assert main(['params', '--check']) == 1 and 'stale: ' + str(stale_docs) in capsys.readouterr().err
+    assert main(['params', '--write']) == 0 and stale_docs.read_text() == gen.docs_text()
+    assert main(['params', '--check']) == 0
+
+
+def test_generated_files_include_the_parameters_reference():
+    files = generated()
+    assert DOCS in files and DOCS.is_file()
+    text = files[DOCS]
+    for node in NODES:
+        assert f'## {node}' in text
+        for p in SCHEMAS[node]:
+            assert f'| `{p.name}` |' in text, (node, p.name)
+
+
+@pytest.mark.parametrize('node', [n for n in NODES if SCHEMAS[n].config])
+def test_shipped_config_files_carry_the_defaults_and_no_empty_list(node):
+    s = SCHEMAS[node]
+    path = config_path(s.config)
+    assert load(s, [path]).values == s.defaults()
+    flat = dict(read_params_file(path)[0][1])
+    assert not [k for k, v in flat.items() if v == []], 'ROS 2 cannot type an empty list'
+    for p in s:
+        if p.default == []:                      # absent (a commented example): the default
+            assert p.name not in flat
 
 
 @pytest.mark.parametrize('node', NODES)
 def test_shipped_file_applies_in_any_namespace(node, tmp_path):
     s = SCHEMAS[node]
     f = tmp_path / 'p.yaml'
-    f.write_text(params_yaml(s, s.shipped))
+    f.write_text(params_yaml(s))
     for ns in ('/', '/fixture_1', '/lab/a'):
         got = load(s, [f], namespace=ns)
-        assert all(src.startswith(str(f)) for src in got.sources.values())
-        assert got.values == {**s.defaults(), **s.shipped}
+        # every value from the file, but an empty list (commented out: the default)
+        assert all(src.startswith(str(f)) or (src == 'default' and s[n].default == [])
+                   for n, src in got.sources.items())
+        assert got.values == s.defaults()
 
 
 def test_a_bare_node_key_applies_at_the_root_only(tmp_path):

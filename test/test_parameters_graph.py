@@ -83,13 +83,17 @@ def same(a, b) -> bool:
 
 def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_node, tmp_path):
     started = {}
+    # a sensor's own calibration matrix (its test report) in a file of its own
+    report = tmp_path / 'k3d40_report.yaml'
+    report_c = [16.52, 0.21, -0.34, -0.18, 16.47, 0.27, 0.41, -0.15, 16.58]
+    report.write_text(params_yaml(SCHEMAS['k3d40_node'], {'calibration_matrix': report_c}))
     with Bringup(ros_domain_id, tmp_path / 'logs') as b:
         for node in NODES:
             for ns in NAMESPACES:
                 extra = {'pty_dir': str(tmp_path / ns.replace('/', '_'))} if node == 'sim_rig_node' else None
-                b.start(node, f'prb_estimator.ros.nodes.{node}', namespace=ns, params_file=config_path(SCHEMAS[node].config),
-                        params=extra)
-                started[f'/{ns}/{node}'] = (node, ns, extra or {})
+                cfg = report if (node, ns) == ('k3d40_node', 'lab/b') else config_path(SCHEMAS[node].config)
+                b.start(node, f'prb_estimator.ros.nodes.{node}', namespace=ns, params_file=cfg, params=extra)
+                started[f'/{ns}/{node}'] = (node, ns, extra or {}, cfg)
         prb_files = {}
         for case, values in PRB_CASES.items():
             f = tmp_path / f'{case}.yaml'
@@ -97,9 +101,9 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
             prb_files[case] = f
             b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace=case, params_file=f)
 
-        for fqn, (node, ns, extra) in started.items():
+        for fqn, (node, ns, extra, cfg) in started.items():
             s = SCHEMAS[node]
-            want = load(s, [config_path(s.config)], namespace=ns).values
+            want = load(s, [cfg], namespace=ns).values
             got = get_parameters(rclpy_node, fqn, s.names)
             assert not b.dead(), b.dead()
             for name, value in want.items():
@@ -108,8 +112,7 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
 
         # start-up provenance: the calibration matrix differs from the default and says where it came from
         log = b.log_text('lab/b/k3d40_node')
-        assert f'calibration_matrix = {SCHEMAS["k3d40_node"].shipped["calibration_matrix"]} (from ' \
-            f'{config_path("k3d40.yaml")} [/**/k3d40_node])' in log, log[-2000:]
+        assert f'calibration_matrix = {report_c} (from {report} [/**/k3d40_node])' in log, log[-2000:]
         assert 'tare_seconds =' not in log          # a value at its default is not reported
 
         from rclpy.qos import DurabilityPolicy, ReliabilityPolicy

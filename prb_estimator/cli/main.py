@@ -6,7 +6,7 @@ import importlib
 import sys
 
 # Verbs in the order `prb --help` lists them; a verb module that is not there is not offered.
-VERBS = ['solve', 'estimate', 'reference', 'fit', 'calibrate', 'demo', 'control', 'bag', 'report', 'bench']
+VERBS = ['solve', 'estimate', 'reference', 'fit', 'calibrate', 'demo', 'control', 'bag', 'report', 'params', 'bench']
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,23 +1,27 @@
-"""Node parameters without ROS: one declarative schema per node (one module each), the one
-loader of params files, and the generated config files and README tables.
+"""
+Node parameters without ROS: one declarative schema per node (one module each), the one loader.
+
+The loader reads params files; the config files and docs are generated from the schemas:
 
     from prb_estimator.core.parameters import SCHEMAS, load
     values = load(SCHEMAS['estimator_node'], ['config/estimator.yaml'], namespace='/lab').values
 
-`python -m prb_estimator.core.parameters --write` regenerates config/<node>.yaml and README's tables
-from the schemas; `--check` fails when one is stale (the test suite runs it).
+`prb params --write` regenerates config/<node>.yaml, docs/parameters.md and README's tables
+from the schemas (prb_estimator.core.parameters.generated); `prb params --check` fails when one
+is stale (the test suite checks the same).
 """
 from __future__ import annotations
 
-from prb_estimator.core.parameters.files import Loaded, config_path, key_matches, load, parse_overrides, read_params_file
+from prb_estimator.core.parameters.files import (Loaded, config_path, key_matches, load,
+                                                 parse_overrides, read_params_file)
 from prb_estimator.core.parameters.schema import NodeSchema, Param, ParameterError
 
-NODES = ('estimator_node', 'k3d40_node', 'coil_field_node', 'stereo_tracker_node', 'sim_rig_node',
-         'tip_controller_node')
+NODES = ('estimator_node', 'k3d40_node', 'coil_field_node', 'stereo_tracker_node',
+         'sim_rig_node', 'tip_controller_node')
 
 
 def schema(node: str) -> NodeSchema:
-    """The schema of `node` (one of NODES)."""
+    """Return the schema of `node` (one of NODES)."""
     import importlib
     if node not in NODES:
         raise KeyError(f'no parameter schema for {node!r} (known: {", ".join(NODES)})')
@@ -32,5 +36,5 @@ class _Schemas(dict):
 
 SCHEMAS = _Schemas()
 
-__all__ = ['NODES', 'SCHEMAS', 'Loaded', 'NodeSchema', 'Param', 'ParameterError', 'config_path', 'key_matches',
-           'load', 'parse_overrides', 'read_params_file', 'schema']
+__all__ = ['NODES', 'SCHEMAS', 'Loaded', 'NodeSchema', 'Param', 'ParameterError', 'config_path',
+           'key_matches', 'load', 'parse_overrides', 'read_params_file', 'schema']

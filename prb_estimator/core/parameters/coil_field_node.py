@@ -1,4 +1,4 @@
-"""coil_field_node's parameters."""
+"""Declare coil_field_node's parameters."""
 from __future__ import annotations
 
 from prb_estimator.core.model import catheter
@@ -7,43 +7,50 @@ from prb_estimator.core.parameters.schema import START_ACTIVE, NodeSchema, Param
 PARAMS = [
     Param('coil_config', '', "coil layout YAML (see config/coils.yaml); '' = the packaged default",
           read_only=True),
-    Param('field_map', '', "calibrated per-ampere field map (.npz, see FieldMapCoilModel.load_npz); "
-          "'' = point-dipole model of coil_config", read_only=True),
-    Param('field_map_method', 'cubic', 'interpolation of the field map (cubic: C1 Catmull-Rom)', read_only=True,
-          choices=('cubic', 'linear')),
-    Param('coil_names', [], "order of the coils in coil_currents (a permutation of the model's coil names; "
-          "[] = the model's order)", read_only=True, type='string[]'),
-    Param('max_current', 20.0, 'largest |current| per coil: one value, or one per coil in coil_names order; '
-          "never above the coil config's rating", (1e-9, 1e6), read_only=True, unit='A', type='number'),
-    Param('max_current_rate', 200.0, 'largest change of any coil current (0 = unlimited)', (0.0, 1e6),
-          read_only=True, unit='A/s'),
-    Param('publish_rate', 100.0, 'rate of coil_currents / field / field_gradient and of the watchdog',
-          (1.0, 2000.0), read_only=True, unit='Hz'),
-    Param('command_timeout', 0.5, 'currents go to zero when no field_command arrived for this long',
-          (0.001, 3600.0), read_only=True, unit='s'),
+    Param('field_map', '', 'calibrated per-ampere field map (.npz, see '
+          "FieldMapCoilModel.load_npz); '' = point-dipole model of coil_config", read_only=True),
+    Param('field_map_method', 'cubic', 'interpolation of the field map (cubic: C1 Catmull-Rom)',
+          read_only=True, choices=('cubic', 'linear')),
+    Param('coil_names', [], "order of the coils in coil_currents (a permutation of the model's "
+          "coil names; [] = the model's order)", read_only=True, type='string[]',
+          example=[f'coil_{k}' for k in range(1, 7)]),
+    Param('max_current', 20.0, 'largest |current| per coil: one value, or one per coil in '
+          "coil_names order; never above the coil config's rating", (1e-9, 1e6), read_only=True,
+          unit='A', type='number'),
+    Param('max_current_rate', 200.0, 'largest change of any coil current (0 = unlimited)',
+          (0.0, 1e6), read_only=True, unit='A/s'),
+    Param('publish_rate', 100.0, 'rate of coil_currents / field / field_gradient and of the '
+          'watchdog', (1.0, 2000.0), read_only=True, unit='Hz'),
+    Param('command_timeout', 0.5, 'currents go to zero when no field_command arrived for this '
+          'long', (0.001, 3600.0), read_only=True, unit='s'),
     Param('magnet_position', [0.0, 0.0, 0.0], 'magnet position in world until a tip_pose arrives',
           (-10.0, 10.0), read_only=True, unit='m', size=3),
-    Param('dipole_direction', [1.0, 0.0, 0.0], 'dipole direction in world until a tip_pose arrives',
-          (-1e3, 1e3), read_only=True, size=3),
-    Param('dipole_moment', catheter.DIPOLE_MOMENT, '|μ| of the tip magnet (paper Sec. 4.1)', (1e-9, 1e3),
-          read_only=True, unit='A m^2'),
-    Param('base_pose', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-          'pose of prb_base in world [x, y, z, qx, qy, qz, qw] (for tip_pose in prb_base)', (-10.0, 10.0),
-          read_only=True, size=7),
-    Param('field_scale', 0.01, 'field row scale of the stacked inverse', (1e-9, 10.0), read_only=True, unit='T'),
-    Param('force_scale', 0.01, 'force row scale of the stacked inverse', (1e-9, 100.0), read_only=True, unit='N'),
-    Param('max_condition', 1000.0, 'Tikhonov damping above this condition number', (1.0, 1e12), read_only=True),
-    Param('start_enabled', False, 'enable at start (default: wait for the enable service)', read_only=True),
-    Param('require_heartbeat', False, 'currents only while `heartbeat` (std_msgs/Header, newer stamp each) '
-          'arrives within heartbeat_timeout, like a foot pedal', read_only=True),
-    Param('heartbeat_timeout', 0.25, 'with require_heartbeat: currents go to zero when no heartbeat arrived '
-          'for this long', (0.001, 60.0), read_only=True, unit='s'),
-    Param('diagnostics_period', 1.0, 'time between /diagnostics messages', (0.05, 60.0), read_only=True, unit='s'),
+    Param('dipole_direction', [1.0, 0.0, 0.0], 'dipole direction in world until a tip_pose '
+          'arrives', (-1e3, 1e3), read_only=True, size=3),
+    Param('dipole_moment', catheter.DIPOLE_MOMENT, '|μ| of the tip magnet (paper Sec. 4.1)',
+          (1e-9, 1e3), read_only=True, unit='A m^2'),
+    Param('base_pose', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 'pose of prb_base in world [x, y, z, '
+          'qx, qy, qz, qw] (for tip_pose in prb_base)', (-10.0, 10.0), read_only=True, size=7),
+    Param('field_scale', 0.01, 'field row scale of the stacked inverse', (1e-9, 10.0),
+          read_only=True, unit='T'),
+    Param('force_scale', 0.01, 'force row scale of the stacked inverse', (1e-9, 100.0),
+          read_only=True, unit='N'),
+    Param('max_condition', 1000.0, 'Tikhonov damping above this condition number', (1.0, 1e12),
+          read_only=True),
+    Param('start_enabled', False, 'enable at start (default: wait for the enable service)',
+          read_only=True),
+    Param('require_heartbeat', False, 'currents only while `heartbeat` (std_msgs/Header, newer '
+          'stamp each) arrives within heartbeat_timeout, like a foot pedal', read_only=True),
+    Param('heartbeat_timeout', 0.25, 'with require_heartbeat: currents go to zero when no '
+          'heartbeat arrived for this long', (0.001, 60.0), read_only=True, unit='s'),
+    Param('diagnostics_period', 1.0, 'time between /diagnostics messages', (0.05, 60.0),
+          read_only=True, unit='s'),
     START_ACTIVE,
 ]
 
 
 def check_direction(v: dict) -> None:
+    """Check that the dipole direction is non-zero and no coil is named twice."""
     if sum(x * x for x in v['dipole_direction']) < 1e-18:
         raise ValueError('parameter dipole_direction must be non-zero')
     names = list(v['coil_names'])
@@ -52,7 +59,7 @@ def check_direction(v: dict) -> None:
 
 
 SCHEMA = NodeSchema('coil_field_node', PARAMS, checks=[check_direction], config='coil_field.yaml',
-                    shipped={'coil_names': [f'coil_{k}' for k in range(1, 7)]},
-                    logged=('coil_config', 'field_map', 'coil_names', 'max_current', 'max_current_rate',
-                            'command_timeout', 'base_pose', 'start_enabled', 'require_heartbeat', 'heartbeat_timeout'), header="""\
+                    logged=('coil_config', 'field_map', 'coil_names', 'max_current',
+                            'max_current_rate', 'command_timeout', 'base_pose', 'start_enabled',
+                            'require_heartbeat', 'heartbeat_timeout'), header="""\
 coil_field_node parameters. SI units; frames: world.""")

@@ -1,5 +1,9 @@
-"""estimator_node's parameters (also the model parameters of `prb solve/estimate/fit`, `prb bag
-replay` and, read-only, tip_controller_node)."""
+"""
+Declare estimator_node's parameters.
+
+They are also the model parameters of `prb solve/estimate/fit`, `prb bag replay` and, read-only,
+tip_controller_node.
+"""
 from __future__ import annotations
 
 from prb_estimator.core.model import catheter
@@ -7,85 +11,107 @@ from prb_estimator.core.model.params import NAMED, TABLE3, prb_from_values
 from prb_estimator.core.parameters.schema import NodeSchema, Param
 
 POSE7 = dict(size=7, unit='m, quaternion')
+# the form of `prb calibrate`'s covariance, diagonal: 1-sigma 3 % of EI, 3.5 mA m² of |μ|,
+# 10 mrad tilts, 76 µg of magnet mass
+_VARIANCES = (9.0e-4, 1.2e-5, 1.0e-4, 1.0e-4, 5.8e-9)
+CALIBRATION_COVARIANCE_EXAMPLE = [_VARIANCES[i // 5] if i % 6 == 0 else 0.0 for i in range(25)]
 
 PARAMS = [
-    Param('prb_set', 'table3', "named PRB parameter set, or '' to use prb.*", choices=('',) + tuple(NAMED)),
+    Param('prb_set', 'table3', "named PRB parameter set, or '' to use prb.*",
+          choices=('',) + tuple(NAMED)),
     Param('prb.gamma1', TABLE3.gamma[0], 'γ1 = γ4, link fraction (Eq. 16)', (0.01, 0.49)),
     Param('prb.k_eta2', TABLE3.k_eta[0], 'k_η2 = k_η4 (Eq. 17)', (1e-3, 1e3)),
     Param('prb.k_eta3', TABLE3.k_eta[1], 'k_η3 (Eq. 17)', (1e-3, 1e3)),
     Param('prb.k_theta2', TABLE3.k_theta[0], 'k_θ2 = k_θ4 (Eq. 18)', (1e-3, 1e3)),
     Param('prb.k_theta3', TABLE3.k_theta[1], 'k_θ3 (Eq. 18)', (1e-3, 1e3)),
-    Param('prb.gamma', [], 'general or n-link model (from `prb fit`): link fractions γ_i; empty = use the five '
-          'symmetric parameters above', (0.0, 1.0)),
-    Param('prb.k_eta', [], 'general or n-link model: k_η of every joint', (0.0, 1e4)),
-    Param('prb.k_theta', [], 'general or n-link model: k_θ of every joint', (0.0, 1e4)),
+    Param('prb.gamma', [], 'general or n-link model (from `prb fit`): link fractions γ_i; empty = '
+          'use the five symmetric parameters above', (0.0, 1.0), example=list(TABLE3.gamma)),
+    Param('prb.k_eta', [], 'general or n-link model: k_η of every joint', (0.0, 1e4),
+          example=list(TABLE3.k_eta)),
+    Param('prb.k_theta', [], 'general or n-link model: k_θ of every joint', (0.0, 1e4),
+          example=list(TABLE3.k_theta)),
     Param('length', catheter.LENGTH, 'manipulator length L', (1e-3, 10.0), unit='m'),
     Param('youngs_modulus', catheter.YOUNGS_MODULUS, "Young's modulus E", (1e3, 1e12), unit='Pa'),
-    Param('second_moment', catheter.SECOND_MOMENT, 'second moment of area I', (1e-20, 1e-3), unit='m^4'),
-    Param('contact_arc_lengths', list(catheter.CONTACT_ARC_LENGTHS), 'arc length of each fixture from the base '
-          '(base to tip)', (0.0, 10.0), unit='m'),
-    Param('dipole_moment', catheter.DIPOLE_MOMENT, '|μ| of the tip magnet (along the tip x axis)', (0.0, 100.0),
-          unit='A m^2'),
-    Param('magnet_mass', catheter.MAGNET_MASS, 'tip magnet mass (four 0.38 g rings)', (0.0, 1.0), unit='kg'),
-    Param('magnet_length', 0.0, 'beyond the paper: the magnet a rigid body of this length over the end of the tube '
-          f'(the PRB models the flexible L − magnet_length; the magnet\'s force and weight at its centre; field and '
-          f'gradient taken as measured at the tube end); 0 = the paper\'s point magnet (the catheter: '
-          f'{catheter.MAGNET_LENGTH:g} m)', (0.0, 1.0), unit='m'),
-    Param('tube_linear_density', 0.0, "beyond the paper: the tube's own weight per length, as link weights; 0 = "
-          f'none, as in the paper (the catheter: {catheter.TUBE_LINEAR_DENSITY:g} kg/m)', (0.0, 100.0), unit='kg/m'),
-    Param('gravity', list(catheter.GRAVITY), 'gravity in world', (-100.0, 100.0), unit='m/s^2', size=3),
-    Param('base_pose', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 'prb_base in world [x,y,z,qx,qy,qz,qw]', **POSE7),
-    Param('field_timeout', 0.5, 'a field older than this is stale in diagnostics', (0.0, 3600.0), unit='s'),
+    Param('second_moment', catheter.SECOND_MOMENT, 'second moment of area I', (1e-20, 1e-3),
+          unit='m^4'),
+    Param('contact_arc_lengths', list(catheter.CONTACT_ARC_LENGTHS), 'arc length of each fixture '
+          'from the base (base to tip)', (0.0, 10.0), unit='m'),
+    Param('dipole_moment', catheter.DIPOLE_MOMENT, '|μ| of the tip magnet (along the tip x axis)',
+          (0.0, 100.0), unit='A m^2'),
+    Param('magnet_mass', catheter.MAGNET_MASS, 'tip magnet mass (four 0.38 g rings)', (0.0, 1.0),
+          unit='kg'),
+    Param('magnet_length', 0.0, 'beyond the paper: the magnet a rigid body of this length over '
+          'the end of the tube (the PRB models the flexible L − magnet_length; the magnet\'s '
+          'force and weight at its centre; field and gradient taken as measured at the tube end); 0 = '
+          f'the paper\'s point magnet (the catheter: {catheter.MAGNET_LENGTH:g} m)', (0.0, 1.0),
+          unit='m'),
+    Param('tube_linear_density', 0.0, "beyond the paper: the tube's own weight per length, as "
+          'link weights; 0 = none, as in the paper (the catheter: '
+          f'{catheter.TUBE_LINEAR_DENSITY:g} kg/m)', (0.0, 100.0), unit='kg/m'),
+    Param('gravity', list(catheter.GRAVITY), 'gravity in world', (-100.0, 100.0), unit='m/s^2',
+          size=3),
+    Param('base_pose', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 'prb_base in world '
+          '[x,y,z,qx,qy,qz,qw]', **POSE7),
+    Param('field_timeout', 0.5, 'a field older than this is stale in diagnostics', (0.0, 3600.0),
+          unit='s'),
     Param('shape_points', 25, 'poses in prb/shape (at least 25)', (25, 10000)),
-    Param('solver_tolerance', 1e-7, 'scaled equilibrium residual (rad; fraction of L); 1e-7 keeps contact forces '
-          'within 0.1 µN and the shape within 0.01 µm of an exact solve (bench_estimate_path), far below any '
-          'sensor, at two residual evaluations a warm solve (1e-9: four)', (1e-14, 1e-3)),
+    Param('solver_tolerance', 1e-7, 'scaled equilibrium residual (rad; fraction of L); 1e-7 keeps '
+          'contact forces within 0.1 µN and the shape within 0.01 µm of an exact solve '
+          '(bench_estimate_path), far below any sensor, at two residual evaluations a warm solve '
+          '(1e-9: four)', (1e-14, 1e-3)),
     Param('solver_max_iterations', 30, 'Newton iterations per solve', (1, 1000)),
     Param('marker_force_scale', 0.1, 'force arrow length in markers', (0.0, 100.0), unit='m/N'),
-    Param('marker_rate', 30.0, 'prb/markers at most this often, by field stamp (a display needs no more; every '
-          'other output has the field rate); 0 = with every estimate', (0.0, 100000.0), unit='Hz'),
-    Param('diagnostics_period', 1.0, 'diagnostics publish period', (0.01, 60.0), read_only=True, unit='s'),
-    Param('mode', 'constraints', "'constraints': fixture positions from `constraints`; 'tracked_shape': "
-          "contact forces fitted to tracker/shape (fixture positions unknown); 'fused': one weighted "
-          'least-squares (MAP) problem over joints, contact forces and fixture positions with constraints '
-          '(constraint_sigma), tracker/shape (shape_sigma), field and gradient; publishes force covariances',
-          read_only=True, choices=('constraints', 'tracked_shape', 'fused')),
-    Param('constraint_sigma', 0.2e-3, 'fused mode: sigma of each measured fixture position (held directions); '
-          '0 = exact', (0.0, 1.0), unit='m'),
-    Param('shape_sigma', 0.1e-3, 'fused mode: sigma of each tracked shape point', (1e-9, 1.0), unit='m'),
-    Param('shape_offset_sigma', 0.5e-3, 'fused mode: prior sigma of an unknown rigid offset of the tracked shape '
-          '(camera calibration error); 0 = none', (0.0, 1.0), unit='m'),
-    Param('shape_rotation_sigma', 0.0, 'fused mode: prior sigma of an unknown small rotation of the tracked shape '
-          'about the base; 0 = none (against the rod it trades with the PRB error near the clamp)', (0.0, 1.0),
-          unit='rad'),
-    Param('tracked_shape_offset', [0.0, 0.0, 0.0], 'fused mode: offset added to every tracked point (camera '
-          'registration, from `prb calibrate`)', (-1.0, 1.0), unit='m', size=3),
-    Param('constraint_offsets', [], 'fused mode: correction (m, prb_base, 3 values per fixture) added to each '
-          'measured fixture position (where the fixtures are, from `prb calibrate`); [] = none', (-1.0, 1.0),
+    Param('marker_rate', 30.0, 'prb/markers at most this often, by field stamp (a display needs '
+          'no more; every other output has the field rate); 0 = with every estimate',
+          (0.0, 100000.0), unit='Hz'),
+    Param('diagnostics_period', 1.0, 'diagnostics publish period', (0.01, 60.0), read_only=True,
+          unit='s'),
+    Param('mode', 'constraints', "'constraints': fixture positions from `constraints`; "
+          "'tracked_shape': contact forces fitted to tracker/shape (fixture positions unknown); "
+          "'fused': one weighted least-squares (MAP) problem over joints, contact forces and "
+          'fixture positions with constraints (constraint_sigma), tracker/shape (shape_sigma), '
+          'field and gradient; publishes force covariances', read_only=True,
+          choices=('constraints', 'tracked_shape', 'fused')),
+    Param('constraint_sigma', 0.2e-3, 'fused mode: sigma of each measured fixture position (held '
+          'directions); 0 = exact', (0.0, 1.0), unit='m'),
+    Param('shape_sigma', 0.1e-3, 'fused mode: sigma of each tracked shape point', (1e-9, 1.0),
           unit='m'),
-    Param('field_sigma', 0.02, 'fused mode: relative 1-sigma error of the field and gradient (coil model, |μ|), '
+    Param('shape_offset_sigma', 0.5e-3, 'fused mode: prior sigma of an unknown rigid offset of '
+          'the tracked shape (camera calibration error); 0 = none', (0.0, 1.0), unit='m'),
+    Param('shape_rotation_sigma', 0.0, 'fused mode: prior sigma of an unknown small rotation of '
+          'the tracked shape about the base; 0 = none (against the rod it trades with the PRB '
+          'error near the clamp)', (0.0, 1.0), unit='rad'),
+    Param('tracked_shape_offset', [0.0, 0.0, 0.0], 'fused mode: offset added to every tracked '
+          'point (camera registration, from `prb calibrate`)', (-1.0, 1.0), unit='m', size=3),
+    Param('constraint_offsets', [], 'fused mode: correction (m, prb_base, 3 values per fixture) '
+          'added to each measured fixture position (where the fixtures are, from `prb '
+          'calibrate`); [] = none', (-1.0, 1.0), unit='m', example=[0.0] * 6),
+    Param('field_sigma', 0.02, 'fused mode: relative 1-sigma error of the field and gradient '
+          '(coil model, |μ|), in the force covariance', (0.0, 1.0)),
+    Param('stiffness_sigma', 0.03, 'fused mode: relative 1-sigma error of EI (after calibration), '
           'in the force covariance', (0.0, 1.0)),
-    Param('stiffness_sigma', 0.03, 'fused mode: relative 1-sigma error of EI (after calibration), in the force '
-          'covariance', (0.0, 1.0)),
-    Param('calibration_covariance', [], 'fused mode: covariance (5×5 row-major, 25 values) of the calibrated '
-          '(relative EI, |μ| A m², tilt_y rad, tilt_z rad, magnet mass kg) from `prb calibrate`, in the force '
-          'covariance (replaces stiffness_sigma); [] = not used', (-1.0, 1.0)),
-    Param('dipole_tilt', [0.0, 0.0], 'tilt of the dipole from the tip x axis: rotation about the tip y, then z '
-          '(from `prb calibrate`)', (-0.5, 0.5), unit='rad', size=2),
-    Param('tracked_shape_timeout', 0.5, 'tracked_shape mode: a measured shape older than this is not used',
-          (0.0, 3600.0), unit='s'),
+    Param('calibration_covariance', [], 'fused mode: covariance (5×5 row-major, 25 values) of the '
+          'calibrated (relative EI, |μ| A m², tilt_y rad, tilt_z rad, magnet mass kg) from `prb '
+          'calibrate`, in the force covariance (replaces stiffness_sigma); [] = not used',
+          (-1.0, 1.0), example=CALIBRATION_COVARIANCE_EXAMPLE),
+    Param('dipole_tilt', [0.0, 0.0], 'tilt of the dipole from the tip x axis: rotation about the '
+          'tip y, then z (from `prb calibrate`)', (-0.5, 0.5), unit='rad', size=2),
+    Param('tracked_shape_timeout', 0.5, 'tracked_shape mode: a measured shape older than this is '
+          'not used', (0.0, 3600.0), unit='s'),
 ]
 
 # parameters that are not part of the manipulator model (a change does not rebuild it)
-NOT_MODEL = {'field_timeout', 'marker_force_scale', 'marker_rate', 'diagnostics_period', 'tracked_shape_timeout'}
+NOT_MODEL = {'field_timeout', 'marker_force_scale', 'marker_rate', 'diagnostics_period',
+             'tracked_shape_timeout'}
 # the estimator's own estimation settings (not shared with tip_controller_node's model)
 # (magnet_length and tube_linear_density: not yet in the tip controller's model)
-ESTIMATION = {'magnet_length', 'tube_linear_density', 'mode', 'constraint_sigma', 'shape_sigma', 'shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma',
-              'stiffness_sigma', 'tracked_shape_offset', 'calibration_covariance', 'constraint_offsets'}
+ESTIMATION = {'magnet_length', 'tube_linear_density', 'mode', 'constraint_sigma', 'shape_sigma',
+              'shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma',
+              'tracked_shape_offset', 'calibration_covariance', 'constraint_offsets'}
 
 
 def check_prb(values: dict) -> None:
-    """prb_set names a table XOR the prb.* values describe the model; the lists make a model."""
+    """Check that prb_set names a table XOR the prb.* values describe the model (lists too)."""
     name = values.get('prb_set', '')
     lists = [k for k in ('prb.gamma', 'prb.k_eta', 'prb.k_theta') if values.get(k)]
     if name and lists:
@@ -94,9 +120,11 @@ def check_prb(values: dict) -> None:
     prb_from_values(values)
 
 
-LOGGED = ('prb_set', 'prb.gamma1', 'prb.k_eta2', 'prb.k_eta3', 'prb.k_theta2', 'prb.k_theta3', 'prb.gamma', 'prb.k_eta',
-          'prb.k_theta', 'length', 'youngs_modulus', 'second_moment', 'contact_arc_lengths', 'base_pose', 'mode')
+LOGGED = ('prb_set', 'prb.gamma1', 'prb.k_eta2', 'prb.k_eta3', 'prb.k_theta2', 'prb.k_theta3',
+          'prb.gamma', 'prb.k_eta', 'prb.k_theta', 'length', 'youngs_modulus', 'second_moment',
+          'contact_arc_lengths', 'base_pose', 'mode')
 
-SCHEMA = NodeSchema('estimator_node', PARAMS, checks=[check_prb], config='estimator.yaml', logged=LOGGED, header="""\
+SCHEMA = NodeSchema('estimator_node', PARAMS, checks=[check_prb], config='estimator.yaml',
+                    logged=LOGGED, header="""\
 estimator_node parameters. The catheter of the paper's Sec. 4.3: 82 mm PEBAX tube (OD 2 mm,
 ID 1.2 mm), two fixtures, four ring magnets at the tip.""")

@@ -208,14 +208,20 @@ def _with_point(text: str) -> str:
 
 
 def params_yaml(schema: NodeSchema, values: dict | None = None) -> str:
-    """The params file of `schema` (all its parameters, `values` over the defaults), keyed
-    ``/**/<node>`` so that it applies in any namespace; each line says unit and meaning."""
+    """
+    Return the params file of `schema`: all its parameters, `values` over the defaults.
+
+    Keyed ``/**/<node>`` so that it applies in any namespace; each line says unit and meaning.
+    An empty list at its empty default (which a params file cannot type) is written as the
+    parameter's example, commented out: the key is absent, so the node keeps the default.
+    """
     vals = schema.defaults()
     vals.update(values or {})
     lines = [f'# {line}'.rstrip() for line in schema.header.splitlines()]
-    lines += ['# GENERATED from prb_estimator/core/parameters/' + schema.node + '.py by `python -m '
-              'prb_estimator.core.parameters --write`: edit the schema, not this file.',
-              '# SI units. Applies in any namespace (`/**/' + schema.node + '`).',
+    lines += [f'# GENERATED from prb_estimator/core/parameters/{schema.node}.py by '
+              '`prb params --write`: edit the schema, not this file.',
+              '# SI units. Applies in any namespace (`/**/' + schema.node + '`). A commented',
+              '# `# name: value   # example` line is not loaded: the default applies.',
               f'/**/{schema.node}:', '  ros__parameters:']
     open_group = None
     for p in schema.params:
@@ -231,7 +237,11 @@ def params_yaml(schema: NodeSchema, values: dict | None = None) -> str:
         note = (f'{p.unit}; ' if p.unit else '') + p.description
         if p.read_only:
             note += ' [read-only]'
-        lines.append(f'{indent}{leaf}: {_with_point(_yaml_scalar(vals[p.name]))}   # {note}')
+        if vals[p.name] == [] and p.default == []:
+            lines.append(f'{indent}# {leaf}: {_with_point(_yaml_scalar(p.example))}   # example, '
+                         f'not loaded (default []); {note}')
+        else:
+            lines.append(f'{indent}{leaf}: {_with_point(_yaml_scalar(vals[p.name]))}   # {note}')
     return '\n'.join(lines) + '\n'
 
 

@@ -65,7 +65,9 @@ def _yaml_number_hint(value) -> str:
 @dataclass(frozen=True)
 class Param:
     """One declared parameter. `range` is inclusive (lo, hi) and applies to every element of a
-    list; `choices` are the allowed values of a string; `size` is the fixed length of a list."""
+    list; `choices` are the allowed values of a string; `size` is the fixed length of a list;
+    `example` is a value shown, commented out, in the config file where the default is an empty
+    list (which a params file cannot type)."""
 
     name: str
     default: Any
@@ -76,6 +78,7 @@ class Param:
     choices: tuple = ()
     size: int | None = None
     type: str = ''
+    example: Any = None
 
     def __post_init__(self):
         t = self.type or _type_of(self.default)
@@ -86,6 +89,11 @@ class Param:
             object.__setattr__(self, 'default', list(self.default))
         object.__setattr__(self, 'choices', tuple(self.choices))
         self.check(self.default)       # a schema whose default it refuses is a bug
+        if self.default == [] and self.example is None:
+            # ROS 2 cannot type an empty list: the config file shows an example, commented out
+            raise TypeError(f'{self.name}: an empty-list default needs an example')
+        if self.example is not None:
+            object.__setattr__(self, 'example', self.check(self.example))
 
     @property
     def is_array(self) -> bool:
@@ -146,16 +154,15 @@ Check = Callable[[dict], None]     # raises ValueError (or ParameterError) with 
 class NodeSchema:
     """A node's parameters and cross-parameter checks. `checks` see the whole value dict and
     raise ValueError with a reason; `header` is the comment on top of the generated config
-    file, `config` its file name in config/ (None: no shipped file) and `shipped` the values that
-    file carries where they differ from the defaults; `logged` names the values whose origin
-    (file or override) the node logs at start-up."""
+    file, `config` its file name in config/ (None: no shipped file; the file carries the
+    defaults); `logged` names the values whose origin (file or override) the node logs at
+    start-up."""
 
     node: str
     params: list
     checks: list = field(default_factory=list)
     header: str = ''
     config: str | None = None
-    shipped: dict = field(default_factory=dict)
     logged: tuple = ()
 
     def __post_init__(self):
@@ -164,7 +171,6 @@ class NodeSchema:
         if dup:
             raise ValueError(f'{self.node}: parameters declared twice: {dup}')
         self._by_name = {p.name: p for p in self.params}
-        self.shipped = {k: self[k].check(v) for k, v in self.shipped.items()}
         unknown = [n for n in self.logged if n not in self]
         if unknown:
             raise ValueError(f'{self.node}: logged names unknown parameters {unknown}')

@@ -282,6 +282,20 @@ class K3d40Node(ManagedDriver):
         if tr is not None:
             self._diagnose_device(st, tr)
         self.lifecycle_summary(st)
+        self._diagnose_calibration(st)
+
+    def _diagnose_calibration(self, st):
+        """Warn while the calibration matrix is the default: the forces are uncalibrated."""
+        uncalibrated = np.array_equal(np.ravel(self.proc.C), DEFAULT_C)
+        st.add('calibration', 'uncalibrated (default matrix)' if uncalibrated else 'set')
+        if not uncalibrated or st.level > WARN:
+            return
+        text = ('uncalibrated: calibration_matrix is the default (nominal sensitivity, no '
+                "cross-talk); set the matrix of the sensor's test report")
+        if st.level == WARN:
+            st.merge_summary(WARN, text)
+        else:
+            st.summary(WARN, f'{st.message}; {text}' if st.message else text)
 
     def _diagnose_device(self, st, tr):
         pr, ps, ts = self.proc, tr.parser.stats, tr.stats

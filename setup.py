@@ -26,7 +26,9 @@ setup(
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.json')),
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
-        ('share/' + PACKAGE + '/security', glob('security/*.policy.xml')),   # SROS2 access policies (generated)
+        ('share/' + PACKAGE + '/rviz', glob('rviz/*.rviz')),
+        # SROS2 access policies (generated)
+        ('share/' + PACKAGE + '/security', glob('security/*.policy.xml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

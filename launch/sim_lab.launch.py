@@ -1,6 +1,9 @@
-"""The simulated lab and the whole pipeline on a full ROS 2 install: the nodes, namespaces,
-config files, parameters and remappings of `prb demo` (prb_estimator.lab.graph.sim_lab, the one
-description of the graph), without its scripted experiment, recorder and report:
+"""
+Launch the simulated lab and the whole pipeline on a full ROS 2 install.
+
+The nodes, namespaces, config files, parameters and remappings of `prb demo`
+(prb_estimator.lab.graph.sim_lab, the one description of the graph), without its scripted
+experiment, recorder and report:
 
     ros2 launch prb_estimator sim_lab.launch.py
 
@@ -23,28 +26,35 @@ from prb_estimator.lab import graph as lab_graph
 
 
 def node_action(spec: lab_graph.NodeSpec):
-    """One launch_ros Node (LifecycleNode for a managed driver) from a graph entry: its config
-    file, then its own parameters."""
-    parameters = ([str(spec.config)] if spec.config else []) + ([dict(spec.params)] if spec.params else [])
-    kw = dict(package='prb_estimator', executable=spec.executable, name=spec.name, parameters=parameters,
-              remappings=list(spec.remaps.items()))
+    """
+    Return one launch_ros Node (LifecycleNode for a managed driver) from a graph entry.
+
+    Its parameters: its config file, then its own values.
+    """
+    parameters = (([str(spec.config)] if spec.config else [])
+                  + ([dict(spec.params)] if spec.params else []))
+    kw = dict(package='prb_estimator', executable=spec.executable, name=spec.name,
+              parameters=parameters, remappings=list(spec.remaps.items()))
     if spec.managed:
-        return LifecycleNode(namespace=spec.namespace, **kw)      # LifecycleNode needs a namespace ('' = root)
+        # LifecycleNode needs a namespace ('' = root)
+        return LifecycleNode(namespace=spec.namespace, **kw)
     if spec.namespace:
         kw['namespace'] = spec.namespace
     return Node(**kw)
 
 
 def bring_up(node) -> list:
-    """configure now, activate when it reaches inactive (bringup.bring_up_managed's order)."""
+    """Configure now, activate when it reaches inactive (bringup.bring_up_managed's order)."""
     def transition(tid):
-        return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node), transition_id=tid))
-    return [RegisterEventHandler(OnStateTransition(target_lifecycle_node=node, goal_state='inactive',
-                                                   entities=[transition(Transition.TRANSITION_ACTIVATE)])),
-            transition(Transition.TRANSITION_CONFIGURE)]
+        return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node),
+                                           transition_id=tid))
+    activate = OnStateTransition(target_lifecycle_node=node, goal_state='inactive',
+                                 entities=[transition(Transition.TRANSITION_ACTIVATE)])
+    return [RegisterEventHandler(activate), transition(Transition.TRANSITION_CONFIGURE)]
 
 
 def generate_launch_description():
+    """Return the simulated lab's launch description."""
     actions = []
     for spec in lab_graph.sim_lab(lab_graph.PTY_DIR, realism='lab'):
         node = node_action(spec)

@@ -16,8 +16,9 @@ Launch arguments: each sensor's serial port and a params file over the shipped k
 its calibration matrix (from the sensor's test report: the shipped default is uncalibrated), the
 cameras' image and camera_info topics (remapped onto the lab's own camera drivers, which this
 file does not start; they publish CameraInfo from their intrinsic calibration), and a params
-file over the shipped stereo_tracker.yaml with the cameras' poses in prb_base. The simulated
-lab has its own launch file, sim_lab.launch.py.
+file over the shipped stereo_tracker.yaml with the cameras' poses in prb_base. RViz shows the
+estimate and the tracked shape with `rviz2 -d` share/prb_estimator/rviz/prb_estimator.rviz. The
+simulated lab has its own launch file, sim_lab.launch.py.
 """
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler

@@ -11,8 +11,9 @@ The managed drivers (coil_field_node, the k3d40_nodes, stereo_tracker_node; star
 are brought up as the demo brings them up: configure at start, activate once inactive (the
 launch_ros lifecycle events; `ros2 lifecycle set /coil_field_node deactivate` stops one). Then
 command fields on `field_command` (or run a tip_controller_node), call `/enable`, and watch
-prb/*, tracker/* and sim/* in RViz. In the wheel-based install (no `ros2 launch`) use
-`prb demo`, whose pure-Python bringup starts the same graph.
+prb/*, tracker/* and sim/* in RViz (`rviz2 -d` share/prb_estimator/rviz/prb_estimator.rviz). In
+the wheel-based install (no `ros2 launch`) use `prb demo`, whose pure-Python bringup starts the
+same graph. A real rig has its own launch file, rig.launch.py.
 """
 from launch import LaunchDescription
 from launch.actions import EmitEvent, RegisterEventHandler

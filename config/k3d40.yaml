@@ -1,11 +1,11 @@
 # k3d40_node: K3D40 three-axis force sensor on a GSV-8 amplifier. Run one node per sensor in its
 # own namespace, e.g.
 #   ros2 run prb_estimator k3d40_node --ros-args -r __ns:=/fixture_1 \
-#     --params-file config/k3d40.yaml -p calibration_matrix:='[...]'
-# The default calibration_matrix is uncalibrated (nominal sensitivity, no cross-talk; diagnostics
-# say so): set the matrix of the sensor's test report. Device settings (data_rate, data_type,
-# tx_channels) are applied on connect only when set and different from what the device reports
-# (0 / '' = leave the device as it is).
+#     --params-file config/k3d40.yaml --params-file sensor_1.yaml
+# where sensor_1.yaml sets the port and the calibration_matrix of the sensor's test report: the
+# default matrix is uncalibrated (nominal sensitivity, no cross-talk; diagnostics say so). Device
+# settings (data_rate, data_type, tx_channels) are applied on connect only when set and different
+# from what the device reports (0 / '' = leave the device as it is).
 # GENERATED from prb_estimator/core/parameters/k3d40_node.py by `prb params --write`: edit the schema, not this file.
 # SI units. Applies in any namespace (`/**/k3d40_node`). A commented
 # `# name: value   # example` line is not loaded: the default applies.

@@ -42,9 +42,9 @@ PARAMS = [
           unit='kg'),
     Param('magnet_length', 0.0, 'beyond the paper: the magnet a rigid body of this length over '
           'the end of the tube (the PRB models the flexible L − magnet_length; the magnet\'s '
-          'force and weight at its centre; field and gradient taken as measured at the tube end); 0 = '
-          f'the paper\'s point magnet (the catheter: {catheter.MAGNET_LENGTH:g} m)', (0.0, 1.0),
-          unit='m'),
+          'force and weight at its centre; field and gradient taken as measured at the tube '
+          f'end); 0 = the paper\'s point magnet (the catheter: {catheter.MAGNET_LENGTH:g} m)',
+          (0.0, 1.0), unit='m'),
     Param('tube_linear_density', 0.0, "beyond the paper: the tube's own weight per length, as "
           'link weights; 0 = none, as in the paper (the catheter: '
           f'{catheter.TUBE_LINEAR_DENSITY:g} kg/m)', (0.0, 100.0), unit='kg/m'),

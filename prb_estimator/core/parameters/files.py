@@ -1,5 +1,8 @@
-"""The one parameter loader (ROS 2 params files + overrides → a node's values, with where each
-came from), the rules rcl applies, and the generated config files and README tables.
+"""
+Load node parameters from ROS 2 params files and overrides, by the rules rcl applies.
+
+The one loader (a node's values, with where each came from), and the text of the generated
+config files and parameter tables.
 
 Section keys of a params file are node names with wildcards, as rcl matches them: ``/**`` is any
 number of namespace tokens, ``/*`` one token, a key without a leading slash is at the root
@@ -19,11 +22,12 @@ from prb_estimator.core.input_files import InputFileError, read_yaml
 from prb_estimator.core.parameters.schema import NodeSchema, ParameterError
 
 SOURCE_CONFIG = Path(__file__).resolve().parents[3] / 'config'
-IGNORED = {'use_sim_time', 'start_type_description_service'}     # rclpy's own parameters (and qos_overrides.*)
+# rclpy's own parameters (and qos_overrides.*)
+IGNORED = {'use_sim_time', 'start_type_description_service'}
 
 
 def config_path(name: str) -> Path:
-    """config/<name> of the source tree, else of the installed share/prb_estimator."""
+    """Return config/<name> of the source tree, else of the installed share/prb_estimator."""
     for base in (SOURCE_CONFIG, Path(sys.prefix) / 'share' / 'prb_estimator' / 'config'):
         if (base / name).is_file():
             return base / name
@@ -43,7 +47,7 @@ def node_fqn(node: str, namespace: str = '/') -> str:
 
 
 def key_matches(key: str, fqn: str) -> bool:
-    """Does params-file section `key` apply to the node `fqn` (rcl's wildcard rules)?"""
+    """Tell whether params-file section `key` applies to the node `fqn` (rcl's wildcard rules)."""
     key = str(key)
     if not key.startswith('/'):
         key = '/' + key
@@ -73,7 +77,9 @@ def read_params_file(path) -> list[tuple[str, dict]]:
         raise ParameterError(f'{path} is not a ROS 2 params file (<node>: ros__parameters: ...)')
     out = []
     for key, body in doc.items():
-        if not isinstance(body, dict) or not isinstance(body.get('ros__parameters'), (dict, type(None))):
+        if not isinstance(body, dict) or not isinstance(
+            body.get('ros__parameters'), (dict, type(None))
+        ):
             raise ParameterError(f'{path}: section {key} needs ros__parameters')
         out.append((str(key), _flatten(body.get('ros__parameters') or {})))
     return out
@@ -98,7 +104,8 @@ class Loaded:
 
     values: dict
     sources: dict = field(default_factory=dict)
-    unknown: list = field(default_factory=list)     # (name, source) not in the schema (strict=False)
+    # (name, source) not in the schema (strict=False)
+    unknown: list = field(default_factory=list)
 
     def from_files(self) -> dict:
         return {k: s for k, s in self.sources.items() if s not in ('default', 'override')}
@@ -107,14 +114,24 @@ class Loaded:
         return {k: s for k, s in self.sources.items() if s != 'default'}
 
 
-def load(schema: NodeSchema, files=(), overrides=None, namespace: str = '/', node: str | None = None,
-         strict: bool = True) -> Loaded:
-    """The one loader: `schema`'s defaults, then every section of `files` that applies to the
-    node `namespace`/`node` (default: the schema's node name), then `overrides`. Each value is
-    checked by the schema (integers accepted for doubles), then the cross-parameter checks run.
-    Unknown names in a section naming this node, or in the overrides, are errors (in a wildcard
-    section ``/**`` they belong to other nodes and are skipped). strict=False skips the checks and
-    unknown names (used for start-up provenance next to the node's own declarations)."""
+def load(
+    schema: NodeSchema,
+    files=(),
+    overrides=None,
+    namespace: str = '/',
+    node: str | None = None,
+    strict: bool = True,
+) -> Loaded:
+    """
+    Load a node's values: the defaults, the files' sections for the node, the overrides.
+
+    `schema`'s defaults, then every section of `files` that applies to the node `namespace`/`node`
+    (default: the schema's node name), then `overrides`. Each value is checked by the schema
+    (integers accepted for doubles), then the cross-parameter checks run. Unknown names in a
+    section naming this node, or in the overrides, are errors (in a wildcard section ``/**`` they
+    belong to other nodes and are skipped). strict=False skips the checks and unknown names (used
+    for start-up provenance next to the node's own declarations).
+    """
     fqn = node_fqn(node or schema.node, namespace)
     values, sources = schema.defaults(), {n: 'default' for n in schema.names}
     given: list[tuple[str, object, str, bool]] = []
@@ -123,8 +140,10 @@ def load(schema: NodeSchema, files=(), overrides=None, namespace: str = '/', nod
         sections = read_params_file(path)
         matched = [(key, flat) for key, flat in sections if key_matches(key, fqn)]
         if strict and not matched:
-            raise ParameterError(f'{path} has no section for {fqn} (keys: {", ".join(k for k, _ in sections)}); '
-                                 f'use /**/{node or schema.node}: to apply it in any namespace')
+            raise ParameterError(
+                f'{path} has no section for {fqn} (keys: {", ".join(k for k, _ in sections)}); '
+                f'use /**/{node or schema.node}: to apply it in any namespace'
+            )
         for key, flat in matched:
             named = key.strip('/').split('/')[-1] == (node or schema.node)
             given += [(k, v, f'{path} [{key}]', named) for k, v in flat.items()]
@@ -137,8 +156,10 @@ def load(schema: NodeSchema, files=(), overrides=None, namespace: str = '/', nod
                 raise ParameterError(f'unknown {schema.node} parameter {name!r} ({src}); known: '
                                      f'{", ".join(schema.names)}')
             if strict and not any(name in s for s in _all_schemas()):
-                raise ParameterError(f'parameter {name!r} ({src}) is declared by no node (a typo?); '
-                                     f'{schema.node} knows: {", ".join(schema.names)}')
+                raise ParameterError(
+                    f'parameter {name!r} ({src}) is declared by no node (a typo?); '
+                    f'{schema.node} knows: {", ".join(schema.names)}'
+                )
             if named:
                 unknown.append((name, src))
             continue
@@ -157,8 +178,11 @@ def _all_schemas() -> list:
 
 
 def ros_args(argv) -> tuple[list, dict, str, str | None]:
-    """(params files, -p overrides, namespace, node-name remap) from a command line's --ros-args
-    sections (what rcl reads), for start-up provenance."""
+    """
+    Return (params files, -p overrides, namespace, node-name remap) of a command line.
+
+    Read from its --ros-args sections (what rcl reads), for start-up provenance.
+    """
     files, over, ns, name = [], {}, '/', None
     argv = list(argv or [])
     inside = False
@@ -196,7 +220,11 @@ def _yaml_scalar(v) -> str:
     if isinstance(v, int):
         return str(v)
     if isinstance(v, str):
-        return yaml.safe_dump(v, default_style=None).strip().removesuffix('...').strip() if v else "''"
+        return (
+            yaml.safe_dump(v, default_style=None).strip().removesuffix('...').strip()
+            if v
+            else "''"
+        )
     if isinstance(v, (list, tuple)):
         return '[' + ', '.join(_yaml_scalar(x) for x in v) + ']'
     raise TypeError(v)
@@ -246,11 +274,19 @@ def params_yaml(schema: NodeSchema, values: dict | None = None) -> str:
 
 
 def markdown_table(schema: NodeSchema) -> str:
-    """README table: name, type, default, unit, range / choices, description."""
-    rows = ['| parameter | type | default | unit | range / choices | meaning |', '|---|---|---|---|---|---|']
+    """Return the parameters table: name, type, default, unit, range / choices, meaning."""
+    rows = [
+        '| parameter | type | default | unit | range / choices | meaning |',
+        '|---|---|---|---|---|---|',
+    ]
     for p in schema.params:
-        lim = (f'[{p.range[0]:g}, {p.range[1]:g}]' if p.range else '') + \
-            (', '.join(repr(c) for c in p.choices) if p.choices else '') + (f' ×{p.size}' if p.size else '')
+        lim = (
+            (f'[{p.range[0]:g}, {p.range[1]:g}]' if p.range else '')
+            + (', '.join(repr(c) for c in p.choices) if p.choices else '')
+            + (f' ×{p.size}' if p.size else '')
+        )
         desc = p.description.replace('|', '\\|') + (' (read-only)' if p.read_only else '')
-        rows.append(f'| `{p.name}` | {p.type} | `{_yaml_scalar(p.default)}` | {p.unit} | {lim} | {desc} |')
+        rows.append(
+            f'| `{p.name}` | {p.type} | `{_yaml_scalar(p.default)}` | {p.unit} | {lim} | {desc} |'
+        )
     return '\n'.join(rows)

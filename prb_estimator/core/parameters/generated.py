@@ -31,12 +31,26 @@ also at run time (`ros2 param set`), checked the same way.
 """
 
 
+def _markdown(text: str) -> str:
+    """Return a schema's header as Markdown: its indented lines (commands) as code blocks."""
+    out, code = [], []
+    for line in text.splitlines() + ['']:
+        if line.startswith(' '):
+            code.append(line.strip() if not code else line[2:])
+            continue
+        if code:
+            out += ['', '```', *code, '```', '']
+            code = []
+        out.append(line)
+    return '\n'.join(out).strip()
+
+
 def docs_text() -> str:
     """Return docs/parameters.md: the introduction, then one section per node."""
     parts = [DOCS_INTRO]
     for node in NODES:
         s = schema(node)
-        header = ' '.join(s.header.split())
+        header = _markdown(s.header)
         where = f'Shipped file: `config/{s.config}`.' if s.config else 'No shipped file.'
         parts.append(f'## {node}\n\n{header}\n\n{where}\n\n{markdown_table(s)}\n')
     return '\n'.join(parts)

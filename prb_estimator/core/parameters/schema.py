@@ -1,4 +1,5 @@
-"""Declarative node parameters without ROS (in the spirit of generate_parameter_library).
+"""
+Declare node parameters without ROS (in the spirit of generate_parameter_library).
 
 A :class:`NodeSchema` lists a node's :class:`Param` entries (name, type, unit, default, range or
 choices, fixed size, read-only, description) and its cross-parameter checks. From it come the
@@ -19,7 +20,8 @@ try:
 except ImportError:  # pragma: no cover
     np_bool = bool
 
-TYPES = ('bool', 'integer', 'double', 'string', 'bool[]', 'integer[]', 'double[]', 'string[]', 'number')
+TYPES = ('bool', 'integer', 'double', 'string', 'bool[]', 'integer[]', 'double[]', 'string[]',
+         'number')
 # 'number': a double or a list of doubles (declared with dynamic typing), e.g. max_current
 
 
@@ -48,26 +50,35 @@ def _is_number(v) -> bool:
 
 
 def _is_list(v) -> bool:
-    """A list, tuple, array.array (rclpy's arrays) or 1-D numpy array."""
-    return not isinstance(v, (str, bytes, dict)) and hasattr(v, '__len__') and hasattr(v, '__iter__')
+    """Tell whether `v` is a list, tuple, array.array (rclpy's arrays) or 1-D numpy array."""
+    return (
+        not isinstance(v, (str, bytes, dict)) and hasattr(v, '__len__') and hasattr(v, '__iter__')
+    )
 
 
 def _yaml_number_hint(value) -> str:
-    """YAML 1.1 reads 3.5e8 (no dot, unsigned exponent) as a string: say so."""
+    """Return a hint when YAML 1.1 read a number as text (3.5e8: no dot, unsigned exponent)."""
     try:
         float(value) if isinstance(value, str) else None
     except ValueError:
         return ''
-    return (f'; YAML reads {value} as text: write a number with a dot and a signed exponent, e.g. 350.0e+6'
-            if isinstance(value, str) else '')
+    return (
+        f'; YAML reads {value} as text: write a number with a dot and a signed exponent, e.g. '
+        '350.0e+6'
+        if isinstance(value, str)
+        else ''
+    )
 
 
 @dataclass(frozen=True)
 class Param:
-    """One declared parameter. `range` is inclusive (lo, hi) and applies to every element of a
-    list; `choices` are the allowed values of a string; `size` is the fixed length of a list;
-    `example` is a value shown, commented out, in the config file where the default is an empty
-    list (which a params file cannot type)."""
+    """
+    One declared parameter.
+
+    `range` is inclusive (lo, hi) and applies to every element of a list; `choices` are the allowed
+    values of a string; `size` is the fixed length of a list; `example` is a value shown, commented
+    out, in the config file where the default is an empty list (which a params file cannot type).
+    """
 
     name: str
     default: Any
@@ -100,11 +111,16 @@ class Param:
         return self.type.endswith('[]')
 
     def coerce(self, value):
-        """`value` in this parameter's type (integers are accepted for doubles, a tuple for a
-        list); ParameterError when it has another type."""
+        """
+        Return `value` in this parameter's type; ParameterError when it has another type.
+
+        Integers are accepted for doubles, a tuple for a list.
+        """
         t = self.type
-        bad = ParameterError(f'parameter {self.name!r}: {value!r} is not of type {t} ({self.description})'
-                             + _yaml_number_hint(value))
+        bad = ParameterError(
+            f'parameter {self.name!r}: {value!r} is not of type {t} ({self.description})'
+            + _yaml_number_hint(value)
+        )
         if t == 'number':
             if _is_number(value):
                 return float(value)
@@ -130,17 +146,26 @@ class Param:
         raise bad
 
     def check(self, value):
-        """The coerced value after the type, size, range and choices checks (ParameterError)."""
+        """Return the value coerced and checked: type, size, range, choices (ParameterError)."""
         v = self.coerce(value)
         vals = v if isinstance(v, list) else [v]
         if self.size is not None and isinstance(v, list) and len(v) != self.size:
-            raise ParameterError(f'parameter {self.name!r} needs {self.size} values, got {len(v)} ({self.description})')
+            raise ParameterError(
+                f'parameter {self.name!r} needs {self.size} values, got {len(v)} '
+                f'({self.description})'
+            )
         for x in vals:
             if isinstance(x, float) and not math.isfinite(x):
                 raise ParameterError(f'parameter {self.name!r}: {x} is not finite')
-            if self.range is not None and _is_number(x) and not (self.range[0] <= x <= self.range[1]):
-                raise ParameterError(f'parameter {self.name!r}: {x} is outside [{self.range[0]}, {self.range[1]}]'
-                                     f'{" " + self.unit if self.unit else ""} ({self.description})')
+            if (
+                self.range is not None
+                and _is_number(x)
+                and not (self.range[0] <= x <= self.range[1])
+            ):
+                raise ParameterError(
+                    f'parameter {self.name!r}: {x} is outside [{self.range[0]}, {self.range[1]}]'
+                    f'{" " + self.unit if self.unit else ""} ({self.description})'
+                )
             if self.choices and x not in self.choices:
                 raise ParameterError(f'parameter {self.name!r}: {x!r} is not one of '
                                      f'{", ".join(repr(c) for c in self.choices)}')
@@ -152,11 +177,14 @@ Check = Callable[[dict], None]     # raises ValueError (or ParameterError) with 
 
 @dataclass
 class NodeSchema:
-    """A node's parameters and cross-parameter checks. `checks` see the whole value dict and
-    raise ValueError with a reason; `header` is the comment on top of the generated config
-    file, `config` its file name in config/ (None: no shipped file; the file carries the
-    defaults); `logged` names the values whose origin (file or override) the node logs at
-    start-up."""
+    """
+    A node's parameters and cross-parameter checks.
+
+    `checks` see the whole value dict and raise ValueError with a reason; `header` is the comment
+    on top of the generated config file, `config` its file name in config/ (None: no shipped file;
+    the file carries the defaults); `logged` names the values whose origin (file or override) the
+    node logs at start-up.
+    """
 
     node: str
     params: list
@@ -189,7 +217,10 @@ class NodeSchema:
         return [p.name for p in self.params]
 
     def defaults(self) -> dict:
-        return {p.name: (list(p.default) if isinstance(p.default, list) else p.default) for p in self.params}
+        return {
+            p.name: (list(p.default) if isinstance(p.default, list) else p.default)
+            for p in self.params
+        }
 
     def check_all(self, values: dict) -> dict:
         """Every value checked, then the cross-parameter checks; returns the coerced dict."""
@@ -209,28 +240,38 @@ class NodeSchema:
                 raise ParameterError(str(exc)) from exc
 
     def apply(self, values: dict, changes: dict, allow_read_only: bool = False) -> dict:
-        """`values` with `changes` applied (the runtime rule of ``ros2 param set``): unknown
-        and read-only names are refused, each value is checked, then the cross checks run on
-        the result. Raises ParameterError; `values` is not modified."""
+        """
+        Return `values` with `changes` applied (the runtime rule of ``ros2 param set``).
+
+        Unknown and read-only names are refused, each value is checked, then the cross checks run
+        on the result. Raises ParameterError; `values` is not modified.
+        """
         merged = dict(values)
         for name, v in changes.items():
             if name not in self:
                 raise ParameterError(f'{self.node} has no parameter {name!r}')
             p = self[name]
             if p.read_only and not allow_read_only:
-                raise ParameterError(f'parameter {name!r} is read-only: restart the node to change it')
+                raise ParameterError(
+                    f'parameter {name!r} is read-only: restart the node to change it'
+                )
             merged[name] = p.check(v)
         self.cross_check(merged)
         return merged
 
     def subset(self, names, read_only: bool | None = None) -> list:
-        """Copies of the named params (optionally all read-only), for a node that shares them."""
+        """Return copies of the named params (optionally all read-only) for a node sharing them."""
         from dataclasses import replace
         out = [self[n] for n in names]
         return [replace(p, read_only=read_only) if read_only is not None else p for p in out]
 
 
 # The managed drivers' (prb_estimator.ros.nodes.managed) one lifecycle parameter.
-START_ACTIVE = Param('start_active', True, 'configure and activate at start (standalone and demo convenience); '
-                     'false: stay unconfigured until a lifecycle manager or `ros2 lifecycle set` brings the node '
-                     'up (recommended on a real rig)', read_only=True)
+START_ACTIVE = Param(
+    'start_active',
+    True,
+    'configure and activate at start (standalone and demo convenience); '
+    'false: stay unconfigured until a lifecycle manager or `ros2 lifecycle set` brings the node '
+    'up (recommended on a real rig)',
+    read_only=True,
+)

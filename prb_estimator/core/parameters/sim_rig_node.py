@@ -1,5 +1,8 @@
-"""sim_rig_node's parameters (the simulated lab's truth: never shared with the estimator's
-model unless a test says "model-form error only")."""
+"""
+Declare sim_rig_node's parameters: the simulated lab's truth.
+
+Never shared with the estimator's model unless a test says "model-form error only".
+"""
 from __future__ import annotations
 
 from prb_estimator.core.model import catheter

@@ -1,4 +1,4 @@
-"""stereo_tracker_node's parameters (the simulated lab renders with the same camera values)."""
+"""Declare stereo_tracker_node's parameters (the simulated lab renders with the same cameras)."""
 from __future__ import annotations
 
 from prb_estimator.core.model import catheter

@@ -309,7 +309,8 @@ def test_default_calibration_matrix_is_reported_uncalibrated(tmp_path):
     emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, checksum=True, channels=8)
     with node_on(emu, tmp_path, 'fixture_6', {'diagnostics_period': 0.3}) as (probe, b):
         assert probe.spin_until(lambda: any(s.level == WARN and 'uncalibrated' in s.message
-                                            for _, s in probe.diags), 15.0), b.log_text('fixture_6/k3d40')
+                                            for _, s in probe.diags),
+                                15.0), b.log_text('fixture_6/k3d40')
         st = [s for _, s in probe.diags if 'uncalibrated' in s.message][-1]
         assert st.values['calibration'] == 'uncalibrated (default matrix)'
         assert probe.spin_until(lambda: len(probe.wrenches) > 5, 10.0)    # it still publishes
@@ -317,5 +318,6 @@ def test_default_calibration_matrix_is_reported_uncalibrated(tmp_path):
 
 def test_a_calibrated_sensor_is_not_reported_uncalibrated(rig):
     emu, probe, b = rig
-    assert probe.spin_until(lambda: any(s.values.get('calibration') == 'set' for _, s in probe.diags), 5.0)
+    assert probe.spin_until(lambda: any(s.values.get('calibration') == 'set'
+                                        for _, s in probe.diags), 5.0)
     assert not any('uncalibrated' in s.message for _, s in probe.diags)

@@ -121,8 +121,9 @@ def test_launch_file_starts_the_demo_graph(monkeypatch, tmp_path):
                        _normal(params[0] if params else {}, lab_graph.PTY_DIR), dict(kw['remappings'])))
     assert sorted(theirs) == ours
     by_key = {(n, ns): p for n, ns, _, p, _ in ours}
-    # the demo's K3D40 nodes get the emulated sensors' calibration matrix, and their ports from the rig
-    assert by_key[('k3d40_node', 'fixture_1')]['calibration_matrix'] == lab_graph.SENSOR_CALIBRATION
+    # the demo's K3D40 nodes get the emulated sensors' calibration matrix, their ports from the rig
+    k3d40 = by_key[('k3d40_node', 'fixture_1')]
+    assert k3d40['calibration_matrix'] == lab_graph.SENSOR_CALIBRATION
     assert by_key[('k3d40_node', 'fixture_2')]['port'] == '<pty>/fixture_2'
     assert by_key[('coil_field_node', '')]['magnet_position'] == lab_graph.MAGNET_START
 

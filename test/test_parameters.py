@@ -6,7 +6,8 @@ import pytest
 from prb_estimator.core.model.params import NAMED, TABLE1, load_params_file, prb_from_values
 from prb_estimator.core.parameters import NODES, SCHEMAS, ParameterError, key_matches, load
 from prb_estimator.core.parameters.generated import DOCS, generated, stale
-from prb_estimator.core.parameters.files import config_path, params_yaml, read_params_file, ros_args
+from prb_estimator.core.parameters.files import (config_path, params_yaml, read_params_file,
+                                                 ros_args)
 
 
 @pytest.mark.parametrize('key, fqn, ok', [
@@ -28,7 +29,8 @@ def test_prb_params_checks_the_generated_files(tmp_path, monkeypatch, capsys):
     stale_docs = tmp_path / 'parameters.md'
     stale_docs.write_text('old\n')
     monkeypatch.setattr(gen, 'DOCS', stale_docs)
-    assert main(['params', '--check']) == 1 and 'stale: ' + str(stale_docs) in capsys.readouterr().err
+    assert main(['params', '--check']) == 1
+    assert 'stale: ' + str(stale_docs) in capsys.readouterr().err
     assert main(['params', '--write']) == 0 and stale_docs.read_text() == gen.docs_text()
     assert main(['params', '--check']) == 0
 

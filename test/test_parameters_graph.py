@@ -91,8 +91,10 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
         for node in NODES:
             for ns in NAMESPACES:
                 extra = {'pty_dir': str(tmp_path / ns.replace('/', '_'))} if node == 'sim_rig_node' else None
-                cfg = report if (node, ns) == ('k3d40_node', 'lab/b') else config_path(SCHEMAS[node].config)
-                b.start(node, f'prb_estimator.ros.nodes.{node}', namespace=ns, params_file=cfg, params=extra)
+                cfg = (report if (node, ns) == ('k3d40_node', 'lab/b')
+                       else config_path(SCHEMAS[node].config))
+                b.start(node, f'prb_estimator.ros.nodes.{node}', namespace=ns, params_file=cfg,
+                        params=extra)
                 started[f'/{ns}/{node}'] = (node, ns, extra or {}, cfg)
         prb_files = {}
         for case, values in PRB_CASES.items():
@@ -112,7 +114,8 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
 
         # start-up provenance: the calibration matrix differs from the default and says where it came from
         log = b.log_text('lab/b/k3d40_node')
-        assert f'calibration_matrix = {report_c} (from {report} [/**/k3d40_node])' in log, log[-2000:]
+        want = f'calibration_matrix = {report_c} (from {report} [/**/k3d40_node])'
+        assert want in log, log[-2000:]
         assert 'tare_seconds =' not in log          # a value at its default is not reported
 
         from rclpy.qos import DurabilityPolicy, ReliabilityPolicy

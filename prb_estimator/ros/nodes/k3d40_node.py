@@ -48,7 +48,7 @@ from prb_estimator.core.gsv8.force import ForceProcessor, check_calibration
 from prb_estimator.core.gsv8.transport import (DISCONNECTED, FAILED, STREAMING, DeviceConfig, Gsv8Transport)
 from prb_estimator.ros.nodes.managed import ConfigureError, ManagedDriver
 from prb_estimator.ros.nodes.common import DiagnosticsPublisher, JoiningMultiThreadedExecutor, ParameterError, run_node
-from prb_estimator.core.parameters.k3d40_node import DEFAULT_C, SCHEMA  # noqa: F401 (DEFAULT_C re-exported)
+from prb_estimator.core.parameters.k3d40_node import DEFAULT_C, SCHEMA
 
 PARAMS = SCHEMA.params
 

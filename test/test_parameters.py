@@ -18,7 +18,7 @@ def test_section_keys_match_like_rcl(key, fqn, ok):
     assert key_matches(key, fqn) is ok
 
 
-def test_generated_config_files_and_readme_tables_are_current():
+def test_generated_config_files_and_parameters_docs_are_current():
     assert stale() == [], 'run: prb params --write'
 
 

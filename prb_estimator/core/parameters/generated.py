@@ -1,22 +1,18 @@
 """
 Make the files generated from the node schemas, and tell which are stale.
 
-The config files config/<node>.yaml (every value the schema's default), the reference
-docs/parameters.md (every node's parameters table) and README's parameter tables, where README
-marks one. `prb params --write` rewrites the stale ones; `prb params --check` fails while one is
+The config files config/<node>.yaml (every value the schema's default) and the reference
+docs/parameters.md (every node's parameters table). `prb params --write` rewrites the stale ones; `prb params --check` fails while one is
 stale (the test suite checks the same).
 """
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 from prb_estimator.core.parameters import NODES, schema
 from prb_estimator.core.parameters.files import SOURCE_CONFIG, markdown_table, params_yaml
 
-README = SOURCE_CONFIG.parent / 'README.md'
 DOCS = SOURCE_CONFIG.parent / 'docs' / 'parameters.md'
-BEGIN, END = '<!-- parameters:{node} (generated) -->', '<!-- /parameters:{node} -->'
 
 DOCS_INTRO = """\
 # Node parameters
@@ -67,32 +63,15 @@ def generated() -> dict[Path, str]:
     return out
 
 
-def readme_text(text: str) -> str:
-    """Return README `text` with every marked parameter table replaced by the schema's."""
-    for node in NODES:
-        b, e = BEGIN.format(node=node), END.format(node=node)
-        block = f'{b}\n{markdown_table(schema(node))}\n{e}'
-        pat = re.compile(re.escape(b) + '.*?' + re.escape(e), re.S)
-        text = pat.sub(lambda _: block, text)
-    return text
-
-
-def _wanted() -> dict[Path, str]:
-    out = generated()
-    if README.exists():
-        out[README] = readme_text(README.read_text())
-    return out
-
-
 def stale() -> list[str]:
     """Return the generated files that are missing or differ from what the schemas make."""
-    return [str(p) for p, t in _wanted().items() if not p.exists() or p.read_text() != t]
+    return [str(p) for p, t in generated().items() if not p.exists() or p.read_text() != t]
 
 
 def write() -> list[str]:
     """Rewrite the stale files; return their paths."""
     written = []
-    for p, t in _wanted().items():
+    for p, t in generated().items():
         if not p.exists() or p.read_text() != t:
             p.parent.mkdir(parents=True, exist_ok=True)
             p.write_text(t)

@@ -51,7 +51,7 @@ from msg_adapters import geometry as geo, magnetic as mag, serialized, time as t
 from msg_adapters.estimate import FEED  # noqa: E402
 from prb_estimator.ros.bag.replay import load_values  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
-from prb_estimator.core.model import equilibrium  # noqa: E402
+from prb_estimator.core.model import equilibrium, solvers  # noqa: E402
 from prb_estimator.ros.nodes.estimator_node import EstimatorNode  # noqa: E402
 from prb_estimator.core.estimation.session import EstimatorSession, settings_from_values  # noqa: E402
 
@@ -181,7 +181,7 @@ def _interleaved(node: EstimatorNode, n: int, clock):
     handler on the even ones, the stages on the odd ones (the stage timers installed for those only)."""
     total, stages, per_pub = [], {k: [] for k in STAGES}, {}
     shape_timer = Timed(estimator_mod.FixtureForceEstimator.shape, clock)
-    solve_timer = Timed(equilibrium.WarmSolver.solve, clock)
+    solve_timer = Timed(solvers.WarmSolver.solve, clock)
     timed_shape = lambda self, joints: shape_timer(self, joints)      # noqa: E731
     timed_solve = lambda self, loads: solve_timer(self, loads)        # noqa: E731
     for k, msg in enumerate(fields(2 * n)):
@@ -190,12 +190,12 @@ def _interleaved(node: EstimatorNode, n: int, clock):
             node._process(msg, time.monotonic())
             total.append(clock() - t)
             continue
-        estimator_mod.FixtureForceEstimator.shape, equilibrium.WarmSolver.solve = timed_shape, timed_solve
+        estimator_mod.FixtureForceEstimator.shape, solvers.WarmSolver.solve = timed_shape, timed_solve
         try:
             _stages_once(node, msg, clock, stages, per_pub, solve_timer, shape_timer)
         finally:
             estimator_mod.FixtureForceEstimator.shape = shape_timer.fn
-            equilibrium.WarmSolver.solve = solve_timer.fn
+            solvers.WarmSolver.solve = solve_timer.fn
     return total, stages, per_pub
 
 

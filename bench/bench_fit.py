@@ -33,7 +33,9 @@ import benchlib  # noqa: E402
 from prb_estimator.core.fitting import error_stats, fit, format_stats, tip_errors  # noqa: E402
 from prb_estimator.core.fitting.models import make_model  # noqa: E402
 from prb_estimator.core.model.chain import Chain  # noqa: E402
-from prb_estimator.core.model.equilibrium import Equilibrium, Loads, WarmSolver, solve  # noqa: E402
+from prb_estimator.core.model.equilibrium import Equilibrium  # noqa: E402
+from prb_estimator.core.model.loads import Loads  # noqa: E402
+from prb_estimator.core.model.solvers import WarmSolver, solve  # noqa: E402
 from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1, PRBParams  # noqa: E402
 from prb_estimator.core.rod import PAPER_ROD  # noqa: E402
 from prb_estimator.core.rod.datasets import Progress, paper_grid, tip_dataset  # noqa: E402

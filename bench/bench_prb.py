@@ -28,7 +28,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import benchlib  # noqa: E402
 from prb_estimator.core.estimation.fixtures import FixtureForceEstimator, ManipulatorConfig  # noqa: E402
 from prb_estimator.core.model.chain import Chain  # noqa: E402
-from prb_estimator.core.model.equilibrium import Equilibrium, Loads, WarmSolver, solve  # noqa: E402
+from prb_estimator.core.model.equilibrium import Equilibrium  # noqa: E402
+from prb_estimator.core.model.loads import Loads  # noqa: E402
+from prb_estimator.core.model.solvers import WarmSolver, solve  # noqa: E402
 from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1, TABLE3, RodSpec  # noqa: E402
 from prb_estimator.core.screw import rot_y, rot_z, transform  # noqa: E402
 

@@ -7,7 +7,8 @@ import pytest
 from prb_estimator.core.fitting import fit, tip_errors
 from prb_estimator.core.fitting.models import General, Symmetric4, SymmetricN, uniform_params
 from prb_estimator.core.model.chain import Chain
-from prb_estimator.core.model.equilibrium import Fixture, Loads, MagneticTip, SolverOptions, solve
+from prb_estimator.core.model.loads import Fixture, Loads, MagneticTip
+from prb_estimator.core.model.solvers import SolverOptions, solve
 from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1, PRBParams
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.core.rod import PAPER_ROD, Rod

@@ -7,7 +7,8 @@ import numpy as np
 from hypothesis import given, settings, strategies as st
 
 from prb_estimator.core.model.chain import Chain
-from prb_estimator.core.model.equilibrium import Equilibrium, Fixture, Loads, MagneticTip
+from prb_estimator.core.model.equilibrium import Equilibrium
+from prb_estimator.core.model.loads import Fixture, Loads, MagneticTip
 from prb_estimator.core.model.params import PRBParams
 from prb_estimator.core.screw import exp_so3
 

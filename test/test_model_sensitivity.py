@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from prb_estimator.core.model.chain import Chain
-from prb_estimator.core.model.equilibrium import Equilibrium, Fixture, Loads, MagneticTip, SolverOptions, solve
+from prb_estimator.core.model.equilibrium import Equilibrium
+from prb_estimator.core.model.loads import Fixture, Loads, MagneticTip
+from prb_estimator.core.model.solvers import SolverOptions, solve
 from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1, PRBParams
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity, SingularEquilibrium
 
@@ -79,7 +81,7 @@ def _finite_magnet_loads(p=None, q=None):
     """One case: a finite magnet (centre 4 mm beyond the tip, field given at 8 mm), tilted, with
     mass, a fixture, the tube's weight; p = (B, G, F at the tip), q = (|μ|, t_y, t_z, m)."""
     from prb_estimator.core.estimation.fixtures import dipole_direction
-    from prb_estimator.core.model.equilibrium import link_weights
+    from prb_estimator.core.model.loads import link_weights
     p = np.array([0.002, 0.01, 0.005, .05, 0, .01, 0, -.1, 0, .02, 0, .05, 0, 1e-3, -1e-3]) if p is None else p
     q = np.array([0.0176, 0.03, -0.02, 3e-4]) if q is None else q
     F = np.zeros((3, 3))

@@ -30,7 +30,8 @@ import numpy as np
 
 from prb_estimator.core.estimation.fixtures import FixtureForceEstimator, ManipulatorConfig
 from prb_estimator.core.model.chain import Chain
-from prb_estimator.core.model.equilibrium import Loads, Solution, SolverOptions, solve
+from prb_estimator.core.model.loads import Loads
+from prb_estimator.core.model.solvers import Solution, SolverOptions, solve
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 
 

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from prb_estimator.core.model.chain import Chain
-from prb_estimator.core.model.equilibrium import (Fixture, Loads, MagneticTip, SolverOptions, WarmSolver,
-                                             link_weights, solve)
+from prb_estimator.core.model.loads import Fixture, Loads, MagneticTip, link_weights
+from prb_estimator.core.model.solvers import SolverOptions, WarmSolver, solve
 from prb_estimator.core.estimation.frames import WORLD_FRAME, BasePose
 from prb_estimator.core.model import catheter
 from prb_estimator.core.model.params import PRBParams, RodSpec, prb_from_values

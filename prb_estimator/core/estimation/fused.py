@@ -34,7 +34,9 @@ from scipy.linalg import null_space
 from prb_estimator.core.estimation.fixtures import HELD_YZ, Estimate, ManipulatorConfig
 from prb_estimator.core.model.chain import Chain, cross
 from prb_estimator.core.screw import skew
-from prb_estimator.core.model.equilibrium import Equilibrium, Fixture, Loads, SolverOptions, solve
+from prb_estimator.core.model.equilibrium import Equilibrium
+from prb_estimator.core.model.loads import Fixture, Loads
+from prb_estimator.core.model.solvers import SolverOptions, solve
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.core.model.shape import shape_poses
 from prb_estimator.core.estimation.tracked_shape import sample_at_arc_lengths

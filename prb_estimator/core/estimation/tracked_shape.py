@@ -15,7 +15,8 @@ import time
 import numpy as np
 
 from prb_estimator.core.estimation.fixtures import HELD_YZ, Estimate, FixtureForceEstimator, ManipulatorConfig
-from prb_estimator.core.model.equilibrium import Loads, MagneticTip, SolverOptions, solve
+from prb_estimator.core.model.loads import Loads, MagneticTip
+from prb_estimator.core.model.solvers import SolverOptions, solve
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.core.model.shape import resample_curve, shape_poses
 

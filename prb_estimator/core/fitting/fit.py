@@ -22,7 +22,8 @@ import numpy as np
 from scipy.optimize import least_squares, minimize
 
 from prb_estimator.core.model.chain import Chain
-from prb_estimator.core.model.equilibrium import Loads, SolverOptions, solve
+from prb_estimator.core.model.loads import Loads
+from prb_estimator.core.model.solvers import SolverOptions, solve
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.core.model.params import PRBParams, RodSpec
 

@@ -17,7 +17,8 @@ import numpy as np
 
 from prb_estimator.core.estimation.fixtures import FixtureForceEstimator, ManipulatorConfig
 from prb_estimator.core.model.chain import Chain
-from prb_estimator.core.model.equilibrium import Loads, solve
+from prb_estimator.core.model.loads import Loads
+from prb_estimator.core.model.solvers import solve
 from prb_estimator.core.model.params import PRBParams, RodSpec
 from prb_estimator.core.model.shape import resample_curve
 from prb_estimator.core.rod import PointLoad, Rod

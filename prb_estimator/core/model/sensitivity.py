@@ -38,7 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from prb_estimator.core.model.chain import Chain, cross
-from prb_estimator.core.model.equilibrium import Equilibrium, Loads
+from prb_estimator.core.model.equilibrium import Equilibrium
+from prb_estimator.core.model.loads import Loads
 
 
 class SingularEquilibrium(ValueError):

@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import benchlib  # noqa: E402
 
 from prb_estimator.core.control.tip import TipStatics, inverse_statics
-from prb_estimator.core.estimation.fixtures import ManipulatorConfig
+from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.model.params import TABLE1, RodSpec
 
 ROD = RodSpec(0.082, 300e6, 6.836e-13)

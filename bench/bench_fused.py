@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from prb_estimator.core.estimation.calibration import calibrate, register_shape  # noqa: E402
 from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements  # noqa: E402
-from prb_estimator.core.estimation.fixtures import ManipulatorConfig, dipole_direction  # noqa: E402
+from prb_estimator.core.estimation.config import ManipulatorConfig, dipole_direction  # noqa: E402
 from prb_estimator.core.model.params import NAMED, RodSpec  # noqa: E402
 from prb_estimator.core.model.shape import shape_error  # noqa: E402
 from prb_estimator.core.rod import cosserat as rm  # noqa: E402

@@ -24,7 +24,7 @@ from prb_estimator.lab import graph as lab_graph  # noqa: E402
 from prb_estimator.core.coils.inverse import CurrentSolver  # noqa: E402
 from prb_estimator.core.coils.model import load_coil_config  # noqa: E402
 from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements  # noqa: E402
-from prb_estimator.core.estimation.fixtures import ManipulatorConfig  # noqa: E402
+from prb_estimator.core.estimation.config import ManipulatorConfig  # noqa: E402
 from prb_estimator.core.model import catheter  # noqa: E402
 from prb_estimator.core.model.params import NAMED, RodSpec  # noqa: E402
 from prb_estimator.core.screw import quaternion_to_rotation  # noqa: E402
@@ -61,7 +61,7 @@ def run_case(seed: int, steps: int, overrides: dict, estimator_extra: dict, coil
     est_coils = hall_probe_field_map(truth, cfg_coils, seed) if coil_truth else cfg_coils.dipole_model()
     solver = CurrentSolver(est_coils, cfg_coils.max_current)
     d = truth.dipole_direction
-    from prb_estimator.core.estimation.fixtures import dipole_direction
+    from prb_estimator.core.estimation.config import dipole_direction
     tz = np.arcsin(np.clip(d[1], -1, 1))
     ty = np.arctan2(-d[2], d[0])
     cfg = ManipulatorConfig(RodSpec(catheter.LENGTH, truth.youngs_modulus, catheter.SECOND_MOMENT), NAMED['table1'],

@@ -26,7 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import benchlib  # noqa: E402
-from prb_estimator.core.estimation.fixtures import FixtureForceEstimator, ManipulatorConfig  # noqa: E402
+from prb_estimator.core.estimation.config import ManipulatorConfig  # noqa: E402
+from prb_estimator.core.estimation.fixtures import FixtureForceEstimator  # noqa: E402
 from prb_estimator.core.model.chain import Chain  # noqa: E402
 from prb_estimator.core.model.equilibrium import Equilibrium  # noqa: E402
 from prb_estimator.core.model.loads import Loads  # noqa: E402

@@ -138,7 +138,7 @@ def main(argv=None) -> int:
 
     # 4. end-to-end check: Table 1 PRB against the rod (paper: 0.488 mm)
     try:
-        from prb_estimator.core.estimation.fixtures import solve_tip_loads
+        from prb_estimator.core.model.solvers import solve_tip_loads
         from prb_estimator.core.model.params import PRBParams, RodSpec
     except ImportError as exc:
         print(f'\nTable 1 check skipped: PRB model not importable ({exc})')

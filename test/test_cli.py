@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from prb_estimator.cli.main import main as prb
-from prb_estimator.core.estimation.fixtures import solve_tip_loads
+from prb_estimator.core.model.solvers import solve_tip_loads
 from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1, TABLE3, RodSpec
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -7,7 +7,7 @@ import pytest
 
 from prb_estimator.core.control.loop import ControllerSettings, TipController
 from prb_estimator.core.control.tip import TipStatics
-from prb_estimator.core.estimation.fixtures import ManipulatorConfig
+from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.model.params import TABLE1, RodSpec
 
 ROD = RodSpec(0.082, 300e6, 6.836e-13)

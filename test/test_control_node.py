@@ -11,7 +11,7 @@ from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subs
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.ros.bringup import Bringup
 from prb_estimator.core.control.tip import TipStatics, inverse_statics
-from prb_estimator.core.estimation.fixtures import ManipulatorConfig
+from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.model.params import TABLE1, RodSpec
 from prb_estimator.core.screw import quaternion_to_rotation
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from prb_estimator.core.control.tip import TipStatics, damped_pinv, inverse_statics, tip_field_jacobian
-from prb_estimator.core.estimation.fixtures import ManipulatorConfig
+from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.params import TABLE1, RodSpec
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity

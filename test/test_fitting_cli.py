@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from prb_estimator.cli.main import main as prb
-from prb_estimator.core.estimation.fixtures import solve_tip_loads
+from prb_estimator.core.model.solvers import solve_tip_loads
 from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1, load_params_file
 from prb_estimator.core.rod import PAPER_ROD
 from prb_estimator.core.rod import solve as rod_solve

@@ -4,7 +4,8 @@ differences, and covariances that match the scatter of the estimates."""
 import numpy as np
 import pytest
 
-from prb_estimator.core.estimation.fixtures import FixtureForceEstimator, ManipulatorConfig
+from prb_estimator.core.estimation.config import ManipulatorConfig
+from prb_estimator.core.estimation.fixtures import FixtureForceEstimator
 from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements
 from prb_estimator.core.model.params import NAMED, RodSpec
 from prb_estimator.core.model.shape import shape_error
@@ -203,7 +204,7 @@ def test_calibration_covariance_adds_the_sensitivity_of_the_estimate(truth):
     parameter changed, here with the finite magnet and the tube's weight modelled (issue 15)."""
     import copy
     import dataclasses
-    from prb_estimator.core.estimation.fixtures import dipole_direction
+    from prb_estimator.core.estimation.config import dipole_direction
     cfg = dataclasses.replace(config(), magnet_length=0.008, tube_linear_density=2.03e-3)
     meas = measurements(truth, np.random.default_rng(1), 0.2e-3, 0.1e-3)
     base = FusedEstimator(cfg).estimate(meas)

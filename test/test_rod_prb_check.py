@@ -3,7 +3,7 @@ paper grid has a mean tip error of 0.488 mm (within +-10 %): the rod, the PRB mo
 conventions and the load grid must all agree for that."""
 import numpy as np
 
-from prb_estimator.core.estimation.fixtures import solve_tip_loads
+from prb_estimator.core.model.solvers import solve_tip_loads
 from prb_estimator.core.model.params import PRBParams, RodSpec
 from prb_estimator.core.rod import PAPER_ROD, solve
 from prb_estimator.core.rod.datasets import paper_grid

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from prb_estimator.core.model import catheter
-from prb_estimator.core.estimation.fixtures import FixtureForceEstimator, ManipulatorConfig
+from prb_estimator.core.estimation.config import ManipulatorConfig
+from prb_estimator.core.estimation.fixtures import FixtureForceEstimator
 from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements
 from prb_estimator.core.input_files import (InputFileError, atomic_output, check_keys, integer, iter_csv_columns,
                                         mapping_list, number, numbers, read_json)

@@ -129,7 +129,7 @@ def model_statics(prb_set: str = 'table1', fixtures: bool = False):
     """The controller's model of the manipulator (prb_base, as in tip_controller.yaml), free or
     with the fixtures where the rod rests."""
     from prb_estimator.core.control.tip import TipStatics
-    from prb_estimator.core.estimation.fixtures import ManipulatorConfig
+    from prb_estimator.core.estimation.config import ManipulatorConfig
     from prb_estimator.core.model.params import NAMED, RodSpec
     cfg = ManipulatorConfig(RodSpec(catheter.LENGTH, catheter.YOUNGS_MODULUS, catheter.SECOND_MOMENT), NAMED[prb_set],
                             FIXTURE_ARCS if fixtures else (), catheter.DIPOLE_MOMENT, catheter.MAGNET_MASS,

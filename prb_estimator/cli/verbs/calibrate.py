@@ -50,7 +50,7 @@ def main(args) -> int:
     from prb_estimator.core.estimation.calibration import (NAMES, REGISTRATION_NAMES, REGISTRATION_UNITS, UNITS, Prior, calibrate,
                                            fixture_names)
     from prb_estimator.core.estimation.frames import BasePose
-    from prb_estimator.core.estimation.fixtures import config_from_values
+    from prb_estimator.core.estimation.config import config_from_values
 
     check_output_path(args.out)                 # before a minute of calibration, not after it
     if args.report:

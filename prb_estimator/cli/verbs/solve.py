@@ -6,7 +6,7 @@ import sys
 import numpy as np
 
 from prb_estimator.cli import api
-from prb_estimator.core.estimation.fixtures import solve_tip_loads
+from prb_estimator.core.model.solvers import solve_tip_loads
 from prb_estimator.core.input_files import atomic_output, check_output_path
 
 HELP = 'one clamped PRB segment under tip loads: LOADS.csv (fx,fy,fz,mx,my,mz; N, N·m) → TIPS.csv (x,y,z; m)'

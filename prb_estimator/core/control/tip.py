@@ -28,7 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from prb_estimator.core.estimation.fixtures import FixtureForceEstimator, ManipulatorConfig
+from prb_estimator.core.estimation.config import ManipulatorConfig
+from prb_estimator.core.estimation.fixtures import FixtureForceEstimator
 from prb_estimator.core.model.chain import Chain
 from prb_estimator.core.model.loads import Loads
 from prb_estimator.core.model.solvers import Solution, SolverOptions, solve

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from prb_estimator.core.estimation.fixtures import ManipulatorConfig, dipole_direction
+from prb_estimator.core.estimation.config import ManipulatorConfig, dipole_direction
 from prb_estimator.core.estimation.fused import FusedEstimator, Measurements
 from prb_estimator.core.model import catheter
 from prb_estimator.core.model.params import RodSpec

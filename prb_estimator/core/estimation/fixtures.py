@@ -1,118 +1,22 @@
-"""The manipulator (ManipulatorConfig, also from node parameter values) and the paper's estimate:
-contact forces and shape from known fixture positions (Sec. 4.3), without ROS.
+"""
+The paper's estimate: contact forces and shape from known fixture positions (Sec. 4.3).
 
-The manipulator of length L is cut at the fixtures' arc lengths into segments (Fig. 2a); each
-segment is a PRB with the same dimensionless parameters. Inputs are in the `prb_base` frame
-(the estimator session converts from `world`). Forces from a tracked shape instead of fixture
-positions: :mod:`prb_estimator.core.estimation.tracked_shape`; both at once: :mod:`prb_estimator.core.estimation.fused`.
+Inputs are in the `prb_base` frame (the estimator session converts from `world`). Forces from a
+tracked shape instead of fixture positions: :mod:`prb_estimator.core.estimation.tracked_shape`;
+both at once: :mod:`prb_estimator.core.estimation.fused`.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
-
 import numpy as np
 
+from prb_estimator.core.estimation.config import ManipulatorConfig
+from prb_estimator.core.estimation.estimate import Estimate
 from prb_estimator.core.model.chain import Chain
-from prb_estimator.core.model.loads import Fixture, Loads, MagneticTip, link_weights
-from prb_estimator.core.model.solvers import SolverOptions, WarmSolver, solve
-from prb_estimator.core.estimation.frames import WORLD_FRAME, BasePose
-from prb_estimator.core.model import catheter
-from prb_estimator.core.model.params import PRBParams, RodSpec, prb_from_values
+from prb_estimator.core.model.loads import Fixture, Loads
 from prb_estimator.core.model.shape import ChainShape, chord_knots, shape_poses
+from prb_estimator.core.model.solvers import SolverOptions, WarmSolver
 
 HELD_YZ = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
-
-
-def dipole_direction(tilt_y: float, tilt_z: float) -> tuple:
-    """Unit dipole axis in the tip frame tilted from the tip x axis by t_y about y, then t_z
-    about the new z: d = R_y(t_y) R_z(t_z) e1 (the tilt `prb calibrate` estimates)."""
-    cy, sy, cz, sz = math.cos(tilt_y), math.sin(tilt_y), math.cos(tilt_z), math.sin(tilt_z)
-    return (cy * cz, sz, -sy * cz)
-
-
-@dataclass
-class ManipulatorConfig:
-    rod: RodSpec
-    params: PRBParams
-    contact_arc_lengths: tuple = ()
-    dipole_moment: float = catheter.DIPOLE_MOMENT   # A·m² (Sec. 4.1)
-    magnet_mass: float = 0.0            # kg
-    gravity: tuple = (0.0, 0.0, 0.0)    # m/s², prb_base frame
-    shape_points: int = 25
-    dipole_direction: tuple = (1.0, 0.0, 0.0)   # unit dipole axis in the tip frame (tilt from `prb calibrate`)
-    # beyond the paper (issue 15; 0 = the paper's model): the magnet a rigid body of this length
-    # over the end of the tube (the PRB models the flexible length L − magnet_length; the magnet's
-    # force and weight act at its centre; field and gradient are given at the tube's end, where the
-    # tracker's tip pose puts them), and the tube's own weight per length (kg/m) as link weights
-    magnet_length: float = 0.0          # m
-    tube_linear_density: float = 0.0    # kg/m
-
-    def __post_init__(self):
-        s = np.asarray(self.contact_arc_lengths, dtype=float)
-        if s.size and (np.any(~np.isfinite(s)) or np.any(np.diff(s) <= 0) or s[0] <= 0
-                       or s[-1] >= self.rod.length):
-            raise ValueError(f'contact arc lengths must increase strictly within (0, L = {self.rod.length}), '
-                             f'got {s.tolist()}')
-        for name in ('magnet_length', 'tube_linear_density'):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f'{name} must be finite and ≥ 0, got {v}')
-        flex = self.rod.length - self.magnet_length
-        if s.size and s[-1] >= flex or not flex > 0.5 * self.rod.length:
-            raise ValueError(f'magnet_length {self.magnet_length} m leaves a flexible tube of {flex} m: it must '
-                             f'exceed L/2 and hold every fixture')
-        if self.shape_points < 25:
-            raise ValueError('shape_points must be at least 25')
-        d = np.asarray(self.dipole_direction, dtype=float)
-        if d.shape != (3,) or not np.all(np.isfinite(d)) or abs(np.linalg.norm(d) - 1.0) > 1e-6:
-            raise ValueError(f'dipole_direction must be a unit 3-vector in the tip frame, got {d.tolist()}')
-
-    @property
-    def segment_lengths(self) -> np.ndarray:
-        """The PRB segments: cut at the fixtures, up to the flexible tube's end (L − magnet_length)."""
-        s = np.concatenate([[0.0], np.asarray(self.contact_arc_lengths, dtype=float),
-                            [self.rod.length - self.magnet_length]])
-        return np.diff(s)
-
-    def magnet(self, field, gradient) -> MagneticTip:
-        """The magnetic tip load for B (3,) and G (3, 3) measured at the tube's end (prb_base)."""
-        return MagneticTip(np.asarray(field, dtype=float), np.asarray(gradient, dtype=float), self.dipole_moment,
-                           self.magnet_mass, np.asarray(self.gravity, dtype=float), self.dipole_direction,
-                           offset=0.5 * self.magnet_length, field_offset=self.magnet_length)
-
-    def tube_weight(self, chain: Chain) -> np.ndarray | None:
-        """The tube's weight at the chain's joint points (None when tube_linear_density is 0)."""
-        return link_weights(chain, self.tube_linear_density, self.gravity)
-
-    def tube_end(self, tip: np.ndarray, tip_rotation: np.ndarray) -> np.ndarray:
-        """The tube's end (the magnet's far end) from the chain's tip and its frame."""
-        return np.asarray(tip) + self.magnet_length * np.asarray(tip_rotation)[..., :, 0]
-
-    def shape_knots(self, joints: np.ndarray, tip_rotation: np.ndarray, end: np.ndarray | None = None) -> np.ndarray:
-        """The points the shape's spline passes through: the PRB joints, then the tube's end
-        (`end`: tube_end of these joints when the caller has it)."""
-        if not self.magnet_length:
-            return joints
-        return np.concatenate([joints, (self.tube_end(joints[-1], tip_rotation) if end is None else end)[None]])
-
-
-@dataclass
-class Estimate:
-    contact_forces: np.ndarray      # (n_contacts, 3) N, force each fixture exerts on the manipulator
-    tip_position: np.ndarray
-    tip_rotation: np.ndarray
-    joint_positions: np.ndarray     # every PRB joint, base to tip
-    shape_points: np.ndarray        # (N, 3)
-    shape_frames: np.ndarray        # (N, 3, 3)
-    tip_force: np.ndarray           # applied tip load (magnetic + weight, or given)
-    tip_moment: np.ndarray
-    converged: bool
-    residual: float
-    iterations: int
-    solve_time: float
-    message: str = ''
-    theta: np.ndarray = field(default=None, repr=False)
 
 
 class FixtureForceEstimator:
@@ -207,34 +111,3 @@ class FixtureForceEstimator:
                         tip_moment=sol.tip_moment[0], converged=converged, residual=float(sol.residual[0]),
                         iterations=int(sol.iterations), solve_time=float(sol.solve_time), message=sol.message,
                         theta=sol.theta[0])
-
-
-def solve_tip_loads(params: PRBParams, rod: RodSpec, forces: np.ndarray, moments: np.ndarray,
-                    options: SolverOptions | None = None):
-    """One clamped segment under a batch of tip loads (B, 3) each: returns the batched Solution."""
-    forces, moments = np.atleast_2d(forces).astype(float), np.atleast_2d(moments).astype(float)
-    chain = Chain(params, [rod.length], rod.EI)
-    return solve(chain, Loads(forces=forces[:, None, :], moments=moments[:, None, :]), options=options)
-
-
-def config_from_values(values: dict, base: BasePose) -> ManipulatorConfig:
-    """ManipulatorConfig from the estimator's parameters (gravity is given in world)."""
-    rod = RodSpec(float(values['length']), float(values['youngs_modulus']), float(values['second_moment']))
-    g_world = np.asarray(values['gravity'], dtype=float)
-    if g_world.shape != (3,) or not np.all(np.isfinite(g_world)):
-        raise ValueError('gravity must be three finite values (m/s², world)')
-    return ManipulatorConfig(rod=rod, params=prb_from_values(values),
-                             contact_arc_lengths=tuple(float(s) for s in values['contact_arc_lengths']),
-                             dipole_moment=float(values['dipole_moment']), magnet_mass=float(values['magnet_mass']),
-                             gravity=tuple(base.vector_to_base(g_world, WORLD_FRAME)),
-                             shape_points=int(values['shape_points']),
-                             dipole_direction=dipole_direction(*_tilt(values.get('dipole_tilt', (0.0, 0.0)))),
-                             magnet_length=float(values.get('magnet_length', 0.0)),
-                             tube_linear_density=float(values.get('tube_linear_density', 0.0)))
-
-
-def _tilt(tilt) -> tuple:
-    t = np.asarray(tilt, dtype=float)
-    if t.shape != (2,) or not np.all(np.isfinite(t)):
-        raise ValueError('dipole_tilt must be two finite angles (rad)')
-    return float(t[0]), float(t[1])

@@ -30,7 +30,9 @@ import numpy as np
 from prb_estimator.core.diagnostics import ERROR, WARN
 from prb_estimator.core.estimation.frames import BASE_FRAME, WORLD_FRAME, BasePose, FrameError
 from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements
-from prb_estimator.core.estimation.fixtures import Estimate, FixtureForceEstimator, ManipulatorConfig, config_from_values
+from prb_estimator.core.estimation.config import ManipulatorConfig, config_from_values
+from prb_estimator.core.estimation.estimate import Estimate
+from prb_estimator.core.estimation.fixtures import FixtureForceEstimator
 from prb_estimator.core.model.solvers import SolverOptions
 from prb_estimator.core.estimation.tracked_shape import TrackedShapeForceEstimator
 

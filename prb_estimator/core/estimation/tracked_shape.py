@@ -14,7 +14,9 @@ import time
 
 import numpy as np
 
-from prb_estimator.core.estimation.fixtures import HELD_YZ, Estimate, FixtureForceEstimator, ManipulatorConfig
+from prb_estimator.core.estimation.config import ManipulatorConfig
+from prb_estimator.core.estimation.estimate import Estimate
+from prb_estimator.core.estimation.fixtures import HELD_YZ, FixtureForceEstimator
 from prb_estimator.core.model.loads import Loads, MagneticTip
 from prb_estimator.core.model.solvers import SolverOptions, solve
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prb_estimator.core.model.params import PRBParams
-from prb_estimator.core.screw import adjoint, cross, dot, rot_y, rot_z, transform, twist_from_axis  # noqa: F401 (cross)
+from prb_estimator.core.screw import adjoint, cross, dot, rot_y, rot_z, transform, twist_from_axis
 
 
 @dataclass

@@ -37,9 +37,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from prb_estimator.core.model.chain import Chain, cross
+from prb_estimator.core.model.chain import Chain
 from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.loads import Loads
+from prb_estimator.core.screw import cross
 
 
 class SingularEquilibrium(ValueError):

@@ -18,6 +18,7 @@ import numpy as np
 from prb_estimator.core.model.chain import Chain, Kinematics
 from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.loads import Loads
+from prb_estimator.core.model.params import PRBParams, RodSpec
 
 
 @dataclass
@@ -62,6 +63,14 @@ def solve(chain: Chain, loads: Loads, x0: np.ndarray | None = None, batch: int =
     `converged` says which cases reached `tol`; the others keep their last iterate and must not
     be used."""
     return _solve(chain, loads, x0, batch, options)[0]
+
+
+def solve_tip_loads(params: PRBParams, rod: RodSpec, forces: np.ndarray, moments: np.ndarray,
+                    options: SolverOptions | None = None):
+    """One clamped segment under a batch of tip loads (B, 3) each: returns the batched Solution."""
+    forces, moments = np.atleast_2d(forces).astype(float), np.atleast_2d(moments).astype(float)
+    chain = Chain(params, [rod.length], rod.EI)
+    return solve(chain, Loads(forces=forces[:, None, :], moments=moments[:, None, :]), options=options)
 
 
 def _solve(chain: Chain, loads: Loads, x0, batch: int, options: SolverOptions | None):

@@ -16,7 +16,7 @@ import numpy as np
 
 from prb_estimator.core.control.loop import ControllerSettings, TipController
 from prb_estimator.core.control.tip import TipStatics
-from prb_estimator.core.estimation.fixtures import ManipulatorConfig
+from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.model import catheter
 from prb_estimator.core.model.params import TABLE1, RodSpec
 from prb_estimator.core.rod import cosserat as rod

@@ -37,7 +37,7 @@ from prb_estimator.core.control.registration import ClampRegistration
 from prb_estimator.core.control.tip import TipStatics
 from prb_estimator.core.diagnostics import ERROR, OK, STALE, WARN, RejectionLog
 from prb_estimator.core.estimation.frames import BASE_FRAME, WORLD_FRAME, BasePose
-from prb_estimator.core.estimation.fixtures import config_from_values
+from prb_estimator.core.estimation.config import config_from_values
 from prb_estimator.core.model.solvers import SolverOptions
 from prb_estimator.ros.nodes.common import (DiagnosticsPublisher, ParameterError, merge_parameter_changes,
                                         declare_schema, run_node, watch_qos)

@@ -1,0 +1,24 @@
+"""The result every force estimator returns: contact forces, tip load and shape."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Estimate:
+    contact_forces: np.ndarray      # (n_contacts, 3) N, force each fixture exerts on the manipulator
+    tip_position: np.ndarray
+    tip_rotation: np.ndarray
+    joint_positions: np.ndarray     # every PRB joint, base to tip
+    shape_points: np.ndarray        # (N, 3)
+    shape_frames: np.ndarray        # (N, 3, 3)
+    tip_force: np.ndarray           # applied tip load (magnetic + weight, or given)
+    tip_moment: np.ndarray
+    converged: bool
+    residual: float
+    iterations: int
+    solve_time: float
+    message: str = ''
+    theta: np.ndarray = field(default=None, repr=False)

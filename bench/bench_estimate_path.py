@@ -53,7 +53,8 @@ from prb_estimator.ros.bag.replay import load_values  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
 from prb_estimator.core.model import equilibrium, solvers  # noqa: E402
 from prb_estimator.ros.nodes.estimator_node import EstimatorNode  # noqa: E402
-from prb_estimator.core.estimation.session import EstimatorSession, settings_from_values  # noqa: E402
+from prb_estimator.core.estimation.session import EstimatorSession  # noqa: E402
+from prb_estimator.core.estimation.settings import settings_from_values  # noqa: E402
 
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)

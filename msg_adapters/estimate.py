@@ -15,7 +15,8 @@ from rclpy.serialization import serialize_message
 from msg_adapters import geometry as geo, magnetic as mag, markers, serialized, time as tm
 from prb_estimator.core.estimation.frames import BASE_FRAME, WORLD_FRAME
 from prb_estimator.core.screw import rotation_to_quaternion
-from prb_estimator.core.estimation.session import EstimatorSession, Rejection, SessionEstimate
+from prb_estimator.core.estimation.rejections import Rejection
+from prb_estimator.core.estimation.session import EstimatorSession, SessionEstimate
 
 MARKERS_TOPIC = 'prb/markers'
 

@@ -123,7 +123,7 @@ def test_magnetic_field_read_from_its_bytes_as_deserialize_reads_it():
 
 def test_bad_field_bytes_are_a_rejection_not_an_exception():
     from msg_adapters.estimate import feed_field_cdr
-    from prb_estimator.core.estimation.session import Rejection
+    from prb_estimator.core.estimation.rejections import Rejection
 
     class Session:
         def reject_input(self, name, text, stamp):
@@ -162,7 +162,8 @@ def _session_results(n, mode='constraints', step_ns=1_000_000):
 
     from prb_estimator.ros.bag.replay import load_values
     from prb_estimator.cli import api
-    from prb_estimator.core.estimation.session import EstimatorSession, SessionEstimate, settings_from_values
+    from prb_estimator.core.estimation.session import EstimatorSession, SessionEstimate
+    from prb_estimator.core.estimation.settings import settings_from_values
     sc = json.loads((P_(__file__).resolve().parent.parent / 'config/example_scenario.json').read_text())
     ses = EstimatorSession(settings_from_values(load_values(None, {**api.scenario_node_values(sc), 'mode': mode})))
     P = np.array([c['position'] for c in sc['contacts']])

@@ -21,8 +21,10 @@ from prb_estimator.cli import api
 from prb_estimator.core.estimation.frames import BasePose
 from prb_estimator.core.estimation.fixtures import FixtureForceEstimator
 from prb_estimator.core.screw import quaternion_to_rotation
-from prb_estimator.core.estimation.session import (MODES, EstimationMode, EstimatorSession, Reason, Rejection, SessionEstimate,
-                                   register_mode, settings_from_values)
+from prb_estimator.core.estimation.modes import MODES, EstimationMode, register_mode
+from prb_estimator.core.estimation.rejections import Reason, Rejection
+from prb_estimator.core.estimation.session import EstimatorSession, SessionEstimate
+from prb_estimator.core.estimation.settings import settings_from_values
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())

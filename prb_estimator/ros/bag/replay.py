@@ -32,7 +32,9 @@ from prb_estimator.core.bagfile.topics import (FLOAT64_ARRAY, INPUT_TOPICS, MARK
 from prb_estimator.ros.bag.writer import BagWriter, default_qos, typestore
 from prb_estimator.core.parameters import ParameterError, config_path, load  # noqa: F401 (ParameterError re-exported)
 from prb_estimator.core.parameters.estimator_node import SCHEMA
-from prb_estimator.core.estimation.session import EstimatorSession, Rejection, settings_from_values
+from prb_estimator.core.estimation.rejections import Rejection
+from prb_estimator.core.estimation.session import EstimatorSession
+from prb_estimator.core.estimation.settings import settings_from_values
 
 ESTIMATE_TYPES = {'prb/tip_wrench': WRENCH_STAMPED, 'prb/tip_pose': POSE_STAMPED, 'prb/shape': PATH,
                   'prb/markers': MARKER_ARRAY}

@@ -27,7 +27,9 @@ from prb_estimator.core.diagnostics import OK, STALE, WARN, RateMeter, Rejection
 from prb_estimator.ros.nodes.common import (ESTIMATOR_EXECUTOR, DiagnosticsPublisher, ParameterError,
                                         declare_schema, merge_parameter_changes, run_node, watch_qos)
 from prb_estimator.core.parameters.estimator_node import NOT_MODEL, SCHEMA
-from prb_estimator.core.estimation.session import EstimatorSession, Rejection, settings_from_values
+from prb_estimator.core.estimation.rejections import Rejection
+from prb_estimator.core.estimation.session import EstimatorSession
+from prb_estimator.core.estimation.settings import settings_from_values
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # the newest field only: a field arriving during an estimate replaces the one still waiting

@@ -1,0 +1,240 @@
+"""
+The estimation modes: which inputs each needs and how it turns them into an estimate.
+
+`constraints` (fixture positions → forces, the paper's Sec. 4.3), `tracked_shape` (forces fitted
+to a tracked shape, Sec. 4.4) and `fused` (one weighted least-squares problem over both); a new
+mode is registered with :func:`register_mode` and selected by its name.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from prb_estimator.core.estimation.estimate import Estimate
+from prb_estimator.core.estimation.fixtures import FixtureForceEstimator
+from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements
+from prb_estimator.core.estimation.tracked_shape import TrackedShapeForceEstimator
+
+if TYPE_CHECKING:
+    from prb_estimator.core.estimation.settings import SessionSettings
+
+
+@dataclass
+class Inputs:
+    """One snapshot of the inputs an estimate uses, in prb_base (gradient still in its sender's
+    frame: it is converted with the field's)."""
+
+    gradient: np.ndarray
+    constraints: tuple | None         # ((position (3,), held (3, 2)), …) or None before any
+    tracked: np.ndarray | None        # (n, 3) measured centreline
+    tracked_rx: float | None          # receipt time of the tracked shape, s
+
+
+class EstimationMode:
+    """Strategy of one `mode`: which inputs it needs and how it turns them into an estimate.
+    Register a new one with :func:`register_mode`; the session does the rest (frames, staleness,
+    rejection, reconfiguration). A mode reads its own parameters from `settings.values`; a bad
+    value raises ValueError (the node refuses it)."""
+
+    name = ''
+    uses_tracked_shape = False     # the session then keeps tracker/shape and its age
+    needs_fresh_shape = True       # a stale shape: True → no estimate (rejection), False → estimate without it
+
+    def __init__(self, settings: 'SessionSettings'):
+        self.settings, self.config, self.options = settings, settings.config, settings.options
+
+    @classmethod
+    def check(cls, settings: 'SessionSettings') -> None:
+        """Refuse (ValueError) parameter values this mode cannot run with; called when the
+        settings are made, so the node refuses them before they reach the session."""
+
+    def waiting_for(self, inputs: Inputs) -> str | None:
+        """Text of what is still missing, or None when an estimate can be made."""
+        return None
+
+    def estimate(self, inputs: Inputs, field: np.ndarray, gradient: np.ndarray) -> Estimate:
+        raise NotImplementedError
+
+    def prepare_next(self) -> None:
+        """Work of the next estimate that needs no new input, done now (after an estimate has been
+        published); the next estimate does it itself when this was not called."""
+
+    def contact_points(self, est: Estimate) -> np.ndarray:
+        """Where the contact forces act (the load points of the fixtures)."""
+        n = len(est.contact_forces)           # contact k acts at the end of segment k (Fig. 2a)
+        return est.joint_positions[self.config.params.n_links:(n + 1) * self.config.params.n_links:
+                                   self.config.params.n_links].copy()
+
+
+class ConstraintsMode(EstimationMode):
+    """Fixture positions are exact (the paper): forces are the fixtures' reactions. An empty
+    constraints array means no fixture in place: one segment of the whole length."""
+
+    name = 'constraints'
+
+    def __init__(self, settings):
+        super().__init__(settings)
+        self.estimator = FixtureForceEstimator(self.config, self.options)
+        self._free = None
+
+    def waiting_for(self, inputs):
+        if self.config.contact_arc_lengths and inputs.constraints is None:
+            return 'waiting for constraints'
+        return None
+
+    def estimate(self, inputs, field, gradient):
+        if inputs.constraints:
+            return self.estimator.estimate(inputs.constraints, field=field, gradient=gradient)
+        return self.free_estimator().estimate([], field=field, gradient=gradient)
+
+    def prepare_next(self) -> None:
+        self.estimator.solver.prepare()
+
+    def free_estimator(self) -> FixtureForceEstimator:
+        """The manipulator without fixtures (an empty constraints array)."""
+        if not self.config.contact_arc_lengths:
+            return self.estimator
+        if self._free is None:
+            self._free = FixtureForceEstimator(dataclasses.replace(self.config, contact_arc_lengths=()), self.options)
+        return self._free
+
+
+class TrackedShapeMode(EstimationMode):
+    """Contact forces fitted to the tracked shape; fixture positions unknown (Sec. 4.4)."""
+
+    name = 'tracked_shape'
+    uses_tracked_shape = True
+
+    def __init__(self, settings):
+        super().__init__(settings)
+        self.fit = TrackedShapeForceEstimator(self.config, self.options)
+
+    def waiting_for(self, inputs):
+        return None if inputs.tracked is not None else 'waiting for tracker/shape'
+
+    def estimate(self, inputs, field, gradient):
+        return self.fit.estimate(inputs.tracked, field, gradient)
+
+
+class FusedMode(ConstraintsMode):
+    """One weighted least-squares (MAP) problem (prb_estimator.core.estimation.fused): fixtures with
+    `constraint_sigma` (positions estimated when no constraints arrived), the tracked shape with
+    `shape_sigma` when a fresh one is there, field and gradient; force covariances out."""
+
+    name = 'fused'
+    uses_tracked_shape = True
+    needs_fresh_shape = False
+
+    def __init__(self, settings):
+        super().__init__(settings)
+        self.constraint_sigma, self.shape_sigma = self.sigmas(settings)
+        self.uncertainty = self.uncertainties(settings)
+        self.shape_offset = self.offset(settings)
+        self.parameter_covariance = self.calibration_covariance(settings)
+        self.constraint_offsets = self.fixture_offsets(settings, len(self.config.contact_arc_lengths))
+        self.fused = FusedEstimator(self.config, self.options)
+
+    # the tracked shape's registration priors (m, rad) and the relative load / EI sigmas of the
+    # covariance: Measurements fields and node parameters of the same names (0 when not given)
+    UNCERTAINTY = ('shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma')
+
+    @staticmethod
+    def sigmas(settings) -> tuple[float, float]:
+        v = settings.values
+        sig = float(v.get('constraint_sigma', 0.2e-3)), float(v.get('shape_sigma', 0.1e-3))
+        for name, x in zip(('constraint_sigma', 'shape_sigma'), sig):
+            if not (math.isfinite(x) and x >= 0) or (name == 'shape_sigma' and x == 0):
+                raise ValueError(f'{name} must be finite and {"positive" if name == "shape_sigma" else "≥ 0"} (m), '
+                                 f'got {x}')
+        return sig
+
+    @classmethod
+    def uncertainties(cls, settings) -> dict:
+        out = {k: float(settings.values.get(k, 0.0)) for k in cls.UNCERTAINTY}
+        for k, x in out.items():
+            if not (math.isfinite(x) and x >= 0):
+                raise ValueError(f'{k} must be finite and ≥ 0, got {x}')
+        return out
+
+    @staticmethod
+    def offset(settings) -> np.ndarray:
+        t = np.asarray(settings.values.get('tracked_shape_offset', (0.0, 0.0, 0.0)), dtype=float)
+        if t.shape != (3,) or not np.all(np.isfinite(t)):
+            raise ValueError(f'tracked_shape_offset must be three finite values (m), got {t.tolist()}')
+        return t
+
+    @staticmethod
+    def calibration_covariance(settings):
+        c = list(settings.values.get('calibration_covariance', []) or [])
+        if not c:
+            return None
+        C = np.asarray(c, dtype=float)
+        if C.size != 25 or not np.all(np.isfinite(C)):
+            raise ValueError(f'calibration_covariance must be 25 finite values (5×5), got {C.size}')
+        C = C.reshape(5, 5)
+        if not np.allclose(C, C.T, rtol=1e-6, atol=1e-30) or np.linalg.eigvalsh(0.5 * (C + C.T)).min() < \
+                -1e-9 * np.abs(C).max():
+            raise ValueError('calibration_covariance must be symmetric positive semi-definite')
+        return C
+
+    @staticmethod
+    def fixture_offsets(settings, n: int):
+        d = list(settings.values.get('constraint_offsets', []) or [])
+        if not d:
+            return None
+        D = np.asarray(d, dtype=float)
+        if D.size != 3 * n or not np.all(np.isfinite(D)):
+            raise ValueError(f'constraint_offsets must be 3 finite values per fixture ({3 * n}), got {D.size}')
+        return D.reshape(n, 3)
+
+    @classmethod
+    def check(cls, settings) -> None:
+        cls.sigmas(settings)
+        cls.uncertainties(settings)
+        cls.offset(settings)
+        cls.calibration_covariance(settings)
+        cls.fixture_offsets(settings, len(settings.values.get('contact_arc_lengths', [])))
+
+    def waiting_for(self, inputs):
+        if self.config.contact_arc_lengths and inputs.constraints is None and inputs.tracked is None:
+            return 'waiting for constraints or tracker/shape'
+        return None
+
+    def estimate(self, inputs, field, gradient):
+        if inputs.constraints is not None and len(inputs.constraints) == 0:   # no fixture in place
+            return self.free_estimator().estimate([], field=field, gradient=gradient)
+        return self.fused.estimate(self.measurements(field, gradient, inputs.constraints, inputs.tracked))
+
+    def measurements(self, B, G, constraints, tracked) -> Measurements:
+        """The fused problem's inputs (prb_base): fixtures with `constraint_sigma` (positions
+        unknown when no constraints arrived), the tracked shape with `shape_sigma` if any."""
+        nc = len(self.config.contact_arc_lengths)
+        if constraints:
+            contacts = [ContactMeasurement(p, self.constraint_sigma, h) for p, h in constraints]
+            if self.constraint_offsets is not None and len(contacts) == len(self.constraint_offsets):
+                for c, d in zip(contacts, self.constraint_offsets):     # where the fixtures are (calibrated)
+                    c.position = np.asarray(c.position, dtype=float) + d
+        else:
+            contacts = [ContactMeasurement(None, 0.0) for _ in range(nc)]
+        if tracked is not None:
+            tracked = tracked + self.shape_offset          # the calibrated registration
+        return Measurements(B, G, contacts, tracked, self.shape_sigma if tracked is not None else 0.0,
+                            parameter_covariance=self.parameter_covariance, **self.uncertainty)
+
+
+MODES: dict[str, type[EstimationMode]] = {}
+
+
+def register_mode(cls: type[EstimationMode]) -> type[EstimationMode]:
+    """Make `cls` selectable as mode `cls.name` (usable as a class decorator)."""
+    MODES[cls.name] = cls
+    return cls
+
+
+register_mode(ConstraintsMode)
+register_mode(TrackedShapeMode)
+register_mode(FusedMode)

@@ -1,0 +1,61 @@
+"""
+Why an input produced no estimate: the reason codes and the rejection the session returns.
+
+Every :class:`Reason` carries its code (the diagnostics' text key) and its diagnostic level.
+"""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from prb_estimator.core.diagnostics import ERROR, WARN
+from prb_estimator.core.estimation.estimate import Estimate
+
+
+class Reason(enum.Enum):
+    """Why an input produced no estimate: (code, diagnostic level)."""
+
+    BAD_FIELD = ('bad_field', ERROR)                      # NaN/inf, wrong size, unknown frame
+    BAD_GRADIENT = ('bad_gradient', WARN)
+    BAD_CONSTRAINTS = ('bad_constraints', ERROR)          # also: unreachable fixture, wrong count
+    BAD_TRACKED_SHAPE = ('bad_tracked_shape', WARN)
+    CONSTRAINTS_DO_NOT_FIT = ('constraints_do_not_fit_model', ERROR)   # after a reconfiguration
+    WAITING = ('waiting_for_input', WARN)                 # the mode lacks an input it needs
+    STALE_TRACKED_SHAPE = ('stale_tracked_shape', WARN)
+    NOT_CONVERGED = ('not_converged', ERROR)
+    SOLVER_ERROR = ('solver_error', ERROR)
+
+    @property
+    def code(self) -> str:
+        return self.value[0]
+
+    @property
+    def level(self) -> int:
+        return self.value[1]
+
+
+BAD_INPUT = {'field': Reason.BAD_FIELD, 'field_gradient': Reason.BAD_GRADIENT,
+              'constraints': Reason.BAD_CONSTRAINTS, 'tracker/shape': Reason.BAD_TRACKED_SHAPE}   # by input
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """An input that produced no estimate (or was not taken): reason code, one-line text, which
+    input, its stamp (ns), and the failed estimate if the solver ran (residual, iterations)."""
+
+    reason: Reason
+    text: str
+    input: str
+    stamp_ns: int | None = None
+    estimate: Estimate | None = None
+
+    @property
+    def code(self) -> str:
+        return self.reason.code
+
+    @property
+    def level(self) -> int:
+        return self.reason.level
+
+    def __str__(self) -> str:
+        return self.text

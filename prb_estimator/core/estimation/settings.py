@@ -1,0 +1,35 @@
+"""The estimator session's settings, from estimator_node parameter values."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from prb_estimator.core.estimation.config import ManipulatorConfig, config_from_values
+from prb_estimator.core.estimation.frames import BasePose
+from prb_estimator.core.estimation.modes import MODES
+from prb_estimator.core.model.solvers import SolverOptions
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    """Everything the session needs from the node's parameters."""
+
+    config: ManipulatorConfig
+    base: BasePose = field(default_factory=BasePose)
+    options: SolverOptions | None = None
+    mode: str = 'constraints'
+    tracked_shape_timeout: float = 0.5       # s (receipt time)
+    values: dict = field(default_factory=dict, compare=False)   # the parameter values they came from
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f'mode must be one of {tuple(MODES)}, got {self.mode!r}')
+        MODES[self.mode].check(self)
+
+
+def settings_from_values(values: dict) -> SessionSettings:
+    """SessionSettings from estimator_node parameter values; ValueError with the reason if they
+    make no valid model."""
+    base = BasePose.from_pose7(values['base_pose'])
+    opts = SolverOptions(tol=float(values['solver_tolerance']), max_iter=int(values['solver_max_iterations']))
+    return SessionSettings(config_from_values(values, base), base, opts, str(values['mode']),
+                           float(values.get('tracked_shape_timeout', 0.5)), dict(values))

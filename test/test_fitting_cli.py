@@ -12,7 +12,8 @@ import yaml
 
 from prb_estimator.cli.main import main as prb
 from prb_estimator.core.model.solvers import solve_tip_loads
-from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1, load_params_file
+from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1
+from prb_estimator.core.parameters.estimator_node import load_params_file
 from prb_estimator.core.rod import PAPER_ROD
 from prb_estimator.core.rod import solve as rod_solve
 from prb_estimator.core.rod.datasets import random_loads, write_tip_csv

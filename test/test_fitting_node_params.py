@@ -7,7 +7,8 @@ from graph import spin_until
 from prb_estimator.ros.bringup import Bringup, call_service
 from prb_estimator.core.model.solvers import solve_tip_loads
 from prb_estimator.core.fitting import fit, fit_params_yaml
-from prb_estimator.core.model.params import PAPER_FEA_ROD, PRBParams, load_params_file
+from prb_estimator.core.model.params import PAPER_FEA_ROD, PRBParams
+from prb_estimator.core.parameters.estimator_node import load_params_file
 from prb_estimator.core.rod.datasets import random_loads
 
 

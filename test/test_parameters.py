@@ -3,7 +3,8 @@ range checks, cross-parameter checks, the generated files being current, and eve
 (`prb solve --params`, `prb bag replay`, the camera loader) reading a file the same way."""
 import pytest
 
-from prb_estimator.core.model.params import NAMED, TABLE1, load_params_file, prb_from_values
+from prb_estimator.core.model.params import NAMED, TABLE1, prb_from_values
+from prb_estimator.core.parameters.estimator_node import load_params_file
 from prb_estimator.core.parameters import NODES, SCHEMAS, ParameterError, key_matches, load
 from prb_estimator.core.parameters.__main__ import stale
 from prb_estimator.core.parameters.files import params_yaml, ros_args

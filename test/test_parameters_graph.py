@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from prb_estimator.ros.bringup import Bringup, call_service
-from prb_estimator.core.model.params import NAMED, load_params_file, prb_from_values
+from prb_estimator.core.model.params import NAMED, prb_from_values
+from prb_estimator.core.parameters.estimator_node import load_params_file
 from prb_estimator.core.parameters import NODES, SCHEMAS, load
 from prb_estimator.core.parameters.files import config_path, params_yaml
 

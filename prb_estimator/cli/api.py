@@ -13,7 +13,8 @@ from prb_estimator.core.estimation.fixtures import FixtureForceEstimator
 from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements
 from prb_estimator.core.input_files import (InputFileError, atomic_output, check_keys, integer, iter_csv_columns,
                                         mapping_list, number, numbers, read_json)
-from prb_estimator.core.model.params import NAMED, PRBParams, RodSpec, load_params_file, prb_from_mapping
+from prb_estimator.core.model.params import NAMED, PRBParams, RodSpec, prb_from_mapping
+from prb_estimator.core.parameters.estimator_node import load_params_file
 
 LOAD_COLUMNS = ('fx', 'fy', 'fz', 'mx', 'my', 'mz')
 

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from prb_estimator.core.input_files import InputFileError, check_output_path, write_text
-from prb_estimator.core.model.params import NAMED, RodSpec, load_params_file
+from prb_estimator.core.model.params import NAMED, RodSpec
+from prb_estimator.core.parameters.estimator_node import load_params_file
 
 HELP = ('fit PRB parameters to tip-load data (DATA.csv: fx,fy,fz,mx,my,mz,x,y,z; SI) → a params '
         'YAML for `prb solve --params`, `prb estimate` and the nodes')

@@ -11,11 +11,10 @@ from dataclasses import dataclass
 import numpy as np
 import yaml
 
-from prb_estimator.core.input_files import InputFileError, check_keys, number, numbers, read_yaml
+from prb_estimator.core.input_files import InputFileError, check_keys, number, numbers
 
 SYMMETRIC_NAMES = ('gamma1', 'k_eta2', 'k_eta3', 'k_theta2', 'k_theta3')
 LIST_NAMES = ('gamma', 'k_eta', 'k_theta')
-FLAT_KEYS = ('prb', 'length', 'youngs_modulus', 'second_moment')   # the flat params-file form
 
 
 @dataclass(frozen=True)
@@ -162,58 +161,6 @@ class RodSpec:
 
 # The paper's FEA rod (Sec. 3.2) in SI.
 PAPER_FEA_ROD = RodSpec(0.050, 350e6, 4.91e-2 * 1e-12)
-
-
-def load_params_file(path, namespace: str = '/') -> tuple[PRBParams, RodSpec | None]:
-    """PRB parameters (and the rod, when the file gives length, youngs_modulus and
-    second_moment) from a params YAML, by the rules estimator_node applies: a ROS 2 params file
-    (config/*.yaml, `prb fit` output) is read by the one loader (prb_estimator.core.parameters) as the
-    estimator node in `namespace` reads it, so `prb_set` and the prb.* values mean the same
-    everywhere. The flat form {prb: NAME | {...}, length, ...} is mapped onto the same names."""
-    from prb_estimator.core.parameters import ParameterError, load
-    from prb_estimator.core.parameters.estimator_node import SCHEMA
-    data = read_yaml(path)
-    if data is None:
-        raise InputFileError(f'{path}: empty file (needs prb_set or prb, and the rod geometry)')
-    if not isinstance(data, dict):
-        raise InputFileError(f'{path}: not a YAML mapping')
-    ros_form = any(isinstance(v, dict) and 'ros__parameters' in v for v in data.values())
-    if not ros_form:
-        check_keys(data, FLAT_KEYS, str(path))
-    try:
-        if ros_form:
-            loaded = load(SCHEMA, [path], namespace=namespace)
-        else:                                                   # the flat form
-            prb = data.get('prb')
-            flat = {k: data[k] for k in ('length', 'youngs_modulus', 'second_moment') if k in data}
-            if isinstance(prb, str):
-                flat['prb_set'] = prb.strip().lower()
-            elif isinstance(prb, dict):
-                flat['prb_set'] = ''
-                flat.update({f'prb.{k}': v for k, v in prb.items()})
-            loaded = load(SCHEMA, overrides=flat)
-    except ParameterError as exc:
-        raise ValueError(str(exc) if str(path) in str(exc) else f'{path}: {exc}') from exc
-    src = loaded.non_default()
-    if not any(k == 'prb_set' or k.startswith('prb.') for k in src):
-        raise ValueError(f'{path}: needs prb_set (a named set) or the prb.* parameters')
-    v = loaded.values
-    rod = None
-    given = [k for k in FLAT_KEYS[1:] if k in src]
-    if 0 < len(given) < 3:
-        raise InputFileError(f'{path}: rod geometry incomplete: has {", ".join(given)} but not '
-                             f'{", ".join(k for k in FLAT_KEYS[1:] if k not in src)}')
-    if len(given) == 3:
-        rod = RodSpec(v['length'], v['youngs_modulus'], v['second_moment'])
-    if not str(v.get('prb_set', '')).strip():        # the prb.* values: complete and one model
-        given_prb = {k[4:]: v[k] for k in src if k.startswith('prb.') and v[k] != []}  # [] = not used
-        if ros_form and any(k in given_prb for k in LIST_NAMES):   # as the node: the lists win over the five
-            given_prb = {k: x for k, x in given_prb.items() if k in LIST_NAMES}
-        prb_from_mapping(given_prb, f'{path}: prb')
-    try:
-        return prb_from_values(v), rod
-    except ValueError as exc:
-        raise InputFileError(f'{path}: {exc}') from None
 
 
 def params_yaml(params: PRBParams, rod: RodSpec | None = None, extra: dict | None = None) -> str:

@@ -1,10 +1,13 @@
 """estimator_node's parameters (also the model parameters of `prb solve/estimate/fit`, `prb bag
-replay` and, read-only, tip_controller_node)."""
+replay` and, read-only, tip_controller_node), and the reading of a params file by them."""
 from __future__ import annotations
 
+from prb_estimator.core.input_files import InputFileError, check_keys, read_yaml
 from prb_estimator.core.model import catheter
-from prb_estimator.core.model.params import NAMED, TABLE3, prb_from_values
-from prb_estimator.core.parameters.schema import NodeSchema, Param
+from prb_estimator.core.model.params import (
+    LIST_NAMES, NAMED, TABLE3, PRBParams, RodSpec, prb_from_mapping, prb_from_values)
+from prb_estimator.core.parameters.files import load
+from prb_estimator.core.parameters.schema import NodeSchema, Param, ParameterError
 
 POSE7 = dict(size=7, unit='m, quaternion')
 
@@ -100,3 +103,55 @@ LOGGED = ('prb_set', 'prb.gamma1', 'prb.k_eta2', 'prb.k_eta3', 'prb.k_theta2', '
 SCHEMA = NodeSchema('estimator_node', PARAMS, checks=[check_prb], config='estimator.yaml', logged=LOGGED, header="""\
 estimator_node parameters. The catheter of the paper's Sec. 4.3: 82 mm PEBAX tube (OD 2 mm,
 ID 1.2 mm), two fixtures, four ring magnets at the tip.""")
+
+FLAT_KEYS = ('prb', 'length', 'youngs_modulus', 'second_moment')   # the flat params-file form
+
+
+def load_params_file(path, namespace: str = '/') -> tuple[PRBParams, RodSpec | None]:
+    """PRB parameters (and the rod, when the file gives length, youngs_modulus and
+    second_moment) from a params YAML, by the rules estimator_node applies: a ROS 2 params file
+    (config/*.yaml, `prb fit` output) is read by the one loader (prb_estimator.core.parameters) as the
+    estimator node in `namespace` reads it, so `prb_set` and the prb.* values mean the same
+    everywhere. The flat form {prb: NAME | {...}, length, ...} is mapped onto the same names."""
+    data = read_yaml(path)
+    if data is None:
+        raise InputFileError(f'{path}: empty file (needs prb_set or prb, and the rod geometry)')
+    if not isinstance(data, dict):
+        raise InputFileError(f'{path}: not a YAML mapping')
+    ros_form = any(isinstance(v, dict) and 'ros__parameters' in v for v in data.values())
+    if not ros_form:
+        check_keys(data, FLAT_KEYS, str(path))
+    try:
+        if ros_form:
+            loaded = load(SCHEMA, [path], namespace=namespace)
+        else:                                                   # the flat form
+            prb = data.get('prb')
+            flat = {k: data[k] for k in ('length', 'youngs_modulus', 'second_moment') if k in data}
+            if isinstance(prb, str):
+                flat['prb_set'] = prb.strip().lower()
+            elif isinstance(prb, dict):
+                flat['prb_set'] = ''
+                flat.update({f'prb.{k}': v for k, v in prb.items()})
+            loaded = load(SCHEMA, overrides=flat)
+    except ParameterError as exc:
+        raise ValueError(str(exc) if str(path) in str(exc) else f'{path}: {exc}') from exc
+    src = loaded.non_default()
+    if not any(k == 'prb_set' or k.startswith('prb.') for k in src):
+        raise ValueError(f'{path}: needs prb_set (a named set) or the prb.* parameters')
+    v = loaded.values
+    rod = None
+    given = [k for k in FLAT_KEYS[1:] if k in src]
+    if 0 < len(given) < 3:
+        raise InputFileError(f'{path}: rod geometry incomplete: has {", ".join(given)} but not '
+                             f'{", ".join(k for k in FLAT_KEYS[1:] if k not in src)}')
+    if len(given) == 3:
+        rod = RodSpec(v['length'], v['youngs_modulus'], v['second_moment'])
+    if not str(v.get('prb_set', '')).strip():        # the prb.* values: complete and one model
+        given_prb = {k[4:]: v[k] for k in src if k.startswith('prb.') and v[k] != []}  # [] = not used
+        if ros_form and any(k in given_prb for k in LIST_NAMES):   # as the node: the lists win over the five
+            given_prb = {k: x for k, x in given_prb.items() if k in LIST_NAMES}
+        prb_from_mapping(given_prb, f'{path}: prb')
+    try:
+        return prb_from_values(v), rod
+    except ValueError as exc:
+        raise InputFileError(f'{path}: {exc}') from None

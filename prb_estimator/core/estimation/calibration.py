@@ -40,11 +40,11 @@ NAMES = ('stiffness_scale', 'dipole_moment', 'dipole_tilt_y', 'dipole_tilt_z', '
 UNITS = ('', 'A·m²', 'rad', 'rad', 'kg')
 # the tracked shape's registration (camera calibration error), one offset for the whole run:
 # m' = m + t (prb_base), estimated with the physical parameters when asked. A rotation is not
-# estimated: against the rod it trades with the PRB's own error near the clamp (measured: a
-# 4 mrad bias with no camera error, shape errors 0.19 mm instead of 0.08 mm with it).
+# estimated: it trades with the PRB's own shape error near the clamp, so it would absorb model
+# error instead of camera error.
 REGISTRATION_NAMES = ('shape_offset_x', 'shape_offset_y', 'shape_offset_z')
 REGISTRATION_UNITS = ('m', 'm', 'm')
-# where the fixtures really are (issue 15): a correction δ_k of each measured fixture position in
+# where the fixtures really are: a correction δ_k of each measured fixture position in
 # its two held directions, one for the whole run (the measurement error is the same in every
 # frame), estimated with the parameters when asked; per frame the fixture then keeps only
 # FIXTURE_FRAME_SIGMA (its compliance under the reactions)

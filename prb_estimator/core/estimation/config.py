@@ -36,7 +36,7 @@ class ManipulatorConfig:
     gravity: tuple = (0.0, 0.0, 0.0)    # m/s², prb_base frame
     shape_points: int = 25
     dipole_direction: tuple = (1.0, 0.0, 0.0)   # unit dipole axis in the tip frame (tilt from `prb calibrate`)
-    # beyond the paper (issue 15; 0 = the paper's model): the magnet a rigid body of this length
+    # beyond the paper (0 = the paper's model): the magnet a rigid body of this length
     # over the end of the tube (the PRB models the flexible length L − magnet_length; the magnet's
     # force and weight act at its centre; field and gradient are given at the tube's end, where the
     # tracker's tip pose puts them), and the tube's own weight per length (kg/m) as link weights

@@ -274,7 +274,7 @@ class WarmSolver:
     where they stop doing so. After `max_chord` + 1 steps without convergence (a jump in the
     loads) it goes on from there with the full step budget, never from the straight configuration:
     with a magnetic load there can be several equilibria, and the estimate must stay on the branch
-    the manipulator follows (a restart from straight after a jump chose another one in the demo).
+    the manipulator follows (a restart from straight after a jump can land on another one).
     Failing that, it falls back to :func:`solve`: a fresh Jacobian at the previous solution, then
     damped Newton and load continuation."""
 

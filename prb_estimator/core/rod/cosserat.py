@@ -45,9 +45,9 @@ import numpy as np
 __all__ = ['Rod', 'PointLoad', 'Fixture', 'TipMagnet', 'RodSolution', 'solve', 'PAPER_ROD',
            'DEFAULT_STEPS']
 
-#: default number of RK4 steps over the whole length. On the paper grid the tip error against a 4x
-#: finer solution is 2e-7 mm at 64 steps and 3e-6 mm at 32 (order 4; bench/bench_rod.py); the
-#: margin covers loads several times larger (the error grows like (curvature * h)^4).
+#: default number of RK4 steps over the whole length: on the paper's load grid the tip error
+#: against a finer solution is far below the PRB model's own error (bench/bench_rod.py checks it),
+#: with margin for larger loads (the error of the order-4 scheme grows like (curvature * h)^4).
 DEFAULT_STEPS = 64
 
 _NY = 18  # packed state: r(0:3), directors d1,d2,d3 as rows (3:12), n(12:15), m(15:18)

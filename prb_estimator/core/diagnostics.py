@@ -1,4 +1,5 @@
-"""Diagnostic status records without rclpy (the pure half of diagnostic_updater).
+"""
+Diagnostic status records without rclpy (the pure half of diagnostic_updater).
 
 Nodes fill a :class:`Status` per task; :mod:`msg_adapters.diagnostics` turns it into
 diagnostic_msgs/DiagnosticStatus.
@@ -27,7 +28,11 @@ class Status:
         self.level, self.message = int(level), str(message)
 
     def merge_summary(self, level: int, message: str) -> None:
-        """Keep the worst level; join messages of the worst level (diagnostic_updater semantics)."""
+        """
+        Keep the worst level.
+
+        Join messages of the worst level (diagnostic_updater semantics).
+        """
         level = int(level)
         if level > self.level:
             self.level, self.message = level, str(message)
@@ -96,11 +101,15 @@ class _Reason:
 
 
 class RejectionLog:
-    """Rejected inputs, told truthfully: each rejection raises the diagnostic summary to its
-    level for `hold` seconds after the newest one of its reason and names that reason (every
-    reason separately, so a later, milder one never hides an earlier one), and log lines are
-    throttled per reason (one line per `log_period` seconds and reason, saying how many were
-    not logged). Pure: the caller passes the clock (monotonic seconds). A node keeps one."""
+    """
+    Rejected inputs, told truthfully.
+
+    Each rejection raises the diagnostic summary to its level for `hold` seconds after the newest
+    one of its reason and names that reason (every reason separately, so a later, milder one never
+    hides an earlier one), and log lines are throttled per reason (one line per `log_period`
+    seconds and reason, saying how many were not logged). Pure: the caller passes the clock
+    (monotonic seconds). A node keeps one.
+    """
 
     def __init__(self, hold: float = 5.0, log_period: float = 2.0, max_reasons: int = 64):
         self.hold, self.log_period, self.max_reasons = float(hold), float(log_period), int(max_reasons)
@@ -108,9 +117,11 @@ class RejectionLog:
         self.total = 0
 
     def record(self, reason: str, message: str, level: int = WARN, now: float = 0.0) -> str | None:
-        """Note one rejection (`reason`: a short stable key such as 'bad_gradient'; `message`:
-        the one-line text). Returns the log line to write now, or None while its reason is
-        throttled."""
+        """
+        Note one rejection and return the log line to write now, or None while throttled.
+
+        `reason`: a short stable key such as 'bad_gradient'; `message`: the one-line text.
+        """
         r = self._reasons.get(reason)
         if r is None:
             if len(self._reasons) >= self.max_reasons:      # forget the stalest reason
@@ -137,8 +148,11 @@ class RejectionLog:
         return 0 if r is None else r.count
 
     def report(self, st: Status, now: float, shown=()) -> None:
-        """Merge every active reason into `st`'s summary (except those in `shown`, already in it)
-        and add the counts per reason."""
+        """
+        Merge every active reason into `st`'s summary and add the counts per reason.
+
+        Reasons in `shown` are already in it and are left out.
+        """
         st.add('rejected_total', self.total)
         for k, r in self._reasons.items():
             st.add(f'rejected.{k}', r.count)

@@ -1,4 +1,5 @@
-"""The validation layer for input files and output paths (no rclpy, no argparse).
+"""
+The validation layer for input files and output paths (no rclpy, no argparse).
 
 Every problem with a file a user gives is one :class:`InputFileError` whose message names the
 file, the line or the key, and what is wrong, in one line; the `prb` verbs print it and exit 2.
@@ -46,7 +47,7 @@ def _read_text(path) -> str:
 
 
 def read_yaml(path) -> Any:
-    """The YAML document of `path`; a syntax error names its line and column."""
+    """Return the YAML document of `path`; a syntax error names its line and column."""
     text = _read_text(path)
     try:
         return yaml.safe_load(text)
@@ -59,7 +60,7 @@ def read_yaml(path) -> Any:
 
 
 def read_json(path) -> Any:
-    """The JSON document of `path`; a syntax error names its line and column."""
+    """Return the JSON document of `path`; a syntax error names its line and column."""
     text = _read_text(path)
     try:
         return json.loads(text)
@@ -94,7 +95,7 @@ def type_name(v) -> str:
 
 
 def number(value, where: str, key: str, positive: bool = False, minimum: float | None = None) -> float:
-    """A finite real number (not a boolean, not a string)."""
+    """Return a finite real number: not a boolean, not a string."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputFileError(f'{_key(where, key)} must be a number, got {value!r}')
     v = float(value)
@@ -119,7 +120,7 @@ def integer(value, where: str, key: str, minimum: int | None = None) -> int:
 
 
 def numbers(value, where: str, key: str, size: int | None = None, min_size: int = 0) -> list[float]:
-    """A list of finite numbers (of exactly `size` entries when given)."""
+    """Return a list of finite numbers, of exactly `size` entries when given."""
     if not isinstance(value, (list, tuple)):
         what = f'{size} numbers' if size else 'a list of numbers'
         raise InputFileError(f'{_key(where, key)} must be {what}, got {value!r}')
@@ -131,7 +132,7 @@ def numbers(value, where: str, key: str, size: int | None = None, min_size: int 
 
 
 def mapping_list(value, where: str, key: str) -> list:
-    """A list (possibly empty) of mappings, e.g. a scenario's contacts."""
+    """Return a list (possibly empty) of mappings, e.g. a scenario's contacts."""
     if not isinstance(value, list):
         raise InputFileError(f'{_key(where, key)} must be a list, got {type_name(value)}')
     for i, item in enumerate(value):
@@ -142,11 +143,14 @@ def mapping_list(value, where: str, key: str) -> list:
 
 # -- CSV ---------------------------------------------------------------------------------------------
 def iter_csv_columns(path, columns, chunk_rows: int = 4096, progress=None):
-    """Stream a CSV with a header row: yields (first line number, (k, len(columns)) floats) of
-    the named columns (any order, extra columns ignored), `chunk_rows` rows at a time, so memory
-    does not grow with the file. Every value must be a finite number; the first bad one raises
-    InputFileError naming the file, the line and the column. `progress(bytes_read)` is called
-    after each chunk."""
+    """
+    Stream a CSV with a header row.
+
+    Yields (first line number, (k, len(columns)) floats) of the named columns (any order, extra
+    columns ignored), `chunk_rows` rows at a time, so memory does not grow with the file. Every
+    value must be a finite number; the first bad one raises InputFileError naming the file, the
+    line and the column. `progress(bytes_read)` is called after each chunk.
+    """
     try:
         fh = open(path, newline='')
     except IsADirectoryError:
@@ -181,8 +185,11 @@ def iter_csv_columns(path, columns, chunk_rows: int = 4096, progress=None):
 
 
 def _parse_rows(path, lines, first_line, cols, names) -> np.ndarray:
-    """The columns `cols` of CSV `lines` as floats: the fast C parser, and on any problem a
-    row-by-row pass that names the first bad line."""
+    """
+    Return the columns `cols` of CSV `lines` as floats.
+
+    The fast C parser, and on any problem a row-by-row pass that names the first bad line.
+    """
     try:
         with warnings.catch_warnings():
             warnings.simplefilter('error')          # "empty input" and friends are problems here
@@ -232,8 +239,12 @@ def check_output_path(path) -> Path:
 
 @contextlib.contextmanager
 def atomic_output(path, mode: str = 'w', newline: str | None = None):
-    """Open a temporary file beside `path`; on success it replaces `path`, on any error (or
-    Ctrl-C) it is removed, so no partial output is left that looks like a finished one."""
+    """
+    Open a temporary file beside `path`.
+
+    On success it replaces `path`, on any error (or Ctrl-C) it is removed, so no partial output is
+    left that looks like a finished one.
+    """
     p = check_output_path(path)
     made = [d for d in reversed(p.parents) if not d.exists()]      # removed again on failure
     p.parent.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,5 @@
-"""Screw-theory and rotation helpers in the notation of Lynch & Park, *Modern Robotics*.
+"""
+Screw-theory and rotation helpers in the notation of Lynch & Park, *Modern Robotics*.
 
 Twists are ordered (v, ω) as in the paper's Eqs. (7)–(8) (linear part first), wrenches (F, M).
 All functions accept a leading batch dimension where noted.
@@ -27,8 +28,12 @@ def skew(w: np.ndarray) -> np.ndarray:
 
 
 def exp_so3(phi: np.ndarray) -> np.ndarray:
-    """Exponential map of so(3), Rodrigues' formula (MR Prop. 3.11): the rotation by |φ| about
-    φ/|φ| for rotation vectors φ (..., 3) → (..., 3, 3); the Taylor series near φ = 0."""
+    """
+    Exponential map of so(3), Rodrigues' formula (MR Prop. 3.11).
+
+    The rotation by |φ| about φ/|φ| for rotation vectors φ (..., 3) → (..., 3, 3); the Taylor
+    series near φ = 0.
+    """
     phi = np.asarray(phi, dtype=float)
     a2 = dot(phi, phi)
     a = np.sqrt(a2)
@@ -92,7 +97,11 @@ def adjoint(T: np.ndarray) -> np.ndarray:
 
 
 def twist_from_axis(q: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Revolute twist ζ = (q × ω ... ) written as in the paper's Eq. (7): (−ω × q, ω) = (q × ω, ω)."""
+    """
+    Revolute twist ζ = (q × ω ... ) written as in the paper's Eq. (7).
+
+    (−ω × q, ω) = (q × ω, ω).
+    """
     return np.concatenate([np.cross(q, w), w], axis=-1)
 
 
@@ -102,8 +111,11 @@ def wrench_at_origin(F: np.ndarray, M: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def _shepperd_map():
-    """(A (9, 16), b (16,)) with K = 4 q qᵀ = R.ravel() @ A + b (row-major), the symmetric
-    matrix of Shepperd's method written as a linear map of R's nine entries."""
+    """
+    Return (A (9, 16), b (16,)) with K = 4 q qᵀ = R.ravel() @ A + b (row-major).
+
+    K is the symmetric matrix of Shepperd's method written as a linear map of R's nine entries.
+    """
     A, b = np.zeros((9, 16)), np.zeros(16)
 
     def put(r, c, terms, const=0.0):
@@ -124,11 +136,13 @@ _K_DIAGONAL = np.array([0, 5, 10, 15])
 
 
 def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix (..., 3, 3) → unit quaternion (..., 4) ordered (x, y, z, w), w ≥ 0.
+    """
+    Rotation matrix (..., 3, 3) → unit quaternion (..., 4) ordered (x, y, z, w), w ≥ 0.
 
     Vectorised Shepperd: the symmetric matrix K = 4 q qᵀ (one matrix product with R's entries)
     and the row with the largest diagonal entry (pivot) is q up to scale (numerically safe for
-    every rotation, including half turns)."""
+    every rotation, including half turns).
+    """
     R = np.asarray(R, dtype=float)
     K = R.reshape(-1, 9).dot(_SHEPPERD_A) + _SHEPPERD_B
     q = K.reshape(-1, 4, 4)[np.arange(len(K)), K[:, _K_DIAGONAL].argmax(axis=1)]    # the pivot rows
@@ -137,7 +151,11 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
 
 
 def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
-    """Quaternion (..., 4) ordered (x, y, z, w) → rotation (..., 3, 3). Normalises; raises on zero."""
+    """
+    Quaternion (..., 4) ordered (x, y, z, w) → rotation (..., 3, 3).
+
+    Normalises; raises on zero
+    """
     q = np.asarray(q, dtype=float)
     n = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(~np.isfinite(n)) or np.any(n < 1e-12):
@@ -157,10 +175,13 @@ def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
 
 
 def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.ndarray | None = None) -> np.ndarray:
-    """Frames (n, 3, 3) along a curve whose x axes are the unit tangents t (n, 3), with y and z
-    carried along by a rotation-minimising frame (Wang et al.'s double reflection) from the
-    reference y axis `ref` (default: base y, made perpendicular to the first tangent). `points`
-    (n, 3) are the curve points (default: the cumulative tangents)."""
+    """
+    Return frames (n, 3, 3) along a curve whose x axes are the unit tangents t (n, 3).
+
+    y and z are carried along by a rotation-minimising frame (Wang et al.'s double reflection)
+    from the reference y axis `ref` (default: base y, made perpendicular to the first tangent).
+    `points` (n, 3) are the curve points (default: the cumulative tangents).
+    """
     T = np.asarray(t, dtype=float).reshape(-1, 3)
     T = T / np.sqrt(dot(T, T))[:, None]
     X = np.cumsum(T, axis=0) if points is None else np.asarray(points, dtype=float).reshape(-1, 3)
@@ -206,5 +227,5 @@ _LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b over the last axis with broadcasting (faster than np.cross for small batches)."""
+    """Return a × b over the last axis, broadcasting (faster than np.cross for small batches)."""
     return np.einsum('ijk,...j,...k->...i', _LEVI_CIVITA, a, b)

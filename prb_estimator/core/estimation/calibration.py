@@ -1,4 +1,5 @@
-"""Calibration of the catheter's uncertain physical parameters from a calibration run.
+"""
+Calibration of the catheter's uncertain physical parameters from a calibration run.
 
 Estimated, with their uncertainties: the stiffness scale s (EI = s · E_nominal · I), the dipole
 moment |μ|, the dipole's tilt from the tip axis (t_y, t_z: rotations about the tip's y then z,
@@ -100,7 +101,7 @@ class CalibrationResult:
 
     @property
     def fixture_corrections(self) -> np.ndarray | None:
-        """δ (n_contacts, 2) in each fixture's held directions (m), or None when not calibrated."""
+        """Return δ (n_contacts, 2) in each fixture's held directions (m), or None when not calibrated."""
         names = [n for n in self.values if n.startswith('fixture_')]
         if not names:
             return None
@@ -108,21 +109,28 @@ class CalibrationResult:
 
     @property
     def registration(self) -> np.ndarray | None:
-        """The tracked shape's offset t (m), or None when not calibrated."""
+        """Return the tracked shape's offset t (m), or None when not calibrated."""
         if 'shape_offset_x' not in self.values:
             return None
         return np.array([self.values[n] for n in REGISTRATION_NAMES])
 
     def model_covariance(self) -> np.ndarray:
-        """The covariance (5, 5) of (relative EI, |μ|, t_y, t_z, m): the estimator's
-        `calibration_covariance` (its stiffness relative to the calibrated value)."""
+        """
+        Return the covariance (5, 5) of (relative EI, |μ|, t_y, t_z, m).
+
+        The estimator's `calibration_covariance` (its stiffness relative to the calibrated value).
+        """
         D = np.diag([1.0 / self.values['stiffness_scale'], 1.0, 1.0, 1.0, 1.0])
         C = D @ np.asarray(self.covariance)[:5, :5] @ D
         return 0.5 * (C + C.T)
 
     def node_values(self, nominal_youngs: float) -> dict:
-        """estimator_node parameters holding the calibration: the model, EI's relative sigma for
-        the covariance, and the shape offset with its (largest) sigma as the per-frame prior."""
+        """
+        Return the estimator_node parameters holding the calibration.
+
+        The model, EI's relative sigma for the covariance, and the shape offset with its (largest)
+        sigma as the per-frame prior.
+        """
         v, sg = self.values, self.sigmas
         out = {'youngs_modulus': float(nominal_youngs * v['stiffness_scale']),
                'dipole_moment': float(v['dipole_moment']),
@@ -143,7 +151,7 @@ class CalibrationResult:
 
 
 def configured(nominal: ManipulatorConfig, p: np.ndarray) -> ManipulatorConfig:
-    """The nominal configuration with parameters p (NAMES order)."""
+    """Return the nominal configuration with parameters p (NAMES order)."""
     s, mu, ty, tz, m = (float(v) for v in p)
     rod = nominal.rod
     return dataclasses.replace(nominal, rod=RodSpec(rod.length, rod.youngs_modulus * s, rod.second_moment),
@@ -151,14 +159,17 @@ def configured(nominal: ManipulatorConfig, p: np.ndarray) -> ManipulatorConfig:
 
 
 def register_shape(points: np.ndarray, offset) -> np.ndarray:
-    """The tracked points in prb_base after the registration: m + t."""
+    """Return the tracked points in prb_base after the registration: m + t."""
     return np.asarray(points, dtype=float) + np.asarray(offset, dtype=float).reshape(3)
 
 
 class Calibration:
-    """The profiled calibration problem over a set of frames. With `registration`, the tracked
-    shape's offset is a global unknown of the run (the frames' own registration priors are then
-    not used)."""
+    """
+    The profiled calibration problem over a set of frames.
+
+    With `registration`, the tracked shape's offset is a global unknown of the run (the frames' own
+    registration priors are then not used).
+    """
 
     def __init__(self, nominal: ManipulatorConfig, frames: list, prior: Prior | None = None,
                  registration: bool = False, fixtures: bool = False):
@@ -194,8 +205,11 @@ class Calibration:
         self._warm = [None] * len(self.frames)
 
     def frame_residuals(self, q: np.ndarray, keep_warm: bool = False) -> tuple[np.ndarray, int]:
-        """Whitened residuals of every frame at its optimum for normalised parameters q, and the
-        number of frames whose estimate converged (a frame that fails contributes zeros)."""
+        """
+        Return the whitened residuals of every frame at its optimum for normalised parameters q.
+
+        Also the number of frames whose estimate converged (a frame that fails contributes zeros).
+        """
         p = self.p0 + self.s0 * q
         if p[0] <= 0 or p[1] < 0 or p[4] < 0:
             return None, 0
@@ -277,6 +291,9 @@ class Calibration:
 
 def calibrate(nominal: ManipulatorConfig, frames: list, prior: Prior | None = None, registration: bool = False,
               fixtures: bool = False, **kw) -> CalibrationResult:
-    """Calibrate from frames (fused-problem Measurements with sensor forces where there are any);
-    `fixtures`: also where the fixtures are (a correction of their measured positions)."""
+    """
+    Calibrate from frames (fused-problem Measurements with sensor forces where there are any).
+
+    `fixtures`: also where the fixtures are (a correction of their measured positions).
+    """
     return Calibration(nominal, frames, prior, registration, fixtures).solve(**kw)

@@ -20,8 +20,12 @@ from prb_estimator.core.model.params import PRBParams, RodSpec, prb_from_values
 
 
 def dipole_direction(tilt_y: float, tilt_z: float) -> tuple:
-    """Unit dipole axis in the tip frame tilted from the tip x axis by t_y about y, then t_z
-    about the new z: d = R_y(t_y) R_z(t_z) e1 (the tilt `prb calibrate` estimates)."""
+    """
+    Return the unit dipole axis in the tip frame for the tilt (t_y, t_z).
+
+    The axis is tilted from the tip x axis by t_y about y, then t_z about the new z:
+    d = R_y(t_y) R_z(t_z) e1 (the tilt `prb calibrate` estimates).
+    """
     cy, sy, cz, sz = math.cos(tilt_y), math.sin(tilt_y), math.cos(tilt_z), math.sin(tilt_z)
     return (cy * cz, sz, -sy * cz)
 
@@ -65,35 +69,43 @@ class ManipulatorConfig:
 
     @property
     def segment_lengths(self) -> np.ndarray:
-        """The PRB segments: cut at the fixtures, up to the flexible tube's end (L − magnet_length)."""
+        """
+        Return the PRB segments.
+
+        Cut at the fixtures, up to the flexible tube's end (L − magnet_length).
+        """
         s = np.concatenate([[0.0], np.asarray(self.contact_arc_lengths, dtype=float),
                             [self.rod.length - self.magnet_length]])
         return np.diff(s)
 
     def magnet(self, field, gradient) -> MagneticTip:
-        """The magnetic tip load for B (3,) and G (3, 3) measured at the tube's end (prb_base)."""
+        """Return the magnetic tip load for B (3,) and G (3, 3) at the tube's end (prb_base)."""
         return MagneticTip(np.asarray(field, dtype=float), np.asarray(gradient, dtype=float), self.dipole_moment,
                            self.magnet_mass, np.asarray(self.gravity, dtype=float), self.dipole_direction,
                            offset=0.5 * self.magnet_length, field_offset=self.magnet_length)
 
     def tube_weight(self, chain: Chain) -> np.ndarray | None:
-        """The tube's weight at the chain's joint points (None when tube_linear_density is 0)."""
+        """Return the tube's weight at the chain's joint points (None for tube_linear_density 0)."""
         return link_weights(chain, self.tube_linear_density, self.gravity)
 
     def tube_end(self, tip: np.ndarray, tip_rotation: np.ndarray) -> np.ndarray:
-        """The tube's end (the magnet's far end) from the chain's tip and its frame."""
+        """Return the tube's end (the magnet's far end) from the chain's tip and its frame."""
         return np.asarray(tip) + self.magnet_length * np.asarray(tip_rotation)[..., :, 0]
 
     def shape_knots(self, joints: np.ndarray, tip_rotation: np.ndarray, end: np.ndarray | None = None) -> np.ndarray:
-        """The points the shape's spline passes through: the PRB joints, then the tube's end
-        (`end`: tube_end of these joints when the caller has it)."""
+        """
+        Return the points the shape's spline passes through.
+
+        The PRB joints, then the tube's end (`end`: tube_end of these joints when the caller has
+        it).
+        """
         if not self.magnet_length:
             return joints
         return np.concatenate([joints, (self.tube_end(joints[-1], tip_rotation) if end is None else end)[None]])
 
 
 def config_from_values(values: dict, base: BasePose) -> ManipulatorConfig:
-    """ManipulatorConfig from the estimator's parameters (gravity is given in world)."""
+    """Return the ManipulatorConfig from the estimator's parameters (gravity is given in world)."""
     rod = RodSpec(float(values['length']), float(values['youngs_modulus']), float(values['second_moment']))
     g_world = np.asarray(values['gravity'], dtype=float)
     if g_world.shape != (3,) or not np.all(np.isfinite(g_world)):

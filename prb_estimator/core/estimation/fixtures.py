@@ -33,9 +33,13 @@ class FixtureForceEstimator:
         self._no_loads.flags.writeable = False      # shared by every field's Loads: read-only
 
     def shape(self, points: np.ndarray):
-        """shape_poses of this chain's spline points (ManipulatorConfig.shape_knots: the joints and
-        the tube's end), as (points, frames): on operators kept from the first estimate (the
-        chord lengths between these points are the chain's own links, so the knots never change)."""
+        """
+        Return shape_poses of this chain's spline points as (points, frames).
+
+        The spline points are ManipulatorConfig.shape_knots: the joints and the tube's end. The
+        operators are kept from the first estimate (the chord lengths between these points are the
+        chain's own links, so the knots never change).
+        """
         if self._shape is None:
             kept, knots = chord_knots(points)
             if len(kept) < len(points):         # a zero-length link (or tube): shape_poses drops the repeat
@@ -44,9 +48,13 @@ class FixtureForceEstimator:
         return self._shape(points)
 
     def loads(self, contacts=(), tip_force=None, tip_moment=None, field=None, gradient=None) -> Loads:
-        """Build the loads. contacts: fixture positions (n, 3) or (position, held (3, 2)) pairs in
-        base-to-tip order, one per contact arc length. Either tip_force/tip_moment or field (and
-        gradient) for the magnetic tip."""
+        """
+        Build the loads.
+
+        contacts: fixture positions (n, 3) or (position, held (3, 2)) pairs in base-to-tip order,
+        one per contact arc length. Either tip_force/tip_moment or field (and gradient) for the
+        magnetic tip.
+        """
         cfg, m = self.config, self.chain.n_seg
         fixtures = self._fixtures(contacts)
         F = Mo = self._no_loads             # the magnetic tip: no other load at the load points
@@ -66,9 +74,13 @@ class FixtureForceEstimator:
         return Loads(forces=F, moments=Mo, magnet=magnet, fixtures=fixtures, point_forces=self._weight)
 
     def _fixtures(self, contacts) -> list:
-        """Checked Fixtures of `contacts`. Those of a tuple are kept while the caller passes that same
-        tuple again (the session holds one tuple per constraints message and every field reuses
-        it); a list is checked on every call (it may have been changed in place)."""
+        """
+        Return the checked Fixtures of `contacts`.
+
+        Those of a tuple are kept while the caller passes that same tuple again (the session holds
+        one tuple per constraints message and every field reuses it); a list is checked on every
+        call (it may have been changed in place).
+        """
         kept = self._kept_fixtures
         if kept is not None and kept[0] is contacts:
             return kept[1]

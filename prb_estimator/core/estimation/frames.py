@@ -1,4 +1,5 @@
-"""The two frames of interfaces.md and the conversion between them (pure numpy).
+"""
+The two frames of interfaces.md and the conversion between them (pure numpy).
 
 `world` is the coil system's frame; `prb_base` the manipulator's clamp frame (x along the
 undeformed axis). The pose of prb_base in world is a parameter ([x, y, z, qx, qy, qz, qw]):
@@ -20,7 +21,7 @@ class FrameError(ValueError):
 
 
 def pose7(values) -> tuple[np.ndarray, np.ndarray]:
-    """The parameter form [x, y, z, qx, qy, qz, qw] → (p (3,), R (3, 3)); ValueError otherwise."""
+    """Return (p (3,), R (3, 3)) of the parameter form [x, y, z, qx, qy, qz, qw]; else ValueError."""
     v = np.asarray(values, dtype=float)
     if v.shape != (7,):
         raise ValueError(f'a pose parameter has 7 values [x,y,z,qx,qy,qz,qw], got {v.size}')
@@ -40,7 +41,7 @@ class BasePose:
 
     @staticmethod
     def _in_world(frame: str) -> bool:
-        """True for `world`, False for `prb_base`; FrameError for any other frame."""
+        """Return True for `world`, False for `prb_base`; FrameError for any other frame."""
         if frame in (BASE_FRAME, WORLD_FRAME):
             return frame == WORLD_FRAME
         raise FrameError(f'unknown frame {frame!r} (expected {WORLD_FRAME!r} or {BASE_FRAME!r})')

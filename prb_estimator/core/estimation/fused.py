@@ -1,4 +1,5 @@
-"""Fused maximum-a-posteriori estimation of shape, contact forces and fixture positions.
+"""
+Fused maximum-a-posteriori estimation of shape, contact forces and fixture positions.
 
 One weighted least-squares problem over the PRB joints Θ, the lateral contact forces λ_k
 (F_k = H_k λ_k, Sec. 4.3) and the fixture positions, constrained by the PRB equilibrium:
@@ -46,9 +47,13 @@ from prb_estimator.core.estimation.tracked_shape import sample_at_arc_lengths
 
 @dataclass
 class ContactMeasurement:
-    """What is known about fixture k: its measured position (3,) in prb_base (None: unknown),
-    the position's sigma (m; 0 = exact), the held directions (3, 2), and optionally a measured
-    force on the manipulator (3,) with its sigma (N)."""
+    """
+    What is known about fixture k.
+
+    Its measured position (3,) in prb_base (None: unknown), the position's sigma (m; 0 = exact),
+    the held directions (3, 2), and optionally a measured force on the manipulator (3,) with its
+    sigma (N).
+    """
 
     position: np.ndarray | None = None
     sigma: float = 0.0
@@ -92,7 +97,7 @@ class FusedEstimate(Estimate):
 
 
 def validate_measurements(meas: Measurements, n_contacts: int) -> None:
-    """ValueError with a one-line reason for anything that must not be estimated from."""
+    """Raise ValueError with a one-line reason for anything that must not be estimated from."""
     B, G = np.asarray(meas.field, dtype=float), np.asarray(meas.gradient, dtype=float)
     if B.shape != (3,) or G.shape != (3, 3) or not (np.all(np.isfinite(B)) and np.all(np.isfinite(G))):
         raise ValueError('field must be 3 finite values and gradient 3×3 finite values')
@@ -176,9 +181,12 @@ class FusedEstimator:
         return 3 * (meas.shape_offset_sigma > 0) + 3 * (meas.shape_rotation_sigma > 0)
 
     def residuals(self, eq: Equilibrium, meas: Measurements, z: np.ndarray, targets, jacobian: bool = True):
-        """(g, G, e, E, kin) at scaled unknowns z = (Θ, λ / force scale, registration / its sigma):
-        the hard rows g (equilibrium, exact fixtures) with their Jacobian G, and the whitened
-        measurement residuals e with Jacobian E (w.r.t. z)."""
+        """
+        (g, G, e, E, kin) at scaled unknowns z = (Θ, λ / force scale, registration / its sigma).
+
+        The hard rows g (equilibrium, exact fixtures) with their Jacobian G, and the whitened
+        measurement residuals e with Jacobian E (w.r.t. z).
+        """
         ch, n, L = self.chain, self.chain.n_dof, self.chain.total_length
         Ne = eq.n_unknowns
         N = len(z)
@@ -251,8 +259,11 @@ class FusedEstimator:
         return sample_at_arc_lengths(meas.tracked_shape, self.arc)[1:]
 
     def _cold_start(self, eq: Equilibrium, meas: Measurements) -> np.ndarray:
-        """Θ, λ of the equilibrium with every measured fixture held at its measured position (the
-        positions-only estimate), or under the magnetic load alone when none is measured."""
+        """
+        Return Θ, λ of the equilibrium with every measured fixture held at its measured position.
+
+        That is the positions-only estimate; under the magnetic load alone when none is measured.
+        """
         held = [f for f, c in zip(eq.loads.fixtures, meas.contacts) if c.position is not None]
         ld = eq.loads
         sol = solve(self.chain, Loads(ld.forces, ld.moments, ld.magnet, held, ld.point_forces), options=self.options)
@@ -273,8 +284,11 @@ class FusedEstimator:
 
     # -- the solve ---------------------------------------------------------------------------------
     def estimate(self, meas: Measurements, warm: bool = True, covariance: bool = True) -> FusedEstimate:
-        """The MAP estimate for one frame; covariance=False skips the covariances (zeros), as
-        the calibration's inner solves do."""
+        """
+        Return the MAP estimate for one frame.
+
+        Covariance=False skips the covariances (zeros), as the calibration's inner solves do.
+        """
         t0 = time.perf_counter()
         validate_measurements(meas, self.nc)
         eq = self._equilibrium(meas)
@@ -336,10 +350,14 @@ class FusedEstimator:
         return z, g, G, e, E, kin, it, ok
 
     def _load_columns(self, eq: Equilibrium, meas: Measurements, x: np.ndarray, n_hard: int):
-        """Extra unknowns for the covariance only: the relative errors of the field and gradient
-        (one scale each, 1σ = field_sigma) and of the joint stiffnesses (1σ = stiffness_sigma), or
-        the calibration's parameters with their covariance (EI, |μ|, tilt, mass), as columns of the
-        hard rows (∂g/∂p from the one equilibrium sensitivity) with unit priors."""
+        """
+        Extra unknowns for the covariance only.
+
+        The relative errors of the field and gradient (one scale each, 1σ = field_sigma) and of the
+        joint stiffnesses (1σ = stiffness_sigma), or the calibration's parameters with their
+        covariance (EI, |μ|, tilt, mass), as columns of the hard rows (∂g/∂p from the one
+        equilibrium sensitivity) with unit priors.
+        """
         cols = []
         n = self.chain.n_dof
         if meas.field_sigma > 0 and eq.loads.magnet is not None:

@@ -25,8 +25,11 @@ if TYPE_CHECKING:
 
 @dataclass
 class Inputs:
-    """One snapshot of the inputs an estimate uses, in prb_base (gradient still in its sender's
-    frame: it is converted with the field's)."""
+    """
+    One snapshot of the inputs an estimate uses, in prb_base.
+
+    The gradient is still in its sender's frame: it is converted with the field's.
+    """
 
     gradient: np.ndarray
     constraints: tuple | None         # ((position (3,), held (3, 2)), …) or None before any
@@ -35,10 +38,13 @@ class Inputs:
 
 
 class EstimationMode:
-    """Strategy of one `mode`: which inputs it needs and how it turns them into an estimate.
+    """
+    Strategy of one `mode`: which inputs it needs and how it turns them into an estimate.
+
     Register a new one with :func:`register_mode`; the session does the rest (frames, staleness,
     rejection, reconfiguration). A mode reads its own parameters from `settings.values`; a bad
-    value raises ValueError (the node refuses it)."""
+    value raises ValueError (the node refuses it).
+    """
 
     name = ''
     uses_tracked_shape = False     # the session then keeps tracker/shape and its age
@@ -49,8 +55,11 @@ class EstimationMode:
 
     @classmethod
     def check(cls, settings: 'SessionSettings') -> None:
-        """Refuse (ValueError) parameter values this mode cannot run with; called when the
-        settings are made, so the node refuses them before they reach the session."""
+        """
+        Refuse (ValueError) parameter values this mode cannot run with.
+
+        Called when the settings are made, so the node refuses them before they reach the session.
+        """
 
     def waiting_for(self, inputs: Inputs) -> str | None:
         """Text of what is still missing, or None when an estimate can be made."""
@@ -60,8 +69,12 @@ class EstimationMode:
         raise NotImplementedError
 
     def prepare_next(self) -> None:
-        """Work of the next estimate that needs no new input, done now (after an estimate has been
-        published); the next estimate does it itself when this was not called."""
+        """
+        Do the work of the next estimate that needs no new input now.
+
+        Called after an estimate has been published; the next estimate does it itself when this was
+        not called.
+        """
 
     def contact_points(self, est: Estimate) -> np.ndarray:
         """Where the contact forces act (the load points of the fixtures)."""
@@ -71,8 +84,11 @@ class EstimationMode:
 
 
 class ConstraintsMode(EstimationMode):
-    """Fixture positions are exact (the paper): forces are the fixtures' reactions. An empty
-    constraints array means no fixture in place: one segment of the whole length."""
+    """
+    Fixture positions are exact (the paper): forces are the fixtures' reactions.
+
+    An empty constraints array means no fixture in place: one segment of the whole length.
+    """
 
     name = 'constraints'
 
@@ -95,7 +111,7 @@ class ConstraintsMode(EstimationMode):
         self.estimator.solver.prepare()
 
     def free_estimator(self) -> FixtureForceEstimator:
-        """The manipulator without fixtures (an empty constraints array)."""
+        """Return the manipulator without fixtures (an empty constraints array)."""
         if not self.config.contact_arc_lengths:
             return self.estimator
         if self._free is None:
@@ -121,9 +137,12 @@ class TrackedShapeMode(EstimationMode):
 
 
 class FusedMode(ConstraintsMode):
-    """One weighted least-squares (MAP) problem (prb_estimator.core.estimation.fused): fixtures with
-    `constraint_sigma` (positions estimated when no constraints arrived), the tracked shape with
-    `shape_sigma` when a fresh one is there, field and gradient; force covariances out."""
+    """
+    One weighted least-squares (MAP) problem (prb_estimator.core.estimation.fused).
+
+    Fixtures with `constraint_sigma` (positions estimated when no constraints arrived), the tracked
+    shape with `shape_sigma` when a fresh one is there, field and gradient; force covariances out.
+    """
 
     name = 'fused'
     uses_tracked_shape = True
@@ -210,8 +229,12 @@ class FusedMode(ConstraintsMode):
         return self.fused.estimate(self.measurements(field, gradient, inputs.constraints, inputs.tracked))
 
     def measurements(self, B, G, constraints, tracked) -> Measurements:
-        """The fused problem's inputs (prb_base): fixtures with `constraint_sigma` (positions
-        unknown when no constraints arrived), the tracked shape with `shape_sigma` if any."""
+        """
+        Return the fused problem's inputs (prb_base).
+
+        Fixtures with `constraint_sigma` (positions unknown when no constraints arrived), the
+        tracked shape with `shape_sigma` if any.
+        """
         nc = len(self.config.contact_arc_lengths)
         if constraints:
             contacts = [ContactMeasurement(p, self.constraint_sigma, h) for p, h in constraints]

@@ -40,8 +40,12 @@ BAD_INPUT = {'field': Reason.BAD_FIELD, 'field_gradient': Reason.BAD_GRADIENT,
 
 @dataclass(frozen=True)
 class Rejection:
-    """An input that produced no estimate (or was not taken): reason code, one-line text, which
-    input, its stamp (ns), and the failed estimate if the solver ran (residual, iterations)."""
+    """
+    An input that produced no estimate (or was not taken).
+
+    Reason code, one-line text, which input, its stamp (ns), and the failed estimate if the solver
+    ran (residual, iterations).
+    """
 
     reason: Reason
     text: str

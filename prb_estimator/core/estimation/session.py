@@ -1,4 +1,5 @@
-"""The estimator session: the one pure (rclpy-free) object behind estimator_node and `prb bag replay`.
+"""
+The estimator session: the one pure (rclpy-free) object behind estimator_node and `prb bag replay`.
 
 Inputs arrive as numpy values, each with its frame, its header stamp (int ns) and the time it was
 received on the caller's clock (s: monotonic in the node, log time in the replay); an estimate,
@@ -34,8 +35,11 @@ from prb_estimator.core.estimation.settings import SessionSettings
 
 @dataclass(frozen=True)
 class SessionEstimate:
-    """A converged estimate (prb_base) of the field stamped `stamp_ns`; `contact_points` are the
-    load points where the contact forces act (for the force arrows)."""
+    """
+    A converged estimate (prb_base) of the field stamped `stamp_ns`.
+
+    `contact_points` are the load points where the contact forces act (for the force arrows).
+    """
 
     estimate: Estimate
     stamp_ns: int
@@ -44,7 +48,7 @@ class SessionEstimate:
 
 
 def age(now: float, t: float | None) -> float:
-    """now − t (≥ 0), or inf for an input never received."""
+    """Return now − t (≥ 0), or inf for an input never received."""
     return math.inf if t is None else max(0.0, now - t)
 
 
@@ -59,10 +63,12 @@ class Counters:
 
 
 class EstimatorSession:
-    """Latest gradient, constraints and tracked shape; one estimate (or rejection) per field.
+    """
+    Latest gradient, constraints and tracked shape; one estimate (or rejection) per field.
 
     Thread-safe for one field caller and any number of input callers (the callbacks of a
-    multi-threaded executor): inputs are swapped under a lock, the solve runs on a snapshot."""
+    multi-threaded executor): inputs are swapped under a lock, the solve runs on a snapshot.
+    """
 
     def __init__(self, settings: SessionSettings):
         self._lock = threading.Lock()
@@ -87,7 +93,7 @@ class EstimatorSession:
         self.mode: EstimationMode = MODES[settings.mode](settings)
 
     def reconfigure(self, settings: SessionSettings) -> None:
-        """New settings, applied before the next estimate (the warm start restarts)."""
+        """Take new settings, applied before the next estimate (the warm start restarts)."""
         with self._lock:
             self._pending = settings
 
@@ -132,8 +138,12 @@ class EstimatorSession:
         return rej
 
     def reject_input(self, name: str, text: str, stamp_ns: int | None = None) -> Rejection:
-        """An input that cannot be used (also one the adapter could not decode, e.g. a zero
-        quaternion). Rejected constraints clear the previous ones (no estimate from stale fixtures)."""
+        """
+        Reject an input that cannot be used (also one the adapter could not decode).
+
+        For example a zero quaternion. Rejected constraints clear the previous ones (no estimate from
+        stale fixtures).
+        """
         if name == 'constraints':
             self.constraints = self._constraints_raw = None
         rej = self._record(Rejection(BAD_INPUT[name], f'{name} rejected: {text}', name, stamp_ns))
@@ -141,12 +151,16 @@ class EstimatorSession:
         return rej
 
     def solver_failed(self, text: str, stamp_ns: int | None = None) -> Rejection:
-        """The estimate raised something the mode did not expect (the adapter caught it)."""
+        """Record that the estimate raised what the mode did not expect (the adapter caught it)."""
         return self._record(Rejection(Reason.SOLVER_ERROR, text, 'field', stamp_ns))
 
     # -- inputs ---------------------------------------------------------------------------------------
     def on_gradient(self, G, stamp_ns: int | None = None, received: float | None = None) -> Rejection | None:
-        """Nine values (or 3×3), row-major ∂B_i/∂x_j, T/m, in the frame of the fields it goes with."""
+        """
+        Take a gradient: nine values (or 3×3), row-major ∂B_i/∂x_j, T/m.
+
+        It is in the frame of the fields it goes with.
+        """
         G = np.asarray(G, dtype=float)
         if G.size != 9 or not np.all(np.isfinite(G)):
             return self.reject_input('field_gradient', 'needs nine finite values (row-major dB_i/dx_j)', stamp_ns)
@@ -176,8 +190,12 @@ class EstimatorSession:
 
     def on_constraints(self, positions, rotations, frame: str, stamp_ns: int | None = None,
                        received: float | None = None) -> Rejection | None:
-        """One pose per fixture, base to tip: position = the held point; the pose's y and z axes
-        are the held directions (x slides). Empty: no fixture. Rejected constraints clear them."""
+        """
+        One pose per fixture, base to tip.
+
+        Position = the held point; the pose's y and z axes are the held directions (x slides).
+        Empty: no fixture. Rejected constraints clear them.
+        """
         with self._lock:
             try:
                 out = self._constraints_to_base(positions, rotations, frame)
@@ -195,7 +213,7 @@ class EstimatorSession:
 
     def on_tracked_shape(self, points, frame: str, stamp_ns: int | None = None,
                          received: float | None = None) -> Rejection | None:
-        """The measured centreline (base to tip), used by modes that fit a shape."""
+        """Take the measured centreline (base to tip), used by modes that fit a shape."""
         P = np.asarray(points, dtype=float).reshape(-1, 3)
         if len(P) < 5 or not np.all(np.isfinite(P)):
             return self.reject_input('tracker/shape', 'needs at least 5 finite points', stamp_ns)
@@ -261,8 +279,12 @@ class EstimatorSession:
         return self.last
 
     def _gradient_in_base(self, G, frame: str, base):
-        """G in prb_base, kept while the same gradient array comes with the same frame and base
-        (one gradient message serves many fields)."""
+        """
+        Return G in prb_base.
+
+        Kept while the same gradient array comes with the same frame and base (one gradient message
+        serves many fields).
+        """
         kept = self._gradient_kept
         if kept is not None and kept[0] is G and kept[1] == frame and kept[2] is base:
             return kept[3]
@@ -271,8 +293,12 @@ class EstimatorSession:
         return Gb
 
     def prepare_next(self) -> None:
-        """Between fields: the next estimate's preparation that needs no input (the solver's start;
-        EstimationMode.prepare_next). A node calls it once an estimate is published."""
+        """
+        Prepare the next estimate between fields, as far as it needs no input.
+
+        That is the solver's start (EstimationMode.prepare_next). A node calls it once an estimate is
+        published.
+        """
         self.mode.prepare_next()
 
     def ages(self, now: float) -> dict:

@@ -27,8 +27,11 @@ class SessionSettings:
 
 
 def settings_from_values(values: dict) -> SessionSettings:
-    """SessionSettings from estimator_node parameter values; ValueError with the reason if they
-    make no valid model."""
+    """
+    Return the SessionSettings of estimator_node parameter values.
+
+    ValueError with the reason if they make no valid model.
+    """
     base = BasePose.from_pose7(values['base_pose'])
     opts = SolverOptions(tol=float(values['solver_tolerance']), max_iter=int(values['solver_max_iterations']))
     return SessionSettings(config_from_values(values, base), base, opts, str(values['mode']),

@@ -1,12 +1,12 @@
-"""Contact forces from a measured shape, with the fixture positions unknown (the open problem of
-the paper's Sec. 4.4).
+"""
+Contact forces from a measured shape, with the fixture positions unknown.
 
-Unknowns: the joint angles Θ and the two lateral force components λ_k at every contact arc
-length. Θ follows from λ through the equilibrium g(Θ, λ) = 0 (Eq. 15 with the contact forces as
-loads); λ minimises Σ_p ||r_p(Θ) − m_p||² over the PRB joint points r_p, with m_p the measured
-curve at the joints' arc lengths. Gauss–Newton (Levenberg-damped) on λ, with the implicit
-function theorem for dΘ/dλ = −(∂g/∂Θ)⁻¹ ∂g/∂λ and the analytic point Jacobian
-∂r_p/∂Θ_i = a_i × (r_p − r_i).
+This is the open problem of the paper's Sec. 4.4. Unknowns: the joint angles Θ and the two
+lateral force components λ_k at every contact arc length. Θ follows from λ through the
+equilibrium g(Θ, λ) = 0 (Eq. 15 with the contact forces as loads); λ minimises
+Σ_p ||r_p(Θ) − m_p||² over the PRB joint points r_p, with m_p the measured curve at the joints'
+arc lengths. Gauss–Newton (Levenberg-damped) on λ, with the implicit function theorem for
+dΘ/dλ = −(∂g/∂Θ)⁻¹ ∂g/∂λ and the analytic point Jacobian ∂r_p/∂Θ_i = a_i × (r_p − r_i).
 """
 from __future__ import annotations
 

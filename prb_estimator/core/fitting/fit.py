@@ -1,4 +1,5 @@
-"""Fitting the PRB parameters to tip-load data (the paper's Sec. 3, Eqs. 19–24).
+"""
+Fitting the PRB parameters to tip-load data (the paper's Sec. 3, Eqs. 19–24).
 
 Problem (Eq. 19–20): minimise the mean tip error (1/N) Σ_k ||Y_k − Y_k^PRB(p)|| over the free
 parameters p of a model (`models.py`), within bounds (Eq. 24 for γ1).
@@ -66,9 +67,12 @@ def tip_errors(params: PRBParams, rod: RodSpec, loads, tips, options: SolverOpti
 
 
 def solve_timing(params: PRBParams, rod: RodSpec, loads, n_single: int = 50) -> dict:
-    """Solve times of one clamped segment (s): cold single-case solves (median, p99 over up to
-    `n_single` cases) and a cold batched solve of all cases per case — the accuracy/speed
-    trade-off of more links (the paper's Sec. 4.4)."""
+    """
+    Solve times of one clamped segment (s).
+
+    Cold single-case solves (median, p99 over up to `n_single` cases) and a cold batched solve of
+    all cases per case — the accuracy/speed trade-off of more links (the paper's Sec. 4.4).
+    """
     loads = np.asarray(loads, dtype=float)
     chain = Chain(params, [rod.length], rod.EI)
     idx = np.linspace(0, len(loads) - 1, min(n_single, len(loads))).astype(int)
@@ -85,8 +89,11 @@ def solve_timing(params: PRBParams, rod: RodSpec, loads, n_single: int = 50) -> 
 
 
 class TipFitProblem:
-    """The PRB tip positions of N load cases as a function of a model's free vector p, with
-    warm-started batched solves and the analytic Jacobian de/dp (e = Y^PRB − Y, (N, 3))."""
+    """
+    The PRB tip positions of N load cases as a function of a model's free vector p.
+
+    Warm-started batched solves and the analytic Jacobian de/dp (e = Y^PRB − Y, (N, 3)).
+    """
 
     def __init__(self, model: Model, rod: RodSpec, loads, tips, options: SolverOptions | None = None):
         self.model, self.rod = model, rod
@@ -109,9 +116,12 @@ class TipFitProblem:
         return x0
 
     def evaluate(self, p):
-        """(e (N, 3), de/dp (N, 3, n_free), converged (N,)) at p (cached for repeated calls).
-        Cases the warm start does not bring to convergence get `solve`'s load continuation from
-        the straight shape; any still unconverged are flagged in `converged`."""
+        """
+        (e (N, 3), de/dp (N, 3, n_free), converged (N,)) at p (cached for repeated calls).
+
+        Cases the warm start does not bring to convergence get `solve`'s load continuation from the
+        straight shape; any still unconverged are flagged in `converged`.
+        """
         p = np.asarray(p, dtype=float)
         key = p.tobytes()
         if key == self._key:
@@ -149,8 +159,12 @@ class FitResult:
     start_errors: np.ndarray | None = None         # (N,) tip errors of the start parameters (m)
 
     def failure(self) -> str:
-        """Why this fit must not be used ('' if it may): cases the fitted parameters cannot solve,
-        or a mean tip error worse than that of the start parameters."""
+        """
+        Why this fit must not be used ('' if it may).
+
+        Cases the fitted parameters cannot solve, or a mean tip error worse than that of the start
+        parameters.
+        """
         n = len(self.errors)
         why = []
         if self.converged_cases < n:
@@ -239,9 +253,12 @@ def _stage_mean_error(prob: TipFitProblem, p0, mon, label, maxiter, ftol=1e-10):
 def fit(loads, tips, rod: RodSpec, model: Model | str = 'symmetric', n_links: int = 4,
         start: PRBParams | None = None, coarse: int = 1500, progress: bool = True,
         max_evaluations: int = 200, options: SolverOptions | None = None, stream=None) -> FitResult:
-    """Fit a model's parameters to tip-load data (loads (N, 6) in N and N·m, tips (N, 3) in m,
-    in `prb_base`; one clamped segment of `rod`). `coarse`: size of the subset fitted first when
-    N is larger (0 turns it off). Returns the parameters and the tip-error statistics."""
+    """
+    Fit a model's parameters to tip-load data; return the parameters and tip-error statistics.
+
+    Loads (N, 6) in N and N·m, tips (N, 3) in m, in `prb_base`; one clamped segment of `rod`.
+    `coarse`: size of the subset fitted first when N is larger (0 turns it off).
+    """
     t0 = time.perf_counter()
     model = make_model(model, n_links) if isinstance(model, str) else model
     loads, tips = _check_data(loads, tips)

@@ -1,4 +1,5 @@
-"""Parametrisations of the PRB parameters for fitting (the paper's Sec. 3, Eqs. 19–24).
+"""
+Parametrisations of the PRB parameters for fitting (the paper's Sec. 3, Eqs. 19–24).
 
 A model maps a free vector p (bounded) to the full dimensionless parameters of one segment,
 q = (γ_1..γ_n, k_η2..k_ηn, k_θ2..k_θn) (Eqs. 16–18), and gives dq/dp for the chain rule.
@@ -22,8 +23,11 @@ W_BOUNDS = (0.02, 50.0)      # link weights relative to the fixed one
 
 
 def _mirror_matrix(n_full: int) -> np.ndarray:
-    """(n_full, ceil(n_full/2)) 0/1 matrix that mirrors a half list about the middle, the way
-    ``PRBParams.symmetric_n`` does (the middle entry of an odd count appears once)."""
+    """
+    Return the (n_full, ceil(n_full/2)) 0/1 matrix that mirrors a half list about the middle.
+
+    The same way ``PRBParams.symmetric_n`` does (the middle entry of an odd count appears once).
+    """
     h = (n_full + 1) // 2
     Mx = np.zeros((n_full, h))
     for i in range(n_full):
@@ -32,9 +36,12 @@ def _mirror_matrix(n_full: int) -> np.ndarray:
 
 
 def uniform_params(n_links: int) -> PRBParams:
-    """The plain discretisation used as the start for n links: joints at n − 1 equally spaced
-    nodes with half links at the ends, γ = (½, 1, …, 1, ½)/(n − 1), and each joint the stiffness of
-    the beam length it represents, k = n − 1 (K = EI/(L/(n − 1)))."""
+    """
+    Return the plain discretisation used as the start for n links.
+
+    Joints at n − 1 equally spaced nodes with half links at the ends, γ = (½, 1, …, 1, ½)/(n − 1),
+    and each joint the stiffness of the beam length it represents, k = n − 1 (K = EI/(L/(n − 1))).
+    """
     if n_links < 2:
         raise ValueError('a PRB segment needs at least two links')
     g = np.ones(n_links)
@@ -57,11 +64,11 @@ class Model:
         raise NotImplementedError
 
     def q_and_jacobian(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """q = (γ, k_η, k_θ) (3n − 2,) and dq/dp (3n − 2, len(p))."""
+        """Return q = (γ, k_η, k_θ) (3n − 2,) and dq/dp (3n − 2, len(p))."""
         raise NotImplementedError
 
     def from_params(self, params: PRBParams) -> np.ndarray:
-        """The free vector that best represents `params` (exact if `params` is of this model)."""
+        """Return the free vector that best represents `params` (exact for a model of this kind)."""
         raise NotImplementedError
 
     @property
@@ -159,7 +166,7 @@ class General(Model):
 
 
 class SymmetricN(Model):
-    """n links, symmetric about the middle (γ_i = γ_{n+1−i}, k_i = k_{n−i})."""
+    """Model of n links, symmetric about the middle (γ_i = γ_{n+1−i}, k_i = k_{n−i})."""
 
     name = 'links'
 
@@ -212,8 +219,12 @@ class SymmetricN(Model):
 
 
 def make_model(kind: str, n_links: int = 4) -> Model:
-    """'symmetric' (the paper's five parameters), 'general' (non-symmetric) or 'links'
-    (symmetric with n_links links)."""
+    """
+    Return the model of a name.
+
+    'symmetric' (the paper's five parameters), 'general' (non-symmetric) or 'links' (symmetric
+    with n_links links).
+    """
     if kind == 'symmetric':
         if n_links != 4:
             raise ValueError("the 'symmetric' model has four links; use --model links --links N")

@@ -1,4 +1,5 @@
-"""Validation report of fitted PRB parameters as PNG files (matplotlib, Agg backend):
+"""
+Validation report of fitted PRB parameters as PNG files (matplotlib, Agg backend).
 
 - ``tip_error_histogram.png``: tip errors of the fitted model (and a baseline, e.g. Table 1);
 - ``example_shapes.png``: four cases like the paper's Fig. 3, the reference rod's centreline
@@ -68,8 +69,12 @@ def _prb_curve(joints):
 
 def plot_example_shapes(path, params: PRBParams, rod: Rod, loads: np.ndarray, titles=None,
                         label: str = 'PRB') -> list:
-    """Four (or any number of) tip-load cases: rod centreline vs PRB joints and spline, two
-    projections each (like Fig. 3). Returns the tip errors (m)."""
+    """
+    Four (or any number of) tip-load cases.
+
+    Rod centreline vs PRB joints and spline, two projections each (like Fig. 3). Returns the tip
+    errors (m).
+    """
     plt = _plt()
     loads = np.atleast_2d(np.asarray(loads, dtype=float))
     r = rod_solve(rod, loads[:, :3], loads[:, 3:], steps=128)
@@ -143,7 +148,7 @@ def plot_multi_load(path, cases, title: str = '') -> None:
 
 
 def pick_examples(errors: np.ndarray, quantiles=(0.25, 0.5, 0.9, 1.0)) -> np.ndarray:
-    """Indices of cases at the given error quantiles (1.0: the worst case)."""
+    """Return the indices of cases at the given error quantiles (1.0: the worst case)."""
     e = np.where(np.isfinite(errors), errors, -np.inf)
     order = np.argsort(e)
     order = order[np.isfinite(e[order])]
@@ -153,10 +158,14 @@ def pick_examples(errors: np.ndarray, quantiles=(0.25, 0.5, 0.9, 1.0)) -> np.nda
 def write_report(out_dir, params: PRBParams, rod: RodSpec, loads, tips, baseline: dict | None = None,
                  label: str = 'fitted PRB', multi_load: bool = True, multi_length: float = 0.110,
                  poisson: float = 0.4, extra: dict | None = None) -> dict:
-    """All PNGs and summary.json into out_dir. `baseline`: {label: PRBParams} compared in the
-    histogram and the multi-load table (e.g. Table 1). The multi-load figure uses a rod of the same
-    section and material, `multi_length` long, under the paper's Fig. 4 loads scaled by
-    EI / EI_paper (the same loads for the paper's rod). Returns the summary."""
+    """
+    All PNGs and summary.json into out_dir.
+
+    `baseline`: {label: PRBParams} compared in the histogram and the multi-load table (e.g. Table
+    1). The multi-load figure uses a rod of the same section and material, `multi_length` long,
+    under the paper's Fig. 4 loads scaled by EI / EI_paper (the same loads for the paper's rod).
+    Returns the summary.
+    """
     from .fit import tip_errors
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

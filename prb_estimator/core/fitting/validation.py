@@ -1,7 +1,9 @@
-"""Validation of PRB parameters against the reference rod on multi-load scenarios (the paper's
-Fig. 4 and Sec. 4.3): shape under known loads, and loads recovered from fixture positions.
+"""
+Validation of PRB parameters against the reference rod on multi-load scenarios.
 
-For every scenario (point forces at intermediate arc lengths plus a tip load on a rod):
+The scenarios are the paper's Fig. 4 and Sec. 4.3: shape under known loads, and loads recovered
+from fixture positions. For every scenario (point forces at intermediate arc lengths plus a tip
+load on a rod):
 1. forward: the multi-segment PRB (Eq. 15; segments cut at the load points) under the same loads;
    shape error against the rod's centreline by Eq. (29) (both curves resampled to 25 points by
    arc length; the mean per point and the sum);
@@ -56,8 +58,11 @@ def _shape_errors(reference: np.ndarray, joints: np.ndarray, n: int = 25):
 
 
 def solve_rods(rod: Rod, scenarios, dense: int = 221, steps: int = 96):
-    """The rod's dense centreline and load-point positions (tip last) of every scenario, solved
-    in one batch per set of load arc lengths."""
+    """
+    Return the rod's dense centreline and load-point positions (tip last) of every scenario.
+
+    Solved in one batch per set of load arc lengths.
+    """
     groups: dict = {}
     for i, sc in enumerate(scenarios):
         groups.setdefault(tuple(float(s) for s in sc.arc_lengths), []).append(i)
@@ -82,8 +87,11 @@ def solve_rods(rod: Rod, scenarios, dense: int = 221, steps: int = 96):
 
 def multi_load_validation(params: PRBParams, rod: Rod, scenarios, dense: int = 221,
                           steps: int = 96, rod_results=None) -> list:
-    """Run both comparisons for each `MultiLoadScenario` (prb_estimator.core.rod.datasets) on `rod`.
-    `rod_results`: the rod solutions of an earlier call (`solve_rods`) to reuse."""
+    """
+    Run both comparisons for each `MultiLoadScenario` (prb_estimator.core.rod.datasets) on `rod`.
+
+    `rod_results`: the rod solutions of an earlier call (`solve_rods`) to reuse.
+    """
     spec = RodSpec(rod.length, rod.youngs_modulus, rod.second_moment)
     EI = spec.EI
     scenarios = list(scenarios)
@@ -121,7 +129,7 @@ def multi_load_validation(params: PRBParams, rod: Rod, scenarios, dense: int = 2
 
 
 def multi_load_table(cases, label: str = '') -> str:
-    """A readable table (mm, mN) of `multi_load_validation` results."""
+    """Return a readable table (mm, mN) of `multi_load_validation` results."""
     mm, mN = 1e3, 1e3
     head = f'{label}\n' if label else ''
     lines = [head + f'{"scenario":<8} {"shape mean":>10} {"sum(25)":>8} {"max":>7}  '

@@ -1,6 +1,8 @@
-"""The catheter of the paper's Sec. 4.1/4.3, in SI units: the one place for its constants (the
-node schemas' defaults, the simulated lab, the demo and the closed loop read them from here).
+"""
+The catheter of the paper's Sec. 4.1/4.3, in SI units.
 
+The one place for its constants (the node schemas' defaults, the simulated lab, the demo and the
+closed loop read them from here).
 An 82 mm PEBAX tube, OD 2 mm, ID 1.2 mm (I = π/64 (OD⁴ − ID⁴) = 6.836e-13 m⁴), E = 300 MPa (a
 typical PEBAX 63D value; the paper does not give E), held at 30 and 60 mm by two fixtures, with
 four 0.38 g ring magnets at the tip, |μ| = 0.176 A·m².

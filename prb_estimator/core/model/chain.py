@@ -1,4 +1,5 @@
-"""Kinematics and statics of a chain of PRB segments (Eqs. 1–15), batched over load cases.
+"""
+Kinematics and statics of a chain of PRB segments (Eqs. 1–15), batched over load cases.
 
 Degrees of freedom, base to tip: for every segment and every joint i = 2 … n_links, first η_i
 (about the current y axis) then θ_i (about the new z axis), so Θ = [η2, θ2, η3, θ3, η4, θ4] for one
@@ -89,7 +90,7 @@ class Chain:
         self.load_point_index = np.arange(1, self.n_seg + 1) * nl           # segment ends in `joints`
 
     def forward_kinematics(self, theta: np.ndarray) -> Kinematics:
-        """Joint points and axes for Θ (B, n_dof) (Eqs. 1–2, with R = R_y(η) R_z(θ) at each joint)."""
+        """Return joint points and axes for Θ (B, n_dof) (Eqs. 1–2, R = R_y(η) R_z(θ) a joint)."""
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
         B = theta.shape[0]
         c, s = np.cos(theta), np.sin(theta)
@@ -116,9 +117,12 @@ class Chain:
                           load_frames=frames[:, self.load_point_index - 1], link_frames=frames)
 
     def forward_kinematics_floats(self, theta):
-        """Forward kinematics of one configuration in plain floats (the live estimator's hot path,
-        where numpy's per-call overhead dominates): joint points, axes, axis points and link
-        frames (x, y, z columns) as Python lists."""
+        """
+        Return the forward kinematics of one configuration in plain floats.
+
+        The live estimator's hot path, where numpy's per-call overhead dominates: joint points, axes,
+        axis points and link frames (x, y, z columns) as Python lists.
+        """
         cs = [(math.cos(v), math.sin(v)) for v in theta]
         x, y, z = self._base_cols
         px, py, pz = self._base_pos
@@ -149,12 +153,15 @@ class Chain:
                           link_frames=F)
 
     def forward_kinematics_one(self, theta) -> Kinematics:
-        """:meth:`forward_kinematics` of one configuration computed by :meth:`forward_kinematics_floats`
-        (same results, a batch of one)."""
+        """
+        Return :meth:`forward_kinematics` of one configuration, a batch of one.
+
+        Computed by :meth:`forward_kinematics_floats` (same results).
+        """
         return self.kinematics_from_floats(*self.forward_kinematics_floats([float(v) for v in theta]))
 
     def joint_torques_only(self, kin: Kinematics, F: np.ndarray, M: np.ndarray) -> np.ndarray:
-        """τ of :meth:`joint_torques` without its derivative (B, n_dof)."""
+        """Return τ of :meth:`joint_torques` without its derivative (B, n_dof)."""
         D = self.distal
         Fo = D @ F
         Mo = D @ (M + cross(kin.load_points, F))
@@ -165,9 +172,12 @@ class Chain:
         return np.swapaxes(twist_from_axis(kin.origins, kin.axes), 1, 2)
 
     def space_jacobian_adjoint(self, theta: np.ndarray) -> np.ndarray:
-        """The same Jacobian built literally as in Eqs. (10)–(11): each local twist (Eqs. 7–8)
-        mapped by the adjoint of the product of the preceding transforms. One configuration;
-        used to check :meth:`space_jacobian`."""
+        """
+        Return the same Jacobian built literally as in Eqs. (10)–(11).
+
+        Each local twist (Eqs. 7–8) mapped by the adjoint of the product of the preceding
+        transforms. One configuration; used to check :meth:`space_jacobian`.
+        """
         theta = np.asarray(theta, dtype=float).ravel()
         nl = self.params.n_links
         T = transform(self.base_rotation, self.base_position)
@@ -186,7 +196,8 @@ class Chain:
 
     # -- statics --------------------------------------------------------------------------------
     def joint_torques(self, kin: Kinematics, F: np.ndarray, M: np.ndarray):
-        """τ = Jᵀ W for forces F and moments M (B, n_seg, 3) at the load points (Eqs. 13–15).
+        """
+        Return τ = Jᵀ W for forces F and moments M (B, n_seg, 3) at the load points (Eqs. 13–15).
 
         With the distal sums Fo_j = Σ_k D_jk F_k, Mo_j = Σ_k D_jk (M_k + P_k × F_k) (the spatial
         wrench of Eq. 13, summed as in Eq. 15) and S_j = Σ_k D_jk P_k F_kᵀ:
@@ -194,7 +205,8 @@ class Chain:
         Returns τ (B, n_dof) and dτ/dΘ (B, n_dof, n_dof) for loads fixed in space:
           i ≥ j: ∂τ_j/∂Θ_i = a_j · U_i, U_i = Σ_k D_ik (a_i × (P_k − r_i)) × F_k (the loads move);
           i < j: ∂τ_j/∂Θ_i = a_i · (a_j × M_j + V_j), V_j = Σ_k D_jk (P_k − r_j) × (F_k × a_j)
-                 (a_j and the lever arms turn with joint i)."""
+                 (a_j and the lever arms turn with joint i).
+        """
         return self._torques(kin.axes, kin.origins, kin.load_points, self.distal, F, M)
 
     @property
@@ -207,9 +219,12 @@ class Chain:
         return D
 
     def point_torques(self, kin: Kinematics, W: np.ndarray):
-        """τ and dτ/dΘ of :meth:`joint_torques` for forces W (n_pts, 3) or (B, n_pts, 3) fixed in
-        space at every joint point (the tube's weight; no moments): the same statics (Eq. 13–15)
-        with the joint points as load points."""
+        """
+        Return τ and dτ/dΘ of :meth:`joint_torques` for forces W fixed in space at the joint points.
+
+        W is (n_pts, 3) or (B, n_pts, 3) (the tube's weight; no moments): the same statics
+        (Eq. 13–15) with the joint points as load points.
+        """
         P = kin.joints
         W = np.broadcast_to(np.asarray(W, dtype=float), P.shape)
         return self._torques(kin.axes, kin.origins, P, self.point_distal, W, np.zeros_like(W))

@@ -38,7 +38,7 @@ class ChainCache:
         self._floats = {}           # name -> (object, its floats)
 
     def floats(self, name: str, obj, to_floats):
-        """Return to_floats(obj), kept under `name` while the same object comes again."""
+        """Return the floats `to_floats` makes of `obj`, kept while the same object comes again."""
         kept = self._floats.get(name)
         if kept is None or kept[0] is not obj:
             kept = self._floats[name] = (obj, to_floats(obj))
@@ -80,7 +80,7 @@ class Equilibrium:
 
     @property
     def single_case(self) -> bool:
-        """True when the loads hold one unbatched case (what :meth:`residual_scalar` takes)."""
+        """Whether the loads hold one unbatched case (what :meth:`residual_scalar` takes)."""
         one = self._single_case
         if one is None:
             ld = self.loads
@@ -89,8 +89,11 @@ class Equilibrium:
         return one
 
     def inverse_jacobian(self, z) -> np.ndarray | None:
-        """Inverse of the analytic Jacobian at one case's scaled unknowns z; None when singular
-        or not finite."""
+        """
+        Inverse of the analytic Jacobian at one case's scaled unknowns z.
+
+        None when singular or not finite.
+        """
         J = self.evaluate(np.asarray(z, dtype=float)[None])[1][0]
         if not np.all(np.isfinite(J)):
             return None
@@ -100,10 +103,14 @@ class Equilibrium:
             return None
 
     def unloaded_inverse_jacobian(self) -> np.ndarray | None:
-        """Inverse Jacobian of the straight, unloaded chain with these fixtures: the linear
-        (small-deflection) stiffness, independent of the loads and the fixture positions, so it
-        is kept in the chain's cache. A cold solve starts its quasi-Newton steps from it (the first step
-        is the linear solution; Broyden's update adds the geometric and magnetic stiffness)."""
+        """
+        Inverse Jacobian of the straight, unloaded chain with these fixtures.
+
+        The linear (small-deflection) stiffness, independent of the loads and the fixture
+        positions, so it is kept in the chain's cache. A cold solve starts its quasi-Newton steps
+        from it (the first step is the linear solution; Broyden's update adds the geometric and
+        magnetic stiffness).
+        """
         key = tuple((f.point, np.asarray(f.held, dtype=float).tobytes()) for f in self.loads.fixtures)
         cache = self.cache.unloaded_jinv
         if key not in cache:
@@ -145,10 +152,13 @@ class Equilibrium:
         self._scalar_ready = True
 
     def residual_scalar(self, z, fk=None):
-        """The scaled residual of :meth:`evaluate` for one unbatched case in plain floats (a list),
-        with the FK lists and the tip load; `evaluate` is the reference it is tested against.
-        `fk`: chain.forward_kinematics_floats of z's angles when the caller has it (it depends on
-        the configuration only, not on the loads)."""
+        """
+        Return the scaled residual of :meth:`evaluate` for one unbatched case in plain floats.
+
+        A list, with the FK lists and the tip load; `evaluate` is the reference it is tested against.
+        `fk`: chain.forward_kinematics_floats of z's angles when the caller has it (it depends on the
+        configuration only, not on the loads).
+        """
         if not self._scalar_ready:
             self._prepare_scalar()
         ch, n = self.chain, self.chain.n_dof
@@ -218,8 +228,11 @@ class Equilibrium:
         return r, (pts, axes, origins, frames), F[-1], M[-1]
 
     def evaluate(self, z: np.ndarray, jacobian: bool = True, rows=None):
-        """Scaled residual (B, N) and Jacobian (B, N, N) at scaled unknowns z = x / col_scale.
-        `rows` selects the cases of batched loads that z holds (None: all)."""
+        """
+        Scaled residual (B, N) and Jacobian (B, N, N) at scaled unknowns z = x / col_scale.
+
+        `rows` selects the cases of batched loads that z holds (None: all).
+        """
         ch, n = self.chain, self.chain.n_dof
         x = z * self.col_scale
         theta, lam = x[:, :n], x[:, n:]

@@ -24,12 +24,15 @@ from prb_estimator.core.screw import cross
 
 @dataclass
 class MagneticTip:
-    """Field B (T) and gradient G[i][j] = ∂B_i/∂x_j (T/m) at the magnet, in the chain's base frame;
-    dipole |μ| (A·m²) along `direction` (a unit vector in the tip frame: the tip x axis unless the
+    """
+    Field B (T) and gradient G[i][j] = ∂B_i/∂x_j (T/m) at the magnet, in the chain's base frame.
+
+    Dipole |μ| (A·m²) along `direction` (a unit vector in the tip frame: the tip x axis unless the
     magnet is mounted tilted, as `prb calibrate` estimates); magnet mass (kg) under gravity g
     (m/s², base frame). A finite magnet: its centre `offset` (m) beyond the tip along the tip x
-    axis, where its force and weight act; B and G given at `field_offset` (m) beyond the tip
-    (the field at the centre is B + (offset − field_offset) G x_tip, a linear field)."""
+    axis, where its force and weight act; B and G given at `field_offset` (m) beyond the tip (the
+    field at the centre is B + (offset − field_offset) G x_tip, a linear field).
+    """
 
     field: np.ndarray
     gradient: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
@@ -50,7 +53,11 @@ class MagneticTip:
         return B + d * np.einsum('...ik,...k->...i', G, tip_frame[..., :, 0])
 
     def wrench(self, tip_frame: np.ndarray):
-        """(μ, F, M) for tip frames (B, 3, 3), the wrench at the tip; B, G broadcast (3,) / (B, 3)."""
+        """
+        (μ, F, M) for tip frames (B, 3, 3), the wrench at the tip.
+
+        B, G broadcast (3,) / (B, 3).
+        """
         mu = self.dipole_moment * tip_frame.dot(np.asarray(self.direction, dtype=float))
         B = self.centre_field(tip_frame)
         G = np.broadcast_to(self.gradient, mu.shape[:-1] + (3, 3))
@@ -63,8 +70,11 @@ class MagneticTip:
 
 @dataclass
 class Fixture:
-    """A lateral displacement constraint at the end of segment `point` (0-based load point):
-    the manipulator passes through `position` in the two `held` directions (3, 2)."""
+    """
+    A lateral displacement constraint at the end of segment `point` (0-based load point).
+
+    The manipulator passes through `position` in the two `held` directions (3, 2).
+    """
 
     point: int
     position: np.ndarray
@@ -73,9 +83,12 @@ class Fixture:
 
 @dataclass
 class Loads:
-    """Known loads fixed in space at the load points, (B, n_seg, 3) or (n_seg, 3); a magnetic tip;
-    fixtures; forces fixed in space at every joint point (n_pts, 3), one case (the tube's weight:
-    :func:`link_weights`)."""
+    """
+    Known loads fixed in space at the load points, (B, n_seg, 3) or (n_seg, 3).
+
+    A magnetic tip; fixtures; forces fixed in space at every joint point (n_pts, 3), one case (the
+    tube's weight: :func:`link_weights`).
+    """
 
     forces: np.ndarray | None = None
     moments: np.ndarray | None = None
@@ -84,14 +97,14 @@ class Loads:
     point_forces: np.ndarray | None = None
 
     def batch_size(self) -> int:
-        """Number of cases the batched arrays hold (1 when nothing is batched)."""
+        """Return the number of cases the batched arrays hold (1 when nothing is batched)."""
         pairs = [(self.forces, 3), (self.moments, 3)] + [(f.position, 2) for f in self.fixtures]
         if self.magnet is not None:
             pairs += [(self.magnet.field, 2), (self.magnet.gradient, 3)]
         return max((np.shape(a)[0] for a, nd in pairs if a is not None and array_ndim(a) == nd), default=1)
 
     def take(self, rows) -> 'Loads':
-        """The cases `rows` of batched loads (arrays with a leading batch dimension)."""
+        """Return the cases `rows` of batched loads (arrays with a leading batch dimension)."""
         def sel(a, ndim):
             return a if a is None or np.ndim(a) < ndim else np.asarray(a)[rows]
         mag = None
@@ -103,7 +116,7 @@ class Loads:
                      [Fixture(f.point, sel(f.position, 2), f.held) for f in self.fixtures], self.point_forces)
 
     def scaled(self, alpha: float, straight_points: np.ndarray) -> 'Loads':
-        """Loads × α and fixture targets moved from the straight configuration (continuation)."""
+        """Return the loads × α and fixture targets moved from the straight configuration (continuation)."""
         mag = None
         if self.magnet is not None:
             m = self.magnet
@@ -121,9 +134,12 @@ def array_ndim(a) -> int:
 
 
 def link_weights(chain: Chain, linear_density: float, gravity) -> np.ndarray | None:
-    """The tube's own weight as forces at the joint points (n_pts, 3): each rigid link of length l
-    carries ρ l g, half at each of its ends (its torque about any proximal joint is exactly that
-    of the weight at the link's centre). None for ρ = 0."""
+    """
+    Return the tube's own weight as forces at the joint points (n_pts, 3).
+
+    Each rigid link of length l carries ρ l g, half at each of its ends (its torque about any
+    proximal joint is exactly that of the weight at the link's centre). None for ρ = 0.
+    """
     rho = float(linear_density)
     if not (math.isfinite(rho) and rho >= 0):
         raise ValueError(f'linear density must be finite and ≥ 0, got {linear_density}')

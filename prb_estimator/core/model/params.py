@@ -1,4 +1,5 @@
-"""PRB parameters (Eqs. 16–24) and the rod's material and geometry.
+"""
+PRB parameters (Eqs. 16–24) and the rod's material and geometry.
 
 A segment has ``n_links`` rigid links of lengths l_i = γ_i L (Eq. 16) and ``n_links − 1`` joints,
 each with two springs K_η = k_η EI/L and K_θ = k_θ EI/L (Eqs. 17–18). The paper's model is the
@@ -45,17 +46,23 @@ class PRBParams:
 
     @classmethod
     def symmetric(cls, gamma1, k_eta2, k_eta3, k_theta2, k_theta3) -> 'PRBParams':
-        """The paper's five-parameter model: γ1 = γ4, γ2 = γ3 = 0.5 − γ1, k_η4 = k_η2, k_θ4 = k_θ2
-        (Eqs. 21–24 as corrected in model-notes.md)."""
+        """
+        Return the paper's five-parameter model.
+
+        γ1 = γ4, γ2 = γ3 = 0.5 − γ1, k_η4 = k_η2, k_θ4 = k_θ2 (Eqs. 21–24 as corrected in
+        model-notes.md).
+        """
         g2 = 0.5 - gamma1
         return cls((gamma1, g2, g2, gamma1), (k_eta2, k_eta3, k_eta2), (k_theta2, k_theta3, k_theta2))
 
     @classmethod
     def symmetric_n(cls, n_links: int, gammas_half, k_eta_half, k_theta_half) -> 'PRBParams':
-        """A symmetric model with any number of links, from the base half of each list.
+        """
+        Return a symmetric model with any number of links, from the base half of each list.
 
         gammas_half has ceil(n/2) entries (the middle one, for odd n, appears once) and must make
-        the whole sum to 1 once mirrored; k_*_half has ceil((n−1)/2) entries likewise."""
+        the whole sum to 1 once mirrored; k_*_half has ceil((n−1)/2) entries likewise.
+        """
         def mirror(half, n):
             half = list(half)
             return half + half[: n // 2][::-1] if n % 2 == 0 else half + half[:-1][::-1]
@@ -76,8 +83,11 @@ class PRBParams:
 
     @classmethod
     def from_dict(cls, d: dict) -> 'PRBParams':
-        """Either the five symmetric names or full lists gamma, k_eta, k_theta (checked by
-        :func:`prb_from_mapping`)."""
+        """
+        Read either the five symmetric names or full lists gamma, k_eta, k_theta.
+
+        Checked by :func:`prb_from_mapping`.
+        """
         return prb_from_mapping(d, 'prb')
 
     @classmethod
@@ -95,9 +105,12 @@ NAMED = {'table1': TABLE1, 'table3': TABLE3}
 
 
 def prb_from_values(values: dict) -> PRBParams:
-    """PRB parameters from (estimator_node) parameter values, the one rule for every door:
+    """
+    Return PRB parameters from (estimator_node) parameter values, the one rule for every door.
+
     `prb_set` names Table 1 or 3, or is empty to use the lists prb.gamma, prb.k_eta, prb.k_theta
-    when given (general and n-link models), else the five symmetric prb.gamma1 … prb.k_theta3."""
+    when given (general and n-link models), else the five symmetric prb.gamma1 … prb.k_theta3.
+    """
     name = str(values.get('prb_set', '')).strip().lower()
     if name:
         if name not in NAMED:
@@ -110,8 +123,12 @@ def prb_from_values(values: dict) -> PRBParams:
 
 
 def prb_from_mapping(prb, where: str) -> PRBParams:
-    """PRB parameters from a validated mapping: the five symmetric names or the lists gamma,
-    k_eta, k_theta (both only if they describe the same model); InputFileError otherwise."""
+    """
+    Return PRB parameters from a validated mapping.
+
+    The five symmetric names or the lists gamma, k_eta, k_theta (both only if they describe the
+    same model); InputFileError otherwise.
+    """
     check_keys(prb, SYMMETRIC_NAMES + LIST_NAMES, where)
     five = [k for k in SYMMETRIC_NAMES if k in prb]
     lists = [k for k in LIST_NAMES if k in prb]

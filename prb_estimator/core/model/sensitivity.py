@@ -1,4 +1,5 @@
-"""The one sensitivity of a solved PRB equilibrium (implicit function theorem).
+"""
+The one sensitivity of a solved PRB equilibrium (implicit function theorem).
 
 At a solution x = (Θ, λ) of G(x, p) = 0 (Eqs. 14–15 and the fixture rows Hᵀ(P_k − c_k) of
 Sec. 4.3), any quantity p the equilibrium depends on moves it by
@@ -44,12 +45,16 @@ from prb_estimator.core.screw import cross
 
 
 class SingularEquilibrium(ValueError):
-    """∂G/∂x is singular at the point (a bifurcation): the solution is not a smooth function of p."""
+    """
+    ∂G/∂x is singular at the point (a bifurcation).
+
+    The solution is not a smooth function of p.
+    """
 
 
 @dataclass
 class ParameterSensitivity:
-    """d(solution)/dq of :meth:`EquilibriumSensitivity.wrt_parameters`."""
+    """Return d(solution)/dq of :meth:`EquilibriumSensitivity.wrt_parameters`."""
 
     dx_dq: np.ndarray                   # (B, n_unknowns, nq): unscaled (Θ, λ)
     dtip_dq: np.ndarray                 # (B, 3, nq)
@@ -57,9 +62,12 @@ class ParameterSensitivity:
 
 
 class EquilibriumSensitivity:
-    """Linearisation of the equilibrium G(x, p) = 0 of `chain` under `loads` at its solution x
-    ((n_unknowns,) or (B, n_unknowns), unscaled Θ and λ). x must be converged: the derivative at
-    an arbitrary point means nothing."""
+    """
+    Linearisation of the equilibrium G(x, p) = 0 of `chain` under `loads` at its solution x.
+
+    x is (n_unknowns,) or (B, n_unknowns), unscaled Θ and λ. x must be converged: the derivative at
+    an arbitrary point means nothing.
+    """
 
     def __init__(self, chain: Chain, loads: Loads, x):
         self.chain, self.loads = chain, loads
@@ -82,9 +90,12 @@ class EquilibriumSensitivity:
 
     # -- the implicit function theorem ----------------------------------------------------------
     def sensitivity(self, dG_dp: np.ndarray, singular: str = 'raise') -> np.ndarray:
-        """dx/dp = −(∂G/∂x)⁻¹ ∂G/∂p (B, N, P) for ∂G/∂p (B, N, P) or (N, P) of the unscaled
-        residual. On a singular ∂G/∂x: 'raise' → :class:`SingularEquilibrium`, 'lstsq' → the
-        least-squares (pseudo-inverse) solution."""
+        """
+        Return dx/dp = −(∂G/∂x)⁻¹ ∂G/∂p (B, N, P) for ∂G/∂p (B, N, P) or (N, P) of the unscaled residual.
+
+        On a singular ∂G/∂x: 'raise' → :class:`SingularEquilibrium`, 'lstsq' → the least-squares
+        (pseudo-inverse) solution.
+        """
         eq = self.eq
         dG_dp = np.broadcast_to(np.asarray(dG_dp, dtype=float),
                                 (self.batch,) + np.shape(dG_dp)[-2:])
@@ -102,11 +113,19 @@ class EquilibriumSensitivity:
 
     # -- point Jacobians ∂P/∂Θ -------------------------------------------------------------------
     def tip_lever(self) -> np.ndarray:
-        """C_j = a_j × (p_tip − r_j) (B, n_dof, 3): ∂tip/∂Θ_j and the tip force's lever about joint j."""
+        """
+        `C_j` = a_j × (p_tip − r_j) (B, n_dof, 3).
+
+        ∂tip/∂Θ_j and the tip force's lever about joint j.
+        """
         return cross(self.kin.axes, self.kin.tip[:, None, :] - self.kin.origins)
 
     def point_jacobian(self) -> np.ndarray:
-        """∂(joint points)/∂Θ (B, n_pts, 3, n_dof): a_i × (r_p − r_i) for dofs proximal to point p."""
+        """
+        ∂(joint points)/∂Θ (B, n_pts, 3, n_dof).
+
+        a_i × (r_p − r_i) for dofs proximal to point p.
+        """
         kin, ch = self.kin, self.chain
         npt = kin.joints.shape[1]
         moves = (np.arange(npt)[:, None] > ch.point_of_joint.repeat(2)[None, :]).astype(float)   # (npt, n)
@@ -115,7 +134,7 @@ class EquilibriumSensitivity:
 
     # -- ∂G/∂p ----------------------------------------------------------------------------------
     def _link_length_map(self) -> np.ndarray:
-        """dl/dq (NL, nq): l_I = γ_(I mod nl) L_seg(I) (Eq. 16)."""
+        """Return dl/dq (NL, nq): l_I = γ_(I mod nl) L_seg(I) (Eq. 16)."""
         ch = self.chain
         nl, m = ch.params.n_links, ch.n_seg
         NL, nq = nl * m, 3 * nl - 2
@@ -147,13 +166,17 @@ class EquilibriumSensitivity:
         return dG_dq
 
     def dipole(self) -> np.ndarray:
-        """μ at the solution (B, 3), A·m² (turning with the tip frame, Eqs. 25–28)."""
+        """Return μ at the solution (B, 3), A·m² (turning with the tip frame, Eqs. 25–28)."""
         if self.loads.magnet is None:
             raise ValueError('the loads have no magnetic tip: the tip does not depend on the field')
         return self.loads.magnet.wrench(self.kin.tip_frame)[0]
 
     def d_actuation(self) -> np.ndarray:
-        """∂G/∂p (B, N, 15) for p = (B, G row-major, F at the tip) (module docstring); fixture rows 0."""
+        """
+        ∂G/∂p (B, N, 15) for p = (B, G row-major, F at the tip) (module docstring).
+
+        Fixture rows 0.
+        """
         n = self.n_dof
         mu, C = self.dipole(), self.tip_lever()
         aμ = cross(self.kin.axes, mu[:, None, :])
@@ -174,10 +197,14 @@ class EquilibriumSensitivity:
     MAGNET_NAMES = ('dipole_moment', 'dipole_tilt_y', 'dipole_tilt_z', 'magnet_mass')
 
     def d_magnet(self) -> np.ndarray:
-        """∂G/∂p (B, N, 4) for the magnet's own parameters p = (|μ|, t_y, t_z, m) (what `prb
-        calibrate` estimates; μ = |μ| R_tip d, d = R_y(t_y) R_z(t_z) e1): with ∂μ, the tip load moves
-        by ∂F = Gᵀ ∂μ (+ g ∂m), ∂M = ∂μ × B_c + h x × ∂F (B_c the field at the magnet's centre h
-        beyond the tip), and the joint rows by −(a_j · ∂M + C_j · ∂F); fixture rows 0."""
+        """
+        Return ∂G/∂p (B, N, 4) for the magnet's own parameters p = (|μ|, t_y, t_z, m).
+
+        These are what `prb calibrate` estimates; μ = |μ| R_tip d, d = R_y(t_y) R_z(t_z) e1. With ∂μ,
+        the tip load moves by ∂F = Gᵀ ∂μ (+ g ∂m), ∂M = ∂μ × B_c + h x × ∂F (B_c the field at the
+        magnet's centre h beyond the tip), and the joint rows by −(a_j · ∂M + C_j · ∂F); fixture
+        rows 0.
+        """
         mag = self.loads.magnet
         if mag is None:
             raise ValueError('the loads have no magnetic tip')
@@ -200,8 +227,11 @@ class EquilibriumSensitivity:
         return dG
 
     def d_point_forces(self, points, directions=None) -> np.ndarray:
-        """∂G/∂λ (B, N, Σ d_k) for forces H_k λ_k fixed in space at load points `points` (indices),
-        H_k = `directions[k]` (3, d_k) (default: the three axes)."""
+        """
+        Return ∂G/∂λ (B, N, Σ d_k) for forces H_k λ_k fixed in space at load points `points`.
+
+        `points` are indices; H_k = `directions[k]` (3, d_k) (default: the three axes).
+        """
         kin, ch, n = self.kin, self.chain, self.n_dof
         cols = []
         for i, k in enumerate(points):
@@ -214,8 +244,11 @@ class EquilibriumSensitivity:
 
     # -- dx/dp and the points' derivatives ---------------------------------------------------------
     def wrt_parameters(self, points: bool = False, singular: str = 'lstsq') -> ParameterSensitivity:
-        """dx/dq, d(tip)/dq and (optionally) d(joint points)/dq; the link lengths move the points
-        directly as well (∂P/∂l_I = x_I for links proximal to P)."""
+        """
+        Return dx/dq, d(tip)/dq and (optionally) d(joint points)/dq.
+
+        The link lengths move the points directly as well (∂P/∂l_I = x_I for links proximal to P).
+        """
         kin = self.kin
         dx = self.sensitivity(self.d_parameters(), singular)
         dl_dq = self._link_length_map()
@@ -231,19 +264,22 @@ class EquilibriumSensitivity:
         return ParameterSensitivity(dx, dtip, dpts)
 
     def wrt_actuation(self, singular: str = 'raise') -> np.ndarray:
-        """dx/dp (B, N, 15) for p = (B, G, F) of :meth:`d_actuation`."""
+        """Return dx/dp (B, N, 15) for p = (B, G, F) of :meth:`d_actuation`."""
         return self.sensitivity(self.d_actuation(), singular)
 
     def wrt_point_forces(self, points, directions=None, singular: str = 'raise') -> np.ndarray:
-        """dx/dλ (B, N, Σ d_k) for the forces of :meth:`d_point_forces`."""
+        """Return dx/dλ (B, N, Σ d_k) for the forces of :meth:`d_point_forces`."""
         return self.sensitivity(self.d_point_forces(points, directions), singular)
 
     # -- second order -------------------------------------------------------------------------------
     def stable(self) -> np.ndarray:
-        """(B,) bool: the equilibrium is a minimum of the potential. The loads (magnetic, gravity,
-        fixture reactions) are conservative, so H = ∂G_Θ/∂Θ is the Hessian of the potential (of the
-        Lagrangian with fixtures); stable when Zᵀ H Z > 0 with Z spanning the null space of the
-        constraint rows ∂G_λ/∂Θ."""
+        """
+        (B,) bool: the equilibrium is a minimum of the potential.
+
+        The loads (magnetic, gravity, fixture reactions) are conservative, so H = ∂G_Θ/∂Θ is the
+        Hessian of the potential (of the Lagrangian with fixtures); stable when Zᵀ H Z > 0 with Z
+        spanning the null space of the constraint rows ∂G_λ/∂Θ.
+        """
         n = self.n_dof
         out = np.ones(self.batch, dtype=bool)
         for b, Ju in enumerate(self.dG_dx):

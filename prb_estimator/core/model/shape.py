@@ -1,6 +1,10 @@
-"""The manipulator's shape: a 3D cubic spline through the PRB joints, sampled at equal steps of
-the chain's own arc length (:func:`shape_poses`), any curve resampled by its arc length
-(:func:`resample_curve`), and the paper's shape error (Eq. 29)."""
+"""
+The manipulator's shape.
+
+A 3D cubic spline through the PRB joints, sampled at equal steps of the chain's own arc length
+(:func:`shape_poses`), any curve resampled by its arc length (:func:`resample_curve`), and the
+paper's shape error (Eq. 29).
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -10,12 +14,16 @@ from prb_estimator.core.screw import dot, frame_from_tangent
 
 
 def resample_curve(points: np.ndarray, n: int = 25, dense: int = 8) -> tuple[np.ndarray, np.ndarray]:
-    """Cubic spline through `points` (m, 3) (chord-length parameter), resampled to `n` points
-    equally spaced in arc length, base to tip. Returns (points (n, 3), unit tangents (n, 3)).
+    """
+    Resample the cubic spline through `points` (m, 3) to `n` points equally spaced in arc length.
+
+    The spline has the chord-length parameter; base to tip. Returns (points (n, 3), unit tangents
+    (n, 3)).
 
     The spline is linear in the points for fixed knots: when a curve comes with the same knots
     as the call before (a PRB chain: its joints are always a link length apart), the resampling
-    runs on operators kept from then (same spline, no scipy call) instead."""
+    runs on operators kept from then (same spline, no scipy call) instead.
+    """
     P, u = chord_knots(points)
     ops = _kept_for_knots(_KEPT, (len(u), n, dense), u, lambda k: _ResamplingOperators(k, n, dense), False)
     if ops is not None:
@@ -32,9 +40,12 @@ def resample_curve(points: np.ndarray, n: int = 25, dense: int = 8) -> tuple[np.
 
 
 def chord_knots(points) -> tuple[np.ndarray, np.ndarray]:
-    """(P, u): a curve's points (m, 3) as floats, repeated points dropped, and their chord-length
-    parameter u (the spline's knots, 0 … total chord); ValueError unless there are at least two
-    distinct finite 3D points."""
+    """
+    Return (P, u): a curve's distinct points and their chord-length parameter.
+
+    P: the points (m, 3) as floats, repeated points dropped; u: the spline's knots, 0 … total
+    chord. ValueError unless there are at least two distinct finite 3D points.
+    """
     P = np.asarray(points, dtype=float)
     if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] < 2 or not np.all(np.isfinite(P)):
         raise ValueError('a curve needs at least two finite 3D points')
@@ -55,9 +66,12 @@ def _spline(u, P):
 
 
 class _ResamplingOperators:
-    """:func:`resample_curve` for fixed knots u as matrices: the spline's piecewise coefficients
-    and its values at the dense samples, each linear in the points (built once by fitting the
-    spline to the identity)."""
+    """
+    :func:`resample_curve` for fixed knots u as matrices.
+
+    The spline's piecewise coefficients and its values at the dense samples, each linear in the
+    points (built once by fitting the spline to the identity).
+    """
 
     def __init__(self, u: np.ndarray, n: int, dense: int):
         m = len(u)
@@ -89,9 +103,13 @@ _KEPT_CHAIN: dict = {}    # shape_poses: (m, n) -> [knots, chain_operator]
 
 
 def _kept_for_knots(cache: dict, key, u: np.ndarray, build, at_first_sighting: bool):
-    """build(u), kept in `cache` under `key` while the knots come again the same (to 1e-12 of the
-    length; at most 32 kept). Built at the first sighting of these knots, or only at the second
-    (`at_first_sighting` False: None the first time, the caller fits directly)."""
+    """
+    Return build(u), kept in `cache` under `key` while the knots come again the same.
+
+    The same means to 1e-12 of the length; at most 32 are kept. Built at the first sighting of
+    these knots, or only at the second (`at_first_sighting` False: None the first time, the caller
+    fits directly).
+    """
     kept = cache.get(key)
     if kept is not None and np.abs(kept[0] - u).max() <= 1e-12 * u[-1]:
         if kept[1] is None:
@@ -104,23 +122,30 @@ def _kept_for_knots(cache: dict, key, u: np.ndarray, build, at_first_sighting: b
 
 
 def chain_operator(u: np.ndarray, n: int) -> np.ndarray:
-    """(2n, m): the spline through m points with chord-length parameter u (the knots) at n equal
-    steps of u from 0 to u[-1], as a matrix acting on the points: the first n rows give the
-    samples, the last n the tangents (d/du). The spline is linear in the points for fixed knots."""
+    """
+    Return the (2n, m) matrix of the spline through m points with knots u, sampled at n steps.
+
+    The spline has chord-length parameter u and is sampled at n equal steps of u from 0 to u[-1],
+    as a matrix acting on the points: the first n rows give the samples, the last n the tangents
+    (d/du). The spline is linear in the points for fixed knots.
+    """
     spl = _spline(u, np.eye(len(u)))
     uu = np.linspace(0.0, u[-1], n)
     return np.vstack([spl(uu), spl(uu, 1)])
 
 
 def shape_poses(joints: np.ndarray, n: int = 25, base_rotation: np.ndarray | None = None):
-    """Points (n, 3) and frames (n, 3, 3) along the cubic spline through the PRB joints (base to
-    tip, chord-length parameter), at n equal steps of that parameter: the chain's own arc length
-    (its joints are their link lengths apart and it is L long), so point k is at k L/(n−1) along
-    the chain and every joint at its own arc length lies on a sample when the steps meet it. x
-    along the tangent, y and z carried by parallel transport from the base frame. The spline's
+    """
+    Return points (n, 3) and frames (n, 3, 3) along the cubic spline through the PRB joints.
+
+    Base to tip, chord-length parameter, at n equal steps of that parameter: the chain's own arc
+    length (its joints are their link lengths apart and it is L long), so point k is at k L/(n−1)
+    along the chain and every joint at its own arc length lies on a sample when the steps meet it.
+    x along the tangent, y and z carried by parallel transport from the base frame. The spline's
     own length is longer than the chain's by its bending between joints (1 + κ²l²/24 a link):
     :func:`resample_curve` spaces points by that instead. Operators are kept for the knots of the
-    last call of each size (a PRB chain's knots never change)."""
+    last call of each size (a PRB chain's knots never change).
+    """
     P, u = chord_knots(joints)
     XT = _kept_for_knots(_KEPT_CHAIN, (len(u), n), u, lambda k: chain_operator(k, n), True).dot(P)
     ref = None if base_rotation is None else np.asarray(base_rotation)[:, 1]
@@ -128,11 +153,14 @@ def shape_poses(joints: np.ndarray, n: int = 25, base_rotation: np.ndarray | Non
 
 
 class ChainShape:
-    """:func:`shape_poses` for the joints of one PRB chain, at the estimate's rate: a chain's
-    joints are always its link lengths apart, so the spline's knots are fixed and its operator
-    (:func:`chain_operator`) is built once, here, from the knots; a call is one matrix product
-    and the frames, with no checks and no knot comparison. `knots`: the joints' chord-length
-    parameter (0, l_1, l_1 + l_2, …), m+1 values."""
+    """
+    :func:`shape_poses` for the joints of one PRB chain, at the estimate's rate.
+
+    A chain's joints are always its link lengths apart, so the spline's knots are fixed and its
+    operator (:func:`chain_operator`) is built once, here, from the knots; a call is one matrix
+    product and the frames, with no checks and no knot comparison. `knots`: the joints'
+    chord-length parameter (0, l_1, l_1 + l_2, …), m+1 values.
+    """
 
     def __init__(self, knots, n: int = 25, base_rotation: np.ndarray | None = None):
         u = np.asarray(knots, dtype=float)
@@ -149,8 +177,11 @@ class ChainShape:
 
 
 def shape_error(measured: np.ndarray, model: np.ndarray, n: int = 25) -> tuple[float, float]:
-    """Eq. (29): both curves resampled to n points by arc length; returns (sum of the n point
-    distances, their mean), in the curves' units."""
+    """
+    Eq. (29): both curves resampled to n points by arc length.
+
+    Returns (sum of the n point distances, their mean), in the curves' units.
+    """
     a, _ = resample_curve(measured, n)
     b, _ = resample_curve(model, n)
     d = np.linalg.norm(a - b, axis=1)

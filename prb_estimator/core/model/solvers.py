@@ -54,14 +54,16 @@ class Solution:
 
 def solve(chain: Chain, loads: Loads, x0: np.ndarray | None = None, batch: int = 1,
           options: SolverOptions | None = None) -> Solution:
-    """Solve the equilibrium for a batch (B = batch, or x0's first dimension).
+    """
+    Solve the equilibrium for a batch (B = batch, or x0's first dimension).
 
     Warm start from x0 (unscaled Θ and λ), else from the straight, unloaded configuration. One
     case: quasi-Newton (:func:`_quasi_newton`: Broyden updates from the Jacobian of the unloaded
     chain when cold, from the analytic Jacobian at x0 when warm; residuals in plain floats). Batches, and a case that fails there: damped Newton with a backtracking
     line search; cases that still fail get load continuation from the straight configuration.
     `converged` says which cases reached `tol`; the others keep their last iterate and must not
-    be used."""
+    be used.
+    """
     return _solve(chain, loads, x0, batch, options)[0]
 
 
@@ -117,7 +119,11 @@ def _solve(chain: Chain, loads: Loads, x0, batch: int, options: SolverOptions | 
 
 
 def _newton(eq: Equilibrium, z: np.ndarray, opt: SolverOptions, rows=None):
-    """Batched damped Newton on the cases `rows` of the loads; returns (z, residual, iterations)."""
+    """
+    Batched damped Newton on the cases `rows` of the loads.
+
+    Returns (z, residual, iterations).
+    """
     rows = np.arange(z.shape[0]) if rows is None else np.asarray(rows)
     it = 0
     r, J, *_ = eq.evaluate(z, rows=rows)
@@ -156,9 +162,13 @@ def _newton(eq: Equilibrium, z: np.ndarray, opt: SolverOptions, rows=None):
 
 @dataclass
 class _OneCase:
-    """Where :func:`_quasi_newton` ended for one case: scaled unknowns z and residual r (lists),
-    the FK lists and tip load of z, max-norm residual, steps taken, and the inverse Jacobian it
-    kept (exact at its last refresh, Broyden-updated since)."""
+    """
+    Where :func:`_quasi_newton` ended for one case.
+
+    Scaled unknowns z and residual r (lists), the FK lists and tip load of z, max-norm residual,
+    steps taken, and the inverse Jacobian it kept (exact at its last refresh, Broyden-updated
+    since).
+    """
 
     z: list
     r: list
@@ -187,16 +197,20 @@ class _OneCase:
 def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray | None = None,
                   min_rate: float = 0.5, max_steps: int | None = None, start: tuple | None = None,
                   defer_last_update: bool = False) -> _OneCase:
-    """Newton's method for one unbatched case with few Jacobians: each step uses an inverse
-    Jacobian that is exact at its last refresh and kept current by Broyden's update after every
-    step; residuals are evaluated in plain floats (:meth:`Equilibrium.residual_scalar`). A step
-    that does not reduce ‖r‖² with a fresh Jacobian is halved (backtracking); with a stale one,
-    the Jacobian is refreshed first. A step contracting the max-norm residual by less than
-    `min_rate` refreshes the Jacobian at the new point. Steps on the angles are limited to
-    `max_step`. `jinv`: an inverse Jacobian to start from (e.g. the previous solve's; not
-    modified). At most `max_steps` steps (default opt.max_iter). `start`: residual_scalar(z) when
-    the caller has it already. `defer_last_update`: the Broyden update of the step that converged
-    is returned in `pending` (step, residual change) instead of applied to `jinv`."""
+    """
+    Newton's method for one unbatched case with few Jacobians.
+
+    Each step uses an inverse Jacobian that is exact at its last refresh and kept current by
+    Broyden's update after every step; residuals are evaluated in plain floats
+    (:meth:`Equilibrium.residual_scalar`). A step that does not reduce ‖r‖² with a fresh Jacobian
+    is halved (backtracking); with a stale one, the Jacobian is refreshed first. A step contracting
+    the max-norm residual by less than `min_rate` refreshes the Jacobian at the new point. Steps on
+    the angles are limited to `max_step`. `jinv`: an inverse Jacobian to start from (e.g. the
+    previous solve's; not modified). At most `max_steps` steps (default opt.max_iter). `start`:
+    residual_scalar(z) when the caller has it already. `defer_last_update`: the Broyden update of
+    the step that converged is returned in `pending` (step, residual change) instead of applied to
+    `jinv`.
+    """
     n = eq.chain.n_dof
     r, fk, Ft, Mt = eq.residual_scalar(z) if start is None else start
     ra = np.array(r)
@@ -242,8 +256,12 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
 
 
 def broyden_inverse_update(jinv: np.ndarray, dz: np.ndarray, dr: np.ndarray) -> np.ndarray:
-    """'Good' Broyden update of an inverse Jacobian (Sherman–Morrison) after the step z → z − dz
-    changed the residual by dr; `jinv` itself when the update is undefined."""
+    """
+    Return the 'good' Broyden update of an inverse Jacobian (Sherman–Morrison).
+
+    After the step z → z − dz changed the residual by dr; `jinv` itself when the update is
+    undefined.
+    """
     jy = jinv.dot(dr)
     den = float(dz.dot(jy))
     if den != 0.0 and math.isfinite(den):
@@ -252,8 +270,11 @@ def broyden_inverse_update(jinv: np.ndarray, dz: np.ndarray, dr: np.ndarray) -> 
 
 
 def _continuation(chain: Chain, loads: Loads, z_fail: np.ndarray, opt: SolverOptions, rows):
-    """Ramp the loads from zero (and fixtures from the straight shape) to full, warm-starting
-    each step from the last."""
+    """
+    Ramp the loads from zero (and fixtures from the straight shape) to full.
+
+    Each step is warm-started from the last.
+    """
     straight = chain.forward_kinematics(np.zeros((1, chain.n_dof))).load_points[0]
     z = np.zeros_like(z_fail)
     total = 0
@@ -266,7 +287,8 @@ def _continuation(chain: Chain, loads: Loads, z_fail: np.ndarray, opt: SolverOpt
 
 
 class WarmSolver:
-    """Sequential solves of one chain under slowly varying loads (live estimation).
+    """
+    Sequential solves of one chain under slowly varying loads (live estimation).
 
     Each solve starts from the previous solution (linearly extrapolated along the sequence) and
     takes quasi-Newton steps (:func:`_quasi_newton`) with the inverse Jacobian kept from the
@@ -276,7 +298,8 @@ class WarmSolver:
     with a magnetic load there can be several equilibria, and the estimate must stay on the branch
     the manipulator follows (a restart from straight after a jump can land on another one).
     Failing that, it falls back to :func:`solve`: a fresh Jacobian at the previous solution, then
-    damped Newton and load continuation."""
+    damped Newton and load continuation.
+    """
 
     def __init__(self, chain: Chain, options: SolverOptions | None = None, max_chord: int = 4,
                  min_rate: float = 0.25, extrapolate: bool = True):
@@ -302,11 +325,14 @@ class WarmSolver:
         self.x, self._col_scale, self._next = x, col_scale, None
 
     def prepare(self) -> None:
-        """The work of the next solve that does not depend on its loads, done now (a live node calls
-        this after publishing an estimate, so the next field waits for less): the last step's
-        Broyden update, the start (the previous solution, linearly extrapolated along the
-        sequence) and its forward kinematics. :meth:`solve` does it first when it was not done;
-        the results are the same either way."""
+        """
+        Do the work of the next solve that does not depend on its loads now.
+
+        A live node calls this after publishing an estimate, so the next field waits for less: the
+        last step's Broyden update, the start (the previous solution, linearly extrapolated along the
+        sequence) and its forward kinematics. :meth:`solve` does it first when it was not done; the
+        results are the same either way.
+        """
         if self._pending is not None:
             self._Jinv = broyden_inverse_update(self._Jinv, *self._pending)
             self._pending = None

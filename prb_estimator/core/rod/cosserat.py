@@ -1,4 +1,5 @@
-"""Geometrically exact reference rod: Kirchhoff rod statics (inextensible, unshearable) by shooting.
+"""
+Geometrically exact reference rod: Kirchhoff rod statics (inextensible, unshearable) by shooting.
 
 The rod is clamped at the origin of `prb_base` with its undeformed axis along x. The state along the
 arc length s is y = (r, R, n, m):
@@ -66,12 +67,14 @@ def _positive(name, value):
 
 @dataclass(frozen=True)
 class Rod:
-    """Material and geometry of a straight rod with a uniform cross section (SI units).
+    """
+    Material and geometry of a straight rod with a uniform cross section (SI units).
 
     `second_moment` is I about the body y axis; `second_moment_z` defaults to it (round section).
     The polar moment J defaults to I_y + I_z (= 2I for a round section) and the shear modulus to
     G = E / (2 (1 + poisson)).
     """
+
     length: float
     youngs_modulus: float
     second_moment: float
@@ -124,9 +127,12 @@ PAPER_ROD = Rod(length=0.050, youngs_modulus=350e6, second_moment=4.91e-14)
 
 @dataclass(frozen=True)
 class PointLoad:
-    """A force (N) and optional moment (N m), fixed in `prb_base`, applied at arc length s (m).
+    """
+    A force (N) and optional moment (N m), fixed in `prb_base`, applied at arc length s (m).
 
-    `force` / `moment` are (3,) or one per case (B, 3)."""
+    `force` / `moment` are (3,) or one per case (B, 3).
+    """
+
     arc_length: float
     force: object = None
     moment: object = None
@@ -134,11 +140,16 @@ class PointLoad:
 
 @dataclass(frozen=True)
 class Fixture:
-    """A lateral displacement constraint: the material point at arc length s is held so that its
-    coordinates across `free_axis` equal those of `target` ((3,) or (B, 3), m); it slides freely
-    along `free_axis` (default x of `prb_base`). The reaction has no component along the free axis
-    and the fixture exerts no moment. `compliance` (m/N, >= 0): the fixture yields to its reaction
-    F, holding the point at target - compliance * F instead (a spring mount)."""
+    """
+    A lateral displacement constraint.
+
+    The material point at arc length s is held so that its coordinates across `free_axis` equal
+    those of `target` ((3,) or (B, 3), m); it slides freely along `free_axis` (default x of
+    `prb_base`). The reaction has no component along the free axis and the fixture exerts no
+    moment. `compliance` (m/N, >= 0): the fixture yields to its reaction F, holding the point at
+    target - compliance * F instead (a spring mount).
+    """
+
     arc_length: float
     target: object
     free_axis: object = (1.0, 0.0, 0.0)
@@ -147,7 +158,8 @@ class Fixture:
 
 @dataclass(frozen=True)
 class TipMagnet:
-    """Tip dipole mu = |mu| d1(L) (along the tip tangent): F = G^T mu, M = mu x B (Eqs. 25-26).
+    """
+    Tip dipole mu = |mu| d1(L) (along the tip tangent): F = G^T mu, M = mu x B (Eqs. 25-26).
 
     `field` B (T) and `gradient` G[i][j] = dB_i/dx_j (T/m) are (3,)/(3, 3) or per case; or give
     `field_fn(positions (B, 3)) -> (B (B, 3), G (B, 3, 3))` to evaluate them at the solved tip
@@ -157,7 +169,9 @@ class TipMagnet:
     end tangent d1(L) (a rigid body of length 2 offset glued to the end); the field is evaluated
     there and the magnetic force and the tip weight (`tip_mass`) act there. `direction`: the
     dipole's unit direction in the end's body frame (d1, d2, d3), default d1; a tilted
-    magnetisation is mu = |mu| (m1 d1 + m2 d2 + m3 d3)."""
+    magnetisation is mu = |mu| (m1 d1 + m2 d2 + m3 d3).
+    """
+
     dipole_moment: object
     field: object = None
     gradient: object = None
@@ -172,7 +186,8 @@ class TipMagnet:
 
 @dataclass
 class RodSolution:
-    """Solved rod for B load cases (SI units, `prb_base` frame).
+    """
+    Solved rod for B load cases (SI units, `prb_base` frame).
 
     Along-s quantities are sampled at the integration nodes `s` (N+1 values, load points included);
     at a load point, `internal_force`/`internal_moment` are the limits from the proximal side.
@@ -180,7 +195,9 @@ class RodSolution:
     rod (base moment about the origin). `tip_force`/`tip_moment` are the applied tip loads as
     solved (magnetic load evaluated at the solved tip pose, plus weight and any fixed tip wrench).
     `residual` is the max-norm of the dimensionless shooting residual (force / (EI/L^2),
-    moment / (EI/L), position / L)."""
+    moment / (EI/L), position / L).
+    """
+
     s: np.ndarray
     positions: Optional[np.ndarray]
     rotations: Optional[np.ndarray]
@@ -209,8 +226,12 @@ class RodSolution:
         return self.tip_rotation[..., :, 0]
 
     def sample(self, arc_lengths) -> np.ndarray:
-        """Positions (B, n, 3) at the given arc lengths (m), by cubic Hermite interpolation
-        between the nodes with the tangents d1 (error O(h^4), like the integration)."""
+        """
+        Return positions (B, n, 3) at the given arc lengths (m).
+
+        Cubic Hermite interpolation between the nodes with the tangents d1 (error O(h^4), like the
+        integration).
+        """
         if self.positions is None:
             raise ValueError('this solution was computed with store_shape=False')
         q = np.asarray(arc_lengths, dtype=float).reshape(-1)
@@ -250,8 +271,12 @@ def _cross0(a, b):
 
 
 def _held_directions(free_axis) -> np.ndarray:
-    """(3, 2) orthonormal columns spanning the plane perpendicular to the free axis. For the
-    default free x axis these are exactly e_y and e_z, so reaction components are (F_y, F_z)."""
+    """
+    (3, 2) orthonormal columns spanning the plane perpendicular to the free axis.
+
+    For the default free x axis these are exactly e_y and e_z, so reaction components are (F_y,
+    F_z).
+    """
     a = np.asarray(free_axis, dtype=float).reshape(3)
     na = np.linalg.norm(a)
     if not np.isfinite(na) or na == 0.0:
@@ -305,11 +330,15 @@ class _Problem:
 
     # -- loads at the tip, possibly pose dependent ------------------------------------------
     def tip_wrench(self, r, D, dr=None, dD=None):
-        """Applied tip force and moment (dimensionless) at the rod's end r with directors D
-        (B, 3, 3), rows d1, d2, d3, and their tangents for directions dr (B, D, 3), dD (B, D, 3, 3).
+        """
+        Return the applied tip force and moment (dimensionless) at the rod's end.
+
+        The end is r with directors D (B, 3, 3), rows d1, d2, d3; also their tangents for directions
+        dr (B, D, 3), dD (B, D, 3, 3).
 
         Magnet (Eqs. 25-26): mu = |mu| m_hat . D, centre c = r + a d1; F_mag = G(c)^T mu,
-        M = mu x B(c) + a d1 x (F_mag + W) (force and weight act at the centre)."""
+        M = mu x B(c) + a d1 x (F_mag + W) (force and weight act at the centre).
+        """
         lam = self.lam
         d1 = D[:, 0]
         F = lam * (self.tip_f + self.weight)
@@ -391,8 +420,11 @@ class _Problem:
 
     # -- shooting ---------------------------------------------------------------------------
     def shoot(self, x, tangent=True, store=False):
-        """Integrate from the base with unknowns x (B, nu). Returns residual (B, nu), Jacobian
-        (B, nu, nu) or None, and a dict of outputs."""
+        """
+        Integrate from the base with unknowns x (B, nu).
+
+        Returns residual (B, nu), Jacobian (B, nu, nu) or None, and a dict of outputs.
+        """
         B, nu, lam = x.shape[0], self.nu, self.lam
         Y = np.zeros((_NY, B))
         Y[3] = Y[7] = Y[11] = 1.0
@@ -467,8 +499,11 @@ class _Problem:
         return res, J, out
 
     def load_measure(self):
-        """A dimensionless size of the loads per case (~ tip rotation they cause), used to choose
-        the number of continuation stages."""
+        """
+        Return a dimensionless size of the loads per case (~ the tip rotation they cause).
+
+        Used to choose the number of continuation stages.
+        """
         e = lambda a: np.linalg.norm(a, axis=-1)
         meas = (e(self.tip_f + self.weight) + e(self.tip_m) + e(self.jump_f).sum(axis=1)
                 + e(self.jump_m).sum(axis=1) + 0.5 * e(self.fdist))
@@ -712,8 +747,11 @@ def _unknown_scale(prob: _Problem):
 
 
 def _continuation(prob: _Problem, stages, tol, max_iter):
-    """Follow lam = 1/stages, 2/stages, ..., 1 from the unloaded rod (a quasi-static loading),
-    with a secant predictor from the previous two load levels."""
+    """
+    Follow lam = 1/stages, 2/stages, ..., 1 from the unloaded rod (a quasi-static loading).
+
+    A secant predictor from the previous two load levels.
+    """
     B = prob.B
     x_prev = np.zeros((B, prob.nu))       # unknowns of the unloaded rod
     x = None
@@ -735,9 +773,12 @@ def _continuation(prob: _Problem, stages, tol, max_iter):
 
 
 def _solve_chunk(prob: _Problem, x0, tol, max_iter, continuation_step):
-    """Newton from the warm start or from the straight rod; large loads by load continuation
-    (stages ~ load measure / continuation_step, a power of two); failures retried with 4x and 16x
-    as many stages."""
+    """
+    Newton from the warm start or from the straight rod.
+
+    Large loads by load continuation (stages ~ load measure / continuation_step, a power of two);
+    failures retried with 4x and 16x as many stages.
+    """
     B = prob.B
     x = np.zeros((B, prob.nu))
     norm = np.full(B, np.inf)
@@ -771,7 +812,8 @@ def solve(rod: Rod, tip_force=None, tip_moment=None, *, point_loads: Sequence[Po
           continuation_step: Optional[float] = 3.0, initial_guess=None, chunk_size: int = 2048,
           store_shape: bool = True, progress: Optional[Callable[[int, int], None]] = None
           ) -> RodSolution:
-    """Solve the clamped rod for a batch of load cases (SI units, `prb_base` frame).
+    """
+    Solve the clamped rod for a batch of load cases (SI units, `prb_base` frame).
 
     tip_force (N), tip_moment (N m), distributed_force (N/m) and the point loads' / fixtures' /
     magnet's arrays are each one value for all cases or one per case (leading dimension B).

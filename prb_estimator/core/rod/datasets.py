@@ -1,4 +1,5 @@
-"""Reference data sets from the rod (the paper's "verifiable data", Sec. 3), their files and reader.
+"""
+Reference data sets from the rod (the paper's "verifiable data", Sec. 3), their files and reader.
 
 - Tip-load sets: the paper grid of Sec. 3.2 (6^5 = 7776 tip loads, Fx, Fy, Fz in [-4, 4] mN,
   My, Mz in [-250, 250] mN mm, six evenly spaced levels each, Mx = 0, on L = 50 mm, E = 350 MPa,
@@ -44,14 +45,18 @@ MULTI_ARC_LENGTHS = (0.040, 0.080)
 
 def paper_grid(force: float = PAPER_FORCE, moment: float = PAPER_MOMENT,
                levels: int = PAPER_LEVELS) -> np.ndarray:
-    """(levels^5, 6) tip loads (fx, fy, fz, mx, my, mz): np.linspace(-a, a, levels) for Fx, Fy, Fz
-    (a = force) and My, Mz (a = moment), Mx = 0; Fx varies slowest, Mz fastest."""
+    """
+    (levels^5, 6) tip loads (fx, fy, fz, mx, my, mz).
+
+    Np.linspace(-a, a, levels) for Fx, Fy, Fz (a = force) and My, Mz (a = moment), Mx = 0; Fx
+    varies slowest, Mz fastest.
+    """
     return np.concatenate(list(iter_paper_grid(force, moment, levels, chunk=None)))
 
 
 def iter_paper_grid(force: float = PAPER_FORCE, moment: float = PAPER_MOMENT, levels: int = PAPER_LEVELS,
                     chunk: int | None = 65536):
-    """The rows of :func:`paper_grid` in order, `chunk` rows at a time (None: all at once)."""
+    """Yield the rows of :func:`paper_grid` in order, `chunk` rows at a time (None: all)."""
     if int(levels) != levels or levels < 1:
         raise ValueError(f'levels must be a positive integer, got {levels!r}')
     n = int(levels)
@@ -65,7 +70,7 @@ def iter_paper_grid(force: float = PAPER_FORCE, moment: float = PAPER_MOMENT, le
 
 
 def _range(value, name):
-    """A range given as a (lo, hi) pair, or a scalar a meaning (-a, a), or three such → (3, 2)."""
+    """Return a range from a (lo, hi) pair, a scalar a meaning (-a, a), or three such → (3, 2)."""
     a = np.asarray(value, dtype=float)
     if a.ndim == 0:
         a = np.array([-abs(a), abs(a)])
@@ -78,15 +83,21 @@ def _range(value, name):
 
 def random_loads(n: int, seed: int = 0, force_range=PAPER_FORCE, moment_range=PAPER_MOMENT,
                  torsion_range=0.0) -> np.ndarray:
-    """(n, 6) tip loads, each component uniform in its range (seeded). Ranges as in `_range`:
-    a scalar a is [-a, a]; the torsion Mx defaults to 0 (like the paper)."""
+    """
+    (n, 6) tip loads, each component uniform in its range (seeded).
+
+    Ranges as in `_range`: a scalar a is [-a, a]; the torsion Mx defaults to 0 (like the paper).
+    """
     return np.concatenate(list(iter_random_loads(n, seed, force_range, moment_range, torsion_range, chunk=None)))
 
 
 def iter_random_loads(n: int, seed: int = 0, force_range=PAPER_FORCE, moment_range=PAPER_MOMENT,
                       torsion_range=0.0, chunk: int | None = 65536):
-    """The rows of :func:`random_loads` (the same numbers: one generator drawn in order),
-    `chunk` rows at a time (None: all at once)."""
+    """
+    Yield the rows of :func:`random_loads`, `chunk` rows at a time (None: all at once).
+
+    The same numbers: one generator drawn in order.
+    """
     if int(n) != n or n < 1:
         raise ValueError(f'the number of random cases must be a positive integer, got {n!r}')
     fr = _range(force_range, 'force_range')
@@ -106,7 +117,7 @@ def iter_random_loads(n: int, seed: int = 0, force_range=PAPER_FORCE, moment_ran
 # ----------------------------------------------------------------------------------------------
 
 class Progress:
-    """`progress(done, total)` callback printing 'label: done/total cases, rate, ETA' on stderr."""
+    """A `progress(done, total)` callback printing 'label: done/total cases, rate, ETA' to stderr."""
 
     def __init__(self, label: str = 'rod', stream=None, enabled: bool = True):
         self.label, self.stream, self.enabled = label, stream or sys.stderr, enabled
@@ -131,6 +142,7 @@ class Progress:
 @dataclass
 class TipDataset:
     """Tip loads (N, 6) and the rod's tip positions (N, 3); shapes if requested."""
+
     loads: np.ndarray
     tips: np.ndarray
     converged: np.ndarray
@@ -170,7 +182,7 @@ def _write_rows(path, header, rows):
 
 
 def write_rows(fh, header, rows) -> None:
-    """CSV rows (numbers as their shortest round-trip text) to an open file; header if given."""
+    """Write CSV rows (numbers as their shortest round-trip text) to an open file; header if given."""
     w = csv.writer(fh)
     if header:
         w.writerow(header)
@@ -179,7 +191,7 @@ def write_rows(fh, header, rows) -> None:
 
 
 def write_tip_csv(path, loads, tips) -> None:
-    """CSV with the header fx,fy,fz,mx,my,mz,x,y,z (SI), one row per case."""
+    """Return CSV with the header fx,fy,fz,mx,my,mz,x,y,z (SI), one row per case."""
     loads, tips = np.asarray(loads, dtype=float), np.asarray(tips, dtype=float)
     if loads.shape[0] != tips.shape[0] or loads.shape[1:] != (6,) or tips.shape[1:] != (3,):
         raise ValueError(f'need loads (N, 6) and tips (N, 3), got {loads.shape} and {tips.shape}')
@@ -187,9 +199,12 @@ def write_tip_csv(path, loads, tips) -> None:
 
 
 def read_tip_csv(path):
-    """Read a tip data set CSV → (loads (N, 6), tips (N, 3)). Columns are found by name (any
-    order, extra columns ignored); every value must be a finite number (InputFileError naming
-    the line and column otherwise)."""
+    """
+    Read a tip data set CSV → (loads (N, 6), tips (N, 3)).
+
+    Columns are found by name (any order, extra columns ignored); every value must be a finite
+    number (InputFileError naming the line and column otherwise).
+    """
     chunks = [c for _, c in iter_csv_columns(path, TIP_COLUMNS)]
     if not chunks:
         raise InputFileError(f'{path}: no data rows')
@@ -221,6 +236,7 @@ def read_shapes_npz(path) -> dict:
 @dataclass
 class MultiLoadScenario:
     """Point forces (and moments) at intermediate arc lengths plus a tip load, SI, `prb_base`."""
+
     arc_lengths: Sequence[float]
     forces: np.ndarray                 # (P, 3)
     tip_force: np.ndarray              # (3,)
@@ -230,11 +246,14 @@ class MultiLoadScenario:
 
 
 def fig4_scenarios(arc_lengths=MULTI_ARC_LENGTHS) -> list:
-    """Three scenarios after the paper's Fig. 4 (110 mm). Case (a) has the loads printed in the
-    figure caption: F1 = (0, 5.15, 0) mN, F2 = (0, 0, 4.91) mN, F3 = (0, 0, -1) mN,
-    M3 = (0, 100, -100) mN mm. The caption of (b) and (c) is garbled in the text we have and the
-    load points P1, P2 are not given: (b) takes F1 = (0, 2.69, -2.66) mN from it, the rest of
-    (b) and (c) and the arc lengths are our choice."""
+    """
+    Three scenarios after the paper's Fig. 4 (110 mm).
+
+    Case (a) has the loads printed in the figure caption: F1 = (0, 5.15, 0) mN, F2 = (0, 0, 4.91)
+    mN, F3 = (0, 0, -1) mN, M3 = (0, 100, -100) mN mm. The caption of (b) and (c) is garbled in the
+    text we have and the load points P1, P2 are not given: (b) takes F1 = (0, 2.69, -2.66) mN from
+    it, the rest of (b) and (c) and the arc lengths are our choice.
+    """
     mN, mNmm = 1e-3, 1e-6
     return [
         MultiLoadScenario(arc_lengths, np.array([[0, 5.15, 0], [0, 0, 4.91]]) * mN,
@@ -249,7 +268,7 @@ def fig4_scenarios(arc_lengths=MULTI_ARC_LENGTHS) -> list:
 def random_multi_load(n: int, seed: int = 0, arc_lengths=MULTI_ARC_LENGTHS,
                       force_range=5e-3, tip_force_range=PAPER_FORCE,
                       tip_moment_range=PAPER_MOMENT) -> list:
-    """n scenarios with uniform random point forces at `arc_lengths` and a random tip load."""
+    """Return n scenarios with uniform random point forces at `arc_lengths` and a random tip load."""
     if int(n) != n or n < 1:
         raise ValueError(f'the number of scenarios must be a positive integer, got {n!r}')
     arcs = [float(s) for s in arc_lengths]
@@ -322,7 +341,7 @@ def multi_load_dataset(scenarios, rod: Rod, steps: int = DEFAULT_STEPS, shape_po
 
 
 def write_multi_load(path, res: MultiLoadResult) -> None:
-    """JSON (path ending in .json) or CSV (one row per load point, tip last)."""
+    """Write JSON (path ending in .json) or CSV (one row per load point, tip last)."""
     path = Path(path)
     rows = []
     for i, sc in enumerate(res.scenarios):

@@ -112,7 +112,11 @@ class RejectionLog:
     """
 
     def __init__(self, hold: float = 5.0, log_period: float = 2.0, max_reasons: int = 64):
-        self.hold, self.log_period, self.max_reasons = float(hold), float(log_period), int(max_reasons)
+        self.hold, self.log_period, self.max_reasons = (
+            float(hold),
+            float(log_period),
+            int(max_reasons),
+        )
         self._reasons: dict[str, _Reason] = {}
         self.total = 0
 
@@ -140,7 +144,11 @@ class RejectionLog:
 
     def active(self, now: float) -> list[tuple[str, int, str, int]]:
         """(reason, level, message, count) of the reasons rejected within the hold, worst first."""
-        out = [(k, r.level, r.message, r.count) for k, r in self._reasons.items() if now - r.last <= self.hold]
+        out = [
+            (k, r.level, r.message, r.count)
+            for k, r in self._reasons.items()
+            if now - r.last <= self.hold
+        ]
         return sorted(out, key=lambda e: -e[1])
 
     def count(self, reason: str) -> int:
@@ -160,4 +168,6 @@ class RejectionLog:
             if k in shown:
                 continue
             ago = now - self._reasons[k].last
-            st.merge_summary(level, f'{message} (rejected {ago:.1f} s ago)' if ago >= 0.05 else message)
+            st.merge_summary(
+                level, f'{message} (rejected {ago:.1f} s ago)' if ago >= 0.05 else message
+            )

@@ -41,7 +41,9 @@ def _read_text(path) -> str:
     except IsADirectoryError:
         raise InputFileError(f'{path}: is a directory, not a file') from None
     except UnicodeDecodeError as exc:
-        raise InputFileError(f'{path}: not a text file ({exc.reason} at byte {exc.start})') from None
+        raise InputFileError(
+            f'{path}: not a text file ({exc.reason} at byte {exc.start})'
+        ) from None
     except OSError as exc:
         raise InputFileError(f'{path}: cannot read ({exc.strerror or exc})') from None
 
@@ -54,7 +56,9 @@ def read_yaml(path) -> Any:
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f':{mark.line + 1}:{mark.column + 1}' if mark is not None else ''
-        raise InputFileError(f'{path}{where}: YAML syntax error: {exc.problem or exc.context}') from None
+        raise InputFileError(
+            f'{path}{where}: YAML syntax error: {exc.problem or exc.context}'
+        ) from None
     except yaml.YAMLError as exc:
         raise InputFileError(f'{path}: YAML syntax error: {exc}') from None
 
@@ -65,7 +69,9 @@ def read_json(path) -> Any:
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise InputFileError(f'{path}:{exc.lineno}:{exc.colno}: not valid JSON ({exc.msg})') from None
+        raise InputFileError(
+            f'{path}:{exc.lineno}:{exc.colno}: not valid JSON ({exc.msg})'
+        ) from None
 
 
 def _key(where: str, key: str) -> str:
@@ -94,7 +100,9 @@ def type_name(v) -> str:
             float: 'a number'}.get(type(v), type(v).__name__)
 
 
-def number(value, where: str, key: str, positive: bool = False, minimum: float | None = None) -> float:
+def number(
+    value, where: str, key: str, positive: bool = False, minimum: float | None = None
+) -> float:
     """Return a finite real number: not a boolean, not a string."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputFileError(f'{_key(where, key)} must be a number, got {value!r}')
@@ -119,7 +127,9 @@ def integer(value, where: str, key: str, minimum: int | None = None) -> int:
     return int(value)
 
 
-def numbers(value, where: str, key: str, size: int | None = None, min_size: int = 0) -> list[float]:
+def numbers(
+    value, where: str, key: str, size: int | None = None, min_size: int = 0
+) -> list[float]:
     """Return a list of finite numbers, of exactly `size` entries when given."""
     if not isinstance(value, (list, tuple)):
         what = f'{size} numbers' if size else 'a list of numbers'
@@ -127,7 +137,9 @@ def numbers(value, where: str, key: str, size: int | None = None, min_size: int 
     if size is not None and len(value) != size:
         raise InputFileError(f'{_key(where, key)} must have {size} numbers, got {len(value)}')
     if len(value) < min_size:
-        raise InputFileError(f'{_key(where, key)} needs at least {min_size} numbers, got {len(value)}')
+        raise InputFileError(
+            f'{_key(where, key)} needs at least {min_size} numbers, got {len(value)}'
+        )
     return [number(v, where, f'{key}[{i}]') for i, v in enumerate(value)]
 
 
@@ -137,11 +149,13 @@ def mapping_list(value, where: str, key: str) -> list:
         raise InputFileError(f'{_key(where, key)} must be a list, got {type_name(value)}')
     for i, item in enumerate(value):
         if not isinstance(item, dict):
-            raise InputFileError(f'{_key(where, f"{key}[{i}]")} must be a mapping, got {type_name(item)}')
+            raise InputFileError(
+                f'{_key(where, f"{key}[{i}]")} must be a mapping, got {type_name(item)}'
+            )
     return value
 
 
-# -- CSV ---------------------------------------------------------------------------------------------
+# -- CSV ------------------------------------------------------------------------------------------
 def iter_csv_columns(path, columns, chunk_rows: int = 4096, progress=None):
     """
     Stream a CSV with a header row.
@@ -165,15 +179,19 @@ def iter_csv_columns(path, columns, chunk_rows: int = 4096, progress=None):
         header = [h.strip() for h in header]
         missing = [c for c in columns if c not in header]
         if missing:
-            raise InputFileError(f'{path}: missing column(s) {", ".join(missing)} (need {",".join(columns)}; '
-                                 f'the header has {",".join(header) or "nothing"})')
+            raise InputFileError(
+                f'{path}: missing column(s) {", ".join(missing)} (need {",".join(columns)}; '
+                f'the header has {",".join(header) or "nothing"})'
+            )
         cols = [header.index(c) for c in columns]
         line = 2
         while True:
             try:
                 lines = list(itertools.islice(fh, chunk_rows))
             except UnicodeDecodeError as exc:
-                raise InputFileError(f'{path}: not a text file after line {line} ({exc.reason})') from None
+                raise InputFileError(
+                    f'{path}: not a text file after line {line} ({exc.reason})'
+                ) from None
             if not lines:
                 return
             data = _parse_rows(path, lines, line, cols, columns)
@@ -193,8 +211,15 @@ def _parse_rows(path, lines, first_line, cols, names) -> np.ndarray:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter('error')          # "empty input" and friends are problems here
-            data = np.loadtxt(lines, delimiter=',', usecols=cols, ndmin=2, dtype=float, comments=None,
-                              quotechar='"')
+            data = np.loadtxt(
+                lines,
+                delimiter=',',
+                usecols=cols,
+                ndmin=2,
+                dtype=float,
+                comments=None,
+                quotechar='"',
+            )
         if np.isfinite(data).all() and (data.shape[0] == len(lines)
                                         or data.shape[0] == sum(1 for t in lines if t.strip())):
             return data
@@ -206,14 +231,19 @@ def _parse_rows(path, lines, first_line, cols, names) -> np.ndarray:
         if not row or (len(row) == 1 and not row[0].strip()):
             continue                                 # blank lines are no rows (as csv.DictReader)
         if len(row) <= max(cols):
-            raise InputFileError(f'{where}: {len(row)} value(s), but the header has column {names[int(np.argmax(cols))]!r} '
-                                 f'at position {max(cols) + 1}')
+            raise InputFileError(
+                f'{where}: {len(row)} value(s), but the header has column '
+                f'{names[int(np.argmax(cols))]!r} '
+                f'at position {max(cols) + 1}'
+            )
         vals = []
         for c, n in zip(cols, names):
             try:
                 v = float(row[c])
             except ValueError:
-                raise InputFileError(f'{where}: not a number in column {n!r}: {row[c]!r}') from None
+                raise InputFileError(
+                    f'{where}: not a number in column {n!r}: {row[c]!r}'
+                ) from None
             if not np.isfinite(v):
                 raise InputFileError(f'{where}: not a finite number in column {n!r}: {row[c]!r}')
             vals.append(v)
@@ -221,7 +251,7 @@ def _parse_rows(path, lines, first_line, cols, names) -> np.ndarray:
     return np.array(rows, dtype=float).reshape(-1, len(cols))
 
 
-# -- outputs ---------------------------------------------------------------------------------------
+# -- outputs --------------------------------------------------------------------------------------
 def check_output_path(path) -> Path:
     """`path` can be written as a file: not a directory, its parent not a file."""
     p = Path(path)

@@ -13,7 +13,8 @@ import numpy as np
 E1 = np.array([1.0, 0.0, 0.0])
 
 # a · b over the last axis: numpy ≥ 2's vecdot gufunc costs a fraction of einsum's call on the
-# small arrays of one estimate; einsum where numpy is older (Ubuntu 24.04's 1.26 on a full ROS install)
+# small arrays of one estimate; einsum where numpy is older (Ubuntu 24.04's 1.26 on a full
+# ROS install)
 dot = getattr(np, 'vecdot', None) or (lambda a, b: np.einsum('...i,...i->...', a, b))
 
 
@@ -122,10 +123,17 @@ def _shepperd_map():
         for i, j, sign in terms:
             A[3 * i + j, 4 * r + c] += sign
         b[4 * r + c] += const
-    for k, signs in enumerate(((1, -1, -1), (-1, 1, -1), (-1, -1, 1), (1, 1, 1))):     # the diagonal
+    # the diagonal
+    for k, signs in enumerate(((1, -1, -1), (-1, 1, -1), (-1, -1, 1), (1, 1, 1))):
         put(k, k, [(i, i, s) for i, s in enumerate(signs)], 1.0)
-    for r, c, terms in ((0, 1, [(0, 1, 1), (1, 0, 1)]), (0, 2, [(0, 2, 1), (2, 0, 1)]), (1, 2, [(1, 2, 1), (2, 1, 1)]),
-                        (0, 3, [(2, 1, 1), (1, 2, -1)]), (1, 3, [(0, 2, 1), (2, 0, -1)]), (2, 3, [(1, 0, 1), (0, 1, -1)])):
+    for r, c, terms in (
+        (0, 1, [(0, 1, 1), (1, 0, 1)]),
+        (0, 2, [(0, 2, 1), (2, 0, 1)]),
+        (1, 2, [(1, 2, 1), (2, 1, 1)]),
+        (0, 3, [(2, 1, 1), (1, 2, -1)]),
+        (1, 3, [(0, 2, 1), (2, 0, -1)]),
+        (2, 3, [(1, 0, 1), (0, 1, -1)]),
+    ):
         put(r, c, terms)
         put(c, r, terms)
     return A, b
@@ -145,7 +153,8 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     """
     R = np.asarray(R, dtype=float)
     K = R.reshape(-1, 9).dot(_SHEPPERD_A) + _SHEPPERD_B
-    q = K.reshape(-1, 4, 4)[np.arange(len(K)), K[:, _K_DIAGONAL].argmax(axis=1)]    # the pivot rows
+    # the pivot rows
+    q = K.reshape(-1, 4, 4)[np.arange(len(K)), K[:, _K_DIAGONAL].argmax(axis=1)]
     q *= (np.where(q[:, 3] < 0, -1.0, 1.0) / np.sqrt(dot(q, q)))[:, None]
     return q.reshape(R.shape[:-2] + (4,))
 
@@ -174,7 +183,9 @@ def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
     return R
 
 
-def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.ndarray | None = None) -> np.ndarray:
+def frame_from_tangent(
+    t: np.ndarray, ref: np.ndarray | None = None, points: np.ndarray | None = None
+) -> np.ndarray:
     """
     Return frames (n, 3, 3) along a curve whose x axes are the unit tangents t (n, 3).
 
@@ -203,7 +214,9 @@ def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.
     k2 = np.divide(2.0, c2, out=np.zeros(len(c2)), where=(c2 > 1e-300) & (c1 >= 1e-300))
     r = (y0 / n0).tolist()
     ys = [r]
-    for (a0, a1, a2), ka, (b0, b1, b2), kb in zip(v1.tolist(), k1.tolist(), v2.tolist(), k2.tolist()):
+    for (a0, a1, a2), ka, (b0, b1, b2), kb in zip(
+        v1.tolist(), k1.tolist(), v2.tolist(), k2.tolist()
+    ):
         h = ka * (a0 * r[0] + a1 * r[1] + a2 * r[2])
         r = [r[0] - h * a0, r[1] - h * a1, r[2] - h * a2]
         h = kb * (b0 * r[0] + b1 * r[1] + b2 * r[2])
@@ -214,10 +227,14 @@ def frame_from_tangent(t: np.ndarray, ref: np.ndarray | None = None, points: np.
     Y /= np.sqrt(dot(Y, Y))[:, None]
     out = np.empty((len(T), 3, 3))
     out[:, :, 0], out[:, :, 1] = T, Y
-    (tx, ty, tz), (yx, yy, yz) = T.T, Y.T                          # z = x × y by components: no einsum
-    out[:, 0, 2] = ty * yz - tz * yy                               # (nor np.cross) on the live path,
-    out[:, 1, 2] = tz * yx - tx * yz                               # one distinct numpy routine fewer to
-    out[:, 2, 2] = tx * yy - ty * yx                               # come back cold after an idle spell
+    # z = x × y by components: no einsum
+    (tx, ty, tz), (yx, yy, yz) = T.T, Y.T
+    # (nor np.cross) on the live path,
+    out[:, 0, 2] = ty * yz - tz * yy
+    # one distinct numpy routine fewer to
+    out[:, 1, 2] = tz * yx - tx * yz
+    # come back cold after an idle spell
+    out[:, 2, 2] = tx * yy - ty * yx
     return out
 
 

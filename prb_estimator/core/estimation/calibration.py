@@ -8,9 +8,9 @@ so d = R_y(t_y) R_z(t_z) e1) and the magnet mass m.
 The run is a set of frames, each a field and gradient with what the sensors measured: tracked
 shapes, the fixture positions (measured, with their sigma) and, when fitted, the fixtures' force
 sensors. For parameters p, every frame is estimated by the fused MAP problem
-(:mod:`prb_estimator.core.estimation.fused`, the one the estimator runs) with the model p; the calibration is the
-MAP over p of all frames together, with a Gaussian prior around the nominal values (the
-datasheet's tolerances):
+(:mod:`prb_estimator.core.estimation.fused`, the one the estimator runs) with the model p; the
+calibration is the MAP over p of all frames together, with a Gaussian prior around the nominal
+values (the datasheet's tolerances):
 
     minimise  Σ_frames ||e_f(p)||² + ||(p − p0) / σ0||²
 
@@ -23,6 +23,7 @@ larger than their sigmas say (model-form error): an honest, not an optimistic, u
 Only ratios are seen by shapes alone (|μ|/EI, m/EI); an absolute scale needs forces (sensors)
 or fixtures that load the tube; the prior keeps what the data cannot tell at its tolerance.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -68,7 +69,9 @@ class Prior:
     shape_offset: tuple = (0.0, 0.5e-3)           # per axis, m
 
     @classmethod
-    def around(cls, config: ManipulatorConfig, stiffness=0.10, dipole=0.05, tilt_deg=3.0, mass=0.05) -> 'Prior':
+    def around(
+        cls, config: ManipulatorConfig, stiffness=0.10, dipole=0.05, tilt_deg=3.0, mass=0.05
+    ) -> 'Prior':
         """Priors centred on a nominal configuration with relative tolerances."""
         return cls((1.0, stiffness), (config.dipole_moment, config.dipole_moment * dipole),
                    (0.0, math.radians(tilt_deg)), (0.0, math.radians(tilt_deg)),
@@ -101,7 +104,7 @@ class CalibrationResult:
 
     @property
     def fixture_corrections(self) -> np.ndarray | None:
-        """Return δ (n_contacts, 2) in each fixture's held directions (m), or None when not calibrated."""
+        """Return δ (n_contacts, 2) in each fixture's held directions (m); None: not calibrated."""
         names = [n for n in self.values if n.startswith('fixture_')]
         if not names:
             return None
@@ -154,8 +157,13 @@ def configured(nominal: ManipulatorConfig, p: np.ndarray) -> ManipulatorConfig:
     """Return the nominal configuration with parameters p (NAMES order)."""
     s, mu, ty, tz, m = (float(v) for v in p)
     rod = nominal.rod
-    return dataclasses.replace(nominal, rod=RodSpec(rod.length, rod.youngs_modulus * s, rod.second_moment),
-                               dipole_moment=mu, magnet_mass=m, dipole_direction=dipole_direction(ty, tz))
+    return dataclasses.replace(
+        nominal,
+        rod=RodSpec(rod.length, rod.youngs_modulus * s, rod.second_moment),
+        dipole_moment=mu,
+        magnet_mass=m,
+        dipole_direction=dipole_direction(ty, tz),
+    )
 
 
 def register_shape(points: np.ndarray, offset) -> np.ndarray:
@@ -182,16 +190,35 @@ class Calibration:
         self.registration = bool(registration)
         if self.registration:
             if any(f.tracked_shape is None for f in self.frames):
-                raise ValueError('a calibration of the shape registration needs a tracked shape in every frame')
-            self.frames = [dataclasses.replace(f, shape_offset_sigma=0.0, shape_rotation_sigma=0.0) for f in self.frames]
+                raise ValueError(
+                    'a calibration of the shape registration needs a tracked shape in every frame'
+                )
+            self.frames = [
+                dataclasses.replace(f, shape_offset_sigma=0.0, shape_rotation_sigma=0.0)
+                for f in self.frames
+            ]
         self.fixtures = bool(fixtures)
         nc = len(nominal.contact_arc_lengths)
         if self.fixtures:
-            if nc == 0 or any(c.position is None or c.sigma <= 0 for f in self.frames for c in f.contacts):
-                raise ValueError('a calibration of the fixture positions needs every fixture measured, with a sigma')
-            sig_c = max(c.sigma for f in self.frames for c in f.contacts)     # the measurement's sigma: the prior
-            self.frames = [dataclasses.replace(f, contacts=[dataclasses.replace(c, sigma=min(c.sigma, FIXTURE_FRAME_SIGMA))
-                                                            for c in f.contacts]) for f in self.frames]
+            if nc == 0 or any(
+                c.position is None or c.sigma <= 0 for f in self.frames for c in f.contacts
+            ):
+                raise ValueError(
+                    'a calibration of the fixture positions needs every fixture measured, '
+                    'with a sigma'
+                )
+            # the measurement's sigma: the prior
+            sig_c = max(c.sigma for f in self.frames for c in f.contacts)
+            self.frames = [
+                dataclasses.replace(
+                    f,
+                    contacts=[
+                        dataclasses.replace(c, sigma=min(c.sigma, FIXTURE_FRAME_SIGMA))
+                        for c in f.contacts
+                    ],
+                )
+                for f in self.frames
+            ]
         self.names = NAMES + (REGISTRATION_NAMES if self.registration else ()) + \
             (fixture_names(nc) if self.fixtures else ())
         self.prior = prior or Prior.around(nominal)
@@ -217,13 +244,25 @@ class Calibration:
         out, ok = [], 0
         for k, meas in enumerate(self.frames):
             if self.registration:
-                meas = dataclasses.replace(meas, tracked_shape=register_shape(meas.tracked_shape,
-                                                                              p[len(NAMES):len(NAMES) + 3]))
+                meas = dataclasses.replace(
+                    meas,
+                    tracked_shape=register_shape(
+                        meas.tracked_shape, p[len(NAMES):len(NAMES) + 3]
+                    ),
+                )
             if self.fixtures:
                 d = p[len(NAMES) + self._n_reg:].reshape(-1, 2)
-                meas = dataclasses.replace(meas, contacts=[
-                    dataclasses.replace(c, position=np.asarray(c.position, float) + np.asarray(c.held, float) @ dk)
-                    for c, dk in zip(meas.contacts, d)])
+                meas = dataclasses.replace(
+                    meas,
+                    contacts=[
+                        dataclasses.replace(
+                            c,
+                            position=np.asarray(c.position, float)
+                            + np.asarray(c.held, float) @ dk,
+                        )
+                        for c, dk in zip(meas.contacts, d)
+                    ],
+                )
             fe.z = None if self._warm[k] is None else self._warm[k].copy()
             est = fe.estimate(meas, warm=True, covariance=False)
             e = fe.last_residuals
@@ -236,12 +275,17 @@ class Calibration:
             out.append(e)
         return np.concatenate(out), ok
 
-    def solve(self, max_iter: int = 15, step: float = 1e-3, tol: float = 1e-6, progress=None) -> CalibrationResult:
+    def solve(
+        self, max_iter: int = 15, step: float = 1e-3, tol: float = 1e-6, progress=None
+    ) -> CalibrationResult:
         t0 = time.perf_counter()
         q = np.zeros(len(self.names))
         e, ok = self.frame_residuals(q, keep_warm=True)
         if e is None or ok < len(self.frames):
-            raise ValueError(f'only {ok} of {len(self.frames)} calibration frames converge at the nominal parameters')
+            raise ValueError(
+                f'only {ok} of {len(self.frames)} calibration frames converge at the nominal '
+                'parameters'
+            )
         cost = float(e @ e + q @ q)
         history, lam, converged, it = [cost], 1e-3, False, 0
         J = None
@@ -257,7 +301,11 @@ class Calibration:
             while True:
                 dq = -np.linalg.solve(A + lam * np.diag(np.diag(A)), g)
                 e1, ok1 = self.frame_residuals(q + dq)
-                c1 = math.inf if e1 is None or ok1 < len(self.frames) else float(e1 @ e1 + (q + dq) @ (q + dq))
+                c1 = (
+                    math.inf
+                    if e1 is None or ok1 < len(self.frames)
+                    else float(e1 @ e1 + (q + dq) @ (q + dq))
+                )
                 if c1 <= cost:
                     lam = max(lam / 10, 1e-9)
                     break
@@ -285,12 +333,28 @@ class Calibration:
         S = Sq * np.outer(self.s0, self.s0)
         values = dict(zip(self.names, (float(v) for v in p)))
         sigmas = dict(zip(self.names, (float(v) for v in np.sqrt(np.diag(S)))))
-        return CalibrationResult(values, sigmas, S, configured(self.nominal, p[:len(NAMES)]), chi2, len(self.frames), it,
-                                 converged, time.perf_counter() - t0, history)
+        return CalibrationResult(
+            values,
+            sigmas,
+            S,
+            configured(self.nominal, p[: len(NAMES)]),
+            chi2,
+            len(self.frames),
+            it,
+            converged,
+            time.perf_counter() - t0,
+            history,
+        )
 
 
-def calibrate(nominal: ManipulatorConfig, frames: list, prior: Prior | None = None, registration: bool = False,
-              fixtures: bool = False, **kw) -> CalibrationResult:
+def calibrate(
+    nominal: ManipulatorConfig,
+    frames: list,
+    prior: Prior | None = None,
+    registration: bool = False,
+    fixtures: bool = False,
+    **kw,
+) -> CalibrationResult:
     """
     Calibrate from frames (fused-problem Measurements with sensor forces where there are any).
 

@@ -8,7 +8,8 @@ import numpy as np
 
 @dataclass
 class Estimate:
-    contact_forces: np.ndarray      # (n_contacts, 3) N, force each fixture exerts on the manipulator
+    # (n_contacts, 3) N, force each fixture exerts on the manipulator
+    contact_forces: np.ndarray
     tip_position: np.ndarray
     tip_rotation: np.ndarray
     joint_positions: np.ndarray     # every PRB joint, base to tip

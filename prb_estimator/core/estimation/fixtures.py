@@ -42,12 +42,15 @@ class FixtureForceEstimator:
         """
         if self._shape is None:
             kept, knots = chord_knots(points)
-            if len(kept) < len(points):         # a zero-length link (or tube): shape_poses drops the repeat
+            # a zero-length link (or tube): shape_poses drops the repeat
+            if len(kept) < len(points):
                 return shape_poses(points, self.config.shape_points, self.chain.base_rotation)
             self._shape = ChainShape(knots, self.config.shape_points, self.chain.base_rotation)
         return self._shape(points)
 
-    def loads(self, contacts=(), tip_force=None, tip_moment=None, field=None, gradient=None) -> Loads:
+    def loads(
+        self, contacts=(), tip_force=None, tip_moment=None, field=None, gradient=None
+    ) -> Loads:
         """
         Build the loads.
 
@@ -62,7 +65,11 @@ class FixtureForceEstimator:
         if field is not None:
             B = np.asarray(field, dtype=float)
             G = np.zeros((3, 3)) if gradient is None else np.asarray(gradient, dtype=float)
-            if B.shape != (3,) or G.shape != (3, 3) or not (np.isfinite(B).all() and np.isfinite(G).all()):
+            if (
+                B.shape != (3,)
+                or G.shape != (3, 3)
+                or not (np.isfinite(B).all() and np.isfinite(G).all())
+            ):
                 raise ValueError('field must be 3 finite values and gradient 3×3 finite values')
             magnet = cfg.magnet(B, G)
         else:
@@ -71,7 +78,9 @@ class FixtureForceEstimator:
             Mo[-1] = 0.0 if tip_moment is None else np.asarray(tip_moment, dtype=float)
             if not (np.all(np.isfinite(F)) and np.all(np.isfinite(Mo))):
                 raise ValueError('tip force and moment must be finite')
-        return Loads(forces=F, moments=Mo, magnet=magnet, fixtures=fixtures, point_forces=self._weight)
+        return Loads(
+            forces=F, moments=Mo, magnet=magnet, fixtures=fixtures, point_forces=self._weight
+        )
 
     def _fixtures(self, contacts) -> list:
         """
@@ -87,17 +96,28 @@ class FixtureForceEstimator:
         cfg = self.config
         items = list(contacts)
         if len(items) != len(cfg.contact_arc_lengths):
-            raise ValueError(f'{len(items)} fixture position(s) for {len(cfg.contact_arc_lengths)} '
-                             'contact arc length(s)')
+            raise ValueError(
+                f'{len(items)} fixture position(s) for {len(cfg.contact_arc_lengths)} '
+                'contact arc length(s)'
+            )
         fixtures = []
         for k, c in enumerate(items):
             pos, held = c if isinstance(c, tuple) and len(c) == 2 else (c, HELD_YZ)
             pos, held = np.array(pos, dtype=float), np.array(held, dtype=float)
-            if pos.shape != (3,) or not np.all(np.isfinite(pos)) or held.shape != (3, 2) or not np.all(np.isfinite(held)):
-                raise ValueError(f'fixture {k + 1}: position must be 3 finite values and held directions (3, 2)')
+            if (
+                pos.shape != (3,)
+                or not np.all(np.isfinite(pos))
+                or held.shape != (3, 2)
+                or not np.all(np.isfinite(held))
+            ):
+                raise ValueError(
+                    f'fixture {k + 1}: position must be 3 finite values and held directions (3, 2)'
+                )
             if np.linalg.norm(pos) > cfg.contact_arc_lengths[k] * (1 + 1e-9):
-                raise ValueError(f'fixture {k + 1} at {pos.tolist()} is farther from the base than its arc '
-                                 f'length {cfg.contact_arc_lengths[k]} m: unreachable')
+                raise ValueError(
+                    f'fixture {k + 1} at {pos.tolist()} is farther from the base than its arc '
+                    f'length {cfg.contact_arc_lengths[k]} m: unreachable'
+                )
             fixtures.append(Fixture(k, pos, held))
         self._kept_fixtures = (contacts, fixtures) if isinstance(contacts, tuple) else None
         return fixtures
@@ -118,8 +138,19 @@ class FixtureForceEstimator:
         end = cfg.tube_end(joints[-1], tip_rotation)
         P, R = self.shape(cfg.shape_knots(joints, tip_rotation, end)) if converged else \
             (np.full((cfg.shape_points, 3), np.nan), np.full((cfg.shape_points, 3, 3), np.nan))
-        return Estimate(contact_forces=sol.reactions[0], tip_position=end, tip_rotation=tip_rotation,
-                        joint_positions=joints, shape_points=P, shape_frames=R, tip_force=sol.tip_force[0],
-                        tip_moment=sol.tip_moment[0], converged=converged, residual=float(sol.residual[0]),
-                        iterations=int(sol.iterations), solve_time=float(sol.solve_time), message=sol.message,
-                        theta=sol.theta[0])
+        return Estimate(
+            contact_forces=sol.reactions[0],
+            tip_position=end,
+            tip_rotation=tip_rotation,
+            joint_positions=joints,
+            shape_points=P,
+            shape_frames=R,
+            tip_force=sol.tip_force[0],
+            tip_moment=sol.tip_moment[0],
+            converged=converged,
+            residual=float(sol.residual[0]),
+            iterations=int(sol.iterations),
+            solve_time=float(sol.solve_time),
+            message=sol.message,
+            theta=sol.theta[0],
+        )

@@ -21,7 +21,7 @@ class FrameError(ValueError):
 
 
 def pose7(values) -> tuple[np.ndarray, np.ndarray]:
-    """Return (p (3,), R (3, 3)) of the parameter form [x, y, z, qx, qy, qz, qw]; else ValueError."""
+    """Return (p (3,), R (3, 3)) of the parameter form [x, y, z, qx, qy, qz, qw]; or ValueError."""
     v = np.asarray(values, dtype=float)
     if v.shape != (7,):
         raise ValueError(f'a pose parameter has 7 values [x,y,z,qx,qy,qz,qw], got {v.size}')
@@ -48,7 +48,8 @@ class BasePose:
 
     def vector_to_base(self, v, frame: str) -> np.ndarray:
         v = np.asarray(v, dtype=float)
-        return v.dot(self.rotation) if self._in_world(frame) else v         # Rᵀ v, row-wise (v: (3,) or (n, 3))
+        # Rᵀ v, row-wise (v: (3,) or (n, 3))
+        return v.dot(self.rotation) if self._in_world(frame) else v
 
     def gradient_to_base(self, G, frame: str) -> np.ndarray:
         """∂B/∂x transforms as Rᵀ G R between frames."""

@@ -68,12 +68,15 @@ class Measurements:
 
     field: np.ndarray
     gradient: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
-    contacts: list = field(default_factory=list)          # ContactMeasurement per fixture, base to tip
+    # ContactMeasurement per fixture, base to tip
+    contacts: list = field(default_factory=list)
     tracked_shape: np.ndarray | None = None               # (n, 3) base to tip
     shape_sigma: float = 0.0                               # m per tracked point
-    tip_force: np.ndarray | None = None                   # known tip load besides the magnet (N, N·m)
+    # known tip load besides the magnet (N, N·m)
+    tip_force: np.ndarray | None = None
     tip_moment: np.ndarray | None = None
-    magnet: bool = True                                    # False: no magnetic or weight load (known tip loads only)
+    # False: no magnetic or weight load (known tip loads only)
+    magnet: bool = True
     # registration of the tracked shape (camera calibration error): an unknown rigid offset t and
     # small rotation ω about the base, m' = m + ω × m + t, with these prior sigmas (0: none)
     shape_offset_sigma: float = 0.0                        # m
@@ -82,8 +85,8 @@ class Measurements:
     # |μ|) and the joint stiffnesses (EI)
     field_sigma: float = 0.0
     stiffness_sigma: float = 0.0
-    # the calibration's covariance (5, 5) of (relative EI, |μ|, tilt_y, tilt_z, magnet mass), in the
-    # covariance only; replaces stiffness_sigma when given
+    # the calibration's covariance (5, 5) of (relative EI, |μ|, tilt_y, tilt_z, magnet mass), in
+    # the covariance only; replaces stiffness_sigma when given
     parameter_covariance: np.ndarray | None = None
 
 
@@ -99,13 +102,21 @@ class FusedEstimate(Estimate):
 def validate_measurements(meas: Measurements, n_contacts: int) -> None:
     """Raise ValueError with a one-line reason for anything that must not be estimated from."""
     B, G = np.asarray(meas.field, dtype=float), np.asarray(meas.gradient, dtype=float)
-    if B.shape != (3,) or G.shape != (3, 3) or not (np.all(np.isfinite(B)) and np.all(np.isfinite(G))):
+    if (
+        B.shape != (3,)
+        or G.shape != (3, 3)
+        or not (np.all(np.isfinite(B)) and np.all(np.isfinite(G)))
+    ):
         raise ValueError('field must be 3 finite values and gradient 3×3 finite values')
     if len(meas.contacts) != n_contacts:
-        raise ValueError(f'{len(meas.contacts)} contact measurement(s) for {n_contacts} contact(s)')
+        raise ValueError(
+            f'{len(meas.contacts)} contact measurement(s) for {n_contacts} contact(s)'
+        )
     for k, c in enumerate(meas.contacts):
         if not (math.isfinite(c.sigma) and c.sigma >= 0):
-            raise ValueError(f'contact {k + 1}: position sigma must be finite and ≥ 0, got {c.sigma}')
+            raise ValueError(
+                f'contact {k + 1}: position sigma must be finite and ≥ 0, got {c.sigma}'
+            )
         if c.position is not None:
             p = np.asarray(c.position, dtype=float)
             if p.shape != (3,) or not np.all(np.isfinite(p)):
@@ -114,17 +125,30 @@ def validate_measurements(meas: Measurements, n_contacts: int) -> None:
             pass                     # unknown position: estimated (needs the tracked shape)
         if c.force is not None:
             f = np.asarray(c.force, dtype=float)
-            if f.shape != (3,) or not np.all(np.isfinite(f)) or not (math.isfinite(c.force_sigma) and c.force_sigma > 0):
-                raise ValueError(f'contact {k + 1}: force must be 3 finite values with a positive sigma')
+            if (
+                f.shape != (3,)
+                or not np.all(np.isfinite(f))
+                or not (math.isfinite(c.force_sigma) and c.force_sigma > 0)
+            ):
+                raise ValueError(
+                    f'contact {k + 1}: force must be 3 finite values with a positive sigma'
+                )
     for name in ('shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma'):
         v = getattr(meas, name)
         if not (math.isfinite(v) and v >= 0):
             raise ValueError(f'{name} must be finite and ≥ 0, got {v}')
     if meas.parameter_covariance is not None:
         C = np.asarray(meas.parameter_covariance, dtype=float)
-        if C.shape != (5, 5) or not np.all(np.isfinite(C)) or not np.allclose(C, C.T, rtol=1e-9, atol=1e-30) \
-                or np.linalg.eigvalsh(C).min() < -1e-12 * max(np.abs(C).max(), 1e-300):
-            raise ValueError('parameter covariance must be a finite, symmetric, positive semi-definite 5×5 matrix')
+        if (
+            C.shape != (5, 5)
+            or not np.all(np.isfinite(C))
+            or not np.allclose(C, C.T, rtol=1e-9, atol=1e-30)
+            or np.linalg.eigvalsh(C).min() < -1e-12 * max(np.abs(C).max(), 1e-300)
+        ):
+            raise ValueError(
+                'parameter covariance must be a finite, symmetric, positive semi-definite '
+                '5×5 matrix'
+            )
     if meas.tracked_shape is not None:
         P = np.asarray(meas.tracked_shape, dtype=float)
         if P.ndim != 2 or P.shape[1] != 3 or len(P) < 5 or not np.all(np.isfinite(P)):
@@ -146,22 +170,33 @@ class FusedEstimator:
         self.max_iter, self.step_tol = max_iter, step_tol
         ch = self.chain
         self._weight = config.tube_weight(ch)
-        self.arc = np.concatenate([[0.0], np.cumsum(ch.link_len)])        # arc length of every joint point
+        # arc length of every joint point
+        self.arc = np.concatenate([[0.0], np.cumsum(ch.link_len)])
         # dof i turns the points distal to its joint
-        self.moves = (np.arange(len(self.arc))[:, None] > np.repeat(ch.point_of_joint, 2)[None, :]).astype(float)
-        if config.magnet_length:        # the tube's end (the magnet's far end) is a tracked point too
+        self.moves = (
+            np.arange(len(self.arc))[:, None] > np.repeat(ch.point_of_joint, 2)[None, :]
+        ).astype(float)
+        # the tube's end (the magnet's far end) is a tracked point too
+        if config.magnet_length:
             self.arc = np.append(self.arc, config.rod.length)
             self.moves = np.vstack([self.moves, np.ones(ch.n_dof)])
-        self.z = None                                                    # warm start (scaled unknowns)
+        # warm start (scaled unknowns)
+        self.z = None
 
     def reset(self) -> None:
         self.z = None
 
-    # -- the problem -------------------------------------------------------------------------------
+    # -- the problem ------------------------------------------------------------------------------
     def _equilibrium(self, meas: Measurements) -> Equilibrium:
         cfg, m = self.config, self.chain.n_seg
-        fixtures = [Fixture(k, np.zeros(3) if c.position is None else np.asarray(c.position, dtype=float),
-                            np.asarray(c.held, dtype=float)) for k, c in enumerate(meas.contacts)]
+        fixtures = [
+            Fixture(
+                k,
+                np.zeros(3) if c.position is None else np.asarray(c.position, dtype=float),
+                np.asarray(c.held, dtype=float),
+            )
+            for k, c in enumerate(meas.contacts)
+        ]
         mag = cfg.magnet(meas.field, meas.gradient) if meas.magnet else None
         F, M = np.zeros((m, 3)), np.zeros((m, 3))
         if meas.tip_force is not None:
@@ -180,14 +215,16 @@ class FusedEstimator:
             return 0
         return 3 * (meas.shape_offset_sigma > 0) + 3 * (meas.shape_rotation_sigma > 0)
 
-    def residuals(self, eq: Equilibrium, meas: Measurements, z: np.ndarray, targets, jacobian: bool = True):
+    def residuals(
+        self, eq: Equilibrium, meas: Measurements, z: np.ndarray, targets, jacobian: bool = True
+    ):
         """
         (g, G, e, E, kin) at scaled unknowns z = (Θ, λ / force scale, registration / its sigma).
 
         The hard rows g (equilibrium, exact fixtures) with their Jacobian G, and the whitened
         measurement residuals e with Jacobian E (w.r.t. z).
         """
-        ch, n, L = self.chain, self.chain.n_dof, self.chain.total_length
+        n, L = self.chain.n_dof, self.chain.total_length
         Ne = eq.n_unknowns
         N = len(z)
         r, J, kin, _, _ = eq.evaluate(z[None, :Ne], jacobian=jacobian)
@@ -210,7 +247,10 @@ class FusedEstimator:
             cols = slice(n + 2 * k, n + 2 * k + 2)
             if c.force is not None:                         # sensor reading, its held components
                 H = np.asarray(c.held, dtype=float)
-                e.append((lam[2 * k:2 * k + 2] - H.T @ np.asarray(c.force, dtype=float)) / c.force_sigma)
+                e.append(
+                    (lam[2 * k:2 * k + 2] - H.T @ np.asarray(c.force, dtype=float))
+                    / c.force_sigma
+                )
                 if jacobian:
                     Ek = np.zeros((2, N))
                     Ek[:, cols] = np.eye(2) * fs / c.force_sigma
@@ -236,7 +276,8 @@ class FusedEstimator:
                 Ereg.append((i, skew(targets) * sr))
                 i += 3
             e.append(((pts[1:] - m_reg) * w).ravel())
-            if jacobian:                                    # ∂r_p/∂Θ_i = a_i × (r_p − r_i), distal points only
+            # ∂r_p/∂Θ_i = a_i × (r_p − r_i), distal points only
+            if jacobian:
                 A, Q = kin.axes[0], kin.origins[0]
                 dP = cross(A[None, :, :], pts[:, None, :] - Q[None, :, :]) * self.moves[:, :, None]
                 Es = np.zeros((len(pts) - 1, 3, N))
@@ -266,11 +307,19 @@ class FusedEstimator:
         """
         held = [f for f, c in zip(eq.loads.fixtures, meas.contacts) if c.position is not None]
         ld = eq.loads
-        sol = solve(self.chain, Loads(ld.forces, ld.moments, ld.magnet, held, ld.point_forces), options=self.options)
+        sol = solve(
+            self.chain,
+            Loads(ld.forces, ld.moments, ld.magnet, held, ld.point_forces),
+            options=self.options,
+        )
         n = self.chain.n_dof
         z = np.zeros(eq.n_unknowns + self.n_registration(meas))
         if not sol.converged[0]:
-            sol = solve(self.chain, Loads(ld.forces, ld.moments, ld.magnet, [], ld.point_forces), options=self.options)
+            sol = solve(
+                self.chain,
+                Loads(ld.forces, ld.moments, ld.magnet, [], ld.point_forces),
+                options=self.options,
+            )
             if sol.converged[0]:
                 z[:n] = sol.theta[0]
             return z
@@ -282,8 +331,10 @@ class FusedEstimator:
                 j += 1
         return z
 
-    # -- the solve ---------------------------------------------------------------------------------
-    def estimate(self, meas: Measurements, warm: bool = True, covariance: bool = True) -> FusedEstimate:
+    # -- the solve --------------------------------------------------------------------------------
+    def estimate(
+        self, meas: Measurements, warm: bool = True, covariance: bool = True
+    ) -> FusedEstimate:
         """
         Return the MAP estimate for one frame.
 
@@ -293,7 +344,11 @@ class FusedEstimator:
         validate_measurements(meas, self.nc)
         eq = self._equilibrium(meas)
         targets = self._targets(meas)
-        if warm and self.z is not None and self.z.shape == (eq.n_unknowns + self.n_registration(meas),):
+        if (
+            warm
+            and self.z is not None
+            and self.z.shape == (eq.n_unknowns + self.n_registration(meas),)
+        ):
             z = self.z.copy()
         else:
             z = self._cold_start(eq, meas)
@@ -304,7 +359,9 @@ class FusedEstimator:
         if ok:
             self.z = z
         self.last_residuals = e                  # whitened, at the returned point (calibration)
-        return self._result(eq, meas, z, g, G, e, E, kin, it, ok, time.perf_counter() - t0, covariance)
+        return self._result(
+            eq, meas, z, g, G, e, E, kin, it, ok, time.perf_counter() - t0, covariance
+        )
 
     def _sqp(self, eq, meas, z, targets):
         n = self.chain.n_dof
@@ -344,7 +401,9 @@ class FusedEstimator:
                 break
             z, g, G, e, E, kin = z1, g1, G1, e1, E1, kin1
             small = step * np.max(np.abs(dz)) <= self.step_tol * (1.0 + np.max(np.abs(z)))
-            if np.max(np.abs(g), initial=0.0) <= tol and (small or step * np.max(np.abs(dz)) < 1e-7):
+            if np.max(np.abs(g), initial=0.0) <= tol and (
+                small or step * np.max(np.abs(dz)) < 1e-7
+            ):
                 ok = True
                 break
         return z, g, G, e, E, kin, it, ok
@@ -363,39 +422,56 @@ class FusedEstimator:
         if meas.field_sigma > 0 and eq.loads.magnet is not None:
             sens = EquilibriumSensitivity(self.chain, eq.loads, x[None])
             dG = sens.d_actuation()[0][:n, :12]             # ∂g/∂(B, G) of the unscaled joint rows
-            p = np.concatenate([np.asarray(meas.field, float).ravel(), np.asarray(meas.gradient, float).ravel()])
+            p = np.concatenate(
+                [np.asarray(meas.field, float).ravel(), np.asarray(meas.gradient, float).ravel()]
+            )
             for part in (slice(0, 3), slice(3, 12)):       # d g / d(scale of B), (scale of G)
                 c = np.zeros(n_hard)
                 c[:n] = (dG[:, part] @ p[part]) * eq.row_scale[:n] * meas.field_sigma
                 cols.append(c)
-        if meas.parameter_covariance is not None:           # the calibration's (ε_EI, |μ|, t_y, t_z, m)
+        # the calibration's (ε_EI, |μ|, t_y, t_z, m)
+        if meas.parameter_covariance is not None:
             dG = np.zeros((n_hard, 5))
-            dG[:n, 0] = x[:n]                               # K → (1 + ε) K: the scaled row gains ε Θ
+            # K → (1 + ε) K: the scaled row gains ε Θ
+            dG[:n, 0] = x[:n]
             if eq.loads.magnet is not None:
                 sens = EquilibriumSensitivity(self.chain, eq.loads, x[None])
                 dG[:n, 1:] = sens.d_magnet()[0][:n] * eq.row_scale[:n, None]
             C = np.asarray(meas.parameter_covariance, dtype=float)
             w, V = np.linalg.eigh(0.5 * (C + C.T))
             cols += list((dG @ (V * np.sqrt(np.clip(w, 0.0, None)))).T)   # p = V √w u, u ~ N(0, I)
-        elif meas.stiffness_sigma > 0:                      # K → (1 + ε) K: scaled row Θ − τ/K gains ε τ/K = ε Θ
+        elif meas.stiffness_sigma > 0:
+            # K → (1 + ε) K: scaled row Θ − τ/K gains ε τ/K = ε Θ
             c = np.zeros(n_hard)
             c[:n] = x[:n] * meas.stiffness_sigma
             cols.append(c)
         return np.stack(cols, axis=1) if cols else np.zeros((n_hard, 0))
 
-    def _result(self, eq, meas, z, g, G, e, E, kin, it, ok, dt, covariance: bool = True) -> FusedEstimate:
+    def _result(
+        self, eq, meas, z, g, G, e, E, kin, it, ok, dt, covariance: bool = True
+    ) -> FusedEstimate:
         ch, n, nc = self.chain, self.chain.n_dof, self.nc
         Ne = eq.n_unknowns
         x = z[:Ne] * eq.col_scale
         lam = x[n:]
-        forces = np.array([np.asarray(c.held, float) @ lam[2 * k:2 * k + 2] for k, c in enumerate(eq.loads.fixtures)]
-                          ).reshape(nc, 3)
+        forces = np.array(
+            [
+                np.asarray(c.held, float) @ lam[2 * k:2 * k + 2]
+                for k, c in enumerate(eq.loads.fixtures)
+            ]
+        ).reshape(nc, 3)
         # covariance on the equilibrium manifold: Σ_z = Z (Zᵀ EᵀE Z)⁻¹ Zᵀ, with the load
         # uncertainties as extra unknowns p (unit priors) that move the hard rows
-        P = self._load_columns(eq, meas, x, G.shape[0]) if covariance else np.zeros((G.shape[0], 0))
+        P = (
+            self._load_columns(eq, meas, x, G.shape[0])
+            if covariance
+            else np.zeros((G.shape[0], 0))
+        )
         npar = P.shape[1]
         Ga = np.hstack([G, P])
-        Ea = np.block([[E, np.zeros((E.shape[0], npar))], [np.zeros((npar, E.shape[1])), np.eye(npar)]])
+        Ea = np.block(
+            [[E, np.zeros((E.shape[0], npar))], [np.zeros((npar, E.shape[1])), np.eye(npar)]]
+        )
         Na = len(z) + npar
         Z = (null_space(Ga) if Ga.shape[0] else np.eye(Na)) if covariance else np.zeros((Na, 0))
         if Z.shape[1]:
@@ -417,8 +493,11 @@ class FusedEstimator:
             pcov[k] = dPk.T @ Sx[:n, :n] @ dPk
         joints = kin.joints[0]
         if ok:
-            Ps, Rs = shape_poses(self.config.shape_knots(joints, kin.tip_frame[0]), self.config.shape_points,
-                                 ch.base_rotation)
+            Ps, Rs = shape_poses(
+                self.config.shape_knots(joints, kin.tip_frame[0]),
+                self.config.shape_points,
+                ch.base_rotation,
+            )
         else:
             Ps = np.full((self.config.shape_points, 3), np.nan)
             Rs = np.full((self.config.shape_points, 3, 3), np.nan)
@@ -427,11 +506,24 @@ class FusedEstimator:
             _, Fmag, Mmag = eq.loads.magnet.wrench(kin.tip_frame)
             Fm, Mm = Fm + Fmag, Mm + Mmag
         cost = 0.5 * float(e @ e)
-        return FusedEstimate(contact_forces=forces, tip_position=self.config.tube_end(kin.tip[0], kin.tip_frame[0]),
-                             tip_rotation=kin.tip_frame[0],
-                             joint_positions=joints, shape_points=Ps, shape_frames=Rs, tip_force=Fm[0],
-                             tip_moment=Mm[0], converged=ok,
-                             residual=float(np.max(np.abs(g), initial=0.0)), iterations=it, solve_time=dt,
-                             message=f'fused MAP, cost {cost:.3g} over {e.size} residuals', theta=x[:n],
-                             force_covariance=fcov, contact_positions=P[:nc].copy(), position_covariance=pcov,
-                             cost=cost, n_measurements=int(e.size))
+        return FusedEstimate(
+            contact_forces=forces,
+            tip_position=self.config.tube_end(kin.tip[0], kin.tip_frame[0]),
+            tip_rotation=kin.tip_frame[0],
+            joint_positions=joints,
+            shape_points=Ps,
+            shape_frames=Rs,
+            tip_force=Fm[0],
+            tip_moment=Mm[0],
+            converged=ok,
+            residual=float(np.max(np.abs(g), initial=0.0)),
+            iterations=it,
+            solve_time=dt,
+            message=f'fused MAP, cost {cost:.3g} over {e.size} residuals',
+            theta=x[:n],
+            force_covariance=fcov,
+            contact_positions=P[:nc].copy(),
+            position_covariance=pcov,
+            cost=cost,
+            n_measurements=int(e.size),
+        )

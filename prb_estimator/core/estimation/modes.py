@@ -48,7 +48,8 @@ class EstimationMode:
 
     name = ''
     uses_tracked_shape = False     # the session then keeps tracker/shape and its age
-    needs_fresh_shape = True       # a stale shape: True → no estimate (rejection), False → estimate without it
+    # a stale shape: True → no estimate (rejection), False → estimate without it
+    needs_fresh_shape = True
 
     def __init__(self, settings: 'SessionSettings'):
         self.settings, self.config, self.options = settings, settings.config, settings.options
@@ -115,7 +116,9 @@ class ConstraintsMode(EstimationMode):
         if not self.config.contact_arc_lengths:
             return self.estimator
         if self._free is None:
-            self._free = FixtureForceEstimator(dataclasses.replace(self.config, contact_arc_lengths=()), self.options)
+            self._free = FixtureForceEstimator(
+                dataclasses.replace(self.config, contact_arc_lengths=()), self.options
+            )
         return self._free
 
 
@@ -154,7 +157,9 @@ class FusedMode(ConstraintsMode):
         self.uncertainty = self.uncertainties(settings)
         self.shape_offset = self.offset(settings)
         self.parameter_covariance = self.calibration_covariance(settings)
-        self.constraint_offsets = self.fixture_offsets(settings, len(self.config.contact_arc_lengths))
+        self.constraint_offsets = self.fixture_offsets(
+            settings, len(self.config.contact_arc_lengths)
+        )
         self.fused = FusedEstimator(self.config, self.options)
 
     # the tracked shape's registration priors (m, rad) and the relative load / EI sigmas of the
@@ -167,8 +172,10 @@ class FusedMode(ConstraintsMode):
         sig = float(v.get('constraint_sigma', 0.2e-3)), float(v.get('shape_sigma', 0.1e-3))
         for name, x in zip(('constraint_sigma', 'shape_sigma'), sig):
             if not (math.isfinite(x) and x >= 0) or (name == 'shape_sigma' and x == 0):
-                raise ValueError(f'{name} must be finite and {"positive" if name == "shape_sigma" else "≥ 0"} (m), '
-                                 f'got {x}')
+                raise ValueError(
+                    f'{name} must be finite and '
+                    f'{"positive" if name == "shape_sigma" else "≥ 0"} (m), got {x}'
+                )
         return sig
 
     @classmethod
@@ -183,7 +190,9 @@ class FusedMode(ConstraintsMode):
     def offset(settings) -> np.ndarray:
         t = np.asarray(settings.values.get('tracked_shape_offset', (0.0, 0.0, 0.0)), dtype=float)
         if t.shape != (3,) or not np.all(np.isfinite(t)):
-            raise ValueError(f'tracked_shape_offset must be three finite values (m), got {t.tolist()}')
+            raise ValueError(
+                f'tracked_shape_offset must be three finite values (m), got {t.tolist()}'
+            )
         return t
 
     @staticmethod
@@ -193,10 +202,14 @@ class FusedMode(ConstraintsMode):
             return None
         C = np.asarray(c, dtype=float)
         if C.size != 25 or not np.all(np.isfinite(C)):
-            raise ValueError(f'calibration_covariance must be 25 finite values (5×5), got {C.size}')
+            raise ValueError(
+                f'calibration_covariance must be 25 finite values (5×5), got {C.size}'
+            )
         C = C.reshape(5, 5)
-        if not np.allclose(C, C.T, rtol=1e-6, atol=1e-30) or np.linalg.eigvalsh(0.5 * (C + C.T)).min() < \
-                -1e-9 * np.abs(C).max():
+        if (
+            not np.allclose(C, C.T, rtol=1e-6, atol=1e-30)
+            or np.linalg.eigvalsh(0.5 * (C + C.T)).min() < -1e-9 * np.abs(C).max()
+        ):
             raise ValueError('calibration_covariance must be symmetric positive semi-definite')
         return C
 
@@ -207,7 +220,9 @@ class FusedMode(ConstraintsMode):
             return None
         D = np.asarray(d, dtype=float)
         if D.size != 3 * n or not np.all(np.isfinite(D)):
-            raise ValueError(f'constraint_offsets must be 3 finite values per fixture ({3 * n}), got {D.size}')
+            raise ValueError(
+                f'constraint_offsets must be 3 finite values per fixture ({3 * n}), got {D.size}'
+            )
         return D.reshape(n, 3)
 
     @classmethod
@@ -219,14 +234,20 @@ class FusedMode(ConstraintsMode):
         cls.fixture_offsets(settings, len(settings.values.get('contact_arc_lengths', [])))
 
     def waiting_for(self, inputs):
-        if self.config.contact_arc_lengths and inputs.constraints is None and inputs.tracked is None:
+        if (
+            self.config.contact_arc_lengths
+            and inputs.constraints is None
+            and inputs.tracked is None
+        ):
             return 'waiting for constraints or tracker/shape'
         return None
 
     def estimate(self, inputs, field, gradient):
         if inputs.constraints is not None and len(inputs.constraints) == 0:   # no fixture in place
             return self.free_estimator().estimate([], field=field, gradient=gradient)
-        return self.fused.estimate(self.measurements(field, gradient, inputs.constraints, inputs.tracked))
+        return self.fused.estimate(
+            self.measurements(field, gradient, inputs.constraints, inputs.tracked)
+        )
 
     def measurements(self, B, G, constraints, tracked) -> Measurements:
         """
@@ -238,15 +259,25 @@ class FusedMode(ConstraintsMode):
         nc = len(self.config.contact_arc_lengths)
         if constraints:
             contacts = [ContactMeasurement(p, self.constraint_sigma, h) for p, h in constraints]
-            if self.constraint_offsets is not None and len(contacts) == len(self.constraint_offsets):
-                for c, d in zip(contacts, self.constraint_offsets):     # where the fixtures are (calibrated)
+            if self.constraint_offsets is not None and len(contacts) == len(
+                self.constraint_offsets
+            ):
+                # where the fixtures are (calibrated)
+                for c, d in zip(contacts, self.constraint_offsets):
                     c.position = np.asarray(c.position, dtype=float) + d
         else:
             contacts = [ContactMeasurement(None, 0.0) for _ in range(nc)]
         if tracked is not None:
             tracked = tracked + self.shape_offset          # the calibrated registration
-        return Measurements(B, G, contacts, tracked, self.shape_sigma if tracked is not None else 0.0,
-                            parameter_covariance=self.parameter_covariance, **self.uncertainty)
+        return Measurements(
+            B,
+            G,
+            contacts,
+            tracked,
+            self.shape_sigma if tracked is not None else 0.0,
+            parameter_covariance=self.parameter_covariance,
+            **self.uncertainty,
+        )
 
 
 MODES: dict[str, type[EstimationMode]] = {}

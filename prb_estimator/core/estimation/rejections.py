@@ -34,8 +34,9 @@ class Reason(enum.Enum):
         return self.value[1]
 
 
+# the reason of a bad input, by input name
 BAD_INPUT = {'field': Reason.BAD_FIELD, 'field_gradient': Reason.BAD_GRADIENT,
-              'constraints': Reason.BAD_CONSTRAINTS, 'tracker/shape': Reason.BAD_TRACKED_SHAPE}   # by input
+             'constraints': Reason.BAD_CONSTRAINTS, 'tracker/shape': Reason.BAD_TRACKED_SHAPE}
 
 
 @dataclass(frozen=True)

@@ -59,7 +59,8 @@ class Counters:
     not_converged: int = 0
     rejected_inputs: int = 0          # every Rejection except NOT_CONVERGED
     by_reason: dict = field(default_factory=dict)
-    accepted: dict = field(default_factory=dict)   # input name → messages taken (gradient, constraints, shape)
+    # input name → messages taken (gradient, constraints, shape)
+    accepted: dict = field(default_factory=dict)
 
 
 class EstimatorSession:
@@ -79,14 +80,17 @@ class EstimatorSession:
         self.constraints = None           # ((position, held (3, 2)), …) in prb_base, or None
         self.tracked = None               # (n, 3) in prb_base
         self._constraints_raw = None      # (P, R, frame) as received, re-read on reconfiguration
-        self.received: dict[str, float | None] = dict.fromkeys(('field', 'field_gradient', 'constraints',
-                                                                'tracker/shape'))
+        self.received: dict[str, float | None] = dict.fromkeys(
+            ('field', 'field_gradient', 'constraints', 'tracker/shape')
+        )
         self.counters = Counters()
-        self.problem: Rejection | None = None     # the last rejection until an estimate or good constraints
-        self.standing: dict[str, Rejection] = {}  # per input: its rejection until a good one of it arrives
+        # the last rejection until an estimate or good constraints
+        self.problem: Rejection | None = None
+        # per input: its rejection until a good one of it arrives
+        self.standing: dict[str, Rejection] = {}
         self.last: SessionEstimate | None = None
 
-    # -- configuration --------------------------------------------------------------------------------
+    # -- configuration ----------------------------------------------------------------------------
     def _apply(self, settings: SessionSettings) -> None:
         self.settings = settings
         self.config, self.base = settings.config, settings.base
@@ -110,9 +114,14 @@ class EstimatorSession:
                     self.constraints = self._constraints_to_base(P, R, frame)
                 except (ValueError, FrameError) as exc:
                     self.constraints = None
-                    rej = self._record(Rejection(Reason.CONSTRAINTS_DO_NOT_FIT,
-                                                 f'constraints do not fit the new parameters: {exc}',
-                                                 'constraints', stamp))
+                    rej = self._record(
+                        Rejection(
+                            Reason.CONSTRAINTS_DO_NOT_FIT,
+                            f'constraints do not fit the new parameters: {exc}',
+                            'constraints',
+                            stamp,
+                        )
+                    )
                     self.standing['constraints'] = rej
                     out.append(rej)
         return out
@@ -126,7 +135,7 @@ class EstimatorSession:
             for k in self.received:
                 self.received[k] = None
 
-    # -- rejections -----------------------------------------------------------------------------------
+    # -- rejections -------------------------------------------------------------------------------
     def _record(self, rej: Rejection) -> Rejection:
         c = self.counters
         if rej.reason is Reason.NOT_CONVERGED:
@@ -141,8 +150,8 @@ class EstimatorSession:
         """
         Reject an input that cannot be used (also one the adapter could not decode).
 
-        For example a zero quaternion. Rejected constraints clear the previous ones (no estimate from
-        stale fixtures).
+        For example a zero quaternion. Rejected constraints clear the previous ones (no estimate
+        from stale fixtures).
         """
         if name == 'constraints':
             self.constraints = self._constraints_raw = None
@@ -154,8 +163,10 @@ class EstimatorSession:
         """Record that the estimate raised what the mode did not expect (the adapter caught it)."""
         return self._record(Rejection(Reason.SOLVER_ERROR, text, 'field', stamp_ns))
 
-    # -- inputs ---------------------------------------------------------------------------------------
-    def on_gradient(self, G, stamp_ns: int | None = None, received: float | None = None) -> Rejection | None:
+    # -- inputs -----------------------------------------------------------------------------------
+    def on_gradient(
+        self, G, stamp_ns: int | None = None, received: float | None = None
+    ) -> Rejection | None:
         """
         Take a gradient: nine values (or 3×3), row-major ∂B_i/∂x_j, T/m.
 
@@ -163,11 +174,15 @@ class EstimatorSession:
         """
         G = np.asarray(G, dtype=float)
         if G.size != 9 or not np.all(np.isfinite(G)):
-            return self.reject_input('field_gradient', 'needs nine finite values (row-major dB_i/dx_j)', stamp_ns)
+            return self.reject_input(
+                'field_gradient', 'needs nine finite values (row-major dB_i/dx_j)', stamp_ns
+            )
         with self._lock:
             self.gradient = G.reshape(3, 3).copy()
             self.received['field_gradient'] = received
-            self.counters.accepted['field_gradient'] = self.counters.accepted.get('field_gradient', 0) + 1
+            self.counters.accepted['field_gradient'] = (
+                self.counters.accepted.get('field_gradient', 0) + 1
+            )
             self.standing.pop('field_gradient', None)
         return None
 
@@ -178,13 +193,17 @@ class EstimatorSession:
             raise ValueError('constraints contain NaN or infinite values')
         arcs = self.config.contact_arc_lengths
         if len(P) and len(P) != len(arcs):
-            raise ValueError(f'constraints hold {len(P)} fixture(s) but contact_arc_lengths has {len(arcs)}')
+            raise ValueError(
+                f'constraints hold {len(P)} fixture(s) but contact_arc_lengths has {len(arcs)}'
+            )
         out = []
         for k, (p, r) in enumerate(zip(P, R)):
             pb, rb = self.base.point_to_base(p, frame), self.base.rotation_to_base(r, frame)
             if np.linalg.norm(pb) > arcs[k]:
-                raise ValueError(f'fixture {k + 1} at {np.round(pb, 5).tolist()} m is farther from the base than '
-                                 f'its arc length {arcs[k]} m: unreachable')
+                raise ValueError(
+                    f'fixture {k + 1} at {np.round(pb, 5).tolist()} m is farther from the base '
+                    f'than its arc length {arcs[k]} m: unreachable'
+                )
             out.append((pb, rb[:, 1:3].copy()))
         return tuple(out)
 
@@ -202,10 +221,16 @@ class EstimatorSession:
             except (ValueError, FrameError) as exc:
                 return self.reject_input('constraints', str(exc), stamp_ns)
             self.constraints = out
-            self._constraints_raw = (np.array(positions, dtype=float), np.array(rotations, dtype=float), frame,
-                                     stamp_ns)
+            self._constraints_raw = (
+                np.array(positions, dtype=float),
+                np.array(rotations, dtype=float),
+                frame,
+                stamp_ns,
+            )
             self.received['constraints'] = received
-            self.counters.accepted['constraints'] = self.counters.accepted.get('constraints', 0) + 1
+            self.counters.accepted['constraints'] = (
+                self.counters.accepted.get('constraints', 0) + 1
+            )
             if self.problem is not None and self.problem.input == 'constraints':
                 self.problem = None
             self.standing.pop('constraints', None)
@@ -224,19 +249,25 @@ class EstimatorSession:
         with self._lock:
             self.tracked = Pb
             self.received['tracker/shape'] = received
-            self.counters.accepted['tracker/shape'] = self.counters.accepted.get('tracker/shape', 0) + 1
+            self.counters.accepted['tracker/shape'] = (
+                self.counters.accepted.get('tracker/shape', 0) + 1
+            )
             self.standing.pop('tracker/shape', None)
         return None
 
-    # -- the estimate ---------------------------------------------------------------------------------
+    # -- the estimate -----------------------------------------------------------------------------
     def ready(self) -> tuple[bool, str]:
         why = self.mode.waiting_for(self._snapshot())
         return (why is None), (why or '')
 
     def _snapshot(self) -> Inputs:
-        return Inputs(self.gradient, self.constraints, self.tracked, self.received['tracker/shape'])
+        return Inputs(
+            self.gradient, self.constraints, self.tracked, self.received['tracker/shape']
+        )
 
-    def on_field(self, B, frame: str, stamp_ns: int, received: float | None = None) -> SessionEstimate | Rejection:
+    def on_field(
+        self, B, frame: str, stamp_ns: int, received: float | None = None
+    ) -> SessionEstimate | Rejection:
         """One estimate for one field (T), or the rejection saying why there is none."""
         self._apply_pending()
         self.counters.fields += 1
@@ -248,14 +279,22 @@ class EstimatorSession:
         with self._lock:
             inputs, mode, base = self._snapshot(), self.mode, self.base
         try:
-            Bb, Gb = base.vector_to_base(B, frame), self._gradient_in_base(inputs.gradient, frame, base)
+            Bb, Gb = base.vector_to_base(B, frame), self._gradient_in_base(
+                inputs.gradient, frame, base
+            )
         except FrameError as exc:
             return self.reject_input('field', str(exc), stamp_ns)
         if mode.uses_tracked_shape and inputs.tracked is not None and received is not None and \
                 age(received, inputs.tracked_rx) > self.settings.tracked_shape_timeout:
             if mode.needs_fresh_shape:
-                return self._record(Rejection(Reason.STALE_TRACKED_SHAPE,
-                                              'tracker/shape is stale: no estimate for this field', 'field', stamp_ns))
+                return self._record(
+                    Rejection(
+                        Reason.STALE_TRACKED_SHAPE,
+                        'tracker/shape is stale: no estimate for this field',
+                        'field',
+                        stamp_ns,
+                    )
+                )
             with self._lock:                  # stale: estimate without it until a new one arrives
                 if self.tracked is inputs.tracked:
                     self.tracked = None
@@ -263,16 +302,31 @@ class EstimatorSession:
         why = mode.waiting_for(inputs)
         if why is not None:
             causes = '; '.join(r.text for r in list(self.standing.values()) if r.input != 'field')
-            return self._record(Rejection(Reason.WAITING, f'field not used: {why}' + (f' ({causes})' if causes else ''),
-                                          'field', stamp_ns))
+            return self._record(
+                Rejection(
+                    Reason.WAITING,
+                    f'field not used: {why}' + (f' ({causes})' if causes else ''),
+                    'field',
+                    stamp_ns,
+                )
+            )
         try:
             est = mode.estimate(inputs, Bb, Gb)
         except (ValueError, np.linalg.LinAlgError) as exc:
-            return self._record(Rejection(Reason.SOLVER_ERROR, f'field not used: {exc}', 'field', stamp_ns))
+            return self._record(
+                Rejection(Reason.SOLVER_ERROR, f'field not used: {exc}', 'field', stamp_ns)
+            )
         if not est.converged:
-            return self._record(Rejection(Reason.NOT_CONVERGED, f'solver did not converge (residual '
-                                          f'{est.residual:.2e}): nothing published for this field', 'field',
-                                          stamp_ns, est))
+            return self._record(
+                Rejection(
+                    Reason.NOT_CONVERGED,
+                    f'solver did not converge (residual '
+                    f'{est.residual:.2e}): nothing published for this field',
+                    'field',
+                    stamp_ns,
+                    est,
+                )
+            )
         self.counters.estimates += 1
         self.problem = None
         self.last = SessionEstimate(est, stamp_ns, mode.contact_points(est), mode.name)
@@ -296,12 +350,14 @@ class EstimatorSession:
         """
         Prepare the next estimate between fields, as far as it needs no input.
 
-        That is the solver's start (EstimationMode.prepare_next). A node calls it once an estimate is
-        published.
+        That is the solver's start (EstimationMode.prepare_next). A node calls it once an estimate
+        is published.
         """
         self.mode.prepare_next()
 
     def ages(self, now: float) -> dict:
         """Age (s) of every input on the receipt clock (inf: never received)."""
-        keys = ['field', 'field_gradient', 'constraints'] + (['tracker/shape'] if self.mode.uses_tracked_shape else [])
+        keys = ['field', 'field_gradient', 'constraints'] + (
+            ['tracker/shape'] if self.mode.uses_tracked_shape else []
+        )
         return {k: age(now, self.received[k]) for k in keys}

@@ -18,7 +18,8 @@ class SessionSettings:
     options: SolverOptions | None = None
     mode: str = 'constraints'
     tracked_shape_timeout: float = 0.5       # s (receipt time)
-    values: dict = field(default_factory=dict, compare=False)   # the parameter values they came from
+    # the parameter values they came from
+    values: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -33,6 +34,8 @@ def settings_from_values(values: dict) -> SessionSettings:
     ValueError with the reason if they make no valid model.
     """
     base = BasePose.from_pose7(values['base_pose'])
-    opts = SolverOptions(tol=float(values['solver_tolerance']), max_iter=int(values['solver_max_iterations']))
+    opts = SolverOptions(
+        tol=float(values['solver_tolerance']), max_iter=int(values['solver_max_iterations'])
+    )
     return SessionSettings(config_from_values(values, base), base, opts, str(values['mode']),
                            float(values.get('tracked_shape_timeout', 0.5)), dict(values))

@@ -43,7 +43,8 @@ class TrackedShapeForceEstimator:
         self.chain = self.base.chain
         self.options = options or SolverOptions()
         self.damping, self.max_iter, self.tol = damping, max_iter, tol
-        self.arc = np.concatenate([[0.0], np.cumsum(self.chain.link_len)])   # arc length of every joint point
+        # arc length of every joint point
+        self.arc = np.concatenate([[0.0], np.cumsum(self.chain.link_len)])
         self.lam = np.zeros(2 * len(config.contact_arc_lengths))
         self.theta = np.zeros(self.chain.n_dof)
 
@@ -52,15 +53,22 @@ class TrackedShapeForceEstimator:
         F = np.zeros((m, 3))
         for k in range(len(cfg.contact_arc_lengths)):
             F[k] = HELD_YZ @ lam[2 * k:2 * k + 2]
-        mag = MagneticTip(np.asarray(field, float), np.asarray(gradient, float), cfg.dipole_moment, cfg.magnet_mass,
-                          np.asarray(cfg.gravity, float), cfg.dipole_direction)
+        mag = MagneticTip(
+            np.asarray(field, float),
+            np.asarray(gradient, float),
+            cfg.dipole_moment,
+            cfg.magnet_mass,
+            np.asarray(cfg.gravity, float),
+            cfg.dipole_direction,
+        )
         return Loads(forces=F, moments=np.zeros((m, 3)), magnet=mag)
 
     def estimate(self, measured_points, field, gradient=None) -> Estimate:
         t0 = time.perf_counter()
         gradient = np.zeros((3, 3)) if gradient is None else gradient
         ch, nc = self.chain, len(self.config.contact_arc_lengths)
-        target = sample_at_arc_lengths(measured_points, self.arc)[1:]         # joints past the base
+        # joints past the base
+        target = sample_at_arc_lengths(measured_points, self.arc)[1:]
         lam, theta = self.lam.copy(), self.theta.copy()
         cost_prev, converged, it = np.inf, False, 0
         mu = self.damping
@@ -76,11 +84,14 @@ class TrackedShapeForceEstimator:
             # implicit function theorem: dΘ/dλ, then the joint points' ∂r_p/∂Θ
             sens = EquilibriumSensitivity(ch, loads, theta)
             dth_dl = sens.wrt_point_forces(range(nc), [HELD_YZ] * nc, singular='lstsq')[0]
-            Jp = np.einsum('pki,il->pkl', sens.point_jacobian()[0, 1:], dth_dl).reshape(-1, 2 * nc)  # ∂(joint points)/∂λ
+            # ∂(joint points)/∂λ
+            Jp = np.einsum('pki,il->pkl', sens.point_jacobian()[0, 1:], dth_dl).reshape(-1, 2 * nc)
             H = Jp.T @ Jp
             step = -np.linalg.solve(H + mu * np.trace(H) / len(H) * np.eye(len(H)), Jp.T @ e)
             lam = lam + step
-            if abs(cost_prev - cost) <= self.tol * max(cost, 1e-30) or np.linalg.norm(step) < 1e-9 * (1 + np.linalg.norm(lam)):
+            if abs(cost_prev - cost) <= self.tol * max(cost, 1e-30) or np.linalg.norm(
+                step
+            ) < 1e-9 * (1 + np.linalg.norm(lam)):
                 converged = True
                 break
             cost_prev = cost
@@ -92,8 +103,19 @@ class TrackedShapeForceEstimator:
         joints = kin.joints[0]
         P, R = shape_poses(joints, self.config.shape_points, ch.base_rotation)
         rms = float(np.sqrt(np.mean(np.sum((joints[1:] - target) ** 2, axis=1))))
-        return Estimate(contact_forces=np.array([HELD_YZ @ lam[2 * k:2 * k + 2] for k in range(nc)]),
-                        tip_position=kin.tip[0], tip_rotation=kin.tip_frame[0], joint_positions=joints, shape_points=P,
-                        shape_frames=R, tip_force=sol.tip_force[0], tip_moment=sol.tip_moment[0], converged=converged,
-                        residual=rms, iterations=it, solve_time=time.perf_counter() - t0,
-                        message=f'shape fit rms {rms * 1e3:.3f} mm', theta=sol.theta[0])
+        return Estimate(
+            contact_forces=np.array([HELD_YZ @ lam[2 * k:2 * k + 2] for k in range(nc)]),
+            tip_position=kin.tip[0],
+            tip_rotation=kin.tip_frame[0],
+            joint_positions=joints,
+            shape_points=P,
+            shape_frames=R,
+            tip_force=sol.tip_force[0],
+            tip_moment=sol.tip_moment[0],
+            converged=converged,
+            residual=rms,
+            iterations=it,
+            solve_time=time.perf_counter() - t0,
+            message=f'shape fit rms {rms * 1e3:.3f} mm',
+            theta=sol.theta[0],
+        )

@@ -8,6 +8,19 @@ from .fit import FitResult, TipFitProblem, error_stats, fit, format_stats, solve
 from .models import General, Symmetric4, SymmetricN, make_model, uniform_params
 from .output import fit_params_yaml, prb_object
 
-__all__ = ['FitResult', 'TipFitProblem', 'error_stats', 'fit', 'format_stats', 'solve_timing', 'tip_errors',
-           'General', 'Symmetric4', 'SymmetricN', 'make_model', 'uniform_params', 'fit_params_yaml',
-           'prb_object']
+__all__ = [
+    'FitResult',
+    'TipFitProblem',
+    'error_stats',
+    'fit',
+    'format_stats',
+    'solve_timing',
+    'tip_errors',
+    'General',
+    'Symmetric4',
+    'SymmetricN',
+    'make_model',
+    'uniform_params',
+    'fit_params_yaml',
+    'prb_object',
+]

@@ -37,21 +37,37 @@ def error_stats(err: np.ndarray) -> dict:
     e = e[np.isfinite(e)]
     if e.size == 0:
         return {k: float('nan') for k in ('mean', 'median', 'max', 'p90', 'p99', 'std')} | {'n': 0}
-    return {'mean': float(e.mean()), 'median': float(np.median(e)), 'max': float(e.max()),
-            'p90': float(np.percentile(e, 90)), 'p99': float(np.percentile(e, 99)), 'std': float(e.std()),
-            'n': int(e.size)}
+    return {
+        'mean': float(e.mean()),
+        'median': float(np.median(e)),
+        'max': float(e.max()),
+        'p90': float(np.percentile(e, 90)),
+        'p99': float(np.percentile(e, 99)),
+        'std': float(e.std()),
+        'n': int(e.size),
+    }
 
 
 def format_stats(stats: dict, unit: float = 1e3, label: str = 'mm') -> str:
-    return (f"mean {stats['mean'] * unit:.4f} {label}, median {stats['median'] * unit:.4f}, "
-            f"p90 {stats['p90'] * unit:.4f}, p99 {stats['p99'] * unit:.4f}, max {stats['max'] * unit:.4f} "
-            f"(N = {stats['n']})")
+    return (
+        f"mean {stats['mean'] * unit:.4f} {label}, median {stats['median'] * unit:.4f}, "
+        f"p90 {stats['p90'] * unit:.4f}, p99 {stats['p99'] * unit:.4f}, "
+        f"max {stats['max'] * unit:.4f} "
+        f"(N = {stats['n']})"
+    )
 
 
 def _check_data(loads, tips):
     loads, tips = np.asarray(loads, dtype=float), np.asarray(tips, dtype=float)
-    if loads.ndim != 2 or loads.shape[1] != 6 or tips.shape != (loads.shape[0], 3) or loads.shape[0] == 0:
-        raise ValueError(f'need loads (N, 6) and tips (N, 3) with N > 0, got {loads.shape} and {tips.shape}')
+    if (
+        loads.ndim != 2
+        or loads.shape[1] != 6
+        or tips.shape != (loads.shape[0], 3)
+        or loads.shape[0] == 0
+    ):
+        raise ValueError(
+            f'need loads (N, 6) and tips (N, 3) with N > 0, got {loads.shape} and {tips.shape}'
+        )
     if not (np.all(np.isfinite(loads)) and np.all(np.isfinite(tips))):
         raise ValueError('loads and tips must be finite')
     return loads, tips
@@ -61,7 +77,9 @@ def tip_errors(params: PRBParams, rod: RodSpec, loads, tips, options: SolverOpti
     """Tip errors ||Y_k − Y_k^PRB|| (N,) of `params` on a data set, and the converged mask."""
     loads, tips = _check_data(loads, tips)
     chain = Chain(params, [rod.length], rod.EI)
-    sol = solve(chain, Loads(forces=loads[:, None, :3], moments=loads[:, None, 3:]), options=options)
+    sol = solve(
+        chain, Loads(forces=loads[:, None, :3], moments=loads[:, None, 3:]), options=options
+    )
     err = np.linalg.norm(sol.kin.tip - tips, axis=1)
     return np.where(sol.converged, err, np.nan), sol.converged
 
@@ -95,7 +113,9 @@ class TipFitProblem:
     Warm-started batched solves and the analytic Jacobian de/dp (e = Y^PRB − Y, (N, 3)).
     """
 
-    def __init__(self, model: Model, rod: RodSpec, loads, tips, options: SolverOptions | None = None):
+    def __init__(
+        self, model: Model, rod: RodSpec, loads, tips, options: SolverOptions | None = None
+    ):
         self.model, self.rod = model, rod
         self.loads_arr, self.tips = _check_data(loads, tips)
         self.N = self.loads_arr.shape[0]
@@ -168,7 +188,10 @@ class FitResult:
         n = len(self.errors)
         why = []
         if self.converged_cases < n:
-            why.append(f'{n - self.converged_cases} of {n} case(s) do not converge with the fitted parameters')
+            why.append(
+                f'{n - self.converged_cases} of {n} case(s) do not converge with the fitted '
+                'parameters'
+            )
         if not np.isfinite(self.errors).any():
             why.append('no case converges with the fitted parameters')
         elif self.start_errors is not None:
@@ -245,14 +268,30 @@ def _stage_mean_error(prob: TipFitProblem, p0, mon, label, maxiter, ftol=1e-10):
         return d.mean() / L, g * p / L
 
     u0 = np.log(np.clip(p0, lo, hi))
-    r = minimize(fg, u0, jac=True, method='L-BFGS-B', bounds=list(zip(np.log(lo), np.log(hi))),
-                 options={'maxiter': maxiter, 'maxfun': maxiter, 'ftol': ftol, 'gtol': 1e-9, 'maxls': 30})
+    r = minimize(
+        fg,
+        u0,
+        jac=True,
+        method='L-BFGS-B',
+        bounds=list(zip(np.log(lo), np.log(hi))),
+        options={'maxiter': maxiter, 'maxfun': maxiter, 'ftol': ftol, 'gtol': 1e-9, 'maxls': 30},
+    )
     return np.clip(np.exp(r.x), lo, hi), r
 
 
-def fit(loads, tips, rod: RodSpec, model: Model | str = 'symmetric', n_links: int = 4,
-        start: PRBParams | None = None, coarse: int = 1500, progress: bool = True,
-        max_evaluations: int = 200, options: SolverOptions | None = None, stream=None) -> FitResult:
+def fit(
+    loads,
+    tips,
+    rod: RodSpec,
+    model: Model | str = 'symmetric',
+    n_links: int = 4,
+    start: PRBParams | None = None,
+    coarse: int = 1500,
+    progress: bool = True,
+    max_evaluations: int = 200,
+    options: SolverOptions | None = None,
+    stream=None,
+) -> FitResult:
     """
     Fit a model's parameters to tip-load data; return the parameters and tip-error statistics.
 
@@ -286,11 +325,30 @@ def fit(loads, tips, rod: RodSpec, model: Model | str = 'symmetric', n_links: in
     err = np.where(conv, np.linalg.norm(e, axis=1), np.nan)
     mon('final', np.nanmean(err), force=True)
     params = model.params(p)
-    msg = '' if conv.all() else f'{int((~conv).sum())} case(s) did not converge with the final parameters'
+    msg = (
+        ''
+        if conv.all()
+        else f'{int((~conv).sum())} case(s) did not converge with the final parameters'
+    )
     lo, hi = model.bounds()
-    at = [nm for nm, v, a, b in zip(model.names(), p, lo, hi) if v <= a * (1 + 1e-6) or v >= b * (1 - 1e-6)]
-    return FitResult(model=model.name, params=params, p=p, names=model.names(), stats=error_stats(err),
-                     start_stats=error_stats(start_err), errors=err, wall_time=time.perf_counter() - t0,
-                     n_evaluations=n_eval + full.n_solves, converged_cases=int(conv.sum()),
-                     history=mon.history, message=msg or str(res.message), at_bounds=at,
-                     start_errors=start_err)
+    at = [
+        nm
+        for nm, v, a, b in zip(model.names(), p, lo, hi)
+        if v <= a * (1 + 1e-6) or v >= b * (1 - 1e-6)
+    ]
+    return FitResult(
+        model=model.name,
+        params=params,
+        p=p,
+        names=model.names(),
+        stats=error_stats(err),
+        start_stats=error_stats(start_err),
+        errors=err,
+        wall_time=time.perf_counter() - t0,
+        n_evaluations=n_eval + full.n_solves,
+        converged_cases=int(conv.sum()),
+        history=mon.history,
+        message=msg or str(res.message),
+        at_bounds=at,
+        start_errors=start_err,
+    )

@@ -68,7 +68,7 @@ class Model:
         raise NotImplementedError
 
     def from_params(self, params: PRBParams) -> np.ndarray:
-        """Return the free vector that best represents `params` (exact for a model of this kind)."""
+        """Return the free vector that best represents `params` (exact for this model's kind)."""
         raise NotImplementedError
 
     @property
@@ -115,8 +115,15 @@ class Symmetric4(Model):
         if params.n_links != 4:
             raise ValueError('the symmetric five-parameter model has four links')
         g = params.gamma
-        return self.clip([0.5 * (g[0] + g[3]), 0.5 * (params.k_eta[0] + params.k_eta[2]), params.k_eta[1],
-                          0.5 * (params.k_theta[0] + params.k_theta[2]), params.k_theta[1]])
+        return self.clip(
+            [
+                0.5 * (g[0] + g[3]),
+                0.5 * (params.k_eta[0] + params.k_eta[2]),
+                params.k_eta[1],
+                0.5 * (params.k_theta[0] + params.k_theta[2]),
+                params.k_theta[1],
+            ]
+        )
 
     def default_start(self):
         return TABLE1
@@ -157,7 +164,9 @@ class General(Model):
 
     def from_params(self, params):
         if params.n_links != self.n_links:
-            raise ValueError(f'start parameters have {params.n_links} links, the model {self.n_links}')
+            raise ValueError(
+                f'start parameters have {params.n_links} links, the model {self.n_links}'
+            )
         g = np.asarray(params.gamma)
         return self.clip(np.concatenate([g[:-1] / g[-1], params.k_eta, params.k_theta]))
 
@@ -206,7 +215,9 @@ class SymmetricN(Model):
 
     def from_params(self, params):
         if params.n_links != self.n_links:
-            raise ValueError(f'start parameters have {params.n_links} links, the model {self.n_links}')
+            raise ValueError(
+                f'start parameters have {params.n_links} links, the model {self.n_links}'
+            )
         g = np.asarray(params.gamma)
         # least-squares projection onto the symmetric family (exact when params are symmetric)
         gh = np.linalg.lstsq(self.Mg, g, rcond=None)[0]

@@ -42,10 +42,16 @@ def prb_object(params: PRBParams, symmetric_names: bool | None = None) -> dict:
     sym = _is_symmetric4(params) if symmetric_names is None else symmetric_names
     if sym:
         return dict(zip(SYMMETRIC_NAMES, (float(v) for v in params.symmetric_vector())))
-    return {'gamma': list(params.gamma), 'k_eta': list(params.k_eta), 'k_theta': list(params.k_theta)}
+    return {
+        'gamma': list(params.gamma),
+        'k_eta': list(params.k_eta),
+        'k_theta': list(params.k_theta),
+    }
 
 
-def fit_params_yaml(params: PRBParams, rod: RodSpec, comments=(), symmetric_names: bool | None = None) -> str:
+def fit_params_yaml(
+    params: PRBParams, rod: RodSpec, comments=(), symmetric_names: bool | None = None
+) -> str:
     """
     Return the ROS params-file text.
 
@@ -55,7 +61,9 @@ def fit_params_yaml(params: PRBParams, rod: RodSpec, comments=(), symmetric_name
     """
     prb = prb_object(params, symmetric_names)
     lines = [f'# {c}' for c in comments]
-    lines.append(f'# written by `prb fit` on {_dt.datetime.now().isoformat(timespec="seconds")}; SI units')
+    lines.append(
+        f'# written by `prb fit` on {_dt.datetime.now().isoformat(timespec="seconds")}; SI units'
+    )
     lines += ['/**:', '  ros__parameters:']
     lines.append("    prb_set: ''                # use the prb.* values below (estimator_node)")
     lines.append('    prb:')
@@ -64,6 +72,9 @@ def fit_params_yaml(params: PRBParams, rod: RodSpec, comments=(), symmetric_name
             lines.append(f'      {k}: [{", ".join(_f(x) for x in v)}]')
         else:
             lines.append(f'      {k}: {_f(v)}')
-    lines += [f'    length: {_f(rod.length)}   # m', f'    youngs_modulus: {_f(rod.youngs_modulus)}   # Pa',
-              f'    second_moment: {_f(rod.second_moment)}   # m^4']
+    lines += [
+        f'    length: {_f(rod.length)}   # m',
+        f'    youngs_modulus: {_f(rod.youngs_modulus)}   # Pa',
+        f'    second_moment: {_f(rod.second_moment)}   # m^4',
+    ]
     return '\n'.join(lines) + '\n'

@@ -70,11 +70,23 @@ def solve_rods(rod: Rod, scenarios, dense: int = 221, steps: int = 96):
     for arcs, idx in groups.items():
         P = len(arcs)
         F = np.array([np.asarray(scenarios[i].forces, dtype=float).reshape(P, 3) for i in idx])
-        M = np.array([np.zeros((P, 3)) if scenarios[i].moments is None
-                      else np.asarray(scenarios[i].moments, dtype=float).reshape(P, 3) for i in idx])
-        r = rod_solve(rod, np.array([scenarios[i].tip_force for i in idx], dtype=float),
-                      np.array([scenarios[i].tip_moment for i in idx], dtype=float),
-                      point_loads=[PointLoad(s, F[:, k], M[:, k]) for k, s in enumerate(arcs)], steps=steps)
+        M = np.array(
+            [
+                (
+                    np.zeros((P, 3))
+                    if scenarios[i].moments is None
+                    else np.asarray(scenarios[i].moments, dtype=float).reshape(P, 3)
+                )
+                for i in idx
+            ]
+        )
+        r = rod_solve(
+            rod,
+            np.array([scenarios[i].tip_force for i in idx], dtype=float),
+            np.array([scenarios[i].tip_moment for i in idx], dtype=float),
+            point_loads=[PointLoad(s, F[:, k], M[:, k]) for k, s in enumerate(arcs)],
+            steps=steps,
+        )
         if not r.converged.all():
             bad = [scenarios[idx[j]].name for j in np.flatnonzero(~r.converged)]
             raise RuntimeError(f'the reference rod did not converge for scenario(s) {bad}')
@@ -100,7 +112,11 @@ def multi_load_validation(params: PRBParams, rod: Rod, scenarios, dense: int = 2
     for sc, (rod_shape, rod_pts) in zip(scenarios, rod_results):
         arcs = np.asarray(sc.arc_lengths, dtype=float)
         Fp = np.asarray(sc.forces, dtype=float).reshape(len(arcs), 3)
-        Mp = np.zeros_like(Fp) if sc.moments is None else np.asarray(sc.moments, dtype=float).reshape(len(arcs), 3)
+        Mp = (
+            np.zeros_like(Fp)
+            if sc.moments is None
+            else np.asarray(sc.moments, dtype=float).reshape(len(arcs), 3)
+        )
         tf, tm = np.asarray(sc.tip_force, dtype=float), np.asarray(sc.tip_moment, dtype=float)
         # 1. forward multi-segment PRB under the same loads (Eq. 15)
         seg = np.diff(np.concatenate([[0.0], arcs, [rod.length]]))
@@ -112,19 +128,41 @@ def multi_load_validation(params: PRBParams, rod: Rod, scenarios, dense: int = 2
         em, es, ex = _shape_errors(rod_shape, joints)
         # 2. loads from the fixture positions (Sec. 4.3); the tip load is known
         if np.any(np.abs(Mp) > 0):
-            raise ValueError(f'scenario {sc.name}: fixtures exert no moment; point moments cannot be recovered')
-        cfg = ManipulatorConfig(rod=spec, params=params, contact_arc_lengths=tuple(float(s) for s in arcs))
-        est = FixtureForceEstimator(cfg).estimate(contacts=list(rod_pts[:-1]), tip_force=tf, tip_moment=tm, warm=False)
+            raise ValueError(
+                f'scenario {sc.name}: fixtures exert no moment; point moments cannot be recovered'
+            )
+        cfg = ManipulatorConfig(
+            rod=spec, params=params, contact_arc_lengths=tuple(float(s) for s in arcs)
+        )
+        est = FixtureForceEstimator(cfg).estimate(
+            contacts=list(rod_pts[:-1]), tip_force=tf, tip_moment=tm, warm=False
+        )
         react = est.contact_forces
         rerr = react - Fp
         pct = 100.0 * np.linalg.norm(rerr, axis=1) / np.maximum(np.linalg.norm(Fp, axis=1), 1e-300)
         fm, _, _ = _shape_errors(rod_shape, est.joint_positions)
-        out.append(MultiLoadCase(
-            name=sc.name, arc_lengths=arcs, applied_forces=Fp, tip_force=tf, tip_moment=tm, rod_shape=rod_shape,
-            rod_load_points=rod_pts, prb_joints=joints, prb_load_points=sol.kin.load_points[0],
-            shape_error_mean=em, shape_error_sum=es, shape_error_max=ex, fixture_joints=est.joint_positions,
-            reactions=react, reaction_error=rerr, reaction_error_percent=pct, fixture_shape_error_mean=fm,
-            converged=bool(sol.converged[0] and est.converged)))
+        out.append(
+            MultiLoadCase(
+                name=sc.name,
+                arc_lengths=arcs,
+                applied_forces=Fp,
+                tip_force=tf,
+                tip_moment=tm,
+                rod_shape=rod_shape,
+                rod_load_points=rod_pts,
+                prb_joints=joints,
+                prb_load_points=sol.kin.load_points[0],
+                shape_error_mean=em,
+                shape_error_sum=es,
+                shape_error_max=ex,
+                fixture_joints=est.joint_positions,
+                reactions=react,
+                reaction_error=rerr,
+                reaction_error_percent=pct,
+                fixture_shape_error_mean=fm,
+                converged=bool(sol.converged[0] and est.converged),
+            )
+        )
     return out
 
 
@@ -140,11 +178,17 @@ def multi_load_table(cases, label: str = '') -> str:
             a, p = c.applied_forces[k] * mN, c.reactions[k] * mN
             parts.append(f'F{k + 1} ({a[1]:.2f},{a[2]:.2f})→({p[1]:.2f},{p[2]:.2f}) '
                          f'{c.reaction_error_percent[k]:.1f} %')
-        lines.append(f'{c.name:<8} {c.shape_error_mean * mm:8.3f}mm {c.shape_error_sum * mm:8.2f} '
-                     f'{c.shape_error_max * mm:7.3f}  {c.fixture_shape_error_mean * mm:9.3f}mm  ' + '; '.join(parts)
-                     + ('' if c.converged else '  NOT CONVERGED'))
+        lines.append(
+            f'{c.name:<8} {c.shape_error_mean * mm:8.3f}mm {c.shape_error_sum * mm:8.2f} '
+            f'{c.shape_error_max * mm:7.3f}  {c.fixture_shape_error_mean * mm:9.3f}mm  '
+            + '; '.join(parts)
+            + ('' if c.converged else '  NOT CONVERGED')
+        )
     se = np.mean([c.shape_error_mean for c in cases]) * mm
     pe = np.concatenate([c.reaction_error_percent for c in cases])
-    lines.append(f'mean over scenarios: shape {se:.3f} mm (paper, PRB vs FEA: 0.36 mm); reaction-force error '
-                 f'{pe.mean():.2f} % mean, {pe.max():.2f} % max')
+    lines.append(
+        f'mean over scenarios: shape {se:.3f} mm (paper, PRB vs FEA: 0.36 mm); '
+        'reaction-force error '
+        f'{pe.mean():.2f} % mean, {pe.max():.2f} % max'
+    )
     return '\n'.join(lines)

@@ -17,6 +17,7 @@ CONTACT_ARC_LENGTHS = (0.030, 0.060)  # m from the base, one per fixture
 DIPOLE_MOMENT = 0.176                # A m^2
 MAGNET_MASS = 1.52e-3                # kg (4 x 0.38 g)
 MAGNET_LENGTH = 0.008                # m (4 rings x 2 mm, a rigid body over the end of the tube)
-TUBE_LINEAR_DENSITY = 2.03e-3        # kg/m (PEBAX 1010 kg/m^3, OD 2 mm, ID 1.2 mm: a lab weighs its tube)
+# kg/m (PEBAX 1010 kg/m^3, OD 2 mm, ID 1.2 mm: a lab weighs its tube)
+TUBE_LINEAR_DENSITY = 2.03e-3
 TUBE_RADIUS = 0.001                  # m (OD 2 mm)
 GRAVITY = (0.0, 0.0, -9.81)          # m/s^2, world

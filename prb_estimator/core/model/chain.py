@@ -57,7 +57,8 @@ class Chain:
         nl = params.n_links
         self.n_joints_per_seg = nl - 1
         self.n_dof = 2 * self.n_seg * (nl - 1)
-        self.link_lengths = (np.asarray(params.gamma)[None, :] * L[:, None])  # (n_seg, n_links), Eq. 16
+        # (n_seg, n_links), Eq. 16
+        self.link_lengths = (np.asarray(params.gamma)[None, :] * L[:, None])
         k = np.empty((self.n_seg, nl - 1, 2))
         k[:, :, 0] = np.asarray(params.k_eta)[None, :] * (EI / L[:, None])    # Eq. 17
         k[:, :, 1] = np.asarray(params.k_theta)[None, :] * (EI / L[:, None])  # Eq. 18
@@ -66,7 +67,9 @@ class Chain:
         seg_of_dof = np.repeat(np.arange(self.n_seg), 2 * (nl - 1))
         self.distal = (seg_of_dof[:, None] <= np.arange(self.n_seg)[None, :]).astype(float)
         self.base_position = np.asarray(base_position, dtype=float)
-        self.base_rotation = np.eye(3) if base_rotation is None else np.asarray(base_rotation, dtype=float)
+        self.base_rotation = (
+            np.eye(3) if base_rotation is None else np.asarray(base_rotation, dtype=float)
+        )
         self.total_length = float(L.sum())
         self.tril = np.tril(np.ones((self.n_dof, self.n_dof)), -1)
         self.triu = 1.0 - self.tril
@@ -85,9 +88,12 @@ class Chain:
         self.link_len = self.link_lengths.reshape(-1)                      # (NL,)
         self.joint_of_link = np.array([-1 if i == 0 else k * (nl - 1) + i - 1
                                        for k in range(self.n_seg) for i in range(nl)])
-        self.link_before_joint = np.flatnonzero(self.joint_of_link >= 0) - 1  # link proximal to joint j
-        self.point_of_joint = self.link_before_joint + 1                    # joint j sits at r_(link start)
-        self.load_point_index = np.arange(1, self.n_seg + 1) * nl           # segment ends in `joints`
+        # link proximal to joint j
+        self.link_before_joint = np.flatnonzero(self.joint_of_link >= 0) - 1
+        # joint j sits at r_(link start)
+        self.point_of_joint = self.link_before_joint + 1
+        # segment ends in `joints`
+        self.load_point_index = np.arange(1, self.n_seg + 1) * nl
 
     def forward_kinematics(self, theta: np.ndarray) -> Kinematics:
         """Return joint points and axes for Θ (B, n_dof) (Eqs. 1–2, R = R_y(η) R_z(θ) a joint)."""
@@ -97,7 +103,9 @@ class Chain:
         ce, se, ct, st = c[:, 0::2], s[:, 0::2], c[:, 1::2], s[:, 1::2]    # (B, n_joints)
         z = np.zeros_like(ce)
         # joint rotation R_y(η) R_z(θ) (Eq. 1, row 2 corrected to (s_θ, c_θ, 0))
-        G = np.stack([ce * ct, -ce * st, se, st, ct, z, -se * ct, se * st, ce], -1).reshape(B, -1, 3, 3)
+        G = np.stack([ce * ct, -ce * st, se, st, ct, z, -se * ct, se * st, ce], -1).reshape(
+            B, -1, 3, 3
+        )
         frames = np.empty((B, self.link_len.size, 3, 3))
         R = np.broadcast_to(self.base_rotation, (B, 3, 3))
         for li, j in enumerate(self.joint_of_link):
@@ -105,23 +113,32 @@ class Chain:
                 R = R @ G[:, j]
             frames[:, li] = R
         before = frames[:, self.link_before_joint]                           # (B, nj, 3, 3)
-        a_eta = before[..., :, 1]                                            # ω_η = current y (Eq. 5)
-        a_theta = before[..., :, 0] * se[..., None] + before[..., :, 2] * ce[..., None]  # z after η (Eq. 6)
+        # ω_η = current y (Eq. 5)
+        a_eta = before[..., :, 1]
+        # z after η (Eq. 6)
+        a_theta = before[..., :, 0] * se[..., None] + before[..., :, 2] * ce[..., None]
         axes = np.stack([a_eta, a_theta], 2).reshape(B, -1, 3)
         pts = np.empty((B, self.link_len.size + 1, 3))
         pts[:, 0] = self.base_position
-        np.cumsum(frames[..., :, 0] * self.link_len[:, None], axis=1, out=pts[:, 1:])  # walk each link
+        # walk each link
+        np.cumsum(frames[..., :, 0] * self.link_len[:, None], axis=1, out=pts[:, 1:])
         pts[:, 1:] += self.base_position
         origins = np.repeat(pts[:, self.point_of_joint], 2, axis=1)
-        return Kinematics(joints=pts, axes=axes, origins=origins, load_points=pts[:, self.load_point_index],
-                          load_frames=frames[:, self.load_point_index - 1], link_frames=frames)
+        return Kinematics(
+            joints=pts,
+            axes=axes,
+            origins=origins,
+            load_points=pts[:, self.load_point_index],
+            load_frames=frames[:, self.load_point_index - 1],
+            link_frames=frames,
+        )
 
     def forward_kinematics_floats(self, theta):
         """
         Return the forward kinematics of one configuration in plain floats.
 
-        The live estimator's hot path, where numpy's per-call overhead dominates: joint points, axes,
-        axis points and link frames (x, y, z columns) as Python lists.
+        The live estimator's hot path, where numpy's per-call overhead dominates: joint points,
+        axes, axis points and link frames (x, y, z columns) as Python lists.
         """
         cs = [(math.cos(v), math.sin(v)) for v in theta]
         x, y, z = self._base_cols
@@ -144,13 +161,22 @@ class Chain:
         return pts, axes, origins, frames
 
     def kinematics_from_floats(self, pts, axes, origins, frames) -> Kinematics:
-        flat = itertools.chain.from_iterable                                  # fromiter: no nested-list probing
-        F = np.fromiter(flat(flat(frames)), float, 9 * len(frames)).reshape(1, -1, 3, 3).transpose(0, 1, 3, 2)
+        # fromiter: no nested-list probing
+        flat = itertools.chain.from_iterable
+        F = (
+            np.fromiter(flat(flat(frames)), float, 9 * len(frames))
+            .reshape(1, -1, 3, 3)
+            .transpose(0, 1, 3, 2)
+        )
         P = np.fromiter(flat(pts), float, 3 * len(pts)).reshape(1, -1, 3)    # (F: columns x, y, z)
-        return Kinematics(joints=P, axes=np.fromiter(flat(axes), float, 3 * len(axes)).reshape(1, -1, 3),
-                          origins=np.fromiter(flat(origins), float, 3 * len(origins)).reshape(1, -1, 3),
-                          load_points=P[:, self.load_point_index], load_frames=F[:, self.load_point_index - 1],
-                          link_frames=F)
+        return Kinematics(
+            joints=P,
+            axes=np.fromiter(flat(axes), float, 3 * len(axes)).reshape(1, -1, 3),
+            origins=np.fromiter(flat(origins), float, 3 * len(origins)).reshape(1, -1, 3),
+            load_points=P[:, self.load_point_index],
+            load_frames=F[:, self.load_point_index - 1],
+            link_frames=F,
+        )
 
     def forward_kinematics_one(self, theta) -> Kinematics:
         """
@@ -158,7 +184,9 @@ class Chain:
 
         Computed by :meth:`forward_kinematics_floats` (same results).
         """
-        return self.kinematics_from_floats(*self.forward_kinematics_floats([float(v) for v in theta]))
+        return self.kinematics_from_floats(
+            *self.forward_kinematics_floats([float(v) for v in theta])
+        )
 
     def joint_torques_only(self, kin: Kinematics, F: np.ndarray, M: np.ndarray) -> np.ndarray:
         """Return τ of :meth:`joint_torques` without its derivative (B, n_dof)."""
@@ -215,12 +243,14 @@ class Chain:
         D = self.__dict__.get('_point_distal')
         if D is None:
             npt = self.link_len.size + 1
-            D = self._point_distal = (np.arange(npt)[None, :] > np.repeat(self.point_of_joint, 2)[:, None]).astype(float)
+            D = self._point_distal = (
+                np.arange(npt)[None, :] > np.repeat(self.point_of_joint, 2)[:, None]
+            ).astype(float)
         return D
 
     def point_torques(self, kin: Kinematics, W: np.ndarray):
         """
-        Return τ and dτ/dΘ of :meth:`joint_torques` for forces W fixed in space at the joint points.
+        Return τ and dτ/dΘ of :meth:`joint_torques` for forces W fixed at the joint points.
 
         W is (n_pts, 3) or (B, n_pts, 3) (the tube's weight; no moments): the same statics
         (Eq. 13–15) with the joint points as load points.
@@ -232,7 +262,9 @@ class Chain:
     def _torques(self, A, Q, P, D, F, M):
         Fo = D @ F                                                           # (B, n, 3)
         Mo = D @ (M + cross(P, F))
-        S = (D @ (P[..., :, None] * F[..., None, :]).reshape(P.shape[0], -1, 9)).reshape(Fo.shape + (3,))
+        S = (D @ (P[..., :, None] * F[..., None, :]).reshape(P.shape[0], -1, 9)).reshape(
+            Fo.shape + (3,)
+        )
         trS = S[..., 0, 0] + S[..., 1, 1] + S[..., 2, 2]
         Mj = Mo - cross(Q, Fo)                                               # moment about r_j
         tau = dot(A, Mj)

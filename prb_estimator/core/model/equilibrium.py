@@ -71,10 +71,19 @@ class Equilibrium:
         self.cache = chain_cache(chain)
         scales = self.cache.scales
         if self.nf not in scales:
-            row = np.concatenate([1.0 / chain.stiffness, np.full(2 * self.nf, 1.0 / chain.total_length)])
+            row = np.concatenate(
+                [1.0 / chain.stiffness, np.full(2 * self.nf, 1.0 / chain.total_length)]
+            )
             col = np.concatenate([np.ones(n), np.full(2 * self.nf, self.force_scale)])
-            scales[self.nf] = (row, col, np.diag(chain.stiffness), chain.stiffness.tolist(), col.tolist())
-        self.row_scale, self.col_scale, self._K, self._K_list, self.col_scale_floats = scales[self.nf]
+            scales[self.nf] = (
+                row,
+                col,
+                np.diag(chain.stiffness),
+                chain.stiffness.tolist(),
+                col.tolist(),
+            )
+        (self.row_scale, self.col_scale, self._K, self._K_list,
+         self.col_scale_floats) = scales[self.nf]
         self._single_case = None
         self._scalar_ready = False
 
@@ -111,13 +120,17 @@ class Equilibrium:
         from it (the first step is the linear solution; Broyden's update adds the geometric and
         magnetic stiffness).
         """
-        key = tuple((f.point, np.asarray(f.held, dtype=float).tobytes()) for f in self.loads.fixtures)
+        key = tuple(
+            (f.point, np.asarray(f.held, dtype=float).tobytes()) for f in self.loads.fixtures
+        )
         cache = self.cache.unloaded_jinv
         if key not in cache:
             if len(cache) >= 16:
                 cache.clear()
             fixtures = [Fixture(f.point, np.zeros(3), f.held) for f in self.loads.fixtures]
-            cache[key] = Equilibrium(self.chain, Loads(fixtures=fixtures)).inverse_jacobian(np.zeros(self.n_unknowns))
+            cache[key] = Equilibrium(self.chain, Loads(fixtures=fixtures)).inverse_jacobian(
+                np.zeros(self.n_unknowns)
+            )
         return cache[key]
 
     def _prepare_scalar(self):
@@ -130,24 +143,41 @@ class Equilibrium:
             if a is None:
                 return [[0.0, 0.0, 0.0] for _ in range(m)]
             a = np.asarray(a, dtype=float)
-            return (np.broadcast_to(a.reshape(-1, 3), (m, 3)) if a.size != 3 * m else a.reshape(m, 3)).tolist()
-        # a read-only load array (an estimator's shared zero loads) cannot change: its floats are kept
+            return (
+                np.broadcast_to(a.reshape(-1, 3), (m, 3)) if a.size != 3 * m else a.reshape(m, 3)
+            ).tolist()
+        # a read-only load array (an estimator's shared zero loads) cannot change: its floats
+        # are kept
         self._F0, self._M0 = (self.cache.floats(name, a, rows3) if _read_only(a) else rows3(a)
                               for name, a in (('force', ld.forces), ('moment', ld.moments)))
-        # the fixtures as floats, kept in the chain's cache while the same list comes again (a live estimator
-        # passes one list per constraints message; Fixture positions are not changed in place)
+        # the fixtures as floats, kept in the chain's cache while the same list comes again
+        # (a live estimator passes one list per constraints message; Fixture positions are not
+        # changed in place)
         self.fixture_floats = self.cache.floats('fixtures', ld.fixtures, lambda fixtures: [
             (f.point, np.asarray(f.position, dtype=float).ravel().tolist(),
              *np.asarray(f.held, dtype=float).T.tolist()) for f in fixtures])
         self._mag = None
         if ld.magnet is not None:
             mg = ld.magnet
-            self._mag = (np.asarray(mg.field, dtype=float).ravel().tolist(),
-                         np.asarray(mg.gradient, dtype=float).reshape(3, 3).tolist(), float(mg.dipole_moment),
-                         (float(mg.mass) * np.asarray(mg.gravity, dtype=float).ravel()).tolist(),
-                         [float(v) for v in mg.direction], float(mg.offset), float(mg.offset) - float(mg.field_offset))
-        self._W = None if ld.point_forces is None else self.cache.floats(   # one weight array per estimator
-            'point_forces', ld.point_forces, lambda W: np.asarray(W, dtype=float).reshape(-1, 3).tolist())
+            self._mag = (
+                np.asarray(mg.field, dtype=float).ravel().tolist(),
+                np.asarray(mg.gradient, dtype=float).reshape(3, 3).tolist(),
+                float(mg.dipole_moment),
+                (float(mg.mass) * np.asarray(mg.gravity, dtype=float).ravel()).tolist(),
+                [float(v) for v in mg.direction],
+                float(mg.offset),
+                float(mg.offset) - float(mg.field_offset),
+            )
+        # one weight array per estimator
+        self._W = (
+            None
+            if ld.point_forces is None
+            else self.cache.floats(
+                'point_forces',
+                ld.point_forces,
+                lambda W: np.asarray(W, dtype=float).reshape(-1, 3).tolist(),
+            )
+        )
         self._inv_L = 1.0 / self.chain.total_length
         self._scalar_ready = True
 
@@ -155,9 +185,9 @@ class Equilibrium:
         """
         Return the scaled residual of :meth:`evaluate` for one unbatched case in plain floats.
 
-        A list, with the FK lists and the tip load; `evaluate` is the reference it is tested against.
-        `fk`: chain.forward_kinematics_floats of z's angles when the caller has it (it depends on the
-        configuration only, not on the loads).
+        A list, with the FK lists and the tip load; `evaluate` is the reference it is tested
+        against. `fk`: chain.forward_kinematics_floats of z's angles when the caller has it (it
+        depends on the configuration only, not on the loads).
         """
         if not self._scalar_ready:
             self._prepare_scalar()
@@ -173,12 +203,16 @@ class Equilibrium:
             f[0] += l1 * h1[0] + l2 * h2[0]
             f[1] += l1 * h1[1] + l2 * h2[1]
             f[2] += l1 * h1[2] + l2 * h2[2]
-        if self._mag is not None:              # Eqs. 25–28 with μ = |μ| R_tip d (d = e1 unless tilted)
+        # Eqs. 25–28 with μ = |μ| R_tip d (d = e1 unless tilted)
+        if self._mag is not None:
             B, G, mu_abs, mg, (d0, d1, d2), h, dh = self._mag
             tx, ty, tz = frames[-1]
             mu = tuple(mu_abs * (d0 * tx[k] + d1 * ty[k] + d2 * tz[k]) for k in range(3))
             if dh:                             # the field at the magnet's centre: B + (h − e) G x
-                B = [B[i] + dh * (G[i][0] * tx[0] + G[i][1] * tx[1] + G[i][2] * tx[2]) for i in range(3)]
+                B = [
+                    B[i] + dh * (G[i][0] * tx[0] + G[i][1] * tx[1] + G[i][2] * tx[2])
+                    for i in range(3)
+                ]
             f, mo = F[-1], M[-1]
             fm = [mu[0] * G[0][k] + mu[1] * G[1][k] + mu[2] * G[2][k] + mg[k] for k in range(3)]
             for k in range(3):
@@ -198,10 +232,15 @@ class Equilibrium:
             for k in range(m - 1, -1, -1):
                 (Px, Py, Pz), (a, b, c), (d, e, g) = pts[lp[k]], F[k], M[k]
                 fx, fy, fz = fx + a, fy + b, fz + c
-                mx, my, mz = mx + d + Py * c - Pz * b, my + e + Pz * a - Px * c, mz + g + Px * b - Py * a
+                mx, my, mz = (
+                    mx + d + Py * c - Pz * b,
+                    my + e + Pz * a - Px * c,
+                    mz + g + Px * b - Py * a,
+                )
                 Fs[k], Ms[k] = (fx, fy, fz), (mx, my, mz)
             sums = [(Fs[k], Ms[k]) for k in ch.seg_of_dof]
-        else:                                  # with forces at every joint point: sums over the points beyond
+        else:
+            # with forces at every joint point: sums over the points beyond
             seg_at = {int(i): k for k, i in enumerate(lp)}
             cum = [None] * len(pts)
             for p in range(len(pts) - 1, 0, -1):
@@ -212,13 +251,21 @@ class Equilibrium:
                     a, b, c = a + F[k][0], b + F[k][1], c + F[k][2]
                     d, e, g = M[k]
                 fx, fy, fz = fx + a, fy + b, fz + c
-                mx, my, mz = mx + d + Py * c - Pz * b, my + e + Pz * a - Px * c, mz + g + Px * b - Py * a
+                mx, my, mz = (
+                    mx + d + Py * c - Pz * b,
+                    my + e + Pz * a - Px * c,
+                    mz + g + Px * b - Py * a,
+                )
                 cum[p] = ((fx, fy, fz), (mx, my, mz))
             sums = [cum[int(p) + 1] for p in np.repeat(ch.point_of_joint, 2)]
         r = [0.0] * len(x)
         for j, ((fx, fy, fz), (mx, my, mz)) in enumerate(sums):   # τ_j = a_j · (Mo − r_j × Fo)
             (qx, qy, qz), (ax, ay, az) = origins[j], axes[j]
-            tau = (ax * (mx - qy * fz + qz * fy) + ay * (my - qz * fx + qx * fz) + az * (mz - qx * fy + qy * fx))
+            tau = (
+                ax * (mx - qy * fz + qz * fy)
+                + ay * (my - qz * fx + qx * fz)
+                + az * (mz - qx * fy + qy * fx)
+            )
             r[j] = (self._K_list[j] * x[j] - tau) / self._K_list[j]
         for k, (pt, c, h1, h2) in enumerate(self.fixture_floats):
             P = pts[lp[pt]]
@@ -240,8 +287,16 @@ class Equilibrium:
         kin = ch.forward_kinematics_one(theta[0]) if B == 1 else ch.forward_kinematics(theta)
         loads = self.loads if rows is None else self.loads.take(rows)
         m = ch.n_seg
-        F = np.zeros((B, m, 3)) if loads.forces is None else np.broadcast_to(loads.forces, (B, m, 3)).copy()
-        M = np.zeros((B, m, 3)) if loads.moments is None else np.broadcast_to(loads.moments, (B, m, 3)).copy()
+        F = (
+            np.zeros((B, m, 3))
+            if loads.forces is None
+            else np.broadcast_to(loads.forces, (B, m, 3)).copy()
+        )
+        M = (
+            np.zeros((B, m, 3))
+            if loads.moments is None
+            else np.broadcast_to(loads.moments, (B, m, 3)).copy()
+        )
         fix = loads.fixtures
         for k, f in enumerate(fix):
             F[:, f.point] += lam[:, 2 * k:2 * k + 2] @ np.asarray(f.held).T
@@ -262,7 +317,9 @@ class Equilibrium:
         r = np.empty((B, self.n_unknowns))
         r[:, :n] = ch.stiffness * theta - tau
         for k, f in enumerate(fix):
-            r[:, n + 2 * k:n + 2 * k + 2] = (kin.load_points[:, f.point] - f.position) @ np.asarray(f.held)
+            r[:, n + 2 * k:n + 2 * k + 2] = (
+                kin.load_points[:, f.point] - f.position
+            ) @ np.asarray(f.held)
         r *= self.row_scale
         if not jacobian:
             return r, None, kin, F, M
@@ -275,22 +332,28 @@ class Equilibrium:
             dM = cross(dmu, mag.centre_field(kin.tip_frame)[..., None, :])
             dF = dmu @ Gm
             h, dh = float(mag.offset), float(mag.offset) - float(mag.field_offset)
-            if h or dh:      # a finite magnet: ∂x/∂Θ_i = a_i × x; B_c = B + (h − e) G x; M += h x × F
+            # a finite magnet: ∂x/∂Θ_i = a_i × x; B_c = B + (h − e) G x; M += h x × F
+            if h or dh:
                 xt = kin.tip_frame[..., :, 0]
                 dx = cross(A, xt[:, None, :])
                 if dh:
                     dM = dM + dh * cross(mu[:, None, :], dx @ np.swapaxes(Gm, 1, 2))
                 if h:
-                    dM = dM + h * (cross(dx, Fm[:, None, :]) + cross(xt[:, None, :], dF))   # Fm with the weight
+                    # Fm with the weight
+                    dM = dM + h * (cross(dx, Fm[:, None, :]) + cross(xt[:, None, :], dF))
             C = cross(A, kin.tip[:, None, :] - Q)
-            Jtt -= A @ np.swapaxes(dM, 1, 2) + C @ np.swapaxes(dF, 1, 2)   # a_j·∂M_i + (a_j × (p − r_j))·∂F_i
+            # a_j·∂M_i + (a_j × (p − r_j))·∂F_i
+            Jtt -= A @ np.swapaxes(dM, 1, 2) + C @ np.swapaxes(dF, 1, 2)
         J[:, :n, :n] = Jtt
         for k, f in enumerate(fix):
             H = np.asarray(f.held)
             Dk = ch.distal[:, f.point]
-            lever = (cross(A, kin.load_points[:, None, f.point] - Q) @ H) * Dk[None, :, None]  # (a_j × (P_k − r_j))·h
-            J[:, :n, n + 2 * k:n + 2 * k + 2] = -lever                  # ∂τ_j/∂λ_k (reaction at P_k)
-            J[:, n + 2 * k:n + 2 * k + 2, :n] = np.swapaxes(lever, 1, 2)  # ∂(Hᵀ P_k)/∂Θ_i = Hᵀ (a_i × (P_k − r_i))
+            # (a_j × (P_k − r_j))·h
+            lever = (cross(A, kin.load_points[:, None, f.point] - Q) @ H) * Dk[None, :, None]
+            # ∂τ_j/∂λ_k (reaction at P_k)
+            J[:, :n, n + 2 * k:n + 2 * k + 2] = -lever
+            # ∂(Hᵀ P_k)/∂Θ_i = Hᵀ (a_i × (P_k − r_i))
+            J[:, n + 2 * k:n + 2 * k + 2, :n] = np.swapaxes(lever, 1, 2)
         J *= self.row_scale[None, :, None]
         J *= self.col_scale[None, None, :]
         return r, J, kin, F, M

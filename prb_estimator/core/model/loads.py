@@ -61,8 +61,10 @@ class MagneticTip:
         mu = self.dipole_moment * tip_frame.dot(np.asarray(self.direction, dtype=float))
         B = self.centre_field(tip_frame)
         G = np.broadcast_to(self.gradient, mu.shape[:-1] + (3, 3))
-        F = np.einsum('...l,...lk->...k', mu, G) + self.mass * np.asarray(self.gravity)   # Eq. 25, 27
-        M = cross(mu, B)                                                                   # Eq. 26, 28
+        # Eq. 25, 27
+        F = np.einsum('...l,...lk->...k', mu, G) + self.mass * np.asarray(self.gravity)
+        # Eq. 26, 28
+        M = cross(mu, B)
         if self.offset:
             M = M + float(self.offset) * cross(tip_frame[..., :, 0], F)     # F acts at the centre
         return mu, F, M
@@ -101,7 +103,9 @@ class Loads:
         pairs = [(self.forces, 3), (self.moments, 3)] + [(f.position, 2) for f in self.fixtures]
         if self.magnet is not None:
             pairs += [(self.magnet.field, 2), (self.magnet.gradient, 3)]
-        return max((np.shape(a)[0] for a, nd in pairs if a is not None and array_ndim(a) == nd), default=1)
+        return max(
+            (np.shape(a)[0] for a, nd in pairs if a is not None and array_ndim(a) == nd), default=1
+        )
 
     def take(self, rows) -> 'Loads':
         """Return the cases `rows` of batched loads (arrays with a leading batch dimension)."""
@@ -110,27 +114,55 @@ class Loads:
         mag = None
         if self.magnet is not None:
             m = self.magnet
-            mag = MagneticTip(sel(m.field, 2), sel(m.gradient, 3), m.dipole_moment, m.mass, m.gravity, m.direction,
-                              m.offset, m.field_offset)
-        return Loads(sel(self.forces, 3), sel(self.moments, 3), mag,
-                     [Fixture(f.point, sel(f.position, 2), f.held) for f in self.fixtures], self.point_forces)
+            mag = MagneticTip(
+                sel(m.field, 2),
+                sel(m.gradient, 3),
+                m.dipole_moment,
+                m.mass,
+                m.gravity,
+                m.direction,
+                m.offset,
+                m.field_offset,
+            )
+        return Loads(
+            sel(self.forces, 3),
+            sel(self.moments, 3),
+            mag,
+            [Fixture(f.point, sel(f.position, 2), f.held) for f in self.fixtures],
+            self.point_forces,
+        )
 
     def scaled(self, alpha: float, straight_points: np.ndarray) -> 'Loads':
-        """Return the loads × α and fixture targets moved from the straight configuration (continuation)."""
+        """Return loads × α, fixture targets moved from the straight shape (continuation)."""
         mag = None
         if self.magnet is not None:
             m = self.magnet
-            mag = MagneticTip(alpha * np.asarray(m.field), alpha * np.asarray(m.gradient), m.dipole_moment,
-                              alpha * m.mass, m.gravity, m.direction, m.offset, m.field_offset)
-        fx = [Fixture(f.point, (1 - alpha) * straight_points[f.point] + alpha * np.asarray(f.position), f.held)
-              for f in self.fixtures]
+            mag = MagneticTip(
+                alpha * np.asarray(m.field),
+                alpha * np.asarray(m.gradient),
+                m.dipole_moment,
+                alpha * m.mass,
+                m.gravity,
+                m.direction,
+                m.offset,
+                m.field_offset,
+            )
+        fx = [
+            Fixture(
+                f.point,
+                (1 - alpha) * straight_points[f.point] + alpha * np.asarray(f.position),
+                f.held,
+            )
+            for f in self.fixtures
+        ]
         return Loads(None if self.forces is None else alpha * np.asarray(self.forces),
                      None if self.moments is None else alpha * np.asarray(self.moments), mag, fx,
                      None if self.point_forces is None else alpha * np.asarray(self.point_forces))
 
 
 def array_ndim(a) -> int:
-    return a.ndim if isinstance(a, np.ndarray) else np.ndim(a)     # (np.ndim is a Python call per array)
+    # (np.ndim is a Python call per array)
+    return a.ndim if isinstance(a, np.ndarray) else np.ndim(a)
 
 
 def link_weights(chain: Chain, linear_density: float, gravity) -> np.ndarray | None:

@@ -33,8 +33,15 @@ class PRBParams:
         if ke.shape != (g.size - 1,) or kt.shape != (g.size - 1,):
             raise ValueError(f'{g.size} links need {g.size - 1} k_eta and k_theta values')
         if not (np.all(np.isfinite(g)) and np.all(g > 0) and abs(g.sum() - 1.0) < 1e-9):
-            raise ValueError(f'link fractions gamma must be positive and sum to 1, got {g.tolist()}')
-        if not (np.all(np.isfinite(ke)) and np.all(ke > 0) and np.all(np.isfinite(kt)) and np.all(kt > 0)):
+            raise ValueError(
+                f'link fractions gamma must be positive and sum to 1, got {g.tolist()}'
+            )
+        if not (
+            np.all(np.isfinite(ke))
+            and np.all(ke > 0)
+            and np.all(np.isfinite(kt))
+            and np.all(kt > 0)
+        ):
             raise ValueError('joint stiffnesses k_eta, k_theta must be positive and finite')
         object.__setattr__(self, 'gamma', tuple(float(v) for v in g))
         object.__setattr__(self, 'k_eta', tuple(float(v) for v in ke))
@@ -53,7 +60,9 @@ class PRBParams:
         model-notes.md).
         """
         g2 = 0.5 - gamma1
-        return cls((gamma1, g2, g2, gamma1), (k_eta2, k_eta3, k_eta2), (k_theta2, k_theta3, k_theta2))
+        return cls(
+            (gamma1, g2, g2, gamma1), (k_eta2, k_eta3, k_eta2), (k_theta2, k_theta3, k_theta2)
+        )
 
     @classmethod
     def symmetric_n(cls, n_links: int, gammas_half, k_eta_half, k_theta_half) -> 'PRBParams':
@@ -73,7 +82,9 @@ class PRBParams:
         """(γ1, k_η2, k_η3, k_θ2, k_θ3) of a four-link symmetric model."""
         if self.n_links != 4:
             raise ValueError('the five-parameter vector is defined for four links')
-        return np.array([self.gamma[0], self.k_eta[0], self.k_eta[1], self.k_theta[0], self.k_theta[1]])
+        return np.array(
+            [self.gamma[0], self.k_eta[0], self.k_eta[1], self.k_theta[0], self.k_theta[1]]
+        )
 
     def to_dict(self) -> dict:
         d = {'gamma': list(self.gamma), 'k_eta': list(self.k_eta), 'k_theta': list(self.k_theta)}
@@ -95,7 +106,9 @@ class PRBParams:
         """'GAMMA1,K_ETA2,K_ETA3,K_THETA2,K_THETA3' (the --prb option)."""
         vals = [float(v) for v in text.split(',')]
         if len(vals) != 5:
-            raise ValueError('--prb takes five comma-separated values GAMMA1,K_ETA2,K_ETA3,K_THETA2,K_THETA3')
+            raise ValueError(
+                '--prb takes five comma-separated values GAMMA1,K_ETA2,K_ETA3,K_THETA2,K_THETA3'
+            )
         return cls.symmetric(*vals)
 
 
@@ -114,7 +127,9 @@ def prb_from_values(values: dict) -> PRBParams:
     name = str(values.get('prb_set', '')).strip().lower()
     if name:
         if name not in NAMED:
-            raise ValueError(f'prb_set {name!r} is not one of {sorted(NAMED)} (or empty for prb.*)')
+            raise ValueError(
+                f'prb_set {name!r} is not one of {sorted(NAMED)} (or empty for prb.*)'
+            )
         return NAMED[name]
     lists = [list(values.get(f'prb.{k}') or []) for k in ('gamma', 'k_eta', 'k_theta')]
     if any(lists):
@@ -136,15 +151,23 @@ def prb_from_mapping(prb, where: str) -> PRBParams:
     try:
         if lists:
             if len(lists) < 3:
-                raise InputFileError(f'{where}: the lists gamma, k_eta, k_theta go together (missing '
-                                     f'{", ".join(k for k in LIST_NAMES if k not in prb)})')
-            by_lists = PRBParams(*(tuple(numbers(prb[k], where, k, min_size=1)) for k in LIST_NAMES))
+                raise InputFileError(
+                    f'{where}: the lists gamma, k_eta, k_theta go together (missing '
+                    f'{", ".join(k for k in LIST_NAMES if k not in prb)})'
+                )
+            by_lists = PRBParams(
+                *(tuple(numbers(prb[k], where, k, min_size=1)) for k in LIST_NAMES)
+            )
         if five or not lists:
             missing = [k for k in SYMMETRIC_NAMES if k not in prb]
             if missing:
-                raise InputFileError(f'{where}: missing {", ".join(missing)} (the five parameters '
-                                     f'{", ".join(SYMMETRIC_NAMES)}, or the lists gamma, k_eta, k_theta)')
-            by_five = PRBParams.symmetric(*(number(prb[k], where, k, positive=True) for k in SYMMETRIC_NAMES))
+                raise InputFileError(
+                    f'{where}: missing {", ".join(missing)} (the five parameters '
+                    f'{", ".join(SYMMETRIC_NAMES)}, or the lists gamma, k_eta, k_theta)'
+                )
+            by_five = PRBParams.symmetric(
+                *(number(prb[k], where, k, positive=True) for k in SYMMETRIC_NAMES)
+            )
     except InputFileError:
         raise
     except ValueError as exc:
@@ -152,8 +175,10 @@ def prb_from_mapping(prb, where: str) -> PRBParams:
     if by_lists is not None and by_five is not None:
         a, b = (np.concatenate([p.gamma, p.k_eta, p.k_theta]) for p in (by_lists, by_five))
         if a.shape != b.shape or not np.allclose(a, b, rtol=1e-9, atol=0):
-            raise InputFileError(f'{where}: the five parameters and the lists gamma, k_eta, k_theta describe '
-                                 'different models; give one of them')
+            raise InputFileError(
+                f'{where}: the five parameters and the lists gamma, k_eta, k_theta describe '
+                'different models; give one of them'
+            )
     return by_lists if by_lists is not None else by_five
 
 
@@ -183,6 +208,8 @@ PAPER_FEA_ROD = RodSpec(0.050, 350e6, 4.91e-2 * 1e-12)
 def params_yaml(params: PRBParams, rod: RodSpec | None = None, extra: dict | None = None) -> str:
     d = {'prb': params.to_dict()}
     if rod is not None:
-        d.update(length=rod.length, youngs_modulus=rod.youngs_modulus, second_moment=rod.second_moment)
+        d.update(
+            length=rod.length, youngs_modulus=rod.youngs_modulus, second_moment=rod.second_moment
+        )
     d.update(extra or {})
     return yaml.safe_dump(d, sort_keys=False)

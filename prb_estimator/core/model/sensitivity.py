@@ -18,10 +18,12 @@ needs:
   distal to joint j, and a fixture row moves by Hᵀ x_I for links proximal to its load point.
 - ``d_actuation()``: p = (B (3), G (9, row-major: index 3 i + j for ∂B_i/∂x_j), F (3) a force
   fixed in space at the tip). (A finite magnet: G also moves the field at its centre and its
-  force acts h beyond the tip, the terms in the code.) μ is fixed by Θ, so only the joint rows depend on p (Eqs. 25–28):
-  ∂τ_j/∂B = (a_j × μ)ᵀ, ∂τ_j/∂G_ik = μ_i (a_j × (p_tip − r_j))_k, ∂τ_j/∂F = (a_j × (p_tip − r_j))ᵀ.
+  force acts h beyond the tip, the terms in the code.) μ is fixed by Θ, so only the joint rows
+  depend on p (Eqs. 25–28): ∂τ_j/∂B = (a_j × μ)ᵀ, ∂τ_j/∂G_ik = μ_i (a_j × (p_tip − r_j))_k,
+  ∂τ_j/∂F = (a_j × (p_tip − r_j))ᵀ.
 - ``d_magnet()``: p = (|μ|, t_y, t_z, m), the magnet's parameters (`prb calibrate`'s): through
-  μ = |μ| R_tip d(t) and the weight, the joint rows move by −(a_j · ∂M + (a_j × (p_tip − r_j)) · ∂F).
+  μ = |μ| R_tip d(t) and the weight, the joint rows move by
+  −(a_j · ∂M + (a_j × (p_tip − r_j)) · ∂F).
 - ``d_point_forces(points, directions)``: p = λ, the components of forces H λ fixed in space at
   load points: ∂τ_j/∂λ = D_jk (a_j × (P_k − r_j))ᵀ H (joint j feels the loads distal to it).
 
@@ -32,6 +34,7 @@ d(points)/dp = point_jacobian @ dx/dp[:n_dof]. The convenience methods ``wrt_par
 
 Everything is batched over load cases (leading dimension B) and in SI units.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -91,7 +94,9 @@ class EquilibriumSensitivity:
     # -- the implicit function theorem ----------------------------------------------------------
     def sensitivity(self, dG_dp: np.ndarray, singular: str = 'raise') -> np.ndarray:
         """
-        Return dx/dp = −(∂G/∂x)⁻¹ ∂G/∂p (B, N, P) for ∂G/∂p (B, N, P) or (N, P) of the unscaled residual.
+        Return dx/dp = −(∂G/∂x)⁻¹ ∂G/∂p (B, N, P) for ∂G/∂p (B, N, P) or (N, P).
+
+        ∂G/∂p is that of the unscaled residual.
 
         On a singular ∂G/∂x: 'raise' → :class:`SingularEquilibrium`, 'lstsq' → the least-squares
         (pseudo-inverse) solution.
@@ -99,15 +104,20 @@ class EquilibriumSensitivity:
         eq = self.eq
         dG_dp = np.broadcast_to(np.asarray(dG_dp, dtype=float),
                                 (self.batch,) + np.shape(dG_dp)[-2:])
-        rhs = dG_dp * eq.row_scale[None, :, None]          # scaled system: ∂r/∂z = J, r = S_r G, x = S_c z
+        # scaled system: ∂r/∂z = J, r = S_r G, x = S_c z
+        rhs = dG_dp * eq.row_scale[None, :, None]
         try:   # the scaled J is O(1): a condition number beyond 1e12 is a bifurcation, not data
             dz = -np.linalg.solve(self._J_scaled, rhs)
-            ok = bool(np.all(np.isfinite(dz))) and bool(np.all(np.linalg.cond(self._J_scaled) < 1e12))
+            ok = bool(np.all(np.isfinite(dz))) and bool(
+                np.all(np.linalg.cond(self._J_scaled) < 1e12)
+            )
         except np.linalg.LinAlgError:
             ok = False
         if not ok:
             if singular == 'raise':
-                raise SingularEquilibrium('the equilibrium Jacobian is singular here (bifurcation)')
+                raise SingularEquilibrium(
+                    'the equilibrium Jacobian is singular here (bifurcation)'
+                )
             dz = -(np.linalg.pinv(self._J_scaled) @ rhs)
         return dz * eq.col_scale[None, :, None]
 
@@ -128,8 +138,10 @@ class EquilibriumSensitivity:
         """
         kin, ch = self.kin, self.chain
         npt = kin.joints.shape[1]
-        moves = (np.arange(npt)[:, None] > ch.point_of_joint.repeat(2)[None, :]).astype(float)   # (npt, n)
-        Jp = cross(kin.axes[:, None], kin.joints[:, :, None] - kin.origins[:, None])          # (B, npt, n, 3)
+        # (npt, n)
+        moves = (np.arange(npt)[:, None] > ch.point_of_joint.repeat(2)[None, :]).astype(float)
+        # (B, npt, n, 3)
+        Jp = cross(kin.axes[:, None], kin.joints[:, :, None] - kin.origins[:, None])
         return np.swapaxes(Jp * moves[None, :, :, None], 2, 3)
 
     # -- ∂G/∂p ----------------------------------------------------------------------------------
@@ -152,11 +164,14 @@ class EquilibriumSensitivity:
         Fdist = np.cumsum(self.F[:, ::-1], axis=1)[:, ::-1]         # Σ_{k ≥ s} F_k (B, m, 3)
         c = cross(links, Fdist[:, seg_of_link])                     # x_I × F_distal(I)
         dG_dl = np.zeros((B, eq.n_unknowns, NL))
-        distal = (np.arange(NL)[None, :] >= ch.point_of_joint.repeat(2)[:, None]).astype(float)  # (n, NL)
+        # (n, NL)
+        distal = (np.arange(NL)[None, :] >= ch.point_of_joint.repeat(2)[:, None]).astype(float)
         dG_dl[:, :n] = -(kin.axes @ np.swapaxes(c, 1, 2)) * distal
         for k, f in enumerate(self.loads.fixtures):
             prox = (np.arange(NL) < ch.load_point_index[f.point]).astype(float)
-            dG_dl[:, n + 2 * k:n + 2 * k + 2] = np.einsum('kh,bik->bhi', np.asarray(f.held), links) * prox
+            dG_dl[:, n + 2 * k:n + 2 * k + 2] = (
+                np.einsum('kh,bik->bhi', np.asarray(f.held), links) * prox
+            )
         dG_dq = dG_dl @ self._link_length_map()
         # ∂G_j/∂k: dof j = 2 (seg (nl − 1) + i) + {0: η, 1: θ}
         EI_L = ch.EI / ch.segment_lengths[np.repeat(np.arange(m), 2 * (nl - 1))]   # (n,)
@@ -168,7 +183,9 @@ class EquilibriumSensitivity:
     def dipole(self) -> np.ndarray:
         """Return μ at the solution (B, 3), A·m² (turning with the tip frame, Eqs. 25–28)."""
         if self.loads.magnet is None:
-            raise ValueError('the loads have no magnetic tip: the tip does not depend on the field')
+            raise ValueError(
+                'the loads have no magnetic tip: the tip does not depend on the field'
+            )
         return self.loads.magnet.wrench(self.kin.tip_frame)[0]
 
     def d_actuation(self) -> np.ndarray:
@@ -181,13 +198,15 @@ class EquilibriumSensitivity:
         mu, C = self.dipole(), self.tip_lever()
         aμ = cross(self.kin.axes, mu[:, None, :])
         dG = np.zeros((self.batch, self.eq.n_unknowns, 15))
-        dG[:, :n, 0:3] = -aμ                                                                # −(a_j × μ)ᵀ
+        # −(a_j × μ)ᵀ
+        dG[:, :n, 0:3] = -aμ
         mag = self.loads.magnet
         h, dh = float(mag.offset), float(mag.offset) - float(mag.field_offset)
         Cg = C
         if h:           # a finite magnet: its force acts h beyond the tip, lever C_j + h a_j × x
             Cg = C + h * cross(self.kin.axes, self.kin.tip_frame[:, None, :, 0])
-        dGG = mu[:, None, :, None] * Cg[:, :, None, :]                                      # μ_i C_jk
+        # μ_i C_jk
+        dGG = mu[:, None, :, None] * Cg[:, :, None, :]
         if dh:          # and the field at its centre B + (h − e) G x: (a_j × μ)_i (h − e) x_k
             dGG = dGG + dh * aμ[:, :, :, None] * self.kin.tip_frame[:, None, None, :, 0]
         dG[:, :n, 3:12] = -dGG.reshape(self.batch, n, 9)
@@ -200,10 +219,10 @@ class EquilibriumSensitivity:
         """
         Return ∂G/∂p (B, N, 4) for the magnet's own parameters p = (|μ|, t_y, t_z, m).
 
-        These are what `prb calibrate` estimates; μ = |μ| R_tip d, d = R_y(t_y) R_z(t_z) e1. With ∂μ,
-        the tip load moves by ∂F = Gᵀ ∂μ (+ g ∂m), ∂M = ∂μ × B_c + h x × ∂F (B_c the field at the
-        magnet's centre h beyond the tip), and the joint rows by −(a_j · ∂M + C_j · ∂F); fixture
-        rows 0.
+        These are what `prb calibrate` estimates; μ = |μ| R_tip d, d = R_y(t_y) R_z(t_z) e1. With
+        ∂μ, the tip load moves by ∂F = Gᵀ ∂μ (+ g ∂m), ∂M = ∂μ × B_c + h x × ∂F (B_c the field at
+        the magnet's centre h beyond the tip), and the joint rows by −(a_j · ∂M + C_j · ∂F);
+        fixture rows 0.
         """
         mag = self.loads.magnet
         if mag is None:
@@ -214,10 +233,16 @@ class EquilibriumSensitivity:
         tz = float(np.arcsin(np.clip(d[1], -1.0, 1.0)))
         ty = float(np.arctan2(-d[2], d[0]))
         cy, sy, cz, sz = np.cos(ty), np.sin(ty), np.cos(tz), np.sin(tz)
-        dd = np.array([d, [-sy * cz, 0.0, -cy * cz], [-cy * sz, cz, sy * sz]])   # ∂d/∂(|μ|·, t_y, t_z), rows
-        dmu = np.einsum('bij,pj->bpi', R, dd) * np.array([1.0, mag.dipole_moment, mag.dipole_moment])[None, :, None]
+        # ∂d/∂(|μ|·, t_y, t_z), rows
+        dd = np.array([d, [-sy * cz, 0.0, -cy * cz], [-cy * sz, cz, sy * sz]])
+        dmu = (
+            np.einsum('bij,pj->bpi', R, dd)
+            * np.array([1.0, mag.dipole_moment, mag.dipole_moment])[None, :, None]
+        )
         G = np.broadcast_to(mag.gradient, (Bn, 3, 3))
-        dF = np.concatenate([dmu @ G, np.broadcast_to(np.asarray(mag.gravity, float), (Bn, 1, 3))], axis=1)  # (B, 4, 3)
+        dF = np.concatenate(
+            [dmu @ G, np.broadcast_to(np.asarray(mag.gravity, float), (Bn, 1, 3))], axis=1
+        )  # (B, 4, 3)
         Bc = mag.centre_field(R)
         dM = np.concatenate([cross(dmu, Bc[:, None, :]), np.zeros((Bn, 1, 3))], axis=1)
         if mag.offset:
@@ -236,14 +261,21 @@ class EquilibriumSensitivity:
         cols = []
         for i, k in enumerate(points):
             H = np.eye(3) if directions is None else np.asarray(directions[i], dtype=float)
-            lever = cross(kin.axes, kin.load_points[:, None, k] - kin.origins) * ch.distal[None, :, k, None]
+            lever = (
+                cross(kin.axes, kin.load_points[:, None, k] - kin.origins)
+                * ch.distal[None, :, k, None]
+            )
             block = np.zeros((self.batch, self.eq.n_unknowns, H.shape[1]))
             block[:, :n] = -(lever @ H)
             cols.append(block)
-        return np.concatenate(cols, axis=2) if cols else np.zeros((self.batch, self.eq.n_unknowns, 0))
+        return (
+            np.concatenate(cols, axis=2) if cols else np.zeros((self.batch, self.eq.n_unknowns, 0))
+        )
 
-    # -- dx/dp and the points' derivatives ---------------------------------------------------------
-    def wrt_parameters(self, points: bool = False, singular: str = 'lstsq') -> ParameterSensitivity:
+    # -- dx/dp and the points' derivatives --------------------------------------------------------
+    def wrt_parameters(
+        self, points: bool = False, singular: str = 'lstsq'
+    ) -> ParameterSensitivity:
         """
         Return dx/dq, d(tip)/dq and (optionally) d(joint points)/dq.
 
@@ -258,7 +290,8 @@ class EquilibriumSensitivity:
         dpts = None
         if points:
             npt = kin.joints.shape[1]
-            lprox = (np.arange(npt)[:, None] > np.arange(dl_dq.shape[0])[None, :]).astype(float)   # (npt, NL)
+            # (npt, NL)
+            lprox = (np.arange(npt)[:, None] > np.arange(dl_dq.shape[0])[None, :]).astype(float)
             dpts = (np.einsum('bpki,biq->bpkq', self.point_jacobian(), dx[:, :n])
                     + np.einsum('pI,bIk,Iq->bpkq', lprox, links, dl_dq))
         return ParameterSensitivity(dx, dtip, dpts)
@@ -271,7 +304,7 @@ class EquilibriumSensitivity:
         """Return dx/dλ (B, N, Σ d_k) for the forces of :meth:`d_point_forces`."""
         return self.sensitivity(self.d_point_forces(points, directions), singular)
 
-    # -- second order -------------------------------------------------------------------------------
+    # -- second order -----------------------------------------------------------------------------
     def stable(self) -> np.ndarray:
         """
         (B,) bool: the equilibrium is a minimum of the potential.

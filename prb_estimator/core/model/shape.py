@@ -13,7 +13,9 @@ from scipy.interpolate import CubicSpline
 from prb_estimator.core.screw import dot, frame_from_tangent
 
 
-def resample_curve(points: np.ndarray, n: int = 25, dense: int = 8) -> tuple[np.ndarray, np.ndarray]:
+def resample_curve(
+    points: np.ndarray, n: int = 25, dense: int = 8
+) -> tuple[np.ndarray, np.ndarray]:
     """
     Resample the cubic spline through `points` (m, 3) to `n` points equally spaced in arc length.
 
@@ -25,7 +27,9 @@ def resample_curve(points: np.ndarray, n: int = 25, dense: int = 8) -> tuple[np.
     runs on operators kept from then (same spline, no scipy call) instead.
     """
     P, u = chord_knots(points)
-    ops = _kept_for_knots(_KEPT, (len(u), n, dense), u, lambda k: _ResamplingOperators(k, n, dense), False)
+    ops = _kept_for_knots(
+        _KEPT, (len(u), n, dense), u, lambda k: _ResamplingOperators(k, n, dense), False
+    )
     if ops is not None:
         return ops.resample(P)
     spl = _spline(u, P)
@@ -77,7 +81,8 @@ class _ResamplingOperators:
         m = len(u)
         spl = _spline(u, np.eye(m))
         self.breaks, self.inner = spl.x, spl.x[1:-1]
-        self.coef = spl.c.reshape(4 * (m - 1), m)                 # rows (power, interval): highest power first
+        # rows (power, interval): highest power first
+        self.coef = spl.c.reshape(4 * (m - 1), m)
         self.ud = np.linspace(0.0, u[-1], max(dense * n, 4 * m))
         self.dense = spl(self.ud)                                 # (n_dense, m)
         self.unit = np.linspace(0.0, 1.0, n)
@@ -167,7 +172,9 @@ class ChainShape:
         if u.ndim != 1 or len(u) < 2 or not np.all(np.diff(u) > 1e-12):
             raise ValueError('chain knots must increase strictly')
         self.n, self.op = n, chain_operator(u, n)
-        self.ref = None if base_rotation is None else np.asarray(base_rotation, dtype=float)[:, 1].copy()
+        self.ref = (
+            None if base_rotation is None else np.asarray(base_rotation, dtype=float)[:, 1].copy()
+        )
 
     def __call__(self, joints: np.ndarray):
         """Points (n, 3) and frames (n, 3, 3), as shape_poses(joints, n, base_rotation)."""

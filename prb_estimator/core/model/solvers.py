@@ -59,10 +59,10 @@ def solve(chain: Chain, loads: Loads, x0: np.ndarray | None = None, batch: int =
 
     Warm start from x0 (unscaled Θ and λ), else from the straight, unloaded configuration. One
     case: quasi-Newton (:func:`_quasi_newton`: Broyden updates from the Jacobian of the unloaded
-    chain when cold, from the analytic Jacobian at x0 when warm; residuals in plain floats). Batches, and a case that fails there: damped Newton with a backtracking
-    line search; cases that still fail get load continuation from the straight configuration.
-    `converged` says which cases reached `tol`; the others keep their last iterate and must not
-    be used.
+    chain when cold, from the analytic Jacobian at x0 when warm; residuals in plain floats).
+    Batches, and a case that fails there: damped Newton with a backtracking line search; cases that
+    still fail get load continuation from the straight configuration. `converged` says which cases
+    reached `tol`; the others keep their last iterate and must not be used.
     """
     return _solve(chain, loads, x0, batch, options)[0]
 
@@ -72,7 +72,9 @@ def solve_tip_loads(params: PRBParams, rod: RodSpec, forces: np.ndarray, moments
     """One clamped segment under a batch of tip loads (B, 3) each: returns the batched Solution."""
     forces, moments = np.atleast_2d(forces).astype(float), np.atleast_2d(moments).astype(float)
     chain = Chain(params, [rod.length], rod.EI)
-    return solve(chain, Loads(forces=forces[:, None, :], moments=moments[:, None, :]), options=options)
+    return solve(
+        chain, Loads(forces=forces[:, None, :], moments=moments[:, None, :]), options=options
+    )
 
 
 def _solve(chain: Chain, loads: Loads, x0, batch: int, options: SolverOptions | None):
@@ -89,7 +91,9 @@ def _solve(chain: Chain, loads: Loads, x0, batch: int, options: SolverOptions | 
         z = x0 / eq.col_scale
         z = np.where(np.isfinite(z), z, 0.0)
     if z.shape[0] == 1 and eq.single_case:
-        one = _quasi_newton(eq, z[0].tolist(), opt, jinv=eq.unloaded_inverse_jacobian() if x0 is None else None)
+        one = _quasi_newton(
+            eq, z[0].tolist(), opt, jinv=eq.unloaded_inverse_jacobian() if x0 is None else None
+        )
         if one.res <= opt.tol:
             return one.solution(eq, opt.tol, time.perf_counter() - t0), one.jinv
     z, res, it = _newton(eq, z, opt)
@@ -111,10 +115,22 @@ def _solve(chain: Chain, loads: Loads, x0, batch: int, options: SolverOptions | 
     for k, f in enumerate(loads.fixtures):
         reactions[:, k] = x[:, n + 2 * k:n + 2 * k + 2] @ np.asarray(f.held).T
     if not np.all(converged):
-        message = (message + '; ' if message else '') + f'{int((~converged).sum())} case(s) did not converge'
-    sol = Solution(theta=x[:, :n], reactions=reactions, converged=converged, residual=res, iterations=it,
-                   kin=kin, tip_force=F[:, -1], tip_moment=M[:, -1], solve_time=time.perf_counter() - t0,
-                   message=message, lambdas=x[:, n:])
+        message = (
+            message + '; ' if message else ''
+        ) + f'{int((~converged).sum())} case(s) did not converge'
+    sol = Solution(
+        theta=x[:, :n],
+        reactions=reactions,
+        converged=converged,
+        residual=res,
+        iterations=it,
+        kin=kin,
+        tip_force=F[:, -1],
+        tip_moment=M[:, -1],
+        solve_time=time.perf_counter() - t0,
+        message=message,
+        lambdas=x[:, n:],
+    )
     return sol, None
 
 
@@ -136,7 +152,9 @@ def _newton(eq: Equilibrium, z: np.ndarray, opt: SolverOptions, rows=None):
         try:
             dz = -np.linalg.solve(J[idx], r[idx][..., None])[..., 0]
         except np.linalg.LinAlgError:
-            dz = -np.stack([np.linalg.lstsq(Jk, rk, rcond=None)[0] for Jk, rk in zip(J[idx], r[idx])])
+            dz = -np.stack(
+                [np.linalg.lstsq(Jk, rk, rcond=None)[0] for Jk, rk in zip(J[idx], r[idx])]
+            )
         dz = np.where(np.isfinite(dz), dz, 0.0)
         big = np.max(np.abs(dz[:, :eq.chain.n_dof]), axis=1, keepdims=True)   # angles only
         dz *= np.minimum(1.0, opt.max_step / np.maximum(big, 1e-300))
@@ -179,19 +197,39 @@ class _OneCase:
     iterations: int
     jinv: np.ndarray | None
     jacobians: int = 0
-    pending: tuple | None = None      # (step, residual change): the last step's deferred Broyden update
+    # (step, residual change): the last step's deferred Broyden update
+    pending: tuple | None = None
 
-    def solution(self, eq: Equilibrium, tol: float, solve_time: float, message: str = '') -> Solution:
+    def solution(
+        self, eq: Equilibrium, tol: float, solve_time: float, message: str = ''
+    ) -> Solution:
         n = eq.chain.n_dof
-        x = [zi * ci for zi, ci in zip(self.z, eq.col_scale_floats)]          # x = z col_scale, as residual_scalar
-        reactions = np.array([[[x[n + 2 * k] * a + x[n + 2 * k + 1] * b for a, b in zip(h1, h2)]
-                               for k, (_, _, h1, h2) in enumerate(eq.fixture_floats)]]).reshape(1, eq.nf, 3)   # λ₁h₁ + λ₂h₂
+        # x = z col_scale, as residual_scalar
+        x = [zi * ci for zi, ci in zip(self.z, eq.col_scale_floats)]
+        reactions = np.array(
+            [
+                [
+                    [x[n + 2 * k] * a + x[n + 2 * k + 1] * b for a, b in zip(h1, h2)]
+                    for k, (_, _, h1, h2) in enumerate(eq.fixture_floats)
+                ]
+            ]
+        ).reshape(
+            1, eq.nf, 3
+        )  # λ₁h₁ + λ₂h₂
         x = np.array(x)[None]
-        return Solution(theta=x[:, :n], reactions=reactions, converged=np.array([self.res <= tol]),
-                        residual=np.array([self.res]), iterations=self.iterations,
-                        kin=eq.chain.kinematics_from_floats(*self.fk), tip_force=np.array([self.tip_force]),
-                        tip_moment=np.array([self.tip_moment]), solve_time=solve_time, message=message,
-                        lambdas=x[:, n:])
+        return Solution(
+            theta=x[:, :n],
+            reactions=reactions,
+            converged=np.array([self.res <= tol]),
+            residual=np.array([self.res]),
+            iterations=self.iterations,
+            kin=eq.chain.kinematics_from_floats(*self.fk),
+            tip_force=np.array([self.tip_force]),
+            tip_moment=np.array([self.tip_moment]),
+            solve_time=solve_time,
+            message=message,
+            lambdas=x[:, n:],
+        )
 
 
 def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray | None = None,
@@ -245,7 +283,8 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
         res_new = max(map(abs, r_new))
         if t == 1.0 and res_new <= min_rate * res:
             if defer_last_update and res_new <= opt.tol:
-                pending = (dz, ra_new - ra)    # the last step's update: the caller applies it later
+                # the last step's update: the caller applies it later
+                pending = (dz, ra_new - ra)
             else:
                 jinv = broyden_inverse_update(jinv, dz, ra_new - ra)
             fresh = False
@@ -309,7 +348,8 @@ class WarmSolver:
         self._x_prev = None
         self.extrapolate = extrapolate
         self._Jinv = None
-        self._pending = None       # the last solve's deferred Broyden update (step, residual change)
+        # the last solve's deferred Broyden update (step, residual change)
+        self._pending = None
         self._col_scale = None     # of the last solve's unknowns
         self._next = None          # (z_start list, its FK lists): the next solve's start, prepared
         self.chord_solves = 0      # solves finished by quasi-Newton steps from the kept Jacobian
@@ -329,9 +369,9 @@ class WarmSolver:
         Do the work of the next solve that does not depend on its loads now.
 
         A live node calls this after publishing an estimate, so the next field waits for less: the
-        last step's Broyden update, the start (the previous solution, linearly extrapolated along the
-        sequence) and its forward kinematics. :meth:`solve` does it first when it was not done; the
-        results are the same either way.
+        last step's Broyden update, the start (the previous solution, linearly extrapolated along
+        the sequence) and its forward kinematics. :meth:`solve` does it first when it was not done;
+        the results are the same either way.
         """
         if self._pending is not None:
             self._Jinv = broyden_inverse_update(self._Jinv, *self._pending)
@@ -341,18 +381,33 @@ class WarmSolver:
             if self.extrapolate and self._x_prev is not None:
                 x_start = 2.0 * x_start - self._x_prev[0]     # linear predictor along the sequence
             z_start = (x_start / self._col_scale).tolist()
-            self._next = (z_start, self.chain.forward_kinematics_floats(z_start[:self.chain.n_dof]))
+            self._next = (
+                z_start,
+                self.chain.forward_kinematics_floats(z_start[: self.chain.n_dof]),
+            )
 
     def solve(self, loads: Loads) -> Solution:
         t0 = time.perf_counter()
         eq = Equilibrium(self.chain, loads)
         self.prepare()
         warm = self.x if self.x is not None and self.x.shape[1] == eq.n_unknowns else None
-        if warm is not None and self._Jinv is not None and self._Jinv.shape[0] == eq.n_unknowns and eq.single_case:
+        if (
+            warm is not None
+            and self._Jinv is not None
+            and self._Jinv.shape[0] == eq.n_unknowns
+            and eq.single_case
+        ):
             z_start, fk = self._next
-            one = _quasi_newton(eq, z_start, self.opt, jinv=self._Jinv, min_rate=self.min_rate,
-                                max_steps=self.max_chord + 1, start=eq.residual_scalar(z_start, fk),
-                                defer_last_update=True)
+            one = _quasi_newton(
+                eq,
+                z_start,
+                self.opt,
+                jinv=self._Jinv,
+                min_rate=self.min_rate,
+                max_steps=self.max_chord + 1,
+                start=eq.residual_scalar(z_start, fk),
+                defer_last_update=True,
+            )
             self.refreshes += one.jacobians
             if not one.res <= self.opt.tol:    # a jump: go on from there with the full budget
                 one = _quasi_newton(eq, one.z, self.opt, jinv=one.jinv, defer_last_update=True)

@@ -1,8 +1,8 @@
 """
 Geometrically exact reference rod: Kirchhoff rod statics (inextensible, unshearable) by shooting.
 
-The rod is clamped at the origin of `prb_base` with its undeformed axis along x. The state along the
-arc length s is y = (r, R, n, m):
+The rod is clamped at the origin of `prb_base` with its undeformed axis along x. The state along
+the arc length s is y = (r, R, n, m):
 
     r' = R e1                  (x is the material tangent d1)
     R' = R [u]x,  u = K^-1 R^T m,   K = diag(GJ, EI_y, EI_z)
@@ -36,6 +36,7 @@ reaction F: r(s_k) . h = (target - c F) . h.
 Internally the problem is made dimensionless with L, EI_y (lengths / L, forces * L^2/EI,
 moments * L/EI); inputs and outputs are SI.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -82,7 +83,8 @@ class Rod:
     second_moment_z: Optional[float] = None
     polar_moment: Optional[float] = None
     shear_modulus: Optional[float] = None
-    linear_density: float = 0.0     # kg/m: the tube's own weight, linear_density * gravity per length
+    # kg/m: the tube's own weight, linear_density * gravity per length
+    linear_density: float = 0.0
 
     def __post_init__(self):
         _positive('length', self.length)
@@ -93,7 +95,9 @@ class Rod:
             raise ValueError(f'poisson must be in (-1, 0.5], got {self.poisson!r}')
         rho = float(self.linear_density)
         if not (np.isfinite(rho) and rho >= 0.0):
-            raise ValueError(f'linear_density must be finite and >= 0, got {self.linear_density!r}')
+            raise ValueError(
+                f'linear_density must be finite and >= 0, got {self.linear_density!r}'
+            )
         for name in ('second_moment_z', 'polar_moment', 'shear_modulus'):
             if getattr(self, name) is not None:
                 _positive(name, getattr(self, name))
@@ -191,11 +195,11 @@ class RodSolution:
 
     Along-s quantities are sampled at the integration nodes `s` (N+1 values, load points included);
     at a load point, `internal_force`/`internal_moment` are the limits from the proximal side.
-    `fixture_forces` and `base_force`/`base_moment` are forces the fixtures / the clamp exert on the
-    rod (base moment about the origin). `tip_force`/`tip_moment` are the applied tip loads as
+    `fixture_forces` and `base_force`/`base_moment` are forces the fixtures / the clamp exert on
+    the rod (base moment about the origin). `tip_force`/`tip_moment` are the applied tip loads as
     solved (magnetic load evaluated at the solved tip pose, plus weight and any fixed tip wrench).
-    `residual` is the max-norm of the dimensionless shooting residual (force / (EI/L^2),
-    moment / (EI/L), position / L).
+    `residual` is the max-norm of the dimensionless shooting residual (force / (EI/L^2), moment /
+    (EI/L), position / L).
     """
 
     s: np.ndarray
@@ -280,7 +284,9 @@ def _held_directions(free_axis) -> np.ndarray:
     a = np.asarray(free_axis, dtype=float).reshape(3)
     na = np.linalg.norm(a)
     if not np.isfinite(na) or na == 0.0:
-        raise ValueError(f'fixture free_axis must be a non-zero finite 3-vector, got {free_axis!r}')
+        raise ValueError(
+            f'fixture free_axis must be a non-zero finite 3-vector, got {free_axis!r}'
+        )
     a = a / na
     if np.allclose(a, [1.0, 0.0, 0.0]):
         return np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
@@ -299,7 +305,8 @@ class _Problem:
         self.kinv = kinv                      # (3,)
         self.knots = knots                    # (P,) dimensionless breakpoints, 0 and 1 included
         self.steps_per_interval = steps_per_interval
-        self.jump_f, self.jump_m = jump_f, jump_m  # (B, P, 3) point loads at knots (unscaled by lam)
+        # (B, P, 3) point loads at knots (unscaled by lam)
+        self.jump_f, self.jump_m = jump_f, jump_m
         self.fix_index = fix_index            # knot index of each fixture
         self.fix_H = fix_H                    # (K, 3, 2)
         self.fix_target = fix_target          # (B, K, 2) held coordinates of the targets
@@ -310,8 +317,10 @@ class _Problem:
         self.weight = weight                  # (B, 3) tip weight, dimensionless
         self.L, self.EI = L, EI
         self.lam = lam
-        self.fix_c = np.zeros(len(fix_index)) if fix_c is None else fix_c   # (K,) dimensionless compliance
-        self.mag_dir = np.array([1.0, 0.0, 0.0]) if mag_dir is None else mag_dir   # body frame, unit
+        # (K,) dimensionless compliance
+        self.fix_c = np.zeros(len(fix_index)) if fix_c is None else fix_c
+        # body frame, unit
+        self.mag_dir = np.array([1.0, 0.0, 0.0]) if mag_dir is None else mag_dir
         self.mag_off = mag_off                # magnet centre beyond the end, dimensionless
         self.B = tip_f.shape[0]
         self.K = len(fix_index)
@@ -319,22 +328,39 @@ class _Problem:
 
     def take(self, idx, lam=None):
         g = (lambda a: None if a is None else a[idx])
-        return _Problem(kinv=self.kinv, knots=self.knots, steps_per_interval=self.steps_per_interval,
-                        jump_f=self.jump_f[idx], jump_m=self.jump_m[idx], fix_index=self.fix_index,
-                        fix_H=self.fix_H, fix_target=self.fix_target[idx],
-                        fix_straight=self.fix_straight, tip_f=self.tip_f[idx], tip_m=self.tip_m[idx],
-                        fdist=self.fdist[idx], mag_mu=g(self.mag_mu), mag_B=g(self.mag_B),
-                        mag_G=g(self.mag_G), mag_fn=self.mag_fn, weight=self.weight[idx],
-                        L=self.L, EI=self.EI, lam=self.lam if lam is None else lam, fix_c=self.fix_c,
-                        mag_dir=self.mag_dir, mag_off=self.mag_off)
+        return _Problem(
+            kinv=self.kinv,
+            knots=self.knots,
+            steps_per_interval=self.steps_per_interval,
+            jump_f=self.jump_f[idx],
+            jump_m=self.jump_m[idx],
+            fix_index=self.fix_index,
+            fix_H=self.fix_H,
+            fix_target=self.fix_target[idx],
+            fix_straight=self.fix_straight,
+            tip_f=self.tip_f[idx],
+            tip_m=self.tip_m[idx],
+            fdist=self.fdist[idx],
+            mag_mu=g(self.mag_mu),
+            mag_B=g(self.mag_B),
+            mag_G=g(self.mag_G),
+            mag_fn=self.mag_fn,
+            weight=self.weight[idx],
+            L=self.L,
+            EI=self.EI,
+            lam=self.lam if lam is None else lam,
+            fix_c=self.fix_c,
+            mag_dir=self.mag_dir,
+            mag_off=self.mag_off,
+        )
 
     # -- loads at the tip, possibly pose dependent ------------------------------------------
     def tip_wrench(self, r, D, dr=None, dD=None):
         """
         Return the applied tip force and moment (dimensionless) at the rod's end.
 
-        The end is r with directors D (B, 3, 3), rows d1, d2, d3; also their tangents for directions
-        dr (B, D, 3), dD (B, D, 3, 3).
+        The end is r with directors D (B, 3, 3), rows d1, d2, d3; also their tangents for
+        directions dr (B, D, 3), dD (B, D, 3, 3).
 
         Magnet (Eqs. 25-26): mu = |mu| m_hat . D, centre c = r + a d1; F_mag = G(c)^T mu,
         M = mu x B(c) + a d1 x (F_mag + W) (force and weight act at the centre).
@@ -378,7 +404,9 @@ class _Problem:
                     dB = self.L * np.einsum('bij,bkj->bki', G, dc)
                     dM = dM + cM * mu[:, None] * _cross(m_hat[:, None, :], dB)
                 if a:
-                    dM = dM + a * (_cross(dd1, (F_mag + W)[:, None, :]) + _cross(d1[:, None, :], dF_mag))
+                    dM = dM + a * (
+                        _cross(dd1, (F_mag + W)[:, None, :]) + _cross(d1[:, None, :], dF_mag)
+                    )
         return F, M, dF, dM
 
     # -- ODE right-hand side and its tangent -----------------------------------------------
@@ -504,7 +532,9 @@ class _Problem:
 
         Used to choose the number of continuation stages.
         """
-        e = lambda a: np.linalg.norm(a, axis=-1)
+        def e(a):
+            return np.linalg.norm(a, axis=-1)
+
         meas = (e(self.tip_f + self.weight) + e(self.tip_m) + e(self.jump_f).sum(axis=1)
                 + e(self.jump_m).sum(axis=1) + 0.5 * e(self.fdist))
         if self.mag_mu is not None:
@@ -514,8 +544,9 @@ class _Problem:
                 G = np.asarray(G, dtype=float).reshape(self.B, 3, 3)
             else:
                 Bf, G = self.mag_B, self.mag_G
-            meas = meas + np.abs(self.mag_mu) * (self.L / self.EI * e(Bf)
-                                                 + self.L ** 2 / self.EI * np.linalg.norm(G, axis=(1, 2)))
+            meas = meas + np.abs(self.mag_mu) * (
+                self.L / self.EI * e(Bf) + self.L**2 / self.EI * np.linalg.norm(G, axis=(1, 2))
+            )
         if self.K:
             meas = meas + 5.0 * e(self.fix_target - self.fix_straight[None]).sum(axis=1)
         return self.lam * meas
@@ -525,7 +556,9 @@ class _Problem:
         lam = self.lam
         B = self.B
         e1 = np.array([1.0, 0.0, 0.0])
-        F, M, _, _ = self.tip_wrench(np.broadcast_to(e1, (B, 3)).copy(), np.tile(np.eye(3), (B, 1, 1)))
+        F, M, _, _ = self.tip_wrench(
+            np.broadcast_to(e1, (B, 3)).copy(), np.tile(np.eye(3), (B, 1, 1))
+        )
         n0 = F + lam * (self.jump_f.sum(axis=1) + self.fdist)
         arm = self.knots[None, :, None] * e1
         m0 = (M + _cross(np.broadcast_to(e1, (B, 3)), F)
@@ -642,7 +675,10 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
     if magnet is not None:
         if not isinstance(magnet, TipMagnet):
             raise TypeError('magnet must be a TipMagnet')
-        items += [('magnet.field', magnet.field, (3,)), ('magnet.gradient', magnet.gradient, (3, 3))]
+        items += [
+            ('magnet.field', magnet.field, (3,)),
+            ('magnet.gradient', magnet.gradient, (3, 3)),
+        ]
         mu = np.asarray(magnet.dipole_moment, dtype=float)
         if mu.ndim == 1:
             items.append(('magnet.dipole_moment', mu[:, None], (1,)))
@@ -691,7 +727,9 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
         fix_straight.append(np.array([fx.arc_length / L, 0.0, 0.0]) @ H)
         c = float(fx.compliance)
         if not (np.isfinite(c) and c >= 0.0):
-            raise ValueError(f'fixtures[{i}].compliance must be finite and >= 0, got {fx.compliance!r}')
+            raise ValueError(
+                f'fixtures[{i}].compliance must be finite and >= 0, got {fx.compliance!r}'
+            )
         fix_c.append(c * EI / L ** 3)
     if len(set(fix_index)) != len(fix_index):
         raise ValueError('two fixtures at the same arc length')
@@ -710,7 +748,9 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
         mag_dir = np.asarray(magnet.direction, dtype=float).reshape(-1)
         nd = np.linalg.norm(mag_dir) if mag_dir.shape == (3,) else np.nan
         if not (np.isfinite(nd) and nd > 0):
-            raise ValueError(f'magnet.direction must be a non-zero finite 3-vector, got {magnet.direction!r}')
+            raise ValueError(
+                f'magnet.direction must be a non-zero finite 3-vector, got {magnet.direction!r}'
+            )
         mag_dir = mag_dir / nd
         mag_mu = np.broadcast_to(np.asarray(magnet.dipole_moment, dtype=float), (B,)).copy()
         if not np.all(np.isfinite(mag_mu)):
@@ -726,7 +766,9 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
     if not (np.all(np.isfinite(mass)) and np.all(mass >= 0) and np.all(np.isfinite(g))):
         raise ValueError('tip_mass must be finite and >= 0 and gravity a finite 3-vector')
     weight = cF * mass[:, None] * g[None, :]
-    qdist = _per_case(distributed_force, (3,), B, 'distributed_force') + float(rod.linear_density) * g
+    qdist = (
+        _per_case(distributed_force, (3,), B, 'distributed_force') + float(rod.linear_density) * g
+    )
     prob = _Problem(kinv=EI / rod.stiffness, knots=knots, steps_per_interval=spi,
                     jump_f=jump_f, jump_m=jump_m, fix_index=fix_index, fix_H=fix_H,
                     fix_target=fix_target, fix_straight=fix_straight,
@@ -845,7 +887,10 @@ def solve(rod: Rod, tip_force=None, tip_moment=None, *, point_loads: Sequence[Po
         with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
             x, nrm, cv, it = _solve_chunk(sub, None if x0 is None else x0[idx], tol, max_iter,
                                           continuation_step)
-        xs.append(x); norms.append(nrm); convs.append(cv); its.append(it)
+        xs.append(x)
+        norms.append(nrm)
+        convs.append(cv)
+        its.append(it)
         if progress is not None:
             progress(int(idx[-1]) + 1, B)
     x = np.concatenate(xs)
@@ -857,7 +902,7 @@ def solve(rod: Rod, tip_force=None, tip_moment=None, *, point_loads: Sequence[Po
     Yend = out['Y_end']
     tipR = Yend[:, 3:12].reshape(B, 3, 3).transpose(0, 2, 1)
     s_nodes = np.concatenate([[0.0], *[np.linspace(prob.knots[i], prob.knots[i + 1],
-                                                    prob.steps_per_interval[i] + 1)[1:]
+                                                   prob.steps_per_interval[i] + 1)[1:]
                                        for i in range(len(prob.knots) - 1)]]) * L
     pos = rot = nf = nm = None
     if store_shape:
@@ -873,13 +918,26 @@ def solve(rod: Rod, tip_force=None, tip_moment=None, *, point_loads: Sequence[Po
     fpos = out['fix_r'] * L
     unknowns = x * scale
     if K:
-        unknowns = np.concatenate([unknowns[:, :6],
-                                   unknowns[:, 6:].reshape(B, K, 2)[:, inv].reshape(B, -1)], axis=1)
+        unknowns = np.concatenate(
+            [unknowns[:, :6], unknowns[:, 6:].reshape(B, K, 2)[:, inv].reshape(B, -1)], axis=1
+        )
     return RodSolution(
-        s=s_nodes, positions=pos, rotations=rot, internal_force=nf, internal_moment=nm,
-        tip_position=Yend[:, 0:3] * L, tip_rotation=tipR,
-        tip_force=out['F'] * (EI / L ** 2), tip_moment=out['M'] * (EI / L),
-        fixture_positions=fpos[:, inv], fixture_forces=fr[:, inv] * (EI / L ** 2),
-        base_force=-x[:, 0:3] * (EI / L ** 2), base_moment=-x[:, 3:6] * (EI / L),
-        unknowns=unknowns, converged=conv & (np.max(np.abs(res), axis=1) <= 10 * tol),
-        residual=np.max(np.abs(res), axis=1), iterations=iters, steps=int(sum(prob.steps_per_interval)))
+        s=s_nodes,
+        positions=pos,
+        rotations=rot,
+        internal_force=nf,
+        internal_moment=nm,
+        tip_position=Yend[:, 0:3] * L,
+        tip_rotation=tipR,
+        tip_force=out['F'] * (EI / L**2),
+        tip_moment=out['M'] * (EI / L),
+        fixture_positions=fpos[:, inv],
+        fixture_forces=fr[:, inv] * (EI / L**2),
+        base_force=-x[:, 0:3] * (EI / L**2),
+        base_moment=-x[:, 3:6] * (EI / L),
+        unknowns=unknowns,
+        converged=conv & (np.max(np.abs(res), axis=1) <= 10 * tol),
+        residual=np.max(np.abs(res), axis=1),
+        iterations=iters,
+        steps=int(sum(prob.steps_per_interval)),
+    )

@@ -23,7 +23,12 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from prb_estimator.core.input_files import InputFileError, atomic_output, iter_csv_columns, write_text
+from prb_estimator.core.input_files import (
+    InputFileError,
+    atomic_output,
+    iter_csv_columns,
+    write_text,
+)
 
 from .cosserat import DEFAULT_STEPS, PAPER_ROD, PointLoad, Rod, solve
 
@@ -54,8 +59,12 @@ def paper_grid(force: float = PAPER_FORCE, moment: float = PAPER_MOMENT,
     return np.concatenate(list(iter_paper_grid(force, moment, levels, chunk=None)))
 
 
-def iter_paper_grid(force: float = PAPER_FORCE, moment: float = PAPER_MOMENT, levels: int = PAPER_LEVELS,
-                    chunk: int | None = 65536):
+def iter_paper_grid(
+    force: float = PAPER_FORCE,
+    moment: float = PAPER_MOMENT,
+    levels: int = PAPER_LEVELS,
+    chunk: int | None = 65536,
+):
     """Yield the rows of :func:`paper_grid` in order, `chunk` rows at a time (None: all)."""
     if int(levels) != levels or levels < 1:
         raise ValueError(f'levels must be a positive integer, got {levels!r}')
@@ -66,7 +75,9 @@ def iter_paper_grid(force: float = PAPER_FORCE, moment: float = PAPER_MOMENT, le
     step = total if chunk is None else int(chunk)
     for i0 in range(0, total, step):
         idx = np.unravel_index(np.arange(i0, min(i0 + step, total)), (n,) * 5)   # Fx slowest
-        yield np.stack([f[idx[0]], f[idx[1]], f[idx[2]], np.zeros(len(idx[0])), m[idx[3]], m[idx[4]]], axis=1)
+        yield np.stack(
+            [f[idx[0]], f[idx[1]], f[idx[2]], np.zeros(len(idx[0])), m[idx[3]], m[idx[4]]], axis=1
+        )
 
 
 def _range(value, name):
@@ -77,7 +88,9 @@ def _range(value, name):
     if a.shape == (2,):
         a = np.broadcast_to(a, (3, 2))
     if a.shape != (3, 2) or not np.all(np.isfinite(a)) or np.any(a[:, 0] > a[:, 1]):
-        raise ValueError(f'{name} must be A, (LO, HI) or three (LO, HI) pairs with LO <= HI, got {value!r}')
+        raise ValueError(
+            f'{name} must be A, (LO, HI) or three (LO, HI) pairs with LO <= HI, got {value!r}'
+        )
     return np.array(a)
 
 
@@ -88,7 +101,9 @@ def random_loads(n: int, seed: int = 0, force_range=PAPER_FORCE, moment_range=PA
 
     Ranges as in `_range`: a scalar a is [-a, a]; the torsion Mx defaults to 0 (like the paper).
     """
-    return np.concatenate(list(iter_random_loads(n, seed, force_range, moment_range, torsion_range, chunk=None)))
+    return np.concatenate(
+        list(iter_random_loads(n, seed, force_range, moment_range, torsion_range, chunk=None))
+    )
 
 
 def iter_random_loads(n: int, seed: int = 0, force_range=PAPER_FORCE, moment_range=PAPER_MOMENT,
@@ -117,7 +132,7 @@ def iter_random_loads(n: int, seed: int = 0, force_range=PAPER_FORCE, moment_ran
 # ----------------------------------------------------------------------------------------------
 
 class Progress:
-    """A `progress(done, total)` callback printing 'label: done/total cases, rate, ETA' to stderr."""
+    """A `progress(done, total)` callback printing 'label: done/total cases, rate, ETA'."""
 
     def __init__(self, label: str = 'rod', stream=None, enabled: bool = True):
         self.label, self.stream, self.enabled = label, stream or sys.stderr, enabled
@@ -170,10 +185,21 @@ def tip_dataset(loads, rod: Rod = PAPER_ROD, steps: int = DEFAULT_STEPS, shapes:
 
 def concatenate_tip_datasets(parts) -> TipDataset:
     """One TipDataset of chunks solved one after the other (same steps)."""
-    cat = lambda name: None if getattr(parts[0], name) is None else np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
-    return TipDataset(loads=cat('loads'), tips=cat('tips'), converged=cat('converged'), residual=cat('residual'),
-                      steps=parts[0].steps, s=parts[0].s, positions=cat('positions'),
-                      wall_time=sum(p.wall_time for p in parts))
+    def cat(name):
+        if getattr(parts[0], name) is None:
+            return None
+        return np.concatenate([getattr(p, name) for p in parts])
+
+    return TipDataset(
+        loads=cat('loads'),
+        tips=cat('tips'),
+        converged=cat('converged'),
+        residual=cat('residual'),
+        steps=parts[0].steps,
+        s=parts[0].s,
+        positions=cat('positions'),
+        wall_time=sum(p.wall_time for p in parts),
+    )
 
 
 def _write_rows(path, header, rows):
@@ -182,7 +208,7 @@ def _write_rows(path, header, rows):
 
 
 def write_rows(fh, header, rows) -> None:
-    """Write CSV rows (numbers as their shortest round-trip text) to an open file; header if given."""
+    """Write CSV rows (numbers as shortest round-trip text) to an open file; header if given."""
     w = csv.writer(fh)
     if header:
         w.writerow(header)
@@ -256,19 +282,34 @@ def fig4_scenarios(arc_lengths=MULTI_ARC_LENGTHS) -> list:
     """
     mN, mNmm = 1e-3, 1e-6
     return [
-        MultiLoadScenario(arc_lengths, np.array([[0, 5.15, 0], [0, 0, 4.91]]) * mN,
-                          np.array([0, 0, -1.0]) * mN, np.array([0, 100, -100.0]) * mNmm, name='fig4a'),
-        MultiLoadScenario(arc_lengths, np.array([[0, 2.69, -2.66], [0, 0, -1.5]]) * mN,
-                          np.array([0, 0, -1.0]) * mN, np.array([0, 100, -100.0]) * mNmm, name='fig4b'),
-        MultiLoadScenario(arc_lengths, np.array([[0, 5.15, 0], [0, -2.0, 2.0]]) * mN,
-                          np.array([0, 1.0, 0]) * mN, np.array([0, -100, 100.0]) * mNmm, name='fig4c'),
+        MultiLoadScenario(
+            arc_lengths,
+            np.array([[0, 5.15, 0], [0, 0, 4.91]]) * mN,
+            np.array([0, 0, -1.0]) * mN,
+            np.array([0, 100, -100.0]) * mNmm,
+            name='fig4a',
+        ),
+        MultiLoadScenario(
+            arc_lengths,
+            np.array([[0, 2.69, -2.66], [0, 0, -1.5]]) * mN,
+            np.array([0, 0, -1.0]) * mN,
+            np.array([0, 100, -100.0]) * mNmm,
+            name='fig4b',
+        ),
+        MultiLoadScenario(
+            arc_lengths,
+            np.array([[0, 5.15, 0], [0, -2.0, 2.0]]) * mN,
+            np.array([0, 1.0, 0]) * mN,
+            np.array([0, -100, 100.0]) * mNmm,
+            name='fig4c',
+        ),
     ]
 
 
 def random_multi_load(n: int, seed: int = 0, arc_lengths=MULTI_ARC_LENGTHS,
                       force_range=5e-3, tip_force_range=PAPER_FORCE,
                       tip_moment_range=PAPER_MOMENT) -> list:
-    """Return n scenarios with uniform random point forces at `arc_lengths` and a random tip load."""
+    """Return n scenarios of uniform random point forces at `arc_lengths` and a random tip load."""
     if int(n) != n or n < 1:
         raise ValueError(f'the number of scenarios must be a positive integer, got {n!r}')
     arcs = [float(s) for s in arc_lengths]
@@ -325,8 +366,13 @@ def multi_load_dataset(scenarios, rod: Rod, steps: int = DEFAULT_STEPS, shape_po
         moments = np.array([np.zeros((P, 3)) if s.moments is None
                             else np.asarray(s.moments, dtype=float).reshape(P, 3) for s in sc])
         pls = [PointLoad(arcs[k], forces[:, k], moments[:, k]) for k in range(P)]
-        sol = solve(rod, np.array([s.tip_force for s in sc], dtype=float),
-                    np.array([s.tip_moment for s in sc], dtype=float), point_loads=pls, steps=steps)
+        sol = solve(
+            rod,
+            np.array([s.tip_force for s in sc], dtype=float),
+            np.array([s.tip_moment for s in sc], dtype=float),
+            point_loads=pls,
+            steps=steps,
+        )
         steps_used = sol.steps
         for k, a in enumerate(arcs):
             load_points[idx, k] = sol.sample([a])[:, 0]
@@ -350,7 +396,9 @@ def write_multi_load(path, res: MultiLoadResult) -> None:
         for k in range(P):
             rows.append([sc.name or str(i), sc.arc_lengths[k], *np.asarray(sc.forces)[k], *mom[k],
                          *res.load_points[i, k]])
-        rows.append([sc.name or str(i), res.rod.length, *sc.tip_force, *sc.tip_moment, *res.tips[i]])
+        rows.append(
+            [sc.name or str(i), res.rod.length, *sc.tip_force, *sc.tip_moment, *res.tips[i]]
+        )
     if path.suffix.lower() == '.json':
         doc = {
             'length': res.rod.length, 'youngs_modulus': res.rod.youngs_modulus,

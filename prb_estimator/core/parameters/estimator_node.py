@@ -1,5 +1,5 @@
 """estimator_node's parameters (also the model parameters of `prb solve/estimate/fit`, `prb bag
-replay` and, read-only, tip_controller_node), and the reading of a params file by them."""
+replay` and, read-only, tip_controller_node)."""
 from __future__ import annotations
 
 from prb_estimator.core.input_files import InputFileError, check_keys, read_yaml
@@ -108,11 +108,15 @@ FLAT_KEYS = ('prb', 'length', 'youngs_modulus', 'second_moment')   # the flat pa
 
 
 def load_params_file(path, namespace: str = '/') -> tuple[PRBParams, RodSpec | None]:
-    """PRB parameters (and the rod, when the file gives length, youngs_modulus and
-    second_moment) from a params YAML, by the rules estimator_node applies: a ROS 2 params file
-    (config/*.yaml, `prb fit` output) is read by the one loader (prb_estimator.core.parameters) as the
-    estimator node in `namespace` reads it, so `prb_set` and the prb.* values mean the same
-    everywhere. The flat form {prb: NAME | {...}, length, ...} is mapped onto the same names."""
+    """
+    Read the PRB parameters (and the rod, when given) from a params YAML as estimator_node does.
+
+    The rod is returned when the file gives length, youngs_modulus and second_moment. A ROS 2
+    params file (config/*.yaml, `prb fit` output) is read by the one loader
+    (prb_estimator.core.parameters) as the estimator node in `namespace` reads it, so `prb_set`
+    and the prb.* values mean the same everywhere. The flat form {prb: NAME | {...}, length, ...}
+    is mapped onto the same names.
+    """
     data = read_yaml(path)
     if data is None:
         raise InputFileError(f'{path}: empty file (needs prb_set or prb, and the rod geometry)')
@@ -126,7 +130,8 @@ def load_params_file(path, namespace: str = '/') -> tuple[PRBParams, RodSpec | N
             loaded = load(SCHEMA, [path], namespace=namespace)
         else:                                                   # the flat form
             prb = data.get('prb')
-            flat = {k: data[k] for k in ('length', 'youngs_modulus', 'second_moment') if k in data}
+            flat = {k: data[k] for k in ('length', 'youngs_modulus', 'second_moment')
+                    if k in data}
             if isinstance(prb, str):
                 flat['prb_set'] = prb.strip().lower()
             elif isinstance(prb, dict):
@@ -147,8 +152,10 @@ def load_params_file(path, namespace: str = '/') -> tuple[PRBParams, RodSpec | N
     if len(given) == 3:
         rod = RodSpec(v['length'], v['youngs_modulus'], v['second_moment'])
     if not str(v.get('prb_set', '')).strip():        # the prb.* values: complete and one model
-        given_prb = {k[4:]: v[k] for k in src if k.startswith('prb.') and v[k] != []}  # [] = not used
-        if ros_form and any(k in given_prb for k in LIST_NAMES):   # as the node: the lists win over the five
+        # [] = not used
+        given_prb = {k[4:]: v[k] for k in src if k.startswith('prb.') and v[k] != []}
+        if ros_form and any(k in given_prb for k in LIST_NAMES):
+            # as the node: the lists win over the five
             given_prb = {k: x for k, x in given_prb.items() if k in LIST_NAMES}
         prb_from_mapping(given_prb, f'{path}: prb')
     try:

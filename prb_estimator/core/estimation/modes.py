@@ -259,9 +259,8 @@ class FusedMode(ConstraintsMode):
         nc = len(self.config.contact_arc_lengths)
         if constraints:
             contacts = [ContactMeasurement(p, self.constraint_sigma, h) for p, h in constraints]
-            if self.constraint_offsets is not None and len(contacts) == len(
-                self.constraint_offsets
-            ):
+            offsets = self.constraint_offsets
+            if offsets is not None and len(contacts) == len(offsets):
                 # where the fixtures are (calibrated)
                 for c, d in zip(contacts, self.constraint_offsets):
                     c.position = np.asarray(c.position, dtype=float) + d

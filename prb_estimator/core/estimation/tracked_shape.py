@@ -89,9 +89,8 @@ class TrackedShapeForceEstimator:
             H = Jp.T @ Jp
             step = -np.linalg.solve(H + mu * np.trace(H) / len(H) * np.eye(len(H)), Jp.T @ e)
             lam = lam + step
-            if abs(cost_prev - cost) <= self.tol * max(cost, 1e-30) or np.linalg.norm(
-                step
-            ) < 1e-9 * (1 + np.linalg.norm(lam)):
+            if (abs(cost_prev - cost) <= self.tol * max(cost, 1e-30)
+                    or np.linalg.norm(step) < 1e-9 * (1 + np.linalg.norm(lam))):
                 converged = True
                 break
             cost_prev = cost

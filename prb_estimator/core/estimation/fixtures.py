@@ -12,11 +12,9 @@ import numpy as np
 from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.estimation.estimate import Estimate
 from prb_estimator.core.model.chain import Chain
-from prb_estimator.core.model.loads import Fixture, Loads
+from prb_estimator.core.model.loads import HELD_YZ, Fixture, Loads
 from prb_estimator.core.model.shape import ChainShape, chord_knots, shape_poses
 from prb_estimator.core.model.solvers import SolverOptions, WarmSolver
-
-HELD_YZ = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
 
 
 class FixtureForceEstimator:

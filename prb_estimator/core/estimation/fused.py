@@ -34,10 +34,9 @@ from scipy.linalg import null_space
 
 from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.estimation.estimate import Estimate
-from prb_estimator.core.estimation.fixtures import HELD_YZ
 from prb_estimator.core.model.chain import Chain
 from prb_estimator.core.model.equilibrium import Equilibrium
-from prb_estimator.core.model.loads import Fixture, Loads
+from prb_estimator.core.model.loads import HELD_YZ, Fixture, Loads
 from prb_estimator.core.model.solvers import SolverOptions, solve
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.core.model.shape import shape_poses

@@ -16,8 +16,8 @@ import numpy as np
 
 from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.estimation.estimate import Estimate
-from prb_estimator.core.estimation.fixtures import HELD_YZ, FixtureForceEstimator
-from prb_estimator.core.model.loads import Loads, MagneticTip
+from prb_estimator.core.estimation.fixtures import FixtureForceEstimator
+from prb_estimator.core.model.loads import HELD_YZ, Loads, MagneticTip
 from prb_estimator.core.model.solvers import SolverOptions, solve
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.core.model.shape import resample_curve, shape_poses

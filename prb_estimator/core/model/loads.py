@@ -22,6 +22,10 @@ from prb_estimator.core.model.chain import Chain
 from prb_estimator.core.screw import cross
 
 
+# a fixture's default held directions: the base frame's y and z (it slides along x)
+HELD_YZ = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+
+
 @dataclass
 class MagneticTip:
     """
@@ -80,7 +84,7 @@ class Fixture:
 
     point: int
     position: np.ndarray
-    held: np.ndarray = field(default_factory=lambda: np.array([[0.0, 0], [1, 0], [0, 1]]))
+    held: np.ndarray = field(default_factory=HELD_YZ.copy)
 
 
 @dataclass

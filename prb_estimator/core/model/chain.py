@@ -11,6 +11,7 @@ wrench (F, M) at p is τ_j = a_j · (M + (p − r_j) × F); joint j feels the lo
 """
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -237,16 +238,11 @@ class Chain:
         """
         return self._torques(kin.axes, kin.origins, kin.load_points, self.distal, F, M)
 
-    @property
+    @functools.cached_property
     def point_distal(self) -> np.ndarray:
         """D[j, p] = 1 when dof j lies proximal to joint point p (n_dof, n_pts)."""
-        D = self.__dict__.get('_point_distal')
-        if D is None:
-            npt = self.link_len.size + 1
-            D = self._point_distal = (
-                np.arange(npt)[None, :] > np.repeat(self.point_of_joint, 2)[:, None]
-            ).astype(float)
-        return D
+        npt = self.link_len.size + 1
+        return (np.arange(npt)[None, :] > np.repeat(self.point_of_joint, 2)[:, None]).astype(float)
 
     def point_torques(self, kin: Kinematics, W: np.ndarray):
         """

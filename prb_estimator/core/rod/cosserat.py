@@ -1,7 +1,8 @@
-"""Geometrically exact reference rod: Kirchhoff rod statics (inextensible, unshearable) by shooting.
+"""
+Geometrically exact reference rod: Kirchhoff rod statics (inextensible, unshearable) by shooting.
 
-The rod is clamped at the origin of `prb_base` with its undeformed axis along x. The state along the
-arc length s is y = (r, R, n, m):
+The rod is clamped at the origin of `prb_base` with its undeformed axis along x. The state along
+the arc length s is y = (r, R, n, m):
 
     r' = R e1                  (x is the material tangent d1)
     R' = R [u]x,  u = K^-1 R^T m,   K = diag(GJ, EI_y, EI_z)
@@ -35,6 +36,7 @@ reaction F: r(s_k) . h = (target - c F) . h.
 Internally the problem is made dimensionless with L, EI_y (lengths / L, forces * L^2/EI,
 moments * L/EI); inputs and outputs are SI.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -45,9 +47,9 @@ import numpy as np
 __all__ = ['Rod', 'PointLoad', 'Fixture', 'TipMagnet', 'RodSolution', 'solve', 'PAPER_ROD',
            'DEFAULT_STEPS']
 
-#: default number of RK4 steps over the whole length. On the paper grid the tip error against a 4x
-#: finer solution is 2e-7 mm at 64 steps and 3e-6 mm at 32 (order 4; bench/bench_rod.py); the
-#: margin covers loads several times larger (the error grows like (curvature * h)^4).
+#: default number of RK4 steps over the whole length: on the paper's load grid the tip error
+#: against a finer solution is far below the PRB model's own error (bench/bench_rod.py checks it),
+#: with margin for larger loads (the error of the order-4 scheme grows like (curvature * h)^4).
 DEFAULT_STEPS = 64
 
 _NY = 18  # packed state: r(0:3), directors d1,d2,d3 as rows (3:12), n(12:15), m(15:18)
@@ -66,12 +68,14 @@ def _positive(name, value):
 
 @dataclass(frozen=True)
 class Rod:
-    """Material and geometry of a straight rod with a uniform cross section (SI units).
+    """
+    Material and geometry of a straight rod with a uniform cross section (SI units).
 
     `second_moment` is I about the body y axis; `second_moment_z` defaults to it (round section).
     The polar moment J defaults to I_y + I_z (= 2I for a round section) and the shear modulus to
     G = E / (2 (1 + poisson)).
     """
+
     length: float
     youngs_modulus: float
     second_moment: float
@@ -79,7 +83,8 @@ class Rod:
     second_moment_z: Optional[float] = None
     polar_moment: Optional[float] = None
     shear_modulus: Optional[float] = None
-    linear_density: float = 0.0     # kg/m: the tube's own weight, linear_density * gravity per length
+    # kg/m: the tube's own weight, linear_density * gravity per length
+    linear_density: float = 0.0
 
     def __post_init__(self):
         _positive('length', self.length)
@@ -90,7 +95,9 @@ class Rod:
             raise ValueError(f'poisson must be in (-1, 0.5], got {self.poisson!r}')
         rho = float(self.linear_density)
         if not (np.isfinite(rho) and rho >= 0.0):
-            raise ValueError(f'linear_density must be finite and >= 0, got {self.linear_density!r}')
+            raise ValueError(
+                f'linear_density must be finite and >= 0, got {self.linear_density!r}'
+            )
         for name in ('second_moment_z', 'polar_moment', 'shear_modulus'):
             if getattr(self, name) is not None:
                 _positive(name, getattr(self, name))
@@ -124,9 +131,12 @@ PAPER_ROD = Rod(length=0.050, youngs_modulus=350e6, second_moment=4.91e-14)
 
 @dataclass(frozen=True)
 class PointLoad:
-    """A force (N) and optional moment (N m), fixed in `prb_base`, applied at arc length s (m).
+    """
+    A force (N) and optional moment (N m), fixed in `prb_base`, applied at arc length s (m).
 
-    `force` / `moment` are (3,) or one per case (B, 3)."""
+    `force` / `moment` are (3,) or one per case (B, 3).
+    """
+
     arc_length: float
     force: object = None
     moment: object = None
@@ -134,11 +144,16 @@ class PointLoad:
 
 @dataclass(frozen=True)
 class Fixture:
-    """A lateral displacement constraint: the material point at arc length s is held so that its
-    coordinates across `free_axis` equal those of `target` ((3,) or (B, 3), m); it slides freely
-    along `free_axis` (default x of `prb_base`). The reaction has no component along the free axis
-    and the fixture exerts no moment. `compliance` (m/N, >= 0): the fixture yields to its reaction
-    F, holding the point at target - compliance * F instead (a spring mount)."""
+    """
+    A lateral displacement constraint.
+
+    The material point at arc length s is held so that its coordinates across `free_axis` equal
+    those of `target` ((3,) or (B, 3), m); it slides freely along `free_axis` (default x of
+    `prb_base`). The reaction has no component along the free axis and the fixture exerts no
+    moment. `compliance` (m/N, >= 0): the fixture yields to its reaction F, holding the point at
+    target - compliance * F instead (a spring mount).
+    """
+
     arc_length: float
     target: object
     free_axis: object = (1.0, 0.0, 0.0)
@@ -147,7 +162,8 @@ class Fixture:
 
 @dataclass(frozen=True)
 class TipMagnet:
-    """Tip dipole mu = |mu| d1(L) (along the tip tangent): F = G^T mu, M = mu x B (Eqs. 25-26).
+    """
+    Tip dipole mu = |mu| d1(L) (along the tip tangent): F = G^T mu, M = mu x B (Eqs. 25-26).
 
     `field` B (T) and `gradient` G[i][j] = dB_i/dx_j (T/m) are (3,)/(3, 3) or per case; or give
     `field_fn(positions (B, 3)) -> (B (B, 3), G (B, 3, 3))` to evaluate them at the solved tip
@@ -157,7 +173,9 @@ class TipMagnet:
     end tangent d1(L) (a rigid body of length 2 offset glued to the end); the field is evaluated
     there and the magnetic force and the tip weight (`tip_mass`) act there. `direction`: the
     dipole's unit direction in the end's body frame (d1, d2, d3), default d1; a tilted
-    magnetisation is mu = |mu| (m1 d1 + m2 d2 + m3 d3)."""
+    magnetisation is mu = |mu| (m1 d1 + m2 d2 + m3 d3).
+    """
+
     dipole_moment: object
     field: object = None
     gradient: object = None
@@ -172,15 +190,18 @@ class TipMagnet:
 
 @dataclass
 class RodSolution:
-    """Solved rod for B load cases (SI units, `prb_base` frame).
+    """
+    Solved rod for B load cases (SI units, `prb_base` frame).
 
     Along-s quantities are sampled at the integration nodes `s` (N+1 values, load points included);
     at a load point, `internal_force`/`internal_moment` are the limits from the proximal side.
-    `fixture_forces` and `base_force`/`base_moment` are forces the fixtures / the clamp exert on the
-    rod (base moment about the origin). `tip_force`/`tip_moment` are the applied tip loads as
+    `fixture_forces` and `base_force`/`base_moment` are forces the fixtures / the clamp exert on
+    the rod (base moment about the origin). `tip_force`/`tip_moment` are the applied tip loads as
     solved (magnetic load evaluated at the solved tip pose, plus weight and any fixed tip wrench).
-    `residual` is the max-norm of the dimensionless shooting residual (force / (EI/L^2),
-    moment / (EI/L), position / L)."""
+    `residual` is the max-norm of the dimensionless shooting residual (force / (EI/L^2), moment /
+    (EI/L), position / L).
+    """
+
     s: np.ndarray
     positions: Optional[np.ndarray]
     rotations: Optional[np.ndarray]
@@ -209,8 +230,12 @@ class RodSolution:
         return self.tip_rotation[..., :, 0]
 
     def sample(self, arc_lengths) -> np.ndarray:
-        """Positions (B, n, 3) at the given arc lengths (m), by cubic Hermite interpolation
-        between the nodes with the tangents d1 (error O(h^4), like the integration)."""
+        """
+        Return positions (B, n, 3) at the given arc lengths (m).
+
+        Cubic Hermite interpolation between the nodes with the tangents d1 (error O(h^4), like the
+        integration).
+        """
         if self.positions is None:
             raise ValueError('this solution was computed with store_shape=False')
         q = np.asarray(arc_lengths, dtype=float).reshape(-1)
@@ -250,12 +275,18 @@ def _cross0(a, b):
 
 
 def _held_directions(free_axis) -> np.ndarray:
-    """(3, 2) orthonormal columns spanning the plane perpendicular to the free axis. For the
-    default free x axis these are exactly e_y and e_z, so reaction components are (F_y, F_z)."""
+    """
+    (3, 2) orthonormal columns spanning the plane perpendicular to the free axis.
+
+    For the default free x axis these are exactly e_y and e_z, so reaction components are (F_y,
+    F_z).
+    """
     a = np.asarray(free_axis, dtype=float).reshape(3)
     na = np.linalg.norm(a)
     if not np.isfinite(na) or na == 0.0:
-        raise ValueError(f'fixture free_axis must be a non-zero finite 3-vector, got {free_axis!r}')
+        raise ValueError(
+            f'fixture free_axis must be a non-zero finite 3-vector, got {free_axis!r}'
+        )
     a = a / na
     if np.allclose(a, [1.0, 0.0, 0.0]):
         return np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
@@ -274,7 +305,8 @@ class _Problem:
         self.kinv = kinv                      # (3,)
         self.knots = knots                    # (P,) dimensionless breakpoints, 0 and 1 included
         self.steps_per_interval = steps_per_interval
-        self.jump_f, self.jump_m = jump_f, jump_m  # (B, P, 3) point loads at knots (unscaled by lam)
+        # (B, P, 3) point loads at knots (unscaled by lam)
+        self.jump_f, self.jump_m = jump_f, jump_m
         self.fix_index = fix_index            # knot index of each fixture
         self.fix_H = fix_H                    # (K, 3, 2)
         self.fix_target = fix_target          # (B, K, 2) held coordinates of the targets
@@ -285,8 +317,10 @@ class _Problem:
         self.weight = weight                  # (B, 3) tip weight, dimensionless
         self.L, self.EI = L, EI
         self.lam = lam
-        self.fix_c = np.zeros(len(fix_index)) if fix_c is None else fix_c   # (K,) dimensionless compliance
-        self.mag_dir = np.array([1.0, 0.0, 0.0]) if mag_dir is None else mag_dir   # body frame, unit
+        # (K,) dimensionless compliance
+        self.fix_c = np.zeros(len(fix_index)) if fix_c is None else fix_c
+        # body frame, unit
+        self.mag_dir = np.array([1.0, 0.0, 0.0]) if mag_dir is None else mag_dir
         self.mag_off = mag_off                # magnet centre beyond the end, dimensionless
         self.B = tip_f.shape[0]
         self.K = len(fix_index)
@@ -294,22 +328,43 @@ class _Problem:
 
     def take(self, idx, lam=None):
         g = (lambda a: None if a is None else a[idx])
-        return _Problem(kinv=self.kinv, knots=self.knots, steps_per_interval=self.steps_per_interval,
-                        jump_f=self.jump_f[idx], jump_m=self.jump_m[idx], fix_index=self.fix_index,
-                        fix_H=self.fix_H, fix_target=self.fix_target[idx],
-                        fix_straight=self.fix_straight, tip_f=self.tip_f[idx], tip_m=self.tip_m[idx],
-                        fdist=self.fdist[idx], mag_mu=g(self.mag_mu), mag_B=g(self.mag_B),
-                        mag_G=g(self.mag_G), mag_fn=self.mag_fn, weight=self.weight[idx],
-                        L=self.L, EI=self.EI, lam=self.lam if lam is None else lam, fix_c=self.fix_c,
-                        mag_dir=self.mag_dir, mag_off=self.mag_off)
+        return _Problem(
+            kinv=self.kinv,
+            knots=self.knots,
+            steps_per_interval=self.steps_per_interval,
+            jump_f=self.jump_f[idx],
+            jump_m=self.jump_m[idx],
+            fix_index=self.fix_index,
+            fix_H=self.fix_H,
+            fix_target=self.fix_target[idx],
+            fix_straight=self.fix_straight,
+            tip_f=self.tip_f[idx],
+            tip_m=self.tip_m[idx],
+            fdist=self.fdist[idx],
+            mag_mu=g(self.mag_mu),
+            mag_B=g(self.mag_B),
+            mag_G=g(self.mag_G),
+            mag_fn=self.mag_fn,
+            weight=self.weight[idx],
+            L=self.L,
+            EI=self.EI,
+            lam=self.lam if lam is None else lam,
+            fix_c=self.fix_c,
+            mag_dir=self.mag_dir,
+            mag_off=self.mag_off,
+        )
 
     # -- loads at the tip, possibly pose dependent ------------------------------------------
     def tip_wrench(self, r, D, dr=None, dD=None):
-        """Applied tip force and moment (dimensionless) at the rod's end r with directors D
-        (B, 3, 3), rows d1, d2, d3, and their tangents for directions dr (B, D, 3), dD (B, D, 3, 3).
+        """
+        Return the applied tip force and moment (dimensionless) at the rod's end.
+
+        The end is r with directors D (B, 3, 3), rows d1, d2, d3; also their tangents for
+        directions dr (B, D, 3), dD (B, D, 3, 3).
 
         Magnet (Eqs. 25-26): mu = |mu| m_hat . D, centre c = r + a d1; F_mag = G(c)^T mu,
-        M = mu x B(c) + a d1 x (F_mag + W) (force and weight act at the centre)."""
+        M = mu x B(c) + a d1 x (F_mag + W) (force and weight act at the centre).
+        """
         lam = self.lam
         d1 = D[:, 0]
         F = lam * (self.tip_f + self.weight)
@@ -349,7 +404,9 @@ class _Problem:
                     dB = self.L * np.einsum('bij,bkj->bki', G, dc)
                     dM = dM + cM * mu[:, None] * _cross(m_hat[:, None, :], dB)
                 if a:
-                    dM = dM + a * (_cross(dd1, (F_mag + W)[:, None, :]) + _cross(d1[:, None, :], dF_mag))
+                    dM = dM + a * (
+                        _cross(dd1, (F_mag + W)[:, None, :]) + _cross(d1[:, None, :], dF_mag)
+                    )
         return F, M, dF, dM
 
     # -- ODE right-hand side and its tangent -----------------------------------------------
@@ -391,8 +448,11 @@ class _Problem:
 
     # -- shooting ---------------------------------------------------------------------------
     def shoot(self, x, tangent=True, store=False):
-        """Integrate from the base with unknowns x (B, nu). Returns residual (B, nu), Jacobian
-        (B, nu, nu) or None, and a dict of outputs."""
+        """
+        Integrate from the base with unknowns x (B, nu).
+
+        Returns residual (B, nu), Jacobian (B, nu, nu) or None, and a dict of outputs.
+        """
         B, nu, lam = x.shape[0], self.nu, self.lam
         Y = np.zeros((_NY, B))
         Y[3] = Y[7] = Y[11] = 1.0
@@ -467,9 +527,14 @@ class _Problem:
         return res, J, out
 
     def load_measure(self):
-        """A dimensionless size of the loads per case (~ tip rotation they cause), used to choose
-        the number of continuation stages."""
-        e = lambda a: np.linalg.norm(a, axis=-1)
+        """
+        Return a dimensionless size of the loads per case (~ the tip rotation they cause).
+
+        Used to choose the number of continuation stages.
+        """
+        def e(a):
+            return np.linalg.norm(a, axis=-1)
+
         meas = (e(self.tip_f + self.weight) + e(self.tip_m) + e(self.jump_f).sum(axis=1)
                 + e(self.jump_m).sum(axis=1) + 0.5 * e(self.fdist))
         if self.mag_mu is not None:
@@ -479,8 +544,9 @@ class _Problem:
                 G = np.asarray(G, dtype=float).reshape(self.B, 3, 3)
             else:
                 Bf, G = self.mag_B, self.mag_G
-            meas = meas + np.abs(self.mag_mu) * (self.L / self.EI * e(Bf)
-                                                 + self.L ** 2 / self.EI * np.linalg.norm(G, axis=(1, 2)))
+            meas = meas + np.abs(self.mag_mu) * (
+                self.L / self.EI * e(Bf) + self.L**2 / self.EI * np.linalg.norm(G, axis=(1, 2))
+            )
         if self.K:
             meas = meas + 5.0 * e(self.fix_target - self.fix_straight[None]).sum(axis=1)
         return self.lam * meas
@@ -490,7 +556,9 @@ class _Problem:
         lam = self.lam
         B = self.B
         e1 = np.array([1.0, 0.0, 0.0])
-        F, M, _, _ = self.tip_wrench(np.broadcast_to(e1, (B, 3)).copy(), np.tile(np.eye(3), (B, 1, 1)))
+        F, M, _, _ = self.tip_wrench(
+            np.broadcast_to(e1, (B, 3)).copy(), np.tile(np.eye(3), (B, 1, 1))
+        )
         n0 = F + lam * (self.jump_f.sum(axis=1) + self.fdist)
         arm = self.knots[None, :, None] * e1
         m0 = (M + _cross(np.broadcast_to(e1, (B, 3)), F)
@@ -607,7 +675,10 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
     if magnet is not None:
         if not isinstance(magnet, TipMagnet):
             raise TypeError('magnet must be a TipMagnet')
-        items += [('magnet.field', magnet.field, (3,)), ('magnet.gradient', magnet.gradient, (3, 3))]
+        items += [
+            ('magnet.field', magnet.field, (3,)),
+            ('magnet.gradient', magnet.gradient, (3, 3)),
+        ]
         mu = np.asarray(magnet.dipole_moment, dtype=float)
         if mu.ndim == 1:
             items.append(('magnet.dipole_moment', mu[:, None], (1,)))
@@ -656,7 +727,9 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
         fix_straight.append(np.array([fx.arc_length / L, 0.0, 0.0]) @ H)
         c = float(fx.compliance)
         if not (np.isfinite(c) and c >= 0.0):
-            raise ValueError(f'fixtures[{i}].compliance must be finite and >= 0, got {fx.compliance!r}')
+            raise ValueError(
+                f'fixtures[{i}].compliance must be finite and >= 0, got {fx.compliance!r}'
+            )
         fix_c.append(c * EI / L ** 3)
     if len(set(fix_index)) != len(fix_index):
         raise ValueError('two fixtures at the same arc length')
@@ -675,7 +748,9 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
         mag_dir = np.asarray(magnet.direction, dtype=float).reshape(-1)
         nd = np.linalg.norm(mag_dir) if mag_dir.shape == (3,) else np.nan
         if not (np.isfinite(nd) and nd > 0):
-            raise ValueError(f'magnet.direction must be a non-zero finite 3-vector, got {magnet.direction!r}')
+            raise ValueError(
+                f'magnet.direction must be a non-zero finite 3-vector, got {magnet.direction!r}'
+            )
         mag_dir = mag_dir / nd
         mag_mu = np.broadcast_to(np.asarray(magnet.dipole_moment, dtype=float), (B,)).copy()
         if not np.all(np.isfinite(mag_mu)):
@@ -691,7 +766,9 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
     if not (np.all(np.isfinite(mass)) and np.all(mass >= 0) and np.all(np.isfinite(g))):
         raise ValueError('tip_mass must be finite and >= 0 and gravity a finite 3-vector')
     weight = cF * mass[:, None] * g[None, :]
-    qdist = _per_case(distributed_force, (3,), B, 'distributed_force') + float(rod.linear_density) * g
+    qdist = (
+        _per_case(distributed_force, (3,), B, 'distributed_force') + float(rod.linear_density) * g
+    )
     prob = _Problem(kinv=EI / rod.stiffness, knots=knots, steps_per_interval=spi,
                     jump_f=jump_f, jump_m=jump_m, fix_index=fix_index, fix_H=fix_H,
                     fix_target=fix_target, fix_straight=fix_straight,
@@ -712,8 +789,11 @@ def _unknown_scale(prob: _Problem):
 
 
 def _continuation(prob: _Problem, stages, tol, max_iter):
-    """Follow lam = 1/stages, 2/stages, ..., 1 from the unloaded rod (a quasi-static loading),
-    with a secant predictor from the previous two load levels."""
+    """
+    Follow lam = 1/stages, 2/stages, ..., 1 from the unloaded rod (a quasi-static loading).
+
+    A secant predictor from the previous two load levels.
+    """
     B = prob.B
     x_prev = np.zeros((B, prob.nu))       # unknowns of the unloaded rod
     x = None
@@ -735,9 +815,12 @@ def _continuation(prob: _Problem, stages, tol, max_iter):
 
 
 def _solve_chunk(prob: _Problem, x0, tol, max_iter, continuation_step):
-    """Newton from the warm start or from the straight rod; large loads by load continuation
-    (stages ~ load measure / continuation_step, a power of two); failures retried with 4x and 16x
-    as many stages."""
+    """
+    Newton from the warm start or from the straight rod.
+
+    Large loads by load continuation (stages ~ load measure / continuation_step, a power of two);
+    failures retried with 4x and 16x as many stages.
+    """
     B = prob.B
     x = np.zeros((B, prob.nu))
     norm = np.full(B, np.inf)
@@ -771,7 +854,8 @@ def solve(rod: Rod, tip_force=None, tip_moment=None, *, point_loads: Sequence[Po
           continuation_step: Optional[float] = 3.0, initial_guess=None, chunk_size: int = 2048,
           store_shape: bool = True, progress: Optional[Callable[[int, int], None]] = None
           ) -> RodSolution:
-    """Solve the clamped rod for a batch of load cases (SI units, `prb_base` frame).
+    """
+    Solve the clamped rod for a batch of load cases (SI units, `prb_base` frame).
 
     tip_force (N), tip_moment (N m), distributed_force (N/m) and the point loads' / fixtures' /
     magnet's arrays are each one value for all cases or one per case (leading dimension B).
@@ -803,7 +887,10 @@ def solve(rod: Rod, tip_force=None, tip_moment=None, *, point_loads: Sequence[Po
         with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
             x, nrm, cv, it = _solve_chunk(sub, None if x0 is None else x0[idx], tol, max_iter,
                                           continuation_step)
-        xs.append(x); norms.append(nrm); convs.append(cv); its.append(it)
+        xs.append(x)
+        norms.append(nrm)
+        convs.append(cv)
+        its.append(it)
         if progress is not None:
             progress(int(idx[-1]) + 1, B)
     x = np.concatenate(xs)
@@ -815,7 +902,7 @@ def solve(rod: Rod, tip_force=None, tip_moment=None, *, point_loads: Sequence[Po
     Yend = out['Y_end']
     tipR = Yend[:, 3:12].reshape(B, 3, 3).transpose(0, 2, 1)
     s_nodes = np.concatenate([[0.0], *[np.linspace(prob.knots[i], prob.knots[i + 1],
-                                                    prob.steps_per_interval[i] + 1)[1:]
+                                                   prob.steps_per_interval[i] + 1)[1:]
                                        for i in range(len(prob.knots) - 1)]]) * L
     pos = rot = nf = nm = None
     if store_shape:
@@ -831,13 +918,26 @@ def solve(rod: Rod, tip_force=None, tip_moment=None, *, point_loads: Sequence[Po
     fpos = out['fix_r'] * L
     unknowns = x * scale
     if K:
-        unknowns = np.concatenate([unknowns[:, :6],
-                                   unknowns[:, 6:].reshape(B, K, 2)[:, inv].reshape(B, -1)], axis=1)
+        unknowns = np.concatenate(
+            [unknowns[:, :6], unknowns[:, 6:].reshape(B, K, 2)[:, inv].reshape(B, -1)], axis=1
+        )
     return RodSolution(
-        s=s_nodes, positions=pos, rotations=rot, internal_force=nf, internal_moment=nm,
-        tip_position=Yend[:, 0:3] * L, tip_rotation=tipR,
-        tip_force=out['F'] * (EI / L ** 2), tip_moment=out['M'] * (EI / L),
-        fixture_positions=fpos[:, inv], fixture_forces=fr[:, inv] * (EI / L ** 2),
-        base_force=-x[:, 0:3] * (EI / L ** 2), base_moment=-x[:, 3:6] * (EI / L),
-        unknowns=unknowns, converged=conv & (np.max(np.abs(res), axis=1) <= 10 * tol),
-        residual=np.max(np.abs(res), axis=1), iterations=iters, steps=int(sum(prob.steps_per_interval)))
+        s=s_nodes,
+        positions=pos,
+        rotations=rot,
+        internal_force=nf,
+        internal_moment=nm,
+        tip_position=Yend[:, 0:3] * L,
+        tip_rotation=tipR,
+        tip_force=out['F'] * (EI / L**2),
+        tip_moment=out['M'] * (EI / L),
+        fixture_positions=fpos[:, inv],
+        fixture_forces=fr[:, inv] * (EI / L**2),
+        base_force=-x[:, 0:3] * (EI / L**2),
+        base_moment=-x[:, 3:6] * (EI / L),
+        unknowns=unknowns,
+        converged=conv & (np.max(np.abs(res), axis=1) <= 10 * tol),
+        residual=np.max(np.abs(res), axis=1),
+        iterations=iters,
+        steps=int(sum(prob.steps_per_interval)),
+    )

@@ -1,4 +1,5 @@
-"""Reference data sets from the rod (the paper's "verifiable data", Sec. 3), their files and reader.
+"""
+Reference data sets from the rod (the paper's "verifiable data", Sec. 3), their files and reader.
 
 - Tip-load sets: the paper grid of Sec. 3.2 (6^5 = 7776 tip loads, Fx, Fy, Fz in [-4, 4] mN,
   My, Mz in [-250, 250] mN mm, six evenly spaced levels each, Mx = 0, on L = 50 mm, E = 350 MPa,
@@ -22,7 +23,12 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from prb_estimator.core.input_files import InputFileError, atomic_output, iter_csv_columns, write_text
+from prb_estimator.core.input_files import (
+    InputFileError,
+    atomic_output,
+    iter_csv_columns,
+    write_text,
+)
 
 from .cosserat import DEFAULT_STEPS, PAPER_ROD, PointLoad, Rod, solve
 
@@ -44,14 +50,22 @@ MULTI_ARC_LENGTHS = (0.040, 0.080)
 
 def paper_grid(force: float = PAPER_FORCE, moment: float = PAPER_MOMENT,
                levels: int = PAPER_LEVELS) -> np.ndarray:
-    """(levels^5, 6) tip loads (fx, fy, fz, mx, my, mz): np.linspace(-a, a, levels) for Fx, Fy, Fz
-    (a = force) and My, Mz (a = moment), Mx = 0; Fx varies slowest, Mz fastest."""
+    """
+    (levels^5, 6) tip loads (fx, fy, fz, mx, my, mz).
+
+    Np.linspace(-a, a, levels) for Fx, Fy, Fz (a = force) and My, Mz (a = moment), Mx = 0; Fx
+    varies slowest, Mz fastest.
+    """
     return np.concatenate(list(iter_paper_grid(force, moment, levels, chunk=None)))
 
 
-def iter_paper_grid(force: float = PAPER_FORCE, moment: float = PAPER_MOMENT, levels: int = PAPER_LEVELS,
-                    chunk: int | None = 65536):
-    """The rows of :func:`paper_grid` in order, `chunk` rows at a time (None: all at once)."""
+def iter_paper_grid(
+    force: float = PAPER_FORCE,
+    moment: float = PAPER_MOMENT,
+    levels: int = PAPER_LEVELS,
+    chunk: int | None = 65536,
+):
+    """Yield the rows of :func:`paper_grid` in order, `chunk` rows at a time (None: all)."""
     if int(levels) != levels or levels < 1:
         raise ValueError(f'levels must be a positive integer, got {levels!r}')
     n = int(levels)
@@ -61,32 +75,44 @@ def iter_paper_grid(force: float = PAPER_FORCE, moment: float = PAPER_MOMENT, le
     step = total if chunk is None else int(chunk)
     for i0 in range(0, total, step):
         idx = np.unravel_index(np.arange(i0, min(i0 + step, total)), (n,) * 5)   # Fx slowest
-        yield np.stack([f[idx[0]], f[idx[1]], f[idx[2]], np.zeros(len(idx[0])), m[idx[3]], m[idx[4]]], axis=1)
+        yield np.stack(
+            [f[idx[0]], f[idx[1]], f[idx[2]], np.zeros(len(idx[0])), m[idx[3]], m[idx[4]]], axis=1
+        )
 
 
 def _range(value, name):
-    """A range given as a (lo, hi) pair, or a scalar a meaning (-a, a), or three such → (3, 2)."""
+    """Return a range from a (lo, hi) pair, a scalar a meaning (-a, a), or three such → (3, 2)."""
     a = np.asarray(value, dtype=float)
     if a.ndim == 0:
         a = np.array([-abs(a), abs(a)])
     if a.shape == (2,):
         a = np.broadcast_to(a, (3, 2))
     if a.shape != (3, 2) or not np.all(np.isfinite(a)) or np.any(a[:, 0] > a[:, 1]):
-        raise ValueError(f'{name} must be A, (LO, HI) or three (LO, HI) pairs with LO <= HI, got {value!r}')
+        raise ValueError(
+            f'{name} must be A, (LO, HI) or three (LO, HI) pairs with LO <= HI, got {value!r}'
+        )
     return np.array(a)
 
 
 def random_loads(n: int, seed: int = 0, force_range=PAPER_FORCE, moment_range=PAPER_MOMENT,
                  torsion_range=0.0) -> np.ndarray:
-    """(n, 6) tip loads, each component uniform in its range (seeded). Ranges as in `_range`:
-    a scalar a is [-a, a]; the torsion Mx defaults to 0 (like the paper)."""
-    return np.concatenate(list(iter_random_loads(n, seed, force_range, moment_range, torsion_range, chunk=None)))
+    """
+    (n, 6) tip loads, each component uniform in its range (seeded).
+
+    Ranges as in `_range`: a scalar a is [-a, a]; the torsion Mx defaults to 0 (like the paper).
+    """
+    return np.concatenate(
+        list(iter_random_loads(n, seed, force_range, moment_range, torsion_range, chunk=None))
+    )
 
 
 def iter_random_loads(n: int, seed: int = 0, force_range=PAPER_FORCE, moment_range=PAPER_MOMENT,
                       torsion_range=0.0, chunk: int | None = 65536):
-    """The rows of :func:`random_loads` (the same numbers: one generator drawn in order),
-    `chunk` rows at a time (None: all at once)."""
+    """
+    Yield the rows of :func:`random_loads`, `chunk` rows at a time (None: all at once).
+
+    The same numbers: one generator drawn in order.
+    """
     if int(n) != n or n < 1:
         raise ValueError(f'the number of random cases must be a positive integer, got {n!r}')
     fr = _range(force_range, 'force_range')
@@ -106,7 +132,7 @@ def iter_random_loads(n: int, seed: int = 0, force_range=PAPER_FORCE, moment_ran
 # ----------------------------------------------------------------------------------------------
 
 class Progress:
-    """`progress(done, total)` callback printing 'label: done/total cases, rate, ETA' on stderr."""
+    """A `progress(done, total)` callback printing 'label: done/total cases, rate, ETA'."""
 
     def __init__(self, label: str = 'rod', stream=None, enabled: bool = True):
         self.label, self.stream, self.enabled = label, stream or sys.stderr, enabled
@@ -131,6 +157,7 @@ class Progress:
 @dataclass
 class TipDataset:
     """Tip loads (N, 6) and the rod's tip positions (N, 3); shapes if requested."""
+
     loads: np.ndarray
     tips: np.ndarray
     converged: np.ndarray
@@ -158,10 +185,21 @@ def tip_dataset(loads, rod: Rod = PAPER_ROD, steps: int = DEFAULT_STEPS, shapes:
 
 def concatenate_tip_datasets(parts) -> TipDataset:
     """One TipDataset of chunks solved one after the other (same steps)."""
-    cat = lambda name: None if getattr(parts[0], name) is None else np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
-    return TipDataset(loads=cat('loads'), tips=cat('tips'), converged=cat('converged'), residual=cat('residual'),
-                      steps=parts[0].steps, s=parts[0].s, positions=cat('positions'),
-                      wall_time=sum(p.wall_time for p in parts))
+    def cat(name):
+        if getattr(parts[0], name) is None:
+            return None
+        return np.concatenate([getattr(p, name) for p in parts])
+
+    return TipDataset(
+        loads=cat('loads'),
+        tips=cat('tips'),
+        converged=cat('converged'),
+        residual=cat('residual'),
+        steps=parts[0].steps,
+        s=parts[0].s,
+        positions=cat('positions'),
+        wall_time=sum(p.wall_time for p in parts),
+    )
 
 
 def _write_rows(path, header, rows):
@@ -170,7 +208,7 @@ def _write_rows(path, header, rows):
 
 
 def write_rows(fh, header, rows) -> None:
-    """CSV rows (numbers as their shortest round-trip text) to an open file; header if given."""
+    """Write CSV rows (numbers as shortest round-trip text) to an open file; header if given."""
     w = csv.writer(fh)
     if header:
         w.writerow(header)
@@ -179,7 +217,7 @@ def write_rows(fh, header, rows) -> None:
 
 
 def write_tip_csv(path, loads, tips) -> None:
-    """CSV with the header fx,fy,fz,mx,my,mz,x,y,z (SI), one row per case."""
+    """Return CSV with the header fx,fy,fz,mx,my,mz,x,y,z (SI), one row per case."""
     loads, tips = np.asarray(loads, dtype=float), np.asarray(tips, dtype=float)
     if loads.shape[0] != tips.shape[0] or loads.shape[1:] != (6,) or tips.shape[1:] != (3,):
         raise ValueError(f'need loads (N, 6) and tips (N, 3), got {loads.shape} and {tips.shape}')
@@ -187,9 +225,12 @@ def write_tip_csv(path, loads, tips) -> None:
 
 
 def read_tip_csv(path):
-    """Read a tip data set CSV → (loads (N, 6), tips (N, 3)). Columns are found by name (any
-    order, extra columns ignored); every value must be a finite number (InputFileError naming
-    the line and column otherwise)."""
+    """
+    Read a tip data set CSV → (loads (N, 6), tips (N, 3)).
+
+    Columns are found by name (any order, extra columns ignored); every value must be a finite
+    number (InputFileError naming the line and column otherwise).
+    """
     chunks = [c for _, c in iter_csv_columns(path, TIP_COLUMNS)]
     if not chunks:
         raise InputFileError(f'{path}: no data rows')
@@ -221,6 +262,7 @@ def read_shapes_npz(path) -> dict:
 @dataclass
 class MultiLoadScenario:
     """Point forces (and moments) at intermediate arc lengths plus a tip load, SI, `prb_base`."""
+
     arc_lengths: Sequence[float]
     forces: np.ndarray                 # (P, 3)
     tip_force: np.ndarray              # (3,)
@@ -230,26 +272,44 @@ class MultiLoadScenario:
 
 
 def fig4_scenarios(arc_lengths=MULTI_ARC_LENGTHS) -> list:
-    """Three scenarios after the paper's Fig. 4 (110 mm). Case (a) has the loads printed in the
-    figure caption: F1 = (0, 5.15, 0) mN, F2 = (0, 0, 4.91) mN, F3 = (0, 0, -1) mN,
-    M3 = (0, 100, -100) mN mm. The caption of (b) and (c) is garbled in the text we have and the
-    load points P1, P2 are not given: (b) takes F1 = (0, 2.69, -2.66) mN from it, the rest of
-    (b) and (c) and the arc lengths are our choice."""
+    """
+    Three scenarios after the paper's Fig. 4 (110 mm).
+
+    Case (a) has the loads printed in the figure caption: F1 = (0, 5.15, 0) mN, F2 = (0, 0, 4.91)
+    mN, F3 = (0, 0, -1) mN, M3 = (0, 100, -100) mN mm. The caption of (b) and (c) is garbled in the
+    text we have and the load points P1, P2 are not given: (b) takes F1 = (0, 2.69, -2.66) mN from
+    it, the rest of (b) and (c) and the arc lengths are our choice.
+    """
     mN, mNmm = 1e-3, 1e-6
     return [
-        MultiLoadScenario(arc_lengths, np.array([[0, 5.15, 0], [0, 0, 4.91]]) * mN,
-                          np.array([0, 0, -1.0]) * mN, np.array([0, 100, -100.0]) * mNmm, name='fig4a'),
-        MultiLoadScenario(arc_lengths, np.array([[0, 2.69, -2.66], [0, 0, -1.5]]) * mN,
-                          np.array([0, 0, -1.0]) * mN, np.array([0, 100, -100.0]) * mNmm, name='fig4b'),
-        MultiLoadScenario(arc_lengths, np.array([[0, 5.15, 0], [0, -2.0, 2.0]]) * mN,
-                          np.array([0, 1.0, 0]) * mN, np.array([0, -100, 100.0]) * mNmm, name='fig4c'),
+        MultiLoadScenario(
+            arc_lengths,
+            np.array([[0, 5.15, 0], [0, 0, 4.91]]) * mN,
+            np.array([0, 0, -1.0]) * mN,
+            np.array([0, 100, -100.0]) * mNmm,
+            name='fig4a',
+        ),
+        MultiLoadScenario(
+            arc_lengths,
+            np.array([[0, 2.69, -2.66], [0, 0, -1.5]]) * mN,
+            np.array([0, 0, -1.0]) * mN,
+            np.array([0, 100, -100.0]) * mNmm,
+            name='fig4b',
+        ),
+        MultiLoadScenario(
+            arc_lengths,
+            np.array([[0, 5.15, 0], [0, -2.0, 2.0]]) * mN,
+            np.array([0, 1.0, 0]) * mN,
+            np.array([0, -100, 100.0]) * mNmm,
+            name='fig4c',
+        ),
     ]
 
 
 def random_multi_load(n: int, seed: int = 0, arc_lengths=MULTI_ARC_LENGTHS,
                       force_range=5e-3, tip_force_range=PAPER_FORCE,
                       tip_moment_range=PAPER_MOMENT) -> list:
-    """n scenarios with uniform random point forces at `arc_lengths` and a random tip load."""
+    """Return n scenarios of uniform random point forces at `arc_lengths` and a random tip load."""
     if int(n) != n or n < 1:
         raise ValueError(f'the number of scenarios must be a positive integer, got {n!r}')
     arcs = [float(s) for s in arc_lengths]
@@ -306,8 +366,13 @@ def multi_load_dataset(scenarios, rod: Rod, steps: int = DEFAULT_STEPS, shape_po
         moments = np.array([np.zeros((P, 3)) if s.moments is None
                             else np.asarray(s.moments, dtype=float).reshape(P, 3) for s in sc])
         pls = [PointLoad(arcs[k], forces[:, k], moments[:, k]) for k in range(P)]
-        sol = solve(rod, np.array([s.tip_force for s in sc], dtype=float),
-                    np.array([s.tip_moment for s in sc], dtype=float), point_loads=pls, steps=steps)
+        sol = solve(
+            rod,
+            np.array([s.tip_force for s in sc], dtype=float),
+            np.array([s.tip_moment for s in sc], dtype=float),
+            point_loads=pls,
+            steps=steps,
+        )
         steps_used = sol.steps
         for k, a in enumerate(arcs):
             load_points[idx, k] = sol.sample([a])[:, 0]
@@ -322,7 +387,7 @@ def multi_load_dataset(scenarios, rod: Rod, steps: int = DEFAULT_STEPS, shape_po
 
 
 def write_multi_load(path, res: MultiLoadResult) -> None:
-    """JSON (path ending in .json) or CSV (one row per load point, tip last)."""
+    """Write JSON (path ending in .json) or CSV (one row per load point, tip last)."""
     path = Path(path)
     rows = []
     for i, sc in enumerate(res.scenarios):
@@ -331,7 +396,9 @@ def write_multi_load(path, res: MultiLoadResult) -> None:
         for k in range(P):
             rows.append([sc.name or str(i), sc.arc_lengths[k], *np.asarray(sc.forces)[k], *mom[k],
                          *res.load_points[i, k]])
-        rows.append([sc.name or str(i), res.rod.length, *sc.tip_force, *sc.tip_moment, *res.tips[i]])
+        rows.append(
+            [sc.name or str(i), res.rod.length, *sc.tip_force, *sc.tip_moment, *res.tips[i]]
+        )
     if path.suffix.lower() == '.json':
         doc = {
             'length': res.rod.length, 'youngs_modulus': res.rod.youngs_modulus,

@@ -1,72 +1,11 @@
-"""The tip controller without ROS: feed-forward from inverse statics plus feedback on the
-measured tip, with field magnitude and rate limits, anti-windup, an "unreachable" report and a
-hold when the measurement goes stale. Time is passed in (seconds, any monotonic clock), frames
-are the manipulator's base frame; tip_controller_node is the thin ROS glue around it.
+"""
+The tip controller without ROS (tip_controller_node is the ROS glue around it).
 
-Command (per update):  B = clip(B_ff + ΔB + k_p J⁺ e_fb),  then |B| ≤ b_max and |dB/dt| ≤ max_field_rate.
-
-Feed-forward: B_ff = inverse_statics(target + v̂ t_lead): the model field for the target, led by
-the estimated target velocity v̂ to make up for the actuation latency (coils, rig, camera) when
-the target moves; v̂ is a low-pass estimate from successive targets and is reset by a jump
-faster than `max_target_speed` (a step is commanded as a step). t_lead is `target_lead`, or with
-`adaptive_lead` the latency the predictor estimates from the measured motion (below).
-
-Feedback: ΔB is an integral, ΔB ← ΔB + k_i Δt J⁺ e_fb once per measurement k (observed at t_k,
-Δt = t_k − t_{k−1} ≤ max_dt). J⁺ is the damped least-squares inverse of ∂tip/∂B at the
-feed-forward equilibrium; it acts only in the range of ∂tip/∂B, so an error normal to the
-reachable surface, which no field removes, moves nothing. The modes differ only in the error
-e_fb the integral acts on (each one small function below):
-- 'predictor' (default; a Smith predictor): e_fb = (target + v̂ t_lead) − [p_k + p̂(B_now) −
-  p̂(B(t_k − τ))], the tip predicted for when the latest command has acted: the measurement plus the model's (undelayed) response to the
-  commands issued since the field that produced it, τ = `actuation_delay` (± `delay_spread`: of
-  the commands in that window, the one whose model tip best explains the measurement after the
-  known model error). While the rig has not yet moved, the model's response stands in for the
-  measurement, so a step does not wind the integral up during the latency (no overshoot from
-  the delay); in steady state p̂(B_now) = p̂(B(t_k − τ)) and e_fb is the tracking error itself,
-  so the integral removes any steady-state error the model gets wrong (stiffness, |μ|, dipole
-  tilt, unmodelled gravity or forces) for every target the plant can reach. The latency itself is
-  estimated over the same window by matching the measured tip displacement between observations
-  with the predicted one (a static model error cancels in the difference).
-- 'integral': e_fb = target(t_k) − p_k, the tracking error (also works without feed-forward);
-  with a latency it overshoots a step (the error stays large until the rig moves).
-- 'none': feed-forward only.
-Comparing a measurement with the target of its own observation time keeps the pipeline latency
-out of the tracking error.
-
-Anti-windup: the integral is not changed while the command is rate limited (it has not yet
-caught up), and is taken back to what puts the command on |B| = b_max when it would go beyond
-(back-calculation: at the limit it only slides along it, towards the closest point);
-|ΔB| ≤ integral_limit. Unreachable: when the feedback has been held by a limit
-(field or integral) or what is left of the error is normal to the reachable surface, with the
-error above `tolerance`, for `unreachable_after` s, the controller reports the target
-unreachable with the remaining error (and keeps commanding the closest it gets).
-
-Gains (defaults and why):
-- ki = 0.5 1/s: the integral's time constant 1/k_i = 2 s when the model's ∂tip/∂B is right. A
-  plant stiffer/softer by a factor g changes the loop gain to k_i/g (stable for k_i Δt/g < 2, at
-  15 Hz measurements any k_i < 25 1/s); the binding limit is a latency τ_err that the predictor
-  does not know (unmodelled or outside delay_spread): phase margin 90° − k_i τ_err rad, 60° at
-  τ_err ≈ 1 s for k_i = 0.5. Faster: raise k_i with a well-known latency.
-- kp = 0 (dimensionless, fraction of e_fb corrected at once): the feed-forward does the fast
-  part; a proportional term only adds measurement noise to the field.
-- damping = 0.05 (fraction of σ_max of ∂tip/∂B): bounds J⁺ near a singular direction (a stiff
-  direction of the fixtures) at a 0.25 % change of the well-conditioned directions' gain.
-- integral_limit = 0.01 T: half of b_max; a model error needing more than that is not a model
-  error but a wrong model (or an unreachable target).
-- max_dt = 1 s: the longest interval one measurement integrates over. Sparse measurements (a
-  loaded tracker, 1–3 Hz) still integrate at the rate k_i, and one measurement after a gap
-  corrects at most k_i max_dt = 50 % of its error (a discrete integral with loop gain g is stable
-  for k_i Δt g < 2, so this holds for plants up to 4× the model's gain).
-- unreachable_after = 1 s: longer than the rate-limited ramp of the largest step
-  (b_max / max_field_rate = 1 s at the defaults, during which the integral is held anyway) and
-  than a few measurement periods, short against the 2 s integral time constant's settling.
-
-Then B is clipped to |B| ≤ B_max and rate limited (|ΔB| ≤ max_field_rate Δt). With the
-measurement older than `stale_timeout` the last command is held unchanged (no feedback, no
-feed-forward update), or with `hold_on_stale` false the feed-forward keeps following the target
-with the integral frozen at its last value (a tracker that delivers a measurement every few
-seconds then does not stop a moving target), for `max_hold` s (0: indefinitely), after which no
-command is given (the coils' own watchdog then zeroes them).
+Holds the settings (ControllerSettings), the feedback modes' errors, the integral with its
+anti-windup, the field limits, the "unreachable" watch and the controller (TipController):
+feed-forward from inverse statics plus feedback on the measured tip. The control law, the
+modes, the anti-windup, the unreachable report and the reasons for the default gains are
+explained in docs/control.md.
 """
 from __future__ import annotations
 

@@ -6,7 +6,8 @@ import importlib
 import sys
 
 # Verbs in the order `prb --help` lists them; a verb module that is not there is not offered.
-VERBS = ['solve', 'estimate', 'reference', 'fit', 'calibrate', 'demo', 'control', 'bag', 'report', 'bench']
+VERBS = ['solve', 'estimate', 'reference', 'fit', 'calibrate', 'demo', 'control', 'bag', 'report', 'bench',
+         'gsv8_emulator']
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -24,11 +24,10 @@ emulator's own thread; public methods are thread-safe.
         emu.set_forces([0.5, 0, 0])
         ...                         # open emu.path with pyserial
 
-Run ``python -m prb_estimator.core.gsv8.emulator --help`` for a manual session.
+``prb gsv8_emulator --help`` runs one for a manual session.
 """
 from __future__ import annotations
 
-import argparse
 import collections
 import errno
 import math
@@ -575,58 +574,3 @@ class Gsv8Emulator:
             return self._respond(req, gsv8.ERR_OK, bytes((sat & 0xFF, 0)))
         # GetLastProtokollError: not emulated
         return self._respond(req, gsv8.ERR_CMD_NOTIMPL)
-
-
-# ------------------------------------------------------------------------------- CLI
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog='python -m prb_estimator.core.gsv8.emulator',
-                                 description='Emulate a GSV-8 amplifier with a K3D40 sensor on a pseudo-terminal.')
-    ap.add_argument('--link', help='stable symlink to the pty slave (e.g. /tmp/gsv8)')
-    ap.add_argument('--path-file', help='write the port path into this file')
-    ap.add_argument('--rate', type=float, default=10.0, help='frames/s (default 10, the device default)')
-    ap.add_argument('--type', choices=sorted(gsv8.DATA_TYPE_BY_NAME), default='float32')
-    ap.add_argument('--channels', type=int, default=8, help='channels sent (1..8)')
-    ap.add_argument('--checksum', action='store_true', help='CRC-16 on measurement frames')
-    ap.add_argument('--answer-changed', action='store_true',
-                    help="answer successful writes with 0x01 ('OK, parameters changed')")
-    ap.add_argument('--force', type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=('FX', 'FY', 'FZ'),
-                    help='force on the sensor, N')
-    ap.add_argument('--sine', type=float, default=0.0, metavar='HZ',
-                    help='modulate the force with a sine of this frequency')
-    ap.add_argument('--calibration', type=float, nargs=9, help='C, N per mV/V, row-major')
-    ap.add_argument('--noise', type=float, default=0.0, help='noise std, mV/V')
-    ap.add_argument('--duration', type=float, default=0.0, help='stop after this many s (0 = until Ctrl-C)')
-    a = ap.parse_args(argv)
-    emu = Gsv8Emulator(channels=a.channels, data_type=gsv8.DATA_TYPE_BY_NAME[a.type], checksum=a.checksum,
-                       rate=a.rate, calibration=a.calibration, noise_mvv=a.noise, link=a.link,
-                       path_file=a.path_file, answer_changed=a.answer_changed)
-    f0 = np.asarray(a.force, float)
-    if a.sine > 0:
-        cinv = emu._cinv
-        fch = emu.force_channels
-
-        def src(t):
-            v = np.zeros(gsv8.MAX_CHANNELS)
-            v[np.asarray(fch) - 1] = cinv @ (f0 * math.sin(2 * math.pi * a.sine * t))
-            return v
-        emu.mvv_source = src
-    else:
-        emu.set_forces(f0)
-    emu.start()
-    print(f'GSV-8 emulator on {emu.path} (pty {emu.slave_path}), {a.rate:g} Hz {a.type}'
-          f'{" +CRC" if a.checksum else ""}, {a.channels} channels', flush=True)
-    try:
-        t_end = time.monotonic() + a.duration if a.duration > 0 else math.inf
-        while time.monotonic() < t_end:
-            time.sleep(min(0.5, max(0.0, t_end - time.monotonic())))
-    except KeyboardInterrupt:
-        pass
-    finally:
-        emu.close()
-        print(f'sent {emu.frames_sent} frames, dropped {emu.frames_dropped}; requests {dict(emu.requests)}')
-    return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -178,7 +178,7 @@ class DipoleCoilModel(CoilModel):
         return bool(ok[0]) if single else ok
 
     def _matrices(self, P):
-        # plain broadcasting (not einsum): this runs per tip pose, ~25 µs for one point, 6 coils
+        # plain broadcasting (not einsum): this runs for every tip pose, mostly on one point
         r = P[:, None, :] - self.positions                   # (P, n, 3)
         d2 = (r * r).sum(-1)                                 # (P, n)
         d = np.sqrt(d2)

@@ -1,35 +1,32 @@
-"""Registration of a tracker against the clamp (issue 17): what a lab can measure of its
-tracker's own error without knowing where the tube really is.
+"""
+Registration of a tracker against the clamp.
 
-A stereo tracker whose camera extrinsics are off their calibration (the `lab` profile: camera
-positions off by up to 0.5 mm) sees the whole tube shifted by nearly the same vector t
-(triangulation maps a small camera translation to a nearly uniform shift over a few centimetres
-of workspace). Closing the loop on such a tracker drives the *measured* tip onto the target and
-leaves the true tip off by t. The clamp is a fixture whose pose is known: the tube leaves it at
-the origin of prb_base along x, so near the clamp a true centreline is
+What a lab can measure of its tracker's own error without knowing where the tube really is.
+
+A stereo tracker whose camera extrinsics are off their calibration (the `lab` profile's camera
+positions) sees the whole tube shifted by nearly the same vector t (triangulation maps a small
+camera translation to a nearly uniform shift over a few centimetres of workspace). Closing the
+loop on such a tracker drives the *measured* tip onto the target and leaves the true tip off by
+t. The clamp is a fixture whose pose is known: the tube leaves it at the origin of prb_base
+along x, so near the clamp a true centreline is
 
     y(s) = a₂ s² + a₃ s³,   z(s) likewise,   x(s) = s − c₃ s³ + …      (w(0) = 0, w'(0) = 0)
 
-(s the arc length; the lateral deflection starts with the curvature at the clamp, the shortening
-along x with its square). Fitting the tracked points in a window s ∈ [s₁, s₂] with an intercept
-added, y(s) ≈ t_y + a₂ s² + a₃ s³, z likewise, x(s) − s ≈ t_x + c₃ s³, gives the intercept t at
-the clamp: the tracked shape's offset from where the clamp says the tube is. No model of the
-tube is involved (the polynomial absorbs whatever bending the loads cause), so the offset holds
-for any field, with or without fixtures beyond the window.
+(s the arc length; the lateral deflection starts with the curvature at the clamp, the
+shortening along x with its square). Fitting the tracked points in a window s ∈ [s₁, s₂] with
+an intercept added, y(s) ≈ t_y + a₂ s² + a₃ s³, z likewise, x(s) − s ≈ t_x + c₃ s³, gives the
+intercept t at the clamp: the tracked shape's offset from where the clamp says the tube is. No
+model of the tube is involved (the polynomial absorbs whatever bending the loads cause), so the
+offset holds for any field, with or without fixtures beyond the window.
 
 The window starts past the first knot span of a tracker that pins its spline to the clamp
-(stereo_tracker_node's pin_base pulls the first ~6 mm towards the origin) and ends where a cubic
-no longer describes the bending (30 mm of an 82 mm tube). On true rod shapes (no tracker) it
-finds ≤ 2 µm laterally and ≤ 14 µm along x for tips 13–40 mm off straight.
+(stereo_tracker_node's pin_base pulls the first few millimetres towards the origin) and ends
+where a cubic no longer describes the bending.
 
-Measured offline (`bench/bench_control.py --only registration --seeds 1 2 3`: the `lab` draws
-rendered and tracked as sim_rig_node and stereo_tracker_node do, 12 fields up to ~10 mT, tips up
-to 36 mm off straight, free and with fixtures): the tracker's tip error in y, z (RMS over the
-frames) 0.06–0.37 mm raw, 0.03–0.05 mm registered (worst frame 0.10 mm). Along the tube (x) the
-tip's error is not the shift at the clamp (the tracker places the tube's end along its axis from
-the end face; up to 0.27 mm in the draws), so only y, z improve there; a field moves the tip on
-a surface that is nearly normal to x, and x is where that surface puts it, not what the feedback
-acts on.
+Along the tube (x) the tip's error is not the shift at the clamp (the tracker places the tube's
+end along its axis from the end face), so registering corrects y and z there; a field moves the
+tip on a surface that is nearly normal to x, and x is where that surface puts it, not what the
+feedback acts on.
 
 The lab's registration is a constant of the set-up: :class:`ClampRegistration` averages the
 per-frame offsets (exponential mean with time constant `time_constant`, s) and subtracts it from

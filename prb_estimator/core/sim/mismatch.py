@@ -1,4 +1,4 @@
-"""The tip controller against a plant that is not its model, without ROS (issue 17): the
+"""The tip controller against a plant that is not its model, without ROS: the
 Cosserat rod (prb_estimator.core.rod) with its stiffness, |μ|, dipole direction or gravity off the
 controller's PRB model, free or with fixtures, in a uniform field commanded `delay` steps
 earlier. The controller's model is the nominal PRB (Table 1) with the plant's fixture positions

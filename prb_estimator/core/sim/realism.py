@@ -1,4 +1,4 @@
-"""The simulated lab's realism profile (issue 15): how far the simulated truth is from the nominal
+"""The simulated lab's realism profile: how far the simulated truth is from the nominal
 model the estimator side is configured with, and what the lab's sensors and calibrations give.
 
 Two profiles:
@@ -81,7 +81,7 @@ class _LabProfileChecks:
 
 
 #: The stated uncertainties of the `lab` profile: a frozen dataclass with one field per
-#: LAB_VALUES entry (same name and default; issue 15's values), range-checked on construction.
+#: LAB_VALUES entry (same name and default), range-checked on construction.
 LabProfile = make_dataclass('LabProfile', [(name, type(default), field(default=default))
                                            for name, default, *_ in LAB_VALUES],
                             bases=(_LabProfileChecks,), frozen=True)

@@ -5,7 +5,8 @@ Holds the settings (ControllerSettings), the feedback modes' errors, the integra
 anti-windup, the field limits, the "unreachable" watch and the controller (TipController):
 feed-forward from inverse statics plus feedback on the measured tip. The control law, the
 modes, the anti-windup, the unreachable report and the reasons for the default gains are
-explained in docs/control.md.
+explained in docs/control.md. Time is passed in (s, any monotonic clock); positions and fields
+are in the manipulator's base frame.
 """
 from __future__ import annotations
 
@@ -20,7 +21,8 @@ from prb_estimator.core.control.tip import InverseResult, TipStatics, damped_pin
 
 
 FEEDBACK = ('predictor', 'integral', 'none')
-MODEL_ERROR_FILTER = 1.0   # s, time constant of the model-error estimate (diagnostics, latency candidate choice)
+# s, time constant of the model-error estimate (diagnostics, latency candidate choice)
+MODEL_ERROR_FILTER = 1.0
 
 
 @dataclass
@@ -30,23 +32,31 @@ class ControllerSettings:
     feedback: str = 'predictor'     # 'predictor', 'integral' or 'none'
     ki: float = 0.5                 # 1/s, integral gain (inverse time constant)
     kp: float = 0.0                 # proportional gain (fraction of the error corrected at once)
-    stale_timeout: float = 0.5      # s, a measurement older than this is stale: hold (or feed-forward only)
-    hold_on_stale: bool = True      # stale: hold the last field (True) or follow the target by the feed-forward
-                                    # with the feedback frozen (False)
-    max_hold: float = 0.0           # s, stop commanding after holding this long (0: hold indefinitely)
+    # s, a measurement older than this is stale: hold (or feed-forward only)
+    stale_timeout: float = 0.5
+    # stale: hold the last field (True) or follow the target by the feed-forward with the feedback
+    # frozen (False)
+    hold_on_stale: bool = True
+    # s, stop commanding after holding this long (0: hold indefinitely)
+    max_hold: float = 0.0
     tolerance: float = 2e-4         # m, a larger remaining error (or model miss) is "unreachable"
     damping: float = 0.05           # J⁺ damping, fraction of the largest singular value
     integral_limit: float = 0.01    # T, largest |ΔB|
     actuation_delay: float = 0.0    # s, command → tip motion latency ('predictor')
     delay_spread: float = 0.0       # s, ± uncertainty of that latency ('predictor')
     adaptive_lead: bool = False     # lead by the estimated delay (target_lead until there is one)
-    max_dt: float = 1.0             # s, longest integration interval per measurement (k_i max_dt < 2)
+    # s, longest integration interval per measurement (k_i max_dt < 2)
+    max_dt: float = 1.0
     feedforward: bool = True        # False: feedback only (around the last field)
-    retarget_distance: float = 1e-6  # m, a target closer than this to the last one is not re-solved
-    target_lead: float = 0.0        # s, feed-forward lead on the target velocity (actuation latency)
+    # m, a target closer than this to the last one is not re-solved
+    retarget_distance: float = 1e-6
+    # s, feed-forward lead on the target velocity (actuation latency)
+    target_lead: float = 0.0
     velocity_filter: float = 0.3    # s, time constant of the target velocity estimate
-    max_target_speed: float = 0.02  # m/s, a faster target change is a jump (velocity estimate reset)
-    unreachable_after: float = 1.0  # s, feedback blocked this long with the error > tolerance: unreachable
+    # m/s, a faster target change is a jump (velocity estimate reset)
+    max_target_speed: float = 0.02
+    # s, feedback blocked this long with the error > tolerance: unreachable
+    unreachable_after: float = 1.0
 
     def validate(self) -> None:
         for name in ('b_max', 'stale_timeout', 'tolerance', 'max_dt'):
@@ -56,12 +66,14 @@ class ControllerSettings:
         if self.feedback not in FEEDBACK:
             raise ValueError(f'feedback must be one of {FEEDBACK}, got {self.feedback!r}')
         if self.ki * self.max_dt >= 2:
-            raise ValueError(f'ki × max_dt must be < 2 (one measurement would overcorrect), got {self.ki * self.max_dt:g}')
+            raise ValueError('ki × max_dt must be < 2 (one measurement would overcorrect), '
+                             f'got {self.ki * self.max_dt:g}')
         if self.feedback == 'predictor' and not self.feedforward:
-            raise ValueError("feedback 'predictor' needs the feed-forward (use 'integral' without it)")
-        for name in ('max_field_rate', 'ki', 'kp', 'max_hold', 'damping', 'integral_limit', 'retarget_distance',
-                     'target_lead', 'velocity_filter', 'max_target_speed', 'actuation_delay', 'delay_spread',
-                     'unreachable_after'):
+            raise ValueError("feedback 'predictor' needs the feed-forward "
+                             "(use 'integral' without it)")
+        for name in ('max_field_rate', 'ki', 'kp', 'max_hold', 'damping', 'integral_limit',
+                     'retarget_distance', 'target_lead', 'velocity_filter', 'max_target_speed',
+                     'actuation_delay', 'delay_spread', 'unreachable_after'):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f'{name} must be ≥ 0, got {v}')
@@ -75,17 +87,25 @@ def tracking_error(target: np.ndarray, measured: np.ndarray) -> np.ndarray:
 
 def smith_error(target: np.ndarray, measured: np.ndarray, model_now: np.ndarray,
                 model_then: np.ndarray) -> np.ndarray:
-    """'predictor' (Smith predictor): target − (p_k + p̂_now − p̂_then), m: the measured tip moved on
-    by the model's response to the commands issued after the one that produced it (model_then, the
-    model tip of that command; model_now, of the latest one), i.e. the tip predicted for when the
-    latest command has acted, compared with the target for then (the led target). Equal to the
-    tracking error once the command and the target are steady."""
+    """
+    Return the error of 'predictor' (Smith predictor): target − (p_k + p̂_now − p̂_then), m.
+
+    The measured tip moved on by the model's response to the
+    commands issued after the one that produced it (model_then, the model tip of that command;
+    model_now, of the latest one), i.e. the tip predicted for when the latest command has acted,
+    compared with the target for then (the led target). Equal to the tracking error once the
+    command and the target are steady.
+    """
     return target - (measured + model_now - model_then)
 
 
 def integrate(integral: np.ndarray, pinv: np.ndarray, error: np.ndarray, ki: float, dt: float,
               limit: float) -> tuple[np.ndarray, bool]:
-    """ΔB + k_i Δt J⁺ e (T), scaled back to |ΔB| ≤ limit; returns (value, clamped at the limit)."""
+    """
+    Integrate one step: ΔB + k_i Δt J⁺ e (T), scaled back to |ΔB| ≤ limit.
+
+    Returns (value, clamped at the limit).
+    """
     new = integral + ki * dt * (pinv @ error)
     n = float(np.linalg.norm(new))
     if n > limit:
@@ -95,11 +115,14 @@ def integrate(integral: np.ndarray, pinv: np.ndarray, error: np.ndarray, ki: flo
 
 def anti_windup(b_ff: np.ndarray, old: np.ndarray, new: np.ndarray, fb: np.ndarray, b_max: float,
                 rate_limited: bool) -> tuple[np.ndarray, str]:
-    """The integral to keep and why it differs from the new one ('' if it does not): held while
-    the command is rate limited (it has not caught up yet); when B_ff + new + fb is beyond b_max,
-    taken back to the value that puts the command on the limit (back-calculation: the integral
-    never holds more than the field can give, it slides along |B| = b_max towards the closest
-    point and unwinds at once when the target comes back into reach)."""
+    """
+    Return the integral to keep and why it differs from the new one ('' if it does not).
+
+    Held while the command is rate limited (it has not caught up yet); when B_ff + new + fb is
+    beyond b_max, taken back to the value that puts the command on the limit (back-calculation: the
+    integral never holds more than the field can give, it slides along |B| = b_max towards the
+    closest point and unwinds at once when the target comes back into reach).
+    """
     if rate_limited:
         return old, 'rate limit'
     wanted = b_ff + new + fb
@@ -111,8 +134,12 @@ def anti_windup(b_ff: np.ndarray, old: np.ndarray, new: np.ndarray, fb: np.ndarr
 
 def limit_field(wanted: np.ndarray, last: np.ndarray | None, dt: float, b_max: float,
                 max_rate: float) -> tuple[np.ndarray, bool, bool]:
-    """|B| ≤ b_max, then |B − last| ≤ max_rate dt (the first command starts from zero and ramps;
-    max_rate 0: unlimited). Returns (field, magnitude limited, rate limited)."""
+    """
+    Limit the field: |B| ≤ b_max, then |B − last| ≤ max_rate dt.
+
+    The first command starts from zero and ramps; max_rate 0 is unlimited. Returns (field,
+    magnitude limited, rate limited).
+    """
     n = float(np.linalg.norm(wanted))
     limited = n > b_max
     if limited:
@@ -129,8 +156,12 @@ def limit_field(wanted: np.ndarray, last: np.ndarray | None, dt: float, b_max: f
 
 
 def range_fraction(jacobian: np.ndarray, error: np.ndarray, rcond: float = 1e-6) -> float:
-    """|P e| / |e| with P the projector on the range of ∂tip/∂B (what a field change can move):
-    near 0 when the error is normal to the reachable surface."""
+    """
+    Return |P e| / |e| with P the projector on the range of ∂tip/∂B.
+
+    The range is what a field change can move; the fraction is near 0 when the error is normal to
+    the reachable surface.
+    """
     n = float(np.linalg.norm(error))
     if n == 0:
         return 1.0
@@ -140,15 +171,19 @@ def range_fraction(jacobian: np.ndarray, error: np.ndarray, rcond: float = 1e-6)
 
 
 class ReachWatch:
-    """The "unreachable" report: the feedback blocked (held by a limit, or the error normal to the
-    reachable surface) with the error above tolerance and no longer shrinking (not below 90 % of
-    what it was when the block began), continuously for `after` s."""
+    """
+    Watch for the "unreachable" report.
+
+    Reported when the feedback is blocked (held by a limit, or the error normal to the reachable
+    surface) with the error above tolerance and no longer shrinking (not below 90 % of what it was
+    when the block began), continuously for `after` s.
+    """
 
     def __init__(self):
         self.since, self.reason, self.start_error = None, '', math.inf
 
     def update(self, t: float, error: float, blocked: str, tolerance: float, after: float) -> str:
-        """Returns the reason the target is unreachable ('' while it is not)."""
+        """Return the reason the target is unreachable ('' while it is not)."""
         if error <= tolerance or not blocked:
             self.since, self.reason = None, ''
             return ''
@@ -170,12 +205,16 @@ class ControllerState:
     """What diagnostics report (a snapshot)."""
 
     state: str = 'waiting for target'
-    error: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))     # target − measured, m
-    feedback_error: np.ndarray = field(default_factory=lambda: np.zeros(3))    # e_fb of the mode, m
+    # target − measured, m
+    error: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    # e_fb of the mode, m
+    feedback_error: np.ndarray = field(default_factory=lambda: np.zeros(3))
     feedforward: InverseResult | None = None
     integral: np.ndarray = field(default_factory=lambda: np.zeros(3))          # ΔB, T
-    model_error: np.ndarray = field(default_factory=lambda: np.zeros(3))       # m, p − p̂ low-passed ('predictor')
-    predicted: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # m, p̂ of the last measurement
+    # m, p − p̂ low-passed ('predictor')
+    model_error: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # m, p̂ of the last measurement
+    predicted: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     command: np.ndarray | None = None
     measurement_age: float = math.inf
     magnitude_limited: bool = False
@@ -192,7 +231,8 @@ class ControllerState:
     ff_rejected: int = 0           # feed-forward solves not used (no or an unstable equilibrium)
     ff_message: str = ''
     ff_ok: bool = True             # the last feed-forward solve was used
-    delay_estimate: float = math.nan   # s, actuation delay dated from the measured motion ('predictor')
+    # s, actuation delay dated from the measured motion ('predictor')
+    delay_estimate: float = math.nan
 
 
 class TipController:
@@ -212,14 +252,15 @@ class TipController:
         self._pinv = None
         self._jac = None               # ∂tip/∂B the feedback uses
         self._t_out = None
-        self._history = collections.deque(maxlen=2000)   # [time, command, model tip or None] (predictor)
+        # [time, command, model tip or None] (predictor)
+        self._history = collections.deque(maxlen=2000)
         self._prev_obs = None                            # (tip, time) of the last measurement used
         self._delay_cost, self._delay_updates = None, 0
         self._reach = ReachWatch()
 
     # -- inputs -------------------------------------------------------------------------------
     def set_target(self, p, now: float) -> None:
-        """A new target (m) at time `now`; updates the target velocity estimate."""
+        """Set a new target (m) at time `now` and update the target velocity estimate."""
         p = np.asarray(p, dtype=float)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError('target must be three finite values (m)')
@@ -232,22 +273,27 @@ class TipController:
                 if np.linalg.norm(v) > self.s.max_target_speed:
                     self.st.target_velocity = np.zeros(3)             # a jump, not a motion
                 else:
-                    a = min(1.0, dt / self.s.velocity_filter) if self.s.velocity_filter > 0 else 1.0
-                    self.st.target_velocity = self.st.target_velocity + a * (v - self.st.target_velocity)
+                    a = (min(1.0, dt / self.s.velocity_filter) if self.s.velocity_filter > 0
+                         else 1.0)
+                    self.st.target_velocity = (self.st.target_velocity
+                                               + a * (v - self.st.target_velocity))
         self.target = p
         self._targets.append((now, p))
         self.st.targets += 1
 
     def target_at(self, t: float) -> np.ndarray:
-        """The target that was active at time t (the latest one if t is older than the history)."""
+        """Return the target active at time t (the latest one if t is older than the history)."""
         for tk, pk in reversed(self._targets):
             if tk <= t:
                 return pk
         return self._targets[0][1] if self._targets else self.target
 
     def set_measurement(self, p, now: float, observed: float | None = None) -> None:
-        """A measured tip (m) received at `now`, observed (the time the tip was there, e.g.
-        now − the measurement's latency) at `observed` (default: now)."""
+        """
+        Set a measured tip (m) received at `now`.
+
+        `observed` is when the tip was there, e.g. now − the measurement's latency (default: now).
+        """
         p = np.asarray(p, dtype=float)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError('measured tip must be three finite values (m)')
@@ -266,7 +312,7 @@ class TipController:
         self._reach = ReachWatch()
 
     def command_at(self, t: float) -> np.ndarray:
-        """The field commanded at time t (zero before the first command)."""
+        """Return the field commanded at time t (zero before the first command)."""
         entry = self._entry_at(t)
         return np.zeros(3) if entry is None else entry[1]
 
@@ -282,7 +328,7 @@ class TipController:
         return self._zero
 
     def _model_tip(self, entry):
-        """The model tip of a history entry (cached); None without a model equilibrium."""
+        """Return the model tip of a history entry (cached); None without a model equilibrium."""
         if entry[2] is None:
             try:
                 entry[2] = self.statics.tip(entry[1], self.gradient, self.force)
@@ -293,13 +339,18 @@ class TipController:
     def _delay_grid(self) -> np.ndarray:
         s = self.s
         n = 1 if s.delay_spread <= 0 else 17
-        return np.maximum(0.0, np.linspace(s.actuation_delay - s.delay_spread, s.actuation_delay + s.delay_spread, n))
+        return np.maximum(0.0,
+                          np.linspace(s.actuation_delay - s.delay_spread,
+                                      s.actuation_delay + s.delay_spread, n))
 
     def predicted_tip(self, p_meas: np.ndarray, t_obs: float):
-        """The model tip of the command that produced the tip observed at t_obs: among the commands
-        issued actuation_delay ± delay_spread earlier (the latency is not known exactly), the one
-        whose model tip is closest to the measurement; once the delay is estimated, only within
-        0.1 s of the estimate. None when the model has no equilibrium."""
+        """
+        Return the model tip of the command that produced the tip observed at t_obs.
+
+        Among the commands issued actuation_delay ± delay_spread earlier (the latency is not known
+        exactly), the one whose model tip is closest to the measurement; once the delay is
+        estimated, only within 0.1 s of the estimate. None when the model has no equilibrium.
+        """
         best, best_d = None, math.inf
         grid = self._delay_grid()
         if not math.isnan(self.st.delay_estimate):          # dated: search only near the estimate
@@ -313,11 +364,16 @@ class TipController:
                     best, best_d = tip, d
         return best
 
-    def _estimate_delay(self, p_meas: np.ndarray, t_obs: float, p_prev: np.ndarray, t_prev: float) -> None:
-        """Date the motion: the latency τ over the grid whose predicted tip displacement between two
+    def _estimate_delay(self, p_meas: np.ndarray, t_obs: float, p_prev: np.ndarray,
+                        t_prev: float) -> None:
+        """
+        Estimate the actuation latency from the measured motion.
+
+        The estimate is the latency τ over the grid whose predicted tip displacement between two
         observations, p̂(t_k − τ) − p̂(t_k−1 − τ), best matches the measured one (a static model
-        error cancels in the difference); the squared mismatch is averaged per τ with forgetting and
-        its minimum is the estimate. Only updates while the commands change within the window."""
+        error cancels in the difference); the squared mismatch is averaged per τ with forgetting
+        and its minimum is the estimate. Only updates while the commands change within the window.
+        """
         grid = self._delay_grid()
         if grid.size < 2 or t_obs <= t_prev:
             return
@@ -330,7 +386,7 @@ class TipController:
                 return
             pred.append(a - b)
         pred = np.array(pred)
-        if np.ptp(pred, axis=0).max() < 1e-6:            # nothing moved differently across the window
+        if np.ptp(pred, axis=0).max() < 1e-6:  # nothing moved differently across the window
             return
         cost = np.sum((pred - dp) ** 2, axis=1)
         if self._delay_cost is None or self._delay_cost.shape != cost.shape:
@@ -343,27 +399,33 @@ class TipController:
 
     # -- the loop -----------------------------------------------------------------------------
     def led_target(self) -> np.ndarray:
-        """The target led by its velocity over the actuation latency: where it will be when the
-        present command has moved the tip (target_lead, or the estimated delay)."""
+        """
+        Return the target led by its velocity over the actuation latency.
+
+        Where it will be when the present command has moved the tip (target_lead, or the estimated
+        delay).
+        """
         lead = self.s.target_lead
         if self.s.adaptive_lead and not math.isnan(self.st.delay_estimate):
             lead = self.st.delay_estimate
         return self.target + lead * self.st.target_velocity
 
     def _feedforward(self) -> None:
-        """Re-solve the inverse statics when the (led) target moved (warm from the last solution)."""
+        """Re-solve the inverse statics when the (led) target moved (warm-started)."""
         goal = self.led_target()
-        if self._ff_target is not None and np.linalg.norm(goal - self._ff_target) <= self.s.retarget_distance:
+        if self._ff_target is not None \
+                and np.linalg.norm(goal - self._ff_target) <= self.s.retarget_distance:
             return
         last = self.st.feedforward
         field0 = last.field if last is not None and np.all(np.isfinite(last.tip)) else None
         t0 = time.perf_counter()
-        res = inverse_statics(self.statics, goal, self.s.b_max, gradient=self.gradient, force=self.force,
-                              field0=field0, tolerance=self.s.tolerance)
+        res = inverse_statics(self.statics, goal, self.s.b_max, gradient=self.gradient,
+                              force=self.force, field0=field0, tolerance=self.s.tolerance)
         self.st.ff_time_s = time.perf_counter() - t0
         self.st.ff_solves += 1
         self._ff_target = goal.copy()
-        if res.jacobian is None or not res.stable:     # no (stable) equilibrium: keep the last feed-forward
+        # no (stable) equilibrium: keep the last feed-forward
+        if res.jacobian is None or not res.stable:
             self.st.ff_rejected += 1
             self.st.ff_message = res.message or 'no equilibrium'
             self.st.ff_ok = False
@@ -374,8 +436,12 @@ class TipController:
         self._pinv = damped_pinv(res.jacobian.d_field, self.s.damping)
 
     def _linearisation(self, new_meas: bool) -> bool:
-        """J and J⁺ for the feedback: at the feed-forward equilibrium, or (feedback only) at the
-        present command for every new measurement. False when the model has no equilibrium."""
+        """
+        Update J and J⁺ for the feedback.
+
+        At the feed-forward equilibrium, or (feedback only) at the present command for every new
+        measurement. False when the model has no equilibrium.
+        """
         if self._pinv is not None and (self.s.feedforward or not new_meas):
             return True
         B0 = np.zeros(3) if self.st.command is None else self.st.command
@@ -388,7 +454,7 @@ class TipController:
         return True
 
     def _feedback_error(self, p_meas: np.ndarray, t_obs: float, dt: float) -> np.ndarray | None:
-        """e_fb of the mode for a new measurement (None: no model equilibrium, skip this update)."""
+        """Return e_fb of the mode for a new measurement (None: no model equilibrium)."""
         s, st = self.s, self.st
         if s.feedback == 'integral':
             return tracking_error(self.target_at(t_obs), p_meas)
@@ -407,7 +473,7 @@ class TipController:
         return smith_error(self.led_target(), p_meas, now, then)
 
     def update(self, now: float) -> Command | None:
-        """The command for time `now`, or None when there is nothing to command."""
+        """Return the command for time `now`, or None when there is nothing to command."""
         st, s = self.st, self.s
         if self.target is None:
             st.state = 'waiting for target'
@@ -431,8 +497,9 @@ class TipController:
                 st.state = f'measurement stale ({st.measurement_age:.2f} s): holding the field'
                 self._t_out = now
                 return Command(st.command.copy(), 'holding', st.magnitude_limited, False)
-            # feed-forward only: the target is followed by the model, the feedback (integral) is frozen
-            # at its last value (no new measurement integrates), so a sparse tracker does not stop the path
+            # feed-forward only: the target is followed by the model, the feedback (integral)
+            # is frozen at its last value (no new measurement integrates), so a sparse tracker
+            # does not stop the path
         else:
             st.holding_since = None
         if s.feedforward:
@@ -441,10 +508,12 @@ class TipController:
         if not self._linearisation(new_meas):
             st.state = 'no model equilibrium at the present field'
             return None
-        B_ff = st.feedforward.field if (s.feedforward and st.feedforward is not None) else np.zeros(3)
+        B_ff = (st.feedforward.field if (s.feedforward and st.feedforward is not None)
+                else np.zeros(3))
         e = self.target_at(t_obs) - p_meas
         st.error = e
-        dt = 0.0 if (self._meas_used is None or not new_meas) else min(s.max_dt, max(0.0, t_obs - self._meas_used))
+        dt = (0.0 if (self._meas_used is None or not new_meas)
+              else min(s.max_dt, max(0.0, t_obs - self._meas_used)))
         proposed, clamped = st.integral, False
         if new_meas:
             self._meas_used = t_obs
@@ -452,7 +521,8 @@ class TipController:
             if e_fb is not None:
                 st.feedback_error = e_fb
                 if s.feedback != 'none' and dt > 0:
-                    proposed, clamped = integrate(st.integral, self._pinv, e_fb, s.ki, dt, s.integral_limit)
+                    proposed, clamped = integrate(st.integral, self._pinv, e_fb, s.ki, dt,
+                                                  s.integral_limit)
         fb = s.kp * (self._pinv @ st.feedback_error) if s.feedback != 'none' else np.zeros(3)
         integral, held = anti_windup(B_ff, st.integral, proposed, fb, s.b_max, st.rate_limited)
         if new_meas and s.feedback != 'none':
@@ -464,7 +534,8 @@ class TipController:
         self._t_out = now
         st.command = out.copy()
         last = self._history[-1] if self._history else None
-        if last is None or not np.array_equal(last[1], st.command):   # an unchanged command keeps its entry
+        # an unchanged command keeps its entry
+        if last is None or not np.array_equal(last[1], st.command):
             self._history.append([now, st.command, None])
         st.magnitude_limited, st.rate_limited = limited, rate_limited
         if new_meas:
@@ -472,7 +543,8 @@ class TipController:
         ff = st.feedforward
         err = float(np.linalg.norm(e))
         if stale:
-            st.state = f'measurement stale ({st.measurement_age:.2f} s): feed-forward only, feedback frozen'
+            st.state = (f'measurement stale ({st.measurement_age:.2f} s): '
+                        'feed-forward only, feedback frozen')
         elif st.unreachable:
             st.state = f'target unreachable ({st.unreachable}): remaining error {err * 1e3:.3f} mm'
         elif ff is not None and not ff.reachable and err > s.tolerance:
@@ -482,13 +554,18 @@ class TipController:
         return Command(out, 'tracking', limited, rate_limited)
 
     def _watch_reach(self, t_obs: float, e: np.ndarray, limited: bool) -> None:
-        """Feedback blocked: by the field or integral limit, or nothing left it can move (the error
-        normal to the reachable surface); the report once that lasted `unreachable_after`."""
+        """
+        Update the unreachable report from whether the feedback is blocked.
+
+        Blocked: by the field or integral limit, or nothing left it can move (the error normal to
+        the reachable surface); reported once that lasted `unreachable_after`.
+        """
         st, s = self.st, self.s
         blocked = ''
         if s.feedback == 'none':
             blocked = ''
-        elif st.integral_held in ('field limit', 'integral limit') or (limited and st.integral_held != 'rate limit'):
+        elif st.integral_held in ('field limit', 'integral limit') \
+                or (limited and st.integral_held != 'rate limit'):
             blocked = ('field at its limit b_max' if st.integral_held != 'integral limit'
                        else 'model correction at its limit integral_limit')
         elif self._jac is not None and range_fraction(self._jac, e) < 0.2:

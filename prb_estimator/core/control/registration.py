@@ -47,10 +47,13 @@ def arc_lengths(points: np.ndarray) -> np.ndarray:
 
 
 def clamp_offset(points, window=DEFAULT_WINDOW) -> np.ndarray:
-    """The tracked centreline's offset t (3,) from the clamp (prb_base origin, tangent x), m:
-    least-squares intercepts of y, z ≈ t + a₂ s² + a₃ s³ and x − s ≈ t_x + c₃ s³ over the points
-    whose arc length lies in `window` (s₁, s₂). ValueError for a shape that cannot say it (not
-    (n, 3) finite, fewer than 6 points in the window, a window that is not 0 ≤ s₁ < s₂)."""
+    """
+    Return the tracked centreline's offset t (3,) from the clamp (prb_base origin, tangent x), m.
+
+    Least-squares intercepts of y, z ≈ t + a₂ s² + a₃ s³ and x − s ≈ t_x + c₃ s³ over the points
+    whose arc length lies in `window` (s₁, s₂). ValueError for a shape that cannot say it (not (n,
+    3) finite, fewer than 6 points in the window, a window that is not 0 ≤ s₁ < s₂).
+    """
     P = np.asarray(points, dtype=float)
     if P.ndim != 2 or P.shape[1] != 3 or len(P) < 2 or not np.all(np.isfinite(P)):
         raise ValueError('tracked shape must be finite (n ≥ 2, 3) points, base to tip')
@@ -60,8 +63,8 @@ def clamp_offset(points, window=DEFAULT_WINDOW) -> np.ndarray:
     s = arc_lengths(P)
     m = (s >= s1) & (s <= s2)
     if int(m.sum()) < 6:
-        raise ValueError(f'only {int(m.sum())} tracked points between {s1 * 1e3:.0f} and {s2 * 1e3:.0f} mm of arc '
-                         'length (need 6)')
+        raise ValueError(f'only {int(m.sum())} tracked points between {s1 * 1e3:.0f} and '
+                         f'{s2 * 1e3:.0f} mm of arc length (need 6)')
     ss = s[m] / s2                                 # scaled: a well-conditioned design matrix
     lateral = np.stack([np.ones_like(ss), ss ** 2, ss ** 3], axis=1)
     axial = np.stack([np.ones_like(ss), ss ** 3], axis=1)
@@ -72,15 +75,20 @@ def clamp_offset(points, window=DEFAULT_WINDOW) -> np.ndarray:
 
 
 class ClampRegistration:
-    """The tracker's registration offset as a running (exponential) mean of per-frame clamp
-    offsets; `correct(p)` is the measured point with the offset removed (p − t)."""
+    """
+    The tracker's registration offset as a running (exponential) mean of per-frame clamp offsets.
+
+    `correct(p)` is the measured point with the offset removed (p − t).
+    """
 
     def __init__(self, window=DEFAULT_WINDOW, time_constant: float = 10.0, initial=None):
         if not (math.isfinite(time_constant) and time_constant >= 0):
             raise ValueError(f'registration time constant must be ≥ 0 s, got {time_constant}')
-        clamp_offset(np.stack([np.linspace(0, 0.1, 50), np.zeros(50), np.zeros(50)], 1), window)   # window check
+        # window check
+        clamp_offset(np.stack([np.linspace(0, 0.1, 50), np.zeros(50), np.zeros(50)], 1), window)
         self.window, self.time_constant = tuple(float(w) for w in window), float(time_constant)
-        self.offset = np.zeros(3) if initial is None else np.asarray(initial, dtype=float).reshape(3).copy()
+        self.offset = np.zeros(3) if initial is None else np.asarray(initial,
+                                                                     dtype=float).reshape(3).copy()
         self.frames, self.rejected, self.last_error = 0, 0, ''
         self._t = None
 
@@ -96,12 +104,13 @@ class ClampRegistration:
             self.offset = off
         else:
             dt = max(0.0, float(t) - self._t)
-            a = max(1.0 / (self.frames + 1), 1.0 - math.exp(-dt / self.time_constant))   # a plain mean at first
+            # a plain mean at first
+            a = max(1.0 / (self.frames + 1), 1.0 - math.exp(-dt / self.time_constant))
             self.offset = self.offset + a * (off - self.offset)
         self._t = float(t)
         self.frames += 1
         return True
 
     def correct(self, p) -> np.ndarray:
-        """A measured point (prb_base) with the registration removed: p − t."""
+        """Return a measured point (prb_base) with the registration removed: p − t."""
         return np.asarray(p, dtype=float) - self.offset

@@ -1,6 +1,9 @@
-"""Tip statics for control, without ROS: the tip's sensitivity to the field, the gradient and a
-tip force (implicit function theorem on the PRB equilibrium), and inverse statics (the field that
-puts the tip at a target point, with a field-magnitude limit), with or without fixtures.
+"""
+Tip statics for control, without ROS.
+
+The tip's sensitivity to the field, the gradient and a tip force (implicit function theorem on
+the PRB equilibrium), and inverse statics (the field that puts the tip at a target point, with a
+field-magnitude limit), with or without fixtures.
 
 Everything is in the chain's base frame (`prb_base`). The equilibrium g(x, p) = 0 has unknowns
 x = (Θ, λ) (joint angles, fixture reactions) and actuation p = (B, G, F):
@@ -40,21 +43,26 @@ class TipJacobian:
 
     tip: np.ndarray            # (3,) m
     d_field: np.ndarray        # (3, 3) ∂tip/∂B, m/T
-    d_gradient: np.ndarray     # (3, 9) ∂tip/∂G, G flattened row-major (index 3 i + j for ∂B_i/∂x_j), m/(T/m)
+    # (3, 9) ∂tip/∂G, G flattened row-major (index 3 i + j for ∂B_i/∂x_j), m/(T/m)
+    d_gradient: np.ndarray
     d_force: np.ndarray        # (3, 3) ∂tip/∂F of a force fixed in space at the tip, m/N
     d_state: np.ndarray        # (N, 15) dx/dp of the unknowns x = (Θ, λ) for p = (B, G, F)
     dipole: np.ndarray         # (3,) μ at the equilibrium, A·m²
-    stable: bool = True        # the equilibrium is a minimum of the potential (on the fixtures' constraints)
+    # the equilibrium is a minimum of the potential (on the fixtures' constraints)
+    stable: bool = True
 
 
 def tip_field_jacobian(chain: Chain, loads: Loads, x) -> TipJacobian:
-    """∂tip/∂B (3×3), ∂tip/∂G (3×9) and ∂tip/∂F (3×3) at the equilibrium x = (Θ, λ) of `loads`
-    (one case with a magnetic tip; fixtures allowed) by the implicit function theorem
+    """
+    Return ∂tip/∂B (3×3), ∂tip/∂G (3×9) and ∂tip/∂F (3×3) at the equilibrium x = (Θ, λ).
+
+    For `loads` (one case with a magnetic tip; fixtures allowed), by the implicit function theorem
     (:class:`EquilibriumSensitivity`): dx/dp = −(∂g/∂x)⁻¹ ∂g/∂p, d tip = C dΘ.
 
     x must be a converged equilibrium (the derivative of an arbitrary point means nothing).
     Raises ValueError when ∂g/∂x is singular (a bifurcation: the tip is not a smooth function
-    of the field there)."""
+    of the field there).
+    """
     if loads.magnet is None:
         raise ValueError('the loads have no magnetic tip: the tip does not depend on the field')
     if loads.batch_size() != 1:
@@ -64,14 +72,19 @@ def tip_field_jacobian(chain: Chain, loads: Loads, x) -> TipJacobian:
     dx = sens.wrt_actuation()[0]                                       # raises SingularEquilibrium
     dtip = sens.tip_lever()[0].T @ dx[:chain.n_dof]                    # (3, 15)
     return TipJacobian(tip=sens.kin.tip[0].copy(), d_field=dtip[:, 0:3], d_gradient=dtip[:, 3:12],
-                       d_force=dtip[:, 12:15], d_state=dx, dipole=sens.dipole()[0], stable=bool(sens.stable()[0]))
+                       d_force=dtip[:, 12:15], d_state=dx, dipole=sens.dipole()[0],
+                       stable=bool(sens.stable()[0]))
 
 
 @dataclass
 class InverseResult:
-    """The field for a target tip (base frame). `reachable` is False when the closest tip found
-    is farther than the tolerance from the target (off the reachable surface or beyond the
-    field limit); `field` then gives that closest tip and must be used knowingly."""
+    """
+    The field for a target tip (base frame).
+
+    `reachable` is False when the closest tip found is farther than the tolerance from the target
+    (off the reachable surface or beyond the field limit); `field` then gives that closest tip and
+    must be used knowingly.
+    """
 
     field: np.ndarray          # (3,) T, normal to the dipole
     tip: np.ndarray            # (3,) m, model tip at that field
@@ -86,16 +99,21 @@ class InverseResult:
 
     @property
     def stable(self) -> bool:
-        """The model equilibrium at `field` is stable (never command an unstable one)."""
+        """Whether the model equilibrium at `field` is stable; never command an unstable one."""
         return self.jacobian is not None and self.jacobian.stable
 
 
 class TipStatics:
-    """Forward and inverse tip statics of one manipulator (a PRB chain cut at the fixtures) in its
-    base frame. `contacts`: fixture positions (one per contact arc length of the config, as for
-    :meth:`FixtureForceEstimator.loads`); gravity and magnet mass come from the config."""
+    """
+    Forward and inverse tip statics of one manipulator (a PRB chain cut at the fixtures).
 
-    def __init__(self, config: ManipulatorConfig, contacts=(), options: SolverOptions | None = None):
+    Everything in its base frame. `contacts`: fixture positions (one per contact arc length of the
+    config, as for :meth:`FixtureForceEstimator.loads`); gravity and magnet mass come from the
+    config.
+    """
+
+    def __init__(self, config: ManipulatorConfig, contacts=(),
+                 options: SolverOptions | None = None):
         self.config = config
         self._builder = FixtureForceEstimator(config, options)
         self.chain = self._builder.chain
@@ -105,8 +123,12 @@ class TipStatics:
         self._x = None                                                # warm start
 
     def loads(self, field, gradient=None, force=None) -> Loads:
-        """Loads for field B (3,) T, gradient G (3, 3) T/m and an extra force F (3,) N fixed in
-        space at the tip (for example a commanded magnetic force), all in the base frame."""
+        """
+        Return the loads for field B (3,) T, gradient G (3, 3) T/m and an extra tip force F (3,) N.
+
+        F is fixed in space at the tip (for example a commanded magnetic force); all in the base
+        frame.
+        """
         ld = self._builder.loads(self.contacts, field=field, gradient=gradient)
         if force is not None:
             F = np.asarray(force, dtype=float)
@@ -120,7 +142,7 @@ class TipStatics:
         self._x = None
 
     def solve(self, field, gradient=None, force=None, x0=None) -> Solution:
-        """Equilibrium at this actuation, warm-started from x0 or the last converged solve."""
+        """Solve the equilibrium at this actuation, warm-started from x0 or the last good one."""
         ld = self.loads(field, gradient, force)
         warm = self._x if x0 is None else np.asarray(x0, dtype=float)
         sol = solve(self.chain, ld, x0=warm, options=self.options)
@@ -133,25 +155,31 @@ class TipStatics:
     def tip(self, field, gradient=None, force=None, x0=None) -> np.ndarray:
         sol = self.solve(field, gradient, force, x0)
         if not sol.converged[0]:
-            raise ValueError(f'no equilibrium for field {np.asarray(field).tolist()} T (residual {sol.residual[0]:.2e})')
+            raise ValueError(f'no equilibrium for field {np.asarray(field).tolist()} T '
+                             f'(residual {sol.residual[0]:.2e})')
         return sol.kin.tip[0].copy()
 
     def jacobian(self, field, gradient=None, force=None, x0=None) -> TipJacobian:
         sol = self.solve(field, gradient, force, x0)
         if not sol.converged[0]:
-            raise ValueError(f'no equilibrium for field {np.asarray(field).tolist()} T (residual {sol.residual[0]:.2e})')
+            raise ValueError(f'no equilibrium for field {np.asarray(field).tolist()} T '
+                             f'(residual {sol.residual[0]:.2e})')
         return tip_field_jacobian(self.chain, self.loads(field, gradient, force), sol.x[0])
 
     def inverse(self, target, b_max: float, gradient=None, force=None, field0=None,
                 tolerance: float = 1e-4, max_iter: int = 40, max_step: float | None = None,
                 weights=None) -> InverseResult:
         return inverse_statics(self, target, b_max, gradient=gradient, force=force, field0=field0,
-                               tolerance=tolerance, max_iter=max_iter, max_step=max_step, weights=weights)
+                               tolerance=tolerance, max_iter=max_iter, max_step=max_step,
+                               weights=weights)
 
 
 def damped_pinv(J: np.ndarray, damping: float = 1e-3, rcond: float = 1e-6) -> np.ndarray:
-    """Damped least-squares inverse V diag(σ/(σ² + δ²)) Uᵀ with δ = damping·σ_max; singular
-    values below rcond·σ_max are dropped (the field along the dipole, which does nothing)."""
+    """
+    Damped least-squares inverse V diag(σ/(σ² + δ²)) Uᵀ with δ = damping·σ_max.
+
+    Singular values below rcond·σ_max are dropped (the field along the dipole, which does nothing).
+    """
     U, s, Vt = np.linalg.svd(np.asarray(J, dtype=float), full_matrices=False)
     if s.size == 0 or s[0] <= 0:
         return np.zeros(J.shape[::-1])
@@ -163,8 +191,12 @@ def damped_pinv(J: np.ndarray, damping: float = 1e-3, rcond: float = 1e-6) -> np
 
 
 def _normal_part(B: np.ndarray, mu: np.ndarray) -> np.ndarray:
-    """B without its component along μ: same torque μ × B (and force Gᵀμ), so the same
-    equilibrium, with the smallest |B| (and no destabilising anti-parallel part)."""
+    """
+    Return B without its component along μ.
+
+    Same torque μ × B (and force Gᵀμ), so the same equilibrium, with the smallest |B| (and no
+    destabilising anti-parallel part).
+    """
     m = np.linalg.norm(mu)
     if m == 0:
         return B
@@ -173,8 +205,12 @@ def _normal_part(B: np.ndarray, mu: np.ndarray) -> np.ndarray:
 
 
 def _normal_jacobian(statics: TipStatics, B, x, gradient, force):
-    """B replaced by its part normal to μ at the equilibrium x (still an equilibrium there), and
-    the tip Jacobian at that field (the magnetic stiffness depends on the parallel part)."""
+    """
+    Return B's part normal to μ at the equilibrium x and the tip Jacobian at that field.
+
+    The normal part is still an equilibrium there; the Jacobian is taken at it because the
+    magnetic stiffness depends on the parallel part.
+    """
     kin = statics.chain.forward_kinematics_one(x[:statics.chain.n_dof])
     Bp = _normal_part(np.asarray(B, dtype=float), kin.tip_frame[0][:, 0])
     return Bp, tip_field_jacobian(statics.chain, statics.loads(Bp, gradient, force), x)
@@ -187,10 +223,12 @@ def _clip(B: np.ndarray, b_max: float) -> tuple[np.ndarray, bool]:
     return B, False
 
 
-def inverse_statics(statics: TipStatics, target, b_max: float, *, gradient=None, force=None, field0=None,
+def inverse_statics(statics: TipStatics, target, b_max: float, *, gradient=None, force=None,
+                    field0=None,
                     tolerance: float = 1e-4, max_iter: int = 40, max_step: float | None = None,
                     weights=None) -> InverseResult:
-    """The field B (|B| ≤ b_max) that puts the model tip closest to `target` (base frame, m).
+    """
+    Return the field B (|B| ≤ b_max) that puts the model tip closest to `target` (base frame, m).
 
     Projected damped Gauss–Newton on ½|tip(B) − target|² with the analytic ∂tip/∂B (IFT): each
     step δB = −J⁺ e (damped least squares, the null direction μ̂ dropped), limited to `max_step`
@@ -200,7 +238,8 @@ def inverse_statics(statics: TipStatics, target, b_max: float, *, gradient=None,
     tolerance/10, when no step improves it, or after max_iter. `reachable` = error ≤ tolerance.
     The gradient and the extra tip force are held fixed. `weights` (3,) ≥ 0 weight the error
     components (e.g. (0, 1, 1): only y and z matter, x is wherever the reachable surface puts it);
-    `error` is then the weighted norm."""
+    `error` is then the weighted norm.
+    """
     t0 = time.perf_counter()
     target = np.asarray(target, dtype=float)
     if target.shape != (3,) or not np.all(np.isfinite(target)):
@@ -267,6 +306,8 @@ def inverse_statics(statics: TipStatics, target, b_max: float, *, gradient=None,
         message = f'the equilibrium found is unstable; {message}'
     if not reachable:
         message = (f'unreachable: the closest tip is {err * 1e3:.3f} mm from the target'
-                   + (' with |B| at the limit' if limited else ' (off the reachable surface)') + f'; {message}')
-    return InverseResult(field=B, tip=jac.tip, error=err, reachable=reachable, limited=limited, iterations=it,
+                   + (' with |B| at the limit' if limited else ' (off the reachable surface)')
+                   + f'; {message}')
+    return InverseResult(field=B, tip=jac.tip, error=err, reachable=reachable, limited=limited,
+                         iterations=it,
                          x=x, jacobian=jac, solve_time=time.perf_counter() - t0, message=message)

@@ -1,4 +1,5 @@
-"""Field-map calibration from Hall-probe measurements: a least-squares fit of a source-free field.
+"""
+Field-map calibration from Hall-probe measurements: a least-squares fit of a source-free field.
 
 Inside a workspace free of currents and iron the field of every coil is B = −∇Φ with Φ harmonic,
 so a coil's measured per-ampere field is fitted with the gradients of the harmonic polynomials of
@@ -21,8 +22,12 @@ def _monomials(degree: int) -> list[tuple[int, int, int]]:
 
 
 def harmonic_basis(degree: int) -> tuple[list, np.ndarray]:
-    """Monomial exponents and coefficient columns (n_mono, n_harm) of the harmonic polynomials of
-    degree 1..degree (the constant is dropped: its gradient is zero)."""
+    """
+    Return the harmonic polynomials of degree 1..degree on the monomials.
+
+    As the monomial exponents and the coefficient columns (n_mono, n_harm); the constant is
+    dropped (its gradient is zero).
+    """
     mons = _monomials(degree)
     index = {m: i for i, m in enumerate(mons)}
     lap = np.zeros((len(mons), len(mons)))       # Laplacian: monomial -> monomial coefficients
@@ -48,7 +53,8 @@ def _gradients(mons, u: np.ndarray) -> np.ndarray:
     """(P, 3, n_mono): ∂(u^m)/∂u_k for every monomial m at scaled points u (P, 3)."""
     P = u.shape[0]
     out = np.zeros((P, 3, len(mons)))
-    pw = [np.stack([u[:, k] ** e for e in range(max(max(m) for m in mons) + 1)], 1) for k in range(3)]
+    pw = [np.stack([u[:, k] ** e for e in range(max(max(m) for m in mons) + 1)], 1)
+          for k in range(3)]
     for j, m in enumerate(mons):
         for k in range(3):
             if m[k] == 0:
@@ -94,7 +100,8 @@ class HarmonicField:
         self.coefficients = np.linalg.lstsq(A, Bm.reshape(A.shape[0], -1), rcond=None)[0]
         return self
 
-    def to_field_map(self, origin, spacing: float, shape, names, method: str = 'cubic') -> FieldMapCoilModel:
+    def to_field_map(self, origin, spacing: float, shape, names,
+                     method: str = 'cubic') -> FieldMapCoilModel:
         axes = [origin[i] + spacing * np.arange(int(shape[i])) for i in range(3)]
         X = np.stack(np.meshgrid(*axes, indexing='ij'), -1).reshape(-1, 3)
         A = self.field_matrix(X)                                           # (P, 3, n)

@@ -1,4 +1,5 @@
-"""Who may drive the coils: a hardware-style heartbeat gate (no rclpy).
+"""
+Who may drive the coils: a hardware-style heartbeat gate (no rclpy).
 
 Like the foot pedal that enables a surgical robot: when required, the coils carry current only
 while heartbeats keep arriving, each within `timeout` seconds of the previous one (on the
@@ -10,7 +11,8 @@ from __future__ import annotations
 
 import math
 
-COMMANDING = 'commanding'   # coil_field_node's state (coil_state) starts with it while the currents follow commands
+# coil_field_node's state (coil_state) starts with it while the currents follow commands
+COMMANDING = 'commanding'
 
 
 class HeartbeatGate:
@@ -24,19 +26,25 @@ class HeartbeatGate:
         self._open = False
 
     def beat(self, now: float, stamp_ns: int) -> str | None:
-        """One heartbeat received at `now` (s) with header stamp `stamp_ns`; the reason when it is
-        refused (not newer than the previous one), else None."""
+        """
+        Take one heartbeat received at `now` (s) with header stamp `stamp_ns`.
+
+        Returns the reason when it is refused (not newer than the previous one), else None.
+        """
         if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
             self.refused += 1
-            return (f'heartbeat stamp {stamp_ns} ns is not newer than the previous {self.last_stamp_ns} ns '
-                    '(a stuck or replayed heartbeat does not count)')
+            return (f'heartbeat stamp {stamp_ns} ns is not newer than the previous '
+                    f'{self.last_stamp_ns} ns (a stuck or replayed heartbeat does not count)')
         self.last_rx, self.last_stamp_ns = float(now), int(stamp_ns)
         self.beats += 1
         return None
 
     def closed_because(self, now: float) -> str:
-        """'' while currents are allowed, else why not (a fixed text per cause, so it can be a state;
-        a lapse is counted once per closing)."""
+        """
+        Return '' while currents are allowed, else why not.
+
+        A fixed text per cause, so it can be a state; a lapse is counted once per closing.
+        """
         if not self.required:
             return ''
         if self.last_rx is None:

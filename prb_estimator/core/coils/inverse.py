@@ -1,4 +1,5 @@
-"""Coil currents for a wanted field at a point, optionally also a wanted force on a dipole there.
+"""
+Coil currents for a wanted field at a point, optionally also a wanted force on a dipole there.
 
 Stack the rows (Eqs. 25–26 with B = A_B I, ∂B/∂x = A_G I):
 
@@ -15,7 +16,8 @@ s = min(1, min_k I_max,k / |I_k|): the direction in current space (hence the dir
 produced field and force, both linear in I) is kept and only the magnitude shrinks.
 
 Per point (and dipole moment) everything but one small matrix-vector product is precomputed in a
-:class:`StackedInverse`; :class:`CurrentSolver` caches it for the last point."""
+:class:`StackedInverse`; :class:`CurrentSolver` caches it for the last point.
+"""
 from __future__ import annotations
 
 import math
@@ -50,12 +52,16 @@ class CurrentSolution:
 
 
 def _pinv(A: np.ndarray, max_condition: float, w: np.ndarray) -> tuple[np.ndarray, float, bool]:
-    """(Damped) pseudo-inverse of the row-scaled system diag(w) A, returned with the scaling
-    folded in: I = P y solves diag(w) A I ≈ diag(w) y. → (P (n, m), condition, damped).
+    """
+    Return the (damped) pseudo-inverse of the row-scaled system diag(w) A.
+
+    Returned with the scaling folded in: I = P y solves diag(w) A I ≈ diag(w) y.
+    → (P (n, m), condition, damped).
 
     Undamped and of full row rank, row scaling changes neither the exact solution (square) nor
     the minimum-norm one (wide), so then P = A⁻¹ or Aᵀ (A Aᵀ)⁻¹ and the SVD is only needed for
-    the singular values (the condition number)."""
+    the singular values (the condition number).
+    """
     m, n = A.shape
     s = np.linalg.svd(A * w[:, None], compute_uv=False)
     smax, smin = float(s[0]), float(s[-1])
@@ -77,7 +83,8 @@ def _limits(max_current, n: int) -> np.ndarray:
     lim = np.asarray(max_current, dtype=float)
     lim = np.full(n, float(lim)) if lim.ndim == 0 else lim
     if lim.shape != (n,) or not (np.isfinite(lim).all() and np.all(lim > 0)):
-        raise ValueError(f'max_current must be a positive scalar or {n} positive values, got {max_current!r}')
+        raise ValueError(f'max_current must be a positive scalar or {n} positive values, '
+                         f'got {max_current!r}')
     return lim
 
 
@@ -85,10 +92,12 @@ _FF_ROWS = np.array([0, 1, 2, 12, 13, 14])     # B rows and F rows of the output
 
 
 class StackedInverse:
-    """Precomputed inverse at one point for one dipole moment (or none: field only).
+    """
+    Precomputed inverse at one point for one dipole moment (or none: field only).
 
     A_B (3, n) and A_G (3, 3, n) per ampere at the point; moment μ (3,) A·m² or None. The
-    field-only and the field+force pseudo-inverses are computed on first use."""
+    field-only and the field+force pseudo-inverses are computed on first use.
+    """
 
     def __init__(self, A_B, A_G, moment=None, *, max_current, field_scale: float = 0.01,
                  force_scale: float = 0.01, max_condition: float = 1e3):
@@ -105,7 +114,8 @@ class StackedInverse:
         self.field_scale, self.force_scale = float(field_scale), float(force_scale)
         self.max_condition = float(max_condition)
         self._w = np.array([1 / self.field_scale] * 3 + [1 / self.force_scale] * 3)
-        out = np.empty((15 if moment is not None else 12, n))   # one matvec → B (3), G (9) [, F (3)]
+        # one matvec → B (3), G (9) [, F (3)]
+        out = np.empty((15 if moment is not None else 12, n))
         out[:3] = A_B
         out[3:12] = A_G.reshape(9, n)
         self.moment = None
@@ -114,7 +124,8 @@ class StackedInverse:
             if not math.isfinite(m.sum()):
                 raise InvalidCommand('dipole moment must be finite')
             self.moment = m
-            out[12:] = (m @ A_G.reshape(3, 3 * n)).reshape(3, n)  # A_F[j, k] = Σ_i μ_i A_G[i, j, k]
+            # A_F[j, k] = Σ_i μ_i A_G[i, j, k]
+            out[12:] = (m @ A_G.reshape(3, 3 * n)).reshape(3, n)
         self._out = out
         self._ff = None                      # (pinv (n, 6), cond, reg)
         self._fo = None                      # (pinv (n, 3), cond, reg)
@@ -149,10 +160,11 @@ class StackedInverse:
 
     @property
     def condition_force(self) -> float:
-        return self._field_force()[1] if self.moment is not None and self._out[12:].any() else math.inf
+        return (self._field_force()[1] if self.moment is not None and self._out[12:].any()
+                else math.inf)
 
     def solve(self, field, force=None) -> CurrentSolution:
-        """Currents for field B* (3,) T and optionally force F* (3,) N on the moment."""
+        """Solve the currents for field B* (3,) T and optionally force F* (3,) N on the moment."""
         b = np.asarray(field, dtype=float)
         if b.shape != (3,) or not math.isfinite(b[0] + b[1] + b[2]):
             raise InvalidCommand(f'field command must be three finite values, got {field!r}')
@@ -169,8 +181,8 @@ class StackedInverse:
         peak = float((np.abs(requested) * self._inv_limit).max())
         limited = peak > 1.0
         scale = 1.0 / peak if limited else 1.0
-        I = requested * scale if limited else requested
-        out = self._out @ I
+        cur = requested * scale if limited else requested
+        out = self._out @ cur
         B, G = out[:3], out[3:12].reshape(3, 3)
         eB = B - b
         field_error = math.sqrt(float(eB @ eB))
@@ -180,17 +192,20 @@ class StackedInverse:
         if self.moment is not None:
             F = out[12:]
             m = self.moment
-            M = np.array([m[1] * B[2] - m[2] * B[1], m[2] * B[0] - m[0] * B[2], m[0] * B[1] - m[1] * B[0]])
+            M = np.array([m[1] * B[2] - m[2] * B[1], m[2] * B[0] - m[0] * B[2],
+                          m[0] * B[1] - m[1] * B[0]])
             if force is not None:
                 eF = F - y[3:]
                 force_error = math.sqrt(float(eF @ eF))
                 r2 += (force_error / self.force_scale) ** 2
-        return CurrentSolution(currents=I, requested_currents=requested, field=B, gradient=G, force=F, torque=M,
-                               field_error=field_error, force_error=force_error, residual=math.sqrt(r2),
+        return CurrentSolution(currents=cur, requested_currents=requested, field=B, gradient=G,
+                               force=F, torque=M,
+                               field_error=field_error, force_error=force_error,
+                               residual=math.sqrt(r2),
                                limited=limited, scale=scale, condition=cond, regularized=reg)
 
     def produced(self, currents) -> tuple[np.ndarray, np.ndarray]:
-        """Field (3,) and gradient (3, 3) that currents (n,) produce at the point."""
+        """Return the field (3,) and gradient (3, 3) that currents (n,) produce at the point."""
         out = self._out[:12] @ np.asarray(currents, dtype=float)
         return out[:3], out[3:12].reshape(3, 3)
 
@@ -198,20 +213,24 @@ class StackedInverse:
 class CurrentSolver:
     """Inverse for a coil model: caches the StackedInverse of the last point and moment."""
 
-    def __init__(self, model: CoilModel, max_current, *, field_scale: float = 0.01, force_scale: float = 0.01,
-                 max_condition: float = 1e3):
+    def __init__(self, model: CoilModel, max_current, *, field_scale: float = 0.01,
+                 force_scale: float = 0.01, max_condition: float = 1e3):
         self.model = model
-        self.kwargs = dict(max_current=_limits(max_current, model.n_coils), field_scale=field_scale,
+        self.kwargs = dict(max_current=_limits(max_current, model.n_coils),
+                           field_scale=field_scale,
                            force_scale=force_scale, max_condition=max_condition)
-        StackedInverse(np.eye(3, model.n_coils), np.zeros((3, 3, model.n_coils)), **self.kwargs)  # validate
+        # validate
+        StackedInverse(np.eye(3, model.n_coils), np.zeros((3, 3, model.n_coils)), **self.kwargs)
         self._key = None
         self._inv: StackedInverse | None = None
 
     def at(self, position, moment=None) -> StackedInverse:
-        """The StackedInverse at position (3,) m for moment (3,) A·m² or None (cached).
+        """
+        Return the StackedInverse at position (3,) m for moment (3,) A·m² or None (cached).
 
         Raises InvalidCommand for a non-finite input and OutsideModelError (a ValueError) for a
-        point the model does not cover."""
+        point the model does not cover.
+        """
         p = np.asarray(position, dtype=float).reshape(3)
         m = None if moment is None else np.asarray(moment, dtype=float).reshape(3)
         if not np.isfinite(p).all() or (m is not None and not np.isfinite(m).all()):
@@ -224,7 +243,7 @@ class CurrentSolver:
         return self._inv
 
     def solve(self, field, position, force=None, moment=None) -> CurrentSolution:
-        """Currents for field (3,) T at position (3,) m, optionally force (3,) N on moment (3,)."""
+        """Solve the currents for field (3,) T at position (3,) m, optionally force (3,) N."""
         if force is not None and moment is None:
             raise InvalidCommand('a force command needs the dipole moment')
         return self.at(position, moment).solve(field, force)

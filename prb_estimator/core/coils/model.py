@@ -1,4 +1,5 @@
-"""Actuation models of an electromagnetic coil system (pure numpy, no rclpy).
+"""
+Actuation models of an electromagnetic coil system (pure numpy, no rclpy).
 
 Without ferromagnetic saturation the field of a coil system is linear in the coil currents, so at
 a point p
@@ -37,10 +38,12 @@ _EYE3 = np.eye(3)
 # wrench on a dipole (Eqs. 25–26)
 # --------------------------------------------------------------------------------------------
 def dipole_wrench(moment, B, G):
-    """Force and torque on a point dipole μ (A·m²) in field B (T) with gradient G (T/m).
+    """
+    Force and torque on a point dipole μ (A·m²) in field B (T) with gradient G (T/m).
 
     F = ∇(μ·B) = Gᵀ μ, i.e. F_j = Σ_i μ_i ∂B_i/∂x_j (Eq. 25);  M = μ × B (Eq. 26).
-    Broadcasts over leading dimensions: moment/B (..., 3), G (..., 3, 3)."""
+    Broadcasts over leading dimensions: moment/B (..., 3), G (..., 3, 3).
+    """
     moment, B, G = (np.asarray(a, dtype=float) for a in (moment, B, G))
     F = np.einsum('...i,...ij->...j', moment, G)
     M = np.cross(moment, B)
@@ -48,10 +51,13 @@ def dipole_wrench(moment, B, G):
 
 
 def force_matrix(A_G, moment) -> np.ndarray:
-    """Force rows per ampere on a dipole μ: A_F[j, k] = Σ_i μ_i A_G[i, j, k] (so F = A_F I).
+    """
+    Force rows per ampere on a dipole μ: A_F[j, k] = Σ_i μ_i A_G[i, j, k] (so F = A_F I).
 
-    A_G (..., 3, 3, n), moment (..., 3) → (..., 3, n)."""
-    return np.einsum('...i,...ijk->...jk', np.asarray(moment, dtype=float), np.asarray(A_G, dtype=float))
+    A_G (..., 3, 3, n), moment (..., 3) → (..., 3, n).
+    """
+    return np.einsum('...i,...ijk->...jk', np.asarray(moment, dtype=float),
+                     np.asarray(A_G, dtype=float))
 
 
 def gradient_rows(A_G) -> np.ndarray:
@@ -82,13 +88,15 @@ class CoilModel(abc.ABC):
 
     @abc.abstractmethod
     def _matrices(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(P, 3) finite points → A_B (P, 3, n), A_G (P, 3, 3, n), inside (P,) bool (= contains)."""
+        """Map (P, 3) finite points to A_B (P, 3, n), A_G (P, 3, 3, n) and inside (P,) bool."""
 
     def matrices(self, points, check: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """Per-ampere field and gradient matrices A_B, A_G at one point or a batch.
+        """
+        Per-ampere field and gradient matrices A_B, A_G at one point or a batch.
 
         Raises OutsideModelError for non-finite points or (with check) points the model does not
-        cover (inside a coil, off the map)."""
+        cover (inside a coil, off the map).
+        """
         P, single = _as_points(points)
         A_B, A_G, inside = self._matrices(P)
         if check and not inside.all():
@@ -105,11 +113,11 @@ class CoilModel(abc.ABC):
         return self.matrices(points, check)[1]
 
     def field(self, points, currents, check: bool = True) -> np.ndarray:
-        """B (T) at points for currents (n,): (3,) or (P, 3)."""
+        """Return B (T) at points for currents (n,): (3,) or (P, 3)."""
         return self.field_matrix(points, check) @ _currents(currents, self.n_coils)
 
     def gradient(self, points, currents, check: bool = True) -> np.ndarray:
-        """G (T/m), G[i][j] = ∂B_i/∂x_j, at points: (3, 3) or (P, 3, 3)."""
+        """Return G (T/m), G[i][j] = ∂B_i/∂x_j, at points: (3, 3) or (P, 3, 3)."""
         return self.gradient_matrix(points, check) @ _currents(currents, self.n_coils)
 
 
@@ -126,10 +134,10 @@ def _as_points(points) -> tuple[np.ndarray, bool]:
 
 
 def _currents(currents, n: int) -> np.ndarray:
-    I = np.asarray(currents, dtype=float)
-    if I.shape != (n,):
-        raise ValueError(f'currents must have shape ({n},), got {I.shape}')
-    return I
+    cur = np.asarray(currents, dtype=float)
+    if cur.shape != (n,):
+        raise ValueError(f'currents must have shape ({n},), got {cur.shape}')
+    return cur
 
 
 def _per_coil(value, n: int, what: str) -> np.ndarray:
@@ -144,13 +152,15 @@ def _per_coil(value, n: int, what: str) -> np.ndarray:
 # (a) point dipoles
 # --------------------------------------------------------------------------------------------
 class DipoleCoilModel(CoilModel):
-    """Each coil k a point dipole at c_k with unit axis â_k and moment k_k (A·m²/A) per ampere.
+    """
+    Each coil k a point dipole at c_k with unit axis â_k and moment k_k (A·m²/A) per ampere.
 
     Per ampere, with r = p − c, d = |r|, r̂ = r/d, K = μ0 k / (4π):
         B   = K/d³ (3 (â·r̂) r̂ − â)
         ∂B_i/∂x_j = K/d⁴ (3 (â_j r̂_i + â_i r̂_j + (â·r̂) δ_ij) − 15 (â·r̂) r̂_i r̂_j)
     The model is valid outside each coil's exclusion sphere (its physical size: a dipole is only
-    a far-field description)."""
+    a far-field description).
+    """
 
     def __init__(self, positions, axes, moment_per_ampere, names=None, exclusion_radius=0.05):
         self.positions = np.array(positions, dtype=float).reshape(-1, 3)
@@ -166,7 +176,8 @@ class DipoleCoilModel(CoilModel):
         self.exclusion_radius = _per_coil(exclusion_radius, n, 'exclusion_radius')
         if not np.isfinite(self.positions).all() or not np.isfinite(self.moment_per_ampere).all():
             raise ValueError('coil positions and strengths must be finite')
-        self.names = tuple(names) if names is not None else tuple(f'coil_{k + 1}' for k in range(n))
+        self.names = (tuple(names) if names is not None
+                      else tuple(f'coil_{k + 1}' for k in range(n)))
         if len(self.names) != n or len(set(self.names)) != n:
             raise ValueError(f'need {n} distinct coil names, got {self.names}')
         self._K = MU0 * self.moment_per_ampere / (4.0 * np.pi)
@@ -190,7 +201,9 @@ class DipoleCoilModel(CoilModel):
         ad = (rh * a).sum(-1)                                # â·r̂
         B = (self._K / (d2 * d))[..., None] * (3.0 * ad[..., None] * rh - a)   # (P, n, 3)
         a_r = a[:, None, :] * rh[..., :, None]               # [i, j] = â_j r̂_i
-        G = 3.0 * (a_r + np.swapaxes(a_r, -1, -2)) - 15.0 * (ad[..., None, None] * rh[..., :, None]) * rh[..., None, :]
+        G = 3.0 * (a_r
+                   + np.swapaxes(a_r, -1, -2)) - 15.0 * (ad[..., None, None]
+                                                         * rh[..., :, None]) * rh[..., None, :]
         G += 3.0 * ad[..., None, None] * _EYE3
         G *= (self._K / (d2 * d2))[..., None, None]          # (P, n, 3(i), 3(j))
         return B.transpose(0, 2, 1), G.transpose(0, 2, 3, 1), inside
@@ -202,8 +215,10 @@ class DipoleCoilModel(CoilModel):
 def _catmull_rom(t):
     """Cubic-convolution (Keys, a = −1/2) weights and their t-derivatives for nodes −1, 0, 1, 2."""
     t2, t3 = t * t, t * t * t
-    w = np.stack([(-t3 + 2 * t2 - t), (3 * t3 - 5 * t2 + 2), (-3 * t3 + 4 * t2 + t), (t3 - t2)], -1) * 0.5
-    dw = np.stack([(-3 * t2 + 4 * t - 1), (9 * t2 - 10 * t), (-9 * t2 + 8 * t + 1), (3 * t2 - 2 * t)], -1) * 0.5
+    w = np.stack([(-t3 + 2 * t2 - t), (3 * t3 - 5 * t2 + 2), (-3 * t3 + 4 * t2 + t), (t3 - t2)],
+                 -1) * 0.5
+    dw = np.stack([(-3 * t2 + 4 * t - 1), (9 * t2 - 10 * t), (-9 * t2 + 8 * t + 1),
+                   (3 * t2 - 2 * t)], -1) * 0.5
     return w, dw
 
 
@@ -212,14 +227,16 @@ def _linear(t):
 
 
 class FieldMapCoilModel(CoilModel):
-    """Calibrated model: per-ampere field vectors of every coil measured on a regular grid.
+    """
+    Calibrated model: per-ampere field vectors of every coil measured on a regular grid.
 
     field_per_ampere has shape (n, nx, ny, nz, 3) (T/A) at nodes origin + (i, j, l) · spacing.
     method 'cubic' (default): separable Catmull-Rom interpolation, C¹, exact for quadratics, with
     ghost nodes from quadratic extrapolation at the faces; 'linear': trilinear. The gradient is the
     analytic derivative of the interpolant (for 'linear' it is piecewise constant per axis and
     jumps across cells). Note that an interpolated measured map is only approximately
-    divergence- and curl-free."""
+    divergence- and curl-free.
+    """
 
     def __init__(self, origin, spacing, field_per_ampere, names=None, method='cubic'):
         self.origin = np.array(origin, dtype=float).reshape(3)
@@ -229,7 +246,8 @@ class FieldMapCoilModel(CoilModel):
             raise ValueError(f'field_per_ampere must be (n, nx, ny, nz, 3), got {F.shape}')
         if method not in ('cubic', 'linear'):
             raise ValueError(f"method must be 'cubic' or 'linear', got {method!r}")
-        if not (np.isfinite(F).all() and np.isfinite(self.origin).all() and np.all(self.spacing > 0)):
+        if not (np.isfinite(F).all() and np.isfinite(self.origin).all()
+                and np.all(self.spacing > 0)):
             raise ValueError('field map, origin and spacing must be finite (spacing > 0)')
         self.method = method
         self.field_per_ampere = F
@@ -237,7 +255,8 @@ class FieldMapCoilModel(CoilModel):
         if min(self.shape) < (3 if method == 'cubic' else 2):
             raise ValueError(f'grid {self.shape} too small for {method} interpolation')
         n = F.shape[0]
-        self.names = tuple(names) if names is not None else tuple(f'coil_{k + 1}' for k in range(n))
+        self.names = (tuple(names) if names is not None
+                      else tuple(f'coil_{k + 1}' for k in range(n)))
         if len(self.names) != n or len(set(self.names)) != n:
             raise ValueError(f'need {n} distinct coil names, got {self.names}')
         V = np.moveaxis(F, 0, -1)                           # (nx, ny, nz, 3, n)
@@ -265,7 +284,8 @@ class FieldMapCoilModel(CoilModel):
         else:
             w, dw = _linear(t)
             idx = cell[:, :, None] + 1 + np.arange(2)
-        vals = self._V[idx[:, 0, :, None, None], idx[:, 1, None, :, None], idx[:, 2, None, None, :]]
+        vals = self._V[idx[:, 0, :, None, None], idx[:, 1, None, :, None],
+                       idx[:, 2, None, None, :]]
         # vals (P, a, b, c, 3, n): contract z, then y, then x
         vz, dvz = (np.einsum('pabcqk,pc->pabqk', vals, x) for x in (w[:, 2], dw[:, 2]))
         vyz = np.einsum('pabqk,pb->paqk', vz, w[:, 1])
@@ -281,13 +301,17 @@ class FieldMapCoilModel(CoilModel):
     # ---- files -------------------------------------------------------------------------------
     def save_npz(self, path) -> None:
         """Write the map (keys: origin, spacing, field_per_ampere, names)."""
-        np.savez(path, origin=self.origin, spacing=self.spacing, field_per_ampere=self.field_per_ampere,
-                 names=np.array(self.names))
+        np.savez(path, origin=self.origin, spacing=self.spacing,
+                 field_per_ampere=self.field_per_ampere, names=np.array(self.names))
 
     @classmethod
     def load_npz(cls, path, method='cubic') -> 'FieldMapCoilModel':
-        """Read a map written by save_npz (or any .npz with the keys origin (3,), spacing (3,) or
-        scalar, field_per_ampere (n, nx, ny, nz, 3) in T/A, optional names (n,))."""
+        """
+        Read a map written by save_npz.
+
+        Or any .npz with the keys origin (3,), spacing (3,) or scalar, field_per_ampere
+        (n, nx, ny, nz, 3) in T/A, optional names (n,).
+        """
         try:
             with np.load(Path(path), allow_pickle=False) as z:
                 missing = {'origin', 'spacing', 'field_per_ampere'} - set(z.files)
@@ -299,9 +323,13 @@ class FieldMapCoilModel(CoilModel):
             raise ValueError(f'cannot read field map {path}: {exc}') from exc
 
 
-def sample_field_map(model: CoilModel, origin, spacing, shape, method='cubic') -> FieldMapCoilModel:
-    """Build a FieldMapCoilModel by sampling another model's per-ampere field on a grid (used to
-    emulate a calibration from the dipole model in tests)."""
+def sample_field_map(model: CoilModel, origin, spacing, shape,
+                     method='cubic') -> FieldMapCoilModel:
+    """
+    Build a FieldMapCoilModel by sampling another model's per-ampere field on a grid.
+
+    Used to emulate a calibration from the dipole model in tests.
+    """
     origin = np.asarray(origin, dtype=float)
     spacing = _per_coil(spacing, 3, 'spacing')
     axes = [origin[i] + spacing[i] * np.arange(int(shape[i])) for i in range(3)]
@@ -334,7 +362,7 @@ class CoilSystemConfig:
 
 
 def default_coils_path() -> Path:
-    """config/coils.yaml of the source tree, else of the installed package share."""
+    """Return config/coils.yaml of the source tree, else of the installed package share."""
     from prb_estimator.core.parameters.files import config_path
     return config_path('coils.yaml')
 
@@ -369,7 +397,8 @@ def load_coil_config(path=None) -> CoilSystemConfig:
             moment_per_ampere=np.array([get(c, 'moment_per_ampere') for c in coils], dtype=float),
             max_current=np.array([get(c, 'max_current') for c in coils], dtype=float),
             exclusion_radius=np.array([get(c, 'exclusion_radius') for c in coils], dtype=float),
-            workspace_center=np.array(doc.get('workspace_center', [0, 0, 0]), dtype=float).reshape(3),
+            workspace_center=np.array(doc.get('workspace_center', [0, 0, 0]),
+                                      dtype=float).reshape(3),
             workspace_radius=float(doc.get('workspace_radius', 0.05)))
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f'coil config {path}: {exc}') from exc

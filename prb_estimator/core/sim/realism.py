@@ -1,5 +1,8 @@
-"""The simulated lab's realism profile: how far the simulated truth is from the nominal
-model the estimator side is configured with, and what the lab's sensors and calibrations give.
+"""
+The simulated lab's realism profile.
+
+How far the simulated truth is from the nominal model the estimator side is configured with, and
+what the lab's sensors and calibrations give.
 
 Two profiles:
 
@@ -9,7 +12,8 @@ Two profiles:
   of an ``ideal`` run says "model-form error only" (:data:`IDEAL_LABEL`).
 * ``lab``: the truth is drawn from a seed within the stated uncertainties of :data:`LAB_VALUES`
   (one entry per value: name, default, unit, what it is; every one is a sim_rig_node parameter
-  ``lab.<name>`` declared in its schema, and README's table is this list). The estimator side never sees the draw.
+  ``lab.<name>`` declared in its schema, and README's table is this list). The estimator side
+  never sees the draw.
 
 The API (pure numpy; sim_rig_node is its only ROS user, and nothing on the estimator side imports
 this module):
@@ -55,7 +59,8 @@ IDEAL_LABEL = 'model-form error only'
 LAB_LABEL = 'lab realism (truth drawn from seed {seed}, unknown to the estimator)'
 
 #: (name, default, unit, description, (lo, hi)) of every lab profile value: the `lab.*` parameters
-#: of sim_rig_node's schema (prb_estimator/core/parameters/sim_rig_node.py, the one place they are declared)
+#: of sim_rig_node's schema (prb_estimator/core/parameters/sim_rig_node.py, the one place they
+#: are declared)
 LAB_VALUES = [(p.name[4:], p.default, p.unit, p.description, p.range) for p in SIM_SCHEMA.params
               if p.name.startswith('lab.')]
 
@@ -69,7 +74,7 @@ class _LabProfileChecks:
 
     @classmethod
     def from_values(cls, values: dict):
-        """From {name or 'lab.name': value}; unknown names are an error."""
+        """Build the profile from {name or 'lab.name': value}; unknown names are an error."""
         types = {f.name: f.type for f in fields(cls)}
         kw = {}
         for k, v in values.items():
@@ -90,6 +95,7 @@ LabProfile = make_dataclass('LabProfile', [(name, type(default), field(default=d
 @dataclass(frozen=True)
 class Nominal:
     """The nominal values both sides are configured with (sim_rig_node's own parameters)."""
+
     youngs_modulus: float
     dipole_moment: float
     magnet_mass: float
@@ -98,6 +104,7 @@ class Nominal:
 @dataclass
 class LabTruth:
     """One drawn lab (SI). `ideal_truth` gives the same structure with nothing perturbed."""
+
     realism: str
     seed: int
     profile: LabProfile
@@ -110,17 +117,23 @@ class LabTruth:
     coil_gains: np.ndarray                  # (n,) actual / commanded current
     fixture_noise: np.ndarray               # (k, 3) m, measured − true
     fixture_compliance: float
-    camera_offsets: list = field(default_factory=list)    # per camera (dR (3, 3), dt (3,)) in prb_base
+    # per camera (dR (3, 3), dt (3,)) in prb_base
+    camera_offsets: list = field(default_factory=list)
     lens_true: np.ndarray = field(default_factory=lambda: np.zeros(5))
-    lens_calibrated: list = field(default_factory=list)   # per camera (5,) as published in CameraInfo
+    # per camera (5,) as published in CameraInfo
+    lens_calibrated: list = field(default_factory=list)
 
     @property
     def label(self) -> str:
         return IDEAL_LABEL if self.realism == 'ideal' else LAB_LABEL.format(seed=self.seed)
 
     def coil_model(self, cfg: CoilSystemConfig):
-        """The coils as the truth: the nominal point dipoles (ideal) or Biot–Savart loop packs with
-        the drawn gain errors (lab)."""
+        """
+        Return the coils as the truth.
+
+        The nominal point dipoles (ideal) or Biot–Savart loop packs with the drawn gain errors
+        (lab).
+        """
         if self.realism == 'ideal':
             return cfg.dipole_model()
         p = self.profile
@@ -128,14 +141,17 @@ class LabTruth:
                                          length=p.coil_length, gains=self.coil_gains)
 
     def measured_fixtures(self, true_positions) -> np.ndarray:
-        """What the lab measured of the fixture positions (published on `constraints`): the held
-        coordinates (y, z of prb_base) with their measurement error; x, along which the fixture
-        lets the tube slide, is not a constraint and is passed on as it is."""
+        """
+        Return what the lab measured of the fixture positions (published on `constraints`).
+
+        The held coordinates (y, z of prb_base) with their measurement error; x, along which the
+        fixture lets the tube slide, is not a constraint and is passed on as it is.
+        """
         T = np.asarray(true_positions, dtype=float).reshape(-1, 3)
         return T + self.fixture_noise[:len(T)]
 
     def render_cameras(self, nominal) -> list:
-        """The cameras as they really are: extrinsics off the calibration, true lens distortion."""
+        """Return the cameras as they are: extrinsics off the calibration, true distortion."""
         if self.realism == 'ideal':
             return list(nominal)
         out = []
@@ -146,8 +162,12 @@ class LabTruth:
         return out
 
     def calibrated_cameras(self, nominal) -> list:
-        """What the lab's calibration says (the CameraInfo published): the nominal cameras with
-        the calibrated distortion (the tracker's extrinsics are its own nominal parameters)."""
+        """
+        Return what the lab's calibration says (the CameraInfo published).
+
+        The nominal cameras with the calibrated distortion (the tracker's extrinsics are its own
+        nominal parameters).
+        """
         if self.realism == 'ideal':
             return list(nominal)
         out = []
@@ -158,21 +178,22 @@ class LabTruth:
         return out
 
     def summary(self, nominal: Optional[Nominal] = None) -> dict:
-        """The drawn values (for the sim's own log; never sent to the estimator side)."""
+        """Return the drawn values (for the sim's own log; never sent to the estimator side)."""
         d = {'realism': self.realism, 'seed': self.seed, 'youngs_modulus': self.youngs_modulus,
              'dipole_moment': self.dipole_moment, 'dipole_tilt_deg': float(np.degrees(np.arccos(
                  np.clip(self.dipole_direction[0], -1, 1)))), 'magnet_mass': self.magnet_mass,
              'magnet_length': self.magnet_length, 'linear_density': self.linear_density,
-             'coil_gains': self.coil_gains.tolist(), 'fixture_noise_mm': (self.fixture_noise * 1e3).tolist(),
+             'coil_gains': self.coil_gains.tolist(),
+             'fixture_noise_mm': (self.fixture_noise * 1e3).tolist(),
              'fixture_compliance': self.fixture_compliance,
-             'camera_position_error_mm': [float(np.linalg.norm(dt) * 1e3) for _, dt in self.camera_offsets]}
+             'camera_position_error_mm': [float(np.linalg.norm(dt) * 1e3)
+                                          for _, dt in self.camera_offsets]}
         if nominal is not None:
             d['youngs_modulus_rel'] = self.youngs_modulus / nominal.youngs_modulus - 1
             d['dipole_moment_rel'] = self.dipole_moment / nominal.dipole_moment - 1
-            d['magnet_mass_rel'] = self.magnet_mass / nominal.magnet_mass - 1 if nominal.magnet_mass else 0.0
+            d['magnet_mass_rel'] = (self.magnet_mass / nominal.magnet_mass - 1
+                                    if nominal.magnet_mass else 0.0)
         return d
-
-
 
 
 def _unit(rng) -> np.ndarray:
@@ -181,20 +202,22 @@ def _unit(rng) -> np.ndarray:
 
 
 def ideal_truth(nominal: Nominal, n_coils: int, n_fixtures: int, n_cameras: int = 2) -> LabTruth:
-    """The truth of the `ideal` profile: the nominal model, nothing perturbed."""
-    return LabTruth(realism='ideal', seed=0, profile=LabProfile(), youngs_modulus=nominal.youngs_modulus,
-                    dipole_moment=nominal.dipole_moment, dipole_direction=np.array([1.0, 0.0, 0.0]),
+    """Return the truth of the `ideal` profile: the nominal model, nothing perturbed."""
+    return LabTruth(realism='ideal', seed=0, profile=LabProfile(),
+                    youngs_modulus=nominal.youngs_modulus,
+                    dipole_moment=nominal.dipole_moment,
+                    dipole_direction=np.array([1.0, 0.0, 0.0]),
                     magnet_mass=nominal.magnet_mass, magnet_length=0.0, linear_density=0.0,
-                    coil_gains=np.ones(n_coils), fixture_noise=np.zeros((n_fixtures, 3)), fixture_compliance=0.0,
-                    camera_offsets=[(np.eye(3), np.zeros(3))] * n_cameras,
+                    coil_gains=np.ones(n_coils), fixture_noise=np.zeros((n_fixtures, 3)),
+                    fixture_compliance=0.0, camera_offsets=[(np.eye(3), np.zeros(3))] * n_cameras,
                     lens_calibrated=[np.zeros(5)] * n_cameras)
 
 
 def draw_truth(profile: LabProfile, seed: int, nominal: Nominal, n_coils: int, n_fixtures: int,
                n_cameras: int = 2) -> LabTruth:
-    """One lab drawn from `seed` within `profile` (the same seed gives the same lab)."""
+    """Draw one lab from `seed` within `profile` (the same seed gives the same lab)."""
     p = profile
-    rng = np.random.default_rng([int(seed), 15])       # own stream: independent of the sensor noise
+    rng = np.random.default_rng([int(seed), 15])  # own stream: independent of the sensor noise
 
     def rel(bound):
         return 1.0 + rng.uniform(-bound, bound)
@@ -206,14 +229,16 @@ def draw_truth(profile: LabProfile, seed: int, nominal: Nominal, n_coils: int, n
     m_hat = np.array([np.cos(tilt), np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az)])
     mass = nominal.magnet_mass * rel(p.magnet_mass_rel)
     gains = 1.0 + rng.uniform(-p.coil_gain_rel, p.coil_gain_rel, n_coils)
-    noise = rng.normal(0.0, p.fixture_position_noise, (n_fixtures, 3)) * [0.0, 1.0, 1.0]   # held axes only
+    # held axes only
+    noise = rng.normal(0.0, p.fixture_position_noise, (n_fixtures, 3)) * [0.0, 1.0, 1.0]
     offsets = []
     for _ in range(n_cameras):
         dt = _unit(rng) * p.camera_position_error * rng.uniform()
         dR = exp_so3(_unit(rng) * np.radians(p.camera_rotation_error_deg) * rng.uniform())
         offsets.append((dR, dt))
     D = np.array([p.lens_k1, p.lens_k2, 0.0, 0.0, 0.0])
-    cal = [D * (1.0 + rng.uniform(-p.lens_calibration_error, p.lens_calibration_error, 5)) for _ in range(n_cameras)]
+    cal = [D * (1.0 + rng.uniform(-p.lens_calibration_error, p.lens_calibration_error, 5))
+           for _ in range(n_cameras)]
     return LabTruth(realism='lab', seed=int(seed), profile=p, youngs_modulus=E, dipole_moment=mu,
                     dipole_direction=m_hat, magnet_mass=mass, magnet_length=p.magnet_length,
                     linear_density=p.tube_linear_density, coil_gains=gains, fixture_noise=noise,
@@ -223,13 +248,17 @@ def draw_truth(profile: LabProfile, seed: int, nominal: Nominal, n_coils: int, n
 
 def hall_probe_field_map(truth: LabTruth, cfg: CoilSystemConfig, seed: int, method: str = 'cubic'
                          ) -> FieldMapCoilModel:
-    """The lab's coil calibration: each coil driven alone at a current read by a reference meter,
-    a Hall probe measuring B on a coarse regular grid over the workspace (cube of half width
-    hall_half_width, spacing about hall_spacing) with Gaussian noise of hall_noise_rel × |B| per
-    component; the readings per ampere fitted with a source-free (harmonic) field of degree
-    hall_fit_degree (prb_estimator.core.coils.field_fit) and written as a field map of spacing
-    field_map_spacing. The coil gains are not in it (they are errors of the coil drivers in use,
-    not of the calibration)."""
+    """
+    Return the lab's coil calibration.
+
+    Each coil driven alone at a current read by a reference meter, a Hall probe measuring B on a
+    coarse regular grid over the workspace (cube of half width hall_half_width, spacing about
+    hall_spacing) with Gaussian noise of hall_noise_rel × |B| per component; the readings per
+    ampere fitted with a source-free (harmonic) field of degree hall_fit_degree
+    (prb_estimator.core.coils.field_fit) and written as a field map of spacing field_map_spacing.
+    The coil gains are not in it (they are errors of the coil drivers in use, not of the
+    calibration).
+    """
     p = truth.profile
     loops = LoopCoilModel.from_config(cfg, p.coil_loop_radius, radial_width=p.coil_radial_width,
                                       length=p.coil_length)
@@ -245,7 +274,7 @@ def hall_probe_field_map(truth: LabTruth, cfg: CoilSystemConfig, seed: int, meth
 
 
 def _cube_grid(centre, half_width: float, spacing: float):
-    """Points (n³, 3) of a cube centre ± half_width with about `spacing`, its origin, spacing, n."""
+    """Return points (n³, 3) of a cube centre ± half_width at about `spacing`; origin, h, n."""
     n = max(3, int(round(2 * half_width / spacing)) + 1)
     h = 2 * half_width / (n - 1)
     origin = np.asarray(centre, dtype=float) - half_width

@@ -1,7 +1,9 @@
-"""The simulated rig without ROS: coil currents → field and gradient at the magnet (the coil
-model, evaluated at the solved tip) → equilibrium of the reference rod with the fixtures and the
-magnetic and weight tip load (the truth, warm-started frame to frame) → reaction forces and the
-force sensors' readings.
+"""
+The simulated rig without ROS.
+
+Coil currents → field and gradient at the magnet (the coil model, evaluated at the solved tip) →
+equilibrium of the reference rod with the fixtures and the magnetic and weight tip load (the truth,
+warm-started frame to frame) → reaction forces and the force sensors' readings.
 
 Frames: the rod lives in `prb_base`; the coils in `world`; `base_pose` maps one to the other.
 The fixtures are placed, as in the paper's Sec. 4.3, where the manipulator rests at zero field
@@ -28,8 +30,12 @@ from prb_estimator.core.rod import cosserat as rod_model
 
 @dataclass
 class SensorModel:
-    """A K3D40 reading: u-space crosstalk, a constant offset (tare removes it) and white noise,
-    all in N on the sensor's axes (parallel to prb_base here)."""
+    """
+    A K3D40 reading.
+
+    U-space crosstalk, a constant offset (tare removes it) and white noise, all in N on the
+    sensor's axes (parallel to prb_base here).
+    """
 
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
     crosstalk: np.ndarray = field(default_factory=lambda: np.eye(3))
@@ -46,7 +52,8 @@ class RigConfig:
     second_moment: float = catheter.SECOND_MOMENT
     poisson: float = catheter.POISSON
     contact_arc_lengths: tuple = catheter.CONTACT_ARC_LENGTHS
-    fixture_offsets: tuple = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # lateral shift of each fixture from rest, m
+    # lateral shift of each fixture from rest, m
+    fixture_offsets: tuple = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     dipole_moment: float = catheter.DIPOLE_MOMENT
     magnet_mass: float = catheter.MAGNET_MASS
     gravity_world: tuple = catheter.GRAVITY
@@ -56,9 +63,12 @@ class RigConfig:
     shape_points: int = 41
     tol: float = 1e-8                # rod residual (dimensionless: force / (EI/L²), position / L)
     field_passes: int = 6            # fixed-point passes on the tip position (field at the magnet)
-    tip_tolerance: float = 5e-6      # m: tip motion between passes that ends them (ΔB = G Δp ≈ 2 µT)
-    magnet_length: float = 0.0       # m: rigid magnet over the end of the tube (0 = a point magnet at the tip)
-    dipole_direction: tuple = (1.0, 0.0, 0.0)   # unit dipole in the end's body frame (d1 = tube axis)
+    # m: tip motion between passes that ends them (ΔB = G Δp ≈ 2 µT)
+    tip_tolerance: float = 5e-6
+    # m: rigid magnet over the end of the tube (0 = a point magnet at the tip)
+    magnet_length: float = 0.0
+    # unit dipole in the end's body frame (d1 = tube axis)
+    dipole_direction: tuple = (1.0, 0.0, 0.0)
     linear_density: float = 0.0      # kg/m: the tube's own weight
     fixture_compliance: float = 0.0  # m/N: the fixtures yield to their reactions
 
@@ -88,8 +98,8 @@ class SimRig:
         if not 0.0 <= c.magnet_length < 0.5 * c.length:
             raise ValueError(f'magnet_length must be in [0, length/2), got {c.magnet_length}')
         self.flex_length = c.length - c.magnet_length          # the flexible part of the tube
-        self.rod = rod_model.Rod(self.flex_length, c.youngs_modulus, c.second_moment, poisson=c.poisson,
-                                 linear_density=c.linear_density)
+        self.rod = rod_model.Rod(self.flex_length, c.youngs_modulus, c.second_moment,
+                                 poisson=c.poisson, linear_density=c.linear_density)
         self.R = np.asarray(c.base_rotation, dtype=float)
         self.p = np.asarray(c.base_position, dtype=float)
         self.g_base = self.R.T @ np.asarray(c.gravity_world, dtype=float)
@@ -98,19 +108,23 @@ class SimRig:
         # fixtures where the rod rests at zero field, plus the configured lateral offsets
         if any(s >= self.flex_length for s in c.contact_arc_lengths):
             raise ValueError('fixtures must hold the flexible tube, not the magnet')
-        zero = rod_model.TipMagnet(0.0, field=np.zeros(3), gradient=np.zeros((3, 3)), offset=0.5 * c.magnet_length)
-        rest = rod_model.solve(self.rod, magnet=zero, tip_mass=c.magnet_mass, gravity=self.g_base, steps=c.steps)
+        zero = rod_model.TipMagnet(0.0, field=np.zeros(3), gradient=np.zeros((3, 3)),
+                                   offset=0.5 * c.magnet_length)
+        rest = rod_model.solve(self.rod, magnet=zero, tip_mass=c.magnet_mass, gravity=self.g_base,
+                               steps=c.steps)
         if not rest.converged[0]:
             raise RuntimeError('the rod at rest did not converge')
-        held = rest.sample(c.contact_arc_lengths)[0] if len(c.contact_arc_lengths) else np.zeros((0, 3))
+        held = (rest.sample(c.contact_arc_lengths)[0] if len(c.contact_arc_lengths)
+                else np.zeros((0, 3)))
         self._rest_centre = self._centre(rest)
-        self.fixture_targets = held + np.asarray(c.fixture_offsets, dtype=float).reshape(-1, 3)[:len(held)]
+        offsets = np.asarray(c.fixture_offsets, dtype=float).reshape(-1, 3)
+        self.fixture_targets = held + offsets[:len(held)]
         self.fixtures = [rod_model.Fixture(s, t, compliance=c.fixture_compliance)
                          for s, t in zip(c.contact_arc_lengths, self.fixture_targets)]
         self.truth = None
 
     def _centre(self, sol) -> np.ndarray:
-        """The magnet's centre (prb_base): half its length beyond the flexible rod's end."""
+        """Return the magnet's centre (prb_base): half its length beyond the flexible rod's end."""
         return sol.tip_position[0] + 0.5 * self.cfg.magnet_length * sol.tip_rotation[0][:, 0]
 
     # field at tip positions given in prb_base
@@ -124,7 +138,7 @@ class SimRig:
         return Bb, Gb
 
     def field_at(self, position_base: np.ndarray):
-        """Field and gradient in world at a point given in prb_base, for the present currents."""
+        """Return the field and gradient in world at a point in prb_base, for the currents."""
         pw = self.R @ position_base + self.p
         A_B, A_G = self.coils.matrices(pw[None])
         return (A_B @ self.currents)[0], (A_G @ self.currents)[0]
@@ -132,10 +146,10 @@ class SimRig:
     def step(self, currents) -> Truth:
         """Solve the rig for new coil currents (warm start from the last state)."""
         t0 = time.perf_counter()
-        I = np.asarray(currents, dtype=float)
-        if I.shape != (self.coils.n_coils,) or not np.all(np.isfinite(I)):
+        cur = np.asarray(currents, dtype=float)
+        if cur.shape != (self.coils.n_coils,) or not np.all(np.isfinite(cur)):
             raise ValueError(f'coil currents must be {self.coils.n_coils} finite values')
-        self.currents = I
+        self.currents = cur
         c = self.cfg
         # B and G at the magnet depend on where the solved tip is: fixed-point on the tip position
         # (each rod solve with B, G held constant converges quadratically; the field changes by
@@ -144,10 +158,13 @@ class SimRig:
         ok = False
         for _ in range(c.field_passes):     # tip: the magnet's centre
             Bb, Gb = self._field_fn(tip[None])
-            magnet = rod_model.TipMagnet(c.dipole_moment, field=Bb[0], gradient=Gb[0], offset=0.5 * c.magnet_length,
+            magnet = rod_model.TipMagnet(c.dipole_moment, field=Bb[0], gradient=Gb[0],
+                                         offset=0.5 * c.magnet_length,
                                          direction=c.dipole_direction)
-            sol = rod_model.solve(self.rod, fixtures=self.fixtures, magnet=magnet, tip_mass=c.magnet_mass,
-                                  gravity=self.g_base, steps=c.steps, initial_guess=self._guess, tol=c.tol)
+            sol = rod_model.solve(self.rod, fixtures=self.fixtures, magnet=magnet,
+                                  tip_mass=c.magnet_mass,
+                                  gravity=self.g_base, steps=c.steps, initial_guess=self._guess,
+                                  tol=c.tol)
             ok = bool(sol.converged[0])
             if not ok:
                 break
@@ -162,7 +179,8 @@ class SimRig:
         if ok:
             self._guess = sol
         self._truth_centre = tip
-        # the tube along its whole length: the solved flexible rod, then straight through the magnet
+        # the tube along its whole length: the solved flexible rod, then straight through the
+        # magnet
         s = np.linspace(0, c.length, c.shape_points)
         on_rod = s <= self.flex_length
         end, R_end = sol.tip_position[0], sol.tip_rotation[0]
@@ -173,7 +191,7 @@ class SimRig:
         frames = sol.rotations[0][idx]
         frames[~on_rod] = R_end
         Bw, Gw = self.field_at(self._centre(sol))
-        self.truth = Truth(currents=I.copy(), shape=shape, frames=frames,
+        self.truth = Truth(currents=cur.copy(), shape=shape, frames=frames,
                            tip_position=end + c.magnet_length * R_end[:, 0], tip_rotation=R_end,
                            contact_forces=sol.fixture_forces[0], field_world=Bw, gradient_world=Gw,
                            tip_force=sol.tip_force[0], tip_moment=sol.tip_moment[0], converged=ok,

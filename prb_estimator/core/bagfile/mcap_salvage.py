@@ -1,4 +1,5 @@
-"""Read what a truncated MCAP file still holds (a recording that was killed, or a cut copy).
+"""
+Read what a truncated MCAP file still holds (a recording that was killed, or a cut copy).
 
 An MCAP file is a magic, then records ``opcode u8, length u64, body``; messages sit in Chunk
 records (possibly compressed) or at top level. This scanner walks the records from the start
@@ -13,13 +14,15 @@ import sys
 from dataclasses import dataclass, field
 
 MAGIC = b'\x89MCAP0\r\n'
-OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_FOOTER, OP_DATA_END = 0x03, 0x04, 0x05, 0x06, 0x02, 0x0F
+OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x03, 0x04, 0x05, 0x06
+OP_FOOTER, OP_DATA_END = 0x02, 0x0F
 
 
 @dataclass
 class Salvage:
     schemas: dict = field(default_factory=dict)     # id → (name, encoding, data str)
-    channels: dict = field(default_factory=dict)    # id → (topic, schema_id, encoding, metadata dict)
+    # id → (topic, schema_id, encoding, metadata dict)
+    channels: dict = field(default_factory=dict)
     messages: list = field(default_factory=list)    # (log_time ns, channel id, bytes)
     complete: bool = False                          # the data section ended normally
     stopped_at: int = 0                             # byte offset where the scan stopped
@@ -94,7 +97,7 @@ def _records(buf, start: int, end: int, out: Salvage, top: bool) -> int:
 
 
 def salvage(path) -> Salvage:
-    """Every complete schema, channel and message of an MCAP file, however it ends."""
+    """Return every complete schema, channel and message of an MCAP file, however it ends."""
     with open(path, 'rb') as f:
         buf = f.read()
     out = Salvage(size=len(buf))
@@ -106,6 +109,7 @@ def salvage(path) -> Salvage:
     except (ValueError, struct.error, UnicodeDecodeError) as exc:
         out.problem = f'damaged record: {exc}'
     if not out.complete and not out.problem:
-        out.problem = f'file ends early: {len(buf) - out.stopped_at} trailing byte(s) of an incomplete record'
+        out.problem = (f'file ends early: {len(buf) - out.stopped_at} trailing byte(s) of an '
+                       'incomplete record')
     out.messages.sort(key=lambda m: m[0])
     return out

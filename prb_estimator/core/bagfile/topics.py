@@ -1,4 +1,5 @@
-"""The topics of interfaces.md that a bag of an experiment holds, with their types.
+"""
+The topics of interfaces.md that a bag of an experiment holds, with their types.
 
 Names are relative (resolved in a namespace by :func:`resolve`), except those starting with '/'.
 A name containing ``{i}`` stands for every positive index (``prb/contact_{i}/wrench`` matches
@@ -29,8 +30,12 @@ CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
 
 @dataclass(frozen=True)
 class TopicSpec:
-    """A topic to record: relative name (may hold ``{i}``), ROS 2 type, and group
-    ('core', 'images' or 'markers'; only 'core' is recorded unless asked)."""
+    """
+    A topic to record.
+
+    Relative name (may hold ``{i}``), ROS 2 type, and group ('core', 'images' or 'markers'; only
+    'core' is recorded unless asked).
+    """
 
     name: str
     type: str
@@ -62,10 +67,14 @@ DEFAULT_TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec('sim/contact_{i}/wrench', WRENCH_STAMPED),
     TopicSpec('fixture_{i}/wrench', WRENCH_STAMPED),      # one K3D40 driver per fixture namespace
     TopicSpec('target_tip', POINT_STAMPED),
-    TopicSpec('experiment/frame', HEADER),                 # one per settled demo step; frame_id = step
-    TopicSpec('calibration/frame', HEADER),                # one per settled step of the calibration run
-    TopicSpec('experiment/dropped', HEADER),               # a demo step it could not mark; frame_id = step
-    TopicSpec('coil_state', STRING),                       # coil_field_node's state, on every change
+    # one per settled demo step; frame_id = step
+    TopicSpec('experiment/frame', HEADER),
+    # one per settled step of the calibration run
+    TopicSpec('calibration/frame', HEADER),
+    # a demo step it could not mark; frame_id = step
+    TopicSpec('experiment/dropped', HEADER),
+    # coil_field_node's state, on every change
+    TopicSpec('coil_state', STRING),
     TopicSpec('/diagnostics', DIAGNOSTICS),
     TopicSpec('prb/markers', MARKER_ARRAY, 'markers'),
     TopicSpec('tracker/markers', MARKER_ARRAY, 'markers'),
@@ -76,9 +85,10 @@ DEFAULT_TOPICS: tuple[TopicSpec, ...] = (
 )
 
 # what the estimator publishes (replay replaces these) and what it reads
-ESTIMATE_TOPICS = ('prb/contact_{i}/wrench', 'prb/contact_{i}/force_covariance', 'prb/tip_wrench', 'prb/tip_pose', 'prb/shape', 'prb/markers')
-INPUT_TOPICS = {'field': MAGNETIC_FIELD, 'field_gradient': FLOAT64_ARRAY, 'constraints': POSE_ARRAY,
-                'tracker/shape': PATH}
+ESTIMATE_TOPICS = ('prb/contact_{i}/wrench', 'prb/contact_{i}/force_covariance', 'prb/tip_wrench',
+                   'prb/tip_pose', 'prb/shape', 'prb/markers')
+INPUT_TOPICS = {'field': MAGNETIC_FIELD, 'field_gradient': FLOAT64_ARRAY,
+                'constraints': POSE_ARRAY, 'tracker/shape': PATH}
 
 
 def default_topics(images: bool = False, markers: bool = False) -> list[TopicSpec]:
@@ -87,20 +97,20 @@ def default_topics(images: bool = False, markers: bool = False) -> list[TopicSpe
 
 
 def normalize_namespace(namespace: str | None) -> str:
-    """'' or '/a/b' (no trailing slash)."""
+    """Return the namespace as '' or '/a/b' (no trailing slash)."""
     ns = (namespace or '').strip().strip('/')
     return f'/{ns}' if ns else ''
 
 
 def resolve(name: str, namespace: str | None = '') -> str:
-    """Fully qualified topic name: relative names go into the namespace."""
+    """Return the fully qualified topic name: relative names go into the namespace."""
     if name.startswith('/'):
         return name
     return f'{normalize_namespace(namespace)}/{name.strip("/")}'
 
 
 def pattern(name: str, namespace: str | None = '') -> re.Pattern:
-    """Regular expression for a resolved (possibly ``{i}``) name; group 'i' is the index."""
+    """Return a regular expression for a resolved (possibly ``{i}``) name; group 'i': index."""
     full = resolve(name, namespace)
     parts = full.split('{i}')
     rx = '(?P<i>[1-9][0-9]*)'.join(re.escape(p) for p in parts[:2])
@@ -110,7 +120,7 @@ def pattern(name: str, namespace: str | None = '') -> re.Pattern:
 
 
 def match(spec_name: str, topic: str, namespace: str | None = '') -> int | None:
-    """0 for an exact match of a plain name, the index for a pattern, None for no match."""
+    """Return 0 for an exact match of a plain name, the index for a pattern, None for none."""
     m = pattern(spec_name, namespace).match(topic)
     if m is None:
         return None
@@ -118,7 +128,7 @@ def match(spec_name: str, topic: str, namespace: str | None = '') -> int | None:
 
 
 def indexed(spec_name: str, topics, namespace: str | None = '') -> dict[int, str]:
-    """{index: topic} of the topics that match an ``{i}`` name, sorted by index."""
+    """Return {index: topic} of the topics that match an ``{i}`` name, sorted by index."""
     out = {}
     for t in topics:
         k = match(spec_name, t, namespace)
@@ -127,14 +137,18 @@ def indexed(spec_name: str, topics, namespace: str | None = '') -> dict[int, str
     return dict(sorted(out.items()))
 
 
-_SUFFIXES = ('field', 'field_gradient', 'constraints', 'prb/tip_pose', 'prb/shape', 'prb/contact_1/wrench',
+_SUFFIXES = ('field', 'field_gradient', 'constraints', 'prb/tip_pose', 'prb/shape',
+             'prb/contact_1/wrench',
              'tracker/shape', 'sim/shape', 'experiment/frame', 'fixture_1/wrench')
 _SUB_NAMESPACES = re.compile(r'(^|/)(sim|tracker|prb|experiment|live|fixture_[0-9]+|camera_\w+)$')
 
 
 def detect_namespace(topics) -> str:
-    """The namespace the interfaces.md topics of a bag live in ('' for the root). Raises
-    ValueError when several namespaces hold them (then it must be given)."""
+    """
+    Return the namespace the interfaces.md topics of a bag live in ('' for the root).
+
+    Raises ValueError when several namespaces hold them (then it must be given).
+    """
     votes = Counter()
     for t in topics:
         for s in _SUFFIXES:
@@ -146,5 +160,6 @@ def detect_namespace(topics) -> str:
         return ''
     best = votes.most_common()
     if len(best) > 1 and best[1][1] == best[0][1]:
-        raise ValueError(f'the bag holds the topics in several namespaces {sorted(votes)}; give --namespace')
+        raise ValueError(f'the bag holds the topics in several namespaces {sorted(votes)}; '
+                         'give --namespace')
     return best[0][0]

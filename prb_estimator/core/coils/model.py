@@ -201,9 +201,8 @@ class DipoleCoilModel(CoilModel):
         ad = (rh * a).sum(-1)                                # â·r̂
         B = (self._K / (d2 * d))[..., None] * (3.0 * ad[..., None] * rh - a)   # (P, n, 3)
         a_r = a[:, None, :] * rh[..., :, None]               # [i, j] = â_j r̂_i
-        G = 3.0 * (a_r
-                   + np.swapaxes(a_r, -1, -2)) - 15.0 * (ad[..., None, None]
-                                                         * rh[..., :, None]) * rh[..., None, :]
+        G = (3.0 * (a_r + np.swapaxes(a_r, -1, -2))
+             - 15.0 * (ad[..., None, None] * rh[..., :, None]) * rh[..., None, :])
         G += 3.0 * ad[..., None, None] * _EYE3
         G *= (self._K / (d2 * d2))[..., None, None]          # (P, n, 3(i), 3(j))
         return B.transpose(0, 2, 1), G.transpose(0, 2, 3, 1), inside
@@ -215,8 +214,8 @@ class DipoleCoilModel(CoilModel):
 def _catmull_rom(t):
     """Cubic-convolution (Keys, a = −1/2) weights and their t-derivatives for nodes −1, 0, 1, 2."""
     t2, t3 = t * t, t * t * t
-    w = np.stack([(-t3 + 2 * t2 - t), (3 * t3 - 5 * t2 + 2), (-3 * t3 + 4 * t2 + t), (t3 - t2)],
-                 -1) * 0.5
+    w = np.stack([(-t3 + 2 * t2 - t), (3 * t3 - 5 * t2 + 2), (-3 * t3 + 4 * t2 + t),
+                  (t3 - t2)], -1) * 0.5
     dw = np.stack([(-3 * t2 + 4 * t - 1), (9 * t2 - 10 * t), (-9 * t2 + 8 * t + 1),
                    (3 * t2 - 2 * t)], -1) * 0.5
     return w, dw

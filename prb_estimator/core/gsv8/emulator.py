@@ -1,4 +1,5 @@
-"""A GSV-8 amplifier emulated on a pseudo-terminal.
+"""
+A GSV-8 amplifier emulated on a pseudo-terminal.
 
 The emulator owns the master side of a pty and answers the protocol on it like the device: it
 streams measurement frames at the configured rate while transmission is on, answers requests
@@ -46,22 +47,27 @@ from prb_estimator.core.gsv8 import protocol as gsv8
 
 # request payload lengths (bytes) per command: a different length is answered with 0x5B
 _PAYLOAD_LEN = {
-    gsv8.CMD_GET_INTERFACE: 1, gsv8.CMD_SET_ZERO: 1, gsv8.CMD_READ_USER_SCALE: 1, gsv8.CMD_WRITE_USER_SCALE: 5,
-    gsv8.CMD_GET_SERIAL_NO: 0, gsv8.CMD_STOP_TRANSMISSION: 0, gsv8.CMD_START_TRANSMISSION: 0, gsv8.CMD_GET_MODE: 0,
-    gsv8.CMD_SET_MODE: 4, gsv8.CMD_GET_FIRMWARE_VERSION: 0, gsv8.CMD_GET_VALUE: 0, gsv8.CMD_GET_LAST_VALUE_ERROR: 0,
-    gsv8.CMD_GET_LAST_PROTOCOL_ERROR: 1, gsv8.CMD_SET_TX_MAPPING: 3, gsv8.CMD_GET_TX_MODE: 1, gsv8.CMD_SET_TX_MODE: 3,
-    gsv8.CMD_READ_DATA_RATE: 0, gsv8.CMD_WRITE_DATA_RATE: 4, gsv8.CMD_READ_USER_OFFSET: 1,
-    gsv8.CMD_WRITE_USER_OFFSET: 5,
+    gsv8.CMD_GET_INTERFACE: 1, gsv8.CMD_SET_ZERO: 1, gsv8.CMD_READ_USER_SCALE: 1,
+    gsv8.CMD_WRITE_USER_SCALE: 5, gsv8.CMD_GET_SERIAL_NO: 0, gsv8.CMD_STOP_TRANSMISSION: 0,
+    gsv8.CMD_START_TRANSMISSION: 0, gsv8.CMD_GET_MODE: 0, gsv8.CMD_SET_MODE: 4,
+    gsv8.CMD_GET_FIRMWARE_VERSION: 0, gsv8.CMD_GET_VALUE: 0, gsv8.CMD_GET_LAST_VALUE_ERROR: 0,
+    gsv8.CMD_GET_LAST_PROTOCOL_ERROR: 1, gsv8.CMD_SET_TX_MAPPING: 3, gsv8.CMD_GET_TX_MODE: 1,
+    gsv8.CMD_SET_TX_MODE: 3, gsv8.CMD_READ_DATA_RATE: 0, gsv8.CMD_WRITE_DATA_RATE: 4,
+    gsv8.CMD_READ_USER_OFFSET: 1, gsv8.CMD_WRITE_USER_OFFSET: 5,
     gsv8.CMD_GET_INPUT_TYPE: 2, gsv8.CMD_SET_INPUT_TYPE: 2,
 }
 
 _OUT_LIMIT = 64 * 1024          # bytes queued for the pty before frames are dropped
-_MAX_BURST_S = 0.1              # a late stream catches up at most this much, older frames are dropped
+# a late stream catches up at most this much, older frames are dropped
+_MAX_BURST_S = 0.1
 
 
 def default_calibration() -> np.ndarray:
-    """An example K3D40 (10 N) calibration matrix, N per mV/V: ~16.5 diagonal, off-diagonals
-    of a few percent."""
+    """
+    Return an example K3D40 (10 N) calibration matrix, N per mV/V.
+
+    ~16.5 diagonal, off-diagonals of a few percent.
+    """
     return np.array([[16.52, 0.21, -0.34],
                      [-0.18, 16.47, 0.27],
                      [0.41, -0.15, 16.58]])
@@ -80,20 +86,25 @@ class Gsv8Emulator:
                  firmware: tuple = (1, 62), input_type: int = gsv8.INPUT_BRIDGE_5V,
                  answer_changed: bool = False, matrix_active: bool = False):
         if data_type not in gsv8.VALUE_SIZE:
-            raise ValueError(f'data_type must be 1 (int16), 2 (int24) or 3 (float32), got {data_type!r}')
+            raise ValueError('data_type must be 1 (int16), 2 (int24) or 3 (float32), '
+                             f'got {data_type!r}')
         if input_type not in gsv8.BRIDGE_INPUT_RANGE_MVV:
-            raise ValueError(f'input_type must be a bridge type {sorted(gsv8.BRIDGE_INPUT_RANGE_MVV)}, '
-                             f'got {input_type!r}')
+            raise ValueError('input_type must be a bridge type '
+                             f'{sorted(gsv8.BRIDGE_INPUT_RANGE_MVV)}, got {input_type!r}')
         if not 1 <= int(channels) <= gsv8.MAX_CHANNELS:
             raise ValueError(f'channels must be 1..{gsv8.MAX_CHANNELS}, got {channels}')
         if not 0 < float(rate) <= gsv8.MAX_RATE[data_type]:
-            raise ValueError(f'rate must be in (0, {gsv8.MAX_RATE[data_type]:g}] Hz for this data type, got {rate}')
-        C = default_calibration() if calibration is None else np.asarray(calibration, float).reshape(3, 3)
+            raise ValueError(f'rate must be in (0, {gsv8.MAX_RATE[data_type]:g}] Hz for this '
+                             f'data type, got {rate}')
+        C = (default_calibration() if calibration is None
+             else np.asarray(calibration, float).reshape(3, 3))
         if not np.all(np.isfinite(C)) or abs(np.linalg.det(C)) < 1e-12:
             raise ValueError('calibration must be a finite, invertible 3×3 matrix (N per mV/V)')
         fch = [int(c) for c in force_channels]
-        if len(fch) != 3 or len(set(fch)) != 3 or not all(1 <= c <= gsv8.MAX_CHANNELS for c in fch):
-            raise ValueError(f'force_channels must be three distinct channels in 1..8, got {force_channels!r}')
+        if len(fch) != 3 or len(set(fch)) != 3 \
+                or not all(1 <= c <= gsv8.MAX_CHANNELS for c in fch):
+            raise ValueError('force_channels must be three distinct channels in 1..8, '
+                             f'got {force_channels!r}')
         self._lock = threading.RLock()
         self.channels = int(channels)
         self.data_type = int(data_type)
@@ -101,13 +112,14 @@ class Gsv8Emulator:
         self.rate = float(rate)
         # input range per channel (mV/V), from the input type unless given
         self.input_types = [int(input_type)] * gsv8.MAX_CHANNELS
-        self.input_range = float(input_range) if input_range is not None else gsv8.BRIDGE_INPUT_RANGE_MVV[input_type]
+        self.input_range = (float(input_range) if input_range is not None
+                            else gsv8.BRIDGE_INPUT_RANGE_MVV[input_type])
         self._ranges = np.full(gsv8.MAX_CHANNELS, self.input_range)
         self.serial_no = int(serial_no)
         self.firmware = tuple(int(x) for x in firmware)
         self.answer_changed = bool(answer_changed)      # successful writes answer 0x01, not 0x00
         self.mode_flags = gsv8.MODE_MATRIX_ACTIVE if matrix_active else 0
-        self.stream_rate_factor = 1.0                   # streams at rate × this (a misreporting device)
+        self.stream_rate_factor = 1.0  # streams at rate × this (a misreporting device)
         self.response_checksum = response_checksum
         self.streaming = bool(streaming)
         self.calibration = C
@@ -146,7 +158,7 @@ class Gsv8Emulator:
         self.refuse_commands: set = set()       # command numbers answered with `refuse_code`
         self.refuse_code = gsv8.ERR_PAR
         self._inject = bytearray()
-        self._value_error_sat = 0              # channels saturated since the last GetLastValueError
+        self._value_error_sat = 0  # channels saturated since the last GetLastValueError
         self._power_on = self._volatile()
 
     def _volatile(self) -> dict:
@@ -158,7 +170,7 @@ class Gsv8Emulator:
     # ------------------------------------------------------------------ public, thread-safe
     @property
     def path(self) -> Optional[str]:
-        """The port a client should open: the stable symlink if one is set, else the pty slave."""
+        """Return the port a client should open: the stable symlink if set, else the pty slave."""
         return self.link or self.slave_path
 
     @property
@@ -166,7 +178,7 @@ class Gsv8Emulator:
         return self._master is not None
 
     def set_forces(self, force_n: Sequence[float]) -> None:
-        """Bridge signals for forces F (N) on the sensor: u = C⁻¹ F on the force channels."""
+        """Set the bridge signals for forces F (N) on the sensor: u = C⁻¹ F on its channels."""
         f = np.asarray(force_n, float).reshape(3)
         u = self._cinv @ f
         with self._lock:
@@ -174,14 +186,17 @@ class Gsv8Emulator:
                 self._mvv[c - 1] = v
 
     def set_mvv(self, values: Sequence[float]) -> None:
-        """Bridge signals in mV/V, channel 1 first (up to 8 values; the rest stay)."""
+        """Set bridge signals in mV/V, channel 1 first (up to 8 values; the rest stay)."""
         v = np.asarray(values, float).ravel()
         with self._lock:
             self._mvv[:v.size] = v[:gsv8.MAX_CHANNELS]
 
     def set_stream_rate_factor(self, factor: float) -> None:
-        """Stream at `factor` × the data rate the device reports (a device misreporting its
-        rate); restarts the streaming schedule."""
+        """
+        Stream at `factor` × the data rate the device reports (a device misreporting its rate).
+
+        Restarts the streaming schedule.
+        """
         if not float(factor) > 0:
             raise ValueError(f'stream rate factor must be > 0, got {factor}')
         with self._lock:
@@ -196,7 +211,7 @@ class Gsv8Emulator:
         self._wake()
 
     def expected_mvv(self) -> np.ndarray:
-        """The noise-free values (mV/V) a float32 frame would carry now, all 8 channels."""
+        """Return the noise-free values (mV/V) a float32 frame would carry now, all 8 channels."""
         with self._lock:
             return self._output_mvv(self._source_mvv(time.monotonic() - self._t0))
 
@@ -222,9 +237,13 @@ class Gsv8Emulator:
         self._control('unplug', timeout)
 
     def replug(self, timeout: float = 2.0, *, power_cycle: bool = True) -> None:
-        """Open a new pty and point the symlink at it. With `power_cycle` (a USB-powered device
-        loses power when unplugged) the volatile settings return to their power-on values (those
-        given to the constructor); the zero (non-volatile) is kept."""
+        """
+        Open a new pty and point the symlink at it.
+
+        With `power_cycle` (a USB-powered device loses power when unplugged) the volatile settings
+        return to their power-on values (those given to the constructor); the zero (non-volatile)
+        is kept.
+        """
         if power_cycle:
             with self._lock:
                 for k, v in self._power_on.items():
@@ -318,7 +337,7 @@ class Gsv8Emulator:
                 time.sleep(0.01)
 
     def _step(self) -> None:
-        """One turn of the loop: control requests, commands, streaming, output."""
+        """Run one turn of the loop: control requests, commands, streaming, output."""
         while self._ctl:
             what, done = self._ctl.popleft()
             self._unplug() if what == 'unplug' else self._plug()
@@ -333,7 +352,8 @@ class Gsv8Emulator:
                 wl.append(fd)
             with self._lock:
                 if self.streaming:
-                    nxt = self._stream_t0 + (self._stream_sent + 1) / (self.rate * self.stream_rate_factor)
+                    nxt = self._stream_t0 + ((self._stream_sent + 1)
+                                             / (self.rate * self.stream_rate_factor))
                     timeout = min(timeout, max(0.0, nxt - time.monotonic()))
         try:
             r, w, _ = select.select(rl, wl, [], timeout)
@@ -414,7 +434,7 @@ class Gsv8Emulator:
         return self._mvv.copy()
 
     def _output_mvv(self, u: np.ndarray) -> np.ndarray:
-        """What a float32 frame carries: normalised raw × UserScale + UserOffset."""
+        """Return what a float32 frame carries: normalised raw × UserScale + UserOffset."""
         fs = gsv8.INT_FULL_SCALE * self._ranges
         x = np.clip(u - self.zero, -fs, fs) / self._ranges
         return x * np.asarray(self.user_scale) + np.asarray(self.user_offset)
@@ -431,23 +451,31 @@ class Gsv8Emulator:
         saturated = bool(np.any(over[:n]))
         u = np.clip(u, -fs, fs)
         if self.data_type == gsv8.FLOAT32:
-            vals = (u / self._ranges * np.asarray(self.user_scale) + np.asarray(self.user_offset))[:n]
+            vals = (u / self._ranges * np.asarray(self.user_scale)
+                    + np.asarray(self.user_offset))[:n]
         else:
             vals = u[:n]
         return gsv8.encode_measurement(vals.tolist(), self.data_type, checksum=self.checksum,
-                                    saturated=saturated, multi_axis_error=self.multi_axis_error,
-                                    input_range=self._ranges[:n].tolist())
+                                       saturated=saturated,
+                                       multi_axis_error=self.multi_axis_error,
+                                       input_range=self._ranges[:n].tolist())
 
     # ------------------------------------------------------------------------ commands
-    def _respond(self, req: gsv8.RequestFrame, error: int = gsv8.ERR_OK, payload: bytes = b'') -> None:
+    def _respond(self, req: gsv8.RequestFrame, error: int = gsv8.ERR_OK,
+                 payload: bytes = b'') -> None:
         # INFERRED: a request with CRC-8 is answered with CRC-8 (unless response_checksum says)
         crc = req.checksum if self.response_checksum is None else self.response_checksum
         self._queue(gsv8.encode_response(error, payload, checksum=crc))
 
     def _done(self, req: gsv8.RequestFrame, changed: bool = False) -> None:
-        """Answer a successful write: 0x01 when the device changed parameters on its own (or
-        always, with `answer_changed`), else 0x00."""
-        self._respond(req, gsv8.ERR_OK_CHANGED if (changed or self.answer_changed) else gsv8.ERR_OK)
+        """
+        Answer a successful write.
+
+        0x01 when the device changed parameters on its own (or always, with `answer_changed`), else
+        0x00.
+        """
+        self._respond(req,
+                      gsv8.ERR_OK_CHANGED if (changed or self.answer_changed) else gsv8.ERR_OK)
 
     def _handle(self, req: gsv8.RequestFrame) -> None:
         self.requests[req.name] += 1
@@ -516,25 +544,30 @@ class Gsv8Emulator:
             if value not in gsv8.TX_MODE_DATA_TYPE:
                 return self._respond(req, gsv8.ERR_PAR_DAT)
             self.data_type = gsv8.TX_MODE_DATA_TYPE[value]
-            changed = self.rate > gsv8.MAX_RATE[self.data_type]  # the rate must come down: "changed"
+            # the rate must come down: "changed"
+            changed = self.rate > gsv8.MAX_RATE[self.data_type]
             self.rate = min(self.rate, gsv8.MAX_RATE[self.data_type])
             return self._done(req, changed)
         if c == gsv8.CMD_GET_TX_MODE:
             if pl[0] != gsv8.TX_MODE_INDEX_DATA_TYPE:
                 return self._respond(req, gsv8.ERR_PAR_ADR)
-            return self._respond(req, gsv8.ERR_OK, struct.pack('>H', gsv8.TX_MODE_CODES[self.data_type]))
+            return self._respond(req, gsv8.ERR_OK,
+                                 struct.pack('>H', gsv8.TX_MODE_CODES[self.data_type]))
         if c == gsv8.CMD_SET_TX_MAPPING:
             index, value = gsv8.decode_index_value(pl)
             if index != gsv8.TX_MAPPING_INDEX_COUNT:
                 return self._respond(req, gsv8.ERR_PAR_ADR)
             if not 2 <= value <= gsv8.MAX_CHANNELS:
-                return self._respond(req, gsv8.ERR_PAR_ABSBIG if value > gsv8.MAX_CHANNELS else gsv8.ERR_PAR_ABSSMALL)
+                return self._respond(req,
+                                     gsv8.ERR_PAR_ABSBIG
+                                     if value > gsv8.MAX_CHANNELS else gsv8.ERR_PAR_ABSSMALL)
             self.channels = int(value)
             return self._done(req)
         if c == gsv8.CMD_GET_INTERFACE:
             if pl[0] != 0:
                 return self._respond(req, gsv8.ERR_PAR_ADR)
-            info = gsv8.InterfaceInfo(gsv8.MODEL_GSV8, self.channels, self.streaming, self.data_type, False, False, 0)
+            info = gsv8.InterfaceInfo(gsv8.MODEL_GSV8, self.channels, self.streaming,
+                                      self.data_type, False, False, 0)
             return self._respond(req, gsv8.ERR_OK, gsv8.encode_interface(info))
         if c == gsv8.CMD_GET_SERIAL_NO:
             return self._respond(req, gsv8.ERR_OK, struct.pack('>I', self.serial_no))
@@ -567,7 +600,8 @@ class Gsv8Emulator:
             for i in (range(gsv8.MAX_CHANNELS) if ch == 0 else [ch - 1]):
                 self.input_types[i] = t
                 self._ranges[i] = gsv8.BRIDGE_INPUT_RANGE_MVV[t]
-                self.user_scale[i] = self._ranges[i]          # INFERRED: the scale follows, output stays mV/V
+                # INFERRED: the scale follows, output stays mV/V
+                self.user_scale[i] = self._ranges[i]
             return self._done(req)
         if c == gsv8.CMD_GET_LAST_VALUE_ERROR:
             sat, self._value_error_sat = self._value_error_sat, 0

@@ -1,4 +1,5 @@
-"""From GSV-8 measurement frames to forces: calibration, tare, low-pass filter, decimation.
+"""
+From GSV-8 measurement frames to forces: calibration, tare, low-pass filter, decimation.
 
 Pure numpy (no rclpy): F = C · u − F_tare, u the three bridge signals in mV/V on the selected
 amplifier channels, C the sensor's 3 × 3 calibration matrix (N per mV/V, from its test report).
@@ -21,15 +22,17 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-INT_FULL_SCALE = 1.05           # the amplifier's output limit, × input range (protocol.INT_FULL_SCALE)
+# the amplifier's output limit, × input range (protocol.INT_FULL_SCALE)
+INT_FULL_SCALE = 1.05
 PLAUSIBLE_MARGIN = 0.05         # beyond the output limit by more than this fraction: corrupted
 
 
 def check_calibration(values: Sequence[float]) -> np.ndarray:
-    """Nine values, row-major, N per mV/V → 3 × 3 matrix; ValueError when unusable."""
+    """Check nine values, row-major, N per mV/V → 3 × 3 matrix; ValueError when unusable."""
     v = np.asarray(values, dtype=float).ravel()
     if v.size != 9:
-        raise ValueError(f'calibration_matrix needs nine values (3×3, row-major, N per mV/V), got {v.size}')
+        raise ValueError('calibration_matrix needs nine values (3×3, row-major, N per mV/V), '
+                         f'got {v.size}')
     if not np.all(np.isfinite(v)):
         raise ValueError('calibration_matrix contains a non-finite value')
     C = v.reshape(3, 3)
@@ -41,7 +44,7 @@ def check_calibration(values: Sequence[float]) -> np.ndarray:
 
 
 def check_channels(values: Sequence[int], max_channel: int = 8) -> list:
-    """Three distinct amplifier channels (1-based) → 0-based indices; ValueError otherwise."""
+    """Check three distinct amplifier channels (1-based) → 0-based indices; else ValueError."""
     ch = [int(c) for c in values]
     if len(ch) != 3 or len(set(ch)) != 3 or not all(1 <= c <= max_channel for c in ch):
         raise ValueError(f'channels must be three distinct amplifier channels in 1..{max_channel} '
@@ -50,7 +53,8 @@ def check_channels(values: Sequence[int], max_channel: int = 8) -> list:
 
 
 class ForceProcessor:
-    """Turns batches of MeasurementFrame into stamped forces (see the module docstring).
+    """
+    Turn batches of MeasurementFrame into stamped forces (see the module docstring).
 
     ``process(frames, t_ns)`` returns (stamps_ns (k,), forces (k, 3)) to publish. Frames of one
     read share the receipt time t_ns; they are spread back by the frame period so stamps stay
@@ -58,8 +62,8 @@ class ForceProcessor:
     """
 
     def __init__(self, calibration, channels: Sequence[int], *, cutoff_hz: float = 0.0,
-                 publish_rate: float = 0.0, drop_saturated: bool = True, input_range_mvv: float = 3.5,
-                 confirm_tolerance_n: float = 0.0):
+                 publish_rate: float = 0.0, drop_saturated: bool = True,
+                 input_range_mvv: float = 3.5, confirm_tolerance_n: float = 0.0):
         self._lock = threading.Lock()
         self.C = check_calibration(calibration)
         self.idx = check_channels(channels)
@@ -70,11 +74,13 @@ class ForceProcessor:
         self.drop_saturated = bool(drop_saturated)
         r = float(input_range_mvv)
         if not (r > 0 and math.isfinite(r)):
-            raise ValueError(f'input_range_mvv must be a finite value > 0 mV/V, got {input_range_mvv}')
+            raise ValueError('input_range_mvv must be a finite value > 0 mV/V, '
+                             f'got {input_range_mvv}')
         self.input_range_mvv = r
         self.plausible_limit_mvv = INT_FULL_SCALE * r * (1.0 + PLAUSIBLE_MARGIN)
         self.confirm_tolerance_n = self._nonneg(confirm_tolerance_n, 'confirm_tolerance_n')
-        self._pending: Optional[tuple] = None       # (stamp, F) waiting for the next frame's confirmation
+        # (stamp, F) waiting for the next frame's confirmation
+        self._pending: Optional[tuple] = None
         self.frame_rate: Optional[float] = None       # device rate, frames/s
         self.offset = np.zeros(3)
         # counters
@@ -82,7 +88,8 @@ class ForceProcessor:
         self.accepted = 0
         self.saturated = 0
         self.multi_axis_errors = 0
-        self.invalid = 0              # non-finite values or beyond the amplifier's range (corrupted)
+        # non-finite values or beyond the amplifier's range (corrupted)
+        self.invalid = 0
         self.missing_channel = 0      # frame has fewer channels than `channels` needs
         self.last_channels = 0
         self.published = 0
@@ -101,7 +108,7 @@ class ForceProcessor:
 
     @property
     def needed_channels(self) -> int:
-        """Channels a frame must carry for the selected ones to be in it."""
+        """Return the channels a frame must carry for the selected ones to be in it."""
         return self._need
 
     @staticmethod
@@ -148,8 +155,11 @@ class ForceProcessor:
 
     # ---------------------------------------------------------------------- tare
     def begin_tare(self, seconds: float) -> None:
-        """Start averaging the forces of the next `seconds` s (by frame stamps, so the number of
-        samples follows the device's actual rate)."""
+        """
+        Start averaging the forces of the next `seconds` s.
+
+        By frame stamps, so the number of samples follows the device's actual rate.
+        """
         seconds = float(seconds)
         if not (seconds > 0 and math.isfinite(seconds)):
             raise ValueError(f'tare needs a duration > 0 s, got {seconds}')
@@ -160,8 +170,11 @@ class ForceProcessor:
             self._tare_done.clear()
 
     def finish_tare(self, timeout: float):
-        """Wait (bounded) for the duration to be covered; on success subtract the mean from then
-        on. Returns (ok, offset (3,), samples used)."""
+        """
+        Wait (bounded) for the duration to be covered; on success subtract the mean from then on.
+
+        Returns (ok, offset (3,), samples used).
+        """
         done = self._tare_done.wait(timeout)
         with self._lock:
             rows = self._tare_rows
@@ -188,7 +201,7 @@ class ForceProcessor:
 
     # ------------------------------------------------------------------- process
     def process(self, frames, t_ns: int):
-        """Frames of one read → (stamps_ns (k,), forces (k, 3)) to publish (k may be 0)."""
+        """Process the frames of one read → (stamps_ns (k,), forces (k, 3)) to publish (k ≥ 0)."""
         rows = []
         sat = mae = bad = miss = 0
         get, need, drop = self._get, self._need, self.drop_saturated
@@ -249,8 +262,11 @@ class ForceProcessor:
             return stamps, F
 
     def _confirm(self, stamps, F):
-        """Keep frame j when frame j + 1's force is within confirm_tolerance_n (max norm) of it;
-        the newest frame waits for the next batch."""
+        """
+        Keep frame j when frame j + 1's force is within confirm_tolerance_n (max norm) of it.
+
+        The newest frame waits for the next batch.
+        """
         if self._pending is not None:
             stamps = np.concatenate(([self._pending[0]], stamps))
             F = np.vstack((self._pending[1], F))
@@ -260,8 +276,12 @@ class ForceProcessor:
         return stamps[:-1][ok], F[:-1][ok]
 
     def _lowpass(self, F, stamps):
-        """First-order low-pass y += α (x − y), α = 1 − exp(−2π f_c T); T = device period
-        (or the stamp difference when the rate is unknown). Restarts after a gap of 5 periods."""
+        """
+        Filter with a first-order low-pass y += α (x − y), α = 1 − exp(−2π f_c T).
+
+        T = device period (or the stamp difference when the rate is unknown). Restarts after a gap
+        of 5 periods.
+        """
         out = np.empty_like(F)
         y, y_ns = self._y, self._y_ns
         fr = self.frame_rate
@@ -273,7 +293,8 @@ class ForceProcessor:
             if y is None or t - y_ns > gap:
                 y = F[j].copy()
             else:
-                a = a_fixed if a_fixed is not None else 1.0 - math.exp(-two_pi_fc * (t - y_ns) * 1e-9)
+                a = (a_fixed if a_fixed is not None
+                     else 1.0 - math.exp(-two_pi_fc * (t - y_ns) * 1e-9))
                 y = y + a * (F[j] - y)
             y_ns = t
             out[j] = y
@@ -281,8 +302,12 @@ class ForceProcessor:
         return out
 
     def _decimate(self, F, stamps):
-        """Mean over bins of 1/publish_rate s on a fixed schedule (so the output rate is
-        publish_rate on average); each output carries the stamp of its newest input."""
+        """
+        Average over bins of 1/publish_rate s on a fixed schedule.
+
+        So the output rate is publish_rate on average; each output carries the stamp of its
+        newest input.
+        """
         period = int(1e9 / self.publish_rate)
         half_frame = int(0.5e9 / self.frame_rate) if self.frame_rate else 0
         ts, fs = [], []

@@ -1,4 +1,5 @@
-"""GSV-6/GSV-8 serial protocol: frame codecs, command builders and a streaming parser.
+"""
+GSV-6/GSV-8 serial protocol: frame codecs, command builders and a streaming parser.
 
 Pure Python (no serial port, no rclpy). Facts from ME-Meßsysteme's "GSV Communication Protocol
 Specification GSV-6/GSV-8" (see /work/shared/design/gsv8-protocol.md):
@@ -80,10 +81,12 @@ CMD_GET_INPUT_TYPE = 0xA2
 CMD_SET_INPUT_TYPE = 0xA3
 
 COMMAND_NAMES = {
-    CMD_GET_INTERFACE: 'GetInterface', CMD_SET_ZERO: 'SetZero', CMD_READ_USER_SCALE: 'ReadUserScale',
+    CMD_GET_INTERFACE: 'GetInterface', CMD_SET_ZERO: 'SetZero',
+    CMD_READ_USER_SCALE: 'ReadUserScale',
     CMD_WRITE_USER_SCALE: 'WriteUserScale', CMD_GET_SERIAL_NO: 'GetSerialNo',
     CMD_STOP_TRANSMISSION: 'StopTransmission', CMD_START_TRANSMISSION: 'StartTransmission',
-    CMD_GET_MODE: 'GetMode', CMD_SET_MODE: 'SetMode', CMD_GET_FIRMWARE_VERSION: 'GetFirmwareVersion',
+    CMD_GET_MODE: 'GetMode', CMD_SET_MODE: 'SetMode',
+    CMD_GET_FIRMWARE_VERSION: 'GetFirmwareVersion',
     CMD_GET_VALUE: 'GetValue', CMD_GET_LAST_PROTOCOL_ERROR: 'GetLastProtokollError',
     CMD_GET_LAST_VALUE_ERROR: 'GetLastValueError', CMD_SET_TX_MAPPING: 'SetTXmapping',
     CMD_GET_TX_MODE: 'GetTXMode', CMD_SET_TX_MODE: 'SetTXMode', CMD_READ_DATA_RATE: 'ReadDataRate',
@@ -152,12 +155,12 @@ ERROR_CODES = {   # code -> (ME's short name, meaning; English after ME's German
 
 
 def is_success(code: int) -> bool:
-    """0x00 (OK) and 0x01 (OK, parameters changed) are success; everything else is an error."""
+    """Tell success: 0x00 (OK) and 0x01 (OK, parameters changed); everything else is an error."""
     return code in SUCCESS_CODES
 
 
 def error_text(code: int) -> str:
-    """'0x50 ERR_PAR (wrong parameter)' for logs and error messages."""
+    """Return e.g. '0x50 ERR_PAR (wrong parameter)' for logs and error messages."""
     name, meaning = ERROR_CODES.get(code, ('unknown error code', 'not in ME\'s table'))
     return f'0x{code:02X} {name} ({meaning})'
 
@@ -225,8 +228,12 @@ _WORD_STRUCTS: dict = {}
 
 
 def _crc16_residue_ok(buf, start: int, length: int) -> bool:
-    """True when CRC-16/MODBUS over buf[start:start+length] (data followed by its CRC, low byte
-    first) leaves residue 0, i.e. the checksum is right. Processes 16 bits per table lookup."""
+    """
+    Check a CRC-16/MODBUS: True when it leaves residue 0 over buf[start:start+length].
+
+    The bytes are the data followed by its CRC, low byte first; residue 0 means the checksum is
+    right. Processes 16 bits per table lookup.
+    """
     wt = _CRC16_WORD or _word_table()
     n2 = length >> 1
     s = _WORD_STRUCTS.get(n2)
@@ -267,8 +274,12 @@ class MeasurementFrame(NamedTuple):
 
 
 class ResponseFrame(NamedTuple):
-    """A response: error code (0x00 OK, 0x01 OK with parameters changed, else an error; see
-    ERROR_CODES) and payload bytes."""
+    """
+    A response: error code and payload bytes.
+
+    Error code 0x00 is OK, 0x01 OK with parameters changed, anything else an error (see
+    ERROR_CODES).
+    """
 
     error: int
     payload: bytes
@@ -280,13 +291,14 @@ class ResponseFrame(NamedTuple):
 
     @property
     def changed(self) -> bool:
-        """The device accepted the command and changed parameters (0x01)."""
+        """Whether the device accepted the command and changed parameters (0x01)."""
         return self.error == ERR_OK_CHANGED
 
     def float_value(self) -> float:
-        """The payload as one big-endian float32 (ReadDataRate, ReadUserScale, ...)."""
+        """Return the payload as one big-endian float32 (ReadDataRate, ReadUserScale, ...)."""
         if len(self.payload) != 4:
-            raise ProtocolError(f'response payload has {len(self.payload)} bytes, a float32 needs 4')
+            raise ProtocolError(f'response payload has {len(self.payload)} bytes, '
+                                'a float32 needs 4')
         return struct.unpack('>f', self.payload)[0]
 
 
@@ -308,12 +320,16 @@ def _int_scale(data_type: int, input_range: float) -> tuple:
     return 0x800000, INT_FULL_SCALE / 2 ** 23 * input_range
 
 
-def encode_measurement(values: Sequence[float], data_type: int = FLOAT32, *, checksum: bool = False,
+def encode_measurement(values: Sequence[float], data_type: int = FLOAT32, *,
+                       checksum: bool = False,
                        saturated: bool = False, multi_axis_error: bool = False,
                        input_range=DEFAULT_INPUT_RANGE) -> bytes:
-    """Build a measurement frame from channel values in mV/V. Integer types are clipped to their
-    code range (and should then carry `saturated`); `input_range` (mV/V) is one value or one
-    per channel."""
+    """
+    Build a measurement frame from channel values in mV/V.
+
+    Integer types are clipped to their code range (and should then carry `saturated`);
+    `input_range` (mV/V) is one value or one per channel.
+    """
     n = len(values)
     if not 1 <= n <= MAX_CHANNELS:
         raise ProtocolError(f'a measurement frame carries 1..{MAX_CHANNELS} channels, got {n}')
@@ -329,7 +345,8 @@ def encode_measurement(values: Sequence[float], data_type: int = FLOAT32, *, che
     if data_type == FLOAT32:
         body += struct.pack('>%df' % n, *values)
     else:
-        ranges = [float(input_range)] * n if isinstance(input_range, (int, float)) else list(input_range)[:n]
+        ranges = [float(input_range)] * n if isinstance(input_range,
+                                                        (int, float)) else list(input_range)[:n]
         offset = _int_scale(data_type, 1.0)[0]
         top = 2 * offset - 1
         codes = [min(top, max(0, int(round(v / _int_scale(data_type, r)[1])) + offset))
@@ -382,56 +399,62 @@ def _f32(v: float) -> bytes:
 
 
 def start_transmission(*, checksum: bool = False) -> bytes:
-    """StartTransmission (volatile): AA 90 24 85."""
+    """`StartTransmission` (volatile): AA 90 24 85."""
     return encode_request(CMD_START_TRANSMISSION, checksum=checksum)
 
 
 def stop_transmission(*, checksum: bool = False) -> bytes:
-    """StopTransmission (volatile): AA 90 23 85."""
+    """`StopTransmission` (volatile): AA 90 23 85."""
     return encode_request(CMD_STOP_TRANSMISSION, checksum=checksum)
 
 
 def get_value(*, checksum: bool = False) -> bytes:
-    """GetValue: AA 90 3B 85; answered by one measurement frame (no response frame)."""
+    """`GetValue`: AA 90 3B 85; answered by one measurement frame (no response frame)."""
     return encode_request(CMD_GET_VALUE, checksum=checksum)
 
 
 def read_data_rate(*, checksum: bool = False) -> bytes:
-    """ReadDataRate: AA 90 8A 85; answered with a float32 in Hz."""
+    """`ReadDataRate`: AA 90 8A 85; answered with a float32 in Hz."""
     return encode_request(CMD_READ_DATA_RATE, checksum=checksum)
 
 
 def write_data_rate(rate_hz: float, *, checksum: bool = False) -> bytes:
-    """WriteDataRate: AA 94 8B <float32 Hz> 85."""
+    """`WriteDataRate`: AA 94 8B <float32 Hz> 85."""
     if not float(rate_hz) > 0:
         raise ProtocolError(f'data rate must be > 0 Hz, got {rate_hz}')
     return encode_request(CMD_WRITE_DATA_RATE, _f32(rate_hz), checksum=checksum)
 
 
 def read_user_scale(channel: int, *, checksum: bool = False) -> bytes:
-    """ReadUserScale: AA 91 14 ch 85 (channel 1..8)."""
+    """`ReadUserScale`: AA 91 14 ch 85 (channel 1..8)."""
     return encode_request(CMD_READ_USER_SCALE, bytes((_channel(channel),)), checksum=checksum)
 
 
 def write_user_scale(channel: int, scale: float, *, checksum: bool = False) -> bytes:
-    """WriteUserScale: AA 95 15 ch <float32> 85."""
-    return encode_request(CMD_WRITE_USER_SCALE, bytes((_channel(channel),)) + _f32(scale), checksum=checksum)
+    """`WriteUserScale`: AA 95 15 ch <float32> 85."""
+    return encode_request(CMD_WRITE_USER_SCALE, bytes((_channel(channel),)) + _f32(scale),
+                          checksum=checksum)
 
 
 def read_user_offset(channel: int, *, checksum: bool = False) -> bytes:
-    """ReadUserOffset: AA 91 9A ch 85."""
+    """`ReadUserOffset`: AA 91 9A ch 85."""
     return encode_request(CMD_READ_USER_OFFSET, bytes((_channel(channel),)), checksum=checksum)
 
 
 def write_user_offset(channel: int, offset: float, *, checksum: bool = False) -> bytes:
-    """WriteUserOffset: AA 95 9B ch <float32> 85."""
-    return encode_request(CMD_WRITE_USER_OFFSET, bytes((_channel(channel),)) + _f32(offset), checksum=checksum)
+    """`WriteUserOffset`: AA 95 9B ch <float32> 85."""
+    return encode_request(CMD_WRITE_USER_OFFSET, bytes((_channel(channel),)) + _f32(offset),
+                          checksum=checksum)
 
 
 def set_zero(channel: int = 0, *, checksum: bool = False) -> bytes:
-    """SetZero: AA 91 0C ch 85 (0 = all channels). Acts on the device and is stored
-    non-volatile: callers must keep it opt-in."""
-    return encode_request(CMD_SET_ZERO, bytes((_channel(channel, allow_all=True),)), checksum=checksum)
+    """
+    `SetZero`: AA 91 0C ch 85 (0 = all channels).
+
+    Acts on the device and is stored non-volatile: callers must keep it opt-in.
+    """
+    return encode_request(CMD_SET_ZERO, bytes((_channel(channel, allow_all=True),)),
+                          checksum=checksum)
 
 
 # SetTXMode (0x81): payload = index (uint8) + value (uint16 big-endian); index 1 = data type of the
@@ -449,42 +472,59 @@ TX_MAPPING_INDEX_COUNT = 0
 
 
 def set_tx_mode(data_type: int, *, checksum: bool = False) -> bytes:
-    """SetTXMode index 1 = data type, ME's codes: int16 AA 93 81 01 00 01 85, float32
-    AA 93 81 01 00 10 85 (seen), int24 AA 93 81 01 00 02 85 (inferred)."""
+    """
+    `SetTXMode` index 1 = data type, ME's codes.
+
+    int16 AA 93 81 01 00 01 85, float32 AA 93 81 01 00 10 85 (seen), int24 AA 93 81 01 00 02 85
+    (inferred).
+    """
     if data_type not in TX_MODE_CODES:
         raise ProtocolError(f'unknown data type {data_type!r} (1 int16, 2 int24, 3 float32)')
-    return encode_request(CMD_SET_TX_MODE, struct.pack('>BH', TX_MODE_INDEX_DATA_TYPE, TX_MODE_CODES[data_type]),
+    return encode_request(CMD_SET_TX_MODE,
+                          struct.pack('>BH', TX_MODE_INDEX_DATA_TYPE, TX_MODE_CODES[data_type]),
                           checksum=checksum)
 
 
 def get_tx_mode(index: int = TX_MODE_INDEX_DATA_TYPE, *, checksum: bool = False) -> bytes:
-    """GetTXMode (0x80) with one index byte: AA 91 80 01 85; answered with the uint16 value of
-    that index (INFERRED from SetTXMode's layout; ME's gsv8pypi builds this request with the
-    SetTXMode number 0x81 by mistake, which a device answers with 0x5B)."""
+    """
+    `GetTXMode` (0x80) with one index byte.
+
+    AA 91 80 01 85; answered with the uint16 value of that index (INFERRED from SetTXMode's layout;
+    ME's gsv8pypi builds this request with the SetTXMode number 0x81 by mistake, which a device
+    answers with 0x5B).
+    """
     if not 0 <= int(index) <= 0xFF:
         raise ProtocolError(f'TX mode index must be 0..255, got {index!r}')
     return encode_request(CMD_GET_TX_MODE, bytes((int(index),)), checksum=checksum)
 
 
 def decode_tx_mode(payload: bytes) -> Optional[int]:
-    """GetTXMode answer (uint16, ME's codes) → data type INT16 / INT24 / FLOAT32, or None for a
-    code no measurement frame carries (int32) or an unknown one."""
+    """
+    Decode a GetTXMode answer (uint16, ME's codes) → data type INT16 / INT24 / FLOAT32.
+
+    None for a code no measurement frame carries (int32) or an unknown one.
+    """
     if len(payload) != 2:
         raise ProtocolError(f'GetTXMode answer has 2 bytes, got {len(payload)}')
     return TX_MODE_DATA_TYPE.get(struct.unpack('>H', payload)[0])
 
 
 def set_tx_mapping(n_channels: int, *, checksum: bool = False) -> bytes:
-    """SetTXmapping index 0 = number of channels sent (2..8 on USB): AA 93 4A 00 00 n 85
-    (payload layout inferred)."""
+    """
+    `SetTXmapping` index 0 = number of channels sent (2..8 on USB).
+
+    AA 93 4A 00 00 n 85 (payload layout inferred).
+    """
     if not isinstance(n_channels, int) or not 2 <= n_channels <= MAX_CHANNELS:
-        raise ProtocolError(f'number of channels sent must be 2..{MAX_CHANNELS}, got {n_channels!r}')
-    return encode_request(CMD_SET_TX_MAPPING, struct.pack('>BH', TX_MAPPING_INDEX_COUNT, n_channels),
+        raise ProtocolError(f'number of channels sent must be 2..{MAX_CHANNELS}, '
+                            f'got {n_channels!r}')
+    return encode_request(CMD_SET_TX_MAPPING,
+                          struct.pack('>BH', TX_MAPPING_INDEX_COUNT, n_channels),
                           checksum=checksum)
 
 
 def decode_index_value(payload: bytes) -> tuple:
-    """Inverse of the SetTXMode/SetTXmapping payload: (index, value)."""
+    """Decode a SetTXMode/SetTXmapping payload: (index, value)."""
     if len(payload) != 3:
         raise ProtocolError(f'index/value payload has 3 bytes, got {len(payload)}')
     return struct.unpack('>BH', payload)
@@ -493,7 +533,7 @@ def decode_index_value(payload: bytes) -> tuple:
 # ------------------------------------------------------------------------ device information
 
 class InterfaceInfo(NamedTuple):
-    """GetInterface index 0 (4 bytes), decoded as ME's gsv8pypi decodeGetInterface does (seen)."""
+    """`GetInterface` index 0 (4 bytes), decoded as gsv8pypi's decodeGetInterface does (seen)."""
 
     model: int               # byte 0 bits 5:0: 0x06 GSV-6, 0x08 GSV-8
     frame_objects: int       # byte 1 bits 7:4: objects (channels) per measurement frame
@@ -512,15 +552,16 @@ MODEL_GSV8 = 0x08
 
 
 def get_interface(*, checksum: bool = False) -> bytes:
-    """GetInterface index 0: AA 91 01 00 85 (seen: gsv8pypi buildGetInterface())."""
+    """`GetInterface` index 0: AA 91 01 00 85 (seen: gsv8pypi buildGetInterface())."""
     return encode_request(CMD_GET_INTERFACE, b'\x00', checksum=checksum)
 
 
 def encode_interface(info: InterfaceInfo) -> bytes:
     return bytes((info.model & 0x3F,
-                  ((info.frame_objects & 0x0F) << 4) | (0x08 if info.transmitting else 0) | (info.data_type & 0x07),
-                  (0x80 if info.write_protected_port else 0) | (0x40 if info.write_protected else 0),
-                  info.descriptors & 0xFF))
+                  ((info.frame_objects & 0x0F) << 4) | (0x08 if info.transmitting else 0)
+                  | (info.data_type & 0x07),
+                  (0x80 if info.write_protected_port else 0)
+                  | (0x40 if info.write_protected else 0), info.descriptors & 0xFF))
 
 
 def decode_interface(payload: bytes) -> InterfaceInfo:
@@ -532,13 +573,17 @@ def decode_interface(payload: bytes) -> InterfaceInfo:
 
 
 def get_serial_no(*, checksum: bool = False) -> bytes:
-    """GetSerialNo: AA 90 1F 85 (seen: gsv8pypi buildGetSerialNo)."""
+    """`GetSerialNo`: AA 90 1F 85 (seen: gsv8pypi buildGetSerialNo)."""
     return encode_request(CMD_GET_SERIAL_NO, checksum=checksum)
 
 
 def decode_serial_no(payload: bytes) -> str:
-    """Serial number as text. Answer layout INFERRED: uint32 big-endian (ME prints 8 digits);
-    other lengths are shown as hex so nothing is silently misread."""
+    """
+    Decode the serial number as text.
+
+    Answer layout INFERRED: uint32 big-endian (ME prints 8 digits); other lengths are shown as hex
+    so nothing is silently misread.
+    """
     if len(payload) == 4:
         return f'{struct.unpack(">I", payload)[0]:08d}'
     if not payload:
@@ -547,13 +592,16 @@ def decode_serial_no(payload: bytes) -> str:
 
 
 def get_firmware_version(*, checksum: bool = False) -> bytes:
-    """GetFirmwareVersion: AA 90 2B 85 (seen: gsv8pypi buildgetFirmwareVersion)."""
+    """`GetFirmwareVersion`: AA 90 2B 85 (seen: gsv8pypi buildgetFirmwareVersion)."""
     return encode_request(CMD_GET_FIRMWARE_VERSION, checksum=checksum)
 
 
 def decode_firmware_version(payload: bytes) -> str:
-    """Firmware version as text. Answer layout INFERRED: uint16 major, uint16 minor
-    ('1.56'); other lengths as hex."""
+    """
+    Decode the firmware version as text.
+
+    Answer layout INFERRED: uint16 major, uint16 minor ('1.56'); other lengths as hex.
+    """
     if len(payload) == 4:
         major, minor = struct.unpack('>HH', payload)
         return f'{major}.{minor:02d}'
@@ -562,11 +610,12 @@ def decode_firmware_version(payload: bytes) -> str:
     return payload.hex().upper()
 
 
-MODE_MATRIX_ACTIVE = 0x00000001   # GetMode bit 0 of byte 3: six-axis matrix on (seen: isSixAxisMatrixActive)
+# GetMode bit 0 of byte 3: six-axis matrix on (seen: isSixAxisMatrixActive)
+MODE_MATRIX_ACTIVE = 0x00000001
 
 
 def get_mode(*, checksum: bool = False) -> bytes:
-    """GetMode: AA 90 26 85, answered with 4 bytes of mode flags (seen)."""
+    """`GetMode`: AA 90 26 85, answered with 4 bytes of mode flags (seen)."""
     return encode_request(CMD_GET_MODE, checksum=checksum)
 
 
@@ -579,13 +628,16 @@ def decode_mode(payload: bytes) -> int:
 # Input types (SetInputType 0xA3 / GetInputType 0xA2 type byte; numbers and names seen in
 # gsv86lib's setInputTypeTo* methods). Input ranges of the bridge types: 5 V = 3.5 mV/V (design
 # notes); 8.75 V = 2.0 and 2.5 V = 7.0 mV/V are INFERRED (the same ±17.5 mV input span).
-INPUT_BRIDGE_8V75, INPUT_BRIDGE_5V, INPUT_BRIDGE_2V5, INPUT_SINGLE_ENDED, INPUT_PT1000, INPUT_K_TYPE = range(6)
+(INPUT_BRIDGE_8V75, INPUT_BRIDGE_5V, INPUT_BRIDGE_2V5, INPUT_SINGLE_ENDED, INPUT_PT1000,
+ INPUT_K_TYPE) = range(6)
 INPUT_TYPE_NAMES = {0: 'bridge 8.75 V', 1: 'bridge 5 V', 2: 'bridge 2.5 V', 3: 'single-ended',
                     4: 'PT1000', 5: 'thermocouple K'}
 BRIDGE_INPUT_RANGE_MVV = {INPUT_BRIDGE_8V75: 2.0, INPUT_BRIDGE_5V: 3.5, INPUT_BRIDGE_2V5: 7.0}
-INPUT_TYPE_CURRENT = 0xFF          # GetInputType index: "the type set now" (seen: getInputType(ch, 0xFF))
-INPUT_RANGE_UNIT = 0.01            # GetInputType range value in 0.01 mV/V: INFERRED from gsv8pypi's
-                                   # setUserScaleBySensor, which scales by (value / 100)
+# GetInputType index: "the type set now" (seen: getInputType(ch, 0xFF))
+INPUT_TYPE_CURRENT = 0xFF
+# GetInputType range value in 0.01 mV/V: INFERRED from gsv8pypi's setUserScaleBySensor, which
+# scales by (value / 100)
+INPUT_RANGE_UNIT = 0.01
 
 
 class InputTypeInfo(NamedTuple):
@@ -601,9 +653,11 @@ class InputTypeInfo(NamedTuple):
         return INPUT_TYPE_NAMES.get(self.input_type, f'type {self.input_type}')
 
 
-def get_input_type(channel: int, index: int = INPUT_TYPE_CURRENT, *, checksum: bool = False) -> bytes:
-    """GetInputType: AA 92 A2 ch index 85 (seen: buildReadInputType); index 0xFF = current type."""
-    return encode_request(CMD_GET_INPUT_TYPE, bytes((_channel(channel), int(index) & 0xFF)), checksum=checksum)
+def get_input_type(channel: int, index: int = INPUT_TYPE_CURRENT, *,
+                   checksum: bool = False) -> bytes:
+    """`GetInputType`: AA 92 A2 ch index 85 (seen: buildReadInputType); index 0xFF: current."""
+    return encode_request(CMD_GET_INPUT_TYPE, bytes((_channel(channel), int(index) & 0xFF)),
+                          checksum=checksum)
 
 
 def decode_input_type(payload: bytes) -> InputTypeInfo:
@@ -613,24 +667,30 @@ def decode_input_type(payload: bytes) -> InputTypeInfo:
 
 
 def set_input_type(channel: int, input_type: int, *, checksum: bool = False) -> bytes:
-    """SetInputType: AA 92 A3 ch type 85 (seen: buildSetInputTypeGSV8; channel 0 = all)."""
+    """`SetInputType`: AA 92 A3 ch type 85 (seen: buildSetInputTypeGSV8; channel 0 = all)."""
     if input_type not in INPUT_TYPE_NAMES:
         raise ProtocolError(f'input type must be 0..5 ({INPUT_TYPE_NAMES}), got {input_type!r}')
-    return encode_request(CMD_SET_INPUT_TYPE, bytes((_channel(channel, allow_all=True), input_type)),
+    return encode_request(CMD_SET_INPUT_TYPE,
+                          bytes((_channel(channel, allow_all=True), input_type)),
                           checksum=checksum)
 
 
 def get_last_value_error(*, checksum: bool = False) -> bytes:
-    """GetLastValueError: AA 90 43 85; answer INFERRED: two bytes, channel bit masks (bit 0 =
-    channel 1) of input saturation and of a broken bridge."""
+    """
+    `GetLastValueError`: AA 90 43 85.
+
+    Answer INFERRED: two bytes, channel bit masks (bit 0 = channel 1) of input saturation and of a
+    broken bridge.
+    """
     return encode_request(CMD_GET_LAST_VALUE_ERROR, checksum=checksum)
 
 
 def decode_last_value_error(payload: bytes) -> tuple:
-    """→ (saturated channels, broken-bridge channels), 1-based lists (layout inferred)."""
+    """Decode → (saturated channels, broken-bridge channels), 1-based lists (layout inferred)."""
     if len(payload) != 2:
         raise ProtocolError(f'GetLastValueError answer has 2 bytes (inferred), got {len(payload)}')
-    return ([c + 1 for c in range(8) if payload[0] >> c & 1], [c + 1 for c in range(8) if payload[1] >> c & 1])
+    return ([c + 1 for c in range(8) if payload[0] >> c & 1],
+            [c + 1 for c in range(8) if payload[1] >> c & 1])
 
 
 # ------------------------------------------------------------------------------------ parser
@@ -664,7 +724,8 @@ class ParserStats:
 
 
 class StreamParser:
-    """Finds GSV frames in an arbitrary byte stream.
+    """
+    Find GSV frames in an arbitrary byte stream.
 
     ``feed(data)`` returns the complete frames found so far (MeasurementFrame, ResponseFrame,
     RequestFrame) and keeps an incomplete tail for the next call. A candidate frame is accepted
@@ -680,7 +741,8 @@ class StreamParser:
     ``crc_errors`` candidates that were framed correctly but failed their checksum.
     """
 
-    def __init__(self, input_range: float = DEFAULT_INPUT_RANGE, *, max_channels: int = MAX_CHANNELS,
+    def __init__(self, input_range: float = DEFAULT_INPUT_RANGE, *,
+                 max_channels: int = MAX_CHANNELS,
                  kinds: Iterable[int] = (MEASUREMENT, RESPONSE, REQUEST), synced: bool = False):
         if not input_range > 0:
             raise ValueError(f'input range must be > 0 mV/V, got {input_range}')
@@ -696,7 +758,7 @@ class StreamParser:
         self._fmts: dict = {}
         self._build_formats()
 
-    # -- format table: key = header << 8 | third byte (the third byte only matters for measurements)
+    # -- format table: key = header << 8 | third byte (it only matters for measurements)
     def _build_formats(self):
         fm = self._fmts
         fm.clear()
@@ -724,8 +786,12 @@ class StreamParser:
                     fm[hdr] = _Fmt(4 + n + (1 if crc else 0), kind, crc, None, n, 0, 0, 0.0)
 
     def reset(self, synced: bool = True) -> None:
-        """Drop buffered bytes after flushing a quiet port (the next byte starts a frame, so
-        `synced`); counters are kept. Use synced=False when joining a running stream."""
+        """
+        Drop buffered bytes after flushing a quiet port.
+
+        The next byte then starts a frame (`synced`); counters are kept. Use synced=False when
+        joining a running stream.
+        """
         self._buf.clear()
         self._discarding = False
         self._synced = bool(synced)
@@ -742,9 +808,12 @@ class StreamParser:
             self.stats.resyncs += 1
 
     def _checked_frame_inside(self, buf, i: int, stop: int, n: int) -> int:
-        """Look for a frame with a checksum starting at j, i < j < stop: returns the first j
-        whose frame is complete in buf[:n] and valid, else -2 if one is still incomplete (its
-        header is plausible), else -1."""
+        """
+        Look for a frame with a checksum starting at j, i < j < stop.
+
+        Returns the first j whose frame is complete in buf[:n] and valid, else -2 if one is still
+        incomplete (its header is plausible), else -1.
+        """
         fmts = self._fmts
         stop = min(stop, n - 1)
         pending = -1
@@ -769,8 +838,12 @@ class StreamParser:
         return pending
 
     def feed(self, data, final: bool = False) -> list:
-        """Append `data` (bytes-like) and return the list of frames completed by it. With
-        `final`, the data ends the stream: an unchecked frame at its very end is not held back."""
+        """
+        Append `data` (bytes-like) and return the list of frames completed by it.
+
+        With `final`, the data ends the stream: an unchecked frame at its very end is not held
+        back.
+        """
         buf = self._buf
         buf += data
         self.stats.bytes_in += len(data)
@@ -877,12 +950,12 @@ class StreamParser:
 
 
 def iter_frames(chunks: Iterable, parser: Optional['StreamParser'] = None):
-    """Generator over the frames in an iterable of byte chunks (e.g. reads from a file)."""
+    """Yield the frames in an iterable of byte chunks (e.g. reads from a file)."""
     parser = parser or StreamParser()
     for chunk in chunks:
         yield from parser.feed(chunk)
 
 
 def parse_all(data, **kw) -> list:
-    """Frames in one complete byte string (convenience for tests and tools)."""
+    """Return the frames in one complete byte string (convenience for tests and tools)."""
     return StreamParser(**kw).feed(data, final=True)

@@ -1,4 +1,5 @@
-"""Serial transport for a GSV-8 on pyserial: connect, configure what was asked, stream, reconnect.
+"""
+Serial transport for a GSV-8 on pyserial: connect, configure what was asked, stream, reconnect.
 
 One reader thread owns the port. It opens the port (``_open_port``), stops streaming, drains and
 flushes, reads the device's identity (serial number, firmware, interface, mode, TX mode, input
@@ -51,7 +52,8 @@ class DeviceConfig:
     tx_channels: int = 0                        # number of channels sent (2..8)
     user_scale: dict = field(default_factory=dict)    # channel (1..8) -> scale
     user_offset: dict = field(default_factory=dict)   # channel (1..8) -> offset
-    channels: tuple = ()                        # channels (1..8) the caller reads: identity, checks
+    # channels (1..8) the caller reads: identity, checks
+    channels: tuple = ()
 
     def validate(self) -> None:
         if self.data_rate < 0:
@@ -59,8 +61,9 @@ class DeviceConfig:
         if self.data_type not in (0,) + tuple(gsv8.VALUE_SIZE):
             raise ValueError(f'data_type must be 0 (leave), 1, 2 or 3, got {self.data_type}')
         if self.data_type and self.data_rate > gsv8.MAX_RATE[self.data_type]:
-            raise ValueError(f'data_rate {self.data_rate:g} exceeds the {gsv8.DATA_TYPE_NAMES[self.data_type]} '
-                             f'maximum of {gsv8.MAX_RATE[self.data_type]:g} frames/s')
+            raise ValueError(f'data_rate {self.data_rate:g} exceeds the '
+                             f'{gsv8.DATA_TYPE_NAMES[self.data_type]} maximum of '
+                             f'{gsv8.MAX_RATE[self.data_type]:g} frames/s')
         if self.tx_channels and not 2 <= self.tx_channels <= gsv8.MAX_CHANNELS:
             raise ValueError(f'tx_channels must be 0 (leave) or 2..8, got {self.tx_channels}')
         for name, d in (('user_scale', self.user_scale), ('user_offset', self.user_offset)):
@@ -79,12 +82,17 @@ class DeviceIdentity:
     mode_flags: Optional[int] = None
     tx_data_type: Optional[int] = None          # GetTXMode index 1, as a data type
     input_types: dict = field(default_factory=dict)   # channel -> gsv8.InputTypeInfo
-    user_scale: dict = field(default_factory=dict)    # channel -> UserScale (float32 = norm × scale + offset)
+    # channel -> UserScale (float32 = norm × scale + offset)
+    user_scale: dict = field(default_factory=dict)
     user_offset: dict = field(default_factory=dict)   # channel -> UserOffset
 
     def not_mvv(self) -> dict:
-        """Channels whose float32 output is not mV/V: UserScale ≠ the input range or UserOffset ≠ 0
-        (channel -> (scale, offset, range)); needs the input type to know the range."""
+        """
+        Return the channels whose float32 output is not mV/V.
+
+        UserScale ≠ the input range or UserOffset ≠ 0 (channel -> (scale, offset, range)); needs
+        the input type to know the range.
+        """
         out = {}
         for ch, t in self.input_types.items():
             sc, off = self.user_scale.get(ch), self.user_offset.get(ch)
@@ -101,10 +109,12 @@ class DeviceIdentity:
     def summary(self) -> str:
         it = self.interface
         parts = [f'serial {self.serial_no or "unknown"}', f'firmware {self.firmware or "unknown"}',
-                 f'{it.model_name}, {it.frame_objects} channels sent' if it else 'interface unknown',
+                 f'{it.model_name}, {it.frame_objects} channels sent'
+                 if it else 'interface unknown',
                  f'TX mode {gsv8.DATA_TYPE_NAMES.get(self.tx_data_type, "unknown")}']
         if self.mode_flags is not None:
-            parts.append(f'mode 0x{self.mode_flags:08X}' + (' (six-axis matrix on)' if self.matrix_active else ''))
+            parts.append(f'mode 0x{self.mode_flags:08X}'
+                         + (' (six-axis matrix on)' if self.matrix_active else ''))
         if self.input_types:
             parts.append('inputs ' + ', '.join(f'ch{c}: {t.name} {t.range_mvv:g} mV/V'
                                                for c, t in sorted(self.input_types.items())))
@@ -170,7 +180,7 @@ class Gsv8Transport:
         self.device_data_type: Optional[int] = None  # seen in the stream
         self.device_channels: Optional[int] = None
         self.identity = DeviceIdentity()
-        self.rate_adjusted: Optional[tuple] = None   # (asked, got) when the device changed the rate
+        self.rate_adjusted: Optional[tuple] = None  # (asked, got) when the device changed the rate
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
         self._ser: Optional[serial.Serial] = None
@@ -305,16 +315,19 @@ class Gsv8Transport:
                     except Exception as exc:      # a consumer bug must not kill the link
                         st.callback_errors += 1
                         if st.callback_errors == 1 or st.callback_errors % 1000 == 0:
-                            log.exception('on_frames callback failed (%d times)', st.callback_errors)
+                            log.exception('on_frames callback failed (%d times)',
+                                          st.callback_errors)
                         st.last_error = f'on_frames callback: {exc!r}'
 
     def _reader(self, ser: serial.Serial) -> Callable[[], bytes]:
-        """A function returning whatever has arrived (b'' after read_timeout without data).
+        """
+        Return a function returning whatever has arrived (b'' after read_timeout without data).
 
-        On POSIX it waits in select() on the port's descriptor and takes everything available
-        with one os.read() (pyserial's read(1) + in_waiting + read(n) costs several system calls
-        and about 70 µs of Python per wake-up, which dominates at 1 kHz). Elsewhere it falls back
-        to pyserial. A vanished device raises SerialException either way."""
+        On POSIX it waits in select() on the port's descriptor and takes everything available with
+        one os.read() (pyserial's read(1) + in_waiting + read(n) costs several system calls per
+        wake-up, which dominates at 1 kHz). Elsewhere it falls back to pyserial. A vanished device
+        raises SerialException either way.
+        """
         try:
             fd = ser.fileno()
         except (AttributeError, NotImplementedError, OSError, serial.SerialException):
@@ -346,17 +359,20 @@ class Gsv8Transport:
                 raise serial.SerialException(f'read failed: {exc}') from exc
             if not data:                           # readable but empty: the device is gone
                 hup = ' (hang-up)' if events[0][1] & hangup else ''
-                raise serial.SerialException(f'device reports readiness to read but returned no data{hup}: '
-                                             'device disconnected?')
+                raise serial.SerialException('device reports readiness to read but returned no '
+                                             f'data{hup}: device disconnected?')
             return data
         return read_posix
 
     # -------------------------------------------------------------------------- setup
     def _exchange(self, ser: serial.Serial, request: bytes, *, want=gsv8.ResponseFrame,
                   timeout: Optional[float] = None):
-        """Write a request and wait (bounded) for the first frame of type `want`; None on timeout.
-        Responses carry no command number, so anything still buffered (a late answer to an
-        earlier request, frames in flight) is flushed first; streaming is off during setup."""
+        """
+        Write a request and wait (bounded) for the first frame of type `want`; None on timeout.
+
+        Responses carry no command number, so anything still buffered (a late answer to an earlier
+        request, frames in flight) is flushed first; streaming is off during setup.
+        """
         ser.reset_input_buffer()
         self.parser.reset()
         ser.write(request)
@@ -392,9 +408,13 @@ class Gsv8Transport:
         self.parser.reset()
 
     def _command(self, ser, request: bytes, what: str, *, required: bool, fix: str = ''):
-        """Send a request, wait for its answer. 0x00 and 0x01 are success (0x01 counted and
-        logged). A refusal of a `required` command raises DeviceRefused for a permanent error
-        code (with `fix`, what to change), SetupError for a transient one."""
+        """
+        Send a request, wait for its answer.
+
+        0x00 and 0x01 are success (0x01 counted and logged). A refusal of a `required` command
+        raises DeviceRefused for a permanent error code (with `fix`, what to change), SetupError
+        for a transient one.
+        """
         r = self._exchange(ser, request)
         if r is None:
             if required:
@@ -414,7 +434,7 @@ class Gsv8Transport:
         return r
 
     def _read_payload(self, ser, request: bytes, what: str, decode):
-        """An optional read: decoded payload, or None when unanswered, refused or malformed."""
+        """Read an optional value: decoded payload, or None if unanswered, refused or malformed."""
         r = self._command(ser, request, what, required=False)
         if r is None:
             return None
@@ -428,14 +448,17 @@ class Gsv8Transport:
         crc = self.request_checksum
         rd = self._read_payload
         ident = DeviceIdentity(
-            serial_no=rd(ser, gsv8.get_serial_no(checksum=crc), 'GetSerialNo', gsv8.decode_serial_no),
+            serial_no=rd(ser, gsv8.get_serial_no(checksum=crc), 'GetSerialNo',
+                         gsv8.decode_serial_no),
             firmware=rd(ser, gsv8.get_firmware_version(checksum=crc), 'GetFirmwareVersion',
                         gsv8.decode_firmware_version),
-            interface=rd(ser, gsv8.get_interface(checksum=crc), 'GetInterface', gsv8.decode_interface),
+            interface=rd(ser, gsv8.get_interface(checksum=crc), 'GetInterface',
+                         gsv8.decode_interface),
             mode_flags=rd(ser, gsv8.get_mode(checksum=crc), 'GetMode', gsv8.decode_mode),
             tx_data_type=rd(ser, gsv8.get_tx_mode(checksum=crc), 'GetTXMode', gsv8.decode_tx_mode))
         for ch in sorted(set(int(c) for c in self.config.channels)):
-            t = rd(ser, gsv8.get_input_type(ch, checksum=crc), f'GetInputType {ch}', gsv8.decode_input_type)
+            t = rd(ser, gsv8.get_input_type(ch, checksum=crc), f'GetInputType {ch}',
+                   gsv8.decode_input_type)
             if t is not None:
                 ident.input_types[ch] = t
             for table, req, what in ((ident.user_scale, gsv8.read_user_scale, 'ReadUserScale'),
@@ -461,69 +484,84 @@ class Gsv8Transport:
         self._drain(ser)
         ident = self.identity = self._read_identity(ser)
         if ident.matrix_active:
-            raise DeviceRefused('the amplifier\'s six-axis matrix is on (GetMode): its channels carry matrix '
-                                'outputs, not the bridge signals the calibration matrix expects; switch the '
-                                'matrix off (SetMode) or use another amplifier')
+            raise DeviceRefused('the amplifier\'s six-axis matrix is on (GetMode): its channels '
+                                'carry matrix outputs, not the bridge signals the calibration '
+                                'matrix expects; switch the matrix off (SetMode) or use another '
+                                'amplifier')
         self.device_rate = None
         self.rate_adjusted = None
         for _ in range(2):                       # informative only: one retry, then go on without
-            self.device_rate = self._read_float(ser, gsv8.read_data_rate(checksum=crc), 'ReadDataRate')
+            self.device_rate = self._read_float(ser, gsv8.read_data_rate(checksum=crc),
+                                                'ReadDataRate')
             if self.device_rate is not None:
                 break
         if cfg.data_rate > 0 and not _close(self.device_rate, cfg.data_rate):
-            r = self._command(ser, gsv8.write_data_rate(cfg.data_rate, checksum=crc), 'WriteDataRate', required=True,
+            r = self._command(ser, gsv8.write_data_rate(cfg.data_rate, checksum=crc),
+                              'WriteDataRate', required=True,
                               fix='set data_rate to a rate the device supports (0 = leave)')
             self.stats.config_writes += 1
-            self.device_rate = self._read_float(ser, gsv8.read_data_rate(checksum=crc), 'ReadDataRate')
+            self.device_rate = self._read_float(ser, gsv8.read_data_rate(checksum=crc),
+                                                'ReadDataRate')
             if not _close(self.device_rate, cfg.data_rate):
                 if not (r.changed and self.device_rate):
-                    raise SetupError(f'data rate reads back as {self.device_rate} after writing {cfg.data_rate:g}')
-                self.rate_adjusted = (cfg.data_rate, self.device_rate)   # the device chose its nearest rate
-                log.warning('GSV-8 on %s: asked for %g frames/s, the device runs at %g (OK, parameters changed)',
-                            self.port, cfg.data_rate, self.device_rate)
+                    raise SetupError(f'data rate reads back as {self.device_rate} after writing '
+                                     f'{cfg.data_rate:g}')
+                # the device chose its nearest rate
+                self.rate_adjusted = (cfg.data_rate, self.device_rate)
+                log.warning('GSV-8 on %s: asked for %g frames/s, the device runs at %g '
+                            '(OK, parameters changed)', self.port, cfg.data_rate, self.device_rate)
         need = max((int(c) for c in cfg.channels), default=0)
         if cfg.data_type or cfg.tx_channels or need:
             f = self._exchange(ser, gsv8.get_value(checksum=crc), want=gsv8.MeasurementFrame)
             dt_name = gsv8.DATA_TYPE_NAMES.get(cfg.data_type, '')
             if cfg.data_type and (f is None or f.data_type != cfg.data_type):
-                self._command(ser, gsv8.set_tx_mode(cfg.data_type, checksum=crc), f'SetTXMode {dt_name}', required=True,
-                              fix=f'this device cannot send {dt_name}: set data_type to one it can (\'\' = leave)')
+                self._command(ser, gsv8.set_tx_mode(cfg.data_type, checksum=crc),
+                              f'SetTXMode {dt_name}', required=True,
+                              fix=f'this device cannot send {dt_name}: set data_type to one it '
+                                  'can (\'\' = leave)')
                 self.stats.config_writes += 1
             if cfg.tx_channels and (f is None or f.channels != cfg.tx_channels):
                 self._command(ser, gsv8.set_tx_mapping(cfg.tx_channels, checksum=crc),
-                              f'SetTXmapping {cfg.tx_channels}', required=True, fix='set tx_channels to a count the device supports (0 = leave)')
+                              f'SetTXmapping {cfg.tx_channels}', required=True,
+                              fix='set tx_channels to a count the device supports (0 = leave)')
                 self.stats.config_writes += 1
             f = self._exchange(ser, gsv8.get_value(checksum=crc), want=gsv8.MeasurementFrame)
             if f is None:
                 raise SetupError('no answer to GetValue (one measurement frame)')
             if cfg.data_type and f.data_type != cfg.data_type:
                 sent = gsv8.DATA_TYPE_NAMES.get(f.data_type, f.data_type)
-                raise DeviceRefused(f'device sends {sent} after accepting '
-                                    f'SetTXMode {dt_name}: its mode cannot produce the configured data_type')
+                raise DeviceRefused(f'device sends {sent} after accepting SetTXMode {dt_name}: '
+                                    'its mode cannot produce the configured data_type')
             if cfg.tx_channels and f.channels != cfg.tx_channels:
-                raise DeviceRefused(f'device sends {f.channels} channels after SetTXmapping {cfg.tx_channels}')
+                raise DeviceRefused(f'device sends {f.channels} channels after SetTXmapping '
+                                    f'{cfg.tx_channels}')
             if f.channels < need:
-                raise DeviceRefused(f'device sends {f.channels} channels, channel {need} is needed: set tx_channels '
-                                    f'to at least {need} or choose channels within 1..{f.channels}')
+                raise DeviceRefused(f'device sends {f.channels} channels, channel {need} is '
+                                    f'needed: set tx_channels to at least {need} or choose '
+                                    f'channels within 1..{f.channels}')
             self.device_data_type, self.device_channels = f.data_type, f.channels
-        for table, rd, wr, what in ((cfg.user_scale, gsv8.read_user_scale, gsv8.write_user_scale, 'UserScale'),
-                                    (cfg.user_offset, gsv8.read_user_offset, gsv8.write_user_offset, 'UserOffset')):
+        for table, rd, wr, what in ((cfg.user_scale, gsv8.read_user_scale, gsv8.write_user_scale,
+                                     'UserScale'),
+                                    (cfg.user_offset, gsv8.read_user_offset,
+                                     gsv8.write_user_offset, 'UserOffset')):
             for ch, want in sorted(table.items()):
                 have = self._read_float(ser, rd(int(ch), checksum=crc), f'Read{what} {ch}')
                 if _close(have, want):
                     continue
-                self._command(ser, wr(int(ch), want, checksum=crc), f'Write{what} {ch}', required=True)
+                self._command(ser, wr(int(ch), want, checksum=crc), f'Write{what} {ch}',
+                              required=True)
                 self.stats.config_writes += 1
                 have = self._read_float(ser, rd(int(ch), checksum=crc), f'Read{what} {ch}')
                 if not _close(have, want):
-                    raise SetupError(f'{what} of channel {ch} reads back as {have} after writing {want:g}')
+                    raise SetupError(f'{what} of channel {ch} reads back as {have} after '
+                                     f'writing {want:g}')
         # no wait for the answer to StartTransmission: the stream itself is the proof (the
         # response frame, if any, is skipped by the read loop)
         ser.write(gsv8.start_transmission(checksum=crc))
 
 
 def _close(have: Optional[float], want: float, rel: float = 1e-4) -> bool:
-    """float32 round trip tolerance."""
+    """Compare within the float32 round trip tolerance."""
     if have is None:
         return False
     return abs(have - want) <= rel * max(abs(want), 1e-6)

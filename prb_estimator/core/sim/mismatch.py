@@ -176,8 +176,8 @@ def step_response(mismatch: Mismatch, field_at_target, settings: ControllerSetti
     ctl = TipController(model_for(plant, mismatch), settings)
     t, cmds, tips = run(ctl, plant, target, n, dt)
     ff = ctl.st.feedforward
-    ff_miss = float(np.linalg.norm(reference.tip(ff.field)
-                                   - target)) if ff is not None else float('nan')
+    ff_miss = (float(np.linalg.norm(reference.tip(ff.field) - target)) if ff is not None
+               else float('nan'))
     return StepRun(t, cmds, tips, start, target, ctl, ff_miss)
 
 

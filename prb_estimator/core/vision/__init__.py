@@ -1,4 +1,5 @@
-"""Stereo shape tracking of the manipulator (pure OpenCV + numpy, no rclpy).
+"""
+Stereo shape tracking of the manipulator (pure OpenCV + numpy, no rclpy).
 
 Modules: :mod:`camera` (pinhole model, epipolar geometry), :mod:`segmentation` (colour /
 background masks), :mod:`centerline` (sub-pixel 2D centrelines), :mod:`stereo` (matching,

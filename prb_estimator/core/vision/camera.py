@@ -1,5 +1,7 @@
-"""Pinhole camera with plumb-bob (or rational-polynomial) lens distortion, its pose in prb_base,
-projection, back-projection rays and the epipolar geometry of a camera pair.
+"""
+Pinhole camera with plumb-bob (or rational-polynomial) lens distortion and its pose in prb_base.
+
+Projection, back-projection rays and the epipolar geometry of a camera pair.
 
 Conventions: the camera optical frame has z forward, x right, y down (REP 103 ``*_optical``).
 The pose (R, t) is the camera frame *in prb_base*: a point X in prb_base has camera coordinates
@@ -23,8 +25,11 @@ class CameraModelError(ValueError):
 
 
 def optical_rotation(forward, down) -> np.ndarray:
-    """Rotation of an optical frame (columns x right, y down, z forward) in the parent frame, from
-    the viewing direction and a hint for the image-down direction (made orthogonal to it)."""
+    """
+    Return the rotation of an optical frame (columns x right, y down, z forward) in the parent.
+
+    From the viewing direction and a hint for the image-down direction (made orthogonal to it).
+    """
     z = np.asarray(forward, dtype=float)
     z = z / np.linalg.norm(z)
     y = np.asarray(down, dtype=float)
@@ -56,18 +61,24 @@ class PinholeCamera:
         self.t = np.asarray(self.t, dtype=float).reshape(3)
         self.width, self.height = int(self.width), int(self.height)
         if self.width <= 0 or self.height <= 0:
-            raise CameraModelError(f'camera {self.name!r}: image size {self.width}x{self.height} is not positive')
-        if not np.all(np.isfinite(self.K)) or self.K[0, 0] <= 0 or self.K[1, 1] <= 0 or self.K[2, 2] != 1.0:
-            raise CameraModelError(f'camera {self.name!r}: K must have fx, fy > 0 and K[2,2] = 1, got {self.K.ravel()}')
-        if abs(np.linalg.det(self.R) - 1.0) > 1e-6 or np.abs(self.R.T @ self.R - np.eye(3)).max() > 1e-6:
+            raise CameraModelError(f'camera {self.name!r}: image size {self.width}x{self.height} '
+                                   'is not positive')
+        if not np.all(np.isfinite(self.K)) or self.K[0, 0] <= 0 or self.K[1, 1] <= 0 \
+                or self.K[2, 2] != 1.0:
+            raise CameraModelError(f'camera {self.name!r}: K must have fx, fy > 0 and K[2,2] = 1, '
+                                   f'got {self.K.ravel()}')
+        if abs(np.linalg.det(self.R) - 1.0) > 1e-6 \
+                or np.abs(self.R.T @ self.R - np.eye(3)).max() > 1e-6:
             raise CameraModelError(f'camera {self.name!r}: R is not a rotation')
         model = (self.distortion_model or '').lower()
         if model not in SUPPORTED_DISTORTION:
-            raise CameraModelError(f'camera {self.name!r}: distortion model {self.distortion_model!r} not supported '
+            raise CameraModelError(f'camera {self.name!r}: distortion model '
+                                   f'{self.distortion_model!r} not supported '
                                    f'(use plumb_bob or rational_polynomial)')
         n = 8 if model == 'rational_polynomial' else 5
         if self.D.size > n or not np.all(np.isfinite(self.D)):
-            raise CameraModelError(f'camera {self.name!r}: {model} takes at most {n} finite coefficients, got {self.D}')
+            raise CameraModelError(f'camera {self.name!r}: {model} takes at most {n} finite '
+                                   f'coefficients, got {self.D}')
         self.D = np.concatenate([self.D, np.zeros(8 - self.D.size)])  # k1 k2 p1 p2 k3 k4 k5 k6
         self.distortion_model = model or 'plumb_bob'
         self._ray_grid = None
@@ -81,13 +92,17 @@ class PinholeCamera:
 
     @classmethod
     def from_camera_info(cls, info: dict, R=None, t=None, name=''):
-        """From CameraInfo-like fields (``msg_adapters.image.camera_info_to_dict``): width, height,
-        K (9), D, distortion_model, and optionally binning_x/y and roi (x_offset, y_offset, width,
-        height, do_rectify). The raw image is described by K and D; R and P (rectification) are
-        not needed for raw images and are ignored here."""
+        """
+        Build a camera from CameraInfo-like fields (``msg_adapters.image.camera_info_to_dict``).
+
+        width, height, K (9), D, distortion_model, and optionally binning_x/y and roi (x_offset,
+        y_offset, width, height, do_rectify). The raw image is described by K and D; R and P
+        (rectification) are not needed for raw images and are ignored here.
+        """
         K = np.asarray(info['K'], dtype=float).reshape(3, 3).copy()
         width, height = int(info['width']), int(info['height'])
-        bx, by = max(int(info.get('binning_x', 0) or 1), 1), max(int(info.get('binning_y', 0) or 1), 1)
+        bx, by = max(int(info.get('binning_x', 0) or 1),
+                     1), max(int(info.get('binning_y', 0) or 1), 1)
         roi = info.get('roi')
         if roi is not None and int(roi.get('width', 0)) > 0 and int(roi.get('height', 0)) > 0:
             K[0, 2] -= float(roi['x_offset'])
@@ -99,33 +114,37 @@ class PinholeCamera:
             K[0, 2] += 0.5 / bx - 0.5
             K[1, 2] += 0.5 / by - 0.5
             width, height = width // bx, height // by
-        return cls(K=K, width=width, height=height, D=info.get('D', ()), distortion_model=info.get(
-            'distortion_model', 'plumb_bob'), R=np.eye(3) if R is None else R, t=np.zeros(3) if t is None else t,
-            name=name)
+        return cls(K=K, width=width, height=height, D=info.get('D', ()),
+                   distortion_model=info.get('distortion_model', 'plumb_bob'),
+                   R=np.eye(3) if R is None else R, t=np.zeros(3) if t is None else t,
+                   name=name)
 
     def with_pose(self, R, t) -> 'PinholeCamera':
-        return PinholeCamera(K=self.K, width=self.width, height=self.height, D=self.D[:self._ncoef()], R=R, t=t,
+        return PinholeCamera(K=self.K, width=self.width, height=self.height,
+                             D=self.D[:self._ncoef()], R=R, t=t,
                              distortion_model=self.distortion_model, name=self.name)
 
     def scaled(self, factor: float) -> 'PinholeCamera':
-        """The same camera at another resolution (image size × factor, same field of view)."""
+        """Return the same camera at another resolution (size × factor, same field of view)."""
         K = self.K.copy()
         K[:2, :] *= factor
         K[0, 2] = (self.K[0, 2] + 0.5) * factor - 0.5
         K[1, 2] = (self.K[1, 2] + 0.5) * factor - 0.5
-        return PinholeCamera(K=K, width=round(self.width * factor), height=round(self.height * factor),
-                             D=self.D[:self._ncoef()], R=self.R, t=self.t, distortion_model=self.distortion_model,
-                             name=self.name)
+        return PinholeCamera(K=K, width=round(self.width * factor),
+                             height=round(self.height * factor),
+                             D=self.D[:self._ncoef()], R=self.R, t=self.t,
+                             distortion_model=self.distortion_model, name=self.name)
 
     def camera_info_fields(self) -> dict:
-        """CameraInfo fields of this camera (for publishing): raw image, no rectification."""
+        """Return the CameraInfo fields of this camera (for publishing): raw, no rectification."""
         P = np.hstack([self.K, np.zeros((3, 1))])
-        return {'width': self.width, 'height': self.height, 'distortion_model': self.distortion_model,
+        return {'width': self.width, 'height': self.height,
+                'distortion_model': self.distortion_model,
                 'D': self.D[:self._ncoef()].tolist(), 'K': self.K.ravel().tolist(),
                 'R': np.eye(3).ravel().tolist(), 'P': P.ravel().tolist()}
 
     def pose7(self) -> list:
-        """Pose in the parameter form [x, y, z, qx, qy, qz, qw]."""
+        """Return the pose in the parameter form [x, y, z, qx, qy, qz, qw]."""
         return list(self.t) + list(rotation_to_quaternion(self.R))
 
     def _ncoef(self) -> int:
@@ -155,11 +174,11 @@ class PinholeCamera:
 
     # -- geometry --------------------------------------------------------------------------------
     def to_camera(self, X) -> np.ndarray:
-        """prb_base points (..., 3) → camera coordinates (..., 3)."""
+        """Map prb_base points (..., 3) to camera coordinates (..., 3)."""
         return (np.asarray(X, dtype=float) - self.t) @ self.R
 
     def distort(self, xn) -> np.ndarray:
-        """Normalised ideal coordinates (..., 2) → normalised distorted coordinates."""
+        """Distort normalised ideal coordinates (..., 2) to normalised distorted coordinates."""
         xn = np.asarray(xn, dtype=float)
         if not self.has_distortion:
             return xn
@@ -172,7 +191,7 @@ class PinholeCamera:
         return np.stack([xd, yd], axis=-1)
 
     def undistort_normalized(self, xd, iterations: int = 40) -> np.ndarray:
-        """Inverse of :meth:`distort` by fixed-point iteration (vectorised)."""
+        """Invert :meth:`distort` by fixed-point iteration (vectorised)."""
         xd = np.asarray(xd, dtype=float)
         if not self.has_distortion:
             return xd
@@ -188,7 +207,7 @@ class PinholeCamera:
         return np.stack([x, y], axis=-1)
 
     def pixels_to_normalized(self, uv) -> np.ndarray:
-        """Pixels (..., 2) → normalised distorted coordinates (K⁻¹ only)."""
+        """Map pixels (..., 2) to normalised distorted coordinates (K⁻¹ only)."""
         uv = np.asarray(uv, dtype=float)
         K = self.K
         y = (uv[..., 1] - K[1, 2]) / K[1, 1]
@@ -198,12 +217,17 @@ class PinholeCamera:
     def normalized_to_pixels(self, xn) -> np.ndarray:
         xn = np.asarray(xn, dtype=float)
         K = self.K
-        return np.stack([K[0, 0] * xn[..., 0] + K[0, 1] * xn[..., 1] + K[0, 2], K[1, 1] * xn[..., 1] + K[1, 2]],
+        return np.stack([K[0, 0] * xn[..., 0] + K[0, 1] * xn[..., 1] + K[0, 2],
+                         K[1, 1] * xn[..., 1] + K[1, 2]],
                         axis=-1)
 
     def project(self, X, return_depth: bool = False):
-        """prb_base points (..., 3) → (distorted, i.e. real) pixels (..., 2); points at or behind
-        the camera plane give NaN. With return_depth also the camera-z of each point."""
+        """
+        Project prb_base points (..., 3) to (distorted, i.e. real) pixels (..., 2).
+
+        Points at or behind the camera plane give NaN. With return_depth also the camera-z of each
+        point.
+        """
         pc = self.to_camera(X)
         z = pc[..., 2]
         with np.errstate(divide='ignore', invalid='ignore'):
@@ -212,14 +236,17 @@ class PinholeCamera:
         return (uv, z) if return_depth else uv
 
     def undistort_pixels(self, uv) -> np.ndarray:
-        """Real pixels → ideal (distortion-free) pixels."""
+        """Map real pixels to ideal (distortion-free) pixels."""
         if not self.has_distortion:
             return np.asarray(uv, dtype=float)
         return self.normalized_to_pixels(self.undistort_normalized(self.pixels_to_normalized(uv)))
 
     def rays(self, uv, ideal: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """Back-projection: pixels (..., 2) → (origin (3,), unit directions (..., 3)) in prb_base.
-        ``ideal=True`` if uv are already undistorted."""
+        """
+        Back-project pixels (..., 2) → (origin (3,), unit directions (..., 3)) in prb_base.
+
+        ``ideal=True`` if uv are already undistorted.
+        """
         xn = self.pixels_to_normalized(uv)
         if not ideal:
             xn = self.undistort_normalized(xn)
@@ -227,7 +254,7 @@ class PinholeCamera:
         return self.t.copy(), d / np.linalg.norm(d, axis=-1, keepdims=True)
 
     def ray_grid(self) -> np.ndarray:
-        """Unit ray directions in prb_base for every pixel centre, (H, W, 3) float32 (cached)."""
+        """Return unit ray directions in prb_base for every pixel centre, (H, W, 3) float32."""
         if self._ray_grid is None:
             self._ray_grid = self._compute_ray_grid()
         return self._ray_grid
@@ -238,7 +265,7 @@ class PinholeCamera:
         return d.astype(np.float32)
 
     def ray_grid_planes(self) -> np.ndarray:
-        """The ray grid as three contiguous planes (3, H, W) float32 (cached)."""
+        """Return the ray grid as three contiguous planes (3, H, W) float32 (cached)."""
         if getattr(self, '_ray_planes', None) is None:
             grid = self._ray_grid if self._ray_grid is not None else self._compute_ray_grid()
             self._ray_planes = np.ascontiguousarray(np.moveaxis(grid, -1, 0))
@@ -252,43 +279,50 @@ class PinholeCamera:
 
 # -- epipolar geometry ---------------------------------------------------------------------------
 def relative_pose(cam1: PinholeCamera, cam2: PinholeCamera) -> tuple[np.ndarray, np.ndarray]:
-    """(R21, t21) with X_cam2 = R21 X_cam1 + t21."""
+    """Return (R21, t21) with X_cam2 = R21 X_cam1 + t21."""
     R21 = cam2.R.T @ cam1.R
     t21 = cam2.R.T @ (cam1.t - cam2.t)
     return R21, t21
 
 
 def essential_matrix(cam1: PinholeCamera, cam2: PinholeCamera) -> np.ndarray:
-    """E with x2ᵀ E x1 = 0 for normalised ideal coordinates x = (x/z, y/z, 1)."""
+    """Return E with x2ᵀ E x1 = 0 for normalised ideal coordinates x = (x/z, y/z, 1)."""
     R21, t21 = relative_pose(cam1, cam2)
     return skew(t21) @ R21
 
 
 def fundamental_matrix(cam1: PinholeCamera, cam2: PinholeCamera) -> np.ndarray:
-    """F with u2ᵀ F u1 = 0 for ideal (undistorted) pixels u = (u, v, 1); scaled to ‖F‖ = 1."""
+    """Return F with u2ᵀ F u1 = 0 for ideal (undistorted) pixels u = (u, v, 1); ‖F‖ = 1."""
     F = np.linalg.inv(cam2.K).T @ essential_matrix(cam1, cam2) @ np.linalg.inv(cam1.K)
     return F / np.linalg.norm(F)
 
 
 def epipolar_lines(F: np.ndarray, uv1) -> np.ndarray:
-    """Lines l = F u1 in image 2 for ideal pixels uv1 (N, 2) → (N, 3) with a² + b² = 1, so
-    l · (u, v, 1) is the signed distance in pixels."""
+    """
+    Return the lines l = F u1 in image 2 for ideal pixels uv1 (N, 2) → (N, 3).
+
+    Normalised to a² + b² = 1, so l · (u, v, 1) is the signed distance in pixels.
+    """
     uv1 = np.asarray(uv1, dtype=float).reshape(-1, 2)
     lines = np.column_stack([uv1, np.ones(len(uv1))]) @ F.T
     return lines / np.linalg.norm(lines[:, :2], axis=1, keepdims=True)
 
 
 def epipole(cam_from: PinholeCamera, cam_in: PinholeCamera) -> np.ndarray:
-    """Homogeneous image (3,) of cam_from's optical centre in cam_in (ideal pixels, unnormalised)."""
+    """Return the image (3,) of cam_from's optical centre in cam_in (ideal, homogeneous)."""
     pc = cam_in.R.T @ (cam_from.t - cam_in.t)
     return cam_in.K @ pc
 
 
 # -- configuration -------------------------------------------------------------------------------
 def camera_from_params(prefix: str, params: dict, name: str | None = None) -> PinholeCamera:
-    """Build one camera from the stereo_tracker parameter layout: ``camera_width``,
-    ``camera_height``, ``<prefix>_intrinsics`` [fx, fy, cx, cy], ``<prefix>_distortion`` (plumb_bob,
-    up to 5) and ``<prefix>_pose`` [x, y, z, qx, qy, qz, qw] (optical frame in prb_base)."""
+    """
+    Build one camera from the stereo_tracker parameter layout.
+
+    ``camera_width``, ``camera_height``, ``<prefix>_intrinsics`` [fx, fy, cx, cy],
+    ``<prefix>_distortion`` (plumb_bob, up to 5) and ``<prefix>_pose`` [x, y, z, qx, qy, qz, qw]
+    (optical frame in prb_base).
+    """
     try:
         fx, fy, cx, cy = (float(v) for v in params[f'{prefix}_intrinsics'])
         pose = np.asarray(params[f'{prefix}_pose'], dtype=float)
@@ -311,13 +345,17 @@ def pose7_rotation(pose) -> np.ndarray:
 
 
 def load_stereo_cameras(path, namespace: str = '/') -> tuple[PinholeCamera, PinholeCamera]:
-    """(top, side) default cameras from a params file such as config/stereo_tracker.yaml, read
-    by the one loader as stereo_tracker_node in `namespace` reads it (the simulated lab renders
-    with these; the tracker node takes intrinsics from CameraInfo)."""
+    """
+    Load the (top, side) default cameras from a params file such as config/stereo_tracker.yaml.
+
+    Read by the one loader as stereo_tracker_node in `namespace` reads it (the simulated lab
+    renders with these; the tracker node takes intrinsics from CameraInfo).
+    """
     from prb_estimator.core.parameters import ParameterError, load
     from prb_estimator.core.parameters.stereo_tracker_node import SCHEMA
     try:
         params = load(SCHEMA, [path], namespace=namespace).values
     except ParameterError as exc:
         raise CameraModelError(str(exc)) from exc
-    return camera_from_params('camera_top', params, 'top'), camera_from_params('camera_side', params, 'side')
+    return camera_from_params('camera_top', params, 'top'), camera_from_params('camera_side',
+                                                                               params, 'side')

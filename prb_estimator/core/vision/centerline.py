@@ -1,4 +1,5 @@
-"""Sub-pixel 2D centreline of the tube in one image, ordered from the base to the tip.
+"""
+Sub-pixel 2D centreline of the tube in one image, ordered from the base to the tip.
 
 1. Coarse order: the mask is reduced so that the tube is ~3–4 px wide; the geodesic distance
    from the pixel nearest to the projected base (Dijkstra inside the mask) orders the tube, and the
@@ -31,7 +32,8 @@ class CenterlineConfig:
     min_length_px: float = 30.0
     profile_step_px: float = 0.5
     min_profile_fraction: float = 0.35   # of the expected cross-section weight for a valid point
-    coarse_factor: int = 0           # reduction for the ordering step (0: auto, tube ≈ 3.5 px wide)
+    # reduction for the ordering step (0: auto, tube ≈ 3.5 px wide)
+    coarse_factor: int = 0
 
 
 @dataclass
@@ -47,7 +49,8 @@ class Centerline2D:
     length_px: float = 0.0
     width_px: float = 0.0                 # measured tube width (median)
     gaps_px: list = field(default_factory=list)   # lengths of bridged gaps
-    unused_area_px: int = 0               # tube-coloured area not on the tube (clutter / hidden parts)
+    # tube-coloured area not on the tube (clutter / hidden parts)
+    unused_area_px: int = 0
     touches_border: bool = False
 
 
@@ -56,8 +59,11 @@ def _fail(reason: str, **kw) -> Centerline2D:
 
 
 def _geodesic(allowed: np.ndarray, src: tuple) -> np.ndarray:
-    """Geodesic (8-neighbour, √2 diagonals) distance from pixel src = (y, x) inside the boolean
-    image `allowed`; inf elsewhere."""
+    """
+    Return the geodesic distance from pixel src = (y, x) inside the boolean image `allowed`.
+
+    8-neighbour, √2 diagonals; inf elsewhere.
+    """
     h, w = allowed.shape
     idx = -np.ones(h * w, np.int64)
     nz = np.flatnonzero(allowed.ravel())
@@ -98,22 +104,27 @@ def _resample(P: np.ndarray, step: float) -> np.ndarray:
 
 
 class CenterlineExtractor:
-    """Extracts the ordered sub-pixel centreline from a mask and a tube-weight image."""
+    """Extract the ordered sub-pixel centreline from a mask and a tube-weight image."""
 
     def __init__(self, cfg: CenterlineConfig | None = None):
         self.cfg = cfg or CenterlineConfig()
 
-    def extract(self, mask: np.ndarray, weight: np.ndarray, weight_origin, base_uv, tube_width_px: float,
-                min_area_px: int = 20) -> Centerline2D:
-        """mask: uint8 (H, W); weight: float32 tube weight over a ROI whose top-left pixel is
+    def extract(self, mask: np.ndarray, weight: np.ndarray, weight_origin, base_uv,
+                tube_width_px: float, min_area_px: int = 20) -> Centerline2D:
+        """
+        Extract the centreline of one view.
+
+        mask: uint8 (H, W); weight: float32 tube weight over a ROI whose top-left pixel is
         weight_origin (x0, y0); base_uv: projected base point (real pixels); tube_width_px:
-        expected tube width near the base."""
+        expected tube width near the base.
+        """
         cfg = self.cfg
         H, W = mask.shape
         F = cfg.coarse_factor if cfg.coarse_factor > 0 else max(1, int(round(tube_width_px / 3.5)))
         hc, wc = H // F, W // F
         if F > 1:
-            cov = cv2.resize(mask[:hc * F, :wc * F], (wc, hc), interpolation=cv2.INTER_AREA).astype(np.float32) / 255
+            cov = cv2.resize(mask[:hc * F, :wc * F], (wc, hc),
+                             interpolation=cv2.INTER_AREA).astype(np.float32) / 255
         else:
             cov = mask.astype(np.float32) / 255
         coarse = (cov > 0.2).astype(np.uint8)
@@ -135,7 +146,8 @@ class CenterlineExtractor:
         d_base = np.hypot(to_full(xs) - base[0], to_full(ys) - base[1])
         k0 = int(np.argmin(d_base))
         if d_base[k0] > cfg.base_search_px + F:
-            return _fail(f'tube not found near the base (nearest tube pixel {d_base[k0]:.0f} px away)')
+            return _fail('tube not found near the base '
+                         f'(nearest tube pixel {d_base[k0]:.0f} px away)')
         used = set()
         comp = int(lab[k0])
         src = (int(ys[k0]), int(xs[k0]))
@@ -193,7 +205,8 @@ class CenterlineExtractor:
         coarse_pts = np.vstack([base, coarse_pts[~near]])
         # the last bins (end cap, curled wavefront) are unreliable: cut one tube width; the tip is
         # found by extrapolating the refined curve
-        sc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(coarse_pts, axis=0), axis=1))])
+        sc = np.concatenate([[0.0],
+                             np.cumsum(np.linalg.norm(np.diff(coarse_pts, axis=0), axis=1))])
         coarse_pts = coarse_pts[sc <= sc[-1] - max(tube_width_px, 2 * F)]
         if len(coarse_pts) < 3:
             return _fail('tube too short in the image')
@@ -201,19 +214,24 @@ class CenterlineExtractor:
 
     # -- refinement -------------------------------------------------------------------------------
     def _sample(self, weight, origin, pts):
-        """Bilinear samples of the weight image at pts (..., 2) (full-image pixel coordinates);
-        outside the ROI → 0."""
+        """
+        Sample the weight image bilinearly at pts (..., 2) (full-image pixel coordinates).
+
+        Outside the ROI → 0.
+        """
         shp = pts.shape[:-1]
         mx = (pts[..., 0] - origin[0]).astype(np.float32).reshape(-1, 1)
         my = (pts[..., 1] - origin[1]).astype(np.float32).reshape(-1, 1)
         if mx.shape[0] > 32000:  # remap's map size limit
-            parts = [self._sample(weight, origin, p) for p in np.array_split(pts.reshape(-1, 2), 4)]
+            parts = [self._sample(weight, origin, p)
+                     for p in np.array_split(pts.reshape(-1, 2), 4)]
             return np.concatenate(parts).reshape(shp)
-        out = cv2.remap(weight, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        out = cv2.remap(weight, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                        borderValue=0)
         return out.reshape(shp)
 
     def _profiles(self, weight, origin, P, N, half_w):
-        """Baseline-corrected weight profiles across the tube at points P along normals N."""
+        """Return baseline-corrected weight profiles across the tube at points P along N."""
         st = self.cfg.profile_step_px
         outer = half_w + 4.0
         u = np.arange(-outer, outer + 1e-9, st)
@@ -244,7 +262,9 @@ class CenterlineExtractor:
                 if expected <= 1e-6:
                     return _fail('tube weight is zero along the centreline')
             valid = mass > cfg.min_profile_fraction * expected
-            shift = np.where(valid, (Wt * u).sum(axis=1) / np.where(valid, mass / cfg.profile_step_px, 1.0), 0.0)
+            shift = np.where(valid,
+                             (Wt * u).sum(axis=1)
+                             / np.where(valid, mass / cfg.profile_step_px, 1.0), 0.0)
             shift = np.clip(shift, -half_w, half_w)
             shift[0] = 0.0                                    # the base stays pinned
             P = P + shift[:, None] * N
@@ -258,7 +278,8 @@ class CenterlineExtractor:
         P, valid, mass = P[:last + 1], valid[:last + 1], mass[:last + 1]
         s_all = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
         inner = valid & (s_all < s_all[-1] - 1.5 * width_px) & (s_all > s_all[-1] - 6 * width_px)
-        ref = float(np.median(mass[inner])) if np.count_nonzero(inner) >= 3 else float(np.median(mass[valid]))
+        ref = (float(np.median(mass[inner])) if np.count_nonzero(inner) >= 3
+               else float(np.median(mass[valid])))
         k_fit = valid & (s_all > s_all[-1] - 6 * width_px)
         if np.count_nonzero(k_fit) < 4:
             k_fit = valid.copy()
@@ -269,7 +290,8 @@ class CenterlineExtractor:
         A_pts = np.column_stack([np.polyval(cx, v), np.polyval(cy, v)])
         Tq = np.column_stack([np.polyval(np.polyder(cx), v), np.polyval(np.polyder(cy), v)])
         Tq /= np.maximum(np.linalg.norm(Tq, axis=1, keepdims=True), 1e-9)
-        u, A = self._profiles(weight, origin, A_pts, np.column_stack([-Tq[:, 1], Tq[:, 0]]), half_w)
+        u, A = self._profiles(weight, origin, A_pts, np.column_stack([-Tq[:, 1], Tq[:, 0]]),
+                              half_w)
         A = A.sum(axis=1) * cfg.profile_step_px
         below = np.flatnonzero((A < 0.5 * ref) & (v > -0.5 * width_px))
         if ref <= 0 or below.size == 0:
@@ -297,7 +319,8 @@ class CenterlineExtractor:
         m = cfg.border_margin_px
         border = bool(np.any((P[:, 0] < m - 0.5) | (P[:, 0] > W - 0.5 - m) | (P[:, 1] < m - 0.5)
                              | (P[:, 1] > H - 0.5 - m)))
-        res = Centerline2D(ok=True, points=P, valid=valid, tip=tip, tip_tangent=t_end, length_px=length,
+        res = Centerline2D(ok=True, points=P, valid=valid, tip=tip, tip_tangent=t_end,
+                           length_px=length,
                            width_px=float(np.median(widths)) if widths.size else 0.0, gaps_px=gaps,
                            unused_area_px=unused, touches_border=border)
         if border:

@@ -1,5 +1,8 @@
-"""Known centreline curves clamped at the prb_base origin along +x (for rendering and tests), and
-small polyline utilities (arc length, resampling)."""
+"""
+Known centreline curves clamped at the prb_base origin along +x (for rendering and tests).
+
+And small polyline utilities (arc length, resampling).
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -8,13 +11,13 @@ from prb_estimator.core.screw import exp_so3
 
 
 def arc_length(P) -> np.ndarray:
-    """Cumulative arc length (n,) of a polyline (n, 3)."""
+    """Return the cumulative arc length (n,) of a polyline (n, 3)."""
     P = np.asarray(P, dtype=float)
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
 
 
 def resample_polyline(P, n: int) -> np.ndarray:
-    """n points equally spaced in arc length along a dense polyline (linear interpolation)."""
+    """Resample a dense polyline at n points equally spaced in arc length (linearly)."""
     P = np.asarray(P, dtype=float)
     s = arc_length(P)
     q = np.linspace(0.0, s[-1], int(n))
@@ -22,10 +25,13 @@ def resample_polyline(P, n: int) -> np.ndarray:
 
 
 def curve_from_curvature(length: float, kappa, n: int = 801):
-    """Integrate a framed curve from the base (origin, frame = identity) with body angular rate
-    per unit length ω(s) = kappa(s) = (twist, κ_y, κ_z) (array-valued callable or a constant
-    3-vector). Exact arc-length parametrisation (midpoint rotation steps).
-    Returns (points (n, 3), rotations (n, 3, 3)); x of each rotation is the unit tangent."""
+    """
+    Integrate a framed curve from the base (origin, frame = identity).
+
+    The body angular rate per unit length is ω(s) = kappa(s) = (twist, κ_y, κ_z) (array-valued
+    callable or a constant 3-vector). Exact arc-length parametrisation (midpoint rotation steps).
+    Returns (points (n, 3), rotations (n, 3, 3)); x of each rotation is the unit tangent.
+    """
     s = np.linspace(0.0, float(length), int(n))
     ds = s[1] - s[0]
     if callable(kappa):
@@ -35,7 +41,7 @@ def curve_from_curvature(length: float, kappa, n: int = 801):
     R = np.empty((len(s), 3, 3))
     P = np.zeros((len(s), 3))
     R[0] = np.eye(3)
-    dR, half = exp_so3(w * ds), exp_so3(0.5 * w * ds)          # each step and its half (constant rate)
+    dR, half = exp_so3(w * ds), exp_so3(0.5 * w * ds)  # each step and its half (constant rate)
     a = np.linalg.norm(w, axis=1) * ds
     # the chord of a constant-rate step is along the mid-step tangent, length ds·sinc(a/2)
     chord = ds * np.sinc(a / (2 * np.pi))
@@ -49,17 +55,28 @@ def straight(length: float, n: int = 401) -> np.ndarray:
     return np.column_stack([np.linspace(0.0, length, n), np.zeros(n), np.zeros(n)])
 
 
-def planar_arc(length: float, bend_angle: float, plane_angle: float = 0.0, n: int = 801) -> np.ndarray:
-    """Constant-curvature arc turning by bend_angle (rad) in the plane through x at plane_angle
-    about x from the xy-plane (0: bends towards +y, π/2: towards +z)."""
+def planar_arc(length: float, bend_angle: float, plane_angle: float = 0.0,
+               n: int = 801) -> np.ndarray:
+    """
+    Return a constant-curvature arc turning by bend_angle (rad).
+
+    In the plane through x at plane_angle about x from the xy-plane (0: bends towards +y, π/2:
+    towards +z).
+    """
     k = bend_angle / length
-    P, _ = curve_from_curvature(length, [0.0, -k * np.sin(plane_angle), k * np.cos(plane_angle)], n)
+    P, _ = curve_from_curvature(length, [0.0, -k * np.sin(plane_angle), k * np.cos(plane_angle)],
+                                n)
     return P
 
 
-def helix_like(length: float, bend_angle: float = 1.0, turns: float = 0.5, n: int = 801) -> np.ndarray:
-    """A 3D curve whose curvature direction rotates about the tangent (a stretched helix piece):
-    κ constant, bending plane turning by `turns` revolutions over the length."""
+def helix_like(length: float, bend_angle: float = 1.0, turns: float = 0.5,
+               n: int = 801) -> np.ndarray:
+    """
+    Return a 3D curve whose curvature direction rotates about the tangent.
+
+    A stretched helix piece: κ constant, bending plane turning by `turns` revolutions over the
+    length.
+    """
     k = bend_angle / length
     tw = 2 * np.pi * turns / length
     P, _ = curve_from_curvature(length, [tw, 0.0, k], n)
@@ -67,8 +84,11 @@ def helix_like(length: float, bend_angle: float = 1.0, turns: float = 0.5, n: in
 
 
 def cantilever_like(length: float, tip_y: float, tip_z: float, n: int = 801) -> np.ndarray:
-    """Small-deflection cantilever under a tip force (cubic deflection shape, exact arc length
-    not enforced beyond re-parametrising): y, z ∝ (3 s² L − s³) / (2 L³)."""
+    """
+    Return a small-deflection cantilever under a tip force: y, z ∝ (3 s² L − s³) / (2 L³).
+
+    A cubic deflection shape; the exact arc length is not enforced beyond re-parametrising.
+    """
     x = np.linspace(0.0, length, 4 * n)
     shape = (3 * x ** 2 * length - x ** 3) / (2 * length ** 3)
     P = np.column_stack([x, tip_y * shape, tip_z * shape])

@@ -1,12 +1,15 @@
-"""Synthetic camera images of the manipulator: a shaded tube of given radius and colour along a
-known 3D centreline, seen by calibrated perspective cameras (with their lens distortion).
+"""
+Synthetic camera images of the manipulator.
+
+A shaded tube of given radius and colour along a known 3D centreline, seen by calibrated
+perspective cameras (with their lens distortion).
 
 Each pixel's ray is tested against the tube exactly: the tube is a chain of cylinders (capsules at
 the inner joints, flat ends at the base and tip); coverage is antialiased from the signed
 ray–surface distance in pixels, shading is Lambertian with a headlight. Only pixels in the
-projected bounding boxes of the segments are evaluated (vectorised), so a 640×480 pair takes a
-few milliseconds. Options: tip magnet, clamp block, background gradient and clutter, lighting
-gain, Gaussian noise, blur and occluding rectangles.
+projected bounding boxes of the segments are evaluated (vectorised), so the cost follows the tube's
+image area rather than the image size. Options: tip magnet, clamp block, background gradient and
+clutter, lighting gain, Gaussian noise, blur and occluding rectangles.
 """
 from __future__ import annotations
 
@@ -43,7 +46,8 @@ class SceneStyle:
     background_bgr: tuple = (205, 205, 200)
     gradient: float = 0.0                       # relative brightness change across the image
     clutter: int = 0                            # number of random background shapes
-    clutter_hue_exclude: tuple = (90, 135)      # OpenCV hue range kept free of clutter (the tube's)
+    # OpenCV hue range kept free of clutter (the tube's)
+    clutter_hue_exclude: tuple = (90, 135)
     clamp: bool = True                          # grey clamp block behind the base (x < 0)
     clamp_radius: float = 0.004
     clamp_length: float = 0.012
@@ -61,15 +65,20 @@ class Effects:
 
 
 def _cylinder_pairs(cam: PinholeCamera, P0, P1, radius: float, flat0, flat1, roi):
-    """For each segment (P0→P1) evaluate the pixels of its projected box that lie near the
-    projected segment (2D pre-filter), then the exact ray–cylinder distance in 3D.
-    Returns flat pixel indices into the ROI, signed edge distance in px (negative inside) and the
-    radial fraction ρ = distance/radius (for shading). float32 throughout (sub-µm in 3D)."""
+    """
+    Evaluate the pixels near each segment (P0→P1) against its cylinder.
+
+    For each segment, the pixels of its projected box that lie near the projected segment (2D
+    pre-filter), then the exact ray–cylinder distance in 3D. Returns flat pixel indices into the
+    ROI, signed edge distance in px (negative inside) and the radial fraction ρ = distance/radius
+    (for shading). float32 throughout (sub-µm in 3D).
+    """
     f32 = np.float32
     x0r, y0r, x1r, y1r = roi
     uv0, z0 = cam.project(P0, return_depth=True)
     uv1, z1 = cam.project(P1, return_depth=True)
-    ok = (z0 > 1e-6) & (z1 > 1e-6) & np.all(np.isfinite(uv0), axis=1) & np.all(np.isfinite(uv1), axis=1)
+    ok = (z0 > 1e-6) & (z1 > 1e-6) & np.all(np.isfinite(uv0), axis=1) & np.all(np.isfinite(uv1),
+                                                                               axis=1)
     uv0, uv1 = np.nan_to_num(uv0), np.nan_to_num(uv1)
     f = max(cam.fx, cam.fy)
     zmin = np.where(ok, np.minimum(z0, z1), 1.0)
@@ -102,7 +111,8 @@ def _cylinder_pairs(cam: PinholeCamera, P0, P1, radius: float, flat0, flat1, roi
     qy = row + rep(lo[:, 1] - uv0[:, 1])
     ab = uv1 - uv0
     abx, aby = rep(ab[:, 0]), rep(ab[:, 1])
-    tt = np.clip((qx * abx + qy * aby) * rep(1.0 / np.maximum((ab ** 2).sum(1), 1e-12)), f32(0), f32(1))
+    tt = np.clip((qx * abx + qy * aby) * rep(1.0 / np.maximum((ab ** 2).sum(1), 1e-12)), f32(0),
+                 f32(1))
     ex, ey = qx - tt * abx, qy - tt * aby
     keep = np.flatnonzero(ex * ex + ey * ey <= rep(rpx ** 2))
     if keep.size == 0:
@@ -129,7 +139,7 @@ def _cylinder_pairs(cam: PinholeCamera, P0, P1, radius: float, flat0, flat1, roi
     ez = w0z + sc * dz - tc * vz
     dist = np.sqrt(ex * ex + ey * ey + ez * ez)
     zc = cam.R[:, 2].astype(f32)
-    dz_cam = dx * zc[0] + dy * zc[1] + dz * zc[2]                 # cos of the ray to the optical axis
+    dz_cam = dx * zc[0] + dy * zc[1] + dz * zc[2]  # cos of the ray to the optical axis
     fr = f32(f)
     edge = (dist - f32(radius)) * fr / np.maximum(sc * dz_cam, f32(1e-6))
     rho = dist * f32(1.0 / radius)
@@ -162,7 +172,8 @@ def _cylinder_pairs(cam: PinholeCamera, P0, P1, radius: float, flat0, flat1, roi
                 continue
             pe = P0[sg] + t_end * axis
             den2 = np.einsum('ij,ij->i', dvec, axis)
-            lam = np.einsum('ij,ij->i', pe - cam.t, axis) / np.where(np.abs(den2) > 1e-15, den2, 1e-15)
+            lam = np.einsum('ij,ij->i', pe - cam.t, axis) / np.where(np.abs(den2) > 1e-15, den2,
+                                                                     1e-15)
             hit = cam.t + lam[:, None] * dvec
             ok_d = sel & (lam > 0)
             e_disk = np.where(ok_d, (np.linalg.norm(hit - pe, axis=1) - radius) * f
@@ -181,7 +192,7 @@ def _cylinder_pairs(cam: PinholeCamera, P0, P1, radius: float, flat0, flat1, roi
 
 
 class Renderer:
-    """Renders the tube (and optional magnet / clamp) into the images of a list of cameras."""
+    """Render the tube (and optional magnet / clamp) into the images of a list of cameras."""
 
     def __init__(self, cameras, tube: TubeStyle | None = None, magnet: MagnetStyle | None = None,
                  scene: SceneStyle | None = None):
@@ -195,29 +206,38 @@ class Renderer:
     # -- backgrounds ------------------------------------------------------------------------------
     def background(self, i: int) -> np.ndarray:
         if self._backgrounds[i] is None:
-            self._backgrounds[i] = make_background(self.cameras[i].width, self.cameras[i].height, self.scene,
-                                                   seed=self.scene.seed * 7919 + i)
+            self._backgrounds[i] = make_background(self.cameras[i].width, self.cameras[i].height,
+                                                   self.scene, seed=self.scene.seed * 7919 + i)
         return self._backgrounds[i]
 
     def _noise(self, i: int, sigma: float, rng) -> np.ndarray:
-        """Gaussian noise (int16) for one image: a random window of a cached noise bank (drawing
-        fresh normal deviates for every pixel would cost more than the rendering)."""
+        """
+        Return Gaussian noise (int16) for one image.
+
+        A random window of a cached noise bank (drawing fresh normal deviates for every pixel would
+        cost more than the rendering).
+        """
         cam = self.cameras[i]
         key = (i, float(sigma))
         bank = self._noise_banks.get(key)
         if bank is None:
-            g = np.random.default_rng(1000 + i).normal(0.0, sigma, (cam.height + 61, cam.width + 67, 3))
+            g = np.random.default_rng(1000 + i).normal(0.0, sigma,
+                                                       (cam.height + 61, cam.width + 67, 3))
             bank = self._noise_banks[key] = np.round(g).astype(np.int16)
         oy, ox = int(rng.integers(0, 62)), int(rng.integers(0, 68))
         return np.ascontiguousarray(bank[oy:oy + cam.height, ox:ox + cam.width])
 
     # -- rendering --------------------------------------------------------------------------------
     def render(self, curve, effects: Effects | None = None) -> list[np.ndarray]:
-        """Images (uint8 BGR, one per camera) of the tube along `curve` (n, 3) in prb_base,
-        base to tip (resampled to TubeStyle.segment_length internally)."""
+        """
+        Render the images (uint8 BGR, one per camera) of the tube along `curve` (n, 3).
+
+        The curve is in prb_base, base to tip (resampled to TubeStyle.segment_length internally).
+        """
         fx = effects or Effects()
         curve = np.asarray(curve, dtype=float)
-        if curve.ndim != 2 or curve.shape[1] != 3 or len(curve) < 2 or not np.all(np.isfinite(curve)):
+        if curve.ndim != 2 or curve.shape[1] != 3 or len(curve) < 2 \
+                or not np.all(np.isfinite(curve)):
             raise ValueError('curve must be a finite (n >= 2, 3) array')
         L = arc_length(curve)[-1]
         n = max(int(np.ceil(L / self.tube.segment_length)) + 1, 3)
@@ -227,17 +247,19 @@ class Renderer:
         for i, cam in enumerate(self.cameras):
             img = self.background(i).copy()
             zbuf = np.full(img.shape[:2], np.inf, np.float32)
-            self._draw(img, cam, P[:-1], P[1:], self.tube.radius, self.tube.color_bgr, self.tube.ambient,
-                       self.tube.diffuse, zbuf=zbuf)
+            self._draw(img, cam, P[:-1], P[1:], self.tube.radius, self.tube.color_bgr,
+                       self.tube.ambient, self.tube.diffuse, zbuf=zbuf)
             if self.magnet.enabled:
                 tdir = P[-1] - P[-2]
                 tdir /= np.linalg.norm(tdir)
-                self._draw(img, cam, P[-1:], P[-1:] + self.magnet.length * tdir, self.magnet.radius,
-                           self.magnet.color_bgr, self.magnet.ambient, self.magnet.diffuse, zbuf=zbuf)
+                self._draw(img, cam, P[-1:], P[-1:] + self.magnet.length * tdir,
+                           self.magnet.radius,
+                           self.magnet.color_bgr, self.magnet.ambient, self.magnet.diffuse,
+                           zbuf=zbuf)
             if self.scene.clamp:
                 a = np.array([[-self.scene.clamp_length, 0.0, 0.0]])
-                self._draw(img, cam, a, np.zeros((1, 3)), self.scene.clamp_radius, self.scene.clamp_bgr, 0.75, 0.25,
-                           zbuf=zbuf)
+                self._draw(img, cam, a, np.zeros((1, 3)), self.scene.clamp_radius,
+                           self.scene.clamp_bgr, 0.75, 0.25, zbuf=zbuf)
             if fx.gain != 1.0:
                 img = cv2.convertScaleAbs(img, alpha=float(fx.gain))
             occl = fx.occluders[i] if i < len(fx.occluders) else []
@@ -250,8 +272,9 @@ class Renderer:
             out.append(img)
         return out
 
-    def _draw(self, img, cam, P0, P1, radius, color, ambient, diffuse, flat_start=True, flat_end=True, zbuf=None):
-        """Composite a chain of cylinders (flat outer ends, round inner joints) into img (uint8)."""
+    def _draw(self, img, cam, P0, P1, radius, color, ambient, diffuse, flat_start=True,
+              flat_end=True, zbuf=None):
+        """Composite a chain of cylinders (flat outer ends, round inner joints) into img."""
         H, W = img.shape[:2]
         uv, z = cam.project(np.vstack([P0, P1]), return_depth=True)
         good = np.all(np.isfinite(uv), axis=1)
@@ -299,14 +322,19 @@ class Renderer:
 
 
 def make_background(width: int, height: int, scene: SceneStyle, seed: int = 0) -> np.ndarray:
-    """Uniform background with an optional brightness gradient and random clutter shapes whose
-    hue avoids the tube's hue range (uint8 BGR)."""
+    """
+    Return a uniform background (uint8 BGR), optionally with a gradient and clutter.
+
+    The brightness gradient and the random clutter shapes are optional; the clutter's hue avoids
+    the tube's hue range.
+    """
     rng = np.random.default_rng(seed)
     img = np.empty((height, width, 3), np.float32)
     img[:] = np.asarray(scene.background_bgr, np.float32)
     if scene.gradient:
-        g = 1.0 + scene.gradient * (np.linspace(-0.5, 0.5, width, dtype=np.float32)[None, :]
-                                    + 0.5 * np.linspace(-0.5, 0.5, height, dtype=np.float32)[:, None])
+        g = 1.0 + scene.gradient * (
+            np.linspace(-0.5, 0.5, width, dtype=np.float32)[None, :]
+            + 0.5 * np.linspace(-0.5, 0.5, height, dtype=np.float32)[:, None])
         img *= g[..., None]
     img = np.clip(img, 0, 255).astype(np.uint8)
     lo, hi = scene.clutter_hue_exclude
@@ -325,6 +353,6 @@ def make_background(width: int, height: int, scene: SceneStyle, seed: int = 0) -
         elif kind == 1:
             cv2.rectangle(img, (cx, cy), (cx + size, cy + size // 2), col, -1, cv2.LINE_AA)
         else:
-            cv2.line(img, (cx, cy), (int(rng.integers(0, width)), int(rng.integers(0, height))), col,
-                     int(rng.integers(1, 6)), cv2.LINE_AA)
+            cv2.line(img, (cx, cy), (int(rng.integers(0, width)), int(rng.integers(0, height))),
+                     col, int(rng.integers(1, 6)), cv2.LINE_AA)
     return img

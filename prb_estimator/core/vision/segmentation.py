@@ -1,7 +1,10 @@
-"""Segmentation of the tube in a camera image: a binary mask (HSV colour threshold, background
-difference, or grey-level threshold; morphology) and a continuous per-pixel "tube weight" that is
-*linear in the pixel's tube coverage*, so intensity-weighted centroids across the tube are
-unbiased at sub-pixel level (a pixel a·tube + (1−a)·background has weight ≈ a·const):
+"""
+Segmentation of the tube in a camera image.
+
+A binary mask (HSV colour threshold, background difference, or grey-level threshold; morphology)
+and a continuous per-pixel "tube weight" that is *linear in the pixel's tube coverage*, so
+intensity-weighted centroids across the tube are unbiased at sub-pixel level (a pixel a·tube +
+(1−a)·background has weight ≈ a·const):
 
 - ``hsv``: weight = chroma of the pixel along the tube's chroma direction, c · pixel with
   c = (tube colour − its grey level), normalised so the lit tube colour has weight ≈ 1;
@@ -26,7 +29,7 @@ class SegmentationError(ValueError):
 @dataclass
 class SegmentationConfig:
     method: str = 'hsv'
-    hsv_lower: tuple = (95, 80, 40)        # OpenCV HSV (H in 0..179); lower H > upper H wraps round red
+    hsv_lower: tuple = (95, 80, 40)  # OpenCV HSV (H in 0..179); lower H > upper H wraps round red
     hsv_upper: tuple = (130, 255, 255)
     tube_color_bgr: tuple = (190, 95, 25)  # nominal lit tube colour (sets the chroma direction)
     background_threshold: float = 30.0     # colour distance (grey levels) for 'background'
@@ -38,7 +41,8 @@ class SegmentationConfig:
 
     def validate(self) -> None:
         if self.method not in METHODS:
-            raise SegmentationError(f'segmentation method {self.method!r} unknown (one of {METHODS})')
+            raise SegmentationError(f'segmentation method {self.method!r} unknown '
+                                    f'(one of {METHODS})')
         for name in ('hsv_lower', 'hsv_upper'):
             v = tuple(getattr(self, name))
             if len(v) != 3 or not (0 <= v[0] <= 179) or not all(0 <= x <= 255 for x in v[1:]):
@@ -71,14 +75,16 @@ class Segmenter:
 
     # -- mask -----------------------------------------------------------------------------------
     def mask(self, image: np.ndarray) -> np.ndarray:
-        """uint8 mask (255 = tube) of a BGR (H, W, 3) or mono (H, W) uint8 image."""
+        """Segment a BGR (H, W, 3) or mono (H, W) uint8 image: uint8, 255 = tube."""
         cfg = self.cfg
         img = np.asarray(image)
-        if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
+        if img.dtype != np.uint8 or img.ndim not in (2, 3) \
+                or (img.ndim == 3 and img.shape[2] != 3):
             raise SegmentationError(f'need a uint8 BGR or mono image, got {img.dtype} {img.shape}')
         mono = img.ndim == 2
         if cfg.method in ('hsv', 'hsv+background') and mono:
-            raise SegmentationError('HSV segmentation needs a colour image (use method gray or background)')
+            raise SegmentationError('HSV segmentation needs a colour image '
+                                    '(use method gray or background)')
         m = None
         if cfg.method in ('hsv', 'hsv+background'):
             hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
@@ -91,7 +97,8 @@ class Segmenter:
         if cfg.method in ('background', 'hsv+background'):
             bg = self._check_background(img)
             d = cv2.absdiff(img, bg)
-            dist = d.astype(np.float32) if mono else np.sqrt((d.astype(np.float32) ** 2).sum(axis=2))
+            dist = (d.astype(np.float32) if mono
+                    else np.sqrt((d.astype(np.float32) ** 2).sum(axis=2)))
             mb = (dist > cfg.background_threshold).astype(np.uint8) * 255
             m = mb if m is None else cv2.bitwise_and(m, mb)
         if cfg.method == 'gray':
@@ -106,14 +113,15 @@ class Segmenter:
     def _check_background(self, img):
         bg = self.background
         if bg is None:
-            raise SegmentationError('background segmentation needs a background image (set_background)')
+            raise SegmentationError('background segmentation needs a background image '
+                                    '(set_background)')
         if bg.shape != img.shape or bg.dtype != img.dtype:
             raise SegmentationError(f'background {bg.shape} does not match image {img.shape}')
         return bg
 
     # -- weight ---------------------------------------------------------------------------------
     def weight_image(self, image: np.ndarray, roi=None) -> np.ndarray:
-        """float32 tube weight over roi = (x0, y0, x1, y1) (whole image if None)."""
+        """Return the float32 tube weight over roi = (x0, y0, x1, y1) (whole image if None)."""
         img = np.asarray(image)
         x0, y0, x1, y1 = roi if roi is not None else (0, 0, img.shape[1], img.shape[0])
         sub = img[y0:y1, x0:x1]
@@ -132,8 +140,11 @@ class Segmenter:
 
 
 def image_problem(image: np.ndarray, min_std: float = 2.0, min_mean: float = 8.0) -> str | None:
-    """A reason string if the image cannot contain a visible tube (black, saturated or uniform),
-    else None. Cheap (computed on a 4× subsampled view)."""
+    """
+    Return why the image cannot contain a visible tube (black, saturated or uniform), else None.
+
+    Cheap (computed on a 4× subsampled view).
+    """
     img = np.asarray(image)
     if img.size == 0:
         return 'empty image'

@@ -1,4 +1,5 @@
-"""3D centreline from two calibrated views.
+"""
+3D centreline from two calibrated views.
 
 - Correspondence: every point of one view's ordered centreline is matched to the other view's
   centreline where it crosses the point's epipolar line (l = F u, fundamental matrix of the real
@@ -36,8 +37,10 @@ def _tangents(P):
 
 
 def match_along_epipolar(uvA, validA, uvB, validB, F):
-    """Match each valid point of polyline A (ideal pixels, ordered) to polyline B where B crosses
-    the point's epipolar line l = F u_A (u_Bᵀ F u_A = 0).
+    """
+    Match each valid point of polyline A (ideal pixels, ordered) to polyline B.
+
+    The match is where B crosses the point's epipolar line l = F u_A (u_Bᵀ F u_A = 0).
 
     All crossings of every line with every B segment are found at once (sign changes of the signed
     distance matrix). A line crossing B once takes that crossing; with several crossings (B folds
@@ -45,7 +48,8 @@ def match_along_epipolar(uvA, validA, uvB, validB, F):
     unique matches is taken (order along both curves is preserved); with none (beyond an end) the
     nearest B point is used with zero conditioning. Sub-pixel by linear interpolation.
     Returns (ia, uvB matched (n, 2), sB (n,) arc length along B, cond (n,) = |sin| of the crossing
-    angle, epi (n,) residual epipolar distance in px)."""
+    angle, epi (n,) residual epipolar distance in px).
+    """
     ia = np.flatnonzero(validA)
     if ia.size == 0 or np.count_nonzero(validB) < 2:
         return ia[:0], np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0)
@@ -92,8 +96,12 @@ def match_along_epipolar(uvA, validA, uvB, validB, F):
 
 
 def match_along_epipolar_dp(uvA, validA, uvB, validB, F):
-    """Reference matcher (slower, kept for comparison): monotone dynamic programme over the
-    |signed epipolar distance| cost, row by row. Same outputs as :func:`match_along_epipolar`."""
+    """
+    Match as :func:`match_along_epipolar` does, by a monotone dynamic programme.
+
+    The reference matcher (slower, kept for comparison): a monotone dynamic programme over the
+    |signed epipolar distance| cost, row by row. Same outputs as :func:`match_along_epipolar`.
+    """
     ia = np.flatnonzero(validA)
     if ia.size == 0 or np.count_nonzero(validB) < 2:
         return ia[:0], np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0)
@@ -118,7 +126,8 @@ def match_along_epipolar_dp(uvA, validA, uvB, validB, F):
     rows = np.arange(n)
     # the crossing lies on the segment after the nearest vertex, or the one before it
     before = (j > 0) & (np.signbit(S[rows, j]) == np.signbit(S[rows, j + 1]))
-    j = np.where(before & (np.signbit(S[rows, np.maximum(j - 1, 0)]) != np.signbit(S[rows, j])), j - 1, j)
+    j = np.where(before & (np.signbit(S[rows, np.maximum(j - 1, 0)]) != np.signbit(S[rows, j])),
+                 j - 1, j)
     s0, s1 = S[rows, j], S[rows, j + 1]
     ok = np.signbit(s0) != np.signbit(s1)
     frac = np.where(ok, s0 / np.where(s0 - s1 != 0, s0 - s1, 1.0), 0.0)
@@ -133,7 +142,7 @@ def match_along_epipolar_dp(uvA, validA, uvB, validB, F):
 
 
 def triangulate_dlt(camA: PinholeCamera, camB: PinholeCamera, uvA, uvB) -> np.ndarray:
-    """Linear triangulation of ideal-pixel pairs (n, 2) → prb_base points (n, 3)."""
+    """Triangulate ideal-pixel pairs (n, 2) linearly → prb_base points (n, 3)."""
     PA, PB = camA.projection_matrix(), camB.projection_matrix()
     uvA, uvB = np.asarray(uvA, float), np.asarray(uvB, float)
     rows = np.stack([uvA[:, :1] * PA[2] - PA[0], uvA[:, 1:2] * PA[2] - PA[1],
@@ -146,7 +155,7 @@ def triangulate_dlt(camA: PinholeCamera, camB: PinholeCamera, uvA, uvB) -> np.nd
 
 
 def triangulate_midpoint(camA: PinholeCamera, camB: PinholeCamera, uvA, uvB) -> np.ndarray:
-    """Mid-point of the closest approach of the two back-projected rays (ideal pixels)."""
+    """Triangulate at the mid-point of the closest approach of the two rays (ideal pixels)."""
     oA, dA = camA.rays(uvA, ideal=True)
     oB, dB = camB.rays(uvB, ideal=True)
     w0 = oA - oB
@@ -177,11 +186,13 @@ class CurveFit:
 
 def fit_curve(X, w, n_out: int = 50, knot_spacing: float = 0.006, smoothing: float = 1e-3,
               pin_base: bool = True, base_weight: float = 20.0, end_tangent=None) -> CurveFit:
-    """P-spline fit of ordered 3D points X (n, 3) with weights w (n,), resampled by arc length.
+    """
+    Fit a P-spline to ordered 3D points X (n, 3) with weights w (n,), resampled by arc length.
 
     The spline parameter is the cumulative chord length of the data; interior knots every
     knot_spacing; a second-difference penalty (relative weight `smoothing`) bridges data gaps.
-    `end_tangent` (unit 3-vector), if given, is a soft condition on the direction at the tip."""
+    `end_tangent` (unit 3-vector), if given, is a soft condition on the direction at the tip.
+    """
     X = np.asarray(X, float)
     w = np.asarray(w, float)
     if pin_base:
@@ -220,7 +231,8 @@ def fit_curve(X, w, n_out: int = 50, knot_spacing: float = 0.006, smoothing: flo
     P = spl(uq)
     T = spl.derivative()(uq)
     T /= np.maximum(np.linalg.norm(T, axis=1, keepdims=True), 1e-12)
-    return CurveFit(points=P, tangents=T, frames=frame_from_tangent(T, None, P), length=float(s[-1]), residual_rms=res)
+    return CurveFit(points=P, tangents=T, frames=frame_from_tangent(T, None, P),
+                    length=float(s[-1]), residual_rms=res)
 
 
 @dataclass
@@ -236,17 +248,22 @@ class StereoResult:
 def triangulate_tip(camA, camB, tipA, tipB, method: str = 'dlt'):
     """Triangulate one point pair given in real pixels → (X (3,), max reprojection error px)."""
     tri = triangulate_dlt if method == 'dlt' else triangulate_midpoint
-    ta, tb = camA.undistort_pixels(np.asarray(tipA, float)[None]), camB.undistort_pixels(np.asarray(tipB, float)[None])
+    ta, tb = (camA.undistort_pixels(np.asarray(tipA, float)[None]),
+              camB.undistort_pixels(np.asarray(tipB, float)[None]))
     X = tri(camA, camB, ta, tb)[0]
-    err = float(max(reprojection_error(camA, X[None], ta)[0], reprojection_error(camB, X[None], tb)[0]))
+    err = float(max(reprojection_error(camA, X[None], ta)[0],
+                    reprojection_error(camB, X[None], tb)[0]))
     return X, err
 
 
 def triangulate_weighted(cams, uv, along, w_along):
-    """Triangulate one point from real-pixel observations uv[k] whose component along the unit
-    image direction along[k] has relative weight w_along[k] (the normal component weight 1):
-    an end-on view of the tube says little about where along the tube its tip is.
-    Returns (X (3,), largest weighted reprojection error px)."""
+    """
+    Triangulate one point from real-pixel observations uv[k] with a weight along the tube.
+
+    The component of uv[k] along the unit image direction along[k] has relative weight
+    w_along[k] (the normal component weight 1): an end-on view of the tube says little about
+    where along the tube its tip is. Returns (X (3,), largest weighted reprojection error px).
+    """
     rows, obs = [], []
     for cam, p, e, wa in zip(cams, uv, along, w_along):
         p = cam.undistort_pixels(np.asarray(p, float)[None])[0]
@@ -270,8 +287,11 @@ def triangulate_weighted(cams, uv, along, w_along):
 
 def reconstruct(camA: PinholeCamera, camB: PinholeCamera, uvA, validA, uvB, validB, tipA, tipB,
                 method: str = 'dlt', min_cond: float = 0.05, matcher=None) -> StereoResult:
-    """Triangulated, ordered and weighted 3D centreline points from two 2D centrelines (real
-    pixel coordinates, base to tip)."""
+    """
+    Reconstruct ordered, weighted 3D centreline points from two 2D centrelines.
+
+    The centrelines are in real pixel coordinates, base to tip.
+    """
     tri = triangulate_dlt if method == 'dlt' else triangulate_midpoint
     matcher = matcher or match_along_epipolar
     a = camA.undistort_pixels(uvA)
@@ -296,5 +316,5 @@ def reconstruct(camA: PinholeCamera, camB: PinholeCamera, uvA, validA, uvB, vali
     X, w, p, r, cond = (np.concatenate(v) for v in (Xs, ws, ps, rs, conds))
     order = np.argsort(p, kind='stable')
     tip, tip_err = triangulate_tip(camA, camB, tipA, tipB, method)
-    return StereoResult(X=X[order], weights=w[order], reproj_px=r[order], tip=tip, tip_reproj_px=tip_err,
-                        well_conditioned=float(np.mean(cond > 0.3)))
+    return StereoResult(X=X[order], weights=w[order], reproj_px=r[order], tip=tip,
+                        tip_reproj_px=tip_err, well_conditioned=float(np.mean(cond > 0.3)))

@@ -1,5 +1,7 @@
-"""Approximate-time pairing of two message streams (a stand-in for message_filters'
-ApproximateTimeSynchronizer with two inputs; pure Python).
+"""
+Approximate-time pairing of two message streams.
+
+A stand-in for message_filters' ApproximateTimeSynchronizer with two inputs; pure Python.
 
 A message is paired with the message of the other stream whose stamp is nearest, if within
 ``slop``; pairs are emitted in time order. Everything older than an emitted pair can no longer
@@ -21,7 +23,7 @@ class SyncStats:
 
 
 class ApproxTimeSync:
-    """add(stream, stamp_ns, msg) → list of (stamp_ns_0, msg_0, stamp_ns_1, msg_1) pairs."""
+    """Pair two streams: add(stream, stamp_ns, msg) → [(stamp_ns_0, msg_0, stamp_ns_1, msg_1)]."""
 
     def __init__(self, slop: float, queue_size: int = 5, reset_after: float = 1.0):
         if slop < 0:
@@ -47,7 +49,8 @@ class ApproxTimeSync:
         stamp_ns = int(stamp_ns)
         q = self.queues[stream]
         newest = max([x[0] for x in self.queues[0]] + [x[0] for x in self.queues[1]]
-                     + ([self._last_pair_ns] if self._last_pair_ns is not None else []), default=None)
+                     + ([self._last_pair_ns] if self._last_pair_ns is not None else []),
+                     default=None)
         if newest is not None and stamp_ns < newest - self.reset_ns:
             self.stats.resets += 1
             self.reset()
@@ -68,8 +71,8 @@ class ApproxTimeSync:
         out = []
         q0, q1 = self.queues
         while q0 and q1:
-            # best pair overall: minimal |Δt| over the two queues (small queues: brute force), among
-            # the pairs that keep the output in order (ending no earlier than the last pair)
+            # best pair overall: minimal |Δt| over the two queues (small queues: brute force),
+            # among the pairs that keep the output in order (ending no earlier than the last pair)
             best, last = None, self._last_pair_ns
             for i, (t0, _) in enumerate(q0):
                 for j, (t1, _) in enumerate(q1):

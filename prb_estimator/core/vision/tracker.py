@@ -1,5 +1,8 @@
-"""The stereo shape-tracking pipeline: two images → 3D centreline in prb_base, tip pose and
-quality figures, or a failure reason (never a guessed shape).
+"""
+The stereo shape-tracking pipeline.
+
+Two images → 3D centreline in prb_base, tip pose and quality figures, or a failure reason (never a
+guessed shape).
 
 Per view: segmentation → ordered sub-pixel centreline and tip (:mod:`centerline`). Then epipolar
 matching and triangulation (:mod:`stereo`), the tip corrected for the tube's end face (or a tip
@@ -36,21 +39,28 @@ class TrackerConfig:
     expected_length: float = 0.0          # m; 0 = unknown (no length check)
     length_tolerance: float = 0.08        # relative
     max_reprojection_px: float = 2.0      # median reprojection error allowed
-    max_tip_reprojection_px: float = 1.5  # the two views' tips must agree (consistent views: < 0.3 px)
+    # the two views' tips must agree (consistent views: < 0.3 px)
+    max_tip_reprojection_px: float = 1.5
     max_unused_fraction: float = 0.5      # tube-coloured area off the tube / tube area
     triangulation: str = 'dlt'            # 'dlt' or 'midpoint'
     knot_spacing: float = 0.006           # m
     smoothing: float = 1e-3
     pin_base: bool = True                 # the tube leaves the clamp at the prb_base origin
     tip_end_correction: bool = True       # correct each view's tip for the projected end face
-    magnet_radius: float = 0.0            # m; > 0: a magnet of this radius sits beyond the tube tip
+    # m; > 0: a magnet of this radius sits beyond the tube tip
+    magnet_radius: float = 0.0
     matcher: str = 'crossings'            # 'crossings' (vectorised) or 'dp' (reference, slower)
-    max_data_gap: float = 0.008           # m; longest stretch the spline may bridge without stereo data
-    min_condition: float = 0.25           # |sin| of the epipolar crossing angle of a well-conditioned match
-    max_shape_offset_px: float = 3.0      # the fitted shape must project onto the tube in both images
-    end_on_side_on: float = 0.4           # sin(tip tangent, view ray) below which a view sees the end end-on
+    # m; longest stretch the spline may bridge without stereo data
+    max_data_gap: float = 0.008
+    # |sin| of the epipolar crossing angle of a well-conditioned match
+    min_condition: float = 0.25
+    # the fitted shape must project onto the tube in both images
+    max_shape_offset_px: float = 3.0
+    # sin(tip tangent, view ray) below which a view sees the end end-on
+    end_on_side_on: float = 0.4
     end_on_straight_px: float = 60.0      # ... then its image within this distance of the tip ...
-    end_on_max_deviation_px: float = 0.5  # ... must be straight (the end in a plane through that camera)
+    # ... must be straight (the end in a plane through that camera)
+    end_on_max_deviation_px: float = 0.5
 
     def validate(self) -> None:
         if self.num_points < 25:
@@ -83,9 +93,10 @@ class TrackResult:
 
 
 class StereoTracker:
-    """images (top, side) → TrackResult. Cameras may be replaced (new CameraInfo) at any time."""
+    """Stereo tracker: images (top, side) → TrackResult; cameras may be replaced at any time."""
 
-    def __init__(self, cam_top: PinholeCamera, cam_side: PinholeCamera, cfg: TrackerConfig | None = None):
+    def __init__(self, cam_top: PinholeCamera, cam_side: PinholeCamera,
+                 cfg: TrackerConfig | None = None):
         self.cfg = cfg or TrackerConfig()
         self.cfg.validate()
         self.cams = [cam_top, cam_side]
@@ -105,8 +116,9 @@ class StereoTracker:
         cam = self.cams[i]
         img = np.asarray(image)
         if img.ndim < 2 or img.shape[0] != cam.height or img.shape[1] != cam.width:
-            return Centerline2D(ok=False, reason=f'image {img.shape[:2]} does not match the camera '
-                                                 f'({cam.height}, {cam.width})')
+            return Centerline2D(ok=False,
+                                reason=f'image {img.shape[:2]} does not match the camera '
+                                       f'({cam.height}, {cam.width})')
         problem = image_problem(img)
         if problem:
             return Centerline2D(ok=False, reason=problem)
@@ -119,7 +131,8 @@ class StereoTracker:
         if w == 0 or h == 0:
             return Centerline2D(ok=False, reason='no tube pixels in the image')
         pad = 12
-        roi = (max(x - pad, 0), max(y - pad, 0), min(x + w + pad, cam.width), min(y + h + pad, cam.height))
+        roi = (max(x - pad, 0), max(y - pad, 0), min(x + w + pad, cam.width),
+               min(y + h + pad, cam.height))
         weight = seg.weight_image(img, roi)
         near = cv2.dilate(mask[roi[1]:roi[3], roi[0]:roi[2]], self._dilate)
         weight = np.where(near > 0, weight, 0.0).astype(np.float32)
@@ -131,7 +144,8 @@ class StereoTracker:
                                       self.cfg.segmentation.min_area_px)
 
     def _corrected_tip(self, st, views):
-        """Tip from the two views' half-maximum tips corrected for the tube's end geometry.
+        """
+        Return the tip from the two views' half-maximum tips, corrected for the end geometry.
 
         Free tube end: the half-maximum lies beyond the projected axis end by ≈ 0.866·b, with
         b = r·|a·d| the along-axis semi-axis of the projected end face (a: 3D tip tangent, d: view
@@ -141,7 +155,8 @@ class StereoTracker:
         tangents at the tip (each back-projects to a plane through its camera; a is their
         intersection), or, where those planes are nearly parallel, taken from the 3D points of the
         last 4 mm. Returns (tip (3,), reprojection error px, a (3,), image-based a or None, the
-        corrected image tips, per view sin of the angle between the tip tangent and the view ray)."""
+        corrected image tips, per view sin of the angle between the tip tangent and the view ray).
+        """
         good = st.weights > 0
         Xg = st.X[good]
         near = np.linalg.norm(Xg - st.tip, axis=1) < 4e-3
@@ -162,7 +177,8 @@ class StereoTracker:
                 dvec /= np.linalg.norm(dvec)
                 z = cam.to_camera(tip[None])[0, 2]
                 ad = float(use @ dvec)
-                side_on[k] = float(np.sqrt(max(1.0 - ad * ad, 0.0)))   # 1: tube across the view, 0: end-on
+                # 1: tube across the view, 0: end-on
+                side_on[k] = float(np.sqrt(max(1.0 - ad * ad, 0.0)))
                 px = max(cam.fx, cam.fy) / z
                 p2 = cam.project(np.vstack([tip, tip + 1e-3 * use]))
                 t2 = p2[1] - p2[0]
@@ -172,17 +188,22 @@ class StereoTracker:
                 if Rm > r and ad < 0:
                     # hidden behind the magnet: its outline crosses the tube Rm·|a·d| before the
                     # end (a little less at the tube's edges)
-                    tips.append(v.tip + 0.5 * (1 + np.sqrt(1 - (r / Rm) ** 2)) * Rm * abs(ad) * px * t2)
+                    tips.append(v.tip
+                                + 0.5 * (1 + np.sqrt(1 - (r / Rm) ** 2)) * Rm * abs(ad) * px * t2)
                 else:
                     tips.append(v.tip - 0.866 * r * abs(ad) * px * t2)
             # a view that sees the end nearly end-on cannot place the tip along the tube
-            tip, err = triangulate_weighted(self.cams, tips, along, [max(s_ * s_, 1e-3) for s_ in side_on])
+            tip, err = triangulate_weighted(self.cams, tips, along,
+                                            [max(s_ * s_, 1e-3) for s_ in side_on])
         a_img = self._image_tangent(views, tips, a, side_on)
         return tip, err, a, a_img, tips, side_on
 
     def _image_tangent(self, views, tips, a_ref, side_on):
-        """3D tip direction from the two image tangents at the tips, or None if ill-conditioned
-        (planes nearly parallel, or a view sees the end nearly end-on)."""
+        """
+        Return the 3D tip direction from the two image tangents at the tips.
+
+        None if ill-conditioned (planes nearly parallel, or a view sees the end nearly end-on).
+        """
         if min(side_on) < 0.5:
             return None
         normals = []
@@ -200,8 +221,12 @@ class StereoTracker:
 
     # -- pipeline ---------------------------------------------------------------------------------
     def process(self, img_top, img_side) -> TrackResult:
-        """Track one image pair. Never raises on bad images: a failure comes back as a result
-        with ok = False and the reason."""
+        """
+        Track one image pair.
+
+        Never raises on bad images: a failure comes back as a result with ok = False and the
+        reason.
+        """
         t0 = time.perf_counter()
         try:
             return self._process(img_top, img_side, t0)
@@ -212,29 +237,34 @@ class StereoTracker:
     def _process(self, img_top, img_side, t0) -> TrackResult:
         cfg = self.cfg
         views = [self._view(0, img_top), self._view(1, img_side)]
-        q = {'gaps_px': [list(v.gaps_px) for v in views], 'length_px': [v.length_px for v in views],
-             'width_px': [v.width_px for v in views], 'unused_area_px': [v.unused_area_px for v in views]}
+        q = {'gaps_px': [list(v.gaps_px) for v in views],
+             'length_px': [v.length_px for v in views],
+             'width_px': [v.width_px for v in views],
+             'unused_area_px': [v.unused_area_px for v in views]}
         names = ('top', 'side')
 
         def fail(reason):
-            return TrackResult(ok=False, reason=reason, quality=q, views=views, time_s=time.perf_counter() - t0)
+            return TrackResult(ok=False, reason=reason, quality=q, views=views,
+                               time_s=time.perf_counter() - t0)
 
         for name, v in zip(names, views):
             if not v.ok:
                 return fail(f'{name} camera: {v.reason}')
             tube_area = v.length_px * max(v.width_px, 1.0)
             if v.unused_area_px > cfg.max_unused_fraction * tube_area:
-                return fail(f'{name} camera: tube-coloured area off the tracked tube ({v.unused_area_px} px): '
-                            'tube partly hidden or clutter')
+                return fail(f'{name} camera: tube-coloured area off the tracked tube '
+                            f'({v.unused_area_px} px): tube partly hidden or clutter')
         A, B = views
         try:
-            st = reconstruct(self.cams[0], self.cams[1], A.points, A.valid, B.points, B.valid, A.tip, B.tip,
-                             method=cfg.triangulation,
-                             matcher=match_along_epipolar_dp if cfg.matcher == 'dp' else match_along_epipolar)
+            st = reconstruct(self.cams[0], self.cams[1], A.points, A.valid, B.points, B.valid,
+                             A.tip, B.tip, method=cfg.triangulation,
+                             matcher=match_along_epipolar_dp
+                             if cfg.matcher == 'dp' else match_along_epipolar)
         except (ValueError, np.linalg.LinAlgError) as exc:
             return fail(f'stereo reconstruction failed: {exc}')
         med = float(np.median(st.reproj_px))
-        q.update(reprojection_median_px=med, well_conditioned=st.well_conditioned, n_matches=int(st.X.shape[0]))
+        q.update(reprojection_median_px=med, well_conditioned=st.well_conditioned,
+                 n_matches=int(st.X.shape[0]))
         if med > cfg.max_reprojection_px:
             return fail(f'the views disagree (median reprojection error {med:.2f} px)')
         w = np.where(st.reproj_px <= max(3 * med, cfg.max_reprojection_px), st.weights, 0.0)
@@ -254,27 +284,31 @@ class StereoTracker:
                         dev = _line_deviation(P2) if len(P2) >= 3 else 0.0
                         q.update(end_on_line_deviation_px=dev)
                         if dev > cfg.end_on_max_deviation_px:
-                            return fail(f'the tip points (nearly) at the {name} camera and its end curves out of '
-                                        f'that view (by {dev:.1f} px): the end cannot be resolved')
+                            return fail(f'the tip points (nearly) at the {name} camera and its '
+                                        f'end curves out of that view (by {dev:.1f} px): the end '
+                                        'cannot be resolved')
             except (ValueError, np.linalg.LinAlgError) as exc:
                 return fail(f'stereo reconstruction failed at the tip: {exc}')
             keep = (X - tip) @ a < 0                                  # nothing beyond the tip
             X, w = X[keep], w[keep]
         q.update(tip_reprojection_px=tip_err)
         if tip_err > cfg.max_tip_reprojection_px:
-            return fail(f'the views disagree at the tip ({tip_err:.1f} px): tip hidden in one view?')
-        use = w > 1e-3 * w.max()             # unusable matches would still distort the spline parameter
+            return fail(f'the views disagree at the tip ({tip_err:.1f} px): '
+                        'tip hidden in one view?')
+        use = w > 1e-3 * w.max()  # unusable matches would still distort the spline parameter
         X = np.vstack([X[use], tip])
         w = np.concatenate([w[use], [5.0 * max(float(w.max()), 1e-9)]])
         # the spline may bridge short stretches without usable stereo data, not long ones
-        supported = np.vstack(([np.zeros(3)] if cfg.pin_base else []) + [X[w >= cfg.min_condition ** 2]])
+        supported = np.vstack(([np.zeros(3)] if cfg.pin_base else [])
+                              + [X[w >= cfg.min_condition ** 2]])
         jumps = np.linalg.norm(np.diff(supported, axis=0), axis=1)
         q.update(largest_data_gap_m=float(jumps.max()) if jumps.size else 0.0)
         if jumps.size and jumps.max() > cfg.max_data_gap:
-            return fail(f'no usable stereo matches over {jumps.max() * 1e3:.1f} mm of the tube (hidden, or running '
-                        'along the epipolar direction in both views)')
+            return fail(f'no usable stereo matches over {jumps.max() * 1e3:.1f} mm of the tube '
+                        '(hidden, or running along the epipolar direction in both views)')
         try:
-            fit = fit_curve(X, w, cfg.num_points, cfg.knot_spacing, cfg.smoothing, cfg.pin_base, end_tangent=end_dir)
+            fit = fit_curve(X, w, cfg.num_points, cfg.knot_spacing, cfg.smoothing, cfg.pin_base,
+                            end_tangent=end_dir)
         except (ValueError, np.linalg.LinAlgError) as exc:
             return fail(f'curve fit failed: {exc}')
         q.update(length_m=fit.length, fit_residual_m=fit.residual_rms)
@@ -286,37 +320,45 @@ class StereoTracker:
         q.update(shape_offset_px=offs)
         worst = int(np.argmax(offs))
         if offs[worst] > cfg.max_shape_offset_px:
-            return fail(f'the fitted shape leaves the tube in the {names[worst]} image by {offs[worst]:.1f} px')
-        if cfg.expected_length > 0 and abs(fit.length - cfg.expected_length) > cfg.length_tolerance * cfg.expected_length:
+            return fail(f'the fitted shape leaves the tube in the {names[worst]} image by '
+                        f'{offs[worst]:.1f} px')
+        if cfg.expected_length > 0 and \
+                abs(fit.length - cfg.expected_length) > cfg.length_tolerance * cfg.expected_length:
             return fail(f'tracked length {fit.length * 1e3:.1f} mm differs from the expected '
                         f'{cfg.expected_length * 1e3:.1f} mm (occluded or cut off?)')
         reproj = [cam.project(fit.points) for cam in self.cams]
-        return TrackResult(ok=True, points=fit.points, frames=fit.frames, tip_position=fit.points[-1].copy(),
-                           tip_rotation=fit.frames[-1].copy(), quality=q, views=views, reprojected=reproj,
-                           time_s=time.perf_counter() - t0)
+        return TrackResult(ok=True, points=fit.points, frames=fit.frames,
+                           tip_position=fit.points[-1].copy(),
+                           tip_rotation=fit.frames[-1].copy(), quality=q, views=views,
+                           reprojected=reproj, time_s=time.perf_counter() - t0)
 
 
 def _line_deviation(P) -> float:
-    """Largest distance of 2D points from their total-least-squares line."""
+    """Return the largest distance of 2D points from their total-least-squares line."""
     c = P - P.mean(axis=0)
     n = np.linalg.svd(c, full_matrices=False)[2][1]
     return float(np.abs(c @ n).max())
 
 
 def _distance_to_polyline(P, Q) -> np.ndarray:
-    """Distance of each 2D point P (n, 2) to the polyline Q (m, 2)."""
+    """Return the distance of each 2D point P (n, 2) to the polyline Q (m, 2)."""
     if len(Q) < 2:
         return np.linalg.norm(P - Q[:1], axis=1)
     a, b = Q[:-1], Q[1:]
     ab = b - a
-    t = np.clip(np.einsum('nmk,mk->nm', P[:, None, :] - a[None], ab) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
+    t = np.clip(np.einsum('nmk,mk->nm', P[:, None, :] - a[None], ab)
+                / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
     d = P[:, None, :] - (a[None] + t[..., None] * ab[None])
     return np.sqrt((d * d).sum(-1)).min(axis=1)
 
 
 def draw_debug(images, result: TrackResult) -> np.ndarray:
-    """Side-by-side BGR debug image: 2D centrelines (green: valid, orange: bridged), tips (red),
-    the reprojected 3D curve (magenta) and the status line."""
+    """
+    Draw a side-by-side BGR debug image.
+
+    2D centrelines (green: valid, orange: bridged), tips (red), the reprojected 3D curve (magenta)
+    and the status line.
+    """
     outs = []
     for i, img in enumerate(images):
         im = np.asarray(img)
@@ -338,5 +380,6 @@ def draw_debug(images, result: TrackResult) -> np.ndarray:
     out = np.hstack(outs)
     text = 'OK' if result.ok else f'FAIL: {result.reason}'
     cv2.putText(out, text[:110], (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(out, text[:110], (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(out, text[:110], (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
+                cv2.LINE_AA)
     return out

@@ -137,8 +137,10 @@ class CenterlineExtractor:
         base = np.asarray(base_uv, dtype=float)
         if not np.all(np.isfinite(base)):
             return _fail('the base does not project into this camera')
-        # coarse pixel centres in full-resolution pixel coordinates
-        to_full = lambda c: (np.asarray(c, dtype=float) + 0.5) * F - 0.5  # noqa: E731
+        def to_full(c):
+            # coarse pixel centres in full-resolution pixel coordinates
+            return (np.asarray(c, dtype=float) + 0.5) * F - 0.5
+
         ys, xs = np.nonzero(labels > 0)
         lab = labels[ys, xs]
         keep = np.isin(lab, big)

@@ -229,7 +229,7 @@ def circle_response(mismatch: Mismatch, settings: ControllerSettings, latency: f
                     dt: float = 0.05, bias=(0.0, 0.0, 0.0), noise: float = 2e-5,
                     seed: int = 0) -> CircleRun:
     """
-    Return the closed-loop scenario of prb_estimator.lab.closed_loop without its pipeline.
+    Run the closed-loop scenario of prb_estimator.lab.closed_loop without its pipeline.
 
     The plant (the rod with the mismatch) shows at time t the field commanded at t − latency; a
     measurement of it (plus a constant tracker `bias` and Gaussian `noise` per axis, m) is taken at

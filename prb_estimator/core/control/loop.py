@@ -27,36 +27,29 @@ MODEL_ERROR_FILTER = 1.0
 
 @dataclass
 class ControllerSettings:
+    """Settings of the tip controller, with units (docs/control.md explains each)."""
+
     b_max: float = 0.02             # T, largest |B| commanded
     max_field_rate: float = 0.02    # T/s, largest |dB/dt| of the command (0: unlimited)
     feedback: str = 'predictor'     # 'predictor', 'integral' or 'none'
     ki: float = 0.5                 # 1/s, integral gain (inverse time constant)
     kp: float = 0.0                 # proportional gain (fraction of the error corrected at once)
-    # s, a measurement older than this is stale: hold (or feed-forward only)
-    stale_timeout: float = 0.5
-    # stale: hold the last field (True) or follow the target by the feed-forward with the feedback
-    # frozen (False)
-    hold_on_stale: bool = True
-    # s, stop commanding after holding this long (0: hold indefinitely)
-    max_hold: float = 0.0
+    stale_timeout: float = 0.5      # s, older is stale: hold (or feed-forward only)
+    hold_on_stale: bool = True      # stale: hold the field, or (False) feed-forward only
+    max_hold: float = 0.0           # s, stop commanding after holding this long (0: never)
     tolerance: float = 2e-4         # m, a larger remaining error (or model miss) is "unreachable"
     damping: float = 0.05           # J⁺ damping, fraction of the largest singular value
     integral_limit: float = 0.01    # T, largest |ΔB|
     actuation_delay: float = 0.0    # s, command → tip motion latency ('predictor')
     delay_spread: float = 0.0       # s, ± uncertainty of that latency ('predictor')
     adaptive_lead: bool = False     # lead by the estimated delay (target_lead until there is one)
-    # s, longest integration interval per measurement (k_i max_dt < 2)
-    max_dt: float = 1.0
+    max_dt: float = 1.0             # s, longest integration step per measurement (ki max_dt < 2)
     feedforward: bool = True        # False: feedback only (around the last field)
-    # m, a target closer than this to the last one is not re-solved
-    retarget_distance: float = 1e-6
-    # s, feed-forward lead on the target velocity (actuation latency)
-    target_lead: float = 0.0
+    retarget_distance: float = 1e-6  # m, a target closer than this to the last is not re-solved
+    target_lead: float = 0.0        # s, feed-forward lead on the target velocity (latency)
     velocity_filter: float = 0.3    # s, time constant of the target velocity estimate
-    # m/s, a faster target change is a jump (velocity estimate reset)
-    max_target_speed: float = 0.02
-    # s, feedback blocked this long with the error > tolerance: unreachable
-    unreachable_after: float = 1.0
+    max_target_speed: float = 0.02  # m/s, a faster target change is a jump (resets the velocity)
+    unreachable_after: float = 1.0  # s, blocked this long with error > tolerance: unreachable
 
     def validate(self) -> None:
         for name in ('b_max', 'stale_timeout', 'tolerance', 'max_dt'):
@@ -205,15 +198,12 @@ class ControllerState:
     """What diagnostics report (a snapshot)."""
 
     state: str = 'waiting for target'
-    # target − measured, m
-    error: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    # e_fb of the mode, m
-    feedback_error: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    error: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # target − measured, m
+    feedback_error: np.ndarray = field(default_factory=lambda: np.zeros(3))  # e_fb of the mode, m
     feedforward: InverseResult | None = None
-    integral: np.ndarray = field(default_factory=lambda: np.zeros(3))          # ΔB, T
-    # m, p − p̂ low-passed ('predictor')
-    model_error: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    # m, p̂ of the last measurement
+    integral: np.ndarray = field(default_factory=lambda: np.zeros(3))  # ΔB, T
+    model_error: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, p − p̂ low-passed
+    # m, p̂ of the last measurement ('predictor')
     predicted: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     command: np.ndarray | None = None
     measurement_age: float = math.inf
@@ -227,12 +217,11 @@ class ControllerState:
     targets: int = 0
     ff_solves: int = 0
     ff_time_s: float = math.nan
-    target_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))   # m/s
+    target_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s
     ff_rejected: int = 0           # feed-forward solves not used (no or an unstable equilibrium)
     ff_message: str = ''
     ff_ok: bool = True             # the last feed-forward solve was used
-    # s, actuation delay dated from the measured motion ('predictor')
-    delay_estimate: float = math.nan
+    delay_estimate: float = math.nan   # s, actuation delay dated from the measured motion
 
 
 class TipController:

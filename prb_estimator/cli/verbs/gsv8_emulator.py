@@ -35,28 +35,27 @@ def add_arguments(p) -> None:
 def main(args) -> int:
     from prb_estimator.core.gsv8 import protocol as gsv8
     from prb_estimator.core.gsv8.emulator import Gsv8Emulator
-    a = args
-    emu = Gsv8Emulator(channels=a.channels, data_type=gsv8.DATA_TYPE_BY_NAME[a.type],
-                       checksum=a.checksum, rate=a.rate, calibration=a.calibration,
-                       noise_mvv=a.noise, link=a.link, path_file=a.path_file,
-                       answer_changed=a.answer_changed)
-    f0 = np.asarray(a.force, float)
-    if a.sine > 0:
+    emu = Gsv8Emulator(channels=args.channels, data_type=gsv8.DATA_TYPE_BY_NAME[args.type],
+                       checksum=args.checksum, rate=args.rate, calibration=args.calibration,
+                       noise_mvv=args.noise, link=args.link, path_file=args.path_file,
+                       answer_changed=args.answer_changed)
+    f0 = np.asarray(args.force, float)
+    if args.sine > 0:
         cinv = np.linalg.inv(emu.calibration)
         fch = emu.force_channels
 
         def src(t):
             v = np.zeros(gsv8.MAX_CHANNELS)
-            v[np.asarray(fch) - 1] = cinv @ (f0 * math.sin(2 * math.pi * a.sine * t))
+            v[np.asarray(fch) - 1] = cinv @ (f0 * math.sin(2 * math.pi * args.sine * t))
             return v
         emu.mvv_source = src
     else:
         emu.set_forces(f0)
     emu.start()
-    print(f'GSV-8 emulator on {emu.path} (pty {emu.slave_path}), {a.rate:g} Hz {a.type}'
-          f'{" +CRC" if a.checksum else ""}, {a.channels} channels', flush=True)
+    print(f'GSV-8 emulator on {emu.path} (pty {emu.slave_path}), {args.rate:g} Hz {args.type}'
+          f'{" +CRC" if args.checksum else ""}, {args.channels} channels', flush=True)
     try:
-        t_end = time.monotonic() + a.duration if a.duration > 0 else math.inf
+        t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
         while time.monotonic() < t_end:
             time.sleep(min(0.5, max(0.0, t_end - time.monotonic())))
     except KeyboardInterrupt:

@@ -1,72 +1,12 @@
-"""The tip controller without ROS: feed-forward from inverse statics plus feedback on the
-measured tip, with field magnitude and rate limits, anti-windup, an "unreachable" report and a
-hold when the measurement goes stale. Time is passed in (seconds, any monotonic clock), frames
-are the manipulator's base frame; tip_controller_node is the thin ROS glue around it.
+"""
+The tip controller without ROS (tip_controller_node is the ROS glue around it).
 
-Command (per update):  B = clip(B_ff + ΔB + k_p J⁺ e_fb),  then |B| ≤ b_max and |dB/dt| ≤ max_field_rate.
-
-Feed-forward: B_ff = inverse_statics(target + v̂ t_lead): the model field for the target, led by
-the estimated target velocity v̂ to make up for the actuation latency (coils, rig, camera) when
-the target moves; v̂ is a low-pass estimate from successive targets and is reset by a jump
-faster than `max_target_speed` (a step is commanded as a step). t_lead is `target_lead`, or with
-`adaptive_lead` the latency the predictor estimates from the measured motion (below).
-
-Feedback: ΔB is an integral, ΔB ← ΔB + k_i Δt J⁺ e_fb once per measurement k (observed at t_k,
-Δt = t_k − t_{k−1} ≤ max_dt). J⁺ is the damped least-squares inverse of ∂tip/∂B at the
-feed-forward equilibrium; it acts only in the range of ∂tip/∂B, so an error normal to the
-reachable surface, which no field removes, moves nothing. The modes differ only in the error
-e_fb the integral acts on (each one small function below):
-- 'predictor' (default; a Smith predictor): e_fb = (target + v̂ t_lead) − [p_k + p̂(B_now) −
-  p̂(B(t_k − τ))], the tip predicted for when the latest command has acted: the measurement plus the model's (undelayed) response to the
-  commands issued since the field that produced it, τ = `actuation_delay` (± `delay_spread`: of
-  the commands in that window, the one whose model tip best explains the measurement after the
-  known model error). While the rig has not yet moved, the model's response stands in for the
-  measurement, so a step does not wind the integral up during the latency (no overshoot from
-  the delay); in steady state p̂(B_now) = p̂(B(t_k − τ)) and e_fb is the tracking error itself,
-  so the integral removes any steady-state error the model gets wrong (stiffness, |μ|, dipole
-  tilt, unmodelled gravity or forces) for every target the plant can reach. The latency itself is
-  estimated over the same window by matching the measured tip displacement between observations
-  with the predicted one (a static model error cancels in the difference).
-- 'integral': e_fb = target(t_k) − p_k, the tracking error (also works without feed-forward);
-  with a latency it overshoots a step (the error stays large until the rig moves).
-- 'none': feed-forward only.
-Comparing a measurement with the target of its own observation time keeps the pipeline latency
-out of the tracking error.
-
-Anti-windup: the integral is not changed while the command is rate limited (it has not yet
-caught up), and is taken back to what puts the command on |B| = b_max when it would go beyond
-(back-calculation: at the limit it only slides along it, towards the closest point);
-|ΔB| ≤ integral_limit. Unreachable: when the feedback has been held by a limit
-(field or integral) or what is left of the error is normal to the reachable surface, with the
-error above `tolerance`, for `unreachable_after` s, the controller reports the target
-unreachable with the remaining error (and keeps commanding the closest it gets).
-
-Gains (defaults and why):
-- ki = 0.5 1/s: the integral's time constant 1/k_i = 2 s when the model's ∂tip/∂B is right. A
-  plant stiffer/softer by a factor g changes the loop gain to k_i/g (stable for k_i Δt/g < 2, at
-  15 Hz measurements any k_i < 25 1/s); the binding limit is a latency τ_err that the predictor
-  does not know (unmodelled or outside delay_spread): phase margin 90° − k_i τ_err rad, 60° at
-  τ_err ≈ 1 s for k_i = 0.5. Faster: raise k_i with a well-known latency.
-- kp = 0 (dimensionless, fraction of e_fb corrected at once): the feed-forward does the fast
-  part; a proportional term only adds measurement noise to the field.
-- damping = 0.05 (fraction of σ_max of ∂tip/∂B): bounds J⁺ near a singular direction (a stiff
-  direction of the fixtures) at a 0.25 % change of the well-conditioned directions' gain.
-- integral_limit = 0.01 T: half of b_max; a model error needing more than that is not a model
-  error but a wrong model (or an unreachable target).
-- max_dt = 1 s: the longest interval one measurement integrates over. Sparse measurements (a
-  loaded tracker, 1–3 Hz) still integrate at the rate k_i, and one measurement after a gap
-  corrects at most k_i max_dt = 50 % of its error (a discrete integral with loop gain g is stable
-  for k_i Δt g < 2, so this holds for plants up to 4× the model's gain).
-- unreachable_after = 1 s: longer than the rate-limited ramp of the largest step
-  (b_max / max_field_rate = 1 s at the defaults, during which the integral is held anyway) and
-  than a few measurement periods, short against the 2 s integral time constant's settling.
-
-Then B is clipped to |B| ≤ B_max and rate limited (|ΔB| ≤ max_field_rate Δt). With the
-measurement older than `stale_timeout` the last command is held unchanged (no feedback, no
-feed-forward update), or with `hold_on_stale` false the feed-forward keeps following the target
-with the integral frozen at its last value (a tracker that delivers a measurement every few
-seconds then does not stop a moving target), for `max_hold` s (0: indefinitely), after which no
-command is given (the coils' own watchdog then zeroes them).
+Holds the settings (ControllerSettings), the feedback modes' errors, the integral with its
+anti-windup, the field limits, the "unreachable" watch and the controller (TipController):
+feed-forward from inverse statics plus feedback on the measured tip. The control law, the
+modes, the anti-windup, the unreachable report and the reasons for the default gains are
+explained in docs/control.md. Time is passed in (s, any monotonic clock); positions and fields
+are in the manipulator's base frame.
 """
 from __future__ import annotations
 
@@ -81,33 +21,35 @@ from prb_estimator.core.control.tip import InverseResult, TipStatics, damped_pin
 
 
 FEEDBACK = ('predictor', 'integral', 'none')
-MODEL_ERROR_FILTER = 1.0   # s, time constant of the model-error estimate (diagnostics, latency candidate choice)
+# s, time constant of the model-error estimate (diagnostics, latency candidate choice)
+MODEL_ERROR_FILTER = 1.0
 
 
 @dataclass
 class ControllerSettings:
+    """Settings of the tip controller, with units (docs/control.md explains each)."""
+
     b_max: float = 0.02             # T, largest |B| commanded
     max_field_rate: float = 0.02    # T/s, largest |dB/dt| of the command (0: unlimited)
     feedback: str = 'predictor'     # 'predictor', 'integral' or 'none'
     ki: float = 0.5                 # 1/s, integral gain (inverse time constant)
     kp: float = 0.0                 # proportional gain (fraction of the error corrected at once)
-    stale_timeout: float = 0.5      # s, a measurement older than this is stale: hold (or feed-forward only)
-    hold_on_stale: bool = True      # stale: hold the last field (True) or follow the target by the feed-forward
-                                    # with the feedback frozen (False)
-    max_hold: float = 0.0           # s, stop commanding after holding this long (0: hold indefinitely)
+    stale_timeout: float = 0.5      # s, older is stale: hold (or feed-forward only)
+    hold_on_stale: bool = True      # stale: hold the field, or (False) feed-forward only
+    max_hold: float = 0.0           # s, stop commanding after holding this long (0: never)
     tolerance: float = 2e-4         # m, a larger remaining error (or model miss) is "unreachable"
     damping: float = 0.05           # J⁺ damping, fraction of the largest singular value
     integral_limit: float = 0.01    # T, largest |ΔB|
     actuation_delay: float = 0.0    # s, command → tip motion latency ('predictor')
     delay_spread: float = 0.0       # s, ± uncertainty of that latency ('predictor')
     adaptive_lead: bool = False     # lead by the estimated delay (target_lead until there is one)
-    max_dt: float = 1.0             # s, longest integration interval per measurement (k_i max_dt < 2)
+    max_dt: float = 1.0             # s, longest integration step per measurement (ki max_dt < 2)
     feedforward: bool = True        # False: feedback only (around the last field)
-    retarget_distance: float = 1e-6  # m, a target closer than this to the last one is not re-solved
-    target_lead: float = 0.0        # s, feed-forward lead on the target velocity (actuation latency)
+    retarget_distance: float = 1e-6  # m, a target closer than this to the last is not re-solved
+    target_lead: float = 0.0        # s, feed-forward lead on the target velocity (latency)
     velocity_filter: float = 0.3    # s, time constant of the target velocity estimate
-    max_target_speed: float = 0.02  # m/s, a faster target change is a jump (velocity estimate reset)
-    unreachable_after: float = 1.0  # s, feedback blocked this long with the error > tolerance: unreachable
+    max_target_speed: float = 0.02  # m/s, a faster target change is a jump (resets the velocity)
+    unreachable_after: float = 1.0  # s, blocked this long with error > tolerance: unreachable
 
     def validate(self) -> None:
         for name in ('b_max', 'stale_timeout', 'tolerance', 'max_dt'):
@@ -117,12 +59,14 @@ class ControllerSettings:
         if self.feedback not in FEEDBACK:
             raise ValueError(f'feedback must be one of {FEEDBACK}, got {self.feedback!r}')
         if self.ki * self.max_dt >= 2:
-            raise ValueError(f'ki × max_dt must be < 2 (one measurement would overcorrect), got {self.ki * self.max_dt:g}')
+            raise ValueError('ki × max_dt must be < 2 (one measurement would overcorrect), '
+                             f'got {self.ki * self.max_dt:g}')
         if self.feedback == 'predictor' and not self.feedforward:
-            raise ValueError("feedback 'predictor' needs the feed-forward (use 'integral' without it)")
-        for name in ('max_field_rate', 'ki', 'kp', 'max_hold', 'damping', 'integral_limit', 'retarget_distance',
-                     'target_lead', 'velocity_filter', 'max_target_speed', 'actuation_delay', 'delay_spread',
-                     'unreachable_after'):
+            raise ValueError("feedback 'predictor' needs the feed-forward "
+                             "(use 'integral' without it)")
+        for name in ('max_field_rate', 'ki', 'kp', 'max_hold', 'damping', 'integral_limit',
+                     'retarget_distance', 'target_lead', 'velocity_filter', 'max_target_speed',
+                     'actuation_delay', 'delay_spread', 'unreachable_after'):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f'{name} must be ≥ 0, got {v}')
@@ -136,17 +80,25 @@ def tracking_error(target: np.ndarray, measured: np.ndarray) -> np.ndarray:
 
 def smith_error(target: np.ndarray, measured: np.ndarray, model_now: np.ndarray,
                 model_then: np.ndarray) -> np.ndarray:
-    """'predictor' (Smith predictor): target − (p_k + p̂_now − p̂_then), m: the measured tip moved on
-    by the model's response to the commands issued after the one that produced it (model_then, the
-    model tip of that command; model_now, of the latest one), i.e. the tip predicted for when the
-    latest command has acted, compared with the target for then (the led target). Equal to the
-    tracking error once the command and the target are steady."""
+    """
+    Return the error of 'predictor' (Smith predictor): target − (p_k + p̂_now − p̂_then), m.
+
+    The measured tip moved on by the model's response to the
+    commands issued after the one that produced it (model_then, the model tip of that command;
+    model_now, of the latest one), i.e. the tip predicted for when the latest command has acted,
+    compared with the target for then (the led target). Equal to the tracking error once the
+    command and the target are steady.
+    """
     return target - (measured + model_now - model_then)
 
 
 def integrate(integral: np.ndarray, pinv: np.ndarray, error: np.ndarray, ki: float, dt: float,
               limit: float) -> tuple[np.ndarray, bool]:
-    """ΔB + k_i Δt J⁺ e (T), scaled back to |ΔB| ≤ limit; returns (value, clamped at the limit)."""
+    """
+    Integrate one step: ΔB + k_i Δt J⁺ e (T), scaled back to |ΔB| ≤ limit.
+
+    Returns (value, clamped at the limit).
+    """
     new = integral + ki * dt * (pinv @ error)
     n = float(np.linalg.norm(new))
     if n > limit:
@@ -156,11 +108,14 @@ def integrate(integral: np.ndarray, pinv: np.ndarray, error: np.ndarray, ki: flo
 
 def anti_windup(b_ff: np.ndarray, old: np.ndarray, new: np.ndarray, fb: np.ndarray, b_max: float,
                 rate_limited: bool) -> tuple[np.ndarray, str]:
-    """The integral to keep and why it differs from the new one ('' if it does not): held while
-    the command is rate limited (it has not caught up yet); when B_ff + new + fb is beyond b_max,
-    taken back to the value that puts the command on the limit (back-calculation: the integral
-    never holds more than the field can give, it slides along |B| = b_max towards the closest
-    point and unwinds at once when the target comes back into reach)."""
+    """
+    Return the integral to keep and why it differs from the new one ('' if it does not).
+
+    Held while the command is rate limited (it has not caught up yet); when B_ff + new + fb is
+    beyond b_max, taken back to the value that puts the command on the limit (back-calculation: the
+    integral never holds more than the field can give, it slides along |B| = b_max towards the
+    closest point and unwinds at once when the target comes back into reach).
+    """
     if rate_limited:
         return old, 'rate limit'
     wanted = b_ff + new + fb
@@ -172,8 +127,12 @@ def anti_windup(b_ff: np.ndarray, old: np.ndarray, new: np.ndarray, fb: np.ndarr
 
 def limit_field(wanted: np.ndarray, last: np.ndarray | None, dt: float, b_max: float,
                 max_rate: float) -> tuple[np.ndarray, bool, bool]:
-    """|B| ≤ b_max, then |B − last| ≤ max_rate dt (the first command starts from zero and ramps;
-    max_rate 0: unlimited). Returns (field, magnitude limited, rate limited)."""
+    """
+    Limit the field: |B| ≤ b_max, then |B − last| ≤ max_rate dt.
+
+    The first command starts from zero and ramps; max_rate 0 is unlimited. Returns (field,
+    magnitude limited, rate limited).
+    """
     n = float(np.linalg.norm(wanted))
     limited = n > b_max
     if limited:
@@ -190,8 +149,12 @@ def limit_field(wanted: np.ndarray, last: np.ndarray | None, dt: float, b_max: f
 
 
 def range_fraction(jacobian: np.ndarray, error: np.ndarray, rcond: float = 1e-6) -> float:
-    """|P e| / |e| with P the projector on the range of ∂tip/∂B (what a field change can move):
-    near 0 when the error is normal to the reachable surface."""
+    """
+    Return |P e| / |e| with P the projector on the range of ∂tip/∂B.
+
+    The range is what a field change can move; the fraction is near 0 when the error is normal to
+    the reachable surface.
+    """
     n = float(np.linalg.norm(error))
     if n == 0:
         return 1.0
@@ -201,15 +164,19 @@ def range_fraction(jacobian: np.ndarray, error: np.ndarray, rcond: float = 1e-6)
 
 
 class ReachWatch:
-    """The "unreachable" report: the feedback blocked (held by a limit, or the error normal to the
-    reachable surface) with the error above tolerance and no longer shrinking (not below 90 % of
-    what it was when the block began), continuously for `after` s."""
+    """
+    Watch for the "unreachable" report.
+
+    Reported when the feedback is blocked (held by a limit, or the error normal to the reachable
+    surface) with the error above tolerance and no longer shrinking (not below 90 % of what it was
+    when the block began), continuously for `after` s.
+    """
 
     def __init__(self):
         self.since, self.reason, self.start_error = None, '', math.inf
 
     def update(self, t: float, error: float, blocked: str, tolerance: float, after: float) -> str:
-        """Returns the reason the target is unreachable ('' while it is not)."""
+        """Return the reason the target is unreachable ('' while it is not)."""
         if error <= tolerance or not blocked:
             self.since, self.reason = None, ''
             return ''
@@ -231,12 +198,13 @@ class ControllerState:
     """What diagnostics report (a snapshot)."""
 
     state: str = 'waiting for target'
-    error: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))     # target − measured, m
-    feedback_error: np.ndarray = field(default_factory=lambda: np.zeros(3))    # e_fb of the mode, m
+    error: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # target − measured, m
+    feedback_error: np.ndarray = field(default_factory=lambda: np.zeros(3))  # e_fb of the mode, m
     feedforward: InverseResult | None = None
-    integral: np.ndarray = field(default_factory=lambda: np.zeros(3))          # ΔB, T
-    model_error: np.ndarray = field(default_factory=lambda: np.zeros(3))       # m, p − p̂ low-passed ('predictor')
-    predicted: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # m, p̂ of the last measurement
+    integral: np.ndarray = field(default_factory=lambda: np.zeros(3))  # ΔB, T
+    model_error: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, p − p̂ low-passed
+    # m, p̂ of the last measurement ('predictor')
+    predicted: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     command: np.ndarray | None = None
     measurement_age: float = math.inf
     magnitude_limited: bool = False
@@ -249,11 +217,11 @@ class ControllerState:
     targets: int = 0
     ff_solves: int = 0
     ff_time_s: float = math.nan
-    target_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))   # m/s
+    target_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s
     ff_rejected: int = 0           # feed-forward solves not used (no or an unstable equilibrium)
     ff_message: str = ''
     ff_ok: bool = True             # the last feed-forward solve was used
-    delay_estimate: float = math.nan   # s, actuation delay dated from the measured motion ('predictor')
+    delay_estimate: float = math.nan   # s, actuation delay dated from the measured motion
 
 
 class TipController:
@@ -273,14 +241,15 @@ class TipController:
         self._pinv = None
         self._jac = None               # ∂tip/∂B the feedback uses
         self._t_out = None
-        self._history = collections.deque(maxlen=2000)   # [time, command, model tip or None] (predictor)
+        # [time, command, model tip or None] (predictor)
+        self._history = collections.deque(maxlen=2000)
         self._prev_obs = None                            # (tip, time) of the last measurement used
         self._delay_cost, self._delay_updates = None, 0
         self._reach = ReachWatch()
 
     # -- inputs -------------------------------------------------------------------------------
     def set_target(self, p, now: float) -> None:
-        """A new target (m) at time `now`; updates the target velocity estimate."""
+        """Set a new target (m) at time `now` and update the target velocity estimate."""
         p = np.asarray(p, dtype=float)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError('target must be three finite values (m)')
@@ -293,22 +262,27 @@ class TipController:
                 if np.linalg.norm(v) > self.s.max_target_speed:
                     self.st.target_velocity = np.zeros(3)             # a jump, not a motion
                 else:
-                    a = min(1.0, dt / self.s.velocity_filter) if self.s.velocity_filter > 0 else 1.0
-                    self.st.target_velocity = self.st.target_velocity + a * (v - self.st.target_velocity)
+                    a = (min(1.0, dt / self.s.velocity_filter) if self.s.velocity_filter > 0
+                         else 1.0)
+                    self.st.target_velocity = (self.st.target_velocity
+                                               + a * (v - self.st.target_velocity))
         self.target = p
         self._targets.append((now, p))
         self.st.targets += 1
 
     def target_at(self, t: float) -> np.ndarray:
-        """The target that was active at time t (the latest one if t is older than the history)."""
+        """Return the target active at time t (the latest one if t is older than the history)."""
         for tk, pk in reversed(self._targets):
             if tk <= t:
                 return pk
         return self._targets[0][1] if self._targets else self.target
 
     def set_measurement(self, p, now: float, observed: float | None = None) -> None:
-        """A measured tip (m) received at `now`, observed (the time the tip was there, e.g.
-        now − the measurement's latency) at `observed` (default: now)."""
+        """
+        Set a measured tip (m) received at `now`.
+
+        `observed` is when the tip was there, e.g. now − the measurement's latency (default: now).
+        """
         p = np.asarray(p, dtype=float)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError('measured tip must be three finite values (m)')
@@ -327,7 +301,7 @@ class TipController:
         self._reach = ReachWatch()
 
     def command_at(self, t: float) -> np.ndarray:
-        """The field commanded at time t (zero before the first command)."""
+        """Return the field commanded at time t (zero before the first command)."""
         entry = self._entry_at(t)
         return np.zeros(3) if entry is None else entry[1]
 
@@ -343,7 +317,7 @@ class TipController:
         return self._zero
 
     def _model_tip(self, entry):
-        """The model tip of a history entry (cached); None without a model equilibrium."""
+        """Return the model tip of a history entry (cached); None without a model equilibrium."""
         if entry[2] is None:
             try:
                 entry[2] = self.statics.tip(entry[1], self.gradient, self.force)
@@ -354,13 +328,18 @@ class TipController:
     def _delay_grid(self) -> np.ndarray:
         s = self.s
         n = 1 if s.delay_spread <= 0 else 17
-        return np.maximum(0.0, np.linspace(s.actuation_delay - s.delay_spread, s.actuation_delay + s.delay_spread, n))
+        return np.maximum(0.0,
+                          np.linspace(s.actuation_delay - s.delay_spread,
+                                      s.actuation_delay + s.delay_spread, n))
 
     def predicted_tip(self, p_meas: np.ndarray, t_obs: float):
-        """The model tip of the command that produced the tip observed at t_obs: among the commands
-        issued actuation_delay ± delay_spread earlier (the latency is not known exactly), the one
-        whose model tip is closest to the measurement; once the delay is estimated, only within
-        0.1 s of the estimate. None when the model has no equilibrium."""
+        """
+        Return the model tip of the command that produced the tip observed at t_obs.
+
+        Among the commands issued actuation_delay ± delay_spread earlier (the latency is not known
+        exactly), the one whose model tip is closest to the measurement; once the delay is
+        estimated, only within 0.1 s of the estimate. None when the model has no equilibrium.
+        """
         best, best_d = None, math.inf
         grid = self._delay_grid()
         if not math.isnan(self.st.delay_estimate):          # dated: search only near the estimate
@@ -374,11 +353,16 @@ class TipController:
                     best, best_d = tip, d
         return best
 
-    def _estimate_delay(self, p_meas: np.ndarray, t_obs: float, p_prev: np.ndarray, t_prev: float) -> None:
-        """Date the motion: the latency τ over the grid whose predicted tip displacement between two
+    def _estimate_delay(self, p_meas: np.ndarray, t_obs: float, p_prev: np.ndarray,
+                        t_prev: float) -> None:
+        """
+        Estimate the actuation latency from the measured motion.
+
+        The estimate is the latency τ over the grid whose predicted tip displacement between two
         observations, p̂(t_k − τ) − p̂(t_k−1 − τ), best matches the measured one (a static model
-        error cancels in the difference); the squared mismatch is averaged per τ with forgetting and
-        its minimum is the estimate. Only updates while the commands change within the window."""
+        error cancels in the difference); the squared mismatch is averaged per τ with forgetting
+        and its minimum is the estimate. Only updates while the commands change within the window.
+        """
         grid = self._delay_grid()
         if grid.size < 2 or t_obs <= t_prev:
             return
@@ -391,7 +375,7 @@ class TipController:
                 return
             pred.append(a - b)
         pred = np.array(pred)
-        if np.ptp(pred, axis=0).max() < 1e-6:            # nothing moved differently across the window
+        if np.ptp(pred, axis=0).max() < 1e-6:  # nothing moved differently across the window
             return
         cost = np.sum((pred - dp) ** 2, axis=1)
         if self._delay_cost is None or self._delay_cost.shape != cost.shape:
@@ -404,27 +388,33 @@ class TipController:
 
     # -- the loop -----------------------------------------------------------------------------
     def led_target(self) -> np.ndarray:
-        """The target led by its velocity over the actuation latency: where it will be when the
-        present command has moved the tip (target_lead, or the estimated delay)."""
+        """
+        Return the target led by its velocity over the actuation latency.
+
+        Where it will be when the present command has moved the tip (target_lead, or the estimated
+        delay).
+        """
         lead = self.s.target_lead
         if self.s.adaptive_lead and not math.isnan(self.st.delay_estimate):
             lead = self.st.delay_estimate
         return self.target + lead * self.st.target_velocity
 
     def _feedforward(self) -> None:
-        """Re-solve the inverse statics when the (led) target moved (warm from the last solution)."""
+        """Re-solve the inverse statics when the (led) target moved (warm-started)."""
         goal = self.led_target()
-        if self._ff_target is not None and np.linalg.norm(goal - self._ff_target) <= self.s.retarget_distance:
+        if self._ff_target is not None \
+                and np.linalg.norm(goal - self._ff_target) <= self.s.retarget_distance:
             return
         last = self.st.feedforward
         field0 = last.field if last is not None and np.all(np.isfinite(last.tip)) else None
         t0 = time.perf_counter()
-        res = inverse_statics(self.statics, goal, self.s.b_max, gradient=self.gradient, force=self.force,
-                              field0=field0, tolerance=self.s.tolerance)
+        res = inverse_statics(self.statics, goal, self.s.b_max, gradient=self.gradient,
+                              force=self.force, field0=field0, tolerance=self.s.tolerance)
         self.st.ff_time_s = time.perf_counter() - t0
         self.st.ff_solves += 1
         self._ff_target = goal.copy()
-        if res.jacobian is None or not res.stable:     # no (stable) equilibrium: keep the last feed-forward
+        # no (stable) equilibrium: keep the last feed-forward
+        if res.jacobian is None or not res.stable:
             self.st.ff_rejected += 1
             self.st.ff_message = res.message or 'no equilibrium'
             self.st.ff_ok = False
@@ -435,8 +425,12 @@ class TipController:
         self._pinv = damped_pinv(res.jacobian.d_field, self.s.damping)
 
     def _linearisation(self, new_meas: bool) -> bool:
-        """J and J⁺ for the feedback: at the feed-forward equilibrium, or (feedback only) at the
-        present command for every new measurement. False when the model has no equilibrium."""
+        """
+        Update J and J⁺ for the feedback.
+
+        At the feed-forward equilibrium, or (feedback only) at the present command for every new
+        measurement. False when the model has no equilibrium.
+        """
         if self._pinv is not None and (self.s.feedforward or not new_meas):
             return True
         B0 = np.zeros(3) if self.st.command is None else self.st.command
@@ -449,7 +443,7 @@ class TipController:
         return True
 
     def _feedback_error(self, p_meas: np.ndarray, t_obs: float, dt: float) -> np.ndarray | None:
-        """e_fb of the mode for a new measurement (None: no model equilibrium, skip this update)."""
+        """Return e_fb of the mode for a new measurement (None: no model equilibrium)."""
         s, st = self.s, self.st
         if s.feedback == 'integral':
             return tracking_error(self.target_at(t_obs), p_meas)
@@ -468,7 +462,7 @@ class TipController:
         return smith_error(self.led_target(), p_meas, now, then)
 
     def update(self, now: float) -> Command | None:
-        """The command for time `now`, or None when there is nothing to command."""
+        """Return the command for time `now`, or None when there is nothing to command."""
         st, s = self.st, self.s
         if self.target is None:
             st.state = 'waiting for target'
@@ -492,8 +486,9 @@ class TipController:
                 st.state = f'measurement stale ({st.measurement_age:.2f} s): holding the field'
                 self._t_out = now
                 return Command(st.command.copy(), 'holding', st.magnitude_limited, False)
-            # feed-forward only: the target is followed by the model, the feedback (integral) is frozen
-            # at its last value (no new measurement integrates), so a sparse tracker does not stop the path
+            # feed-forward only: the target is followed by the model, the feedback (integral)
+            # is frozen at its last value (no new measurement integrates), so a sparse tracker
+            # does not stop the path
         else:
             st.holding_since = None
         if s.feedforward:
@@ -502,10 +497,12 @@ class TipController:
         if not self._linearisation(new_meas):
             st.state = 'no model equilibrium at the present field'
             return None
-        B_ff = st.feedforward.field if (s.feedforward and st.feedforward is not None) else np.zeros(3)
+        B_ff = (st.feedforward.field if (s.feedforward and st.feedforward is not None)
+                else np.zeros(3))
         e = self.target_at(t_obs) - p_meas
         st.error = e
-        dt = 0.0 if (self._meas_used is None or not new_meas) else min(s.max_dt, max(0.0, t_obs - self._meas_used))
+        dt = (0.0 if (self._meas_used is None or not new_meas)
+              else min(s.max_dt, max(0.0, t_obs - self._meas_used)))
         proposed, clamped = st.integral, False
         if new_meas:
             self._meas_used = t_obs
@@ -513,7 +510,8 @@ class TipController:
             if e_fb is not None:
                 st.feedback_error = e_fb
                 if s.feedback != 'none' and dt > 0:
-                    proposed, clamped = integrate(st.integral, self._pinv, e_fb, s.ki, dt, s.integral_limit)
+                    proposed, clamped = integrate(st.integral, self._pinv, e_fb, s.ki, dt,
+                                                  s.integral_limit)
         fb = s.kp * (self._pinv @ st.feedback_error) if s.feedback != 'none' else np.zeros(3)
         integral, held = anti_windup(B_ff, st.integral, proposed, fb, s.b_max, st.rate_limited)
         if new_meas and s.feedback != 'none':
@@ -525,7 +523,8 @@ class TipController:
         self._t_out = now
         st.command = out.copy()
         last = self._history[-1] if self._history else None
-        if last is None or not np.array_equal(last[1], st.command):   # an unchanged command keeps its entry
+        # an unchanged command keeps its entry
+        if last is None or not np.array_equal(last[1], st.command):
             self._history.append([now, st.command, None])
         st.magnitude_limited, st.rate_limited = limited, rate_limited
         if new_meas:
@@ -533,7 +532,8 @@ class TipController:
         ff = st.feedforward
         err = float(np.linalg.norm(e))
         if stale:
-            st.state = f'measurement stale ({st.measurement_age:.2f} s): feed-forward only, feedback frozen'
+            st.state = (f'measurement stale ({st.measurement_age:.2f} s): '
+                        'feed-forward only, feedback frozen')
         elif st.unreachable:
             st.state = f'target unreachable ({st.unreachable}): remaining error {err * 1e3:.3f} mm'
         elif ff is not None and not ff.reachable and err > s.tolerance:
@@ -543,13 +543,18 @@ class TipController:
         return Command(out, 'tracking', limited, rate_limited)
 
     def _watch_reach(self, t_obs: float, e: np.ndarray, limited: bool) -> None:
-        """Feedback blocked: by the field or integral limit, or nothing left it can move (the error
-        normal to the reachable surface); the report once that lasted `unreachable_after`."""
+        """
+        Update the unreachable report from whether the feedback is blocked.
+
+        Blocked: by the field or integral limit, or nothing left it can move (the error normal to
+        the reachable surface); reported once that lasted `unreachable_after`.
+        """
         st, s = self.st, self.s
         blocked = ''
         if s.feedback == 'none':
             blocked = ''
-        elif st.integral_held in ('field limit', 'integral limit') or (limited and st.integral_held != 'rate limit'):
+        elif st.integral_held in ('field limit', 'integral limit') \
+                or (limited and st.integral_held != 'rate limit'):
             blocked = ('field at its limit b_max' if st.integral_held != 'integral limit'
                        else 'model correction at its limit integral_limit')
         elif self._jac is not None and range_fraction(self._jac, e) < 0.2:

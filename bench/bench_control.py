@@ -243,7 +243,8 @@ TABLE = [('true_circle_rms_mm', 'circle RMS, true tip (mm)'), ('true_circle_rms_
 def closed_loop(out: Path, domain_id: int, seeds=(1,), fixtures=(False,), realisms=('lab',)) -> dict:
     """`prb control --compare none` for every realism × seed × free/fixtures; the load average
     before and after each run (the pipeline runs in real time); a markdown table."""
-    from prb_estimator.lab.closed_loop import ClosedLoopOptions, compare
+    from prb_estimator.lab.closed_loop import compare
+    from prb_estimator.lab.closed_loop_options import ClosedLoopOptions
     res, lines = {}, []
     for realism in realisms:
         for seed in (seeds if realism == 'lab' else seeds[:1]):

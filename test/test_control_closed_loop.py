@@ -11,7 +11,8 @@ import json
 import numpy as np
 import pytest
 
-from prb_estimator.lab.closed_loop import ClosedLoopOptions, run
+from prb_estimator.lab.closed_loop import run
+from prb_estimator.lab.closed_loop_options import ClosedLoopOptions
 
 
 @pytest.mark.parametrize('fixtures, realism', [(False, 'ideal'), (True, 'lab')], ids=['free-ideal', 'fixtures-lab'])

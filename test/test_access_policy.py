@@ -16,7 +16,7 @@ def test_shipped_policy_is_the_generated_one(graph):
     nodes, n = ap.GRAPHS[graph]()
     text = ap.policy_xml(ap.profiles(nodes, n), f'SROS2 access policy of the {graph} graph')
     assert (ROOT / 'security' / f'{graph}.policy.xml').read_text() == text, \
-        f'security/{graph}.policy.xml is stale: run python -m prb_estimator.lab.access_policy --graph {graph} --out ...'
+        f'security/{graph}.policy.xml is stale: run prb access-policy --graph {graph} --out ...'
     doc = xml.dom.minidom.parseString(text)
     enclaves = [e.getAttribute('path') for e in doc.getElementsByTagName('enclave')]
     assert len(enclaves) == len(nodes) + 1 and len(set(enclaves)) == len(enclaves)

@@ -6,17 +6,19 @@ import importlib
 import sys
 
 # Verbs in the order `prb --help` lists them; a verb module that is not there is not offered.
-VERBS = ['solve', 'estimate', 'reference', 'fit', 'calibrate', 'demo', 'control', 'bag', 'report', 'bench']
+VERBS = ['solve', 'estimate', 'reference', 'fit', 'calibrate', 'demo', 'control', 'access-policy',
+         'bag', 'report']
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='prb', description='PRB shape and contact-force estimation tools')
     sub = parser.add_subparsers(dest='verb', metavar='VERB')
     for name in VERBS:
+        module = f'prb_estimator.cli.verbs.{name.replace("-", "_")}'
         try:
-            mod = importlib.import_module(f'prb_estimator.cli.verbs.{name}')
+            mod = importlib.import_module(module)
         except ModuleNotFoundError as exc:
-            if exc.name == f'prb_estimator.cli.verbs.{name}':
+            if exc.name == module:
                 continue
             raise
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP,

@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from prb_estimator.lab import graph as lab_graph
 from prb_estimator.core.model import catheter
@@ -54,20 +53,22 @@ def fused_estimator_spec(prb_set: str, contacts, calibrated: dict) -> lab_graph.
 
 
 def calibrate_bag(bag: Path, out: Path, prb_set: str, contacts, quiet: bool) -> dict:
-    """`prb calibrate` on the calibration bag with the graph's nominal estimator parameters;
-    returns the calibrated estimator parameters (the file's content)."""
-    from prb_estimator.cli.main import build_parser
-    argv = ['calibrate', str(bag), '--out', str(out / 'calibrated.yaml'), '--report', str(out / 'calibration.json'),
-            '--frame-topic', 'calibration/frame', '--param', f'prb_set:={prb_set}',
-            '--param', f'base_pose:={list(lab_graph.BASE_POSE)}',
-            '--param', f'contact_arc_lengths:={[float(s) for s in contacts]}'] + \
-        [a for k, v in LAB_MODEL.items() for a in ('--param', f'{k}:={v}')] + (['--quiet'] if quiet else [])
-    args = build_parser().parse_args(argv)
-    code = args._main(args)
-    if code not in (0, 1):
-        raise RuntimeError(f'prb calibrate failed with {code}')
-    doc = yaml.safe_load((out / 'calibrated.yaml').read_text())
-    return doc['/**/estimator_node']['ros__parameters']
+    """
+    Calibrate from the calibration bag over the graph's nominal estimator parameters.
+
+    Writes out/calibrated.yaml and out/calibration.json as `prb calibrate` does and returns the
+    calibrated estimator parameters (the file's content).
+    """
+    from prb_estimator.ros.bag.calibrate import CalibrationSettings
+    from prb_estimator.ros.bag.calibrate import calibrate_bag as calibrate_from_bag
+    overrides = (f'prb_set:={prb_set}', f'base_pose:={list(lab_graph.BASE_POSE)}',
+                 f'contact_arc_lengths:={[float(s) for s in contacts]}') + \
+        tuple(f'{k}:={v}' for k, v in LAB_MODEL.items())
+    settings = CalibrationSettings(overrides=overrides, frame_topic='calibration/frame')
+    run = calibrate_from_bag(bag, out / 'calibrated.yaml', settings,
+                             report=out / 'calibration.json', log=print,
+                             progress=None if quiet else lambda line: print(line, flush=True))
+    return run.node
 
 
 def calibration_phase(c, b, out: Path, opts, run_steps, steps, contacts) -> dict:

@@ -6,7 +6,7 @@ from setuptools import find_packages, setup
 PACKAGE = 'prb_estimator'
 
 # Console scripts land in lib/prb_estimator (setup.cfg) so `ros2 run prb_estimator X` finds them.
-# Only executables whose issue is done are listed here.
+# One entry per executable: the `prb` tool and every node.
 CONSOLE_SCRIPTS = [
     'prb = prb_estimator.cli.main:main',
     'estimator_node = prb_estimator.ros.nodes.estimator_node:main',

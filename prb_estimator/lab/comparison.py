@@ -1,13 +1,17 @@
-"""The demo's lab comparison (issue 15): a calibration run first, then, side by side on the same
-experiment, positions-only without calibration (the graph's estimator_node, today's mode) and
-fused with calibration (a second estimator_node in namespace `fused` reading the same inputs),
-the sensors, and the paper's Sec. 4.3 figures.
+"""
+The demo's lab comparison: positions-only against fused with calibration, on one experiment.
+
+A calibration run comes first; then, side by side on the same experiment, positions-only
+without calibration (the graph's estimator_node, its default mode) and fused with calibration
+(a second estimator_node in namespace `fused` reading the same inputs), the sensors, and the
+paper's Sec. 4.3 figures.
 
 Calibration: the calibration sweep (prb_estimator.core.sim.experiment.calibration_sequence) is
-recorded into `calibration_bag` with a `calibration/frame` mark per settled step; `prb calibrate`
-turns it into `calibrated.yaml` (stiffness scale, |μ|, tilt, magnet mass, tracked-shape offset),
-which the fused estimator loads over the nominal configuration. Nothing of the simulated truth
-is read: the calibration sees what the lab measures (field and gradient from the coil node,
+recorded into `calibration_bag` with a `calibration/frame` mark per settled step; the
+calibration `prb calibrate` runs (prb_estimator.ros.bag.calibrate) turns it into
+`calibrated.yaml` (stiffness scale, |μ|, tilt, magnet mass, tracked-shape offset), which the
+fused estimator loads over the nominal configuration. Nothing of the simulated truth is read:
+the calibration sees what the lab measures (field and gradient from the coil node,
 constraints, tracked shapes, force sensors).
 """
 from __future__ import annotations
@@ -19,33 +23,42 @@ from pathlib import Path
 
 import numpy as np
 
-from prb_estimator.lab import graph as lab_graph
 from prb_estimator.core.model import catheter
+from prb_estimator.lab import graph as lab_graph
 
 FUSED_NS = 'fused'
-PAPER = {'force_mN': {'F1y': 140.0, 'F1z': 27.0, 'F2y': 45.0, 'F2z': 32.0}, 'force_mN_mean': 61.0,
-         'shape_mm': 1.2}           # Sec. 4.3: reaction-force mean errors and shape error (Eq. 29 per point)
+# Sec. 4.3: reaction-force mean errors and shape error (Eq. 29 per point)
+PAPER = {'force_mN': {'F1y': 140.0, 'F1z': 27.0, 'F2y': 45.0, 'F2z': 32.0},
+         'force_mN_mean': 61.0, 'shape_mm': 1.2}
 INPUTS = ('field', 'field_gradient', 'constraints', 'tracker/shape')
-# what a lab knows of its catheter beyond the paper's model (nominal: the datasheet's magnet length,
-# the tube weighed), for the calibration and the fused estimator; never the drawn truth
-LAB_MODEL = {'magnet_length': catheter.MAGNET_LENGTH, 'tube_linear_density': catheter.TUBE_LINEAR_DENSITY}
+# what a lab knows of its catheter beyond the paper's model (nominal: the datasheet's magnet
+# length, the tube weighed), for the calibration and the fused estimator; never the drawn truth
+LAB_MODEL = {'magnet_length': catheter.MAGNET_LENGTH,
+             'tube_linear_density': catheter.TUBE_LINEAR_DENSITY}
 
 
 def recorded_topics() -> list:
-    """The fused estimator's outputs (absolute names in `fused`), for the demo's recorder."""
-    from prb_estimator.core.bagfile.topics import FLOAT64_ARRAY, PATH, POSE_STAMPED, WRENCH_STAMPED, TopicSpec
+    """Return the fused estimator's outputs (absolute names in `fused`) for the recorder."""
+    from prb_estimator.core.bagfile.topics import (FLOAT64_ARRAY, PATH, POSE_STAMPED,
+                                                   WRENCH_STAMPED, TopicSpec)
     ns = '/' + FUSED_NS
     return [TopicSpec(f'{ns}/prb/contact_{{i}}/wrench', WRENCH_STAMPED),
             TopicSpec(f'{ns}/prb/contact_{{i}}/force_covariance', FLOAT64_ARRAY),
-            TopicSpec(f'{ns}/prb/tip_wrench', WRENCH_STAMPED), TopicSpec(f'{ns}/prb/tip_pose', POSE_STAMPED),
+            TopicSpec(f'{ns}/prb/tip_wrench', WRENCH_STAMPED),
+            TopicSpec(f'{ns}/prb/tip_pose', POSE_STAMPED),
             TopicSpec(f'{ns}/prb/shape', PATH)]
 
 
 def fused_estimator_spec(prb_set: str, contacts, calibrated: dict) -> lab_graph.NodeSpec:
-    """estimator_node in namespace `fused`, mode fused, over the nominal config with the
-    calibration; its inputs remapped to the lab's (root) topics."""
+    """
+    Return estimator_node in namespace `fused`, mode fused, with the calibration.
+
+    Its parameters are the nominal configuration with the calibrated values over it; its
+    inputs are remapped to the lab's (root) topics.
+    """
     params = {'base_pose': list(lab_graph.BASE_POSE), 'prb_set': prb_set,
-              'contact_arc_lengths': [float(s) for s in contacts], 'mode': 'fused', **LAB_MODEL, **calibrated}
+              'contact_arc_lengths': [float(s) for s in contacts], 'mode': 'fused',
+              **LAB_MODEL, **calibrated}
     spec = lab_graph.NodeSpec('estimator_node', namespace=FUSED_NS, params=params,
                               remaps={t: '/' + t for t in INPUTS})
     spec.values()                                   # checked by the one loader, as the node will
@@ -72,9 +85,13 @@ def calibrate_bag(bag: Path, out: Path, prb_set: str, contacts, quiet: bool) -> 
 
 
 def calibration_phase(c, b, out: Path, opts, run_steps, steps, contacts) -> dict:
-    """Run the calibration sweep on the conductor `c` (recorded into out/calibration_bag), calibrate
-    while the coils hold zero field, start the fused estimator with the result and wait for its
-    first estimate. Returns the calibrated parameters."""
+    """
+    Run the calibration sweep, calibrate, start the fused estimator; return the calibration.
+
+    The sweep runs on the conductor `c` (recorded into out/calibration_bag); the calibration
+    runs while the coils hold zero field; then the fused estimator starts with the result and
+    this waits for its first estimate.
+    """
     from geometry_msgs.msg import WrenchStamped
     from std_msgs.msg import Header
 
@@ -93,16 +110,19 @@ def calibration_phase(c, b, out: Path, opts, run_steps, steps, contacts) -> dict
 
     def work():
         try:
-            result.update(calibrate_bag(out / 'calibration_bag', out, opts.prb_set, contacts, opts.quiet))
+            result.update(
+                calibrate_bag(out / 'calibration_bag', out, opts.prb_set, contacts, opts.quiet)
+            )
         except Exception as exc:   # noqa: BLE001 - reported below, in the main thread
             error.append(exc)
     t = threading.Thread(target=work, daemon=True)
     t.start()
-    while t.is_alive():                     # keep the coil watchdog fed (zero field) while calibrating
+    while t.is_alive():     # keep the coil watchdog fed (zero field) while calibrating
         c.command(np.zeros(3), np.zeros(3))
         t.join(0.1)
-    if error:                               # e.g. no step settled: the fused estimator runs uncalibrated
-        print(f'warning: calibration failed ({error[0]}); the fused estimator uses the nominal model', flush=True)
+    if error:       # e.g. no step settled: the fused estimator runs uncalibrated
+        print(f'warning: calibration failed ({error[0]}); the fused estimator uses the '
+              'nominal model', flush=True)
         (out / 'calibration_failed.txt').write_text(f'{error[0]}\n')
     b.start_node(fused_estimator_spec(opts.prb_set, contacts, result))
     deadline = time.monotonic() + 60
@@ -127,8 +147,12 @@ def _shape(summary: dict, ref: str) -> float:
 
 
 def compare(bag: Path, out: Path, calibrated: dict | None) -> dict:
-    """Reports of both estimators on the same bag, the coverage of the fused covariance, the
-    side-by-side table (printed and in comparison.txt), comparison.png and comparison.json."""
+    """
+    Report both estimators on the same bag against each other, the sensors and the paper.
+
+    The reports, the coverage of the fused covariance, the side-by-side table (printed and in
+    comparison.txt), comparison.png and comparison.json.
+    """
     from prb_estimator.ros.bag.report import report
     from prb_estimator.ros.bag.uncertainty import force_coverage
     pos = report(bag, out / 'positions_only', namespace='').summary()
@@ -138,35 +162,56 @@ def compare(bag: Path, out: Path, calibrated: dict | None) -> dict:
                if k[-1] in 'yz' and v.get('sensor_vs_truth_mN')]
     fused_name = 'fused, calibrated' if calibrated else 'fused, uncalibrated (calibration failed)'
     rows = {
-        'positions-only, uncalibrated': dict(force_truth=_force_mean(pos, 'truth'), force_sensor=_force_mean(pos, 'sensor'),
-                                             shape_truth=_shape(pos, 'truth')),
-        fused_name: dict(force_truth=_force_mean(fus, 'truth'), force_sensor=_force_mean(fus, 'sensor'),
-                         shape_truth=_shape(fus, 'truth'), inside_2sigma=cov.inside_2sigma,
-                         mean_sigma=cov.mean_sigma_mN),
+        'positions-only, uncalibrated': dict(
+            force_truth=_force_mean(pos, 'truth'),
+            force_sensor=_force_mean(pos, 'sensor'),
+            shape_truth=_shape(pos, 'truth'),
+        ),
+        fused_name: dict(
+            force_truth=_force_mean(fus, 'truth'),
+            force_sensor=_force_mean(fus, 'sensor'),
+            shape_truth=_shape(fus, 'truth'),
+            inside_2sigma=cov.inside_2sigma,
+            mean_sigma=cov.mean_sigma_mN,
+        ),
         'force sensors': dict(force_truth=float(np.mean(sensors)) if sensors else float('nan')),
-        'paper Sec. 4.3 (experiment)': dict(force_sensor=PAPER['force_mN_mean'], shape_tracker=PAPER['shape_mm']),
+        'paper Sec. 4.3 (experiment)': dict(
+            force_sensor=PAPER['force_mN_mean'], shape_tracker=PAPER['shape_mm']
+        ),
     }
     for name, s in (('positions-only, uncalibrated', pos), (fused_name, fus)):
         rows[name]['shape_tracker'] = _shape(s, 'tracker')
-        rows[name]['per_axis_vs_truth'] = {k: v['est_vs_truth_mN']['mae'] for k, v in s['forces'].items()
-                                           if k[-1] in 'yz' and v.get('est_vs_truth_mN')}
-    f = lambda v: '   —  ' if v is None or not np.isfinite(v) else f'{v:6.2f}'   # noqa: E731
-    lines = ['Lab comparison on the same run (mean per-axis y/z force error, mN; shape error per point, Eq. 29, mm)',
-             f'{"":<30} {"F vs truth":>10} {"F vs sensor":>11} {"shape vs truth":>14} {"shape vs tracker":>16} {"in 2σ":>6}'
-             f' {"mean σ":>7}']
+        rows[name]['per_axis_vs_truth'] = {
+            k: v['est_vs_truth_mN']['mae']
+            for k, v in s['forces'].items()
+            if k[-1] in 'yz' and v.get('est_vs_truth_mN')
+        }
+
+    def f(v):
+        return '   —  ' if v is None or not np.isfinite(v) else f'{v:6.2f}'
+    lines = [
+        'Lab comparison on the same run (mean per-axis y/z force error, mN; shape error per '
+        'point, Eq. 29, mm)',
+        f'{"":<30} {"F vs truth":>10} {"F vs sensor":>11} {"shape vs truth":>14} '
+        f'{"shape vs tracker":>16} {"in 2σ":>6} {"mean σ":>7}',
+    ]
     for name, r in rows.items():
         ins = r.get('inside_2sigma')
         lines.append(f'{name:<30} {f(r.get("force_truth")):>10} {f(r.get("force_sensor")):>11} '
                      f'{f(r.get("shape_truth")):>14} {f(r.get("shape_tracker")):>16} '
                      f'{"" if ins is None else f"{100 * ins:.0f} %":>6}'
                      f'{"" if r.get("mean_sigma") is None else f(r["mean_sigma"]):>8}')
-    lines.append('the paper compares its estimate with its sensors and its tracked shape (no truth there); '
-                 f'its per-axis force errors: {PAPER["force_mN"]}')
+    lines.append(
+        'the paper compares its estimate with its sensors and its tracked shape (no truth there); '
+        f'its per-axis force errors: {PAPER["force_mN"]}'
+    )
     if calibrated:
         lines.append('calibrated: ' + ', '.join(f'{k} = {v}' for k, v in calibrated.items()))
     text = '\n'.join(lines)
     (out / 'comparison.txt').write_text(text + '\n')
-    result = dict(rows=rows, coverage_n=cov.n, calibrated=calibrated, positions_only=pos, fused=fus)
+    result = dict(
+        rows=rows, coverage_n=cov.n, calibrated=calibrated, positions_only=pos, fused=fus
+    )
     (out / 'comparison.json').write_text(json.dumps(result, indent=2, default=float))
     _plot(out / 'comparison.png', rows, cov)
     result['table'] = text
@@ -181,17 +226,29 @@ def _plot(path: Path, rows: dict, cov) -> None:
     names = list(rows)
     colors = ['tab:gray', 'tab:green', 'tab:orange', 'tab:red']
     forces = [rows[n].get('force_truth', rows[n].get('force_sensor')) for n in names]
-    ax[0].bar(range(len(names)), [v if v is not None and np.isfinite(v) else 0 for v in forces], color=colors)
+    ax[0].bar(
+        range(len(names)),
+        [v if v is not None and np.isfinite(v) else 0 for v in forces],
+        color=colors,
+    )
     ax[0].set_yscale('log')
     ax[0].set_ylabel('mean per-axis contact-force error, mN')
     ax[0].set_title('force error (vs truth; paper: vs its sensors)', fontsize=9)
     shapes = [rows[n].get('shape_truth', rows[n].get('shape_tracker')) for n in names]
-    ax[1].bar(range(len(names)), [v if v is not None and np.isfinite(v) else 0 for v in shapes], color=colors)
+    ax[1].bar(
+        range(len(names)),
+        [v if v is not None and np.isfinite(v) else 0 for v in shapes],
+        color=colors,
+    )
     ax[1].set_yscale('log')
     ax[1].set_ylabel('shape error per point (Eq. 29), mm')
     ax[1].set_title('shape error (vs truth; paper: vs its tracker)', fontsize=9)
     for a in ax[:2]:
-        a.set_xticks(range(len(names)), [n.replace(', ', '\n').replace(' (', '\n(') for n in names], fontsize=7)
+        a.set_xticks(
+            range(len(names)),
+            [n.replace(', ', '\n').replace(' (', '\n(') for n in names],
+            fontsize=7,
+        )
     if cov.errors is not None:
         e, s = cov.errors.ravel(), cov.sigmas.ravel()
         ok = np.isfinite(e) & np.isfinite(s) & (s > 0)

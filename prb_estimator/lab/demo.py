@@ -1,4 +1,5 @@
-"""The one-command demo: the whole pipeline on the simulated lab (issue 8).
+"""
+The one-command demo: the whole pipeline on the simulated lab.
 
 Starts sim_rig_node, coil_field_node, one k3d40_node per fixture, stereo_tracker_node and
 estimator_node as separate processes (a small bringup: there is no ros2 launch in the wheel
@@ -43,16 +44,20 @@ class DemoOptions:
     out: Path
     steps: int = 169
     hold: float = 0.25            # s: least time per step
-    settle: float = 0.15          # s the truth must agree with the commanded state before the frame mark
-    max_wait: float = 5.0         # s: a step not settled (truth, estimate, tracked shape) by then is dropped
+    settle: float = 0.15          # s the truth must agree with the commanded state before the mark
+    # s: a step not settled (truth, estimate, tracked shape) by then is dropped
+    max_wait: float = 5.0
     domain_id: int = 37
     images: bool = False          # record the camera streams too
     prb_set: str = 'table1'
     quiet: bool = False
-    realism: str = 'lab'          # 'lab': truth drawn from `seed`, unknown to the estimator; 'ideal': model-form error only
+    # 'lab': truth drawn from `seed`, unknown to the estimator; 'ideal': model-form error only
+    realism: str = 'lab'
     seed: int = 1
-    stalls: dict = field(default_factory=dict)   # {step: s}: the conductor stops commanding that long (tests)
-    calibration_steps: int = 24   # lab: the calibration run before the experiment (0: none, no fused comparison)
+    # {step: s}: the conductor stops commanding that long (tests)
+    stalls: dict = field(default_factory=dict)
+    # lab: the calibration run before the experiment (0: none, no fused comparison)
+    calibration_steps: int = 24
 
 
 def realism_label(opts: DemoOptions) -> str:
@@ -60,18 +65,23 @@ def realism_label(opts: DemoOptions) -> str:
     return IDEAL_LABEL if opts.realism == 'ideal' else LAB_LABEL.format(seed=opts.seed)
 
 
-OUTPUT_MARKS = ('summary.json', 'demo_bag', 'logs')     # what a previous demo run leaves in its folder
+# what a previous demo run leaves in its folder
+OUTPUT_MARKS = ('summary.json', 'demo_bag', 'logs')
 
 
 def check_output_folder(path) -> Path:
-    """The demo replaces its output folder: refuse one that is not a previous demo's (or empty),
-    so `--out .` or `--out ~` never deletes anything else."""
+    """
+    Return the demo's output folder; refuse one that is not a previous demo's (or empty).
+
+    The demo replaces its output folder, so `--out .` or `--out ~` never deletes anything else.
+    """
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise ValueError(f'{out}: --out names a file; give a folder for the demo output')
     if out.is_dir() and any(out.iterdir()) and not any((out / m).exists() for m in OUTPUT_MARKS):
         raise ValueError(f'{out}: --out is a folder that is not a previous demo output (no '
-                         f'{", ".join(OUTPUT_MARKS)}); the demo replaces its folder, so give a new or empty one')
+                         f'{", ".join(OUTPUT_MARKS)}); the demo replaces its folder, so give a '
+                         'new or empty one')
     return out
 
 
@@ -81,15 +91,18 @@ def log(opts: DemoOptions, text: str) -> None:
 
 
 def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list:
-    """Start the lab graph (prb_estimator.lab.graph.sim_lab); the K3D40 nodes once the
-    simulated rig has made its emulated sensors' links, the coil node (in `lab`) once it has
-    written its Hall-probe field map."""
+    """
+    Start the lab graph (prb_estimator.lab.graph.sim_lab).
+
+    The K3D40 nodes start once the simulated rig has made its emulated sensors' links, the coil
+    node (in `lab`) once the rig has written its Hall-probe field map.
+    """
     pty = out / 'pty'
     # the truth is drawn inside sim_rig_node; the others get the nominal config and what the lab
     # measured (the Hall-probe field map it writes, `constraints`, sensor readings, images)
     field_map = Path(lab_graph.field_map_path(str(pty))) if opts.realism == 'lab' else None
-    graph = lab_graph.sim_lab(str(pty), prb_set=opts.prb_set, contacts=CONTACTS, realism=opts.realism,
-                              seed=opts.seed, sim={'seed': opts.seed})
+    graph = lab_graph.sim_lab(str(pty), prb_set=opts.prb_set, contacts=CONTACTS,
+                              realism=opts.realism, seed=opts.seed, sim={'seed': opts.seed})
     links = [pty / f'fixture_{k + 1}' for k in range(len(CONTACTS))]
     for spec in graph:
         needs = links if spec.executable == 'k3d40_node' else \
@@ -97,7 +110,8 @@ def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list:
         deadline = time.monotonic() + 30
         while not all(p.exists() for p in needs):
             if time.monotonic() > deadline or b.dead():
-                raise RuntimeError('sim_rig_node did not come up:\n' + b.log_text('sim_rig_node')[-2000:])
+                raise RuntimeError('sim_rig_node did not come up:\n'
+                                   + b.log_text('sim_rig_node')[-2000:])
             time.sleep(0.05)
         b.start_node(spec)
     return graph
@@ -121,42 +135,50 @@ class Conductor:
         from prb_estimator.ros.executors import JoiningMultiThreadedExecutor
         self.rclpy = rclpy
         rclpy.init()
-        self.node = rclpy.create_node(OPERATOR)             # the operator console of the access policy
+        self.node = rclpy.create_node(OPERATOR)     # the operator console of the access policy
         n = self.node
         self.pub_field = n.create_publisher(MagneticField, 'field_command', 10)
         self.pub_force = n.create_publisher(Vector3Stamped, 'force_command', 10)
         self.pub_frame = n.create_publisher(Header, 'experiment/frame', 10)
         self.pub_dropped = n.create_publisher(Header, 'experiment/dropped', 10)
-        self.commanding_since = None       # monotonic time coil_state became 'commanding …' (None: it is not)
-        self.lapses = 0                    # times coil_state left 'commanding' during the experiment
+        # monotonic time coil_state became 'commanding …' (None: it is not)
+        self.commanding_since = None
+        self.lapses = 0         # times coil_state left 'commanding' during the experiment
         # depth 10: a lapse and the return to commanding both reach the callback, also when they
-        # come closer together than the (loaded) executor runs it (depth 1 can keep only the return:
-        # a demo run here counted one of the coil node's two watchdog trips)
+        # come closer together than the (loaded) executor runs it (depth 1 can keep only the
+        # return, and the lapse would go uncounted)
         n.create_subscription(String, 'coil_state', self._on_coil_state,
                               QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                                          durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.enable = n.create_client(SetBool, 'enable')
-        self.tares = [n.create_client(Trigger, f'fixture_{k + 1}/tare') for k in range(len(CONTACTS))]
+        self.tares = [n.create_client(Trigger, f'fixture_{k + 1}/tare')
+                      for k in range(len(CONTACTS))]
         self.seen = {}
         self.coil_field = self.sim_field = None
         n.create_subscription(MagneticField, 'field', lambda m: setattr(self, 'coil_field', m), 10)
-        n.create_subscription(MagneticField, 'sim/field', lambda m: setattr(self, 'sim_field', m), 10)
+        n.create_subscription(MagneticField, 'sim/field',
+                              lambda m: setattr(self, 'sim_field', m), 10)
         self.sim_contacts, self.sensor_forces = {}, {}    # newest per fixture, for settled()
         for k in range(len(CONTACTS)):
             n.create_subscription(WrenchStamped, f'sim/contact_{k + 1}/wrench',
                                   lambda m, k=k: self.sim_contacts.__setitem__(k, m), 10)
             n.create_subscription(WrenchStamped, f'fixture_{k + 1}/wrench',
                                   lambda m, k=k: self.sensor_forces.__setitem__(k, m), 10)
-        for topic, typ in [('prb/contact_1/wrench', WrenchStamped), ('prb/contact_2/wrench', WrenchStamped),
-                           ('tracker/shape', PathMsg), ('sim/shape', PathMsg), ('fixture_1/wrench', WrenchStamped),
+        for topic, typ in [('prb/contact_1/wrench', WrenchStamped),
+                           ('prb/contact_2/wrench', WrenchStamped),
+                           ('tracker/shape', PathMsg), ('sim/shape', PathMsg),
+                           ('fixture_1/wrench', WrenchStamped),
                            ('fixture_2/wrench', WrenchStamped), ('field', MagneticField)]:
             n.create_subscription(typ, topic, lambda m, t=topic: self._saw(t, m), 10)
-        self.bag_stamp_ns = {}              # per topic in CAUGHT_UP and TRUTHS: the newest stamp the bag holds
-        self.settled_truth_ns = {}          # per topic in TRUTHS: the stamp of the truth settled() last judged
-        self.sensor_stamps_ns = {t: collections.deque(maxlen=SENSOR_WINDOW) for t in SENSORS}   # newest in the bag
+        # per topic in CAUGHT_UP and TRUTHS: the newest stamp the bag holds
+        self.bag_stamp_ns = {}
+        # per topic in TRUTHS: the stamp of the truth settled() last judged
+        self.settled_truth_ns = {}
+        # per force sensor: its newest stamps in the bag
+        self.sensor_stamps_ns = {t: collections.deque(maxlen=SENSOR_WINDOW) for t in SENSORS}
         self._header_stamp = header_stamp_from_cdr
         topics = default_topics(images=opts.images)
-        if opts.realism == 'lab' and opts.calibration_steps > 0:     # the fused estimator's outputs too
+        if opts.realism == 'lab' and opts.calibration_steps > 0:   # the fused estimator's too
             topics += lab_comparison.recorded_topics()
         self.recorder = BagRecorder(n, bag_path, topics=topics, on_written=self._written)
         self.executor = JoiningMultiThreadedExecutor(2)
@@ -168,8 +190,12 @@ class Conductor:
         self.seen[topic] = self.seen.get(topic, 0) + 1
 
     def _written(self, topic: str, data: bytes) -> None:
-        """The recorder wrote `data` on `topic` (absolute name): keep the newest stamps as the bag
-        holds them (a lagging recorder can lose or delay what this node saw)."""
+        """
+        Note the stamp of `data`, which the recorder wrote on `topic` (absolute name).
+
+        Keeps the newest stamps as the bag holds them (a lagging recorder can lose or delay what
+        this node saw).
+        """
         topic = topic.lstrip('/')
         d = self.sensor_stamps_ns.get(topic)
         if d is None and topic not in CAUGHT_UP and topic not in TRUTHS:
@@ -186,12 +212,17 @@ class Conductor:
         return self.node.get_clock().now().nanoseconds
 
     def caught_up(self, since_ns: int) -> bool:
-        """The bag holds the estimator's estimates of a field and the tracker's shape of an image
-        stamped at or after `since_ns` (ROS time), the truth settled() last judged (or a newer one),
-        and, of every force sensor that streams, SENSOR_WINDOW readings stamped then or later: what
-        the report samples at the mark is of the settled state."""
-        return all(self.bag_stamp_ns.get(t, -1) >= since_ns for t in CAUGHT_UP) and \
-            all(self.bag_stamp_ns.get(t, -1) >= self.settled_truth_ns.get(t, 0) for t in TRUTHS) and \
+        """
+        Return whether the bag holds outputs of the settled state from `since_ns` on.
+
+        That is: the estimator's estimates of a field and the tracker's shape of an image stamped
+        at or after `since_ns` (ROS time), the truth settled() last judged (or a newer one), and,
+        of every force sensor that streams, SENSOR_WINDOW readings stamped then or later; so what
+        the report samples at the mark is of the settled state.
+        """
+        bag = self.bag_stamp_ns
+        return all(bag.get(t, -1) >= since_ns for t in CAUGHT_UP) and \
+            all(bag.get(t, -1) >= self.settled_truth_ns.get(t, 0) for t in TRUTHS) and \
             all(not self.seen.get(t) or (len(d) == SENSOR_WINDOW and d[0] >= since_ns)
                 for t, d in self.sensor_stamps_ns.items())
 
@@ -211,11 +242,15 @@ class Conductor:
         self.pub_force.publish(geo.vector3_stamped(force, stamp, 'world'))
 
     def settled(self, rel: float = 0.03, abs_tol: float = 1e-4) -> bool:
-        """The simulated truth has caught up with the applied currents: the field at the true tip
-        agrees with the field the coil node reports at the tracked tip (in `lab` within the coil
-        gain and calibration errors: rel and abs_tol are wider), neither moved since the last
-        check (1 % + 20 µT), and the force sensors have caught up with the truth (within 8 mN + 5 %:
-        their noise, crosstalk and tare; a loaded machine can delay them by a step)."""
+        """
+        Return whether the simulated truth has caught up with the applied currents.
+
+        The field at the true tip agrees with the field the coil node reports at the tracked tip
+        (in `lab` within the coil gain and calibration errors: rel and abs_tol are wider), neither
+        moved since the last check (1 % + 20 µT), and the force sensors have caught up with the
+        truth (within 8 mN + 5 %: their noise, crosstalk and tare; a loaded machine can delay them
+        by a step).
+        """
         from msg_adapters import geometry as geo, magnetic as mag, time as tm
         if self.coil_field is None or self.sim_field is None:
             return False
@@ -248,13 +283,18 @@ class Conductor:
 
     def mark_frame(self, index: int) -> None:
         from std_msgs.msg import Header
-        self.pub_frame.publish(Header(stamp=self.node.get_clock().now().to_msg(), frame_id=str(index)))
+        stamp = self.node.get_clock().now().to_msg()
+        self.pub_frame.publish(Header(stamp=stamp, frame_id=str(index)))
 
     def drop_frame(self, index: int) -> None:
-        """A step that could not be marked (the coils were not commanding through a settled
-        window): recorded, so the report says how many and which."""
+        """
+        Record a step that could not be marked, so the report says how many and which.
+
+        A step is not marked when the coils were not commanding through a settled window.
+        """
         from std_msgs.msg import Header
-        self.pub_dropped.publish(Header(stamp=self.node.get_clock().now().to_msg(), frame_id=str(index)))
+        stamp = self.node.get_clock().now().to_msg()
+        self.pub_dropped.publish(Header(stamp=stamp, frame_id=str(index)))
 
     def close(self) -> None:
         try:
@@ -268,16 +308,20 @@ class Conductor:
 
 
 def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None):
-    """Command each step until the simulated truth has settled, then mark it (mark(index)). A step
-    not settled after max_wait is dropped (drop(index)), never marked: a truth still moving (a slow
-    machine's simulated rod lags the commands by a step) would be counted as estimation error.
-    The experiment's `stalls` apply when `drop` is given. Returns (unsettled count: dropped while
-    the coils were commanding, dropped indices)."""
+    """
+    Command each step until the simulated truth has settled, then mark it (mark(index)).
+
+    A step not settled after max_wait is dropped (drop(index)), never marked: a truth still
+    moving (a slow machine's simulated rod lags the commands by a step) would be counted as
+    estimation error. The experiment's `stalls` apply when `drop` is given. Returns (unsettled
+    count: dropped while the coils were commanding, dropped indices).
+    """
     unsettled, dropped = 0, []
     for s in steps:
         t0 = time.monotonic()
         ok_since = None
-        if drop is not None and s.index in opts.stalls:   # a stalled conductor: the coil watchdog trips
+        # a stalled conductor: the coil watchdog trips
+        if drop is not None and s.index in opts.stalls:
             time.sleep(opts.stalls[s.index])
         while True:                                # keep the coil watchdog fed
             c.command(s.field, s.force)
@@ -293,11 +337,12 @@ def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None):
             # hold at least `hold`; then wait until the truth has settled for `settle` s and the
             # estimator and tracker have published outputs of the settled state (events, not a
             # fixed delay: a slow machine's tracker lags by more than `settle`), at most `max_wait`
-            if now - t0 >= opts.hold and ok_since is not None and now - ok_since >= opts.settle and \
+            if now - t0 >= opts.hold and ok_since is not None and \
+                    now - ok_since >= opts.settle and \
                     c.caught_up(c.ros_now_ns() - int((now - ok_since) * 1e9)):
                 mark(s.index)
                 break
-            if now - t0 >= opts.max_wait:         # not commanding, or the truth still moving: dropped
+            if now - t0 >= opts.max_wait:   # not commanding, or the truth still moving: dropped
                 unsettled += c.commanding_for(now) >= opts.settle
                 dropped.append(s.index)
                 if drop is not None:
@@ -309,9 +354,13 @@ def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None):
 
 
 def run(opts: DemoOptions) -> dict:
-    """Run the demo; returns the report's summary (also written to out/summary.json). In `lab`
-    with calibration_steps > 0: a calibration run first, then the experiment with both the
-    positions-only (uncalibrated) and the fused (calibrated) estimator, compared side by side."""
+    """
+    Run the demo and return the report's summary (also written to out/summary.json).
+
+    In `lab` with calibration_steps > 0: a calibration run first, then the experiment with both
+    the positions-only (uncalibrated) and the fused (calibrated) estimator, compared side by
+    side.
+    """
     from std_srvs.srv import SetBool, Trigger
 
     from prb_estimator.ros.bag.report import report
@@ -331,8 +380,10 @@ def run(opts: DemoOptions) -> dict:
         c = Conductor(opts, bag_path)
         try:
             bring_up_managed(c.node, graph)      # the drivers: configure, then activate
-            log(opts, 'drivers configured and active: ' + ', '.join(s.key for s in graph if s.managed))
-            missing = c.wait_for(['tracker/shape', 'sim/shape', 'fixture_1/wrench', 'fixture_2/wrench', 'field'], 60)
+            log(opts, 'drivers configured and active: '
+                + ', '.join(s.key for s in graph if s.managed))
+            missing = c.wait_for(['tracker/shape', 'sim/shape', 'fixture_1/wrench',
+                                  'fixture_2/wrench', 'field'], 60)
             if missing:
                 dead = b.dead()
                 raise RuntimeError(f'pipeline did not come up: no {", ".join(missing)}'
@@ -347,19 +398,22 @@ def run(opts: DemoOptions) -> dict:
                 raise RuntimeError(f'enabling the coils failed: {r.message}')
             if fused:
                 log(opts, f'calibration run: {opts.calibration_steps} steps')
-                calibrated = lab_comparison.calibration_phase(c, b, out, opts, run_steps,
-                                                              calibration_sequence(opts.calibration_steps), CONTACTS)
-                log(opts, 'calibrated; fused estimator started: ' + ', '.join(f'{k} = {v}' for k, v in calibrated.items()))
+                calibrated = lab_comparison.calibration_phase(
+                    c, b, out, opts, run_steps, calibration_sequence(opts.calibration_steps),
+                    CONTACTS)
+                log(opts, 'calibrated; fused estimator started: '
+                    + ', '.join(f'{k} = {v}' for k, v in calibrated.items()))
             steps = paper_sequence(opts.steps)
             log(opts, f'running {len(steps)} steps of {opts.hold:.2f} s')
-            lapses0 = c.lapses                             # (the calibration run's are not counted)
+            lapses0 = c.lapses              # (the calibration run's are not counted)
             unsettled, dropped = run_steps(c, steps, opts, c.mark_frame, c.drop_frame)
-            lapses = c.lapses - lapses0                    # during the steps (not the final disable)
+            lapses = c.lapses - lapses0     # during the steps (not the final disable)
             if unsettled:
                 log(opts, f'{unsettled} step(s) did not settle within {opts.max_wait} s (dropped)')
             if dropped or lapses:
                 log(opts, f'the coils stopped commanding {lapses} time(s) during the experiment; '
-                          f'{len(dropped)} step(s) dropped (not marked, left out of the report): {dropped}')
+                          f'{len(dropped)} step(s) dropped (not marked, left out of the '
+                          f'report): {dropped}')
             c.command(np.zeros(3), np.zeros(3))
             call_service(c.enable, SetBool.Request(data=False), 20.0)
             time.sleep(0.3)
@@ -373,15 +427,17 @@ def run(opts: DemoOptions) -> dict:
     rep = report(bag_path, out, namespace='')          # the graph's estimator (fused: in /fused)
     elapsed = time.monotonic() - t_start
     summary = rep.summary() if hasattr(rep, 'summary') else {}
-    summary.update({'elapsed_s': elapsed, 'exit_codes': codes, 'steps': opts.steps, 'realism': opts.realism,
-                    'realism_label': realism_label(opts), 'coil_lapses': lapses})
+    summary.update({'elapsed_s': elapsed, 'exit_codes': codes, 'steps': opts.steps,
+                    'realism': opts.realism, 'realism_label': realism_label(opts),
+                    'coil_lapses': lapses})
     (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
     table = out / 'report.txt'
     if table.exists():                      # every report says what the truth was
         table.write_text(f'realism: {realism_label(opts)}\n' + table.read_text())
     if fused:
         cmp = lab_comparison.compare(bag_path, out, calibrated)
-        summary['comparison'] = {k: v for k, v in cmp.items() if k in ('rows', 'coverage_n', 'calibrated')}
+        summary['comparison'] = {k: v for k, v in cmp.items()
+                                 if k in ('rows', 'coverage_n', 'calibrated')}
         (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
     if not opts.quiet:
         print(f'realism: {realism_label(opts)}')

@@ -1,1 +1,1 @@
-"""The `prb` command line tool: api (pure functions the verbs share) and verbs (one module each)."""
+"""The `prb` command line tool: api (pure functions the verbs share) and verbs (one each)."""

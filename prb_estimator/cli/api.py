@@ -10,25 +10,35 @@ import numpy as np
 from prb_estimator.core.model import catheter
 from prb_estimator.core.estimation.fixtures import FixtureForceEstimator, ManipulatorConfig
 from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements
-from prb_estimator.core.input_files import (InputFileError, atomic_output, check_keys, integer, iter_csv_columns,
-                                        mapping_list, number, numbers, read_json)
-from prb_estimator.core.model.params import NAMED, PRBParams, RodSpec, load_params_file, prb_from_mapping
+from prb_estimator.core.input_files import (InputFileError, atomic_output, check_keys, integer,
+                                            iter_csv_columns, mapping_list, number, numbers,
+                                            read_json)
+from prb_estimator.core.model.params import (NAMED, PRBParams, RodSpec, load_params_file,
+                                             prb_from_mapping)
 
 LOAD_COLUMNS = ('fx', 'fy', 'fz', 'mx', 'my', 'mz')
 
 
-CHUNK_ROWS = 4096          # rows parsed, solved and written together: ~25 MB of solver state
+CHUNK_ROWS = 4096          # rows parsed, solved and written together (bounds the solver state)
 
 
 def read_loads_csv(path) -> np.ndarray:
-    """LOADS.csv with a header naming fx,fy,fz,mx,my,mz (any order, extra columns ignored) → (n, 6)."""
+    """
+    Read LOADS.csv into an (n, 6) array.
+
+    Its header names fx,fy,fz,mx,my,mz (any order, extra columns ignored).
+    """
     chunks = [c for _, c in iter_csv_columns(path, LOAD_COLUMNS)]
     return np.concatenate(chunks) if chunks else np.zeros((0, 6))
 
 
 class StreamProgress:
-    """'label: N rows, P % of FILE, R rows/s, ETA' on stderr, at most twice a second and only once
-    a run has taken a second (small files stay quiet); :meth:`close` ends the line."""
+    """
+    Progress of a streamed file on stderr: 'label: N rows, P % of FILE, R rows/s, ETA'.
+
+    At most twice a second and only once a run has taken a second (small files stay quiet);
+    :meth:`close` ends the line.
+    """
 
     def __init__(self, label: str, path, enabled: bool = True, stream=None):
         self.label, self.name, self.enabled = label, Path(path).name, enabled
@@ -48,13 +58,15 @@ class StreamProgress:
         self._last, self._shown = now, True
         frac = min(bytes_read / self.size, 1.0)
         eta = now * (1 - frac) / frac if frac > 0 else float('nan')
-        self.stream.write(f'\r{self.label}: {rows} rows, {100 * frac:.0f} % of {self.name}, {rows / now:.0f} rows/s, '
-                          f'ETA {eta:.0f} s   ')
+        self.stream.write(f'\r{self.label}: {rows} rows, {100 * frac:.0f} % of {self.name}, '
+                          f'{rows / now:.0f} rows/s, ETA {eta:.0f} s   ')
         self.stream.flush()
 
     def close(self) -> None:
         if self._shown:
-            self.stream.write(f'\r{self.label}: {self.rows} rows in {time.perf_counter() - self.t0:.1f} s' + ' ' * 30 + '\n')
+            took = time.perf_counter() - self.t0
+            self.stream.write(f'\r{self.label}: {self.rows} rows in {took:.1f} s'
+                              + ' ' * 30 + '\n')
             self.stream.flush()
             self._shown = False
 
@@ -70,45 +82,55 @@ def write_csv(path, header, rows) -> None:
             fh.write(format_row(r) + '\n')
 
 
-def resolve_model(params_path=None, length=None, youngs_modulus=None, second_moment=None, prb=None):
-    """PRB parameters and rod from a params file, with command-line overrides."""
+def resolve_model(params_path=None, length=None, youngs_modulus=None, second_moment=None,
+                  prb=None):
+    """Return the PRB parameters and rod from a params file, with command-line overrides."""
     params, rod = (None, None) if params_path is None else load_params_file(params_path)
     if prb is not None:
         params = PRBParams.from_string(prb) if isinstance(prb, str) else prb
     if params is None:
-        raise ValueError('no PRB parameters: give --params FILE or --prb GAMMA1,K_ETA2,K_ETA3,K_THETA2,K_THETA3')
+        raise ValueError('no PRB parameters: give --params FILE or --prb '
+                         'GAMMA1,K_ETA2,K_ETA3,K_THETA2,K_THETA3')
     vals = dict(length=length, youngs_modulus=youngs_modulus, second_moment=second_moment)
     base = {} if rod is None else dict(length=rod.length, youngs_modulus=rod.youngs_modulus,
                                        second_moment=rod.second_moment)
     merged = {k: (v if v is not None else base.get(k)) for k, v in vals.items()}
     missing = [k for k, v in merged.items() if v is None]
     if missing:
-        raise ValueError(f'rod geometry missing: {", ".join(missing)} (in the params file or as options)')
+        raise ValueError(f'rod geometry missing: {", ".join(missing)} (in the params file or as '
+                         'options)')
     return params, RodSpec(**{k: float(v) for k, v in merged.items()})
 
 
 # S.json of interfaces.md: every key, what it is, and which tip-load form it belongs to.
 SCENARIO_REQUIRED = ('length', 'youngs_modulus', 'second_moment', 'prb')
 TIP_LOAD_KEYS = ('tip_force', 'tip_moment')
-FIELD_LOAD_KEYS = ('field', 'field_gradient', 'dipole_moment', 'dipole_direction', 'magnet_mass', 'gravity')
-UNCERTAINTY_KEYS = ('field_sigma', 'stiffness_sigma')     # relative 1σ of the load and of EI (fused covariance)
-SCENARIO_KEYS = SCENARIO_REQUIRED + ('contacts',) + TIP_LOAD_KEYS + FIELD_LOAD_KEYS + ('shape_points',
-                                                                                       'tracked_shape') + UNCERTAINTY_KEYS
+FIELD_LOAD_KEYS = ('field', 'field_gradient', 'dipole_moment', 'dipole_direction', 'magnet_mass',
+                   'gravity')
+# relative 1σ of the load and of EI (fused covariance)
+UNCERTAINTY_KEYS = ('field_sigma', 'stiffness_sigma')
+SCENARIO_KEYS = SCENARIO_REQUIRED + ('contacts',) + TIP_LOAD_KEYS + FIELD_LOAD_KEYS \
+    + ('shape_points', 'tracked_shape') + UNCERTAINTY_KEYS
 CONTACT_KEYS = ('arc_length', 'position', 'position_sigma')
-TRACKED_SHAPE_KEYS = ('points', 'sigma', 'offset_sigma', 'rotation_sigma')   # the last two: registration priors
+# the last two: registration priors
+TRACKED_SHAPE_KEYS = ('points', 'sigma', 'offset_sigma', 'rotation_sigma')
 
 
 def load_scenario(path) -> dict:
-    """S.json of interfaces.md, validated (:func:`validate_scenario`)."""
+    """Read S.json of interfaces.md, validated (:func:`validate_scenario`)."""
     return validate_scenario(read_json(path), str(path))
 
 
 def validate_scenario(s, where: str = 'scenario') -> dict:
-    """The scenario `s` with its values checked and normalised (floats, lists of floats);
-    InputFileError naming the key and the problem for anything malformed, unknown or
-    contradictory (both a tip load and a field)."""
+    """
+    Return the scenario `s` with its values checked and normalised (floats, lists of floats).
+
+    Raises InputFileError naming the key and the problem for anything malformed, unknown or
+    contradictory (both a tip load and a field).
+    """
     check_keys(s, SCENARIO_KEYS, where, required=SCENARIO_REQUIRED)
-    out = {k: number(s[k], where, k, positive=True) for k in ('length', 'youngs_modulus', 'second_moment')}
+    out = {k: number(s[k], where, k, positive=True)
+           for k in ('length', 'youngs_modulus', 'second_moment')}
     out['prb'] = _scenario_prb(s['prb'], f'{where}: prb')
     contacts = mapping_list(s.get('contacts', []), where, 'contacts')
     out['contacts'] = []
@@ -117,23 +139,27 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
         check_keys(c, CONTACT_KEYS, cw, required=('arc_length',))
         arc = number(c['arc_length'], cw, 'arc_length', positive=True)
         if arc >= out['length'] or (out['contacts'] and arc <= out['contacts'][-1]['arc_length']):
-            raise InputFileError(f'{cw}: "arc_length" {arc:g} m: contacts go from base to tip with arc '
-                                 f'lengths increasing strictly within (0, length = {out["length"]:g} m)')
+            raise InputFileError(f'{cw}: "arc_length" {arc:g} m: contacts go from base to tip '
+                                 'with arc lengths increasing strictly within (0, length = '
+                                 f'{out["length"]:g} m)')
         if 'position' not in c and 'position_sigma' not in c and 'tracked_shape' not in s:
-            raise InputFileError(f'{cw}: no "position": give one, or a "position_sigma" and a "tracked_shape" '
-                                 'to estimate it')
+            raise InputFileError(f'{cw}: no "position": give one, or a "position_sigma" and a '
+                                 '"tracked_shape" to estimate it')
         contact = {'arc_length': arc}
         if 'position' in c:
             contact['position'] = numbers(c['position'], cw, 'position', size=3)
         if 'position_sigma' in c:
-            contact['position_sigma'] = number(c['position_sigma'], cw, 'position_sigma', minimum=0.0)
+            contact['position_sigma'] = number(c['position_sigma'], cw, 'position_sigma',
+                                               minimum=0.0)
         out['contacts'].append(contact)
     if 'tracked_shape' in s:
         tw = f'{where}: tracked_shape'
         ts = check_keys(s['tracked_shape'], TRACKED_SHAPE_KEYS, tw, required=('points', 'sigma'))
         if not isinstance(ts['points'], list) or len(ts['points']) < 2:
-            raise InputFileError(f'{tw}: "points" must be a list of at least two [x, y, z], got {ts["points"]!r:.60}')
-        out['tracked_shape'] = {'points': [numbers(q, tw, f'points[{i}]', size=3) for i, q in enumerate(ts['points'])],
+            raise InputFileError(f'{tw}: "points" must be a list of at least two [x, y, z], got '
+                                 f'{ts["points"]!r:.60}')
+        out['tracked_shape'] = {'points': [numbers(q, tw, f'points[{i}]', size=3)
+                                           for i, q in enumerate(ts['points'])],
                                 'sigma': number(ts['sigma'], tw, 'sigma', positive=True)}
         for k in ('offset_sigma', 'rotation_sigma'):
             if k in ts:
@@ -144,8 +170,9 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
     tip = [k for k in TIP_LOAD_KEYS if k in s]
     fld = [k for k in FIELD_LOAD_KEYS if k in s]
     if tip and fld:
-        raise InputFileError(f'{where}: the tip load is either {" and ".join(TIP_LOAD_KEYS)} or a field '
-                             f'({", ".join(FIELD_LOAD_KEYS)}), not both: has {", ".join(tip + fld)}')
+        raise InputFileError(f'{where}: the tip load is either {" and ".join(TIP_LOAD_KEYS)} or '
+                             f'a field ({", ".join(FIELD_LOAD_KEYS)}), not both: has '
+                             f'{", ".join(tip + fld)}')
     if fld and 'field' not in s:
         raise InputFileError(f'{where}: {", ".join(fld)} given without "field"')
     for k in tip:
@@ -161,7 +188,8 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
             if k in s:
                 out[k] = number(s[k], where, k, minimum=0.0)
         if 'dipole_direction' in s:
-            out['dipole_direction'] = numbers(s['dipole_direction'], where, 'dipole_direction', size=3)
+            out['dipole_direction'] = numbers(s['dipole_direction'], where, 'dipole_direction',
+                                              size=3)
             if not any(out['dipole_direction']):
                 raise InputFileError(f'{where}: "dipole_direction" must not be zero')
         if 'gravity' in s:
@@ -174,42 +202,51 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
 
 
 def _scenario_prb(prb, where: str):
-    """`prb`: the five names, the lists, a named set or 'G1,KE2,KE3,KT2,KT3' → a mapping."""
+    """Return `prb` (five names, lists, a named set or 'G1,KE2,KE3,KT2,KT3') as a mapping."""
     if isinstance(prb, str):
         if prb.strip().lower() in NAMED:
             return NAMED[prb.strip().lower()].to_dict()
         try:
             return PRBParams.from_string(prb).to_dict()
         except ValueError:
-            raise InputFileError(f'{where}: {prb!r} is neither a named set ({", ".join(sorted(NAMED))}) nor '
-                                 'five comma-separated numbers GAMMA1,K_ETA2,K_ETA3,K_THETA2,K_THETA3') from None
+            raise InputFileError(f'{where}: {prb!r} is neither a named set '
+                                 f'({", ".join(sorted(NAMED))}) nor five comma-separated numbers '
+                                 'GAMMA1,K_ETA2,K_ETA3,K_THETA2,K_THETA3') from None
     return prb_from_mapping(prb, where).to_dict()
 
 
 def scenario_is_fused(s: dict) -> bool:
-    """A scenario with uncertain or unknown fixture positions or a tracked shape (fused MAP)."""
-    return 'tracked_shape' in s or any(k in s for k in UNCERTAINTY_KEYS) or any('position_sigma' in c or 'position' not in c for c in s.get('contacts', []))
+    """Return whether the scenario has uncertain or unknown fixtures or a tracked shape (fused)."""
+    return 'tracked_shape' in s or any(k in s for k in UNCERTAINTY_KEYS) or \
+        any('position_sigma' in c or 'position' not in c for c in s.get('contacts', []))
 
 
 def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
-    """The fused estimator and the measurements of a scenario (interfaces.md's optional fields)."""
+    """Return the fused estimator and the measurements of a scenario (interfaces.md's fields)."""
     s = validate_scenario(s)
     cfg, kwargs = _scenario_config(s)
     contacts = []
     for k, c in enumerate(s.get('contacts', [])):
         sigma = float(c.get('position_sigma', 0.0))
         if not (np.isfinite(sigma) and sigma >= 0):
-            raise ValueError(f'contact {k + 1}: position_sigma must be finite and ≥ 0 (m), got {sigma}')
-        contacts.append(ContactMeasurement(None if 'position' not in c else np.asarray(c['position'], dtype=float),
-                                           sigma))
+            raise ValueError(f'contact {k + 1}: position_sigma must be finite and ≥ 0 (m), '
+                             f'got {sigma}')
+        position = None if 'position' not in c else np.asarray(c['position'], dtype=float)
+        contacts.append(ContactMeasurement(position, sigma))
     ts = s.get('tracked_shape')
-    track, sigma = (None, 0.0) if ts is None else (np.asarray(ts['points'], dtype=float), float(ts['sigma']))
+    if ts is None:
+        track, sigma = None, 0.0
+    else:
+        track, sigma = np.asarray(ts['points'], dtype=float), float(ts['sigma'])
     magnet = 'field' in kwargs
-    meas = Measurements(kwargs['field'] if magnet else np.zeros(3), kwargs.get('gradient', np.zeros((3, 3))),
-                        contacts, track, sigma, kwargs.get('tip_force'), kwargs.get('tip_moment'), magnet,
+    meas = Measurements(kwargs['field'] if magnet else np.zeros(3),
+                        kwargs.get('gradient', np.zeros((3, 3))),
+                        contacts, track, sigma, kwargs.get('tip_force'), kwargs.get('tip_moment'),
+                        magnet,
                         shape_offset_sigma=float((ts or {}).get('offset_sigma', 0.0)),
                         shape_rotation_sigma=float((ts or {}).get('rotation_sigma', 0.0)),
-                        field_sigma=float(s.get('field_sigma', 0.0)), stiffness_sigma=float(s.get('stiffness_sigma', 0.0)))
+                        field_sigma=float(s.get('field_sigma', 0.0)),
+                        stiffness_sigma=float(s.get('stiffness_sigma', 0.0)))
     return FusedEstimator(cfg), meas
 
 
@@ -220,8 +257,11 @@ def scenario_estimator(s: dict) -> tuple[FixtureForceEstimator, dict]:
 
 
 def _scenario_config(s: dict) -> tuple[ManipulatorConfig, dict]:
-    """The manipulator and the estimate() keyword arguments (exact contacts) of a validated
-    scenario (:func:`validate_scenario`)."""
+    """
+    Return the manipulator and the estimate() keyword arguments (exact contacts) of a scenario.
+
+    The scenario is a validated one (:func:`validate_scenario`).
+    """
     params = PRBParams.from_dict(s['prb'])
     rod = RodSpec(s['length'], s['youngs_modulus'], s['second_moment'])
     contacts = s['contacts']
@@ -232,7 +272,8 @@ def _scenario_config(s: dict) -> tuple[ManipulatorConfig, dict]:
     mass, dipole = 0.0, 0.0
     if 'field' in s:
         kwargs['field'] = np.asarray(s['field'], dtype=float)
-        kwargs['gradient'] = np.asarray(s.get('field_gradient', np.zeros(9)), dtype=float).reshape(3, 3)
+        gradient = s.get('field_gradient', np.zeros(9))
+        kwargs['gradient'] = np.asarray(gradient, dtype=float).reshape(3, 3)
         dipole = float(s.get('dipole_moment', catheter.DIPOLE_MOMENT))
         mass = float(s.get('magnet_mass', 0.0))
         g = s.get('gravity', [0.0, 0.0, -9.81])
@@ -240,16 +281,22 @@ def _scenario_config(s: dict) -> tuple[ManipulatorConfig, dict]:
     else:
         kwargs['tip_force'] = np.asarray(s.get('tip_force', [0, 0, 0]), dtype=float)
         kwargs['tip_moment'] = np.asarray(s.get('tip_moment', [0, 0, 0]), dtype=float)
-    cfg = ManipulatorConfig(rod=rod, params=params, contact_arc_lengths=tuple(arcs), dipole_moment=dipole,
-                            magnet_mass=mass, gravity=tuple(gravity), shape_points=int(s.get('shape_points', 25)),
-                            dipole_direction=tuple(float(v) for v in s.get('dipole_direction', (1.0, 0.0, 0.0))))
+    direction = tuple(float(v) for v in s.get('dipole_direction', (1.0, 0.0, 0.0)))
+    cfg = ManipulatorConfig(rod=rod, params=params, contact_arc_lengths=tuple(arcs),
+                            dipole_moment=dipole, magnet_mass=mass, gravity=tuple(gravity),
+                            shape_points=int(s.get('shape_points', 25)),
+                            dipole_direction=direction)
     return cfg, kwargs
 
 
 def estimate_to_json(est, contact_points=None) -> dict:
-    """OUT.json of interfaces.md. A fused estimate carries its force covariance and estimated
-    contact positions; a positions-only one (exact fixtures) has zero covariance and the
-    manipulator's points at the contacts (`contact_points`)."""
+    """
+    Return OUT.json of interfaces.md for an estimate.
+
+    A fused estimate carries its force covariance and estimated contact positions; a
+    positions-only one (exact fixtures) has zero covariance and the manipulator's points at the
+    contacts (`contact_points`).
+    """
     def arr(a):
         return np.asarray(a, dtype=float).tolist()
     nc = len(est.contact_forces)
@@ -257,27 +304,34 @@ def estimate_to_json(est, contact_points=None) -> dict:
     pos = getattr(est, 'contact_positions', None)
     return {
         'contact_force_covariance': arr(np.zeros((nc, 3, 3)) if cov is None else cov),
-        'contact_positions': arr(np.zeros((0, 3)) if nc == 0 else (contact_points if pos is None else pos)),
+        'contact_positions': arr(np.zeros((0, 3)) if nc == 0 else
+                                 (contact_points if pos is None else pos)),
         'contact_forces': arr(est.contact_forces), 'tip_position': arr(est.tip_position),
         'joint_positions': arr(est.joint_positions), 'shape': arr(est.shape_points),
-        'converged': bool(est.converged), 'residual': float(est.residual), 'solve_time_s': float(est.solve_time),
-        'iterations': int(est.iterations), 'tip_force': arr(est.tip_force), 'tip_moment': arr(est.tip_moment),
+        'converged': bool(est.converged), 'residual': float(est.residual),
+        'solve_time_s': float(est.solve_time), 'iterations': int(est.iterations),
+        'tip_force': arr(est.tip_force), 'tip_moment': arr(est.tip_moment),
     }
 
 
 def scenario_node_values(s: dict) -> dict:
-    """estimator_node parameters that describe the same manipulator as scenario `s` (its
-    contacts, magnet and PRB set): what tests, benchmarks and replays give the node."""
+    """
+    Return estimator_node parameters that describe the same manipulator as scenario `s`.
+
+    Its contacts, magnet and PRB set: what tests, benchmarks and replays give the node.
+    """
     prb = s['prb']
     if not isinstance(prb, dict):
         prb = PRBParams.from_string(str(prb)).to_dict()
     values = {'prb_set': '', 'length': s['length'], 'youngs_modulus': s['youngs_modulus'],
               'second_moment': s['second_moment'],
               'contact_arc_lengths': [float(c['arc_length']) for c in s.get('contacts', [])]}
-    if all(k in prb for k in ('gamma1', 'k_eta2', 'k_eta3', 'k_theta2', 'k_theta3')):
-        values.update({f'prb.{k}': float(prb[k]) for k in ('gamma1', 'k_eta2', 'k_eta3', 'k_theta2', 'k_theta3')})
+    scalars = ('gamma1', 'k_eta2', 'k_eta3', 'k_theta2', 'k_theta3')
+    if all(k in prb for k in scalars):
+        values.update({f'prb.{k}': float(prb[k]) for k in scalars})
     else:
-        values.update({f'prb.{k}': [float(v) for v in prb[k]] for k in ('gamma', 'k_eta', 'k_theta')})
+        values.update({f'prb.{k}': [float(v) for v in prb[k]]
+                       for k in ('gamma', 'k_eta', 'k_theta')})
     for key in ('dipole_moment', 'magnet_mass', 'gravity'):
         if key in s:
             values[key] = s[key]

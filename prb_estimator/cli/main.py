@@ -5,13 +5,16 @@ import argparse
 import importlib
 import sys
 
-# Verbs in the order `prb --help` lists them; a verb module that is not there is not offered.
+# Verbs in the order `prb --help` lists them, each in the module cli/verbs/<verb with '_' for '-'>;
+# a verb module that is not there is not offered.
 VERBS = ['solve', 'estimate', 'reference', 'fit', 'calibrate', 'demo', 'control', 'access-policy',
          'bag', 'report']
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog='prb', description='PRB shape and contact-force estimation tools')
+    """Return the `prb` parser with a sub-parser per verb module found."""
+    parser = argparse.ArgumentParser(prog='prb',
+                                     description='PRB shape and contact-force estimation tools')
     sub = parser.add_subparsers(dest='verb', metavar='VERB')
     for name in VERBS:
         module = f'prb_estimator.cli.verbs.{name.replace("-", "_")}'
@@ -29,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run the verb argv names; a bad input or a failed run is one line on stderr."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, 'verb', None):
@@ -39,7 +43,8 @@ def main(argv=None) -> int:
     except (ValueError, KeyError) as exc:
         print(f'prb {args.verb}: error: {one_line(exc)}', file=sys.stderr)
         return 2
-    except RuntimeError as exc:      # a run that cannot go on: a node that did not come up, a service that never answered
+    except RuntimeError as exc:
+        # a run that cannot go on: a node that did not come up, a service that never answered
         print(f'prb {args.verb}: error: {one_line(exc)}', file=sys.stderr)
         return 1
     except OSError as exc:           # a path that cannot be read or written
@@ -49,6 +54,7 @@ def main(argv=None) -> int:
 
 
 def one_line(exc: BaseException) -> str:
+    """Return the exception's message on one line (its type's name if it has none)."""
     return ' '.join(str(exc).split()) or type(exc).__name__
 
 

@@ -1,4 +1,4 @@
-"""`prb access-policy`: the SROS2 access policy of a lab graph (prb_estimator.lab.access_policy)."""
+"""`prb access-policy`: the SROS2 access policy of a lab graph (lab/access_policy.py)."""
 from __future__ import annotations
 
 import sys

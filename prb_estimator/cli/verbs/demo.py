@@ -4,34 +4,42 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-HELP = 'run the simulated lab and the whole pipeline (paper Sec. 4.3), record a bag, print the comparison'
+HELP = ('run the simulated lab and the whole pipeline (paper Sec. 4.3), record a bag, print the '
+        'comparison')
 
 
 def add_arguments(p) -> None:
+    """Add the demo's options to the parser p."""
     p.add_argument('--out', default='out/demo', help='output folder (bag, logs, plots, CSV)')
     p.add_argument('--steps', type=int, default=169, help='scripted field steps')
-    p.add_argument('--hold', type=float, default=0.25, help='least seconds per step (then it waits for the '
-                   'simulated truth to settle)')
+    p.add_argument('--hold', type=float, default=0.25,
+                   help='least seconds per step (then it waits for the simulated truth to settle)')
     p.add_argument('--max-wait', type=float, default=5.0,
-                   help='seconds a step may take to settle (the truth, then an estimate and a tracked shape of the '
-                        'settled state) before it is dropped, never marked')
+                   help='seconds a step may take to settle (the truth, then an estimate and a '
+                        'tracked shape of the settled state) before it is dropped, never marked')
     p.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 37)),
                    help='ROS_DOMAIN_ID for every process (DDS stays on loopback)')
     p.add_argument('--images', action='store_true', help='record the camera images too')
-    p.add_argument('--prb-set', default='table1', help="estimator PRB parameters: 'table1', 'table3' or ''")
+    p.add_argument('--prb-set', default='table1',
+                   help="estimator PRB parameters: 'table1', 'table3' or ''")
     p.add_argument('--realism', choices=('lab', 'ideal'), default='lab',
-                   help="simulated lab: 'lab' (truth drawn from --seed within stated uncertainties the estimator "
-                   "does not know) or 'ideal' (truth = the nominal model: model-form error only)")
-    p.add_argument('--seed', type=int, default=1, help='seed of the lab draw and of the sensor and image noise')
+                   help="simulated lab: 'lab' (truth drawn from --seed within stated "
+                        "uncertainties the estimator does not know) or 'ideal' (truth = the "
+                        "nominal model: model-form error only)")
+    p.add_argument('--seed', type=int, default=1,
+                   help='seed of the lab draw and of the sensor and image noise')
     p.add_argument('--stall', action='append', default=[], metavar='STEP:SECONDS',
-                   help='testing: the conductor stops commanding for SECONDS at STEP, as a stalled one would '
-                        '(the coil watchdog zeroes the currents; the step is re-settled or dropped)')
+                   help='testing: the conductor stops commanding for SECONDS at STEP, as a '
+                        'stalled one would (the coil watchdog zeroes the currents; the step is '
+                        're-settled or dropped)')
     p.add_argument('--calibration-steps', type=int, default=24,
-                   help='lab: steps of the calibration run before the experiment, whose result the fused estimator '
-                   'uses (compared with positions-only); 0: no calibration and no fused estimator')
+                   help='lab: steps of the calibration run before the experiment, whose result '
+                        'the fused estimator uses (compared with positions-only); 0: no '
+                        'calibration and no fused estimator')
 
 
 def main(args) -> int:
+    """Check the options, then run the demo."""
     from prb_estimator.lab.demo import DemoOptions, check_output_folder, run
     check_output_folder(args.out)
     if args.steps < 1 or args.hold <= 0:
@@ -50,8 +58,10 @@ def main(args) -> int:
         except ValueError:
             raise ValueError(f'--stall takes STEP:SECONDS, got {item!r}') from None
         if not (0 <= int(step) < args.steps and 0 < float(sec) < 60):
-            raise ValueError(f'--stall {item}: STEP within 0..{args.steps - 1}, SECONDS within (0, 60)')
+            raise ValueError(f'--stall {item}: STEP within 0..{args.steps - 1}, SECONDS within '
+                             '(0, 60)')
     run(DemoOptions(out=Path(args.out), steps=args.steps, hold=args.hold, domain_id=args.domain_id,
-                    images=args.images, prb_set=args.prb_set, realism=args.realism, seed=args.seed, stalls=stalls,
-                    calibration_steps=args.calibration_steps, max_wait=args.max_wait))
+                    images=args.images, prb_set=args.prb_set, realism=args.realism,
+                    seed=args.seed, stalls=stalls, calibration_steps=args.calibration_steps,
+                    max_wait=args.max_wait))
     return 0

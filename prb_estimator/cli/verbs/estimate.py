@@ -13,15 +13,17 @@ HELP = 'shape and fixture reaction forces for one scenario: S.json → OUT.json 
 
 
 def add_arguments(p) -> None:
+    """Add the verb's options to the parser p."""
     p.add_argument('--scenario', required=True, help='scenario JSON (interfaces.md)')
     p.add_argument('--out', required=True, help='output JSON')
     p.add_argument('--print', action='store_true', help='also print a readable summary')
 
 
 def main(args) -> int:
+    """Estimate the scenario; exit 1 if the estimate did not converge."""
     check_output_path(args.out)
     s = api.load_scenario(args.scenario)
-    if api.scenario_is_fused(s):               # uncertain or unknown fixtures, tracked shape: fused MAP
+    if api.scenario_is_fused(s):   # uncertain or unknown fixtures, tracked shape: fused MAP
         estimator, meas = api.scenario_fused(s)
         est = estimator.estimate(meas)
         points = None
@@ -34,25 +36,29 @@ def main(args) -> int:
     if args.print:
         print(summary(s, est))
     if not est.converged:
-        print(f'prb estimate: did not converge (residual {est.residual:.3g}); results are not valid',
-              file=sys.stderr)
+        print(f'prb estimate: did not converge (residual {est.residual:.3g}); results are not '
+              'valid', file=sys.stderr)
         return 1
     return 0
 
 
 def summary(s: dict, est) -> str:
+    """Return a readable summary of the estimate of scenario s."""
     mm = 1e3
     lines = [f'PRB estimate: L = {s["length"] * mm:.1f} mm, {len(est.contact_forces)} fixture(s), '
              f'{"converged" if est.converged else "NOT converged"} (residual {est.residual:.2e}, '
              f'{est.iterations} iterations, {est.solve_time * 1e3:.2f} ms)']
-    lines.append(f'  applied tip force  [mN]   {np.array2string(est.tip_force * 1e3, precision=3)}')
-    lines.append(f'  applied tip moment [mN·mm] {np.array2string(est.tip_moment * 1e6, precision=2)}')
+    force = np.array2string(est.tip_force * 1e3, precision=3)
+    moment = np.array2string(est.tip_moment * 1e6, precision=2)
+    lines.append(f'  applied tip force  [mN]   {force}')
+    lines.append(f'  applied tip moment [mN·mm] {moment}')
     for k, f in enumerate(est.contact_forces):
         c = s['contacts'][k]
         sd = ''
         if getattr(est, 'force_covariance', None) is not None:
-            sd = f' ± {np.array2string(np.sqrt(np.diag(est.force_covariance[k])) * 1e3, precision=3)} (1σ)'
-        lines.append(f'  contact {k + 1} at s = {c["arc_length"] * mm:.1f} mm: force on manipulator [mN] '
-                     f'{np.array2string(f * 1e3, precision=3)}{sd}')
+            sigma = np.sqrt(np.diag(est.force_covariance[k])) * 1e3
+            sd = f' ± {np.array2string(sigma, precision=3)} (1σ)'
+        lines.append(f'  contact {k + 1} at s = {c["arc_length"] * mm:.1f} mm: force on '
+                     f'manipulator [mN] {np.array2string(f * 1e3, precision=3)}{sd}')
     lines.append(f'  tip position [mm] {np.array2string(est.tip_position * mm, precision=3)}')
     return '\n'.join(lines)

@@ -15,6 +15,7 @@ HELP = ('reference data from a geometrically exact (Kirchhoff) rod: the paper gr
 
 
 def _floats(text):
+    """Return the comma-separated finite numbers of text."""
     try:
         vals = [float(v) for v in str(text).split(',') if v.strip() != '']
     except ValueError as exc:
@@ -25,7 +26,7 @@ def _floats(text):
 
 
 def _range_arg(text):
-    """'A' → [-A, A]; 'LO,HI'; or six values LO,HI per component x, y, z."""
+    """Return the range of text: 'A' → [-A, A]; 'LO,HI'; or LO,HI per component x, y, z."""
     v = _floats(text)
     if len(v) == 1:
         return v[0]
@@ -37,6 +38,7 @@ def _range_arg(text):
 
 
 def add_arguments(p) -> None:
+    """Add the verb's options to the parser p."""
     what = p.add_mutually_exclusive_group(required=True)
     what.add_argument('--grid', choices=['paper'],
                       help='the paper grid: 6^5 = 7776 tip loads, Fx,Fy,Fz in [-4,4] mN, My,Mz in '
@@ -44,12 +46,14 @@ def add_arguments(p) -> None:
                            'can be changed with --force-range A, --moment-range A, --levels)')
     what.add_argument('--random', type=int, metavar='N', help='N tip loads uniform in the ranges')
     what.add_argument('--multi-load', metavar='fig4|N',
-                      help="multi-load scenarios on a 110 mm rod: 'fig4' (the paper's Fig. 4 cases) "
-                           'or N random ones (point forces at --arc-lengths plus a tip load); '
-                           'output .json (loads, load-point positions, tip, shape) or .csv (one row '
-                           'per load point: scenario,arc_length,fx,fy,fz,mx,my,mz,x,y,z)')
-    p.add_argument('--out', required=True, help='output file (CSV; .json allowed for --multi-load)')
-    p.add_argument('--shapes', metavar='SHAPES.npz', help='also write the shapes (s, positions) to an npz')
+                      help="multi-load scenarios on a 110 mm rod: 'fig4' (the paper's Fig. 4 "
+                           "cases) or N random ones (point forces at --arc-lengths plus a tip "
+                           'load); output .json (loads, load-point positions, tip, shape) or .csv '
+                           '(one row per load point: scenario,arc_length,fx,fy,fz,mx,my,mz,x,y,z)')
+    p.add_argument('--out', required=True,
+                   help='output file (CSV; .json allowed for --multi-load)')
+    p.add_argument('--shapes', metavar='SHAPES.npz',
+                   help='also write the shapes (s, positions) to an npz')
     p.add_argument('--steps', type=int, default=DEFAULT_STEPS, help='RK4 steps over the length')
     p.add_argument('--seed', type=int, default=0, help='random seed')
     p.add_argument('--force-range', type=_range_arg, default=None,
@@ -59,16 +63,19 @@ def add_arguments(p) -> None:
                    help='moment range (My, Mz), N·m: as --force-range [default 2.5e-4]')
     p.add_argument('--torsion-range', type=_range_arg, default=0.0,
                    help='torsion Mx range for --random, N·m (A or LO,HI)')
-    p.add_argument('--levels', type=int, default=ds.PAPER_LEVELS, help='levels per component for --grid')
+    p.add_argument('--levels', type=int, default=ds.PAPER_LEVELS,
+                   help='levels per component for --grid')
     p.add_argument('--point-force-range', type=_range_arg, default=5e-3,
                    help='range of the intermediate point forces for --multi-load N, N')
     p.add_argument('--arc-lengths', type=_floats, default=list(ds.MULTI_ARC_LENGTHS),
                    help='arc lengths of the intermediate load points for --multi-load, m')
-    p.add_argument('--shape-points', type=int, default=25, help='shape points per scenario (--multi-load)')
+    p.add_argument('--shape-points', type=int, default=25,
+                   help='shape points per scenario (--multi-load)')
     p.add_argument('--length', type=float,
                    help=f'rod length L, m [default {PAPER_ROD.length} for tip loads, '
                         f'{ds.MULTI_LENGTH} for --multi-load]')
-    p.add_argument('--youngs-modulus', type=float, default=PAPER_ROD.youngs_modulus, help="Young's modulus E, Pa")
+    p.add_argument('--youngs-modulus', type=float, default=PAPER_ROD.youngs_modulus,
+                   help="Young's modulus E, Pa")
     p.add_argument('--second-moment', type=float, default=PAPER_ROD.second_moment,
                    help='second moment of area I, m^4')
     p.add_argument('--poisson', type=float, default=PAPER_ROD.poisson,
@@ -78,8 +85,11 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> int:
+    """Generate the reference data set; exit 1 if a case did not converge."""
     multi = args.multi_load is not None
-    length = args.length if args.length is not None else (ds.MULTI_LENGTH if multi else PAPER_ROD.length)
+    length = args.length
+    if length is None:
+        length = ds.MULTI_LENGTH if multi else PAPER_ROD.length
     rod = Rod(length=length, youngs_modulus=args.youngs_modulus, second_moment=args.second_moment,
               poisson=args.poisson)
     if args.steps < 1:
@@ -93,7 +103,8 @@ def main(args) -> int:
     if multi:
         check_output_path(args.out)
         if args.shapes:
-            raise ValueError('--shapes is for tip-load sets; --multi-load writes its shapes into the output')
+            raise ValueError('--shapes is for tip-load sets; --multi-load writes its shapes into '
+                             'the output')
         if any(not (0.0 < s < rod.length) for s in args.arc_lengths):
             raise ValueError(f'--arc-lengths must lie inside (0, {rod.length}) m')
         if args.multi_load == 'fig4':
@@ -102,16 +113,19 @@ def main(args) -> int:
             try:
                 n = int(args.multi_load)
             except ValueError:
-                raise ValueError(f"--multi-load takes 'fig4' or a number of scenarios, got {args.multi_load!r}")
+                raise ValueError("--multi-load takes 'fig4' or a number of scenarios, got "
+                                 f'{args.multi_load!r}')
             scen = ds.random_multi_load(n, args.seed, args.arc_lengths, args.point_force_range,
                                         frange, mrange)
         res = ds.multi_load_dataset(scen, rod, steps=args.steps, shape_points=args.shape_points,
                                     progress=progress)
         ds.write_multi_load(args.out, res)
         bad = int((~res.converged).sum())
-        print(f'prb reference: {len(scen)} scenario(s) → {args.out} ({res.steps} RK4 steps)', file=sys.stderr)
+        print(f'prb reference: {len(scen)} scenario(s) → {args.out} ({res.steps} RK4 steps)',
+              file=sys.stderr)
         if bad:
-            print(f'prb reference: {bad} scenario(s) did not converge (flagged in the output)', file=sys.stderr)
+            print(f'prb reference: {bad} scenario(s) did not converge (flagged in the output)',
+                  file=sys.stderr)
             return 1
         return 0
 
@@ -121,22 +135,28 @@ def main(args) -> int:
         if args.levels < 1:
             raise ValueError('--levels must be >= 1')
         total = args.levels ** 5
-        chunks = ds.iter_paper_grid(abs(float(frange)), abs(float(mrange)), args.levels, chunk=STREAM_ROWS)
+        chunks = ds.iter_paper_grid(abs(float(frange)), abs(float(mrange)), args.levels,
+                                    chunk=STREAM_ROWS)
     else:
         if args.random < 1:
             raise ValueError('--random takes a number of cases >= 1')
         total = args.random
-        chunks = ds.iter_random_loads(args.random, args.seed, frange, mrange, args.torsion_range, chunk=STREAM_ROWS)
+        chunks = ds.iter_random_loads(args.random, args.seed, frange, mrange, args.torsion_range,
+                                      chunk=STREAM_ROWS)
     return _stream_tip_set(args, rod, chunks, total, progress)
 
 
-STREAM_ROWS = 16384     # cases generated, solved and written together (memory does not grow with N)
+# cases generated, solved and written together (memory does not grow with N)
+STREAM_ROWS = 16384
 
 
 def _stream_tip_set(args, rod, chunks, total: int, progress) -> int:
-    """Generate, solve and write the tip-load set chunk by chunk: the CSV is written as it goes
-    (into a temporary file that becomes --out only when complete); only --shapes keeps every
-    shape (its npz is written at the end)."""
+    """
+    Generate, solve and write the tip-load set chunk by chunk.
+
+    The CSV is written as it goes (into a temporary file that becomes --out only when complete);
+    only --shapes keeps every shape (its npz is written at the end).
+    """
     check_output_path(args.out)
     if args.shapes:
         check_output_path(args.shapes)
@@ -161,7 +181,8 @@ def _stream_tip_set(args, rod, chunks, total: int, progress) -> int:
     print(f'prb reference: {done - len(bad)}/{done} cases → {args.out} ({steps} RK4 steps, '
           f'{wall:.1f} s, {done / max(wall, 1e-9):.0f} cases/s)', file=sys.stderr)
     if bad:
+        more = ' …' if len(bad) > 10 else ''
         print(f'prb reference: {len(bad)} case(s) did not converge and were left out: load rows '
-              f'{", ".join(str(i) for i in bad[:10])}{" …" if len(bad) > 10 else ""}', file=sys.stderr)
+              f'{", ".join(str(i) for i in bad[:10])}{more}', file=sys.stderr)
         return 1
     return 0

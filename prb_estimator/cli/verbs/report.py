@@ -19,22 +19,30 @@ def _floats(text: str, n: int, what: str) -> list[float]:
 
 
 def add_arguments(p) -> None:
+    """Add the verb's options to the parser p."""
     p.add_argument('bag', metavar='BAG', help='bag directory, .mcap or .db3')
-    p.add_argument('--out', default=None, help='directory for report.csv, report.txt and the PNGs '
-                                               '(default: BAG_report beside the bag)')
+    p.add_argument('--out', default=None,
+                   help='directory for report.csv, report.txt and the PNGs (default: BAG_report '
+                        'beside the bag)')
     p.add_argument('--namespace', default=None, help='namespace of the topics (default: detected)')
     p.add_argument('--sensor-sign', type=float, default=-1.0,
-                   help='F_equiv = sign · R · f_sensor: −1 as a sensor measures the force on itself')
+                   help='F_equiv = sign · R · f_sensor: −1 as a sensor measures the force on '
+                        'itself')
     p.add_argument('--sensor-rotation', action='append', default=[], metavar='I:QX,QY,QZ,QW',
                    help='orientation of sensor I in prb_base (default identity: frames parallel)')
-    p.add_argument('--truth-sign', type=float, default=1.0, help='sign applied to sim/contact_<i>/wrench')
-    p.add_argument('--sensor-window', type=int, default=5, help='sensor samples averaged per sample')
-    p.add_argument('--max-age', type=float, default=1.0, help='values older than this (s) at a sample are missing')
-    p.add_argument('--base-pose', default='0,0,0,0,0,0,1', help='prb_base in world x,y,z,qx,qy,qz,qw')
+    p.add_argument('--truth-sign', type=float, default=1.0,
+                   help='sign applied to sim/contact_<i>/wrench')
+    p.add_argument('--sensor-window', type=int, default=5,
+                   help='sensor samples averaged per sample')
+    p.add_argument('--max-age', type=float, default=1.0,
+                   help='values older than this (s) at a sample are missing')
+    p.add_argument('--base-pose', default='0,0,0,0,0,0,1',
+                   help='prb_base in world x,y,z,qx,qy,qz,qw')
     p.add_argument('--no-plots', action='store_true')
 
 
 def main(args) -> int:
+    """Write the report of the bag and print its table."""
     from prb_estimator.ros.bag.report import ReportOptions, report
     from prb_estimator.core.screw import quaternion_to_rotation
 
@@ -44,10 +52,15 @@ def main(args) -> int:
             raise ValueError(f'--sensor-rotation {s!r} must be I:QX,QY,QZ,QW')
         i, q = s.split(':', 1)
         rot[int(i)] = quaternion_to_rotation(np.asarray(_floats(q, 4, '--sensor-rotation')))
-    opts = ReportOptions(namespace=args.namespace, sensor_sign=args.sensor_sign, sensor_rotations=rot,
-                         truth_sign=args.truth_sign, sensor_window=args.sensor_window, max_age=args.max_age,
-                         base_pose=tuple(_floats(args.base_pose, 7, '--base-pose')), plots=not args.no_plots)
-    out = Path(args.out) if args.out else Path(str(Path(args.bag).resolve()).rstrip('/') + '_report')
+    opts = ReportOptions(namespace=args.namespace, sensor_sign=args.sensor_sign,
+                         sensor_rotations=rot, truth_sign=args.truth_sign,
+                         sensor_window=args.sensor_window, max_age=args.max_age,
+                         base_pose=tuple(_floats(args.base_pose, 7, '--base-pose')),
+                         plots=not args.no_plots)
+    if args.out:
+        out = Path(args.out)
+    else:
+        out = Path(str(Path(args.bag).resolve()).rstrip('/') + '_report')
     rep = report(args.bag, out, opts)
     print(rep.table())
     return 0

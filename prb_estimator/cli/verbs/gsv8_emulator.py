@@ -1,4 +1,4 @@
-"""`prb gsv8_emulator`: a GSV-8 amplifier with a K3D40 sensor on a pseudo-terminal."""
+"""`prb gsv8-emulator`: a GSV-8 amplifier with a K3D40 sensor on a pseudo-terminal."""
 from __future__ import annotations
 
 import math

@@ -25,7 +25,7 @@ emulator's own thread; public methods are thread-safe.
         emu.set_forces([0.5, 0, 0])
         ...                         # open emu.path with pyserial
 
-``prb gsv8_emulator --help`` runs one for a manual session.
+``prb gsv8-emulator --help`` runs one for a manual session.
 """
 from __future__ import annotations
 

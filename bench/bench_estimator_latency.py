@@ -53,7 +53,7 @@ import benchlib  # noqa: E402
 from msg_adapters import geometry as geo, magnetic as mag, time as tm  # noqa: E402
 from prb_estimator.ros.bringup import Bringup  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
-from prb_estimator.ros.nodes.common import make_executor  # noqa: E402
+from prb_estimator.ros.executors import make_executor  # noqa: E402
 
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -325,7 +325,7 @@ def main(argv=None) -> int:
                          'takes turns with this one in the same run')
     benchlib.add_json_argument(ap, 'bench_estimator_latency')
     args = ap.parse_args(argv)
-    from prb_estimator.ros.nodes.common import ESTIMATOR_EXECUTOR as DEFAULT_EXECUTOR, EXECUTORS
+    from prb_estimator.ros.executors import ESTIMATOR_EXECUTOR as DEFAULT_EXECUTOR, EXECUTORS
     names = (args.executors.split(',') if args.executors else [args.executor or DEFAULT_EXECUTOR])
     for n in names:
         if n not in EXECUTORS:

@@ -17,7 +17,8 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import MagneticField  # noqa: E402
 
-from prb_estimator.ros.nodes.common import ESTIMATOR_EXECUTOR, run_node  # noqa: E402
+from prb_estimator.ros.executors import ESTIMATOR_EXECUTOR  # noqa: E402
+from prb_estimator.ros.node_runner import run_node  # noqa: E402
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 

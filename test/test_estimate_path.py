@@ -145,7 +145,7 @@ def test_quaternions_of_half_turns_and_random_rotations(axis):
 
 
 def test_executor_option_is_taken_before_ros_args_and_a_bad_name_exits_2(capsys):
-    from prb_estimator.ros.nodes.common import DEFAULT_EXECUTOR, run_node, take_executor_option
+    from prb_estimator.ros.node_runner import DEFAULT_EXECUTOR, run_node, take_executor_option
     assert take_executor_option(['x', '--executor', 'events', '--ros-args', '-r', 'a:=b']) == \
         ('events', ['x', '--ros-args', '-r', 'a:=b'])
     assert take_executor_option(['x', '--executor=multi']) == ('multi', ['x'])

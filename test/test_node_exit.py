@@ -8,7 +8,7 @@ import rclpy
 from rclpy.context import Context
 from std_srvs.srv import Trigger
 
-from prb_estimator.ros.nodes.common import JoiningMultiThreadedExecutor, make_executor
+from prb_estimator.ros.executors import JoiningMultiThreadedExecutor, make_executor
 
 
 def _slow_service_graph(seconds):
@@ -76,7 +76,7 @@ def test_the_multi_executor_option_is_the_joining_one():
 _HANGS_AT_EXIT = '''
 import sys, time
 from rclpy.node import Node
-from prb_estimator.ros.nodes import common
+from prb_estimator.ros import node_runner
 
 class HangsAtExit(Node):
     def __init__(self):
@@ -84,9 +84,9 @@ class HangsAtExit(Node):
         print('ready', flush=True)
 
     def before_exit(self):
-        time.sleep(common.EXIT_STACKS_AFTER + 0.6)      # stuck past the watchdog, then gone
+        time.sleep(node_runner.EXIT_STACKS_AFTER + 0.6)      # stuck past the watchdog, then gone
 
-raise SystemExit(common.run_node(HangsAtExit, args=['hangs_at_exit']))
+raise SystemExit(node_runner.run_node(HangsAtExit, args=['hangs_at_exit']))
 '''
 
 

@@ -2,7 +2,7 @@
 
 A :class:`NodeSchema` lists a node's :class:`Param` entries (name, type, unit, default, range or
 choices, fixed size, read-only, description) and its cross-parameter checks. From it come the
-node's declarations and runtime validation (prb_estimator.ros.nodes.common), the one loader of
+node's declarations and runtime validation (prb_estimator.ros.parameters), the one loader of
 params files (prb_estimator.core.parameters.files), the generated config/*.yaml and README tables.
 
 Adding a parameter to a node is one ``Param(...)`` line in that node's schema module.

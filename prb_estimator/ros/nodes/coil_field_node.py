@@ -52,8 +52,10 @@ from prb_estimator.core.coils.heartbeat import COMMANDING, HeartbeatGate
 from prb_estimator.core.coils.inverse import CurrentSolver, InvalidCommand
 from prb_estimator.core.coils.model import FieldMapCoilModel, OutsideModelError, load_coil_config
 from prb_estimator.core.diagnostics import ERROR, OK, WARN, RateMeter, RejectionLog, Stats
-from prb_estimator.ros.nodes.common import DiagnosticsPublisher, ParameterError, run_node
-from prb_estimator.ros.nodes.managed import ConfigureError, ManagedDriver
+from prb_estimator.core.parameters.schema import ParameterError
+from prb_estimator.ros.diagnostics import DiagnosticsPublisher
+from prb_estimator.ros.managed_driver import ConfigureError, ManagedDriver
+from prb_estimator.ros.node_runner import run_node
 from prb_estimator.core.parameters.coil_field_node import SCHEMA
 
 WORLD, BASE = 'world', 'prb_base'

@@ -24,8 +24,12 @@ from visualization_msgs.msg import MarkerArray
 
 from msg_adapters.estimate import FEED, MARKERS_TOPIC, EstimateMessages, contact_topic, covariance_topic, feed_field_cdr
 from prb_estimator.core.diagnostics import OK, STALE, WARN, RateMeter, RejectionLog, Stats
-from prb_estimator.ros.nodes.common import (ESTIMATOR_EXECUTOR, DiagnosticsPublisher, ParameterError,
-                                        declare_schema, merge_parameter_changes, run_node, watch_qos)
+from prb_estimator.core.parameters.schema import ParameterError
+from prb_estimator.ros.diagnostics import DiagnosticsPublisher
+from prb_estimator.ros.executors import ESTIMATOR_EXECUTOR
+from prb_estimator.ros.node_runner import run_node
+from prb_estimator.ros.parameters import declare_schema, merge_parameter_changes
+from prb_estimator.ros.qos_watch import watch_qos
 from prb_estimator.core.parameters.estimator_node import NOT_MODEL, SCHEMA
 from prb_estimator.core.estimation.session import EstimatorSession, Rejection, settings_from_values
 

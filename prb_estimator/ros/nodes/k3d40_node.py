@@ -46,8 +46,11 @@ from prb_estimator.core.diagnostics import ERROR, OK, WARN
 from prb_estimator.core.gsv8 import protocol as gsv8
 from prb_estimator.core.gsv8.force import ForceProcessor, check_calibration
 from prb_estimator.core.gsv8.transport import (DISCONNECTED, FAILED, STREAMING, DeviceConfig, Gsv8Transport)
-from prb_estimator.ros.nodes.managed import ConfigureError, ManagedDriver
-from prb_estimator.ros.nodes.common import DiagnosticsPublisher, JoiningMultiThreadedExecutor, ParameterError, run_node
+from prb_estimator.core.parameters.schema import ParameterError
+from prb_estimator.ros.diagnostics import DiagnosticsPublisher
+from prb_estimator.ros.executors import JoiningMultiThreadedExecutor
+from prb_estimator.ros.managed_driver import ConfigureError, ManagedDriver
+from prb_estimator.ros.node_runner import run_node
 from prb_estimator.core.parameters.k3d40_node import DEFAULT_C, SCHEMA  # noqa: F401 (DEFAULT_C re-exported)
 
 PARAMS = SCHEMA.params

@@ -33,8 +33,12 @@ from msg_adapters import geometry as geo, image as img, magnetic as mag
 from prb_estimator.core.coils.model import load_coil_config
 from prb_estimator.core.diagnostics import ERROR, OK, WARN, RateMeter
 from prb_estimator.core.gsv8.emulator import Gsv8Emulator, default_calibration
-from prb_estimator.ros.nodes.common import (DiagnosticsPublisher, LatestWorker, ParameterError, declare_schema, run_node,
-                                        watch_qos)
+from prb_estimator.core.parameters.schema import ParameterError
+from prb_estimator.ros.diagnostics import DiagnosticsPublisher
+from prb_estimator.ros.latest_worker import LatestWorker
+from prb_estimator.ros.node_runner import run_node
+from prb_estimator.ros.parameters import declare_schema
+from prb_estimator.ros.qos_watch import watch_qos
 from prb_estimator.core.parameters.files import config_path
 from prb_estimator.core.parameters.sim_rig_node import SCHEMA
 from prb_estimator.core.sim.realism import LAB_VALUES, LabProfile, Nominal, draw_truth, hall_probe_field_map, ideal_truth

@@ -27,8 +27,11 @@ from visualization_msgs.msg import MarkerArray
 
 from msg_adapters import geometry as geo, image as imgad, markers, time as tm
 from prb_estimator.core.diagnostics import ERROR, OK, STALE, WARN, RateMeter, RejectionLog, Stats
-from prb_estimator.ros.nodes.common import DiagnosticsPublisher, LatestWorker, merge_parameter_changes, run_node
-from prb_estimator.ros.nodes.managed import ConfigureError, ManagedDriver
+from prb_estimator.ros.diagnostics import DiagnosticsPublisher
+from prb_estimator.ros.latest_worker import LatestWorker
+from prb_estimator.ros.managed_driver import ConfigureError, ManagedDriver
+from prb_estimator.ros.node_runner import run_node
+from prb_estimator.ros.parameters import merge_parameter_changes
 from prb_estimator.core.parameters.stereo_tracker_node import SCHEMA
 from prb_estimator.core.vision.camera import CameraModelError, PinholeCamera, camera_from_params, pose7_rotation
 from prb_estimator.core.vision.centerline import CenterlineConfig

@@ -39,8 +39,11 @@ from prb_estimator.core.diagnostics import ERROR, OK, STALE, WARN, RejectionLog
 from prb_estimator.core.estimation.frames import BASE_FRAME, WORLD_FRAME, BasePose
 from prb_estimator.core.estimation.fixtures import config_from_values
 from prb_estimator.core.model.equilibrium import SolverOptions
-from prb_estimator.ros.nodes.common import (DiagnosticsPublisher, ParameterError, merge_parameter_changes,
-                                        declare_schema, run_node, watch_qos)
+from prb_estimator.core.parameters.schema import ParameterError
+from prb_estimator.ros.diagnostics import DiagnosticsPublisher
+from prb_estimator.ros.node_runner import run_node
+from prb_estimator.ros.parameters import declare_schema, merge_parameter_changes
+from prb_estimator.ros.qos_watch import watch_qos
 from prb_estimator.core.parameters.tip_controller_node import GAINS, SCHEMA
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)

@@ -26,7 +26,8 @@ from __future__ import annotations
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from prb_estimator.core.diagnostics import ERROR, OK, WARN
-from prb_estimator.ros.nodes.common import declare_schema, watch_qos
+from prb_estimator.ros.parameters import declare_schema
+from prb_estimator.ros.qos_watch import watch_qos
 
 UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED = 'unconfigured', 'inactive', 'active', 'finalized'
 

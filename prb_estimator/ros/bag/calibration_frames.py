@@ -9,8 +9,10 @@ import numpy as np
 from msg_adapters import geometry as geo, magnetic as mag
 from prb_estimator.core.bagfile.errors import BagError
 from prb_estimator.ros.bag.reader import BagReader
-from prb_estimator.ros.bag.report import BagTopics, ReportOptions, latest_index, sample_mean
+from prb_estimator.ros.bag.extract import BagTopics
 from prb_estimator.core.bagfile.topics import FLOAT64_ARRAY, HEADER, MAGNETIC_FIELD, PATH, POSE_ARRAY
+from prb_estimator.core.evaluation.report import ReportOptions
+from prb_estimator.core.evaluation.sampling import latest_index, sample_mean
 from prb_estimator.core.estimation.fused import ContactMeasurement, Measurements
 from prb_estimator.core.estimation.frames import BasePose
 from prb_estimator.core.screw import rotation_to_quaternion

@@ -1,11 +1,15 @@
-"""estimator_node's messages ↔ the estimator session (prb_estimator.core.estimation.session), shared by the node
-and the offline replay (prb_estimator.ros.bag.replay): both feed every input message through
-:data:`FEED` and publish exactly the bytes of :class:`EstimateMessages` (the messages of
+"""
+The estimator node's messages ↔ the estimator session, for the node and the replay.
+
+estimator_node's messages ↔ the estimator session (prb_estimator.core.estimation.session), shared
+by the node and the offline replay (prb_estimator.ros.bag.replay): both feed every input message
+through :data:`FEED` and publish exactly the bytes of :class:`EstimateMessages` (the messages of
 :func:`estimate_messages`, serialized from templates refilled in bulk), so a replayed bag holds
 what the live node would publish.
 
 An input without a frame_id is taken as `world` for the field (and its gradient) and as
-`prb_base` for constraints and the tracked shape (interfaces.md)."""
+`prb_base` for constraints and the tracked shape (interfaces.md).
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -37,8 +41,11 @@ def feed_field(session: EstimatorSession, msg, received: float) -> SessionEstima
 
 
 def feed_field_cdr(session: EstimatorSession, raw: bytes, received: float) -> SessionEstimate | Rejection:
-    """:func:`feed_field` for a serialized MagneticField (a raw subscription's bytes): read in
-    place (msg_adapters.serialized.magnetic_field_from_cdr), no message object built."""
+    """
+    Feed a serialized MagneticField (a raw subscription's bytes), as :func:`feed_field`.
+
+    The field is read in place (msg_adapters.serialized.magnetic_field_from_cdr), no message object built.
+    """
     try:
         B, frame, stamp = serialized.magnetic_field_from_cdr(raw)
     except ValueError as exc:
@@ -77,10 +84,13 @@ FEED = {'field': feed_field, 'field_gradient': feed_gradient, 'constraints': fee
 
 def estimate_messages(result: SessionEstimate, force_scale: float, markers_too: bool = True,
                       reuse_path=None) -> list:
-    """[(relative topic, message)] of one converged estimate, in publishing order: the contact
-    wrenches (force the fixture exerts on the manipulator, prb_base), tip wrench, tip pose,
-    shape and (if asked) the markers. All carry the field's stamp. `reuse_path`: a Path message
-    to refill (see msg_adapters.geometry.np_to_path)."""
+    """
+    Return [(relative topic, message)] of one converged estimate, in publishing order.
+
+    They are the contact wrenches (force the fixture exerts on the manipulator, prb_base), tip wrench, tip
+    pose, shape and (if asked) the markers. All carry the field's stamp. `reuse_path`: a Path
+    message to refill (see msg_adapters.geometry.np_to_path).
+    """
     f, est = BASE_FRAME, result.estimate
     stamp = tm.ns_to_stamp(result.stamp_ns)
     n_fix = len(est.contact_forces)
@@ -101,13 +111,16 @@ def estimate_messages(result: SessionEstimate, force_scale: float, markers_too: 
 
 
 class EstimateMessages:
-    """The messages of :func:`estimate_messages` as the bytes to publish (Publisher.publish and
-    the bag writer take them), at a fraction of the cost: the wrenches, tip pose and shape are
-    serialized templates refilled in bulk (msg_adapters.serialized; every quaternion of an
-    estimate from one vectorised call), so no message object is built at the field's rate; the
-    markers too (msg_adapters.markers.ShapeMarkersTemplate), and only when due: at most one per
-    `marker_period_s` of field-stamp time (0: with every estimate), so live and replay throttle
-    alike."""
+    """
+    The messages of :func:`estimate_messages` as the bytes to publish.
+
+    Publisher.publish and the bag writer take them, at a fraction of the cost: the wrenches, tip
+    pose and shape are serialized templates refilled in bulk (msg_adapters.serialized; every
+    quaternion of an estimate from one vectorised call), so no message object is built at the
+    field's rate; the markers too (msg_adapters.markers.ShapeMarkersTemplate), and only when due:
+    at most one per `marker_period_s` of field-stamp time (0: with every estimate), so live and
+    replay throttle alike.
+    """
 
     def __init__(self, marker_period_s: float = 0.0):
         self.marker_period_ns = int(round(max(0.0, float(marker_period_s)) * 1e9))
@@ -119,19 +132,29 @@ class EstimateMessages:
         self._w = np.zeros(6)
 
     def markers_due(self, stamp_ns: int) -> bool:
-        """True when the markers of an estimate stamped `stamp_ns` are to be published (a stamp
-        older than the last markers' starts the period again)."""
+        """
+        Tell whether the markers of an estimate stamped `stamp_ns` are to be published.
+
+        A stamp older than the last markers' starts the period again.
+        """
         last = self._last_markers_ns
         return last is None or not 0 <= stamp_ns - last < self.marker_period_ns
 
     def serialized(self, result: SessionEstimate, force_scale: float, markers_too: bool = True) -> list:
-        """[(relative topic, bytes)] in :func:`estimate_messages`' order; the markers only when
-        asked and due."""
+        """
+        Return [(relative topic, bytes)] in :func:`estimate_messages`' order.
+
+        The markers only when asked and due.
+        """
         return list(self.each_serialized(result, force_scale, markers_too))
 
     def each_serialized(self, result: SessionEstimate, force_scale: float, markers_too: bool = True):
-        """:meth:`serialized` one message at a time, each built when the previous one has been
-        taken: the node publishes every full-rate output before the markers are even built."""
+        """
+        Yield :meth:`serialized` one message at a time.
+
+        Each is built when the previous one has been taken: the node publishes every full-rate output
+        before the markers are even built.
+        """
         f, est = BASE_FRAME, result.estimate
         stamp = tm.ns_to_stamp(result.stamp_ns)
         n_fix = len(est.contact_forces)

@@ -1,5 +1,8 @@
-"""geometry_msgs / nav_msgs ↔ numpy. Rotations are 3×3 matrices inside; quaternions (x, y, z, w)
-only in messages."""
+"""
+geometry_msgs / nav_msgs ↔ numpy.
+
+Rotations are 3×3 matrices inside; quaternions (x, y, z, w) only in messages.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -53,7 +56,7 @@ def pose_stamped(p, R, stamp, frame_id: str) -> PoseStamped:
 
 
 def pose_array_to_np(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:
-    """PoseArray → positions (n, 3), rotations (n, 3, 3)."""
+    """Convert a PoseArray to positions (n, 3) and rotations (n, 3, 3)."""
     n = len(msg.poses)
     P, R = np.zeros((n, 3)), np.zeros((n, 3, 3))
     for k, pose in enumerate(msg.poses):
@@ -108,9 +111,13 @@ def _poses(P, R) -> list:
 
 
 def np_to_path(P, R, stamp, frame_id: str, reuse: Path | None = None) -> Path:
-    """Path of poses (n, 3) and rotations (n, 3, 3). `reuse`: a Path from an earlier call whose
-    message objects are refilled in place (a publisher serialises on publish(), so a live node
-    can reuse its message; building 25 PoseStamped each time is the costly part)."""
+    """
+    Return the Path of poses (n, 3) and rotations (n, 3, 3).
+
+    `reuse`: a Path from an earlier call whose message objects are refilled in place (a publisher
+    serialises on publish(), so a live node can reuse its message; building 25 PoseStamped each
+    time is the costly part).
+    """
     h = header(stamp, frame_id)
     Q = rotation_to_quaternion(np.asarray(R, dtype=float)).tolist()
     Pl = np.asarray(P, dtype=float).tolist()

@@ -1,4 +1,5 @@
-"""sensor_msgs/Image and CameraInfo ↔ numpy (no cv_bridge).
+"""
+sensor_msgs/Image and CameraInfo ↔ numpy (no cv_bridge).
 
 Images: encodings mono8, mono16, rgb8, bgr8, rgba8, bgra8; row padding (step > width·pixel size)
 and byte order (is_bigendian, for 16-bit data) are honoured. A wrong size, a too short buffer or an
@@ -29,8 +30,11 @@ class ImageConversionError(ValueError):
 
 
 def image_to_numpy(msg: Image) -> np.ndarray:
-    """Image → array (H, W) or (H, W, C) in the message's own channel order (a copy-free view
-    when possible; read-only)."""
+    """
+    Convert an Image to an array (H, W) or (H, W, C) in the message's own channel order.
+
+    A copy-free view when possible; read-only.
+    """
     enc = msg.encoding
     if enc not in ENCODINGS:
         raise ImageConversionError(f'unsupported image encoding {enc!r} (supported: {sorted(ENCODINGS)})')
@@ -60,8 +64,11 @@ def image_to_numpy(msg: Image) -> np.ndarray:
 
 
 def image_to_bgr_or_mono(msg: Image) -> np.ndarray:
-    """Image → contiguous uint8 BGR (H, W, 3) for colour encodings, (H, W) for mono8;
-    mono16 is scaled to 8 bits (>> 8)."""
+    """
+    Convert an Image to contiguous uint8 BGR (H, W, 3), or (H, W) for mono.
+
+    BGR for colour encodings, (H, W) for mono8; mono16 is scaled to 8 bits (>> 8).
+    """
     arr = image_to_numpy(msg)
     enc = msg.encoding
     if enc in ('bgr8', '8UC3'):
@@ -79,8 +86,12 @@ def image_to_bgr_or_mono(msg: Image) -> np.ndarray:
 
 def numpy_to_image(arr: np.ndarray, encoding: str, stamp=None, frame_id: str = '', step: int | None = None,
                    is_bigendian: bool = False) -> Image:
-    """Array → Image. `step` (bytes per row) may add row padding; 16-bit data are written in the
-    requested byte order."""
+    """
+    Convert an array to an Image.
+
+    `step` (bytes per row) may add row padding; 16-bit data are written in the requested byte
+    order.
+    """
     if encoding not in ENCODINGS:
         raise ImageConversionError(f'unsupported image encoding {encoding!r} (supported: {sorted(ENCODINGS)})')
     ch, dt = ENCODINGS[encoding]
@@ -111,7 +122,11 @@ def numpy_to_image(arr: np.ndarray, encoding: str, stamp=None, frame_id: str = '
 
 
 def camera_info_to_dict(msg: CameraInfo) -> dict:
-    """CameraInfo → {width, height, distortion_model, D, K, R, P, binning_x, binning_y, roi}."""
+    """
+    Convert a CameraInfo to a dict.
+
+    Keys: width, height, distortion_model, D, K, R, P, binning_x, binning_y, roi.
+    """
     K = np.asarray(msg.k, dtype=float)
     if K.size != 9 or not np.any(K):
         raise ImageConversionError('camera_info has no intrinsics (K is empty or zero): uncalibrated camera')
@@ -125,7 +140,7 @@ def camera_info_to_dict(msg: CameraInfo) -> dict:
 
 
 def dict_to_camera_info(d: dict, stamp=None, frame_id: str = '') -> CameraInfo:
-    """The inverse of :func:`camera_info_to_dict` (missing R, P: identity and K|0)."""
+    """Invert :func:`camera_info_to_dict` (missing R, P: identity and K|0)."""
     K = np.asarray(d['K'], dtype=float).reshape(9)
     R = np.asarray(d.get('R', np.eye(3).ravel()), dtype=float).reshape(9)
     P = np.asarray(d.get('P', np.hstack([K.reshape(3, 3), np.zeros((3, 1))]).ravel()), dtype=float).reshape(12)

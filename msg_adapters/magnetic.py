@@ -1,4 +1,5 @@
-"""sensor_msgs/MagneticField and the nine-value field-gradient Float64MultiArray ↔ numpy.
+"""
+sensor_msgs/MagneticField and the nine-value field-gradient Float64MultiArray ↔ numpy.
 
 Gradient layout (interfaces.md): row-major G[i][j] = ∂B_i/∂x_j, T/m.
 """
@@ -23,7 +24,11 @@ def np_to_field(B, stamp, frame_id: str, covariance=None) -> MagneticField:
 
 
 def gradient_to_np(msg: Float64MultiArray) -> np.ndarray:
-    """Float64MultiArray (nine values after data_offset) → G (3, 3). Raises ValueError otherwise."""
+    """
+    Convert a Float64MultiArray (nine values after data_offset) to G (3, 3).
+
+    Raises ValueError otherwise.
+    """
     data = np.asarray(msg.data, dtype=float)[msg.layout.data_offset:]
     if data.size != 9:
         raise ValueError(f'field_gradient needs nine values (row-major dB_i/dx_j), got {data.size}')
@@ -35,7 +40,7 @@ def np_to_gradient(G) -> Float64MultiArray:
 
 
 def np_to_matrix3(M, row_label: str = 'row', col_label: str = 'col') -> Float64MultiArray:
-    """A 3×3 matrix as a row-major Float64MultiArray (the gradient, a force covariance)."""
+    """Return a 3×3 matrix as a row-major Float64MultiArray (the gradient, a force covariance)."""
     M = np.asarray(M, dtype=float).reshape(3, 3)
     msg = Float64MultiArray()
     msg.layout.dim = [MultiArrayDimension(label=row_label, size=3, stride=9),

@@ -1,9 +1,11 @@
-"""visualization_msgs/MarkerArray for shapes, joints and force arrows (RViz).
+"""
+visualization_msgs/MarkerArray for shapes, joints and force arrows (RViz).
 
 :func:`shape_markers` builds the message; :class:`ShapeMarkersTemplate` is the same message kept
 serialized (msg_adapters.serialized.CdrTemplate) and refilled in bulk, for the estimator's markers,
-which are built while estimates arrive at up to 1 kHz (building the message objects costs about
-1 ms, refilling the bytes a few tens of µs). Both lay the markers out with :func:`_marker_array`."""
+which are built while estimates arrive at up to 1 kHz (refilling the bytes costs a small fraction
+of building the message objects). Both lay the markers out with :func:`_marker_array`.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -37,10 +39,14 @@ def _marker(ns, mid, mtype, stamp, frame_id, rgba, scale, lifetime_s: float) -> 
 
 def _marker_array(stamp, frame_id: str, shape, joints, arrows, ellipsoids, ns: str, line_width: float,
                   joint_diameter: float, color, lifetime_s: float) -> MarkerArray:
-    """The markers from their numbers: a line strip along `shape` (n, 3) (none below 2 points),
-    spheres at `joints` (m, 3) (none if empty), one arrow per (tail, head) of `arrows` (k, 2, 3)
-    and, unless `ellipsoids` is None, after each arrow a sphere of (centre (3,), quaternion (4,)
-    x y z w, diameters (3,)) from the three arrays of `ellipsoids`."""
+    """
+    Return the markers from their numbers.
+
+    A line strip along `shape` (n, 3) (none below 2 points), spheres at `joints` (m, 3) (none if
+    empty), one arrow per (tail, head) of `arrows` (k, 2, 3) and, unless `ellipsoids` is None,
+    after each arrow a sphere of (centre (3,), quaternion (4,) x y z w, diameters (3,)) from the
+    three arrays of `ellipsoids`.
+    """
     arr = MarkerArray()
     if shape is not None and len(shape) >= 2:
         m = _marker(f'{ns}/shape', 0, Marker.LINE_STRIP, stamp, frame_id, color, (line_width, 0, 0), lifetime_s)
@@ -75,9 +81,12 @@ def _arrows(forces, force_scale: float) -> np.ndarray:
 
 
 def _ellipsoids(centres, covariances, scale: float):
-    """(centres (k, 3), quaternions (k, 4), diameters (k, 3)): a sphere per covariance with axes
-    along its eigenvectors, diameters 2 · scale · σ (a held direction with zero variance gives a
-    thin disc)."""
+    """
+    Return (centres (k, 3), quaternions (k, 4), diameters (k, 3)), a sphere per covariance.
+
+    A sphere per covariance with axes along its eigenvectors, diameters 2 · scale · σ (a held
+    direction with zero variance gives a thin disc).
+    """
     C = np.asarray(covariances, dtype=float).reshape(-1, 3, 3)
     w, V = np.linalg.eigh(0.5 * (C + C.transpose(0, 2, 1)))
     V[np.linalg.det(V) < 0, :, 0] *= -1.0
@@ -88,10 +97,14 @@ def _ellipsoids(centres, covariances, scale: float):
 def shape_markers(stamp, frame_id: str, shape=None, joints=None, forces=(), ns: str = NS,
                   line_width: float = LINE_WIDTH, joint_diameter: float = JOINT_DIAMETER, force_scale: float = 0.1,
                   color=SHAPE_COLOR, lifetime_s: float = LIFETIME_S, force_covariances=None) -> MarkerArray:
-    """A line strip along `shape` (n, 3), spheres at `joints` (m, 3) and one arrow per
+    """
+    Return the RViz markers of a shape, its joints and its forces.
+
+    A line strip along `shape` (n, 3), spheres at `joints` (m, 3) and one arrow per
     (point, force) pair; arrows are `force_scale` m per N long. With `force_covariances` (one 3×3
     per force, N²) a translucent ellipsoid at each arrow head shows its 2σ region, at the same
-    scale (a held direction with zero variance gets a thin disc)."""
+    scale (a held direction with zero variance gets a thin disc).
+    """
     arrows = _arrows(forces, force_scale)
     ell = None if force_covariances is None else _ellipsoids(arrows[:, 1], force_covariances, 2.0 * force_scale)
     return _marker_array(stamp, frame_id, shape, joints, arrows, ell, ns, line_width, joint_diameter, color,
@@ -99,9 +112,12 @@ def shape_markers(stamp, frame_id: str, shape=None, joints=None, forces=(), ns: 
 
 
 class ShapeMarkersTemplate:
-    """:func:`shape_markers` (default style) kept serialized for one layout: `n_shape` shape points
-    (≥ 2), `n_joints` joints (≥ 1), `n_forces` arrows, ellipsoids or not. :meth:`fill` takes what
-    shape_markers takes and returns the bytes of the same message."""
+    """
+    :func:`shape_markers` (default style) kept serialized for one layout.
+
+    `n_shape` shape points (≥ 2), `n_joints` joints (≥ 1), `n_forces` arrows, ellipsoids or not.
+    :meth:`fill` takes what shape_markers takes and returns the bytes of the same message.
+    """
 
     def __init__(self, frame_id: str, n_shape: int, n_joints: int, n_forces: int, ellipsoids: bool):
         if n_shape < 2 or n_joints < 1:

@@ -1,6 +1,9 @@
-"""Messages kept in their serialized (CDR) form and refilled in bulk, for topics published at the
-field's rate (up to 1 kHz): building and serialising a nav_msgs/Path of 25 PoseStamped objects
-costs ~0.1 ms in Python, writing 175 doubles and 26 stamps into its bytes ~10 µs.
+"""
+Messages kept in their serialized (CDR) form and refilled in bulk.
+
+For topics published at the field's rate (up to 1 kHz): writing the doubles and stamps of a
+nav_msgs/Path of 25 poses into its bytes costs a small fraction of building and serialising its
+PoseStamped objects in Python.
 
 A template serialises the message once with sentinel values in the fields to be filled, finds
 each sentinel's byte offset (so the layout comes from the middleware's own serializer, whatever
@@ -29,12 +32,12 @@ _SEC, _NSEC = 0x7A5A5A31, 0x3C5A5A62          # stamp sentinels (bit patterns fo
 
 
 def sentinels(n: int) -> np.ndarray:
-    """n distinct float64 values found nowhere else in a message: a template's fill slots."""
+    """Return n distinct float64 values found nowhere else in a message: a template's fill slots."""
     return 1.2345e200 * (1.0 + np.arange(n) * 2.0 ** -30)
 
 
 def sentinel_stamp() -> Time:
-    """The stamp a template's headers carry (each is found and refilled by CdrTemplate.fill)."""
+    """Return the stamp a template's headers carry (found and refilled by CdrTemplate.fill)."""
     return Time(sec=_SEC, nanosec=_NSEC)
 
 
@@ -47,9 +50,13 @@ def _find_all(buf: bytes, pattern: bytes) -> list:
 
 
 class CdrTemplate:
-    """The serialized form of `msg` whose float64 fields hold `sentinels` (in fill order) and
+    """
+    The serialized form of `msg` with sentinels in the fields to be filled.
+
+    The serialized form of `msg` whose float64 fields hold `sentinels` (in fill order) and
     whose every header stamp holds the stamp sentinels. :meth:`fill` writes a stamp and the
-    values and returns the bytes to publish."""
+    values and returns the bytes to publish.
+    """
 
     def __init__(self, msg, sentinels: np.ndarray):
         self.msg_type = type(msg)
@@ -76,15 +83,18 @@ class CdrTemplate:
         self.n_values = len(offsets)
 
     def fill(self, stamp: Time, values) -> bytes:
-        """The message with every header stamp = `stamp` and the values in fill order."""
+        """Return the message with every header stamp = `stamp` and the values in fill order."""
         self._i32[self._sec] = stamp.sec
         self._u32[self._nsec] = stamp.nanosec
         self._f64[self._idx] = values
         return bytes(self.buf)
 
     def check(self, rng=None):
-        """Fill with random values and deserialize: (message, values, stamp) for a caller that
-        compares them field by field (the tests do)."""
+        """
+        Fill with random values and deserialize: return (message, values, stamp).
+
+        For a caller that compares them field by field (the tests do).
+        """
         rng = rng or np.random.default_rng(0)
         v = rng.normal(size=self.n_values)
         stamp = Time(sec=int(rng.integers(0, 2**31 - 1)), nanosec=int(rng.integers(0, 10**9)))
@@ -131,12 +141,14 @@ _CDR_BYTE_ORDER = {b'\x00\x00': '>', b'\x00\x01': '<'}      # CDR (XCDR1) big / 
 
 
 def magnetic_field_from_cdr(raw: bytes) -> tuple[np.ndarray, str, int]:
-    """(B (3,) T, frame_id, stamp ns) of a serialized sensor_msgs/MagneticField.
+    """
+    Return (B (3,) T, frame_id, stamp ns) of a serialized sensor_msgs/MagneticField.
 
     Plain CDR (XCDR1, either byte order) is read in place: stamp (int32 sec, uint32 nanosec),
     frame_id (uint32 length with the NUL, the bytes), then the vector's three float64 aligned to 8
     from the start of the data; any other encapsulation goes through deserialize_message. Raises
-    ValueError for bytes that are not a MagneticField."""
+    ValueError for bytes that are not a MagneticField.
+    """
     order = _CDR_BYTE_ORDER.get(bytes(raw[:2]))
     if order is None:
         try:
@@ -160,8 +172,12 @@ def magnetic_field_from_cdr(raw: bytes) -> tuple[np.ndarray, str, int]:
 
 
 def header_stamp_from_cdr(raw: bytes) -> int | None:
-    """Stamp (ns) of a serialized message that begins with a std_msgs/Header (plain CDR, either
-    byte order: int32 sec, uint32 nanosec first), read in place; None for other bytes."""
+    """
+    Return the stamp (ns) of a serialized message that begins with a std_msgs/Header.
+
+    Plain CDR, either byte order (int32 sec, uint32 nanosec first), read in place; None for other
+    bytes.
+    """
     order = _CDR_BYTE_ORDER.get(bytes(raw[:2]))
     if order is None or len(raw) < 12:
         return None

@@ -1,5 +1,9 @@
-"""A small pure-Python bringup (there is no ros2 launch in the wheel-based install): start nodes
-as separate processes with a loopback-only DDS environment and stop them all cleanly."""
+"""
+A small pure-Python bringup: nodes as separate processes on a loopback-only DDS.
+
+A small pure-Python bringup (there is no ros2 launch in the wheel-based install): start nodes
+as separate processes with a loopback-only DDS environment and stop them all cleanly.
+"""
 from __future__ import annotations
 
 import os
@@ -47,10 +51,13 @@ class Bringup:
     def start(self, name: str, module: str, *, namespace: str | None = None, params: dict | None = None,
               params_file: str | os.PathLike | None = None, remaps: dict | None = None,
               extra_args: list | None = None, source_root: str | os.PathLike | None = None) -> subprocess.Popen:
-        """Run ``python -m module --ros-args ...`` as node `name`. `params` (a dict) is written
-        to a params file for that node name and applied after `params_file`. `source_root`: a
-        checkout of this project (e.g. a git worktree of another commit) to run the module from
-        instead of this one."""
+        """
+        Run ``python -m module --ros-args ...`` as node `name`.
+
+        `params` (a dict) is written to a params file for that node name and applied after
+        `params_file`. `source_root`: a checkout of this project (e.g. a git worktree of another
+        commit) to run the module from instead of this one.
+        """
         cmd = [sys.executable, '-m', module] + list(extra_args or []) + ['--ros-args', '-r', f'__node:={name}']
         if namespace:
             cmd += ['-r', f'__ns:=/{namespace.strip("/")}']
@@ -75,8 +82,11 @@ class Bringup:
         return proc
 
     def start_node(self, spec) -> subprocess.Popen:
-        """Start one node of a lab graph (prb_estimator.lab.graph.NodeSpec): its config file,
-        then its parameters, its namespace and remappings."""
+        """
+        Start one node of a lab graph (prb_estimator.lab.graph.NodeSpec).
+
+        Its config file, then its parameters, its namespace and remappings.
+        """
         return self.start(spec.name, spec.module, namespace=spec.namespace or None, params=spec.params or None,
                           params_file=spec.config, remaps=spec.remaps or None)
 
@@ -85,7 +95,7 @@ class Bringup:
         return p.read_text(errors='replace') if p.exists() else ''
 
     def dead(self) -> dict[str, int]:
-        """Processes that have exited, with their return codes."""
+        """Return the processes that have exited, with their return codes."""
         return {k: p.returncode for k, p in self.procs.items() if p.poll() is not None}
 
     def stop(self, timeout: float = 5.0) -> dict[str, int]:
@@ -128,11 +138,15 @@ def _answered(fut, seconds: float) -> bool:
 
 
 def call_service(client, request, timeout: float = 10.0, attempt: float = ANSWER_WAIT, wait=_answered):
-    """The response of an idempotent service (tare, enable, get_parameters), the request sent again
+    """
+    Call an idempotent service (tare, enable, get_parameters) and return its response.
+
+    The response of an idempotent service (tare, enable, get_parameters), the request sent again
     when no answer came within `attempt` s (a lost response, above); RuntimeError when the service
     is not there or nothing answers within `timeout` s. `wait(future, seconds)` → answered: by
     default a sleep while another thread spins the client's node; a caller that spins its node
-    itself passes its own spin."""
+    itself passes its own spin.
+    """
     if not client.wait_for_service(timeout_sec=timeout):
         raise RuntimeError(f'service {client.srv_name} is not available')
     deadline = time.monotonic() + timeout
@@ -146,10 +160,14 @@ def call_service(client, request, timeout: float = 10.0, attempt: float = ANSWER
 
 
 class LifecycleClient:
-    """The standard lifecycle services of one managed node (`<node>/change_state`,
+    """
+    The standard lifecycle services of one managed node, as `ros2 lifecycle` uses them.
+
+    The standard lifecycle services of one managed node (`<node>/change_state`,
     `<node>/get_state`), as `ros2 lifecycle set` / `get` use them, on an rclpy node of the
     caller's, who spins it. Transitions by label: configure, activate, deactivate, cleanup,
-    shutdown."""
+    shutdown.
+    """
 
     TRANSITIONS = ('configure', 'activate', 'deactivate', 'cleanup', 'shutdown')
     # the primary state each transition starts from and the one it reaches when it succeeds
@@ -170,8 +188,12 @@ class LifecycleClient:
         return self._change.service_is_ready() and self._get.service_is_ready()
 
     def change_state(self, transition: str):
-        """Future of ChangeState.Response (its `success` is False when the transition failed:
-        the reason is in the node's log and /diagnostics)."""
+        """
+        Request a transition: return the Future of ChangeState.Response.
+
+        Its `success` is False when the transition failed: the reason is in the node's log and
+        /diagnostics.
+        """
         if transition not in self.TRANSITIONS:
             raise ValueError(f'unknown transition {transition!r}: one of {", ".join(self.TRANSITIONS)}')
         req = self._types[0].Request()
@@ -196,10 +218,13 @@ class LifecycleClient:
 
     def transition(self, transition: str, timeout: float = 30.0, attempt: float = ANSWER_WAIT,
                    wait=_answered) -> None:
-        """Carry out `transition` and return once the node has made it, also when its answer is lost:
-        then the node's state tells (the goal state: made; still the start state: the request was
+        """
+        Carry out `transition` and return once the node has made it, also when its answer is lost.
+
+        Then the node's state tells (the goal state: made; still the start state: the request was
         lost, sent again; a transition state: asked again). RuntimeError when the node refuses it
-        or no answer comes within `timeout` s. `wait`: as for :func:`call_service`."""
+        or no answer comes within `timeout` s. `wait`: as for :func:`call_service`.
+        """
         starts = (self.START[transition],) if transition in self.START else self.PRIMARY
         deadline = time.monotonic() + timeout
         send = True
@@ -225,10 +250,14 @@ class LifecycleClient:
 
 
 def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
-    """Configure, then activate, every managed driver of a lab graph (NodeSpec.managed) through
+    """
+    Configure, then activate, every managed driver of a lab graph (NodeSpec.managed).
+
+    Configure, then activate, every managed driver of a lab graph (NodeSpec.managed) through
     its lifecycle services, in graph order, with `node` spun by another thread (the demo's and
     the closed loop's conductors). Raises RuntimeError naming the node and the transition that
-    failed."""
+    failed.
+    """
     for spec in graph:
         if not spec.managed:
             continue

@@ -1,4 +1,7 @@
-"""Managed (lifecycle) driver nodes: the state machine of ROS 2 managed nodes (REP 2001 style:
+"""
+Managed (lifecycle) driver nodes: the ROS 2 managed-node state machine for the drivers.
+
+Managed (lifecycle) driver nodes: the state machine of ROS 2 managed nodes (REP 2001 style:
 unconfigured → inactive → active and back, shutdown from any state, on_error to a safe state) for
 the hardware drivers, with rclpy.lifecycle's standard services `<node>/change_state`,
 `<node>/get_state`, `<node>/get_available_states`, `<node>/get_available_transitions` and the
@@ -33,7 +36,7 @@ UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED = 'unconfigured', 'inactive', 'active'
 
 
 class ConfigureError(Exception):
-    """configure could not load the model or open the device; the message is the reason."""
+    """Raised when configure cannot load the model or open the device; the message says why."""
 
 
 class ManagedDriver(LifecycleNode):
@@ -71,8 +74,11 @@ class ManagedDriver(LifecycleNode):
                 self.trigger_activate()
 
     def before_exit(self) -> None:
-        """run_node's last call before the node is destroyed: the shutdown transition (safe from
-        any state) or, once finalized, make_safe again."""
+        """
+        Run the shutdown transition: run_node's last call before the node is destroyed.
+
+        The shutdown transition is safe from any state; once finalized, make_safe runs again.
+        """
         if self.lifecycle != FINALIZED:
             try:
                 self.trigger_shutdown()
@@ -85,9 +91,13 @@ class ManagedDriver(LifecycleNode):
         return self.lifecycle == ACTIVE
 
     def lifecycle_summary(self, st) -> bool:
-        """Add the lifecycle state to a diagnostics status and set its summary when the node is not
+        """
+        Add the lifecycle state to a diagnostics status; return True when active.
+
+        Add the lifecycle state to a diagnostics status and set its summary when the node is not
         active (ERROR with the reason after a failed configure). Returns True when active, so the
-        caller goes on with its own summary."""
+        caller goes on with its own summary.
+        """
         st.add('lifecycle_state', self.lifecycle)
         if self.lifecycle_failure:
             st.add('lifecycle_failure', self.lifecycle_failure)
@@ -159,7 +169,11 @@ class ManagedDriver(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """A transition callback raised: make the hardware safe, release it, back to unconfigured."""
+        """
+        Make the hardware safe and release it after a transition callback raised.
+
+        The node goes back to unconfigured.
+        """
         self.lifecycle = UNCONFIGURED
         self.lifecycle_failure = self._error_pending or self.lifecycle_failure or f'error in state {state.label}'
         self._error_pending = ''
@@ -172,9 +186,13 @@ class ManagedDriver(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def fail_active(self, reason: str) -> None:
-        """An error while active (e.g. the device vanished for good): made safe at once, then the
+        """
+        Leave the active state on an error (e.g. the device vanished for good).
+
+        An error while active (e.g. the device vanished for good): made safe at once, then the
         deactivate transition ends in ERROR, so the state machine goes through on_error (safe
-        state, device released) to unconfigured. Call from an executor callback."""
+        state, device released) to unconfigured. Call from an executor callback.
+        """
         self.make_safe()
         if self.lifecycle != ACTIVE:
             return

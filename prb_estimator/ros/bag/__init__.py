@@ -1,4 +1,5 @@
-"""Rosbag2 recording, offline replay and evaluation reports without a ROS install (rosbags).
+"""
+Rosbag2 recording, offline replay and evaluation reports without a ROS install (rosbags).
 
 - :mod:`prb_estimator.core.bagfile.topics`: the interfaces.md topics and their types (DEFAULT_TOPICS).
 - :mod:`prb_estimator.ros.bag.record`: ``BagRecorder(node, out_path, topics=None, namespace='')``.

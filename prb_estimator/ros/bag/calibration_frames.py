@@ -1,7 +1,12 @@
-"""Frames of a calibration run read from a bag: at each settled step (`experiment/frame`, else
-each tracked shape) the latest field, gradient, constraints and tracked shape, and the force
-sensors' mean over their last samples, as fused-problem :class:`~prb_estimator.core.estimation.fused.Measurements`
-in prb_base. What the estimator would see, nothing of the simulated truth (`sim/*`)."""
+"""
+Frames of a calibration run read from a bag, as fused-problem Measurements.
+
+Frames of a calibration run read from a bag: at each settled step (`experiment/frame`, else each
+tracked shape) the latest field, gradient, constraints and tracked shape, and the force sensors'
+mean over their last samples, as fused-problem
+:class:`~prb_estimator.core.estimation.fused.Measurements` in prb_base. What the estimator would
+see, nothing of the simulated truth (`sim/*`).
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -22,11 +27,15 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
                        sensor_sigma: float | None, namespace: str | None = None, sensor_window: int = 5,
                        max_age: float = 1.0, sensor_sign: float = -1.0,
                        registration: tuple = (0.0, 0.0), frame_topic: str = 'experiment/frame') -> tuple[list, list]:
-    """(frames, notes). Frames without a fresh field, gradient-free steps aside (gradient zero
-    until one arrives, as in the node), or without a tracked shape, are left out and counted
-    in the notes. `sensor_sigma` None: the force sensors are not used. `registration`: prior
-    sigmas (m, rad) of the tracked shape's unknown rigid offset and rotation (0: none).
-    `frame_topic`: the step marks (the demo's calibration run marks `calibration/frame`)."""
+    """
+    Return (frames, notes) of the calibration run in `bag_path`.
+
+    Frames without a fresh field, gradient-free steps aside (gradient zero until one arrives, as in
+    the node), or without a tracked shape, are left out and counted in the notes. `sensor_sigma`
+    None: the force sensors are not used. `registration`: prior sigmas (m, rad) of the tracked
+    shape's unknown rigid offset and rotation (0: none). `frame_topic`: the step marks (the demo's
+    calibration run marks `calibration/frame`).
+    """
     opts = ReportOptions(namespace=namespace, sensor_sign=sensor_sign, sensor_window=sensor_window, max_age=max_age,
                          base_pose=tuple(np.concatenate([base.position, _quat(base.rotation)])))
     with BagReader(bag_path, allow_truncated=True) as reader:

@@ -1,4 +1,7 @@
-"""Read rosbag2 bags (mcap or sqlite3, a bag directory or a single storage file) into rclpy
+"""
+Read rosbag2 bags into rclpy messages, without a ROS install.
+
+Read rosbag2 bags (mcap or sqlite3, a bag directory or a single storage file) into rclpy
 messages, without a ROS install.
 
 `BagReader(path)` lists the topics and iterates ``(topic, message, log_time_ns)`` in log-time
@@ -26,7 +29,7 @@ _CLASSES: dict[str, type | None] = {}
 
 
 def msg_class(msgtype: str):
-    """rclpy message class for 'pkg/msg/Name' (None when it cannot be imported)."""
+    """Return the rclpy message class for 'pkg/msg/Name' (None when it cannot be imported)."""
     if msgtype not in _CLASSES:
         cls = None
         parts = msgtype.split('/')
@@ -40,7 +43,7 @@ def msg_class(msgtype: str):
 
 
 def header_stamp_ns(msg) -> int | None:
-    """The header stamp of a message (a Header itself counts), None when it has none."""
+    """Return the header stamp of a message (a Header itself counts), None when it has none."""
     h = getattr(msg, 'header', None)
     if h is None and hasattr(msg, 'stamp') and hasattr(msg, 'frame_id'):
         h = msg
@@ -111,7 +114,7 @@ class BagReader:
         return files[0] if files else None
 
     def _open_storage_file(self, allow_truncated: bool, why: str) -> None:
-        """rosbags could not open the bag: try the storage file alone, then salvage it."""
+        """Open a bag rosbags could not open: the storage file alone, else salvaged."""
         f = self._storage_file()
         if f is None:
             raise BagError(f'{self.path} is not a rosbag2 bag ({why}; no .mcap or .db3 file in it)')
@@ -154,8 +157,12 @@ class BagReader:
         return info.type if info else None
 
     def raw(self, topics=None):
-        """(topic, msgtype, log_ns, CDR bytes) in log-time order. A read error midway ends the
-        iteration with a TruncatedBagError (or, with allow_truncated, a note in problems)."""
+        """
+        Yield (topic, msgtype, log_ns, CDR bytes) in log-time order.
+
+        A read error midway ends the iteration with a TruncatedBagError (or, with allow_truncated,
+        a note in problems).
+        """
         want = set(self.topics) if topics is None else set(topics) & set(self.topics)
         if not want:
             return
@@ -180,10 +187,14 @@ class BagReader:
             self.problems.append(msg)
 
     def messages(self, topics=None, order: str = 'log'):
-        """(topic, rclpy message, log_ns). order='log' streams in log-time order; order='stamp'
-        sorts by header stamp (log time for messages without a header) and holds the messages
-        in memory. topics=None reads every topic of a known type; naming a topic of an unknown
-        type is a BagError. Undecodable messages are skipped and counted in problems."""
+        """
+        Yield (topic, rclpy message, log_ns).
+
+        order='log' streams in log-time order; order='stamp' sorts by header stamp (log time for
+        messages without a header) and holds the messages in memory. topics=None reads every topic
+        of a known type; naming a topic of an unknown type is a BagError. Undecodable messages are
+        skipped and counted in problems.
+        """
         if order not in ('log', 'stamp'):
             raise ValueError(f"order must be 'log' or 'stamp', got {order!r}")
         if topics is not None:

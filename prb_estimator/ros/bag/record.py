@@ -1,4 +1,7 @@
-"""Record topics of a live graph into a rosbag2 bag (mcap, with message definitions) without a
+"""
+Record topics of a live graph into a rosbag2 bag (mcap) without a ROS install.
+
+Record topics of a live graph into a rosbag2 bag (mcap, with message definitions) without a
 ROS install: raw (CDR) subscriptions on a node the caller spins, written by rosbags.
 
 Like `ros2 bag record`, a topic is subscribed once a publisher of it is discovered, with a QoS
@@ -24,8 +27,11 @@ from prb_estimator.ros.bag.writer import BagWriter, qos_from_profile
 
 
 def _specs(topics, images: bool, markers: bool) -> list[TopicSpec]:
-    """TopicSpecs from None (the interfaces.md default), names, (name, type) pairs or specs. A
-    bare name takes its type from DEFAULT_TOPICS when listed there, else from the graph."""
+    """
+    Return TopicSpecs from None (the interfaces.md default), names, (name, type) pairs or specs.
+
+    A bare name takes its type from DEFAULT_TOPICS when listed there, else from the graph.
+    """
     if topics is None:
         return default_topics(images=images, markers=markers)
     known = {t.name: t for t in DEFAULT_TOPICS}
@@ -42,7 +48,8 @@ def _specs(topics, images: bool, markers: bool) -> list[TopicSpec]:
 
 
 class BagRecorder:
-    """Records into `out_path` (a new bag directory) on `node` (spun by the caller).
+    """
+    Record into `out_path` (a new bag directory) on `node` (spun by the caller).
 
     `topics`: None for the interfaces.md topics (camera images with images=True, markers with
     markers=True), or a list of names (relative ones resolved in `namespace`; ``{i}`` matches
@@ -127,14 +134,18 @@ class BagRecorder:
                                                           qos, event_callbacks=events, raw=True)
 
     def _incompatible(self, topic, _event) -> None:
-        """A publisher appeared whose QoS does not match ours: resubscribe best effort/volatile."""
+        """Resubscribe best effort/volatile: a publisher appeared whose QoS does not match ours."""
         self._warn(f'qos:{topic}', f'{topic}: a publisher with an incompatible QoS appeared; '
                                    'resubscribing best effort / volatile')
         self._relax.add(topic)
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
-        """Log time = when the middleware received the message (not when the executor got to the
-        callback: a backlog would reorder topics); the node clock under simulated time."""
+        """
+        Write one message with its log time.
+
+        Log time = when the middleware received the message (not when the executor got to the
+        callback: a backlog would reorder topics); the node clock under simulated time.
+        """
         t = info.get('received_timestamp') if isinstance(info, dict) else None
         sent = info.get('source_timestamp') if isinstance(info, dict) else None
         if not t or self._clock.ros_time_is_active:
@@ -154,16 +165,20 @@ class BagRecorder:
         return dict(self.writer.counts)
 
     def recording(self, names) -> bool:
-        """True when every one of `names` (resolved in the namespace) is subscribed."""
+        """Tell whether every one of `names` (resolved in the namespace) is subscribed."""
         return all(resolve(n, self.namespace) in self._subs for n in names)
 
     def close(self, destroy_entities: bool = False) -> None:
-        """Stop recording and finish the bag (metadata.yaml, MCAP summary). Idempotent.
+        """
+        Stop recording and finish the bag (metadata.yaml, MCAP summary).
+
+        Idempotent.
 
         Messages arriving after this are dropped. The subscriptions and timers stay on the node
         (they go with it) unless destroy_entities=True: destroying them while another thread
         spins the node races in rclpy ("destruction was requested"), so only ask for it when
-        nothing spins the node concurrently."""
+        nothing spins the node concurrently.
+        """
         with self._lock:
             if self.closed:
                 return

@@ -1,4 +1,7 @@
-"""Run the estimator offline over a recorded bag, faster than real time, through the same
+"""
+Run the estimator offline over a recorded bag, through the same object as estimator_node.
+
+Run the estimator offline over a recorded bag, faster than real time, through the same
 object as estimator_node: an :class:`EstimatorSession` fed message by message through
 msg_adapters.estimate.FEED (receipt time = log time), its estimates turned into serialized
 messages by `EstimateMessages` (markers throttled to `marker_rate` by stamp, as live); a new bag
@@ -45,19 +48,25 @@ def default_config() -> Path | None:
 
 
 def load_values(params_file='default', overrides=None, namespace: str = '/') -> dict:
-    """estimator_node parameter values by the one loader (prb_estimator.core.parameters): the
-    schema's defaults, then `params_file` ('default': config/estimator.yaml if found; None:
-    none) as the node in `namespace` reads it, then `overrides` ({name: value} or
-    ['name:=value', ...], values in YAML). Unknown names, wrong types, out-of-range values and
-    inconsistent PRB settings raise ParameterError, as the node refuses them."""
+    """
+    Return estimator_node parameter values by the one loader (prb_estimator.core.parameters).
+
+    The schema's defaults, then `params_file` ('default': config/estimator.yaml if found; None:
+    none) as the node in `namespace` reads it, then `overrides` ({name: value} or ['name:=value',
+    ...], values in YAML). Unknown names, wrong types, out-of-range values and inconsistent PRB
+    settings raise ParameterError, as the node refuses them.
+    """
     if isinstance(params_file, str) and params_file == 'default':
         params_file = default_config()
     return load(SCHEMA, [params_file] if params_file else [], overrides, namespace=namespace).values
 
 
 def session_from_values(values: dict) -> EstimatorSession:
-    """The session estimator_node would run with these parameter values (ParameterError if they
-    make no valid model)."""
+    """
+    Return the session estimator_node would run with these parameter values.
+
+    ParameterError if they make no valid model.
+    """
     try:
         return EstimatorSession(settings_from_values(values))
     except ValueError as exc:
@@ -102,9 +111,12 @@ class ReplayStats:
 
 
 def _plan(events, order: str):
-    """Field events in processing order, each with the state events received before it.
+    """
+    Field events in processing order, each with the state events received before it.
+
     events: [(log_ns, idx, kind, msg)] in log order. Yields ('state', ev) and ('field', ev);
-    ('reset', None) when a field arrived before the state already applied (out of order)."""
+    ('reset', None) when a field arrived before the state already applied (out of order).
+    """
     fields = [e for e in events if e[2] == 'field']
     states = [e for e in events if e[2] != 'field']
     if order == 'stamp':
@@ -124,12 +136,13 @@ def _plan(events, order: str):
 def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None = None, order: str = 'stamp',
            live_prefix: str | None = 'live', markers: bool = False, storage: str = 'mcap',
            allow_truncated: bool = False) -> ReplayStats:
-    """Estimate every `field` of `in_bag` offline and write `out_bag` (inputs + estimates).
+    """
+    Estimate every `field` of `in_bag` offline and write `out_bag` (inputs + estimates).
 
-    `values`: estimator_node parameter values (see :func:`load_values`; None = config/estimator.yaml).
-    `namespace`: where the interfaces.md topics are (None: detected). Raises BagError when the bag
-    cannot be used (truncated without allow_truncated, no field topic, wrong types, no
-    constraints while the model has fixtures).
+    `values`: estimator_node parameter values (see :func:`load_values`; None =
+    config/estimator.yaml). `namespace`: where the interfaces.md topics are (None: detected).
+    Raises BagError when the bag cannot be used (truncated without allow_truncated, no field topic,
+    wrong types, no constraints while the model has fixtures).
     """
     if order not in ('stamp', 'log'):
         raise ValueError(f"order must be 'stamp' or 'log', got {order!r}")
@@ -208,7 +221,7 @@ def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None
 
 
 def _is_estimate(topic: str, ns: str) -> str | None:
-    """The relative estimator topic name of `topic` in `ns`, or None."""
+    """Return the relative estimator topic name of `topic` in `ns`, or None."""
     for rel in ('prb/contact_{i}/wrench', 'prb/contact_{i}/force_covariance', *ESTIMATE_TYPES):
         k = match(rel, topic, ns)
         if k is not None:

@@ -1,4 +1,7 @@
-"""Write rosbag2 bags (mcap by default) without a ROS install, through rosbags, as
+"""
+Write rosbag2 bags (mcap by default) without a ROS install, as Jazzy's `ros2 bag record`.
+
+Write rosbag2 bags (mcap by default) without a ROS install, through rosbags, as
 `ros2 bag record` on Jazzy writes them.
 
 Every connection carries its message definition and RIHS01 type hash from the ROS 2 Jazzy type
@@ -30,7 +33,7 @@ ROS_DISTRO = 'jazzy'
 
 
 def typestore():
-    """The ROS 2 Jazzy type store (message definitions and hashes), loaded once."""
+    """Return the ROS 2 Jazzy type store, loaded once: message definitions and hashes."""
     global _TYPESTORE
     if _TYPESTORE is None:
         _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -43,7 +46,11 @@ def _time(ns: int) -> QosTime:
 
 
 def qos_from_profile(profile) -> Qos:
-    """rclpy QoSProfile (for example a publisher's, from get_publishers_info_by_topic) → rosbags Qos."""
+    """
+    Convert an rclpy QoSProfile (for example a publisher's) to rosbags Qos.
+
+    A publisher's profile comes from get_publishers_info_by_topic.
+    """
     def enum(cls, value, default):
         try:
             return cls[value.name]
@@ -62,7 +69,7 @@ def qos_from_profile(profile) -> Qos:
 
 
 def default_qos(reliable: bool = True, transient_local: bool = False, depth: int = 10) -> Qos:
-    """What rclpy's publishers offer by default (infinite deadlines), for bags written offline."""
+    """Return what rclpy's publishers offer by default (infinite deadlines), for offline bags."""
     inf = _time(9223372036854775807)
     return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
                QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE, inf, inf,
@@ -99,9 +106,13 @@ class BagWriter:
         self.closed = False
 
     def _as_jazzy_mcap(self, st) -> None:
-        """What rosbag2_storage_mcap on Jazzy writes and rosbags 0.11 does not: the channel's
+        """
+        Make a rosbags McapWriter write what rosbag2_storage_mcap on Jazzy writes.
+
+        What rosbag2_storage_mcap on Jazzy writes and rosbags 0.11 does not: the channel's
         topic_type_hash metadata, the message's publish time, ros_distro in the summary's copy of
-        the metadata. Wraps methods of rosbags' McapWriter instance (its record layout is mcap's)."""
+        the metadata. Wraps methods of rosbags' McapWriter instance (its record layout is mcap's).
+        """
         from rosbags.rosbag2 import storage_mcap as sm
         add_connection, close = st.add_connection, st.close
 
@@ -153,8 +164,12 @@ class BagWriter:
 
     def add_topic(self, topic: str, msgtype: str, qos=(), msgdef: str | None = None,
                   digest: str | None = None) -> None:
-        """Declare a topic (once). The definition comes from the Jazzy type store unless both
-        msgdef and digest are given (a copy from another bag)."""
+        """
+        Declare a topic (once).
+
+        The definition comes from the Jazzy type store unless both msgdef and digest are given (a
+        copy from another bag).
+        """
         with self._lock:
             if topic in self._conns:
                 return
@@ -169,8 +184,11 @@ class BagWriter:
             self.counts[topic] = 0
 
     def write(self, topic: str, data: bytes, log_ns: int, publish_ns: int | None = None) -> None:
-        """One message: log time = reception, publish time = the publisher's send time when known
-        (mcap only; else the log time)."""
+        """
+        Write one message: log time = reception, publish time = the publisher's send time.
+
+        The publisher's send time when known (mcap only; else the log time).
+        """
         with self._lock:
             if self.closed:
                 return
@@ -180,9 +198,12 @@ class BagWriter:
             self.bytes += len(data)
 
     def flush(self) -> None:
-        """Put the messages written so far on disk (mcap: close the pending chunk), so a recording
-        that is killed keeps them (salvaged by BagReader). Uses rosbags' McapWriter internals;
-        a no-op for other storages."""
+        """
+        Put the messages written so far on disk (mcap: close the pending chunk).
+
+        A recording that is killed thus keeps them (salvaged by BagReader). Uses rosbags' McapWriter
+        internals; a no-op for other storages.
+        """
         with self._lock:
             st = getattr(self._w, 'storage', None)
             chunk = getattr(st, 'chunk', None)

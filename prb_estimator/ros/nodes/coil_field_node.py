@@ -1,4 +1,5 @@
-"""coil_field_node: coil currents for a commanded field (and force) at the tip magnet.
+"""
+coil_field_node: coil currents for a commanded field (and force) at the tip magnet.
 
 Subscribes `field_command` (sensor_msgs/MagneticField, T, `world`), optional `force_command`
 (geometry_msgs/Vector3Stamped, N, `world`: the force wanted on the magnet) and optional
@@ -186,9 +187,13 @@ class CoilFieldNode(ManagedDriver):
             self.get_logger().error(f'could not publish zero currents: {exc}')
 
     def _max_current(self, value, cfg, model) -> np.ndarray:
-        """max_current: one value for all coils or one per coil (in coil_names order), A; never
-        above the coil rating of the layout file (when it describes the same coils). Left at its
-        default it is the layout's lowest rating."""
+        """
+        Return max_current, one value per coil (in coil_names order), A.
+
+        The parameter is one value for all coils or one per coil, never above the coil rating of
+        the layout file (when it describes the same coils). Left at its default it is the layout's
+        lowest rating.
+        """
         n = model.n_coils
         rating = np.full(n, np.inf)
         if set(cfg.names) == set(model.names):
@@ -211,7 +216,11 @@ class CoilFieldNode(ManagedDriver):
 
     # ------------------------------------------------------------------ inputs
     def _reject(self, what: str, kind: str, reason: str) -> None:
-        """A refused input: in the diagnostics summary for the hold, logged (throttled) per kind."""
+        """
+        Refuse an input: shown in the diagnostics summary for the hold, logged per kind.
+
+        The log is throttled per kind.
+        """
         line = self.rejections.record(f'{what}.{kind}', f'rejected {what}: {reason}', WARN, time.monotonic())
         if line is not None:
             self.get_logger().warn(line)

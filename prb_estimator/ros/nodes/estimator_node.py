@@ -1,12 +1,13 @@
-"""estimator_node: field and constraint topics → PRB shape and contact wrenches (interfaces.md).
+"""
+estimator_node: field and constraint topics → PRB shape and contact wrenches (interfaces.md).
 
-A thin adapter over :class:`prb_estimator.core.estimation.session.EstimatorSession` (which owns frames,
-staleness, rejection rules, mode and reconfiguration): messages go in through
+A thin adapter over :class:`prb_estimator.core.estimation.session.EstimatorSession` (which owns
+frames, staleness, rejection rules, mode and reconfiguration): messages go in through
 msg_adapters.estimate.FEED, as in `prb bag replay`. One estimate per field message, made in the
-field's own callback on the executor's thread; the field subscription keeps one message
-(KEEP_LAST 1), so a field that arrives while an estimate runs replaces any older one still
-waiting: the next estimate is always for the newest field and no queue builds up, with no second
-thread to wake per field.
+field's own callback on the executor's thread; the field subscription keeps one message (KEEP_LAST
+1), so a field that arrives while an estimate runs replaces any older one still waiting: the next
+estimate is always for the newest field and no queue builds up, with no second thread to wake per
+field.
 """
 from __future__ import annotations
 
@@ -93,8 +94,11 @@ class EstimatorNode(Node):
             raise ParameterError(str(exc)) from exc
 
     def on_set_parameters(self, params) -> SetParametersResult:
-        """Every model parameter applies live (the session swaps models between two estimates and
-        the warm start restarts); a value that makes no valid model is refused with the reason."""
+        """
+        Apply every model parameter live.
+
+        The session swaps models between two estimates and the warm start restarts; a value that makes no valid model is refused with the reason.
+        """
         values, why = merge_parameter_changes(self.values, params, SCHEMA)
         if values is None:
             return SetParametersResult(successful=False, reason=why)
@@ -121,8 +125,12 @@ class EstimatorNode(Node):
         return time.monotonic()
 
     def on_field(self, raw: bytes) -> None:
-        """One estimate for this field (the newest: FIELD_QOS); an unexpected error is reported as a
-        solver failure on /diagnostics and the node goes on with the next field."""
+        """
+        Estimate for this field (the newest: FIELD_QOS).
+
+        An unexpected error is reported as a solver failure on /diagnostics and the node goes on
+        with the next field.
+        """
         try:
             self._process(raw, self._now())
         except Exception as exc:        # noqa: BLE001 (never let one field end the node)
@@ -159,8 +167,12 @@ class EstimatorNode(Node):
         self.session.prepare_next()         # off the next field's path: done while no field waits
 
     def _publish(self, result) -> None:
-        """Every output of the estimate as serialized bytes (EstimateMessages), each published raw
-        as soon as it is built; the markers last, only with a subscriber and at most at marker_rate."""
+        """
+        Publish every output of the estimate as serialized bytes (EstimateMessages).
+
+        Each is published raw as soon as it is built; the markers last, only with a subscriber and at
+        most at marker_rate.
+        """
         pubs = self._pubs_by_topic
         if len(pubs) != len(self.pub_contacts) + len(self.pub_covariances) + 4:
             pubs = self._pubs_by_topic = dict(zip((contact_topic(k + 1) for k in range(len(self.pub_contacts))),

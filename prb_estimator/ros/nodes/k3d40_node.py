@@ -1,4 +1,5 @@
-"""k3d40_node: K3D40 three-axis force sensor on a GSV-8 amplifier (serial/USB).
+"""
+k3d40_node: K3D40 three-axis force sensor on a GSV-8 amplifier (serial/USB).
 
 Publishes `wrench` (geometry_msgs/WrenchStamped, N, torque zero, in `frame_id`, stamped on
 receipt) with F = C · u − F_tare, u the bridge signals in mV/V on `channels`; `/diagnostics`
@@ -7,11 +8,11 @@ the configured one, resyncs, CRC errors, implausible frames, saturation, reconne
 `tare` (std_srvs/Trigger) averages the forces of `tare_seconds` s on the PC and subtracts them.
 
 Frames whose selected values lie beyond the amplifier's input range (`input_range_mvv`, with a
-margin) are corrupted, never published; when corrupted frames exceed `corruption_error_fraction`
-of the stream, diagnostics say ERROR; without the checksum interface `confirm_tolerance_n`
-publishes a frame only when the next one agrees with it. A device that cannot produce the configured data (refuses
-the data type, sends too few channels, has its own matrix on) is not retried: ERROR with what
-to change.
+margin) are corrupted, never published; when corrupted frames exceed `corruption_error_fraction` of
+the stream, diagnostics say ERROR; without the checksum interface `confirm_tolerance_n` publishes a
+frame only when the next one agrees with it. A device that cannot produce the configured data
+(refuses the data type, sends too few channels, has its own matrix on) is not retried: ERROR with
+what to change.
 
 QoS of `wrench`: reliable, keep last 10. A reliable publisher matches both reliable and
 best-effort subscribers (a best-effort one would silently refuse default-QoS subscribers such as
@@ -183,8 +184,11 @@ class K3d40Node(ManagedDriver):
             pass
 
     def _note_identity(self):
-        """Log the device identity on connect (again only when another device appears) and put
-        its serial number into the diagnostics' hardware_id."""
+        """
+        Log the device identity on connect and put its serial number into the hardware_id.
+
+        Logged again only when another device appears; the hardware_id is the diagnostics' one.
+        """
         tr, port = self.transport, self.p['port']
         ident = tr.identity
         if ident.serial_no:
@@ -205,7 +209,7 @@ class K3d40Node(ManagedDriver):
                                       f'{tr.rate_adjusted[0]:g} (it answered "OK, parameters changed")')
 
     def _scaled_channels(self):
-        """Selected channels whose float32 output the device scales to something other than mV/V."""
+        """Return the selected channels whose float32 output the device scales other than mV/V."""
         tr = self.transport
         return tr.identity.not_mvv() if tr.device_data_type == gsv8.FLOAT32 else {}
 
@@ -388,7 +392,7 @@ class K3d40Node(ManagedDriver):
         st.add('tare offset (N)', ' '.join(f'{x:.6g}' for x in pr.offset))
 
     def _checked_stream(self) -> bool:
-        """The device sends checksummed measurement frames (seen in the stream)."""
+        """Tell whether the device sends checksummed measurement frames (seen in the stream)."""
         return bool(self._last_frame_crc)
 
 

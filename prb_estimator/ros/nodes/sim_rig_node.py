@@ -1,7 +1,10 @@
-"""sim_rig_node: the simulated lab (interfaces.md). Subscribes `coil_currents`; publishes the
-two camera streams rendered from the true shape, `constraints` (latched), the ground truth
-`sim/shape`, `sim/tip_pose` and `sim/contact_<i>/wrench`, and serves one emulated GSV-8 per
-fixture on a pseudo-terminal (paths logged and written to `pty_dir/fixture_<i>`).
+"""
+sim_rig_node: the simulated lab (interfaces.md).
+
+Subscribes `coil_currents`; publishes the two camera streams rendered from the true shape,
+`constraints` (latched), the ground truth `sim/shape`, `sim/tip_pose` and `sim/contact_<i>/wrench`,
+and serves one emulated GSV-8 per fixture on a pseudo-terminal (paths logged and written to
+`pty_dir/fixture_<i>`).
 
 The physics (:class:`prb_estimator.core.sim.rig.SimRig`: coil model → reference rod with fixtures
 and the magnetic tip) runs on a worker thread that always takes the newest currents.

@@ -1,10 +1,11 @@
-"""stereo_tracker_node: two camera streams → the manipulator's 3D shape (interfaces.md).
+"""
+stereo_tracker_node: two camera streams → the manipulator's 3D shape (interfaces.md).
 
-Thin glue around :class:`prb_estimator.core.vision.tracker.StereoTracker`. Images are paired by stamp
-(:class:`prb_estimator.core.vision.sync.ApproxTimeSync`, within ``sync_slop``); the newest pair goes to
-a worker thread through a one-slot mailbox (older unprocessed pairs are coalesced and counted).
-A frame that cannot be tracked publishes nothing and is reported on /diagnostics with the reason.
-The debug image (``tracker/debug_image``) is only drawn while someone subscribes to it.
+Thin glue around :class:`prb_estimator.core.vision.tracker.StereoTracker`. Images are paired by
+stamp (:class:`prb_estimator.core.vision.sync.ApproxTimeSync`, within ``sync_slop``); the newest
+pair goes to a worker thread through a one-slot mailbox (older unprocessed pairs are coalesced and
+counted). A frame that cannot be tracked publishes nothing and is reported on /diagnostics with the
+reason. The debug image (``tracker/debug_image``) is only drawn while someone subscribes to it.
 
 A managed (lifecycle) node (prb_estimator.ros.nodes.managed): configure builds the cameras and the
 tracker from the parameters (a bad camera pose or tracker setting fails the transition with the

@@ -1,4 +1,5 @@
-"""tip_controller_node: closed-loop tip position control (interfaces.md).
+"""
+tip_controller_node: closed-loop tip position control (interfaces.md).
 
 Subscribes `target_tip` (geometry_msgs/PointStamped, `prb_base`; `world` is converted with
 `base_pose`), the measured tip pose on the topic the parameter `measurement_topic` names
@@ -128,8 +129,12 @@ class TipControllerNode(Node):
         return p
 
     def _observed(self, stamp, now: float) -> float:
-        """The monotonic time a stamped input refers to: now − (ROS now − stamp), crediting at most
-        max_latency s (an unset or future stamp counts as now)."""
+        """
+        Return the monotonic time a stamped input refers to.
+
+        That is now − (ROS now − stamp), crediting at most max_latency s (an unset or future stamp counts
+        as now).
+        """
         t = tm.stamp_to_sec(stamp)
         if t <= 0:
             return now
@@ -154,7 +159,7 @@ class TipControllerNode(Node):
             self.ctl.set_measurement(p, now, self._observed(msg.header.stamp, now))
 
     def on_registration_shape(self, msg: Path) -> None:
-        """A tracked shape: its offset from the clamp updates the registration ('clamp')."""
+        """Update the registration ('clamp') from a tracked shape's offset from the clamp."""
         if (msg.header.frame_id or BASE_FRAME) != BASE_FRAME:
             return self._reject(f'registration shape rejected: frame {msg.header.frame_id!r} is not {BASE_FRAME!r}',
                                 'registration.frame')

@@ -40,11 +40,13 @@ def feed_field(session: EstimatorSession, msg, received: float) -> SessionEstima
                             tm.stamp_to_ns(msg.header.stamp), received)
 
 
-def feed_field_cdr(session: EstimatorSession, raw: bytes, received: float) -> SessionEstimate | Rejection:
+def feed_field_cdr(session: EstimatorSession, raw: bytes,
+                   received: float) -> SessionEstimate | Rejection:
     """
     Feed a serialized MagneticField (a raw subscription's bytes), as :func:`feed_field`.
 
-    The field is read in place (msg_adapters.serialized.magnetic_field_from_cdr), no message object built.
+    The field is read in place (msg_adapters.serialized.magnetic_field_from_cdr), no message
+    object built.
     """
     try:
         B, frame, stamp = serialized.magnetic_field_from_cdr(raw)
@@ -87,25 +89,29 @@ def estimate_messages(result: SessionEstimate, force_scale: float, markers_too: 
     """
     Return [(relative topic, message)] of one converged estimate, in publishing order.
 
-    They are the contact wrenches (force the fixture exerts on the manipulator, prb_base), tip wrench, tip
-    pose, shape and (if asked) the markers. All carry the field's stamp. `reuse_path`: a Path
-    message to refill (see msg_adapters.geometry.np_to_path).
+    They are the contact wrenches (force the fixture exerts on the manipulator, prb_base), tip
+    wrench, tip pose, shape and (if asked) the markers. All carry the field's stamp.
+    `reuse_path`: a Path message to refill (see msg_adapters.geometry.np_to_path).
     """
     f, est = BASE_FRAME, result.estimate
     stamp = tm.ns_to_stamp(result.stamp_ns)
     n_fix = len(est.contact_forces)
     zero = np.zeros(3)
-    out = [(contact_topic(k + 1), geo.wrench_stamped(est.contact_forces[k], zero, stamp, f)) for k in range(n_fix)]
+    out = [(contact_topic(k + 1), geo.wrench_stamped(est.contact_forces[k], zero, stamp, f))
+           for k in range(n_fix)]
     cov = getattr(est, 'force_covariance', None)            # fused estimates only
     if cov is not None:         # Float64MultiArray has no header: published right after its wrench
-        out += [(covariance_topic(k + 1), mag.np_to_matrix3(cov[k], 'F_i', 'F_j')) for k in range(n_fix)]
+        out += [(covariance_topic(k + 1), mag.np_to_matrix3(cov[k], 'F_i', 'F_j'))
+                for k in range(n_fix)]
     out.append(('prb/tip_wrench', geo.wrench_stamped(est.tip_force, est.tip_moment, stamp, f)))
     out.append(('prb/tip_pose', geo.pose_stamped(est.tip_position, est.tip_rotation, stamp, f)))
-    out.append(('prb/shape', geo.np_to_path(est.shape_points, est.shape_frames, stamp, f, reuse=reuse_path)))
+    out.append(('prb/shape',
+                geo.np_to_path(est.shape_points, est.shape_frames, stamp, f, reuse=reuse_path)))
     if markers_too:
         out.append((MARKERS_TOPIC, markers.shape_markers(
             stamp, f, shape=est.shape_points, joints=est.joint_positions,
-            forces=list(zip(result.contact_points, est.contact_forces[:n_fix])), force_scale=force_scale,
+            forces=list(zip(result.contact_points, est.contact_forces[:n_fix])),
+            force_scale=force_scale,
             force_covariances=None if cov is None else cov[:n_fix])))
     return out
 
@@ -128,7 +134,8 @@ class EstimateMessages:
         self._wrench = serialized.wrench_stamped_template(BASE_FRAME)
         self._pose = serialized.pose_stamped_template(BASE_FRAME)
         self._paths = {}
-        self._markers = {}          # (shape points, joints, forces, ellipsoids) -> ShapeMarkersTemplate
+        # (shape points, joints, forces, ellipsoids) -> ShapeMarkersTemplate
+        self._markers = {}
         self._w = np.zeros(6)
 
     def markers_due(self, stamp_ns: int) -> bool:
@@ -140,7 +147,8 @@ class EstimateMessages:
         last = self._last_markers_ns
         return last is None or not 0 <= stamp_ns - last < self.marker_period_ns
 
-    def serialized(self, result: SessionEstimate, force_scale: float, markers_too: bool = True) -> list:
+    def serialized(self, result: SessionEstimate, force_scale: float,
+                   markers_too: bool = True) -> list:
         """
         Return [(relative topic, bytes)] in :func:`estimate_messages`' order.
 
@@ -148,12 +156,13 @@ class EstimateMessages:
         """
         return list(self.each_serialized(result, force_scale, markers_too))
 
-    def each_serialized(self, result: SessionEstimate, force_scale: float, markers_too: bool = True):
+    def each_serialized(self, result: SessionEstimate, force_scale: float,
+                        markers_too: bool = True):
         """
         Yield :meth:`serialized` one message at a time.
 
-        Each is built when the previous one has been taken: the node publishes every full-rate output
-        before the markers are even built.
+        Each is built when the previous one has been taken: the node publishes every full-rate
+        output before the markers are even built.
         """
         f, est = BASE_FRAME, result.estimate
         stamp = tm.ns_to_stamp(result.stamp_ns)
@@ -166,7 +175,10 @@ class EstimateMessages:
         cov = getattr(est, 'force_covariance', None)            # fused estimates only
         if cov is not None:
             for k in range(n_fix):
-                yield covariance_topic(k + 1), bytes(serialize_message(mag.np_to_matrix3(cov[k], 'F_i', 'F_j')))
+                yield covariance_topic(k
+                                       + 1), bytes(serialize_message(mag.np_to_matrix3(cov[k],
+                                                                                       'F_i',
+                                                                                       'F_j')))
         w[:3], w[3:] = est.tip_force, est.tip_moment
         yield 'prb/tip_wrench', self._wrench.fill(stamp, w)
         P = est.shape_points
@@ -184,4 +196,5 @@ class EstimateMessages:
             tpl = self._markers.get(layout)
             if tpl is None:
                 tpl = self._markers[layout] = markers.ShapeMarkersTemplate(f, *layout)
-            yield MARKERS_TOPIC, tpl.fill(stamp, P, J, forces, force_scale, None if cov is None else cov[:n_fix])
+            yield MARKERS_TOPIC, tpl.fill(stamp, P, J, forces, force_scale,
+                                          None if cov is None else cov[:n_fix])

@@ -11,7 +11,8 @@ from geometry_msgs.msg import (Point, PointStamped, Pose, PoseArray, PoseStamped
 from nav_msgs.msg import Path
 from std_msgs.msg import Header
 
-from prb_estimator.core.estimation.frames import pose7 as pose7_to_np  # noqa: F401 (the parameter form [x,y,z,qx,qy,qz,qw])
+# the parameter form [x,y,z,qx,qy,qz,qw]
+from prb_estimator.core.estimation.frames import pose7 as pose7_to_np  # noqa: F401
 from prb_estimator.core.screw import quaternion_to_rotation, rotation_to_quaternion
 
 

@@ -37,7 +37,8 @@ def image_to_numpy(msg: Image) -> np.ndarray:
     """
     enc = msg.encoding
     if enc not in ENCODINGS:
-        raise ImageConversionError(f'unsupported image encoding {enc!r} (supported: {sorted(ENCODINGS)})')
+        raise ImageConversionError(f'unsupported image encoding {enc!r} (supported: '
+                                   f'{sorted(ENCODINGS)})')
     ch, dt = ENCODINGS[enc]
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     if h <= 0 or w <= 0:
@@ -45,10 +46,12 @@ def image_to_numpy(msg: Image) -> np.ndarray:
     item = np.dtype(dt).itemsize
     row = w * ch * item
     if step < row:
-        raise ImageConversionError(f'step {step} is smaller than width·pixel size {row} ({enc}, width {w})')
+        raise ImageConversionError(f'step {step} is smaller than width·pixel size {row} ({enc}, '
+                                   f'width {w})')
     buf = np.frombuffer(msg.data, dtype=np.uint8)
     if buf.size < step * (h - 1) + row:
-        raise ImageConversionError(f'image data has {buf.size} bytes, {enc} {w}x{h} with step {step} needs '
+        raise ImageConversionError(f'image data has {buf.size} bytes, {enc} {w}x{h} with step '
+                                   f'{step} needs '
                                    f'{step * (h - 1) + row}')
     if step * h <= buf.size:
         rows = buf[:step * h].reshape(h, step)[:, :row]
@@ -56,7 +59,8 @@ def image_to_numpy(msg: Image) -> np.ndarray:
         rows = np.lib.stride_tricks.as_strided(buf, shape=(h, row), strides=(step, 1))
     if item > 1:
         order = '>' if msg.is_bigendian else '<'
-        arr = np.ascontiguousarray(rows).view(np.dtype(dt).newbyteorder(order)).astype(dt, copy=False)
+        arr = np.ascontiguousarray(rows).view(np.dtype(dt).newbyteorder(order)).astype(dt,
+                                                                                       copy=False)
     else:
         arr = rows
     arr = arr.reshape(h, w, ch) if ch > 1 else arr.reshape(h, w)
@@ -84,7 +88,8 @@ def image_to_bgr_or_mono(msg: Image) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
-def numpy_to_image(arr: np.ndarray, encoding: str, stamp=None, frame_id: str = '', step: int | None = None,
+def numpy_to_image(arr: np.ndarray, encoding: str, stamp=None, frame_id: str = '',
+                   step: int | None = None,
                    is_bigendian: bool = False) -> Image:
     """
     Convert an array to an Image.
@@ -93,13 +98,15 @@ def numpy_to_image(arr: np.ndarray, encoding: str, stamp=None, frame_id: str = '
     order.
     """
     if encoding not in ENCODINGS:
-        raise ImageConversionError(f'unsupported image encoding {encoding!r} (supported: {sorted(ENCODINGS)})')
+        raise ImageConversionError(f'unsupported image encoding {encoding!r} (supported: '
+                                   f'{sorted(ENCODINGS)})')
     ch, dt = ENCODINGS[encoding]
     a = np.asarray(arr)
     if a.dtype != dt:
         raise ImageConversionError(f'{encoding} needs dtype {np.dtype(dt).name}, got {a.dtype}')
     if (ch == 1 and a.ndim != 2) or (ch > 1 and (a.ndim != 3 or a.shape[2] != ch)):
-        raise ImageConversionError(f'{encoding} needs shape (H, W{"" if ch == 1 else f", {ch}"}), got {a.shape}')
+        raise ImageConversionError(f'{encoding} needs shape (H, W{"" if ch == 1 else f", {ch}"}), '
+                                   f'got {a.shape}')
     h, w = a.shape[:2]
     item = np.dtype(dt).itemsize
     row = w * ch * item
@@ -113,7 +120,8 @@ def numpy_to_image(arr: np.ndarray, encoding: str, stamp=None, frame_id: str = '
         padded = np.zeros((h, step), np.uint8)
         padded[:, :row] = raw
         raw = padded
-    msg = Image(height=h, width=w, encoding=encoding, is_bigendian=bool(is_bigendian and item > 1), step=step)
+    msg = Image(height=h, width=w, encoding=encoding, is_bigendian=bool(is_bigendian and item > 1),
+                step=step)
     msg.header = Header(frame_id=frame_id)
     if stamp is not None:
         msg.header.stamp = stamp
@@ -129,13 +137,17 @@ def camera_info_to_dict(msg: CameraInfo) -> dict:
     """
     K = np.asarray(msg.k, dtype=float)
     if K.size != 9 or not np.any(K):
-        raise ImageConversionError('camera_info has no intrinsics (K is empty or zero): uncalibrated camera')
+        raise ImageConversionError('camera_info has no intrinsics (K is empty or zero): '
+                                   'uncalibrated camera')
     return {
-        'width': int(msg.width), 'height': int(msg.height), 'distortion_model': str(msg.distortion_model),
+        'width': int(msg.width), 'height': int(msg.height),
+        'distortion_model': str(msg.distortion_model),
         'D': [float(x) for x in msg.d], 'K': K.tolist(), 'R': [float(x) for x in msg.r],
-        'P': [float(x) for x in msg.p], 'binning_x': int(msg.binning_x), 'binning_y': int(msg.binning_y),
+        'P': [float(x) for x in msg.p], 'binning_x': int(msg.binning_x),
+        'binning_y': int(msg.binning_y),
         'roi': {'x_offset': int(msg.roi.x_offset), 'y_offset': int(msg.roi.y_offset),
-                'width': int(msg.roi.width), 'height': int(msg.roi.height), 'do_rectify': bool(msg.roi.do_rectify)},
+                'width': int(msg.roi.width), 'height': int(msg.roi.height),
+                'do_rectify': bool(msg.roi.do_rectify)},
     }
 
 
@@ -143,7 +155,8 @@ def dict_to_camera_info(d: dict, stamp=None, frame_id: str = '') -> CameraInfo:
     """Invert :func:`camera_info_to_dict` (missing R, P: identity and K|0)."""
     K = np.asarray(d['K'], dtype=float).reshape(9)
     R = np.asarray(d.get('R', np.eye(3).ravel()), dtype=float).reshape(9)
-    P = np.asarray(d.get('P', np.hstack([K.reshape(3, 3), np.zeros((3, 1))]).ravel()), dtype=float).reshape(12)
+    P = np.asarray(d.get('P', np.hstack([K.reshape(3, 3), np.zeros((3, 1))]).ravel()),
+                   dtype=float).reshape(12)
     msg = CameraInfo(width=int(d['width']), height=int(d['height']),
                      distortion_model=str(d.get('distortion_model', 'plumb_bob')))
     msg.header = Header(frame_id=frame_id)
@@ -153,7 +166,8 @@ def dict_to_camera_info(d: dict, stamp=None, frame_id: str = '') -> CameraInfo:
     msg.k, msg.r, msg.p = K, R, P
     msg.binning_x, msg.binning_y = int(d.get('binning_x', 0)), int(d.get('binning_y', 0))
     roi = d.get('roi') or {}
-    msg.roi = RegionOfInterest(x_offset=int(roi.get('x_offset', 0)), y_offset=int(roi.get('y_offset', 0)),
+    msg.roi = RegionOfInterest(x_offset=int(roi.get('x_offset', 0)),
+                               y_offset=int(roi.get('y_offset', 0)),
                                width=int(roi.get('width', 0)), height=int(roi.get('height', 0)),
                                do_rectify=bool(roi.get('do_rectify', False)))
     return msg

@@ -31,7 +31,8 @@ def gradient_to_np(msg: Float64MultiArray) -> np.ndarray:
     """
     data = np.asarray(msg.data, dtype=float)[msg.layout.data_offset:]
     if data.size != 9:
-        raise ValueError(f'field_gradient needs nine values (row-major dB_i/dx_j), got {data.size}')
+        raise ValueError('field_gradient needs nine values (row-major dB_i/dx_j), got '
+                         f'{data.size}')
     return data.reshape(3, 3).copy()
 
 

@@ -17,10 +17,12 @@ from msg_adapters.geometry import header, np_to_point
 from msg_adapters.serialized import CdrTemplate, sentinel_stamp, sentinels
 from prb_estimator.core.screw import rotation_to_quaternion
 
-SHAPE_COLOR, JOINT_COLOR, FORCE_COLOR, ELLIPSOID_COLOR = (0.9, 0.1, 0.1, 1.0), (1.0, 0.85, 0.1, 1.0), \
+SHAPE_COLOR, JOINT_COLOR, FORCE_COLOR, ELLIPSOID_COLOR = (0.9, 0.1, 0.1, 1.0), (1.0, 0.85, 0.1,
+                                                                                1.0), \
     (0.1, 0.4, 1.0, 1.0), (0.1, 0.4, 1.0, 0.35)
 ARROW_SCALE = (0.0008, 0.0016, 0.002)       # shaft diameter, head diameter, head length (m)
-NS, LINE_WIDTH, JOINT_DIAMETER, LIFETIME_S = 'prb', 0.002, 0.003, 0.5     # shape_markers' defaults (m, s)
+# shape_markers' defaults (m, s)
+NS, LINE_WIDTH, JOINT_DIAMETER, LIFETIME_S = 'prb', 0.002, 0.003, 0.5
 
 
 def _color(rgba) -> ColorRGBA:
@@ -37,7 +39,8 @@ def _marker(ns, mid, mtype, stamp, frame_id, rgba, scale, lifetime_s: float) -> 
     return m
 
 
-def _marker_array(stamp, frame_id: str, shape, joints, arrows, ellipsoids, ns: str, line_width: float,
+def _marker_array(stamp, frame_id: str, shape, joints, arrows, ellipsoids, ns: str,
+                  line_width: float,
                   joint_diameter: float, color, lifetime_s: float) -> MarkerArray:
     """
     Return the markers from their numbers.
@@ -49,21 +52,25 @@ def _marker_array(stamp, frame_id: str, shape, joints, arrows, ellipsoids, ns: s
     """
     arr = MarkerArray()
     if shape is not None and len(shape) >= 2:
-        m = _marker(f'{ns}/shape', 0, Marker.LINE_STRIP, stamp, frame_id, color, (line_width, 0, 0), lifetime_s)
+        m = _marker(f'{ns}/shape', 0, Marker.LINE_STRIP, stamp, frame_id, color,
+                    (line_width, 0, 0), lifetime_s)
         m.points = [np_to_point(p) for p in np.asarray(shape)]
         arr.markers.append(m)
     if joints is not None and len(joints):
-        m = _marker(f'{ns}/joints', 0, Marker.SPHERE_LIST, stamp, frame_id, JOINT_COLOR, (joint_diameter,) * 3,
+        m = _marker(f'{ns}/joints', 0, Marker.SPHERE_LIST, stamp, frame_id, JOINT_COLOR,
+                    (joint_diameter,) * 3,
                     lifetime_s)
         m.points = [np_to_point(p) for p in np.asarray(joints)]
         arr.markers.append(m)
     for k, (tail, head) in enumerate(arrows):
-        m = _marker(f'{ns}/forces', k, Marker.ARROW, stamp, frame_id, FORCE_COLOR, ARROW_SCALE, lifetime_s)
+        m = _marker(f'{ns}/forces', k, Marker.ARROW, stamp, frame_id, FORCE_COLOR, ARROW_SCALE,
+                    lifetime_s)
         m.points = [np_to_point(tail), np_to_point(head)]
         arr.markers.append(m)
         if ellipsoids is not None:
             centre, q, d = (a[k] for a in ellipsoids)
-            m = _marker(f'{ns}/force_2sigma', k, Marker.SPHERE, stamp, frame_id, ELLIPSOID_COLOR, d, lifetime_s)
+            m = _marker(f'{ns}/force_2sigma', k, Marker.SPHERE, stamp, frame_id, ELLIPSOID_COLOR,
+                        d, lifetime_s)
             m.pose.position = np_to_point(centre)
             o = m.pose.orientation
             o.x, o.y, o.z, o.w = (float(v) for v in q)
@@ -95,8 +102,10 @@ def _ellipsoids(centres, covariances, scale: float):
 
 
 def shape_markers(stamp, frame_id: str, shape=None, joints=None, forces=(), ns: str = NS,
-                  line_width: float = LINE_WIDTH, joint_diameter: float = JOINT_DIAMETER, force_scale: float = 0.1,
-                  color=SHAPE_COLOR, lifetime_s: float = LIFETIME_S, force_covariances=None) -> MarkerArray:
+                  line_width: float = LINE_WIDTH, joint_diameter: float = JOINT_DIAMETER,
+                  force_scale: float = 0.1,
+                  color=SHAPE_COLOR, lifetime_s: float = LIFETIME_S,
+                  force_covariances=None) -> MarkerArray:
     """
     Return the RViz markers of a shape, its joints and its forces.
 
@@ -106,8 +115,10 @@ def shape_markers(stamp, frame_id: str, shape=None, joints=None, forces=(), ns: 
     scale (a held direction with zero variance gets a thin disc).
     """
     arrows = _arrows(forces, force_scale)
-    ell = None if force_covariances is None else _ellipsoids(arrows[:, 1], force_covariances, 2.0 * force_scale)
-    return _marker_array(stamp, frame_id, shape, joints, arrows, ell, ns, line_width, joint_diameter, color,
+    ell = None if force_covariances is None else _ellipsoids(arrows[:, 1], force_covariances,
+                                                             2.0 * force_scale)
+    return _marker_array(stamp, frame_id, shape, joints, arrows, ell, ns, line_width,
+                         joint_diameter, color,
                          lifetime_s)
 
 
@@ -119,20 +130,24 @@ class ShapeMarkersTemplate:
     :meth:`fill` takes what shape_markers takes and returns the bytes of the same message.
     """
 
-    def __init__(self, frame_id: str, n_shape: int, n_joints: int, n_forces: int, ellipsoids: bool):
+    def __init__(self, frame_id: str, n_shape: int, n_joints: int, n_forces: int,
+                 ellipsoids: bool):
         if n_shape < 2 or n_joints < 1:
             raise ValueError('a markers template needs at least 2 shape points and 1 joint')
         self.layout = (n_shape, n_joints, n_forces, bool(ellipsoids))
-        sizes = [3 * n_shape, 3 * n_joints, 6 * n_forces] + ([3 * n_forces, 4 * n_forces, 3 * n_forces]
-                                                             if ellipsoids else [])
+        sizes = [3 * n_shape, 3 * n_joints, 6 * n_forces]
+        sizes += [3 * n_forces, 4 * n_forces, 3 * n_forces] if ellipsoids else []
         s = np.split(sentinels(sum(sizes)), np.cumsum(sizes)[:-1])
-        ell = (s[3].reshape(-1, 3), s[4].reshape(-1, 4), s[5].reshape(-1, 3)) if ellipsoids else None
+        ell = (s[3].reshape(-1, 3), s[4].reshape(-1, 4),
+               s[5].reshape(-1, 3)) if ellipsoids else None
         msg = _marker_array(sentinel_stamp(), frame_id, s[0].reshape(-1, 3), s[1].reshape(-1, 3),
-                            s[2].reshape(-1, 2, 3), ell, NS, LINE_WIDTH, JOINT_DIAMETER, SHAPE_COLOR, LIFETIME_S)
+                            s[2].reshape(-1, 2, 3), ell, NS, LINE_WIDTH, JOINT_DIAMETER,
+                            SHAPE_COLOR, LIFETIME_S)
         self.template = CdrTemplate(msg, np.concatenate(s))
         self._values = np.empty(sum(sizes))
 
-    def fill(self, stamp, shape, joints, forces, force_scale: float, force_covariances=None) -> bytes:
+    def fill(self, stamp, shape, joints, forces, force_scale: float,
+             force_covariances=None) -> bytes:
         n, m, k, with_ell = self.layout
         v = self._values
         v[:3 * n] = np.ravel(shape)
@@ -143,5 +158,6 @@ class ShapeMarkersTemplate:
         if with_ell:
             centres, q, d = _ellipsoids(arrows[:, 1], force_covariances, 2.0 * force_scale)
             i += 6 * k
-            v[i:i + 3 * k], v[i + 3 * k:i + 7 * k], v[i + 7 * k:] = centres.ravel(), q.ravel(), d.ravel()
+            v[i:i + 3 * k], v[i + 3 * k:i + 7 * k], v[i + 7
+                                                      * k:] = centres.ravel(), q.ravel(), d.ravel()
         return self.template.fill(stamp, v)

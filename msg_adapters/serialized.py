@@ -32,7 +32,7 @@ _SEC, _NSEC = 0x7A5A5A31, 0x3C5A5A62          # stamp sentinels (bit patterns fo
 
 
 def sentinels(n: int) -> np.ndarray:
-    """Return n distinct float64 values found nowhere else in a message: a template's fill slots."""
+    """Return n distinct float64 values found nowhere else in a message (a template's slots)."""
     return 1.2345e200 * (1.0 + np.arange(n) * 2.0 ** -30)
 
 
@@ -62,7 +62,8 @@ class CdrTemplate:
         self.msg_type = type(msg)
         buf = bytes(serialize_message(msg))
         if buf[:2] != b'\x00\x01':
-            raise RuntimeError(f'unexpected CDR encapsulation {buf[:4].hex()} (expected little-endian CDR)')
+            raise RuntimeError(f'unexpected CDR encapsulation {buf[:4].hex()} (expected '
+                               'little-endian CDR)')
         self.buf = bytearray(buf)
         offsets = []
         for v in np.asarray(sentinels, dtype=float):
@@ -73,9 +74,11 @@ class CdrTemplate:
         sec = _find_all(buf, struct.pack('<i', _SEC))
         nsec = _find_all(buf, struct.pack('<I', _NSEC))
         if not sec or len(sec) != len(nsec) or any(o % 4 for o in sec + nsec):
-            raise RuntimeError(f'{self.msg_type.__name__}: stamp sentinels not found once per header')
+            raise RuntimeError(f'{self.msg_type.__name__}: stamp sentinels not found once per '
+                               'header')
         n8 = (len(self.buf) - 4) // 8
-        self._f64 = np.frombuffer(self.buf, dtype='<f8', count=n8, offset=4)    # doubles sit at 4 + 8k
+        # doubles sit at 4 + 8k
+        self._f64 = np.frombuffer(self.buf, dtype='<f8', count=n8, offset=4)
         self._i32 = np.frombuffer(self.buf, dtype='<i4', count=len(self.buf) // 4)
         self._u32 = np.frombuffer(self.buf, dtype='<u4', count=len(self.buf) // 4)
         self._idx = (np.asarray(offsets) - 4) // 8
@@ -125,8 +128,8 @@ def pose_stamped_template(frame_id: str) -> CdrTemplate:
 def path_template(frame_id: str, n: int) -> CdrTemplate:
     """Path of n PoseStamped (each with the same header); values (n, 7): position, quaternion."""
     s = sentinels(7 * n)
-    msg = Path(header=_stamped_header(frame_id), poses=[PoseStamped(header=_stamped_header(frame_id))
-                                                        for _ in range(n)])
+    msg = Path(header=_stamped_header(frame_id),
+               poses=[PoseStamped(header=_stamped_header(frame_id)) for _ in range(n)])
     for k, ps in enumerate(msg.poses):
         _set_pose(ps.pose, s[7 * k:7 * k + 7])
     return CdrTemplate(msg, s)
@@ -161,7 +164,8 @@ def magnetic_field_from_cdr(raw: bytes) -> tuple[np.ndarray, str, int]:
         raise ValueError(f'not a sensor_msgs/MagneticField: {n} bytes')
     sec, nsec, slen = struct.unpack_from(order + 'iII', raw, 4)
     end = 16 + slen
-    vec = 4 + ((end - 4 + 7) & ~7)                 # doubles align to 8 from the data's start (offset 4)
+    # doubles align to 8 from the data's start (offset 4)
+    vec = 4 + ((end - 4 + 7) & ~7)
     if slen < 1 or vec + 24 + 72 > n or raw[end - 1] != 0 or nsec >= 1_000_000_000:
         raise ValueError(f'not a sensor_msgs/MagneticField: {n} bytes, frame_id of {slen}')
     try:

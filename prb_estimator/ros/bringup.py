@@ -48,9 +48,11 @@ class Bringup:
         self.stop()
         return False
 
-    def start(self, name: str, module: str, *, namespace: str | None = None, params: dict | None = None,
+    def start(self, name: str, module: str, *, namespace: str | None = None,
+              params: dict | None = None,
               params_file: str | os.PathLike | None = None, remaps: dict | None = None,
-              extra_args: list | None = None, source_root: str | os.PathLike | None = None) -> subprocess.Popen:
+              extra_args: list | None = None,
+              source_root: str | os.PathLike | None = None) -> subprocess.Popen:
         """
         Run ``python -m module --ros-args ...`` as node `name`.
 
@@ -58,7 +60,8 @@ class Bringup:
         `params_file`. `source_root`: a checkout of this project (e.g. a git worktree of another
         commit) to run the module from instead of this one.
         """
-        cmd = [sys.executable, '-m', module] + list(extra_args or []) + ['--ros-args', '-r', f'__node:={name}']
+        cmd = [sys.executable, '-m', module] + list(extra_args or []) + ['--ros-args', '-r',
+                                                                         f'__node:={name}']
         if namespace:
             cmd += ['-r', f'__ns:=/{namespace.strip("/")}']
         for src, dst in (remaps or {}).items():
@@ -66,7 +69,8 @@ class Bringup:
         if params_file:
             cmd += ['--params-file', str(params_file)]
         if params:
-            f = self.log_dir / f'{(namespace or "").strip("/").replace("/", "_")}_{name}_params.yaml'
+            prefix = (namespace or '').strip('/').replace('/', '_')
+            f = self.log_dir / f'{prefix}_{name}_params.yaml'
             f.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
             cmd += ['--params-file', str(f)]
         key = f'{namespace}/{name}' if namespace else name
@@ -87,7 +91,8 @@ class Bringup:
 
         Its config file, then its parameters, its namespace and remappings.
         """
-        return self.start(spec.name, spec.module, namespace=spec.namespace or None, params=spec.params or None,
+        return self.start(spec.name, spec.module, namespace=spec.namespace or None,
+                          params=spec.params or None,
                           params_file=spec.config, remaps=spec.remaps or None)
 
     def log_text(self, key: str) -> str:
@@ -126,8 +131,9 @@ class Bringup:
 # reader (rmw_fastrtps waits 100 ms for it: "failed to send response (timeout): client will not
 # receive response"); on a loaded machine discovery takes longer, so a first call can go unanswered
 # although the server handled it. The conductors therefore never wait on one answer alone.
-ANSWER_WAIT = 5.0       # s without an answer before a call is given up as lost (longer than any
-                        # of our services takes: a tare averages 1 s, a GSV-8 connect ~3 s)
+# s without an answer before a call is given up as lost: longer than any of our services takes
+# (a tare, a GSV-8 connect)
+ANSWER_WAIT = 5.0
 
 
 def _answered(fut, seconds: float) -> bool:
@@ -137,7 +143,8 @@ def _answered(fut, seconds: float) -> bool:
     return fut.done()
 
 
-def call_service(client, request, timeout: float = 10.0, attempt: float = ANSWER_WAIT, wait=_answered):
+def call_service(client, request, timeout: float = 10.0, attempt: float = ANSWER_WAIT,
+                 wait=_answered):
     """
     Call an idempotent service (tare, enable, get_parameters) and return its response.
 
@@ -171,11 +178,14 @@ class LifecycleClient:
 
     TRANSITIONS = ('configure', 'activate', 'deactivate', 'cleanup', 'shutdown')
     # the primary state each transition starts from and the one it reaches when it succeeds
-    START = {'configure': 'unconfigured', 'activate': 'inactive', 'deactivate': 'active', 'cleanup': 'inactive'}
-    GOAL = {'configure': 'inactive', 'activate': 'active', 'deactivate': 'inactive', 'cleanup': 'unconfigured',
+    START = {'configure': 'unconfigured', 'activate': 'inactive', 'deactivate': 'active',
+             'cleanup': 'inactive'}
+    GOAL = {'configure': 'inactive', 'activate': 'active', 'deactivate': 'inactive',
+            'cleanup': 'unconfigured',
             'shutdown': 'finalized'}
     PRIMARY = ('unconfigured', 'inactive', 'active')        # shutdown starts from any of these
-    TRANSITIONING = ('configuring', 'cleaningup', 'activating', 'deactivating', 'shuttingdown', 'errorprocessing')
+    TRANSITIONING = ('configuring', 'cleaningup', 'activating', 'deactivating', 'shuttingdown',
+                     'errorprocessing')
 
     def __init__(self, node, fqn: str):
         from lifecycle_msgs.srv import ChangeState, GetState
@@ -195,13 +205,18 @@ class LifecycleClient:
         /diagnostics.
         """
         if transition not in self.TRANSITIONS:
-            raise ValueError(f'unknown transition {transition!r}: one of {", ".join(self.TRANSITIONS)}')
+            raise ValueError(f'unknown transition {transition!r}: one of '
+                             f'{", ".join(self.TRANSITIONS)}')
         req = self._types[0].Request()
         req.transition.label = transition
         return self._change.call_async(req)
 
     def get_state(self):
-        """Future of GetState.Response (`current_state.label`: unconfigured, inactive, active, finalized)."""
+        """
+        Request the state: return the Future of GetState.Response.
+
+        Its `current_state.label` is unconfigured, inactive, active or finalized.
+        """
         return self._get.call_async(self._types[1].Request())
 
     def forget(self, fut) -> None:
@@ -234,7 +249,8 @@ class LifecycleClient:
                 if wait(fut, min(attempt, deadline - time.monotonic())):
                     if fut.result().success or self._state(attempt, wait) == self.GOAL[transition]:
                         return          # (refused as a repeat of a request whose answer was lost)
-                    raise RuntimeError(f'{self.fqn}: {transition} failed (see its log and /diagnostics)')
+                    raise RuntimeError(f'{self.fqn}: {transition} failed (see its log and '
+                                       '/diagnostics)')
                 self.forget(fut)
             label = self._state(min(attempt, deadline - time.monotonic()), wait)
             if label is None:
@@ -265,7 +281,8 @@ def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout
         while not client.ready():
             if time.monotonic() > deadline:
-                raise RuntimeError(f'{client.fqn}: lifecycle services not available within {timeout:g} s')
+                raise RuntimeError(f'{client.fqn}: lifecycle services not available within '
+                                   f'{timeout:g} s')
             time.sleep(0.05)
         for transition in ('configure', 'activate'):
             client.transition(transition, timeout)

@@ -50,7 +50,7 @@ class ManagedDriver(LifecycleNode):
         self.lifecycle_failure = ''          # reason of the last failed transition ('' = none)
         self._error_pending = ''             # fail_active's reason, until on_error has run
 
-    # ------------------------------------------------------------------ the steps a driver fills in
+    # ----------------------------------------------------------------- the steps a driver fills in
     def configure_device(self) -> None:
         pass
 
@@ -113,7 +113,7 @@ class ManagedDriver(LifecycleNode):
             st.summary(WARN, f'{self.lifecycle}')
         return False
 
-    # ------------------------------------------------------------------ rclpy's transition callbacks
+    # ---------------------------------------------------------------- rclpy's transition callbacks
     def _fail(self, transition: str, exc: Exception) -> None:
         self.lifecycle_failure = f'{transition} failed: {exc}'
         self.get_logger().error(self.lifecycle_failure)
@@ -175,7 +175,8 @@ class ManagedDriver(LifecycleNode):
         The node goes back to unconfigured.
         """
         self.lifecycle = UNCONFIGURED
-        self.lifecycle_failure = self._error_pending or self.lifecycle_failure or f'error in state {state.label}'
+        self.lifecycle_failure = (self._error_pending or self.lifecycle_failure
+                                  or f'error in state {state.label}')
         self._error_pending = ''
         self.get_logger().error(f'{self.lifecycle_failure}: made safe, back to unconfigured')
         self.make_safe()
@@ -199,4 +200,3 @@ class ManagedDriver(LifecycleNode):
         self._error_pending = reason
         self.get_logger().error(reason)
         self.trigger_deactivate()
-

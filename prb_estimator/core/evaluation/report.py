@@ -125,7 +125,8 @@ def evaluate(data: ReportSeries, opts: ReportOptions, bag: str, namespace: str) 
                 missing.append(f'{name % i}: F{i} comparisons with it are not computed')
     for k, why in (('prb/shape', 'shape errors of the estimate'),
                    ('tracker/shape', 'shape error vs tracker'),
-                   ('sim/shape', 'comparisons with the true shape'), ('prb/tip_pose', 'tip errors'),
+                   ('sim/shape', 'comparisons with the true shape'),
+                   ('prb/tip_pose', 'tip errors'),
                    ('field', 'latency')):
         if k not in S or len(S[k]) == 0:
             missing.append(f'{k}: {why} not computed')

@@ -15,7 +15,8 @@ from msg_adapters import geometry as geo, magnetic as mag
 from prb_estimator.core.bagfile.errors import BagError
 from prb_estimator.ros.bag.reader import BagReader
 from prb_estimator.ros.bag.extract import BagTopics
-from prb_estimator.core.bagfile.topics import FLOAT64_ARRAY, HEADER, MAGNETIC_FIELD, PATH, POSE_ARRAY
+from prb_estimator.core.bagfile.topics import (FLOAT64_ARRAY, HEADER, MAGNETIC_FIELD, PATH,
+                                               POSE_ARRAY)
 from prb_estimator.core.evaluation.report import ReportOptions
 from prb_estimator.core.evaluation.sampling import latest_index, sample_mean
 from prb_estimator.core.estimation.fused import ContactMeasurement, Measurements
@@ -23,10 +24,13 @@ from prb_estimator.core.estimation.frames import BasePose
 from prb_estimator.core.screw import rotation_to_quaternion
 
 
-def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sigma: float, shape_sigma: float,
-                       sensor_sigma: float | None, namespace: str | None = None, sensor_window: int = 5,
+def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sigma: float,
+                       shape_sigma: float,
+                       sensor_sigma: float | None, namespace: str | None = None,
+                       sensor_window: int = 5,
                        max_age: float = 1.0, sensor_sign: float = -1.0,
-                       registration: tuple = (0.0, 0.0), frame_topic: str = 'experiment/frame') -> tuple[list, list]:
+                       registration: tuple = (0.0, 0.0),
+                       frame_topic: str = 'experiment/frame') -> tuple[list, list]:
     """
     Return (frames, notes) of the calibration run in `bag_path`.
 
@@ -36,16 +40,18 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
     shape's unknown rigid offset and rotation (0: none). `frame_topic`: the step marks (the demo's
     calibration run marks `calibration/frame`).
     """
-    opts = ReportOptions(namespace=namespace, sensor_sign=sensor_sign, sensor_window=sensor_window, max_age=max_age,
+    opts = ReportOptions(namespace=namespace, sensor_sign=sensor_sign, sensor_window=sensor_window,
+                         max_age=max_age,
                          base_pose=tuple(np.concatenate([base.position, _quat(base.rotation)])))
     with BagReader(bag_path, allow_truncated=True) as reader:
         ex = BagTopics(reader, opts)
-        names = {k: ex.topic(k, ty) for k, ty in (('field', MAGNETIC_FIELD), ('field_gradient', FLOAT64_ARRAY),
-                                                   ('constraints', POSE_ARRAY), ('tracker/shape', PATH),
-                                                   (frame_topic, HEADER))}
+        wanted = (('field', MAGNETIC_FIELD), ('field_gradient', FLOAT64_ARRAY),
+                  ('constraints', POSE_ARRAY), ('tracker/shape', PATH), (frame_topic, HEADER))
+        names = {k: ex.topic(k, ty) for k, ty in wanted}
         for need in ('field', 'tracker/shape'):
             if names[need] is None:
-                raise BagError(f'{bag_path}: a calibration needs {need} (topics: {", ".join(sorted(reader.topics))})')
+                raise BagError(f'{bag_path}: a calibration needs {need} (topics: '
+                               f'{", ".join(sorted(reader.topics))})')
         if n_contacts and names['constraints'] is None:
             raise BagError(f'{bag_path}: {n_contacts} contact(s) but no constraints in the bag')
         sen_t = ex.indexed('fixture_{i}/wrench') if sensor_sigma is not None else {}
@@ -64,11 +70,14 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
     g_log = np.asarray([lg for lg, _ in grads], dtype=np.int64)
     cons = raw[names['constraints']] if names['constraints'] else []
     c_log = np.asarray([lg for lg, _ in cons], dtype=np.int64)
-    sensors = {i: ex.vectors(tp, raw[tp], 'force', sensor_sign, np.eye(3)) for i, tp in sen_t.items()}
+    sensors = {i: ex.vectors(tp, raw[tp], 'force', sensor_sign, np.eye(3)) for i,
+               tp in sen_t.items()}
     if sensor_sigma is not None and sorted(sensors) != list(range(1, n_contacts + 1)):
-        raise BagError(f'{bag_path}: force sensors fixture_<i>/wrench for {sorted(sensors)}, the model has '
+        raise BagError(f'{bag_path}: force sensors fixture_<i>/wrench for {sorted(sensors)}, the '
+                       'model has '
                        f'{n_contacts} contact(s) (or calibrate without sensors)')
-    fi, gi, si = latest_index(f_log, t, age), latest_index(g_log, t, None), latest_index(shapes.log, t, age)
+    fi, gi, si = latest_index(f_log, t, age), latest_index(g_log, t,
+                                                           None), latest_index(shapes.log, t, age)
     ci = latest_index(c_log, t, None)
     F = {i: sample_mean(s, t, sensor_window, age) for i, s in sensors.items()}
     frames, skipped = [], 0
@@ -79,7 +88,8 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
         fmsg = fields[fi[k]][1]
         frame = fmsg.header.frame_id or 'world'
         B = base.vector_to_base(mag.field_to_np(fmsg), frame)
-        G = base.gradient_to_base(mag.gradient_to_np(grads[gi[k]][1]), frame) if gi[k] >= 0 else np.zeros((3, 3))
+        G = base.gradient_to_base(mag.gradient_to_np(grads[gi[k]][1]),
+                                  frame) if gi[k] >= 0 else np.zeros((3, 3))
         contacts = []
         if n_contacts:
             pa = cons[ci[k]][1]
@@ -93,12 +103,16 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
                 if f is not None and not np.all(np.isfinite(f)):
                     f = None
                 contacts.append(ContactMeasurement(base.point_to_base(P[j], cframe),
-                                                   constraint_sigma, base.rotation_to_base(R[j], cframe)[:, 1:3].copy(),
+                                                   constraint_sigma,
+                                                   base.rotation_to_base(R[j], cframe)[:,
+                                                                                       1:3].copy(),
                                                    f, sensor_sigma or 0.0))
         frames.append(Measurements(B, G, contacts, shapes.values[si[k]], shape_sigma,
-                                   shape_offset_sigma=registration[0], shape_rotation_sigma=registration[1]))
+                                   shape_offset_sigma=registration[0],
+                                   shape_rotation_sigma=registration[1]))
     if skipped:
-        notes.append(f'{skipped} of {len(t)} step(s) left out: no fresh field, tracked shape or constraints')
+        notes.append(f'{skipped} of {len(t)} step(s) left out: no fresh field, tracked shape or '
+                     'constraints')
     if not frames:
         raise BagError(f'{bag_path}: no usable calibration frame ({"; ".join(notes)})')
     return frames, notes

@@ -93,7 +93,7 @@ class BagTopics:
                       np.asarray(rows, dtype=float).reshape(-1, 3))
 
     def shapes(self, topic: str, msgs) -> Series:
-        """Return Path messages as prb_base point arrays (too short or non-finite ones left out)."""
+        """Return Path messages as prb_base point arrays (short or non-finite paths left out)."""
         vals, logs, stamps = [], [], []
         for log_ns, m in msgs:
             frame = m.header.frame_id

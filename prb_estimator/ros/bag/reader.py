@@ -89,21 +89,25 @@ class BagReader:
         except (ReaderError, sqlite3.DatabaseError, struct.error, ValueError, KeyError) as exc:
             self._reader = None
             self._open_storage_file(allow_truncated, str(exc))
-        self.unknown_types = {t: i.type for t, i in self.topics.items() if msg_class(i.type) is None}
+        self.unknown_types = {t: i.type for t,
+                              i in self.topics.items() if msg_class(i.type) is None}
         for t, ty in self.unknown_types.items():
-            self.problems.append(f'{t}: type {ty} is unknown to this install; its messages are skipped')
+            self.problems.append(f'{t}: type {ty} is unknown to this install; its messages are '
+                                 'skipped')
 
-    # -- opening -----------------------------------------------------------------------------------
+    # -- opening ----------------------------------------------------------------------------------
     def _load_topics_rosbags(self) -> None:
         for c in self._reader.connections:
             qos = list(getattr(c.ext, 'offered_qos_profiles', []) or [])
             info = self.topics.get(c.topic)
             if info is None:
                 self.topics[c.topic] = TopicInfo(c.topic, c.msgtype, c.msgcount, c.msgdef.data,
-                                                 _FMT.get(c.msgdef.format.value, ''), c.digest, qos)
+                                                 _FMT.get(c.msgdef.format.value, ''), c.digest,
+                                                 qos)
             else:
                 if info.type != c.msgtype:
-                    self.problems.append(f'{c.topic} holds several types ({info.type}, {c.msgtype}); '
+                    self.problems.append(f'{c.topic} holds several types ({info.type}, '
+                                         f'{c.msgtype}); '
                                          f'only {info.type} is read')
                 info.count += c.msgcount
 
@@ -117,7 +121,8 @@ class BagReader:
         """Open a bag rosbags could not open: the storage file alone, else salvaged."""
         f = self._storage_file()
         if f is None:
-            raise BagError(f'{self.path} is not a rosbag2 bag ({why}; no .mcap or .db3 file in it)')
+            raise BagError(f'{self.path} is not a rosbag2 bag ({why}; no .mcap or .db3 file in '
+                           'it)')
         if f != self.path:
             try:                           # a complete storage file without metadata.yaml
                 self._reader = Reader(f)
@@ -125,14 +130,16 @@ class BagReader:
                 self._load_topics_rosbags()
                 self.problems.append(f'{self.path}: {why}; read {f.name} directly')
                 return
-            except (ReaderError, sqlite3.DatabaseError, struct.error, ValueError, KeyError, FileNotFoundError):
+            except (ReaderError, sqlite3.DatabaseError, struct.error, ValueError, KeyError,
+                    FileNotFoundError):
                 self._reader = None
                 self.topics.clear()
         if f.suffix != '.mcap':
             raise BagError(f'cannot read {f}: {why}')
         s = salvage(f)
         if not s.channels and not s.complete:
-            raise TruncatedBagError(f'cannot read {f}: {why}; {s.problem or "no complete record"}; '
+            raise TruncatedBagError(f'cannot read {f}: {why}; '
+                                    f'{s.problem or "no complete record"}; '
                                     'nothing can be recovered')
         msg = (f'{f} is truncated ({why}): {s.problem}; {len(s.messages)} message(s) up to byte '
                f'{s.stopped_at} of {s.size} are readable')
@@ -151,7 +158,7 @@ class BagReader:
             else:
                 self.topics[topic].count += counts.get(cid, 0)
 
-    # -- reading -----------------------------------------------------------------------------------
+    # -- reading ----------------------------------------------------------------------------------
     def type_of(self, topic: str) -> str | None:
         info = self.topics.get(topic)
         return info.type if info else None
@@ -173,13 +180,15 @@ class BagReader:
                 if t in want:
                     yield t, self.topics[t].type, log_ns, data
             return
-        conns = [c for c in self._reader.connections if c.topic in want and c.msgtype == self.topics[c.topic].type]
+        conns = [c for c in self._reader.connections if c.topic in want
+                 and c.msgtype == self.topics[c.topic].type]
         n = 0
         try:
             for c, log_ns, data in self._reader.messages(connections=conns):
                 n += 1
                 yield c.topic, c.msgtype, log_ns, data
-        except (ReaderError, sqlite3.DatabaseError, struct.error, EOFError, OSError, ValueError) as exc:
+        except (ReaderError, sqlite3.DatabaseError, struct.error, EOFError, OSError,
+                ValueError) as exc:
             msg = f'{self.path}: read error after {n} message(s): {exc}'
             if not self.allow_truncated:
                 raise TruncatedBagError(msg) from exc
@@ -200,7 +209,8 @@ class BagReader:
         if topics is not None:
             asked = set(topics)
             for t in sorted(asked & set(self.unknown_types)):
-                raise BagError(f'{t} has type {self.unknown_types[t]}, which this install cannot decode '
+                raise BagError(f'{t} has type {self.unknown_types[t]}, which this install cannot '
+                               'decode '
                                '(not a ROS 2 Jazzy interface package here)')
         it = self._decoded(topics)
         if order == 'log':
@@ -245,7 +255,8 @@ class BagReader:
         return False
 
     def summary(self) -> str:
-        lines = [f'{self.path}: {len(self.topics)} topic(s)' + (' (TRUNCATED)' if self.truncated else '')]
+        lines = [f'{self.path}: {len(self.topics)} topic(s)'
+                 + (' (TRUNCATED)' if self.truncated else '')]
         for t in sorted(self.topics):
             i = self.topics[t]
             lines.append(f'  {t:40s} {i.type:40s} {i.count:8d}')

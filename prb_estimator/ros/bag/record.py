@@ -22,7 +22,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from prb_estimator.core.bagfile.errors import BagError
 from prb_estimator.ros.bag.reader import msg_class
-from prb_estimator.core.bagfile.topics import DEFAULT_TOPICS, TopicSpec, default_topics, match, normalize_namespace, resolve
+from prb_estimator.core.bagfile.topics import (DEFAULT_TOPICS, TopicSpec, default_topics, match,
+                                               normalize_namespace, resolve)
 from prb_estimator.ros.bag.writer import BagWriter, qos_from_profile
 
 
@@ -57,8 +58,10 @@ class BagRecorder:
     """
 
     def __init__(self, node, out_path, topics=None, namespace: str = '', *, images: bool = False,
-                 markers: bool = False, storage: str = 'mcap', depth: int = 100, discovery_period: float = 0.25,
-                 flush_period: float = 1.0, custom_data: dict | None = None, compression: str = 'none',
+                 markers: bool = False, storage: str = 'mcap', depth: int = 100,
+                 discovery_period: float = 0.25,
+                 flush_period: float = 1.0, custom_data: dict | None = None,
+                 compression: str = 'none',
                  on_written=None):
         self.node = node
         self.on_written = on_written          # called (topic, bytes) after each message is written
@@ -66,7 +69,8 @@ class BagRecorder:
         self.namespace = normalize_namespace(namespace)
         self.specs = _specs(topics, images, markers)
         self.depth = int(depth)
-        self.writer = BagWriter(out_path, storage=storage, custom_data=custom_data, compression=compression)
+        self.writer = BagWriter(out_path, storage=storage, custom_data=custom_data,
+                                compression=compression)
         self.path = self.writer.path
         self._subs: dict[str, object] = {}
         self._relax: set[str] = set()      # topics to resubscribe best effort / volatile
@@ -78,7 +82,7 @@ class BagRecorder:
             self._timers.append(node.create_timer(flush_period, self.writer.flush))
         self.discover()
 
-    # -- discovery ---------------------------------------------------------------------------------
+    # -- discovery --------------------------------------------------------------------------------
     def _spec_for(self, topic: str) -> TopicSpec | None:
         for s in self.specs:
             if match(s.name, topic, self.namespace) is not None:
@@ -106,7 +110,8 @@ class BagRecorder:
             if cls is None:
                 self._warn(topic, f'{topic}: type {msgtype} cannot be imported here: not recorded')
                 continue
-            infos = [i for i in self.node.get_publishers_info_by_topic(topic) if i.topic_type == msgtype]
+            infos = [i for i in self.node.get_publishers_info_by_topic(topic)
+                     if i.topic_type == msgtype]
             if not infos:
                 continue                   # only subscribers so far
             with self._lock:
@@ -125,12 +130,18 @@ class BagRecorder:
                 self._warn(topic, f'{exc}: not recorded')
                 return
         reliable = not relax and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offers)
-        latched = not relax and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offers)
+        latched = not relax and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                    for q in offers)
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.depth,
-                         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-        events = SubscriptionEventCallbacks(incompatible_qos=functools.partial(self._incompatible, topic))
-        self._subs[topic] = self.node.create_subscription(cls, topic, functools.partial(self._on_message, topic),
+                         reliability=ReliabilityPolicy.RELIABLE if reliable
+                         else ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                         else DurabilityPolicy.VOLATILE)
+        events = SubscriptionEventCallbacks(incompatible_qos=functools.partial(self._incompatible,
+                                                                               topic))
+        self._subs[topic] = self.node.create_subscription(cls, topic,
+                                                          functools.partial(self._on_message,
+                                                                            topic),
                                                           qos, event_callbacks=events, raw=True)
 
     def _incompatible(self, topic, _event) -> None:
@@ -154,7 +165,7 @@ class BagRecorder:
         if self.on_written is not None:
             self.on_written(topic, data)
 
-    # -- state -------------------------------------------------------------------------------------
+    # -- state ------------------------------------------------------------------------------------
     @property
     def topics(self) -> list[str]:
         """Topics subscribed so far."""
@@ -199,6 +210,7 @@ class BagRecorder:
 
     def summary(self) -> str:
         c = self.counts
-        lines = [f'{self.path}: {sum(c.values())} message(s), {self.writer.bytes / 1e6:.2f} MB on {len(c)} topic(s)']
+        lines = [f'{self.path}: {sum(c.values())} message(s), {self.writer.bytes / 1e6:.2f} MB on '
+                 f'{len(c)} topic(s)']
         lines += [f'  {t:40s} {n:8d}' for t, n in sorted(c.items())]
         return '\n'.join(lines)

@@ -30,14 +30,16 @@ from pathlib import Path
 from msg_adapters.estimate import FEED, EstimateMessages
 from prb_estimator.core.bagfile.errors import BagError
 from prb_estimator.ros.bag.reader import BagReader, header_stamp_ns
-from prb_estimator.core.bagfile.topics import (FLOAT64_ARRAY, INPUT_TOPICS, MARKER_ARRAY, PATH, POSE_STAMPED, WRENCH_STAMPED,
-                                      detect_namespace, match, resolve)
+from prb_estimator.core.bagfile.topics import (FLOAT64_ARRAY, INPUT_TOPICS, MARKER_ARRAY, PATH,
+                                               POSE_STAMPED, WRENCH_STAMPED, detect_namespace,
+                                               match, resolve)
 from prb_estimator.ros.bag.writer import BagWriter, default_qos, typestore
-from prb_estimator.core.parameters import ParameterError, config_path, load  # noqa: F401 (ParameterError re-exported)
+from prb_estimator.core.parameters import ParameterError, config_path, load
 from prb_estimator.core.parameters.estimator_node import SCHEMA
 from prb_estimator.core.estimation.session import EstimatorSession, Rejection, settings_from_values
 
-ESTIMATE_TYPES = {'prb/tip_wrench': WRENCH_STAMPED, 'prb/tip_pose': POSE_STAMPED, 'prb/shape': PATH,
+ESTIMATE_TYPES = {'prb/tip_wrench': WRENCH_STAMPED, 'prb/tip_pose': POSE_STAMPED,
+                  'prb/shape': PATH,
                   'prb/markers': MARKER_ARRAY}
 
 
@@ -58,7 +60,8 @@ def load_values(params_file='default', overrides=None, namespace: str = '/') -> 
     """
     if isinstance(params_file, str) and params_file == 'default':
         params_file = default_config()
-    return load(SCHEMA, [params_file] if params_file else [], overrides, namespace=namespace).values
+    return load(SCHEMA, [params_file] if params_file else [], overrides,
+                namespace=namespace).values
 
 
 def session_from_values(values: dict) -> EstimatorSession:
@@ -73,7 +76,7 @@ def session_from_values(values: dict) -> EstimatorSession:
         raise ParameterError(str(exc)) from exc
 
 
-# -- replay ------------------------------------------------------------------------------------------
+# -- replay ---------------------------------------------------------------------------------------
 @dataclass
 class ReplayStats:
     in_bag: str
@@ -84,12 +87,14 @@ class ReplayStats:
     estimates: int = 0
     not_converged: int = 0
     rejected: int = 0
-    estimation_s: float = 0.0     # wall time of the estimation (decode inputs, solve, build messages)
+    # wall time of the estimation (decode inputs, solve, build messages)
+    estimation_s: float = 0.0
     solve_s: float = 0.0          # of which in the solver
     total_s: float = 0.0          # wall time including reading and writing the bags
     bag_span_s: float = 0.0       # log-time span of the fields in the input
     problems: list = field(default_factory=list)
-    frame_times: list = field(default_factory=list)   # s per field: solve + messages + serialization
+    # s per field: solve + messages + serialization
+    frame_times: list = field(default_factory=list)
 
     @property
     def frames_per_s(self) -> float:
@@ -100,11 +105,15 @@ class ReplayStats:
         return self.bag_span_s / self.estimation_s if self.estimation_s > 0 else float('nan')
 
     def summary(self) -> str:
-        lines = [f'replayed {self.in_bag} → {self.out_bag} (namespace {self.namespace or "/"}, {self.order} order)',
-                 f'  fields {self.fields}, estimates {self.estimates}, not converged {self.not_converged}, '
+        lines = [f'replayed {self.in_bag} → {self.out_bag} (namespace {self.namespace or "/"}, '
+                 f'{self.order} order)',
+                 f'  fields {self.fields}, estimates {self.estimates}, not converged '
+                 f'{self.not_converged}, '
                  f'rejected inputs {self.rejected}',
-                 f'  estimation {self.estimation_s:.3f} s ({self.frames_per_s:.1f} frames/s, solver '
-                 f'{self.solve_s:.3f} s), total {self.total_s:.3f} s; bag span {self.bag_span_s:.2f} s '
+                 f'  estimation {self.estimation_s:.3f} s ({self.frames_per_s:.1f} frames/s, '
+                 'solver '
+                 f'{self.solve_s:.3f} s), total {self.total_s:.3f} s; bag span '
+                 f'{self.bag_span_s:.2f} s '
                  f'→ {self.realtime_factor:.1f}× real time']
         lines += [f'  note: {p}' for p in self.problems]
         return '\n'.join(lines)
@@ -133,7 +142,8 @@ def _plan(events, order: str):
         yield 'field', f
 
 
-def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None = None, order: str = 'stamp',
+def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None = None,
+           order: str = 'stamp',
            live_prefix: str | None = 'live', markers: bool = False, storage: str = 'mcap',
            allow_truncated: bool = False) -> ReplayStats:
     """
@@ -159,19 +169,25 @@ def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None
             if have is not None and have != ty:
                 raise BagError(f'{names[k]} has type {have}, expected {ty}')
         if reader.type_of(names['field']) is None:
-            raise BagError(f'{in_bag} has no {names["field"]} ({INPUT_TOPICS["field"]}): nothing to estimate '
+            raise BagError(f'{in_bag} has no {names["field"]} ({INPUT_TOPICS["field"]}): nothing '
+                           'to estimate '
                            f'(topics: {", ".join(sorted(reader.topics)) or "none"})')
         stats = ReplayStats(str(in_bag), str(out_bag), ns, order, problems=list(reader.problems))
         mode = values['mode']
-        if mode == 'constraints' and values['contact_arc_lengths'] and reader.type_of(names['constraints']) is None:
+        if mode == 'constraints' and values['contact_arc_lengths'] \
+                and reader.type_of(names['constraints']) is None:
             raise BagError(f'{in_bag} has no {names["constraints"]}, and contact_arc_lengths = '
-                           f'{list(values["contact_arc_lengths"])} needs them: nothing can be estimated '
+                           f'{list(values["contact_arc_lengths"])} needs them: nothing can be '
+                           'estimated '
                            '(override contact_arc_lengths:=[] for a free manipulator)')
         if reader.type_of(names['field_gradient']) is None:
-            stats.problems.append(f'no {names["field_gradient"]}: the gradient stays zero, as in the node')
+            stats.problems.append(f'no {names["field_gradient"]}: the gradient stays zero, as in '
+                                  'the node')
         if session.mode.uses_tracked_shape and reader.type_of(names['tracker/shape']) is None:
-            raise BagError(f'mode {mode} needs {names["tracker/shape"]}, which {in_bag} does not hold')
-        kinds = {names['field']: 'field', names['field_gradient']: 'field_gradient', names['constraints']: 'constraints'}
+            raise BagError(f'mode {mode} needs {names["tracker/shape"]}, which {in_bag} does not '
+                           'hold')
+        kinds = {names['field']: 'field', names['field_gradient']: 'field_gradient',
+                 names['constraints']: 'constraints'}
         if session.mode.uses_tracked_shape:
             kinds[names['tracker/shape']] = 'tracker/shape'
 
@@ -196,7 +212,8 @@ def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None
                     rej = None
                     stats.solve_s += res.estimate.solve_time
                     out_ns = log_ns + int(round(res.estimate.solve_time * 1e9))
-                    for rel, data in messages.serialized(res, values['marker_force_scale'], markers_too=markers):
+                    for rel, data in messages.serialized(res, values['marker_force_scale'],
+                                                         markers_too=markers):
                         outputs.append((out_ns, len(outputs), resolve(rel, ns), rel, data))
                 elif res.estimate is not None:
                     stats.solve_s += res.estimate.solve_time
@@ -249,11 +266,13 @@ def _write(reader: BagReader, out_bag, outputs, ns, live_prefix, storage, stats)
                 stats.problems.append(f'{t} not copied: no message definition for {info.type}')
                 continue
             writer.add_topic(new, info.type, info.qos or [],
-                             msgdef=info.msgdef if has_def else None, digest=info.digest if has_def else None)
+                             msgdef=info.msgdef if has_def else None,
+                             digest=info.digest if has_def else None)
             rename[t] = new
         for topic in dict.fromkeys(o[2] for o in outputs):
             rel = _is_estimate(topic, ns)
-            kind = FLOAT64_ARRAY if rel.endswith('/force_covariance') else ESTIMATE_TYPES.get(rel, WRENCH_STAMPED)
+            kind = (FLOAT64_ARRAY if rel.endswith('/force_covariance')
+                    else ESTIMATE_TYPES.get(rel, WRENCH_STAMPED))
             writer.add_topic(topic, kind, [default_qos(reliable=True)])
         src = ((log_ns, 0, rename[t], data) for t, _ty, log_ns, data in reader.raw(list(rename)))
         est = ((o[0], 1, o[2], o[4]) for o in outputs)

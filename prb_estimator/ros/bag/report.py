@@ -12,8 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from prb_estimator.core.bagfile.errors import BagError
-from prb_estimator.core.bagfile.topics import (HEADER, MAGNETIC_FIELD, PATH, POSE_STAMPED, STRING,
-                                               WRENCH_STAMPED)
+from prb_estimator.core.bagfile.topics import HEADER, MAGNETIC_FIELD, PATH, POSE_STAMPED, STRING
 from prb_estimator.core.evaluation.output import write_outputs
 from prb_estimator.core.evaluation.report import Report, ReportOptions, ReportSeries, evaluate
 from prb_estimator.core.evaluation.sampling import Series

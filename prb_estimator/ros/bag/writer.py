@@ -20,7 +20,8 @@ import threading
 from io import BytesIO
 from pathlib import Path
 
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
+                                QosTime)
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_typestore
 
@@ -59,10 +60,12 @@ def qos_from_profile(profile) -> Qos:
                 return cls(int(value))
             except (ValueError, TypeError):
                 return default
-    return Qos(history=enum(QosHistory, profile.history, QosHistory.UNKNOWN), depth=int(profile.depth),
+    return Qos(history=enum(QosHistory, profile.history, QosHistory.UNKNOWN),
+               depth=int(profile.depth),
                reliability=enum(QosReliability, profile.reliability, QosReliability.UNKNOWN),
                durability=enum(QosDurability, profile.durability, QosDurability.UNKNOWN),
-               deadline=_time(profile.deadline.nanoseconds), lifespan=_time(profile.lifespan.nanoseconds),
+               deadline=_time(profile.deadline.nanoseconds),
+               lifespan=_time(profile.lifespan.nanoseconds),
                liveliness=enum(QosLiveliness, profile.liveliness, QosLiveliness.UNKNOWN),
                liveliness_lease_duration=_time(profile.liveliness_lease_duration.nanoseconds),
                avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
@@ -71,26 +74,31 @@ def qos_from_profile(profile) -> Qos:
 def default_qos(reliable: bool = True, transient_local: bool = False, depth: int = 10) -> Qos:
     """Return what rclpy's publishers offer by default (infinite deadlines), for offline bags."""
     inf = _time(9223372036854775807)
-    return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
-               QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE, inf, inf,
+    return Qos(QosHistory.KEEP_LAST, depth,
+               QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+               QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE, inf,
+               inf,
                QosLiveliness.AUTOMATIC, inf, False)
 
 
 class BagWriter:
     """A rosbag2 bag being written; thread-safe. ``path`` is the bag directory (must not exist)."""
 
-    def __init__(self, path, storage: str = 'mcap', custom_data: dict | None = None, compression: str = 'none'):
+    def __init__(self, path, storage: str = 'mcap', custom_data: dict | None = None,
+                 compression: str = 'none'):
         if storage not in STORAGES:
             raise BagError(f'storage must be one of {sorted(STORAGES)}, got {storage!r}')
         if compression not in COMPRESSIONS:
-            raise BagError(f'compression must be one of {", ".join(COMPRESSIONS)}, got {compression!r}')
+            raise BagError(f'compression must be one of {", ".join(COMPRESSIONS)}, got '
+                           f'{compression!r}')
         if compression != 'none' and storage != 'mcap':
             raise BagError('zstd chunk compression needs the mcap storage')
         self.path = Path(path)
         self._lock = threading.Lock()
         self._publish_ns = None
         try:
-            self._w = Writer(self.path, version=Writer.VERSION_LATEST, storage_plugin=STORAGES[storage])
+            self._w = Writer(self.path, version=Writer.VERSION_LATEST,
+                             storage_plugin=STORAGES[storage])
             if compression == 'zstd':
                 self._w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
             for k, v in (custom_data or {}).items():
@@ -157,7 +165,9 @@ class BagWriter:
         def close_as_jazzy(version, metadata):
             close(version, metadata.replace('ros_distro: rosbags', f'ros_distro: {ROS_DISTRO}'))
 
-        st.add_connection, st.write, st.close = add_connection_with_hash, write_with_publish_time, close_as_jazzy
+        st.add_connection = add_connection_with_hash
+        st.write = write_with_publish_time
+        st.close = close_as_jazzy
 
     def has(self, topic: str) -> bool:
         return topic in self._conns
@@ -173,12 +183,14 @@ class BagWriter:
         with self._lock:
             if topic in self._conns:
                 return
-            kw = {'msgdef': msgdef, 'rihs01': digest} if msgdef and digest else {'typestore': typestore()}
+            kw = {'msgdef': msgdef,
+                  'rihs01': digest} if msgdef and digest else {'typestore': typestore()}
             if 'typestore' in kw and msgtype not in typestore().fielddefs:
                 raise BagError(f'type {msgtype!r} of {topic} is not a ROS 2 Jazzy standard type; '
                                'its message definition is unknown')
             try:
-                self._conns[topic] = self._w.add_connection(topic, msgtype, offered_qos_profiles=list(qos), **kw)
+                self._conns[topic] = self._w.add_connection(topic, msgtype,
+                                                            offered_qos_profiles=list(qos), **kw)
             except WriterError as exc:
                 raise BagError(f'cannot add {topic} ({msgtype}): {exc}') from exc
             self.counts[topic] = 0
@@ -201,8 +213,8 @@ class BagWriter:
         """
         Put the messages written so far on disk (mcap: close the pending chunk).
 
-        A recording that is killed thus keeps them (salvaged by BagReader). Uses rosbags' McapWriter
-        internals; a no-op for other storages.
+        A recording that is killed thus keeps them (salvaged by BagReader). Uses rosbags'
+        McapWriter internals; a no-op for other storages.
         """
         with self._lock:
             st = getattr(self._w, 'storage', None)
@@ -221,7 +233,8 @@ class BagWriter:
             self._w.close()
             meta = self.path / 'metadata.yaml'
             if meta.exists():
-                meta.write_text(meta.read_text().replace('ros_distro: rosbags', f'ros_distro: {ROS_DISTRO}'))
+                meta.write_text(meta.read_text().replace('ros_distro: rosbags',
+                                                         f'ros_distro: {ROS_DISTRO}'))
 
     def __enter__(self):
         return self

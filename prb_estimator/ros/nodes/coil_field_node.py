@@ -41,7 +41,8 @@ import time
 import numpy as np
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.duration import Duration
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
 from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray, Header, String
 from std_srvs.srv import SetBool
@@ -60,10 +61,12 @@ from prb_estimator.ros.node_runner import run_node
 from prb_estimator.core.parameters.coil_field_node import SCHEMA
 
 WORLD, BASE = 'world', 'prb_base'
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 
 PARAMS = SCHEMA.params
+
 
 def _vec3(values, name: str) -> np.ndarray:
     v = np.asarray(values, dtype=float)
@@ -116,12 +119,15 @@ class CoilFieldNode(ManagedDriver):
         self.create_subscription(MagneticField, 'field_command', self._on_field, 10)
         self.create_subscription(Vector3Stamped, 'force_command', self._on_force, 10)
         self.create_subscription(PoseStamped, 'tip_pose', self._on_pose, 10)
-        self.pub_state = self.create_publisher(String, 'coil_state', LATCHED)      # on every change of state
+        # on every change of state
+        self.pub_state = self.create_publisher(String, 'coil_state', LATCHED)
         self._published_state = None
         if self.heartbeat.required:
-            self.create_subscription(Header, 'heartbeat', self._on_heartbeat, qos_profile_sensor_data)
+            self.create_subscription(Header, 'heartbeat', self._on_heartbeat,
+                                     qos_profile_sensor_data)
         self.create_service(SetBool, 'enable', self._on_enable)
-        self.diag = DiagnosticsPublisher(self, hardware_id='coil system', period=p['diagnostics_period'])
+        self.diag = DiagnosticsPublisher(self, hardware_id='coil system',
+                                         period=p['diagnostics_period'])
         self.diag.add('coil currents', self._diagnose)
         self.timer = self.create_timer(self.period, self._tick)
         self.bring_up()
@@ -140,16 +146,19 @@ class CoilFieldNode(ManagedDriver):
             raise ConfigureError(f'coil model: {exc}') from exc
         names = list(p['coil_names']) or list(model.names)
         if sorted(names) != sorted(model.names):
-            raise ConfigureError(f'parameter coil_names {names} must be a permutation of the model coils '
+            raise ConfigureError(f'parameter coil_names {names} must be a permutation of the '
+                                 'model coils '
                                  f'{list(model.names)}')
-        self.order = np.array([model.names.index(n) for n in names])   # output k = model coil order[k]
+        # output k = model coil order[k]
+        self.order = np.array([model.names.index(n) for n in names])
         self.names = names
         self.max_current = self._max_current(p['max_current'], cfg, model)       # in model order
         try:
             solver = CurrentSolver(model, self.max_current, field_scale=p['field_scale'],
                                    force_scale=p['force_scale'], max_condition=p['max_condition'])
             if not model.contains(self.default_position):
-                raise ValueError(f'magnet_position {self.default_position.tolist()} is outside the coil model')
+                raise ValueError(f'magnet_position {self.default_position.tolist()} is outside '
+                                 'the coil model')
         except ValueError as exc:
             raise ConfigureError(str(exc)) from exc
         self.model, self.solver = model, solver
@@ -180,9 +189,11 @@ class CoilFieldNode(ManagedDriver):
         if self.model is None:
             return
         try:
-            self._zero(self.state if self.state.endswith('currents zero') else 'stopped: currents zero')
-            for pub in (self.pub_currents, self.pub_field, self.pub_gradient):   # deliver before the
-                pub.wait_for_all_acked(Duration(seconds=0.5))                 # writers are deleted
+            self._zero(self.state if self.state.endswith('currents zero')
+                       else 'stopped: currents zero')
+            # deliver before the writers are deleted
+            for pub in (self.pub_currents, self.pub_field, self.pub_gradient):
+                pub.wait_for_all_acked(Duration(seconds=0.5))
         except Exception as exc:  # noqa: BLE001 - context may already be gone
             self.get_logger().error(f'could not publish zero currents: {exc}')
 
@@ -206,7 +217,8 @@ class CoilFieldNode(ManagedDriver):
             raise ConfigureError(f'parameter max_current must be numbers, got {value!r}') from None
         v = np.full(n, float(v)) if v.ndim == 0 else v
         if v.shape != (n,) or not np.isfinite(v).all() or np.any(v <= 0):
-            raise ConfigureError(f'parameter max_current must be one positive value or {n}, got {value!r}')
+            raise ConfigureError(f'parameter max_current must be one positive value or {n}, got '
+                                 f'{value!r}')
         model_order = np.empty(n)
         model_order[self.order] = v
         if np.any(model_order > rating + 1e-12):
@@ -221,7 +233,8 @@ class CoilFieldNode(ManagedDriver):
 
         The log is throttled per kind.
         """
-        line = self.rejections.record(f'{what}.{kind}', f'rejected {what}: {reason}', WARN, time.monotonic())
+        line = self.rejections.record(f'{what}.{kind}', f'rejected {what}: {reason}', WARN,
+                                      time.monotonic())
         if line is not None:
             self.get_logger().warn(line)
 
@@ -232,18 +245,21 @@ class CoilFieldNode(ManagedDriver):
 
     def _on_field(self, msg: MagneticField) -> None:
         if msg.header.frame_id != WORLD:
-            return self._reject('field_command', 'frame', f'frame_id {msg.header.frame_id!r} is not {WORLD!r}')
+            return self._reject('field_command', 'frame',
+                                f'frame_id {msg.header.frame_id!r} is not {WORLD!r}')
         B = field_to_np(msg)
         if not np.isfinite(B).all():
             return self._reject('field_command', 'non_finite', f'non-finite field {B.tolist()}')
         now = time.monotonic()
-        stamp = msg.header.stamp if (msg.header.stamp.sec or msg.header.stamp.nanosec) else None   # unset → now
+        # unset → now
+        stamp = msg.header.stamp if (msg.header.stamp.sec or msg.header.stamp.nanosec) else None
         self.field_cmd = (B, stamp, now)
         self.cmd_rate.tick(now)
 
     def _on_force(self, msg: Vector3Stamped) -> None:
         if msg.header.frame_id != WORLD:
-            return self._reject('force_command', 'frame', f'frame_id {msg.header.frame_id!r} is not {WORLD!r}')
+            return self._reject('force_command', 'frame',
+                                f'frame_id {msg.header.frame_id!r} is not {WORLD!r}')
         F = vector3_to_np(msg.vector)
         if not np.isfinite(F).all():
             return self._reject('force_command', 'non_finite', f'non-finite force {F.tolist()}')
@@ -252,7 +268,8 @@ class CoilFieldNode(ManagedDriver):
     def _on_pose(self, msg: PoseStamped) -> None:
         frame = msg.header.frame_id
         if frame not in (WORLD, BASE):
-            return self._reject('tip_pose', 'frame', f'frame_id {frame!r} is neither {WORLD!r} nor {BASE!r}')
+            return self._reject('tip_pose', 'frame',
+                                f'frame_id {frame!r} is neither {WORLD!r} nor {BASE!r}')
         try:
             p, R = pose_to_np(msg.pose)
         except ValueError as exc:
@@ -264,7 +281,8 @@ class CoilFieldNode(ManagedDriver):
         self.position, self.direction = p, R[:, 0]
         self.pose_source = f'tip_pose ({frame})'
         inside = self.model is None or bool(self.model.contains(p))    # configure checks it again
-        self.pose_fault = '' if inside else f'magnet at {np.round(p, 4).tolist()} m is outside the coil model'
+        self.pose_fault = ('' if inside else
+                           f'magnet at {np.round(p, 4).tolist()} m is outside the coil model')
 
     def _on_enable(self, request, response):
         self.enabled = bool(request.data)
@@ -315,11 +333,12 @@ class CoilFieldNode(ManagedDriver):
             allowed = self.max_rate * dt
             if big > allowed:
                 step = step * (allowed / big)
-        self.applied = np.clip(self.applied + step, -self.max_current, self.max_current)   # belt and braces
+        # belt and braces
+        self.applied = np.clip(self.applied + step, -self.max_current, self.max_current)
         self._publish(self.applied, stamp)
 
     def _target(self, now: float):
-        """Wanted currents (model order) and the stamp of the producing command, or (None, None)."""
+        """Return the wanted currents (model order) and the producing command's stamp, or Nones."""
         if not self.enabled:
             self.state = 'disabled'
             return None, None
@@ -388,9 +407,9 @@ class CoilFieldNode(ManagedDriver):
         if self.model is None:
             self.rejections.report(st, now)
             return
-        I = self.applied[self.order]
+        currents = self.applied[self.order]
         st.add('coil_names', ','.join(self.names))
-        st.add('currents_A', ', '.join(f'{x:.3f}' for x in I))
+        st.add('currents_A', ', '.join(f'{x:.3f}' for x in currents))
         st.add('peak_current_fraction', float(np.max(np.abs(self.applied) / self.max_current)))
         st.add('magnet_position_m', np.round(self.position, 5).tolist())
         st.add('dipole_direction', np.round(self.direction, 4).tolist())
@@ -428,10 +447,12 @@ class CoilFieldNode(ManagedDriver):
             st.summary(OK, self.state)
             if sol.limited:
                 k = int(np.argmax(np.abs(sol.requested_currents) / self.max_current))
-                st.merge_summary(WARN, f'command beyond capability: scaled to {100 * sol.scale:.1f} % '
-                                       f'({self.model.names[k]} at its limit)')
+                st.merge_summary(WARN, 'command beyond capability: scaled to '
+                                       f'{100 * sol.scale:.1f} % ({self.model.names[k]} at its '
+                                       'limit)')
             if sol.regularized:
-                st.merge_summary(WARN, f'near-singular configuration (condition {sol.condition:.3g}): damped')
+                st.merge_summary(WARN, 'near-singular configuration (condition '
+                                       f'{sol.condition:.3g}): damped')
             if not np.allclose(self.applied, self.target, rtol=0, atol=1e-9):
                 st.merge_summary(OK, 'ramping (max_current_rate)')
         self.rejections.report(st, now)

@@ -23,7 +23,8 @@ from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
-from msg_adapters.estimate import FEED, MARKERS_TOPIC, EstimateMessages, contact_topic, covariance_topic, feed_field_cdr
+from msg_adapters.estimate import (FEED, MARKERS_TOPIC, EstimateMessages, contact_topic,
+                                   covariance_topic, feed_field_cdr)
 from prb_estimator.core.diagnostics import OK, STALE, WARN, RateMeter, RejectionLog, Stats
 from prb_estimator.core.parameters.schema import ParameterError
 from prb_estimator.ros.diagnostics import DiagnosticsPublisher
@@ -34,15 +35,19 @@ from prb_estimator.ros.qos_watch import watch_qos
 from prb_estimator.core.parameters.estimator_node import NOT_MODEL, SCHEMA
 from prb_estimator.core.estimation.session import EstimatorSession, Rejection, settings_from_values
 
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST)
 # the newest field only: a field arriving during an estimate replaces the one still waiting
-FIELD_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+FIELD_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                       durability=DurabilityPolicy.VOLATILE,
                        history=HistoryPolicy.KEEP_LAST)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 
 PARAMS = SCHEMA.params
-REJECTION_HOLD = 5.0      # s a rejection keeps the summary at its level after the newest one of its reason
+# s a rejection keeps the summary at its level after the newest one of its reason
+REJECTION_HOLD = 5.0
 MODEL_KEYS = set(SCHEMA.names) - NOT_MODEL
 
 
@@ -53,7 +58,8 @@ class EstimatorNode(Node):
         self.values = declare_schema(self, SCHEMA)
         self.session = EstimatorSession(self._settings(self.values))
         self.messages = EstimateMessages(self._marker_period(self.values))
-        self.rejections = RejectionLog(hold=REJECTION_HOLD, log_period=2.0)   # every reason shown, logged apart
+        # every reason shown, logged apart
+        self.rejections = RejectionLog(hold=REJECTION_HOLD, log_period=2.0)
         self.rate = RateMeter(5.0)
         self.solve_ms = Stats()
         self.last_residual, self.last_iterations = float('nan'), 0
@@ -66,21 +72,24 @@ class EstimatorNode(Node):
         self._pubs_by_topic = {}
         self.last_cost = None
         self._ensure_contact_publishers(len(self.session.config.contact_arc_lengths))
-        # the field arrives at up to 1 kHz: taken as its bytes and read in place (no message object),
-        # estimated in this callback; the subscription keeps the newest field only (FIELD_QOS)
+        # the field arrives at up to 1 kHz: taken as its bytes and read in place (no message
+        # object), estimated in this callback; the subscription keeps the newest field only
+        # (FIELD_QOS)
         self.create_subscription(MagneticField, 'field', self.on_field, FIELD_QOS, raw=True)
-        self.create_subscription(Float64MultiArray, 'field_gradient', self._feeder('field_gradient'),
+        self.create_subscription(Float64MultiArray, 'field_gradient',
+                                 self._feeder('field_gradient'),
                                  qos_profile_sensor_data)
         self.create_subscription(PoseArray, 'constraints', self._feeder('constraints'), LATCHED)
         if self.session.mode.uses_tracked_shape:
-            self.create_subscription(Path, 'tracker/shape', self._feeder('tracker/shape'), RELIABLE)
+            self.create_subscription(Path, 'tracker/shape', self._feeder('tracker/shape'),
+                                     RELIABLE)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.diag = DiagnosticsPublisher(self, 'prb_estimator', self.values['diagnostics_period'])
         self.diag.add('estimator', self.diagnose)
         self.get_logger().info(f'PRB estimator ready: L = {self.values["length"]} m, '
                                f'contacts at {list(self.values["contact_arc_lengths"])} m')
 
-    # -- configuration -----------------------------------------------------------------------------
+    # -- configuration ----------------------------------------------------------------------------
     @staticmethod
     def _marker_period(values) -> float:
         rate = float(values['marker_rate'])
@@ -97,7 +106,8 @@ class EstimatorNode(Node):
         """
         Apply every model parameter live.
 
-        The session swaps models between two estimates and the warm start restarts; a value that makes no valid model is refused with the reason.
+        The session swaps models between two estimates and the warm start restarts; a value that
+        makes no valid model is refused with the reason.
         """
         values, why = merge_parameter_changes(self.values, params, SCHEMA)
         if values is None:
@@ -116,11 +126,13 @@ class EstimatorNode(Node):
     def _ensure_contact_publishers(self, n: int) -> None:
         while len(self.pub_contacts) < n:
             i = len(self.pub_contacts) + 1
-            self.pub_contacts.append(self.create_publisher(WrenchStamped, contact_topic(i), RELIABLE))
+            self.pub_contacts.append(self.create_publisher(WrenchStamped, contact_topic(i),
+                                                           RELIABLE))
             if self.values['mode'] == 'fused':
-                self.pub_covariances.append(self.create_publisher(Float64MultiArray, covariance_topic(i), RELIABLE))
+                self.pub_covariances.append(self.create_publisher(Float64MultiArray,
+                                                                  covariance_topic(i), RELIABLE))
 
-    # -- inputs ------------------------------------------------------------------------------------
+    # -- inputs -----------------------------------------------------------------------------------
     def _now(self) -> float:
         return time.monotonic()
 
@@ -134,7 +146,8 @@ class EstimatorNode(Node):
         try:
             self._process(raw, self._now())
         except Exception as exc:        # noqa: BLE001 (never let one field end the node)
-            self._log_rejection(self.session.solver_failed(f'estimate failed: {type(exc).__name__}: {exc}'))
+            self._log_rejection(self.session.solver_failed('estimate failed: '
+                                                           f'{type(exc).__name__}: {exc}'))
 
     def _feeder(self, name: str):
         feed = FEED[name]
@@ -149,7 +162,7 @@ class EstimatorNode(Node):
             if line is not None:
                 self.get_logger().warn(line)
 
-    # -- the solve ---------------------------------------------------------------------------------
+    # -- the solve --------------------------------------------------------------------------------
     def _process(self, raw: bytes, received: float) -> None:
         """One estimate for a field: its serialized bytes and when it was received."""
         res = feed_field_cdr(self.session, raw, received)
@@ -170,30 +183,34 @@ class EstimatorNode(Node):
         """
         Publish every output of the estimate as serialized bytes (EstimateMessages).
 
-        Each is published raw as soon as it is built; the markers last, only with a subscriber and at
-        most at marker_rate.
+        Each is published raw as soon as it is built; the markers last, only with a subscriber and
+        at most at marker_rate.
         """
         pubs = self._pubs_by_topic
         if len(pubs) != len(self.pub_contacts) + len(self.pub_covariances) + 4:
-            pubs = self._pubs_by_topic = dict(zip((contact_topic(k + 1) for k in range(len(self.pub_contacts))),
-                                               self.pub_contacts))
-            pubs.update(zip((covariance_topic(k + 1) for k in range(len(self.pub_covariances))), self.pub_covariances))
+            pubs = self._pubs_by_topic = dict(zip(
+                (contact_topic(k + 1) for k in range(len(self.pub_contacts))), self.pub_contacts))
+            pubs.update(zip((covariance_topic(k + 1) for k in range(len(self.pub_covariances))),
+                            self.pub_covariances))
             pubs.update({'prb/tip_wrench': self.pub_tip_wrench, 'prb/tip_pose': self.pub_tip_pose,
                          'prb/shape': self.pub_shape, MARKERS_TOPIC: self.pub_markers})
+        markers_too = self.pub_markers.get_subscription_count() > 0
         for topic, data in self.messages.each_serialized(result, self.values['marker_force_scale'],
-                                                         markers_too=self.pub_markers.get_subscription_count() > 0):
+                                                         markers_too=markers_too):
             pubs[topic].publish(data)
 
-    # -- diagnostics -------------------------------------------------------------------------------
+    # -- diagnostics ------------------------------------------------------------------------------
     def diagnose(self, st) -> None:
         now, ses, c = self._now(), self.session, self.session.counters
         ages = ses.ages(now)
         for k, a in ages.items():
-            st.add(f'{k.replace("tracker/shape", "tracked_shape")}_age_s', 'never' if a == float('inf') else f'{a:.3f}')
+            st.add(f'{k.replace("tracker/shape", "tracked_shape")}_age_s',
+                   'never' if a == float('inf') else f'{a:.3f}')
         st.add('estimates', c.estimates)
         st.add('not_converged', c.not_converged)
         st.add('rejected_inputs', c.rejected_inputs)
-        for k, v in c.accepted.items():                    # what a test (or an operator) can wait for
+        # what a test (or an operator) can wait for
+        for k, v in c.accepted.items():
             st.add(f'accepted.{k.replace("tracker/shape", "tracked_shape")}', v)
         st.add('rate_hz', self.rate.rate(now))
         st.add('solve_time_ms_last', self.solve_ms.last)
@@ -202,7 +219,8 @@ class EstimatorNode(Node):
         st.add('iterations', self.last_iterations)
         st.add('residual', self.last_residual)
         if self.last_cost is not None:
-            st.add('fused_cost', self.last_cost)            # ½Σe²: ~ half the number of measurements
+            # ½Σe²: ~ half the number of measurements
+            st.add('fused_cost', self.last_cost)
         st.summary(OK, 'estimating')
         ok, why = ses.ready()
         if not ok:
@@ -214,7 +232,8 @@ class EstimatorNode(Node):
         standing = list(ses.standing.values())      # inputs refused and not replaced by a good one
         for rej in standing:
             st.merge_summary(rej.level, rej.text)
-        self.rejections.report(st, now, shown={r.code for r in standing})   # every reason within the hold
+        # every reason within the hold
+        self.rejections.report(st, now, shown={r.code for r in standing})
         problem = ses.problem
         if problem is not None:
             st.add('last_rejection', problem.code)

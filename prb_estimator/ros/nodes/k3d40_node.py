@@ -46,13 +46,15 @@ from msg_adapters.time import ns_to_stamp
 from prb_estimator.core.diagnostics import ERROR, OK, WARN
 from prb_estimator.core.gsv8 import protocol as gsv8
 from prb_estimator.core.gsv8.force import ForceProcessor, check_calibration
-from prb_estimator.core.gsv8.transport import (DISCONNECTED, FAILED, STREAMING, DeviceConfig, Gsv8Transport)
+from prb_estimator.core.gsv8.transport import (DISCONNECTED, FAILED, STREAMING, DeviceConfig,
+                                               Gsv8Transport)
 from prb_estimator.core.parameters.schema import ParameterError
 from prb_estimator.ros.diagnostics import DiagnosticsPublisher
 from prb_estimator.ros.executors import JoiningMultiThreadedExecutor
 from prb_estimator.ros.managed_driver import ConfigureError, ManagedDriver
 from prb_estimator.ros.node_runner import run_node
-from prb_estimator.core.parameters.k3d40_node import DEFAULT_C, SCHEMA  # noqa: F401 (DEFAULT_C re-exported)
+# DEFAULT_C re-exported
+from prb_estimator.core.parameters.k3d40_node import DEFAULT_C, SCHEMA  # noqa: F401
 
 PARAMS = SCHEMA.params
 
@@ -65,16 +67,19 @@ class K3d40Node(ManagedDriver):
         super().__init__('k3d40_node', SCHEMA, **kw)
         p = self.values
         try:
-            C = check_calibration(p['calibration_matrix'])     # port, channels, tx_channels: SCHEMA's checks
+            # port, channels, tx_channels: SCHEMA's checks
+            C = check_calibration(p['calibration_matrix'])
             dtype_name = p['data_type'].strip().lower()
             tx = int(p['tx_channels'])
             config = DeviceConfig(data_rate=float(p['data_rate']),
-                                  data_type=gsv8.DATA_TYPE_BY_NAME.get(dtype_name, 0), tx_channels=tx,
+                                  data_type=gsv8.DATA_TYPE_BY_NAME.get(dtype_name, 0),
+                                  tx_channels=tx,
                                   channels=tuple(int(c) for c in p['channels']))
             config.validate()
             self.device_config = config
             self.proc = ForceProcessor(C, p['channels'], cutoff_hz=p['filter_cutoff_hz'],
-                                       publish_rate=p['publish_rate'], drop_saturated=p['drop_saturated'],
+                                       publish_rate=p['publish_rate'],
+                                       drop_saturated=p['drop_saturated'],
                                        input_range_mvv=p['input_range_mvv'],
                                        confirm_tolerance_n=p['confirm_tolerance_n'])
         except ValueError as exc:
@@ -86,10 +91,13 @@ class K3d40Node(ManagedDriver):
         self.rate_tolerance = float(p['rate_tolerance'])
         self._zero = np.zeros(3)
 
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST)
         self.pub = self.create_publisher(WrenchStamped, 'wrench', qos)
-        self.create_service(Trigger, 'tare', self._on_tare, callback_group=MutuallyExclusiveCallbackGroup())
-        self.diag = DiagnosticsPublisher(self, hardware_id=f'GSV-8 at {p["port"]}', period=p['diagnostics_period'])
+        self.create_service(Trigger, 'tare', self._on_tare,
+                            callback_group=MutuallyExclusiveCallbackGroup())
+        self.diag = DiagnosticsPublisher(self, hardware_id=f'GSV-8 at {p["port"]}',
+                                         period=p['diagnostics_period'])
         self.diag.add('K3D40 force sensor', self._diagnose)
         self._diag_gc = self.create_guard_condition(self.diag.force_update)
         self.add_on_set_parameters_callback(self._on_params)
@@ -115,7 +123,8 @@ class K3d40Node(ManagedDriver):
         """Open the port and set the device up; wait for the first stream (or the reason not)."""
         p = self.p
         tr = self.transport = Gsv8Transport(
-            p['port'], on_frames=self._on_frames, on_state=self._on_state, config=self.device_config,
+            p['port'], on_frames=self._on_frames, on_state=self._on_state,
+            config=self.device_config,
             baudrate=p['baudrate'], input_range=p['input_range_mvv'],
             reconnect_interval=p['reconnect_interval'], data_timeout=p['data_timeout'],
             command_timeout=p['command_timeout'], request_checksum=p['request_checksum'])
@@ -126,7 +135,8 @@ class K3d40Node(ManagedDriver):
                 raise ConfigureError(tr.state_message or tr.stats.last_error)
             time.sleep(0.01)
         if tr.state != STREAMING:
-            raise ConfigureError(f'no stream from {p["port"]} within {CONNECT_TIMEOUT:g} s ({tr.state}: '
+            raise ConfigureError(f'no stream from {p["port"]} within {CONNECT_TIMEOUT:g} s '
+                                 f'({tr.state}: '
                                  f'{tr.state_message})')
         self.get_logger().info(f'K3D40 on {p["port"]}: channels {list(p["channels"])}, publishing '
                                f'{self.pub.topic_name} in {self.frame_id!r} while active')
@@ -146,7 +156,8 @@ class K3d40Node(ManagedDriver):
         t_ns = self.get_clock().now().nanoseconds                    # stamp on receipt
         self._last_frame_crc = frames[-1].checksum
         stamps, F = self.proc.process(frames, t_ns)
-        if not self.active:                                          # checked and counted, not published
+        # checked and counted, not published
+        if not self.active:
             self.held_inactive += len(stamps)
             return
         fid, z = self.frame_id, self._zero
@@ -169,9 +180,11 @@ class K3d40Node(ManagedDriver):
                 self.last_outage_s = now - self._outage_start
                 self._last_reconnect = now
                 self._outage_start = None
-                self.get_logger().info(f'reconnected to {self.p["port"]} after {self.last_outage_s:.2f} s')
+                self.get_logger().info(f'reconnected to {self.p["port"]} after '
+                                       f'{self.last_outage_s:.2f} s')
             else:
-                self.get_logger().info(f'streaming from {self.p["port"]} at {self.transport.device_rate} frames/s')
+                self.get_logger().info(f'streaming from {self.p["port"]} at '
+                                       f'{self.transport.device_rate} frames/s')
         elif state == FAILED:
             self.get_logger().error(f'GSV-8 on {self.p["port"]}: refusing to run: {message}')
         elif state == DISCONNECTED and self.lifecycle != 'unconfigured':
@@ -198,15 +211,20 @@ class K3d40Node(ManagedDriver):
             self.get_logger().info(f'GSV-8 on {port}: {ident.summary()}')
         for ch, t in sorted(self._range_mismatch().items()):
             self.get_logger().warning(
-                f'channel {ch} input type {t.name} has range {t.range_mvv:g} mV/V, input_range_mvv is '
+                f'channel {ch} input type {t.name} has range {t.range_mvv:g} mV/V, '
+                'input_range_mvv is '
                 f'{self.proc.input_range_mvv:g}: set input_range_mvv to the device\'s range')
         for ch, (sc, off, rng) in sorted(self._scaled_channels().items()):
             self.get_logger().warning(
-                f'channel {ch}: UserScale {sc:g}, UserOffset {off:g} (input range {rng:g} mV/V): float32 values '
-                'are not mV/V, so calibration_matrix (N per mV/V) does not apply; set UserScale = range, offset 0')
+                f'channel {ch}: UserScale {sc:g}, UserOffset {off:g} (input range {rng:g} mV/V): '
+                'float32 values '
+                'are not mV/V, so calibration_matrix (N per mV/V) does not apply; set UserScale = '
+                'range, offset 0')
         if tr.rate_adjusted:
-            self.get_logger().warning(f'device runs at {tr.rate_adjusted[1]:g} frames/s, asked for '
-                                      f'{tr.rate_adjusted[0]:g} (it answered "OK, parameters changed")')
+            self.get_logger().warning(f'device runs at {tr.rate_adjusted[1]:g} frames/s, asked '
+                                      'for '
+                                      f'{tr.rate_adjusted[0]:g} (it answered "OK, parameters '
+                                      'changed")')
 
     def _scaled_channels(self):
         """Return the selected channels whose float32 output the device scales other than mV/V."""
@@ -240,10 +258,12 @@ class K3d40Node(ManagedDriver):
         response.success = bool(ok)
         if ok:
             response.message = (f'tared: offset [{off[0]:.6g}, {off[1]:.6g}, {off[2]:.6g}] N '
-                                f'(mean of {got} samples over {seconds:g} s) subtracted from now on')
+                                f'(mean of {got} samples over {seconds:g} s) subtracted from now '
+                                'on')
             self.get_logger().info(response.message)
         else:
-            response.message = (f'not tared: {got} samples, {seconds:g} s not covered within {timeout:.1f} s; '
+            response.message = (f'not tared: {got} samples, {seconds:g} s not covered within '
+                                f'{timeout:.1f} s; '
                                 f'offset stays [{off[0]:.6g}, {off[1]:.6g}, {off[2]:.6g}] N')
         return response
 
@@ -298,10 +318,12 @@ class K3d40Node(ManagedDriver):
         d_resync, d_crc = ps.resyncs - self._parser_prev[0], ps.crc_errors - self._parser_prev[1]
         d_sat = pr.saturated - self._sat_prev
         d_frames = pr.frames - self._n_prev
-        d_invalid, d_unconf = pr.invalid - self._invalid_prev[0], pr.unconfirmed - self._invalid_prev[1]
+        d_invalid, d_unconf = (pr.invalid - self._invalid_prev[0],
+                               pr.unconfirmed - self._invalid_prev[1])
         self._invalid_prev = (pr.invalid, pr.unconfirmed)
         self._t_prev, self._n_prev = now, pr.frames
-        if pr.frame_rate is None and tr.state == STREAMING and rate > 0 and now - ts.last_connect_time > dt:
+        if pr.frame_rate is None and tr.state == STREAMING and rate > 0 \
+                and now - ts.last_connect_time > dt:
             pr.set_frame_rate(rate)              # the device did not tell: use the measured rate
         self._parser_prev, self._sat_prev = (ps.resyncs, ps.crc_errors), pr.saturated
 
@@ -321,21 +343,26 @@ class K3d40Node(ManagedDriver):
             scaled = self._scaled_channels()
             if scaled:
                 ch, (sc, off, rng) = next(iter(sorted(scaled.items())))
-                st.merge_summary(WARN, f'channel {ch}: device UserScale {sc:g} / UserOffset {off:g} make float32 '
-                                 f'values other than mV/V (range {rng:g}): calibration_matrix does not apply')
+                st.merge_summary(WARN, f'channel {ch}: device UserScale {sc:g} / UserOffset '
+                                       f'{off:g} make float32 '
+                                 f'values other than mV/V (range {rng:g}): calibration_matrix '
+                                 'does not apply')
             if self._range_mismatch():
                 ch, t = next(iter(sorted(self._range_mismatch().items())))
-                st.merge_summary(WARN, f'channel {ch}: device input range {t.range_mvv:g} mV/V ({t.name}) '
+                st.merge_summary(WARN, f'channel {ch}: device input range {t.range_mvv:g} mV/V '
+                                       f'({t.name}) '
                                  f'!= input_range_mvv {pr.input_range_mvv:g}')
         elif tr.state == FAILED:
             st.summary(ERROR, f'refusing to run: {tr.state_message}')
         elif tr.state == DISCONNECTED:
-            since = f' for {now - self._outage_start:.1f} s' if self._outage_start is not None else ''
+            since = (f' for {now - self._outage_start:.1f} s' if self._outage_start is not None
+                     else '')
             st.summary(ERROR, f'disconnected{since}: {tr.state_message}')
         else:
             st.summary(WARN, f'{tr.state}: {tr.state_message}')
         if pr.missing_channel and pr.last_channels < pr.needed_channels:
-            st.merge_summary(ERROR, f'device sends {pr.last_channels} channels, `channels` needs channel '
+            st.merge_summary(ERROR,
+                             f'device sends {pr.last_channels} channels, `channels` needs channel '
                              f'{pr.needed_channels}: set tx_channels or channels')
         if d_sat:
             st.merge_summary(WARN, f'input saturated on {d_sat} frames'
@@ -349,7 +376,8 @@ class K3d40Node(ManagedDriver):
             if frac > self.corruption_error_fraction:
                 st.merge_summary(ERROR, text + ': the link corrupts data (cable, interference)'
                                  + ('' if ps.crc_errors or self._checked_stream() else
-                                    '; without checksums corruption inside the input range goes unseen: '
+                                    '; without checksums corruption inside the input range goes '
+                                    'unseen: '
                                     'use the checksum interface (or confirm_tolerance_n)'))
             else:
                 st.merge_summary(WARN, text)
@@ -360,12 +388,16 @@ class K3d40Node(ManagedDriver):
         st.add('firmware', ident.firmware or 'unknown')
         st.add('model', ident.interface.model_name if ident.interface else 'unknown')
         st.add('input types', ', '.join(f'ch{c} {t.name} {t.range_mvv:g} mV/V'
-                                        for c, t in sorted(ident.input_types.items())) or 'unknown')
-        st.add('configured data rate (Hz)', float(self.p['data_rate']) if self.p['data_rate'] else 'device')
+                                        for c, t in sorted(ident.input_types.items()))
+               or 'unknown')
+        st.add('configured data rate (Hz)',
+               float(self.p['data_rate']) if self.p['data_rate'] else 'device')
         st.add('frame rate (Hz)', float(rate))
-        st.add('device data rate (Hz)', tr.device_rate if tr.device_rate is not None else 'unknown')
+        st.add('device data rate (Hz)',
+               tr.device_rate if tr.device_rate is not None else 'unknown')
         st.add('data type', gsv8.DATA_TYPE_NAMES.get(tr.device_data_type, 'unknown'))
-        st.add('channels sent', tr.device_channels if tr.device_channels is not None else 'unknown')
+        st.add('channels sent',
+               tr.device_channels if tr.device_channels is not None else 'unknown')
         st.add('frames', pr.frames)
         st.add('published', pr.published - self.held_inactive)
         st.add('held while inactive', self.held_inactive)
@@ -388,7 +420,8 @@ class K3d40Node(ManagedDriver):
         st.add('last outage (s)', float(self.last_outage_s))
         st.add('last error', ts.last_error or 'none')
         if ts.callback_errors:
-            st.merge_summary(ERROR, f'{ts.callback_errors} frame batches failed in processing: {ts.last_error}')
+            st.merge_summary(ERROR, f'{ts.callback_errors} frame batches failed in processing: '
+                                    f'{ts.last_error}')
         st.add('tare offset (N)', ' '.join(f'{x:.6g}' for x in pr.offset))
 
     def _checked_stream(self) -> bool:

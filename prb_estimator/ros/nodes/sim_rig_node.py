@@ -44,14 +44,18 @@ from prb_estimator.ros.parameters import declare_schema
 from prb_estimator.ros.qos_watch import watch_qos
 from prb_estimator.core.parameters.files import config_path
 from prb_estimator.core.parameters.sim_rig_node import SCHEMA
-from prb_estimator.core.sim.realism import LAB_VALUES, LabProfile, Nominal, draw_truth, hall_probe_field_map, ideal_truth
+from prb_estimator.core.sim.realism import (LAB_VALUES, LabProfile, Nominal, draw_truth,
+                                            hall_probe_field_map, ideal_truth)
 from prb_estimator.core.sim.rig import RigConfig, SensorModel, SimRig
 from prb_estimator.core.vision.camera import load_stereo_cameras
 from prb_estimator.core.vision.renderer import Effects, Renderer
 
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-IMAGES = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST)
+IMAGES = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE,
+                    history=HistoryPolicy.KEEP_LAST)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 
 
@@ -64,6 +68,7 @@ def _config_file(name: str, value: str) -> str:
 
 PARAMS = SCHEMA.params
 
+
 class SimRigNode(Node):
     def __init__(self):
         super().__init__('sim_rig_node')
@@ -72,27 +77,35 @@ class SimRigNode(Node):
         arcs = tuple(float(s) for s in v['contact_arc_lengths'])
         offs = np.asarray(v['fixture_offsets'], float)
         if offs.size < 3 * len(arcs):
-            raise ParameterError(f'fixture_offsets needs 3 values per fixture ({3 * len(arcs)}), got {offs.size}')
+            raise ParameterError(f'fixture_offsets needs 3 values per fixture ({3 * len(arcs)}), '
+                                 f'got {offs.size}')
         p, R = geo.pose7_to_np(v['base_pose'])
         self.coil_cfg = load_coil_config(_config_file('coils.yaml', v['coil_config']))
         nominal = Nominal(v['youngs_modulus'], v['dipole_moment'], v['magnet_mass'])
         if v['realism'] == 'lab':
             try:
-                profile = LabProfile.from_values({name: v[f'lab.{name}'] for name, *_ in LAB_VALUES})
+                profile = LabProfile.from_values({name: v[f'lab.{name}'] for name,
+                                                  *_ in LAB_VALUES})
             except ValueError as exc:
                 raise ParameterError(str(exc)) from exc
-            self.lab = draw_truth(profile, v['realism_seed'], nominal, len(self.coil_cfg.names), len(arcs))
+            self.lab = draw_truth(profile, v['realism_seed'], nominal, len(self.coil_cfg.names),
+                                  len(arcs))
         else:
             self.lab = ideal_truth(nominal, len(self.coil_cfg.names), len(arcs))
         lab = self.lab
         self.coils = lab.coil_model(self.coil_cfg)
         self.rig = SimRig(RigConfig(length=v['length'], youngs_modulus=lab.youngs_modulus,
-                                    second_moment=v['second_moment'], poisson=v['poisson'], contact_arc_lengths=arcs,
-                                    fixture_offsets=tuple(map(tuple, offs[:3 * len(arcs)].reshape(-1, 3))),
+                                    second_moment=v['second_moment'], poisson=v['poisson'],
+                                    contact_arc_lengths=arcs,
+                                    fixture_offsets=tuple(map(tuple,
+                                                              offs[:3 * len(arcs)].reshape(-1,
+                                                                                           3))),
                                     dipole_moment=lab.dipole_moment, magnet_mass=lab.magnet_mass,
-                                    gravity_world=tuple(v['gravity']), base_position=tuple(p), base_rotation=R,
+                                    gravity_world=tuple(v['gravity']), base_position=tuple(p),
+                                    base_rotation=R,
                                     steps=v['rod_steps'], magnet_length=lab.magnet_length,
-                                    dipole_direction=tuple(lab.dipole_direction), linear_density=lab.linear_density,
+                                    dipole_direction=tuple(lab.dipole_direction),
+                                    linear_density=lab.linear_density,
                                     fixture_compliance=lab.fixture_compliance), self.coils)
         self.get_logger().info(f'realism: {lab.label}; truth {lab.summary(nominal)}')
         if lab.realism == 'lab' and v['field_map_out']:
@@ -107,14 +120,16 @@ class SimRigNode(Node):
         self._truth_lock = threading.Lock()
         nominal_cams = load_stereo_cameras(_config_file('stereo_tracker.yaml', v['camera_config']))
         # CameraInfo: the lab's calibration; the renderer: the cameras as they really are
-        self.cameras = dict(zip(('camera_top', 'camera_side'), lab.calibrated_cameras(nominal_cams)))
+        self.cameras = dict(zip(('camera_top', 'camera_side'),
+                                lab.calibrated_cameras(nominal_cams)))
         self.renderer = Renderer(lab.render_cameras(nominal_cams))
         # force sensors: one emulated GSV-8 per fixture
         Path(v['pty_dir']).mkdir(parents=True, exist_ok=True)
         self.sensors, self.emulators = [], []
         for k in range(len(arcs)):
             off = self.rng.normal(0.0, v['sensor_offset'], 3)
-            xt = np.eye(3) + self.rng.uniform(-1, 1, (3, 3)) * v['sensor_crosstalk'] * (1 - np.eye(3))
+            xt = np.eye(3) + self.rng.uniform(-1, 1,
+                                              (3, 3)) * v['sensor_crosstalk'] * (1 - np.eye(3))
             self.sensors.append(SensorModel(offset=off, crosstalk=xt, noise=v['sensor_noise']))
             link = str(Path(v['pty_dir']) / f'fixture_{k + 1}')
             emu = Gsv8Emulator(channels=3, rate=v['sensor_rate'], checksum=True, link=link,
@@ -122,7 +137,8 @@ class SimRigNode(Node):
                                mvv_source=self._mvv_source(k))
             emu.start()
             self.emulators.append(emu)
-            self.get_logger().info(f'fixture {k + 1}: emulated GSV-8 on {emu.slave_path} (link {link})')
+            self.get_logger().info(f'fixture {k + 1}: emulated GSV-8 on {emu.slave_path} (link '
+                                   f'{link})')
         # publishers
         self.pub_img, self.pub_info = {}, {}
         # images reliable (shallow queue): best effort loses most 640×480 frames over loopback in
@@ -134,11 +150,13 @@ class SimRigNode(Node):
         self.pub_shape = self.create_publisher(PathMsg, 'sim/shape', RELIABLE)
         self.pub_tip = self.create_publisher(PoseStamped, 'sim/tip_pose', RELIABLE)
         self.pub_field = self.create_publisher(MagneticField, 'sim/field', RELIABLE)
-        self.pub_contacts = [self.create_publisher(WrenchStamped, f'sim/contact_{k + 1}/wrench', RELIABLE)
+        self.pub_contacts = [self.create_publisher(WrenchStamped, f'sim/contact_{k + 1}/wrench',
+                                                   RELIABLE)
                              for k in range(len(arcs))]
         T = lab.measured_fixtures(self.rig.fixture_targets)     # what the lab measured of them
         self.pub_constraints.publish(geo.np_to_pose_array(T, np.tile(np.eye(3), (len(T), 1, 1)),
-                                                          self.get_clock().now().to_msg(), 'prb_base'))
+                                                          self.get_clock().now().to_msg(),
+                                                          'prb_base'))
         self.create_subscription(Float64MultiArray, 'coil_currents', self.on_currents, RELIABLE)
         # physics on a worker that always takes the newest currents
         self.solves, self.failures, self.last_error = 0, 0, ''
@@ -152,26 +170,28 @@ class SimRigNode(Node):
 
     def _mvv_source(self, k: int):
         C_inv = np.linalg.inv(default_calibration())
-        rng = np.random.default_rng(int(self.values['seed']) * 101 + k)   # this emulator thread's own
+        # this emulator thread's own
+        rng = np.random.default_rng(int(self.values['seed']) * 101 + k)
 
         def source(t: float):
             truth = self.truth
-            f = np.zeros(3) if truth is None else -truth.contact_forces[k]     # force on the sensor
+            # force on the sensor
+            f = np.zeros(3) if truth is None else -truth.contact_forces[k]
             return C_inv @ self.sensors[k].read(f, rng)
         return source
 
     def on_currents(self, msg: Float64MultiArray) -> None:
-        I = mag.array_to_np(msg)
-        if I.shape != (self.coils.n_coils,) or not np.all(np.isfinite(I)):
+        currents = mag.array_to_np(msg)
+        if currents.shape != (self.coils.n_coils,) or not np.all(np.isfinite(currents)):
             self.last_error = f'coil_currents rejected: need {self.coils.n_coils} finite values'
             return
-        if self._applied is None or not np.array_equal(I, self._applied):
-            self.worker.put(I)
+        if self._applied is None or not np.array_equal(currents, self._applied):
+            self.worker.put(currents)
 
-    def _physics(self, I: np.ndarray) -> None:
+    def _physics(self, currents: np.ndarray) -> None:
         """Solve the rig for the newest currents (on the LatestWorker thread)."""
-        truth = self.rig.step(I)
-        self._applied = I
+        truth = self.rig.step(currents)
+        self._applied = currents
         if not truth.converged:
             self.failures += 1
             self.last_error = 'reference rod did not converge: truth kept from the last good state'
@@ -207,7 +227,8 @@ class SimRigNode(Node):
                                                        seed=int(self.rng.integers(1 << 30))))
         for (name, cam), im in zip(self.cameras.items(), images):
             frame = f'{name}_optical'
-            self.pub_info[name].publish(img.dict_to_camera_info(cam.camera_info_fields(), stamp, frame))
+            self.pub_info[name].publish(img.dict_to_camera_info(cam.camera_info_fields(), stamp,
+                                                                frame))
             self.pub_img[name].publish(img.numpy_to_image(im, 'bgr8', stamp, frame))
 
     def diagnose(self, st) -> None:
@@ -223,7 +244,8 @@ class SimRigNode(Node):
         if self.truth is None:
             st.merge_summary(WARN, 'no coil_currents yet')
         if self.last_error:
-            st.merge_summary(ERROR if 'did not converge' in self.last_error else WARN, self.last_error)
+            st.merge_summary(ERROR if 'did not converge' in self.last_error else WARN,
+                             self.last_error)
 
     def before_exit(self) -> None:
         self.worker.stop()

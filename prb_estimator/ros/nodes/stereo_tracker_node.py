@@ -34,37 +34,47 @@ from prb_estimator.ros.managed_driver import ConfigureError, ManagedDriver
 from prb_estimator.ros.node_runner import run_node
 from prb_estimator.ros.parameters import merge_parameter_changes
 from prb_estimator.core.parameters.stereo_tracker_node import SCHEMA
-from prb_estimator.core.vision.camera import CameraModelError, PinholeCamera, camera_from_params, pose7_rotation
+from prb_estimator.core.vision.camera import (CameraModelError, PinholeCamera, camera_from_params,
+                                              pose7_rotation)
 from prb_estimator.core.vision.centerline import CenterlineConfig
 from prb_estimator.core.vision.segmentation import SegmentationConfig
 from prb_estimator.core.vision.sync import ApproxTimeSync
 from prb_estimator.core.vision.tracker import StereoTracker, TrackerConfig, draw_debug
 
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-IMAGE_RELIABLE = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST)
+IMAGE_RELIABLE = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE,
+                            history=HistoryPolicy.KEEP_LAST)
 CAMS = ('camera_top', 'camera_side')
 
 PARAMS = SCHEMA.params
-TRACKER_KEYS = {'tube_radius', 'magnet_radius', 'tube_length', 'length_tolerance', 'num_points', 'segmentation_method', 'hsv_lower',
-                'hsv_upper', 'tube_color_bgr', 'gray_range', 'open_kernel', 'close_kernel', 'max_gap_px',
-                'max_reprojection_px', 'max_tip_reprojection_px', 'triangulation', 'knot_spacing', 'smoothing',
+TRACKER_KEYS = {'tube_radius', 'magnet_radius', 'tube_length', 'length_tolerance', 'num_points',
+                'segmentation_method', 'hsv_lower',
+                'hsv_upper', 'tube_color_bgr', 'gray_range', 'open_kernel', 'close_kernel',
+                'max_gap_px',
+                'max_reprojection_px', 'max_tip_reprojection_px', 'triangulation', 'knot_spacing',
+                'smoothing',
                 'pin_base'}
 
 
 def tracker_config(v: dict) -> TrackerConfig:
     """Parameter values → TrackerConfig (raises ValueError with the reason)."""
-    seg = SegmentationConfig(method=str(v['segmentation_method']), hsv_lower=tuple(int(x) for x in v['hsv_lower']),
+    seg = SegmentationConfig(method=str(v['segmentation_method']),
+                             hsv_lower=tuple(int(x) for x in v['hsv_lower']),
                              hsv_upper=tuple(int(x) for x in v['hsv_upper']),
                              tube_color_bgr=tuple(int(x) for x in v['tube_color_bgr']),
-                             gray_lower=int(v['gray_range'][0]), gray_upper=int(v['gray_range'][1]),
-                             open_kernel=int(v['open_kernel']), close_kernel=int(v['close_kernel']))
+                             gray_lower=int(v['gray_range'][0]),
+                             gray_upper=int(v['gray_range'][1]),
+                             open_kernel=int(v['open_kernel']),
+                             close_kernel=int(v['close_kernel']))
     cl = CenterlineConfig(max_gap_px=float(v['max_gap_px']))
     cfg = TrackerConfig(segmentation=seg, centerline=cl, tube_radius=float(v['tube_radius']),
                         num_points=int(v['num_points']), expected_length=float(v['tube_length']),
                         length_tolerance=float(v['length_tolerance']),
                         max_reprojection_px=float(v['max_reprojection_px']),
                         max_tip_reprojection_px=float(v['max_tip_reprojection_px']),
-                        triangulation=str(v['triangulation']), knot_spacing=float(v['knot_spacing']),
+                        triangulation=str(v['triangulation']),
+                        knot_spacing=float(v['knot_spacing']),
                         smoothing=float(v['smoothing']), pin_base=bool(v['pin_base']),
                         magnet_radius=float(v['magnet_radius']))
     cfg.validate()
@@ -79,36 +89,47 @@ class StereoTrackerNode(ManagedDriver):
         self.cams: list[PinholeCamera | None] = [None, None]
         self.info_source = ['none', 'none']
         self.poses = None
-        self.sync = ApproxTimeSync(float(self.values['sync_slop']), int(self.values['sync_queue_size']))
+        self.sync = ApproxTimeSync(float(self.values['sync_slop']),
+                                   int(self.values['sync_queue_size']))
         self.rx = [None, None]
         self.last_pair_rx = None
         self.n_images = [0, 0]
         self.n_pairs = self.n_ok = self.n_failed = self.n_bad_input = self.n_inactive = 0
         self.last_reason = ''
-        self.problems = RejectionLog(hold=2.0, log_period=2.0)     # every reason in diagnostics, logged apart
+        # every reason in diagnostics, logged apart
+        self.problems = RejectionLog(hold=2.0, log_period=2.0)
         self.last_quality = {}
         self.rate = RateMeter(5.0)
         self.proc_ms = Stats()
         self.pub_shape = self.create_publisher(Path, 'tracker/shape', RELIABLE)
         self.pub_tip = self.create_publisher(PoseStamped, 'tracker/tip_pose', RELIABLE)
         self.pub_markers = self.create_publisher(MarkerArray, 'tracker/markers', RELIABLE)
-        qos = qos_profile_sensor_data if self.values['image_qos'] == 'sensor_data' else IMAGE_RELIABLE
-        # the debug image follows image_qos: 'reliable' serves a default RViz display (reliable), 'sensor_data'
-        # (best effort) only best-effort subscribers
+        qos = (qos_profile_sensor_data if self.values['image_qos'] == 'sensor_data'
+               else IMAGE_RELIABLE)
+        # the debug image follows image_qos: 'reliable' serves a default RViz display (reliable),
+        # 'sensor_data' (best effort) only best-effort subscribers
         self.pub_debug = self.create_publisher(Image, 'tracker/debug_image', qos)
         for i, c in enumerate(CAMS):
-            self.create_subscription(Image, f'{c}/image_raw', lambda m, i=i: self.on_image(i, m), qos)
-            self.create_subscription(CameraInfo, f'{c}/camera_info', lambda m, i=i: self.on_info(i, m), qos)
+            self.create_subscription(Image, f'{c}/image_raw', lambda m, i=i: self.on_image(i, m),
+                                     qos)
+            self.create_subscription(CameraInfo, f'{c}/camera_info', lambda m,
+                                     i=i: self.on_info(i, m), qos)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.diag = DiagnosticsPublisher(self, 'stereo_tracker', self.values['diagnostics_period'])
         self.diag.add('stereo tracker', self.diagnose)
         self.worker = LatestWorker(self._process, 'stereo_tracker',
-                                   lambda exc: self._problem(f'tracker error: {type(exc).__name__}: {exc}', ERROR))
+                                   lambda exc: self._problem('tracker error: '
+                                                             f'{type(exc).__name__}: {exc}',
+                                                             ERROR))
         self.bring_up()
 
-    # -- lifecycle -----------------------------------------------------------------------------------
+    # -- lifecycle --------------------------------------------------------------------------------
     def configure_device(self) -> None:
-        """Cameras (parameters until CameraInfo arrives, unless require_camera_info) and the tracker."""
+        """
+        Set up the cameras and the tracker.
+
+        The cameras come from the parameters until CameraInfo arrives, unless require_camera_info.
+        """
         v = self.values
         try:
             poses = [self._pose(v[f'{c}_pose'], c) for c in CAMS]
@@ -123,8 +144,10 @@ class StereoTrackerNode(ManagedDriver):
                 self.info_source = ['parameters', 'parameters']
             self.tracker = StereoTracker(*(c or defaults[i] for i, c in enumerate(self.cams)), cfg)
             self.sync = ApproxTimeSync(float(v['sync_slop']), int(v['sync_queue_size']))
-        self.get_logger().info('stereo tracker configured (waiting for camera_info)' if v['require_camera_info']
-                               else 'stereo tracker configured (default intrinsics until camera_info arrives)')
+        self.get_logger().info('stereo tracker configured (waiting for camera_info)'
+                               if v['require_camera_info']
+                               else 'stereo tracker configured (default intrinsics until '
+                                    'camera_info arrives)')
 
     def cleanup_device(self) -> None:
         with self._lock:
@@ -142,7 +165,7 @@ class StereoTrackerNode(ManagedDriver):
             raise ValueError(f'{name}_pose needs 7 values [x,y,z,qx,qy,qz,qw], got {v.size}')
         return pose7_rotation(v), v[:3]
 
-    # -- parameters ----------------------------------------------------------------------------------
+    # -- parameters -------------------------------------------------------------------------------
     def on_set_parameters(self, params) -> SetParametersResult:
         values, why = merge_parameter_changes(self.values, params, SCHEMA)
         if values is None:
@@ -166,10 +189,11 @@ class StereoTrackerNode(ManagedDriver):
                     self.cams[i] = cam.with_pose(*poses[i])
                     self.tracker.set_camera(i, self.cams[i])
             if names & {'sync_slop', 'sync_queue_size'}:
-                self.sync = ApproxTimeSync(float(values['sync_slop']), int(values['sync_queue_size']))
+                self.sync = ApproxTimeSync(float(values['sync_slop']),
+                                           int(values['sync_queue_size']))
         return SetParametersResult(successful=True)
 
-    # -- inputs --------------------------------------------------------------------------------------
+    # -- inputs -----------------------------------------------------------------------------------
     def on_info(self, i: int, msg: CameraInfo) -> None:
         if self.tracker is None:                     # unconfigured: nothing to calibrate
             return
@@ -180,14 +204,16 @@ class StereoTrackerNode(ManagedDriver):
             self._problem(f'{CAMS[i]}/camera_info rejected: {exc}', ERROR)
             return
         old = self.cams[i]
-        if (old is None or old.width != cam.width or old.height != cam.height or not np.allclose(old.K, cam.K)
+        if (old is None or old.width != cam.width or old.height != cam.height
+            or not np.allclose(old.K, cam.K)
                 or not np.allclose(old.D, cam.D)):
             with self._lock:
                 self.cams[i] = cam
                 self.tracker.set_camera(i, cam)
             self.info_source[i] = 'camera_info'
             if old is None:
-                self.get_logger().info(f'{CAMS[i]}: camera_info received ({cam.width}x{cam.height}, fx {cam.fx:.1f})')
+                self.get_logger().info(f'{CAMS[i]}: camera_info received '
+                                       f'({cam.width}x{cam.height}, fx {cam.fx:.1f})')
 
     def on_image(self, i: int, msg: Image) -> None:
         self.rx[i] = time.monotonic()
@@ -207,7 +233,7 @@ class StereoTrackerNode(ManagedDriver):
         if line is not None:
             self.get_logger().warn(line)
 
-    # -- processing ----------------------------------------------------------------------------------
+    # -- processing -------------------------------------------------------------------------------
     def _process(self, pair) -> None:
         """Track one image pair (on the LatestWorker thread)."""
         with self._lock:
@@ -248,17 +274,20 @@ class StereoTrackerNode(ManagedDriver):
             self._problem(f'no shape: {res.reason}', WARN)
         if self.pub_debug.get_subscription_count() > 0:
             dbg = draw_debug(imgs, res)
-            self.pub_debug.publish(imgad.numpy_to_image(dbg, 'bgr8', stamp, self.values['frame_id']))
+            self.pub_debug.publish(imgad.numpy_to_image(dbg, 'bgr8', stamp,
+                                                        self.values['frame_id']))
 
     def _publish(self, stamp, res) -> None:
         f = self.values['frame_id']
         self.pub_shape.publish(geo.np_to_path(res.points, res.frames, stamp, f))
         self.pub_tip.publish(geo.pose_stamped(res.tip_position, res.tip_rotation, stamp, f))
         if self.pub_markers.get_subscription_count() > 0:
-            self.pub_markers.publish(markers.shape_markers(stamp, f, shape=res.points, joints=res.points[-1:],
-                                                           ns='tracker', color=(0.1, 0.5, 1.0, 1.0)))
+            self.pub_markers.publish(markers.shape_markers(stamp, f, shape=res.points,
+                                                           joints=res.points[-1:],
+                                                           ns='tracker',
+                                                           color=(0.1, 0.5, 1.0, 1.0)))
 
-    # -- diagnostics ---------------------------------------------------------------------------------
+    # -- diagnostics ------------------------------------------------------------------------------
     def diagnose(self, st) -> None:
         now = time.monotonic()
         for i, c in enumerate(CAMS):
@@ -286,13 +315,17 @@ class StereoTrackerNode(ManagedDriver):
         if any(c is None for c in self.cams):
             st.merge_summary(WARN, 'waiting for camera_info')
         if any(r is None for r in self.rx):
-            st.merge_summary(STALE, 'no images from ' + ', '.join(c for c, r in zip(CAMS, self.rx) if r is None))
+            st.merge_summary(STALE, 'no images from '
+                             + ', '.join(c for c, r in zip(CAMS, self.rx) if r is None))
         elif any(now - r > self.values['image_timeout'] for r in self.rx):
             st.merge_summary(STALE, 'stale images from ' + ', '.join(
-                f'{c} ({now - r:.1f} s)' for c, r in zip(CAMS, self.rx) if now - r > self.values['image_timeout']))
+                f'{c} ({now - r:.1f} s)' for c,
+                r in zip(CAMS, self.rx) if now - r > self.values['image_timeout']))
         elif (self.last_pair_rx is None and min(self.n_images) >= 3) or (
-                self.last_pair_rx is not None and now - self.last_pair_rx > self.values['image_timeout']):
-            st.merge_summary(ERROR, 'the two image streams do not pair (stamps differ by more than sync_slop = '
+                self.last_pair_rx is not None and now
+                - self.last_pair_rx > self.values['image_timeout']):
+            st.merge_summary(ERROR, 'the two image streams do not pair (stamps differ by more '
+                                    'than sync_slop = '
                                     f'{self.values["sync_slop"]} s)')
         self.problems.report(st, now)
 

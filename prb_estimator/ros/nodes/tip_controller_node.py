@@ -47,15 +47,20 @@ from prb_estimator.ros.parameters import declare_schema, merge_parameter_changes
 from prb_estimator.ros.qos_watch import watch_qos
 from prb_estimator.core.parameters.tip_controller_node import GAINS, SCHEMA
 
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      history=HistoryPolicy.KEEP_LAST)
 
 PARAMS = SCHEMA.params
 
+
 def settings_from_values(v: dict) -> ControllerSettings:
     def conv(p):
-        return type(p.default)(v[p.name]) if isinstance(p.default, (bool, str)) else float(v[p.name])
+        if isinstance(p.default, (bool, str)):
+            return type(p.default)(v[p.name])
+        return float(v[p.name])
     s = ControllerSettings(**{p.name: conv(p) for p in GAINS})
     try:
         s.validate()
@@ -80,34 +85,43 @@ class TipControllerNode(Node):
             raise ParameterError(str(exc)) from exc
         self.force_world = F
         self.publish_force = bool(v['publish_force'])
-        self.options = SolverOptions(tol=float(v['solver_tolerance']), max_iter=int(v['solver_max_iterations']))
+        self.options = SolverOptions(tol=float(v['solver_tolerance']),
+                                     max_iter=int(v['solver_max_iterations']))
         # the model: no fixture until constraints say where they are (if the config has any)
         self.contacts = None if self.config.contact_arc_lengths else []
         force_base = self.base.vector_to_base(F, WORLD_FRAME) if self.publish_force else None
-        self.ctl = TipController(self._statics(self.contacts or []), settings_from_values(v), force=force_base)
-        self.rejections = RejectionLog(hold=5.0, log_period=2.0)    # every reason in diagnostics, logged apart
+        self.ctl = TipController(self._statics(self.contacts or []), settings_from_values(v),
+                                 force=force_base)
+        # every reason in diagnostics, logged apart
+        self.rejections = RejectionLog(hold=5.0, log_period=2.0)
         self.pub_field = self.create_publisher(MagneticField, 'field_command', 10)
-        self.pub_force = self.create_publisher(Vector3Stamped, 'force_command', 10) if self.publish_force else None
+        self.pub_force = self.create_publisher(Vector3Stamped, 'force_command',
+                                               10) if self.publish_force else None
         self.create_subscription(PointStamped, 'target_tip', self.on_target, RELIABLE)
-        self.create_subscription(PoseStamped, v['measurement_topic'], self.on_measurement, RELIABLE)
+        self.create_subscription(PoseStamped, v['measurement_topic'], self.on_measurement,
+                                 RELIABLE)
         self.create_subscription(PoseArray, 'constraints', self.on_constraints, LATCHED)
         self.registration = None
         if v['registration'] == 'clamp':
             try:
-                self.registration = ClampRegistration(v['registration_window'], float(v['registration_time_constant']))
+                self.registration = ClampRegistration(v['registration_window'],
+                                                      float(v['registration_time_constant']))
             except ValueError as exc:
                 raise ParameterError(f'registration_window: {exc}') from exc
-            self.create_subscription(Path, v['registration_topic'], self.on_registration_shape, RELIABLE)
+            self.create_subscription(Path, v['registration_topic'], self.on_registration_shape,
+                                     RELIABLE)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.create_timer(1.0 / float(v['rate']), self.on_timer)
         self.diag = DiagnosticsPublisher(self, 'prb_tip_controller', v['diagnostics_period'])
         self.diag.add('tip controller', self.diagnose)
-        self.get_logger().info(f'tip controller: measurement {v["measurement_topic"]}, |B| ≤ {v["b_max"]} T, '
+        self.get_logger().info(f'tip controller: measurement {v["measurement_topic"]}, |B| ≤ '
+                               f'{v["b_max"]} T, '
                                f'ki {v["ki"]} 1/s, contacts at {list(v["contact_arc_lengths"])} m')
 
     def _statics(self, contacts) -> TipStatics:
         cfg = self.config
-        if not contacts and cfg.contact_arc_lengths:    # an empty constraints array: no fixture in place
+        # an empty constraints array: no fixture in place
+        if not contacts and cfg.contact_arc_lengths:
             cfg = dataclasses.replace(cfg, contact_arc_lengths=())
         return TipStatics(cfg, contacts, self.options)
 
@@ -120,7 +134,8 @@ class TipControllerNode(Node):
     def _to_base(self, p, frame: str, what: str):
         frame = frame or BASE_FRAME
         if frame not in (BASE_FRAME, WORLD_FRAME):
-            self._reject(f'{what} rejected: frame {frame!r} is neither {BASE_FRAME!r} nor {WORLD_FRAME!r}', f'{what}.frame')
+            self._reject(f'{what} rejected: frame {frame!r} is neither {BASE_FRAME!r} nor '
+                         f'{WORLD_FRAME!r}', f'{what}.frame')
             return None
         p = self.base.point_to_base(p, frame)
         if not np.all(np.isfinite(p)):
@@ -132,8 +147,8 @@ class TipControllerNode(Node):
         """
         Return the monotonic time a stamped input refers to.
 
-        That is now − (ROS now − stamp), crediting at most max_latency s (an unset or future stamp counts
-        as now).
+        That is now − (ROS now − stamp), crediting at most max_latency s (an unset or future stamp
+        counts as now).
         """
         t = tm.stamp_to_sec(stamp)
         if t <= 0:
@@ -148,12 +163,15 @@ class TipControllerNode(Node):
             self.ctl.set_target(p, self._observed(msg.header.stamp, now))
 
     def on_measurement(self, msg: PoseStamped) -> None:
-        p = self._to_base(geo.vector3_to_np(msg.pose.position), msg.header.frame_id, 'measured tip')
+        p = self._to_base(geo.vector3_to_np(msg.pose.position), msg.header.frame_id,
+                          'measured tip')
         if p is not None:
             if self.registration is not None:
-                if self.registration.frames == 0:      # not registered yet: no measurement to close on
+                # not registered yet: no measurement to close on
+                if self.registration.frames == 0:
                     return self._reject('measured tip not used: no tracked shape registered yet '
-                                        f'({self.values["registration_topic"]})', 'measured tip.unregistered')
+                                        f'({self.values["registration_topic"]})',
+                                        'measured tip.unregistered')
                 p = self.registration.correct(p)
             now = time.monotonic()
             self.ctl.set_measurement(p, now, self._observed(msg.header.stamp, now))
@@ -161,14 +179,16 @@ class TipControllerNode(Node):
     def on_registration_shape(self, msg: Path) -> None:
         """Update the registration ('clamp') from a tracked shape's offset from the clamp."""
         if (msg.header.frame_id or BASE_FRAME) != BASE_FRAME:
-            return self._reject(f'registration shape rejected: frame {msg.header.frame_id!r} is not {BASE_FRAME!r}',
+            return self._reject(f'registration shape rejected: frame {msg.header.frame_id!r} is '
+                                f'not {BASE_FRAME!r}',
                                 'registration.frame')
         try:
             P, _ = geo.path_to_np(msg)
         except ValueError as exc:
             return self._reject(f'registration shape rejected: {exc}', 'registration.shape')
         if not self.registration.update(P, time.monotonic()):
-            self._reject(f'registration shape rejected: {self.registration.last_error}', 'registration.shape')
+            self._reject(f'registration shape rejected: {self.registration.last_error}',
+                         'registration.shape')
 
     def on_constraints(self, msg: PoseArray) -> None:
         try:
@@ -178,10 +198,12 @@ class TipControllerNode(Node):
         frame = msg.header.frame_id or BASE_FRAME
         n_arc = len(self.config.contact_arc_lengths)
         if len(P) and len(P) != n_arc:
-            return self._reject(f'constraints hold {len(P)} fixture(s) but contact_arc_lengths has {n_arc}',
+            return self._reject(f'constraints hold {len(P)} fixture(s) but contact_arc_lengths '
+                                f'has {n_arc}',
                                 'constraints.count')
         try:
-            contacts = [(self.base.point_to_base(p, frame), self.base.rotation_to_base(r, frame)[:, 1:3].copy())
+            contacts = [(self.base.point_to_base(p, frame),
+                         self.base.rotation_to_base(r, frame)[:, 1:3].copy())
                         for p, r in zip(P, R)]
             statics = self._statics(contacts)
         except ValueError as exc:
@@ -226,7 +248,8 @@ class TipControllerNode(Node):
         c = self.ctl.st
         st.add('state', c.state)
         st.add('measurement_topic', self.values['measurement_topic'])
-        st.add('measurement_age_s', 'never' if c.measurement_age == float('inf') else f'{c.measurement_age:.3f}')
+        st.add('measurement_age_s',
+               'never' if c.measurement_age == float('inf') else f'{c.measurement_age:.3f}')
         st.add('measurements', c.measurements)
         st.add('targets', c.targets)
         st.add('tip_error_mm', float(np.linalg.norm(c.error)) * 1e3)
@@ -243,7 +266,8 @@ class TipControllerNode(Node):
         st.add('integral_mT', np.round(self.base.rotation @ c.integral * 1e3, 3).tolist())
         st.add('integral_held', c.integral_held or 'no')
         st.add('unreachable', c.unreachable or 'no')
-        st.add('remaining_error_mm', float(np.linalg.norm(c.error)) * 1e3 if c.unreachable else 'n/a')
+        st.add('remaining_error_mm',
+               float(np.linalg.norm(c.error)) * 1e3 if c.unreachable else 'n/a')
         ff = c.feedforward
         if ff is not None:
             st.add('feedforward_mT', np.round(self.base.rotation @ ff.field * 1e3, 3).tolist())
@@ -255,7 +279,8 @@ class TipControllerNode(Node):
         st.add('feedforward_message', c.ff_message)
         st.add('magnitude_limited', c.magnitude_limited)
         st.add('rate_limited', c.rate_limited)
-        st.add('fixtures', 'waiting for constraints' if self.contacts is None else len(self.contacts))
+        st.add('fixtures',
+               'waiting for constraints' if self.contacts is None else len(self.contacts))
         st.add('rejected_inputs', self.rejections.total)
         st.add('registration', self.values['registration'])
         if self.registration is not None:
@@ -270,12 +295,15 @@ class TipControllerNode(Node):
             st.merge_summary(ERROR, c.state)
         elif c.unreachable:
             st.merge_summary(WARN, f'target unreachable ({c.unreachable}): remaining error '
-                                   f'{c.remaining_error * 1e3:.3f} mm (commanding the closest point)')
+                                   f'{c.remaining_error * 1e3:.3f} mm (commanding the closest '
+                                   'point)')
         elif 'cannot reach' in c.state:
-            st.merge_summary(WARN, f'the model cannot reach the target: its tip misses it by {ff.error * 1e3:.2f} mm '
+            st.merge_summary(WARN, 'the model cannot reach the target: its tip misses it by '
+                                   f'{ff.error * 1e3:.2f} mm '
                                    '(commanding its closest point)')
         if not c.ff_ok:
-            st.merge_summary(WARN, f'feed-forward for the new target not used ({c.ff_message}): keeping the last one')
+            st.merge_summary(WARN, f'feed-forward for the new target not used ({c.ff_message}): '
+                                   'keeping the last one')
         if c.magnitude_limited:
             st.merge_summary(WARN, f'field at its limit b_max = {self.ctl.s.b_max * 1e3:.1f} mT')
         self.rejections.report(st, time.monotonic())

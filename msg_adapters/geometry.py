@@ -98,7 +98,7 @@ def path_to_np(msg: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _fill_pose(pose: Pose, p, q) -> Pose:
-    """Set a Pose's fields in place (several times faster than nested message constructors)."""
+    """Set a Pose's fields in place (no nested message constructors, the costly part)."""
     pos, ori = pose.position, pose.orientation
     pos.x, pos.y, pos.z = p
     ori.x, ori.y, ori.z, ori.w = q

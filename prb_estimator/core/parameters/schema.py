@@ -224,7 +224,7 @@ class NodeSchema:
         return [replace(p, read_only=read_only) if read_only is not None else p for p in out]
 
 
-# The managed drivers' (prb_estimator.ros.nodes.managed) one lifecycle parameter.
+# The managed drivers' (prb_estimator.ros.managed_driver) one lifecycle parameter.
 START_ACTIVE = Param('start_active', True, 'configure and activate at start (standalone and demo convenience); '
                      'false: stay unconfigured until a lifecycle manager or `ros2 lifecycle set` brings the node '
                      'up (recommended on a real rig)', read_only=True)

@@ -24,7 +24,7 @@ capability is scaled down with its direction kept (prb_estimator.core.coils.inve
 command or one in another frame is rejected (it does not count as a command) with a diagnostic.
 No current ever exceeds `max_current`.
 
-A managed (lifecycle) node (prb_estimator.ros.nodes.managed): configure loads and checks the coil
+A managed (lifecycle) node (prb_estimator.ros.managed_driver): configure loads and checks the coil
 model (layout file or field map, coil_names, max_current against the rating, the default magnet
 position inside the model; a failure returns to unconfigured with the reason on /diagnostics);
 only an active node drives the coils: inactive, it publishes zero currents at `publish_rate`;

@@ -22,7 +22,7 @@ recorders and the estimator); on loopback at ≤ 12 kHz the cost of reliability 
 Serial I/O, decoding and publishing run in the transport's reader thread (no executor hop per
 frame); the executor handles the service, parameters and diagnostics.
 
-A managed (lifecycle) node (prb_estimator.ros.nodes.managed): configure opens the serial port and
+A managed (lifecycle) node (prb_estimator.ros.managed_driver): configure opens the serial port and
 sets the device up (it waits for the first stream; a missing port or a refusing device fails the
 transition with the reason and the node stays unconfigured); only an active node publishes
 `wrench` (inactive, the amplifier keeps streaming to the PC, frames are checked and counted,

@@ -7,7 +7,7 @@ pair goes to a worker thread through a one-slot mailbox (older unprocessed pairs
 counted). A frame that cannot be tracked publishes nothing and is reported on /diagnostics with the
 reason. The debug image (``tracker/debug_image``) is only drawn while someone subscribes to it.
 
-A managed (lifecycle) node (prb_estimator.ros.nodes.managed): configure builds the cameras and the
+A managed (lifecycle) node (prb_estimator.ros.managed_driver): configure builds the cameras and the
 tracker from the parameters (a bad camera pose or tracker setting fails the transition with the
 reason), activate starts tracking image pairs, deactivate stops it (no shape is published while
 inactive, also for a pair already being processed), cleanup drops the tracker and the cameras.

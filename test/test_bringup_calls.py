@@ -141,10 +141,11 @@ def test_a_node_started_from_another_checkout_runs_that_checkout_s_module(tmp_pa
     # bench_estimator_latency --baseline-root: the same module name, found in source_root first
     from prb_estimator.ros.bringup import Bringup
     other = tmp_path / 'checkout'
-    (other / 'prb_estimator' / 'nodes').mkdir(parents=True)
+    (other / 'prb_estimator' / 'ros' / 'nodes').mkdir(parents=True)
     (other / 'prb_estimator' / '__init__.py').write_text('')
-    (other / 'prb_estimator' / 'nodes' / '__init__.py').write_text('')
-    (other / 'prb_estimator' / 'nodes' / 'estimator_node.py').write_text(
+    (other / 'prb_estimator' / 'ros' / '__init__.py').write_text('')
+    (other / 'prb_estimator' / 'ros' / 'nodes' / '__init__.py').write_text('')
+    (other / 'prb_estimator' / 'ros' / 'nodes' / 'estimator_node.py').write_text(
         'import msg_adapters, prb_estimator\nprint("from", prb_estimator.__file__, msg_adapters.__file__)\n')
     with Bringup(0, log_dir=tmp_path / 'logs') as b:
         b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', source_root=other).wait(timeout=30)

@@ -111,8 +111,7 @@ def estimate_messages(result: SessionEstimate, force_scale: float, markers_too: 
         out.append((MARKERS_TOPIC, markers.shape_markers(
             stamp, f, shape=est.shape_points, joints=est.joint_positions,
             forces=list(zip(result.contact_points, est.contact_forces[:n_fix])),
-            force_scale=force_scale,
-            force_covariances=None if cov is None else cov[:n_fix])))
+            force_scale=force_scale, force_covariances=None if cov is None else cov[:n_fix])))
     return out
 
 

@@ -51,8 +51,7 @@ def image_to_numpy(msg: Image) -> np.ndarray:
     buf = np.frombuffer(msg.data, dtype=np.uint8)
     if buf.size < step * (h - 1) + row:
         raise ImageConversionError(f'image data has {buf.size} bytes, {enc} {w}x{h} with step '
-                                   f'{step} needs '
-                                   f'{step * (h - 1) + row}')
+                                   f'{step} needs {step * (h - 1) + row}')
     if step * h <= buf.size:
         rows = buf[:step * h].reshape(h, step)[:, :row]
     else:  # last row without its padding
@@ -89,8 +88,7 @@ def image_to_bgr_or_mono(msg: Image) -> np.ndarray:
 
 
 def numpy_to_image(arr: np.ndarray, encoding: str, stamp=None, frame_id: str = '',
-                   step: int | None = None,
-                   is_bigendian: bool = False) -> Image:
+                   step: int | None = None, is_bigendian: bool = False) -> Image:
     """
     Convert an array to an Image.
 

@@ -58,8 +58,7 @@ def _marker_array(stamp, frame_id: str, shape, joints, arrows, ellipsoids, ns: s
         arr.markers.append(m)
     if joints is not None and len(joints):
         m = _marker(f'{ns}/joints', 0, Marker.SPHERE_LIST, stamp, frame_id, JOINT_COLOR,
-                    (joint_diameter,) * 3,
-                    lifetime_s)
+                    (joint_diameter,) * 3, lifetime_s)
         m.points = [np_to_point(p) for p in np.asarray(joints)]
         arr.markers.append(m)
     for k, (tail, head) in enumerate(arrows):
@@ -103,8 +102,7 @@ def _ellipsoids(centres, covariances, scale: float):
 
 def shape_markers(stamp, frame_id: str, shape=None, joints=None, forces=(), ns: str = NS,
                   line_width: float = LINE_WIDTH, joint_diameter: float = JOINT_DIAMETER,
-                  force_scale: float = 0.1,
-                  color=SHAPE_COLOR, lifetime_s: float = LIFETIME_S,
+                  force_scale: float = 0.1, color=SHAPE_COLOR, lifetime_s: float = LIFETIME_S,
                   force_covariances=None) -> MarkerArray:
     """
     Return the RViz markers of a shape, its joints and its forces.
@@ -118,8 +116,7 @@ def shape_markers(stamp, frame_id: str, shape=None, joints=None, forces=(), ns: 
     ell = None if force_covariances is None else _ellipsoids(arrows[:, 1], force_covariances,
                                                              2.0 * force_scale)
     return _marker_array(stamp, frame_id, shape, joints, arrows, ell, ns, line_width,
-                         joint_diameter, color,
-                         lifetime_s)
+                         joint_diameter, color, lifetime_s)
 
 
 class ShapeMarkersTemplate:

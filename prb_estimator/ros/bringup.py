@@ -181,8 +181,7 @@ class LifecycleClient:
     START = {'configure': 'unconfigured', 'activate': 'inactive', 'deactivate': 'active',
              'cleanup': 'inactive'}
     GOAL = {'configure': 'inactive', 'activate': 'active', 'deactivate': 'inactive',
-            'cleanup': 'unconfigured',
-            'shutdown': 'finalized'}
+            'cleanup': 'unconfigured', 'shutdown': 'finalized'}
     PRIMARY = ('unconfigured', 'inactive', 'active')        # shutdown starts from any of these
     TRANSITIONING = ('configuring', 'cleaningup', 'activating', 'deactivating', 'shuttingdown',
                      'errorprocessing')

@@ -126,8 +126,7 @@ def evaluate(data: ReportSeries, opts: ReportOptions, bag: str, namespace: str) 
     for k, why in (('prb/shape', 'shape errors of the estimate'),
                    ('tracker/shape', 'shape error vs tracker'),
                    ('sim/shape', 'comparisons with the true shape'),
-                   ('prb/tip_pose', 'tip errors'),
-                   ('field', 'latency')):
+                   ('prb/tip_pose', 'tip errors'), ('field', 'latency')):
         if k not in S or len(S[k]) == 0:
             missing.append(f'{k}: {why} not computed')
 

@@ -27,8 +27,7 @@ from prb_estimator.core.screw import rotation_to_quaternion
 def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sigma: float,
                        shape_sigma: float,
                        sensor_sigma: float | None, namespace: str | None = None,
-                       sensor_window: int = 5,
-                       max_age: float = 1.0, sensor_sign: float = -1.0,
+                       sensor_window: int = 5, max_age: float = 1.0, sensor_sign: float = -1.0,
                        registration: tuple = (0.0, 0.0),
                        frame_topic: str = 'experiment/frame') -> tuple[list, list]:
     """
@@ -74,8 +73,7 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
                tp in sen_t.items()}
     if sensor_sigma is not None and sorted(sensors) != list(range(1, n_contacts + 1)):
         raise BagError(f'{bag_path}: force sensors fixture_<i>/wrench for {sorted(sensors)}, the '
-                       'model has '
-                       f'{n_contacts} contact(s) (or calibrate without sensors)')
+                       f'model has {n_contacts} contact(s) (or calibrate without sensors)')
     fi, gi, si = latest_index(f_log, t, age), latest_index(g_log, t,
                                                            None), latest_index(shapes.log, t, age)
     ci = latest_index(c_log, t, None)

@@ -107,8 +107,7 @@ class BagReader:
             else:
                 if info.type != c.msgtype:
                     self.problems.append(f'{c.topic} holds several types ({info.type}, '
-                                         f'{c.msgtype}); '
-                                         f'only {info.type} is read')
+                                         f'{c.msgtype}); only {info.type} is read')
                 info.count += c.msgcount
 
     def _storage_file(self) -> Path | None:
@@ -210,8 +209,7 @@ class BagReader:
             asked = set(topics)
             for t in sorted(asked & set(self.unknown_types)):
                 raise BagError(f'{t} has type {self.unknown_types[t]}, which this install cannot '
-                               'decode '
-                               '(not a ROS 2 Jazzy interface package here)')
+                               'decode (not a ROS 2 Jazzy interface package here)')
         it = self._decoded(topics)
         if order == 'log':
             yield from it

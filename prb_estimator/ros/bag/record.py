@@ -61,8 +61,7 @@ class BagRecorder:
                  markers: bool = False, storage: str = 'mcap', depth: int = 100,
                  discovery_period: float = 0.25,
                  flush_period: float = 1.0, custom_data: dict | None = None,
-                 compression: str = 'none',
-                 on_written=None):
+                 compression: str = 'none', on_written=None):
         self.node = node
         self.on_written = on_written          # called (topic, bytes) after each message is written
         self._clock = node.get_clock()

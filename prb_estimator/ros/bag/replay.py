@@ -39,8 +39,7 @@ from prb_estimator.core.parameters.estimator_node import SCHEMA
 from prb_estimator.core.estimation.session import EstimatorSession, Rejection, settings_from_values
 
 ESTIMATE_TYPES = {'prb/tip_wrench': WRENCH_STAMPED, 'prb/tip_pose': POSE_STAMPED,
-                  'prb/shape': PATH,
-                  'prb/markers': MARKER_ARRAY}
+                  'prb/shape': PATH, 'prb/markers': MARKER_ARRAY}
 
 
 def default_config() -> Path | None:
@@ -108,13 +107,10 @@ class ReplayStats:
         lines = [f'replayed {self.in_bag} → {self.out_bag} (namespace {self.namespace or "/"}, '
                  f'{self.order} order)',
                  f'  fields {self.fields}, estimates {self.estimates}, not converged '
-                 f'{self.not_converged}, '
-                 f'rejected inputs {self.rejected}',
+                 f'{self.not_converged}, rejected inputs {self.rejected}',
                  f'  estimation {self.estimation_s:.3f} s ({self.frames_per_s:.1f} frames/s, '
-                 'solver '
-                 f'{self.solve_s:.3f} s), total {self.total_s:.3f} s; bag span '
-                 f'{self.bag_span_s:.2f} s '
-                 f'→ {self.realtime_factor:.1f}× real time']
+                 f'solver {self.solve_s:.3f} s), total {self.total_s:.3f} s; bag span '
+                 f'{self.bag_span_s:.2f} s → {self.realtime_factor:.1f}× real time']
         lines += [f'  note: {p}' for p in self.problems]
         return '\n'.join(lines)
 
@@ -170,16 +166,14 @@ def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None
                 raise BagError(f'{names[k]} has type {have}, expected {ty}')
         if reader.type_of(names['field']) is None:
             raise BagError(f'{in_bag} has no {names["field"]} ({INPUT_TOPICS["field"]}): nothing '
-                           'to estimate '
-                           f'(topics: {", ".join(sorted(reader.topics)) or "none"})')
+                           f'to estimate (topics: {", ".join(sorted(reader.topics)) or "none"})')
         stats = ReplayStats(str(in_bag), str(out_bag), ns, order, problems=list(reader.problems))
         mode = values['mode']
         if mode == 'constraints' and values['contact_arc_lengths'] \
                 and reader.type_of(names['constraints']) is None:
             raise BagError(f'{in_bag} has no {names["constraints"]}, and contact_arc_lengths = '
                            f'{list(values["contact_arc_lengths"])} needs them: nothing can be '
-                           'estimated '
-                           '(override contact_arc_lengths:=[] for a free manipulator)')
+                           'estimated (override contact_arc_lengths:=[] for a free manipulator)')
         if reader.type_of(names['field_gradient']) is None:
             stats.problems.append(f'no {names["field_gradient"]}: the gradient stays zero, as in '
                                   'the node')

@@ -77,8 +77,7 @@ def default_qos(reliable: bool = True, transient_local: bool = False, depth: int
     return Qos(QosHistory.KEEP_LAST, depth,
                QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
                QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE, inf,
-               inf,
-               QosLiveliness.AUTOMATIC, inf, False)
+               inf, QosLiveliness.AUTOMATIC, inf, False)
 
 
 class BagWriter:

@@ -62,8 +62,7 @@ from prb_estimator.core.parameters.coil_field_node import SCHEMA
 
 WORLD, BASE = 'world', 'prb_base'
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                     history=HistoryPolicy.KEEP_LAST)
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
 
 PARAMS = SCHEMA.params
 

@@ -39,11 +39,9 @@ RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST)
 # the newest field only: a field arriving during an estimate replaces the one still waiting
 FIELD_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
-                       durability=DurabilityPolicy.VOLATILE,
-                       history=HistoryPolicy.KEEP_LAST)
+                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                     history=HistoryPolicy.KEEP_LAST)
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
 
 PARAMS = SCHEMA.params
 # s a rejection keeps the summary at its level after the newest one of its reason
@@ -77,8 +75,7 @@ class EstimatorNode(Node):
         # (FIELD_QOS)
         self.create_subscription(MagneticField, 'field', self.on_field, FIELD_QOS, raw=True)
         self.create_subscription(Float64MultiArray, 'field_gradient',
-                                 self._feeder('field_gradient'),
-                                 qos_profile_sensor_data)
+                                 self._feeder('field_gradient'), qos_profile_sensor_data)
         self.create_subscription(PoseArray, 'constraints', self._feeder('constraints'), LATCHED)
         if self.session.mode.uses_tracked_shape:
             self.create_subscription(Path, 'tracker/shape', self._feeder('tracker/shape'),

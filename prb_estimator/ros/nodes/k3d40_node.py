@@ -73,8 +73,7 @@ class K3d40Node(ManagedDriver):
             tx = int(p['tx_channels'])
             config = DeviceConfig(data_rate=float(p['data_rate']),
                                   data_type=gsv8.DATA_TYPE_BY_NAME.get(dtype_name, 0),
-                                  tx_channels=tx,
-                                  channels=tuple(int(c) for c in p['channels']))
+                                  tx_channels=tx, channels=tuple(int(c) for c in p['channels']))
             config.validate()
             self.device_config = config
             self.proc = ForceProcessor(C, p['channels'], cutoff_hz=p['filter_cutoff_hz'],
@@ -124,8 +123,7 @@ class K3d40Node(ManagedDriver):
         p = self.p
         tr = self.transport = Gsv8Transport(
             p['port'], on_frames=self._on_frames, on_state=self._on_state,
-            config=self.device_config,
-            baudrate=p['baudrate'], input_range=p['input_range_mvv'],
+            config=self.device_config, baudrate=p['baudrate'], input_range=p['input_range_mvv'],
             reconnect_interval=p['reconnect_interval'], data_timeout=p['data_timeout'],
             command_timeout=p['command_timeout'], request_checksum=p['request_checksum'])
         tr.start()
@@ -136,8 +134,7 @@ class K3d40Node(ManagedDriver):
             time.sleep(0.01)
         if tr.state != STREAMING:
             raise ConfigureError(f'no stream from {p["port"]} within {CONNECT_TIMEOUT:g} s '
-                                 f'({tr.state}: '
-                                 f'{tr.state_message})')
+                                 f'({tr.state}: {tr.state_message})')
         self.get_logger().info(f'K3D40 on {p["port"]}: channels {list(p["channels"])}, publishing '
                                f'{self.pub.topic_name} in {self.frame_id!r} while active')
 
@@ -217,9 +214,8 @@ class K3d40Node(ManagedDriver):
         for ch, (sc, off, rng) in sorted(self._scaled_channels().items()):
             self.get_logger().warning(
                 f'channel {ch}: UserScale {sc:g}, UserOffset {off:g} (input range {rng:g} mV/V): '
-                'float32 values '
-                'are not mV/V, so calibration_matrix (N per mV/V) does not apply; set UserScale = '
-                'range, offset 0')
+                'float32 values are not mV/V, so calibration_matrix (N per mV/V) does not apply; '
+                'set UserScale = range, offset 0')
         if tr.rate_adjusted:
             self.get_logger().warning(f'device runs at {tr.rate_adjusted[1]:g} frames/s, asked '
                                       'for '

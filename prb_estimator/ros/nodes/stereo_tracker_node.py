@@ -53,8 +53,7 @@ TRACKER_KEYS = {'tube_radius', 'magnet_radius', 'tube_length', 'length_tolerance
                 'hsv_upper', 'tube_color_bgr', 'gray_range', 'open_kernel', 'close_kernel',
                 'max_gap_px',
                 'max_reprojection_px', 'max_tip_reprojection_px', 'triangulation', 'knot_spacing',
-                'smoothing',
-                'pin_base'}
+                'smoothing', 'pin_base'}
 
 
 def tracker_config(v: dict) -> TrackerConfig:
@@ -64,8 +63,7 @@ def tracker_config(v: dict) -> TrackerConfig:
                              hsv_upper=tuple(int(x) for x in v['hsv_upper']),
                              tube_color_bgr=tuple(int(x) for x in v['tube_color_bgr']),
                              gray_lower=int(v['gray_range'][0]),
-                             gray_upper=int(v['gray_range'][1]),
-                             open_kernel=int(v['open_kernel']),
+                             gray_upper=int(v['gray_range'][1]), open_kernel=int(v['open_kernel']),
                              close_kernel=int(v['close_kernel']))
     cl = CenterlineConfig(max_gap_px=float(v['max_gap_px']))
     cfg = TrackerConfig(segmentation=seg, centerline=cl, tube_radius=float(v['tube_radius']),
@@ -283,8 +281,7 @@ class StereoTrackerNode(ManagedDriver):
         self.pub_tip.publish(geo.pose_stamped(res.tip_position, res.tip_rotation, stamp, f))
         if self.pub_markers.get_subscription_count() > 0:
             self.pub_markers.publish(markers.shape_markers(stamp, f, shape=res.points,
-                                                           joints=res.points[-1:],
-                                                           ns='tracker',
+                                                           joints=res.points[-1:], ns='tracker',
                                                            color=(0.1, 0.5, 1.0, 1.0)))
 
     # -- diagnostics ------------------------------------------------------------------------------
@@ -325,8 +322,7 @@ class StereoTrackerNode(ManagedDriver):
                 self.last_pair_rx is not None and now
                 - self.last_pair_rx > self.values['image_timeout']):
             st.merge_summary(ERROR, 'the two image streams do not pair (stamps differ by more '
-                                    'than sync_slop = '
-                                    f'{self.values["sync_slop"]} s)')
+                                    f'than sync_slop = {self.values["sync_slop"]} s)')
         self.problems.report(st, now)
 
 

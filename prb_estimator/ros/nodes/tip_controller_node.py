@@ -50,8 +50,7 @@ from prb_estimator.core.parameters.tip_controller_node import GAINS, SCHEMA
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                     history=HistoryPolicy.KEEP_LAST)
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
 
 PARAMS = SCHEMA.params
 
@@ -180,8 +179,7 @@ class TipControllerNode(Node):
         """Update the registration ('clamp') from a tracked shape's offset from the clamp."""
         if (msg.header.frame_id or BASE_FRAME) != BASE_FRAME:
             return self._reject(f'registration shape rejected: frame {msg.header.frame_id!r} is '
-                                f'not {BASE_FRAME!r}',
-                                'registration.frame')
+                                f'not {BASE_FRAME!r}', 'registration.frame')
         try:
             P, _ = geo.path_to_np(msg)
         except ValueError as exc:
@@ -199,8 +197,7 @@ class TipControllerNode(Node):
         n_arc = len(self.config.contact_arc_lengths)
         if len(P) and len(P) != n_arc:
             return self._reject(f'constraints hold {len(P)} fixture(s) but contact_arc_lengths '
-                                f'has {n_arc}',
-                                'constraints.count')
+                                f'has {n_arc}', 'constraints.count')
         try:
             contacts = [(self.base.point_to_base(p, frame),
                          self.base.rotation_to_base(r, frame)[:, 1:3].copy())
@@ -299,8 +296,7 @@ class TipControllerNode(Node):
                                    'point)')
         elif 'cannot reach' in c.state:
             st.merge_summary(WARN, 'the model cannot reach the target: its tip misses it by '
-                                   f'{ff.error * 1e3:.2f} mm '
-                                   '(commanding its closest point)')
+                                   f'{ff.error * 1e3:.2f} mm (commanding its closest point)')
         if not c.ff_ok:
             st.merge_summary(WARN, f'feed-forward for the new target not used ({c.ff_message}): '
                                    'keeping the last one')

@@ -146,8 +146,7 @@ class CoilFieldNode(ManagedDriver):
         names = list(p['coil_names']) or list(model.names)
         if sorted(names) != sorted(model.names):
             raise ConfigureError(f'parameter coil_names {names} must be a permutation of the '
-                                 'model coils '
-                                 f'{list(model.names)}')
+                                 f'model coils {list(model.names)}')
         # output k = model coil order[k]
         self.order = np.array([model.names.index(n) for n in names])
         self.names = names

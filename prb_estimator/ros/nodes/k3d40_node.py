@@ -209,8 +209,8 @@ class K3d40Node(ManagedDriver):
         for ch, t in sorted(self._range_mismatch().items()):
             self.get_logger().warning(
                 f'channel {ch} input type {t.name} has range {t.range_mvv:g} mV/V, '
-                'input_range_mvv is '
-                f'{self.proc.input_range_mvv:g}: set input_range_mvv to the device\'s range')
+                f'input_range_mvv is {self.proc.input_range_mvv:g}: set input_range_mvv to the '
+                'device\'s range')
         for ch, (sc, off, rng) in sorted(self._scaled_channels().items()):
             self.get_logger().warning(
                 f'channel {ch}: UserScale {sc:g}, UserOffset {off:g} (input range {rng:g} mV/V): '
@@ -218,8 +218,7 @@ class K3d40Node(ManagedDriver):
                 'set UserScale = range, offset 0')
         if tr.rate_adjusted:
             self.get_logger().warning(f'device runs at {tr.rate_adjusted[1]:g} frames/s, asked '
-                                      'for '
-                                      f'{tr.rate_adjusted[0]:g} (it answered "OK, parameters '
+                                      f'for {tr.rate_adjusted[0]:g} (it answered "OK, parameters '
                                       'changed")')
 
     def _scaled_channels(self):
@@ -259,8 +258,8 @@ class K3d40Node(ManagedDriver):
             self.get_logger().info(response.message)
         else:
             response.message = (f'not tared: {got} samples, {seconds:g} s not covered within '
-                                f'{timeout:.1f} s; '
-                                f'offset stays [{off[0]:.6g}, {off[1]:.6g}, {off[2]:.6g}] N')
+                                f'{timeout:.1f} s; offset stays [{off[0]:.6g}, {off[1]:.6g}, '
+                                f'{off[2]:.6g}] N')
         return response
 
     # ------------------------------------------------------------------- parameters
@@ -340,14 +339,12 @@ class K3d40Node(ManagedDriver):
             if scaled:
                 ch, (sc, off, rng) = next(iter(sorted(scaled.items())))
                 st.merge_summary(WARN, f'channel {ch}: device UserScale {sc:g} / UserOffset '
-                                       f'{off:g} make float32 '
-                                 f'values other than mV/V (range {rng:g}): calibration_matrix '
-                                 'does not apply')
+                                 f'{off:g} make float32 values other than mV/V (range {rng:g}): '
+                                 'calibration_matrix does not apply')
             if self._range_mismatch():
                 ch, t = next(iter(sorted(self._range_mismatch().items())))
                 st.merge_summary(WARN, f'channel {ch}: device input range {t.range_mvv:g} mV/V '
-                                       f'({t.name}) '
-                                 f'!= input_range_mvv {pr.input_range_mvv:g}')
+                                 f'({t.name}) != input_range_mvv {pr.input_range_mvv:g}')
         elif tr.state == FAILED:
             st.summary(ERROR, f'refusing to run: {tr.state_message}')
         elif tr.state == DISCONNECTED:
@@ -373,8 +370,8 @@ class K3d40Node(ManagedDriver):
                 st.merge_summary(ERROR, text + ': the link corrupts data (cable, interference)'
                                  + ('' if ps.crc_errors or self._checked_stream() else
                                     '; without checksums corruption inside the input range goes '
-                                    'unseen: '
-                                    'use the checksum interface (or confirm_tolerance_n)'))
+                                    'unseen: use the checksum interface (or '
+                                    'confirm_tolerance_n)'))
             else:
                 st.merge_summary(WARN, text)
         ident = tr.identity

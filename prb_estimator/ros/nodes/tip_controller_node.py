@@ -114,8 +114,8 @@ class TipControllerNode(Node):
         self.diag = DiagnosticsPublisher(self, 'prb_tip_controller', v['diagnostics_period'])
         self.diag.add('tip controller', self.diagnose)
         self.get_logger().info(f'tip controller: measurement {v["measurement_topic"]}, |B| ≤ '
-                               f'{v["b_max"]} T, '
-                               f'ki {v["ki"]} 1/s, contacts at {list(v["contact_arc_lengths"])} m')
+                               f'{v["b_max"]} T, ki {v["ki"]} 1/s, contacts at '
+                               f'{list(v["contact_arc_lengths"])} m')
 
     def _statics(self, contacts) -> TipStatics:
         cfg = self.config

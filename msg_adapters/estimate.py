@@ -174,10 +174,8 @@ class EstimateMessages:
         cov = getattr(est, 'force_covariance', None)            # fused estimates only
         if cov is not None:
             for k in range(n_fix):
-                yield covariance_topic(k
-                                       + 1), bytes(serialize_message(mag.np_to_matrix3(cov[k],
-                                                                                       'F_i',
-                                                                                       'F_j')))
+                msg = mag.np_to_matrix3(cov[k], 'F_i', 'F_j')
+                yield covariance_topic(k + 1), bytes(serialize_message(msg))
         w[:3], w[3:] = est.tip_force, est.tip_moment
         yield 'prb/tip_wrench', self._wrench.fill(stamp, w)
         P = est.shape_points

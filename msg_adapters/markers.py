@@ -155,6 +155,7 @@ class ShapeMarkersTemplate:
         if with_ell:
             centres, q, d = _ellipsoids(arrows[:, 1], force_covariances, 2.0 * force_scale)
             i += 6 * k
-            v[i:i + 3 * k], v[i + 3 * k:i + 7 * k], v[i + 7
-                                                      * k:] = centres.ravel(), q.ravel(), d.ravel()
+            v[i:i + 3 * k] = centres.ravel()
+            v[i + 3 * k:i + 7 * k] = q.ravel()
+            v[i + 7 * k:] = d.ravel()
         return self.template.fill(stamp, v)

@@ -203,8 +203,7 @@ class StereoTrackerNode(ManagedDriver):
             return
         old = self.cams[i]
         if (old is None or old.width != cam.width or old.height != cam.height
-            or not np.allclose(old.K, cam.K)
-                or not np.allclose(old.D, cam.D)):
+                or not np.allclose(old.K, cam.K) or not np.allclose(old.D, cam.D)):
             with self._lock:
                 self.cams[i] = cam
                 self.tracker.set_camera(i, cam)

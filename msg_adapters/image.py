@@ -58,8 +58,8 @@ def image_to_numpy(msg: Image) -> np.ndarray:
         rows = np.lib.stride_tricks.as_strided(buf, shape=(h, row), strides=(step, 1))
     if item > 1:
         order = '>' if msg.is_bigendian else '<'
-        arr = np.ascontiguousarray(rows).view(np.dtype(dt).newbyteorder(order)).astype(dt,
-                                                                                       copy=False)
+        arr = np.ascontiguousarray(rows).view(np.dtype(dt).newbyteorder(order))
+        arr = arr.astype(dt, copy=False)
     else:
         arr = rows
     arr = arr.reshape(h, w, ch) if ch > 1 else arr.reshape(h, w)

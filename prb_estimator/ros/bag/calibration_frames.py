@@ -69,8 +69,8 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
     g_log = np.asarray([lg for lg, _ in grads], dtype=np.int64)
     cons = raw[names['constraints']] if names['constraints'] else []
     c_log = np.asarray([lg for lg, _ in cons], dtype=np.int64)
-    sensors = {i: ex.vectors(tp, raw[tp], 'force', sensor_sign, np.eye(3)) for i,
-               tp in sen_t.items()}
+    sensors = {i: ex.vectors(tp, raw[tp], 'force', sensor_sign, np.eye(3))
+               for i, tp in sen_t.items()}
     if sensor_sigma is not None and sorted(sensors) != list(range(1, n_contacts + 1)):
         raise BagError(f'{bag_path}: force sensors fixture_<i>/wrench for {sorted(sensors)}, the '
                        f'model has {n_contacts} contact(s) (or calibrate without sensors)')

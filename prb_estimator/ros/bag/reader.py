@@ -89,8 +89,8 @@ class BagReader:
         except (ReaderError, sqlite3.DatabaseError, struct.error, ValueError, KeyError) as exc:
             self._reader = None
             self._open_storage_file(allow_truncated, str(exc))
-        self.unknown_types = {t: i.type for t,
-                              i in self.topics.items() if msg_class(i.type) is None}
+        self.unknown_types = {t: i.type for t, i in self.topics.items()
+                              if msg_class(i.type) is None}
         for t, ty in self.unknown_types.items():
             self.problems.append(f'{t}: type {ty} is unknown to this install; its messages are '
                                  'skipped')

@@ -126,8 +126,8 @@ class EstimatorNode(Node):
             self.pub_contacts.append(self.create_publisher(WrenchStamped, contact_topic(i),
                                                            RELIABLE))
             if self.values['mode'] == 'fused':
-                self.pub_covariances.append(self.create_publisher(Float64MultiArray,
-                                                                  covariance_topic(i), RELIABLE))
+                self.pub_covariances.append(
+                    self.create_publisher(Float64MultiArray, covariance_topic(i), RELIABLE))
 
     # -- inputs -----------------------------------------------------------------------------------
     def _now(self) -> float:

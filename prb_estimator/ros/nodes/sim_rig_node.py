@@ -83,8 +83,8 @@ class SimRigNode(Node):
         nominal = Nominal(v['youngs_modulus'], v['dipole_moment'], v['magnet_mass'])
         if v['realism'] == 'lab':
             try:
-                profile = LabProfile.from_values({name: v[f'lab.{name}'] for name,
-                                                  *_ in LAB_VALUES})
+                profile = LabProfile.from_values({name: v[f'lab.{name}']
+                                                  for name, *_ in LAB_VALUES})
             except ValueError as exc:
                 raise ParameterError(str(exc)) from exc
             self.lab = draw_truth(profile, v['realism_seed'], nominal, len(self.coil_cfg.names),
@@ -96,9 +96,8 @@ class SimRigNode(Node):
         self.rig = SimRig(RigConfig(length=v['length'], youngs_modulus=lab.youngs_modulus,
                                     second_moment=v['second_moment'], poisson=v['poisson'],
                                     contact_arc_lengths=arcs,
-                                    fixture_offsets=tuple(map(tuple,
-                                                              offs[:3 * len(arcs)].reshape(-1,
-                                                                                           3))),
+                                    fixture_offsets=tuple(
+                                        map(tuple, offs[:3 * len(arcs)].reshape(-1, 3))),
                                     dipole_moment=lab.dipole_moment, magnet_mass=lab.magnet_mass,
                                     gravity_world=tuple(v['gravity']), base_position=tuple(p),
                                     base_rotation=R,

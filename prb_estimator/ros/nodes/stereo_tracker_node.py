@@ -110,8 +110,8 @@ class StereoTrackerNode(ManagedDriver):
         for i, c in enumerate(CAMS):
             self.create_subscription(Image, f'{c}/image_raw', lambda m, i=i: self.on_image(i, m),
                                      qos)
-            self.create_subscription(CameraInfo, f'{c}/camera_info', lambda m,
-                                     i=i: self.on_info(i, m), qos)
+            self.create_subscription(CameraInfo, f'{c}/camera_info',
+                                     lambda m, i=i: self.on_info(i, m), qos)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.diag = DiagnosticsPublisher(self, 'stereo_tracker', self.values['diagnostics_period'])
         self.diag.add('stereo tracker', self.diagnose)
@@ -315,11 +315,11 @@ class StereoTrackerNode(ManagedDriver):
                              + ', '.join(c for c, r in zip(CAMS, self.rx) if r is None))
         elif any(now - r > self.values['image_timeout'] for r in self.rx):
             st.merge_summary(STALE, 'stale images from ' + ', '.join(
-                f'{c} ({now - r:.1f} s)' for c,
-                r in zip(CAMS, self.rx) if now - r > self.values['image_timeout']))
+                f'{c} ({now - r:.1f} s)' for c, r in zip(CAMS, self.rx)
+                if now - r > self.values['image_timeout']))
         elif (self.last_pair_rx is None and min(self.n_images) >= 3) or (
-                self.last_pair_rx is not None and now
-                - self.last_pair_rx > self.values['image_timeout']):
+                self.last_pair_rx is not None
+                and now - self.last_pair_rx > self.values['image_timeout']):
             st.merge_summary(ERROR, 'the two image streams do not pair (stamps differ by more '
                                     f'than sync_slop = {self.values["sync_slop"]} s)')
         self.problems.report(st, now)

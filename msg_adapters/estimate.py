@@ -1,11 +1,15 @@
-"""estimator_node's messages ↔ the estimator session (prb_estimator.core.estimation.session), shared by the node
-and the offline replay (prb_estimator.ros.bag.replay): both feed every input message through
-:data:`FEED` and publish exactly the bytes of :class:`EstimateMessages` (the messages of
+"""
+The estimator node's messages ↔ the estimator session, for the node and the replay.
+
+estimator_node's messages ↔ the estimator session (prb_estimator.core.estimation.session), shared
+by the node and the offline replay (prb_estimator.ros.bag.replay): both feed every input message
+through :data:`FEED` and publish exactly the bytes of :class:`EstimateMessages` (the messages of
 :func:`estimate_messages`, serialized from templates refilled in bulk), so a replayed bag holds
 what the live node would publish.
 
 An input without a frame_id is taken as `world` for the field (and its gradient) and as
-`prb_base` for constraints and the tracked shape (interfaces.md)."""
+`prb_base` for constraints and the tracked shape (interfaces.md).
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -37,9 +41,14 @@ def feed_field(session: EstimatorSession, msg, received: float) -> SessionEstima
                             tm.stamp_to_ns(msg.header.stamp), received)
 
 
-def feed_field_cdr(session: EstimatorSession, raw: bytes, received: float) -> SessionEstimate | Rejection:
-    """:func:`feed_field` for a serialized MagneticField (a raw subscription's bytes): read in
-    place (msg_adapters.serialized.magnetic_field_from_cdr), no message object built."""
+def feed_field_cdr(session: EstimatorSession, raw: bytes,
+                   received: float) -> SessionEstimate | Rejection:
+    """
+    Feed a serialized MagneticField (a raw subscription's bytes), as :func:`feed_field`.
+
+    The field is read in place (msg_adapters.serialized.magnetic_field_from_cdr), no message
+    object built.
+    """
     try:
         B, frame, stamp = serialized.magnetic_field_from_cdr(raw)
     except ValueError as exc:
@@ -78,37 +87,46 @@ FEED = {'field': feed_field, 'field_gradient': feed_gradient, 'constraints': fee
 
 def estimate_messages(result: SessionEstimate, force_scale: float, markers_too: bool = True,
                       reuse_path=None) -> list:
-    """[(relative topic, message)] of one converged estimate, in publishing order: the contact
-    wrenches (force the fixture exerts on the manipulator, prb_base), tip wrench, tip pose,
-    shape and (if asked) the markers. All carry the field's stamp. `reuse_path`: a Path message
-    to refill (see msg_adapters.geometry.np_to_path)."""
+    """
+    Return [(relative topic, message)] of one converged estimate, in publishing order.
+
+    They are the contact wrenches (force the fixture exerts on the manipulator, prb_base), tip
+    wrench, tip pose, shape and (if asked) the markers. All carry the field's stamp.
+    `reuse_path`: a Path message to refill (see msg_adapters.geometry.np_to_path).
+    """
     f, est = BASE_FRAME, result.estimate
     stamp = tm.ns_to_stamp(result.stamp_ns)
     n_fix = len(est.contact_forces)
     zero = np.zeros(3)
-    out = [(contact_topic(k + 1), geo.wrench_stamped(est.contact_forces[k], zero, stamp, f)) for k in range(n_fix)]
+    out = [(contact_topic(k + 1), geo.wrench_stamped(est.contact_forces[k], zero, stamp, f))
+           for k in range(n_fix)]
     cov = getattr(est, 'force_covariance', None)            # fused estimates only
     if cov is not None:         # Float64MultiArray has no header: published right after its wrench
-        out += [(covariance_topic(k + 1), mag.np_to_matrix3(cov[k], 'F_i', 'F_j')) for k in range(n_fix)]
+        out += [(covariance_topic(k + 1), mag.np_to_matrix3(cov[k], 'F_i', 'F_j'))
+                for k in range(n_fix)]
     out.append(('prb/tip_wrench', geo.wrench_stamped(est.tip_force, est.tip_moment, stamp, f)))
     out.append(('prb/tip_pose', geo.pose_stamped(est.tip_position, est.tip_rotation, stamp, f)))
-    out.append(('prb/shape', geo.np_to_path(est.shape_points, est.shape_frames, stamp, f, reuse=reuse_path)))
+    out.append(('prb/shape',
+                geo.np_to_path(est.shape_points, est.shape_frames, stamp, f, reuse=reuse_path)))
     if markers_too:
         out.append((MARKERS_TOPIC, markers.shape_markers(
             stamp, f, shape=est.shape_points, joints=est.joint_positions,
-            forces=list(zip(result.contact_points, est.contact_forces[:n_fix])), force_scale=force_scale,
-            force_covariances=None if cov is None else cov[:n_fix])))
+            forces=list(zip(result.contact_points, est.contact_forces[:n_fix])),
+            force_scale=force_scale, force_covariances=None if cov is None else cov[:n_fix])))
     return out
 
 
 class EstimateMessages:
-    """The messages of :func:`estimate_messages` as the bytes to publish (Publisher.publish and
-    the bag writer take them), at a fraction of the cost: the wrenches, tip pose and shape are
-    serialized templates refilled in bulk (msg_adapters.serialized; every quaternion of an
-    estimate from one vectorised call), so no message object is built at the field's rate; the
-    markers too (msg_adapters.markers.ShapeMarkersTemplate), and only when due: at most one per
-    `marker_period_s` of field-stamp time (0: with every estimate), so live and replay throttle
-    alike."""
+    """
+    The messages of :func:`estimate_messages` as the bytes to publish.
+
+    Publisher.publish and the bag writer take them, at a fraction of the cost: the wrenches, tip
+    pose and shape are serialized templates refilled in bulk (msg_adapters.serialized; every
+    quaternion of an estimate from one vectorised call), so no message object is built at the
+    field's rate; the markers too (msg_adapters.markers.ShapeMarkersTemplate), and only when due:
+    at most one per `marker_period_s` of field-stamp time (0: with every estimate), so live and
+    replay throttle alike.
+    """
 
     def __init__(self, marker_period_s: float = 0.0):
         self.marker_period_ns = int(round(max(0.0, float(marker_period_s)) * 1e9))
@@ -116,23 +134,36 @@ class EstimateMessages:
         self._wrench = serialized.wrench_stamped_template(BASE_FRAME)
         self._pose = serialized.pose_stamped_template(BASE_FRAME)
         self._paths = {}
-        self._markers = {}          # (shape points, joints, forces, ellipsoids) -> ShapeMarkersTemplate
+        # (shape points, joints, forces, ellipsoids) -> ShapeMarkersTemplate
+        self._markers = {}
         self._w = np.zeros(6)
 
     def markers_due(self, stamp_ns: int) -> bool:
-        """True when the markers of an estimate stamped `stamp_ns` are to be published (a stamp
-        older than the last markers' starts the period again)."""
+        """
+        Tell whether the markers of an estimate stamped `stamp_ns` are to be published.
+
+        A stamp older than the last markers' starts the period again.
+        """
         last = self._last_markers_ns
         return last is None or not 0 <= stamp_ns - last < self.marker_period_ns
 
-    def serialized(self, result: SessionEstimate, force_scale: float, markers_too: bool = True) -> list:
-        """[(relative topic, bytes)] in :func:`estimate_messages`' order; the markers only when
-        asked and due."""
+    def serialized(self, result: SessionEstimate, force_scale: float,
+                   markers_too: bool = True) -> list:
+        """
+        Return [(relative topic, bytes)] in :func:`estimate_messages`' order.
+
+        The markers only when asked and due.
+        """
         return list(self.each_serialized(result, force_scale, markers_too))
 
-    def each_serialized(self, result: SessionEstimate, force_scale: float, markers_too: bool = True):
-        """:meth:`serialized` one message at a time, each built when the previous one has been
-        taken: the node publishes every full-rate output before the markers are even built."""
+    def each_serialized(self, result: SessionEstimate, force_scale: float,
+                        markers_too: bool = True):
+        """
+        Yield :meth:`serialized` one message at a time.
+
+        Each is built when the previous one has been taken: the node publishes every full-rate
+        output before the markers are even built.
+        """
         f, est = BASE_FRAME, result.estimate
         stamp = tm.ns_to_stamp(result.stamp_ns)
         n_fix = len(est.contact_forces)
@@ -144,7 +175,8 @@ class EstimateMessages:
         cov = getattr(est, 'force_covariance', None)            # fused estimates only
         if cov is not None:
             for k in range(n_fix):
-                yield covariance_topic(k + 1), bytes(serialize_message(mag.np_to_matrix3(cov[k], 'F_i', 'F_j')))
+                msg = mag.np_to_matrix3(cov[k], 'F_i', 'F_j')
+                yield covariance_topic(k + 1), bytes(serialize_message(msg))
         w[:3], w[3:] = est.tip_force, est.tip_moment
         yield 'prb/tip_wrench', self._wrench.fill(stamp, w)
         P = est.shape_points
@@ -162,4 +194,5 @@ class EstimateMessages:
             tpl = self._markers.get(layout)
             if tpl is None:
                 tpl = self._markers[layout] = markers.ShapeMarkersTemplate(f, *layout)
-            yield MARKERS_TOPIC, tpl.fill(stamp, P, J, forces, force_scale, None if cov is None else cov[:n_fix])
+            yield MARKERS_TOPIC, tpl.fill(stamp, P, J, forces, force_scale,
+                                          None if cov is None else cov[:n_fix])

@@ -1,5 +1,8 @@
-"""geometry_msgs / nav_msgs ↔ numpy. Rotations are 3×3 matrices inside; quaternions (x, y, z, w)
-only in messages."""
+"""
+geometry_msgs / nav_msgs ↔ numpy.
+
+Rotations are 3×3 matrices inside; quaternions (x, y, z, w) only in messages.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -8,7 +11,8 @@ from geometry_msgs.msg import (Point, PointStamped, Pose, PoseArray, PoseStamped
 from nav_msgs.msg import Path
 from std_msgs.msg import Header
 
-from prb_estimator.core.estimation.frames import pose7 as pose7_to_np  # noqa: F401 (the parameter form [x,y,z,qx,qy,qz,qw])
+# the parameter form [x,y,z,qx,qy,qz,qw]
+from prb_estimator.core.estimation.frames import pose7 as pose7_to_np  # noqa: F401
 from prb_estimator.core.screw import quaternion_to_rotation, rotation_to_quaternion
 
 
@@ -53,7 +57,7 @@ def pose_stamped(p, R, stamp, frame_id: str) -> PoseStamped:
 
 
 def pose_array_to_np(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:
-    """PoseArray → positions (n, 3), rotations (n, 3, 3)."""
+    """Convert a PoseArray to positions (n, 3) and rotations (n, 3, 3)."""
     n = len(msg.poses)
     P, R = np.zeros((n, 3)), np.zeros((n, 3, 3))
     for k, pose in enumerate(msg.poses):
@@ -94,7 +98,7 @@ def path_to_np(msg: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _fill_pose(pose: Pose, p, q) -> Pose:
-    """Set a Pose's fields in place (several times faster than nested message constructors)."""
+    """Set a Pose's fields in place (no nested message constructors, the costly part)."""
     pos, ori = pose.position, pose.orientation
     pos.x, pos.y, pos.z = p
     ori.x, ori.y, ori.z, ori.w = q
@@ -108,9 +112,13 @@ def _poses(P, R) -> list:
 
 
 def np_to_path(P, R, stamp, frame_id: str, reuse: Path | None = None) -> Path:
-    """Path of poses (n, 3) and rotations (n, 3, 3). `reuse`: a Path from an earlier call whose
-    message objects are refilled in place (a publisher serialises on publish(), so a live node
-    can reuse its message; building 25 PoseStamped each time is the costly part)."""
+    """
+    Return the Path of poses (n, 3) and rotations (n, 3, 3).
+
+    `reuse`: a Path from an earlier call whose message objects are refilled in place (a publisher
+    serialises on publish(), so a live node can reuse its message; building 25 PoseStamped each
+    time is the costly part).
+    """
     h = header(stamp, frame_id)
     Q = rotation_to_quaternion(np.asarray(R, dtype=float)).tolist()
     Pl = np.asarray(P, dtype=float).tolist()

@@ -1,5 +1,9 @@
-"""A small pure-Python bringup (there is no ros2 launch in the wheel-based install): start nodes
-as separate processes with a loopback-only DDS environment and stop them all cleanly."""
+"""
+A small pure-Python bringup: nodes as separate processes on a loopback-only DDS.
+
+A small pure-Python bringup (there is no ros2 launch in the wheel-based install): start nodes
+as separate processes with a loopback-only DDS environment and stop them all cleanly.
+"""
 from __future__ import annotations
 
 import os
@@ -44,14 +48,20 @@ class Bringup:
         self.stop()
         return False
 
-    def start(self, name: str, module: str, *, namespace: str | None = None, params: dict | None = None,
+    def start(self, name: str, module: str, *, namespace: str | None = None,
+              params: dict | None = None,
               params_file: str | os.PathLike | None = None, remaps: dict | None = None,
-              extra_args: list | None = None, source_root: str | os.PathLike | None = None) -> subprocess.Popen:
-        """Run ``python -m module --ros-args ...`` as node `name`. `params` (a dict) is written
-        to a params file for that node name and applied after `params_file`. `source_root`: a
-        checkout of this project (e.g. a git worktree of another commit) to run the module from
-        instead of this one."""
-        cmd = [sys.executable, '-m', module] + list(extra_args or []) + ['--ros-args', '-r', f'__node:={name}']
+              extra_args: list | None = None,
+              source_root: str | os.PathLike | None = None) -> subprocess.Popen:
+        """
+        Run ``python -m module --ros-args ...`` as node `name`.
+
+        `params` (a dict) is written to a params file for that node name and applied after
+        `params_file`. `source_root`: a checkout of this project (e.g. a git worktree of another
+        commit) to run the module from instead of this one.
+        """
+        cmd = [sys.executable, '-m', module] + list(extra_args or []) + ['--ros-args', '-r',
+                                                                         f'__node:={name}']
         if namespace:
             cmd += ['-r', f'__ns:=/{namespace.strip("/")}']
         for src, dst in (remaps or {}).items():
@@ -59,7 +69,8 @@ class Bringup:
         if params_file:
             cmd += ['--params-file', str(params_file)]
         if params:
-            f = self.log_dir / f'{(namespace or "").strip("/").replace("/", "_")}_{name}_params.yaml'
+            prefix = (namespace or '').strip('/').replace('/', '_')
+            f = self.log_dir / f'{prefix}_{name}_params.yaml'
             f.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
             cmd += ['--params-file', str(f)]
         key = f'{namespace}/{name}' if namespace else name
@@ -75,9 +86,13 @@ class Bringup:
         return proc
 
     def start_node(self, spec) -> subprocess.Popen:
-        """Start one node of a lab graph (prb_estimator.lab.graph.NodeSpec): its config file,
-        then its parameters, its namespace and remappings."""
-        return self.start(spec.name, spec.module, namespace=spec.namespace or None, params=spec.params or None,
+        """
+        Start one node of a lab graph (prb_estimator.lab.graph.NodeSpec).
+
+        Its config file, then its parameters, its namespace and remappings.
+        """
+        return self.start(spec.name, spec.module, namespace=spec.namespace or None,
+                          params=spec.params or None,
                           params_file=spec.config, remaps=spec.remaps or None)
 
     def log_text(self, key: str) -> str:
@@ -85,7 +100,7 @@ class Bringup:
         return p.read_text(errors='replace') if p.exists() else ''
 
     def dead(self) -> dict[str, int]:
-        """Processes that have exited, with their return codes."""
+        """Return the processes that have exited, with their return codes."""
         return {k: p.returncode for k, p in self.procs.items() if p.poll() is not None}
 
     def stop(self, timeout: float = 5.0) -> dict[str, int]:
@@ -116,8 +131,9 @@ class Bringup:
 # reader (rmw_fastrtps waits 100 ms for it: "failed to send response (timeout): client will not
 # receive response"); on a loaded machine discovery takes longer, so a first call can go unanswered
 # although the server handled it. The conductors therefore never wait on one answer alone.
-ANSWER_WAIT = 5.0       # s without an answer before a call is given up as lost (longer than any
-                        # of our services takes: a tare averages 1 s, a GSV-8 connect ~3 s)
+# s without an answer before a call is given up as lost: longer than any of our services takes
+# (a tare, a GSV-8 connect)
+ANSWER_WAIT = 5.0
 
 
 def _answered(fut, seconds: float) -> bool:
@@ -127,12 +143,17 @@ def _answered(fut, seconds: float) -> bool:
     return fut.done()
 
 
-def call_service(client, request, timeout: float = 10.0, attempt: float = ANSWER_WAIT, wait=_answered):
-    """The response of an idempotent service (tare, enable, get_parameters), the request sent again
+def call_service(client, request, timeout: float = 10.0, attempt: float = ANSWER_WAIT,
+                 wait=_answered):
+    """
+    Call an idempotent service (tare, enable, get_parameters) and return its response.
+
+    The response of an idempotent service (tare, enable, get_parameters), the request sent again
     when no answer came within `attempt` s (a lost response, above); RuntimeError when the service
     is not there or nothing answers within `timeout` s. `wait(future, seconds)` → answered: by
     default a sleep while another thread spins the client's node; a caller that spins its node
-    itself passes its own spin."""
+    itself passes its own spin.
+    """
     if not client.wait_for_service(timeout_sec=timeout):
         raise RuntimeError(f'service {client.srv_name} is not available')
     deadline = time.monotonic() + timeout
@@ -146,18 +167,24 @@ def call_service(client, request, timeout: float = 10.0, attempt: float = ANSWER
 
 
 class LifecycleClient:
-    """The standard lifecycle services of one managed node (`<node>/change_state`,
+    """
+    The standard lifecycle services of one managed node, as `ros2 lifecycle` uses them.
+
+    The standard lifecycle services of one managed node (`<node>/change_state`,
     `<node>/get_state`), as `ros2 lifecycle set` / `get` use them, on an rclpy node of the
     caller's, who spins it. Transitions by label: configure, activate, deactivate, cleanup,
-    shutdown."""
+    shutdown.
+    """
 
     TRANSITIONS = ('configure', 'activate', 'deactivate', 'cleanup', 'shutdown')
     # the primary state each transition starts from and the one it reaches when it succeeds
-    START = {'configure': 'unconfigured', 'activate': 'inactive', 'deactivate': 'active', 'cleanup': 'inactive'}
-    GOAL = {'configure': 'inactive', 'activate': 'active', 'deactivate': 'inactive', 'cleanup': 'unconfigured',
-            'shutdown': 'finalized'}
+    START = {'configure': 'unconfigured', 'activate': 'inactive', 'deactivate': 'active',
+             'cleanup': 'inactive'}
+    GOAL = {'configure': 'inactive', 'activate': 'active', 'deactivate': 'inactive',
+            'cleanup': 'unconfigured', 'shutdown': 'finalized'}
     PRIMARY = ('unconfigured', 'inactive', 'active')        # shutdown starts from any of these
-    TRANSITIONING = ('configuring', 'cleaningup', 'activating', 'deactivating', 'shuttingdown', 'errorprocessing')
+    TRANSITIONING = ('configuring', 'cleaningup', 'activating', 'deactivating', 'shuttingdown',
+                     'errorprocessing')
 
     def __init__(self, node, fqn: str):
         from lifecycle_msgs.srv import ChangeState, GetState
@@ -170,16 +197,25 @@ class LifecycleClient:
         return self._change.service_is_ready() and self._get.service_is_ready()
 
     def change_state(self, transition: str):
-        """Future of ChangeState.Response (its `success` is False when the transition failed:
-        the reason is in the node's log and /diagnostics)."""
+        """
+        Request a transition: return the Future of ChangeState.Response.
+
+        Its `success` is False when the transition failed: the reason is in the node's log and
+        /diagnostics.
+        """
         if transition not in self.TRANSITIONS:
-            raise ValueError(f'unknown transition {transition!r}: one of {", ".join(self.TRANSITIONS)}')
+            raise ValueError(f'unknown transition {transition!r}: one of '
+                             f'{", ".join(self.TRANSITIONS)}')
         req = self._types[0].Request()
         req.transition.label = transition
         return self._change.call_async(req)
 
     def get_state(self):
-        """Future of GetState.Response (`current_state.label`: unconfigured, inactive, active, finalized)."""
+        """
+        Request the state: return the Future of GetState.Response.
+
+        Its `current_state.label` is unconfigured, inactive, active or finalized.
+        """
         return self._get.call_async(self._types[1].Request())
 
     def forget(self, fut) -> None:
@@ -196,10 +232,13 @@ class LifecycleClient:
 
     def transition(self, transition: str, timeout: float = 30.0, attempt: float = ANSWER_WAIT,
                    wait=_answered) -> None:
-        """Carry out `transition` and return once the node has made it, also when its answer is lost:
-        then the node's state tells (the goal state: made; still the start state: the request was
+        """
+        Carry out `transition` and return once the node has made it, also when its answer is lost.
+
+        Then the node's state tells (the goal state: made; still the start state: the request was
         lost, sent again; a transition state: asked again). RuntimeError when the node refuses it
-        or no answer comes within `timeout` s. `wait`: as for :func:`call_service`."""
+        or no answer comes within `timeout` s. `wait`: as for :func:`call_service`.
+        """
         starts = (self.START[transition],) if transition in self.START else self.PRIMARY
         deadline = time.monotonic() + timeout
         send = True
@@ -209,7 +248,8 @@ class LifecycleClient:
                 if wait(fut, min(attempt, deadline - time.monotonic())):
                     if fut.result().success or self._state(attempt, wait) == self.GOAL[transition]:
                         return          # (refused as a repeat of a request whose answer was lost)
-                    raise RuntimeError(f'{self.fqn}: {transition} failed (see its log and /diagnostics)')
+                    raise RuntimeError(f'{self.fqn}: {transition} failed (see its log and '
+                                       '/diagnostics)')
                 self.forget(fut)
             label = self._state(min(attempt, deadline - time.monotonic()), wait)
             if label is None:
@@ -225,10 +265,14 @@ class LifecycleClient:
 
 
 def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
-    """Configure, then activate, every managed driver of a lab graph (NodeSpec.managed) through
+    """
+    Configure, then activate, every managed driver of a lab graph (NodeSpec.managed).
+
+    Configure, then activate, every managed driver of a lab graph (NodeSpec.managed) through
     its lifecycle services, in graph order, with `node` spun by another thread (the demo's and
     the closed loop's conductors). Raises RuntimeError naming the node and the transition that
-    failed."""
+    failed.
+    """
     for spec in graph:
         if not spec.managed:
             continue
@@ -236,7 +280,8 @@ def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout
         while not client.ready():
             if time.monotonic() > deadline:
-                raise RuntimeError(f'{client.fqn}: lifecycle services not available within {timeout:g} s')
+                raise RuntimeError(f'{client.fqn}: lifecycle services not available within '
+                                   f'{timeout:g} s')
             time.sleep(0.05)
         for transition in ('configure', 'activate'):
             client.transition(transition, timeout)

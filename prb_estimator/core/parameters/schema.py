@@ -3,7 +3,7 @@ Declare node parameters without ROS (in the spirit of generate_parameter_library
 
 A :class:`NodeSchema` lists a node's :class:`Param` entries (name, type, unit, default, range or
 choices, fixed size, read-only, description) and its cross-parameter checks. From it come the
-node's declarations and runtime validation (prb_estimator.ros.nodes.common), the one loader of
+node's declarations and runtime validation (prb_estimator.ros.parameters), the one loader of
 params files (prb_estimator.core.parameters.files), the generated config/*.yaml and README tables.
 
 Adding a parameter to a node is one ``Param(...)`` line in that node's schema module.
@@ -266,7 +266,7 @@ class NodeSchema:
         return [replace(p, read_only=read_only) if read_only is not None else p for p in out]
 
 
-# The managed drivers' (prb_estimator.ros.nodes.managed) one lifecycle parameter.
+# The managed drivers' (prb_estimator.ros.managed_driver) one lifecycle parameter.
 START_ACTIVE = Param(
     'start_active',
     True,

@@ -1,4 +1,5 @@
-"""k3d40_node: K3D40 three-axis force sensor on a GSV-8 amplifier (serial/USB).
+"""
+k3d40_node: K3D40 three-axis force sensor on a GSV-8 amplifier (serial/USB).
 
 Publishes `wrench` (geometry_msgs/WrenchStamped, N, torque zero, in `frame_id`, stamped on
 receipt) with F = C · u − F_tare, u the bridge signals in mV/V on `channels`; `/diagnostics`
@@ -7,11 +8,11 @@ the configured one, resyncs, CRC errors, implausible frames, saturation, reconne
 `tare` (std_srvs/Trigger) averages the forces of `tare_seconds` s on the PC and subtracts them.
 
 Frames whose selected values lie beyond the amplifier's input range (`input_range_mvv`, with a
-margin) are corrupted, never published; when corrupted frames exceed `corruption_error_fraction`
-of the stream, diagnostics say ERROR; without the checksum interface `confirm_tolerance_n`
-publishes a frame only when the next one agrees with it. A device that cannot produce the configured data (refuses
-the data type, sends too few channels, has its own matrix on) is not retried: ERROR with what
-to change.
+margin) are corrupted, never published; when corrupted frames exceed `corruption_error_fraction` of
+the stream, diagnostics say ERROR; without the checksum interface `confirm_tolerance_n` publishes a
+frame only when the next one agrees with it. A device that cannot produce the configured data
+(refuses the data type, sends too few channels, has its own matrix on) is not retried: ERROR with
+what to change.
 
 QoS of `wrench`: reliable, keep last 10. A reliable publisher matches both reliable and
 best-effort subscribers (a best-effort one would silently refuse default-QoS subscribers such as
@@ -21,7 +22,7 @@ recorders and the estimator); on loopback at ≤ 12 kHz the cost of reliability 
 Serial I/O, decoding and publishing run in the transport's reader thread (no executor hop per
 frame); the executor handles the service, parameters and diagnostics.
 
-A managed (lifecycle) node (prb_estimator.ros.nodes.managed): configure opens the serial port and
+A managed (lifecycle) node (prb_estimator.ros.managed_driver): configure opens the serial port and
 sets the device up (it waits for the first stream; a missing port or a refusing device fails the
 transition with the reason and the node stays unconfigured); only an active node publishes
 `wrench` (inactive, the amplifier keeps streaming to the PC, frames are checked and counted,
@@ -45,9 +46,13 @@ from msg_adapters.time import ns_to_stamp
 from prb_estimator.core.diagnostics import ERROR, OK, WARN
 from prb_estimator.core.gsv8 import protocol as gsv8
 from prb_estimator.core.gsv8.force import ForceProcessor, check_calibration
-from prb_estimator.core.gsv8.transport import (DISCONNECTED, FAILED, STREAMING, DeviceConfig, Gsv8Transport)
-from prb_estimator.ros.nodes.managed import ConfigureError, ManagedDriver
-from prb_estimator.ros.nodes.common import DiagnosticsPublisher, JoiningMultiThreadedExecutor, ParameterError, run_node
+from prb_estimator.core.gsv8.transport import (DISCONNECTED, FAILED, STREAMING, DeviceConfig,
+                                               Gsv8Transport)
+from prb_estimator.core.parameters.schema import ParameterError
+from prb_estimator.ros.diagnostics import DiagnosticsPublisher
+from prb_estimator.ros.executors import JoiningMultiThreadedExecutor
+from prb_estimator.ros.managed_driver import ConfigureError, ManagedDriver
+from prb_estimator.ros.node_runner import run_node
 from prb_estimator.core.parameters.k3d40_node import DEFAULT_C, SCHEMA
 
 PARAMS = SCHEMA.params
@@ -61,16 +66,18 @@ class K3d40Node(ManagedDriver):
         super().__init__('k3d40_node', SCHEMA, **kw)
         p = self.values
         try:
-            C = check_calibration(p['calibration_matrix'])     # port, channels, tx_channels: SCHEMA's checks
+            # port, channels, tx_channels: SCHEMA's checks
+            C = check_calibration(p['calibration_matrix'])
             dtype_name = p['data_type'].strip().lower()
             tx = int(p['tx_channels'])
             config = DeviceConfig(data_rate=float(p['data_rate']),
-                                  data_type=gsv8.DATA_TYPE_BY_NAME.get(dtype_name, 0), tx_channels=tx,
-                                  channels=tuple(int(c) for c in p['channels']))
+                                  data_type=gsv8.DATA_TYPE_BY_NAME.get(dtype_name, 0),
+                                  tx_channels=tx, channels=tuple(int(c) for c in p['channels']))
             config.validate()
             self.device_config = config
             self.proc = ForceProcessor(C, p['channels'], cutoff_hz=p['filter_cutoff_hz'],
-                                       publish_rate=p['publish_rate'], drop_saturated=p['drop_saturated'],
+                                       publish_rate=p['publish_rate'],
+                                       drop_saturated=p['drop_saturated'],
                                        input_range_mvv=p['input_range_mvv'],
                                        confirm_tolerance_n=p['confirm_tolerance_n'])
         except ValueError as exc:
@@ -82,10 +89,13 @@ class K3d40Node(ManagedDriver):
         self.rate_tolerance = float(p['rate_tolerance'])
         self._zero = np.zeros(3)
 
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST)
         self.pub = self.create_publisher(WrenchStamped, 'wrench', qos)
-        self.create_service(Trigger, 'tare', self._on_tare, callback_group=MutuallyExclusiveCallbackGroup())
-        self.diag = DiagnosticsPublisher(self, hardware_id=f'GSV-8 at {p["port"]}', period=p['diagnostics_period'])
+        self.create_service(Trigger, 'tare', self._on_tare,
+                            callback_group=MutuallyExclusiveCallbackGroup())
+        self.diag = DiagnosticsPublisher(self, hardware_id=f'GSV-8 at {p["port"]}',
+                                         period=p['diagnostics_period'])
         self.diag.add('K3D40 force sensor', self._diagnose)
         self._diag_gc = self.create_guard_condition(self.diag.force_update)
         self.add_on_set_parameters_callback(self._on_params)
@@ -111,8 +121,8 @@ class K3d40Node(ManagedDriver):
         """Open the port and set the device up; wait for the first stream (or the reason not)."""
         p = self.p
         tr = self.transport = Gsv8Transport(
-            p['port'], on_frames=self._on_frames, on_state=self._on_state, config=self.device_config,
-            baudrate=p['baudrate'], input_range=p['input_range_mvv'],
+            p['port'], on_frames=self._on_frames, on_state=self._on_state,
+            config=self.device_config, baudrate=p['baudrate'], input_range=p['input_range_mvv'],
             reconnect_interval=p['reconnect_interval'], data_timeout=p['data_timeout'],
             command_timeout=p['command_timeout'], request_checksum=p['request_checksum'])
         tr.start()
@@ -122,8 +132,8 @@ class K3d40Node(ManagedDriver):
                 raise ConfigureError(tr.state_message or tr.stats.last_error)
             time.sleep(0.01)
         if tr.state != STREAMING:
-            raise ConfigureError(f'no stream from {p["port"]} within {CONNECT_TIMEOUT:g} s ({tr.state}: '
-                                 f'{tr.state_message})')
+            raise ConfigureError(f'no stream from {p["port"]} within {CONNECT_TIMEOUT:g} s '
+                                 f'({tr.state}: {tr.state_message})')
         self.get_logger().info(f'K3D40 on {p["port"]}: channels {list(p["channels"])}, publishing '
                                f'{self.pub.topic_name} in {self.frame_id!r} while active')
 
@@ -142,7 +152,8 @@ class K3d40Node(ManagedDriver):
         t_ns = self.get_clock().now().nanoseconds                    # stamp on receipt
         self._last_frame_crc = frames[-1].checksum
         stamps, F = self.proc.process(frames, t_ns)
-        if not self.active:                                          # checked and counted, not published
+        # checked and counted, not published
+        if not self.active:
             self.held_inactive += len(stamps)
             return
         fid, z = self.frame_id, self._zero
@@ -165,9 +176,11 @@ class K3d40Node(ManagedDriver):
                 self.last_outage_s = now - self._outage_start
                 self._last_reconnect = now
                 self._outage_start = None
-                self.get_logger().info(f'reconnected to {self.p["port"]} after {self.last_outage_s:.2f} s')
+                self.get_logger().info(f'reconnected to {self.p["port"]} after '
+                                       f'{self.last_outage_s:.2f} s')
             else:
-                self.get_logger().info(f'streaming from {self.p["port"]} at {self.transport.device_rate} frames/s')
+                self.get_logger().info(f'streaming from {self.p["port"]} at '
+                                       f'{self.transport.device_rate} frames/s')
         elif state == FAILED:
             self.get_logger().error(f'GSV-8 on {self.p["port"]}: refusing to run: {message}')
         elif state == DISCONNECTED and self.lifecycle != 'unconfigured':
@@ -180,8 +193,11 @@ class K3d40Node(ManagedDriver):
             pass
 
     def _note_identity(self):
-        """Log the device identity on connect (again only when another device appears) and put
-        its serial number into the diagnostics' hardware_id."""
+        """
+        Log the device identity on connect and put its serial number into the hardware_id.
+
+        Logged again only when another device appears; the hardware_id is the diagnostics' one.
+        """
         tr, port = self.transport, self.p['port']
         ident = tr.identity
         if ident.serial_no:
@@ -191,18 +207,21 @@ class K3d40Node(ManagedDriver):
             self.get_logger().info(f'GSV-8 on {port}: {ident.summary()}')
         for ch, t in sorted(self._range_mismatch().items()):
             self.get_logger().warning(
-                f'channel {ch} input type {t.name} has range {t.range_mvv:g} mV/V, input_range_mvv is '
-                f'{self.proc.input_range_mvv:g}: set input_range_mvv to the device\'s range')
+                f'channel {ch} input type {t.name} has range {t.range_mvv:g} mV/V, '
+                f'input_range_mvv is {self.proc.input_range_mvv:g}: set input_range_mvv to the '
+                'device\'s range')
         for ch, (sc, off, rng) in sorted(self._scaled_channels().items()):
             self.get_logger().warning(
-                f'channel {ch}: UserScale {sc:g}, UserOffset {off:g} (input range {rng:g} mV/V): float32 values '
-                'are not mV/V, so calibration_matrix (N per mV/V) does not apply; set UserScale = range, offset 0')
+                f'channel {ch}: UserScale {sc:g}, UserOffset {off:g} (input range {rng:g} mV/V): '
+                'float32 values are not mV/V, so calibration_matrix (N per mV/V) does not apply; '
+                'set UserScale = range, offset 0')
         if tr.rate_adjusted:
-            self.get_logger().warning(f'device runs at {tr.rate_adjusted[1]:g} frames/s, asked for '
-                                      f'{tr.rate_adjusted[0]:g} (it answered "OK, parameters changed")')
+            self.get_logger().warning(f'device runs at {tr.rate_adjusted[1]:g} frames/s, asked '
+                                      f'for {tr.rate_adjusted[0]:g} (it answered "OK, parameters '
+                                      'changed")')
 
     def _scaled_channels(self):
-        """Selected channels whose float32 output the device scales to something other than mV/V."""
+        """Return the selected channels whose float32 output the device scales other than mV/V."""
         tr = self.transport
         return tr.identity.not_mvv() if tr.device_data_type == gsv8.FLOAT32 else {}
 
@@ -233,11 +252,13 @@ class K3d40Node(ManagedDriver):
         response.success = bool(ok)
         if ok:
             response.message = (f'tared: offset [{off[0]:.6g}, {off[1]:.6g}, {off[2]:.6g}] N '
-                                f'(mean of {got} samples over {seconds:g} s) subtracted from now on')
+                                f'(mean of {got} samples over {seconds:g} s) subtracted from now '
+                                'on')
             self.get_logger().info(response.message)
         else:
-            response.message = (f'not tared: {got} samples, {seconds:g} s not covered within {timeout:.1f} s; '
-                                f'offset stays [{off[0]:.6g}, {off[1]:.6g}, {off[2]:.6g}] N')
+            response.message = (f'not tared: {got} samples, {seconds:g} s not covered within '
+                                f'{timeout:.1f} s; offset stays [{off[0]:.6g}, {off[1]:.6g}, '
+                                f'{off[2]:.6g}] N')
         return response
 
     # ------------------------------------------------------------------- parameters
@@ -305,10 +326,12 @@ class K3d40Node(ManagedDriver):
         d_resync, d_crc = ps.resyncs - self._parser_prev[0], ps.crc_errors - self._parser_prev[1]
         d_sat = pr.saturated - self._sat_prev
         d_frames = pr.frames - self._n_prev
-        d_invalid, d_unconf = pr.invalid - self._invalid_prev[0], pr.unconfirmed - self._invalid_prev[1]
+        d_invalid, d_unconf = (pr.invalid - self._invalid_prev[0],
+                               pr.unconfirmed - self._invalid_prev[1])
         self._invalid_prev = (pr.invalid, pr.unconfirmed)
         self._t_prev, self._n_prev = now, pr.frames
-        if pr.frame_rate is None and tr.state == STREAMING and rate > 0 and now - ts.last_connect_time > dt:
+        if pr.frame_rate is None and tr.state == STREAMING and rate > 0 \
+                and now - ts.last_connect_time > dt:
             pr.set_frame_rate(rate)              # the device did not tell: use the measured rate
         self._parser_prev, self._sat_prev = (ps.resyncs, ps.crc_errors), pr.saturated
 
@@ -328,21 +351,24 @@ class K3d40Node(ManagedDriver):
             scaled = self._scaled_channels()
             if scaled:
                 ch, (sc, off, rng) = next(iter(sorted(scaled.items())))
-                st.merge_summary(WARN, f'channel {ch}: device UserScale {sc:g} / UserOffset {off:g} make float32 '
-                                 f'values other than mV/V (range {rng:g}): calibration_matrix does not apply')
+                st.merge_summary(WARN, f'channel {ch}: device UserScale {sc:g} / UserOffset '
+                                 f'{off:g} make float32 values other than mV/V (range {rng:g}): '
+                                 'calibration_matrix does not apply')
             if self._range_mismatch():
                 ch, t = next(iter(sorted(self._range_mismatch().items())))
-                st.merge_summary(WARN, f'channel {ch}: device input range {t.range_mvv:g} mV/V ({t.name}) '
-                                 f'!= input_range_mvv {pr.input_range_mvv:g}')
+                st.merge_summary(WARN, f'channel {ch}: device input range {t.range_mvv:g} mV/V '
+                                 f'({t.name}) != input_range_mvv {pr.input_range_mvv:g}')
         elif tr.state == FAILED:
             st.summary(ERROR, f'refusing to run: {tr.state_message}')
         elif tr.state == DISCONNECTED:
-            since = f' for {now - self._outage_start:.1f} s' if self._outage_start is not None else ''
+            since = (f' for {now - self._outage_start:.1f} s' if self._outage_start is not None
+                     else '')
             st.summary(ERROR, f'disconnected{since}: {tr.state_message}')
         else:
             st.summary(WARN, f'{tr.state}: {tr.state_message}')
         if pr.missing_channel and pr.last_channels < pr.needed_channels:
-            st.merge_summary(ERROR, f'device sends {pr.last_channels} channels, `channels` needs channel '
+            st.merge_summary(ERROR,
+                             f'device sends {pr.last_channels} channels, `channels` needs channel '
                              f'{pr.needed_channels}: set tx_channels or channels')
         if d_sat:
             st.merge_summary(WARN, f'input saturated on {d_sat} frames'
@@ -356,8 +382,9 @@ class K3d40Node(ManagedDriver):
             if frac > self.corruption_error_fraction:
                 st.merge_summary(ERROR, text + ': the link corrupts data (cable, interference)'
                                  + ('' if ps.crc_errors or self._checked_stream() else
-                                    '; without checksums corruption inside the input range goes unseen: '
-                                    'use the checksum interface (or confirm_tolerance_n)'))
+                                    '; without checksums corruption inside the input range goes '
+                                    'unseen: use the checksum interface (or '
+                                    'confirm_tolerance_n)'))
             else:
                 st.merge_summary(WARN, text)
         ident = tr.identity
@@ -367,12 +394,16 @@ class K3d40Node(ManagedDriver):
         st.add('firmware', ident.firmware or 'unknown')
         st.add('model', ident.interface.model_name if ident.interface else 'unknown')
         st.add('input types', ', '.join(f'ch{c} {t.name} {t.range_mvv:g} mV/V'
-                                        for c, t in sorted(ident.input_types.items())) or 'unknown')
-        st.add('configured data rate (Hz)', float(self.p['data_rate']) if self.p['data_rate'] else 'device')
+                                        for c, t in sorted(ident.input_types.items()))
+               or 'unknown')
+        st.add('configured data rate (Hz)',
+               float(self.p['data_rate']) if self.p['data_rate'] else 'device')
         st.add('frame rate (Hz)', float(rate))
-        st.add('device data rate (Hz)', tr.device_rate if tr.device_rate is not None else 'unknown')
+        st.add('device data rate (Hz)',
+               tr.device_rate if tr.device_rate is not None else 'unknown')
         st.add('data type', gsv8.DATA_TYPE_NAMES.get(tr.device_data_type, 'unknown'))
-        st.add('channels sent', tr.device_channels if tr.device_channels is not None else 'unknown')
+        st.add('channels sent',
+               tr.device_channels if tr.device_channels is not None else 'unknown')
         st.add('frames', pr.frames)
         st.add('published', pr.published - self.held_inactive)
         st.add('held while inactive', self.held_inactive)
@@ -395,11 +426,12 @@ class K3d40Node(ManagedDriver):
         st.add('last outage (s)', float(self.last_outage_s))
         st.add('last error', ts.last_error or 'none')
         if ts.callback_errors:
-            st.merge_summary(ERROR, f'{ts.callback_errors} frame batches failed in processing: {ts.last_error}')
+            st.merge_summary(ERROR, f'{ts.callback_errors} frame batches failed in processing: '
+                                    f'{ts.last_error}')
         st.add('tare offset (N)', ' '.join(f'{x:.6g}' for x in pr.offset))
 
     def _checked_stream(self) -> bool:
-        """The device sends checksummed measurement frames (seen in the stream)."""
+        """Tell whether the device sends checksummed measurement frames (seen in the stream)."""
         return bool(self._last_frame_crc)
 
 

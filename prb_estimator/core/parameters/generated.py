@@ -2,8 +2,8 @@
 Make the files generated from the node schemas, and tell which are stale.
 
 The config files config/<node>.yaml (every value the schema's default) and the reference
-docs/parameters.md (every node's parameters table). `prb params --write` rewrites the stale ones; `prb params --check` fails while one is
-stale (the test suite checks the same).
+docs/parameters.md (every node's parameters table). `prb params --write` rewrites the stale
+ones; `prb params --check` fails while one is stale (the test suite checks the same).
 """
 from __future__ import annotations
 

@@ -137,6 +137,7 @@ class CenterlineExtractor:
         base = np.asarray(base_uv, dtype=float)
         if not np.all(np.isfinite(base)):
             return _fail('the base does not project into this camera')
+
         def to_full(c):
             # coarse pixel centres in full-resolution pixel coordinates
             return (np.asarray(c, dtype=float) + 0.5) * F - 0.5

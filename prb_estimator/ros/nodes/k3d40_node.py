@@ -16,8 +16,7 @@ what to change.
 
 QoS of `wrench`: reliable, keep last 10. A reliable publisher matches both reliable and
 best-effort subscribers (a best-effort one would silently refuse default-QoS subscribers such as
-recorders and the estimator); on loopback at ≤ 12 kHz the cost of reliability is negligible, and
-`publish_rate` decimates for slow consumers.
+recorders and the estimator); `publish_rate` decimates the stream for slow consumers.
 
 Serial I/O, decoding and publishing run in the transport's reader thread (no executor hop per
 frame); the executor handles the service, parameters and diagnostics.

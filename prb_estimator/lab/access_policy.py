@@ -14,7 +14,8 @@ the coil node's lifecycle state): no other process on the domain can drive the c
     prb access-policy --graph sim_lab --out security/sim_lab.policy.xml
     ros2 security generate_artifacts -k keystore -p security/sim_lab.policy.xml
 
-The wheel-based install has no DDS security plugins; this is for full ROS 2 installs (README).
+The wheel-based install has no DDS security plugins; this is for full ROS 2 installs
+(docs/safety.md).
 """
 from __future__ import annotations
 

@@ -23,10 +23,10 @@ Where the values come from. "seen": in bytes or code of ME-Systeme's own Python 
 (gsv86lib 0.1.1 on PyPI, wrapped from ME's gsv8pypi_python3: command numbers, request layouts,
 the error table, SetTXMode codes, GetInterface and GetMode decoding) or in the specification
 excerpts of the design notes. "INFERRED": derived from the rules or chosen by us, never seen;
-each such value says so where it is defined, and README's K3D40 section lists them. The frame
-layouts of responses (AA 5n <error> <n bytes> 85) and serial measurements (channels × (data type
-+ 1) bytes) are those ME's parser (GSV6_Protocol.checkForCompleteFrame) reads; the checksum
-variants come from the specification only (ME's parser refuses them).
+each such value says so where it is defined, and docs/gsv8-protocol.md (Still inferred) lists
+them. The frame layouts of responses (AA 5n <error> <n bytes> 85) and serial measurements
+(channels × (data type + 1) bytes) are those ME's parser (GSV6_Protocol.checkForCompleteFrame)
+reads; the checksum variants come from the specification only (ME's parser refuses them).
 """
 from __future__ import annotations
 

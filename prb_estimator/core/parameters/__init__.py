@@ -6,9 +6,9 @@ The loader reads params files; the config files and docs are generated from the 
     from prb_estimator.core.parameters import SCHEMAS, load
     values = load(SCHEMAS['estimator_node'], ['config/estimator.yaml'], namespace='/lab').values
 
-`prb params --write` regenerates config/<node>.yaml, docs/parameters.md and README's tables
-from the schemas (prb_estimator.core.parameters.generated); `prb params --check` fails when one
-is stale (the test suite checks the same).
+`prb params --write` regenerates config/<node>.yaml and docs/parameters.md from the schemas
+(prb_estimator.core.parameters.generated); `prb params --check` fails when one is stale (the
+test suite checks the same).
 """
 from __future__ import annotations
 

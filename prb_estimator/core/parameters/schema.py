@@ -4,7 +4,8 @@ Declare node parameters without ROS (in the spirit of generate_parameter_library
 A :class:`NodeSchema` lists a node's :class:`Param` entries (name, type, unit, default, range or
 choices, fixed size, read-only, description) and its cross-parameter checks. From it come the
 node's declarations and runtime validation (prb_estimator.ros.parameters), the one loader of
-params files (prb_estimator.core.parameters.files), the generated config/*.yaml and README tables.
+params files (prb_estimator.core.parameters.files), the generated config/*.yaml and
+docs/parameters.md.
 
 Adding a parameter to a node is one ``Param(...)`` line in that node's schema module.
 """

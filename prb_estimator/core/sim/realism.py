@@ -12,8 +12,8 @@ Two profiles:
   of an ``ideal`` run says "model-form error only" (:data:`IDEAL_LABEL`).
 * ``lab``: the truth is drawn from a seed within the stated uncertainties of :data:`LAB_VALUES`
   (one entry per value: name, default, unit, what it is; every one is a sim_rig_node parameter
-  ``lab.<name>`` declared in its schema, and README's table is this list). The estimator side
-  never sees the draw.
+  ``lab.<name>`` declared in its schema, and docs/demo.md's table is this list). The estimator
+  side never sees the draw.
 
 The API (pure numpy; sim_rig_node is its only ROS user, and nothing on the estimator side imports
 this module):

@@ -8,7 +8,7 @@ through :data:`FEED` and publish exactly the bytes of :class:`EstimateMessages` 
 what the live node would publish.
 
 An input without a frame_id is taken as `world` for the field (and its gradient) and as
-`prb_base` for constraints and the tracked shape (interfaces.md).
+`prb_base` for constraints and the tracked shape (docs/interfaces.md).
 """
 from __future__ import annotations
 

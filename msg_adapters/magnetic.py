@@ -1,7 +1,7 @@
 """
 sensor_msgs/MagneticField and the nine-value field-gradient Float64MultiArray ↔ numpy.
 
-Gradient layout (interfaces.md): row-major G[i][j] = ∂B_i/∂x_j, T/m.
+Gradient layout (docs/interfaces.md): row-major G[i][j] = ∂B_i/∂x_j, T/m.
 """
 from __future__ import annotations
 

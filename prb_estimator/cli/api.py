@@ -1,4 +1,4 @@
-"""Pure helpers shared by the `prb` verbs (file formats of interfaces.md), no argparse here."""
+"""Pure helpers shared by the `prb` verbs (file formats of docs/interfaces.md); no argparse."""
 from __future__ import annotations
 
 import sys
@@ -103,7 +103,7 @@ def resolve_model(params_path=None, length=None, youngs_modulus=None, second_mom
     return params, RodSpec(**{k: float(v) for k, v in merged.items()})
 
 
-# S.json of interfaces.md: every key, what it is, and which tip-load form it belongs to.
+# S.json of docs/interfaces.md: every key, what it is, and which tip-load form it belongs to.
 SCENARIO_REQUIRED = ('length', 'youngs_modulus', 'second_moment', 'prb')
 TIP_LOAD_KEYS = ('tip_force', 'tip_moment')
 FIELD_LOAD_KEYS = ('field', 'field_gradient', 'dipole_moment', 'dipole_direction', 'magnet_mass',
@@ -118,7 +118,7 @@ TRACKED_SHAPE_KEYS = ('points', 'sigma', 'offset_sigma', 'rotation_sigma')
 
 
 def load_scenario(path) -> dict:
-    """Read S.json of interfaces.md, validated (:func:`validate_scenario`)."""
+    """Read S.json of docs/interfaces.md, validated (:func:`validate_scenario`)."""
     return validate_scenario(read_json(path), str(path))
 
 
@@ -223,7 +223,7 @@ def scenario_is_fused(s: dict) -> bool:
 
 
 def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
-    """Return the fused estimator and the measurements of a scenario (interfaces.md's fields)."""
+    """Return the fused estimator and measurements of a scenario (docs/interfaces.md's fields)."""
     s = validate_scenario(s)
     cfg, kwargs = _scenario_config(s)
     contacts = []
@@ -292,7 +292,7 @@ def _scenario_config(s: dict) -> tuple[ManipulatorConfig, dict]:
 
 def estimate_to_json(est, contact_points=None) -> dict:
     """
-    Return OUT.json of interfaces.md for an estimate.
+    Return OUT.json of docs/interfaces.md for an estimate.
 
     A fused estimate carries its force covariance and estimated contact positions; a
     positions-only one (exact fixtures) has zero covariance and the manipulator's points at the

@@ -13,13 +13,13 @@ def add_arguments(p) -> None:
     """Add the sub-verbs record, replay and info with their options to the parser p."""
     sub = p.add_subparsers(dest='bag_verb', metavar='SUBVERB', required=True)
     r = sub.add_parser('record', help='record topics of the live graph until Ctrl-C or --duration',
-                       description='Record the interfaces.md topics (or --topics) from the live '
-                                   'graph into a rosbag2 bag with message definitions (readable '
-                                   'by ros2 bag info/play).')
+                       description='Record the docs/interfaces.md topics (or --topics) from the '
+                                   'live graph into a rosbag2 bag with message definitions '
+                                   '(readable by ros2 bag info/play).')
     r.add_argument('--out', required=True, help='bag directory to create (must not exist)')
     r.add_argument('--topics', nargs='+', default=None,
                    help='topic names (relative ones in --namespace; {i} matches any index); '
-                        'default: the interfaces.md topics')
+                        'default: the docs/interfaces.md topics')
     r.add_argument('--namespace', default='', help='namespace the relative names resolve in')
     r.add_argument('--duration', type=float, default=None, help='stop after this many seconds')
     r.add_argument('--images', action='store_true',

@@ -14,7 +14,7 @@ HELP = 'shape and fixture reaction forces for one scenario: S.json → OUT.json 
 
 def add_arguments(p) -> None:
     """Add the verb's options to the parser p."""
-    p.add_argument('--scenario', required=True, help='scenario JSON (interfaces.md)')
+    p.add_argument('--scenario', required=True, help='scenario JSON (docs/interfaces.md)')
     p.add_argument('--out', required=True, help='output JSON')
     p.add_argument('--print', action='store_true', help='also print a readable summary')
 

@@ -1,5 +1,5 @@
 """
-The topics of interfaces.md that a bag of an experiment holds, with their types.
+The topics of docs/interfaces.md that a bag of an experiment holds, with their types.
 
 Names are relative (resolved in a namespace by :func:`resolve`), except those starting with '/'.
 A name containing ``{i}`` stands for every positive index (``prb/contact_{i}/wrench`` matches
@@ -46,7 +46,8 @@ class TopicSpec:
         return '{i}' in self.name
 
 
-# interfaces.md: estimator, coil driver, sensors, tracker, simulated lab, controller, demo steps
+# docs/interfaces.md: estimator, coil driver, sensors, tracker, simulated lab, controller, demo
+# steps
 DEFAULT_TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec('field', MAGNETIC_FIELD),
     TopicSpec('field_gradient', FLOAT64_ARRAY),
@@ -145,7 +146,7 @@ _SUB_NAMESPACES = re.compile(r'(^|/)(sim|tracker|prb|experiment|live|fixture_[0-
 
 def detect_namespace(topics) -> str:
     """
-    Return the namespace the interfaces.md topics of a bag live in ('' for the root).
+    Return the namespace the docs/interfaces.md topics of a bag live in ('' for the root).
 
     Raises ValueError when several namespaces hold them (then it must be given).
     """

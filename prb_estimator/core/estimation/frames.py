@@ -1,5 +1,5 @@
 """
-The two frames of interfaces.md and the conversion between them (pure numpy).
+The two frames of docs/interfaces.md and the conversion between them (pure numpy).
 
 `world` is the coil system's frame; `prb_base` the manipulator's clamp frame (x along the
 undeformed axis). The pose of prb_base in world is a parameter ([x, y, z, qx, qy, qz, qw]):

@@ -6,7 +6,7 @@ received on the caller's clock (s: monotonic in the node, log time in the replay
 or a :class:`Rejection` with a reason code and a one-line text, comes out. The session owns
 
 - frame conversion: `world` inputs are turned into `prb_base` with the base pose; the gradient is
-  in the frame of the field it is used with (interfaces.md), so it is converted at each field;
+  in the frame of the field it is used with (docs/interfaces.md), so it is converted at each field;
 - validation and rejection rules: a bad input is rejected with its reason and leaves the state as
   the rules say (a rejected gradient keeps the previous one; rejected constraints clear them);
 - staleness: a tracked shape older than `tracked_shape_timeout` (receipt time) is not used;

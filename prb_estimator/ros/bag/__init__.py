@@ -1,7 +1,7 @@
 """
 Rosbag2 recording, offline replay and evaluation reports without a ROS install (rosbags).
 
-- :mod:`prb_estimator.core.bagfile.topics`: the interfaces.md topics and their types
+- :mod:`prb_estimator.core.bagfile.topics`: the docs/interfaces.md topics and their types
   (DEFAULT_TOPICS).
 - :mod:`prb_estimator.ros.bag.record`: ``BagRecorder(node, out_path, topics=None, namespace='')``.
 - :mod:`prb_estimator.ros.bag.reader`: ``BagReader(path)`` → (topic, rclpy message, log_time_ns).

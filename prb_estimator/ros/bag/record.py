@@ -29,7 +29,7 @@ from prb_estimator.ros.bag.writer import BagWriter, qos_from_profile
 
 def _specs(topics, images: bool, markers: bool) -> list[TopicSpec]:
     """
-    Return TopicSpecs from None (the interfaces.md default), names, (name, type) pairs or specs.
+    Return TopicSpecs from None (docs/interfaces.md's topics), names, (name, type) pairs or specs.
 
     A bare name takes its type from DEFAULT_TOPICS when listed there, else from the graph.
     """
@@ -52,7 +52,7 @@ class BagRecorder:
     """
     Record into `out_path` (a new bag directory) on `node` (spun by the caller).
 
-    `topics`: None for the interfaces.md topics (camera images with images=True, markers with
+    `topics`: None for the docs/interfaces.md topics (camera images with images=True, markers with
     markers=True), or a list of names (relative ones resolved in `namespace`; ``{i}`` matches
     any index), (name, type) pairs or TopicSpecs. Call :meth:`close` to finish the bag.
     """

@@ -148,7 +148,7 @@ def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None
     Estimate every `field` of `in_bag` offline and write `out_bag` (inputs + estimates).
 
     `values`: estimator_node parameter values (see :func:`load_values`; None =
-    config/estimator.yaml). `namespace`: where the interfaces.md topics are (None: detected).
+    config/estimator.yaml). `namespace`: where the docs/interfaces.md topics are (None: detected).
     Raises BagError when the bag cannot be used (truncated without allow_truncated, no field topic,
     wrong types, no constraints while the model has fixtures).
     """

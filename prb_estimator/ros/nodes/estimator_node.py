@@ -1,5 +1,5 @@
 """
-estimator_node: field and constraint topics → PRB shape and contact wrenches (interfaces.md).
+estimator_node: field and constraint topics → PRB shape and contact wrenches (docs/interfaces.md).
 
 A thin adapter over :class:`prb_estimator.core.estimation.session.EstimatorSession` (which owns
 frames, staleness, rejection rules, mode and reconfiguration): messages go in through

@@ -1,5 +1,5 @@
 """
-sim_rig_node: the simulated lab (interfaces.md).
+sim_rig_node: the simulated lab (docs/interfaces.md).
 
 Subscribes `coil_currents`; publishes the two camera streams rendered from the true shape,
 `constraints` (latched), the ground truth `sim/shape`, `sim/tip_pose` and `sim/contact_<i>/wrench`,

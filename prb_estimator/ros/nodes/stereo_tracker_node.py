@@ -1,5 +1,5 @@
 """
-stereo_tracker_node: two camera streams → the manipulator's 3D shape (interfaces.md).
+stereo_tracker_node: two camera streams → the manipulator's 3D shape (docs/interfaces.md).
 
 Thin glue around :class:`prb_estimator.core.vision.tracker.StereoTracker`. Images are paired by
 stamp (:class:`prb_estimator.core.vision.sync.ApproxTimeSync`, within ``sync_slop``); the newest

@@ -1,5 +1,5 @@
 """
-tip_controller_node: closed-loop tip position control (interfaces.md).
+tip_controller_node: closed-loop tip position control (docs/interfaces.md).
 
 Subscribes `target_tip` (geometry_msgs/PointStamped, `prb_base`; `world` is converted with
 `base_pose`), the measured tip pose on the topic the parameter `measurement_topic` names

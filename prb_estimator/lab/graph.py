@@ -57,7 +57,7 @@ class NodeSpec:
         """
         Tell whether this is a lifecycle driver left unconfigured at start.
 
-        A managed driver (prb_estimator.ros.nodes.managed) with start_active false, which the
+        A managed driver (prb_estimator.ros.managed_driver) with start_active false, which the
         bringup configures and activates through its lifecycle services.
         """
         return ('start_active' in SCHEMAS[self.executable]
@@ -86,6 +86,7 @@ class NodeSpec:
 
 
 def _checked(nodes: list[NodeSpec]) -> list[NodeSpec]:
+    """Return `nodes` once every node's parameters load against its schema."""
     for n in nodes:
         n.values()                       # raises ParameterError with the reason
     return nodes

@@ -31,7 +31,7 @@
     b_max: 0.02   # T; largest |B| commanded
     max_field_rate: 0.02   # T/s; largest |dB/dt| of the command (0 = unlimited)
     feedback: predictor   # 'predictor' (a Smith predictor: the integral acts on the tip predicted from the measurement and the model's response to the commands since the one actuation_delay earlier), 'integral' (integral of target − measured) or 'none'
-    ki: 0.5   # 1/s; integral gain (inverse time constant; 0.5: 2 s, keeps 60° phase margin against ~1 s of latency the predictor does not know; see prb_estimator/core/control/loop.py)
+    ki: 0.5   # 1/s; integral gain (inverse time constant; 0.5: 2 s, keeps 60° phase margin against ~1 s of latency the predictor does not know; see docs/control.md)
     actuation_delay: 0.0   # s; latency from field_command to the tip's motion ('predictor'; ~0.7 s in the sim)
     delay_spread: 0.0   # s; ± uncertainty of actuation_delay ('predictor': the command in that window that explains the measurement best is taken)
     kp: 0.0   # proportional gain on the tip error (fraction corrected at once)

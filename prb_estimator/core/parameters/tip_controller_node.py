@@ -23,8 +23,8 @@ GAINS = [
           "actuation_delay earlier), 'integral' (integral of target − measured) or 'none'",
           choices=('predictor', 'integral', 'none')),
     Param('ki', 0.5, 'integral gain (inverse time constant; 0.5: 2 s, keeps 60° phase margin '
-          'against ~1 s of latency the predictor does not know; see '
-          'prb_estimator/core/control/loop.py)', (0.0, 100.0), unit='1/s'),
+          'against ~1 s of latency the predictor does not know; see docs/control.md)',
+          (0.0, 100.0), unit='1/s'),
     Param('actuation_delay', 0.0, "latency from field_command to the tip's motion ('predictor'; "
           '~0.7 s in the sim)', (0.0, 10.0), unit='s'),
     Param('delay_spread', 0.0, "± uncertainty of actuation_delay ('predictor': the command in "

@@ -11,7 +11,8 @@ or a :class:`Rejection` with a reason code and a one-line text, comes out. The s
   the rules say (a rejected gradient keeps the previous one; rejected constraints clear them);
 - staleness: a tracked shape older than `tracked_shape_timeout` (receipt time) is not used;
 - the mode, a pluggable :class:`EstimationMode` strategy (:data:`MODES`): `constraints` (fixture
-  positions → forces, the paper's Sec. 4.3) and `tracked_shape` (forces fitted to a shape);
+  positions → forces, the paper's Sec. 4.3), `tracked_shape` (forces fitted to a shape) and
+  `fused` (both in one weighted least-squares problem);
 - reconfiguration: new settings apply between two estimates, keep the gradient, and re-read the
   constraints under the new model (a rejection if they no longer fit).
 

@@ -10,6 +10,7 @@ HELP = 'emulate a GSV-8 amplifier with a K3D40 sensor on a pseudo-terminal'
 
 
 def add_arguments(p) -> None:
+    """Add the verb's options to the parser p."""
     from prb_estimator.core.gsv8 import protocol as gsv8
     p.add_argument('--link', help='stable symlink to the pty slave (e.g. /tmp/gsv8)')
     p.add_argument('--path-file', help='write the port path into this file')
@@ -33,6 +34,7 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> int:
+    """Run the emulator until Ctrl-C or --duration, then print what it sent."""
     from prb_estimator.core.gsv8 import protocol as gsv8
     from prb_estimator.core.gsv8.emulator import Gsv8Emulator
     emu = Gsv8Emulator(channels=args.channels, data_type=gsv8.DATA_TYPE_BY_NAME[args.type],

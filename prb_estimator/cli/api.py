@@ -113,6 +113,13 @@ UNCERTAINTY_KEYS = ('field_sigma', 'stiffness_sigma')
 SCENARIO_KEYS = SCENARIO_REQUIRED + ('contacts',) + TIP_LOAD_KEYS + FIELD_LOAD_KEYS \
     + ('shape_points', 'tracked_shape') + UNCERTAINTY_KEYS
 CONTACT_KEYS = ('arc_length', 'position', 'position_sigma')
+# Bounds on the work a scenario asks for, from the hardware: fixtures are clamps some millimetres
+# long on a catheter of 82 mm, so a handful fit, and the solve grows steeply with their number; a
+# tracked point every 0.02 mm of 82 mm is finer than any camera resolves; the drawn shape needs
+# no more points than that either.
+MAX_CONTACTS = 16
+MAX_TRACKED_POINTS = 4096
+MAX_SHAPE_POINTS = 2000
 # the last two: registration priors
 TRACKED_SHAPE_KEYS = ('points', 'sigma', 'offset_sigma', 'rotation_sigma')
 
@@ -134,6 +141,9 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
            for k in ('length', 'youngs_modulus', 'second_moment')}
     out['prb'] = _scenario_prb(s['prb'], f'{where}: prb')
     contacts = mapping_list(s.get('contacts', []), where, 'contacts')
+    if len(contacts) > MAX_CONTACTS:
+        raise InputFileError(f'{where}: {len(contacts)} contacts; at most {MAX_CONTACTS} fixtures '
+                             'fit along a catheter')
     out['contacts'] = []
     for i, c in enumerate(contacts):
         cw = f'{where}: contacts[{i}]'
@@ -159,6 +169,9 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
         if not isinstance(ts['points'], list) or len(ts['points']) < 2:
             raise InputFileError(f'{tw}: "points" must be a list of at least two [x, y, z], got '
                                  f'{ts["points"]!r:.60}')
+        if len(ts['points']) > MAX_TRACKED_POINTS:
+            raise InputFileError(f'{tw}: {len(ts["points"])} points; at most '
+                                 f'{MAX_TRACKED_POINTS} (finer than any tracker resolves)')
         out['tracked_shape'] = {'points': [numbers(q, tw, f'points[{i}]', size=3)
                                            for i, q in enumerate(ts['points'])],
                                 'sigma': number(ts['sigma'], tw, 'sigma', positive=True)}
@@ -199,6 +212,9 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
                 numbers(g, where, 'gravity', size=3)
     if 'shape_points' in s:
         out['shape_points'] = integer(s['shape_points'], where, 'shape_points', minimum=25)
+        if out['shape_points'] > MAX_SHAPE_POINTS:
+            raise InputFileError(f'{where}: "shape_points" must be at most {MAX_SHAPE_POINTS}, '
+                                 f'got {out["shape_points"]}')
     return out
 
 

@@ -16,6 +16,8 @@ import itertools
 import json
 import math
 import os
+import re
+import stat
 import tempfile
 import warnings
 from pathlib import Path
@@ -32,27 +34,123 @@ class InputFileError(ValueError):
         super().__init__(' '.join(str(message).split()))   # one line, whatever the cause said
 
 
-def _read_text(path) -> str:
-    p = Path(path)
+# -- limits ---------------------------------------------------------------------------------------
+# A params file or a scenario is a few kilobytes; a scenario with the most contacts and tracked
+# points its validation allows is well under a megabyte.
+MAX_TEXT_BYTES = 16 * 2**20
+# A row of numbers is a few hundred characters (a float is at most 24); the header may name more
+# columns than are read, so the cap leaves room for wide tables but not for a file without lines.
+MAX_CSV_LINE = 65536
+# A scenario nests at most four levels (tracked_shape, points, a point); a params file five.
+MAX_JSON_DEPTH = 32
+
+
+def _file_kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return 'a directory'
+    if stat.S_ISFIFO(mode):
+        return 'a FIFO (named pipe)'
+    if stat.S_ISCHR(mode):
+        return 'a character device'
+    if stat.S_ISBLK(mode):
+        return 'a block device'
+    if stat.S_ISSOCK(mode):
+        return 'a socket'
+    return 'not a regular file'
+
+
+def _not_regular(path, mode: int) -> InputFileError:
+    kind = _file_kind(mode)
+    if kind == 'a directory':
+        return InputFileError(f'{path}: is a directory, not a file')
+    return InputFileError(f'{path}: is {kind}, not a regular file')
+
+
+def open_input(path, newline: str | None = None):
+    """
+    Open `path` for reading as UTF-8 text; a byte order mark at its start is skipped.
+
+    Only a regular file is opened: a directory, a device (``/dev/zero``), a FIFO or a socket is
+    refused before anything is read from it (a FIFO is opened without waiting for a writer, so
+    the check cannot hang).
+    """
     try:
-        return p.read_text()
+        st = os.stat(path)
     except FileNotFoundError:
         raise InputFileError(f'{path}: no such file') from None
-    except IsADirectoryError:
-        raise InputFileError(f'{path}: is a directory, not a file') from None
-    except UnicodeDecodeError as exc:
-        raise InputFileError(
-            f'{path}: not a text file ({exc.reason} at byte {exc.start})'
-        ) from None
+    except NotADirectoryError:
+        raise InputFileError(f'{path}: a part of the path is a file, not a directory') from None
     except OSError as exc:
         raise InputFileError(f'{path}: cannot read ({exc.strerror or exc})') from None
+    if not stat.S_ISREG(st.st_mode):
+        raise _not_regular(path, st.st_mode)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as exc:
+        raise InputFileError(f'{path}: cannot read ({exc.strerror or exc})') from None
+    try:
+        st = os.fstat(fd)                        # the file opened, not the one looked at
+        if not stat.S_ISREG(st.st_mode):
+            raise _not_regular(path, st.st_mode)
+        os.set_blocking(fd, True)
+        return open(fd, encoding='utf-8-sig', newline=newline)
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def _decode_error(path, exc: UnicodeDecodeError, data: bytes = b'') -> InputFileError:
+    if data.startswith((b'\xff\xfe', b'\xfe\xff')):
+        return InputFileError(f'{path}: not a text file in UTF-8: it starts with a UTF-16 byte '
+                              'order mark (save it as UTF-8)')
+    return InputFileError(f'{path}: not a text file ({exc.reason} at byte {exc.start})')
+
+
+def _read_text(path) -> str:
+    with open_input(path) as fh:
+        size = os.fstat(fh.fileno()).st_size
+        if size > MAX_TEXT_BYTES:
+            raise InputFileError(f'{path}: {size / 2**20:.1f} MiB, more than the '
+                                 f'{MAX_TEXT_BYTES // 2**20} MiB a params file or a scenario may '
+                                 'have')
+        data = fh.buffer.read(MAX_TEXT_BYTES + 1)
+    try:
+        text = data.decode('utf-8-sig')
+    except UnicodeDecodeError as exc:
+        raise _decode_error(path, exc, data) from None
+    if '\ufeff' in text:
+        line = text[:text.index('\ufeff')].count('\n') + 1
+        raise InputFileError(f'{path}:{line}: a byte order mark (U+FEFF) inside the text; only '
+                             'one at the very start of a file is allowed')
+    return text
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses a key given twice in one mapping (YAML keeps the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen: dict = {}
+            for key_node, _ in node.value:
+                if key_node.tag == 'tag:yaml.org,2002:merge':
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    first = seen.setdefault(key, key_node.start_mark.line)
+                except TypeError:                    # an unhashable key: the base refuses it
+                    continue
+                if first != key_node.start_mark.line:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f'duplicate key {key!r} (first on line {first + 1}); the '
+                        'last one would silently win', key_node.start_mark)
+        return super().construct_mapping(node, deep)
 
 
 def read_yaml(path) -> Any:
     """Return the YAML document of `path`; a syntax error names its line and column."""
     text = _read_text(path)
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_UniqueKeyLoader)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f':{mark.line + 1}:{mark.column + 1}' if mark is not None else ''
@@ -61,17 +159,58 @@ def read_yaml(path) -> Any:
         ) from None
     except yaml.YAMLError as exc:
         raise InputFileError(f'{path}: YAML syntax error: {exc}') from None
+    except RecursionError:
+        raise InputFileError(f'{path}: YAML nested too deep to read') from None
+
+
+class _DuplicateKey(Exception):
+    pass
+
+
+def _unique_keys(pairs) -> dict:
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out
+
+
+_JSON_STRING = re.compile(r'"(?:[^"\\\n]|\\.)*"')
+
+
+def _check_json_depth(path, text: str) -> None:
+    """Refuse JSON nested deeper than MAX_JSON_DEPTH, before the (recursive) parser sees it."""
+    brackets = np.frombuffer(_JSON_STRING.sub('""', text).encode('utf-8', 'replace'),
+                             dtype=np.uint8)
+    depth = np.cumsum(np.isin(brackets, (ord('['), ord('{'))), dtype=np.int64) \
+        - np.cumsum(np.isin(brackets, (ord(']'), ord('}'))), dtype=np.int64)
+    if depth.size and depth.max() > MAX_JSON_DEPTH:
+        at = int(np.argmax(depth > MAX_JSON_DEPTH))
+        line = brackets[:at].tobytes().count(b'\n') + 1
+        raise InputFileError(f'{path}:{line}: JSON nested deeper than {MAX_JSON_DEPTH} levels')
 
 
 def read_json(path) -> Any:
-    """Return the JSON document of `path`; a syntax error names its line and column."""
+    """
+    Return the JSON document of `path`; a syntax error names its line and column.
+
+    A key given twice in one object is refused (JSON parsers keep the last one, silently), and so
+    is nesting deeper than MAX_JSON_DEPTH.
+    """
     text = _read_text(path)
+    _check_json_depth(path, text)
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
         raise InputFileError(
             f'{path}:{exc.lineno}:{exc.colno}: not valid JSON ({exc.msg})'
         ) from None
+    except _DuplicateKey as exc:
+        raise InputFileError(f'{path}: duplicate key "{exc.args[0]}" in one JSON object; the '
+                             'last one would silently win') from None
+    except RecursionError:
+        raise InputFileError(f'{path}: JSON nested too deep to read') from None
 
 
 def _key(where: str, key: str) -> str:
@@ -161,40 +300,44 @@ def iter_csv_columns(path, columns, chunk_rows: int = 4096, progress=None):
     Stream a CSV with a header row.
 
     Yields (first line number, (k, len(columns)) floats) of the named columns (any order, extra
-    columns ignored), `chunk_rows` rows at a time, so memory does not grow with the file. Every
-    value must be a finite number; the first bad one raises InputFileError naming the file, the
-    line and the column. `progress(bytes_read)` is called after each chunk.
+    header columns ignored), `chunk_rows` rows at a time, so memory does not grow with the file.
+    Every row has as many values as the header has columns, every line at most MAX_CSV_LINE
+    characters, and every value read is a finite number; the first bad one raises InputFileError
+    naming the file, the line and the column. A byte order mark at the start is skipped.
+    `progress(bytes_read)` is called after each chunk.
     """
-    try:
-        fh = open(path, newline='')
-    except IsADirectoryError:
-        raise InputFileError(f'{path}: is a directory, not a file') from None
-    except FileNotFoundError:
-        raise InputFileError(f'{path}: no such file') from None
-    with fh:
+    with open_input(path, newline='') as fh:
         try:
-            header = next(csv.reader([fh.readline()]), [])
-        except (UnicodeDecodeError, csv.Error) as exc:
+            first = _read_line(path, fh, 1)
+            header = next(csv.reader([first]), [])
+        except UnicodeDecodeError as exc:
+            raise InputFileError(f'{path}:1: not a CSV header ({exc})') from None
+        except csv.Error as exc:
             raise InputFileError(f'{path}:1: not a CSV header ({exc})') from None
         header = [h.strip() for h in header]
         missing = [c for c in columns if c not in header]
         if missing:
             raise InputFileError(
                 f'{path}: missing column(s) {", ".join(missing)} (need {",".join(columns)}; '
-                f'the header has {",".join(header) or "nothing"})'
+                f'the header has {_shown(",".join(header)) if header else "nothing"})'
             )
         cols = [header.index(c) for c in columns]
         line = 2
         while True:
             try:
-                lines = list(itertools.islice(fh, chunk_rows))
+                lines = []
+                while len(lines) < chunk_rows:
+                    text = _read_line(path, fh, line + len(lines))
+                    if not text:
+                        break
+                    lines.append(text)
             except UnicodeDecodeError as exc:
                 raise InputFileError(
                     f'{path}: not a text file after line {line} ({exc.reason})'
                 ) from None
             if not lines:
                 return
-            data = _parse_rows(path, lines, line, cols, columns)
+            data = _parse_rows(path, lines, line, cols, columns, len(header))
             if data.size:
                 yield line, data
             line += len(lines)
@@ -202,11 +345,29 @@ def iter_csv_columns(path, columns, chunk_rows: int = 4096, progress=None):
                 progress(fh.buffer.tell() if hasattr(fh, 'buffer') else 0)
 
 
-def _parse_rows(path, lines, first_line, cols, names) -> np.ndarray:
+def _read_line(path, fh, number: int) -> str:
+    """Return the next line of `fh` ('' at the end); one longer than MAX_CSV_LINE is refused."""
+    text = fh.readline(MAX_CSV_LINE + 1)
+    if len(text) > MAX_CSV_LINE and text[-1] not in '\r\n':
+        raise InputFileError(f'{path}:{number}: line longer than {MAX_CSV_LINE} characters (a '
+                             'row of numbers is a few hundred)')
+    return text
+
+
+def _shown(value: str, width: int = 40) -> str:
+    """Return repr(value), shortened to about `width` characters, a byte order mark named."""
+    bom = ' (it has a byte order mark, U+FEFF)' if '\ufeff' in value else ''
+    if len(value) > width:
+        return f'{value[:width]!r}… ({len(value)} characters){bom}'
+    return f'{value!r}{bom}'
+
+
+def _parse_rows(path, lines, first_line, cols, names, n_columns) -> np.ndarray:
     """
     Return the columns `cols` of CSV `lines` as floats.
 
-    The fast C parser, and on any problem a row-by-row pass that names the first bad line.
+    The fast C parser when every line has the header's number of fields, and on any problem a
+    row-by-row pass that names the first bad line.
     """
     try:
         with warnings.catch_warnings():
@@ -220,14 +381,25 @@ def _parse_rows(path, lines, first_line, cols, names) -> np.ndarray:
                 comments=None,
                 quotechar='"',
             )
-        if np.isfinite(data).all() and (data.shape[0] == len(lines)
-                                        or data.shape[0] == sum(1 for t in lines if t.strip())):
+        full = all(t.count(',') == n_columns - 1 for t in lines if t.strip())
+        if full and np.isfinite(data).all() and (
+                data.shape[0] == len(lines)
+                or data.shape[0] == sum(1 for t in lines if t.strip())):
             return data
     except (ValueError, UserWarning):
         pass
     rows = []
-    for k, row in enumerate(csv.reader(lines)):
+    reader = csv.reader(lines)
+    k = 0
+    while True:
         where = f'{path}:{first_line + k}'
+        try:
+            row = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as exc:
+            raise InputFileError(f'{where}: not a CSV row ({exc})') from None
+        k = reader.line_num
         if not row or (len(row) == 1 and not row[0].strip()):
             continue                                 # blank lines are no rows (as csv.DictReader)
         if len(row) <= max(cols):
@@ -236,16 +408,21 @@ def _parse_rows(path, lines, first_line, cols, names) -> np.ndarray:
                 f'{names[int(np.argmax(cols))]!r} '
                 f'at position {max(cols) + 1}'
             )
+        if len(row) != n_columns:
+            raise InputFileError(f'{where}: {len(row)} values, but the header has {n_columns} '
+                                 'columns')
         vals = []
         for c, n in zip(cols, names):
             try:
                 v = float(row[c])
             except ValueError:
                 raise InputFileError(
-                    f'{where}: not a number in column {n!r}: {row[c]!r}'
+                    f'{where}: not a number in column {n!r}: {_shown(row[c])}'
                 ) from None
             if not np.isfinite(v):
-                raise InputFileError(f'{where}: not a finite number in column {n!r}: {row[c]!r}')
+                raise InputFileError(
+                    f'{where}: not a finite number in column {n!r}: {_shown(row[c])}'
+                )
             vals.append(v)
         rows.append(vals)
     return np.array(rows, dtype=float).reshape(-1, len(cols))
@@ -253,10 +430,29 @@ def _parse_rows(path, lines, first_line, cols, names) -> np.ndarray:
 
 # -- outputs --------------------------------------------------------------------------------------
 def check_output_path(path) -> Path:
-    """`path` can be written as a file: not a directory, its parent not a file."""
+    """
+    Return `path` as a Path if it can be written as a file, else raise InputFileError.
+
+    It is a new path or an existing regular file (a symbolic link is followed): a directory, a
+    device (``/dev/null``), a FIFO or a socket is refused, since writing the output would replace
+    it with a file; its first existing parent is a writable directory.
+    """
     p = Path(path)
-    if str(path) == '' or p.is_dir():
+    if str(path) == '':
+        raise InputFileError(f'{path!r}: --out names a directory; give a file name')
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        st = None
+    except NotADirectoryError:
+        st = None                                # a parent is a file: refused below
+    except OSError as exc:
+        raise InputFileError(f'{path}: cannot write ({exc.strerror or exc})') from None
+    if st is not None and stat.S_ISDIR(st.st_mode):
         raise InputFileError(f'{path}: --out names a directory; give a file name')
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        raise InputFileError(f'{path}: is {_file_kind(st.st_mode)}, not a regular file; an '
+                             'output is written to a new or a regular file only')
     for parent in p.parents:
         if parent.exists():
             if not parent.is_dir():
@@ -283,6 +479,7 @@ def atomic_output(path, mode: str = 'w', newline: str | None = None):
         os.chmod(tmp, 0o666 & ~_umask())           # the mode a plain open() would give
         with os.fdopen(fd, mode, newline=newline) as fh:
             yield fh
+        check_output_path(p)                    # still a new path or a regular file
         os.replace(tmp, p)
     except BaseException:
         with contextlib.suppress(OSError):

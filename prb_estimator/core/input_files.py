@@ -462,6 +462,38 @@ def check_output_path(path) -> Path:
     return p
 
 
+def check_output_dir(path) -> Path:
+    """
+    Return `path` as a Path if it can be an output folder, else raise InputFileError.
+
+    It is a new path or an existing directory (a device, a FIFO, a socket or a file is refused);
+    its first existing parent is a writable directory.
+    """
+    p = Path(path)
+    try:
+        st = os.stat(p)
+    except (FileNotFoundError, NotADirectoryError):
+        st = None
+    except OSError as exc:
+        raise InputFileError(f'{path}: cannot write ({exc.strerror or exc})') from None
+    if st is not None:
+        if not stat.S_ISDIR(st.st_mode):
+            kind = 'a file' if stat.S_ISREG(st.st_mode) else _file_kind(st.st_mode)
+            raise InputFileError(f'{path}: is {kind}, not a directory; an output folder is a new '
+                                 'path or a directory')
+        if not os.access(p, os.W_OK):
+            raise InputFileError(f'{path}: cannot write in it (permission denied)')
+        return p
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputFileError(f'{path}: {parent} is a file, not a directory')
+            if not os.access(parent, os.W_OK):
+                raise InputFileError(f'{path}: cannot write in {parent} (permission denied)')
+            break
+    return p
+
+
 @contextlib.contextmanager
 def atomic_output(path, mode: str = 'w', newline: str | None = None):
     """

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from prb_estimator.core.input_files import InputFileError, check_output_path, write_text
+from prb_estimator.core.input_files import (InputFileError, check_output_dir, check_output_path,
+                                            write_text)
 from prb_estimator.core.model.params import NAMED, RodSpec
 from prb_estimator.core.parameters.estimator_node import load_params_file
 
@@ -100,6 +101,8 @@ def main(args) -> int:
         raise ValueError(f'the start parameters have {start.n_links} links, the model '
                          f'{model.n_links}')
     check_output_path(args.out)
+    if args.report:
+        check_output_dir(args.report)
     loads, tips = read_tip_csv(args.data)
     check_reachable(args.data, tips, rod.length)
     if len(loads) < model.n_free:

@@ -81,6 +81,9 @@ IN_PROCESS = [
     ('calibrate report dev null', 'calibrate {dir}/nobag --out {out} --report {null}', None,
      'is a character device'),
     ('access-policy out fifo', 'access-policy --out {fifo}', None, 'is a FIFO'),
+    ('report out dev null', 'report {dir} --out {null}', None,
+     'is a character device, not a directory'),
+    ('report out a file', 'report {dir} --out {loads}', None, 'is a file, not a directory'),
     # inputs that are not regular files (a directory; the others run in their own process)
     ('estimate scenario directory', 'estimate --scenario {dir} --out {out}', None,
      'is a directory'),
@@ -123,6 +126,8 @@ IN_PROCESS = [
      scenario(tracked_shape=tracked(5000)), 'tracked_shape: 5000 points; at most 4096'),
     ('estimate too many shape points', 'estimate --scenario {in} --out {out}',
      scenario(shape_points=10 ** 9), '"shape_points" must be at most 2000'),
+    ('fit data too many rows', 'fit --data {in} --params {table1} --out {out} --quiet',
+     DATA_HEADER + '0,0,0,0,0,0,0.05,0,0\n' * 1_000_001, 'more than 1000000 data rows'),
     ('estimate file too large', 'estimate --scenario {big} --out {out}', None,
      'more than the 16 MiB'),
 ]
@@ -140,6 +145,9 @@ SUBPROCESS = [
     ('fit data dev zero', 'fit --data /dev/zero --params {table1} --out {out} --quiet',
      'is a character device'),
     ('fit data fifo', 'fit --data {fifo} --params {table1} --out {out} --quiet', 'is a FIFO'),
+    # refused before the closed loop starts (it would run a while, not hang)
+    ('control out fifo', 'control --out {fifo} --no-plot', 'is a FIFO (named pipe), not a '
+     'directory'),
 ]
 
 
@@ -244,6 +252,17 @@ def test_limits_themselves_are_accepted():
     out = api.validate_scenario(s)
     assert len(out['contacts']) == api.MAX_CONTACTS
     assert len(out['tracked_shape']['points']) == api.MAX_TRACKED_POINTS
+
+
+def test_row_count(tmp_path):
+    """Data lines after the header are counted, with or without a last newline."""
+    for text, n in ((DATA_HEADER, 0), (DATA_HEADER + '1\n2\n', 2), (DATA_HEADER + '1\n2', 2),
+                    ('', 0)):
+        (tmp_path / 'd.csv').write_text(text)
+        assert input_files.check_row_count(tmp_path / 'd.csv', 2) == n
+    (tmp_path / 'd.csv').write_text(DATA_HEADER + '1\n2\n3')
+    with pytest.raises(input_files.InputFileError, match='more than 2 rows'):
+        input_files.check_row_count(tmp_path / 'd.csv', 2)
 
 
 def test_nesting_and_line_limits_themselves_are_accepted(tmp_path):

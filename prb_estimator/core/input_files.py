@@ -344,6 +344,27 @@ def iter_csv_columns(path, columns, chunk_rows: int = 4096, progress=None):
                 progress(fh.buffer.tell() if hasattr(fh, 'buffer') else 0)
 
 
+def check_row_count(path, max_rows: int, what: str = 'rows') -> int:
+    """
+    Return the number of data lines of the CSV `path` (after the header), at most `max_rows`.
+
+    For a file that is read whole (not streamed): its lines are counted in blocks, without
+    keeping them, and a file with more than `max_rows` is refused before it is parsed.
+    """
+    lines, last = 0, b'\n'
+    with open_input(path) as fh:
+        while lines - 1 <= max_rows:
+            block = fh.buffer.read(2 ** 20)
+            if not block:
+                lines += last != b'\n'            # a last line without its newline
+                break
+            lines += block.count(b'\n')
+            last = block[-1:]
+    if lines - 1 > max_rows:
+        raise InputFileError(f'{path}: more than {max_rows} {what}')
+    return max(lines - 1, 0)
+
+
 def _read_line(path, fh, number: int) -> str:
     """Return the next line of `fh` ('' at the end); one longer than MAX_CSV_LINE is refused."""
     text = fh.readline(MAX_CSV_LINE + 1)

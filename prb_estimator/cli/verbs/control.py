@@ -90,8 +90,10 @@ def options_from_args(a):
 
 def main(args) -> int:
     """Run the scenario (or the comparison of two feedback modes) the options describe."""
+    from prb_estimator.core.input_files import check_output_dir
     from prb_estimator.lab.closed_loop import compare, run
     opts = options_from_args(args)          # ValueError: a one-line error, exit 2
+    check_output_dir(opts.out)
     try:
         if args.compare:
             compare(opts, args.compare)

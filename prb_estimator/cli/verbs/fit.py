@@ -7,9 +7,13 @@ from pathlib import Path
 import numpy as np
 
 from prb_estimator.core.input_files import (InputFileError, check_output_dir, check_output_path,
-                                            write_text)
+                                            check_row_count, write_text)
 from prb_estimator.core.model.params import NAMED, RodSpec
 from prb_estimator.core.parameters.estimator_node import load_params_file
+
+# The data set is held in memory and every case solved at each evaluation: a bound far above
+# the paper grid (7776 cases) and any measured set.
+MAX_DATA_ROWS = 1_000_000
 
 HELP = ('fit PRB parameters to tip-load data (DATA.csv: fx,fy,fz,mx,my,mz,x,y,z; SI) → a params '
         'YAML for `prb solve --params`, `prb estimate` and the nodes')
@@ -103,6 +107,7 @@ def main(args) -> int:
     check_output_path(args.out)
     if args.report:
         check_output_dir(args.report)
+    check_row_count(args.data, MAX_DATA_ROWS, 'data rows (a fit reads them all at once)')
     loads, tips = read_tip_csv(args.data)
     check_reachable(args.data, tips, rod.length)
     if len(loads) < model.n_free:

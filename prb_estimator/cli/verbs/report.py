@@ -43,6 +43,7 @@ def add_arguments(p) -> None:
 
 def main(args) -> int:
     """Write the report of the bag and print its table."""
+    from prb_estimator.core.input_files import check_output_dir
     from prb_estimator.ros.bag.report import ReportOptions, report
     from prb_estimator.core.screw import quaternion_to_rotation
 
@@ -61,6 +62,7 @@ def main(args) -> int:
         out = Path(args.out)
     else:
         out = Path(str(Path(args.bag).resolve()).rstrip('/') + '_report')
+    check_output_dir(out)
     rep = report(args.bag, out, opts)
     print(rep.table())
     return 0

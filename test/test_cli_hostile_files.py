@@ -84,9 +84,11 @@ IN_PROCESS = [
     ('report out dev null', 'report {dir} --out {null}', None,
      'is a character device, not a directory'),
     ('report out a file', 'report {dir} --out {loads}', None, 'is a file, not a directory'),
-    # inputs that are not regular files (a directory; the others run in their own process)
+    # inputs that are not regular files (a FIFO or a device: in their own process, below)
     ('estimate scenario directory', 'estimate --scenario {dir} --out {out}', None,
      'is a directory'),
+    ('solve loads socket', 'solve --params {table1} --loads {socket} --out {out}', None,
+     'is a socket, not a regular file'),
     # malformed text
     ('estimate duplicate key', 'estimate --scenario {in} --out {out}', DUPLICATE_KEY,
      'duplicate key "length" in one JSON object'),

@@ -5,8 +5,10 @@ Every problem with a file a user gives is one :class:`InputFileError` whose mess
 file, the line or the key, and what is wrong, in one line; the `prb` verbs print it and exit 2.
 Mappings are checked against their known keys (an unknown key is refused with the known ones,
 so a typo such as ``tip_forcee`` never goes unnoticed), values against their type and shape.
-Outputs are written through :func:`atomic_output`: a failed or interrupted run leaves no
-partial file that looks valid.
+Only regular files are read (:func:`open_input`), within stated limits (MAX_TEXT_BYTES,
+MAX_CSV_LINE, MAX_JSON_DEPTH), and a key given twice is refused. Outputs are written through
+:func:`atomic_output`, to a new path or over a regular file only (never over a device, a FIFO
+or a socket): a failed or interrupted run leaves no partial file that looks valid.
 """
 from __future__ import annotations
 

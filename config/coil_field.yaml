@@ -22,5 +22,6 @@
     start_enabled: false   # enable at start (default: wait for the enable service) [read-only]
     require_heartbeat: false   # currents only while `heartbeat` (std_msgs/Header, newer stamp each) arrives within heartbeat_timeout, like a foot pedal [read-only]
     heartbeat_timeout: 0.25   # s; with require_heartbeat: currents go to zero when no heartbeat arrived for this long [read-only]
+    heartbeat_window: 2.0   # s; with require_heartbeat: a heartbeat counts only when its stamp lies within this long of the node clock (either way), so one stamped far in the future or past cannot lock out the later ones; it also bounds the clock offset allowed between the sender and the node [read-only]
     diagnostics_period: 1.0   # s; time between /diagnostics messages [read-only]
     start_active: true   # configure and activate at start (standalone and demo convenience); false: stay unconfigured until a lifecycle manager or `ros2 lifecycle set` brings the node up (recommended on a real rig) [read-only]

@@ -23,16 +23,35 @@ Parameters are declared in the constructor (so they can be read and set in every
 node's schema, which must have ``start_active``: true brings the node up to active at start (the
 standalone convenience), false leaves it unconfigured for a lifecycle manager (recommended on a
 real rig). ``lifecycle_summary(st)`` puts the lifecycle state into a diagnostics status.
+
+Any process on the domain may call these services (there is no access control without DDS
+security), so every request gets an answer and none ends the node: a transition that is not one
+of the current state's (activate while unconfigured, cleanup while active, an unknown label or id,
+an internal transition such as transition_success) is answered ``success: false`` and the node
+stays in its state; so is every service the driver creates (its own, e.g. ``enable`` and
+``tare``, and rclpy's parameter services) whose callback raises. Each refusal is logged (throttled
+per kind) and counted on /diagnostics with its reason (``refused_requests``,
+``last_refused_request``).
 """
 from __future__ import annotations
 
+import time
+
+from lifecycle_msgs.msg import Transition
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
-from prb_estimator.core.diagnostics import ERROR, OK, WARN
+from prb_estimator.core.diagnostics import ERROR, OK, WARN, RejectionLog
 from prb_estimator.ros.parameters import declare_schema
 from prb_estimator.ros.qos_watch import watch_qos
 
 UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED = 'unconfigured', 'inactive', 'active', 'finalized'
+
+# the transitions a change_state request may ask for (lifecycle_msgs/Transition ids): the
+# primary ones; the transition_success / _failure / _error ones end a transition inside the node
+REQUESTABLE = (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_CLEANUP,
+               Transition.TRANSITION_ACTIVATE, Transition.TRANSITION_DEACTIVATE,
+               Transition.TRANSITION_UNCONFIGURED_SHUTDOWN,
+               Transition.TRANSITION_INACTIVE_SHUTDOWN, Transition.TRANSITION_ACTIVE_SHUTDOWN)
 
 
 class ConfigureError(Exception):
@@ -43,7 +62,11 @@ class ManagedDriver(LifecycleNode):
     """Lifecycle glue shared by coil_field_node, k3d40_node and stereo_tracker_node."""
 
     def __init__(self, node_name: str, schema, **kw):
+        # (create_service, below, needs it while Node.__init__ makes the parameter services)
+        self.refusals = RejectionLog(hold=5.0, log_period=1.0)
+        self.last_refusal = ''
         super().__init__(node_name, **kw)
+        self._guard_lifecycle_services()
         watch_qos(self)                 # qos_overrides.* parameters, incompatible-QoS diagnostics
         self.values = declare_schema(self, schema)
         self.lifecycle = UNCONFIGURED
@@ -90,6 +113,97 @@ class ManagedDriver(LifecycleNode):
     def active(self) -> bool:
         return self.lifecycle == ACTIVE
 
+    # ------------------------------------------------------------------ requests from anyone
+    def refuse(self, kind: str, reason: str, level: int = WARN) -> None:
+        """
+        Note a refused request: counted and shown on /diagnostics, logged (throttled per kind).
+
+        `kind` is a short stable key (e.g. 'change_state'), `reason` the one-line text.
+        """
+        self.last_refusal = reason
+        line = self.refusals.record(kind, reason, level, time.monotonic())
+        if line is not None:
+            log = self.get_logger()
+            (log.error if level >= ERROR else log.warning)(line)
+
+    def _answering(self, name: str, callback):
+        """
+        Wrap the service callback `callback` so that every request gets an answer.
+
+        A request the callback raises on is answered with the response as it stands
+        (``success: false`` and the reason in ``message`` where the type has them); the node
+        goes on.
+        """
+        def answer(request, response):
+            try:
+                return callback(request, response)
+            except Exception as exc:  # noqa: BLE001 - a request must never end the node
+                reason = f'{name}: request failed: {type(exc).__name__}: {exc}'
+                self.refuse(f'service.{name.strip("/")}', reason, ERROR)
+                if hasattr(response, 'success'):
+                    response.success = False
+                if hasattr(response, 'message'):
+                    response.message = reason
+                return response
+        return answer
+
+    def create_service(self, srv_type, srv_name, callback, **kw):
+        """Create a service as rclpy does, whose requests are always answered (_answering)."""
+        return super().create_service(srv_type, srv_name, self._answering(srv_name, callback),
+                                      **kw)
+
+    def _guard_lifecycle_services(self) -> None:
+        """
+        Answer every lifecycle request; change_state refuses what the current state cannot do.
+
+        rclpy's change_state runs a transition given by id without checking it against the
+        current state and raises (ending the process) for one that is not registered there.
+        """
+        change = self._service_change_state
+        change.callback = self._answering(change.srv_name, self._on_change_state)
+        for srv in (self._service_get_state, self._service_get_available_states,
+                    self._service_get_available_transitions,
+                    self._service_get_transition_graph):
+            srv.callback = self._answering(srv.srv_name, srv.callback)
+
+    def requestable_transition(self, transition) -> tuple[int | None, str]:
+        """
+        Return the id of the transition a change_state request asks for, or None and why not.
+
+        By label when it has one (as rclpy does), else by id; only the primary transitions
+        (REQUESTABLE) that start from the current state.
+        """
+        state_id, state = self._state_machine.current_state
+        available = {tid: label for tid, label, *_ in self._state_machine.available_transitions
+                     if tid in REQUESTABLE}
+        label = str(transition.label)
+        if label:
+            match = [tid for tid, lab in available.items() if lab == label]
+            asked = repr(label)
+        else:
+            match = [tid for tid in available if tid == transition.id]
+            asked = f'id {transition.id}'
+        if match:
+            return match[0], ''
+        allowed = ', '.join(f'{lab} (id {tid})' for tid, lab in sorted(available.items()))
+        return None, (f'transition {asked} refused: not a transition from state {state!r} '
+                      f'(available: {allowed or "none"})')
+
+    def _on_change_state(self, request, response):
+        """Serve `<node>/change_state`: run a transition of the current state, else refuse it."""
+        tid, why = self.requestable_transition(request.transition)
+        if tid is None:
+            self.refuse('change_state', why)
+            response.success = False
+            return response
+        trigger = {Transition.TRANSITION_CONFIGURE: self.trigger_configure,
+                   Transition.TRANSITION_CLEANUP: self.trigger_cleanup,
+                   Transition.TRANSITION_ACTIVATE: self.trigger_activate,
+                   Transition.TRANSITION_DEACTIVATE: self.trigger_deactivate}.get(
+                       tid, self.trigger_shutdown)
+        response.success = trigger() == TransitionCallbackReturn.SUCCESS
+        return response
+
     def lifecycle_summary(self, st) -> bool:
         """
         Add the lifecycle state to a diagnostics status; return True when active.
@@ -101,6 +215,9 @@ class ManagedDriver(LifecycleNode):
         st.add('lifecycle_state', self.lifecycle)
         if self.lifecycle_failure:
             st.add('lifecycle_failure', self.lifecycle_failure)
+        st.add('refused_requests', self.refusals.total)
+        if self.last_refusal:
+            st.add('last_refused_request', self.last_refusal)
         if self.lifecycle == ACTIVE:
             return True
         if self.lifecycle == UNCONFIGURED and self.lifecycle_failure:

@@ -43,6 +43,10 @@ PARAMS = [
           'stamp each) arrives within heartbeat_timeout, like a foot pedal', read_only=True),
     Param('heartbeat_timeout', 0.25, 'with require_heartbeat: currents go to zero when no '
           'heartbeat arrived for this long', (0.001, 60.0), read_only=True, unit='s'),
+    Param('heartbeat_window', 2.0, 'with require_heartbeat: a heartbeat counts only when its '
+          'stamp lies within this long of the node clock (either way), so one stamped far in the '
+          'future or past cannot lock out the later ones; it also bounds the clock offset allowed '
+          'between the sender and the node', (0.01, 3600.0), read_only=True, unit='s'),
     Param('diagnostics_period', 1.0, 'time between /diagnostics messages', (0.05, 60.0),
           read_only=True, unit='s'),
     START_ACTIVE,
@@ -61,5 +65,6 @@ def check_direction(v: dict) -> None:
 SCHEMA = NodeSchema('coil_field_node', PARAMS, checks=[check_direction], config='coil_field.yaml',
                     logged=('coil_config', 'field_map', 'coil_names', 'max_current',
                             'max_current_rate', 'command_timeout', 'base_pose', 'start_enabled',
-                            'require_heartbeat', 'heartbeat_timeout'), header="""\
+                            'require_heartbeat', 'heartbeat_timeout', 'heartbeat_window'),
+                    header="""\
 coil_field_node parameters. SI units; frames: world.""")

@@ -22,7 +22,11 @@ limited to `max_current_rate` A/s on the coil that moves most (the whole step ve
 so the field moves along a straight line in current space). A command beyond the coils'
 capability is scaled down with its direction kept (prb_estimator.core.coils.inverse); a non-finite
 command or one in another frame is rejected (it does not count as a command) with a diagnostic.
-No current ever exceeds `max_current`.
+No current ever exceeds `max_current`. With `require_heartbeat` the currents follow commands only
+while `heartbeat` (std_msgs/Header) arrives within `heartbeat_timeout`, each with a newer stamp
+than the last and within `heartbeat_window` of the node's clock (one stamped far in the future
+cannot lock out the later ones; prb_estimator.core.coils.heartbeat); a refused heartbeat is on
+/diagnostics with the reason.
 
 A managed (lifecycle) node (prb_estimator.ros.managed_driver): configure loads and checks the coil
 model (layout file or field map, coil_names, max_current against the rating, the default magnet
@@ -104,7 +108,8 @@ class CoilFieldNode(ManagedDriver):
         self.state = 'unconfigured: currents zero'
         self.solution = None
         self.rejections = RejectionLog(hold=5.0, log_period=1.0)
-        self.heartbeat = HeartbeatGate(p['require_heartbeat'], p['heartbeat_timeout'])
+        self.heartbeat = HeartbeatGate(p['require_heartbeat'], p['heartbeat_timeout'],
+                                       p['heartbeat_window'])
         self.limited_count = 0
         self.timeouts = 0
         self.cmd_rate = RateMeter(2.0)
@@ -237,9 +242,11 @@ class CoilFieldNode(ManagedDriver):
             self.get_logger().warn(line)
 
     def _on_heartbeat(self, msg: Header) -> None:
-        why = self.heartbeat.beat(time.monotonic(), stamp_to_ns(msg.stamp))
+        """Take a heartbeat: its stamp must be newer and within heartbeat_window of our clock."""
+        why = self.heartbeat.beat(time.monotonic(), stamp_to_ns(msg.stamp),
+                                  self.get_clock().now().nanoseconds)
         if why is not None:
-            self._reject('heartbeat', 'stale_stamp', why)
+            self._reject('heartbeat', self.heartbeat.last_refusal, why)
 
     def _on_field(self, msg: MagneticField) -> None:
         if msg.header.frame_id != WORLD:
@@ -420,6 +427,8 @@ class CoilFieldNode(ManagedDriver):
             st.add('heartbeat_age_s', 'never' if age == math.inf else f'{age:.3f}')
             st.add('heartbeats', self.heartbeat.beats)
             st.add('heartbeat_lapses', self.heartbeat.lapses)
+            st.add('heartbeat_window_s', self.heartbeat.window)
+            st.add('heartbeats_outside_window', self.heartbeat.outside_window)
         st.add('timeouts', self.timeouts)
         st.add('limited_events', self.limited_count)
         st.add('solve_time_s_mean', float(self.solve_stats.mean()))

@@ -233,19 +233,19 @@ class K3d40Node(ManagedDriver):
     # ---------------------------------------------------------------------- service
     def _on_tare(self, request, response):
         seconds = self.tare_seconds
-        if self.transport is None:
+        tr = self.transport                   # (cleanup, in another thread, may set it to None)
+        if tr is None:
             response.success = False
             response.message = f'not tared: node {self.lifecycle} (configure opens the port)'
             return response
-        if not self.transport.connected:
+        if not tr.connected:
             response.success = False
-            tr = self.transport
             response.message = f'not tared: sensor not streaming ({tr.state}: {tr.state_message})'
             return response
         timeout = min(900.0, 1.5 * seconds + 1.0)
         try:
             self.proc.begin_tare(seconds)
-        except RuntimeError as exc:
+        except (RuntimeError, ValueError) as exc:
             response.success, response.message = False, f'not tared: {exc}'
             return response
         ok, off, got = self.proc.finish_tare(timeout)

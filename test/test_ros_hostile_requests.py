@@ -74,6 +74,11 @@ class Hostile:
             lambda m: self.diags.extend(msg_to_status(s) for s in m.status), 100)
         self.clients = {}
         self.before_spin = None
+        self.watched = None          # (process, its log): a call fails at once when it has died
+
+    def watch(self, proc, log) -> None:
+        """Fail every later call at once, with `log()`, should `proc` exit."""
+        self.watched = proc, log
 
     def spin_until(self, pred, timeout: float = ANSWER) -> bool:
         end = time.monotonic() + timeout
@@ -94,6 +99,9 @@ class Hostile:
         assert self.spin_until(client.service_is_ready, timeout), f'{name}: no service'
         end = time.monotonic() + timeout
         while time.monotonic() < end:
+            if self.watched is not None and self.watched[0].poll() is not None:
+                raise AssertionError(f'{name}: the node died (exit {self.watched[0].returncode})'
+                                     f'\n{self.watched[1]()[-3000:]}')
             fut = client.call_async(request)
             if self.spin_until(fut.done, min(ATTEMPT, max(0.0, end - time.monotonic()))):
                 return fut.result()
@@ -145,6 +153,7 @@ def walk_with_invalid_requests(h: Hostile, b: Bringup, proc, fqn: str, key: str,
     the refusals counted on /diagnostics with the reason; the other lifecycle services answered;
     then `in_state(state)` (the node's own services in that state) and the valid transition on.
     """
+    h.watch(proc, lambda: b.log_text(key))
     refused = 0
     for state, valid in WALK:
         assert h.state(fqn) == state, b.log_text(key)[-3000:]
@@ -165,7 +174,8 @@ def walk_with_invalid_requests(h: Hostile, b: Bringup, proc, fqn: str, key: str,
         if valid is not None:
             assert h.change_state(fqn, valid), (state, valid, b.log_text(key)[-3000:])
     assert proc.poll() is None
-    assert 'refused: not a transition from state' in b.log_text(key)
+    log = b.log_text(key)
+    assert 'refused: not a transition from state' in log and 'Traceback' not in log, log[-3000:]
 
 
 def hostile_parameters(h: Hostile, fqn: str, double_param: str) -> None:

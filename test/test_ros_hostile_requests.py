@@ -253,6 +253,28 @@ def test_stereo_tracker_node_answers_every_request_in_every_state(
     assert codes['trk_hostile/stereo_tracker_node'] == 0
 
 
+def test_a_service_whose_handler_raises_is_answered_false_and_the_node_goes_on(ros_domain_id):
+    """Every service a driver creates (its own and rclpy's parameter services) answers."""
+    from prb_estimator.core.parameters.schema import START_ACTIVE, NodeSchema
+    from prb_estimator.ros.managed_driver import ManagedDriver
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=ros_domain_id)
+    try:
+        node = ManagedDriver('hostile_in_process', NodeSchema('hostile_in_process',
+                                                              [START_ACTIVE]),
+                             context=ctx)
+
+        def broken(request, response):
+            raise RuntimeError('the handler failed')
+        srv = node.create_service(Trigger, 'broken', broken)
+        r = srv.callback(Trigger.Request(), Trigger.Response())
+        assert not r.success and 'the handler failed' in r.message, r
+        assert node.refusals.total == 1 and 'broken' in node.last_refusal
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
 # ---------------------------------------------------------------------------------- the heartbeat
 def test_a_far_future_heartbeat_is_refused_and_the_next_real_one_enables(
         ros_domain_id, hostile, tmp_path):

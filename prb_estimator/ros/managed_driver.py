@@ -158,6 +158,8 @@ class ManagedDriver(LifecycleNode):
 
         rclpy's change_state runs a transition given by id without checking it against the
         current state and raises (ending the process) for one that is not registered there.
+        (Private members of the pinned rclpy: the lifecycle services `_service_*` and the
+        `_state_machine`.)
         """
         change = self._service_change_state
         change.callback = self._answering(change.srv_name, self._on_change_state)
@@ -173,7 +175,7 @@ class ManagedDriver(LifecycleNode):
         By label when it has one (as rclpy does), else by id; only the primary transitions
         (REQUESTABLE) that start from the current state.
         """
-        state_id, state = self._state_machine.current_state
+        _, state = self._state_machine.current_state
         available = {tid: label for tid, label, *_ in self._state_machine.available_transitions
                      if tid in REQUESTABLE}
         label = str(transition.label)

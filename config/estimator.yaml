@@ -29,6 +29,7 @@
     shape_points: 25   # poses in prb/shape (at least 25)
     solver_tolerance: 1.0e-07   # scaled equilibrium residual (rad; fraction of L); 1e-7 keeps contact forces within 0.1 µN and the shape within 0.01 µm of an exact solve (bench_estimate_path), far below any sensor, at two residual evaluations a warm solve (1e-9: four)
     solver_max_iterations: 30   # Newton iterations per solve
+    solver_time_budget: 0.25   # s; wall time one estimate may take (a cold solve takes milliseconds); then it is given up (solver_budget_exceeded on /diagnostics, nothing published) and the next field is taken; 0 = no limit
     marker_force_scale: 0.1   # m/N; force arrow length in markers
     marker_rate: 30.0   # Hz; prb/markers at most this often, by field stamp (a display needs no more; every other output has the field rate); 0 = with every estimate
     diagnostics_period: 1.0   # s; diagnostics publish period [read-only]
@@ -44,3 +45,10 @@
     # calibration_covariance: [0.0009, 0.0, 0.0, 0.0, 0.0, 0.0, 1.2e-05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0001, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0001, 0.0, 0.0, 0.0, 0.0, 0.0, 5.8e-09]   # example, not loaded (default []); fused mode: covariance (5×5 row-major, 25 values) of the calibrated (relative EI, |μ| A m², tilt_y rad, tilt_z rad, magnet mass kg) from `prb calibrate`, in the force covariance (replaces stiffness_sigma); [] = not used
     dipole_tilt: [0.0, 0.0]   # rad; tilt of the dipole from the tip x axis: rotation about the tip y, then z (from `prb calibrate`)
     tracked_shape_timeout: 0.5   # s; tracked_shape mode: a measured shape older than this is not used
+    max_field: 0.1   # T; plausibility: largest |field| taken (the coils make at most about 35 mT at the magnet); 0 = not checked
+    max_gradient: 5.0   # T/m; plausibility: largest field_gradient (its largest singular value) taken (the coils make at most about 1.5 T/m); 0 = not checked
+    max_extent: 1.2   # plausibility: no tracked point, and no polyline through them, farther from the clamp than this times length; no fixture farther than this times its arc length (across its free axis the arc length itself is the limit); 0 = not checked
+    max_shape_deviation: 50.0   # plausibility: largest RMS distance of a tracked shape from the current estimate, in units of sqrt(shape_sigma² + shape_offset_sigma²); 0 = not checked
+    max_shape_points: 2000   # plausibility: most points a tracked shape may have (counted before they are read); 0 = not checked
+    max_stamp_age: 10.0   # s; plausibility: a field or tracked shape stamped more than this behind the node's clock (sim time with use_sim_time; a bag's log time in `prb bag replay`) is rejected; 0 = not checked
+    max_stamp_lead: 1.0   # s; plausibility: a field or tracked shape stamped more than this ahead of the node's clock is rejected; 0 = not checked

@@ -8,13 +8,16 @@ through :data:`FEED` and publish exactly the bytes of :class:`EstimateMessages` 
 what the live node would publish.
 
 An input without a frame_id is taken as `world` for the field (and its gradient) and as
-`prb_base` for constraints and the tracked shape (interfaces.md).
+`prb_base` for constraints and the tracked shape (interfaces.md). Every feed takes `now_ns`, the
+caller's clock on the stamps' time base (the node's clock, a bag's log time), for the session's
+stamp window (None: not checked).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from rclpy.serialization import serialize_message
+from nav_msgs.msg import Path
+from rclpy.serialization import deserialize_message, serialize_message
 
 from msg_adapters import geometry as geo, magnetic as mag, markers, serialized, time as tm
 from prb_estimator.core.estimation.frames import BASE_FRAME, WORLD_FRAME
@@ -35,14 +38,15 @@ def covariance_topic(i: int) -> str:
     return f'prb/contact_{i}/force_covariance'
 
 
-def feed_field(session: EstimatorSession, msg, received: float) -> SessionEstimate | Rejection:
+def feed_field(session: EstimatorSession, msg, received: float,
+               now_ns: int | None = None) -> SessionEstimate | Rejection:
     """sensor_msgs/MagneticField → one estimate or the rejection saying why there is none."""
     return session.on_field(mag.field_to_np(msg), msg.header.frame_id or WORLD_FRAME,
-                            tm.stamp_to_ns(msg.header.stamp), received)
+                            tm.stamp_to_ns(msg.header.stamp), received, now_ns)
 
 
-def feed_field_cdr(session: EstimatorSession, raw: bytes,
-                   received: float) -> SessionEstimate | Rejection:
+def feed_field_cdr(session: EstimatorSession, raw: bytes, received: float,
+                   now_ns: int | None = None) -> SessionEstimate | Rejection:
     """
     Feed a serialized MagneticField (a raw subscription's bytes), as :func:`feed_field`.
 
@@ -53,16 +57,18 @@ def feed_field_cdr(session: EstimatorSession, raw: bytes,
         B, frame, stamp = serialized.magnetic_field_from_cdr(raw)
     except ValueError as exc:
         return session.reject_input('field', str(exc), None)
-    return session.on_field(B, frame or WORLD_FRAME, stamp, received)
+    return session.on_field(B, frame or WORLD_FRAME, stamp, received, now_ns)
 
 
-def feed_gradient(session: EstimatorSession, msg, received: float) -> Rejection | None:
+def feed_gradient(session: EstimatorSession, msg, received: float,
+                  now_ns: int | None = None) -> Rejection | None:
     """std_msgs/Float64MultiArray (nine values after data_offset, no header: the field's frame)."""
     return session.on_gradient(mag.array_to_np(msg), None, received)
 
 
-def feed_constraints(session: EstimatorSession, msg, received: float) -> Rejection | None:
-    """geometry_msgs/PoseArray, one pose per fixture."""
+def feed_constraints(session: EstimatorSession, msg, received: float,
+                     now_ns: int | None = None) -> Rejection | None:
+    """geometry_msgs/PoseArray, one pose per fixture (latched and static: no stamp window)."""
     stamp = tm.stamp_to_ns(msg.header.stamp)
     try:
         P, R = geo.pose_array_to_np(msg)
@@ -71,14 +77,43 @@ def feed_constraints(session: EstimatorSession, msg, received: float) -> Rejecti
     return session.on_constraints(P, R, msg.header.frame_id or BASE_FRAME, stamp, received)
 
 
-def feed_tracked_shape(session: EstimatorSession, msg, received: float) -> Rejection | None:
-    """nav_msgs/Path of the tracker (positions only)."""
+def feed_tracked_shape(session: EstimatorSession, msg, received: float,
+                       now_ns: int | None = None) -> Rejection | None:
+    """
+    Feed a nav_msgs/Path of the tracker (positions only).
+
+    Its pose count is checked before any pose is converted.
+    """
     stamp = tm.stamp_to_ns(msg.header.stamp)
+    rej = session.check_tracked_shape_size(len(msg.poses), stamp)
+    if rej is not None:
+        return rej
     try:
         P, _ = geo.path_to_np(msg)
     except ValueError as exc:
         return session.reject_input('tracker/shape', str(exc), stamp)
-    return session.on_tracked_shape(P, msg.header.frame_id or BASE_FRAME, stamp, received)
+    return session.on_tracked_shape(P, msg.header.frame_id or BASE_FRAME, stamp, received,
+                                    now_ns)
+
+
+def feed_tracked_shape_cdr(session: EstimatorSession, raw: bytes, received: float,
+                           now_ns: int | None = None) -> Rejection | None:
+    """
+    Feed a serialized nav_msgs/Path (a raw subscription's bytes), as :func:`feed_tracked_shape`.
+
+    The pose count is read from the bytes first, so an oversized shape is refused before it is
+    deserialized.
+    """
+    n = serialized.path_length_from_cdr(raw)
+    if n is not None:
+        rej = session.check_tracked_shape_size(n, serialized.header_stamp_from_cdr(raw))
+        if rej is not None:
+            return rej
+    try:
+        msg = deserialize_message(bytes(raw), Path)
+    except Exception as exc:            # rclpy raises its own error types for bad bytes
+        return session.reject_input('tracker/shape', f'not a nav_msgs/Path: {exc}', None)
+    return feed_tracked_shape(session, msg, received, now_ns)
 
 
 FEED = {'field': feed_field, 'field_gradient': feed_gradient, 'constraints': feed_constraints,

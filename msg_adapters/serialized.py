@@ -187,3 +187,20 @@ def header_stamp_from_cdr(raw: bytes) -> int | None:
         return None
     sec, nsec = struct.unpack_from(order + 'iI', raw, 4)
     return sec * 1_000_000_000 + nsec if nsec < 1_000_000_000 else None
+
+
+def path_length_from_cdr(raw: bytes) -> int | None:
+    """
+    Return the number of poses of a serialized nav_msgs/Path, read before anything else of it.
+
+    Plain CDR, either byte order (the header's stamp and frame_id, then the sequence length aligned
+    to 4), read in place; None for other bytes.
+    """
+    order = _CDR_BYTE_ORDER.get(bytes(raw[:2]))
+    if order is None or len(raw) < 16:
+        return None
+    slen = struct.unpack_from(order + 'I', raw, 12)[0]
+    at = 4 + ((12 + slen + 3) & ~3)           # 4-aligned from the data's start (offset 4)
+    if at + 4 > len(raw):
+        return None
+    return struct.unpack_from(order + 'I', raw, at)[0]

@@ -17,6 +17,23 @@ from prb_estimator.core.model.shape import ChainShape, chord_knots, shape_poses
 from prb_estimator.core.model.solvers import SolverOptions, WarmSolver
 
 
+def unreachable(position, held, arc_length: float, k: int = 0) -> str | None:
+    """
+    Return why fixture k (0-based) cannot hold the tube at `arc_length`, or None.
+
+    The fixture holds the tube only along its held directions (3, 2), the pose's y and z axes;
+    the tube slides along x. So it is reachable when the held components of its position are
+    within the arc length (the tube's point there is at most that far from the base), wherever
+    the position lies along the free axis.
+    """
+    held_part = float(np.linalg.norm(np.asarray(held, dtype=float).T @ position))
+    if held_part > arc_length * (1 + 1e-9):
+        return (f'fixture {k + 1} at {np.round(position, 5).tolist()} m is {held_part:.5g} m from '
+                f'the base across its free axis, more than its arc length {arc_length} m: '
+                'unreachable')
+    return None
+
+
 class FixtureForceEstimator:
     """Warm-started estimates for one manipulator configuration."""
 
@@ -111,11 +128,9 @@ class FixtureForceEstimator:
                 raise ValueError(
                     f'fixture {k + 1}: position must be 3 finite values and held directions (3, 2)'
                 )
-            if np.linalg.norm(pos) > cfg.contact_arc_lengths[k] * (1 + 1e-9):
-                raise ValueError(
-                    f'fixture {k + 1} at {pos.tolist()} is farther from the base than its arc '
-                    f'length {cfg.contact_arc_lengths[k]} m: unreachable'
-                )
+            why = unreachable(pos, held, cfg.contact_arc_lengths[k], k)
+            if why:
+                raise ValueError(why)
             fixtures.append(Fixture(k, pos, held))
         self._kept_fixtures = (contacts, fixtures) if isinstance(contacts, tuple) else None
         return fixtures

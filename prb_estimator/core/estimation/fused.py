@@ -37,7 +37,7 @@ from prb_estimator.core.estimation.estimate import Estimate
 from prb_estimator.core.model.chain import Chain
 from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.loads import HELD_YZ, Fixture, Loads
-from prb_estimator.core.model.solvers import SolverOptions, solve
+from prb_estimator.core.model.solvers import SolverOptions, out_of_time, solve
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.core.model.shape import shape_poses
 from prb_estimator.core.screw import cross, skew
@@ -352,7 +352,7 @@ class FusedEstimator:
         else:
             z = self._cold_start(eq, meas)
         z, g, G, e, E, kin, it, ok = self._sqp(eq, meas, z, targets)
-        if not ok and warm:                      # a bad warm start: once more from the cold start
+        if not ok and warm and not out_of_time():    # a bad warm start: again from the cold start
             z, g, G, e, E, kin, it2, ok = self._sqp(eq, meas, self._cold_start(eq, meas), targets)
             it += it2
         if ok:
@@ -369,6 +369,8 @@ class FusedEstimator:
         ok = False
         it = 0
         for it in range(1, self.max_iter + 1):
+            if out_of_time():                    # the estimate's TimeBudget: given up
+                break
             m_hard, N = G.shape
             K = np.zeros((N + m_hard, N + m_hard))
             K[:N, :N] = E.T @ E

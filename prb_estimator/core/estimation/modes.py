@@ -69,6 +69,10 @@ class EstimationMode:
     def estimate(self, inputs: Inputs, field: np.ndarray, gradient: np.ndarray) -> Estimate:
         raise NotImplementedError
 
+    def registered_shape(self, tracked: np.ndarray) -> np.ndarray:
+        """Return a tracked shape (prb_base) as this mode fits it (its registration applied)."""
+        return tracked
+
     def prepare_next(self) -> None:
         """
         Do the work of the next estimate that needs no new input now.
@@ -249,6 +253,9 @@ class FusedMode(ConstraintsMode):
             self.measurements(field, gradient, inputs.constraints, inputs.tracked)
         )
 
+    def registered_shape(self, tracked):
+        return tracked + self.shape_offset                  # the calibrated registration
+
     def measurements(self, B, G, constraints, tracked) -> Measurements:
         """
         Return the fused problem's inputs (prb_base).
@@ -267,7 +274,7 @@ class FusedMode(ConstraintsMode):
         else:
             contacts = [ContactMeasurement(None, 0.0) for _ in range(nc)]
         if tracked is not None:
-            tracked = tracked + self.shape_offset          # the calibrated registration
+            tracked = self.registered_shape(tracked)
         return Measurements(
             B,
             G,

@@ -19,11 +19,17 @@ class Reason(enum.Enum):
     BAD_GRADIENT = ('bad_gradient', WARN)
     BAD_CONSTRAINTS = ('bad_constraints', ERROR)          # also: unreachable fixture, wrong count
     BAD_TRACKED_SHAPE = ('bad_tracked_shape', WARN)
+    # finite but beyond the plausibility limits (prb_estimator.core.estimation.plausibility)
+    IMPLAUSIBLE_FIELD = ('implausible_field', ERROR)
+    IMPLAUSIBLE_GRADIENT = ('implausible_gradient', WARN)          # the previous one is kept
+    IMPLAUSIBLE_TRACKED_SHAPE = ('implausible_tracked_shape', WARN)
+    STAMP_OUT_OF_WINDOW = ('stamp_out_of_window', ERROR)          # field or tracked shape
     CONSTRAINTS_DO_NOT_FIT = ('constraints_do_not_fit_model', ERROR)   # after a reconfiguration
     WAITING = ('waiting_for_input', WARN)                 # the mode lacks an input it needs
     STALE_TRACKED_SHAPE = ('stale_tracked_shape', WARN)
     NOT_CONVERGED = ('not_converged', ERROR)
     SOLVER_ERROR = ('solver_error', ERROR)
+    SOLVER_BUDGET = ('solver_budget_exceeded', ERROR)   # given up after solver_time_budget
 
     @property
     def code(self) -> str:
@@ -37,6 +43,10 @@ class Reason(enum.Enum):
 # the reason of a bad input, by input name
 BAD_INPUT = {'field': Reason.BAD_FIELD, 'field_gradient': Reason.BAD_GRADIENT,
              'constraints': Reason.BAD_CONSTRAINTS, 'tracker/shape': Reason.BAD_TRACKED_SHAPE}
+# the reason of an implausible input, by input name
+IMPLAUSIBLE_INPUT = {'field': Reason.IMPLAUSIBLE_FIELD,
+                     'field_gradient': Reason.IMPLAUSIBLE_GRADIENT,
+                     'tracker/shape': Reason.IMPLAUSIBLE_TRACKED_SHAPE}
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,12 @@ or a :class:`Rejection` with a reason code and a one-line text, comes out. The s
   in the frame of the field it is used with (interfaces.md), so it is converted at each field;
 - validation and rejection rules: a bad input is rejected with its reason and leaves the state as
   the rules say (a rejected gradient keeps the previous one; rejected constraints clear them);
+- plausibility (:mod:`prb_estimator.core.estimation.plausibility`): a finite input beyond what
+  the rig can deliver (field, gradient, a tracked shape's extent, order, point count and distance
+  from the current estimate, a field's or shape's stamp against the caller's clock `now_ns`) is
+  rejected like a bad one, never estimated from;
+- bounded work: each estimate runs within `time_budget` (solvers.TimeBudget); one that runs out
+  is given up with its reason and the next field is taken;
 - staleness: a tracked shape older than `tracked_shape_timeout` (receipt time) is not used;
 - the mode, a pluggable :class:`EstimationMode` strategy (:data:`MODES`): `constraints` (fixture
   positions → forces, the paper's Sec. 4.3) and `tracked_shape` (forces fitted to a shape);
@@ -27,10 +33,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from prb_estimator.core.estimation.estimate import Estimate
+from prb_estimator.core.estimation.fixtures import unreachable
 from prb_estimator.core.estimation.frames import FrameError
 from prb_estimator.core.estimation.modes import MODES, EstimationMode, Inputs
-from prb_estimator.core.estimation.rejections import BAD_INPUT, Reason, Rejection
+from prb_estimator.core.estimation.rejections import (BAD_INPUT, IMPLAUSIBLE_INPUT, Reason,
+                                                      Rejection)
 from prb_estimator.core.estimation.settings import SessionSettings
+from prb_estimator.core.model.solvers import TimeBudget
 
 
 @dataclass(frozen=True)
@@ -45,6 +54,14 @@ class SessionEstimate:
     stamp_ns: int
     contact_points: np.ndarray
     mode: str
+
+
+def finite(est: Estimate) -> bool:
+    """Tell whether every published value of an estimate is a finite number."""
+    # one sum: a NaN or inf anywhere survives it
+    return math.isfinite(float(est.contact_forces.sum()) + float(est.tip_force.sum())
+                         + float(est.tip_moment.sum()) + float(est.tip_position.sum())
+                         + float(est.shape_points.sum()))
 
 
 def age(now: float, t: float | None) -> float:
@@ -89,11 +106,13 @@ class EstimatorSession:
         # per input: its rejection until a good one of it arrives
         self.standing: dict[str, Rejection] = {}
         self.last: SessionEstimate | None = None
+        self._last_rx: float | None = None    # receipt time of the field of `last`
 
     # -- configuration ----------------------------------------------------------------------------
     def _apply(self, settings: SessionSettings) -> None:
         self.settings = settings
         self.config, self.base = settings.config, settings.base
+        self.limits = settings.limits
         self.mode: EstimationMode = MODES[settings.mode](settings)
 
     def reconfigure(self, settings: SessionSettings) -> None:
@@ -155,9 +174,21 @@ class EstimatorSession:
         """
         if name == 'constraints':
             self.constraints = self._constraints_raw = None
-        rej = self._record(Rejection(BAD_INPUT[name], f'{name} rejected: {text}', name, stamp_ns))
+        return self._reject(BAD_INPUT[name], name, text, stamp_ns)
+
+    def _reject(self, reason: Reason, name: str, text: str, stamp_ns: int | None) -> Rejection:
+        """Reject input `name` for `reason` (it stands until a good one of it arrives)."""
+        rej = self._record(Rejection(reason, f'{name} rejected: {text}', name, stamp_ns))
         self.standing[name] = rej
         return rej
+
+    def _implausible(self, name: str, text: str, stamp_ns: int | None) -> Rejection:
+        return self._reject(IMPLAUSIBLE_INPUT[name], name, text, stamp_ns)
+
+    def _check_stamp(self, name: str, stamp_ns, now_ns) -> Rejection | None:
+        why = self.limits.stamp_problem(stamp_ns, now_ns)
+        return None if why is None else self._reject(Reason.STAMP_OUT_OF_WINDOW, name, why,
+                                                     stamp_ns)
 
     def solver_failed(self, text: str, stamp_ns: int | None = None) -> Rejection:
         """Record that the estimate raised what the mode did not expect (the adapter caught it)."""
@@ -170,15 +201,20 @@ class EstimatorSession:
         """
         Take a gradient: nine values (or 3×3), row-major ∂B_i/∂x_j, T/m.
 
-        It is in the frame of the fields it goes with.
+        It is in the frame of the fields it goes with. One beyond max_gradient is rejected (the
+        previous one is kept).
         """
         G = np.asarray(G, dtype=float)
         if G.size != 9 or not np.all(np.isfinite(G)):
             return self.reject_input(
                 'field_gradient', 'needs nine finite values (row-major dB_i/dx_j)', stamp_ns
             )
+        G = G.reshape(3, 3)
+        why = self.limits.gradient_problem(G)
+        if why is not None:
+            return self._implausible('field_gradient', why, stamp_ns)
         with self._lock:
-            self.gradient = G.reshape(3, 3).copy()
+            self.gradient = G.copy()
             self.received['field_gradient'] = received
             self.counters.accepted['field_gradient'] = (
                 self.counters.accepted.get('field_gradient', 0) + 1
@@ -199,12 +235,11 @@ class EstimatorSession:
         out = []
         for k, (p, r) in enumerate(zip(P, R)):
             pb, rb = self.base.point_to_base(p, frame), self.base.rotation_to_base(r, frame)
-            if np.linalg.norm(pb) > arcs[k]:
-                raise ValueError(
-                    f'fixture {k + 1} at {np.round(pb, 5).tolist()} m is farther from the base '
-                    f'than its arc length {arcs[k]} m: unreachable'
-                )
-            out.append((pb, rb[:, 1:3].copy()))
+            held = rb[:, 1:3].copy()               # the pose's y and z axes; the tube slides on x
+            why = unreachable(pb, held, arcs[k], k) or self.limits.fixture_problem(pb, arcs[k], k)
+            if why:
+                raise ValueError(why)
+            out.append((pb, held))
         return tuple(out)
 
     def on_constraints(self, positions, rotations, frame: str, stamp_ns: int | None = None,
@@ -237,15 +272,38 @@ class EstimatorSession:
         return None
 
     def on_tracked_shape(self, points, frame: str, stamp_ns: int | None = None,
-                         received: float | None = None) -> Rejection | None:
-        """Take the measured centreline (base to tip), used by modes that fit a shape."""
-        P = np.asarray(points, dtype=float).reshape(-1, 3)
+                         received: float | None = None,
+                         now_ns: int | None = None) -> Rejection | None:
+        """
+        Take the measured centreline (base to tip), used by modes that fit a shape.
+
+        Rejected (the previous shape stays until it is stale) when it is not plausible: more than
+        max_shape_points points, a stamp outside the window around `now_ns` (the caller's clock,
+        on the stamps' time base), beyond the tube's reach, out of order, or far from the current
+        estimate (one made within tracked_shape_timeout before `received`).
+        """
+        name = 'tracker/shape'
+        P = np.asarray(points, dtype=float)
+        rej = self.check_tracked_shape_size(P.size // 3, stamp_ns)
+        if rej is not None:
+            return rej
+        P = P.reshape(-1, 3)
         if len(P) < 5 or not np.all(np.isfinite(P)):
-            return self.reject_input('tracker/shape', 'needs at least 5 finite points', stamp_ns)
+            return self.reject_input(name, 'needs at least 5 finite points', stamp_ns)
+        rej = self._check_stamp(name, stamp_ns, now_ns)
+        if rej is not None:
+            return rej
         try:
             Pb = self.base.point_to_base(P, frame)
         except FrameError as exc:
-            return self.reject_input('tracker/shape', str(exc), stamp_ns)
+            return self.reject_input(name, str(exc), stamp_ns)
+        why = self.limits.shape_problem(Pb, self.config.rod.length)
+        if why is None:
+            ref = self._reference_shape(received)
+            if ref is not None:
+                why = self.limits.deviation_problem(self.mode.registered_shape(Pb), ref)
+        if why is not None:
+            return self._implausible(name, why, stamp_ns)
         with self._lock:
             self.tracked = Pb
             self.received['tracker/shape'] = received
@@ -254,6 +312,28 @@ class EstimatorSession:
             )
             self.standing.pop('tracker/shape', None)
         return None
+
+    def check_tracked_shape_size(self, n: int, stamp_ns: int | None = None) -> Rejection | None:
+        """
+        Reject a tracked shape of `n` points beyond max_shape_points (None: within).
+
+        An adapter calls it with the count of a message before converting its points.
+        """
+        why = self.limits.count_problem(n)
+        return None if why is None else self._implausible('tracker/shape', why, stamp_ns)
+
+    def _reference_shape(self, received: float | None) -> np.ndarray | None:
+        """
+        Return the current estimate's shape to compare a tracked shape with, or None.
+
+        Only an estimate made within tracked_shape_timeout before `received` is current: when
+        estimates have stopped (the shape went stale), the next shape is taken without it.
+        """
+        last = self.last
+        if last is None or (received is not None and self._last_rx is not None
+                            and received - self._last_rx > self.settings.tracked_shape_timeout):
+            return None
+        return last.estimate.shape_points
 
     # -- the estimate -----------------------------------------------------------------------------
     def ready(self) -> tuple[bool, str]:
@@ -266,15 +346,27 @@ class EstimatorSession:
         )
 
     def on_field(
-        self, B, frame: str, stamp_ns: int, received: float | None = None
+        self, B, frame: str, stamp_ns: int, received: float | None = None,
+        now_ns: int | None = None
     ) -> SessionEstimate | Rejection:
-        """One estimate for one field (T), or the rejection saying why there is none."""
+        """
+        One estimate for one field (T), or the rejection saying why there is none.
+
+        `now_ns`: the caller's clock on the stamps' time base (the node's clock, a bag's log
+        time), for the stamp window; None: the stamp is not checked.
+        """
         self._apply_pending()
         self.counters.fields += 1
         self.received['field'] = received
         B = np.asarray(B, dtype=float)
         if B.shape != (3,) or not np.isfinite(B).all():
             return self.reject_input('field', 'field is NaN or infinite', stamp_ns)
+        why = self.limits.field_problem(B)
+        if why is not None:
+            return self._implausible('field', why, stamp_ns)
+        rej = self._check_stamp('field', stamp_ns, now_ns)
+        if rej is not None:
+            return rej
         self.standing.pop('field', None)
         with self._lock:
             inputs, mode, base = self._snapshot(), self.mode, self.base
@@ -311,10 +403,22 @@ class EstimatorSession:
                 )
             )
         try:
-            est = mode.estimate(inputs, Bb, Gb)
+            with TimeBudget(self.settings.time_budget) as budget:
+                est = mode.estimate(inputs, Bb, Gb)
         except (ValueError, np.linalg.LinAlgError) as exc:
             return self._record(
                 Rejection(Reason.SOLVER_ERROR, f'field not used: {exc}', 'field', stamp_ns)
+            )
+        if not est.converged and budget.expired:
+            return self._record(
+                Rejection(
+                    Reason.SOLVER_BUDGET,
+                    f'estimate given up after solver_time_budget {self.settings.time_budget:g} s '
+                    f'(residual {est.residual:.2e}): nothing published for this field',
+                    'field',
+                    stamp_ns,
+                    est,
+                )
             )
         if not est.converged:
             return self._record(
@@ -327,9 +431,15 @@ class EstimatorSession:
                     est,
                 )
             )
+        if not finite(est):
+            return self._record(
+                Rejection(Reason.SOLVER_ERROR, 'field not used: the estimate is not finite',
+                          'field', stamp_ns, est)
+            )
         self.counters.estimates += 1
         self.problem = None
         self.last = SessionEstimate(est, stamp_ns, mode.contact_points(est), mode.name)
+        self._last_rx = received
         return self.last
 
     def _gradient_in_base(self, G, frame: str, base):

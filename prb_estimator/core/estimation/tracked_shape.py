@@ -18,7 +18,7 @@ from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.estimation.estimate import Estimate
 from prb_estimator.core.estimation.fixtures import FixtureForceEstimator
 from prb_estimator.core.model.loads import HELD_YZ, Loads, MagneticTip
-from prb_estimator.core.model.solvers import SolverOptions, solve
+from prb_estimator.core.model.solvers import SolverOptions, out_of_time, solve
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.core.model.shape import resample_curve, shape_poses
 
@@ -73,6 +73,8 @@ class TrackedShapeForceEstimator:
         cost_prev, converged, it = np.inf, False, 0
         mu = self.damping
         for it in range(1, self.max_iter + 1):
+            if out_of_time():                    # the estimate's TimeBudget: given up
+                break
             loads = self._loads(lam, field, gradient)
             sol = solve(ch, loads, x0=theta[None], options=self.options)
             if not sol.converged[0]:

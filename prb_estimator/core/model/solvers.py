@@ -6,9 +6,11 @@ residuals in plain floats), batches by damped Newton with a backtracking line se
 continuation from the straight configuration for the cases that still fail.
 :class:`WarmSolver`: sequential solves under slowly varying loads, each warm-started from the
 previous solution with the inverse Jacobian it kept (live estimation).
+:class:`TimeBudget`: a wall-time limit on every solve made inside it (one estimate's work).
 """
 from __future__ import annotations
 
+import contextvars
 import math
 import time
 from dataclasses import dataclass
@@ -50,6 +52,39 @@ class Solution:
         return np.concatenate([self.theta, self.lambdas], axis=1)
 
     lambdas: np.ndarray = None  # (B, 2 n_fixtures)
+
+
+# perf_counter time after which the solves in this context stop (inf: no budget)
+_DEADLINE = contextvars.ContextVar('prb_solver_deadline', default=math.inf)
+
+
+def out_of_time() -> bool:
+    """Tell whether the innermost :class:`TimeBudget` around this call has run out."""
+    return time.perf_counter() > _DEADLINE.get()
+
+
+class TimeBudget:
+    """
+    Limit the wall time of every solve made inside ``with TimeBudget(seconds):``.
+
+    The iterations of the solvers (and of the estimators built on them) stop once the budget has
+    run out, leaving the case not converged; `expired` tells afterwards whether it did. Budgets
+    nest (the earlier deadline holds); `seconds` inf or 0 means none.
+    """
+
+    def __init__(self, seconds: float):
+        self.seconds = float(seconds) if seconds and seconds > 0 else math.inf
+        self.expired = False
+        self._token = None
+
+    def __enter__(self) -> 'TimeBudget':
+        outer = _DEADLINE.get()
+        self._token = _DEADLINE.set(min(outer, time.perf_counter() + self.seconds))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.expired = out_of_time()
+        _DEADLINE.reset(self._token)
 
 
 def solve(chain: Chain, loads: Loads, x0: np.ndarray | None = None, batch: int = 1,
@@ -148,6 +183,8 @@ def _newton(eq: Equilibrium, z: np.ndarray, opt: SolverOptions, rows=None):
         active = res > opt.tol
         if not np.any(active):
             return z, res, it - 1
+        if out_of_time():
+            return z, res, it - 1
         idx = np.flatnonzero(active)
         try:
             dz = -np.linalg.solve(J[idx], r[idx][..., None])[..., 0]
@@ -166,7 +203,7 @@ def _newton(eq: Equilibrium, z: np.ndarray, opt: SolverOptions, rows=None):
         f1 = np.sum(ri ** 2, axis=1)
         for _ in range(opt.line_search):
             worse = ~(f1 < f0)  # includes NaN
-            if not np.any(worse):
+            if not np.any(worse) or out_of_time():
                 break
             w = np.flatnonzero(worse)
             step[w] *= 0.5
@@ -260,7 +297,8 @@ def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray
     za = np.array(z, dtype=float)
     pending = None
     it, limit = 0, opt.max_iter if max_steps is None else max_steps
-    while jinv is not None and res > opt.tol and it < limit and math.isfinite(res):
+    while jinv is not None and res > opt.tol and it < limit and math.isfinite(res) \
+            and not out_of_time():
         dz = jinv.dot(ra)
         big = float(np.abs(dz[:n]).max()) if n else 0.0
         if not big <= opt.max_step:        # also NaN: a NaN step fails the descent test below
@@ -319,6 +357,8 @@ def _continuation(chain: Chain, loads: Loads, z_fail: np.ndarray, opt: SolverOpt
     total = 0
     res = np.full(len(z), np.inf)
     for alpha in np.linspace(0, 1, opt.continuation_steps + 1)[1:]:
+        if out_of_time():               # not the full loads: no residual of theirs
+            return z, np.full(len(z), np.inf), total
         sub = Equilibrium(chain, loads.scaled(alpha, straight))
         z, res, it = _newton(sub, z, opt, rows)
         total += it

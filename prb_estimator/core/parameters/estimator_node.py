@@ -6,6 +6,7 @@ tip_controller_node.
 """
 from __future__ import annotations
 
+from prb_estimator.core.estimation import plausibility as lim
 from prb_estimator.core.input_files import InputFileError, check_keys, read_yaml
 from prb_estimator.core.model import catheter
 from prb_estimator.core.model.params import (
@@ -63,6 +64,10 @@ PARAMS = [
           '(bench_estimate_path), far below any sensor, at two residual evaluations a warm solve '
           '(1e-9: four)', (1e-14, 1e-3)),
     Param('solver_max_iterations', 30, 'Newton iterations per solve', (1, 1000)),
+    Param('solver_time_budget', lim.SOLVER_TIME_BUDGET, 'wall time one estimate may take (a '
+          'cold solve takes milliseconds); then it is given up (solver_budget_exceeded on '
+          '/diagnostics, nothing published) and the next field is taken; 0 = no limit',
+          (0.0, 60.0), unit='s'),
     Param('marker_force_scale', 0.1, 'force arrow length in markers', (0.0, 100.0), unit='m/N'),
     Param('marker_rate', 30.0, 'prb/markers at most this often, by field stamp (a display needs '
           'no more; every other output has the field rate); 0 = with every estimate',
@@ -101,11 +106,33 @@ PARAMS = [
           'tip y, then z (from `prb calibrate`)', (-0.5, 0.5), unit='rad', size=2),
     Param('tracked_shape_timeout', 0.5, 'tracked_shape mode: a measured shape older than this is '
           'not used', (0.0, 3600.0), unit='s'),
+    # plausibility limits (prb_estimator.core.estimation.plausibility): an input beyond them is
+    # rejected with its reason on /diagnostics, never estimated from
+    Param('max_field', lim.MAX_FIELD, 'plausibility: largest |field| taken (the coils make at '
+          'most about 35 mT at the magnet); 0 = not checked', (0.0, 100.0), unit='T'),
+    Param('max_gradient', lim.MAX_GRADIENT, 'plausibility: largest field_gradient (its largest '
+          'singular value) taken (the coils make at most about 1.5 T/m); 0 = not checked',
+          (0.0, 10000.0), unit='T/m'),
+    Param('max_extent', lim.MAX_EXTENT, 'plausibility: no tracked point, and no polyline through '
+          'them, farther from the clamp than this times length; no fixture farther than this '
+          'times its arc length (across its free axis the arc length itself is the limit); '
+          '0 = not checked', (0.0, 100.0)),
+    Param('max_shape_deviation', lim.MAX_SHAPE_DEVIATION, 'plausibility: largest RMS distance of '
+          'a tracked shape from the current estimate, in units of sqrt(shape_sigma² + '
+          'shape_offset_sigma²); 0 = not checked', (0.0, 1.0e6)),
+    Param('max_shape_points', lim.MAX_SHAPE_POINTS, 'plausibility: most points a tracked shape '
+          'may have (counted before they are read); 0 = not checked', (0, 10000000)),
+    Param('max_stamp_age', lim.MAX_STAMP_AGE, 'plausibility: a field or tracked shape stamped '
+          "more than this behind the node's clock (sim time with use_sim_time; a bag's log time "
+          'in `prb bag replay`) is rejected; 0 = not checked', (0.0, 1.0e9), unit='s'),
+    Param('max_stamp_lead', lim.MAX_STAMP_LEAD, 'plausibility: a field or tracked shape stamped '
+          "more than this ahead of the node's clock is rejected; 0 = not checked",
+          (0.0, 1.0e9), unit='s'),
 ]
 
 # parameters that are not part of the manipulator model (a change does not rebuild it)
 NOT_MODEL = {'field_timeout', 'marker_force_scale', 'marker_rate', 'diagnostics_period',
-             'tracked_shape_timeout'}
+             'tracked_shape_timeout', 'solver_time_budget', *lim.PlausibilityLimits.NAMES}
 # the estimator's own estimation settings (not shared with tip_controller_node's model)
 # (magnet_length and tube_linear_density: not yet in the tip controller's model)
 ESTIMATION = {'magnet_length', 'tube_linear_density', 'mode', 'constraint_sigma', 'shape_sigma',

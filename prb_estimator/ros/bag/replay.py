@@ -199,11 +199,11 @@ def replay(in_bag, out_bag, values: dict | None = None, *, namespace: str | None
                 continue
             log_ns, _, kind, msg = ev
             if kind != 'field':
-                rej = FEED[kind](session, msg, log_ns * 1e-9)
+                rej = FEED[kind](session, msg, log_ns * 1e-9, log_ns)
             else:
                 field_logs.append(log_ns)
                 tf = time.perf_counter()
-                rej = res = FEED['field'](session, msg, log_ns * 1e-9)
+                rej = res = FEED['field'](session, msg, log_ns * 1e-9, log_ns)
                 if not isinstance(res, Rejection):
                     rej = None
                     stats.solve_s += res.estimate.solve_time

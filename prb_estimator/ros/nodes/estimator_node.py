@@ -24,7 +24,7 @@ from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from msg_adapters.estimate import (FEED, MARKERS_TOPIC, EstimateMessages, contact_topic,
-                                   covariance_topic, feed_field_cdr)
+                                   covariance_topic, feed_field_cdr, feed_tracked_shape_cdr)
 from prb_estimator.core.diagnostics import OK, STALE, WARN, RateMeter, RejectionLog, Stats
 from prb_estimator.core.parameters.schema import ParameterError
 from prb_estimator.ros.diagnostics import DiagnosticsPublisher
@@ -80,8 +80,9 @@ class EstimatorNode(Node):
                                  self._feeder('field_gradient'), qos_profile_sensor_data)
         self.create_subscription(PoseArray, 'constraints', self._feeder('constraints'), LATCHED)
         if self.session.mode.uses_tracked_shape:
-            self.create_subscription(Path, 'tracker/shape', self._feeder('tracker/shape'),
-                                     RELIABLE)
+            # as bytes: an oversized shape is refused by its pose count before it is deserialized
+            self.create_subscription(Path, 'tracker/shape', self.on_tracked_shape, RELIABLE,
+                                     raw=True)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.diag = DiagnosticsPublisher(self, 'prb_estimator', self.values['diagnostics_period'])
         self.diag.add('estimator', self.diagnose)
@@ -115,8 +116,10 @@ class EstimatorNode(Node):
             settings = self._settings(values)
         except ParameterError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        if any(prm.name in MODEL_KEYS for prm in params) or settings.tracked_shape_timeout != \
-                self.session.settings.tracked_shape_timeout:
+        old = self.session.settings
+        if any(prm.name in MODEL_KEYS for prm in params) or (
+                settings.tracked_shape_timeout, settings.limits, settings.time_budget) != (
+                old.tracked_shape_timeout, old.limits, old.time_budget):
             self.session.reconfigure(settings)
         self.values = values
         self.messages.marker_period_ns = int(round(self._marker_period(values) * 1e9))
@@ -135,6 +138,10 @@ class EstimatorNode(Node):
     def _now(self) -> float:
         return time.monotonic()
 
+    def _clock_ns(self) -> int:
+        """Return the node's clock (sim time with use_sim_time), for the stamp window."""
+        return self.get_clock().now().nanoseconds
+
     def on_field(self, raw: bytes) -> None:
         """
         Estimate for this field (the newest: FIELD_QOS).
@@ -152,8 +159,13 @@ class EstimatorNode(Node):
         feed = FEED[name]
 
         def callback(msg) -> None:
-            self._log_rejection(feed(self.session, msg, self._now()))
+            self._log_rejection(feed(self.session, msg, self._now(), self._clock_ns()))
         return callback
+
+    def on_tracked_shape(self, raw: bytes) -> None:
+        """Take a tracked shape's bytes (refused by its pose count before it is read)."""
+        self._log_rejection(feed_tracked_shape_cdr(self.session, raw, self._now(),
+                                                   self._clock_ns()))
 
     def _log_rejection(self, rej: Rejection | None) -> None:
         if rej is not None:
@@ -164,7 +176,7 @@ class EstimatorNode(Node):
     # -- the solve --------------------------------------------------------------------------------
     def _process(self, raw: bytes, received: float) -> None:
         """One estimate for a field: its serialized bytes and when it was received."""
-        res = feed_field_cdr(self.session, raw, received)
+        res = feed_field_cdr(self.session, raw, received, self._clock_ns())
         est = res.estimate
         if est is not None:
             self.solve_ms.add(est.solve_time * 1e3)

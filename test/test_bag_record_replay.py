@@ -31,7 +31,8 @@ NS = 'bag_test'
 
 
 def node_params():
-    return {**api.scenario_node_values(SCENARIO), 'diagnostics_period': 0.5}
+    # the stamps are fixed values far behind the node's clock: no stamp window
+    return {**api.scenario_node_values(SCENARIO), 'diagnostics_period': 0.5, 'max_stamp_age': 0.0}
 
 
 @pytest.fixture(scope='module')

@@ -24,7 +24,8 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 
 
 def node_params():
-    return {**api.scenario_node_values(SCENARIO), 'diagnostics_period': 0.2}
+    # the stamps are fixed values far behind the node's clock: no stamp window
+    return {**api.scenario_node_values(SCENARIO), 'diagnostics_period': 0.2, 'max_stamp_age': 0.0}
 
 
 @pytest.fixture(scope='module')

@@ -29,7 +29,7 @@
     shape_points: 25   # poses in prb/shape (at least 25)
     solver_tolerance: 1.0e-07   # scaled equilibrium residual (rad; fraction of L); 1e-7 keeps contact forces within 0.1 µN and the shape within 0.01 µm of an exact solve (bench_estimate_path), far below any sensor, at two residual evaluations a warm solve (1e-9: four)
     solver_max_iterations: 30   # Newton iterations per solve
-    solver_time_budget: 0.25   # s; wall time one estimate may take (a cold solve takes milliseconds); then it is given up (solver_budget_exceeded on /diagnostics, nothing published) and the next field is taken; 0 = no limit
+    solver_time_budget: 0.5   # s; wall time one estimate may take (a cold solve takes milliseconds); then it is given up (solver_budget_exceeded on /diagnostics, nothing published) and the next field is taken; 0 = no limit
     marker_force_scale: 0.1   # m/N; force arrow length in markers
     marker_rate: 30.0   # Hz; prb/markers at most this often, by field stamp (a display needs no more; every other output has the field rate); 0 = with every estimate
     diagnostics_period: 1.0   # s; diagnostics publish period [read-only]

@@ -56,14 +56,6 @@ class SessionEstimate:
     mode: str
 
 
-def finite(est: Estimate) -> bool:
-    """Tell whether every published value of an estimate is a finite number."""
-    # one sum: a NaN or inf anywhere survives it
-    return math.isfinite(float(est.contact_forces.sum()) + float(est.tip_force.sum())
-                         + float(est.tip_moment.sum()) + float(est.tip_position.sum())
-                         + float(est.shape_points.sum()))
-
-
 def age(now: float, t: float | None) -> float:
     """Return now − t (≥ 0), or inf for an input never received."""
     return math.inf if t is None else max(0.0, now - t)
@@ -430,11 +422,6 @@ class EstimatorSession:
                     stamp_ns,
                     est,
                 )
-            )
-        if not finite(est):
-            return self._record(
-                Rejection(Reason.SOLVER_ERROR, 'field not used: the estimate is not finite',
-                          'field', stamp_ns, est)
             )
         self.counters.estimates += 1
         self.problem = None

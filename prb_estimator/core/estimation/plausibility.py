@@ -30,9 +30,9 @@ MAX_SHAPE_DEVIATION = 50.0
 MAX_SHAPE_POINTS = 2000         # a tracker gives tens to hundreds
 MAX_STAMP_AGE = 10.0            # s behind the node's clock
 MAX_STAMP_LEAD = 1.0            # s ahead of the node's clock (clock offsets between hosts)
-# s of wall time an estimate may take before it is given up (solvers.TimeBudget): a cold solve of
-# the catheter takes a few ms, a jump to the edge of the limits (load continuation) up to some
-# 100 ms on a loaded machine; the solves that fail take seconds
+# s of wall time an estimate may take before it is given up (solvers.TimeBudget): well above a
+# cold solve and a jump to the edge of the limits (load continuation), even on a loaded machine;
+# the solves that fail take far longer
 SOLVER_TIME_BUDGET = 0.5
 # the polyline whose length tells a shuffled shape: at most this many of its points (measurement
 # noise on closer points would lengthen it)

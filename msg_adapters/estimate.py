@@ -8,9 +8,9 @@ through :data:`FEED` and publish exactly the bytes of :class:`EstimateMessages` 
 what the live node would publish.
 
 An input without a frame_id is taken as `world` for the field (and its gradient) and as
-`prb_base` for constraints and the tracked shape (docs/interfaces.md). Every feed takes `now_ns`, the
-caller's clock on the stamps' time base (the node's clock, a bag's log time), for the session's
-stamp window (None: not checked).
+`prb_base` for constraints and the tracked shape (docs/interfaces.md). Every feed takes
+`now_ns`, the caller's clock on the stamps' time base (the node's clock, a bag's log time), for
+the session's stamp window (None: not checked).
 """
 from __future__ import annotations
 

@@ -1,6 +1,7 @@
 # Two commands on a fresh machine (Python 3.11 and the package registries only):
 #   make demo   the main job
 #   make test   the whole test suite
+#   make check  the unit tests only (no processes, no DDS): a couple of minutes
 PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
@@ -9,7 +10,7 @@ STAMP  := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
 
-.PHONY: venv demo test bench clean
+.PHONY: venv demo test check bench clean
 
 venv: $(STAMP)
 
@@ -26,6 +27,9 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q test
+
+check: $(STAMP)
+	$(PY) -m pytest -q -m "not graph" -n 2 test
 
 clean:
 	rm -rf $(VENV) build install log out

@@ -24,6 +24,8 @@ from prb_estimator.ros.bringup import Bringup
 from prb_estimator.cli import api
 from prb_estimator.ros.bag.writer import typestore
 
+pytestmark = pytest.mark.graph
+
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

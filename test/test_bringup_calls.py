@@ -137,6 +137,7 @@ def test_shutdown_whose_request_is_lost_is_sent_again_from_any_primary_state():
     assert (c.sent, c.asked) == (2, 1)
 
 
+@pytest.mark.graph
 def test_a_node_started_from_another_checkout_runs_that_checkout_s_module(tmp_path):
     # bench_estimator_latency --baseline-root: the same module name, found in source_root first
     from prb_estimator.ros.bringup import Bringup

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from prb_estimator.cli.main import main as prb
 from prb_estimator.core.estimation.fixtures import solve_tip_loads
@@ -84,6 +85,7 @@ def test_estimate_with_tip_loads_and_no_contacts(tmp_path):
     assert d['contact_forces'] == []
 
 
+@pytest.mark.graph
 def test_every_verb_has_help():
     import importlib.util
     from prb_estimator.cli.main import VERBS

@@ -239,6 +239,7 @@ def test_malformed_input_is_one_line_exit_2_and_no_output(case, files, tmp_path,
     assert sorted(p.name for p in files.iterdir()) == ['data.csv', 'loads.csv'], 'nothing deleted'
 
 
+@pytest.mark.graph
 def test_console_script_prints_no_traceback(tmp_path):
     """The installed entry point, in its own process: exit 2, one line, nothing written."""
     (tmp_path / 's.json').write_text(scenario(contacts=None))

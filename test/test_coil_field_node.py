@@ -23,6 +23,8 @@ from msg_adapters.magnetic import array_to_np, field_to_np, gradient_to_np, np_t
 from prb_estimator.ros.bringup import Bringup, call_service                # noqa: E402
 from prb_estimator.core.coils import dipole_wrench, load_coil_config        # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 NODE = 'prb_estimator.ros.nodes.coil_field_node'
 RATE, TIMEOUT, MAX_RATE = 50.0, 0.5, 400.0
 LIMITS = np.array([20.0, 20.0, 10.0, 20.0, 20.0, 20.0])               # coil_3 derated

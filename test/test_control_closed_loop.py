@@ -13,6 +13,8 @@ import pytest
 
 from prb_estimator.lab.closed_loop import ClosedLoopOptions, run
 
+pytestmark = pytest.mark.graph
+
 
 @pytest.mark.parametrize('fixtures, realism', [(False, 'ideal'), (True, 'lab')], ids=['free-ideal', 'fixtures-lab'])
 def test_step_and_arc_through_the_pipeline(ros_domain_id, tmp_path, fixtures, realism):

@@ -15,6 +15,8 @@ from prb_estimator.core.estimation.fixtures import ManipulatorConfig
 from prb_estimator.core.model.params import TABLE1, RodSpec
 from prb_estimator.core.screw import quaternion_to_rotation
 
+pytestmark = pytest.mark.graph
+
 NS = '/ctl_test'
 # prb_base in world: shifted and turned 90° about z (so world and base vectors differ)
 BASE_POSE = [-0.08, 0.01, 0.0, 0.0, 0.0, 0.5 ** 0.5, 0.5 ** 0.5]

@@ -89,6 +89,7 @@ def registered_controller(ros_domain_id, tmp_path_factory):
         yield b
 
 
+@pytest.mark.graph
 def test_the_node_registers_the_tracker_by_its_shape_before_closing_the_loop(registered_controller, rclpy_node):
     node = rclpy_node
     diag = []

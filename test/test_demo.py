@@ -10,6 +10,8 @@ import pytest
 
 from expected import EXPECTED
 
+pytestmark = pytest.mark.graph
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

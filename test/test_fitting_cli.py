@@ -96,6 +96,7 @@ def test_fit_errors_are_clear(data_csv, tmp_path, capsys):
     assert not (tmp_path / 'a.yaml').exists()
 
 
+@pytest.mark.graph
 def test_fit_help():
     r = subprocess.run([sys.executable, '-m', 'prb_estimator.cli.main', 'fit', '--help'], capture_output=True,
                        text=True, cwd=ROOT, timeout=60)

@@ -1,6 +1,7 @@
 """The params YAML of `prb fit` loads into estimator_node (its own process, real DDS on loopback):
 the node's parameters afterwards hold the fitted five values and `prb_set` is '' so they are used."""
 import numpy as np
+import pytest
 from rcl_interfaces.srv import GetParameters
 
 from graph import spin_until
@@ -9,6 +10,8 @@ from prb_estimator.core.estimation.fixtures import solve_tip_loads
 from prb_estimator.core.fitting import fit, fit_params_yaml
 from prb_estimator.core.model.params import PAPER_FEA_ROD, PRBParams, load_params_file
 from prb_estimator.core.rod.datasets import random_loads
+
+pytestmark = pytest.mark.graph
 
 
 def test_estimator_node_loads_fitted_params(ros_domain_id, rclpy_node, tmp_path):

@@ -20,6 +20,8 @@ from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.ros.bringup import Bringup
 from prb_estimator.cli import api
 
+pytestmark = pytest.mark.graph
+
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -15,6 +15,8 @@ import pytest
 from prb_estimator.core.gsv8 import protocol as gsv8
 from prb_estimator.core.gsv8.emulator import Gsv8Emulator
 
+pytestmark = pytest.mark.graph
+
 TIMEOUT_S = 20.0
 
 # Runs in a subprocess: connect with gsv86lib, do one operation, print its result as JSON.

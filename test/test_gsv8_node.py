@@ -23,6 +23,8 @@ from prb_estimator.core.diagnostics import ERROR, OK, WARN  # noqa: E402
 from prb_estimator.core.gsv8 import protocol as gsv8  # noqa: E402
 from prb_estimator.core.gsv8.emulator import Gsv8Emulator  # noqa: E402
 
+pytestmark = pytest.mark.graph
+
 DOMAIN = (int(os.environ['ROS_DOMAIN_ID']) + 2) % 102   # the suite's domain + 2: its own graph
 NODE = 'prb_estimator.ros.nodes.k3d40_node'
 # a sensor matrix with realistic cross-talk (N per mV/V), not the emulator's default

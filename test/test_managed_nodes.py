@@ -26,6 +26,8 @@ from msg_adapters.time import stamp_to_ns
 from prb_estimator.ros.bringup import Bringup, LifecycleClient
 from prb_estimator.core.gsv8.emulator import Gsv8Emulator
 
+pytestmark = pytest.mark.graph
+
 COIL = 'prb_estimator.ros.nodes.coil_field_node'
 K3D40 = 'prb_estimator.ros.nodes.k3d40_node'
 RATE = 50.0                                   # coil publish rate, Hz

@@ -4,11 +4,14 @@ crash the process)."""
 import threading
 import time
 
+import pytest
 import rclpy
 from rclpy.context import Context
 from std_srvs.srv import Trigger
 
 from prb_estimator.ros.nodes.common import JoiningMultiThreadedExecutor, make_executor
+
+pytestmark = pytest.mark.graph
 
 
 def _slow_service_graph(seconds):

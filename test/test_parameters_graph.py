@@ -15,6 +15,8 @@ from prb_estimator.core.parameters.files import config_path, params_yaml
 
 from graph import spin_until
 
+pytestmark = pytest.mark.graph
+
 NAMESPACES = ('lab_a', 'lab/b')
 FIT_LISTS = {'prb_set': '', 'prb.gamma': [0.15, 0.35, 0.35, 0.15], 'prb.k_eta': [2.0, 4.0, 2.5],
              'prb.k_theta': [2.2, 4.4, 2.1]}

@@ -2,6 +2,7 @@
 never reaches estimator_node's transient-local subscription, and the node says so on
 /diagnostics (ERROR naming topic, policy and fix); with the documented qos_overrides setting the
 same publisher connects."""
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
 
@@ -12,6 +13,8 @@ from prb_estimator.ros.bringup import Bringup
 from prb_estimator.core.parameters.files import config_path
 
 from graph import spin_until
+
+pytestmark = pytest.mark.graph
 
 OVERRIDE = {'qos_overrides': {'/qos_b/constraints': {'subscription': {'durability': 'volatile'}}}}
 

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
 import prb_estimator.ros.bringup as bringup
@@ -87,6 +88,7 @@ def test_ideal_graph_simulates_the_nominal_model(tmp_path, monkeypatch):
     assert sim.get('realism', 'ideal') == 'ideal' and not sim.get('field_map_out') and 'field_map' not in coil
 
 
+@pytest.mark.graph
 def test_estimator_side_modules_do_not_load_the_simulated_truth():
     code = ('import sys; import prb_estimator.ros.nodes.estimator_node, prb_estimator.ros.nodes.coil_field_node, '
             'prb_estimator.ros.nodes.stereo_tracker_node, prb_estimator.ros.nodes.k3d40_node; '

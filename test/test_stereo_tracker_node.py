@@ -17,6 +17,8 @@ from prb_estimator.core.vision import curves
 from prb_estimator.core.vision.camera import load_stereo_cameras
 from prb_estimator.core.vision.renderer import Effects, Renderer
 
+pytestmark = pytest.mark.graph
+
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / 'config/stereo_tracker.yaml'
 NS = 'trk_test'

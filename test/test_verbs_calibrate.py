@@ -16,7 +16,7 @@ from prb_estimator.core.parameters.files import load
 from prb_estimator.ros.bag.writer import BagWriter
 from prb_estimator.core.estimation.calibration import NAMES, REGISTRATION_NAMES, Prior, calibrate
 from prb_estimator.cli.main import main as prb
-from test_calibration import ARCS, NOMINAL, PERTURBED, SIG_C, SIG_F, SIG_S, run
+from test_estimation_calibration import ARCS, NOMINAL, PERTURBED, SIG_C, SIG_F, SIG_S, run
 
 NS = '/cal'
 T0, SEC, MS = 1_700_000_000_000_000_000, 1_000_000_000, 1_000_000

@@ -1,4 +1,4 @@
-"""Bag benchmarks (issue 9): offline replay speed and the recorder's cost per message.
+"""Bag benchmarks: offline replay speed and the recorder's cost per message.
 
     .venv/bin/python bench/bench_bag.py [--quick] [--no-record]
 

@@ -1,4 +1,4 @@
-"""Tip control (issues 10, 17), three parts (--only picks some):
+"""Tip control, three parts (--only picks some):
 
 - timings: the IFT tip Jacobian against a finite-difference Jacobian of the equilibrium (the
   baseline), and inverse statics cold against warm-started (a moving target, as in the

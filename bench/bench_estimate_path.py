@@ -1,4 +1,4 @@
-"""In-process cost of one estimate of estimator_node, stage by stage (issue 18).
+"""In-process cost of one estimate of estimator_node, stage by stage.
 
 An EstimatorNode runs in this process (publishers matched by a subscriber node here, so every
 output is really published); each field goes through the node's own handler (`_process`), as

@@ -1,4 +1,4 @@
-"""End-to-end latency of estimator_node over DDS against an echo node, like for like (issues 4, 18).
+"""End-to-end latency of estimator_node over DDS against an echo node, like for like.
 
 Both nodes run in their own processes (the echo node, bench/echo_node.py, answers each field with
 a PoseStamped of the same stamp and does nothing else). One client process (spinning the nodes' executor, in a thread of spin_once calls: the

@@ -1,4 +1,4 @@
-"""Benchmark of the PRB parameter fit (issue 3, the paper's Sec. 3) on the 7776-case paper grid.
+"""Benchmark of the PRB parameter fit (the paper's Sec. 3) on the 7776-case paper grid.
 
     .venv/bin/python bench/bench_fit.py [--repeats 3] [--links 2,3,4,5,6,8] [--cache FILE]
 

@@ -1,4 +1,4 @@
-"""Fused estimation and calibration against the Cosserat rod with lab-like mismatches (issue 15),
+"""Fused estimation and calibration against the Cosserat rod with lab-like mismatches,
 without the ROS graph: the pure cores the estimator node and `prb calibrate` run.
 
     .venv/bin/python bench/bench_fused.py [OUT_DIR] [--seeds 5] [--frames 20] [--calibration-frames 8]

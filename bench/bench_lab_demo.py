@@ -1,4 +1,4 @@
-"""The lab demo over several seeds (issue 15's must-show): `prb demo --seed N` one seed after the
+"""The lab demo over several seeds: `prb demo --seed N` one seed after the
 other (each about 12–16 minutes on 2 cores: the whole pipeline runs in real time), then each
 run's side-by-side comparison (its comparison.json) collected into one table: positions-only
 uncalibrated and fused calibrated, force error against the truth (mean per-axis y/z, mN), shape

@@ -1,4 +1,4 @@
-"""Which of the lab's gaps costs what (issue 15), in-process and without the ROS graph: the demo's
+"""Which of the lab's gaps costs what, in-process and without the ROS graph: the demo's
 simulated rig (the Cosserat rod with the lab truth's features switched on one at a time) driven
 by the demo's field sequence through the coil inverse, estimated positions-only (fixtures exact)
 and fused (fixtures with 0.2 mm, the tracked shape with 0.1 mm) with the truth's own E, |μ|, tilt

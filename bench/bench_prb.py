@@ -1,4 +1,4 @@
-"""Speed of the PRB solves (issues 2, 18): ours against scipy's root, like for like, in one run.
+"""Speed of the PRB solves: ours against scipy's root, like for like, in one run.
 
 (a) one clamped segment under a smoothly varying tip load;
 (b) three segments, two fixtures and a magnetic tip load (the paper's Sec. 4.3 set-up).

@@ -1,4 +1,4 @@
-"""Memory and time of `prb solve` on a large generated loads file (issue 19: streaming).
+"""Memory and time of `prb solve` on a large generated loads file (streaming).
 
 Generates LOADS.csv of about --size-mb MB (tip loads on a grid of the paper's ranges, short
 numbers: 100 MB is about 2.7 M rows), runs `prb solve` on it in a child process and reports the child's peak

@@ -1,4 +1,4 @@
-"""Validation of the PRB against the reference rod (issue 3; the paper's Figs. 3 and 4).
+"""Validation of the PRB against the reference rod (the paper's Figs. 3 and 4).
 
     .venv/bin/python bench/validate_prb.py [OUT_DIR] [--params FILE] [--links N] [--cache FILE]
 

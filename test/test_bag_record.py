@@ -1,4 +1,4 @@
-"""Issue 9: a bag recorded by the project from a live graph (estimator_node in its own process),
+"""A bag recorded by the project from a live graph (estimator_node in its own process),
 replayed offline, reproduces the live estimates; the bag carries what ros2 bag needs."""
 import json
 from pathlib import Path

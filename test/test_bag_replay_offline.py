@@ -1,4 +1,4 @@
-"""Issue 9, offline: a bag written directly with rosbags (not through the project) holding typical
+"""Offline: a bag written directly with rosbags (not through the project) holding typical
 lab topics is accepted by replay and report; truncated bags, missing topics and unknown types give
 clear errors or a partial report."""
 import json

@@ -1,4 +1,4 @@
-"""Issue 9: report numbers on a synthetic bag whose errors are known by construction."""
+"""Report numbers on a synthetic bag whose errors are known by construction."""
 import csv
 import math
 
@@ -177,7 +177,7 @@ def test_summary_is_json(rep):
 
 
 def test_frames_without_commanding_coils_are_left_out_and_counted(tmp_path):
-    """Issue 19: a frame marked while the coil watchdog had zeroed the currents (coil_state) is
+    """A frame marked while the coil watchdog had zeroed the currents (coil_state) is
     excluded, a step the demo dropped is counted; the errors are those of the clean frames."""
     r = report(build_bag(tmp_path / 'lapse', lapse=3), tmp_path / 'out', sensor_rotations={1: R1}, sensor_window=4)
     assert r.frames_excluded == ['3'] and r.frames_dropped == ['9']

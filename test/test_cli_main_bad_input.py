@@ -1,4 +1,4 @@
-"""Every malformed input of issue 19 (and more of each kind), table-driven: each `prb` verb exits
+"""Malformed inputs, several of each kind, table-driven: each `prb` verb exits
 2 with one line on stderr naming the file, line or key and the problem, no traceback, and no
 output file. Plus `prb fit`'s refusal of a failed fit and `prb solve`'s streaming."""
 import json

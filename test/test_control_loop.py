@@ -1,4 +1,4 @@
-"""The pure tip controller (issue 10) against a simulated plant with a model error and a delay:
+"""The pure tip controller against a simulated plant with a model error and a delay:
 integral action, hold on a stale measurement, magnitude and rate limits, target lead."""
 import collections
 
@@ -162,7 +162,7 @@ def test_stale_measurement_holds_the_field_then_stops():
 
 
 def test_stale_measurement_without_hold_follows_the_target_by_the_feed_forward():
-    """hold_on_stale false (a tracker that delivers sparsely, issue 17): once the measurement is
+    """hold_on_stale false (a tracker that delivers sparsely): once the measurement is
     stale a moving target is still followed, by the model's inverse statics, with the integral
     frozen at what the last measurement left (so the model error it learnt is still corrected)."""
     plant = Plant(delay=1)

@@ -1,4 +1,4 @@
-"""Registration of the tracker against the clamp (issue 17, prb_estimator/core/control/registration.py):
+"""Registration of the tracker against the clamp (prb_estimator/core/control/registration.py):
 the tube leaves the clamp at the prb_base origin along x, so the intercept of a clamp-shaped fit
 near the base is the tracked shape's offset. Checked on the Cosserat rod (true shapes: no offset
 found), on shifted shapes (the offset found exactly), through the lab's rendered cameras and the

@@ -1,4 +1,4 @@
-"""Tip statics for control (issue 10): the IFT Jacobians against finite differences of the
+"""Tip statics for control: the IFT Jacobians against finite differences of the
 equilibrium, and inverse statics against forward solves."""
 import numpy as np
 import pytest

@@ -200,7 +200,7 @@ def test_calibration_covariance_adds_the_sensitivity_of_the_estimate(truth):
     """The calibration's covariance of (relative EI, |μ|, t_y, t_z, m) enters the force covariance
     through ∂g/∂p of the one sensitivity (d_magnet). For a tight variance of one parameter the
     variance added is (∂F/∂p · σ)², ∂F/∂p from finite differences of whole estimates with the
-    parameter changed, here with the finite magnet and the tube's weight modelled (issue 15)."""
+    parameter changed, here with the finite magnet and the tube's weight modelled."""
     import copy
     import dataclasses
     from prb_estimator.core.estimation.fixtures import dipole_direction

@@ -1,4 +1,4 @@
-"""Contact forces from a measured shape, fixture positions unknown (issue 4, Sec. 4.4)."""
+"""Contact forces from a measured shape, fixture positions unknown (Sec. 4.4)."""
 import json
 from pathlib import Path
 

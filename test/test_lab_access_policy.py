@@ -1,4 +1,4 @@
-"""The SROS2 access policy of the lab graphs (issue 19): generated from the graph description,
+"""The SROS2 access policy of the lab graphs: generated from the graph description,
 shipped up to date, and only the operator console (and in the closed loop the tip controller)
 may publish the coil commands or call `enable`."""
 import xml.dom.minidom

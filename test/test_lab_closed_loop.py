@@ -1,4 +1,4 @@
-"""Closed-loop tip control through the whole simulated pipeline (issues 10, 17), shortened: a step
+"""Closed-loop tip control through the whole simulated pipeline, shortened: a step
 from rest to the circle's first point (9 mm away free, 4 mm with the fixtures) and the start of
 the circle; free in the `ideal` lab, with fixtures in the `lab` one (the truth drawn off the
 model: stiffness, |μ|, dipole tilt, finite magnet, tube weight, Biot–Savart coils with gain

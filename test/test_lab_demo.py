@@ -1,4 +1,4 @@
-"""A shortened demo closes the whole pipeline (issue 8): sim → coils → sensors, cameras →
+"""A shortened demo closes the whole pipeline: sim → coils → sensors, cameras →
 tracker, estimator, recorder, report; every node published and the estimates track the truth."""
 import json
 import os
@@ -93,8 +93,8 @@ def test_no_stray_processes(demo):
 
 def test_lab_realism_runs_the_pipeline_against_a_truth_it_does_not_know(lab_demo):
     """The demo's default: the truth drawn from seed 1 (E, |mu|, tilt, magnet, coils, fixtures,
-    cameras off the nominal model). Positions-only estimates degrade to some mN (issue 15's
-    table: 12 mN mean with all mismatches together); the tracker stays near the truth."""
+    cameras off the nominal model). Positions-only estimates degrade to some mN
+    (bench/bench_lab_gaps.py measures what each mismatch costs); the tracker stays near the truth."""
     out, stdout, s = lab_demo
     assert s['realism'] == 'lab' and 'lab realism' in s['realism_label'] and 'lab realism' in stdout
     bad = {k: c for k, c in s['exit_codes'].items() if c != 0}

@@ -1,4 +1,4 @@
-"""In `lab` no truth parameter reaches the estimator side (issue 15): the truth is drawn inside
+"""In `lab` no truth parameter reaches the estimator side: the truth is drawn inside
 sim_rig_node's process from its seed; the estimator, coil node, tracker and force-sensor nodes get
 byte-identical nominal configuration whatever the seed, and only what the lab measured (the
 Hall-probe field map, `constraints`, sensor frames, images)."""
@@ -116,7 +116,7 @@ def test_the_field_map_file_holds_only_measurements(tmp_path):
 
 
 def test_the_fused_estimators_model_beyond_the_paper_is_nominal():
-    """The fused estimator's magnet length and tube weight (issue 15) are the catheter's datasheet
+    """The fused estimator's magnet length and tube weight are the catheter's datasheet
     values, the same for every seed and profile; the sim's truth takes its own from its lab.*
     parameters (changing those does not reach the estimator)."""
     import dataclasses

@@ -1,4 +1,4 @@
-"""Physics and consistency of the PRB model core (issue 2)."""
+"""Physics and consistency of the PRB model core."""
 import numpy as np
 import pytest
 
@@ -129,7 +129,7 @@ def test_equilibrium_jacobian_matches_finite_differences(n_links):
 
 @pytest.mark.parametrize('n_links', [4, 6])
 def test_equilibrium_jacobian_with_a_finite_magnet_and_the_tube_weight(n_links):
-    """Issue 15's loads: the magnet's centre 4 mm beyond the tip (its force and weight act there,
+    """The simulated lab's loads: the magnet's centre 4 mm beyond the tip (its force and weight act there,
     the field there from B, G given at the tube end 8 mm beyond the tip) and the tube's weight at
     the joint points: the analytic Jacobian against central differences."""
     params = TABLE1 if n_links == 4 else PRBParams.symmetric_n(6, [0.1, 0.2, 0.2], [2.0, 3.0, 4.0], [2.1, 3.1, 4.1])

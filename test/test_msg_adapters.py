@@ -1,4 +1,4 @@
-"""Round trips between numpy and the real ROS message classes (issue 2)."""
+"""Round trips between numpy and the real ROS message classes."""
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseArray, WrenchStamped

@@ -1,4 +1,4 @@
-"""The lean estimate path (issue 18): serialized message templates, the kept spline operators,
+"""The lean estimate path: serialized message templates, the kept spline operators,
 the vectorised quaternions and frames give exactly what the plain constructions give."""
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""estimator_node in its own process, a test client in this one, over real DDS (issue 4)."""
+"""estimator_node in its own process, a test client in this one, over real DDS."""
 import json
 import time
 from pathlib import Path
@@ -124,7 +124,7 @@ def test_bad_input_gives_a_diagnostic_and_no_wrench(estimator, rclpy_node):
 
 
 def test_each_rejection_sets_the_summary_level_and_names_its_reason(estimator, rclpy_node):
-    """Issue 19: a rejected gradient reaches the summary (WARN) even while estimates go on; a
+    """A rejected gradient reaches the summary (WARN) even while estimates go on; a
     rejected constraints message stays the ERROR it is once fields arrive (not replaced by
     'waiting for constraints'); a NaN field is an ERROR; each clears only after its hold."""
     c = Client(rclpy_node)

@@ -67,7 +67,37 @@ class Probe:
         self.spin_until(lambda: False, seconds)
 
     def forces_since(self, t0):
-        return np.array([wrench_to_np(m)[0] for t, m in self.wrenches if t >= t0])
+        """
+        Return the forces stamped at or after `t0` (s, this host's clock, as the node stamps).
+
+        By the messages' own stamps, not by when they reach this process: a loaded machine
+        delivers wrenches stamped before `t0` after it.
+        """
+        return np.array([wrench_to_np(m)[0] for _, m in self.wrenches
+                         if stamp_to_ns(m.header.stamp) >= t0 * 1e9]).reshape(-1, 3)
+
+    def stamped_window(self, seconds, start=None):
+        """
+        Return the wrenches from index `start` on whose stamps lie in their first `seconds` s.
+
+        Counted by the messages' own header stamps (the node's clock on the device's frames),
+        not by when they reach this process: a loaded machine delivers them late and in bursts.
+        Waits until a wrench stamped past the window has arrived; the deadline is ten times
+        the window plus the node's start.
+        """
+        start = len(self.wrenches) if start is None else start
+
+        def stamps():
+            return [stamp_to_ns(m.header.stamp) for _, m in self.wrenches[start:]]
+
+        def complete():
+            ns = stamps()
+            return bool(ns) and ns[-1] - ns[0] >= seconds * 1e9
+
+        assert self.spin_until(complete, 10.0 + 10.0 * seconds), \
+            f'{len(stamps())} wrenches, their stamps span less than {seconds} s'
+        end = stamps()[0] + seconds * 1e9
+        return [(t, m) for t, m in self.wrenches[start:] if stamp_to_ns(m.header.stamp) < end]
 
     def call_tare(self, timeout=10.0):
         # sent again should Fast DDS drop the answer (bringup.call_service)
@@ -109,9 +139,7 @@ def test_publishes_calibrated_force(rig):
     u = np.array([0.061, -0.118, 0.183])                     # mV/V on channels 2, 4, 7
     emu.set_mvv(_u8(u, [2, 4, 7]))
     assert probe.spin_until(lambda: len(probe.wrenches) > 5, 15.0), b.log_text('fixture_1/k3d40')
-    t0 = time.time() + 0.2
-    probe.spin_for(1.2)
-    got = [(t, m) for t, m in probe.wrenches if t >= t0]
+    got = probe.stamped_window(1.0)
     assert len(got) > 100                                    # ~200 frames/s device rate
     F = np.array([wrench_to_np(m)[0] for _, m in got])
     np.testing.assert_allclose(F, np.tile(C @ u, (len(F), 1)), atol=2e-5)
@@ -136,7 +164,7 @@ def test_saturated_frames_are_diagnosed_not_published(rig):
     assert len(probe.forces_since(t1)) == 0                  # no wrong output
     emu.set_mvv(_u8([0.061, -0.118, 0.183], [2, 4, 7]))
     t2 = time.time() + 0.2
-    assert probe.spin_until(lambda: len(probe.forces_since(t2)) > 10, 3.0)
+    assert probe.spin_until(lambda: len(probe.forces_since(t2)) > 10, 10.0)
 
 
 def _forces(probe, start: int = 0) -> np.ndarray:
@@ -177,7 +205,8 @@ def test_tare_averages_and_subtracts(rig):
 
 def test_identity_in_diagnostics_and_log(rig):
     emu, probe, b = rig
-    assert probe.spin_until(lambda: any(s.hardware_id == f'GSV-8 SN {emu.serial_no}' for _, s in probe.diags), 4.0)
+    assert probe.spin_until(lambda: any(s.hardware_id == f'GSV-8 SN {emu.serial_no}' for _, s in probe.diags),
+                            10.0)                            # ten diagnostics periods
     st = [s for _, s in probe.diags if s.hardware_id.startswith('GSV-8 SN')][-1]
     assert st.values['serial number'] == str(emu.serial_no) and st.values['firmware'] == '1.62'
     assert st.values['model'] == 'GSV-8' and 'bridge 5 V 3.5 mV/V' in st.values['input types']
@@ -189,14 +218,13 @@ def test_implausible_frames_are_never_forces(rig):
     """Well-formed frames (right CRC) carrying 1e30 mV/V: an ERROR, no wrench."""
     emu, probe, _ = rig
     emu.set_mvv(_u8([0.061, -0.118, 0.183], [2, 4, 7]))
-    probe.spin_for(0.2)
-    t0 = time.time()
+    _wait_for_force(probe, C @ np.array([0.061, -0.118, 0.183]), 1e-4, len(probe.wrenches))
+    t0, i0 = time.time(), len(probe.wrenches)
     for _ in range(20):
         emu.inject(gsv8.encode_measurement([1e30] * 8, checksum=True) * 3)
     assert probe.spin_until(lambda: any(t > t0 and s.level == ERROR and 'implausible' in s.message
                                         for t, s in probe.diags), 4.0)
-    probe.spin_for(0.4)
-    F = probe.forces_since(t0)
+    F = np.array([wrench_to_np(m)[0] for _, m in probe.stamped_window(0.4, i0)])
     assert len(F) > 50 and np.abs(F).max() < 4.0                       # |C u| ≈ 3 N here
 
 
@@ -229,9 +257,7 @@ def test_unplug_replug_reconnects_within_2s(rig):
     assert probe.spin_until(lambda: any(t > t_replug and s.level == OK and 'reconnected' in s.message
                                         and int(s.values['reconnects']) >= 1 for t, s in probe.diags), 3.0)
     # and the stream is the device's again: same force as before the cable was pulled (still tared)
-    t1 = time.time() + 0.2
-    probe.spin_for(0.4)
-    assert len(probe.forces_since(t1)) > 20
+    assert len(probe.stamped_window(0.2)) > 20
 
 
 @contextlib.contextmanager
@@ -261,9 +287,7 @@ def test_device_config_int16_and_decimation(tmp_path):
                                               'data_rate': 500.0, 'tx_channels': 3, 'publish_rate': 50.0}) as (probe, b):
         assert probe.spin_until(lambda: len(probe.wrenches) > 3, 15.0), b.log_text('fixture_2/k3d40')
         assert (emu.data_type, emu.rate, emu.channels) == (gsv8.INT16, 500.0, 3)
-        t0 = time.time()
-        probe.spin_for(1.0)
-        F = probe.forces_since(t0)
+        F = np.array([wrench_to_np(m)[0] for _, m in probe.stamped_window(1.0)])
         assert 40 <= len(F) <= 60                         # 500 frames/s → 50 Hz means
         q = 1.05 * 3.5 / 2 ** 15                          # int16 step, mV/V
         np.testing.assert_allclose(F, np.tile(C @ u, (len(F), 1)), atol=np.abs(C).sum(1).max() * q)

@@ -1,5 +1,5 @@
 """stereo_tracker_node in its own process; this process publishes rendered image pairs and
-camera_info over real DDS and checks tracker/shape against the curve it rendered (issue 7)."""
+camera_info over real DDS and checks tracker/shape against the curve it rendered."""
 from pathlib import Path
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""tip_controller_node in its own process, a test client in this one, over real DDS (issue 10):
+"""tip_controller_node in its own process, a test client in this one, over real DDS:
 the command is the model's inverse statics (in world), carries the measurement's stamp, and a
 stale measurement holds the field."""
 import numpy as np
@@ -130,7 +130,7 @@ def test_bad_input_is_rejected_with_a_diagnostic(controller, rclpy_node):
 
 def test_an_unreachable_target_is_reported_with_the_remaining_error(controller, rclpy_node):
     """A target beyond b_max, the tip measured where the model gets closest: the field stays at
-    its limit and diagnostics say 'target unreachable' with the measured remaining error (issue 17)."""
+    its limit and diagnostics say 'target unreachable' with the measured remaining error."""
     c = Client(rclpy_node)
     assert wait_for_subscribers(rclpy_node, c.pub_target) and wait_for_subscribers(rclpy_node, c.pub_meas)
     far = np.array([0.050, 0.060, 0.0])                   # 15 mm beyond what 20 mT reaches

@@ -1,4 +1,4 @@
-"""README's measured figures are generated from the JSON the benches wrote (issue 18): the block
+"""README's measured figures are generated from the JSON the benches wrote: the block
 in README.md equals what bench/readme_figures.py makes of bench/results/*.json, and every figure
 it shows has its JSON, with the load average of the run."""
 import json

@@ -1,4 +1,4 @@
-"""The reference rod's additions for the simulated lab's truth (issue 15): the tube's distributed
+"""The reference rod's additions for the simulated lab's truth: the tube's distributed
 weight, a finite (rigid, offset) tip magnet with a tilted dipole, and compliant fixtures, against
 small-deflection closed forms (the finite-difference check of the Jacobian with these loads is in
 test_rod_cosserat.py)."""

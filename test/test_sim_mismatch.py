@@ -1,4 +1,4 @@
-"""The default tip controller (issue 17) against a plant that is not its model
+"""The default tip controller against a plant that is not its model
 (prb_estimator.core.sim.mismatch): the Cosserat rod 15 % stiffer and 15 % softer than the PRB model,
 free and with fixtures, |μ| ±5 %, a tilted dipole and gravity the model leaves out, seen 0.2 s
 late. The targets are tips the plant reaches, so the steady-state error must go to zero; a step

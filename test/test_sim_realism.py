@@ -1,4 +1,4 @@
-"""The simulated lab's realism profile (issue 15): the draw, the Hall-probe field-map calibration
+"""The simulated lab's realism profile: the draw, the Hall-probe field-map calibration
 against the truth it measured, and the rig's truth in `lab` (finite magnet, compliant fixtures)."""
 from pathlib import Path
 

@@ -1,4 +1,4 @@
-"""`prb control` (issue 17): bad input is one clear line on stderr and exit 2, before any node
+"""`prb control`: bad input is one clear line on stderr and exit 2, before any node
 starts (the scenario itself runs in test_control_closed_loop)."""
 import pytest
 

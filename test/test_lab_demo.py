@@ -30,14 +30,20 @@ def run_demo(out, steps, realism, *extra):
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=domain)
     r = subprocess.run([sys.executable, '-m', 'prb_estimator.cli.main', 'demo', '--out', str(out), '--steps', steps,
                         '--domain-id', domain, '--realism', realism, *extra], cwd=ROOT, env=env, capture_output=True,
-                       text=True, timeout=600)
+                       text=True, timeout=900)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return out, r.stdout, json.loads((out / 'summary.json').read_text())
 
 
 @pytest.fixture(scope='module')
 def lab_demo(tmp_path_factory):
-    return run_demo(tmp_path_factory.mktemp('demo') / 'lab', '6', 'lab', '--calibration-steps', '4', '--max-wait', '10')
+    # a step is marked once the bag holds a tracked shape of an image taken after the truth
+    # settled: on a loaded machine the tracker delivers that shape seconds after the image's
+    # stamp (each pair costs it a multiple of its unloaded time), so a short max_wait drops every
+    # step, the calibration has no frame and the coverage no sample. The wait ends at that event;
+    # max_wait is only its deadline, sized for the tracker beside a CPU-bound process
+    return run_demo(tmp_path_factory.mktemp('demo') / 'lab', '6', 'lab', '--calibration-steps', '4',
+                    '--max-wait', '30')
 
 
 def _log_tail(out, key, chars=4000):

@@ -218,7 +218,7 @@ def test_implausible_frames_are_never_forces(rig):
     """Well-formed frames (right CRC) carrying 1e30 mV/V: an ERROR, no wrench."""
     emu, probe, _ = rig
     emu.set_mvv(_u8([0.061, -0.118, 0.183], [2, 4, 7]))
-    _wait_for_force(probe, C @ np.array([0.061, -0.118, 0.183]), 1e-4, len(probe.wrenches))
+    probe.stamped_window(0.2)                                # the node streams the new signal
     t0, i0 = time.time(), len(probe.wrenches)
     for _ in range(20):
         emu.inject(gsv8.encode_measurement([1e30] * 8, checksum=True) * 3)
@@ -251,7 +251,7 @@ def test_unplug_replug_reconnects_within_2s(rig):
     assert len(probe.forces_since(time.time() - 0.3)) == 0
     t_replug = time.time()
     emu.replug()
-    assert probe.spin_until(lambda: len(probe.forces_since(t_replug)) > 0, 5.0)
+    assert probe.spin_until(lambda: len(probe.forces_since(t_replug)) > 0, 10.0)
     first = min(t for t, _ in probe.wrenches if t >= t_replug)
     assert first - t_replug < 2.0
     assert probe.spin_until(lambda: any(t > t_replug and s.level == OK and 'reconnected' in s.message

@@ -234,7 +234,7 @@ def test_k3d40_node_with_a_missing_port_stays_alive_unconfigured(ros_domain_id, 
 
 # ---------------------------------------------------------------------------------- stereo_tracker_node
 def test_tracker_deactivated_publishes_no_shape(ros_domain_id, probe, tmp_path):
-    from test_stereo_tracker_node import CONFIG, Client, LENGTH, NS
+    from test_nodes_stereo_tracker_node import CONFIG, Client, LENGTH, NS
     from prb_estimator.core.vision import curves
     from prb_estimator.core.vision.renderer import Renderer
     shapes = []

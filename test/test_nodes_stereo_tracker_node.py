@@ -1,5 +1,6 @@
 """stereo_tracker_node in its own process; this process publishes rendered image pairs and
 camera_info over real DDS and checks tracker/shape against the curve it rendered."""
+import time
 from pathlib import Path
 
 import numpy as np
@@ -55,14 +56,38 @@ class Client:
     def tracker_status(self):
         return [s for a in self.diag for s in a.status if 'stereo tracker' in s.name and NS in s.name]
 
-    def wait_shape(self, stamp_ns, images, timeout=30.0, **kw):
+    def pairs_finished(self):
+        """Return how many pairs the tracker reported finished (tracked, failed or refused)."""
+        for s in reversed(self.tracker_status()):
+            v = {kv.key: kv.value for kv in s.values}
+            if 'tracked' in v:
+                return int(v['tracked']) + int(v['failed']) + int(v['bad_input'])
+        return 0
+
+    def send_until(self, send, done, timeout=120.0):
+        """
+        Call send() until done() holds or the deadline passes; return done().
+
+        Waits on events, not a fixed period: after each send, for done() or for the tracker's
+        diagnostics to report one more pair finished (then it sends again), at most 5 s (an
+        image lost, best effort, or a pair still being tracked: sent again, which only replaces
+        the pair waiting). A loaded machine's tracker takes seconds for one pair; the deadline
+        covers the node's start and its first pairs there.
+        """
+        deadline = time.monotonic() + timeout
+        while not done() and time.monotonic() < deadline:
+            finished = self.pairs_finished()
+            send()
+            spin_until(self.node, lambda: done() or self.pairs_finished() > finished,
+                       min(5.0, max(0.0, deadline - time.monotonic())))
+        return done()
+
+    def wait_shape(self, stamp_ns, images, timeout=120.0, **kw):
+        """Send the pair until the tracker publishes its shape; return it (None by the deadline)."""
         def got():
             return any(tm.stamp_to_ns(p.header.stamp) == stamp_ns for p in self.shapes)
-        deadline = 0
-        while deadline < timeout and not got():  # best-effort images may be lost: resend until tracked
-            self.send(images, stamp_ns, **kw)
-            spin_until(self.node, got, 0.5)
-            deadline += 0.5
+
+        self.send_until(lambda: self.send(images, stamp_ns, **kw), got, timeout)
         return next((p for p in self.shapes if tm.stamp_to_ns(p.header.stamp) == stamp_ns), None)
 
 
@@ -96,10 +121,7 @@ def test_tracked_shape_matches_rendered_curve_and_bad_frames_give_diagnostics(tr
     def black_reported():  # in the summary, or in last_failure while a worse (stale) state shows
         return any('black' in s.message or any('black' in kv.value for kv in s.values if kv.key == 'last_failure')
                    for s in c.tracker_status())
-    for _ in range(50):    # large best-effort images can be lost on a loaded machine: resend
-        c.send(black, stamp_b)
-        if spin_until(rclpy_node, black_reported, 0.3):
-            break
+    c.send_until(lambda: c.send(black, stamp_b), black_reported)   # best effort: resent if lost
     assert black_reported(), ([(s.message, {kv.key: kv.value for kv in s.values}) for s in c.tracker_status()][-2:],
                               tracker.log_text(f'{NS}/stereo_tracker_node')[-3000:])
     assert not any(tm.stamp_to_ns(p.header.stamp) == stamp_b for p in c.shapes)   # reported as failed: decided
@@ -114,11 +136,7 @@ def test_tracked_shape_matches_rendered_curve_and_bad_frames_give_diagnostics(tr
         return any('unsupported image encoding' in s.message
                    or any('unsupported' in kv.value for kv in s.values if kv.key == 'last_failure')
                    for s in c.tracker_status())
-    for _ in range(50):
-        for k in range(2):
-            c.pub_img[k].publish(yuv[k])
-        if spin_until(rclpy_node, unknown_reported, 0.3):
-            break
+    c.send_until(lambda: [c.pub_img[k].publish(yuv[k]) for k in range(2)], unknown_reported)
     assert unknown_reported()
     assert not any(tm.stamp_to_ns(p.header.stamp) == stamp_u for p in c.shapes)
 
@@ -128,7 +146,8 @@ def test_tracked_shape_matches_rendered_curve_and_bad_frames_give_diagnostics(tr
     def unpaired_reported():
         return any('do not pair' in s.message for s in c.tracker_status())
     t = stamp + 3_000_000_000
-    for k in range(60):
+    deadline = time.monotonic() + 60.0     # the node judges by image_timeout, on its own clock
+    while time.monotonic() < deadline:
         t += 40_000_000
         for cam in range(2):
             c.pub_info[cam].publish(imgad.dict_to_camera_info(c.cams[cam].camera_info_fields(), tm.ns_to_stamp(t), 'c'))

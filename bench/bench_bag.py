@@ -1,4 +1,5 @@
-"""Bag benchmarks: offline replay speed and the recorder's cost per message.
+"""
+Bag benchmarks: offline replay speed and the recorder's cost per message.
 
     .venv/bin/python bench/bench_bag.py [--quick] [--no-record]
 
@@ -60,10 +61,18 @@ def make_bag(path, n):
     w.add_topic('/field', 'sensor_msgs/msg/MagneticField')
     P = np.array([c['position'] for c in SCENARIO['contacts']])
     t0 = 1_700_000_000_000_000_000
-    w.write('/constraints', serialize_message(geo.np_to_pose_array(P, np.stack([np.eye(3)] * 2),
-                                                                   tm.ns_to_stamp(0), 'prb_base')), t0)
-    w.write('/field_gradient', serialize_message(mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3)))),
-            t0 + 1)
+    w.write(
+        '/constraints',
+        serialize_message(
+            geo.np_to_pose_array(P, np.stack([np.eye(3)] * 2), tm.ns_to_stamp(0), 'prb_base')
+        ),
+        t0,
+    )
+    w.write(
+        '/field_gradient',
+        serialize_message(mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3)))),
+        t0 + 1,
+    )
     for k, B in enumerate(fields(n)):
         t = t0 + 10_000_000 * (k + 1)          # 100 Hz, as coil_field_node publishes
         w.write('/field', serialize_message(mag.np_to_field(B, tm.ns_to_stamp(t), 'world')), t)
@@ -99,8 +108,11 @@ def bench_replay(n, runs):
             ft_all += st.frame_times
         ms = lambda a, q: float(np.percentile(np.asarray(a) * 1e3, q))   # noqa: E731
         print(f'replay, {n} fields at 100 Hz, {runs} runs')
-        print(f'  baseline EstimatorSession.on_field   : {statistics.median(base_fps):8.1f} frames/s   '
-              f'per frame median {ms(base_ft, 50):.3f} ms, p99 {ms(base_ft, 99):.3f} ms')
+        print(
+            f'  baseline EstimatorSession.on_field   : {statistics.median(base_fps):8.1f} '
+            'frames/s   '
+            f'per frame median {ms(base_ft, 50):.3f} ms, p99 {ms(base_ft, 99):.3f} ms'
+        )
         print(f'  replay estimation pass               : {statistics.median(fps):8.1f} frames/s   '
               f'per frame median {ms(ft_all, 50):.3f} ms, p99 {ms(ft_all, 99):.3f} ms   '
               f'(ratio to baseline {statistics.median(fps) / statistics.median(base_fps):.2f})')
@@ -122,7 +134,8 @@ n = rclpy.create_node('bench_bag_pub')
 pw = n.create_publisher(WrenchStamped, '/bench/fixture_1/wrench', 100)
 pp = n.create_publisher(Path, '/bench/tracker/shape', 100)
 deadline = time.monotonic() + 20
-while (pw.get_subscription_count() < 1 or pp.get_subscription_count() < 1) and time.monotonic() < deadline:
+while (pw.get_subscription_count() < 1 or pp.get_subscription_count() < 1) \
+            and time.monotonic() < deadline:
     time.sleep(0.05)
 time.sleep(1.0)
 P = np.stack([np.linspace(0, 0.08, 25), np.zeros(25), np.zeros(25)], 1)
@@ -159,17 +172,27 @@ def bench_record(seconds, reps):
                 got = [0]
                 rec = None
                 if mode == 'recorder':
-                    rec = BagRecorder(node, tmp / f'b{rep}', topics=['fixture_{i}/wrench', 'tracker/shape'],
-                                      namespace='bench')
+                    rec = BagRecorder(
+                        node,
+                        tmp / f'b{rep}',
+                        topics=['fixture_{i}/wrench', 'tracker/shape'],
+                        namespace='bench',
+                    )
                 else:
                     def cb(_data):
                         got[0] += 1
-                    node.create_subscription(WrenchStamped, '/bench/fixture_1/wrench', cb, 100, raw=True)
+                    node.create_subscription(
+                        WrenchStamped, '/bench/fixture_1/wrench', cb, 100, raw=True
+                    )
                     node.create_subscription(PathMsg, '/bench/tracker/shape', cb, 100, raw=True)
                 ex = SingleThreadedExecutor()
                 ex.add_node(node)
-                pub = subprocess.Popen([sys.executable, '-c', PUBLISHER, str(seconds), mode, str(ROOT)],
-                                       stdout=subprocess.PIPE, env=dict(os.environ), text=True)
+                pub = subprocess.Popen(
+                    [sys.executable, '-c', PUBLISHER, str(seconds), mode, str(ROOT)],
+                    stdout=subprocess.PIPE,
+                    env=dict(os.environ),
+                    text=True,
+                )
                 # spin until the publisher reports; count CPU only while messages flow
                 c0 = None
                 n_before = 0
@@ -193,18 +216,27 @@ def bench_record(seconds, reps):
                     raise SystemExit(f'{mode}: nothing received')
                 results[mode].append((c1 - c0) / max(1, n - n_before) * 1e6)
                 loss[mode].append(sent - n)
-        print(f'record, WrenchStamped 1 kHz + Path(25) 100 Hz for {seconds:.0f} s, {reps} repetitions')
+        print(
+            f'record, WrenchStamped 1 kHz + Path(25) 100 Hz for {seconds:.0f} s, {reps} '
+            'repetitions'
+        )
         b, r = statistics.median(results['baseline']), statistics.median(results['recorder'])
-        print(f'  baseline raw subscription (drop)     : {b:7.1f} µs CPU per message, lost {loss["baseline"]}')
-        print(f'  BagRecorder (mcap, flush every 1 s)  : {r:7.1f} µs CPU per message, lost {loss["recorder"]} '
-              f'(ratio {r / b:.2f}; overhead {r - b:.1f} µs per message)')
+        print(
+            f'  baseline raw subscription (drop)     : {b:7.1f} µs CPU per message, lost '
+            f'{loss["baseline"]}'
+        )
+        print(
+            f'  BagRecorder (mcap, flush every 1 s)  : {r:7.1f} µs CPU per message, lost '
+            f'{loss["recorder"]} '
+            f'(ratio {r / b:.2f}; overhead {r - b:.1f} µs per message)'
+        )
     finally:
         rclpy.try_shutdown()
         shutil.rmtree(tmp, ignore_errors=True)
 
 
 def bench_writer(n):
-    """The bag writer alone (what the recorder adds per message besides the rclpy callback)."""
+    """Time the bag writer alone: what the recorder adds per message besides the callback."""
     tmp = Path(tempfile.mkdtemp(prefix='bench_w_'))
     try:
         w = BagWriter(tmp / 'w')
@@ -212,7 +244,9 @@ def bench_writer(n):
         w.add_topic('/p', 'nav_msgs/msg/Path')
         d = serialize_message(geo.wrench_stamped([0, 1, 0], [0, 0, 0], tm.ns_to_stamp(1), 'f'))
         P = np.stack([np.linspace(0, 0.08, 25), np.zeros(25), np.zeros(25)], 1)
-        dp = serialize_message(geo.np_to_path(P, np.stack([np.eye(3)] * 25), tm.ns_to_stamp(1), 'prb_base'))
+        dp = serialize_message(
+            geo.np_to_path(P, np.stack([np.eye(3)] * 25), tm.ns_to_stamp(1), 'prb_base')
+        )
         out = {}
         for topic, data in (('/w', d), ('/p', dp)):
             ts = []

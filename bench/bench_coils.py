@@ -1,4 +1,5 @@
-"""Benchmark of the coil inverse and of coil_field_node.
+"""
+Benchmark of the coil inverse and of coil_field_node.
 
     .venv/bin/python bench/bench_coils.py [--n 20000] [--node-seconds 5] [--no-node] [--domain 57]
 
@@ -58,14 +59,14 @@ def bench_inverse(n: int) -> list[tuple]:
     Ms = MU * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
 
     def naive(b, f, p, m):
-        """Same outputs as ours (limited currents, B, G, F) without condition/damping."""
+        """Compute our outputs (limited currents, B, G, F) without condition or damping."""
         A_B, A_G = model.matrices(p)
         A_F = force_matrix(A_G, m)
         A = np.vstack([A_B, A_F]) if f is not None else A_B
         y = np.concatenate([b, f]) if f is not None else b
-        I = np.linalg.lstsq(A, y, rcond=None)[0]
-        I = I * min(1.0, float(np.min(lim / np.maximum(np.abs(I), 1e-300))))
-        return I, A_B @ I, A_G @ I, A_F @ I
+        amps = np.linalg.lstsq(A, y, rcond=None)[0]
+        amps = amps * min(1.0, float(np.min(lim / np.maximum(np.abs(amps), 1e-300))))
+        return amps, A_B @ amps, A_G @ amps, A_F @ amps
 
     inv = solver.at(p0, m0)
     A_B0, A_G0 = inv.A_B, inv.A_G
@@ -76,9 +77,9 @@ def bench_inverse(n: int) -> list[tuple]:
     def naive_cached(b, f):
         A = A0 if f is not None else A_B0
         y = np.concatenate([b, f]) if f is not None else b
-        I = np.linalg.lstsq(A, y, rcond=None)[0]
-        I = I * min(1.0, float(np.min(lim / np.maximum(np.abs(I), 1e-300))))
-        return I, A_B0 @ I, A_G0 @ I, A_F0 @ I
+        amps = np.linalg.lstsq(A, y, rcond=None)[0]
+        amps = amps * min(1.0, float(np.min(lim / np.maximum(np.abs(amps), 1e-300))))
+        return amps, A_B0 @ amps, A_G0 @ amps, A_F0 @ amps
 
     rows = []
     # warm-up
@@ -86,12 +87,26 @@ def bench_inverse(n: int) -> list[tuple]:
         inv.solve(Bs[k], Fs[k])
         naive_cached(Bs[k], Fs[k])
     cases = [
-        ('cached pose, field only', lambda b, f, p, m: inv.solve(b), lambda b, f, p, m: naive_cached(b, None)),
-        ('cached pose, field + force', lambda b, f, p, m: inv.solve(b, f), lambda b, f, p, m: naive_cached(b, f)),
-        ('new pose, field only', lambda b, f, p, m: solver.solve(b, p),
-         lambda b, f, p, m: naive(b, None, p, m)),
-        ('new pose, field + force', lambda b, f, p, m: solver.solve(b, p, force=f, moment=m),
-         lambda b, f, p, m: naive(b, f, p, m)),
+        (
+            'cached pose, field only',
+            lambda b, f, p, m: inv.solve(b),
+            lambda b, f, p, m: naive_cached(b, None),
+        ),
+        (
+            'cached pose, field + force',
+            lambda b, f, p, m: inv.solve(b, f),
+            lambda b, f, p, m: naive_cached(b, f),
+        ),
+        (
+            'new pose, field only',
+            lambda b, f, p, m: solver.solve(b, p),
+            lambda b, f, p, m: naive(b, None, p, m),
+        ),
+        (
+            'new pose, field + force',
+            lambda b, f, p, m: solver.solve(b, p, force=f, moment=m),
+            lambda b, f, p, m: naive(b, f, p, m),
+        ),
     ]
     args = list(zip(Bs, Fs, P, Ms))
     for name, ours, base in cases:
@@ -107,7 +122,7 @@ def bench_inverse(n: int) -> list[tuple]:
 
 
 def capability(n_dirs: int = 300) -> dict:
-    """What the default layout reaches at max current (the figures quoted in config/coils.yaml)."""
+    """Return what the default layout reaches at max current (as config/coils.yaml quotes)."""
     cfg = load_coil_config()
     model = cfg.dipole_model()
     lim = cfg.max_current
@@ -115,18 +130,23 @@ def capability(n_dirs: int = 300) -> dict:
     d = rng.normal(size=(n_dirs, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     u = rng.normal(size=(400, 3))
-    ws = u / np.linalg.norm(u, axis=1, keepdims=True) * cfg.workspace_radius     # workspace surface
+    # workspace surface
+    ws = u / np.linalg.norm(u, axis=1, keepdims=True) * cfg.workspace_radius
     ws = np.vstack([np.zeros(3), ws, ws * 0.5])
     res = {}
 
     def bmax(p):
         P = np.linalg.pinv(model.field_matrix(p))
-        return np.min(1.0 / np.max(np.abs(P @ d.T) / lim[:, None], axis=0))      # T, worst direction
+        # T, worst direction
+        return np.min(1.0 / np.max(np.abs(P @ d.T) / lim[:, None], axis=0))
 
     res['|B| reachable in every direction at the centre, mT'] = 1e3 * bmax(np.zeros(3))
-    res['|B| reachable in every direction, worst point within the workspace, mT'] = 1e3 * min(bmax(p) for p in ws)
+    res['|B| reachable in every direction, worst point within the workspace, mT'] = 1e3 * min(
+        bmax(p) for p in ws
+    )
     A_B, A_G = model.matrices(ws)
-    g1 = np.linalg.norm(A_G * lim, axis=(1, 2))                                    # one coil at its limit
+    # one coil at its limit
+    g1 = np.linalg.norm(A_G * lim, axis=(1, 2))
     res['|G| of one coil at max current at the centre, T/m'] = float(g1[0].max())
     res['|G| of one coil at max current, max over the workspace, T/m'] = float(g1.max())
     import itertools
@@ -134,24 +154,34 @@ def capability(n_dirs: int = 300) -> dict:
     Gc = np.einsum('ijk,vk->vij', A_G[0], V)
     res['largest |G| (Frobenius) at the centre over all currents within limits, T/m'] = float(
         np.linalg.norm(Gc, axis=(1, 2)).max())
-    res['largest |dBz/dz| at the centre over all currents within limits, T/m'] = float(np.abs(Gc[:, 2, 2]).max())
+    res['largest |dBz/dz| at the centre over all currents within limits, T/m'] = float(
+        np.abs(Gc[:, 2, 2]).max()
+    )
     solver = CurrentSolver(model, lim)
     fworst, conds = [], []
     for m in d[:100]:
         inv = solver.at(np.zeros(3), MU * m)
-        P = inv._field_force()[0][:, 3:]                                           # zero field, force only
+        # zero field, force only
+        P = inv._field_force()[0][:, 3:]
         fworst.append(np.min(1.0 / np.max(np.abs(P @ d.T) / lim[:, None], axis=0)))
-    fworst = 1e3 * np.array(fworst)          # per dipole direction: force reachable in every direction
-    res['zero-field force on |mu|=0.176 reachable in every direction at the centre, mN: median over '
-        'dipole directions'] = float(np.median(fworst))
+    # per dipole direction: force reachable in every direction
+    fworst = 1e3 * np.array(fworst)
+    res[
+        'zero-field force on |mu|=0.176 reachable in every direction at the centre, mN: median '
+        'over '
+        'dipole directions'
+    ] = float(np.median(fworst))
     res['  same, 10th percentile over dipole directions, mN'] = float(np.percentile(fworst, 10))
     res['  same, worst dipole direction, mN'] = float(fworst.min())
-    res['condition of scaled field+force system at the centre, median over dipole directions'] = float(
-        np.median([solver.at(np.zeros(3), MU * m).condition_force for m in d[:100]]))
+    res['condition of scaled field+force system at the centre, median over dipole directions'] = (
+        float(np.median([solver.at(np.zeros(3), MU * m).condition_force for m in d[:100]]))
+    )
     for p, m in zip(ws[1:200], d[:199]):
         conds.append(solver.at(p, MU * m).condition_force)
     res['condition over the workspace and dipole directions, median'] = float(np.median(conds))
-    res['condition over the workspace and dipole directions, p90'] = float(np.percentile(conds, 90))
+    res['condition over the workspace and dipole directions, p90'] = float(
+        np.percentile(conds, 90)
+    )
     return res
 
 
@@ -208,11 +238,15 @@ def bench_node(seconds: float, domain: int) -> dict:
             ex.spin_once(timeout_sec=0.002)
         rates = [float(kv.value) for arr in diag for s in arr.status if 'coil currents' in s.name
                  for kv in s.values if kv.key == 'commands_per_s']
-        res['node counted commands /s (its diagnostics, last 2 s window)'] = max(rates) if rates else float('nan')
+        res['node counted commands /s (its diagnostics, last 2 s window)'] = (
+            max(rates) if rates else float('nan')
+        )
         ts = [t for t, _ in cur if t0 <= t <= t0 + dt]
-        res[f'coil_currents /s seen by client (publish_rate {rate:g})'] = (len(ts) - 1) / (ts[-1] - ts[0]) \
-            if len(ts) > 1 else float('nan')
-        # 2. latency: a step in the command (×3 or ×1/3) → first coil_currents message that shows it
+        res[f'coil_currents /s seen by client (publish_rate {rate:g})'] = (
+            (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) > 1 else float('nan')
+        )
+        # 2. latency: a step in the command (×3 or ×1/3) → first coil_currents message that shows
+        # it
         lat = []
         level = 0.005
         for _ in range(20):                               # settle on the first level
@@ -227,8 +261,8 @@ def bench_node(seconds: float, domain: int) -> dict:
             got = None
             while got is None and time.monotonic() - t_send < 0.5:
                 ex.spin_once(timeout_sec=0.001)
-                for t, I in cur:
-                    if ref > 0 and abs(np.linalg.norm(I) / ref - 1.0) > 0.5:
+                for t, amps in cur:
+                    if ref > 0 and abs(np.linalg.norm(amps) / ref - 1.0) > 0.5:
                         got = t
                         break
             if got is not None:
@@ -250,21 +284,29 @@ def bench_node(seconds: float, domain: int) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument('--n', type=int, default=20000, help='solves per case')
     ap.add_argument('--node-seconds', type=float, default=5.0)
     ap.add_argument('--no-node', action='store_true')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', '57')))
     a = ap.parse_args(argv)
     print(f'inverse, {a.n} solves per case, default six-coil dipole model (µs per call)')
-    print(f'{"case":30s} {"ours med":>9s} {"ours p99":>9s} {"lstsq med":>10s} {"lstsq p99":>10s} {"speed-up":>9s}')
+    print(
+        f'{"case":30s} {"ours med":>9s} {"ours p99":>9s} {"lstsq med":>10s} {"lstsq p99":>10s} '
+        f'{"speed-up":>9s}'
+    )
     for name, om, op, bm, bp in bench_inverse(a.n):
         print(f'{name:30s} {om:9.1f} {op:9.1f} {bm:10.1f} {bp:10.1f} {bm / om:8.2f}x')
     print('\ndefault layout (config/coils.yaml), point-dipole model, at max current')
     for k, v in capability().items():
         print(f'  {k}: {v:.3g}')
     if not a.no_node:
-        print(f'\ncoil_field_node, {a.node_seconds:g} s of field_command at full speed (ROS_DOMAIN_ID {a.domain})')
+        print(
+            f'\ncoil_field_node, {a.node_seconds:g} s of field_command at full speed '
+            f'(ROS_DOMAIN_ID {a.domain})'
+        )
         for k, v in bench_node(a.node_seconds, a.domain).items():
             print(f'  {k}: {v:.3f}' if isinstance(v, float) else f'  {k}: {v}')
     return 0

@@ -1,25 +1,28 @@
-"""In-process cost of one estimate of estimator_node, stage by stage.
+"""
+In-process cost of one estimate of estimator_node, stage by stage.
 
 An EstimatorNode runs in this process (publishers matched by a subscriber node here, so every
-output is really published); each field goes through the node's own handler (`_process`), as
-its field callback calls it. Timed per estimate: the whole handler (input
-conversion, session, solve, shape, every message, every publish), and, on the estimates in between
-(fields alternate, so both see the same moments of the machine), each stage separately: input conversion (the field's serialized bytes → numpy, as the node's raw subscription gets them), the session's own work (frames,
-checks, loads), the solve, the shape (spline, frames), each message's serialisation and each
-publish, and the preparation of the next solve the node does after publishing. Also the solver tolerance's trade (`--tolerances`): for each value of
-`solver_tolerance`, the session on the same field sequence: residual evaluations per estimate,
-CPU time per estimate, and how far its contact forces and shape move from a 1e-13 solve.
-Markers at the node's marker_rate (default 30 Hz) for fields 1 ms apart, and with
-every estimate (marker_rate 0) as a second figure. After idling (`--idle-gaps`): the whole handler
-when the thread slept that long before each field, as the node's executor thread does between fields
-at 100 Hz (caches and the idle core cool down: the cost at low rates, which back-to-back fields
-hide). Each on two clocks: wall time, and this
-thread's CPU time (time.thread_time: the cost itself, which other processes taking the CPU do not
-inflate; the figure to read on a loaded machine). Writes JSON.
+output is really published); each field goes through the node's own handler (`_process`), as its
+field callback calls it. Timed per estimate: the whole handler (input conversion, session, solve,
+shape, every message, every publish), and, on the estimates in between (fields alternate, so both
+see the same moments of the machine), each stage separately: input conversion (the field's
+serialized bytes → numpy, as the node's raw subscription gets them), the session's own work
+(frames, checks, loads), the solve, the shape (spline, frames), each message's serialisation and
+each publish, and the preparation of the next solve the node does after publishing. Also the solver
+tolerance's trade (`--tolerances`): for each value of `solver_tolerance`, the session on the same
+field sequence: residual evaluations per estimate, CPU time per estimate, and how far its contact
+forces and shape move from a 1e-13 solve. Markers at the node's marker_rate (default 30 Hz) for
+fields 1 ms apart, and with every estimate (marker_rate 0) as a second figure. After idling
+(`--idle-gaps`): the whole handler when the thread slept that long before each field, as the node's
+executor thread does between fields at 100 Hz (caches and the idle core cool down: the cost at low
+rates, which back-to-back fields hide). Each on two clocks: wall time, and this thread's CPU time
+(time.thread_time: the cost itself, which other processes taking the CPU do not inflate; the figure
+to read on a loaded machine). Writes JSON.
 
-    .venv/bin/python bench/bench_estimate_path.py [--estimates 3000] [--tolerances 1e-9 1e-7] [--idle-gaps 0.009]
-        [--json PATH]
+    .venv/bin/python bench/bench_estimate_path.py [--estimates 3000] [--tolerances 1e-9 1e-7]
+        [--idle-gaps 0.009] [--json PATH]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -53,10 +56,15 @@ from prb_estimator.ros.bag.replay import load_values  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
 from prb_estimator.core.model import equilibrium  # noqa: E402
 from prb_estimator.ros.nodes.estimator_node import EstimatorNode  # noqa: E402
-from prb_estimator.core.estimation.session import EstimatorSession, settings_from_values  # noqa: E402
+from prb_estimator.core.estimation.session import (  # noqa: E402
+    EstimatorSession,
+    settings_from_values,
+)
 
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+RELIABLE = QoSProfile(
+    depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
 OUTPUTS = {'prb/contact_1/wrench': WrenchStamped, 'prb/contact_2/wrench': WrenchStamped,
            'prb/tip_wrench': WrenchStamped, 'prb/tip_pose': PoseStamped, 'prb/shape': PathMsg,
            'prb/markers': MarkerArray}
@@ -82,22 +90,34 @@ CLOCKS = {'wall': time.perf_counter, 'cpu': time.thread_time}
 
 
 def field_values(n: int):
-    """n fields (T) of a slow sweep, one per ms."""
+    """N fields (T) of a slow sweep, one per ms."""
     for k in range(n):
         a = 2 * np.pi * k / 500.0
         yield [0.004 * np.sin(a), 0.012 + 0.003 * np.cos(a), -0.004 + 0.002 * np.sin(2 * a)]
 
 
 def fields(n: int, period_ns: int = 1_000_000):
-    """n serialized MagneticField messages, 1 ms apart: what the node's raw subscription hands it."""
+    """
+    N serialized MagneticField messages, 1 ms apart.
+
+    What the node's raw subscription hands it.
+    """
     for k, B in enumerate(field_values(n)):
-        yield bytes(serialize_message(mag.np_to_field(B, tm.ns_to_stamp(1_000_000_000 + k * period_ns), 'world')))
+        yield bytes(
+            serialize_message(
+                mag.np_to_field(B, tm.ns_to_stamp(1_000_000_000 + k * period_ns), 'world')
+            )
+        )
 
 
 def tolerance_study(tolerances, n: int) -> dict:
-    """For each solver_tolerance: the session (the node's core, no messages) on the same n fields:
-    residual evaluations per estimate, CPU time per estimate (median), and the largest change of
-    any contact force (N) and any shape point (m) against a 1e-13 solve of the same field."""
+    """
+    For each solver_tolerance.
+
+    The session (the node's core, no messages) on the same n fields: residual evaluations per
+    estimate, CPU time per estimate (median), and the largest change of any contact force (N) and
+    any shape point (m) against a 1e-13 solve of the same field.
+    """
     P = np.array([c['position'] for c in SCENARIO['contacts']])
     evals = [0]
     residual = equilibrium.Equilibrium.residual_scalar
@@ -107,15 +127,20 @@ def tolerance_study(tolerances, n: int) -> dict:
         return residual(self, z, fk)
 
     def run(tol):
-        ses = EstimatorSession(settings_from_values(load_values(None, {**api.scenario_node_values(SCENARIO),
-                                                                         'solver_tolerance': tol})))
+        ses = EstimatorSession(
+            settings_from_values(
+                load_values(None, {**api.scenario_node_values(SCENARIO), 'solver_tolerance': tol})
+            )
+        )
         ses.on_constraints(P, np.stack([np.eye(3)] * len(P)), 'prb_base')
         ses.on_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3)))
         forces, shapes, cpu = [], [], []
         evals[0] = 0
         for k, B in enumerate(field_values(n)):
             t = time.thread_time()
-            est = ses.on_field(np.asarray(B), 'world', 1_000_000_000 + k * 1_000_000, time.monotonic()).estimate
+            est = ses.on_field(
+                np.asarray(B), 'world', 1_000_000_000 + k * 1_000_000, time.monotonic()
+            ).estimate
             cpu.append(time.thread_time() - t)
             forces.append(est.contact_forces)
             shapes.append(est.shape_points)
@@ -127,25 +152,38 @@ def tolerance_study(tolerances, n: int) -> dict:
         out = {}
         for tol in tolerances:
             F, S, per, cpu = run(tol)
-            out[f'{tol:g}'] = {'residual_evaluations_per_estimate': per, 'session_cpu': benchlib.stats_ms(cpu),
-                               'max_force_change_N': float(np.abs(F - F0).max()),
-                               'max_shape_change_m': float(np.linalg.norm(S - S0, axis=-1).max())}
+            out[f'{tol:g}'] = {
+                'residual_evaluations_per_estimate': per,
+                'session_cpu': benchlib.stats_ms(cpu),
+                'max_force_change_N': float(np.abs(F - F0).max()),
+                'max_shape_change_m': float(np.linalg.norm(S - S0, axis=-1).max()),
+            }
     finally:
         equilibrium.Equilibrium.residual_scalar = residual
     return out
 
 
 def measure(node: EstimatorNode, n: int) -> dict:
-    """The whole of node._process and its stages, on alternate fields (n each, so both see the same
-    moments of a machine whose speed drifts), on each clock."""
+    """
+    Time node._process and its stages on alternate fields, on each clock.
+
+    The whole of node._process and its stages, on alternate fields (n each, so both see the same
+    moments of a machine whose speed drifts), on each clock.
+    """
     out = {}
     for cname, clock in CLOCKS.items():
         total, stages, per_pub = _interleaved(node, n, clock)
-        out[cname] = {'total': benchlib.stats_ms(total), 'stages': {k: benchlib.stats_ms(v) for k, v in stages.items()},
-                      'publish_each': {k: benchlib.stats_ms(v) for k, v in per_pub.items()}}
-    res = node.session.on_field(serialized.magnetic_field_from_cdr(next(fields(1)))[0], 'world', 5, time.monotonic())
+        out[cname] = {
+            'total': benchlib.stats_ms(total),
+            'stages': {k: benchlib.stats_ms(v) for k, v in stages.items()},
+            'publish_each': {k: benchlib.stats_ms(v) for k, v in per_pub.items()},
+        }
+    res = node.session.on_field(
+        serialized.magnetic_field_from_cdr(next(fields(1)))[0], 'world', 5, time.monotonic()
+    )
     per_msg = {}
-    for _ in range(min(n, 500)):               # each message's serialisation alone (markers forced due)
+    # each message's serialisation alone (markers forced due)
+    for _ in range(min(n, 500)):
         node.messages._last_markers_ns = None
         for topic, dt in _each_message(node, res):
             per_msg.setdefault(topic, []).append(dt)
@@ -154,8 +192,12 @@ def measure(node: EstimatorNode, n: int) -> dict:
 
 
 def handler_times(node: EstimatorNode, msgs, clock, idle: float = 0.0) -> list:
-    """Duration of node._process (on `clock`) for each serialized field, the thread asleep `idle`
-    s before each."""
+    """
+    Time node._process for each serialized field after an idle sleep.
+
+    Duration of node._process (on `clock`) for each serialized field, the thread asleep `idle`
+    s before each.
+    """
     times = []
     for msg in msgs:
         if idle:
@@ -167,18 +209,33 @@ def handler_times(node: EstimatorNode, msgs, clock, idle: float = 0.0) -> list:
 
 
 def after_idle(node: EstimatorNode, gaps, n: int) -> dict:
-    """The whole handler on n fields with the thread asleep `gap` s before each, per gap and clock
-    (markers at the node's marker_rate; the fields' stamps one gap apart)."""
-    return {f'{gap:g}': {cname: benchlib.stats_ms(handler_times(node, fields(n, int(round(gap * 1e9))), clock, gap))
-                         for cname, clock in CLOCKS.items()} for gap in gaps}
+    """
+    Time the whole handler on n fields per idle gap and clock.
+
+    The whole handler on n fields with the thread asleep `gap` s before each, per gap and clock
+    (markers at the node's marker_rate; the fields' stamps one gap apart).
+    """
+    return {
+        f'{gap:g}': {
+            cname: benchlib.stats_ms(
+                handler_times(node, fields(n, int(round(gap * 1e9))), clock, gap)
+            )
+            for cname, clock in CLOCKS.items()
+        }
+        for gap in gaps
+    }
 
 
 STAGES = ('input', 'session', 'solve', 'shape', 'messages', 'publish', 'prepare')
 
 
 def _interleaved(node: EstimatorNode, n: int, clock):
-    """(whole-handler times, stage times, per-topic publish times) over 2n fields: the whole
-    handler on the even ones, the stages on the odd ones (the stage timers installed for those only)."""
+    """
+    (whole-handler times, stage times, per-topic publish times) over 2n fields.
+
+    The whole handler on the even ones, the stages on the odd ones (the stage timers installed for
+    those only).
+    """
     total, stages, per_pub = [], {k: [] for k in STAGES}, {}
     shape_timer = Timed(estimator_mod.FixtureForceEstimator.shape, clock)
     solve_timer = Timed(equilibrium.WarmSolver.solve, clock)
@@ -190,7 +247,10 @@ def _interleaved(node: EstimatorNode, n: int, clock):
             node._process(msg, time.monotonic())
             total.append(clock() - t)
             continue
-        estimator_mod.FixtureForceEstimator.shape, equilibrium.WarmSolver.solve = timed_shape, timed_solve
+        estimator_mod.FixtureForceEstimator.shape, equilibrium.WarmSolver.solve = (
+            timed_shape,
+            timed_solve,
+        )
         try:
             _stages_once(node, msg, clock, stages, per_pub, solve_timer, shape_timer)
         finally:
@@ -199,7 +259,9 @@ def _interleaved(node: EstimatorNode, n: int, clock):
     return total, stages, per_pub
 
 
-def _stages_once(node: EstimatorNode, msg: bytes, clock, stages: dict, per_pub: dict, solve_timer, shape_timer):
+def _stages_once(
+    node: EstimatorNode, msg: bytes, clock, stages: dict, per_pub: dict, solve_timer, shape_timer
+):
     """One field through the node's stages, called in its order on its own objects, each timed."""
     t0 = clock()
     B, frame, stamp = serialized.magnetic_field_from_cdr(msg)
@@ -226,7 +288,8 @@ def _stages_once(node: EstimatorNode, msg: bytes, clock, stages: dict, per_pub: 
         per_pub.setdefault(topic, []).append(dt)
     stages['publish'].append(pub_total)
     t5 = clock()
-    node.session.prepare_next()         # after the publishes, as the node does: the next solve's start
+    # after the publishes, as the node does: the next solve's start
+    node.session.prepare_next()
     stages['prepare'].append(clock() - t5)
 
 
@@ -272,8 +335,14 @@ def main(argv=None) -> int:
     ap.add_argument('--estimates', type=int, default=3000)
     ap.add_argument('--tolerances', type=float, nargs='*', default=[1e-9, 1e-8, 1e-7, 1e-6],
                     help='solver_tolerance values to compare (the default is the node\'s)')
-    ap.add_argument('--idle-gaps', type=float, nargs='*', default=[0.009],
-                    help='seconds the thread sleeps before each field in the after-idle figure (0.009: 100 Hz)')
+    ap.add_argument(
+        '--idle-gaps',
+        type=float,
+        nargs='*',
+        default=[0.009],
+        help='seconds the thread sleeps before each field in the after-idle figure '
+        '(0.009: 100 Hz)',
+    )
     benchlib.add_json_argument(ap, 'bench_estimate_path')
     args = ap.parse_args(argv)
     run = benchlib.Run('bench_estimate_path', argv if argv is not None else sys.argv[1:])
@@ -287,14 +356,25 @@ def main(argv=None) -> int:
     cpub = sink.create_publisher(PoseArray, 'constraints', 1)
     try:
         deadline = time.time() + 20
-        while any(p.get_subscription_count() == 0 for p in node.pub_contacts + [node.pub_shape, node.pub_markers]) \
-                and time.time() < deadline:
+        while (
+            any(
+                p.get_subscription_count() == 0
+                for p in node.pub_contacts + [node.pub_shape, node.pub_markers]
+            )
+            and time.time() < deadline
+        ):
             time.sleep(0.05)
         P = np.array([c['position'] for c in SCENARIO['contacts']])
-        FEED['constraints'](node.session, geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)),
-                                                                tm.ns_to_stamp(0), 'prb_base'), time.monotonic())
-        FEED['field_gradient'](node.session, mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3))),
-                               time.monotonic())
+        FEED['constraints'](
+            node.session,
+            geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base'),
+            time.monotonic(),
+        )
+        FEED['field_gradient'](
+            node.session,
+            mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3))),
+            time.monotonic(),
+        )
         handler_times(node, fields(200), time.perf_counter)    # warm-up
         out = {'marker_rate_hz': node.values['marker_rate'], 'field_period_ms': 1.0}
         out['markers_at_marker_rate'] = measure(node, args.estimates)
@@ -323,21 +403,38 @@ def report(out: dict) -> None:
         for cname in CLOCKS:
             r = out[key][cname]
             t = r['total']
-            print(f'one estimate with all its messages, published ({title}, fields 1 ms apart), {cname} time: '
-                  f'median {t["median_ms"]:.3f} ms, p99 {t["p99_ms"]:.3f} ms ({t["n"]} estimates)')
-            print('  stage medians (ms): ' + ', '.join(f'{k} {v["median_ms"]:.4f}' for k, v in r['stages'].items()))
+            print(
+                f'one estimate with all its messages, published ({title}, fields 1 ms apart), '
+                f'{cname} time: '
+                f'median {t["median_ms"]:.3f} ms, p99 {t["p99_ms"]:.3f} ms ({t["n"]} estimates)'
+            )
+            print(
+                '  stage medians (ms): '
+                + ', '.join(f'{k} {v["median_ms"]:.4f}' for k, v in r['stages'].items())
+            )
     for gap, r in out['after_idle'].items():
-        print(f'the same, the thread asleep {float(gap) * 1e3:g} ms before each field: ' +
-              ', '.join(f'{c} median {r[c]["median_ms"]:.3f} ms, p99 {r[c]["p99_ms"]:.3f} ms' for c in CLOCKS))
+        print(
+            f'the same, the thread asleep {float(gap) * 1e3:g} ms before each field: '
+            + ', '.join(
+                f'{c} median {r[c]["median_ms"]:.3f} ms, p99 {r[c]["p99_ms"]:.3f} ms'
+                for c in CLOCKS
+            )
+        )
     for tol, t in out['tolerances'].items():
-        print(f'solver_tolerance {tol}: {t["residual_evaluations_per_estimate"]:.2f} residual evaluations per estimate, '
-              f'session CPU median {t["session_cpu"]["median_ms"]:.3f} ms; against 1e-13: contact forces within '
-              f'{t["max_force_change_N"]:.2e} N, shape within {t["max_shape_change_m"]:.2e} m')
+        print(
+            f'solver_tolerance {tol}: {t["residual_evaluations_per_estimate"]:.2f} residual '
+            'evaluations per estimate, '
+            f'session CPU median {t["session_cpu"]["median_ms"]:.3f} ms; against 1e-13: contact '
+            'forces within '
+            f'{t["max_force_change_N"]:.2e} N, shape within {t["max_shape_change_m"]:.2e} m'
+        )
     r = out['markers_at_marker_rate']
-    print('  serialisation alone (median µs, wall): ' + ', '.join(f'{k} {v["median_ms"] * 1e3:.1f}'
-                                                                 for k, v in r['serialize_each_wall'].items()))
-    print('  publish (median µs, cpu): ' + ', '.join(f'{k} {v["median_ms"] * 1e3:.1f}'
-                                                    for k, v in r['cpu']['publish_each'].items()))
+    print(
+        '  serialisation alone (median µs, wall): '
+        + ', '.join(f'{k} {v["median_ms"] * 1e3:.1f}' for k, v in r['serialize_each_wall'].items())
+    )
+    print('  publish (median µs, cpu): ' + ', '.join(
+        f'{k} {v["median_ms"] * 1e3:.1f}' for k, v in r['cpu']['publish_each'].items()))
 
 
 if __name__ == '__main__':

@@ -1,27 +1,30 @@
-"""End-to-end latency of estimator_node over DDS against an echo node, like for like.
+"""
+End-to-end latency of estimator_node over DDS against an echo node, like for like.
 
-Both nodes run in their own processes (the echo node, bench/echo_node.py, answers each field with
-a PoseStamped of the same stamp and does nothing else). One client process (spinning the nodes' executor, in a thread of spin_once calls: the
-EventsExecutor's spin() would keep the interpreter from the publishing thread) publishes `field`
-(stamped like real time: one period apart, unique per field) at a fixed rate to one node at a time and receives, as raw CDR
-bytes (no deserialisation in the client), every output that node publishes: the echo's pose;
-the estimator's contact wrenches, tip wrench, tip pose, shape and markers. Latency = receipt of
-the estimate's last full-rate output (prb/shape) − publish time of its field. The two nodes take
-turns in short blocks (echo, estimator, echo, …) so that both see the same machine load.
-A slot the client itself missed (not scheduled in time) is skipped, not sent late in a burst.
-`--baseline-root DIR` adds a third node to the turns: estimator_node run from another checkout
-(e.g. `git worktree add DIR <commit>`), on the same scenario and client, so that a change is
-compared with the code before it in the same run (the machine's speed drifts between runs by more
-than many changes save).
+Both nodes run in their own processes (the echo node, bench/echo_node.py, answers each field with a
+PoseStamped of the same stamp and does nothing else). One client process (spinning the nodes'
+executor, in a thread of spin_once calls: the EventsExecutor's spin() would keep the interpreter
+from the publishing thread) publishes `field` (stamped like real time: one period apart, unique per
+field) at a fixed rate to one node at a time and receives, as raw CDR bytes (no deserialisation in
+the client), every output that node publishes: the echo's pose; the estimator's contact wrenches,
+tip wrench, tip pose, shape and markers. Latency = receipt of the estimate's last full-rate output
+(prb/shape) − publish time of its field. The two nodes take turns in short blocks (echo, estimator,
+echo, …) so that both see the same machine load. A slot the client itself missed (not scheduled in
+time) is skipped, not sent late in a burst. `--baseline-root DIR` adds a third node to the turns:
+estimator_node run from another checkout (e.g. `git worktree add DIR <commit>`), on the same
+scenario and client, so that a change is compared with the code before it in the same run (the
+machine's speed drifts between runs by more than many changes save).
 
 Reports, per rate and node: fields sent, answered (per output topic), latency median / p99 /
 max, the node process's CPU time per field (/proc: much less sensitive to other load than the
 latency), the load average; the estimator's answered fraction relative to the echo's; writes JSON.
 
     .venv/bin/python bench/bench_estimator_latency.py [--rates 100,1000] [--seconds 20]
-        [--block 5] [--executor single|events|multi] [--executors single,events] [--baseline-root DIR]
+        [--block 5] [--executor single|events|multi] [--executors single,events]
+        [--baseline-root DIR]
         [--json PATH]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -56,10 +59,19 @@ from prb_estimator.cli import api  # noqa: E402
 from prb_estimator.ros.nodes.common import make_executor  # noqa: E402
 
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-ESTIMATE_TOPICS = {'prb/contact_1/wrench': WrenchStamped, 'prb/contact_2/wrench': WrenchStamped,
-                   'prb/tip_wrench': WrenchStamped, 'prb/tip_pose': PoseStamped, 'prb/shape': PathMsg}
+LATCHED = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
+RELIABLE = QoSProfile(
+    depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
+ESTIMATE_TOPICS = {
+    'prb/contact_1/wrench': WrenchStamped,
+    'prb/contact_2/wrench': WrenchStamped,
+    'prb/tip_wrench': WrenchStamped,
+    'prb/tip_pose': PoseStamped,
+    'prb/shape': PathMsg,
+}
 LAST = 'prb/shape'          # published last of an estimate's full-rate outputs
 _STAMP = struct.Struct('<iI')
 
@@ -73,15 +85,21 @@ def stamp_of(raw: bytes) -> int:
 class Target:
     """One node under test: where its fields go and which of its outputs arrive when."""
 
-    def __init__(self, client, name: str, ns: str, outputs: dict, last: str, counted: dict | None = None):
+    def __init__(
+        self, client, name: str, ns: str, outputs: dict, last: str, counted: dict | None = None
+    ):
         self.name, self.last = name, last
         self.pub = client.create_publisher(MagneticField, f'/{ns}/field', 10)
         self.received = {t: {} for t in outputs}
         self.counts = {t: 0 for t in (counted or {})}
         for topic, typ in outputs.items():
-            client.create_subscription(typ, f'/{ns}/{topic}', self._receiver(self.received[topic]), RELIABLE, raw=True)
+            client.create_subscription(
+                typ, f'/{ns}/{topic}', self._receiver(self.received[topic]), RELIABLE, raw=True
+            )
         for topic, typ in (counted or {}).items():
-            client.create_subscription(typ, f'/{ns}/{topic}', self._counter(topic), RELIABLE, raw=True)
+            client.create_subscription(
+                typ, f'/{ns}/{topic}', self._counter(topic), RELIABLE, raw=True
+            )
         self.runs = []
         self.pid = None
 
@@ -108,9 +126,13 @@ def cpu_seconds(pid: int) -> float:
 
 
 def thread_cpu_seconds(pid: int) -> dict:
-    """CPU seconds of process `pid` per kind of thread: 'executor' (the main thread, which spins
-    the node and, in estimator_node, makes every estimate in the field's callback), 'dds' (Fast
-    DDS's own threads, named dds.*), 'other' (any other thread)."""
+    """
+    `CPU` seconds of process `pid` per kind of thread.
+
+    'executor' (the main thread, which spins the node and, in estimator_node, makes every estimate
+    in the field's callback), 'dds' (Fast DDS's own threads, named dds.*), 'other' (any other
+    thread).
+    """
     out = {'executor': 0.0, 'dds': 0.0, 'other': 0.0}
     for tid in os.listdir(f'/proc/{pid}/task'):
         try:
@@ -146,7 +168,8 @@ def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: 
         elif now - target_t > period:
             k = int((now - t0) / period) + 1
             continue
-        seq = seq0 + k * period_ns          # stamps advance like the fields' real time (marker_rate)
+        # stamps advance like the fields' real time (marker_rate)
+        seq = seq0 + k * period_ns
         a = 2 * np.pi * k / 500.0
         B = [0.004 * np.sin(a), 0.012 + 0.003 * np.cos(a), -0.004 + 0.002 * np.sin(2 * a)]
         msg = mag.np_to_field(B, tm.ns_to_stamp(seq), 'world')
@@ -157,10 +180,15 @@ def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: 
     slots = k
     steal = benchlib.steal_percent(machine0, benchlib.cpu_times())
     time.sleep(0.5)                         # the last answers
-    return {'seqs': seqs, 'slots': slots, 'loadavg_1min': [load0, os.getloadavg()[0]], 'steal_percent': steal,
-            'cpu_s': cpu_seconds(target.pid) - cpu0,
-            'thread_cpu_s': {k: v - threads0[k] for k, v in thread_cpu_seconds(target.pid).items()},
-            'counted': {t: target.counts[t] - counts0[t] for t in target.counts}}
+    return {
+        'seqs': seqs,
+        'slots': slots,
+        'loadavg_1min': [load0, os.getloadavg()[0]],
+        'steal_percent': steal,
+        'cpu_s': cpu_seconds(target.pid) - cpu0,
+        'thread_cpu_s': {k: v - threads0[k] for k, v in thread_cpu_seconds(target.pid).items()},
+        'counted': {t: target.counts[t] - counts0[t] for t in target.counts},
+    }
 
 
 def summarize(target: Target, blocks: list, sent: dict, seconds: float) -> dict:
@@ -168,40 +196,63 @@ def summarize(target: Target, blocks: list, sent: dict, seconds: float) -> dict:
     last = target.received[target.last]
     lat = np.array([last[s] - sent[s] for s in seqs if s in last])
     answered = {t: sum(1 for s in seqs if s in r) for t, r in target.received.items()}
-    out = {'sent': len(seqs), 'slots': sum(b['slots'] for b in blocks), 'answered': answered,
-           'answered_fraction': answered[target.last] / max(1, len(seqs)),
-           'latency': benchlib.stats_ms(lat),
-           'cpu_ms_per_field': 1e3 * sum(b['cpu_s'] for b in blocks) / max(1, len(seqs)),
-           'thread_cpu_ms_per_field': {k: 1e3 * sum(b['thread_cpu_s'][k] for b in blocks) / max(1, len(seqs))
-                                       for k in blocks[0]['thread_cpu_s']},
-           'loadavg_1min': [round(min(b['loadavg_1min'][0] for b in blocks), 2),
-                            round(max(b['loadavg_1min'][1] for b in blocks), 2)]}
+    out = {
+        'sent': len(seqs),
+        'slots': sum(b['slots'] for b in blocks),
+        'answered': answered,
+        'answered_fraction': answered[target.last] / max(1, len(seqs)),
+        'latency': benchlib.stats_ms(lat),
+        'cpu_ms_per_field': 1e3 * sum(b['cpu_s'] for b in blocks) / max(1, len(seqs)),
+        'thread_cpu_ms_per_field': {
+            k: 1e3 * sum(b['thread_cpu_s'][k] for b in blocks) / max(1, len(seqs))
+            for k in blocks[0]['thread_cpu_s']
+        },
+        'loadavg_1min': [
+            round(min(b['loadavg_1min'][0] for b in blocks), 2),
+            round(max(b['loadavg_1min'][1] for b in blocks), 2),
+        ],
+    }
     steals = [b['steal_percent'] for b in blocks if b['steal_percent'] is not None]
     if steals:
-        out['host_steal_percent'] = [min(steals), max(steals)]    # per block: the host's share of the CPU
+        # per block: the host's share of the CPU
+        out['host_steal_percent'] = [min(steals), max(steals)]
     if target.counts:
         n = sum(b['counted'][t] for b in blocks for t in b['counted'])
-        out['counted_per_s'] = {t: sum(b['counted'][t] for b in blocks) / seconds for t in target.counts}
+        out['counted_per_s'] = {
+            t: sum(b['counted'][t] for b in blocks) / seconds for t in target.counts
+        }
         out['counted_total'] = n
     return out
 
 
 def print_row(rate, name, r):
     L = r['latency']
-    lat = 'nothing answered' if not L['n'] else \
-        f'latency median {L["median_ms"]:.3f} ms, p99 {L["p99_ms"]:.3f} ms, max {L["max_ms"]:.2f} ms'
+    lat = (
+        'nothing answered'
+        if not L['n']
+        else f'latency median {L["median_ms"]:.3f} ms, p99 {L["p99_ms"]:.3f} ms, max '
+             f'{L["max_ms"]:.2f} ms'
+    )
     extra = ''
     if 'counted_per_s' in r:
         extra = '; ' + ', '.join(f'{t} {v:.1f}/s' for t, v in r['counted_per_s'].items())
-    print(f'  {rate:6.0f} Hz {name:9s}: sent {r["sent"]} (of {r["slots"]} slots), answered '
-          f'{100 * r["answered_fraction"]:.2f} %, {lat}; node CPU {r["cpu_ms_per_field"]:.3f} ms per field sent '
-          f'({", ".join(f"{k} {v:.3f}" for k, v in r["thread_cpu_ms_per_field"].items())}); '
-          f'load {r["loadavg_1min"]}; host steal {r.get("host_steal_percent", "unknown")} %{extra}', flush=True)
+    print(
+        f'  {rate:6.0f} Hz {name:9s}: sent {r["sent"]} (of {r["slots"]} slots), answered '
+        f'{100 * r["answered_fraction"]:.2f} %, {lat}; node CPU {r["cpu_ms_per_field"]:.3f} ms '
+        'per field sent '
+        f'({", ".join(f"{k} {v:.3f}" for k, v in r["thread_cpu_ms_per_field"].items())}); '
+        f'load {r["loadavg_1min"]}; host steal {r.get("host_steal_percent", "unknown")} %{extra}',
+        flush=True,
+    )
 
 
 def versus_echo(r: dict, echo: dict) -> tuple[float, float | None]:
-    """A node's summary against the echo's: (fraction of what the echo answered that it answered,
-    its latency median minus the echo's, ms, or None when either answered nothing)."""
+    """
+    Return a node's summary against the echo's.
+
+    (fraction of what the echo answered that it answered, its latency median minus the echo's, ms,
+    or None when either answered nothing).
+    """
     answered = r['answered_fraction'] / max(echo['answered_fraction'], 1e-12)
     both = r['latency']['n'] and echo['latency']['n']
     return answered, (r['latency']['median_ms'] - echo['latency']['median_ms']) if both else None
@@ -222,15 +273,25 @@ def wait_answers(target: Target, sent: dict, seq0: int, timeout: float = 30.0) -
     return False
 
 
-def measure(executor: str, rates, seconds: float, block: float, domain: int, baseline_root=None) -> dict:
+def measure(
+    executor: str, rates, seconds: float, block: float, domain: int, baseline_root=None
+) -> dict:
     s = SCENARIO
     params = api.scenario_node_values(s)
     extra = ['--executor', executor]
-    estimators = [('estimator', 'bench', None)] + ([('baseline', 'bench_base', baseline_root)] if baseline_root else [])
+    estimators = [('estimator', 'bench', None)] + (
+        [('baseline', 'bench_base', baseline_root)] if baseline_root else []
+    )
     with Bringup(domain) as b:
         for _, ns, root in estimators:
-            b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace=ns, params=params,
-                    extra_args=extra, source_root=root)
+            b.start(
+                'estimator_node',
+                'prb_estimator.ros.nodes.estimator_node',
+                namespace=ns,
+                params=params,
+                extra_args=extra,
+                source_root=root,
+            )
         b.start('echo_node', 'bench.echo_node', namespace='bench_echo', extra_args=extra)
         rclpy.init()
         client = rclpy.create_node('latency_client')
@@ -241,8 +302,14 @@ def measure(executor: str, rates, seconds: float, block: float, domain: int, bas
             t = Target(client, name, ns, ESTIMATE_TOPICS, LAST, {'prb/markers': MarkerArray})
             t.pid, t.ns = b.procs[f'{ns}/estimator_node'].pid, ns
             targets.append(t)
-        gpubs = [client.create_publisher(Float64MultiArray, f'/{t.ns}/field_gradient', 10) for t in targets[1:]]
-        cpubs = [client.create_publisher(PoseArray, f'/{t.ns}/constraints', LATCHED) for t in targets[1:]]
+        gpubs = [
+            client.create_publisher(Float64MultiArray, f'/{t.ns}/field_gradient', 10)
+            for t in targets[1:]
+        ]
+        cpubs = [
+            client.create_publisher(PoseArray, f'/{t.ns}/constraints', LATCHED)
+            for t in targets[1:]
+        ]
         ex = make_executor(executor)       # the client spins like the nodes it measures
         ex.add_node(client)
         spinning = threading.Event()
@@ -257,7 +324,11 @@ def measure(executor: str, rates, seconds: float, block: float, domain: int, bas
             P = np.array([c['position'] for c in s['contacts']])
             deadline = time.time() + 30
             for gpub, cpub in zip(gpubs, cpubs):
-                cpub.publish(geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base'))
+                cpub.publish(
+                    geo.np_to_pose_array(
+                        P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base'
+                    )
+                )
                 while gpub.get_subscription_count() == 0 and time.time() < deadline:
                     time.sleep(0.05)
             for _ in range(3):
@@ -290,18 +361,28 @@ def measure(executor: str, rates, seconds: float, block: float, domain: int, bas
                     res['median_difference_ms'] = diff
                 for t in targets:
                     print_row(rate, t.name, res[t.name])
-                print(f'  {rate:6.0f} Hz: estimator answered {100 * res["estimator_answered_vs_echo"]:.2f} % of what '
-                      f'the echo answered; median difference {diff if diff is not None else float("nan"):.3f} ms',
-                      flush=True)
+                print(
+                    f'  {rate:6.0f} Hz: estimator answered '
+                    f'{100 * res["estimator_answered_vs_echo"]:.2f} % of what '
+                    'the echo answered; median difference '
+                    f'{diff if diff is not None else float("nan"):.3f} ms',
+                    flush=True,
+                )
                 base = res.get('baseline')
                 if base is not None:
                     answered, diff = versus_echo(base, e)
                     if diff is not None and m['latency']['n']:
                         res['baseline_median_difference_ms'] = diff
-                        print(f'  {rate:6.0f} Hz: baseline ({baseline_root}) answered {100 * answered:.2f} % of what '
-                              f'the echo answered; median difference {diff:.3f} ms; estimator − baseline '
-                              f'{m["latency"]["median_ms"] - base["latency"]["median_ms"]:+.3f} ms, node CPU per '
-                              f'field {m["cpu_ms_per_field"] - base["cpu_ms_per_field"]:+.3f} ms', flush=True)
+                        print(
+                            f'  {rate:6.0f} Hz: baseline ({baseline_root}) answered '
+                            f'{100 * answered:.2f} % of what '
+                            f'the echo answered; median difference {diff:.3f} ms; estimator − '
+                            'baseline '
+                            f'{m["latency"]["median_ms"] - base["latency"]["median_ms"]:+.3f} ms, '
+                            'node CPU per '
+                            f'field {m["cpu_ms_per_field"] - base["cpu_ms_per_field"]:+.3f} ms',
+                            flush=True,
+                        )
                 out[f'{rate:g}'] = res
         finally:
             spinning.clear()
@@ -317,12 +398,21 @@ def main(argv=None) -> int:
     ap.add_argument('--rates', default='100,1000', help='field rates, Hz (comma separated)')
     ap.add_argument('--seconds', type=float, default=20.0, help='per rate and node')
     ap.add_argument('--block', type=float, default=5.0, help='seconds of one turn of a node')
-    ap.add_argument('--executor', default=None, help="executor of both nodes (default: estimator_node's)")
-    ap.add_argument('--executors', default=None,
-                    help='compare executors: comma-separated names, each measured in its own bringup')
-    ap.add_argument('--baseline-root', default=None,
-                    help='a checkout of this project (e.g. a git worktree of an older commit) whose estimator_node '
-                         'takes turns with this one in the same run')
+    ap.add_argument(
+        '--executor', default=None, help="executor of both nodes (default: estimator_node's)"
+    )
+    ap.add_argument(
+        '--executors',
+        default=None,
+        help='compare executors: comma-separated names, each measured in its own bringup',
+    )
+    ap.add_argument(
+        '--baseline-root',
+        default=None,
+        help='a checkout of this project (e.g. a git worktree of an older commit) whose '
+             'estimator_node '
+        'takes turns with this one in the same run',
+    )
     benchlib.add_json_argument(ap, 'bench_estimator_latency')
     args = ap.parse_args(argv)
     from prb_estimator.ros.nodes.common import ESTIMATOR_EXECUTOR as DEFAULT_EXECUTOR, EXECUTORS
@@ -332,9 +422,15 @@ def main(argv=None) -> int:
             print(f'[error] executor {n!r} is not one of {", ".join(EXECUTORS)}', file=sys.stderr)
             return 2
     rates = [float(r) for r in args.rates.split(',') if r]
-    if args.baseline_root and not (Path(args.baseline_root) / 'prb_estimator/ros/nodes/estimator_node.py').is_file():
-        print(f'[error] --baseline-root {args.baseline_root}: no prb_estimator/ros/nodes/estimator_node.py there',
-              file=sys.stderr)
+    if (
+        args.baseline_root
+        and not (Path(args.baseline_root) / 'prb_estimator/ros/nodes/estimator_node.py').is_file()
+    ):
+        print(
+            f'[error] --baseline-root {args.baseline_root}: no '
+            'prb_estimator/ros/nodes/estimator_node.py there',
+            file=sys.stderr,
+        )
         return 2
     run = benchlib.Run('bench_estimator_latency', argv if argv is not None else sys.argv[1:])
     domain = int(os.environ['ROS_DOMAIN_ID'])
@@ -343,8 +439,13 @@ def main(argv=None) -> int:
         results['baseline_root'] = str(Path(args.baseline_root).resolve())
         results['baseline_commit'] = benchlib.git_commit(args.baseline_root)
     for n in names:
-        print(f'executor {n}: {args.seconds:g} s per rate and node in blocks of {args.block:g} s', flush=True)
-        results['executors'][n] = measure(n, rates, args.seconds, args.block, domain, args.baseline_root)
+        print(
+            f'executor {n}: {args.seconds:g} s per rate and node in blocks of {args.block:g} s',
+            flush=True,
+        )
+        results['executors'][n] = measure(
+            n, rates, args.seconds, args.block, domain, args.baseline_root
+        )
     run.write(results, args.json)
     return 0
 

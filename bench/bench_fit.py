@@ -1,4 +1,5 @@
-"""Benchmark of the PRB parameter fit (the paper's Sec. 3) on the 7776-case paper grid.
+"""
+Benchmark of the PRB parameter fit (the paper's Sec. 3) on the 7776-case paper grid.
 
     .venv/bin/python bench/bench_fit.py [--repeats 3] [--links 2,3,4,5,6,8] [--cache FILE]
 
@@ -33,7 +34,12 @@ import benchlib  # noqa: E402
 from prb_estimator.core.fitting import error_stats, fit, format_stats, tip_errors  # noqa: E402
 from prb_estimator.core.fitting.models import make_model  # noqa: E402
 from prb_estimator.core.model.chain import Chain  # noqa: E402
-from prb_estimator.core.model.equilibrium import Equilibrium, Loads, WarmSolver, solve  # noqa: E402
+from prb_estimator.core.model.equilibrium import (  # noqa: E402
+    Equilibrium,
+    Loads,
+    WarmSolver,
+    solve,
+)
 from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1, PRBParams  # noqa: E402
 from prb_estimator.core.rod import PAPER_ROD  # noqa: E402
 from prb_estimator.core.rod.datasets import Progress, paper_grid, tip_dataset  # noqa: E402
@@ -63,7 +69,7 @@ def grid(cache: str | None):
 
 
 def cold_objective(params_vec, loads, tips):
-    """The mean tip error with a cold batched solve (no warm start)."""
+    """Return the mean tip error with a cold batched solve (no warm start)."""
     try:
         p = PRBParams.symmetric(*params_vec)
     except ValueError:
@@ -79,11 +85,17 @@ def naive_case_time(params, loads, n_cases=40):
     for f in loads[:n_cases]:
         eq = Equilibrium(chain, Loads(forces=f[None, :3], moments=f[None, 3:]))
         t0 = time.perf_counter()
-        r = root(lambda z: eq.evaluate(z[None], jacobian=False)[0][0], np.zeros(chain.n_dof), method='hybr',
-                 options={'xtol': 1e-12})
+        r = root(
+            lambda z: eq.evaluate(z[None], jacobian=False)[0][0],
+            np.zeros(chain.n_dof),
+            method='hybr',
+            options={'xtol': 1e-12},
+        )
         ts.append(time.perf_counter() - t0)
         tips.append(chain.forward_kinematics(r.x[None]).tip[0])
-    ref = solve(chain, Loads(forces=loads[:n_cases, None, :3], moments=loads[:n_cases, None, 3:])).kin.tip
+    ref = solve(
+        chain, Loads(forces=loads[:n_cases, None, :3], moments=loads[:n_cases, None, 3:])
+    ).kin.tip
     return np.array(ts), float(np.abs(np.array(tips) - ref).max())
 
 
@@ -125,9 +137,15 @@ def ms(a):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--repeats', type=int, default=3, help='five-parameter fits timed')
-    ap.add_argument('--links', default='2,3,4,5,6,8', help='link counts of the symmetric n-link models')
-    ap.add_argument('--subset', type=int, default=1500, help='cases the n-link models are fitted on')
-    ap.add_argument('--nm-subset', type=int, default=400, help='cases the Nelder–Mead baseline runs on')
+    ap.add_argument(
+        '--links', default='2,3,4,5,6,8', help='link counts of the symmetric n-link models'
+    )
+    ap.add_argument(
+        '--subset', type=int, default=1500, help='cases the n-link models are fitted on'
+    )
+    ap.add_argument(
+        '--nm-subset', type=int, default=400, help='cases the Nelder–Mead baseline runs on'
+    )
     ap.add_argument('--cache', default=None, help='npz to load the rod grid from / save it to')
     benchlib.add_json_argument(ap, 'bench_fit')
     args = ap.parse_args(argv)
@@ -149,15 +167,26 @@ def main(argv=None) -> int:
         if res is not None:
             assert np.allclose(r.p, res.p, rtol=1e-6), 'repeats disagree'
         res = r
-    out['fit'] = {'wall_s': walls, 'params': res.p.tolist(), 'evaluations': res.n_evaluations, **res.stats}
+    out['fit'] = {
+        'wall_s': walls,
+        'params': res.p.tolist(),
+        'evaluations': res.n_evaluations,
+        **res.stats,
+    }
 
-    # --- baselines ---------------------------------------------------------------------------------
+    # --- baselines
+    # ---------------------------------------------------------------------------------
     rng = np.random.default_rng(0)
     sub = np.sort(rng.choice(N, min(args.nm_subset, N), replace=False))
     log(f'Nelder–Mead baseline on {len(sub)} cases (cold batched solves, no gradient)')
     t0 = time.perf_counter()
-    nm = minimize(cold_objective, TABLE1.symmetric_vector(), args=(loads[sub], tips[sub]), method='Nelder-Mead',
-                  options={'xatol': 1e-5, 'fatol': 1e-10, 'maxfev': 3000})
+    nm = minimize(
+        cold_objective,
+        TABLE1.symmetric_vector(),
+        args=(loads[sub], tips[sub]),
+        method='Nelder-Mead',
+        options={'xatol': 1e-5, 'fatol': 1e-10, 'maxfev': 3000},
+    )
     t_nm_sub = time.perf_counter() - t0
     t_eval = []
     for _ in range(3):
@@ -169,14 +198,23 @@ def main(argv=None) -> int:
     nm_full_est = nm.nfev * t_eval
     t_case, agree = naive_case_time(TABLE1, loads)
     naive_est = nm.nfev * N * float(np.median(t_case))
-    out['baseline'] = {'nm_nfev': int(nm.nfev), 'nm_subset_wall_s': t_nm_sub, 'cold_full_eval_s': t_eval,
-                       'nm_full_grid_estimate_s': nm_full_est, 'nm_mean_error_full_grid': float(np.nanmean(e_nm)),
-                       'per_case_root_s': float(np.median(t_case)), 'per_case_root_p99_s': float(np.percentile(t_case, 99)),
-                       'per_case_naive_estimate_s': naive_est, 'per_case_root_agreement_m': agree,
-                       'extrapolated': ['nm_full_grid_estimate_s', 'per_case_naive_estimate_s'],
-                       'nm_subset_cases': int(len(sub)), 'per_case_timed_cases': int(len(t_case))}
+    out['baseline'] = {
+        'nm_nfev': int(nm.nfev),
+        'nm_subset_wall_s': t_nm_sub,
+        'cold_full_eval_s': t_eval,
+        'nm_full_grid_estimate_s': nm_full_est,
+        'nm_mean_error_full_grid': float(np.nanmean(e_nm)),
+        'per_case_root_s': float(np.median(t_case)),
+        'per_case_root_p99_s': float(np.percentile(t_case, 99)),
+        'per_case_naive_estimate_s': naive_est,
+        'per_case_root_agreement_m': agree,
+        'extrapolated': ['nm_full_grid_estimate_s', 'per_case_naive_estimate_s'],
+        'nm_subset_cases': int(len(sub)),
+        'per_case_timed_cases': int(len(t_case)),
+    }
 
-    # --- more links and the general model ----------------------------------------------------------
+    # --- more links and the general model
+    # ----------------------------------------------------------
     sub2 = np.sort(np.random.default_rng(1).choice(N, min(args.subset, N), replace=False))
     rows = []
     models = [('general', 4)] + [('links', int(n)) for n in args.links.split(',') if n.strip()]
@@ -186,42 +224,85 @@ def main(argv=None) -> int:
         r = fit(loads[sub2], tips[sub2], ROD, m, progress=False, max_evaluations=200)
         e, conv = tip_errors(r.params, ROD, loads, tips)
         cold, warm, batched = solve_times(r.params, loads)
-        rows.append({'model': kind, 'links': n, 'free': m.n_free, 'fit_wall_s': r.wall_time,
-                     'evaluations': r.n_evaluations, 'converged': int(conv.sum()), **error_stats(e),
-                     'cold_median_s': float(np.median(cold)), 'cold_p99_s': float(np.percentile(cold, 99)),
-                     'warm_median_s': float(np.median(warm)), 'warm_p99_s': float(np.percentile(warm, 99)),
-                     'batched_per_case_s': batched, 'params': {'gamma': list(r.params.gamma),
-                                                                'k_eta': list(r.params.k_eta),
-                                                                'k_theta': list(r.params.k_theta)}})
+        rows.append(
+            {
+                'model': kind,
+                'links': n,
+                'free': m.n_free,
+                'fit_wall_s': r.wall_time,
+                'evaluations': r.n_evaluations,
+                'converged': int(conv.sum()),
+                **error_stats(e),
+                'cold_median_s': float(np.median(cold)),
+                'cold_p99_s': float(np.percentile(cold, 99)),
+                'warm_median_s': float(np.median(warm)),
+                'warm_p99_s': float(np.percentile(warm, 99)),
+                'batched_per_case_s': batched,
+                'params': {
+                    'gamma': list(r.params.gamma),
+                    'k_eta': list(r.params.k_eta),
+                    'k_theta': list(r.params.k_theta),
+                },
+            }
+        )
     out['models'] = rows
 
-    # --- report --------------------------------------------------------------------------------------
-    print(f'\nPRB parameter fit on the paper grid (N = {N}, L = 50 mm, E = 350 MPa, I = 4.91e-2 mm^4)')
+    # --- report
+    # --------------------------------------------------------------------------------------
+    print(
+        f'\nPRB parameter fit on the paper grid (N = {N}, L = 50 mm, E = 350 MPa, I = 4.91e-2 '
+        'mm^4)'
+    )
     print(f'rod grid: {"%.1f s" % t_grid if t_grid is not None else "loaded from cache"}')
     print(f'Table 1 PRB vs rod:  {format_stats(out["table1"])}   (paper vs FEA: mean 0.488 mm)')
     print(f'fitted 5-parameter:  {format_stats(res.stats)}')
     print(f'  parameters (γ1, k_η2, k_η3, k_θ2, k_θ3) = {np.array2string(res.p, precision=4)}')
-    print(f'  fit wall time: median {np.median(walls):.1f} s, max {np.max(walls):.1f} s over {len(walls)} '
-          f'run(s) (target ≤ 120 s); {res.n_evaluations} batched evaluations with gradients')
+    print(
+        f'  fit wall time: median {np.median(walls):.1f} s, max {np.max(walls):.1f} s over '
+        f'{len(walls)} '
+        f'run(s) (target ≤ 120 s); {res.n_evaluations} batched evaluations with gradients'
+    )
     b = out['baseline']
-    print(f'baseline (a) Nelder–Mead, cold batched solves, no gradient: {b["nm_nfev"]} evaluations to converge '
-          f'(on {len(sub)} cases, {t_nm_sub:.1f} s); one cold full-grid evaluation {t_eval:.3f} s → '
-          f'extrapolated ≈ {nm_full_est:.0f} s on the full grid ({nm_full_est / np.median(walls):.1f}× ours); its parameters give '
-          f'{b["nm_mean_error_full_grid"] * 1e3:.4f} mm on the full grid')
-    print(f'baseline (b) per-case scipy root (FD Jacobian, from straight): {ms(t_case)} per case '
-          f'(agrees to {agree * 1e3:.1e} mm) → extrapolated ≈ {naive_est / 3600:.1f} h for {b["nm_nfev"]} evaluations × {N} '
-          f'cases ({naive_est / np.median(walls):.0f}× ours)')
-    print(f'\nmodels fitted on {len(sub2)} cases, errors on all {N} (mm); single-case solve times (ms)')
-    print(f'{"model":<8}{"links":>6}{"free":>5}{"mean":>8}{"median":>8}{"p90":>8}{"p99":>8}{"max":>8}'
-          f'{"fit s":>7}{"cold med":>10}{"cold p99":>9}{"warm med":>10}{"warm p99":>9}{"batch/case":>11}')
+    print(
+        f'baseline (a) Nelder–Mead, cold batched solves, no gradient: {b["nm_nfev"]} evaluations '
+        'to converge '
+        f'(on {len(sub)} cases, {t_nm_sub:.1f} s); one cold full-grid evaluation {t_eval:.3f} s → '
+        f'extrapolated ≈ {nm_full_est:.0f} s on the full grid '
+        f'({nm_full_est / np.median(walls):.1f}× ours); its parameters give '
+        f'{b["nm_mean_error_full_grid"] * 1e3:.4f} mm on the full grid'
+    )
+    print(
+        f'baseline (b) per-case scipy root (FD Jacobian, from straight): {ms(t_case)} per case '
+        f'(agrees to {agree * 1e3:.1e} mm) → extrapolated ≈ {naive_est / 3600:.1f} h for '
+        f'{b["nm_nfev"]} evaluations × {N} '
+        f'cases ({naive_est / np.median(walls):.0f}× ours)'
+    )
+    print(
+        f'\nmodels fitted on {len(sub2)} cases, errors on all {N} (mm); single-case solve times '
+        '(ms)'
+    )
+    print(
+        f'{"model":<8}{"links":>6}{"free":>5}{"mean":>8}{"median":>8}{"p90":>8}{"p99":>8}'
+        f'{"max":>8}'
+        f'{"fit s":>7}{"cold med":>10}{"cold p99":>9}{"warm med":>10}{"warm p99":>9}'
+        f'{"batch/case":>11}'
+    )
     for r in rows:
-        print(f'{r["model"]:<8}{r["links"]:>6}{r["free"]:>5}{r["mean"] * 1e3:8.4f}{r["median"] * 1e3:8.4f}'
-              f'{r["p90"] * 1e3:8.4f}{r["p99"] * 1e3:8.4f}{r["max"] * 1e3:8.4f}{r["fit_wall_s"]:7.1f}'
-              f'{r["cold_median_s"] * 1e3:10.3f}{r["cold_p99_s"] * 1e3:9.3f}{r["warm_median_s"] * 1e3:10.3f}'
-              f'{r["warm_p99_s"] * 1e3:9.3f}{r["batched_per_case_s"] * 1e6:9.1f}µs')
+        print(
+            f'{r["model"]:<8}{r["links"]:>6}{r["free"]:>5}{r["mean"] * 1e3:8.4f}'
+            f'{r["median"] * 1e3:8.4f}'
+            f'{r["p90"] * 1e3:8.4f}{r["p99"] * 1e3:8.4f}{r["max"] * 1e3:8.4f}'
+            f'{r["fit_wall_s"]:7.1f}'
+            f'{r["cold_median_s"] * 1e3:10.3f}{r["cold_p99_s"] * 1e3:9.3f}'
+            f'{r["warm_median_s"] * 1e3:10.3f}'
+            f'{r["warm_p99_s"] * 1e3:9.3f}{r["batched_per_case_s"] * 1e6:9.1f}µs'
+        )
     best = min((r for r in rows if r['model'] == 'links'), key=lambda r: r['mean'])
-    print(f'best more-link PRB: {best["links"]} links, mean {best["mean"] * 1e3:.4f} mm, single cold solve '
-          f'{best["cold_median_s"] * 1e3:.2f} ms (median), warm {best["warm_median_s"] * 1e3:.3f} ms')
+    print(
+        f'best more-link PRB: {best["links"]} links, mean {best["mean"] * 1e3:.4f} mm, single '
+        'cold solve '
+        f'{best["cold_median_s"] * 1e3:.2f} ms (median), warm {best["warm_median_s"] * 1e3:.3f} ms'
+    )
     run.write(out, args.json)
     return 0
 

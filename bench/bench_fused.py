@@ -1,7 +1,11 @@
-"""Fused estimation and calibration against the Cosserat rod with lab-like mismatches,
+"""
+Benchmark fused estimation and calibration against the Cosserat rod.
+
+Fused estimation and calibration against the Cosserat rod with lab-like mismatches,
 without the ROS graph: the pure cores the estimator node and `prb calibrate` run.
 
-    .venv/bin/python bench/bench_fused.py [OUT_DIR] [--seeds 5] [--frames 20] [--calibration-frames 8]
+    .venv/bin/python bench/bench_fused.py [OUT_DIR] [--seeds 5] [--frames 20]
+        [--calibration-frames 8]
 
 Per seed the truth is drawn, unknown to the estimator: E ±10 %, |μ| ±5 %, a dipole tilt up to 3°,
 magnet mass ±5 %, coils 3 % off (one gain per run), fixture positions measured once with 0.2 mm
@@ -16,6 +20,7 @@ fraction of force errors inside their 2σ go to OUT_DIR/summary.json and fused_b
 (default out/bench_fused/). The truth is the rod, a different model (model-form error), and
 shares no perturbed parameter with the estimator.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,30 +36,47 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from prb_estimator.core.estimation.calibration import calibrate, register_shape  # noqa: E402
-from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements  # noqa: E402
-from prb_estimator.core.estimation.fixtures import ManipulatorConfig, dipole_direction  # noqa: E402
+from prb_estimator.core.estimation.fused import (  # noqa: E402
+    ContactMeasurement,
+    FusedEstimator,
+    Measurements,
+)
+from prb_estimator.core.estimation.fixtures import (  # noqa: E402
+    ManipulatorConfig,
+    dipole_direction,
+)
 from prb_estimator.core.model.params import NAMED, RodSpec  # noqa: E402
 from prb_estimator.core.model.shape import shape_error  # noqa: E402
 from prb_estimator.core.rod import cosserat as rm  # noqa: E402
 from prb_estimator.core.screw import rot_x, rot_y, rot_z  # noqa: E402
 
-L, E, I = 0.082, 300e6, 6.836e-13
+L, E, second_moment = 0.082, 300e6, 6.836e-13
 ARCS = (0.030, 0.060)
 GRAV = np.array([0.0, 0.0, -9.81])
 MASS, MU = 1.52e-3, 0.176
 SIG_C, SIG_S, SIG_F = 0.2e-3, 0.1e-3, 2e-3
-NOMINAL = ManipulatorConfig(RodSpec(L, E, I), NAMED['table1'], ARCS, MU, MASS, tuple(GRAV))
-REG = dict(shape_offset_sigma=0.5e-3, shape_rotation_sigma=0.0, field_sigma=0.03, stiffness_sigma=0.03)
+NOMINAL = ManipulatorConfig(
+    RodSpec(L, E, second_moment), NAMED['table1'], ARCS, MU, MASS, tuple(GRAV)
+)
+REG = dict(
+    shape_offset_sigma=0.5e-3, shape_rotation_sigma=0.0, field_sigma=0.03, stiffness_sigma=0.03
+)
 
 
 def lab_truth(rng):
-    return dict(stiffness=1 + rng.uniform(-0.1, 0.1), mu=MU * (1 + rng.uniform(-0.05, 0.05)),
-                tilt=rng.uniform(-1, 1, 2) * math.radians(3.0) / math.sqrt(2), mass=MASS * (1 + rng.uniform(-0.05, 0.05)),
-                gain=1 + rng.uniform(-0.03, 0.03), cam_t=rng.normal(0, 0.25e-3, 3), cam_w=rng.normal(0, 3e-3, 3))
+    return dict(
+        stiffness=1 + rng.uniform(-0.1, 0.1),
+        mu=MU * (1 + rng.uniform(-0.05, 0.05)),
+        tilt=rng.uniform(-1, 1, 2) * math.radians(3.0) / math.sqrt(2),
+        mass=MASS * (1 + rng.uniform(-0.05, 0.05)),
+        gain=1 + rng.uniform(-0.03, 0.03),
+        cam_t=rng.normal(0, 0.25e-3, 3),
+        cam_w=rng.normal(0, 3e-3, 3),
+    )
 
 
 def frames_of(truth, rng, n, phase, targets, measured):
-    rod = rm.Rod(L, E * truth['stiffness'], I, poisson=0.4)
+    rod = rm.Rod(L, E * truth['stiffness'], second_moment, poisson=0.4)
     d = dipole_direction(*truth['tilt'])
     Rc = rot_x(truth['cam_w'][0]) @ rot_y(truth['cam_w'][1]) @ rot_z(truth['cam_w'][2])
     out = []
@@ -63,9 +85,16 @@ def frames_of(truth, rng, n, phase, targets, measured):
         b = 0.004 + 0.004 * (1 + np.sin(3 * a)) / 2
         B = b * np.array([0.3 * np.cos(1.3 * a), np.cos(a), np.sin(a)])
         G = 0.05 * np.array([[0, np.sin(a), 0], [np.sin(a), 0, np.cos(a)], [0, np.cos(a), 0]])
-        sol = rm.solve(rod, fixtures=[rm.Fixture(s, t) for s, t in zip(ARCS, targets)],
-                       magnet=rm.TipMagnet(truth['mu'], field=B * truth['gain'], gradient=G * truth['gain'], direction=d),
-                       tip_mass=truth['mass'], gravity=GRAV, steps=32)
+        sol = rm.solve(
+            rod,
+            fixtures=[rm.Fixture(s, t) for s, t in zip(ARCS, targets)],
+            magnet=rm.TipMagnet(
+                truth['mu'], field=B * truth['gain'], gradient=G * truth['gain'], direction=d
+            ),
+            tip_mass=truth['mass'],
+            gravity=GRAV,
+            steps=32,
+        )
         if not sol.converged[0]:
             continue
         shape = sol.sample(np.linspace(0, L, 25))[0]
@@ -77,31 +106,52 @@ def frames_of(truth, rng, n, phase, targets, measured):
 
 
 def measurement(f, mode, cal=None):
-    """The estimator's inputs for frame f: positions only, or fused (with the calibration's
-    registration applied and its sigmas as the per-frame registration priors, when given)."""
+    """
+    Return the estimator's inputs for frame f.
+
+    Positions only, or fused (with the calibration's registration applied and its sigmas as the
+    per-frame registration priors, when given).
+    """
     if mode == 'positions':
         return Measurements(f['B'], f['G'], [ContactMeasurement(p, 0.0) for p in f['measured']])
     track, reg = f['track'], dict(REG)
     if cal is not None and cal.registration is not None:
         nv = cal.node_values(E)
         track = register_shape(track, cal.registration)
-        reg.update(stiffness_sigma=nv['stiffness_sigma'], shape_offset_sigma=nv['shape_offset_sigma'],
-                   shape_rotation_sigma=nv['shape_rotation_sigma'])
-    return Measurements(f['B'], f['G'], [ContactMeasurement(p, SIG_C) for p in f['measured']], track, SIG_S, **reg)
+        reg.update(
+            stiffness_sigma=nv['stiffness_sigma'],
+            shape_offset_sigma=nv['shape_offset_sigma'],
+            shape_rotation_sigma=nv['shape_rotation_sigma'],
+        )
+    return Measurements(
+        f['B'], f['G'], [ContactMeasurement(p, SIG_C) for p in f['measured']], track, SIG_S, **reg
+    )
 
 
 def run_seed(seed, n_frames, n_cal):
     rng = np.random.default_rng(seed)
     truth = lab_truth(rng)
-    rod = rm.Rod(L, E * truth['stiffness'], I, poisson=0.4)
+    rod = rm.Rod(L, E * truth['stiffness'], second_moment, poisson=0.4)
     targets = rm.solve(rod, tip_mass=truth['mass'], gravity=GRAV, steps=32).sample(ARCS)[0]
     measured = targets + np.c_[np.zeros(2), rng.normal(0, SIG_C, (2, 2))]     # measured once
-    measured[:, 0] *= 0.98                                    # x slides: keep inside the reach check
+    # x slides: keep inside the reach check
+    measured[:, 0] *= 0.98
     cal = frames_of(truth, rng, n_cal, 0.0, targets, measured)
-    cal_meas = [Measurements(f['B'], f['G'], [ContactMeasurement(p, SIG_C, force=s, force_sigma=SIG_F)
-                                              for p, s in zip(f['measured'], f['sensed'])], f['track'], SIG_S,
-                             shape_offset_sigma=REG['shape_offset_sigma'], shape_rotation_sigma=REG['shape_rotation_sigma'])
-                for f in cal]
+    cal_meas = [
+        Measurements(
+            f['B'],
+            f['G'],
+            [
+                ContactMeasurement(p, SIG_C, force=s, force_sigma=SIG_F)
+                for p, s in zip(f['measured'], f['sensed'])
+            ],
+            f['track'],
+            SIG_S,
+            shape_offset_sigma=REG['shape_offset_sigma'],
+            shape_rotation_sigma=REG['shape_rotation_sigma'],
+        )
+        for f in cal
+    ]
     t0 = time.perf_counter()
     res = calibrate(NOMINAL, cal_meas, registration=True)
     t_cal = time.perf_counter() - t0
@@ -123,12 +173,23 @@ def run_seed(seed, n_frames, n_cal):
             if mode == 'fused':
                 inside.append(np.abs(e) <= 2 * sd)
             shp.append(shape_error(f['shape'], est.shape_points)[1])
-        rows[label] = dict(force_mN=1e3 * float(np.mean(ferr)), force_max_mN=1e3 * float(np.max(ferr)),
-                           shape_mm=1e3 * float(np.mean(shp)), inside_2sigma=float(np.mean(inside)) if inside else None,
-                           frames=len(ferr), solve_ms=1e3 * float(np.mean(times)))
+        rows[label] = dict(
+            force_mN=1e3 * float(np.mean(ferr)),
+            force_max_mN=1e3 * float(np.max(ferr)),
+            shape_mm=1e3 * float(np.mean(shp)),
+            inside_2sigma=float(np.mean(inside)) if inside else None,
+            frames=len(ferr),
+            solve_ms=1e3 * float(np.mean(times)),
+        )
     truth_out = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in truth.items()}
-    return dict(seed=seed, truth=truth_out, calibration=dict(values=res.values, sigmas=res.sigmas, seconds=t_cal,
-                                                             chi2_per_dof=res.chi2_per_dof), results=rows)
+    return dict(
+        seed=seed,
+        truth=truth_out,
+        calibration=dict(
+            values=res.values, sigmas=res.sigmas, seconds=t_cal, chi2_per_dof=res.chi2_per_dof
+        ),
+        results=rows,
+    )
 
 
 def main(argv=None) -> int:
@@ -144,21 +205,38 @@ def main(argv=None) -> int:
     for s in range(a.seeds):
         r = run_seed(s, a.frames, a.calibration_frames)
         runs.append(r)
-        print(f'seed {s}: ' + '; '.join(f'{k}: {v["force_mN"]:.2f} mN, {v["shape_mm"]:.3f} mm'
-                                      + (f', {100 * v["inside_2sigma"]:.0f} % in 2σ' if v['inside_2sigma'] is not None else '')
-                                      for k, v in r['results'].items()), flush=True)
+        print(
+            f'seed {s}: '
+            + '; '.join(
+                f'{k}: {v["force_mN"]:.2f} mN, {v["shape_mm"]:.3f} mm'
+                + (
+                    f', {100 * v["inside_2sigma"]:.0f} % in 2σ'
+                    if v['inside_2sigma'] is not None
+                    else ''
+                )
+                for k, v in r['results'].items()
+            ),
+            flush=True,
+        )
     labels = list(runs[0]['results'])
     summary = {}
     for k in labels:
         f = [r['results'][k]['force_mN'] for r in runs]
         sh = [r['results'][k]['shape_mm'] for r in runs]
-        ins = [r['results'][k]['inside_2sigma'] for r in runs if r['results'][k]['inside_2sigma'] is not None]
+        ins = [
+            r['results'][k]['inside_2sigma']
+            for r in runs
+            if r['results'][k]['inside_2sigma'] is not None
+        ]
         summary[k] = dict(force_mN_mean=float(np.mean(f)), force_mN_worst_seed=float(np.max(f)),
                           shape_mm_mean=float(np.mean(sh)), shape_mm_worst_seed=float(np.max(sh)),
                           inside_2sigma=float(np.mean(ins)) if ins else None)
     summary['paper Sec. 4.3'] = dict(force_mN_mean=61.0, shape_mm_mean=1.2)
     (out / 'summary.json').write_text(json.dumps(dict(summary=summary, runs=runs), indent=2))
-    print(f'{"":<30} {"force mN (mean / worst seed)":>30} {"shape mm (mean / worst)":>26} {"in 2σ":>7}')
+    print(
+        f'{"":<30} {"force mN (mean / worst seed)":>30} {"shape mm (mean / worst)":>26} '
+        f'{"in 2σ":>7}'
+    )
     for k, v in summary.items():
         fw = f'{v["force_mN_mean"]:.2f} / {v.get("force_mN_worst_seed", float("nan")):.2f}'
         sw = f'{v["shape_mm_mean"]:.3f} / {v.get("shape_mm_worst_seed", float("nan")):.3f}'
@@ -175,7 +253,9 @@ def main(argv=None) -> int:
         vals = [summary[k][key] for k in names]
         ax[j].bar(x, vals, color=['tab:gray', 'tab:blue', 'tab:green', 'tab:red'])
         for r in runs:
-            ax[j].plot(x[:-1], [r['results'][k][key.replace('_mean', '')] for k in labels], 'k.', ms=4)
+            ax[j].plot(
+                x[:-1], [r['results'][k][key.replace('_mean', '')] for k in labels], 'k.', ms=4
+            )
         ax[j].set_xticks(x, [n.replace(', ', '\n') for n in names], fontsize=8)
         ax[j].set_yscale('log')
         ax[j].set_ylabel(unit)

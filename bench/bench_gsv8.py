@@ -1,4 +1,7 @@
-"""GSV-8 benchmarks: parser throughput against a naive byte-by-byte parser (same run), the
+"""
+Benchmark the GSV-8 parser, k3d40_node's CPU use and its reconnect time.
+
+GSV-8 benchmarks: parser throughput against a naive byte-by-byte parser (same run), the
 k3d40_node's CPU use at 1 kHz from the emulator, and its reconnect time after unplug/replug.
 
     .venv/bin/python bench/bench_gsv8.py [--quick] [--no-node]
@@ -26,7 +29,11 @@ DOMAIN = int(os.environ.get('ROS_DOMAIN_ID', '51'))   # a concurrent run elsewhe
 
 # --------------------------------------------------------------------- naive baseline
 class NaiveParser:
-    """Byte-by-byte state machine with a per-byte CRC update: the straightforward way to write it."""
+    """
+    Byte-by-byte state machine with a per-byte CRC update.
+
+    The straightforward way to write it.
+    """
 
     def __init__(self):
         self.state = 0
@@ -81,8 +88,10 @@ def _pct(xs, q):
 
 def bench_parser(n_frames: int, repeats: int) -> None:
     rnd = random.Random(1)
-    frames = [P.encode_measurement([rnd.uniform(-3, 3) for _ in range(3)], P.FLOAT32, checksum=True)
-              for _ in range(n_frames)]
+    frames = [
+        P.encode_measurement([rnd.uniform(-3, 3) for _ in range(3)], P.FLOAT32, checksum=True)
+        for _ in range(n_frames)
+    ]
     stream = b''.join(frames)
     print(f'parser: {n_frames} frames of 3-channel float32 + CRC-16 ({len(frames[0])} bytes), '
           f'median / p99 over {repeats} repeats')
@@ -139,8 +148,12 @@ def bench_node(seconds: float, replugs: int) -> None:
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     arrivals = []
-    node.create_subscription(WrenchStamped, '/bench/wrench', lambda m: arrivals.append(time.monotonic()),
-                             QoSProfile(depth=1000))
+    node.create_subscription(
+        WrenchStamped,
+        '/bench/wrench',
+        lambda m: arrivals.append(time.monotonic()),
+        QoSProfile(depth=1000),
+    )
 
     def spin(sec):
         t_end = time.monotonic() + sec
@@ -149,8 +162,12 @@ def bench_node(seconds: float, replugs: int) -> None:
 
     try:
         with Bringup(DOMAIN, log_dir=tmp.name) as b:
-            proc = b.start('k3d40', 'prb_estimator.ros.nodes.k3d40_node', namespace='bench',
-                           params={'port': emu.path, 'data_timeout': 0.5, 'reconnect_interval': 0.1})
+            proc = b.start(
+                'k3d40',
+                'prb_estimator.ros.nodes.k3d40_node',
+                namespace='bench',
+                params={'port': emu.path, 'data_timeout': 0.5, 'reconnect_interval': 0.1},
+            )
             t_end = time.monotonic() + 20
             while not arrivals and time.monotonic() < t_end:
                 spin(0.1)
@@ -161,9 +178,12 @@ def bench_node(seconds: float, replugs: int) -> None:
             n0, c0, w0 = len(arrivals), _cpu_seconds(proc.pid), time.monotonic()
             spin(seconds)
             n1, c1, w1 = len(arrivals), _cpu_seconds(proc.pid), time.monotonic()
-            print(f'node at 1 kHz (3-ch float32 + CRC, one WrenchStamped per frame, one subscriber): '
-                  f'CPU {100 * (c1 - c0) / (w1 - w0):.1f} % of one core over {w1 - w0:.1f} s; '
-                  f'{(n1 - n0) / (w1 - w0):.0f} msgs/s received')
+            print(
+                'node at 1 kHz (3-ch float32 + CRC, one WrenchStamped per frame, one '
+                'subscriber): '
+                f'CPU {100 * (c1 - c0) / (w1 - w0):.1f} % of one core over {w1 - w0:.1f} s; '
+                f'{(n1 - n0) / (w1 - w0):.0f} msgs/s received'
+            )
             times = []
             for _ in range(replugs):
                 emu.unplug()

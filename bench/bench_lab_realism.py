@@ -1,11 +1,15 @@
-"""The demo's positions-only estimate (no calibration) on the `lab` realism, several seeds, against
+"""
+Compare the demo's positions-only estimate on `lab` realism against `ideal`.
+
+The demo's positions-only estimate (no calibration) on the `lab` realism, several seeds, against
 `ideal` (model-form error only): per-axis mean contact-force error and shape error (Eq. 29 per
 point) against the simulated truth, from each run's summary.json.
 
     python bench/bench_lab_realism.py --seeds 1 2 3 --out out/lab_realism        # runs the demos
     python bench/bench_lab_realism.py --seeds 1 2 3 --out out/lab_realism --no-run  # tabulates
 
-Writes OUT/lab_realism.json and OUT/lab_realism.png (bars per seed and axis)."""
+Writes OUT/lab_realism.json and OUT/lab_realism.png (bars per seed and axis).
+"""
 from __future__ import annotations
 
 import argparse
@@ -20,15 +24,31 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(out: Path, realism: str, seed: int, steps: int, domain: int) -> None:
-    cmd = [sys.executable, '-m', 'prb_estimator.cli.main', 'demo', '--out', str(out), '--realism', realism,
-           '--seed', str(seed), '--steps', str(steps), '--domain-id', str(domain)]
+    cmd = [
+        sys.executable,
+        '-m',
+        'prb_estimator.cli.main',
+        'demo',
+        '--out',
+        str(out),
+        '--realism',
+        realism,
+        '--seed',
+        str(seed),
+        '--steps',
+        str(steps),
+        '--domain-id',
+        str(domain),
+    ]
     print(' '.join(cmd), flush=True)
     subprocess.run(cmd, cwd=ROOT, check=True)
 
 
 def figures(summary: dict) -> dict:
     f = {k: summary['forces'][k]['est_vs_truth_mN']['mae'] for k in AXES}
-    f['sensor_mean'] = sum(summary['forces'][k]['sensor_vs_truth_mN']['mae'] for k in AXES) / len(AXES)
+    f['sensor_mean'] = sum(summary['forces'][k]['sensor_vs_truth_mN']['mae'] for k in AXES) / len(
+        AXES
+    )
     f['force_mean'] = sum(f[k] for k in AXES) / len(AXES)
     f['force_max'] = max(summary['forces'][k]['est_vs_truth_mN']['max'] for k in AXES)
     sh = summary['shape_error_mm']
@@ -56,12 +76,20 @@ def main(argv=None) -> int:
         res[d.name] = figures(json.loads((d / 'summary.json').read_text()))
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / 'lab_realism.json').write_text(json.dumps(res, indent=2))
-    print(f"{'run':<12}" + ''.join(f'{k:>8}' for k in AXES) + f"{'mean':>8}{'max':>8}{'shape':>8}{'tracker':>8}"
-          f"{'sensor':>8}{'n':>5}   (mN, mm)")
+    print(
+        f"{'run':<12}"
+        + ''.join(f'{k:>8}' for k in AXES)
+        + f"{'mean':>8}{'max':>8}{'shape':>8}{'tracker':>8}"
+        f"{'sensor':>8}{'n':>5}   (mN, mm)"
+    )
     for name, f in res.items():
-        print(f'{name:<12}' + ''.join(f'{f[k]:8.2f}' for k in AXES)
-              + f"{f['force_mean']:8.2f}{f['force_max']:8.1f}{f['shape_mm']:8.3f}{f['tracker_mm']:8.3f}"
-              f"{f['sensor_mean']:8.2f}{f['samples']:5d}")
+        print(
+            f'{name:<12}'
+            + ''.join(f'{f[k]:8.2f}' for k in AXES)
+            + f"{f['force_mean']:8.2f}{f['force_max']:8.1f}{f['shape_mm']:8.3f}"
+              f"{f['tracker_mm']:8.3f}"
+            f"{f['sensor_mean']:8.2f}{f['samples']:5d}"
+        )
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt

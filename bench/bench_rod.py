@@ -1,4 +1,7 @@
-"""Benchmark of the reference rod on the paper grid (7776 tip loads), run as
+"""
+Benchmark the reference rod on the paper grid (7776 tip loads).
+
+Benchmark of the reference rod on the paper grid (7776 tip loads), run as
 `.venv/bin/python bench/bench_rod.py`.
 
 Reports, all measured in this run:
@@ -52,7 +55,7 @@ def naive_case(rod: Rod, F, M):
                              x[3:] * rod.EI_y / L])
         sol = solve_ivp(rhs, (0.0, L), y0, rtol=1e-10, atol=1e-13)
         y = sol.y[:, -1]
-        return np.concatenate([(y[12:15] - F) * L ** 2 / rod.EI_y, (y[15:18] - M) * L / rod.EI_y]), y
+        return np.concatenate([(y[12:15] - F) * L**2 / rod.EI_y, (y[15:18] - M) * L / rod.EI_y]), y
 
     x0 = np.concatenate([F * L ** 2 / rod.EI_y, (M + np.cross([L, 0, 0], F)) * L / rod.EI_y])
     r = root(lambda x: shoot(x)[0], x0, method='hybr', tol=1e-12)
@@ -92,13 +95,22 @@ def main(argv=None) -> int:
             sol = solve(PAPER_ROD, F, M, steps=steps, store_shape=False)
             times.append(time.perf_counter() - t0)
         grid_sol[steps], grid_time[steps] = sol, float(np.median(times))
-        out.setdefault('grid', {})[str(steps)] = {'cases': N, 'median_s': grid_time[steps], 'p99_s': pct(times, 99),
-                                                  'repeats': args.repeats, 'converged': int(sol.converged.sum())}
+        out.setdefault('grid', {})[str(steps)] = {
+            'cases': N,
+            'median_s': grid_time[steps],
+            'p99_s': pct(times, 99),
+            'repeats': args.repeats,
+            'converged': int(sol.converged.sum()),
+        }
         it = np.bincount(sol.iterations)
-        print(f'rod grid, {sol.steps} RK4 steps: median {np.median(times):.2f} s, p99 {pct(times, 99):.2f} s '
-              f'over {args.repeats} runs -> {N / np.median(times):.0f} cases/s; converged '
-              f'{int(sol.converged.sum())}/{N}; max residual {sol.residual.max():.1e}; '
-              f'Newton iterations {{n: cases}} {dict((k, v) for k, v in enumerate(it.tolist()) if v)}')
+        print(
+            f'rod grid, {sol.steps} RK4 steps: median {np.median(times):.2f} s, p99 '
+            f'{pct(times, 99):.2f} s '
+            f'over {args.repeats} runs -> {N / np.median(times):.0f} cases/s; converged '
+            f'{int(sol.converged.sum())}/{N}; max residual {sol.residual.max():.1e}; '
+            f'Newton iterations {{n: cases}} '
+            f'{dict((k, v) for k, v in enumerate(it.tolist()) if v)}'
+        )
 
     # 2. step convergence against a 4x finer reference on a subset
     rng = np.random.default_rng(0)
@@ -124,17 +136,26 @@ def main(argv=None) -> int:
         ok += success
         dev.append(np.linalg.norm(tip - ref.tip_position[i]) * 1e3)
     med = float(np.median(per_case))
-    print(f'\nnaive baseline (solve_ivp RK45 rtol 1e-10 + root hybr, one case at a time) on '
-          f'{bsub.size} cases: median {med * 1e3:.0f} ms/case, p99 {pct(per_case, 99) * 1e3:.0f} ms/case, '
-          f'{ok}/{bsub.size} converged; extrapolated to the grid: {med * N:.0f} s')
+    print(
+        f'\nnaive baseline (solve_ivp RK45 rtol 1e-10 + root hybr, one case at a time) on '
+        f'{bsub.size} cases: median {med * 1e3:.0f} ms/case, p99 {pct(per_case, 99) * 1e3:.0f} '
+        'ms/case, '
+        f'{ok}/{bsub.size} converged; extrapolated to the grid: {med * N:.0f} s'
+    )
     for steps, t in grid_time.items():
         print(f'  batched rod, {steps} steps: {t:.2f} s for the grid = {t / N * 1e3:.2f} ms/case, '
               f'{med * N / t:.0f}x faster than the baseline')
     print(f'  tip agreement baseline vs rod ({max(grid_sol)} steps): max {max(dev):.2e} mm')
-    out['baseline'] = {'what': 'solve_ivp RK45 + root hybr per case', 'timed_cases': int(bsub.size),
-                       'median_ms_per_case': med * 1e3, 'p99_ms_per_case': pct(per_case, 99) * 1e3,
-                       'extrapolated_grid_s': med * N, 'extrapolated': True, 'converged': int(ok),
-                       'speedup_extrapolated': {str(k): med * N / t for k, t in grid_time.items()}}
+    out['baseline'] = {
+        'what': 'solve_ivp RK45 + root hybr per case',
+        'timed_cases': int(bsub.size),
+        'median_ms_per_case': med * 1e3,
+        'p99_ms_per_case': pct(per_case, 99) * 1e3,
+        'extrapolated_grid_s': med * N,
+        'extrapolated': True,
+        'converged': int(ok),
+        'speedup_extrapolated': {str(k): med * N / t for k, t in grid_time.items()},
+    }
 
     # 4. end-to-end check: Table 1 PRB against the rod (paper: 0.488 mm)
     try:
@@ -153,14 +174,23 @@ def main(argv=None) -> int:
     rods = [(PAPER_ROD.poisson, ref)]
     if args.poisson_sweep:
         for nu in (0.3, 0.5):
-            r = Rod(PAPER_ROD.length, PAPER_ROD.youngs_modulus, PAPER_ROD.second_moment, poisson=nu)
+            r = Rod(
+                PAPER_ROD.length, PAPER_ROD.youngs_modulus, PAPER_ROD.second_moment, poisson=nu
+            )
             rods.append((nu, solve(r, F, M, steps=max(grid_sol), store_shape=False)))
     for nu, rs in rods:
         e = np.linalg.norm(prb.kin.tip - rs.tip_position, axis=1) * 1e3
-        print(f'  vs rod (nu = {nu}): mean tip error {e.mean():.4f} mm ({e.mean() / 0.488 - 1:+.1%} vs the '
-              f"paper's 0.488 mm; {e.mean() / (PAPER_ROD.length * 1e3):.2%} of L), median {np.median(e):.4f}, "
-              f'p99 {pct(e, 99):.3f}, max {e.max():.3f} mm')
-        out.setdefault('table1_vs_rod', {})[str(nu)] = {'mean_mm': float(e.mean()), 'max_mm': float(e.max())}
+        print(
+            f'  vs rod (nu = {nu}): mean tip error {e.mean():.4f} mm ({e.mean() / 0.488 - 1:+.1%} '
+            'vs the '
+            f"paper's 0.488 mm; {e.mean() / (PAPER_ROD.length * 1e3):.2%} of L), median "
+            f"{np.median(e):.4f}, "
+            f'p99 {pct(e, 99):.3f}, max {e.max():.3f} mm'
+        )
+        out.setdefault('table1_vs_rod', {})[str(nu)] = {
+            'mean_mm': float(e.mean()),
+            'max_mm': float(e.max()),
+        }
     out['table1_prb_grid_s'] = t_prb
     run.write(out, args.json)
     return 0

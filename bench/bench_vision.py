@@ -1,4 +1,5 @@
-"""Stereo tracker speed: time per image pair at 640×480 and 1280×1024 on one core.
+"""
+Stereo tracker speed: time per image pair at 640×480 and 1280×1024 on one core.
 
 The tracker (vectorised crossing matcher, reduced-resolution geodesic ordering) is compared with
 a naive baseline measured in the same run on the same images: the same pipeline with the
@@ -39,9 +40,14 @@ def cameras(res: str):
 
 
 def frames(top, side, n: int):
-    shapes = [curves.straight(0.08), curves.planar_arc(0.052, 0.4, 0.3), curves.cantilever_like(0.082, 0.015, -0.01),
-              curves.planar_arc(0.07, 1.4, np.pi / 2), curves.planar_arc(0.08, 1.0, 0.8),
-              curves.helix_like(0.09, 1.5, 0.5)]
+    shapes = [
+        curves.straight(0.08),
+        curves.planar_arc(0.052, 0.4, 0.3),
+        curves.cantilever_like(0.082, 0.015, -0.01),
+        curves.planar_arc(0.07, 1.4, np.pi / 2),
+        curves.planar_arc(0.08, 1.0, 0.8),
+        curves.helix_like(0.09, 1.5, 0.5),
+    ]
     r = Renderer([top, side], scene=SceneStyle(clutter=12, gradient=0.2, seed=1))
     out = []
     for k in range(n):
@@ -82,7 +88,9 @@ def main(argv=None) -> int:
         top, side = cameras(res)
         data, renderer = frames(top, side, 12)
         fast = StereoTracker(top, side)
-        naive = StereoTracker(top, side, TrackerConfig(matcher='dp', centerline=CenterlineConfig(coarse_factor=1)))
+        naive = StereoTracker(
+            top, side, TrackerConfig(matcher='dp', centerline=CenterlineConfig(coarse_factor=1))
+        )
         for t in (fast, naive):                               # warm up (caches, imports)
             t.process(*data[0][1])
         reps = (3 if a.quick else 15) if res == '640x480' else (1 if a.quick else 5)
@@ -93,14 +101,34 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             renderer.render(C, Effects(noise_sigma=4.0, blur_sigma=1.0))
             t_r.append(time.perf_counter() - t0)
-        rows.append((res, stats(tf), stats(tn), np.nanmean(ef), np.nanmean(en), np.isnan(ef).sum(), stats(np.array(t_r))))
+        rows.append(
+            (
+                res,
+                stats(tf),
+                stats(tn),
+                np.nanmean(ef),
+                np.nanmean(en),
+                np.isnan(ef).sum(),
+                stats(np.array(t_r)),
+            )
+        )
     print()
-    print(f'{"resolution":>10} | {"tracker median/p99 ms":>22} | {"pairs/s":>7} | {"baseline median/p99 ms":>23} | '
-          f'{"speed-up":>8} | {"mean error mm (trk/base)":>24} | {"render pair ms":>14}')
+    print(
+        f'{"resolution":>10} | {"tracker median/p99 ms":>22} | {"pairs/s":>7} | '
+        f'{"baseline median/p99 ms":>23} | '
+        f'{"speed-up":>8} | {"mean error mm (trk/base)":>24} | {"render pair ms":>14}'
+    )
     for res, (fm, fp), (nm, npp), ef, en, nf, (rm, rp) in rows:
-        print(f'{res:>10} | {fm:10.2f} / {fp:9.2f} | {1e3 / fm:7.1f} | {nm:11.2f} / {npp:9.2f} | {nm / fm:7.2f}x | '
-              f'{ef * 1e3:11.4f} / {en * 1e3:10.4f} | {rm:6.2f} / {rp:5.2f}' + (f'  ({nf} failed)' if nf else ''))
-    print('\nbaseline: full-resolution geodesic ordering + row-by-row DP epipolar matcher (same images, same run)')
+        print(
+            f'{res:>10} | {fm:10.2f} / {fp:9.2f} | {1e3 / fm:7.1f} | {nm:11.2f} / {npp:9.2f} | '
+            f'{nm / fm:7.2f}x | '
+            f'{ef * 1e3:11.4f} / {en * 1e3:10.4f} | {rm:6.2f} / {rp:5.2f}'
+            + (f'  ({nf} failed)' if nf else '')
+        )
+    print(
+        '\nbaseline: full-resolution geodesic ordering + row-by-row DP epipolar matcher (same '
+        'images, same run)'
+    )
     return 0
 
 

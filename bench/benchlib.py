@@ -1,6 +1,10 @@
-"""What every benchmark shares: timing statistics, the machine's state, and the JSON file each
-bench writes (bench/results/<bench>.json by default) from which README's figures are generated
-(bench/readme_figures.py)."""
+"""
+What every benchmark shares.
+
+Timing statistics, the machine's state, and the JSON file each bench writes
+(bench/results/<bench>.json by default) from which README's figures are generated
+(bench/readme_figures.py).
+"""
 from __future__ import annotations
 
 import datetime
@@ -21,8 +25,12 @@ def stats_ms(seconds) -> dict:
     a = np.asarray(list(seconds), dtype=float) * 1e3
     if a.size == 0:
         return {'n': 0, 'median_ms': None, 'p99_ms': None, 'max_ms': None}
-    return {'n': int(a.size), 'median_ms': float(np.median(a)), 'p99_ms': float(np.percentile(a, 99)),
-            'max_ms': float(a.max())}
+    return {
+        'n': int(a.size),
+        'median_ms': float(np.median(a)),
+        'p99_ms': float(np.percentile(a, 99)),
+        'max_ms': float(a.max()),
+    }
 
 
 def ratio(baseline: dict, ours: dict) -> float:
@@ -31,9 +39,13 @@ def ratio(baseline: dict, ours: dict) -> float:
 
 
 def reference_ms(repeats: int = 5) -> float:
-    """This machine's speed now: the median time (ms) of a fixed pure-Python loop (one million
-    float additions and multiplications), so that figures from runs on differently fast
-    moments of a shared machine can be told apart (the benches' own ratios are within one run)."""
+    """
+    Measure this machine's speed now.
+
+    The median time (ms) of a fixed pure-Python loop (one million float additions and
+    multiplications), so that figures from runs on differently fast moments of a shared machine can
+    be told apart (the benches' own ratios are within one run).
+    """
     import time
     times = []
     for _ in range(repeats):
@@ -45,8 +57,12 @@ def reference_ms(repeats: int = 5) -> float:
 
 
 def cpu_times() -> list:
-    """The machine's CPU time counters (/proc/stat, all CPUs: user nice system idle iowait irq
-    softirq steal ...), in clock ticks; [] where there is no /proc/stat."""
+    """
+    Return the machine's CPU time counters from /proc/stat.
+
+    The machine's CPU time counters (/proc/stat, all CPUs: user nice system idle iowait irq
+    softirq steal ...), in clock ticks; [] where there is no /proc/stat.
+    """
     try:
         with open('/proc/stat') as f:
             return [int(v) for v in f.readline().split()[1:]]
@@ -55,9 +71,13 @@ def cpu_times() -> list:
 
 
 def steal_percent(start: list, end: list) -> float | None:
-    """Share (%) of the CPU time between two cpu_times() readings that the hypervisor gave to
+    """
+    Return the share (%) of CPU time the hypervisor gave to other guests.
+
+    Share (%) of the CPU time between two cpu_times() readings that the hypervisor gave to
     other guests (steal): a virtual machine's figures from a run with much steal are slower than
-    the code (the cores were not ours for that share of the time)."""
+    the code (the cores were not ours for that share of the time).
+    """
     if len(start) < 8 or len(end) < 8:
         return None
     d = [b - a for a, b in zip(start, end)]
@@ -66,43 +86,79 @@ def steal_percent(start: list, end: list) -> float | None:
 
 
 def loadavg() -> list:
-    """The 1, 5 and 15 minute load averages (os.getloadavg), rounded."""
+    """Return the 1, 5 and 15 minute load averages (os.getloadavg), rounded."""
     return [round(v, 2) for v in os.getloadavg()]
 
 
 def git_commit(root=None) -> str | None:
-    """The commit a checkout is at (short hash), '+changes' when its files (other than bench
-    results) differ from it; None outside a git checkout."""
+    """
+    Return the commit a checkout is at, with a mark for changed files.
+
+    The commit a checkout is at (short hash), '+changes' when its files (other than bench
+    results) differ from it; None outside a git checkout.
+    """
     root = str(root or Path(__file__).resolve().parent.parent)
     try:
-        head = subprocess.run(['git', '-C', root, 'rev-parse', '--short', 'HEAD'], capture_output=True, text=True,
-                              timeout=10, check=True).stdout.strip()
-        changed = subprocess.run(['git', '-C', root, 'status', '--porcelain', '--untracked-files=no', '--', '.',
-                                  ':!bench/results'], capture_output=True, text=True, timeout=10, check=True).stdout
+        head = subprocess.run(
+            ['git', '-C', root, 'rev-parse', '--short', 'HEAD'],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        changed = subprocess.run(
+            [
+                'git',
+                '-C',
+                root,
+                'status',
+                '--porcelain',
+                '--untracked-files=no',
+                '--',
+                '.',
+                ':!bench/results',
+            ],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout
     except (OSError, subprocess.SubprocessError):
         return None
     return head + ('+changes' if changed.strip() else '')
 
 
 class Run:
-    """One benchmark run: the machine's state at its start, and its results written as JSON.
+    """
+    One benchmark run: the machine's state at its start, and its results written as JSON.
 
-        run = Run('bench_prb', argv)
-        ...
-        run.write({'case': {...}}, path)  # adds load averages at the end, prints the path
+    run = Run('bench_prb', argv)
+    ...
+    run.write({'case': {...}}, path)  # adds load averages at the end, prints the path
     """
 
     def __init__(self, name: str, argv=None, script: str | None = None):
         """`script`: the bench's file (its __file__) when it is not bench/<name>.py."""
         self.name = name
         script = f'bench/{name}.py' if script is None else f'bench/{Path(script).name}'
-        self.meta = {'bench': name, 'command': ' '.join(['.venv/bin/python', script] + list(argv or [])),
-                     'date_utc': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M'),
-                     'cpus': os.cpu_count(), 'python': platform.python_version(), 'numpy': np.__version__,
-                     'loadavg_start': loadavg(), 'reference_ms': reference_ms(), 'commit': git_commit()}
+        self.meta = {
+            'bench': name,
+            'command': ' '.join(['.venv/bin/python', script] + list(argv or [])),
+            'date_utc': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M'),
+            'cpus': os.cpu_count(),
+            'python': platform.python_version(),
+            'numpy': np.__version__,
+            'loadavg_start': loadavg(),
+            'reference_ms': reference_ms(),
+            'commit': git_commit(),
+        }
         self._cpu_start = cpu_times()
-        print(f'[{name}] load average at start (1, 5, 15 min): {self.meta["loadavg_start"]}; machine reference '
-              f'(benchlib.reference_ms, lower is faster): {self.meta["reference_ms"]} ms', flush=True)
+        print(
+            f'[{name}] load average at start (1, 5, 15 min): {self.meta["loadavg_start"]}; '
+            'machine reference '
+            f'(benchlib.reference_ms, lower is faster): {self.meta["reference_ms"]} ms',
+            flush=True,
+        )
 
     def write(self, results: dict, path=None) -> Path:
         self.meta['loadavg_end'] = loadavg()
@@ -111,9 +167,15 @@ class Run:
             self.meta['cpu_steal_percent'] = steal
         path = Path(path) if path else RESULTS / f'{self.name}.json'
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps({'meta': self.meta, 'results': results}, indent=1, sort_keys=True) + '\n')
-        print(f'[{self.name}] load average at end: {self.meta["loadavg_end"]}; CPU time the host took (steal) '
-              f'during the run: {self.meta.get("cpu_steal_percent", "unknown")} %; results: {path}', flush=True)
+        path.write_text(
+            json.dumps({'meta': self.meta, 'results': results}, indent=1, sort_keys=True) + '\n'
+        )
+        print(
+            f'[{self.name}] load average at end: {self.meta["loadavg_end"]}; CPU time the host '
+            'took (steal) '
+            f'during the run: {self.meta.get("cpu_steal_percent", "unknown")} %; results: {path}',
+            flush=True,
+        )
         return path
 
 
@@ -123,7 +185,7 @@ def add_json_argument(ap, name: str) -> None:
 
 
 def load(name: str, directory=None) -> dict:
-    """The results a bench wrote (bench/results/<name>.json)."""
+    """Return the results a bench wrote (bench/results/<name>.json)."""
     return json.loads((Path(directory or RESULTS) / f'{name}.json').read_text())
 
 

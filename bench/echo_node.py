@@ -1,8 +1,10 @@
-"""The latency benchmark's baseline: a node that does nothing but answer each `field` message
-with a PoseStamped carrying the field's stamp on `echo/pose`, with the estimator's QoS (sensor
-data in, reliable out) and the same node main loop (run_node, the same executor), so the bench
-measures what DDS, rclpy and the machine cost before any estimation.
+"""
+The latency benchmark's baseline.
 
+A node that does nothing but answer each `field` message with a PoseStamped carrying the field's
+stamp on `echo/pose`, with the estimator's QoS (sensor data in, reliable out) and the same node
+main loop (run_node, the same executor), so the bench measures what DDS, rclpy and the machine cost
+before any estimation.
     .venv/bin/python -m bench.echo_node [--executor NAME] --ros-args -r __ns:=/bench_echo
 """
 from __future__ import annotations
@@ -14,12 +16,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.node import Node  # noqa: E402
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data  # noqa: E402
+from rclpy.qos import (  # noqa: E402
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
 from sensor_msgs.msg import MagneticField  # noqa: E402
 
 from prb_estimator.ros.nodes.common import ESTIMATOR_EXECUTOR, run_node  # noqa: E402
 
-RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+RELIABLE = QoSProfile(
+    depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
 
 
 class EchoNode(Node):
@@ -37,7 +46,8 @@ class EchoNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(EchoNode, args, default_executor=ESTIMATOR_EXECUTOR)     # the estimator's, like for like
+    # the estimator's, like for like
+    return run_node(EchoNode, args, default_executor=ESTIMATOR_EXECUTOR)
 
 
 if __name__ == '__main__':

@@ -25,11 +25,13 @@ class Figure:
         return self.factor * self.measured
 
 
-DEMO = ('`prb demo --steps 10 --realism ideal` with the stalls test_lab_demo.py adds (a stall '
-        'changes which steps are marked, not the marked samples), two runs while the other test '
-        'suites kept the load average near 10; the figures from summary.json. Twice the worst run '
-        'stays below what one sample paired with the wrong step (20 mN or more off) adds to a mean '
-        'of nine samples, so a mispaired sample fails the test')
+DEMO = (
+    '`prb demo --steps 10 --realism ideal` with the stalls test_lab_demo.py adds (a stall '
+    'changes which steps are marked, not the marked samples), two runs while the other test '
+    'suites kept the load average near 10; the figures from summary.json. Twice the worst run '
+    'stays below what one sample paired with the wrong step (20 mN or more off) adds to a mean '
+    'of nine samples, so a mispaired sample fails the test'
+)
 
 EXPECTED = {
     # test_lab_demo.py: the whole pipeline against the simulated truth

@@ -28,9 +28,13 @@ def wait_for_subscribers(node, publisher, count: int = 1, timeout: float = 10.0)
 
 
 def publish_until(node, publish, condition, timeout: float = 15.0, period: float = 0.5) -> bool:
-    """publish() now and again every `period` s until condition() holds (the event that says the
+    """
+    Publish now and again every `period` s until condition() holds.
+
+    publish() now and again every `period` s until condition() holds (the event that says the
     message arrived, e.g. an estimate with its stamp or a diagnostics counter), for inputs sent
-    best effort that a fresh subscription may miss."""
+    best effort that a fresh subscription may miss.
+    """
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         publish()
@@ -40,7 +44,11 @@ def publish_until(node, publish, condition, timeout: float = 15.0, period: float
 
 
 def diag_value(statuses, key: str, default=None):
-    """The value of `key` in the newest of `statuses` (diagnostic_msgs DiagnosticStatus) that has it."""
+    """
+    Return the value of `key` in the newest of `statuses` that has it.
+
+    The statuses are diagnostic_msgs DiagnosticStatus messages.
+    """
     for s in reversed(statuses):
         for kv in s.values:
             if kv.key == key:

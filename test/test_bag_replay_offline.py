@@ -1,13 +1,24 @@
-"""Offline: a bag written directly with rosbags (not through the project) holding typical
+"""
+Check replay and report on a bag written directly with rosbags.
+
+Offline: a bag written directly with rosbags (not through the project) holding typical
 lab topics is accepted by replay and report; truncated bags, missing topics and unknown types give
-clear errors or a partial report."""
+clear errors or a partial report.
+"""
 import json
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -42,26 +53,42 @@ def _qos(latched=False):
                 QosLiveliness.AUTOMATIC, t, False)]
 
 
-def write_lab_bag(path, ref, storage=StoragePlugin.MCAP, n_fields=20, with_field=True, custom=True):
-    """A bag as a lab's own tooling would write it with rosbags: root namespace, sensors in
-    their own frames, a tracker path, and one topic of a lab-specific type."""
+def write_lab_bag(
+    path, ref, storage=StoragePlugin.MCAP, n_fields=20, with_field=True, custom=True
+):
+    """
+    Return a bag as a lab's own tooling would write it with rosbags.
+
+    Root namespace, sensors in their own frames, a tracker path, and one topic of a lab-specific
+    type.
+    """
     ts = get_typestore(Stores.ROS2_JAZZY)
     if custom:
         ts.register(get_types_from_msg('float64 value\nstring note', 'lab_msgs/msg/Thing'))
     T = ts.types
     Time, Header = T['builtin_interfaces/msg/Time'], T['std_msgs/msg/Header']
-    V3, Pt, Q = T['geometry_msgs/msg/Vector3'], T['geometry_msgs/msg/Point'], T['geometry_msgs/msg/Quaternion']
+    V3, Pt, Q = (
+        T['geometry_msgs/msg/Vector3'],
+        T['geometry_msgs/msg/Point'],
+        T['geometry_msgs/msg/Quaternion'],
+    )
     Pose, PoseSt = T['geometry_msgs/msg/Pose'], T['geometry_msgs/msg/PoseStamped']
 
     def hdr(ns, frame):
         return Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id=frame)
 
     def pose(p, q=(0.0, 0.0, 0.0, 1.0)):
-        return Pose(position=Pt(x=p[0], y=p[1], z=p[2]), orientation=Q(x=q[0], y=q[1], z=q[2], w=q[3]))
+        return Pose(
+            position=Pt(x=p[0], y=p[1], z=p[2]), orientation=Q(x=q[0], y=q[1], z=q[2], w=q[3])
+        )
 
     def wrench(ns, frame, f):
-        return T['geometry_msgs/msg/WrenchStamped'](header=hdr(ns, frame), wrench=T['geometry_msgs/msg/Wrench'](
-            force=V3(x=f[0], y=f[1], z=f[2]), torque=V3(x=0.0, y=0.0, z=0.0)))
+        return T['geometry_msgs/msg/WrenchStamped'](
+            header=hdr(ns, frame),
+            wrench=T['geometry_msgs/msg/Wrench'](
+                force=V3(x=f[0], y=f[1], z=f[2]), torque=V3(x=0.0, y=0.0, z=0.0)
+            ),
+        )
 
     with Writer(path, version=9, storage_plugin=storage) as w:
         c = {}
@@ -74,7 +101,9 @@ def write_lab_bag(path, ref, storage=StoragePlugin.MCAP, n_fields=20, with_field
                                    ('/lab/thing', 'lab_msgs/msg/Thing', False)):
             if (topic == '/field' and not with_field) or (topic == '/lab/thing' and not custom):
                 continue
-            c[topic] = w.add_connection(topic, ty, typestore=ts, offered_qos_profiles=_qos(latched))
+            c[topic] = w.add_connection(
+                topic, ty, typestore=ts, offered_qos_profiles=_qos(latched)
+            )
 
         def put(topic, msg, log_ns):
             w.write(c[topic], log_ns, ts.serialize_cdr(msg, msg.__msgtype__))
@@ -90,16 +119,35 @@ def write_lab_bag(path, ref, storage=StoragePlugin.MCAP, n_fields=20, with_field
         for k in range(n_fields):
             t = T0 + 10_000_000 * (k + 1)
             if with_field:
-                put('/field', T['sensor_msgs/msg/MagneticField'](
-                    header=hdr(t, 'world'), magnetic_field=V3(x=SCENARIO['field'][0], y=SCENARIO['field'][1],
-                                                              z=SCENARIO['field'][2]),
-                    magnetic_field_covariance=np.zeros(9)), t)
-            for i in (1, 2):      # a sensor measures the force on itself: −(force on the manipulator)
+                put(
+                    '/field',
+                    T['sensor_msgs/msg/MagneticField'](
+                        header=hdr(t, 'world'),
+                        magnetic_field=V3(
+                            x=SCENARIO['field'][0], y=SCENARIO['field'][1], z=SCENARIO['field'][2]
+                        ),
+                        magnetic_field_covariance=np.zeros(9),
+                    ),
+                    t,
+                )
+            # a sensor measures the force on itself: −(force on the manipulator)
+            for i in (1, 2):
                 for j in range(3):
-                    put(f'/fixture_{i}/wrench', wrench(t + j, f'fixture_{i}', -ref.contact_forces[i - 1]), t + j)
+                    put(
+                        f'/fixture_{i}/wrench',
+                        wrench(t + j, f'fixture_{i}', -ref.contact_forces[i - 1]),
+                        t + j,
+                    )
             q = rotation_to_quaternion(ref.shape_frames)
-            poses = [PoseSt(header=hdr(t, 'prb_base'), pose=pose(p, q[n])) for n, p in enumerate(ref.shape_points)]
-            put('/tracker/shape', T['nav_msgs/msg/Path'](header=hdr(t, 'prb_base'), poses=poses), t + 5)
+            poses = [
+                PoseSt(header=hdr(t, 'prb_base'), pose=pose(p, q[n]))
+                for n, p in enumerate(ref.shape_points)
+            ]
+            put(
+                '/tracker/shape',
+                T['nav_msgs/msg/Path'](header=hdr(t, 'prb_base'), poses=poses),
+                t + 5,
+            )
             if custom:
                 put('/lab/thing', T['lab_msgs/msg/Thing'](value=float(k), note='x'), t + 7)
     return path
@@ -112,11 +160,13 @@ def test_foreign_bag_replays_and_reports(tmp_path, reference, storage):
     stats = replay(bag, out, scenario_values())
     assert stats.namespace == '' and stats.fields == 20 and stats.estimates == 20
     with BagReader(out) as r:
-        assert r.unknown_types == {'/lab/thing': 'lab_msgs/msg/Thing'}      # copied, but not decoded
+        # copied, but not decoded
+        assert r.unknown_types == {'/lab/thing': 'lab_msgs/msg/Thing'}
         assert r.topics['/lab/thing'].count == 20 and r.topics['/fixture_1/wrench'].count == 60
         with pytest.raises(BagError, match='lab_msgs/msg/Thing'):
             list(r.messages(['/lab/thing']))
-        assert '/lab/thing' not in {t for t, _, _ in r.messages()}          # skipped when not asked for
+        # skipped when not asked for
+        assert '/lab/thing' not in {t for t, _, _ in r.messages()}
         forces = [geo.wrench_to_np(m)[0] for _, m, _ in r.messages(['/prb/contact_2/wrench'])]
     assert len(forces) == 20
     for f in forces:          # the same physics as `prb estimate` on the scenario
@@ -204,13 +254,19 @@ def test_not_a_bag_and_missing_topics(tmp_path, reference, capsys):
     with Writer(only, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         c = w.add_connection('/field', 'sensor_msgs/msg/MagneticField', typestore=ts)
         m = ts.types['sensor_msgs/msg/MagneticField'](
-            header=ts.types['std_msgs/msg/Header'](stamp=ts.types['builtin_interfaces/msg/Time'](sec=1, nanosec=0),
-                                                   frame_id='world'),
+            header=ts.types['std_msgs/msg/Header'](
+                stamp=ts.types['builtin_interfaces/msg/Time'](sec=1, nanosec=0), frame_id='world'
+            ),
             magnetic_field=ts.types['geometry_msgs/msg/Vector3'](x=0.0, y=0.01, z=0.0),
-            magnetic_field_covariance=np.zeros(9))
+            magnetic_field_covariance=np.zeros(9),
+        )
         w.write(c, 1, ts.serialize_cdr(m, m.__msgtype__))
         u = w.add_connection('/unrelated', 'std_msgs/msg/String', typestore=ts)
-        w.write(u, 2, ts.serialize_cdr(ts.types['std_msgs/msg/String'](data='hi'), 'std_msgs/msg/String'))
+        w.write(
+            u,
+            2,
+            ts.serialize_cdr(ts.types['std_msgs/msg/String'](data='hi'), 'std_msgs/msg/String'),
+        )
     with pytest.raises(BagError, match='constraints'):
         replay(only, tmp_path / 'o2', scenario_values())
     free = scenario_values() | {'contact_arc_lengths': []}
@@ -223,6 +279,10 @@ def test_not_a_bag_and_missing_topics(tmp_path, reference, capsys):
     wrong = tmp_path / 'wrong'
     with Writer(wrong, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         c = w.add_connection('/field', 'std_msgs/msg/String', typestore=ts)
-        w.write(c, 1, ts.serialize_cdr(ts.types['std_msgs/msg/String'](data='B'), 'std_msgs/msg/String'))
+        w.write(
+            c,
+            1,
+            ts.serialize_cdr(ts.types['std_msgs/msg/String'](data='B'), 'std_msgs/msg/String'),
+        )
     with pytest.raises(BagError, match='expected sensor_msgs/msg/MagneticField'):
         replay(wrong, tmp_path / 'o4', scenario_values())

@@ -17,7 +17,8 @@ SEC = 1_000_000_000
 MS = 1_000_000
 N = 8
 D_EST, D_TRACK = 0.5e-3, 0.2e-3          # shape offsets: estimate +y, tracker +z (m)
-R1 = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])     # sensor 1 frame in prb_base: 90° about x
+# sensor 1 frame in prb_base: 90° about x
+R1 = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
 
 
 def truth_forces(k):
@@ -26,10 +27,14 @@ def truth_forces(k):
 
 def est_errors(k):
     """Estimate − truth, N: F1 y alternates ±0.5 mN, F1 z +0.3 mN; F2 y +1 / −3 mN."""
-    return (np.array([0.0, 0.5e-3 * (-1) ** k, 0.3e-3]), np.array([0.0, 1e-3 if k % 2 == 0 else -3e-3, 0.0]))
+    return (
+        np.array([0.0, 0.5e-3 * (-1) ** k, 0.3e-3]),
+        np.array([0.0, 1e-3 if k % 2 == 0 else -3e-3, 0.0]),
+    )
 
 
-SENSOR2_BIAS = np.array([0.0, 0.2e-3, 0.0])     # sensor 2 reads the manipulator force + 0.2 mN in y
+# sensor 2 reads the manipulator force + 0.2 mN in y
+SENSOR2_BIAS = np.array([0.0, 0.2e-3, 0.0])
 
 
 def arc(n=30, L=0.082, radius=0.2):
@@ -38,17 +43,35 @@ def arc(n=30, L=0.082, radius=0.2):
 
 
 def build_bag(path, frames=True, lapse=None):
-    """`lapse`: the step during which the coil watchdog zeroed the currents (coil_state says so
-    and the estimate drops to zero) and one step the demo dropped (experiment/dropped)."""
+    """
+    Write a synthetic bag whose errors are known by construction.
+
+    `lapse`: the step during which the coil watchdog zeroed the currents (coil_state says so
+    and the estimate drops to zero) and one step the demo dropped (experiment/dropped).
+    """
     w = BagWriter(path)
     topics = {f'{NS}/prb/contact_{i}/wrench': 'geometry_msgs/msg/WrenchStamped' for i in (1, 2)}
-    topics.update({f'{NS}/sim/contact_{i}/wrench': 'geometry_msgs/msg/WrenchStamped' for i in (1, 2)})
+    topics.update(
+        {f'{NS}/sim/contact_{i}/wrench': 'geometry_msgs/msg/WrenchStamped' for i in (1, 2)}
+    )
     topics.update({f'{NS}/fixture_{i}/wrench': 'geometry_msgs/msg/WrenchStamped' for i in (1, 2)})
-    topics.update({f'{NS}/prb/shape': 'nav_msgs/msg/Path', f'{NS}/tracker/shape': 'nav_msgs/msg/Path',
-                   f'{NS}/sim/shape': 'nav_msgs/msg/Path', f'{NS}/prb/tip_pose': 'geometry_msgs/msg/PoseStamped',
-                   f'{NS}/field': 'sensor_msgs/msg/MagneticField', f'{NS}/experiment/frame': 'std_msgs/msg/Header'})
+    topics.update(
+        {
+            f'{NS}/prb/shape': 'nav_msgs/msg/Path',
+            f'{NS}/tracker/shape': 'nav_msgs/msg/Path',
+            f'{NS}/sim/shape': 'nav_msgs/msg/Path',
+            f'{NS}/prb/tip_pose': 'geometry_msgs/msg/PoseStamped',
+            f'{NS}/field': 'sensor_msgs/msg/MagneticField',
+            f'{NS}/experiment/frame': 'std_msgs/msg/Header',
+        }
+    )
     if lapse is not None:
-        topics.update({f'{NS}/coil_state': 'std_msgs/msg/String', f'{NS}/experiment/dropped': 'std_msgs/msg/Header'})
+        topics.update(
+            {
+                f'{NS}/coil_state': 'std_msgs/msg/String',
+                f'{NS}/experiment/dropped': 'std_msgs/msg/Header',
+            }
+        )
     for t, ty in topics.items():
         w.add_topic(t, ty)
 
@@ -62,33 +85,76 @@ def build_bag(path, frames=True, lapse=None):
     for k in range(N):
         t = T0 + (k + 1) * SEC
         if k == lapse:
-            put(f'{NS}/coil_state', String(data='timeout: no field_command for > 0.5 s'), t - 100 * MS)
+            put(
+                f'{NS}/coil_state',
+                String(data='timeout: no field_command for > 0.5 s'),
+                t - 100 * MS,
+            )
             put(f'{NS}/coil_state', String(data='commanding (field + force)'), t + 10 * MS)
-        stamp = tm.ns_to_stamp(t - 30 * MS)                        # the field's stamp (≠ its log time)
+        # the field's stamp (≠ its log time)
+        stamp = tm.ns_to_stamp(t - 30 * MS)
         put(f'{NS}/field', mag.np_to_field([0, 0.01, 0], stamp, 'world'), t - 25 * MS)
         F, E = truth_forces(k), est_errors(k)
-        if k == lapse:                       # the estimate follows the zeroed field; the truth lags
+        # the estimate follows the zeroed field; the truth lags
+        if k == lapse:
             E = (-F[0], -F[1])
         for i in (1, 2):
-            put(f'{NS}/prb/contact_{i}/wrench', geo.wrench_stamped(F[i - 1] + E[i - 1], np.zeros(3), stamp,
-                                                                   'prb_base'), t - 20 * MS)   # latency 5 ms
-            put(f'{NS}/sim/contact_{i}/wrench', geo.wrench_stamped(F[i - 1], np.zeros(3), stamp, 'prb_base'),
-                t - 40 * MS)                       # the truth of the state, before the estimate
+            put(
+                f'{NS}/prb/contact_{i}/wrench',
+                geo.wrench_stamped(
+                    F[i - 1] + E[i - 1],
+                    np.zeros(3),
+                    stamp,
+                    # latency 5 ms
+                    'prb_base',
+                ),
+                t - 20 * MS,
+            )
+            put(
+                f'{NS}/sim/contact_{i}/wrench',
+                geo.wrench_stamped(F[i - 1], np.zeros(3), stamp, 'prb_base'),
+                t - 40 * MS,
+            )  # the truth of the state, before the estimate
             on_manip = F[i - 1] + (SENSOR2_BIAS if i == 2 else 0.0)
-            f_sensor = -(R1.T @ on_manip) if i == 1 else -on_manip          # force on the sensor, own frame
-            for j in range(6):                                             # ±0.1 mN noise, mean 0 over 4
+            # force on the sensor, own frame
+            f_sensor = -(R1.T @ on_manip) if i == 1 else -on_manip
+            # ±0.1 mN noise, mean 0 over 4
+            for j in range(6):
                 noise = np.array([0.0, 1e-4, -1e-4]) * (-1) ** j
-                put(f'{NS}/fixture_{i}/wrench', geo.wrench_stamped(f_sensor + noise, np.zeros(3),
-                                                                   tm.ns_to_stamp(t - (60 - j) * MS),
-                                                                   f'fixture_{i}'), t - (60 - j) * MS)
+                put(
+                    f'{NS}/fixture_{i}/wrench',
+                    geo.wrench_stamped(
+                        f_sensor + noise,
+                        np.zeros(3),
+                        tm.ns_to_stamp(t - (60 - j) * MS),
+                        f'fixture_{i}',
+                    ),
+                    t - (60 - j) * MS,
+                )
         put(f'{NS}/sim/shape', geo.np_to_path(P, Rs, stamp, 'prb_base'), t - 40 * MS)
-        put(f'{NS}/prb/shape', geo.np_to_path(P + [0, D_EST, 0], Rs, stamp, 'prb_base'), t - 20 * MS)
-        put(f'{NS}/prb/tip_pose', geo.pose_stamped(P[-1] + [0, D_EST, 0], np.eye(3), stamp, 'prb_base'), t - 20 * MS)
-        put(f'{NS}/tracker/shape', geo.np_to_path(P + [0, 0, D_TRACK], Rs, stamp, 'prb_base'), t - 35 * MS)
+        put(
+            f'{NS}/prb/shape',
+            geo.np_to_path(P + [0, D_EST, 0], Rs, stamp, 'prb_base'),
+            t - 20 * MS,
+        )
+        put(
+            f'{NS}/prb/tip_pose',
+            geo.pose_stamped(P[-1] + [0, D_EST, 0], np.eye(3), stamp, 'prb_base'),
+            t - 20 * MS,
+        )
+        put(
+            f'{NS}/tracker/shape',
+            geo.np_to_path(P + [0, 0, D_TRACK], Rs, stamp, 'prb_base'),
+            t - 35 * MS,
+        )
         if frames:
             put(f'{NS}/experiment/frame', Header(stamp=tm.ns_to_stamp(t), frame_id=str(k)), t)
     if lapse is not None:
-        put(f'{NS}/experiment/dropped', Header(stamp=tm.ns_to_stamp(T0 + N * SEC), frame_id='9'), T0 + N * SEC + MS)
+        put(
+            f'{NS}/experiment/dropped',
+            Header(stamp=tm.ns_to_stamp(T0 + N * SEC), frame_id='9'),
+            T0 + N * SEC + MS,
+        )
     if frames:   # a late frame with nothing fresh: every value is older than max_age, so left out
         t = T0 + (N + 6) * SEC
         put(f'{NS}/experiment/frame', Header(stamp=tm.ns_to_stamp(t), frame_id='late'), t)
@@ -99,7 +165,10 @@ def build_bag(path, frames=True, lapse=None):
 @pytest.fixture(scope='module')
 def rep(tmp_path_factory):
     d = tmp_path_factory.mktemp('rep')
-    return report(build_bag(d / 'synthetic'), d / 'out', sensor_rotations={1: R1}, sensor_window=4), d
+    return (
+        report(build_bag(d / 'synthetic'), d / 'out', sensor_rotations={1: R1}, sensor_window=4),
+        d,
+    )
 
 
 def test_force_errors_known_by_construction(rep):
@@ -120,7 +189,7 @@ def test_force_errors_known_by_construction(rep):
         assert r.sensor_vs_truth[(1, a)].mae == pytest.approx(0.0, abs=1e-9)
     # sensor 2 has a +0.2 mN bias in y: est − sensor = (+1 − 0.2, −3 − 0.2) mN
     assert f[(2, 'y', 'sensor')].mae == pytest.approx(2.0, abs=1e-9)
-    assert f[(2, 'y', 'sensor')].rms == pytest.approx(math.sqrt((0.8 ** 2 + 3.2 ** 2) / 2), abs=1e-9)
+    assert f[(2, 'y', 'sensor')].rms == pytest.approx(math.sqrt((0.8**2 + 3.2**2) / 2), abs=1e-9)
     assert r.sensor_vs_truth[(2, 'y')].mae == pytest.approx(0.2, abs=1e-9)
 
 
@@ -142,10 +211,14 @@ def test_csv_plots_and_table(rep):
     r, d = rep
     with open(d / 'out' / 'report.csv') as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == N + 1 and [x['step'] for x in rows] == [str(k) for k in range(N)] + ['late']
+    assert len(rows) == N + 1 and [x['step'] for x in rows] == [str(k) for k in range(N)] + [
+        'late'
+    ]
     F, E = truth_forces(3), est_errors(3)
     assert float(rows[3]['F1y_est_mN']) == pytest.approx((F[0][1] + E[0][1]) * 1e3, abs=1e-9)
-    assert float(rows[3]['F2y_sensor_mN']) == pytest.approx((F[1][1] + SENSOR2_BIAS[1]) * 1e3, abs=1e-9)
+    assert float(rows[3]['F2y_sensor_mN']) == pytest.approx(
+        (F[1][1] + SENSOR2_BIAS[1]) * 1e3, abs=1e-9
+    )
     assert rows[-1]['F1y_est_mN'] == ''                       # stale at the late frame
     for k in ('forces_plot', 'shape_plot'):
         assert (d / 'out').joinpath(r.files[k].split('/')[-1]).stat().st_size > 10_000
@@ -156,14 +229,17 @@ def test_csv_plots_and_table(rep):
 def test_sign_and_sampling_options(tmp_path):
     bag = build_bag(tmp_path / 'noframes', frames=False)
     r = report(bag, None, sensor_rotations={1: R1}, sensor_window=4)
-    assert r.n_samples == N and 'every' in r.sampling                       # one sample per estimate
+    # one sample per estimate
+    assert r.n_samples == N and 'every' in r.sampling
     assert any('experiment/frame' in m for m in r.missing)
     assert r.forces[(1, 'y', 'truth')].mae == pytest.approx(0.5, abs=1e-9)
     # without the sign flip the sensor would read the opposite force: the error is 2|F| instead
     r2 = report(bag, None, sensor_rotations={1: R1}, sensor_window=4, sensor_sign=1.0)
     F = np.array([truth_forces(k)[0][1] for k in range(N)])
     E = np.array([est_errors(k)[0][1] for k in range(N)])
-    assert r2.forces[(1, 'y', 'sensor')].mae == pytest.approx(np.mean(np.abs(2 * F + E)) * 1e3, rel=1e-9)
+    assert r2.forces[(1, 'y', 'sensor')].mae == pytest.approx(
+        np.mean(np.abs(2 * F + E)) * 1e3, rel=1e-9
+    )
 
 
 def test_summary_is_json(rep):
@@ -172,18 +248,30 @@ def test_summary_is_json(rep):
     s = json.loads(json.dumps(r.summary()))
     assert s['samples'] == N + 1 and not s['partial']
     assert s['forces']['F2y']['est_vs_truth_mN']['mae'] == pytest.approx(2.0, abs=1e-9)
-    assert s['shape_error_mm']['truth']['per_point_mean']['mae'] == pytest.approx(D_EST * 1e3, rel=1e-6)
+    assert s['shape_error_mm']['truth']['per_point_mean']['mae'] == pytest.approx(
+        D_EST * 1e3, rel=1e-6
+    )
     assert s['latency_ms']['median'] == pytest.approx(5.0, abs=1e-6)
 
 
 def test_frames_without_commanding_coils_are_left_out_and_counted(tmp_path):
-    """A frame marked while the coil watchdog had zeroed the currents (coil_state) is
-    excluded, a step the demo dropped is counted; the errors are those of the clean frames."""
-    r = report(build_bag(tmp_path / 'lapse', lapse=3), tmp_path / 'out', sensor_rotations={1: R1}, sensor_window=4)
+    """
+    Check that frames without commanding coils are left out and counted.
+
+    A frame marked while the coil watchdog had zeroed the currents (coil_state) is
+    excluded, a step the demo dropped is counted; the errors are those of the clean frames.
+    """
+    r = report(
+        build_bag(tmp_path / 'lapse', lapse=3),
+        tmp_path / 'out',
+        sensor_rotations={1: R1},
+        sensor_window=4,
+    )
     assert r.frames_excluded == ['3'] and r.frames_dropped == ['9']
     assert r.n_samples == N and '2 left out' in r.sampling
     f = r.forces[(1, 'z', 'truth')]
-    assert f.n == N - 1 and f.mae == pytest.approx(0.3, abs=1e-9)      # no 50 mN outlier from step 3
+    # no 50 mN outlier from step 3
+    assert f.n == N - 1 and f.mae == pytest.approx(0.3, abs=1e-9)
     assert 'dropped by the demo' in r.table()
     s = r.summary()
     assert s['frames_excluded'] == ['3'] and s['frames_dropped'] == ['9']

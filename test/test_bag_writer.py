@@ -1,6 +1,10 @@
-"""Bags as `ros2 bag record` on Jazzy writes them, checked by reading the mcap records directly
+"""
+Check that bags are written as `ros2 bag record` on Jazzy writes them.
+
+Bags as `ros2 bag record` on Jazzy writes them, checked by reading the mcap records directly
 (not through rosbags): `ros_distro: jazzy`, the RIHS01 type hash on each channel, the publish
-time of each message, zstd-compressed chunks as an option; rosbags still reads the bag."""
+time of each message, zstd-compressed chunks as an option; rosbags still reads the bag.
+"""
 import struct
 
 import pytest
@@ -26,8 +30,12 @@ def _records(b, i=0):
 
 
 def mcap_contents(path):
-    """({topic: channel metadata}, [(topic, log_ns, publish_ns)], {chunk compressions}) from the
-    records of an mcap file (the spec's layout: opcode u8, length u64, then the fields)."""
+    """
+    Read an mcap file's channels, message times and chunk compressions.
+
+    ({topic: channel metadata}, [(topic, log_ns, publish_ns)], {chunk compressions}) from the
+    records of an mcap file (the spec's layout: opcode u8, length u64, then the fields).
+    """
     from backports import zstd
     raw = path.read_bytes()
     assert raw[:8] == b'\x89MCAP0\r\n'
@@ -58,9 +66,14 @@ def mcap_contents(path):
                 walk(zstd.decompress(data) if comp == 'zstd' else data)
     walk(raw[8:])
     # each channel is written twice (in its chunk and in the summary): both carry the hash
-    assert len(every_channel) == 2 * len(channels) and all('topic_type_hash' in m for m in every_channel)
-    return ({t: m for t, m in channels.values()}, [(channels[c][0], log, pub) for c, log, pub in messages],
-            compressions)
+    assert len(every_channel) == 2 * len(channels) and all(
+        'topic_type_hash' in m for m in every_channel
+    )
+    return (
+        {t: m for t, m in channels.values()},
+        [(channels[c][0], log, pub) for c, log, pub in messages],
+        compressions,
+    )
 
 
 @pytest.mark.parametrize('compression', ['none', 'zstd'])
@@ -70,19 +83,28 @@ def test_bag_is_written_as_jazzy_writes_it(tmp_path, compression):
         w.add_topic('/a', 'std_msgs/msg/Header')
         w.add_topic('/b', 'std_msgs/msg/Header')
         for k in range(5):
-            w.write('/a', serialize_message(Header(frame_id=f'a{k}')), 2000 + k, publish_ns=1000 + k)
-        w.write('/b', serialize_message(Header(frame_id='b')), 3000)           # publish time unknown
+            w.write(
+                '/a', serialize_message(Header(frame_id=f'a{k}')), 2000 + k, publish_ns=1000 + k
+            )
+        # publish time unknown
+        w.write('/b', serialize_message(Header(frame_id='b')), 3000)
     meta = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert meta['ros_distro'] == 'jazzy'
-    assert meta['compression_mode'] == '' and meta['compression_format'] == ''   # storage-level, as rosbag2
+    # storage-level, as rosbag2
+    assert meta['compression_mode'] == '' and meta['compression_format'] == ''
     channels, messages, compressions = mcap_contents(out / 'bag.mcap')
     want_hash = typestore().hash_rihs01('std_msgs/msg/Header')
     assert want_hash.startswith('RIHS01_')
-    assert {t: m['topic_type_hash'] for t, m in channels.items()} == {'/a': want_hash, '/b': want_hash}
+    assert {t: m['topic_type_hash'] for t, m in channels.items()} == {
+        '/a': want_hash,
+        '/b': want_hash,
+    }
     assert all('offered_qos_profiles' in m for m in channels.values())
     assert messages == [('/a', 2000 + k, 1000 + k) for k in range(5)] + [('/b', 3000, 3000)]
     assert compressions == ({'zstd'} if compression == 'zstd' else {''})
-    got = [(t, m.frame_id, log) for t, m, log in BagReader(out).messages(['/a', '/b'], order='log')]
+    got = [
+        (t, m.frame_id, log) for t, m, log in BagReader(out).messages(['/a', '/b'], order='log')
+    ]
     assert got == [('/a', f'a{k}', 2000 + k) for k in range(5)] + [('/b', 'b', 3000)]
 
 

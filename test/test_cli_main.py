@@ -28,40 +28,112 @@ def read_tips(path):
 
 def test_solve_csv_round_trip(tmp_path):
     rng = np.random.default_rng(1)
-    loads = np.hstack([rng.uniform(-4e-3, 4e-3, (12, 3)), np.zeros((12, 1)), rng.uniform(-2.5e-4, 2.5e-4, (12, 2))])
+    loads = np.hstack(
+        [
+            rng.uniform(-4e-3, 4e-3, (12, 3)),
+            np.zeros((12, 1)),
+            rng.uniform(-2.5e-4, 2.5e-4, (12, 2)),
+        ]
+    )
     write_loads(tmp_path / 'l.csv', loads)
-    assert prb(['solve', '--params', str(ROOT / 'config/prb_table1.yaml'), '--loads', str(tmp_path / 'l.csv'),
-                '--out', str(tmp_path / 't.csv')]) == 0
+    assert (
+        prb(
+            [
+                'solve',
+                '--params',
+                str(ROOT / 'config/prb_table1.yaml'),
+                '--loads',
+                str(tmp_path / 'l.csv'),
+                '--out',
+                str(tmp_path / 't.csv'),
+            ]
+        )
+        == 0
+    )
     tips = read_tips(tmp_path / 't.csv')
     ref = solve_tip_loads(TABLE1, PAPER_FEA_ROD, loads[:, :3], loads[:, 3:]).kin.tip
     np.testing.assert_allclose(tips, ref, atol=1e-12)
 
 
 def test_solve_overrides_and_column_order(tmp_path):
-    write_loads(tmp_path / 'l.csv', [[0, 1e-4, 0, 0, 0, 0, 'ignored']], header='mz,fx,my,fz,mx,fy,note')
-    args = ['solve', '--loads', str(tmp_path / 'l.csv'), '--out', str(tmp_path / 't.csv'), '--length', '0.052',
-            '--youngs-modulus', '3e8', '--second-moment', '6.836e-13', '--prb', '0.1184,1.8895,5.6053,2.0106,5.0667']
+    write_loads(
+        tmp_path / 'l.csv', [[0, 1e-4, 0, 0, 0, 0, 'ignored']], header='mz,fx,my,fz,mx,fy,note'
+    )
+    args = [
+        'solve',
+        '--loads',
+        str(tmp_path / 'l.csv'),
+        '--out',
+        str(tmp_path / 't.csv'),
+        '--length',
+        '0.052',
+        '--youngs-modulus',
+        '3e8',
+        '--second-moment',
+        '6.836e-13',
+        '--prb',
+        '0.1184,1.8895,5.6053,2.0106,5.0667',
+    ]
     assert prb(args) == 0
-    ref = solve_tip_loads(TABLE3, RodSpec(0.052, 3e8, 6.836e-13), [[1e-4, 0, 0]], [[0, 0, 0]]).kin.tip
+    ref = solve_tip_loads(
+        TABLE3, RodSpec(0.052, 3e8, 6.836e-13), [[1e-4, 0, 0]], [[0, 0, 0]]
+    ).kin.tip
     np.testing.assert_allclose(read_tips(tmp_path / 't.csv'), ref, atol=1e-12)
 
 
 def test_solve_bad_input_is_a_clear_error(tmp_path, capsys):
     write_loads(tmp_path / 'l.csv', [[0, 0, 0, 0, 0]], header='fx,fy,fz,mx,my')
-    assert prb(['solve', '--params', str(ROOT / 'config/prb_table1.yaml'), '--loads', str(tmp_path / 'l.csv'),
-                '--out', str(tmp_path / 't.csv')]) == 2
+    assert (
+        prb(
+            [
+                'solve',
+                '--params',
+                str(ROOT / 'config/prb_table1.yaml'),
+                '--loads',
+                str(tmp_path / 'l.csv'),
+                '--out',
+                str(tmp_path / 't.csv'),
+            ]
+        )
+        == 2
+    )
     assert 'missing column(s) mz' in capsys.readouterr().err
     write_loads(tmp_path / 'l.csv', [[0, 'nan', 0, 0, 0, 0]])
-    assert prb(['solve', '--params', str(ROOT / 'config/prb_table1.yaml'), '--loads', str(tmp_path / 'l.csv'),
-                '--out', str(tmp_path / 't.csv')]) == 2
+    assert (
+        prb(
+            [
+                'solve',
+                '--params',
+                str(ROOT / 'config/prb_table1.yaml'),
+                '--loads',
+                str(tmp_path / 'l.csv'),
+                '--out',
+                str(tmp_path / 't.csv'),
+            ]
+        )
+        == 2
+    )
     assert 'finite' in capsys.readouterr().err
-    assert prb(['solve', '--loads', str(tmp_path / 'l.csv'), '--out', str(tmp_path / 't.csv')]) == 2
+    assert (
+        prb(['solve', '--loads', str(tmp_path / 'l.csv'), '--out', str(tmp_path / 't.csv')]) == 2
+    )
     assert 'no PRB parameters' in capsys.readouterr().err
 
 
 def test_estimate_json(tmp_path):
     out = tmp_path / 'o.json'
-    assert prb(['estimate', '--scenario', str(ROOT / 'config/example_scenario.json'), '--out', str(out)]) == 0
+    assert (
+        prb(
+            [
+                'estimate',
+                '--scenario',
+                str(ROOT / 'config/example_scenario.json'),
+                '--out',
+                str(out),
+            ]
+        )
+        == 0
+    )
     d = json.loads(out.read_text())
     assert d['converged'] is True and d['residual'] < 1e-8 and d['solve_time_s'] > 0
     assert np.shape(d['contact_forces']) == (2, 3) and len(d['shape']) >= 25
@@ -74,11 +146,28 @@ def test_estimate_json(tmp_path):
 
 
 def test_estimate_with_tip_loads_and_no_contacts(tmp_path):
-    s = {'length': 0.05, 'youngs_modulus': 350e6, 'second_moment': 4.91e-14,
-         'prb': {'gamma1': 0.1699, 'k_eta2': 2.5064, 'k_eta3': 4.8339, 'k_theta2': 2.4914, 'k_theta3': 5.0303},
-         'contacts': [], 'tip_force': [0, 0, 1e-3], 'tip_moment': [0, 0, 0]}
+    s = {
+        'length': 0.05,
+        'youngs_modulus': 350e6,
+        'second_moment': 4.91e-14,
+        'prb': {
+            'gamma1': 0.1699,
+            'k_eta2': 2.5064,
+            'k_eta3': 4.8339,
+            'k_theta2': 2.4914,
+            'k_theta3': 5.0303,
+        },
+        'contacts': [],
+        'tip_force': [0, 0, 1e-3],
+        'tip_moment': [0, 0, 0],
+    }
     (tmp_path / 's.json').write_text(json.dumps(s))
-    assert prb(['estimate', '--scenario', str(tmp_path / 's.json'), '--out', str(tmp_path / 'o.json')]) == 0
+    assert (
+        prb(
+            ['estimate', '--scenario', str(tmp_path / 's.json'), '--out', str(tmp_path / 'o.json')]
+        )
+        == 0
+    )
     d = json.loads((tmp_path / 'o.json').read_text())
     ref = solve_tip_loads(TABLE1, PAPER_FEA_ROD, [[0, 0, 1e-3]], [[0, 0, 0]]).kin.tip[0]
     np.testing.assert_allclose(d['tip_position'], ref, atol=1e-12)
@@ -89,9 +178,15 @@ def test_estimate_with_tip_loads_and_no_contacts(tmp_path):
 def test_every_verb_has_help():
     import importlib.util
     from prb_estimator.cli.main import VERBS
-    present = [v for v in VERBS if importlib.util.find_spec(f'prb_estimator.cli.verbs.{v}') is not None]
+    present = [
+        v for v in VERBS if importlib.util.find_spec(f'prb_estimator.cli.verbs.{v}') is not None
+    ]
     assert {'solve', 'estimate', 'reference', 'fit', 'demo', 'bag', 'report'} <= set(present)
     for verb in present:
-        r = subprocess.run([sys.executable, '-m', 'prb_estimator.cli.main', verb, '--help'], capture_output=True,
-                           text=True, cwd=ROOT)
+        r = subprocess.run(
+            [sys.executable, '-m', 'prb_estimator.cli.main', verb, '--help'],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+        )
         assert r.returncode == 0 and 'usage: prb ' + verb in r.stdout

@@ -1,4 +1,4 @@
-"""HeartbeatGate, the coil node's foot pedal: open only while newer heartbeats keep coming."""
+"""`HeartbeatGate`, the coil node's foot pedal: open only while newer heartbeats keep coming."""
 import pytest
 
 from prb_estimator.core.coils.heartbeat import HeartbeatGate

@@ -4,8 +4,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from prb_estimator.core.coils import (CurrentSolver, DipoleCoilModel, InvalidCommand, OutsideModelError, StackedInverse,
-                                 dipole_wrench, load_coil_config, sample_field_map)
+from prb_estimator.core.coils import (
+    CurrentSolver,
+    DipoleCoilModel,
+    InvalidCommand,
+    OutsideModelError,
+    StackedInverse,
+    dipole_wrench,
+    load_coil_config,
+    sample_field_map,
+)
 
 RNG = np.random.default_rng(7)
 MU = 0.176                      # |μ| of the paper's tip magnet, A·m²
@@ -42,7 +50,9 @@ def test_feasible_field_reproduced_exactly_with_minimum_norm(model, cfg):
         assert sol.field_error < 1e-12 * 0.01
         # minimum norm: same as numpy's lstsq, i.e. orthogonal to the null space of A_B
         A_B = model.field_matrix(p)
-        np.testing.assert_allclose(sol.currents, np.linalg.lstsq(A_B, B, rcond=None)[0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(
+            sol.currents, np.linalg.lstsq(A_B, B, rcond=None)[0], rtol=1e-9, atol=1e-12
+        )
         null = np.linalg.svd(A_B)[2][3:]
         assert np.abs(null @ sol.currents).max() < 1e-9 * np.abs(sol.currents).max()
         assert np.isfinite(sol.condition) and sol.condition < 10
@@ -58,7 +68,8 @@ def test_feasible_field_and_force_reproduced_exactly(model, cfg):
         if sol.limited or sol.regularized:                        # rare badly conditioned draw
             continue
         Bm, Gm = model.field(p, sol.currents), model.gradient(p, sol.currents)
-        F_model, M_model = dipole_wrench(moment, Bm, Gm)          # Eqs. 25–26 from the model itself
+        # Eqs. 25–26 from the model itself
+        F_model, M_model = dipole_wrench(moment, Bm, Gm)
         np.testing.assert_allclose(Bm, B, atol=1e-10 * 0.008)
         np.testing.assert_allclose(F_model, F, atol=1e-10 * 0.01)
         np.testing.assert_allclose(sol.force, F_model, atol=1e-14)
@@ -91,7 +102,9 @@ def test_infeasible_force_saturates_safely(model, cfg):
     sol = solver.solve([0.0, 0.0, 0.02], p, force=[0.0, 0.0, 5.0], moment=moment)   # 5 N
     assert sol.limited
     assert np.abs(sol.currents).max() == pytest.approx(cfg.max_current.max(), rel=1e-12)
-    F_model, _ = dipole_wrench(moment, model.field(p, sol.currents), model.gradient(p, sol.currents))
+    F_model, _ = dipole_wrench(
+        moment, model.field(p, sol.currents), model.gradient(p, sol.currents)
+    )
     F_req, _ = dipole_wrench(moment, model.field(p, sol.requested_currents),
                              model.gradient(p, sol.requested_currents))
     np.testing.assert_allclose(F_model, sol.scale * F_req, rtol=1e-9, atol=1e-12)
@@ -99,9 +112,13 @@ def test_infeasible_force_saturates_safely(model, cfg):
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.floats(-5.0, 5.0), min_size=3, max_size=3),
-       st.lists(st.floats(-50.0, 50.0), min_size=3, max_size=3),
-       st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).filter(lambda v: np.linalg.norm(v) > 0.1))
+@given(
+    st.lists(st.floats(-5.0, 5.0), min_size=3, max_size=3),
+    st.lists(st.floats(-50.0, 50.0), min_size=3, max_size=3),
+    st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).filter(
+        lambda v: np.linalg.norm(v) > 0.1
+    ),
+)
 def test_never_above_limit(field, force, direction):
     cfg = load_coil_config()
     solver = CurrentSolver(cfg.dipole_model(), cfg.max_current)
@@ -135,9 +152,13 @@ def test_bad_input_rejected(model, cfg):
 
 
 def test_singular_configuration_is_damped(cfg):
-    """Octahedral layout at its centre: the six gradient patterns span only two dimensions, so
-    field + force is singular (rank 5). The solver reports it, stays bounded and matches the
-    Tikhonov normal-equation solution with λ² = (σ_max/κ_max)² − σ_min²."""
+    """
+    Octahedral layout at its centre.
+
+    The six gradient patterns span only two dimensions, so field + force is singular (rank 5). The
+    solver reports it, stays bounded and matches the Tikhonov normal-equation solution with λ² =
+    (σ_max/κ_max)² − σ_min².
+    """
     d = np.vstack([np.eye(3), -np.eye(3)])
     octa = DipoleCoilModel(0.175 * d, -d, 25.0)
     kmax = 1e3
@@ -164,8 +185,12 @@ def test_damping_is_continuous_at_the_threshold(model, cfg):
     A_B, A_G = model.matrices(p)
     cond = StackedInverse(A_B, A_G, moment, max_current=20.0).condition_force
     y = (np.array([0.01, 0, 0]), np.array([0, 0, 0.01]))
-    below = StackedInverse(A_B, A_G, moment, max_current=1e6, max_condition=cond * (1 + 1e-9)).solve(*y)
-    above = StackedInverse(A_B, A_G, moment, max_current=1e6, max_condition=cond * (1 - 1e-9)).solve(*y)
+    below = StackedInverse(
+        A_B, A_G, moment, max_current=1e6, max_condition=cond * (1 + 1e-9)
+    ).solve(*y)
+    above = StackedInverse(
+        A_B, A_G, moment, max_current=1e6, max_condition=cond * (1 - 1e-9)
+    ).solve(*y)
     assert not below.regularized and above.regularized
     np.testing.assert_allclose(above.requested_currents, below.requested_currents, rtol=1e-6)
 

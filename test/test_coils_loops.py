@@ -1,5 +1,9 @@
-"""Coils as finite current loops (Biot–Savart) against the analytic loop field on its axis, the
-point-dipole far field, Maxwell (div B = 0, curl B = 0 away from the wire) and finite differences."""
+"""
+Check coils as finite current loops (Biot–Savart) against analytic fields.
+
+Coils as finite current loops (Biot–Savart) against the analytic loop field on its axis, the
+point-dipole far field, Maxwell (div B = 0, curl B = 0 away from the wire) and finite differences.
+"""
 import numpy as np
 import pytest
 
@@ -11,7 +15,9 @@ M = 25.0                       # A m^2 per ampere
 
 
 def one_loop(**kw):
-    return LoopCoilModel([[0.0, 0.0, 0.0]], [[0.3, -0.2, 0.9]], M, A, rings=1, layers=1, exclusion_radius=0.0, **kw)
+    return LoopCoilModel(
+        [[0.0, 0.0, 0.0]], [[0.3, -0.2, 0.9]], M, A, rings=1, layers=1, exclusion_radius=0.0, **kw
+    )
 
 
 def test_on_axis_field_equals_the_analytic_loop():
@@ -37,7 +43,10 @@ def test_far_field_is_the_point_dipole():
         Bl, Gl = coil.matrices(d * u)
         Bd, Gd = dip.matrices(d * u)
         eb = np.max(np.linalg.norm((Bl - Bd)[..., 0], axis=1) / np.linalg.norm(Bd[..., 0], axis=1))
-        eg = np.max(np.linalg.norm((Gl - Gd)[..., 0], axis=(1, 2)) / np.linalg.norm(Gd[..., 0], axis=(1, 2)))
+        eg = np.max(
+            np.linalg.norm((Gl - Gd)[..., 0], axis=(1, 2))
+            / np.linalg.norm(Gd[..., 0], axis=(1, 2))
+        )
         errs.append((eb, eg))
         assert eb < 3.0 * (A / d) ** 2 and eg < 5.0 * (A / d) ** 2, (d, eb, eg)
     # and it really converges like (a/d)^2: each doubling of d cuts the error ~4x
@@ -46,8 +55,15 @@ def test_far_field_is_the_point_dipole():
 
 
 def test_gradient_is_the_derivative_and_the_field_is_maxwell():
-    coil = LoopCoilModel([[0.1, 0.0, 0.05]], [[-1.0, 0.0, -0.4]], M, A, radial_width=0.02, length=0.03,
-                         exclusion_radius=0.0)
+    coil = LoopCoilModel(
+        [[0.1, 0.0, 0.05]],
+        [[-1.0, 0.0, -0.4]],
+        M,
+        A,
+        radial_width=0.02,
+        length=0.03,
+        exclusion_radius=0.0,
+    )
     p = np.array([0.01, -0.02, 0.015])
     B, G = coil.matrices(p)
     h = 1e-6

@@ -1,13 +1,25 @@
-"""Coil actuation models: the point-dipole model against an independent Biot–Savart integration of
-a circular current loop, analytic gradients against finite differences, Maxwell's equations in
-free space, the calibrated field-map model against the model it was sampled from, and the
-magnetic wrench (Eqs. 25–26) against the energy U = −μ·B."""
+"""
+Coil actuation models.
+
+The point-dipole model against an independent Biot–Savart integration of a circular current loop,
+analytic gradients against finite differences, Maxwell's equations in free space, the calibrated
+field-map model against the model it was sampled from, and the magnetic wrench (Eqs. 25–26) against
+the energy U = −μ·B.
+"""
 import numpy as np
 import pytest
 
-from prb_estimator.core.coils.model import (MU0, DipoleCoilModel, FieldMapCoilModel, OutsideModelError,
-                                       dipole_wrench, force_matrix, gradient_rows, load_coil_config,
-                                       sample_field_map)
+from prb_estimator.core.coils.model import (
+    MU0,
+    DipoleCoilModel,
+    FieldMapCoilModel,
+    OutsideModelError,
+    dipole_wrench,
+    force_matrix,
+    gradient_rows,
+    load_coil_config,
+    sample_field_map,
+)
 
 RNG = np.random.default_rng(20240611)
 
@@ -22,16 +34,20 @@ def _frame(n):
     return t, np.cross(n, t), n
 
 
-def loop_field(P, centre, normal, a, N, I=1.0, M=720):
-    """B (P, 3) of the loop by B = μ0 N I / (4π) ∮ dl × (p − l) / |p − l|³, uniform quadrature in
-    the angle (spectrally accurate for points away from the wire)."""
+def loop_field(P, centre, normal, a, N, amps=1.0, M=720):
+    """
+    Return the field B (P, 3) of a current loop by quadrature of Biot–Savart.
+
+    B (P, 3) of the loop by B = μ0 N I / (4π) ∮ dl × (p − l) / |p − l|³, uniform quadrature in
+    the angle (spectrally accurate for points away from the wire).
+    """
     e1, e2, _ = _frame(normal)
     phi = (np.arange(M) + 0.5) * 2 * np.pi / M
     L = np.asarray(centre) + a * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
     dl = a * (-np.sin(phi)[:, None] * e1 + np.cos(phi)[:, None] * e2) * (2 * np.pi / M)
     R = np.atleast_2d(P)[:, None, :] - L[None]
     d = np.linalg.norm(R, axis=-1)
-    return MU0 * N * I / (4 * np.pi) * np.sum(np.cross(dl[None], R) / d[..., None] ** 3, axis=1)
+    return MU0 * N * amps / (4 * np.pi) * np.sum(np.cross(dl[None], R) / d[..., None] ** 3, axis=1)
 
 
 def fd_gradient(f, p, h=1e-6):
@@ -69,13 +85,18 @@ def test_biot_savart_reference_matches_exact_on_axis_field():
     B = loop_field(CENTRE + z[:, None] * n, CENTRE, NORMAL, A_LOOP, N_TURNS)
     exact = MU0 * N_TURNS * A_LOOP ** 2 / (2 * (A_LOOP ** 2 + z ** 2) ** 1.5)
     np.testing.assert_allclose(B @ n, exact, rtol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(B - (B @ n)[:, None] * n, axis=1), 0, atol=1e-12 * exact.max())
+    np.testing.assert_allclose(
+        np.linalg.norm(B - (B @ n)[:, None] * n, axis=1), 0, atol=1e-12 * exact.max()
+    )
 
 
 @pytest.mark.parametrize('theta', [0.0, 30.0, 54.7356, 75.0, 90.0, 135.0, 180.0])
 def test_dipole_field_matches_loop_in_far_field(loop_dipole, theta):
-    """Measured: relative error ≈ 1.5 (a/r)², largest on the axis: < 1 % for r ≥ 12.5 a,
-    < 5 % for r ≥ 5.5 a, ~ 6 % at 5 a, ~ 40 % at 2 a."""
+    """
+    Measured: relative error ≈ 1.5 (a/r)², largest on the axis.
+
+    < 1 % for r ≥ 12.5 a, < 5 % for r ≥ 5.5 a, ~ 6 % at 5 a, ~ 40 % at 2 a.
+    """
     for ra, tol in [(5.5, 0.05), (12.5, 0.01), (25.0, 0.0025), (50.0, 6.5e-4)]:
         p = _points_at(ra, theta)
         Bb = loop_field(p, CENTRE, NORMAL, A_LOOP, N_TURNS)[0]
@@ -85,7 +106,11 @@ def test_dipole_field_matches_loop_in_far_field(loop_dipole, theta):
 
 
 def test_dipole_error_decays_like_inverse_square(loop_dipole):
-    """The next multipole of a loop is O((a/r)²) relative: doubling r divides the error by ~4."""
+    """
+    Check that the dipole model's error decays like the inverse square of the distance.
+
+    The next multipole of a loop is O((a/r)²) relative: doubling r divides the error by ~4.
+    """
     for theta in (0.0, 60.0, 90.0):
         e = []
         for ra in (10.0, 20.0, 40.0):
@@ -138,8 +163,8 @@ def test_analytic_gradient_matches_finite_differences(bigmag):
     assert A_B.shape == (8, 3, 6) and A_G.shape == (8, 3, 3, 6)
     for p, G in zip(P, A_G):
         for k in range(6):
-            I = np.eye(6)[k]
-            Gfd = fd_gradient(lambda x: m.field(x, I), p)
+            amps = np.eye(6)[k]
+            Gfd = fd_gradient(lambda x: m.field(x, amps), p)
             np.testing.assert_allclose(G[..., k], Gfd, atol=1e-7 * np.abs(Gfd).max())
     # row-major flattening
     np.testing.assert_array_equal(gradient_rows(A_G)[:, 3 * 1 + 2], A_G[:, 1, 2])
@@ -169,7 +194,9 @@ def test_superposition_and_linearity(bigmag):
     m = bigmag.dipole_model()
     p = _workspace_points(bigmag, 1)[0]
     I1, I2 = RNG.uniform(-20, 20, 6), RNG.uniform(-20, 20, 6)
-    np.testing.assert_allclose(m.field(p, I1 + 2 * I2), m.field(p, I1) + 2 * m.field(p, I2), rtol=1e-12)
+    np.testing.assert_allclose(
+        m.field(p, I1 + 2 * I2), m.field(p, I1) + 2 * m.field(p, I2), rtol=1e-12
+    )
     # one coil alone equals a single-coil model
     single = DipoleCoilModel(bigmag.positions[3:4], bigmag.axes[3:4], bigmag.moment_per_ampere[3])
     np.testing.assert_allclose(m.field(p, np.eye(6)[3] * 5.0), single.field(p, [5.0]), rtol=1e-12)
@@ -206,26 +233,36 @@ GRID_ORIGIN, GRID_H, GRID_N = np.array([-0.06, -0.06, -0.06]), 0.005, 25
 def maps(bigmag):
     dip = bigmag.dipole_model()
     cubic = sample_field_map(dip, GRID_ORIGIN, GRID_H, (GRID_N,) * 3, method='cubic')
-    linear = FieldMapCoilModel(cubic.origin, cubic.spacing, cubic.field_per_ampere, cubic.names, 'linear')
+    linear = FieldMapCoilModel(
+        cubic.origin, cubic.spacing, cubic.field_per_ampere, cubic.names, 'linear'
+    )
     return dip, cubic, linear
 
 
 def _between_nodes(k):
     """Random points inside the grid, never on a node."""
-    return GRID_ORIGIN + GRID_H * (RNG.integers(0, GRID_N - 1, (k, 3)) + RNG.uniform(0.1, 0.9, (k, 3)))
+    return GRID_ORIGIN + GRID_H * (
+        RNG.integers(0, GRID_N - 1, (k, 3)) + RNG.uniform(0.1, 0.9, (k, 3))
+    )
 
 
 def test_field_map_reproduces_nodes_exactly(maps):
     dip, cubic, linear = maps
     nodes = GRID_ORIGIN + GRID_H * RNG.integers(0, GRID_N, (20, 3))
     for fm in (cubic, linear):
-        np.testing.assert_allclose(fm.field_matrix(nodes), dip.field_matrix(nodes), rtol=1e-10, atol=1e-16)
+        np.testing.assert_allclose(
+            fm.field_matrix(nodes), dip.field_matrix(nodes), rtol=1e-10, atol=1e-16
+        )
 
 
 def test_field_map_interpolates_dipole_model(maps):
-    """Between nodes of the 5 mm grid over ±6 cm (corners 10 cm from a coil), measured max errors
+    """
+    Check the field map interpolation against the dipole model between nodes.
+
+    Between nodes of the 5 mm grid over ±6 cm (corners 10 cm from a coil), measured max errors
     relative to the largest entry: tricubic field 3.6e-4, gradient 3.5e-3; trilinear field 1.1e-3,
-    gradient 4 %. Tolerances are about 2–3× those."""
+    gradient 4 %. Tolerances are about 2–3× those.
+    """
     dip, cubic, linear = maps
     P = _between_nodes(300)
     B0, G0 = dip.matrices(P)
@@ -237,8 +274,12 @@ def test_field_map_interpolates_dipole_model(maps):
 
 
 def test_field_map_convergence_order(bigmag):
-    """Halving the grid step: tricubic field error falls ~h³ (×8), its gradient ~h² (×4);
-    trilinear field ~h² (×4), gradient ~h (×2). Checked inside ±2 cm on grids over ±3 cm."""
+    """
+    Halving the grid step.
+
+    Tricubic field error falls ~h³ (×8), its gradient ~h² (×4); trilinear field ~h² (×4), gradient
+    ~h (×2). Checked inside ±2 cm on grids over ±3 cm.
+    """
     dip = bigmag.dipole_model()
     P = RNG.uniform(-0.02, 0.02, (150, 3))
     B0, G0 = dip.matrices(P)
@@ -257,23 +298,24 @@ def test_field_map_convergence_order(bigmag):
 
 def test_field_map_gradient_is_derivative_of_its_own_field(maps):
     _, cubic, linear = maps
-    I = RNG.uniform(-20, 20, 6)
+    amps = RNG.uniform(-20, 20, 6)
     for fm in (cubic, linear):
         for p in _between_nodes(6):
-            G = fm.gradient(p, I)
-            Gfd = fd_gradient(lambda x: fm.field(x, I), p, h=1e-7)
+            G = fm.gradient(p, amps)
+            Gfd = fd_gradient(lambda x: fm.field(x, amps), p, h=1e-7)
             np.testing.assert_allclose(G, Gfd, atol=1e-6 * np.abs(G).max())
 
 
 def test_field_map_is_continuous_across_cell_faces(maps):
-    """The tricubic interpolant is C¹: field and gradient agree on both sides of a face."""
+    """Check that the tricubic interpolant is C¹: field and gradient agree across a face."""
     _, cubic, _ = maps
-    I = RNG.uniform(-20, 20, 6)
+    amps = RNG.uniform(-20, 20, 6)
     face = GRID_ORIGIN + GRID_H * np.array([12.0, 7.3, 15.6])
     e = np.array([1e-9, 0, 0])
-    np.testing.assert_allclose(cubic.field(face - e, I), cubic.field(face + e, I), rtol=1e-6)
-    np.testing.assert_allclose(cubic.gradient(face - e, I), cubic.gradient(face + e, I), rtol=1e-5,
-                               atol=1e-9)
+    np.testing.assert_allclose(cubic.field(face - e, amps), cubic.field(face + e, amps), rtol=1e-6)
+    np.testing.assert_allclose(
+        cubic.gradient(face - e, amps), cubic.gradient(face + e, amps), rtol=1e-5, atol=1e-9
+    )
 
 
 def test_field_map_bounds_and_npz_round_trip(maps, tmp_path):
@@ -301,21 +343,30 @@ def test_field_map_bounds_and_npz_round_trip(maps, tmp_path):
 def test_dipole_wrench_from_energy(bigmag):
     """F = ∇(μ·B) at constant μ; the torque about ω is ω·(μ × B) = d(μ·B)/dθ as μ turns about ω."""
     m = bigmag.dipole_model()
-    I = RNG.uniform(-20, 20, 6)
+    amps = RNG.uniform(-20, 20, 6)
     mu = 0.176 * np.array([0.6, -0.48, 0.64])
     for p in _workspace_points(bigmag, 4):
-        F, M = dipole_wrench(mu, m.field(p, I), m.gradient(p, I))
-        F_fd = np.array([(mu @ m.field(p + e, I) - mu @ m.field(p - e, I)) / 2e-6 for e in np.eye(3) * 1e-6])
+        F, M = dipole_wrench(mu, m.field(p, amps), m.gradient(p, amps))
+        F_fd = np.array(
+            [
+                (mu @ m.field(p + e, amps) - mu @ m.field(p - e, amps)) / 2e-6
+                for e in np.eye(3) * 1e-6
+            ]
+        )
         np.testing.assert_allclose(F, F_fd, rtol=1e-6, atol=1e-9)
-        B = m.field(p, I)
+        B = m.field(p, amps)
         for w in np.eye(3):
             th = 1e-6
-            rot = lambda t: mu * np.cos(t) + np.cross(w, mu) * np.sin(t) + w * (w @ mu) * (1 - np.cos(t))
+            rot = (
+                lambda t: mu * np.cos(t)
+                + np.cross(w, mu) * np.sin(t)
+                + w * (w @ mu) * (1 - np.cos(t))
+            )
             dU = (rot(th) @ B - rot(-th) @ B) / (2 * th)
             assert abs(w @ M - dU) < 1e-8 * np.linalg.norm(mu) * np.linalg.norm(B)
         # force rows: F = A_F I
         A_B, A_G = m.matrices(p)
-        np.testing.assert_allclose(force_matrix(A_G, mu) @ I, F, rtol=1e-12)
+        np.testing.assert_allclose(force_matrix(A_G, mu) @ amps, F, rtol=1e-12)
 
 
 def test_dipole_wrench_broadcasts():

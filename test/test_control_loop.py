@@ -1,5 +1,8 @@
-"""The pure tip controller against a simulated plant with a model error and a delay:
-integral action, hold on a stale measurement, magnitude and rate limits, target lead."""
+"""
+The pure tip controller against a simulated plant with a model error and a delay.
+
+Integral action, hold on a stale measurement, magnitude and rate limits, target lead.
+"""
 import collections
 
 import numpy as np
@@ -18,8 +21,11 @@ def model() -> TipStatics:
 
 
 class Plant:
-    """The 'true' manipulator: the model with an unknown tip force and a stiffer rod, seen
-    `delay` steps late."""
+    """
+    The 'true' manipulator.
+
+    The model with an unknown tip force and a stiffer rod, seen `delay` steps late.
+    """
 
     def __init__(self, delay: int = 3):
         rod = RodSpec(ROD.length, ROD.youngs_modulus * 1.08, ROD.second_moment)
@@ -47,7 +53,9 @@ def run(ctl, plant, target, t0, n, dt=0.1, measure=True):
 
 def surface_point(y, z):
     from prb_estimator.core.control.tip import inverse_statics
-    return inverse_statics(model(), np.array([0.08, y, z]), 0.02, weights=(0, 1, 1), tolerance=1e-7).tip
+    return inverse_statics(
+        model(), np.array([0.08, y, z]), 0.02, weights=(0, 1, 1), tolerance=1e-7
+    ).tip
 
 
 TARGET = surface_point(0.004, -0.006)           # a reachable target (on the reachable surface)
@@ -59,9 +67,12 @@ def test_feedback_removes_a_model_error(feedback):
     ff_only = TipController(model(), ControllerSettings(feedback='none'))
     res = run(ff_only, plant, TARGET, 0.0, 40)
     ff_err = np.linalg.norm(res[-1][2] - TARGET)
-    assert ff_err > 3e-4                                   # the model error the feedback must remove
+    # the model error the feedback must remove
+    assert ff_err > 3e-4
     plant = Plant()
-    ctl = TipController(model(), ControllerSettings(feedback=feedback, ki=0.5, actuation_delay=0.3))
+    ctl = TipController(
+        model(), ControllerSettings(feedback=feedback, ki=0.5, actuation_delay=0.3)
+    )
     res = run(ctl, plant, TARGET, 0.0, 150)
     err = [np.linalg.norm(tip - TARGET) for _, _, tip in res]
     assert err[-1] < 2e-5
@@ -70,13 +81,19 @@ def test_feedback_removes_a_model_error(feedback):
 
 
 def test_predictor_steps_without_overshoot_despite_the_delay():
-    """A 0.8 s delay: the predictor compares the measurement with the model tip of the field
-    commanded 0.8 s before, so the step does not wind it up (the plain integral overshoots)."""
+    """
+    Step with a 0.8 s delay.
+
+    The predictor compares the measurement with the model tip of the field commanded 0.8 s before,
+    so the step does not wind it up (the plain integral overshoots).
+    """
     start = surface_point(0.0, -0.012)
     overshoot = {}
     for feedback in ('predictor', 'integral'):
         plant = Plant(delay=8)
-        ctl = TipController(model(), ControllerSettings(feedback=feedback, ki=1.0, actuation_delay=0.8))
+        ctl = TipController(
+            model(), ControllerSettings(feedback=feedback, ki=1.0, actuation_delay=0.8)
+        )
         run(ctl, plant, start, 0.0, 100)                   # settled at the start point
         res = run(ctl, plant, TARGET, 10.0, 120)
         u = (TARGET - start) / np.linalg.norm(TARGET - start)
@@ -89,14 +106,19 @@ def test_predictor_steps_without_overshoot_despite_the_delay():
 
 @pytest.mark.parametrize('plant_delay', [3, 11])
 def test_predictor_tolerates_an_uncertain_delay(plant_delay):
-    """The latency is 0.3 or 1.1 s, the controller assumes 0.7 ± 0.4 s: the command that best
-    explains each measurement is taken, so the step shows no bump beyond the model error left
-    by the feed-forward (an exact-delay predictor with the wrong delay does)."""
+    """
+    Check the predictor when the latency is 0.3 or 1.1 s, the controller assumes 0.7 ± 0.4 s.
+
+    The command that best explains each measurement is taken, so the step shows no bump beyond the
+    model error left by the feed-forward (an exact-delay predictor with the wrong delay does).
+    """
     start = surface_point(0.0, -0.012)
     worst = {}
     for spread in (0.0, 0.4):
         plant = Plant(delay=plant_delay)
-        ctl = TipController(model(), ControllerSettings(ki=1.0, actuation_delay=0.7, delay_spread=spread))
+        ctl = TipController(
+            model(), ControllerSettings(ki=1.0, actuation_delay=0.7, delay_spread=spread)
+        )
         run(ctl, plant, start, 0.0, 100)
         res = run(ctl, plant, TARGET, 10.0, 100)
         err = np.array([np.linalg.norm(tip - TARGET) for _, _, tip in res])
@@ -111,9 +133,12 @@ def test_predictor_tolerates_an_uncertain_delay(plant_delay):
 
 
 def test_adaptive_lead_finds_the_delay_of_a_moving_target():
-    """A target moving at 1 mm/s, a rig 0.5 s late; the controller assumes 0.7 ± 0.4 s. The
-    predictor's best matches date the motion: the delay estimate converges to 0.5 s and, used as
-    the lead, keeps the tip on the moving target."""
+    """
+    Follow a target moving at 1 mm/s, a rig 0.5 s late; the controller assumes 0.7 ± 0.4 s.
+
+    The predictor's best matches date the motion: the delay estimate converges to 0.5 s and, used
+    as the lead, keeps the tip on the moving target.
+    """
     plant = Plant(delay=5)
     ctl = TipController(model(), ControllerSettings(ki=1.0, actuation_delay=0.7, delay_spread=0.4,
                                                     adaptive_lead=True, target_lead=0.7))
@@ -162,11 +187,17 @@ def test_stale_measurement_holds_the_field_then_stops():
 
 
 def test_stale_measurement_without_hold_follows_the_target_by_the_feed_forward():
-    """hold_on_stale false (a tracker that delivers sparsely): once the measurement is
-    stale a moving target is still followed, by the model's inverse statics, with the integral
-    frozen at what the last measurement left (so the model error it learnt is still corrected)."""
+    """
+    `hold_on_stale` false (a tracker that delivers sparsely).
+
+    Once the measurement is stale a moving target is still followed, by the model's inverse
+    statics, with the integral frozen at what the last measurement left (so the model error it
+    learnt is still corrected).
+    """
     plant = Plant(delay=1)
-    ctl = TipController(model(), ControllerSettings(ki=0.5, stale_timeout=0.5, max_hold=3.0, hold_on_stale=False))
+    ctl = TipController(
+        model(), ControllerSettings(ki=0.5, stale_timeout=0.5, max_hold=3.0, hold_on_stale=False)
+    )
     res = run(ctl, plant, TARGET, 0.0, 60)
     t_last = res[-1][0]
     ctl.update(t_last + 0.01)                              # integrates the last measurement
@@ -182,15 +213,16 @@ def test_stale_measurement_without_hold_follows_the_target_by_the_feed_forward()
     assert stale and all(c is not None and c.state == 'tracking' for c in stale)
     ctl.update(t_last + 2.0)
     assert 'feed-forward only' in ctl.st.state
-    np.testing.assert_array_equal(ctl.st.integral, frozen)          # no measurement: the integral stays
+    # no measurement: the integral stays
+    np.testing.assert_array_equal(ctl.st.integral, frozen)
     # the command is the new target's feed-forward plus the frozen integral: the model tip at
     # (command − integral) is the new target
     B = stale[-1].field
     # (to the inverse statics' convergence, tolerance/10 = 20 µm: measured 13 µm)
     assert np.linalg.norm(model().tip(B - frozen) - new) < 2e-5 + 1e-6
     # and the correction learnt at the old target still helps at the new one (plant: 8 % stiffer, a
-    # tip force; 2.8 mm away): the plant tip closer to it than with the feed-forward alone (measured
-    # 0.22 against 0.67 mm)
+    # tip force; 2.8 mm away): the plant tip closer to it than with the feed-forward alone
+    # (measured 0.22 against 0.67 mm)
     p_fb, p_ff = plant.st.tip(B, force=plant.force), plant.st.tip(B - frozen, force=plant.force)
     assert np.linalg.norm(p_fb - new) < 0.6 * np.linalg.norm(p_ff - new), (p_fb - new, p_ff - new)
     late = [c for t, c in outs if t - t_last > 0.5 + 3.0 + 0.15]
@@ -224,7 +256,8 @@ def test_magnitude_and_rate_limits_and_no_windup(feedback):
     assert 'unreachable' in ctl.st.state
     assert np.linalg.norm(ctl.st.integral) < 0.004                      # bounded, not wound up
     assert ctl.st.integral_held == 'field limit'                        # anti-windup holding it
-    assert 'field at its limit' in ctl.st.unreachable                  # reported, with what is left
+    # reported, with what is left
+    assert 'field at its limit' in ctl.st.unreachable
     assert ctl.st.remaining_error > 0.02
     # back to a reachable target: converges as from scratch
     res = run(ctl, plant, TARGET, 6.0, 150)
@@ -240,7 +273,9 @@ def test_target_lead_and_jumps():
     ctl.set_measurement(TARGET, 0.4)
     ctl.update(0.4)
     np.testing.assert_allclose(ctl.st.target_velocity, v, atol=1e-12)
-    np.testing.assert_allclose(ctl.st.feedforward.tip[1:], (TARGET + v * 0.4 + v * 0.5)[1:], atol=2e-5)
+    np.testing.assert_allclose(
+        ctl.st.feedforward.tip[1:], (TARGET + v * 0.4 + v * 0.5)[1:], atol=2e-5
+    )
     step = surface_point(0.009, -0.006)
     ctl.set_target(step, 0.5)                              # 5 mm in 0.1 s: a step
     ctl.set_measurement(TARGET, 0.5)
@@ -259,8 +294,14 @@ def test_error_uses_the_target_of_the_observation_time():
 
 
 def test_settings_are_validated():
-    for bad in (dict(b_max=0.0), dict(ki=-1.0), dict(stale_timeout=float('nan')), dict(feedback='pid'),
-                dict(feedback='predictor', feedforward=False), dict(ki=2.5, max_dt=1.0)):
+    for bad in (
+        dict(b_max=0.0),
+        dict(ki=-1.0),
+        dict(stale_timeout=float('nan')),
+        dict(feedback='pid'),
+        dict(feedback='predictor', feedforward=False),
+        dict(ki=2.5, max_dt=1.0),
+    ):
         with pytest.raises(ValueError):
             TipController(model(), ControllerSettings(**bad))
 
@@ -281,10 +322,15 @@ def test_smith_error_is_the_tracking_error_once_the_command_is_steady():
 def test_integrate_and_its_limit():
     from prb_estimator.core.control.loop import integrate
     pinv = np.diag([2.0, 3.0, 0.0])
-    v, clamped = integrate(np.zeros(3), pinv, np.array([1e-3, 1e-3, 1.0]), ki=0.5, dt=0.1, limit=1.0)
-    np.testing.assert_allclose(v, [1e-4, 1.5e-4, 0.0])                 # k_i Δt J⁺ e; the null direction moves nothing
+    v, clamped = integrate(
+        np.zeros(3), pinv, np.array([1e-3, 1e-3, 1.0]), ki=0.5, dt=0.1, limit=1.0
+    )
+    # k_i Δt J⁺ e; the null direction moves nothing
+    np.testing.assert_allclose(v, [1e-4, 1.5e-4, 0.0])
     assert not clamped
-    v, clamped = integrate(np.array([0.0, 0.9, 0.0]), pinv, np.array([0.0, 1.0, 0.0]), 1.0, 0.1, limit=1.0)
+    v, clamped = integrate(
+        np.array([0.0, 0.9, 0.0]), pinv, np.array([0.0, 1.0, 0.0]), 1.0, 0.1, limit=1.0
+    )
     assert clamped and np.linalg.norm(v) == pytest.approx(1.0)
 
 
@@ -296,18 +342,24 @@ def test_anti_windup_holds_while_rate_limited_and_back_calculates_at_the_field_l
     assert why == 'rate limit' and np.array_equal(kept, old)
     kept, why = anti_windup(b_ff, old, new, fb, 0.01, rate_limited=False)
     assert why == 'field limit'
-    assert np.linalg.norm(b_ff + kept + fb) == pytest.approx(0.01)     # the command exactly on the limit
-    np.testing.assert_allclose(np.cross(b_ff + kept, b_ff + new), 0.0, atol=1e-15)   # in the wanted direction
+    # the command exactly on the limit
+    assert np.linalg.norm(b_ff + kept + fb) == pytest.approx(0.01)
+    # in the wanted direction
+    np.testing.assert_allclose(np.cross(b_ff + kept, b_ff + new), 0.0, atol=1e-15)
     kept, why = anti_windup(b_ff, old, np.array([-0.001, 0.0, 0.0]), fb, 0.01, rate_limited=False)
     assert why == '' and kept[0] == -0.001                              # inside: taken as is
 
 
 def test_limit_field():
     from prb_estimator.core.control.loop import limit_field
-    out, lim, rate = limit_field(np.array([0.03, 0.0, 0.0]), np.array([0.0, 0.0, 0.0]), 0.1, 0.02, 0.05)
-    assert lim and rate and np.linalg.norm(out) == pytest.approx(0.005)   # clipped to 20 mT, then 5 mT per 0.1 s
+    out, lim, rate = limit_field(
+        np.array([0.03, 0.0, 0.0]), np.array([0.0, 0.0, 0.0]), 0.1, 0.02, 0.05
+    )
+    # clipped to 20 mT, then 5 mT per 0.1 s
+    assert lim and rate and np.linalg.norm(out) == pytest.approx(0.005)
     out, lim, rate = limit_field(np.array([0.03, 0.0, 0.0]), None, 0.1, 0.02, 0.05)
-    assert rate and np.array_equal(out, np.zeros(3))                      # the first command starts from zero
+    # the first command starts from zero
+    assert rate and np.array_equal(out, np.zeros(3))
     out, lim, rate = limit_field(np.array([0.0, 0.03, 0.0]), np.zeros(3), 0.1, 0.02, 0.0)
     assert lim and not rate and np.allclose(out, [0.0, 0.02, 0.0])
 
@@ -320,21 +372,29 @@ def test_range_fraction_and_reach_watch():
     w = ReachWatch()
     assert w.update(0.0, 1e-3, 'field at its limit b_max', 2e-4, 1.0) == ''
     assert w.update(0.5, 0.95e-3, 'field at its limit b_max', 2e-4, 1.0) == ''
-    assert w.update(1.0, 0.95e-3, 'field at its limit b_max', 2e-4, 1.0) == 'field at its limit b_max'
-    assert w.update(1.1, 0.5e-3, 'field at its limit b_max', 2e-4, 1.0) == ''   # still improving: not stuck
+    assert (
+        w.update(1.0, 0.95e-3, 'field at its limit b_max', 2e-4, 1.0) == 'field at its limit b_max'
+    )
+    # still improving: not stuck
+    assert w.update(1.1, 0.5e-3, 'field at its limit b_max', 2e-4, 1.0) == ''
     assert w.update(1.2, 1e-4, 'field at its limit b_max', 2e-4, 1.0) == ''     # within tolerance
 
 
 def test_a_target_off_the_reachable_surface_is_reported_unreachable():
-    """The field alone moves the tip on a surface: a target 1.1 mm off it stays 1.1 mm away (the
-    closest point), and the controller says so once the feedback has nothing left to move."""
+    """
+    Check that the field alone moves the tip on a surface.
+
+    A target 1.1 mm off it stays 1.1 mm away (the closest point), and the controller says so once
+    the feedback has nothing left to move.
+    """
     from prb_estimator.core.control.tip import inverse_statics
     off = np.array([0.075, 0.03, -0.005])
     closest = inverse_statics(model(), off, 0.02, tolerance=1e-4)
     assert not closest.reachable and not closest.limited
     plant = Plant(delay=1)
     plant.force = np.zeros(3)
-    plant.st = model()                                     # the plant is the model: only the geometry stops it
+    # the plant is the model: only the geometry stops it
+    plant.st = model()
     ctl = TipController(model(), ControllerSettings(ki=1.0, actuation_delay=0.1))
     res = run(ctl, plant, off, 0.0, 60)
     assert np.linalg.norm(res[-1][2] - closest.tip) < 5e-5

@@ -1,8 +1,11 @@
-"""Registration of the tracker against the clamp (prb_estimator/core/control/registration.py):
-the tube leaves the clamp at the prb_base origin along x, so the intercept of a clamp-shaped fit
+"""
+Registration of the tracker against the clamp (prb_estimator/core/control/registration.py).
+
+The tube leaves the clamp at the prb_base origin along x, so the intercept of a clamp-shaped fit
 near the base is the tracked shape's offset. Checked on the Cosserat rod (true shapes: no offset
 found), on shifted shapes (the offset found exactly), through the lab's rendered cameras and the
-stereo tracker (the registered tip is closer to the truth), and in tip_controller_node."""
+stereo tracker (the registered tip is closer to the truth), and in tip_controller_node.
+"""
 import json
 
 import numpy as np
@@ -22,7 +25,11 @@ ARCS = np.linspace(0.0, catheter.LENGTH, 50)     # the tracker's default 50 poin
 
 
 def rod_shapes():
-    """True centrelines of the clamped rod under tip forces and moments (tips 13–40 mm off straight)."""
+    """
+    Return true centrelines of the clamped rod under tip forces and moments.
+
+    The tips are 13–40 mm off straight.
+    """
     rod = cosserat.Rod(catheter.LENGTH, catheter.YOUNGS_MODULUS, catheter.SECOND_MOMENT)
     F = [[0, 0.02, -0.01], [0, -0.03, 0.01], [0, 0, 0], [-0.01, 0.01, 0.04]]
     M = [[0, 0.001, 0.0005], [0, 0, -0.0008], [0, 0, 0], [0, 0, 0]]
@@ -40,7 +47,8 @@ def test_a_true_clamped_shape_has_no_offset_and_a_shifted_one_its_shift():
         # (the shortening of a 40 mm deflection)
         assert np.all(np.abs(t0[1:]) < 4e-6) and abs(t0[0]) < 3e-5, t0
         for t in ([0.0, 3e-4, -2e-4], [1e-4, -5e-4, 4e-4]):
-            np.testing.assert_allclose(clamp_offset(shape + t) - t0, t, atol=1e-12)   # linear in the shift
+            # linear in the shift
+            np.testing.assert_allclose(clamp_offset(shape + t) - t0, t, atol=1e-12)
 
 
 def test_bad_shapes_and_windows_are_refused_with_the_reason():
@@ -68,29 +76,46 @@ def test_the_running_registration_averages_noisy_frames():
     assert reg.frames == 40
     one = np.std([clamp_offset(P[0] + t + rng.normal(0, 2e-5, P[0].shape)) - clamp_offset(P[0])
                   for _ in range(40)], axis=0)
-    # 40 frames over 4 s with a 10 s time constant: close to a plain mean, ~1/6 of one frame's scatter
+    # 40 frames over 4 s with a 10 s time constant: close to a plain mean, ~1/6 of one frame's
+    # scatter
     err = reg.offset - t
     assert np.all(np.abs(err[1:]) < 0.5 * one[1:] + 4e-6), (err, one)
-    np.testing.assert_allclose(reg.correct([0.08, 0.0, 0.0]), np.array([0.08, 0.0, 0.0]) - reg.offset)
+    np.testing.assert_allclose(
+        reg.correct([0.08, 0.0, 0.0]), np.array([0.08, 0.0, 0.0]) - reg.offset
+    )
 
 
 # ------------------------------------------------------------------ in tip_controller_node
 NS = '/ctl_reg'
-PARAMS = {'prb_set': 'table1', 'contact_arc_lengths': [], 'base_pose': [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-          'stale_timeout': 0.4, 'max_field_rate': 0.0, 'rate': 50.0, 'diagnostics_period': 0.2,
-          'feedback': 'integral', 'registration': 'clamp'}
+PARAMS = {
+    'prb_set': 'table1',
+    'contact_arc_lengths': [],
+    'base_pose': [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+    'stale_timeout': 0.4,
+    'max_field_rate': 0.0,
+    'rate': 50.0,
+    'diagnostics_period': 0.2,
+    'feedback': 'integral',
+    'registration': 'clamp',
+}
 
 
 @pytest.fixture(scope='module')
 def registered_controller(ros_domain_id, tmp_path_factory):
     with Bringup(ros_domain_id, tmp_path_factory.mktemp('ctl_reg')) as b:
-        b.start('tip_controller_node', 'prb_estimator.ros.nodes.tip_controller_node', namespace=NS.strip('/'),
-                params=PARAMS)
+        b.start(
+            'tip_controller_node',
+            'prb_estimator.ros.nodes.tip_controller_node',
+            namespace=NS.strip('/'),
+            params=PARAMS,
+        )
         yield b
 
 
 @pytest.mark.graph
-def test_the_node_registers_the_tracker_by_its_shape_before_closing_the_loop(registered_controller, rclpy_node):
+def test_the_node_registers_the_tracker_by_its_shape_before_closing_the_loop(
+    registered_controller, rclpy_node
+):
     node = rclpy_node
     diag = []
     node.create_subscription(DiagnosticArray, '/diagnostics',
@@ -108,15 +133,23 @@ def test_the_node_registers_the_tracker_by_its_shape_before_closing_the_loop(reg
         pub_target.publish(geo.point_stamped(target, stamp, 'prb_base'))
         pub_meas.publish(geo.pose_stamped(shape[-1] + t, np.eye(3), stamp, 'prb_base'))
         if with_shape:
-            pub_shape.publish(geo.np_to_path(shape + t, np.tile(np.eye(3), (len(shape), 1, 1)), stamp, 'prb_base'))
+            pub_shape.publish(
+                geo.np_to_path(
+                    shape + t, np.tile(np.eye(3), (len(shape), 1, 1)), stamp, 'prb_base'
+                )
+            )
         spin_for(node, 0.05)
 
     # no tracked shape yet: the measured tip is not used (no registration), and diagnostics say why
     for _ in range(10):
         send(False)
-    assert spin_until(node, lambda: diag and 'waiting for measurement' in diag[-1].message
-                      and int(diag_value(diag, 'rejected.measured tip.unregistered', 0)) >= 5, 5), \
-        [s.message for s in diag[-3:]]
+    assert spin_until(
+        node,
+        lambda: diag
+        and 'waiting for measurement' in diag[-1].message
+        and int(diag_value(diag, 'rejected.measured tip.unregistered', 0)) >= 5,
+        5,
+    ), [s.message for s in diag[-3:]]
     # with the shape: the offset is taken from it, and the registered tip is on the target
     for _ in range(15):
         send(True)

@@ -1,9 +1,18 @@
-"""Tip statics for control: the IFT Jacobians against finite differences of the
-equilibrium, and inverse statics against forward solves."""
+"""
+Tip statics for control.
+
+The IFT Jacobians against finite differences of the equilibrium, and inverse statics against
+forward solves.
+"""
 import numpy as np
 import pytest
 
-from prb_estimator.core.control.tip import TipStatics, damped_pinv, inverse_statics, tip_field_jacobian
+from prb_estimator.core.control.tip import (
+    TipStatics,
+    damped_pinv,
+    inverse_statics,
+    tip_field_jacobian,
+)
 from prb_estimator.core.estimation.fixtures import ManipulatorConfig
 from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.params import TABLE1, RodSpec
@@ -52,10 +61,18 @@ def test_tip_jacobian_matches_finite_differences(fixtures):
 
 
 def test_actuation_sensitivity_matches_residual_differences():
-    """∂g/∂(B, G, F) of the equilibrium residual at fixed unknowns, against differences of
-    Equilibrium.evaluate (with fixtures: reaction unknowns present, fixture rows independent of p)."""
+    """
+    Check ∂g/∂(B, G, F) of the residual against its differences.
+
+    ∂g/∂(B, G, F) of the equilibrium residual at fixed unknowns, against differences of
+    Equilibrium.evaluate (with fixtures: reaction unknowns present, fixture rows independent of p).
+    """
     st = statics(True)
-    B, G, F = np.array([0.002, -0.003, 0.001]), np.full((3, 3), 0.02), np.array([0.001, 0.0, -0.002])
+    B, G, F = (
+        np.array([0.002, -0.003, 0.001]),
+        np.full((3, 3), 0.02),
+        np.array([0.001, 0.0, -0.002]),
+    )
     sol = st.solve(B, G, F)
     x = sol.x[0]
     sens = EquilibriumSensitivity(st.chain, st.loads(B, G, F), x)
@@ -78,8 +95,12 @@ def test_actuation_sensitivity_matches_residual_differences():
 
 @pytest.mark.parametrize('fixtures', [False, True])
 def test_field_along_the_dipole_does_not_move_the_tip(fixtures):
-    """M = μ × B: the field component along μ exerts no torque, so ∂tip/∂B μ̂ = 0, and adding it
-    leaves the equilibrium where it is."""
+    """
+    M = μ × B.
+
+    The field component along μ exerts no torque, so ∂tip/∂B μ̂ = 0, and adding it leaves the
+    equilibrium where it is.
+    """
     st = statics(fixtures)
     B = np.array([0.0, 0.003, 0.002])
     jac = st.jacobian(B)
@@ -99,9 +120,13 @@ def test_jacobian_rejects_bad_input():
 
 
 def test_stability_of_the_straight_rod_in_an_antiparallel_field():
-    """Without gravity, a field along −x keeps the straight rod in equilibrium; the magnet's
-    potential μ B cos φ_tip softens the total tip angle, so it buckles when μ B Σ 1/K_j > 1 in
-    the weaker plane (η or θ joints): B_c = 1 / (μ Σ 1/K_j). Along +x it only stiffens."""
+    """
+    Without gravity, a field along −x keeps the straight rod in equilibrium.
+
+    The magnet's potential μ B cos φ_tip softens the total tip angle, so it buckles when μ B Σ
+    1/K_j > 1 in the weaker plane (η or θ joints): B_c = 1 / (μ Σ 1/K_j). Along +x it only
+    stiffens.
+    """
     cfg = ManipulatorConfig(ROD, TABLE1, (), 0.176, 0.0, (0.0, 0.0, 0.0))
     st = TipStatics(cfg)
     K = st.chain.stiffness
@@ -124,8 +149,12 @@ def test_damped_pinv_drops_the_null_direction():
 
 @pytest.mark.parametrize('fixtures', [False, True])
 def test_inverse_statics_reaches_reachable_targets(fixtures):
-    """Targets made by forward solves at random fields: the field found puts the tip (solved
-    again from scratch by an independent model) on the target, within |B| ≤ b_max."""
+    """
+    Targets made by forward solves at random fields.
+
+    The field found puts the tip (solved again from scratch by an independent model) on the target,
+    within |B| ≤ b_max.
+    """
     st = statics(fixtures)
     check = statics(fixtures)
     rng = np.random.default_rng(11)
@@ -155,10 +184,12 @@ def test_inverse_statics_reports_unreachable_targets():
     B = np.array([0.0, 0.002, 0.003])
     jac = st.jacobian(B)
     U, s, _ = np.linalg.svd(jac.d_field)
-    normal = U[:, 2]                                    # the tip cannot move this way with the field
+    # the tip cannot move this way with the field
+    normal = U[:, 2]
     res = inverse_statics(st, jac.tip + 1e-3 * normal, 0.02, tolerance=1e-4)
     assert not res.reachable and not res.limited
-    assert 0.95e-3 < res.error < 1.0e-3 + 1e-5         # the closest point is (about) the surface point
+    # the closest point is (about) the surface point
+    assert 0.95e-3 < res.error < 1.0e-3 + 1e-5
     assert 'off the reachable surface' in res.message
     # farther than the manipulator is long
     res = inverse_statics(st, np.array([0.1, 0.0, 0.0]), 0.02)
@@ -167,11 +198,14 @@ def test_inverse_statics_reports_unreachable_targets():
 
 def test_inverse_statics_with_weights_puts_x_on_the_surface():
     st = statics(False)
-    res = inverse_statics(st, np.array([0.0, 0.004, -0.006]), 0.02, weights=(0, 1, 1), tolerance=1e-6)
+    res = inverse_statics(
+        st, np.array([0.0, 0.004, -0.006]), 0.02, weights=(0, 1, 1), tolerance=1e-6
+    )
     assert res.reachable
     np.testing.assert_allclose(res.tip[1:], [0.004, -0.006], atol=1e-6)
     assert 0.079 < res.tip[0] < 0.082
-    again = inverse_statics(statics(False), res.tip, 0.02, tolerance=1e-6)   # the whole point is reachable
+    # the whole point is reachable
+    again = inverse_statics(statics(False), res.tip, 0.02, tolerance=1e-6)
     assert again.reachable
 
 

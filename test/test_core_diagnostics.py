@@ -1,5 +1,8 @@
-"""RejectionLog: every rejection raises the summary for its hold and names its reason; a milder
-later reason never hides an earlier one; log lines are throttled per reason, not shared."""
+"""
+`RejectionLog`: every rejection raises the summary for its hold and names its reason.
+
+A milder later reason never hides an earlier one; log lines are throttled per reason, not shared.
+"""
 from prb_estimator.core.diagnostics import ERROR, OK, WARN, RejectionLog, Status
 
 
@@ -27,8 +30,11 @@ def test_a_milder_later_reason_does_not_hide_an_earlier_worse_one():
     log.record('bad_constraints', 'constraints rejected: fixture 1 unreachable', ERROR, now=0.0)
     log.record('waiting_for_input', 'field not used: waiting for constraints', WARN, now=0.5)
     st = summary(log, 1.0)
-    assert st.level == ERROR and 'fixture 1 unreachable' in st.message and 'waiting' not in st.message
-    st = summary(log, 5.2)                                  # the ERROR's hold is over, the WARN's not
+    assert (
+        st.level == ERROR and 'fixture 1 unreachable' in st.message and 'waiting' not in st.message
+    )
+    # the ERROR's hold is over, the WARN's not
+    st = summary(log, 5.2)
     assert st.level == WARN and 'waiting for constraints' in st.message
 
 

@@ -1,6 +1,9 @@
-"""Fused MAP estimation (prb_estimator.core.estimation.fused) against the Cosserat reference rod: noisy fixture
-positions, noisy tracked shapes, unknown fixture positions, analytic Jacobians by finite
-differences, and covariances that match the scatter of the estimates."""
+"""
+Fused MAP estimation (prb_estimator.core.estimation.fused) against the Cosserat reference rod.
+
+Noisy fixture positions, noisy tracked shapes, unknown fixture positions, analytic Jacobians by
+finite differences, and covariances that match the scatter of the estimates.
+"""
 import numpy as np
 import pytest
 
@@ -10,7 +13,7 @@ from prb_estimator.core.model.params import NAMED, RodSpec
 from prb_estimator.core.model.shape import shape_error
 from prb_estimator.core.rod import cosserat as rm
 
-L, E, I = 0.082, 300e6, 6.836e-13
+L, E, second_moment = 0.082, 300e6, 6.836e-13
 ARCS = (0.030, 0.060)
 GRAV = np.array([0.0, 0.0, -9.81])
 MASS, MU = 1.52e-3, 0.176
@@ -21,25 +24,43 @@ S25 = np.linspace(0.0, L, 25)
 
 @pytest.fixture(scope='module')
 def truth():
-    """The rod held by two fixtures shifted off its rest shape, under a field and gradient."""
-    rod = rm.Rod(L, E, I, poisson=0.4)
+    """Return the rod held by two fixtures off its rest shape, under a field and gradient."""
+    rod = rm.Rod(L, E, second_moment, poisson=0.4)
     rest = rm.solve(rod, tip_mass=MASS, gravity=GRAV, steps=48)
     targets = rest.sample(ARCS)[0] + np.array([[0, 0.5e-3, -0.3e-3], [0, -0.8e-3, 0.6e-3]])
-    sol = rm.solve(rod, fixtures=[rm.Fixture(s, t) for s, t in zip(ARCS, targets)],
-                   magnet=rm.TipMagnet(MU, field=B, gradient=G), tip_mass=MASS, gravity=GRAV, steps=48)
+    sol = rm.solve(
+        rod,
+        fixtures=[rm.Fixture(s, t) for s, t in zip(ARCS, targets)],
+        magnet=rm.TipMagnet(MU, field=B, gradient=G),
+        tip_mass=MASS,
+        gravity=GRAV,
+        steps=48,
+    )
     assert sol.converged[0]
     return dict(targets=targets, forces=sol.fixture_forces[0], shape=sol.sample(S25)[0])
 
 
 def config():
-    return ManipulatorConfig(RodSpec(L, E, I), NAMED['table1'], ARCS, MU, MASS, tuple(GRAV))
+    return ManipulatorConfig(
+        RodSpec(L, E, second_moment), NAMED['table1'], ARCS, MU, MASS, tuple(GRAV)
+    )
 
 
 def measurements(truth, rng, sigma_c, sigma_s, known=True):
     pos = truth['targets'].copy()
     pos[:, 1:] += rng.normal(0.0, sigma_c, (2, 2))
-    track = None if sigma_s is None else truth['shape'] + rng.normal(0.0, sigma_s, truth['shape'].shape)
-    return Measurements(B, G, [ContactMeasurement(p if known else None, sigma_c) for p in pos], track, sigma_s or 0.0)
+    track = (
+        None
+        if sigma_s is None
+        else truth['shape'] + rng.normal(0.0, sigma_s, truth['shape'].shape)
+    )
+    return Measurements(
+        B,
+        G,
+        [ContactMeasurement(p if known else None, sigma_c) for p in pos],
+        track,
+        sigma_s or 0.0,
+    )
 
 
 def test_jacobians_match_finite_differences(truth):
@@ -69,7 +90,7 @@ def test_jacobians_match_finite_differences(truth):
 
 
 def test_exact_fixtures_reproduce_the_positions_only_estimate(truth):
-    """σ_c = 0 and no shape: the MAP problem is the paper's equilibrium with fixed fixtures."""
+    """`σ_c` = 0 and no shape: the MAP problem is the paper's equilibrium with fixed fixtures."""
     meas = Measurements(B, G, [ContactMeasurement(p, 0.0) for p in truth['targets']])
     fused = FusedEstimator(config()).estimate(meas)
     slid = truth['targets'] * [0.98, 1, 1]             # x is free; the old check wants |c| < s
@@ -77,12 +98,17 @@ def test_exact_fixtures_reproduce_the_positions_only_estimate(truth):
     assert fused.converged and plain.converged
     np.testing.assert_allclose(fused.contact_forces, plain.contact_forces, atol=1e-9)
     np.testing.assert_allclose(fused.contact_positions[:, 1:], truth['targets'][:, 1:], atol=1e-9)
-    assert np.abs(fused.contact_forces - truth['forces']).max() < 5e-3       # model-form error (~2 mN)
+    # model-form error (~2 mN)
+    assert np.abs(fused.contact_forces - truth['forces']).max() < 5e-3
 
 
 def test_tracked_shape_corrects_fixture_position_errors(truth):
-    """0.2 mm of fixture position noise: positions alone give ~11 mN mean per-axis force error
-    (measured), fused with a 0.1 mm tracked shape ~2.4 mN; the shape error falls with it."""
+    """
+    0.2 mm of fixture position noise.
+
+    Positions alone give ~11 mN mean per-axis force error (measured), fused with a 0.1 mm tracked
+    shape ~2.4 mN; the shape error falls with it.
+    """
     fe_pos, fe_fused = FusedEstimator(config()), FusedEstimator(config())
     rng = np.random.default_rng(7)
     err_pos, err_fused, sh_pos, sh_fused = [], [], [], []
@@ -95,7 +121,8 @@ def test_tracked_shape_corrects_fixture_position_errors(truth):
         err_fused.append(np.abs(b.contact_forces - truth['forces'])[:, 1:].mean())
         sh_pos.append(shape_error(truth['shape'], a.shape_points)[1])
         sh_fused.append(shape_error(truth['shape'], b.shape_points)[1])
-        assert np.allclose(b.contact_forces[:, 0], 0.0)                       # fixtures slide along x
+        # fixtures slide along x
+        assert np.allclose(b.contact_forces[:, 0], 0.0)
     assert np.mean(err_fused) < 5e-3
     assert np.mean(err_pos) > 2.5 * np.mean(err_fused)
     assert np.mean(sh_fused) < 0.12e-3 and np.mean(sh_fused) < np.mean(sh_pos)
@@ -111,14 +138,21 @@ def test_unknown_fixture_positions_are_estimated_from_the_shape(truth):
 
 
 def test_covariance_matches_the_scatter_of_the_estimates(truth):
-    """Σ from the problem's Jacobian against the spread over noise draws (model error aside:
-    the spread is measured about the mean estimate, not about the truth)."""
+    """
+    Check the covariance against the scatter of the estimates over noise draws.
+
+    Σ from the problem's Jacobian against the spread over noise draws (model error aside:
+    the spread is measured about the mean estimate, not about the truth).
+    """
     fe = FusedEstimator(config())
     rng = np.random.default_rng(5)
     ests = [fe.estimate(measurements(truth, rng, 0.2e-3, 0.1e-3)) for _ in range(30)]
-    F = np.array([e.contact_forces for e in ests])[:, :, 1:]                 # (draws, contacts, yz)
+    # (draws, contacts, yz)
+    F = np.array([e.contact_forces for e in ests])[:, :, 1:]
     spread = F.std(axis=0, ddof=1)
-    predicted = np.sqrt(np.mean([np.diagonal(e.force_covariance, axis1=1, axis2=2)[:, 1:] for e in ests], axis=0))
+    predicted = np.sqrt(
+        np.mean([np.diagonal(e.force_covariance, axis1=1, axis2=2)[:, 1:] for e in ests], axis=0)
+    )
     assert np.all(predicted > 0)
     np.testing.assert_allclose(spread / predicted, 1.0, atol=0.4)
     inside = np.abs(F - truth['forces'][None, :, 1:]) <= 2 * predicted[None]
@@ -152,16 +186,25 @@ def rotated(P, w):
 
 
 def test_registration_absorbs_a_camera_calibration_error(truth):
-    """The tracked shape shifted by 0.4 mm and turned by 4 mrad (a camera extrinsics error):
-    without registration the shape pulls the forces off (measured ~9 mN), with the rigid offset
-    and rotation as unknowns (priors 0.5 mm, 5 mrad) the error is back near the noise (~3 mN)."""
+    """
+    Register the tracked shape shifted by 0.4 mm and turned by 4 mrad (a camera extrinsics error).
+
+    Without registration the shape pulls the forces off (measured ~9 mN), with the rigid offset and
+    rotation as unknowns (priors 0.5 mm, 5 mrad) the error is back near the noise (~3 mN).
+    """
     rng = np.random.default_rng(17)
     err = {False: [], True: []}
     for _ in range(5):
         meas = measurements(truth, rng, 0.2e-3, 0.1e-3)
-        meas.tracked_shape = rotated(meas.tracked_shape, np.array([0.0, 3e-3, -2.6e-3])) + [0.1e-3, 0.3e-3, -0.25e-3]
+        meas.tracked_shape = rotated(meas.tracked_shape, np.array([0.0, 3e-3, -2.6e-3])) + [
+            0.1e-3,
+            0.3e-3,
+            -0.25e-3,
+        ]
         for reg in (False, True):
-            meas.shape_offset_sigma, meas.shape_rotation_sigma = (0.5e-3, 5e-3) if reg else (0.0, 0.0)
+            meas.shape_offset_sigma, meas.shape_rotation_sigma = (
+                (0.5e-3, 5e-3) if reg else (0.0, 0.0)
+            )
             est = FusedEstimator(config()).estimate(meas)
             assert est.converged
             err[reg].append(np.abs(est.contact_forces - truth['forces'])[:, 1:].mean())
@@ -169,10 +212,14 @@ def test_registration_absorbs_a_camera_calibration_error(truth):
 
 
 def test_load_uncertainty_adds_the_sensitivity_of_the_estimate(truth):
-    """field_sigma and stiffness_sigma (relative) enter the covariance as unknown scales of the
+    """
+    Check the covariance added by field and stiffness uncertainty.
+
+    field_sigma and stiffness_sigma (relative) enter the covariance as unknown scales of the
     field, the gradient and EI. For a tight prior the variance they add is (∂F/∂ε · σ)², with
     ∂F/∂ε from finite differences of the whole estimate; for a wider one the data (the shape)
-    tell part of the scale, so less is added (measured: 84 % at 3 %); the estimate is unchanged."""
+    tell part of the scale, so less is added (measured: 84 % at 3 %); the estimate is unchanged.
+    """
     import copy
     import dataclasses
     meas = measurements(truth, np.random.default_rng(1), 0.2e-3, 0.1e-3)
@@ -181,26 +228,36 @@ def test_load_uncertainty_adds_the_sensitivity_of_the_estimate(truth):
     d = 1e-4
 
     def dF(m, cfg=None):
-        return (FusedEstimator(cfg or config()).estimate(m).contact_forces - base.contact_forces)[:, 1:] / d
+        return (FusedEstimator(cfg or config()).estimate(m).contact_forces - base.contact_forces)[
+            :, 1:
+        ] / d
     mB, mG = copy.deepcopy(meas), copy.deepcopy(meas)
     mB.field, mG.gradient = meas.field * (1 + d), meas.gradient * (1 + d)
     field_var = dF(mB) ** 2 + dF(mG) ** 2
-    stiff_var = dF(meas, dataclasses.replace(config(), rod=RodSpec(L, E * (1 + d), I))) ** 2
+    stiff_var = (
+        dF(meas, dataclasses.replace(config(), rod=RodSpec(L, E * (1 + d), second_moment))) ** 2
+    )
     for attr, fvar in (('field_sigma', field_var), ('stiffness_sigma', stiff_var)):
         for sig, lo, hi in ((0.003, 0.95, 1.07), (0.03, 0.6, 0.97)):
             m = copy.deepcopy(meas)
             setattr(m, attr, sig)
             est = FusedEstimator(config()).estimate(m)
             np.testing.assert_allclose(est.contact_forces, base.contact_forces, atol=1e-12)
-            ratio = (np.diagonal(est.force_covariance, axis1=1, axis2=2)[:, 1:] - var0) / (fvar * sig ** 2)
+            ratio = (np.diagonal(est.force_covariance, axis1=1, axis2=2)[:, 1:] - var0) / (
+                fvar * sig**2
+            )
             assert np.all((lo < ratio) & (ratio < hi)), (attr, sig, ratio)
 
 
 def test_calibration_covariance_adds_the_sensitivity_of_the_estimate(truth):
-    """The calibration's covariance of (relative EI, |μ|, t_y, t_z, m) enters the force covariance
+    """
+    Check the covariance added by the calibration's covariance.
+
+    The calibration's covariance of (relative EI, |μ|, t_y, t_z, m) enters the force covariance
     through ∂g/∂p of the one sensitivity (d_magnet). For a tight variance of one parameter the
     variance added is (∂F/∂p · σ)², ∂F/∂p from finite differences of whole estimates with the
-    parameter changed, here with the finite magnet and the tube's weight modelled."""
+    parameter changed, here with the finite magnet and the tube's weight modelled.
+    """
     import copy
     import dataclasses
     from prb_estimator.core.estimation.fixtures import dipole_direction
@@ -213,8 +270,15 @@ def test_calibration_covariance_adds_the_sensitivity_of_the_estimate(truth):
                2: lambda d: dataclasses.replace(cfg, dipole_direction=dipole_direction(d, 0.0)),
                3: lambda d: dataclasses.replace(cfg, dipole_direction=dipole_direction(0.0, d)),
                4: lambda d: dataclasses.replace(cfg, magnet_mass=MASS + d)}
-    for k, (step, sig) in {1: (1e-5, 1e-3), 2: (1e-5, 1e-2), 3: (1e-5, 1e-2), 4: (1e-8, 7.5e-5)}.items():
-        dF = (FusedEstimator(changed[k](step)).estimate(meas).contact_forces - base.contact_forces)[:, 1:] / step
+    for k, (step, sig) in {
+        1: (1e-5, 1e-3),
+        2: (1e-5, 1e-2),
+        3: (1e-5, 1e-2),
+        4: (1e-8, 7.5e-5),
+    }.items():
+        dF = (
+            FusedEstimator(changed[k](step)).estimate(meas).contact_forces - base.contact_forces
+        )[:, 1:] / step
         C = np.zeros((5, 5))
         C[k, k] = sig ** 2
         m = copy.deepcopy(meas)

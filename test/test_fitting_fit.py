@@ -1,6 +1,10 @@
-"""PRB parameter fitting (the paper's Sec. 3): analytic parameter derivatives against finite
-differences, exact recovery of known parameters, improvement on Table 1 against the rod, more links
-reduce the error, Σγ = 1 in the non-symmetric model, and the multi-load validation."""
+"""
+`PRB` parameter fitting (the paper's Sec. 3).
+
+Analytic parameter derivatives against finite differences, exact recovery of known parameters,
+improvement on Table 1 against the rod, more links reduce the error, Σγ = 1 in the non-symmetric
+model, and the multi-load validation.
+"""
 import numpy as np
 import pytest
 
@@ -35,8 +39,10 @@ def rod_data():
 
 # -- parametrisations ------------------------------------------------------------------------
 
-@pytest.mark.parametrize('model', [Symmetric4(), General(4), General(5), SymmetricN(3), SymmetricN(6),
-                                   SymmetricN(7)])
+
+@pytest.mark.parametrize(
+    'model', [Symmetric4(), General(4), General(5), SymmetricN(3), SymmetricN(6), SymmetricN(7)]
+)
 def test_model_jacobian_and_gamma_sum(model):
     rng = np.random.default_rng(0)
     lo, hi = model.bounds()
@@ -45,8 +51,13 @@ def test_model_jacobian_and_gamma_sum(model):
     n = model.n_links
     assert abs(q[:n].sum() - 1) < 1e-12 and np.all(q[:n] > 0)
     h = 1e-6
-    fd = np.stack([(model.q_and_jacobian(p + h * e)[0] - model.q_and_jacobian(p - h * e)[0]) / (2 * h)
-                   for e in np.eye(p.size)], axis=1)
+    fd = np.stack(
+        [
+            (model.q_and_jacobian(p + h * e)[0] - model.q_and_jacobian(p - h * e)[0]) / (2 * h)
+            for e in np.eye(p.size)
+        ],
+        axis=1,
+    )
     np.testing.assert_allclose(D, fd, atol=1e-8)
     prm = model.params(p)
     np.testing.assert_allclose(model.from_params(prm), p, rtol=1e-10)
@@ -54,7 +65,11 @@ def test_model_jacobian_and_gamma_sum(model):
 
 def test_symmetric_n4_is_the_paper_model():
     prm = SymmetricN(4).params(SymmetricN(4).from_params(TABLE1))
-    for a, b in ((prm.gamma, TABLE1.gamma), (prm.k_eta, TABLE1.k_eta), (prm.k_theta, TABLE1.k_theta)):
+    for a, b in (
+        (prm.gamma, TABLE1.gamma),
+        (prm.k_eta, TABLE1.k_eta),
+        (prm.k_theta, TABLE1.k_theta),
+    ):
         np.testing.assert_allclose(a, b, rtol=1e-12)
 
 
@@ -62,20 +77,34 @@ def test_symmetric_n4_is_the_paper_model():
 
 @pytest.mark.parametrize('setup', ['tip', 'fixtures_magnet'])
 def test_parameter_sensitivity_matches_finite_differences(setup):
-    """d(tip)/dp and d(joints)/dp from the implicit function theorem against central differences
-    of converged solves, for tip loads and for three segments with fixtures and a magnetic tip."""
+    """
+    Check the parameter sensitivities against central differences.
+
+    d(tip)/dp and d(joints)/dp from the implicit function theorem against central differences
+    of converged solves, for tip loads and for three segments with fixtures and a magnetic tip.
+    """
     rng = np.random.default_rng(1)
     model = General(4)
     p0 = model.from_params(PRBParams((0.15, 0.3, 0.35, 0.2), (2.5, 4.8, 2.2), (2.4, 5.0, 2.6)))
     if setup == 'tip':
         segs = [0.05]
-        loads = Loads(forces=rng.uniform(-4e-3, 4e-3, (3, 1, 3)), moments=rng.uniform(-2.5e-4, 2.5e-4, (3, 1, 3)))
+        loads = Loads(
+            forces=rng.uniform(-4e-3, 4e-3, (3, 1, 3)),
+            moments=rng.uniform(-2.5e-4, 2.5e-4, (3, 1, 3)),
+        )
     else:
         segs = [0.04, 0.04, 0.03]
-        loads = Loads(forces=np.array([[0, 0, 0], [0, 0, 0], [0, 1e-3, -1e-3]]), moments=np.zeros((3, 3)),
-                      magnet=MagneticTip(np.array([0, 0.01, 0.005]), np.diag([0.05, -0.1, 0.05]), 0.0176, 3e-4),
-                      fixtures=[Fixture(0, np.array([0.0399, 0.002, 0.001])),
-                                Fixture(1, np.array([0.0795, 0.004, -0.001]))])
+        loads = Loads(
+            forces=np.array([[0, 0, 0], [0, 0, 0], [0, 1e-3, -1e-3]]),
+            moments=np.zeros((3, 3)),
+            magnet=MagneticTip(
+                np.array([0, 0.01, 0.005]), np.diag([0.05, -0.1, 0.05]), 0.0176, 3e-4
+            ),
+            fixtures=[
+                Fixture(0, np.array([0.0399, 0.002, 0.001])),
+                Fixture(1, np.array([0.0795, 0.004, -0.001])),
+            ],
+        )
 
     def run(p, x0=None):
         ch = Chain(model.params(p), segs, PAPER_FEA_ROD.EI)
@@ -94,10 +123,14 @@ def test_parameter_sensitivity_matches_finite_differences(setup):
         _, sp = run(p0 + e, s.x)
         _, sm = run(p0 - e, s.x)
         np.testing.assert_allclose(dtip[..., i], (sp.kin.tip - sm.kin.tip) / (2 * h), atol=2e-9)
-        np.testing.assert_allclose(dpts[..., i], (sp.kin.joints - sm.kin.joints) / (2 * h), atol=2e-9)
+        np.testing.assert_allclose(
+            dpts[..., i], (sp.kin.joints - sm.kin.joints) / (2 * h), atol=2e-9
+        )
         if setup != 'tip':   # reactions too (dx/dq includes λ)
             dlam = (sens.dx_dq @ D)[:, ch.n_dof:, i]
-            np.testing.assert_allclose(dlam, (sp.lambdas - sm.lambdas) / (2 * h), rtol=1e-5, atol=1e-9)
+            np.testing.assert_allclose(
+                dlam, (sp.lambdas - sm.lambdas) / (2 * h), rtol=1e-5, atol=1e-9
+            )
 
 
 # -- exact recovery ------------------------------------------------------------------------------
@@ -105,7 +138,9 @@ def test_parameter_sensitivity_matches_finite_differences(setup):
 def test_recovers_known_symmetric_parameters():
     loads = random_loads(60, seed=5)
     truth = PRBParams.symmetric(0.21, 2.2, 4.1, 2.6, 5.4)
-    res = fit(loads, prb_tips(truth, loads), PAPER_FEA_ROD, 'symmetric', start=TABLE1, progress=False)
+    res = fit(
+        loads, prb_tips(truth, loads), PAPER_FEA_ROD, 'symmetric', start=TABLE1, progress=False
+    )
     np.testing.assert_allclose(res.p, truth.symmetric_vector(), rtol=1e-6)
     assert res.stats['max'] < 1e-9            # metres: the data are reproduced exactly
     assert res.start_stats['mean'] > 1e-4     # and Table 1 did not
@@ -114,10 +149,14 @@ def test_recovers_known_symmetric_parameters():
 def test_recovers_known_non_symmetric_parameters_and_keeps_gamma_sum():
     loads = random_loads(80, seed=6)
     truth = PRBParams((0.12, 0.3, 0.38, 0.2), (2.1, 4.5, 3.0), (2.8, 5.2, 2.4))
-    res = fit(loads, prb_tips(truth, loads), PAPER_FEA_ROD, 'general', start=TABLE1, progress=False)
+    res = fit(
+        loads, prb_tips(truth, loads), PAPER_FEA_ROD, 'general', start=TABLE1, progress=False
+    )
     assert sum(res.params.gamma) == pytest.approx(1.0, abs=1e-14)
     np.testing.assert_allclose(res.params.gamma, truth.gamma, rtol=1e-5)
-    np.testing.assert_allclose(res.params.k_eta + res.params.k_theta, truth.k_eta + truth.k_theta, rtol=1e-5)
+    np.testing.assert_allclose(
+        res.params.k_eta + res.params.k_theta, truth.k_eta + truth.k_theta, rtol=1e-5
+    )
     assert res.stats['max'] < 1e-8
 
 
@@ -151,8 +190,12 @@ def test_more_links_reduce_the_error(rod_data):
 
 
 def test_uniform_start_is_a_beam_discretisation():
-    """The start of n-link fits: small-deflection tip deflection of a cantilever under a tip force
-    approaches F L³/(3EI) as n grows."""
+    """
+    Check the start of n-link fits.
+
+    Small-deflection tip deflection of a cantilever under a tip force approaches F L³/(3EI) as n
+    grows.
+    """
     F = 1e-4
     exact = F * PAPER_FEA_ROD.length ** 3 / (3 * PAPER_FEA_ROD.EI)
     errs = []

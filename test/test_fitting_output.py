@@ -1,5 +1,8 @@
-"""The params YAML of `prb fit` loads into estimator_node (its own process, real DDS on loopback):
-the node's parameters afterwards hold the fitted five values and `prb_set` is '' so they are used."""
+"""
+The params YAML of `prb fit` loads into estimator_node (its own process, real DDS on loopback).
+
+The node's parameters afterwards hold the fitted five values and `prb_set` is '' so they are used.
+"""
 import numpy as np
 import pytest
 from rcl_interfaces.srv import GetParameters
@@ -24,16 +27,37 @@ def test_estimator_node_loads_fitted_params(ros_domain_id, rclpy_node, tmp_path)
     params, rod = load_params_file(path)
     np.testing.assert_allclose(params.symmetric_vector(), res.p, rtol=1e-15)
     with Bringup(ros_domain_id, tmp_path / 'logs') as b:
-        b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace='fit_test', params_file=path,
-                params={'contact_arc_lengths': [0.02, 0.04]})   # inside this 50 mm rod
+        b.start(
+            'estimator_node',
+            'prb_estimator.ros.nodes.estimator_node',
+            namespace='fit_test',
+            params_file=path,
+            params={'contact_arc_lengths': [0.02, 0.04]},
+        )  # inside this 50 mm rod
         cli = rclpy_node.create_client(GetParameters, '/fit_test/estimator_node/get_parameters')
-        assert spin_until(rclpy_node, cli.service_is_ready, 20), b.log_text('fit_test/estimator_node')
-        names = ['prb_set', 'prb.gamma1', 'prb.k_eta2', 'prb.k_eta3', 'prb.k_theta2', 'prb.k_theta3', 'length',
-                 'youngs_modulus', 'second_moment']
-        vals = call_service(cli, GetParameters.Request(names=names), 10.0,       # sent again should an answer be lost
+        assert spin_until(rclpy_node, cli.service_is_ready, 20), b.log_text(
+            'fit_test/estimator_node'
+        )
+        names = [
+            'prb_set',
+            'prb.gamma1',
+            'prb.k_eta2',
+            'prb.k_eta3',
+            'prb.k_theta2',
+            'prb.k_theta3',
+            'length',
+            'youngs_modulus',
+            'second_moment',
+        ]
+        # sent again should an answer be lost
+        vals = call_service(cli, GetParameters.Request(names=names), 10.0,
                             wait=lambda f, s: spin_until(rclpy_node, f.done, s)).values
         assert vals[0].string_value == ''
         got = [v.double_value for v in vals[1:6]]
         np.testing.assert_allclose(got, res.p, rtol=1e-15)
-        assert [v.double_value for v in vals[6:]] == [rod.length, rod.youngs_modulus, rod.second_moment]
+        assert [v.double_value for v in vals[6:]] == [
+            rod.length,
+            rod.youngs_modulus,
+            rod.second_moment,
+        ]
         assert not b.dead(), b.log_text('fit_test/estimator_node')

@@ -1,4 +1,5 @@
-"""ME-Systeme's own GSV-8 library (gsv86lib 0.1.1, test-only dependency) against our emulator.
+"""
+ME-Systeme's own GSV-8 library (gsv86lib 0.1.1, test-only dependency) against our emulator.
 
 gsv86lib waits for every answer without a timeout (Queue.get()), and its parser drops any
 response whose error code is not in ME's table, so a wrong answer blocks it forever: each
@@ -87,8 +88,12 @@ os._exit(0)                            # gsv86lib's reader threads never end on 
 def me(port, op, timeout=TIMEOUT_S):
     """One gsv86lib operation in a subprocess; fails (never hangs) when it blocks."""
     try:
-        r = subprocess.run([sys.executable, '-c', DRIVER, port, op], capture_output=True, text=True,
-                           timeout=timeout)
+        r = subprocess.run(
+            [sys.executable, '-c', DRIVER, port, op],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
     except subprocess.TimeoutExpired as exc:
         pytest.fail(f'gsv86lib blocked in {op!r} for {timeout:g} s: {exc.stderr!r}')
     assert r.returncode == 0, r.stderr
@@ -100,7 +105,8 @@ U = [0.0612345, -0.1181234, 0.1834567]
 
 @pytest.fixture
 def emu(tmp_path):
-    e = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8)     # device defaults, 100 Hz
+    # device defaults, 100 Hz
+    e = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8)
     e.set_mvv(U + [0.7] * 5)
     e.start()
     yield e
@@ -119,7 +125,8 @@ def test_data_rate(emu):
     out = me(emu.path, 'data_rate')
     assert out['write'] == [0, 'ERR_OK'] and out['read'] == 500.0 and emu.rate == 500.0
     assert '0x55' in out['refused_0']                                    # ERR_PAR_ABSMALL
-    assert '0x54' in out['refused_20000']                                # ERR_PAR_ABSBIG: > 12 000 (float32)
+    # ERR_PAR_ABSBIG: > 12 000 (float32)
+    assert '0x54' in out['refused_20000']
 
 
 def test_one_shot_value(emu):
@@ -136,7 +143,9 @@ def test_zeroing(emu):
 
 
 def test_tx_mode_float_from_int16(tmp_path):
-    with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=gsv8.INT16) as e:
+    with Gsv8Emulator(
+        link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=gsv8.INT16
+    ) as e:
         e.set_mvv(U + [0.7] * 5)
         out = me(e.path, 'tx_mode')
         assert out['float'] == [0, 'ERR_OK'] and e.data_type == gsv8.FLOAT32
@@ -148,21 +157,28 @@ def test_device_information(emu):
     assert out['input_type'] == [0, 'ERR_OK', 350]                       # 3.5 mV/V in 0.01 mV/V
     assert out['input_5v'] == [0, 'ERR_OK', 350]
     assert out['set_5v'] == [0, 'ERR_OK']
-    assert '0x59' in out['refused_pt1000']                               # bridge-only model: ERR_PAR_NOTIMPL
+    # bridge-only model: ERR_PAR_NOTIMPL
+    assert '0x59' in out['refused_pt1000']
     assert out['matrix'] is False
     code, payload = out['serial']
     assert code == 0 and int.from_bytes(bytes(payload), 'big') == emu.serial_no
     code, payload = out['firmware']
     assert code == 0 and len(payload) == 4
-    code, b = out['interface']                                           # gsv8pypi decodeGetInterface
+    # gsv8pypi decodeGetInterface
+    code, b = out['interface']
     assert code == 0 and b[0] & 0x3F == 0x08 and (b[1] & 0xF0) >> 4 == 8 and b[1] & 0x07 == 3
     assert out['tx_mode'] == [0, [0x00, 0x10]]                           # float32 in ME's code
-    assert out['unknown'] == [gsv8.ERR_CMD_NOTKNOWN, []]                    # 0x40, as a device answers
+    # 0x40, as a device answers
+    assert out['unknown'] == [gsv8.ERR_CMD_NOTKNOWN, []]
 
 
 def test_an_answer_outside_mes_table_blocks_gsv86lib(emu):
-    """The harness is not vacuous: the old emulator's 0x02 refusal (not in ME's table) blocks
-    gsv86lib, and the subprocess timeout turns that into a failure instead of a hang."""
+    """
+    Check that the harness is not vacuous.
+
+    The old emulator's 0x02 refusal (not in ME's table) blocks gsv86lib, and the subprocess timeout
+    turns that into a failure instead of a hang.
+    """
     emu.refuse_commands.add(gsv8.CMD_SET_TX_MODE)
     emu.refuse_code = 0x02
     with pytest.raises(pytest.fail.Exception, match='blocked'):

@@ -1,4 +1,4 @@
-"""ForceProcessor: F = C·u on the chosen channels, tare, first-order low-pass, decimation, stamps."""
+"""Check ForceProcessor: F = C·u on the channels, tare, low-pass, decimation, stamps."""
 import math
 
 import numpy as np
@@ -32,7 +32,7 @@ def test_stamps_spread_back_and_strictly_increasing():
 
 
 def _feed_at(p, u, rate, n, t0_ns=10**12, batch=3):
-    """n frames of u at `rate` frames/s, read in batches (stamps spread back from each read)."""
+    """N frames of u at `rate` frames/s, read in batches (stamps spread back from each read)."""
     for k in range(0, n, batch):
         m = min(batch, n - k)
         p.process(frames(np.tile(u, (m, 1))), t0_ns + int((k + m - 1) * 1e9 / rate))
@@ -66,7 +66,8 @@ def test_tare_times_out_without_samples():
 def test_values_beyond_the_input_range_are_implausible():
     p = ForceProcessor(C, [1, 2, 3], input_range_mvv=3.5)
     lim = 1.05 * 3.5 * 1.05
-    ok = [[3.675, -3.675, 0.0], [lim * 0.999, 0.0, 0.0]]            # the device's limit and a bit more
+    # the device's limit and a bit more
+    ok = [[3.675, -3.675, 0.0], [lim * 0.999, 0.0, 0.0]]
     bad = [[lim * 1.01, 0, 0], [0, -1e30, 0], [0, 0, float('inf')], [0, 0, float('nan')]]
     t, F = p.process(frames(ok + bad), 1)
     assert len(t) == 2 and p.invalid == 4
@@ -92,7 +93,8 @@ def test_lowpass_step_response_is_first_order():
 
 
 def test_decimation_means_at_the_publish_rate():
-    p = ForceProcessor(np.eye(3), [1, 2, 3], publish_rate=50.0, input_range_mvv=1000.0)   # ramp to 999
+    # ramp to 999
+    p = ForceProcessor(np.eye(3), [1, 2, 3], publish_rate=50.0, input_range_mvv=1000.0)
     p.set_frame_rate(1000.0)
     x = np.arange(1000, dtype=float)
     out_t, out_f = [], []
@@ -119,7 +121,9 @@ def test_bad_frames_counted_not_published():
     assert len(t) == 0 and p.saturated == 1 and p.invalid == 1 and p.missing_channel == 1
 
 
-@pytest.mark.parametrize('bad', [[1.0] * 8, [0.0] * 9, [1, 2, 3, 2, 4, 6, 0, 0, 1], [float('inf')] + [1.0] * 8])
+@pytest.mark.parametrize(
+    'bad', [[1.0] * 8, [0.0] * 9, [1, 2, 3, 2, 4, 6, 0, 0, 1], [float('inf')] + [1.0] * 8]
+)
 def test_bad_calibration_refused(bad):
     with pytest.raises(ValueError, match='calibration_matrix'):
         check_calibration(bad)
@@ -134,9 +138,11 @@ def test_bad_channels_refused(bad):
 def test_confirmation_drops_a_spike_and_keeps_a_ramp():
     p = ForceProcessor(np.eye(3), [1, 2, 3], confirm_tolerance_n=0.01)
     p.set_frame_rate(1000.0)
-    ramp = np.c_[np.arange(20) * 0.004, np.zeros(20), np.zeros(20)]          # 4 mN per frame < 10 mN
+    # 4 mN per frame < 10 mN
+    ramp = np.c_[np.arange(20) * 0.004, np.zeros(20), np.zeros(20)]
     spiked = ramp.copy()
-    spiked[10, 0] += 0.5                                                        # one corrupted frame
+    # one corrupted frame
+    spiked[10, 0] += 0.5
     t, F = p.process(frames(ramp[:7]), 10**12)
     t2, F2 = p.process(frames(ramp[7:]), 10**12 + 13 * 10**6)
     assert len(F) + len(F2) == 19 and p.unconfirmed == 0                        # the newest waits
@@ -144,5 +150,6 @@ def test_confirmation_drops_a_spike_and_keeps_a_ramp():
     assert np.all(np.diff(np.r_[t, t2]) > 0)
     q = ForceProcessor(np.eye(3), [1, 2, 3], confirm_tolerance_n=0.01)
     _, G = q.process(frames(spiked), 10**12)
-    assert q.unconfirmed == 2 and len(G) == 17                                  # the spike and the frame before it
+    # the spike and the frame before it
+    assert q.unconfirmed == 2 and len(G) == 17
     assert np.abs(G[:, 0] - np.delete(ramp[:19, 0], [9, 10])).max() < 1e-12

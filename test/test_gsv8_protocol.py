@@ -31,7 +31,7 @@ def crc8_bitwise(data: bytes) -> int:
 
 
 def hand_frame_float32(values, status=0xB0, crc=False) -> bytes:
-    """A float32 measurement frame assembled byte by byte from the specification's table."""
+    """Return a float32 measurement frame assembled byte by byte from the specification's table."""
     n = len(values)
     hdr = (0b00 << 6) | ((0b11 if crc else 0b01) << 4) | (n - 1)
     body = bytes([hdr, status]) + b''.join(struct.pack('>f', v) for v in values)
@@ -46,7 +46,9 @@ def test_crc_check_values():
     assert gsv8.crc16_modbus(b'123456789') == 0x4B37
     assert gsv8.crc8(b'123456789') == 0xF4
     # the classic Modbus RTU example: 01 03 00 00 00 0A, CRC sent as C5 CD
-    assert gsv8.crc16_modbus(bytes.fromhex('01030000000A')).to_bytes(2, 'little') == bytes.fromhex('C5CD')
+    assert gsv8.crc16_modbus(bytes.fromhex('01030000000A')).to_bytes(2, 'little') == bytes.fromhex(
+        'C5CD'
+    )
 
 
 @given(st.binary(max_size=64))
@@ -87,9 +89,12 @@ def test_measurement_layout_examples():
     f = gsv8.encode_measurement([1.0, -2.5, 0.125])
     assert f[:3] == bytes.fromhex('AA 12 B0') and len(f) == 16 and f[-1] == 0x85
     assert f == hand_frame_float32([1.0, -2.5, 0.125])
-    assert len(gsv8.encode_measurement([0.0] * 8)) == 36                 # ME's script reads 36 bytes
+    # ME's script reads 36 bytes
+    assert len(gsv8.encode_measurement([0.0] * 8)) == 36
     assert len(gsv8.encode_measurement([0.0] * 3, checksum=True)) == 18
-    assert gsv8.encode_measurement([0.0] * 3, checksum=True) == hand_frame_float32([0.0] * 3, crc=True)
+    assert gsv8.encode_measurement([0.0] * 3, checksum=True) == hand_frame_float32(
+        [0.0] * 3, crc=True
+    )
     assert len(gsv8.encode_measurement([0.0] * 3, gsv8.INT16)) == 4 + 6
     assert len(gsv8.encode_measurement([0.0] * 3, gsv8.INT24, checksum=True)) == 4 + 9 + 2
 
@@ -111,17 +116,27 @@ def test_binary_offset_integers():
 
 
 def test_status_flags():
-    f = gsv8.parse_all(gsv8.encode_measurement([0.1, 0.2], saturated=True, multi_axis_error=False))[0]
+    f = gsv8.parse_all(
+        gsv8.encode_measurement([0.1, 0.2], saturated=True, multi_axis_error=False)
+    )[0]
     assert f.saturated and not f.multi_axis_error and f.data_type == gsv8.FLOAT32
     f = gsv8.parse_all(gsv8.encode_measurement([0.1, 0.2], gsv8.INT24, multi_axis_error=True))[0]
     assert f.multi_axis_error and not f.saturated and f.data_type == gsv8.INT24
 
 
 def test_builders_refuse_bad_arguments():
-    for bad in (lambda: gsv8.read_user_scale(0), lambda: gsv8.read_user_scale(9), lambda: gsv8.set_zero(9),
-                lambda: gsv8.write_data_rate(0), lambda: gsv8.write_user_scale(1, float('nan')),
-                lambda: gsv8.set_tx_mode(4), lambda: gsv8.set_tx_mapping(1), lambda: gsv8.encode_measurement([]),
-                lambda: gsv8.encode_measurement([0.0] * 9), lambda: gsv8.encode_request(1, bytes(16))):
+    for bad in (
+        lambda: gsv8.read_user_scale(0),
+        lambda: gsv8.read_user_scale(9),
+        lambda: gsv8.set_zero(9),
+        lambda: gsv8.write_data_rate(0),
+        lambda: gsv8.write_user_scale(1, float('nan')),
+        lambda: gsv8.set_tx_mode(4),
+        lambda: gsv8.set_tx_mapping(1),
+        lambda: gsv8.encode_measurement([]),
+        lambda: gsv8.encode_measurement([0.0] * 9),
+        lambda: gsv8.encode_request(1, bytes(16)),
+    ):
         with pytest.raises(gsv8.ProtocolError):
             bad()
 
@@ -130,10 +145,18 @@ def test_builders_refuse_bad_arguments():
 values_st = st.lists(st.floats(-3.625, 3.625, allow_nan=False, width=32), min_size=1, max_size=8)
 
 
-@given(values_st, st.sampled_from([gsv8.INT16, gsv8.INT24, gsv8.FLOAT32]), st.booleans(), st.booleans(), st.booleans())
+@given(
+    values_st,
+    st.sampled_from([gsv8.INT16, gsv8.INT24, gsv8.FLOAT32]),
+    st.booleans(),
+    st.booleans(),
+    st.booleans(),
+)
 @FAST
 def test_measurement_round_trip(values, dtype, crc, sat, mae):
-    frame = gsv8.encode_measurement(values, dtype, checksum=crc, saturated=sat, multi_axis_error=mae)
+    frame = gsv8.encode_measurement(
+        values, dtype, checksum=crc, saturated=sat, multi_axis_error=mae
+    )
     (f,) = gsv8.parse_all(frame)
     assert isinstance(f, gsv8.MeasurementFrame)
     assert f.channels == len(values) and f.data_type == dtype and f.checksum == crc
@@ -153,7 +176,8 @@ def test_short_frame_round_trip(third, payload, crc, is_request):
         assert isinstance(f, gsv8.RequestFrame) and f.command == third
     else:
         frames = gsv8.parse_all(gsv8.encode_response(third, payload, checksum=crc))
-        if third not in gsv8.ERROR_CODES:        # as ME's parser: a response needs a known error code
+        # as ME's parser: a response needs a known error code
+        if third not in gsv8.ERROR_CODES:
             assert frames == []
             return
         (f,) = frames
@@ -163,15 +187,22 @@ def test_short_frame_round_trip(third, payload, crc, is_request):
 
 def test_commands_are_the_bytes_of_mes_library():
     """Byte strings as ME's gsv86lib/gsv8pypi builds them (GSV6_SeriallLib.py)."""
-    assert gsv8.set_tx_mode(gsv8.FLOAT32) == bytes.fromhex('AA 93 81 01 00 10 85')     # buildSetTXModeToFloat
-    assert gsv8.set_tx_mode(gsv8.INT16) == bytes.fromhex('AA 93 81 01 00 01 85')       # buildSetTXModeToInt16
-    assert gsv8.get_interface() == bytes.fromhex('AA 91 01 00 85')                   # buildGetInterface()
+    # buildSetTXModeToFloat
+    assert gsv8.set_tx_mode(gsv8.FLOAT32) == bytes.fromhex('AA 93 81 01 00 10 85')
+    # buildSetTXModeToInt16
+    assert gsv8.set_tx_mode(gsv8.INT16) == bytes.fromhex('AA 93 81 01 00 01 85')
+    # buildGetInterface()
+    assert gsv8.get_interface() == bytes.fromhex('AA 91 01 00 85')
     assert gsv8.get_serial_no() == bytes.fromhex('AA 90 1F 85')
     assert gsv8.get_firmware_version() == bytes.fromhex('AA 90 2B 85')
     assert gsv8.get_mode() == bytes.fromhex('AA 90 26 85')
-    assert gsv8.get_input_type(3) == bytes.fromhex('AA 92 A2 03 FF 85')              # getInputType(3, 0xFF)
+    # getInputType(3, 0xFF)
+    assert gsv8.get_input_type(3) == bytes.fromhex('AA 92 A2 03 FF 85')
     assert gsv8.set_input_type(0, gsv8.INPUT_BRIDGE_5V) == bytes.fromhex('AA 92 A3 00 01 85')
-    assert gsv8.write_data_rate(100.0) == bytes.fromhex('AA 94 8B') + struct.pack('>f', 100.0) + b'\x85'
+    assert (
+        gsv8.write_data_rate(100.0)
+        == bytes.fromhex('AA 94 8B') + struct.pack('>f', 100.0) + b'\x85'
+    )
     assert gsv8.set_zero(0) == bytes.fromhex('AA 91 0C 00 85')
 
 
@@ -197,7 +228,9 @@ def test_tx_payloads_round_trip():
 
 def test_device_information_round_trip():
     info = gsv8.InterfaceInfo(gsv8.MODEL_GSV8, 8, True, gsv8.FLOAT32, False, True, 2)
-    assert gsv8.decode_interface(gsv8.encode_interface(info)) == info and info.model_name == 'GSV-8'
+    assert (
+        gsv8.decode_interface(gsv8.encode_interface(info)) == info and info.model_name == 'GSV-8'
+    )
     # gsv8pypi decodeGetInterface: byte 1 = objects << 4 | transmitting << 3 | data type
     assert gsv8.encode_interface(info)[1] == 0x80 | 0x08 | 3
     assert gsv8.decode_serial_no(struct.pack('>I', 21230042)) == '21230042'
@@ -209,8 +242,10 @@ def test_device_information_round_trip():
 
 # --------------------------------------------------------------------------- parser
 def frames_st(crc):
-    one = st.tuples(st.lists(st.floats(-3.5, 3.5, allow_nan=False, width=32), min_size=3, max_size=3),
-                    st.sampled_from([gsv8.INT16, gsv8.INT24, gsv8.FLOAT32]))
+    one = st.tuples(
+        st.lists(st.floats(-3.5, 3.5, allow_nan=False, width=32), min_size=3, max_size=3),
+        st.sampled_from([gsv8.INT16, gsv8.INT24, gsv8.FLOAT32]),
+    )
     return st.lists(one, min_size=1, max_size=6).map(
         lambda fs: [gsv8.encode_measurement(v, t, checksum=crc) for v, t in fs])
 

@@ -1,5 +1,9 @@
-"""GSV-8 transport against the emulator on a pty (no ROS): configure only what differs,
-refusals, resynchronisation on line noise, reconnect after silence and after unplug."""
+"""
+GSV-8 transport against the emulator on a pty (no ROS).
+
+Configure only what differs, refusals, resynchronisation on line noise, reconnect after silence and
+after unplug.
+"""
 import threading
 import time
 
@@ -10,7 +14,14 @@ from prb_estimator.core.gsv8 import protocol as gsv8
 from prb_estimator.core.gsv8.emulator import Gsv8Emulator
 from prb_estimator.core.gsv8.transport import FAILED, STREAMING, DeviceConfig, Gsv8Transport
 
-WRITES = {'WriteDataRate', 'SetTXMode', 'SetTXmapping', 'WriteUserScale', 'WriteUserOffset', 'SetZero'}
+WRITES = {
+    'WriteDataRate',
+    'SetTXMode',
+    'SetTXmapping',
+    'WriteUserScale',
+    'WriteUserOffset',
+    'SetZero',
+}
 
 
 class Sink:
@@ -100,7 +111,10 @@ def test_busy_refusal_is_reported_and_retried(emu):
     try:
         assert sink.wait(lambda: tr.stats.setup_failures >= 2, 5.0)
         assert sink.count() == 0 and tr.state != STREAMING
-        assert 'refused WriteDataRate' in tr.stats.last_error and 'ERR_RET_BUSY' in tr.stats.last_error
+        assert (
+            'refused WriteDataRate' in tr.stats.last_error
+            and 'ERR_RET_BUSY' in tr.stats.last_error
+        )
         emu.refuse_commands.clear()                  # the device accepts it now: streaming follows
         assert sink.wait(lambda: sink.count() > 10, 5.0)
         assert emu.rate == 1000.0
@@ -108,13 +122,22 @@ def test_busy_refusal_is_reported_and_retried(emu):
         tr.stop()
 
 
-@pytest.mark.parametrize('config, emu_kw, words', [
-    (DeviceConfig(data_rate=20000.0), {}, ['WriteDataRate', 'ERR_PAR_ABSBIG', 'data_rate']),
-    (DeviceConfig(data_type=gsv8.FLOAT32), {'refuse': gsv8.CMD_SET_TX_MODE}, ['SetTXMode float32', 'data_type']),
-    (DeviceConfig(channels=(1, 2, 7)), {}, ['sends 4 channels', 'tx_channels']),
-    (DeviceConfig(), {'matrix': True}, ['six-axis matrix']),
-])
-def test_device_that_cannot_produce_the_data_fails_once_with_a_clear_message(emu, config, emu_kw, words):
+@pytest.mark.parametrize(
+    'config, emu_kw, words',
+    [
+        (DeviceConfig(data_rate=20000.0), {}, ['WriteDataRate', 'ERR_PAR_ABSBIG', 'data_rate']),
+        (
+            DeviceConfig(data_type=gsv8.FLOAT32),
+            {'refuse': gsv8.CMD_SET_TX_MODE},
+            ['SetTXMode float32', 'data_type'],
+        ),
+        (DeviceConfig(channels=(1, 2, 7)), {}, ['sends 4 channels', 'tx_channels']),
+        (DeviceConfig(), {'matrix': True}, ['six-axis matrix']),
+    ],
+)
+def test_device_that_cannot_produce_the_data_fails_once_with_a_clear_message(
+    emu, config, emu_kw, words
+):
     if 'refuse' in emu_kw:
         emu.refuse_commands.add(emu_kw['refuse'])
         emu.data_type = gsv8.INT16
@@ -133,13 +156,16 @@ def test_device_that_cannot_produce_the_data_fails_once_with_a_clear_message(emu
 
 
 def test_float32_from_a_device_that_starts_in_int16(tmp_path):
-    with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=200.0, data_type=gsv8.INT16, channels=4) as emu:
+    with Gsv8Emulator(
+        link=str(tmp_path / 'gsv8'), rate=200.0, data_type=gsv8.INT16, channels=4
+    ) as emu:
         emu.set_mvv([0.1, -0.2, 0.3, 0.4])
         tr, sink = run(emu, DeviceConfig(data_type=gsv8.FLOAT32))
         try:
             assert sink.wait(lambda: sink.count() > 20, 5.0)
             assert emu.data_type == gsv8.FLOAT32 and emu.requests['SetTXMode'] == 1
-            assert tr.identity.tx_data_type == gsv8.INT16            # what the device said at connect
+            # what the device said at connect
+            assert tr.identity.tx_data_type == gsv8.INT16
             f = sink.frames[-1]
             assert f.data_type == gsv8.FLOAT32
             np.testing.assert_allclose(f.values, [0.1, -0.2, 0.3, 0.4], rtol=1e-6)
@@ -150,7 +176,9 @@ def test_float32_from_a_device_that_starts_in_int16(tmp_path):
 def test_ok_parameters_changed_answers_are_success(tmp_path):
     with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=200.0, data_type=gsv8.INT16, channels=4,
                       answer_changed=True, checksum=True) as emu:
-        cfg = DeviceConfig(data_rate=500.0, data_type=gsv8.FLOAT32, tx_channels=3, user_offset={2: 0.5})
+        cfg = DeviceConfig(
+            data_rate=500.0, data_type=gsv8.FLOAT32, tx_channels=3, user_offset={2: 0.5}
+        )
         tr, sink = run(emu, cfg)
         try:
             assert sink.wait(lambda: sink.count() > 20, 5.0)
@@ -235,9 +263,15 @@ def test_missing_port_never_blocks(tmp_path):
     assert tr.stats.open_failures >= 2 and 'cannot open' in tr.stats.last_error
 
 
-@pytest.mark.parametrize('checksum, request_checksum', [(False, False), (True, True), (False, True)])
+@pytest.mark.parametrize(
+    'checksum, request_checksum', [(False, False), (True, True), (False, True)]
+)
 def test_both_interfaces_configure_and_stream(tmp_path, checksum, request_checksum):
-    """Measurement frames with or without CRC-16; requests with or without CRC-8 (answered alike)."""
+    """
+    Measurement frames with or without CRC-16.
+
+    Requests with or without CRC-8 (answered alike).
+    """
     with Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=200.0, channels=4, checksum=checksum,
                       data_type=gsv8.INT16) as e:
         e.set_mvv([0.1, -0.2, 0.3, 0.4])
@@ -245,7 +279,10 @@ def test_both_interfaces_configure_and_stream(tmp_path, checksum, request_checks
                        request_checksum=request_checksum)
         try:
             assert sink.wait(lambda: sink.count() > 20, 5.0)
-            assert (e.data_type, e.rate) == (gsv8.FLOAT32, 300.0) and tr.identity.serial_no == f'{e.serial_no:08d}'
+            assert (e.data_type, e.rate) == (
+                gsv8.FLOAT32,
+                300.0,
+            ) and tr.identity.serial_no == f'{e.serial_no:08d}'
             f = sink.frames[-1]
             assert f.checksum == checksum and tr.parser.stats.crc_errors == 0
             np.testing.assert_allclose(f.values, [0.1, -0.2, 0.3, 0.4], rtol=1e-6)
@@ -254,12 +291,17 @@ def test_both_interfaces_configure_and_stream(tmp_path, checksum, request_checks
 
 
 def test_user_scale_other_than_mvv_is_seen_at_connect(emu):
-    emu.user_scale[0] = 10.0                       # channel 1, e.g. scaled to N by a previous user, stored on the device
+    # channel 1, e.g. scaled to N by a previous user, stored on the device
+    emu.user_scale[0] = 10.0
     emu.user_offset[1] = 0.25                      # channel 2
     tr, sink = run(emu, DeviceConfig(channels=(1, 2, 3)))
     try:
         assert sink.wait(lambda: sink.count() > 5, 5.0)
         bad = tr.identity.not_mvv()
-        assert sorted(bad) == [1, 2] and bad[1][0] == pytest.approx(10.0) and bad[2][1] == pytest.approx(0.25)
+        assert (
+            sorted(bad) == [1, 2]
+            and bad[1][0] == pytest.approx(10.0)
+            and bad[2][1] == pytest.approx(0.25)
+        )
     finally:
         tr.stop()

@@ -1,4 +1,7 @@
-"""Fuzzing the K3D40 force path (the transport's parser + ForceProcessor, as k3d40_node runs
+"""
+Fuzz the K3D40 force path with bit flips and out-of-range values.
+
+Fuzzing the K3D40 force path (the transport's parser + ForceProcessor, as k3d40_node runs
 them) with bit flips and out-of-range values, with and without the checksum interface.
 
 Truth: every frame carries the same bridge signals u, so every published force must be C·u.
@@ -34,8 +37,12 @@ FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthChe
 
 
 def build_stream(u, crc, channels, replaced):
-    """N_FRAMES well-formed frames of u; `replaced` {frame: (channel index, value)} puts an
-    out-of-range value into a frame (still well-formed, checksum right)."""
+    """
+    `N_FRAMES` well-formed frames of u.
+
+    `replaced` {frame: (channel index, value)} puts an out-of-range value into a frame (still well-
+    formed, checksum right).
+    """
     frames = []
     for k in range(N_FRAMES):
         vals = list(u) + [0.25] * (channels - 3)
@@ -50,7 +57,7 @@ CONFIRM_N = 0.005                     # confirmation tolerance in the fuzz: 5 mN
 
 
 def run_path(stream, chunks, confirm=0.0):
-    """The stream through the transport's parser and the node's ForceProcessor, read in chunks."""
+    """Run the stream through the transport's parser and the node's ForceProcessor, in chunks."""
     parser = gsv8.StreamParser(RANGE, kinds=(gsv8.MEASUREMENT, gsv8.RESPONSE))
     proc = ForceProcessor(C, CHANNELS, input_range_mvv=RANGE, confirm_tolerance_n=confirm)
     proc.set_frame_rate(1000.0)
@@ -80,8 +87,11 @@ channels_st = st.sampled_from([3, 8])
 
 
 def replaced_st(max_size):
-    return st.dictionaries(st.integers(0, N_FRAMES - 1),
-                           st.tuples(st.integers(0, 2), st.sampled_from(OUT_OF_RANGE)), max_size=max_size)
+    return st.dictionaries(
+        st.integers(0, N_FRAMES - 1),
+        st.tuples(st.integers(0, 2), st.sampled_from(OUT_OF_RANGE)),
+        max_size=max_size,
+    )
 
 
 FLIPS = given(u=u_st, channels=channels_st, chunks=chunks_st, replaced=replaced_st(6),
@@ -106,8 +116,11 @@ def test_bit_flips_with_crc_give_no_wrong_wrench(u, channels, chunks, bits, repl
     F, stats, _ = run_path(stream, chunks)
     truth = C @ np.asarray(u, float)
     err = np.abs(F - truth).max(axis=1) if len(F) else np.zeros(0)
-    assert np.all(err <= TOL_N), f'{int(np.sum(err > TOL_N))} wrong wrenches, worst {err.max():.3g} N'
-    assert len(F) >= N_FRAMES - len(replaced) - len(bits) - 2   # a flip costs at most ~its frame and one more
+    assert np.all(
+        err <= TOL_N
+    ), f'{int(np.sum(err > TOL_N))} wrong wrenches, worst {err.max():.3g} N'
+    # a flip costs at most ~its frame and one more
+    assert len(F) >= N_FRAMES - len(replaced) - len(bits) - 2
 
 
 @FLIPS
@@ -119,37 +132,65 @@ def test_bit_flips_without_crc_give_no_implausible_wrench(u, channels, chunks, b
     assert np.all(np.abs(U) <= LIMIT * (1 + 1e-9)), np.abs(U).max()
 
 
-@given(u=u_st, channels=channels_st, chunks=chunks_st, replaced=replaced_st(6),
-       hits=st.lists(st.tuples(st.integers(0, N_FRAMES // 2 - 1), st.integers(0, 8 * 38 - 1)), min_size=1,
-                     max_size=25))
+@given(
+    u=u_st,
+    channels=channels_st,
+    chunks=chunks_st,
+    replaced=replaced_st(6),
+    hits=st.lists(
+        st.tuples(st.integers(0, N_FRAMES // 2 - 1), st.integers(0, 8 * 38 - 1)),
+        min_size=1,
+        max_size=25,
+    ),
+)
 @FUZZ
-def test_bit_flips_without_crc_but_confirmed_give_no_wrong_wrench(u, channels, chunks, hits, replaced):
-    # flips in lone frames (every other frame at most: what confirmation is for), any number per frame
+def test_bit_flips_without_crc_but_confirmed_give_no_wrong_wrench(
+    u, channels, chunks, hits, replaced
+):
+    # flips in lone frames (every other frame at most: what confirmation is for), any number per
+    # frame
     stream = build_stream(u, False, channels, replaced)
     frame_bits = 8 * (len(stream) // N_FRAMES)
     bits = [2 * slot * frame_bits + off % frame_bits for slot, off in hits]
     F, _, _ = run_path(flip(stream, bits), chunks, confirm=CONFIRM_N)
     err = np.abs(F - C @ np.asarray(u, float)).max(axis=1) if len(F) else np.zeros(0)
-    assert np.all(err <= TOL_N), f'{int(np.sum(err > TOL_N))} wrong wrenches, worst {err.max():.3g} N'
+    assert np.all(
+        err <= TOL_N
+    ), f'{int(np.sum(err > TOL_N))} wrong wrenches, worst {err.max():.3g} N'
 
 
 def test_a_corruption_repeated_in_the_next_frame_passes_the_confirmation():
-    """The limit of confirm_tolerance_n (found by the fuzz above when it still drew flips anywhere):
+    """
+    Check the limit of confirm_tolerance_n: a flip repeated in two frames.
+
+    The limit of confirm_tolerance_n (found by the fuzz above when it still drew flips anywhere):
     the same bit flipped in two consecutive 16-byte frames (bits 56 and 184) makes both frames
-    agree, so the first is published, 12.6 N off; a checksum catches it (the CRC test above)."""
+    agree, so the first is published, 12.6 N off; a checksum catches it (the CRC test above).
+    """
     u = [0.0, 1.0, 0.0]
     F, _, _ = run_path(flip(build_stream(u, False, 3, {}), [56, 184]), [1], confirm=CONFIRM_N)
     err = np.abs(F - C @ np.asarray(u, float)).max(axis=1)
     assert np.sum(err > TOL_N) == 1 and 6.0 < err.max() < 25.0, err.max()
-    F, _, _ = run_path(flip(build_stream(u, True, 3, {}), [56, 18 * 8 + 56]), [1])    # the same flips with CRC
+    # the same flips with CRC
+    F, _, _ = run_path(flip(build_stream(u, True, 3, {}), [56, 18 * 8 + 56]), [1])
     assert np.abs(F - C @ np.asarray(u, float)).max() <= TOL_N
 
 
 def campaign(crc, examples=400, seed=1, confirm=0.0):
-    """Counts for the report: random streams with 10 bit flips each (no value replacements)."""
+    """Count for the report: random streams with 10 bit flips each (no value replacements)."""
     rng = np.random.default_rng(seed)
-    n = dict(examples=examples, flips=0, frames=0, published=0, wrong=0, crc_errors=0, implausible=0,
-             unconfirmed=0, resyncs=0, worst_n=0.0)
+    n = dict(
+        examples=examples,
+        flips=0,
+        frames=0,
+        published=0,
+        wrong=0,
+        crc_errors=0,
+        implausible=0,
+        unconfirmed=0,
+        resyncs=0,
+        worst_n=0.0,
+    )
     for _ in range(examples):
         u = rng.uniform(-3, 3, 3).astype(np.float32).astype(float)
         stream = build_stream(u, crc, 8, {})
@@ -172,11 +213,15 @@ def campaign(crc, examples=400, seed=1, confirm=0.0):
                          ids=['crc', 'no-crc', 'no-crc-confirmed'])
 def test_flip_campaign_counts(crc, confirm):
     n = campaign(crc, examples=150, confirm=confirm)
-    print(f'\nGSV-8 fuzz campaign, {"with" if crc else "without"} CRC, confirm_tolerance_n {confirm:g}: {n}')
+    print(
+        f'\nGSV-8 fuzz campaign, {"with" if crc else "without"} CRC, confirm_tolerance_n '
+        f'{confirm:g}: {n}'
+    )
     if crc or confirm:
         assert n['wrong'] == 0
     if crc:
-        assert n['crc_errors'] > 0.5 * n['flips']                       # most flips hit a frame's CRC
+        # most flips hit a frame's CRC
+        assert n['crc_errors'] > 0.5 * n['flips']
     else:
         # range-breaking flips are caught; in-range ones only by confirmation
         assert n['implausible'] > 0 and n['worst_n'] < 16.8 * 2 * LIMIT
@@ -184,11 +229,14 @@ def test_flip_campaign_counts(crc, confirm):
 
 
 def test_nan_payload_bytes_are_invalid_not_crashes():
-    """A NaN/inf bit pattern on a force channel in a frame with the right CRC."""
+    """Send a NaN/inf bit pattern on a force channel in a frame with the right CRC."""
     body = struct.pack('>3f', 0.1, 0.2, 0.3)
     nan = bytearray(gsv8.encode_measurement([0.1, 0.2, 0.3], checksum=True))
     nan[3:7] = b'\x7f\xc0\x00\x00'
     good = bytearray(nan[:-3])
     good += gsv8.crc16_modbus(good[1:]).to_bytes(2, 'little') + b'\x85'
-    F, _, proc = run_path(bytes(good) + gsv8.encode_measurement(list(struct.unpack('>3f', body)), checksum=True), [64])
+    F, _, proc = run_path(
+        bytes(good) + gsv8.encode_measurement(list(struct.unpack('>3f', body)), checksum=True),
+        [64],
+    )
     assert len(F) == 1 and proc.invalid == 1

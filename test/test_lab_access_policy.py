@@ -1,6 +1,9 @@
-"""The SROS2 access policy of the lab graphs: generated from the graph description,
-shipped up to date, and only the operator console (and in the closed loop the tip controller)
-may publish the coil commands or call `enable`."""
+"""
+The SROS2 access policy of the lab graphs.
+
+Generated from the graph description, shipped up to date, and only the operator console (and in the
+closed loop the tip controller) may publish the coil commands or call `enable`.
+"""
 import xml.dom.minidom
 from pathlib import Path
 
@@ -15,8 +18,10 @@ ROOT = Path(__file__).resolve().parent.parent
 def test_shipped_policy_is_the_generated_one(graph):
     nodes, n = ap.GRAPHS[graph]()
     text = ap.policy_xml(ap.profiles(nodes, n), f'SROS2 access policy of the {graph} graph')
-    assert (ROOT / 'security' / f'{graph}.policy.xml').read_text() == text, \
-        f'security/{graph}.policy.xml is stale: run python -m prb_estimator.lab.access_policy --graph {graph} --out ...'
+    assert (
+        ROOT / 'security' / f'{graph}.policy.xml'
+    ).read_text() == text, (f'security/{graph}.policy.xml is stale: run python -m '
+                            f'prb_estimator.lab.access_policy --graph {graph} --out ...')
     doc = xml.dom.minidom.parseString(text)
     enclaves = [e.getAttribute('path') for e in doc.getElementsByTagName('enclave')]
     assert len(enclaves) == len(nodes) + 1 and len(set(enclaves)) == len(enclaves)
@@ -37,9 +42,20 @@ def test_remaps_and_namespaces_are_applied():
     nodes, n = ap.GRAPHS['sim_lab']()
     prof = {p.enclave: p for p in ap.profiles(nodes, n)}
     coil = prof['/prb/coil_field_node']
-    assert 'tracker/tip_pose' in coil.allow['subscribe'] and 'tip_pose' not in coil.allow['subscribe']
+    assert (
+        'tracker/tip_pose' in coil.allow['subscribe'] and 'tip_pose' not in coil.allow['subscribe']
+    )
     k = prof['/prb/fixture_1/k3d40_node']
-    assert k.namespace == '/fixture_1' and 'tare' in k.allow['reply'] and 'wrench' in k.allow['publish']
+    assert (
+        k.namespace == '/fixture_1'
+        and 'tare' in k.allow['reply']
+        and 'wrench' in k.allow['publish']
+    )
     est = prof['/prb/estimator_node']
     assert {'prb/contact_1/wrench', 'prb/contact_2/wrench'} <= set(est.allow['publish'])
-    assert not any(c in p.allow['publish'] for p in prof.values() if p.node != ap.OPERATOR for c in ap.COMMANDS)
+    assert not any(
+        c in p.allow['publish']
+        for p in prof.values()
+        if p.node != ap.OPERATOR
+        for c in ap.COMMANDS
+    )

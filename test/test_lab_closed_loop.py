@@ -1,10 +1,13 @@
-"""Closed-loop tip control through the whole simulated pipeline, shortened: a step
-from rest to the circle's first point (9 mm away free, 4 mm with the fixtures) and the start of
-the circle; free in the `ideal` lab, with fixtures in the `lab` one (the truth drawn off the
-model: stiffness, |μ|, dipole tilt, finite magnet, tube weight, Biot–Savart coils with gain
-errors calibrated by a Hall-probe field map, compliant fixtures, camera errors). The errors are
-computed here from the recorded true tip (sim/tip_pose, the Cosserat rod of the simulated lab)
-and the target."""
+"""
+Closed-loop tip control through the whole simulated pipeline, shortened.
+
+A step from rest to the circle's first point (9 mm away free, 4 mm with the fixtures) and the start
+of the circle; free in the `ideal` lab, with fixtures in the `lab` one (the truth drawn off the
+model: stiffness, |μ|, dipole tilt, finite magnet, tube weight, Biot–Savart coils with gain errors
+calibrated by a Hall-probe field map, compliant fixtures, camera errors). The errors are computed
+here from the recorded true tip (sim/tip_pose, the Cosserat rod of the simulated lab) and the
+target.
+"""
 import csv
 import json
 
@@ -16,22 +19,43 @@ from prb_estimator.lab.closed_loop import ClosedLoopOptions, run
 pytestmark = pytest.mark.graph
 
 
-@pytest.mark.parametrize('fixtures, realism', [(False, 'ideal'), (True, 'lab')], ids=['free-ideal', 'fixtures-lab'])
+@pytest.mark.parametrize(
+    'fixtures, realism', [(False, 'ideal'), (True, 'lab')], ids=['free-ideal', 'fixtures-lab']
+)
 def test_step_and_arc_through_the_pipeline(ros_domain_id, tmp_path, fixtures, realism):
     out = tmp_path / 'cl'
     settle, period, turns = 8.0, 40.0, (0.15 if not fixtures else 0.1)
-    fig = run(ClosedLoopOptions(out=out, domain_id=ros_domain_id, settle=settle, period=period, turns=turns,
-                                fixtures=fixtures, realism=realism, plot=False, quiet=True))
+    fig = run(
+        ClosedLoopOptions(
+            out=out,
+            domain_id=ros_domain_id,
+            settle=settle,
+            period=period,
+            turns=turns,
+            fixtures=fixtures,
+            realism=realism,
+            plot=False,
+            quiet=True,
+        )
+    )
     assert all(code == 0 for code in fig['exit_codes'].values()), fig['exit_codes']
     rows = list(csv.DictReader(open(out / 'samples.csv')))
-    true = np.array([[float(r[k]) for k in ('stamp_s', 'x', 'y', 'z', 'target_x', 'target_y', 'target_z')]
-                     for r in rows if r['source'] == 'true'])
-    meas = np.array([[float(r[k]) for k in ('stamp_s', 'x', 'y', 'z')] for r in rows if r['source'] == 'meas'])
-    # the controller closes the loop on the tracker registered against the clamp (its offset, in its
-    # diagnostics): the measurement it acts on is the tracker's tip less that offset
+    true = np.array(
+        [
+            [float(r[k]) for k in ('stamp_s', 'x', 'y', 'z', 'target_x', 'target_y', 'target_z')]
+            for r in rows
+            if r['source'] == 'true'
+        ]
+    )
+    meas = np.array(
+        [[float(r[k]) for k in ('stamp_s', 'x', 'y', 'z')] for r in rows if r['source'] == 'meas']
+    )
+    # the controller closes the loop on the tracker registered against the clamp (its offset, in
+    # its diagnostics): the measurement it acts on is the tracker's tip less that offset
     assert fig['registration'] == 'clamp'
     offset = np.array(json.loads(fig['registration_offset_mm'])) * 1e-3
-    if realism == 'lab':       # the lab's cameras are off their calibration: the tracked tube is shifted
+    # the lab's cameras are off their calibration: the tracked tube is shifted
+    if realism == 'lab':
         assert 5e-5 < np.linalg.norm(offset) < 1e-3, offset
     else:
         assert np.linalg.norm(offset) < 3e-5, offset
@@ -53,15 +77,24 @@ def test_step_and_arc_through_the_pipeline(ros_domain_id, tmp_path, fixtures, re
     assert m_hold.sum() == 5 and meas[m_hold, 0].min() > t_step
     m_target = np.stack([np.interp(meas[m_hold, 0], t, target[:, k]) for k in range(3)], 1)
     assert np.median(np.linalg.norm((meas[m_hold, 1:] - m_target)[:, 1:], axis=1)) < 1e-4
-    assert np.median(np.linalg.norm(meas[m_hold, 1:] - m_target, axis=1)) < (5e-4 if realism == 'lab' else 1e-4)
+    assert np.median(np.linalg.norm(meas[m_hold, 1:] - m_target, axis=1)) < (
+        5e-4 if realism == 'lab' else 1e-4
+    )
+
+    def truth_at(ts):
+        return np.stack([np.interp(ts, t, tip[:, k]) for k in range(3)], 1)
+
     # The true tip is off by what the registered tracker is off (the lab's camera errors, less the
-    # offset at the clamp: measured 0.05 mm in y, z for seed 1), and otherwise settled within 5 % of the step (the truth is re-solved only when the currents
-    # change: the one in effect at the window's start counts too).
-    truth_at = lambda ts: np.stack([np.interp(ts, t, tip[:, k]) for k in range(3)], 1)
+    # offset at the clamp: measured 0.05 mm in y, z for seed 1), and otherwise settled within 5 %
+    # of the step (the truth is re-solved only when the currents change: the one in effect at the
+    # window's start counts too).
     bias = float(np.median(np.linalg.norm(meas[m_hold, 1:] - truth_at(meas[m_hold, 0]), axis=1)))
     if realism == 'ideal':
-        assert bias < 1e-4                             # the ideal lab's tracker: no calibration error
-    else:      # across the tube (y, z) the registration removes most of the tracker's error (offline: 0.21 → 0.05 mm)
+        # the ideal lab's tracker: no calibration error
+        assert bias < 1e-4
+    # across the tube (y, z) the registration removes most of the tracker's error (offline: 0.21 →
+    # 0.05 mm)
+    else:
         d = meas[m_hold, 1:] - truth_at(meas[m_hold, 0])
         raw_yz = np.median(np.linalg.norm((d + offset)[:, 1:], axis=1))
         reg_yz = np.median(np.linalg.norm(d[:, 1:], axis=1))

@@ -1,6 +1,10 @@
-"""One description of the lab graph: launch/sim_lab.launch.py starts exactly the nodes,
-namespaces, config files, parameters and remappings that `prb demo` starts (the launch file is
-run here against a stand-in `launch` / `launch_ros`, which the wheel install does not have)."""
+"""
+One description of the lab graph.
+
+Launch/sim_lab.launch.py starts exactly the nodes, namespaces, config files, parameters and
+remappings that `prb demo` starts (the launch file is run here against a stand-in `launch` /
+`launch_ros`, which the wheel install does not have).
+"""
 import runpy
 import sys
 import types
@@ -16,9 +20,13 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def launch_nodes(monkeypatch) -> tuple[list[dict], dict]:
-    """The keyword arguments of every launch_ros Node / LifecycleNode the launch file creates,
+    """
+    Return the nodes the launch file creates and the transitions it asks.
+
+    The keyword arguments of every launch_ros Node / LifecycleNode the launch file creates,
     and the lifecycle transitions it asks of each managed one ({node name+ns: [transition ids
-    in the order they take effect]})."""
+    in the order they take effect]}).
+    """
     made, transitions = [], {}
 
     def node(managed):
@@ -44,13 +52,24 @@ def launch_nodes(monkeypatch) -> tuple[list[dict], dict]:
     handlers.OnStateTransition = lambda target_lifecycle_node, goal_state, entities: (
         target_lifecycle_node, goal_state, entities)
     lifecycle = types.ModuleType('launch_ros.events.lifecycle')
-    lifecycle.ChangeState = lambda lifecycle_node_matcher, transition_id: (lifecycle_node_matcher, transition_id)
-    for name, mod in [('launch', launch), ('launch.actions', launch_actions), ('launch.events', launch_events),
-                      ('launch_ros', types.ModuleType('launch_ros')), ('launch_ros.actions', actions),
-                      ('launch_ros.event_handlers', handlers), ('launch_ros.events', types.ModuleType('launch_ros.events')),
-                      ('launch_ros.events.lifecycle', lifecycle)]:
+    lifecycle.ChangeState = lambda lifecycle_node_matcher, transition_id: (
+        lifecycle_node_matcher,
+        transition_id,
+    )
+    for name, mod in [
+        ('launch', launch),
+        ('launch.actions', launch_actions),
+        ('launch.events', launch_events),
+        ('launch_ros', types.ModuleType('launch_ros')),
+        ('launch_ros.actions', actions),
+        ('launch_ros.event_handlers', handlers),
+        ('launch_ros.events', types.ModuleType('launch_ros.events')),
+        ('launch_ros.events.lifecycle', lifecycle),
+    ]:
         monkeypatch.setitem(sys.modules, name, mod)
-    ld = runpy.run_path(str(ROOT / 'launch' / 'sim_lab.launch.py'))['generate_launch_description']()
+    ld = runpy.run_path(str(ROOT / 'launch' / 'sim_lab.launch.py'))[
+        'generate_launch_description'
+    ]()
     assert [a for a in ld if isinstance(a, dict)] == made
     for a in ld:                     # an emitted configure now; an activate once inactive
         if isinstance(a, tuple) and a[0] == 'emit':
@@ -70,9 +89,27 @@ class RecordingBringup:
     def __init__(self):
         self.started = []
 
-    def start(self, name, module, *, namespace=None, params=None, params_file=None, remaps=None, extra_args=None):
-        self.started.append(dict(name=name, module=module, namespace=namespace or '', params=dict(params or {}),
-                                 params_file=params_file, remaps=dict(remaps or {})))
+    def start(
+        self,
+        name,
+        module,
+        *,
+        namespace=None,
+        params=None,
+        params_file=None,
+        remaps=None,
+        extra_args=None,
+    ):
+        self.started.append(
+            dict(
+                name=name,
+                module=module,
+                namespace=namespace or '',
+                params=dict(params or {}),
+                params_file=params_file,
+                remaps=dict(remaps or {}),
+            )
+        )
 
     def start_node(self, spec):
         from prb_estimator.ros.bringup import Bringup
@@ -97,31 +134,61 @@ def test_launch_file_starts_the_demo_graph(monkeypatch, tmp_path):
     (tmp_path / 'pty').mkdir()
     for k in range(len(demo.CONTACTS)):
         (tmp_path / 'pty' / f'fixture_{k + 1}').touch()
-    (tmp_path / 'pty' / 'field_map.npz').touch()        # the demo's default realism, lab, writes one
+    # the demo's default realism, lab, writes one
+    (tmp_path / 'pty' / 'field_map.npz').touch()
     b = RecordingBringup()
     graph = demo.start_nodes(b, tmp_path, demo.DemoOptions(out=tmp_path))
-    assert [spec.key for spec in graph] == ['sim_rig_node', 'coil_field_node', 'fixture_1/k3d40_node', 'fixture_2/k3d40_node',
-                    'stereo_tracker_node', 'estimator_node']
-    ours = sorted((s['name'], s['namespace'], str(s['params_file']), _normal(s['params'], str(tmp_path / 'pty')),
-                   s['remaps']) for s in b.started)
+    assert [spec.key for spec in graph] == [
+        'sim_rig_node',
+        'coil_field_node',
+        'fixture_1/k3d40_node',
+        'fixture_2/k3d40_node',
+        'stereo_tracker_node',
+        'estimator_node',
+    ]
+    ours = sorted(
+        (
+            s['name'],
+            s['namespace'],
+            str(s['params_file']),
+            _normal(s['params'], str(tmp_path / 'pty')),
+            s['remaps'],
+        )
+        for s in b.started
+    )
     theirs = []
     made, transitions = launch_nodes(monkeypatch)
     from lifecycle_msgs.msg import Transition
     managed = {(spec.name, spec.namespace) for spec in graph if spec.managed}
-    assert managed == {('coil_field_node', ''), ('k3d40_node', 'fixture_1'), ('k3d40_node', 'fixture_2'),
-                       ('stereo_tracker_node', '')}
+    assert managed == {
+        ('coil_field_node', ''),
+        ('k3d40_node', 'fixture_1'),
+        ('k3d40_node', 'fixture_2'),
+        ('stereo_tracker_node', ''),
+    }
     assert {(kw['name'], kw.get('namespace', '')) for kw in made if kw.pop('managed')} == managed
-    assert transitions == {k: [Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE] for k in managed}
+    assert transitions == {
+        k: [Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE] for k in managed
+    }
     for kw in made:
         assert kw['package'] == 'prb_estimator' and kw['executable'] == kw['name']
         files = [p for p in kw['parameters'] if isinstance(p, str)]
         params = [p for p in kw['parameters'] if isinstance(p, dict)]
-        assert len(files) <= 1 and len(params) <= 1 and kw['parameters'] == files + params  # file first
-        theirs.append((kw['name'], kw.get('namespace', ''), files[0] if files else 'None',
-                       _normal(params[0] if params else {}, lab_graph.PTY_DIR), dict(kw['remappings'])))
+        # file first
+        assert len(files) <= 1 and len(params) <= 1 and kw['parameters'] == files + params
+        theirs.append(
+            (
+                kw['name'],
+                kw.get('namespace', ''),
+                files[0] if files else 'None',
+                _normal(params[0] if params else {}, lab_graph.PTY_DIR),
+                dict(kw['remappings']),
+            )
+        )
     assert sorted(theirs) == ours
     by_key = {(n, ns): p for n, ns, _, p, _ in ours}
-    # the demo's K3D40 nodes read the shipped file (its calibration matrix), and their ports from the rig
+    # the demo's K3D40 nodes read the shipped file (its calibration matrix), and their ports from
+    # the rig
     assert 'calibration_matrix' not in by_key[('k3d40_node', 'fixture_1')]
     assert by_key[('k3d40_node', 'fixture_2')]['port'] == '<pty>/fixture_2'
     assert by_key[('coil_field_node', '')]['magnet_position'] == lab_graph.MAGNET_START

@@ -104,7 +104,7 @@ def test_the_package_keeps_its_layers():
 
 
 def test_every_module_sits_in_a_layer_folder():
-    """The package root holds no module of its own but its version: each layer is a folder."""
+    """Check that the package root holds no module but its version: each layer is a folder."""
     loose = [m for m, _ in package_modules() if layer(m) == 'top' and m != 'prb_estimator']
     assert not loose, loose
     core = {m for m, _ in package_modules() if layer(m) == 'core'}
@@ -118,36 +118,50 @@ def test_the_checker_catches_what_breaks_the_layering():
     cases = {
         (session, 'import rclpy'): 1,
         ('prb_estimator.core.model.chain', 'from geometry_msgs.msg import Pose'): 1,
-        ('prb_estimator.core.estimation.fused',
-         'def f():\n    from msg_adapters import geometry'): 1,
+        (
+            'prb_estimator.core.estimation.fused',
+            'def f():\n    from msg_adapters import geometry',
+        ): 1,
         (session, 'from prb_estimator.ros.bag import replay'): 1,
         (session, 'from prb_estimator.lab import graph'): 1,
         ('prb_estimator.core.sim.rig', 'def f():\n    from prb_estimator.lab.demo import x'): 1,
         ('prb_estimator.core.parameters.files', 'from prb_estimator.cli import main'): 1,
-        ('prb_estimator.ros.bag.replay', 'from prb_estimator.ros.nodes.estimator_node import P'): 1,
+        (
+            'prb_estimator.ros.bag.replay',
+            'from prb_estimator.ros.nodes.estimator_node import P',
+        ): 1,
         ('prb_estimator.ros.bag.replay', 'from prb_estimator.lab import graph'): 1,
         ('prb_estimator.lab.demo', 'from prb_estimator.cli.main import build_parser'): 1,
         ('msg_adapters.estimate', 'from prb_estimator.ros.nodes import common'): 1,
         ('msg_adapters.estimate', 'from prb_estimator.ros import bringup'): 1,
-        ('prb_estimator.ros.nodes.estimator_node',
-         'from prb_estimator.ros.nodes.common import Param\nimport rclpy'): 0,
-        ('prb_estimator.ros.bag.replay',
-         'from msg_adapters.estimate import FEED\nfrom ...core.estimation import session'): 0,
-        ('msg_adapters.geometry',
-         'from geometry_msgs.msg import Pose\nfrom prb_estimator.core.screw import skew'): 0,
+        (
+            'prb_estimator.ros.nodes.estimator_node',
+            'from prb_estimator.ros.nodes.common import Param\nimport rclpy',
+        ): 0,
+        (
+            'prb_estimator.ros.bag.replay',
+            'from msg_adapters.estimate import FEED\nfrom ...core.estimation import session',
+        ): 0,
+        (
+            'msg_adapters.geometry',
+            'from geometry_msgs.msg import Pose\nfrom prb_estimator.core.screw import skew',
+        ): 0,
         ('prb_estimator.lab.demo', 'from prb_estimator.ros.bringup import Bringup'): 0,
         ('prb_estimator.cli.verbs.demo', 'from prb_estimator.lab import demo'): 0,
     }
     for (mod, src), n in cases.items():
         got = violations(mod, imports(src, mod))
         assert len(got) == n, (mod, src, got)
-    assert imports('from . import x\nfrom ..model import chain', 'prb_estimator.core.fitting.fit') \
-        == [['prb_estimator.core.fitting', 'prb_estimator.core.fitting.x'],
-            ['prb_estimator.core.model', 'prb_estimator.core.model.chain']]
+    assert imports(
+        'from . import x\nfrom ..model import chain', 'prb_estimator.core.fitting.fit'
+    ) == [
+        ['prb_estimator.core.fitting', 'prb_estimator.core.fitting.x'],
+        ['prb_estimator.core.model', 'prb_estimator.core.model.chain'],
+    ]
 
 
 def test_no_test_skips_over_its_own_package():
-    """An import error of our own modules must fail a test, never turn it into a skip."""
+    """Check that an import error of our own modules fails a test, never turn it into a skip."""
     found = []
     for path in sorted((ROOT / 'test').glob('*.py')):
         for n in ast.walk(ast.parse(path.read_text())):

@@ -1,6 +1,10 @@
-"""End-to-end check of the paper's Sec. 3.2: the Table 1 PRB against the reference rod on the
-paper grid has a mean tip error of 0.488 mm (within +-10 %): the rod, the PRB model, their sign
-conventions and the load grid must all agree for that."""
+"""
+End-to-end check of the paper's Sec. 3.2.
+
+The Table 1 PRB against the reference rod on the paper grid has a mean tip error of 0.488 mm
+(within +-10 %): the rod, the PRB model, their sign conventions and the load grid must all agree
+for that.
+"""
 import numpy as np
 
 from prb_estimator.core.estimation.fixtures import solve_tip_loads

@@ -10,7 +10,13 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters import diagnostics as dg, geometry as geo, magnetic as mag, markers, time as tm
 from prb_estimator.core.diagnostics import WARN, Status
-from prb_estimator.core.screw import quaternion_to_rotation, rotation_to_quaternion, rot_x, rot_y, rot_z
+from prb_estimator.core.screw import (
+    quaternion_to_rotation,
+    rotation_to_quaternion,
+    rot_x,
+    rot_y,
+    rot_z,
+)
 
 RNG = np.random.default_rng(3)
 
@@ -26,8 +32,15 @@ def wire(msg):
 
 
 def test_quaternion_round_trip_including_half_turns():
-    for R in [random_rotation() for _ in range(50)] + [rot_x(np.pi), rot_y(np.pi), rot_z(np.pi), np.eye(3)]:
-        np.testing.assert_allclose(quaternion_to_rotation(rotation_to_quaternion(R)), R, atol=1e-12)
+    for R in [random_rotation() for _ in range(50)] + [
+        rot_x(np.pi),
+        rot_y(np.pi),
+        rot_z(np.pi),
+        np.eye(3),
+    ]:
+        np.testing.assert_allclose(
+            quaternion_to_rotation(rotation_to_quaternion(R)), R, atol=1e-12
+        )
     with pytest.raises(ValueError):
         quaternion_to_rotation([0, 0, 0, 0])
 
@@ -44,16 +57,19 @@ def test_pose_stamped_path_and_pose_array_round_trip():
     R = np.stack([random_rotation() for _ in range(30)])
     ps = wire(geo.pose_stamped(P[0], R[0], stamp, 'prb_base'))
     p0, R0 = geo.pose_to_np(ps.pose)
-    np.testing.assert_allclose(p0, P[0]); np.testing.assert_allclose(R0, R[0], atol=1e-12)
+    np.testing.assert_allclose(p0, P[0])
+    np.testing.assert_allclose(R0, R[0], atol=1e-12)
     assert ps.header.frame_id == 'prb_base' and tm.stamp_to_ns(ps.header.stamp) == 123
     path = wire(geo.np_to_path(P, R, stamp, 'prb_base'))
     assert isinstance(path, Path) and len(path.poses) == 30
     P2, R2 = geo.path_to_np(path)
-    np.testing.assert_allclose(P2, P); np.testing.assert_allclose(R2, R, atol=1e-12)
+    np.testing.assert_allclose(P2, P)
+    np.testing.assert_allclose(R2, R, atol=1e-12)
     arr = wire(geo.np_to_pose_array(P[:2], R[:2], stamp, 'prb_base'))
     assert isinstance(arr, PoseArray)
     P3, R3 = geo.pose_array_to_np(arr)
-    np.testing.assert_allclose(P3, P[:2]); np.testing.assert_allclose(R3, R[:2], atol=1e-12)
+    np.testing.assert_allclose(P3, P[:2])
+    np.testing.assert_allclose(R3, R[:2], atol=1e-12)
     p7, R7 = geo.pose7_to_np([1, 2, 3, 0, 0, np.sin(0.5), np.cos(0.5)])
     np.testing.assert_allclose(R7, rot_z(1.0), atol=1e-12)
     with pytest.raises(ValueError):
@@ -65,7 +81,8 @@ def test_wrench_round_trip():
     msg = wire(geo.wrench_stamped(f, m, tm.ns_to_stamp(5), 'prb_base'))
     assert isinstance(msg, WrenchStamped)
     f2, m2 = geo.wrench_to_np(msg)
-    np.testing.assert_array_equal(f2, f); np.testing.assert_array_equal(m2, m)
+    np.testing.assert_array_equal(f2, f)
+    np.testing.assert_array_equal(m2, m)
 
 
 def test_magnetic_field_and_gradient_round_trip():
@@ -79,7 +96,9 @@ def test_magnetic_field_and_gradient_round_trip():
     assert g.data[1] == G[0, 1]                                    # row-major dB_i/dx_j
     with pytest.raises(ValueError, match='nine'):
         mag.gradient_to_np(Float64MultiArray(data=[1.0, 2.0]))
-    np.testing.assert_array_equal(mag.array_to_np(wire(mag.np_to_array([1.5, -2.0], 'coils'))), [1.5, -2.0])
+    np.testing.assert_array_equal(
+        mag.array_to_np(wire(mag.np_to_array([1.5, -2.0], 'coils'))), [1.5, -2.0]
+    )
 
 
 def test_diagnostics_round_trip():
@@ -99,7 +118,9 @@ def test_markers_are_well_formed():
     types = [m.type for m in arr.markers]
     assert types == [Marker.LINE_STRIP, Marker.SPHERE_LIST, Marker.ARROW]
     assert len(arr.markers[0].points) == 25 and arr.markers[0].scale.x > 0
-    assert all(m.header.frame_id == 'prb_base' and m.pose.orientation.w == 1.0 for m in arr.markers)
+    assert all(
+        m.header.frame_id == 'prb_base' and m.pose.orientation.w == 1.0 for m in arr.markers
+    )
     assert len({(m.ns, m.id) for m in arr.markers}) == 3            # unique ids
     a = arr.markers[2]
     assert a.points[1].y - a.points[0].y == pytest.approx(0.01)
@@ -112,9 +133,16 @@ def test_header_stamp_from_cdr_reads_the_stamp_of_any_stamped_message():
     from msg_adapters.serialized import header_stamp_from_cdr
     for frame in ('', 'a', 'fixture_1', 'x' * 13):
         m = WrenchStamped()
-        m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id = 1_797_616_679, 633_702_398, frame
+        m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id = (
+            1_797_616_679,
+            633_702_398,
+            frame,
+        )
         assert header_stamp_from_cdr(bytes(serialize_message(m))) == 1_797_616_679_633_702_398
-    assert header_stamp_from_cdr(b'\x07\x07' + bytes(20)) is None and header_stamp_from_cdr(b'\x00\x01') is None
+    assert (
+        header_stamp_from_cdr(b'\x07\x07' + bytes(20)) is None
+        and header_stamp_from_cdr(b'\x00\x01') is None
+    )
 
 
 @pytest.mark.parametrize('n_forces,with_cov', [(0, False), (1, False), (2, True), (3, True)])

@@ -1,4 +1,4 @@
-"""msg_adapters.image: Image and CameraInfo ↔ numpy round trips on the real sensor_msgs classes."""
+"""Check msg_adapters.image: Image and CameraInfo ↔ numpy round trips on the real classes."""
 import numpy as np
 import pytest
 from sensor_msgs.msg import CameraInfo, Image
@@ -7,8 +7,14 @@ from msg_adapters import image as imgad, time as tm
 from prb_estimator.core.vision.camera import PinholeCamera
 
 RNG = np.random.default_rng(7)
-SHAPES = {'mono8': (5, 7), 'mono16': (5, 7), 'bgr8': (5, 7, 3), 'rgb8': (5, 7, 3), 'bgra8': (4, 6, 4),
-          'rgba8': (4, 6, 4)}
+SHAPES = {
+    'mono8': (5, 7),
+    'mono16': (5, 7),
+    'bgr8': (5, 7, 3),
+    'rgb8': (5, 7, 3),
+    'bgra8': (4, 6, 4),
+    'rgba8': (4, 6, 4),
+}
 
 
 def rand(enc):
@@ -22,7 +28,11 @@ def test_round_trip_with_row_padding(enc, pad):
     a = rand(enc)
     row = a.shape[1] * a.itemsize * (a.shape[2] if a.ndim == 3 else 1)
     msg = imgad.numpy_to_image(a, enc, tm.ns_to_stamp(42), 'cam', step=row + pad)
-    assert isinstance(msg, Image) and msg.step == row + pad and len(msg.data) == (row + pad) * a.shape[0]
+    assert (
+        isinstance(msg, Image)
+        and msg.step == row + pad
+        and len(msg.data) == (row + pad) * a.shape[0]
+    )
     # garbage in the padding must not leak into the pixels
     raw = bytearray(msg.data)
     for r in range(a.shape[0]):
@@ -62,7 +72,9 @@ def test_colour_orders_to_bgr():
     mono = rand('mono8')
     assert np.array_equal(imgad.image_to_bgr_or_mono(imgad.numpy_to_image(mono, 'mono8')), mono)
     m16 = np.array([[0, 256, 65535]], np.uint16)
-    assert np.array_equal(imgad.image_to_bgr_or_mono(imgad.numpy_to_image(m16, 'mono16')), [[0, 1, 255]])
+    assert np.array_equal(
+        imgad.image_to_bgr_or_mono(imgad.numpy_to_image(m16, 'mono16')), [[0, 1, 255]]
+    )
 
 
 def test_bad_images_raise_clear_errors():
@@ -90,11 +102,18 @@ def test_bad_images_raise_clear_errors():
 
 
 def test_camera_info_round_trip_and_pinhole_model():
-    d = {'width': 640, 'height': 480, 'distortion_model': 'plumb_bob', 'D': [-0.1, 0.02, 0.001, -0.002, 0.0],
-         'K': [1300.0, 0.0, 321.0, 0.0, 1310.0, 238.0, 0.0, 0.0, 1.0], 'R': list(np.eye(3).ravel()),
-         'P': [1300.0, 0.0, 321.0, 0.0, 0.0, 1310.0, 238.0, 0.0, 0.0, 0.0, 1.0, 0.0],
-         'binning_x': 0, 'binning_y': 0,
-         'roi': {'x_offset': 0, 'y_offset': 0, 'width': 0, 'height': 0, 'do_rectify': False}}
+    d = {
+        'width': 640,
+        'height': 480,
+        'distortion_model': 'plumb_bob',
+        'D': [-0.1, 0.02, 0.001, -0.002, 0.0],
+        'K': [1300.0, 0.0, 321.0, 0.0, 1310.0, 238.0, 0.0, 0.0, 1.0],
+        'R': list(np.eye(3).ravel()),
+        'P': [1300.0, 0.0, 321.0, 0.0, 0.0, 1310.0, 238.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+        'binning_x': 0,
+        'binning_y': 0,
+        'roi': {'x_offset': 0, 'y_offset': 0, 'width': 0, 'height': 0, 'do_rectify': False},
+    }
     msg = imgad.dict_to_camera_info(d, tm.ns_to_stamp(5), 'cam')
     assert isinstance(msg, CameraInfo)
     back = imgad.camera_info_to_dict(msg)

@@ -1,5 +1,9 @@
-"""The lean estimate path: serialized message templates, the kept spline operators,
-the vectorised quaternions and frames give exactly what the plain constructions give."""
+"""
+The lean estimate path.
+
+Serialized message templates, the kept spline operators, the vectorised quaternions and frames give
+exactly what the plain constructions give.
+"""
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
@@ -35,19 +39,28 @@ def test_templates_deserialize_to_the_messages_the_constructors_build():
     R = quaternion_to_rotation(RNG.normal(size=(25, 4)))
     vals = np.hstack([P, rotation_to_quaternion(R)]).ravel()
     ref = geo.np_to_path(P, R, stamp, 'prb_base')
-    assert deserialize_message(serialized.path_template('prb_base', 25).fill(stamp, vals), Path) == ref
+    assert (
+        deserialize_message(serialized.path_template('prb_base', 25).fill(stamp, vals), Path)
+        == ref
+    )
     F, M = RNG.normal(size=3), RNG.normal(size=3)
-    assert deserialize_message(serialized.wrench_stamped_template('prb_base').fill(stamp, np.r_[F, M]),
-                               WrenchStamped) == geo.wrench_stamped(F, M, stamp, 'prb_base')
-    assert deserialize_message(serialized.pose_stamped_template('world').fill(stamp, vals[:7]), PoseStamped) == \
-        geo.pose_stamped(P[0], R[0], stamp, 'world')
+    assert deserialize_message(
+        serialized.wrench_stamped_template('prb_base').fill(stamp, np.r_[F, M]), WrenchStamped
+    ) == geo.wrench_stamped(F, M, stamp, 'prb_base')
+    assert deserialize_message(
+        serialized.pose_stamped_template('world').fill(stamp, vals[:7]), PoseStamped
+    ) == geo.pose_stamped(P[0], R[0], stamp, 'world')
 
 
 def _chain_points(theta, links):
     R, p, pts = np.eye(3), np.zeros(3), [np.zeros(3)]
     for a, ln in zip(np.r_[0.0, theta], links):
         c, s = np.cos(a), np.sin(a)
-        R = R @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+        R = (
+            R
+            @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+            @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+        )
         p = p + ln * R[:, 0]
         pts.append(p)
     return np.array(pts)
@@ -98,9 +111,13 @@ def test_shape_samples_the_chain_at_equal_steps_of_its_own_arc_length():
     pts = _chain_points(np.array([0.3, -0.2, 0.4, 0.1, -0.5]), links)
     P, R = shape.shape_poses(pts, 25)
     np.testing.assert_allclose(P[::4], pts, atol=1e-15)
-    np.testing.assert_allclose(np.einsum('nij,nik->njk', R, R), np.tile(np.eye(3), (25, 1, 1)), atol=1e-12)
+    np.testing.assert_allclose(
+        np.einsum('nij,nik->njk', R, R), np.tile(np.eye(3), (25, 1, 1)), atol=1e-12
+    )
     # a repeated point is dropped, not a zero-length span
-    np.testing.assert_allclose(shape.shape_poses(np.insert(pts, 3, pts[3], axis=0), 25)[0], P, atol=1e-15)
+    np.testing.assert_allclose(
+        shape.shape_poses(np.insert(pts, 3, pts[3], axis=0), 25)[0], P, atol=1e-15
+    )
 
 
 def test_magnetic_field_read_from_its_bytes_as_deserialize_reads_it():
@@ -113,7 +130,11 @@ def test_magnetic_field_read_from_its_bytes_as_deserialize_reads_it():
         raw = bytes(serialize_message(msg))
         got_B, got_frame, got_stamp = serialized.magnetic_field_from_cdr(raw)
         back = deserialize_message(raw, MagneticField)
-        assert got_B.tolist() == [back.magnetic_field.x, back.magnetic_field.y, back.magnetic_field.z]
+        assert got_B.tolist() == [
+            back.magnetic_field.x,
+            back.magnetic_field.y,
+            back.magnetic_field.z,
+        ]
         assert (got_frame, got_stamp) == (frame, stamp_ns)
     raw = bytes(serialize_message(mag.np_to_field([1.0, 2.0, 3.0], tm.ns_to_stamp(7), 'world')))
     for bad in (raw[:10], raw[:40], raw[:4] + b'\xff' * (len(raw) - 4), b''):
@@ -156,15 +177,24 @@ def test_executor_option_is_taken_before_ros_args_and_a_bad_name_exits_2(capsys)
 
 
 def _session_results(n, mode='constraints', step_ns=1_000_000):
-    """n estimates of the example scenario, stamps step_ns apart (a slowly turning field)."""
+    """N estimates of the example scenario, stamps step_ns apart (a slowly turning field)."""
     import json
     from pathlib import Path as P_
 
     from prb_estimator.ros.bag.replay import load_values
     from prb_estimator.cli import api
-    from prb_estimator.core.estimation.session import EstimatorSession, SessionEstimate, settings_from_values
-    sc = json.loads((P_(__file__).resolve().parent.parent / 'config/example_scenario.json').read_text())
-    ses = EstimatorSession(settings_from_values(load_values(None, {**api.scenario_node_values(sc), 'mode': mode})))
+    from prb_estimator.core.estimation.session import (
+        EstimatorSession,
+        SessionEstimate,
+        settings_from_values,
+    )
+
+    sc = json.loads(
+        (P_(__file__).resolve().parent.parent / 'config/example_scenario.json').read_text()
+    )
+    ses = EstimatorSession(
+        settings_from_values(load_values(None, {**api.scenario_node_values(sc), 'mode': mode}))
+    )
     P = np.array([c['position'] for c in sc['contacts']])
     ses.on_constraints(P, np.stack([np.eye(3)] * len(P)), 'prb_base')
     ses.on_gradient(np.reshape(sc['field_gradient'], (3, 3)))
@@ -174,7 +204,9 @@ def _session_results(n, mode='constraints', step_ns=1_000_000):
     out = []
     for k in range(n):
         a = 0.01 * k
-        res = ses.on_field(np.array(sc['field']) * [1, np.cos(a), 1], 'prb_base', 1 + k * step_ns, 0.0)
+        res = ses.on_field(
+            np.array(sc['field']) * [1, np.cos(a), 1], 'prb_base', 1 + k * step_ns, 0.0
+        )
         assert isinstance(res, SessionEstimate), res
         out.append(res)
     return out
@@ -193,7 +225,9 @@ def test_serialized_estimate_messages_are_the_estimate_messages(mode):
         assert [t for t, _ in got] == [t for t, _ in ref]
         for (topic, data), (_, m) in zip(got, ref):
             cls = types.get(topic, Float64MultiArray if 'covariance' in topic else WrenchStamped)
-            assert deserialize_message(data, cls) == deserialize_message(serialize_message(m), cls), topic
+            assert deserialize_message(data, cls) == deserialize_message(
+                serialize_message(m), cls
+            ), topic
 
 
 def test_markers_follow_marker_rate_by_stamp_and_every_other_output_every_estimate():
@@ -203,7 +237,20 @@ def test_markers_follow_marker_rate_by_stamp_and_every_other_output_every_estima
     topics = [[t for t, _ in msgs.serialized(r, 0.1)] for r in results]
     with_markers = [k for k, ts in enumerate(topics) if 'prb/markers' in ts]
     assert with_markers == [0, 34, 68]                # 1/30 s = 33.3 ms: every 34th 1-ms stamp
-    assert all(ts[:5] == ['prb/contact_1/wrench', 'prb/contact_2/wrench', 'prb/tip_wrench', 'prb/tip_pose',
-                          'prb/shape'] for ts in topics)
-    assert 'prb/markers' in [t for t, _ in msgs.serialized(results[0], 0.1)]   # an older stamp restarts
-    assert all('prb/markers' not in [t for t, _ in msgs.serialized(r, 0.1, markers_too=False)] for r in results)
+    assert all(
+        ts[:5]
+        == [
+            'prb/contact_1/wrench',
+            'prb/contact_2/wrench',
+            'prb/tip_wrench',
+            'prb/tip_pose',
+            'prb/shape',
+        ]
+        for ts in topics
+    )
+    # an older stamp restarts
+    assert 'prb/markers' in [t for t, _ in msgs.serialized(results[0], 0.1)]
+    assert all(
+        'prb/markers' not in [t for t, _ in msgs.serialized(r, 0.1, markers_too=False)]
+        for r in results
+    )

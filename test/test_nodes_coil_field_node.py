@@ -1,7 +1,9 @@
-"""Graph test of coil_field_node: the node in its own process (Bringup), a client in this one.
+"""
+Graph test of coil_field_node: the node in its own process (Bringup), a client in this one.
 
 What the node publishes is checked against the coil model evaluated here (B = A_B I, G = A_G I,
-F = Gᵀ μ), never against numbers the node reports about itself."""
+F = Gᵀ μ), never against numbers the node reports about itself.
+"""
 import time
 
 import numpy as np
@@ -19,7 +21,12 @@ from std_msgs.msg import Float64MultiArray, Header, String             # noqa: E
 from std_srvs.srv import SetBool                                       # noqa: E402
 
 from msg_adapters.geometry import pose_stamped, vector3_stamped        # noqa: E402
-from msg_adapters.magnetic import array_to_np, field_to_np, gradient_to_np, np_to_field  # noqa: E402
+from msg_adapters.magnetic import (  # noqa: E402
+    array_to_np,
+    field_to_np,
+    gradient_to_np,
+    np_to_field,
+)
 from prb_estimator.ros.bringup import Bringup, call_service                # noqa: E402
 from prb_estimator.core.coils import dipole_wrench, load_coil_config        # noqa: E402
 
@@ -36,18 +43,28 @@ class Client:
     def __init__(self, node, executor):
         self.node, self.ex = node, executor
         self.currents, self.fields, self.gradients, self.diags = [], [], [], []
-        node.create_subscription(Float64MultiArray, 'coil_currents', lambda m: self.currents.append(m), 50)
+        node.create_subscription(
+            Float64MultiArray, 'coil_currents', lambda m: self.currents.append(m), 50
+        )
         node.create_subscription(MagneticField, 'field', lambda m: self.fields.append(m), 50)
-        node.create_subscription(Float64MultiArray, 'field_gradient', lambda m: self.gradients.append(m), 50)
-        node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: self.diags.append(m), 50)
+        node.create_subscription(
+            Float64MultiArray, 'field_gradient', lambda m: self.gradients.append(m), 50
+        )
+        node.create_subscription(
+            DiagnosticArray, '/diagnostics', lambda m: self.diags.append(m), 50
+        )
         self.pub_field = node.create_publisher(MagneticField, 'field_command', 10)
         self.pub_force = node.create_publisher(Vector3Stamped, 'force_command', 10)
         self.pub_pose = node.create_publisher(PoseStamped, 'tip_pose', 10)
         self.enable_cli = node.create_client(SetBool, 'enable')
         self.pub_heartbeat = node.create_publisher(Header, 'heartbeat', 10)
         self.states = []
-        node.create_subscription(String, 'coil_state', lambda m: self.states.append(m.data),
-                                 rclpy.qos.QoSProfile(depth=1, durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL))
+        node.create_subscription(
+            String,
+            'coil_state',
+            lambda m: self.states.append(m.data),
+            rclpy.qos.QoSProfile(depth=1, durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL),
+        )
         self.command = None                       # (B, frame, stamp) re-sent every spin step
         self.force = None
         self.beating = False                      # heartbeats (newer stamp each) every spin step
@@ -77,8 +94,12 @@ class Client:
         return [array_to_np(m) for m in self.currents[-k:]]
 
     def steady(self, seconds=3.0, k=5, nonzero=False):
-        """Spin until the last k current vectors are identical (and, with `nonzero`, not the zero
-        vector the node publishes before a new command has reached it); return the latest."""
+        """
+        Spin until the last k current vectors are identical; return the latest.
+
+        Spin until the last k current vectors are identical (and, with `nonzero`, not the zero
+        vector the node publishes before a new command has reached it); return the latest.
+        """
         def same():
             c = self.last_currents(k)
             return (len(c) == k and all(np.array_equal(c[0], x) for x in c[1:])
@@ -89,14 +110,18 @@ class Client:
 
     def enable(self, on: bool):
         # sent again should Fast DDS drop the answer (bringup.call_service)
-        res = call_service(self.enable_cli, SetBool.Request(data=on), 10.0, wait=lambda f, s: self.spin(s, f.done))
+        res = call_service(
+            self.enable_cli, SetBool.Request(data=on), 10.0, wait=lambda f, s: self.spin(s, f.done)
+        )
         assert res.success
 
     def last_status(self):
         ns = self.node.get_namespace().strip('/')
         for arr in reversed(self.diags):
             for s in arr.status:
-                if 'coil currents' in s.name and s.name.startswith(f'{ns}/' if ns else 'coil_field_node'):
+                if 'coil currents' in s.name and s.name.startswith(
+                    f'{ns}/' if ns else 'coil_field_node'
+                ):
                     return s
         return None
 
@@ -108,9 +133,16 @@ def cfg():
 
 @pytest.fixture(scope='module')
 def rig(ros_domain_id, tmp_path_factory):
-    params = {'publish_rate': RATE, 'command_timeout': TIMEOUT, 'max_current_rate': MAX_RATE,
-              'coil_names': NAMES, 'max_current': LIMITS.tolist(), 'magnet_position': MAGNET.tolist(),
-              'dipole_direction': [0.0, 0.0, 1.0], 'diagnostics_period': 0.2}
+    params = {
+        'publish_rate': RATE,
+        'command_timeout': TIMEOUT,
+        'max_current_rate': MAX_RATE,
+        'coil_names': NAMES,
+        'max_current': LIMITS.tolist(),
+        'magnet_position': MAGNET.tolist(),
+        'dipole_direction': [0.0, 0.0, 1.0],
+        'diagnostics_period': 0.2,
+    }
     bringup = Bringup(ros_domain_id, log_dir=tmp_path_factory.mktemp('coil_node'))
     bringup.start('coil_field_node', NODE, params=params)
     ctx = Context()
@@ -129,10 +161,10 @@ def rig(ros_domain_id, tmp_path_factory):
 
 def _model_order(I_out, cfg):
     """Currents in coil_names order → model (config) order."""
-    I = np.zeros(len(cfg.names))
+    amps = np.zeros(len(cfg.names))
     for k, name in enumerate(NAMES):
-        I[cfg.names.index(name)] = I_out[k]
-    return I
+        amps[cfg.names.index(name)] = I_out[k]
+    return amps
 
 
 def test_zero_until_enabled(rig):
@@ -148,8 +180,13 @@ def test_zero_until_enabled(rig):
 
 
 def test_interfaces_are_those_of_the_access_policy(rig):
-    """What the running node publishes, subscribes and serves is what the generated SROS2 policy
-    allows it (prb_estimator.lab.access_policy.NODE_INTERFACES; heartbeat only with require_heartbeat)."""
+    """
+    Check the running node's interfaces against its SROS2 policy.
+
+    What the running node publishes, subscribes and serves is what the generated SROS2 policy
+    allows it (prb_estimator.lab.access_policy.NODE_INTERFACES; heartbeat only with
+    require_heartbeat).
+    """
     from prb_estimator.lab.access_policy import LIFECYCLE_NODE, NODE_INTERFACES
     client, _ = rig
     n, ifc = client.node, NODE_INTERFACES['coil_field_node']
@@ -164,8 +201,11 @@ def test_interfaces_are_those_of_the_access_policy(rig):
         lifecycle = absolute(LIFECYCLE_NODE.reply)
         return (pubs - {'/rosout', '/parameter_events'}, subs - {'/parameter_events'},
                 {s for s in srvs if not s.startswith('/coil_field_node/') or s in lifecycle})
-    want = (absolute(ifc.publish + LIFECYCLE_NODE.publish), absolute(ifc.subscribe) - {'/heartbeat'},
-            absolute(ifc.reply + LIFECYCLE_NODE.reply))
+    want = (
+        absolute(ifc.publish + LIFECYCLE_NODE.publish),
+        absolute(ifc.subscribe) - {'/heartbeat'},
+        absolute(ifc.reply + LIFECYCLE_NODE.reply),
+    )
     assert client.spin(5.0, lambda: graph() == want), (graph(), want)
 
 
@@ -177,17 +217,24 @@ def test_enable_produces_commanded_field_with_ramp(rig, cfg):
     client.currents.clear()
     I_out = client.steady()
     ramp = np.array([array_to_np(m) for m in client.currents])
-    I = _model_order(I_out, cfg)
+    amps = _model_order(I_out, cfg)
     model = cfg.dipole_model()
-    np.testing.assert_allclose(model.field(MAGNET, I), B, atol=1e-9)
+    np.testing.assert_allclose(model.field(MAGNET, amps), B, atol=1e-9)
     # published field and gradient are A_B I and A_G I at the magnet, stamped with the command
     client.fields.clear()
     client.gradients.clear()
     client.spin(0.3)
-    np.testing.assert_allclose(field_to_np(client.fields[-1]), model.field(MAGNET, I), atol=1e-12)
-    np.testing.assert_allclose(gradient_to_np(client.gradients[-1]), model.gradient(MAGNET, I), atol=1e-10)
+    np.testing.assert_allclose(
+        field_to_np(client.fields[-1]), model.field(MAGNET, amps), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        gradient_to_np(client.gradients[-1]), model.gradient(MAGNET, amps), atol=1e-10
+    )
     assert client.fields[-1].header.frame_id == 'world'
-    assert (client.fields[-1].header.stamp.sec, client.fields[-1].header.stamp.nanosec) == (1234, 5678)
+    assert (client.fields[-1].header.stamp.sec, client.fields[-1].header.stamp.nanosec) == (
+        1234,
+        5678,
+    )
     # rate limit: no coil moved by more than max_current_rate over two periods per message
     if len(ramp) > 1:
         assert np.abs(np.diff(ramp, axis=0)).max() <= 2 * MAX_RATE / RATE + 1e-9
@@ -204,7 +251,9 @@ def test_infeasible_command_never_exceeds_limits(rig, cfg):
     assert np.max(np.abs(I_out) / LIMITS) == pytest.approx(1.0, rel=1e-9)
     Bm = cfg.dipole_model().field(MAGNET, _model_order(I_out, cfg))
     assert Bm @ B / np.linalg.norm(Bm) == pytest.approx(1.0, abs=1e-9)        # direction kept
-    assert client.spin(2.0, lambda: (s := client.last_status()) is not None and 'beyond capability' in s.message)
+    assert client.spin(
+        2.0, lambda: (s := client.last_status()) is not None and 'beyond capability' in s.message
+    )
 
 
 def test_bad_commands_rejected(rig, cfg):
@@ -219,10 +268,13 @@ def test_bad_commands_rejected(rig, cfg):
         client.pub_field.publish(np_to_field(bad[0], Time(), bad[1]))
         client.spin(0.1)
         client.command = (good, 'world', Time())          # the valid stream goes on
-        client.spin(0.3, lambda: (s := client.last_status()) is not None and 'rejected' in s.message)
+        client.spin(
+            0.3, lambda: (s := client.last_status()) is not None and 'rejected' in s.message
+        )
         assert np.array_equal(client.last_currents()[0], I_good)
         s = client.last_status()
-        assert s is not None and 'rejected field_command' in s.message and s.level[0] == 1, s   # WARN
+        # WARN
+        assert s is not None and 'rejected field_command' in s.message and s.level[0] == 1, s
 
 
 def test_force_command_with_tip_pose(rig, cfg):
@@ -233,9 +285,9 @@ def test_force_command_with_tip_pose(rig, cfg):
     client.command = (B, 'world', Time())
     client.force = F
     client.spin(0.3)
-    I = _model_order(client.steady(), cfg)
+    amps = _model_order(client.steady(), cfg)
     model = cfg.dipole_model()
-    Bm, Gm = model.field(p, I), model.gradient(p, I)
+    Bm, Gm = model.field(p, amps), model.gradient(p, amps)
     Fm, _ = dipole_wrench(0.176 * R[:, 0], Bm, Gm)
     np.testing.assert_allclose(Bm, B, atol=1e-9)
     np.testing.assert_allclose(Fm, F, atol=1e-9)
@@ -270,7 +322,9 @@ def test_disable_zeroes_at_once(rig):
     client.enable(False)
     client.currents.clear()
     client.spin(0.3)
-    assert client.currents and all(np.all(c == 0) for c in client.last_currents(len(client.currents)))
+    assert client.currents and all(
+        np.all(c == 0) for c in client.last_currents(len(client.currents))
+    )
 
 
 def test_shutdown_publishes_zeros(rig):
@@ -286,26 +340,40 @@ def test_shutdown_publishes_zeros(rig):
 
 
 def test_bad_parameters_refused(ros_domain_id, tmp_path):
-    """A value the schema refuses ends the process (exit 2 with the reason); one only the coil
-    model can refuse fails the configure transition: the node stays up, unconfigured, with the
-    reason in its log (and on /diagnostics, test_managed_nodes)."""
+    """
+    Check that a value the schema refuses ends the process (exit 2 with the reason).
+
+    One only the coil model can refuse fails the configure transition: the node stays up,
+    unconfigured, with the reason in its log (and on /diagnostics, test_managed_nodes).
+    """
     with Bringup(ros_domain_id, log_dir=tmp_path) as b:
         proc = b.start('coil_bad', NODE, params={'publish_rate': 0.0})
         assert proc.wait(timeout=30) == 2
         assert 'publish_rate' in b.log_text('coil_bad')
-        for name, params, why in [('coil_bad2', {'max_current': 50.0}, 'exceeds the coil rating'),   # > 20 A
+        # > 20 A
+        for name, params, why in [('coil_bad2', {'max_current': 50.0}, 'exceeds the coil rating'),
                                   ('coil_bad3', {'coil_names': ['a', 'b']}, 'permutation')]:
             proc = b.start(name, NODE, params=params)
             deadline = time.monotonic() + 30
-            while 'configure failed' not in b.log_text(name) and time.monotonic() < deadline and proc.poll() is None:
+            while (
+                'configure failed' not in b.log_text(name)
+                and time.monotonic() < deadline
+                and proc.poll() is None
+            ):
                 time.sleep(0.05)
-            assert 'configure failed' in b.log_text(name) and why in b.log_text(name), b.log_text(name)
+            assert 'configure failed' in b.log_text(name) and why in b.log_text(name), b.log_text(
+                name
+            )
             assert proc.poll() is None
 
 
 def test_field_map_model_and_tip_pose_in_base_frame(rig, cfg, tmp_path):
-    """A calibrated field map (.npz) drives the node; the tip pose arrives in prb_base and is
-    mapped to world with base_pose (here: 5 mm along x, 90° about z)."""
+    """
+    Check that a calibrated field map (.npz) drives the node.
+
+    The tip pose arrives in prb_base and is mapped to world with base_pose (here: 5 mm along x, 90°
+    about z).
+    """
     from prb_estimator.core.coils import sample_field_map
     client, _ = rig
     fmap = sample_field_map(cfg.dipole_model(), [-0.03] * 3, 0.005, (13, 13, 13))
@@ -326,11 +394,14 @@ def test_field_map_model_and_tip_pose_in_base_frame(rig, cfg, tmp_path):
             client.spin(0.05)
         B = np.array([0.0, -0.01, 0.004])
         client.command = (B, 'world', Time())
-        I = client.steady()                                              # model order: default names
-        np.testing.assert_allclose(fmap.field(p_world, I), B, atol=1e-10)
+        # model order: default names
+        amps = client.steady()
+        np.testing.assert_allclose(fmap.field(p_world, amps), B, atol=1e-10)
         client.fields.clear()
         client.spin(0.2)
-        np.testing.assert_allclose(field_to_np(client.fields[-1]), fmap.field(p_world, I), atol=1e-12)
+        np.testing.assert_allclose(
+            field_to_np(client.fields[-1]), fmap.field(p_world, amps), atol=1e-12
+        )
         client.command = None
         assert b.stop()['coil_map'] == 0
 
@@ -340,13 +411,24 @@ HEARTBEAT_TIMEOUT = 0.3
 
 @pytest.fixture()
 def pedal(rig, ros_domain_id, tmp_path):
-    """A second coil_field_node (namespace hb) that requires the heartbeat, and its client."""
+    """Start a coil_field_node (namespace hb) that requires the heartbeat; yield its client."""
     client, _ = rig
     b = Bringup(ros_domain_id, log_dir=tmp_path)
-    b.start('coil_field_node', NODE, namespace='hb',
-            params={'publish_rate': RATE, 'command_timeout': TIMEOUT, 'max_current_rate': 0.0,
-                    'magnet_position': MAGNET.tolist(), 'start_enabled': True, 'require_heartbeat': True,
-                    'heartbeat_timeout': HEARTBEAT_TIMEOUT, 'diagnostics_period': 0.2})
+    b.start(
+        'coil_field_node',
+        NODE,
+        namespace='hb',
+        params={
+            'publish_rate': RATE,
+            'command_timeout': TIMEOUT,
+            'max_current_rate': 0.0,
+            'magnet_position': MAGNET.tolist(),
+            'start_enabled': True,
+            'require_heartbeat': True,
+            'heartbeat_timeout': HEARTBEAT_TIMEOUT,
+            'diagnostics_period': 0.2,
+        },
+    )
     node = rclpy.create_node('coil_pedal_client', namespace='hb', context=client.node.context)
     ex = SingleThreadedExecutor(context=client.node.context)
     ex.add_node(node)
@@ -359,8 +441,12 @@ def pedal(rig, ros_domain_id, tmp_path):
 
 
 def test_heartbeat_gates_the_currents(pedal):
-    """require_heartbeat: no heartbeat, no current; currents stop within heartbeat_timeout of the
-    last heartbeat (the commands go on), a replayed heartbeat does not reopen, new ones do."""
+    """
+    `require_heartbeat`: no heartbeat, no current.
+
+    Currents stop within heartbeat_timeout of the last heartbeat (the commands go on), a replayed
+    heartbeat does not reopen, new ones do.
+    """
     hb, b = pedal
     hb.command = (np.array([0.0, 0.01, 0.0]), 'world', Time())
     hb.currents.clear()
@@ -370,7 +456,8 @@ def test_heartbeat_gates_the_currents(pedal):
     hb.beating = True
     assert np.any(hb.steady(nonzero=True) != 0), b.log_text('hb/coil_field_node')
     assert hb.spin(2.0, lambda: hb.states[-1].startswith('commanding')), hb.states
-    hb.beating = False                                    # the pedal is released; commands continue
+    # the pedal is released; commands continue
+    hb.beating = False
     t_last = hb.last_beat
     assert hb.spin(5 * HEARTBEAT_TIMEOUT, lambda: np.all(hb.last_currents()[0] == 0))
     lag = time.monotonic() - t_last

@@ -1,6 +1,10 @@
-"""run_node's exit: the multi-threaded executor's shutdown waits for the callbacks still running in
+"""
+Check run_node's exit: shutdown waits for the callbacks still running.
+
+run_node's exit: the multi-threaded executor's shutdown waits for the callbacks still running in
 its thread pool (rclpy Jazzy's returns at once, and destroying a node under a running callback can
-crash the process)."""
+crash the process).
+"""
 import threading
 import time
 
@@ -15,7 +19,11 @@ pytestmark = pytest.mark.graph
 
 
 def _slow_service_graph(seconds):
-    """A server whose callback takes `seconds`, called once; returns (ctx, executor, started, done)."""
+    """
+    Return a server whose callback takes `seconds`, called once.
+
+    Returns (ctx, executor, started, done).
+    """
     ctx = Context()
     rclpy.init(context=ctx)
     server = rclpy.create_node('slow_server', context=ctx)
@@ -94,8 +102,12 @@ raise SystemExit(common.run_node(HangsAtExit, args=['hangs_at_exit']))
 
 
 def test_a_node_slow_to_exit_writes_every_stack_to_its_log():
-    """run_node arms faulthandler at the stop: a process still alive EXIT_STACKS_AFTER s later
-    writes each thread's stack to stderr (the node's log), naming where it hangs; it still exits 0."""
+    """
+    `run_node` arms faulthandler at the stop.
+
+    A process still alive EXIT_STACKS_AFTER s later writes each thread's stack to stderr (the
+    node's log), naming where it hangs; it still exits 0.
+    """
     import os
     import signal
     import subprocess
@@ -103,8 +115,13 @@ def test_a_node_slow_to_exit_writes_every_stack_to_its_log():
     from pathlib import Path
     root = Path(__file__).resolve().parent.parent
     env = {**os.environ, 'PYTHONPATH': str(root), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
-    p = subprocess.Popen([sys.executable, '-c', _HANGS_AT_EXIT], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, env=env)
+    p = subprocess.Popen(
+        [sys.executable, '-c', _HANGS_AT_EXIT],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     try:
         assert p.stdout.readline().strip() == 'ready'       # the node is built and spinning
         p.send_signal(signal.SIGINT)

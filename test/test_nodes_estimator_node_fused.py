@@ -1,7 +1,11 @@
-"""estimator_node in `mode: fused` in its own process, over real DDS: contact wrenches and their
-force covariances (prb/contact_<i>/force_covariance, 9 values, N²) equal the pure fused
-estimator's on the same inputs, the markers draw the 2σ ellipsoids, and a tracked shape that
-stops arriving is dropped (fixtures and field only) instead of blocking the estimates."""
+"""
+`estimator_node` in `mode.
+
+Fused` in its own process, over real DDS: contact wrenches and their force covariances
+(prb/contact_<i>/force_covariance, 9 values, N²) equal the pure fused estimator's on the same
+inputs, the markers draw the 2σ ellipsoids, and a tracked shape that stops arriving is dropped
+(fixtures and field only) instead of blocking the estimates.
+"""
 import json
 from pathlib import Path
 
@@ -24,14 +28,21 @@ pytestmark = pytest.mark.graph
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
 NS = '/fused_test'
 SIGMA_C, SIGMA_S = 0.2e-3, 0.1e-3
-UNCERTAINTY = {'shape_offset_sigma': 0.5e-3, 'shape_rotation_sigma': 5e-3, 'field_sigma': 0.02, 'stiffness_sigma': 0.03}
+UNCERTAINTY = {
+    'shape_offset_sigma': 0.5e-3,
+    'shape_rotation_sigma': 5e-3,
+    'field_sigma': 0.02,
+    'stiffness_sigma': 0.03,
+}
 
 
 def tracked_shape():
-    """A measured shape near the scenario's: the positions-only estimate bent by 0.1 mm noise."""
+    """Return a measured shape: the positions-only estimate's, with 0.1 mm noise."""
     est, kw = api.scenario_estimator(SCENARIO)
     P = est.estimate(**kw).shape_points
     return P + np.random.default_rng(0).normal(0.0, SIGMA_S, P.shape)
@@ -39,10 +50,22 @@ def tracked_shape():
 
 @pytest.fixture(scope='module')
 def estimator(ros_domain_id, tmp_path_factory):
-    params = {**api.scenario_node_values(SCENARIO), 'diagnostics_period': 0.2, 'mode': 'fused',
-              'constraint_sigma': SIGMA_C, 'shape_sigma': SIGMA_S, 'tracked_shape_timeout': 1.0, **UNCERTAINTY}
+    params = {
+        **api.scenario_node_values(SCENARIO),
+        'diagnostics_period': 0.2,
+        'mode': 'fused',
+        'constraint_sigma': SIGMA_C,
+        'shape_sigma': SIGMA_S,
+        'tracked_shape_timeout': 1.0,
+        **UNCERTAINTY,
+    }
     with Bringup(ros_domain_id, tmp_path_factory.mktemp('fused')) as b:
-        b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace=NS.strip('/'), params=params)
+        b.start(
+            'estimator_node',
+            'prb_estimator.ros.nodes.estimator_node',
+            namespace=NS.strip('/'),
+            params=params,
+        )
         yield b
 
 
@@ -51,29 +74,45 @@ def test_fused_node_publishes_forces_and_covariances(estimator, rclpy_node):
     wr, cov, mk = {1: [], 2: []}, {1: [], 2: []}, []
     for i in (1, 2):
         node.create_subscription(WrenchStamped, f'{NS}/prb/contact_{i}/wrench', wr[i].append, 10)
-        node.create_subscription(Float64MultiArray, f'{NS}/prb/contact_{i}/force_covariance', cov[i].append, 10)
+        node.create_subscription(
+            Float64MultiArray, f'{NS}/prb/contact_{i}/force_covariance', cov[i].append, 10
+        )
     node.create_subscription(MarkerArray, f'{NS}/prb/markers', mk.append, 10)
     pub_field = node.create_publisher(MagneticField, f'{NS}/field', 10)
     pub_grad = node.create_publisher(Float64MultiArray, f'{NS}/field_gradient', 10)
     pub_con = node.create_publisher(PoseArray, f'{NS}/constraints', LATCHED)
     pub_shape = node.create_publisher(PathMsg, f'{NS}/tracker/shape', 10)
     P = np.array([c['position'] for c in SCENARIO['contacts']])
-    pub_con.publish(geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base'))
+    pub_con.publish(
+        geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base')
+    )
     shape = tracked_shape()
     assert wait_for_subscribers(node, pub_field) and wait_for_subscribers(node, pub_shape)
     diag = []
     node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 50)
 
     def accepted(key) -> int:
-        return int(diag_value([s for a in diag for s in a.status if NS.strip('/') in s.name], f'accepted.{key}', 0))
+        return int(
+            diag_value(
+                [s for a in diag for s in a.status if NS.strip('/') in s.name],
+                f'accepted.{key}',
+                0,
+            )
+        )
     grad = mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3)))
     path = geo.np_to_path(shape, np.stack([np.eye(3)] * len(shape)), tm.ns_to_stamp(5), 'prb_base')
     # gradient and shape until the node's diagnostics count them (both best effort or volatile)
-    assert publish_until(node, lambda: (pub_grad.publish(grad), pub_shape.publish(path)),
-                         lambda: min(accepted(k) for k in ('constraints', 'field_gradient', 'tracked_shape')) >= 1)
+    assert publish_until(
+        node,
+        lambda: (pub_grad.publish(grad), pub_shape.publish(path)),
+        lambda: min(accepted(k) for k in ('constraints', 'field_gradient', 'tracked_shape')) >= 1,
+    )
     field = mag.np_to_field(SCENARIO['field'], tm.ns_to_stamp(42), 'world')
-    assert publish_until(node, lambda: pub_field.publish(field), lambda: all(wr[i] and cov[i] for i in (1, 2)) and mk), \
-        estimator.log_text('fused_test/estimator_node')
+    assert publish_until(
+        node,
+        lambda: pub_field.publish(field),
+        lambda: all(wr[i] and cov[i] for i in (1, 2)) and mk,
+    ), estimator.log_text('fused_test/estimator_node')
     s = json.loads(json.dumps(SCENARIO))
     for c in s['contacts']:
         c['position_sigma'] = SIGMA_C
@@ -88,12 +127,15 @@ def test_fused_node_publishes_forces_and_covariances(estimator, rclpy_node):
         np.testing.assert_allclose(f, ref.contact_forces[i - 1], atol=1e-8)
         C = mag.array_to_np(cov[i][-1])
         assert C.size == 9
-        np.testing.assert_allclose(C.reshape(3, 3), ref.force_covariance[i - 1], rtol=1e-5, atol=1e-15)
+        np.testing.assert_allclose(
+            C.reshape(3, 3), ref.force_covariance[i - 1], rtol=1e-5, atol=1e-15
+        )
         assert C.reshape(3, 3)[1, 1] > 0
     spheres = [m for m in mk[-1].markers if m.type == Marker.SPHERE]
     assert len(spheres) == 2 and all(0 < m.color.a < 1 for m in spheres)
     # the shape stops arriving: once it is older than tracked_shape_timeout the estimate uses the
     # fixtures alone, whose covariance is larger (fields keep coming until that shows)
+
     def grown():
         pub_field.publish(mag.np_to_field(SCENARIO['field'], tm.ns_to_stamp(43), 'world'))
         spin_for(node, 0.1)

@@ -1,5 +1,8 @@
-"""k3d40_node in its own process against the GSV-8 emulator on a pty: F = C·u, tare, saturation,
-device configuration, unplug/replug."""
+"""
+`k3d40_node` in its own process against the GSV-8 emulator on a pty.
+
+F = C·u, tare, saturation, device configuration, unplug/replug.
+"""
 import contextlib
 import os
 import time
@@ -34,7 +37,7 @@ C = np.array([[16.31, 0.42, -0.27],
 
 
 class Probe:
-    """rclpy client in the test process: collects wrench and diagnostics messages."""
+    """Collect wrench and diagnostics messages: an rclpy client in the test process."""
 
     def __init__(self, ns):
         self.ctx = Context()
@@ -44,8 +47,12 @@ class Probe:
         self.ex.add_node(self.node)
         self.wrenches, self.diags = [], []
         self.ns = ns
-        self.node.create_subscription(WrenchStamped, f'/{ns}/wrench',
-                                      lambda m: self.wrenches.append((time.time(), m)), QoSProfile(depth=1000))
+        self.node.create_subscription(
+            WrenchStamped,
+            f'/{ns}/wrench',
+            lambda m: self.wrenches.append((time.time(), m)),
+            QoSProfile(depth=1000),
+        )
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
         self.tare = self.node.create_client(Trigger, f'/{ns}/tare')
 
@@ -101,7 +108,9 @@ class Probe:
 
     def call_tare(self, timeout=10.0):
         # sent again should Fast DDS drop the answer (bringup.call_service)
-        return call_service(self.tare, Trigger.Request(), timeout, wait=lambda f, s: self.spin_until(f.done, s))
+        return call_service(
+            self.tare, Trigger.Request(), timeout, wait=lambda f, s: self.spin_until(f.done, s)
+        )
 
     def close(self):
         self.node.destroy_node()
@@ -121,9 +130,20 @@ def rig(tmp_path_factory):
     emu = Gsv8Emulator(link=str(tmp / 'gsv8'), rate=200.0, checksum=True, channels=8)
     emu.start()
     with Bringup(DOMAIN, log_dir=tmp) as b:
-        b.start('k3d40', NODE, namespace='fixture_1', params={
-            'port': emu.path, 'calibration_matrix': C.ravel().tolist(), 'channels': [2, 4, 7],
-            'frame_id': 'sensor_a', 'tare_seconds': 0.2, 'data_timeout': 0.5, 'reconnect_interval': 0.1})
+        b.start(
+            'k3d40',
+            NODE,
+            namespace='fixture_1',
+            params={
+                'port': emu.path,
+                'calibration_matrix': C.ravel().tolist(),
+                'channels': [2, 4, 7],
+                'frame_id': 'sensor_a',
+                'tare_seconds': 0.2,
+                'data_timeout': 0.5,
+                'reconnect_interval': 0.1,
+            },
+        )
         probe = Probe('fixture_1')
         try:
             yield emu, probe, b
@@ -172,8 +192,11 @@ def _forces(probe, start: int = 0) -> np.ndarray:
 
 
 def _wait_for_force(probe, F, atol: float, start: int, timeout: float = 10.0) -> int:
-    """Index (into probe.wrenches, from `start`) of the first wrench within atol of F: the node's
-    output has reached the new state (a sentinel, not a sleep)."""
+    """
+    Index (into probe.wrenches, from `start`) of the first wrench within atol of F.
+
+    The node's output has reached the new state (a sentinel, not a sleep).
+    """
     def found():
         hits = np.flatnonzero(np.abs(_forces(probe, start) - F).max(axis=1) <= atol)
         return start + int(hits[0]) if len(hits) else None
@@ -185,7 +208,8 @@ def test_tare_averages_and_subtracts(rig):
     emu, probe, _ = rig
     u = np.array([0.061, -0.118, 0.183])
     emu.set_mvv(_u8(u, [2, 4, 7]))
-    _wait_for_force(probe, C @ u, 1e-4, len(probe.wrenches))         # the node sees u before the tare
+    # the node sees u before the tare
+    _wait_for_force(probe, C @ u, 1e-4, len(probe.wrenches))
     res = probe.call_tare()
     assert res.success, res.message
     offset = [float(x) for x in res.message.split('[')[1].split(']')[0].split(',')]
@@ -205,8 +229,9 @@ def test_tare_averages_and_subtracts(rig):
 
 def test_identity_in_diagnostics_and_log(rig):
     emu, probe, b = rig
-    assert probe.spin_until(lambda: any(s.hardware_id == f'GSV-8 SN {emu.serial_no}' for _, s in probe.diags),
-                            10.0)                            # ten diagnostics periods
+    assert probe.spin_until(
+        lambda: any(s.hardware_id == f'GSV-8 SN {emu.serial_no}' for _, s in probe.diags), 10.0
+    )  # ten diagnostics periods
     st = [s for _, s in probe.diags if s.hardware_id.startswith('GSV-8 SN')][-1]
     assert st.values['serial number'] == str(emu.serial_no) and st.values['firmware'] == '1.62'
     assert st.values['model'] == 'GSV-8' and 'bridge 5 V 3.5 mV/V' in st.values['input types']
@@ -233,8 +258,13 @@ def test_rate_other_than_configured_warns(rig):
     emu.set_stream_rate_factor(2.0)                      # reports 200 frames/s, sends 400
     try:
         t0 = time.time()
-        assert probe.spin_until(lambda: any(t > t0 and s.level == WARN and 'device streams' in s.message
-                                            for t, s in probe.diags), 5.0)
+        assert probe.spin_until(
+            lambda: any(
+                t > t0 and s.level == WARN and 'device streams' in s.message
+                for t, s in probe.diags
+            ),
+            5.0,
+        )
     finally:
         emu.set_stream_rate_factor(1.0)
     t1 = time.time() + 1.5
@@ -245,8 +275,13 @@ def test_unplug_replug_reconnects_within_2s(rig):
     emu, probe, _ = rig
     t_unplug = time.time()
     emu.unplug()
-    assert probe.spin_until(lambda: any(t > t_unplug and s.level == ERROR and 'disconnected' in s.message
-                                        for t, s in probe.diags), 3.0)
+    assert probe.spin_until(
+        lambda: any(
+            t > t_unplug and s.level == ERROR and 'disconnected' in s.message
+            for t, s in probe.diags
+        ),
+        3.0,
+    )
     probe.spin_for(0.5)
     assert len(probe.forces_since(time.time() - 0.3)) == 0
     t_replug = time.time()
@@ -254,16 +289,27 @@ def test_unplug_replug_reconnects_within_2s(rig):
     assert probe.spin_until(lambda: len(probe.forces_since(t_replug)) > 0, 10.0)
     first = min(t for t, _ in probe.wrenches if t >= t_replug)
     assert first - t_replug < 2.0
-    assert probe.spin_until(lambda: any(t > t_replug and s.level == OK and 'reconnected' in s.message
-                                        and int(s.values['reconnects']) >= 1 for t, s in probe.diags), 3.0)
+    assert probe.spin_until(
+        lambda: any(
+            t > t_replug
+            and s.level == OK
+            and 'reconnected' in s.message
+            and int(s.values['reconnects']) >= 1
+            for t, s in probe.diags
+        ),
+        3.0,
+    )
     # and the stream is the device's again: same force as before the cable was pulled (still tared)
     assert len(probe.stamped_window(0.2)) > 20
 
 
 @contextlib.contextmanager
 def node_on(emu, tmp_path, ns, params):
-    """The emulator running and one k3d40_node on it in namespace `ns`: yields (probe, bringup);
-    the node must exit cleanly (0) at the end."""
+    """
+    Return the emulator running and one k3d40_node on it in namespace `ns`.
+
+    Yields (probe, bringup); the node must exit cleanly (0) at the end.
+    """
     emu.start()
     probe = None
     try:
@@ -279,13 +325,25 @@ def node_on(emu, tmp_path, ns, params):
 
 
 def test_device_config_int16_and_decimation(tmp_path):
-    """data_type/data_rate/tx_channels are written because they differ; publish_rate decimates."""
+    """Check that data_type, data_rate, tx_channels are written; publish_rate decimates."""
     emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=10.0, channels=8)      # device defaults
     u = np.array([0.2, -0.35, 0.5])
     emu.set_mvv(_u8(u, [1, 2, 3]))
-    with node_on(emu, tmp_path, 'fixture_2', {'calibration_matrix': C.ravel().tolist(), 'data_type': 'int16',
-                                              'data_rate': 500.0, 'tx_channels': 3, 'publish_rate': 50.0}) as (probe, b):
-        assert probe.spin_until(lambda: len(probe.wrenches) > 3, 15.0), b.log_text('fixture_2/k3d40')
+    with node_on(
+        emu,
+        tmp_path,
+        'fixture_2',
+        {
+            'calibration_matrix': C.ravel().tolist(),
+            'data_type': 'int16',
+            'data_rate': 500.0,
+            'tx_channels': 3,
+            'publish_rate': 50.0,
+        },
+    ) as (probe, b):
+        assert probe.spin_until(lambda: len(probe.wrenches) > 3, 15.0), b.log_text(
+            'fixture_2/k3d40'
+        )
         assert (emu.data_type, emu.rate, emu.channels) == (gsv8.INT16, 500.0, 3)
         F = np.array([wrench_to_np(m)[0] for _, m in probe.stamped_window(1.0)])
         assert 40 <= len(F) <= 60                         # 500 frames/s → 50 Hz means
@@ -302,29 +360,55 @@ def test_bad_calibration_is_refused(tmp_path):
 
 
 def test_float32_from_int16_device_that_answers_parameters_changed(tmp_path):
-    """A device that starts in int16 and answers writes with 0x01: float32 without a reconnect."""
+    """
+    Check float32 from a device that starts in int16 and answers writes with 0x01.
+
+    The node gets float32 without a reconnect.
+    """
     emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=gsv8.INT16,
                        answer_changed=True)
     u = np.array([0.0612345, -0.1181234, 0.1834567])              # not on the int16 grid
     emu.set_mvv(_u8(u, [1, 2, 3]))
-    with node_on(emu, tmp_path, 'fixture_4', {'calibration_matrix': C.ravel().tolist(), 'data_type': 'float32',
-                                              'data_rate': 200.0, 'diagnostics_period': 0.3}) as (probe, b):
-        assert probe.spin_until(lambda: len(probe.wrenches) > 20, 15.0), b.log_text('fixture_4/k3d40')
+    with node_on(
+        emu,
+        tmp_path,
+        'fixture_4',
+        {
+            'calibration_matrix': C.ravel().tolist(),
+            'data_type': 'float32',
+            'data_rate': 200.0,
+            'diagnostics_period': 0.3,
+        },
+    ) as (probe, b):
+        assert probe.spin_until(lambda: len(probe.wrenches) > 20, 15.0), b.log_text(
+            'fixture_4/k3d40'
+        )
         assert (emu.data_type, emu.rate) == (gsv8.FLOAT32, 200.0)
         F = probe.forces_since(0)
-        np.testing.assert_allclose(F, np.tile(C @ u, (len(F), 1)), atol=2e-5)   # float32, not int16
-        assert probe.spin_until(lambda: any(s.values.get('data type') == 'float32' for _, s in probe.diags), 3.0)
+        # float32, not int16
+        np.testing.assert_allclose(F, np.tile(C @ u, (len(F), 1)), atol=2e-5)
+        assert probe.spin_until(
+            lambda: any(s.values.get('data type') == 'float32' for _, s in probe.diags), 3.0
+        )
         st = [s for _, s in probe.diags if s.values.get('data type') == 'float32'][-1]
         assert st.values['reconnects'] == '0' and st.values['setup failures'] == '0'
-        assert int(st.values['changed answers (0x01)']) == 2               # WriteDataRate, SetTXMode
+        # WriteDataRate, SetTXMode
+        assert int(st.values['changed answers (0x01)']) == 2
 
 
 def test_device_that_cannot_send_the_data_type_is_refused_once(tmp_path):
     emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, channels=8, data_type=gsv8.INT16)
     emu.refuse_commands.add(gsv8.CMD_SET_TX_MODE)                    # answers 0x50 ERR_PAR
-    with node_on(emu, tmp_path, 'fixture_5', {'data_type': 'float32', 'diagnostics_period': 0.3}) as (probe, b):
+    with node_on(
+        emu, tmp_path, 'fixture_5', {'data_type': 'float32', 'diagnostics_period': 0.3}
+    ) as (probe, b):
         # the configure transition fails with the device's refusal: the node stays unconfigured
-        assert probe.spin_until(lambda: any(s.level == ERROR and 'configure failed' in s.message
-                                            and 'data_type' in s.message for _, s in probe.diags), 15.0)
+        assert probe.spin_until(
+            lambda: any(
+                s.level == ERROR and 'configure failed' in s.message and 'data_type' in s.message
+                for _, s in probe.diags
+            ),
+            15.0,
+        )
         probe.spin_for(0.5)
         assert emu.requests['SetTXMode'] == 1 and not probe.wrenches   # one attempt, no output

@@ -1,7 +1,11 @@
-"""The drivers as managed (lifecycle) nodes, each in its own process, driven through the standard
+"""
+Drive the drivers as managed (lifecycle) nodes through the lifecycle services.
+
+The drivers as managed (lifecycle) nodes, each in its own process, driven through the standard
 lifecycle services (`<node>/change_state`, `<node>/get_state`) from this process, as
 `ros2 lifecycle set` would: what each publishes in each state, the serial port released on
-cleanup, failing configures that leave the node alive and unconfigured with the reason."""
+cleanup, failing configures that leave the node alive and unconfigured with the reason.
+"""
 import subprocess
 import sys
 import time
@@ -44,9 +48,14 @@ class Probe:
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self.diags, self.events = [], []
-        self.node.create_subscription(DiagnosticArray, '/diagnostics',
-                                      lambda m: self.diags.extend(msg_to_status(s) for s in m.status), 100)
-        self.before_spin = None                  # called every spin step (e.g. to re-send a command)
+        self.node.create_subscription(
+            DiagnosticArray,
+            '/diagnostics',
+            lambda m: self.diags.extend(msg_to_status(s) for s in m.status),
+            100,
+        )
+        # called every spin step (e.g. to re-send a command)
+        self.before_spin = None
 
     def spin_until(self, pred, timeout: float = 20.0) -> bool:
         end = time.monotonic() + timeout
@@ -60,7 +69,9 @@ class Probe:
 
     def lifecycle(self, fqn: str) -> LifecycleClient:
         client = LifecycleClient(self.node, fqn)
-        self.node.create_subscription(TransitionEvent, f'{client.fqn}/transition_event', self.events.append, 20)
+        self.node.create_subscription(
+            TransitionEvent, f'{client.fqn}/transition_event', self.events.append, 20
+        )
         assert self.spin_until(client.ready), f'{fqn}: no lifecycle services'
         return client
 
@@ -68,10 +79,16 @@ class Probe:
         assert self.spin_until(future.done, timeout), 'no answer from the service'
         return future.result()
 
-    def transition(self, client: LifecycleClient, label: str, timeout: float = 30.0, log=None) -> None:
-        """A transition expected to succeed, judged by the node's state should Fast DDS drop the
+    def transition(
+        self, client: LifecycleClient, label: str, timeout: float = 30.0, log=None
+    ) -> None:
+        """
+        Make a transition expected to succeed, judged by the node's state.
+
+        A transition expected to succeed, judged by the node's state should Fast DDS drop the
         answer (LifecycleClient.transition), this probe spinning while it waits; `log()`: the
-        node's log, shown should it fail."""
+        node's log, shown should it fail.
+        """
         try:
             client.transition(label, timeout, wait=lambda f, s: self.spin_until(f.done, s))
         except RuntimeError as exc:
@@ -81,7 +98,7 @@ class Probe:
         return self.call(client.get_state()).current_state.label
 
     def status(self, name_part: str, pred=lambda st: True, timeout: float = 20.0):
-        """The first /diagnostics status from now on whose name has `name_part` and that satisfies pred."""
+        """Return the first /diagnostics status from now on with `name_part` satisfying pred."""
         start = len(self.diags)
         found = []
 
@@ -103,18 +120,33 @@ def probe(ros_domain_id):
     p.close()
 
 
-# ---------------------------------------------------------------------------------- coil_field_node
-def test_coil_node_drives_only_while_active_and_deactivate_zeroes_at_once(ros_domain_id, probe, tmp_path):
+# ----------------------------------------------------------------------------------
+# coil_field_node
+def test_coil_node_drives_only_while_active_and_deactivate_zeroes_at_once(
+    ros_domain_id, probe, tmp_path
+):
     with Bringup(ros_domain_id, tmp_path) as b:
-        proc = b.start('coils', COIL, params={'start_active': False, 'start_enabled': True, 'publish_rate': RATE,
-                                              'max_current_rate': 0.0, 'command_timeout': 0.5,
-                                              'diagnostics_period': 0.2})
+        proc = b.start(
+            'coils',
+            COIL,
+            params={
+                'start_active': False,
+                'start_enabled': True,
+                'publish_rate': RATE,
+                'max_current_rate': 0.0,
+                'command_timeout': 0.5,
+                'diagnostics_period': 0.2,
+            },
+        )
         currents, fields = [], []
         n = probe.node
-        n.create_subscription(Float64MultiArray, 'coil_currents', lambda m: currents.append(array_to_np(m)), 100)
+        n.create_subscription(
+            Float64MultiArray, 'coil_currents', lambda m: currents.append(array_to_np(m)), 100
+        )
         n.create_subscription(MagneticField, 'field', fields.append, 100)
         pub = n.create_publisher(MagneticField, 'field_command', 10)
-        probe.before_spin = lambda: pub.publish(np_to_field(B_CMD, Time(), 'world'))   # commanded throughout
+        # commanded throughout
+        probe.before_spin = lambda: pub.publish(np_to_field(B_CMD, Time(), 'world'))
         lc = probe.lifecycle('/coils')
         assert probe.state(lc) == 'unconfigured'
         assert probe.status('coils', lambda st: st.values.get('lifecycle_state') == 'unconfigured')
@@ -129,22 +161,37 @@ def test_coil_node_drives_only_while_active_and_deactivate_zeroes_at_once(ros_do
         assert 'inactive' in st.message
 
         probe.transition(lc, 'activate')
-        assert probe.spin_until(lambda: len(currents) > 0 and np.any(currents[-1]))     # driving now
-        probe.status('coils', lambda st: st.values.get('lifecycle_state') == 'active' and 'commanding' in st.message)
+        # driving now
+        assert probe.spin_until(lambda: len(currents) > 0 and np.any(currents[-1]))
+        probe.status(
+            'coils',
+            lambda st: st.values.get('lifecycle_state') == 'active' and 'commanding' in st.message,
+        )
 
-        # deactivate while commanding: the zeros are published inside the transition, before its answer
+        # deactivate while commanding: the zeros are published inside the transition, before its
+        # answer
         k_cur, k_field = len(currents), len(fields)
         t_request = probe.node.get_clock().now().nanoseconds
         fut = lc.change_state('deactivate')
         assert probe.spin_until(fut.done) and fut.result().success
         t_answer = probe.node.get_clock().now().nanoseconds
-        assert probe.spin_until(lambda: len(currents) >= k_cur + 10 and any(
-            not np.any(f.magnetic_field.x or f.magnetic_field.y or f.magnetic_field.z) for f in fields[k_field:]))
+        assert probe.spin_until(
+            lambda: len(currents) >= k_cur + 10
+            and any(
+                not np.any(f.magnetic_field.x or f.magnetic_field.y or f.magnetic_field.z)
+                for f in fields[k_field:]
+            )
+        )
         first_zero = next(i for i in range(k_cur, len(currents)) if not np.any(currents[i]))
-        assert all(not np.any(c) for c in currents[first_zero:])          # zero from then on, every period
-        zero_field = next(f for f in fields[k_field:] if not (f.magnetic_field.x or f.magnetic_field.y
-                                                               or f.magnetic_field.z))
-        assert t_request <= stamp_to_ns(zero_field.header.stamp) <= t_answer   # zeros before the answer
+        # zero from then on, every period
+        assert all(not np.any(c) for c in currents[first_zero:])
+        zero_field = next(
+            f
+            for f in fields[k_field:]
+            if not (f.magnetic_field.x or f.magnetic_field.y or f.magnetic_field.z)
+        )
+        # zeros before the answer
+        assert t_request <= stamp_to_ns(zero_field.header.stamp) <= t_answer
 
         # cleanup, then shutdown from unconfigured: the process stays up until asked to stop
         probe.transition(lc, 'cleanup')
@@ -154,8 +201,18 @@ def test_coil_node_drives_only_while_active_and_deactivate_zeroes_at_once(ros_do
         assert proc.poll() is None
         # transition_event: each transition through its intermediate state, in order
         labels = [e.goal_state.label for e in probe.events]
-        assert labels == ['configuring', 'inactive', 'activating', 'active', 'deactivating', 'inactive',
-                          'cleaningup', 'unconfigured', 'shuttingdown', 'finalized'], labels
+        assert labels == [
+            'configuring',
+            'inactive',
+            'activating',
+            'active',
+            'deactivating',
+            'inactive',
+            'cleaningup',
+            'unconfigured',
+            'shuttingdown',
+            'finalized',
+        ], labels
         codes = b.stop()
     assert codes['coils'] == 0, b.log_text('coils')
 
@@ -164,14 +221,19 @@ def test_coil_node_with_a_bad_coil_file_stays_alive_unconfigured(ros_domain_id, 
     bad = tmp_path / 'coils.yaml'
     bad.write_text('coils: [1, 2\n')                     # not YAML
     with Bringup(ros_domain_id, tmp_path) as b:
-        proc = b.start('coils_bad', COIL, params={'coil_config': str(bad), 'diagnostics_period': 0.2})
+        proc = b.start(
+            'coils_bad', COIL, params={'coil_config': str(bad), 'diagnostics_period': 0.2}
+        )
         lc = probe.lifecycle('/coils_bad')
-        st = probe.status('coils_bad', lambda st: st.level == 2 and 'configure failed' in st.message)
+        st = probe.status(
+            'coils_bad', lambda st: st.level == 2 and 'configure failed' in st.message
+        )
         assert 'coils.yaml' in st.message or 'coil model' in st.message, st.message
         assert st.values['lifecycle_state'] == 'unconfigured'
         assert probe.state(lc) == 'unconfigured'
         assert not probe.call(lc.change_state('configure')).success       # the transition's result
-        assert probe.state(lc) == 'unconfigured' and proc.poll() is None   # alive, still unconfigured
+        # alive, still unconfigured
+        assert probe.state(lc) == 'unconfigured' and proc.poll() is None
         assert 'configure failed' in b.log_text('coils_bad')
         codes = b.stop()
     assert codes['coils_bad'] == 0
@@ -190,20 +252,34 @@ def test_k3d40_node_releases_the_port_on_cleanup_and_reopens_it(ros_domain_id, p
     emu = Gsv8Emulator(link=str(tmp_path / 'gsv8'), rate=100.0, checksum=True, channels=8)
     emu.start()
     wrenches = []
-    probe.node.create_subscription(WrenchStamped, '/fx/wrench', wrenches.append, QoSProfile(depth=500))
+    probe.node.create_subscription(
+        WrenchStamped, '/fx/wrench', wrenches.append, QoSProfile(depth=500)
+    )
     try:
         with Bringup(ros_domain_id, tmp_path) as b:
-            b.start('k3d40_node', K3D40, namespace='fx', params={
-                'port': emu.path, 'start_active': False, 'diagnostics_period': 0.2, 'data_timeout': 0.5,
-                'reconnect_interval': 0.1})
+            b.start(
+                'k3d40_node',
+                K3D40,
+                namespace='fx',
+                params={
+                    'port': emu.path,
+                    'start_active': False,
+                    'diagnostics_period': 0.2,
+                    'data_timeout': 0.5,
+                    'reconnect_interval': 0.1,
+                },
+            )
             lc = probe.lifecycle('/fx/k3d40_node')
             assert probe.state(lc) == 'unconfigured'
             assert _open_elsewhere(emu.path)                     # unconfigured: the port is free
-            for round_ in range(2):                              # configure, stream, clean up; twice
+            # configure, stream, clean up; twice
+            for round_ in range(2):
                 probe.transition(lc, 'configure', log=lambda: b.log_text('fx/k3d40_node'))
                 assert not _open_elsewhere(emu.path)             # the driver holds it
                 # inactive: frames arrive and are counted, nothing is published
-                st = probe.status('fx/k3d40_node', lambda st: int(st.values.get('held while inactive', 0)) > 20)
+                st = probe.status(
+                    'fx/k3d40_node', lambda st: int(st.values.get('held while inactive', 0)) > 20
+                )
                 assert st.values['lifecycle_state'] == 'inactive' and not wrenches
                 probe.transition(lc, 'activate')
                 assert probe.spin_until(lambda: len(wrenches) >= 10)
@@ -223,7 +299,9 @@ def test_k3d40_node_with_a_missing_port_stays_alive_unconfigured(ros_domain_id, 
         proc = b.start('k3d40_node', K3D40, namespace='fy', params={
             'port': str(tmp_path / 'no_such_tty'), 'diagnostics_period': 0.2})
         lc = probe.lifecycle('/fy/k3d40_node')
-        st = probe.status('fy/k3d40_node', lambda st: st.level == 2 and 'configure failed' in st.message)
+        st = probe.status(
+            'fy/k3d40_node', lambda st: st.level == 2 and 'configure failed' in st.message
+        )
         assert 'no_such_tty' in st.message
         assert probe.state(lc) == 'unconfigured'
         assert not probe.call(lc.change_state('configure')).success
@@ -232,15 +310,21 @@ def test_k3d40_node_with_a_missing_port_stays_alive_unconfigured(ros_domain_id, 
     assert codes['fy/k3d40_node'] == 0
 
 
-# ---------------------------------------------------------------------------------- stereo_tracker_node
+# ----------------------------------------------------------------------------------
+# stereo_tracker_node
 def test_tracker_deactivated_publishes_no_shape(ros_domain_id, probe, tmp_path):
     from test_nodes_stereo_tracker_node import CONFIG, Client, LENGTH, NS
     from prb_estimator.core.vision import curves
     from prb_estimator.core.vision.renderer import Renderer
     shapes = []
     with Bringup(ros_domain_id, tmp_path) as b:
-        b.start('stereo_tracker_node', 'prb_estimator.ros.nodes.stereo_tracker_node', namespace=NS,
-                params_file=CONFIG, params={'tube_length': LENGTH, 'diagnostics_period': 0.2, 'start_active': False})
+        b.start(
+            'stereo_tracker_node',
+            'prb_estimator.ros.nodes.stereo_tracker_node',
+            namespace=NS,
+            params_file=CONFIG,
+            params={'tube_length': LENGTH, 'diagnostics_period': 0.2, 'start_active': False},
+        )
         c = Client(probe.node)
         probe.node.create_subscription(PathMsg, f'/{NS}/tracker/shape', shapes.append, 10)
         lc = probe.lifecycle(f'/{NS}/stereo_tracker_node')

@@ -1,5 +1,9 @@
-"""stereo_tracker_node in its own process; this process publishes rendered image pairs and
-camera_info over real DDS and checks tracker/shape against the curve it rendered."""
+"""
+`stereo_tracker_node` in its own process.
+
+This process publishes rendered image pairs and camera_info over real DDS and checks tracker/shape
+against the curve it rendered.
+"""
 import time
 from pathlib import Path
 
@@ -42,19 +46,29 @@ class Client:
         node.create_subscription(PathMsg, f'/{NS}/tracker/shape', self.shapes.append, 10)
         node.create_subscription(PoseStamped, f'/{NS}/tracker/tip_pose', self.tips.append, 10)
         node.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 50)
-        self.pub_img = [node.create_publisher(Image, f'/{NS}/{c}/image_raw', qos_profile_sensor_data)
-                        for c in ('camera_top', 'camera_side')]
-        self.pub_info = [node.create_publisher(CameraInfo, f'/{NS}/{c}/camera_info', qos_profile_sensor_data)
-                         for c in ('camera_top', 'camera_side')]
+        self.pub_img = [
+            node.create_publisher(Image, f'/{NS}/{c}/image_raw', qos_profile_sensor_data)
+            for c in ('camera_top', 'camera_side')
+        ]
+        self.pub_info = [
+            node.create_publisher(CameraInfo, f'/{NS}/{c}/camera_info', qos_profile_sensor_data)
+            for c in ('camera_top', 'camera_side')
+        ]
 
     def send(self, images, stamp_ns, encoding='bgr8', step=None):
         stamp = tm.ns_to_stamp(stamp_ns)
         for k in range(2):
-            self.pub_info[k].publish(imgad.dict_to_camera_info(self.cams[k].camera_info_fields(), stamp, 'cam'))
-            self.pub_img[k].publish(imgad.numpy_to_image(images[k], encoding, stamp, 'cam', step=step))
+            self.pub_info[k].publish(
+                imgad.dict_to_camera_info(self.cams[k].camera_info_fields(), stamp, 'cam')
+            )
+            self.pub_img[k].publish(
+                imgad.numpy_to_image(images[k], encoding, stamp, 'cam', step=step)
+            )
 
     def tracker_status(self):
-        return [s for a in self.diag for s in a.status if 'stereo tracker' in s.name and NS in s.name]
+        return [
+            s for a in self.diag for s in a.status if 'stereo tracker' in s.name and NS in s.name
+        ]
 
     def pairs_finished(self):
         """Return how many pairs the tracker reported finished (tracked, failed or refused)."""
@@ -83,7 +97,11 @@ class Client:
         return done()
 
     def wait_shape(self, stamp_ns, images, timeout=120.0, **kw):
-        """Send the pair until the tracker publishes its shape; return it (None by the deadline)."""
+        """
+        Send the pair until the tracker publishes its shape.
+
+        Return it (None by the deadline).
+        """
         def got():
             return any(tm.stamp_to_ns(p.header.stamp) == stamp_ns for p in self.shapes)
 
@@ -93,7 +111,9 @@ class Client:
 
 def test_tracked_shape_matches_rendered_curve_and_bad_frames_give_diagnostics(tracker, rclpy_node):
     c = Client(rclpy_node)
-    assert wait_for_subscribers(rclpy_node, c.pub_img[0]) and wait_for_subscribers(rclpy_node, c.pub_img[1])
+    assert wait_for_subscribers(rclpy_node, c.pub_img[0]) and wait_for_subscribers(
+        rclpy_node, c.pub_img[1]
+    )
     truth = curves.planar_arc(LENGTH, 0.9, plane_angle=0.6)
     images = Renderer(list(c.cams)).render(truth, Effects(noise_sigma=3.0, blur_sigma=0.7, seed=3))
     stamp = 1_700_000_000_123_456_789
@@ -102,14 +122,17 @@ def test_tracked_shape_matches_rendered_curve_and_bad_frames_give_diagnostics(tr
     assert path.header.frame_id == 'prb_base'
     P, R = geo.path_to_np(path)
     assert len(P) >= 25
-    ref = curves.resample_polyline(truth, len(P))                # equal arc-length points, base to tip
+    # equal arc-length points, base to tip
+    ref = curves.resample_polyline(truth, len(P))
     err = np.linalg.norm(P - ref, axis=1)
     assert err.mean() < 0.2e-3 and err.max() < 0.5e-3, err
     # orientation: x along the tangent of the true curve
     t_ref = np.gradient(ref, axis=0)
     t_ref /= np.linalg.norm(t_ref, axis=1, keepdims=True)
     assert np.all(np.einsum('ij,ij->i', R[:, :, 0], t_ref) > np.cos(np.radians(3)))
-    assert spin_until(rclpy_node, lambda: any(tm.stamp_to_ns(t.header.stamp) == stamp for t in c.tips), 5)
+    assert spin_until(
+        rclpy_node, lambda: any(tm.stamp_to_ns(t.header.stamp) == stamp for t in c.tips), 5
+    )
     tip = next(t for t in c.tips if tm.stamp_to_ns(t.header.stamp) == stamp)
     p_tip, _ = geo.pose_to_np(tip.pose)
     assert np.linalg.norm(p_tip - truth[-1]) < 0.3e-3
@@ -119,12 +142,18 @@ def test_tracked_shape_matches_rendered_curve_and_bad_frames_give_diagnostics(tr
     stamp_b = stamp + 1_000_000_000
 
     def black_reported():  # in the summary, or in last_failure while a worse (stale) state shows
-        return any('black' in s.message or any('black' in kv.value for kv in s.values if kv.key == 'last_failure')
-                   for s in c.tracker_status())
+        return any(
+            'black' in s.message
+            or any('black' in kv.value for kv in s.values if kv.key == 'last_failure')
+            for s in c.tracker_status()
+        )
     c.send_until(lambda: c.send(black, stamp_b), black_reported)   # best effort: resent if lost
-    assert black_reported(), ([(s.message, {kv.key: kv.value for kv in s.values}) for s in c.tracker_status()][-2:],
-                              tracker.log_text(f'{NS}/stereo_tracker_node')[-3000:])
-    assert not any(tm.stamp_to_ns(p.header.stamp) == stamp_b for p in c.shapes)   # reported as failed: decided
+    assert black_reported(), (
+        [(s.message, {kv.key: kv.value for kv in s.values}) for s in c.tracker_status()][-2:],
+        tracker.log_text(f'{NS}/stereo_tracker_node')[-3000:],
+    )
+    # reported as failed: decided
+    assert not any(tm.stamp_to_ns(p.header.stamp) == stamp_b for p in c.shapes)
 
     # an unknown encoding is refused with the reason (and no shape)
     stamp_u = stamp + 2_000_000_000
@@ -150,8 +179,12 @@ def test_tracked_shape_matches_rendered_curve_and_bad_frames_give_diagnostics(tr
     while time.monotonic() < deadline:
         t += 40_000_000
         for cam in range(2):
-            c.pub_info[cam].publish(imgad.dict_to_camera_info(c.cams[cam].camera_info_fields(), tm.ns_to_stamp(t), 'c'))
-            c.pub_img[cam].publish(imgad.numpy_to_image(images[cam], 'bgr8', tm.ns_to_stamp(t + cam * 20_000_000)))
+            c.pub_info[cam].publish(
+                imgad.dict_to_camera_info(c.cams[cam].camera_info_fields(), tm.ns_to_stamp(t), 'c')
+            )
+            c.pub_img[cam].publish(
+                imgad.numpy_to_image(images[cam], 'bgr8', tm.ns_to_stamp(t + cam * 20_000_000))
+            )
         if spin_until(rclpy_node, unpaired_reported, 0.1):
             break
     assert unpaired_reported()

@@ -1,6 +1,10 @@
-"""The parameter schemas and the one loader (no ROS): rcl's section-matching rules, type and
-range checks, cross-parameter checks, the generated files being current, and every door
-(`prb solve --params`, `prb bag replay`, the camera loader) reading a file the same way."""
+"""
+The parameter schemas and the one loader (no ROS).
+
+Rcl's section-matching rules, type and range checks, cross-parameter checks, the generated files
+being current, and every door (`prb solve --params`, `prb bag replay`, the camera loader) reading a
+file the same way.
+"""
 import pytest
 
 from prb_estimator.core.model.params import NAMED, TABLE1, load_params_file, prb_from_values
@@ -9,10 +13,21 @@ from prb_estimator.core.parameters.__main__ import stale
 from prb_estimator.core.parameters.files import params_yaml, ros_args
 
 
-@pytest.mark.parametrize('key, fqn, ok', [
-    ('/**', '/a/b/n', True), ('/**/n', '/n', True), ('/**/n', '/x/y/n', True), ('/**/n', '/x/m', False),
-    ('n', '/n', True), ('n', '/fixture_1/n', False), ('/fixture_1/n', '/fixture_1/n', True),
-    ('/*/n', '/a/n', True), ('/*/n', '/a/b/n', False), ('/*/n', '/n', False)])
+@pytest.mark.parametrize(
+    'key, fqn, ok',
+    [
+        ('/**', '/a/b/n', True),
+        ('/**/n', '/n', True),
+        ('/**/n', '/x/y/n', True),
+        ('/**/n', '/x/m', False),
+        ('n', '/n', True),
+        ('n', '/fixture_1/n', False),
+        ('/fixture_1/n', '/fixture_1/n', True),
+        ('/*/n', '/a/n', True),
+        ('/*/n', '/a/b/n', False),
+        ('/*/n', '/n', False),
+    ],
+)
 def test_section_keys_match_like_rcl(key, fqn, ok):
     assert key_matches(key, fqn) is ok
 
@@ -47,17 +62,30 @@ def test_later_sections_files_and_overrides_win(tmp_path):
                  '/**:\n  ros__parameters: {tare_seconds: 2.5}\n')
     b.write_text('/fixture_1/k3d40_node:\n  ros__parameters: {frame_id: b}\n')
     got = load(SCHEMAS['k3d40_node'], [a, b], ['publish_rate:=5'], namespace='/fixture_1')
-    assert (got.values['tare_seconds'], got.values['frame_id'], got.values['publish_rate']) == (2.5, 'b', 5.0)
-    assert got.sources['frame_id'].endswith('[/fixture_1/k3d40_node]') and got.sources['publish_rate'] == 'override'
+    assert (got.values['tare_seconds'], got.values['frame_id'], got.values['publish_rate']) == (
+        2.5,
+        'b',
+        5.0,
+    )
+    assert (
+        got.sources['frame_id'].endswith('[/fixture_1/k3d40_node]')
+        and got.sources['publish_rate'] == 'override'
+    )
 
 
 def test_types_sizes_ranges_choices_and_unknown_names_are_refused():
     s = SCHEMAS['k3d40_node']
-    assert load(s, overrides={'filter_cutoff_hz': 3}).values['filter_cutoff_hz'] == 3.0   # int for a double
-    for bad, why in [({'baudrate': 1.5}, 'type integer'), ({'calibration_matrix': [1.0] * 8}, 'needs 9'),
-                     ({'channels': [0, 1, 2]}, 'outside'), ({'data_type': 'int8'}, 'not one of'),
-                     ({'tare_second': 3}, 'unknown'), ({'tx_channels': 1}, 'tx_channels'),
-                     ({'calibration_matrix': [float('nan')] * 9}, 'not finite')]:
+    # int for a double
+    assert load(s, overrides={'filter_cutoff_hz': 3}).values['filter_cutoff_hz'] == 3.0
+    for bad, why in [
+        ({'baudrate': 1.5}, 'type integer'),
+        ({'calibration_matrix': [1.0] * 8}, 'needs 9'),
+        ({'channels': [0, 1, 2]}, 'outside'),
+        ({'data_type': 'int8'}, 'not one of'),
+        ({'tare_second': 3}, 'unknown'),
+        ({'tx_channels': 1}, 'tx_channels'),
+        ({'calibration_matrix': [float('nan')] * 9}, 'not finite'),
+    ]:
         with pytest.raises(ParameterError, match=why):
             load(s, overrides=bad)
 
@@ -92,6 +120,18 @@ def test_flat_and_fit_forms_still_load(tmp_path):
 
 
 def test_ros_args_are_read_for_provenance():
-    files, over, ns, name = ros_args(['x', '--ros-args', '-r', '__ns:=/f1', '--params-file', 'a.yaml',
-                                      '-p', 'tare_seconds:=5', '-r', '__node:=k'])
+    files, over, ns, name = ros_args(
+        [
+            'x',
+            '--ros-args',
+            '-r',
+            '__ns:=/f1',
+            '--params-file',
+            'a.yaml',
+            '-p',
+            'tare_seconds:=5',
+            '-r',
+            '__node:=k',
+        ]
+    )
     assert (files, over, ns, name) == (['a.yaml'], {'tare_seconds': 5}, '/f1', 'k')

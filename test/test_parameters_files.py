@@ -1,8 +1,12 @@
-"""Every node started in two namespaces with its shipped config file, as README documents
+"""
+Check every node started with its shipped config file in two namespaces.
+
+Every node started in two namespaces with its shipped config file, as README documents
 (`--ros-args -r __ns:=/NS --params-file config/<node>.yaml`), holds every value of the file
 (read back over the parameter services); estimator_node and `prb solve --params` read the same
 PRB model from a file for every PRB set; README's QoS table says what the running nodes offer
-and request (reliability and durability, from the graph: DDS does not tell the depth)."""
+and request (reliability and durability, from the graph: DDS does not tell the depth).
+"""
 import re
 from pathlib import Path
 
@@ -29,24 +33,36 @@ OPTIONAL_TOPICS = {'tracker/shape', 'prb/contact_1/force_covariance', 'heartbeat
 
 
 def get_parameters(node, fqn: str, names: list, timeout: float = 30.0) -> dict:
-    """{name: value} from the node's get_parameters service, once it has declared them all (the
-    service answers from the node's constructor on, before the declarations)."""
+    """
+    Return {name: value} from the node's get_parameters service.
+
+    {name: value} from the node's get_parameters service, once it has declared them all (the
+    service answers from the node's constructor on, before the declarations).
+    """
     import time
     from rcl_interfaces.srv import GetParameters
     from rclpy.parameter import parameter_value_to_python
     cli = node.create_client(GetParameters, f'{fqn}/get_parameters')
     deadline = time.monotonic() + timeout
     try:
-        assert spin_until(node, cli.service_is_ready, timeout), f'{fqn}/get_parameters never came up'
-        def get(request):        # sent again should Fast DDS drop the answer (bringup.call_service)
-            return call_service(cli, request, timeout, wait=lambda f, s: spin_until(node, f.done, s))
+        assert spin_until(
+            node, cli.service_is_ready, timeout
+        ), f'{fqn}/get_parameters never came up'
+
+        # sent again should Fast DDS drop the answer (bringup.call_service)
+        def get(request):
+            return call_service(
+                cli, request, timeout, wait=lambda f, s: spin_until(node, f.done, s)
+            )
         while True:
             res = get(GetParameters.Request(names=[names[-1]]))
             if res.values and res.values[0].type:       # the last one is declared
                 break
             assert time.monotonic() < deadline, f'{fqn} never declared {names[-1]}'
             spin_until(node, lambda: False, 0.2)
-        values = [parameter_value_to_python(v) for v in get(GetParameters.Request(names=names)).values]
+        values = [
+            parameter_value_to_python(v) for v in get(GetParameters.Request(names=names)).values
+        ]
         assert len(values) == len(names), (fqn, len(values))
         return {n: (list(v) if not isinstance(v, (str, bool, int, float)) and v is not None else v)
                 for n, v in zip(names, values)}
@@ -55,9 +71,11 @@ def get_parameters(node, fqn: str, names: list, timeout: float = 30.0) -> dict:
 
 
 def readme_qos() -> dict:
-    """{(node, 'publishes'|'subscribes', relative topic): (reliability, durability)} from README."""
+    """Read {(node, 'publishes'|'subscribes', topic): (reliability, durability)} from README."""
     text = (Path(__file__).resolve().parent.parent / 'README.md').read_text()
-    table = text[text.index('| node | publishes | subscribes |'):].split('\n\n')[0].splitlines()[2:]
+    table = (
+        text[text.index('| node | publishes | subscribes |'):].split('\n\n')[0].splitlines()[2:]
+    )
     out = {}
     for row in table:
         node, *cells = [c.strip() for c in row.strip('|').split('|')]
@@ -68,8 +86,14 @@ def readme_qos() -> dict:
                 if not m:
                     continue
                 for name in re.findall(r'`([^`]+)`', names):
-                    for topic in ([name.replace('{top,side}', c) for c in ('top', 'side')] if '{' in name else [name]):
-                        topic = topic.replace('<i>', '1').replace('measurement_topic', 'tracker/tip_pose')
+                    for topic in (
+                        [name.replace('{top,side}', c) for c in ('top', 'side')]
+                        if '{' in name
+                        else [name]
+                    ):
+                        topic = topic.replace('<i>', '1').replace(
+                            'measurement_topic', 'tracker/tip_pose'
+                        )
                         out[(node, kind, topic)] = m.groups()
     return out
 
@@ -88,16 +112,30 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
     with Bringup(ros_domain_id, tmp_path / 'logs') as b:
         for node in NODES:
             for ns in NAMESPACES:
-                extra = {'pty_dir': str(tmp_path / ns.replace('/', '_'))} if node == 'sim_rig_node' else None
-                b.start(node, f'prb_estimator.ros.nodes.{node}', namespace=ns, params_file=config_path(SCHEMAS[node].config),
-                        params=extra)
+                extra = (
+                    {'pty_dir': str(tmp_path / ns.replace('/', '_'))}
+                    if node == 'sim_rig_node'
+                    else None
+                )
+                b.start(
+                    node,
+                    f'prb_estimator.ros.nodes.{node}',
+                    namespace=ns,
+                    params_file=config_path(SCHEMAS[node].config),
+                    params=extra,
+                )
                 started[f'/{ns}/{node}'] = (node, ns, extra or {})
         prb_files = {}
         for case, values in PRB_CASES.items():
             f = tmp_path / f'{case}.yaml'
             f.write_text(params_yaml(SCHEMAS['estimator_node'], values))
             prb_files[case] = f
-            b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace=case, params_file=f)
+            b.start(
+                'estimator_node',
+                'prb_estimator.ros.nodes.estimator_node',
+                namespace=case,
+                params_file=f,
+            )
 
         for fqn, (node, ns, extra) in started.items():
             s = SCHEMAS[node]
@@ -108,10 +146,13 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
                 if name not in extra:
                     assert same(got[name], value), (fqn, name, got[name], value)
 
-        # start-up provenance: the calibration matrix differs from the default and says where it came from
+        # start-up provenance: the calibration matrix differs from the default and says where it
+        # came from
         log = b.log_text('lab/b/k3d40_node')
-        assert f'calibration_matrix = {SCHEMAS["k3d40_node"].shipped["calibration_matrix"]} (from ' \
-            f'{config_path("k3d40.yaml")} [/**/k3d40_node])' in log, log[-2000:]
+        assert (
+            f'calibration_matrix = {SCHEMAS["k3d40_node"].shipped["calibration_matrix"]} (from '
+            f'{config_path("k3d40.yaml")} [/**/k3d40_node])' in log
+        ), log[-2000:]
         assert 'tare_seconds =' not in log          # a value at its default is not reported
 
         from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
@@ -127,7 +168,10 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
             if not infos and topic in OPTIONAL_TOPICS:
                 continue
             assert infos, f'README: {node} {kind} {topic}, but the graph has no such endpoint'
-            got = (rel.get(infos[0].qos_profile.reliability), dur.get(infos[0].qos_profile.durability))
+            got = (
+                rel.get(infos[0].qos_profile.reliability),
+                dur.get(infos[0].qos_profile.durability),
+            )
             assert got == want, (node, kind, topic, got, want)
             checked += 1
         assert checked > 25, checked
@@ -137,6 +181,9 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
             node_values = get_parameters(rclpy_node, f'/{case}/estimator_node', est.names)
             params, rod = load_params_file(f, namespace=f'/{case}')
             assert prb_from_values(node_values) == params, case
-            assert (rod.length, rod.youngs_modulus, rod.second_moment) == \
-                (node_values['length'], node_values['youngs_modulus'], node_values['second_moment'])
+            assert (rod.length, rod.youngs_modulus, rod.second_moment) == (
+                node_values['length'],
+                node_values['youngs_modulus'],
+                node_values['second_moment'],
+            )
         assert not b.dead(), {k: b.log_text(k)[-1500:] for k in b.dead()}

@@ -43,14 +43,19 @@ def _total_equilibrium(sol, point_loads, q, L_rod):
         k = int(np.argmin(np.abs(sol.s - pl.arc_length)))
         f = np.asarray(pl.force)
         Fsum += f
-        Msum += np.cross(sol.positions[0, k], f) + (0 if pl.moment is None else np.asarray(pl.moment))
+        Msum += np.cross(sol.positions[0, k], f) + (
+            0 if pl.moment is None else np.asarray(pl.moment)
+        )
     Fsum += q * L_rod
     Msum += np.cross(simpson(sol.positions[0], x=sol.s, axis=0), q)
     return Fsum, Msum
 
 
 def test_static_equilibrium_with_all_load_kinds():
-    pls = [PointLoad(0.030, [0.0, 5.15e-3, 0.0]), PointLoad(0.070, [0.0, 0.0, 4.91e-3], [0, 0, 2e-5])]
+    pls = [
+        PointLoad(0.030, [0.0, 5.15e-3, 0.0]),
+        PointLoad(0.070, [0.0, 0.0, 4.91e-3], [0, 0, 2e-5]),
+    ]
     fixes = [Fixture(0.050, [0.050, 0.004, -0.002]), Fixture(0.090, [0.090, -0.003, 0.006])]
     q = np.array([0.0, 0.01, -0.02])            # N/m
     sol = solve(LONG, [0.0, 0.0, -1e-3], [0.0, 1e-4, -1e-4], point_loads=pls, fixtures=fixes,
@@ -84,7 +89,9 @@ def test_propped_cantilever_reaction():
     sol = solve(ROD, point_loads=[PointLoad(L / 2, [0.0, P, P])],
                 fixtures=[Fixture(L, [L, 0.0, 0.0])])
     assert sol.converged.all()
-    assert np.allclose(sol.fixture_forces[0, 0], [0.0, -5 * P / 16, -5 * P / 16], rtol=1e-6, atol=0)
+    assert np.allclose(
+        sol.fixture_forces[0, 0], [0.0, -5 * P / 16, -5 * P / 16], rtol=1e-6, atol=0
+    )
 
 
 def test_fixture_imposed_tip_displacement():
@@ -123,8 +130,11 @@ def test_fixture_with_tilted_free_axis():
 
 
 def test_magnet_in_uniform_field():
-    """Dipole along the tip tangent in a uniform field B e_y: no force, moment mu t x B; the
-    rod is an arc with tip angle theta = (mu B L / EI) cos(theta)."""
+    """
+    Dipole along the tip tangent in a uniform field B e_y.
+
+    No force, moment mu t x B; the rod is an arc with tip angle theta = (mu B L / EI) cos(theta).
+    """
     mu, B = 0.176, 4e-3
     sol = solve(ROD, magnet=TipMagnet(mu, field=[0.0, B, 0.0]))
     assert sol.converged.all()
@@ -201,8 +211,12 @@ def test_warm_start_converges_immediately():
 
 
 def test_continuation_follows_loading_branch():
-    """A large dead tip force (alpha = 40) is reached by continuation on the elastica branch
-    (tip angle below 90 deg), not on a looped equilibrium."""
+    """
+    Check that continuation reaches a large dead tip force on the elastica.
+
+    A large dead tip force (alpha = 40) is reached by continuation on the elastica branch
+    (tip angle below 90 deg), not on a looped equilibrium.
+    """
     sol = solve(ROD, [0.0, 40 * EI / L ** 2, 0.0], steps=48)
     assert sol.converged.all()
     assert sol.tip_position[0, 0] > 0 and sol.tip_tangent[0, 0] > 0
@@ -222,19 +236,33 @@ def _paper_loads():
 
 
 def _lab_loads():
-    """The simulated lab's truth: tube weight, compliant fixtures, a finite tilted magnet whose
-    field is evaluated at its centre (constant G here, so the Jacobian is exact: no neglected dG)."""
+    """
+    Return the simulated lab's truth.
+
+    Tube weight, compliant fixtures, a finite tilted magnet whose field is evaluated at its centre
+    (constant G here, so the Jacobian is exact: no neglected dG).
+    """
     rod = Rod(0.08, 350e6, 4.91e-14, linear_density=2e-3)
     Gm = np.array([[0.1, 0.2, 0.0], [0.2, -0.3, 0.05], [0.0, 0.05, 0.2]])
 
     def field_fn(r):
         return np.array([2e-3, 4e-3, -3e-3]) + r @ Gm.T, np.broadcast_to(Gm, (r.shape[0], 3, 3))
 
-    return _build(rod, None, None, [],
-                  [Fixture(0.03, [0.03, 0.002, 0.001], compliance=0.01),
-                   Fixture(0.06, [0.06, -0.003, 0.002], compliance=0.002)],
-                  None, TipMagnet(0.176, field_fn=field_fn, offset=0.004, direction=[0.99, 0.05, -0.03]),
-                  1.5e-3, (0, 0, -9.81), 16)[0]
+    return _build(
+        rod,
+        None,
+        None,
+        [],
+        [
+            Fixture(0.03, [0.03, 0.002, 0.001], compliance=0.01),
+            Fixture(0.06, [0.06, -0.003, 0.002], compliance=0.002),
+        ],
+        None,
+        TipMagnet(0.176, field_fn=field_fn, offset=0.004, direction=[0.99, 0.05, -0.03]),
+        1.5e-3,
+        (0, 0, -9.81),
+        16,
+    )[0]
 
 
 @pytest.mark.parametrize('problem', [_paper_loads, _lab_loads])

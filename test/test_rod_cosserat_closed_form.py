@@ -16,10 +16,14 @@ def tip_angle(sol, plane='xy'):
 
 
 def bisshopp_drucker(alpha):
-    """Tip (x, y) / L of a cantilever under a dead tip force perpendicular to the undeformed axis,
+    """
+    Return the elastica tip of a cantilever under a dead tip force.
+
+    Tip (x, y) / L of a cantilever under a dead tip force perpendicular to the undeformed axis,
     alpha = F L^2 / EI (Bisshopp & Drucker 1945): sqrt(alpha) = K(k) - F(phi1, k),
     sin(phi1) = 1 / (k sqrt 2); x/L = sqrt(2 (2k^2 - 1) / alpha),
-    y/L = 1 - 2 / sqrt(alpha) (E(k) - E(phi1, k)). scipy takes the parameter m = k^2."""
+    y/L = 1 - 2 / sqrt(alpha) (E(k) - E(phi1, k)). scipy takes the parameter m = k^2.
+    """
     def length_eq(k):
         phi1 = np.arcsin(1.0 / (k * np.sqrt(2.0)))
         return ellipk(k * k) - ellipkinc(phi1, k * k) - np.sqrt(alpha)
@@ -140,8 +144,12 @@ def test_rotations_stay_orthonormal_and_tangent_is_dr_ds():
 
 
 def test_isotropic_centerline_does_not_depend_on_torsion_stiffness():
-    """For an isotropic rod the twist m . d1 is conserved and does not feed back into the
-    centerline: the tip position is independent of GJ (Poisson's ratio); the frame is not."""
+    """
+    For an isotropic rod the twist m .
+
+    d1 is conserved and does not feed back into the centerline: the tip position is independent of
+    GJ (Poisson's ratio); the frame is not.
+    """
     F, M = [2e-3, -3e-3, 4e-3], [1e-4, 2e-4, -1e-4]
     a = solve(Rod(L, ROD.youngs_modulus, ROD.second_moment, poisson=0.0), F, M)
     b = solve(Rod(L, ROD.youngs_modulus, ROD.second_moment, poisson=0.5), F, M)

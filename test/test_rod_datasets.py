@@ -80,8 +80,25 @@ def test_verb_random_with_shapes(tmp_path):
 
 def test_verb_grid_small_levels_and_material_overrides(tmp_path):
     out = tmp_path / 'g.csv'
-    rc = run_verb(['--grid', 'paper', '--levels', '2', '--out', str(out), '--length', '0.06',
-                   '--youngs-modulus', '2e8', '--second-moment', '5e-14', '--steps', '16', '--quiet'])
+    rc = run_verb(
+        [
+            '--grid',
+            'paper',
+            '--levels',
+            '2',
+            '--out',
+            str(out),
+            '--length',
+            '0.06',
+            '--youngs-modulus',
+            '2e8',
+            '--second-moment',
+            '5e-14',
+            '--steps',
+            '16',
+            '--quiet',
+        ]
+    )
     assert rc == 0
     loads, tips = ds.read_tip_csv(out)
     assert loads.shape == (32, 6)
@@ -119,7 +136,17 @@ def test_verb_bad_input_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match='length'):
         run_verb(['--random', '3', '--length', '-1', '--out', str(tmp_path / 'x.csv'), '--quiet'])
     with pytest.raises(ValueError, match='arc-lengths'):
-        run_verb(['--multi-load', '2', '--arc-lengths', '0.2', '--out', str(tmp_path / 'x.csv'), '--quiet'])
+        run_verb(
+            [
+                '--multi-load',
+                '2',
+                '--arc-lengths',
+                '0.2',
+                '--out',
+                str(tmp_path / 'x.csv'),
+                '--quiet',
+            ]
+        )
     with pytest.raises(ValueError, match='fig4'):
         run_verb(['--multi-load', 'lots', '--out', str(tmp_path / 'x.csv'), '--quiet'])
     with pytest.raises(SystemExit):

@@ -1,6 +1,10 @@
-"""The conductors' service calls survive a lost answer (Fast DDS drops a response whose client
-the server has not matched yet; CI once lost a k3d40_node's configure answer): a lifecycle
-transition is judged by the node's state, an idempotent call is sent again. Fakes, no DDS."""
+"""
+Check that the conductors' service calls survive a lost answer.
+
+The conductors' service calls survive a lost answer (Fast DDS drops a response whose client
+the server has not matched yet): a lifecycle
+transition is judged by the node's state, an idempotent call is sent again. Fakes, no DDS.
+"""
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -22,9 +26,12 @@ class Future:
 
 
 class FakeLifecycle(LifecycleClient):
-    """A managed node whose answers are scripted: `changes` (per change_state call: True/False
-    for the answer's success, None for a lost answer), `states` (per get_state call: a label or
-    None for a lost answer)."""
+    """
+    A managed node whose answers are scripted.
+
+    `changes` (per change_state call: True/False for the answer's success, None for a lost answer),
+    `states` (per get_state call: a label or None for a lost answer).
+    """
 
     def __init__(self, changes, states):
         self.fqn = '/fixture_1/k3d40_node'
@@ -39,7 +46,9 @@ class FakeLifecycle(LifecycleClient):
     def get_state(self):
         self.asked += 1
         label = self.states.pop(0) if self.states else None
-        return Future(SimpleNamespace(current_state=SimpleNamespace(label=label)), answered=label is not None)
+        return Future(
+            SimpleNamespace(current_state=SimpleNamespace(label=label)), answered=label is not None
+        )
 
     def forget(self, fut):
         self.forgotten += 1
@@ -117,7 +126,8 @@ def test_an_idempotent_call_is_sent_again_when_its_answer_is_lost():
 def test_a_caller_that_spins_its_own_node_waits_with_its_spin():
     c, waited = FakeClient([None, 'tared']), []
 
-    def spin(fut, seconds):           # as a test's probe would: spin until answered or the attempt ends
+    # as a test's probe would: spin until answered or the attempt ends
+    def spin(fut, seconds):
         waited.append(seconds)
         return fut.done()
     assert call_service(c, object(), timeout=5, attempt=0.05, wait=spin) == 'tared'
@@ -146,10 +156,16 @@ def test_a_node_started_from_another_checkout_runs_that_checkout_s_module(tmp_pa
     (other / 'prb_estimator' / '__init__.py').write_text('')
     (other / 'prb_estimator' / 'nodes' / '__init__.py').write_text('')
     (other / 'prb_estimator' / 'nodes' / 'estimator_node.py').write_text(
-        'import msg_adapters, prb_estimator\nprint("from", prb_estimator.__file__, msg_adapters.__file__)\n')
+        'import msg_adapters, prb_estimator\nprint("from", prb_estimator.__file__, '
+        'msg_adapters.__file__)\n'
+    )
     with Bringup(0, log_dir=tmp_path / 'logs') as b:
-        b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', source_root=other).wait(timeout=30)
+        b.start(
+            'estimator_node', 'prb_estimator.ros.nodes.estimator_node', source_root=other
+        ).wait(timeout=30)
         line = b.log_text('estimator_node')
     here = str(Path(__file__).resolve().parent.parent)
     # the checkout's own package; what it lacks (msg_adapters here) still comes from this one
-    assert f'from {other.resolve()}/prb_estimator/__init__.py {here}/msg_adapters/__init__.py' in line, line
+    assert (
+        f'from {other.resolve()}/prb_estimator/__init__.py {here}/msg_adapters/__init__.py' in line
+    ), line

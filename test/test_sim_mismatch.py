@@ -1,10 +1,12 @@
-"""The default tip controller against a plant that is not its model
-(prb_estimator.core.sim.mismatch): the Cosserat rod 15 % stiffer and 15 % softer than the PRB model,
-free and with fixtures, |μ| ±5 %, a tilted dipole and gravity the model leaves out, seen 0.2 s
-late. The targets are tips the plant reaches, so the steady-state error must go to zero; a step
-from rest does not overshoot by more than 20 %; |B| and dB/dt stay within their limits; a target
-the plant cannot reach within b_max is reported unreachable with the remaining error, and the
-integral does not wind up meanwhile."""
+"""
+The default tip controller against a plant that is not its model (prb_estimator.core.sim.mismatch).
+
+The Cosserat rod 15 % stiffer and 15 % softer than the PRB model, free and with fixtures, |μ| ±5 %,
+a tilted dipole and gravity the model leaves out, seen 0.2 s late. The targets are tips the plant
+reaches, so the steady-state error must go to zero; a step from rest does not overshoot by more
+than 20 %; |B| and dB/dt stay within their limits; a target the plant cannot reach within b_max is
+reported unreachable with the remaining error, and the integral does not wind up meanwhile.
+"""
 import numpy as np
 import pytest
 
@@ -25,9 +27,13 @@ def check_limits(cmds, s: ControllerSettings):
 
 
 def check_convergence(r):
-    """The error decays to zero (exponentially, no plateau) from the feed-forward's model error:
+    """
+    Check that the error decays to zero from the model error.
+
+    The error decays to zero (exponentially, no plateau) from the feed-forward's model error:
     measured at 15 s 0.1–3 µm (2e-4–2e-3 of the miss) for stiffness and |μ| errors, 10 µm from
-    13 mm unmodelled gravity; from 10 s to 15 s it shrinks 9–22x."""
+    13 mm unmodelled gravity; from 10 s to 15 s it shrinks 9–22x.
+    """
     err = r.error
     assert r.ff_miss > 2e-4                    # a model error the feedback has to remove
     assert err[-1] < 2e-5 and err[-1] < 5e-3 * r.ff_miss
@@ -46,9 +52,16 @@ def test_steady_state_error_vanishes_on_a_stiffer_or_softer_rod(stiffness, fixtu
     assert r.controller.st.state == 'tracking' and not r.controller.st.unreachable
 
 
-@pytest.mark.parametrize('mismatch', [Mismatch(dipole=0.95), Mismatch(dipole=1.05), Mismatch(tilt_deg=8.0),
-                                      Mismatch(gravity_in_model=False)],
-                         ids=['mu-5%', 'mu+5%', 'tilt8deg', 'unmodelled-gravity'])
+@pytest.mark.parametrize(
+    'mismatch',
+    [
+        Mismatch(dipole=0.95),
+        Mismatch(dipole=1.05),
+        Mismatch(tilt_deg=8.0),
+        Mismatch(gravity_in_model=False),
+    ],
+    ids=['mu-5%', 'mu+5%', 'tilt8deg', 'unmodelled-gravity'],
+)
 def test_steady_state_error_vanishes_under_other_model_errors(mismatch):
     s = ControllerSettings(**SETTINGS)
     r = step_response(mismatch, [0.0, -4e-3, 4e-3], s, N, DT, DELAY)
@@ -58,8 +71,12 @@ def test_steady_state_error_vanishes_under_other_model_errors(mismatch):
 
 
 def test_feedback_modes_on_the_stiffer_rod():
-    """'none' keeps the model error, 'integral' removes it but overshoots behind the latency more
-    than the default predictor does."""
+    """
+    Check the feedback modes 'none' and 'integral' on the stiffer rod.
+
+    'none' keeps the model error, 'integral' removes it but overshoots behind the latency more
+    than the default predictor does.
+    """
     out = {}
     for feedback in ('none', 'integral', 'predictor'):
         s = ControllerSettings(feedback=feedback, ki=1.0, actuation_delay=3 * DT)
@@ -71,10 +88,13 @@ def test_feedback_modes_on_the_stiffer_rod():
 
 
 def test_unreachable_target_is_reported_without_windup():
-    """The plant is 15 % stiffer: the model reaches the target within b_max, the plant would need
-    1.08 b_max. The field stays at its limit, the integral slides along it (not wound up),
-    diagnostics say 'unreachable' with the remaining error; back to a reachable target it
-    converges as from scratch."""
+    """
+    Check with a plant 15 % stiffer.
+
+    The model reaches the target within b_max, the plant would need 1.08 b_max. The field stays at
+    its limit, the integral slides along it (not wound up), diagnostics say 'unreachable' with the
+    remaining error; back to a reachable target it converges as from scratch.
+    """
     s = ControllerSettings(b_max=6e-3, **SETTINGS)
     m = Mismatch(stiffness=1.15)
     plant, reference = RodPlant(m, DELAY), RodPlant(m, 0)
@@ -87,7 +107,8 @@ def test_unreachable_target_is_reported_without_windup():
     assert np.linalg.norm(cmds[-1]) > 0.99 * s.b_max      # at the limit
     assert 'field at its limit' in ctl.st.unreachable and 'unreachable' in ctl.st.state
     best = np.linalg.norm(reference.tip(B_need * (s.b_max / np.linalg.norm(B_need))) - target)
-    assert s.tolerance < ctl.st.remaining_error <= 1.05 * best   # measured 0.77 mm, the limit in B_need's direction 1.09
+    # measured 0.77 mm, the limit in B_need's direction 1.09
+    assert s.tolerance < ctl.st.remaining_error <= 1.05 * best
     # the remaining error is the measured one (of the last measurement the controller used)
     assert ctl.st.remaining_error == pytest.approx(np.linalg.norm(tips[-2] - target), rel=1e-9)
     assert np.linalg.norm(ctl.st.integral) < s.integral_limit
@@ -99,18 +120,28 @@ def test_unreachable_target_is_reported_without_windup():
 
 
 def test_a_circle_with_a_sparse_stalling_tracker_is_followed_by_the_feed_forward_and_corrected():
-    """The closed-loop circle without the pipeline (sim.mismatch.circle_response): the lab's
-    seed-1 rod (E ×1.091, |μ| ×1.013, dipole 2.16°, tube weight, 8 mm magnet), 0.5 s latency, the
-    tracker 0.3 s late, mostly every 0.4 s with 1 s gaps and 4 s stalls. With hold_on_stale false
-    the feed-forward follows the circle through the stalls and the integral removes the model's
-    error: against feedback 'none' (the model error alone) the RMS falls by more than half, and
-    holding the field in every stall (the node's default) is worse than either."""
+    """
+    Run the closed-loop circle without the pipeline (sim.mismatch.circle_response).
+
+    The lab's seed-1 rod (E ×1.091, |μ| ×1.013, dipole 2.16°, tube weight, 8 mm magnet), 0.5 s
+    latency, the tracker 0.3 s late, mostly every 0.4 s with 1 s gaps and 4 s stalls. With
+    hold_on_stale false the feed-forward follows the circle through the stalls and the integral
+    removes the model's error: against feedback 'none' (the model error alone) the RMS falls by
+    more than half, and holding the field in every stall (the node's default) is worse than either.
+    """
     from prb_estimator.core.sim.mismatch import circle_response
-    lab1 = Mismatch(stiffness=1.091, dipole=1.013, tilt_deg=2.16, tube_density=2.03e-3, magnet_length=0.008)
-    gains = dict(ki=1.0, target_lead=0.8, actuation_delay=0.7, delay_spread=0.4, adaptive_lead=True)
+    lab1 = Mismatch(
+        stiffness=1.091, dipole=1.013, tilt_deg=2.16, tube_density=2.03e-3, magnet_length=0.008
+    )
+    gains = dict(
+        ki=1.0, target_lead=0.8, actuation_delay=0.7, delay_spread=0.4, adaptive_lead=True
+    )
     loaded = (0.4,) * 6 + (1.0,) * 3 + (4.0,)
-    run_ = lambda **kw: circle_response(lab1, ControllerSettings(**{**gains, **kw}), intervals=loaded, seed=1,
-                                        settle=8.0, period=20.0, dt=0.1)
+
+    def run_(**kw):
+        return circle_response(lab1, ControllerSettings(**{**gains, **kw}), intervals=loaded,
+                               seed=1, settle=8.0, period=20.0, dt=0.1)
+
     fb, none, hold = run_(hold_on_stale=False), run_(hold_on_stale=False, feedback='none'), run_()
     rms = {k: r.circle_rms() for k, r in (('fb', fb), ('none', none), ('hold', hold))}
     # measured: 0.29 (feedback), 1.16 (none), 1.31 mm (holding)

@@ -1,5 +1,9 @@
-"""The simulated lab's realism profile: the draw, the Hall-probe field-map calibration
-against the truth it measured, and the rig's truth in `lab` (finite magnet, compliant fixtures)."""
+"""
+The simulated lab's realism profile.
+
+The draw, the Hall-probe field-map calibration against the truth it measured, and the rig's truth
+in `lab` (finite magnet, compliant fixtures).
+"""
 from pathlib import Path
 
 import numpy as np
@@ -8,8 +12,15 @@ import pytest
 from prb_estimator.core.coils.field_fit import HarmonicField
 from prb_estimator.core.coils.loops import LoopCoilModel
 from prb_estimator.core.coils.model import load_coil_config
-from prb_estimator.core.sim.realism import (IDEAL_LABEL, LAB_VALUES, LabProfile, Nominal, draw_truth,
-                                       hall_probe_field_map, ideal_truth)
+from prb_estimator.core.sim.realism import (
+    IDEAL_LABEL,
+    LAB_VALUES,
+    LabProfile,
+    Nominal,
+    draw_truth,
+    hall_probe_field_map,
+    ideal_truth,
+)
 from prb_estimator.core.sim.rig import RigConfig, SimRig
 from prb_estimator.core.vision.camera import PinholeCamera, optical_rotation
 
@@ -19,11 +30,20 @@ BASE = (-0.08, 0.0, 0.0)
 
 
 def rig_for(truth, steps=16):
-    return SimRig(RigConfig(youngs_modulus=truth.youngs_modulus, dipole_moment=truth.dipole_moment,
-                            magnet_mass=truth.magnet_mass, magnet_length=truth.magnet_length,
-                            dipole_direction=tuple(truth.dipole_direction), linear_density=truth.linear_density,
-                            fixture_compliance=truth.fixture_compliance, base_position=BASE, steps=steps),
-                  truth.coil_model(CFG))
+    return SimRig(
+        RigConfig(
+            youngs_modulus=truth.youngs_modulus,
+            dipole_moment=truth.dipole_moment,
+            magnet_mass=truth.magnet_mass,
+            magnet_length=truth.magnet_length,
+            dipole_direction=tuple(truth.dipole_direction),
+            linear_density=truth.linear_density,
+            fixture_compliance=truth.fixture_compliance,
+            base_position=BASE,
+            steps=steps,
+        ),
+        truth.coil_model(CFG),
+    )
 
 
 def test_draws_are_reproducible_and_within_the_stated_uncertainties():
@@ -39,7 +59,8 @@ def test_draws_are_reproducible_and_within_the_stated_uncertainties():
     cam = np.array([np.linalg.norm(dt) for d in draws for _, dt in d.camera_offsets])
     noise = np.concatenate([d.fixture_noise[:, 1:].ravel() for d in draws])
     for x, bound in ((E, 0.10), (mu, 0.05), (m, 0.05), (gains, 0.03)):
-        assert np.abs(x).max() <= bound and np.abs(x).max() > 0.9 * bound     # uses the whole range
+        # uses the whole range
+        assert np.abs(x).max() <= bound and np.abs(x).max() > 0.9 * bound
     assert tilt.max() <= 3.0 + 1e-9 and tilt.max() > 2.8
     assert cam.max() <= 0.5e-3 and cam.max() > 0.45e-3
     assert np.std(noise) == pytest.approx(0.2e-3, rel=0.1)
@@ -57,14 +78,19 @@ def test_profile_values_are_checked_and_all_listed():
 
 
 def test_hall_probe_field_map_error_against_the_truth():
-    """1 % probe noise on a 12.5 mm grid, fitted: within the magnet's workspace the map is within
-    a few tenths of a per cent (field) and about 1 % (gradient) of the truth's loops per ampere,
-    much closer than the nominal dipole model; the coil gains are not in it."""
+    """
+    1 % probe noise on a 12.5 mm grid, fitted.
+
+    Within the magnet's workspace the map is within a few tenths of a per cent (field) and about 1
+    % (gradient) of the truth's loops per ampere, much closer than the nominal dipole model; the
+    coil gains are not in it.
+    """
     truth = draw_truth(LabProfile(), 3, NOMINAL, 6, 2)
     fmap = hall_probe_field_map(truth, CFG, 3)
     p = truth.profile
-    per_ampere = LoopCoilModel.from_config(CFG, p.coil_loop_radius, radial_width=p.coil_radial_width,
-                                           length=p.coil_length)
+    per_ampere = LoopCoilModel.from_config(
+        CFG, p.coil_loop_radius, radial_width=p.coil_radial_width, length=p.coil_length
+    )
     P = np.random.default_rng(0).uniform(-0.03, 0.03, (300, 3))
     Bt, Gt = per_ampere.matrices(P)
 
@@ -96,7 +122,9 @@ def test_harmonic_fit_is_source_free():
     p, h = np.array([0.1, -0.2, 0.3]), 1e-5
     J = np.stack([(fit.field_matrix(p + h * e) - fit.field_matrix(p - h * e))[0, :, 0] / (2 * h)
                   for e in np.eye(3)], 1)
-    assert abs(np.trace(J)) < 1e-6 * np.abs(J).max() and np.allclose(J, J.T, atol=1e-6 * np.abs(J).max())
+    assert abs(np.trace(J)) < 1e-6 * np.abs(J).max() and np.allclose(
+        J, J.T, atol=1e-6 * np.abs(J).max()
+    )
 
 
 def test_ideal_truth_is_todays_rig():
@@ -104,8 +132,8 @@ def test_ideal_truth_is_todays_rig():
     assert truth.label == IDEAL_LABEL
     today = SimRig(RigConfig(base_position=BASE, steps=16), CFG.dipole_model())
     ideal = rig_for(truth)
-    I = np.array([5.0, -3.0, 2.0, 4.0, -6.0, 1.0])
-    a, b = today.step(I), ideal.step(I)
+    amps = np.array([5.0, -3.0, 2.0, 4.0, -6.0, 1.0])
+    a, b = today.step(amps), ideal.step(amps)
     assert np.array_equal(a.shape, b.shape) and np.array_equal(a.contact_forces, b.contact_forces)
     assert np.array_equal(truth.measured_fixtures(today.fixture_targets), today.fixture_targets)
 
@@ -118,7 +146,8 @@ def test_lab_rig_has_a_rigid_finite_magnet_and_compliant_fixtures():
     L, lm = rig.cfg.length, truth.magnet_length
     s = np.linspace(0, L, len(t.shape))
     assert np.allclose(t.shape[-1], t.tip_position, atol=1e-12)
-    last = t.shape[s >= L - lm]                     # straight through the magnet, along the end tangent
+    # straight through the magnet, along the end tangent
+    last = t.shape[s >= L - lm]
     d = t.tip_rotation[:, 0]
     off = last - t.tip_position
     assert np.abs(off - (off @ d)[:, None] * d).max() < 1e-9
@@ -135,12 +164,30 @@ def test_lab_rig_has_a_rigid_finite_magnet_and_compliant_fixtures():
 
 def test_cameras_render_off_the_calibration_with_distortion():
     truth = draw_truth(LabProfile(), 9, NOMINAL, 6, 2)
-    nominal = [PinholeCamera.from_intrinsics(1350, 1350, 319.5, 239.5, 640, 480,
-                                             R=optical_rotation([0, 0, -1], [0, -1, 0]), t=[0.05, 0, 0.25])] * 2
+    nominal = [
+        PinholeCamera.from_intrinsics(
+            1350,
+            1350,
+            319.5,
+            239.5,
+            640,
+            480,
+            R=optical_rotation([0, 0, -1], [0, -1, 0]),
+            t=[0.05, 0, 0.25],
+        )
+    ] * 2
     real, cal = truth.render_cameras(nominal), truth.calibrated_cameras(nominal)
     for r, c, n, (dR, dt) in zip(real, cal, nominal, truth.camera_offsets):
-        assert np.linalg.norm(r.t - n.t) <= 0.5e-3 and np.array_equal(c.t, n.t) and np.array_equal(c.R, n.R)
-        assert r.has_distortion and np.allclose(c.D[:2], r.D[:2], rtol=0.051) and not np.array_equal(c.D, r.D)
+        assert (
+            np.linalg.norm(r.t - n.t) <= 0.5e-3
+            and np.array_equal(c.t, n.t)
+            and np.array_equal(c.R, n.R)
+        )
+        assert (
+            r.has_distortion
+            and np.allclose(c.D[:2], r.D[:2], rtol=0.051)
+            and not np.array_equal(c.D, r.D)
+        )
     assert not nominal[0].has_distortion            # the inputs are not modified
 
 

@@ -1,5 +1,9 @@
-"""`prb control`: bad input is one clear line on stderr and exit 2, before any node
-starts (the scenario itself runs in test_control_closed_loop)."""
+"""
+Check that `prb control` refuses bad input before any node starts.
+
+`prb control`: bad input is one clear line on stderr and exit 2, before any node
+starts (the scenario itself runs in test_lab_closed_loop).
+"""
 import pytest
 
 from prb_estimator.cli.main import main
@@ -18,7 +22,9 @@ def test_bad_input_is_one_line_and_exit_2(argv, words, tmp_path, capsys):
     rc = main(['control', '--out', str(tmp_path / 'cl'), '--no-plot', *argv])
     err = capsys.readouterr().err.strip()
     assert rc == 2
-    assert len(err.splitlines()) == 1 and err.startswith('prb control: error:') and words in err, err
+    assert (
+        len(err.splitlines()) == 1 and err.startswith('prb control: error:') and words in err
+    ), err
     assert not (tmp_path / 'cl' / 'logs').exists()          # nothing was started
 
 

@@ -1,6 +1,10 @@
-"""`prb estimate` with the fused-estimation fields of interfaces.md: a contact's position_sigma
-(or no position), a tracked shape, and the outputs contact_force_covariance and
-contact_positions; unknown keys are refused. The tracked shape comes from the Cosserat rod."""
+"""
+`prb estimate` with the fused-estimation fields of interfaces.md.
+
+A contact's position_sigma (or no position), a tracked shape, and the outputs
+contact_force_covariance and contact_positions; unknown keys are refused. The tracked shape comes
+from the Cosserat rod.
+"""
 import json
 from pathlib import Path
 
@@ -12,12 +16,22 @@ from prb_estimator.core.rod import cosserat as rm
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = json.loads((ROOT / 'config/example_scenario.json').read_text())
-BASE['prb'] = {'gamma1': 0.1699, 'k_eta2': 2.5064, 'k_eta3': 4.8339, 'k_theta2': 2.4914, 'k_theta3': 5.0303}  # Table 1
+BASE['prb'] = {
+    'gamma1': 0.1699,
+    'k_eta2': 2.5064,
+    'k_eta3': 4.8339,
+    'k_theta2': 2.4914,
+    'k_theta3': 5.0303,
+}  # Table 1
 
 
 @pytest.fixture(scope='module')
 def rod_truth():
-    """The example scenario's catheter as the reference rod: fixtures at its positions, same loads."""
+    """
+    Return the example scenario's catheter as the reference rod.
+
+    Fixtures at its positions, same loads.
+    """
     s = BASE
     rod = rm.Rod(s['length'], s['youngs_modulus'], s['second_moment'], poisson=0.4)
     arcs = [c['arc_length'] for c in s['contacts']]
@@ -27,23 +41,42 @@ def rod_truth():
                                        gradient=np.array(s['field_gradient']).reshape(3, 3)),
                    tip_mass=s['magnet_mass'], gravity=np.array(s['gravity']), steps=48)
     assert sol.converged[0]
-    return dict(forces=sol.fixture_forces[0], shape=sol.sample(np.linspace(0, s['length'], 25))[0], targets=targets)
+    return dict(
+        forces=sol.fixture_forces[0],
+        shape=sol.sample(np.linspace(0, s['length'], 25))[0],
+        targets=targets,
+    )
 
 
 def run(tmp_path, scenario, name='s'):
     (tmp_path / f'{name}.json').write_text(json.dumps(scenario))
-    code = prb(['estimate', '--scenario', str(tmp_path / f'{name}.json'), '--out', str(tmp_path / f'{name}_out.json')])
-    return code, (json.loads((tmp_path / f'{name}_out.json').read_text()) if code in (0, 1) else None)
+    code = prb(
+        [
+            'estimate',
+            '--scenario',
+            str(tmp_path / f'{name}.json'),
+            '--out',
+            str(tmp_path / f'{name}_out.json'),
+        ]
+    )
+    return code, (
+        json.loads((tmp_path / f'{name}_out.json').read_text()) if code in (0, 1) else None
+    )
 
 
 def test_fused_fields_in_and_out(tmp_path, rod_truth):
     rng = np.random.default_rng(4)
     s = json.loads(json.dumps(BASE))
     for c, t in zip(s['contacts'], rod_truth['targets']):
-        c['position'] = (t + [0, *rng.normal(0, 0.2e-3, 2)]).tolist()      # measured with 0.2 mm error
+        # measured with 0.2 mm error
+        c['position'] = (t + [0, *rng.normal(0, 0.2e-3, 2)]).tolist()
         c['position_sigma'] = 0.2e-3
-    s['tracked_shape'] = {'points': (rod_truth['shape'] + rng.normal(0, 0.1e-3, (25, 3))).tolist(), 'sigma': 0.1e-3,
-                          'offset_sigma': 0.5e-3, 'rotation_sigma': 5e-3}
+    s['tracked_shape'] = {
+        'points': (rod_truth['shape'] + rng.normal(0, 0.1e-3, (25, 3))).tolist(),
+        'sigma': 0.1e-3,
+        'offset_sigma': 0.5e-3,
+        'rotation_sigma': 5e-3,
+    }
     s['field_sigma'] = 0.02
     code, d = run(tmp_path, s)
     assert code == 0 and d['converged']
@@ -60,7 +93,8 @@ def test_fused_fields_in_and_out(tmp_path, rod_truth):
     del s['tracked_shape']
     code, d2 = run(tmp_path, s, 'p')
     sd2 = np.sqrt(np.diagonal(np.array(d2['contact_force_covariance']), axis1=1, axis2=2))
-    assert code == 0 and np.all(sd2[:, 1:] > 2 * sd[:, 1:])                # the shape halves the uncertainty
+    # the shape halves the uncertainty
+    assert code == 0 and np.all(sd2[:, 1:] > 2 * sd[:, 1:])
 
 
 def test_fixture_without_position_is_estimated(tmp_path, rod_truth):
@@ -69,7 +103,9 @@ def test_fixture_without_position_is_estimated(tmp_path, rod_truth):
     s['tracked_shape'] = {'points': rod_truth['shape'].tolist(), 'sigma': 0.05e-3}
     code, d = run(tmp_path, s)
     assert code == 0
-    np.testing.assert_allclose(d['contact_positions'][1][1:], rod_truth['targets'][1][1:], atol=0.1e-3)
+    np.testing.assert_allclose(
+        d['contact_positions'][1][1:], rod_truth['targets'][1][1:], atol=0.1e-3
+    )
     assert np.abs(np.array(d['contact_forces']) - rod_truth['forces'])[:, 1:].mean() < 6e-3
 
 
@@ -77,19 +113,33 @@ def test_positions_only_outputs_zero_covariance_and_its_positions(tmp_path):
     code, d = run(tmp_path, BASE)
     assert code == 0
     assert np.all(np.array(d['contact_force_covariance']) == 0)
-    np.testing.assert_allclose(np.array(d['contact_positions'])[:, 1:],
-                               np.array([c['position'] for c in BASE['contacts']])[:, 1:], atol=1e-9)
+    np.testing.assert_allclose(
+        np.array(d['contact_positions'])[:, 1:],
+        np.array([c['position'] for c in BASE['contacts']])[:, 1:],
+        atol=1e-9,
+    )
 
 
-@pytest.mark.parametrize('edit, word', [
-    (lambda s: s.update(tracked_shap={'points': [], 'sigma': 1e-4}), 'tracked_shap'),
-    (lambda s: s['contacts'][0].update(sigma=1e-4), 'sigma'),
-    (lambda s: s.update(tracked_shape={'points': [[0, 0, 0]] * 3, 'sigma': 1e-4}), 'at least 5'),
-    (lambda s: s['contacts'][0].update(position_sigma=-1.0), 'position_sigma'),
-    (lambda s: s.update(tracked_shape={'points': [[0, 0, 0]] * 6, 'sigma': 1e-4, 'offset': 1}), 'offset_sigma'),
-    (lambda s: s.update(field_sigma=-0.1), 'field_sigma'),
-    (lambda s: s['contacts'][0].pop('position'), 'no "position"'),
-])
+@pytest.mark.parametrize(
+    'edit, word',
+    [
+        (lambda s: s.update(tracked_shap={'points': [], 'sigma': 1e-4}), 'tracked_shap'),
+        (lambda s: s['contacts'][0].update(sigma=1e-4), 'sigma'),
+        (
+            lambda s: s.update(tracked_shape={'points': [[0, 0, 0]] * 3, 'sigma': 1e-4}),
+            'at least 5',
+        ),
+        (lambda s: s['contacts'][0].update(position_sigma=-1.0), 'position_sigma'),
+        (
+            lambda s: s.update(
+                tracked_shape={'points': [[0, 0, 0]] * 6, 'sigma': 1e-4, 'offset': 1}
+            ),
+            'offset_sigma',
+        ),
+        (lambda s: s.update(field_sigma=-0.1), 'field_sigma'),
+        (lambda s: s['contacts'][0].pop('position'), 'no "position"'),
+    ],
+)
 def test_bad_fused_fields_are_refused(tmp_path, capsys, edit, word):
     s = json.loads(json.dumps(BASE))
     edit(s)

@@ -1,5 +1,9 @@
-"""The tube renderer (prb_estimator.core.vision.renderer): silhouette width and position under
-perspective and lens distortion, antialiasing, depth order of the tip magnet, effects."""
+"""
+The tube renderer (prb_estimator.core.vision.renderer).
+
+Silhouette width and position under perspective and lens distortion, antialiasing, depth order of
+the tip magnet, effects.
+"""
 from pathlib import Path
 
 import numpy as np
@@ -7,7 +11,13 @@ import pytest
 
 from prb_estimator.core.vision import curves
 from prb_estimator.core.vision.camera import PinholeCamera, load_stereo_cameras
-from prb_estimator.core.vision.renderer import Effects, MagnetStyle, Renderer, SceneStyle, TubeStyle
+from prb_estimator.core.vision.renderer import (
+    Effects,
+    MagnetStyle,
+    Renderer,
+    SceneStyle,
+    TubeStyle,
+)
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config/stereo_tracker.yaml'
 TOP, SIDE = load_stereo_cameras(CONFIG)
@@ -35,7 +45,8 @@ def test_straight_tube_width_and_axis_under_perspective(z):
         X = np.array([[x, 0.004, z]])
         depth = TOP.to_camera(X)[0, 2]
         # exact silhouette width of a cylinder of radius r at distance D (tangent rays), in pixels
-        D = np.linalg.norm(TOP.to_camera(X)[0, 1:])             # distance in the plane normal to the axis
+        # distance in the plane normal to the axis
+        D = np.linalg.norm(TOP.to_camera(X)[0, 1:])
         half = np.arcsin(1e-3 / D)
         ang = np.arctan2(TOP.to_camera(X)[0, 1], depth)
         expect = TOP.fy * (np.tan(ang + half) - np.tan(ang - half))
@@ -45,7 +56,8 @@ def test_straight_tube_width_and_axis_under_perspective(z):
 
 def test_width_follows_distortion_too():
     cam = PinholeCamera(K=TOP.K, width=640, height=480, D=[-0.3, 0.1, 0, 0, 0], R=TOP.R, t=TOP.t)
-    C = curves.straight(0.1) + [0, 0.03, 0]                     # off-centre, where distortion bends it
+    # off-centre, where distortion bends it
+    C = curves.straight(0.1) + [0, 0.03, 0]
     img = Renderer([cam], tube=FLAT, scene=PLAIN).render(C)[0]
     for x in (0.01, 0.05, 0.09):
         col = coverage(img)[:, int(round(cam.project(np.array([[x, 0.03, 0]]))[0, 0]))]
@@ -68,15 +80,21 @@ def test_antialiased_edges_and_flat_end():
 
 
 def test_magnet_hides_the_tube_end_only_when_in_front():
-    toward = curves.planar_arc(0.07, 1.2, plane_angle=np.pi / 2)     # tip turns up, towards the top camera
+    # tip turns up, towards the top camera
+    toward = curves.planar_arc(0.07, 1.2, plane_angle=np.pi / 2)
     away = curves.planar_arc(0.07, 1.2, plane_angle=-np.pi / 2)      # tip turns down, away from it
-    r = Renderer([TOP], tube=FLAT, magnet=MagnetStyle(enabled=True, color_bgr=(90, 90, 90), ambient=1, diffuse=0),
-                 scene=PLAIN)
+    r = Renderer(
+        [TOP],
+        tube=FLAT,
+        magnet=MagnetStyle(enabled=True, color_bgr=(90, 90, 90), ambient=1, diffuse=0),
+        scene=PLAIN,
+    )
     for C, hidden in ((toward, True), (away, False)):
         img = r.render(C)[0]
         near_tip = curves.resample_polyline(C, 701)[-6]              # 0.6 mm before the tip
         u, v = np.round(TOP.project(near_tip[None])[0]).astype(int)
-        is_tube = img[v, u, 0] > 150                                 # blue channel 200 = tube, 90 = magnet
+        # blue channel 200 = tube, 90 = magnet
+        is_tube = img[v, u, 0] > 150
         assert is_tube != hidden
         assert np.any(np.all(img == 90, axis=2))                     # the magnet is drawn
 
@@ -91,13 +109,17 @@ def test_effects_noise_blur_occluder():
     for img in (clean, blurred):                                 # blur keeps the axis
         col = coverage(img)[:, 300]
         assert abs((col * np.arange(480)).sum() / col.sum() - 239.5) < 0.03
-    occl = Renderer([TOP], tube=FLAT, scene=PLAIN).render(C, Effects(occluders=[[(300, 0, 310, 480, (10, 20, 30))]]))[0]
+    occl = Renderer([TOP], tube=FLAT, scene=PLAIN).render(
+        C, Effects(occluders=[[(300, 0, 310, 480, (10, 20, 30))]])
+    )[0]
     assert np.all(occl[:, 300:310] == (10, 20, 30))
 
 
 def test_clutter_avoids_the_tube_hue_and_bad_curves_are_refused():
     import cv2
-    img = Renderer([TOP], scene=SceneStyle(clutter=40, seed=2)).render(curves.straight(0.01) + [0.2, 0, 0])[0]
+    img = Renderer([TOP], scene=SceneStyle(clutter=40, seed=2)).render(
+        curves.straight(0.01) + [0.2, 0, 0]
+    )[0]
     hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
     coloured = hsv[..., 1] > 60
     assert np.count_nonzero(coloured) > 1000

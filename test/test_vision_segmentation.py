@@ -1,4 +1,8 @@
-"""Tube segmentation (prb_estimator.core.vision.segmentation): masks and the coverage-linear weight."""
+"""
+Tube segmentation (prb_estimator.core.vision.segmentation).
+
+Masks and the coverage-linear weight.
+"""
 from pathlib import Path
 
 import cv2
@@ -8,7 +12,12 @@ import pytest
 from prb_estimator.core.vision import curves
 from prb_estimator.core.vision.camera import load_stereo_cameras
 from prb_estimator.core.vision.renderer import Renderer, SceneStyle, TubeStyle
-from prb_estimator.core.vision.segmentation import (SegmentationConfig, SegmentationError, Segmenter, image_problem)
+from prb_estimator.core.vision.segmentation import (
+    SegmentationConfig,
+    SegmentationError,
+    Segmenter,
+    image_problem,
+)
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config/stereo_tracker.yaml'
 TOP, _ = load_stereo_cameras(CONFIG)
@@ -47,7 +56,9 @@ def test_weight_is_linear_in_coverage():
 def test_hue_range_wrapping_round_red():
     red = TubeStyle(color_bgr=(30, 30, 200))
     img = Renderer([TOP], tube=red, scene=SceneStyle(clamp=False)).render(C)[0]
-    cfg = SegmentationConfig(hsv_lower=(170, 80, 40), hsv_upper=(10, 255, 255), tube_color_bgr=red.color_bgr)
+    cfg = SegmentationConfig(
+        hsv_lower=(170, 80, 40), hsv_upper=(10, 255, 255), tube_color_bgr=red.color_bgr
+    )
     assert np.count_nonzero(Segmenter(cfg).mask(img)) > 3000
     assert np.count_nonzero(Segmenter().mask(img)) == 0          # the blue range finds nothing
 
@@ -61,8 +72,11 @@ def test_background_difference_and_grey_methods():
     m = seg.mask(img) > 0
     cov = true_coverage(FLAT, SceneStyle(clutter=0, clamp=False))
     assert m[cov > 0.7].mean() > 0.97
-    assert m[cov < 0.05].mean() < 0.01                           # (the clamp also differs from the background)
-    gray = cv2.cvtColor(Renderer([TOP], scene=SceneStyle(clamp=False)).render(C)[0], cv2.COLOR_BGR2GRAY)
+    # (the clamp also differs from the background)
+    assert m[cov < 0.05].mean() < 0.01
+    gray = cv2.cvtColor(
+        Renderer([TOP], scene=SceneStyle(clamp=False)).render(C)[0], cv2.COLOR_BGR2GRAY
+    )
     mg = Segmenter(SegmentationConfig(method='gray', gray_lower=0, gray_upper=120)).mask(gray) > 0
     assert mg[cov > 0.7].mean() > 0.97 and mg[cov < 0.05].mean() < 1e-3
 

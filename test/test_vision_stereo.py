@@ -1,5 +1,9 @@
-"""Stereo geometry: triangulation, epipolar matching of two projected curves, the spline fit and
-the frames along it (prb_estimator.core.vision.stereo)."""
+"""
+Check the stereo geometry: triangulation, matching, spline fit, frames.
+
+Stereo geometry: triangulation, epipolar matching of two projected curves, the spline fit and
+the frames along it (prb_estimator.core.vision.stereo).
+"""
 from pathlib import Path
 
 import numpy as np
@@ -7,8 +11,14 @@ import pytest
 
 from prb_estimator.core.vision import curves
 from prb_estimator.core.vision.camera import fundamental_matrix, load_stereo_cameras
-from prb_estimator.core.vision.stereo import (fit_curve, match_along_epipolar, match_along_epipolar_dp, reconstruct,
-                                         triangulate_dlt, triangulate_midpoint)
+from prb_estimator.core.vision.stereo import (
+    fit_curve,
+    match_along_epipolar,
+    match_along_epipolar_dp,
+    reconstruct,
+    triangulate_dlt,
+    triangulate_midpoint,
+)
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config/stereo_tracker.yaml'
 TOP, SIDE = load_stereo_cameras(CONFIG)
@@ -28,7 +38,8 @@ def test_triangulation_error_scales_with_pixel_noise():
     Y = triangulate_dlt(TOP, SIDE, TOP.project(X) + RNG.normal(0, noise, (2000, 2)),
                         SIDE.project(X) + RNG.normal(0, noise, (2000, 2)))
     rms = np.sqrt(np.mean(np.sum((Y - X) ** 2, axis=1)))
-    px = 0.25 / TOP.fx                                           # metres per pixel at the working distance
+    # metres per pixel at the working distance
+    px = 0.25 / TOP.fx
     assert 0.5 * noise * px < rms < 2.5 * noise * px
 
 
@@ -45,16 +56,30 @@ def test_epipolar_matching_of_two_projected_curves_recovers_the_3d_curve(matcher
     X = triangulate_dlt(TOP, SIDE, uA[ia[good]], uvB[good])
     dense = curves.resample_polyline(C, 20000)
     d = np.min(np.linalg.norm(X[:, None, :] - dense[None, ::4, :], axis=2), axis=1)
-    assert d.max() < 20e-6                                       # polyline chords of 0.3 mm: µm sagitta
+    # polyline chords of 0.3 mm: µm sagitta
+    assert d.max() < 20e-6
     assert np.all(np.diff(sB[good]) > -1e-9)                     # order kept along both curves
 
 
 def test_reconstruct_weights_ill_conditioned_crossings_down():
     # a curve whose end runs along the epipolar direction (yz-plane) in both views
-    P, _ = curves.curve_from_curvature(0.08, lambda s: np.column_stack([0 * s, np.where(s > 0.05, -40.0, 0.0),
-                                                                        np.where(s > 0.05, 40.0, 0.0)]), 801)
-    res = reconstruct(TOP, SIDE, TOP.project(P[::4]), np.ones(201, bool), SIDE.project(P[::3]), np.ones(267, bool),
-                      TOP.project(P[-1:])[0], SIDE.project(P[-1:])[0])
+    P, _ = curves.curve_from_curvature(
+        0.08,
+        lambda s: np.column_stack(
+            [0 * s, np.where(s > 0.05, -40.0, 0.0), np.where(s > 0.05, 40.0, 0.0)]
+        ),
+        801,
+    )
+    res = reconstruct(
+        TOP,
+        SIDE,
+        TOP.project(P[::4]),
+        np.ones(201, bool),
+        SIDE.project(P[::3]),
+        np.ones(267, bool),
+        TOP.project(P[-1:])[0],
+        SIDE.project(P[-1:])[0],
+    )
     assert np.linalg.norm(res.tip - P[-1]) < 1e-9
     assert 0 < res.well_conditioned < 1
 

@@ -1,5 +1,11 @@
-"""The stereo tracking pipeline on rendered images of known curves (prb_estimator.core.vision.tracker):
-3D centreline error against the curve that was rendered, tip pose, and the failure cases."""
+"""
+Check the stereo tracking pipeline on rendered images of known curves.
+
+The stereo tracking pipeline on rendered images of known curves
+(prb_estimator.core.vision.tracker): 3D centreline error against the curve that was rendered, tip
+pose, and the failure cases.
+"""
+
 from pathlib import Path
 
 import cv2
@@ -36,7 +42,8 @@ def errors(res, C):
 
 
 def tip_tangent(C):
-    t = 3 * C[-1] - 4 * C[-2] + C[-3]                             # second-order one-sided difference
+    # second-order one-sided difference
+    t = 3 * C[-1] - 4 * C[-2] + C[-3]
     return t / np.linalg.norm(t)
 
 
@@ -45,7 +52,9 @@ def tip_tangent(C):
 def test_centerline_and_tip_match_the_rendered_curve(name, effects):
     C = CASES[name]
     imgs = Renderer([TOP, SIDE], scene=SCENE).render(C, effects)
-    res = StereoTracker(TOP, SIDE, TrackerConfig(expected_length=curves.arc_length(C)[-1])).process(*imgs)
+    res = StereoTracker(
+        TOP, SIDE, TrackerConfig(expected_length=curves.arc_length(C)[-1])
+    ).process(*imgs)
     assert res.ok, res.reason
     assert res.points.shape == (50, 3) and np.allclose(res.points[0], 0, atol=2e-6)
     e = errors(res, C)
@@ -55,7 +64,9 @@ def test_centerline_and_tip_match_the_rendered_curve(name, effects):
     assert ang < 3.0
     R = res.frames
     assert np.allclose(np.einsum('nji,njk->nik', R, R), np.eye(3), atol=1e-9)
-    assert abs(res.quality['length_m'] - curves.arc_length(C)[-1]) < 0.005 * curves.arc_length(C)[-1]
+    assert (
+        abs(res.quality['length_m'] - curves.arc_length(C)[-1]) < 0.005 * curves.arc_length(C)[-1]
+    )
 
 
 def test_lens_distortion_is_modelled():
@@ -81,7 +92,8 @@ def test_high_resolution_and_midpoint_triangulation():
 
 
 def test_tip_magnet_is_accounted_for():
-    C = CASES['oblique plane']                                    # the magnet points towards both cameras
+    # the magnet points towards both cameras
+    C = CASES['oblique plane']
     imgs = Renderer([TOP, SIDE], magnet=MagnetStyle(enabled=True)).render(C, NOISY)
     res = StereoTracker(TOP, SIDE, TrackerConfig(magnet_radius=0.003)).process(*imgs)
     assert res.ok, res.reason
@@ -94,7 +106,9 @@ def test_tip_magnet_is_accounted_for():
 def test_mono_cameras_with_grey_segmentation():
     C = CASES['cantilever']
     imgs = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in Renderer([TOP, SIDE]).render(C, NOISY)]
-    cfg = TrackerConfig(segmentation=SegmentationConfig(method='gray', gray_lower=0, gray_upper=130))
+    cfg = TrackerConfig(
+        segmentation=SegmentationConfig(method='gray', gray_lower=0, gray_upper=130)
+    )
     res = StereoTracker(TOP, SIDE, cfg).process(*imgs)
     assert res.ok, res.reason
     assert errors(res, C).mean() < 0.2e-3
@@ -105,8 +119,13 @@ def test_mono_cameras_with_grey_segmentation():
 def test_thin_occluder_is_bridged_and_reported():
     C = CASES['oblique plane']
     p, q = TOP.project(C[400:401])[0], SIDE.project(C[400:401])[0]   # a fixture at mid length
-    occ = [[(p[0] - 5, 0, p[0] + 5, 480, (240, 240, 240))], [(q[0] - 5, 0, q[0] + 5, 480, (240, 240, 240))]]
-    res = StereoTracker(TOP, SIDE).process(*Renderer([TOP, SIDE]).render(C, Effects(occluders=occ)))
+    occ = [
+        [(p[0] - 5, 0, p[0] + 5, 480, (240, 240, 240))],
+        [(q[0] - 5, 0, q[0] + 5, 480, (240, 240, 240))],
+    ]
+    res = StereoTracker(TOP, SIDE).process(
+        *Renderer([TOP, SIDE]).render(C, Effects(occluders=occ))
+    )
     assert res.ok, res.reason
     assert len(res.quality['gaps_px'][0]) == 1 and len(res.quality['gaps_px'][1]) == 1
     assert errors(res, C).mean() < 0.2e-3
@@ -116,7 +135,8 @@ def render_fail(C, effects=Effects(), cfg=None, images=None):
     imgs = images if images is not None else Renderer([TOP, SIDE], scene=SCENE).render(C, effects)
     res = StereoTracker(TOP, SIDE, cfg or TrackerConfig()).process(*imgs)
     assert not res.ok and res.points is None and res.tip_position is None
-    draw_debug(imgs, res)                                          # the debug view copes with failures
+    # the debug view copes with failures
+    draw_debug(imgs, res)
     return res.reason
 
 
@@ -150,15 +170,23 @@ def test_failures_give_a_reason_and_no_shape():
 
 
 def test_config_validation():
-    for bad in (dict(num_points=10), dict(triangulation='svd'), dict(tube_radius=0.0), dict(matcher='x')):
+    for bad in (
+        dict(num_points=10),
+        dict(triangulation='svd'),
+        dict(tube_radius=0.0),
+        dict(matcher='x'),
+    ):
         with pytest.raises(ValueError):
             TrackerConfig(**bad).validate()
     assert CenterlineConfig().max_gap_px > 0
 
 
 def test_random_scenes_give_an_accurate_shape_or_a_refusal():
-    """Random bends in random planes, lengths, magnets, clutter, noise and occluders: every
-    accepted frame is accurate (the rest is refused with a reason, never a wrong shape)."""
+    """
+    Random bends in random planes, lengths, magnets, clutter, noise and occluders.
+
+    Every accepted frame is accurate (the rest is refused with a reason, never a wrong shape).
+    """
     rng = np.random.default_rng(2024)
     accepted = 0
     for k in range(24):
@@ -171,10 +199,22 @@ def test_random_scenes_give_an_accurate_shape_or_a_refusal():
         if k % 4 == 3:
             u = rng.uniform(100, 500)
             occ = [[(u, 0, u + rng.uniform(2, 12), 480, (230, 230, 230))], []]
-        imgs = Renderer([TOP, SIDE], scene=SceneStyle(clutter=int(rng.integers(0, 25)), gradient=0.3, seed=k),
-                        magnet=MagnetStyle(enabled=magnet)).render(
-            C, Effects(noise_sigma=rng.uniform(0, 8), blur_sigma=rng.uniform(0, 1.5), occluders=occ, seed=k))
-        cfg = TrackerConfig(expected_length=curves.arc_length(C)[-1], magnet_radius=0.003 if magnet else 0.0)
+        imgs = Renderer(
+            [TOP, SIDE],
+            scene=SceneStyle(clutter=int(rng.integers(0, 25)), gradient=0.3, seed=k),
+            magnet=MagnetStyle(enabled=magnet),
+        ).render(
+            C,
+            Effects(
+                noise_sigma=rng.uniform(0, 8),
+                blur_sigma=rng.uniform(0, 1.5),
+                occluders=occ,
+                seed=k,
+            ),
+        )
+        cfg = TrackerConfig(
+            expected_length=curves.arc_length(C)[-1], magnet_radius=0.003 if magnet else 0.0
+        )
         res = StereoTracker(TOP, SIDE, cfg).process(*imgs)
         if not res.ok:
             assert res.reason and res.points is None and 'internal' not in res.reason

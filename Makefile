@@ -1,7 +1,7 @@
 # Two commands on a fresh machine (Python 3.11 and the package registries only):
 #   make demo   the main job
 #   make test   the whole test suite
-#   make check  the unit tests only (no processes, no DDS): a couple of minutes
+#   make check  the unit tests only (no processes, no DDS), on both cores
 PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python

@@ -54,3 +54,23 @@ def diag_value(statuses, key: str, default=None):
             if kv.key == key:
                 return kv.value
     return default
+
+
+def wait_for_stamp_span(node, messages, start: int, seconds: float, timeout=None) -> bool:
+    """
+    Spin until messages[start:] span `seconds` s of their own header stamps.
+
+    A rate or a hold is judged over the stamps the publisher gave, not over a wall-clock window
+    of this process, which a loaded machine delays; the deadline (default: ten times the span
+    plus 10 s) covers late delivery.
+    """
+    def spanned():
+        got = messages[start:]
+        return len(got) >= 2 and (stamp_ns(got[-1]) - stamp_ns(got[0])) >= seconds * 1e9
+
+    return spin_until(node, spanned, 10.0 + 10.0 * seconds if timeout is None else timeout)
+
+
+def stamp_ns(msg) -> int:
+    """Return the header stamp of `msg` in ns."""
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec

@@ -10,7 +10,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from sensor_msgs.msg import MagneticField
 
-from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
+from graph import (diag_value, publish_until, spin_for, spin_until, stamp_ns, wait_for_stamp_span,
+                   wait_for_subscribers)
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.ros.bringup import Bringup
 from prb_estimator.core.control.tip import TipStatics, inverse_statics
@@ -149,7 +150,7 @@ def test_command_is_the_inverse_statics_and_a_stale_measurement_holds_it(control
     n0 = len(c.fields)
     new = surface_point(-0.004, -0.002)
     c.target(new)
-    spin_for(rclpy_node, 0.6)
+    assert wait_for_stamp_span(rclpy_node, c.fields, n0, 0.6)      # 0.6 s of the node's stamps
     held = [mag.field_to_np(m) for m in c.fields[n0:]]
     # still commanding (the coil watchdog stays fed)
     assert len(held) > 15
@@ -165,7 +166,9 @@ def test_command_is_the_inverse_statics_and_a_stale_measurement_holds_it(control
         lambda: c.last_status() is not None and c.last_status().message == 'tracking',
         5,
     )
-    spin_for(rclpy_node, 0.2)
+    tracking_ns = rclpy_node.get_clock().now().nanoseconds
+    # a command stamped 0.2 s after the node said 'tracking' (the node's clock, not this wait's)
+    assert spin_until(rclpy_node, lambda: stamp_ns(c.fields[-1]) >= tracking_ns + 200_000_000, 10)
     B_new = R_BASE.T @ mag.field_to_np(c.fields[-1])
     np.testing.assert_allclose(model().tip(B_new), new, atol=3e-5)
 

@@ -28,9 +28,13 @@ def wait_for_subscribers(node, publisher, count: int = 1, timeout: float = 10.0)
 
 
 def publish_until(node, publish, condition, timeout: float = 15.0, period: float = 0.5) -> bool:
-    """publish() now and again every `period` s until condition() holds (the event that says the
+    """
+    Publish now and again every `period` s until condition() holds.
+
+    publish() now and again every `period` s until condition() holds (the event that says the
     message arrived, e.g. an estimate with its stamp or a diagnostics counter), for inputs sent
-    best effort that a fresh subscription may miss."""
+    best effort that a fresh subscription may miss.
+    """
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         publish()
@@ -40,9 +44,33 @@ def publish_until(node, publish, condition, timeout: float = 15.0, period: float
 
 
 def diag_value(statuses, key: str, default=None):
-    """The value of `key` in the newest of `statuses` (diagnostic_msgs DiagnosticStatus) that has it."""
+    """
+    Return the value of `key` in the newest of `statuses` that has it.
+
+    The statuses are diagnostic_msgs DiagnosticStatus messages.
+    """
     for s in reversed(statuses):
         for kv in s.values:
             if kv.key == key:
                 return kv.value
     return default
+
+
+def wait_for_stamp_span(node, messages, start: int, seconds: float, timeout=None) -> bool:
+    """
+    Spin until messages[start:] span `seconds` s of their own header stamps.
+
+    A rate or a hold is judged over the stamps the publisher gave, not over a wall-clock window
+    of this process, which a loaded machine delays; the deadline (default: ten times the span
+    plus 10 s) covers late delivery.
+    """
+    def spanned():
+        got = messages[start:]
+        return len(got) >= 2 and (stamp_ns(got[-1]) - stamp_ns(got[0])) >= seconds * 1e9
+
+    return spin_until(node, spanned, 10.0 + 10.0 * seconds if timeout is None else timeout)
+
+
+def stamp_ns(msg) -> int:
+    """Return the header stamp of `msg` in ns."""
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec

@@ -24,7 +24,7 @@ from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.cli import api
 from prb_estimator.core.estimation import plausibility as lim
 from prb_estimator.ros.bringup import Bringup
-from test_core_estimation_plausibility import path_bytes
+from test_estimation_plausibility import path_bytes
 
 pytestmark = pytest.mark.graph
 

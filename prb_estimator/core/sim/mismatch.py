@@ -4,7 +4,7 @@ The tip controller against a plant that is not its model, without ROS.
 The Cosserat rod (prb_estimator.core.rod) with its stiffness, |μ|, dipole direction or gravity off
 the controller's PRB model, free or with fixtures, in a uniform field commanded `delay` steps
 earlier. The controller's model is the nominal PRB (Table 1) with the plant's fixture positions (as
-`constraints` reports them). Used by test/test_control_mismatch.py and bench/bench_control.py.
+`constraints` reports them). Used by test/test_sim_mismatch.py and bench/bench_control.py.
 
 The target of a step is a tip the plant reaches (its tip at a chosen field), so a controller
 that removes steady-state error must get there exactly.

@@ -371,9 +371,14 @@ TABLE = [
 ]
 
 
-def closed_loop(out: Path, domain_id: int, seeds=(1,), fixtures=(False,), realisms=('lab',)) -> dict:
-    """`prb control --compare none` for every realism × seed × free/fixtures; the load average
-    before and after each run (the pipeline runs in real time); a markdown table."""
+def closed_loop(
+    out: Path, domain_id: int, seeds=(1,), fixtures=(False,), realisms=('lab',)
+) -> dict:
+    """
+    `prb control --compare none` for every realism × seed × free/fixtures.
+
+    The load average before and after each run (the pipeline runs in real time); a markdown table.
+    """
     from prb_estimator.lab.closed_loop import compare
     from prb_estimator.lab.closed_loop_options import ClosedLoopOptions
     res, lines = {}, []

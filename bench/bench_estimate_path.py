@@ -245,7 +245,10 @@ def _interleaved(node: EstimatorNode, n: int, clock):
             node._process(msg, time.monotonic())
             total.append(clock() - t)
             continue
-        estimator_mod.FixtureForceEstimator.shape, solvers.WarmSolver.solve = timed_shape, timed_solve
+        estimator_mod.FixtureForceEstimator.shape, solvers.WarmSolver.solve = (
+            timed_shape,
+            timed_solve,
+        )
         try:
             _stages_once(node, msg, clock, stages, per_pub, solve_timer, shape_timer)
         finally:

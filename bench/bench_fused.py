@@ -36,7 +36,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from prb_estimator.core.estimation.calibration import calibrate, register_shape  # noqa: E402
-from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements  # noqa: E402
+from prb_estimator.core.estimation.fused import (  # noqa: E402
+    ContactMeasurement,
+    FusedEstimator,
+    Measurements,
+)
 from prb_estimator.core.estimation.config import ManipulatorConfig, dipole_direction  # noqa: E402
 from prb_estimator.core.model.params import NAMED, RodSpec  # noqa: E402
 from prb_estimator.core.model.shape import shape_error  # noqa: E402

@@ -24,7 +24,11 @@ sys.path.insert(0, str(ROOT))
 from prb_estimator.lab import graph as lab_graph  # noqa: E402
 from prb_estimator.core.coils.inverse import CurrentSolver  # noqa: E402
 from prb_estimator.core.coils.model import load_coil_config  # noqa: E402
-from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements  # noqa: E402
+from prb_estimator.core.estimation.fused import (  # noqa: E402
+    ContactMeasurement,
+    FusedEstimator,
+    Measurements,
+)
 from prb_estimator.core.estimation.config import ManipulatorConfig  # noqa: E402
 from prb_estimator.core.model import catheter  # noqa: E402
 from prb_estimator.core.model.params import NAMED, RodSpec  # noqa: E402

@@ -1,6 +1,10 @@
-"""What every benchmark shares: timing statistics, the machine's state, and the JSON file each
-bench writes (bench/results/<bench>.json by default) from which the figures of docs/ are
-generated (bench/docs_figures.py)."""
+"""
+What every benchmark shares.
+
+Timing statistics, the machine's state, and the JSON file each bench writes
+(bench/results/<bench>.json by default) from which the figures of docs/ are generated
+(bench/docs_figures.py).
+"""
 from __future__ import annotations
 
 import datetime

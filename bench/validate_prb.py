@@ -27,7 +27,11 @@ sys.path.insert(0, str(ROOT))
 
 from prb_estimator.core.fitting import error_stats, fit, format_stats, tip_errors  # noqa: E402
 from prb_estimator.core.fitting.report import plot_multi_load, write_report  # noqa: E402
-from prb_estimator.core.fitting.validation import multi_load_table, multi_load_validation, solve_rods  # noqa: E402
+from prb_estimator.core.fitting.validation import (  # noqa: E402
+    multi_load_table,
+    multi_load_validation,
+    solve_rods,
+)
 from prb_estimator.core.model.params import PAPER_FEA_ROD, TABLE1  # noqa: E402
 from prb_estimator.core.parameters.estimator_node import load_params_file  # noqa: E402
 from prb_estimator.core.rod import PAPER_ROD, Rod  # noqa: E402

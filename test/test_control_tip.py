@@ -7,7 +7,12 @@ forward solves.
 import numpy as np
 import pytest
 
-from prb_estimator.core.control.tip import TipStatics, damped_pinv, inverse_statics, tip_field_jacobian
+from prb_estimator.core.control.tip import (
+    TipStatics,
+    damped_pinv,
+    inverse_statics,
+    tip_field_jacobian,
+)
 from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.params import TABLE1, RodSpec

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from prb_estimator.core.estimation.calibration import NAMES, Prior, calibrate
+from prb_estimator.core.estimation.calibration import Prior, calibrate
 from prb_estimator.core.estimation.config import ManipulatorConfig, dipole_direction
 from prb_estimator.core.estimation.fused import ContactMeasurement, FusedEstimator, Measurements
 from prb_estimator.core.model.params import NAMED, RodSpec

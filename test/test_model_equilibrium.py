@@ -7,8 +7,20 @@ from prb_estimator.core.estimation.fixtures import FixtureForceEstimator
 from prb_estimator.core.model.chain import Chain
 from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.loads import Fixture, Loads, MagneticTip, link_weights
-from prb_estimator.core.model.solvers import SolverOptions, WarmSolver, _quasi_newton, solve, solve_tip_loads
-from prb_estimator.core.model.params import PAPER_FEA_ROD as ROD, TABLE1, TABLE3, PRBParams, RodSpec
+from prb_estimator.core.model.solvers import (
+    SolverOptions,
+    WarmSolver,
+    _quasi_newton,
+    solve,
+    solve_tip_loads,
+)
+from prb_estimator.core.model.params import (
+    PAPER_FEA_ROD as ROD,
+    TABLE1,
+    TABLE3,
+    PRBParams,
+    RodSpec,
+)
 from prb_estimator.core.model.shape import resample_curve, shape_error
 
 EI, L = ROD.EI, ROD.length

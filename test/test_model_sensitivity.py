@@ -106,11 +106,19 @@ def test_residual_derivatives_match_differences(base):
 
 
 def _finite_magnet_loads(p=None, q=None):
-    """One case: a finite magnet (centre 4 mm beyond the tip, field given at 8 mm), tilted, with
-    mass, a fixture, the tube's weight; p = (B, G, F at the tip), q = (|μ|, t_y, t_z, m)."""
+    """
+    Return one case with a finite magnet, a fixture and the tube's weight.
+
+    The magnet's centre is 4 mm beyond the tip with the field given at 8 mm, tilted, with mass;
+    p = (B, G, F at the tip), q = (|μ|, t_y, t_z, m).
+    """
     from prb_estimator.core.estimation.config import dipole_direction
     from prb_estimator.core.model.loads import link_weights
-    p = np.array([0.002, 0.01, 0.005, .05, 0, .01, 0, -.1, 0, .02, 0, .05, 0, 1e-3, -1e-3]) if p is None else p
+    p = (
+        np.array([0.002, 0.01, 0.005, 0.05, 0, 0.01, 0, -0.1, 0, 0.02, 0, 0.05, 0, 1e-3, -1e-3])
+        if p is None
+        else p
+    )
     q = np.array([0.0176, 0.03, -0.02, 3e-4]) if q is None else q
     F = np.zeros((3, 3))
     F[2] = p[12:]

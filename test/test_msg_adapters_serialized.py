@@ -185,8 +185,12 @@ def _session_results(n, mode='constraints', step_ns=1_000_000):
     from prb_estimator.cli import api
     from prb_estimator.core.estimation.session import EstimatorSession, SessionEstimate
     from prb_estimator.core.estimation.settings import settings_from_values
-    sc = json.loads((P_(__file__).resolve().parent.parent / 'config/example_scenario.json').read_text())
-    ses = EstimatorSession(settings_from_values(load_values(None, {**api.scenario_node_values(sc), 'mode': mode})))
+    sc = json.loads(
+        (P_(__file__).resolve().parent.parent / 'config/example_scenario.json').read_text()
+    )
+    ses = EstimatorSession(
+        settings_from_values(load_values(None, {**api.scenario_node_values(sc), 'mode': mode}))
+    )
     P = np.array([c['position'] for c in sc['contacts']])
     ses.on_constraints(P, np.stack([np.eye(3)] * len(P)), 'prb_base')
     ses.on_gradient(np.reshape(sc['field_gradient'], (3, 3)))

@@ -50,9 +50,16 @@ def tracked_shape():
 
 @pytest.fixture(scope='module')
 def estimator(ros_domain_id, tmp_path_factory):
-    params = {**api.scenario_node_values(SCENARIO), 'diagnostics_period': 0.2, 'mode': 'fused',
-              'constraint_sigma': SIGMA_C, 'shape_sigma': SIGMA_S, 'tracked_shape_timeout': 1.0, **UNCERTAINTY,
-              'max_stamp_age': 0.0}                 # fixed stamps far behind the node's clock
+    params = {
+        **api.scenario_node_values(SCENARIO),
+        'diagnostics_period': 0.2,
+        'mode': 'fused',
+        'constraint_sigma': SIGMA_C,
+        'shape_sigma': SIGMA_S,
+        'tracked_shape_timeout': 1.0,
+        **UNCERTAINTY,
+        'max_stamp_age': 0.0,
+    }  # fixed stamps far behind the node's clock
     with Bringup(ros_domain_id, tmp_path_factory.mktemp('fused')) as b:
         b.start(
             'estimator_node',

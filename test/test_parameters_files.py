@@ -117,7 +117,11 @@ def test_shipped_configs_in_two_namespaces_and_prb_sets(ros_domain_id, rclpy_nod
     with Bringup(ros_domain_id, tmp_path / 'logs') as b:
         for node in NODES:
             for ns in NAMESPACES:
-                extra = {'pty_dir': str(tmp_path / ns.replace('/', '_'))} if node == 'sim_rig_node' else None
+                extra = (
+                    {'pty_dir': str(tmp_path / ns.replace('/', '_'))}
+                    if node == 'sim_rig_node'
+                    else None
+                )
                 cfg = (report if (node, ns) == ('k3d40_node', 'lab/b')
                        else config_path(SCHEMAS[node].config))
                 b.start(node, f'prb_estimator.ros.nodes.{node}', namespace=ns, params_file=cfg,

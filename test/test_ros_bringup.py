@@ -157,7 +157,8 @@ def test_a_node_started_from_another_checkout_runs_that_checkout_s_module(tmp_pa
     for pkg in (nodes.parent.parent, nodes.parent, nodes):
         (pkg / '__init__.py').write_text('')
     (nodes / 'estimator_node.py').write_text(
-        'import msg_adapters, prb_estimator\nprint("from", prb_estimator.__file__, msg_adapters.__file__)\n')
+        'import msg_adapters, prb_estimator\n'
+        'print("from", prb_estimator.__file__, msg_adapters.__file__)\n')
     with Bringup(0, log_dir=tmp_path / 'logs') as b:
         b.start(
             'estimator_node', 'prb_estimator.ros.nodes.estimator_node', source_root=other

@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
 
-.PHONY: venv demo test check bench clean
+.PHONY: venv demo test check clean
 
 venv: $(STAMP)
 

@@ -220,6 +220,7 @@ def test_hostile_file_is_one_line_exit_2_and_nothing_replaced(case, special, tmp
     assert listing(tmp_path) == before, 'no output, no partial file'
 
 
+@pytest.mark.graph                    # each case runs `prb` in its own process (it could hang)
 @pytest.mark.parametrize('case', SUBPROCESS, ids=[c[0] for c in SUBPROCESS])
 def test_special_input_is_refused_before_it_is_read(case, special, tmp_path):
     name, argline, expect = case

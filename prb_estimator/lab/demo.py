@@ -35,6 +35,7 @@ CONTACTS = list(catheter.CONTACT_ARC_LENGTHS)
 # averaging window: a slow machine's recorder lags and can lose messages the conductor itself saw
 CAUGHT_UP = tuple(f'prb/contact_{k + 1}/wrench' for k in range(len(CONTACTS))) + ('tracker/shape',)
 TRUTHS = tuple(f'sim/contact_{k + 1}/wrench' for k in range(len(CONTACTS)))
+COMMAND_PERIOD = 0.05       # s between streamed commands: ten per coil watchdog timeout (0.5 s)
 SENSORS = tuple(f'fixture_{k + 1}/wrench' for k in range(len(CONTACTS)))
 SENSOR_WINDOW = ReportOptions.sensor_window    # readings the report averages before a mark
 
@@ -122,6 +123,7 @@ class Conductor:
 
     def __init__(self, opts: DemoOptions, bag_path: Path):
         import rclpy
+        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
         from geometry_msgs.msg import Vector3Stamped, WrenchStamped
         from nav_msgs.msg import Path as PathMsg
         from sensor_msgs.msg import MagneticField
@@ -141,6 +143,11 @@ class Conductor:
         self.pub_force = n.create_publisher(Vector3Stamped, 'force_command', 10)
         self.pub_frame = n.create_publisher(Header, 'experiment/frame', 10)
         self.pub_dropped = n.create_publisher(Header, 'experiment/dropped', 10)
+        # the command of the step under way, streamed by a timer of its own callback group (the
+        # coil watchdog stays fed however slowly the experiment's loop runs); None: no command
+        self._streamed = None
+        n.create_timer(COMMAND_PERIOD, self._stream,
+                       callback_group=MutuallyExclusiveCallbackGroup())
         # monotonic time coil_state became 'commanding …' (None: it is not)
         self.commanding_since = None
         self.lapses = 0         # times coil_state left 'commanding' during the experiment
@@ -172,8 +179,6 @@ class Conductor:
             n.create_subscription(typ, topic, lambda m, t=topic: self._saw(t, m), 10)
         # per topic in CAUGHT_UP and TRUTHS: the newest stamp the bag holds
         self.bag_stamp_ns = {}
-        # per topic in TRUTHS: the stamp of the truth settled() last judged
-        self.settled_truth_ns = {}
         # per force sensor: its newest stamps in the bag
         self.sensor_stamps_ns = {t: collections.deque(maxlen=SENSOR_WINDOW) for t in SENSORS}
         self._header_stamp = header_stamp_from_cdr
@@ -216,13 +221,12 @@ class Conductor:
         Return whether the bag holds outputs of the settled state from `since_ns` on.
 
         That is: the estimator's estimates of a field and the tracker's shape of an image stamped
-        at or after `since_ns` (ROS time), the truth settled() last judged (or a newer one), and,
-        of every force sensor that streams, SENSOR_WINDOW readings stamped then or later; so what
-        the report samples at the mark is of the settled state.
+        at or after `since_ns` (ROS time), the truth stamped then or later, and, of every force
+        sensor that streams, SENSOR_WINDOW readings stamped then or later; so what the report
+        samples at the mark is of the settled state.
         """
         bag = self.bag_stamp_ns
-        return all(bag.get(t, -1) >= since_ns for t in CAUGHT_UP) and \
-            all(bag.get(t, -1) >= self.settled_truth_ns.get(t, 0) for t in TRUTHS) and \
+        return all(bag.get(t, -1) >= since_ns for t in CAUGHT_UP + TRUTHS) and \
             all(not self.seen.get(t) or (len(d) == SENSOR_WINDOW and d[0] >= since_ns)
                 for t, d in self.sensor_stamps_ns.items())
 
@@ -236,6 +240,20 @@ class Conductor:
         return [t for t in topics if not self.seen.get(t)]
 
     def command(self, field, force) -> None:
+        """Command `field` and `force` now and stream them until the next command."""
+        self._streamed = (np.array(field, dtype=float), np.array(force, dtype=float))
+        self._publish(*self._streamed)
+
+    def stop_commands(self) -> None:
+        """Stop streaming commands (a stalled conductor: the coil watchdog zeroes the coils)."""
+        self._streamed = None
+
+    def _stream(self) -> None:
+        cmd = self._streamed
+        if cmd is not None:
+            self._publish(*cmd)
+
+    def _publish(self, field, force) -> None:
         from msg_adapters import geometry as geo, magnetic as mag
         stamp = self.node.get_clock().now().to_msg()
         self.pub_field.publish(mag.np_to_field(field, stamp, 'world'))
@@ -251,14 +269,13 @@ class Conductor:
         truth (within 8 mN + 5 %: their noise, crosstalk and tare; a loaded machine can delay them
         by a step).
         """
-        from msg_adapters import geometry as geo, magnetic as mag, time as tm
+        from msg_adapters import geometry as geo, magnetic as mag
         if self.coil_field is None or self.sim_field is None:
             return False
         for k in range(len(CONTACTS)):
             if k not in self.sim_contacts or k not in self.sensor_forces:
                 return False
             truth = geo.wrench_to_np(self.sim_contacts[k])[0]             # on the manipulator
-            self.settled_truth_ns[TRUTHS[k]] = tm.stamp_to_ns(self.sim_contacts[k].header.stamp)
             sensed = geo.wrench_to_np(self.sensor_forces[k])[0]           # on the sensor
             if np.linalg.norm(sensed + truth) > 0.008 + 0.05 * np.linalg.norm(truth):
                 return False
@@ -311,39 +328,45 @@ def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None):
     """
     Command each step until the simulated truth has settled, then mark it (mark(index)).
 
-    A step not settled after max_wait is dropped (drop(index)), never marked: a truth still
-    moving (a slow machine's simulated rod lags the commands by a step) would be counted as
-    estimation error. The experiment's `stalls` apply when `drop` is given. Returns (unsettled
-    count: dropped while the coils were commanding, dropped indices).
+    A step is settled once the truth has agreed with the applied field, with the coil node
+    commanding, for `settle` s (after at least `hold`); from then on the step waits only for the
+    bag to hold the outputs of that state (estimates, shape, truth and sensor readings stamped
+    since it settled), however far a loaded tracker lags, unless the coils stop commanding. A
+    step not marked after max_wait is dropped (drop(index)), never marked: a truth still moving
+    would be counted as estimation error. The experiment's `stalls` apply when `drop` is given:
+    the command stream stops for that long first, so the coil watchdog trips. Returns
+    (unsettled count: dropped while the coils were commanding, dropped indices).
     """
+    tol = (0.03, 1e-4) if opts.realism == 'ideal' else (0.10, 3e-4)
     unsettled, dropped = 0, []
     for s in steps:
         t0 = time.monotonic()
-        ok_since = None
-        # a stalled conductor: the coil watchdog trips
         if drop is not None and s.index in opts.stalls:
+            c.stop_commands()
             time.sleep(opts.stalls[s.index])
-        while True:                                # keep the coil watchdog fed
-            c.command(s.field, s.force)
+        c.command(s.field, s.force)             # streamed by the conductor from here on
+        ok_since = since_ns = None
+        while True:
             time.sleep(0.04)
             now = time.monotonic()
-            # settled: the truth agrees with the applied field, and the coil node has been
-            # commanding (no watchdog zero, no fault) through the whole settle window
-            if c.settled(*((0.03, 1e-4) if opts.realism == 'ideal' else (0.10, 3e-4))) and \
-                    c.commanding_for(now) > 0:
-                ok_since = max(ok_since or now, now - c.commanding_for(now))
-            else:
-                ok_since = None
-            # hold at least `hold`; then wait until the truth has settled for `settle` s and the
-            # estimator and tracker have published outputs of the settled state (events, not a
-            # fixed delay: a slow machine's tracker lags by more than `settle`), at most `max_wait`
-            if now - t0 >= opts.hold and ok_since is not None and \
-                    now - ok_since >= opts.settle and \
-                    c.caught_up(c.ros_now_ns() - int((now - ok_since) * 1e9)):
+            commanding = c.commanding_for(now)
+            if since_ns is None:
+                # settled: the truth agrees with the applied field, and the coil node has been
+                # commanding (no watchdog zero, no fault) through the whole settle window
+                if c.settled(*tol) and commanding > 0:
+                    ok_since = max(ok_since or now, now - commanding)
+                else:
+                    ok_since = None
+                if now - t0 >= opts.hold and ok_since is not None and \
+                        now - ok_since >= opts.settle:
+                    since_ns = c.ros_now_ns() - int((now - ok_since) * 1e9)
+            elif commanding == 0:               # the coils stopped: the state may move again
+                ok_since = since_ns = None
+            if since_ns is not None and c.caught_up(since_ns):
                 mark(s.index)
                 break
             if now - t0 >= opts.max_wait:   # not commanding, or the truth still moving: dropped
-                unsettled += c.commanding_for(now) >= opts.settle
+                unsettled += commanding >= opts.settle
                 dropped.append(s.index)
                 if drop is not None:
                     drop(s.index)

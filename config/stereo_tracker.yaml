@@ -41,4 +41,5 @@
     pin_base: true   # the shape starts at the prb_base origin (clamp)
     image_timeout: 1.0   # s; no image pair for this long is stale in diagnostics
     diagnostics_period: 1.0   # s; diagnostics publish period [read-only]
+    max_image_pixels: 16777216   # px; plausibility: an image of more pixels (width × height), or of more bytes (step × height) than 4 × this, is refused before it is read (so is one whose size differs from its camera_info); 0 = not checked [read-only]
     start_active: true   # configure and activate at start (standalone and demo convenience); false: stay unconfigured until a lifecycle manager or `ros2 lifecycle set` brings the node up (recommended on a real rig) [read-only]

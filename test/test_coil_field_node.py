@@ -108,7 +108,10 @@ def cfg():
 def rig(ros_domain_id, tmp_path_factory):
     params = {'publish_rate': RATE, 'command_timeout': TIMEOUT, 'max_current_rate': MAX_RATE,
               'coil_names': NAMES, 'max_current': LIMITS.tolist(), 'magnet_position': MAGNET.tolist(),
-              'dipole_direction': [0.0, 0.0, 1.0], 'diagnostics_period': 0.2}
+              'dipole_direction': [0.0, 0.0, 1.0], 'diagnostics_period': 0.2,
+              # these tests command 1 T, stamp at 1234 s and put the magnet into a coil: the
+              # plausibility limits off (test_ros_nodes_implausible_inputs checks them)
+              'max_field_command': 0.0, 'max_stamp_age': 0.0, 'max_extent': 0.0}
     bringup = Bringup(ros_domain_id, log_dir=tmp_path_factory.mktemp('coil_node'))
     bringup.start('coil_field_node', NODE, params=params)
     ctx = Context()

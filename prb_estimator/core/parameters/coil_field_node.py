@@ -1,6 +1,8 @@
 """Declare coil_field_node's parameters."""
 from __future__ import annotations
 
+from prb_estimator.core import input_limits as lim
+from prb_estimator.core.estimation import plausibility
 from prb_estimator.core.model import catheter
 from prb_estimator.core.parameters.schema import START_ACTIVE, NodeSchema, Param
 
@@ -49,6 +51,26 @@ PARAMS = [
           'between the sender and the node', (0.01, 3600.0), read_only=True, unit='s'),
     Param('diagnostics_period', 1.0, 'time between /diagnostics messages', (0.05, 60.0),
           read_only=True, unit='s'),
+    # plausibility limits (prb_estimator.core.input_limits): an input beyond them is rejected
+    # with its reason on /diagnostics, no current comes from it
+    Param('max_field_command', lim.MAX_FIELD_COMMAND, 'plausibility: largest |field_command| '
+          'taken (the coils make at most about 35 mT at the magnet); 0 = not checked',
+          (0.0, 100.0), read_only=True, unit='T'),
+    Param('max_force_command', lim.MAX_FORCE_COMMAND, 'plausibility: largest |force_command| '
+          'taken (the coils make at most about 0.26 N on the magnet); 0 = not checked',
+          (0.0, 1000.0), read_only=True, unit='N'),
+    Param('tube_length', catheter.LENGTH, 'length of the tube from the clamp (prb_base origin) to '
+          'the magnet, for max_extent', (1e-4, 10.0), read_only=True, unit='m'),
+    Param('max_extent', lim.MAX_TIP_EXTENT, 'plausibility: a tip_pose farther from the clamp '
+          'than this times tube_length is rejected; 0 = not checked', (0.0, 100.0),
+          read_only=True),
+    Param('max_stamp_age', plausibility.MAX_STAMP_AGE, 'plausibility: a field_command, '
+          "force_command or tip_pose stamped more than this behind the node's clock is rejected "
+          '(a zero stamp is not stamped); 0 = not checked', (0.0, 1.0e9), read_only=True,
+          unit='s'),
+    Param('max_stamp_lead', plausibility.MAX_STAMP_LEAD, 'plausibility: a field_command, '
+          "force_command or tip_pose stamped more than this ahead of the node's clock is "
+          'rejected; 0 = not checked', (0.0, 1.0e9), read_only=True, unit='s'),
     START_ACTIVE,
 ]
 

@@ -1,6 +1,7 @@
 """Declare stereo_tracker_node's parameters (the simulated lab renders with the same cameras)."""
 from __future__ import annotations
 
+from prb_estimator.core import input_limits as lim
 from prb_estimator.core.model import catheter
 from prb_estimator.core.parameters.schema import START_ACTIVE, NodeSchema, Param
 
@@ -65,6 +66,10 @@ PARAMS = [
           (0.0, 3600.0), unit='s'),
     Param('diagnostics_period', 1.0, 'diagnostics publish period', (0.01, 60.0), read_only=True,
           unit='s'),
+    Param('max_image_pixels', lim.MAX_IMAGE_PIXELS, 'plausibility: an image of more pixels '
+          '(width × height), or of more bytes (step × height) than 4 × this, is refused before '
+          'it is read (so is one whose size differs from its camera_info); 0 = not checked',
+          (0, 1_000_000_000), read_only=True, unit='px'),
     START_ACTIVE,
 ]
 

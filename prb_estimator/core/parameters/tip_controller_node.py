@@ -6,6 +6,8 @@ The manipulator model (estimator_node's model parameters, read-only here), the c
 """
 from __future__ import annotations
 
+from prb_estimator.core import input_limits as lim
+from prb_estimator.core.estimation import plausibility
 from prb_estimator.core.parameters import estimator_node as est
 from prb_estimator.core.parameters.schema import NodeSchema, Param
 
@@ -85,6 +87,17 @@ NODE = [
           (0.0, 10.0), read_only=True, unit='m', size=2),
     Param('registration_time_constant', 10.0, 'time constant of the running mean of the per-frame '
           'offsets (0: the latest frame)', (0.0, 1e6), read_only=True, unit='s'),
+    # plausibility limits (prb_estimator.core.input_limits): an input beyond them is rejected
+    # with its reason on /diagnostics, nothing is commanded from it
+    Param('max_extent', lim.MAX_TIP_EXTENT, 'plausibility: a target_tip or measured tip farther '
+          'from the clamp than this times length is rejected; 0 = not checked', (0.0, 100.0),
+          read_only=True),
+    Param('max_stamp_age', plausibility.MAX_STAMP_AGE, 'plausibility: a target_tip or measured '
+          "tip stamped more than this behind the node's clock is rejected (a zero stamp is not "
+          'stamped); 0 = not checked', (0.0, 1.0e9), read_only=True, unit='s'),
+    Param('max_stamp_lead', plausibility.MAX_STAMP_LEAD, 'plausibility: a target_tip or measured '
+          "tip stamped more than this ahead of the node's clock is rejected; 0 = not checked",
+          (0.0, 1.0e9), read_only=True, unit='s'),
 ]
 
 SCHEMA = NodeSchema('tip_controller_node', MODEL + GAINS + NODE, checks=[est.check_prb],

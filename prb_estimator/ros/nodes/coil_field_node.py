@@ -21,7 +21,12 @@ outside the region the coil model covers. Stopping is immediate; changes while r
 limited to `max_current_rate` A/s on the coil that moves most (the whole step vector is scaled,
 so the field moves along a straight line in current space). A command beyond the coils'
 capability is scaled down with its direction kept (prb_estimator.core.coils.inverse); a non-finite
-command or one in another frame is rejected (it does not count as a command) with a diagnostic.
+command, one in another frame, one beyond the plausibility limits (`max_field_command`,
+`max_force_command`) or one stamped outside `max_stamp_age` behind / `max_stamp_lead` ahead of the
+node's clock (a zero stamp is not stamped) is rejected (it does not count as a command: the last
+good one stays, until the watchdog) with a diagnostic; so is a `tip_pose` farther from the clamp
+than `max_extent` × `tube_length`, with a non-unit quaternion or out of the stamp window (the last
+good pose stays; prb_estimator.core.input_limits).
 No current ever exceeds `max_current`. With `require_heartbeat` the currents follow commands only
 while `heartbeat` (std_msgs/Header) arrives within `heartbeat_timeout`, each with a newer stamp
 than the last and within `heartbeat_window` of the node's clock (one stamped far in the future
@@ -51,9 +56,10 @@ from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray, Header, String
 from std_srvs.srv import SetBool
 
-from msg_adapters.geometry import pose7_to_np, pose_to_np, vector3_to_np
+from msg_adapters.geometry import pose7_to_np, pose_to_np, quaternion_to_np, vector3_to_np
 from msg_adapters.magnetic import field_to_np, np_to_array, np_to_field, np_to_gradient
 from msg_adapters.time import stamp_to_ns
+from prb_estimator.core import input_limits as limits
 from prb_estimator.core.coils.heartbeat import COMMANDING, HeartbeatGate
 from prb_estimator.core.coils.inverse import CurrentSolver, InvalidCommand
 from prb_estimator.core.coils.model import FieldMapCoilModel, OutsideModelError, load_coil_config
@@ -94,6 +100,10 @@ class CoilFieldNode(ManagedDriver):
             self.base_p, self.base_R = pose7_to_np(p['base_pose'])
         except ValueError as exc:
             raise ParameterError(f'parameter base_pose: {exc}') from exc
+        self.max_field_command = float(p['max_field_command'])
+        self.max_force_command = float(p['max_force_command'])
+        self.tube_length, self.max_extent = float(p['tube_length']), float(p['max_extent'])
+        self.stamps = limits.stamp_window(p['max_stamp_age'], p['max_stamp_lead'])
         self.model = self.solver = None            # configure loads them
         self.names = list(p['coil_names'])
 
@@ -248,6 +258,11 @@ class CoilFieldNode(ManagedDriver):
         if why is not None:
             self._reject('heartbeat', self.heartbeat.last_refusal, why)
 
+    def _stamp_problem(self, stamp) -> str | None:
+        """Check a stamp against the window of the node's clock (a zero stamp: not stamped)."""
+        return self.stamps.stamp_problem(limits.stamp_ns_or_none(stamp.sec, stamp.nanosec),
+                                         self.get_clock().now().nanoseconds)
+
     def _on_field(self, msg: MagneticField) -> None:
         if msg.header.frame_id != WORLD:
             return self._reject('field_command', 'frame',
@@ -255,6 +270,13 @@ class CoilFieldNode(ManagedDriver):
         B = field_to_np(msg)
         if not np.isfinite(B).all():
             return self._reject('field_command', 'non_finite', f'non-finite field {B.tolist()}')
+        why = limits.vector_problem(B, self.max_field_command, 'field_command',
+                                    'max_field_command', 'T')
+        if why is not None:
+            return self._reject('field_command', 'implausible', why)
+        why = self._stamp_problem(msg.header.stamp)
+        if why is not None:
+            return self._reject('field_command', 'stamp_out_of_window', why)
         now = time.monotonic()
         # unset → now
         stamp = msg.header.stamp if (msg.header.stamp.sec or msg.header.stamp.nanosec) else None
@@ -268,6 +290,13 @@ class CoilFieldNode(ManagedDriver):
         F = vector3_to_np(msg.vector)
         if not np.isfinite(F).all():
             return self._reject('force_command', 'non_finite', f'non-finite force {F.tolist()}')
+        why = limits.vector_problem(F, self.max_force_command, 'force_command',
+                                    'max_force_command', 'N')
+        if why is not None:
+            return self._reject('force_command', 'implausible', why)
+        why = self._stamp_problem(msg.header.stamp)
+        if why is not None:
+            return self._reject('force_command', 'stamp_out_of_window', why)
         self.force_cmd = (F, time.monotonic())
 
     def _on_pose(self, msg: PoseStamped) -> None:
@@ -275,6 +304,9 @@ class CoilFieldNode(ManagedDriver):
         if frame not in (WORLD, BASE):
             return self._reject('tip_pose', 'frame',
                                 f'frame_id {frame!r} is neither {WORLD!r} nor {BASE!r}')
+        why = limits.quaternion_problem(quaternion_to_np(msg.pose.orientation))
+        if why is not None:
+            return self._reject('tip_pose', 'bad_pose', why)
         try:
             p, R = pose_to_np(msg.pose)
         except ValueError as exc:
@@ -283,6 +315,12 @@ class CoilFieldNode(ManagedDriver):
             return self._reject('tip_pose', 'non_finite', 'non-finite pose')
         if frame == BASE:
             p, R = self.base_p + self.base_R @ p, self.base_R @ R
+        why = limits.reach_problem(p, self.base_p, self.tube_length, self.max_extent, 'tip_pose')
+        if why is not None:
+            return self._reject('tip_pose', 'implausible', why)
+        why = self._stamp_problem(msg.header.stamp)
+        if why is not None:
+            return self._reject('tip_pose', 'stamp_out_of_window', why)
         self.position, self.direction = p, R[:, 0]
         self.pose_source = f'tip_pose ({frame})'
         inside = self.model is None or bool(self.model.contains(p))    # configure checks it again

@@ -5,7 +5,10 @@ Thin glue around :class:`prb_estimator.core.vision.tracker.StereoTracker`. Image
 stamp (:class:`prb_estimator.core.vision.sync.ApproxTimeSync`, within ``sync_slop``); the newest
 pair goes to a worker thread through a one-slot mailbox (older unprocessed pairs are coalesced and
 counted). A frame that cannot be tracked publishes nothing and is reported on /diagnostics with the
-reason. The debug image (``tracker/debug_image``) is only drawn while someone subscribes to it.
+reason. An image of more than ``max_image_pixels`` pixels (or of more bytes than 4 × that), or of
+another size than its camera's (camera_info, or the camera_* parameters until it comes), is refused
+on arrival, before it is paired or read, with the reason on /diagnostics. The debug image
+(``tracker/debug_image``) is only drawn while someone subscribes to it.
 
 A managed (lifecycle) node (prb_estimator.ros.managed_driver): configure builds the cameras and the
 tracker from the parameters (a bad camera pose or tracker setting fails the transition with the
@@ -27,6 +30,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from visualization_msgs.msg import MarkerArray
 
 from msg_adapters import geometry as geo, image as imgad, markers, time as tm
+from prb_estimator.core import input_limits as limits
 from prb_estimator.core.diagnostics import ERROR, OK, STALE, WARN, RateMeter, RejectionLog, Stats
 from prb_estimator.ros.diagnostics import DiagnosticsPublisher
 from prb_estimator.ros.latest_worker import LatestWorker
@@ -217,6 +221,14 @@ class StereoTrackerNode(ManagedDriver):
         self.n_images[i] += 1
         if not self.active:                          # inactive: images are not tracked
             self.n_inactive += 1
+            return
+        cam = self.cams[i]
+        why = limits.image_problem(msg.width, msg.height, msg.step,
+                                   int(self.values['max_image_pixels']),
+                                   None if cam is None else (cam.width, cam.height))
+        if why is not None:                          # refused before it is paired or read
+            self.n_bad_input += 1
+            self._problem(f'{CAMS[i]}/image_raw rejected: {why}', ERROR, 'image_size')
             return
         with self._lock:
             pairs = self.sync.add(i, tm.stamp_to_ns(msg.header.stamp), msg)

@@ -17,7 +17,11 @@ Thin glue around :class:`prb_estimator.core.control.loop.TipController` (feed-fo
 inverse statics, a Smith predictor with integral action in the least-squares sense of ∂tip/∂B,
 magnitude and rate limits with anti-windup, an "unreachable" report with the remaining error,
 hold on a stale measurement). Nothing is commanded before a target and a measurement
-arrived; with a stale measurement the last field is held (and diagnostics say so).
+arrived; with a stale measurement the last field is held (and diagnostics say so). A target or
+measured tip in another frame, non-finite, farther from the clamp than `max_extent` × `length`, or
+stamped outside `max_stamp_age` behind / `max_stamp_lead` ahead of the node's clock (a zero stamp
+is not stamped), and a measured pose with a non-unit quaternion, are rejected with the reason on
+/diagnostics and not used (prb_estimator.core.input_limits).
 """
 from __future__ import annotations
 
@@ -33,6 +37,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import MagneticField
 
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
+from prb_estimator.core import input_limits as limits
 from prb_estimator.core.control.loop import ControllerSettings, TipController
 from prb_estimator.core.control.registration import ClampRegistration
 from prb_estimator.core.control.tip import TipStatics
@@ -83,6 +88,8 @@ class TipControllerNode(Node):
         except ValueError as exc:
             raise ParameterError(str(exc)) from exc
         self.force_world = F
+        self.max_extent = float(v['max_extent'])
+        self.stamps = limits.stamp_window(v['max_stamp_age'], v['max_stamp_lead'])
         self.publish_force = bool(v['publish_force'])
         self.options = SolverOptions(tol=float(v['solver_tolerance']),
                                      max_iter=int(v['solver_max_iterations']))
@@ -130,8 +137,14 @@ class TipControllerNode(Node):
         if line is not None:
             self.get_logger().warn(line)
 
-    def _to_base(self, p, frame: str, what: str):
-        frame = frame or BASE_FRAME
+    def _to_base(self, p, header, what: str):
+        """
+        Return the point p of a message with `header` in prb_base, or None if it is rejected.
+
+        Rejected: another frame, a non-finite point, one farther from the clamp than max_extent ×
+        length, a stamp outside the window of the node's clock (a zero stamp: not stamped).
+        """
+        frame = header.frame_id or BASE_FRAME
         if frame not in (BASE_FRAME, WORLD_FRAME):
             self._reject(f'{what} rejected: frame {frame!r} is neither {BASE_FRAME!r} nor '
                          f'{WORLD_FRAME!r}', f'{what}.frame')
@@ -139,6 +152,16 @@ class TipControllerNode(Node):
         p = self.base.point_to_base(p, frame)
         if not np.all(np.isfinite(p)):
             self._reject(f'{what} rejected: NaN or infinite position', f'{what}.non_finite')
+            return None
+        why = limits.reach_problem(p, np.zeros(3), self.config.rod.length, self.max_extent, what)
+        if why is not None:
+            self._reject(f'{what} rejected: {why}', f'{what}.implausible')
+            return None
+        why = self.stamps.stamp_problem(limits.stamp_ns_or_none(header.stamp.sec,
+                                                                header.stamp.nanosec),
+                                        self.get_clock().now().nanoseconds)
+        if why is not None:
+            self._reject(f'{what} rejected: {why}', f'{what}.stamp_out_of_window')
             return None
         return p
 
@@ -156,14 +179,16 @@ class TipControllerNode(Node):
         return now - min(max(latency, 0.0), float(self.values['max_latency']))
 
     def on_target(self, msg: PointStamped) -> None:
-        p = self._to_base(geo.vector3_to_np(msg.point), msg.header.frame_id, 'target_tip')
+        p = self._to_base(geo.vector3_to_np(msg.point), msg.header, 'target_tip')
         if p is not None:
             now = time.monotonic()
             self.ctl.set_target(p, self._observed(msg.header.stamp, now))
 
     def on_measurement(self, msg: PoseStamped) -> None:
-        p = self._to_base(geo.vector3_to_np(msg.pose.position), msg.header.frame_id,
-                          'measured tip')
+        why = limits.quaternion_problem(geo.quaternion_to_np(msg.pose.orientation))
+        if why is not None:
+            return self._reject(f'measured tip rejected: {why}', 'measured tip.bad_pose')
+        p = self._to_base(geo.vector3_to_np(msg.pose.position), msg.header, 'measured tip')
         if p is not None:
             if self.registration is not None:
                 # not registered yet: no measurement to close on

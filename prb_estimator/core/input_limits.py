@@ -15,7 +15,7 @@ from prb_estimator.core.estimation.plausibility import MAX_EXTENT, PlausibilityL
 
 # The defaults, from the rig (config/coils.yaml): six coils at 20 A make at most about 35 mT at
 # the magnet and 1.5 T/m, so at most about 0.26 N on its 0.176 A m² dipole; the limits leave a
-# factor of about three above that (the estimator's max_field and, for the force, its
+# factor of three to four above that (the estimator's max_field and, for the force, its
 # max_gradient on the same dipole).
 MAX_FIELD_COMMAND = 0.1         # T, |B|
 MAX_FORCE_COMMAND = 1.0         # N, |F| on the magnet

@@ -3,10 +3,11 @@ The coil, tip controller and tracker nodes, each in its own process, against imp
 
 Over real DDS, among good inputs: a field or force command beyond what the coils make, stamps far
 behind or ahead of the node's clock, a tip beyond the tube's reach, a pose with a non-unit
-quaternion, images larger than max_image_pixels or of another size than their camera. Each is
-rejected with its reason on /diagnostics, nothing is published from it (the currents and the
-field command stay those of the good input, never beyond max_current; no shape for the image),
-and the outputs follow the next good input.
+quaternion, a registration shape or fixtures beyond the tube, images (or a camera_info) larger
+than max_image_pixels or of another size than their camera. Each is rejected with its reason on
+/diagnostics, nothing is published from it (the currents and the field command stay those of the
+good input, never beyond max_current; no shape for the image), and the outputs follow the next
+good input.
 """
 import time
 from pathlib import Path
@@ -14,13 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
+from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, Vector3Stamped
 from nav_msgs.msg import Path as PathMsg
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image, MagneticField
 from std_msgs.msg import Float64MultiArray
 
-from graph import diag_value, publish_until, wait_for_subscribers
+from graph import diag_value, publish_until, spin_until, wait_for_subscribers
 from msg_adapters import geometry as geo, image as imgad, magnetic as mag, time as tm
 from prb_estimator.core.model import catheter
 from prb_estimator.core.vision import curves
@@ -243,6 +244,61 @@ def test_tip_controller_rejects_implausible_targets_and_measurements(controller,
     assert not controller.dead()
 
 
+REG_NS = 'implausible_ctl_reg'
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@pytest.fixture(scope='module')
+def registered_controller(ros_domain_id, tmp_path_factory):
+    params = {**CTL_PARAMS, 'contact_arc_lengths': [0.03, 0.06], 'registration': 'clamp'}
+    with Bringup(ros_domain_id, tmp_path_factory.mktemp('implausible_ctl_reg')) as b:
+        b.start('tip_controller_node', 'prb_estimator.ros.nodes.tip_controller_node',
+                namespace=REG_NS, params=params)
+        yield b
+
+
+def test_tip_controller_rejects_a_shape_and_fixtures_beyond_the_tube(registered_controller,
+                                                                     rclpy_node):
+    node, ns = rclpy_node, REG_NS
+    diag = []
+    node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 100)
+    pub_con = node.create_publisher(PoseArray, f'/{ns}/constraints', LATCHED)
+    pub_shape = node.create_publisher(PathMsg, f'/{ns}/tracker/shape', 10)
+    assert wait_for_subscribers(node, pub_shape, timeout=DEADLINE)
+
+    def log() -> str:
+        return registered_controller.log_text(f'{ns}/tip_controller_node')
+
+    def value(key, default='0'):
+        return diag_value(statuses(diag, 'tip controller', ns), key, default)
+
+    def rejected(key, words):
+        return lambda: (int(value(f'rejected.{key}')) >= 1
+                        and words in messages(diag, 'tip controller', ns))
+
+    def constraints(P):
+        return geo.np_to_pose_array(np.array(P), np.stack([np.eye(3)] * 2),
+                                    tm.ns_to_stamp(now_ns()), 'prb_base')
+    # the second fixture 0.1 m off the tube's axis, 60 mm along it
+    pub_con.publish(constraints([[0.03, 0.0, 0.0], [0.06, 0.0, 0.1]]))
+    assert spin_until(node, rejected('constraints.implausible', 'max_extent'), DEADLINE), log()
+    assert value('fixtures', '') == 'waiting for constraints'
+    pub_con.publish(constraints([[0.03, 0.0, 0.0], [0.06, 0.0, 0.0]]))
+    assert spin_until(node, lambda: value('fixtures', '') == '2', DEADLINE), log()
+
+    def shape(scale):
+        P = np.linspace([0.0, 0.0, 0.0], [scale * 0.082, 0.0, 0.0], 50)
+        return geo.np_to_path(P, np.stack([np.eye(3)] * 50), tm.ns_to_stamp(now_ns()),
+                              'prb_base')
+    assert publish_until(node, lambda: pub_shape.publish(shape(1.5)),
+                         rejected('registration.implausible', 'max_extent'), DEADLINE), log()
+    assert int(value('registration_frames')) == 0
+    assert publish_until(node, lambda: pub_shape.publish(shape(1.0)),
+                         lambda: int(value('registration_frames')) >= 1, DEADLINE), log()
+    assert not registered_controller.dead()
+
+
 # -- stereo_tracker_node --------------------------------------------------------------------------
 TRK_NS = 'implausible_trk'
 TRK_CONFIG = ROOT / 'config/stereo_tracker.yaml'
@@ -322,6 +378,19 @@ def test_tracker_refuses_oversized_and_mis_sized_images(tracker, rclpy_node):
         assert publish_until(node, lambda: send(msgs, stamp), refused, DEADLINE, 0.3), \
             (words, messages(diag, 'stereo tracker', ns)[-500:], log()[-3000:])
     assert int(diag_value(statuses(diag, 'stereo tracker', ns), 'bad_input', 0)) >= 3
+
+    # a camera_info announcing images beyond max_image_pixels: refused, the camera kept
+    info = [dict(cam.camera_info_fields(), width=5000, height=5000) for cam in cams]
+
+    def send_info():
+        for k in range(2):
+            pub_info[k].publish(imgad.dict_to_camera_info(info[k], tm.ns_to_stamp(now_ns()),
+                                                          'cam'))
+    assert publish_until(node, send_info,
+                         lambda: count(diag, 'stereo tracker', ns,
+                                       'rejected.camera_info_size') >= 1
+                         and 'max_image_pixels' in messages(diag, 'stereo tracker', ns),
+                         DEADLINE, 0.3), log()[-3000:]
 
     # good images: tracked again
     stamp = now_ns()

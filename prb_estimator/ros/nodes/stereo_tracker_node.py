@@ -7,8 +7,9 @@ pair goes to a worker thread through a one-slot mailbox (older unprocessed pairs
 counted). A frame that cannot be tracked publishes nothing and is reported on /diagnostics with the
 reason. An image of more than ``max_image_pixels`` pixels (or of more bytes than 4 × that), or of
 another size than its camera's (camera_info, or the camera_* parameters until it comes), is refused
-on arrival, before it is paired or read, with the reason on /diagnostics. The debug image
-(``tracker/debug_image``) is only drawn while someone subscribes to it.
+on arrival, before it is paired or read, with the reason on /diagnostics; so is a camera_info of
+more than max_image_pixels. The debug image (``tracker/debug_image``) is only drawn while someone
+subscribes to it.
 
 A managed (lifecycle) node (prb_estimator.ros.managed_driver): configure builds the cameras and the
 tracker from the parameters (a bad camera pose or tracker setting fails the transition with the
@@ -204,6 +205,10 @@ class StereoTrackerNode(ManagedDriver):
             cam = PinholeCamera.from_camera_info(info, *self.poses[i], name=CAMS[i])
         except (ValueError, KeyError, CameraModelError) as exc:
             self._problem(f'{CAMS[i]}/camera_info rejected: {exc}', ERROR)
+            return
+        why = limits.image_problem(cam.width, cam.height, 0, int(self.values['max_image_pixels']))
+        if why is not None:                          # the images it announces would be refused
+            self._problem(f'{CAMS[i]}/camera_info rejected: {why}', ERROR, 'camera_info_size')
             return
         old = self.cams[i]
         if (old is None or old.width != cam.width or old.height != cam.height

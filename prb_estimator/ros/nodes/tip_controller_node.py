@@ -21,7 +21,8 @@ arrived; with a stale measurement the last field is held (and diagnostics say so
 measured tip in another frame, non-finite, farther from the clamp than `max_extent` × `length`, or
 stamped outside `max_stamp_age` behind / `max_stamp_lead` ahead of the node's clock (a zero stamp
 is not stamped), and a measured pose with a non-unit quaternion, are rejected with the reason on
-/diagnostics and not used (prb_estimator.core.input_limits).
+/diagnostics and not used (prb_estimator.core.input_limits); so are a registration shape and
+constraints beyond `max_extent` (the estimator's checks of a tracked shape and of a fixture).
 """
 from __future__ import annotations
 
@@ -44,6 +45,7 @@ from prb_estimator.core.control.tip import TipStatics
 from prb_estimator.core.diagnostics import ERROR, OK, STALE, WARN, RejectionLog
 from prb_estimator.core.estimation.frames import BASE_FRAME, WORLD_FRAME, BasePose
 from prb_estimator.core.estimation.config import config_from_values
+from prb_estimator.core.estimation.plausibility import PlausibilityLimits
 from prb_estimator.core.model.solvers import SolverOptions
 from prb_estimator.core.parameters.schema import ParameterError
 from prb_estimator.ros.diagnostics import DiagnosticsPublisher
@@ -89,6 +91,8 @@ class TipControllerNode(Node):
             raise ParameterError(str(exc)) from exc
         self.force_world = F
         self.max_extent = float(v['max_extent'])
+        # the estimator's checks of a tracked shape and a fixture against max_extent
+        self.shape_limits = PlausibilityLimits(max_extent=self.max_extent)
         self.stamps = limits.stamp_window(v['max_stamp_age'], v['max_stamp_lead'])
         self.publish_force = bool(v['publish_force'])
         self.options = SolverOptions(tol=float(v['solver_tolerance']),
@@ -209,6 +213,11 @@ class TipControllerNode(Node):
             P, _ = geo.path_to_np(msg)
         except ValueError as exc:
             return self._reject(f'registration shape rejected: {exc}', 'registration.shape')
+        why = (self.shape_limits.shape_problem(P, self.config.rod.length) if len(P)
+               else 'no points')
+        if why is not None:
+            return self._reject(f'registration shape rejected: {why}',
+                                'registration.implausible')
         if not self.registration.update(P, time.monotonic()):
             self._reject(f'registration shape rejected: {self.registration.last_error}',
                          'registration.shape')
@@ -223,6 +232,10 @@ class TipControllerNode(Node):
         if len(P) and len(P) != n_arc:
             return self._reject(f'constraints hold {len(P)} fixture(s) but contact_arc_lengths '
                                 f'has {n_arc}', 'constraints.count')
+        for k, (p, s) in enumerate(zip(P, self.config.contact_arc_lengths)):
+            why = self.shape_limits.fixture_problem(self.base.point_to_base(p, frame), s, k)
+            if why is not None:
+                return self._reject(f'constraints rejected: {why}', 'constraints.implausible')
         try:
             contacts = [(self.base.point_to_base(p, frame),
                          self.base.rotation_to_base(r, frame)[:, 1:3].copy())

@@ -58,6 +58,6 @@
     registration_topic: tracker/shape   # the tracked shape (nav_msgs/Path, prb_base) 'clamp' registers from [read-only]
     registration_window: [0.01, 0.03]   # m; arc-length window from the clamp the offset is fitted over (past the tracker's pinned first knot span, within a cubic's reach) [read-only]
     registration_time_constant: 10.0   # s; time constant of the running mean of the per-frame offsets (0: the latest frame) [read-only]
-    max_extent: 1.2   # plausibility: a target_tip or measured tip farther from the clamp than this times length is rejected; 0 = not checked [read-only]
+    max_extent: 1.2   # plausibility: a target_tip, measured tip or registration shape point farther from the clamp than this times length, a fixture farther than this times its arc length, is rejected; 0 = not checked [read-only]
     max_stamp_age: 10.0   # s; plausibility: a target_tip or measured tip stamped more than this behind the node's clock is rejected (a zero stamp is not stamped); 0 = not checked [read-only]
     max_stamp_lead: 1.0   # s; plausibility: a target_tip or measured tip stamped more than this ahead of the node's clock is rejected; 0 = not checked [read-only]

@@ -89,8 +89,9 @@ NODE = [
           'offsets (0: the latest frame)', (0.0, 1e6), read_only=True, unit='s'),
     # plausibility limits (prb_estimator.core.input_limits): an input beyond them is rejected
     # with its reason on /diagnostics, nothing is commanded from it
-    Param('max_extent', lim.MAX_TIP_EXTENT, 'plausibility: a target_tip or measured tip farther '
-          'from the clamp than this times length is rejected; 0 = not checked', (0.0, 100.0),
+    Param('max_extent', lim.MAX_TIP_EXTENT, 'plausibility: a target_tip, measured tip or '
+          'registration shape point farther from the clamp than this times length, a fixture '
+          'farther than this times its arc length, is rejected; 0 = not checked', (0.0, 100.0),
           read_only=True),
     Param('max_stamp_age', plausibility.MAX_STAMP_AGE, 'plausibility: a target_tip or measured '
           "tip stamped more than this behind the node's clock is rejected (a zero stamp is not "

@@ -143,7 +143,7 @@ def rig(ros_domain_id, tmp_path_factory):
         'dipole_direction': [0.0, 0.0, 1.0],
         'diagnostics_period': 0.2,
         # these tests command 1 T, stamp at 1234 s and put the magnet into a coil: the
-        # plausibility limits off (test_ros_nodes_implausible_inputs checks them)
+        # plausibility limits off (test_nodes_implausible_inputs checks them)
         'max_field_command': 0.0,
         'max_stamp_age': 0.0,
         'max_extent': 0.0,

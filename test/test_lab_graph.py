@@ -11,6 +11,7 @@ import types
 from pathlib import Path
 
 import pytest
+from launch_standin import lifecycle_transitions
 
 from prb_estimator.lab import demo
 from prb_estimator.lab import graph as lab_graph
@@ -71,15 +72,7 @@ def launch_nodes(monkeypatch) -> tuple[list[dict], dict]:
         'generate_launch_description'
     ]()
     assert [a for a in ld if isinstance(a, dict)] == made
-    for a in ld:                     # an emitted configure now; an activate once inactive
-        if isinstance(a, tuple) and a[0] == 'emit':
-            target, tid = a[1]
-            transitions.setdefault(key(target), []).append(tid)
-    for a in ld:
-        if isinstance(a, tuple) and a[0] == 'handler':
-            target, goal, entities = a[1]
-            assert goal == 'inactive'
-            transitions.setdefault(key(target), []).extend(e[1][1] for e in entities)
+    transitions.update(lifecycle_transitions(ld, key))
     return made, transitions
 
 

@@ -14,6 +14,7 @@ import types
 from pathlib import Path
 
 import pytest
+from launch_standin import lifecycle_transitions
 from lifecycle_msgs.msg import Transition
 
 from prb_estimator.core.parameters import SCHEMAS, load
@@ -100,15 +101,7 @@ def rig(monkeypatch, **given):
     nodes = {key(kw): resolve(kw) for kw in made}
     assert len(nodes) == len(made), 'two nodes of one name in one namespace'
     transitions = {}
-    for a in ld:                     # an emitted configure now; an activate once inactive
-        if isinstance(a, tuple) and a[0] == 'emit':
-            target, tid = a[1]
-            transitions.setdefault(key(target), []).append(tid)
-    for a in ld:
-        if isinstance(a, tuple) and a[0] == 'handler':
-            target, goal, entities = a[1]
-            assert goal == 'inactive'
-            transitions.setdefault(key(target), []).extend(e[1][1] for e in entities)
+    transitions.update(lifecycle_transitions(ld, key))
     return nodes, arguments, transitions
 
 

@@ -475,14 +475,19 @@ def check_output_path(path) -> Path:
     if st is not None and not stat.S_ISREG(st.st_mode):
         raise InputFileError(f'{path}: is {_file_kind(st.st_mode)}, not a regular file; an '
                              'output is written to a new or a regular file only')
+    _check_first_parent(path, p)
+    return p
+
+
+def _check_first_parent(path, p: Path) -> None:
+    """Raise InputFileError unless the first existing parent of `p` is a writable directory."""
     for parent in p.parents:
         if parent.exists():
             if not parent.is_dir():
                 raise InputFileError(f'{path}: {parent} is a file, not a directory')
             if not os.access(parent, os.W_OK):
                 raise InputFileError(f'{path}: cannot write in {parent} (permission denied)')
-            break
-    return p
+            return
 
 
 def check_output_dir(path) -> Path:
@@ -507,13 +512,7 @@ def check_output_dir(path) -> Path:
         if not os.access(p, os.W_OK):
             raise InputFileError(f'{path}: cannot write in it (permission denied)')
         return p
-    for parent in p.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise InputFileError(f'{path}: {parent} is a file, not a directory')
-            if not os.access(parent, os.W_OK):
-                raise InputFileError(f'{path}: cannot write in {parent} (permission denied)')
-            break
+    _check_first_parent(path, p)
     return p
 
 

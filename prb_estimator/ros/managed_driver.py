@@ -210,9 +210,8 @@ class ManagedDriver(LifecycleNode):
         """
         Add the lifecycle state to a diagnostics status; return True when active.
 
-        Add the lifecycle state to a diagnostics status and set its summary when the node is not
-        active (ERROR with the reason after a failed configure). Returns True when active, so the
-        caller goes on with its own summary.
+        The summary is set here when the node is not active (ERROR with the reason after a failed
+        configure); when active the caller goes on with its own summary.
         """
         st.add('lifecycle_state', self.lifecycle)
         if self.lifecycle_failure:

@@ -53,8 +53,8 @@ class CdrTemplate:
     """
     The serialized form of `msg` with sentinels in the fields to be filled.
 
-    The serialized form of `msg` whose float64 fields hold `sentinels` (in fill order) and
-    whose every header stamp holds the stamp sentinels. :meth:`fill` writes a stamp and the
+    Its float64 fields hold `sentinels` (in fill order) and every header stamp holds the stamp
+    sentinels. :meth:`fill` writes a stamp and the
     values and returns the bytes to publish.
     """
 

@@ -170,9 +170,8 @@ class LifecycleClient:
     """
     The standard lifecycle services of one managed node, as `ros2 lifecycle` uses them.
 
-    The standard lifecycle services of one managed node (`<node>/change_state`,
-    `<node>/get_state`), as `ros2 lifecycle set` / `get` use them, on an rclpy node of the
-    caller's, who spins it. Transitions by label: configure, activate, deactivate, cleanup,
+    `<node>/change_state` and `<node>/get_state`, as `ros2 lifecycle set` / `get` use them,
+    on an rclpy node of the caller's, who spins it. Transitions by label: configure, activate, deactivate, cleanup,
     shutdown.
     """
 
@@ -268,8 +267,7 @@ def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
     """
     Configure, then activate, every managed driver of a lab graph (NodeSpec.managed).
 
-    Configure, then activate, every managed driver of a lab graph (NodeSpec.managed) through
-    its lifecycle services, in graph order, with `node` spun by another thread (the demo's and
+    Through their lifecycle services, in graph order, with `node` spun by another thread (the demo's and
     the closed loop's conductors). Raises RuntimeError naming the node and the transition that
     failed.
     """

@@ -1,7 +1,7 @@
 """
 Managed (lifecycle) driver nodes: the ROS 2 managed-node state machine for the drivers.
 
-Managed (lifecycle) driver nodes: the state machine of ROS 2 managed nodes (REP 2001 style:
+The state machine of ROS 2 managed nodes (REP 2001 style:
 unconfigured → inactive → active and back, shutdown from any state, on_error to a safe state) for
 the hardware drivers, with rclpy.lifecycle's standard services `<node>/change_state`,
 `<node>/get_state`, `<node>/get_available_states`, `<node>/get_available_transitions` and the

@@ -1,7 +1,7 @@
 """
 Frames of a calibration run read from a bag, as fused-problem Measurements.
 
-Frames of a calibration run read from a bag: at each settled step (`experiment/frame`, else each
+At each settled step (`experiment/frame`, else each
 tracked shape) the latest field, gradient, constraints and tracked shape, and the force sensors'
 mean over their last samples, as fused-problem
 :class:`~prb_estimator.core.estimation.fused.Measurements` in prb_base. What the estimator would

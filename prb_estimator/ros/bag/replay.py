@@ -1,8 +1,7 @@
 """
 Run the estimator offline over a recorded bag, through the same object as estimator_node.
 
-Run the estimator offline over a recorded bag, faster than real time, through the same
-object as estimator_node: an :class:`EstimatorSession` fed message by message through
+Faster than real time: an :class:`EstimatorSession` fed message by message through
 msg_adapters.estimate.FEED (receipt time = log time), its estimates turned into serialized
 messages by `EstimateMessages` (markers throttled to `marker_rate` by stamp, as live); a new bag
 gets the estimates beside the inputs.

@@ -1,10 +1,7 @@
 """
 Write rosbag2 bags (mcap by default) without a ROS install, as Jazzy's `ros2 bag record`.
 
-Write rosbag2 bags (mcap by default) without a ROS install, through rosbags, as
-`ros2 bag record` on Jazzy writes them.
-
-Every connection carries its message definition and RIHS01 type hash from the ROS 2 Jazzy type
+The bags are written through rosbags. Every connection carries its message definition and RIHS01 type hash from the ROS 2 Jazzy type
 store, and the publishers' offered QoS, so that `ros2 bag info` / `ros2 bag play` read the bag.
 Like rosbag2_storage_mcap on Jazzy, each mcap channel also holds its `topic_type_hash`, each
 message its publish time (the publisher's source timestamp when known, else its log time), and

@@ -171,8 +171,8 @@ class LifecycleClient:
     The standard lifecycle services of one managed node, as `ros2 lifecycle` uses them.
 
     `<node>/change_state` and `<node>/get_state`, as `ros2 lifecycle set` / `get` use them,
-    on an rclpy node of the caller's, who spins it. Transitions by label: configure, activate, deactivate, cleanup,
-    shutdown.
+    on an rclpy node of the caller's, who spins it. Transitions by label: configure, activate,
+    deactivate, cleanup, shutdown.
     """
 
     TRANSITIONS = ('configure', 'activate', 'deactivate', 'cleanup', 'shutdown')
@@ -267,9 +267,9 @@ def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
     """
     Configure, then activate, every managed driver of a lab graph (NodeSpec.managed).
 
-    Through their lifecycle services, in graph order, with `node` spun by another thread (the demo's and
-    the closed loop's conductors). Raises RuntimeError naming the node and the transition that
-    failed.
+    Through their lifecycle services, in graph order, with `node` spun by another thread (the
+    demo's and the closed loop's conductors). Raises RuntimeError naming the node and the
+    transition that failed.
     """
     for spec in graph:
         if not spec.managed:

@@ -1,7 +1,8 @@
 """
 Record topics of a live graph into a rosbag2 bag (mcap) without a ROS install.
 
-The bag holds the message definitions; raw (CDR) subscriptions on a node the caller spins, written by rosbags.
+The bag holds the message definitions; raw (CDR) subscriptions on a node the caller spins, written
+by rosbags.
 
 Like `ros2 bag record`, a topic is subscribed once a publisher of it is discovered, with a QoS
 adapted to the publishers' offers (reliable only if all offer reliable, transient local only if

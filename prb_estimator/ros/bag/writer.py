@@ -1,15 +1,14 @@
 """
 Write rosbag2 bags (mcap by default) without a ROS install, as Jazzy's `ros2 bag record`.
 
-The bags are written through rosbags. Every connection carries its message definition and RIHS01 type hash from the ROS 2 Jazzy type
-store, and the publishers' offered QoS, so that `ros2 bag info` / `ros2 bag play` read the bag.
-Like rosbag2_storage_mcap on Jazzy, each mcap channel also holds its `topic_type_hash`, each
-message its publish time (the publisher's source timestamp when known, else its log time), and
-metadata.yaml says `ros_distro: jazzy`. ``compression='zstd'`` compresses the mcap chunks (the
-storage-level compression of `ros2 bag record --storage-preset-profile zstd_fast`; metadata then
-names no file or message compression, as rosbag2's does).
-Data are CDR bytes (what an rclpy raw subscription receives, or
-``rclpy.serialization.serialize_message``).
+The bags are written through rosbags. Every connection carries its message definition and RIHS01
+type hash from the ROS 2 Jazzy type store, and the publishers' offered QoS, so that `ros2 bag info`
+/ `ros2 bag play` read the bag. Like rosbag2_storage_mcap on Jazzy, each mcap channel also holds
+its `topic_type_hash`, each message its publish time (the publisher's source timestamp when known,
+else its log time), and metadata.yaml says `ros_distro: jazzy`. ``compression='zstd'`` compresses
+the mcap chunks (the storage-level compression of `ros2 bag record --storage-preset-profile
+zstd_fast`; metadata then names no file or message compression, as rosbag2's does). Data are CDR
+bytes (what an rclpy raw subscription receives, or ``rclpy.serialization.serialize_message``).
 """
 from __future__ import annotations
 

@@ -12,7 +12,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path as PathMsg
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
 
 from graph import spin_until, wait_for_subscribers
@@ -29,12 +29,15 @@ CONFIG = ROOT / 'config/stereo_tracker.yaml'
 NS = 'trk_test'
 LENGTH = 0.075
 
+RELIABLE = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+
 
 @pytest.fixture(scope='module')
 def tracker(ros_domain_id, tmp_path_factory):
     with Bringup(ros_domain_id, tmp_path_factory.mktemp('trk')) as b:
         b.start('stereo_tracker_node', 'prb_estimator.ros.nodes.stereo_tracker_node', namespace=NS,
-                params_file=CONFIG, params={'tube_length': LENGTH, 'diagnostics_period': 0.2})
+                params_file=CONFIG, params={'tube_length': LENGTH, 'diagnostics_period': 0.2,
+                                            'image_qos': 'reliable'})
         yield b
 
 
@@ -46,12 +49,14 @@ class Client:
         node.create_subscription(PathMsg, f'/{NS}/tracker/shape', self.shapes.append, 10)
         node.create_subscription(PoseStamped, f'/{NS}/tracker/tip_pose', self.tips.append, 10)
         node.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 50)
+        # reliable (the node's image_qos 'reliable'): best effort loses ~1 MB images for minutes
+        # on a loaded machine, and what is tested here is the tracking, not the transport
         self.pub_img = [
-            node.create_publisher(Image, f'/{NS}/{c}/image_raw', qos_profile_sensor_data)
+            node.create_publisher(Image, f'/{NS}/{c}/image_raw', RELIABLE)
             for c in ('camera_top', 'camera_side')
         ]
         self.pub_info = [
-            node.create_publisher(CameraInfo, f'/{NS}/{c}/camera_info', qos_profile_sensor_data)
+            node.create_publisher(CameraInfo, f'/{NS}/{c}/camera_info', RELIABLE)
             for c in ('camera_top', 'camera_side')
         ]
 

@@ -42,4 +42,6 @@
     image_timeout: 1.0   # s; no image pair for this long is stale in diagnostics
     diagnostics_period: 1.0   # s; diagnostics publish period [read-only]
     max_image_pixels: 16777216   # px; plausibility: an image of more pixels (width × height), or of more bytes (step × height) than 4 × this, is refused before it is read (so is one whose size differs from its camera_info); 0 = not checked [read-only]
+    max_stamp_age: 10.0   # s; plausibility: an image stamped more than this behind the node's clock is refused before it is paired (a zero stamp is not stamped); 0 = not checked [read-only]
+    max_stamp_lead: 1.0   # s; plausibility: an image stamped more than this ahead of the node's clock is refused before it is paired; 0 = not checked [read-only]
     start_active: true   # configure and activate at start (standalone and demo convenience); false: stay unconfigured until a lifecycle manager or `ros2 lifecycle set` brings the node up (recommended on a real rig) [read-only]

@@ -12,7 +12,9 @@ its alignment rules), and checks a fill against a round trip through deserialize
 ordinary message.
 
 The other way, :func:`magnetic_field_from_cdr` reads the one input that arrives at the field's
-rate straight from the bytes of a raw subscription (no message object is built).
+rate straight from the bytes of a raw subscription (no message object is built), and
+:func:`path_length_from_cdr` and :func:`image_size_from_cdr` read the sizes of the two inputs that
+can be large, so an oversized one is refused before it is deserialized.
 """
 from __future__ import annotations
 
@@ -204,3 +206,40 @@ def path_length_from_cdr(raw: bytes) -> int | None:
     if at + 4 > len(raw):
         return None
     return struct.unpack_from(order + 'I', raw, at)[0]
+
+
+def image_size_from_cdr(raw: bytes) -> tuple[int, int, int, int, int] | None:
+    """
+    Return (stamp ns, width, height, step, data bytes) of a serialized sensor_msgs/Image.
+
+    Plain CDR, either byte order, read in place without touching the pixels: the header (stamp,
+    frame_id), height, width, encoding, is_bigendian, step and the data's length, each uint32
+    aligned to 4 from the data's start (offset 4). None for bytes that are not laid out so.
+    """
+    order = _CDR_BYTE_ORDER.get(bytes(raw[:2]))
+    n = len(raw)
+    if order is None or n < 16:
+        return None
+    sec, nsec = struct.unpack_from(order + 'iI', raw, 4)
+    at = 12
+
+    def u32() -> int:
+        nonlocal at
+        at = 4 + ((at - 4 + 3) & ~3)
+        if at + 4 > n:
+            raise ValueError
+        v = struct.unpack_from(order + 'I', raw, at)[0]
+        at += 4
+        return v
+    try:
+        skip = u32()                             # frame_id
+        at += skip
+        height, width = u32(), u32()
+        skip = u32()                             # encoding
+        at += skip + 1                           # and is_bigendian
+        step, n_data = u32(), u32()
+    except ValueError:
+        return None
+    if nsec >= 1_000_000_000 or at + n_data > n:
+        return None
+    return sec * 1_000_000_000 + nsec, width, height, step, n_data

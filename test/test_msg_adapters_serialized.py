@@ -142,6 +142,29 @@ def test_magnetic_field_read_from_its_bytes_as_deserialize_reads_it():
             serialized.magnetic_field_from_cdr(bad)
 
 
+def test_image_and_path_sizes_read_from_their_bytes_as_deserialize_reads_them():
+    from sensor_msgs.msg import Image
+    from msg_adapters import image as imgad, time as tm
+    for frame, enc, shape_, dtype in (('', 'mono8', (7, 5), np.uint8),
+                                      ('cam', 'bgr8', (48, 64, 3), np.uint8),
+                                      ('a_long_camera_frame', 'mono16', (3, 9), np.uint16),
+                                      ('bübchen', 'rgba8', (2, 3, 4), np.uint8)):
+        stamp_ns = int(RNG.integers(0, 2**31 - 1)) * 1_000_000_000 + int(RNG.integers(0, 10**9))
+        msg = imgad.numpy_to_image(np.zeros(shape_, dtype), enc, tm.ns_to_stamp(stamp_ns), frame)
+        raw = bytes(serialize_message(msg))
+        back = deserialize_message(raw, Image)
+        assert serialized.image_size_from_cdr(raw) == (
+            stamp_ns, back.width, back.height, back.step, len(back.data))
+        for cut in (0, 3, 15, 40, len(raw) - 1):          # cut short: not an image
+            assert serialized.image_size_from_cdr(raw[:cut]) is None
+    for n in (0, 1, 25, 300):
+        path = Path(header=geo.header(Time(sec=3, nanosec=4), 'prb_base'),
+                    poses=[PoseStamped() for _ in range(n)])
+        raw = bytes(serialize_message(path))
+        assert serialized.path_length_from_cdr(raw) == n
+        assert serialized.header_stamp_from_cdr(raw) == 3_000_000_004
+
+
 def test_bad_field_bytes_are_a_rejection_not_an_exception():
     from msg_adapters.estimate import feed_field_cdr
     from prb_estimator.core.estimation.rejections import Rejection

@@ -4,7 +4,8 @@ The coil, tip controller and tracker nodes, each in its own process, against imp
 Over real DDS, among good inputs: a field or force command beyond what the coils make, stamps far
 behind or ahead of the node's clock, a tip beyond the tube's reach, a pose with a non-unit
 quaternion, a registration shape or fixtures beyond the tube, images (or a camera_info) larger
-than max_image_pixels or of another size than their camera. Each is rejected with its reason on
+than max_image_pixels or of another size than their camera, images stamped out of the window or
+whose bytes are not an Image. Each is rejected with its reason on
 /diagnostics, nothing is published from it (the currents and the field command stay those of the
 good input, never beyond max_current; no shape for the image), and the outputs follow the next
 good input.
@@ -18,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, Vector3Stamped
 from nav_msgs.msg import Path as PathMsg
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import CameraInfo, Image, MagneticField
 from std_msgs.msg import Float64MultiArray
 
@@ -364,20 +366,33 @@ def test_tracker_refuses_oversized_and_mis_sized_images(tracker, rclpy_node):
         for m in msgs:
             m.step = 2**31
         return msgs
+
+    def truncated():                  # the bytes of a good image cut short
+        return [serialize_message(m)[:1000] for m in good()]
+
     bad_stamps = []
-    for make, words in ((half, 'from a camera of'), (huge, 'max_image_pixels'),
-                        (huge_step, 'bytes')):
-        n0 = count(diag, 'stereo tracker', ns, 'rejected.image_size')
-        stamp = now_ns()
-        bad_stamps.append(stamp)
+    for make, offset, key, words in (
+            (half, 0, 'image_size', 'from a camera of'),
+            (huge, 0, 'image_size', 'max_image_pixels'),
+            (huge_step, 0, 'image_size', 'bytes'),
+            (good, PAST, 'image_stamp', 'max_stamp_age'),
+            (good, FUTURE, 'image_stamp', 'max_stamp_lead'),
+            (truncated, 0, 'image_bytes', 'not a sensor_msgs/Image')):
+        n0 = count(diag, 'stereo tracker', ns, f'rejected.{key}')
         msgs = make()
 
         def refused():
-            return (count(diag, 'stereo tracker', ns, 'rejected.image_size') > n0
+            return (count(diag, 'stereo tracker', ns, f'rejected.{key}') > n0
                     and words in messages(diag, 'stereo tracker', ns))
-        assert publish_until(node, lambda: send(msgs, stamp), refused, DEADLINE, 0.3), \
+
+        def sender():                 # stamped anew each time: a resend keeps its offset
+            if make is truncated:
+                return [pub_img[k].publish(msgs[k]) for k in range(2)]
+            bad_stamps.append(now_ns() + offset)
+            send(msgs, bad_stamps[-1])
+        assert publish_until(node, sender, refused, DEADLINE, 0.3), \
             (words, messages(diag, 'stereo tracker', ns)[-500:], log()[-3000:])
-    assert int(diag_value(statuses(diag, 'stereo tracker', ns), 'bad_input', 0)) >= 3
+    assert int(diag_value(statuses(diag, 'stereo tracker', ns), 'bad_input', 0)) >= 6
 
     # a camera_info announcing images beyond max_image_pixels: refused, the camera kept
     info = [dict(cam.camera_info_fields(), width=5000, height=5000) for cam in cams]
@@ -393,9 +408,12 @@ def test_tracker_refuses_oversized_and_mis_sized_images(tracker, rclpy_node):
                          DEADLINE, 0.3), log()[-3000:]
 
     # good images: tracked again
-    stamp = now_ns()
-    msgs = good()
-    assert publish_until(node, lambda: send(msgs, stamp), lambda: shape_of(stamp), DEADLINE,
+    good_stamps, msgs = [], good()
+
+    def send_good():
+        good_stamps.append(now_ns())
+        send(msgs, good_stamps[-1])
+    assert publish_until(node, send_good, lambda: any(shape_of(s) for s in good_stamps), DEADLINE,
                          0.5), log()[-3000:]
     assert not any(shape_of(s) for s in bad_stamps)
     assert not tracker.dead()

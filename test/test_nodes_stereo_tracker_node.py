@@ -34,10 +34,12 @@ RELIABLE = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
 
 @pytest.fixture(scope='module')
 def tracker(ros_domain_id, tmp_path_factory):
+    # the images carry fixed stamps, resent until their shape comes, as a recording replayed
+    # with its own stamps would: no age window (test_nodes_implausible_inputs tests it)
     with Bringup(ros_domain_id, tmp_path_factory.mktemp('trk')) as b:
         b.start('stereo_tracker_node', 'prb_estimator.ros.nodes.stereo_tracker_node', namespace=NS,
                 params_file=CONFIG, params={'tube_length': LENGTH, 'diagnostics_period': 0.2,
-                                            'image_qos': 'reliable'})
+                                            'image_qos': 'reliable', 'max_stamp_age': 0.0})
         yield b
 
 

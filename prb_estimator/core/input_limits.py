@@ -81,13 +81,13 @@ def quaternion_problem(q) -> str | None:
 
 
 def image_problem(width: int, height: int, step: int, max_pixels: int,
-                  expected: tuple[int, int] | None = None) -> str | None:
+                  expected: tuple[int, int] | None = None, n_bytes: int = 0) -> str | None:
     """
     Check an image's size fields before its data are read.
 
-    width × height at most max_pixels, step × height (its bytes) at most MAX_PIXEL_BYTES ×
-    max_pixels, and, with `expected` (the camera's (width, height) from its camera_info or the
-    parameters), the same size.
+    width × height at most max_pixels, step × height and the data's length `n_bytes` at most
+    MAX_PIXEL_BYTES × max_pixels, and, with `expected` (the camera's (width, height) from its
+    camera_info or the parameters), the same size.
     """
     w, h, step = int(width), int(height), int(step)
     if max_pixels and w * h > max_pixels:
@@ -95,6 +95,9 @@ def image_problem(width: int, height: int, step: int, max_pixels: int,
     if max_pixels and step * h > MAX_PIXEL_BYTES * max_pixels:
         return (f'{step * h} bytes (step {step} × height {h}), more than {MAX_PIXEL_BYTES} × '
                 f'max_image_pixels {max_pixels}')
+    if max_pixels and n_bytes > MAX_PIXEL_BYTES * max_pixels:
+        return (f'{n_bytes} bytes of data, more than {MAX_PIXEL_BYTES} × max_image_pixels '
+                f'{max_pixels}')
     if expected is not None and (w, h) != tuple(expected):
         return (f'{w}x{h} image from a camera of {expected[0]}x{expected[1]} '
                 '(camera_info or camera_width/camera_height)')

@@ -5,11 +5,13 @@ Thin glue around :class:`prb_estimator.core.vision.tracker.StereoTracker`. Image
 stamp (:class:`prb_estimator.core.vision.sync.ApproxTimeSync`, within ``sync_slop``); the newest
 pair goes to a worker thread through a one-slot mailbox (older unprocessed pairs are coalesced and
 counted). A frame that cannot be tracked publishes nothing and is reported on /diagnostics with the
-reason. An image of more than ``max_image_pixels`` pixels (or of more bytes than 4 × that), or of
-another size than its camera's (camera_info, or the camera_* parameters until it comes), is refused
-on arrival, before it is paired or read, with the reason on /diagnostics; so is a camera_info of
-more than max_image_pixels. The debug image (``tracker/debug_image``) is only drawn while someone
-subscribes to it.
+reason. Images arrive as bytes (raw subscriptions): one of more than ``max_image_pixels`` pixels
+(or of more bytes than 4 × that), of another size than its camera's (camera_info, or the camera_*
+parameters until it comes), or stamped outside ``max_stamp_age`` behind / ``max_stamp_lead`` ahead
+of the node's clock is refused from its size and stamp fields, before it is deserialized or
+paired, with the reason on /diagnostics; so is a camera_info of more than max_image_pixels. Only
+the pair the worker tracks is deserialized. The debug image (``tracker/debug_image``) is only drawn
+while someone subscribes to it.
 
 A managed (lifecycle) node (prb_estimator.ros.managed_driver): configure builds the cameras and the
 tracker from the parameters (a bad camera pose or tracker setting fails the transition with the
@@ -27,10 +29,11 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image
 from visualization_msgs.msg import MarkerArray
 
-from msg_adapters import geometry as geo, image as imgad, markers, time as tm
+from msg_adapters import geometry as geo, image as imgad, markers, serialized
 from prb_estimator.core import input_limits as limits
 from prb_estimator.core.diagnostics import ERROR, OK, STALE, WARN, RateMeter, RejectionLog, Stats
 from prb_estimator.ros.diagnostics import DiagnosticsPublisher
@@ -114,10 +117,12 @@ class StereoTrackerNode(ManagedDriver):
         self.pub_debug = self.create_publisher(Image, 'tracker/debug_image', qos)
         for i, c in enumerate(CAMS):
             self.create_subscription(Image, f'{c}/image_raw', lambda m, i=i: self.on_image(i, m),
-                                     qos)
+                                     qos, raw=True)
             self.create_subscription(CameraInfo, f'{c}/camera_info',
                                      lambda m, i=i: self.on_info(i, m), qos)
         self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.stamps = limits.stamp_window(self.values['max_stamp_age'],
+                                          self.values['max_stamp_lead'])
         self.diag = DiagnosticsPublisher(self, 'stereo_tracker', self.values['diagnostics_period'])
         self.diag.add('stereo tracker', self.diagnose)
         self.worker = LatestWorker(self._process, 'stereo_tracker',
@@ -221,22 +226,34 @@ class StereoTrackerNode(ManagedDriver):
                 self.get_logger().info(f'{CAMS[i]}: camera_info received '
                                        f'({cam.width}x{cam.height}, fx {cam.fx:.1f})')
 
-    def on_image(self, i: int, msg: Image) -> None:
+    def on_image(self, i: int, raw: bytes) -> None:
+        """Take an image's bytes: refused from its size and stamp fields, else paired."""
         self.rx[i] = time.monotonic()
         self.n_images[i] += 1
         if not self.active:                          # inactive: images are not tracked
             self.n_inactive += 1
             return
+        size = serialized.image_size_from_cdr(raw)
+        if size is None:
+            self.n_bad_input += 1
+            self._problem(f'{CAMS[i]}/image_raw rejected: {len(raw)} bytes that are not a '
+                          'sensor_msgs/Image in plain CDR', ERROR, 'image_bytes')
+            return
+        stamp_ns, width, height, step, n_data = size
         cam = self.cams[i]
-        why = limits.image_problem(msg.width, msg.height, msg.step,
-                                   int(self.values['max_image_pixels']),
-                                   None if cam is None else (cam.width, cam.height))
+        why = limits.image_problem(width, height, step, int(self.values['max_image_pixels']),
+                                   None if cam is None else (cam.width, cam.height), n_data)
         if why is not None:                          # refused before it is paired or read
             self.n_bad_input += 1
             self._problem(f'{CAMS[i]}/image_raw rejected: {why}', ERROR, 'image_size')
             return
+        why = self.stamps.stamp_problem(stamp_ns or None, self.get_clock().now().nanoseconds)
+        if why is not None:
+            self.n_bad_input += 1
+            self._problem(f'{CAMS[i]}/image_raw rejected: {why}', ERROR, 'image_stamp')
+            return
         with self._lock:
-            pairs = self.sync.add(i, tm.stamp_to_ns(msg.header.stamp), msg)
+            pairs = self.sync.add(i, stamp_ns, raw)
             if pairs:
                 self.last_pair_rx = self.rx[i]
                 self.worker.put(pairs[-1], skipped=len(pairs) - 1)
@@ -257,10 +274,16 @@ class StereoTrackerNode(ManagedDriver):
             return
         self.n_pairs += 1
         t0 = time.perf_counter()
-        _, m0, _, m1 = pair
+        _, raw0, _, raw1 = pair
         if not all(ready):
             missing = [CAMS[k] for k in range(2) if not ready[k]]
             self._problem(f'no camera_info yet from {", ".join(missing)}: frame skipped', WARN)
+            return
+        try:
+            m0, m1 = (deserialize_message(bytes(r), Image) for r in (raw0, raw1))
+        except Exception as exc:        # noqa: BLE001 (rclpy raises its own types for bad bytes)
+            self.n_bad_input += 1
+            self._problem(f'image rejected: not a sensor_msgs/Image: {exc}', ERROR)
             return
         try:
             imgs = [imgad.image_to_bgr_or_mono(m) for m in (m0, m1)]

@@ -21,7 +21,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from msg_adapters import geometry as geo, magnetic as mag, markers, serialized, time as tm
 from prb_estimator.core.estimation.frames import BASE_FRAME, WORLD_FRAME
-from prb_estimator.core.screw import rotation_to_quaternion
+from prb_estimator.core.screw import quaternion_to_rotation, rotation_to_quaternion
 from prb_estimator.core.estimation.rejections import Rejection
 from prb_estimator.core.estimation.session import EstimatorSession, SessionEstimate
 
@@ -102,18 +102,26 @@ def feed_tracked_shape_cdr(session: EstimatorSession, raw: bytes, received: floa
     Feed a serialized nav_msgs/Path (a raw subscription's bytes), as :func:`feed_tracked_shape`.
 
     The pose count is read from the bytes first, so an oversized shape is refused before it is
-    deserialized.
+    read; plain CDR is then read in place (serialized.path_from_cdr), anything else deserialized.
     """
     n = serialized.path_length_from_cdr(raw)
     if n is not None:
         rej = session.check_tracked_shape_size(n, serialized.header_stamp_from_cdr(raw))
         if rej is not None:
             return rej
+    read = serialized.path_from_cdr(raw)
+    if read is None:                    # not plain CDR: the middleware reads it
+        try:
+            msg = deserialize_message(bytes(raw), Path)
+        except Exception as exc:        # rclpy raises its own error types for bad bytes
+            return session.reject_input('tracker/shape', f'not a nav_msgs/Path: {exc}', None)
+        return feed_tracked_shape(session, msg, received, now_ns)
+    P, Q, frame, stamp = read
     try:
-        msg = deserialize_message(bytes(raw), Path)
-    except Exception as exc:            # rclpy raises its own error types for bad bytes
-        return session.reject_input('tracker/shape', f'not a nav_msgs/Path: {exc}', None)
-    return feed_tracked_shape(session, msg, received, now_ns)
+        quaternion_to_rotation(Q)       # the poses' orientations are checked as path_to_np does
+    except ValueError as exc:
+        return session.reject_input('tracker/shape', str(exc), stamp)
+    return session.on_tracked_shape(P, frame or BASE_FRAME, stamp, received, now_ns)
 
 
 FEED = {'field': feed_field, 'field_gradient': feed_gradient, 'constraints': feed_constraints,

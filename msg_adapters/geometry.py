@@ -89,12 +89,13 @@ def point_stamped(p, stamp, frame_id: str) -> PointStamped:
 
 
 def path_to_np(msg: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Path → positions (n, 3), rotations (n, 3, 3)."""
-    n = len(msg.poses)
-    P, R = np.zeros((n, 3)), np.zeros((n, 3, 3))
-    for k, ps in enumerate(msg.poses):
-        P[k], R[k] = pose_to_np(ps.pose)
-    return P, R
+    """Path → positions (n, 3), rotations (n, 3, 3); ValueError for a zero quaternion."""
+    poses = [ps.pose for ps in msg.poses]
+    P = np.array([(p.position.x, p.position.y, p.position.z) for p in poses],
+                 dtype=float).reshape(-1, 3)
+    Q = np.array([(p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)
+                  for p in poses], dtype=float).reshape(-1, 4)
+    return P, quaternion_to_rotation(Q)
 
 
 def _fill_pose(pose: Pose, p, q) -> Pose:

@@ -243,3 +243,42 @@ def image_size_from_cdr(raw: bytes) -> tuple[int, int, int, int, int] | None:
     if nsec >= 1_000_000_000 or at + n_data > n:
         return None
     return sec * 1_000_000_000 + nsec, width, height, step, n_data
+
+
+def path_from_cdr(raw: bytes) -> tuple[np.ndarray, np.ndarray, str, int] | None:
+    """
+    Return (positions (n, 3), quaternions (n, 4) x y z w, frame_id, stamp ns) of a nav_msgs/Path.
+
+    Plain CDR, either byte order, read in place (no message object per pose): the header, the
+    pose count, then each PoseStamped's header (stamp, frame_id) and its seven float64 aligned to
+    8 from the data's start. None for bytes that are not laid out so (the caller deserializes).
+    """
+    order = _CDR_BYTE_ORDER.get(bytes(raw[:2]))
+    n_raw = len(raw)
+    if order is None or n_raw < 16:
+        return None
+    sec, nsec, slen = struct.unpack_from(order + 'iII', raw, 4)
+    at = 4 + ((12 + slen + 3) & ~3)
+    if nsec >= 1_000_000_000 or slen < 1 or at + 4 > n_raw or raw[15 + slen] != 0:
+        return None
+    try:
+        frame = bytes(raw[16:15 + slen]).decode('utf-8')
+    except UnicodeDecodeError:
+        return None
+    n = struct.unpack_from(order + 'I', raw, at)[0]
+    at += 4
+    if n * 64 > n_raw - at:                    # a pose takes at least 64 bytes
+        return None
+    out = np.empty((n, 7))
+    seven = order + '7d'
+    for k in range(n):
+        at = 4 + ((at - 4 + 3) & ~3)           # the pose's header: stamp, frame_id length
+        if at + 12 > n_raw:
+            return None
+        flen = struct.unpack_from(order + 'I', raw, at + 8)[0]
+        at = 4 + ((at + 12 + flen - 4 + 7) & ~7)
+        if at + 56 > n_raw:
+            return None
+        out[k] = struct.unpack_from(seven, raw, at)
+        at += 56
+    return out[:, :3], out[:, 3:], frame, sec * 1_000_000_000 + nsec

@@ -181,6 +181,9 @@ class FusedEstimator:
             self.moves = np.vstack([self.moves, np.ones(ch.n_dof)])
         # warm start (scaled unknowns)
         self.z = None
+        # (tracked shape, its points at the joints' arc lengths): a shape is sampled once, not
+        # once per field it is fused with
+        self._sampled = (None, None)
 
     def reset(self) -> None:
         self.z = None
@@ -294,9 +297,12 @@ class FusedEstimator:
         return g, np.concatenate(hard_J), e, (np.concatenate(E) if E else np.zeros((0, N))), kin
 
     def _targets(self, meas: Measurements):
-        if meas.tracked_shape is None:
+        shape = meas.tracked_shape
+        if shape is None:
             return None
-        return sample_at_arc_lengths(meas.tracked_shape, self.arc)[1:]
+        if self._sampled[0] is not shape:
+            self._sampled = (shape, sample_at_arc_lengths(shape, self.arc)[1:])
+        return self._sampled[1]
 
     def _cold_start(self, eq: Equilibrium, meas: Measurements) -> np.ndarray:
         """

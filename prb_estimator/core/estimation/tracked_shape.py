@@ -23,10 +23,16 @@ from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.core.model.shape import resample_curve, shape_poses
 
 
+# most points of the dense resampling whose polyline gives a measured curve's arc length: four
+# per measured point, up to this (on a 0.1 m arc tracked by 2000 points, 1000 samples give its
+# length within 6 nm of 8000 samples: far below the tracker's noise)
+MAX_ARC_SAMPLES = 1000
+
+
 def sample_at_arc_lengths(points: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Points of a measured curve (base to tip) at arc lengths s from its first point."""
     P = np.asarray(points, dtype=float)
-    dense, _ = resample_curve(P, n=max(200, 4 * len(P)))
+    dense, _ = resample_curve(P, n=max(200, min(4 * len(P), MAX_ARC_SAMPLES)))
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
     return np.stack([np.interp(s, arc, dense[:, k]) for k in range(3)], axis=1)
 

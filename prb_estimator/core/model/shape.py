@@ -27,13 +27,14 @@ def resample_curve(
     runs on operators kept from then (same spline, no scipy call) instead.
     """
     P, u = chord_knots(points)
-    ops = _kept_for_knots(
+    n_dense = max(dense * n, 4 * len(u))
+    ops = None if n_dense * len(u) > MAX_KEPT_ENTRIES else _kept_for_knots(
         _KEPT, (len(u), n, dense), u, lambda k: _ResamplingOperators(k, n, dense), False
     )
     if ops is not None:
         return ops.resample(P)
     spl = _spline(u, P)
-    ud = np.linspace(0.0, u[-1], max(dense * n, 4 * len(u)))
+    ud = np.linspace(0.0, u[-1], n_dense)
     Pd = spl(ud)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Pd, axis=0), axis=1))])
     target = np.linspace(0.0, s[-1], n)
@@ -103,6 +104,9 @@ class _ResamplingOperators:
         return X, T
 
 
+# float64 entries of one kept resampling operator (8 MiB): the operators of a curve of more
+# points, or sampled more densely, would cost more to build and hold than the direct fit
+MAX_KEPT_ENTRIES = 1 << 20
 _KEPT: dict = {}          # resample_curve: (m, n, dense) -> [knots, _ResamplingOperators or None]
 _KEPT_CHAIN: dict = {}    # shape_poses: (m, n) -> [knots, chain_operator]
 

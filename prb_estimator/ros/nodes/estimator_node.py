@@ -3,11 +3,13 @@ estimator_node: field and constraint topics → PRB shape and contact wrenches (
 
 A thin adapter over :class:`prb_estimator.core.estimation.session.EstimatorSession` (which owns
 frames, staleness, rejection rules, mode and reconfiguration): messages go in through
-msg_adapters.estimate.FEED, as in `prb bag replay`. One estimate per field message, made in the
-field's own callback on the executor's thread; the field subscription keeps one message (KEEP_LAST
-1), so a field that arrives while an estimate runs replaces any older one still waiting: the next
-estimate is always for the newest field and no queue builds up, with no second thread to wake per
-field.
+msg_adapters.estimate.FEED, as in `prb bag replay`. Estimates run on the executor's thread, always
+for the newest field: the field's callback only keeps its bytes (replacing any field still
+waiting) and, when none was waiting, wakes the estimate (a timer's callback). However fast
+fields come, at most one estimate waits among the executor's other work (services, parameters,
+diagnostics, SIGINT), each taking its turn: an executor that queues an event per message (the
+EventsExecutor) would otherwise queue fields faster than they are estimated, and everything else
+behind them.
 """
 from __future__ import annotations
 
@@ -73,8 +75,11 @@ class EstimatorNode(Node):
         self.last_cost = None
         self._ensure_contact_publishers(len(self.session.config.contact_arc_lengths))
         # the field arrives at up to 1 kHz: taken as its bytes and read in place (no message
-        # object), estimated in this callback; the subscription keeps the newest field only
-        # (FIELD_QOS)
+        # object); the newest waits here for the estimate its guard condition wakes
+        self._field_waiting: tuple[bytes, float] | None = None
+        # a zero-period timer, reset per wake (the EventsExecutor has no guard conditions)
+        self._wake_estimate = self.create_timer(0.0, self.estimate_newest_field)
+        self._wake_estimate.cancel()
         self.create_subscription(MagneticField, 'field', self.on_field, FIELD_QOS, raw=True)
         self.create_subscription(Float64MultiArray, 'field_gradient',
                                  self._feeder('field_gradient'), qos_profile_sensor_data)
@@ -143,14 +148,23 @@ class EstimatorNode(Node):
         return self.get_clock().now().nanoseconds
 
     def on_field(self, raw: bytes) -> None:
+        """Keep this field as the newest (the one waiting is dropped), waking its estimate."""
+        self._field_waiting = (raw, self._now())
+        self._wake_estimate.reset()
+
+    def estimate_newest_field(self) -> None:
         """
-        Estimate for this field (the newest: FIELD_QOS).
+        Estimate for the newest field (the wake timer's callback).
 
         An unexpected error is reported as a solver failure on /diagnostics and the node goes on
         with the next field.
         """
+        self._wake_estimate.cancel()
+        field, self._field_waiting = self._field_waiting, None
+        if field is None:
+            return
         try:
-            self._process(raw, self._now())
+            self._process(*field)
         except Exception as exc:        # noqa: BLE001 (never let one field end the node)
             self._log_rejection(self.session.solver_failed('estimate failed: '
                                                            f'{type(exc).__name__}: {exc}'))

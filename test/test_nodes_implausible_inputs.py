@@ -18,7 +18,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, Vector3Stamped
 from nav_msgs.msg import Path as PathMsg
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import CameraInfo, Image, MagneticField
 from std_msgs.msg import Float64MultiArray
@@ -30,6 +30,7 @@ from prb_estimator.core.vision import curves
 from prb_estimator.core.vision.camera import load_stereo_cameras
 from prb_estimator.core.vision.renderer import Effects, Renderer
 from prb_estimator.ros.bringup import Bringup
+from prb_estimator.ros.nodes.stereo_tracker_node import IMAGE_RELIABLE
 
 pytestmark = pytest.mark.graph
 
@@ -310,9 +311,12 @@ LENGTH = 0.075
 @pytest.fixture(scope='module')
 def tracker(ros_domain_id, tmp_path_factory):
     with Bringup(ros_domain_id, tmp_path_factory.mktemp('implausible_trk')) as b:
+        # images sent reliably (best effort loses ~1 MB images on a loaded machine; this is a test
+        # of the checks, not of the transport)
         b.start('stereo_tracker_node', 'prb_estimator.ros.nodes.stereo_tracker_node',
                 namespace=TRK_NS, params_file=TRK_CONFIG,
-                params={'tube_length': LENGTH, 'diagnostics_period': 0.2})
+                params={'tube_length': LENGTH, 'diagnostics_period': 0.2,
+                        'image_qos': 'reliable'})
         yield b
 
 
@@ -322,10 +326,9 @@ def test_tracker_refuses_oversized_and_mis_sized_images(tracker, rclpy_node):
     shapes, diag = [], []
     node.create_subscription(PathMsg, f'/{ns}/tracker/shape', shapes.append, 10)
     node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 100)
-    pub_img = [node.create_publisher(Image, f'/{ns}/{c}/image_raw', qos_profile_sensor_data)
+    pub_img = [node.create_publisher(Image, f'/{ns}/{c}/image_raw', IMAGE_RELIABLE)
                for c in ('camera_top', 'camera_side')]
-    pub_info = [node.create_publisher(CameraInfo, f'/{ns}/{c}/camera_info',
-                                      qos_profile_sensor_data)
+    pub_info = [node.create_publisher(CameraInfo, f'/{ns}/{c}/camera_info', IMAGE_RELIABLE)
                 for c in ('camera_top', 'camera_side')]
     for pub in pub_img:
         assert wait_for_subscribers(node, pub, timeout=DEADLINE)

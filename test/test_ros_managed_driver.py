@@ -330,10 +330,10 @@ def test_tracker_deactivated_publishes_no_shape(ros_domain_id, probe, tmp_path):
         lc = probe.lifecycle(f'/{NS}/stereo_tracker_node')
         probe.transition(lc, 'configure')
         images = Renderer(list(c.cams)).render(curves.planar_arc(LENGTH, 0.9, plane_angle=0.6))
-        stamp = [1_000_000_000]
+        stamp = [0]
 
-        def send():
-            stamp[0] += 10_000_000
+        def send():                  # stamped now: within the node's stamp window, increasing
+            stamp[0] = max(stamp[0] + 1, time.time_ns())
             c.send(images, stamp[0])
         probe.before_spin = send
         # inactive: the images arrive (counted in diagnostics), no shape

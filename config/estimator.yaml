@@ -51,4 +51,4 @@
     max_shape_deviation: 50.0   # plausibility: largest RMS distance of a tracked shape from the current estimate, in units of sqrt(shape_sigma² + shape_offset_sigma²); 0 = not checked
     max_shape_points: 2000   # plausibility: most points a tracked shape may have (counted before they are read); 0 = not checked
     max_stamp_age: 10.0   # s; plausibility: a field or tracked shape stamped more than this behind the node's clock (sim time with use_sim_time; a bag's log time in `prb bag replay`) is rejected; 0 = not checked
-    max_stamp_lead: 1.0   # s; plausibility: a field or tracked shape stamped more than this ahead of the node's clock is rejected; 0 = not checked
+    max_stamp_lead: 1.0   # s; plausibility: a field or tracked shape stamped more than this ahead of the node's clock (sim time with use_sim_time; a bag's log time in `prb bag replay`) is rejected; 0 = not checked

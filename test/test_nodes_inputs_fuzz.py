@@ -80,6 +80,22 @@ def stamp(offset):
     return tm.ns_to_stamp(0 if offset is None else time.time_ns() + offset)
 
 
+def drawn_message(topic: str, value, frame: str, offset):
+    """Build a drawn input: a vector (field, force, target) or a pose ((position, quaternion))."""
+    kind = {'field_command': MagneticField, 'force_command': Vector3Stamped,
+            'target_tip': PointStamped}.get(topic, PoseStamped)
+    msg = kind()
+    msg.header.stamp, msg.header.frame_id = stamp(offset), frame
+    if kind is PoseStamped:
+        p, q = msg.pose.position, msg.pose.orientation
+        (p.x, p.y, p.z), (q.x, q.y, q.z, q.w) = value
+    else:
+        v = {MagneticField: lambda: msg.magnetic_field, Vector3Stamped: lambda: msg.vector,
+             PointStamped: lambda: msg.point}[kind]()
+        v.x, v.y, v.z = value
+    return msg
+
+
 def tally(node: str, topic: str, **add) -> None:
     c = COUNTS.setdefault(node, {}).setdefault(topic, {'tried': 0})
     for k, v in add.items():
@@ -171,21 +187,9 @@ COIL_INPUTS = st.one_of(
 @given(drawn=COIL_INPUTS)
 def test_coil_node_publishes_only_bounded_currents_and_answers_the_next_command(coil, drawn):
     b, c = coil
-    topic, value, frame, offset = drawn
-    if topic == 'field_command':
-        msg = mag.np_to_field([0.0, 0.0, 0.0], stamp(offset), frame)
-        msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = value
-    elif topic == 'force_command':
-        msg = Vector3Stamped()
-        msg.header.stamp, msg.header.frame_id = stamp(offset), frame
-        msg.vector.x, msg.vector.y, msg.vector.z = value
-    else:
-        msg = PoseStamped()
-        msg.header.stamp, msg.header.frame_id = stamp(offset), frame
-        p, q = msg.pose.position, msg.pose.orientation
-        (p.x, p.y, p.z), (q.x, q.y, q.z, q.w) = value
+    topic = drawn[0]
     c.currents.clear()
-    c.pubs[topic].publish(msg)
+    c.pubs[topic].publish(drawn_message(*drawn))
     good = time.time_ns()
     # a plausible drawn pose may put the magnet outside the coil model: the good one restores it
     c.pubs['tip_pose'].publish(geo.pose_stamped([0.02, 0.0, 0.0], np.eye(3),
@@ -244,18 +248,9 @@ CTL_INPUTS = st.one_of(
 @given(drawn=CTL_INPUTS)
 def test_tip_controller_commands_only_bounded_fields(controller, drawn):
     b, c = controller
-    topic, value, frame, offset = drawn
-    if topic == 'target_tip':
-        msg = PointStamped()
-        msg.header.stamp, msg.header.frame_id = stamp(offset), frame
-        msg.point.x, msg.point.y, msg.point.z = value
-    else:
-        msg = PoseStamped()
-        msg.header.stamp, msg.header.frame_id = stamp(offset), frame
-        p, q = msg.pose.position, msg.pose.orientation
-        (p.x, p.y, p.z), (q.x, q.y, q.z, q.w) = value
+    topic = drawn[0]
     c.commands.clear()
-    c.pubs[topic].publish(msg)
+    c.pubs[topic].publish(drawn_message(*drawn))
     sent = time.monotonic()
     good_controller_inputs(c)
     # answered: two commands after the good input (the controller's own period)

@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 from prb_estimator.core import input_limits as lim
-from prb_estimator.core.estimation import plausibility
 from prb_estimator.core.model import catheter
-from prb_estimator.core.parameters.schema import START_ACTIVE, NodeSchema, Param
+from prb_estimator.core.parameters.schema import (START_ACTIVE, NodeSchema, Param,
+                                                  stamp_window_params)
 
 PARAMS = [
     Param('coil_config', '', "coil layout YAML (see config/coils.yaml); '' = the packaged default",
@@ -64,13 +64,7 @@ PARAMS = [
     Param('max_extent', lim.MAX_TIP_EXTENT, 'plausibility: a tip_pose farther from the clamp '
           'than this times tube_length is rejected; 0 = not checked', (0.0, 100.0),
           read_only=True),
-    Param('max_stamp_age', plausibility.MAX_STAMP_AGE, 'plausibility: a field_command, '
-          "force_command or tip_pose stamped more than this behind the node's clock is rejected "
-          '(a zero stamp is not stamped); 0 = not checked', (0.0, 1.0e9), read_only=True,
-          unit='s'),
-    Param('max_stamp_lead', plausibility.MAX_STAMP_LEAD, 'plausibility: a field_command, '
-          "force_command or tip_pose stamped more than this ahead of the node's clock is "
-          'rejected; 0 = not checked', (0.0, 1.0e9), read_only=True, unit='s'),
+    *stamp_window_params('a field_command, force_command or tip_pose'),
     START_ACTIVE,
 ]
 

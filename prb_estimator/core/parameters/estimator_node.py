@@ -12,7 +12,8 @@ from prb_estimator.core.model import catheter
 from prb_estimator.core.model.params import (
     LIST_NAMES, NAMED, TABLE3, PRBParams, RodSpec, prb_from_mapping, prb_from_values)
 from prb_estimator.core.parameters.files import load
-from prb_estimator.core.parameters.schema import NodeSchema, Param, ParameterError
+from prb_estimator.core.parameters.schema import (NodeSchema, Param, ParameterError,
+                                                  stamp_window_params)
 
 POSE7 = dict(size=7, unit='m, quaternion')
 # the form of `prb calibrate`'s covariance, diagonal: 1-sigma 3 % of EI, 3.5 mA m² of |μ|,
@@ -122,12 +123,9 @@ PARAMS = [
           'shape_offset_sigma²); 0 = not checked', (0.0, 1.0e6)),
     Param('max_shape_points', lim.MAX_SHAPE_POINTS, 'plausibility: most points a tracked shape '
           'may have (counted before they are read); 0 = not checked', (0, 10000000)),
-    Param('max_stamp_age', lim.MAX_STAMP_AGE, 'plausibility: a field or tracked shape stamped '
-          "more than this behind the node's clock (sim time with use_sim_time; a bag's log time "
-          'in `prb bag replay`) is rejected; 0 = not checked', (0.0, 1.0e9), unit='s'),
-    Param('max_stamp_lead', lim.MAX_STAMP_LEAD, 'plausibility: a field or tracked shape stamped '
-          "more than this ahead of the node's clock is rejected; 0 = not checked",
-          (0.0, 1.0e9), unit='s'),
+    *stamp_window_params('a field or tracked shape', clock="the node's clock (sim time with "
+                         "use_sim_time; a bag's log time in `prb bag replay`)", read_only=False,
+                         zero_unchecked=False),
 ]
 
 # parameters that are not part of the manipulator model (a change does not rebuild it)

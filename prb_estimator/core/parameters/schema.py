@@ -16,6 +16,8 @@ import numbers
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from prb_estimator.core.estimation import plausibility
+
 try:
     from numpy import bool_ as np_bool
 except ImportError:  # pragma: no cover
@@ -276,3 +278,23 @@ START_ACTIVE = Param(
     'up (recommended on a real rig)',
     read_only=True,
 )
+
+
+def stamp_window_params(inputs: str, refused: str = 'rejected', clock: str = "the node's clock",
+                        read_only: bool = True, zero_unchecked: bool = True) -> list:
+    """
+    Return the two parameters of a stamp window: max_stamp_age and max_stamp_lead.
+
+    `inputs` names what is checked ("a field_command or tip_pose"), `refused` what befalls one
+    outside, `clock` what the stamps are compared with; `zero_unchecked`: a zero stamp means
+    not stamped (else it is checked as any stamp).
+    """
+    zero = ' (a zero stamp is not stamped)' if zero_unchecked else ''
+    return [
+        Param('max_stamp_age', plausibility.MAX_STAMP_AGE, f'plausibility: {inputs} stamped more '
+              f'than this behind {clock} is {refused}{zero}; 0 = not checked', (0.0, 1.0e9),
+              read_only=read_only, unit='s'),
+        Param('max_stamp_lead', plausibility.MAX_STAMP_LEAD, f'plausibility: {inputs} stamped '
+              f'more than this ahead of {clock} is {refused}; 0 = not checked', (0.0, 1.0e9),
+              read_only=read_only, unit='s'),
+    ]

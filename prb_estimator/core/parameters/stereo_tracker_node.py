@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 from prb_estimator.core import input_limits as lim
-from prb_estimator.core.estimation import plausibility
 from prb_estimator.core.model import catheter
-from prb_estimator.core.parameters.schema import START_ACTIVE, NodeSchema, Param
+from prb_estimator.core.parameters.schema import (START_ACTIVE, NodeSchema, Param,
+                                                  stamp_window_params)
 
 PARAMS = [
     Param('frame_id', 'prb_base', 'frame of the published shape and tip pose'),
@@ -71,12 +71,7 @@ PARAMS = [
           '(width × height), or of more bytes (step × height) than 4 × this, is refused before '
           'it is read (so is one whose size differs from its camera_info); 0 = not checked',
           (0, 1_000_000_000), read_only=True, unit='px'),
-    Param('max_stamp_age', plausibility.MAX_STAMP_AGE, 'plausibility: an image stamped more '
-          "than this behind the node's clock is refused before it is paired (a zero stamp is "
-          'not stamped); 0 = not checked', (0.0, 1.0e9), read_only=True, unit='s'),
-    Param('max_stamp_lead', plausibility.MAX_STAMP_LEAD, 'plausibility: an image stamped more '
-          "than this ahead of the node's clock is refused before it is paired; 0 = not checked",
-          (0.0, 1.0e9), read_only=True, unit='s'),
+    *stamp_window_params('an image', 'refused before it is paired'),
     START_ACTIVE,
 ]
 

@@ -7,9 +7,8 @@ The manipulator model (estimator_node's model parameters, read-only here), the c
 from __future__ import annotations
 
 from prb_estimator.core import input_limits as lim
-from prb_estimator.core.estimation import plausibility
 from prb_estimator.core.parameters import estimator_node as est
-from prb_estimator.core.parameters.schema import NodeSchema, Param
+from prb_estimator.core.parameters.schema import NodeSchema, Param, stamp_window_params
 
 # the manipulator model: the estimator's parameters (same names, ranges, meaning), fixed at start
 MODEL = est.SCHEMA.subset([n for n in est.SCHEMA.names if n not in est.NOT_MODEL | est.ESTIMATION],
@@ -93,12 +92,7 @@ NODE = [
           'registration shape point farther from the clamp than this times length, a fixture '
           'farther than this times its arc length, is rejected; 0 = not checked', (0.0, 100.0),
           read_only=True),
-    Param('max_stamp_age', plausibility.MAX_STAMP_AGE, 'plausibility: a target_tip or measured '
-          "tip stamped more than this behind the node's clock is rejected (a zero stamp is not "
-          'stamped); 0 = not checked', (0.0, 1.0e9), read_only=True, unit='s'),
-    Param('max_stamp_lead', plausibility.MAX_STAMP_LEAD, 'plausibility: a target_tip or measured '
-          "tip stamped more than this ahead of the node's clock is rejected; 0 = not checked",
-          (0.0, 1.0e9), read_only=True, unit='s'),
+    *stamp_window_params('a target_tip or measured tip'),
 ]
 
 SCHEMA = NodeSchema('tip_controller_node', MODEL + GAINS + NODE, checks=[est.check_prb],

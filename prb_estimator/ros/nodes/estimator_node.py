@@ -5,7 +5,7 @@ A thin adapter over :class:`prb_estimator.core.estimation.session.EstimatorSessi
 frames, staleness, rejection rules, mode and reconfiguration): messages go in through
 msg_adapters.estimate.FEED, as in `prb bag replay`. Estimates run on the executor's thread, always
 for the newest field: the field's callback only keeps its bytes (replacing any field still
-waiting) and, when none was waiting, wakes the estimate (a timer's callback). However fast
+waiting) and wakes the estimate (a timer's callback). However fast
 fields come, at most one estimate waits among the executor's other work (services, parameters,
 diagnostics, SIGINT), each taking its turn: an executor that queues an event per message (the
 EventsExecutor) would otherwise queue fields faster than they are estimated, and everything else
@@ -75,7 +75,7 @@ class EstimatorNode(Node):
         self.last_cost = None
         self._ensure_contact_publishers(len(self.session.config.contact_arc_lengths))
         # the field arrives at up to 1 kHz: taken as its bytes and read in place (no message
-        # object); the newest waits here for the estimate its guard condition wakes
+        # object); the newest waits here for the estimate the wake timer runs
         self._field_waiting: tuple[bytes, float] | None = None
         # a zero-period timer, reset per wake (the EventsExecutor has no guard conditions)
         self._wake_estimate = self.create_timer(0.0, self.estimate_newest_field)

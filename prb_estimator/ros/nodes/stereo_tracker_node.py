@@ -235,28 +235,27 @@ class StereoTrackerNode(ManagedDriver):
             return
         size = serialized.image_size_from_cdr(raw)
         if size is None:
-            self.n_bad_input += 1
-            self._problem(f'{CAMS[i]}/image_raw rejected: {len(raw)} bytes that are not a '
-                          'sensor_msgs/Image in plain CDR', ERROR, 'image_bytes')
-            return
+            return self._refuse(i, f'{len(raw)} bytes that are not a sensor_msgs/Image in plain '
+                                'CDR', 'image_bytes')
         stamp_ns, width, height, step, n_data = size
         cam = self.cams[i]
         why = limits.image_problem(width, height, step, int(self.values['max_image_pixels']),
                                    None if cam is None else (cam.width, cam.height), n_data)
         if why is not None:                          # refused before it is paired or read
-            self.n_bad_input += 1
-            self._problem(f'{CAMS[i]}/image_raw rejected: {why}', ERROR, 'image_size')
-            return
+            return self._refuse(i, why, 'image_size')
         why = self.stamps.stamp_problem(stamp_ns or None, self.get_clock().now().nanoseconds)
         if why is not None:
-            self.n_bad_input += 1
-            self._problem(f'{CAMS[i]}/image_raw rejected: {why}', ERROR, 'image_stamp')
-            return
+            return self._refuse(i, why, 'image_stamp')
         with self._lock:
             pairs = self.sync.add(i, stamp_ns, raw)
             if pairs:
                 self.last_pair_rx = self.rx[i]
                 self.worker.put(pairs[-1], skipped=len(pairs) - 1)
+
+    def _refuse(self, i: int, why: str, reason: str) -> None:
+        """Count and report an image of camera i refused before it was read."""
+        self.n_bad_input += 1
+        self._problem(f'{CAMS[i]}/image_raw rejected: {why}', ERROR, reason)
 
     def _problem(self, why: str, level: int = WARN, reason: str = '') -> None:
         self.last_reason = why

@@ -303,6 +303,7 @@ class _Problem:
                  fix_target, fix_straight, tip_f, tip_m, fdist, mag_mu, mag_B, mag_G, mag_fn,
                  weight, L, EI, lam=1.0, fix_c=None, mag_dir=None, mag_off=0.0):
         self.kinv = kinv                      # (3,)
+        self._kinv_col = np.asarray(kinv, dtype=float).reshape(3, 1)
         self.knots = knots                    # (P,) dimensionless breakpoints, 0 and 1 included
         self.steps_per_interval = steps_per_interval
         # (B, P, 3) point loads at knots (unscaled by lam)
@@ -410,40 +411,54 @@ class _Problem:
         return F, M, dF, dM
 
     # -- ODE right-hand side and its tangent -----------------------------------------------
-    # Component-major layout for speed: Y is (18, B), the tangent T is (18, nu, B).
+    # Component-major layout for speed: Y is (18, B), the tangent T is (18, nu, B). The three
+    # directors are one axis of every product (d[i, c]), so each line below is one numpy call for
+    # all three: with B = 1 (the simulated rig) the cost is the number of calls, not their size.
     def rhs(self, Y, T):
-        k0, k1, k2 = self.kinv
+        kinv = self._kinv_col                  # (3, 1)
         d = Y[3:12].reshape(3, 3, -1)          # d[i, c]: component c of director i
         n, m = Y[12:15], Y[15:18]
-        u0 = k0 * (d[0, 0] * m[0] + d[0, 1] * m[1] + d[0, 2] * m[2])   # u = K^-1 R^T m
-        u1 = k1 * (d[1, 0] * m[0] + d[1, 1] * m[1] + d[1, 2] * m[2])
-        u2 = k2 * (d[2, 0] * m[0] + d[2, 1] * m[1] + d[2, 2] * m[2])
-        w = u0 * d[0] + u1 * d[1] + u2 * d[2]                            # spatial curvature R u
+        u = kinv * (d[:, 0] * m[0] + d[:, 1] * m[1] + d[:, 2] * m[2])    # u = K^-1 R^T m
+        w = u[0] * d[0] + u[1] * d[1] + u[2] * d[2]                      # spatial curvature R u
         out = np.empty_like(Y)
         out[0:3] = d[0]
-        for i in range(3):                                               # d_i' = w x d_i
-            out[3 + 3 * i: 6 + 3 * i] = _cross0(w, d[i])
+        od = out[3:12].reshape(3, 3, -1)                                 # d_i' = w x d_i
+        np.subtract(w[1] * d[:, 2], w[2] * d[:, 1], out=od[:, 0])
+        np.subtract(w[2] * d[:, 0], w[0] * d[:, 2], out=od[:, 1])
+        np.subtract(w[0] * d[:, 1], w[1] * d[:, 0], out=od[:, 2])
         out[12:15] = -self.lam * self.fdist_c
-        out[15:18] = -_cross0(d[0], n)
+        d0 = d[0]                                                        # m' = -d1 x n = n x d1
+        np.subtract(n[1] * d0[2], n[2] * d0[1], out=out[15])
+        np.subtract(n[2] * d0[0], n[0] * d0[2], out=out[16])
+        np.subtract(n[0] * d0[1], n[1] * d0[0], out=out[17])
         if T is None:
             return out, None
-        dd = T[3:12].reshape(3, 3, T.shape[1], -1)
+        dd = T[3:12].reshape(3, 3, T.shape[1], -1)                       # dd[i, c, j]
         dn, dm = T[12:15], T[15:18]
-        du0 = k0 * (dd[0, 0] * m[0] + dd[0, 1] * m[1] + dd[0, 2] * m[2]
-                    + d[0, 0] * dm[0] + d[0, 1] * dm[1] + d[0, 2] * dm[2])
-        du1 = k1 * (dd[1, 0] * m[0] + dd[1, 1] * m[1] + dd[1, 2] * m[2]
-                    + d[1, 0] * dm[0] + d[1, 1] * dm[1] + d[1, 2] * dm[2])
-        du2 = k2 * (dd[2, 0] * m[0] + dd[2, 1] * m[1] + dd[2, 2] * m[2]
-                    + d[2, 0] * dm[0] + d[2, 1] * dm[1] + d[2, 2] * dm[2])
-        dw = (du0 * d[0][:, None] + du1 * d[1][:, None] + du2 * d[2][:, None]
-              + u0 * dd[0] + u1 * dd[1] + u2 * dd[2])
+        dc = d[:, :, None]                                               # (3, 3, 1, B)
+        kc = kinv[:, :, None]
+        du = kc * (dd[:, 0] * m[0] + dd[:, 1] * m[1] + dd[:, 2] * m[2]
+                   + dc[:, 0] * dm[0] + dc[:, 1] * dm[1] + dc[:, 2] * dm[2])   # (3, nu, B)
+        dw = (du[0] * dc[0] + du[1] * dc[1] + du[2] * dc[2]
+              + u[0] * dd[0] + u[1] * dd[1] + u[2] * dd[2])              # (3, nu, B)
         tout = np.empty_like(T)
         tout[0:3] = dd[0]
+        td = tout[3:12].reshape(3, 3, T.shape[1], -1)                    # w x dd_i + dw x d_i
         wb = w[:, None]
-        for i in range(3):
-            tout[3 + 3 * i: 6 + 3 * i] = _cross0(wb, dd[i]) + _cross0(dw, d[i][:, None])
+        np.subtract(wb[1] * dd[:, 2] + dw[1] * dc[:, 2], wb[2] * dd[:, 1] + dw[2] * dc[:, 1],
+                    out=td[:, 0])
+        np.subtract(wb[2] * dd[:, 0] + dw[2] * dc[:, 0], wb[0] * dd[:, 2] + dw[0] * dc[:, 2],
+                    out=td[:, 1])
+        np.subtract(wb[0] * dd[:, 1] + dw[0] * dc[:, 1], wb[1] * dd[:, 0] + dw[1] * dc[:, 0],
+                    out=td[:, 2])
         tout[12:15] = 0.0
-        tout[15:18] = -(_cross0(dd[0], n[:, None]) + _cross0(d[0][:, None], dn))
+        nb, d0b, dd0 = n[:, None], d0[:, None], dd[0]          # -(dd1 x n + d1 x dn)
+        np.subtract(nb[1] * dd0[2] + dn[1] * d0b[2], nb[2] * dd0[1] + dn[2] * d0b[1],
+                    out=tout[15])
+        np.subtract(nb[2] * dd0[0] + dn[2] * d0b[0], nb[0] * dd0[2] + dn[0] * d0b[2],
+                    out=tout[16])
+        np.subtract(nb[0] * dd0[1] + dn[0] * d0b[1], nb[1] * dd0[0] + dn[1] * d0b[0],
+                    out=tout[17])
         return out, tout
 
     # -- shooting ---------------------------------------------------------------------------
@@ -591,6 +606,7 @@ def _newton(prob: _Problem, x0, tol, max_iter):
     norm[~np.isfinite(norm)] = np.inf
     iters = np.zeros(B, dtype=int)
     alive = np.isfinite(norm)
+    quadratic = np.sqrt(tol)
     for _ in range(max_iter):
         act = np.nonzero(alive & (norm > tol))[0]
         if act.size == 0:
@@ -609,12 +625,22 @@ def _newton(prob: _Problem, x0, tol, max_iter):
             idx = act[pend]
             xt = x[idx] + alpha[pend, None] * dx[pend]
             p = sub.take(pend) if pend.size != act.size else sub
-            rt, Jt, _ = p.shoot(xt, tangent=True)
+            # near the solution (quadratic convergence puts the next residual below tol) the trial
+            # is shot without the tangent, which only a case still above tol then needs
+            cheap = bool(np.all(norm[idx] < quadratic))
+            rt, Jt, _ = p.shoot(xt, tangent=not cheap)
             nt = np.max(np.abs(rt), axis=1)
             ok = np.isfinite(nt) & (nt < (1.0 - 1e-4 * alpha[pend]) * norm[idx])
             ok |= np.isfinite(nt) & (nt <= tol)
             acc = idx[ok]
-            x[acc], res[acc], J[acc], norm[acc] = xt[ok], rt[ok], Jt[ok], nt[ok]
+            x[acc], res[acc], norm[acc] = xt[ok], rt[ok], nt[ok]
+            if Jt is not None:
+                J[acc] = Jt[ok]
+            else:
+                more = np.flatnonzero(ok & (nt > tol))
+                if more.size:
+                    q = p.take(more) if more.size != pend.size else p
+                    J[idx[more]] = q.shoot(xt[more], tangent=True)[1]
             alpha[pend[~ok]] *= 0.5
             pend = pend[~ok]
         if pend.size:  # line search failed: stop iterating these

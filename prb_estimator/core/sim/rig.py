@@ -149,6 +149,11 @@ class SimRig:
         cur = np.asarray(currents, dtype=float)
         if cur.shape != (self.coils.n_coils,) or not np.all(np.isfinite(cur)):
             raise ValueError(f'coil currents must be {self.coils.n_coils} finite values')
+        if (self.truth is not None and self.truth.converged
+                and np.array_equal(cur, self.truth.currents)):
+            # the inputs of a converged solve again (currents; fixtures and rod are fixed): its
+            # state is the equilibrium, and solving again would only move it within tolerance
+            return self.truth
         self.currents = cur
         c = self.cfg
         # B and G at the magnet depend on where the solved tip is: fixed-point on the tip position

@@ -190,8 +190,48 @@ class PinholeCamera:
         yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
         return np.stack([xd, yd], axis=-1)
 
-    def undistort_normalized(self, xd, iterations: int = 40) -> np.ndarray:
-        """Invert :meth:`distort` by fixed-point iteration (vectorised)."""
+    def undistort_normalized(self, xd, tol: float = 1e-13, max_iter: int = 12) -> np.ndarray:
+        """
+        Invert :meth:`distort` by Newton's method on the 2D distortion map (vectorised).
+
+        Starts at the distorted point and stops once every point's Newton step is below `tol`
+        (normalised units: about 1e-10 px; the step before it converged quadratically, so the
+        result is at rounding level). A point that has not converged after `max_iter` steps (a
+        singular or diverging Jacobian far outside the lens's calibrated field) is taken by the
+        fixed-point iteration instead (:meth:`undistort_normalized_fixed_point`). A few points
+        are iterated one by one on Python floats (numpy calls on arrays of one or two elements
+        cost ten times as much).
+        """
+        xd = np.asarray(xd, dtype=float)
+        if not self.has_distortion:
+            return xd
+        shape = xd.shape
+        coef = self.D.tolist()      # read per call: D may be set after construction
+        if xd.size <= 2 * _FEW_POINTS:
+            out = [_undistort_point(coef, u, v, tol, max_iter)
+                   for u, v in xd.reshape(-1, 2).tolist()]
+            if None not in out:
+                return np.array(out, dtype=float).reshape(shape)
+        xd = xd.reshape(-1, 2)
+        ux, uy = xd[:, 0], xd[:, 1]
+        x, y = ux.copy(), uy.copy()
+        step = np.full(len(xd), np.inf)
+        with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
+            for _ in range(max_iter):
+                sx, sy = _newton_step(coef, x, y, ux, uy)
+                x = x + sx
+                y = y + sy
+                step = np.maximum(np.abs(sx), np.abs(sy))
+                if step.max() <= tol:           # NaN compares False: such a point keeps going
+                    break
+            out = np.stack([x, y], axis=-1)
+            bad = ~(step <= tol)
+            if bad.any():
+                out[bad] = self.undistort_normalized_fixed_point(xd[bad])
+        return out.reshape(shape)
+
+    def undistort_normalized_fixed_point(self, xd, iterations: int = 40) -> np.ndarray:
+        """Invert :meth:`distort` by `iterations` fixed-point steps (vectorised)."""
         xd = np.asarray(xd, dtype=float)
         if not self.has_distortion:
             return xd
@@ -275,6 +315,49 @@ class PinholeCamera:
         uv = np.asarray(uv, dtype=float)
         return ((uv[..., 0] >= -0.5 + margin) & (uv[..., 0] <= self.width - 0.5 - margin)
                 & (uv[..., 1] >= -0.5 + margin) & (uv[..., 1] <= self.height - 0.5 - margin))
+
+
+_FEW_POINTS = 4        # undistort_normalized iterates up to this many points on Python floats
+
+
+def _undistort_point(coef, ux, uy, tol, max_iter):
+    """Return one undistorted point [x, y] by Newton's method on floats, or None."""
+    x, y = ux, uy
+    try:
+        for _ in range(max_iter):
+            sx, sy = _newton_step(coef, x, y, ux, uy)
+            x, y = x + sx, y + sy
+            if max(abs(sx), abs(sy)) <= tol:
+                return [x, y]
+    except (ZeroDivisionError, OverflowError):
+        pass
+    return None                 # not converged (or NaN): the vectorised path decides
+
+
+def _newton_step(coef, x, y, ux, uy):
+    """
+    Return the Newton step (sx, sy) of undistortion towards distort(x, y) = (ux, uy).
+
+    `coef`: the 8 coefficients k1 k2 p1 p2 k3 k4 k5 k6 as floats. Plain arithmetic, so it runs on
+    Python floats and on arrays alike.
+    """
+    k1, k2, p1, p2, k3, k4, k5, k6 = coef
+    xx, yy, xy = x * x, y * y, x * y
+    r2 = xx + yy
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    drad = k1 + r2 * (2 * k2 + 3 * k3 * r2)                 # d radial / d r2
+    if k4 or k5 or k6:
+        den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
+        radial = radial / den
+        drad = (drad - radial * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / den
+    # residual of distort(x) = xd, and the Jacobian of distort (its off-diagonals are equal)
+    ex = ux - (x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx))
+    ey = uy - (y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy)
+    j12 = 2 * (xy * drad + p1 * x + p2 * y)
+    j11 = radial + 2 * xx * drad + 2 * p1 * y + 6 * p2 * x
+    j22 = radial + 2 * yy * drad + 6 * p1 * y + 2 * p2 * x
+    det = j11 * j22 - j12 * j12
+    return (j22 * ex - j12 * ey) / det, (j11 * ey - j12 * ex) / det
 
 
 # -- epipolar geometry ---------------------------------------------------------------------------

@@ -202,6 +202,7 @@ class Renderer:
         self.scene = scene or SceneStyle()
         self._backgrounds = [None] * len(self.cameras)
         self._noise_banks = {}
+        self._rasters = {}              # slot → (what was rasterised, its pixels): see _draw
 
     # -- backgrounds ------------------------------------------------------------------------------
     def background(self, i: int) -> np.ndarray:
@@ -248,18 +249,18 @@ class Renderer:
             img = self.background(i).copy()
             zbuf = np.full(img.shape[:2], np.inf, np.float32)
             self._draw(img, cam, P[:-1], P[1:], self.tube.radius, self.tube.color_bgr,
-                       self.tube.ambient, self.tube.diffuse, zbuf=zbuf)
+                       self.tube.ambient, self.tube.diffuse, zbuf=zbuf, slot=(i, 'tube'))
             if self.magnet.enabled:
                 tdir = P[-1] - P[-2]
                 tdir /= np.linalg.norm(tdir)
                 self._draw(img, cam, P[-1:], P[-1:] + self.magnet.length * tdir,
                            self.magnet.radius,
                            self.magnet.color_bgr, self.magnet.ambient, self.magnet.diffuse,
-                           zbuf=zbuf)
+                           zbuf=zbuf, slot=(i, 'magnet'))
             if self.scene.clamp:
                 a = np.array([[-self.scene.clamp_length, 0.0, 0.0]])
                 self._draw(img, cam, a, np.zeros((1, 3)), self.scene.clamp_radius,
-                           self.scene.clamp_bgr, 0.75, 0.25, zbuf=zbuf)
+                           self.scene.clamp_bgr, 0.75, 0.25, zbuf=zbuf, slot=(i, 'clamp'))
             if fx.gain != 1.0:
                 img = cv2.convertScaleAbs(img, alpha=float(fx.gain))
             occl = fx.occluders[i] if i < len(fx.occluders) else []
@@ -273,52 +274,84 @@ class Renderer:
         return out
 
     def _draw(self, img, cam, P0, P1, radius, color, ambient, diffuse, flat_start=True,
-              flat_end=True, zbuf=None):
-        """Composite a chain of cylinders (flat outer ends, round inner joints) into img."""
+              flat_end=True, zbuf=None, slot=None):
+        """
+        Composite a chain of cylinders (flat outer ends, round inner joints) into img.
+
+        With `slot` (a hashable name) the chain's rasterisation (which pixels it covers, their
+        edge distance, shading radius and depth: everything but the compositing) is kept and
+        reused while the same chain is drawn again by the same camera (the clamp every frame, the
+        tube while the rig is at rest).
+        """
         H, W = img.shape[:2]
-        uv, z = cam.project(np.vstack([P0, P1]), return_depth=True)
-        good = np.all(np.isfinite(uv), axis=1)
-        if not np.any(good):
+        P0, P1 = np.asarray(P0, dtype=float), np.asarray(P1, dtype=float)
+        key = None
+        if slot is not None:
+            key = (P0.tobytes(), P1.tobytes(), float(radius), bool(flat_start), bool(flat_end),
+                   (H, W), cam.K.tobytes(), cam.D.tobytes(), cam.R.tobytes(), cam.t.tobytes())
+            hit = self._rasters.get(slot)
+            if hit is not None and hit[0] == key:
+                raster = hit[1]
+            else:
+                raster = _rasterize(cam, P0, P1, radius, flat_start, flat_end, H, W)
+                self._rasters[slot] = (key, raster)
+        else:
+            raster = _rasterize(cam, P0, P1, radius, flat_start, flat_end, H, W)
+        if raster is None:
             return
-        pad = radius * max(cam.fx, cam.fy) / max(z[good].min(), 1e-6) + 3
-        x0 = int(np.clip(np.floor(uv[good, 0].min() - pad), 0, W))
-        x1 = int(np.clip(np.ceil(uv[good, 0].max() + pad) + 1, 0, W))
-        y0 = int(np.clip(np.floor(uv[good, 1].min() - pad), 0, H))
-        y1 = int(np.clip(np.ceil(uv[good, 1].max() + pad) + 1, 0, H))
-        if x1 <= x0 or y1 <= y0:
-            return
-        flat0 = np.zeros(len(P0), bool)
-        flat1 = np.zeros(len(P0), bool)
-        flat0[0], flat1[-1] = flat_start, flat_end
-        res = _cylinder_pairs(cam, P0, P1, radius, flat0, flat1, (x0, y0, x1, y1))
-        if res is None:
-            return
-        idx, edge, rho, depth = res
-        wr = x1 - x0
-        E = np.full((y1 - y0) * wr, np.inf, np.float32)
-        np.minimum.at(E, idx, edge)
-        Rh = np.full_like(E, np.inf)
-        np.minimum.at(Rh, idx, rho)
-        Dp = np.full_like(E, np.inf)
-        inside = edge < 0.5
-        np.minimum.at(Dp, idx[inside], depth[inside])
-        nz = np.flatnonzero(E < 0.5)
-        if nz.size == 0:
-            return
-        flat = (y0 + nz // wr) * W + (x0 + nz % wr)
+        flat, E, r, D = raster
         if zbuf is not None:  # depth test against what is drawn already (hidden parts skipped)
-            front = Dp[nz] < zbuf.ravel()[flat]
-            nz, flat = nz[front], flat[front]
-            cov_all = np.clip(np.float32(0.5) - E[nz], 0.0, 1.0)
+            front = D < zbuf.ravel()[flat]
+            flat, E, r, D = flat[front], E[front], r[front], D[front]
+            cov_all = np.clip(np.float32(0.5) - E, 0.0, 1.0)
             solid = cov_all >= 0.5
-            zbuf.ravel()[flat[solid]] = Dp[nz[solid]]
-        cov = np.clip(np.float32(0.5) - E[nz], 0.0, 1.0)
-        r = Rh[nz]
+            zbuf.ravel()[flat[solid]] = D[solid]
+        cov = np.clip(np.float32(0.5) - E, 0.0, 1.0)
         shade = np.float32(ambient) + np.float32(diffuse) * np.sqrt(np.clip(1.0 - r * r, 0.0, 1.0))
         pix = img.reshape(-1, 3)
         src = pix[flat].astype(np.float32)
         src += cov[:, None] * (shade[:, None] * np.asarray(color, np.float32) - src)
         pix[flat] = np.clip(src + 0.5, 0, 255).astype(np.uint8)
+
+
+def _rasterize(cam, P0, P1, radius, flat_start, flat_end, H, W):
+    """
+    Return the pixels a chain of cylinders covers in an H × W image of cam, or None.
+
+    (flat pixel indices, edge distance px (< 0.5), radial fraction for shading, depth), each per
+    covered pixel: the minimum over the chain's segments.
+    """
+    uv, z = cam.project(np.vstack([P0, P1]), return_depth=True)
+    good = np.all(np.isfinite(uv), axis=1)
+    if not np.any(good):
+        return None
+    pad = radius * max(cam.fx, cam.fy) / max(z[good].min(), 1e-6) + 3
+    x0 = int(np.clip(np.floor(uv[good, 0].min() - pad), 0, W))
+    x1 = int(np.clip(np.ceil(uv[good, 0].max() + pad) + 1, 0, W))
+    y0 = int(np.clip(np.floor(uv[good, 1].min() - pad), 0, H))
+    y1 = int(np.clip(np.ceil(uv[good, 1].max() + pad) + 1, 0, H))
+    if x1 <= x0 or y1 <= y0:
+        return None
+    flat0 = np.zeros(len(P0), bool)
+    flat1 = np.zeros(len(P0), bool)
+    flat0[0], flat1[-1] = flat_start, flat_end
+    res = _cylinder_pairs(cam, P0, P1, radius, flat0, flat1, (x0, y0, x1, y1))
+    if res is None:
+        return None
+    idx, edge, rho, depth = res
+    wr = x1 - x0
+    E = np.full((y1 - y0) * wr, np.inf, np.float32)
+    np.minimum.at(E, idx, edge)
+    Rh = np.full_like(E, np.inf)
+    np.minimum.at(Rh, idx, rho)
+    Dp = np.full_like(E, np.inf)
+    inside = edge < 0.5
+    np.minimum.at(Dp, idx[inside], depth[inside])
+    nz = np.flatnonzero(E < 0.5)
+    if nz.size == 0:
+        return None
+    flat = (y0 + nz // wr) * W + (x0 + nz % wr)
+    return flat, E[nz], Rh[nz], Dp[nz]
 
 
 def make_background(width: int, height: int, scene: SceneStyle, seed: int = 0) -> np.ndarray:

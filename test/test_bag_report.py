@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+import yaml
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Header, String
 
@@ -42,14 +43,20 @@ def arc(n=30, L=0.082, radius=0.2):
     return np.stack([radius * np.sin(th), radius * (1 - np.cos(th)), np.zeros(n)], axis=1)
 
 
-def build_bag(path, frames=True, lapse=None):
+def build_bag(path, frames=True, lapse=None, dropped=('9',), sim_parameters=None):
     """
     Write a synthetic bag whose errors are known by construction.
 
     `lapse`: the step during which the coil watchdog zeroed the currents (coil_state says so
-    and the estimate drops to zero) and one step the demo dropped (experiment/dropped).
+    and the estimate drops to zero) and the steps the demo dropped (experiment/dropped, the
+    frame ids `dropped`). `sim_parameters`: sim_rig_node's parameters, latched on
+    /sim_rig_node/parameters as the params-file YAML.
     """
     w = BagWriter(path)
+    if sim_parameters is not None:
+        w.add_topic('/sim_rig_node/parameters', 'std_msgs/msg/String')
+        text = yaml.safe_dump({'/sim_rig_node': {'ros__parameters': sim_parameters}})
+        w.write('/sim_rig_node/parameters', serialize_message(String(data=text)), T0 - SEC)
     topics = {f'{NS}/prb/contact_{i}/wrench': 'geometry_msgs/msg/WrenchStamped' for i in (1, 2)}
     topics.update(
         {f'{NS}/sim/contact_{i}/wrench': 'geometry_msgs/msg/WrenchStamped' for i in (1, 2)}
@@ -150,11 +157,12 @@ def build_bag(path, frames=True, lapse=None):
         if frames:
             put(f'{NS}/experiment/frame', Header(stamp=tm.ns_to_stamp(t), frame_id=str(k)), t)
     if lapse is not None:
-        put(
-            f'{NS}/experiment/dropped',
-            Header(stamp=tm.ns_to_stamp(T0 + N * SEC), frame_id='9'),
-            T0 + N * SEC + MS,
-        )
+        for j, fid in enumerate(dropped):
+            put(
+                f'{NS}/experiment/dropped',
+                Header(stamp=tm.ns_to_stamp(T0 + N * SEC + j * MS), frame_id=fid),
+                T0 + N * SEC + (j + 1) * MS,
+            )
     if frames:   # a late frame with nothing fresh: every value is older than max_age, so left out
         t = T0 + (N + 6) * SEC
         put(f'{NS}/experiment/frame', Header(stamp=tm.ns_to_stamp(t), frame_id='late'), t)
@@ -275,3 +283,52 @@ def test_frames_without_commanding_coils_are_left_out_and_counted(tmp_path):
     assert 'dropped by the demo' in r.table()
     s = r.summary()
     assert s['frames_excluded'] == ['3'] and s['frames_dropped'] == ['9']
+
+
+def test_left_out_steps_name_their_reasons(tmp_path):
+    """
+    Check that every step left out is named with its own reason, counted per reason.
+
+    The demo's experiment/dropped frame ids are '<index>:<reason>' (a plain '<index>' from an
+    older bag: reason not recorded); a step marked while coil_state was not commanding is the
+    report's own reason.
+    """
+    from prb_estimator.core.evaluation.report import EXCLUDED_REASON, NO_REASON
+    dropped = ('9:wait exceeded', '10:coils not commanding', '11:truth not settled',
+               '12:coils not commanding', '13')
+    r = report(build_bag(tmp_path / 'reasons', lapse=3, dropped=dropped), None,
+               sensor_rotations={1: R1}, sensor_window=4)
+    assert r.frames_dropped == ['9', '10', '11', '12', '13'] and r.frames_excluded == ['3']
+    assert r.left_out == {'wait exceeded': ['9'], 'coils not commanding': ['10', '12'],
+                          'truth not settled': ['11'], NO_REASON: ['13'],
+                          EXCLUDED_REASON: ['3']}
+    assert r.sampling == ('at each experiment/frame (6 left out: 1 wait exceeded, 2 coils not '
+                          f'commanding, 1 truth not settled, 1 {NO_REASON}, 1 {EXCLUDED_REASON})')
+    table = r.table()
+    assert '  coils not commanding: 2 (steps 10, 12)' in table
+    assert '  wait exceeded: 1 (step 9)' in table and '  truth not settled: 1 (step 11)' in table
+    assert f'  {EXCLUDED_REASON}: 1 (step 3)' in table
+    assert r.summary()['frames_left_out']['coils not commanding'] == ['10', '12']
+    assert r.n_samples == N
+
+
+def test_the_simulated_lab_says_what_its_truth_was(tmp_path):
+    """
+    Check that a bag of the simulated lab says its realism, from sim_rig_node's parameters.
+
+    'ideal' is the estimator's own model: "model-form error only"; 'lab' names the seed of the
+    draw; a bag without the snapshot (a real rig) says nothing of it.
+    """
+    from prb_estimator.core.sim.realism import IDEAL_LABEL, LAB_LABEL
+    common = {'seed': 1, 'lab': {'youngs_modulus_rel': 0.1}}
+    ideal = report(build_bag(tmp_path / 'ideal', sim_parameters={**common, 'realism': 'ideal'}))
+    assert ideal.realism == 'ideal' and ideal.realism_label == IDEAL_LABEL
+    assert IDEAL_LABEL == 'model-form error only'
+    assert 'simulated lab: model-form error only' in ideal.table()
+    s = ideal.summary()
+    assert s['realism'] == 'ideal' and s['realism_label'] == IDEAL_LABEL
+    lab = report(build_bag(tmp_path / 'lab', sim_parameters={**common, 'realism': 'lab',
+                                                             'realism_seed': 3}))
+    assert lab.realism_label == LAB_LABEL.format(seed=3) and 'seed 3' in lab.table()
+    rig = report(build_bag(tmp_path / 'rig'))
+    assert rig.realism == rig.realism_label == '' and 'simulated lab' not in rig.table()

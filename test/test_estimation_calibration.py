@@ -201,3 +201,45 @@ def test_calibration_finds_where_the_fixtures_are():
     before = error(NOMINAL, np.zeros((2, 3)), 0.0)
     after = error(res.config, np.reshape(nv['constraint_offsets'], (2, 3)), 0.0)
     assert after < 0.6 * before, (after, before)        # measured 4.3 against 9.2 mN
+
+
+def test_profiled_jacobian_against_finite_differences():
+    """
+    Check the analytic Jacobian of the profiled residuals against central differences.
+
+    Each difference re-solves every frame. With the finite magnet and the tube's weight, the
+    shape registration and the fixture corrections, away from the nominal values: the columns
+    agree to 5e-3 (the frames' own second-order terms are left out, as in their Gauss–Newton
+    solve; measured 1.7e-3), the profiled cost's gradient Jᵀe, exact by construction, to 1e-7
+    (measured 5e-9).
+    """
+    import dataclasses
+    from prb_estimator.core.estimation.calibration import Calibration
+
+    frames = run(PERTURBED, 3, 7)[0]
+    err = np.array([[0.0, 0.1e-3, 0.0], [0.0, 0.0, -0.1e-3]])
+    frames = [
+        dataclasses.replace(
+            f,
+            tracked_shape=f.tracked_shape + [0.1e-3, -0.2e-3, 0.05e-3],
+            contacts=[dataclasses.replace(c, position=c.position + e, sigma=0.2e-3)
+                      for c, e in zip(f.contacts, err)],
+        )
+        for f in frames
+    ]
+    nominal = dataclasses.replace(NOMINAL, magnet_length=0.008, tube_linear_density=0.00203)
+    cal = Calibration(nominal, frames, registration=True, fixtures=True)
+    q = np.linspace(-0.4, 0.4, len(cal.names))
+    e, ok = cal.frame_residuals(q, keep_warm=True)
+    assert ok == len(frames)
+    J = cal.jacobian(q)
+    h = 1e-4
+    Jf = np.empty_like(J)
+    for j in range(len(q)):
+        dq = np.zeros_like(q)
+        dq[j] = h
+        Jf[:, j] = (cal.frame_residuals(q + dq)[0] - cal.frame_residuals(q - dq)[0]) / (2 * h)
+    col = np.linalg.norm(J - Jf, axis=0) / np.linalg.norm(Jf, axis=0)
+    assert np.all(col < 5e-3), dict(zip(cal.names, col))
+    grad, grad_fd = J.T @ e, Jf.T @ e
+    assert np.max(np.abs(grad - grad_fd)) < 1e-7 * np.max(np.abs(grad_fd))

@@ -16,9 +16,11 @@ values (the datasheet's tolerances):
 
 where e_f(p) are the frame's whitened residuals at its own optimum (the frame's unknowns are
 profiled out). Gauss–Newton with Levenberg damping over the normalised q = (p − p0)/σ0, with the
-profiled Jacobian by forward differences (each column one warm-started fused solve per frame).
-The covariance is the Gauss–Newton inverse, inflated by the reduced χ² when the residuals are
-larger than their sigmas say (model-form error): an honest, not an optimistic, uncertainty.
+profiled Jacobian from each frame's solution (:meth:`Calibration._jacobian`: the frame's KKT
+system with the analytic partials of its residuals and equilibrium in p), so an iteration costs
+one warm-started fused solve per frame. The covariance is the Gauss–Newton inverse, inflated by
+the reduced χ² when the residuals are larger than their sigmas say (model-form error): an
+honest, not an optimistic, uncertainty.
 
 Only ratios are seen by shapes alone (|μ|/EI, m/EI); an absolute scale needs forces (sensors)
 or fixtures that load the tube; the prior keeps what the data cannot tell at its tolerance.
@@ -36,7 +38,9 @@ import numpy as np
 from prb_estimator.core.estimation.config import ManipulatorConfig, dipole_direction
 from prb_estimator.core.estimation.fused import FusedEstimator, Measurements
 from prb_estimator.core.model import catheter
+from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.params import RodSpec
+from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 
 NAMES = ('stiffness_scale', 'dipole_moment', 'dipole_tilt_y', 'dipole_tilt_z', 'magnet_mass')
 UNITS = ('', 'A·m²', 'rad', 'rad', 'kg')
@@ -153,6 +157,41 @@ class CalibrationResult:
         return out
 
 
+@dataclass
+class _Solved:
+    """The frames solved at parameters p: per frame (measurements, unknowns z, sampled shape)."""
+
+    p: np.ndarray
+    fe: FusedEstimator
+    frames: list                 # per frame that converged the triple, else None
+    sizes: list                  # the number of residuals of each frame
+
+
+def _magnet_jacobian_terms(chain, eq: Equilibrium, z: np.ndarray) -> np.ndarray:
+    """
+    Return ∂J/∂p (4, n_dof, N) of the scaled joint rows' Jacobian J for p = (|μ|, t_y, t_z, m).
+
+    The magnet's part of J is linear in the dipole μ = |μ| R_tip d and the weight m g, so each
+    derivative is J with the magnet's derivative in place of the magnet, less J without it.
+    """
+    mag = eq.loads.magnet
+    d = np.asarray(mag.direction, dtype=float)
+    tz = float(np.arcsin(np.clip(d[1], -1.0, 1.0)))
+    ty = float(np.arctan2(-d[2], d[0]))
+    cy, sy, cz, sz = math.cos(ty), math.sin(ty), math.cos(tz), math.sin(tz)
+    mu = float(mag.dipole_moment)
+    parts = [(1.0, d, 0.0), (mu, (-sy * cz, 0.0, -cy * cz), 0.0),
+             (mu, (-cy * sz, cz, sy * sz), 0.0), (0.0, d, 1.0)]
+    n = chain.n_dof
+
+    def jac(moment, direction, mass):
+        m = dataclasses.replace(mag, dipole_moment=moment, direction=tuple(direction), mass=mass)
+        loads = dataclasses.replace(eq.loads, magnet=m)
+        return Equilibrium(chain, loads).evaluate(z[None])[1][0, :n]
+    J0 = jac(0.0, d, 0.0)
+    return np.stack([jac(*part) - J0 for part in parts])
+
+
 def configured(nominal: ManipulatorConfig, p: np.ndarray) -> ManipulatorConfig:
     """Return the nominal configuration with parameters p (NAMES order)."""
     s, mu, ty, tz, m = (float(v) for v in p)
@@ -231,76 +270,177 @@ class Calibration:
             raise ValueError('nominal stiffness scale must be positive, |μ| and magnet mass ≥ 0')
         self._warm = [None] * len(self.frames)
 
+    def _measurement(self, k: int, p: np.ndarray) -> Measurements:
+        """Return frame k with parameters p: the tracked shape registered, the fixtures moved."""
+        meas = self.frames[k]
+        if self.registration:
+            meas = dataclasses.replace(
+                meas,
+                tracked_shape=register_shape(meas.tracked_shape, p[len(NAMES):len(NAMES) + 3]),
+            )
+        if self.fixtures:
+            d = p[len(NAMES) + self._n_reg:].reshape(-1, 2)
+            meas = dataclasses.replace(
+                meas,
+                contacts=[
+                    dataclasses.replace(
+                        c,
+                        position=np.asarray(c.position, float) + np.asarray(c.held, float) @ dk,
+                    )
+                    for c, dk in zip(meas.contacts, d)
+                ],
+            )
+        return meas
+
+    def _evaluate(self, q: np.ndarray):
+        """
+        Solve every frame for normalised parameters q from the kept warm starts.
+
+        Return (whitened residuals, frames converged, the solved state for :meth:`_jacobian` and
+        :meth:`_keep`), or (None, 0, None) for parameters outside their domain. A frame that
+        fails contributes zeros.
+        """
+        p = self.p0 + self.s0 * q
+        if p[0] <= 0 or p[1] < 0 or p[4] < 0:
+            return None, 0, None
+        fe = FusedEstimator(configured(self.nominal, p[:len(NAMES)]))
+        out, solved, ok = [], [], 0
+        for k in range(len(self.frames)):
+            meas = self._measurement(k, p)
+            fe.z = None if self._warm[k] is None else self._warm[k].copy()
+            est = fe.estimate(meas, warm=True, covariance=False)
+            e = fe.last_residuals
+            if est.converged:
+                ok += 1
+                # the frame's sampled tracked shape, kept for its Jacobian (sampled once)
+                solved.append((meas, fe.z.copy(), fe._targets(meas)))
+            else:
+                e = np.zeros_like(e)
+                solved.append(None)
+            out.append(e)
+        return np.concatenate(out), ok, _Solved(p, fe, solved, [len(e) for e in out])
+
+    def _keep(self, state) -> None:
+        """Warm-start the next solves from the converged frames of `state`."""
+        for k, f in enumerate(state.frames):
+            if f is not None:
+                self._warm[k] = f[1].copy()
+
     def frame_residuals(self, q: np.ndarray, keep_warm: bool = False) -> tuple[np.ndarray, int]:
         """
         Return the whitened residuals of every frame at its optimum for normalised parameters q.
 
         Also the number of frames whose estimate converged (a frame that fails contributes zeros).
         """
-        p = self.p0 + self.s0 * q
-        if p[0] <= 0 or p[1] < 0 or p[4] < 0:
-            return None, 0
-        fe = FusedEstimator(configured(self.nominal, p[:len(NAMES)]))
-        out, ok = [], 0
-        for k, meas in enumerate(self.frames):
-            if self.registration:
-                meas = dataclasses.replace(
-                    meas,
-                    tracked_shape=register_shape(
-                        meas.tracked_shape, p[len(NAMES):len(NAMES) + 3]
-                    ),
-                )
+        e, ok, state = self._evaluate(q)
+        if keep_warm and state is not None:
+            self._keep(state)
+        return e, ok
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """
+        Return the profiled residuals' Jacobian ∂e/∂q at normalised parameters q (analytic).
+
+        The frames are solved from the kept warm starts, which are left as they are.
+        """
+        e, _, state = self._evaluate(q)
+        if state is None:
+            raise ValueError('the parameters are outside their domain (stiffness, |μ|, mass)')
+        return self._jacobian(state)
+
+    def _jacobian(self, state) -> np.ndarray:
+        """
+        ∂e/∂q of the profiled residuals from the frames' solutions in `state`.
+
+        Each frame is min ½|e(z, p)|² subject to g(z, p) = 0 with its unknowns z profiled out.
+        Differentiating its optimality conditions Eᵀe + Gᵀν = 0, g = 0, z moves with p by the KKT
+        system [EᵀE Gᵀ; G 0] [dz; dν] = −[Eᵀ ∂e/∂p + (∂G/∂p)ᵀ ν; ∂g/∂p], so de/dp = E dz + ∂e/∂p.
+        The frame's second derivatives in z are left out (its Gauss–Newton Hessian EᵀE, as its
+        own solve): the columns agree with differences of re-solved frames to about 1e-3; the
+        mixed terms (∂G/∂p)ᵀν are kept (without them the stiffness column is some 10 % off).
+        The gradient eᵀ de/dp = eᵀ ∂e/∂p + νᵀ ∂g/∂p is the profiled cost's exact one. The
+        partials at fixed unscaled unknowns: the scaled joint rows Θ − τ/K gain Θ/s with the
+        stiffness scale s (K = s K_nominal), their Jacobian I/s in Θ, and move with the magnet
+        (|μ|, tilt, mass) by the equilibrium's sensitivity, their Jacobian by the magnet's linear
+        part (:func:`_magnet_jacobian_terms`); the tracked points' residuals (r − m − t)/σ_s by
+        −1/σ_s per axis with the offset t; a soft fixture's rows Hᵀ(P − c − H δ)/σ_c by
+        −HᵀH/σ_c with its correction δ. A frame that failed contributes zero rows.
+        """
+        P = len(self.names)
+        fe, p = state.fe, state.p
+        n = fe.chain.n_dof
+        blocks = []
+        for (meas_k, size) in zip(state.frames, state.sizes):
+            if meas_k is None:
+                blocks.append(np.zeros((size, P)))
+                continue
+            meas, z, targets = meas_k
+            eq = fe._equilibrium(meas)
+            g, G, e, E, _ = fe.residuals(eq, meas, z, targets)
+            Ne, N = eq.n_unknowns, len(z)
+            x = z[:Ne] * eq.col_scale
+            mh = G.shape[0]
+            # the multipliers of the hard rows: Eᵀe + Gᵀν = 0 at the optimum
+            nu = np.linalg.lstsq(G.T, -(E.T @ e), rcond=None)[0]
+            gp = np.zeros((mh, P))
+            gp[:n, 0] = x[:n] / p[0]
+            mixed = np.zeros((N, P))             # (∂G/∂p)ᵀ ν
+            mixed[:n, 0] = nu[:n] / p[0]
+            if eq.loads.magnet is not None:
+                sens = EquilibriumSensitivity(fe.chain, eq.loads, x)
+                gp[:n, 1:5] = sens.d_magnet()[0][:n] * eq.row_scale[:n, None]
+                dJ = _magnet_jacobian_terms(fe.chain, eq, z[:Ne])
+                mixed[:Ne, 1:5] = np.einsum('pij,i->jp', dJ, nu[:n])
+            ep = np.zeros((len(e), P))
+            # the rows of FusedEstimator.residuals: soft fixtures, then per contact its sensor
+            # (when read) and its force prior, then the tracked points
+            soft = [k for k, c in enumerate(meas.contacts)
+                    if c.position is not None and c.sigma > 0]
             if self.fixtures:
-                d = p[len(NAMES) + self._n_reg:].reshape(-1, 2)
-                meas = dataclasses.replace(
-                    meas,
-                    contacts=[
-                        dataclasses.replace(
-                            c,
-                            position=np.asarray(c.position, float)
-                            + np.asarray(c.held, float) @ dk,
-                        )
-                        for c, dk in zip(meas.contacts, d)
-                    ],
-                )
-            fe.z = None if self._warm[k] is None else self._warm[k].copy()
-            est = fe.estimate(meas, warm=True, covariance=False)
-            e = fe.last_residuals
-            if est.converged:
-                ok += 1
-                if keep_warm:
-                    self._warm[k] = fe.z.copy()
-            else:
-                e = np.zeros_like(e)
-            out.append(e)
-        return np.concatenate(out), ok
+                c0 = len(NAMES) + self._n_reg
+                for row, k in enumerate(soft):
+                    c = meas.contacts[k]
+                    H = np.asarray(c.held, dtype=float)
+                    ep[2 * row:2 * row + 2, c0 + 2 * k:c0 + 2 * k + 2] = -(H.T @ H) / c.sigma
+            if self.registration:
+                first = 2 * len(soft) + sum(2 + 2 * (c.force is not None) for c in meas.contacts)
+                npt = len(targets)
+                rows = ep[first:first + 3 * npt].reshape(npt, 3, P)
+                rows[:, :, len(NAMES):len(NAMES) + 3] = -np.eye(3) / meas.shape_sigma
+            K = np.zeros((N + mh, N + mh))
+            K[:N, :N] = E.T @ E
+            K[:N, N:] = G.T
+            K[N:, :N] = G
+            rhs = -np.concatenate([E.T @ ep + mixed, gp])
+            try:
+                dz = np.linalg.solve(K, rhs)[:N]
+            except np.linalg.LinAlgError:
+                dz = np.linalg.lstsq(K, rhs, rcond=None)[0][:N]
+            blocks.append(E @ dz + ep)
+        return np.concatenate(blocks) * self.s0[None, :]
 
     def solve(
-        self, max_iter: int = 15, step: float = 1e-3, tol: float = 1e-6, progress=None
+        self, max_iter: int = 15, tol: float = 1e-6, progress=None
     ) -> CalibrationResult:
         t0 = time.perf_counter()
         q = np.zeros(len(self.names))
-        e, ok = self.frame_residuals(q, keep_warm=True)
+        e, ok, state = self._evaluate(q)
         if e is None or ok < len(self.frames):
             raise ValueError(
                 f'only {ok} of {len(self.frames)} calibration frames converge at the nominal '
                 'parameters'
             )
+        self._keep(state)
         cost = float(e @ e + q @ q)
         history, lam, converged, it = [cost], 1e-3, False, 0
         J = None
         for it in range(1, max_iter + 1):
-            J = np.empty((e.size, len(q)))
-            for j in range(len(q)):                 # forward differences of the profiled residuals
-                dq = np.zeros_like(q)
-                dq[j] = step
-                ej, _ = self.frame_residuals(q + dq)
-                J[:, j] = (ej - e) / step
+            J = self._jacobian(state)
             A = J.T @ J + np.eye(len(q))             # + prior (identity in normalised units)
             g = J.T @ e + q
             while True:
                 dq = -np.linalg.solve(A + lam * np.diag(np.diag(A)), g)
-                e1, ok1 = self.frame_residuals(q + dq)
+                e1, ok1, state1 = self._evaluate(q + dq)
                 c1 = (
                     math.inf
                     if e1 is None or ok1 < len(self.frames)
@@ -315,8 +455,10 @@ class Calibration:
             if c1 > cost:
                 converged = True                     # no descent left: at the minimum
                 break
+            # the accepted step's solves are those at the new q (from the same warm starts)
             q = q + dq
-            e, _ = self.frame_residuals(q, keep_warm=True)
+            e, state = e1, state1
+            self._keep(state)
             decrease = cost - c1
             cost = c1
             history.append(cost)

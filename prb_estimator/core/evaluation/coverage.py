@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from prb_estimator.core.evaluation.sampling import Series, latest_index
+from prb_estimator.core.evaluation.sampling import Series, latest_usable, value
 
 
 @dataclass
@@ -38,20 +38,22 @@ def force_coverage_at(t: np.ndarray, estimates: list[Series], truths: list[Serie
     Return the coverage at the frame times `t` (ns), one entry per contact in each list.
 
     `estimates` and `truths` are force series in prb_base (N); `covariances` are (log times,
-    (n, 3, 3) force covariances) pairs.
+    (n, 3, 3) force covariances) pairs (the covariances may be LazyValues, None where unusable).
     """
     E = np.full((len(t), len(estimates), 2), np.nan)
     S = np.full((len(t), len(estimates), 2), np.nan)
     for j, (e, tr, (c_log, C)) in enumerate(zip(estimates, truths, covariances)):
-        ie, it = latest_index(e.log, t, max_age_ns), latest_index(tr.log, t, max_age_ns)
+        ie, it = latest_usable(e, t, max_age_ns), latest_usable(tr, t, max_age_ns)
         for k in range(len(t)):
             if ie[k] < 0 or it[k] < 0:
                 continue
-            # the covariance of that estimate: the first one logged at or after the wrench
+            # the covariance of that estimate: the first usable one logged at or after the wrench
             ic = int(np.searchsorted(c_log, e.log[ie[k]], side='left'))
+            while ic < len(c_log) and C[ic] is None:
+                ic += 1
             if ic >= len(c_log) or c_log[ic] - e.log[ie[k]] > max_age_ns:
                 continue
-            E[k, j] = (e.values[ie[k]] - tr.values[it[k]])[1:]
+            E[k, j] = (value(e, ie[k]) - value(tr, it[k]))[1:]
             S[k, j] = np.sqrt(np.clip(np.diagonal(C[ic])[1:], 0.0, None))
     ok = np.isfinite(E) & np.isfinite(S)
     inside = np.abs(E[ok]) <= 2 * S[ok]

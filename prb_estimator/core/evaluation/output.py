@@ -45,6 +45,8 @@ def summary(rep) -> dict:
         'tip_error_mm': {k: st(v) for k, v in rep.tip.items()},
         'latency_ms': latency,
         'frames_dropped': list(rep.frames_dropped), 'frames_excluded': list(rep.frames_excluded),
+        'frames_left_out': {k: list(v) for k, v in rep.left_out.items()},
+        'realism': rep.realism, 'realism_label': rep.realism_label,
         'missing': list(rep.missing), 'notes': list(rep.notes), 'files': dict(rep.files)}
 
 
@@ -54,6 +56,8 @@ def table(rep) -> str:
         return '   —   ' if not np.isfinite(v) else f'{v:7.2f}'
     L = [f'PRB report: {rep.bag}  (namespace {rep.namespace or "/"}; {rep.n_samples} samples, '
          f'{rep.sampling})' + ('  [PARTIAL]' if rep.partial else '')]
+    if rep.realism_label:
+        L.append(f'simulated lab: {rep.realism_label}')
     if rep.forces or rep.sensor_vs_truth:
         L.append('')
         L.append('Reaction forces, mN          est−sensor MAE   RMS    est−truth MAE   RMS    '
@@ -92,12 +96,13 @@ def table(rep) -> str:
                  f'median {rep.latency_median_ms:.2f}, p95 {rep.latency_p95_ms:.2f}, '
                  f'max {lt.max:.2f}, mean {lt.mae:.2f} (n = {lt.n})')
     if rep.frames_dropped or rep.frames_excluded:
-        steps = ', '.join(map(str, (rep.frames_dropped + rep.frames_excluded)[:20]))
         L.append('')
         L.append(f'Frames left out of every figure above: {len(rep.frames_dropped)} dropped by '
-                 'the demo (the coils were not commanding, e.g. the watchdog zeroed them, or the '
-                 f'truth had not settled), {len(rep.frames_excluded)} marked while coil_state '
-                 f'was not commanding; steps {steps}')
+                 f'the demo (not marked), {len(rep.frames_excluded)} marked while coil_state '
+                 'was not commanding')
+        for reason, steps in rep.left_out.items():
+            shown = ', '.join(map(str, steps[:20])) + (', …' if len(steps) > 20 else '')
+            L.append(f'  {reason}: {len(steps)} (step{"s" if len(steps) > 1 else ""} {shown})')
     if rep.missing:
         L.append('')
         L += [f'missing: {m}' for m in rep.missing]

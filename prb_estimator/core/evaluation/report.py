@@ -33,12 +33,19 @@ import numpy as np
 
 from prb_estimator.core.bagfile.errors import BagError
 from prb_estimator.core.evaluation import output
-from prb_estimator.core.evaluation.sampling import (Series, by_stamp, latencies, latest_index,
-                                                    sample_latest, sample_mean, sample_shapes)
+from prb_estimator.core.evaluation.sampling import (Series, any_usable, by_stamp, latencies,
+                                                    latest_index, sample_latest, sample_mean,
+                                                    sample_shapes, usable)
 from prb_estimator.core.evaluation.stats import ErrorStats, error_stats
 from prb_estimator.core.model.shape import shape_error
 
 AXES = 'xyz'
+# why the demo left a step out (`experiment/dropped`, frame_id '<index>:<reason>'), and the
+# reason of a plain '<index>' (a bag from before the reason was recorded)
+DROP_REASONS = ('wait exceeded', 'coils not commanding', 'truth not settled')
+NO_REASON = 'without a recorded reason'
+# a marked step while coil_state said the coils were not commanding
+EXCLUDED_REASON = 'marked while coil_state was not commanding'
 
 
 @dataclass
@@ -66,6 +73,8 @@ class ReportSeries:
     # (their values: the frame ids, the step names)
     topics: dict
     coil_state: Series | None = None      # values: the state strings
+    # the simulated rig's parameters (sim_rig_node's `ros__parameters`), None: not a simulated lab
+    sim_parameters: dict | None = None
 
 
 @dataclass
@@ -89,10 +98,16 @@ class Report:
     notes: list = field(default_factory=list)
     files: dict = field(default_factory=dict)
     truncated: bool = False
-    # steps the demo could not mark (experiment/dropped)
+    # steps the demo could not mark (experiment/dropped): their indices
     frames_dropped: list = field(default_factory=list)
     # marked steps while the coils were not commanding
     frames_excluded: list = field(default_factory=list)
+    # reason → the steps left out for it (dropped by the demo, then excluded here), in order
+    left_out: dict = field(default_factory=dict)
+    # the simulated lab's realism ('ideal', 'lab'; '': not a simulated lab) and what it means
+    # (prb_estimator.core.sim.realism IDEAL_LABEL, LAB_LABEL)
+    realism: str = ''
+    realism_label: str = ''
 
     @property
     def partial(self) -> bool:
@@ -121,19 +136,21 @@ def evaluate(data: ReportSeries, opts: ReportOptions, bag: str, namespace: str) 
     for i in contacts:
         for name, d in (('prb/contact_%d/wrench', est), ('fixture_%d/wrench', sen),
                         ('sim/contact_%d/wrench', tru)):
-            if i not in d or len(d[i]) == 0:
+            if not any_usable(d.get(i)):
                 missing.append(f'{name % i}: F{i} comparisons with it are not computed')
     for k, why in (('prb/shape', 'shape errors of the estimate'),
                    ('tracker/shape', 'shape error vs tracker'),
                    ('sim/shape', 'comparisons with the true shape'),
                    ('prb/tip_pose', 'tip errors'), ('field', 'latency')):
-        if k not in S or len(S[k]) == 0:
+        if not any_usable(S.get(k)):
             missing.append(f'{k}: {why} not computed')
+    rep.realism = str((data.sim_parameters or {}).get('realism', ''))
+    rep.realism_label = realism_label(data.sim_parameters)
 
     # sample times
     frames = S.get('experiment/frame')
     dropped = S.get('experiment/dropped')
-    rep.frames_dropped = [] if dropped is None else list(dropped.values)
+    rep.frames_dropped, rep.left_out = dropped_steps([] if dropped is None else dropped.values)
     if frames is not None and len(frames):
         t, t_stamp = frames.log, frames.stamp
         steps = list(frames.values)
@@ -146,15 +163,18 @@ def evaluate(data: ReportSeries, opts: ReportOptions, bag: str, namespace: str) 
                             dtype=bool)
             rep.frames_excluded = [steps[k] for k in np.flatnonzero(~keep)]
             t, t_stamp, steps = t[keep], t_stamp[keep], [s for s, ok in zip(steps, keep) if ok]
+        if rep.frames_excluded:
+            rep.left_out[EXCLUDED_REASON] = list(rep.frames_excluded)
+        n_out = len(rep.frames_dropped) + len(rep.frames_excluded)
         rep.sampling = 'at each experiment/frame' + (
-            f' ({len(rep.frames_dropped) + len(rep.frames_excluded)} left out: '
-            'coils not commanding)' if rep.frames_dropped or rep.frames_excluded else '')
+            f' ({n_out} left out: '
+            + ', '.join(f'{len(v)} {k}' for k, v in rep.left_out.items()) + ')' if n_out else '')
     else:
         candidates = ([est[i] for i in sorted(est)]
                       + [S.get('prb/shape'), S.get('prb/tip_pose'), S.get('tracker/shape'),
                          S.get('sim/shape')]
                       + [sen[i] for i in sorted(sen)])
-        base = next((s for s in candidates if s is not None and len(s)), None)
+        base = next((usable(s) for s in candidates if any_usable(s)), None)
         if base is None:
             raise BagError(f'{bag}: the report topics are there but hold no usable message')
         t, t_stamp = base.log, None
@@ -247,6 +267,42 @@ def evaluate(data: ReportSeries, opts: ReportOptions, bag: str, namespace: str) 
     rep.rows = rows
     rep.missing = missing
     return rep
+
+
+def dropped_steps(frame_ids) -> tuple[list, dict]:
+    """
+    Return (step indices, {reason: step indices}) of the `experiment/dropped` frame ids.
+
+    A frame id is '<index>:<reason>', or a plain '<index>' (reason not recorded). The reasons come
+    in the order of DROP_REASONS, then any other reason as first seen, then NO_REASON.
+    """
+    steps, by = [], {}
+    for fid in frame_ids:
+        index, sep, reason = str(fid).partition(':')
+        index, reason = index.strip(), reason.strip()
+        steps.append(index)
+        by.setdefault(reason if sep and reason else NO_REASON, []).append(index)
+    others = [r for r in by if r not in DROP_REASONS and r != NO_REASON]
+    order = [r for r in DROP_REASONS if r in by] + others + [r for r in (NO_REASON,) if r in by]
+    return steps, {r: by[r] for r in order}
+
+
+def realism_label(params: dict | None) -> str:
+    """
+    Return what the simulated truth was from sim_rig_node's parameters ('' without them).
+
+    `realism` 'ideal': the estimator's own model (model-form error only); 'lab': drawn from
+    `realism_seed` within the lab's uncertainties.
+    """
+    from prb_estimator.core.sim.realism import IDEAL_LABEL, LAB_LABEL
+    if not params:
+        return ''
+    realism = params.get('realism')
+    if realism == 'ideal':
+        return IDEAL_LABEL
+    if realism == 'lab':
+        return LAB_LABEL.format(seed=params.get('realism_seed', '?'))
+    return f'realism {realism!r}' if realism is not None else ''
 
 
 def _last_points(shapes: list, n: int) -> np.ndarray:

@@ -13,12 +13,11 @@ import numpy as np
 
 from msg_adapters import geometry as geo, magnetic as mag
 from prb_estimator.core.bagfile.errors import BagError
-from prb_estimator.ros.bag.reader import BagReader
-from prb_estimator.ros.bag.extract import BagTopics
+from prb_estimator.ros.bag.extract import BagIndex, BagTopics
 from prb_estimator.core.bagfile.topics import (FLOAT64_ARRAY, HEADER, MAGNETIC_FIELD, PATH,
                                                POSE_ARRAY)
 from prb_estimator.core.evaluation.report import ReportOptions
-from prb_estimator.core.evaluation.sampling import latest_index, sample_mean
+from prb_estimator.core.evaluation.sampling import latest_usable, sample_mean, usable, value
 from prb_estimator.core.estimation.fused import ContactMeasurement, Measurements
 from prb_estimator.core.estimation.frames import BasePose
 from prb_estimator.core.screw import rotation_to_quaternion
@@ -29,7 +28,8 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
                        sensor_sigma: float | None, namespace: str | None = None,
                        sensor_window: int = 5, max_age: float = 1.0, sensor_sign: float = -1.0,
                        registration: tuple = (0.0, 0.0),
-                       frame_topic: str = 'experiment/frame') -> tuple[list, list]:
+                       frame_topic: str = 'experiment/frame',
+                       index: BagIndex | None = None) -> tuple[list, list]:
     """
     Return (frames, notes) of the calibration run in `bag_path`.
 
@@ -37,60 +37,56 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
     the node), or without a tracked shape, are left out and counted in the notes. `sensor_sigma`
     None: the force sensors are not used. `registration`: prior sigmas (m, rad) of the tracked
     shape's unknown rigid offset and rotation (0: none). `frame_topic`: the step marks (the demo's
-    calibration run marks `calibration/frame`).
+    calibration run marks `calibration/frame`). `index`: the bag's BagIndex (default: read
+    here); only the messages at the marks are decoded.
     """
     opts = ReportOptions(namespace=namespace, sensor_sign=sensor_sign, sensor_window=sensor_window,
                          max_age=max_age,
                          base_pose=tuple(np.concatenate([base.position, _quat(base.rotation)])))
-    with BagReader(bag_path, allow_truncated=True) as reader:
-        ex = BagTopics(reader, opts)
-        wanted = (('field', MAGNETIC_FIELD), ('field_gradient', FLOAT64_ARRAY),
-                  ('constraints', POSE_ARRAY), ('tracker/shape', PATH), (frame_topic, HEADER))
-        names = {k: ex.topic(k, ty) for k, ty in wanted}
-        for need in ('field', 'tracker/shape'):
-            if names[need] is None:
-                raise BagError(f'{bag_path}: a calibration needs {need} (topics: '
-                               f'{", ".join(sorted(reader.topics))})')
-        if n_contacts and names['constraints'] is None:
-            raise BagError(f'{bag_path}: {n_contacts} contact(s) but no constraints in the bag')
-        sen_t = ex.indexed('fixture_{i}/wrench') if sensor_sigma is not None else {}
-        raw = ex.read([t for t in names.values() if t] + list(sen_t.values()))
-        notes = list(reader.problems) + ex.notes
-    shapes = ex.shapes(names['tracker/shape'], raw[names['tracker/shape']])
-    if names[frame_topic] and raw[names[frame_topic]]:
-        t = np.asarray([lg for lg, _ in raw[names[frame_topic]]], dtype=np.int64)
+    idx = index if index is not None else BagIndex(bag_path, topics=())
+    ex = BagTopics(idx, opts)
+    wanted = (('field', MAGNETIC_FIELD), ('field_gradient', FLOAT64_ARRAY),
+              ('constraints', POSE_ARRAY), ('tracker/shape', PATH), (frame_topic, HEADER))
+    names = {k: ex.topic(k, ty) for k, ty in wanted}
+    for need in ('field', 'tracker/shape'):
+        if names[need] is None:
+            raise BagError(f'{bag_path}: a calibration needs {need} (topics: '
+                           f'{", ".join(sorted(idx.topics))})')
+    if n_contacts and names['constraints'] is None:
+        raise BagError(f'{bag_path}: {n_contacts} contact(s) but no constraints in the bag')
+    sen_t = ex.indexed('fixture_{i}/wrench') if sensor_sigma is not None else {}
+    idx.prefetch([t for t in names.values() if t] + list(sen_t.values()))
+    shapes = ex.shapes(names['tracker/shape'])
+    notes = []
+    if names[frame_topic] and len(idx.log(names[frame_topic])):
+        t = idx.log(names[frame_topic])
     else:
-        t = shapes.log
+        t = usable(shapes).log
         notes.append(f'no {frame_topic}: one frame per tracked shape')
     age = int(max_age * 1e9)
-    fields = raw[names['field']]
-    f_log = np.asarray([lg for lg, _ in fields], dtype=np.int64)
-    grads = raw[names['field_gradient']] if names['field_gradient'] else []
-    g_log = np.asarray([lg for lg, _ in grads], dtype=np.int64)
-    cons = raw[names['constraints']] if names['constraints'] else []
-    c_log = np.asarray([lg for lg, _ in cons], dtype=np.int64)
-    sensors = {i: ex.vectors(tp, raw[tp], 'force', sensor_sign, np.eye(3))
-               for i, tp in sen_t.items()}
+    fields = ex.messages(names['field'])
+    grads = ex.messages(names['field_gradient']) if names['field_gradient'] else None
+    cons = ex.messages(names['constraints']) if names['constraints'] else None
+    sensors = {i: ex.vectors(tp, 'force', sensor_sign, np.eye(3)) for i, tp in sen_t.items()}
     if sensor_sigma is not None and sorted(sensors) != list(range(1, n_contacts + 1)):
         raise BagError(f'{bag_path}: force sensors fixture_<i>/wrench for {sorted(sensors)}, the '
                        f'model has {n_contacts} contact(s) (or calibrate without sensors)')
-    fi, gi, si = latest_index(f_log, t, age), latest_index(g_log, t,
-                                                           None), latest_index(shapes.log, t, age)
-    ci = latest_index(c_log, t, None)
+    fi, gi = latest_usable(fields, t, age), latest_usable(grads, t, None)
+    si, ci = latest_usable(shapes, t, age), latest_usable(cons, t, None)
     F = {i: sample_mean(s, t, sensor_window, age) for i, s in sensors.items()}
     frames, skipped = [], 0
     for k in range(len(t)):
         if fi[k] < 0 or si[k] < 0 or (n_contacts and ci[k] < 0):
             skipped += 1
             continue
-        fmsg = fields[fi[k]][1]
+        fmsg = value(fields, fi[k])
         frame = fmsg.header.frame_id or 'world'
         B = base.vector_to_base(mag.field_to_np(fmsg), frame)
-        G = base.gradient_to_base(mag.gradient_to_np(grads[gi[k]][1]),
+        G = base.gradient_to_base(mag.gradient_to_np(value(grads, gi[k])),
                                   frame) if gi[k] >= 0 else np.zeros((3, 3))
         contacts = []
         if n_contacts:
-            pa = cons[ci[k]][1]
+            pa = value(cons, ci[k])
             P, R = geo.pose_array_to_np(pa)
             cframe = pa.header.frame_id or 'prb_base'
             if len(P) != n_contacts:
@@ -105,9 +101,10 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
                                                    base.rotation_to_base(R[j], cframe)[:,
                                                                                        1:3].copy(),
                                                    f, sensor_sigma or 0.0))
-        frames.append(Measurements(B, G, contacts, shapes.values[si[k]], shape_sigma,
+        frames.append(Measurements(B, G, contacts, value(shapes, si[k]), shape_sigma,
                                    shape_offset_sigma=registration[0],
                                    shape_rotation_sigma=registration[1]))
+    notes = idx.problems_of(ex.used) + ex.notes + notes
     if skipped:
         notes.append(f'{skipped} of {len(t)} step(s) left out: no fresh field, tracked shape or '
                      'constraints')

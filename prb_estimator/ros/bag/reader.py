@@ -9,7 +9,9 @@ or header-stamp order. A truncated bag (a recording that was killed: no metadata
 MCAP file without its summary) is salvaged up to the last complete record when
 ``allow_truncated`` is true (``truncated`` is then set and ``problems`` says what was lost), and
 is a clear :class:`TruncatedBagError` otherwise. Topics of types rclpy cannot import are listed
-in ``unknown_types`` and skipped.
+in ``unknown_types`` and skipped. :func:`cdr_header` reads a stamped message's header stamp and
+frame id from its CDR bytes without decoding it (what
+:class:`~prb_estimator.ros.bag.extract.BagIndex` indexes a bag by).
 """
 from __future__ import annotations
 
@@ -40,6 +42,39 @@ def msg_class(msgtype: str):
                 cls = None
         _CLASSES[msgtype] = cls
     return _CLASSES[msgtype]
+
+
+def has_header(msgtype: str) -> bool:
+    """Whether a message of this type starts with a std_msgs/Header (a Header itself counts)."""
+    if msgtype == 'std_msgs/msg/Header':
+        return True
+    cls = msg_class(msgtype)
+    if cls is None:
+        return False
+    fields = cls.get_fields_and_field_types()
+    first = next(iter(fields.items()), None)
+    return first == ('header', 'std_msgs/Header')
+
+
+def cdr_header(data) -> tuple[int, str] | None:
+    """
+    Return (stamp ns, frame_id) of a serialized message that starts with a std_msgs/Header.
+
+    Read from the CDR bytes without decoding the message: after the 4-byte encapsulation
+    header come the stamp's int32 sec and uint32 nanosec, then frame_id as a uint32 length
+    (with its terminating NUL) and its bytes. None when the bytes are not plain CDR or too short.
+    """
+    if len(data) < 16 or data[0] != 0 or data[1] not in (0, 1):
+        return None
+    end = '<' if data[1] == 1 else '>'
+    sec, nsec, n = struct.unpack_from(end + 'iII', data, 4)
+    if n > len(data) - 16:
+        return None
+    try:
+        frame = bytes(data[16:16 + max(n - 1, 0)]).decode('utf-8')
+    except UnicodeDecodeError:
+        return None
+    return sec * 1_000_000_000 + nsec, frame
 
 
 def header_stamp_ns(msg) -> int | None:

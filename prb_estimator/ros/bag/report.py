@@ -1,7 +1,8 @@
 """
 Evaluation report of a bag: the demo's comparison table, CSV and plots (the paper's Figs. 7, 8).
 
-The bag's topics are read here as series in prb_base (:mod:`prb_estimator.ros.bag.extract`);
+The bag's topics are read here as series in prb_base (:mod:`prb_estimator.ros.bag.extract`:
+read once, decoded only where the report samples them);
 what is compared and how is :mod:`prb_estimator.core.evaluation.report`, the files written
 :mod:`prb_estimator.core.evaluation.output`.
 """
@@ -10,14 +11,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from prb_estimator.core.bagfile.errors import BagError
-from prb_estimator.core.bagfile.topics import HEADER, MAGNETIC_FIELD, PATH, POSE_STAMPED, STRING
+from prb_estimator.core.bagfile.topics import (HEADER, MAGNETIC_FIELD, PATH, POSE_STAMPED, STRING,
+                                               resolve)
 from prb_estimator.core.evaluation.output import write_outputs
 from prb_estimator.core.evaluation.report import Report, ReportOptions, ReportSeries, evaluate
 from prb_estimator.core.evaluation.sampling import Series
-from prb_estimator.ros.bag.extract import BagTopics
-from prb_estimator.ros.bag.reader import BagReader
+from prb_estimator.ros.bag.extract import BagIndex, BagTopics, bag_index
 
 __all__ = ['Report', 'ReportOptions', 'report']
 
@@ -26,13 +28,18 @@ SINGLE_TOPICS = (('prb/shape', PATH), ('prb/tip_pose', POSE_STAMPED), ('tracker/
                  ('tracker/tip_pose', POSE_STAMPED), ('sim/shape', PATH),
                  ('sim/tip_pose', POSE_STAMPED), ('field', MAGNETIC_FIELD),
                  ('experiment/frame', HEADER), ('experiment/dropped', HEADER))
+# the simulated rig's latched parameter snapshot (what its truth was: realism ideal or lab)
+SIM_PARAMETERS = 'sim_rig_node/parameters'
 
 
-def report(bag_path, out_dir=None, options: ReportOptions | None = None, **overrides) -> Report:
+def report(bag_path, out_dir=None, options: ReportOptions | None = None,
+           index: BagIndex | None = None, **overrides) -> Report:
     """
     Report on `bag_path`; with `out_dir`, write report.csv, report.txt and the plots there.
 
-    Keyword overrides set ReportOptions fields. Raises BagError when the bag cannot be read at
+    Keyword overrides set ReportOptions fields. `index`: the bag's
+    :class:`~prb_estimator.ros.bag.extract.BagIndex` (default: :func:`bag_index`'s, kept for
+    the next report or coverage of the same bag). Raises BagError when the bag cannot be read at
     all or holds nothing that can be compared.
     """
     opts = options or ReportOptions()
@@ -42,18 +49,18 @@ def report(bag_path, out_dir=None, options: ReportOptions | None = None, **overr
         setattr(opts, k, v)
     if opts.sensor_window < 1:
         raise ValueError('sensor_window must be at least 1')
-    with BagReader(bag_path, allow_truncated=True) as reader:
-        ex = BagTopics(reader, opts)
-        rep = evaluate(_read_series(ex, opts, str(bag_path)), opts, str(bag_path), ex.ns)
-        rep.truncated = reader.truncated
-        rep.notes = list(reader.problems) + ex.notes + rep.notes
+    idx = index if index is not None else bag_index(bag_path)
+    ex = BagTopics(idx, opts)
+    rep = evaluate(_read_series(ex, opts, str(bag_path)), opts, str(bag_path), ex.ns)
+    rep.truncated = idx.truncated
+    rep.notes = idx.problems_of(ex.used) + ex.notes + rep.notes
     if out_dir is not None:
         write_outputs(rep, Path(out_dir), opts.plots)
     return rep
 
 
 def _read_series(ex: BagTopics, opts: ReportOptions, bag: str) -> ReportSeries:
-    """Read the topics a report compares as series in prb_base."""
+    """Return the topics a report compares as series in prb_base (decoded where sampled)."""
     est_t = ex.indexed('prb/contact_{i}/wrench')
     sen_t = ex.indexed('fixture_{i}/wrench')
     tru_t = ex.indexed('sim/contact_{i}/wrench')
@@ -67,19 +74,51 @@ def _read_series(ex: BagTopics, opts: ReportOptions, bag: str) -> ReportSeries:
                        '(prb/contact_<i>/wrench, fixture_<i>/wrench, sim/contact_<i>/wrench, '
                        'prb/shape, tracker/shape, sim/shape, prb/tip_pose, tracker/tip_pose) in '
                        f'namespace {ex.ns or "/"}; it has: '
-                       f'{", ".join(sorted(ex.reader.topics)) or "no topics"}')
-    raw = ex.read(wanted + ([coil_state] if coil_state else []))
-    est = {i: ex.vectors(t, raw[t], 'force') for i, t in est_t.items()}
-    sen = {i: ex.vectors(t, raw[t], 'force', opts.sensor_sign,
+                       f'{", ".join(sorted(ex.index.topics)) or "no topics"}')
+    est = {i: ex.vectors(t, 'force') for i, t in est_t.items()}
+    sen = {i: ex.vectors(t, 'force', opts.sensor_sign,
                          np.asarray(opts.sensor_rotations.get(i, np.eye(3))))
            for i, t in sen_t.items()}
-    tru = {i: ex.vectors(t, raw[t], 'force', opts.truth_sign) for i, t in tru_t.items()}
-    S = {k: (ex.shapes(t, raw[t]) if k.endswith('shape') else
-             ex.vectors(t, raw[t], 'pose') if k.endswith('tip_pose') else
-             ex.stamps(t, raw[t], header_is_msg=k.startswith('experiment/')))
+    tru = {i: ex.vectors(t, 'force', opts.truth_sign) for i, t in tru_t.items()}
+    S = {k: (ex.shapes(t) if k.endswith('shape') else
+             ex.vectors(t, 'pose') if k.endswith('tip_pose') else
+             ex.stamps(t))
          for k, t in single.items() if t}
     state = None
     if coil_state:
-        logs = np.asarray([lg for lg, _ in raw[coil_state]], dtype=np.int64)
-        state = Series(coil_state, logs, logs, [m.data for _, m in raw[coil_state]])
-    return ReportSeries(est, sen, tru, S, state)
+        ex.used.add(coil_state)
+        msgs = ex.index.messages(coil_state)
+        ok = [k for k in range(len(msgs)) if msgs.get(k) is not None]
+        logs = ex.index.log(coil_state)[ok]
+        state = Series(coil_state, logs, logs, [msgs.get(k).data for k in ok])
+    return ReportSeries(est, sen, tru, S, state, _sim_parameters(ex))
+
+
+def _sim_parameters(ex: BagTopics) -> dict | None:
+    """
+    Return sim_rig_node's parameters from its latched snapshot, None when the bag has none.
+
+    The topic `sim_rig_node/parameters` (std_msgs/String, a params file
+    ``{'/sim_rig_node': {'ros__parameters': {...}}}``) in the report's namespace, at the root, or
+    in any namespace; its last message that parses.
+    """
+    names = [resolve(SIM_PARAMETERS, ex.ns), '/' + SIM_PARAMETERS]
+    names += sorted(t for t in ex.index.topics if t.endswith('/' + SIM_PARAMETERS))
+    topic = next((t for t in names if ex.index.type_of(t) == STRING), None)
+    if topic is None:
+        return None
+    ex.used.add(topic)
+    msgs = ex.index.messages(topic)
+    for k in range(len(msgs) - 1, -1, -1):
+        m = msgs.get(k)
+        try:
+            doc = yaml.safe_load(m.data) if m is not None else None
+        except yaml.YAMLError:
+            doc = None
+        if isinstance(doc, dict):
+            for section in doc.values():
+                params = section.get('ros__parameters') if isinstance(section, dict) else None
+                if isinstance(params, dict):
+                    return params
+    ex.notes.append(f'{topic}: no message holds a params file; the realism is not known')
+    return None

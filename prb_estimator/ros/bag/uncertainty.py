@@ -14,44 +14,49 @@ from prb_estimator.core.bagfile.errors import BagError
 from prb_estimator.core.bagfile.topics import FLOAT64_ARRAY, HEADER, WRENCH_STAMPED, indexed
 from prb_estimator.core.evaluation.coverage import Coverage, force_coverage_at
 from prb_estimator.core.evaluation.report import ReportOptions
-from prb_estimator.ros.bag.extract import BagTopics
-from prb_estimator.ros.bag.reader import BagReader
+from prb_estimator.core.evaluation.sampling import LazyValues
+from prb_estimator.ros.bag.extract import BagIndex, BagTopics, bag_index
 
 
-def force_coverage(bag_path, namespace: str = '', max_age: float = 1.0) -> Coverage:
+def force_coverage(bag_path, namespace: str = '', max_age: float = 1.0,
+                   index: BagIndex | None = None) -> Coverage:
     """
     Return the coverage of the estimator in `namespace` against the truth.
 
     The truth is taken from the same namespace, else the root. BagError when the bag has no
-    covariances or no truth.
+    covariances or no truth. `index`: the bag's BagIndex (default: :func:`bag_index`'s, shared
+    with the reports of the same bag).
     """
-    with BagReader(bag_path, allow_truncated=True) as reader:
-        ex = BagTopics(reader, ReportOptions(namespace=namespace))
-        est = indexed('prb/contact_{i}/wrench', reader.topics, namespace)
-        cov = indexed('prb/contact_{i}/force_covariance', reader.topics, namespace)
-        tru = (indexed('sim/contact_{i}/wrench', reader.topics, namespace)
-               or indexed('sim/contact_{i}/wrench', reader.topics, ''))
-        frames = ex.topic('experiment/frame', HEADER)
-        contacts = sorted(set(est) & set(cov) & set(tru))
-        if not contacts or frames is None:
-            raise BagError(f'{bag_path}: needs prb/contact_<i>/wrench and force_covariance in '
-                           f'{namespace or "/"}, sim/contact_<i>/wrench and experiment/frame')
-        for t in list(est.values()) + list(tru.values()):
-            if reader.type_of(t) != WRENCH_STAMPED:
-                raise BagError(f'{t} is not a {WRENCH_STAMPED}')
-        for t in cov.values():
-            if reader.type_of(t) != FLOAT64_ARRAY:
-                raise BagError(f'{t} is not a {FLOAT64_ARRAY}')
-        topics = ([est[i] for i in contacts] + [cov[i] for i in contacts]
-                  + [tru[i] for i in contacts] + [frames])
-        raw = ex.read(topics)
-    t = np.asarray([lg for lg, _ in raw[frames]], dtype=np.int64)
-    estimates = [ex.vectors(est[i], raw[est[i]], 'force') for i in contacts]
-    truths = [ex.vectors(tru[i], raw[tru[i]], 'force') for i in contacts]
+    idx = index if index is not None else bag_index(bag_path)
+    ex = BagTopics(idx, ReportOptions(namespace=namespace))
+    est = indexed('prb/contact_{i}/wrench', idx.topics, namespace)
+    cov = indexed('prb/contact_{i}/force_covariance', idx.topics, namespace)
+    tru = (indexed('sim/contact_{i}/wrench', idx.topics, namespace)
+           or indexed('sim/contact_{i}/wrench', idx.topics, ''))
+    frames = ex.topic('experiment/frame', HEADER)
+    contacts = sorted(set(est) & set(cov) & set(tru))
+    if not contacts or frames is None:
+        raise BagError(f'{bag_path}: needs prb/contact_<i>/wrench and force_covariance in '
+                       f'{namespace or "/"}, sim/contact_<i>/wrench and experiment/frame')
+    for t in list(est.values()) + list(tru.values()):
+        if idx.type_of(t) != WRENCH_STAMPED:
+            raise BagError(f'{t} is not a {WRENCH_STAMPED}')
+    for t in cov.values():
+        if idx.type_of(t) != FLOAT64_ARRAY:
+            raise BagError(f'{t} is not a {FLOAT64_ARRAY}')
+    t = idx.log(frames)
+    estimates = [ex.vectors(est[i], 'force') for i in contacts]
+    truths = [ex.vectors(tru[i], 'force') for i in contacts]
     covariances = []
     for i in contacts:
-        c_log = np.asarray([lg for lg, _ in raw[cov[i]]], dtype=np.int64)
-        C = np.asarray([mag.array_to_np(m)[:9] for _, m in raw[cov[i]]],
-                       dtype=float).reshape(-1, 3, 3)
-        covariances.append((c_log, C))
+        msgs = idx.messages(cov[i])
+        matrices = LazyValues(len(msgs), lambda k, m=msgs: _matrix(m.get(k)))
+        covariances.append((idx.log(cov[i]), matrices))
     return force_coverage_at(t, estimates, truths, covariances, int(max_age * 1e9))
+
+
+def _matrix(msg):
+    """Return a force covariance message as (3, 3), None when it cannot be decoded."""
+    if msg is None:
+        return None
+    return np.asarray(mag.array_to_np(msg)[:9], dtype=float).reshape(3, 3)

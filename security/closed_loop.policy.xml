@@ -19,6 +19,7 @@
             <topic>sim/tip_pose</topic>
             <topic>sim/field</topic>
             <topic>/diagnostics</topic>
+            <topic>~parameters</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -48,6 +49,7 @@
             <topic>field_gradient</topic>
             <topic>coil_state</topic>
             <topic>/diagnostics</topic>
+            <topic>~parameters</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -86,6 +88,7 @@
             <topic>tracker/markers</topic>
             <topic>tracker/debug_image</topic>
             <topic>/diagnostics</topic>
+            <topic>~parameters</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -120,6 +123,7 @@
             <topic>field_command</topic>
             <topic>force_command</topic>
             <topic>/diagnostics</topic>
+            <topic>~parameters</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -150,6 +154,7 @@
             <topic>heartbeat</topic>
             <topic>experiment/frame</topic>
             <topic>experiment/dropped</topic>
+            <topic>calibration/frame</topic>
             <topic>target_tip</topic>
           </topics>
           <topics subscribe="ALLOW">
@@ -171,6 +176,29 @@
             <service>coil_field_node/get_state</service>
             <service>stereo_tracker_node/change_state</service>
             <service>stereo_tracker_node/get_state</service>
+          </services>
+        </profile>
+      </profiles>
+    </enclave>
+    <enclave path="/prb/prb_bag_recorder">
+      <profiles>
+        <profile ns="/" node="prb_bag_recorder">
+          <topics publish="ALLOW">
+            <topic>/rosout</topic>
+            <topic>/parameter_events</topic>
+          </topics>
+          <topics subscribe="ALLOW">
+            <topic>/parameter_events</topic>
+            <topic>*</topic>
+          </topics>
+          <services reply="ALLOW">
+            <service>~describe_parameters</service>
+            <service>~get_parameter_types</service>
+            <service>~get_parameters</service>
+            <service>~list_parameters</service>
+            <service>~set_parameters</service>
+            <service>~set_parameters_atomically</service>
+            <service>~get_type_description</service>
           </services>
         </profile>
       </profiles>

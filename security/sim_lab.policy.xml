@@ -21,6 +21,7 @@
             <topic>sim/contact_1/wrench</topic>
             <topic>sim/contact_2/wrench</topic>
             <topic>/diagnostics</topic>
+            <topic>~parameters</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -50,6 +51,7 @@
             <topic>field_gradient</topic>
             <topic>coil_state</topic>
             <topic>/diagnostics</topic>
+            <topic>~parameters</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -85,6 +87,7 @@
             <topic>~transition_event</topic>
             <topic>wrench</topic>
             <topic>/diagnostics</topic>
+            <topic>~parameters</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -116,6 +119,7 @@
             <topic>~transition_event</topic>
             <topic>wrench</topic>
             <topic>/diagnostics</topic>
+            <topic>~parameters</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -150,6 +154,7 @@
             <topic>tracker/markers</topic>
             <topic>tracker/debug_image</topic>
             <topic>/diagnostics</topic>
+            <topic>~parameters</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -189,7 +194,9 @@
             <topic>prb/contact_2/wrench</topic>
             <topic>prb/contact_1/force_covariance</topic>
             <topic>prb/contact_2/force_covariance</topic>
+            <topic>prb/estimate_inputs</topic>
             <topic>/diagnostics</topic>
+            <topic>~parameters</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/parameter_events</topic>
@@ -221,6 +228,7 @@
             <topic>heartbeat</topic>
             <topic>experiment/frame</topic>
             <topic>experiment/dropped</topic>
+            <topic>calibration/frame</topic>
             <topic>target_tip</topic>
           </topics>
           <topics subscribe="ALLOW">
@@ -248,6 +256,29 @@
             <service>fixture_2/k3d40_node/get_state</service>
             <service>stereo_tracker_node/change_state</service>
             <service>stereo_tracker_node/get_state</service>
+          </services>
+        </profile>
+      </profiles>
+    </enclave>
+    <enclave path="/prb/prb_bag_recorder">
+      <profiles>
+        <profile ns="/" node="prb_bag_recorder">
+          <topics publish="ALLOW">
+            <topic>/rosout</topic>
+            <topic>/parameter_events</topic>
+          </topics>
+          <topics subscribe="ALLOW">
+            <topic>/parameter_events</topic>
+            <topic>*</topic>
+          </topics>
+          <services reply="ALLOW">
+            <service>~describe_parameters</service>
+            <service>~get_parameter_types</service>
+            <service>~get_parameters</service>
+            <service>~list_parameters</service>
+            <service>~set_parameters</service>
+            <service>~set_parameters_atomically</service>
+            <service>~get_type_description</service>
           </services>
         </profile>
       </profiles>

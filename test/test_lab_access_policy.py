@@ -22,7 +22,8 @@ def test_shipped_policy_is_the_generated_one(graph):
         f'security/{graph}.policy.xml is stale: run prb access-policy --graph {graph} --out ...'
     doc = xml.dom.minidom.parseString(text)
     enclaves = [e.getAttribute('path') for e in doc.getElementsByTagName('enclave')]
-    assert len(enclaves) == len(nodes) + 1 and len(set(enclaves)) == len(enclaves)
+    # a node each, the operator console and the recorder
+    assert len(enclaves) == len(nodes) + 2 and len(set(enclaves)) == len(enclaves)
 
 
 def test_who_may_drive_the_coils():

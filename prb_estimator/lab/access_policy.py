@@ -43,26 +43,28 @@ COMMANDS = ('field_command', 'force_command', 'heartbeat')
 # test_access_policy checks the coil node's against the running node.
 NODE_INTERFACES = {
     'coil_field_node': Interfaces(
-        publish=('coil_currents', 'field', 'field_gradient', 'coil_state', '/diagnostics'),
+        publish=('coil_currents', 'field', 'field_gradient', 'coil_state', '/diagnostics',
+                 '~parameters'),
         subscribe=('field_command', 'force_command', 'tip_pose', 'heartbeat'),
         reply=('enable',)),
     'estimator_node': Interfaces(
         publish=('prb/tip_wrench', 'prb/tip_pose', 'prb/shape', 'prb/markers',
-                 'prb/contact_{i}/wrench', 'prb/contact_{i}/force_covariance', '/diagnostics'),
+                 'prb/contact_{i}/wrench', 'prb/contact_{i}/force_covariance',
+                 'prb/estimate_inputs', '/diagnostics', '~parameters'),
         subscribe=('field', 'field_gradient', 'constraints', 'tracker/shape')),
-    'k3d40_node': Interfaces(publish=('wrench', '/diagnostics'), reply=('tare',)),
+    'k3d40_node': Interfaces(publish=('wrench', '/diagnostics', '~parameters'), reply=('tare',)),
     'stereo_tracker_node': Interfaces(
         publish=('tracker/shape', 'tracker/tip_pose', 'tracker/markers', 'tracker/debug_image',
-                 '/diagnostics'),
+                 '/diagnostics', '~parameters'),
         subscribe=('camera_top/image_raw', 'camera_top/camera_info', 'camera_side/image_raw',
                    'camera_side/camera_info')),
     'sim_rig_node': Interfaces(
         publish=('camera_top/image_raw', 'camera_top/camera_info', 'camera_side/image_raw',
                  'camera_side/camera_info', 'constraints', 'sim/shape', 'sim/tip_pose',
-                 'sim/field', 'sim/contact_{i}/wrench', '/diagnostics'),
+                 'sim/field', 'sim/contact_{i}/wrench', '/diagnostics', '~parameters'),
         subscribe=('coil_currents',)),
     'tip_controller_node': Interfaces(
-        publish=('field_command', 'force_command', '/diagnostics'),
+        publish=('field_command', 'force_command', '/diagnostics', '~parameters'),
         subscribe=('target_tip', 'tracker/tip_pose', 'prb/tip_pose', 'constraints')),
 }
 
@@ -75,14 +77,19 @@ LIFECYCLE_NODE = Interfaces(
 MANAGED = ('coil_field_node', 'fixture_{i}/k3d40_node', 'stereo_tracker_node')
 
 # The operator console: commands the coils (and the pedal), enables them, tares the sensors,
-# marks frames, records everything (the demo's conductor is this enclave).
+# marks frames, watches everything (the demo's conductor is this enclave).
 OPERATOR = 'prb_operator'
 OPERATOR_INTERFACES = Interfaces(
     publish=('field_command', 'force_command', 'heartbeat', 'experiment/frame',
-             'experiment/dropped', 'target_tip'),
-    subscribe=('*',),                                   # the recorder takes every topic
+             'experiment/dropped', 'calibration/frame', 'target_tip'),
+    subscribe=('*',),
     request=('enable', 'fixture_{i}/tare')
     + tuple(f'{n}/{srv}' for n in MANAGED for srv in ('change_state', 'get_state')))
+
+# The recorder (`prb bag record`, a process of its own): takes every topic, publishes nothing of
+# the experiment
+RECORDER = 'prb_bag_recorder'
+RECORDER_INTERFACES = Interfaces(subscribe=('*',))
 
 RCLPY_NODE = Interfaces(
     publish=('/rosout', '/parameter_events'), subscribe=('/parameter_events',),
@@ -115,7 +122,7 @@ def _names(names, n_contacts: int, remaps: dict) -> list[str]:
 
 
 def profiles(graph: list, n_contacts: int, operator: bool = True) -> list[Profile]:
-    """Return one profile per node of `graph` (lab_graph.NodeSpec), plus the operator console."""
+    """Return one profile per node of `graph` (lab_graph.NodeSpec), the operator and recorder."""
     out = []
     for spec in graph:
         ifc = NODE_INTERFACES[spec.executable]
@@ -139,6 +146,10 @@ def profiles(graph: list, n_contacts: int, operator: bool = True) -> list[Profil
                               n_contacts, {})
                  for kind in KINDS}
         out.append(Profile(f'/prb/{OPERATOR}', '/', OPERATOR, allow))
+        allow = {kind: _names(getattr(RCLPY_NODE, kind) + getattr(RECORDER_INTERFACES, kind),
+                              n_contacts, {})
+                 for kind in KINDS}
+        out.append(Profile(f'/prb/{RECORDER}', '/', RECORDER, allow))
     return out
 
 

@@ -3,18 +3,42 @@ Node parameters declared from the node's schema (prb_estimator.core.parameters).
 
 Each parameter gets a descriptor (description, unit, choices, size, range) and the schema's
 checks, at declaration and at every runtime change.
+
+Every node that declares its schema here also publishes its parameters on ``~/parameters``
+(:class:`ParameterSnapshot`): a std_msgs/String, reliable, transient local, depth 1 (latched),
+whose ``data`` is a ROS 2 params file of the node alone,
+``{'/ns/node': {'ros__parameters': {name: value, ...}}}`` (dotted names nested as ``ros2 param
+dump`` writes them): every schema parameter and ``use_sim_time`` as the node applied them after
+start-up, published again after every accepted change. A bag of the graph thus holds what each
+node ran with, and the one loader (prb_estimator.core.parameters ``load``) reads the text as a
+params file (:func:`load_snapshot`).
 """
 from __future__ import annotations
 
 import sys
+import tempfile
+import threading
+import zlib
+from pathlib import Path
 
+import yaml
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterValueException, ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
 
 from prb_estimator.core.parameters import files as param_files
 from prb_estimator.core.parameters.schema import NodeSchema, Param, ParameterError
+
+PARAMETERS_TOPIC = '~/parameters'
+# latched: a subscriber (a recorder) that comes late still gets the newest snapshot
+SNAPSHOT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                          history=HistoryPolicy.KEEP_LAST)
+# rclpy's parameters kept in the snapshot besides the schema's (the loader ignores it)
+SNAPSHOT_EXTRA = ('use_sim_time',)
 
 
 def _descriptor(p: Param, dynamic: bool = False) -> ParameterDescriptor:
@@ -113,6 +137,7 @@ def declare_schema(node: Node, schema: NodeSchema, argv=None) -> dict:
     values = declare_parameters(node, schema.params)
     schema.cross_check(values)
     log_provenance(node, schema, values, sys.argv if argv is None else argv)
+    node.parameter_snapshot = ParameterSnapshot(node, schema, values)
     return values
 
 
@@ -154,3 +179,131 @@ def merge_parameter_changes(values: dict, params, specs) -> tuple[dict | None, s
         return merged, ''
     except ParameterError as exc:
         return None, str(exc)
+
+
+# -- the ~/parameters snapshot --------------------------------------------------------------------
+class _SnapshotDumper(yaml.SafeDumper):
+    """Block mappings, lists on one line (as the shipped config files write them)."""
+
+
+_SnapshotDumper.add_representer(
+    list, lambda d, v: d.represent_sequence('tag:yaml.org,2002:seq', v, flow_style=True))
+_SnapshotDumper.add_representer(
+    tuple, lambda d, v: d.represent_sequence('tag:yaml.org,2002:seq', list(v), flow_style=True))
+
+
+def _plain(value):
+    """Return `value` as YAML-safe Python (rclpy's array.array and numpy values as lists)."""
+    if isinstance(value, (bool, int, float, str)) or value is None:
+        return value
+    if hasattr(value, 'tolist'):
+        return _plain(value.tolist())
+    if hasattr(value, '__iter__') and not isinstance(value, (bytes, dict)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def snapshot_yaml(fqn: str, values: dict) -> str:
+    """
+    Return the params-file text of node `fqn` ('/ns/node') with `values` ({dotted name: value}).
+
+    ``{fqn: {'ros__parameters': {...}}}``, the names in the order given, a dotted name nested
+    (``lab.coil_length`` under ``lab:``), floats in their shortest exact form (they read back as
+    the same doubles).
+    """
+    tree: dict = {}
+    for name, value in values.items():
+        *groups, leaf = name.split('.')
+        at = tree
+        for g in groups:
+            at = at.setdefault(g, {})
+        at[leaf] = _plain(value)
+    return yaml.dump({fqn: {'ros__parameters': tree}}, Dumper=_SnapshotDumper,
+                     sort_keys=False, default_flow_style=False, allow_unicode=True,
+                     width=1 << 30)
+
+
+def snapshot_digest(data: str) -> int:
+    """Return the CRC-32 of a snapshot's text (how estimator_node's record names a snapshot)."""
+    return zlib.crc32(data.encode('utf-8'))
+
+
+def snapshot_node(data: str) -> str:
+    """Return the fully qualified node name ('/ns/node') a snapshot's text is for."""
+    try:
+        doc = yaml.safe_load(data)
+    except yaml.YAMLError as exc:
+        raise ParameterError(f'parameter snapshot is not YAML: {exc}') from None
+    if not isinstance(doc, dict) or len(doc) != 1:
+        raise ParameterError('parameter snapshot must hold one node section '
+                             "({'/ns/node': {'ros__parameters': ...}})")
+    return str(next(iter(doc)))
+
+
+def load_snapshot(schema: NodeSchema, data: str, overrides=None,
+                  strict: bool = True) -> param_files.Loaded:
+    """
+    Load a snapshot's text through the one loader, as a params file of the node it names.
+
+    `overrides` ({name: value} or ['name:=value', ...]) apply on top. Raises ParameterError as
+    the loader does.
+    """
+    fqn = snapshot_node(data)
+    ns, _, name = fqn.rpartition('/')
+    with tempfile.TemporaryDirectory(prefix='prb_params_') as tmp:
+        path = Path(tmp) / f'{name}_parameters.yaml'
+        path.write_text(data)
+        loaded = param_files.load(schema, [path], overrides, namespace=ns or '/', node=name,
+                                  strict=strict)
+    for k, src in loaded.sources.items():          # name the snapshot, not the temporary file
+        if src not in ('default', 'override'):
+            loaded.sources[k] = f'snapshot of {fqn}'
+    return loaded
+
+
+class ParameterSnapshot:
+    """
+    A node's ``~/parameters`` publisher: its parameter values as a params file, latched.
+
+    Made by :func:`declare_schema` (so every node of the package has one, managed drivers
+    included: the publisher is a plain one, publishing in every lifecycle state). Published at
+    once and again after every accepted change of a schema parameter or ``use_sim_time``
+    (rclpy's post-set callback: only changes every on-set callback accepted). `data` is the text
+    last published, `digest` its CRC-32.
+    """
+
+    def __init__(self, node: Node, schema: NodeSchema, values: dict):
+        self.node, self.schema = node, schema
+        self.fqn = node.get_fully_qualified_name()
+        self.values = {p.name: values[p.name] for p in schema.params}
+        for name in SNAPSHOT_EXTRA:
+            if node.has_parameter(name):
+                self.values[name] = node.get_parameter(name).value
+        self._lock = threading.Lock()
+        # Node's own create_publisher: not a lifecycle publisher (it publishes while inactive)
+        self.publisher = Node.create_publisher(node, String, PARAMETERS_TOPIC, SNAPSHOT_QOS)
+        self.data, self.digest = '', 0
+        self.publish()
+        node.add_post_set_parameters_callback(self._after_set)
+
+    def publish(self) -> None:
+        with self._lock:
+            self.data = snapshot_yaml(self.fqn, self.values)
+            self.digest = snapshot_digest(self.data)
+            self.publisher.publish(String(data=self.data))
+
+    def _after_set(self, params) -> None:
+        """Take the accepted changes into the snapshot and publish it (one per request)."""
+        changed = False
+        for prm in params:
+            if prm.name in self.schema:
+                try:
+                    self.values[prm.name] = self.schema[prm.name].check(prm.value)
+                except ParameterError:
+                    self.values[prm.name] = _plain(prm.value)
+                changed = True
+            elif prm.name in SNAPSHOT_EXTRA:
+                self.values[prm.name] = prm.value
+                changed = True
+        if changed:
+            self.publish()

@@ -4,7 +4,9 @@ The topics of docs/interfaces.md that a bag of an experiment holds, with their t
 Names are relative (resolved in a namespace by :func:`resolve`), except those starting with '/'.
 A name containing ``{i}`` stands for every positive index (``prb/contact_{i}/wrench`` matches
 ``prb/contact_1/wrench``, ``prb/contact_7/wrench`` …): the recorder subscribes to whatever
-index the graph offers. No rclpy import here.
+index the graph offers. A ``**`` token stands for one or more name tokens (``/**/parameters``
+matches ``/estimator_node/parameters`` and ``/fixture_1/k3d40_node/parameters``): every node's
+parameter snapshot, wherever in the graph it is. No rclpy import here.
 """
 from __future__ import annotations
 
@@ -28,22 +30,34 @@ IMAGE = 'sensor_msgs/msg/Image'
 CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
 
 
+# estimator_node's record of each estimate's inputs (msg_adapters.estimate_inputs)
+ESTIMATE_INPUTS = 'prb/estimate_inputs'
+# every node's parameter snapshot (prb_estimator.ros.parameters.ParameterSnapshot)
+PARAMETERS = '/**/parameters'
+
+
+def parameters_topic(node: str, namespace: str | None = '') -> str:
+    """Return the parameter snapshot topic of `node` in `namespace` ('/ns/node/parameters')."""
+    return resolve(f'{node}/parameters', namespace)
+
+
 @dataclass(frozen=True)
 class TopicSpec:
     """
     A topic to record.
 
-    Relative name (may hold ``{i}``), ROS 2 type, and group ('core', 'images' or 'markers'; only
-    'core' is recorded unless asked).
+    Relative name (may hold ``{i}``), ROS 2 type, group ('core', 'images' or 'markers'; only
+    'core' is recorded unless asked), and whether its publishers latch it (transient local).
     """
 
     name: str
     type: str
     group: str = 'core'
+    latched: bool = False
 
     @property
     def is_pattern(self) -> bool:
-        return '{i}' in self.name
+        return '{i}' in self.name or '**' in self.name
 
 
 # docs/interfaces.md: estimator, coil driver, sensors, tracker, simulated lab, controller, demo
@@ -51,7 +65,7 @@ class TopicSpec:
 DEFAULT_TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec('field', MAGNETIC_FIELD),
     TopicSpec('field_gradient', FLOAT64_ARRAY),
-    TopicSpec('constraints', POSE_ARRAY),
+    TopicSpec('constraints', POSE_ARRAY, latched=True),
     TopicSpec('coil_currents', FLOAT64_ARRAY),
     TopicSpec('field_command', MAGNETIC_FIELD),
     TopicSpec('force_command', VECTOR3_STAMPED),
@@ -75,8 +89,12 @@ DEFAULT_TOPICS: tuple[TopicSpec, ...] = (
     # a demo step it could not mark; frame_id = step
     TopicSpec('experiment/dropped', HEADER),
     # coil_field_node's state, on every change
-    TopicSpec('coil_state', STRING),
+    TopicSpec('coil_state', STRING, latched=True),
     TopicSpec('/diagnostics', DIAGNOSTICS),
+    # estimator_node: the inputs it used for each field it took (bag replay follows them)
+    TopicSpec(ESTIMATE_INPUTS, FLOAT64_ARRAY),
+    # every node's parameters (`~/parameters`, latched), in any namespace
+    TopicSpec(PARAMETERS, STRING, latched=True),
     TopicSpec('prb/markers', MARKER_ARRAY, 'markers'),
     TopicSpec('tracker/markers', MARKER_ARRAY, 'markers'),
     TopicSpec('camera_top/image_raw', IMAGE, 'images'),
@@ -111,12 +129,17 @@ def resolve(name: str, namespace: str | None = '') -> str:
 
 
 def pattern(name: str, namespace: str | None = '') -> re.Pattern:
-    """Return a regular expression for a resolved (possibly ``{i}``) name; group 'i': index."""
+    """
+    Return a regular expression for a resolved name; group 'i': the index of ``{i}``.
+
+    ``{i}`` is a positive index, a ``**`` token one or more name tokens.
+    """
     full = resolve(name, namespace)
     parts = full.split('{i}')
-    rx = '(?P<i>[1-9][0-9]*)'.join(re.escape(p) for p in parts[:2])
     if len(parts) > 2:
         raise ValueError(f'topic name {name!r} may hold {{i}} once at most')
+    rx = '(?P<i>[1-9][0-9]*)'.join(
+        '[^/]+(?:/[^/]+)*'.join(re.escape(q) for q in p.split('**')) for p in parts)
     return re.compile(f'^{rx}$')
 
 

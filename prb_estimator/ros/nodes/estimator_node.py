@@ -10,6 +10,12 @@ fields come, at most one estimate waits among the executor's other work (service
 diagnostics, SIGINT), each taking its turn: an executor that queues an event per message (the
 EventsExecutor) would otherwise queue fields faster than they are estimated, and everything else
 behind them.
+
+Which fields were estimated thus depends on timing, and each solve starts from the previous
+solution: after each field it takes the node publishes what that estimate used on
+`prb/estimate_inputs` (msg_adapters.estimate_inputs: the field, the gradient, the stamps of the
+constraints and the tracked shape, the outcome, the parameters in effect), so that `prb bag
+replay` estimates the same fields in the same order with the same inputs.
 """
 from __future__ import annotations
 
@@ -25,8 +31,10 @@ from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
+from msg_adapters import estimate_inputs as record, serialized
 from msg_adapters.estimate import (FEED, MARKERS_TOPIC, EstimateMessages, contact_topic,
                                    covariance_topic, feed_field_cdr, feed_tracked_shape_cdr)
+from msg_adapters.time import stamp_to_ns
 from prb_estimator.core.diagnostics import OK, STALE, WARN, RateMeter, RejectionLog, Stats
 from prb_estimator.core.parameters.schema import ParameterError
 from prb_estimator.ros.diagnostics import DiagnosticsPublisher
@@ -35,7 +43,7 @@ from prb_estimator.ros.node_runner import run_node
 from prb_estimator.ros.parameters import declare_schema, merge_parameter_changes
 from prb_estimator.ros.qos_watch import watch_qos
 from prb_estimator.core.parameters.estimator_node import NOT_MODEL, SCHEMA
-from prb_estimator.core.estimation.rejections import Rejection
+from prb_estimator.core.estimation.rejections import Reason, Rejection
 from prb_estimator.core.estimation.session import EstimatorSession
 from prb_estimator.core.estimation.settings import settings_from_values
 
@@ -69,6 +77,14 @@ class EstimatorNode(Node):
         self.pub_tip_pose = self.create_publisher(PoseStamped, 'prb/tip_pose', RELIABLE)
         self.pub_shape = self.create_publisher(Path, 'prb/shape', RELIABLE)
         self.pub_markers = self.create_publisher(MarkerArray, 'prb/markers', RELIABLE)
+        # what each estimate used (prb bag replay follows it)
+        self.pub_inputs = self.create_publisher(Float64MultiArray, record.TOPIC, RELIABLE)
+        self._record = record.EstimateInputsWriter()
+        self._fields_taken = 0
+        self._reconfigurations = 0      # session.reconfigure calls (the warm start restarts)
+        # stamps (ns) of the constraints and the tracked shape last accepted
+        self._constraints_stamp: int | None = None
+        self._tracked_stamp: int | None = None
         self.pub_contacts = []
         self.pub_covariances = []
         self._pubs_by_topic = {}
@@ -83,7 +99,7 @@ class EstimatorNode(Node):
         self.create_subscription(MagneticField, 'field', self.on_field, FIELD_QOS, raw=True)
         self.create_subscription(Float64MultiArray, 'field_gradient',
                                  self._feeder('field_gradient'), qos_profile_sensor_data)
-        self.create_subscription(PoseArray, 'constraints', self._feeder('constraints'), LATCHED)
+        self.create_subscription(PoseArray, 'constraints', self.on_constraints, LATCHED)
         if self.session.mode.uses_tracked_shape:
             # as bytes: an oversized shape is refused by its pose count before it is deserialized
             self.create_subscription(Path, 'tracker/shape', self.on_tracked_shape, RELIABLE,
@@ -126,6 +142,7 @@ class EstimatorNode(Node):
                 settings.tracked_shape_timeout, settings.limits, settings.time_budget) != (
                 old.tracked_shape_timeout, old.limits, old.time_budget):
             self.session.reconfigure(settings)
+            self._reconfigurations += 1
         self.values = values
         self.messages.marker_period_ns = int(round(self._marker_period(values) * 1e9))
         return SetParametersResult(successful=True)
@@ -176,10 +193,23 @@ class EstimatorNode(Node):
             self._log_rejection(feed(self.session, msg, self._now(), self._clock_ns()))
         return callback
 
+    def on_constraints(self, msg: PoseArray) -> None:
+        """Take the constraints, noting the stamp of the ones in use."""
+        rej = FEED['constraints'](self.session, msg, self._now(), self._clock_ns())
+        if rej is None:
+            self._constraints_stamp = stamp_to_ns(msg.header.stamp)
+        self._log_rejection(rej)
+
     def on_tracked_shape(self, raw: bytes) -> None:
         """Take a tracked shape's bytes (refused by its pose count before it is read)."""
-        self._log_rejection(feed_tracked_shape_cdr(self.session, raw, self._now(),
-                                                   self._clock_ns()))
+        rej = feed_tracked_shape_cdr(self.session, raw, self._now(), self._clock_ns())
+        if rej is None:
+            stamp = serialized.header_stamp_from_cdr(raw)
+            if stamp is None:           # not plain CDR: the session took it deserialized
+                from rclpy.serialization import deserialize_message
+                stamp = stamp_to_ns(deserialize_message(bytes(raw), Path).header.stamp)
+            self._tracked_stamp = stamp
+        self._log_rejection(rej)
 
     def _log_rejection(self, rej: Rejection | None) -> None:
         if rej is not None:
@@ -198,11 +228,41 @@ class EstimatorNode(Node):
             self.last_cost = getattr(est, 'cost', None)
         if isinstance(res, Rejection):
             self._log_rejection(res)
+            self._publish_inputs(raw, res)
             return
         self._ensure_contact_publishers(len(est.contact_forces))
         self.rate.tick(self._now())
         self._publish(res)
+        self._publish_inputs(raw, res)
         self.session.prepare_next()         # off the next field's path: done while no field waits
+
+    def _publish_inputs(self, raw: bytes, res) -> None:
+        """
+        Publish what the estimate of this field used, after its outputs (prb/estimate_inputs).
+
+        The gradient, constraints and tracked shape are those the session holds once the field is
+        estimated: callbacks of this node never run during another, and the session drops a
+        stale tracked shape (or refuses the field) before it estimates.
+        """
+        if isinstance(res, Rejection):
+            outcome = {Reason.NOT_CONVERGED: record.NOT_CONVERGED,
+                       Reason.SOLVER_BUDGET: record.GIVEN_UP}.get(res.reason,
+                                                                  record.NOT_ESTIMATED)
+        else:
+            outcome = record.PUBLISHED
+        try:
+            B, frame, stamp = serialized.magnetic_field_from_cdr(raw)
+        except ValueError:
+            B, frame, stamp = (float('nan'),) * 3, None, 0
+        ses = self.session
+        snapshot = getattr(self, 'parameter_snapshot', None)
+        data = self._record.cdr(
+            self._fields_taken, outcome, stamp, B, frame, ses.gradient,
+            None if ses.constraints is None else self._constraints_stamp,
+            None if ses.tracked is None else self._tracked_stamp,
+            self._reconfigurations, snapshot.digest if snapshot is not None else 0)
+        self._fields_taken += 1
+        self.pub_inputs.publish(data)
 
     def _publish(self, result) -> None:
         """

@@ -14,6 +14,8 @@
     command_timeout: 0.5   # s; currents go to zero when no field_command arrived for this long [read-only]
     magnet_position: [0.0, 0.0, 0.0]   # m; magnet position in world until a tip_pose arrives [read-only]
     dipole_direction: [1.0, 0.0, 0.0]   # dipole direction in world until a tip_pose arrives [read-only]
+    tip_pose_deadband: 0.0   # m; a tip_pose moves the magnet the currents aim at only once it is this far from the one in use (or turned by tip_direction_deadband): tracker noise does not make the currents chatter (0 = every pose)
+    tip_direction_deadband: 0.0   # rad; the same for the dipole direction (0 = every pose)
     dipole_moment: 0.176   # A m^2; |μ| of the tip magnet (paper Sec. 4.1) [read-only]
     base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # pose of prb_base in world [x, y, z, qx, qy, qz, qw] (for tip_pose in prb_base) [read-only]
     field_scale: 0.01   # T; field row scale of the stacked inverse [read-only]

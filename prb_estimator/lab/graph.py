@@ -28,6 +28,9 @@ MAGNET_START = [0.0, 0.0, -0.013]
 PTY_DIR = '/tmp/prb_sim'
 # the emulated K3D40s' calibration matrix (N per mV/V, row-major), as from a sensor's test report
 SENSOR_CALIBRATION = default_calibration().ravel().tolist()
+# the coil node re-aims at the tracked magnet when it moved more than the stereo tracker's noise
+# (tip steps between frames at rest: median 8 µm, 1.8 mrad): the currents do not chatter with it
+TIP_DEADBANDS = {'tip_pose_deadband': 5e-5, 'tip_direction_deadband': 5e-3}
 # coil_currents in the order of the lab's coil model (config/coils.yaml)
 COIL_NAMES = [f'coil_{k}' for k in range(1, 7)]
 
@@ -123,7 +126,7 @@ def sim_lab(pty_dir: str = PTY_DIR, prb_set: str = 'table1',
              NodeSpec('coil_field_node',
                       params={**common, **managed, 'coil_names': list(COIL_NAMES),
                               'start_enabled': False, 'magnet_position': MAGNET_START,
-                              **(coil or {})},
+                              **TIP_DEADBANDS, **(coil or {})},
                       remaps={'tip_pose': 'tracker/tip_pose'})]
     if force_sensors:
         nodes += [NodeSpec('k3d40_node', namespace=f'fixture_{k + 1}',

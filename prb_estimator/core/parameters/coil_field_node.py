@@ -29,6 +29,11 @@ PARAMS = [
           (-10.0, 10.0), read_only=True, unit='m', size=3),
     Param('dipole_direction', [1.0, 0.0, 0.0], 'dipole direction in world until a tip_pose '
           'arrives', (-1e3, 1e3), read_only=True, size=3),
+    Param('tip_pose_deadband', 0.0, 'a tip_pose moves the magnet the currents aim at only once it '
+          'is this far from the one in use (or turned by tip_direction_deadband): tracker noise '
+          'does not make the currents chatter (0 = every pose)', (0.0, 0.01), unit='m'),
+    Param('tip_direction_deadband', 0.0, 'the same for the dipole direction (0 = every pose)',
+          (0.0, 0.5), unit='rad'),
     Param('dipole_moment', catheter.DIPOLE_MOMENT, '|μ| of the tip magnet (paper Sec. 4.1)',
           (1e-9, 1e3), read_only=True, unit='A m^2'),
     Param('base_pose', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 'pose of prb_base in world [x, y, z, '

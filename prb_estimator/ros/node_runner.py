@@ -18,9 +18,13 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from prb_estimator.core.parameters.schema import ParameterError
+from prb_estimator.ros import publish_counts
 from prb_estimator.ros.executors import EXECUTORS, make_executor
 
-DEFAULT_EXECUTOR = 'single'     # of run_node; a node may choose its own
+# of run_node (a node may choose its own): rclpy's EventsExecutor costs the least CPU per callback
+# (bench/bench_lab_nodes.py, bench/bench_estimator_latency.py --executors) and, spun from the main
+# thread, lets a node's worker threads run while it waits
+DEFAULT_EXECUTOR = 'events'
 # s run_node waits for running callbacks at exit (Bringup.stop allows 5 before SIGTERM)
 SHUTDOWN_WAIT = 2.0
 # s after the stop: a node not gone by then writes every thread's stack to its log
@@ -63,6 +67,7 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
     # a crash leaves every thread's stack in the node's log
     faulthandler.enable(all_threads=True)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    publish_counts.install_from_env()       # (PRB_PUBLISH_COUNTS_DIR: the demo's rate table)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -100,6 +105,8 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
             print(f'[warn] callbacks still running {SHUTDOWN_WAIT:g} s after the stop',
                   file=sys.stderr)
         if node is not None:
-            node.destroy_node()
+            fqn = node.get_fully_qualified_name()
+            node.destroy_node()             # (its worker threads publish no more)
+            publish_counts.write(fqn)
         rclpy.try_shutdown()
     return code

@@ -160,9 +160,12 @@ class SimRigNode(Node):
         self.solves, self.failures, self.last_error = 0, 0, ''
         self.rate = RateMeter(5.0)
         self._applied = None
-        self.worker = LatestWorker(self._physics, 'sim_physics', self._physics_error)
+        # physics and cameras on one worker thread: the cameras' frame first when one is due
+        # (their rate is nominal), then a solve of the newest currents (as fast as it solves)
+        self.worker = LatestWorker(self._physics, 'sim_physics', self._physics_error,
+                                   more={'render': lambda _: self.render()})
         self.worker.put(np.zeros(self.coils.n_coils))        # the rig at rest, before any command
-        self.create_timer(1.0 / v['camera_rate'], self.render)
+        self.create_timer(1.0 / v['camera_rate'], lambda: self.worker.put(None, slot='render'))
         self.diag = DiagnosticsPublisher(self, 'sim_rig', v['diagnostics_period'])
         self.diag.add('sim_rig', self.diagnose)
 

@@ -64,11 +64,13 @@ def test_estimator_side_configuration_does_not_depend_on_the_seed(tmp_path, monk
     cmds2, files2 = demo_graph(tmp_path, monkeypatch, 2)
     sim = '_sim_rig_node_params.yaml'
     estimator_side = [k for k in cmds1 if k != 'sim_rig_node']
-    assert sorted(estimator_side) == ['coil_field_node', 'estimator_node', 'fixture_1/k3d40_node',
+    # (the fused estimator starts after the calibration: its spec is checked in
+    # test_the_fused_estimators_model_beyond_the_paper_is_nominal)
+    assert sorted(estimator_side) == ['coil_field_node', 'fixture_1/k3d40_node',
                                       'fixture_2/k3d40_node', 'stereo_tracker_node']
     for k in estimator_side:                      # same command line, same packaged params files
         assert cmds1[k] == cmds2[k], k
-    assert set(files1) == set(files2) and len(files1) == 6
+    assert set(files1) == set(files2) and len(files1) == 5
     for name in files1:
         if name != sim:
             assert files1[name] == files2[name], name          # byte-identical

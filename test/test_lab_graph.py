@@ -92,6 +92,7 @@ class RecordingBringup:
         params_file=None,
         remaps=None,
         extra_args=None,
+        nice=0,
     ):
         self.started.append(
             dict(
@@ -104,9 +105,9 @@ class RecordingBringup:
             )
         )
 
-    def start_node(self, spec):
+    def start_node(self, spec, nice=0):
         from prb_estimator.ros.bringup import Bringup
-        Bringup.start_node(self, spec)
+        Bringup.start_node(self, spec, nice)
 
     def dead(self):
         return {}
@@ -130,7 +131,9 @@ def test_launch_file_starts_the_demo_graph(monkeypatch, tmp_path):
     # the demo's default realism, lab, writes one
     (tmp_path / 'pty' / 'field_map.npz').touch()
     b = RecordingBringup()
-    graph = demo.start_nodes(b, tmp_path, demo.DemoOptions(out=tmp_path))
+    # (without the calibration run: the positions-only estimator_node runs live, as the launch
+    # file starts it)
+    graph = demo.start_nodes(b, tmp_path, demo.DemoOptions(out=tmp_path, calibration_steps=0))
     assert [spec.key for spec in graph] == [
         'sim_rig_node',
         'coil_field_node',

@@ -51,6 +51,9 @@ def main(argv=None) -> int:
         where = f'{exc.filename}: ' if exc.filename else ''
         print(f'prb {args.verb}: error: {where}{exc.strerror or exc}', file=sys.stderr)
         return 2
+    except KeyboardInterrupt:        # Ctrl-C where the verb does not handle it itself
+        print(f'prb {args.verb}: interrupted', file=sys.stderr)
+        return 130
 
 
 def one_line(exc: BaseException) -> str:

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from prb_estimator.core.bagfile.errors import BagError
+
 from prb_estimator.core.model import catheter
 from prb_estimator.lab import graph as lab_graph
 
@@ -31,6 +33,12 @@ FUSED_NS = 'fused'
 PAPER = {'force_mN': {'F1y': 140.0, 'F1z': 27.0, 'F2y': 45.0, 'F2z': 32.0},
          'force_mN_mean': 61.0, 'shape_mm': 1.2}
 INPUTS = ('field', 'field_gradient', 'constraints', 'tracker/shape')
+# what the calibration reads, and every node's parameters
+CALIBRATION_TOPICS = ['field', 'field_gradient', 'constraints', 'tracker/shape',
+                      'fixture_{i}/wrench', 'calibration/frame', 'coil_state', '/**/parameters']
+# s of fields before each mark that the positions-only replay estimates (the report samples the
+# newest estimate before the mark)
+MARK_WINDOW = 0.3
 # what a lab knows of its catheter beyond the paper's model (nominal: the datasheet's magnet
 # length, the tube weighed), for the calibration and the fused estimator; never the drawn truth
 LAB_MODEL = {'magnet_length': catheter.MAGNET_LENGTH,
@@ -43,6 +51,7 @@ def recorded_topics() -> list:
                                                    WRENCH_STAMPED, TopicSpec)
     ns = '/' + FUSED_NS
     return [TopicSpec(f'{ns}/prb/contact_{{i}}/wrench', WRENCH_STAMPED),
+            TopicSpec(f'{ns}/prb/estimate_inputs', FLOAT64_ARRAY),
             TopicSpec(f'{ns}/prb/contact_{{i}}/force_covariance', FLOAT64_ARRAY),
             TopicSpec(f'{ns}/prb/tip_wrench', WRENCH_STAMPED),
             TopicSpec(f'{ns}/prb/tip_pose', POSE_STAMPED),
@@ -84,28 +93,38 @@ def calibrate_bag(bag: Path, out: Path, prb_set: str, contacts, quiet: bool) -> 
     return run.node
 
 
-def calibration_phase(c, b, out: Path, opts, run_steps, steps, contacts) -> dict:
+def calibration_phase(c, b, out: Path, opts, run_steps, steps, contacts, recorders: list,
+                      phases: dict) -> dict:
     """
     Run the calibration sweep, calibrate, start the fused estimator; return the calibration.
 
-    The sweep runs on the conductor `c` (recorded into out/calibration_bag); the calibration
-    runs while the coils hold zero field; then the fused estimator starts with the result and
-    this waits for its first estimate.
+    The sweep runs on the conductor `c`, recorded by a `prb bag record` process of its own into
+    out/calibration_bag (its key added to `recorders`); the calibration runs while the coils
+    hold zero field; then the fused estimator starts with the result and this waits for its
+    first estimate. `phases` gets the seconds of the sweep and of the fit.
     """
-    from geometry_msgs.msg import WrenchStamped
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Header
 
-    from prb_estimator.ros.bag.record import BagRecorder
+    from prb_estimator.lab.demo import ESTIMATOR_NICE, start_recorder
     n = c.node
-    pub = n.create_publisher(Header, 'calibration/frame', 10)
-    got = []
-    n.create_subscription(WrenchStamped, f'{FUSED_NS}/prb/contact_1/wrench', got.append, 10)
-    rec = BagRecorder(n, out / 'calibration_bag')
-    try:
-        run_steps(c, steps, opts, lambda i: pub.publish(Header(stamp=n.get_clock().now().to_msg(),
-                                                               frame_id=f'cal_{i}')))
-    finally:
-        rec.close()
+    pub = n.create_publisher(Header, 'calibration/frame',
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    key = 'calibration_recorder'
+    recorders.append(key)
+    t = time.monotonic()
+    start_recorder(b, key, out / 'calibration_bag', CALIBRATION_TOPICS)
+    c.wait_recording(key, ['/field', '/tracker/shape', '/fixture_1/wrench', '/constraints',
+                           '/calibration/frame'], 60, b.dead)
+    run_steps(c, steps, opts, lambda i: pub.publish(Header(stamp=n.get_clock().now().to_msg(),
+                                                           frame_id=f'cal_{i}')))
+    # every mark has reached the recorder before it stops (it takes the rest within its drain)
+    pub.wait_for_all_acked(Duration(seconds=10))
+    c.command(np.zeros(3), np.zeros(3))
+    b.stop(keys=[key])
+    phases['calibration sweep'] = time.monotonic() - t
+    t = time.monotonic()
     result, error = {}, []
 
     def work():
@@ -115,24 +134,45 @@ def calibration_phase(c, b, out: Path, opts, run_steps, steps, contacts) -> dict
             )
         except Exception as exc:   # noqa: BLE001 - reported below, in the main thread
             error.append(exc)
-    t = threading.Thread(target=work, daemon=True)
-    t.start()
-    while t.is_alive():     # keep the coil watchdog fed (zero field) while calibrating
+    th = threading.Thread(target=work, daemon=True)
+    th.start()
+    while th.is_alive():     # keep the coil watchdog fed (zero field) while calibrating
         c.command(np.zeros(3), np.zeros(3))
-        t.join(0.1)
+        th.join(0.1)
+    phases['calibration fit'] = time.monotonic() - t
     if error:       # e.g. no step settled: the fused estimator runs uncalibrated
         print(f'warning: calibration failed ({error[0]}); the fused estimator uses the '
               'nominal model', flush=True)
         (out / 'calibration_failed.txt').write_text(f'{error[0]}\n')
-    b.start_node(fused_estimator_spec(opts.prb_set, contacts, result))
+    b.start_node(fused_estimator_spec(opts.prb_set, contacts, result), nice=ESTIMATOR_NICE)
+    c.wait_for_estimates(FUSED_NS)
     deadline = time.monotonic() + 60
-    while not got:
+    while not all(c.seen.get(t) for t in c.estimates):
         if time.monotonic() > deadline or b.dead():
             raise RuntimeError('the fused estimator did not come up:\n'
                                + b.log_text(f'{FUSED_NS}/estimator_node')[-2000:])
         c.command(np.zeros(3), np.zeros(3))
         time.sleep(0.1)
     return result
+
+
+def replay_positions_only(bag: Path, out_bag: Path, graph: list) -> Path:
+    """
+    Replay positions-only from `bag` into `out_bag` with the graph's nominal estimator_node.
+
+    The estimator_node of `graph` (the lab graph with its estimator: the shipped config and the
+    lab's overrides, uncalibrated) estimates offline the fields just before each experiment
+    step's mark (what the report samples), as it would have live; returns `out_bag`.
+    """
+    from prb_estimator.ros.bag.replay import replay
+    spec = next(s for s in graph if s.executable == 'estimator_node')
+    stats = replay(bag, out_bag, spec.values(), params_label='the lab graph\'s estimator_node '
+                   '(nominal, uncalibrated)', namespace='', live_prefix=None,
+                   near_marks=('experiment/frame', MARK_WINDOW),
+                   keep_topics=lambda t: not t.startswith(f'/{FUSED_NS}/'))
+    if not stats.estimates:
+        raise BagError(f'{bag}: positions-only replay made no estimate')
+    return out_bag
 
 
 def _force_mean(summary: dict, ref: str) -> float:
@@ -146,18 +186,21 @@ def _shape(summary: dict, ref: str) -> float:
     return float('nan') if not s or not s.get('per_point_mean') else s['per_point_mean']['mae']
 
 
-def compare(bag: Path, out: Path, calibrated: dict | None) -> dict:
+def compare(bag: Path, out: Path, calibrated: dict | None, positions_only: dict) -> dict:
     """
-    Report both estimators on the same bag against each other, the sensors and the paper.
+    Report the live fused estimator of `bag` against positions-only, the sensors and the paper.
 
-    The reports, the coverage of the fused covariance, the side-by-side table (printed and in
-    comparison.txt), comparison.png and comparison.json.
+    `positions_only`: the summary of the positions-only report (replayed from the bag). The
+    fused report (out/fused), the coverage of its covariance, the side-by-side table (printed
+    and in comparison.txt), comparison.png and comparison.json.
     """
+    from prb_estimator.ros.bag.extract import bag_index
     from prb_estimator.ros.bag.report import report
     from prb_estimator.ros.bag.uncertainty import force_coverage
-    pos = report(bag, out / 'positions_only', namespace='').summary()
-    fus = report(bag, out / 'fused', namespace='/' + FUSED_NS).summary()
-    cov = force_coverage(bag, '/' + FUSED_NS)
+    index = bag_index(bag)
+    pos = positions_only
+    fus = report(bag, out / 'fused', index=index, namespace='/' + FUSED_NS).summary()
+    cov = force_coverage(bag, '/' + FUSED_NS, index=index)
     sensors = [v['sensor_vs_truth_mN']['mae'] for k, v in pos['forces'].items()
                if k[-1] in 'yz' and v.get('sensor_vs_truth_mN')]
     fused_name = 'fused, calibrated' if calibrated else 'fused, uncalibrated (calibration failed)'

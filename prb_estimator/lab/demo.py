@@ -12,6 +12,7 @@ import collections
 import json
 import os
 import shutil
+import signal
 import sys
 import threading
 import time
@@ -22,7 +23,8 @@ import numpy as np
 
 from prb_estimator.lab import comparison as lab_comparison
 from prb_estimator.lab import graph as lab_graph
-from prb_estimator.lab.access_policy import OPERATOR
+from prb_estimator.lab.access_policy import OPERATOR, RECORDER
+from prb_estimator.ros import publish_counts
 from prb_estimator.ros.bag.report import ReportOptions
 from prb_estimator.ros.bringup import Bringup, bring_up_managed, call_service
 from prb_estimator.core.coils.heartbeat import COMMANDING
@@ -30,14 +32,26 @@ from prb_estimator.core.model import catheter
 from prb_estimator.core.sim.experiment import calibration_sequence, paper_sequence
 
 CONTACTS = list(catheter.CONTACT_ARC_LENGTHS)
-# a step is marked once the bag holds, of its settled state, these (an estimate, a tracked shape),
-# the truth the conductor judged settled, and of each force sensor that streams the report's whole
-# averaging window: a slow machine's recorder lags and can lose messages the conductor itself saw
-CAUGHT_UP = tuple(f'prb/contact_{k + 1}/wrench' for k in range(len(CONTACTS))) + ('tracker/shape',)
+# a step is marked once the conductor has received, of its settled state, an estimate of the live
+# estimator's (of a field, and a tracked shape if it uses one, of that state: its record of the
+# inputs it used), these (a tracked shape), the truth it judged settled, and of each force sensor
+# that streams the report's whole averaging window
+WAITED = ('tracker/shape',)
 TRUTHS = tuple(f'sim/contact_{k + 1}/wrench' for k in range(len(CONTACTS)))
 COMMAND_PERIOD = 0.05       # s between streamed commands: ten per coil watchdog timeout (0.5 s)
 SENSORS = tuple(f'fixture_{k + 1}/wrench' for k in range(len(CONTACTS)))
 SENSOR_WINDOW = ReportOptions.sensor_window    # readings the report averages before a mark
+# why a step was dropped (experiment/dropped frame_id '<index>:<reason>'): the coils were not
+# commanding through a settle window at the deadline; they were, but the truth never agreed with
+# the applied field long enough; it did, but the estimates, shape or readings of that state had
+# not all arrived
+NOT_COMMANDING, NOT_SETTLED, WAIT_EXCEEDED = ('coils not commanding', 'truth not settled',
+                                              'wait exceeded')
+DROP_REASONS = (NOT_COMMANDING, NOT_SETTLED, WAIT_EXCEEDED)
+# the estimators run at this lower CPU priority: on the demo's two cores the rig, the drivers and
+# the recorder keep their rates first, and an estimator takes the rest (it estimates the newest
+# field whenever it is free)
+ESTIMATOR_NICE = 10
 
 
 @dataclass
@@ -91,63 +105,114 @@ def log(opts: DemoOptions, text: str) -> None:
         print(text, flush=True)
 
 
+def fused_run(opts: DemoOptions) -> bool:
+    """Tell whether the run calibrates and estimates fused (lab realism with calibration steps)."""
+    return opts.realism == 'lab' and opts.calibration_steps > 0
+
+
+def lab_graph_of(out: Path, opts: DemoOptions, estimator: bool) -> list:
+    """Return the demo's lab graph (prb_estimator.lab.graph.sim_lab), with or without estimator."""
+    return lab_graph.sim_lab(str(out / 'pty'), prb_set=opts.prb_set, contacts=CONTACTS,
+                             realism=opts.realism, seed=opts.seed, sim={'seed': opts.seed},
+                             estimator=estimator)
+
+
 def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list:
     """
-    Start the lab graph (prb_estimator.lab.graph.sim_lab).
+    Start the lab graph; return it.
 
-    The K3D40 nodes start once the simulated rig has made its emulated sensors' links, the coil
-    node (in `lab`) once the rig has written its Hall-probe field map.
+    Its positions-only estimator_node runs live unless the run is fused (:func:`fused_run`: the
+    fused estimator starts after the calibration, and positions-only is replayed from the bag
+    afterwards). A node that needs what the simulated rig makes starts once it is there: the
+    K3D40 nodes its emulated sensors' links, the coil node (in `lab`) its Hall-probe field map;
+    the others start meanwhile.
     """
     pty = out / 'pty'
     # the truth is drawn inside sim_rig_node; the others get the nominal config and what the lab
     # measured (the Hall-probe field map it writes, `constraints`, sensor readings, images)
     field_map = Path(lab_graph.field_map_path(str(pty))) if opts.realism == 'lab' else None
-    graph = lab_graph.sim_lab(str(pty), prb_set=opts.prb_set, contacts=CONTACTS,
-                              realism=opts.realism, seed=opts.seed, sim={'seed': opts.seed})
+    graph = lab_graph_of(out, opts, estimator=not fused_run(opts))
     links = [pty / f'fixture_{k + 1}' for k in range(len(CONTACTS))]
-    for spec in graph:
-        needs = links if spec.executable == 'k3d40_node' else \
-            [field_map] if (spec.executable == 'coil_field_node' and field_map) else []
-        deadline = time.monotonic() + 30
-        while not all(p.exists() for p in needs):
-            if time.monotonic() > deadline or b.dead():
-                raise RuntimeError('sim_rig_node did not come up:\n'
-                                   + b.log_text('sim_rig_node')[-2000:])
+    waiting = list(graph)
+    deadline = time.monotonic() + 30
+    while waiting:
+        for spec in list(waiting):
+            needs = links if spec.executable == 'k3d40_node' else \
+                [field_map] if (spec.executable == 'coil_field_node' and field_map) else []
+            if all(p.exists() for p in needs):
+                b.start_node(spec, nice=ESTIMATOR_NICE if spec.executable == 'estimator_node'
+                             else 0)
+                waiting.remove(spec)
+        if waiting and (time.monotonic() > deadline or b.dead()):
+            raise RuntimeError('sim_rig_node did not come up:\n'
+                               + b.log_text('sim_rig_node')[-2000:])
+        if waiting:
             time.sleep(0.05)
-        b.start_node(spec)
     return graph
 
 
-class Conductor:
-    """The in-process side of the demo: recorder, experiment commands, frame marks, services."""
+def recorded_topics(opts: DemoOptions) -> list[str]:
+    """Return the topic names the demo's recorder records (`prb bag record --topics`)."""
+    from prb_estimator.core.bagfile.topics import default_topics
+    topics = [t.name for t in default_topics(images=opts.images)]
+    if not opts.images:         # the cameras' rate, without their images
+        topics += ['camera_top/camera_info', 'camera_side/camera_info']
+    if fused_run(opts):                     # the fused estimator's outputs, in its namespace
+        topics += [t.name for t in lab_comparison.recorded_topics()]
+    # each contact's topics by name too: the recorder subscribes to those before their
+    # publishers start, so it has their first messages
+    return topics + [t.replace('{i}', str(k + 1)) for t in topics if '{i}' in t
+                     for k in range(len(CONTACTS))]
 
-    def __init__(self, opts: DemoOptions, bag_path: Path):
+
+def start_recorder(b: Bringup, key: str, bag: Path, topics: list[str]):
+    """Start `prb bag record` into `bag` as process `key` (node name `key`)."""
+    return b.start_tool(key, 'prb_estimator.cli.main',
+                        ['bag', 'record', '--out', bag, '--node-name', key, '--topics', *topics])
+
+
+class DemoInterrupted(Exception):
+    """Ctrl-C (SIGINT) or SIGTERM during the demo: `code` is the exit status (130, 143)."""
+
+    def __init__(self, signum: int):
+        self.signal = signal.Signals(signum).name
+        self.code = 128 + int(signum)
+        super().__init__(f'interrupted by {self.signal}')
+
+
+class Conductor:
+    """
+    The in-process side of the demo: experiment commands, frame marks, services.
+
+    It subscribes raw to what it waits for (stamps and the newest bytes; a message is decoded
+    only when a check reads it), spun on a thread of its own. The recorder is a process of its
+    own (`prb bag record`).
+    """
+
+    def __init__(self, opts: DemoOptions):
         import rclpy
-        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
         from geometry_msgs.msg import Vector3Stamped, WrenchStamped
         from nav_msgs.msg import Path as PathMsg
-        from sensor_msgs.msg import MagneticField
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import MagneticField
         from std_msgs.msg import Header, String
         from std_srvs.srv import SetBool, Trigger
 
         from msg_adapters.serialized import header_stamp_from_cdr
-        from prb_estimator.ros.bag.record import BagRecorder
-        from prb_estimator.core.bagfile.topics import default_topics
-        from prb_estimator.ros.executors import JoiningMultiThreadedExecutor
         self.rclpy = rclpy
         rclpy.init()
-        self.node = rclpy.create_node(OPERATOR)     # the operator console of the access policy
+        # the operator console of the access policy; no parameter services (fewer entities for
+        # every wait of its executor)
+        self.node = rclpy.create_node(OPERATOR, start_parameter_services=False)
         n = self.node
         self.pub_field = n.create_publisher(MagneticField, 'field_command', 10)
         self.pub_force = n.create_publisher(Vector3Stamped, 'force_command', 10)
         self.pub_frame = n.create_publisher(Header, 'experiment/frame', 10)
         self.pub_dropped = n.create_publisher(Header, 'experiment/dropped', 10)
-        # the command of the step under way, streamed by a timer of its own callback group (the
-        # coil watchdog stays fed however slowly the experiment's loop runs); None: no command
+        # the command of the step under way, streamed by a timer (the coil watchdog stays fed
+        # however slowly the experiment's loop runs); None: no command
         self._streamed = None
-        n.create_timer(COMMAND_PERIOD, self._stream,
-                       callback_group=MutuallyExclusiveCallbackGroup())
+        n.create_timer(COMMAND_PERIOD, self._stream)
         # monotonic time coil_state became 'commanding …' (None: it is not)
         self.commanding_since = None
         self.lapses = 0         # times coil_state left 'commanding' during the experiment
@@ -160,73 +225,116 @@ class Conductor:
         self.enable = n.create_client(SetBool, 'enable')
         self.tares = [n.create_client(Trigger, f'fixture_{k + 1}/tare')
                       for k in range(len(CONTACTS))]
-        self.seen = {}
-        self.coil_field = self.sim_field = None
-        n.create_subscription(MagneticField, 'field', lambda m: setattr(self, 'coil_field', m), 10)
-        n.create_subscription(MagneticField, 'sim/field',
-                              lambda m: setattr(self, 'sim_field', m), 10)
-        self.sim_contacts, self.sensor_forces = {}, {}    # newest per fixture, for settled()
-        for k in range(len(CONTACTS)):
-            n.create_subscription(WrenchStamped, f'sim/contact_{k + 1}/wrench',
-                                  lambda m, k=k: self.sim_contacts.__setitem__(k, m), 10)
-            n.create_subscription(WrenchStamped, f'fixture_{k + 1}/wrench',
-                                  lambda m, k=k: self.sensor_forces.__setitem__(k, m), 10)
-        for topic, typ in [('prb/contact_1/wrench', WrenchStamped),
-                           ('prb/contact_2/wrench', WrenchStamped),
-                           ('tracker/shape', PathMsg), ('sim/shape', PathMsg),
-                           ('fixture_1/wrench', WrenchStamped),
-                           ('fixture_2/wrench', WrenchStamped), ('field', MagneticField)]:
-            n.create_subscription(typ, topic, lambda m, t=topic: self._saw(t, m), 10)
-        # per topic in CAUGHT_UP and TRUTHS: the newest stamp the bag holds
-        self.bag_stamp_ns = {}
-        # per force sensor: its newest stamps in the bag
-        self.sensor_stamps_ns = {t: collections.deque(maxlen=SENSOR_WINDOW) for t in SENSORS}
         self._header_stamp = header_stamp_from_cdr
-        topics = default_topics(images=opts.images)
-        if opts.realism == 'lab' and opts.calibration_steps > 0:   # the fused estimator's too
-            topics += lab_comparison.recorded_topics()
-        self.recorder = BagRecorder(n, bag_path, topics=topics, on_written=self._written)
-        self.executor = JoiningMultiThreadedExecutor(2)
-        self.executor.add_node(n)
-        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
+        self.seen = {}              # topic → messages received
+        self.newest = {}            # topic → the newest message's CDR bytes
+        self.newest_stamp_ns = {}   # topic → the newest header stamp received
+        # per force sensor: its newest stamps
+        self.sensor_stamps_ns = {t: collections.deque(maxlen=SENSOR_WINDOW) for t in SENSORS}
+        # the live estimator's outputs a mark waits for (none while no estimator runs)
+        self.estimates: tuple = ()
+        types = {'field': MagneticField, 'sim/field': MagneticField, 'tracker/shape': PathMsg,
+                 'sim/shape': PathMsg}
+        types.update({t: WrenchStamped for t in SENSORS + TRUTHS})
+        for topic, typ in types.items():
+            self._listen(topic, typ)
+
+    def _listen(self, topic: str, typ) -> None:
+        self.node.create_subscription(typ, topic, lambda data, t=topic: self._on_raw(t, data),
+                                      10, raw=True)
+
+    def start(self) -> None:
+        """Spin the node on a thread of its own (EventsExecutor: the least CPU per message)."""
+        from prb_estimator.ros.executors import make_executor
+        self.executor = make_executor('events')
+        self.executor.add_node(self.node)
+        self._spinning = True
+
+        def spin():             # (spin_once: its spin() holds the thread's GIL while it waits)
+            while self._spinning:
+                self.executor.spin_once(timeout_sec=0.1)
+        self._spin = threading.Thread(target=spin, daemon=True)
         self._spin.start()
 
-    def _saw(self, topic: str, msg) -> None:
+    def wait_for_estimates(self, namespace: str) -> None:
+        """
+        From now on a mark also waits for an estimate of estimator_node in `namespace`.
+
+        One of a field stamped in the settled state and, when it used a tracked shape, of a
+        shape stamped then too: the node's record of each estimate's inputs
+        (prb/estimate_inputs) says which it used.
+        """
+        from std_msgs.msg import Float64MultiArray
+
+        from msg_adapters.estimate_inputs import TOPIC
+        ns = f'{namespace.strip("/")}/' if namespace.strip('/') else ''
+        topic = f'{ns}{TOPIC}'
+        self.node.create_subscription(Float64MultiArray, topic, self._on_estimate_inputs, 10,
+                                      raw=True)
+        self.estimates = (topic,)
+
+    def _on_estimate_inputs(self, data: bytes) -> None:
+        from msg_adapters import estimate_inputs
+        topic = self.estimates[0]
         self.seen[topic] = self.seen.get(topic, 0) + 1
-
-    def _written(self, topic: str, data: bytes) -> None:
-        """
-        Note the stamp of `data`, which the recorder wrote on `topic` (absolute name).
-
-        Keeps the newest stamps as the bag holds them (a lagging recorder can lose or delay what
-        this node saw).
-        """
-        topic = topic.lstrip('/')
-        d = self.sensor_stamps_ns.get(topic)
-        if d is None and topic not in CAUGHT_UP and topic not in TRUTHS:
+        rec = estimate_inputs.from_cdr(data)
+        if rec is None or rec.outcome != estimate_inputs.PUBLISHED:
             return
+        used = rec.field_stamp_ns if rec.tracked_shape_stamp_ns is None else \
+            min(rec.field_stamp_ns, rec.tracked_shape_stamp_ns)
+        if used > self.newest_stamp_ns.get(topic, -1):
+            self.newest_stamp_ns[topic] = used
+
+    def _on_raw(self, topic: str, data: bytes) -> None:
+        self.seen[topic] = self.seen.get(topic, 0) + 1
+        self.newest[topic] = data
         stamp = self._header_stamp(data)
         if stamp is None:
             return
+        d = self.sensor_stamps_ns.get(topic)
         if d is not None:
             d.append(stamp)
-        elif stamp > self.bag_stamp_ns.get(topic, -1):
-            self.bag_stamp_ns[topic] = stamp
+        if stamp > self.newest_stamp_ns.get(topic, -1):
+            self.newest_stamp_ns[topic] = stamp
+
+    def _decoded(self, topic: str, typ):
+        data = self.newest.get(topic)
+        if data is None:
+            return None
+        from rclpy.serialization import deserialize_message
+        return deserialize_message(data, typ)
+
+    def recording(self, recorder: str, topics) -> bool:
+        """Tell whether node `recorder` subscribes to every one of `topics` (absolute names)."""
+        return all(any(i.node_name == recorder
+                       for i in self.node.get_subscriptions_info_by_topic(t)) for t in topics)
+
+    def wait_recording(self, recorder: str, topics, timeout: float, dead) -> None:
+        """Wait until `recorder` subscribes to every one of `topics`; RuntimeError if not."""
+        deadline = time.monotonic() + timeout
+        while not self.recording(recorder, topics):
+            gone = dead()
+            if time.monotonic() > deadline or gone:
+                missing = [t for t in topics if not self.recording(recorder, [t])]
+                raise RuntimeError(f'{recorder} did not subscribe to {", ".join(missing)} within '
+                                   f'{timeout:g} s' + (f'; exited: {gone}' if gone else ''))
+            time.sleep(0.05)
 
     def ros_now_ns(self) -> int:
         return self.node.get_clock().now().nanoseconds
 
     def caught_up(self, since_ns: int) -> bool:
         """
-        Return whether the bag holds outputs of the settled state from `since_ns` on.
+        Return whether outputs of the settled state from `since_ns` on have arrived.
 
-        That is: the estimator's estimates of a field and the tracker's shape of an image stamped
-        at or after `since_ns` (ROS time), the truth stamped then or later, and, of every force
-        sensor that streams, SENSOR_WINDOW readings stamped then or later; so what the report
-        samples at the mark is of the settled state.
+        That is: the live estimator's estimates of a field and the tracker's shape of an image
+        stamped at or after `since_ns` (ROS time), the truth stamped then or later, and, of every
+        force sensor that streams, SENSOR_WINDOW readings stamped then or later; so what the
+        report samples at the mark (by stamp, from the recorder's lossless bag) is of the settled
+        state.
         """
-        bag = self.bag_stamp_ns
-        return all(bag.get(t, -1) >= since_ns for t in CAUGHT_UP + TRUTHS) and \
+        newest = self.newest_stamp_ns
+        return all(newest.get(t, -1) >= since_ns for t in self.estimates + WAITED) and \
             all(not self.seen.get(t) or (len(d) == SENSOR_WINDOW and d[0] >= since_ns)
                 for t, d in self.sensor_stamps_ns.items())
 
@@ -269,17 +377,23 @@ class Conductor:
         truth (within 8 mN + 5 %: their noise, crosstalk and tare; a loaded machine can delay them
         by a step).
         """
+        from geometry_msgs.msg import WrenchStamped
+        from sensor_msgs.msg import MagneticField
+
         from msg_adapters import geometry as geo, magnetic as mag
-        if self.coil_field is None or self.sim_field is None:
+        coil_field = self._decoded('field', MagneticField)
+        sim_field = self._decoded('sim/field', MagneticField)
+        if coil_field is None or sim_field is None:
             return False
-        for k in range(len(CONTACTS)):
-            if k not in self.sim_contacts or k not in self.sensor_forces:
+        for truth_topic, sensor_topic in zip(TRUTHS, SENSORS):
+            truth, sensed = (self._decoded(t, WrenchStamped) for t in (truth_topic, sensor_topic))
+            if truth is None or sensed is None:
                 return False
-            truth = geo.wrench_to_np(self.sim_contacts[k])[0]             # on the manipulator
-            sensed = geo.wrench_to_np(self.sensor_forces[k])[0]           # on the sensor
+            truth = geo.wrench_to_np(truth)[0]             # on the manipulator
+            sensed = geo.wrench_to_np(sensed)[0]           # on the sensor
             if np.linalg.norm(sensed + truth) > 0.008 + 0.05 * np.linalg.norm(truth):
                 return False
-        a, b = mag.field_to_np(self.coil_field), mag.field_to_np(self.sim_field)
+        a, b = mag.field_to_np(coil_field), mag.field_to_np(sim_field)
         prev, self._prev_fields = getattr(self, '_prev_fields', None), (a, b)
         still = prev is not None and all(np.linalg.norm(x - p) <= 0.01 * np.linalg.norm(x) + 2e-5
                                          for x, p in zip((a, b), prev))
@@ -303,25 +417,27 @@ class Conductor:
         stamp = self.node.get_clock().now().to_msg()
         self.pub_frame.publish(Header(stamp=stamp, frame_id=str(index)))
 
-    def drop_frame(self, index: int) -> None:
+    def drop_frame(self, index: int, reason: str) -> None:
         """
-        Record a step that could not be marked, so the report says how many and which.
+        Record a step that could not be marked, and why, so the report says how many and which.
 
-        A step is not marked when the coils were not commanding through a settled window.
+        frame_id = '<index>:<reason>', the reason one of DROP_REASONS.
         """
         from std_msgs.msg import Header
         stamp = self.node.get_clock().now().to_msg()
-        self.pub_dropped.publish(Header(stamp=stamp, frame_id=str(index)))
+        self.pub_dropped.publish(Header(stamp=stamp, frame_id=f'{index}:{reason}'))
 
     def close(self) -> None:
-        try:
-            self.recorder.close()
-        finally:
-            # the spin thread and its running callbacks end before the node is destroyed
-            self.executor.shutdown(timeout_sec=2.0)
+        # the spin thread and its running callbacks end before the node is destroyed
+        executor = getattr(self, 'executor', None)
+        if executor is not None:
+            self._spinning = False
             self._spin.join(timeout=2.0)
-            self.node.destroy_node()
-            self.rclpy.try_shutdown()
+            executor.shutdown(timeout_sec=2.0)
+        fqn = self.node.get_fully_qualified_name()
+        self.node.destroy_node()
+        publish_counts.write(fqn)
+        self.rclpy.try_shutdown()
 
 
 def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None):
@@ -332,9 +448,9 @@ def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None):
     commanding, for `settle` s (after at least `hold`); from then on the step waits only for the
     bag to hold the outputs of that state (estimates, shape, truth and sensor readings stamped
     since it settled), however far a loaded tracker lags, unless the coils stop commanding. A
-    step not marked after max_wait is dropped (drop(index)), never marked: a truth still moving
-    would be counted as estimation error. The experiment's `stalls` apply when `drop` is given:
-    the command stream stops for that long first, so the coil watchdog trips. Returns
+    step not marked after max_wait is dropped (drop(index, reason)), never marked: a truth still
+    moving would be counted as estimation error. The experiment's `stalls` apply when `drop` is
+    given: the command stream stops for that long first, so the coil watchdog trips. Returns
     (unsettled count: dropped while the coils were commanding, dropped indices).
     """
     tol = (0.03, 1e-4) if opts.realism == 'ideal' else (0.10, 3e-4)
@@ -369,104 +485,241 @@ def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None):
                 unsettled += commanding >= opts.settle
                 dropped.append(s.index)
                 if drop is not None:
-                    drop(s.index)
+                    drop(s.index, NOT_COMMANDING if commanding < opts.settle else
+                         NOT_SETTLED if since_ns is None else WAIT_EXCEEDED)
                 break
-        if not opts.quiet and (s.index + 1) % 20 == 0:
+        if not opts.quiet and (s.index + 1) % 10 == 0:
             print(f'  step {s.index + 1}/{len(steps)}', flush=True)
     return unsettled, dropped
+
+
+def process_start() -> float:
+    """Return when this process started, in time.monotonic()'s clock (Linux; else now)."""
+    try:
+        ticks = int(Path('/proc/self/stat').read_text().rsplit(')', 1)[1].split()[19])
+        boot = float(Path('/proc/uptime').read_text().split()[0])
+        return time.monotonic() - (boot - ticks / os.sysconf('SC_CLK_TCK'))
+    except (OSError, ValueError, IndexError):
+        return time.monotonic()
+
+
+def _raise_interrupt(signum, _frame) -> None:
+    raise DemoInterrupted(signum)
+
+
+def _interrupts_raise() -> dict:
+    """Make SIGINT and SIGTERM raise DemoInterrupted in the main thread; return the old ones."""
+    return {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+def _interrupts_end() -> None:
+    """After the first interrupt: the shutdown goes on; a second Ctrl-C aborts it."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+@dataclass
+class Progress:
+    """How far a run got: the experiment's steps done, and the ROS times of its steps."""
+
+    steps_done: int = 0
+    window_ns: tuple | None = None          # (first command, last step end), ROS time
+    interrupted: DemoInterrupted | None = None
+    phases: dict = field(default_factory=dict)      # phase → s
 
 
 def run(opts: DemoOptions) -> dict:
     """
     Run the demo and return the report's summary (also written to out/summary.json).
 
-    In `lab` with calibration_steps > 0: a calibration run first, then the experiment with both
-    the positions-only (uncalibrated) and the fused (calibrated) estimator, compared side by
-    side.
+    In `lab` with calibration_steps > 0: a calibration run first, then the experiment with the
+    fused (calibrated) estimator live; positions-only (uncalibrated) is replayed from the bag
+    and compared with it side by side. Ctrl-C (SIGINT) or SIGTERM stops every process and
+    reports the steps done so far, marked partial; the summary's `exit_status` is then 130 or
+    143 (what `prb demo` exits with).
     """
-    from std_srvs.srv import SetBool, Trigger
-
-    from prb_estimator.ros.bag.report import report
     out = check_output_folder(opts.out)
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_DOMAIN_ID'] = str(opts.domain_id)
+    # every node (and this conductor) counts what it publishes, for the rate table
+    os.environ[publish_counts.ENV] = str(out / 'logs' / 'published')
+    publish_counts.install_from_env()
     bag_path = out / 'demo_bag'
-    fused = opts.realism == 'lab' and opts.calibration_steps > 0
+    progress = Progress()
+    t_start = process_start()
+    old_handlers = _interrupts_raise()
+    calibrated, lapses, graph = None, 0, []
+    try:
+        with Bringup(opts.domain_id, out / 'logs') as b:
+            try:
+                t = time.monotonic()
+                recorders = [RECORDER]
+                # the recorder first: it subscribes ahead to the topics it knows, so it has the
+                # nodes' first messages
+                start_recorder(b, RECORDER, bag_path, recorded_topics(opts))
+                graph = start_nodes(b, out, opts)
+                log(opts, f'started the recorder and {len(graph)} nodes (logs in '
+                          f'{out / "logs"})')
+                c = Conductor(opts)
+                try:
+                    c.start()
+                    calibrated, lapses = _conduct(c, b, graph, out, opts, progress, recorders, t)
+                except DemoInterrupted as exc:
+                    progress.interrupted = exc
+                finally:
+                    _interrupts_end()
+                    c.close()
+            except DemoInterrupted as exc:                                    # at start-up
+                progress.interrupted = exc
+            _interrupts_end()
+            t = time.monotonic()
+            # the nodes first, then the recorders, which take what the nodes published until
+            # their end
+            codes = b.stop(keys=[k for k in b.procs if k not in recorders])
+            codes.update(b.stop())
+            progress.phases['stop'] = time.monotonic() - t
+    finally:
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
+    return _finish(out, bag_path, opts, graph, codes, calibrated, lapses, progress, t_start)
+
+
+def _conduct(c: Conductor, b: Bringup, graph: list, out: Path, opts: DemoOptions,
+             progress: Progress, recorders: list, t_phase: float):
+    """Bring the drivers up, calibrate (fused runs), run the steps; return (calibrated, lapses)."""
+    from std_srvs.srv import SetBool, Trigger
+    bring_up_managed(c.node, graph)      # the drivers: configure, then activate
+    log(opts, 'drivers configured and active: ' + ', '.join(s.key for s in graph if s.managed))
+    missing = c.wait_for(['tracker/shape', 'sim/shape', 'fixture_1/wrench', 'fixture_2/wrench',
+                          'field'], 60)
+    if missing:
+        dead = b.dead()
+        raise RuntimeError(f'pipeline did not come up: no {", ".join(missing)}'
+                           + (f'; exited: {dead}' if dead else ''))
+    c.wait_recording(RECORDER, ['/field', '/tracker/shape', '/fixture_1/wrench', '/sim/field',
+                                '/constraints'], 60, b.dead)
+    for k, cl in enumerate(c.tares):          # zero field: the fixtures rest unloaded
+        r = call_service(cl, Trigger.Request(), 20.0)
+        if not r.success:
+            raise RuntimeError(f'tare of fixture {k + 1} failed: {r.message}')
+    r = call_service(c.enable, SetBool.Request(data=True), 20.0)
+    if not r.success:
+        raise RuntimeError(f'enabling the coils failed: {r.message}')
+    progress.phases['start-up'] = time.monotonic() - t_phase
     calibrated = None
-    t_start = time.monotonic()
-    with Bringup(opts.domain_id, out / 'logs') as b:
-        graph = start_nodes(b, out, opts)
-        log(opts, f'started {len(graph)} nodes (logs in {out / "logs"})')
-        c = Conductor(opts, bag_path)
-        try:
-            bring_up_managed(c.node, graph)      # the drivers: configure, then activate
-            log(opts, 'drivers configured and active: '
-                + ', '.join(s.key for s in graph if s.managed))
-            missing = c.wait_for(['tracker/shape', 'sim/shape', 'fixture_1/wrench',
-                                  'fixture_2/wrench', 'field'], 60)
-            if missing:
-                dead = b.dead()
-                raise RuntimeError(f'pipeline did not come up: no {", ".join(missing)}'
-                                   + (f'; exited: {dead}' if dead else ''))
-            time.sleep(0.5)
-            for k, cl in enumerate(c.tares):          # zero field: the fixtures rest unloaded
-                r = call_service(cl, Trigger.Request(), 20.0)
-                if not r.success:
-                    raise RuntimeError(f'tare of fixture {k + 1} failed: {r.message}')
-            r = call_service(c.enable, SetBool.Request(data=True), 20.0)
-            if not r.success:
-                raise RuntimeError(f'enabling the coils failed: {r.message}')
-            if fused:
-                log(opts, f'calibration run: {opts.calibration_steps} steps')
-                calibrated = lab_comparison.calibration_phase(
-                    c, b, out, opts, run_steps, calibration_sequence(opts.calibration_steps),
-                    CONTACTS)
-                log(opts, 'calibrated; fused estimator started: '
-                    + ', '.join(f'{k} = {v}' for k, v in calibrated.items()))
-            steps = paper_sequence(opts.steps)
-            log(opts, f'running {len(steps)} steps of {opts.hold:.2f} s')
-            lapses0 = c.lapses              # (the calibration run's are not counted)
-            unsettled, dropped = run_steps(c, steps, opts, c.mark_frame, c.drop_frame)
-            lapses = c.lapses - lapses0     # during the steps (not the final disable)
-            if unsettled:
-                log(opts, f'{unsettled} step(s) did not settle within {opts.max_wait} s (dropped)')
-            if dropped or lapses:
-                log(opts, f'the coils stopped commanding {lapses} time(s) during the experiment; '
-                          f'{len(dropped)} step(s) dropped (not marked, left out of the '
-                          f'report): {dropped}')
-            c.command(np.zeros(3), np.zeros(3))
-            call_service(c.enable, SetBool.Request(data=False), 20.0)
-            time.sleep(0.3)
-            dead = b.dead()
-            if dead:
-                raise RuntimeError(f'nodes exited during the experiment: {dead}')
-        finally:
-            c.close()
-        codes = b.stop()
+    if fused_run(opts):
+        t = time.monotonic()
+        log(opts, f'calibration run: {opts.calibration_steps} steps')
+        calibrated = lab_comparison.calibration_phase(
+            c, b, out, opts, run_steps, calibration_sequence(opts.calibration_steps), CONTACTS,
+            recorders, progress.phases)
+        log(opts, 'calibrated; fused estimator started: '
+            + ', '.join(f'{k} = {v}' for k, v in calibrated.items()))
+        progress.phases['calibration'] = time.monotonic() - t
+    else:
+        c.wait_for_estimates('')
+    steps = paper_sequence(opts.steps)
+    log(opts, f'running {len(steps)} steps of {opts.hold:.2f} s')
+    t = time.monotonic()
+    lapses0 = c.lapses              # (the calibration run's are not counted)
+    start_ns = c.ros_now_ns()
+
+    def mark(index: int) -> None:
+        c.mark_frame(index)
+        progress.steps_done += 1
+
+    def drop(index: int, reason: str) -> None:
+        c.drop_frame(index, reason)
+        progress.steps_done += 1
+    try:
+        unsettled, dropped = run_steps(c, steps, opts, mark, drop)
+    finally:
+        progress.window_ns = (start_ns, c.ros_now_ns())
+        progress.phases['steps'] = time.monotonic() - t
+    lapses = c.lapses - lapses0     # during the steps (not the final disable)
+    if unsettled:
+        log(opts, f'{unsettled} step(s) did not settle within {opts.max_wait} s (dropped)')
+    if dropped or lapses:
+        log(opts, f'the coils stopped commanding {lapses} time(s) during the experiment; '
+                  f'{len(dropped)} step(s) dropped (not marked, left out of the report): '
+                  f'{dropped}')
+    c.command(np.zeros(3), np.zeros(3))
+    call_service(c.enable, SetBool.Request(data=False), 20.0)
+    dead = b.dead()
+    if dead:
+        raise RuntimeError(f'nodes exited during the experiment: {dead}')
+    return calibrated, lapses
+
+
+def _finish(out: Path, bag_path: Path, opts: DemoOptions, graph: list, codes: dict,
+            calibrated, lapses: int, progress: Progress, t_start: float) -> dict:
+    """Report on the bag (the steps done so far when interrupted); write summary.json."""
+    from prb_estimator.core.bagfile.errors import BagError
+    from prb_estimator.lab import rates
+    from prb_estimator.ros.bag.extract import bag_index
+    from prb_estimator.ros.bag.report import report
+    t = time.monotonic()
     bad_exit = {k: v for k, v in codes.items() if v not in (0, None)}
-    rep = report(bag_path, out, namespace='')          # the graph's estimator (fused: in /fused)
-    elapsed = time.monotonic() - t_start
-    summary = rep.summary() if hasattr(rep, 'summary') else {}
-    summary.update({'elapsed_s': elapsed, 'exit_codes': codes, 'steps': opts.steps,
+    fused = fused_run(opts) and calibrated is not None
+    stopped = progress.interrupted
+    summary, text = {}, None
+    index = None
+    try:
+        if fused:                       # positions-only: replayed from the bag
+            live = lab_comparison.replay_positions_only(
+                bag_path, out / 'positions_only_bag', lab_graph_of(out, opts, estimator=True))
+            index = bag_index(live)
+            rep = report(live, out, index=index, namespace='')
+        else:
+            index = bag_index(bag_path)
+            rep = report(bag_path, out, index=index, namespace='')
+        summary = rep.summary()
+        text = rep.table()
+    except BagError as exc:
+        summary = {'report_error': str(exc)}
+        text = f'no report: {exc}'
+    progress.phases['report'] = time.monotonic() - t
+    summary.update({'exit_codes': codes, 'steps': opts.steps, 'steps_done': progress.steps_done,
                     'realism': opts.realism, 'realism_label': realism_label(opts),
                     'coil_lapses': lapses})
-    (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
+    if stopped is not None:
+        summary.update({'partial': True, 'interrupted': stopped.signal,
+                        'exit_status': stopped.code})
     table = out / 'report.txt'
-    if table.exists():                      # every report says what the truth was
-        table.write_text(f'realism: {realism_label(opts)}\n' + table.read_text())
-    if fused:
-        cmp = lab_comparison.compare(bag_path, out, calibrated)
+    head = f'realism: {realism_label(opts)}\n'
+    if stopped is not None:
+        head += (f'PARTIAL: interrupted by {stopped.signal} after {progress.steps_done} of '
+                 f'{opts.steps} steps\n')
+    table.write_text(head + (table.read_text() if table.exists() else text + '\n'))
+    cmp = None
+    if fused and 'report_error' not in summary:
+        t = time.monotonic()
+        cmp = lab_comparison.compare(bag_path, out, calibrated, positions_only=summary)
         summary['comparison'] = {k: v for k, v in cmp.items()
                                  if k in ('rows', 'coverage_n', 'calibrated')}
-        (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
+        progress.phases['comparison'] = time.monotonic() - t
+    rate_rows = rates.rate_table(bag_path, out / 'logs' / 'published', progress.window_ns,
+                                 rates.nominal_rates(graph, len(CONTACTS)) if graph else {})
+    window_s = None if progress.window_ns is None else \
+        (progress.window_ns[1] - progress.window_ns[0]) / 1e9
+    rate_text = rates.format_table(rate_rows, window_s)
+    (out / 'rates.txt').write_text(rate_text + '\n')
+    elapsed = time.monotonic() - t_start
+    summary.update({'rates': rate_rows, 'phases_s': progress.phases, 'elapsed_s': elapsed})
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
     if not opts.quiet:
         print(f'realism: {realism_label(opts)}')
-        print(rep.table() if hasattr(rep, 'table') else rep)
-        if fused:
+        print(text)
+        if cmp is not None:
             print(cmp['table'])
+        print(rate_text)
+        print('phases: ' + ', '.join(f'{k} {v:.0f} s' for k, v in progress.phases.items()))
+        if stopped is not None:
+            print(f'PARTIAL: interrupted by {stopped.signal} after {progress.steps_done} of '
+                  f'{opts.steps} steps; the report covers those')
         print(f'demo finished in {elapsed:.0f} s; bag {bag_path}, plots and CSV in {out}')
     if bad_exit:
         print(f'warning: nodes exited with {bad_exit}', file=sys.stderr)

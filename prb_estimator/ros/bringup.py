@@ -30,6 +30,20 @@ def ros_env(domain_id: int, base: dict | None = None) -> dict:
     return env
 
 
+def _lower_autogroup(pid: int, nice: int) -> None:
+    """
+    Give the process's scheduling autogroup the nice value `nice` (Linux, where enabled).
+
+    Each process here starts a session of its own, and with the kernel's autogroups the CPU is
+    shared between sessions first: a nice value inside one does not lower it against the others
+    (/proc/<pid>/autogroup does). Nothing happens where there is no such file.
+    """
+    try:
+        Path(f'/proc/{pid}/autogroup').write_text(str(int(nice)))
+    except OSError:
+        pass
+
+
 class Bringup:
     """Context manager owning a set of node processes (each in its own process group)."""
 
@@ -39,6 +53,7 @@ class Bringup:
         self.log_dir = Path(log_dir) if log_dir else Path(self._tmp.name)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen] = {}
+        self._stopped: set[str] = set()      # keys stop() ended (not dead() then)
         self._logs = []
 
     def __enter__(self):
@@ -52,16 +67,19 @@ class Bringup:
               params: dict | None = None,
               params_file: str | os.PathLike | None = None, remaps: dict | None = None,
               extra_args: list | None = None,
-              source_root: str | os.PathLike | None = None) -> subprocess.Popen:
+              source_root: str | os.PathLike | None = None, nice: int = 0) -> subprocess.Popen:
         """
         Run ``python -m module --ros-args ...`` as node `name`.
 
         `params` (a dict) is written to a params file for that node name and applied after
         `params_file`. `source_root`: a checkout of this project (e.g. a git worktree of another
-        commit) to run the module from instead of this one.
+        commit) to run the module from instead of this one. `nice` > 0: the process runs at that
+        lower CPU priority (``nice -n``, and its session's autogroup), so that on a loaded machine
+        the others come first.
         """
-        cmd = [sys.executable, '-m', module] + list(extra_args or []) + ['--ros-args', '-r',
-                                                                         f'__node:={name}']
+        cmd = (['nice', '-n', str(int(nice))] if nice else []) + \
+            [sys.executable, '-m', module] + list(extra_args or []) + \
+            ['--ros-args', '-r', f'__node:={name}']
         if namespace:
             cmd += ['-r', f'__ns:=/{namespace.strip("/")}']
         for src, dst in (remaps or {}).items():
@@ -74,39 +92,63 @@ class Bringup:
             f.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
             cmd += ['--params-file', str(f)]
         key = f'{namespace}/{name}' if namespace else name
-        log = open(self.log_dir / f'{key.replace("/", "_")}.log', 'wb')
-        self._logs.append(log)
         env, cwd = self.env, None
         if source_root is not None:         # `-m` looks in the working directory first
             cwd = str(Path(source_root).resolve())
             env = {**self.env, 'PYTHONPATH': cwd + os.pathsep + self.env['PYTHONPATH']}
+        proc = self._spawn(key, cmd, env, cwd)
+        if nice:
+            _lower_autogroup(proc.pid, nice)
+        return proc
+
+    def start_tool(self, key: str, module: str, args: list) -> subprocess.Popen:
+        """
+        Run ``python -m module args`` (a tool, e.g. ``prb bag record``) as process `key`.
+
+        In the same environment and logged like a node (logs/<key>.log).
+        """
+        return self._spawn(key, [sys.executable, '-m', module] + [str(a) for a in args],
+                           self.env, None)
+
+    def _spawn(self, key: str, cmd: list, env: dict, cwd) -> subprocess.Popen:
+        log = open(self.log_dir / f'{key.replace("/", "_")}.log', 'wb')
+        self._logs.append(log)
         proc = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=log, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
         self.procs[key] = proc
         return proc
 
-    def start_node(self, spec) -> subprocess.Popen:
+    def start_node(self, spec, nice: int = 0) -> subprocess.Popen:
         """
         Start one node of a lab graph (prb_estimator.lab.graph.NodeSpec).
 
-        Its config file, then its parameters, its namespace and remappings.
+        Its config file, then its parameters, its namespace and remappings; `nice` as for
+        :meth:`start`.
         """
         return self.start(spec.name, spec.module, namespace=spec.namespace or None,
                           params=spec.params or None,
-                          params_file=spec.config, remaps=spec.remaps or None)
+                          params_file=spec.config, remaps=spec.remaps or None, nice=nice)
 
     def log_text(self, key: str) -> str:
         p = self.log_dir / f'{key.replace("/", "_")}.log'
         return p.read_text(errors='replace') if p.exists() else ''
 
     def dead(self) -> dict[str, int]:
-        """Return the processes that have exited, with their return codes."""
-        return {k: p.returncode for k, p in self.procs.items() if p.poll() is not None}
+        """Return the processes that have exited unasked (not by stop()), with their codes."""
+        return {k: p.returncode for k, p in self.procs.items()
+                if k not in self._stopped and p.poll() is not None}
 
-    def stop(self, timeout: float = 5.0) -> dict[str, int]:
-        """SIGINT every process group, then SIGTERM, then SIGKILL; returns exit codes."""
+    def stop(self, timeout: float = 5.0, keys=None) -> dict[str, int]:
+        """
+        SIGINT every process group, then SIGTERM, then SIGKILL; returns exit codes.
+
+        `keys`: only these processes (e.g. the publishers before the recorder), their codes.
+        """
+        procs = self.procs if keys is None else {k: self.procs[k] for k in keys
+                                                 if k in self.procs}
+        self._stopped.update(procs)
         for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-            alive = [p for p in self.procs.values() if p.poll() is None]
+            alive = [p for p in procs.values() if p.poll() is None]
             if not alive:
                 break
             for p in alive:
@@ -120,10 +162,11 @@ class Bringup:
                     p.wait(timeout=max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     pass
-        codes = {k: p.returncode for k, p in self.procs.items()}
-        for log in self._logs:
-            log.close()
-        self._logs.clear()
+        codes = {k: p.returncode for k, p in procs.items()}
+        if keys is None:
+            for log in self._logs:
+                log.close()
+            self._logs.clear()
         return codes
 
 
@@ -194,6 +237,11 @@ class LifecycleClient:
 
     def ready(self) -> bool:
         return self._change.service_is_ready() and self._get.service_is_ready()
+
+    def destroy(self, node) -> None:
+        """Destroy the two clients on `node` (each is an entity of every wait of its executor)."""
+        node.destroy_client(self._change)
+        node.destroy_client(self._get)
 
     def change_state(self, transition: str):
         """
@@ -283,3 +331,4 @@ def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
             time.sleep(0.05)
         for transition in ('configure', 'activate'):
             client.transition(transition, timeout)
+        client.destroy(node)

@@ -60,8 +60,9 @@ def main(args) -> int:
         if not (0 <= int(step) < args.steps and 0 < float(sec) < 60):
             raise ValueError(f'--stall {item}: STEP within 0..{args.steps - 1}, SECONDS within '
                              '(0, 60)')
-    run(DemoOptions(out=Path(args.out), steps=args.steps, hold=args.hold, domain_id=args.domain_id,
-                    images=args.images, prb_set=args.prb_set, realism=args.realism,
-                    seed=args.seed, stalls=stalls, calibration_steps=args.calibration_steps,
-                    max_wait=args.max_wait))
-    return 0
+    summary = run(DemoOptions(out=Path(args.out), steps=args.steps, hold=args.hold,
+                              domain_id=args.domain_id, images=args.images, prb_set=args.prb_set,
+                              realism=args.realism, seed=args.seed, stalls=stalls,
+                              calibration_steps=args.calibration_steps, max_wait=args.max_wait))
+    # interrupted (the report covers the steps done): 130 for SIGINT, 143 for SIGTERM
+    return int(summary.get('exit_status', 0))

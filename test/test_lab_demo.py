@@ -103,6 +103,35 @@ def test_every_node_published_and_exited_cleanly(demo):
     assert 'Reaction forces' in stdout and '1 dropped by the demo' in stdout
 
 
+def test_foreign_readers_read_every_message_of_the_demo_bag(demo, tmp_path):
+    """The mcap reader with its ROS 2 decoder decodes every message; rosbag-doctor finds no error."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from prb_estimator.ros.bag.reader import BagReader
+    bag = demo[0] / 'demo_bag'
+    decoded = {}
+    for path in bag.glob('*.mcap'):
+        with open(path, 'rb') as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for _, channel, _, msg in reader.iter_decoded_messages():
+                assert msg is not None
+                decoded[channel.topic] = decoded.get(channel.topic, 0) + 1
+    with BagReader(bag) as r:
+        assert decoded == {t: i.count for t, i in r.topics.items()}
+    assert sum(decoded.values()) > 10000
+    doctor = tmp_path / 'doctor.json'
+    r = subprocess.run([sys.executable, '-m', 'rosbag_doctor', str(bag), '--json', str(doctor)],
+                       capture_output=True, text=True, timeout=300)
+    found = json.loads(doctor.read_text())
+    errors = [i for i in found['issues'] if i['severity'] == 'error']
+    assert r.returncode == 0 and not errors, (errors, r.stdout[-2000:])
+    # what it may warn of: gaps in the command stream where the test stalls the conductor (and
+    # what follows from them), or a gap in a stream's log times (docs/demo.md)
+    assert {i['code'] for i in found['issues']} <= {'large-gap'}, \
+        found['issues']
+
+
 def test_estimates_track_the_truth(demo):
     _, stdout, s = demo
     assert s['realism_label'] == 'model-form error only' and 'model-form error only' in stdout

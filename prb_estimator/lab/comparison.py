@@ -119,8 +119,13 @@ def calibration_phase(c, b, out: Path, opts, run_steps, steps, contacts, recorde
                            '/calibration/frame'], 60, b.dead)
     run_steps(c, steps, opts, lambda i: pub.publish(Header(stamp=n.get_clock().now().to_msg(),
                                                            frame_id=f'cal_{i}')))
-    # every mark has reached the recorder before it stops (it takes the rest within its drain)
-    pub.wait_for_all_acked(Duration(seconds=10))
+    # every mark has reached the recorder before it stops (it takes the rest within its drain);
+    # waited for in short calls, which hold the interpreter while they wait (the command stream
+    # of the conductor's spin thread goes on between them)
+    deadline = time.monotonic() + 10
+    while not pub.wait_for_all_acked(Duration(nanoseconds=5_000_000)) and \
+            time.monotonic() < deadline:
+        time.sleep(0.005)
     c.command(np.zeros(3), np.zeros(3))
     b.stop(keys=[key])
     phases['calibration sweep'] = time.monotonic() - t

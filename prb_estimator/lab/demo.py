@@ -199,8 +199,11 @@ class Conductor:
         from std_srvs.srv import SetBool, Trigger
 
         from msg_adapters.serialized import header_stamp_from_cdr
+        from rclpy.signals import SignalHandlerOptions
         self.rclpy = rclpy
-        rclpy.init()
+        # the demo's own handlers take SIGINT and SIGTERM (run): rclpy's would end the context
+        # under the conductor's spin thread
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         # the operator console of the access policy; no parameter services (fewer entities for
         # every wait of its executor)
         self.node = rclpy.create_node(OPERATOR, start_parameter_services=False)
@@ -250,9 +253,14 @@ class Conductor:
         self.executor.add_node(self.node)
         self._spinning = True
 
+        from rclpy.executors import ExternalShutdownException
+
         def spin():             # (spin_once: its spin() holds the thread's GIL while it waits)
-            while self._spinning:
-                self.executor.spin_once(timeout_sec=0.1)
+            try:
+                while self._spinning:
+                    self.executor.spin_once(timeout_sec=0.1)
+            except ExternalShutdownException:       # the context ended: nothing more to spin
+                pass
         self._spin = threading.Thread(target=spin, daemon=True)
         self._spin.start()
 

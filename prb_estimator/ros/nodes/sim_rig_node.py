@@ -160,12 +160,12 @@ class SimRigNode(Node):
         self.solves, self.failures, self.last_error = 0, 0, ''
         self.rate = RateMeter(5.0)
         self._applied = None
-        # physics and cameras on one worker thread: the cameras' frame first when one is due
-        # (their rate is nominal), then a solve of the newest currents (as fast as it solves)
-        self.worker = LatestWorker(self._physics, 'sim_physics', self._physics_error,
-                                   more={'render': lambda _: self.render()})
+        self.worker = LatestWorker(self._physics, 'sim_physics', self._physics_error)
         self.worker.put(np.zeros(self.coils.n_coils))        # the rig at rest, before any command
-        self.create_timer(1.0 / v['camera_rate'], lambda: self.worker.put(None, slot='render'))
+        # the cameras on a thread of their own: a solve in progress never holds up a frame
+        self.cameras_worker = LatestWorker(lambda _: self.render(), 'sim_cameras',
+                                           self._physics_error)
+        self.create_timer(1.0 / v['camera_rate'], lambda: self.cameras_worker.put(None))
         self.diag = DiagnosticsPublisher(self, 'sim_rig', v['diagnostics_period'])
         self.diag.add('sim_rig', self.diagnose)
 
@@ -250,6 +250,7 @@ class SimRigNode(Node):
 
     def before_exit(self) -> None:
         self.worker.stop()
+        self.cameras_worker.stop()
         for emu in self.emulators:
             emu.stop()
 

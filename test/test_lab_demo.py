@@ -104,7 +104,7 @@ def test_every_node_published_and_exited_cleanly(demo):
 
 
 def test_foreign_readers_read_every_message_of_the_demo_bag(demo, tmp_path):
-    """The mcap reader with its ROS 2 decoder decodes every message; rosbag-doctor finds no error."""
+    """mcap with its ROS 2 decoder decodes every message; rosbag-doctor finds no fault."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 

@@ -55,7 +55,7 @@ def _stats(seconds) -> dict:
 
 
 def _lab(seed: int = 1):
-    """The demo's lab draw and the nodes' configurations (as sim_rig_node builds them)."""
+    """Return the demo's lab draw and the nodes' configurations (as sim_rig_node builds them)."""
     from prb_estimator.core.coils.model import load_coil_config
     from prb_estimator.core.model import catheter
     from prb_estimator.core.parameters import load
@@ -137,7 +137,7 @@ def _coil_timeline(env, model, steps, hold: float, rng):
 
 
 def bench_physics(env, model, n_steps: int, hold: float) -> dict:
-    """The physics thread over a timeline of published currents, on a virtual clock."""
+    """Run the physics thread over a timeline of published currents, on a virtual clock."""
     rig = env['rig']
     timeline = _coil_timeline(env, model, _commands(n_steps), hold, np.random.default_rng(5))
     rig.step(np.zeros(rig.coils.n_coils))
@@ -212,7 +212,7 @@ def bench_render(env, truths, reps: int) -> tuple[dict, list]:
 
 
 def _tracker(env):
-    """The tracker as stereo_tracker_node configures it, with the cameras of CameraInfo."""
+    """Return the tracker as stereo_tracker_node configures it, with the cameras of CameraInfo."""
     from prb_estimator.core.vision.camera import PinholeCamera
     from prb_estimator.core.vision.centerline import CenterlineConfig
     from prb_estimator.core.vision.segmentation import SegmentationConfig

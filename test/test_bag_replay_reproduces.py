@@ -159,6 +159,8 @@ class LiveRun:
             k += 1
 
         outputs = [f'/{ns}/{t}' for t in want if t.startswith('prb/') and 'inputs' not in t]
+        # (fused: the covariances, published after the wrenches, too)
+        outputs += [t for t in rec.topics if t.endswith('/force_covariance')]
 
         def published_all() -> bool:    # every output of every estimate the record names
             published = sum(r.outcome == record.PUBLISHED for r in self.records)

@@ -104,7 +104,7 @@ def test_every_node_published_and_exited_cleanly(demo):
 
 
 def test_foreign_readers_read_every_message_of_the_demo_bag(demo, tmp_path):
-    """mcap with its ROS 2 decoder decodes every message; rosbag-doctor finds no fault."""
+    """Check the bag with foreign readers: the mcap ROS 2 decoder and rosbag-doctor."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 

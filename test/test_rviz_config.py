@@ -74,6 +74,10 @@ def pattern(node, names) -> str:
     if isinstance(node, ast.Name):
         module, attr = names[node.id]
         return re.escape(getattr(importlib.import_module(module), attr))
+    if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):   # record.TOPIC
+        module, attr = names[node.value.id]
+        owner = importlib.import_module(f'{module}.{attr}')
+        return re.escape(getattr(owner, node.attr))
     raise AssertionError(f'cannot read the topic of {ast.dump(node)}')
 
 

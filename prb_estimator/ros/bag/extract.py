@@ -197,7 +197,7 @@ class BagIndex:
             return topic_message(tp, k)
 
     def decoded(self, topic: str) -> int:
-        """Return how many of the topic's messages have been decoded (0 for one not read)."""
+        """Count the topic's messages decoded so far (0 for a topic not read)."""
         tp = self._topics.get(topic)
         return 0 if tp is None else len(tp.decoded)
 

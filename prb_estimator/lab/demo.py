@@ -48,6 +48,9 @@ SENSOR_WINDOW = ReportOptions.sensor_window    # readings the report averages be
 NOT_COMMANDING, NOT_SETTLED, WAIT_EXCEEDED = ('coils not commanding', 'truth not settled',
                                               'wait exceeded')
 DROP_REASONS = (NOT_COMMANDING, NOT_SETTLED, WAIT_EXCEEDED)
+# what `prb bag record` logs once its subscriptions exist (prb_estimator.cli.verbs.bag)
+RECORDING = 'recording into'
+
 # the estimators run at this lower CPU priority: on the demo's two cores the rig, the drivers and
 # the recorder keep their rates first, and an estimator takes the rest (it estimates the newest
 # field whenever it is free)
@@ -165,10 +168,21 @@ def recorded_topics(opts: DemoOptions) -> list[str]:
                      for k in range(len(CONTACTS))]
 
 
-def start_recorder(b: Bringup, key: str, bag: Path, topics: list[str]):
-    """Start `prb bag record` into `bag` as process `key` (node name `key`)."""
-    return b.start_tool(key, 'prb_estimator.cli.main',
-                        ['bag', 'record', '--out', bag, '--node-name', key, '--topics', *topics])
+def start_recorder(b: Bringup, key: str, bag: Path, topics: list[str],
+                   timeout: float = 60.0) -> None:
+    """
+    Start `prb bag record` into `bag` as process `key` (node name `key`); return once it records.
+
+    That is, once it says so in its log: its subscriptions (those it makes ahead among them)
+    exist, so the nodes started after it have it matched when they begin to publish.
+    """
+    b.start_tool(key, 'prb_estimator.cli.main',
+                 ['bag', 'record', '--out', bag, '--node-name', key, '--topics', *topics])
+    deadline = time.monotonic() + timeout
+    while RECORDING not in b.log_text(key):
+        if key in b.dead() or time.monotonic() > deadline:
+            raise RuntimeError(f'{key} did not start recording:\n' + b.log_text(key)[-2000:])
+        time.sleep(0.05)
 
 
 class DemoInterrupted(Exception):

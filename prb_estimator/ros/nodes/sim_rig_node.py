@@ -143,7 +143,10 @@ class SimRigNode(Node):
         # Python, and a reliable publisher serves sensor-data (best-effort) subscribers too
         for name in self.cameras:
             self.pub_img[name] = self.create_publisher(Image, f'{name}/image_raw', IMAGES)
-            self.pub_info[name] = self.create_publisher(CameraInfo, f'{name}/camera_info', IMAGES)
+            # (camera_info is small: the depth of the other streams, so a recorder that lags
+            # for a moment loses none; an image stream keeps two)
+            self.pub_info[name] = self.create_publisher(CameraInfo, f'{name}/camera_info',
+                                                        RELIABLE)
         self.pub_constraints = self.create_publisher(PoseArray, 'constraints', LATCHED)
         self.pub_shape = self.create_publisher(PathMsg, 'sim/shape', RELIABLE)
         self.pub_tip = self.create_publisher(PoseStamped, 'sim/tip_pose', RELIABLE)

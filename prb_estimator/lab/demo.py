@@ -25,6 +25,7 @@ from prb_estimator.lab import comparison as lab_comparison
 from prb_estimator.lab import graph as lab_graph
 from prb_estimator.lab.access_policy import OPERATOR, RECORDER
 from prb_estimator.ros import publish_counts
+from prb_estimator.ros.bag.record import PUBLISHER_SEEN
 from prb_estimator.ros.bag.report import ReportOptions
 from prb_estimator.ros.bringup import Bringup, bring_up_managed, call_service
 from prb_estimator.core.coils.heartbeat import COMMANDING
@@ -50,6 +51,10 @@ NOT_COMMANDING, NOT_SETTLED, WAIT_EXCEEDED = ('coils not commanding', 'truth not
 DROP_REASONS = (NOT_COMMANDING, NOT_SETTLED, WAIT_EXCEEDED)
 # what `prb bag record` logs once its subscriptions exist (prb_estimator.cli.verbs.bag)
 RECORDING = 'recording into'
+# the drivers' streams, which start at activation: the recorder knows their publishers first
+DRIVER_TOPICS = ('/field', '/field_gradient', '/coil_currents', '/tracker/shape',
+                 '/tracker/tip_pose') + tuple(f'/fixture_{k + 1}/wrench'
+                                              for k in range(len(CONTACTS)))
 
 # the estimators run at this lower CPU priority: on the demo's two cores the rig, the drivers and
 # the recorder keep their rates first, and an estimator takes the rest (it estimates the newest
@@ -166,6 +171,20 @@ def recorded_topics(opts: DemoOptions) -> list[str]:
     # publishers start, so it has their first messages
     return topics + [t.replace('{i}', str(k + 1)) for t in topics if '{i}' in t
                      for k in range(len(CONTACTS))]
+
+
+def wait_publishers_known(b: Bringup, key: str, topics, timeout: float) -> None:
+    """Wait until recorder `key` has logged that it knows a publisher of each of `topics`."""
+    deadline = time.monotonic() + timeout
+    while True:
+        text = b.log_text(key)
+        missing = [t for t in topics if f'{PUBLISHER_SEEN} {t}\n' not in text]
+        if not missing:
+            return
+        if key in b.dead() or time.monotonic() > deadline:
+            raise RuntimeError(f'{key} knows no publisher of {", ".join(missing)} within '
+                               f'{timeout:g} s')
+        time.sleep(0.05)
 
 
 def start_recorder(b: Bringup, key: str, bag: Path, topics: list[str],
@@ -613,7 +632,10 @@ def _conduct(c: Conductor, b: Bringup, graph: list, out: Path, opts: DemoOptions
              progress: Progress, recorders: list, t_phase: float):
     """Bring the drivers up, calibrate (fused runs), run the steps; return (calibrated, lapses)."""
     from std_srvs.srv import SetBool, Trigger
-    bring_up_managed(c.node, graph)      # the drivers: configure, then activate
+    # the drivers: configure, then activate once the recorder knows their publishers (their
+    # first messages go into the bag)
+    bring_up_managed(c.node, graph, configured=lambda: wait_publishers_known(
+        b, RECORDER, DRIVER_TOPICS, 60))
     log(opts, 'drivers configured and active: ' + ', '.join(s.key for s in graph if s.managed))
     missing = c.wait_for(['tracker/shape', 'sim/shape', 'fixture_1/wrench', 'fixture_2/wrench',
                           'field'], 60)

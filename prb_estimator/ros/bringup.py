@@ -311,14 +311,16 @@ class LifecycleClient:
         raise RuntimeError(f'{self.fqn}: {transition} got no answer within {timeout:g} s')
 
 
-def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
+def bring_up_managed(node, graph, timeout: float = 30.0, configured=None) -> None:
     """
     Configure, then activate, every managed driver of a lab graph (NodeSpec.managed).
 
     Through their lifecycle services, in graph order, with `node` spun by another thread (the
-    demo's and the closed loop's conductors). Raises RuntimeError naming the node and the
-    transition that failed.
+    demo's and the closed loop's conductors): every driver is configured first, then
+    `configured()` runs (e.g. a wait until a recorder knows their publishers), then each is
+    activated. Raises RuntimeError naming the node and the transition that failed.
     """
+    clients = []
     for spec in graph:
         if not spec.managed:
             continue
@@ -329,6 +331,10 @@ def bring_up_managed(node, graph, timeout: float = 30.0) -> None:
                 raise RuntimeError(f'{client.fqn}: lifecycle services not available within '
                                    f'{timeout:g} s')
             time.sleep(0.05)
-        for transition in ('configure', 'activate'):
-            client.transition(transition, timeout)
+        client.transition('configure', timeout)
+        clients.append(client)
+    if configured is not None:
+        configured()
+    for client in clients:
+        client.transition('activate', timeout)
         client.destroy(node)

@@ -34,6 +34,9 @@ from prb_estimator.core.bagfile.topics import (DEFAULT_TOPICS, TopicSpec, defaul
                                                normalize_namespace, resolve)
 from prb_estimator.ros.bag.writer import BagWriter, qos_from_profile
 
+# what the recorder logs once it knows a publisher of a topic it subscribes to (a bring-up can
+# wait for it before the publisher starts: DDS discovery on a busy machine can take seconds)
+PUBLISHER_SEEN = 'publisher known:'
 # the source tree of the package (a checkout: package.xml and .git beside prb_estimator/)
 SOURCE_ROOT = Path(__file__).resolve().parents[3]
 UNKNOWN = 'unknown'
@@ -155,6 +158,7 @@ class BagRecorder:
         self._subs: dict[str, object] = {}
         self._relax: set[str] = set()      # topics to resubscribe best effort / volatile
         self._ahead: dict[str, str] = {}   # subscribed ahead, not yet in the bag: their types
+        self._publishers_seen: set[str] = set()    # topics whose publishers it has discovered
         self._warned: set[str] = set()
         self._lock = threading.Lock()
         self.closed = False
@@ -222,7 +226,11 @@ class BagRecorder:
             return
         for topic, types in self.node.get_topic_names_and_types():
             spec = self._spec_for(topic)
-            if spec is None or (topic in self._subs and topic not in self._relax):
+            if spec is None:
+                continue
+            if topic in self._subs and topic not in self._relax:
+                if topic not in self._publishers_seen:
+                    self._note_publishers(topic)
                 continue
             msgtype = spec.type or types[0]
             if msgtype not in types:
@@ -238,6 +246,15 @@ class BagRecorder:
                 continue                   # only subscribers so far
             with self._lock:
                 self._subscribe(topic, msgtype, cls, infos)
+            if topic not in self._publishers_seen:
+                self._publishers_seen.add(topic)
+                self.node.get_logger().info(f'{PUBLISHER_SEEN} {topic}')
+
+    def _note_publishers(self, topic: str) -> None:
+        """Log once that a publisher of a subscribed topic is known (PUBLISHER_SEEN)."""
+        if self.node.get_publishers_info_by_topic(topic):
+            self._publishers_seen.add(topic)
+            self.node.get_logger().info(f'{PUBLISHER_SEEN} {topic}')
 
     def _subscribe(self, topic, msgtype, cls, infos) -> None:
         relax = topic in self._relax

@@ -29,6 +29,7 @@ from prb_estimator.ros.bag.record import PUBLISHER_SEEN
 from prb_estimator.ros.bag.report import ReportOptions
 from prb_estimator.ros.bringup import Bringup, bring_up_managed, call_service
 from prb_estimator.core.coils.heartbeat import COMMANDING
+from prb_estimator.core.evaluation.report import DROP_REASONS
 from prb_estimator.core.model import catheter
 from prb_estimator.core.sim.experiment import calibration_sequence, paper_sequence
 
@@ -42,13 +43,11 @@ TRUTHS = tuple(f'sim/contact_{k + 1}/wrench' for k in range(len(CONTACTS)))
 COMMAND_PERIOD = 0.05       # s between streamed commands: ten per coil watchdog timeout (0.5 s)
 SENSORS = tuple(f'fixture_{k + 1}/wrench' for k in range(len(CONTACTS)))
 SENSOR_WINDOW = ReportOptions.sensor_window    # readings the report averages before a mark
-# why a step was dropped (experiment/dropped frame_id '<index>:<reason>'): the coils were not
-# commanding through a settle window at the deadline; they were, but the truth never agreed with
-# the applied field long enough; it did, but the estimates, shape or readings of that state had
-# not all arrived
-NOT_COMMANDING, NOT_SETTLED, WAIT_EXCEEDED = ('coils not commanding', 'truth not settled',
-                                              'wait exceeded')
-DROP_REASONS = (NOT_COMMANDING, NOT_SETTLED, WAIT_EXCEEDED)
+# why a step was dropped (experiment/dropped frame_id '<index>:<reason>', as prb report reads
+# it): the estimates, shape or readings of the settled state had not all arrived; the coils were
+# not commanding through a settle window at the deadline; the truth never agreed with the
+# applied field long enough
+WAIT_EXCEEDED, NOT_COMMANDING, NOT_SETTLED = DROP_REASONS
 # what `prb bag record` logs once its subscriptions exist (prb_estimator.cli.verbs.bag)
 RECORDING = 'recording into'
 # the drivers' streams, which start at activation: the recorder knows their publishers first
@@ -487,8 +486,9 @@ def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None):
 
     A step is settled once the truth has agreed with the applied field, with the coil node
     commanding, for `settle` s (after at least `hold`); from then on the step waits only for the
-    bag to hold the outputs of that state (estimates, shape, truth and sensor readings stamped
-    since it settled), however far a loaded tracker lags, unless the coils stop commanding. A
+    outputs of that state (an estimate, shape, truth and sensor readings stamped since it
+    settled: Conductor.caught_up), however far a loaded tracker lags, unless the coils stop
+    commanding. A
     step not marked after max_wait is dropped (drop(index, reason)), never marked: a truth still
     moving would be counted as estimation error. The experiment's `stalls` apply when `drop` is
     given: the command stream stops for that long first, so the coil watchdog trips. Returns

@@ -214,27 +214,9 @@ def bench_render(env, truths, reps: int) -> tuple[dict, list]:
 def _tracker(env):
     """Return the tracker as stereo_tracker_node configures it, with the cameras of CameraInfo."""
     from prb_estimator.core.vision.camera import PinholeCamera
-    from prb_estimator.core.vision.centerline import CenterlineConfig
-    from prb_estimator.core.vision.segmentation import SegmentationConfig
-    from prb_estimator.core.vision.tracker import StereoTracker, TrackerConfig
-    v = env['tracker_values']
-    seg = SegmentationConfig(method=str(v['segmentation_method']),
-                             hsv_lower=tuple(int(x) for x in v['hsv_lower']),
-                             hsv_upper=tuple(int(x) for x in v['hsv_upper']),
-                             tube_color_bgr=tuple(int(x) for x in v['tube_color_bgr']),
-                             gray_lower=int(v['gray_range'][0]),
-                             gray_upper=int(v['gray_range'][1]), open_kernel=int(v['open_kernel']),
-                             close_kernel=int(v['close_kernel']))
-    cfg = TrackerConfig(segmentation=seg, centerline=CenterlineConfig(
-                            max_gap_px=float(v['max_gap_px'])),
-                        tube_radius=float(v['tube_radius']), num_points=int(v['num_points']),
-                        expected_length=float(v['tube_length']),
-                        length_tolerance=float(v['length_tolerance']),
-                        max_reprojection_px=float(v['max_reprojection_px']),
-                        max_tip_reprojection_px=float(v['max_tip_reprojection_px']),
-                        triangulation=str(v['triangulation']),
-                        knot_spacing=float(v['knot_spacing']), smoothing=float(v['smoothing']),
-                        pin_base=bool(v['pin_base']), magnet_radius=float(v['magnet_radius']))
+    from prb_estimator.core.vision.tracker import StereoTracker
+    from prb_estimator.ros.nodes.stereo_tracker_node import tracker_config
+    cfg = tracker_config(env['tracker_values'])
     cams = []
     for nominal, cal in zip(env['nominal_cams'],
                             env['lab'].calibrated_cameras(env['nominal_cams'])):

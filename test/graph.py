@@ -74,3 +74,17 @@ def wait_for_stamp_span(node, messages, start: int, seconds: float, timeout=None
 def stamp_ns(msg) -> int:
     """Return the header stamp of `msg` in ns."""
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def processes_naming(text: str) -> list[str]:
+    """Return the command lines of running processes that contain `text` (a run's folder)."""
+    from pathlib import Path
+    found = []
+    for proc in Path('/proc').iterdir():
+        try:
+            cmd = (proc / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
+        except OSError:
+            continue
+        if text in cmd:
+            found.append(cmd)
+    return found

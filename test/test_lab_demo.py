@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from expected import EXPECTED
+from graph import processes_naming
 
 pytestmark = pytest.mark.graph
 
@@ -155,14 +156,7 @@ def test_estimates_track_the_truth(demo):
 
 def test_no_stray_processes(demo):
     out, _, _ = demo
-    stray = []
-    for proc in Path('/proc').iterdir():
-        try:
-            cmd = (proc / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
-        except OSError:
-            continue
-        if str(out) in cmd:
-            stray.append(cmd)
+    stray = processes_naming(str(out))
     assert not stray, stray
 
 

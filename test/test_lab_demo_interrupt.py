@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from graph import processes_naming
+
 pytestmark = pytest.mark.graph
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -54,12 +56,5 @@ def test_interrupted_demo_stops_everything_and_reports_the_steps_done(tmp_path, 
     assert 'PARTIAL' in stdout
     # every node stopped: none exited by force, no process of the run is left
     assert s['exit_codes'] and all(c == 0 for c in s['exit_codes'].values()), s['exit_codes']
-    stray = []
-    for proc in Path('/proc').iterdir():
-        try:
-            cmd = (proc / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
-        except OSError:
-            continue
-        if str(out) in cmd:
-            stray.append(cmd)
+    stray = processes_naming(str(out))
     assert not stray, stray

@@ -733,15 +733,8 @@ class _RecordReplay(_Replay):
             if session.constraints is not None:
                 session.reject_input('constraints', 'the live estimator had none in use here')
             return None
-        found = self._lookup(self.constraints, e.constraints_stamp_ns, log_ns)
-        if found is None:
-            self._diverged(e, f'the constraints stamped {e.constraints_stamp_ns} ns it used are '
-                              'not in the bag')
-            return fed
-        key, msg = found
-        if key != fed or session.constraints is None:
-            self.note_rejection(FEED['constraints'](session, msg, self.clock, None))
-        return key
+        return self._feed_used(e, 'constraints', self.constraints, e.constraints_stamp_ns,
+                               log_ns, fed, session.constraints is None)
 
     def _tracked_shape(self, e, log_ns: int, fed):
         """Put the tracked shape the node used into the session, or let the one in it go stale."""
@@ -753,14 +746,24 @@ class _RecordReplay(_Replay):
                 self.clock += max(session.settings.tracked_shape_timeout,
                                   float(self.values['tracked_shape_timeout'])) + 1.0
             return None
-        found = self._lookup(self.shapes, e.tracked_shape_stamp_ns, log_ns)
+        return self._feed_used(e, 'tracker/shape', self.shapes, e.tracked_shape_stamp_ns,
+                               log_ns, fed, session.tracked is None)
+
+    def _feed_used(self, e, kind: str, stamped: dict, stamp_ns: int, log_ns: int, fed,
+                   missing: bool):
+        """
+        Feed the `kind` input of `stamp_ns` the node used, unless it is the one fed already.
+
+        `stamped`: the bag's messages of that input by stamp; `missing`: the session holds none.
+        Returns the key of the input in the session (`fed` when the bag lacks it: diverged).
+        """
+        found = self._lookup(stamped, stamp_ns, log_ns)
         if found is None:
-            self._diverged(e, f'the tracked shape stamped {e.tracked_shape_stamp_ns} ns it used '
-                              'is not in the bag')
+            self._diverged(e, f'the {kind} stamped {stamp_ns} ns that it used is not in the bag')
             return fed
         key, msg = found
-        if key != fed or session.tracked is None:
-            self.note_rejection(FEED['tracker/shape'](session, msg, self.clock, None))
+        if key != fed or missing:
+            self.note_rejection(FEED[kind](self.session, msg, self.clock, None))
         return key
 
     def _diverged(self, e, why: str) -> None:

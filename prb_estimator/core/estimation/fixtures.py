@@ -34,6 +34,29 @@ def unreachable(position, held, arc_length: float, k: int = 0) -> str | None:
     return None
 
 
+class EstimateShape:
+    """
+    shape_poses of one chain's spline points as (points, frames), at the estimate's rate.
+
+    The spline points are ManipulatorConfig.shape_knots: the joints and the tube's end. The
+    operators (ChainShape) are kept from the first call: the chord lengths between these points
+    are the chain's own links, so the knots never change.
+    """
+
+    def __init__(self, config: ManipulatorConfig, base_rotation: np.ndarray):
+        self.config, self.base_rotation = config, base_rotation
+        self._shape = None
+
+    def __call__(self, points: np.ndarray):
+        if self._shape is None:
+            kept, knots = chord_knots(points)
+            # a zero-length link (or tube): shape_poses drops the repeat
+            if len(kept) < len(points):
+                return shape_poses(points, self.config.shape_points, self.base_rotation)
+            self._shape = ChainShape(knots, self.config.shape_points, self.base_rotation)
+        return self._shape(points)
+
+
 class FixtureForceEstimator:
     """Warm-started estimates for one manipulator configuration."""
 
@@ -42,25 +65,13 @@ class FixtureForceEstimator:
         self.chain = Chain(config.params, config.segment_lengths, config.rod.EI)
         self._weight = config.tube_weight(self.chain)
         self.solver = WarmSolver(self.chain, options)
-        self._shape = None          # ChainShape of this chain, from its first estimate's joints
+        self._shape = EstimateShape(config, self.chain.base_rotation)
         self._kept_fixtures = None  # (the contacts tuple, its Fixtures)
         self._no_loads = np.zeros((self.chain.n_seg, 3))
         self._no_loads.flags.writeable = False      # shared by every field's Loads: read-only
 
     def shape(self, points: np.ndarray):
-        """
-        Return shape_poses of this chain's spline points as (points, frames).
-
-        The spline points are ManipulatorConfig.shape_knots: the joints and the tube's end. The
-        operators are kept from the first estimate (the chord lengths between these points are the
-        chain's own links, so the knots never change).
-        """
-        if self._shape is None:
-            kept, knots = chord_knots(points)
-            # a zero-length link (or tube): shape_poses drops the repeat
-            if len(kept) < len(points):
-                return shape_poses(points, self.config.shape_points, self.chain.base_rotation)
-            self._shape = ChainShape(knots, self.config.shape_points, self.chain.base_rotation)
+        """Return shape_poses of this chain's spline points as (points, frames) (EstimateShape)."""
         return self._shape(points)
 
     def loads(

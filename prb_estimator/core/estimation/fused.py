@@ -25,6 +25,7 @@ unknowns is the Gauss–Newton inverse restricted to the equilibrium manifold (n
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -32,9 +33,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import null_space
 
+from prb_estimator.core import compiled
 from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.estimation.estimate import Estimate
-from prb_estimator.core.model.chain import Chain
+from prb_estimator.core.estimation.fixtures import EstimateShape
+from prb_estimator.core.model.chain import Chain, Kinematics
 from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.loads import HELD_YZ, Fixture, Loads
 from prb_estimator.core.model.solvers import SolverOptions, out_of_time, solve
@@ -96,6 +99,12 @@ class FusedEstimate(Estimate):
     position_covariance: np.ndarray = None    # (n_contacts, 3, 3) m²
     cost: float = math.nan                    # ½ Σ e² at the optimum (whitened)
     n_measurements: int = 0
+
+
+def kernels_seg_of_dof(chain: Chain) -> np.ndarray:
+    """Return the segment of every dof as the compiled kernels take it."""
+    from prb_estimator.core.kernels.equilibrium import chain_arrays
+    return chain_arrays(chain)[6]
 
 
 def validate_measurements(meas: Measurements, n_contacts: int) -> None:
@@ -184,6 +193,10 @@ class FusedEstimator:
         # (tracked shape, its points at the joints' arc lengths): a shape is sampled once, not
         # once per field it is fused with
         self._sampled = (None, None)
+        # the compiled kernels (prb_estimator.core.compiled), chosen once
+        self.kernels = compiled.active()
+        self._tip_wrench = None
+        self._shape = EstimateShape(config, self.chain.base_rotation)
 
     def reset(self) -> None:
         self.z = None
@@ -217,6 +230,42 @@ class FusedEstimator:
             return 0
         return 3 * (meas.shape_offset_sigma > 0) + 3 * (meas.shape_rotation_sigma > 0)
 
+    def _kernel_problem(self, eq: Equilibrium, meas: Measurements, targets) -> tuple:
+        """Return the compiled kernels' arguments after z (prb_estimator.core.kernels.fused)."""
+        from prb_estimator.core.kernels import equilibrium as ke
+        nc = len(meas.contacts)
+        kind = np.zeros(nc, dtype=np.int64)
+        sigma, force_sigma = np.zeros(nc), np.zeros(nc)
+        has_force = np.zeros(nc, dtype=np.bool_)
+        force_held = np.zeros((nc, 2))
+        for k, c in enumerate(meas.contacts):
+            if c.position is not None:
+                kind[k] = 1 if c.sigma == 0 else 2
+                sigma[k] = c.sigma
+            if c.force is not None:
+                has_force[k], force_sigma[k] = True, c.force_sigma
+                force_held[k] = np.asarray(c.held, dtype=float).T @ np.asarray(c.force, float)
+        if targets is None:
+            targets, w = np.zeros((0, 3)), 0.0
+        else:
+            targets, w = np.ascontiguousarray(targets, dtype=np.float64), 1.0 / meas.shape_sigma
+        return (eq.n_unknowns, *ke.chain_arrays(self.chain), *eq.kernel_loads(), eq.col_scale,
+                eq.row_scale, kind, sigma, float(self.chain.total_length), has_force, force_held,
+                force_sigma, float(self.force_prior_sigma), float(eq.force_scale), targets, w,
+                float(self.config.magnet_length), self._moves_c,
+                float(meas.shape_offset_sigma) if meas.tracked_shape is not None else 0.0,
+                float(meas.shape_rotation_sigma) if meas.tracked_shape is not None else 0.0)
+
+    @functools.cached_property
+    def _moves_c(self) -> np.ndarray:
+        return np.ascontiguousarray(self.moves, dtype=np.float64)
+
+    def _kinematics(self, pts, frames, axes, origins) -> Kinematics:
+        lp = self.chain.load_point_index
+        return Kinematics(joints=pts[None], axes=axes[None], origins=origins[None],
+                          load_points=pts[lp][None], load_frames=frames[lp - 1][None],
+                          link_frames=frames[None])
+
     def residuals(
         self, eq: Equilibrium, meas: Measurements, z: np.ndarray, targets, jacobian: bool = True
     ):
@@ -224,8 +273,19 @@ class FusedEstimator:
         (g, G, e, E, kin) at scaled unknowns z = (Θ, λ / force scale, registration / its sigma).
 
         The hard rows g (equilibrium, exact fixtures) with their Jacobian G, and the whitened
-        measurement residuals e with Jacobian E (w.r.t. z).
+        measurement residuals e with Jacobian E (w.r.t. z). Compiled when this estimator's kernels
+        are (E and G are then zeros when `jacobian` is False).
         """
+        if self.kernels:
+            from prb_estimator.core.kernels import fused as kf
+            g, G, e, E, *kin, _, _ = kf.residuals(np.ascontiguousarray(z, dtype=np.float64),
+                                                  jacobian, *self._kernel_problem(eq, meas,
+                                                                                  targets))
+            kin = self._kinematics(*kin)
+            return (g, G, e, E, kin) if jacobian else (g, None, e, None, kin)
+        return self._residuals_pure(eq, meas, z, targets, jacobian)
+
+    def _residuals_pure(self, eq, meas, z, targets, jacobian=True):
         n, L = self.chain.n_dof, self.chain.total_length
         Ne = eq.n_unknowns
         N = len(z)
@@ -369,6 +429,15 @@ class FusedEstimator:
         )
 
     def _sqp(self, eq, meas, z, targets):
+        if self.kernels:
+            from prb_estimator.core.kernels import fused as kf
+            opt = self.options
+            out = kf.sqp(np.ascontiguousarray(z, dtype=np.float64),
+                         0 if out_of_time() else self.max_iter, opt.tol, opt.max_step,
+                         opt.line_search, self.step_tol, *self._kernel_problem(eq, meas, targets))
+            z, g, G, e, E, pts, frames, axes, origins, F, M, it, ok = out
+            self._tip_wrench = (F[-1], M[-1])
+            return z, g, G, e, E, self._kinematics(pts, frames, axes, origins), int(it), bool(ok)
         n = self.chain.n_dof
         tol = self.options.tol
         g, G, e, E, kin = self.residuals(eq, meas, z, targets)
@@ -454,10 +523,34 @@ class FusedEstimator:
             cols.append(c)
         return np.stack(cols, axis=1) if cols else np.zeros((n_hard, 0))
 
+    def _covariances_compiled(self, eq, meas, x, G, E, kin):
+        """Return the force and contact-point covariances of :meth:`_result`, compiled."""
+        from prb_estimator.core.kernels import fused as kf
+        C = meas.parameter_covariance
+        if C is not None:
+            w, V = np.linalg.eigh(0.5 * (np.asarray(C, float) + np.asarray(C, float).T))
+            root = np.ascontiguousarray(V * np.sqrt(np.clip(w, 0.0, None)))
+        else:
+            root = np.zeros((5, 0))
+        kl = eq.kernel_loads()
+        mag = eq.loads.magnet
+        gravity = (np.zeros(3) if mag is None
+                   else np.ascontiguousarray(mag.gravity, dtype=np.float64).ravel())
+        pts, frames = kin.joints[0], kin.link_frames[0]
+        axes, origins = kin.axes[0], kin.origins[0]
+        P = kf.load_columns(G.shape[0], x, axes, origins, pts, frames, kl[5], gravity,
+                            eq.row_scale, float(meas.field_sigma), root,
+                            float(meas.stiffness_sigma))
+        return kf.covariance(G, E, P, eq.n_unknowns, eq.col_scale, axes, origins,
+                             np.ascontiguousarray(kin.load_points[0]), kl[4],
+                             kernels_seg_of_dof(self.chain))
+
     def _result(
         self, eq, meas, z, g, G, e, E, kin, it, ok, dt, covariance: bool = True
     ) -> FusedEstimate:
         ch, n, nc = self.chain, self.chain.n_dof, self.nc
+        if self.kernels:
+            return self._result_compiled(eq, meas, z, g, G, e, E, kin, it, ok, dt, covariance)
         Ne = eq.n_unknowns
         x = z[:Ne] * eq.col_scale
         lam = x[n:]
@@ -530,6 +623,46 @@ class FusedEstimator:
             theta=x[:n],
             force_covariance=fcov,
             contact_positions=P[:nc].copy(),
+            position_covariance=pcov,
+            cost=cost,
+            n_measurements=int(e.size),
+        )
+
+    def _result_compiled(self, eq, meas, z, g, G, e, E, kin, it, ok, dt, covariance):
+        """:meth:`_result` from the compiled kernels' outputs (the same estimate)."""
+        n, nc = self.chain.n_dof, self.nc
+        x = z[:eq.n_unknowns] * eq.col_scale
+        held = eq.kernel_loads()[4]
+        forces = np.einsum('kac,kc->ka', held, x[n:].reshape(-1, 2)).reshape(nc, 3)
+        if covariance:
+            fcov, pcov = self._covariances_compiled(eq, meas, x, G, E, kin)
+        else:
+            fcov, pcov = np.zeros((nc, 3, 3)), np.zeros((nc, 3, 3))
+        joints, tip_frame = kin.joints[0], kin.link_frames[0, -1]
+        if ok:
+            Ps, Rs = self._shape(self.config.shape_knots(joints, tip_frame))
+        else:
+            Ps = np.full((self.config.shape_points, 3), np.nan)
+            Rs = np.full((self.config.shape_points, 3, 3), np.nan)
+        Ft, Mt = self._tip_wrench
+        cost = 0.5 * float(e @ e)
+        return FusedEstimate(
+            contact_forces=forces,
+            tip_position=self.config.tube_end(joints[-1], tip_frame),
+            tip_rotation=tip_frame,
+            joint_positions=joints,
+            shape_points=Ps,
+            shape_frames=Rs,
+            tip_force=Ft.copy(),
+            tip_moment=Mt.copy(),
+            converged=ok,
+            residual=float(np.max(np.abs(g), initial=0.0)),
+            iterations=it,
+            solve_time=dt,
+            message=f'fused MAP, cost {cost:.3g} over {e.size} residuals',
+            theta=x[:n],
+            force_covariance=fcov,
+            contact_positions=kin.load_points[0, :nc].copy(),
             position_covariance=pcov,
             cost=cost,
             n_measurements=int(e.size),

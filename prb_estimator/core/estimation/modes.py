@@ -165,6 +165,7 @@ class FusedMode(ConstraintsMode):
             settings, len(self.config.contact_arc_lengths)
         )
         self.fused = FusedEstimator(self.config, self.options)
+        self._registered = None           # (tracked shape, registered_shape of it)
 
     # the tracked shape's registration priors (m, rad) and the relative load / EI sigmas of the
     # covariance: Measurements fields and node parameters of the same names (0 when not given)
@@ -254,7 +255,16 @@ class FusedMode(ConstraintsMode):
         )
 
     def registered_shape(self, tracked):
-        return tracked + self.shape_offset                  # the calibrated registration
+        """
+        Return the tracked shape with the calibrated registration (its offset) applied.
+
+        Kept while the same shape array comes again: every field between two shapes fuses the
+        same one, and the estimator samples a shape once per array it is given.
+        """
+        kept = self._registered
+        if kept is None or kept[0] is not tracked:
+            kept = self._registered = (tracked, tracked + self.shape_offset)
+        return kept[1]
 
     def measurements(self, B, G, constraints, tracked) -> Measurements:
         """

@@ -181,6 +181,37 @@ class Equilibrium:
         self._inv_L = 1.0 / self.chain.total_length
         self._scalar_ready = True
 
+    def kernel_loads(self) -> tuple:
+        """
+        Return the loads of one unbatched case as the compiled kernels take them.
+
+        (F0, M0, fixture points, positions, held directions, magnet vector, point forces): see
+        prb_estimator.core.kernels.equilibrium. Arrays of read-only loads, the fixtures list and
+        the weight are kept in the chain's cache while the same objects come again.
+        """
+        from prb_estimator.core.kernels import equilibrium as kernels
+        ld, m = self.loads, self.chain.n_seg
+        if not self.single_case:
+            raise ValueError('the compiled kernels take one unbatched load case')
+
+        def rows3(a):
+            if a is None:
+                return np.zeros((m, 3))
+            a = np.asarray(a, dtype=float)
+            # a writable copy: numba types a read-only array apart (another compilation)
+            return np.array(
+                np.broadcast_to(a.reshape(-1, 3), (m, 3)) if a.size != 3 * m else a.reshape(m, 3),
+                dtype=np.float64, order='C')
+        F0, M0 = (self.cache.floats('k' + name, a, rows3) if _read_only(a) else rows3(a)
+                  for name, a in (('force', ld.forces), ('moment', ld.moments)))
+        fixtures = self.cache.floats('kfixtures', ld.fixtures, kernels.fixture_arrays)
+        npt = self.chain.link_len.size + 1
+        W = (self.cache.floats('kpoint_forces', ld.point_forces, lambda w: np.array(
+            np.broadcast_to(np.asarray(w, dtype=float).reshape(-1, 3), (npt, 3)), order='C'))
+            if ld.point_forces is not None else self.cache.floats('kno_weight', None,
+                                                                  lambda _: np.zeros((npt, 3))))
+        return (F0, M0, *fixtures, kernels.magnet_vector(ld.magnet), W)
+
     def residual_scalar(self, z, fk=None):
         """
         Return the scaled residual of :meth:`evaluate` for one unbatched case in plain floats.

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from prb_estimator.core import compiled
 from prb_estimator.core.model.chain import Chain, Kinematics
 from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.loads import Loads
@@ -88,7 +89,7 @@ class TimeBudget:
 
 
 def solve(chain: Chain, loads: Loads, x0: np.ndarray | None = None, batch: int = 1,
-          options: SolverOptions | None = None) -> Solution:
+          options: SolverOptions | None = None, kernels: bool | None = None) -> Solution:
     """
     Solve the equilibrium for a batch (B = batch, or x0's first dimension).
 
@@ -97,9 +98,10 @@ def solve(chain: Chain, loads: Loads, x0: np.ndarray | None = None, batch: int =
     chain when cold, from the analytic Jacobian at x0 when warm; residuals in plain floats).
     Batches, and a case that fails there: damped Newton with a backtracking line search; cases that
     still fail get load continuation from the straight configuration. `converged` says which cases
-    reached `tol`; the others keep their last iterate and must not be used.
+    reached `tol`; the others keep their last iterate and must not be used. `kernels`: the
+    one-case quasi-Newton steps compiled (None: as prb_estimator.core.compiled.active()).
     """
-    return _solve(chain, loads, x0, batch, options)[0]
+    return _solve(chain, loads, x0, batch, options, kernels)[0]
 
 
 def solve_tip_loads(params: PRBParams, rod: RodSpec, forces: np.ndarray, moments: np.ndarray,
@@ -112,9 +114,11 @@ def solve_tip_loads(params: PRBParams, rod: RodSpec, forces: np.ndarray, moments
     )
 
 
-def _solve(chain: Chain, loads: Loads, x0, batch: int, options: SolverOptions | None):
+def _solve(chain: Chain, loads: Loads, x0, batch: int, options: SolverOptions | None,
+           kernels: bool | None = None):
     """:func:`solve`, and the inverse Jacobian of a one-case quasi-Newton solve (else None)."""
     opt = options or SolverOptions()
+    kernels = compiled.active() if kernels is None else kernels
     t0 = time.perf_counter()
     eq = Equilibrium(chain, loads)
     if x0 is None:
@@ -126,7 +130,7 @@ def _solve(chain: Chain, loads: Loads, x0, batch: int, options: SolverOptions | 
         z = x0 / eq.col_scale
         z = np.where(np.isfinite(z), z, 0.0)
     if z.shape[0] == 1 and eq.single_case:
-        one = _quasi_newton(
+        one = (_quasi_newton_compiled if kernels else _quasi_newton)(
             eq, z[0].tolist(), opt, jinv=eq.unloaded_inverse_jacobian() if x0 is None else None
         )
         if one.res <= opt.tol:
@@ -346,6 +350,73 @@ def broyden_inverse_update(jinv: np.ndarray, dz: np.ndarray, dr: np.ndarray) -> 
     return jinv
 
 
+@dataclass
+class _KernelCase:
+    """Where :func:`_quasi_newton_compiled` ended: the kernel's outputs, as :class:`_OneCase`."""
+
+    z: np.ndarray
+    res: float
+    iterations: int
+    jinv: np.ndarray | None
+    jacobians: int
+    pending: tuple | None
+    kinematics: tuple          # (pts, frames, axes, origins) of z
+    tip_force: np.ndarray
+    tip_moment: np.ndarray
+
+    def solution(
+        self, eq: Equilibrium, tol: float, solve_time: float, message: str = ''
+    ) -> Solution:
+        n, nf = eq.chain.n_dof, eq.nf
+        x = (self.z * eq.col_scale)[None]
+        held = eq.kernel_loads()[4]
+        reactions = np.einsum('kac,kc->ka', held, x[0, n:].reshape(nf, 2))[None]   # λ₁h₁ + λ₂h₂
+        pts, frames, axes, origins = self.kinematics
+        lp = eq.chain.load_point_index
+        kin = Kinematics(joints=pts[None], axes=axes[None], origins=origins[None],
+                         load_points=pts[lp][None], load_frames=frames[lp - 1][None],
+                         link_frames=frames[None])
+        return Solution(
+            theta=x[:, :n],
+            reactions=reactions,
+            converged=np.array([self.res <= tol]),
+            residual=np.array([self.res]),
+            iterations=self.iterations,
+            kin=kin,
+            tip_force=self.tip_force[None],
+            tip_moment=self.tip_moment[None],
+            solve_time=solve_time,
+            message=message,
+            lambdas=x[:, n:],
+        )
+
+
+def _quasi_newton_compiled(eq: Equilibrium, z, opt: SolverOptions,
+                           jinv: np.ndarray | None = None, min_rate: float = 0.5,
+                           max_steps: int | None = None,
+                           defer_last_update: bool = False) -> _KernelCase:
+    """
+    :func:`_quasi_newton` in one compiled call (prb_estimator.core.kernels.equilibrium).
+
+    The same steps, Jacobian refreshes and Broyden updates; the time budget is checked before the
+    call only (the steps are bounded by `max_steps`, microseconds each).
+    """
+    from prb_estimator.core.kernels import equilibrium as kernels
+    N = eq.n_unknowns
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    have = jinv is not None
+    limit = 0 if out_of_time() else opt.max_iter if max_steps is None else max_steps
+    out = kernels.quasi_newton(
+        z, np.ascontiguousarray(jinv) if have else np.eye(N), have, opt.tol, opt.max_step,
+        opt.line_search, min_rate, limit, defer_last_update, *kernels.chain_arrays(eq.chain),
+        *eq.kernel_loads(), eq.col_scale, eq.row_scale)
+    (z, _, res, it, jinv, valid, jacobians, pending, p_dz, p_dr, pts, frames, axes, origins,
+     F, M) = out
+    return _KernelCase(z, float(res), int(it), jinv if valid else None, int(jacobians),
+                       (p_dz, p_dr) if pending else None, (pts, frames, axes, origins),
+                       F[-1], M[-1])
+
+
 def _continuation(chain: Chain, loads: Loads, z_fail: np.ndarray, opt: SolverOptions, rows):
     """
     Ramp the loads from zero (and fixtures from the straight shape) to full.
@@ -381,8 +452,11 @@ class WarmSolver:
     """
 
     def __init__(self, chain: Chain, options: SolverOptions | None = None, max_chord: int = 4,
-                 min_rate: float = 0.25, extrapolate: bool = True):
+                 min_rate: float = 0.25, extrapolate: bool = True, kernels: bool | None = None):
         self.chain, self.opt = chain, options or SolverOptions()
+        # the compiled kernels (prb_estimator.core.compiled), chosen once
+        self.kernels = compiled.active() if kernels is None else bool(kernels)
+        self._qn = _quasi_newton_compiled if self.kernels else _quasi_newton
         self.max_chord, self.min_rate = max_chord, min_rate
         self.x = None
         self._x_prev = None
@@ -414,12 +488,19 @@ class WarmSolver:
         the results are the same either way.
         """
         if self._pending is not None:
-            self._Jinv = broyden_inverse_update(self._Jinv, *self._pending)
+            if self.kernels:
+                from prb_estimator.core.kernels.equilibrium import broyden_update
+                self._Jinv = broyden_update(self._Jinv, *self._pending)
+            else:
+                self._Jinv = broyden_inverse_update(self._Jinv, *self._pending)
             self._pending = None
         if self._next is None and self.x is not None and self._Jinv is not None:
             x_start = self.x[0]
             if self.extrapolate and self._x_prev is not None:
                 x_start = 2.0 * x_start - self._x_prev[0]     # linear predictor along the sequence
+            if self.kernels:                  # the kernel computes the start's kinematics itself
+                self._next = (x_start / self._col_scale, None)
+                return
             z_start = (x_start / self._col_scale).tolist()
             self._next = (
                 z_start,
@@ -438,19 +519,25 @@ class WarmSolver:
             and eq.single_case
         ):
             z_start, fk = self._next
-            one = _quasi_newton(
-                eq,
-                z_start,
-                self.opt,
-                jinv=self._Jinv,
-                min_rate=self.min_rate,
-                max_steps=self.max_chord + 1,
-                start=eq.residual_scalar(z_start, fk),
-                defer_last_update=True,
-            )
+            if self.kernels:
+                one = _quasi_newton_compiled(eq, z_start, self.opt, jinv=self._Jinv,
+                                             min_rate=self.min_rate,
+                                             max_steps=self.max_chord + 1,
+                                             defer_last_update=True)
+            else:
+                one = _quasi_newton(
+                    eq,
+                    z_start,
+                    self.opt,
+                    jinv=self._Jinv,
+                    min_rate=self.min_rate,
+                    max_steps=self.max_chord + 1,
+                    start=eq.residual_scalar(z_start, fk),
+                    defer_last_update=True,
+                )
             self.refreshes += one.jacobians
             if not one.res <= self.opt.tol:    # a jump: go on from there with the full budget
-                one = _quasi_newton(eq, one.z, self.opt, jinv=one.jinv, defer_last_update=True)
+                one = self._qn(eq, one.z, self.opt, jinv=one.jinv, defer_last_update=True)
                 self.jumps += 1
             if one.res <= self.opt.tol:
                 self.chord_solves += 1
@@ -459,7 +546,7 @@ class WarmSolver:
                 self._Jinv, self._pending = one.jinv, one.pending
                 sol.solve_time = time.perf_counter() - t0
                 return sol
-        sol, jinv = _solve(self.chain, loads, warm, 1, self.opt)
+        sol, jinv = _solve(self.chain, loads, warm, 1, self.opt, self.kernels)
         self.full_solves += 1
         self._next = None
         if sol.converged[0]:

@@ -1,0 +1,449 @@
+"""
+Compiled fused MAP estimate: the whitened residuals, their Jacobians and the Gauss–Newton SQP.
+
+The same problem as :class:`prb_estimator.core.estimation.fused.FusedEstimator` (its `residuals`
+and `_sqp` are the reference these are tested against), rows in the same order:
+- hard rows g: the equilibrium's joint rows, then the rows of every exact fixture;
+- measurements e: every soft fixture's rows H_kᵀ (P_k − c_k)/σ_c; per contact its force sensor's
+  (H_kᵀ f_k measured) and its force prior's rows; the tracked points (r_p − m_p')/σ_s with the
+  registration m' = m + t + ω × m; the registration's unit priors.
+The contact kinds: 0 position unknown (no row), 1 exact (hard rows), 2 measured with sigma.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from prb_estimator.core.compiled import njit, register_warmer
+from prb_estimator.core.kernels.equilibrium import MAGNET_SIZE, evaluate, kinematics
+
+UNKNOWN, EXACT, SOFT = 0, 1, 2
+
+
+@njit
+def residuals(z, jacobian, Ne, link_len, joint_of_link, base_R, base_p, load_point_index,
+              point_of_joint, seg_of_dof, stiffness, F0, M0, fix_point, fix_pos, fix_held, mag,
+              W, col_scale, row_scale, kind, sigma, L, has_force, force_held, force_sigma,
+              prior_sigma, fs, targets, shape_w, magnet_length, moves, off_sigma, rot_sigma):
+    """(g, G, e, E, pts, frames, axes, origins, F, M) at scaled unknowns z (module docstring)."""
+    n = stiffness.shape[0]
+    N = z.shape[0]
+    nc = kind.shape[0]
+    r, J, pts, frames, axes, origins, F, M = evaluate(
+        z[:Ne], jacobian, link_len, joint_of_link, base_R, base_p, load_point_index,
+        point_of_joint, seg_of_dof, stiffness, F0, M0, fix_point, fix_pos, fix_held, mag, W,
+        col_scale, row_scale)
+    n_exact, n_soft, n_force = 0, 0, 0
+    for k in range(nc):
+        if kind[k] == 1:
+            n_exact += 1
+        elif kind[k] == 2:
+            n_soft += 1
+        if has_force[k]:
+            n_force += 1
+    nt = targets.shape[0]
+    npt = pts.shape[0]
+    nk = npt + 1 if magnet_length != 0.0 else npt      # the spline's points: joints (and end)
+    has_off, has_rot = off_sigma > 0.0, rot_sigma > 0.0
+    n_reg = N - Ne
+    m_hard = n + 2 * n_exact
+    ne = 2 * n_soft + 2 * n_force + 2 * nc + (3 * (nk - 1) + n_reg if nt > 0 else 0)
+    g = np.empty(m_hard)
+    G = np.zeros((m_hard, N))
+    e = np.empty(ne)
+    E = np.zeros((ne, N))
+    for j in range(n):
+        g[j] = r[j]
+        if jacobian:
+            for c in range(Ne):
+                G[j, c] = J[j, c]
+    row, erow = n, 0
+    for k in range(nc):
+        for h in range(2):
+            src = n + 2 * k + h
+            if kind[k] == 1:
+                g[row] = r[src]
+                if jacobian:
+                    for c in range(Ne):
+                        G[row, c] = J[src, c]
+                row += 1
+            elif kind[k] == 2:
+                w = L / sigma[k]
+                e[erow] = r[src] * w
+                if jacobian:
+                    for c in range(Ne):
+                        E[erow, c] = J[src, c] * w
+                erow += 1
+    for k in range(nc):
+        for h in range(2):
+            lam = z[n + 2 * k + h] * fs
+            if has_force[k]:                       # sensor reading, its held components
+                e[erow] = (lam - force_held[k, h]) / force_sigma[k]
+                E[erow, n + 2 * k + h] = fs / force_sigma[k]
+                erow += 1
+        for h in range(2):                         # weak prior
+            e[erow] = z[n + 2 * k + h] * fs / prior_sigma
+            E[erow, n + 2 * k + h] = fs / prior_sigma
+            erow += 1
+    if nt > 0:
+        knots = np.empty((nk, 3))
+        for p in range(npt):
+            for a in range(3):
+                knots[p, a] = pts[p, a]
+        if nk > npt:                               # the tube's end
+            for a in range(3):
+                knots[npt, a] = pts[npt - 1, a] + magnet_length * frames[frames.shape[0] - 1, a, 0]
+        t = np.zeros(3)
+        om = np.zeros(3)
+        i = Ne
+        c_off, c_rot = -1, -1
+        if has_off:
+            c_off = i
+            for a in range(3):
+                t[a] = z[i + a] * off_sigma
+            i += 3
+        if has_rot:
+            c_rot = i
+            for a in range(3):
+                om[a] = z[i + a] * rot_sigma
+        d = np.empty(3)
+        for p in range(1, nk):
+            mt = targets[p - 1]
+            for a in range(3):
+                m_reg = mt[a] + t[a]
+                if has_rot:
+                    b, c = (a + 1) % 3, (a + 2) % 3
+                    m_reg += om[b] * mt[c] - om[c] * mt[b]
+                e[erow + a] = (knots[p, a] - m_reg) * shape_w
+            if jacobian:
+                for i2 in range(n):                # ∂r_p/∂Θ_i = a_i × (r_p − r_i), distal points
+                    if moves[p, i2] == 0.0:
+                        continue
+                    for a in range(3):
+                        d[a] = knots[p, a] - origins[i2, a]
+                    A = axes[i2]
+                    s = shape_w * col_scale[i2]
+                    E[erow, i2] = (A[1] * d[2] - A[2] * d[1]) * s
+                    E[erow + 1, i2] = (A[2] * d[0] - A[0] * d[2]) * s
+                    E[erow + 2, i2] = (A[0] * d[1] - A[1] * d[0]) * s
+                if has_off:                        # m' = m + t
+                    for a in range(3):
+                        E[erow + a, c_off + a] = -off_sigma * shape_w
+                if has_rot:                        # m' = m + ω × m: ∂(−ω × m)/∂ω = [m]×
+                    s = rot_sigma * shape_w
+                    E[erow, c_rot + 1] = -mt[2] * s
+                    E[erow, c_rot + 2] = mt[1] * s
+                    E[erow + 1, c_rot] = mt[2] * s
+                    E[erow + 1, c_rot + 2] = -mt[0] * s
+                    E[erow + 2, c_rot] = -mt[1] * s
+                    E[erow + 2, c_rot + 1] = mt[0] * s
+            erow += 3
+        for q in range(n_reg):                     # registration priors (whitened)
+            e[erow] = z[Ne + q]
+            E[erow, Ne + q] = 1.0
+            erow += 1
+    return g, G, e, E, pts, frames, axes, origins, F, M
+
+
+@njit
+def _merit(e, g, rho):
+    s = 0.0
+    for a in range(g.shape[0]):
+        s += abs(g[a])
+    return 0.5 * e.dot(e) + rho * s
+
+
+@njit
+def sqp(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, joint_of_link, base_R,
+        base_p, load_point_index, point_of_joint, seg_of_dof, stiffness, F0, M0, fix_point,
+        fix_pos, fix_held, mag, W, col_scale, row_scale, kind, sigma, L, has_force, force_held,
+        force_sigma, prior_sigma, fs, targets, shape_w, magnet_length, moves, off_sigma,
+        rot_sigma):
+    """
+    FusedEstimator._sqp in one call: Gauss–Newton KKT steps with an L1-merit backtracking.
+
+    Returns (z, g, G, e, E, pts, frames, axes, origins, F, M, iterations, converged).
+    """
+    n = stiffness.shape[0]
+    args = (Ne, link_len, joint_of_link, base_R, base_p, load_point_index, point_of_joint,
+            seg_of_dof, stiffness, F0, M0, fix_point, fix_pos, fix_held, mag, W, col_scale,
+            row_scale, kind, sigma, L, has_force, force_held, force_sigma, prior_sigma, fs,
+            targets, shape_w, magnet_length, moves, off_sigma, rot_sigma)
+    g, G, e, E, pts, frames, axes, origins, F, M = residuals(z, True, *args)
+    ok = False
+    it = 0
+    N = z.shape[0]
+    mh = g.shape[0]
+    K = np.zeros((N + mh, N + mh))
+    rhs = np.empty(N + mh)
+    for it in range(1, max_iter + 1):
+        K[:N, :N] = E.T.dot(E)
+        K[:N, N:] = G.T
+        K[N:, :N] = G
+        K[N:, N:] = 0.0
+        rhs[:N] = -E.T.dot(e)
+        rhs[N:] = -g
+        solved = True
+        try:
+            sol = np.linalg.solve(K, rhs)
+        except Exception:                          # noqa: BLE001 (singular KKT matrix)
+            solved = False
+        if not solved:
+            sol = np.linalg.lstsq(K, rhs)[0]
+        dz = sol[:N].copy()
+        finite = True
+        for a in range(N):
+            if not math.isfinite(dz[a]):
+                finite = False
+        if not finite:
+            break
+        big = 0.0
+        for a in range(n):
+            big = max(big, abs(dz[a]))
+        if big > max_step:
+            dz *= max_step / big
+        numax = 0.0
+        for a in range(mh):
+            numax = max(numax, abs(sol[N + a]))
+        rho = 2.0 * numax + 1.0                    # ρ above the multipliers
+        phi0 = _merit(e, g, rho)
+        step = 1.0
+        accepted = False
+        for _ in range(line_search):
+            z1 = z + step * dz
+            g1, G1, e1, E1, pts1, frames1, axes1, origins1, F1, M1 = residuals(z1, True, *args)
+            phi1 = _merit(e1, g1, rho)
+            if math.isfinite(phi1) and phi1 <= phi0 + 1e-12 * abs(phi0):
+                accepted = True
+                break
+            step *= 0.5
+        if not accepted:
+            break
+        z, g, G, e, E = z1, g1, G1, e1, E1
+        pts, frames, axes, origins, F, M = pts1, frames1, axes1, origins1, F1, M1
+        dmax, zmax = 0.0, 0.0
+        for a in range(N):
+            dmax = max(dmax, abs(dz[a]))
+            zmax = max(zmax, abs(z[a]))
+        gmax = 0.0
+        for a in range(mh):
+            gmax = max(gmax, abs(g[a]))
+        small = step * dmax <= step_tol * (1.0 + zmax)
+        if gmax <= tol and (small or step * dmax < 1e-7):
+            ok = True
+            break
+    return z, g, G, e, E, pts, frames, axes, origins, F, M, it, ok
+
+
+@njit
+def load_columns(n_hard, x, axes, origins, pts, frames, mag, gravity, row_scale, field_sigma,
+                 param_root, stiffness_sigma):
+    """
+    FusedEstimator._load_columns: the covariance's extra unknowns as columns of the hard rows.
+
+    The field's and gradient's relative errors (one scale each, 1σ field_sigma, with a magnet),
+    then either the calibration's (ε_EI, |μ|, t_y, t_z, m) through `param_root` (5, q) = V √w of
+    its covariance, or the stiffness's relative error (1σ stiffness_sigma); (n_hard, columns).
+    """
+    n = axes.shape[0]
+    has_mag = mag[0] != 0.0
+    use_field = field_sigma > 0.0 and has_mag
+    use_param = param_root.shape[1] > 0
+    ncol = (2 if use_field else 0) + (param_root.shape[1] if use_param
+                                      else (1 if stiffness_sigma > 0.0 else 0))
+    out = np.zeros((n_hard, ncol))
+    NL = frames.shape[0]
+    mu = np.zeros(3)
+    xt = np.zeros(3)
+    Bc = np.zeros(3)
+    R = frames[NL - 1]
+    h, dh = mag[20], mag[21]
+    if has_mag:
+        for a in range(3):
+            xt[a] = R[a, 0]
+            mu[a] = mag[13] * (R[a, 0] * mag[17] + R[a, 1] * mag[18] + R[a, 2] * mag[19])
+        for a in range(3):
+            Bc[a] = mag[1 + a] + dh * (mag[4 + 3 * a] * xt[0] + mag[5 + 3 * a] * xt[1]
+                                       + mag[6 + 3 * a] * xt[2])
+    tip = pts[pts.shape[0] - 1]
+    C = np.empty((n, 3))
+    aμ = np.empty((n, 3))
+    ax = np.empty((n, 3))
+    d = np.empty(3)
+    for j in range(n):
+        for a in range(3):
+            d[a] = tip[a] - origins[j, a]
+        _cross3(axes[j], d, C[j])                 # a_j × (p_tip − r_j)
+        _cross3(axes[j], mu, aμ[j])
+        _cross3(axes[j], xt, ax[j])
+    col = 0
+    if use_field:                                 # d g / d(scale of B), (scale of G)
+        Gx = np.zeros(3)
+        for a in range(3):
+            Gx[a] = mag[4 + 3 * a] * xt[0] + mag[5 + 3 * a] * xt[1] + mag[6 + 3 * a] * xt[2]
+        for j in range(n):
+            cB = 0.0
+            for a in range(3):
+                cB -= aμ[j, a] * mag[1 + a]
+            cG = 0.0                              # μᵀ G C_g + (h − e) (a_j × μ)ᵀ G x
+            for i in range(3):
+                for k in range(3):
+                    Cg = C[j, k] + h * ax[j, k]
+                    cG -= mag[4 + 3 * i + k] * mu[i] * Cg
+                cG -= dh * aμ[j, i] * Gx[i]
+            out[j, col] = cB * row_scale[j] * field_sigma
+            out[j, col + 1] = cG * row_scale[j] * field_sigma
+        col += 2
+    if use_param:
+        dG = np.zeros((n_hard, 5))
+        for j in range(n):
+            dG[j, 0] = x[j]                       # K → (1 + ε) K: the scaled row gains ε Θ
+        if has_mag:
+            dn = mag[17:20]
+            tz = math.asin(min(1.0, max(-1.0, dn[1])))
+            ty = math.atan2(-dn[2], dn[0])
+            cy, sy, cz, sz = math.cos(ty), math.sin(ty), math.cos(tz), math.sin(tz)
+            dd = np.array([[dn[0], dn[1], dn[2]], [-sy * cz, 0.0, -cy * cz],
+                           [-cy * sz, cz, sy * sz]])
+            scale = np.array([1.0, mag[13], mag[13]])
+            dmu = np.zeros((4, 3))
+            dF = np.zeros((4, 3))
+            dM = np.zeros((4, 3))
+            for p in range(3):
+                for a in range(3):
+                    dmu[p, a] = scale[p] * (R[a, 0] * dd[p, 0] + R[a, 1] * dd[p, 1]
+                                            + R[a, 2] * dd[p, 2])
+                for a in range(3):
+                    dF[p, a] = dmu[p, 0] * mag[4 + a] + dmu[p, 1] * mag[7 + a] \
+                        + dmu[p, 2] * mag[10 + a]
+                _cross3(dmu[p], Bc, dM[p])
+            for a in range(3):
+                dF[3, a] = gravity[a]
+            if h != 0.0:
+                t = np.empty(3)
+                for p in range(4):
+                    _cross3(xt, dF[p], t)
+                    for a in range(3):
+                        dM[p, a] += h * t[a]
+            for j in range(n):
+                for p in range(4):
+                    v = 0.0
+                    for a in range(3):
+                        v += axes[j, a] * dM[p, a] + C[j, a] * dF[p, a]
+                    dG[j, 1 + p] = -v * row_scale[j]
+        prod = dG.dot(param_root)                 # p = V √w u, u ~ N(0, I)
+        for a in range(n_hard):
+            for q in range(prod.shape[1]):
+                out[a, col + q] = prod[a, q]
+    elif stiffness_sigma > 0.0:                   # scaled row Θ − τ/K gains ε τ/K = ε Θ
+        for j in range(n):
+            out[j, col] = x[j] * stiffness_sigma
+    return out
+
+
+@njit
+def _cross3(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@njit
+def covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held, seg_of_dof):
+    """
+    FusedEstimator._result's covariances: Σ_z = Z (Zᵀ EᵀE Z)⁺ Zᵀ on the equilibrium manifold.
+
+    Z spans the null space of the hard rows [G P] (P the load columns, unit priors). Returns the
+    contact forces' (nc, 3, 3) and the contact points' (nc, 3, 3) covariances.
+    """
+    mh, N = G.shape
+    npar = P.shape[1]
+    Na = N + npar
+    Ga = np.zeros((mh, Na))
+    Ga[:, :N] = G
+    Ga[:, N:] = P
+    EtE = np.zeros((Na, Na))
+    EtE[:N, :N] = E.T.dot(E)
+    for a in range(npar):
+        EtE[N + a, N + a] = 1.0
+    if mh > 0:                                    # scipy.linalg.null_space's rank rule
+        _, sv, Vt = np.linalg.svd(Ga)
+        smax = sv.max() if sv.shape[0] else 0.0
+        rank = 0
+        for a in range(sv.shape[0]):
+            if sv[a] > np.finfo(np.float64).eps * max(mh, Na) * smax:
+                rank += 1
+        Z = np.ascontiguousarray(Vt[rank:].T)
+    else:
+        Z = np.eye(Na)
+    nz = Z.shape[1]
+    Sz = np.zeros((Ne, Ne))
+    if nz > 0:
+        H = Z.T.dot(EtE).dot(Z)
+        H = 0.5 * (H + H.T)
+        w, V = np.linalg.eigh(H)                  # numpy.linalg.pinv(hermitian=True)'s cutoff
+        cutoff = 1e-15 * np.abs(w).max()
+        for a in range(nz):
+            w[a] = 1.0 / w[a] if abs(w[a]) > cutoff else 0.0
+        ZV = Z[:Ne].dot(V)
+        Sz = (ZV * w).dot(ZV.T)
+    n = axes.shape[0]
+    nc = fix_held.shape[0]
+    fcov = np.zeros((nc, 3, 3))
+    pcov = np.zeros((nc, 3, 3))
+    S2 = np.empty((2, 2))
+    dP = np.zeros((n, 3))
+    t = np.empty(3)
+    for k in range(nc):
+        for a in range(2):
+            for b in range(2):
+                i, j = n + 2 * k + a, n + 2 * k + b
+                S2[a, b] = Sz[i, j] * col_scale[i] * col_scale[j]
+        Hk = fix_held[k]
+        fcov[k] = Hk.dot(S2).dot(Hk.T)
+        for i in range(n):                        # ∂P_k/∂Θ_i for the dofs that move P_k
+            if seg_of_dof[i] <= k:
+                for a in range(3):
+                    t[a] = load_points[k, a] - origins[i, a]
+                _cross3(axes[i], t, dP[i])
+            else:
+                dP[i, 0] = dP[i, 1] = dP[i, 2] = 0.0
+        Sx = Sz[:n, :n] * np.outer(col_scale[:n], col_scale[:n])
+        pcov[k] = dP.T.dot(Sx).dot(dP)
+    return fcov, pcov
+
+
+@register_warmer
+def _warm() -> None:
+    """Run both kernels once: two segments, an exact and a soft fixture, a shape, registration."""
+    nl, m = 3, 2
+    NL = nl * m
+    joint_of_link = np.array([-1 if i == 0 else k * (nl - 1) + i - 1
+                              for k in range(m) for i in range(nl)], dtype=np.int64)
+    n = 2 * m * (nl - 1)
+    chain = (np.full(NL, 0.01), joint_of_link, np.eye(3), np.zeros(3),
+             np.arange(1, m + 1, dtype=np.int64) * nl,
+             np.flatnonzero(joint_of_link >= 0).astype(np.int64),
+             np.repeat(np.arange(m), 2 * (nl - 1)).astype(np.int64), np.full(n, 0.01))
+    mag = np.zeros(MAGNET_SIZE)
+    mag[0], mag[2], mag[13], mag[17] = 1.0, 0.01, 0.1, 1.0
+    nf = 2
+    Ne, N = n + 2 * nf, n + 2 * nf + 6
+    pts = kinematics(np.zeros(n), chain[0], chain[1], chain[2], chain[3])[0]
+    loads = (np.zeros((m, 3)), np.zeros((m, 3)), np.arange(nf, dtype=np.int64),
+             np.zeros((nf, 3)), np.zeros((nf, 3, 2)), mag, np.zeros((NL + 1, 3)), np.ones(Ne),
+             np.ones(Ne))
+    nk = NL + 2
+    meas = (np.array([1, 2], dtype=np.int64), np.array([0.0, 1e-4]), 0.06,
+            np.array([True, False]), np.zeros((nf, 2)), np.array([1e-3, 0.0]), 1.0, 1.0,
+            np.vstack([pts[1:], pts[-1:]]), 1e4, 0.005, np.ones((nk, n)), 1e-4, 1e-3)
+    z = np.zeros(N)
+    residuals(z, True, Ne, *chain, *loads, *meas)
+    z, g, G, e, E, pts, frames, axes, origins, F, M, it, ok = sqp(
+        z, 3, 1e-9, 0.5, 4, 1e-10, Ne, *chain, *loads, *meas)
+    for root in (np.eye(5), np.zeros((5, 0))):
+        P = load_columns(G.shape[0], z[:Ne], axes, origins, pts, frames, mag,
+                         np.array([0.0, 0.0, -9.81]), np.ones(Ne), 0.03, root, 0.03)
+        covariance(G, E, P, Ne, np.ones(Ne), axes, origins, pts[chain[4]], loads[4],
+                   chain[6])

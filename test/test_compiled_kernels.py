@@ -239,7 +239,8 @@ def _kernel_signatures() -> dict:
 
 def test_warm_up_compiles_every_signature_the_estimates_use():
     """After warm_up, estimating (both modes, a calibration covariance) compiles nothing more."""
-    compiled.warm_up()
+    with compiled.forced(True):
+        compiled.warm_up()
     before = _kernel_signatures()
     for name in ('equilibrium.evaluate', 'equilibrium.quasi_newton', 'fused.sqp',
                  'fused.residuals', 'fused.covariance', 'fused.load_columns'):

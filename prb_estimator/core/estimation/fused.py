@@ -109,6 +109,12 @@ def kernels_seg_of_dof(chain: Chain) -> np.ndarray:
 
 def validate_measurements(meas: Measurements, n_contacts: int) -> None:
     """Raise ValueError with a one-line reason for anything that must not be estimated from."""
+    validate_field(meas)
+    validate_parts(meas, n_contacts)
+
+
+def validate_field(meas: Measurements) -> None:
+    """:func:`validate_measurements` of the field, gradient and the scalar sigmas."""
     B, G = np.asarray(meas.field, dtype=float), np.asarray(meas.gradient, dtype=float)
     if (
         B.shape != (3,)
@@ -116,6 +122,14 @@ def validate_measurements(meas: Measurements, n_contacts: int) -> None:
         or not (np.all(np.isfinite(B)) and np.all(np.isfinite(G)))
     ):
         raise ValueError('field must be 3 finite values and gradient 3×3 finite values')
+    for name in ('shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma'):
+        v = getattr(meas, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f'{name} must be finite and ≥ 0, got {v}')
+
+
+def validate_parts(meas: Measurements, n_contacts: int) -> None:
+    """:func:`validate_measurements` of the contacts, the calibration covariance and the shape."""
     if len(meas.contacts) != n_contacts:
         raise ValueError(
             f'{len(meas.contacts)} contact measurement(s) for {n_contacts} contact(s)'
@@ -141,10 +155,6 @@ def validate_measurements(meas: Measurements, n_contacts: int) -> None:
                 raise ValueError(
                     f'contact {k + 1}: force must be 3 finite values with a positive sigma'
                 )
-    for name in ('shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma'):
-        v = getattr(meas, name)
-        if not (math.isfinite(v) and v >= 0):
-            raise ValueError(f'{name} must be finite and ≥ 0, got {v}')
     if meas.parameter_covariance is not None:
         C = np.asarray(meas.parameter_covariance, dtype=float)
         if (
@@ -188,8 +198,9 @@ class FusedEstimator:
         if config.magnet_length:
             self.arc = np.append(self.arc, config.rod.length)
             self.moves = np.vstack([self.moves, np.ones(ch.n_dof)])
-        # warm start (scaled unknowns)
-        self.z = None
+        # warm start (scaled unknowns), the tracked points it was solved with, and the estimate
+        # before it with its tracked points (the start's extrapolation)
+        self.z, self._z_targets, self._z_prev, self._z_own = None, None, None, None
         # (tracked shape, its points at the joints' arc lengths): a shape is sampled once, not
         # once per field it is fused with
         self._sampled = (None, None)
@@ -197,22 +208,34 @@ class FusedEstimator:
         self.kernels = compiled.active()
         self._tip_wrench = None
         self._shape = EstimateShape(config, self.chain.base_rotation)
+        self._checked = None          # the measurement parts last validated (identities)
+        self._fixtures = None         # (contacts list, its Fixtures)
+        self._contact_arrays = None   # (contacts list, its arrays for the kernels)
+        self._no_loads = np.zeros((ch.n_seg, 3))
+        self._no_loads.flags.writeable = False
 
     def reset(self) -> None:
-        self.z = None
+        self.z, self._z_prev, self._z_targets, self._z_own = None, None, None, None
 
     # -- the problem ------------------------------------------------------------------------------
     def _equilibrium(self, meas: Measurements) -> Equilibrium:
         cfg, m = self.config, self.chain.n_seg
-        fixtures = [
-            Fixture(
-                k,
-                np.zeros(3) if c.position is None else np.asarray(c.position, dtype=float),
-                np.asarray(c.held, dtype=float),
-            )
-            for k, c in enumerate(meas.contacts)
-        ]
+        kept = self._fixtures
+        if kept is None or kept[0] is not meas.contacts:     # one list per contacts list
+            kept = self._fixtures = (meas.contacts, [
+                Fixture(
+                    k,
+                    np.zeros(3) if c.position is None else np.asarray(c.position, dtype=float),
+                    np.asarray(c.held, dtype=float),
+                )
+                for k, c in enumerate(meas.contacts)
+            ])
+        fixtures = kept[1]
         mag = cfg.magnet(meas.field, meas.gradient) if meas.magnet else None
+        if meas.tip_force is None and meas.tip_moment is None:   # shared, read-only zeros
+            return Equilibrium(self.chain, Loads(forces=self._no_loads, moments=self._no_loads,
+                                                 magnet=mag, fixtures=fixtures,
+                                                 point_forces=self._weight))
         F, M = np.zeros((m, 3)), np.zeros((m, 3))
         if meas.tip_force is not None:
             F[-1] = np.asarray(meas.tip_force, dtype=float)
@@ -233,22 +256,27 @@ class FusedEstimator:
     def _kernel_problem(self, eq: Equilibrium, meas: Measurements, targets) -> tuple:
         """Return the compiled kernels' arguments after z (prb_estimator.core.kernels.fused)."""
         from prb_estimator.core.kernels import equilibrium as ke
-        nc = len(meas.contacts)
-        kind = np.zeros(nc, dtype=np.int64)
-        sigma, force_sigma = np.zeros(nc), np.zeros(nc)
-        has_force = np.zeros(nc, dtype=np.bool_)
-        force_held = np.zeros((nc, 2))
-        for k, c in enumerate(meas.contacts):
-            if c.position is not None:
-                kind[k] = 1 if c.sigma == 0 else 2
-                sigma[k] = c.sigma
-            if c.force is not None:
-                has_force[k], force_sigma[k] = True, c.force_sigma
-                force_held[k] = np.asarray(c.held, dtype=float).T @ np.asarray(c.force, float)
+        kept = self._contact_arrays
+        if kept is None or kept[0] is not meas.contacts:
+            nc = len(meas.contacts)
+            kind = np.zeros(nc, dtype=np.int64)
+            sigma, force_sigma = np.zeros(nc), np.zeros(nc)
+            has_force = np.zeros(nc, dtype=np.bool_)
+            force_held = np.zeros((nc, 2))
+            for k, c in enumerate(meas.contacts):
+                if c.position is not None:
+                    kind[k] = 1 if c.sigma == 0 else 2
+                    sigma[k] = c.sigma
+                if c.force is not None:
+                    has_force[k], force_sigma[k] = True, c.force_sigma
+                    force_held[k] = np.asarray(c.held, dtype=float).T @ np.asarray(c.force, float)
+            kept = self._contact_arrays = (meas.contacts, kind, sigma, has_force, force_held,
+                                           force_sigma)
+        _, kind, sigma, has_force, force_held, force_sigma = kept
         if targets is None:
             targets, w = np.zeros((0, 3)), 0.0
         else:
-            targets, w = np.ascontiguousarray(targets, dtype=np.float64), 1.0 / meas.shape_sigma
+            w = 1.0 / meas.shape_sigma
         return (eq.n_unknowns, *ke.chain_arrays(self.chain), *eq.kernel_loads(), eq.col_scale,
                 eq.row_scale, kind, sigma, float(self.chain.total_length), has_force, force_held,
                 force_sigma, float(self.force_prior_sigma), float(eq.force_scale), targets, w,
@@ -361,7 +389,8 @@ class FusedEstimator:
         if shape is None:
             return None
         if self._sampled[0] is not shape:
-            self._sampled = (shape, sample_at_arc_lengths(shape, self.arc)[1:])
+            self._sampled = (shape, np.ascontiguousarray(sample_at_arc_lengths(shape,
+                                                                               self.arc)[1:]))
         return self._sampled[1]
 
     def _cold_start(self, eq: Equilibrium, meas: Measurements) -> np.ndarray:
@@ -406,7 +435,15 @@ class FusedEstimator:
         Covariance=False skips the covariances (zeros), as the calibration's inner solves do.
         """
         t0 = time.perf_counter()
-        validate_measurements(meas, self.nc)
+        validate_field(meas)
+        # the contacts, calibration covariance and tracked shape are checked once per object
+        # (a live node passes the same ones with every field until new ones arrive; they are not
+        # changed in place)
+        parts = (meas.contacts, meas.tracked_shape, meas.parameter_covariance, meas.shape_sigma)
+        kept = self._checked
+        if kept is None or any(a is not b for a, b in zip(kept, parts)):
+            validate_parts(meas, self.nc)
+            self._checked = parts
         eq = self._equilibrium(meas)
         targets = self._targets(meas)
         if (
@@ -415,6 +452,13 @@ class FusedEstimator:
             and self.z.shape == (eq.n_unknowns + self.n_registration(meas),)
         ):
             z = self.z.copy()
+            # the estimate follows the field: when the last two estimates fused the same tracked
+            # shape, the start is their linear extrapolation (the first step is then the field's
+            # change of rate, not its change; a new shape's own jump comes on top)
+            prev = self._z_prev
+            if prev is not None and prev[1] is self._z_targets and prev[0].shape == z.shape \
+                    and self._z_own is self.z:
+                z = 2.0 * z - prev[0]
         else:
             z = self._cold_start(eq, meas)
         z, g, G, e, E, kin, it, ok = self._sqp(eq, meas, z, targets)
@@ -422,7 +466,9 @@ class FusedEstimator:
             z, g, G, e, E, kin, it2, ok = self._sqp(eq, meas, self._cold_start(eq, meas), targets)
             it += it2
         if ok:
-            self.z = z
+            self._z_prev = None if self.z is None else (self.z, self._z_targets)
+            self.z = self._z_own = z              # (a warm start set from outside: no predictor)
+            self._z_targets = targets
         self.last_residuals = e                  # whitened, at the returned point (calibration)
         return self._result(
             eq, meas, z, g, G, e, E, kin, it, ok, time.perf_counter() - t0, covariance

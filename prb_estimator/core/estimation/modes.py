@@ -166,6 +166,7 @@ class FusedMode(ConstraintsMode):
         )
         self.fused = FusedEstimator(self.config, self.options)
         self._registered = None           # (tracked shape, registered_shape of it)
+        self._contacts = None             # (constraints tuple, its ContactMeasurements)
 
     # the tracked shape's registration priors (m, rad) and the relative load / EI sigmas of the
     # covariance: Measurements fields and node parameters of the same names (0 when not given)
@@ -266,6 +267,18 @@ class FusedMode(ConstraintsMode):
             kept = self._registered = (tracked, tracked + self.shape_offset)
         return kept[1]
 
+    def _contact_measurements(self, constraints) -> list:
+        nc = len(self.config.contact_arc_lengths)
+        if not constraints:
+            return [ContactMeasurement(None, 0.0) for _ in range(nc)]
+        contacts = [ContactMeasurement(p, self.constraint_sigma, h) for p, h in constraints]
+        offsets = self.constraint_offsets
+        if offsets is not None and len(contacts) == len(offsets):
+            # where the fixtures are (calibrated)
+            for c, d in zip(contacts, self.constraint_offsets):
+                c.position = np.asarray(c.position, dtype=float) + d
+        return contacts
+
     def measurements(self, B, G, constraints, tracked) -> Measurements:
         """
         Return the fused problem's inputs (prb_base).
@@ -273,16 +286,10 @@ class FusedMode(ConstraintsMode):
         Fixtures with `constraint_sigma` (positions unknown when no constraints arrived), the
         tracked shape with `shape_sigma` if any.
         """
-        nc = len(self.config.contact_arc_lengths)
-        if constraints:
-            contacts = [ContactMeasurement(p, self.constraint_sigma, h) for p, h in constraints]
-            offsets = self.constraint_offsets
-            if offsets is not None and len(contacts) == len(offsets):
-                # where the fixtures are (calibrated)
-                for c, d in zip(contacts, self.constraint_offsets):
-                    c.position = np.asarray(c.position, dtype=float) + d
-        else:
-            contacts = [ContactMeasurement(None, 0.0) for _ in range(nc)]
+        kept = self._contacts
+        if kept is None or kept[0] is not constraints:      # one list per constraints tuple
+            kept = self._contacts = (constraints, self._contact_measurements(constraints))
+        contacts = kept[1]
         if tracked is not None:
             tracked = self.registered_shape(tracked)
         return Measurements(

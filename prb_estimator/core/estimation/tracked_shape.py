@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from prb_estimator.core import compiled
 from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.estimation.estimate import Estimate
 from prb_estimator.core.estimation.fixtures import FixtureForceEstimator
@@ -30,7 +31,16 @@ MAX_ARC_SAMPLES = 1000
 
 
 def sample_at_arc_lengths(points: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Points of a measured curve (base to tip) at arc lengths s from its first point."""
+    """
+    Points of a measured curve (base to tip) at arc lengths s from its first point.
+
+    With the compiled kernels active at the call (prb_estimator.core.compiled), one compiled
+    kernel (prb_estimator.core.kernels.curve) with the same spline, samples and interpolation;
+    otherwise the pure path below, its reference.
+    """
+    if compiled.active():
+        from prb_estimator.core.kernels import curve
+        return curve.sample_at_arc_lengths(points, s, MAX_ARC_SAMPLES)
     P = np.asarray(points, dtype=float)
     dense, _ = resample_curve(P, n=max(200, min(4 * len(P), MAX_ARC_SAMPLES)))
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])

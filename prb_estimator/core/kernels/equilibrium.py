@@ -181,9 +181,14 @@ def evaluate(z, jacobian, link_len, joint_of_link, base_R, base_p, load_point_in
                       + (P[2] - fix_pos[a, 2]) * fix_held[a, 2, c]) * row_scale[row]
     if not jacobian:
         return r, J, pts, frames, axes, origins, F, M
+    # (array rows are indexed element by element in the n² loops: a row view costs a reference
+    # count update, which would be most of the time here)
     for j in range(n):
         for i in range(n):
-            d = _dot(Wj[j], axes[i]) if j > i else _dot(axes[j], U[i])
+            if j > i:
+                d = Wj[j, 0] * axes[i, 0] + Wj[j, 1] * axes[i, 1] + Wj[j, 2] * axes[i, 2]
+            else:
+                d = axes[j, 0] * U[i, 0] + axes[j, 1] * U[i, 1] + axes[j, 2] * U[i, 2]
             J[j, i] = -d
         J[j, j] += stiffness[j]
     if has_mag:              # the dipole turns with every joint: ∂μ/∂Θ_i = a_i × μ
@@ -220,8 +225,11 @@ def evaluate(z, jacobian, link_len, joint_of_link, base_R, base_p, load_point_in
             for a in range(3):
                 lever[a] = tip[a] - origins[j, a]
             _cross(axes[j], lever, C)             # a_j·∂M_i + (a_j × (p − r_j))·∂F_i
+            a0, a1, a2 = axes[j, 0], axes[j, 1], axes[j, 2]
+            c0, c1, c2 = C[0], C[1], C[2]
             for i in range(n):
-                J[j, i] -= _dot(axes[j], dM[i]) + _dot(C, dF[i])
+                J[j, i] -= (a0 * dM[i, 0] + a1 * dM[i, 1] + a2 * dM[i, 2]
+                            + c0 * dF[i, 0] + c1 * dF[i, 1] + c2 * dF[i, 2])
     lev = np.empty(3)
     for k in range(nf):
         P = pts[load_point_index[fix_point[k]]]

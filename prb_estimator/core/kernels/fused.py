@@ -107,7 +107,6 @@ def residuals(z, jacobian, Ne, link_len, joint_of_link, base_R, base_p, load_poi
             c_rot = i
             for a in range(3):
                 om[a] = z[i + a] * rot_sigma
-        d = np.empty(3)
         for p in range(1, nk):
             mt = targets[p - 1]
             for a in range(3):
@@ -120,13 +119,14 @@ def residuals(z, jacobian, Ne, link_len, joint_of_link, base_R, base_p, load_poi
                 for i2 in range(n):                # ∂r_p/∂Θ_i = a_i × (r_p − r_i), distal points
                     if moves[p, i2] == 0.0:
                         continue
-                    for a in range(3):
-                        d[a] = knots[p, a] - origins[i2, a]
-                    A = axes[i2]
+                    d0 = knots[p, 0] - origins[i2, 0]
+                    d1 = knots[p, 1] - origins[i2, 1]
+                    d2 = knots[p, 2] - origins[i2, 2]
+                    a0, a1, a2 = axes[i2, 0], axes[i2, 1], axes[i2, 2]
                     s = shape_w * col_scale[i2]
-                    E[erow, i2] = (A[1] * d[2] - A[2] * d[1]) * s
-                    E[erow + 1, i2] = (A[2] * d[0] - A[0] * d[2]) * s
-                    E[erow + 2, i2] = (A[0] * d[1] - A[1] * d[0]) * s
+                    E[erow, i2] = (a1 * d2 - a2 * d1) * s
+                    E[erow + 1, i2] = (a2 * d0 - a0 * d2) * s
+                    E[erow + 2, i2] = (a0 * d1 - a1 * d0) * s
                 if has_off:                        # m' = m + t
                     for a in range(3):
                         E[erow + a, c_off + a] = -off_sigma * shape_w
@@ -367,27 +367,48 @@ def covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held, seg
     EtE[:N, :N] = E.T.dot(E)
     for a in range(npar):
         EtE[N + a, N + a] = 1.0
-    if mh > 0:                                    # scipy.linalg.null_space's rank rule
-        _, sv, Vt = np.linalg.svd(Ga)
-        smax = sv.max() if sv.shape[0] else 0.0
-        rank = 0
-        for a in range(sv.shape[0]):
-            if sv[a] > np.finfo(np.float64).eps * max(mh, Na) * smax:
-                rank += 1
-        Z = np.ascontiguousarray(Vt[rank:].T)
-    else:
-        Z = np.eye(Na)
-    nz = Z.shape[1]
     Sz = np.zeros((Ne, Ne))
-    if nz > 0:
-        H = Z.T.dot(EtE).dot(Z)
-        H = 0.5 * (H + H.T)
-        w, V = np.linalg.eigh(H)                  # numpy.linalg.pinv(hermitian=True)'s cutoff
-        cutoff = 1e-15 * np.abs(w).max()
-        for a in range(nz):
-            w[a] = 1.0 / w[a] if abs(w[a]) > cutoff else 0.0
-        ZV = Z[:Ne].dot(V)
-        Sz = (ZV * w).dot(ZV.T)
+    # Z (Zᵀ H Z)⁻¹ Zᵀ is the top-left block of the KKT matrix's inverse [H Gᵀ; G 0]⁻¹ when that
+    # is regular (ZᵀHZ positive definite, G of full rank): one solve for the Ne columns asked
+    K = np.zeros((Na + mh, Na + mh))
+    K[:Na, :Na] = EtE
+    K[:Na, Na:] = Ga.T
+    K[Na:, :Na] = Ga
+    rhs = np.zeros((Na + mh, Ne))
+    for a in range(Ne):
+        rhs[a, a] = 1.0
+    regular = True
+    X = rhs
+    try:
+        X = np.linalg.solve(K, rhs)
+    except Exception:                             # noqa: BLE001 (singular: the null space)
+        regular = False
+    if regular:                                   # an unobservable direction: as singular
+        bound = 1e-10 * np.abs(K).max() * np.abs(X).max()
+        regular = math.isfinite(bound) and np.abs(K.dot(X) - rhs).max() <= bound
+    if regular:
+        Sz = 0.5 * (X[:Ne] + X[:Ne].T)
+    else:
+        if mh > 0:                                # scipy.linalg.null_space's rank rule
+            _, sv, Vt = np.linalg.svd(Ga)
+            smax = sv.max() if sv.shape[0] else 0.0
+            rank = 0
+            for a in range(sv.shape[0]):
+                if sv[a] > np.finfo(np.float64).eps * max(mh, Na) * smax:
+                    rank += 1
+            Z = np.ascontiguousarray(Vt[rank:].T)
+        else:
+            Z = np.eye(Na)
+        nz = Z.shape[1]
+        if nz > 0:
+            H = Z.T.dot(EtE).dot(Z)
+            H = 0.5 * (H + H.T)
+            w, V = np.linalg.eigh(H)              # numpy.linalg.pinv(hermitian=True)'s cutoff
+            cutoff = 1e-15 * np.abs(w).max()
+            for a in range(nz):
+                w[a] = 1.0 / w[a] if abs(w[a]) > cutoff else 0.0
+            ZV = Z[:Ne].dot(V)
+            Sz = (ZV * w).dot(ZV.T)
     n = axes.shape[0]
     nc = fix_held.shape[0]
     fcov = np.zeros((nc, 3, 3))

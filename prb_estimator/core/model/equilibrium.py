@@ -86,6 +86,7 @@ class Equilibrium:
          self.col_scale_floats) = scales[self.nf]
         self._single_case = None
         self._scalar_ready = False
+        self._kernel_loads = None
 
     @property
     def single_case(self) -> bool:
@@ -189,6 +190,8 @@ class Equilibrium:
         prb_estimator.core.kernels.equilibrium. Arrays of read-only loads, the fixtures list and
         the weight are kept in the chain's cache while the same objects come again.
         """
+        if self._kernel_loads is not None:
+            return self._kernel_loads
         from prb_estimator.core.kernels import equilibrium as kernels
         ld, m = self.loads, self.chain.n_seg
         if not self.single_case:
@@ -210,7 +213,8 @@ class Equilibrium:
             np.broadcast_to(np.asarray(w, dtype=float).reshape(-1, 3), (npt, 3)), order='C'))
             if ld.point_forces is not None else self.cache.floats('kno_weight', None,
                                                                   lambda _: np.zeros((npt, 3))))
-        return (F0, M0, *fixtures, kernels.magnet_vector(ld.magnet), W)
+        self._kernel_loads = (F0, M0, *fixtures, kernels.magnet_vector(ld.magnet), W)
+        return self._kernel_loads
 
     def residual_scalar(self, z, fk=None):
         """

@@ -13,15 +13,30 @@ echo, …) so that both see the same machine load. A slot the client itself miss
 time) is skipped, not sent late in a burst. `--baseline-root DIR` adds a third node to the turns:
 estimator_node run from another checkout (e.g. `git worktree add DIR <commit>`), on the same
 scenario and client, so that a change is compared with the code before it in the same run (the
-machine's speed drifts between runs by more than many changes save).
+machine's speed drifts between runs by more than many changes save). Field stamps follow the wall
+clock (the nodes' stamp window): one period apart within a block, unique per field.
+
+`--kernels compiled|pure|both`: the estimate kernels of estimator_node (PRB_ESTIMATOR_KERNELS in
+its environment); `both` runs two estimator_node processes, `estimator` with the compiled kernels
+and `estimator_pure` with the pure ones, taking turns with the echo (and a baseline) in the same
+blocks. `--mode fused`: the estimator nodes run with `mode: fused` (the fixtures from the
+constraints with constraint_sigma, the tracked shape with shape_sigma) and the client is also the
+camera: from a thread of its own it publishes a tracked shape (nav_msgs/Path in prb_base on
+`<ns>/tracker/shape`, stamped by the wall clock) to every estimator node at `--shape-rate` Hz
+throughout the run, the shape the positions-only session estimates for the scenario, with 0.1 mm of
+Gaussian noise per point redrawn per message (fixed seed); the echo gets the same fields. Its JSON
+goes to bench/results/bench_estimator_latency_fused.json by default.
 
 Reports, per rate and node: fields sent, answered (per output topic), latency median / p99 /
 max, the node process's CPU time per field (/proc: much less sensitive to other load than the
-latency), the load average; the estimator's answered fraction relative to the echo's; writes JSON.
+latency), the load average; per estimator node its answered fraction relative to the echo's and
+its median and p99 minus the echo's; the kernels each node ran (its environment, its diagnostics'
+`kernels` and its log); writes JSON.
 
     .venv/bin/python bench/bench_estimator_latency.py [--rates 100,1000] [--seconds 20]
         [--block 5] [--executor single|events|multi] [--executors single,events]
-        [--baseline-root DIR]
+        [--baseline-root DIR] [--kernels compiled|pure|both] [--mode constraints|fused]
+        [--shape-rate 30]
         [--json PATH]
 """
 
@@ -30,6 +45,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import struct
 import sys
 import threading
@@ -45,6 +61,7 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_DOMAIN_ID', '88')
 
 import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped  # noqa: E402
 from nav_msgs.msg import Path as PathMsg  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -54,6 +71,7 @@ from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 import benchlib  # noqa: E402
 from msg_adapters import geometry as geo, magnetic as mag, time as tm  # noqa: E402
+from msg_adapters.estimate import covariance_topic  # noqa: E402
 from prb_estimator.ros.bringup import Bringup  # noqa: E402
 from prb_estimator.cli import api  # noqa: E402
 from prb_estimator.ros.executors import make_executor  # noqa: E402
@@ -74,6 +92,11 @@ ESTIMATE_TOPICS = {
 }
 LAST = 'prb/shape'          # published last of an estimate's full-rate outputs
 _STAMP = struct.Struct('<iI')
+MODES = ('constraints', 'fused')
+SHAPE_NOISE = 1e-4          # m, per point and coordinate of the tracked shape
+# what each estimator node's diagnostics say, kept in the results
+DIAGNOSTIC_KEYS = re.compile(r'kernels|estimates$|rejected_inputs|not_converged|accepted\.|'
+                             r'last_rejection')
 
 
 def stamp_of(raw: bytes) -> int:
@@ -147,8 +170,13 @@ def thread_cpu_seconds(pid: int) -> dict:
     return out
 
 
-def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: int) -> dict:
-    """Publish fields at rate_hz for `seconds`; the slots the client missed are skipped."""
+def run_block(target: Target, rate_hz: float, seconds: float, sent: dict) -> dict:
+    """
+    Publish fields at rate_hz for `seconds`; the slots the client missed are skipped.
+
+    Slot k is stamped the wall clock at the block's start + k periods (when it is sent), so every
+    stamp is unique in the run and inside the node's stamp window.
+    """
     period = 1.0 / rate_hz
     period_ns = int(round(1e9 / rate_hz))
     counts0 = dict(target.counts)
@@ -156,6 +184,7 @@ def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, seq0: 
     cpu0 = cpu_seconds(target.pid)
     threads0 = thread_cpu_seconds(target.pid)
     machine0 = benchlib.cpu_times()
+    seq0 = max(time.time_ns(), max(sent, default=0) + period_ns)
     t0 = time.perf_counter()
     k, seqs, slots = 0, [], 0
     while True:
@@ -258,32 +287,131 @@ def versus_echo(r: dict, echo: dict) -> tuple[float, float | None]:
     return answered, (r['latency']['median_ms'] - echo['latency']['median_ms']) if both else None
 
 
-def wait_answers(target: Target, sent: dict, seq0: int, timeout: float = 30.0) -> bool:
-    """Publish fields at 20 Hz until the target answers one (its start-up is over)."""
+def against_echo(r: dict, echo: dict) -> dict:
+    """Return a node against the echo: answered fraction, median and p99 differences (ms)."""
+    answered, diff = versus_echo(r, echo)
+    both = r['latency']['n'] and echo['latency']['n']
+    return {
+        'answered_vs_echo': answered,
+        'median_difference_ms': diff,
+        'p99_difference_ms': (r['latency']['p99_ms'] - echo['latency']['p99_ms']) if both
+        else None,
+    }
+
+
+def wait_answers(target: Target, sent: dict, timeout: float = 120.0) -> bool:
+    """
+    Publish fields at 20 Hz until the target answers one (its start-up is over).
+
+    Up to `timeout` s: a node with compiled kernels estimates once they are compiled (or loaded
+    from numba's cache).
+    """
     deadline = time.time() + timeout
-    k = 0
     while time.time() < deadline:
-        seq = seq0 + k * 50_000_000
+        seq = max(time.time_ns(), max(sent, default=0) + 1)
         sent[seq] = time.perf_counter()
         target.pub.publish(mag.np_to_field([0.0, 0.012, -0.004], tm.ns_to_stamp(seq), 'world'))
         time.sleep(0.05)
         if target.received[target.last]:
             return True
-        k += 1
     return False
 
 
+class Camera:
+    """
+    The tracked shape as a camera sends it, to every fused node, from a thread of its own.
+
+    At `rate_hz` (the slots it missed skipped), the same message to every node, stamped by the wall
+    clock when it is sent (benchlib.NoisyShapes: the noise redrawn per message).
+    """
+
+    def __init__(self, client, namespaces, shapes: benchlib.NoisyShapes, rate_hz: float):
+        self.pubs = [client.create_publisher(PathMsg, f'/{ns}/tracker/shape', RELIABLE)
+                     for ns in namespaces]
+        self.shapes, self.period = shapes, 1.0 / rate_hz
+        self.sent, self.seconds = 0, 0.0
+        self._running = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='camera', daemon=True)
+
+    def start(self) -> None:
+        self._running.set()
+        self._thread.start()
+
+    def stop(self) -> None:
+        if self._running.is_set():
+            self._running.clear()
+            self._thread.join()
+
+    def _run(self) -> None:
+        t0, k = time.perf_counter(), 0
+        while self._running.is_set():
+            self.seconds = time.perf_counter() - t0
+            now = time.perf_counter()
+            due = t0 + k * self.period
+            if due > now:
+                time.sleep(due - now)
+            elif now - due > self.period:
+                k = int((now - t0) / self.period) + 1
+                continue
+            msg = self.shapes.message(time.time_ns())
+            for pub in self.pubs:
+                pub.publish(msg)
+            self.sent += 1
+            k += 1
+
+
+class DiagnosticsWatch:
+    """The newest values each node's statuses on /diagnostics gave (kernels, counters)."""
+
+    def __init__(self, client):
+        self.values: dict[str, dict] = {}
+        client.create_subscription(DiagnosticArray, '/diagnostics', self._on, 10)
+
+    def _on(self, msg) -> None:
+        for st in msg.status:
+            self.values.setdefault(st.name, {}).update({kv.key: kv.value for kv in st.values})
+
+    def of(self, ns: str, node: str = 'estimator_node') -> dict:
+        """Return the kept keys of the statuses of node `ns`/`node`."""
+        out = {}
+        for name, vals in self.values.items():
+            if name.startswith(f'{ns}/{node}:'):
+                out.update({k: v for k, v in vals.items() if DIAGNOSTIC_KEYS.search(k)})
+        return out
+
+
+def estimators_under_test(kernels: list, baseline_root=None) -> list:
+    """
+    Return (name, namespace, source root, kernels) of each estimator_node to measure.
+
+    `estimator` runs the first kernels asked for; any other is `estimator_<kernels>`; the baseline
+    runs the first ones too.
+    """
+    out = [('estimator', 'bench', None, kernels[0])]
+    out += [(f'estimator_{k}', f'bench_{k}', None, k) for k in kernels[1:]]
+    if baseline_root:
+        out.append(('baseline', 'bench_base', baseline_root, kernels[0]))
+    return out
+
+
 def measure(
-    executor: str, rates, seconds: float, block: float, domain: int, baseline_root=None
+    executor: str, rates, seconds: float, block: float, domain: int, baseline_root=None,
+    kernels=('compiled',), mode: str = 'constraints', shape_rate: float = 30.0,
+    nodes: dict | None = None,
 ) -> dict:
+    """
+    Measure every node at every rate in one bringup; return the results per rate.
+
+    `nodes` (a dict) gets, per node under test, what it ran: its namespace, the kernels its
+    environment asked for, what its diagnostics and log said.
+    """
     s = SCENARIO
-    params = api.scenario_node_values(s)
+    params = {**api.scenario_node_values(s), **({'mode': mode} if mode != 'constraints' else {})}
     extra = ['--executor', executor]
-    estimators = [('estimator', 'bench', None)] + (
-        [('baseline', 'bench_base', baseline_root)] if baseline_root else []
-    )
+    estimators = estimators_under_test(list(kernels), baseline_root)
+    fused = mode == 'fused'
     with Bringup(domain) as b:
-        for _, ns, root in estimators:
+        for _, ns, root, kern in estimators:
             b.start(
                 'estimator_node',
                 'prb_estimator.ros.nodes.estimator_node',
@@ -291,6 +419,7 @@ def measure(
                 params=params,
                 extra_args=extra,
                 source_root=root,
+                env={'PRB_ESTIMATOR_KERNELS': kern},
             )
         b.start('echo_node', 'bench.echo_node', namespace='bench_echo', extra_args=extra)
         rclpy.init()
@@ -298,10 +427,15 @@ def measure(
         echo = Target(client, 'echo', 'bench_echo', {'echo/pose': PoseStamped}, 'echo/pose')
         echo.pid = b.procs['bench_echo/echo_node'].pid
         targets = [echo]
-        for name, ns, _ in estimators:
-            t = Target(client, name, ns, ESTIMATE_TOPICS, LAST, {'prb/markers': MarkerArray})
-            t.pid, t.ns = b.procs[f'{ns}/estimator_node'].pid, ns
+        counted = {'prb/markers': MarkerArray}
+        if fused:
+            counted.update({covariance_topic(k + 1): Float64MultiArray
+                            for k in range(len(s['contacts']))})
+        for name, ns, _, kern in estimators:
+            t = Target(client, name, ns, ESTIMATE_TOPICS, LAST, counted)
+            t.pid, t.ns, t.kernels = b.procs[f'{ns}/estimator_node'].pid, ns, kern
             targets.append(t)
+        diagnostics = DiagnosticsWatch(client)
         gpubs = [
             client.create_publisher(Float64MultiArray, f'/{t.ns}/field_gradient', 10)
             for t in targets[1:]
@@ -310,6 +444,10 @@ def measure(
             client.create_publisher(PoseArray, f'/{t.ns}/constraints', LATCHED)
             for t in targets[1:]
         ]
+        camera = Camera(
+            client, [t.ns for t in targets[1:]],
+            benchlib.NoisyShapes(benchlib.scenario_shape(s), SHAPE_NOISE, seed=7), shape_rate,
+        ) if fused else None
         ex = make_executor(executor)       # the client spins like the nodes it measures
         ex.add_node(client)
         spinning = threading.Event()
@@ -335,62 +473,84 @@ def measure(
                 for gpub in gpubs:
                     gpub.publish(mag.np_to_gradient(np.reshape(s['field_gradient'], (3, 3))))
                 time.sleep(0.1)
+            if camera is not None:
+                camera.start()
             sent = {}
-            block_ns = 10 ** 13                           # stamp range of one block (10 000 s)
-            seq0 = block_ns
             for t in targets:
-                if not wait_answers(t, sent, seq0):
+                if not wait_answers(t, sent):
                     raise SystemExit(f'{t.name} never answered; log:\n' + b.log_text(
                         'bench_echo/echo_node' if t is echo else f'{t.ns}/estimator_node'))
-                seq0 += block_ns
             for t in targets:                             # warm-up at the highest rate
-                run_block(t, max(rates), 1.0, sent, seq0)
-                seq0 += block_ns
+                run_block(t, max(rates), 1.0, sent)
             out = {}
             for rate in rates:
                 blocks = {t.name: [] for t in targets}
                 n_blocks = max(1, int(round(seconds / block)))
                 for _ in range(n_blocks):
                     for t in targets:
-                        blocks[t.name].append(run_block(t, rate, seconds / n_blocks, sent, seq0))
-                        seq0 += block_ns
+                        blocks[t.name].append(run_block(t, rate, seconds / n_blocks, sent))
                 res = {t.name: summarize(t, blocks[t.name], sent, seconds) for t in targets}
                 e, m = res['echo'], res['estimator']
+                res['versus_echo'] = {t.name: against_echo(res[t.name], e) for t in targets[1:]}
                 res['estimator_answered_vs_echo'], diff = versus_echo(m, e)
                 if diff is not None:
                     res['median_difference_ms'] = diff
+                    res['p99_difference_ms'] = res['versus_echo']['estimator']['p99_difference_ms']
                 for t in targets:
                     print_row(rate, t.name, res[t.name])
-                print(
-                    f'  {rate:6.0f} Hz: estimator answered '
-                    f'{100 * res["estimator_answered_vs_echo"]:.2f} % of what '
-                    'the echo answered; median difference '
-                    f'{diff if diff is not None else float("nan"):.3f} ms',
-                    flush=True,
-                )
-                base = res.get('baseline')
-                if base is not None:
-                    answered, diff = versus_echo(base, e)
-                    if diff is not None and m['latency']['n']:
-                        res['baseline_median_difference_ms'] = diff
-                        print(
-                            f'  {rate:6.0f} Hz: baseline ({baseline_root}) answered '
-                            f'{100 * answered:.2f} % of what '
-                            f'the echo answered; median difference {diff:.3f} ms; estimator − '
-                            'baseline '
-                            f'{m["latency"]["median_ms"] - base["latency"]["median_ms"]:+.3f} ms, '
-                            'node CPU per '
-                            f'field {m["cpu_ms_per_field"] - base["cpu_ms_per_field"]:+.3f} ms',
-                            flush=True,
-                        )
+                for t in targets[1:]:
+                    v = res['versus_echo'][t.name]
+                    src = f' ({baseline_root})' if t.name == 'baseline' else ''
+                    print(
+                        f'  {rate:6.0f} Hz: {t.name}{src} ({t.kernels} kernels) answered '
+                        f'{100 * v["answered_vs_echo"]:.2f} % of what the echo answered; median '
+                        f'difference {_ms(v["median_difference_ms"])} ms, p99 difference '
+                        f'{_ms(v["p99_difference_ms"])} ms',
+                        flush=True,
+                    )
+                for t in targets[2:]:
+                    o = res[t.name]
+                    if not (m['latency']['n'] and o['latency']['n']):
+                        continue
+                    if t.name == 'baseline':
+                        res['baseline_median_difference_ms'] = \
+                            res['versus_echo']['baseline']['median_difference_ms']
+                    print(
+                        f'  {rate:6.0f} Hz: estimator − {t.name}: median '
+                        f'{m["latency"]["median_ms"] - o["latency"]["median_ms"]:+.3f} ms, p99 '
+                        f'{m["latency"]["p99_ms"] - o["latency"]["p99_ms"]:+.3f} ms, node CPU per '
+                        f'field {m["cpu_ms_per_field"] - o["cpu_ms_per_field"]:+.3f} ms',
+                        flush=True,
+                    )
                 out[f'{rate:g}'] = res
+            if nodes is not None:
+                time.sleep(1.2)                            # a diagnostics period after the last
+                for t in targets[1:]:
+                    key = f'{t.ns}/estimator_node'
+                    nodes[t.name] = {
+                        'namespace': t.ns,
+                        'kernels_env': t.kernels,
+                        'kernels_diagnostics': diagnostics.of(t.ns).get('kernels'),
+                        'diagnostics': diagnostics.of(t.ns),
+                        'kernels_log': [ln.strip() for ln in b.log_text(key).splitlines()
+                                        if 'kernels' in ln][:3],
+                    }
+                if camera is not None:
+                    nodes['camera'] = {'shapes_sent': camera.sent, 'rate_hz': shape_rate,
+                                       'rate_sent_hz': camera.sent / max(camera.seconds, 1e-9)}
         finally:
+            if camera is not None:
+                camera.stop()
             spinning.clear()
             spin.join()
             ex.shutdown()
             client.destroy_node()
             rclpy.shutdown()
     return out
+
+
+def _ms(v) -> str:
+    return 'nan' if v is None else f'{v:.3f}'
 
 
 def main(argv=None) -> int:
@@ -413,7 +573,15 @@ def main(argv=None) -> int:
              'estimator_node '
         'takes turns with this one in the same run',
     )
-    benchlib.add_json_argument(ap, 'bench_estimator_latency')
+    benchlib.add_kernels_argument(ap)
+    ap.add_argument('--mode', default='constraints',
+                    help="the estimator nodes' mode: constraints (the default) or fused")
+    ap.add_argument('--shape-rate', type=float, default=30.0,
+                    help='fused mode: Hz of the tracked shape the client publishes')
+    ap.add_argument('--json', default=None,
+                    help='where to write the results (default bench/results/'
+                         'bench_estimator_latency.json; with --mode fused '
+                         'bench_estimator_latency_fused.json)')
     args = ap.parse_args(argv)
     from prb_estimator.ros.executors import ESTIMATOR_EXECUTOR as DEFAULT_EXECUTOR, EXECUTORS
     names = (args.executors.split(',') if args.executors else [args.executor or DEFAULT_EXECUTOR])
@@ -421,6 +589,17 @@ def main(argv=None) -> int:
         if n not in EXECUTORS:
             print(f'[error] executor {n!r} is not one of {", ".join(EXECUTORS)}', file=sys.stderr)
             return 2
+    kernels = benchlib.kernels_list(args.kernels)
+    if kernels is None:
+        print(f'[error] --kernels {args.kernels!r} is not one of compiled, pure, both',
+              file=sys.stderr)
+        return 2
+    if args.mode not in MODES:
+        print(f'[error] --mode {args.mode!r} is not one of {", ".join(MODES)}', file=sys.stderr)
+        return 2
+    if not args.shape_rate > 0:
+        print(f'[error] --shape-rate {args.shape_rate:g}: must be above 0 Hz', file=sys.stderr)
+        return 2
     rates = [float(r) for r in args.rates.split(',') if r]
     if (
         args.baseline_root
@@ -432,20 +611,34 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
         return 2
-    run = benchlib.Run('bench_estimator_latency', argv if argv is not None else sys.argv[1:])
+    fused = args.mode == 'fused'
+    run = benchlib.Run('bench_estimator_latency' + ('_fused' if fused else ''),
+                       argv if argv is not None else sys.argv[1:], script=__file__)
     domain = int(os.environ['ROS_DOMAIN_ID'])
-    results = {'default_executor': DEFAULT_EXECUTOR, 'executors': {}}
+    results = {'default_executor': DEFAULT_EXECUTOR, 'executors': {}, 'mode': args.mode,
+               'kernels': args.kernels, 'nodes': {}}
+    if fused:
+        results.update({'shape_rate_hz': args.shape_rate, 'shape_noise_m': SHAPE_NOISE})
     if args.baseline_root:
         results['baseline_root'] = str(Path(args.baseline_root).resolve())
         results['baseline_commit'] = benchlib.git_commit(args.baseline_root)
     for n in names:
         print(
-            f'executor {n}: {args.seconds:g} s per rate and node in blocks of {args.block:g} s',
+            f'executor {n}: {args.seconds:g} s per rate and node in blocks of {args.block:g} s; '
+            f'{args.mode} mode; estimator kernels {", ".join(kernels)}',
             flush=True,
         )
+        results['nodes'][n] = {}
         results['executors'][n] = measure(
-            n, rates, args.seconds, args.block, domain, args.baseline_root
+            n, rates, args.seconds, args.block, domain, args.baseline_root, kernels, args.mode,
+            args.shape_rate, results['nodes'][n],
         )
+        for name, info in results['nodes'][n].items():
+            if 'kernels_env' in info:
+                print(f'  {name}: PRB_ESTIMATOR_KERNELS={info["kernels_env"]}; diagnostics: '
+                      f'kernels {info["kernels_diagnostics"]}; '
+                      + ', '.join(f'{k} {v}' for k, v in info['diagnostics'].items()
+                                  if k != 'kernels'), flush=True)
     run.write(results, args.json)
     return 0
 

@@ -189,5 +189,89 @@ def load(name: str, directory=None) -> dict:
     return json.loads((Path(directory or RESULTS) / f'{name}.json').read_text())
 
 
+# the estimate kernels (prb_estimator.core.compiled): the values of a bench's --kernels
+KERNELS = ('compiled', 'pure')
+
+
+def add_kernels_argument(ap) -> None:
+    ap.add_argument('--kernels', default='compiled',
+                    help="estimate kernels: compiled, pure, or both (the two compared in one run)")
+
+
+def kernels_list(value: str) -> list | None:
+    """Return the kernels a --kernels value names (both: compiled then pure), None if unknown."""
+    if value == 'both':
+        return list(KERNELS)
+    return [value] if value in KERNELS else None
+
+
+class WallStamps:
+    """
+    Header stamps (ns) `period_ns` apart, kept near the wall clock.
+
+    A node checks each stamp against its clock (max_stamp_age, max_stamp_lead); stamps that run
+    ahead of (or behind) the wall clock by more than `slack_ns` start again from it, so that fields
+    given faster (or slower) than their period stay inside that window.
+    """
+
+    def __init__(self, period_ns: int, slack_ns: int = 500_000_000):
+        self.period_ns, self.slack_ns = int(period_ns), int(slack_ns)
+        self._next = None
+
+    def __call__(self) -> int:
+        import time
+        now, s = time.time_ns(), self._next
+        if s is None or abs(s - now) > self.slack_ns:
+            s = now
+        self._next = s + self.period_ns
+        return s
+
+
+def scenario_shape(scenario: dict) -> np.ndarray:
+    """
+    Return the shape (n, 3) in prb_base the positions-only session estimates for a scenario.
+
+    Its fixtures (as constraints), field and gradient, through EstimatorSession in `constraints`
+    mode with the scenario's node parameters: a plausible tracked shape.
+    """
+    from prb_estimator.cli import api
+    from prb_estimator.core.estimation.session import EstimatorSession, SessionEstimate
+    from prb_estimator.core.estimation.settings import settings_from_values
+    from prb_estimator.ros.bag.replay import load_values
+    ses = EstimatorSession(settings_from_values(
+        load_values(None, {**api.scenario_node_values(scenario), 'mode': 'constraints'})))
+    P = np.array([c['position'] for c in scenario['contacts']])
+    ses.on_constraints(P, np.stack([np.eye(3)] * len(P)), 'prb_base')
+    ses.on_gradient(np.reshape(scenario['field_gradient'], (3, 3)))
+    res = ses.on_field(np.asarray(scenario['field'], dtype=float), 'prb_base', 0)
+    if not isinstance(res, SessionEstimate):
+        raise RuntimeError(f'no estimate for the scenario: {res.text}')
+    return np.array(res.estimate.shape_points, dtype=float)
+
+
+class NoisyShapes:
+    """
+    A tracked shape as a camera sends it: serialized nav_msgs/Path messages in prb_base.
+
+    The same points each time with Gaussian noise of `sigma` (m) per coordinate, redrawn per
+    message from a fixed seed; identity orientations.
+    """
+
+    def __init__(self, points, sigma: float = 1e-4, seed: int = 0):
+        from msg_adapters import serialized
+        self.points = np.asarray(points, dtype=float)
+        self.sigma = float(sigma)
+        self.rng = np.random.default_rng(seed)
+        self._tpl = serialized.path_template('prb_base', len(self.points))
+        self._values = np.zeros((len(self.points), 7))
+        self._values[:, 6] = 1.0
+
+    def message(self, stamp_ns: int) -> bytes:
+        """Return the next message's bytes, stamped `stamp_ns`."""
+        from msg_adapters import time as tm
+        self._values[:, :3] = self.points + self.rng.normal(0.0, self.sigma, self.points.shape)
+        return self._tpl.fill(tm.ns_to_stamp(stamp_ns), self._values.ravel())
+
+
 if __name__ == '__main__':
     sys.exit('benchlib is imported by the benches in bench/')

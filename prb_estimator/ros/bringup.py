@@ -67,7 +67,8 @@ class Bringup:
               params: dict | None = None,
               params_file: str | os.PathLike | None = None, remaps: dict | None = None,
               extra_args: list | None = None,
-              source_root: str | os.PathLike | None = None, nice: int = 0) -> subprocess.Popen:
+              source_root: str | os.PathLike | None = None, nice: int = 0,
+              env: dict | None = None) -> subprocess.Popen:
         """
         Run ``python -m module --ros-args ...`` as node `name`.
 
@@ -75,7 +76,8 @@ class Bringup:
         `params_file`. `source_root`: a checkout of this project (e.g. a git worktree of another
         commit) to run the module from instead of this one. `nice` > 0: the process runs at that
         lower CPU priority (``nice -n``, and its session's autogroup), so that on a loaded machine
-        the others come first.
+        the others come first. `env`: environment variables of this process only, set over the
+        bringup's (e.g. PRB_ESTIMATOR_KERNELS).
         """
         cmd = (['nice', '-n', str(int(nice))] if nice else []) + \
             [sys.executable, '-m', module] + list(extra_args or []) + \
@@ -92,10 +94,10 @@ class Bringup:
             f.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
             cmd += ['--params-file', str(f)]
         key = f'{namespace}/{name}' if namespace else name
-        env, cwd = self.env, None
+        env, cwd = {**self.env, **{k: str(v) for k, v in (env or {}).items()}}, None
         if source_root is not None:         # `-m` looks in the working directory first
             cwd = str(Path(source_root).resolve())
-            env = {**self.env, 'PYTHONPATH': cwd + os.pathsep + self.env['PYTHONPATH']}
+            env['PYTHONPATH'] = cwd + os.pathsep + self.env['PYTHONPATH']
         proc = self._spawn(key, cmd, env, cwd)
         if nice:
             _lower_autogroup(proc.pid, nice)

@@ -10,9 +10,9 @@ STAMP  := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
 
-.PHONY: venv demo test check clean
+.PHONY: venv kernels demo test check clean
 
-venv: $(STAMP)
+venv: $(STAMP) kernels
 
 $(STAMP): requirements.txt setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,13 +22,18 @@ $(STAMP): requirements.txt setup.py
 	for f in $(VENV)/lib/prb_estimator/*; do ln -sf "$$(realpath $$f)" $(VENV)/bin/; done
 	touch $(STAMP)
 
-demo: $(STAMP)
+# the estimate kernels compiled into numba's on-disk cache (again only where a kernel's source
+# changed; a second or so otherwise): no test or demo compiles them
+kernels: $(STAMP)
+	$(PY) -m prb_estimator.core.compiled
+
+demo: kernels
 	$(PY) -m prb_estimator.cli.main demo --out out/demo
 
-test: $(STAMP)
+test: kernels
 	$(PY) -m pytest -q test
 
-check: $(STAMP)
+check: kernels
 	$(PY) -m pytest -q -m "not graph" -n 2 test
 
 clean:

@@ -88,3 +88,32 @@ def processes_naming(text: str) -> list[str]:
         if text in cmd:
             found.append(cmd)
     return found
+
+
+def wait_for_kernels_warm(node, namespace: str = '', timeout: float = 180.0) -> str:
+    """
+    Spin until estimator_node in `namespace` says on /diagnostics that its kernels are warm.
+
+    Until then the node answers every field with a `kernels_warming` rejection; a test that
+    counts estimates or rejections, or needs its first field estimated, waits for this first.
+    Return the node's `kernels_warm_s` (seconds). A failed warm-up fails the test with the node's
+    summary. The timeout covers a compilation from a cold cache on a loaded machine.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    ns = namespace.strip('/')
+    name = f'{ns}/estimator_node: estimator' if ns else 'estimator_node: estimator'
+    seen = []
+    sub = node.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda a: seen.extend(s for s in a.status if s.name == name), 50)
+
+    def state():
+        return diag_value(seen, 'kernels_warm_s', 'warming')
+    try:
+        done = spin_until(node, lambda: state() != 'warming', timeout)
+    finally:
+        node.destroy_subscription(sub)
+    assert done, f'{name}: kernels not warm after {timeout:g} s ' + (
+        f'({seen[-1].message})' if seen else '(no diagnostics)')
+    assert state() != 'failed', f'{name}: {seen[-1].message}'
+    return state()

@@ -17,7 +17,8 @@ from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 
 from expected import EXPECTED
-from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
+from graph import (diag_value, publish_until, spin_for, spin_until, wait_for_kernels_warm,
+                   wait_for_subscribers)
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.core.bagfile.errors import TruncatedBagError
 from prb_estimator.ros.bag.reader import BagReader
@@ -101,6 +102,8 @@ def recorded(ros_domain_id, tmp_path_factory):
                 b.log_text(f'{NS}/estimator_node'),
             )
             assert wait_for_subscribers(node, pub_field) and wait_for_subscribers(node, pub_grad)
+            # a field refused while the kernels warm up would be in the bag twice
+            wait_for_kernels_warm(node, NS)
             G0 = np.reshape(SCENARIO['field_gradient'], (3, 3))
             stamps = []
             for k in range(12):

@@ -30,7 +30,7 @@ from prb_estimator.ros.bag.replay import load_values, replay, session_from_value
 from prb_estimator.ros.parameters import (load_snapshot, snapshot_digest, snapshot_node,
                                           snapshot_yaml)
 
-from graph import spin_until
+from graph import spin_until, wait_for_kernels_warm
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
@@ -123,6 +123,7 @@ class LiveRun:
                 'prb/estimate_inputs', 'estimator_node/parameters', *recorder_topics]
         assert spin_until(n, lambda: rec.recording(want), 60), (rec.topics, self.log())
         assert spin_until(n, lambda: self.pub_field.get_subscription_count() >= 2, 20)
+        wait_for_kernels_warm(n, ns)        # (fields before it are not estimated)
         self.pub_con.publish(geo.np_to_pose_array(FIXTURES, np.stack([np.eye(3)] * 2),
                                                   tm.ns_to_stamp(0), 'prb_base'))
         changes = dict(changes or {})

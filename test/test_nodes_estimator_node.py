@@ -13,7 +13,8 @@ from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
+from graph import (diag_value, publish_until, spin_for, spin_until, wait_for_kernels_warm,
+                   wait_for_subscribers)
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.ros.bringup import Bringup
 from prb_estimator.cli import api
@@ -60,6 +61,8 @@ class Client:
         self.pub_field = node.create_publisher(MagneticField, f'{ns}/field', 10)
         self.pub_grad = node.create_publisher(Float64MultiArray, f'{ns}/field_gradient', 10)
         self.pub_con = node.create_publisher(PoseArray, f'{ns}/constraints', LATCHED)
+        # fields before it are refused (kernels_warming): the tests count rejections
+        wait_for_kernels_warm(node, ns)
 
     def send_scenario(self):
         """Constraints and gradient, each until the node's diagnostics count it as accepted."""

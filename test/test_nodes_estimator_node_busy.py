@@ -24,6 +24,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 
+from graph import wait_for_kernels_warm
 from msg_adapters import geometry as geo, magnetic as mag, serialized, time as tm
 from prb_estimator.cli import api
 from prb_estimator.core.estimation import plausibility as lim
@@ -115,6 +116,7 @@ class Stream:
 def test_services_and_sigint_are_answered_while_the_node_estimates_without_pause(estimator,
                                                                                  rclpy_node):
     node = rclpy_node
+    wait_for_kernels_warm(node, NS)         # (a cold warm-up would eat the deadlines below)
     s = Stream(node)
     P = np.array([c['position'] for c in SCENARIO['contacts']])
     s.pub_con.publish(geo.np_to_pose_array(P, np.stack([np.eye(3)] * 2), tm.ns_to_stamp(0),

@@ -19,7 +19,8 @@ from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from graph import diag_value, publish_until, spin_for, spin_until, wait_for_subscribers
+from graph import (diag_value, publish_until, spin_for, spin_until, wait_for_kernels_warm,
+                   wait_for_subscribers)
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.ros.bringup import Bringup
 from prb_estimator.cli import api
@@ -88,6 +89,8 @@ def test_fused_node_publishes_forces_and_covariances(estimator, rclpy_node):
         geo.np_to_pose_array(P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base')
     )
     shape = tracked_shape()
+    # (the shape goes stale after tracked_shape_timeout: sent once the node estimates)
+    wait_for_kernels_warm(node, NS)
     assert wait_for_subscribers(node, pub_field) and wait_for_subscribers(node, pub_shape)
     diag = []
     node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 50)

@@ -19,7 +19,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
 
-from graph import diag_value, publish_until, spin_until, wait_for_subscribers
+from graph import (diag_value, publish_until, spin_until, wait_for_kernels_warm,
+                   wait_for_subscribers)
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.cli import api
 from prb_estimator.core.estimation import plausibility as lim
@@ -86,6 +87,7 @@ def test_hostile_inputs_are_refused_and_estimates_resume(estimator, rclpy_node):
     P = np.array([c['position'] for c in SCENARIO['contacts']])
     pub_con.publish(geo.np_to_pose_array(P, np.stack([np.eye(3)] * 2), tm.ns_to_stamp(0),
                                          'prb_base'))
+    wait_for_kernels_warm(node, NS)        # (the shape goes stale while the node warms up)
     assert wait_for_subscribers(node, pub_field, timeout=DEADLINE)
     assert wait_for_subscribers(node, pub_shape, timeout=DEADLINE)
     grad = mag.np_to_gradient(np.reshape(SCENARIO['field_gradient'], (3, 3)))

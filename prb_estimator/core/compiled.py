@@ -119,6 +119,36 @@ def warm_up() -> float:
         return _warm_seconds
 
 
+class WarmUpFailed(RuntimeError):
+    """The kernels' warm-up raised; the message is one line (:func:`failure_text`)."""
+
+
+def failure_text(exc: BaseException) -> str:
+    """
+    Return the one line saying that the compiled kernels' warm-up raised `exc`.
+
+    The exception's type and its first line (a numba error runs to pages), with the way out: the
+    estimator node's kernels_failed reason (it then estimates nothing) and the offline tools'
+    error.
+    """
+    lines = str(exc).strip().splitlines()
+    why = f'{type(exc).__name__}: {lines[0][:300]}' if lines else type(exc).__name__
+    return f'the compiled kernels failed to warm up ({why}; {ENV}=pure runs the pure path)'
+
+
+def warm_up_checked() -> float:
+    """
+    Return :func:`warm_up`'s seconds; its failure as :class:`WarmUpFailed` (one line).
+
+    What every offline tool calls before it times an estimate, so that no figure includes the
+    kernels' compilation.
+    """
+    try:
+        return warm_up()
+    except Exception as exc:        # noqa: BLE001 (numba broken, a kernel failing to build)
+        raise WarmUpFailed(failure_text(exc)) from exc
+
+
 def is_warm() -> bool:
     return _warm_seconds is not None or not active()
 

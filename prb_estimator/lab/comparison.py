@@ -151,8 +151,9 @@ def calibration_phase(c, b, out: Path, opts, run_steps, steps, contacts, recorde
         (out / 'calibration_failed.txt').write_text(f'{error[0]}\n')
     b.start_node(fused_estimator_spec(opts.prb_set, contacts, result), nice=ESTIMATOR_NICE)
     c.wait_for_estimates(FUSED_NS)
-    deadline = time.monotonic() + 60
-    while not all(c.seen.get(t) for t in c.estimates):
+    # up: it has published an estimate (its compiled kernels are warm)
+    deadline = time.monotonic() + 120
+    while not all(t in c.newest_stamp_ns for t in c.estimates):
         if time.monotonic() > deadline or b.dead():
             raise RuntimeError('the fused estimator did not come up:\n'
                                + b.log_text(f'{FUSED_NS}/estimator_node')[-2000:])

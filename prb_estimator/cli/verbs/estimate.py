@@ -7,6 +7,7 @@ import sys
 import numpy as np
 
 from prb_estimator.cli import api
+from prb_estimator.core import compiled
 from prb_estimator.core.input_files import check_output_path, write_text
 
 HELP = 'shape and fixture reaction forces for one scenario: S.json → OUT.json (SI units)'
@@ -23,6 +24,7 @@ def main(args) -> int:
     """Estimate the scenario; exit 1 if the estimate did not converge."""
     check_output_path(args.out)
     s = api.load_scenario(args.scenario)
+    compiled.warm_up_checked()  # (solve_time_s: the estimate's, not the kernels' compilation)
     if api.scenario_is_fused(s):   # uncertain or unknown fixtures, tracked shape: fused MAP
         estimator, meas = api.scenario_fused(s)
         est = estimator.estimate(meas)

@@ -123,6 +123,7 @@ class TipStatics:
         self.contacts = list(contacts)
         self._builder.loads(self.contacts, field=np.zeros(3))        # validates the fixtures now
         self._x = None                                                # warm start
+        self.kernels = self._builder.solver.kernels                  # compiled or pure, once
 
     def loads(self, field, gradient=None, force=None) -> Loads:
         """
@@ -147,9 +148,9 @@ class TipStatics:
         """Solve the equilibrium at this actuation, warm-started from x0 or the last good one."""
         ld = self.loads(field, gradient, force)
         warm = self._x if x0 is None else np.asarray(x0, dtype=float)
-        sol = solve(self.chain, ld, x0=warm, options=self.options)
+        sol = solve(self.chain, ld, x0=warm, options=self.options, kernels=self.kernels)
         if not sol.converged[0] and warm is not None:                  # a cold start may find it
-            sol = solve(self.chain, ld, options=self.options)
+            sol = solve(self.chain, ld, options=self.options, kernels=self.kernels)
         if sol.converged[0]:
             self._x = sol.x
         return sol

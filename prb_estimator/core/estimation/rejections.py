@@ -30,6 +30,10 @@ class Reason(enum.Enum):
     NOT_CONVERGED = ('not_converged', ERROR)
     SOLVER_ERROR = ('solver_error', ERROR)
     SOLVER_BUDGET = ('solver_budget_exceeded', ERROR)   # given up after solver_time_budget
+    # estimator_node: a field before its compiled kernels are warm (prb_estimator.core.compiled),
+    # and every field after their warm-up failed
+    KERNELS_WARMING = ('kernels_warming', WARN)
+    KERNELS_FAILED = ('kernels_failed', ERROR)
 
     @property
     def code(self) -> str:

@@ -32,6 +32,9 @@ In the output bag the estimator's own topics of the input (a bag recorded from a
 are kept under ``<ns>/<live_prefix>/prb/...`` (or dropped with live_prefix=None), and the
 replayed estimates take their names. Log time of an estimate = that of the node's record of its
 field (record order), else the field's log time plus the measured solve time.
+
+The compiled kernels (prb_estimator.core.compiled) are warmed before anything is timed, as the
+node warms them before its first estimate: no figure of the summary includes their compilation.
 """
 from __future__ import annotations
 
@@ -48,6 +51,7 @@ from rclpy.serialization import deserialize_message
 from msg_adapters import estimate_inputs as record
 from msg_adapters.estimate import FEED, EstimateMessages
 from msg_adapters.serialized import header_stamp_from_cdr
+from prb_estimator.core import compiled
 from prb_estimator.core.bagfile.errors import BagError
 from prb_estimator.ros.bag.reader import BagReader, header_stamp_ns, msg_class
 from prb_estimator.core.bagfile.topics import (ESTIMATE_INPUTS, FLOAT64_ARRAY, INPUT_TOPICS,
@@ -347,6 +351,7 @@ def replay(in_bag, out_bag, values: dict | None = None, *, overrides=None,
     """
     if order not in ORDERS:
         raise ValueError(f'order must be one of {", ".join(ORDERS)}, got {order!r}')
+    compiled.warm_up_checked()
     t_start = time.perf_counter()
     if values is not None:
         session_from_values(values)          # refuses bad parameters before touching the bag

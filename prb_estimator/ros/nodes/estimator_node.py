@@ -16,9 +16,16 @@ solution: after each field it takes the node publishes what that estimate used o
 `prb/estimate_inputs` (msg_adapters.estimate_inputs: the field, the gradient, the stamps of the
 constraints and the tracked shape, the outcome, the parameters in effect), so that `prb bag
 replay` estimates the same fields in the same order with the same inputs.
+
+The node estimates only once its compiled kernels are warm (prb_estimator.core.compiled): at
+start a thread of its own compiles them or loads them from numba's cache while the executor
+serves everything else; until then a field is answered by a `kernels_warming` rejection (recorded
+on `prb/estimate_inputs` as not estimated) and the diagnostics say so. A warm-up that fails
+leaves the node refusing every field (`kernels_failed`, ERROR).
 """
 from __future__ import annotations
 
+import threading
 import time
 
 from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped
@@ -35,7 +42,9 @@ from msg_adapters import estimate_inputs as record, serialized
 from msg_adapters.estimate import (FEED, MARKERS_TOPIC, EstimateMessages, contact_topic,
                                    covariance_topic, feed_field_cdr, feed_tracked_shape_cdr)
 from msg_adapters.time import stamp_to_ns
-from prb_estimator.core.diagnostics import OK, STALE, WARN, RateMeter, RejectionLog, Stats
+from prb_estimator.core import compiled
+from prb_estimator.core.diagnostics import (ERROR, OK, STALE, WARN, RateMeter, RejectionLog,
+                                            Stats)
 from prb_estimator.core.parameters.schema import ParameterError
 from prb_estimator.ros.diagnostics import DiagnosticsPublisher
 from prb_estimator.ros.executors import ESTIMATOR_EXECUTOR
@@ -59,6 +68,10 @@ PARAMS = SCHEMA.params
 # s a rejection keeps the summary at its level after the newest one of its reason
 REJECTION_HOLD = 5.0
 MODEL_KEYS = set(SCHEMA.names) - NOT_MODEL
+# the compiled kernels' state (EstimatorNode.kernels: (state, seconds or the failure's text))
+WARMING, WARM, FAILED = 'warming', 'warm', 'failed'
+# reasons the diagnostics' summary states itself (not held there as rejections)
+KERNEL_REASONS = {Reason.KERNELS_WARMING.code, Reason.KERNELS_FAILED.code}
 
 
 class EstimatorNode(Node):
@@ -107,8 +120,18 @@ class EstimatorNode(Node):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.diag = DiagnosticsPublisher(self, 'prb_estimator', self.values['diagnostics_period'])
         self.diag.add('estimator', self.diagnose)
-        self.get_logger().info(f'PRB estimator ready: L = {self.values["length"]} m, '
+        self.get_logger().info(f'PRB estimator started: L = {self.values["length"]} m, '
                                f'contacts at {list(self.values["contact_arc_lengths"])} m')
+        # the kernels the estimator objects use (each keeps the choice it was built with)
+        self.kernels_in_use, self._compiled = compiled.describe(), compiled.active()
+        self.kernels: tuple[str, float | str] = (WARMING, '')
+        self._warm_thread = None
+        if compiled.is_warm():              # the pure path, or warmed in this process before
+            self._warm_kernels()
+        else:                               # (a daemon: a stop during the warm-up ends it)
+            self._warm_thread = threading.Thread(target=self._warm_kernels,
+                                                 name='kernels warm-up', daemon=True)
+            self._warm_thread.start()
 
     # -- configuration ----------------------------------------------------------------------------
     @staticmethod
@@ -156,6 +179,21 @@ class EstimatorNode(Node):
                 self.pub_covariances.append(
                     self.create_publisher(Float64MultiArray, covariance_topic(i), RELIABLE))
 
+    def _warm_kernels(self) -> None:
+        """Compile or load the kernels and run each once (on a thread of its own at start)."""
+        try:
+            seconds = compiled.warm_up()
+        except Exception as exc:        # noqa: BLE001 (numba broken, a kernel failing to build)
+            text = compiled.failure_text(exc)
+            self.kernels = (FAILED, text)
+            if self.context.ok():
+                self.get_logger().error(f'kernels: {text}')
+            return
+        self.kernels = (WARM, seconds)
+        if self.context.ok():
+            self.get_logger().info(f'kernels: {self.kernels_in_use}'
+                                   + (f', warm in {seconds:.1f} s' if self._compiled else ''))
+
     # -- inputs -----------------------------------------------------------------------------------
     def _now(self) -> float:
         return time.monotonic()
@@ -180,11 +218,28 @@ class EstimatorNode(Node):
         field, self._field_waiting = self._field_waiting, None
         if field is None:
             return
+        state, info = self.kernels
+        if state != WARM:
+            self._refuse_cold(*field, state, info)
+            return
         try:
             self._process(*field)
         except Exception as exc:        # noqa: BLE001 (never let one field end the node)
             self._log_rejection(self.session.solver_failed('estimate failed: '
                                                            f'{type(exc).__name__}: {exc}'))
+
+    def _refuse_cold(self, raw: bytes, received: float, state: str, info: str) -> None:
+        """Answer a field that arrived before the kernels are warm (or after they failed)."""
+        stamp = serialized.header_stamp_from_cdr(raw)
+        if state == WARMING:
+            rej = Rejection(Reason.KERNELS_WARMING,
+                            f'field not used: warming up the kernels ({self.kernels_in_use})',
+                            'field', stamp)
+        else:
+            rej = Rejection(Reason.KERNELS_FAILED, f'field not used: {info}', 'field', stamp)
+        self.session.received['field'] = received       # (its age on the diagnostics)
+        self._log_rejection(rej)
+        self._publish_inputs(raw, rej)
 
     def _feeder(self, name: str):
         feed = FEED[name]
@@ -306,19 +361,27 @@ class EstimatorNode(Node):
         if self.last_cost is not None:
             # ½Σe²: ~ half the number of measurements
             st.add('fused_cost', self.last_cost)
-        st.summary(OK, 'estimating')
+        state, info = self.kernels
+        st.add('kernels', self.kernels_in_use)
+        st.add('kernels_warm_s', f'{info:.3f}' if state == WARM else state)
+        if state == WARM:
+            st.summary(OK, 'estimating')
+        elif state == WARMING:
+            st.summary(WARN, 'warming up the compiled kernels')
+        else:
+            st.summary(ERROR, info)
         ok, why = ses.ready()
         if not ok:
             st.merge_summary(WARN, why)
         if ages['field'] == float('inf'):
-            st.merge_summary(STALE if ok else WARN, 'no field received yet')
+            st.merge_summary(STALE if ok and state == WARM else WARN, 'no field received yet')
         elif ages['field'] > self.values['field_timeout']:
             st.merge_summary(WARN, f'field is stale ({ages["field"]:.2f} s old)')
         standing = list(ses.standing.values())      # inputs refused and not replaced by a good one
         for rej in standing:
             st.merge_summary(rej.level, rej.text)
         # every reason within the hold
-        self.rejections.report(st, now, shown={r.code for r in standing})
+        self.rejections.report(st, now, shown={r.code for r in standing} | KERNEL_REASONS)
         problem = ses.problem
         if problem is not None:
             st.add('last_rejection', problem.code)

@@ -39,6 +39,7 @@ from sensor_msgs.msg import MagneticField
 
 from msg_adapters import geometry as geo, magnetic as mag, time as tm
 from prb_estimator.core import input_limits as limits
+from prb_estimator.core import compiled
 from prb_estimator.core.control.loop import ControllerSettings, TipController
 from prb_estimator.core.control.registration import ClampRegistration
 from prb_estimator.core.control.tip import TipStatics
@@ -97,6 +98,14 @@ class TipControllerNode(Node):
         self.publish_force = bool(v['publish_force'])
         self.options = SolverOptions(tol=float(v['solver_tolerance']),
                                      max_iter=int(v['solver_max_iterations']))
+        # the compiled kernels loaded (from numba's cache, built at install) before the first
+        # target: a failure is one line and the controller runs the pure path
+        try:
+            compiled.warm_up()
+            self._forced_pure = False
+        except Exception as exc:        # noqa: BLE001 (numba broken)
+            self.get_logger().error(compiled.failure_text(exc) + ': the controller runs the pure path')
+            self._forced_pure = True
         # the model: no fixture until constraints say where they are (if the config has any)
         self.contacts = None if self.config.contact_arc_lengths else []
         force_base = self.base.vector_to_base(F, WORLD_FRAME) if self.publish_force else None
@@ -133,6 +142,9 @@ class TipControllerNode(Node):
         # an empty constraints array: no fixture in place
         if not contacts and cfg.contact_arc_lengths:
             cfg = dataclasses.replace(cfg, contact_arc_lengths=())
+        if self._forced_pure:
+            with compiled.forced(False):
+                return TipStatics(cfg, contacts, self.options)
         return TipStatics(cfg, contacts, self.options)
 
     # -- inputs --------------------------------------------------------------------------------

@@ -104,7 +104,8 @@ class TipControllerNode(Node):
             compiled.warm_up()
             self._forced_pure = False
         except Exception as exc:        # noqa: BLE001 (numba broken)
-            self.get_logger().error(compiled.failure_text(exc) + ': the controller runs the pure path')
+            self.get_logger().error(f'{compiled.failure_text(exc)}: the controller runs the pure '
+                                    'path')
             self._forced_pure = True
         # the model: no fixture until constraints say where they are (if the config has any)
         self.contacts = None if self.config.contact_arc_lengths else []

@@ -17,9 +17,10 @@ from __future__ import annotations
 import numpy as np
 
 from nav_msgs.msg import Path
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 
 from msg_adapters import geometry as geo, magnetic as mag, markers, serialized, time as tm
+from prb_estimator.core import compiled
 from prb_estimator.core.estimation.frames import BASE_FRAME, WORLD_FRAME
 from prb_estimator.core.screw import quaternion_to_rotation, rotation_to_quaternion
 from prb_estimator.core.estimation.rejections import Rejection
@@ -163,12 +164,18 @@ class EstimateMessages:
     """
     The messages of :func:`estimate_messages` as the bytes to publish.
 
-    Publisher.publish and the bag writer take them, at a fraction of the cost: the wrenches, tip
-    pose and shape are serialized templates refilled in bulk (msg_adapters.serialized; every
-    quaternion of an estimate from one vectorised call), so no message object is built at the
-    field's rate; the markers too (msg_adapters.markers.ShapeMarkersTemplate), and only when due:
-    at most one per `marker_period_s` of field-stamp time (0: with every estimate), so live and
-    replay throttle alike.
+    Publisher.publish and the bag writer take them, at a fraction of the cost: the full-rate
+    messages (the wrenches, the fused covariances, the tip pose and the shape) are serialized
+    templates side by side in one block (msg_adapters.serialized.CdrBlock), refilled together by
+    a handful of indexed assignments, so no message object is built at the field's rate; the
+    markers too (msg_adapters.markers.ShapeMarkersTemplate), and only when due: at most one per
+    `marker_period_s` of field-stamp time (0: with every estimate), so live and replay throttle
+    alike.
+
+    The quaternions are the estimate's own when it carries them (`shape_quaternions`, as
+    shape.ChainShape.poses gives them); else they come from its tip rotation and frames, by the
+    compiled kernel (prb_estimator.core.kernels.shape.frame_quaternions) when the compiled kernels
+    are active as this is built (prb_estimator.core.compiled), by rotation_to_quaternion if not.
     """
 
     def __init__(self, marker_period_s: float = 0.0):
@@ -176,10 +183,33 @@ class EstimateMessages:
         self._last_markers_ns = None
         self._wrench = serialized.wrench_stamped_template(BASE_FRAME)
         self._pose = serialized.pose_stamped_template(BASE_FRAME)
-        self._paths = {}
+        self._covariance = serialized.matrix3_template('F_i', 'F_j')
+        self._paths = {}            # shape points -> path template
+        self._blocks = {}           # (contacts, fused, shape points) -> _EstimateBlock
         # (shape points, joints, forces, ellipsoids) -> ShapeMarkersTemplate
         self._markers = {}
-        self._w = np.zeros(6)
+        # the compiled kernel chosen now, imported at its first use (after the node's warm-up,
+        # which loads it: building this never compiles)
+        self._compiled = compiled.active()
+        self._kernel = None
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the quaternions not carried by an estimate come from the compiled kernel."""
+        return self._compiled
+
+    def quaternions(self, tip_rotation, frames) -> np.ndarray:
+        """Return the tip rotation's (3, 3) and the frames' (n, 3, 3) quaternions: (n + 1, 4)."""
+        if self._compiled and self._kernel is None:
+            from prb_estimator.core.kernels import shape as shape_kernels
+            self._kernel = shape_kernels.frame_quaternions
+        if self._kernel is not None:
+            try:
+                return self._kernel(tip_rotation, frames)
+            except TypeError:               # not float64 arrays: the kernel takes no other type
+                pass
+        return rotation_to_quaternion(
+            np.concatenate([np.asarray(tip_rotation, dtype=float)[None], frames]))
 
     def markers_due(self, stamp_ns: int) -> bool:
         """
@@ -204,31 +234,34 @@ class EstimateMessages:
         """
         Yield :meth:`serialized` one message at a time.
 
-        Each is built when the previous one has been taken: the node publishes every full-rate
-        output before the markers are even built.
+        The full-rate messages are filled together and yielded in order; the markers are built
+        only once every one of them has been taken: the node publishes every full-rate output
+        before the markers are even built.
+
+        The quaternions are the estimate's `shape_quaternions` (n + 1, 4: the tip rotation's,
+        then every frame's, as shape.ChainShape.poses gives them) when it carries them, else
+        those of its tip rotation and frames.
         """
         f, est = BASE_FRAME, result.estimate
-        stamp = tm.ns_to_stamp(result.stamp_ns)
-        n_fix = len(est.contact_forces)
-        w = self._w
-        w[3:] = 0.0
-        for k in range(n_fix):
-            w[:3] = est.contact_forces[k]
-            yield contact_topic(k + 1), self._wrench.fill(stamp, w)
+        forces = est.contact_forces
+        n_fix = len(forces)
         cov = getattr(est, 'force_covariance', None)            # fused estimates only
         if cov is not None:
-            for k in range(n_fix):
-                msg = mag.np_to_matrix3(cov[k], 'F_i', 'F_j')
-                yield covariance_topic(k + 1), bytes(serialize_message(msg))
-        w[:3], w[3:] = est.tip_force, est.tip_moment
-        yield 'prb/tip_wrench', self._wrench.fill(stamp, w)
+            cov = cov[:n_fix]
         P = est.shape_points
-        Q = rotation_to_quaternion(np.concatenate([est.tip_rotation[None], est.shape_frames]))
-        yield 'prb/tip_pose', self._pose.fill(stamp, np.concatenate([est.tip_position, Q[0]]))
-        path = self._paths.get(len(P))
-        if path is None:
-            path = self._paths[len(P)] = serialized.path_template(f, len(P))
-        yield 'prb/shape', path.fill(stamp, np.concatenate((P, Q[1:]), axis=1).ravel())
+        layout = (n_fix, cov is not None, len(P))
+        block = self._blocks.get(layout)
+        if block is None:
+            block = self._blocks[layout] = _EstimateBlock(self, *layout)
+        sec, nsec = divmod(int(result.stamp_ns), 1_000_000_000)
+        if not -2**31 <= sec < 2**31:
+            raise ValueError(f'stamp {result.stamp_ns} ns is beyond a message stamp (int32 s)')
+        Q = getattr(est, 'shape_quaternions', None)
+        if Q is None:
+            Q = self.quaternions(est.tip_rotation, est.shape_frames)
+        out = block.fill(sec, nsec, forces, cov, est.tip_force, est.tip_moment, est.tip_position,
+                         Q, P)
+        yield from zip(block.topics, out)
         if markers_too and self.markers_due(result.stamp_ns):
             self._last_markers_ns = result.stamp_ns
             J = est.joint_positions
@@ -237,5 +270,53 @@ class EstimateMessages:
             tpl = self._markers.get(layout)
             if tpl is None:
                 tpl = self._markers[layout] = markers.ShapeMarkersTemplate(f, *layout)
-            yield MARKERS_TOPIC, tpl.fill(stamp, P, J, forces, force_scale,
-                                          None if cov is None else cov[:n_fix])
+            yield MARKERS_TOPIC, tpl.fill(tm.ns_to_stamp(result.stamp_ns), P, J, forces,
+                                          force_scale, cov)
+
+
+class _EstimateBlock:
+    """
+    The full-rate messages of one estimate layout in one CdrBlock, and where each value goes.
+
+    Layout: `n_fix` contacts, `fused` (with their force covariances) and `n` shape points. The
+    index arrays have the shapes of the values they take (a contact force's torque slots are set
+    to zero once, here).
+    """
+
+    def __init__(self, msgs: EstimateMessages, n_fix: int, fused: bool, n: int):
+        path = msgs._paths.get(n)
+        if path is None:
+            path = msgs._paths[n] = serialized.path_template(BASE_FRAME, n)
+        n_cov = n_fix if fused else 0
+        self.topics = ([contact_topic(k + 1) for k in range(n_fix)]
+                       + [covariance_topic(k + 1) for k in range(n_cov)]
+                       + ['prb/tip_wrench', 'prb/tip_pose', 'prb/shape'])
+        self.block = b = serialized.CdrBlock(
+            [msgs._wrench] * n_fix + [msgs._covariance] * n_cov + [msgs._wrench, msgs._pose, path])
+        slots = b.slots
+        self.forces = np.array([slots[k][:3] for k in range(n_fix)], dtype=np.int64).reshape(-1, 3)
+        for k in range(n_fix):
+            b.words[slots[k][3:]] = 0.0
+        self.covariances = np.array(
+            [slots[n_fix + k] for k in range(n_cov)], dtype=np.int64).reshape(-1, 3, 3)
+        tip, pose, poses = slots[n_fix + n_cov:]
+        self.tip_force, self.tip_moment, self.tip_position = tip[:3], tip[3:], pose[:3]
+        poses = poses.reshape(n, 7)
+        self.quaternions = np.vstack([pose[None, 3:], poses[:, 3:]])
+        self.points = poses[:, :3].copy()
+
+    def fill(self, sec: int, nanosec: int, forces, covariances, tip_force, tip_moment,
+             tip_position, quaternions, points) -> list:
+        """Write one estimate's values and stamp; return the messages' bytes, in topic order."""
+        b = self.block
+        w = b.words
+        b.set_stamp(sec, nanosec)
+        w[self.forces] = forces
+        if covariances is not None:
+            w[self.covariances] = covariances
+        w[self.tip_force] = tip_force
+        w[self.tip_moment] = tip_moment
+        w[self.tip_position] = tip_position
+        w[self.quaternions] = quaternions
+        w[self.points] = points
+        return b.messages()

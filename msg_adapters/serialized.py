@@ -25,6 +25,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Path
 from rclpy.serialization import deserialize_message, serialize_message
+import rosidl_parser.definition as idl
 from sensor_msgs.msg import MagneticField
 
 from msg_adapters import magnetic as mag, time as tm
@@ -43,6 +44,55 @@ def sentinel_stamp() -> Time:
     return Time(sec=_SEC, nanosec=_NSEC)
 
 
+# plain CDR sizes (and alignments) of the basic types
+_BASIC_SIZE = {'boolean': 1, 'octet': 1, 'char': 1, 'uint8': 1, 'int8': 1, 'uint16': 2,
+               'int16': 2, 'uint32': 4, 'int32': 4, 'float': 4, 'uint64': 8, 'int64': 8,
+               'double': 8}
+
+
+def padding_offsets(msg) -> list | None:
+    """
+    Return the byte offsets of the alignment padding in `msg`'s plain little-endian CDR.
+
+    Offsets count from the start of the serialized bytes (the 4-byte encapsulation first). The
+    serializer leaves padding unwritten (whatever its buffer held), so a template zeroes it for
+    bytes that do not depend on the serializer's memory. Walks the message's fields (basic types,
+    strings, nested messages, arrays and sequences); None for anything else (wide strings).
+    """
+    pad = []
+
+    def align(at: int, n: int) -> int:
+        to = -(-at // n) * n
+        pad.extend(range(at, to))
+        return to
+
+    def value(t, v, at: int) -> int:
+        if isinstance(t, idl.BasicType):
+            n = _BASIC_SIZE[t.typename]
+            return align(at, n) + n
+        if isinstance(t, idl.AbstractString) and not isinstance(t, idl.AbstractWString):
+            return align(at, 4) + 4 + len(v.encode('utf-8')) + 1
+        if isinstance(t, idl.NamespacedType):
+            for name, ft in zip(v.__slots__, v.SLOT_TYPES):
+                at = value(ft, getattr(v, name), at)
+            return at
+        if isinstance(t, (idl.AbstractSequence, idl.Array)):
+            if isinstance(t, idl.AbstractSequence):
+                at = align(at, 4) + 4
+            if isinstance(t.value_type, idl.BasicType):
+                n = _BASIC_SIZE[t.value_type.typename]
+                return (align(at, n) if len(v) else at) + n * len(v)
+            for e in v:
+                at = value(t.value_type, e, at)
+            return at
+        raise KeyError(type(t).__name__)
+    try:
+        end = value(idl.NamespacedType([], 'msg'), msg, 0)
+    except KeyError:
+        return None
+    return [4 + p for p in pad] + [end + 4]          # the end: a check of the walk's length
+
+
 def _find_all(buf: bytes, pattern: bytes) -> list:
     out, i = [], buf.find(pattern)
     while i >= 0:
@@ -56,17 +106,27 @@ class CdrTemplate:
     The serialized form of `msg` with sentinels in the fields to be filled.
 
     Its float64 fields hold `sentinels` (in fill order) and every header stamp holds the stamp
-    sentinels. :meth:`fill` writes a stamp and the
-    values and returns the bytes to publish.
+    sentinels (`stamped`; a message without a header, such as Float64MultiArray, has none).
+    :meth:`fill` writes a stamp and the values and returns the bytes to publish.
     """
 
-    def __init__(self, msg, sentinels: np.ndarray):
+    def __init__(self, msg, sentinels: np.ndarray, stamped: bool = True):
         self.msg_type = type(msg)
         buf = bytes(serialize_message(msg))
         if buf[:2] != b'\x00\x01':
             raise RuntimeError(f'unexpected CDR encapsulation {buf[:4].hex()} (expected '
                                'little-endian CDR)')
         self.buf = bytearray(buf)
+        # padding zeroed, when the walk over the fields accounts for every byte and the message
+        # reads back the same
+        pad = padding_offsets(msg)
+        if pad is not None and pad[-1] == len(buf):
+            for p in pad[:-1]:
+                self.buf[p] = 0
+            if deserialize_message(bytes(self.buf), self.msg_type) != deserialize_message(
+                    buf, self.msg_type):
+                self.buf = bytearray(buf)
+        buf = bytes(self.buf)
         offsets = []
         for v in np.asarray(sentinels, dtype=float):
             hits = _find_all(buf, struct.pack('<d', v))
@@ -75,22 +135,28 @@ class CdrTemplate:
             offsets.append(hits[0])
         sec = _find_all(buf, struct.pack('<i', _SEC))
         nsec = _find_all(buf, struct.pack('<I', _NSEC))
-        if not sec or len(sec) != len(nsec) or any(o % 4 for o in sec + nsec):
-            raise RuntimeError(f'{self.msg_type.__name__}: stamp sentinels not found once per '
-                               'header')
+        if bool(sec) != stamped or len(sec) != len(nsec) or any(o % 4 for o in sec + nsec):
+            raise RuntimeError(f'{self.msg_type.__name__}: stamp sentinels ' + (
+                'not found once per header' if stamped else 'in a message without a header'))
         n8 = (len(self.buf) - 4) // 8
         # doubles sit at 4 + 8k
         self._f64 = np.frombuffer(self.buf, dtype='<f8', count=n8, offset=4)
         self._i32 = np.frombuffer(self.buf, dtype='<i4', count=len(self.buf) // 4)
         self._u32 = np.frombuffer(self.buf, dtype='<u4', count=len(self.buf) // 4)
-        self._idx = (np.asarray(offsets) - 4) // 8
-        self._sec, self._nsec = np.asarray(sec) // 4, np.asarray(nsec) // 4
+        self._idx = (np.asarray(offsets, dtype=np.int64) - 4) // 8
+        self._sec = np.asarray(sec, dtype=np.int64) // 4
+        self._nsec = np.asarray(nsec, dtype=np.int64) // 4
         self.n_values = len(offsets)
 
-    def fill(self, stamp: Time, values) -> bytes:
-        """Return the message with every header stamp = `stamp` and the values in fill order."""
-        self._i32[self._sec] = stamp.sec
-        self._u32[self._nsec] = stamp.nanosec
+    def fill(self, stamp: Time | None, values) -> bytes:
+        """
+        Return the message with every header stamp = `stamp` and the values in fill order.
+
+        `stamp` None for a template without a header.
+        """
+        if stamp is not None:
+            self._i32[self._sec] = stamp.sec
+            self._u32[self._nsec] = stamp.nanosec
         self._f64[self._idx] = values
         return bytes(self.buf)
 
@@ -103,7 +169,50 @@ class CdrTemplate:
         rng = rng or np.random.default_rng(0)
         v = rng.normal(size=self.n_values)
         stamp = Time(sec=int(rng.integers(0, 2**31 - 1)), nanosec=int(rng.integers(0, 10**9)))
+        if not len(self._sec):
+            stamp = None
         return deserialize_message(self.fill(stamp, v), self.msg_type), v, stamp
+
+
+class CdrBlock:
+    """
+    Several templates' messages side by side in one buffer, filled together.
+
+    Each message starts 4 bytes past a multiple of 8, so the float64 fields of every one (4 + 8k
+    bytes from its start, CdrTemplate) are aligned words of the block: :attr:`words` (float64)
+    and :attr:`ints` (int32, the stamps) view the same memory, so one indexed assignment fills a
+    field of every message at once. A value stays in the block until written again.
+    :meth:`messages` returns each message's bytes.
+    """
+
+    def __init__(self, templates: list):
+        starts, end = [], 4
+        for t in templates:
+            starts.append(end)
+            end += len(t.buf)
+            end += (4 - end) % 8
+        self.words = np.zeros(-(-end // 8), dtype='<f8')
+        self.ints = self.words.view('<i4')
+        raw = self.words.view(np.uint8)
+        for at, t in zip(starts, templates):
+            raw[at:at + len(t.buf)] = np.frombuffer(bytes(t.buf), dtype=np.uint8)
+        whole = memoryview(raw)
+        self._views = [whole[at:at + len(t.buf)] for at, t in zip(starts, templates)]
+        # word index of each template's values (fill order), int32 index of its stamps
+        self.slots = [(at + 4) // 8 + t._idx for at, t in zip(starts, templates)]
+        self.sec_at = np.concatenate([at // 4 + t._sec for at, t in zip(starts, templates)]
+                                     ).astype(np.int64)
+        self.nsec_at = np.concatenate([at // 4 + t._nsec for at, t in zip(starts, templates)]
+                                      ).astype(np.int64)
+
+    def set_stamp(self, sec: int, nanosec: int) -> None:
+        """Write one stamp (int32 seconds, uint32 nanoseconds below 1e9) into every header."""
+        self.ints[self.sec_at] = sec
+        self.ints[self.nsec_at] = nanosec
+
+    def messages(self) -> list:
+        """Return the bytes of every message, in the templates' order (copies)."""
+        return [bytes(v) for v in self._views]
 
 
 def _stamped_header(frame_id: str):
@@ -135,6 +244,17 @@ def path_template(frame_id: str, n: int) -> CdrTemplate:
     for k, ps in enumerate(msg.poses):
         _set_pose(ps.pose, s[7 * k:7 * k + 7])
     return CdrTemplate(msg, s)
+
+
+def matrix3_template(row_label: str = 'row', col_label: str = 'col') -> CdrTemplate:
+    """
+    Float64MultiArray of a 3×3 matrix, as magnetic.np_to_matrix3 builds it (no header).
+
+    Values: the nine entries, row-major.
+    """
+    s = sentinels(9)
+    return CdrTemplate(mag.np_to_matrix3(s.reshape(3, 3), row_label, col_label), s,
+                       stamped=False)
 
 
 def _set_pose(pose, v) -> None:

@@ -273,3 +273,189 @@ def test_markers_follow_marker_rate_by_stamp_and_every_other_output_every_estima
         'prb/markers' not in [t for t, _ in msgs.serialized(r, 0.1, markers_too=False)]
         for r in results
     )
+
+
+def _padding_by_perturbation(raw: bytes, cls) -> list:
+    """Return the offsets of the bytes of `raw` that deserialize_message ignores."""
+    ref, out = deserialize_message(raw, cls), []
+    for i in range(4, len(raw)):
+        b = bytearray(raw)
+        b[i] ^= 0x5A
+        try:
+            same = deserialize_message(bytes(b), cls) == ref
+        except Exception:           # rclpy raises its own error types for bad bytes
+            same = False
+        if same:
+            out.append(i)
+    return out
+
+
+def assert_serialize_message_bytes(ours: bytes, msg_or_bytes, cls=None):
+    """
+    Check `ours` against serialize_message's bytes of the same message, byte for byte.
+
+    Every byte but the alignment padding, which serialize_message leaves unwritten (whatever its
+    buffer held) and the templates zero.
+    """
+    theirs = msg_or_bytes if isinstance(msg_or_bytes, bytes) else bytes(
+        serialize_message(msg_or_bytes))
+    cls = cls or type(msg_or_bytes)
+    pad = serialized.padding_offsets(deserialize_message(theirs, cls))
+    assert pad[-1] == len(theirs) == len(ours)
+    a, b = np.frombuffer(ours, np.uint8).copy(), np.frombuffer(theirs, np.uint8).copy()
+    assert not a[pad[:-1]].any()
+    a[pad[:-1]] = b[pad[:-1]] = 0
+    assert a.tobytes() == b.tobytes()
+
+
+def test_padding_is_what_deserialization_ignores_and_templates_zero_it():
+    from visualization_msgs.msg import MarkerArray
+    from msg_adapters.markers import ShapeMarkersTemplate
+    for t in (serialized.wrench_stamped_template('prb_base'), serialized.pose_stamped_template(''),
+              serialized.path_template('a_frame', 3), serialized.matrix3_template('F_i', 'F_j')):
+        raw = bytes(t.buf)
+        pad = serialized.padding_offsets(deserialize_message(raw, t.msg_type))
+        assert pad[-1] == len(raw) and pad[:-1] == _padding_by_perturbation(raw, t.msg_type)
+        assert all(raw[p] == 0 for p in pad[:-1]) and len(pad) > 1
+    raw = bytes(ShapeMarkersTemplate('prb_base', 25, 14, 2, True).template.buf)
+    pad = serialized.padding_offsets(deserialize_message(raw, MarkerArray))
+    assert pad[-1] == len(raw) and all(raw[p] == 0 for p in pad[:-1])
+
+
+def test_matrix3_template_is_serialize_message_byte_for_byte():
+    from msg_adapters import magnetic as mag
+    t = serialized.matrix3_template('F_i', 'F_j')
+    specials = [0.0, -0.0, np.inf, -np.inf, np.nan, 5e-324, -1e300]
+    for k in range(60):
+        C = RNG.normal(size=(3, 3)) * 10.0 ** RNG.uniform(-200, 200)
+        if k < 3 * len(specials):
+            C.flat[k % 9] = specials[k % len(specials)]
+        assert_serialize_message_bytes(t.fill(None, C.ravel()),
+                                       mag.np_to_matrix3(C, 'F_i', 'F_j'))
+    msg, v, stamp = t.check(RNG)
+    assert stamp is None and list(msg.data) == v.tolist()
+    with pytest.raises(RuntimeError, match='without a header'):
+        serialized.CdrTemplate(geo.wrench_stamped(np.zeros(3), np.zeros(3),
+                                                  serialized.sentinel_stamp(), 'f'), [],
+                               stamped=False)
+
+
+def test_a_block_of_templates_gives_each_template_s_bytes():
+    tpl = [serialized.wrench_stamped_template('prb_base'), serialized.matrix3_template(),
+           serialized.pose_stamped_template('w'), serialized.path_template('prb_base', 3),
+           serialized.wrench_stamped_template('a_longer_frame')]
+    block = serialized.CdrBlock(tpl)
+    stamp = Time(sec=1_700_000_001, nanosec=999_999_999)
+    values = [RNG.normal(size=t.n_values) for t in tpl]
+    block.set_stamp(stamp.sec, stamp.nanosec)
+    for slots, v in zip(block.slots, values):
+        block.words[slots] = v
+    got = block.messages()
+    assert got == [t.fill(None if not len(t._sec) else stamp, v) for t, v in zip(tpl, values)]
+    assert deserialize_message(got[3], Path).poses[2].header.stamp == stamp
+
+
+def _with_quaternions(res):
+    """Return the session estimate carrying its quaternions (as ChainShape.poses gives them)."""
+    import copy
+    import dataclasses
+    est = copy.copy(res.estimate)
+    est.shape_quaternions = rotation_to_quaternion(
+        np.concatenate([est.tip_rotation[None], est.shape_frames]))
+    return dataclasses.replace(res, estimate=est)
+
+
+def _estimate_messages_both_ways():
+    """Return {compiled: EstimateMessages} of both paths (the pure one only, without numba)."""
+    from msg_adapters.estimate import EstimateMessages
+    from prb_estimator.core import compiled
+    out = {}
+    for fast in (True, False):
+        with compiled.forced(fast):
+            m = EstimateMessages(0.0)
+        assert m.compiled == (fast and compiled.available())
+        out[m.compiled] = m
+    return out
+
+
+@pytest.mark.parametrize('mode', ['constraints', 'fused'])
+def test_estimate_bytes_are_serialize_message_of_the_estimate_messages(mode):
+    # byte for byte, padding included, on either path, the quaternions carried or not
+    from msg_adapters.estimate import estimate_messages
+    from std_msgs.msg import Float64MultiArray
+    results = _session_results(3, mode)
+    for msgs in _estimate_messages_both_ways().values():
+        for res in results:
+            ref = estimate_messages(res, 0.1, markers_too=False)
+            got = msgs.serialized(_with_quaternions(res), 0.1, markers_too=False)
+            assert [t for t, _ in got] == [t for t, _ in ref]
+            for (topic, data), (_, m) in zip(got, ref):
+                assert_serialize_message_bytes(data, m)
+            # the quaternions from the frames: to round-off
+            got = msgs.serialized(res, 0.1, markers_too=False)
+            for (topic, data), (_, m) in zip(got, ref):
+                if topic == 'prb/tip_pose':
+                    np.testing.assert_allclose(
+                        _pose_values(deserialize_message(data, PoseStamped).pose),
+                        _pose_values(m.pose), rtol=0, atol=1e-15)
+                elif topic == 'prb/shape':
+                    a = serialized.path_from_cdr(data)
+                    b = serialized.path_from_cdr(bytes(serialize_message(m)))
+                    assert a[0].tolist() == b[0].tolist() and a[2:] == b[2:]
+                    np.testing.assert_allclose(a[1], b[1], rtol=0, atol=1e-15)
+                else:
+                    assert_serialize_message_bytes(data, m)
+                    assert isinstance(m, Float64MultiArray) == ('covariance' in topic)
+
+
+@pytest.mark.parametrize('mode', ['constraints', 'fused'])
+def test_compiled_and_pure_estimate_bytes_are_identical(mode):
+    both = _estimate_messages_both_ways()
+    if len(both) < 2:
+        pytest.skip('numba does not import here: the pure path only')
+    for res in _session_results(2, mode):
+        res_q = _with_quaternions(res)
+        assert both[True].serialized(res_q, 0.1, False) == both[False].serialized(res_q, 0.1,
+                                                                                  False)
+        # values the kernel does not take as they are (integers, read-only, strided): the same
+        # bytes, the quaternions to round-off
+        est = res.estimate
+        est.contact_forces = np.round(est.contact_forces * 100).astype(int)
+        est.tip_force = np.array([np.nan, -0.0, np.inf])
+        est.shape_points = np.asfortranarray(est.shape_points)
+        est.shape_frames = np.asfortranarray(est.shape_frames)
+        est.shape_frames.flags.writeable = False
+        est.tip_rotation = est.tip_rotation.astype(np.float32)
+        got, want = (dict(both[k].serialized(res, 0.1, False)) for k in (True, False))
+        assert list(got) == list(want)
+        for topic in got:
+            if topic == 'prb/tip_pose':
+                a, b = (deserialize_message(x[topic], PoseStamped).pose for x in (got, want))
+                np.testing.assert_allclose(_pose_values(a), _pose_values(b), rtol=0, atol=1e-15)
+            elif topic == 'prb/shape':
+                a, b = (serialized.path_from_cdr(x[topic]) for x in (got, want))
+                assert a[0].tolist() == b[0].tolist() and a[2:] == b[2:]
+                np.testing.assert_allclose(a[1], b[1], rtol=0, atol=1e-15)
+            else:
+                assert got[topic] == want[topic], topic
+        Q = both[True].quaternions(est.tip_rotation, est.shape_frames)
+        np.testing.assert_allclose(
+            Q, rotation_to_quaternion(np.concatenate([est.tip_rotation[None], est.shape_frames])),
+            rtol=0, atol=1e-15)
+
+
+def test_estimate_values_that_do_not_fit_are_refused_on_either_path():
+    import dataclasses
+    res = _with_quaternions(_session_results(1, 'fused')[0])
+    est = res.estimate
+    for msgs in _estimate_messages_both_ways().values():
+        for name, bad in (('shape_quaternions', est.shape_quaternions[1:]),
+                          ('tip_moment', np.zeros(4)),
+                          ('force_covariance', est.force_covariance[:, :2])):
+            odd = dataclasses.replace(est)
+            setattr(odd, name, bad)
+            odd.shape_quaternions = bad if name == 'shape_quaternions' else est.shape_quaternions
+            with pytest.raises(ValueError):
+                msgs.serialized(dataclasses.replace(res, estimate=odd), 0.1, False)
+        with pytest.raises(ValueError, match='int32'):
+            msgs.serialized(dataclasses.replace(res, stamp_ns=2**31 * 10**9), 0.1, False)

@@ -23,3 +23,6 @@ class Estimate:
     solve_time: float
     message: str = ''
     theta: np.ndarray = field(default=None, repr=False)
+    # (N + 1, 4) x, y, z, w: the tip rotation's quaternion, then every shape frame's (the tip
+    # pose's and the path's; None: the messages compute them from the rotations)
+    shape_quaternions: np.ndarray = field(default=None, repr=False)

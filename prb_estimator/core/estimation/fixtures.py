@@ -48,13 +48,25 @@ class EstimateShape:
         self._shape = None
 
     def __call__(self, points: np.ndarray):
+        return self.poses(points)[:2]
+
+    def poses(self, points: np.ndarray, tip_rotation: np.ndarray | None = None):
+        """
+        Return (points, frames, quaternions) of the spline, as ChainShape.poses.
+
+        The quaternions (the tip rotation's, then every frame's) only with `tip_rotation`;
+        None otherwise.
+        """
         if self._shape is None:
             kept, knots = chord_knots(points)
             # a zero-length link (or tube): shape_poses drops the repeat
             if len(kept) < len(points):
-                return shape_poses(points, self.config.shape_points, self.base_rotation)
+                P, R = shape_poses(points, self.config.shape_points, self.base_rotation)
+                return P, R, None
             self._shape = ChainShape(knots, self.config.shape_points, self.base_rotation)
-        return self._shape(points)
+        if tip_rotation is None:
+            return (*self._shape(points), None)
+        return self._shape.poses(points, tip_rotation)
 
 
 class FixtureForceEstimator:
@@ -160,8 +172,9 @@ class FixtureForceEstimator:
         converged = bool(sol.converged[0])
         tip_rotation = kin.tip_frame[0]
         end = cfg.tube_end(joints[-1], tip_rotation)
-        P, R = self.shape(cfg.shape_knots(joints, tip_rotation, end)) if converged else \
-            (np.full((cfg.shape_points, 3), np.nan), np.full((cfg.shape_points, 3, 3), np.nan))
+        P, R, Q = self._shape.poses(cfg.shape_knots(joints, tip_rotation, end), tip_rotation) \
+            if converged else (np.full((cfg.shape_points, 3), np.nan),
+                               np.full((cfg.shape_points, 3, 3), np.nan), None)
         return Estimate(
             contact_forces=sol.reactions[0],
             tip_position=end,
@@ -177,4 +190,5 @@ class FixtureForceEstimator:
             solve_time=float(sol.solve_time),
             message=sol.message,
             theta=sol.theta[0],
+            shape_quaternions=Q,
         )

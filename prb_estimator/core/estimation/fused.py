@@ -685,8 +685,9 @@ class FusedEstimator:
         else:
             fcov, pcov = np.zeros((nc, 3, 3)), np.zeros((nc, 3, 3))
         joints, tip_frame = kin.joints[0], kin.link_frames[0, -1]
+        Q = None
         if ok:
-            Ps, Rs = self._shape(self.config.shape_knots(joints, tip_frame))
+            Ps, Rs, Q = self._shape.poses(self.config.shape_knots(joints, tip_frame), tip_frame)
         else:
             Ps = np.full((self.config.shape_points, 3), np.nan)
             Rs = np.full((self.config.shape_points, 3, 3), np.nan)
@@ -712,4 +713,5 @@ class FusedEstimator:
             position_covariance=pcov,
             cost=cost,
             n_measurements=int(e.size),
+            shape_quaternions=Q,
         )

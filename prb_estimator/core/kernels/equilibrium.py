@@ -385,13 +385,14 @@ def magnet_vector(magnet) -> np.ndarray:
     if magnet is None:
         return v
     v[0] = 1.0
-    v[1:4] = np.asarray(magnet.field, dtype=float).ravel()
-    v[4:13] = np.asarray(magnet.gradient, dtype=float).ravel()
-    v[13] = float(magnet.dipole_moment)
-    v[14:17] = float(magnet.mass) * np.asarray(magnet.gravity, dtype=float).ravel()
-    v[17:20] = np.asarray(magnet.direction, dtype=float).ravel()
-    v[20] = float(magnet.offset)
-    v[21] = float(magnet.offset) - float(magnet.field_offset)
+    v[1:4] = magnet.field                 # (assignment converts and checks the shapes)
+    v[4:13] = np.reshape(magnet.gradient, 9)
+    v[13] = magnet.dipole_moment
+    v[14:17] = magnet.gravity
+    v[14:17] *= magnet.mass
+    v[17:20] = magnet.direction
+    v[20] = magnet.offset
+    v[21] = magnet.offset - magnet.field_offset
     return v
 
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from prb_estimator.core.screw import dot, frame_from_tangent
+from prb_estimator.core import compiled
+from prb_estimator.core.screw import dot, frame_from_tangent, rotation_to_quaternion
 
 
 def resample_curve(
@@ -169,6 +170,10 @@ class ChainShape:
     operator (:func:`chain_operator`) is built once, here, from the knots; a call is one matrix
     product and the frames, with no checks and no knot comparison. `knots`: the joints'
     chord-length parameter (0, l_1, l_1 + l_2, …), m+1 values.
+
+    With the compiled kernels active when it is built (prb_estimator.core.compiled), a call is one
+    compiled kernel (prb_estimator.core.kernels.shape.chain_poses) that also gives the
+    quaternions the messages need (:meth:`poses`); else the numpy path, the kernel's reference.
     """
 
     def __init__(self, knots, n: int = 25, base_rotation: np.ndarray | None = None):
@@ -179,12 +184,43 @@ class ChainShape:
         self.ref = (
             None if base_rotation is None else np.asarray(base_rotation, dtype=float)[:, 1].copy()
         )
+        self.kernel = None
+        if compiled.active():
+            from prb_estimator.core.kernels import shape as kernel
+            self.kernel = kernel.chain_poses
+            self._ref = np.array([0.0, 1.0, 0.0]) if self.ref is None else self.ref
+            self._eye = np.eye(3)
+
+    @property
+    def compiled(self) -> bool:
+        """Whether calls run the compiled kernel."""
+        return self.kernel is not None
 
     def __call__(self, joints: np.ndarray):
         """Points (n, 3) and frames (n, 3, 3), as shape_poses(joints, n, base_rotation)."""
+        if self.kernel is not None:
+            P, R, _ = self.poses(joints, self._eye)
+            return P, R
         XT = self.op.dot(joints)
         P = XT[:self.n]
         return P, frame_from_tangent(XT[self.n:], self.ref, P)
+
+    def poses(self, joints: np.ndarray, tip_rotation: np.ndarray):
+        """
+        Return points (n, 3), frames (n, 3, 3) and quaternions (n + 1, 4) of the joints' spline.
+
+        The points and frames as a call; the quaternions (x, y, z, w, w ≥ 0) those of
+        `tip_rotation` (3, 3) and then of every frame, as rotation_to_quaternion gives them (the
+        tip pose's and the path's, msg_adapters.estimate.EstimateMessages).
+        """
+        if self.kernel is not None:
+            try:
+                return self.kernel(self.op, joints, self._ref, tip_rotation)
+            except TypeError:           # not float64 arrays: the kernel takes no other type
+                return self.kernel(self.op, np.asarray(joints, dtype=float), self._ref,
+                                   np.asarray(tip_rotation, dtype=float))
+        P, R = self(joints)
+        return P, R, rotation_to_quaternion(np.concatenate([np.asarray(tip_rotation)[None], R]))
 
 
 def shape_error(measured: np.ndarray, model: np.ndarray, n: int = 25) -> tuple[float, float]:

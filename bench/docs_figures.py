@@ -100,6 +100,7 @@ def _path(r) -> list:
                      f'each field{like}, CPU time',
                      f'median **{ms(g["cpu"]["median_ms"])}**, p99 {ms(g["cpu"]["p99_ms"])} '
                      f'({g["cpu"]["median_ms"] / base:.1f}× the back-to-back median)'))
+    rows += _kernels(r)
     if 'tolerances' in r:
         parts = [f'{tol}: {t["residual_evaluations_per_estimate"]:.2f} residuals, session CPU '
                  f'{ms(t["session_cpu"]["median_ms"])}, forces within '
@@ -109,6 +110,58 @@ def _path(r) -> list:
         rows.append((f'`solver_tolerance` (the default {r["solver_tolerance"]:g}), the session '
                      'on the same fields', '; '.join(parts)))
     return rows
+
+
+def _med(stage) -> str:
+    """Return a stage's median (ms), or '-' for a stage that did not run on that path."""
+    m = None if not stage else stage.get('median_ms')
+    return '-' if m is None else f'{m:.3f}'
+
+
+def _kernels(r) -> list:
+    """Return the rows of the compiled kernels against the pure path (`--kernels both`)."""
+    by = r.get('by_kernels')
+    if not by or set(by) != {'compiled', 'pure'}:
+        return []
+    c, p = by['compiled'], by['pure']
+    if 'cpu' in c['markers_at_marker_rate']:                  # constraints mode
+        def whole(k):
+            return k['markers_at_marker_rate']['cpu']['total']['median_ms']
+
+        def idle(k):
+            return next(iter(k['after_idle'].values()))['cpu']['median_ms']
+        stages = ', '.join(
+            f'{n} {_med(c["markers_at_marker_rate"]["cpu"]["stages"].get(n))} / {_med(v)}'
+            for n, v in p['markers_at_marker_rate']['cpu']['stages'].items())
+        return [('the same, compiled kernels vs the pure path, fields alternating in one run, '
+                 'CPU time', f'whole handler median **{ms(whole(c))}** vs {ms(whole(p))}; after '
+                 f'a 9 ms idle **{ms(idle(c))}** vs {ms(idle(p))}; stage medians compiled / pure '
+                 f'(ms): {stages}')]
+    rows = []
+    for key, label in (('with_new_shape', 'a field with a new tracked shape'),
+                       ('between_shapes', 'a field between two shapes')):
+        def whole(k):
+            return k['markers_at_marker_rate'][key]['cpu']['total']['median_ms']
+
+        def idle(k):
+            return next(iter(k['after_idle'].values()))[key]['cpu']['median_ms']
+        stages = ', '.join(
+            f'{n} {_med(c["markers_at_marker_rate"][key]["cpu"]["stages"].get(n))} / '
+            f'{_med(v)}' for n, v in p['markers_at_marker_rate'][key]['cpu']['stages'].items())
+        rows.append((f'fused mode, in-process, {label} (fields 10 ms apart, a shape every '
+                     f'{r.get("shape_every_fields", 3)}): compiled kernels vs the pure path in '
+                     'one run, CPU time', f'whole handler median **{ms(whole(c))}** vs '
+                     f'{ms(whole(p))}; after a 9 ms idle **{ms(idle(c))}** vs {ms(idle(p))}; '
+                     f'stage medians compiled / pure (ms): {stages}'))
+    cb = c['markers_at_marker_rate']['tracked_shape_callback']['cpu']
+    pb = p['markers_at_marker_rate']['tracked_shape_callback']['cpu']
+    rows.append(('fused mode: a tracked shape\'s own callback (checked and taken)',
+                 f'median {ms(cb["median_ms"])} compiled, {ms(pb["median_ms"])} pure'))
+    return rows
+
+
+def _path_fused(r) -> list:
+    return _kernels(r)
 
 
 def _cpu(node: dict) -> str:
@@ -123,10 +176,21 @@ def _latency(r) -> list:
         return '' if s is None else f'; host steal {s[0]:g}–{s[1]:g} % per block'
 
     rows = []
+    mode = r.get('mode', 'constraints')
     for name, res in r['executors'].items():
         tag = f'{name} executor' + (' (the default)' if name == r['default_executor'] else '')
+        if mode != 'constraints':
+            tag = f'mode {mode}, a tracked shape at {r.get("shape_rate_hz", 30):g} Hz; {tag}'
         for rate, v in res.items():
             e, m = v['echo'], v['estimator']
+            others = [(k, w) for k, w in v.get('versus_echo', {}).items()]
+            if others:
+                rows.append((f'at {float(rate):g} Hz ({tag}), each node against the echo',
+                             '; '.join(f'{k}: answered **{100 * w["answered_vs_echo"]:.1f} %** '
+                                       f'of what the echo answered, median '
+                                       f'**{w["median_difference_ms"]:+.3f} ms**, p99 '
+                                       f'**{w["p99_difference_ms"]:+.3f} ms** against the echo\'s'
+                                       for k, w in others)))
             if rate == '100':
                 rows.append(('estimator_node vs an echo node over DDS, same client, 100 Hz '
                              f'({tag})',
@@ -176,7 +240,8 @@ def _fit(r) -> list:
 
 #: the speed table of docs/benchmarks.md: bench name (= its JSON and its script) → rows
 FORMATS = {'bench_prb': _prb, 'bench_estimate_path': _path,
-           'bench_estimator_latency': _latency, 'bench_rod': _rod, 'bench_fit': _fit}
+           'bench_estimator_latency': _latency, 'bench_estimate_path_fused': _path_fused,
+           'bench_estimator_latency_fused': _latency, 'bench_rod': _rod, 'bench_fit': _fit}
 
 
 # -- accuracy (docs/validation.md) ------------------------------------------------------------

@@ -1,10 +1,12 @@
 """
 estimator_node answers while it works: services and SIGINT with its executor saturated.
 
-The fused estimator in its own process is fed fields at 1 kHz (the fastest the contract names, far
-more than it can estimate: a field is always waiting when an estimate ends), with a tracked shape
-of max_shape_points points. While it estimates without pause, a get_parameters and a set_parameters
-call are answered, and SIGINT ends the process (exit 0) within a bound set by one estimate's
+The fused estimator in its own process is fed fields at 1 kHz (the fastest the contract names),
+with a tracked shape of max_shape_points points, on the pure path (PRB_ESTIMATOR_KERNELS=pure:
+several milliseconds an estimate, far more than the stream leaves it, so a field is always
+waiting when an estimate ends; the compiled kernels answer most of a 1 kHz stream and would not
+saturate it). While it estimates without pause, a get_parameters and a set_parameters call are
+answered, and SIGINT ends the process (exit 0) within a bound set by one estimate's
 solver_time_budget, not by the stream.
 """
 import json
@@ -55,7 +57,7 @@ def estimator(ros_domain_id, tmp_path):
               'tracked_shape_timeout': 5.0}
     with Bringup(ros_domain_id, tmp_path) as b:
         b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace=NS,
-                params=params)
+                params=params, env={'PRB_ESTIMATOR_KERNELS': 'pure'})
         yield b
 
 

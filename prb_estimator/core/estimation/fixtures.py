@@ -7,6 +7,8 @@ both at once: :mod:`prb_estimator.core.estimation.fused`.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from prb_estimator.core.estimation.config import ManipulatorConfig
@@ -79,6 +81,8 @@ class FixtureForceEstimator:
         self.solver = WarmSolver(self.chain, options)
         self._shape = EstimateShape(config, self.chain.base_rotation)
         self._kept_fixtures = None  # (the contacts tuple, its Fixtures)
+        # (its Fixtures, the compiled kernels' load arrays for them)
+        self._kernel_fixtures = None
         self._no_loads = np.zeros((self.chain.n_seg, 3))
         self._no_loads.flags.writeable = False      # shared by every field's Loads: read-only
 
@@ -160,35 +164,81 @@ class FixtureForceEstimator:
 
     def estimate(self, contacts=(), tip_force=None, tip_moment=None, field=None, gradient=None,
                  warm: bool = True) -> Estimate:
+        if warm and field is not None and tip_force is None and tip_moment is None \
+                and self.solver.kernels:
+            est = self._estimate_compiled(contacts, field, gradient)
+            if est is not None:
+                return est
         loads = self.loads(contacts, tip_force, tip_moment, field, gradient)
         if not warm:
             self.solver.reset()
         sol = self.solver.solve(loads)
         return self._estimate(sol)
 
+    def _estimate_compiled(self, contacts, field, gradient) -> Estimate | None:
+        """
+        Return the warm estimate of a field in one compiled call, or None (then the usual path).
+
+        The loads go to the kernel as arrays (WarmSolver.solve_warm_compiled): the fixtures' kept
+        once per contacts tuple, the magnet's from a template with this field and gradient; no
+        Loads, Equilibrium or Solution is built.
+        """
+        t0 = time.perf_counter()
+        fixtures = self._fixtures(contacts)
+        B = np.asarray(field, dtype=float)
+        G = np.zeros((3, 3)) if gradient is None else np.asarray(gradient, dtype=float)
+        if B.shape != (3,) or G.shape != (3, 3) or not (np.isfinite(B).all()
+                                                        and np.isfinite(G).all()):
+            raise ValueError('field must be 3 finite values and gradient 3×3 finite values')
+        kept = self._kernel_fixtures
+        if kept is None or kept[0] is not fixtures:
+            from prb_estimator.core.kernels import equilibrium as kernels
+            npt = self.chain.link_len.size + 1
+            W = (np.zeros((npt, 3)) if self._weight is None
+                 else np.array(np.broadcast_to(self._weight, (npt, 3)), order='C'))
+            zeros = np.zeros((self.chain.n_seg, 3))
+            mag = kernels.magnet_vector(self.config.magnet(np.zeros(3), np.zeros((3, 3))))
+            kept = self._kernel_fixtures = (fixtures, zeros, zeros.copy(),
+                                            kernels.fixture_arrays(fixtures), mag, W)
+        _, F0, M0, fix, template, W = kept
+        mag = template.copy()
+        mag[1:4] = B
+        mag[4:13] = G.reshape(9)
+        out = self.solver.solve_warm_compiled((F0, M0, *fix, mag, W), len(fixtures))
+        if out is None:
+            return None
+        x, reactions, pts, frames, Ft, Mt, res, it = out
+        return self._estimate_of(pts, frames[-1], reactions, Ft.copy(), Mt.copy(), True, res, it,
+                                 time.perf_counter() - t0, 'chord', x[:self.chain.n_dof])
+
     def _estimate(self, sol) -> Estimate:
-        kin, cfg = sol.kin, self.config
-        joints = kin.joints[0]
-        converged = bool(sol.converged[0])
-        tip_rotation = kin.tip_frame[0]
+        return self._estimate_of(sol.kin.joints[0], sol.kin.tip_frame[0], sol.reactions[0],
+                                 sol.tip_force[0], sol.tip_moment[0], bool(sol.converged[0]),
+                                 float(sol.residual[0]), int(sol.iterations),
+                                 float(sol.solve_time), sol.message, sol.theta[0])
+
+    def _estimate_of(self, joints, tip_rotation, reactions, tip_force, tip_moment,
+                     converged: bool, residual: float, iterations: int, solve_time: float,
+                     message: str, theta) -> Estimate:
+        cfg = self.config
         end = cfg.tube_end(joints[-1], tip_rotation)
         P, R, Q = self._shape.poses(cfg.shape_knots(joints, tip_rotation, end), tip_rotation) \
             if converged else (np.full((cfg.shape_points, 3), np.nan),
                                np.full((cfg.shape_points, 3, 3), np.nan), None)
         return Estimate(
-            contact_forces=sol.reactions[0],
+            contact_forces=reactions,
             tip_position=end,
             tip_rotation=tip_rotation,
             joint_positions=joints,
             shape_points=P,
             shape_frames=R,
-            tip_force=sol.tip_force[0],
-            tip_moment=sol.tip_moment[0],
+            tip_force=tip_force,
+            tip_moment=tip_moment,
             converged=converged,
-            residual=float(sol.residual[0]),
-            iterations=int(sol.iterations),
-            solve_time=float(sol.solve_time),
-            message=sol.message,
-            theta=sol.theta[0],
+            residual=residual,
+            iterations=iterations,
+            solve_time=solve_time,
+            message=message,
+            theta=theta,
             shape_quaternions=Q,
         )

@@ -470,6 +470,8 @@ class WarmSolver:
         self.refreshes = 0         # fresh Jacobians taken on that path
         self.full_solves = 0       # fallbacks to the robust solver
         self.jumps = 0             # solves the kept Jacobian's first steps did not finish
+        self._kernels_module = None
+        self._scales = {}          # n_fixtures -> Equilibrium's (row, col) scales
 
     def reset(self) -> None:
         self.x, self._x_prev, self._Jinv, self._pending, self._next = None, None, None, None, None
@@ -506,6 +508,55 @@ class WarmSolver:
                 z_start,
                 self.chain.forward_kinematics_floats(z_start[: self.chain.n_dof]),
             )
+
+    def solve_warm_compiled(self, kernel_loads: tuple, n_fixtures: int):
+        """
+        Return the warm path of :meth:`solve` on the compiled kernels' load arrays, or None.
+
+        For a live estimator whose loads are one magnetic tip case (`kernel_loads`, as
+        Equilibrium.kernel_loads gives them, fixture k at load point k and no other load at the
+        fixtures' points): the kept inverse Jacobian's quasi-Newton steps in one
+        compiled call, with no Loads, Equilibrium or Solution built. None when that path does not
+        apply (no kept state, the pure path) or its steps do not converge: the caller then calls
+        :meth:`solve` with the same loads, which goes on as it always does (the state is as
+        before the call, but for the start prepared). Returns (x, reactions (nf, 3), pts, frames,
+        tip force, tip moment, residual, steps) of the solution.
+        """
+        if not self.kernels or self.x is None or self._Jinv is None:
+            return None
+        n = self.chain.n_dof
+        N = n + 2 * n_fixtures
+        if self._Jinv.shape[0] != N or self.x.shape[1] != N:
+            return None
+        self.prepare()
+        kernels = self._kernels_module
+        if kernels is None:
+            from prb_estimator.core.kernels import equilibrium as kernels
+            self._kernels_module = kernels
+        scales = self._scales.get(n_fixtures)
+        if scales is None:                       # Equilibrium's row and column scales
+            from prb_estimator.core.model.equilibrium import chain_cache
+            if n_fixtures not in chain_cache(self.chain).scales:
+                return None
+            scales = self._scales[n_fixtures] = chain_cache(self.chain).scales[n_fixtures][:2]
+        row, col = scales
+        opt = self.opt
+        if out_of_time():
+            return None
+        out = kernels.quasi_newton(self._next[0], self._Jinv, True, opt.tol, opt.max_step,
+                                   opt.line_search, self.min_rate, self.max_chord + 1, True,
+                                   *kernels.chain_arrays(self.chain), *kernel_loads, col, row)
+        z, _, res, it, jinv, valid, jacobians, pending, p_dz, p_dr, pts, frames, _, _, F, M = out
+        if not res <= opt.tol or not valid:     # solve() takes these steps again and goes on
+            return None
+        self.refreshes += int(jacobians)
+        x = z * col
+        self.chord_solves += 1
+        self._accept(x[None], col)
+        self._Jinv, self._pending = jinv, ((p_dz, p_dr) if pending else None)
+        # the reactions: the load-point forces of the fixtures (fixture k at load point k, no
+        # other load there)
+        return x, F[:n_fixtures].copy(), pts, frames, F[-1], M[-1], float(res), int(it)
 
     def solve(self, loads: Loads) -> Solution:
         t0 = time.perf_counter()

@@ -65,7 +65,6 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 import benchlib  # noqa: E402
-import prb_estimator.core.estimation.fused as fused_mod  # noqa: E402
 from msg_adapters import geometry as geo, magnetic as mag, serialized, time as tm  # noqa: E402
 from msg_adapters.estimate import FEED, covariance_topic  # noqa: E402
 from prb_estimator.ros.bag.replay import load_values  # noqa: E402
@@ -95,14 +94,14 @@ TARGETS_MS = {('constraints', None): 0.4, ('fused', NEW): 1.0, ('fused', BETWEEN
 # CPU in between do not count: the figure to read on a loaded machine)
 CLOCKS = {'wall': time.perf_counter, 'cpu': time.thread_time}
 
-# stage → where its calls are: attribute paths from a node's session (per node), or
-# 'module:function' of a module-level function; what does not exist in a node is not timed
+# stage → where its calls are: attribute paths from a node's session (per node); what does not
+# exist in a node is not timed
 STAGE_HOOKS = {
-    'solve': ('mode.estimator.solver.solve', 'mode.fused.estimate'),
-    'shape': ('mode.estimator.shape', 'fused:shape_poses'),
+    'solve': ('mode.estimator.solver.solve', 'mode.estimator.solver.solve_warm_compiled',
+              'mode.fused.estimate'),
+    'shape': ('mode.estimator._shape.poses', 'mode.fused._shape.poses'),
     'covariance': ('mode.fused._result',),
 }
-MODULES = {'fused': fused_mod}
 
 
 class StageTimers:
@@ -120,14 +119,10 @@ class StageTimers:
         self._hooks, self._open = [], []
         for stage in stages:
             for where in STAGE_HOOKS.get(stage, ()):
-                if ':' in where:
-                    mod, name = where.split(':')
-                    owner = MODULES[mod]
-                else:
-                    *path, name = where.split('.')
-                    owner = session
-                    for a in path:
-                        owner = getattr(owner, a, None)
+                *path, name = where.split('.')
+                owner = session
+                for a in path:
+                    owner = getattr(owner, a, None)
                 if owner is not None and callable(getattr(owner, name, None)):
                     self._hooks.append((stage, owner, name))
 

@@ -500,9 +500,11 @@ def measure(
                     print_row(rate, t.name, res[t.name])
                 for t in targets[1:]:
                     v = res['versus_echo'][t.name]
-                    src = f' ({baseline_root})' if t.name == 'baseline' else ''
+                    # (the baseline's own code decides whether it has compiled kernels)
+                    src = f' ({baseline_root}, PRB_ESTIMATOR_KERNELS={t.kernels})' \
+                        if t.name == 'baseline' else f' ({t.kernels} kernels)'
                     print(
-                        f'  {rate:6.0f} Hz: {t.name}{src} ({t.kernels} kernels) answered '
+                        f'  {rate:6.0f} Hz: {t.name}{src} answered '
                         f'{100 * v["answered_vs_echo"]:.2f} % of what the echo answered; median '
                         f'difference {_ms(v["median_difference_ms"])} ms, p99 difference '
                         f'{_ms(v["p99_difference_ms"])} ms',

@@ -235,9 +235,11 @@ def scenario_shape(scenario: dict) -> np.ndarray:
     mode with the scenario's node parameters: a plausible tracked shape.
     """
     from prb_estimator.cli import api
+    from prb_estimator.core import compiled
     from prb_estimator.core.estimation.session import EstimatorSession, SessionEstimate
     from prb_estimator.core.estimation.settings import settings_from_values
     from prb_estimator.ros.bag.replay import load_values
+    compiled.warm_up_checked()      # (its solve runs within the solver's time budget)
     ses = EstimatorSession(settings_from_values(
         load_values(None, {**api.scenario_node_values(scenario), 'mode': 'constraints'})))
     P = np.array([c['position'] for c in scenario['contacts']])

@@ -32,7 +32,9 @@ def test_each_generated_bench_has_json_with_its_machine_state():
         doc = json.loads((docs_figures.RESULTS / f'{name}.json').read_text())
         assert doc['meta']['bench'] == name
         assert len(doc['meta']['loadavg_start']) == 3 and len(doc['meta']['loadavg_end']) == 3
-        assert (ROOT / 'bench' / f'{name}.py').exists()
+        # the bench script that wrote it (a mode of a bench writes a JSON of its own name)
+        script = re.search(r'bench/(\w+\.py)', doc['meta']['command']).group(1)
+        assert name.startswith(script[:-3]) and (ROOT / 'bench' / script).exists(), name
         # formats without error, shows something
         assert docs_figures.FORMATS[name](doc['results'])
 

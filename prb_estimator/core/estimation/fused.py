@@ -42,7 +42,6 @@ from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.loads import HELD_YZ, Fixture, Loads
 from prb_estimator.core.model.solvers import SolverOptions, out_of_time, solve
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
-from prb_estimator.core.model.shape import shape_poses
 from prb_estimator.core.screw import cross, skew
 from prb_estimator.core.estimation.tracked_shape import sample_at_arc_lengths
 
@@ -639,11 +638,7 @@ class FusedEstimator:
             pcov[k] = dPk.T @ Sx[:n, :n] @ dPk
         joints = kin.joints[0]
         if ok:
-            Ps, Rs = shape_poses(
-                self.config.shape_knots(joints, kin.tip_frame[0]),
-                self.config.shape_points,
-                ch.base_rotation,
-            )
+            Ps, Rs = self._shape(self.config.shape_knots(joints, kin.tip_frame[0]))
         else:
             Ps = np.full((self.config.shape_points, 3), np.nan)
             Rs = np.full((self.config.shape_points, 3, 3), np.nan)

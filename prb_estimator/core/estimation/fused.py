@@ -37,7 +37,7 @@ from prb_estimator.core import compiled
 from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.estimation.estimate import Estimate
 from prb_estimator.core.estimation.fixtures import EstimateShape
-from prb_estimator.core.model.chain import Chain, Kinematics
+from prb_estimator.core.model.chain import Chain
 from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.loads import HELD_YZ, Fixture, Loads
 from prb_estimator.core.model.solvers import SolverOptions, out_of_time, solve
@@ -287,12 +287,6 @@ class FusedEstimator:
     def _moves_c(self) -> np.ndarray:
         return np.ascontiguousarray(self.moves, dtype=np.float64)
 
-    def _kinematics(self, pts, frames, axes, origins) -> Kinematics:
-        lp = self.chain.load_point_index
-        return Kinematics(joints=pts[None], axes=axes[None], origins=origins[None],
-                          load_points=pts[lp][None], load_frames=frames[lp - 1][None],
-                          link_frames=frames[None])
-
     def residuals(
         self, eq: Equilibrium, meas: Measurements, z: np.ndarray, targets, jacobian: bool = True
     ):
@@ -308,7 +302,7 @@ class FusedEstimator:
             g, G, e, E, *kin, _, _ = kf.residuals(np.ascontiguousarray(z, dtype=np.float64),
                                                   jacobian, *self._kernel_problem(eq, meas,
                                                                                   targets))
-            kin = self._kinematics(*kin)
+            kin = self.chain.kinematics_of_arrays(*kin)
             return (g, G, e, E, kin) if jacobian else (g, None, e, None, kin)
         return self._residuals_pure(eq, meas, z, targets, jacobian)
 
@@ -482,7 +476,8 @@ class FusedEstimator:
                          opt.line_search, self.step_tol, *self._kernel_problem(eq, meas, targets))
             z, g, G, e, E, pts, frames, axes, origins, F, M, it, ok = out
             self._tip_wrench = (F[-1], M[-1])
-            return z, g, G, e, E, self._kinematics(pts, frames, axes, origins), int(it), bool(ok)
+            kin = self.chain.kinematics_of_arrays(pts, frames, axes, origins)
+            return z, g, G, e, E, kin, int(it), bool(ok)
         n = self.chain.n_dof
         tol = self.options.tol
         g, G, e, E, kin = self.residuals(eq, meas, z, targets)

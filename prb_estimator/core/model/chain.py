@@ -179,6 +179,13 @@ class Chain:
             link_frames=F,
         )
 
+    def kinematics_of_arrays(self, pts, frames, axes, origins) -> Kinematics:
+        """Return the Kinematics (a batch of one) of one configuration's arrays (the kernels')."""
+        lp = self.load_point_index
+        return Kinematics(joints=pts[None], axes=axes[None], origins=origins[None],
+                          load_points=pts[lp][None], load_frames=frames[lp - 1][None],
+                          link_frames=frames[None])
+
     def forward_kinematics_one(self, theta) -> Kinematics:
         """
         Return :meth:`forward_kinematics` of one configuration, a batch of one.

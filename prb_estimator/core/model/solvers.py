@@ -371,11 +371,7 @@ class _KernelCase:
         x = (self.z * eq.col_scale)[None]
         held = eq.kernel_loads()[4]
         reactions = np.einsum('kac,kc->ka', held, x[0, n:].reshape(nf, 2))[None]   # λ₁h₁ + λ₂h₂
-        pts, frames, axes, origins = self.kinematics
-        lp = eq.chain.load_point_index
-        kin = Kinematics(joints=pts[None], axes=axes[None], origins=origins[None],
-                         load_points=pts[lp][None], load_frames=frames[lp - 1][None],
-                         link_frames=frames[None])
+        kin = eq.chain.kinematics_of_arrays(*self.kinematics)
         return Solution(
             theta=x[:, :n],
             reactions=reactions,

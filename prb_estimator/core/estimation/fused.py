@@ -210,6 +210,7 @@ class FusedEstimator:
         self._checked = None          # the measurement parts last validated (identities)
         self._fixtures = None         # (contacts list, its Fixtures)
         self._contact_arrays = None   # (contacts list, its arrays for the kernels)
+        self._covariance_root = None  # (calibration covariance, V √w of it)
         self._no_loads = np.zeros((ch.n_seg, 3))
         self._no_loads.flags.writeable = False
 
@@ -567,11 +568,15 @@ class FusedEstimator:
         """Return the force and contact-point covariances of :meth:`_result`, compiled."""
         from prb_estimator.core.kernels import fused as kf
         C = meas.parameter_covariance
-        if C is not None:
-            w, V = np.linalg.eigh(0.5 * (np.asarray(C, float) + np.asarray(C, float).T))
-            root = np.ascontiguousarray(V * np.sqrt(np.clip(w, 0.0, None)))
-        else:
-            root = np.zeros((5, 0))
+        kept = self._covariance_root
+        if kept is None or kept[0] is not C:          # one eigendecomposition per covariance
+            if C is not None:
+                w, V = np.linalg.eigh(0.5 * (np.asarray(C, float) + np.asarray(C, float).T))
+                root = np.ascontiguousarray(V * np.sqrt(np.clip(w, 0.0, None)))
+            else:
+                root = np.zeros((5, 0))
+            kept = self._covariance_root = (C, root)
+        root = kept[1]
         kl = eq.kernel_loads()
         mag = eq.loads.magnet
         gravity = (np.zeros(3) if mag is None
@@ -641,27 +646,35 @@ class FusedEstimator:
         if eq.loads.magnet is not None:
             _, Fmag, Mmag = eq.loads.magnet.wrench(kin.tip_frame)
             Fm, Mm = Fm + Fmag, Mm + Mmag
+        return self._fused_estimate(forces, fcov, pcov, P[:nc].copy(), joints, kin.tip[0],
+                                    kin.tip_frame[0], Ps, Rs, None, Fm[0], Mm[0], x[:n], g, e,
+                                    it, ok, dt)
+
+    def _fused_estimate(self, forces, fcov, pcov, contact_positions, joints, tip, tip_frame,
+                        Ps, Rs, Q, tip_force, tip_moment, theta, g, e, it, ok, dt
+                        ) -> FusedEstimate:
         cost = 0.5 * float(e @ e)
         return FusedEstimate(
             contact_forces=forces,
-            tip_position=self.config.tube_end(kin.tip[0], kin.tip_frame[0]),
-            tip_rotation=kin.tip_frame[0],
+            tip_position=self.config.tube_end(tip, tip_frame),
+            tip_rotation=tip_frame,
             joint_positions=joints,
             shape_points=Ps,
             shape_frames=Rs,
-            tip_force=Fm[0],
-            tip_moment=Mm[0],
+            tip_force=tip_force,
+            tip_moment=tip_moment,
             converged=ok,
             residual=float(np.max(np.abs(g), initial=0.0)),
             iterations=it,
             solve_time=dt,
             message=f'fused MAP, cost {cost:.3g} over {e.size} residuals',
-            theta=x[:n],
+            theta=theta,
             force_covariance=fcov,
-            contact_positions=P[:nc].copy(),
+            contact_positions=contact_positions,
             position_covariance=pcov,
             cost=cost,
             n_measurements=int(e.size),
+            shape_quaternions=Q,
         )
 
     def _result_compiled(self, eq, meas, z, g, G, e, E, kin, it, ok, dt, covariance):
@@ -682,26 +695,6 @@ class FusedEstimator:
             Ps = np.full((self.config.shape_points, 3), np.nan)
             Rs = np.full((self.config.shape_points, 3, 3), np.nan)
         Ft, Mt = self._tip_wrench
-        cost = 0.5 * float(e @ e)
-        return FusedEstimate(
-            contact_forces=forces,
-            tip_position=self.config.tube_end(joints[-1], tip_frame),
-            tip_rotation=tip_frame,
-            joint_positions=joints,
-            shape_points=Ps,
-            shape_frames=Rs,
-            tip_force=Ft.copy(),
-            tip_moment=Mt.copy(),
-            converged=ok,
-            residual=float(np.max(np.abs(g), initial=0.0)),
-            iterations=it,
-            solve_time=dt,
-            message=f'fused MAP, cost {cost:.3g} over {e.size} residuals',
-            theta=x[:n],
-            force_covariance=fcov,
-            contact_positions=kin.load_points[0, :nc].copy(),
-            position_covariance=pcov,
-            cost=cost,
-            n_measurements=int(e.size),
-            shape_quaternions=Q,
-        )
+        return self._fused_estimate(forces, fcov, pcov, kin.load_points[0, :nc].copy(), joints,
+                                    joints[-1], tip_frame, Ps, Rs, Q, Ft.copy(), Mt.copy(), x[:n],
+                                    g, e, it, ok, dt)

@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from prb_estimator.core.compiled import njit, register_warmer
-from prb_estimator.core.kernels.equilibrium import MAGNET_SIZE, evaluate, kinematics
+from prb_estimator.core.kernels.equilibrium import MAGNET_SIZE, _cross, evaluate, kinematics
 
 UNKNOWN, EXACT, SOFT = 0, 1, 2
 
@@ -274,9 +274,9 @@ def load_columns(n_hard, x, axes, origins, pts, frames, mag, gravity, row_scale,
     for j in range(n):
         for a in range(3):
             d[a] = tip[a] - origins[j, a]
-        _cross3(axes[j], d, C[j])                 # a_j × (p_tip − r_j)
-        _cross3(axes[j], mu, aμ[j])
-        _cross3(axes[j], xt, ax[j])
+        _cross(axes[j], d, C[j])                 # a_j × (p_tip − r_j)
+        _cross(axes[j], mu, aμ[j])
+        _cross(axes[j], xt, ax[j])
     col = 0
     if use_field:                                 # d g / d(scale of B), (scale of G)
         Gx = np.zeros(3)
@@ -317,13 +317,13 @@ def load_columns(n_hard, x, axes, origins, pts, frames, mag, gravity, row_scale,
                 for a in range(3):
                     dF[p, a] = dmu[p, 0] * mag[4 + a] + dmu[p, 1] * mag[7 + a] \
                         + dmu[p, 2] * mag[10 + a]
-                _cross3(dmu[p], Bc, dM[p])
+                _cross(dmu[p], Bc, dM[p])
             for a in range(3):
                 dF[3, a] = gravity[a]
             if h != 0.0:
                 t = np.empty(3)
                 for p in range(4):
-                    _cross3(xt, dF[p], t)
+                    _cross(xt, dF[p], t)
                     for a in range(3):
                         dM[p, a] += h * t[a]
             for j in range(n):
@@ -340,13 +340,6 @@ def load_columns(n_hard, x, axes, origins, pts, frames, mag, gravity, row_scale,
         for j in range(n):
             out[j, col] = x[j] * stiffness_sigma
     return out
-
-
-@njit
-def _cross3(a, b, out):
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
 
 
 @njit
@@ -427,7 +420,7 @@ def covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held, seg
             if seg_of_dof[i] <= k:
                 for a in range(3):
                     t[a] = load_points[k, a] - origins[i, a]
-                _cross3(axes[i], t, dP[i])
+                _cross(axes[i], t, dP[i])
             else:
                 dP[i, 0] = dP[i, 1] = dP[i, 2] = 0.0
         Sx = Sz[:n, :n] * np.outer(col_scale[:n], col_scale[:n])

@@ -257,20 +257,29 @@ class _OneCase:
         ).reshape(
             1, eq.nf, 3
         )  # λ₁h₁ + λ₂h₂
-        x = np.array(x)[None]
-        return Solution(
-            theta=x[:, :n],
-            reactions=reactions,
-            converged=np.array([self.res <= tol]),
-            residual=np.array([self.res]),
-            iterations=self.iterations,
-            kin=eq.chain.kinematics_from_floats(*self.fk),
-            tip_force=np.array([self.tip_force]),
-            tip_moment=np.array([self.tip_moment]),
-            solve_time=solve_time,
-            message=message,
-            lambdas=x[:, n:],
-        )
+        return _one_case_solution(np.array(x), reactions, self.res, tol, self.iterations,
+                                  eq.chain.kinematics_from_floats(*self.fk),
+                                  np.array(self.tip_force), np.array(self.tip_moment), n,
+                                  solve_time, message)
+
+
+def _one_case_solution(x, reactions, res, tol, iterations, kin, tip_force, tip_moment, n,
+                       solve_time, message) -> Solution:
+    """Return the Solution (a batch of one) of one case's unscaled unknowns x and results."""
+    x = x[None]
+    return Solution(
+        theta=x[:, :n],
+        reactions=reactions,
+        converged=np.array([res <= tol]),
+        residual=np.array([res]),
+        iterations=iterations,
+        kin=kin,
+        tip_force=tip_force[None],
+        tip_moment=tip_moment[None],
+        solve_time=solve_time,
+        message=message,
+        lambdas=x[:, n:],
+    )
 
 
 def _quasi_newton(eq: Equilibrium, z: list, opt: SolverOptions, jinv: np.ndarray | None = None,
@@ -368,23 +377,12 @@ class _KernelCase:
         self, eq: Equilibrium, tol: float, solve_time: float, message: str = ''
     ) -> Solution:
         n, nf = eq.chain.n_dof, eq.nf
-        x = (self.z * eq.col_scale)[None]
+        x = self.z * eq.col_scale
         held = eq.kernel_loads()[4]
-        reactions = np.einsum('kac,kc->ka', held, x[0, n:].reshape(nf, 2))[None]   # λ₁h₁ + λ₂h₂
-        kin = eq.chain.kinematics_of_arrays(*self.kinematics)
-        return Solution(
-            theta=x[:, :n],
-            reactions=reactions,
-            converged=np.array([self.res <= tol]),
-            residual=np.array([self.res]),
-            iterations=self.iterations,
-            kin=kin,
-            tip_force=self.tip_force[None],
-            tip_moment=self.tip_moment[None],
-            solve_time=solve_time,
-            message=message,
-            lambdas=x[:, n:],
-        )
+        reactions = np.einsum('kac,kc->ka', held, x[n:].reshape(nf, 2))[None]   # λ₁h₁ + λ₂h₂
+        return _one_case_solution(x, reactions, self.res, tol, self.iterations,
+                                  eq.chain.kinematics_of_arrays(*self.kinematics),
+                                  self.tip_force, self.tip_moment, n, solve_time, message)
 
 
 def _quasi_newton_compiled(eq: Equilibrium, z, opt: SolverOptions,

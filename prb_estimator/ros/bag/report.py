@@ -14,14 +14,15 @@ import numpy as np
 import yaml
 
 from prb_estimator.core.bagfile.errors import BagError
+from prb_estimator.core.bagfile.gaps import Gap, find_gaps
 from prb_estimator.core.bagfile.topics import (HEADER, MAGNETIC_FIELD, PATH, POSE_STAMPED, STRING,
                                                resolve)
 from prb_estimator.core.evaluation.output import write_outputs
 from prb_estimator.core.evaluation.report import Report, ReportOptions, ReportSeries, evaluate
 from prb_estimator.core.evaluation.sampling import Series
-from prb_estimator.ros.bag.extract import BagIndex, BagTopics, bag_index
+from prb_estimator.ros.bag.extract import BULKY_TYPES, BagIndex, BagTopics, bag_index
 
-__all__ = ['Report', 'ReportOptions', 'report']
+__all__ = ['Gap', 'Report', 'ReportOptions', 'gaps', 'report']
 
 # the topics besides the contact wrenches: relative name → type
 SINGLE_TOPICS = (('prb/shape', PATH), ('prb/tip_pose', POSE_STAMPED), ('tracker/shape', PATH),
@@ -53,10 +54,32 @@ def report(bag_path, out_dir=None, options: ReportOptions | None = None,
     ex = BagTopics(idx, opts)
     rep = evaluate(_read_series(ex, opts, str(bag_path)), opts, str(bag_path), ex.ns)
     rep.truncated = idx.truncated
-    rep.notes = idx.problems_of(ex.used) + ex.notes + rep.notes
+    rep.notes = idx.problems_of(ex.used) + ex.notes + rep.notes + gap_notes(idx)
     if out_dir is not None:
         write_outputs(rep, Path(out_dir), opts.plots)
     return rep
+
+
+def gaps(index: BagIndex) -> tuple[list[Gap], int, int]:
+    """
+    Return the bag's gaps (prb_estimator.core.bagfile.gaps), its first and its last log time (ns).
+
+    Over every topic of a known type but images and point clouds.
+    """
+    logs = {t: index.log(t) for t, info in index.topics.items()
+            if t not in index.unknown_types and info.type not in BULKY_TYPES}
+    logs = {t: v for t, v in logs.items() if len(v)}
+    if not logs:
+        return [], 0, 0
+    start = min(int(v.min()) for v in logs.values())
+    end = max(int(v.max()) for v in logs.values())
+    return find_gaps(logs, end), start, end
+
+
+def gap_notes(index: BagIndex) -> list[str]:
+    """Return one note per gap of the bag: its start, end and the topics missing."""
+    found, start, end = gaps(index)
+    return [g.describe(start, end) for g in found]
 
 
 def _read_series(ex: BagTopics, opts: ReportOptions, bag: str) -> ReportSeries:

@@ -242,7 +242,7 @@ def test_warm_up_compiles_every_signature_the_estimates_use():
     with compiled.forced(True):
         compiled.warm_up()
     before = _kernel_signatures()
-    for name in ('equilibrium.evaluate', 'equilibrium.quasi_newton', 'fused.sqp',
+    for name in ('equilibrium.evaluate', 'equilibrium.quasi_newton', 'fused.estimate',
                  'fused.residuals', 'fused.covariance', 'fused.load_columns'):
         assert before[f'prb_estimator.core.kernels.{name}'] >= 1, name
     test_sessions_agree_compiled_and_pure('constraints')

@@ -100,12 +100,6 @@ class FusedEstimate(Estimate):
     n_measurements: int = 0
 
 
-def kernels_seg_of_dof(chain: Chain) -> np.ndarray:
-    """Return the segment of every dof as the compiled kernels take it."""
-    from prb_estimator.core.kernels.equilibrium import chain_arrays
-    return chain_arrays(chain)[6]
-
-
 def validate_measurements(meas: Measurements, n_contacts: int) -> None:
     """Raise ValueError with a one-line reason for anything that must not be estimated from."""
     validate_field(meas)
@@ -205,7 +199,8 @@ class FusedEstimator:
         self._sampled = (None, None)
         # the compiled kernels (prb_estimator.core.compiled), chosen once
         self.kernels = compiled.active()
-        self._tip_wrench = None
+        gravity = np.asarray(config.gravity, dtype=np.float64).ravel()
+        self._gravity, self._no_gravity = gravity.copy(), np.zeros(3)
         self._shape = EstimateShape(config, self.chain.base_rotation)
         self._checked = None          # the measurement parts last validated (identities)
         self._fixtures = None         # (contacts list, its Fixtures)
@@ -455,30 +450,62 @@ class FusedEstimator:
                 z = 2.0 * z - prev[0]
         else:
             z = self._cold_start(eq, meas)
-        z, g, G, e, E, kin, it, ok = self._sqp(eq, meas, z, targets)
+        solve = self._solve_compiled if self.kernels else self._solve_pure
+        z, e, it, ok, result = solve(eq, meas, z, targets, covariance)
         if not ok and warm and not out_of_time():    # a bad warm start: again from the cold start
-            z, g, G, e, E, kin, it2, ok = self._sqp(eq, meas, self._cold_start(eq, meas), targets)
-            it += it2
+            it0 = it
+            z, e, it, ok, result = solve(eq, meas, self._cold_start(eq, meas), targets, covariance)
+            it += it0
         if ok:
             self._z_prev = None if self.z is None else (self.z, self._z_targets)
             self.z = self._z_own = z              # (a warm start set from outside: no predictor)
             self._z_targets = targets
         self.last_residuals = e                  # whitened, at the returned point (calibration)
-        return self._result(
-            eq, meas, z, g, G, e, E, kin, it, ok, time.perf_counter() - t0, covariance
-        )
+        return result(it, time.perf_counter() - t0)
+
+    def _solve_pure(self, eq, meas, z, targets, covariance):
+        """(z, e, iterations, converged, result(iterations, dt)) of the SQP on the numpy path."""
+        z, g, G, e, E, kin, it, ok = self._sqp(eq, meas, z, targets)
+        return z, e, it, ok, lambda its, dt: self._result(eq, meas, z, g, G, e, E, kin, its, ok,
+                                                          dt, covariance)
+
+    def _solve_compiled(self, eq, meas, z, targets, covariance):
+        """:meth:`_solve_pure` in one compiled call: the SQP, the forces and the covariances."""
+        from prb_estimator.core.kernels import fused as kf
+        opt = self.options
+        C = meas.parameter_covariance
+        kept = self._covariance_root
+        if kept is None or kept[0] is not C:          # one eigendecomposition per covariance
+            if C is not None:
+                w, V = np.linalg.eigh(0.5 * (np.asarray(C, float) + np.asarray(C, float).T))
+                root = np.ascontiguousarray(V * np.sqrt(np.clip(w, 0.0, None)))
+            else:
+                root = np.zeros((5, 0))
+            kept = self._covariance_root = (C, root)
+        mag = eq.loads.magnet
+        gravity = self._gravity if mag is not None else self._no_gravity
+        (z, g, e, pts, frames, Ft, Mt, forces, fcov, points, pcov, it, ok) = kf.estimate(
+            np.ascontiguousarray(z, dtype=np.float64), 0 if out_of_time() else self.max_iter,
+            opt.tol, opt.max_step, opt.line_search, self.step_tol,
+            *self._kernel_problem(eq, meas, targets), bool(covariance), gravity,
+            float(meas.field_sigma), kept[1], float(meas.stiffness_sigma))
+        n = self.chain.n_dof
+
+        def result(its, dt):
+            tip_frame = frames[-1]
+            Q = None
+            if ok:
+                Ps, Rs, Q = self._shape.poses(self.config.shape_knots(pts, tip_frame), tip_frame)
+            else:
+                Ps = np.full((self.config.shape_points, 3), np.nan)
+                Rs = np.full((self.config.shape_points, 3, 3), np.nan)
+            return self._fused_estimate(forces, fcov, pcov, points, pts, pts[-1], tip_frame, Ps,
+                                        Rs, Q, Ft, Mt, z[:n] * eq.col_scale[:n], g, e, its, ok,
+                                        dt)
+        return z, e, int(it), bool(ok), result
 
     def _sqp(self, eq, meas, z, targets):
-        if self.kernels:
-            from prb_estimator.core.kernels import fused as kf
-            opt = self.options
-            out = kf.sqp(np.ascontiguousarray(z, dtype=np.float64),
-                         0 if out_of_time() else self.max_iter, opt.tol, opt.max_step,
-                         opt.line_search, self.step_tol, *self._kernel_problem(eq, meas, targets))
-            z, g, G, e, E, pts, frames, axes, origins, F, M, it, ok = out
-            self._tip_wrench = (F[-1], M[-1])
-            kin = self.chain.kinematics_of_arrays(pts, frames, axes, origins)
-            return z, g, G, e, E, kin, int(it), bool(ok)
+        """The Gauss–Newton SQP on the numpy path (prb_estimator.core.kernels.fused.sqp)."""
         n = self.chain.n_dof
         tol = self.options.tol
         g, G, e, E, kin = self.residuals(eq, meas, z, targets)
@@ -564,38 +591,10 @@ class FusedEstimator:
             cols.append(c)
         return np.stack(cols, axis=1) if cols else np.zeros((n_hard, 0))
 
-    def _covariances_compiled(self, eq, meas, x, G, E, kin):
-        """Return the force and contact-point covariances of :meth:`_result`, compiled."""
-        from prb_estimator.core.kernels import fused as kf
-        C = meas.parameter_covariance
-        kept = self._covariance_root
-        if kept is None or kept[0] is not C:          # one eigendecomposition per covariance
-            if C is not None:
-                w, V = np.linalg.eigh(0.5 * (np.asarray(C, float) + np.asarray(C, float).T))
-                root = np.ascontiguousarray(V * np.sqrt(np.clip(w, 0.0, None)))
-            else:
-                root = np.zeros((5, 0))
-            kept = self._covariance_root = (C, root)
-        root = kept[1]
-        kl = eq.kernel_loads()
-        mag = eq.loads.magnet
-        gravity = (np.zeros(3) if mag is None
-                   else np.ascontiguousarray(mag.gravity, dtype=np.float64).ravel())
-        pts, frames = kin.joints[0], kin.link_frames[0]
-        axes, origins = kin.axes[0], kin.origins[0]
-        P = kf.load_columns(G.shape[0], x, axes, origins, pts, frames, kl[5], gravity,
-                            eq.row_scale, float(meas.field_sigma), root,
-                            float(meas.stiffness_sigma))
-        return kf.covariance(G, E, P, eq.n_unknowns, eq.col_scale, axes, origins,
-                             np.ascontiguousarray(kin.load_points[0]), kl[4],
-                             kernels_seg_of_dof(self.chain))
-
     def _result(
         self, eq, meas, z, g, G, e, E, kin, it, ok, dt, covariance: bool = True
     ) -> FusedEstimate:
         ch, n, nc = self.chain, self.chain.n_dof, self.nc
-        if self.kernels:
-            return self._result_compiled(eq, meas, z, g, G, e, E, kin, it, ok, dt, covariance)
         Ne = eq.n_unknowns
         x = z[:Ne] * eq.col_scale
         lam = x[n:]
@@ -676,25 +675,3 @@ class FusedEstimator:
             n_measurements=int(e.size),
             shape_quaternions=Q,
         )
-
-    def _result_compiled(self, eq, meas, z, g, G, e, E, kin, it, ok, dt, covariance):
-        """:meth:`_result` from the compiled kernels' outputs (the same estimate)."""
-        n, nc = self.chain.n_dof, self.nc
-        x = z[:eq.n_unknowns] * eq.col_scale
-        held = eq.kernel_loads()[4]
-        forces = np.einsum('kac,kc->ka', held, x[n:].reshape(-1, 2)).reshape(nc, 3)
-        if covariance:
-            fcov, pcov = self._covariances_compiled(eq, meas, x, G, E, kin)
-        else:
-            fcov, pcov = np.zeros((nc, 3, 3)), np.zeros((nc, 3, 3))
-        joints, tip_frame = kin.joints[0], kin.link_frames[0, -1]
-        Q = None
-        if ok:
-            Ps, Rs, Q = self._shape.poses(self.config.shape_knots(joints, tip_frame), tip_frame)
-        else:
-            Ps = np.full((self.config.shape_points, 3), np.nan)
-            Rs = np.full((self.config.shape_points, 3, 3), np.nan)
-        Ft, Mt = self._tip_wrench
-        return self._fused_estimate(forces, fcov, pcov, kin.load_points[0, :nc].copy(), joints,
-                                    joints[-1], tip_frame, Ps, Rs, Q, Ft.copy(), Mt.copy(), x[:n],
-                                    g, e, it, ok, dt)

@@ -146,6 +146,270 @@ def residuals(z, jacobian, Ne, link_len, joint_of_link, base_R, base_p, load_poi
     return g, G, e, E, pts, frames, axes, origins, F, M
 
 
+# -- small dense linear algebra: the KKT systems' structure eliminated, not a full solve ---------
+@njit
+def _lu(A):
+    """LU with partial pivoting of square A (a copy): (LU, pivots, regular), P A = L U."""
+    n = A.shape[0]
+    LU = A.copy()
+    piv = np.arange(n)
+    big = 0.0
+    for i in range(n):
+        for j in range(n):
+            v = abs(A[i, j])
+            if not v <= big:                       # NaN propagates
+                big = v
+    if not math.isfinite(big) or big == 0.0:
+        return LU, piv, False
+    tiny = 1e-13 * big
+    for k in range(n):
+        p, vmax = k, abs(LU[k, k])
+        for i in range(k + 1, n):
+            if abs(LU[i, k]) > vmax:
+                p, vmax = i, abs(LU[i, k])
+        if vmax <= tiny:
+            return LU, piv, False
+        if p != k:
+            for j in range(n):
+                LU[k, j], LU[p, j] = LU[p, j], LU[k, j]
+            piv[k], piv[p] = piv[p], piv[k]
+        d = LU[k, k]
+        for i in range(k + 1, n):
+            f = LU[i, k] / d
+            LU[i, k] = f
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    LU[i, j] -= f * LU[k, j]
+    return LU, piv, True
+
+
+@njit
+def _lu_solve(LU, piv, B):
+    """X with A X = B (B (n, q)) from :func:`_lu`."""
+    n, q = B.shape
+    X = np.empty((n, q))
+    for i in range(n):
+        for c in range(q):
+            X[i, c] = B[piv[i], c]
+    for i in range(n):                             # L y = P b (unit diagonal)
+        for k in range(i):
+            f = LU[i, k]
+            if f != 0.0:
+                for c in range(q):
+                    X[i, c] -= f * X[k, c]
+    for i in range(n - 1, -1, -1):                 # U x = y
+        for k in range(i + 1, n):
+            f = LU[i, k]
+            if f != 0.0:
+                for c in range(q):
+                    X[i, c] -= f * X[k, c]
+        d = LU[i, i]
+        for c in range(q):
+            X[i, c] /= d
+    return X
+
+
+@njit
+def _lu_solve_transposed(LU, piv, b):
+    """x with Aᵀ x = b from :func:`_lu` (Aᵀ = Uᵀ Lᵀ P)."""
+    n = b.shape[0]
+    w = b.copy()
+    for i in range(n):                             # Uᵀ w = b
+        for k in range(i):
+            w[i] -= LU[k, i] * w[k]
+        w[i] /= LU[i, i]
+    for i in range(n - 1, -1, -1):                 # Lᵀ v = w
+        for k in range(i + 1, n):
+            w[i] -= LU[k, i] * w[k]
+    x = np.empty(n)
+    for i in range(n):
+        x[piv[i]] = w[i]
+    return x
+
+
+@njit
+def _cholesky(M):
+    """Lower Cholesky factor of symmetric M: (L, positive definite to working precision)."""
+    n = M.shape[0]
+    Lc = np.zeros((n, n))
+    big = 0.0
+    for i in range(n):
+        big = max(big, abs(M[i, i]))
+    for j in range(n):
+        s = M[j, j]
+        for k in range(j):
+            s -= Lc[j, k] * Lc[j, k]
+        if not s > 1e-13 * big:                    # NaN, or a direction the data do not fix
+            return Lc, False
+        d = math.sqrt(s)
+        Lc[j, j] = d
+        for i in range(j + 1, n):
+            t = M[i, j]
+            for k in range(j):
+                t -= Lc[i, k] * Lc[j, k]
+            Lc[i, j] = t / d
+    return Lc, True
+
+
+@njit
+def _cholesky_solve(Lc, B):
+    """X with (L Lᵀ) X = B, B (n, q)."""
+    n, q = B.shape
+    X = B.copy()
+    for c in range(q):
+        for i in range(n):
+            t = X[i, c]
+            for k in range(i):
+                t -= Lc[i, k] * X[k, c]
+            X[i, c] = t / Lc[i, i]
+        for i in range(n - 1, -1, -1):
+            t = X[i, c]
+            for k in range(i + 1, n):
+                t -= Lc[k, i] * X[k, c]
+            X[i, c] = t / Lc[i, i]
+    return X
+
+
+@njit
+def basic_unknowns(n, N, kind):
+    """
+    The unknowns the hard rows fix, and the others.
+
+    The joint angles and the exact fixtures' reactions (the positions-only equilibrium's unknowns:
+    its Jacobian is the hard rows' square block); the soft and unknown fixtures' reactions and the
+    registration are the others.
+    """
+    nc = kind.shape[0]
+    n_exact = 0
+    for k in range(nc):
+        if kind[k] == 1:
+            n_exact += 1
+    basic = np.empty(n + 2 * n_exact, dtype=np.int64)
+    other = np.empty(N - n - 2 * n_exact, dtype=np.int64)
+    for j in range(n):
+        basic[j] = j
+    b, o = n, 0
+    for k in range(nc):
+        for h in range(2):
+            if kind[k] == 1:
+                basic[b] = n + 2 * k + h
+                b += 1
+            else:
+                other[o] = n + 2 * k + h
+                o += 1
+    for c in range(n + 2 * nc, N):
+        other[o] = c
+        o += 1
+    return basic, other
+
+
+@njit
+def _eliminate(G, P, E, e, basic, other, LU, piv, rhs0):
+    """
+    The hard rows solved for the basic unknowns: z_B = a + T u, u = (z_other, p).
+
+    With G_B the hard rows' basic block and the columns [G_other P]: T = −G_B⁻¹ [G_other P],
+    a = −G_B⁻¹ rhs0. Returns (a, T, Ẽ, ẽ): the measurements in u, Ẽ = E_B T + [E_other 0] and
+    ẽ = e + E_B a.
+    """
+    mh = basic.shape[0]
+    r = other.shape[0]
+    npar = P.shape[1]
+    q = r + npar
+    ne = e.shape[0]
+    R = np.empty((mh, q + 1))
+    for i in range(mh):
+        R[i, 0] = rhs0[i]
+        for c in range(r):
+            R[i, 1 + c] = G[i, other[c]]
+        for c in range(npar):
+            R[i, 1 + r + c] = P[i, c]
+    X = _lu_solve(LU, piv, R)
+    a = np.empty(mh)
+    T = np.empty((mh, q))
+    for i in range(mh):
+        a[i] = -X[i, 0]
+        for c in range(q):
+            T[i, c] = -X[i, 1 + c]
+    Et = np.zeros((ne, q))
+    et = e.copy()
+    for row in range(ne):
+        for c in range(r):
+            Et[row, c] = E[row, other[c]]
+        for j in range(mh):
+            eb = E[row, basic[j]]
+            if eb != 0.0:
+                et[row] += eb * a[j]
+                for c in range(q):
+                    Et[row, c] += eb * T[j, c]
+    return a, T, Et, et
+
+
+@njit
+def _kkt_step(g, G, e, E, basic, other):
+    """
+    The Gauss–Newton KKT step min ½|e + E dz|² s.t. g + G dz = 0, by the null-space method.
+
+    Returns (dz, ν, done): ν the hard rows' multipliers; done False when the hard rows' basic block
+    is singular or the reduced normal matrix not positive definite (then: the full KKT solve).
+    """
+    mh, N = G.shape
+    r = other.shape[0]
+    dz = np.zeros(N)
+    nu = np.zeros(mh)
+    GB = np.empty((mh, mh))
+    for i in range(mh):
+        for j in range(mh):
+            GB[i, j] = G[i, basic[j]]
+    LU, piv, ok = _lu(GB)
+    if not ok:
+        return dz, nu, False
+    a, T, Et, et = _eliminate(G, np.zeros((mh, 0)), E, e, basic, other, LU, piv, g)
+    M = Et.T.dot(Et)
+    Lc, ok = _cholesky(M)
+    if not ok:
+        return dz, nu, False
+    rhs = np.empty((r, 1))
+    for c in range(r):
+        rhs[c, 0] = -Et[:, c].dot(et)
+    dN = _cholesky_solve(Lc, rhs)
+    for c in range(r):
+        dz[other[c]] = dN[c, 0]
+    for j in range(mh):
+        v = a[j]
+        for c in range(r):
+            v += T[j, c] * dN[c, 0]
+        dz[basic[j]] = v
+    res = e + E.dot(dz)                            # G_Bᵀ ν = −E_Bᵀ (e + E dz)
+    w = np.empty(mh)
+    for j in range(mh):
+        w[j] = -E[:, basic[j]].dot(res)
+    nu = _lu_solve_transposed(LU, piv, w)
+    return dz, nu, True
+
+
+@njit
+def _kkt_full(g, G, e, E):
+    """The Gauss–Newton KKT step from the whole KKT matrix (least squares when singular)."""
+    mh, N = G.shape
+    K = np.zeros((N + mh, N + mh))
+    rhs = np.empty(N + mh)
+    K[:N, :N] = E.T.dot(E)
+    K[:N, N:] = G.T
+    K[N:, :N] = G
+    rhs[:N] = -E.T.dot(e)
+    rhs[N:] = -g
+    solved = True
+    sol = rhs
+    try:
+        sol = np.linalg.solve(K, rhs)
+    except Exception:                              # noqa: BLE001 (singular KKT matrix)
+        solved = False
+    if not solved:
+        sol = np.linalg.lstsq(K, rhs)[0]
+    return sol[:N].copy(), sol[N:].copy()
+
+
 @njit
 def _merit(e, g, rho):
     s = 0.0
@@ -175,23 +439,11 @@ def sqp(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, joint_o
     it = 0
     N = z.shape[0]
     mh = g.shape[0]
-    K = np.zeros((N + mh, N + mh))
-    rhs = np.empty(N + mh)
+    basic, other = basic_unknowns(n, N, kind)
     for it in range(1, max_iter + 1):
-        K[:N, :N] = E.T.dot(E)
-        K[:N, N:] = G.T
-        K[N:, :N] = G
-        K[N:, N:] = 0.0
-        rhs[:N] = -E.T.dot(e)
-        rhs[N:] = -g
-        solved = True
-        try:
-            sol = np.linalg.solve(K, rhs)
-        except Exception:                          # noqa: BLE001 (singular KKT matrix)
-            solved = False
-        if not solved:
-            sol = np.linalg.lstsq(K, rhs)[0]
-        dz = sol[:N].copy()
+        dz, nu, done = _kkt_step(g, G, e, E, basic, other)
+        if not done:                               # the whole KKT matrix, as the pure path
+            dz, nu = _kkt_full(g, G, e, E)
         finite = True
         for a in range(N):
             if not math.isfinite(dz[a]):
@@ -205,7 +457,7 @@ def sqp(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, joint_o
             dz *= max_step / big
         numax = 0.0
         for a in range(mh):
-            numax = max(numax, abs(sol[N + a]))
+            numax = max(numax, abs(nu[a]))
         rho = 2.0 * numax + 1.0                    # ρ above the multipliers
         phi0 = _merit(e, g, rho)
         step = 1.0
@@ -343,12 +595,13 @@ def load_columns(n_hard, x, axes, origins, pts, frames, mag, gravity, row_scale,
 
 
 @njit
-def covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held, seg_of_dof):
+def _kkt_covariance(G, E, P, Ne):
     """
-    FusedEstimator._result's covariances: Σ_z = Z (Zᵀ EᵀE Z)⁺ Zᵀ on the equilibrium manifold.
+    The (Ne, Ne) block of Z (Zᵀ H Z)⁺ Zᵀ from the whole KKT matrix, or an SVD null space.
 
-    Z spans the null space of the hard rows [G P] (P the load columns, unit priors). Returns the
-    contact forces' (nc, 3, 3) and the contact points' (nc, 3, 3) covariances.
+    Z (Zᵀ H Z)⁻¹ Zᵀ is the top-left block of the KKT matrix's inverse [H Gᵀ; G 0]⁻¹ when that is
+    regular (ZᵀHZ positive definite, G of full rank): one solve for the Ne columns asked; else
+    Z from the SVD of [G P] and a pseudo-inverse (an unobservable direction gets no variance).
     """
     mh, N = G.shape
     npar = P.shape[1]
@@ -361,8 +614,6 @@ def covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held, seg
     for a in range(npar):
         EtE[N + a, N + a] = 1.0
     Sz = np.zeros((Ne, Ne))
-    # Z (Zᵀ H Z)⁻¹ Zᵀ is the top-left block of the KKT matrix's inverse [H Gᵀ; G 0]⁻¹ when that
-    # is regular (ZᵀHZ positive definite, G of full rank): one solve for the Ne columns asked
     K = np.zeros((Na + mh, Na + mh))
     K[:Na, :Na] = EtE
     K[:Na, Na:] = Ga.T
@@ -373,35 +624,93 @@ def covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held, seg
     regular = True
     X = rhs
     try:
-        X = np.linalg.solve(K, rhs)
+        X = np.ascontiguousarray(np.linalg.solve(K, rhs))
     except Exception:                             # noqa: BLE001 (singular: the null space)
         regular = False
     if regular:                                   # an unobservable direction: as singular
         bound = 1e-10 * np.abs(K).max() * np.abs(X).max()
         regular = math.isfinite(bound) and np.abs(K.dot(X) - rhs).max() <= bound
     if regular:
-        Sz = 0.5 * (X[:Ne] + X[:Ne].T)
+        return 0.5 * (X[:Ne] + X[:Ne].T)
+    if mh > 0:                                    # scipy.linalg.null_space's rank rule
+        _, sv, Vt = np.linalg.svd(Ga)
+        smax = sv.max() if sv.shape[0] else 0.0
+        rank = 0
+        for a in range(sv.shape[0]):
+            if sv[a] > np.finfo(np.float64).eps * max(mh, Na) * smax:
+                rank += 1
+        Z = np.ascontiguousarray(Vt[rank:].T)
     else:
-        if mh > 0:                                # scipy.linalg.null_space's rank rule
-            _, sv, Vt = np.linalg.svd(Ga)
-            smax = sv.max() if sv.shape[0] else 0.0
-            rank = 0
-            for a in range(sv.shape[0]):
-                if sv[a] > np.finfo(np.float64).eps * max(mh, Na) * smax:
-                    rank += 1
-            Z = np.ascontiguousarray(Vt[rank:].T)
-        else:
-            Z = np.eye(Na)
-        nz = Z.shape[1]
-        if nz > 0:
-            H = Z.T.dot(EtE).dot(Z)
-            H = 0.5 * (H + H.T)
-            w, V = np.linalg.eigh(H)              # numpy.linalg.pinv(hermitian=True)'s cutoff
-            cutoff = 1e-15 * np.abs(w).max()
-            for a in range(nz):
-                w[a] = 1.0 / w[a] if abs(w[a]) > cutoff else 0.0
-            ZV = Z[:Ne].dot(V)
-            Sz = (ZV * w).dot(ZV.T)
+        Z = np.eye(Na)
+    nz = Z.shape[1]
+    if nz > 0:
+        H = Z.T.dot(EtE).dot(Z)
+        H = 0.5 * (H + H.T)
+        w, V = np.linalg.eigh(H)                  # numpy.linalg.pinv(hermitian=True)'s cutoff
+        cutoff = 1e-15 * np.abs(w).max()
+        for a in range(nz):
+            w[a] = 1.0 / w[a] if abs(w[a]) > cutoff else 0.0
+        ZV = Z[:Ne].dot(V)
+        Sz = (ZV * w).dot(ZV.T)
+    return Sz
+
+
+@njit
+def _reduced_covariance(G, E, P, Ne, basic, other):
+    """
+    Σ_z = Z (Zᵀ H Z)⁻¹ Zᵀ with Z = [T; I] from :func:`_eliminate` (the (Ne, Ne) block).
+
+    (Σ, regular): not regular when the hard rows' basic block is singular or Zᵀ H Z (the reduced
+    normal matrix with the load columns' unit priors) is not positive definite.
+    """
+    mh, N = G.shape
+    r = other.shape[0]
+    npar = P.shape[1]
+    q = r + npar
+    Sz = np.zeros((Ne, Ne))
+    GB = np.empty((mh, mh))
+    for i in range(mh):
+        for j in range(mh):
+            GB[i, j] = G[i, basic[j]]
+    LU, piv, ok = _lu(GB)
+    if not ok:
+        return Sz, False
+    _, T, Et, _ = _eliminate(G, P, E, np.zeros(E.shape[0]), basic, other, LU, piv,
+                             np.zeros(mh))
+    M = Et.T.dot(Et)
+    for c in range(r, q):                          # the load columns' unit priors
+        M[c, c] += 1.0
+    Lc, ok = _cholesky(M)
+    if not ok:
+        return Sz, False
+    Z = np.zeros((Ne, q))                          # the rows of Z for (Θ, λ)
+    for j in range(mh):
+        if basic[j] < Ne:
+            for c in range(q):
+                Z[basic[j], c] = T[j, c]
+    for c in range(r):
+        if other[c] < Ne:
+            Z[other[c], c] = 1.0
+    Y = _cholesky_solve(Lc, np.ascontiguousarray(Z.T))     # (Zᵀ H Z)⁻¹ Zᵀ
+    Sz = Z.dot(Y)
+    return 0.5 * (Sz + Sz.T), True
+
+
+@njit
+def covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held, seg_of_dof, kind):
+    """
+    FusedEstimator._result's covariances: Σ_z = Z (Zᵀ EᵀE Z)⁺ Zᵀ on the equilibrium manifold.
+
+    Z spans the null space of the hard rows [G P] (P the load columns, unit priors): from the
+    hard rows solved for their basic unknowns (:func:`_reduced_covariance`), else the KKT matrix,
+    else an SVD null space with a pseudo-inverse. Returns the contact forces' (nc, 3, 3) and the
+    contact points' (nc, 3, 3) covariances.
+    """
+    mh, N = G.shape
+    basic, other = basic_unknowns(axes.shape[0], N, kind)
+    Sz, regular = _reduced_covariance(G, E, P, Ne, basic, other)
+    if not regular:
+        Sz = _kkt_covariance(G, E, P, Ne)
     n = axes.shape[0]
     nc = fix_held.shape[0]
     fcov = np.zeros((nc, 3, 3))
@@ -409,13 +718,19 @@ def covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held, seg
     S2 = np.empty((2, 2))
     dP = np.zeros((n, 3))
     t = np.empty(3)
+    Sx = Sz[:n, :n] * np.outer(col_scale[:n], col_scale[:n])
     for k in range(nc):
         for a in range(2):
             for b in range(2):
                 i, j = n + 2 * k + a, n + 2 * k + b
                 S2[a, b] = Sz[i, j] * col_scale[i] * col_scale[j]
-        Hk = fix_held[k]
-        fcov[k] = Hk.dot(S2).dot(Hk.T)
+        for a in range(3):                        # H_k S₂ H_kᵀ
+            for b in range(3):
+                v = 0.0
+                for c in range(2):
+                    for d in range(2):
+                        v += fix_held[k, a, c] * S2[c, d] * fix_held[k, b, d]
+                fcov[k, a, b] = v
         for i in range(n):                        # ∂P_k/∂Θ_i for the dofs that move P_k
             if seg_of_dof[i] <= k:
                 for a in range(3):
@@ -423,9 +738,53 @@ def covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held, seg
                 _cross(axes[i], t, dP[i])
             else:
                 dP[i, 0] = dP[i, 1] = dP[i, 2] = 0.0
-        Sx = Sz[:n, :n] * np.outer(col_scale[:n], col_scale[:n])
         pcov[k] = dP.T.dot(Sx).dot(dP)
     return fcov, pcov
+
+
+@njit
+def estimate(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, joint_of_link,
+             base_R, base_p, load_point_index, point_of_joint, seg_of_dof, stiffness, F0, M0,
+             fix_point, fix_pos, fix_held, mag, W, col_scale, row_scale, kind, sigma, L,
+             has_force, force_held, force_sigma, prior_sigma, fs, targets, shape_w,
+             magnet_length, moves, off_sigma, rot_sigma, with_covariance, gravity, field_sigma,
+             param_root, stiffness_sigma):
+    """
+    FusedEstimator.estimate's solve and its result in one call.
+
+    The SQP (:func:`sqp`) from z, then at its end the contact forces H_k λ_k, the contact points
+    and (with_covariance) their covariances (:func:`load_columns`, :func:`covariance`; zeros
+    without). Returns (z, g, e, joint points, link frames, tip force, tip moment, forces,
+    force covariances, contact points, point covariances, iterations, converged).
+    """
+    z, g, G, e, E, pts, frames, axes, origins, F, M, it, ok = sqp(
+        z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, joint_of_link, base_R,
+        base_p, load_point_index, point_of_joint, seg_of_dof, stiffness, F0, M0, fix_point,
+        fix_pos, fix_held, mag, W, col_scale, row_scale, kind, sigma, L, has_force, force_held,
+        force_sigma, prior_sigma, fs, targets, shape_w, magnet_length, moves, off_sigma,
+        rot_sigma)
+    n = stiffness.shape[0]
+    nc = fix_held.shape[0]
+    m = load_point_index.shape[0]
+    forces = np.zeros((nc, 3))
+    for k in range(nc):
+        for a in range(3):
+            forces[k, a] = (fix_held[k, a, 0] * z[n + 2 * k] * col_scale[n + 2 * k]
+                            + fix_held[k, a, 1] * z[n + 2 * k + 1] * col_scale[n + 2 * k + 1])
+    load_points = np.empty((m, 3))
+    for k in range(m):
+        for a in range(3):
+            load_points[k, a] = pts[load_point_index[k], a]
+    if with_covariance:
+        x = z[:Ne] * col_scale
+        P = load_columns(G.shape[0], x, axes, origins, pts, frames, mag, gravity, row_scale,
+                         field_sigma, param_root, stiffness_sigma)
+        fcov, pcov = covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held,
+                                seg_of_dof, kind)
+    else:
+        fcov, pcov = np.zeros((nc, 3, 3)), np.zeros((nc, 3, 3))
+    return (z, g, e, pts, frames, F[m - 1].copy(), M[m - 1].copy(), forces, fcov,
+            load_points[:nc].copy(), pcov, it, ok)
 
 
 @register_warmer
@@ -457,7 +816,9 @@ def _warm() -> None:
     z, g, G, e, E, pts, frames, axes, origins, F, M, it, ok = sqp(
         z, 3, 1e-9, 0.5, 4, 1e-10, Ne, *chain, *loads, *meas)
     for root in (np.eye(5), np.zeros((5, 0))):
+        estimate(np.zeros(N), 3, 1e-9, 0.5, 4, 1e-10, Ne, *chain, *loads, *meas, True,
+                 np.array([0.0, 0.0, -9.81]), 0.03, root, 0.03)
         P = load_columns(G.shape[0], z[:Ne], axes, origins, pts, frames, mag,
                          np.array([0.0, 0.0, -9.81]), np.ones(Ne), 0.03, root, 0.03)
         covariance(G, E, P, Ne, np.ones(Ne), axes, origins, pts[chain[4]], loads[4],
-                   chain[6])
+                   chain[6], meas[0])

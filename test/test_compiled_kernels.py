@@ -251,3 +251,65 @@ def test_warm_up_compiles_every_signature_the_estimates_use():
     test_cold_solve_agrees()
     after = _kernel_signatures()
     assert {k: after[k] for k in before} == before
+
+
+@pytest.mark.parametrize('exact_first', [False, True])
+def test_null_space_step_and_covariance_equal_the_kkt_solve(exact_first):
+    """
+    The SQP's step and the covariance by elimination equal the whole KKT matrix's solution.
+
+    On the scenario's fused problem at its cold start, with both fixtures measured with a sigma,
+    and with the first held exactly (its reactions then basic unknowns), with a shape, the
+    registration and the load columns.
+    """
+    from prb_estimator.core.estimation.fused import FusedEstimator
+    from prb_estimator.core.kernels import fused as kf
+    ses = _scenario_session('fused', False)
+    mode = ses.mode
+    shape = ses.on_field(np.array(SCENARIO['field']), 'prb_base', 1, 0.0).estimate.shape_points
+    meas = mode.measurements(np.array(SCENARIO['field']),
+                             np.reshape(SCENARIO['field_gradient'], (3, 3)), ses.constraints,
+                             shape + 2e-4)
+    meas.field_sigma, meas.stiffness_sigma = 0.03, 0.05
+    if exact_first:
+        meas.contacts = [dataclasses.replace(meas.contacts[0], sigma=0.0)] + meas.contacts[1:]
+    with compiled.forced(True):
+        fe = FusedEstimator(mode.config, mode.options)
+    eq = fe._equilibrium(meas)
+    targets = fe._targets(meas)
+    z = fe._cold_start(eq, meas) + 1e-3
+    problem = fe._kernel_problem(eq, meas, targets)
+    g, G, e, E, pts, frames, axes, origins, F, M = kf.residuals(z, True, *problem)
+    n = fe.chain.n_dof
+    kind = problem[18]
+    basic, other = kf.basic_unknowns(n, len(z), kind)
+    assert len(basic) == G.shape[0] == n + (2 if exact_first else 0)
+    dz, nu, done = kf._kkt_step(g, G, e, E, basic, other)
+    dz_full, nu_full = kf._kkt_full(g, G, e, E)
+    assert done
+    np.testing.assert_allclose(dz, dz_full, rtol=1e-9, atol=1e-12 * np.abs(dz_full).max())
+    np.testing.assert_allclose(nu, nu_full, rtol=1e-8, atol=1e-10 * np.abs(nu_full).max())
+    Ne = eq.n_unknowns
+    x = z[:Ne] * eq.col_scale
+    P = kf.load_columns(G.shape[0], x, axes, origins, pts, frames, eq.kernel_loads()[5],
+                        np.array([0.0, 0.0, -9.81]), eq.row_scale, 0.03, np.zeros((5, 0)), 0.05)
+    assert P.shape[1] == 3
+    Sz, regular = kf._reduced_covariance(G, E, P, Ne, basic, other)
+    assert regular
+    Sz_full = kf._kkt_covariance(G, E, P, Ne)
+    np.testing.assert_allclose(Sz, Sz_full, rtol=1e-7, atol=1e-10 * np.abs(Sz_full).max())
+
+
+def test_null_space_step_refuses_a_singular_basic_block():
+    """Hard rows whose basic block is singular: no step by elimination (the KKT solve instead)."""
+    from prb_estimator.core.kernels import fused as kf
+    G = np.zeros((2, 4))
+    G[0, 2], G[1, 3] = 1.0, 1.0                    # the hard rows do not involve the basic ones
+    E = np.eye(4)
+    dz, nu, done = kf._kkt_step(np.ones(2), G, np.ones(4), E, np.array([0, 1]), np.array([2, 3]))
+    assert not done
+    Sz, regular = kf._reduced_covariance(G, E, np.zeros((2, 0)), 4, np.array([0, 1]),
+                                         np.array([2, 3]))
+    assert not regular
+    dz_full, _ = kf._kkt_full(np.ones(2), G, np.ones(4), E)
+    np.testing.assert_allclose(dz_full, [-1.0, -1.0, -1.0, -1.0])   # min |1 + dz|², dz₂,₃ = −1

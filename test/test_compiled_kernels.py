@@ -278,7 +278,7 @@ def test_null_space_step_and_covariance_equal_the_kkt_solve(exact_first):
     eq = fe._equilibrium(meas)
     targets = fe._targets(meas)
     z = fe._cold_start(eq, meas) + 1e-3
-    problem = fe._kernel_problem(eq, meas, targets)
+    problem = fe._kernel_problem(meas, targets)
     g, G, e, E, pts, frames, axes, origins, F, M = kf.residuals(z, True, *problem)
     n = fe.chain.n_dof
     kind = problem[18]

@@ -206,6 +206,7 @@ class FusedEstimator:
         self._fixtures = None         # (contacts list, its Fixtures)
         self._contact_arrays = None   # (contacts list, its arrays for the kernels)
         self._covariance_root = None  # (calibration covariance, V √w of it)
+        self._problem = None          # (what it was built for, the kernels' arguments)
         self._no_loads = np.zeros((ch.n_seg, 3))
         self._no_loads.flags.writeable = False
 
@@ -248,26 +249,43 @@ class FusedEstimator:
             return 0
         return 3 * (meas.shape_offset_sigma > 0) + 3 * (meas.shape_rotation_sigma > 0)
 
-    def _kernel_problem(self, eq: Equilibrium, meas: Measurements, targets) -> tuple:
-        """Return the compiled kernels' arguments after z (prb_estimator.core.kernels.fused)."""
+    def _kernel_problem(self, meas: Measurements, targets) -> tuple:
+        """
+        Return the compiled kernels' arguments after z (prb_estimator.core.kernels.fused).
+
+        Built without an Equilibrium: all but the magnet vector are kept while the same contacts
+        list, tracked points and sigmas come again (every field between two shapes); the magnet
+        vector is the configuration's with this field and gradient.
+        """
+        from prb_estimator.core.kernels import fused as kf
+        key = (meas.contacts, targets, meas.shape_sigma, meas.shape_offset_sigma,
+               meas.shape_rotation_sigma, meas.tip_force, meas.tip_moment, meas.magnet)
+        kept = self._problem
+        if kept is None or any(a is not b for a, b in zip(kept[0], key)):
+            kept = self._problem = (key, self._kernel_problem_of(meas, targets))
+        args = kept[1]
+        if not meas.magnet:
+            return args
+        mag = self._magnet_template.copy()
+        mag[1:4] = meas.field
+        mag[4:13] = np.reshape(meas.gradient, 9)
+        return args[:kf.MAGNET_ARGUMENT] + (mag,) + args[kf.MAGNET_ARGUMENT + 1:]
+
+    def _kernel_problem_of(self, meas: Measurements, targets) -> tuple:
         from prb_estimator.core.kernels import equilibrium as ke
-        kept = self._contact_arrays
-        if kept is None or kept[0] is not meas.contacts:
-            nc = len(meas.contacts)
-            kind = np.zeros(nc, dtype=np.int64)
-            sigma, force_sigma = np.zeros(nc), np.zeros(nc)
-            has_force = np.zeros(nc, dtype=np.bool_)
-            force_held = np.zeros((nc, 2))
-            for k, c in enumerate(meas.contacts):
-                if c.position is not None:
-                    kind[k] = 1 if c.sigma == 0 else 2
-                    sigma[k] = c.sigma
-                if c.force is not None:
-                    has_force[k], force_sigma[k] = True, c.force_sigma
-                    force_held[k] = np.asarray(c.held, dtype=float).T @ np.asarray(c.force, float)
-            kept = self._contact_arrays = (meas.contacts, kind, sigma, has_force, force_held,
-                                           force_sigma)
-        _, kind, sigma, has_force, force_held, force_sigma = kept
+        eq = self._equilibrium(meas)
+        nc = len(meas.contacts)
+        kind = np.zeros(nc, dtype=np.int64)
+        sigma, force_sigma = np.zeros(nc), np.zeros(nc)
+        has_force = np.zeros(nc, dtype=np.bool_)
+        force_held = np.zeros((nc, 2))
+        for k, c in enumerate(meas.contacts):
+            if c.position is not None:
+                kind[k] = 1 if c.sigma == 0 else 2
+                sigma[k] = c.sigma
+            if c.force is not None:
+                has_force[k], force_sigma[k] = True, c.force_sigma
+                force_held[k] = np.asarray(c.held, dtype=float).T @ np.asarray(c.force, float)
         if targets is None:
             targets, w = np.zeros((0, 3)), 0.0
         else:
@@ -278,6 +296,12 @@ class FusedEstimator:
                 float(self.config.magnet_length), self._moves_c,
                 float(meas.shape_offset_sigma) if meas.tracked_shape is not None else 0.0,
                 float(meas.shape_rotation_sigma) if meas.tracked_shape is not None else 0.0)
+
+    @functools.cached_property
+    def _magnet_template(self) -> np.ndarray:
+        """The magnet vector of the configuration with a zero field and gradient."""
+        from prb_estimator.core.kernels import equilibrium as ke
+        return ke.magnet_vector(self.config.magnet(np.zeros(3), np.zeros((3, 3))))
 
     @functools.cached_property
     def _moves_c(self) -> np.ndarray:
@@ -296,8 +320,7 @@ class FusedEstimator:
         if self.kernels:
             from prb_estimator.core.kernels import fused as kf
             g, G, e, E, *kin, _, _ = kf.residuals(np.ascontiguousarray(z, dtype=np.float64),
-                                                  jacobian, *self._kernel_problem(eq, meas,
-                                                                                  targets))
+                                                  jacobian, *self._kernel_problem(meas, targets))
             kin = self.chain.kinematics_of_arrays(*kin)
             return (g, G, e, E, kin) if jacobian else (g, None, e, None, kin)
         return self._residuals_pure(eq, meas, z, targets, jacobian)
@@ -433,12 +456,14 @@ class FusedEstimator:
         if kept is None or any(a is not b for a, b in zip(kept, parts)):
             validate_parts(meas, self.nc)
             self._checked = parts
-        eq = self._equilibrium(meas)
+        # the compiled path builds its arguments without an Equilibrium (kept between fields)
+        eq = None if self.kernels else self._equilibrium(meas)
         targets = self._targets(meas)
+        n_unknowns = self.chain.n_dof + 2 * len(meas.contacts)
         if (
             warm
             and self.z is not None
-            and self.z.shape == (eq.n_unknowns + self.n_registration(meas),)
+            and self.z.shape == (n_unknowns + self.n_registration(meas),)
         ):
             z = self.z.copy()
             # the estimate follows the field: when the last two estimates fused the same tracked
@@ -449,11 +474,13 @@ class FusedEstimator:
                     and self._z_own is self.z:
                 z = 2.0 * z - prev[0]
         else:
+            eq = eq or self._equilibrium(meas)
             z = self._cold_start(eq, meas)
         solve = self._solve_compiled if self.kernels else self._solve_pure
         z, e, it, ok, result = solve(eq, meas, z, targets, covariance)
         if not ok and warm and not out_of_time():    # a bad warm start: again from the cold start
             it0 = it
+            eq = eq or self._equilibrium(meas)
             z, e, it, ok, result = solve(eq, meas, self._cold_start(eq, meas), targets, covariance)
             it += it0
         if ok:
@@ -469,7 +496,7 @@ class FusedEstimator:
         return z, e, it, ok, lambda its, dt: self._result(eq, meas, z, g, G, e, E, kin, its, ok,
                                                           dt, covariance)
 
-    def _solve_compiled(self, eq, meas, z, targets, covariance):
+    def _solve_compiled(self, _eq, meas, z, targets, covariance):
         """:meth:`_solve_pure` in one compiled call: the SQP, the forces and the covariances."""
         from prb_estimator.core.kernels import fused as kf
         opt = self.options
@@ -482,12 +509,11 @@ class FusedEstimator:
             else:
                 root = np.zeros((5, 0))
             kept = self._covariance_root = (C, root)
-        mag = eq.loads.magnet
-        gravity = self._gravity if mag is not None else self._no_gravity
-        (z, g, e, pts, frames, Ft, Mt, forces, fcov, points, pcov, it, ok) = kf.estimate(
+        gravity = self._gravity if meas.magnet else self._no_gravity
+        (z, e, cost, gmax, pts, frames, Ft, Mt, forces, fcov, points, pcov, it, ok) = kf.estimate(
             np.ascontiguousarray(z, dtype=np.float64), 0 if out_of_time() else self.max_iter,
             opt.tol, opt.max_step, opt.line_search, self.step_tol,
-            *self._kernel_problem(eq, meas, targets), bool(covariance), gravity,
+            *self._kernel_problem(meas, targets), bool(covariance), gravity,
             float(meas.field_sigma), kept[1], float(meas.stiffness_sigma))
         n = self.chain.n_dof
 
@@ -500,8 +526,7 @@ class FusedEstimator:
                 Ps = np.full((self.config.shape_points, 3), np.nan)
                 Rs = np.full((self.config.shape_points, 3, 3), np.nan)
             return self._fused_estimate(forces, fcov, pcov, points, pts, pts[-1], tip_frame, Ps,
-                                        Rs, Q, Ft, Mt, z[:n] * eq.col_scale[:n], g, e, its, ok,
-                                        dt)
+                                        Rs, Q, Ft, Mt, z[:n].copy(), gmax, e, cost, its, ok, dt)
         return z, e, int(it), bool(ok), result
 
     def _sqp(self, eq, meas, z, targets):
@@ -646,13 +671,14 @@ class FusedEstimator:
             _, Fmag, Mmag = eq.loads.magnet.wrench(kin.tip_frame)
             Fm, Mm = Fm + Fmag, Mm + Mmag
         return self._fused_estimate(forces, fcov, pcov, P[:nc].copy(), joints, kin.tip[0],
-                                    kin.tip_frame[0], Ps, Rs, None, Fm[0], Mm[0], x[:n], g, e,
-                                    it, ok, dt)
+                                    kin.tip_frame[0], Ps, Rs, None, Fm[0], Mm[0], x[:n],
+                                    np.max(np.abs(g), initial=0.0), e, 0.5 * float(e @ e), it, ok,
+                                    dt)
 
     def _fused_estimate(self, forces, fcov, pcov, contact_positions, joints, tip, tip_frame,
-                        Ps, Rs, Q, tip_force, tip_moment, theta, g, e, it, ok, dt
+                        Ps, Rs, Q, tip_force, tip_moment, theta, residual, e, cost, it, ok, dt
                         ) -> FusedEstimate:
-        cost = 0.5 * float(e @ e)
+        """The FusedEstimate of both paths: `residual` the largest hard row, cost ½|e|²."""
         return FusedEstimate(
             contact_forces=forces,
             tip_position=self.config.tube_end(tip, tip_frame),
@@ -663,7 +689,7 @@ class FusedEstimator:
             tip_force=tip_force,
             tip_moment=tip_moment,
             converged=ok,
-            residual=float(np.max(np.abs(g), initial=0.0)),
+            residual=float(residual),
             iterations=it,
             solve_time=dt,
             message=f'fused MAP, cost {cost:.3g} over {e.size} residuals',
@@ -671,7 +697,7 @@ class FusedEstimator:
             force_covariance=fcov,
             contact_positions=contact_positions,
             position_covariance=pcov,
-            cost=cost,
+            cost=float(cost),
             n_measurements=int(e.size),
             shape_quaternions=Q,
         )

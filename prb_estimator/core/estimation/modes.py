@@ -155,6 +155,11 @@ class FusedMode(ConstraintsMode):
     uses_tracked_shape = True
     needs_fresh_shape = False
 
+    def contact_points(self, est: Estimate) -> np.ndarray:
+        """Where the contact forces act: the fused estimate's own contact points."""
+        points = getattr(est, 'contact_positions', None)
+        return super().contact_points(est) if points is None else points.copy()
+
     def __init__(self, settings):
         super().__init__(settings)
         self.constraint_sigma, self.shape_sigma = self.sigmas(settings)

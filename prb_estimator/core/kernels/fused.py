@@ -19,6 +19,9 @@ from prb_estimator.core.compiled import njit, register_warmer
 from prb_estimator.core.kernels.equilibrium import MAGNET_SIZE, _cross, evaluate, kinematics
 
 UNKNOWN, EXACT, SOFT = 0, 1, 2
+#: where the magnet vector is among the arguments after z: (Ne, the chain's 8 arrays, F0, M0, fixture
+#: points, positions, held directions, magnet, ...)
+MAGNET_ARGUMENT = 14
 
 
 @njit
@@ -754,8 +757,8 @@ def estimate(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, jo
 
     The SQP (:func:`sqp`) from z, then at its end the contact forces H_k λ_k, the contact points
     and (with_covariance) their covariances (:func:`load_columns`, :func:`covariance`; zeros
-    without). Returns (z, g, e, joint points, link frames, tip force, tip moment, forces,
-    force covariances, contact points, point covariances, iterations, converged).
+    without). Returns (z, e, ½|e|², max |g|, joint points, link frames, tip force, tip moment,
+    forces, force covariances, contact points, point covariances, iterations, converged).
     """
     z, g, G, e, E, pts, frames, axes, origins, F, M, it, ok = sqp(
         z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, joint_of_link, base_R,
@@ -783,8 +786,11 @@ def estimate(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, jo
                                 seg_of_dof, kind)
     else:
         fcov, pcov = np.zeros((nc, 3, 3)), np.zeros((nc, 3, 3))
-    return (z, g, e, pts, frames, F[m - 1].copy(), M[m - 1].copy(), forces, fcov,
-            load_points[:nc].copy(), pcov, it, ok)
+    gmax = 0.0
+    for a in range(g.shape[0]):
+        gmax = max(gmax, abs(g[a]))
+    return (z, e, 0.5 * e.dot(e), gmax, pts, frames, F[m - 1].copy(), M[m - 1].copy(), forces,
+            fcov, load_points[:nc].copy(), pcov, it, ok)
 
 
 @register_warmer

@@ -35,70 +35,48 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from prb_estimator.core.estimation.calibration import calibrate, register_shape  # noqa: E402
-from prb_estimator.core.estimation.fused import (  # noqa: E402
-    ContactMeasurement,
-    FusedEstimator,
-    Measurements,
+from prb_estimator.core.estimation.calibration import calibrate  # noqa: E402
+from prb_estimator.core.estimation.fused import FusedEstimator  # noqa: E402
+from prb_estimator.core.evaluation.rod_frames import (  # noqa: E402
+    Priors,
+    RodTruth,
+    calibration_measurements,
+    frame_errors,
+    fused_measurements,
+    lab_frame,
+    nominal_config,
+    positions_only_measurements,
+    rest_positions,
 )
-from prb_estimator.core.estimation.config import ManipulatorConfig, dipole_direction  # noqa: E402
-from prb_estimator.core.model.params import NAMED, RodSpec  # noqa: E402
-from prb_estimator.core.model.shape import shape_error  # noqa: E402
-from prb_estimator.core.rod import cosserat as rm  # noqa: E402
-from prb_estimator.core.screw import rot_x, rot_y, rot_z  # noqa: E402
+from prb_estimator.core.model import catheter  # noqa: E402
 
-L, E, second_moment = 0.082, 300e6, 6.836e-13
-ARCS = (0.030, 0.060)
-GRAV = np.array([0.0, 0.0, -9.81])
-MASS, MU = 1.52e-3, 0.176
-SIG_C, SIG_S, SIG_F = 0.2e-3, 0.1e-3, 2e-3
-NOMINAL = ManipulatorConfig(
-    RodSpec(L, E, second_moment), NAMED['table1'], ARCS, MU, MASS, tuple(GRAV)
-)
-REG = dict(
-    shape_offset_sigma=0.5e-3, shape_rotation_sigma=0.0, field_sigma=0.03, stiffness_sigma=0.03
-)
+ARCS = catheter.CONTACT_ARC_LENGTHS
+MASS, MU = catheter.MAGNET_MASS, catheter.DIPOLE_MOMENT
+NOMINAL = nominal_config(ARCS)
+PRIORS = Priors(field_sigma=0.03, stiffness_sigma=0.03)
 
 
-def lab_truth(rng):
-    return dict(
-        stiffness=1 + rng.uniform(-0.1, 0.1),
-        mu=MU * (1 + rng.uniform(-0.05, 0.05)),
-        tilt=rng.uniform(-1, 1, 2) * math.radians(3.0) / math.sqrt(2),
-        mass=MASS * (1 + rng.uniform(-0.05, 0.05)),
-        gain=1 + rng.uniform(-0.03, 0.03),
-        cam_t=rng.normal(0, 0.25e-3, 3),
-        cam_w=rng.normal(0, 3e-3, 3),
-    )
+def lab_truth(rng) -> RodTruth:
+    stiffness = 1 + rng.uniform(-0.1, 0.1)
+    mu = MU * (1 + rng.uniform(-0.05, 0.05))
+    tilt = rng.uniform(-1, 1, 2) * math.radians(3.0) / math.sqrt(2)
+    mass = MASS * (1 + rng.uniform(-0.05, 0.05))
+    gain = 1 + rng.uniform(-0.03, 0.03)
+    return RodTruth(stiffness, mu, tuple(tilt), mass, gain,
+                    tuple(rng.normal(0, 0.25e-3, 3)), tuple(rng.normal(0, 3e-3, 3)))
 
 
 def frames_of(truth, rng, n, phase, targets, measured):
-    rod = rm.Rod(L, E * truth['stiffness'], second_moment, poisson=0.4)
-    d = dipole_direction(*truth['tilt'])
-    Rc = rot_x(truth['cam_w'][0]) @ rot_y(truth['cam_w'][1]) @ rot_z(truth['cam_w'][2])
     out = []
     for k in range(n):
         a = 2 * np.pi * k / n + phase
         b = 0.004 + 0.004 * (1 + np.sin(3 * a)) / 2
         B = b * np.array([0.3 * np.cos(1.3 * a), np.cos(a), np.sin(a)])
         G = 0.05 * np.array([[0, np.sin(a), 0], [np.sin(a), 0, np.cos(a)], [0, np.cos(a), 0]])
-        sol = rm.solve(
-            rod,
-            fixtures=[rm.Fixture(s, t) for s, t in zip(ARCS, targets)],
-            magnet=rm.TipMagnet(
-                truth['mu'], field=B * truth['gain'], gradient=G * truth['gain'], direction=d
-            ),
-            tip_mass=truth['mass'],
-            gravity=GRAV,
-            steps=32,
-        )
-        if not sol.converged[0]:
-            continue
-        shape = sol.sample(np.linspace(0, L, 25))[0]
-        track = shape @ Rc.T + truth['cam_t'] + rng.normal(0, SIG_S, shape.shape)
-        F = sol.fixture_forces[0]
-        sensed = F + rng.normal(0, SIG_F, F.shape)
-        out.append(dict(B=B, G=G, F=F, shape=shape, track=track, sensed=sensed, measured=measured))
+        f = lab_frame(truth, ARCS, targets, measured, B, G, rng, PRIORS.shape_sigma,
+                      PRIORS.force_sigma)
+        if f is not None:
+            out.append(f)
     return out
 
 
@@ -110,45 +88,25 @@ def measurement(f, mode, cal=None):
     per-frame registration priors, when given).
     """
     if mode == 'positions':
-        return Measurements(f['B'], f['G'], [ContactMeasurement(p, 0.0) for p in f['measured']])
-    track, reg = f['track'], dict(REG)
-    if cal is not None and cal.registration is not None:
-        nv = cal.node_values(E)
-        track = register_shape(track, cal.registration)
-        reg.update(
-            stiffness_sigma=nv['stiffness_sigma'],
-            shape_offset_sigma=nv['shape_offset_sigma'],
-            shape_rotation_sigma=nv['shape_rotation_sigma'],
-        )
-    return Measurements(
-        f['B'], f['G'], [ContactMeasurement(p, SIG_C) for p in f['measured']], track, SIG_S, **reg
-    )
+        return positions_only_measurements(f)
+    if cal is None or cal.registration is None:
+        return fused_measurements(f, PRIORS)
+    nv = cal.node_values(NOMINAL.rod.youngs_modulus)
+    return fused_measurements(f, PRIORS, cal.registration,
+                              stiffness_sigma=nv['stiffness_sigma'],
+                              shape_offset_sigma=nv['shape_offset_sigma'],
+                              shape_rotation_sigma=nv['shape_rotation_sigma'])
 
 
 def run_seed(seed, n_frames, n_cal):
     rng = np.random.default_rng(seed)
     truth = lab_truth(rng)
-    rod = rm.Rod(L, E * truth['stiffness'], second_moment, poisson=0.4)
-    targets = rm.solve(rod, tip_mass=truth['mass'], gravity=GRAV, steps=32).sample(ARCS)[0]
-    measured = targets + np.c_[np.zeros(2), rng.normal(0, SIG_C, (2, 2))]     # measured once
+    targets = rest_positions(truth, ARCS)
+    measured = targets + np.c_[np.zeros(2), rng.normal(0, PRIORS.position_sigma, (2, 2))]
     # x slides: keep inside the reach check
     measured[:, 0] *= 0.98
     cal = frames_of(truth, rng, n_cal, 0.0, targets, measured)
-    cal_meas = [
-        Measurements(
-            f['B'],
-            f['G'],
-            [
-                ContactMeasurement(p, SIG_C, force=s, force_sigma=SIG_F)
-                for p, s in zip(f['measured'], f['sensed'])
-            ],
-            f['track'],
-            SIG_S,
-            shape_offset_sigma=REG['shape_offset_sigma'],
-            shape_rotation_sigma=REG['shape_rotation_sigma'],
-        )
-        for f in cal
-    ]
+    cal_meas = [calibration_measurements(f, PRIORS) for f in cal]
     t0 = time.perf_counter()
     res = calibrate(NOMINAL, cal_meas, registration=True)
     t_cal = time.perf_counter() - t0
@@ -164,12 +122,11 @@ def run_seed(seed, n_frames, n_cal):
             if not est.converged:
                 continue
             times.append(est.solve_time)
-            e = (est.contact_forces - f['F'])[:, 1:]
-            sd = np.sqrt(np.diagonal(est.force_covariance, axis1=1, axis2=2))[:, 1:]
-            ferr.append(np.abs(e).mean())
+            err = frame_errors(est, f)
+            ferr.append(err.force_error)
             if mode == 'fused':
-                inside.append(np.abs(e) <= 2 * sd)
-            shp.append(shape_error(f['shape'], est.shape_points)[1])
+                inside.append(err.inside_2sigma)
+            shp.append(err.shape_error)
         rows[label] = dict(
             force_mN=1e3 * float(np.mean(ferr)),
             force_max_mN=1e3 * float(np.max(ferr)),
@@ -178,10 +135,9 @@ def run_seed(seed, n_frames, n_cal):
             frames=len(ferr),
             solve_ms=1e3 * float(np.mean(times)),
         )
-    truth_out = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in truth.items()}
     return dict(
         seed=seed,
-        truth=truth_out,
+        truth=truth.summary(),
         calibration=dict(
             values=res.values, sigmas=res.sigmas, seconds=t_cal, chi2_per_dof=res.chi2_per_dof
         ),

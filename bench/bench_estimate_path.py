@@ -15,7 +15,9 @@ forces and shape move from a 1e-13 solve. Markers at the node's marker_rate (def
 fields 1 ms apart, and with every estimate (marker_rate 0) as a second figure. After idling
 (`--idle-gaps`): the whole handler when the thread slept that long before each field, as the node's
 executor thread does between fields at 100 Hz (caches and the idle core cool down: the cost at low
-rates, which back-to-back fields hide). Each on two clocks: wall time, and this thread's CPU time
+rates, which back-to-back fields hide), and beside it the floor of the same node after the same
+sleep: the field's input and every message of one kept estimate serialised and published, with no
+estimate (what the handler would cost after idling if its session, solve and shape cost nothing). Each on two clocks: wall time, and this thread's CPU time
 (time.thread_time: the cost itself, which other processes taking the CPU do not inflate; the figure
 to read on a loaded machine). Field stamps follow the wall clock (the node's stamp window).
 
@@ -29,7 +31,8 @@ the tracked shape with shape_sigma), fields 10 ms apart (100 Hz) and a tracked s
 the positions-only session estimates for the scenario, 0.1 mm of noise per point redrawn per
 message) given to the node's tracker/shape callback before every 3rd field (33 Hz); the fields
 that came with a new shape and the fields between shapes are reported apart, and the shape's own
-callback. No tolerance study in this mode. Its JSON goes to
+callback. The covariances are a stage of their own on the pure path only (the compiled path computes
+them within its solve's one call). No tolerance study in this mode. Its JSON goes to
 bench/results/bench_estimate_path_fused.json by default.
 
     .venv/bin/python bench/bench_estimate_path.py [--estimates 3000] [--tolerances 1e-9 1e-7]
@@ -100,6 +103,7 @@ STAGE_HOOKS = {
     'solve': ('mode.estimator.solver.solve', 'mode.estimator.solver.solve_warm_compiled',
               'mode.fused.estimate'),
     'shape': ('mode.estimator._shape.poses', 'mode.fused._shape.poses'),
+    # the pure path's covariances (the compiled path computes them in its solve's one call)
     'covariance': ('mode.fused._result',),
 }
 
@@ -419,6 +423,36 @@ def after_idle(variants, feed: Feed, gaps, n: int) -> dict:
     return out
 
 
+def messages_floor_after_idle(variants, gaps, n: int) -> dict:
+    """
+    The floor under the whole handler after idling: its input and messages with no estimate.
+
+    Per gap and clock, n times: the thread asleep `gap` s, then the field's bytes converted and
+    every output of one kept estimate serialised and published by the node's own _publish (the
+    markers at its marker_rate), as the handler does after its estimate: what the node costs
+    after idling when the session, solve and shape cost nothing.
+    """
+    out = {v.kernels: {} for v in variants}
+    msg = next(fields(1, benchlib.WallStamps(1)))
+    for v in variants:
+        with v.using():
+            node = v.node
+            res = node.session.last
+            if res is None:
+                continue
+            for gap in gaps:
+                for cname, clock in CLOCKS.items():
+                    times = []
+                    for _ in range(n):
+                        time.sleep(gap)
+                        t = clock()
+                        serialized.magnetic_field_from_cdr(msg)
+                        node._publish(res)
+                        times.append(clock() - t)
+                    out[v.kernels].setdefault(f'{gap:g}', {})[cname] = benchlib.stats_ms(times)
+    return out
+
+
 STAGES = ('input', 'session', 'solve', 'shape', 'messages', 'publish', 'prepare')
 
 
@@ -591,6 +625,9 @@ def main(argv=None) -> int:
             per[k]['markers_at_marker_rate'] = r
         for k, r in after_idle(variants, feed, args.idle_gaps, max(300, n // 10)).items():
             per[k]['after_idle'] = r
+        for k, r in messages_floor_after_idle(variants, args.idle_gaps,
+                                              max(300, n // 10)).items():
+            per[k]['messages_floor_after_idle'] = r
         for v in variants:
             with v.using():
                 v.node.set_parameters([Parameter('marker_rate', value=0.0)])
@@ -671,6 +708,10 @@ def report(out: dict) -> None:
                         f'{cl} median {_ms(rc[cl])} ms, p99 {rc[cl]["p99_ms"] or float("nan"):.3f}'
                         ' ms' for cl in CLOCKS)
                 )
+        for gap, r in p.get('messages_floor_after_idle', {}).items():
+            print(f'[{kern}] the floor after {float(gap) * 1e3:g} ms asleep: the field\'s input '
+                  'and every message of one kept estimate, published, no estimate: ' + ', '.join(
+                      f'{cl} median {_ms(r[cl])} ms' for cl in CLOCKS))
         for tol, t in p.get('tolerances', {}).items():
             per = t['residual_evaluations_per_estimate']
             on = '' if t['residual_evaluations_counted_on'] == 'these kernels' else \
@@ -720,6 +761,8 @@ def table(out: dict) -> None:
                      lambda c, g=gap: ('after_idle', g) + ((c,) if c else ()) + ('cpu',)))
         rows.append((f'after {float(gap) * 1e3:g} ms idle, wall',
                      lambda c, g=gap: ('after_idle', g) + ((c,) if c else ()) + ('wall',)))
+        rows.append((f'messages floor after {float(gap) * 1e3:g} ms idle, cpu',
+                     lambda c, g=gap: ('messages_floor_after_idle', g, 'cpu')))
     for s in stage_names(out['mode']):
         rows.append((f'  {s}, cpu', lambda c, s=s: at(c, 'cpu', 'stages', s)))
     if fused:

@@ -17,9 +17,10 @@ fields 1 ms apart, and with every estimate (marker_rate 0) as a second figure. A
 executor thread does between fields at 100 Hz (caches and the idle core cool down: the cost at low
 rates, which back-to-back fields hide), and beside it the floor of the same node after the same
 sleep: the field's input and every message of one kept estimate serialised and published, with no
-estimate (what the handler would cost after idling if its session, solve and shape cost nothing). Each on two clocks: wall time, and this thread's CPU time
-(time.thread_time: the cost itself, which other processes taking the CPU do not inflate; the figure
-to read on a loaded machine). Field stamps follow the wall clock (the node's stamp window).
+estimate (what the handler would cost after idling if its session, solve and shape cost
+nothing). Each on two clocks: wall time, and this thread's CPU time (time.thread_time: the cost
+itself, which other processes taking the CPU do not inflate; the figure to read on a loaded
+machine). Field stamps follow the wall clock (the node's stamp window).
 
 `--kernels compiled|pure|both`: the estimate kernels (prb_estimator.core.compiled); `both` builds
 two nodes, one inside compiled.forced(True) and one inside compiled.forced(False), and gives each
@@ -31,8 +32,8 @@ the tracked shape with shape_sigma), fields 10 ms apart (100 Hz) and a tracked s
 the positions-only session estimates for the scenario, 0.1 mm of noise per point redrawn per
 message) given to the node's tracker/shape callback before every 3rd field (33 Hz); the fields
 that came with a new shape and the fields between shapes are reported apart, and the shape's own
-callback. The covariances are a stage of their own on the pure path only (the compiled path computes
-them within its solve's one call). No tolerance study in this mode. Its JSON goes to
+callback. The covariances are a stage of their own on the pure path only (the compiled path
+computes them within its solve's one call). No tolerance study in this mode. Its JSON goes to
 bench/results/bench_estimate_path_fused.json by default.
 
     .venv/bin/python bench/bench_estimate_path.py [--estimates 3000] [--tolerances 1e-9 1e-7]
@@ -425,7 +426,7 @@ def after_idle(variants, feed: Feed, gaps, n: int) -> dict:
 
 def messages_floor_after_idle(variants, gaps, n: int) -> dict:
     """
-    The floor under the whole handler after idling: its input and messages with no estimate.
+    Time the floor under the whole handler after idling: its input and messages, no estimate.
 
     Per gap and clock, n times: the thread asleep `gap` s, then the field's bytes converted and
     every output of one kept estimate serialised and published by the node's own _publish (the

@@ -299,7 +299,7 @@ class FusedEstimator:
 
     @functools.cached_property
     def _magnet_template(self) -> np.ndarray:
-        """The magnet vector of the configuration with a zero field and gradient."""
+        """Return the magnet vector of the configuration with a zero field and gradient."""
         from prb_estimator.core.kernels import equilibrium as ke
         return ke.magnet_vector(self.config.magnet(np.zeros(3), np.zeros((3, 3))))
 
@@ -530,7 +530,7 @@ class FusedEstimator:
         return z, e, int(it), bool(ok), result
 
     def _sqp(self, eq, meas, z, targets):
-        """The Gauss–Newton SQP on the numpy path (prb_estimator.core.kernels.fused.sqp)."""
+        """Run the Gauss–Newton SQP on the numpy path (prb_estimator.core.kernels.fused.sqp)."""
         n = self.chain.n_dof
         tol = self.options.tol
         g, G, e, E, kin = self.residuals(eq, meas, z, targets)
@@ -678,7 +678,7 @@ class FusedEstimator:
     def _fused_estimate(self, forces, fcov, pcov, contact_positions, joints, tip, tip_frame,
                         Ps, Rs, Q, tip_force, tip_moment, theta, residual, e, cost, it, ok, dt
                         ) -> FusedEstimate:
-        """The FusedEstimate of both paths: `residual` the largest hard row, cost ½|e|²."""
+        """Return the FusedEstimate of both paths: `residual` the largest hard row, cost ½|e|²."""
         return FusedEstimate(
             contact_forces=forces,
             tip_position=self.config.tube_end(tip, tip_frame),

@@ -19,8 +19,8 @@ from prb_estimator.core.compiled import njit, register_warmer
 from prb_estimator.core.kernels.equilibrium import MAGNET_SIZE, _cross, evaluate, kinematics
 
 UNKNOWN, EXACT, SOFT = 0, 1, 2
-#: where the magnet vector is among the arguments after z: (Ne, the chain's 8 arrays, F0, M0, fixture
-#: points, positions, held directions, magnet, ...)
+#: where the magnet vector is among the arguments after z: (Ne, the chain's 8 arrays, F0, M0,
+#: fixture points, positions, held directions, magnet, ...)
 MAGNET_ARGUMENT = 14
 
 
@@ -214,7 +214,7 @@ def _lu_solve(LU, piv, B):
 
 @njit
 def _lu_solve_transposed(LU, piv, b):
-    """x with Aᵀ x = b from :func:`_lu` (Aᵀ = Uᵀ Lᵀ P)."""
+    """Return x with Aᵀ x = b from :func:`_lu` (Aᵀ = Uᵀ Lᵀ P)."""
     n = b.shape[0]
     w = b.copy()
     for i in range(n):                             # Uᵀ w = b
@@ -276,7 +276,7 @@ def _cholesky_solve(Lc, B):
 @njit
 def basic_unknowns(n, N, kind):
     """
-    The unknowns the hard rows fix, and the others.
+    Return the unknowns the hard rows fix (basic), and the others.
 
     The joint angles and the exact fixtures' reactions (the positions-only equilibrium's unknowns:
     its Jacobian is the hard rows' square block); the soft and unknown fixtures' reactions and the
@@ -309,7 +309,7 @@ def basic_unknowns(n, N, kind):
 @njit
 def _eliminate(G, P, E, e, basic, other, LU, piv, rhs0):
     """
-    The hard rows solved for the basic unknowns: z_B = a + T u, u = (z_other, p).
+    Solve the hard rows for the basic unknowns: z_B = a + T u, u = (z_other, p).
 
     With G_B the hard rows' basic block and the columns [G_other P]: T = −G_B⁻¹ [G_other P],
     a = −G_B⁻¹ rhs0. Returns (a, T, Ẽ, ẽ): the measurements in u, Ẽ = E_B T + [E_other 0] and
@@ -351,7 +351,7 @@ def _eliminate(G, P, E, e, basic, other, LU, piv, rhs0):
 @njit
 def _kkt_step(g, G, e, E, basic, other):
     """
-    The Gauss–Newton KKT step min ½|e + E dz|² s.t. g + G dz = 0, by the null-space method.
+    Return the Gauss–Newton KKT step min ½|e + E dz|² s.t. g + G dz = 0 (null-space method).
 
     Returns (dz, ν, done): ν the hard rows' multipliers; done False when the hard rows' basic block
     is singular or the reduced normal matrix not positive definite (then: the full KKT solve).
@@ -393,7 +393,7 @@ def _kkt_step(g, G, e, E, basic, other):
 
 @njit
 def _kkt_full(g, G, e, E):
-    """The Gauss–Newton KKT step from the whole KKT matrix (least squares when singular)."""
+    """Return the Gauss–Newton KKT step from the whole KKT matrix (least squares if singular)."""
     mh, N = G.shape
     K = np.zeros((N + mh, N + mh))
     rhs = np.empty(N + mh)
@@ -600,7 +600,7 @@ def load_columns(n_hard, x, axes, origins, pts, frames, mag, gravity, row_scale,
 @njit
 def _kkt_covariance(G, E, P, Ne):
     """
-    The (Ne, Ne) block of Z (Zᵀ H Z)⁺ Zᵀ from the whole KKT matrix, or an SVD null space.
+    Return the (Ne, Ne) block of Z (Zᵀ H Z)⁺ Zᵀ from the whole KKT matrix, or an SVD null space.
 
     Z (Zᵀ H Z)⁻¹ Zᵀ is the top-left block of the KKT matrix's inverse [H Gᵀ; G 0]⁻¹ when that is
     regular (ZᵀHZ positive definite, G of full rank): one solve for the Ne columns asked; else

@@ -167,3 +167,17 @@ def closed_loop(pty_dir: str, prb_set: str, measurement: str, controller: dict, 
                                   'contact_arc_lengths': [float(s) for s in contacts],
                                   'prb_set': prb_set, **controller}))
     return _checked(nodes)
+
+
+# the machine each node of the lab graph runs on (docs/lab-network.md, "Which node runs where"):
+# the simulated rig with the coils it stands for; the K3D40 node of fixture_<i> on sensor_pc_<i>
+HOSTS = {'sim_rig_node': 'coil_pc', 'coil_field_node': 'coil_pc',
+         'stereo_tracker_node': 'camera_pc', 'estimator_node': 'estimator_pc',
+         'tip_controller_node': 'estimator_pc'}
+
+
+def host_of(spec: NodeSpec) -> str:
+    """Return the lab machine `spec` runs on (HOSTS; a K3D40 node on its sensor's PC)."""
+    if spec.executable == 'k3d40_node':
+        return 'sensor_pc_' + spec.namespace.rsplit('_', 1)[-1]
+    return HOSTS[spec.executable]

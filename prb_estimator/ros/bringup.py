@@ -68,7 +68,7 @@ class Bringup:
               params_file: str | os.PathLike | None = None, remaps: dict | None = None,
               extra_args: list | None = None,
               source_root: str | os.PathLike | None = None, nice: int = 0,
-              env: dict | None = None) -> subprocess.Popen:
+              env: dict | None = None, prefix: list | None = None) -> subprocess.Popen:
         """
         Run ``python -m module --ros-args ...`` as node `name`.
 
@@ -77,9 +77,10 @@ class Bringup:
         commit) to run the module from instead of this one. `nice` > 0: the process runs at that
         lower CPU priority (``nice -n``, and its session's autogroup), so that on a loaded machine
         the others come first. `env`: environment variables of this process only, set over the
-        bringup's (e.g. PRB_ESTIMATOR_KERNELS).
+        bringup's (e.g. PRB_ESTIMATOR_KERNELS). `prefix`: a command that runs the rest (e.g. a
+        host of prb_estimator.lab.network: ``ip netns exec …``), which must exec it.
         """
-        cmd = (['nice', '-n', str(int(nice))] if nice else []) + \
+        cmd = list(prefix or []) + (['nice', '-n', str(int(nice))] if nice else []) + \
             [sys.executable, '-m', module] + list(extra_args or []) + \
             ['--ros-args', '-r', f'__node:={name}']
         if namespace:
@@ -103,14 +104,17 @@ class Bringup:
             _lower_autogroup(proc.pid, nice)
         return proc
 
-    def start_tool(self, key: str, module: str, args: list) -> subprocess.Popen:
+    def start_tool(self, key: str, module: str, args: list, env: dict | None = None,
+                   prefix: list | None = None) -> subprocess.Popen:
         """
         Run ``python -m module args`` (a tool, e.g. ``prb bag record``) as process `key`.
 
-        In the same environment and logged like a node (logs/<key>.log).
+        In the same environment and logged like a node (logs/<key>.log); `env` and `prefix` as
+        for :meth:`start`.
         """
-        return self._spawn(key, [sys.executable, '-m', module] + [str(a) for a in args],
-                           self.env, None)
+        return self._spawn(key, list(prefix or []) + [sys.executable, '-m', module]
+                           + [str(a) for a in args],
+                           {**self.env, **{k: str(v) for k, v in (env or {}).items()}}, None)
 
     def _spawn(self, key: str, cmd: list, env: dict, cwd) -> subprocess.Popen:
         log = open(self.log_dir / f'{key.replace("/", "_")}.log', 'wb')
@@ -120,16 +124,19 @@ class Bringup:
         self.procs[key] = proc
         return proc
 
-    def start_node(self, spec, nice: int = 0) -> subprocess.Popen:
+    def start_node(self, spec, nice: int = 0, env: dict | None = None,
+                   prefix: list | None = None) -> subprocess.Popen:
         """
         Start one node of a lab graph (prb_estimator.lab.graph.NodeSpec).
 
-        Its config file, then its parameters, its namespace and remappings; `nice` as for
-        :meth:`start`.
+        Its config file, then its parameters, its namespace and remappings; `nice`, `env` and
+        `prefix` as for :meth:`start`.
         """
+        where = {k: v for k, v in (('env', env), ('prefix', prefix)) if v is not None}
         return self.start(spec.name, spec.module, namespace=spec.namespace or None,
                           params=spec.params or None,
-                          params_file=spec.config, remaps=spec.remaps or None, nice=nice)
+                          params_file=spec.config, remaps=spec.remaps or None, nice=nice,
+                          **where)
 
     def log_text(self, key: str) -> str:
         p = self.log_dir / f'{key.replace("/", "_")}.log'

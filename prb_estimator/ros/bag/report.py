@@ -62,7 +62,7 @@ def report(bag_path, out_dir=None, options: ReportOptions | None = None,
 
 def gaps(index: BagIndex) -> tuple[list[Gap], int, int]:
     """
-    Return the bag's gaps (prb_estimator.core.bagfile.gaps), its first and its last log time (ns).
+    Return the gaps of a bag (core/bagfile/gaps.py) with its first and last log time (ns).
 
     Over every topic of a known type but images and point clouds.
     """

@@ -55,7 +55,7 @@ class Gap:
 def silences(log_ns, end_ns: int, min_gap_s: float = MIN_GAP_S,
              periods: float = GAP_PERIODS) -> list[tuple[int, int | None]]:
     """
-    Return the silences (start, end or None) of one topic's sorted log times (ns).
+    Return the silent stretches (start, end or None) of one topic's log times (ns).
 
     [] when the topic is not a stream (fewer than MIN_MESSAGES messages, a median interval above
     MAX_PERIOD_S).

@@ -294,9 +294,9 @@ def test_null_space_step_and_covariance_equal_the_kkt_solve(exact_first):
     P = kf.load_columns(G.shape[0], x, axes, origins, pts, frames, eq.kernel_loads()[5],
                         np.array([0.0, 0.0, -9.81]), eq.row_scale, 0.03, np.zeros((5, 0)), 0.05)
     assert P.shape[1] == 3
-    Sz, regular = kf._reduced_covariance(G, E, P, Ne, basic, other)
+    Sz, regular = kf._reduced_covariance(G, E, P, basic, other)
     assert regular
-    Sz_full = kf._kkt_covariance(G, E, P, Ne)
+    Sz_full = kf._kkt_covariance(G, E, P)
     np.testing.assert_allclose(Sz, Sz_full, rtol=1e-7, atol=1e-10 * np.abs(Sz_full).max())
 
 
@@ -308,7 +308,7 @@ def test_null_space_step_refuses_a_singular_basic_block():
     E = np.eye(4)
     dz, nu, done = kf._kkt_step(np.ones(2), G, np.ones(4), E, np.array([0, 1]), np.array([2, 3]))
     assert not done
-    Sz, regular = kf._reduced_covariance(G, E, np.zeros((2, 0)), 4, np.array([0, 1]),
+    Sz, regular = kf._reduced_covariance(G, E, np.zeros((2, 0)), np.array([0, 1]),
                                          np.array([2, 3]))
     assert not regular
     dz_full, _ = kf._kkt_full(np.ones(2), G, np.ones(4), E)

@@ -25,6 +25,7 @@ unknowns is the Gauss–Newton inverse restricted to the equilibrium manifold (n
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -89,6 +90,20 @@ class Measurements:
     # the calibration's covariance (5, 5) of (relative EI, |μ|, tilt_y, tilt_z, magnet mass), in
     # the covariance only; replaces stiffness_sigma when given
     parameter_covariance: np.ndarray | None = None
+    # the session's scales as unknowns (without a calibration covariance): the stiffness's
+    # relative error ε (K → (1 + ε) K) and the field's gain γ ((B, G) → (1 + γ) (B, G)), each
+    # with a prior (mean, sigma): by default (0, stiffness_sigma) and (0, field_sigma); a live
+    # estimator carries its posterior from frame to frame
+    scale_unknowns: bool = False
+    stiffness_prior: tuple | None = None
+    gain_prior: tuple | None = None
+    # fixture friction μ_f: an axial reaction F_x along each fixture's free direction with
+    # |F_x| ≤ μ_f |F_lateral| (a prior, 2σ at the cone's edge); 0 = the fixture slides freely
+    friction_coefficient: float = 0.0
+
+
+#: the friction prior's force floor f0 (N): 2σ of an axial friction is μ_f (|F_lat|² + f0²)^½
+FRICTION_FLOOR = 1e-3
 
 
 @dataclass
@@ -98,6 +113,20 @@ class FusedEstimate(Estimate):
     position_covariance: np.ndarray = None    # (n_contacts, 3, 3) m²
     cost: float = math.nan                    # ½ Σ e² at the optimum (whitened)
     n_measurements: int = 0
+    # the session's scales when estimated (Measurements.scale_unknowns): (value, sigma) of the
+    # stiffness's relative error and of the field's gain; None when not estimated
+    stiffness_error: tuple | None = None
+    field_gain_error: tuple | None = None
+    # condition number of the reduced normal matrix (the problem on the equilibrium manifold);
+    # inf when its elimination failed (the fallbacks used), nan when not computed
+    conditioning: float = math.nan
+
+
+def free_direction(held) -> np.ndarray:
+    """Return a fixture's free direction x_k = h_1 × h_2 (unit): the axis its tube slides along."""
+    H = np.asarray(held, dtype=float)
+    x = np.cross(H[:, 0], H[:, 1])
+    return x / np.linalg.norm(x)
 
 
 def validate_measurements(meas: Measurements, n_contacts: int) -> None:
@@ -115,10 +144,16 @@ def validate_field(meas: Measurements) -> None:
         or not (np.all(np.isfinite(B)) and np.all(np.isfinite(G)))
     ):
         raise ValueError('field must be 3 finite values and gradient 3×3 finite values')
-    for name in ('shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma'):
+    for name in ('shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma',
+                 'friction_coefficient'):
         v = getattr(meas, name)
         if not (math.isfinite(v) and v >= 0):
             raise ValueError(f'{name} must be finite and ≥ 0, got {v}')
+    for name in ('stiffness_prior', 'gain_prior'):
+        v = getattr(meas, name)
+        if v is not None and not (len(v) == 2 and math.isfinite(v[0]) and math.isfinite(v[1])
+                                  and v[1] >= 0):
+            raise ValueError(f'{name} must be (finite mean, finite sigma ≥ 0), got {v}')
 
 
 def validate_parts(meas: Measurements, n_contacts: int) -> None:
@@ -249,6 +284,40 @@ class FusedEstimator:
             return 0
         return 3 * (meas.shape_offset_sigma > 0) + 3 * (meas.shape_rotation_sigma > 0)
 
+    @staticmethod
+    def scale_priors(meas: Measurements) -> tuple:
+        """
+        Return the priors (mean, sigma) of the stiffness's error and the field's gain, or None.
+
+        None for one not estimated: not asked (scale_unknowns), a calibration covariance given
+        (it holds both), no magnet (the gain), or a zero prior sigma.
+        """
+        if not meas.scale_unknowns or meas.parameter_covariance is not None:
+            return None, None
+        k = meas.stiffness_prior or (0.0, meas.stiffness_sigma)
+        g = (meas.gain_prior or (0.0, meas.field_sigma)) if meas.magnet else (0.0, 0.0)
+        return (k if k[1] > 0 else None), (g if g[1] > 0 else None)
+
+    def n_session(self, meas: Measurements) -> int:
+        """Unknowns after the registration: the axial frictions and the session's scales."""
+        k, g = self.scale_priors(meas)
+        n_fric = len(meas.contacts) if meas.friction_coefficient > 0 else 0
+        return n_fric + (k is not None) + (g is not None)
+
+    def _extra(self, meas: Measurements) -> np.ndarray:
+        """Return the kernels' `extra` vector (prb_estimator.core.kernels.fused) of `meas`."""
+        from prb_estimator.core.kernels import fused as kf
+        v = np.zeros(kf.EXTRA_SIZE)
+        v[kf.FRICTION], v[kf.FRICTION_FLOOR] = meas.friction_coefficient, FRICTION_FLOOR
+        k, g = self.scale_priors(meas)
+        if k is not None:               # the column scale: the configured sigma (one per session)
+            v[kf.STIFFNESS_SCALE] = meas.stiffness_sigma or k[1]
+            v[kf.STIFFNESS_MEAN], v[kf.STIFFNESS_SIGMA] = k
+        if g is not None:
+            v[kf.GAIN_SCALE] = meas.field_sigma or g[1]
+            v[kf.GAIN_MEAN], v[kf.GAIN_SIGMA] = g
+        return v
+
     def _kernel_problem(self, meas: Measurements, targets) -> tuple:
         """
         Return the compiled kernels' arguments after z (prb_estimator.core.kernels.fused).
@@ -259,11 +328,12 @@ class FusedEstimator:
         """
         from prb_estimator.core.kernels import fused as kf
         key = (meas.contacts, targets, meas.shape_sigma, meas.shape_offset_sigma,
-               meas.shape_rotation_sigma, meas.tip_force, meas.tip_moment, meas.magnet)
+               meas.shape_rotation_sigma, meas.tip_force, meas.tip_moment, meas.magnet,
+               meas.friction_coefficient > 0)
         kept = self._problem
         if kept is None or any(a is not b for a, b in zip(kept[0], key)):
             kept = self._problem = (key, self._kernel_problem_of(meas, targets))
-        args = kept[1]
+        args = kept[1] + (self._extra(meas),)
         if not meas.magnet:
             return args
         mag = self._magnet_template.copy()
@@ -290,12 +360,19 @@ class FusedEstimator:
             targets, w = np.zeros((0, 3)), 0.0
         else:
             w = 1.0 / meas.shape_sigma
+        fric_dir = np.zeros((nc if meas.friction_coefficient > 0 else 0, 3))
+        force_axial = np.zeros(nc)
+        for k in range(len(fric_dir)):
+            fric_dir[k] = free_direction(meas.contacts[k].held)
+            if meas.contacts[k].force is not None:
+                force_axial[k] = fric_dir[k] @ np.asarray(meas.contacts[k].force, float)
         return (eq.n_unknowns, *ke.chain_arrays(self.chain), *eq.kernel_loads(), eq.col_scale,
                 eq.row_scale, kind, sigma, float(self.chain.total_length), has_force, force_held,
                 force_sigma, float(self.force_prior_sigma), float(eq.force_scale), targets, w,
                 float(self.config.magnet_length), self._moves_c,
                 float(meas.shape_offset_sigma) if meas.tracked_shape is not None else 0.0,
-                float(meas.shape_rotation_sigma) if meas.tracked_shape is not None else 0.0)
+                float(meas.shape_rotation_sigma) if meas.tracked_shape is not None else 0.0,
+                fric_dir, force_axial)
 
     @functools.cached_property
     def _magnet_template(self) -> np.ndarray:
@@ -325,14 +402,65 @@ class FusedEstimator:
             return (g, G, e, E, kin) if jacobian else (g, None, e, None, kin)
         return self._residuals_pure(eq, meas, z, targets, jacobian)
 
+    def _session_layout(self, meas: Measurements, Ne: int) -> tuple:
+        """(first friction column, number of frictions, stiffness column, gain column) or None."""
+        from prb_estimator.core.kernels import fused as kf
+        extra = self._extra(meas)
+        c_fric = Ne + self.n_registration(meas)
+        n_fric = len(meas.contacts) if meas.friction_coefficient > 0 else 0
+        c = c_fric + n_fric
+        c_k = c if extra[kf.STIFFNESS_SCALE] > 0 else None
+        c_g = c + (c_k is not None) if extra[kf.GAIN_SCALE] > 0 else None
+        return extra, c_fric, n_fric, c_k, c_g
+
+    def _session_equilibrium(self, eq: Equilibrium, meas: Measurements, z, layout):
+        """Return the equilibrium with the axial frictions and the field's gain at z applied."""
+        from prb_estimator.core.kernels import fused as kf
+        extra, c_fric, n_fric, _, c_g = layout
+        if not n_fric and c_g is None:
+            return eq
+        ld, m = eq.loads, self.chain.n_seg
+        F = np.array(np.broadcast_to(ld.forces, (m, 3)), dtype=float)
+        for k in range(n_fric):                              # fixture k at load point k
+            F[k] += free_direction(meas.contacts[k].held) * z[c_fric + k] * eq.force_scale
+        mag = ld.magnet
+        if c_g is not None:                                  # (B, G) → (1 + γ) (B, G)
+            gain = 1.0 + z[c_g] * extra[kf.GAIN_SCALE]
+            mag = dataclasses.replace(mag, field=np.asarray(mag.field) * gain,
+                                      gradient=np.asarray(mag.gradient) * gain)
+        return Equilibrium(self.chain, Loads(F, ld.moments, mag, ld.fixtures, ld.point_forces))
+
     def _residuals_pure(self, eq, meas, z, targets, jacobian=True):
+        from prb_estimator.core.kernels import fused as kf
         n, L = self.chain.n_dof, self.chain.total_length
         Ne = eq.n_unknowns
         N = len(z)
-        r, J, kin, _, _ = eq.evaluate(z[None, :Ne], jacobian=jacobian)
+        layout = self._session_layout(meas, Ne)
+        extra, c_fric, n_fric, c_k, c_g = layout
+        eq_z = self._session_equilibrium(eq, meas, z, layout)
+        r, J, kin, _, _ = eq_z.evaluate(z[None, :Ne], jacobian=jacobian)
         r = r[0]
         if jacobian:
             J = np.pad(J[0], ((0, 0), (0, N - Ne)))
+        if c_k is not None:                                  # K → (1 + ε) K: + ε Θ_j
+            eps = z[c_k] * extra[kf.STIFFNESS_SCALE]
+            r = r.copy()
+            r[:n] += eps * z[:n]
+            if jacobian:
+                J[np.arange(n), np.arange(n)] += eps
+                J[:n, c_k] = z[:n] * extra[kf.STIFFNESS_SCALE]
+        if jacobian and n_fric:                              # −(a_j × (P_k − r_j))·x_k
+            A, Q, P = kin.axes[0], kin.origins[0], kin.load_points[0]
+            for k in range(n_fric):
+                x_k = free_direction(meas.contacts[k].held)
+                lever = cross(A, P[k][None, :] - Q) @ x_k * self.chain.distal[:, k]
+                J[:n, c_fric + k] = -lever * eq.row_scale[:n] * eq.force_scale
+        if jacobian and c_g is not None:                     # the commanded field's columns
+            x = z[:Ne] * eq.col_scale
+            dA = EquilibriumSensitivity(self.chain, eq_z.loads, x[None]).d_actuation()[0][:n, :12]
+            p = np.concatenate([np.asarray(meas.field, float).ravel(),
+                                np.asarray(meas.gradient, float).ravel()])
+            J[:n, c_g] = (dA @ p) * eq.row_scale[:n] * extra[kf.GAIN_SCALE]
         hard_r, hard_J = [r[:n]], [J[:n] if jacobian else None]
         e, E = [], []
         for k, c in enumerate(meas.contacts):
@@ -387,9 +515,41 @@ class FusedEstimator:
                 for c0, block in Ereg:
                     Es[:, :, c0:c0 + 3] = block * w
                 E.append(Es.reshape(-1, N))
-            e.append(z[Ne:])                                # registration priors (whitened)
+            n_reg = self.n_registration(meas)
+            e.append(z[Ne:Ne + n_reg])                      # registration priors (whitened)
             if jacobian:
-                E.append(np.eye(N)[Ne:])
+                E.append(np.eye(N)[Ne:Ne + n_reg])
+        for k in range(n_fric):      # axial friction: a prior with 2σ = μ_f (|F_lat|² + f0²)^½
+            c = c_fric + k
+            fs = eq.force_scale
+            ly, lz = z[n + 2 * k] * fs, z[n + 2 * k + 1] * fs
+            s2 = ly * ly + lz * lz + FRICTION_FLOOR ** 2
+            sd = 0.5 * meas.friction_coefficient * math.sqrt(s2)
+            ek = z[c] * fs / sd
+            e.append(np.array([ek]))
+            if jacobian:
+                Ek = np.zeros((1, N))
+                Ek[0, c] = fs / sd
+                Ek[0, n + 2 * k], Ek[0, n + 2 * k + 1] = -ek * fs * ly / s2, -ek * fs * lz / s2
+                E.append(Ek)
+            ck = meas.contacts[k]
+            if ck.force is not None:                        # a force sensor's axial reading
+                x_k = free_direction(ck.held)
+                e.append(np.array([(z[c] * fs - x_k @ np.asarray(ck.force, float))
+                                   / ck.force_sigma]))
+                if jacobian:
+                    Ek = np.zeros((1, N))
+                    Ek[0, c] = fs / ck.force_sigma
+                    E.append(Ek)
+        for c, scale, mean, sigma in ((c_k, kf.STIFFNESS_SCALE, kf.STIFFNESS_MEAN,
+                                       kf.STIFFNESS_SIGMA),
+                                      (c_g, kf.GAIN_SCALE, kf.GAIN_MEAN, kf.GAIN_SIGMA)):
+            if c is not None:                               # the session scales' priors
+                e.append(np.array([(z[c] * extra[scale] - extra[mean]) / extra[sigma]]))
+                if jacobian:
+                    Ek = np.zeros((1, N))
+                    Ek[0, c] = extra[scale] / extra[sigma]
+                    E.append(Ek)
         g = np.concatenate(hard_r)
         e = np.concatenate(e) if e else np.zeros(0)
         if not jacobian:
@@ -419,7 +579,8 @@ class FusedEstimator:
             options=self.options,
         )
         n = self.chain.n_dof
-        z = np.zeros(eq.n_unknowns + self.n_registration(meas))
+        z = np.zeros(eq.n_unknowns + self.n_registration(meas) + self.n_session(meas))
+        self._start_scales(meas, z)
         if not sol.converged[0]:
             sol = solve(
                 self.chain,
@@ -436,6 +597,31 @@ class FusedEstimator:
                 z[n + 2 * k:n + 2 * k + 2] = sol.lambdas[0, 2 * j:2 * j + 2] / eq.force_scale
                 j += 1
         return z
+
+    def _start_scales(self, meas: Measurements, z: np.ndarray) -> None:
+        """Set the session's scales in a cold start z to their prior means."""
+        from prb_estimator.core.kernels import fused as kf
+        extra = self._extra(meas)
+        i = len(z) - (extra[kf.STIFFNESS_SCALE] > 0) - (extra[kf.GAIN_SCALE] > 0)
+        for scale, mean in ((kf.STIFFNESS_SCALE, kf.STIFFNESS_MEAN),
+                            (kf.GAIN_SCALE, kf.GAIN_MEAN)):
+            if extra[scale] > 0:
+                z[i] = extra[mean] / extra[scale]
+                i += 1
+
+    def _scale_estimates(self, meas: Measurements, z: np.ndarray, variances) -> tuple:
+        """(value, sigma) of the stiffness's error and of the field's gain from z, or None."""
+        from prb_estimator.core.kernels import fused as kf
+        extra = self._extra(meas)
+        out, i = [], len(z) - (extra[kf.STIFFNESS_SCALE] > 0) - (extra[kf.GAIN_SCALE] > 0)
+        for scale in (kf.STIFFNESS_SCALE, kf.GAIN_SCALE):
+            if extra[scale] > 0:
+                out.append((float(z[i] * extra[scale]),
+                            float(math.sqrt(max(variances[i], 0.0)) * extra[scale])))
+                i += 1
+            else:
+                out.append(None)
+        return tuple(out)
 
     # -- the solve --------------------------------------------------------------------------------
     def estimate(
@@ -463,7 +649,7 @@ class FusedEstimator:
         if (
             warm
             and self.z is not None
-            and self.z.shape == (n_unknowns + self.n_registration(meas),)
+            and self.z.shape == (n_unknowns + self.n_registration(meas) + self.n_session(meas),)
         ):
             z = self.z.copy()
             # the estimate follows the field: when the last two estimates fused the same tracked
@@ -510,12 +696,16 @@ class FusedEstimator:
                 root = np.zeros((5, 0))
             kept = self._covariance_root = (C, root)
         gravity = self._gravity if meas.magnet else self._no_gravity
-        (z, e, cost, gmax, pts, frames, Ft, Mt, forces, fcov, points, pcov, it, ok) = kf.estimate(
+        k_prior, g_prior = self.scale_priors(meas)
+        (z, e, cost, gmax, pts, frames, Ft, Mt, forces, fcov, points, pcov, variances,
+         conditioning, it, ok) = kf.estimate(
             np.ascontiguousarray(z, dtype=np.float64), 0 if out_of_time() else self.max_iter,
             opt.tol, opt.max_step, opt.line_search, self.step_tol,
             *self._kernel_problem(meas, targets), bool(covariance), gravity,
-            float(meas.field_sigma), kept[1], float(meas.stiffness_sigma))
+            0.0 if g_prior is not None else float(meas.field_sigma), kept[1],
+            0.0 if k_prior is not None else float(meas.stiffness_sigma))
         n = self.chain.n_dof
+        scales = self._scale_estimates(meas, z, variances)
 
         def result(its, dt):
             tip_frame = frames[-1]
@@ -526,7 +716,8 @@ class FusedEstimator:
                 Ps = np.full((self.config.shape_points, 3), np.nan)
                 Rs = np.full((self.config.shape_points, 3, 3), np.nan)
             return self._fused_estimate(forces, fcov, pcov, points, pts, pts[-1], tip_frame, Ps,
-                                        Rs, Q, Ft, Mt, z[:n].copy(), gmax, e, cost, its, ok, dt)
+                                        Rs, Q, Ft, Mt, z[:n].copy(), gmax, e, cost, its, ok, dt,
+                                        scales, conditioning)
         return z, e, int(it), bool(ok), result
 
     def _sqp(self, eq, meas, z, targets):
@@ -577,7 +768,8 @@ class FusedEstimator:
                 break
         return z, g, G, e, E, kin, it, ok
 
-    def _load_columns(self, eq: Equilibrium, meas: Measurements, x: np.ndarray, n_hard: int):
+    def _load_columns(self, eq: Equilibrium, meas: Measurements, x: np.ndarray, n_hard: int,
+                      field: bool = True, stiffness: bool = True):
         """
         Extra unknowns for the covariance only.
 
@@ -588,7 +780,7 @@ class FusedEstimator:
         """
         cols = []
         n = self.chain.n_dof
-        if meas.field_sigma > 0 and eq.loads.magnet is not None:
+        if field and meas.field_sigma > 0 and eq.loads.magnet is not None:
             sens = EquilibriumSensitivity(self.chain, eq.loads, x[None])
             dG = sens.d_actuation()[0][:n, :12]             # ∂g/∂(B, G) of the unscaled joint rows
             p = np.concatenate(
@@ -609,7 +801,7 @@ class FusedEstimator:
             C = np.asarray(meas.parameter_covariance, dtype=float)
             w, V = np.linalg.eigh(0.5 * (C + C.T))
             cols += list((dG @ (V * np.sqrt(np.clip(w, 0.0, None)))).T)   # p = V √w u, u ~ N(0, I)
-        elif meas.stiffness_sigma > 0:
+        elif stiffness and meas.stiffness_sigma > 0:
             # K → (1 + ε) K: scaled row Θ − τ/K gains ε τ/K = ε Θ
             c = np.zeros(n_hard)
             c[:n] = x[:n] * meas.stiffness_sigma
@@ -620,19 +812,21 @@ class FusedEstimator:
         self, eq, meas, z, g, G, e, E, kin, it, ok, dt, covariance: bool = True
     ) -> FusedEstimate:
         ch, n, nc = self.chain, self.chain.n_dof, self.nc
-        Ne = eq.n_unknowns
+        Ne, N = eq.n_unknowns, len(z)
         x = z[:Ne] * eq.col_scale
-        lam = x[n:]
-        forces = np.array(
-            [
-                np.asarray(c.held, float) @ lam[2 * k:2 * k + 2]
-                for k, c in enumerate(eq.loads.fixtures)
-            ]
-        ).reshape(nc, 3)
+        layout = self._session_layout(meas, Ne)
+        _, c_fric, n_fric, c_k, c_g = layout
+        # the reaction's directions and unknowns per contact: H_k (λ_k), and x_k (λ_x,k)
+        dirs = [np.column_stack([np.asarray(c.held, float)] + (
+            [free_direction(c.held)] if n_fric else [])) for c in eq.loads.fixtures]
+        cols = [[n + 2 * k, n + 2 * k + 1] + ([c_fric + k] if n_fric else []) for k in range(nc)]
+        forces = np.array([D @ (z[c] * eq.force_scale) for D, c in zip(dirs, cols)]
+                          ).reshape(nc, 3)
+        eq_z = self._session_equilibrium(eq, meas, z, layout)
         # covariance on the equilibrium manifold: Σ_z = Z (Zᵀ EᵀE Z)⁻¹ Zᵀ, with the load
         # uncertainties as extra unknowns p (unit priors) that move the hard rows
         P = (
-            self._load_columns(eq, meas, x, G.shape[0])
+            self._load_columns(eq, meas, x, G.shape[0], field=c_g is None, stiffness=c_k is None)
             if covariance
             else np.zeros((G.shape[0], 0))
         )
@@ -645,18 +839,16 @@ class FusedEstimator:
         Z = (null_space(Ga) if Ga.shape[0] else np.eye(Na)) if covariance else np.zeros((Na, 0))
         if Z.shape[1]:
             H = Z.T @ (Ea.T @ Ea) @ Z
-            Sz = (Z @ np.linalg.pinv(H, hermitian=True) @ Z.T)[:Ne, :Ne]
+            Sz = (Z @ np.linalg.pinv(H, hermitian=True) @ Z.T)[:N, :N]
         else:
-            Sz = np.zeros((Ne, Ne))
-        Sx = Sz * np.outer(eq.col_scale, eq.col_scale)
+            Sz = np.zeros((N, N))
+        Sx = Sz[:n, :n]                                            # (Θ unscaled)
         fcov = np.zeros((nc, 3, 3))
         pcov = np.zeros((nc, 3, 3))
         A, Q = kin.axes[0], kin.origins[0]
         P = kin.load_points[0]
-        for k, c in enumerate(eq.loads.fixtures):
-            Hk = np.asarray(c.held, float)
-            cols = slice(n + 2 * k, n + 2 * k + 2)
-            fcov[k] = Hk @ Sx[cols, cols] @ Hk.T
+        for k in range(nc):
+            fcov[k] = dirs[k] @ Sz[np.ix_(cols[k], cols[k])] @ dirs[k].T * eq.force_scale ** 2
             Dk = ch.distal[:, k][:, None]                          # dofs that move P_k
             dPk = cross(A, P[k][None, :] - Q) * Dk                  # (n, 3): ∂P_k/∂Θ_i
             pcov[k] = dPk.T @ Sx[:n, :n] @ dPk
@@ -667,17 +859,20 @@ class FusedEstimator:
             Ps = np.full((self.config.shape_points, 3), np.nan)
             Rs = np.full((self.config.shape_points, 3, 3), np.nan)
         Fm, Mm = eq.loads.forces[-1:].copy(), eq.loads.moments[-1:].copy()
-        if eq.loads.magnet is not None:
-            _, Fmag, Mmag = eq.loads.magnet.wrench(kin.tip_frame)
+        if eq_z.loads.magnet is not None:
+            _, Fmag, Mmag = eq_z.loads.magnet.wrench(kin.tip_frame)
             Fm, Mm = Fm + Fmag, Mm + Mmag
+        lateral = Sz[n:n + 2 * nc, n:n + 2 * nc]
+        w = np.linalg.eigvalsh(0.5 * (lateral + lateral.T)) if nc else np.ones(1)
+        conditioning = (w[-1] / w[0] if w[0] > 0 else math.inf) if covariance else math.nan
         return self._fused_estimate(forces, fcov, pcov, P[:nc].copy(), joints, kin.tip[0],
                                     kin.tip_frame[0], Ps, Rs, None, Fm[0], Mm[0], x[:n],
                                     np.max(np.abs(g), initial=0.0), e, 0.5 * float(e @ e), it, ok,
-                                    dt)
+                                    dt, self._scale_estimates(meas, z, np.diag(Sz)), conditioning)
 
     def _fused_estimate(self, forces, fcov, pcov, contact_positions, joints, tip, tip_frame,
-                        Ps, Rs, Q, tip_force, tip_moment, theta, residual, e, cost, it, ok, dt
-                        ) -> FusedEstimate:
+                        Ps, Rs, Q, tip_force, tip_moment, theta, residual, e, cost, it, ok, dt,
+                        scales=(None, None), conditioning=math.nan) -> FusedEstimate:
         """Return the FusedEstimate of both paths: `residual` the largest hard row, cost ½|e|²."""
         return FusedEstimate(
             contact_forces=forces,
@@ -699,5 +894,8 @@ class FusedEstimator:
             position_covariance=pcov,
             cost=float(cost),
             n_measurements=int(e.size),
+            stiffness_error=scales[0],
+            field_gain_error=scales[1],
+            conditioning=float(conditioning),
             shape_quaternions=Q,
         )

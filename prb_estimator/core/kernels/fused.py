@@ -19,23 +19,108 @@ from prb_estimator.core.compiled import njit, register_warmer
 from prb_estimator.core.kernels.equilibrium import MAGNET_SIZE, _cross, evaluate, kinematics
 
 UNKNOWN, EXACT, SOFT = 0, 1, 2
+#: the `extra` vector: μ_f, the friction prior's force floor f0 (N), then per session unknown its
+#: column scale (0: not estimated), prior mean and prior sigma: the stiffness's relative error ε
+#: (K → (1 + ε) K) and the field's gain γ ((B, G) → (1 + γ) (B, G))
+(FRICTION, FRICTION_FLOOR, STIFFNESS_SCALE, STIFFNESS_MEAN, STIFFNESS_SIGMA, GAIN_SCALE, GAIN_MEAN,
+ GAIN_SIGMA) = range(8)
+EXTRA_SIZE = 8
 #: where the magnet vector is among the arguments after z: (Ne, the chain's 8 arrays, F0, M0,
 #: fixture points, positions, held directions, magnet, ...)
 MAGNET_ARGUMENT = 14
 
 
 @njit
+def layout(N, Ne, fric_dir, extra):
+    """
+    Where the unknowns after (Θ, λ) are in z: (n_reg, first friction column, stiffness, gain).
+
+    z = (Θ, λ, registration, axial frictions, stiffness scale, field gain); a column index −1:
+    that unknown is not estimated.
+    """
+    n_fric = fric_dir.shape[0]
+    has_k, has_g = extra[STIFFNESS_SCALE] > 0.0, extra[GAIN_SCALE] > 0.0
+    n_reg = N - Ne - n_fric - (1 if has_k else 0) - (1 if has_g else 0)
+    c_fric = Ne + n_reg
+    c_k = c_fric + n_fric if has_k else -1
+    c_g = c_fric + n_fric + (1 if has_k else 0) if has_g else -1
+    return n_reg, c_fric, c_k, c_g
+
+
+@njit
+def _field_columns(axes, origins, pts, frames, mag, row_scale):
+    """
+    Return the scaled joint rows' derivatives by relative scales of the field B and gradient G.
+
+    (n, 2): ∂g_j/∂s_B, ∂g_j/∂s_G with B → (1 + s_B) B, G → (1 + s_G) G at the kinematics given
+    (the magnetic wrench is linear in B and G: the same at any field).
+    """
+    n = axes.shape[0]
+    out = np.zeros((n, 2))
+    if mag[0] == 0.0:
+        return out
+    NL = frames.shape[0]
+    R = frames[NL - 1]
+    h, dh = mag[20], mag[21]
+    mu = np.zeros(3)
+    xt = np.zeros(3)
+    for a in range(3):
+        xt[a] = R[a, 0]
+        mu[a] = mag[13] * (R[a, 0] * mag[17] + R[a, 1] * mag[18] + R[a, 2] * mag[19])
+    Gx = np.zeros(3)
+    for a in range(3):
+        Gx[a] = mag[4 + 3 * a] * xt[0] + mag[5 + 3 * a] * xt[1] + mag[6 + 3 * a] * xt[2]
+    tip = pts[pts.shape[0] - 1]
+    C = np.empty(3)
+    am = np.empty(3)
+    ax = np.empty(3)
+    d = np.empty(3)
+    for j in range(n):
+        for a in range(3):
+            d[a] = tip[a] - origins[j, a]
+        _cross(axes[j], d, C)                     # a_j × (p_tip − r_j)
+        _cross(axes[j], mu, am)
+        _cross(axes[j], xt, ax)
+        cB = 0.0
+        for a in range(3):
+            cB -= am[a] * mag[1 + a]
+        cG = 0.0                                  # μᵀ G C_g + (h − e) (a_j × μ)ᵀ G x
+        for i in range(3):
+            for k in range(3):
+                cG -= mag[4 + 3 * i + k] * mu[i] * (C[k] + h * ax[k])
+            cG -= dh * am[i] * Gx[i]
+        out[j, 0] = cB * row_scale[j]
+        out[j, 1] = cG * row_scale[j]
+    return out
+
+
+@njit
 def residuals(z, jacobian, Ne, link_len, joint_of_link, base_R, base_p, load_point_index,
               point_of_joint, seg_of_dof, stiffness, F0, M0, fix_point, fix_pos, fix_held, mag,
               W, col_scale, row_scale, kind, sigma, L, has_force, force_held, force_sigma,
-              prior_sigma, fs, targets, shape_w, magnet_length, moves, off_sigma, rot_sigma):
+              prior_sigma, fs, targets, shape_w, magnet_length, moves, off_sigma, rot_sigma,
+              fric_dir, force_axial, extra):
     """(g, G, e, E, pts, frames, axes, origins, F, M) at scaled unknowns z (module docstring)."""
     n = stiffness.shape[0]
     N = z.shape[0]
     nc = kind.shape[0]
+    n_reg, c_fric, c_k, c_g = layout(N, Ne, fric_dir, extra)
+    n_fric = fric_dir.shape[0]
+    F0e, stiff, mag_e = F0, stiffness, mag
+    if n_fric > 0:                                 # the axial frictions: forces at the fixtures
+        F0e = F0.copy()
+        for k in range(n_fric):
+            for a in range(3):
+                F0e[fix_point[k], a] += fric_dir[k, a] * z[c_fric + k] * fs
+    if c_k >= 0:                                   # K → (1 + ε) K
+        stiff = stiffness * (1.0 + z[c_k] * extra[STIFFNESS_SCALE])
+    if c_g >= 0:                                   # B, G → (1 + γ) (B, G)
+        mag_e = mag.copy()
+        for a in range(1, 13):
+            mag_e[a] *= 1.0 + z[c_g] * extra[GAIN_SCALE]
     r, J, pts, frames, axes, origins, F, M = evaluate(
         z[:Ne], jacobian, link_len, joint_of_link, base_R, base_p, load_point_index,
-        point_of_joint, seg_of_dof, stiffness, F0, M0, fix_point, fix_pos, fix_held, mag, W,
+        point_of_joint, seg_of_dof, stiff, F0e, M0, fix_point, fix_pos, fix_held, mag_e, W,
         col_scale, row_scale)
     n_exact, n_soft, n_force = 0, 0, 0
     for k in range(nc):
@@ -49,9 +134,10 @@ def residuals(z, jacobian, Ne, link_len, joint_of_link, base_R, base_p, load_poi
     npt = pts.shape[0]
     nk = npt + 1 if magnet_length != 0.0 else npt      # the spline's points: joints (and end)
     has_off, has_rot = off_sigma > 0.0, rot_sigma > 0.0
-    n_reg = N - Ne
     m_hard = n + 2 * n_exact
-    ne = 2 * n_soft + 2 * n_force + 2 * nc + (3 * (nk - 1) + n_reg if nt > 0 else 0)
+    n_scale = (1 if c_k >= 0 else 0) + (1 if c_g >= 0 else 0)
+    ne = (2 * n_soft + 2 * n_force + 2 * nc + (3 * (nk - 1) + n_reg if nt > 0 else 0)
+          + n_fric + (n_force if n_fric > 0 else 0) + n_scale)
     g = np.empty(m_hard)
     G = np.zeros((m_hard, N))
     e = np.empty(ne)
@@ -146,6 +232,50 @@ def residuals(z, jacobian, Ne, link_len, joint_of_link, base_R, base_p, load_poi
             e[erow] = z[Ne + q]
             E[erow, Ne + q] = 1.0
             erow += 1
+    f0 = extra[FRICTION_FLOOR]
+    for k in range(n_fric):                        # the axial friction: |F_x| ≤ μ_f |F_lat| as
+        c = c_fric + k                             # a prior, 2σ = μ_f (|F_lat|² + f0²)^½
+        ly, lz = z[n + 2 * k] * fs, z[n + 2 * k + 1] * fs
+        s2 = ly * ly + lz * lz + f0 * f0
+        sd = 0.5 * extra[FRICTION] * math.sqrt(s2)
+        e[erow] = z[c] * fs / sd
+        E[erow, c] = fs / sd
+        E[erow, n + 2 * k] = -e[erow] * fs * ly / s2
+        E[erow, n + 2 * k + 1] = -e[erow] * fs * lz / s2
+        erow += 1
+        if has_force[k]:                           # a force sensor's axial reading
+            e[erow] = (z[c] * fs - force_axial[k]) / force_sigma[k]
+            E[erow, c] = fs / force_sigma[k]
+            erow += 1
+    if c_k >= 0:                                   # the stiffness scale's prior
+        e[erow] = (z[c_k] * extra[STIFFNESS_SCALE] - extra[STIFFNESS_MEAN]) \
+            / extra[STIFFNESS_SIGMA]
+        E[erow, c_k] = extra[STIFFNESS_SCALE] / extra[STIFFNESS_SIGMA]
+        erow += 1
+    if c_g >= 0:                                   # the field gain's prior
+        e[erow] = (z[c_g] * extra[GAIN_SCALE] - extra[GAIN_MEAN]) / extra[GAIN_SIGMA]
+        E[erow, c_g] = extra[GAIN_SCALE] / extra[GAIN_SIGMA]
+        erow += 1
+    if jacobian and (n_fric > 0 or c_k >= 0 or c_g >= 0):
+        lev = np.empty(3)
+        t = np.empty(3)
+        for k in range(n_fric):                    # ∂g_j/∂λ_x,k = −(a_j × (P_k − r_j))·x_k
+            P = pts[load_point_index[fix_point[k]]]
+            for j in range(n):
+                if seg_of_dof[j] > fix_point[k]:
+                    continue
+                for a in range(3):
+                    t[a] = P[a] - origins[j, a]
+                _cross(axes[j], t, lev)
+                v = lev[0] * fric_dir[k, 0] + lev[1] * fric_dir[k, 1] + lev[2] * fric_dir[k, 2]
+                G[j, c_fric + k] = -v * row_scale[j] * fs
+        if c_k >= 0:                               # ∂g_j/∂ε = K_j Θ_j / K_j
+            for j in range(n):
+                G[j, c_k] = stiffness[j] * z[j] * row_scale[j] * extra[STIFFNESS_SCALE]
+        if c_g >= 0:                               # ∂g_j/∂γ: the commanded field's columns
+            cols = _field_columns(axes, origins, pts, frames, mag, row_scale)
+            for j in range(n):
+                G[j, c_g] = (cols[j, 0] + cols[j, 1]) * extra[GAIN_SCALE]
     return g, G, e, E, pts, frames, axes, origins, F, M
 
 
@@ -372,9 +502,10 @@ def _kkt_step(g, G, e, E, basic, other):
     Lc, ok = _cholesky(M)
     if not ok:
         return dz, nu, False
-    rhs = np.empty((r, 1))
-    for c in range(r):
-        rhs[c, 0] = -Et[:, c].dot(et)
+    rhs = np.zeros((r, 1))
+    for row in range(Et.shape[0]):
+        for c in range(r):
+            rhs[c, 0] -= Et[row, c] * et[row]
     dN = _cholesky_solve(Lc, rhs)
     for c in range(r):
         dz[other[c]] = dN[c, 0]
@@ -384,9 +515,10 @@ def _kkt_step(g, G, e, E, basic, other):
             v += T[j, c] * dN[c, 0]
         dz[basic[j]] = v
     res = e + E.dot(dz)                            # G_Bᵀ ν = −E_Bᵀ (e + E dz)
-    w = np.empty(mh)
-    for j in range(mh):
-        w[j] = -E[:, basic[j]].dot(res)
+    w = np.zeros(mh)
+    for row in range(E.shape[0]):
+        for j in range(mh):
+            w[j] -= E[row, basic[j]] * res[row]
     nu = _lu_solve_transposed(LU, piv, w)
     return dz, nu, True
 
@@ -426,7 +558,7 @@ def sqp(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, joint_o
         base_p, load_point_index, point_of_joint, seg_of_dof, stiffness, F0, M0, fix_point,
         fix_pos, fix_held, mag, W, col_scale, row_scale, kind, sigma, L, has_force, force_held,
         force_sigma, prior_sigma, fs, targets, shape_w, magnet_length, moves, off_sigma,
-        rot_sigma):
+        rot_sigma, fric_dir, force_axial, extra):
     """
     FusedEstimator._sqp in one call: Gauss–Newton KKT steps with an L1-merit backtracking.
 
@@ -436,7 +568,8 @@ def sqp(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, joint_o
     args = (Ne, link_len, joint_of_link, base_R, base_p, load_point_index, point_of_joint,
             seg_of_dof, stiffness, F0, M0, fix_point, fix_pos, fix_held, mag, W, col_scale,
             row_scale, kind, sigma, L, has_force, force_held, force_sigma, prior_sigma, fs,
-            targets, shape_w, magnet_length, moves, off_sigma, rot_sigma)
+            targets, shape_w, magnet_length, moves, off_sigma, rot_sigma, fric_dir, force_axial,
+            extra)
     g, G, e, E, pts, frames, axes, origins, F, M = residuals(z, True, *args)
     ok = False
     it = 0
@@ -523,32 +656,17 @@ def load_columns(n_hard, x, axes, origins, pts, frames, mag, gravity, row_scale,
                                        + mag[6 + 3 * a] * xt[2])
     tip = pts[pts.shape[0] - 1]
     C = np.empty((n, 3))
-    aμ = np.empty((n, 3))
-    ax = np.empty((n, 3))
     d = np.empty(3)
     for j in range(n):
         for a in range(3):
             d[a] = tip[a] - origins[j, a]
         _cross(axes[j], d, C[j])                 # a_j × (p_tip − r_j)
-        _cross(axes[j], mu, aμ[j])
-        _cross(axes[j], xt, ax[j])
     col = 0
     if use_field:                                 # d g / d(scale of B), (scale of G)
-        Gx = np.zeros(3)
-        for a in range(3):
-            Gx[a] = mag[4 + 3 * a] * xt[0] + mag[5 + 3 * a] * xt[1] + mag[6 + 3 * a] * xt[2]
+        cols = _field_columns(axes, origins, pts, frames, mag, row_scale)
         for j in range(n):
-            cB = 0.0
-            for a in range(3):
-                cB -= aμ[j, a] * mag[1 + a]
-            cG = 0.0                              # μᵀ G C_g + (h − e) (a_j × μ)ᵀ G x
-            for i in range(3):
-                for k in range(3):
-                    Cg = C[j, k] + h * ax[j, k]
-                    cG -= mag[4 + 3 * i + k] * mu[i] * Cg
-                cG -= dh * aμ[j, i] * Gx[i]
-            out[j, col] = cB * row_scale[j] * field_sigma
-            out[j, col + 1] = cG * row_scale[j] * field_sigma
+            out[j, col] = cols[j, 0] * field_sigma
+            out[j, col + 1] = cols[j, 1] * field_sigma
         col += 2
     if use_param:
         dG = np.zeros((n_hard, 5))
@@ -598,15 +716,16 @@ def load_columns(n_hard, x, axes, origins, pts, frames, mag, gravity, row_scale,
 
 
 @njit
-def _kkt_covariance(G, E, P, Ne):
+def _kkt_covariance(G, E, P):
     """
-    Return the (Ne, Ne) block of Z (Zᵀ H Z)⁺ Zᵀ from the whole KKT matrix, or an SVD null space.
+    Return the (N, N) block of Z (Zᵀ H Z)⁺ Zᵀ from the whole KKT matrix, or an SVD null space.
 
     Z (Zᵀ H Z)⁻¹ Zᵀ is the top-left block of the KKT matrix's inverse [H Gᵀ; G 0]⁻¹ when that is
-    regular (ZᵀHZ positive definite, G of full rank): one solve for the Ne columns asked; else
+    regular (ZᵀHZ positive definite, G of full rank): one solve for the N columns asked; else
     Z from the SVD of [G P] and a pseudo-inverse (an unobservable direction gets no variance).
     """
     mh, N = G.shape
+    Ne = N
     npar = P.shape[1]
     Na = N + npar
     Ga = np.zeros((mh, Na))
@@ -659,14 +778,15 @@ def _kkt_covariance(G, E, P, Ne):
 
 
 @njit
-def _reduced_covariance(G, E, P, Ne, basic, other):
+def _reduced_covariance(G, E, P, basic, other):
     """
-    Σ_z = Z (Zᵀ H Z)⁻¹ Zᵀ with Z = [T; I] from :func:`_eliminate` (the (Ne, Ne) block).
+    Σ_z = Z (Zᵀ H Z)⁻¹ Zᵀ with Z = [T; I] from :func:`_eliminate` (the (N, N) block of z).
 
     (Σ, regular): not regular when the hard rows' basic block is singular or Zᵀ H Z (the reduced
     normal matrix with the load columns' unit priors) is not positive definite.
     """
     mh, N = G.shape
+    Ne = N
     r = other.shape[0]
     npar = P.shape[1]
     q = r + npar
@@ -686,7 +806,7 @@ def _reduced_covariance(G, E, P, Ne, basic, other):
     Lc, ok = _cholesky(M)
     if not ok:
         return Sz, False
-    Z = np.zeros((Ne, q))                          # the rows of Z for (Θ, λ)
+    Z = np.zeros((Ne, q))
     for j in range(mh):
         if basic[j] < Ne:
             for c in range(q):
@@ -700,39 +820,64 @@ def _reduced_covariance(G, E, P, Ne, basic, other):
 
 
 @njit
-def covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held, seg_of_dof, kind):
+def lateral_conditioning(Sz, n, nc):
+    """Condition number of the (2 nc, 2 nc) block of Σ_z of the contacts' held reactions."""
+    if nc == 0:
+        return 1.0
+    S = np.ascontiguousarray(Sz[n:n + 2 * nc, n:n + 2 * nc])
+    w = np.linalg.eigvalsh(0.5 * (S + S.T))
+    if not w[0] > 0.0:
+        return math.inf
+    return w[2 * nc - 1] / w[0]
+
+
+@njit
+def covariance(G, E, P, col_scale, axes, origins, load_points, fix_held, seg_of_dof, kind,
+               fric_dir, c_fric):
     """
     FusedEstimator._result's covariances: Σ_z = Z (Zᵀ EᵀE Z)⁺ Zᵀ on the equilibrium manifold.
 
     Z spans the null space of the hard rows [G P] (P the load columns, unit priors): from the
     hard rows solved for their basic unknowns (:func:`_reduced_covariance`), else the KKT matrix,
-    else an SVD null space with a pseudo-inverse. Returns the contact forces' (nc, 3, 3) and the
-    contact points' (nc, 3, 3) covariances.
+    else an SVD null space with a pseudo-inverse. Returns the contact forces' (nc, 3, 3) (with
+    their axial frictions, columns from c_fric, when estimated) and the contact points' (nc, 3, 3)
+    covariances, the variances of every scaled unknown (N,), and the conditioning: the condition
+    number of the lateral contact forces' joint covariance (every held component of every
+    contact: how much worse the worst-determined combination of forces is than the best).
     """
     mh, N = G.shape
     basic, other = basic_unknowns(axes.shape[0], N, kind)
-    Sz, regular = _reduced_covariance(G, E, P, Ne, basic, other)
+    Sz, regular = _reduced_covariance(G, E, P, basic, other)
     if not regular:
-        Sz = _kkt_covariance(G, E, P, Ne)
+        Sz = _kkt_covariance(G, E, P)
     n = axes.shape[0]
+    n_fric = fric_dir.shape[0]
+    conditioning = lateral_conditioning(Sz, n, fix_held.shape[0])
     nc = fix_held.shape[0]
     fcov = np.zeros((nc, 3, 3))
     pcov = np.zeros((nc, 3, 3))
-    S2 = np.empty((2, 2))
     dP = np.zeros((n, 3))
     t = np.empty(3)
     Sx = Sz[:n, :n] * np.outer(col_scale[:n], col_scale[:n])
+    S3 = np.zeros((3, 3))
+    D = np.zeros((3, 3))
+    idx = np.empty(3, dtype=np.int64)
+    fs = col_scale[n] if col_scale.shape[0] > n else 1.0
     for k in range(nc):
-        for a in range(2):
-            for b in range(2):
-                i, j = n + 2 * k + a, n + 2 * k + b
-                S2[a, b] = Sz[i, j] * col_scale[i] * col_scale[j]
-        for a in range(3):                        # H_k S₂ H_kᵀ
+        nd = 3 if n_fric > 0 else 2               # the reaction's directions: H_k (and x_k)
+        idx[0], idx[1], idx[2] = n + 2 * k, n + 2 * k + 1, c_fric + k
+        for a in range(3):
+            D[a, 0], D[a, 1] = fix_held[k, a, 0], fix_held[k, a, 1]
+            D[a, 2] = fric_dir[k, a] if n_fric > 0 else 0.0
+        for a in range(nd):
+            for b in range(nd):
+                S3[a, b] = Sz[idx[a], idx[b]] * fs * fs
+        for a in range(3):                        # D S D ᵀ
             for b in range(3):
                 v = 0.0
-                for c in range(2):
-                    for d in range(2):
-                        v += fix_held[k, a, c] * S2[c, d] * fix_held[k, b, d]
+                for c in range(nd):
+                    for d in range(nd):
+                        v += D[a, c] * S3[c, d] * D[b, d]
                 fcov[k, a, b] = v
         for i in range(n):                        # ∂P_k/∂Θ_i for the dofs that move P_k
             if seg_of_dof[i] <= k:
@@ -742,7 +887,10 @@ def covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held, seg
             else:
                 dP[i, 0] = dP[i, 1] = dP[i, 2] = 0.0
         pcov[k] = dP.T.dot(Sx).dot(dP)
-    return fcov, pcov
+    variances = np.empty(N)
+    for a in range(N):
+        variances[a] = Sz[a, a]
+    return fcov, pcov, variances, conditioning
 
 
 @njit
@@ -750,30 +898,35 @@ def estimate(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, jo
              base_R, base_p, load_point_index, point_of_joint, seg_of_dof, stiffness, F0, M0,
              fix_point, fix_pos, fix_held, mag, W, col_scale, row_scale, kind, sigma, L,
              has_force, force_held, force_sigma, prior_sigma, fs, targets, shape_w,
-             magnet_length, moves, off_sigma, rot_sigma, with_covariance, gravity, field_sigma,
-             param_root, stiffness_sigma):
+             magnet_length, moves, off_sigma, rot_sigma, fric_dir, force_axial, extra,
+             with_covariance, gravity, field_sigma, param_root, stiffness_sigma):
     """
     FusedEstimator.estimate's solve and its result in one call.
 
-    The SQP (:func:`sqp`) from z, then at its end the contact forces H_k λ_k, the contact points
-    and (with_covariance) their covariances (:func:`load_columns`, :func:`covariance`; zeros
-    without). Returns (z, e, ½|e|², max |g|, joint points, link frames, tip force, tip moment,
-    forces, force covariances, contact points, point covariances, iterations, converged).
+    The SQP (:func:`sqp`) from z, then at its end the contact forces H_k λ_k (+ x_k λ_x,k, the
+    axial frictions), the contact points and (with_covariance) their covariances
+    (:func:`load_columns`, :func:`covariance`; zeros without). Returns (z, e, ½|e|², max |g|,
+    joint points, link frames, tip force, tip moment, forces, force covariances, contact points,
+    point covariances, variances of z (N,), condition number, iterations, converged).
     """
     z, g, G, e, E, pts, frames, axes, origins, F, M, it, ok = sqp(
         z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, joint_of_link, base_R,
         base_p, load_point_index, point_of_joint, seg_of_dof, stiffness, F0, M0, fix_point,
         fix_pos, fix_held, mag, W, col_scale, row_scale, kind, sigma, L, has_force, force_held,
         force_sigma, prior_sigma, fs, targets, shape_w, magnet_length, moves, off_sigma,
-        rot_sigma)
+        rot_sigma, fric_dir, force_axial, extra)
     n = stiffness.shape[0]
     nc = fix_held.shape[0]
     m = load_point_index.shape[0]
+    N = z.shape[0]
+    _, c_fric, _, _ = layout(N, Ne, fric_dir, extra)
     forces = np.zeros((nc, 3))
     for k in range(nc):
         for a in range(3):
             forces[k, a] = (fix_held[k, a, 0] * z[n + 2 * k] * col_scale[n + 2 * k]
                             + fix_held[k, a, 1] * z[n + 2 * k + 1] * col_scale[n + 2 * k + 1])
+            if fric_dir.shape[0] > 0:
+                forces[k, a] += fric_dir[k, a] * z[c_fric + k] * fs
     load_points = np.empty((m, 3))
     for k in range(m):
         for a in range(3):
@@ -782,15 +935,17 @@ def estimate(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, jo
         x = z[:Ne] * col_scale
         P = load_columns(G.shape[0], x, axes, origins, pts, frames, mag, gravity, row_scale,
                          field_sigma, param_root, stiffness_sigma)
-        fcov, pcov = covariance(G, E, P, Ne, col_scale, axes, origins, load_points, fix_held,
-                                seg_of_dof, kind)
+        fcov, pcov, variances, conditioning = covariance(
+            G, E, P, col_scale, axes, origins, load_points, fix_held, seg_of_dof, kind, fric_dir,
+            c_fric)
     else:
         fcov, pcov = np.zeros((nc, 3, 3)), np.zeros((nc, 3, 3))
+        variances, conditioning = np.zeros(N), math.nan
     gmax = 0.0
     for a in range(g.shape[0]):
         gmax = max(gmax, abs(g[a]))
     return (z, e, 0.5 * e.dot(e), gmax, pts, frames, F[m - 1].copy(), M[m - 1].copy(), forces,
-            fcov, load_points[:nc].copy(), pcov, it, ok)
+            fcov, load_points[:nc].copy(), pcov, variances, conditioning, it, ok)
 
 
 @register_warmer
@@ -817,14 +972,20 @@ def _warm() -> None:
     meas = (np.array([1, 2], dtype=np.int64), np.array([0.0, 1e-4]), 0.06,
             np.array([True, False]), np.zeros((nf, 2)), np.array([1e-3, 0.0]), 1.0, 1.0,
             np.vstack([pts[1:], pts[-1:]]), 1e4, 0.005, np.ones((nk, n)), 1e-4, 1e-3)
+    extra = np.zeros(EXTRA_SIZE)                  # friction and both session unknowns
+    extra[FRICTION], extra[FRICTION_FLOOR] = 0.2, 1e-3
+    extra[STIFFNESS_SCALE], extra[STIFFNESS_SIGMA] = 0.05, 0.05
+    extra[GAIN_SCALE], extra[GAIN_SIGMA] = 0.05, 0.05
+    session = (np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]), np.zeros(nf), extra)
+    N += nf + 2
     z = np.zeros(N)
-    residuals(z, True, Ne, *chain, *loads, *meas)
+    residuals(z, True, Ne, *chain, *loads, *meas, *session)
     z, g, G, e, E, pts, frames, axes, origins, F, M, it, ok = sqp(
-        z, 3, 1e-9, 0.5, 4, 1e-10, Ne, *chain, *loads, *meas)
+        z, 3, 1e-9, 0.5, 4, 1e-10, Ne, *chain, *loads, *meas, *session)
     for root in (np.eye(5), np.zeros((5, 0))):
-        estimate(np.zeros(N), 3, 1e-9, 0.5, 4, 1e-10, Ne, *chain, *loads, *meas, True,
+        estimate(np.zeros(N), 3, 1e-9, 0.5, 4, 1e-10, Ne, *chain, *loads, *meas, *session, True,
                  np.array([0.0, 0.0, -9.81]), 0.03, root, 0.03)
         P = load_columns(G.shape[0], z[:Ne], axes, origins, pts, frames, mag,
                          np.array([0.0, 0.0, -9.81]), np.ones(Ne), 0.03, root, 0.03)
-        covariance(G, E, P, Ne, np.ones(Ne), axes, origins, pts[chain[4]], loads[4],
-                   chain[6], meas[0])
+        covariance(G, E, P, np.ones(Ne), axes, origins, pts[chain[4]], loads[4], chain[6],
+                   meas[0], session[0], Ne + 6)

@@ -64,6 +64,7 @@ import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped  # noqa: E402
 from nav_msgs.msg import Path as PathMsg  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import MagneticField  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
@@ -115,6 +116,7 @@ class Target:
         self.pub = client.create_publisher(MagneticField, f'/{ns}/field', 10)
         self.received = {t: {} for t in outputs}
         self.counts = {t: 0 for t in (counted or {})}
+        self.received_bytes = 0             # serialized bytes of every output received
         for topic, typ in outputs.items():
             client.create_subscription(
                 typ, f'/{ns}/{topic}', self._receiver(self.received[topic]), RELIABLE, raw=True
@@ -126,15 +128,16 @@ class Target:
         self.runs = []
         self.pid = None
 
-    @staticmethod
-    def _receiver(store):
+    def _receiver(self, store):
         def cb(raw):
             store[stamp_of(raw)] = time.perf_counter()
+            self.received_bytes += len(raw)
         return cb
 
     def _counter(self, topic):
         def cb(raw):
             self.counts[topic] += 1
+            self.received_bytes += len(raw)
         return cb
 
 
@@ -220,10 +223,15 @@ def run_block(target: Target, rate_hz: float, seconds: float, sent: dict) -> dic
     }
 
 
+def latencies(target: Target, blocks: list, sent: dict) -> np.ndarray:
+    """Return, in seconds and in send order, how long each answered field of `blocks` took."""
+    last = target.received[target.last]
+    return np.array([last[s] - sent[s] for b in blocks for s in b['seqs'] if s in last])
+
+
 def summarize(target: Target, blocks: list, sent: dict, seconds: float) -> dict:
     seqs = [s for b in blocks for s in b['seqs']]
-    last = target.received[target.last]
-    lat = np.array([last[s] - sent[s] for s in seqs if s in last])
+    lat = latencies(target, blocks, sent)
     answered = {t: sum(1 for s in seqs if s in r) for t, r in target.received.items()}
     out = {
         'sent': len(seqs),
@@ -394,6 +402,36 @@ def estimators_under_test(kernels: list, baseline_root=None) -> list:
     return out
 
 
+def start_nodes(b: Bringup, executor: str, estimators: list, mode: str = 'constraints',
+                env: dict | None = None, prefix: list | None = None) -> dict:
+    """
+    Start the nodes under test in bringup `b`; return their process ids by namespace.
+
+    Every estimator_node of `estimators` (estimators_under_test) on the scenario, and the echo
+    node (namespace `bench_echo`), all with `executor`. `env` and `prefix` as for Bringup.start
+    (e.g. a host of prb_estimator.lab.network).
+    """
+    params = {**api.scenario_node_values(SCENARIO),
+              **({'mode': mode} if mode != 'constraints' else {})}
+    extra = ['--executor', executor]
+    where = {'prefix': prefix} if prefix else {}
+    pids = {}
+    for _, ns, root, kern in estimators:
+        pids[ns] = b.start(
+            'estimator_node',
+            'prb_estimator.ros.nodes.estimator_node',
+            namespace=ns,
+            params=params,
+            extra_args=extra,
+            source_root=root,
+            env={**(env or {}), 'PRB_ESTIMATOR_KERNELS': kern},
+            **where,
+        ).pid
+    pids['bench_echo'] = b.start('echo_node', 'bench.echo_node', namespace='bench_echo',
+                                 extra_args=extra, env=env, **where).pid
+    return pids
+
+
 def measure(
     executor: str, rates, seconds: float, block: float, domain: int, baseline_root=None,
     kernels=('compiled',), mode: str = 'constraints', shape_rate: float = 30.0,
@@ -405,149 +443,167 @@ def measure(
     `nodes` (a dict) gets, per node under test, what it ran: its namespace, the kernels its
     environment asked for, what its diagnostics and log said.
     """
-    s = SCENARIO
-    params = {**api.scenario_node_values(s), **({'mode': mode} if mode != 'constraints' else {})}
-    extra = ['--executor', executor]
     estimators = estimators_under_test(list(kernels), baseline_root)
-    fused = mode == 'fused'
     with Bringup(domain) as b:
-        for _, ns, root, kern in estimators:
-            b.start(
-                'estimator_node',
-                'prb_estimator.ros.nodes.estimator_node',
-                namespace=ns,
-                params=params,
-                extra_args=extra,
-                source_root=root,
-                env={'PRB_ESTIMATOR_KERNELS': kern},
-            )
-        b.start('echo_node', 'bench.echo_node', namespace='bench_echo', extra_args=extra)
-        rclpy.init()
-        client = rclpy.create_node('latency_client')
-        echo = Target(client, 'echo', 'bench_echo', {'echo/pose': PoseStamped}, 'echo/pose')
-        echo.pid = b.procs['bench_echo/echo_node'].pid
-        targets = [echo]
-        counted = {'prb/markers': MarkerArray}
-        if fused:
-            counted.update({covariance_topic(k + 1): Float64MultiArray
-                            for k in range(len(s['contacts']))})
-        for name, ns, _, kern in estimators:
-            t = Target(client, name, ns, ESTIMATE_TOPICS, LAST, counted)
-            t.pid, t.ns, t.kernels = b.procs[f'{ns}/estimator_node'].pid, ns, kern
-            targets.append(t)
-        diagnostics = DiagnosticsWatch(client)
-        gpubs = [
-            client.create_publisher(Float64MultiArray, f'/{t.ns}/field_gradient', 10)
-            for t in targets[1:]
-        ]
-        cpubs = [
-            client.create_publisher(PoseArray, f'/{t.ns}/constraints', LATCHED)
-            for t in targets[1:]
-        ]
-        camera = Camera(
-            client, [t.ns for t in targets[1:]],
-            benchlib.NoisyShapes(benchlib.scenario_shape(s), SHAPE_NOISE, seed=7), shape_rate,
-        ) if fused else None
-        ex = make_executor(executor)       # the client spins like the nodes it measures
-        ex.add_node(client)
-        spinning = threading.Event()
-        spinning.set()
+        pids = start_nodes(b, executor, estimators, mode)
+        return run_client(executor, rates, seconds, block, estimators, pids, mode, shape_rate,
+                          nodes, b.log_text, baseline_root)
 
-        def spin():
-            while spinning.is_set():
-                ex.spin_once(timeout_sec=0.1)
-        spin = threading.Thread(target=spin, daemon=True)
-        spin.start()
-        try:
-            P = np.array([c['position'] for c in s['contacts']])
-            deadline = time.time() + 30
-            for gpub, cpub in zip(gpubs, cpubs):
-                cpub.publish(
-                    geo.np_to_pose_array(
-                        P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base'
-                    )
+
+def run_client(
+    executor: str, rates, seconds: float, block: float, estimators: list, pids: dict,
+    mode: str = 'constraints', shape_rate: float = 30.0, nodes: dict | None = None,
+    log_text=lambda key: '', baseline_root=None, traffic: dict | None = None,
+    raw: dict | None = None,
+) -> dict:
+    """
+    Measure the running nodes (start_nodes) from this process, the client; results per rate.
+
+    `pids`: the nodes' process ids by namespace (their CPU time from /proc); `log_text(key)`:
+    a node's log by its bringup key; `nodes` as for :func:`measure`. `traffic` (a dict) gets
+    what the client sent and received over the whole run: fields published, the bytes of one
+    serialized field, and the serialized bytes of every output received. `raw` (a dict) gets,
+    per rate and node, the fields sent and the latencies (s) of those answered (to pool runs).
+    """
+    s = SCENARIO
+    fused = mode == 'fused'
+    rclpy.init()
+    client = rclpy.create_node('latency_client')
+    echo = Target(client, 'echo', 'bench_echo', {'echo/pose': PoseStamped}, 'echo/pose')
+    echo.pid = pids['bench_echo']
+    targets = [echo]
+    counted = {'prb/markers': MarkerArray}
+    if fused:
+        counted.update({covariance_topic(k + 1): Float64MultiArray
+                        for k in range(len(s['contacts']))})
+    for name, ns, _, kern in estimators:
+        t = Target(client, name, ns, ESTIMATE_TOPICS, LAST, counted)
+        t.pid, t.ns, t.kernels = pids[ns], ns, kern
+        targets.append(t)
+    diagnostics = DiagnosticsWatch(client)
+    gpubs = [
+        client.create_publisher(Float64MultiArray, f'/{t.ns}/field_gradient', 10)
+        for t in targets[1:]
+    ]
+    cpubs = [
+        client.create_publisher(PoseArray, f'/{t.ns}/constraints', LATCHED)
+        for t in targets[1:]
+    ]
+    camera = Camera(
+        client, [t.ns for t in targets[1:]],
+        benchlib.NoisyShapes(benchlib.scenario_shape(s), SHAPE_NOISE, seed=7), shape_rate,
+    ) if fused else None
+    ex = make_executor(executor)       # the client spins like the nodes it measures
+    ex.add_node(client)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin():
+        while spinning.is_set():
+            ex.spin_once(timeout_sec=0.1)
+    spin = threading.Thread(target=spin, daemon=True)
+    spin.start()
+    try:
+        P = np.array([c['position'] for c in s['contacts']])
+        deadline = time.time() + 30
+        for gpub, cpub in zip(gpubs, cpubs):
+            cpub.publish(
+                geo.np_to_pose_array(
+                    P, np.stack([np.eye(3)] * len(P)), tm.ns_to_stamp(0), 'prb_base'
                 )
-                while gpub.get_subscription_count() == 0 and time.time() < deadline:
-                    time.sleep(0.05)
-            for _ in range(3):
-                for gpub in gpubs:
-                    gpub.publish(mag.np_to_gradient(np.reshape(s['field_gradient'], (3, 3))))
-                time.sleep(0.1)
-            if camera is not None:
-                camera.start()
-            sent = {}
-            for t in targets:
-                if not wait_answers(t, sent):
-                    raise SystemExit(f'{t.name} never answered; log:\n' + b.log_text(
-                        'bench_echo/echo_node' if t is echo else f'{t.ns}/estimator_node'))
-            for t in targets:                             # warm-up at the highest rate
-                run_block(t, max(rates), 1.0, sent)
-            out = {}
-            for rate in rates:
-                blocks = {t.name: [] for t in targets}
-                n_blocks = max(1, int(round(seconds / block)))
-                for _ in range(n_blocks):
-                    for t in targets:
-                        blocks[t.name].append(run_block(t, rate, seconds / n_blocks, sent))
-                res = {t.name: summarize(t, blocks[t.name], sent, seconds) for t in targets}
-                e, m = res['echo'], res['estimator']
-                res['versus_echo'] = {t.name: against_echo(res[t.name], e) for t in targets[1:]}
-                res['estimator_answered_vs_echo'], diff = versus_echo(m, e)
-                if diff is not None:
-                    res['median_difference_ms'] = diff
-                    res['p99_difference_ms'] = res['versus_echo']['estimator']['p99_difference_ms']
+            )
+            while gpub.get_subscription_count() == 0 and time.time() < deadline:
+                time.sleep(0.05)
+        for _ in range(3):
+            for gpub in gpubs:
+                gpub.publish(mag.np_to_gradient(np.reshape(s['field_gradient'], (3, 3))))
+            time.sleep(0.1)
+        if camera is not None:
+            camera.start()
+        sent = {}
+        for t in targets:
+            if not wait_answers(t, sent):
+                raise SystemExit(f'{t.name} never answered; log:\n' + log_text(
+                    'bench_echo/echo_node' if t is echo else f'{t.ns}/estimator_node'))
+        for t in targets:                             # warm-up at the highest rate
+            run_block(t, max(rates), 1.0, sent)
+        out = {}
+        for rate in rates:
+            blocks = {t.name: [] for t in targets}
+            n_blocks = max(1, int(round(seconds / block)))
+            for _ in range(n_blocks):
                 for t in targets:
-                    print_row(rate, t.name, res[t.name])
-                for t in targets[1:]:
-                    v = res['versus_echo'][t.name]
-                    # (the baseline's own code decides whether it has compiled kernels)
-                    src = f' ({baseline_root}, PRB_ESTIMATOR_KERNELS={t.kernels})' \
-                        if t.name == 'baseline' else f' ({t.kernels} kernels)'
-                    print(
-                        f'  {rate:6.0f} Hz: {t.name}{src} answered '
-                        f'{100 * v["answered_vs_echo"]:.2f} % of what the echo answered; median '
-                        f'difference {_ms(v["median_difference_ms"])} ms, p99 difference '
-                        f'{_ms(v["p99_difference_ms"])} ms',
-                        flush=True,
-                    )
-                for t in targets[2:]:
-                    o = res[t.name]
-                    if not (m['latency']['n'] and o['latency']['n']):
-                        continue
-                    if t.name == 'baseline':
-                        res['baseline_median_difference_ms'] = \
-                            res['versus_echo']['baseline']['median_difference_ms']
-                    print(
-                        f'  {rate:6.0f} Hz: estimator − {t.name}: median '
-                        f'{m["latency"]["median_ms"] - o["latency"]["median_ms"]:+.3f} ms, p99 '
-                        f'{m["latency"]["p99_ms"] - o["latency"]["p99_ms"]:+.3f} ms, node CPU per '
-                        f'field {m["cpu_ms_per_field"] - o["cpu_ms_per_field"]:+.3f} ms',
-                        flush=True,
-                    )
-                out[f'{rate:g}'] = res
-            if nodes is not None:
-                time.sleep(1.2)                            # a diagnostics period after the last
-                for t in targets[1:]:
-                    key = f'{t.ns}/estimator_node'
-                    nodes[t.name] = {
-                        'namespace': t.ns,
-                        'kernels_env': t.kernels,
-                        'kernels_diagnostics': diagnostics.of(t.ns).get('kernels'),
-                        'diagnostics': diagnostics.of(t.ns),
-                        'kernels_log': [ln.strip() for ln in b.log_text(key).splitlines()
-                                        if 'kernels' in ln][:3],
-                    }
-                if camera is not None:
-                    nodes['camera'] = {'shapes_sent': camera.sent, 'rate_hz': shape_rate,
-                                       'rate_sent_hz': camera.sent / max(camera.seconds, 1e-9)}
-        finally:
+                    blocks[t.name].append(run_block(t, rate, seconds / n_blocks, sent))
+            res = {t.name: summarize(t, blocks[t.name], sent, seconds) for t in targets}
+            if raw is not None:
+                raw[f'{rate:g}'] = {t.name: {
+                    'sent': res[t.name]['sent'],
+                    'latency_s': latencies(t, blocks[t.name], sent).tolist()} for t in targets}
+            e, m = res['echo'], res['estimator']
+            res['versus_echo'] = {t.name: against_echo(res[t.name], e) for t in targets[1:]}
+            res['estimator_answered_vs_echo'], diff = versus_echo(m, e)
+            if diff is not None:
+                res['median_difference_ms'] = diff
+                res['p99_difference_ms'] = res['versus_echo']['estimator']['p99_difference_ms']
+            for t in targets:
+                print_row(rate, t.name, res[t.name])
+            for t in targets[1:]:
+                v = res['versus_echo'][t.name]
+                # (the baseline's own code decides whether it has compiled kernels)
+                src = f' ({baseline_root}, PRB_ESTIMATOR_KERNELS={t.kernels})' \
+                    if t.name == 'baseline' else f' ({t.kernels} kernels)'
+                print(
+                    f'  {rate:6.0f} Hz: {t.name}{src} answered '
+                    f'{100 * v["answered_vs_echo"]:.2f} % of what the echo answered; median '
+                    f'difference {_ms(v["median_difference_ms"])} ms, p99 difference '
+                    f'{_ms(v["p99_difference_ms"])} ms',
+                    flush=True,
+                )
+            for t in targets[2:]:
+                o = res[t.name]
+                if not (m['latency']['n'] and o['latency']['n']):
+                    continue
+                if t.name == 'baseline':
+                    res['baseline_median_difference_ms'] = \
+                        res['versus_echo']['baseline']['median_difference_ms']
+                print(
+                    f'  {rate:6.0f} Hz: estimator − {t.name}: median '
+                    f'{m["latency"]["median_ms"] - o["latency"]["median_ms"]:+.3f} ms, p99 '
+                    f'{m["latency"]["p99_ms"] - o["latency"]["p99_ms"]:+.3f} ms, node CPU per '
+                    f'field {m["cpu_ms_per_field"] - o["cpu_ms_per_field"]:+.3f} ms',
+                    flush=True,
+                )
+            out[f'{rate:g}'] = res
+        if nodes is not None:
+            time.sleep(1.2)                            # a diagnostics period after the last
+            for t in targets[1:]:
+                key = f'{t.ns}/estimator_node'
+                nodes[t.name] = {
+                    'namespace': t.ns,
+                    'kernels_env': t.kernels,
+                    'kernels_diagnostics': diagnostics.of(t.ns).get('kernels'),
+                    'diagnostics': diagnostics.of(t.ns),
+                    'kernels_log': [ln.strip() for ln in log_text(key).splitlines()
+                                    if 'kernels' in ln][:3],
+                }
             if camera is not None:
-                camera.stop()
-            spinning.clear()
-            spin.join()
-            ex.shutdown()
-            client.destroy_node()
-            rclpy.shutdown()
+                nodes['camera'] = {'shapes_sent': camera.sent, 'rate_hz': shape_rate,
+                                   'rate_sent_hz': camera.sent / max(camera.seconds, 1e-9)}
+        if traffic is not None:
+            traffic.update({
+                'fields_published': len(sent),
+                'field_bytes': len(serialize_message(mag.np_to_field(
+                    [0.0, 0.012, -0.004], tm.ns_to_stamp(time.time_ns()), 'world'))),
+                'received_bytes': sum(t.received_bytes for t in targets),
+            })
+    finally:
+        if camera is not None:
+            camera.stop()
+        spinning.clear()
+        spin.join()
+        ex.shutdown()
+        client.destroy_node()
+        rclpy.shutdown()
     return out
 
 

@@ -13,6 +13,8 @@ machine) and `ev`:
   of those topics, its `topic` and header `stamp` (ns);
 - `publishers` (--publishers TOPIC…): the count of a topic's publishers this host knows, on change;
 - `nodes` (--nodes): the node names this host has discovered, on change;
+- `talking` (--talk TOPIC=TYPE…, a stamped type): once, then a message of each such topic
+  (default values, header stamp now) at --rate Hz until stopped;
 - `operator`: with --operator GRAPH (a JSON list of the lab graph's NodeSpec fields) the probe
   configures and activates the managed drivers (prb_estimator.ros.bringup.bring_up_managed),
   arms the coils (`enable`) and then streams `field_command` (--field, T, world) at --rate Hz, as
@@ -21,7 +23,7 @@ machine) and `ev`:
 
     python -m prb_estimator.lab.network_probe --log FILE [--currents] [--estimates]
         [--diagnostics NAME ...] [--arrivals TOPIC=TYPE ...] [--publishers TOPIC ...] [--nodes]
-        [--operator GRAPH.json --field X,Y,Z --rate HZ]
+        [--talk TOPIC=TYPE ... --rate HZ] [--operator GRAPH.json --field X,Y,Z --rate HZ]
 """
 from __future__ import annotations
 
@@ -80,6 +82,7 @@ def main(argv=None) -> int:
     ap.add_argument('--arrivals', nargs='*', default=[])
     ap.add_argument('--publishers', nargs='*', default=[])
     ap.add_argument('--nodes', action='store_true')
+    ap.add_argument('--talk', nargs='*', default=[])
     ap.add_argument('--operator', default=None)
     ap.add_argument('--field', default='0.0,0.01,0.0')
     ap.add_argument('--rate', type=float, default=50.0)
@@ -89,8 +92,12 @@ def main(argv=None) -> int:
         field = [float(v) for v in args.field.split(',')]
         graph = _graph(args.operator) if args.operator else None
         arrivals = [_topic_type(a) for a in args.arrivals]
+        talk = [_topic_type(a) for a in args.talk]
     except (ValueError, OSError, TypeError, ImportError, AttributeError) as exc:
         print(f'[error] {exc}', file=sys.stderr)
+        return 2
+    if talk and graph is not None:
+        print('[error] --talk and --operator: one of them', file=sys.stderr)
         return 2
     if len(field) != 3 or not args.rate > 0:
         print('[error] --field needs three values and --rate a positive rate', file=sys.stderr)
@@ -165,6 +172,8 @@ def main(argv=None) -> int:
         if graph is not None:
             _operate(node, graph, field, args.rate, log, stop, watch_graph,
                      bring_up_managed, call_service, SetBool, MagneticField, mag, tm)
+        if talk:
+            _talk(node, talk, args.rate, log, stop, watch_graph, tm)
         while not stop.is_set():
             watch_graph()
             stop.wait(0.05)
@@ -180,6 +189,21 @@ def main(argv=None) -> int:
 def _spin(executor, stop) -> None:
     while not stop.is_set():
         executor.spin_once(timeout_sec=0.05)
+
+
+def _talk(node, talk, rate, log, stop, watch_graph, tm) -> None:
+    """Publish a message of each (topic, class) of `talk`, stamped now, at `rate` Hz."""
+    pubs = [(node.create_publisher(cls, topic, 10), cls) for topic, cls in talk]
+    log.write('talking', topics=[topic for topic, _ in talk])
+    period, k, t0 = 1.0 / rate, 0, time.monotonic()
+    while not stop.is_set():
+        for pub, cls in pubs:
+            m = cls()
+            m.header.stamp = tm.ns_to_stamp(time.time_ns())
+            pub.publish(m)
+        watch_graph()
+        k += 1
+        stop.wait(max(0.0, t0 + k * period - time.monotonic()))
 
 
 def _operate(node, graph, field, rate, log, stop, watch_graph, bring_up_managed, call_service,

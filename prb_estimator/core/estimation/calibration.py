@@ -404,7 +404,7 @@ class Calibration:
                     ep[2 * row:2 * row + 2, c0 + 2 * k:c0 + 2 * k + 2] = -(H.T @ H) / c.sigma
             if self.registration:
                 first = 2 * len(soft) + sum(2 + 2 * (c.force is not None) for c in meas.contacts)
-                npt = len(targets)
+                npt = len(targets[0])               # the tracked points (FusedEstimator._targets)
                 rows = ep[first:first + 3 * npt].reshape(npt, 3, P)
                 rows[:, :, len(NAMES):len(NAMES) + 3] = -np.eye(3) / meas.shape_sigma
             K = np.zeros((N + mh, N + mh))

@@ -10,10 +10,17 @@ with the whitened measurement residuals e (each divided by its sigma):
 - fixture k (measured position c_k, sigma σ_c):  H_kᵀ (P_k(Θ) − c_k) / σ_c;  the estimated fixture
   position is the manipulator's point P_k(Θ) there (the fixture holds it, the tube slides);
   σ_c = 0 makes the fixture exact (a hard constraint, the `constraints` mode of the paper);
-- tracked shape (points m, sigma σ_s): (r_p(Θ) − m(s_p)) / σ_s at every PRB joint point p, with
-  m(s) the tracked curve at the joint's arc length s_p;
+- tracked shape (points m_p, sigma σ_s): (r(s_p; Θ) − m_p) / σ_s at every tracked point, with s_p
+  the point's own arc length along the tracked curve (its cumulative chord length) and r(s; Θ)
+  the chain's point at that arc length (on its link, or on the rigid magnet beyond the tip): each
+  tracked point one independent measurement;
 - measured contact forces (force sensors, sigma σ_f, optional): (H_k λ_k − f_k) / σ_f;
-- a weak prior on λ (σ_prior, default 1 N) that keeps unobservable forces finite.
+- a prior on λ (σ_prior, 1 N unless given: the scale of the contact forces expected) that keeps
+  unobservable forces finite and, with close fixtures, their opposing swings bounded;
+- optionally the session's scales as unknowns with priors, the stiffness's relative error ε and
+  the field's gain γ (K → (1 + ε) K, (B, G) → (1 + γ) (B, G)), and an axial friction reaction
+  λ_x,k along each fixture's free direction with the prior 2σ = μ_f (|F_lat|² + f0²)^½ (the
+  friction cone |F_x| ≤ μ_f |F_lat| as a smooth prior).
 The field and gradient enter as the (configuration-dependent) magnetic load.
 
 Solved by constrained Gauss–Newton (SQP with the Gauss–Newton Hessian): each iteration solves
@@ -217,14 +224,13 @@ class FusedEstimator:
         ch = self.chain
         self._weight = config.tube_weight(ch)
         # arc length of every joint point
-        self.arc = np.concatenate([[0.0], np.cumsum(ch.link_len)])
-        # dof i turns the points distal to its joint
+        self._joint_arc = np.concatenate([[0.0], np.cumsum(ch.link_len)])
+        # dof i turns the points of link l when its joint is proximal to the link's far point:
+        # row l + 1 (row NL + 1: the magnet beyond the tip, turned by every dof)
         self.moves = (
-            np.arange(len(self.arc))[:, None] > np.repeat(ch.point_of_joint, 2)[None, :]
+            np.arange(len(self._joint_arc))[:, None] > np.repeat(ch.point_of_joint, 2)[None, :]
         ).astype(float)
-        # the tube's end (the magnet's far end) is a tracked point too
         if config.magnet_length:
-            self.arc = np.append(self.arc, config.rod.length)
             self.moves = np.vstack([self.moves, np.ones(ch.n_dof)])
         # warm start (scaled unknowns), the tracked points it was solved with, and the estimate
         # before it with its tracked points (the start's extrapolation)
@@ -357,9 +363,9 @@ class FusedEstimator:
                 has_force[k], force_sigma[k] = True, c.force_sigma
                 force_held[k] = np.asarray(c.held, dtype=float).T @ np.asarray(c.force, float)
         if targets is None:
-            targets, w = np.zeros((0, 3)), 0.0
+            (targets, link, offset), w = (np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0)), 0.0
         else:
-            w = 1.0 / meas.shape_sigma
+            (targets, link, offset), w = targets, 1.0 / meas.shape_sigma
         fric_dir = np.zeros((nc if meas.friction_coefficient > 0 else 0, 3))
         force_axial = np.zeros(nc)
         for k in range(len(fric_dir)):
@@ -369,7 +375,7 @@ class FusedEstimator:
         return (eq.n_unknowns, *ke.chain_arrays(self.chain), *eq.kernel_loads(), eq.col_scale,
                 eq.row_scale, kind, sigma, float(self.chain.total_length), has_force, force_held,
                 force_sigma, float(self.force_prior_sigma), float(eq.force_scale), targets, w,
-                float(self.config.magnet_length), self._moves_c,
+                link, offset, self._moves_c,
                 float(meas.shape_offset_sigma) if meas.tracked_shape is not None else 0.0,
                 float(meas.shape_rotation_sigma) if meas.tracked_shape is not None else 0.0,
                 fric_dir, force_axial)
@@ -491,7 +497,8 @@ class FusedEstimator:
                 Ek[:, cols] = np.eye(2) * fs / self.force_prior_sigma
                 E.append(Ek)
         if targets is not None:
-            pts = self.config.shape_knots(kin.joints[0], kin.tip_frame[0])
+            targets, link, offset = targets
+            pts = self.chain_points(kin, link, offset)
             w = 1.0 / meas.shape_sigma
             m_reg, Ereg = targets, []
             i = Ne
@@ -505,13 +512,14 @@ class FusedEstimator:
                 m_reg = m_reg + cross(np.broadcast_to(z[i:i + 3] * sr, targets.shape), targets)
                 Ereg.append((i, skew(targets) * sr))
                 i += 3
-            e.append(((pts[1:] - m_reg) * w).ravel())
-            # ∂r_p/∂Θ_i = a_i × (r_p − r_i), distal points only
+            e.append(((pts - m_reg) * w).ravel())
+            # ∂r_p/∂Θ_i = a_i × (r_p − r_i), for the dofs proximal to the point's link
             if jacobian:
                 A, Q = kin.axes[0], kin.origins[0]
-                dP = cross(A[None, :, :], pts[:, None, :] - Q[None, :, :]) * self.moves[:, :, None]
-                Es = np.zeros((len(pts) - 1, 3, N))
-                Es[:, :, :n] = np.swapaxes(dP[1:], 1, 2) * (w * eq.col_scale[:n])
+                dP = cross(A[None, :, :], pts[:, None, :] - Q[None, :, :]) \
+                    * self.moves[link + 1][:, :, None]
+                Es = np.zeros((len(pts), 3, N))
+                Es[:, :, :n] = np.swapaxes(dP, 1, 2) * (w * eq.col_scale[:n])
                 for c0, block in Ereg:
                     Es[:, :, c0:c0 + 3] = block * w
                 E.append(Es.reshape(-1, N))
@@ -557,13 +565,39 @@ class FusedEstimator:
         return g, np.concatenate(hard_J), e, (np.concatenate(E) if E else np.zeros((0, N))), kin
 
     def _targets(self, meas: Measurements):
+        """
+        Return the tracked points with where each lies on the chain, kept per shape array.
+
+        (points (n, 3), link (n,), offset (n,)): every tracked point is a measurement at its own
+        arc length along the tracked curve (the cumulative chord length from its first point),
+        compared with the chain's point at that arc length: on link `link` at `offset` from the
+        link's first point (link NL: the rigid magnet beyond the tip; beyond the tube's end the
+        last piece extended straight).
+        """
         shape = meas.tracked_shape
         if shape is None:
             return None
         if self._sampled[0] is not shape:
-            self._sampled = (shape, np.ascontiguousarray(sample_at_arc_lengths(shape,
-                                                                               self.arc)[1:]))
+            self._sampled = (shape, self.points_on_chain(shape))
         return self._sampled[1]
+
+    def points_on_chain(self, shape) -> tuple:
+        """(points, link, offset) of :meth:`_targets` for a tracked shape (n, 3)."""
+        P = np.ascontiguousarray(shape, dtype=np.float64)
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+        arc = self._joint_arc                  # the joints' arc lengths, base to tip (NL + 1)
+        NL = len(arc) - 1
+        link = np.clip(np.searchsorted(arc, s, side='right') - 1, 0, NL - 1)
+        if self.config.magnet_length:
+            link = np.where(s > arc[-1], NL, link)
+        offset = s - np.where(link < NL, arc[np.minimum(link, NL - 1)], arc[-1])
+        return P, link.astype(np.int64), np.ascontiguousarray(offset)
+
+    def chain_points(self, kin, link, offset) -> np.ndarray:
+        """Return the chain's points on links `link` at `offset` (:meth:`_targets`), one case."""
+        joints, frames = kin.joints[0], kin.link_frames[0]
+        f = np.minimum(link, len(frames) - 1)
+        return joints[link] + offset[:, None] * frames[f, :, 0]
 
     def _cold_start(self, eq: Equilibrium, meas: Measurements) -> np.ndarray:
         """

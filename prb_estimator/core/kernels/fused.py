@@ -6,7 +6,10 @@ and `_sqp` are the reference these are tested against), rows in the same order:
 - hard rows g: the equilibrium's joint rows, then the rows of every exact fixture;
 - measurements e: every soft fixture's rows H_kᵀ (P_k − c_k)/σ_c; per contact its force sensor's
   (H_kᵀ f_k measured) and its force prior's rows; the tracked points (r_p − m_p')/σ_s with the
-  registration m' = m + t + ω × m; the registration's unit priors.
+  registration m' = m + t + ω × m, r_p the chain's point at tracked point p's own arc length (on
+  link `target_link[p]` at `target_offset[p]`); the registration's unit priors; then each
+  fixture's axial friction prior (and its force sensor's axial reading), the session scales'
+  priors.
 The contact kinds: 0 position unknown (no row), 1 exact (hard rows), 2 measured with sigma.
 """
 from __future__ import annotations
@@ -98,8 +101,8 @@ def _field_columns(axes, origins, pts, frames, mag, row_scale):
 def residuals(z, jacobian, Ne, link_len, joint_of_link, base_R, base_p, load_point_index,
               point_of_joint, seg_of_dof, stiffness, F0, M0, fix_point, fix_pos, fix_held, mag,
               W, col_scale, row_scale, kind, sigma, L, has_force, force_held, force_sigma,
-              prior_sigma, fs, targets, shape_w, magnet_length, moves, off_sigma, rot_sigma,
-              fric_dir, force_axial, extra):
+              prior_sigma, fs, targets, shape_w, target_link, target_offset, moves, off_sigma,
+              rot_sigma, fric_dir, force_axial, extra):
     """(g, G, e, E, pts, frames, axes, origins, F, M) at scaled unknowns z (module docstring)."""
     n = stiffness.shape[0]
     N = z.shape[0]
@@ -131,12 +134,10 @@ def residuals(z, jacobian, Ne, link_len, joint_of_link, base_R, base_p, load_poi
         if has_force[k]:
             n_force += 1
     nt = targets.shape[0]
-    npt = pts.shape[0]
-    nk = npt + 1 if magnet_length != 0.0 else npt      # the spline's points: joints (and end)
     has_off, has_rot = off_sigma > 0.0, rot_sigma > 0.0
     m_hard = n + 2 * n_exact
     n_scale = (1 if c_k >= 0 else 0) + (1 if c_g >= 0 else 0)
-    ne = (2 * n_soft + 2 * n_force + 2 * nc + (3 * (nk - 1) + n_reg if nt > 0 else 0)
+    ne = (2 * n_soft + 2 * n_force + 2 * nc + (3 * nt + n_reg if nt > 0 else 0)
           + n_fric + (n_force if n_fric > 0 else 0) + n_scale)
     g = np.empty(m_hard)
     G = np.zeros((m_hard, N))
@@ -176,13 +177,8 @@ def residuals(z, jacobian, Ne, link_len, joint_of_link, base_R, base_p, load_poi
             E[erow, n + 2 * k + h] = fs / prior_sigma
             erow += 1
     if nt > 0:
-        knots = np.empty((nk, 3))
-        for p in range(npt):
-            for a in range(3):
-                knots[p, a] = pts[p, a]
-        if nk > npt:                               # the tube's end
-            for a in range(3):
-                knots[npt, a] = pts[npt - 1, a] + magnet_length * frames[frames.shape[0] - 1, a, 0]
+        NL = frames.shape[0]
+        knot = np.empty(3)
         t = np.zeros(3)
         om = np.zeros(3)
         i = Ne
@@ -196,21 +192,25 @@ def residuals(z, jacobian, Ne, link_len, joint_of_link, base_R, base_p, load_poi
             c_rot = i
             for a in range(3):
                 om[a] = z[i + a] * rot_sigma
-        for p in range(1, nk):
-            mt = targets[p - 1]
+        for p in range(nt):                        # tracked point p: on link li at d
+            li = target_link[p]
+            fr = li if li < NL else NL - 1         # link NL: the magnet beyond the tip
+            for a in range(3):
+                knot[a] = pts[li, a] + target_offset[p] * frames[fr, a, 0]
+            mt = targets[p]
             for a in range(3):
                 m_reg = mt[a] + t[a]
                 if has_rot:
                     b, c = (a + 1) % 3, (a + 2) % 3
                     m_reg += om[b] * mt[c] - om[c] * mt[b]
-                e[erow + a] = (knots[p, a] - m_reg) * shape_w
+                e[erow + a] = (knot[a] - m_reg) * shape_w
             if jacobian:
-                for i2 in range(n):                # ∂r_p/∂Θ_i = a_i × (r_p − r_i), distal points
-                    if moves[p, i2] == 0.0:
+                for i2 in range(n):                # ∂r_p/∂Θ_i = a_i × (r_p − r_i), proximal dofs
+                    if moves[li + 1, i2] == 0.0:
                         continue
-                    d0 = knots[p, 0] - origins[i2, 0]
-                    d1 = knots[p, 1] - origins[i2, 1]
-                    d2 = knots[p, 2] - origins[i2, 2]
+                    d0 = knot[0] - origins[i2, 0]
+                    d1 = knot[1] - origins[i2, 1]
+                    d2 = knot[2] - origins[i2, 2]
                     a0, a1, a2 = axes[i2, 0], axes[i2, 1], axes[i2, 2]
                     s = shape_w * col_scale[i2]
                     E[erow, i2] = (a1 * d2 - a2 * d1) * s
@@ -557,8 +557,8 @@ def _merit(e, g, rho):
 def sqp(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, joint_of_link, base_R,
         base_p, load_point_index, point_of_joint, seg_of_dof, stiffness, F0, M0, fix_point,
         fix_pos, fix_held, mag, W, col_scale, row_scale, kind, sigma, L, has_force, force_held,
-        force_sigma, prior_sigma, fs, targets, shape_w, magnet_length, moves, off_sigma,
-        rot_sigma, fric_dir, force_axial, extra):
+        force_sigma, prior_sigma, fs, targets, shape_w, target_link, target_offset, moves,
+        off_sigma, rot_sigma, fric_dir, force_axial, extra):
     """
     FusedEstimator._sqp in one call: Gauss–Newton KKT steps with an L1-merit backtracking.
 
@@ -568,8 +568,8 @@ def sqp(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, joint_o
     args = (Ne, link_len, joint_of_link, base_R, base_p, load_point_index, point_of_joint,
             seg_of_dof, stiffness, F0, M0, fix_point, fix_pos, fix_held, mag, W, col_scale,
             row_scale, kind, sigma, L, has_force, force_held, force_sigma, prior_sigma, fs,
-            targets, shape_w, magnet_length, moves, off_sigma, rot_sigma, fric_dir, force_axial,
-            extra)
+            targets, shape_w, target_link, target_offset, moves, off_sigma, rot_sigma, fric_dir,
+            force_axial, extra)
     g, G, e, E, pts, frames, axes, origins, F, M = residuals(z, True, *args)
     ok = False
     it = 0
@@ -898,7 +898,7 @@ def estimate(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, jo
              base_R, base_p, load_point_index, point_of_joint, seg_of_dof, stiffness, F0, M0,
              fix_point, fix_pos, fix_held, mag, W, col_scale, row_scale, kind, sigma, L,
              has_force, force_held, force_sigma, prior_sigma, fs, targets, shape_w,
-             magnet_length, moves, off_sigma, rot_sigma, fric_dir, force_axial, extra,
+             target_link, target_offset, moves, off_sigma, rot_sigma, fric_dir, force_axial, extra,
              with_covariance, gravity, field_sigma, param_root, stiffness_sigma):
     """
     FusedEstimator.estimate's solve and its result in one call.
@@ -913,8 +913,8 @@ def estimate(z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, jo
         z, max_iter, tol, max_step, line_search, step_tol, Ne, link_len, joint_of_link, base_R,
         base_p, load_point_index, point_of_joint, seg_of_dof, stiffness, F0, M0, fix_point,
         fix_pos, fix_held, mag, W, col_scale, row_scale, kind, sigma, L, has_force, force_held,
-        force_sigma, prior_sigma, fs, targets, shape_w, magnet_length, moves, off_sigma,
-        rot_sigma, fric_dir, force_axial, extra)
+        force_sigma, prior_sigma, fs, targets, shape_w, target_link, target_offset, moves,
+        off_sigma, rot_sigma, fric_dir, force_axial, extra)
     n = stiffness.shape[0]
     nc = fix_held.shape[0]
     m = load_point_index.shape[0]
@@ -968,10 +968,11 @@ def _warm() -> None:
     loads = (np.zeros((m, 3)), np.zeros((m, 3)), np.arange(nf, dtype=np.int64),
              np.zeros((nf, 3)), np.zeros((nf, 3, 2)), mag, np.zeros((NL + 1, 3)), np.ones(Ne),
              np.ones(Ne))
-    nk = NL + 2
+    nk = NL + 2                                    # the links' far points and the magnet
     meas = (np.array([1, 2], dtype=np.int64), np.array([0.0, 1e-4]), 0.06,
             np.array([True, False]), np.zeros((nf, 2)), np.array([1e-3, 0.0]), 1.0, 1.0,
-            np.vstack([pts[1:], pts[-1:]]), 1e4, 0.005, np.ones((nk, n)), 1e-4, 1e-3)
+            np.vstack([pts[1:], pts[-1:]]), 1e4, np.arange(NL + 1, dtype=np.int64),
+            np.full(NL + 1, 0.005), np.ones((nk, n)), 1e-4, 1e-3)
     extra = np.zeros(EXTRA_SIZE)                  # friction and both session unknowns
     extra[FRICTION], extra[FRICTION_FLOOR] = 0.2, 1e-3
     extra[STIFFNESS_SCALE], extra[STIFFNESS_SIGMA] = 0.05, 0.05

@@ -51,7 +51,6 @@ from prb_estimator.core.model.loads import HELD_YZ, Fixture, Loads
 from prb_estimator.core.model.solvers import SolverOptions, out_of_time, solve
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.core.screw import cross, skew
-from prb_estimator.core.estimation.tracked_shape import sample_at_arc_lengths
 
 
 @dataclass
@@ -363,7 +362,8 @@ class FusedEstimator:
                 has_force[k], force_sigma[k] = True, c.force_sigma
                 force_held[k] = np.asarray(c.held, dtype=float).T @ np.asarray(c.force, float)
         if targets is None:
-            (targets, link, offset), w = (np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0)), 0.0
+            targets, link, offset = np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0)
+            w = 0.0
         else:
             (targets, link, offset), w = targets, 1.0 / meas.shape_sigma
         fric_dir = np.zeros((nc if meas.friction_coefficient > 0 else 0, 3))

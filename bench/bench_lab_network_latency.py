@@ -23,7 +23,9 @@ Reports, per client run, the loopback bench's rows (answered fraction, latency m
 max, the node's CPU per field, load, each estimator node against the echo), the machine
 reference (benchlib.reference_ms) and the load average before it, and its cables' counters;
 per rate and node, pooled per placement, the answered fraction, median and p99, cross-host
-minus one host, and the estimator-minus-echo differences in both placements. Needs root and
+minus one host, and the estimator-minus-echo differences in both placements; the runs in which
+the client sent under 95 % of its slots (not scheduled in time: other load) by name, pooled with
+the others all the same. Needs root and
 `ip` (exits 2 with the reason otherwise); the network and every process on it are removed at
 the end, also after a failure or SIGTERM.
 
@@ -57,6 +59,8 @@ HOSTS = {'node_pc': 'lab', 'client_pc': 'lab'}
 # where the client runs in each placement
 PLACEMENTS = {'cross_host': 'client_pc', 'loopback': 'node_pc'}
 CLIENT_TIMEOUT_S = 900.0
+# a client run that sent fewer of its slots than this was not scheduled in time (other load)
+KEPT_UP = 0.95
 
 
 def interface_bytes(net, host: str, dev: str = 'eth0') -> dict:
@@ -119,8 +123,10 @@ def pool(runs: list, rate: str) -> dict:
         lat = [x for r in runs for x in r['raw'][rate][name]['latency_s']]
         sent = sum(r['raw'][rate][name]['sent'] for r in runs)
         rows = [r['rates'][rate][name] for r in runs]
+        slots = sum(w['slots'] for w in rows)
         out[name] = {
             'sent': sent,
+            'client_sent_fraction': sent / max(1, slots),
             'answered_fraction': len(lat) / max(1, sent),
             'latency': benchlib.stats_ms(lat),
             'cpu_ms_per_field': sum(w['cpu_ms_per_field'] * w['sent'] for w in rows)
@@ -208,7 +214,10 @@ def run_placement(b: Bringup, net, placement: str, config: dict, key: str) -> di
     if code != 0 or not out.is_file():
         raise SystemExit(f'[error] the client {key} ended with {code}; its log:\n{text}')
     res = json.loads(out.read_text())
-    res.update({'placement': placement, 'client_host': host, 'loadavg_before': load0,
+    sent = [w['sent'] / max(1, w['slots']) for r in res['rates'].values()
+            for w in r.values() if isinstance(w, dict) and 'slots' in w]
+    res['client_sent_fraction'] = min(sent, default=0.0)
+    res.update({'key': key, 'placement': placement, 'client_host': host, 'loadavg_before': load0,
                 'loadavg_after': benchlib.loadavg(), 'reference_ms': reference,
                 'wall_s': round(wall, 1),
                 'veth': veth_growth(before, after, res['traffic'], host)})
@@ -219,6 +228,9 @@ def run_placement(b: Bringup, net, placement: str, config: dict, key: str) -> di
           f'{v["payload_sent_bytes"]} B of fields and received {v["payload_received_bytes"]} B '
           f'of outputs (serialized); every byte crossed the cables: {v["crossed"]} (largest '
           f'counter {v["cable_share"]:g} × the payload)', flush=True)
+    if res['client_sent_fraction'] < KEPT_UP:
+        print(f'  {key}: the client sent only {100 * res["client_sent_fraction"]:.1f} % of its '
+              'slots (the machine was busy): a disturbed run', flush=True)
     return res
 
 
@@ -344,6 +356,10 @@ def main(argv=None) -> int:
         'loopback_largest_cable_share': max((r['veth']['cable_share'] for r in every
                                              if r['placement'] == 'loopback'), default=None),
     }
+    results['disturbed_runs'] = [r['key'] for r in every if r['client_sent_fraction'] < KEPT_UP]
+    if results['disturbed_runs']:
+        print(f'disturbed runs (the client sent under {100 * KEPT_UP:g} % of its slots; pooled '
+              f'with the others): {", ".join(results["disturbed_runs"])}', flush=True)
     print(f'veth: every cross-host run\'s fields and outputs crossed both cables: '
           f'{results["veth"]["cross_host_crossed"]}; one-host runs: the cables carried at most '
           f'{results["veth"]["loopback_largest_cable_share"]} × their payload', flush=True)

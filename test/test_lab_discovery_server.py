@@ -3,15 +3,16 @@ Discovery through a Fast DDS discovery server on a lab network (docs/lab-network
 
 Three hosts (prb_estimator.lab.network, each with its own /dev/shm): the server PC runs the
 wheels' discovery server (`fast-discovery-server -i 0`) on its address; a talker on the lab's
-subnet publishes a topic of the package (tracker/tip_pose) and one of no type the recorder knows
-(lab/chatter); on the second subnet, behind the router that multicast does not cross and with no
-ROS_STATIC_PEERS, a probe subscribes and two `prb bag record` processes record both topics, one
-a plain client of the server and one with ROS_SUPER_CLIENT=TRUE. Every ROS process sets
+subnet publishes a topic of the package (tracker/tip_pose), one of no type the recorder knows
+(lab/chatter) and fixture_1/wrench; on the second subnet, behind the router that multicast does
+not cross and with no ROS_STATIC_PEERS, a probe subscribes and two `prb bag record` processes
+record them (fixture_1/wrench as the default recording's pattern fixture_{i}/wrench), one a
+plain client of the server and one with ROS_SUPER_CLIENT=TRUE. Every ROS process sets
 ROS_DISCOVERY_SERVER to the server, but for a control probe beside the listener (multicast on its
 subnet only). The message crosses, and not to the control; the plain recorder records the topic
-it subscribes to ahead (a type it knows), but a topic it can only find in the graph needs the
-super client. Skipped, with the reason, where network namespaces cannot be made or the server does
-not run.
+it subscribes to ahead (a type it knows), but the topics it can only find in the graph (a name of
+no type it knows, a topic of a pattern) need the super client. Skipped, with the reason, where
+network namespaces cannot be made or the server does not run.
 """
 from __future__ import annotations
 
@@ -39,7 +40,10 @@ SERVER = Path(sys.prefix) / 'bin' / 'fast-discovery-server'
 LIBRARY_PATH = os.pathsep.join([str(Path(sys.prefix) / 'lib'),
                                 str(Path(sysconfig.get_paths()['purelib']) / 'ros_fastrtps.libs')])
 KNOWN, GRAPH_ONLY = '/tracker/tip_pose', '/lab/chatter'
+# a topic of the default recording's patterns (docs/interfaces.md): found in the graph only
+PATTERN, PATTERNED = 'fixture_{i}/wrench', '/fixture_1/wrench'
 STAMPED = 'geometry_msgs/msg/PoseStamped'
+WRENCH = 'geometry_msgs/msg/WrenchStamped'
 PUBLISHER_SEEN = 'publisher known:'         # prb_estimator.ros.bag.record.PUBLISHER_SEEN
 
 
@@ -101,7 +105,8 @@ def test_a_message_crosses_subnets_through_the_discovery_server(server_network, 
                              prefix=net[host].prefix)
             on('talker_pc', 'talker', 'prb_estimator.lab.network_probe',
                ['--log', tmp_path / 'talker.jsonl', '--name', 'talker', '--rate', 20,
-                '--talk', f'{KNOWN}={STAMPED}', f'{GRAPH_ONLY}={STAMPED}'])
+                '--talk', f'{KNOWN}={STAMPED}', f'{GRAPH_ONLY}={STAMPED}',
+                f'{PATTERNED}={WRENCH}'])
             on('listener_pc', 'listener', 'prb_estimator.lab.network_probe',
                ['--log', tmp_path / 'listener.jsonl', '--name', 'listener',
                 '--arrivals', f'{KNOWN}={STAMPED}'])
@@ -114,13 +119,15 @@ def test_a_message_crosses_subnets_through_the_discovery_server(server_network, 
             for key, extra in (('plain', {}), ('super', {'ROS_SUPER_CLIENT': 'TRUE'})):
                 on('listener_pc', key, 'prb_estimator.cli.main',
                    ['bag', 'record', '--out', tmp_path / key, '--node-name', f'recorder_{key}',
-                    '--topics', KNOWN, GRAPH_ONLY], **extra)
+                    '--topics', KNOWN, GRAPH_ONLY, PATTERN], **extra)
             listener = Events(tmp_path / 'listener.jsonl')
             arrived = listener.wait('the talker\'s message at the listener, a subnet away',
                                     'arrival', timeout=20, dead=dead, topic=KNOWN)
             logs = b.log_dir
             _wait_log(logs / 'super.log', f'{PUBLISHER_SEEN} {GRAPH_ONLY}',
                       'the super client finds the graph-only topic', 10, dead)
+            _wait_log(logs / 'super.log', f'{PUBLISHER_SEEN} {PATTERNED}',
+                      'the super client finds the pattern\'s topic', 10, dead)
             _wait_log(logs / 'super.log', f'{PUBLISHER_SEEN} {KNOWN}',
                       'the super client finds the known topic', 10, dead)
             _wait_log(logs / 'plain.log', f'{PUBLISHER_SEEN} {KNOWN}',
@@ -143,9 +150,10 @@ def test_a_message_crosses_subnets_through_the_discovery_server(server_network, 
     assert all(c in (0, -2) for c in codes.values()), codes
     assert arrived['stamp'] > 0
     plain, sup = bag_index(tmp_path / 'plain'), bag_index(tmp_path / 'super')
-    assert len(sup.messages(KNOWN)) > 0 and len(sup.messages(GRAPH_ONLY)) > 0
+    assert all(len(sup.messages(t)) > 0 for t in (KNOWN, GRAPH_ONLY, PATTERNED))
     assert len(plain.messages(KNOWN)) > 0
-    assert GRAPH_ONLY not in plain.topics, 'a plain client found a topic it never subscribed to'
-    assert f'{PUBLISHER_SEEN} {GRAPH_ONLY}' not in b.log_text('plain')
+    for t in (GRAPH_ONLY, PATTERNED):
+        assert t not in plain.topics, f'a plain client found {t}, never subscribed to'
+        assert f'{PUBLISHER_SEEN} {t}' not in b.log_text('plain')
     alone = Events(tmp_path / 'alone.jsonl')
     assert not alone.of('arrival'), 'a message crossed the router without the server'

@@ -40,8 +40,12 @@
     shape_rotation_sigma: 0.0   # rad; fused mode: prior sigma of an unknown small rotation of the tracked shape about the base; 0 = none (against the rod it trades with the PRB error near the clamp)
     tracked_shape_offset: [0.0, 0.0, 0.0]   # m; fused mode: offset added to every tracked point (camera registration, from `prb calibrate`)
     # constraint_offsets: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # example, not loaded (default []); m; fused mode: correction (m, prb_base, 3 values per fixture) added to each measured fixture position (where the fixtures are, from `prb calibrate`); [] = none
-    field_sigma: 0.02   # fused mode: relative 1-sigma error of the field and gradient (coil model, |μ|), in the force covariance
-    stiffness_sigma: 0.03   # fused mode: relative 1-sigma error of EI (after calibration), in the force covariance
+    field_sigma: 0.02   # fused mode: relative 1-sigma error of the field and gradient (coil model, |μ|): the prior of the field gain with session_scales, else in the force covariance only
+    stiffness_sigma: 0.03   # fused mode: relative 1-sigma error of EI (after calibration): the prior of the stiffness error with session_scales, else in the force covariance only
+    session_scales: true   # fused mode: estimate the stiffness error ε (EI → (1 + ε) EI) and the field gain γ (field and gradient → (1 + γ) times) as unknowns with the priors stiffness_sigma and field_sigma, carried from tracked shape to tracked shape (on /diagnostics; ~/reset_session_scales starts them again); off with a calibration_covariance (the calibration holds both); false = in the covariance only
+    session_scale_drift: 0.01   # 1/sqrt(s); fused mode: how fast the carried scales may change: their prior widens by this (relative) per square root of a second between tracked shapes
+    fixture_friction: 0.2   # fused mode: friction coefficient μ_f of the fixtures: an axial reaction F_x along each fixture's free axis, |F_x| ≤ μ_f |F_lateral| (a prior, 2σ at the cone's edge); 0 = the fixtures slide freely along x
+    contact_force_sigma: 0.025   # N; fused mode: prior 1-sigma of each contact force component, about the contact forces expected (it bounds the opposing swings of close fixtures); 1 N = practically none
     # calibration_covariance: [0.0009, 0.0, 0.0, 0.0, 0.0, 0.0, 1.2e-05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0001, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0001, 0.0, 0.0, 0.0, 0.0, 0.0, 5.8e-09]   # example, not loaded (default []); fused mode: covariance (5×5 row-major, 25 values) of the calibrated (relative EI, |μ| A m², tilt_y rad, tilt_z rad, magnet mass kg) from `prb calibrate`, in the force covariance (replaces stiffness_sigma); [] = not used
     dipole_tilt: [0.0, 0.0]   # rad; tilt of the dipole from the tip x axis: rotation about the tip y, then z (from `prb calibrate`)
     tracked_shape_timeout: 0.5   # s; tracked_shape mode: a measured shape older than this is not used

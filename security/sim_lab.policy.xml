@@ -213,6 +213,7 @@
             <service>~set_parameters</service>
             <service>~set_parameters_atomically</service>
             <service>~get_type_description</service>
+            <service>~reset_session_scales</service>
           </services>
         </profile>
       </profiles>

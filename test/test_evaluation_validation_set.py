@@ -17,14 +17,16 @@ from prb_estimator.core.evaluation.rod_frames import (FRICTION_TOL, RodTruth, fu
 from prb_estimator.core.model import catheter
 
 SPEC = dataclasses.replace(vs.SetSpec(), calibration_frames=3)
-# Measured on these three frames (`evaluate(draw_set(SPEC, 0, frames=3))`, the kernels of the
-# commit that added this test): positions-only 15.6 mN mean lateral force error (26.4 worst frame),
-# fused 4.6 mN (12.1 mN on the three fixtures), shape 0.113 mm, 12 of 12 errors inside 2σ;
-# fused with the calibration of the three-frame sweep 5.0 mN, 11 of 12 inside 2σ. The bounds are
-# about twice these.
+# Measured on these three frames (`evaluate(draw_set(SPEC, 0, frames=3))`): positions-only
+# 15.6 mN mean lateral force error (26.4 worst frame), fused 3.5 mN (9.3 mN on the three
+# fixtures), shape 0.092 mm, 12 of 12 errors inside 2σ; fused with the calibration of the
+# three-frame sweep 3.0 mN, 11 of 12 inside 2σ; with the node's fused settings (session scales,
+# friction, the contact-force prior) 1.6 mN (3.0 mN on the three fixtures), shape 0.076 mm, 12 of
+# 12 inside 2σ. The bounds are about twice these.
 POSITIONS_ONLY_MN = 15.6
-FUSED_MN, FUSED_THREE_FIXTURES_MN, FUSED_SHAPE_MM = 4.6, 12.1, 0.113
-CALIBRATED_MN = 5.0
+FUSED_MN, FUSED_THREE_FIXTURES_MN, FUSED_SHAPE_MM = 3.5, 9.3, 0.092
+CALIBRATED_MN = 3.0
+SESSION_MN, SESSION_THREE_FIXTURES_MN, SESSION_SHAPE_MM = 1.6, 3.0, 0.076
 
 
 @pytest.fixture(scope='module')
@@ -169,6 +171,10 @@ def test_todays_estimators_on_the_small_set(evaluation):
     assert fu['shape_mm'] < 2 * FUSED_SHAPE_MM
     assert fu['errors_counted'] == 12 and fu['inside_2sigma'] >= 10 / 12
     assert ca['force_mN'] < 2 * CALIBRATED_MN and ca['inside_2sigma'] >= 9 / 12
+    se = s['fused-session']['all']
+    assert se['force_mN'] < 2 * SESSION_MN and se['shape_mm'] < 2 * SESSION_SHAPE_MM
+    assert s['fused-session']['3 fixtures']['force_mN'] < 2 * SESSION_THREE_FIXTURES_MN
+    assert se['inside_2sigma'] >= 10 / 12
     # the fused estimate is well below positions-only where fixtures are several
     assert s['fused']['2 fixtures']['force_mN'] < 0.5 * s['positions-only']['2 fixtures'][
         'force_mN']
@@ -177,9 +183,9 @@ def test_todays_estimators_on_the_small_set(evaluation):
             for f in evaluation.vset.frames}
     assert gain[3] > 20 * gain[1]
     table = vs.markdown_table(s)
-    assert table.count('\n') == 2 + 3 * 4 - 1 and '| fused | 3 fixtures | 1 | 0 |' in table
+    assert table.count('\n') == 2 + 5 * 4 - 1 and '| fused | 3 fixtures | 1 | 0 |' in table
     records = [vs.result_record(r) for r in evaluation.results]
-    assert len(records) == 9 and all(r['refused'] is None for r in records)
+    assert len(records) == 15 and all(r['refused'] is None for r in records)
 
 
 def test_a_variant_is_added_by_name(small_set):

@@ -17,6 +17,7 @@ from nav_msgs.msg import Path as PathMsg
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from graph import (diag_value, publish_until, spin_for, spin_until, wait_for_kernels_warm,
@@ -137,6 +138,17 @@ def test_fused_node_publishes_forces_and_covariances(estimator, rclpy_node):
         assert C.reshape(3, 3)[1, 1] > 0
     spheres = [m for m in mk[-1].markers if m.type == Marker.SPHERE]
     assert len(spheres) == 2 and all(0 < m.color.a < 1 for m in spheres)
+    # the session scales (node defaults: estimated) and the forces' conditioning on /diagnostics
+    mine = lambda: [st for a in diag for st in a.status if NS.strip('/') in st.name]  # noqa: E731
+    assert spin_until(node, lambda: diag_value(mine(), 'stiffness_error') is not None, 10)
+    eps, eps_sd = ref.stiffness_error
+    assert float(diag_value(mine(), 'stiffness_error')) == pytest.approx(eps, abs=1e-4)
+    assert float(diag_value(mine(), 'stiffness_error_sigma')) == pytest.approx(eps_sd, abs=1e-4)
+    assert float(diag_value(mine(), 'force_conditioning')) >= 1.0
+    reset = node.create_client(Trigger, f'{NS}/estimator_node/reset_session_scales')
+    assert reset.wait_for_service(timeout_sec=10)
+    future = reset.call_async(Trigger.Request())
+    assert spin_until(node, future.done, 10) and future.result().success
     # the shape stops arriving: once it is older than tracked_shape_timeout the estimate uses the
     # fixtures alone, whose covariance is larger (fields keep coming until that shows)
 

@@ -15,6 +15,8 @@ from prb_estimator.core.input_files import (InputFileError, atomic_output, check
                                             iter_csv_columns, mapping_list, number, numbers,
                                             read_json)
 from prb_estimator.core.model.params import NAMED, PRBParams, RodSpec, prb_from_mapping
+from prb_estimator.core.parameters.estimator_node import FUSED_SETTINGS
+from prb_estimator.core.parameters.estimator_node import SCHEMA as ESTIMATOR_SCHEMA
 from prb_estimator.core.parameters.estimator_node import load_params_file
 
 LOAD_COLUMNS = ('fx', 'fy', 'fz', 'mx', 'my', 'mz')
@@ -108,10 +110,12 @@ SCENARIO_REQUIRED = ('length', 'youngs_modulus', 'second_moment', 'prb')
 TIP_LOAD_KEYS = ('tip_force', 'tip_moment')
 FIELD_LOAD_KEYS = ('field', 'field_gradient', 'dipole_moment', 'dipole_direction', 'magnet_mass',
                    'gravity')
-# relative 1σ of the load and of EI (fused covariance)
+# relative 1σ of the load and of EI (the session scales' priors, or in the fused covariance)
 UNCERTAINTY_KEYS = ('field_sigma', 'stiffness_sigma')
+# the fused problem's other settings, named and defaulted as estimator_node's parameters
+FUSED_KEYS = FUSED_SETTINGS
 SCENARIO_KEYS = SCENARIO_REQUIRED + ('contacts',) + TIP_LOAD_KEYS + FIELD_LOAD_KEYS \
-    + ('shape_points', 'tracked_shape') + UNCERTAINTY_KEYS
+    + ('shape_points', 'tracked_shape') + UNCERTAINTY_KEYS + FUSED_KEYS
 CONTACT_KEYS = ('arc_length', 'position', 'position_sigma')
 # Bounds on the work a scenario asks for, from the hardware: fixtures are clamps some millimetres
 # long on a catheter of 82 mm, so a handful fit, and the solve grows steeply with their number; a
@@ -178,9 +182,17 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
         for k in ('offset_sigma', 'rotation_sigma'):
             if k in ts:
                 out['tracked_shape'][k] = number(ts[k], tw, k, minimum=0.0)
-    for k in UNCERTAINTY_KEYS:
+    for k in UNCERTAINTY_KEYS + ('fixture_friction',):
         if k in s:
             out[k] = number(s[k], where, k, minimum=0.0)
+    if 'contact_force_sigma' in s:
+        out['contact_force_sigma'] = number(s['contact_force_sigma'], where,
+                                            'contact_force_sigma', positive=True)
+    if 'session_scales' in s:
+        if not isinstance(s['session_scales'], bool):
+            raise InputFileError(f'{where}: "session_scales" must be true or false, got '
+                                 f'{s["session_scales"]!r}')
+        out['session_scales'] = s['session_scales']
     tip = [k for k in TIP_LOAD_KEYS if k in s]
     fld = [k for k in FIELD_LOAD_KEYS if k in s]
     if tip and fld:
@@ -234,7 +246,7 @@ def _scenario_prb(prb, where: str):
 
 def scenario_is_fused(s: dict) -> bool:
     """Return whether the scenario has uncertain or unknown fixtures or a tracked shape (fused)."""
-    return 'tracked_shape' in s or any(k in s for k in UNCERTAINTY_KEYS) or \
+    return 'tracked_shape' in s or any(k in s for k in UNCERTAINTY_KEYS + FUSED_KEYS) or \
         any('position_sigma' in c or 'position' not in c for c in s.get('contacts', []))
 
 
@@ -242,6 +254,8 @@ def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
     """Return the fused estimator and measurements of a scenario (docs/interfaces.md's fields)."""
     s = validate_scenario(s)
     cfg, kwargs = _scenario_config(s)
+    defaults = ESTIMATOR_SCHEMA.defaults()
+    fused = {k: s.get(k, defaults[k]) for k in FUSED_KEYS}
     contacts = []
     for k, c in enumerate(s.get('contacts', [])):
         sigma = float(c.get('position_sigma', 0.0))
@@ -263,8 +277,10 @@ def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
                         shape_offset_sigma=float((ts or {}).get('offset_sigma', 0.0)),
                         shape_rotation_sigma=float((ts or {}).get('rotation_sigma', 0.0)),
                         field_sigma=float(s.get('field_sigma', 0.0)),
-                        stiffness_sigma=float(s.get('stiffness_sigma', 0.0)))
-    return FusedEstimator(cfg), meas
+                        stiffness_sigma=float(s.get('stiffness_sigma', 0.0)),
+                        scale_unknowns=bool(fused['session_scales']),
+                        friction_coefficient=float(fused['fixture_friction']))
+    return FusedEstimator(cfg, force_prior_sigma=float(fused['contact_force_sigma'])), meas
 
 
 def scenario_estimator(s: dict) -> tuple[FixtureForceEstimator, dict]:

@@ -51,7 +51,8 @@ NODE_INTERFACES = {
         publish=('prb/tip_wrench', 'prb/tip_pose', 'prb/shape', 'prb/markers',
                  'prb/contact_{i}/wrench', 'prb/contact_{i}/force_covariance',
                  'prb/estimate_inputs', '/diagnostics', '~parameters'),
-        subscribe=('field', 'field_gradient', 'constraints', 'tracker/shape')),
+        subscribe=('field', 'field_gradient', 'constraints', 'tracker/shape'),
+        reply=('~reset_session_scales',)),
     'k3d40_node': Interfaces(publish=('wrench', '/diagnostics', '~parameters'), reply=('tare',)),
     'stereo_tracker_node': Interfaces(
         publish=('tracker/shape', 'tracker/tip_pose', 'tracker/markers', 'tracker/debug_image',

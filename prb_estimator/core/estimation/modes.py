@@ -169,9 +169,49 @@ class FusedMode(ConstraintsMode):
         self.constraint_offsets = self.fixture_offsets(
             settings, len(self.config.contact_arc_lengths)
         )
-        self.fused = FusedEstimator(self.config, self.options)
+        v = settings.values
+        self.friction = float(v.get('fixture_friction', 0.0))
+        self.session_scales = bool(v.get('session_scales', False))
+        self.scale_drift = float(v.get('session_scale_drift', 0.0))
+        self.fused = FusedEstimator(self.config, self.options,
+                                    force_prior_sigma=float(v.get('contact_force_sigma', 1.0)))
         self._registered = None           # (tracked shape, registered_shape of it)
         self._contacts = None             # (constraints tuple, its ContactMeasurements)
+        self.reset_scales()
+
+    def reset_scales(self) -> None:
+        """
+        Start the carried session scales again from their configured priors.
+
+        The scales (the stiffness error ε and the field gain γ, Measurements.scale_unknowns)
+        are carried from tracked shape to tracked shape: the posterior of the last shape's
+        estimate, widened by session_scale_drift per √s, is the next shape's prior; every field
+        between two shapes uses the prior its shape started with (the shape's information
+        counted once).
+        """
+        u = self.uncertainty
+        self.scales = {'stiffness': (0.0, u['stiffness_sigma']), 'gain': (0.0, u['field_sigma'])}
+        self._scales_shape = None         # the tracked shape the current priors are for
+        self._scales_prior = dict(self.scales)
+        self._scales_time = None          # its receipt time (s)
+
+    def _scale_priors(self, tracked, received) -> dict:
+        """Return the priors of this field's estimate: those its tracked shape started with."""
+        if tracked is None or tracked is self._scales_shape:
+            return self._scales_prior
+        dt = 0.0 if self._scales_time is None or received is None else max(
+            0.0, received - self._scales_time)
+        widen = self.scale_drift ** 2 * dt
+        self._scales_prior = {k: (m, math.sqrt(sd * sd + widen)) for k, (m, sd)
+                              in self.scales.items()}
+        self._scales_shape, self._scales_time = tracked, received
+        return self._scales_prior
+
+    def _carry_scales(self, est) -> None:
+        """Keep the estimate's posterior scales (the next shape's prior, before widening)."""
+        for key, value in (('stiffness', est.stiffness_error), ('gain', est.field_gain_error)):
+            if value is not None and all(math.isfinite(x) for x in value):
+                self.scales[key] = value
 
     # the tracked shape's registration priors (m, rad) and the relative load / EI sigmas of the
     # covariance: Measurements fields and node parameters of the same names (0 when not given)
@@ -256,9 +296,14 @@ class FusedMode(ConstraintsMode):
     def estimate(self, inputs, field, gradient):
         if inputs.constraints is not None and len(inputs.constraints) == 0:   # no fixture in place
             return self.free_estimator().estimate([], field=field, gradient=gradient)
-        return self.fused.estimate(
-            self.measurements(field, gradient, inputs.constraints, inputs.tracked)
-        )
+        meas = self.measurements(field, gradient, inputs.constraints, inputs.tracked)
+        if meas.scale_unknowns:
+            priors = self._scale_priors(inputs.tracked, inputs.tracked_rx)
+            meas.stiffness_prior, meas.gain_prior = priors['stiffness'], priors['gain']
+        est = self.fused.estimate(meas)
+        if est.converged and inputs.tracked is not None:
+            self._carry_scales(est)
+        return est
 
     def registered_shape(self, tracked):
         """
@@ -304,6 +349,8 @@ class FusedMode(ConstraintsMode):
             tracked,
             self.shape_sigma if tracked is not None else 0.0,
             parameter_covariance=self.parameter_covariance,
+            scale_unknowns=self.session_scales and self.parameter_covariance is None,
+            friction_coefficient=self.friction,
             **self.uncertainty,
         )
 

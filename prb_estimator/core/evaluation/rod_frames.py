@@ -253,13 +253,21 @@ def fused_measurements(frame: LabFrame, priors: Priors, registration=None,
                         tracked, priors.shape_sigma, **kw)
 
 
-def fused_scenario(frame: LabFrame, priors: Priors, params: PRBParams = TABLE1) -> dict:
+#: `prb estimate`'s fused settings (estimator_node's parameters of the names) for the problem of
+#: :func:`fused_measurements` with FusedEstimator's defaults: no session scales, no friction, the
+#: weak 1 N contact-force prior
+PLAIN_FUSED = {'session_scales': False, 'fixture_friction': 0.0, 'contact_force_sigma': 1.0}
+
+
+def fused_scenario(frame: LabFrame, priors: Priors, params: PRBParams = TABLE1,
+                   settings: dict = PLAIN_FUSED) -> dict:
     """
     Return the frame as a `prb estimate` scenario (S.json of docs/interfaces.md) with fused keys.
 
     The nominal model (as :func:`nominal_config`), the measured fixtures with position_sigma, the
-    tracked shape with its sigma and offset_sigma, field_sigma and stiffness_sigma: the problem of
-    :func:`fused_measurements` without a registration.
+    tracked shape with its sigma and offset_sigma, field_sigma and stiffness_sigma, and the fused
+    `settings`: with :data:`PLAIN_FUSED` the problem of :func:`fused_measurements` without a
+    registration.
     """
     def listed(a):
         return np.asarray(a, dtype=float).tolist()
@@ -278,6 +286,7 @@ def fused_scenario(frame: LabFrame, priors: Priors, params: PRBParams = TABLE1) 
                           'offset_sigma': priors.shape_offset_sigma,
                           'rotation_sigma': priors.shape_rotation_sigma},
         'field_sigma': priors.field_sigma, 'stiffness_sigma': priors.stiffness_sigma,
+        **settings,
     }
 
 

@@ -53,6 +53,8 @@ from prb_estimator.core.evaluation.rod_frames import (LabFrame, Priors, RodTruth
                                                       nominal_config, rest_positions, solve_rod)
 from prb_estimator.core.evaluation.stats import error_stats
 from prb_estimator.core.model import catheter
+from prb_estimator.core.parameters.estimator_node import FUSED_SETTINGS
+from prb_estimator.core.parameters.estimator_node import SCHEMA as ESTIMATOR_SCHEMA
 
 # the frame streams of a seed: the set's frames, the calibration sweep's, the set's camera
 _SET, _SWEEP, _CAMERA = 0, 1, 2
@@ -345,9 +347,60 @@ class FusedCalibrated(Fused):
                                   parameter_covariance=cal.model_covariance())
 
 
+def node_fused_settings() -> dict:
+    """Return estimator_node's default fused settings (FUSED_SETTINGS: `prb estimate`'s too)."""
+    defaults = ESTIMATOR_SCHEMA.defaults()
+    return {k: defaults[k] for k in FUSED_SETTINGS}
+
+
+class SessionSettings:
+    """
+    A fused variant with the node's fused settings (mixed in before Fused).
+
+    The session scales (stiffness error, field gain) as unknowns with the priors' sigmas (none
+    with a calibration covariance), the fixture friction and the contact-force prior, as
+    estimator_node and `prb estimate` run by default.
+    """
+
+    settings: dict
+
+    def measurements(self, frame):
+        meas = super().measurements(frame)
+        return dataclasses.replace(
+            meas, scale_unknowns=bool(self.settings['session_scales'])
+            and meas.parameter_covariance is None,
+            friction_coefficient=float(self.settings['fixture_friction']))
+
+    def estimator(self, config):
+        return FusedEstimator(config,
+                              force_prior_sigma=float(self.settings['contact_force_sigma']))
+
+
+class FusedSession(SessionSettings, Fused):
+    """The fused estimate with the node's fused settings, the nominal model."""
+
+    name = 'fused-session'
+
+    def __init__(self, priors: Priors = Priors(), settings: dict | None = None):
+        super().__init__(priors)
+        self.settings = settings or node_fused_settings()
+
+
+class FusedSessionCalibrated(SessionSettings, FusedCalibrated):
+    """The calibrated fused estimate with the node's fused settings (no session scales)."""
+
+    name = 'fused-session-calibrated'
+
+    def __init__(self, calibration: CalibrationResult, priors: Priors = Priors(),
+                 settings: dict | None = None):
+        super().__init__(calibration, priors)
+        self.settings = settings or node_fused_settings()
+
+
 #: the variants by name: a factory of each from the set it runs on (its priors, its calibration)
 VARIANTS: dict[str, Callable[[ValidationSet], Variant]] = {}
-DEFAULT_VARIANTS = ('positions-only', 'fused', 'fused-calibrated')
+DEFAULT_VARIANTS = ('positions-only', 'fused', 'fused-calibrated', 'fused-session',
+                    'fused-session-calibrated')
 
 
 def register_variant(name: str, factory: Callable[[ValidationSet], Variant]) -> None:
@@ -359,6 +412,9 @@ register_variant('positions-only', lambda vset: PositionsOnly())
 register_variant('fused', lambda vset: Fused(vset.spec.priors))
 register_variant('fused-calibrated',
                  lambda vset: FusedCalibrated(vset.calibration(), vset.spec.priors))
+register_variant('fused-session', lambda vset: FusedSession(vset.spec.priors))
+register_variant('fused-session-calibrated',
+                 lambda vset: FusedSessionCalibrated(vset.calibration(), vset.spec.priors))
 
 
 def variants(vset: ValidationSet, names=DEFAULT_VARIANTS) -> list:

@@ -96,9 +96,25 @@ PARAMS = [
           'added to each measured fixture position (where the fixtures are, from `prb '
           'calibrate`); [] = none', (-1.0, 1.0), unit='m', example=[0.0] * 6),
     Param('field_sigma', 0.02, 'fused mode: relative 1-sigma error of the field and gradient '
-          '(coil model, |μ|), in the force covariance', (0.0, 1.0)),
-    Param('stiffness_sigma', 0.03, 'fused mode: relative 1-sigma error of EI (after calibration), '
-          'in the force covariance', (0.0, 1.0)),
+          '(coil model, |μ|): the prior of the field gain with session_scales, else in the force '
+          'covariance only', (0.0, 1.0)),
+    Param('stiffness_sigma', 0.03, 'fused mode: relative 1-sigma error of EI (after calibration): '
+          'the prior of the stiffness error with session_scales, else in the force covariance '
+          'only', (0.0, 1.0)),
+    Param('session_scales', True, 'fused mode: estimate the stiffness error ε (EI → (1 + ε) EI) '
+          'and the field gain γ (field and gradient → (1 + γ) times) as unknowns with the priors '
+          'stiffness_sigma and field_sigma, carried from tracked shape to tracked shape (on '
+          '/diagnostics; ~/reset_session_scales starts them again); off with a '
+          'calibration_covariance (the calibration holds both); false = in the covariance only'),
+    Param('session_scale_drift', 0.01, 'fused mode: how fast the carried scales may change: '
+          'their prior widens by this (relative) per square root of a second between tracked '
+          'shapes', (0.0, 10.0), unit='1/sqrt(s)'),
+    Param('fixture_friction', 0.2, 'fused mode: friction coefficient μ_f of the fixtures: an '
+          'axial reaction F_x along each fixture\'s free axis, |F_x| ≤ μ_f |F_lateral| (a prior, '
+          '2σ at the cone\'s edge); 0 = the fixtures slide freely along x', (0.0, 2.0)),
+    Param('contact_force_sigma', 0.025, 'fused mode: prior 1-sigma of each contact force '
+          'component, about the contact forces expected (it bounds the opposing swings of close '
+          'fixtures); 1 N = practically none', (1e-6, 100.0), unit='N'),
     Param('calibration_covariance', [], 'fused mode: covariance (5×5 row-major, 25 values) of the '
           'calibrated (relative EI, |μ| A m², tilt_y rad, tilt_z rad, magnet mass kg) from `prb '
           'calibrate`, in the force covariance (replaces stiffness_sigma); [] = not used',
@@ -128,6 +144,8 @@ PARAMS = [
                          zero_unchecked=False),
 ]
 
+# the fused problem's settings beyond the sigmas (also `prb estimate`'s scenario keys)
+FUSED_SETTINGS = ('session_scales', 'fixture_friction', 'contact_force_sigma')
 # parameters that are not part of the manipulator model (a change does not rebuild it)
 NOT_MODEL = {'field_timeout', 'marker_force_scale', 'marker_rate', 'diagnostics_period',
              'tracked_shape_timeout', 'solver_time_budget', *lim.PlausibilityLimits.NAMES}
@@ -135,7 +153,8 @@ NOT_MODEL = {'field_timeout', 'marker_force_scale', 'marker_rate', 'diagnostics_
 # (magnet_length and tube_linear_density: not yet in the tip controller's model)
 ESTIMATION = {'magnet_length', 'tube_linear_density', 'mode', 'constraint_sigma', 'shape_sigma',
               'shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma',
-              'tracked_shape_offset', 'calibration_covariance', 'constraint_offsets'}
+              'tracked_shape_offset', 'calibration_covariance', 'constraint_offsets',
+              'session_scales', 'session_scale_drift', 'fixture_friction', 'contact_force_sigma'}
 
 
 def check_prb(values: dict) -> None:

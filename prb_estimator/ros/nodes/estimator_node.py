@@ -36,6 +36,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 from sensor_msgs.msg import MagneticField
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from msg_adapters import estimate_inputs as record, serialized
@@ -102,6 +103,7 @@ class EstimatorNode(Node):
         self.pub_covariances = []
         self._pubs_by_topic = {}
         self.last_cost = None
+        self.last_scales = None         # fused: (stiffness error, field gain, conditioning)
         self._ensure_contact_publishers(len(self.session.config.contact_arc_lengths))
         # the field arrives at up to 1 kHz: taken as its bytes and read in place (no message
         # object); the newest waits here for the estimate the wake timer runs
@@ -117,6 +119,7 @@ class EstimatorNode(Node):
             # as bytes: an oversized shape is refused by its pose count before it is deserialized
             self.create_subscription(Path, 'tracker/shape', self.on_tracked_shape, RELIABLE,
                                      raw=True)
+        self.create_service(Trigger, '~/reset_session_scales', self._on_reset_session_scales)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.diag = DiagnosticsPublisher(self, 'prb_estimator', self.values['diagnostics_period'])
         self.diag.add('estimator', self.diagnose)
@@ -281,6 +284,8 @@ class EstimatorNode(Node):
             self.solve_ms.add(est.solve_time * 1e3)
             self.last_residual, self.last_iterations = est.residual, est.iterations
             self.last_cost = getattr(est, 'cost', None)
+            if hasattr(est, 'conditioning'):
+                self.last_scales = (est.stiffness_error, est.field_gain_error, est.conditioning)
         if isinstance(res, Rejection):
             self._log_rejection(res)
             self._publish_inputs(raw, res)
@@ -339,6 +344,18 @@ class EstimatorNode(Node):
                                                          markers_too=markers_too):
             pubs[topic].publish(data)
 
+    def _on_reset_session_scales(self, _request, response):
+        """~/reset_session_scales: the carried stiffness error and field gain from their priors."""
+        reset = getattr(self.session.mode, 'reset_scales', None)
+        if reset is None:
+            response.success, response.message = False, (
+                f'mode {self.session.mode.name!r} carries no session scales (fused mode does)')
+            return response
+        reset()
+        response.success, response.message = True, 'session scales reset to their priors'
+        self.get_logger().info(response.message)
+        return response
+
     # -- diagnostics ------------------------------------------------------------------------------
     def diagnose(self, st) -> None:
         now, ses, c = self._now(), self.session, self.session.counters
@@ -361,6 +378,12 @@ class EstimatorNode(Node):
         if self.last_cost is not None:
             # ½Σe²: ~ half the number of measurements
             st.add('fused_cost', self.last_cost)
+        if self.last_scales is not None:
+            stiffness, gain, conditioning = self.last_scales
+            for key, value in (('stiffness_error', stiffness), ('field_gain_error', gain)):
+                st.add(key, 'not estimated' if value is None else f'{value[0]:+.4f}')
+                st.add(f'{key}_sigma', 'not estimated' if value is None else f'{value[1]:.4f}')
+            st.add('force_conditioning', f'{conditioning:.3g}')
         state, info = self.kernels
         st.add('kernels', self.kernels_in_use)
         st.add('kernels_warm_s', f'{info:.3f}' if state == WARM else state)

@@ -1,6 +1,7 @@
 """Pure helpers shared by the `prb` verbs (file formats of docs/interfaces.md); no argparse."""
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -335,7 +336,16 @@ def estimate_to_json(est, contact_points=None) -> dict:
     nc = len(est.contact_forces)
     cov = getattr(est, 'force_covariance', None)
     pos = getattr(est, 'contact_positions', None)
+    fused = {}
+    if hasattr(est, 'conditioning'):
+        cond = float(est.conditioning)
+        fused = {'stiffness_error': None if est.stiffness_error is None else
+                 list(est.stiffness_error),
+                 'field_gain_error': None if est.field_gain_error is None else
+                 list(est.field_gain_error),
+                 'force_conditioning': cond if math.isfinite(cond) else None}
     return {
+        **fused,
         'contact_force_covariance': arr(np.zeros((nc, 3, 3)) if cov is None else cov),
         'contact_positions': arr(np.zeros((0, 3)) if nc == 0 else
                                  (contact_points if pos is None else pos)),

@@ -36,6 +36,7 @@
     mode: constraints   # 'constraints': fixture positions from `constraints`; 'tracked_shape': contact forces fitted to tracker/shape (fixture positions unknown); 'fused': one weighted least-squares (MAP) problem over joints, contact forces and fixture positions with constraints (constraint_sigma), tracker/shape (shape_sigma), field and gradient; publishes force covariances [read-only]
     constraint_sigma: 0.0002   # m; fused mode: sigma of each measured fixture position (held directions); 0 = exact
     shape_sigma: 0.0001   # m; fused mode: sigma of each tracked shape point
+    shape_point_spacing: 0.006   # m; fused mode: arc length over which the tracked shape's point errors are independent (the stereo tracker's knot_spacing: its curve is a spline with knots that far apart); points closer than that share one point's information, each weighted by sqrt(min(1, their spacing / shape_point_spacing)); 0 = every point independent
     shape_offset_sigma: 0.0005   # m; fused mode: prior sigma of an unknown rigid offset of the tracked shape (camera calibration error); 0 = none
     shape_rotation_sigma: 0.0   # rad; fused mode: prior sigma of an unknown small rotation of the tracked shape about the base; 0 = none (against the rod it trades with the PRB error near the clamp)
     tracked_shape_offset: [0.0, 0.0, 0.0]   # m; fused mode: offset added to every tracked point (camera registration, from `prb calibrate`)

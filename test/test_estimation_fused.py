@@ -38,7 +38,8 @@ def truth():
         steps=48,
     )
     assert sol.converged[0]
-    return dict(targets=targets, forces=sol.fixture_forces[0], shape=sol.sample(S25)[0])
+    return dict(targets=targets, forces=sol.fixture_forces[0], shape=sol.sample(S25)[0],
+                dense=sol.sample(np.linspace(0.0, L, 100))[0])
 
 
 def config():
@@ -161,6 +162,38 @@ def test_covariance_matches_the_scatter_of_the_estimates(truth):
     cov = ests[0].force_covariance
     np.testing.assert_allclose(cov, np.swapaxes(cov, 1, 2), atol=1e-15)
     assert np.all(cov[:, 0, :] == 0) and np.all(np.linalg.eigvalsh(cov) > -1e-15)
+
+
+def test_a_correlated_tracked_curve_weighs_the_same_however_densely_sampled(truth):
+    """
+    Check that shape_point_spacing makes the estimate independent of the tracker's sampling.
+
+    The same curve as 25 and as 100 points: with the points' errors independent over 6 mm (each
+    point's share of information min(1, spacing / 6 mm)) both carry the information of about 14
+    independent points, and the forces' covariances agree (the sampling's arc lengths differ, so
+    not exactly: 4 % in the information); counted as independent the 100 points would claim 4×
+    the information of the 25.
+    """
+    fe = FusedEstimator(config())
+    pos = truth['targets']
+
+    def est(shape, spacing):
+        meas = Measurements(B, G, [ContactMeasurement(p, 0.2e-3) for p in pos], shape, 0.1e-3,
+                            shape_point_spacing=spacing)
+        e = fe.estimate(meas)
+        assert e.converged
+        return e, np.diagonal(e.force_covariance, axis1=1, axis2=2)[:, 1:]
+    sparse, v25 = est(truth['shape'], 6e-3)
+    dense, v100 = est(truth['dense'], 6e-3)
+    np.testing.assert_allclose(v100 / v25, 1.0, atol=0.1)    # measured 1.04
+    dF = np.abs(dense.contact_forces - sparse.contact_forces)[:, 1:]
+    assert np.all(dF <= 0.06 * np.sqrt(v25))                # measured 0.03
+    _, i100 = est(truth['dense'], 0.0)
+    _, i25 = est(truth['shape'], 0.0)
+    assert np.all(i25 / i100 > 3.0)                         # measured 3.9
+    # points farther apart than the spacing are independent: the weight is 1/sigma
+    _, wide = est(truth['shape'], 1e-3)
+    np.testing.assert_allclose(wide, i25, rtol=1e-9)
 
 
 def test_warm_start_and_bad_input(truth):

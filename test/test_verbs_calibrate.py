@@ -30,6 +30,7 @@ NODE = {
     'gravity': [0.0, 0.0, -9.81],
     'constraint_sigma': SIG_C,
     'shape_sigma': SIG_S,
+    'shape_point_spacing': 0.0,         # the frames' tracked points have independent noise
     'shape_offset_sigma': 0.0,
     'shape_rotation_sigma': 0.0,
 }

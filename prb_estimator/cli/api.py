@@ -125,8 +125,9 @@ CONTACT_KEYS = ('arc_length', 'position', 'position_sigma')
 MAX_CONTACTS = 16
 MAX_TRACKED_POINTS = 4096
 MAX_SHAPE_POINTS = 2000
-# the last two: registration priors
-TRACKED_SHAPE_KEYS = ('points', 'sigma', 'offset_sigma', 'rotation_sigma')
+# point_spacing: the arc length over which the points' errors are independent; the last two:
+# registration priors
+TRACKED_SHAPE_KEYS = ('points', 'sigma', 'point_spacing', 'offset_sigma', 'rotation_sigma')
 
 
 def load_scenario(path) -> dict:
@@ -180,7 +181,7 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
         out['tracked_shape'] = {'points': [numbers(q, tw, f'points[{i}]', size=3)
                                            for i, q in enumerate(ts['points'])],
                                 'sigma': number(ts['sigma'], tw, 'sigma', positive=True)}
-        for k in ('offset_sigma', 'rotation_sigma'):
+        for k in ('point_spacing', 'offset_sigma', 'rotation_sigma'):
             if k in ts:
                 out['tracked_shape'][k] = number(ts[k], tw, k, minimum=0.0)
     for k in UNCERTAINTY_KEYS + ('fixture_friction',):
@@ -275,6 +276,7 @@ def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
                         kwargs.get('gradient', np.zeros((3, 3))),
                         contacts, track, sigma, kwargs.get('tip_force'), kwargs.get('tip_moment'),
                         magnet,
+                        shape_point_spacing=float((ts or {}).get('point_spacing', 0.0)),
                         shape_offset_sigma=float((ts or {}).get('offset_sigma', 0.0)),
                         shape_rotation_sigma=float((ts or {}).get('rotation_sigma', 0.0)),
                         field_sigma=float(s.get('field_sigma', 0.0)),

@@ -406,7 +406,8 @@ class Calibration:
                 first = 2 * len(soft) + sum(2 + 2 * (c.force is not None) for c in meas.contacts)
                 npt = len(targets[0])               # the tracked points (FusedEstimator._targets)
                 rows = ep[first:first + 3 * npt].reshape(npt, 3, P)
-                rows[:, :, len(NAMES):len(NAMES) + 3] = -np.eye(3) / meas.shape_sigma
+                w = FusedEstimator.shape_weight(meas)
+                rows[:, :, len(NAMES):len(NAMES) + 3] = -np.eye(3) * w
             K = np.zeros((N + mh, N + mh))
             K[:N, :N] = E.T @ E
             K[:N, N:] = G.T

@@ -85,6 +85,8 @@ class Measurements:
     tip_moment: np.ndarray | None = None
     # False: no magnetic or weight load (known tip loads only)
     magnet: bool = True
+    # arc length over which the tracked points' errors are independent (0: every point is)
+    shape_point_spacing: float = 0.0                       # m
     # registration of the tracked shape (camera calibration error): an unknown rigid offset t and
     # small rotation ω about the base, m' = m + ω × m + t, with these prior sigmas (0: none)
     shape_offset_sigma: float = 0.0                        # m
@@ -332,7 +334,8 @@ class FusedEstimator:
         vector is the configuration's with this field and gradient.
         """
         from prb_estimator.core.kernels import fused as kf
-        key = (meas.contacts, targets, meas.shape_sigma, meas.shape_offset_sigma,
+        key = (meas.contacts, targets, meas.shape_sigma, meas.shape_point_spacing,
+               meas.shape_offset_sigma,
                meas.shape_rotation_sigma, meas.tip_force, meas.tip_moment, meas.magnet,
                meas.friction_coefficient > 0)
         kept = self._problem
@@ -365,7 +368,7 @@ class FusedEstimator:
             targets, link, offset = np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0)
             w = 0.0
         else:
-            (targets, link, offset), w = targets, 1.0 / meas.shape_sigma
+            (targets, link, offset), w = targets, self.shape_weight(meas)
         fric_dir = np.zeros((nc if meas.friction_coefficient > 0 else 0, 3))
         force_axial = np.zeros(nc)
         for k in range(len(fric_dir)):
@@ -499,7 +502,7 @@ class FusedEstimator:
         if targets is not None:
             targets, link, offset = targets
             pts = self.chain_points(kin, link, offset)
-            w = 1.0 / meas.shape_sigma
+            w = self.shape_weight(meas)
             m_reg, Ereg = targets, []
             i = Ne
             if meas.shape_offset_sigma > 0:                 # m' = m + t
@@ -580,6 +583,24 @@ class FusedEstimator:
         if self._sampled[0] is not shape:
             self._sampled = (shape, self.points_on_chain(shape))
         return self._sampled[1]
+
+    @staticmethod
+    def shape_weight(meas: Measurements) -> float:
+        """
+        Return the whitening weight of each tracked point's residual (1/m).
+
+        1/shape_sigma for independent points; a tracked curve whose errors are correlated over
+        shape_point_spacing (a spline fit with knots that far apart) carries, per point spaced h
+        apart (its mean chord spacing), the information of min(1, h / shape_point_spacing)
+        independent points: the weight is sqrt of that over shape_sigma, so that the estimate
+        and its covariance do not depend on how densely the tracker samples its curve.
+        """
+        w = 1.0 / meas.shape_sigma
+        P, ell = meas.tracked_shape, meas.shape_point_spacing
+        if P is None or not ell > 0 or len(P) < 2:
+            return w
+        h = float(np.sum(np.linalg.norm(np.diff(P, axis=0), axis=1))) / (len(P) - 1)
+        return w * math.sqrt(min(1.0, h / ell))
 
     def points_on_chain(self, shape) -> tuple:
         """(points, link, offset) of :meth:`_targets` for a tracked shape (n, 3)."""

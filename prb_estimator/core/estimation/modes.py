@@ -163,6 +163,7 @@ class FusedMode(ConstraintsMode):
     def __init__(self, settings):
         super().__init__(settings)
         self.constraint_sigma, self.shape_sigma = self.sigmas(settings)
+        self.shape_point_spacing = float(settings.values.get('shape_point_spacing', 0.0))
         self.uncertainty = self.uncertainties(settings)
         self.shape_offset = self.offset(settings)
         self.parameter_covariance = self.calibration_covariance(settings)
@@ -348,6 +349,7 @@ class FusedMode(ConstraintsMode):
             contacts,
             tracked,
             self.shape_sigma if tracked is not None else 0.0,
+            shape_point_spacing=self.shape_point_spacing,
             parameter_covariance=self.parameter_covariance,
             scale_unknowns=self.session_scales and self.parameter_covariance is None,
             friction_coefficient=self.friction,

@@ -85,6 +85,11 @@ PARAMS = [
           'directions); 0 = exact', (0.0, 1.0), unit='m'),
     Param('shape_sigma', 0.1e-3, 'fused mode: sigma of each tracked shape point', (1e-9, 1.0),
           unit='m'),
+    Param('shape_point_spacing', 6e-3, 'fused mode: arc length over which the tracked shape\'s '
+          'point errors are independent (the stereo tracker\'s knot_spacing: its curve is a '
+          'spline with knots that far apart); points closer than that share one point\'s '
+          'information, each weighted by sqrt(min(1, their spacing / shape_point_spacing)); '
+          '0 = every point independent', (0.0, 1.0), unit='m'),
     Param('shape_offset_sigma', 0.5e-3, 'fused mode: prior sigma of an unknown rigid offset of '
           'the tracked shape (camera calibration error); 0 = none', (0.0, 1.0), unit='m'),
     Param('shape_rotation_sigma', 0.0, 'fused mode: prior sigma of an unknown small rotation of '
@@ -152,6 +157,7 @@ NOT_MODEL = {'field_timeout', 'marker_force_scale', 'marker_rate', 'diagnostics_
 # the estimator's own estimation settings (not shared with tip_controller_node's model)
 # (magnet_length and tube_linear_density: not yet in the tip controller's model)
 ESTIMATION = {'magnet_length', 'tube_linear_density', 'mode', 'constraint_sigma', 'shape_sigma',
+              'shape_point_spacing',
               'shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma',
               'tracked_shape_offset', 'calibration_covariance', 'constraint_offsets',
               'session_scales', 'session_scale_drift', 'fixture_friction', 'contact_force_sigma'}

@@ -102,7 +102,7 @@ def calibrate_bag(bag, out, settings: CalibrationSettings = CalibrationSettings(
     frames, notes = calibration_frames(
         bag, n_contacts, base, sig_c, sig_s, s.sensor_sigma, s.namespace,
         registration=(values['shape_offset_sigma'], values['shape_rotation_sigma']),
-        frame_topic=s.frame_topic)
+        shape_point_spacing=values['shape_point_spacing'], frame_topic=s.frame_topic)
     for n in notes:
         say(f'note: {n}')
     say(f'calibrating from {len(frames)} frame(s) of {bag}')

@@ -27,7 +27,7 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
                        shape_sigma: float,
                        sensor_sigma: float | None, namespace: str | None = None,
                        sensor_window: int = 5, max_age: float = 1.0, sensor_sign: float = -1.0,
-                       registration: tuple = (0.0, 0.0),
+                       registration: tuple = (0.0, 0.0), shape_point_spacing: float = 0.0,
                        frame_topic: str = 'experiment/frame',
                        index: BagIndex | None = None) -> tuple[list, list]:
     """
@@ -36,9 +36,10 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
     Frames without a fresh field, gradient-free steps aside (gradient zero until one arrives, as in
     the node), or without a tracked shape, are left out and counted in the notes. `sensor_sigma`
     None: the force sensors are not used. `registration`: prior sigmas (m, rad) of the tracked
-    shape's unknown rigid offset and rotation (0: none). `frame_topic`: the step marks (the demo's
-    calibration run marks `calibration/frame`). `index`: the bag's BagIndex (default: read
-    here); only the messages at the marks are decoded.
+    shape's unknown rigid offset and rotation (0: none); `shape_point_spacing`: the arc length
+    over which the tracked points' errors are independent (Measurements). `frame_topic`: the step
+    marks (the demo's calibration run marks `calibration/frame`). `index`: the bag's BagIndex
+    (default: read here); only the messages at the marks are decoded.
     """
     opts = ReportOptions(namespace=namespace, sensor_sign=sensor_sign, sensor_window=sensor_window,
                          max_age=max_age,
@@ -102,6 +103,7 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
                                                                                        1:3].copy(),
                                                    f, sensor_sigma or 0.0))
         frames.append(Measurements(B, G, contacts, value(shapes, si[k]), shape_sigma,
+                                   shape_point_spacing=shape_point_spacing,
                                    shape_offset_sigma=registration[0],
                                    shape_rotation_sigma=registration[1]))
     notes = idx.problems_of(ex.used) + ex.notes + notes

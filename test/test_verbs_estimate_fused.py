@@ -83,7 +83,12 @@ def test_fused_fields_in_and_out(tmp_path, rod_truth):
     cov = np.array(d['contact_force_covariance'])
     assert cov.shape == (2, 3, 3)
     sd = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
-    assert np.all(sd[:, 1:] > 0.2e-3) and np.all(sd[:, 1:] < 20e-3) and np.all(sd[:, 0] == 0)
+    assert np.all(sd[:, 1:] > 0.2e-3) and np.all(sd[:, 1:] < 20e-3)
+    # the axial friction reaction (fixture_friction's default 0.2) within its prior: 1σ is
+    # μ_f / 2 · (|F_lateral|² + f0²)^½, f0 = 1 mN; the shape narrows it by 0.3 %
+    F = np.array(d['contact_forces'])
+    prior = 0.1 * np.sqrt(np.sum(F[:, 1:] ** 2, axis=1) + 1e-6)
+    assert np.all(sd[:, 0] > 0.99 * prior) and np.all(sd[:, 0] <= prior * (1 + 1e-9))
     err = np.abs(np.array(d['contact_forces']) - rod_truth['forces'])
     assert err[:, 1:].mean() < 8e-3 and np.all(err[:, 1:] <= 3 * sd[:, 1:] + 2e-3)
     pos = np.array(d['contact_positions'])
@@ -95,6 +100,12 @@ def test_fused_fields_in_and_out(tmp_path, rod_truth):
     sd2 = np.sqrt(np.diagonal(np.array(d2['contact_force_covariance']), axis1=1, axis2=2))
     # the shape halves the uncertainty
     assert code == 0 and np.all(sd2[:, 1:] > 2 * sd[:, 1:])
+    # fixtures that slide freely (μ_f = 0, the contract's fixture): no axial force, no variance
+    s['fixture_friction'] = 0.0
+    code, d3 = run(tmp_path, s, 'free')
+    cov3 = np.array(d3['contact_force_covariance'])
+    assert code == 0 and np.all(cov3[:, 0, :] == 0)
+    assert np.all(np.array(d3['contact_forces'])[:, 0] == 0)
 
 
 def test_fixture_without_position_is_estimated(tmp_path, rod_truth):

@@ -398,12 +398,21 @@ def circle_table(results=RESULTS) -> str:
     return '\n'.join(lines)
 
 
+def validation_set_table(results=RESULTS) -> str:
+    """Return the validation set's variants by fixture count (bench/bench_validation_set.py)."""
+    doc = _load(results, 'validation_set')
+    r = doc['results']
+    return (f'{r["markdown"].rstrip()}\n\n{len(r["frames"])} frames from seed {r["seed"]}. '
+            f'Source: {source("validation_set", doc["meta"])}.')
+
+
 #: doc file (relative to docs/) → {block name: generator}
 BLOCKS = {
     'benchmarks.md': {'speed': speed_table},
     'validation.md': {'accuracy': accuracy_table, 'lab-demo': lab_demo_table,
                       'closed-loop': closed_loop_table, 'registration': registration_table,
-                      'mismatch': mismatch_table, 'circle': circle_table},
+                      'mismatch': mismatch_table, 'circle': circle_table,
+                      'validation-set': validation_set_table},
 }
 
 

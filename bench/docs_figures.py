@@ -183,7 +183,9 @@ def _latency(r) -> list:
             tag = f'mode {mode}, a tracked shape at {r.get("shape_rate_hz", 30):g} Hz; {tag}'
         for rate, v in res.items():
             e, m = v['echo'], v['estimator']
-            others = [(k, w) for k, w in v.get('versus_echo', {}).items()]
+            base = r.get('baseline_commit')
+            others = [(f'baseline (commit {base})' if k == 'baseline' and base else k, w)
+                      for k, w in v.get('versus_echo', {}).items()]
             if others:
                 rows.append((f'at {float(rate):g} Hz ({tag}), each node against the echo',
                              '; '.join(f'{k}: answered **{100 * w["answered_vs_echo"]:.1f} %** '
@@ -406,6 +408,34 @@ def validation_set_table(results=RESULTS) -> str:
             f'Source: {source("validation_set", doc["meta"])}.')
 
 
+def lab_network_latency_table(results=RESULTS) -> str:
+    """Return the latency across two machines of the lab network against one (per rate, node)."""
+    doc = _load(results, 'bench_lab_network_latency')
+    r = doc['results']
+    lines = ['| rate | node | answered, across / one machine | median, across / one machine | '
+             'p99, across / one machine | minus the echo: median, across / one machine |',
+             '|---|---|---:|---:|---:|---:|']
+    for rate, per in sorted(r['rates'].items(), key=lambda kv: int(kv[0])):
+        both = per['cross_host_versus_loopback']
+        for node in ('echo', 'estimator'):
+            v = both[node]
+            a, m, p = v['answered_fraction'], v['median_ms'], v['p99_ms']
+            vs = v.get('versus_echo')
+            minus = ('—' if vs is None else f'{vs["cross_host"]["median_difference_ms"]:.2f} / '
+                     f'{vs["loopback"]["median_difference_ms"]:.2f} ms')
+            label = 'echo' if node == 'echo' else 'estimator_node'
+            lines.append(f'| {int(rate):g} Hz | {label} | '
+                         f'{100 * a["cross_host"]:.2f} % / {100 * a["loopback"]:.2f} % | '
+                         f'{m["cross_host"]:.2f} / {m["loopback"]:.2f} ms | '
+                         f'{p["cross_host"]:.2f} / {p["loopback"]:.2f} ms | {minus} |')
+    crossed = 'yes' if r['veth']['cross_host_crossed'] else 'NO'
+    share = r['veth']['loopback_largest_cable_share']
+    lines += ['', f'Every cross-machine run\'s fields and outputs crossed the cables: {crossed}; '
+              f'the one-machine runs put at most {share:.4f} × their payload on them. '
+              f'Source: {source("bench_lab_network_latency", doc["meta"])}.']
+    return '\n'.join(lines)
+
+
 #: doc file (relative to docs/) → {block name: generator}
 BLOCKS = {
     'benchmarks.md': {'speed': speed_table},
@@ -413,6 +443,7 @@ BLOCKS = {
                       'closed-loop': closed_loop_table, 'registration': registration_table,
                       'mismatch': mismatch_table, 'circle': circle_table,
                       'validation-set': validation_set_table},
+    'lab-network.md': {'latency': lab_network_latency_table},
 }
 
 

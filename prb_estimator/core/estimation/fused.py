@@ -12,8 +12,9 @@ with the whitened measurement residuals e (each divided by its sigma):
   σ_c = 0 makes the fixture exact (a hard constraint, the `constraints` mode of the paper);
 - tracked shape (points m_p, sigma σ_s): (r(s_p; Θ) − m_p) / σ_s at every tracked point, with s_p
   the point's own arc length along the tracked curve (its cumulative chord length) and r(s; Θ)
-  the chain's point at that arc length (on its link, or on the rigid magnet beyond the tip): each
-  tracked point one independent measurement;
+  the chain's point at that arc length (on its link, or on the rigid magnet beyond the tip),
+  σ_s shared over `shape_point_spacing` ℓ when the points' errors are correlated (a fitted
+  curve): each point h apart weighs √min(1, h/ℓ) / σ_s (:meth:`FusedEstimator.shape_weight`);
 - measured contact forces (force sensors, sigma σ_f, optional): (H_k λ_k − f_k) / σ_f;
 - a prior on λ (σ_prior, 1 N unless given: the scale of the contact forces expected) that keeps
   unobservable forces finite and, with close fixtures, their opposing swings bounded;

@@ -185,6 +185,23 @@ def test_foreign_bag_replays_and_reports(tmp_path, reference, storage):
     assert any('sim/contact_1/wrench' in m for m in rep.missing)
 
 
+def test_an_estimator_whose_inputs_were_remapped_replays_from_them(tmp_path, reference):
+    """The estimator's own topics in one namespace, its inputs in another (the demo's `fused`)."""
+    bag = write_lab_bag(tmp_path / 'lab', reference, custom=False)
+    with pytest.raises(BagError, match='/fused/field'):
+        replay(bag, tmp_path / 'nowhere', scenario_values(), namespace='/fused')
+    root = replay(bag, tmp_path / 'root', scenario_values())
+    out = tmp_path / 'remapped'
+    stats = replay(bag, out, scenario_values(), namespace='/fused', inputs_namespace='')
+    assert stats.namespace == '/fused' and stats.estimates == root.estimates == 20
+    with BagReader(tmp_path / 'root') as r0, BagReader(out) as r1:
+        assert '/prb/contact_1/wrench' not in r1.topics
+        for i in (1, 2):
+            a = [d for *_, d in r0.raw([f'/prb/contact_{i}/wrench'])]
+            b = [d for *_, d in r1.raw([f'/fused/prb/contact_{i}/wrench'])]
+            assert len(a) == 20 and a == b
+
+
 def test_truncated_bag(tmp_path, reference):
     from prb_estimator.ros.bag.writer import BagWriter
     src = write_lab_bag(tmp_path / 'full', reference, n_fields=40, custom=False)

@@ -61,6 +61,10 @@ def add_arguments(p) -> None:
                         '--params, e.g. contact_arc_lengths:=[0.03,0.06]')
     y.add_argument('--namespace', default=None,
                    help='namespace of the topics in the bag (default: detected)')
+    y.add_argument('--inputs-namespace', default=None,
+                   help="namespace of the estimator's inputs when they are not in --namespace "
+                        "(e.g. / for the demo's --namespace /fused estimator, whose inputs are "
+                        "the lab's root topics; default: --namespace)")
     y.add_argument('--order', choices=['auto', 'record', 'stamp', 'log'], default='auto',
                    help="record: the fields the live estimator took, in its order, with its "
                         'inputs (its prb/estimate_inputs); stamp, log: every field in header-'
@@ -108,7 +112,8 @@ def _replay(args) -> int:
                    overrides=None if values is not None else args.param or None,
                    params_label=label, namespace=args.namespace, order=args.order,
                    live_prefix=None if args.no_live else 'live', markers=args.markers,
-                   storage=args.storage, allow_truncated=args.allow_truncated)
+                   storage=args.storage, allow_truncated=args.allow_truncated,
+                   inputs_namespace=args.inputs_namespace)
     print(stats.summary())
     return 0 if stats.estimates else 1
 

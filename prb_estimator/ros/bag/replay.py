@@ -330,7 +330,7 @@ def replay(in_bag, out_bag, values: dict | None = None, *, overrides=None,
            params_label: str | None = None, namespace: str | None = None, order: str = 'stamp',
            live_prefix: str | None = 'live', markers: bool = False, storage: str = 'mcap',
            allow_truncated: bool = False, near_marks: tuple | None = None,
-           keep_topics=None) -> ReplayStats:
+           keep_topics=None, inputs_namespace: str | None = None) -> ReplayStats:
     """
     Estimate the fields of `in_bag` offline and write `out_bag` (inputs + estimates).
 
@@ -342,7 +342,10 @@ def replay(in_bag, out_bag, values: dict | None = None, *, overrides=None,
     `values`: estimator_node parameter values (see :func:`load_values`), `params_label` saying
     where they came from; None: those recorded in the bag (:func:`recorded_parameters`), else
     config/estimator.yaml, each with `overrides` (['name:=value', ...] or {name: value}) on top.
-    `namespace`: where the docs/interfaces.md topics are (None: detected). `order`: 'stamp' or
+    `namespace`: where the docs/interfaces.md topics are (None: detected);
+    `inputs_namespace`: where the estimator's inputs and the marks are when they are not in
+    `namespace` (an estimator_node whose inputs were remapped, as the demo's `fused` one reads the
+    lab's root topics; None: `namespace`). `order`: 'stamp' or
     'log', 'record', or 'auto' (what `prb bag replay` uses by default: the node's record when the
     bag has one, else 'stamp'); see the module docstring. Raises BagError when the bag cannot be
     used (truncated without allow_truncated, no field topic, wrong types, no constraints while the
@@ -357,7 +360,8 @@ def replay(in_bag, out_bag, values: dict | None = None, *, overrides=None,
         session_from_values(values)          # refuses bad parameters before touching the bag
     with BagReader(in_bag, allow_truncated=allow_truncated) as reader:
         ns = detect_namespace(reader.topics) if namespace is None else namespace
-        names = {k: resolve(k, ns) for k in INPUT_TOPICS}
+        in_ns = ns if inputs_namespace is None else inputs_namespace
+        names = {k: resolve(k, in_ns) for k in INPUT_TOPICS}
         for k, ty in INPUT_TOPICS.items():
             have = reader.type_of(names[k])
             if have is not None and have != ty:
@@ -405,12 +409,12 @@ def replay(in_bag, out_bag, values: dict | None = None, *, overrides=None,
             windows = None
             if near_marks is not None:
                 mark_topic, seconds = near_marks
-                windows = _mark_windows(reader, resolve(mark_topic, ns), seconds)
+                windows = _mark_windows(reader, resolve(mark_topic, in_ns), seconds)
             run = _LogReplay(reader, names, params, start, session, stats, markers, order,
                              windows)
             which = ('every field' if windows is None else
                      f'the fields within {near_marks[1]:g} s before each of the '
-                     f'{len(windows)} {resolve(near_marks[0], ns)}')
+                     f'{len(windows)} {resolve(near_marks[0], in_ns)}')
             stats.inputs = (f'{which} of {names["field"]} in {order} order, with the inputs '
                             'received by its log time'
                             + (f' ({rec_topic}, the live estimator\'s record, not followed)'

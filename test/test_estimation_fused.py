@@ -65,6 +65,18 @@ def measurements(truth, rng, sigma_c, sigma_s, known=True):
     )
 
 
+def central_differences(fe, eq, meas, z, targets, h=1e-7):
+    """Return the hard and the measurement residuals' Jacobians in z by central differences."""
+    cols = []
+    for i in range(len(z)):
+        dz = np.zeros_like(z)
+        dz[i] = h
+        gp, _, ep, _, _ = fe.residuals(eq, meas, z + dz, targets, jacobian=False)
+        gm, _, em, _, _ = fe.residuals(eq, meas, z - dz, targets, jacobian=False)
+        cols.append(((gp - gm) / (2 * h), (ep - em) / (2 * h)))
+    return np.stack([c[0] for c in cols], axis=1), np.stack([c[1] for c in cols], axis=1)
+
+
 def test_jacobians_match_finite_differences(truth):
     fe = FusedEstimator(config())
     rng = np.random.default_rng(3)
@@ -78,14 +90,7 @@ def test_jacobians_match_finite_differences(truth):
     assert len(z) == eq.n_unknowns + 6
     z = z + rng.normal(0.0, 0.02, len(z))
     g, Gj, e, Ej, _ = fe.residuals(eq, meas, z, targets)
-    h = 1e-7
-    Gfd, Efd = np.zeros_like(Gj), np.zeros_like(Ej)
-    for i in range(len(z)):
-        dz = np.zeros_like(z)
-        dz[i] = h
-        gp, _, ep, _, _ = fe.residuals(eq, meas, z + dz, targets, jacobian=False)
-        gm, _, em, _, _ = fe.residuals(eq, meas, z - dz, targets, jacobian=False)
-        Gfd[:, i], Efd[:, i] = (gp - gm) / (2 * h), (ep - em) / (2 * h)
+    Gfd, Efd = central_differences(fe, eq, meas, z, targets)
     assert Gj.shape == (fe.chain.n_dof + 2, len(z)) and Ej.shape[0] == e.size
     np.testing.assert_allclose(Gj, Gfd, atol=1e-6 * np.abs(Gfd).max())
     np.testing.assert_allclose(Ej, Efd, atol=1e-6 * np.abs(Efd).max())

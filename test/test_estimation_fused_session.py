@@ -25,6 +25,7 @@ from prb_estimator.core.model.chain import Chain
 from prb_estimator.core.model.loads import HELD_YZ, Fixture, Loads
 from prb_estimator.core.model.params import NAMED, RodSpec
 from prb_estimator.core.model.solvers import solve
+from test_estimation_fused import central_differences
 
 L, E, SECOND_MOMENT = 0.082, 300e6, 6.836e-13
 ARCS = (0.030, 0.060)
@@ -98,14 +99,7 @@ def test_session_jacobians_match_finite_differences(kernels):
     z = z + rng.normal(0.0, 0.02, len(z))
     z[eq.n_unknowns + 3:] += 0.5                   # frictions, ε and γ away from zero
     g, Gj, e, Ej, _ = fe.residuals(eq, meas, z, targets)
-    h = 1e-7
-    Gfd, Efd = np.zeros_like(Gj), np.zeros_like(Ej)
-    for i in range(len(z)):
-        dz = np.zeros_like(z)
-        dz[i] = h
-        gp, _, ep, _, _ = fe.residuals(eq, meas, z + dz, targets, jacobian=False)
-        gm, _, em, _, _ = fe.residuals(eq, meas, z - dz, targets, jacobian=False)
-        Gfd[:, i], Efd[:, i] = (gp - gm) / (2 * h), (ep - em) / (2 * h)
+    Gfd, Efd = central_differences(fe, eq, meas, z, targets)
     assert np.abs(Gj[:, eq.n_unknowns + 3:]).max() > 0.01    # the new columns act
     np.testing.assert_allclose(Gj, Gfd, atol=1e-6 * np.abs(Gfd).max())
     np.testing.assert_allclose(Ej, Efd, atol=1e-6 * np.abs(Efd).max())

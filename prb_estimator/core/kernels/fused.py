@@ -437,6 +437,17 @@ def basic_unknowns(n, N, kind):
 
 
 @njit
+def _basic_block_lu(G, basic):
+    """Return :func:`_lu` of the hard rows' basic block G_B (the columns `basic` of G)."""
+    mh = basic.shape[0]
+    GB = np.empty((mh, mh))
+    for i in range(mh):
+        for j in range(mh):
+            GB[i, j] = G[i, basic[j]]
+    return _lu(GB)
+
+
+@njit
 def _eliminate(G, P, E, e, basic, other, LU, piv, rhs0):
     """
     Solve the hard rows for the basic unknowns: z_B = a + T u, u = (z_other, p).
@@ -490,11 +501,7 @@ def _kkt_step(g, G, e, E, basic, other):
     r = other.shape[0]
     dz = np.zeros(N)
     nu = np.zeros(mh)
-    GB = np.empty((mh, mh))
-    for i in range(mh):
-        for j in range(mh):
-            GB[i, j] = G[i, basic[j]]
-    LU, piv, ok = _lu(GB)
+    LU, piv, ok = _basic_block_lu(G, basic)
     if not ok:
         return dz, nu, False
     a, T, Et, et = _eliminate(G, np.zeros((mh, 0)), E, e, basic, other, LU, piv, g)
@@ -791,11 +798,7 @@ def _reduced_covariance(G, E, P, basic, other):
     npar = P.shape[1]
     q = r + npar
     Sz = np.zeros((Ne, Ne))
-    GB = np.empty((mh, mh))
-    for i in range(mh):
-        for j in range(mh):
-            GB[i, j] = G[i, basic[j]]
-    LU, piv, ok = _lu(GB)
+    LU, piv, ok = _basic_block_lu(G, basic)
     if not ok:
         return Sz, False
     _, T, Et, _ = _eliminate(G, P, E, np.zeros(E.shape[0]), basic, other, LU, piv,

@@ -35,6 +35,7 @@ class Inputs:
     constraints: tuple | None         # ((position (3,), held (3, 2)), …) or None before any
     tracked: np.ndarray | None        # (n, 3) measured centreline
     tracked_rx: float | None          # receipt time of the tracked shape, s
+    tracked_stamp_ns: int | None = None   # its header stamp
 
 
 class EstimationMode:
@@ -197,7 +198,12 @@ class FusedMode(ConstraintsMode):
         self._scales_time = None          # its receipt time (s)
 
     def _scale_priors(self, tracked, received) -> dict:
-        """Return the priors of this field's estimate: those its tracked shape started with."""
+        """
+        Return the priors of this field's estimate: those its tracked shape started with.
+
+        `received`: the shape's time (s), its header stamp where it has one (what a replay of
+        the recording sees again), else its receipt time.
+        """
         if tracked is None or tracked is self._scales_shape:
             return self._scales_prior
         dt = 0.0 if self._scales_time is None or received is None else max(
@@ -299,7 +305,9 @@ class FusedMode(ConstraintsMode):
             return self.free_estimator().estimate([], field=field, gradient=gradient)
         meas = self.measurements(field, gradient, inputs.constraints, inputs.tracked)
         if meas.scale_unknowns:
-            priors = self._scale_priors(inputs.tracked, inputs.tracked_rx)
+            at = (inputs.tracked_rx if inputs.tracked_stamp_ns is None
+                  else inputs.tracked_stamp_ns * 1e-9)
+            priors = self._scale_priors(inputs.tracked, at)
             meas.stiffness_prior, meas.gain_prior = priors['stiffness'], priors['gain']
         est = self.fused.estimate(meas)
         if est.converged and inputs.tracked is not None:

@@ -89,6 +89,7 @@ class EstimatorSession:
         self._gradient_kept = None        # (gradient, frame, base, gradient in prb_base)
         self.constraints = None           # ((position, held (3, 2)), …) in prb_base, or None
         self.tracked = None               # (n, 3) in prb_base
+        self.tracked_stamp_ns = None      # its header stamp
         self._constraints_raw = None      # (P, R, frame) as received, re-read on reconfiguration
         self.received: dict[str, float | None] = dict.fromkeys(
             ('field', 'field_gradient', 'constraints', 'tracker/shape')
@@ -298,7 +299,7 @@ class EstimatorSession:
         if why is not None:
             return self._implausible(name, why, stamp_ns)
         with self._lock:
-            self.tracked = Pb
+            self.tracked, self.tracked_stamp_ns = Pb, stamp_ns
             self.received['tracker/shape'] = received
             self.counters.accepted['tracker/shape'] = (
                 self.counters.accepted.get('tracker/shape', 0) + 1
@@ -335,7 +336,8 @@ class EstimatorSession:
 
     def _snapshot(self) -> Inputs:
         return Inputs(
-            self.gradient, self.constraints, self.tracked, self.received['tracker/shape']
+            self.gradient, self.constraints, self.tracked, self.received['tracker/shape'],
+            self.tracked_stamp_ns
         )
 
     def on_field(

@@ -74,6 +74,7 @@ def test_fused_fields_in_and_out(tmp_path, rod_truth):
     s['tracked_shape'] = {
         'points': (rod_truth['shape'] + rng.normal(0, 0.1e-3, (25, 3))).tolist(),
         'sigma': 0.1e-3,
+        'point_spacing': 0.0,               # each point's noise drawn on its own
         'offset_sigma': 0.5e-3,
         'rotation_sigma': 5e-3,
     }

@@ -276,7 +276,8 @@ def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
                         kwargs.get('gradient', np.zeros((3, 3))),
                         contacts, track, sigma, kwargs.get('tip_force'), kwargs.get('tip_moment'),
                         magnet,
-                        shape_point_spacing=float((ts or {}).get('point_spacing', 0.0)),
+                        shape_point_spacing=float((ts or {}).get(
+                            'point_spacing', defaults['shape_point_spacing'])),
                         shape_offset_sigma=float((ts or {}).get('offset_sigma', 0.0)),
                         shape_rotation_sigma=float((ts or {}).get('rotation_sigma', 0.0)),
                         field_sigma=float(s.get('field_sigma', 0.0)),

@@ -283,6 +283,7 @@ def fused_scenario(frame: LabFrame, priors: Priors, params: PRBParams = TABLE1,
         'dipole_moment': catheter.DIPOLE_MOMENT, 'magnet_mass': catheter.MAGNET_MASS,
         'gravity': listed(GRAVITY),
         'tracked_shape': {'points': listed(frame.tracked), 'sigma': priors.shape_sigma,
+                          'point_spacing': 0.0,            # each point's noise drawn on its own
                           'offset_sigma': priors.shape_offset_sigma,
                           'rotation_sigma': priors.shape_rotation_sigma},
         'field_sigma': priors.field_sigma, 'stiffness_sigma': priors.stiffness_sigma,

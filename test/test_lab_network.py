@@ -325,19 +325,30 @@ def test_nothing_non_finite_and_the_report_names_the_gaps(lab_run):
     found, start, end = gaps(idx)
     wall = time.time_ns() - int(time.monotonic() * 1e9)        # monotonic → wall clock
 
-    def near(g, cut, restored):
-        return (abs(g.start_ns - (wall + cut * 1e9)) < 1.0e9
-                and (g.end_ns is None if restored is None
-                     else g.end_ns is not None
-                     and abs(g.end_ns - (wall + restored * 1e9)) < 1.5e9))
-    camera = [g for g in found if near(g, T['camera_cut'], T['camera_restored'])]
-    assert camera and '/tracker/shape' in camera[0].topics, found
+    def near(g, cut, restored=None, back=None):
+        """Tell whether g starts at the cut and ends between the cable back and the data back."""
+        if abs(g.start_ns - (wall + cut * 1e9)) >= 1.0e9:
+            return False
+        if restored is None:
+            return g.end_ns is None
+        return (g.end_ns is not None
+                and wall + restored * 1e9 - 0.5e9 < g.end_ns < wall + back * 1e9 + 1.5e9)
+
+    def listed():
+        cuts = ('camera_cut', 'estimator_cut', 'sensor_cut')
+        return ('cuts at ' + ', '.join(f'{k} {wall + T[k] * 1e9:.0f}' for k in cuts)
+                + ' ns; gaps:\n' + '\n'.join(g.describe(start, end) for g in found))
+    # the data is back when the probes saw it arrive again (rediscovery takes its own time)
+    camera = [g for g in found
+              if near(g, T['camera_cut'], T['camera_restored'], T['tracker_back'])]
+    assert camera and '/tracker/shape' in camera[0].topics, listed()
     assert '/field' not in camera[0].topics
-    link = [g for g in found if near(g, T['estimator_cut'], T['estimator_restored'])]
+    link_back = max(T['estimates_back'], T['commands_back'], T['currents_back'])
+    link = [g for g in found if near(g, T['estimator_cut'], T['estimator_restored'], link_back)]
     assert link and {'/field', '/coil_currents', '/fixture_1/wrench', '/prb/tip_pose'} <= set(
-        link[0].topics), found
-    gone = [g for g in found if near(g, T['sensor_cut'], None)]
-    assert gone and gone[0].topics == ('/fixture_2/wrench',), found
+        link[0].topics), listed()
+    gone = [g for g in found if near(g, T['sensor_cut'])]
+    assert gone and gone[0].topics == ('/fixture_2/wrench',), listed()
     rep = report(lab_run['bag'], lab_run['tmp'] / 'report', plots=False)
     notes = [n for n in rep.notes if n.startswith('gap from')]
     assert len(notes) >= 3 and any('/fixture_2/wrench' in n and 'the end' in n for n in notes)

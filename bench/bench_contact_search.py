@@ -1,0 +1,301 @@
+"""
+Measure the contact search (contacts anywhere, one frame) on frames of the Cosserat rod.
+
+    .venv/bin/python bench/bench_contact_search.py [--frames 36] [--seed 0] [--points 41]
+        [--max-contacts 2] [--json bench/results/contact_search.json]
+        [--plot bench/results/contact_search.png]
+
+Each frame (its own stream of the seed): the 82 mm catheter of
+prb_estimator/core/model/catheter.py as the reference rod (nominal E, |μ|, magnet mass, gravity);
+0, 1 or 2 contacts (the frames interleave the counts) at arc lengths uniform over the layouts
+with every contact within 15–72 mm and neighbours at least 15 mm apart, each pushing on the tube
+with 8–40 mN in a random direction normal to the rod's deformed tangent there (a fixed point:
+the rod is solved again with the normal plane of its solution until the force stops moving);
+the commanded field along a random direction mostly across the tube (axial part up to 0.3 of
+the lateral) with |B| uniform in 4–12 mT, the gradient a random symmetric traceless matrix of up
+to 10 /m times |B|; a tracked shape of `--points` points at equal arc-length steps with
+N(0, 0.1 mm) per coordinate. The estimator gets the tracked shape, its sigma, the field and the
+gradient, and the nominal model (Table 1 PRB).
+
+A truth contact is matched to the nearest contact found within 10 mm; a frame's count is right
+when nothing is found unmatched and every truth contact missed is below the estimator's own
+detection limit there (the result's limit curve at the truth's arc length: such a miss is
+counted as correct, and reported). Errors of the matched contacts: arc length, the lateral force
+error (the norm of the difference of the two 3D forces, and its two components in the estimate's
+normal plane), and whether each is inside the reported ±2σ.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / 'bench'))
+
+import benchlib  # noqa: E402
+from prb_estimator.core.estimation.contact_search import ContactSearchEstimator  # noqa: E402
+from prb_estimator.core.estimation.fused import Measurements  # noqa: E402
+from prb_estimator.core.evaluation.rod_frames import GRAVITY, nominal_config  # noqa: E402
+from prb_estimator.core.model import catheter  # noqa: E402
+from prb_estimator.core.model.params import NAMED  # noqa: E402
+from prb_estimator.core.rod import cosserat as rm  # noqa: E402
+
+NAME = 'contact_search'
+FIRST, LAST, SPACING = 0.015, 0.072, 0.015      # m: where contacts are drawn
+FORCES = (8e-3, 40e-3)                          # N
+FIELD = (4e-3, 12e-3)                           # T
+FIELD_AXIAL, GRADIENT_MAX = 0.3, 10.0           # axial/lateral; ‖G‖_F/|B| (1/m)
+SHAPE_SIGMA = 1e-4                              # m
+MATCH = 0.010                                   # m
+NORMAL_ITERATIONS, NORMAL_TOL = 12, 1e-9        # the follower normal's fixed point (N)
+ROD_STEPS = 64
+
+
+def log(text: str) -> None:
+    print(text, flush=True)
+
+
+def normal_plane(t: np.ndarray) -> np.ndarray:
+    """Return (n_1, n_2) (3, 2) normal to the unit tangent t: the estimator's convention."""
+    v = np.array([0.0, 1.0, 0.0]) - t[1] * t
+    n1 = v / np.linalg.norm(v)
+    return np.column_stack([n1, np.cross(t, n1)])
+
+
+def rod_tangent(sol: rm.RodSolution, s: float) -> np.ndarray:
+    """Return the rod's tangent d1 at arc length s (a node: load points are knots)."""
+    i = int(np.argmin(np.abs(sol.s - s)))
+    return sol.rotations[0, i][:, 0]
+
+
+def draw_frame(seed: int, k: int, points: int):
+    """Return one frame: the truth's contacts, field, gradient and shapes; None if unsolved."""
+    rng = np.random.default_rng([seed, k])
+    n = k % 3
+    slack = LAST - FIRST - (n - 1) * SPACING
+    arcs = FIRST + np.sort(rng.uniform(0.0, slack, n)) + SPACING * np.arange(n) if n else \
+        np.zeros(0)
+    mags = rng.uniform(*FORCES, n)
+    phis = rng.uniform(0.0, 2 * math.pi, n)
+    psi = rng.uniform(0.0, 2 * math.pi)
+    u = np.array([rng.uniform(-FIELD_AXIAL, FIELD_AXIAL), math.cos(psi), math.sin(psi)])
+    u /= np.linalg.norm(u)
+    A = rng.normal(size=(3, 3))
+    S = 0.5 * (A + A.T)
+    S -= np.trace(S) / 3.0 * np.eye(3)
+    b = rng.uniform(*FIELD)
+    B, G = b * u, b * rng.uniform(0.0, GRADIENT_MAX) * S / np.linalg.norm(S)
+    rod = rm.Rod(catheter.LENGTH, catheter.YOUNGS_MODULUS, catheter.SECOND_MOMENT,
+                 poisson=catheter.POISSON)
+    magnet = rm.TipMagnet(catheter.DIPOLE_MOMENT, field=B, gradient=G)
+    tangents = np.tile([1.0, 0.0, 0.0], (n, 1))
+    forces = np.zeros((n, 3))
+    sol = None
+    for _ in range(NORMAL_ITERATIONS):
+        new = np.array([m * normal_plane(t) @ (math.cos(p), math.sin(p))
+                        for m, p, t in zip(mags, phis, tangents)]).reshape(n, 3)
+        moved = float(np.max(np.abs(new - forces), initial=0.0))
+        forces = new
+        if sol is not None and moved <= NORMAL_TOL:
+            break
+        sol = rm.solve(rod, point_loads=[rm.PointLoad(float(s), f) for s, f in zip(arcs, forces)],
+                       magnet=magnet, tip_mass=catheter.MAGNET_MASS, gravity=GRAVITY,
+                       steps=ROD_STEPS, initial_guess=sol)
+        if not sol.converged[0]:
+            return None
+        tangents = np.array([rod_tangent(sol, s) for s in arcs]).reshape(n, 3)
+    shape = sol.sample(np.linspace(0.0, catheter.LENGTH, points))[0]
+    tracked = shape + rng.normal(0.0, SHAPE_SIGMA, shape.shape)
+    return dict(index=k, arcs=arcs, forces=forces, field=B, gradient=G, shape=shape,
+                tracked=tracked, points=sol.sample(arcs)[0] if n else np.zeros((0, 3)))
+
+
+def evaluate(frame: dict, res) -> dict:
+    """Return the frame's record: matches, misses (excused or not), false alarms, errors."""
+    found = list(res.contacts)
+    used, matches, missed = set(), [], []
+    for j, (s, F) in enumerate(zip(frame['arcs'], frame['forces'])):
+        d = [abs(c.arc_length - s) if i not in used else np.inf for i, c in enumerate(found)]
+        i = int(np.argmin(d)) if d else -1
+        if i >= 0 and d[i] <= MATCH:
+            used.add(i)
+            c = found[i]
+            e = c.force - F
+            N = c.normal
+            eN = N.T @ e
+            sN = np.sqrt(np.clip(np.diag(N.T @ c.force_covariance @ N), 0.0, None))
+            matches.append(dict(
+                arc_true=float(s), arc=c.arc_length, arc_error=c.arc_length - float(s),
+                arc_sigma=c.arc_length_sigma,
+                arc_inside_2sigma=bool(abs(c.arc_length - s) <= 2 * c.arc_length_sigma),
+                force_true=F.tolist(), force=c.force.tolist(),
+                force_error=float(np.linalg.norm(e)), lateral_error=eN.tolist(),
+                lateral_sigma=sN.tolist(), force_inside_2sigma=(np.abs(eN) <= 2 * sN).tolist(),
+                point_error=float(np.linalg.norm(c.point - frame['points'][j])),
+                evidence=c.evidence, detection_limit=c.detection_limit))
+        else:
+            lim = float(res.detection_limit(s))
+            missed.append(dict(arc_true=float(s), force=float(np.linalg.norm(F)), limit=lim,
+                               excused=bool(np.linalg.norm(F) < lim)))
+    false = [dict(arc=c.arc_length, force=float(np.linalg.norm(c.lateral)), evidence=c.evidence)
+             for i, c in enumerate(found) if i not in used]
+    right = not false and all(m['excused'] for m in missed)
+    return dict(index=frame['index'], n_true=len(frame['arcs']), n_found=res.count,
+                right_count=bool(right), matches=matches, missed=missed, false_alarms=false,
+                criterion=res.criterion, candidates=res.candidates, chi2=res.chi2,
+                n_residuals=res.n_residuals, converged=res.converged,
+                seconds=res.solve_time, field_mT=1e3 * float(np.linalg.norm(frame['field'])),
+                tip_deflection_mm=1e3 * float(np.linalg.norm(frame['shape'][-1, 1:])),
+                limit_mN=(1e3 * res.detection_limit(LIMIT_GRID)).tolist())
+
+
+LIMIT_GRID = np.arange(0.005, 0.0775, 0.0025)
+
+
+def summarise(records: list) -> dict:
+    """Return the table per true contact count and over all frames."""
+    out = {}
+    for label, rows in [(str(n), [r for r in records if r['n_true'] == n]) for n in (0, 1, 2)] \
+            + [('all', records)]:
+        m = [x for r in rows for x in r['matches']]
+        fin = [v for x in m for v in x['force_inside_2sigma']]
+        out[label] = dict(
+            frames=len(rows),
+            right_count=float(np.mean([r['right_count'] for r in rows])) if rows else None,
+            excused_misses=sum(x['excused'] for r in rows for x in r['missed']),
+            misses=sum(not x['excused'] for r in rows for x in r['missed']),
+            false_alarms=sum(len(r['false_alarms']) for r in rows),
+            contacts_matched=len(m),
+            arc_error_mean_mm=(1e3 * float(np.mean([abs(x['arc_error']) for x in m]))
+                               if m else None),
+            force_error_mean_mN=1e3 * float(np.mean([x['force_error'] for x in m])) if m else None,
+            lateral_component_error_mean_mN=(1e3 * float(np.mean(np.abs(
+                [v for x in m for v in x['lateral_error']]))) if m else None),
+            force_inside_2sigma=float(np.mean(fin)) if fin else None,
+            arc_inside_2sigma=float(np.mean([x['arc_inside_2sigma'] for x in m])) if m else None,
+            seconds=benchlib.stats_ms([r['seconds'] for r in rows]))
+    return out
+
+
+def table(summary: dict) -> str:
+    """Return the summary as a markdown table."""
+    def f(v, fmt):
+        return '–' if v is None else format(v, fmt)
+    lines = ['| contacts | frames | right count | misses (excused) | false alarms | '
+             'arc error mm | force error mN | force in 2σ | arc in 2σ | median ms |',
+             '|---|---|---|---|---|---|---|---|---|---|']
+    for k, v in summary.items():
+        lines.append(
+            f"| {k} | {v['frames']} | {f(v['right_count'] and 100 * v['right_count'], '.0f')} % "
+            f"| {v['misses']} ({v['excused_misses']}) | {v['false_alarms']} "
+            f"| {f(v['arc_error_mean_mm'], '.2f')} | {f(v['force_error_mean_mN'], '.2f')} "
+            f"| {f(v['force_inside_2sigma'] and 100 * v['force_inside_2sigma'], '.0f')} % "
+            f"| {f(v['arc_inside_2sigma'] and 100 * v['arc_inside_2sigma'], '.0f')} % "
+            f"| {f(v['seconds']['median_ms'], '.0f')} |")
+    return '\n'.join(lines)
+
+
+def plot(records: list, threshold: float, path: Path) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.5))
+    a = ax[0]
+    s = 1e3 * LIMIT_GRID
+    for n, colour, label in ((0, 'C0', 'no contact found'), (1, 'C1', 'beside one found')):
+        curves = np.array([r['limit_mN'] for r in records if r['n_found'] == n])
+        if len(curves):
+            a.semilogy(s, np.median(curves, axis=0), color=colour, label=f'{label} (median)')
+            a.fill_between(s, np.percentile(curves, 10, axis=0),
+                           np.percentile(curves, 90, axis=0), color=colour, alpha=0.2)
+    a.axhspan(1e3 * FORCES[0], 1e3 * FORCES[1], color='0.85', label='forces drawn')
+    a.set_xlabel('arc length, mm')
+    a.set_ylabel('detection limit, mN')
+    a.set_title(f'detection limit (χ² gain {threshold:.1f}, 10–90 %)')
+    a.legend(fontsize=8)
+    a.grid(alpha=0.3, which='both')
+    m = [(x, r['n_true']) for r in records for x in r['matches']]
+    for n, mk in ((1, 'o'), (2, 's')):
+        xs = [x for x, k in m if k == n]
+        ax[1].errorbar([1e3 * x['arc_true'] for x in xs], [1e3 * x['arc_error'] for x in xs],
+                       yerr=[2e3 * x['arc_sigma'] for x in xs], fmt=mk, ms=4, capsize=2,
+                       label=f'{n} contact(s)')
+        ax[2].errorbar([1e3 * np.linalg.norm(x['force_true']) for x in xs],
+                       [1e3 * x['force_error'] for x in xs], fmt=mk, ms=4, label=f'{n} contact(s)')
+    ax[1].axhline(0, color='k', lw=0.8)
+    ax[1].set_xlabel('true arc length, mm')
+    ax[1].set_ylabel('arc length error ± 2σ, mm')
+    ax[1].legend(fontsize=8)
+    ax[1].grid(alpha=0.3)
+    ax[2].set_xlabel('true force, mN')
+    ax[2].set_ylabel('force error |F̂ − F|, mN')
+    ax[2].legend(fontsize=8)
+    ax[2].grid(alpha=0.3)
+    fig.suptitle(f'Contact search on {len(records)} rod frames')
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--frames', type=int, default=36)
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--points', type=int, default=41)
+    ap.add_argument('--max-contacts', type=int, default=2)
+    ap.add_argument('--prb', default='table1', choices=sorted(NAMED))
+    benchlib.add_json_argument(ap, NAME)
+    ap.add_argument('--plot', default=None,
+                    help=f'where to draw the plot (default bench/results/{NAME}.png)')
+    a = ap.parse_args(argv)
+    run = benchlib.Run(NAME, argv if argv is not None else sys.argv[1:], script=__file__)
+    est = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=a.max_contacts)
+    t0 = time.perf_counter()
+    records, skipped = [], []
+    for k in range(a.frames):
+        frame = draw_frame(a.seed, k, a.points)
+        if frame is None:
+            skipped.append(k)
+            continue
+        res = est.estimate(Measurements(frame['field'], frame['gradient'],
+                                        tracked_shape=frame['tracked'], shape_sigma=SHAPE_SIGMA))
+        r = evaluate(frame, res)
+        records.append(r)
+        log(f"frame {k}: true {r['n_true']} at {np.round(1e3 * frame['arcs'], 1).tolist()} mm "
+            f"{np.round(1e3 * np.linalg.norm(frame['forces'], axis=1), 1).tolist()} mN; found "
+            f"{res.count} at {np.round(1e3 * res.arc_lengths, 1).tolist()} mm "
+            f"{np.round(1e3 * np.linalg.norm(res.forces, axis=1), 1).tolist()} mN; "
+            f"{'right' if r['right_count'] else 'WRONG'}; {1e3 * res.solve_time:.0f} ms")
+    summary = summarise(records)
+    md = table(summary)
+    results = dict(
+        seed=a.seed, frames=a.frames, skipped=skipped, points=a.points, prb=a.prb,
+        max_contacts=a.max_contacts, threshold=est.threshold, false_alarm=est.false_alarm,
+        n_segments=est.chain.n_seg, n_dof=est.chain.n_dof,
+        draw=dict(first=FIRST, last=LAST, spacing=SPACING, forces=FORCES, field=FIELD,
+                  field_axial=FIELD_AXIAL, gradient_max=GRADIENT_MAX, shape_sigma=SHAPE_SIGMA,
+                  match=MATCH),
+        summary=summary, limit_arc_lengths_mm=(1e3 * LIMIT_GRID).tolist(),
+        limit_median_mN={
+            str(n): np.median([r['limit_mN'] for r in records if r['n_found'] == n],
+                              axis=0).tolist()
+            for n in (0, 1) if any(r['n_found'] == n for r in records)},
+        records=records, wall_seconds=time.perf_counter() - t0, markdown=md)
+    run.write(results, a.json)
+    plot_path = Path(a.plot) if a.plot else benchlib.RESULTS / f'{NAME}.png'
+    plot(records, est.threshold, plot_path)
+    log(f'plot: {plot_path}')
+    print(md)
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

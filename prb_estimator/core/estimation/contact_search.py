@@ -1,0 +1,659 @@
+"""
+Contacts anywhere: how many contacts, where and how hard, from one tracked shape.
+
+Given one frame (the tracked shape, its sigma, optionally its registration priors, and the field
+and gradient at the tip magnet of a known magnet model), find the number of contacts 0..K, each
+contact's arc length s_k (a continuous unknown), its lateral force and the contact point.
+
+The chain. The PRB chain is cut into `n_segments` equal segments (Fig. 2a) of the flexible tube,
+independently of the contacts; a contact at arc length s on link l (joint point r_l, tangent
+x_l, arc length σ_l of r_l) acts at the chain point P(s) = r_l + (s − σ_l) x_l (the chain's link
+there; the chain is not cut at s).
+
+The force. F_k = N(s_k) λ_k: two components λ_k (N) in the tube's normal plane at s_k, with
+N(s) = (n_1, n_2) the orthonormal pair normal to the tracked curve's tangent t(s):
+n_1 = (e_y − t_y t) / |e_y − t_y t|, n_2 = t × n_1 (e_y, e_z at rest). t(s) comes from a smooth
+(Chebyshev, least squares) fit of the tracked points, so N is a known, smooth function of s and
+does not depend on Θ.
+
+Equilibrium (Eqs. 14–15, 25–28). g(Θ, λ, s) = K Θ − τ_mag − τ_weight − Σ_k τ_k = 0, with
+τ_k,i = a_i · ((P(s_k) − r_i) × F_k) for the dofs i proximal to s_k. A force on a rigid link is
+exactly the pair (1 − w) F at r_l and w F at r_(l+1), w = (s − σ_l)/ℓ_l (same torque about every
+proximal joint; the joint at r_(l+1) does not feel it), so it is given to
+:class:`~prb_estimator.core.model.equilibrium.Equilibrium` as `Loads.point_forces` and the solver
+and ∂g/∂Θ are those of the package. The new columns
+(:meth:`ContactSearchEstimator.contact_columns`):
+
+    ∂g_i/∂λ_k = −(a_i × (P_k − r_i))ᵀ N_k
+    ∂g_i/∂s_k = −[(a_i × x_l) · F_k + (a_i × (P_k − r_i)) · N'_k λ_k]     (∂P/∂s = x_l)
+
+both zero for the dofs distal to s_k; τ is continuous in s across a joint (the lever of the joint
+at r_l vanishes there), its s-derivative jumps with the tangent.
+
+The fit. Unknowns p = (λ_1..λ_K, s_1..s_K, registration), Θ on the equilibrium manifold
+(implicit function theorem: dΘ/dp = −(∂g/∂Θ)⁻¹ ∂g/∂p, as in tracked_shape.py). Whitened
+residuals e: every tracked point against the chain's point at its arc length (that of the smooth
+fit, or given), w (r(s_p; Θ) − m_p'), m_p' = m_p + t + ω × m_p (the registration of fused.py);
+a weak prior λ/σ_F (`force_prior_sigma`); the registration priors; a common shift δ of the
+tracked points' arc lengths (r(s_p + δ; Θ), ∂r/∂δ = x_l; prior `arc_shift_sigma`: where the
+tracked curve starts relative to the clamp is known only to the tracker's noise).
+Levenberg–Marquardt on χ² = |e|² with the reduced Jacobian, s kept in [margin, L_flex − margin]
+and ordered s_1 < s_2 < … at least `min_separation` apart (projection after each step).
+
+The count. Greedy: from the best fit with k − 1 contacts, a scan over a grid of arc lengths
+(a linearised fit of one more force at each, the present unknowns profiled out) gives starts;
+the best joint refinement with k contacts is kept. Contact k is accepted when its likelihood
+ratio Δχ² = χ²_(k−1) − χ²_k exceeds c = χ²₃⁻¹(1 − α) (three new unknowns: two force components
+and the arc length; α = `false_alarm` per added contact), every contact's drop-one Δχ² does,
+and its force is at least its detection limit in its direction (its Wald statistic at its arc
+length, λᵀ Σ_λ|s⁻¹ λ, exceeds c); else the search stops at k − 1. BIC
+χ² + n_p ln(n_e) is reported per count.
+
+The detection limit. At arc length s, with the chosen fit's unknowns profiled out, the Fisher
+information of a new contact's force is I(s) = A⊥ᵀ A⊥ (A = ∂e/∂λ at s, ⊥: orthogonal to the
+columns of the present unknowns). A force F gives an expected χ² gain Fᵀ I F; the limit is the
+force whose gain in its least visible direction equals the threshold:
+F_lim(s) = (c / λ_min(I(s)))^½. A found contact's own limit is (c λ_max(Σ_λk|s))^½, Σ_λk|s
+the covariance of its force at its arc length held, the other unknowns profiled (the same
+quantity at the fit; its force and arc length trade against each other, which the test of the
+force's existence, Δχ², already accounts for).
+
+The covariance of p is the Gauss–Newton inverse on the equilibrium manifold (the reduced
+Jacobian spans its tangent space: the same Σ = Z (Zᵀ EᵀE Z)⁻¹ Zᵀ as fused.py, restricted to p):
+Σ_p = (JᵀJ)⁻¹ including the priors; the force's 3×3 covariance is D Σ Dᵀ with D = ∂F/∂(λ_k, s_k)
+= (N_k, N'_k λ_k), the point's likewise with ∂P/∂p = ∂P/∂Θ dΘ/dp + x_l ∂s_k/∂p.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.polynomial import chebyshev as cheb
+from scipy.stats import chi2 as chi2_dist
+
+from prb_estimator.core.estimation.config import ManipulatorConfig
+from prb_estimator.core.estimation.fused import FusedEstimator, Measurements
+from prb_estimator.core.model.loads import Loads
+from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
+from prb_estimator.core.model.solvers import SolverOptions, solve
+from prb_estimator.core.screw import cross, skew
+
+E_Y = np.array([0.0, 1.0, 0.0])
+
+
+# -- the tracked curve ------------------------------------------------------------------------
+@dataclass
+class TrackedCurve:
+    """
+    A smooth least-squares fit of a tracked shape: its arc length and normal planes.
+
+    p(u) = Σ c_j T_j(u), u ∈ [−1, 1] the points' normalised chord parameter; s(u) its arc
+    length (dense trapezoid); `point_arcs` the tracked points' arc lengths.
+    """
+
+    coef: np.ndarray            # (degree + 1, 3) Chebyshev coefficients
+    u: np.ndarray               # (n_dense,) parameter
+    s: np.ndarray               # (n_dense,) arc length at u, m
+    point_arcs: np.ndarray      # (n,) m
+
+    @classmethod
+    def fit(cls, points, degree: int = 8, arc_lengths=None, n_dense: int = 2001):
+        """Fit the curve through tracked points (n, 3) base to tip; `arc_lengths` if known."""
+        P = np.asarray(points, dtype=float)
+        chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+        u = 2.0 * chord / chord[-1] - 1.0
+        coef = cheb.chebfit(u, P, min(int(degree), len(P) - 2))
+        ud = np.linspace(-1.0, 1.0, n_dense)
+        speed = np.linalg.norm(cheb.chebval(ud, cheb.chebder(coef)).T, axis=1)
+        sd = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(ud))])
+        arcs = np.interp(u, ud, sd) if arc_lengths is None else np.asarray(arc_lengths, float)
+        return cls(coef, ud, sd, arcs)
+
+    def frame(self, s):
+        """
+        Return t (K, 3), N (K, 3, 2) and dN/ds (K, 3, 2) at arc lengths s (K,).
+
+        t = p'/|p'|, t' = (p'' − t (t · p''))/|p'|² (du/ds = 1/|p'|); n_1 = v/|v|, v = e_y − t_y t;
+        n_2 = t × n_1, differentiated likewise.
+        """
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        u = np.interp(s, self.s, self.u)
+        d1c = cheb.chebder(self.coef)
+        d1 = cheb.chebval(u, d1c).T.reshape(-1, 3)
+        d2 = cheb.chebval(u, cheb.chebder(d1c)).T.reshape(-1, 3)
+        sp = np.linalg.norm(d1, axis=1)[:, None]
+        t = d1 / sp
+        dt = (d2 - t * np.sum(t * d2, axis=1, keepdims=True)) / sp ** 2
+        v = E_Y - t[:, 1:2] * t
+        nv = np.linalg.norm(v, axis=1)[:, None]
+        n1 = v / nv
+        dv = -(dt[:, 1:2] * t + t[:, 1:2] * dt)
+        dn1 = (dv - n1 * np.sum(n1 * dv, axis=1, keepdims=True)) / nv
+        n2 = cross(t, n1)
+        dn2 = cross(dt, n1) + cross(t, dn1)
+        return t, np.stack([n1, n2], axis=-1), np.stack([dn1, dn2], axis=-1)
+
+
+# -- results ------------------------------------------------------------------------------------
+@dataclass
+class FoundContact:
+    """One contact found (SI, prb_base)."""
+
+    arc_length: float                 # m
+    arc_length_sigma: float           # m
+    point: np.ndarray                 # (3,) m, the chain's point P(s)
+    point_covariance: np.ndarray      # (3, 3) m²
+    force: np.ndarray                 # (3,) N on the tube, in its normal plane
+    force_covariance: np.ndarray      # (3, 3) N²
+    lateral: np.ndarray               # (2,) N: the force in `normal`
+    lateral_covariance: np.ndarray    # (2, 2) N² (arc length profiled)
+    normal: np.ndarray                # (3, 2): N(s), the tube's normal plane at s
+    evidence: float                   # Δχ² of the fit without it (refit)
+    detection_limit: float            # N: (c λ_max(Σ_λ|s))^½ at its arc length, any direction
+    direction_limit: float            # N: (c / ûᵀ Σ_λ|s⁻¹ û)^½ in its force's direction û
+
+
+@dataclass
+class DetectionLimit:
+    """The smallest lateral force (N) a contact needs at arc length s to be found."""
+
+    arc_lengths: np.ndarray           # (G,) m
+    forces: np.ndarray                # (G,) N; inf where a contact there is not observable
+    threshold: float                  # c, the χ² gain it must give
+
+    def __call__(self, s):
+        """Return the limit (N) at arc lengths s (linear between the grid's points)."""
+        return np.interp(s, self.arc_lengths, self.forces)
+
+
+@dataclass
+class ContactSearchResult:
+    """The contacts found in one frame, with what decided their number."""
+
+    contacts: list                    # FoundContact, base to tip
+    count: int
+    criterion: list                   # per count tried: dict(count, chi2, delta_chi2, bic, ...)
+    detection_limit: DetectionLimit
+    threshold: float                  # c = χ²₃⁻¹(1 − α)
+    theta: np.ndarray                 # (n_dof,) rad
+    joint_positions: np.ndarray       # (n_pts, 3) m
+    registration: np.ndarray          # (7,) the tracked shape's offset (m), rotation (rad), arc
+    #                                   shift (m)
+    chi2: float                       # shape residuals' χ² of the chosen fit
+    n_residuals: int                  # shape residuals (3 per tracked point)
+    candidates: list                  # rejected candidates: dict(arc_length, force, reason, ...)
+    converged: bool
+    solve_time: float                 # s
+
+    @property
+    def arc_lengths(self) -> np.ndarray:
+        return np.array([c.arc_length for c in self.contacts])
+
+    @property
+    def forces(self) -> np.ndarray:
+        return np.array([c.force for c in self.contacts]).reshape(-1, 3)
+
+
+@dataclass
+class _Frame:
+    """One frame's fixed data."""
+
+    meas: Measurements
+    curve: TrackedCurve
+    targets: np.ndarray     # (n, 3)
+    arcs: np.ndarray        # (n,) the tracked points' arc lengths before the shift
+    weight: float           # 1/m
+    n_reg: int              # registration unknowns: offset (3), rotation (3), arc shift (1)
+    shift_sigma: float      # m (0: no arc shift)
+    mag: object
+
+
+@dataclass
+class _Fit:
+    """A fit at given unknowns: Θ, residuals, reduced Jacobian, the pieces of the covariance."""
+
+    lam: np.ndarray         # (K, 2) N
+    s: np.ndarray           # (K,) m
+    reg: np.ndarray         # (n_reg,) whitened
+    theta: np.ndarray
+    kin: object
+    sens: object
+    e: np.ndarray
+    J: np.ndarray | None
+    chi2: float             # total (with priors)
+    chi2_shape: float
+    pts: np.ndarray
+    dP: np.ndarray | None = None      # (n_pts, n_dof, 3) ∂r_p/∂Θ
+    dth: np.ndarray | None = None     # (n_dof, P) dΘ/dp
+    N: np.ndarray | None = None
+    dN: np.ndarray | None = None
+    converged: bool = True
+
+    @property
+    def K(self) -> int:
+        return len(self.s)
+
+    @property
+    def p(self) -> np.ndarray:
+        return np.concatenate([self.lam.ravel(), self.s, self.reg])
+
+
+# -- the estimator --------------------------------------------------------------------------------
+class ContactSearchEstimator:
+    """Find 0..max_contacts contacts anywhere along the tube from one tracked shape."""
+
+    def __init__(self, config: ManipulatorConfig, max_contacts: int = 2, n_segments: int = 4,
+                 false_alarm: float = 1e-3, force_prior_sigma: float = 0.2,
+                 arc_margin: float = 0.005, min_separation: float = 0.008,
+                 grid_step: float = 0.001, curve_degree: int = 8, starts: int = 3,
+                 arc_shift_sigma: float = 1e-3, max_iter: int = 40,
+                 options: SolverOptions | None = None):
+        if max_contacts < 0 or n_segments < 1:
+            raise ValueError('max_contacts must be ≥ 0 and n_segments ≥ 1')
+        flex = config.rod.length - config.magnet_length
+        cuts = flex * np.arange(1, n_segments) / n_segments
+        # the chain's segments: equal, not at the contacts (FusedEstimator's bookkeeping)
+        self.config = dataclasses.replace(config, contact_arc_lengths=tuple(map(float, cuts)))
+        self.options = options or SolverOptions()
+        self.fused = FusedEstimator(self.config, self.options)
+        self.chain = ch = self.fused.chain
+        self.arc = np.concatenate([[0.0], np.cumsum(ch.link_len)])     # joint points' arcs
+        self.weight = self.config.tube_weight(ch)
+        self.max_contacts = int(max_contacts)
+        self.false_alarm = float(false_alarm)
+        self.threshold = float(chi2_dist.ppf(1.0 - false_alarm, 3))
+        self.force_prior_sigma = float(force_prior_sigma)
+        self.bounds = (float(arc_margin), float(flex - arc_margin))
+        self.min_separation = float(min_separation)
+        self.grid = np.arange(self.bounds[0], self.bounds[1] + 1e-12, grid_step)
+        self.curve_degree, self.starts, self.max_iter = int(curve_degree), int(starts), max_iter
+        self.arc_shift_sigma = float(arc_shift_sigma)
+
+    # -- geometry of a contact --------------------------------------------------------------------
+    def locate(self, s):
+        """Return (link, offset) of arc lengths s on the chain (NL: the rigid magnet)."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        NL = len(self.arc) - 1
+        link = np.clip(np.searchsorted(self.arc, s, side='right') - 1, 0, NL - 1)
+        if self.config.magnet_length:
+            link = np.where(s > self.arc[-1], NL, link)
+        offset = s - np.where(link < NL, self.arc[np.minimum(link, NL - 1)], self.arc[-1])
+        return link.astype(np.int64), offset
+
+    def split_forces(self, s, F) -> np.ndarray:
+        """
+        Return forces F (K, 3) at arc lengths s (K,) as forces at the joint points (n_pts, 3).
+
+        (1 − w) F at r_l and w F at r_(l+1): exactly the torques of F at P(s) on link l.
+        """
+        npt = len(self.arc)
+        W = np.zeros((npt, 3)) if self.weight is None else np.array(self.weight, dtype=float)
+        link, off = self.locate(s)
+        w = off / self.chain.link_len[link]
+        np.add.at(W, link, (1.0 - w)[:, None] * F)
+        np.add.at(W, link + 1, w[:, None] * F)
+        return W
+
+    def loads(self, fr: _Frame, s, F) -> Loads:
+        """Return the loads: the magnet, the tube's weight, the contact forces F (K, 3) at s."""
+        W = self.split_forces(s, F) if len(s) else self.weight
+        return Loads(magnet=fr.mag, point_forces=W)
+
+    def contact_points(self, kin, s):
+        """Return P(s) (K, 3), the tangents x_l (K, 3) and the moving dofs' mask (K, n_dof)."""
+        link, off = self.locate(s)
+        frames = kin.link_frames[0]
+        x = frames[np.minimum(link, len(frames) - 1), :, 0]
+        P = kin.joints[0][link] + off[:, None] * x
+        return P, x, self.fused.moves[link + 1]
+
+    def contact_columns(self, kin, s, lam, N, dN):
+        """
+        Return ∂g/∂λ (n_dof, 2K) and ∂g/∂s (n_dof, K) of the unscaled equilibrium rows.
+
+        ∂g_i/∂λ_k = −(a_i × (P_k − r_i))ᵀ N_k; ∂g_i/∂s_k = −(a_i × x_l)·F_k − (a_i × (P_k − r_i))
+        · N'_k λ_k; zero for the dofs distal to s_k.
+        """
+        A, Q = kin.axes[0], kin.origins[0]
+        P, x, mask = self.contact_points(kin, s)
+        lever = cross(A[None], P[:, None, :] - Q[None]) * mask[:, :, None]       # (K, n, 3)
+        turn = cross(A[None], x[:, None, :]) * mask[:, :, None]
+        F = np.einsum('kij,kj->ki', N, lam)
+        dF = np.einsum('kij,kj->ki', dN, lam)
+        n = self.chain.n_dof
+        d_lam = -np.einsum('kni,kij->nkj', lever, N).reshape(n, -1)
+        d_s = -(np.einsum('kni,ki->nk', turn, F) + np.einsum('kni,ki->nk', lever, dF))
+        return d_lam, d_s
+
+    # -- the frame --------------------------------------------------------------------------------
+    def frame(self, meas: Measurements, arc_lengths=None) -> _Frame:
+        """Return the frame's fixed data (checks the measurements)."""
+        if meas.contacts:
+            raise ValueError('the contact search takes no contact measurements')
+        P = np.asarray(meas.tracked_shape, dtype=float)
+        if P.ndim != 2 or P.shape[1] != 3 or len(P) < 5 or not np.all(np.isfinite(P)):
+            raise ValueError('the contact search needs a tracked shape of at least 5 3D points')
+        if not (math.isfinite(meas.shape_sigma) and meas.shape_sigma > 0):
+            raise ValueError(f'tracked shape sigma must be positive, got {meas.shape_sigma}')
+        curve = TrackedCurve.fit(P, self.curve_degree, arc_lengths)
+        n_reg = 3 * (meas.shape_offset_sigma > 0) + 3 * (meas.shape_rotation_sigma > 0) + (
+            self.arc_shift_sigma > 0)
+        mag = self.config.magnet(meas.field, meas.gradient) if meas.magnet else None
+        return _Frame(meas, curve, P, curve.point_arcs, FusedEstimator.shape_weight(meas), n_reg,
+                      self.arc_shift_sigma, mag)
+
+    def _registered(self, fr: _Frame, reg):
+        """Return m' = m + t + ω × m and ∂m'/∂reg (n, 3, n_reg)."""
+        m, cols, i = fr.targets, [], 0
+        out = m.copy()
+        meas = fr.meas
+        if meas.shape_offset_sigma > 0:
+            out = out + reg[i:i + 3] * meas.shape_offset_sigma
+            cols.append(np.broadcast_to(np.eye(3) * meas.shape_offset_sigma, (len(m), 3, 3)))
+            i += 3
+        if meas.shape_rotation_sigma > 0:
+            w = reg[i:i + 3] * meas.shape_rotation_sigma
+            out = out + cross(np.broadcast_to(w, m.shape), m)
+            cols.append(-skew(m) * meas.shape_rotation_sigma)      # ∂(ω × m)/∂ω = −[m]×
+        d = np.concatenate(cols, axis=2) if cols else np.zeros((len(m), 3, 0))
+        return out, d
+
+    # -- one fit ----------------------------------------------------------------------------------
+    def evaluate(self, fr: _Frame, lam, s, reg, theta0=None, jacobian: bool = True) -> _Fit | None:
+        """Return the fit at (λ (K, 2), s (K,), registration): Θ, e and J; None if unsolved."""
+        ch, n = self.chain, self.chain.n_dof
+        lam = np.asarray(lam, dtype=float).reshape(-1, 2)
+        s = np.asarray(s, dtype=float).reshape(-1)
+        reg = np.asarray(reg, dtype=float).reshape(-1)
+        K = len(s)
+        if K:
+            _, N, dN = fr.curve.frame(s)
+        else:
+            N, dN = np.zeros((0, 3, 2)), np.zeros((0, 3, 2))
+        F = np.einsum('kij,kj->ki', N, lam)
+        loads = self.loads(fr, s, F)
+        sol = solve(ch, loads, x0=None if theta0 is None else np.asarray(theta0)[None],
+                    options=self.options)
+        if not sol.converged[0] and theta0 is not None:
+            sol = solve(ch, loads, options=self.options)
+        if not sol.converged[0]:
+            return None
+        theta = sol.theta[0]
+        sens = EquilibriumSensitivity(ch, loads, theta[None])
+        kin = sens.kin
+        shift = reg[-1] * fr.shift_sigma if fr.shift_sigma > 0 else 0.0
+        link, off = self.locate(fr.arcs + shift)
+        pts = self.fused.chain_points(kin, link, off)
+        m_reg, d_reg = self._registered(fr, reg)
+        w = fr.weight
+        es = (w * (pts - m_reg)).ravel()
+        e = np.concatenate([es, lam.ravel() / self.force_prior_sigma, reg])
+        fit = _Fit(lam, s, reg, theta, kin, sens, e, None, float(e @ e), float(es @ es), pts,
+                   N=N, dN=dN)
+        if not jacobian:
+            return fit
+        A, Q = kin.axes[0], kin.origins[0]
+        fit.dP = cross(A[None], pts[:, None, :] - Q[None]) * self.fused.moves[link + 1][..., None]
+        nP = 3 * K + fr.n_reg
+        J = np.zeros((len(e), nP))
+        npts = len(pts)
+        if K:
+            d_lam, d_s = self.contact_columns(kin, s, lam, N, dN)
+            fit.dth = sens.sensitivity(np.hstack([d_lam, d_s])[None], singular='lstsq')[0]
+            J[:3 * npts, :3 * K] = w * np.einsum('pik,ij->pkj', fit.dP, fit.dth).reshape(
+                3 * npts, 3 * K)
+            J[3 * npts:3 * npts + 2 * K, :2 * K] = np.eye(2 * K) / self.force_prior_sigma
+        else:
+            fit.dth = np.zeros((n, 0))
+        if fr.n_reg:
+            nr = d_reg.shape[2]
+            J[:3 * npts, 3 * K:3 * K + nr] = -w * d_reg.reshape(3 * npts, nr)
+            if fr.shift_sigma > 0:        # r(s_p + δ): ∂r/∂δ = x of the point's link
+                frames = kin.link_frames[0]
+                J[:3 * npts, -1] = w * fr.shift_sigma * frames[np.minimum(
+                    link, len(frames) - 1), :, 0].ravel()
+            J[3 * npts + 2 * K:, 3 * K:] = np.eye(fr.n_reg)
+        fit.J = J
+        return fit
+
+    def _project(self, s: np.ndarray, lam: np.ndarray):
+        """Return s in the bounds, ordered and min_separation apart (λ follows its contact)."""
+        order = np.argsort(s)
+        s, lam = np.clip(s[order], *self.bounds), lam[order]
+        for k in range(1, len(s)):
+            s[k] = max(s[k], s[k - 1] + self.min_separation)
+        for k in range(len(s) - 1, -1, -1):
+            top = self.bounds[1] if k == len(s) - 1 else s[k + 1] - self.min_separation
+            s[k] = min(s[k], top)
+        return s, lam
+
+    def refine(self, fr: _Frame, lam, s, reg, theta0=None) -> _Fit | None:
+        """Levenberg–Marquardt on χ² over (λ, s, registration), Θ on the equilibrium manifold."""
+        lam = np.asarray(lam, dtype=float).reshape(-1, 2)
+        s, lam = self._project(np.asarray(s, dtype=float).reshape(-1), lam)
+        fit = self.evaluate(fr, lam, s, reg, theta0)
+        if fit is None:
+            return None
+        K, mu = fit.K, 1e-4
+        fit.converged = False
+        for _ in range(self.max_iter):
+            J, e = fit.J, fit.e
+            if J.shape[1] == 0:
+                fit.converged = True
+                break
+            H, g = J.T @ J, J.T @ e
+            d = np.diag(H) + 1e-12 * max(float(np.max(np.diag(H))), 1e-300)
+            try:
+                gn = np.linalg.solve(H + 1e-12 * np.diag(d), -g)
+            except np.linalg.LinAlgError:
+                gn = np.linalg.lstsq(H, -g, rcond=None)[0]
+            if -g @ gn < 1e-9:                       # GN-predicted χ² decrease (Newton decrement)
+                fit.converged = True
+                break
+            for _ in range(12):
+                step = np.linalg.solve(H + mu * np.diag(d), -g)
+                p = fit.p + step
+                s1, lam1 = self._project(p[2 * K:3 * K], p[:2 * K].reshape(K, 2))
+                f1 = self.evaluate(fr, lam1, s1, p[3 * K:], fit.theta)
+                if f1 is not None and f1.chi2 < fit.chi2:
+                    mu = max(mu / 4.0, 1e-9)
+                    break
+                mu *= 8.0
+            else:
+                break
+            done = fit.chi2 - f1.chi2 < 1e-9 * (1.0 + f1.chi2)
+            fit = f1
+            if done:
+                fit.converged = True
+                break
+        return fit
+
+    # -- the scan and the detection limit --------------------------------------------------------
+    def scan(self, fr: _Frame, fit: _Fit, grid=None):
+        """
+        Linearised fit of one more contact at every grid arc length, given `fit`.
+
+        Returns (grid (G,), χ² gain (G,), λ (G, 2), F_lim (G,) N): the present unknowns are
+        profiled out (the new columns made orthogonal to the reduced Jacobian's).
+        """
+        grid = self.grid if grid is None else np.asarray(grid, dtype=float)
+        G, n = len(grid), self.chain.n_dof
+        _, N, _ = fr.curve.frame(grid)
+        A, Q = fit.kin.axes[0], fit.kin.origins[0]
+        P, _, mask = self.contact_points(fit.kin, grid)
+        lever = cross(A[None], P[:, None, :] - Q[None]) * mask[:, :, None]
+        dG = -np.einsum('kni,kij->nkj', lever, N).reshape(n, 2 * G)
+        dth = fit.sens.sensitivity(dG[None], singular='lstsq')[0]
+        npts = len(fit.pts)
+        As = np.zeros((len(fit.e), 2 * G))
+        As[:3 * npts] = fr.weight * np.einsum('pik,ij->pkj', fit.dP, dth).reshape(3 * npts, -1)
+        if fit.J is not None and fit.J.shape[1]:
+            Qj, _ = np.linalg.qr(fit.J)
+            As -= Qj @ (Qj.T @ As)
+        b = (As.T @ fit.e).reshape(G, 2)
+        Ai = As.T.reshape(G, 2, -1)
+        info = Ai @ np.swapaxes(Ai, 1, 2)                                          # (G, 2, 2)
+        reg = info + np.eye(2) / self.force_prior_sigma ** 2
+        lam = -np.linalg.solve(reg, b[..., None])[..., 0]
+        gain = -np.einsum('gi,gi->g', b, lam)
+        wmin = np.linalg.eigvalsh(info)[:, 0]
+        with np.errstate(divide='ignore'):
+            limit = np.where(wmin > 0, np.sqrt(self.threshold / np.maximum(wmin, 1e-300)), np.inf)
+        return grid, gain, lam, limit
+
+    def _starts(self, grid, gain, lam, taken):
+        """Return up to `starts` (s, λ) at the scan's best local maxima, apart from `taken`."""
+        order = np.argsort(-gain)
+        out = []
+        for i in order:
+            if len(out) >= self.starts:
+                break
+            s = grid[i]
+            if any(abs(s - t) < self.min_separation for t in list(taken) + [o[0] for o in out]):
+                continue
+            lo, hi = max(i - 1, 0), min(i + 1, len(grid) - 1)
+            if gain[i] < max(gain[lo], gain[hi]):
+                continue
+            lm = lam[i]
+            big = np.linalg.norm(lm)
+            if big > 5 * self.force_prior_sigma:        # a poor linearisation: bounded start
+                lm = lm * (5 * self.force_prior_sigma / big)
+            out.append((float(s), lm))
+        return out
+
+    # -- covariance -------------------------------------------------------------------------------
+    def covariance(self, fit: _Fit) -> np.ndarray:
+        """Return Σ_p = (JᵀJ)⁻¹ (Gauss–Newton on the equilibrium manifold, priors included)."""
+        if fit.J is None or fit.J.shape[1] == 0:
+            return np.zeros((0, 0))
+        return np.linalg.pinv(fit.J.T @ fit.J, hermitian=True)
+
+    def _contacts(self, fit: _Fit, evidence) -> list:
+        S = self.covariance(fit)
+        K = fit.K
+        P, x, mask = self.contact_points(fit.kin, fit.s)
+        A, Q = fit.kin.axes[0], fit.kin.origins[0]
+        out = []
+        for k in range(K):
+            cols = [2 * k, 2 * k + 1, 2 * K + k]
+            D = np.column_stack([fit.N[k], fit.dN[k] @ fit.lam[k]])               # ∂F/∂(λ_k, s_k)
+            Sk = S[np.ix_(cols, cols)]
+            dPk = cross(A, P[k][None] - Q) * mask[k][:, None]                      # (n, 3)
+            Jp = dPk.T @ fit.dth
+            Jp[:, 2 * K + k] += x[k]
+            Jp = np.pad(Jp, ((0, 0), (0, S.shape[0] - Jp.shape[1])))
+            Sl = Sk[:2, :2]
+            # the limit at its arc length: λ_k's covariance with s_k held, the others profiled
+            keep = [i for i in range(S.shape[0]) if i != 2 * K + k]
+            Hs = fit.J[:, keep].T @ fit.J[:, keep]
+            Ss = np.linalg.pinv(Hs, hermitian=True)[2 * k:2 * k + 2, 2 * k:2 * k + 2]
+            u = fit.lam[k] / max(float(np.linalg.norm(fit.lam[k])), 1e-300)
+            info_u = float(u @ np.linalg.pinv(Ss, hermitian=True) @ u)
+            out.append(FoundContact(
+                arc_length=float(fit.s[k]), arc_length_sigma=float(math.sqrt(max(Sk[2, 2], 0))),
+                point=P[k].copy(), point_covariance=Jp @ S @ Jp.T,
+                force=fit.N[k] @ fit.lam[k], force_covariance=D @ Sk @ D.T,
+                lateral=fit.lam[k].copy(), lateral_covariance=Sl, normal=fit.N[k].copy(),
+                evidence=float(evidence[k]),
+                detection_limit=float(math.sqrt(self.threshold
+                                                * max(np.linalg.eigvalsh(Ss)[-1], 0.0))),
+                direction_limit=(float(math.sqrt(self.threshold / info_u)) if info_u > 0
+                                 else math.inf)))
+        return out
+
+    def _drop_one(self, fr: _Frame, fit: _Fit) -> np.ndarray:
+        """Return each contact's Δχ²: the refit without it minus the fit with it."""
+        out = np.zeros(fit.K)
+        for k in range(fit.K):
+            keep = np.arange(fit.K) != k
+            f = self.refine(fr, fit.lam[keep], fit.s[keep], fit.reg, fit.theta)
+            out[k] = np.inf if f is None else f.chi2 - fit.chi2
+        return out
+
+    # -- the search -------------------------------------------------------------------------------
+    def estimate(self, meas: Measurements, arc_lengths=None) -> ContactSearchResult:
+        """
+        Return the contacts of one frame.
+
+        `arc_lengths`: the tracked points' arc lengths when the tracker knows them (markers);
+        else those of the smooth fit of the tracked curve.
+        """
+        t0 = time.perf_counter()
+        fr = self.frame(meas, arc_lengths)
+        n_e = 3 * len(fr.targets)
+        c = self.threshold
+        fit = self.refine(fr, np.zeros((0, 2)), np.zeros(0), np.zeros(fr.n_reg))
+        if fit is None:
+            raise RuntimeError('the equilibrium without contacts does not solve')
+        criterion = [dict(count=0, chi2=fit.chi2_shape, objective=fit.chi2, delta_chi2=None,
+                          bic=fit.chi2 + fr.n_reg * math.log(n_e), accepted=True)]
+        candidates, evidence = [], np.zeros(0)
+        converged = fit.converged
+        for k in range(1, self.max_contacts + 1):
+            grid, gain, lam, _ = self.scan(fr, fit)
+            best = None
+            for s0, l0 in self._starts(grid, gain, lam, fit.s):
+                f = self.refine(fr, np.vstack([fit.lam, l0]), np.append(fit.s, s0), fit.reg,
+                                fit.theta)
+                if f is not None and (best is None or f.chi2 < best.chi2):
+                    best = f
+            if best is None:
+                break
+            delta = fit.chi2 - best.chi2
+            drop = self._drop_one(fr, best) if k > 1 else np.array([delta])
+            mine = self._contacts(best, drop)
+            new = max(mine, key=lambda ct: min((abs(ct.arc_length - t) for t in fit.s),
+                                               default=0.0))
+            weak = [ct for ct in mine if np.linalg.norm(ct.lateral) < ct.direction_limit]
+            ok = delta > c and np.all(drop > c) and not weak
+            criterion.append(dict(count=k, chi2=best.chi2_shape, objective=best.chi2,
+                                  delta_chi2=float(delta), drop_one=drop.tolist(),
+                                  bic=best.chi2 + (3 * k + fr.n_reg) * math.log(n_e),
+                                  accepted=bool(ok)))
+            if not ok:
+                reason = ('below the detection limit' if weak else
+                          f'Δχ² {min(delta, float(np.min(drop))):.3g} ≤ {c:.3g}')
+                candidates.append(dict(arc_length=new.arc_length,
+                                       force=new.force.tolist(),
+                                       force_norm=float(np.linalg.norm(new.lateral)),
+                                       detection_limit=new.detection_limit,
+                                       direction_limit=new.direction_limit,
+                                       delta_chi2=float(delta), reason=reason))
+                break
+            fit, evidence = best, drop
+            converged = converged and best.converged
+        grid, _, _, limit = self.scan(fr, fit)
+        kin = fit.kin
+        return ContactSearchResult(
+            contacts=self._contacts(fit, evidence), count=fit.K, criterion=criterion,
+            detection_limit=DetectionLimit(grid, limit, c), threshold=c,
+            theta=fit.theta.copy(), joint_positions=kin.joints[0].copy(),
+            registration=self._registration(fr, fit.reg), chi2=fit.chi2_shape, n_residuals=n_e,
+            candidates=candidates, converged=bool(converged),
+            solve_time=time.perf_counter() - t0)
+
+    @staticmethod
+    def _registration(fr: _Frame, reg) -> np.ndarray:
+        out, i, meas = np.zeros(7), 0, fr.meas
+        if meas.shape_offset_sigma > 0:
+            out[:3] = reg[:3] * meas.shape_offset_sigma
+            i = 3
+        if meas.shape_rotation_sigma > 0:
+            out[3:6] = reg[i:i + 3] * meas.shape_rotation_sigma
+        if fr.shift_sigma > 0:
+            out[6] = reg[-1] * fr.shift_sigma
+        return out
+
+    def detection_limit(self, meas: Measurements, arc_lengths=None, grid=None) -> DetectionLimit:
+        """Return the detection limit of a frame's fit without contacts (its scan)."""
+        fr = self.frame(meas, arc_lengths)
+        fit = self.refine(fr, np.zeros((0, 2)), np.zeros(0), np.zeros(fr.n_reg))
+        g, _, _, limit = self.scan(fr, fit, grid)
+        return DetectionLimit(g, limit, self.threshold)
+
+
+__all__ = ['ContactSearchEstimator', 'ContactSearchResult', 'DetectionLimit', 'FoundContact',
+           'TrackedCurve']

@@ -1,0 +1,199 @@
+"""Contacts anywhere: the equilibrium's new columns, the fit, the count and the detection limit."""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from prb_estimator.core.estimation.contact_search import ContactSearchEstimator, TrackedCurve
+from prb_estimator.core.estimation.fused import Measurements
+from prb_estimator.core.evaluation.rod_frames import nominal_config
+from prb_estimator.core.model.equilibrium import Equilibrium
+from prb_estimator.core.model.solvers import SolverOptions
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / 'bench'))
+
+FIELD = np.array([0.5e-3, 5e-3, 3e-3])
+GRADIENT = np.array([[0.0, 0.02, 0.0], [0.02, -0.01, 0.01], [0.0, 0.01, 0.01]])
+SIGMA = 1e-4
+
+
+@pytest.fixture(scope='module')
+def est():
+    return ContactSearchEstimator(nominal_config(()), max_contacts=2,
+                                  options=SolverOptions(tol=1e-13))
+
+
+def bent_shape(n=41, L=0.082):
+    """Return a smooth bent curve (n, 3) from the origin (a plausible tracked shape)."""
+    x = np.linspace(0.0, 1.0, n)
+    return np.stack([L * x * (1 - 0.02 * x), 0.012 * x ** 2, -0.006 * x ** 3], axis=1)
+
+
+def truth_frame(est, arcs, forces_lateral, n=41, rng=None, iterations=20):
+    """
+    Return (tracked points, their arc lengths, Θ) of the estimator's own PRB under contacts.
+
+    Each contact force is N(s) λ with N of the tracked curve the estimator fits (a fixed point:
+    the shape, then its normal planes, then the shape again), so the truth is in the model.
+    """
+    s_p = np.linspace(0.0, est.arc[-1], n)
+    pts = bent_shape(n)
+    meas = None
+    for _ in range(iterations):
+        meas = Measurements(FIELD, GRADIENT, tracked_shape=pts, shape_sigma=SIGMA)
+        fr = est.frame(meas, s_p)
+        fit = est.evaluate(fr, forces_lateral, arcs, np.zeros(fr.n_reg), jacobian=False)
+        pts = fit.pts
+    if rng is not None:
+        pts = pts + rng.normal(0.0, SIGMA, pts.shape)
+    return pts, s_p, fit.theta
+
+
+def residual(est, fr, theta, lam, s):
+    """Return the unscaled equilibrium rows g(Θ, λ, s) (contacts as split point forces)."""
+    _, N, _ = fr.curve.frame(s)
+    eq = Equilibrium(est.chain, est.loads(fr, s, np.einsum('kij,kj->ki', N, lam)))
+    r, J, kin, _, _ = eq.evaluate((theta / eq.col_scale)[None])
+    return r[0] / eq.row_scale, J[0] / eq.row_scale[:, None] / eq.col_scale[None, :], kin
+
+
+def test_contact_columns_match_finite_differences_across_a_joint(est):
+    fr = est.frame(Measurements(FIELD, GRADIENT, tracked_shape=bent_shape(), shape_sigma=SIGMA))
+    rng = np.random.default_rng(1)
+    theta = rng.normal(0.0, 0.05, est.chain.n_dof)
+    joint = est.arc[6]
+    lam = np.array([[0.012, -0.02], [0.004, 0.009], [-0.01, 0.006]])
+    for s in (np.array([joint - 2e-4, 0.045, 0.066]), np.array([joint + 2e-4, 0.045, 0.066])):
+        g, G, kin = residual(est, fr, theta, lam, s)
+        _, N, dN = fr.curve.frame(s)
+        d_lam, d_s = est.contact_columns(kin, s, lam, N, dN)
+        h = 1e-7
+        for k in range(3):
+            ds = np.zeros(3)
+            ds[k] = h
+            fd = (residual(est, fr, theta, lam, s + ds)[0]
+                  - residual(est, fr, theta, lam, s - ds)[0]) / (2 * h)
+            np.testing.assert_allclose(d_s[:, k], fd, rtol=1e-5, atol=1e-7 * np.abs(fd).max())
+            for j in range(2):
+                dl = np.zeros((3, 2))
+                dl[k, j] = 1e-5
+                fd = (residual(est, fr, theta, lam + dl, s)[0]
+                      - residual(est, fr, theta, lam - dl, s)[0]) / 2e-5
+                np.testing.assert_allclose(d_lam[:, 2 * k + j], fd, rtol=1e-6,
+                                           atol=1e-9 * np.abs(fd).max())
+        # ∂g/∂Θ with the contacts on their links (the Equilibrium's, loads moving with the links)
+        for i in range(0, est.chain.n_dof, 5):
+            dt = np.zeros(est.chain.n_dof)
+            dt[i] = 1e-6
+            fd = (residual(est, fr, theta + dt, lam, s)[0]
+                  - residual(est, fr, theta - dt, lam, s)[0]) / 2e-6
+            np.testing.assert_allclose(G[:, i], fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+    # τ is continuous as the contact crosses the joint; ∂τ/∂s jumps with the tangent
+    s0, s1 = np.array([joint - 1e-9, 0.045, 0.066]), np.array([joint + 1e-9, 0.045, 0.066])
+    g0, _, kin = residual(est, fr, theta, lam, s0)
+    g1 = residual(est, fr, theta, lam, s1)[0]
+    _, N, dN = fr.curve.frame(s0)
+    slope = np.abs(est.contact_columns(kin, s0, lam, N, dN)[1]).max()
+    assert np.abs(g1 - g0).max() < 2 * 2e-9 * slope
+
+
+def test_reduced_jacobian_matches_finite_differences(est):
+    meas = Measurements(FIELD, GRADIENT, tracked_shape=bent_shape(), shape_sigma=SIGMA,
+                        shape_offset_sigma=5e-4, shape_rotation_sigma=0.01)
+    fr = est.frame(meas)
+    lam = np.array([[0.01, -0.02], [0.015, 0.005]])
+    s = np.array([est.arc[4] + 1e-4, 0.0599])
+    reg = np.array([0.1, -0.2, 0.3, 0.2, -0.1, 0.05, 0.4])
+    fit = est.evaluate(fr, lam, s, reg)
+    p = fit.p
+
+    def e(q):
+        return est.evaluate(fr, q[:4].reshape(2, 2), q[4:6], q[6:], fit.theta,
+                            jacobian=False).e
+    steps = np.array([1e-5] * 4 + [1e-6] * 2 + [1e-4] * 7)
+    fd = np.stack([(e(p + np.eye(len(p))[i] * h) - e(p - np.eye(len(p))[i] * h)) / (2 * h)
+                   for i, h in enumerate(steps)], axis=1)
+    scale = np.abs(fd).max(axis=0)
+    assert np.all(np.abs(fit.J - fd).max(axis=0) <= 1e-6 * scale)
+
+
+def test_normal_planes_and_their_derivative():
+    curve = TrackedCurve.fit(bent_shape(), 8)
+    s = np.array([0.01, 0.033, 0.07])
+    t, N, dN = curve.frame(s)
+    eye = np.broadcast_to(np.eye(2), (3, 2, 2))
+    np.testing.assert_allclose(np.einsum('kij,kil->kjl', N, N), eye, atol=1e-12)
+    assert np.abs(np.einsum('ki,kij->kj', t, N)).max() < 1e-12
+    h = 1e-6
+    fd = (curve.frame(s + h)[1] - curve.frame(s - h)[1]) / (2 * h)
+    np.testing.assert_allclose(dN, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+    # the curve's arc length of a straight line is its length
+    line = np.stack([np.linspace(0, 0.08, 30), np.zeros(30), np.zeros(30)], axis=1)
+    np.testing.assert_allclose(TrackedCurve.fit(line).point_arcs, line[:, 0], atol=1e-9)
+
+
+def test_prb_truth_recovered_noise_free():
+    # (no force prior to speak of: the MAP is then the truth)
+    est = ContactSearchEstimator(nominal_config(()), max_contacts=2, force_prior_sigma=1e3,
+                                 options=SolverOptions(tol=1e-13))
+    s_true = np.array([0.5 * (est.arc[7] + est.arc[8])])          # between two joints
+    lam_true = np.array([[0.018, -0.011]])
+    pts, s_p, _ = truth_frame(est, s_true, lam_true)
+    res = est.estimate(Measurements(FIELD, GRADIENT, tracked_shape=pts, shape_sigma=SIGMA), s_p)
+    assert res.converged and res.count == 1
+    c = res.contacts[0]
+    assert abs(c.arc_length - s_true[0]) < 1e-8
+    np.testing.assert_allclose(c.lateral, lam_true[0], atol=1e-8)
+    assert abs(c.force @ c.normal[:, 0] - lam_true[0, 0]) < 1e-8
+    assert c.evidence > 1e4 and res.chi2 < 1e-9
+    assert c.arc_length_sigma > 0 and np.all(np.linalg.eigvalsh(c.force_covariance) > -1e-18)
+
+
+def test_zero_contacts_found_on_a_shape_without_contact(est):
+    rng = np.random.default_rng(5)
+    pts, _, _ = truth_frame(est, np.zeros(0), np.zeros((0, 2)), rng=rng, iterations=1)
+    res = est.estimate(Measurements(FIELD, GRADIENT, tracked_shape=pts, shape_sigma=SIGMA))
+    assert res.count == 0 and res.contacts == []
+    assert res.criterion[1]['delta_chi2'] < res.threshold
+    limit = res.detection_limit
+    assert np.all(np.isfinite(limit.forces)) and np.all(limit.forces > 0)
+    # forces near the clamp are the hardest to see
+    assert limit(0.01) > 3 * limit(0.06)
+
+
+def test_a_contact_below_the_detection_limit_is_not_found(est):
+    rng = np.random.default_rng(6)
+    s_true = np.array([0.009])
+    lam_true = np.array([[2e-4, 1e-4]])
+    pts, _, _ = truth_frame(est, s_true, lam_true, rng=rng)
+    res = est.estimate(Measurements(FIELD, GRADIENT, tracked_shape=pts, shape_sigma=SIGMA))
+    assert res.count == 0
+    assert res.detection_limit(s_true[0]) > np.linalg.norm(lam_true)
+    # the same force at the same place, 100 times stronger, is found
+    pts, _, _ = truth_frame(est, s_true, 100 * lam_true, rng=rng)
+    res = est.estimate(Measurements(FIELD, GRADIENT, tracked_shape=pts, shape_sigma=SIGMA))
+    assert res.count == 1 and abs(res.contacts[0].arc_length - s_true[0]) < 0.004
+
+
+def test_rod_frames():
+    """Six frames of the bench (two each of 0, 1, 2 contacts), bounds about twice the measured."""
+    import bench_contact_search as bench
+    est = ContactSearchEstimator(nominal_config(()), max_contacts=2)
+    records = []
+    for k in range(6):
+        frame = bench.draw_frame(0, k, 41)
+        res = est.estimate(Measurements(frame['field'], frame['gradient'],
+                                        tracked_shape=frame['tracked'], shape_sigma=SIGMA))
+        records.append(bench.evaluate(frame, res))
+    one = [x for r in records if r['n_true'] == 1 for x in r['matches']]
+    assert all(r['right_count'] for r in records if r['n_true'] < 2)
+    assert len(one) == 2
+    # measured: 0.65 mm and 0.50 mN over the two single contacts, all inside 2σ; five of the six
+    # frames with the right count (a second contact of the two-contact frames is often beyond
+    # what the shape resolves beside the first: reported below its limit, or misplaced)
+    assert np.mean([abs(x['arc_error']) for x in one]) < 1.3e-3
+    assert np.mean([x['force_error'] for x in one]) < 1.0e-3
+    assert all(x['arc_inside_2sigma'] and all(x['force_inside_2sigma']) for x in one)
+    assert sum(r['right_count'] for r in records) >= 4

@@ -19,6 +19,8 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / 'bench' / 'results'
 DOCS = ROOT / 'docs'
@@ -408,6 +410,21 @@ def validation_set_table(results=RESULTS) -> str:
             f'Source: {source("validation_set", doc["meta"])}.')
 
 
+def contact_search_table(results=RESULTS) -> str:
+    """Return the contact search on rod frames by contact count (bench/bench_contact_search.py)."""
+    doc = _load(results, 'contact_search')
+    r = doc['results']
+    curve = r['limit_median_mN'].get('0')
+    limits = 'none drawn' if not curve else ', '.join(
+        f'{float(np.interp(s, r["limit_arc_lengths_mm"], curve)):.2g} mN at {s:g} mm'
+        for s in (15, 25, 35, 55, 72))
+    return (f'{r["markdown"].rstrip()}\n\n{len(r["records"])} frames from seed {r["seed"]}, '
+            f'{r["points"]} tracked points, {r["n_segments"]} PRB segments, at most '
+            f'{r["max_contacts"]} contacts, Δχ² threshold {r["threshold"]:.1f}; detection limit '
+            f'(median over the frames without a contact found): {limits}. '
+            f'Source: {source("contact_search", doc["meta"])}.')
+
+
 def lab_network_latency_table(results=RESULTS) -> str:
     """Return the latency across two machines of the lab network against one (per rate, node)."""
     doc = _load(results, 'bench_lab_network_latency')
@@ -442,7 +459,8 @@ BLOCKS = {
     'validation.md': {'accuracy': accuracy_table, 'lab-demo': lab_demo_table,
                       'closed-loop': closed_loop_table, 'registration': registration_table,
                       'mismatch': mismatch_table, 'circle': circle_table,
-                      'validation-set': validation_set_table},
+                      'validation-set': validation_set_table,
+                      'contact-search': contact_search_table},
     'lab-network.md': {'latency': lab_network_latency_table},
 }
 

@@ -116,7 +116,9 @@ UNCERTAINTY_KEYS = ('field_sigma', 'stiffness_sigma')
 # the fused problem's other settings, named and defaulted as estimator_node's parameters
 FUSED_KEYS = FUSED_SETTINGS
 SCENARIO_KEYS = SCENARIO_REQUIRED + ('contacts',) + TIP_LOAD_KEYS + FIELD_LOAD_KEYS \
-    + ('shape_points', 'tracked_shape') + UNCERTAINTY_KEYS + FUSED_KEYS
+    + ('shape_points', 'tracked_shape', 'max_contacts') + UNCERTAINTY_KEYS + FUSED_KEYS
+# contacts of unknown location: at most this many searched (each a 3-unknown fit of its own)
+MAX_SEARCHED_CONTACTS = 4
 CONTACT_KEYS = ('arc_length', 'position', 'position_sigma')
 # Bounds on the work a scenario asks for, from the hardware: fixtures are clamps some millimetres
 # long on a catheter of 82 mm, so a handful fit, and the solve grows steeply with their number; a
@@ -224,6 +226,17 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
             g = s['gravity']
             out['gravity'] = number(g, where, 'gravity') if not isinstance(g, list) else \
                 numbers(g, where, 'gravity', size=3)
+    if 'max_contacts' in s:
+        k = out['max_contacts'] = integer(s['max_contacts'], where, 'max_contacts', minimum=1)
+        if k > MAX_SEARCHED_CONTACTS:
+            raise InputFileError(f'{where}: "max_contacts" must be at most '
+                                 f'{MAX_SEARCHED_CONTACTS}, got {k}')
+        missing = [n for n in ('tracked_shape', 'field') if n not in out]
+        if missing or out['contacts']:
+            raise InputFileError(f'{where}: "max_contacts" searches contacts of unknown location '
+                                 'from a "tracked_shape" and a "field" alone: '
+                                 + (f'no {" or ".join(missing)}' if missing else
+                                    'give no "contacts"'))
     if 'shape_points' in s:
         out['shape_points'] = integer(s['shape_points'], where, 'shape_points', minimum=25)
         if out['shape_points'] > MAX_SHAPE_POINTS:
@@ -285,6 +298,52 @@ def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
                         scale_unknowns=bool(fused['session_scales']),
                         friction_coefficient=float(fused['fixture_friction']))
     return FusedEstimator(cfg, force_prior_sigma=float(fused['contact_force_sigma'])), meas
+
+
+def scenario_contact_search(s: dict):
+    """
+    Return the contact search and its measurements of a scenario with `max_contacts`.
+
+    (ContactSearchEstimator, Measurements): the tracked shape (its sigma, point spacing and
+    registration priors), the field and gradient, no contact given.
+    """
+    from prb_estimator.core.estimation.contact_search import ContactSearchEstimator
+    s = validate_scenario(s)
+    if 'max_contacts' not in s:
+        raise ValueError('the scenario has no max_contacts')
+    cfg, kwargs = _scenario_config(s)
+    ts = s['tracked_shape']
+    defaults = ESTIMATOR_SCHEMA.defaults()
+    meas = Measurements(kwargs['field'], kwargs.get('gradient', np.zeros((3, 3))), [],
+                        np.asarray(ts['points'], dtype=float), float(ts['sigma']),
+                        shape_point_spacing=float(ts.get('point_spacing',
+                                                         defaults['shape_point_spacing'])),
+                        shape_offset_sigma=float(ts.get('offset_sigma', 0.0)),
+                        shape_rotation_sigma=float(ts.get('rotation_sigma', 0.0)))
+    return ContactSearchEstimator(cfg, max_contacts=s['max_contacts']), meas
+
+
+def search_to_json(res) -> dict:
+    """Return OUT.json of a contact search (docs/interfaces.md: `contacts_found` and more)."""
+    def arr(a):
+        return np.asarray(a, dtype=float).tolist()
+    lim = res.detection_limit
+    return {
+        'contacts_found': [
+            {'arc_length': c.arc_length, 'arc_length_sigma': c.arc_length_sigma,
+             'point': arr(c.point), 'force': arr(c.force),
+             'force_covariance': arr(c.force_covariance), 'evidence': float(c.evidence),
+             'detection_limit': float(c.direction_limit)}
+            for c in res.contacts],
+        'detection_limit': {'arc_lengths': arr(lim.arc_lengths),
+                            'forces': [f if math.isfinite(f) else None for f in
+                                       np.asarray(lim.forces, dtype=float).tolist()]},
+        'threshold': float(res.threshold),
+        'counts_tried': [{k: c[k] for k in ('count', 'chi2', 'delta_chi2', 'accepted')}
+                         for c in res.criterion],
+        'joint_positions': arr(res.joint_positions), 'chi2': float(res.chi2),
+        'converged': bool(res.converged), 'solve_time_s': float(res.solve_time),
+    }
 
 
 def scenario_estimator(s: dict) -> tuple[FixtureForceEstimator, dict]:

@@ -25,6 +25,17 @@ def main(args) -> int:
     check_output_path(args.out)
     s = api.load_scenario(args.scenario)
     compiled.warm_up_checked()  # (solve_time_s: the estimate's, not the kernels' compilation)
+    if 'max_contacts' in s:      # contacts of unknown location: found from the shape and field
+        search, meas = api.scenario_contact_search(s)
+        res = search.estimate(meas)
+        write_text(args.out, json.dumps(api.search_to_json(res), indent=2))
+        if args.print:
+            print(search_summary(res))
+        if not res.converged:
+            print('prb estimate: the contact search did not converge; results are not valid',
+                  file=sys.stderr)
+            return 1
+        return 0
     if api.scenario_is_fused(s):   # uncertain or unknown fixtures, tracked shape: fused MAP
         estimator, meas = api.scenario_fused(s)
         est = estimator.estimate(meas)
@@ -42,6 +53,19 @@ def main(args) -> int:
               'valid', file=sys.stderr)
         return 1
     return 0
+
+
+def search_summary(res) -> str:
+    """Return a readable summary of a contact search."""
+    mm = 1e3
+    lines = [f'contact search: {res.count} contact(s) found ({res.solve_time * 1e3:.0f} ms, '
+             f'χ² {res.chi2:.1f} of {res.n_residuals} residuals)']
+    for c in res.contacts:
+        sd = np.sqrt(np.diag(c.force_covariance)) * 1e3
+        lines.append(f'  at s = {c.arc_length * mm:.1f} ± {c.arc_length_sigma * mm:.1f} mm: '
+                     f'force on manipulator [mN] {np.array2string(c.force * 1e3, precision=2)} '
+                     f'± {np.array2string(sd, precision=2)} (1σ); Δχ² {c.evidence:.0f}')
+    return '\n'.join(lines)
 
 
 def summary(s: dict, est) -> str:

@@ -201,6 +201,59 @@ def test_a_correlated_tracked_curve_weighs_the_same_however_densely_sampled(trut
     np.testing.assert_allclose(wide, i25, rtol=1e-9)
 
 
+def test_a_densely_tracked_noisy_curve_is_placed_at_its_own_arc_lengths(truth):
+    """
+    Check that the noise of dense tracked points does not stretch their arc lengths.
+
+    100 points 0.8 mm apart with 0.1 mm noise: their chords sum to about 2.4 mm more than the
+    curve, which would shift the far points along the chain by that much; measured along the
+    curve (curves.measured_arc_length) the fit's cost is that of the noise alone.
+    """
+    fe = FusedEstimator(config())
+    rng = np.random.default_rng(8)
+    costs, errors = [], []
+    for _ in range(5):
+        shape = truth['dense'] + rng.normal(0.0, 0.1e-3, truth['dense'].shape)
+        meas = Measurements(B, G, [ContactMeasurement(p, 0.2e-3) for p in truth['targets']],
+                            shape, 0.1e-3)
+        e = fe.estimate(meas)
+        assert e.converged
+        costs.append(e.cost / shape.size)
+        errors.append(np.abs(e.contact_forces - truth['forces'])[:, 1:].max())
+    # measured: 0.50 per residual and 7 mN (the rod against the PRB model); with the plain
+    # chord sums 37 per residual and 30 mN
+    assert np.mean(costs) < 1.0
+    assert np.max(errors) < 15e-3
+
+
+def test_a_long_tracked_shape_is_fused_as_means_of_its_runs(truth, monkeypatch):
+    """
+    Check that averaging a dense shape into MAX_FUSED_POINTS runs keeps estimate and covariance.
+
+    1000 noisy points fused as 100 means (each weighted as its 10 points) against all 1000
+    fused one by one: the same forces within a small fraction of their sigma, the same
+    covariance.
+    """
+    import prb_estimator.core.estimation.fused as fused_module
+    from prb_estimator.core.vision.curves import resample_polyline
+    rng = np.random.default_rng(9)
+    shape = resample_polyline(truth['dense'], 1000)
+    shape = shape + rng.normal(0.0, 0.1e-3, shape.shape)
+
+    def est():
+        meas = Measurements(B, G, [ContactMeasurement(p, 0.2e-3) for p in truth['targets']],
+                            shape, 0.1e-3)
+        e = FusedEstimator(config()).estimate(meas)
+        assert e.converged
+        return e.contact_forces, np.diagonal(e.force_covariance, axis1=1, axis2=2)[:, 1:]
+    F100, v100 = est()
+    monkeypatch.setattr(fused_module, 'MAX_FUSED_POINTS', 10_000)
+    F1000, v1000 = est()
+    # measured: within 0.06 σ, variances within 6e-5
+    assert np.all(np.abs(F100 - F1000)[:, 1:] < 0.12 * np.sqrt(v1000))
+    np.testing.assert_allclose(v100 / v1000, 1.0, atol=2e-4)
+
+
 def test_warm_start_and_bad_input(truth):
     fe = FusedEstimator(config())
     meas = measurements(truth, np.random.default_rng(2), 0.2e-3, 0.1e-3)

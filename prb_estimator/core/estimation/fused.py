@@ -52,6 +52,7 @@ from prb_estimator.core.model.loads import HELD_YZ, Fixture, Loads
 from prb_estimator.core.model.solvers import SolverOptions, out_of_time, solve
 from prb_estimator.core.model.sensitivity import EquilibriumSensitivity
 from prb_estimator.core.screw import cross, skew
+from prb_estimator.core.vision.curves import measured_arc_length
 
 
 @dataclass
@@ -113,6 +114,9 @@ class Measurements:
 
 #: the friction prior's force floor f0 (N): 2σ of an axial friction is μ_f (|F_lat|² + f0²)^½
 FRICTION_FLOOR = 1e-3
+#: most tracked points one estimate fuses (more are averaged in runs; 0.8 mm apart on 82 mm, far
+#: below the PRB links' length and the tracker's knot spacing)
+MAX_FUSED_POINTS = 100
 
 
 @dataclass
@@ -237,9 +241,9 @@ class FusedEstimator:
         # warm start (scaled unknowns), the tracked points it was solved with, and the estimate
         # before it with its tracked points (the start's extrapolation)
         self.z, self._z_targets, self._z_prev, self._z_own = None, None, None, None
-        # (tracked shape, its points at the joints' arc lengths): a shape is sampled once, not
+        # (tracked shape, its sigma, its points on the chain): a shape is placed once, not
         # once per field it is fused with
-        self._sampled = (None, None)
+        self._sampled = (None, None, None)
         # the compiled kernels (prb_estimator.core.compiled), chosen once
         self.kernels = compiled.active()
         gravity = np.asarray(config.gravity, dtype=np.float64).ravel()
@@ -581,9 +585,10 @@ class FusedEstimator:
         shape = meas.tracked_shape
         if shape is None:
             return None
-        if self._sampled[0] is not shape:
-            self._sampled = (shape, self.points_on_chain(shape))
-        return self._sampled[1]
+        if self._sampled[0] is not shape or self._sampled[1] != meas.shape_sigma:
+            self._sampled = (shape, meas.shape_sigma,
+                             self.points_on_chain(shape, meas.shape_sigma))
+        return self._sampled[2]
 
     @staticmethod
     def shape_weight(meas: Measurements) -> float:
@@ -594,19 +599,38 @@ class FusedEstimator:
         shape_point_spacing (a spline fit with knots that far apart) carries, per point spaced h
         apart (its mean chord spacing), the information of min(1, h / shape_point_spacing)
         independent points: the weight is sqrt of that over shape_sigma, so that the estimate
-        and its covariance do not depend on how densely the tracker samples its curve.
+        and its covariance do not depend on how densely the tracker samples its curve. A point
+        fused for a run of m averaged ones (:meth:`points_on_chain`) weighs as the m together.
         """
         w = 1.0 / meas.shape_sigma
         P, ell = meas.tracked_shape, meas.shape_point_spacing
-        if P is None or not ell > 0 or len(P) < 2:
+        if P is None or len(P) < 2:
             return w
-        h = float(np.sum(np.linalg.norm(np.diff(P, axis=0), axis=1))) / (len(P) - 1)
-        return w * math.sqrt(min(1.0, h / ell))
+        n = len(P)
+        share = n / min(n, MAX_FUSED_POINTS)          # points averaged into each one fused
+        if ell > 0:
+            h = float(measured_arc_length(P, meas.shape_sigma)[-1]) / (n - 1)
+            share *= min(1.0, h / ell)
+        return w * math.sqrt(share)
 
-    def points_on_chain(self, shape) -> tuple:
-        """(points, link, offset) of :meth:`_targets` for a tracked shape (n, 3)."""
+    def points_on_chain(self, shape, sigma: float = 0.0) -> tuple:
+        """
+        (points, link, offset) of :meth:`_targets` for a tracked shape (n, 3) of noise `sigma`.
+
+        Each point's arc length is its measured arc length along the tracked curve
+        (prb_estimator.core.vision.curves.measured_arc_length: unbiased by the noise of dense
+        points). A shape of more than MAX_FUSED_POINTS points is fused as MAX_FUSED_POINTS means
+        of consecutive runs (at their mean arc lengths; :meth:`shape_weight` weighs each as the
+        points it stands for), which keeps the cost of an estimate bounded whatever the tracker
+        sends.
+        """
         P = np.ascontiguousarray(shape, dtype=np.float64)
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+        s = measured_arc_length(P, sigma)
+        if len(P) > MAX_FUSED_POINTS:           # runs of neighbours averaged: their mean point
+            first = np.array([b[0] for b in np.array_split(np.arange(len(P)), MAX_FUSED_POINTS)])
+            count = np.diff(np.append(first, len(P)))[:, None]
+            P = np.ascontiguousarray(np.add.reduceat(P, first, axis=0) / count)
+            s = np.add.reduceat(s, first) / count[:, 0]
         arc = self._joint_arc                  # the joints' arc lengths, base to tip (NL + 1)
         NL = len(arc) - 1
         link = np.clip(np.searchsorted(arc, s, side='right') - 1, 0, NL - 1)

@@ -16,6 +16,34 @@ def arc_length(P) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
 
 
+def measured_arc_length(P, sigma: float) -> np.ndarray:
+    """
+    Return the cumulative arc length (n,) of measured points (n, 3) with noise sigma (m) each.
+
+    Chords between noisy points are longer than the curve between them, by about 2σ²/h for
+    points h apart: summed over a densely sampled curve of length L that is 2Lσ²/h² (10 mm for
+    2000 points on 82 mm at σ = 0.1 mm). So the length is measured along every k-th point, k the
+    smallest power of two that keeps them at least h* = √(2Lσ) apart (the bias is then about σ),
+    the points between placed by their own chords within each kept chord. Points already that
+    far apart: the plain chord length.
+    """
+    P = np.asarray(P, dtype=float)
+    raw = arc_length(P)
+    n = len(P)
+    if n < 3 or not sigma > 0:
+        return raw
+    stride = 1                        # every stride-th point kept: the fewest that are h* apart
+    while True:
+        keep = np.unique(np.append(np.arange(0, n, stride), n - 1))
+        length = arc_length(P[keep])[-1]
+        if length / (len(keep) - 1) >= np.sqrt(2.0 * length * float(sigma)) or len(keep) <= 3:
+            break
+        stride *= 2
+    if stride == 1:
+        return raw
+    return np.interp(raw, raw[keep], arc_length(P[keep]))
+
+
 def resample_polyline(P, n: int) -> np.ndarray:
     """Resample a dense polyline at n points equally spaced in arc length (linearly)."""
     P = np.asarray(P, dtype=float)

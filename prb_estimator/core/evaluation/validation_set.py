@@ -55,6 +55,7 @@ from prb_estimator.core.evaluation.stats import error_stats
 from prb_estimator.core.model import catheter
 from prb_estimator.core.parameters.estimator_node import FUSED_SETTINGS
 from prb_estimator.core.parameters.estimator_node import SCHEMA as ESTIMATOR_SCHEMA
+from prb_estimator.core.rod.obstacles import draw_field_direction
 
 # the frame streams of a seed: the set's frames, the calibration sweep's, the set's camera
 _SET, _SWEEP, _CAMERA = 0, 1, 2
@@ -142,13 +143,7 @@ def draw_field(spec: SetSpec, rng) -> tuple[np.ndarray, np.ndarray, float]:
 
     The commanded field is b u and its gradient b Ĝ for the b that gives the target.
     """
-    psi = rng.uniform(0.0, 2 * math.pi)
-    u = np.array([rng.uniform(-spec.field_axial, spec.field_axial), math.cos(psi), math.sin(psi)])
-    u /= np.linalg.norm(u)
-    A = rng.normal(size=(3, 3))
-    S = 0.5 * (A + A.T)
-    S -= np.trace(S) / 3.0 * np.eye(3)
-    G = rng.uniform(0.0, spec.gradient_max) * S / np.linalg.norm(S)
+    u, G = draw_field_direction(rng, spec.field_axial, spec.gradient_max)
     return u, G, float(rng.uniform(*spec.force_range))
 
 

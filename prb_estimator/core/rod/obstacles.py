@@ -898,15 +898,21 @@ class ContactFrame:
                          if isinstance(v, (int, float, str, bool, list))}}
 
 
-def _draw_field(spec: ContactFrameSpec, rng) -> tuple:
-    """Return a unit field direction (3,) and a gradient per tesla (3, 3), 1/m."""
+def draw_field_direction(rng, field_axial: float, gradient_max: float) -> tuple:
+    """
+    Return a unit field direction u (3,) and a gradient per tesla of field (3, 3), 1/m.
+
+    u mostly across the tube (its x component uniform in ±field_axial before normalising), the
+    gradient a random symmetric traceless matrix (Maxwell: curl- and divergence-free) of norm
+    uniform in [0, gradient_max]: how the lab-like truth frames draw a field.
+    """
     psi = rng.uniform(0.0, 2 * math.pi)
-    u = np.array([rng.uniform(-spec.field_axial, spec.field_axial), math.cos(psi), math.sin(psi)])
+    u = np.array([rng.uniform(-field_axial, field_axial), math.cos(psi), math.sin(psi)])
     u /= np.linalg.norm(u)
     A = rng.normal(size=(3, 3))
     S = 0.5 * (A + A.T)
     S -= np.trace(S) / 3.0 * np.eye(3)
-    return u, rng.uniform(0.0, spec.gradient_max) * S / np.linalg.norm(S)
+    return u, rng.uniform(0.0, gradient_max) * S / np.linalg.norm(S)
 
 
 def _draw_arcs(spec: ContactFrameSpec, n: int, rng) -> np.ndarray:
@@ -1050,7 +1056,7 @@ def contact_frame(seed, n_contacts: int, kind: str = 'mixed', *, rod: Optional[r
         m = max(n_contacts, 1)
         kinds = [kind if kind != 'mixed' else ('wall', 'ring')[rng.integers(2)]
                  for _ in range(m)]
-        u, G = _draw_field(spec, rng)
+        u, G = draw_field_direction(rng, spec.field_axial, spec.gradient_max)
         if n_contacts < 2:
             designed = _design(spec, rod, rng, n_contacts, kinds, u, G, rest, loads_kw)
         else:

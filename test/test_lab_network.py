@@ -29,6 +29,7 @@ from pathlib import Path
 
 import pytest
 
+from prb_estimator.core.bagfile.gaps import MIN_MESSAGES
 from prb_estimator.lab import graph as lab_graph, network
 from prb_estimator.lab.demo import RECORDING, DemoOptions, recorded_topics
 
@@ -166,6 +167,17 @@ def lab_run(lab_network, tmp_path_factory):
         coil.wait('currents commanded', 'currents', lambda e: e['max_abs'] > 0.01, timeout=30)
         for topic in ('tracker/tip_pose', 'fixture_1/wrench', 'fixture_2/wrench'):
             est.wait(f'{topic} at the estimator PC', 'arrival', timeout=30, topic=topic)
+        # the recorder (beside the estimator) records each stream long enough before the faults
+        # for the report to see it as one (gaps.MIN_MESSAGES)
+        deadline = time.monotonic() + 30
+        while 'publisher known: /fixture_2/wrench' not in b.log_text('recorder'):
+            assert time.monotonic() < deadline, b.log_text('recorder')[-2000:]
+            time.sleep(0.05)
+        known = time.monotonic()
+        for topic in ('tracker/tip_pose', 'fixture_1/wrench', 'fixture_2/wrench'):
+            est.wait(f'{2 * MIN_MESSAGES} messages of {topic} recorded', 'arrival',
+                     lambda e, t=topic: len(est.of('arrival', after=known, topic=t))
+                     >= 2 * MIN_MESSAGES, after=known, timeout=30, topic=topic)
         T['running'] = time.monotonic()
         T['startup_s'] = T['running'] - t_start
 
@@ -376,7 +388,10 @@ def test_estimates_across_hosts_equal_those_of_one_process(lab_run):
     `prb bag replay` of the bag (one process, no network) reproduces every live estimate.
 
     In the order the node published them: the coil node publishes each command's stamp on
-    every field until the next command, so stamps repeat.
+    every field until the next command, so stamps repeat. The recorder stops while the node
+    publishes, and its topics arrive each on its own reader: the last estimate's record may be
+    in the bag without that estimate's message of one topic, or the other way round, so the two
+    may differ by that one estimate at the end.
     """
     from prb_estimator.cli.main import main as prb
     from test_bag_replay_reproduces import _estimates
@@ -386,7 +401,7 @@ def test_estimates_across_hosts_equal_those_of_one_process(lab_run):
     again = {t: v for t, v in _estimates(out, '').items() if not t.startswith('/live/')}
     assert set(live) == set(again) and '/prb/tip_pose' in live, (sorted(live), sorted(again))
     for t in live:
-        assert len(live[t]) == len(again[t]), (t, len(live[t]), len(again[t]))
+        assert abs(len(live[t]) - len(again[t])) <= 1, (t, len(live[t]), len(again[t]))
         differ = sum(a != b for a, b in zip(live[t], again[t]))
         assert not differ, f'{t}: {differ} of {len(live[t])} estimates differ'
     assert len(live['/prb/tip_pose']) > 50

@@ -117,6 +117,23 @@ def draw_frame(seed: int, k: int, points: int):
                 tracked=tracked, points=sol.sample(arcs)[0] if n else np.zeros((0, 3)))
 
 
+def obstacle_frame(seed: int, k: int, points: int):
+    """
+    Return one frame of the rod pressed against rings it is not told of (obstacles.py).
+
+    0 or 1 contact (k even: none; odd: one), its truth solved from the obstacles alone; the
+    tracked shape at `points` points with the frame's noise. None when no frame was drawn.
+    """
+    from prb_estimator.core.rod import obstacles
+    spec = obstacles.ContactFrameSpec(shape_points=points)
+    try:
+        f = obstacles.contact_frame([seed, k], k % 2, 'ring', spec=spec)
+    except RuntimeError:
+        return None
+    return dict(index=k, arcs=f.arc_lengths, forces=f.forces, field=f.field, gradient=f.gradient,
+                shape=f.shape, tracked=f.tracked, points=f.points)
+
+
 def evaluate(frame: dict, res) -> dict:
     """Return the frame's record: matches, misses (excused or not), false alarms, errors."""
     found = list(res.contacts)
@@ -252,6 +269,9 @@ def main(argv=None) -> int:
     ap.add_argument('--points', type=int, default=41)
     ap.add_argument('--max-contacts', type=int, default=2)
     ap.add_argument('--prb', default='table1', choices=sorted(NAMED))
+    ap.add_argument('--truth', choices=('point-loads', 'rings'), default='point-loads',
+                    help='point loads on the rod (0, 1, 2 contacts), or the rod pressed against '
+                         'rings it is not told of (0 or 1 contact)')
     benchlib.add_json_argument(ap, NAME)
     ap.add_argument('--plot', default=None,
                     help=f'where to draw the plot (default bench/results/{NAME}.png)')
@@ -261,7 +281,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     records, skipped = [], []
     for k in range(a.frames):
-        frame = draw_frame(a.seed, k, a.points)
+        frame = (draw_frame if a.truth == 'point-loads' else obstacle_frame)(a.seed, k, a.points)
         if frame is None:
             skipped.append(k)
             continue
@@ -277,7 +297,7 @@ def main(argv=None) -> int:
     summary = summarise(records)
     md = table(summary)
     results = dict(
-        seed=a.seed, frames=a.frames, skipped=skipped, points=a.points, prb=a.prb,
+        seed=a.seed, frames=a.frames, skipped=skipped, points=a.points, prb=a.prb, truth=a.truth,
         max_contacts=a.max_contacts, threshold=est.threshold, false_alarm=est.false_alarm,
         n_segments=est.chain.n_seg, n_dof=est.chain.n_dof,
         draw=dict(first=FIRST, last=LAST, spacing=SPACING, forces=FORCES, field=FIELD,

@@ -410,9 +410,9 @@ def validation_set_table(results=RESULTS) -> str:
             f'Source: {source("validation_set", doc["meta"])}.')
 
 
-def contact_search_table(results=RESULTS) -> str:
+def contact_search_table(results=RESULTS, name: str = 'contact_search') -> str:
     """Return the contact search on rod frames by contact count (bench/bench_contact_search.py)."""
-    doc = _load(results, 'contact_search')
+    doc = _load(results, name)
     r = doc['results']
     curve = r['limit_median_mN'].get('0')
     limits = 'none drawn' if not curve else ', '.join(
@@ -422,7 +422,12 @@ def contact_search_table(results=RESULTS) -> str:
             f'{r["points"]} tracked points, {r["n_segments"]} PRB segments, at most '
             f'{r["max_contacts"]} contacts, Δχ² threshold {r["threshold"]:.1f}; detection limit '
             f'(median over the frames without a contact found): {limits}. '
-            f'Source: {source("contact_search", doc["meta"])}.')
+            f'Source: {source(name, doc["meta"])}.')
+
+
+def contact_search_rings_table(results=RESULTS) -> str:
+    """Return the contact search on the rod pressed against rings it is not told of."""
+    return contact_search_table(results, 'contact_search_rings')
 
 
 def lab_network_latency_table(results=RESULTS) -> str:
@@ -460,7 +465,8 @@ BLOCKS = {
                       'closed-loop': closed_loop_table, 'registration': registration_table,
                       'mismatch': mismatch_table, 'circle': circle_table,
                       'validation-set': validation_set_table,
-                      'contact-search': contact_search_table},
+                      'contact-search': contact_search_table,
+                      'contact-search-rings': contact_search_rings_table},
     'lab-network.md': {'latency': lab_network_latency_table},
 }
 

@@ -244,6 +244,7 @@ class FusedEstimator:
         # (tracked shape, its sigma, its points on the chain): a shape is placed once, not
         # once per field it is fused with
         self._sampled = (None, None, None)
+        self._weighted = None             # (tracked shape, sigma, point spacing, its weight)
         # the compiled kernels (prb_estimator.core.compiled), chosen once
         self.kernels = compiled.active()
         gravity = np.asarray(config.gravity, dtype=np.float64).ravel()
@@ -373,7 +374,7 @@ class FusedEstimator:
             targets, link, offset = np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0)
             w = 0.0
         else:
-            (targets, link, offset), w = targets, self.shape_weight(meas)
+            (targets, link, offset), w = targets, self._target_weight(meas)
         fric_dir = np.zeros((nc if meas.friction_coefficient > 0 else 0, 3))
         force_axial = np.zeros(nc)
         for k in range(len(fric_dir)):
@@ -507,7 +508,7 @@ class FusedEstimator:
         if targets is not None:
             targets, link, offset = targets
             pts = self.chain_points(kin, link, offset)
-            w = self.shape_weight(meas)
+            w = self._target_weight(meas)
             m_reg, Ereg = targets, []
             i = Ne
             if meas.shape_offset_sigma > 0:                 # m' = m + t
@@ -577,7 +578,7 @@ class FusedEstimator:
         Return the tracked points with where each lies on the chain, kept per shape array.
 
         (points (n, 3), link (n,), offset (n,)): every tracked point is a measurement at its own
-        arc length along the tracked curve (the cumulative chord length from its first point),
+        arc length along the tracked curve (its measured arc length from its first point),
         compared with the chain's point at that arc length: on link `link` at `offset` from the
         link's first point (link NL: the rigid magnet beyond the tip; beyond the tube's end the
         last piece extended straight).
@@ -589,6 +590,14 @@ class FusedEstimator:
             self._sampled = (shape, meas.shape_sigma,
                              self.points_on_chain(shape, meas.shape_sigma))
         return self._sampled[2]
+
+    def _target_weight(self, meas: Measurements) -> float:
+        """Return :meth:`shape_weight` of `meas`, kept per shape array (read by each residual)."""
+        key = (meas.tracked_shape, meas.shape_sigma, meas.shape_point_spacing)
+        kept = self._weighted
+        if kept is None or kept[0] is not key[0] or kept[1:3] != key[1:]:
+            kept = self._weighted = (*key, self.shape_weight(meas))
+        return kept[3]
 
     @staticmethod
     def shape_weight(meas: Measurements) -> float:

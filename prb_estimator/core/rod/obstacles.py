@@ -273,8 +273,30 @@ class Contact:
                 'obstacle': self.obstacle, 'gap': self.gap, 'at_end': self.at_end}
 
 
+class ContactList:
+    """The contacts' arrays of a result that holds `contacts` (:class:`Contact`, base to tip)."""
+
+    @property
+    def n_contacts(self) -> int:
+        return len(self.contacts)
+
+    @property
+    def arc_lengths(self) -> np.ndarray:
+        return np.array([c.arc_length for c in self.contacts])
+
+    @property
+    def forces(self) -> np.ndarray:
+        """Return the contacts' forces on the rod (n, 3), N."""
+        return np.array([c.force for c in self.contacts]).reshape(-1, 3)
+
+    @property
+    def points(self) -> np.ndarray:
+        """Return where the contacts act on the centreline, m (n, 3)."""
+        return np.array([c.point for c in self.contacts]).reshape(-1, 3)
+
+
 @dataclass
-class ObstacleSolution:
+class ObstacleSolution(ContactList):
     """
     The rod against the obstacles: the rod (one case) and the contacts found, base to tip.
 
@@ -295,19 +317,6 @@ class ObstacleSolution:
     min_gap: float
     seconds: float
     message: str = ''
-
-    @property
-    def n_contacts(self) -> int:
-        return len(self.contacts)
-
-    @property
-    def arc_lengths(self) -> np.ndarray:
-        return np.array([c.arc_length for c in self.contacts])
-
-    @property
-    def forces(self) -> np.ndarray:
-        """Return the contacts' forces on the rod (n, 3), N."""
-        return np.array([c.force for c in self.contacts]).reshape(-1, 3)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -852,7 +861,7 @@ class ContactFrameSpec:
 
 
 @dataclass
-class ContactFrame:
+class ContactFrame(ContactList):
     """
     One truth frame: the field, the obstacles, the rod's contacts and its tracked shape (SI).
 
@@ -870,22 +879,6 @@ class ContactFrame:
     tracked: np.ndarray
     result: ObstacleSolution
     info: dict = field(default_factory=dict)
-
-    @property
-    def n_contacts(self) -> int:
-        return len(self.contacts)
-
-    @property
-    def arc_lengths(self) -> np.ndarray:
-        return np.array([c.arc_length for c in self.contacts])
-
-    @property
-    def forces(self) -> np.ndarray:
-        return np.array([c.force for c in self.contacts]).reshape(-1, 3)
-
-    @property
-    def points(self) -> np.ndarray:
-        return np.array([c.point for c in self.contacts]).reshape(-1, 3)
 
     def to_dict(self) -> dict:
         """Return the frame as JSON values (SI): what the lab publishes and its truth."""

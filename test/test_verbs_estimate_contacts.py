@@ -70,6 +70,9 @@ def test_an_unnamed_contact_is_found_where_it_presses(tmp_path, scenario):
     lim = d['detection_limit']
     assert len(lim['arc_lengths']) == len(lim['forces']) > 10
     assert [t['count'] for t in d['counts_tried']] == [0, 1, 2]
+    # the keys of every estimate: no contact known
+    assert d['contact_forces'] == [] and len(d['shape']) >= 25
+    np.testing.assert_allclose(d['shape'][-1], d['tip_position'], atol=1e-12)
 
 
 @pytest.mark.parametrize('change, message', [
@@ -77,7 +80,7 @@ def test_an_unnamed_contact_is_found_where_it_presses(tmp_path, scenario):
     (lambda s: s.update(max_contacts=0), 'max_contacts'),
     (lambda s: s.pop('tracked_shape'), 'no tracked_shape'),
     (lambda s: s.update(contacts=[{'arc_length': 0.03, 'position': [0.03, 0, 0]}]),
-     'give no "contacts"'),
+     'not supported yet'),
 ])
 def test_a_malformed_search_is_refused_in_one_line(tmp_path, scenario, capsys, change, message):
     s = json.loads(json.dumps(scenario))

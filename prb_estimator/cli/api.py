@@ -234,9 +234,10 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
         missing = [n for n in ('tracked_shape', 'field') if n not in out]
         if missing or out['contacts']:
             raise InputFileError(f'{where}: "max_contacts" searches contacts of unknown location '
-                                 'from a "tracked_shape" and a "field" alone: '
+                                 'from a "tracked_shape" and a "field": '
                                  + (f'no {" or ".join(missing)}' if missing else
-                                    'give no "contacts"'))
+                                    'known "contacts" beside it are not supported yet: give '
+                                    'none'))
     if 'shape_points' in s:
         out['shape_points'] = integer(s['shape_points'], where, 'shape_points', minimum=25)
         if out['shape_points'] > MAX_SHAPE_POINTS:
@@ -323,12 +324,25 @@ def scenario_contact_search(s: dict):
     return ContactSearchEstimator(cfg, max_contacts=s['max_contacts']), meas
 
 
-def search_to_json(res) -> dict:
-    """Return OUT.json of a contact search (docs/interfaces.md: `contacts_found` and more)."""
+def search_to_json(res, search) -> dict:
+    """
+    Return OUT.json of a contact search (docs/interfaces.md): `contacts_found` and more.
+
+    The keys of every estimate too: no contact is known, so `contact_forces` (and its
+    covariances and positions) are empty; the shape is the spline through the found chain's
+    joints.
+    """
+    from prb_estimator.core.model.shape import shape_poses
+
     def arr(a):
         return np.asarray(a, dtype=float).tolist()
     lim = res.detection_limit
+    shape = shape_poses(res.joint_positions, search.config.shape_points,
+                        search.chain.base_rotation)[0]
     return {
+        'contact_forces': [], 'contact_force_covariance': [], 'contact_positions': [],
+        'tip_position': arr(res.joint_positions[-1]), 'shape': arr(shape),
+        'residual': float(res.chi2),
         'contacts_found': [
             {'arc_length': c.arc_length, 'arc_length_sigma': c.arc_length_sigma,
              'point': arr(c.point), 'force': arr(c.force),

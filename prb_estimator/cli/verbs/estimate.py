@@ -28,7 +28,7 @@ def main(args) -> int:
     if 'max_contacts' in s:      # contacts of unknown location: found from the shape and field
         search, meas = api.scenario_contact_search(s)
         res = search.estimate(meas)
-        write_text(args.out, json.dumps(api.search_to_json(res), indent=2))
+        write_text(args.out, json.dumps(api.search_to_json(res, search), indent=2))
         if args.print:
             print(search_summary(res))
         if not res.converged:

@@ -195,23 +195,23 @@ class FusedMode(ConstraintsMode):
         self.scales = {'stiffness': (0.0, u['stiffness_sigma']), 'gain': (0.0, u['field_sigma'])}
         self._scales_shape = None         # the tracked shape the current priors are for
         self._scales_prior = dict(self.scales)
-        self._scales_time = None          # its receipt time (s)
+        self._scales_time = None          # its time (s): header stamp, else receipt
 
-    def _scale_priors(self, tracked, received) -> dict:
+    def _scale_priors(self, tracked, at) -> dict:
         """
         Return the priors of this field's estimate: those its tracked shape started with.
 
-        `received`: the shape's time (s), its header stamp where it has one (what a replay of
-        the recording sees again), else its receipt time.
+        `at`: the shape's time (s), its header stamp where it has one (what a replay of the
+        recording sees again), else its receipt time.
         """
         if tracked is None or tracked is self._scales_shape:
             return self._scales_prior
-        dt = 0.0 if self._scales_time is None or received is None else max(
-            0.0, received - self._scales_time)
+        dt = 0.0 if self._scales_time is None or at is None else max(
+            0.0, at - self._scales_time)
         widen = self.scale_drift ** 2 * dt
         self._scales_prior = {k: (m, math.sqrt(sd * sd + widen)) for k, (m, sd)
                               in self.scales.items()}
-        self._scales_shape, self._scales_time = tracked, received
+        self._scales_shape, self._scales_time = tracked, at
         return self._scales_prior
 
     def _carry_scales(self, est) -> None:

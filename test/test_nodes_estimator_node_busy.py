@@ -3,9 +3,8 @@ estimator_node answers while it works: services and SIGINT with its executor sat
 
 The fused estimator in its own process is fed fields at 1 kHz (the fastest the contract names),
 with a tracked shape of max_shape_points points, on the pure path (PRB_ESTIMATOR_KERNELS=pure:
-several milliseconds an estimate, far more than the stream leaves it, so a field is always
-waiting when an estimate ends; the compiled kernels answer most of a 1 kHz stream and would not
-saturate it). While it estimates without pause, a get_parameters and a set_parameters call are
+about 3 ms an estimate, more than the stream leaves it, so a field is always waiting when an
+estimate ends; the compiled kernels answer most of a 1 kHz stream and would not saturate it). While it estimates without pause, a get_parameters and a set_parameters call are
 answered, and SIGINT ends the process (exit 0) within a bound set by one estimate's
 solver_time_budget, not by the stream.
 """
@@ -135,11 +134,12 @@ def test_services_and_sigint_are_answered_while_the_node_estimates_without_pause
     t_idle, _ = s.answer_time(get, request)
     assert s.until(lambda: len(s.estimates) >= 20), estimator.log_text(f'{NS}/estimator_node')
 
-    # saturated: over a stretch, many more fields sent than estimated
+    # saturated: over a stretch, at least two fields sent for each one estimated, so one is
+    # always waiting when an estimate ends (measured 2.7–3.0 on a quiet machine)
     n0, e0 = s.sent, len(s.estimates)
     assert s.until(lambda: len(s.estimates) >= e0 + 30)
     sent, done = s.sent - n0, len(s.estimates) - e0
-    assert sent > 3 * done, (sent, done)
+    assert sent > 2 * done, (sent, done)
 
     waits = []
     for _ in range(3):

@@ -4,9 +4,10 @@ estimator_node answers while it works: services and SIGINT with its executor sat
 The fused estimator in its own process is fed fields at 1 kHz (the fastest the contract names),
 with a tracked shape of max_shape_points points, on the pure path (PRB_ESTIMATOR_KERNELS=pure:
 about 3 ms an estimate, more than the stream leaves it, so a field is always waiting when an
-estimate ends; the compiled kernels answer most of a 1 kHz stream and would not saturate it). While it estimates without pause, a get_parameters and a set_parameters call are
-answered, and SIGINT ends the process (exit 0) within a bound set by one estimate's
-solver_time_budget, not by the stream.
+estimate ends; the compiled kernels answer most of a 1 kHz stream and would not saturate it).
+While it estimates without pause, a get_parameters and a set_parameters call are answered, and
+SIGINT ends the process (exit 0) within a bound set by one estimate's solver_time_budget, not by
+the stream.
 """
 import json
 import os

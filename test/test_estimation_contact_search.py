@@ -197,3 +197,64 @@ def test_rod_frames():
     assert np.mean([x['force_error'] for x in one]) < 1.0e-3
     assert all(x['arc_inside_2sigma'] and all(x['force_inside_2sigma']) for x in one)
     assert sum(r['right_count'] for r in records) >= 4
+
+
+def test_a_known_contact_and_one_found_beside_it():
+    """A given contact (fixed, or with an arc-length prior) is fitted, not counted."""
+    est = ContactSearchEstimator(nominal_config(()), max_contacts=1, force_prior_sigma=1e3,
+                                 options=SolverOptions(tol=1e-13))
+    s_true = np.array([0.025, 0.06])
+    lam_true = np.array([[0.015, -0.01], [-0.012, 0.02]])
+    pts, s_p, _ = truth_frame(est, s_true, lam_true)
+    meas = Measurements(FIELD, GRADIENT, tracked_shape=pts, shape_sigma=SIGMA)
+    res = est.estimate(meas, s_p, known=[s_true[0]])
+    assert res.converged and res.count == 1 and len(res.known) == 1
+    k, c = res.known[0], res.contacts[0]
+    assert k.known and not c.known and np.isnan(k.evidence) and c.evidence > 1e3
+    assert k.arc_length == pytest.approx(s_true[0], abs=1e-9) and k.arc_length_sigma < 1e-6
+    np.testing.assert_allclose(k.lateral, lam_true[0], atol=1e-6)
+    assert abs(c.arc_length - s_true[1]) < 1e-6
+    np.testing.assert_allclose(c.lateral, lam_true[1], atol=1e-6)
+    # a prior 3 mm off with sigma 5 mm: the posterior lies between it and the truth, with the
+    # truth inside its 2σ (the found contact's force trades with the known one's place: the
+    # noise-free shape moves it only 0.24 mm)
+    res = est.estimate(meas, s_p, known=[(s_true[0] + 3e-3, 5e-3)])
+    k = res.known[0]
+    assert s_true[0] < k.arc_length < s_true[0] + 3e-3 - 1e-4
+    assert 0 < k.arc_length_sigma < 5e-3 and abs(k.arc_length - s_true[0]) < 2 * k.arc_length_sigma
+    # a tight prior in the wrong place holds it there: the fit is worse
+    held = est.estimate(meas, s_p, known=[(s_true[0] + 3e-3, 1e-5)])
+    assert abs(held.known[0].arc_length - s_true[0] - 3e-3) < 1e-4 and held.chi2 > 1e-3
+    with pytest.raises(ValueError, match='outside'):
+        est.estimate(meas, s_p, known=[0.001])
+    with pytest.raises(ValueError, match='apart'):
+        est.estimate(meas, s_p, known=[0.03, 0.032])
+
+
+def test_a_warm_start_gives_the_cold_search_result(est):
+    # noise free: with 0.1 mm noise these two contacts 32 mm apart trade places along a flat
+    # valley of χ² (the single frame does not resolve them; a refinement started at the truth
+    # ends 10 mm off)
+    s_true = np.array([0.03, 0.062])
+    lam_true = np.array([[0.02, -0.015], [-0.01, 0.03]])
+    pts, s_p, _ = truth_frame(est, s_true, lam_true)
+    meas = Measurements(FIELD, GRADIENT, tracked_shape=pts, shape_sigma=SIGMA)
+    cold = est.estimate(meas, s_p)
+    assert cold.count == 2
+    np.testing.assert_allclose(cold.arc_lengths, s_true, atol=1e-4)
+    # starts near the truth, or one of them missing: the same fit
+    for starts in ([(0.031, [0.018, -0.013]), (0.06, [-0.01, 0.028])],
+                   [(0.061, [-0.01, 0.028])]):
+        warm = est.estimate(meas, s_p, starts=starts)
+        assert warm.count == 2 and warm.criterion[1].get('warm_start')
+        np.testing.assert_allclose(warm.arc_lengths, cold.arc_lengths, atol=2e-5)
+        np.testing.assert_allclose(warm.forces, cold.forces, atol=2e-5)
+        assert warm.chi2 == pytest.approx(cold.chi2, rel=1e-4, abs=1e-3)
+    # a spurious start instead of one of them: two contacts whose shape is as good, within the
+    # noise (measured χ² 2.1 where the truth's is 0; 123 residuals of sigma 0.1 mm)
+    warm = est.estimate(meas, s_p, starts=[(0.031, [0.018, -0.013]), (0.045, [0.001, 0.0])])
+    assert warm.count == 2 and warm.chi2 < 4.0
+    # one start far from both: refined to one contact, the search adds the other
+    warm = est.estimate(meas, s_p, starts=[(0.012, [0.0, 0.001])])
+    assert warm.count == 2
+    np.testing.assert_allclose(warm.arc_lengths, cold.arc_lengths, atol=2e-5)

@@ -40,6 +40,11 @@ tracked curve starts relative to the clamp is known only to the tracker's noise)
 Levenberg–Marquardt on χ² = |e|² with the reduced Jacobian, s kept in [margin, L_flex − margin]
 and ordered s_1 < s_2 < … at least `min_separation` apart (projection after each step).
 
+Known contacts. A contact may be given (:class:`ContactPrior`): its arc length fixed (sigma 0:
+held by a prior of `HELD_ARC_SIGMA`) or with a prior (mean μ, sigma σ: a residual (s − μ)/σ);
+its force is estimated with the others. Given contacts are in every fit and never counted or
+dropped; the count below is of the contacts found beside them.
+
 The count. Greedy: from the best fit with k − 1 contacts, a scan over a grid of arc lengths
 (a linearised fit of one more force at each, the present unknowns profiled out) gives starts;
 the best joint refinement with k contacts is kept. Contact k is accepted when its likelihood
@@ -47,7 +52,14 @@ ratio Δχ² = χ²_(k−1) − χ²_k exceeds c = χ²₃⁻¹(1 − α) (three
 and the arc length; α = `false_alarm` per added contact), every contact's drop-one Δχ² does,
 and its force is at least its detection limit in its direction (its Wald statistic at its arc
 length, λᵀ Σ_λ|s⁻¹ λ, exceeds c); else the search stops at k − 1. BIC
-χ² + n_p ln(n_e) is reported per count.
+χ² + n_p ln(n_e) is reported per count. A warm start (`starts`: the contacts a frame before had,
+e.g. a tracker's prediction) begins the count at them: their joint refinement, then the weakest
+whose drop-one Δχ² is at most c is dropped (refit) until every one passes, then the greedy
+search goes on for more. A warm fit whose shape χ² fails the goodness-of-fit test (above the
+χ²_(n_e − n_p) quantile 1 − `false_alarm`: the starts led it astray) is not used: the search
+starts from no contact found. Known contacts with an arc-length prior are held at their prior
+means during the count and released to their priors in a last refinement of the chosen fit (a
+contact free to wander would otherwise take the place of one the count is still to find).
 
 The detection limit. At arc length s, with the chosen fit's unknowns profiled out, the Fisher
 information of a new contact's force is I(s) = A⊥ᵀ A⊥ (A = ∂e/∂λ at s, ⊥: orthogonal to the
@@ -82,6 +94,26 @@ from prb_estimator.core.model.solvers import SolverOptions, solve
 from prb_estimator.core.screw import cross, skew
 
 E_Y = np.array([0.0, 1.0, 0.0])
+HELD_ARC_SIGMA = 1e-7      # m: the prior that holds a known contact's fixed arc length
+
+
+@dataclass(frozen=True)
+class ContactPrior:
+    """A contact that is known to be there: its arc length (m), fixed (sigma 0) or a prior."""
+
+    arc_length: float
+    sigma: float = 0.0
+
+    def __post_init__(self):
+        if not (math.isfinite(self.arc_length) and math.isfinite(self.sigma)
+                and self.sigma >= 0):
+            raise ValueError(f'a known contact needs a finite arc length and sigma ≥ 0, got '
+                             f'{self.arc_length}, {self.sigma}')
+
+    @property
+    def weight(self) -> float:
+        """Return 1/σ of its arc-length residual (1/m)."""
+        return 1.0 / (self.sigma if self.sigma > 0 else HELD_ARC_SIGMA)
 
 
 # -- the tracked curve ------------------------------------------------------------------------
@@ -151,9 +183,10 @@ class FoundContact:
     lateral: np.ndarray               # (2,) N: the force in `normal`
     lateral_covariance: np.ndarray    # (2, 2) N² (arc length profiled)
     normal: np.ndarray                # (3, 2): N(s), the tube's normal plane at s
-    evidence: float                   # Δχ² of the fit without it (refit)
+    evidence: float                   # Δχ² of the fit without it (refit); nan: a known contact
     detection_limit: float            # N: (c λ_max(Σ_λ|s))^½ at its arc length, any direction
     direction_limit: float            # N: (c / ûᵀ Σ_λ|s⁻¹ û)^½ in its force's direction û
+    known: bool = False               # a given contact (ContactPrior), not one found
 
 
 @dataclass
@@ -173,8 +206,8 @@ class DetectionLimit:
 class ContactSearchResult:
     """The contacts found in one frame, with what decided their number."""
 
-    contacts: list                    # FoundContact, base to tip
-    count: int
+    contacts: list                    # FoundContact, base to tip: the contacts found
+    count: int                        # how many were found
     criterion: list                   # per count tried: dict(count, chi2, delta_chi2, bic, ...)
     detection_limit: DetectionLimit
     threshold: float                  # c = χ²₃⁻¹(1 − α)
@@ -187,6 +220,8 @@ class ContactSearchResult:
     candidates: list                  # rejected candidates: dict(arc_length, force, reason, ...)
     converged: bool
     solve_time: float                 # s
+    known: list = dataclasses.field(default_factory=list)   # FoundContact of the given ones,
+    #                                                          base to tip
 
     @property
     def arc_lengths(self) -> np.ndarray:
@@ -231,6 +266,13 @@ class _Fit:
     N: np.ndarray | None = None
     dN: np.ndarray | None = None
     converged: bool = True
+    mu: np.ndarray | None = None      # (K,) arc-length prior means (m) of the known contacts
+    wt: np.ndarray | None = None      # (K,) their 1/σ (1/m); 0: a contact found (no prior)
+
+    @property
+    def found(self) -> np.ndarray:
+        """Return the mask of the contacts found (not given)."""
+        return self.wt == 0
 
     @property
     def K(self) -> int:
@@ -362,13 +404,20 @@ class ContactSearchEstimator:
         return out, d
 
     # -- one fit ----------------------------------------------------------------------------------
-    def evaluate(self, fr: _Frame, lam, s, reg, theta0=None, jacobian: bool = True) -> _Fit | None:
-        """Return the fit at (λ (K, 2), s (K,), registration): Θ, e and J; None if unsolved."""
+    def evaluate(self, fr: _Frame, lam, s, reg, theta0=None, jacobian: bool = True, mu=None,
+                 wt=None) -> _Fit | None:
+        """
+        Return the fit at (λ (K, 2), s (K,), registration): Θ, e and J; None if unsolved.
+
+        `mu`, `wt` (K,): the known contacts' arc-length priors (wt = 1/σ; 0 for a found one).
+        """
         ch, n = self.chain, self.chain.n_dof
         lam = np.asarray(lam, dtype=float).reshape(-1, 2)
         s = np.asarray(s, dtype=float).reshape(-1)
         reg = np.asarray(reg, dtype=float).reshape(-1)
         K = len(s)
+        mu = np.zeros(K) if mu is None else np.asarray(mu, dtype=float)
+        wt = np.zeros(K) if wt is None else np.asarray(wt, dtype=float)
         if K:
             _, N, dN = fr.curve.frame(s)
         else:
@@ -390,9 +439,9 @@ class ContactSearchEstimator:
         m_reg, d_reg = self._registered(fr, reg)
         w = fr.weight
         es = (w * (pts - m_reg)).ravel()
-        e = np.concatenate([es, lam.ravel() / self.force_prior_sigma, reg])
+        e = np.concatenate([es, lam.ravel() / self.force_prior_sigma, wt * (s - mu), reg])
         fit = _Fit(lam, s, reg, theta, kin, sens, e, None, float(e @ e), float(es @ es), pts,
-                   N=N, dN=dN)
+                   N=N, dN=dN, mu=mu, wt=wt)
         if not jacobian:
             return fit
         A, Q = kin.axes[0], kin.origins[0]
@@ -406,6 +455,7 @@ class ContactSearchEstimator:
             J[:3 * npts, :3 * K] = w * np.einsum('pik,ij->pkj', fit.dP, fit.dth).reshape(
                 3 * npts, 3 * K)
             J[3 * npts:3 * npts + 2 * K, :2 * K] = np.eye(2 * K) / self.force_prior_sigma
+            J[3 * npts + 2 * K:3 * npts + 3 * K, 2 * K:3 * K] = np.diag(wt)
         else:
             fit.dth = np.zeros((n, 0))
         if fr.n_reg:
@@ -415,26 +465,37 @@ class ContactSearchEstimator:
                 frames = kin.link_frames[0]
                 J[:3 * npts, -1] = w * fr.shift_sigma * frames[np.minimum(
                     link, len(frames) - 1), :, 0].ravel()
-            J[3 * npts + 2 * K:, 3 * K:] = np.eye(fr.n_reg)
+            J[3 * npts + 3 * K:, 3 * K:] = np.eye(fr.n_reg)
         fit.J = J
         return fit
 
-    def _project(self, s: np.ndarray, lam: np.ndarray):
-        """Return s in the bounds, ordered and min_separation apart (λ follows its contact)."""
-        order = np.argsort(s)
-        s, lam = np.clip(s[order], *self.bounds), lam[order]
+    def _project(self, s: np.ndarray, lam: np.ndarray, mu=None, wt=None):
+        """
+        Return s in the bounds, ordered and min_separation apart.
+
+        λ and the priors (mu, wt) follow their contact: returns (s, λ, mu, wt).
+        """
+        K = len(s)
+        mu = np.zeros(K) if mu is None else np.asarray(mu, dtype=float)
+        wt = np.zeros(K) if wt is None else np.asarray(wt, dtype=float)
+        order = np.argsort(s, kind='stable')
+        s, lam, mu, wt = np.clip(s[order], *self.bounds), lam[order], mu[order], wt[order]
         for k in range(1, len(s)):
             s[k] = max(s[k], s[k - 1] + self.min_separation)
         for k in range(len(s) - 1, -1, -1):
             top = self.bounds[1] if k == len(s) - 1 else s[k + 1] - self.min_separation
             s[k] = min(s[k], top)
-        return s, lam
+        return s, lam, mu, wt
 
-    def refine(self, fr: _Frame, lam, s, reg, theta0=None) -> _Fit | None:
-        """Levenberg–Marquardt on χ² over (λ, s, registration), Θ on the equilibrium manifold."""
+    def refine(self, fr: _Frame, lam, s, reg, theta0=None, mu=None, wt=None) -> _Fit | None:
+        """
+        Levenberg–Marquardt on χ² over (λ, s, registration), Θ on the equilibrium manifold.
+
+        `mu`, `wt`: the known contacts' arc-length priors (:meth:`evaluate`).
+        """
         lam = np.asarray(lam, dtype=float).reshape(-1, 2)
-        s, lam = self._project(np.asarray(s, dtype=float).reshape(-1), lam)
-        fit = self.evaluate(fr, lam, s, reg, theta0)
+        s, lam, mu, wt = self._project(np.asarray(s, dtype=float).reshape(-1), lam, mu, wt)
+        fit = self.evaluate(fr, lam, s, reg, theta0, mu=mu, wt=wt)
         if fit is None:
             return None
         K, mu = fit.K, 1e-4
@@ -456,8 +517,9 @@ class ContactSearchEstimator:
             for _ in range(12):
                 step = np.linalg.solve(H + mu * np.diag(d), -g)
                 p = fit.p + step
-                s1, lam1 = self._project(p[2 * K:3 * K], p[:2 * K].reshape(K, 2))
-                f1 = self.evaluate(fr, lam1, s1, p[3 * K:], fit.theta)
+                s1, lam1, mu1, wt1 = self._project(p[2 * K:3 * K], p[:2 * K].reshape(K, 2),
+                                                   fit.mu, fit.wt)
+                f1 = self.evaluate(fr, lam1, s1, p[3 * K:], fit.theta, mu=mu1, wt=wt1)
                 if f1 is not None and f1.chi2 < fit.chi2:
                     mu = max(mu / 4.0, 1e-9)
                     break
@@ -532,7 +594,10 @@ class ContactSearchEstimator:
         return np.linalg.pinv(fit.J.T @ fit.J, hermitian=True)
 
     def _contacts(self, fit: _Fit, evidence) -> list:
+        """Return every contact of `fit` (FoundContact; `evidence` of the found ones, in order)."""
         S = self.covariance(fit)
+        ev = np.full(fit.K, math.nan)
+        ev[fit.found] = evidence
         K = fit.K
         P, x, mask = self.contact_points(fit.kin, fit.s)
         A, Q = fit.kin.axes[0], fit.kin.origins[0]
@@ -557,7 +622,7 @@ class ContactSearchEstimator:
                 point=P[k].copy(), point_covariance=Jp @ S @ Jp.T,
                 force=fit.N[k] @ fit.lam[k], force_covariance=D @ Sk @ D.T,
                 lateral=fit.lam[k].copy(), lateral_covariance=Sl, normal=fit.N[k].copy(),
-                evidence=float(evidence[k]),
+                evidence=float(ev[k]), known=bool(fit.wt[k] > 0),
                 detection_limit=float(math.sqrt(self.threshold
                                                 * max(np.linalg.eigvalsh(Ss)[-1], 0.0))),
                 direction_limit=(float(math.sqrt(self.threshold / info_u)) if info_u > 0
@@ -565,53 +630,134 @@ class ContactSearchEstimator:
         return out
 
     def _drop_one(self, fr: _Frame, fit: _Fit) -> np.ndarray:
-        """Return each contact's Δχ²: the refit without it minus the fit with it."""
-        out = np.zeros(fit.K)
-        for k in range(fit.K):
-            keep = np.arange(fit.K) != k
-            f = self.refine(fr, fit.lam[keep], fit.s[keep], fit.reg, fit.theta)
-            out[k] = np.inf if f is None else f.chi2 - fit.chi2
+        """Return each found contact's Δχ²: the refit without it minus the fit with it."""
+        out = []
+        for k in np.flatnonzero(fit.found):
+            f = self._without(fr, fit, k)
+            out.append(np.inf if f is None else f.chi2 - fit.chi2)
+        return np.array(out)
+
+    def _without(self, fr: _Frame, fit: _Fit, k: int) -> _Fit | None:
+        """Return the refit of `fit` without its contact k."""
+        keep = np.arange(fit.K) != k
+        return self.refine(fr, fit.lam[keep], fit.s[keep], fit.reg, fit.theta, fit.mu[keep],
+                           fit.wt[keep])
+
+    def _weak(self, contacts) -> list:
+        """Return the found contacts whose force is below their limit in its direction."""
+        return [ct for ct in contacts
+                if not ct.known and np.linalg.norm(ct.lateral) < ct.direction_limit]
+
+    @staticmethod
+    def known_contacts(known) -> list:
+        """Return `known` as ContactPrior (each a ContactPrior, an arc length or (s, sigma))."""
+        out = []
+        for k in known:
+            if isinstance(k, ContactPrior):
+                out.append(k)
+            elif np.ndim(k) == 0:
+                out.append(ContactPrior(float(k)))
+            else:
+                out.append(ContactPrior(*map(float, k)))
         return out
 
+    def _check_known(self, known: list) -> None:
+        lo, hi = self.bounds
+        s = sorted(k.arc_length for k in known)
+        for k in known:
+            if not lo <= k.arc_length <= hi:
+                raise ValueError(f'a known contact at {k.arc_length * 1e3:.4g} mm is outside '
+                                 f'{lo * 1e3:.4g}–{hi * 1e3:.4g} mm of the flexible tube')
+        if any(b - a < self.min_separation for a, b in zip(s, s[1:])):
+            raise ValueError(f'known contacts must be at least {self.min_separation * 1e3:.3g} mm '
+                             'apart')
+
+    def _warm(self, fr: _Frame, base: _Fit, starts):
+        """
+        Return (fit, Δχ² per found contact) from the warm starts, or None if none holds.
+
+        All starts refined together, then the weakest whose drop-one Δχ² is ≤ c (or whose force
+        is below its limit) dropped and the rest refitted, until every one passes.
+        """
+        st = [(float(s), np.asarray(lm, dtype=float).reshape(2)) for s, lm in starts]
+        if not st:
+            return None
+        fit = self.refine(fr, np.vstack([base.lam] + [lm[None] for _, lm in st]),
+                          np.append(base.s, [s for s, _ in st]), base.reg, base.theta,
+                          np.append(base.mu, np.zeros(len(st))),
+                          np.append(base.wt, np.zeros(len(st))))
+        while fit is not None and np.any(fit.found):
+            drop = self._drop_one(fr, fit)
+            mine = [ct for ct in self._contacts(fit, drop) if not ct.known]
+            weak = {id(ct) for ct in self._weak(mine)}
+            bad = [i for i, ct in enumerate(mine) if drop[i] <= self.threshold or id(ct) in weak]
+            if not bad:
+                return fit, drop
+            worst = min(bad, key=lambda i: drop[i])
+            fit = self._without(fr, fit, int(np.flatnonzero(fit.found)[worst]))
+        return None
+
     # -- the search -------------------------------------------------------------------------------
-    def estimate(self, meas: Measurements, arc_lengths=None) -> ContactSearchResult:
+    def estimate(self, meas: Measurements, arc_lengths=None, known=(),
+                 starts=()) -> ContactSearchResult:
         """
         Return the contacts of one frame.
 
         `arc_lengths`: the tracked points' arc lengths when the tracker knows them (markers);
-        else those of the smooth fit of the tracked curve.
+        else those of the smooth fit of the tracked curve. `known`: contacts known to be there
+        (ContactPrior, or an arc length, or (arc length, sigma)); their forces are estimated
+        with the others and they are not counted. `starts`: (arc length, λ (2,)) of contacts
+        to start from (a warm start: a frame before's, a tracker's prediction).
         """
         t0 = time.perf_counter()
         fr = self.frame(meas, arc_lengths)
+        known = self.known_contacts(known)
+        self._check_known(known)
         n_e = 3 * len(fr.targets)
         c = self.threshold
-        fit = self.refine(fr, np.zeros((0, 2)), np.zeros(0), np.zeros(fr.n_reg))
+        mu0 = np.array([k.arc_length for k in known])
+        wt0 = np.array([ContactPrior(k.arc_length).weight for k in known])      # held
+        fit = self.refine(fr, np.zeros((len(known), 2)), mu0, np.zeros(fr.n_reg), mu=mu0, wt=wt0)
         if fit is None:
-            raise RuntimeError('the equilibrium without contacts does not solve')
+            raise RuntimeError('the equilibrium without contacts found does not solve')
+        n_known = len(known)
         criterion = [dict(count=0, chi2=fit.chi2_shape, objective=fit.chi2, delta_chi2=None,
-                          bic=fit.chi2 + fr.n_reg * math.log(n_e), accepted=True)]
+                          bic=fit.chi2 + (3 * n_known + fr.n_reg) * math.log(n_e),
+                          accepted=True)]
         candidates, evidence = [], np.zeros(0)
         converged = fit.converged
-        for k in range(1, self.max_contacts + 1):
+        warm = self._warm(fr, fit, list(starts)[:self.max_contacts])
+        if warm is not None and warm[0].chi2_shape > chi2_dist.ppf(
+                1.0 - self.false_alarm, n_e - 3 * warm[0].K - fr.n_reg):
+            warm = None
+        if warm is not None:
+            fit, evidence = warm
+            converged = converged and fit.converged
+            criterion.append(dict(count=int(np.sum(fit.found)), chi2=fit.chi2_shape,
+                                  objective=fit.chi2, delta_chi2=None,
+                                  drop_one=evidence.tolist(), warm_start=True,
+                                  bic=fit.chi2 + (3 * fit.K + fr.n_reg) * math.log(n_e),
+                                  accepted=True))
+        for k in range(int(np.sum(fit.found)) + 1, self.max_contacts + 1):
             grid, gain, lam, _ = self.scan(fr, fit)
             best = None
             for s0, l0 in self._starts(grid, gain, lam, fit.s):
                 f = self.refine(fr, np.vstack([fit.lam, l0]), np.append(fit.s, s0), fit.reg,
-                                fit.theta)
+                                fit.theta, np.append(fit.mu, 0.0), np.append(fit.wt, 0.0))
                 if f is not None and (best is None or f.chi2 < best.chi2):
                     best = f
             if best is None:
                 break
             delta = fit.chi2 - best.chi2
             drop = self._drop_one(fr, best) if k > 1 else np.array([delta])
-            mine = self._contacts(best, drop)
+            mine = [ct for ct in self._contacts(best, drop) if not ct.known]
             new = max(mine, key=lambda ct: min((abs(ct.arc_length - t) for t in fit.s),
                                                default=0.0))
-            weak = [ct for ct in mine if np.linalg.norm(ct.lateral) < ct.direction_limit]
+            weak = self._weak(mine)
             ok = delta > c and np.all(drop > c) and not weak
             criterion.append(dict(count=k, chi2=best.chi2_shape, objective=best.chi2,
                                   delta_chi2=float(delta), drop_one=drop.tolist(),
-                                  bic=best.chi2 + (3 * k + fr.n_reg) * math.log(n_e),
+                                  bic=best.chi2 + (3 * best.K + fr.n_reg) * math.log(n_e),
                                   accepted=bool(ok)))
             if not ok:
                 reason = ('below the detection limit' if weak else
@@ -625,15 +771,25 @@ class ContactSearchEstimator:
                 break
             fit, evidence = best, drop
             converged = converged and best.converged
+        free = [i for i, k in enumerate(known) if k.sigma > 0]
+        if free:                            # the known contacts' arc lengths to their priors
+            wt = fit.wt.copy()
+            for i in free:
+                wt[np.flatnonzero(fit.wt > 0)[i]] = known[i].weight
+            f = self.refine(fr, fit.lam, fit.s, fit.reg, fit.theta, fit.mu, wt)
+            if f is not None:
+                fit, converged = f, converged and f.converged
         grid, _, _, limit = self.scan(fr, fit)
         kin = fit.kin
+        every = self._contacts(fit, evidence)
+        found = [ct for ct in every if not ct.known]
         return ContactSearchResult(
-            contacts=self._contacts(fit, evidence), count=fit.K, criterion=criterion,
+            contacts=found, count=len(found), criterion=criterion,
             detection_limit=DetectionLimit(grid, limit, c), threshold=c,
             theta=fit.theta.copy(), joint_positions=kin.joints[0].copy(),
             registration=self._registration(fr, fit.reg), chi2=fit.chi2_shape, n_residuals=n_e,
             candidates=candidates, converged=bool(converged),
-            solve_time=time.perf_counter() - t0)
+            solve_time=time.perf_counter() - t0, known=[ct for ct in every if ct.known])
 
     @staticmethod
     def _registration(fr: _Frame, reg) -> np.ndarray:
@@ -647,13 +803,18 @@ class ContactSearchEstimator:
             out[6] = reg[-1] * fr.shift_sigma
         return out
 
-    def detection_limit(self, meas: Measurements, arc_lengths=None, grid=None) -> DetectionLimit:
-        """Return the detection limit of a frame's fit without contacts (its scan)."""
+    def detection_limit(self, meas: Measurements, arc_lengths=None, grid=None,
+                        known=()) -> DetectionLimit:
+        """Return the detection limit of a frame's fit without contacts found (its scan)."""
         fr = self.frame(meas, arc_lengths)
-        fit = self.refine(fr, np.zeros((0, 2)), np.zeros(0), np.zeros(fr.n_reg))
+        known = self.known_contacts(known)
+        self._check_known(known)
+        mu = np.array([k.arc_length for k in known])
+        wt = np.array([k.weight for k in known])
+        fit = self.refine(fr, np.zeros((len(known), 2)), mu, np.zeros(fr.n_reg), mu=mu, wt=wt)
         g, _, _, limit = self.scan(fr, fit, grid)
         return DetectionLimit(g, limit, self.threshold)
 
 
-__all__ = ['ContactSearchEstimator', 'ContactSearchResult', 'DetectionLimit', 'FoundContact',
-           'TrackedCurve']
+__all__ = ['ContactPrior', 'ContactSearchEstimator', 'ContactSearchResult', 'DetectionLimit',
+           'FoundContact', 'TrackedCurve']

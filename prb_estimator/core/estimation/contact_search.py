@@ -271,7 +271,7 @@ class _Fit:
 
     @property
     def found(self) -> np.ndarray:
-        """Return the mask of the contacts found (not given)."""
+        """Tell which contacts the search added (True) and which were given (False)."""
         return self.wt == 0
 
     @property

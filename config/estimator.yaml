@@ -34,12 +34,24 @@
     marker_rate: 30.0   # Hz; prb/markers at most this often, by field stamp (a display needs no more; every other output has the field rate); 0 = with every estimate
     diagnostics_period: 1.0   # s; diagnostics publish period [read-only]
     mode: constraints   # 'constraints': fixture positions from `constraints`; 'tracked_shape': contact forces fitted to tracker/shape (fixture positions unknown); 'fused': one weighted least-squares (MAP) problem over joints, contact forces and fixture positions with constraints (constraint_sigma), tracker/shape (shape_sigma), field and gradient; publishes force covariances [read-only]
+    max_contacts: 0   # contacts of unknown location: with mode tracked_shape, find up to this many contacts anywhere along the tube in each tracked shape (beside the known ones at contact_arc_lengths), tracked over time, on prb/found_<i>/* (i = 1..this); 0 = off [read-only]
+    contact_search:
+      false_alarm: 0.001   # max_contacts: false-alarm probability of each contact added: it must lower the shape χ² by more than χ²₃⁻¹(1 − this) (16.3 at 1e-3)
+      segments: 4   # max_contacts: PRB segments of the chain, equal, independent of where the contacts are [read-only]
+      force_prior_sigma: 0.2   # N; max_contacts: weak prior 1-sigma of each found contact's lateral force components
+      min_separation: 0.008   # m; max_contacts: least arc length between two contacts
+      arc_shift_sigma: 0.001   # m; max_contacts: prior sigma of a common shift of the tracked points' arc lengths (where the tracked curve starts); 0 = none
+      arc_length_rate: 0.002   # m/sqrt(s); max_contacts: process model: how fast a contact may slide (random walk)
+      force_rate: 0.002   # N/sqrt(s); max_contacts: process model: how fast a contact force may change (random walk)
+      gate: 3.0   # max_contacts: a detection belongs to a track within this many sigmas of its predicted arc length
+      confirm_frames: 2   # max_contacts: consecutive tracked shapes a contact must be found in before its onset is reported
+      release_frames: 2   # max_contacts: consecutive tracked shapes without it after which a contact is released
     constraint_sigma: 0.0002   # m; fused mode: sigma of each measured fixture position (held directions); 0 = exact
-    shape_sigma: 0.0001   # m; fused mode: sigma of each tracked shape point
+    shape_sigma: 0.0001   # m; fused mode and max_contacts: sigma of each tracked shape point
     shape_point_spacing: 0.006   # m; fused mode: arc length over which the tracked shape's point errors are independent (the stereo tracker's knot_spacing: its curve is a spline with knots that far apart); points closer than that share one point's information, each weighted by sqrt(min(1, their spacing / shape_point_spacing)); 0 = every point independent
-    shape_offset_sigma: 0.0005   # m; fused mode: prior sigma of an unknown rigid offset of the tracked shape (camera calibration error); 0 = none
-    shape_rotation_sigma: 0.0   # rad; fused mode: prior sigma of an unknown small rotation of the tracked shape about the base; 0 = none (against the rod it trades with the PRB error near the clamp)
-    tracked_shape_offset: [0.0, 0.0, 0.0]   # m; fused mode: offset added to every tracked point (camera registration, from `prb calibrate`)
+    shape_offset_sigma: 0.0005   # m; fused mode and max_contacts: prior sigma of an unknown rigid offset of the tracked shape (camera calibration error); 0 = none
+    shape_rotation_sigma: 0.0   # rad; fused mode and max_contacts: prior sigma of an unknown small rotation of the tracked shape about the base; 0 = none (against the rod it trades with the PRB error near the clamp)
+    tracked_shape_offset: [0.0, 0.0, 0.0]   # m; fused mode and max_contacts: offset added to every tracked point (camera registration, from `prb calibrate`)
     # constraint_offsets: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # example, not loaded (default []); m; fused mode: correction (m, prb_base, 3 values per fixture) added to each measured fixture position (where the fixtures are, from `prb calibrate`); [] = none
     field_sigma: 0.02   # fused mode: relative 1-sigma error of the field and gradient (coil model, |μ|): the prior of the field gain with session_scales, else in the force covariance only
     stiffness_sigma: 0.03   # fused mode: relative 1-sigma error of EI (after calibration): the prior of the stiffness error with session_scales, else in the force covariance only

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from nav_msgs.msg import Path
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 
 from msg_adapters import geometry as geo, magnetic as mag, markers, serialized, time as tm
 from prb_estimator.core import compiled
@@ -37,6 +37,35 @@ def contact_topic(i: int) -> str:
 def covariance_topic(i: int) -> str:
     """Force covariance of contact i (fused mode): 9 values, row-major, N², prb_base."""
     return f'prb/contact_{i}/force_covariance'
+
+
+def found_topic(i: int, what: str) -> str:
+    """Topic `what` (wrench, point, arc_length, state, force_covariance) of found slot i."""
+    return f'prb/found_{i}/{what}'
+
+
+def found_contact_messages(slots, stamp_ns: int) -> list:
+    """
+    Return [(relative topic, message)] of the found contacts' slots (docs/interfaces.md).
+
+    Per slot i: `prb/found_<i>/wrench` (force on the tube, N, prb_base; zero when empty),
+    `point` (m, prb_base), `arc_length` (Vector3: x arc length m, y its sigma m, z the evidence
+    Δχ² of its last detection, 0 while it coasts), `state` (Vector3: x track id, 0 = empty; y 1
+    in the frame of its onset, else 0; z frames detected) and `force_covariance` (9 values, N²).
+    """
+    f, stamp, zero = BASE_FRAME, tm.ns_to_stamp(stamp_ns), np.zeros(3)
+    out = []
+    for s in slots:
+        i = s.index
+        out += [(found_topic(i, 'wrench'), geo.wrench_stamped(s.force, zero, stamp, f)),
+                (found_topic(i, 'point'), geo.point_stamped(s.point, stamp, f)),
+                (found_topic(i, 'arc_length'), geo.vector3_stamped(
+                    (s.arc_length, s.arc_length_sigma, s.evidence), stamp, f)),
+                (found_topic(i, 'state'), geo.vector3_stamped(
+                    (float(s.track_id), float(s.new), float(s.frames)), stamp, f)),
+                (found_topic(i, 'force_covariance'),
+                 mag.np_to_matrix3(s.force_covariance, 'F_i', 'F_j'))]
+    return out
 
 
 def feed_field(session: EstimatorSession, msg, received: float,
@@ -135,7 +164,9 @@ def estimate_messages(result: SessionEstimate, force_scale: float, markers_too: 
     Return [(relative topic, message)] of one converged estimate, in publishing order.
 
     They are the contact wrenches (force the fixture exerts on the manipulator, prb_base), tip
-    wrench, tip pose, shape and (if asked) the markers. All carry the field's stamp.
+    wrench, tip pose, shape, with a new tracked shape's found contacts (contact search) their
+    slots' messages (:func:`found_contact_messages`) and markers, and (if asked) the markers.
+    All carry the field's stamp.
     `reuse_path`: a Path message to refill (see msg_adapters.geometry.np_to_path).
     """
     f, est = BASE_FRAME, result.estimate
@@ -152,6 +183,11 @@ def estimate_messages(result: SessionEstimate, force_scale: float, markers_too: 
     out.append(('prb/tip_pose', geo.pose_stamped(est.tip_position, est.tip_rotation, stamp, f)))
     out.append(('prb/shape',
                 geo.np_to_path(est.shape_points, est.shape_frames, stamp, f, reuse=reuse_path)))
+    if getattr(est, 'update', None) is not None:          # a new tracked shape's found contacts
+        out += found_contact_messages(est.slots, result.stamp_ns)
+        if markers_too:
+            out.append((MARKERS_TOPIC, markers.found_contact_markers(stamp, f, est.slots,
+                                                                     force_scale)))
     if markers_too:
         out.append((MARKERS_TOPIC, markers.shape_markers(
             stamp, f, shape=est.shape_points, joints=est.joint_positions,
@@ -262,6 +298,12 @@ class EstimateMessages:
         out = block.fill(sec, nsec, forces, cov, est.tip_force, est.tip_moment, est.tip_position,
                          Q, P)
         yield from zip(block.topics, out)
+        if getattr(est, 'update', None) is not None:      # a new tracked shape's found contacts
+            for topic, msg in found_contact_messages(est.slots, result.stamp_ns):
+                yield topic, serialize_message(msg)
+            if markers_too:
+                yield MARKERS_TOPIC, serialize_message(markers.found_contact_markers(
+                    tm.ns_to_stamp(result.stamp_ns), f, est.slots, force_scale))
         if markers_too and self.markers_due(result.stamp_ns):
             self._last_markers_ns = result.stamp_ns
             J = est.joint_positions

@@ -159,3 +159,51 @@ class ShapeMarkersTemplate:
             v[i + 3 * k:i + 7 * k] = q.ravel()
             v[i + 7 * k:] = d.ravel()
         return self.template.fill(stamp, v)
+
+
+FOUND_COLOR, FOUND_BAND_COLOR = (0.0, 0.75, 0.3, 1.0), (0.0, 0.75, 0.3, 0.35)
+FOUND_NS = ('found/arc_2sigma', 'found/point', 'found/force', 'found/force_2sigma')
+
+
+def found_contact_markers(stamp, frame_id: str, slots, force_scale: float = 0.1,
+                          ns: str = NS, lifetime_s: float = LIFETIME_S,
+                          band_width: float = 0.004) -> MarkerArray:
+    """
+    Return the markers of the found contacts' slots (id = slot index).
+
+    Per occupied slot: a translucent band along the tube over the 2σ of its arc length (the
+    slot's `band` points), a sphere at its point, its force arrow (`force_scale` m per N) and
+    the 2σ ellipsoid of its force at the arrow head; an empty slot deletes its markers.
+    """
+    arr = MarkerArray()
+    for s in slots:
+        if s.empty:
+            for name in FOUND_NS:
+                m = _marker(f'{ns}/{name}', s.index, Marker.ARROW, stamp, frame_id,
+                            FOUND_COLOR, (1, 1, 1), lifetime_s)
+                m.action = Marker.DELETE
+                arr.markers.append(m)
+            continue
+        band = np.asarray(s.band, dtype=float).reshape(-1, 3)
+        m = _marker(f'{ns}/{FOUND_NS[0]}', s.index, Marker.LINE_STRIP, stamp, frame_id,
+                    FOUND_BAND_COLOR, (band_width, 0, 0), lifetime_s)
+        m.points = [np_to_point(p) for p in (band if len(band) >= 2 else [s.point, s.point])]
+        arr.markers.append(m)
+        m = _marker(f'{ns}/{FOUND_NS[1]}', s.index, Marker.SPHERE, stamp, frame_id, FOUND_COLOR,
+                    (JOINT_DIAMETER * 1.5,) * 3, lifetime_s)
+        m.pose.position = np_to_point(s.point)
+        arr.markers.append(m)
+        (tail, head), = _arrows([(s.point, s.force)], force_scale)
+        m = _marker(f'{ns}/{FOUND_NS[2]}', s.index, Marker.ARROW, stamp, frame_id, FOUND_COLOR,
+                    ARROW_SCALE, lifetime_s)
+        m.points = [np_to_point(tail), np_to_point(head)]
+        arr.markers.append(m)
+        centre, q, d = (a[0] for a in _ellipsoids(head[None], s.force_covariance[None],
+                                                  2.0 * force_scale))
+        m = _marker(f'{ns}/{FOUND_NS[3]}', s.index, Marker.SPHERE, stamp, frame_id,
+                    FOUND_BAND_COLOR, d, lifetime_s)
+        m.pose.position = np_to_point(centre)
+        o = m.pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in q)
+        arr.markers.append(m)
+    return arr

@@ -29,6 +29,11 @@ MARKER_ARRAY = 'visualization_msgs/msg/MarkerArray'
 IMAGE = 'sensor_msgs/msg/Image'
 CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
 
+# estimator_node's found contacts (max_contacts > 0): one set per slot i = 1..max_contacts
+FOUND_TOPICS = {'prb/found_{i}/wrench': WRENCH_STAMPED, 'prb/found_{i}/point': POINT_STAMPED,
+                'prb/found_{i}/arc_length': VECTOR3_STAMPED,
+                'prb/found_{i}/state': VECTOR3_STAMPED,
+                'prb/found_{i}/force_covariance': FLOAT64_ARRAY}
 
 # estimator_node's record of each estimate's inputs (msg_adapters.estimate_inputs)
 ESTIMATE_INPUTS = 'prb/estimate_inputs'

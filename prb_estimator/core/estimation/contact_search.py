@@ -292,6 +292,7 @@ class ContactSearchEstimator:
                  arc_margin: float = 0.005, min_separation: float = 0.008,
                  grid_step: float = 0.001, curve_degree: int = 8, starts: int = 3,
                  arc_shift_sigma: float = 1e-3, max_iter: int = 40,
+                 chi2_tol: float = 1e-9, scan_screen: float = 0.0,
                  options: SolverOptions | None = None):
         if max_contacts < 0 or n_segments < 1:
             raise ValueError('max_contacts must be ≥ 0 and n_segments ≥ 1')
@@ -313,6 +314,11 @@ class ContactSearchEstimator:
         self.grid = np.arange(self.bounds[0], self.bounds[1] + 1e-12, grid_step)
         self.curve_degree, self.starts, self.max_iter = int(curve_degree), int(starts), max_iter
         self.arc_shift_sigma = float(arc_shift_sigma)
+        # a refinement ends when its undamped Gauss–Newton step's predicted χ² decrease is below
+        # chi2_tol (absolute; 1e-3: the unknowns within about 0.05 σ of the optimum); one more
+        # contact is tried only where the scan's linearised χ² gain reaches scan_screen × c
+        # (0: always)
+        self.chi2_tol, self.scan_screen = float(chi2_tol), float(scan_screen)
 
     # -- geometry of a contact --------------------------------------------------------------------
     def locate(self, s):
@@ -511,7 +517,7 @@ class ContactSearchEstimator:
                 gn = np.linalg.solve(H + 1e-12 * np.diag(d), -g)
             except np.linalg.LinAlgError:
                 gn = np.linalg.lstsq(H, -g, rcond=None)[0]
-            if -g @ gn < 1e-9:                       # GN-predicted χ² decrease (Newton decrement)
+            if -g @ gn < self.chi2_tol:             # GN-predicted χ² decrease (Newton decrement)
                 fit.converged = True
                 break
             for _ in range(12):
@@ -629,10 +635,17 @@ class ContactSearchEstimator:
                                  else math.inf)))
         return out
 
-    def _drop_one(self, fr: _Frame, fit: _Fit) -> np.ndarray:
-        """Return each found contact's Δχ²: the refit without it minus the fit with it."""
+    def _drop_one(self, fr: _Frame, fit: _Fit, base: _Fit | None = None) -> np.ndarray:
+        """
+        Return each found contact's Δχ²: the refit without it minus the fit with it.
+
+        `base`: the fit with no contact found (that of a single found contact's drop).
+        """
+        found = np.flatnonzero(fit.found)
+        if base is not None and len(found) == 1:
+            return np.array([base.chi2 - fit.chi2])
         out = []
-        for k in np.flatnonzero(fit.found):
+        for k in found:
             f = self._without(fr, fit, k)
             out.append(np.inf if f is None else f.chi2 - fit.chi2)
         return np.array(out)
@@ -679,7 +692,12 @@ class ContactSearchEstimator:
         All starts refined together, then the weakest whose drop-one Δχ² is ≤ c (or whose force
         is below its limit) dropped and the rest refitted, until every one passes.
         """
-        st = [(float(s), np.asarray(lm, dtype=float).reshape(2)) for s, lm in starts]
+        st = []
+        for s, lm in starts:
+            lm = np.asarray(lm, dtype=float).ravel()
+            if len(lm) == 3:                # a force (prb_base): its part in the normal plane
+                lm = fr.curve.frame(float(s))[1][0].T @ lm
+            st.append((float(s), lm.reshape(2)))
         if not st:
             return None
         fit = self.refine(fr, np.vstack([base.lam] + [lm[None] for _, lm in st]),
@@ -687,7 +705,7 @@ class ContactSearchEstimator:
                           np.append(base.mu, np.zeros(len(st))),
                           np.append(base.wt, np.zeros(len(st))))
         while fit is not None and np.any(fit.found):
-            drop = self._drop_one(fr, fit)
+            drop = self._drop_one(fr, fit, base)
             mine = [ct for ct in self._contacts(fit, drop) if not ct.known]
             weak = {id(ct) for ct in self._weak(mine)}
             bad = [i for i, ct in enumerate(mine) if drop[i] <= self.threshold or id(ct) in weak]
@@ -706,8 +724,9 @@ class ContactSearchEstimator:
         `arc_lengths`: the tracked points' arc lengths when the tracker knows them (markers);
         else those of the smooth fit of the tracked curve. `known`: contacts known to be there
         (ContactPrior, or an arc length, or (arc length, sigma)); their forces are estimated
-        with the others and they are not counted. `starts`: (arc length, λ (2,)) of contacts
-        to start from (a warm start: a frame before's, a tracker's prediction).
+        with the others and they are not counted. `starts`: (arc length, λ (2,) or a force (3,)
+        N, prb_base) of contacts to start from (a warm start: a frame before's, a tracker's
+        prediction).
         """
         t0 = time.perf_counter()
         fr = self.frame(meas, arc_lengths)
@@ -740,6 +759,11 @@ class ContactSearchEstimator:
                                   accepted=True))
         for k in range(int(np.sum(fit.found)) + 1, self.max_contacts + 1):
             grid, gain, lam, _ = self.scan(fr, fit)
+            if self.scan_screen and np.max(gain, initial=0.0) < self.scan_screen * c:
+                criterion.append(dict(count=k, chi2=None, objective=None,
+                                      delta_chi2=float(np.max(gain, initial=0.0)),
+                                      screened=True, accepted=False))
+                break
             best = None
             for s0, l0 in self._starts(grid, gain, lam, fit.s):
                 f = self.refine(fr, np.vstack([fit.lam, l0]), np.append(fit.s, s0), fit.reg,

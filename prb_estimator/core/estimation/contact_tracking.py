@@ -43,6 +43,7 @@ class Detection:
     force: np.ndarray                          # (3,) on the tube, prb_base
     force_covariance: np.ndarray               # (3, 3) N²
     point: np.ndarray | None = None            # (3,) m, where it acts in that frame
+    evidence: float = 0.0                      # its Δχ² in that frame's search
 
 
 @dataclass
@@ -78,6 +79,7 @@ class Track:
     misses: int = 0                            # consecutive frames missed
     seen: int = 1                              # frames detected in all
     point: np.ndarray | None = None            # where it acted when last detected
+    evidence: float = 0.0                      # Δχ² of its last detection
     onset_frame: int | None = None
     release_frame: int | None = None
     detected: bool = True                      # detected in the newest frame
@@ -213,7 +215,8 @@ class ContactTracker:
 
     def _start(self, d: Detection) -> Track:
         z, R = _measurement(d)
-        t = Track(self._next_id, z, R, point=None if d.point is None else np.asarray(d.point))
+        t = Track(self._next_id, z, R, point=None if d.point is None else np.asarray(d.point),
+                  evidence=float(d.evidence))
         self._next_id += 1
         return t
 
@@ -236,3 +239,4 @@ class ContactTracker:
         t.detected = True
         t.hits, t.misses, t.seen = t.hits + 1, 0, t.seen + 1
         t.point = None if d.point is None else np.asarray(d.point, dtype=float)
+        t.evidence = float(d.evidence)

@@ -2,8 +2,10 @@
 The estimation modes: which inputs each needs and how it turns them into an estimate.
 
 `constraints` (fixture positions → forces, the paper's Sec. 4.3), `tracked_shape` (forces fitted
-to a tracked shape, Sec. 4.4) and `fused` (one weighted least-squares problem over both); a new
-mode is registered with :func:`register_mode` and selected by its name.
+to a tracked shape, Sec. 4.4), `fused` (one weighted least-squares problem over both) and
+`contact_search` (contacts of unknown location found in each tracked shape and tracked over
+time: `mode: tracked_shape` with `max_contacts` > 0); a new mode is registered with
+:func:`register_mode` and selected by its name.
 """
 from __future__ import annotations
 
@@ -365,6 +367,103 @@ class FusedMode(ConstraintsMode):
         )
 
 
+class ContactSearchMode(EstimationMode):
+    """
+    Contacts of unknown location (prb_estimator.core.estimation.contact_finder).
+
+    Each new tracked shape is searched for up to `max_contacts` contacts (beside the known ones
+    at `contact_arc_lengths`, forces estimated), tracked over time; every field gives the held
+    equilibrium under it. A stale tracked shape gives no estimate (the contacts are not
+    held from an old shape).
+    """
+
+    name = 'contact_search'
+    uses_tracked_shape = True
+
+    # contact_search.* parameter → the tracker's or the search's setting
+    TRACKER = {'contact_search.arc_length_rate': 'arc_length_rate',
+               'contact_search.force_rate': 'force_rate',
+               'contact_search.gate': 'gate',
+               'contact_search.confirm_frames': 'confirm_hits',
+               'contact_search.release_frames': 'release_misses'}
+    SEARCH = {'contact_search.false_alarm': 'false_alarm',
+              'contact_search.segments': 'n_segments',
+              'contact_search.force_prior_sigma': 'force_prior_sigma',
+              'contact_search.min_separation': 'min_separation',
+              'contact_search.arc_shift_sigma': 'arc_shift_sigma'}
+
+    def __init__(self, settings):
+        super().__init__(settings)
+        from prb_estimator.core.estimation.contact_finder import ContactFinder
+        v = settings.values
+        self.shape_sigma = FusedMode.sigmas(settings)[1]
+        u = FusedMode.uncertainties(settings)
+        self.offset_sigma, self.rotation_sigma = u['shape_offset_sigma'], u['shape_rotation_sigma']
+        self.shape_offset = FusedMode.offset(settings)
+        self.finder = ContactFinder(
+            dataclasses.replace(self.config, contact_arc_lengths=()), int(v['max_contacts']),
+            known=list(self.config.contact_arc_lengths), options=self.options,
+            tracker=self.tracker_settings(settings), **self.search_settings(settings))
+        self._shape = None              # the tracked shape last searched
+        self._registered = None
+
+    @classmethod
+    def tracker_settings(cls, settings):
+        from prb_estimator.core.estimation.contact_tracking import TrackerSettings
+        v = settings.values
+        kw = {k: v[name] for name, k in cls.TRACKER.items() if name in v}
+        return TrackerSettings(**kw)
+
+    @classmethod
+    def search_settings(cls, settings) -> dict:
+        v = settings.values
+        out = {k: v[name] for name, k in cls.SEARCH.items() if name in v}
+        fa = out.get('false_alarm', 1e-3)
+        if not 0 < fa < 1:
+            raise ValueError(f'contact_search.false_alarm must be in (0, 1), got {fa}')
+        return out
+
+    @classmethod
+    def check(cls, settings) -> None:
+        v = settings.values
+        if v.get('mode', 'tracked_shape') != 'tracked_shape':
+            raise ValueError("max_contacts > 0 needs mode 'tracked_shape' (the contacts are "
+                             f"found in the tracked shape), got mode {v.get('mode')!r}")
+        FusedMode.sigmas(settings)
+        FusedMode.uncertainties(settings)
+        FusedMode.offset(settings)
+        cls.tracker_settings(settings)
+        cls.search_settings(settings)
+
+    def waiting_for(self, inputs):
+        return None if inputs.tracked is not None else 'waiting for tracker/shape'
+
+    def registered_shape(self, tracked):
+        kept = self._registered
+        if kept is None or kept[0] is not tracked:
+            kept = self._registered = (tracked, tracked + self.shape_offset)
+        return kept[1]
+
+    def estimate(self, inputs, field, gradient):
+        update = None
+        if inputs.tracked is not self._shape:
+            t = (inputs.tracked_rx if inputs.tracked_stamp_ns is None
+                 else inputs.tracked_stamp_ns * 1e-9)
+            meas = Measurements(field, gradient, tracked_shape=self.registered_shape(
+                inputs.tracked), shape_sigma=self.shape_sigma,
+                shape_offset_sigma=self.offset_sigma, shape_rotation_sigma=self.rotation_sigma)
+            try:
+                update = self.finder.update(meas, 0.0 if t is None else t)
+            except RuntimeError as exc:         # the search's equilibrium did not solve
+                raise ValueError(f'contact search: {exc}') from exc
+            self._shape = inputs.tracked
+        return self.finder.hold(field, gradient, update)
+
+    def contact_points(self, est):
+        points = getattr(est, 'contact_positions', None)
+        return np.zeros((0, 3)) if points is None else points.copy()
+
+
 MODES: dict[str, type[EstimationMode]] = {}
 
 
@@ -377,3 +476,4 @@ def register_mode(cls: type[EstimationMode]) -> type[EstimationMode]:
 register_mode(ConstraintsMode)
 register_mode(TrackedShapeMode)
 register_mode(FusedMode)
+register_mode(ContactSearchMode)

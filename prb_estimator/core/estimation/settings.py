@@ -45,7 +45,9 @@ def settings_from_values(values: dict) -> SessionSettings:
     opts = SolverOptions(
         tol=float(values['solver_tolerance']), max_iter=int(values['solver_max_iterations'])
     )
-    return SessionSettings(config_from_values(values, base), base, opts, str(values['mode']),
+    # max_contacts > 0: contacts of unknown location, found in the tracked shape
+    mode = 'contact_search' if int(values.get('max_contacts', 0)) > 0 else str(values['mode'])
+    return SessionSettings(config_from_values(values, base), base, opts, mode,
                            float(values.get('tracked_shape_timeout', 0.5)), dict(values),
                            PlausibilityLimits.from_values(values),
                            float(values.get('solver_time_budget', SOLVER_TIME_BUDGET)))

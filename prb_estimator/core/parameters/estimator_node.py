@@ -81,21 +81,51 @@ PARAMS = [
           'fixture positions with constraints (constraint_sigma), tracker/shape (shape_sigma), '
           'field and gradient; publishes force covariances', read_only=True,
           choices=('constraints', 'tracked_shape', 'fused')),
+    Param('max_contacts', 0, 'contacts of unknown location: with mode tracked_shape, find up to '
+          'this many contacts anywhere along the tube in each tracked shape (beside the known '
+          'ones at contact_arc_lengths), tracked over time, on prb/found_<i>/* (i = 1..this); '
+          '0 = off', (0, 4), read_only=True),
+    Param('contact_search.false_alarm', 1e-3, 'max_contacts: false-alarm probability of each '
+          'contact added: it must lower the shape χ² by more than χ²₃⁻¹(1 − this) (16.3 at '
+          '1e-3)', (1e-12, 0.5)),
+    Param('contact_search.segments', 4, 'max_contacts: PRB segments of the chain, equal, '
+          'independent of where the contacts are', (1, 12), read_only=True),
+    Param('contact_search.force_prior_sigma', 0.2, 'max_contacts: weak prior 1-sigma of each '
+          'found contact\'s lateral force components', (1e-4, 100.0), unit='N'),
+    Param('contact_search.min_separation', 8e-3, 'max_contacts: least arc length between two '
+          'contacts', (1e-3, 0.1), unit='m'),
+    Param('contact_search.arc_shift_sigma', 1e-3, 'max_contacts: prior sigma of a common shift '
+          'of the tracked points\' arc lengths (where the tracked curve starts); 0 = none',
+          (0.0, 0.05), unit='m'),
+    Param('contact_search.arc_length_rate', 2e-3, 'max_contacts: process model: how fast a '
+          'contact may slide (random walk)', (0.0, 10.0), unit='m/sqrt(s)'),
+    Param('contact_search.force_rate', 2e-3, 'max_contacts: process model: how fast a contact '
+          'force may change (random walk)', (0.0, 100.0), unit='N/sqrt(s)'),
+    Param('contact_search.gate', 3.0, 'max_contacts: a detection belongs to a track within this '
+          'many sigmas of its predicted arc length', (0.5, 100.0)),
+    Param('contact_search.confirm_frames', 2, 'max_contacts: consecutive tracked shapes a '
+          'contact must be found in before its onset is reported', (1, 100)),
+    Param('contact_search.release_frames', 2, 'max_contacts: consecutive tracked shapes without '
+          'it after which a contact is released', (1, 100)),
     Param('constraint_sigma', 0.2e-3, 'fused mode: sigma of each measured fixture position (held '
           'directions); 0 = exact', (0.0, 1.0), unit='m'),
-    Param('shape_sigma', 0.1e-3, 'fused mode: sigma of each tracked shape point', (1e-9, 1.0),
+    Param('shape_sigma', 0.1e-3, 'fused mode and max_contacts: sigma of each tracked shape point',
+          (1e-9, 1.0),
           unit='m'),
     Param('shape_point_spacing', 6e-3, 'fused mode: arc length over which the tracked shape\'s '
           'point errors are independent (the stereo tracker\'s knot_spacing: its curve is a '
           'spline with knots that far apart); points closer than that share one point\'s '
           'information, each weighted by sqrt(min(1, their spacing / shape_point_spacing)); '
           '0 = every point independent', (0.0, 1.0), unit='m'),
-    Param('shape_offset_sigma', 0.5e-3, 'fused mode: prior sigma of an unknown rigid offset of '
+    Param('shape_offset_sigma', 0.5e-3, 'fused mode and max_contacts: prior sigma of an unknown '
+          'rigid offset of '
           'the tracked shape (camera calibration error); 0 = none', (0.0, 1.0), unit='m'),
-    Param('shape_rotation_sigma', 0.0, 'fused mode: prior sigma of an unknown small rotation of '
+    Param('shape_rotation_sigma', 0.0, 'fused mode and max_contacts: prior sigma of an unknown '
+          'small rotation of '
           'the tracked shape about the base; 0 = none (against the rod it trades with the PRB '
           'error near the clamp)', (0.0, 1.0), unit='rad'),
-    Param('tracked_shape_offset', [0.0, 0.0, 0.0], 'fused mode: offset added to every tracked '
+    Param('tracked_shape_offset', [0.0, 0.0, 0.0], 'fused mode and max_contacts: offset added to '
+          'every tracked '
           'point (camera registration, from `prb calibrate`)', (-1.0, 1.0), unit='m', size=3),
     Param('constraint_offsets', [], 'fused mode: correction (m, prb_base, 3 values per fixture) '
           'added to each measured fixture position (where the fixtures are, from `prb '
@@ -160,7 +190,8 @@ ESTIMATION = {'magnet_length', 'tube_linear_density', 'mode', 'constraint_sigma'
               'shape_point_spacing',
               'shape_offset_sigma', 'shape_rotation_sigma', 'field_sigma', 'stiffness_sigma',
               'tracked_shape_offset', 'calibration_covariance', 'constraint_offsets',
-              'session_scales', 'session_scale_drift', 'fixture_friction', 'contact_force_sigma'}
+              'session_scales', 'session_scale_drift', 'fixture_friction', 'contact_force_sigma',
+              'max_contacts', *(p.name for p in PARAMS if p.name.startswith('contact_search.'))}
 
 
 def check_prb(values: dict) -> None:

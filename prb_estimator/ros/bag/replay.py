@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import bisect
 import heapq
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,9 +55,9 @@ from msg_adapters.serialized import header_stamp_from_cdr
 from prb_estimator.core import compiled
 from prb_estimator.core.bagfile.errors import BagError
 from prb_estimator.ros.bag.reader import BagReader, header_stamp_ns, msg_class
-from prb_estimator.core.bagfile.topics import (ESTIMATE_INPUTS, FLOAT64_ARRAY, INPUT_TOPICS,
-                                               MARKER_ARRAY, PATH, POSE_STAMPED, STRING,
-                                               WRENCH_STAMPED, detect_namespace, match,
+from prb_estimator.core.bagfile.topics import (ESTIMATE_INPUTS, FLOAT64_ARRAY, FOUND_TOPICS,
+                                               INPUT_TOPICS, MARKER_ARRAY, PATH, POSE_STAMPED,
+                                               STRING, WRENCH_STAMPED, detect_namespace, match,
                                                parameters_topic, resolve)
 from prb_estimator.ros.bag.record import package_provenance
 from prb_estimator.ros.bag.writer import BagWriter, default_qos, typestore
@@ -785,7 +786,8 @@ class _RecordReplay(_Replay):
 
 def _is_estimate(topic: str, ns: str) -> str | None:
     """Return the relative estimator topic name of `topic` in `ns`, or None."""
-    for rel in ('prb/contact_{i}/wrench', 'prb/contact_{i}/force_covariance', *ESTIMATE_TYPES):
+    for rel in ('prb/contact_{i}/wrench', 'prb/contact_{i}/force_covariance', *FOUND_TOPICS,
+                *ESTIMATE_TYPES):
         k = match(rel, topic, ns)
         if k is not None:
             return rel.replace('{i}', str(k)) if k else rel
@@ -820,7 +822,9 @@ def _write(reader: BagReader, out_bag, outputs, ns, live_prefix, storage, stats,
             rename[t] = new
         for topic in dict.fromkeys(o[2] for o in outputs):
             rel = _is_estimate(topic, ns)
-            kind = (FLOAT64_ARRAY if rel.endswith('/force_covariance')
+            found = re.sub(r'^prb/found_\d+/', 'prb/found_{i}/', rel)
+            kind = (FOUND_TOPICS[found] if found in FOUND_TOPICS
+                    else FLOAT64_ARRAY if rel.endswith('/force_covariance')
                     else ESTIMATE_TYPES.get(rel, WRENCH_STAMPED))
             writer.add_topic(topic, kind, [default_qos(reliable=True)])
         src = ((log_ns, 0, rename[t], data) for t, _ty, log_ns, data in reader.raw(list(rename)))

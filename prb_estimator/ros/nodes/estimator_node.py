@@ -28,7 +28,7 @@ from __future__ import annotations
 import threading
 import time
 
-from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped
+from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -105,6 +105,23 @@ class EstimatorNode(Node):
         self.last_cost = None
         self.last_scales = None         # fused: (stiffness error, field gain, conditioning)
         self._ensure_contact_publishers(len(self.session.config.contact_arc_lengths))
+        # max_contacts > 0: every slot's found-contact topics (msg_adapters.estimate
+        # .found_contact_messages; read-only: fixed at start)
+        self.found_rate, self.search_ms = RateMeter(5.0), Stats()
+        self.last_found = None          # the last new shape's FinderUpdate
+        self._found_pubs = {}
+        for i in range(1, int(self.values['max_contacts']) + 1):
+            self._found_pubs.update({
+                f'prb/found_{i}/wrench': self.create_publisher(
+                    WrenchStamped, f'prb/found_{i}/wrench', RELIABLE),
+                f'prb/found_{i}/point': self.create_publisher(
+                    PointStamped, f'prb/found_{i}/point', RELIABLE),
+                f'prb/found_{i}/arc_length': self.create_publisher(
+                    Vector3Stamped, f'prb/found_{i}/arc_length', RELIABLE),
+                f'prb/found_{i}/state': self.create_publisher(
+                    Vector3Stamped, f'prb/found_{i}/state', RELIABLE),
+                f'prb/found_{i}/force_covariance': self.create_publisher(
+                    Float64MultiArray, f'prb/found_{i}/force_covariance', RELIABLE)})
         # the field arrives at up to 1 kHz: taken as its bytes and read in place (no message
         # object); the newest waits here for the estimate the wake timer runs
         self._field_waiting: tuple[bytes, float] | None = None
@@ -286,6 +303,11 @@ class EstimatorNode(Node):
             self.last_cost = getattr(est, 'cost', None)
             if hasattr(est, 'conditioning'):
                 self.last_scales = (est.stiffness_error, est.field_gain_error, est.conditioning)
+            update = getattr(est, 'update', None)
+            if update is not None:          # contact search: a new tracked shape was searched
+                self.found_rate.tick(self._now())
+                self.search_ms.add(update.seconds * 1e3)
+                self.last_found = update
         if isinstance(res, Rejection):
             self._log_rejection(res)
             self._publish_inputs(raw, res)
@@ -332,13 +354,15 @@ class EstimatorNode(Node):
         at most at marker_rate.
         """
         pubs = self._pubs_by_topic
-        if len(pubs) != len(self.pub_contacts) + len(self.pub_covariances) + 4:
+        n = len(self.pub_contacts) + len(self.pub_covariances) + 4 + len(self._found_pubs)
+        if len(pubs) != n:
             pubs = self._pubs_by_topic = dict(zip(
                 (contact_topic(k + 1) for k in range(len(self.pub_contacts))), self.pub_contacts))
             pubs.update(zip((covariance_topic(k + 1) for k in range(len(self.pub_covariances))),
                             self.pub_covariances))
             pubs.update({'prb/tip_wrench': self.pub_tip_wrench, 'prb/tip_pose': self.pub_tip_pose,
                          'prb/shape': self.pub_shape, MARKERS_TOPIC: self.pub_markers})
+            pubs.update(self._found_pubs)
         markers_too = self.pub_markers.get_subscription_count() > 0
         for topic, data in self.messages.each_serialized(result, self.values['marker_force_scale'],
                                                          markers_too=markers_too):
@@ -384,6 +408,17 @@ class EstimatorNode(Node):
                 st.add(key, 'not estimated' if value is None else f'{value[0]:+.4f}')
                 st.add(f'{key}_sigma', 'not estimated' if value is None else f'{value[1]:.4f}')
             st.add('force_conditioning', f'{conditioning:.3g}')
+        if self._found_pubs:
+            st.add('contact_searches', self.search_ms.count)
+            st.add('contact_search_rate_hz', self.found_rate.rate(now))
+            st.add('contact_search_ms_mean', self.search_ms.mean())
+            st.add('contact_search_ms_max', self.search_ms.max())
+            upd = self.last_found
+            st.add('contacts_found', 'none yet' if upd is None else
+                   sum(not s.empty for s in upd.slots))
+            if upd is not None:
+                st.add('contacts_found_arc_lengths_mm', ', '.join(
+                    f'{s.arc_length * 1e3:.1f}' for s in upd.slots if not s.empty) or 'none')
         state, info = self.kernels
         st.add('kernels', self.kernels_in_use)
         st.add('kernels_warm_s', f'{info:.3f}' if state == WARM else state)

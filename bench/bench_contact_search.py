@@ -2,8 +2,8 @@
 Measure the contact search (contacts anywhere, one frame) on frames of the Cosserat rod.
 
     .venv/bin/python bench/bench_contact_search.py [--frames 36] [--seed 0] [--points 41]
-        [--max-contacts 2] [--json bench/results/contact_search.json]
-        [--plot bench/results/contact_search.png]
+        [--max-contacts 2] [--truth point-loads|rings] [--realism ideal|lab]
+        [--json bench/results/contact_search.json] [--plot bench/results/contact_search.png]
 
 Each frame (its own stream of the seed): the 82 mm catheter of
 prb_estimator/core/model/catheter.py as the reference rod (nominal E, |μ|, magnet mass, gravity);
@@ -31,6 +31,7 @@ import argparse
 import math
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -75,7 +76,95 @@ def rod_tangent(sol: rm.RodSolution, s: float) -> np.ndarray:
     return sol.rotations[0, i][:, 0]
 
 
-def draw_frame(seed: int, k: int, points: int):
+@dataclass(frozen=True)
+class Catheter:
+    """
+    The physical catheter the truth is solved with (SI): the nominal one unless a lab is drawn.
+
+    A flexible tube of `length` − `magnet_length` with a rigid magnet of `magnet_length` over its
+    end (0: a point magnet at the tip), its dipole `direction` in the end's body frame,
+    `linear_density` the tube's own weight, `field_gain` the true field and gradient at the
+    magnet as a linear map of the commanded ones (8, 8) over (B, the gradient's five independent
+    entries); None: as commanded.
+    """
+
+    youngs_modulus: float = catheter.YOUNGS_MODULUS
+    dipole_moment: float = catheter.DIPOLE_MOMENT
+    direction: tuple = (1.0, 0.0, 0.0)
+    magnet_mass: float = catheter.MAGNET_MASS
+    magnet_length: float = 0.0
+    linear_density: float = 0.0
+    field_gain: np.ndarray | None = None
+
+    def rod(self) -> rm.Rod:
+        return rm.Rod(catheter.LENGTH - self.magnet_length, self.youngs_modulus,
+                      catheter.SECOND_MOMENT, poisson=catheter.POISSON,
+                      linear_density=self.linear_density)
+
+    def field(self, B, G) -> tuple[np.ndarray, np.ndarray]:
+        """Return the field and gradient the magnet feels when (B, G) are commanded."""
+        if self.field_gain is None:
+            return np.asarray(B, float), np.asarray(G, float)
+        x = self.field_gain @ np.concatenate([B, gradient_entries(G)])
+        return x[:3], gradient_matrix(x[3:])
+
+
+def gradient_entries(G) -> np.ndarray:
+    """Return the five independent entries of a symmetric traceless gradient (3, 3)."""
+    G = np.asarray(G, dtype=float)
+    return np.array([G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2]])
+
+
+def gradient_matrix(g) -> np.ndarray:
+    """Return the symmetric traceless gradient (3, 3) of its five entries."""
+    a, b, c, d, e = g
+    return np.array([[a, b, c], [b, d, e], [c, e, -a - d]])
+
+
+def solve_truth(arcs, mags, phis, B, G, cath: Catheter = Catheter(), points: int = 41,
+                guess=None):
+    """
+    Solve the rod under contacts pushing normal to its deformed tangent; None if unsolved.
+
+    Contact k pushes with mags[k] (N) at phis[k] (rad) in the rod's normal plane at arcs[k] (a
+    fixed point: the rod is solved again with the normal plane of its solution until the force
+    stops moving). Return dict(forces (n, 3), shape (points, 3) at equal arc-length steps over
+    the whole catheter, points (n, 3), solution).
+    """
+    arcs = np.asarray(arcs, dtype=float).reshape(-1)
+    n = len(arcs)
+    rod = cath.rod()
+    Bt, Gt = cath.field(B, G)
+    magnet = rm.TipMagnet(cath.dipole_moment, field=Bt, gradient=Gt,
+                          offset=0.5 * cath.magnet_length, direction=cath.direction)
+    tangents = np.tile([1.0, 0.0, 0.0], (n, 1))
+    forces = np.zeros((n, 3))
+    sol = None
+    for _ in range(NORMAL_ITERATIONS):
+        new = np.array([m * normal_plane(t) @ (math.cos(p), math.sin(p))
+                        for m, p, t in zip(mags, phis, tangents)]).reshape(n, 3)
+        moved = float(np.max(np.abs(new - forces), initial=0.0))
+        forces = new
+        if sol is not None and moved <= NORMAL_TOL:
+            break
+        sol = rm.solve(rod, point_loads=[rm.PointLoad(float(s), f) for s, f in zip(arcs, forces)],
+                       magnet=magnet, tip_mass=cath.magnet_mass, gravity=GRAVITY,
+                       steps=ROD_STEPS, initial_guess=sol if sol is not None else guess)
+        if not sol.converged[0]:
+            return None
+        tangents = np.array([rod_tangent(sol, s) for s in arcs]).reshape(n, 3)
+    # the tube along its whole length: the flexible rod, then straight through the magnet
+    s = np.linspace(0.0, catheter.LENGTH, points)
+    flex = rod.length
+    on_rod = s <= flex
+    shape = np.empty((points, 3))
+    shape[on_rod] = sol.sample(s[on_rod])[0]
+    shape[~on_rod] = sol.tip_position[0] + (s[~on_rod] - flex)[:, None] * sol.tip_rotation[0][:, 0]
+    return dict(forces=forces, shape=shape, solution=sol,
+                points=sol.sample(arcs)[0] if n else np.zeros((0, 3)))
+
+
+def draw_frame(seed: int, k: int, points: int, cath: Catheter = Catheter()):
     """Return one frame: the truth's contacts, field, gradient and shapes; None if unsolved."""
     rng = np.random.default_rng([seed, k])
     n = k % 3
@@ -92,29 +181,13 @@ def draw_frame(seed: int, k: int, points: int):
     S -= np.trace(S) / 3.0 * np.eye(3)
     b = rng.uniform(*FIELD)
     B, G = b * u, b * rng.uniform(0.0, GRADIENT_MAX) * S / np.linalg.norm(S)
-    rod = rm.Rod(catheter.LENGTH, catheter.YOUNGS_MODULUS, catheter.SECOND_MOMENT,
-                 poisson=catheter.POISSON)
-    magnet = rm.TipMagnet(catheter.DIPOLE_MOMENT, field=B, gradient=G)
-    tangents = np.tile([1.0, 0.0, 0.0], (n, 1))
-    forces = np.zeros((n, 3))
-    sol = None
-    for _ in range(NORMAL_ITERATIONS):
-        new = np.array([m * normal_plane(t) @ (math.cos(p), math.sin(p))
-                        for m, p, t in zip(mags, phis, tangents)]).reshape(n, 3)
-        moved = float(np.max(np.abs(new - forces), initial=0.0))
-        forces = new
-        if sol is not None and moved <= NORMAL_TOL:
-            break
-        sol = rm.solve(rod, point_loads=[rm.PointLoad(float(s), f) for s, f in zip(arcs, forces)],
-                       magnet=magnet, tip_mass=catheter.MAGNET_MASS, gravity=GRAVITY,
-                       steps=ROD_STEPS, initial_guess=sol)
-        if not sol.converged[0]:
-            return None
-        tangents = np.array([rod_tangent(sol, s) for s in arcs]).reshape(n, 3)
-    shape = sol.sample(np.linspace(0.0, catheter.LENGTH, points))[0]
+    truth = solve_truth(arcs, mags, phis, B, G, cath, points)
+    if truth is None:
+        return None
+    shape = truth['shape']
     tracked = shape + rng.normal(0.0, SHAPE_SIGMA, shape.shape)
-    return dict(index=k, arcs=arcs, forces=forces, field=B, gradient=G, shape=shape,
-                tracked=tracked, points=sol.sample(arcs)[0] if n else np.zeros((0, 3)))
+    return dict(index=k, arcs=arcs, forces=truth['forces'], field=B, gradient=G, shape=shape,
+                tracked=tracked, points=truth['points'])
 
 
 def obstacle_frame(seed: int, k: int, points: int):
@@ -132,6 +205,42 @@ def obstacle_frame(seed: int, k: int, points: int):
         return None
     return dict(index=k, arcs=f.arc_lengths, forces=f.forces, field=f.field, gradient=f.gradient,
                 shape=f.shape, tracked=f.tracked, points=f.points)
+
+
+def lab_catheter(seed: int, k: int) -> tuple[Catheter, dict]:
+    """
+    Return the catheter of frame k drawn from the `lab` realism profile, and what was drawn.
+
+    One lab per frame (prb_estimator/core/sim/realism.py, `draw_truth` from seed 1000 seed + k
+    with the sim rig's default profile): Young's modulus, |μ|, the dipole's tilt, the magnet's
+    mass, the rigid magnet's length, the tube's weight, and the coils' current gains. The gains
+    act through the coils (config/coils.yaml, their point-dipole model at the workspace centre):
+    the true field and gradient are the commanded ones plus what the gain errors of the currents
+    that give them add. The estimator keeps its nominal model and is told none of it.
+    """
+    from prb_estimator.core.coils.model import gradient_rows, load_coil_config
+    from prb_estimator.core.parameters.files import config_path
+    from prb_estimator.core.sim import realism
+    coils = load_coil_config(config_path('coils.yaml'))
+    lab = realism.draw_truth(realism.LabProfile(), 1000 * seed + k,
+                             realism.Nominal(catheter.YOUNGS_MODULUS, catheter.DIPOLE_MOMENT,
+                                             catheter.MAGNET_MASS), len(coils.names), 0)
+    A_B, A_G = coils.dipole_model().matrices(coils.workspace_center[None])
+    rows = gradient_rows(A_G)[0][[0, 1, 2, 4, 5]]          # G_xx, G_xy, G_xz, G_yy, G_yz
+    A = np.vstack([A_B[0], rows])                           # (8, n): (B, G) per ampere
+    # the currents of the commanded (B, G) (least squares: six coils for eight values), off by
+    # the gains; what the coils cannot give is not an error of the gains
+    gain = np.eye(8) + A @ np.diag(lab.coil_gains - 1.0) @ np.linalg.pinv(A)
+    cath = Catheter(youngs_modulus=lab.youngs_modulus, dipole_moment=lab.dipole_moment,
+                    direction=tuple(lab.dipole_direction), magnet_mass=lab.magnet_mass,
+                    magnet_length=lab.magnet_length, linear_density=lab.linear_density,
+                    field_gain=gain)
+    drawn = {k_: v for k_, v in lab.summary(realism.Nominal(
+        catheter.YOUNGS_MODULUS, catheter.DIPOLE_MOMENT, catheter.MAGNET_MASS)).items()
+        if k_ in ('youngs_modulus_rel', 'dipole_moment_rel', 'dipole_tilt_deg', 'magnet_mass_rel',
+                  'magnet_length', 'linear_density', 'coil_gains')}
+    drawn['field_gain_singular_values'] = np.linalg.svd(gain, compute_uv=False).tolist()
+    return cath, drawn
 
 
 def evaluate(frame: dict, res) -> dict:
@@ -219,7 +328,7 @@ def table(summary: dict) -> str:
     return '\n'.join(lines)
 
 
-def plot(records: list, threshold: float, path: Path) -> None:
+def plot(records: list, threshold: float, path: Path, note: str = '') -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -255,7 +364,7 @@ def plot(records: list, threshold: float, path: Path) -> None:
     ax[2].set_ylabel('force error |F̂ − F|, mN')
     ax[2].legend(fontsize=8)
     ax[2].grid(alpha=0.3)
-    fig.suptitle(f'Contact search on {len(records)} rod frames')
+    fig.suptitle(f'Contact search on {len(records)} rod frames{note}')
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -272,16 +381,32 @@ def main(argv=None) -> int:
     ap.add_argument('--truth', choices=('point-loads', 'rings'), default='point-loads',
                     help='point loads on the rod (0, 1, 2 contacts), or the rod pressed against '
                          'rings it is not told of (0 or 1 contact)')
+    ap.add_argument('--realism', choices=('ideal', 'lab'), default='ideal',
+                    help='ideal: the truth is the nominal catheter (model-form error only); lab: '
+                         'each frame\'s catheter and coil gains drawn from the lab realism '
+                         'profile, unknown to the estimator (point loads only; writes '
+                         f'{NAME}_lab.json/.png by default)')
     benchlib.add_json_argument(ap, NAME)
     ap.add_argument('--plot', default=None,
                     help=f'where to draw the plot (default bench/results/{NAME}.png)')
     a = ap.parse_args(argv)
-    run = benchlib.Run(NAME, argv if argv is not None else sys.argv[1:], script=__file__)
+    lab = a.realism == 'lab'
+    if lab and a.truth != 'point-loads':
+        ap.error('--realism lab draws point-load frames only')
+    name = f'{NAME}_lab' if lab else NAME
+    run = benchlib.Run(name, argv if argv is not None else sys.argv[1:], script=__file__)
     est = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=a.max_contacts)
     t0 = time.perf_counter()
-    records, skipped = [], []
+    records, skipped, drawn = [], [], []
     for k in range(a.frames):
-        frame = (draw_frame if a.truth == 'point-loads' else obstacle_frame)(a.seed, k, a.points)
+        if lab:
+            cath, d = lab_catheter(a.seed, k)
+            drawn.append(d)
+            frame = draw_frame(a.seed, k, a.points, cath)
+        elif a.truth == 'point-loads':
+            frame = draw_frame(a.seed, k, a.points)
+        else:
+            frame = obstacle_frame(a.seed, k, a.points)
         if frame is None:
             skipped.append(k)
             continue
@@ -298,6 +423,7 @@ def main(argv=None) -> int:
     md = table(summary)
     results = dict(
         seed=a.seed, frames=a.frames, skipped=skipped, points=a.points, prb=a.prb, truth=a.truth,
+        realism=a.realism, **(dict(lab_draws=drawn) if lab else {}),
         max_contacts=a.max_contacts, threshold=est.threshold, false_alarm=est.false_alarm,
         n_segments=est.chain.n_seg, n_dof=est.chain.n_dof,
         draw=dict(first=FIRST, last=LAST, spacing=SPACING, forces=FORCES, field=FIELD,
@@ -310,8 +436,9 @@ def main(argv=None) -> int:
             for n in (0, 1) if any(r['n_found'] == n for r in records)},
         records=records, wall_seconds=time.perf_counter() - t0, markdown=md)
     run.write(results, a.json)
-    plot_path = Path(a.plot) if a.plot else benchlib.RESULTS / f'{NAME}.png'
-    plot(records, est.threshold, plot_path)
+    plot_path = Path(a.plot) if a.plot else benchlib.RESULTS / f'{name}.png'
+    plot(records, est.threshold, plot_path, '; lab realism (unknown to the estimator)' if lab
+         else '')
     log(f'plot: {plot_path}')
     print(md)
     return 0

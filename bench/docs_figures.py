@@ -430,6 +430,25 @@ def contact_search_rings_table(results=RESULTS) -> str:
     return contact_search_table(results, 'contact_search_rings')
 
 
+def contact_search_lab_table(results=RESULTS) -> str:
+    """Return the contact search on rod frames drawn with the lab realism profile."""
+    return contact_search_table(results, 'contact_search_lab')
+
+
+def contact_resolution_table(results=RESULTS) -> str:
+    """Return the detection limit, detection rate and two-contact resolution of the search."""
+    doc = _load(results, 'contact_resolution')
+    r = doc['results']
+    return (f'{r["markdown"].rstrip()}\n\nF_lim: the median over {len(r["fields"])} fields of the '
+            f'limit with no contact; found: one contact in a random direction, '
+            f'{r["repeats"] * len(r["fields"])} frames a cell at {r["shape_sigma_mm"]:g} mm '
+            'noise; '
+            f'two found: two {r["pair_force_mN"]:g} mN contacts around {r["pair_mid_mm"]:g} mm, '
+            f'both within {r["match_mm"]:g} mm and nothing else. Seed {r["seed"]}, '
+            f'{r["wall_seconds"]:.0f} s. Figure: `bench/results/contact_resolution.png`. '
+            f'Source: {source("contact_resolution", doc["meta"])}.')
+
+
 def lab_network_latency_table(results=RESULTS) -> str:
     """Return the latency across two machines of the lab network against one (per rate, node)."""
     doc = _load(results, 'bench_lab_network_latency')
@@ -466,7 +485,9 @@ BLOCKS = {
                       'mismatch': mismatch_table, 'circle': circle_table,
                       'validation-set': validation_set_table,
                       'contact-search': contact_search_table,
-                      'contact-search-rings': contact_search_rings_table},
+                      'contact-search-rings': contact_search_rings_table,
+                      'contact-search-lab': contact_search_lab_table,
+                      'contact-resolution': contact_resolution_table},
     'lab-network.md': {'latency': lab_network_latency_table},
 }
 

@@ -3,7 +3,8 @@
 
 The shape comes from the Cosserat rod (not the PRB model) pressed by a point load that the
 scenario does not name; `contacts_found` must place it and size it within the errors it states.
-Malformed requests are refused with one line.
+The same load given as a known contact (its arc length, or an arc-length prior) is estimated as
+one, beside the search. Malformed requests are refused with one line.
 """
 import json
 
@@ -75,12 +76,37 @@ def test_an_unnamed_contact_is_found_where_it_presses(tmp_path, scenario):
     np.testing.assert_allclose(d['shape'][-1], d['tip_position'], atol=1e-12)
 
 
+@pytest.mark.parametrize('known', [{'arc_length': S_CONTACT},
+                                   {'arc_length_prior': [S_CONTACT + 2e-3, 4e-3]}])
+def test_a_known_contact_is_estimated_beside_the_search(tmp_path, scenario, known):
+    s = json.loads(json.dumps(scenario))
+    F_true = np.array(s.pop('_force'))
+    s['contacts'] = [known]
+    code, d = run(tmp_path, s, 'known')
+    assert code == 0 and d['converged']
+    # the known contact explains the shape: nothing more is found
+    assert d['contacts_found'] == [] and len(d['contact_forces']) == 1
+    err = np.array(d['contact_forces'][0]) - F_true
+    sd = np.sqrt(np.diag(d['contact_force_covariance'][0]))
+    assert np.linalg.norm(err) < 5e-3 and np.all(np.abs(err) < 3 * sd + 0.5e-3), (err, sd)
+    s_est, s_sd = d['contact_arc_lengths'][0], d['contact_arc_length_sigmas'][0]
+    if 'arc_length' in known:
+        assert s_est == pytest.approx(S_CONTACT, abs=1e-6) and s_sd < 1e-6
+    else:                  # the prior's mean 2 mm off: the posterior within its 2σ of the load
+        assert 0 < s_sd < 4e-3 and abs(s_est - S_CONTACT) < 2 * s_sd + 1e-3
+    assert len(d['contact_positions'][0]) == 3
+
+
 @pytest.mark.parametrize('change, message', [
     (lambda s: s.update(max_contacts=9), 'at most 4'),
     (lambda s: s.update(max_contacts=0), 'max_contacts'),
     (lambda s: s.pop('tracked_shape'), 'no tracked_shape'),
     (lambda s: s.update(contacts=[{'arc_length': 0.03, 'position': [0.03, 0, 0]}]),
      'not supported yet'),
+    (lambda s: s.update(contacts=[{'arc_length_prior': [0.03, 0.0]}]), 'both be positive'),
+    (lambda s: s.update(contacts=[{'arc_length': 0.03, 'arc_length_prior': [0.03, 0.01]}]),
+     'either'),
+    (lambda s: s.update(contacts=[{'arc_length': 0.002}]), 'outside'),
 ])
 def test_a_malformed_search_is_refused_in_one_line(tmp_path, scenario, capsys, change, message):
     s = json.loads(json.dumps(scenario))

@@ -119,7 +119,7 @@ SCENARIO_KEYS = SCENARIO_REQUIRED + ('contacts',) + TIP_LOAD_KEYS + FIELD_LOAD_K
     + ('shape_points', 'tracked_shape', 'max_contacts') + UNCERTAINTY_KEYS + FUSED_KEYS
 # contacts of unknown location: at most this many searched (each a 3-unknown fit of its own)
 MAX_SEARCHED_CONTACTS = 4
-CONTACT_KEYS = ('arc_length', 'position', 'position_sigma')
+CONTACT_KEYS = ('arc_length', 'arc_length_prior', 'position', 'position_sigma')
 # Bounds on the work a scenario asks for, from the hardware: fixtures are clamps some millimetres
 # long on a catheter of 82 mm, so a handful fit, and the solve grows steeply with their number; a
 # tracked point every 0.02 mm of 82 mm is finer than any camera resolves; the drawn shape needs
@@ -153,18 +153,35 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
         raise InputFileError(f'{where}: {len(contacts)} contacts; at most {MAX_CONTACTS} fixtures '
                              'fit along a catheter')
     out['contacts'] = []
+    searched = 'max_contacts' in s or any(isinstance(c, dict) and 'arc_length_prior' in c
+                                          for c in contacts)
     for i, c in enumerate(contacts):
         cw = f'{where}: contacts[{i}]'
-        check_keys(c, CONTACT_KEYS, cw, required=('arc_length',))
-        arc = number(c['arc_length'], cw, 'arc_length', positive=True)
-        if arc >= out['length'] or (out['contacts'] and arc <= out['contacts'][-1]['arc_length']):
-            raise InputFileError(f'{cw}: "arc_length" {arc:g} m: contacts go from base to tip '
-                                 'with arc lengths increasing strictly within (0, length = '
-                                 f'{out["length"]:g} m)')
-        if 'position' not in c and 'position_sigma' not in c and 'tracked_shape' not in s:
+        check_keys(c, CONTACT_KEYS, cw)
+        if ('arc_length' in c) == ('arc_length_prior' in c):
+            raise InputFileError(f'{cw}: give either "arc_length" or "arc_length_prior" '
+                                 '[mean, sigma] (m)')
+        if 'arc_length_prior' in c:
+            arc, sigma = numbers(c['arc_length_prior'], cw, 'arc_length_prior', size=2)
+            if not (arc > 0 and sigma > 0):
+                raise InputFileError(f'{cw}: "arc_length_prior" [mean, sigma] must both be '
+                                     f'positive (m), got {[arc, sigma]}')
+        else:
+            arc = number(c['arc_length'], cw, 'arc_length', positive=True)
+        if arc >= out['length'] or (out['contacts'] and arc <= contact_arc(out['contacts'][-1])):
+            raise InputFileError(f'{cw}: arc length {arc:g} m: contacts go from base to tip '
+                                 'with arc lengths (or prior means) increasing strictly within '
+                                 f'(0, length = {out["length"]:g} m)')
+        if searched and ('position' in c or 'position_sigma' in c):
+            raise InputFileError(f'{cw}: a measured "position" beside "max_contacts" or an '
+                                 '"arc_length_prior" is not supported yet: the contact search '
+                                 'takes the tracked shape and the field')
+        if (not searched and 'position' not in c and 'position_sigma' not in c
+                and 'tracked_shape' not in s):
             raise InputFileError(f'{cw}: no "position": give one, or a "position_sigma" and a '
                                  '"tracked_shape" to estimate it')
-        contact = {'arc_length': arc}
+        contact = {'arc_length_prior': [arc, sigma]} if 'arc_length_prior' in c else {
+            'arc_length': arc}
         if 'position' in c:
             contact['position'] = numbers(c['position'], cw, 'position', size=3)
         if 'position_sigma' in c:
@@ -231,13 +248,12 @@ def validate_scenario(s, where: str = 'scenario') -> dict:
         if k > MAX_SEARCHED_CONTACTS:
             raise InputFileError(f'{where}: "max_contacts" must be at most '
                                  f'{MAX_SEARCHED_CONTACTS}, got {k}')
+    if searched:
         missing = [n for n in ('tracked_shape', 'field') if n not in out]
-        if missing or out['contacts']:
-            raise InputFileError(f'{where}: "max_contacts" searches contacts of unknown location '
-                                 'from a "tracked_shape" and a "field": '
-                                 + (f'no {" or ".join(missing)}' if missing else
-                                    'known "contacts" beside it are not supported yet: give '
-                                    'none'))
+        if missing:
+            raise InputFileError(f'{where}: "max_contacts" and "arc_length_prior" search '
+                                 'contacts of unknown location from a "tracked_shape" and a '
+                                 f'"field": no {" or ".join(missing)}')
     if 'shape_points' in s:
         out['shape_points'] = integer(s['shape_points'], where, 'shape_points', minimum=25)
         if out['shape_points'] > MAX_SHAPE_POINTS:
@@ -301,17 +317,33 @@ def scenario_fused(s: dict) -> tuple[FusedEstimator, Measurements]:
     return FusedEstimator(cfg, force_prior_sigma=float(fused['contact_force_sigma'])), meas
 
 
+def contact_arc(c: dict) -> float:
+    """Return a scenario contact's arc length (m): its own, or its prior's mean."""
+    return c['arc_length'] if 'arc_length' in c else c['arc_length_prior'][0]
+
+
+def scenario_is_search(s: dict) -> bool:
+    """Tell whether a validated scenario asks for the contact search (max_contacts, priors)."""
+    return 'max_contacts' in s or any('arc_length_prior' in c for c in s['contacts'])
+
+
 def scenario_contact_search(s: dict):
     """
-    Return the contact search and its measurements of a scenario with `max_contacts`.
+    Return the contact search, its measurements and known contacts of a search scenario.
 
-    (ContactSearchEstimator, Measurements): the tracked shape (its sigma, point spacing and
-    registration priors), the field and gradient, no contact given.
+    (ContactSearchEstimator, Measurements, [ContactPrior]): the tracked shape (its sigma, point
+    spacing and registration priors), the field and gradient; the scenario's `contacts` are the
+    known ones (a fixed arc length, or an arc-length prior), `max_contacts` (0 if not given)
+    more are searched for.
     """
-    from prb_estimator.core.estimation.contact_search import ContactSearchEstimator
+    from prb_estimator.core.estimation.contact_search import (ContactPrior,
+                                                              ContactSearchEstimator)
     s = validate_scenario(s)
-    if 'max_contacts' not in s:
-        raise ValueError('the scenario has no max_contacts')
+    if not scenario_is_search(s):
+        raise ValueError('the scenario has no max_contacts and no arc_length_prior')
+    known = [ContactPrior(*c['arc_length_prior']) if 'arc_length_prior' in c
+             else ContactPrior(c['arc_length']) for c in s['contacts']]
+    s = {**s, 'contacts': []}
     cfg, kwargs = _scenario_config(s)
     ts = s['tracked_shape']
     defaults = ESTIMATOR_SCHEMA.defaults()
@@ -321,16 +353,16 @@ def scenario_contact_search(s: dict):
                                                          defaults['shape_point_spacing'])),
                         shape_offset_sigma=float(ts.get('offset_sigma', 0.0)),
                         shape_rotation_sigma=float(ts.get('rotation_sigma', 0.0)))
-    return ContactSearchEstimator(cfg, max_contacts=s['max_contacts']), meas
+    return ContactSearchEstimator(cfg, max_contacts=s.get('max_contacts', 0)), meas, known
 
 
 def search_to_json(res, search) -> dict:
     """
     Return OUT.json of a contact search (docs/interfaces.md): `contacts_found` and more.
 
-    The keys of every estimate too: no contact is known, so `contact_forces` (and its
-    covariances and positions) are empty; the shape is the spline through the found chain's
-    joints.
+    The keys of every estimate too: `contact_forces` (with their covariances, positions and
+    arc lengths with sigmas) are the known contacts', base to tip; the shape is the spline
+    through the chain's joints.
     """
     from prb_estimator.core.model.shape import shape_poses
 
@@ -339,8 +371,13 @@ def search_to_json(res, search) -> dict:
     lim = res.detection_limit
     shape = shape_poses(res.joint_positions, search.config.shape_points,
                         search.chain.base_rotation)[0]
+    known = res.known
     return {
-        'contact_forces': [], 'contact_force_covariance': [], 'contact_positions': [],
+        'contact_forces': [arr(c.force) for c in known],
+        'contact_force_covariance': [arr(c.force_covariance) for c in known],
+        'contact_positions': [arr(c.point) for c in known],
+        'contact_arc_lengths': [c.arc_length for c in known],
+        'contact_arc_length_sigmas': [c.arc_length_sigma for c in known],
         'tip_position': arr(res.joint_positions[-1]), 'shape': arr(shape),
         'residual': float(res.chi2),
         'contacts_found': [
@@ -375,7 +412,7 @@ def _scenario_config(s: dict) -> tuple[ManipulatorConfig, dict]:
     params = PRBParams.from_dict(s['prb'])
     rod = RodSpec(s['length'], s['youngs_modulus'], s['second_moment'])
     contacts = s['contacts']
-    arcs = [c['arc_length'] for c in contacts]
+    arcs = [contact_arc(c) for c in contacts]
     positions = [np.asarray(c['position'], dtype=float) for c in contacts if 'position' in c]
     kwargs: dict = {'contacts': positions}
     gravity = np.zeros(3)
@@ -444,7 +481,7 @@ def scenario_node_values(s: dict) -> dict:
         prb = PRBParams.from_string(str(prb)).to_dict()
     values = {'prb_set': '', 'length': s['length'], 'youngs_modulus': s['youngs_modulus'],
               'second_moment': s['second_moment'],
-              'contact_arc_lengths': [float(c['arc_length']) for c in s.get('contacts', [])]}
+              'contact_arc_lengths': [float(contact_arc(c)) for c in s.get('contacts', [])]}
     scalars = ('gamma1', 'k_eta2', 'k_eta3', 'k_theta2', 'k_theta3')
     if all(k in prb for k in scalars):
         values.update({f'prb.{k}': float(prb[k]) for k in scalars})

@@ -25,9 +25,13 @@ def main(args) -> int:
     check_output_path(args.out)
     s = api.load_scenario(args.scenario)
     compiled.warm_up_checked()  # (solve_time_s: the estimate's, not the kernels' compilation)
-    if 'max_contacts' in s:      # contacts of unknown location: found from the shape and field
-        search, meas = api.scenario_contact_search(s)
-        res = search.estimate(meas)
+    if api.scenario_is_search(s):    # contacts of unknown location: from the shape and field
+        search, meas, known = api.scenario_contact_search(s)
+        try:
+            res = search.estimate(meas, known=known)
+        except ValueError as exc:       # a known contact out of the tube's range, too close
+            print(f'prb estimate: {exc}', file=sys.stderr)
+            return 2
         write_text(args.out, json.dumps(api.search_to_json(res, search), indent=2))
         if args.print:
             print(search_summary(res))
@@ -60,6 +64,12 @@ def search_summary(res) -> str:
     mm = 1e3
     lines = [f'contact search: {res.count} contact(s) found ({res.solve_time * 1e3:.0f} ms, '
              f'χ² {res.chi2:.1f} of {res.n_residuals} residuals)']
+    for c in res.known:
+        sd = np.sqrt(np.diag(c.force_covariance)) * 1e3
+        lines.append(f'  known at s = {c.arc_length * mm:.1f} ± {c.arc_length_sigma * mm:.1f} '
+                     f'mm: force on manipulator [mN] '
+                     f'{np.array2string(c.force * 1e3, precision=2)} '
+                     f'± {np.array2string(sd, precision=2)} (1σ)')
     for c in res.contacts:
         sd = np.sqrt(np.diag(c.force_covariance)) * 1e3
         lines.append(f'  at s = {c.arc_length * mm:.1f} ± {c.arc_length_sigma * mm:.1f} mm: '

@@ -73,6 +73,8 @@ class LiveRun:
         from std_msgs.msg import Float64MultiArray
         from prb_estimator.ros.bringup import Bringup
         self.ns, self.tmp, self.bag = ns, tmp, tmp / 'live'
+        self.n_contacts = len(params.get('contact_arc_lengths',
+                                         NODE_PARAMS['contact_arc_lengths']))
         self.ctx = Context()
         rclpy.init(context=self.ctx)
         self.node = rclpy.create_node(f'replay_test_{ns}', context=self.ctx)
@@ -113,13 +115,20 @@ class LiveRun:
         self._pending.append(cli.call_async(
             SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])))
 
-    def run(self, n_fields: int, shape=None, changes=None, recorder_topics=()):
-        """Record `n_fields` fields at FIELD_RATE (and a tracked shape at a fifth of it)."""
+    def run(self, n_fields: int, shape=None, changes=None, recorder_topics=(), field=field_at,
+            gradient=G0):
+        """
+        Record `n_fields` fields at FIELD_RATE (and a tracked shape at a fifth of it).
+
+        `field(k)`: the k-th field (T, world); `gradient`: the gradient the stream alternates
+        with 1.5 times it.
+        """
         from prb_estimator.ros.bag.record import BagRecorder
         n, ns = self.node, self.ns
         rec = BagRecorder(n, self.bag, namespace=ns, on_written=self.written)
-        want = ['field', 'field_gradient', 'constraints', 'prb/contact_1/wrench',
-                'prb/contact_2/wrench', 'prb/tip_wrench', 'prb/tip_pose', 'prb/shape',
+        want = ['field', 'field_gradient', 'constraints',
+                *(f'prb/contact_{i}/wrench' for i in range(1, self.n_contacts + 1)),
+                'prb/tip_wrench', 'prb/tip_pose', 'prb/shape',
                 'prb/estimate_inputs', 'estimator_node/parameters', *recorder_topics]
         assert spin_until(n, lambda: rec.recording(want), 60), (rec.topics, self.log())
         assert spin_until(n, lambda: self.pub_field.get_subscription_count() >= 2, 20)
@@ -135,7 +144,7 @@ class LiveRun:
                 P = shape + [0.0, 0.0, 2e-5 * np.sin(0.3 * k)]
                 self.pub_shape.publish(geo.np_to_path(P, np.stack([np.eye(3)] * len(P)),
                                                       tm.ns_to_stamp(now), 'prb_base'))
-            self.pub_field.publish(mag.np_to_field(field_at(k), tm.ns_to_stamp(now), 'world'))
+            self.pub_field.publish(mag.np_to_field(field(k), tm.ns_to_stamp(now), 'world'))
             stamps.append(now)
 
         t_next = [time.monotonic()]
@@ -143,7 +152,7 @@ class LiveRun:
             if k in changes:
                 self.set_parameter(*changes[k])
             if k % 20 == 0:                       # another gradient (best effort)
-                self.pub_grad.publish(mag.np_to_gradient(G0 * (1.0 + 0.5 * (k // 20 % 2))))
+                self.pub_grad.publish(mag.np_to_gradient(gradient * (1.0 + 0.5 * (k // 20 % 2))))
             send(k)
             t_next[0] += 1.0 / FIELD_RATE
             spin_until(n, lambda: time.monotonic() >= t_next[0],
@@ -165,7 +174,12 @@ class LiveRun:
 
         def published_all() -> bool:    # every output of every estimate the record names
             published = sum(r.outcome == record.PUBLISHED for r in self.records)
-            return all(self.written_counts.get(t, 0) >= published for t in outputs)
+            # a found contact's topics: with the estimate of each new tracked shape only
+            searched = sum(r.outcome == record.PUBLISHED and r.tracked_shape_stamp_ns != (
+                self.records[i - 1].tracked_shape_stamp_ns if i else None)
+                for i, r in enumerate(self.records))
+            return all(self.written_counts.get(t, 0) >= (searched if '/found_' in t else
+                                                         published) for t in outputs)
         assert spin_until(n, published_all, 30), (len(self.records), self.written_counts,
                                                   self.log())
         assert all(f.done() for f in getattr(self, '_pending', [])), 'a parameter change pends'
@@ -186,7 +200,8 @@ def _estimates(bag: Path, prefix: str) -> dict:
     out = {}
     with BagReader(bag) as r:
         topics = [t for t in r.topics if t.startswith(prefix + '/') and re.fullmatch(
-            r'/prb/(contact_\d+/(wrench|force_covariance)|tip_wrench|tip_pose|shape)',
+            r'/prb/(contact_\d+/(wrench|force_covariance)|tip_wrench|tip_pose|shape'
+            r'|found_\d+/(wrench|point|arc_length|state|force_covariance))',
             t[len(prefix):])]
         for t, m, _log in r.messages(topics):
             out.setdefault(t[len(prefix):], []).append(m)
@@ -197,7 +212,8 @@ def _by_stamp(items: list) -> dict:
     return {tm.stamp_to_ns(m.header.stamp): m for m in items}
 
 
-def assert_bit_for_bit(out: Path, ns: str, fused: bool):
+def assert_bit_for_bit(out: Path, ns: str, fused: bool,
+                       required=('/prb/contact_1/wrench', '/prb/contact_2/wrench', '/prb/shape')):
     """
     Check that every live estimate has its replayed twin with the same values, and no other.
 
@@ -208,7 +224,7 @@ def assert_bit_for_bit(out: Path, ns: str, fused: bool):
     again = _estimates(out, f'/{ns}')
     again = {t: v for t, v in again.items() if not t.startswith('/live/')}
     assert set(live) == set(again), (sorted(live), sorted(again))
-    assert {'/prb/contact_1/wrench', '/prb/contact_2/wrench', '/prb/shape'} <= set(live)
+    assert set(required) <= set(live)
     if fused:
         assert '/prb/contact_1/force_covariance' in live
     for t in live:
@@ -336,6 +352,36 @@ def test_fused_replay_with_a_tracked_shape_reproduces_the_live_estimates(ros_dom
         lv = _by_stamp(live['/prb/shape'])
         other = _by_stamp(_estimates(tmp_path / 'stamp_order', f'/{run.ns}')['/prb/shape'])
         assert any(other[s] != lv[s] for s in lv)
+
+
+@pytest.mark.graph
+def test_contact_search_replay_reproduces_the_live_estimates(ros_domain_id, tmp_path, capsys):
+    """max_contacts: the searched shapes' found contacts and the held fields between, again."""
+    import sys
+    sys.path.insert(0, str(ROOT / 'bench'))
+    import bench_contact_search as bench
+    # a frame of the Cosserat rod with one contact (27 mN at 65.7 mm), the node told of none
+    frame = bench.draw_frame(0, 1, 41)
+    params = {'mode': 'tracked_shape', 'max_contacts': 2, 'contact_arc_lengths': [],
+              'prb_set': 'table1', 'diagnostics_period': 0.5, 'tracked_shape_timeout': 5.0}
+    run = LiveRun(ros_domain_id, tmp_path, 'rp_found', params, shapes=True)
+    found = [f'prb/found_{i}/{w}' for i in (1, 2)
+             for w in ('wrench', 'point', 'arc_length', 'state', 'force_covariance')]
+    try:
+        run.run(100, shape=frame['tracked'], recorder_topics=['tracker/shape', *found],
+                field=lambda k: frame['field'] * (1.0 + 0.01 * np.sin(0.05 * k)),
+                gradient=frame['gradient'])
+    finally:
+        codes = run.close()
+    assert codes[f'{run.ns}/estimator_node'] == 0, run.log()
+    out = tmp_path / 'replayed'
+    assert prb(['bag', 'replay', str(run.bag), '--out', str(out)]) == 0
+    text = capsys.readouterr().out
+    assert 'every replayed field ended as it did live' in text, text
+    live = assert_bit_for_bit(out, run.ns, fused=False, required=[f'/{t}' for t in found])
+    states = [m.vector.x for m in live['/prb/found_1/state']]
+    assert len(states) >= 5 and any(x > 0 for x in states), states      # a contact was found
+    assert len(live['/prb/shape']) > 2 * len(states)    # the fields between the shapes too
 
 
 # ---------------------------------------------------------------------------------- no processes

@@ -79,12 +79,17 @@ DEFAULT_TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec('prb/tip_wrench', WRENCH_STAMPED),
     TopicSpec('prb/tip_pose', POSE_STAMPED),
     TopicSpec('prb/shape', PATH),
+    *(TopicSpec(name, kind) for name, kind in FOUND_TOPICS.items()),
     TopicSpec('tracker/shape', PATH),
     TopicSpec('tracker/tip_pose', POSE_STAMPED),
     TopicSpec('sim/shape', PATH),
     TopicSpec('sim/tip_pose', POSE_STAMPED),
     TopicSpec('sim/field', MAGNETIC_FIELD),
     TopicSpec('sim/contact_{i}/wrench', WRENCH_STAMPED),
+    # the sim's obstacles: each truth contact's force, point and arc length (x; z: 1 = in use)
+    TopicSpec('sim/obstacle_contact_{i}/wrench', WRENCH_STAMPED),
+    TopicSpec('sim/obstacle_contact_{i}/point', POINT_STAMPED),
+    TopicSpec('sim/obstacle_contact_{i}/arc_length', VECTOR3_STAMPED),
     TopicSpec('fixture_{i}/wrench', WRENCH_STAMPED),      # one K3D40 driver per fixture namespace
     TopicSpec('target_tip', POINT_STAMPED),
     # one per settled demo step; frame_id = step

@@ -101,6 +101,21 @@ PARAMS = [
     Param('lab.lens_k2', 0.05, 'radial distortion k2 of both lenses', (-1.0, 1.0), read_only=True),
     Param('lab.lens_calibration_error', 0.05, 'CameraInfo distortion = true × (1 ± this), uniform '
           'per coefficient', (0.0, 1.0), read_only=True),
+    # obstacles the estimator is not told about (prb_estimator.core.sim.obstacle_layout)
+    Param('obstacles', 'none', "rigid obstacles the field bends the tube into: 'none'; 'rings' "
+          '(obstacle_count rings threaded on the tube); \'wall\' (a plane the tube meets with '
+          "its end); 'mixed' (a ring and a wall); placed from obstacle_seed for the contact "
+          'field sequence (prb_estimator.core.sim.obstacle_layout)', read_only=True,
+          choices=('none', 'rings', 'wall', 'mixed')),
+    Param('obstacle_seed', 1, 'seed of the obstacle layout (arc lengths, sides, clearances)',
+          (0, 2 ** 31 - 1), read_only=True),
+    Param('obstacle_count', 2, "number of rings with obstacles: 'rings'", (1, 2), read_only=True),
+    Param('obstacle_field', 0.008, 'field magnitude of the contact sequence the layout is sized '
+          'for (its clearances give 18-30 mN at the design steps)', (0.001, 0.03),
+          read_only=True, unit='T'),
+    Param('obstacle_slots', 4, 'obstacle contacts published, sim/obstacle_contact_<j>/* for j = 1 '
+          'to this (base to tip); a slot without a contact publishes zeros', (1, 16),
+          read_only=True),
     Param('diagnostics_period', 1.0, 'diagnostics period', (0.05, 60.0), read_only=True, unit='s'),
 ]
 

@@ -304,7 +304,8 @@ class ObstacleSolution(ContactList):
     ≥ −tol, contacts' gaps within tol, λ ≥ 0). `min_gap`: the least gap over the checked
     samples of all obstacles (m). `newton_iterations` counts Newton steps over all stages,
     `active_set_changes` the contacts added, dropped or merged, `rod_solves` the calls of
-    :func:`~.cosserat.solve` (each a batch).
+    :func:`~.cosserat.solve` (each a batch). `warm_started`: solved from the `warm_start` given
+    at the full load (one stage), not by the ramp from rest.
     """
 
     solution: rm.RodSolution
@@ -317,6 +318,7 @@ class ObstacleSolution(ContactList):
     min_gap: float
     seconds: float
     message: str = ''
+    warm_started: bool = False
 
 
 # ----------------------------------------------------------------------------------------------
@@ -722,6 +724,41 @@ def _predict(active, unknowns, last, step, prob):
     return trial, unknowns + ratio * (unknowns - u0)
 
 
+def _warm(prob: _Problem, newton: _Newton, warm: Optional[ObstacleSolution], merge: float,
+          max_changes: int):
+    """
+    Return (ok, solution, active set, changes) at the full load from `warm`, or None.
+
+    The warm solution's contacts (their sides the normals it solved) and rod unknowns start the
+    active set's loop at α = 1: one load step from that state. None (the caller ramps from rest)
+    when there is no usable warm solution (not converged, another rod length, fixture count or
+    obstacle list), when the loop fails, or when a point of the tube may have passed through a
+    thin obstacle between the warm state and the new one (the check of a ramp step).
+    """
+    if warm is None or not warm.converged:
+        return None
+    w = warm.solution
+    if (w.positions is None or w.unknowns.shape[0] != 1 or abs(w.s[-1] - prob.L) > 1e-12
+            or any(c.obstacle >= len(prob.obstacles) for c in warm.contacts)):
+        return None
+    if w.fixture_forces.shape[1] != len(prob.kw['fixtures']):
+        return None
+    prob.alpha = 1.0
+    active = [_Active(c.obstacle, float(c.arc_length), np.array(c.force, dtype=float),
+                      bool(c.at_end), np.array(c.normal, dtype=float)) for c in warm.contacts]
+    try:
+        ok, sol, gp, _msg, changes = _active_set(prob, newton, active, w.unknowns[0], merge,
+                                                 max_changes)
+    except ValueError:          # a warm state the rod's solver refuses: ramp from rest
+        return None
+    if not ok:
+        return None
+    G0, P0 = prob.gaps(w)
+    if _skipped(prob, P0, G0, gp[1], gp[0]):
+        return None
+    return True, sol, active, changes
+
+
 def solve_with_obstacles(rod: rm.Rod, obstacles: Sequence[Obstacle], *,
                          magnet: Optional[rm.TipMagnet] = None, tip_mass=0.0,
                          gravity=(0.0, 0.0, -9.81), fixtures: Sequence[rm.Fixture] = (),
@@ -731,7 +768,8 @@ def solve_with_obstacles(rod: rm.Rod, obstacles: Sequence[Obstacle], *,
                          check_spacing: float = 0.25e-3, merge_distance: float = 0.5e-3,
                          min_arc: float = 0.5e-3, max_newton: int = 25,
                          max_changes: int = 20, max_force: float = 1.0,
-                         min_step: float = 1.0 / 512) -> ObstacleSolution:
+                         min_step: float = 1.0 / 512, rod_tol: Optional[float] = None,
+                         warm_start: Optional[ObstacleSolution] = None) -> ObstacleSolution:
     """
     Solve the clamped rod pressed against rigid obstacles by frictionless point contacts.
 
@@ -746,7 +784,14 @@ def solve_with_obstacles(rod: rm.Rod, obstacles: Sequence[Obstacle], *,
     of the tube may have passed through a thin obstacle (a ring) in a step, doubled after a
     step that worked. Not converged (with a `message`) when a contact's λ exceeds `max_force`
     (N), no consistent active set is found or the ramp stalls. ValueError when the clamp is
-    inside an obstacle.
+    inside an obstacle. `rod_tol`: the rod solves' tolerance (:func:`~.cosserat.solve`'s `tol`;
+    None: its default).
+
+    `warm_start`: a converged solution of the same rod, obstacles and fixtures under nearby loads
+    (a live rig's previous state): its contacts and rod unknowns start the active set at the full
+    load, without the ramp, as one quasi-static load step from that state. It is taken when its
+    active set converges and no point of the tube passed through a thin obstacle between the two
+    states; otherwise the ramp from rest runs as without it (`warm_started` says which).
     """
     if not isinstance(rod, rm.Rod):
         raise TypeError('rod must be a Rod')
@@ -764,16 +809,26 @@ def solve_with_obstacles(rod: rm.Rod, obstacles: Sequence[Obstacle], *,
     t0 = time.perf_counter()
     kw = dict(fixtures=fixtures, distributed_force=distributed_force, tip_mass=tip_mass,
               gravity=gravity, steps=steps)
+    if rod_tol is not None:
+        kw['tol'] = float(rod_tol)
     prob = _Problem(rod, obstacles, tube_radius, magnet, kw, point_loads, check_spacing,
                     min_arc, tol, max_force)
     newton = _Newton(prob, max_newton)
-    # the rest (no field), then the ramp
-    prob.alpha = 0.0 if magnet is not None else 1.0
-    active: list = []
-    ok, sol, gp, message, changes = _active_set(prob, newton, active, None, merge_distance,
-                                                max_changes)
-    done, n_steps = prob.alpha, 0
     fixed = stages is not None
+    warmed = _warm(prob, newton, warm_start, merge_distance, max_changes)
+    if warmed is not None:
+        ok, sol, active, changes = warmed
+        message, n_steps, done = '', 1, 1.0
+    else:
+        # the rest (no field), then the ramp
+        iterations = newton.iterations        # those of a warm start that failed count too
+        newton = _Newton(prob, max_newton)
+        newton.iterations = iterations
+        prob.alpha = 0.0 if magnet is not None else 1.0
+        active: list = []
+        ok, sol, gp, message, changes = _active_set(prob, newton, active, None, merge_distance,
+                                                    max_changes)
+        done, n_steps = prob.alpha, 0
     step = 1.0 / int(stages) if fixed else 1.0
     last = None          # the step before: (its size, its contacts, its rod's unknowns)
     while ok and done < 1.0:
@@ -809,7 +864,7 @@ def solve_with_obstacles(rod: rm.Rod, obstacles: Sequence[Obstacle], *,
         abs(c.gap) <= tol and c.magnitude >= -1e-9 for c in contacts)
     return ObstacleSolution(sol, tuple(contacts), bool(ok), max(n_steps, 1),
                             newton.iterations, changes, prob.solves, min_gap,
-                            time.perf_counter() - t0, message)
+                            time.perf_counter() - t0, message, warmed is not None)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -15,6 +15,15 @@ length − magnet_length; the field is evaluated, and the magnetic force and the
 at the magnet's centre), a tilted dipole (`dipole_direction` in the end's body frame), the tube's
 own weight (`linear_density`), compliant fixtures (`fixture_compliance`, m/N) and whatever coil
 model it is given (the truth's Biot–Savart loops with gain errors).
+
+Obstacles (`RigConfig.obstacles`, :mod:`prb_estimator.core.rod.obstacles`): rigid rings or walls
+the estimator is not told about. With any, each rod solve of the fixed-point is
+:func:`~prb_estimator.core.rod.obstacles.solve_with_obstacles` with the same loads (magnet, tip
+weight, gravity, fixtures, the tube's weight), warm-started from the previous solve's active set
+and rod state (it falls back to its load ramp from rest when that fails), and the truth carries
+the obstacles' contacts: frictionless point contacts of the tube's surface (radius
+`tube_radius`) on the flexible part of the tube, s in [0, length − magnet_length]; the magnet
+body beyond is not tested against them. Without obstacles the rig solves exactly as before.
 """
 from __future__ import annotations
 
@@ -26,6 +35,7 @@ import numpy as np
 from prb_estimator.core.coils.model import CoilModel
 from prb_estimator.core.model import catheter
 from prb_estimator.core.rod import cosserat as rod_model
+from prb_estimator.core.rod import obstacles as obstacle_model
 
 
 @dataclass
@@ -71,6 +81,9 @@ class RigConfig:
     dipole_direction: tuple = (1.0, 0.0, 0.0)
     linear_density: float = 0.0      # kg/m: the tube's own weight
     fixture_compliance: float = 0.0  # m/N: the fixtures yield to their reactions
+    # rigid obstacles in prb_base (rod.obstacles.Obstacle: Ring, Wall) the tube may press on
+    obstacles: tuple = ()
+    tube_radius: float = catheter.TUBE_RADIUS   # m: the tube's outer radius against them
 
 
 @dataclass
@@ -89,6 +102,23 @@ class Truth:
     tip_moment: np.ndarray
     converged: bool
     solve_time: float
+    # the obstacles' contacts (rod.obstacles.Contact), base to tip; empty without obstacles
+    obstacle_contacts: tuple = ()
+
+    @property
+    def obstacle_arc_lengths(self) -> np.ndarray:
+        """Return the obstacle contacts' arc lengths (k,), m from the clamp."""
+        return np.array([c.arc_length for c in self.obstacle_contacts], dtype=float)
+
+    @property
+    def obstacle_points(self) -> np.ndarray:
+        """Return the obstacle contacts' points on the centreline (k, 3), m."""
+        return np.array([c.point for c in self.obstacle_contacts], dtype=float).reshape(-1, 3)
+
+    @property
+    def obstacle_forces(self) -> np.ndarray:
+        """Return the forces the obstacles exert on the tube (k, 3), N."""
+        return np.array([c.force for c in self.obstacle_contacts], dtype=float).reshape(-1, 3)
 
 
 class SimRig:
@@ -121,6 +151,18 @@ class SimRig:
         self.fixture_targets = held + offsets[:len(held)]
         self.fixtures = [rod_model.Fixture(s, t, compliance=c.fixture_compliance)
                          for s, t in zip(c.contact_arc_lengths, self.fixture_targets)]
+        self.obstacles = tuple(c.obstacles)
+        for i, o in enumerate(self.obstacles):
+            if not isinstance(o, obstacle_model.Obstacle):
+                raise TypeError(f'obstacles[{i}] must be an Obstacle, got {type(o).__name__}')
+        if self.obstacles:
+            P = rest.sample(np.linspace(0.0, self.flex_length, 329))[0]
+            inside = [i for i, o in enumerate(self.obstacles)
+                      if float(o.gap(P, c.tube_radius).min()) < 0.0]
+            if inside:
+                raise ValueError(f'the tube at rest is inside obstacle(s) {inside}')
+        self._obstacle_warm = None      # the last converged obstacle solve: the next one's start
+        self.rest = rest                # the rod at zero field (a layout places obstacles on it)
         self.truth = None
 
     def _centre(self, sol) -> np.ndarray:
@@ -143,6 +185,44 @@ class SimRig:
         A_B, A_G = self.coils.matrices(pw[None])
         return (A_B @ self.currents)[0], (A_G @ self.currents)[0]
 
+    def loads(self, field_base=None, gradient_base=None, field_fn=None) -> dict:
+        """
+        Return the rod's loads for a field (T) and gradient (T/m) at the magnet, in prb_base.
+
+        The keyword arguments of :func:`~prb_estimator.core.rod.cosserat.solve` and of
+        :func:`~prb_estimator.core.rod.obstacles.solve_with_obstacles` (magnet, tip mass,
+        gravity, fixtures, steps) for that field; or, with `field_fn` (positions (B, 3) in
+        prb_base → field (B, 3), gradient (B, 3, 3) in prb_base), for the field evaluated at the
+        solved magnet's centre.
+        """
+        c = self.cfg
+        if field_fn is None:
+            field = dict(field=np.asarray(field_base, dtype=float),
+                         gradient=np.asarray(gradient_base, dtype=float))
+        else:
+            field = dict(field_fn=field_fn)
+        magnet = rod_model.TipMagnet(c.dipole_moment, offset=0.5 * c.magnet_length,
+                                     direction=c.dipole_direction, **field)
+        return dict(fixtures=self.fixtures, magnet=magnet, tip_mass=c.magnet_mass,
+                    gravity=self.g_base, steps=c.steps)
+
+    def _solve_obstacles(self):
+        """
+        Return (rod solution, converged, contacts) against the obstacles for the currents.
+
+        One solve with the field evaluated at the solved magnet's centre (the rod's Newton
+        carries dB = G dp), warm-started from the last converged one. Not the fixed-point of the
+        free rig: the contacts make the tip's response to the field's change along its path
+        strong enough that those passes converge slowly (ratio ~0.4 measured).
+        """
+        res = obstacle_model.solve_with_obstacles(
+            self.rod, self.obstacles, tube_radius=self.cfg.tube_radius, rod_tol=self.cfg.tol,
+            warm_start=self._obstacle_warm, **self.loads(field_fn=self._field_fn))
+        self.last_obstacle_solve = res
+        if res.converged:
+            self._obstacle_warm = res
+        return res.solution, res.converged, res.contacts
+
     def step(self, currents) -> Truth:
         """Solve the rig for new coil currents (warm start from the last state)."""
         t0 = time.perf_counter()
@@ -161,26 +241,32 @@ class SimRig:
         # G·Δp between passes, so two or three passes reach the tolerance)
         tip = self._truth_centre if self.truth is not None else self._rest_centre
         ok = False
-        for _ in range(c.field_passes):     # tip: the magnet's centre
-            Bb, Gb = self._field_fn(tip[None])
-            magnet = rod_model.TipMagnet(c.dipole_moment, field=Bb[0], gradient=Gb[0],
-                                         offset=0.5 * c.magnet_length,
-                                         direction=c.dipole_direction)
-            sol = rod_model.solve(self.rod, fixtures=self.fixtures, magnet=magnet,
-                                  tip_mass=c.magnet_mass,
-                                  gravity=self.g_base, steps=c.steps, initial_guess=self._guess,
-                                  tol=c.tol)
-            ok = bool(sol.converged[0])
-            if not ok:
-                break
-            self._guess = sol
-            centre = self._centre(sol)
-            moved = np.linalg.norm(centre - tip)
-            tip = centre
-            if moved < c.tip_tolerance:
-                break
+        contacts = ()
+        if self.obstacles:
+            sol, ok, contacts = self._solve_obstacles()
+            if ok:
+                tip = self._centre(sol)
         else:
-            ok = False
+            for _ in range(c.field_passes):     # tip: the magnet's centre
+                Bb, Gb = self._field_fn(tip[None])
+                magnet = rod_model.TipMagnet(c.dipole_moment, field=Bb[0], gradient=Gb[0],
+                                             offset=0.5 * c.magnet_length,
+                                             direction=c.dipole_direction)
+                sol = rod_model.solve(self.rod, fixtures=self.fixtures, magnet=magnet,
+                                      tip_mass=c.magnet_mass,
+                                      gravity=self.g_base, steps=c.steps,
+                                      initial_guess=self._guess, tol=c.tol)
+                ok = bool(sol.converged[0])
+                if not ok:
+                    break
+                self._guess = sol
+                centre = self._centre(sol)
+                moved = np.linalg.norm(centre - tip)
+                tip = centre
+                if moved < c.tip_tolerance:
+                    break
+            else:
+                ok = False
         if ok:
             self._guess = sol
         self._truth_centre = tip
@@ -200,5 +286,6 @@ class SimRig:
                            tip_position=end + c.magnet_length * R_end[:, 0], tip_rotation=R_end,
                            contact_forces=sol.fixture_forces[0], field_world=Bw, gradient_world=Gw,
                            tip_force=sol.tip_force[0], tip_moment=sol.tip_moment[0], converged=ok,
-                           solve_time=time.perf_counter() - t0)
+                           solve_time=time.perf_counter() - t0,
+                           obstacle_contacts=tuple(contacts) if ok else ())
         return self.truth

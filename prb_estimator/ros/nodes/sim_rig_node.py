@@ -16,23 +16,32 @@ compliant fixtures, camera extrinsic error and lens distortion), publishes the f
 as measured (with noise), CameraInfo as calibrated, and writes the Hall-probe field-map
 calibration of its coils to `field_map_out` for coil_field_node. The drawn truth stays in this
 process (logged, never published except as the `sim/*` ground truth).
+
+`obstacles` (not 'none'): rigid rings and/or a wall placed from `obstacle_seed` on the truth's
+tube (prb_estimator.core.sim.obstacle_layout: sized for its contact field sequence), which the
+estimator is not told about. The truth's contacts on them are published, base to tip, in
+`obstacle_slots` slots `sim/obstacle_contact_<j>/{wrench,point,arc_length}` (a slot without a
+contact: zeros), and the obstacles as markers on `sim/obstacles` (latched).
 """
 from __future__ import annotations
 
 import os
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from geometry_msgs.msg import PoseArray, PoseStamped, WrenchStamped
+from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, MagneticField
 from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import MarkerArray
 
 from msg_adapters import geometry as geo, image as img, magnetic as mag
+from msg_adapters.obstacles import obstacle_markers
 from prb_estimator.core.coils.model import load_coil_config
 from prb_estimator.core.diagnostics import ERROR, OK, WARN, RateMeter
 from prb_estimator.core.gsv8.emulator import Gsv8Emulator, default_calibration
@@ -46,6 +55,7 @@ from prb_estimator.core.parameters.files import config_path
 from prb_estimator.core.parameters.sim_rig_node import SCHEMA
 from prb_estimator.core.sim.realism import (LAB_VALUES, LabProfile, Nominal, draw_truth,
                                             hall_probe_field_map, ideal_truth)
+from prb_estimator.core.sim.obstacle_layout import contact_sequence, place_obstacles
 from prb_estimator.core.sim.rig import RigConfig, SensorModel, SimRig
 from prb_estimator.core.vision.camera import load_stereo_cameras
 from prb_estimator.core.vision.renderer import Effects, Renderer
@@ -106,6 +116,23 @@ class SimRigNode(Node):
                                     linear_density=lab.linear_density,
                                     fixture_compliance=lab.fixture_compliance), self.coils)
         self.get_logger().info(f'realism: {lab.label}; truth {lab.summary(nominal)}')
+        self.layout = None
+        if v['obstacles'] != 'none':
+            fields = [st.field for st in contact_sequence(b=v['obstacle_field'])]
+            try:
+                self.layout = place_obstacles(self.rig, v['obstacle_seed'], v['obstacles'],
+                                              v['obstacle_count'], fields)
+            except RuntimeError as exc:
+                raise ParameterError(f'obstacles: {v["obstacles"]!r} with obstacle_seed '
+                                     f'{v["obstacle_seed"]}: {exc} (rings need the tube free '
+                                     'to swing: fewer fixtures, or another seed)') from exc
+            self.rig = SimRig(replace(self.rig.cfg, obstacles=self.layout.obstacles), self.coils)
+            info = self.layout.info
+            self.get_logger().info(
+                f'obstacles: {v["obstacles"]} (seed {v["obstacle_seed"]}): '
+                + '; '.join(f'{o.kind} {o.to_dict()}' for o in self.layout.obstacles)
+                + f'; designed at arc lengths {np.round(info["design_arcs"], 4).tolist()} m, '
+                f'contacts on {self.layout.contact_share:.0%} of the contact sequence')
         if lab.realism == 'lab' and v['field_map_out']:
             out = Path(v['field_map_out'])
             out.parent.mkdir(parents=True, exist_ok=True)
@@ -154,6 +181,20 @@ class SimRigNode(Node):
         self.pub_contacts = [self.create_publisher(WrenchStamped, f'sim/contact_{k + 1}/wrench',
                                                    RELIABLE)
                              for k in range(len(arcs))]
+        # the truth's obstacle contacts, slot j = the j-th contact from the base
+        self.pub_obstacle = []
+        self.obstacle_dropped = 0
+        if self.layout is not None:
+            for j in range(1, v['obstacle_slots'] + 1):
+                base = f'sim/obstacle_contact_{j}'
+                self.pub_obstacle.append((
+                    self.create_publisher(WrenchStamped, f'{base}/wrench', RELIABLE),
+                    self.create_publisher(PointStamped, f'{base}/point', RELIABLE),
+                    self.create_publisher(Vector3Stamped, f'{base}/arc_length', RELIABLE)))
+            self.pub_obstacles = self.create_publisher(MarkerArray, 'sim/obstacles', LATCHED)
+            self.pub_obstacles.publish(obstacle_markers(self.layout.obstacles,
+                                                        self.get_clock().now().to_msg(),
+                                                        'prb_base'))
         T = lab.measured_fixtures(self.rig.fixture_targets)     # what the lab measured of them
         self.pub_constraints.publish(geo.np_to_pose_array(T, np.tile(np.eye(3), (len(T), 1, 1)),
                                                           self.get_clock().now().to_msg(),
@@ -218,6 +259,24 @@ class SimRigNode(Node):
         self.pub_field.publish(mag.np_to_field(t.field_world, stamp, 'world'))
         for k, pub in enumerate(self.pub_contacts):
             pub.publish(geo.wrench_stamped(t.contact_forces[k], np.zeros(3), stamp, f))
+        if self.pub_obstacle:
+            self._publish_obstacle_contacts(t, stamp)
+
+    def _publish_obstacle_contacts(self, t, stamp) -> None:
+        """Publish the truth's obstacle contacts, base to tip, one per slot (zeros: none)."""
+        s, P, F = t.obstacle_arc_lengths, t.obstacle_points, t.obstacle_forces
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(P)) and np.all(np.isfinite(F))):
+            self.last_error = 'obstacle contact not finite: not published'
+            return
+        self.obstacle_dropped = max(0, len(s) - len(self.pub_obstacle))
+        f = 'prb_base'
+        for j, (pub_w, pub_p, pub_s) in enumerate(self.pub_obstacle):
+            held = j < len(s)
+            pub_w.publish(geo.wrench_stamped(F[j] if held else np.zeros(3), np.zeros(3), stamp,
+                                             f))
+            pub_p.publish(geo.point_stamped(P[j] if held else np.zeros(3), stamp, f))
+            pub_s.publish(geo.vector3_stamped([s[j] if held else 0.0, 0.0, 1.0 if held else 0.0],
+                                              stamp, f))
 
     def render(self) -> None:
         with self._truth_lock:       # never republish a truth older than one already published
@@ -244,9 +303,21 @@ class SimRigNode(Node):
         for k, emu in enumerate(self.emulators):
             st.add(f'fixture_{k + 1}_pty', emu.slave_path or 'unplugged')
         st.add('realism', self.lab.label)
+        if self.layout is not None:
+            st.add('obstacles', self.values['obstacles'])
+            if self.truth is not None:
+                st.add('obstacle_contacts', len(self.truth.obstacle_contacts))
+                forces = [c.magnitude for c in self.truth.obstacle_contacts]
+                st.add('obstacle_force_max_n', max(forces, default=0.0))
+            solve = getattr(self.rig, 'last_obstacle_solve', None)
+            if solve is not None:
+                st.add('obstacle_warm_started', solve.warm_started)
         st.summary(OK, 'simulating')
         if self.truth is None:
             st.merge_summary(WARN, 'no coil_currents yet')
+        if self.obstacle_dropped:
+            st.merge_summary(WARN, f'{self.obstacle_dropped} obstacle contact(s) beyond '
+                             f'obstacle_slots not published')
         if self.last_error:
             st.merge_summary(ERROR if 'did not converge' in self.last_error else WARN,
                              self.last_error)

@@ -50,8 +50,15 @@ The count. Greedy: from the best fit with k − 1 contacts, a scan over a grid o
 the best joint refinement with k contacts is kept. Contact k is accepted when its likelihood
 ratio Δχ² = χ²_(k−1) − χ²_k exceeds c = χ²₃⁻¹(1 − α) (three new unknowns: two force components
 and the arc length; α = `false_alarm` per added contact), every contact's drop-one Δχ² does,
-and its force is at least its detection limit in its direction (its Wald statistic at its arc
-length, λᵀ Σ_λ|s⁻¹ λ, exceeds c); else the search stops at k − 1. BIC
+and its force passes the test in its direction (its Wald statistic at its arc length,
+λᵀ Σ_λ|s⁻¹ λ, exceeds c); else the search stops at k − 1. α = 1e-4 (c = 21.1) by default: the
+scan looks over the whole tube for the best arc length, so a frame's false-alarm rate is several
+times α (on held-out contact-free rod frames at 0.1 mm noise, α = 1e-3 gave Δχ² above c in
+about 10 % of them). A fit with a found contact held at the distal bound s = L_flex − margin
+is not a candidate (`distal_guard`): the PRB's form error near the magnet, or an error of the
+magnet's model, looks like a load at the tip, which the bound's contact stands in for; the best
+of the other starts is taken instead (a contact within a grid step of the bound is still found
+when its arc length settles inside it). BIC
 χ² + n_p ln(n_e) is reported per count. A warm start (`starts`: the contacts a frame before had,
 e.g. a tracker's prediction) begins the count at them: their joint refinement, then the weakest
 whose drop-one Δχ² is at most c is dropped (refit) until every one passes, then the greedy
@@ -63,12 +70,19 @@ contact free to wander would otherwise take the place of one the count is still 
 
 The detection limit. At arc length s, with the chosen fit's unknowns profiled out, the Fisher
 information of a new contact's force is I(s) = A⊥ᵀ A⊥ (A = ∂e/∂λ at s, ⊥: orthogonal to the
-columns of the present unknowns). A force F gives an expected χ² gain Fᵀ I F; the limit is the
-force whose gain in its least visible direction equals the threshold:
-F_lim(s) = (c / λ_min(I(s)))^½. A found contact's own limit is (c λ_max(Σ_λk|s))^½, Σ_λk|s
-the covariance of its force at its arc length held, the other unknowns profiled (the same
-quantity at the fit; its force and arc length trade against each other, which the test of the
-force's existence, Δχ², already accounts for).
+columns of the present unknowns). A force F gives a χ² gain at its arc length distributed as
+the noncentral χ²₂(δ), δ = Fᵀ I F; the limit is a stated power: the force, in its least visible
+direction, whose gain exceeds c with probability β = `power` (0.95),
+
+    F_lim(s) = (δ_β / λ_min(I(s)))^½,   P(χ²₂(δ_β) > c) = β      (δ_β = 37.8 at c = 21.1),
+
+so a contact above it is missed in at most 1 − β of frames for want of evidence (the profile over
+s only adds to its gain); below it a miss is expected. A found contact's own limit is
+(δ_β λ_max(Σ_λk|s))^½, Σ_λk|s the covariance of its force at its arc length held, the other
+unknowns profiled (the same quantity at the fit). The limit is of detection, not of location:
+a force and its arc length trade against each other (a larger force nearer the clamp bends the
+proximal links alike), so a contact well above the limit may be found several mm off, and beside a
+contact found the limit near it rises steeply (the two are not separable there).
 
 The covariance of p is the Gauss–Newton inverse on the equilibrium manifold (the reduced
 Jacobian spans its tangent space: the same Σ = Z (Zᵀ EᵀE Z)⁻¹ Zᵀ as fused.py, restricted to p):
@@ -84,7 +98,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.polynomial import chebyshev as cheb
+from scipy.optimize import brentq
 from scipy.stats import chi2 as chi2_dist
+from scipy.stats import ncx2
 
 from prb_estimator.core.estimation.config import ManipulatorConfig
 from prb_estimator.core.estimation.fused import FusedEstimator, Measurements
@@ -95,6 +111,7 @@ from prb_estimator.core.screw import cross, skew
 
 E_Y = np.array([0.0, 1.0, 0.0])
 HELD_ARC_SIGMA = 1e-7      # m: the prior that holds a known contact's fixed arc length
+DISTAL_TOL = 1e-4          # m: a found contact this close to the distal bound is held by it
 
 
 @dataclass(frozen=True)
@@ -184,18 +201,20 @@ class FoundContact:
     lateral_covariance: np.ndarray    # (2, 2) N² (arc length profiled)
     normal: np.ndarray                # (3, 2): N(s), the tube's normal plane at s
     evidence: float                   # Δχ² of the fit without it (refit); nan: a known contact
-    detection_limit: float            # N: (c λ_max(Σ_λ|s))^½ at its arc length, any direction
+    detection_limit: float            # N: (δ λ_max(Σ_λ|s))^½ at its arc length, any direction
     direction_limit: float            # N: (c / ûᵀ Σ_λ|s⁻¹ û)^½ in its force's direction û
     known: bool = False               # a given contact (ContactPrior), not one found
 
 
 @dataclass
 class DetectionLimit:
-    """The smallest lateral force (N) a contact needs at arc length s to be found."""
+    """The lateral force (N) a contact at arc length s is found with probability `power`."""
 
     arc_lengths: np.ndarray           # (G,) m
     forces: np.ndarray                # (G,) N; inf where a contact there is not observable
     threshold: float                  # c, the χ² gain it must give
+    power: float = 0.95               # the probability of its χ² gain exceeding c at the limit
+    noncentrality: float = math.nan   # δ: its expected χ² gain at the limit (Fᵀ I F = δ)
 
     def __call__(self, s):
         """Return the limit (N) at arc lengths s (linear between the grid's points)."""
@@ -288,12 +307,12 @@ class ContactSearchEstimator:
     """Find 0..max_contacts contacts anywhere along the tube from one tracked shape."""
 
     def __init__(self, config: ManipulatorConfig, max_contacts: int = 2, n_segments: int = 4,
-                 false_alarm: float = 1e-3, force_prior_sigma: float = 0.2,
+                 false_alarm: float = 1e-4, force_prior_sigma: float = 0.2,
                  arc_margin: float = 0.005, min_separation: float = 0.008,
                  grid_step: float = 0.001, curve_degree: int = 8, starts: int = 3,
                  arc_shift_sigma: float = 1e-3, max_iter: int = 40,
-                 chi2_tol: float = 1e-9, scan_screen: float = 0.0,
-                 options: SolverOptions | None = None):
+                 chi2_tol: float = 1e-9, scan_screen: float = 0.0, distal_guard: bool = True,
+                 power: float = 0.95, options: SolverOptions | None = None):
         if max_contacts < 0 or n_segments < 1:
             raise ValueError('max_contacts must be ≥ 0 and n_segments ≥ 1')
         flex = config.rod.length - config.magnet_length
@@ -308,6 +327,13 @@ class ContactSearchEstimator:
         self.max_contacts = int(max_contacts)
         self.false_alarm = float(false_alarm)
         self.threshold = float(chi2_dist.ppf(1.0 - false_alarm, 3))
+        if not 0.0 < power < 1.0:
+            raise ValueError(f'power must be in (0, 1), got {power}')
+        # the stated limit: the force whose χ² gain (noncentral χ²₂(δ) at its arc length,
+        # δ = Fᵀ I F) exceeds c with probability `power`
+        self.power = float(power)
+        self.noncentrality = float(brentq(lambda d: ncx2.sf(self.threshold, 2, d) - power,
+                                          1e-6, 100.0 * self.threshold + 100.0))
         self.force_prior_sigma = float(force_prior_sigma)
         self.bounds = (float(arc_margin), float(flex - arc_margin))
         self.min_separation = float(min_separation)
@@ -319,6 +345,9 @@ class ContactSearchEstimator:
         # contact is tried only where the scan's linearised χ² gain reaches scan_screen × c
         # (0: always)
         self.chi2_tol, self.scan_screen = float(chi2_tol), float(scan_screen)
+        # a found contact held at the distal bound is the model's form error near the magnet
+        # standing in for a tip load, not a contact: such a fit is not a candidate
+        self.distal_guard = bool(distal_guard)
 
     # -- geometry of a contact --------------------------------------------------------------------
     def locate(self, s):
@@ -569,7 +598,8 @@ class ContactSearchEstimator:
         gain = -np.einsum('gi,gi->g', b, lam)
         wmin = np.linalg.eigvalsh(info)[:, 0]
         with np.errstate(divide='ignore'):
-            limit = np.where(wmin > 0, np.sqrt(self.threshold / np.maximum(wmin, 1e-300)), np.inf)
+            limit = np.where(wmin > 0, np.sqrt(self.noncentrality / np.maximum(wmin, 1e-300)),
+                             np.inf)
         return grid, gain, lam, limit
 
     def _starts(self, grid, gain, lam, taken):
@@ -629,7 +659,7 @@ class ContactSearchEstimator:
                 force=fit.N[k] @ fit.lam[k], force_covariance=D @ Sk @ D.T,
                 lateral=fit.lam[k].copy(), lateral_covariance=Sl, normal=fit.N[k].copy(),
                 evidence=float(ev[k]), known=bool(fit.wt[k] > 0),
-                detection_limit=float(math.sqrt(self.threshold
+                detection_limit=float(math.sqrt(self.noncentrality
                                                 * max(np.linalg.eigvalsh(Ss)[-1], 0.0))),
                 direction_limit=(float(math.sqrt(self.threshold / info_u)) if info_u > 0
                                  else math.inf)))
@@ -655,6 +685,11 @@ class ContactSearchEstimator:
         keep = np.arange(fit.K) != k
         return self.refine(fr, fit.lam[keep], fit.s[keep], fit.reg, fit.theta, fit.mu[keep],
                            fit.wt[keep])
+
+    def _at_distal_bound(self, fit: _Fit) -> bool:
+        """Tell whether a found contact of `fit` is held at the distal bound (distal_guard)."""
+        return self.distal_guard and bool(np.any(
+            fit.found & (fit.s >= self.bounds[1] - DISTAL_TOL)))
 
     def _weak(self, contacts) -> list:
         """Return the found contacts whose force is below their limit in its direction."""
@@ -708,7 +743,9 @@ class ContactSearchEstimator:
             drop = self._drop_one(fr, fit, base)
             mine = [ct for ct in self._contacts(fit, drop) if not ct.known]
             weak = {id(ct) for ct in self._weak(mine)}
-            bad = [i for i, ct in enumerate(mine) if drop[i] <= self.threshold or id(ct) in weak]
+            tip = self.bounds[1] - DISTAL_TOL if self.distal_guard else math.inf
+            bad = [i for i, ct in enumerate(mine) if drop[i] <= self.threshold or id(ct) in weak
+                   or ct.arc_length >= tip]
             if not bad:
                 return fit, drop
             worst = min(bad, key=lambda i: drop[i])
@@ -768,7 +805,8 @@ class ContactSearchEstimator:
             for s0, l0 in self._starts(grid, gain, lam, fit.s):
                 f = self.refine(fr, np.vstack([fit.lam, l0]), np.append(fit.s, s0), fit.reg,
                                 fit.theta, np.append(fit.mu, 0.0), np.append(fit.wt, 0.0))
-                if f is not None and (best is None or f.chi2 < best.chi2):
+                if f is not None and not self._at_distal_bound(f) and (
+                        best is None or f.chi2 < best.chi2):
                     best = f
             if best is None:
                 break
@@ -809,7 +847,8 @@ class ContactSearchEstimator:
         found = [ct for ct in every if not ct.known]
         return ContactSearchResult(
             contacts=found, count=len(found), criterion=criterion,
-            detection_limit=DetectionLimit(grid, limit, c), threshold=c,
+            detection_limit=DetectionLimit(grid, limit, c, self.power, self.noncentrality),
+            threshold=c,
             theta=fit.theta.copy(), joint_positions=kin.joints[0].copy(),
             registration=self._registration(fr, fit.reg), chi2=fit.chi2_shape, n_residuals=n_e,
             candidates=candidates, converged=bool(converged),
@@ -837,7 +876,7 @@ class ContactSearchEstimator:
         wt = np.array([k.weight for k in known])
         fit = self.refine(fr, np.zeros((len(known), 2)), mu, np.zeros(fr.n_reg), mu=mu, wt=wt)
         g, _, _, limit = self.scan(fr, fit, grid)
-        return DetectionLimit(g, limit, self.threshold)
+        return DetectionLimit(g, limit, self.threshold, self.power, self.noncentrality)
 
 
 __all__ = ['ContactPrior', 'ContactSearchEstimator', 'ContactSearchResult', 'DetectionLimit',

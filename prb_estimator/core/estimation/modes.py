@@ -418,7 +418,7 @@ class ContactSearchMode(EstimationMode):
     def search_settings(cls, settings) -> dict:
         v = settings.values
         out = {k: v[name] for name, k in cls.SEARCH.items() if name in v}
-        fa = out.get('false_alarm', 1e-3)
+        fa = out.get('false_alarm', 1e-4)
         if not 0 < fa < 1:
             raise ValueError(f'contact_search.false_alarm must be in (0, 1), got {fa}')
         return out

@@ -85,9 +85,9 @@ PARAMS = [
           'this many contacts anywhere along the tube in each tracked shape (beside the known '
           'ones at contact_arc_lengths), tracked over time, on prb/found_<i>/* (i = 1..this); '
           '0 = off', (0, 4), read_only=True),
-    Param('contact_search.false_alarm', 1e-3, 'max_contacts: false-alarm probability of each '
-          'contact added: it must lower the shape χ² by more than χ²₃⁻¹(1 − this) (16.3 at '
-          '1e-3)', (1e-12, 0.5)),
+    Param('contact_search.false_alarm', 1e-4, 'max_contacts: false-alarm probability of each '
+          'contact added: it must lower the shape χ² by more than χ²₃⁻¹(1 − this) (21.1 at '
+          '1e-4)', (1e-12, 0.5)),
     Param('contact_search.segments', 4, 'max_contacts: PRB segments of the chain, equal, '
           'independent of where the contacts are', (1, 12), read_only=True),
     Param('contact_search.force_prior_sigma', 0.2, 'max_contacts: weak prior 1-sigma of each '

@@ -266,7 +266,7 @@ CASES = [
         'estimate contact without arc_length',
         'estimate --scenario {in} --out {out}',
         contact0(arc_length=...),
-        "contacts[0]: missing key(s) 'arc_length'",
+        'contacts[0]: give either "arc_length" or "arc_length_prior"',
     ),
     (
         'estimate contact without position',
@@ -319,7 +319,7 @@ CASES = [
         'estimate contact unknown key',
         'estimate --scenario {in} --out {out}',
         contact0(arc=0.03),
-        "contacts[0]: unknown key(s) 'arc' (known: arc_length, position, position_sigma)",
+        "contacts[0]: unknown key(s) 'arc' (known: arc_length, arc_length_prior, position, position_sigma)",
     ),
     (
         'estimate contact position short',
@@ -331,13 +331,13 @@ CASES = [
         'estimate contacts out of order',
         'estimate --scenario {in} --out {out}',
         contact0(arc_length=0.07),
-        'arc lengths increasing',
+        'arc lengths (or prior means) increasing',
     ),
     (
         'estimate contact beyond tip',
         'estimate --scenario {in} --out {out}',
         scenario(contacts=[{'arc_length': 0.09, 'position': [0.08, 0, 0]}]),
-        'arc lengths increasing',
+        'arc lengths (or prior means) increasing',
     ),
     (
         'estimate unknown key',

@@ -51,9 +51,13 @@ WAIT_EXCEEDED, NOT_COMMANDING, NOT_SETTLED = DROP_REASONS
 # what `prb bag record` logs once its subscriptions exist (prb_estimator.cli.verbs.bag)
 RECORDING = 'recording into'
 # the drivers' streams, which start at activation: the recorder knows their publishers first
+# (the force sensors' only in a scenario with fixtures)
 DRIVER_TOPICS = ('/field', '/field_gradient', '/coil_currents', '/tracker/shape',
                  '/tracker/tip_pose') + tuple(f'/fixture_{k + 1}/wrench'
                                               for k in range(len(CONTACTS)))
+# the scenarios: 'paper' (the paper's Sec. 4.3 with fixtures and force sensors), 'contact'
+# (contacts of unknown location: obstacles the estimator is not told about; lab/contact_demo.py)
+SCENARIOS = ('paper', 'contact')
 
 # the estimators run at this lower CPU priority: on the demo's two cores the rig, the drivers and
 # the recorder keep their rates first, and an estimator takes the rest (it estimates the newest
@@ -80,6 +84,7 @@ class DemoOptions:
     stalls: dict = field(default_factory=dict)
     # lab: the calibration run before the experiment (0: none, no fused comparison)
     calibration_steps: int = 24
+    scenario: str = 'paper'       # SCENARIOS
 
 
 def realism_label(opts: DemoOptions) -> str:
@@ -114,14 +119,23 @@ def log(opts: DemoOptions, text: str) -> None:
 
 def fused_run(opts: DemoOptions) -> bool:
     """Tell whether the run calibrates and estimates fused (lab realism with calibration steps)."""
-    return opts.realism == 'lab' and opts.calibration_steps > 0
+    return opts.scenario == 'paper' and opts.realism == 'lab' and opts.calibration_steps > 0
+
+
+def fixtures_of(opts: DemoOptions) -> list:
+    """Return the fixtures' arc lengths (m) of the scenario: one force sensor each."""
+    return CONTACTS if opts.scenario == 'paper' else []
 
 
 def lab_graph_of(out: Path, opts: DemoOptions, estimator: bool) -> list:
     """Return the demo's lab graph (prb_estimator.lab.graph.sim_lab), with or without estimator."""
-    return lab_graph.sim_lab(str(out / 'pty'), prb_set=opts.prb_set, contacts=CONTACTS,
-                             realism=opts.realism, seed=opts.seed, sim={'seed': opts.seed},
-                             estimator=estimator)
+    sim, est = {'seed': opts.seed}, None
+    if opts.scenario == 'contact':
+        from prb_estimator.lab import contact_demo
+        sim, est = {**sim, **contact_demo.sim_params(opts)}, contact_demo.ESTIMATOR_PARAMS
+    return lab_graph.sim_lab(str(out / 'pty'), prb_set=opts.prb_set, contacts=fixtures_of(opts),
+                             realism=opts.realism, seed=opts.seed, sim=sim,
+                             estimator=estimator, estimator_params=est)
 
 
 def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list:
@@ -139,9 +153,10 @@ def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list:
     # measured (the Hall-probe field map it writes, `constraints`, sensor readings, images)
     field_map = Path(lab_graph.field_map_path(str(pty))) if opts.realism == 'lab' else None
     graph = lab_graph_of(out, opts, estimator=not fused_run(opts))
-    links = [pty / f'fixture_{k + 1}' for k in range(len(CONTACTS))]
+    links = [pty / f'fixture_{k + 1}' for k in range(len(fixtures_of(opts)))]
     waiting = list(graph)
-    deadline = time.monotonic() + 30
+    # (the rig places its obstacles before it writes the field map: a minute more on 2 cores)
+    deadline = time.monotonic() + (30 if opts.scenario == 'paper' else 180)
     while waiting:
         for spec in list(waiting):
             needs = links if spec.executable == 'k3d40_node' else \
@@ -167,9 +182,15 @@ def recorded_topics(opts: DemoOptions) -> list[str]:
     if fused_run(opts):                     # the fused estimator's outputs, in its namespace
         topics += [t.name for t in lab_comparison.recorded_topics()]
     # each contact's topics by name too: the recorder subscribes to those before their
-    # publishers start, so it has their first messages
+    # publishers start, so it has their first messages (the contact scenario: every slot of the
+    # truth's obstacle contacts and of the found ones)
+    if opts.scenario == 'contact':
+        from prb_estimator.lab import contact_demo
+        n = contact_demo.SLOTS
+    else:
+        n = len(CONTACTS)
     return topics + [t.replace('{i}', str(k + 1)) for t in topics if '{i}' in t
-                     for k in range(len(CONTACTS))]
+                     for k in range(n)]
 
 
 def wait_publishers_known(b: Bringup, key: str, topics, timeout: float) -> None:
@@ -222,6 +243,7 @@ class Conductor:
     """
 
     def __init__(self, opts: DemoOptions):
+        """Make the conductor's node; it waits for the force sensors of `opts`' fixtures."""
         import rclpy
         from geometry_msgs.msg import Vector3Stamped, WrenchStamped
         from nav_msgs.msg import Path as PathMsg
@@ -258,19 +280,24 @@ class Conductor:
                               QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                                          durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.enable = n.create_client(SetBool, 'enable')
-        self.tares = [n.create_client(Trigger, f'fixture_{k + 1}/tare')
-                      for k in range(len(CONTACTS))]
+        n_fix = len(fixtures_of(opts))
+        # the force sensors and the truth's reactions at the fixtures (none: no fixture)
+        self.sensors, self.truths = SENSORS[:n_fix], TRUTHS[:n_fix]
+        self.tares = [n.create_client(Trigger, f'fixture_{k + 1}/tare') for k in range(n_fix)]
+        # ROS time (ns) since which the step being marked had settled (set by run_steps)
+        self.settled_since_ns = None
         self._header_stamp = header_stamp_from_cdr
         self.seen = {}              # topic → messages received
         self.newest = {}            # topic → the newest message's CDR bytes
         self.newest_stamp_ns = {}   # topic → the newest header stamp received
         # per force sensor: its newest stamps
-        self.sensor_stamps_ns = {t: collections.deque(maxlen=SENSOR_WINDOW) for t in SENSORS}
+        self.sensor_stamps_ns = {t: collections.deque(maxlen=SENSOR_WINDOW)
+                                 for t in self.sensors}
         # the live estimator's outputs a mark waits for (none while no estimator runs)
         self.estimates: tuple = ()
         types = {'field': MagneticField, 'sim/field': MagneticField, 'tracker/shape': PathMsg,
                  'sim/shape': PathMsg}
-        types.update({t: WrenchStamped for t in SENSORS + TRUTHS})
+        types.update({t: WrenchStamped for t in self.sensors + self.truths})
         for topic, typ in types.items():
             self._listen(topic, typ)
 
@@ -425,7 +452,7 @@ class Conductor:
         sim_field = self._decoded('sim/field', MagneticField)
         if coil_field is None or sim_field is None:
             return False
-        for truth_topic, sensor_topic in zip(TRUTHS, SENSORS):
+        for truth_topic, sensor_topic in zip(self.truths, self.sensors):
             truth, sensed = (self._decoded(t, WrenchStamped) for t in (truth_topic, sensor_topic))
             if truth is None or sensed is None:
                 return False
@@ -520,6 +547,7 @@ def run_steps(c: Conductor, steps, opts: DemoOptions, mark, drop=None):
             elif commanding == 0:               # the coils stopped: the state may move again
                 ok_since = since_ns = None
             if since_ns is not None and c.caught_up(since_ns):
+                c.settled_since_ns = since_ns
                 mark(s.index)
                 break
             if now - t0 >= opts.max_wait:   # not commanding, or the truth still moving: dropped
@@ -567,6 +595,7 @@ class Progress:
     window_ns: tuple | None = None          # (first command, last step end), ROS time
     interrupted: DemoInterrupted | None = None
     phases: dict = field(default_factory=dict)      # phase → s
+    settled: dict = field(default_factory=dict)     # marked step → ROS time (ns) it settled
 
 
 def run(opts: DemoOptions) -> dict:
@@ -634,17 +663,17 @@ def _conduct(c: Conductor, b: Bringup, graph: list, out: Path, opts: DemoOptions
     from std_srvs.srv import SetBool, Trigger
     # the drivers: configure, then activate once the recorder knows their publishers (their
     # first messages go into the bag)
+    drivers = DRIVER_TOPICS[:len(DRIVER_TOPICS) - len(CONTACTS) + len(c.sensors)]
     bring_up_managed(c.node, graph, configured=lambda: wait_publishers_known(
-        b, RECORDER, DRIVER_TOPICS, 60))
+        b, RECORDER, drivers, 60))
     log(opts, 'drivers configured and active: ' + ', '.join(s.key for s in graph if s.managed))
-    missing = c.wait_for(['tracker/shape', 'sim/shape', 'fixture_1/wrench', 'fixture_2/wrench',
-                          'field'], 60)
+    missing = c.wait_for(['tracker/shape', 'sim/shape', *c.sensors, 'field'], 60)
     if missing:
         dead = b.dead()
         raise RuntimeError(f'pipeline did not come up: no {", ".join(missing)}'
                            + (f'; exited: {dead}' if dead else ''))
-    c.wait_recording(RECORDER, ['/field', '/tracker/shape', '/fixture_1/wrench', '/sim/field',
-                                '/constraints'], 60, b.dead)
+    c.wait_recording(RECORDER, ['/field', '/tracker/shape', *('/' + t for t in c.sensors[:1]),
+                                '/sim/field', '/constraints'], 60, b.dead)
     for k, cl in enumerate(c.tares):          # zero field: the fixtures rest unloaded
         r = call_service(cl, Trigger.Request(), 20.0)
         if not r.success:
@@ -665,7 +694,11 @@ def _conduct(c: Conductor, b: Bringup, graph: list, out: Path, opts: DemoOptions
         progress.phases['calibration'] = time.monotonic() - t
     else:
         c.wait_for_estimates('')
-    steps = paper_sequence(opts.steps)
+    if opts.scenario == 'contact':
+        from prb_estimator.lab import contact_demo
+        steps = contact_demo.sequence(opts)
+    else:
+        steps = paper_sequence(opts.steps)
     log(opts, f'running {len(steps)} steps of {opts.hold:.2f} s')
     t = time.monotonic()
     lapses0 = c.lapses              # (the calibration run's are not counted)
@@ -674,6 +707,7 @@ def _conduct(c: Conductor, b: Bringup, graph: list, out: Path, opts: DemoOptions
     def mark(index: int) -> None:
         c.mark_frame(index)
         progress.steps_done += 1
+        progress.settled[index] = c.settled_since_ns
 
     def drop(index: int, reason: str) -> None:
         c.drop_frame(index, reason)
@@ -712,7 +746,11 @@ def _finish(out: Path, bag_path: Path, opts: DemoOptions, graph: list, codes: di
     summary, text = {}, None
     index = None
     try:
-        if fused:                       # positions-only: replayed from the bag
+        if opts.scenario == 'contact':  # found contacts against the truth's (lab/contact_demo)
+            from prb_estimator.lab import contact_demo
+            rep = contact_demo.report(bag_path, out, opts, graph, progress.settled,
+                                      progress.window_ns)
+        elif fused:                     # positions-only: replayed from the bag
             live = lab_comparison.replay_positions_only(
                 bag_path, out / 'positions_only_bag', lab_graph_of(out, opts, estimator=True))
             index = bag_index(live)
@@ -729,6 +767,8 @@ def _finish(out: Path, bag_path: Path, opts: DemoOptions, graph: list, codes: di
     summary.update({'exit_codes': codes, 'steps': opts.steps, 'steps_done': progress.steps_done,
                     'realism': opts.realism, 'realism_label': realism_label(opts),
                     'coil_lapses': lapses})
+    if opts.scenario != 'paper':
+        summary['scenario'] = opts.scenario
     if stopped is not None:
         summary.update({'partial': True, 'interrupted': stopped.signal,
                         'exit_status': stopped.code})
@@ -746,7 +786,8 @@ def _finish(out: Path, bag_path: Path, opts: DemoOptions, graph: list, codes: di
                                  if k in ('rows', 'coverage_n', 'calibrated')}
         progress.phases['comparison'] = time.monotonic() - t
     rate_rows = rates.rate_table(bag_path, out / 'logs' / 'published', progress.window_ns,
-                                 rates.nominal_rates(graph, len(CONTACTS)) if graph else {})
+                                 rates.nominal_rates(graph, len(fixtures_of(opts)))
+                                 if graph else {})
     window_s = None if progress.window_ns is None else \
         (progress.window_ns[1] - progress.window_ns[0]) / 1e9
     rate_text = rates.format_table(rate_rows, window_s)

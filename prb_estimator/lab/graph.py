@@ -99,16 +99,17 @@ def sim_lab(pty_dir: str = PTY_DIR, prb_set: str = 'table1',
             contacts=catheter.CONTACT_ARC_LENGTHS, base_pose=BASE_POSE,
             image_qos: str = 'reliable', estimator: bool = True, force_sensors: bool = True,
             sim: dict | None = None, coil: dict | None = None, realism: str = 'ideal',
-            seed: int = 1) -> list[NodeSpec]:
+            seed: int = 1, estimator_params: dict | None = None) -> list[NodeSpec]:
     """
     Return the demo's graph.
 
     sim_rig_node (truth, cameras, emulated GSV-8s), coil_field_node, one k3d40_node per fixture
     (namespace fixture_<i>), stereo_tracker_node and estimator_node. The k3d40 nodes get the
-    emulated sensors' calibration matrix (SENSOR_CALIBRATION). `sim` and `coil` are extra
-    parameters of sim_rig_node and coil_field_node. `realism` 'lab': sim_rig_node draws its
-    truth from `seed` (prb_estimator.core.sim.realism) and writes the Hall-probe field map
-    `pty_dir`/field_map.npz that coil_field_node loads (start it once the file exists).
+    emulated sensors' calibration matrix (SENSOR_CALIBRATION). `sim`, `coil` and
+    `estimator_params` are extra parameters of sim_rig_node, coil_field_node and estimator_node.
+    `realism` 'lab': sim_rig_node draws its truth from `seed` (prb_estimator.core.sim.realism)
+    and writes the Hall-probe field map `pty_dir`/field_map.npz that coil_field_node loads
+    (start it once the file exists).
     """
     contacts = [float(s) for s in contacts]
     common = {'base_pose': list(base_pose)}
@@ -140,7 +141,8 @@ def sim_lab(pty_dir: str = PTY_DIR, prb_set: str = 'table1',
     if estimator:
         nodes.append(NodeSpec('estimator_node',
                               params={**common, 'prb_set': prb_set,
-                                      'contact_arc_lengths': contacts}))
+                                      'contact_arc_lengths': contacts,
+                                      **(estimator_params or {})}))
     return _checked(nodes)
 
 

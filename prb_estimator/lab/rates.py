@@ -23,8 +23,11 @@ def nominal_rates(graph, n_contacts: int) -> dict[str, float]:
 
     The coil node's three streams at its publish_rate; each force sensor at the rig's
     sensor_rate (k3d40_node publishes every device frame); the cameras (their camera_info, beside
-    each image) and the tracker's shape at camera_rate. The rig's truth (sim/...) has no nominal
-    rate: it is published once per solve of the newest currents, as fast as the rod solves.
+    each image) and the tracker's shape at camera_rate. An estimator that searches for contacts
+    of unknown location (`max_contacts` > 0) searches every tracked shape: its found-contact
+    slots (`prb/found_1/state`, one per searched shape) at camera_rate too. The rig's truth
+    (sim/...) has no nominal rate: it is published once per solve of the newest currents, as fast
+    as the rod solves.
     """
     values = {spec.key: spec.values() for spec in graph}
     coil = values['coil_field_node']['publish_rate']
@@ -35,6 +38,9 @@ def nominal_rates(graph, n_contacts: int) -> dict[str, float]:
             out[f'/fixture_{k}/wrench'] = sim['sensor_rate']
     for t in ('/camera_top/camera_info', '/camera_side/camera_info', '/tracker/shape'):
         out[t] = sim['camera_rate']
+    est = values.get('estimator_node')
+    if est is not None and int(est.get('max_contacts', 0)) > 0:
+        out['/prb/found_1/state'] = sim['camera_rate']
     return out
 
 

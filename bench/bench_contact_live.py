@@ -1,0 +1,145 @@
+"""
+Contacts of unknown location, live: the estimator's searched shapes against the camera rate.
+
+Runs `prb demo --scenario contact` (the whole lab graph as separate processes: sim_rig_node with
+its rings, coil_field_node, stereo_tracker_node, estimator_node with `max_contacts: 2`, the
+recorder) for `--steps` steps and reads, over the steps' window: the estimator's searched shapes
+per second (`prb/found_1/state`, one per searched shape) against the tracker's shapes per second,
+the search time (the estimator's /diagnostics `contact_search_ms_mean`/`_max`) and the
+distribution of a search's result after the field it came with (bag stamps and log times), and
+the CPU of the estimator process (its /proc utime + stime, sampled every second, over the steps:
+seconds of CPU per second, 1.0 = one core).
+
+    .venv/bin/python bench/bench_contact_live.py [--steps 24] [--realism ideal] [--seed 1]
+        [--domain-id 82] [--out /tmp/bench_contact_live]
+
+Writes bench/results/contact_live.json (benchlib: meta with the machine reference).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / 'bench'))
+import benchlib  # noqa: E402
+
+NODE = 'prb_estimator.ros.nodes.estimator_node'
+TICK = os.sysconf('SC_CLK_TCK')
+
+
+def _children(pid: int) -> list[int]:
+    """Return every descendant process of `pid` (Linux /proc)."""
+    parents = {}
+    for d in Path('/proc').iterdir():
+        if d.name.isdigit():
+            try:
+                parents[int(d.name)] = int((d / 'stat').read_text().rsplit(')', 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                pass
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parents.items() if pp == p]
+        out += kids
+        todo += kids
+    return out
+
+
+def _cpu_s(pid: int) -> float | None:
+    """Return a process's CPU seconds (user + system), or None once it is gone."""
+    try:
+        f = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+        return (int(f[11]) + int(f[12])) / TICK
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _estimator_pid(root: int) -> int | None:
+    for p in _children(root):
+        try:
+            if NODE in Path(f'/proc/{p}/cmdline').read_bytes().replace(b'\0', b' ').decode():
+                return p
+        except OSError:
+            pass
+    return None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--steps', type=int, default=24)
+    ap.add_argument('--realism', choices=('ideal', 'lab'), default='ideal')
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--domain-id', type=int, default=82)
+    ap.add_argument('--out', default='/tmp/bench_contact_live')
+    benchlib.add_json_argument(ap, 'contact_live')
+    args = ap.parse_args(argv)
+    run = benchlib.Run('contact_live', sys.argv[1:] if argv is None else argv,
+                       script=__file__)
+    env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+           'ROS_DOMAIN_ID': str(args.domain_id)}
+    cmd = [sys.executable, '-m', 'prb_estimator.cli.main', 'demo', '--scenario', 'contact',
+           '--out', args.out, '--steps', str(args.steps), '--realism', args.realism,
+           '--seed', str(args.seed), '--domain-id', str(args.domain_id)]
+    t0 = time.monotonic()
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    samples, window, stop = [], {}, threading.Event()
+
+    def sample():               # the estimator's CPU seconds, once a second
+        pid = None
+        while not stop.is_set():
+            pid = pid or _estimator_pid(proc.pid)
+            if pid is not None:
+                cpu = _cpu_s(pid)
+                if cpu is not None:
+                    samples.append((time.monotonic(), cpu))
+            stop.wait(1.0)
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    for line in proc.stdout:
+        sys.stdout.write(line)
+        if line.startswith('running '):
+            window['start'] = time.monotonic()
+        elif line.strip().startswith('step ') or 'dropped' in line:
+            window['end'] = time.monotonic()
+    rc = proc.wait()
+    stop.set()
+    th.join()
+    cpu = None
+    lo, hi = window.get('start'), window.get('end')
+    inside = [s for s in samples if lo is not None and hi is not None and lo <= s[0] <= hi]
+    if len(inside) >= 2:
+        (ta, ca), (tb, cb) = inside[0], inside[-1]
+        cpu = {'cpu_s': cb - ca, 'wall_s': tb - ta, 'cores': (cb - ca) / (tb - ta)}
+    summary = json.loads((Path(args.out) / 'summary.json').read_text())
+    c = summary.get('contact', {})
+    rates = summary.get('rates', {})
+    results = {
+        'steps': args.steps, 'realism': args.realism, 'seed': args.seed, 'exit_status': rc,
+        'wall_s': time.monotonic() - t0,
+        'live': c.get('live'),
+        'rate_table': {t: rates.get(t) for t in ('/prb/found_1/state', '/tracker/shape',
+                                                 '/field', '/sim/shape')},
+        'estimator_cpu': cpu,
+        'estimator_nice': 10,
+        'report': {k: c.get(k) for k in ('frames', 'right_count_fraction', 'arc_error_mm',
+                                         'force_error_mN', 'force_inside_2sigma')},
+        'phases_s': summary.get('phases_s'),
+    }
+    run.write(results, args.json)
+    live = c.get('live') or {}
+    print(f'searched shapes {live.get("searched_hz")}/s against tracked shapes '
+          f'{live.get("tracked_hz")}/s; search mean {live.get("search_ms_mean")} ms, max '
+          f'{live.get("search_ms_max")} ms; estimator CPU {cpu}')
+    return rc
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -319,7 +319,8 @@ CASES = [
         'estimate contact unknown key',
         'estimate --scenario {in} --out {out}',
         contact0(arc=0.03),
-        "contacts[0]: unknown key(s) 'arc' (known: arc_length, arc_length_prior, position, position_sigma)",
+        "contacts[0]: unknown key(s) 'arc' (known: arc_length, arc_length_prior, position, "
+        "position_sigma)",
     ),
     (
         'estimate contact position short',

@@ -58,8 +58,14 @@ about 10 % of them). A fit with a found contact held at the distal bound s = L_f
 is not a candidate (`distal_guard`): the PRB's form error near the magnet, or an error of the
 magnet's model, looks like a load at the tip, which the bound's contact stands in for; the best
 of the other starts is taken instead (a contact within a grid step of the bound is still found
-when its arc length settles inside it). BIC
-χ² + n_p ln(n_e) is reported per count. A warm start (`starts`: the contacts a frame before had,
+when its arc length settles inside it). When every start with k contacts ends held at the bound
+(two contacts that one contact at the tip explains best) and the best of them gains more than
+c, count k is not accepted but count k + 1 is tried from that fit: its scan seeds the starts and
+its χ² is the reference of the likelihood ratio (below the χ² of the unheld fits tried, so the
+test is conservative). The starts are the local maxima of the scan's gain over the arc lengths
+at least `min_separation` from the present contacts (the edge of that exclusion counts: the gain
+beside a contact often falls away from it with no interior maximum). BIC χ² + n_p ln(n_e) is
+reported per count. A warm start (`starts`: the contacts a frame before had,
 e.g. a tracker's prediction) begins the count at them: their joint refinement, then the weakest
 whose drop-one Δχ² is at most c is dropped (refit) until every one passes, then the greedy
 search goes on for more. A warm fit whose shape χ² fails the goodness-of-fit test (above the
@@ -603,23 +609,29 @@ class ContactSearchEstimator:
         return grid, gain, lam, limit
 
     def _starts(self, grid, gain, lam, taken):
-        """Return up to `starts` (s, λ) at the scan's best local maxima, apart from `taken`."""
-        order = np.argsort(-gain)
+        """
+        Return up to `starts` (s, λ) at the scan's best local maxima, apart from `taken`.
+
+        A maximum is local over the arc lengths at least `min_separation` from `taken`: the edge
+        of a contact's exclusion is one when the gain rises towards it (the gain beside a contact
+        found often falls away from it, with no interior maximum).
+        """
+        taken = np.asarray(list(taken), dtype=float)
+        free = np.all(np.abs(grid[:, None] - taken[None]) >= self.min_separation, axis=1) \
+            if len(taken) else np.ones(len(grid), bool)
         out = []
-        for i in order:
+        for i in np.argsort(-gain):
             if len(out) >= self.starts:
                 break
-            s = grid[i]
-            if any(abs(s - t) < self.min_separation for t in list(taken) + [o[0] for o in out]):
+            if not free[i] or any(abs(grid[i] - s) < self.min_separation for s, _ in out):
                 continue
-            lo, hi = max(i - 1, 0), min(i + 1, len(grid) - 1)
-            if gain[i] < max(gain[lo], gain[hi]):
+            if any(gain[i] < gain[j] for j in (i - 1, i + 1) if 0 <= j < len(grid) and free[j]):
                 continue
             lm = lam[i]
             big = np.linalg.norm(lm)
             if big > 5 * self.force_prior_sigma:        # a poor linearisation: bounded start
                 lm = lm * (5 * self.force_prior_sigma / big)
-            out.append((float(s), lm))
+            out.append((float(grid[i]), lm))
         return out
 
     # -- covariance -------------------------------------------------------------------------------
@@ -794,23 +806,39 @@ class ContactSearchEstimator:
                                   drop_one=evidence.tolist(), warm_start=True,
                                   bic=fit.chi2 + (3 * fit.K + fr.n_reg) * math.log(n_e),
                                   accepted=True))
+        ref = fit                       # the best fit with k − 1 contacts: the scan's base
         for k in range(int(np.sum(fit.found)) + 1, self.max_contacts + 1):
-            grid, gain, lam, _ = self.scan(fr, fit)
+            grid, gain, lam, _ = self.scan(fr, ref)
             if self.scan_screen and np.max(gain, initial=0.0) < self.scan_screen * c:
                 criterion.append(dict(count=k, chi2=None, objective=None,
                                       delta_chi2=float(np.max(gain, initial=0.0)),
                                       screened=True, accepted=False))
                 break
-            best = None
-            for s0, l0 in self._starts(grid, gain, lam, fit.s):
-                f = self.refine(fr, np.vstack([fit.lam, l0]), np.append(fit.s, s0), fit.reg,
-                                fit.theta, np.append(fit.mu, 0.0), np.append(fit.wt, 0.0))
-                if f is not None and not self._at_distal_bound(f) and (
-                        best is None or f.chi2 < best.chi2):
+            tries = [(np.vstack([ref.lam, l0]), np.append(ref.s, s0), np.append(ref.mu, 0.0),
+                      np.append(ref.wt, 0.0))
+                     for s0, l0 in self._starts(grid, gain, lam, ref.s)]
+            best, guarded = None, None
+            for lm, s0, mu, wt in tries:
+                f = self.refine(fr, lm, s0, ref.reg, ref.theta, mu, wt)
+                if f is None:
+                    continue
+                if self._at_distal_bound(f):
+                    if guarded is None or f.chi2 < guarded.chi2:
+                        guarded = f
+                elif best is None or f.chi2 < best.chi2:
                     best = f
             if best is None:
-                break
-            delta = fit.chi2 - best.chi2
+                if guarded is None or ref.chi2 - guarded.chi2 <= c:
+                    break
+                # every fit with k contacts holds one at the distal bound, and it explains more
+                # than c: k + 1 is tried from the best of them (its χ² is below the unheld
+                # fits', so the test of contact k + 1 against it is conservative)
+                criterion.append(dict(count=k, chi2=guarded.chi2_shape, objective=guarded.chi2,
+                                      delta_chi2=float(ref.chi2 - guarded.chi2),
+                                      distal_bound=True, accepted=False))
+                ref = guarded
+                continue
+            delta = ref.chi2 - best.chi2
             drop = self._drop_one(fr, best) if k > 1 else np.array([delta])
             mine = [ct for ct in self._contacts(best, drop) if not ct.known]
             new = max(mine, key=lambda ct: min((abs(ct.arc_length - t) for t in fit.s),
@@ -831,7 +859,7 @@ class ContactSearchEstimator:
                                        direction_limit=new.direction_limit,
                                        delta_chi2=float(delta), reason=reason))
                 break
-            fit, evidence = best, drop
+            fit, evidence, ref = best, drop, best
             converged = converged and best.converged
         free = [i for i, k in enumerate(known) if k.sigma > 0]
         if free:                            # the known contacts' arc lengths to their priors

@@ -167,6 +167,15 @@ class TrackedCurve:
         arcs = np.interp(u, ud, sd) if arc_lengths is None else np.asarray(arc_lengths, float)
         return cls(coef, ud, sd, arcs)
 
+    @property
+    def derivatives(self):
+        """Return the Chebyshev coefficients of p' and p'' (kept: a frame's curve is fixed)."""
+        kept = self.__dict__.get('_derivatives')
+        if kept is None:
+            d1c = cheb.chebder(self.coef)
+            kept = self.__dict__['_derivatives'] = (d1c, cheb.chebder(d1c))
+        return kept
+
     def frame(self, s):
         """
         Return t (K, 3), N (K, 3, 2) and dN/ds (K, 3, 2) at arc lengths s (K,).
@@ -176,9 +185,9 @@ class TrackedCurve:
         """
         s = np.atleast_1d(np.asarray(s, dtype=float))
         u = np.interp(s, self.s, self.u)
-        d1c = cheb.chebder(self.coef)
+        d1c, d2c = self.derivatives
         d1 = cheb.chebval(u, d1c).T.reshape(-1, 3)
-        d2 = cheb.chebval(u, cheb.chebder(d1c)).T.reshape(-1, 3)
+        d2 = cheb.chebval(u, d2c).T.reshape(-1, 3)
         sp = np.linalg.norm(d1, axis=1)[:, None]
         t = d1 / sp
         dt = (d2 - t * np.sum(t * d2, axis=1, keepdims=True)) / sp ** 2
@@ -293,6 +302,8 @@ class _Fit:
     converged: bool = True
     mu: np.ndarray | None = None      # (K,) arc-length prior means (m) of the known contacts
     wt: np.ndarray | None = None      # (K,) their 1/σ (1/m); 0: a contact found (no prior)
+    loads: object = None              # the equilibrium's loads at these unknowns
+    link: np.ndarray | None = None    # (n,) the tracked points' links
 
     @property
     def found(self) -> np.ndarray:
@@ -452,7 +463,7 @@ class ContactSearchEstimator:
 
         `mu`, `wt` (K,): the known contacts' arc-length priors (wt = 1/σ; 0 for a found one).
         """
-        ch, n = self.chain, self.chain.n_dof
+        ch = self.chain
         lam = np.asarray(lam, dtype=float).reshape(-1, 2)
         s = np.asarray(s, dtype=float).reshape(-1)
         reg = np.asarray(reg, dtype=float).reshape(-1)
@@ -472,8 +483,7 @@ class ContactSearchEstimator:
         if not sol.converged[0]:
             return None
         theta = sol.theta[0]
-        sens = EquilibriumSensitivity(ch, loads, theta[None])
-        kin = sens.kin
+        kin = sol.kin
         shift = reg[-1] * fr.shift_sigma if fr.shift_sigma > 0 else 0.0
         link, off = self.locate(fr.arcs + shift)
         pts = self.fused.chain_points(kin, link, off)
@@ -481,10 +491,19 @@ class ContactSearchEstimator:
         w = fr.weight
         es = (w * (pts - m_reg)).ravel()
         e = np.concatenate([es, lam.ravel() / self.force_prior_sigma, wt * (s - mu), reg])
-        fit = _Fit(lam, s, reg, theta, kin, sens, e, None, float(e @ e), float(es @ es), pts,
-                   N=N, dN=dN, mu=mu, wt=wt)
-        if not jacobian:
-            return fit
+        fit = _Fit(lam, s, reg, theta, kin, None, e, None, float(e @ e), float(es @ es), pts,
+                   N=N, dN=dN, mu=mu, wt=wt, loads=loads, link=link)
+        if jacobian:
+            self.jacobian(fr, fit)
+        return fit
+
+    def jacobian(self, fr: _Frame, fit: _Fit) -> None:
+        """Fill `fit`'s sensitivity and reduced Jacobian J = de/dp (Θ on the manifold)."""
+        ch, n = self.chain, self.chain.n_dof
+        K, kin, lam, s, N, dN, link = fit.K, fit.kin, fit.lam, fit.s, fit.N, fit.dN, fit.link
+        fit.sens = sens = EquilibriumSensitivity(ch, fit.loads, fit.theta[None])
+        pts, e, wt, w = fit.pts, fit.e, fit.wt, fr.weight
+        _, d_reg = self._registered(fr, fit.reg)
         A, Q = kin.axes[0], kin.origins[0]
         fit.dP = cross(A[None], pts[:, None, :] - Q[None]) * self.fused.moves[link + 1][..., None]
         nP = 3 * K + fr.n_reg
@@ -508,7 +527,6 @@ class ContactSearchEstimator:
                     link, len(frames) - 1), :, 0].ravel()
             J[3 * npts + 3 * K:, 3 * K:] = np.eye(fr.n_reg)
         fit.J = J
-        return fit
 
     def _project(self, s: np.ndarray, lam: np.ndarray, mu=None, wt=None):
         """
@@ -560,9 +578,11 @@ class ContactSearchEstimator:
                 p = fit.p + step
                 s1, lam1, mu1, wt1 = self._project(p[2 * K:3 * K], p[:2 * K].reshape(K, 2),
                                                    fit.mu, fit.wt)
-                f1 = self.evaluate(fr, lam1, s1, p[3 * K:], fit.theta, mu=mu1, wt=wt1)
+                f1 = self.evaluate(fr, lam1, s1, p[3 * K:], fit.theta, jacobian=False, mu=mu1,
+                                   wt=wt1)
                 if f1 is not None and f1.chi2 < fit.chi2:
                     mu = max(mu / 4.0, 1e-9)
+                    self.jacobian(fr, f1)       # (a rejected trial needs none)
                     break
                 mu *= 8.0
             else:

@@ -29,6 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / 'bench'))
 import benchlib  # noqa: E402
+from prb_estimator.lab.demo import DemoOptions, estimator_nice  # noqa: E402
 
 NODE = 'prb_estimator.ros.nodes.estimator_node'
 TICK = os.sysconf('SC_CLK_TCK')
@@ -128,7 +129,7 @@ def main(argv=None) -> int:
         'rate_table': {t: rates.get(t) for t in ('/prb/found_1/state', '/tracker/shape',
                                                  '/field', '/sim/shape')},
         'estimator_cpu': cpu,
-        'estimator_nice': 10,
+        'estimator_nice': estimator_nice(DemoOptions(out=Path(args.out), scenario='contact')),
         'report': {k: c.get(k) for k in ('frames', 'right_count_fraction', 'arc_error_mm',
                                          'force_error_mN', 'force_inside_2sigma')},
         'phases_s': summary.get('phases_s'),

@@ -65,6 +65,16 @@ SCENARIOS = ('paper', 'contact')
 ESTIMATOR_NICE = 10
 
 
+def estimator_nice(opts) -> int:
+    """
+    Return the live estimator's nice value.
+
+    The contact scenario's estimator is what it measures (does the search keep the camera
+    rate?): it shares the cores with the rest of the graph as an equal (0).
+    """
+    return ESTIMATOR_NICE if opts.scenario == 'paper' else 0
+
+
 @dataclass
 class DemoOptions:
     out: Path
@@ -162,8 +172,8 @@ def start_nodes(b: Bringup, out: Path, opts: DemoOptions) -> list:
             needs = links if spec.executable == 'k3d40_node' else \
                 [field_map] if (spec.executable == 'coil_field_node' and field_map) else []
             if all(p.exists() for p in needs):
-                b.start_node(spec, nice=ESTIMATOR_NICE if spec.executable == 'estimator_node'
-                             else 0)
+                b.start_node(spec, nice=estimator_nice(opts)
+                             if spec.executable == 'estimator_node' else 0)
                 waiting.remove(spec)
         if waiting and (time.monotonic() > deadline or b.dead()):
             raise RuntimeError('sim_rig_node did not come up:\n'

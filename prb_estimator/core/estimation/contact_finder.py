@@ -88,9 +88,10 @@ class ContactFinder:
     """Search each tracked shape for contacts and follow them over time (module docstring)."""
 
     # the search's settings at the camera's rate: refinements end at a χ² decrease of 1e-3
-    # (about 0.03 σ of the unknowns), a further contact is tried only where the scan's
-    # linearised gain reaches a quarter of the threshold
-    SEARCH = dict(chi2_tol=1e-3, scan_screen=0.25)
+    # (about 0.05 σ of the unknowns), a further contact is tried only where the scan's
+    # linearised gain reaches a quarter of the threshold, and its refinement given up once
+    # three times the decrease still predicted cannot pass the test
+    SEARCH = dict(chi2_tol=1e-3, scan_screen=0.25, early_reject=3.0)
 
     def __init__(self, config: ManipulatorConfig, max_contacts: int, known=(),
                  options: SolverOptions | None = None,

@@ -328,7 +328,8 @@ class ContactSearchEstimator:
                  arc_margin: float = 0.005, min_separation: float = 0.008,
                  grid_step: float = 0.001, curve_degree: int = 8, starts: int = 3,
                  arc_shift_sigma: float = 1e-3, max_iter: int = 40,
-                 chi2_tol: float = 1e-9, scan_screen: float = 0.0, distal_guard: bool = True,
+                 chi2_tol: float = 1e-9, scan_screen: float = 0.0, early_reject: float = 0.0,
+                 distal_guard: bool = True,
                  power: float = 0.95, options: SolverOptions | None = None):
         if max_contacts < 0 or n_segments < 1:
             raise ValueError('max_contacts must be ≥ 0 and n_segments ≥ 1')
@@ -362,6 +363,9 @@ class ContactSearchEstimator:
         # contact is tried only where the scan's linearised χ² gain reaches scan_screen × c
         # (0: always)
         self.chi2_tol, self.scan_screen = float(chi2_tol), float(scan_screen)
+        # a candidate's refinement stops once even early_reject × its predicted remaining χ²
+        # decrease cannot pass the count's test (0: never)
+        self.early_reject = float(early_reject)
         # a found contact held at the distal bound is the model's form error near the magnet
         # standing in for a tip load, not a contact: such a fit is not a candidate
         self.distal_guard = bool(distal_guard)
@@ -546,11 +550,15 @@ class ContactSearchEstimator:
             s[k] = min(s[k], top)
         return s, lam, mu, wt
 
-    def refine(self, fr: _Frame, lam, s, reg, theta0=None, mu=None, wt=None) -> _Fit | None:
+    def refine(self, fr: _Frame, lam, s, reg, theta0=None, mu=None, wt=None,
+               target: float | None = None) -> _Fit | None:
         """
         Levenberg–Marquardt on χ² over (λ, s, registration), Θ on the equilibrium manifold.
 
-        `mu`, `wt`: the known contacts' arc-length priors (:meth:`evaluate`).
+        `mu`, `wt`: the known contacts' arc-length priors (:meth:`evaluate`). `target`: the χ²
+        the fit must get below to be of use (a candidate contact's test); with `early_reject`
+        r > 0 the refinement gives up (not converged) from its third step on when even r times
+        the decrease its Gauss–Newton model still predicts would leave χ² above it.
         """
         lam = np.asarray(lam, dtype=float).reshape(-1, 2)
         s, lam, mu, wt = self._project(np.asarray(s, dtype=float).reshape(-1), lam, mu, wt)
@@ -559,7 +567,7 @@ class ContactSearchEstimator:
             return None
         K, mu = fit.K, 1e-4
         fit.converged = False
-        for _ in range(self.max_iter):
+        for it in range(self.max_iter):
             J, e = fit.J, fit.e
             if J.shape[1] == 0:
                 fit.converged = True
@@ -573,6 +581,9 @@ class ContactSearchEstimator:
             if -g @ gn < self.chi2_tol:             # GN-predicted χ² decrease (Newton decrement)
                 fit.converged = True
                 break
+            if (target is not None and self.early_reject and it >= 2
+                    and fit.chi2 + self.early_reject * (g @ gn) > target):
+                break                               # hopeless for the test it is for
             for _ in range(12):
                 step = np.linalg.solve(H + mu * np.diag(d), -g)
                 p = fit.p + step
@@ -839,7 +850,7 @@ class ContactSearchEstimator:
                      for s0, l0 in self._starts(grid, gain, lam, ref.s)]
             best, guarded = None, None
             for lm, s0, mu, wt in tries:
-                f = self.refine(fr, lm, s0, ref.reg, ref.theta, mu, wt)
+                f = self.refine(fr, lm, s0, ref.reg, ref.theta, mu, wt, target=ref.chi2 - c)
                 if f is None:
                     continue
                 if self._at_distal_bound(f):

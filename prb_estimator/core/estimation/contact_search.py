@@ -303,6 +303,7 @@ class _Fit:
     mu: np.ndarray | None = None      # (K,) arc-length prior means (m) of the known contacts
     wt: np.ndarray | None = None      # (K,) their 1/σ (1/m); 0: a contact found (no prior)
     loads: object = None              # the equilibrium's loads at these unknowns
+    chi2_bound: float | None = None   # a refinement stopped once a test was decided (settle)
     link: np.ndarray | None = None    # (n,) the tracked points' links
 
     @property
@@ -551,14 +552,18 @@ class ContactSearchEstimator:
         return s, lam, mu, wt
 
     def refine(self, fr: _Frame, lam, s, reg, theta0=None, mu=None, wt=None,
-               target: float | None = None) -> _Fit | None:
+               target: float | None = None, settle: float | None = None) -> _Fit | None:
         """
         Levenberg–Marquardt on χ² over (λ, s, registration), Θ on the equilibrium manifold.
 
         `mu`, `wt`: the known contacts' arc-length priors (:meth:`evaluate`). `target`: the χ²
         the fit must get below to be of use (a candidate contact's test); with `early_reject`
         r > 0 the refinement gives up (not converged) from its third step on when even r times
-        the decrease its Gauss–Newton model still predicts would leave χ² above it.
+        the decrease its Gauss–Newton model still predicts would leave χ² above it. `settle`
+        (with early_reject): the χ² whose side decides a test (a drop-one refit's): the
+        refinement stops once χ² is below it, or, from its third step on, once χ² less r times
+        the predicted decrease is still above it; the fit's `chi2_bound` is then χ² (below) or
+        that lower bound (above).
         """
         lam = np.asarray(lam, dtype=float).reshape(-1, 2)
         s, lam, mu, wt = self._project(np.asarray(s, dtype=float).reshape(-1), lam, mu, wt)
@@ -581,9 +586,13 @@ class ContactSearchEstimator:
             if -g @ gn < self.chi2_tol:             # GN-predicted χ² decrease (Newton decrement)
                 fit.converged = True
                 break
-            if (target is not None and self.early_reject and it >= 2
-                    and fit.chi2 + self.early_reject * (g @ gn) > target):
+            low = fit.chi2 + self.early_reject * (g @ gn)      # (g·gn = −the decrement)
+            if target is not None and self.early_reject and it >= 2 and low > target:
                 break                               # hopeless for the test it is for
+            if settle is not None and self.early_reject and (
+                    fit.chi2 < settle or (it >= 2 and low > settle)):
+                fit.chi2_bound = fit.chi2 if fit.chi2 < settle else low
+                break                               # the test's outcome is known
             for _ in range(12):
                 step = np.linalg.solve(H + mu * np.diag(d), -g)
                 p = fit.p + step
@@ -719,15 +728,18 @@ class ContactSearchEstimator:
             return np.array([base.chi2 - fit.chi2])
         out = []
         for k in found:
-            f = self._without(fr, fit, k)
-            out.append(np.inf if f is None else f.chi2 - fit.chi2)
+            # (early_reject: stopped once the test Δχ² > c is decided; then Δχ² is a bound:
+            # above c, the smallest the refit's Gauss–Newton model allows; below, its present)
+            f = self._without(fr, fit, k, settle=fit.chi2 + self.threshold)
+            chi2 = None if f is None else f.chi2 if f.chi2_bound is None else f.chi2_bound
+            out.append(np.inf if f is None else chi2 - fit.chi2)
         return np.array(out)
 
-    def _without(self, fr: _Frame, fit: _Fit, k: int) -> _Fit | None:
-        """Return the refit of `fit` without its contact k."""
+    def _without(self, fr: _Frame, fit: _Fit, k: int, settle=None) -> _Fit | None:
+        """Return the refit of `fit` without its contact k (`settle`: :meth:`refine`)."""
         keep = np.arange(fit.K) != k
         return self.refine(fr, fit.lam[keep], fit.s[keep], fit.reg, fit.theta, fit.mu[keep],
-                           fit.wt[keep])
+                           fit.wt[keep], settle=settle)
 
     def _at_distal_bound(self, fit: _Fit) -> bool:
         """Tell whether a found contact of `fit` is held at the distal bound (distal_guard)."""

@@ -48,7 +48,7 @@
       release_frames: 2   # max_contacts: consecutive tracked shapes without it after which a contact is released
     constraint_sigma: 0.0002   # m; fused mode: sigma of each measured fixture position (held directions); 0 = exact
     shape_sigma: 0.0001   # m; fused mode and max_contacts: sigma of each tracked shape point
-    shape_point_spacing: 0.006   # m; fused mode: arc length over which the tracked shape's point errors are independent (the stereo tracker's knot_spacing: its curve is a spline with knots that far apart); points closer than that share one point's information, each weighted by sqrt(min(1, their spacing / shape_point_spacing)); 0 = every point independent
+    shape_point_spacing: 0.006   # m; fused mode and max_contacts: arc length over which the tracked shape's point errors are independent (the stereo tracker's knot_spacing: its curve is a spline with knots that far apart); points closer than that share one point's information, each weighted by sqrt(min(1, their spacing / shape_point_spacing)); 0 = every point independent
     shape_offset_sigma: 0.0005   # m; fused mode and max_contacts: prior sigma of an unknown rigid offset of the tracked shape (camera calibration error); 0 = none
     shape_rotation_sigma: 0.0   # rad; fused mode and max_contacts: prior sigma of an unknown small rotation of the tracked shape about the base; 0 = none (against the rod it trades with the PRB error near the clamp)
     tracked_shape_offset: [0.0, 0.0, 0.0]   # m; fused mode and max_contacts: offset added to every tracked point (camera registration, from `prb calibrate`)

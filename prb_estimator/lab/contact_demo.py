@@ -174,14 +174,10 @@ class _Offline:
                                             **ContactSearchMode.search_settings(self.settings))
 
     def measurements(self, rec, points, frame):
-        from prb_estimator.core.estimation.fused import Measurements
-        base, mode = self.settings.base, self.mode
+        base = self.settings.base
         B = base.vector_to_base(rec.field, rec.frame or 'world')
         G = base.gradient_to_base(rec.gradient, rec.frame or 'world')
-        P = mode.registered_shape(base.point_to_base(points, frame or 'world'))
-        return Measurements(B, G, tracked_shape=P, shape_sigma=mode.shape_sigma,
-                            shape_offset_sigma=mode.offset_sigma,
-                            shape_rotation_sigma=mode.rotation_sigma)
+        return self.mode.measurements(B, G, base.point_to_base(points, frame or 'world'))
 
     def known(self, arcs) -> list:
         """Return truth arc lengths as the given estimator takes them (inside its bounds)."""

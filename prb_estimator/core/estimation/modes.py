@@ -400,6 +400,7 @@ class ContactSearchMode(EstimationMode):
         u = FusedMode.uncertainties(settings)
         self.offset_sigma, self.rotation_sigma = u['shape_offset_sigma'], u['shape_rotation_sigma']
         self.shape_offset = FusedMode.offset(settings)
+        self.shape_point_spacing = float(v.get('shape_point_spacing', 0.0))
         self.finder = ContactFinder(
             dataclasses.replace(self.config, contact_arc_lengths=()), int(v['max_contacts']),
             known=list(self.config.contact_arc_lengths), options=self.options,
@@ -444,14 +445,25 @@ class ContactSearchMode(EstimationMode):
             kept = self._registered = (tracked, tracked + self.shape_offset)
         return kept[1]
 
+    def measurements(self, field, gradient, tracked) -> Measurements:
+        """
+        Return the search's inputs (prb_base): the registered tracked shape, field, gradient.
+
+        The shape with `shape_sigma`, its errors shared over `shape_point_spacing` (the
+        tracker's spline) and its registration priors, as the fused mode weighs it.
+        """
+        return Measurements(field, gradient, tracked_shape=self.registered_shape(tracked),
+                            shape_sigma=self.shape_sigma,
+                            shape_point_spacing=self.shape_point_spacing,
+                            shape_offset_sigma=self.offset_sigma,
+                            shape_rotation_sigma=self.rotation_sigma)
+
     def estimate(self, inputs, field, gradient):
         update = None
         if inputs.tracked is not self._shape:
             t = (inputs.tracked_rx if inputs.tracked_stamp_ns is None
                  else inputs.tracked_stamp_ns * 1e-9)
-            meas = Measurements(field, gradient, tracked_shape=self.registered_shape(
-                inputs.tracked), shape_sigma=self.shape_sigma,
-                shape_offset_sigma=self.offset_sigma, shape_rotation_sigma=self.rotation_sigma)
+            meas = self.measurements(field, gradient, inputs.tracked)
             try:
                 update = self.finder.update(meas, 0.0 if t is None else t)
             except RuntimeError as exc:         # the search's equilibrium did not solve

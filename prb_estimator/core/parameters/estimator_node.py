@@ -112,7 +112,8 @@ PARAMS = [
     Param('shape_sigma', 0.1e-3, 'fused mode and max_contacts: sigma of each tracked shape point',
           (1e-9, 1.0),
           unit='m'),
-    Param('shape_point_spacing', 6e-3, 'fused mode: arc length over which the tracked shape\'s '
+    Param('shape_point_spacing', 6e-3, 'fused mode and max_contacts: arc length over which the '
+          'tracked shape\'s '
           'point errors are independent (the stereo tracker\'s knot_spacing: its curve is a '
           'spline with knots that far apart); points closer than that share one point\'s '
           'information, each weighted by sqrt(min(1, their spacing / shape_point_spacing)); '

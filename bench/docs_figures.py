@@ -449,6 +449,27 @@ def contact_resolution_table(results=RESULTS) -> str:
             f'Source: {source("contact_resolution", doc["meta"])}.')
 
 
+def contact_live_table(results=RESULTS) -> str:
+    """Return the contact demo's live search rate against the camera's (bench_contact_live)."""
+    doc = _load(results, 'contact_live')
+    r = doc['results']
+    live, cpu, rep = r['live'], r['estimator_cpu'], r['report']
+    after = live['result_after_field_ms']
+    return '\n'.join([
+        '| searched shapes | tracked shapes | search mean / max | result after its field, '
+        'median / p95 | estimator CPU |',
+        '|---:|---:|---:|---:|---:|',
+        f'| {live["searched_hz"]:.1f} /s | {live["tracked_hz"]:.1f} /s | '
+        f'{live["search_ms_mean"]:.0f} / {live["search_ms_max"]:.0f} ms | '
+        f'{after["median"]:.0f} / {after["p95"]:.0f} ms | {cpu["cores"]:.2f} core |',
+        '',
+        f'`prb demo --scenario contact`, {r["steps"]} steps, {r["realism"]}, seed {r["seed"]}, '
+        f'over the {live["window_s"]:.0f} s of the steps, the estimator at nice '
+        f'{r["estimator_nice"]}; its report: right count {100 * rep["right_count_fraction"]:.0f} '
+        f'% of {rep["frames"]} frames, arc error {rep["arc_error_mm"]:.2f} mm, force error '
+        f'{rep["force_error_mN"]:.1f} mN. Source: {source("contact_live", doc["meta"])}.'])
+
+
 def lab_network_latency_table(results=RESULTS) -> str:
     """Return the latency across two machines of the lab network against one (per rate, node)."""
     doc = _load(results, 'bench_lab_network_latency')
@@ -489,6 +510,7 @@ BLOCKS = {
                       'contact-search-lab': contact_search_lab_table,
                       'contact-resolution': contact_resolution_table},
     'lab-network.md': {'latency': lab_network_latency_table},
+    'demo.md': {'contact-live': contact_live_table},
 }
 
 

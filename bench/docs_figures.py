@@ -508,9 +508,9 @@ BLOCKS = {
                       'contact-search': contact_search_table,
                       'contact-search-rings': contact_search_rings_table,
                       'contact-search-lab': contact_search_lab_table,
-                      'contact-resolution': contact_resolution_table},
+                      'contact-resolution': contact_resolution_table,
+                      'contact-live': contact_live_table},
     'lab-network.md': {'latency': lab_network_latency_table},
-    'demo.md': {'contact-live': contact_live_table},
 }
 
 

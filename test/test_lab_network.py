@@ -350,12 +350,19 @@ def test_nothing_non_finite_and_the_report_names_the_gaps(lab_run):
         cuts = ('camera_cut', 'estimator_cut', 'sensor_cut')
         return ('cuts at ' + ', '.join(f'{k} {wall + T[k] * 1e9:.0f}' for k in cuts)
                 + ' ns; gaps:\n' + '\n'.join(g.describe(start, end) for g in found))
-    # the data is back when the probes saw it arrive again (rediscovery takes its own time)
+    # the data is back when the probes saw it arrive again (rediscovery takes its own time, for
+    # each participant: the recorder beside the estimator may find the camera PC again after
+    # the probe there did, and when the estimator PC's own cable went out before it had, the
+    # camera's gap in the bag lasts until that cable is back and the link rediscovered)
+    link_back = max(T['estimates_back'], T['commands_back'], T['currents_back'])
+
+    def camera_back(g):
+        late = g.end_ns is not None and g.end_ns > wall + T['estimator_cut'] * 1e9
+        return link_back if late else T['tracker_back']
     camera = [g for g in found
-              if near(g, T['camera_cut'], T['camera_restored'], T['tracker_back'])]
+              if near(g, T['camera_cut'], T['camera_restored'], camera_back(g))]
     assert camera and '/tracker/shape' in camera[0].topics, listed()
     assert '/field' not in camera[0].topics
-    link_back = max(T['estimates_back'], T['commands_back'], T['currents_back'])
     link = [g for g in found if near(g, T['estimator_cut'], T['estimator_restored'], link_back)]
     assert link and {'/field', '/coil_currents', '/fixture_1/wrench', '/prb/tip_pose'} <= set(
         link[0].topics), listed()

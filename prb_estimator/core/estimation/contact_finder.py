@@ -102,7 +102,7 @@ class ContactFinder:
         self.search = ContactSearchEstimator(config, max_contacts=int(max_contacts),
                                              options=options, **search)
         self.known = self.search.known_contacts(known)
-        self.search._check_known(self.known)
+        self.search.check_known(self.known)
         self.tracker = ContactTracker(tracker)
         self.max_contacts = int(max_contacts)
         self.slots = [Slot(i + 1) for i in range(self.max_contacts)]
@@ -130,7 +130,7 @@ class ContactFinder:
         A time before the last shape's (a replay started again) starts the tracks again.
         """
         t0 = time.perf_counter()
-        if self.tracker._time is not None and t < self.tracker._time:
+        if self.tracker.time is not None and t < self.tracker.time:
             self.reset()
         res = self.search.estimate(meas, arc_lengths, known=self.known, starts=self._starts())
         detections = [Detection(c.arc_length, max(c.arc_length_sigma, MIN_ARC_SIGMA), c.force,

@@ -305,6 +305,7 @@ class _Fit:
     loads: object = None              # the equilibrium's loads at these unknowns
     chi2_bound: float | None = None   # a refinement stopped once a test was decided (settle)
     link: np.ndarray | None = None    # (n,) the tracked points' links
+    d_reg: np.ndarray | None = None   # (n, 3, n_reg) ∂m'/∂registration of the tracked points
 
     @property
     def found(self) -> np.ndarray:
@@ -492,12 +493,12 @@ class ContactSearchEstimator:
         shift = reg[-1] * fr.shift_sigma if fr.shift_sigma > 0 else 0.0
         link, off = self.locate(fr.arcs + shift)
         pts = self.fused.chain_points(kin, link, off)
-        m_reg, d_reg = self._registered(fr, reg)
+        m_reg, d_reg = self._registered(fr, reg)       # (d_reg: the Jacobian's, kept)
         w = fr.weight
         es = (w * (pts - m_reg)).ravel()
         e = np.concatenate([es, lam.ravel() / self.force_prior_sigma, wt * (s - mu), reg])
         fit = _Fit(lam, s, reg, theta, kin, None, e, None, float(e @ e), float(es @ es), pts,
-                   N=N, dN=dN, mu=mu, wt=wt, loads=loads, link=link)
+                   N=N, dN=dN, mu=mu, wt=wt, loads=loads, link=link, d_reg=d_reg)
         if jacobian:
             self.jacobian(fr, fit)
         return fit
@@ -508,7 +509,7 @@ class ContactSearchEstimator:
         K, kin, lam, s, N, dN, link = fit.K, fit.kin, fit.lam, fit.s, fit.N, fit.dN, fit.link
         fit.sens = sens = EquilibriumSensitivity(ch, fit.loads, fit.theta[None])
         pts, e, wt, w = fit.pts, fit.e, fit.wt, fr.weight
-        _, d_reg = self._registered(fr, fit.reg)
+        d_reg = fit.d_reg
         A, Q = kin.axes[0], kin.origins[0]
         fit.dP = cross(A[None], pts[:, None, :] - Q[None]) * self.fused.moves[link + 1][..., None]
         nP = 3 * K + fr.n_reg
@@ -764,7 +765,8 @@ class ContactSearchEstimator:
                 out.append(ContactPrior(*map(float, k)))
         return out
 
-    def _check_known(self, known: list) -> None:
+    def check_known(self, known: list) -> None:
+        """Refuse (ValueError) known contacts outside the search's range or too close."""
         lo, hi = self.bounds
         s = sorted(k.arc_length for k in known)
         for k in known:
@@ -823,7 +825,7 @@ class ContactSearchEstimator:
         t0 = time.perf_counter()
         fr = self.frame(meas, arc_lengths)
         known = self.known_contacts(known)
-        self._check_known(known)
+        self.check_known(known)
         n_e = 3 * len(fr.targets)
         c = self.threshold
         mu0 = np.array([k.arc_length for k in known])
@@ -942,7 +944,7 @@ class ContactSearchEstimator:
         """Return the detection limit of a frame's fit without contacts found (its scan)."""
         fr = self.frame(meas, arc_lengths)
         known = self.known_contacts(known)
-        self._check_known(known)
+        self.check_known(known)
         mu = np.array([k.arc_length for k in known])
         wt = np.array([k.weight for k in known])
         fit = self.refine(fr, np.zeros((len(known), 2)), mu, np.zeros(fr.n_reg), mu=mu, wt=wt)

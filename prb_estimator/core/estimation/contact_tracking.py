@@ -150,6 +150,11 @@ class ContactTracker:
         self._time: float | None = None
         self._next_id = 1
 
+    @property
+    def time(self) -> float | None:
+        """Return when (s) the last frame taken was, None before any."""
+        return self._time
+
     def reset(self) -> None:
         """Forget every track (the identities start again at 1)."""
         self.__init__(self.settings)

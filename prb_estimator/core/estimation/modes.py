@@ -439,11 +439,7 @@ class ContactSearchMode(EstimationMode):
     def waiting_for(self, inputs):
         return None if inputs.tracked is not None else 'waiting for tracker/shape'
 
-    def registered_shape(self, tracked):
-        kept = self._registered
-        if kept is None or kept[0] is not tracked:
-            kept = self._registered = (tracked, tracked + self.shape_offset)
-        return kept[1]
+    registered_shape = FusedMode.registered_shape     # (its offset, kept per shape array)
 
     def measurements(self, field, gradient, tracked) -> Measurements:
         """

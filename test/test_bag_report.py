@@ -43,14 +43,17 @@ def arc(n=30, L=0.082, radius=0.2):
     return np.stack([radius * np.sin(th), radius * (1 - np.cos(th)), np.zeros(n)], axis=1)
 
 
-def build_bag(path, frames=True, lapse=None, dropped=('9',), sim_parameters=None):
+def build_bag(path, frames=True, lapse=None, dropped=('9',), sim_parameters=None,
+              next_truth_first=False):
     """
     Write a synthetic bag whose errors are known by construction.
 
     `lapse`: the step during which the coil watchdog zeroed the currents (coil_state says so
     and the estimate drops to zero) and the steps the demo dropped (experiment/dropped, the
     frame ids `dropped`). `sim_parameters`: sim_rig_node's parameters, latched on
-    /sim_rig_node/parameters as the params-file YAML.
+    /sim_rig_node/parameters as the params-file YAML. `next_truth_first`: the recorder logs each
+    frame mark 50 ms late, after the true shape of the next step (2 mm off, stamped after the
+    mark) and before that step's estimate.
     """
     w = BagWriter(path)
     if sim_parameters is not None:
@@ -155,7 +158,13 @@ def build_bag(path, frames=True, lapse=None, dropped=('9',), sim_parameters=None
             t - 35 * MS,
         )
         if frames:
-            put(f'{NS}/experiment/frame', Header(stamp=tm.ns_to_stamp(t), frame_id=str(k)), t)
+            log = t
+            if next_truth_first:
+                put(f'{NS}/sim/shape',
+                    geo.np_to_path(P + [0, 0, 2e-3], Rs, tm.ns_to_stamp(t + 10 * MS), 'prb_base'),
+                    t + 20 * MS)
+                log = t + 50 * MS
+            put(f'{NS}/experiment/frame', Header(stamp=tm.ns_to_stamp(t), frame_id=str(k)), log)
     if lapse is not None:
         for j, fid in enumerate(dropped):
             put(
@@ -213,6 +222,16 @@ def test_shape_tip_and_latency(rep):
     assert r.tip['tracker'].mae == pytest.approx(math.hypot(D_EST, D_TRACK) * 1e3, rel=1e-6)
     assert r.latency_ms.n == N and r.latency_median_ms == pytest.approx(5.0, abs=1e-6)
     assert not any('prb/contact' in m or 'fixture' in m or 'sim/' in m for m in r.missing)
+
+
+def test_a_mark_logged_after_the_next_truth_samples_its_own_step(tmp_path):
+    # by the messages' stamps, not by when the recorder logged them: the same errors as above
+    r = report(build_bag(tmp_path / 'late', next_truth_first=True), tmp_path / 'out',
+               sensor_rotations={1: R1}, sensor_window=4)
+    assert r.shape['truth'][1].n == N
+    assert r.shape['truth'][1].mae == pytest.approx(D_EST * 1e3, rel=1e-6)
+    assert r.shape['tracker_vs_truth'][1].mae == pytest.approx(D_TRACK * 1e3, rel=1e-6)
+    assert r.tip['truth'].mae == pytest.approx(D_EST * 1e3, rel=1e-6)
 
 
 def test_csv_plots_and_table(rep):

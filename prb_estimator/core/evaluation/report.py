@@ -187,17 +187,25 @@ def evaluate(data: ReportSeries, opts: ReportOptions, bag: str, namespace: str) 
     age = None if opts.max_age is None else int(opts.max_age * 1e9)
     rows = [{'sample': k, 'step': steps[k], 'log_time_s': t[k] * 1e-9} for k in range(n)]
 
+    def at_samples(sample, s, truth: bool = False):
+        """
+        Return `sample`(series, times, max age) at the samples.
+
+        At frames by the messages' own stamps (a recorder may log a mark late, after the next
+        step's messages), where a truth holds until the next solve; else by log time.
+        """
+        if t_stamp is None:
+            return sample(s, t, age)
+        return sample(by_stamp(s), t_stamp, None if truth else age)
+
+    def sensor_mean(s, times, max_age):
+        return sample_mean(s, times, opts.sensor_window, max_age)
+
     # forces
     for i in contacts:
-        if t_stamp is None:
-            fe, ft = sample_latest(est.get(i), t, age), sample_latest(tru.get(i), t, age)
-            fs = sample_mean(sen.get(i), t, opts.sensor_window, age)
-        else:
-            # at frames: by the messages' own stamps (a recorder may log them late)
-            fe = sample_latest(by_stamp(est.get(i)), t_stamp, age)
-            # a truth holds until the next solve
-            ft = sample_latest(by_stamp(tru.get(i)), t_stamp, None)
-            fs = sample_mean(by_stamp(sen.get(i)), t_stamp, opts.sensor_window, age)
+        fe = at_samples(sample_latest, est.get(i))
+        ft = at_samples(sample_latest, tru.get(i), truth=True)
+        fs = at_samples(sensor_mean, sen.get(i))
         fe, fs, ft = fe * 1e3, fs * 1e3, ft * 1e3
         for a_i, a in enumerate(AXES):
             for k in range(n):
@@ -212,7 +220,8 @@ def evaluate(data: ReportSeries, opts: ReportOptions, bag: str, namespace: str) 
                 rep.sensor_vs_truth[(i, a)] = error_stats(fs[:, a_i] - ft[:, a_i])
 
     # shapes (Eq. 29) and tip
-    sh = {k: sample_shapes(S.get(k), t, age) for k in ('prb/shape', 'tracker/shape', 'sim/shape')}
+    sh = {k: at_samples(sample_shapes, S.get(k), truth=k.startswith('sim/'))
+          for k in ('prb/shape', 'tracker/shape', 'sim/shape')}
     pairs = {'tracker': ('tracker/shape', 'prb/shape'), 'truth': ('sim/shape', 'prb/shape'),
              'tracker_vs_truth': ('sim/shape', 'tracker/shape')}
     for name, (meas, model) in pairs.items():
@@ -231,13 +240,13 @@ def evaluate(data: ReportSeries, opts: ReportOptions, bag: str, namespace: str) 
             rows[k][f'shape_err_{name}_sum_mm'] = sums[k]
             rows[k][f'shape_err_{name}_mean_mm'] = means[k]
         rep.shape[name] = (error_stats(sums), error_stats(means))
-    tip_e = sample_latest(S.get('prb/tip_pose'), t, age)
+    tip_e = at_samples(sample_latest, S.get('prb/tip_pose'))
     if S.get('tracker/tip_pose') is not None:
-        tip_tr = sample_latest(S['tracker/tip_pose'], t, age)
+        tip_tr = at_samples(sample_latest, S['tracker/tip_pose'])
     else:
         tip_tr = _last_points(sh['tracker/shape'], n)
     if S.get('sim/tip_pose') is not None:
-        tip_tru = sample_latest(S['sim/tip_pose'], t, age)
+        tip_tru = at_samples(sample_latest, S['sim/tip_pose'], truth=True)
     else:
         tip_tru = _last_points(sh['sim/shape'], n)
     if S.get('prb/tip_pose') is not None:

@@ -1,7 +1,7 @@
 """
 Frames of a calibration run read from a bag, as fused-problem Measurements.
 
-At each settled step (`experiment/frame`, else each
+At each settled step (`experiment/frame`, by the messages' stamps; else at each
 tracked shape) the latest field, gradient, constraints and tracked shape, and the force sensors'
 mean over their last samples, as fused-problem
 :class:`~prb_estimator.core.estimation.fused.Measurements` in prb_base. What the estimator would
@@ -17,7 +17,8 @@ from prb_estimator.ros.bag.extract import BagIndex, BagTopics
 from prb_estimator.core.bagfile.topics import (FLOAT64_ARRAY, HEADER, MAGNETIC_FIELD, PATH,
                                                POSE_ARRAY)
 from prb_estimator.core.evaluation.report import ReportOptions
-from prb_estimator.core.evaluation.sampling import latest_usable, sample_mean, usable, value
+from prb_estimator.core.evaluation.sampling import (by_stamp, latest_usable, sample_mean, usable,
+                                                    value)
 from prb_estimator.core.estimation.fused import ContactMeasurement, Measurements
 from prb_estimator.core.estimation.frames import BasePose
 from prb_estimator.core.screw import rotation_to_quaternion
@@ -60,15 +61,19 @@ def calibration_frames(bag_path, n_contacts: int, base: BasePose, constraint_sig
     shapes = ex.shapes(names['tracker/shape'])
     notes = []
     if names[frame_topic] and len(idx.log(names[frame_topic])):
-        t = idx.log(names[frame_topic])
+        # at each mark by the messages' own stamps: a recorder may log a mark late, after the
+        # next step's field (a message without a header is taken at its log time)
+        t, at = idx.headers(names[frame_topic])[0], by_stamp
     else:
-        t = usable(shapes).log
+        t, at = usable(shapes).log, (lambda s: s)
         notes.append(f'no {frame_topic}: one frame per tracked shape')
     age = int(max_age * 1e9)
-    fields = ex.messages(names['field'])
-    grads = ex.messages(names['field_gradient']) if names['field_gradient'] else None
-    cons = ex.messages(names['constraints']) if names['constraints'] else None
-    sensors = {i: ex.vectors(tp, 'force', sensor_sign, np.eye(3)) for i, tp in sen_t.items()}
+    shapes = at(shapes)
+    fields = at(ex.messages(names['field']))
+    grads = at(ex.messages(names['field_gradient'])) if names['field_gradient'] else None
+    cons = at(ex.messages(names['constraints'])) if names['constraints'] else None
+    sensors = {i: at(ex.vectors(tp, 'force', sensor_sign, np.eye(3)))
+               for i, tp in sen_t.items()}
     if sensor_sigma is not None and sorted(sensors) != list(range(1, n_contacts + 1)):
         raise BagError(f'{bag_path}: force sensors fixture_<i>/wrench for {sorted(sensors)}, the '
                        f'model has {n_contacts} contact(s) (or calibrate without sensors)')

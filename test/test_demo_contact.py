@@ -51,16 +51,24 @@ def test_frames_marked_with_and_without_contact(contact_demo):
 
 
 def test_found_contacts_against_truth(contact_demo):
-    # measured over 12–24-step runs (ideal, seed 1): right count 0.8–0.92, arc error 1–2.1 mm,
-    # force error 0.5–4.1 mN (which shapes are searched depends on the machine's load); bounds
-    # about twice as loose
+    # measured over 12-step runs (ideal, seed 1): right count 0.75–0.92; 1–3 contacts matched per
+    # run (a mean over them is not a stable figure), each within 0.25–0.7 of its stated arc-length
+    # sigma (0.6–4.7 mm off, sigma 2.2–7.1 mm), mean force error 3.7–4.7 mN. A matched contact's
+    # arc error beyond 3 stated sigmas would be a wrong sigma (0.3 % of contacts if it is right)
     _, _, summary = contact_demo
     c = summary['contact']
     assert c['right_count_fraction'] >= 0.4
     if c['matched']:
-        assert c['arc_error_mm'] <= 4.5
-        assert c['force_error_mN'] <= 8.0
+        for e in matched(contact_demo):
+            assert abs(e['arc_error']) <= 3.0 * e['arc_sigma'], e
+        assert c['force_error_mN'] <= 10.0
         assert 0.0 <= c['arc_inside_2sigma'] <= 1.0
+
+
+def matched(contact_demo) -> list:
+    out, _, _ = contact_demo
+    frames = json.loads((out / 'contact_frames.json').read_text())
+    return [e for f in frames for e in f['matches']]
 
 
 def test_locations_given_beside(contact_demo):

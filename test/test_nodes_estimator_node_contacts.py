@@ -1,7 +1,9 @@
 """
 estimator_node with max_contacts: contacts of unknown location found live, over DDS.
 
-The node runs in its own process (mode tracked_shape, max_contacts 2, no known contact). The
+The node runs in its own process, started with the command line docs/nodes.md gives for it
+(the shipped config file, mode tracked_shape, max_contacts 2, no known contact) in a namespace,
+with the PRB set of the reference rod the docs name beside it (table1, as the simulated lab). The
 test publishes, from a frame of the Cosserat reference rod with one contact (the contact
 search bench's frame 1: 27 mN at 65.7 mm), the tracked shape with fresh 0.1 mm noise at the
 camera's rate and fields at 100 Hz between. The node reports the contact in slot 1 (its onset
@@ -9,6 +11,7 @@ flagged new once), slot 2 stays empty, the point, arc length and force agree wit
 shape keeps coming at the field's rate between two searched shapes, the markers show the found
 contact and /diagnostics counts the searches.
 """
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -46,14 +49,24 @@ def frame():
     return fr
 
 
+def documented_command() -> list:
+    """Return the words of the command docs/nodes.md gives for contacts of unknown location."""
+    text = (ROOT / 'docs' / 'nodes.md').read_text()
+    section = text[text.index('### Contacts of unknown location'):]
+    block = section[section.index('```\n') + 4:]
+    return shlex.split(block[:block.index('```')].replace('\\\n', ' '))
+
+
 @pytest.fixture
 def estimator(ros_domain_id, tmp_path):
-    params = {'mode': 'tracked_shape', 'max_contacts': 2, 'contact_arc_lengths': [],
-              'prb_set': 'table1', 'diagnostics_period': 0.5, 'tracked_shape_timeout': 5.0,
-              'marker_rate': 30.0}
+    words = documented_command()
+    python, dash_m, module, ros_args = words[0], words[1], words[2], words[3:]
+    assert (python, dash_m, ros_args[0]) == ('.venv/bin/python', '-m', '--ros-args'), words
+    assert 'max_contacts:=2' in ros_args and 'config/estimator.yaml' in ros_args
     with Bringup(ros_domain_id, tmp_path) as b:
-        b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace=NS,
-                params=params)
+        # as written, from the checkout's root (the config path is relative), in a namespace
+        b.start('estimator_node', module, namespace=NS,
+                extra_args=[*ros_args, '-p', 'prb_set:=table1', '--'], source_root=ROOT)
         yield b
 
 

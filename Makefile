@@ -30,8 +30,11 @@ kernels: $(STAMP)
 demo: kernels
 	$(PY) -m prb_estimator.cli.main demo --out out/demo
 
+# the unit tests on both cores, then the graph tests one at a time (they run a real-time DDS
+# graph); the graph tests run also when a unit test failed, and either failing fails the target
 test: kernels
-	$(PY) -m pytest -q test
+	$(PY) -m pytest -q -m "not graph" -n 2 test; unit=$$?; \
+	$(PY) -m pytest -q -m graph test && exit $$unit
 
 check: kernels
 	$(PY) -m pytest -q -m "not graph" -n 2 test

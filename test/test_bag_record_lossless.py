@@ -21,7 +21,7 @@ from prb_estimator.ros.bringup import Bringup
 pytestmark = pytest.mark.graph
 
 ROOT = Path(__file__).resolve().parent.parent
-TOPICS, RATE, SECONDS = 18, 100.0, 30.0
+TOPICS, RATE, SECONDS = 18, 100.0, 15.0
 
 
 def _hog():

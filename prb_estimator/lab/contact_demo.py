@@ -7,10 +7,11 @@ coil node, the tracker and estimator_node searching every tracked shape for up t
 `MAX_CONTACTS` contacts anywhere along the tube (`mode: tracked_shape`, `max_contacts`). The
 conductor (prb_estimator.lab.demo) runs the contact field sequence
 (:func:`~prb_estimator.core.sim.obstacle_layout.contact_sequence`) and marks each step once the
-truth has settled and the estimator has searched a tracked shape of the settled state.
+truth has settled and the estimator has searched that many tracked shapes of the settled state.
 
-The report (:func:`report`) reads the bag. Per marked step, the first shape searched of an image
-taken after the step settled: the truth's contacts (`sim/obstacle_contact_<j>/*` of the state
+The report (:func:`report`) reads the bag. Per marked step, the `contact_search.confirm_frames`-th
+shape searched of an image taken after the step settled (the first search of the settled state
+that can report a contact of it): the truth's contacts (`sim/obstacle_contact_<j>/*` of the state
 the image shows), the estimator's found slots of that search (`prb/found_<i>/*`), matched by arc
 length; the same frame estimated offline with the truth's contact locations given; the live
 figures (searched shapes per second against tracked shapes per second, the search time).
@@ -27,6 +28,16 @@ import numpy as np
 MAX_CONTACTS = 2
 ESTIMATOR_PARAMS = {'mode': 'tracked_shape', 'max_contacts': MAX_CONTACTS,
                     'contact_arc_lengths': []}
+
+
+def _confirm_frames() -> int:
+    from prb_estimator.core.parameters.estimator_node import SCHEMA
+    return int({**SCHEMA.defaults(), **ESTIMATOR_PARAMS}['contact_search.confirm_frames'])
+
+
+# the searched shapes after which the node reports a contact (its onset): a step is marked, and
+# evaluated, at the first search of the settled state that can report one
+CONFIRM_FRAMES = _confirm_frames()
 # the truth's obstacle contacts published (sim_rig_node `obstacle_slots`); the recorder subscribes
 # ahead to this many slots of every indexed topic
 SLOTS = 4
@@ -213,11 +224,12 @@ def _inside(err, cov) -> list:
 
 def _frame(idx: int, settled: int, bag: _Bag, off: _Offline) -> dict | None:
     """Return the evaluation of one marked step, or None when no search of it is in the bag."""
-    rec = next((r for r in bag.records if r.tracked_shape_stamp_ns is not None
+    searched = [r for r in bag.records if r.tracked_shape_stamp_ns is not None
                 and r.tracked_shape_stamp_ns >= settled and r.field_stamp_ns in bag.found
-                and r.tracked_shape_stamp_ns in bag.shapes), None)
-    if rec is None:
+                and r.tracked_shape_stamp_ns in bag.shapes]
+    if len(searched) < CONFIRM_FRAMES:
         return None
+    rec = searched[CONFIRM_FRAMES - 1]
     shape_ns = rec.tracked_shape_stamp_ns
     k = int(np.searchsorted(bag.truth_stamps, shape_ns, side='right')) - 1
     if k < 0:
@@ -352,9 +364,10 @@ class ContactReport:
             return '—' if v is None else f'{100 * v:.0f} %'
         lines = [
             'Contacts of unknown location: the estimator\'s found contacts against the truth\'s',
-            f'frames: {s["frames"]} of {s["marked"]} marked steps (first shape searched of an '
-            f'image after each step settled); truth: {s["frames_with_contact"]} with contact, '
-            f'{s["frames_free"]} free; {s["truth_contacts"]} contacts, '
+            f'frames: {s["frames"]} of {s["marked"]} marked steps (at searched shape no. '
+            f'{CONFIRM_FRAMES} of images after each step settled); truth: '
+            f'{s["frames_with_contact"]} with contact, {s["frames_free"]} free; '
+            f'{s["truth_contacts"]} contacts, '
             f'{s["below_limit_contacts"]} of them below the detection limit at their arc length',
             '(the limit: ContactSearchEstimator.detection_limit of that frame\'s tracked shape '
             'and field, the definition the estimator uses: the force found with 95 % power)',

@@ -303,8 +303,10 @@ class Conductor:
         # per force sensor: its newest stamps
         self.sensor_stamps_ns = {t: collections.deque(maxlen=SENSOR_WINDOW)
                                  for t in self.sensors}
-        # the live estimator's outputs a mark waits for (none while no estimator runs)
+        # the live estimator's outputs a mark waits for (none while no estimator runs), and the
+        # newest distinct tracked shapes it estimated from (wait_for_estimates)
         self.estimates: tuple = ()
+        self.estimate_shapes = collections.deque(maxlen=1)
         types = {'field': MagneticField, 'sim/field': MagneticField, 'tracker/shape': PathMsg,
                  'sim/shape': PathMsg}
         types.update({t: WrenchStamped for t in self.sensors + self.truths})
@@ -333,19 +335,22 @@ class Conductor:
         self._spin = threading.Thread(target=spin, daemon=True)
         self._spin.start()
 
-    def wait_for_estimates(self, namespace: str) -> None:
+    def wait_for_estimates(self, namespace: str, shapes: int = 1) -> None:
         """
         From now on a mark also waits for an estimate of estimator_node in `namespace`.
 
         One of a field stamped in the settled state and, when it used a tracked shape, of a
         shape stamped then too: the node's record of each estimate's inputs
-        (prb/estimate_inputs) says which it used.
+        (prb/estimate_inputs) says which it used. `shapes` > 1: estimates of that many distinct
+        tracked shapes stamped in the settled state (a contact search reports a contact after
+        `contact_search.confirm_frames` shapes).
         """
         from std_msgs.msg import Float64MultiArray
 
         from msg_adapters.estimate_inputs import TOPIC
         ns = f'{namespace.strip("/")}/' if namespace.strip('/') else ''
         topic = f'{ns}{TOPIC}'
+        self.estimate_shapes = collections.deque(maxlen=max(1, int(shapes)))
         self.node.create_subscription(Float64MultiArray, topic, self._on_estimate_inputs, 10,
                                       raw=True)
         self.estimates = (topic,)
@@ -357,10 +362,12 @@ class Conductor:
         rec = estimate_inputs.from_cdr(data)
         if rec is None or rec.outcome != estimate_inputs.PUBLISHED:
             return
-        used = rec.field_stamp_ns if rec.tracked_shape_stamp_ns is None else \
-            min(rec.field_stamp_ns, rec.tracked_shape_stamp_ns)
+        shape = rec.tracked_shape_stamp_ns
+        used = rec.field_stamp_ns if shape is None else min(rec.field_stamp_ns, shape)
         if used > self.newest_stamp_ns.get(topic, -1):
             self.newest_stamp_ns[topic] = used
+        if shape is not None and (not self.estimate_shapes or shape > self.estimate_shapes[-1]):
+            self.estimate_shapes.append(shape)
 
     def _on_raw(self, topic: str, data: bytes) -> None:
         self.seen[topic] = self.seen.get(topic, 0) + 1
@@ -410,7 +417,9 @@ class Conductor:
         report samples at the mark (by stamp, from the recorder's lossless bag) is of the settled
         state.
         """
-        newest = self.newest_stamp_ns
+        newest, shapes = self.newest_stamp_ns, self.estimate_shapes
+        if shapes.maxlen > 1 and (len(shapes) < shapes.maxlen or shapes[0] < since_ns):
+            return False
         return all(newest.get(t, -1) >= since_ns for t in self.estimates + WAITED) and \
             all(not self.seen.get(t) or (len(d) == SENSOR_WINDOW and d[0] >= since_ns)
                 for t, d in self.sensor_stamps_ns.items())
@@ -702,6 +711,9 @@ def _conduct(c: Conductor, b: Bringup, graph: list, out: Path, opts: DemoOptions
         log(opts, 'calibrated; fused estimator started: '
             + ', '.join(f'{k} = {v}' for k, v in calibrated.items()))
         progress.phases['calibration'] = time.monotonic() - t
+    elif opts.scenario == 'contact':
+        from prb_estimator.lab import contact_demo
+        c.wait_for_estimates('', shapes=contact_demo.CONFIRM_FRAMES)
     else:
         c.wait_for_estimates('')
     if opts.scenario == 'contact':

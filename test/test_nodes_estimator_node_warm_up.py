@@ -7,12 +7,15 @@ Until they are warm it answers each field with a `kernels_warming` rejection, re
 kernels' (keys `kernels`, `kernels_warm_s`); then it estimates, starting with the first field
 after. A warm-up that fails leaves it refusing every field (`kernels_failed`, ERROR).
 
-The node in its own process compiles from an empty numba cache (NUMBA_CACHE_DIR): the warm-up
-then takes seconds, long enough to send it a field, a service call and SIGINT during it. The
+The node in its own process compiles from a numba cache (NUMBA_CACHE_DIR) of its own that holds
+only the fused kernels (the largest, some 45 s of a core to compile): the others compile, so the
+warm-up takes seconds (about 16 s of a core), long enough to send it a field, a service call and
+SIGINT during it. The
 warming and failing states themselves are also driven by hand in a node in this process.
 """
 import json
 import os
+import shutil
 import signal
 import threading
 import time
@@ -56,8 +59,21 @@ def node_params() -> dict:
 
 
 def start_cold(b: Bringup, tmp: Path):
-    """Start estimator_node with an empty numba cache of its own (its kernels compile)."""
-    b.env['NUMBA_CACHE_DIR'] = str(tmp / 'numba_cache')
+    """Start estimator_node with a numba cache of its own: all but the fused kernels compile."""
+    cache = tmp / 'numba_cache'
+    if compiled.active():
+        from numba.core.caching import _CacheLocator
+
+        from prb_estimator.core.kernels import fused
+        src = Path(fused.__file__)
+        into = cache / _CacheLocator.get_suitable_cache_subpath(str(src))
+        into.mkdir(parents=True)
+        # `make test` compiled them into the checkout's own cache
+        files = list((src.parent / '__pycache__').glob(f'{src.stem}.*.nb[ic]'))
+        assert files, 'no compiled fused kernels in the checkout (make kernels)'
+        for f in files:
+            shutil.copy2(f, into / f.name)
+    b.env['NUMBA_CACHE_DIR'] = str(cache)
     return b.start('estimator_node', 'prb_estimator.ros.nodes.estimator_node', namespace=NS,
                    params=node_params())
 

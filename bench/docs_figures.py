@@ -470,6 +470,43 @@ def contact_live_table(results=RESULTS) -> str:
         f'{rep["force_error_mN"]:.1f} mN. Source: {source("contact_live", doc["meta"])}.'])
 
 
+def contact_node_table(results=RESULTS) -> str:
+    """Return the searching node alone against the echo node (bench_estimator_latency_contact)."""
+    doc = _load(results, 'bench_estimator_latency_contact')
+    r = doc['results']
+    ex = r['default_executor']
+    (rate, per), = r['executors'][ex].items()
+    sh, vs = per['shapes'], per['shapes_versus_echo']['estimator']
+    est, echo = sh['estimator'], sh['echo']
+    diag = r['nodes'][ex]['estimator']['diagnostics']
+    L = est['latency']
+    return '\n'.join([
+        '| node | tracked shapes answered | latency median / p95 / max | CPU per shape | '
+        f'fields answered ({rate} Hz) |',
+        '|---|---:|---:|---:|---:|',
+        f'| echo | {echo["answered"]} of {echo["sent"]} ({echo["answered_per_s"]:.2f} /s) | '
+        f'{echo["latency"]["median_ms"]:.2f} / {echo["latency"]["p95_ms"]:.2f} / '
+        f'{echo["latency"]["max_ms"]:.1f} ms | {echo["cpu_ms_per_shape"]:.1f} ms | '
+        f'{100 * per["echo"]["answered_fraction"]:.1f} % |',
+        f'| estimator_node, max_contacts 2 | {est["answered"]} of {est["sent"]} '
+        f'({est["answered_per_s"]:.2f} /s, {100 * vs["answered_vs_echo"]:.1f} % of the echo\'s) | '
+        f'{L["median_ms"]:.1f} / {L["p95_ms"]:.1f} / {L["max_ms"]:.0f} ms | '
+        f'{est["cpu_ms_per_shape"]:.1f} ms | '
+        f'{100 * per["estimator"]["answered_fraction"]:.1f} % |',
+        '',
+        f'The node alone, the echo node taking turns with it on the same DDS path '
+        f'(`bench_estimator_latency.py --mode contact_search`): tracked shapes of '
+        f'{len(r["frames"])} rod frames (0–2 contacts, {1e3 * r["shape_noise_m"]:g} mm noise) at '
+        f'{r["shape_rate_hz"]:g} Hz, the frame changing every {r["frame_seconds"]:g} s, fields '
+        f'at {rate} Hz (a node\'s CPU per shape includes the fields between). A shape is '
+        f'answered by its search\'s found contacts; '
+        f'{est["unanswered"]["never_used"]} were never searched (a newer one came during a '
+        f'search: mean {float(diag["contact_search_ms_mean"]):.0f} ms, max '
+        f'{float(diag["contact_search_ms_max"]):.0f} ms), and fields arriving during a search '
+        f'are replaced by the newest. Source: '
+        f'{source("bench_estimator_latency_contact", doc["meta"])}.'])
+
+
 def lab_network_latency_table(results=RESULTS) -> str:
     """Return the latency across two machines of the lab network against one (per rate, node)."""
     doc = _load(results, 'bench_lab_network_latency')
@@ -509,7 +546,8 @@ BLOCKS = {
                       'contact-search-rings': contact_search_rings_table,
                       'contact-search-lab': contact_search_lab_table,
                       'contact-resolution': contact_resolution_table,
-                      'contact-live': contact_live_table},
+                      'contact-live': contact_live_table,
+                      'contact-node': contact_node_table},
     'lab-network.md': {'latency': lab_network_latency_table},
 }
 

@@ -163,6 +163,31 @@ def test_zero_contacts_found_on_a_shape_without_contact(est):
     assert limit(0.01) > 3 * limit(0.06)
 
 
+def test_the_fit_is_tested_against_the_shape_noise():
+    # χ² of 3n residuals less the unknowns (3 a contact, the arc shift of the tracked points)
+    from scipy.stats import chi2
+    rng = np.random.default_rng(8)
+    est2 = ContactSearchEstimator(nominal_config(()), max_contacts=2)
+    s_true, lam_true = np.array([0.045]), np.array([[0.02, 0.01]])
+    pts, _, _ = truth_frame(est2, s_true, lam_true, rng=rng)
+    meas = Measurements(FIELD, GRADIENT, tracked_shape=pts, shape_sigma=SIGMA)
+    res = est2.estimate(meas)
+    dof = 3 * len(pts) - 3 * res.count - 1
+    assert res.count == 1 and res.chi2_limit == pytest.approx(chi2.ppf(1 - 1e-4, dof))
+    # the noise is the stated sigma: χ² about its degrees of freedom (0.58–0.82 of them
+    # measured over three noise seeds)
+    assert res.fits and 0.4 * dof < res.chi2 < 1.4 * dof, (res.chi2, dof)
+    # searched for no contact, the shape bent by a 22 mN contact is far from fitting (χ² 265–270
+    # times the limit measured)
+    none = ContactSearchEstimator(nominal_config(()), max_contacts=0).estimate(meas)
+    assert none.count == 0 and not none.fits and none.chi2 > 100 * none.chi2_limit
+    assert none.chi2_limit == pytest.approx(chi2.ppf(1 - 1e-4, 3 * len(pts) - 1))
+    # a shape sigma ten times too small: its χ² a hundred times larger, no longer a fit
+    tight = est2.estimate(Measurements(FIELD, GRADIENT, tracked_shape=pts,
+                                       shape_sigma=SIGMA / 10))
+    assert not tight.fits
+
+
 def test_a_contact_below_the_detection_limit_is_not_found(est):
     rng = np.random.default_rng(6)
     s_true = np.array([0.009])

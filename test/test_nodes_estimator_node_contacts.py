@@ -163,3 +163,9 @@ def test_a_contact_of_unknown_location_is_found_live(estimator, rclpy_node, fram
         v = diag_value([s for m in f.got['diag'] for s in m.status], 'contact_searches')
         return v is not None and int(v) >= n
     assert f.until(searched), log()
+    # every search's fit passed its goodness-of-fit test (the shape's noise is about its sigma)
+    statuses = [s for m in f.got['diag'] for s in m.status]
+    keys = ('contact_search_chi2', 'contact_search_chi2_limit')
+    chi2, limit = (float(diag_value(statuses, k)) for k in keys)
+    assert 0 < chi2 < limit and int(diag_value(statuses, 'contact_search_misfits')) == 0
+    print(f'last search: χ² {chi2:.1f} against its limit {limit:.1f}')

@@ -76,6 +76,21 @@ def test_an_unnamed_contact_is_found_where_it_presses(tmp_path, scenario):
     np.testing.assert_allclose(d['shape'][-1], d['tip_position'], atol=1e-12)
 
 
+def test_a_shape_the_model_does_not_fit_is_said(tmp_path, scenario, capsys):
+    s = json.loads(json.dumps(scenario))
+    s.pop('_force')
+    code, d = run(tmp_path, s, 'fits')
+    assert code == 0 and d['shape_fits'] and d['chi2'] < d['chi2_limit']
+    assert 'does not fit' not in capsys.readouterr().err
+    # the same shape claimed twenty times more precise than it is: its χ² four hundred times
+    # larger, above the limit; the estimate is written, and stderr says it is uncertain
+    s['tracked_shape']['sigma'] = SIGMA / 20
+    code, d = run(tmp_path, s, 'misfit')
+    err = capsys.readouterr().err
+    assert code == 0 and not d['shape_fits'] and d['chi2'] > d['chi2_limit']
+    assert 'does not fit the model' in err and len(err.strip().splitlines()) == 1
+
+
 @pytest.mark.parametrize('known', [{'arc_length': S_CONTACT},
                                    {'arc_length_prior': [S_CONTACT + 2e-3, 4e-3]}])
 def test_a_known_contact_is_estimated_beside_the_search(tmp_path, scenario, known):

@@ -70,8 +70,12 @@ e.g. a tracker's prediction) begins the count at them: their joint refinement, t
 whose drop-one Δχ² is at most c is dropped (refit) until every one passes, then the greedy
 search goes on for more. A warm fit whose shape χ² fails the goodness-of-fit test (above the
 χ²_(n_e − n_p) quantile 1 − `false_alarm`: the starts led it astray) is not used: the search
-starts from no contact found. Known contacts with an arc-length prior are held at their prior
-means during the count and released to their priors in a last refinement of the chosen fit (a
+starts from no contact found. The chosen fit is put to the same test
+(`ContactSearchResult.fits`): a shape that fails it is not explained by the model with the
+contacts found (a contact the search could not place, the model's calibration, the shape's
+sigma, or a shape and field of different moments), and what was found is uncertain beyond its
+stated covariance. Known contacts with an arc-length prior are held at their prior means during
+the count and released to their priors in a last refinement of the chosen fit (a
 contact free to wander would otherwise take the place of one the count is still to find).
 
 The detection limit. At arc length s, with the chosen fit's unknowns profiled out, the Fisher
@@ -251,11 +255,17 @@ class ContactSearchResult:
     #                                   shift (m)
     chi2: float                       # shape residuals' χ² of the chosen fit
     n_residuals: int                  # shape residuals (3 per tracked point)
+    chi2_limit: float                 # the goodness-of-fit test's: χ²_(n_e − n_p) at 1 − α
     candidates: list                  # rejected candidates: dict(arc_length, force, reason, ...)
     converged: bool
     solve_time: float                 # s
     known: list = dataclasses.field(default_factory=list)   # FoundContact of the given ones,
     #                                                          base to tip
+
+    @property
+    def fits(self) -> bool:
+        """Whether the tracked shape fits the model with the contacts found (its χ² test)."""
+        return bool(self.chi2 <= self.chi2_limit)
 
     @property
     def arc_lengths(self) -> np.ndarray:
@@ -840,8 +850,7 @@ class ContactSearchEstimator:
         candidates, evidence = [], np.zeros(0)
         converged = fit.converged
         warm = self._warm(fr, fit, list(starts)[:self.max_contacts])
-        if warm is not None and warm[0].chi2_shape > chi2_dist.ppf(
-                1.0 - self.false_alarm, n_e - 3 * warm[0].K - fr.n_reg):
+        if warm is not None and warm[0].chi2_shape > self._chi2_limit(fr, warm[0]):
             warm = None
         if warm is not None:
             fit, evidence = warm
@@ -924,8 +933,13 @@ class ContactSearchEstimator:
             threshold=c,
             theta=fit.theta.copy(), joint_positions=kin.joints[0].copy(),
             registration=self._registration(fr, fit.reg), chi2=fit.chi2_shape, n_residuals=n_e,
-            candidates=candidates, converged=bool(converged),
+            chi2_limit=self._chi2_limit(fr, fit), candidates=candidates, converged=bool(converged),
             solve_time=time.perf_counter() - t0, known=[ct for ct in every if ct.known])
+
+    def _chi2_limit(self, fr: _Frame, fit: _Fit) -> float:
+        """Return the goodness-of-fit limit of a fit's shape χ²: χ²_(n_e − n_p)(1 − α)."""
+        return float(chi2_dist.ppf(1.0 - self.false_alarm,
+                                   max(1, 3 * len(fr.targets) - 3 * fit.K - fr.n_reg)))
 
     @staticmethod
     def _registration(fr: _Frame, reg) -> np.ndarray:

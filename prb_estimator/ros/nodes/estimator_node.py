@@ -109,6 +109,7 @@ class EstimatorNode(Node):
         # .found_contact_messages; read-only: fixed at start)
         self.found_rate, self.search_ms = RateMeter(5.0), Stats()
         self.last_found = None          # the last new shape's FinderUpdate
+        self.search_misfits = 0         # searched shapes the model did not fit (their χ² test)
         self._found_pubs = {}
         for i in range(1, int(self.values['max_contacts']) + 1):
             self._found_pubs.update({
@@ -308,6 +309,7 @@ class EstimatorNode(Node):
                 self.found_rate.tick(self._now())
                 self.search_ms.add(update.seconds * 1e3)
                 self.last_found = update
+                self.search_misfits += not update.search.fits
         if isinstance(res, Rejection):
             self._log_rejection(res)
             self._publish_inputs(raw, res)
@@ -416,9 +418,13 @@ class EstimatorNode(Node):
             upd = self.last_found
             st.add('contacts_found', 'none yet' if upd is None else
                    sum(not s.empty for s in upd.slots))
+            st.add('contact_search_misfits', self.search_misfits)
             if upd is not None:
                 st.add('contacts_found_arc_lengths_mm', ', '.join(
                     f'{s.arc_length * 1e3:.1f}' for s in upd.slots if not s.empty) or 'none')
+                fit = upd.search
+                st.add('contact_search_chi2', f'{fit.chi2:.1f}')
+                st.add('contact_search_chi2_limit', f'{fit.chi2_limit:.1f}')
         state, info = self.kernels
         st.add('kernels', self.kernels_in_use)
         st.add('kernels_warm_s', f'{info:.3f}' if state == WARM else state)
@@ -431,6 +437,12 @@ class EstimatorNode(Node):
         ok, why = ses.ready()
         if not ok:
             st.merge_summary(WARN, why)
+        upd = self.last_found
+        if upd is not None and not upd.search.fits:
+            st.merge_summary(WARN, f'the last tracked shape does not fit the model with the '
+                             f'contacts found (χ² {upd.search.chi2:.0f} > '
+                             f'{upd.search.chi2_limit:.0f}): they are uncertain beyond their '
+                             'covariance')
         if ages['field'] == float('inf'):
             st.merge_summary(STALE if ok and state == WARM else WARN, 'no field received yet')
         elif ages['field'] > self.values['field_timeout']:

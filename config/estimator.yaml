@@ -36,7 +36,7 @@
     mode: constraints   # 'constraints': fixture positions from `constraints`; 'tracked_shape': contact forces fitted to tracker/shape (fixture positions unknown); 'fused': one weighted least-squares (MAP) problem over joints, contact forces and fixture positions with constraints (constraint_sigma), tracker/shape (shape_sigma), field and gradient; publishes force covariances [read-only]
     max_contacts: 0   # contacts of unknown location: with mode tracked_shape, find up to this many contacts anywhere along the tube in each tracked shape (beside the known ones at contact_arc_lengths), tracked over time, on prb/found_<i>/* (i = 1..this); 0 = off [read-only]
     contact_search:
-      false_alarm: 0.0001   # max_contacts: false-alarm probability of each contact added: it must lower the shape χ² by more than χ²₃⁻¹(1 − this) (21.1 at 1e-4)
+      false_alarm: 0.0001   # max_contacts: false-alarm probability of each contact added: it must lower the shape χ² by more than χ²₃⁻¹(1 − this) (21.1 at 1e-4); also the level of each search's goodness-of-fit test (diagnostics contact_search_chi2_limit)
       segments: 4   # max_contacts: PRB segments of the chain, equal, independent of where the contacts are [read-only]
       force_prior_sigma: 0.2   # N; max_contacts: weak prior 1-sigma of each found contact's lateral force components
       min_separation: 0.008   # m; max_contacts: least arc length between two contacts

@@ -87,7 +87,8 @@ PARAMS = [
           '0 = off', (0, 4), read_only=True),
     Param('contact_search.false_alarm', 1e-4, 'max_contacts: false-alarm probability of each '
           'contact added: it must lower the shape χ² by more than χ²₃⁻¹(1 − this) (21.1 at '
-          '1e-4)', (1e-12, 0.5)),
+          '1e-4); also the level of each search\'s goodness-of-fit test (diagnostics '
+          'contact_search_chi2_limit)', (1e-12, 0.5)),
     Param('contact_search.segments', 4, 'max_contacts: PRB segments of the chain, equal, '
           'independent of where the contacts are', (1, 12), read_only=True),
     Param('contact_search.force_prior_sigma', 0.2, 'max_contacts: weak prior 1-sigma of each '

@@ -276,6 +276,7 @@ def evaluate(frame: dict, res) -> dict:
     return dict(index=frame['index'], n_true=len(frame['arcs']), n_found=res.count,
                 right_count=bool(right), matches=matches, missed=missed, false_alarms=false,
                 criterion=res.criterion, candidates=res.candidates, chi2=res.chi2,
+                chi2_limit=res.chi2_limit, fits=res.fits,
                 n_residuals=res.n_residuals, converged=res.converged,
                 seconds=res.solve_time, field_mT=1e3 * float(np.linalg.norm(frame['field'])),
                 tip_deflection_mm=1e3 * float(np.linalg.norm(frame['shape'][-1, 1:])),
@@ -298,6 +299,8 @@ def summarise(records: list) -> dict:
             excused_misses=sum(x['excused'] for r in rows for x in r['missed']),
             misses=sum(not x['excused'] for r in rows for x in r['missed']),
             false_alarms=sum(len(r['false_alarms']) for r in rows),
+            misfits=sum(not r['fits'] for r in rows),
+            misfits_wrong=sum(not r['fits'] and not r['right_count'] for r in rows),
             contacts_matched=len(m),
             arc_error_mean_mm=(1e3 * float(np.mean([abs(x['arc_error']) for x in m]))
                                if m else None),

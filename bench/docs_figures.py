@@ -422,7 +422,17 @@ def contact_search_table(results=RESULTS, name: str = 'contact_search') -> str:
             f'{r["points"]} tracked points, {r["n_segments"]} PRB segments, at most '
             f'{r["max_contacts"]} contacts, Δχ² threshold {r["threshold"]:.1f}; detection limit '
             f'(median over the frames without a contact found): {limits}. '
+            f'{_misfits(r["summary"]["all"])}'
             f'Source: {source(name, doc["meta"])}.')
+
+
+def _misfits(row: dict) -> str:
+    """Say how many frames' fits failed the search's goodness-of-fit test (newer benches)."""
+    if 'misfits' not in row:
+        return ''
+    return (f'Frames whose fit failed the goodness-of-fit test (the search\'s own flag, '
+            f'`ContactSearchResult.fits`): {row["misfits"]}, {row["misfits_wrong"]} of them '
+            'with the wrong count. ')
 
 
 def contact_search_rings_table(results=RESULTS) -> str:

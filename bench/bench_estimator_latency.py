@@ -243,6 +243,20 @@ def thread_cpu_seconds(pid: int) -> dict:
     return out
 
 
+def await_slot(t0: float, i: int, period: float) -> tuple[int, bool]:
+    """
+    Wait for slot i of a schedule (t0 + i period, perf_counter s); return (slot, whether due).
+
+    A slot passed by more than a period is skipped: (the next slot from now, False).
+    """
+    due, now = t0 + i * period, time.perf_counter()
+    if due > now:
+        time.sleep(due - now)
+    elif now - due > period:
+        return int((now - t0) / period) + 1, False
+    return i, True
+
+
 def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, feed=None) -> dict:
     """
     Publish fields at rate_hz for `seconds`; the slots the client missed are skipped.
@@ -268,20 +282,13 @@ def run_block(target: Target, rate_hz: float, seconds: float, sent: dict, feed=N
         if now - t0 >= seconds:
             break
         if t0 + j * shape_period <= t0 + k * period:      # the tracked shape is due first
-            due = t0 + j * shape_period
-            if due > now:
-                time.sleep(due - now)
-            elif now - due > shape_period:
-                j = int((now - t0) / shape_period) + 1
-                continue
-            shapes.append(feed.publish_shape(target, time.perf_counter() - t0))
-            j += 1
+            j, due = await_slot(t0, j, shape_period)
+            if due:
+                shapes.append(feed.publish_shape(target, time.perf_counter() - t0))
+                j += 1
             continue
-        target_t = t0 + k * period
-        if target_t > now:
-            time.sleep(target_t - now)
-        elif now - target_t > period:
-            k = int((now - t0) / period) + 1
+        k, due = await_slot(t0, k, period)
+        if not due:
             continue
         # stamps advance like the fields' real time (marker_rate)
         seq = seq0 + k * period_ns

@@ -489,20 +489,19 @@ def contact_node_table(results=RESULTS) -> str:
     sh, vs = per['shapes'], per['shapes_versus_echo']['estimator']
     est, echo = sh['estimator'], sh['echo']
     diag = r['nodes'][ex]['estimator']['diagnostics']
-    L = est['latency']
+
+    def row(label: str, d: dict, fields: dict, versus: str = '') -> str:
+        L = d['latency']
+        return (f'| {label} | {d["answered"]} of {d["sent"]} ({d["answered_per_s"]:.2f} /s'
+                f'{versus}) | {L["median_ms"]:.2f} / {L["p95_ms"]:.2f} / {L["max_ms"]:.1f} ms | '
+                f'{d["cpu_ms_per_shape"]:.1f} ms | {100 * fields["answered_fraction"]:.1f} % |')
     return '\n'.join([
         '| node | tracked shapes answered | latency median / p95 / max | CPU per shape | '
         f'fields answered ({rate} Hz) |',
         '|---|---:|---:|---:|---:|',
-        f'| echo | {echo["answered"]} of {echo["sent"]} ({echo["answered_per_s"]:.2f} /s) | '
-        f'{echo["latency"]["median_ms"]:.2f} / {echo["latency"]["p95_ms"]:.2f} / '
-        f'{echo["latency"]["max_ms"]:.1f} ms | {echo["cpu_ms_per_shape"]:.1f} ms | '
-        f'{100 * per["echo"]["answered_fraction"]:.1f} % |',
-        f'| estimator_node, max_contacts 2 | {est["answered"]} of {est["sent"]} '
-        f'({est["answered_per_s"]:.2f} /s, {100 * vs["answered_vs_echo"]:.1f} % of the echo\'s) | '
-        f'{L["median_ms"]:.1f} / {L["p95_ms"]:.1f} / {L["max_ms"]:.0f} ms | '
-        f'{est["cpu_ms_per_shape"]:.1f} ms | '
-        f'{100 * per["estimator"]["answered_fraction"]:.1f} % |',
+        row('echo', echo, per['echo']),
+        row('estimator_node, max_contacts 2', est, per['estimator'],
+            f', {100 * vs["answered_vs_echo"]:.1f} % of the echo\'s'),
         '',
         f'The node alone, the echo node taking turns with it on the same DDS path '
         f'(`bench_estimator_latency.py --mode contact_search`): tracked shapes of '

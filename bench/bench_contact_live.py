@@ -7,8 +7,8 @@ recorder) for `--steps` steps and reads, over the steps' window: the estimator's
 per second (`prb/found_1/state`, one per searched shape) against the tracker's shapes per second,
 the search time (the estimator's /diagnostics `contact_search_ms_mean`/`_max`) and the
 distribution of a search's result after the field it came with (bag stamps and log times), and
-the CPU of the estimator process (its /proc utime + stime, sampled every second, over the steps:
-seconds of CPU per second, 1.0 = one core).
+the CPU of each process of the graph, the demo's own included (its /proc utime + stime, sampled
+every second, over the steps: seconds of CPU per second, 1.0 = one core).
 
     .venv/bin/python bench/bench_contact_live.py [--steps 24] [--realism ideal] [--seed 1]
         [--domain-id 82] [--out /tmp/bench_contact_live]
@@ -32,6 +32,12 @@ import benchlib  # noqa: E402
 from prb_estimator.lab.demo import DemoOptions, estimator_nice  # noqa: E402
 
 NODE = 'prb_estimator.ros.nodes.estimator_node'
+# the processes whose CPU is sampled: (name, what its command line holds)
+NODES = (('estimator_node', NODE),
+         ('sim_rig_node', 'prb_estimator.ros.nodes.sim_rig_node'),
+         ('stereo_tracker_node', 'prb_estimator.ros.nodes.stereo_tracker_node'),
+         ('coil_field_node', 'prb_estimator.ros.nodes.coil_field_node'),
+         ('recorder', ' bag record '))
 TICK = os.sysconf('SC_CLK_TCK')
 
 
@@ -62,14 +68,18 @@ def _cpu_s(pid: int) -> float | None:
         return None
 
 
-def _estimator_pid(root: int) -> int | None:
+def _node_pids(root: int) -> dict[str, int]:
+    """Return {name: pid} of the demo's processes (NODES; 'demo': the demo itself)."""
+    out = {'demo': root}
     for p in _children(root):
         try:
-            if NODE in Path(f'/proc/{p}/cmdline').read_bytes().replace(b'\0', b' ').decode():
-                return p
+            cmd = Path(f'/proc/{p}/cmdline').read_bytes().replace(b'\0', b' ').decode()
         except OSError:
-            pass
-    return None
+            continue
+        for name, pattern in NODES:
+            if pattern in cmd + ' ':
+                out[name] = p
+    return out
 
 
 def main(argv=None) -> int:
@@ -93,14 +103,14 @@ def main(argv=None) -> int:
                             stderr=subprocess.STDOUT, text=True)
     samples, window, stop = [], {}, threading.Event()
 
-    def sample():               # the estimator's CPU seconds, once a second
-        pid = None
+    pids = {}                   # name: pid, found by the sampler and at the steps' start
+
+    def sample():               # every process's CPU seconds, once a second
         while not stop.is_set():
-            pid = pid or _estimator_pid(proc.pid)
-            if pid is not None:
-                cpu = _cpu_s(pid)
-                if cpu is not None:
-                    samples.append((time.monotonic(), cpu))
+            if len(pids) <= len(NODES):
+                pids.update(_node_pids(proc.pid))
+            now = {name: _cpu_s(pid) for name, pid in list(pids.items())}
+            samples.append((time.monotonic(), {k: v for k, v in now.items() if v is not None}))
             stop.wait(1.0)
     th = threading.Thread(target=sample, daemon=True)
     th.start()
@@ -108,17 +118,21 @@ def main(argv=None) -> int:
         sys.stdout.write(line)
         if line.startswith('running '):
             window['start'] = time.monotonic()
+            pids.update(_node_pids(proc.pid))
         elif line.strip().startswith('step ') or 'dropped' in line:
             window['end'] = time.monotonic()
     rc = proc.wait()
     stop.set()
     th.join()
-    cpu = None
     lo, hi = window.get('start'), window.get('end')
     inside = [s for s in samples if lo is not None and hi is not None and lo <= s[0] <= hi]
-    if len(inside) >= 2:
-        (ta, ca), (tb, cb) = inside[0], inside[-1]
-        cpu = {'cpu_s': cb - ca, 'wall_s': tb - ta, 'cores': (cb - ca) / (tb - ta)}
+    cores = {}
+    for name in {k for _, cpu_s in inside for k in cpu_s}:
+        mine = [(t, cpu_s[name]) for t, cpu_s in inside if name in cpu_s]
+        if len(mine) >= 2:
+            (ta, ca), (tb, cb) = mine[0], mine[-1]
+            cores[name] = {'cpu_s': cb - ca, 'wall_s': tb - ta, 'cores': (cb - ca) / (tb - ta)}
+    cpu = cores.get('estimator_node')
     summary = json.loads((Path(args.out) / 'summary.json').read_text())
     c = summary.get('contact', {})
     rates = summary.get('rates', {})
@@ -129,6 +143,7 @@ def main(argv=None) -> int:
         'rate_table': {t: rates.get(t) for t in ('/prb/found_1/state', '/tracker/shape',
                                                  '/field', '/sim/shape')},
         'estimator_cpu': cpu,
+        'node_cpu_cores': {k: v['cores'] for k, v in cores.items()},
         'estimator_nice': estimator_nice(DemoOptions(out=Path(args.out), scenario='contact')),
         'report': {k: c.get(k) for k in ('frames', 'right_count_fraction', 'arc_error_mm',
                                          'force_error_mN', 'force_inside_2sigma')},
@@ -139,6 +154,8 @@ def main(argv=None) -> int:
     print(f'searched shapes {live.get("searched_hz")}/s against tracked shapes '
           f'{live.get("tracked_hz")}/s; search mean {live.get("search_ms_mean")} ms, max '
           f'{live.get("search_ms_max")} ms; estimator CPU {cpu}')
+    print('CPU cores per process over the steps: ' + ', '.join(
+        f'{k} {v["cores"]:.2f}' for k, v in cores.items()))
     return rc
 
 

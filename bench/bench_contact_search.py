@@ -23,6 +23,15 @@ detection limit there (the result's limit curve at the truth's arc length: such 
 counted as correct, and reported). Errors of the matched contacts: arc length, the lateral force
 error (the norm of the difference of the two 3D forces, and its two components in the estimate's
 normal plane), and whether each is inside the reported ±2σ.
+
+Search or information: each frame is fitted once more with the truth's contacts held at their
+true arc lengths (their forces fitted), giving the shape χ² the truth's contacts reach in the
+estimator's model. A wrong frame is the search's failure when that fit beats the estimate's by
+more than the count's threshold c per contact the estimate lacks (by more than 1 where the
+estimate has as many or more): a better explanation existed that the count's test would have
+taken. Otherwise the estimate fits the shape as well as the truth does, or better, within what
+the test can tell apart: the frame is lost to the shape's information (or, where the estimate
+fits better, to the model's form error and the noise), not to the search.
 """
 
 from __future__ import annotations
@@ -286,7 +295,15 @@ def evaluate(frame: dict, res) -> dict:
 LIMIT_GRID = np.arange(0.005, 0.0775, 0.0025)
 
 
-def summarise(records: list) -> dict:
+def search_failure(record: dict, threshold: float) -> bool:
+    """Tell whether a wrong frame's truth, held, beats its estimate by what the test takes."""
+    if record['right_count'] or record.get('truth_chi2') is None:
+        return False
+    lacks = record['n_true'] - record['n_found']
+    return record['chi2'] - record['truth_chi2'] > (threshold * lacks if lacks > 0 else 1.0)
+
+
+def summarise(records: list, threshold: float) -> dict:
     """Return the table per true contact count and over all frames."""
     out = {}
     for label, rows in [(str(n), [r for r in records if r['n_true'] == n]) for n in (0, 1, 2)] \
@@ -301,6 +318,7 @@ def summarise(records: list) -> dict:
             false_alarms=sum(len(r['false_alarms']) for r in rows),
             misfits=sum(not r['fits'] for r in rows),
             misfits_wrong=sum(not r['fits'] and not r['right_count'] for r in rows),
+            search_failures=sum(search_failure(r, threshold) for r in rows),
             contacts_matched=len(m),
             arc_error_mean_mm=(1e3 * float(np.mean([abs(x['arc_error']) for x in m]))
                                if m else None),
@@ -399,6 +417,7 @@ def main(argv=None) -> int:
     name = f'{NAME}_lab' if lab else NAME
     run = benchlib.Run(name, argv if argv is not None else sys.argv[1:], script=__file__)
     est = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=a.max_contacts)
+    held = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=0)
     t0 = time.perf_counter()
     records, skipped, drawn = [], [], []
     for k in range(a.frames):
@@ -413,16 +432,23 @@ def main(argv=None) -> int:
         if frame is None:
             skipped.append(k)
             continue
-        res = est.estimate(Measurements(frame['field'], frame['gradient'],
-                                        tracked_shape=frame['tracked'], shape_sigma=SHAPE_SIGMA))
+        meas = Measurements(frame['field'], frame['gradient'], tracked_shape=frame['tracked'],
+                            shape_sigma=SHAPE_SIGMA)
+        res = est.estimate(meas)
         r = evaluate(frame, res)
+        try:                            # the truth's contacts held at their arc lengths
+            r['truth_chi2'] = held.estimate(meas, known=list(frame['arcs'])).chi2
+        except (ValueError, RuntimeError):          # outside the search's range: not compared
+            r['truth_chi2'] = None
         records.append(r)
         log(f"frame {k}: true {r['n_true']} at {np.round(1e3 * frame['arcs'], 1).tolist()} mm "
             f"{np.round(1e3 * np.linalg.norm(frame['forces'], axis=1), 1).tolist()} mN; found "
             f"{res.count} at {np.round(1e3 * res.arc_lengths, 1).tolist()} mm "
             f"{np.round(1e3 * np.linalg.norm(res.forces, axis=1), 1).tolist()} mN; "
-            f"{'right' if r['right_count'] else 'WRONG'}; {1e3 * res.solve_time:.0f} ms")
-    summary = summarise(records)
+            f"{'right' if r['right_count'] else 'WRONG'}; χ² {res.chi2:.1f}, the truth's held "
+            f"{'–' if r['truth_chi2'] is None else format(r['truth_chi2'], '.1f')}; "
+            f"{1e3 * res.solve_time:.0f} ms")
+    summary = summarise(records, est.threshold)
     md = table(summary)
     results = dict(
         seed=a.seed, frames=a.frames, skipped=skipped, points=a.points, prb=a.prb, truth=a.truth,

@@ -119,3 +119,34 @@ def test_the_session_refuses_max_contacts_it_cannot_run(change, message):
     ok = settings_from_values({**SCHEMA.defaults(), 'mode': 'tracked_shape', 'max_contacts': 2,
                                'contact_arc_lengths': []})
     assert ok.mode == 'contact_search'
+
+
+def test_a_tracked_shape_is_searched_with_the_field_of_its_stamp():
+    """
+    A shape that reaches the mode after newer fields is searched with the field of its moment.
+
+    The mode keeps the fields by stamp: the shape of field A (stamped 1.0 s), estimated with a
+    field B five times as strong stamped 1.05 s (the camera's latency), fits with its contact
+    found; the same shape without a stamp is searched with B and fails its goodness of fit.
+    """
+    from prb_estimator.core.estimation.modes import ContactSearchMode, Inputs
+    mode = ContactSearchMode(settings_from_values(
+        {**SCHEMA.defaults(), 'mode': 'tracked_shape', 'max_contacts': 2,
+         'contact_arc_lengths': [], 'shape_point_spacing': 0.0, 'shape_offset_sigma': 0.0}))
+    probe = mode.finder.search
+    rng = np.random.default_rng(5)
+    shape = truth_frame(probe, np.array([0.055]), np.array([[0.02, -0.012]]), rng=rng)[0]
+    field_b = 5.0 * FIELD
+    ns = 1_000_000_000
+
+    def search(tracked_stamp):
+        m = ContactSearchMode(mode.settings)
+        m.estimate(Inputs(GRADIENT, None, None, 0.0, None, ns), FIELD, GRADIENT)
+        est = m.estimate(Inputs(GRADIENT, None, shape, 0.0, tracked_stamp, ns + ns // 20),
+                         field_b, GRADIENT)
+        return est.update.search
+
+    paired = search(ns)
+    assert paired.fits and paired.count == 1
+    assert abs(paired.contacts[0].arc_length - 0.055) < 5e-3        # (2.4 mm in this draw)
+    assert not search(None).fits

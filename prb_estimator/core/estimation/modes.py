@@ -9,8 +9,10 @@ time: `mode: tracked_shape` with `max_contacts` > 0); a new mode is registered w
 """
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -38,6 +40,7 @@ class Inputs:
     tracked: np.ndarray | None        # (n, 3) measured centreline
     tracked_rx: float | None          # receipt time of the tracked shape, s
     tracked_stamp_ns: int | None = None   # its header stamp
+    field_stamp_ns: int | None = None     # the header stamp of the field being estimated
 
 
 class EstimationMode:
@@ -375,9 +378,18 @@ class ContactSearchMode(EstimationMode):
     at `contact_arc_lengths`, forces estimated), tracked over time; every field gives the held
     equilibrium under it. A stale tracked shape gives no estimate (the contacts are not
     held from an old shape).
+
+    A tracked shape is searched with the field and gradient of its own moment: the newest field
+    stamped at or before the shape's stamp, from the last FIELD_HISTORY fields (a camera's
+    latency puts newer fields between a frame and its tracked shape, and a shape paired with a
+    field of another state does not fit). A shape without a stamp is searched with the present
+    field, one older than every field kept with the oldest kept; a field stamped before the
+    last kept one (a replay started again) starts the history again.
     """
 
     name = 'contact_search'
+    # fields kept to pair a tracked shape with the field of its stamp (2.5 s at 100 Hz)
+    FIELD_HISTORY = 256
     uses_tracked_shape = True
 
     # contact_search.* parameter → the tracker's or the search's setting
@@ -407,6 +419,8 @@ class ContactSearchMode(EstimationMode):
             tracker=self.tracker_settings(settings), **self.search_settings(settings))
         self._shape = None              # the tracked shape last searched
         self._registered = None
+        # (stamp ns, field, gradient) in prb_base, by stamp
+        self._fields: deque = deque(maxlen=self.FIELD_HISTORY)
 
     @classmethod
     def tracker_settings(cls, settings):
@@ -454,12 +468,29 @@ class ContactSearchMode(EstimationMode):
                             shape_offset_sigma=self.offset_sigma,
                             shape_rotation_sigma=self.rotation_sigma)
 
+    def field_at(self, stamp_ns: int | None, field, gradient):
+        """Return the kept (field, gradient) of the moment `stamp_ns` (class docstring)."""
+        if stamp_ns is None or not self._fields:
+            return field, gradient
+        i = bisect.bisect_right([f[0] for f in self._fields], stamp_ns)
+        _, B, G = self._fields[max(i - 1, 0)]
+        return B, G
+
+    def _keep_field(self, stamp_ns: int | None, field, gradient) -> None:
+        if stamp_ns is None:
+            return
+        if self._fields and stamp_ns < self._fields[-1][0]:
+            self._fields.clear()
+        self._fields.append((stamp_ns, field, gradient))
+
     def estimate(self, inputs, field, gradient):
+        self._keep_field(inputs.field_stamp_ns, field, gradient)
         update = None
         if inputs.tracked is not self._shape:
             t = (inputs.tracked_rx if inputs.tracked_stamp_ns is None
                  else inputs.tracked_stamp_ns * 1e-9)
-            meas = self.measurements(field, gradient, inputs.tracked)
+            B, G = self.field_at(inputs.tracked_stamp_ns, field, gradient)
+            meas = self.measurements(B, G, inputs.tracked)
             try:
                 update = self.finder.update(meas, 0.0 if t is None else t)
             except RuntimeError as exc:         # the search's equilibrium did not solve

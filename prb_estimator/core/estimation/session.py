@@ -365,6 +365,7 @@ class EstimatorSession:
         self.standing.pop('field', None)
         with self._lock:
             inputs, mode, base = self._snapshot(), self.mode, self.base
+        inputs.field_stamp_ns = stamp_ns
         try:
             Bb, Gb = base.vector_to_base(B, frame), self._gradient_in_base(
                 inputs.gradient, frame, base

@@ -422,7 +422,7 @@ def contact_search_table(results=RESULTS, name: str = 'contact_search') -> str:
             f'{r["points"]} tracked points, {r["n_segments"]} PRB segments, at most '
             f'{r["max_contacts"]} contacts, Δχ² threshold {r["threshold"]:.1f}; detection limit '
             f'(median over the frames without a contact found): {limits}. '
-            f'{_misfits(r["summary"]["all"])}'
+            f'{_misfits(r["summary"]["all"])}{_search_failures(r["summary"]["all"])}'
             f'Source: {source(name, doc["meta"])}.')
 
 
@@ -433,6 +433,16 @@ def _misfits(row: dict) -> str:
     return (f'Frames whose fit failed the goodness-of-fit test (the search\'s own flag, '
             f'`ContactSearchResult.fits`): {row["misfits"]}, {row["misfits_wrong"]} of them '
             'with the wrong count. ')
+
+
+def _search_failures(row: dict) -> str:
+    """Say in how many wrong frames the truth's contacts, held, fit better (newer benches)."""
+    if 'search_failures' not in row:
+        return ''
+    wrong = round(row['frames'] * (1.0 - row['right_count']))
+    return (f'Wrong frames where the truth\'s contacts, held at their arc lengths, fit the shape '
+            f'better than the estimate by what the count\'s test takes (the search\'s failures, '
+            f'not the information\'s): {row["search_failures"]} of {wrong}. ')
 
 
 def contact_search_rings_table(results=RESULTS) -> str:
@@ -477,7 +487,18 @@ def contact_live_table(results=RESULTS) -> str:
         f'over the {live["window_s"]:.0f} s of the steps, the estimator at nice '
         f'{r["estimator_nice"]}; its report: right count {100 * rep["right_count_fraction"]:.0f} '
         f'% of {rep["frames"]} frames, arc error {rep["arc_error_mm"]:.2f} mm, force error '
-        f'{rep["force_error_mN"]:.1f} mN. Source: {source("contact_live", doc["meta"])}.'])
+        f'{rep["force_error_mN"]:.1f} mN. {_node_cores(r)}'
+        f'Source: {source("contact_live", doc["meta"])}.'])
+
+
+def _node_cores(r: dict) -> str:
+    """Say the CPU of every process of the live graph over the steps (newer benches)."""
+    cores = r.get('node_cpu_cores')
+    if not cores:
+        return ''
+    return ('CPU of each process over the steps (cores of the machine\'s 2): ' + ', '.join(
+        f'{k} {v:.2f}' for k, v in sorted(cores.items(), key=lambda kv: -kv[1]))
+        + f', {sum(cores.values()):.2f} in all. ')
 
 
 def contact_node_table(results=RESULTS) -> str:

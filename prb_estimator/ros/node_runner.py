@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import faulthandler
 import gc
-import os
 import signal
 import sys
 import threading
@@ -59,12 +58,6 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
     and the message. The executor is `default_executor`, or the one named by a
     `--executor NAME` argument (see :func:`make_executor`), or what `executor_factory` (called
     after rclpy.init) builds.
-
-    Once rclpy has started, the process ends here, after the clean shutdown, with `os._exit`
-    (stdout and stderr flushed): the interpreter's finalization and the C++ libraries' static
-    destructors, which have nothing left to release, are skipped. They are where a node process
-    could abort on a heap check after it had shut down cleanly (glibc's "unaligned fastbin
-    chunk", with faulthandler already off), turning a clean stop into a −6 exit status.
     """
     name, args = take_executor_option(sys.argv if args is None else args, default_executor)
     if name not in EXECUTORS:
@@ -116,14 +109,4 @@ def run_node(node_factory: Callable[[], Node], args=None, executor_factory=None,
             node.destroy_node()             # (its worker threads publish no more)
             publish_counts.write(fqn)
         rclpy.try_shutdown()
-    end_process(code)       # (an exception still raising ends the process the usual way)
-
-
-def end_process(code: int):
-    """End the process now with `code`, stdout and stderr flushed (see :func:`run_node`)."""
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):     # a closed or broken pipe: nothing more can be said
-            pass
-    os._exit(code)
+    return code

@@ -380,7 +380,7 @@ def test_field_map_model_and_tip_pose_in_base_frame(rig, cfg, tmp_path):
     about z).
     """
     from prb_estimator.core.coils import sample_field_map
-    client, _ = rig
+    ctx = rig[0].node.context
     fmap = sample_field_map(cfg.dipole_model(), [-0.03] * 3, 0.005, (13, 13, 13))
     fmap.save_npz(tmp_path / 'map.npz')
     s = float(np.sqrt(0.5))
@@ -388,9 +388,13 @@ def test_field_map_model_and_tip_pose_in_base_frame(rig, cfg, tmp_path):
     params = {'field_map': str(tmp_path / 'map.npz'), 'start_enabled': True, 'publish_rate': RATE,
               'max_current_rate': 0.0, 'base_pose': base}
     with Bringup(int(rig[1].env["ROS_DOMAIN_ID"]), log_dir=tmp_path) as b:
-        b.start('coil_map', NODE, params=params)
-        client.currents.clear()
-        assert client.spin(15.0, lambda: len(client.currents) > 3), b.log_text('coil_map')
+        # its own namespace and client: the module's node publishes coil_currents too
+        b.start('coil_map', NODE, params=params, namespace='map')
+        node = rclpy.create_node('coil_map_client', namespace='map', context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        client = Client(node, ex)
+        assert client.spin(15.0, lambda: len(client.currents) > 3), b.log_text('map/coil_map')
         p_base = np.array([0.01, 0.0, 0.0])
         p_world = np.array([0.005, 0.01, 0.0])                           # Rz(90°) · p_base + t
         R = np.eye(3)
@@ -400,7 +404,8 @@ def test_field_map_model_and_tip_pose_in_base_frame(rig, cfg, tmp_path):
         B = np.array([0.0, -0.01, 0.004])
         client.command = (B, 'world', Time())
         # model order: default names
-        amps = client.steady()
+        # (the node publishes zeros until the command has reached it)
+        amps = client.steady(10.0, nonzero=True)
         np.testing.assert_allclose(fmap.field(p_world, amps), B, atol=1e-10)
         client.fields.clear()
         client.spin(0.2)
@@ -408,7 +413,9 @@ def test_field_map_model_and_tip_pose_in_base_frame(rig, cfg, tmp_path):
             field_to_np(client.fields[-1]), fmap.field(p_world, amps), atol=1e-12
         )
         client.command = None
-        assert b.stop()['coil_map'] == 0
+        ex.remove_node(node)
+        node.destroy_node()
+        assert b.stop()['map/coil_map'] == 0
 
 
 HEARTBEAT_TIMEOUT = 0.3

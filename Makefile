@@ -34,7 +34,7 @@ demo: kernels
 # graph); the graph tests run also when a unit test failed, and either failing fails the target
 test: kernels
 	$(PY) -m pytest -q -m "not graph" -n 2 test; unit=$$?; \
-	$(PY) -m pytest -q -m graph test && exit $$unit
+	$(PY) -m pytest -q -m graph --durations=15 test && exit $$unit
 
 check: kernels
 	$(PY) -m pytest -q -m "not graph" -n 2 test

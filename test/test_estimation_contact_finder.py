@@ -127,7 +127,8 @@ def test_a_tracked_shape_is_searched_with_the_field_of_its_stamp():
 
     The mode keeps the fields by stamp: the shape of field A (stamped 1.0 s), estimated with a
     field B five times as strong stamped 1.05 s (the camera's latency), fits with its contact
-    found; the same shape without a stamp is searched with B and fails its goodness of fit.
+    found; the same shape without a stamp, or stamped before every field kept (a camera clock
+    behind), is searched with B and fails its goodness of fit.
     """
     from prb_estimator.core.estimation.modes import ContactSearchMode, Inputs
     mode = ContactSearchMode(settings_from_values(
@@ -150,3 +151,4 @@ def test_a_tracked_shape_is_searched_with_the_field_of_its_stamp():
     assert paired.fits and paired.count == 1
     assert abs(paired.contacts[0].arc_length - 0.055) < 5e-3        # (2.4 mm in this draw)
     assert not search(None).fits
+    assert not search(ns // 2).fits

@@ -382,9 +382,10 @@ class ContactSearchMode(EstimationMode):
     A tracked shape is searched with the field and gradient of its own moment: the newest field
     stamped at or before the shape's stamp, from the last FIELD_HISTORY fields (a camera's
     latency puts newer fields between a frame and its tracked shape, and a shape paired with a
-    field of another state does not fit). A shape without a stamp is searched with the present
-    field, one older than every field kept with the oldest kept; a field stamped before the
-    last kept one (a replay started again) starts the history again.
+    field of another state does not fit). A shape without a stamp, or stamped before every field
+    kept (a camera clock behind the coils' by more than the history), is searched with the
+    present field; a field stamped before the last kept one (a replay started again) starts the
+    history again.
     """
 
     name = 'contact_search'
@@ -473,7 +474,9 @@ class ContactSearchMode(EstimationMode):
         if stamp_ns is None or not self._fields:
             return field, gradient
         i = bisect.bisect_right([f[0] for f in self._fields], stamp_ns)
-        _, B, G = self._fields[max(i - 1, 0)]
+        if i == 0:
+            return field, gradient
+        _, B, G = self._fields[i - 1]
         return B, G
 
     def _keep_field(self, stamp_ns: int | None, field, gradient) -> None:

@@ -303,13 +303,30 @@ def search_failure(record: dict, threshold: float) -> bool:
     return record['chi2'] - record['truth_chi2'] > (threshold * lacks if lacks > 0 else 1.0)
 
 
+def _matched_errors(rows: list) -> dict:
+    """Return the matched contacts' mean arc error and 2σ coverage over frames `rows`."""
+    m = [x for r in rows for x in r['matches']]
+    fin = [v for x in m for v in x['force_inside_2sigma']]
+    return dict(
+        contacts_matched=len(m),
+        arc_error_mean_mm=(1e3 * float(np.mean([abs(x['arc_error']) for x in m]))
+                           if m else None),
+        force_inside_2sigma=float(np.mean(fin)) if fin else None,
+        arc_inside_2sigma=float(np.mean([x['arc_inside_2sigma'] for x in m])) if m else None)
+
+
 def summarise(records: list, threshold: float) -> dict:
-    """Return the table per true contact count and over all frames."""
+    """
+    Return the table per true contact count and over all frames.
+
+    `complete` / `incomplete`: the matched contacts' errors in the frames where every truth
+    contact was found and nothing else, and in the frames with a miss (excused or not) or a
+    false contact: a missed contact's load is taken up by the contacts found beside it.
+    """
     out = {}
     for label, rows in [(str(n), [r for r in records if r['n_true'] == n]) for n in (0, 1, 2)] \
             + [('all', records)]:
         m = [x for r in rows for x in r['matches']]
-        fin = [v for x in m for v in x['force_inside_2sigma']]
         out[label] = dict(
             frames=len(rows),
             right_count=float(np.mean([r['right_count'] for r in rows])) if rows else None,
@@ -319,15 +336,14 @@ def summarise(records: list, threshold: float) -> dict:
             misfits=sum(not r['fits'] for r in rows),
             misfits_wrong=sum(not r['fits'] and not r['right_count'] for r in rows),
             search_failures=sum(search_failure(r, threshold) for r in rows),
-            contacts_matched=len(m),
-            arc_error_mean_mm=(1e3 * float(np.mean([abs(x['arc_error']) for x in m]))
-                               if m else None),
+            **_matched_errors(rows),
             force_error_mean_mN=1e3 * float(np.mean([x['force_error'] for x in m])) if m else None,
             lateral_component_error_mean_mN=(1e3 * float(np.mean(np.abs(
                 [v for x in m for v in x['lateral_error']]))) if m else None),
-            force_inside_2sigma=float(np.mean(fin)) if fin else None,
-            arc_inside_2sigma=float(np.mean([x['arc_inside_2sigma'] for x in m])) if m else None,
-            seconds=benchlib.stats_ms([r['seconds'] for r in rows]))
+            seconds=benchlib.stats_ms([r['seconds'] for r in rows]),
+            complete=_matched_errors([r for r in rows if not r['missed']
+                                      and not r['false_alarms']]),
+            incomplete=_matched_errors([r for r in rows if r['missed'] or r['false_alarms']]))
     return out
 
 

@@ -423,6 +423,7 @@ def contact_search_table(results=RESULTS, name: str = 'contact_search') -> str:
             f'{r["max_contacts"]} contacts, Δχ² threshold {r["threshold"]:.1f}; detection limit '
             f'(median over the frames without a contact found): {limits}. '
             f'{_misfits(r["summary"]["all"])}{_search_failures(r["summary"]["all"])}'
+            f'{_complete_frames(r["summary"]["all"])}'
             f'Source: {source(name, doc["meta"])}.')
 
 
@@ -443,6 +444,22 @@ def _search_failures(row: dict) -> str:
     return (f'Wrong frames where the truth\'s contacts, held at their arc lengths, fit the shape '
             f'better than the estimate by what the count\'s test takes (the search\'s failures, '
             f'not the information\'s): {row["search_failures"]} of {wrong}. ')
+
+
+def _complete_frames(row: dict) -> str:
+    """Say the matched contacts' errors with every truth contact found, and with one missed."""
+    if 'complete' not in row:
+        return ''
+
+    def part(v: dict) -> str:
+        if not v['contacts_matched']:
+            return 'no contact matched'
+        return (f'{v["contacts_matched"]} contacts, arc error {v["arc_error_mean_mm"]:.2f} mm, '
+                f'inside 2σ: arc {100 * v["arc_inside_2sigma"]:.0f} %, force components '
+                f'{100 * v["force_inside_2sigma"]:.0f} %')
+    return (f'Matched contacts in the frames where every truth contact was found and nothing '
+            f'else: {part(row["complete"])}; in the frames with a contact missed (excused or '
+            f'not) or a false one: {part(row["incomplete"])}. ')
 
 
 def contact_search_rings_table(results=RESULTS) -> str:

@@ -683,8 +683,13 @@ def _conduct(c: Conductor, b: Bringup, graph: list, out: Path, opts: DemoOptions
     # the drivers: configure, then activate once the recorder knows their publishers (their
     # first messages go into the bag)
     drivers = DRIVER_TOPICS[:len(DRIVER_TOPICS) - len(CONTACTS) + len(c.sensors)]
+    # and the estimators' records of what they used: one per field from the coils' first field
+    # on, which is sent once the drivers are active
+    from msg_adapters.estimate_inputs import TOPIC
+    records = [f'/{s.namespace}/{TOPIC}' if s.namespace else f'/{TOPIC}' for s in graph
+               if s.executable == 'estimator_node']
     bring_up_managed(c.node, graph, configured=lambda: wait_publishers_known(
-        b, RECORDER, drivers, 60))
+        b, RECORDER, [*drivers, *records], 60))
     log(opts, 'drivers configured and active: ' + ', '.join(s.key for s in graph if s.managed))
     missing = c.wait_for(['tracker/shape', 'sim/shape', *c.sensors, 'field'], 60)
     if missing:

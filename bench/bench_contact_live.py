@@ -31,9 +31,8 @@ sys.path.insert(0, str(ROOT / 'bench'))
 import benchlib  # noqa: E402
 from prb_estimator.lab.demo import DemoOptions, estimator_nice  # noqa: E402
 
-NODE = 'prb_estimator.ros.nodes.estimator_node'
 # the processes whose CPU is sampled: (name, what its command line holds)
-NODES = (('estimator_node', NODE),
+NODES = (('estimator_node', 'prb_estimator.ros.nodes.estimator_node'),
          ('sim_rig_node', 'prb_estimator.ros.nodes.sim_rig_node'),
          ('stereo_tracker_node', 'prb_estimator.ros.nodes.stereo_tracker_node'),
          ('coil_field_node', 'prb_estimator.ros.nodes.coil_field_node'),

@@ -334,10 +334,10 @@ class EstimatorSession:
         why = self.mode.waiting_for(self._snapshot())
         return (why is None), (why or '')
 
-    def _snapshot(self) -> Inputs:
+    def _snapshot(self, field_stamp_ns: int | None = None) -> Inputs:
         return Inputs(
             self.gradient, self.constraints, self.tracked, self.received['tracker/shape'],
-            self.tracked_stamp_ns
+            self.tracked_stamp_ns, field_stamp_ns
         )
 
     def on_field(
@@ -364,8 +364,7 @@ class EstimatorSession:
             return rej
         self.standing.pop('field', None)
         with self._lock:
-            inputs, mode, base = self._snapshot(), self.mode, self.base
-        inputs.field_stamp_ns = stamp_ns
+            inputs, mode, base = self._snapshot(stamp_ns), self.mode, self.base
         try:
             Bb, Gb = base.vector_to_base(B, frame), self._gradient_in_base(
                 inputs.gradient, frame, base

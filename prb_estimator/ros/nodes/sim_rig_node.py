@@ -7,7 +7,10 @@ and serves one emulated GSV-8 per fixture on a pseudo-terminal (paths logged and
 `pty_dir/fixture_<i>`).
 
 The physics (:class:`prb_estimator.core.sim.rig.SimRig`: coil model → reference rod with fixtures
-and the magnetic tip) runs on a worker thread that always takes the newest currents.
+and the magnetic tip) runs in a process of its own (:class:`prb_estimator.core.sim.rig_process.
+RigProcess`), stepped by a worker thread that always takes the newest currents: a solve holds
+its own interpreter, so the cameras, the emulated amplifiers and the publishers here never wait
+for it.
 
 `realism` (prb_estimator.core.sim.realism): `ideal` simulates the nominal model itself ("model-form
 error only"); `lab` draws the truth from `realism_seed` within the `lab.*` uncertainties (E, |μ|
@@ -57,6 +60,7 @@ from prb_estimator.core.sim.realism import (LAB_VALUES, LabProfile, Nominal, dra
                                             hall_probe_field_map, ideal_truth)
 from prb_estimator.core.sim.obstacle_layout import contact_sequence, place_obstacles
 from prb_estimator.core.sim.rig import RigConfig, SensorModel, SimRig
+from prb_estimator.core.sim.rig_process import RigProcess
 from prb_estimator.core.vision.camera import load_stereo_cameras
 from prb_estimator.core.vision.renderer import Effects, Renderer
 
@@ -200,10 +204,11 @@ class SimRigNode(Node):
                                                           self.get_clock().now().to_msg(),
                                                           'prb_base'))
         self.create_subscription(Float64MultiArray, 'coil_currents', self.on_currents, RELIABLE)
-        # physics on a worker that always takes the newest currents
+        # physics in a process of its own, stepped by a worker that takes the newest currents
         self.solves, self.failures, self.last_error = 0, 0, ''
         self.rate = RateMeter(5.0)
-        self._applied = None
+        self._applied, self._warm_started = None, None
+        self.physics = RigProcess(self.rig.cfg, self.coils)
         self.worker = LatestWorker(self._physics, 'sim_physics', self._physics_error)
         self.worker.put(np.zeros(self.coils.n_coils))        # the rig at rest, before any command
         # the cameras on a thread of their own: a solve in progress never holds up a frame
@@ -235,7 +240,7 @@ class SimRigNode(Node):
 
     def _physics(self, currents: np.ndarray) -> None:
         """Solve the rig for the newest currents (on the LatestWorker thread)."""
-        truth = self.rig.step(currents)
+        truth, self._warm_started = self.physics.step(currents)
         self._applied = currents
         if not truth.converged:
             self.failures += 1
@@ -309,9 +314,8 @@ class SimRigNode(Node):
                 st.add('obstacle_contacts', len(self.truth.obstacle_contacts))
                 forces = [c.magnitude for c in self.truth.obstacle_contacts]
                 st.add('obstacle_force_max_n', max(forces, default=0.0))
-            solve = getattr(self.rig, 'last_obstacle_solve', None)
-            if solve is not None:
-                st.add('obstacle_warm_started', solve.warm_started)
+            if self._warm_started is not None:
+                st.add('obstacle_warm_started', self._warm_started)
         st.summary(OK, 'simulating')
         if self.truth is None:
             st.merge_summary(WARN, 'no coil_currents yet')
@@ -321,8 +325,11 @@ class SimRigNode(Node):
         if self.last_error:
             st.merge_summary(ERROR if 'did not converge' in self.last_error else WARN,
                              self.last_error)
+        if self.physics.ended:
+            st.merge_summary(ERROR, self.physics.ended)
 
     def before_exit(self) -> None:
+        self.physics.close()            # first: the worker may be waiting on a solve
         self.worker.stop()
         self.cameras_worker.stop()
         for emu in self.emulators:

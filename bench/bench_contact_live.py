@@ -8,7 +8,10 @@ per second (`prb/found_1/state`, one per searched shape) against the tracker's s
 the search time (the estimator's /diagnostics `contact_search_ms_mean`/`_max`) and the
 distribution of a search's result after the field it came with (bag stamps and log times), and
 the CPU of each process of the graph, the demo's own included (its /proc utime + stime, sampled
-every second, over the steps: seconds of CPU per second, 1.0 = one core).
+every second, over the steps: seconds of CPU per second, 1.0 = one core), and the simulated
+cameras' own rate: their frames' header stamps in the bag (`camera_top/camera_info`, one per
+rendered pair) over the tracker's window, with the intervals longer than STALL (the camera
+itself late, before any tracker or estimator).
 
     .venv/bin/python bench/bench_contact_live.py [--steps 24] [--realism ideal] [--seed 1]
         [--domain-id 82] [--out /tmp/bench_contact_live]
@@ -26,6 +29,8 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / 'bench'))
 import benchlib  # noqa: E402
@@ -34,10 +39,12 @@ from prb_estimator.lab.demo import DemoOptions, estimator_nice  # noqa: E402
 # the processes whose CPU is sampled: (name, what its command line holds)
 NODES = (('estimator_node', 'prb_estimator.ros.nodes.estimator_node'),
          ('sim_rig_node', 'prb_estimator.ros.nodes.sim_rig_node'),
+         ('sim_rig_physics', 'multiprocessing.spawn'),     # the rig's physics process
          ('stereo_tracker_node', 'prb_estimator.ros.nodes.stereo_tracker_node'),
          ('coil_field_node', 'prb_estimator.ros.nodes.coil_field_node'),
          ('recorder', ' bag record '))
 TICK = os.sysconf('SC_CLK_TCK')
+STALL = 0.1                 # s: a camera interval this long is a stall (1.5 frames at 15 Hz)
 
 
 def _children(pid: int) -> list[int]:
@@ -79,6 +86,28 @@ def _node_pids(root: int) -> dict[str, int]:
             if pattern in cmd + ' ':
                 out[name] = p
     return out
+
+
+def camera_rate(bag: Path) -> dict | None:
+    """Return the cameras' frames per second and stalls over the tracker's window of a bag."""
+    from prb_estimator.ros.bag.reader import BagReader, header_stamp_ns
+    stamps = {'/camera_top/camera_info': [], '/tracker/shape': []}
+    with BagReader(bag, allow_truncated=True) as r:
+        for topic, msg, _ in r.messages(list(stamps)):
+            stamps[topic].append(header_stamp_ns(msg))
+    track = sorted(s for s in stamps['/tracker/shape'] if s)
+    if len(track) < 2:
+        return None
+    cam = np.array(sorted(s for s in stamps['/camera_top/camera_info']
+                          if s and track[0] <= s <= track[-1]), dtype=float) * 1e-9
+    if len(cam) < 2:
+        return None
+    gaps = np.diff(cam)
+    long = gaps[gaps > STALL]
+    return {'frames': int(len(cam)), 'window_s': float(cam[-1] - cam[0]),
+            'rate_hz': float((len(cam) - 1) / (cam[-1] - cam[0])),
+            'stalls': int(len(long)), 'stall_s': float(long.sum()),
+            'interval_max_s': float(gaps.max()), 'stall_threshold_s': STALL}
 
 
 def main(argv=None) -> int:
@@ -141,6 +170,7 @@ def main(argv=None) -> int:
         'live': c.get('live'),
         'rate_table': {t: rates.get(t) for t in ('/prb/found_1/state', '/tracker/shape',
                                                  '/field', '/sim/shape')},
+        'cameras': camera_rate(Path(args.out) / 'demo_bag'),
         'estimator_cpu': cpu,
         'node_cpu_cores': {k: v['cores'] for k, v in cores.items()},
         'estimator_nice': estimator_nice(DemoOptions(out=Path(args.out), scenario='contact')),
@@ -155,6 +185,9 @@ def main(argv=None) -> int:
           f'{live.get("search_ms_max")} ms; estimator CPU {cpu}')
     print('CPU cores per process over the steps: ' + ', '.join(
         f'{k} {v["cores"]:.2f}' for k, v in cores.items()))
+    cams = results['cameras'] or {}
+    print(f'cameras {cams.get("rate_hz")} frames/s, {cams.get("stalls")} intervals over '
+          f'{STALL} s ({cams.get("stall_s")} s)')
     return rc
 
 

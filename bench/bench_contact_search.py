@@ -415,6 +415,8 @@ def main(argv=None) -> int:
     ap.add_argument('--points', type=int, default=41)
     ap.add_argument('--max-contacts', type=int, default=2)
     ap.add_argument('--prb', default='table1', choices=sorted(NAMED))
+    ap.add_argument('--segments', type=int, default=None,
+                    help="the chain's equal PRB segments (default: the estimator's)")
     ap.add_argument('--truth', choices=('point-loads', 'rings'), default='point-loads',
                     help='point loads on the rod (0, 1, 2 contacts), or the rod pressed against '
                          'rings it is not told of (0 or 1 contact)')
@@ -432,8 +434,10 @@ def main(argv=None) -> int:
         ap.error('--realism lab draws point-load frames only')
     name = f'{NAME}_lab' if lab else NAME
     run = benchlib.Run(name, argv if argv is not None else sys.argv[1:], script=__file__)
-    est = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=a.max_contacts)
-    held = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=0)
+    chain = {} if a.segments is None else dict(n_segments=a.segments)
+    est = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=a.max_contacts,
+                                 **chain)
+    held = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=0, **chain)
     t0 = time.perf_counter()
     records, skipped, drawn = [], [], []
     for k in range(a.frames):

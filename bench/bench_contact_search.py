@@ -2,7 +2,7 @@
 Measure the contact search (contacts anywhere, one frame) on frames of the Cosserat rod.
 
     .venv/bin/python bench/bench_contact_search.py [--frames 36] [--seed 0] [--points 41]
-        [--max-contacts 2] [--truth point-loads|rings] [--realism ideal|lab]
+        [--max-contacts 2] [--segments 4] [--truth point-loads|rings] [--realism ideal|lab]
         [--json bench/results/contact_search.json] [--plot bench/results/contact_search.png]
 
 Each frame (its own stream of the seed): the 82 mm catheter of

@@ -2,16 +2,18 @@
 stereo_tracker_node: two camera streams → the manipulator's 3D shape (docs/interfaces.md).
 
 Thin glue around :class:`prb_estimator.core.vision.tracker.StereoTracker`. Images are paired by
-stamp (:class:`prb_estimator.core.vision.sync.ApproxTimeSync`, within ``sync_slop``); the newest
-pair goes to a worker thread through a one-slot mailbox (older unprocessed pairs are coalesced and
-counted). A frame that cannot be tracked publishes nothing and is reported on /diagnostics with the
-reason. Images arrive as bytes (raw subscriptions): one of more than ``max_image_pixels`` pixels
-(or of more bytes than 4 × that), of another size than its camera's (camera_info, or the camera_*
-parameters until it comes), or stamped outside ``max_stamp_age`` behind / ``max_stamp_lead`` ahead
-of the node's clock is refused from its size and stamp fields, before it is deserialized or
-paired, with the reason on /diagnostics; so is a camera_info of more than max_image_pixels. Only
-the pair the worker tracks is deserialized. The debug image (``tracker/debug_image``) is only drawn
-while someone subscribes to it.
+stamp (:class:`prb_estimator.core.vision.sync.ApproxTimeSync`, within ``sync_slop``); pairs go to a
+worker thread through a two-slot mailbox. A pair is tracked in a fraction of the camera interval,
+but a loaded machine delivers the images in bursts: with one slot, two pairs arriving within one
+tracking would lose the first of them. Pairs beyond the two waiting are coalesced (the oldest
+dropped) and counted. A frame that cannot be tracked publishes nothing and is reported on
+/diagnostics with the reason. Images arrive as bytes (raw subscriptions): one of more than
+``max_image_pixels`` pixels (or of more bytes than 4 × that), of another size than its camera's
+(camera_info, or the camera_* parameters until it comes), or stamped outside ``max_stamp_age``
+behind / ``max_stamp_lead`` ahead of the node's clock is refused from its size and stamp fields,
+before it is deserialized or paired, with the reason on /diagnostics; so is a camera_info of more
+than max_image_pixels. Only the pair the worker tracks is deserialized. The debug image
+(``tracker/debug_image``) is only drawn while someone subscribes to it.
 
 A managed (lifecycle) node (prb_estimator.ros.managed_driver): configure builds the cameras and the
 tracker from the parameters (a bad camera pose or tracker setting fails the transition with the
@@ -128,7 +130,7 @@ class StereoTrackerNode(ManagedDriver):
         self.worker = LatestWorker(self._process, 'stereo_tracker',
                                    lambda exc: self._problem('tracker error: '
                                                              f'{type(exc).__name__}: {exc}',
-                                                             ERROR))
+                                                             ERROR), depth=2)  # see above
         self.bring_up()
 
     # -- lifecycle --------------------------------------------------------------------------------

@@ -15,7 +15,6 @@
     gravity: [0.0, 0.0, -9.81]   # m/s^2; gravity in world [read-only]
     base_pose: [-0.08, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # prb_base in world [x,y,z,qx,qy,qz,qw] [read-only]
     rod_steps: 16   # RK4 steps of the reference rod [read-only]
-    physics_nice: 10   # niceness of the physics' process: the simulated world yields the CPU to the nodes it stands in the hardware for (0: as the node) [read-only]
     coil_config: ''   # coil layout YAML; '' = config/coils.yaml [read-only]
     camera_config: ''   # camera params file; '' = config/stereo_tracker.yaml [read-only]
     camera_rate: 15.0   # Hz; rendered camera frames per second [read-only]

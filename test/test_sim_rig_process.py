@@ -79,22 +79,14 @@ def test_obstacle_truth_and_its_warm_start_come_back():
     assert np.array_equal(there.obstacle_arc_lengths, mine.obstacle_arc_lengths)
 
 
-def _niceness(pid: int) -> int:
-    with open(f'/proc/{pid}/stat') as f:
-        return int(f.read().rsplit(')', 1)[1].split()[16])
-
-
-def test_bad_currents_are_the_rigs_error_and_the_child_goes_on_at_its_niceness():
-    with pytest.raises(ValueError, match='nice must be in 0..19'):
-        RigProcess(RigConfig(steps=16), COILS, nice=20)
-    with RigProcess(RigConfig(steps=16), COILS, nice=7) as child:
+def test_bad_currents_are_the_rigs_error_and_the_child_goes_on():
+    with RigProcess(RigConfig(steps=16), COILS) as child:
         with pytest.raises(ValueError, match='coil currents must be 6 finite values'):
             child.step(np.full(6, np.nan))
         with pytest.raises(ValueError, match='6 finite values'):
             child.step(np.zeros(4))
         truth, _ = child.step(np.zeros(6))
         assert truth.converged and not child.ended
-        assert _niceness(child.pid) == min(19, _niceness(os.getpid()) + 7)
 
 
 def test_a_child_that_died_is_said_on_every_step():

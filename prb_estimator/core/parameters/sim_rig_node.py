@@ -30,9 +30,6 @@ PARAMS = [
     Param('base_pose', [-0.08, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 'prb_base in world '
           '[x,y,z,qx,qy,qz,qw]', read_only=True, size=7),
     Param('rod_steps', 16, 'RK4 steps of the reference rod', (4, 4096), read_only=True),
-    Param('physics_nice', 10, "niceness of the physics' process: the simulated world yields the "
-          'CPU to the nodes it stands in the hardware for (0: as the node)', (0, 19),
-          read_only=True),
     Param('coil_config', '', "coil layout YAML; '' = config/coils.yaml", read_only=True),
     Param('camera_config', '', "camera params file; '' = config/stereo_tracker.yaml",
           read_only=True),

@@ -9,9 +9,6 @@ must not either. :class:`RigProcess` runs a :class:`~prb_estimator.core.sim.rig.
 process (multiprocessing's spawn: a fresh interpreter that shares none of the parent's state) and
 steps it over a pipe; the parent's thread waits on the pipe without holding the lock.
 
-`nice` (0–19) lowers the child's scheduling priority by that much: a simulated world that
-yields the CPU to the nodes under test, as the physical one costs them none.
-
 The child serves one request at a time: currents in, ``(Truth, warm_started)`` out (warm_started:
 whether the last obstacle solve began from the previous one; None without obstacles). An error of
 the step comes back as the same exception type for ValueError and RuntimeError (others as a
@@ -22,7 +19,6 @@ The child ends when the parent closes it, or by itself when the parent's end of 
 from __future__ import annotations
 
 import multiprocessing
-import os
 import signal
 import threading
 
@@ -34,11 +30,9 @@ from prb_estimator.core.sim.rig import RigConfig, SimRig, Truth
 ERRORS = {'ValueError': ValueError, 'RuntimeError': RuntimeError}
 
 
-def _serve(conn, config: RigConfig, coils: CoilModel, nice: int) -> None:
+def _serve(conn, config: RigConfig, coils: CoilModel) -> None:
     """Run the child: build the rig, then answer each currents request with its truth."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # a terminal's Ctrl-C: the parent ends us
-    if nice:
-        os.nice(nice)
     try:
         rig = SimRig(config, coils)
     except Exception as exc:                          # noqa: BLE001 (reported to the parent)
@@ -63,13 +57,10 @@ def _serve(conn, config: RigConfig, coils: CoilModel, nice: int) -> None:
 class RigProcess:
     """A SimRig stepped in a child process (see the module's docstring)."""
 
-    def __init__(self, config: RigConfig, coils: CoilModel, nice: int = 0,
-                 name: str = 'sim_physics'):
-        if not 0 <= int(nice) <= 19:
-            raise ValueError(f'nice must be in 0..19, got {nice}')
+    def __init__(self, config: RigConfig, coils: CoilModel, name: str = 'sim_physics'):
         ctx = multiprocessing.get_context('spawn')
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, config, coils, int(nice)), name=name,
+        self._proc = ctx.Process(target=_serve, args=(child, config, coils), name=name,
                                  daemon=True)
         self._proc.start()
         child.close()

@@ -208,7 +208,7 @@ class SimRigNode(Node):
         self.solves, self.failures, self.last_error = 0, 0, ''
         self.rate = RateMeter(5.0)
         self._applied, self._warm_started = None, None
-        self.physics = RigProcess(self.rig.cfg, self.coils, nice=v['physics_nice'])
+        self.physics = RigProcess(self.rig.cfg, self.coils)
         self.worker = LatestWorker(self._physics, 'sim_physics', self._physics_error)
         self.worker.put(np.zeros(self.coils.n_coils))        # the rig at rest, before any command
         # the cameras on a thread of their own: a solve in progress never holds up a frame

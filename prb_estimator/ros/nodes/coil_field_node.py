@@ -60,6 +60,7 @@ from msg_adapters.geometry import pose7_to_np, pose_to_np, quaternion_to_np, vec
 from msg_adapters.magnetic import field_to_np, np_to_array, np_to_field, np_to_gradient
 from msg_adapters.time import stamp_to_ns
 from prb_estimator.core import input_limits as limits
+from prb_estimator.core.coils.aim import MagnetAim
 from prb_estimator.core.coils.heartbeat import COMMANDING, HeartbeatGate
 from prb_estimator.core.coils.inverse import CurrentSolver, InvalidCommand
 from prb_estimator.core.coils.model import FieldMapCoilModel, OutsideModelError, load_coil_config
@@ -109,10 +110,10 @@ class CoilFieldNode(ManagedDriver):
 
         # state
         self.enabled = bool(p['start_enabled'])
-        self.position, self.direction = self.default_position, self.default_direction
+        # the magnet pose the currents aim at (prb_estimator.core.coils.aim): the parameters'
+        # until a tip pose arrives, then following the tip poses
+        self.aim = MagnetAim(self.default_position, self.default_direction)
         self.pose_source = 'parameters'
-        # tip poses that moved the magnet the currents aim at, and those within the deadbands
-        self.poses_used = self.poses_held = 0
         self.pose_fault = ''                      # non-empty: magnet outside the model → zero
         self.field_cmd = None                     # (B (3,), stamp, monotonic receipt time)
         self.force_cmd = None                     # (F (3,), monotonic receipt time)
@@ -324,26 +325,24 @@ class CoilFieldNode(ManagedDriver):
         if why is not None:
             return self._reject('tip_pose', 'stamp_out_of_window', why)
         self.pose_source = f'tip_pose ({frame})'
-        if self._within_deadband(p, R[:, 0]):
-            self.poses_held += 1
+        v = self.values
+        if not self.aim.follow(p, R[:, 0], v['tip_pose_deadband'], v['tip_direction_deadband'],
+                               v['tip_pose_gain']):
             return
-        self.position, self.direction = p, R[:, 0]
+        p = self.aim.position
         inside = self.model is None or bool(self.model.contains(p))    # configure checks it again
         self.pose_fault = ('' if inside else
                            f'magnet at {np.round(p, 4).tolist()} m is outside the coil model')
 
-    def _within_deadband(self, p, d) -> bool:
-        """Tell whether a tip pose is within the deadbands of the magnet pose in use."""
-        band, turn = self.values['tip_pose_deadband'], self.values['tip_direction_deadband']
-        if not (band or turn) or self.poses_used == 0:
-            self.poses_used += 1
-            return False
-        near = np.linalg.norm(p - self.position) <= band
-        aligned = np.dot(d, self.direction) >= np.cos(turn)
-        if near and aligned:
-            return True
-        self.poses_used += 1
-        return False
+    @property
+    def position(self) -> np.ndarray:
+        """The magnet position the currents aim at (world, m)."""
+        return self.aim.position
+
+    @property
+    def direction(self) -> np.ndarray:
+        """The dipole direction the currents aim at (world, unit)."""
+        return self.aim.direction
 
     def _on_enable(self, request, response):
         self.enabled = bool(request.data)
@@ -473,8 +472,8 @@ class CoilFieldNode(ManagedDriver):
         st.add('currents_A', ', '.join(f'{x:.3f}' for x in currents))
         st.add('peak_current_fraction', float(np.max(np.abs(self.applied) / self.max_current)))
         st.add('magnet_position_m', np.round(self.position, 5).tolist())
-        st.add('tip_poses_used', self.poses_used)
-        st.add('tip_poses_within_deadband', self.poses_held)
+        st.add('tip_poses_used', self.aim.used)
+        st.add('tip_poses_within_deadband', self.aim.held)
         st.add('dipole_direction', np.round(self.direction, 4).tolist())
         st.add('pose_source', self.pose_source)
         st.add('commands_per_s', float(self.cmd_rate.rate(now)))

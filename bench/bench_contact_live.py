@@ -11,7 +11,9 @@ the CPU of each process of the graph, the demo's own included (its /proc utime +
 every second, over the steps: seconds of CPU per second, 1.0 = one core), and the simulated
 cameras' own rate: their frames' header stamps in the bag (`camera_top/camera_info`, one per
 rendered pair) over the tracker's window, with the intervals longer than STALL (the camera
-itself late, before any tracker or estimator).
+itself late, before any tracker or estimator), and the coil currents over the marked frames'
+window: their total variation per second (Σ over messages and coils of |ΔI|) and largest |I|
+(a coil node whose aim at the tracked magnet swings moves them by amperes at the camera rate).
 
     .venv/bin/python bench/bench_contact_live.py [--steps 24] [--realism ideal] [--seed 1]
         [--domain-id 82] [--out /tmp/bench_contact_live]
@@ -110,6 +112,28 @@ def camera_rate(bag: Path) -> dict | None:
             'interval_max_s': float(gaps.max()), 'stall_threshold_s': STALL}
 
 
+def coil_swing(bag: Path) -> dict | None:
+    """Return the coil currents' total variation per second and largest |I| over the frames."""
+    from prb_estimator.ros.bag.reader import BagReader
+    currents, frames = [], []
+    with BagReader(bag, allow_truncated=True) as r:
+        for topic, msg, log_ns in r.messages(['/coil_currents', '/experiment/frame']):
+            if topic == '/coil_currents':
+                currents.append((log_ns, np.asarray(msg.data, dtype=float)))
+            else:
+                frames.append(log_ns)
+    if len(frames) < 2:
+        return None
+    inside = [c for t, c in currents if frames[0] <= t <= frames[-1]]
+    if len(inside) < 2:
+        return None
+    window = (frames[-1] - frames[0]) * 1e-9
+    amps = np.array(inside)
+    return {'window_s': window,
+            'total_variation_a_per_s': float(np.abs(np.diff(amps, axis=0)).sum() / window),
+            'max_abs_a': float(np.abs(amps).max())}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--steps', type=int, default=24)
@@ -171,6 +195,7 @@ def main(argv=None) -> int:
         'rate_table': {t: rates.get(t) for t in ('/prb/found_1/state', '/tracker/shape',
                                                  '/field', '/sim/shape')},
         'cameras': camera_rate(Path(args.out) / 'demo_bag'),
+        'coil_currents': coil_swing(Path(args.out) / 'demo_bag'),
         'estimator_cpu': cpu,
         'node_cpu_cores': {k: v['cores'] for k, v in cores.items()},
         'estimator_nice': estimator_nice(DemoOptions(out=Path(args.out), scenario='contact')),
@@ -188,6 +213,7 @@ def main(argv=None) -> int:
     cams = results['cameras'] or {}
     print(f'cameras {cams.get("rate_hz")} frames/s, {cams.get("stalls")} intervals over '
           f'{STALL} s ({cams.get("stall_s")} s)')
+    print(f'coil currents: {results["coil_currents"]}')
     return rc
 
 

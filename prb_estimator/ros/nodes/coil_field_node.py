@@ -336,12 +336,12 @@ class CoilFieldNode(ManagedDriver):
 
     @property
     def position(self) -> np.ndarray:
-        """The magnet position the currents aim at (world, m)."""
+        """Return the magnet position the currents aim at (world, m)."""
         return self.aim.position
 
     @property
     def direction(self) -> np.ndarray:
-        """The dipole direction the currents aim at (world, unit)."""
+        """Return the dipole direction the currents aim at (world, unit)."""
         return self.aim.direction
 
     def _on_enable(self, request, response):

@@ -492,11 +492,14 @@ def contact_live_table(results=RESULTS) -> str:
     r = doc['results']
     live, cpu, rep = r['live'], r['estimator_cpu'], r['report']
     after = live['result_after_field_ms']
+    cams, coils = r.get('cameras'), r.get('coil_currents')
+    cam = (f'{cams["rate_hz"]:.1f} /s ({cams["stalls"]} over {cams["stall_threshold_s"]:g} s)'
+           if cams else '–')
     return '\n'.join([
-        '| searched shapes | tracked shapes | search mean / max | result after its field, '
-        'median / p95 | estimator CPU |',
-        '|---:|---:|---:|---:|---:|',
-        f'| {live["searched_hz"]:.1f} /s | {live["tracked_hz"]:.1f} /s | '
+        '| camera frames (intervals) | tracked shapes | searched shapes | search mean / max | '
+        'result after its field, median / p95 | estimator CPU |',
+        '|---:|---:|---:|---:|---:|---:|',
+        f'| {cam} | {live["tracked_hz"]:.1f} /s | {live["searched_hz"]:.1f} /s | '
         f'{live["search_ms_mean"]:.0f} / {live["search_ms_max"]:.0f} ms | '
         f'{after["median"]:.0f} / {after["p95"]:.0f} ms | {cpu["cores"]:.2f} core |',
         '',
@@ -504,7 +507,10 @@ def contact_live_table(results=RESULTS) -> str:
         f'over the {live["window_s"]:.0f} s of the steps, the estimator at nice '
         f'{r["estimator_nice"]}; its report: right count {100 * rep["right_count_fraction"]:.0f} '
         f'% of {rep["frames"]} frames, arc error {rep["arc_error_mm"]:.2f} mm, force error '
-        f'{rep["force_error_mN"]:.1f} mN. {_node_cores(r)}'
+        f'{rep["force_error_mN"]:.1f} mN. '
+        + (f'The coil currents over the frames: {coils["total_variation_a_per_s"]:.1f} A/s of '
+           f'total variation, at most {coils["max_abs_a"]:.1f} A. ' if coils else '')
+        + f'{_node_cores(r)}'
         f'Source: {source("contact_live", doc["meta"])}.'])
 
 

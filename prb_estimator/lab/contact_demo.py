@@ -45,8 +45,8 @@ SLOTS = 4
 # (`obstacle_field`). Below the layout's default 8 mT: without fixtures the free tube swings its
 # tip some 20 mm off the coils' centre, where 8 mT across it needs the coils' full 20 A
 FIELD = 0.006
-# s: a step's deadline (--max-wait): the rig's solve with obstacles takes 0.3–3 s on two cores
-# beside the lab graph, and the coil node's re-aim at the moved tip asks for another
+# s: a step's deadline (--max-wait): the rig's solve with obstacles can take a second or more on
+# two cores beside the lab graph, and the coil node's re-aim at the moved tip asks for another
 MAX_WAIT = 20.0
 # share of the steps over which the field rises at the start (and falls at the end), as in the
 # sequence the rig's layout is placed for (12 of 120)

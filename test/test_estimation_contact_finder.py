@@ -152,3 +152,33 @@ def test_a_tracked_shape_is_searched_with_the_field_of_its_stamp():
     assert abs(paired.contacts[0].arc_length - 0.055) < 5e-3        # (2.4 mm in this draw)
     assert not search(None).fits
     assert not search(ns // 2).fits
+
+
+def test_a_misfit_shapes_contacts_enter_the_tracks_with_the_reduced_chi2():
+    """
+    A shape that fails its χ² test gives detections with covariances scaled by χ²/(n_e − n_p).
+
+    The shape's noise five times its stated sigma: the search misfits, and its contact's sigmas
+    scaled by the reduced χ² come near those the search states when told the true noise
+    (measured: arc 4.9 against 5.5 mm, force components 11–14 % below).
+    """
+    from prb_estimator.core.estimation.fused import Measurements as M
+    probe = ContactFinder(nominal_config(()), 2).search
+    shape = truth_frame(probe, np.array([0.055]), np.array([[0.02, -0.012]]))[0]
+    points = shape + np.random.default_rng(1).normal(0, 5 * SIGMA, shape.shape)
+    f = ContactFinder(nominal_config(()), 2)
+    res = f.update(M(FIELD, GRADIENT, tracked_shape=points, shape_sigma=SIGMA), 0.0).search
+    assert not res.fits and res.count == 1
+    k = res.misfit_scale
+    assert k == pytest.approx(res.chi2 / res.dof) and k > 5
+    (track,) = f.tracker.tracks                     # tentative: its state is the detection
+    c = res.contacts[0]
+    assert track.arc_length_sigma == pytest.approx(c.arc_length_sigma * np.sqrt(k))
+    np.testing.assert_allclose(track.force_covariance, c.force_covariance * k)
+    (honest,) = probe.estimate(M(FIELD, GRADIENT, tracked_shape=points,
+                                 shape_sigma=5 * SIGMA)).contacts
+    assert track.arc_length_sigma == pytest.approx(honest.arc_length_sigma, rel=0.3)
+    np.testing.assert_allclose(np.sqrt(np.diag(track.force_covariance)),
+                               np.sqrt(np.diag(honest.force_covariance)), rtol=0.3)
+    fitting = f.update(meas(shape, np.random.default_rng(2)), DT).search
+    assert fitting.fits and fitting.misfit_scale == 1.0

@@ -7,10 +7,12 @@ drive the same way:
 
 - each new tracked shape (the camera's rate): one search
   (:class:`~prb_estimator.core.estimation.contact_search.ContactSearchEstimator`) warm-started
-  from the live tracks' predictions, its contacts turned into detections and fed to the
-  :class:`~prb_estimator.core.estimation.contact_tracking.ContactTracker` (the process model:
-  contacts persist, slide and change slowly at stated rates; onset after `confirm_hits` frames,
-  release after `release_misses`);
+  from the live tracks' predictions, its contacts turned into detections (their covariances
+  scaled by the fit's reduced χ² when the shape fails its goodness-of-fit test,
+  :attr:`~prb_estimator.core.estimation.contact_search.ContactSearchResult.misfit_scale`) and
+  fed to the :class:`~prb_estimator.core.estimation.contact_tracking.ContactTracker` (the
+  process model: contacts persist, slide and change slowly at stated rates; onset after
+  `confirm_hits` frames, release after `release_misses`);
 - every field (the field's rate, between shapes as well): the PRB equilibrium under that field
   with the held loads, i.e. the confirmed tracks' filtered forces at their filtered arc lengths
   and the known contacts' last forces (:meth:`ContactFinder.hold`), warm-started from the field
@@ -133,8 +135,13 @@ class ContactFinder:
         if self.tracker.time is not None and t < self.tracker.time:
             self.reset()
         res = self.search.estimate(meas, arc_lengths, known=self.known, starts=self._starts())
-        detections = [Detection(c.arc_length, max(c.arc_length_sigma, MIN_ARC_SIGMA), c.force,
-                                c.force_covariance, c.point, c.evidence) for c in res.contacts]
+        # a shape the model does not fit with the contacts found (its χ² test: a shape and a field
+        # of different moments, or a model off the truth) tells less of them than their stated
+        # covariance says: they enter the tracks with it scaled by the reduced χ²
+        k = res.misfit_scale
+        detections = [Detection(c.arc_length, max(c.arc_length_sigma * np.sqrt(k), MIN_ARC_SIGMA),
+                                c.force, c.force_covariance * k, c.point, c.evidence)
+                      for c in res.contacts]
         frame = self.tracker.update(detections, t)
         if res.known:
             self._known_forces = np.array([k.force for k in res.known])

@@ -256,6 +256,7 @@ class ContactSearchResult:
     chi2: float                       # shape residuals' χ² of the chosen fit
     n_residuals: int                  # shape residuals (3 per tracked point)
     chi2_limit: float                 # the goodness-of-fit test's: χ²_(n_e − n_p) at 1 − α
+    dof: int                          # n_e − n_p: the shape χ²'s degrees of freedom
     candidates: list                  # rejected candidates: dict(arc_length, force, reason, ...)
     converged: bool
     solve_time: float                 # s
@@ -266,6 +267,17 @@ class ContactSearchResult:
     def fits(self) -> bool:
         """Whether the tracked shape fits the model with the contacts found (its χ² test)."""
         return bool(self.chi2 <= self.chi2_limit)
+
+    @property
+    def misfit_scale(self) -> float:
+        """
+        Return the covariance scale of a shape that fails its χ² test: χ²/(n_e − n_p), else 1.
+
+        The reduced χ² (Birge ratio): the scale by which the shape's noise would have to be
+        larger for the fit's residuals to be the noise's. Its contacts' covariances times it are
+        what the shape tells of them when the model or the inputs are off by that much.
+        """
+        return 1.0 if self.fits else max(1.0, float(self.chi2) / self.dof)
 
     @property
     def arc_lengths(self) -> np.ndarray:
@@ -933,13 +945,18 @@ class ContactSearchEstimator:
             threshold=c,
             theta=fit.theta.copy(), joint_positions=kin.joints[0].copy(),
             registration=self._registration(fr, fit.reg), chi2=fit.chi2_shape, n_residuals=n_e,
-            chi2_limit=self._chi2_limit(fr, fit), candidates=candidates, converged=bool(converged),
+            chi2_limit=self._chi2_limit(fr, fit), dof=self._dof(fr, fit), candidates=candidates,
+            converged=bool(converged),
             solve_time=time.perf_counter() - t0, known=[ct for ct in every if ct.known])
+
+    @staticmethod
+    def _dof(fr: _Frame, fit: _Fit) -> int:
+        """Return a fit's shape χ² degrees of freedom n_e − n_p (at least 1)."""
+        return max(1, 3 * len(fr.targets) - 3 * fit.K - fr.n_reg)
 
     def _chi2_limit(self, fr: _Frame, fit: _Fit) -> float:
         """Return the goodness-of-fit limit of a fit's shape χ²: χ²_(n_e − n_p)(1 − α)."""
-        return float(chi2_dist.ppf(1.0 - self.false_alarm,
-                                   max(1, 3 * len(fr.targets) - 3 * fit.K - fr.n_reg)))
+        return float(chi2_dist.ppf(1.0 - self.false_alarm, self._dof(fr, fit)))
 
     @staticmethod
     def _registration(fr: _Frame, reg) -> np.ndarray:

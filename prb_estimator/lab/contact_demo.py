@@ -59,12 +59,6 @@ COVERAGE_SIGMAS = 2.0
 DEFAULT_STEPS = 48
 
 
-# the coil node's aim follows the tracked tip 0.3 of the way per pose: under the sequence's zero
-# force command the free tube makes aiming at each pose an unstable fixed-point iteration
-# (prb_estimator.core.coils.aim), which swung the currents by amperes at the camera rate
-COIL_PARAMS = {'tip_pose_gain': 0.3}
-
-
 def sim_params(opts) -> dict:
     """Return sim_rig_node's parameters of the scenario: rings placed from the seed."""
     return {'obstacles': 'rings', 'obstacle_seed': int(opts.seed), 'obstacle_field': FIELD,

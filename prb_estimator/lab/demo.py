@@ -139,13 +139,12 @@ def fixtures_of(opts: DemoOptions) -> list:
 
 def lab_graph_of(out: Path, opts: DemoOptions, estimator: bool) -> list:
     """Return the demo's lab graph (prb_estimator.lab.graph.sim_lab), with or without estimator."""
-    sim, est, coil = {'seed': opts.seed}, None, None
+    sim, est = {'seed': opts.seed}, None
     if opts.scenario == 'contact':
         from prb_estimator.lab import contact_demo
         sim, est = {**sim, **contact_demo.sim_params(opts)}, contact_demo.ESTIMATOR_PARAMS
-        coil = contact_demo.COIL_PARAMS
     return lab_graph.sim_lab(str(out / 'pty'), prb_set=opts.prb_set, contacts=fixtures_of(opts),
-                             realism=opts.realism, seed=opts.seed, sim=sim, coil=coil,
+                             realism=opts.realism, seed=opts.seed, sim=sim,
                              estimator=estimator, estimator_params=est)
 
 

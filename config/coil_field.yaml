@@ -16,7 +16,7 @@
     dipole_direction: [1.0, 0.0, 0.0]   # dipole direction in world until a tip_pose arrives [read-only]
     tip_pose_deadband: 0.0   # m; a tip_pose moves the magnet the currents aim at only once it is this far from the one in use (or turned by tip_direction_deadband): tracker noise does not make the currents chatter (0 = every pose)
     tip_direction_deadband: 0.0   # rad; the same for the dipole direction (0 = every pose)
-    tip_pose_gain: 1.0   # fraction of the way the magnet pose the currents aim at moves towards each tip_pose beyond the deadbands (1 = all the way); below 1 damps the aim loop, which a zero-force command on a freely swinging tube makes unstable (prb_estimator.core.coils.aim; the contact demo uses 0.3)
+    tip_pose_gain: 1.0   # fraction of the way the magnet pose the currents aim at moves towards each tip_pose beyond the deadbands (1 = all the way); below 1 damps the aim loop, which a zero-force command on a freely swinging tube makes unstable (prb_estimator.core.coils.aim)
     dipole_moment: 0.176   # A m^2; |μ| of the tip magnet (paper Sec. 4.1) [read-only]
     base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # pose of prb_base in world [x, y, z, qx, qy, qz, qw] (for tip_pose in prb_base) [read-only]
     field_scale: 0.01   # T; field row scale of the stacked inverse [read-only]

@@ -37,7 +37,7 @@ PARAMS = [
     Param('tip_pose_gain', 1.0, 'fraction of the way the magnet pose the currents aim at moves '
           'towards each tip_pose beyond the deadbands (1 = all the way); below 1 damps the aim '
           'loop, which a zero-force command on a freely swinging tube makes unstable '
-          '(prb_estimator.core.coils.aim; the contact demo uses 0.3)', (0.01, 1.0)),
+          '(prb_estimator.core.coils.aim)', (0.01, 1.0)),
     Param('dipole_moment', catheter.DIPOLE_MOMENT, '|μ| of the tip magnet (paper Sec. 4.1)',
           (1e-9, 1e3), read_only=True, unit='A m^2'),
     Param('base_pose', [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 'pose of prb_base in world [x, y, z, '

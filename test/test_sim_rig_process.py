@@ -106,7 +106,7 @@ def test_close_ends_a_child_in_a_solve_and_is_idempotent():
     pid = child.pid
     child._conn.send(np.array([5.0, -3.0, 2.0, 4.0, -6.0, 1.0]))     # a solve under way
     child.close()
-    assert _gone(pid)
+    assert _gone(pid) and not child.ended          # closed: not an end to report
     child.close()
     with pytest.raises(RuntimeError, match='closed'):
         child.step(np.zeros(6))

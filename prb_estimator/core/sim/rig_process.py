@@ -1,7 +1,7 @@
 """
 The simulated rig's physics in a process of its own.
 
-A rig's solve (the reference rod; with obstacles 0.3–3 s on two cores) is numpy code that holds
+A rig's solve (the reference rod; with obstacles up to seconds) is numpy code that holds
 the interpreter lock for most of its time. In the simulated lab's process it would stall whatever
 else runs there for as long: the cameras' renders, the emulated amplifiers' streams, the
 publishers. A lab's cameras and amplifiers do not wait for its physics, so the simulation of them
@@ -66,7 +66,8 @@ class RigProcess:
         child.close()
         self._lock = threading.Lock()
         self._ready = False
-        self._ended = ''
+        self._ended = ''            # why the child ended by itself
+        self._closed = False
 
     @property
     def pid(self) -> int | None:
@@ -74,8 +75,8 @@ class RigProcess:
 
     @property
     def ended(self) -> str:
-        """Why the child no longer steps ('' while it does)."""
-        return self._ended
+        """Why the child ended before it was closed ('' while it steps, or once closed)."""
+        return '' if self._closed else self._ended
 
     def _failed(self, exc: Exception) -> RuntimeError:
         """Return the error of a pipe that failed: the child's end, or the pipe's own."""
@@ -99,6 +100,8 @@ class RigProcess:
     def step(self, currents) -> tuple[Truth, bool | None]:
         """Return the rig's truth for the currents, and whether its obstacle solve was warm."""
         with self._lock:
+            if self._closed:
+                raise RuntimeError('the physics process was closed')
             if self._ended:
                 raise RuntimeError(self._ended)
             if not self._ready:
@@ -117,7 +120,7 @@ class RigProcess:
 
     def close(self, timeout: float = 2.0) -> None:
         """End the child: ask it, then terminate it if it is in a solve (idempotent)."""
-        self._ended = self._ended or 'the physics process was closed'
+        self._closed = True
         if self._proc.is_alive():
             try:
                 self._conn.send(None)

@@ -90,17 +90,28 @@ def _node_pids(root: int) -> dict[str, int]:
     return out
 
 
-def camera_rate(bag: Path) -> dict | None:
-    """Return the cameras' frames per second and stalls over the tracker's window of a bag."""
+def bag_series(bag: Path) -> dict:
+    """Return, in one read of the bag, what camera_rate and coil_swing take from it."""
     from prb_estimator.ros.bag.reader import BagReader, header_stamp_ns
-    stamps = {'/camera_top/camera_info': [], '/tracker/shape': []}
+    out = {'/camera_top/camera_info': [], '/tracker/shape': [], '/coil_currents': [],
+           '/experiment/frame': []}
     with BagReader(bag, allow_truncated=True) as r:
-        for topic, msg, _ in r.messages(list(stamps)):
-            stamps[topic].append(header_stamp_ns(msg))
-    track = sorted(s for s in stamps['/tracker/shape'] if s)
+        for topic, msg, log_ns in r.messages(list(out)):
+            if topic == '/coil_currents':
+                out[topic].append((log_ns, np.asarray(msg.data, dtype=float)))
+            elif topic == '/experiment/frame':
+                out[topic].append(log_ns)
+            else:
+                out[topic].append(header_stamp_ns(msg))
+    return out
+
+
+def camera_rate(series: dict) -> dict | None:
+    """Return the cameras' frames per second and stalls over the tracker's window (bag_series)."""
+    track = sorted(s for s in series['/tracker/shape'] if s)
     if len(track) < 2:
         return None
-    cam = np.array(sorted(s for s in stamps['/camera_top/camera_info']
+    cam = np.array(sorted(s for s in series['/camera_top/camera_info']
                           if s and track[0] <= s <= track[-1]), dtype=float) * 1e-9
     if len(cam) < 2:
         return None
@@ -112,19 +123,12 @@ def camera_rate(bag: Path) -> dict | None:
             'interval_max_s': float(gaps.max()), 'stall_threshold_s': STALL}
 
 
-def coil_swing(bag: Path) -> dict | None:
+def coil_swing(series: dict) -> dict | None:
     """Return the coil currents' total variation per second and largest |I| over the frames."""
-    from prb_estimator.ros.bag.reader import BagReader
-    currents, frames = [], []
-    with BagReader(bag, allow_truncated=True) as r:
-        for topic, msg, log_ns in r.messages(['/coil_currents', '/experiment/frame']):
-            if topic == '/coil_currents':
-                currents.append((log_ns, np.asarray(msg.data, dtype=float)))
-            else:
-                frames.append(log_ns)
+    frames = series['/experiment/frame']
     if len(frames) < 2:
         return None
-    inside = [c for t, c in currents if frames[0] <= t <= frames[-1]]
+    inside = [c for t, c in series['/coil_currents'] if frames[0] <= t <= frames[-1]]
     if len(inside) < 2:
         return None
     window = (frames[-1] - frames[0]) * 1e-9
@@ -188,14 +192,15 @@ def main(argv=None) -> int:
     summary = json.loads((Path(args.out) / 'summary.json').read_text())
     c = summary.get('contact', {})
     rates = summary.get('rates', {})
+    series = bag_series(Path(args.out) / 'demo_bag')
     results = {
         'steps': args.steps, 'realism': args.realism, 'seed': args.seed, 'exit_status': rc,
         'wall_s': time.monotonic() - t0,
         'live': c.get('live'),
         'rate_table': {t: rates.get(t) for t in ('/prb/found_1/state', '/tracker/shape',
                                                  '/field', '/sim/shape')},
-        'cameras': camera_rate(Path(args.out) / 'demo_bag'),
-        'coil_currents': coil_swing(Path(args.out) / 'demo_bag'),
+        'cameras': camera_rate(series),
+        'coil_currents': coil_swing(series),
         'estimator_cpu': cpu,
         'node_cpu_cores': {k: v['cores'] for k, v in cores.items()},
         'estimator_nice': estimator_nice(DemoOptions(out=Path(args.out), scenario='contact')),

@@ -425,6 +425,8 @@ def main(argv=None) -> int:
                          'each frame\'s catheter and coil gains drawn from the lab realism '
                          'profile, unknown to the estimator (point loads only; writes '
                          f'{NAME}_lab.json/.png by default)')
+    ap.add_argument('--unresolved-sigma', type=float, default=0.01,
+                    help='the estimator\'s unresolved_force_sigma (N)')
     benchlib.add_json_argument(ap, NAME)
     ap.add_argument('--plot', default=None,
                     help=f'where to draw the plot (default bench/results/{NAME}.png)')
@@ -436,7 +438,7 @@ def main(argv=None) -> int:
     run = benchlib.Run(name, argv if argv is not None else sys.argv[1:], script=__file__)
     chain = {} if a.segments is None else dict(n_segments=a.segments)
     est = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=a.max_contacts,
-                                 **chain)
+                                 unresolved_force_sigma=a.unresolved_sigma, **chain)
     held = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=0, **chain)
     t0 = time.perf_counter()
     records, skipped, drawn = [], [], []

@@ -39,6 +39,7 @@
       false_alarm: 0.0001   # max_contacts: false-alarm probability of each contact added: it must lower the shape χ² by more than χ²₃⁻¹(1 − this) (21.1 at 1e-4); also the level of each search's goodness-of-fit test (diagnostics contact_search_chi2_limit)
       segments: 4   # max_contacts: PRB segments of the chain, equal, independent of where the contacts are [read-only]
       force_prior_sigma: 0.2   # N; max_contacts: weak prior 1-sigma of each found contact's lateral force components
+      unresolved_force_sigma: 0.01   # N; max_contacts: prior 1-sigma of the lateral force of one more contact the count may not have resolved, anywhere at least min_separation from those found: their stated covariances include the load it would shift onto them (of the order of the contact forces expected); 0 = not included
       min_separation: 0.008   # m; max_contacts: least arc length between two contacts
       arc_shift_sigma: 0.001   # m; max_contacts: prior sigma of a common shift of the tracked points' arc lengths (where the tracked curve starts); 0 = none
       arc_length_rate: 0.002   # m/sqrt(s); max_contacts: process model: how fast a contact may slide (random walk)

@@ -160,7 +160,7 @@ def test_a_misfit_shapes_contacts_enter_the_tracks_with_the_reduced_chi2():
 
     The shape's noise five times its stated sigma: the search misfits, and its contact's sigmas
     scaled by the reduced χ² come near those the search states when told the true noise
-    (measured: arc 4.9 against 5.5 mm, force components 11–14 % below).
+    (measured: arc 6.6 against 6.3 mm, force components 1 % above to 11 % below).
     """
     from prb_estimator.core.estimation.fused import Measurements as M
     probe = ContactFinder(nominal_config(()), 2).search

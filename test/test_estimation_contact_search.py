@@ -283,3 +283,76 @@ def test_a_warm_start_gives_the_cold_search_result(est):
     warm = est.estimate(meas, s_p, starts=[(0.012, [0.0, 0.001])])
     assert warm.count == 2
     np.testing.assert_allclose(warm.arc_lengths, cold.arc_lengths, atol=2e-5)
+
+
+def test_one_more_contact_is_the_joint_linear_fit_with_it(est):
+    """
+    one_more's mean shift, covariance and Bayes factor against the augmented least squares.
+
+    One more contact's force columns A at s and its prior rows I/σ appended to the fit's J:
+    the p block of the augmented (JᵀJ)⁻¹, the change of the Gauss–Newton step, and the
+    Gaussian marginal likelihood ratio of the residuals e⊥ (J's complement) with and without it.
+    """
+    rng = np.random.default_rng(3)
+    s_true, lam_true = np.array([0.05]), np.array([[0.015, -0.01]])
+    pts, _, _ = truth_frame(est, s_true, lam_true, rng=rng)
+    fr = est.frame(Measurements(FIELD, GRADIENT, tracked_shape=pts, shape_sigma=SIGMA))
+    fit = est.evaluate(fr, lam_true, s_true, np.zeros(fr.n_reg))
+    grid, sigma = np.array([0.02, 0.036]), 0.01
+    for k in (1.0, 4.0):                        # the shape's noise as stated, and twice it
+        dp, cov, log_bf = est.one_more(fr, fit, grid, sigma, noise_scale=k)
+        A = est.new_contact_columns(fr, fit, grid) / np.sqrt(k)
+        J, e = fit.J / np.sqrt(k), fit.e / np.sqrt(k)
+        n = J.shape[1]
+        S = np.linalg.inv(J.T @ J)
+        step = -np.linalg.lstsq(J, e, rcond=None)[0]
+        e_perp = e - J @ (S @ (J.T @ e))
+        for g in range(len(grid)):
+            Ag = A[:, 2 * g:2 * g + 2]
+            Ja = np.block([[J, Ag], [np.zeros((2, n)), np.eye(2) / sigma]])
+            Ca = np.linalg.inv(Ja.T @ Ja)[:n, :n]
+            np.testing.assert_allclose(S + cov[g], Ca, rtol=1e-6, atol=1e-9 * np.abs(Ca).max())
+            step_a = -np.linalg.lstsq(Ja, np.append(e, np.zeros(2)), rcond=None)[0][:n]
+            np.testing.assert_allclose(dp[g], step_a - step, rtol=1e-5,
+                                       atol=1e-8 * np.abs(step_a - step).max())
+            Ap = Ag - J @ (S @ (J.T @ Ag))
+            C = np.eye(len(e)) + sigma ** 2 * Ap @ Ap.T
+            ref = (-0.5 * np.linalg.slogdet(C)[1] - 0.5 * e_perp @ np.linalg.solve(C, e_perp)
+                   + 0.5 * e_perp @ e_perp)
+            assert log_bf[g] == pytest.approx(ref, rel=1e-6, abs=1e-6)
+
+
+def test_a_contact_the_count_misses_widens_the_one_found_beside_it():
+    """
+    A rod frame of the bench whose second contact is not found: the one found takes up its load.
+
+    Frame 8 of seed 0: 12.8 mN at 46.9 mm and 10.5 mN at 62.6 mm; one contact is found, 4.8 mm
+    proximal of the distal one (measured), towards the other. Without the unresolved contact's
+    share its stated arc sigma is 1.7 mm and the truth is outside its 2σ; with it (σ_u 10 mN)
+    3.3 mm, and inside. A search that may find one contact only has no room for another.
+    """
+    import bench_contact_search as bench
+    frame = bench.draw_frame(0, 8, 41)
+    meas = Measurements(frame['field'], frame['gradient'], tracked_shape=frame['tracked'],
+                        shape_sigma=SIGMA)
+
+    def search(sigma, max_contacts=2):
+        res = ContactSearchEstimator(nominal_config(()), max_contacts=max_contacts,
+                                     unresolved_force_sigma=sigma).estimate(meas)
+        assert res.count == 1
+        return res.contacts[0]
+
+    bare, wide, one = search(0.0), search(0.01), search(0.01, max_contacts=1)
+    truth = frame['arcs'][1]
+    assert bare.arc_length == pytest.approx(wide.arc_length, abs=1e-12)
+    assert 3e-3 < truth - bare.arc_length < 2 * 3e-3          # the truth 4.8 mm distal of it
+    assert abs(bare.arc_length - truth) > 2 * bare.arc_length_sigma
+    assert abs(wide.arc_length - truth) < 2 * wide.arc_length_sigma
+    assert wide.arc_length_sigma > 1.5 * bare.arc_length_sigma
+    # the unresolved share is a covariance: the widened one exceeds the bare one
+    assert np.linalg.eigvalsh(wide.force_covariance - bare.force_covariance)[0] > -1e-15
+    assert np.linalg.eigvalsh(wide.point_covariance - bare.point_covariance)[0] > -1e-15
+    assert one.arc_length_sigma == pytest.approx(bare.arc_length_sigma, rel=1e-9)
+    np.testing.assert_allclose(one.force_covariance, bare.force_covariance, rtol=1e-9)
+    with pytest.raises(ValueError, match='unresolved_force_sigma'):
+        ContactSearchEstimator(nominal_config(()), unresolved_force_sigma=-1.0)

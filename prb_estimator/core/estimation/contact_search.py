@@ -98,6 +98,13 @@ The covariance of p is the Gauss–Newton inverse on the equilibrium manifold (t
 Jacobian spans its tangent space: the same Σ = Z (Zᵀ EᵀE Z)⁻¹ Zᵀ as fused.py, restricted to p):
 Σ_p = (JᵀJ)⁻¹ including the priors; the force's 3×3 covariance is D Σ Dᵀ with D = ∂F/∂(λ_k, s_k)
 = (N_k, N'_k λ_k), the point's likewise with ∂P/∂p = ∂P/∂Θ dΘ/dp + x_l ∂s_k/∂p.
+To Σ_p is added the share of one more contact the count may not have resolved
+(:meth:`ContactSearchEstimator.unresolved_covariance`): its load, taken up by the contacts
+found, moves them by more than the noise does (a contact found alone where two act lies between
+them, several of its own sigmas from either). Its force has the prior sigma
+`unresolved_force_sigma` and its arc length is unknown; the mixture over where it is, or that
+there is none, weighed by the shape, is what the contacts found are stated with. A fit with
+`max_contacts` found has no room for it.
 """
 from __future__ import annotations
 
@@ -206,6 +213,11 @@ class TrackedCurve:
 
 
 # -- results ------------------------------------------------------------------------------------
+def misfit_scale(chi2: float, limit: float, dof: int) -> float:
+    """Return χ²/dof for a shape χ² above its test's limit (at least 1), else 1."""
+    return 1.0 if chi2 <= limit else max(1.0, float(chi2) / dof)
+
+
 @dataclass
 class FoundContact:
     """One contact found (SI, prb_base)."""
@@ -277,7 +289,7 @@ class ContactSearchResult:
         larger for the fit's residuals to be the noise's. Its contacts' covariances times it are
         what the shape tells of them when the model or the inputs are off by that much.
         """
-        return 1.0 if self.fits else max(1.0, float(self.chi2) / self.dof)
+        return misfit_scale(self.chi2, self.chi2_limit, self.dof)
 
     @property
     def arc_lengths(self) -> np.ndarray:
@@ -353,7 +365,7 @@ class ContactSearchEstimator:
                  grid_step: float = 0.001, curve_degree: int = 8, starts: int = 3,
                  arc_shift_sigma: float = 1e-3, max_iter: int = 40,
                  chi2_tol: float = 1e-9, scan_screen: float = 0.0, early_reject: float = 0.0,
-                 distal_guard: bool = True,
+                 distal_guard: bool = True, unresolved_force_sigma: float = 0.01,
                  power: float = 0.95, options: SolverOptions | None = None):
         if max_contacts < 0 or n_segments < 1:
             raise ValueError('max_contacts must be ≥ 0 and n_segments ≥ 1')
@@ -393,6 +405,11 @@ class ContactSearchEstimator:
         # a found contact held at the distal bound is the model's form error near the magnet
         # standing in for a tip load, not a contact: such a fit is not a candidate
         self.distal_guard = bool(distal_guard)
+        # the force prior of one more contact the count may not have resolved, whose load the
+        # contacts found take up: their stated covariances include it (0: not included)
+        if not (math.isfinite(unresolved_force_sigma) and unresolved_force_sigma >= 0):
+            raise ValueError(f'unresolved_force_sigma must be ≥ 0, got {unresolved_force_sigma}')
+        self.unresolved_force_sigma = float(unresolved_force_sigma)
 
     # -- geometry of a contact --------------------------------------------------------------------
     def locate(self, s):
@@ -646,16 +663,8 @@ class ContactSearchEstimator:
         profiled out (the new columns made orthogonal to the reduced Jacobian's).
         """
         grid = self.grid if grid is None else np.asarray(grid, dtype=float)
-        G, n = len(grid), self.chain.n_dof
-        _, N, _ = fr.curve.frame(grid)
-        A, Q = fit.kin.axes[0], fit.kin.origins[0]
-        P, _, mask = self.contact_points(fit.kin, grid)
-        lever = cross(A[None], P[:, None, :] - Q[None]) * mask[:, :, None]
-        dG = -np.einsum('kni,kij->nkj', lever, N).reshape(n, 2 * G)
-        dth = fit.sens.sensitivity(dG[None], singular='lstsq')[0]
-        npts = len(fit.pts)
-        As = np.zeros((len(fit.e), 2 * G))
-        As[:3 * npts] = fr.weight * np.einsum('pik,ij->pkj', fit.dP, dth).reshape(3 * npts, -1)
+        G = len(grid)
+        As = self.new_contact_columns(fr, fit, grid)
         if fit.J is not None and fit.J.shape[1]:
             Qj, _ = np.linalg.qr(fit.J)
             As -= Qj @ (Qj.T @ As)
@@ -670,6 +679,87 @@ class ContactSearchEstimator:
             limit = np.where(wmin > 0, np.sqrt(self.noncentrality / np.maximum(wmin, 1e-300)),
                              np.inf)
         return grid, gain, lam, limit
+
+    def new_contact_columns(self, fr: _Frame, fit: _Fit, grid) -> np.ndarray:
+        """
+        Return ∂e/∂λ (n_e, 2G) of one more contact at each arc length of `grid`, given `fit`.
+
+        The whitened residuals' response on the equilibrium manifold (dΘ/dλ by the implicit
+        function theorem), its two columns per arc length in the order of N(s); the present
+        unknowns held (their rows of e, the priors, do not move).
+        """
+        G, n = len(grid), self.chain.n_dof
+        _, N, _ = fr.curve.frame(grid)
+        A, Q = fit.kin.axes[0], fit.kin.origins[0]
+        P, _, mask = self.contact_points(fit.kin, grid)
+        lever = cross(A[None], P[:, None, :] - Q[None]) * mask[:, :, None]
+        dG = -np.einsum('kni,kij->nkj', lever, N).reshape(n, 2 * G)
+        dth = fit.sens.sensitivity(dG[None], singular='lstsq')[0]
+        npts = len(fit.pts)
+        As = np.zeros((len(fit.e), 2 * G))
+        As[:3 * npts] = fr.weight * np.einsum('pik,ij->pkj', fit.dP, dth).reshape(3 * npts, -1)
+        return As
+
+    def one_more(self, fr: _Frame, fit: _Fit, grid, sigma: float, noise_scale: float = 1.0):
+        """
+        Return the linearised fit of one more contact at each arc length of `grid`, given `fit`.
+
+        Its force has the prior N(0, σ² I₂). With A = ∂e/∂λ at s, B = Σ_p Jᵀ A, A⊥ = A − J B,
+        M = A⊥ᵀ A⊥ / k + I/σ², b = A⊥ᵀ e / k (k = `noise_scale`: the shape's noise taken k^½
+        times its stated; Σ_p is then k Σ_p, B unchanged), the joint fit of p and the new λ
+        gives
+
+            δp(s) = B M⁻¹ b,   Σ_p|s = Σ_p + B M⁻¹ Bᵀ                     (Woodbury)
+
+        and its Bayes factor against no more contact (the Gaussian marginal likelihood ratio)
+        ln BF(s) = ½ bᵀ M⁻¹ b − ½ ln det(I + σ² A⊥ᵀ A⊥ / k). Returns (δp (G, P),
+        B M⁻¹ Bᵀ (G, P, P), ln BF (G,)).
+        """
+        grid = np.asarray(grid, dtype=float)
+        G, P = len(grid), fit.J.shape[1]
+        A = self.new_contact_columns(fr, fit, grid)                                # (E, 2G)
+        B = self.covariance(fit) @ (fit.J.T @ A)                                  # (P, 2G)
+        Ai = (A - fit.J @ B).T.reshape(G, 2, -1)
+        info = Ai @ np.swapaxes(Ai, 1, 2) / noise_scale                            # (G, 2, 2)
+        b = Ai @ fit.e / noise_scale                                               # (G, 2)
+        Minv = np.linalg.inv(info + np.eye(2) / sigma ** 2)
+        x = np.einsum('gij,gj->gi', Minv, b)
+        log_bf = 0.5 * np.einsum('gi,gi->g', b, x) \
+            - 0.5 * np.linalg.slogdet(np.eye(2) + sigma ** 2 * info)[1]
+        Bg = B.T.reshape(G, 2, P)
+        return (np.einsum('gip,gi->gp', Bg, x), np.einsum('gip,gij,gjq->gpq', Bg, Minv, Bg),
+                log_bf)
+
+    def unresolved_covariance(self, fr: _Frame, fit: _Fit,
+                              noise_scale: float = 1.0) -> np.ndarray:
+        """
+        Return what Σ_p gains from one more contact the search may not have resolved.
+
+        A contact the count does not accept still loads the tube, and the contacts found take up
+        its load (a contact 10 mm proximal to one found pulls it towards itself). One more
+        contact, its force of prior N(0, σ_u² I₂) (σ_u = `unresolved_force_sigma`), at an arc
+        length at least `min_separation` from those of `fit` (:meth:`one_more`): with prior ½
+        on one more (uniform over the grid's free arc lengths) and ½ on none, the mixture's
+        covariance about the fit's own p is Σ_p + Σ_s w_s (B M⁻¹ Bᵀ + δp δpᵀ), w_s the
+        posterior weights (∝ BF(s)/G, none ∝ 1). Returned: the sum, zeros when σ_u is 0, when
+        the fit has `max_contacts` contacts found, or when no arc length is free.
+        `noise_scale`: the shape's noise taken k^½ times its stated (:meth:`one_more`).
+        """
+        P = 0 if fit.J is None else fit.J.shape[1]
+        su = self.unresolved_force_sigma
+        if su <= 0 or P == 0 or int(np.sum(fit.found)) >= self.max_contacts:
+            return np.zeros((P, P))
+        grid = self.grid
+        if fit.K:
+            grid = grid[np.all(np.abs(grid[:, None] - fit.s[None]) >= self.min_separation,
+                               axis=1)]
+        if len(grid) == 0:
+            return np.zeros((P, P))
+        dp, cov, log_bf = self.one_more(fr, fit, grid, su, noise_scale)
+        log_w = np.append(log_bf - math.log(len(grid)), 0.0)                      # none: last
+        w = np.exp(log_w - np.max(log_w))
+        w = w[:-1] / np.sum(w)
+        return np.einsum('g,gpq->pq', w, cov) + np.einsum('g,gp,gq->pq', w, dp, dp)
 
     def _starts(self, grid, gain, lam, taken):
         """
@@ -704,9 +794,16 @@ class ContactSearchEstimator:
             return np.zeros((0, 0))
         return np.linalg.pinv(fit.J.T @ fit.J, hermitian=True)
 
-    def _contacts(self, fit: _Fit, evidence) -> list:
-        """Return every contact of `fit` (FoundContact; `evidence` of the found ones, in order)."""
+    def _contacts(self, fit: _Fit, evidence, unresolved=None) -> list:
+        """
+        Return every contact of `fit` (FoundContact; `evidence` of the found ones, in order).
+
+        `unresolved`: a covariance added to Σ_p (:meth:`unresolved_covariance`) for the
+        contacts' stated covariances; their detection limits are the fit's own.
+        """
         S = self.covariance(fit)
+        if unresolved is not None:
+            S = S + unresolved
         ev = np.full(fit.K, math.nan)
         ev[fit.found] = evidence
         K = fit.K
@@ -937,7 +1034,10 @@ class ContactSearchEstimator:
                 fit, converged = f, converged and f.converged
         grid, _, _, limit = self.scan(fr, fit)
         kin = fit.kin
-        every = self._contacts(fit, evidence)
+        # a misfit shape's contacts are stated for the noise it has (ContactSearchResult.
+        # misfit_scale k: Σ_p k); what one more contact adds at that noise is added here / k
+        k = misfit_scale(fit.chi2_shape, self._chi2_limit(fr, fit), self._dof(fr, fit))
+        every = self._contacts(fit, evidence, self.unresolved_covariance(fr, fit, k) / k)
         found = [ct for ct in every if not ct.known]
         return ContactSearchResult(
             contacts=found, count=len(found), criterion=criterion,

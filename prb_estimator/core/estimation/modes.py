@@ -402,6 +402,7 @@ class ContactSearchMode(EstimationMode):
     SEARCH = {'contact_search.false_alarm': 'false_alarm',
               'contact_search.segments': 'n_segments',
               'contact_search.force_prior_sigma': 'force_prior_sigma',
+              'contact_search.unresolved_force_sigma': 'unresolved_force_sigma',
               'contact_search.min_separation': 'min_separation',
               'contact_search.arc_shift_sigma': 'arc_shift_sigma'}
 

@@ -93,6 +93,11 @@ PARAMS = [
           'independent of where the contacts are', (1, 12), read_only=True),
     Param('contact_search.force_prior_sigma', 0.2, 'max_contacts: weak prior 1-sigma of each '
           'found contact\'s lateral force components', (1e-4, 100.0), unit='N'),
+    Param('contact_search.unresolved_force_sigma', 1e-2, 'max_contacts: prior 1-sigma of the '
+          'lateral force of one more contact the count may not have resolved, anywhere at least '
+          'min_separation from those found: their stated covariances include the load it would '
+          'shift onto them (of the order of the contact forces expected); 0 = not included',
+          (0.0, 10.0), unit='N'),
     Param('contact_search.min_separation', 8e-3, 'max_contacts: least arc length between two '
           'contacts', (1e-3, 0.1), unit='m'),
     Param('contact_search.arc_shift_sigma', 1e-3, 'max_contacts: prior sigma of a common shift '

@@ -20,9 +20,11 @@ gradient, and the nominal model (Table 1 PRB).
 A truth contact is matched to the nearest contact found within 10 mm; a frame's count is right
 when nothing is found unmatched and every truth contact missed is below the estimator's own
 detection limit there (the result's limit curve at the truth's arc length: such a miss is
-counted as correct, and reported). Errors of the matched contacts: arc length, the lateral force
-error (the norm of the difference of the two 3D forces, and its two components in the estimate's
-normal plane), and whether each is inside the reported ±2σ.
+counted as correct, and reported). The frame's number is right when the number found is that
+of the truth's contacts, less any whose force is below the limit stated at its arc length (where
+the contacts found are placed does not count). Errors of the matched contacts: arc length, the
+lateral force error (the norm of the difference of the two 3D forces, and its two components in
+the estimate's normal plane), and whether each is inside the reported ±2σ.
 
 Search or information: each frame is fitted once more with the truth's contacts held at their
 true arc lengths (their forces fitted), giving the shape χ² the truth's contacts reach in the
@@ -282,8 +284,14 @@ def evaluate(frame: dict, res) -> dict:
     false = [dict(arc=c.arc_length, force=float(np.linalg.norm(c.lateral)), evidence=c.evidence)
              for i, c in enumerate(found) if i not in used]
     right = not false and all(m['excused'] for m in missed)
-    return dict(index=frame['index'], n_true=len(frame['arcs']), n_found=res.count,
-                right_count=bool(right), matches=matches, missed=missed, false_alarms=false,
+    # by number: as many found as the truth has, less those below the limit stated there
+    below = sum(float(np.linalg.norm(F)) < float(res.detection_limit(s))
+                for s, F in zip(frame['arcs'], frame['forces']))
+    n_true = len(frame['arcs'])
+    return dict(index=frame['index'], n_true=n_true, n_found=res.count,
+                right_count=bool(right),
+                right_number=bool(n_true - below <= res.count <= n_true),
+                matches=matches, missed=missed, false_alarms=false,
                 criterion=res.criterion, candidates=res.candidates, chi2=res.chi2,
                 chi2_limit=res.chi2_limit, fits=res.fits,
                 n_residuals=res.n_residuals, converged=res.converged,
@@ -330,6 +338,7 @@ def summarise(records: list, threshold: float) -> dict:
         out[label] = dict(
             frames=len(rows),
             right_count=float(np.mean([r['right_count'] for r in rows])) if rows else None,
+            right_number=float(np.mean([r['right_number'] for r in rows])) if rows else None,
             excused_misses=sum(x['excused'] for r in rows for x in r['missed']),
             misses=sum(not x['excused'] for r in rows for x in r['missed']),
             false_alarms=sum(len(r['false_alarms']) for r in rows),
@@ -351,12 +360,15 @@ def table(summary: dict) -> str:
     """Return the summary as a markdown table."""
     def f(v, fmt):
         return '–' if v is None else format(v, fmt)
-    lines = ['| contacts | frames | right count | misses (excused) | false alarms | '
-             'arc error mm | force error mN | force in 2σ | arc in 2σ | median ms |',
-             '|---|---|---|---|---|---|---|---|---|---|']
+    lines = ['| contacts | frames | right number | right count | misses (excused) '
+             '| false alarms | arc error mm | force error mN | force in 2σ | arc in 2σ '
+             '| median ms |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
     for k, v in summary.items():
         lines.append(
-            f"| {k} | {v['frames']} | {f(v['right_count'] and 100 * v['right_count'], '.0f')} % "
+            f"| {k} | {v['frames']} "
+            f"| {f(v['right_number'] and 100 * v['right_number'], '.0f')} % "
+            f"| {f(v['right_count'] and 100 * v['right_count'], '.0f')} % "
             f"| {v['misses']} ({v['excused_misses']}) | {v['false_alarms']} "
             f"| {f(v['arc_error_mean_mm'], '.2f')} | {f(v['force_error_mean_mN'], '.2f')} "
             f"| {f(v['force_inside_2sigma'] and 100 * v['force_inside_2sigma'], '.0f')} % "

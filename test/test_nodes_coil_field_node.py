@@ -492,3 +492,53 @@ def test_heartbeat_gates_the_currents(pedal):
     assert int(vals['heartbeat_lapses']) >= 1 and int(vals['rejected.heartbeat.stale_stamp']) >= 1
     hb.beating = True                                     # pressed again: currents come back
     assert np.any(hb.steady(nonzero=True) != 0)
+
+
+def test_a_relaxed_aim_reports_the_field_at_the_newest_pose(rig, cfg, tmp_path):
+    """
+    With tip_pose_gain 0.5 the currents aim halfway to a new tip pose; `field` is at the pose.
+
+    The aim makes the commanded field at its own point; the field the magnet feels, which the
+    estimator takes, is the one at the newest tip pose.
+    """
+    ctx = rig[0].node.context
+    params = {'start_enabled': True, 'publish_rate': RATE, 'max_current_rate': 0.0,
+              'coil_names': NAMES, 'max_current': LIMITS.tolist(),
+              'magnet_position': MAGNET.tolist(), 'dipole_direction': [0.0, 0.0, 1.0],
+              'tip_pose_gain': 0.5, 'max_stamp_age': 0.0}
+    with Bringup(int(rig[1].env["ROS_DOMAIN_ID"]), log_dir=tmp_path) as b:
+        b.start('coil_relaxed', NODE, params=params, namespace='relaxed')
+        node = rclpy.create_node('coil_relaxed_client', namespace='relaxed', context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        client = Client(node, ex)
+        assert client.spin(15.0, lambda: len(client.currents) > 3), \
+            b.log_text('relaxed/coil_relaxed')
+        R = np.eye(3)[:, [2, 0, 1]]                        # dipole along world z
+        p1, p2 = np.array([0.0, 0.0, 0.01]), np.array([0.006, 0.0, 0.01])
+        client.pub_pose.publish(pose_stamped(p1, R, Time(), 'world'))   # the first: taken whole
+        B = np.array([0.0, 0.004, 0.002])
+        client.command = (B, 'world', Time())
+        model = cfg.dipole_model()
+        amps = _model_order(client.steady(10.0, nonzero=True), cfg)
+        np.testing.assert_allclose(model.field(p1, amps), B, atol=1e-9)
+        client.pub_pose.publish(pose_stamped(p2, R, Time(), 'world'))
+        aim = p1 + 0.5 * (p2 - p1)
+
+        def aimed():
+            c = client.last_currents()
+            return bool(c) and np.allclose(model.field(aim, _model_order(c[0], cfg)), B,
+                                           atol=1e-9)
+        assert client.spin(5.0, aimed), 'the aim did not move halfway'
+        amps = _model_order(client.steady(5.0, nonzero=True), cfg)
+        np.testing.assert_allclose(model.field(aim, amps), B, atol=1e-9)
+        client.fields.clear()
+        client.spin(0.2)
+        got = field_to_np(client.fields[-1])
+        np.testing.assert_allclose(got, model.field(p2, amps), atol=1e-12)
+        # not the aim's field: 3 mm apart it differs by 43 µT (measured)
+        assert np.linalg.norm(got - B) > 2e-5
+        client.command = None
+        ex.remove_node(node)
+        node.destroy_node()
+        assert b.stop()['relaxed/coil_relaxed'] == 0

@@ -12,8 +12,10 @@ dropped (field only); a force command alone, without a field command, does nothi
 Publishes at `publish_rate` Hz: `coil_currents` (std_msgs/Float64MultiArray, A, in the order of
 `coil_names`, layout dim "coils"), `field` and `field_gradient` (what the applied currents produce
 at the magnet, in `world`: sensor_msgs/MagneticField and nine row-major values
-G[i][j] = ∂B_i/∂x_j), and `/diagnostics`. Service `enable` (std_srvs/SetBool). `field` carries
-the stamp of the field command that produced it (the publish time when idle or unstamped).
+G[i][j] = ∂B_i/∂x_j; the magnet is at its newest tip pose, which the currents' aim follows
+`tip_pose_gain` of the way), and `/diagnostics`. Service `enable` (std_srvs/SetBool). `field`
+carries the stamp of the field command that produced it (the publish time when idle or
+unstamped).
 
 Safety: currents are zero until enabled, on disable, on shutdown (zeros are published before
 exit), when no valid field command arrived for `command_timeout` s, and while the magnet is
@@ -113,6 +115,7 @@ class CoilFieldNode(ManagedDriver):
         # the magnet pose the currents aim at (prb_estimator.core.coils.aim): the parameters'
         # until a tip pose arrives, then following the tip poses
         self.aim = MagnetAim(self.default_position, self.default_direction)
+        self.magnet = None              # the newest tip pose (world position, direction)
         self.pose_source = 'parameters'
         self.pose_fault = ''                      # non-empty: magnet outside the model → zero
         self.field_cmd = None                     # (B (3,), stamp, monotonic receipt time)
@@ -325,6 +328,7 @@ class CoilFieldNode(ManagedDriver):
         if why is not None:
             return self._reject('tip_pose', 'stamp_out_of_window', why)
         self.pose_source = f'tip_pose ({frame})'
+        self.magnet = (p, R[:, 0])
         v = self.values
         if not self.aim.follow(p, R[:, 0], v['tip_pose_deadband'], v['tip_direction_deadband'],
                                v['tip_pose_gain']):
@@ -338,6 +342,18 @@ class CoilFieldNode(ManagedDriver):
     def position(self) -> np.ndarray:
         """Return the magnet position the currents aim at (world, m)."""
         return self.aim.position
+
+    def magnet_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return where the magnet is (world position, unit direction): its newest tip pose.
+
+        The aim before any, or while the newest is outside the coil model (its field is not
+        known there).
+        """
+        if self.magnet is not None and (self.model is None
+                                        or bool(self.model.contains(self.magnet[0]))):
+            return self.magnet
+        return self.aim.position, self.aim.direction
 
     @property
     def direction(self) -> np.ndarray:
@@ -442,7 +458,8 @@ class CoilFieldNode(ManagedDriver):
         if stamp is None:
             stamp = self.get_clock().now().to_msg()
         if np.any(currents) and not self.pose_fault:
-            B, G = self.solver.at(self.position, self.mu_abs * self.direction).produced(currents)
+            p, d = self.magnet_pose()
+            B, G = self.solver.at(p, self.mu_abs * d).produced(currents)
         else:
             B, G = np.zeros(3), np.zeros((3, 3))
         if self.state != self._published_state:

@@ -35,6 +35,13 @@ PARAMS = [
           read_only=True),
     Param('camera_rate', 15.0, 'rendered camera frames per second', (0.1, 200.0), read_only=True,
           unit='Hz'),
+    Param('camera_stamp', 'capture', "'capture': each frame stamped when rendered, of the "
+          "newest state solved (while the rig solves newer currents, the state before them); "
+          "'state': stamped with the moment the state it shows holds from (while newer currents "
+          "are solved, their predecessor's arrival), and a frame that would show nothing new is "
+          "not rendered (camera_frames_held): a slow solve lowers the cameras' rate, and never "
+          "pairs an image with the field of another state", read_only=True,
+          choices=('capture', 'state')),
     Param('image_noise', 2.0, 'camera noise, grey levels', (0.0, 100.0)),
     Param('image_blur', 0.6, 'camera blur', (0.0, 20.0), unit='px'),
     Param('sensor_rate', 100.0, 'GSV-8 frames per second per sensor', (1.0, 12000.0),

@@ -38,6 +38,7 @@ import numpy as np
 from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node
+from rclpy.time import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, MagneticField
 from std_msgs.msg import Float64MultiArray
@@ -58,6 +59,7 @@ from prb_estimator.core.parameters.files import config_path
 from prb_estimator.core.parameters.sim_rig_node import SCHEMA
 from prb_estimator.core.sim.realism import (LAB_VALUES, LabProfile, Nominal, draw_truth,
                                             hall_probe_field_map, ideal_truth)
+from prb_estimator.core.sim.frame_clock import FrameClock
 from prb_estimator.core.sim.obstacle_layout import contact_sequence, place_obstacles
 from prb_estimator.core.sim.rig import RigConfig, SensorModel, SimRig
 from prb_estimator.core.sim.rig_process import RigProcess
@@ -210,7 +212,10 @@ class SimRigNode(Node):
         self._applied, self._warm_started = None, None
         self.physics = RigProcess(self.rig.cfg, self.coils)
         self.worker = LatestWorker(self._physics, 'sim_physics', self._physics_error)
-        self.worker.put(np.zeros(self.coils.n_coils))        # the rig at rest, before any command
+        # the moments the states shown hold from (camera_stamp 'state')
+        self.frame_clock = FrameClock(self._now_ns())
+        # the rig at rest, before any command
+        self.worker.put((np.zeros(self.coils.n_coils), self.frame_clock.arrival_ns))
         # the cameras on a thread of their own: a solve in progress never holds up a frame
         self.cameras_worker = LatestWorker(lambda _: self.render(), 'sim_cameras',
                                            self._physics_error)
@@ -236,18 +241,31 @@ class SimRigNode(Node):
             self.last_error = f'coil_currents rejected: need {self.coils.n_coils} finite values'
             return
         if self._applied is None or not np.array_equal(currents, self._applied):
-            self.worker.put(currents)
+            self.worker.put((currents, self.frame_clock.command(self._now_ns())))
 
-    def _physics(self, currents: np.ndarray) -> None:
+    def _now_ns(self) -> int:
+        return int(self.get_clock().now().nanoseconds)
+
+    def _physics(self, command) -> None:
         """Solve the rig for the newest currents (on the LatestWorker thread)."""
-        truth, self._warm_started = self.physics.step(currents)
+        currents, arrival_ns = command
+        try:
+            truth, self._warm_started = self.physics.step(currents)
+        except Exception:
+            self.frame_clock.solved(arrival_ns)     # the last good state stays: shown from now
+            raise
         self._applied = currents
         if not truth.converged:
             self.failures += 1
             self.last_error = 'reference rod did not converge: truth kept from the last good state'
+            self.frame_clock.solved(arrival_ns)
             return
         with self._truth_lock:      # state and its publication in one order (see render)
-            self.truth, self.truth_stamp = truth, self.get_clock().now().to_msg()
+            # 'state': the truth holds from its currents' arrival (the quasi-static rig is at
+            # that equilibrium from then on); 'capture': stamped once solved
+            stamp_ns = arrival_ns if self.values['camera_stamp'] == 'state' else self._now_ns()
+            self.truth, self.truth_stamp = truth, Time(nanoseconds=stamp_ns).to_msg()
+            self.frame_clock.solved(arrival_ns)
             self._publish_truth(truth, self.truth_stamp)
         self.solves += 1
         self.rate.tick(time.monotonic())
@@ -289,7 +307,12 @@ class SimRigNode(Node):
             if t is None:
                 return
             self._publish_truth(t, t_stamp)      # late subscribers see the truth too
-        stamp = self.get_clock().now().to_msg()
+        # 'state': prb_estimator.core.sim.frame_clock; 'capture': now
+        stamp_ns = (self.frame_clock.frame(self._now_ns())
+                    if self.values['camera_stamp'] == 'state' else self._now_ns())
+        if stamp_ns is None:
+            return
+        stamp = Time(nanoseconds=stamp_ns).to_msg()
         images = self.renderer.render(t.shape, Effects(noise_sigma=self.values['image_noise'],
                                                        blur_sigma=self.values['image_blur'],
                                                        seed=int(self.rng.integers(1 << 30))))
@@ -303,6 +326,7 @@ class SimRigNode(Node):
         st.add('physics_solves', self.solves)
         st.add('physics_failures', self.failures)
         st.add('physics_rate_hz', self.rate.rate(time.monotonic()))
+        st.add('camera_frames_held', self.frame_clock.held)
         if self.truth is not None:
             st.add('last_solve_time_s', self.truth.solve_time)
         for k, emu in enumerate(self.emulators):

@@ -59,10 +59,24 @@ COVERAGE_SIGMAS = 2.0
 DEFAULT_STEPS = 48
 
 
+# the coil node's aim follows the tracked tip 0.3 of the way per pose: under the sequence's zero
+# force command the free tube makes aiming at each pose an unstable fixed-point iteration
+# (prb_estimator.core.coils.aim), which swings the currents by amperes at the camera rate; and
+# stays once within 0.1 mm and 0.01 rad of it: every change of the currents has the rig solve
+# again, during which its cameras have no new state to show (`camera_stamp: state`)
+COIL_PARAMS = {'tip_pose_gain': 0.3, 'tip_pose_deadband': 1e-4, 'tip_direction_deadband': 0.01}
+
+
 def sim_params(opts) -> dict:
-    """Return sim_rig_node's parameters of the scenario: rings placed from the seed."""
+    """
+    Return sim_rig_node's parameters of the scenario: rings placed from the seed.
+
+    Its frames stamped with the moment of the state they show (`camera_stamp: state`): the rig
+    solves the tube against the rings for up to a second, and a frame of the state before the
+    newest currents, stamped when rendered, pairs a shape with the field of another state.
+    """
     return {'obstacles': 'rings', 'obstacle_seed': int(opts.seed), 'obstacle_field': FIELD,
-            'obstacle_slots': SLOTS}
+            'obstacle_slots': SLOTS, 'camera_stamp': 'state'}
 
 
 def min_steps() -> int:
@@ -458,5 +472,5 @@ def plot(frames: list, path: Path) -> None:
     plt.close(fig)
 
 
-__all__ = ['ESTIMATOR_PARAMS', 'MAX_CONTACTS', 'SLOTS', 'ContactReport', 'report', 'sequence',
-           'sim_params']
+__all__ = ['COIL_PARAMS', 'ESTIMATOR_PARAMS', 'MAX_CONTACTS', 'SLOTS', 'ContactReport', 'report',
+           'sequence', 'sim_params']

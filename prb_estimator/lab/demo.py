@@ -139,12 +139,13 @@ def fixtures_of(opts: DemoOptions) -> list:
 
 def lab_graph_of(out: Path, opts: DemoOptions, estimator: bool) -> list:
     """Return the demo's lab graph (prb_estimator.lab.graph.sim_lab), with or without estimator."""
-    sim, est = {'seed': opts.seed}, None
+    sim, est, coil = {'seed': opts.seed}, None, None
     if opts.scenario == 'contact':
         from prb_estimator.lab import contact_demo
         sim, est = {**sim, **contact_demo.sim_params(opts)}, contact_demo.ESTIMATOR_PARAMS
+        coil = contact_demo.COIL_PARAMS
     return lab_graph.sim_lab(str(out / 'pty'), prb_set=opts.prb_set, contacts=fixtures_of(opts),
-                             realism=opts.realism, seed=opts.seed, sim=sim,
+                             realism=opts.realism, seed=opts.seed, sim=sim, coil=coil,
                              estimator=estimator, estimator_params=est)
 
 

@@ -15,8 +15,14 @@ itself late, before any tracker or estimator), and the coil currents over the ma
 window: their total variation per second (Σ over messages and coils of |ΔI|) and largest |I|
 (a coil node whose aim at the tracked magnet swings moves them by amperes at the camera rate).
 
-    .venv/bin/python bench/bench_contact_live.py [--steps 24] [--realism ideal] [--seed 1]
-        [--domain-id 82] [--out /tmp/bench_contact_live]
+The seconds at the cameras' rate (`full_rate`): the steps' window cut into seconds by the
+recorder's log times; in those where the cameras delivered at least FULL of their nominal frames
+(the rig at rest: its cameras hold their frames while it solves new currents, camera_stamp
+'state'), the cameras', the tracker's and the estimator's searched shapes per second. `--hold`
+(the demo's: least seconds per step) gives each step that much time at rest once it settled.
+
+    .venv/bin/python bench/bench_contact_live.py [--steps 24] [--hold 2] [--realism ideal]
+        [--seed 1] [--domain-id 82] [--out /tmp/bench_contact_live]
 
 Writes bench/results/contact_live.json (benchlib: meta with the machine reference).
 """
@@ -47,6 +53,7 @@ NODES = (('estimator_node', 'prb_estimator.ros.nodes.estimator_node'),
          ('recorder', ' bag record '))
 TICK = os.sysconf('SC_CLK_TCK')
 STALL = 0.1                 # s: a camera interval this long is a stall (1.5 frames at 15 Hz)
+FULL = 14                   # frames in a second: the cameras at their rate (15 Hz nominal)
 
 
 def _children(pid: int) -> list[int]:
@@ -91,19 +98,60 @@ def _node_pids(root: int) -> dict[str, int]:
 
 
 def bag_series(bag: Path) -> dict:
-    """Return, in one read of the bag, what camera_rate and coil_swing take from it."""
+    """Return, in one read of the bag, what camera_rate, coil_swing and full_rate take from it."""
+    from msg_adapters import estimate_inputs
     from prb_estimator.ros.bag.reader import BagReader, header_stamp_ns
     out = {'/camera_top/camera_info': [], '/tracker/shape': [], '/coil_currents': [],
            '/experiment/frame': []}
+    camera_logs, found, searched = [], set(), []
+    topics = list(out) + ['/prb/found_1/state', '/prb/estimate_inputs']
     with BagReader(bag, allow_truncated=True) as r:
-        for topic, msg, log_ns in r.messages(list(out)):
+        for topic, msg, log_ns in r.messages([t for t in topics if t in r.topics]):
             if topic == '/coil_currents':
                 out[topic].append((log_ns, np.asarray(msg.data, dtype=float)))
             elif topic == '/experiment/frame':
                 out[topic].append(log_ns)
+            elif topic == '/prb/found_1/state':
+                found.add(header_stamp_ns(msg))        # the field stamp of a search
+            elif topic == '/prb/estimate_inputs':
+                rec = estimate_inputs.from_msg(msg)
+                if rec is not None and rec.tracked_shape_stamp_ns is not None:
+                    searched.append((rec.field_stamp_ns, rec.tracked_shape_stamp_ns))
             else:
                 out[topic].append(header_stamp_ns(msg))
+                if topic == '/camera_top/camera_info':
+                    camera_logs.append(log_ns)
+    out['camera_logs'] = camera_logs
+    # the tracked shapes a search took: the estimates whose field stamp its found slots carry
+    out['searched'] = {shape for field, shape in searched if field in found}
     return out
+
+
+def full_rate(series: dict) -> dict | None:
+    """
+    Return the cameras', tracker's and searched frames per second over the seconds at full rate.
+
+    Seconds of the marked frames' window by the recorder's log times of the camera frames; those
+    with at least FULL frames. A frame is tracked when a tracker shape carries its stamp, searched
+    when a search took that shape (bag_series).
+    """
+    frames = series['/experiment/frame']
+    if len(frames) < 2:
+        return None
+    edges = np.arange(frames[0], frames[-1], 1_000_000_000, dtype=np.int64)
+    if len(edges) < 2:
+        return None
+    logs = np.asarray(series['camera_logs'], np.int64)
+    stamps = np.asarray(series['/camera_top/camera_info'], np.int64)
+    full = np.histogram(logs, edges)[0] >= FULL
+    n = int(full.sum())
+    k = np.digitize(logs, edges) - 1
+    mine = stamps[(k >= 0) & (k < len(full)) & full[np.clip(k, 0, len(full) - 1)]]
+    tracked = set(series['/tracker/shape'])
+    counts = {'cameras_hz': len(mine), 'tracked_hz': sum(int(s) in tracked for s in mine),
+              'searched_hz': sum(int(s) in series['searched'] for s in mine)}
+    return {'seconds': n, 'of_seconds': int(len(full)), 'least_frames': FULL,
+            **{key: (v / n if n else None) for key, v in counts.items()}}
 
 
 def camera_rate(series: dict) -> dict | None:
@@ -141,6 +189,8 @@ def coil_swing(series: dict) -> dict | None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--steps', type=int, default=24)
+    ap.add_argument('--hold', type=float, default=None,
+                    help="the demo's least seconds per step (default: the demo's)")
     ap.add_argument('--realism', choices=('ideal', 'lab'), default='ideal')
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--domain-id', type=int, default=82)
@@ -153,7 +203,8 @@ def main(argv=None) -> int:
            'ROS_DOMAIN_ID': str(args.domain_id)}
     cmd = [sys.executable, '-m', 'prb_estimator.cli.main', 'demo', '--scenario', 'contact',
            '--out', args.out, '--steps', str(args.steps), '--realism', args.realism,
-           '--seed', str(args.seed), '--domain-id', str(args.domain_id)]
+           '--seed', str(args.seed), '--domain-id', str(args.domain_id)] + (
+               [] if args.hold is None else ['--hold', str(args.hold)])
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
@@ -194,12 +245,14 @@ def main(argv=None) -> int:
     rates = summary.get('rates', {})
     series = bag_series(Path(args.out) / 'demo_bag')
     results = {
-        'steps': args.steps, 'realism': args.realism, 'seed': args.seed, 'exit_status': rc,
+        'steps': args.steps, 'hold_s': args.hold, 'realism': args.realism, 'seed': args.seed,
+        'exit_status': rc,
         'wall_s': time.monotonic() - t0,
         'live': c.get('live'),
         'rate_table': {t: rates.get(t) for t in ('/prb/found_1/state', '/tracker/shape',
                                                  '/field', '/sim/shape')},
         'cameras': camera_rate(series),
+        'full_rate': full_rate(series),
         'coil_currents': coil_swing(series),
         'estimator_cpu': cpu,
         'node_cpu_cores': {k: v['cores'] for k, v in cores.items()},
@@ -219,6 +272,7 @@ def main(argv=None) -> int:
     print(f'cameras {cams.get("rate_hz")} frames/s, {cams.get("stalls")} intervals over '
           f'{STALL} s ({cams.get("stall_s")} s)')
     print(f'coil currents: {results["coil_currents"]}')
+    print(f'seconds at the cameras\' rate: {results["full_rate"]}')
     return rc
 
 

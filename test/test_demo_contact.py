@@ -51,11 +51,11 @@ def test_frames_marked_with_and_without_contact(contact_demo):
 
 
 def test_found_contacts_against_truth(contact_demo):
-    # measured over 12-step runs (ideal, seed 1): right count 0.90–0.92 (a 4 mN contact near its
-    # detection limit placed 25 mm off); 3 contacts matched per run (a mean over so few is not a
-    # stable figure), each within 0.2–1.3 of its stated arc-length sigma (0.6–4.7 mm off, sigma
-    # 1.6–4.8 mm), mean force error 4.7–4.9 mN. A matched contact's arc error beyond 3 stated
-    # sigmas would be a wrong sigma (0.3 % of contacts if it is right)
+    # measured over 12-step runs (ideal, seed 1): right count 0.83 (two false alarms in 12
+    # frames); 3 contacts matched per run (a mean over so few is not a stable figure), each within
+    # 0.15 of its stated arc-length sigma (0.04–0.37 mm off, sigma 2.0–2.8 mm), mean force error
+    # 3.6–4.7 mN. A matched contact's arc error beyond 3 stated sigmas would be a wrong sigma
+    # (0.3 % of contacts if it is right)
     _, _, summary = contact_demo
     c = summary['contact']
     assert c['right_count_fraction'] >= 0.4

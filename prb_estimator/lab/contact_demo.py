@@ -62,9 +62,10 @@ DEFAULT_STEPS = 48
 # the coil node's aim follows the tracked tip 0.3 of the way per pose: under the sequence's zero
 # force command the free tube makes aiming at each pose an unstable fixed-point iteration
 # (prb_estimator.core.coils.aim), which swings the currents by amperes at the camera rate; and
-# stays once within 0.1 mm and 0.01 rad of it: every change of the currents has the rig solve
-# again, during which its cameras have no new state to show (`camera_stamp: state`)
-COIL_PARAMS = {'tip_pose_gain': 0.3, 'tip_pose_deadband': 1e-4, 'tip_direction_deadband': 0.01}
+# stays once within 0.3 mm and 0.02 rad of it: every change of the currents has the rig solve
+# again, during which its cameras have no new state to show (`camera_stamp: state`): a tighter
+# deadband keeps the rig solving, and its cameras short of their rate, through most of a step
+COIL_PARAMS = {'tip_pose_gain': 0.3, 'tip_pose_deadband': 3e-4, 'tip_direction_deadband': 0.02}
 
 
 def sim_params(opts) -> dict:

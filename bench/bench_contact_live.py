@@ -15,13 +15,14 @@ itself late, before any tracker or estimator), and the coil currents over the ma
 window: their total variation per second (Σ over messages and coils of |ΔI|) and largest |I|
 (a coil node whose aim at the tracked magnet swings moves them by amperes at the camera rate).
 
-The seconds at the cameras' rate (`full_rate`): the steps' window cut into seconds by the
-recorder's log times; in those where the cameras delivered at least FULL of their nominal frames
-(the rig at rest: its cameras hold their frames while it solves new currents, camera_stamp
-'state'), the cameras', the tracker's and the estimator's searched shapes per second. `--hold`
-(the demo's: least seconds per step) gives each step that much time at rest once it settled.
+The seconds at the cameras' rate (`full_rate`): the steps' window cut into seconds, the frames
+counted by their stamps (the moments they show); in those where the cameras delivered at least
+FULL of their nominal frames (the rig at rest: its cameras hold their frames while it solves new
+currents, camera_stamp 'state'), the cameras', the tracker's and the estimator's searched shapes
+per second. `--hold` (the demo's: least seconds per step) gives each step that much time at rest
+once it settled.
 
-    .venv/bin/python bench/bench_contact_live.py [--steps 24] [--hold 2] [--realism ideal]
+    .venv/bin/python bench/bench_contact_live.py [--steps 24] [--hold 3] [--realism ideal]
         [--seed 1] [--domain-id 82] [--out /tmp/bench_contact_live]
 
 Writes bench/results/contact_live.json (benchlib: meta with the machine reference).
@@ -103,7 +104,7 @@ def bag_series(bag: Path) -> dict:
     from prb_estimator.ros.bag.reader import BagReader, header_stamp_ns
     out = {'/camera_top/camera_info': [], '/tracker/shape': [], '/coil_currents': [],
            '/experiment/frame': []}
-    camera_logs, found, searched = [], set(), []
+    found, searched = set(), []
     topics = list(out) + ['/prb/found_1/state', '/prb/estimate_inputs']
     with BagReader(bag, allow_truncated=True) as r:
         for topic, msg, log_ns in r.messages([t for t in topics if t in r.topics]):
@@ -119,9 +120,6 @@ def bag_series(bag: Path) -> dict:
                     searched.append((rec.field_stamp_ns, rec.tracked_shape_stamp_ns))
             else:
                 out[topic].append(header_stamp_ns(msg))
-                if topic == '/camera_top/camera_info':
-                    camera_logs.append(log_ns)
-    out['camera_logs'] = camera_logs
     # the tracked shapes a search took: the estimates whose field stamp its found slots carry
     out['searched'] = {shape for field, shape in searched if field in found}
     return out
@@ -131,9 +129,9 @@ def full_rate(series: dict) -> dict | None:
     """
     Return the cameras', tracker's and searched frames per second over the seconds at full rate.
 
-    Seconds of the marked frames' window by the recorder's log times of the camera frames; those
-    with at least FULL frames. A frame is tracked when a tracker shape carries its stamp, searched
-    when a search took that shape (bag_series).
+    Seconds of the marked frames' window by the camera frames' stamps (the moments they show);
+    those with at least FULL frames. A frame is tracked when a tracker shape carries its stamp,
+    searched when a search took that shape (bag_series).
     """
     frames = series['/experiment/frame']
     if len(frames) < 2:
@@ -141,11 +139,10 @@ def full_rate(series: dict) -> dict | None:
     edges = np.arange(frames[0], frames[-1], 1_000_000_000, dtype=np.int64)
     if len(edges) < 2:
         return None
-    logs = np.asarray(series['camera_logs'], np.int64)
     stamps = np.asarray(series['/camera_top/camera_info'], np.int64)
-    full = np.histogram(logs, edges)[0] >= FULL
+    full = np.histogram(stamps, edges)[0] >= FULL
     n = int(full.sum())
-    k = np.digitize(logs, edges) - 1
+    k = np.digitize(stamps, edges) - 1
     mine = stamps[(k >= 0) & (k < len(full)) & full[np.clip(k, 0, len(full) - 1)]]
     tracked = set(series['/tracker/shape'])
     counts = {'cameras_hz': len(mine), 'tracked_hz': sum(int(s) in tracked for s in mine),
@@ -189,8 +186,8 @@ def coil_swing(series: dict) -> dict | None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--steps', type=int, default=24)
-    ap.add_argument('--hold', type=float, default=None,
-                    help="the demo's least seconds per step (default: the demo's)")
+    ap.add_argument('--hold', type=float, default=3.0,
+                    help="the demo's least seconds per step: time at rest once a step settled")
     ap.add_argument('--realism', choices=('ideal', 'lab'), default='ideal')
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--domain-id', type=int, default=82)
@@ -203,8 +200,7 @@ def main(argv=None) -> int:
            'ROS_DOMAIN_ID': str(args.domain_id)}
     cmd = [sys.executable, '-m', 'prb_estimator.cli.main', 'demo', '--scenario', 'contact',
            '--out', args.out, '--steps', str(args.steps), '--realism', args.realism,
-           '--seed', str(args.seed), '--domain-id', str(args.domain_id)] + (
-               [] if args.hold is None else ['--hold', str(args.hold)])
+           '--seed', str(args.seed), '--domain-id', str(args.domain_id), '--hold', str(args.hold)]
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)

@@ -510,8 +510,19 @@ def contact_live_table(results=RESULTS) -> str:
         f'{rep["force_error_mN"]:.1f} mN. '
         + (f'The coil currents over the frames: {coils["total_variation_a_per_s"]:.1f} A/s of '
            f'total variation, at most {coils["max_abs_a"]:.1f} A. ' if coils else '')
-        + f'{_node_cores(r)}'
+        + f'{_full_rate(r)}{_node_cores(r)}'
         f'Source: {source("contact_live", doc["meta"])}.'])
+
+
+def _full_rate(r: dict) -> str:
+    """Say the rates over the seconds the cameras kept theirs (newer benches)."""
+    fr = r.get('full_rate')
+    if not fr or not fr['seconds']:
+        return ''
+    hold = f' (steps held {r["hold_s"]:g} s)' if r.get('hold_s') else ''
+    return (f'In the {fr["seconds"]} of {fr["of_seconds"]} seconds the cameras delivered at least '
+            f'{fr["least_frames"]} frames{hold}: {fr["cameras_hz"]:.1f} frames/s, tracked '
+            f'{fr["tracked_hz"]:.1f}/s, searched {fr["searched_hz"]:.1f}/s. ')
 
 
 def _node_cores(r: dict) -> str:

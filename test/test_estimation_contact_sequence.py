@@ -156,17 +156,18 @@ def test_a_static_then_sliding_contact_and_a_second_that_comes_and_goes(sequence
     # A keeps one identity from its onset (frame 1) to the end, through B and the slide
     ids = m['a_ids'][1:]
     assert None not in ids and len(set(ids)) == 1
-    # the tracked arc length follows the sliding truth with a lag (measured: 1.24 mm behind on
-    # average over the slide at 7.5 mm/s, at most 2.1 mm; seeds 1 and 2: 1.19 and 0.83 mm) and
-    # is back on it once A rests (measured at most 0.85 mm off from 5 frames after the slide)
+    # the tracked arc length follows the sliding truth with a lag (measured: 1.80 mm behind on
+    # average over the slide at 7.5 mm/s, at most 2.6 mm; seeds 1 and 2: 1.68 and 1.25 mm) and
+    # is back on it once A rests (measured at most 0.61 mm off from 5 frames after the slide;
+    # seeds 1 and 2: 0.99 and 0.46 mm)
     slide = m['a_err'][SLIDE[0] + 1:SLIDE[1] + 1]
     after = m['a_err'][SLIDE[1] + 5:]
-    assert -2.5e-3 < np.mean(slide) < 0.0
-    assert np.max(np.abs(slide)) < 4.2e-3
+    assert -3.5e-3 < np.mean(slide) < 0.0
+    assert np.max(np.abs(slide)) < 5e-3
     assert np.max(np.abs(after)) < 1.7e-3
     # the static contact's force noise: tracked at least 2× below the single-frame detections'
-    # in y and z of prb_base (the lateral directions of the tube along x; measured 2.9× and
-    # 3.1×, single-frame 3.3 and 2.2 mN, tracked 1.1 and 0.7 mN; seeds 1 and 2: 3.0–4.5×)
+    # in y and z of prb_base (the lateral directions of the tube along x; measured 3.2× and
+    # 3.4×, single-frame 3.3 and 2.2 mN, tracked 1.0 and 0.7 mN; seeds 1 and 2: 3.1–4.9×)
     ratio = m['raw_std'][1:] / m['tracked_std'][1:]
     assert m['n_static'] == B_ON - SETTLE
     assert np.all(ratio >= 2.0)

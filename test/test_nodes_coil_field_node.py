@@ -4,6 +4,7 @@ Graph test of coil_field_node: the node in its own process (Bringup), a client i
 What the node publishes is checked against the coil model evaluated here (B = A_B I, G = A_G I,
 F = Gᵀ μ), never against numbers the node reports about itself.
 """
+import contextlib
 import time
 
 import numpy as np
@@ -170,6 +171,30 @@ def _model_order(I_out, cfg):
     for k, name in enumerate(NAMES):
         amps[cfg.names.index(name)] = I_out[k]
     return amps
+
+
+@contextlib.contextmanager
+def own_node(rig, tmp_path, name: str, namespace: str, params: dict):
+    """
+    Start one more coil_field_node in its own namespace, with its own client; yield the client.
+
+    Its own namespace and client: the module's node publishes coil_currents too. The node must
+    exit cleanly at the end.
+    """
+    ctx = rig[0].node.context
+    with Bringup(int(rig[1].env["ROS_DOMAIN_ID"]), log_dir=tmp_path) as b:
+        b.start(name, NODE, params=params, namespace=namespace)
+        node = rclpy.create_node(f'{name}_client', namespace=namespace, context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        client = Client(node, ex)
+        assert client.spin(15.0, lambda: len(client.currents) > 3), \
+            b.log_text(f'{namespace}/{name}')
+        yield client
+        client.command = None
+        ex.remove_node(node)
+        node.destroy_node()
+        assert b.stop()[f'{namespace}/{name}'] == 0
 
 
 def test_zero_until_enabled(rig):
@@ -380,21 +405,13 @@ def test_field_map_model_and_tip_pose_in_base_frame(rig, cfg, tmp_path):
     about z).
     """
     from prb_estimator.core.coils import sample_field_map
-    ctx = rig[0].node.context
     fmap = sample_field_map(cfg.dipole_model(), [-0.03] * 3, 0.005, (13, 13, 13))
     fmap.save_npz(tmp_path / 'map.npz')
     s = float(np.sqrt(0.5))
     base = [0.005, 0.0, 0.0, 0.0, 0.0, s, s]
     params = {'field_map': str(tmp_path / 'map.npz'), 'start_enabled': True, 'publish_rate': RATE,
               'max_current_rate': 0.0, 'base_pose': base}
-    with Bringup(int(rig[1].env["ROS_DOMAIN_ID"]), log_dir=tmp_path) as b:
-        # its own namespace and client: the module's node publishes coil_currents too
-        b.start('coil_map', NODE, params=params, namespace='map')
-        node = rclpy.create_node('coil_map_client', namespace='map', context=ctx)
-        ex = SingleThreadedExecutor(context=ctx)
-        ex.add_node(node)
-        client = Client(node, ex)
-        assert client.spin(15.0, lambda: len(client.currents) > 3), b.log_text('map/coil_map')
+    with own_node(rig, tmp_path, 'coil_map', 'map', params) as client:
         p_base = np.array([0.01, 0.0, 0.0])
         p_world = np.array([0.005, 0.01, 0.0])                           # Rz(90°) · p_base + t
         R = np.eye(3)
@@ -412,10 +429,6 @@ def test_field_map_model_and_tip_pose_in_base_frame(rig, cfg, tmp_path):
         np.testing.assert_allclose(
             field_to_np(client.fields[-1]), fmap.field(p_world, amps), atol=1e-12
         )
-        client.command = None
-        ex.remove_node(node)
-        node.destroy_node()
-        assert b.stop()['map/coil_map'] == 0
 
 
 HEARTBEAT_TIMEOUT = 0.3
@@ -501,19 +514,11 @@ def test_a_relaxed_aim_reports_the_field_at_the_newest_pose(rig, cfg, tmp_path):
     The aim makes the commanded field at its own point; the field the magnet feels, which the
     estimator takes, is the one at the newest tip pose.
     """
-    ctx = rig[0].node.context
     params = {'start_enabled': True, 'publish_rate': RATE, 'max_current_rate': 0.0,
               'coil_names': NAMES, 'max_current': LIMITS.tolist(),
               'magnet_position': MAGNET.tolist(), 'dipole_direction': [0.0, 0.0, 1.0],
               'tip_pose_gain': 0.5, 'max_stamp_age': 0.0}
-    with Bringup(int(rig[1].env["ROS_DOMAIN_ID"]), log_dir=tmp_path) as b:
-        b.start('coil_relaxed', NODE, params=params, namespace='relaxed')
-        node = rclpy.create_node('coil_relaxed_client', namespace='relaxed', context=ctx)
-        ex = SingleThreadedExecutor(context=ctx)
-        ex.add_node(node)
-        client = Client(node, ex)
-        assert client.spin(15.0, lambda: len(client.currents) > 3), \
-            b.log_text('relaxed/coil_relaxed')
+    with own_node(rig, tmp_path, 'coil_relaxed', 'relaxed', params) as client:
         R = np.eye(3)[:, [2, 0, 1]]                        # dipole along world z
         p1, p2 = np.array([0.0, 0.0, 0.01]), np.array([0.006, 0.0, 0.01])
         client.pub_pose.publish(pose_stamped(p1, R, Time(), 'world'))   # the first: taken whole
@@ -538,7 +543,3 @@ def test_a_relaxed_aim_reports_the_field_at_the_newest_pose(rig, cfg, tmp_path):
         np.testing.assert_allclose(got, model.field(p2, amps), atol=1e-12)
         # not the aim's field: 3 mm apart it differs by 43 µT (measured)
         assert np.linalg.norm(got - B) > 2e-5
-        client.command = None
-        ex.remove_node(node)
-        node.destroy_node()
-        assert b.stop()['relaxed/coil_relaxed'] == 0

@@ -10,7 +10,8 @@ The physics (:class:`prb_estimator.core.sim.rig.SimRig`: coil model → referenc
 and the magnetic tip) runs in a process of its own (:class:`prb_estimator.core.sim.rig_process.
 RigProcess`), stepped by a worker thread that always takes the newest currents: a solve holds
 its own interpreter, so the cameras, the emulated amplifiers and the publishers here never wait
-for it.
+for it. `camera_stamp: state` stamps a frame with the moment of the state it shows
+(prb_estimator.core.sim.frame_clock), and holds the frames of a moment already shown.
 
 `realism` (prb_estimator.core.sim.realism): `ideal` simulates the nominal model itself ("model-form
 error only"); `lab` draws the truth from `realism_seed` within the `lab.*` uncertainties (E, |μ|
@@ -38,8 +39,8 @@ import numpy as np
 from geometry_msgs.msg import PointStamped, PoseArray, PoseStamped, Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node
-from rclpy.time import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image, MagneticField
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray

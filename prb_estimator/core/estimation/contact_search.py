@@ -655,7 +655,7 @@ class ContactSearchEstimator:
         return fit
 
     # -- the scan and the detection limit --------------------------------------------------------
-    def scan(self, fr: _Frame, fit: _Fit, grid=None):
+    def scan(self, fr: _Frame, fit: _Fit, grid=None, columns=None):
         """
         Linearised fit of one more contact at every grid arc length, given `fit`.
 
@@ -664,10 +664,10 @@ class ContactSearchEstimator:
         """
         grid = self.grid if grid is None else np.asarray(grid, dtype=float)
         G = len(grid)
-        As = self.new_contact_columns(fr, fit, grid)
+        As = self.new_contact_columns(fr, fit, grid) if columns is None else columns
         if fit.J is not None and fit.J.shape[1]:
             Qj, _ = np.linalg.qr(fit.J)
-            As -= Qj @ (Qj.T @ As)
+            As = As - Qj @ (Qj.T @ As)
         b = (As.T @ fit.e).reshape(G, 2)
         Ai = As.T.reshape(G, 2, -1)
         info = Ai @ np.swapaxes(Ai, 1, 2)                                          # (G, 2, 2)
@@ -700,7 +700,8 @@ class ContactSearchEstimator:
         As[:3 * npts] = fr.weight * np.einsum('pik,ij->pkj', fit.dP, dth).reshape(3 * npts, -1)
         return As
 
-    def one_more(self, fr: _Frame, fit: _Fit, grid, sigma: float, noise_scale: float = 1.0):
+    def one_more(self, fr: _Frame, fit: _Fit, grid, sigma: float, noise_scale: float = 1.0,
+                 columns=None):
         """
         Return the linearised fit of one more contact at each arc length of `grid`, given `fit`.
 
@@ -713,11 +714,11 @@ class ContactSearchEstimator:
 
         and its Bayes factor against no more contact (the Gaussian marginal likelihood ratio)
         ln BF(s) = ½ bᵀ M⁻¹ b − ½ ln det(I + σ² A⊥ᵀ A⊥ / k). Returns (δp (G, P),
-        B M⁻¹ Bᵀ (G, P, P), ln BF (G,)).
+        B M⁻¹ Bᵀ (G, P, P), ln BF (G,)). `columns`: A at `grid`, when already at hand.
         """
         grid = np.asarray(grid, dtype=float)
         G, P = len(grid), fit.J.shape[1]
-        A = self.new_contact_columns(fr, fit, grid)                                # (E, 2G)
+        A = self.new_contact_columns(fr, fit, grid) if columns is None else columns  # (E, 2G)
         B = self.covariance(fit) @ (fit.J.T @ A)                                  # (P, 2G)
         Ai = (A - fit.J @ B).T.reshape(G, 2, -1)
         info = Ai @ np.swapaxes(Ai, 1, 2) / noise_scale                            # (G, 2, 2)
@@ -730,8 +731,8 @@ class ContactSearchEstimator:
         return (np.einsum('gip,gi->gp', Bg, x), np.einsum('gip,gij,gjq->gpq', Bg, Minv, Bg),
                 log_bf)
 
-    def unresolved_covariance(self, fr: _Frame, fit: _Fit,
-                              noise_scale: float = 1.0) -> np.ndarray:
+    def unresolved_covariance(self, fr: _Frame, fit: _Fit, noise_scale: float = 1.0,
+                              columns=None) -> np.ndarray:
         """
         Return what Σ_p gains from one more contact the search may not have resolved.
 
@@ -743,20 +744,21 @@ class ContactSearchEstimator:
         covariance about the fit's own p is Σ_p + Σ_s w_s (B M⁻¹ Bᵀ + δp δpᵀ), w_s the
         posterior weights (∝ BF(s)/G, none ∝ 1). Returned: the sum, zeros when σ_u is 0, when
         the fit has `max_contacts` contacts found, or when no arc length is free.
-        `noise_scale`: the shape's noise taken k^½ times its stated (:meth:`one_more`).
+        `noise_scale`: the shape's noise taken k^½ times its stated (:meth:`one_more`);
+        `columns`: :meth:`new_contact_columns` along the estimator's grid, when at hand.
         """
         P = 0 if fit.J is None else fit.J.shape[1]
         su = self.unresolved_force_sigma
         if su <= 0 or P == 0 or int(np.sum(fit.found)) >= self.max_contacts:
             return np.zeros((P, P))
-        grid = self.grid
-        if fit.K:
-            grid = grid[np.all(np.abs(grid[:, None] - fit.s[None]) >= self.min_separation,
-                               axis=1)]
-        if len(grid) == 0:
+        free = (np.all(np.abs(self.grid[:, None] - fit.s[None]) >= self.min_separation, axis=1)
+                if fit.K else np.ones(len(self.grid), bool))
+        if not free.any():
             return np.zeros((P, P))
-        dp, cov, log_bf = self.one_more(fr, fit, grid, su, noise_scale)
-        log_w = np.append(log_bf - math.log(len(grid)), 0.0)                      # none: last
+        if columns is not None:
+            columns = columns.reshape(len(columns), -1, 2)[:, free].reshape(len(columns), -1)
+        dp, cov, log_bf = self.one_more(fr, fit, self.grid[free], su, noise_scale, columns)
+        log_w = np.append(log_bf - math.log(len(log_bf)), 0.0)                    # none: last
         w = np.exp(log_w - np.max(log_w))
         w = w[:-1] / np.sum(w)
         return np.einsum('g,gpq->pq', w, cov) + np.einsum('g,gp,gq->pq', w, dp, dp)
@@ -1032,12 +1034,16 @@ class ContactSearchEstimator:
             f = self.refine(fr, fit.lam, fit.s, fit.reg, fit.theta, fit.mu, wt)
             if f is not None:
                 fit, converged = f, converged and f.converged
-        grid, _, _, limit = self.scan(fr, fit)
+        # the columns of one more contact along the grid: the limit's scan and the unresolved
+        # contact's share, both at the chosen fit
+        columns = self.new_contact_columns(fr, fit, self.grid)
+        grid, _, _, limit = self.scan(fr, fit, columns=columns)
         kin = fit.kin
         # a misfit shape's contacts are stated for the noise it has (ContactSearchResult.
         # misfit_scale k: Σ_p k); what one more contact adds at that noise is added here / k
         k = misfit_scale(fit.chi2_shape, self._chi2_limit(fr, fit), self._dof(fr, fit))
-        every = self._contacts(fit, evidence, self.unresolved_covariance(fr, fit, k) / k)
+        every = self._contacts(fit, evidence,
+                               self.unresolved_covariance(fr, fit, k, columns) / k)
         found = [ct for ct in every if not ct.known]
         return ContactSearchResult(
             contacts=found, count=len(found), criterion=criterion,

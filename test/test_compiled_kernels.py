@@ -8,6 +8,9 @@ The compiled estimate kernels (prb_estimator.core.kernels) against the pure path
 - the warm solver's sequences of solves (positions-only) and the fused MAP estimates, their
   forces and covariances, compiled and pure from the same starts: within the solver's tolerance
   (forces within 1e-6 N; in practice 1e-12);
+- the reference rod's compiled march (kernels.rod) against its numpy loop: the shooting residual,
+  Jacobian and stored nodes of a batch with point loads and fixtures, and of the lab's truth
+  (a finite tilted magnet, tube weight, compliant fixtures); a solve of each path;
 - the switch: PRB_ESTIMATOR_KERNELS=pure selects the pure path, forced() overrides it.
 
 Skipped (with the reason) where numba is not installed; the rest of the suite runs on either path.
@@ -24,6 +27,7 @@ from prb_estimator.core import compiled
 from prb_estimator.core.model.equilibrium import Equilibrium
 from prb_estimator.core.model.loads import Loads, link_weights
 from test_model_equilibrium_properties import cases
+from test_rod_cosserat import _lab_loads, _paper_loads
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = json.loads((ROOT / 'config/example_scenario.json').read_text())
@@ -243,12 +247,13 @@ def test_warm_up_compiles_every_signature_the_estimates_use():
         compiled.warm_up()
     before = _kernel_signatures()
     for name in ('equilibrium.evaluate', 'equilibrium.quasi_newton', 'fused.estimate',
-                 'fused.residuals', 'fused.covariance', 'fused.load_columns'):
+                 'fused.residuals', 'fused.covariance', 'fused.load_columns', 'rod.shoot'):
         assert before[f'prb_estimator.core.kernels.{name}'] >= 1, name
     test_sessions_agree_compiled_and_pure('constraints')
     test_sessions_agree_compiled_and_pure('fused')
     test_fused_calibration_covariance_agrees()
     test_cold_solve_agrees()
+    test_rod_solves_agree_compiled_and_pure()
     after = _kernel_signatures()
     assert {k: after[k] for k in before} == before
 
@@ -313,3 +318,61 @@ def test_null_space_step_refuses_a_singular_basic_block():
     assert not regular
     dz_full, _ = kf._kkt_full(np.ones(2), G, np.ones(4), E)
     np.testing.assert_allclose(dz_full, [-1.0, -1.0, -1.0, -1.0])   # min |1 + dz|², dz₂,₃ = −1
+
+
+def _rod_batch():
+    """Return a batch of 4 rod problems: a point load each, two fixtures (one tilted), a magnet."""
+    from prb_estimator.core.rod import Fixture, PointLoad, Rod, TipMagnet
+    from prb_estimator.core.rod.cosserat import _build
+    rng = np.random.default_rng(3)
+    B = 4
+    rod = Rod(0.082, 3e8, 6.836e-13, linear_density=2e-3)
+    return _build(rod, rng.normal(0, 1e-3, (B, 3)), None,
+                  [PointLoad(0.03, rng.normal(0, 1e-2, (B, 3)), rng.normal(0, 1e-4, (B, 3)))],
+                  [Fixture(0.05, rng.normal(0, 1e-3, (B, 3)) + [0.05, 0, 0], compliance=1e-3),
+                   Fixture(0.02, [0.02, 0.0, 0.0], free_axis=[1, 0.2, 0])],
+                  [0, 0.01, 0], TipMagnet(0.1, field=rng.normal(0, 1e-2, (B, 3)),
+                                          gradient=np.zeros((3, 3)), offset=0.004,
+                                          direction=[1, 0.05, 0]),
+                  1e-3, (0, 0, -9.81), 32)[0]
+
+
+@pytest.mark.parametrize('problem', [_rod_batch, _paper_loads, _lab_loads])
+def test_rod_march_agrees_compiled_and_pure(problem):
+    """The compiled march's residual, Jacobian and nodes equal the numpy loop's (round-off)."""
+    with compiled.forced(True):
+        prob = problem()
+    assert prob.kernel is not None
+    x = prob.straight_guess() + 0.3 * np.random.default_rng(1).standard_normal((prob.B, prob.nu))
+    compiled_out = [prob.shoot(x), prob.shoot(x, tangent=False, store=True)]
+    prob.kernel = None
+    pure_out = [prob.shoot(x), prob.shoot(x, tangent=False, store=True)]
+    for (rc, Jc, oc), (rp, Jp, op) in zip(compiled_out, pure_out):
+        np.testing.assert_allclose(rc, rp, rtol=1e-12, atol=1e-13)
+        if Jp is None:
+            assert Jc is None
+        else:
+            np.testing.assert_allclose(Jc, Jp, rtol=1e-12, atol=1e-12 * np.abs(Jp).max())
+        for key in ('Y_end', 'fix_r', 'F', 'M'):
+            np.testing.assert_allclose(oc[key], op[key], rtol=1e-12, atol=1e-13)
+    assert compiled_out[1][2]['nodes'].shape == pure_out[1][2]['nodes'].shape
+    np.testing.assert_allclose(compiled_out[1][2]['nodes'], pure_out[1][2]['nodes'],
+                               rtol=1e-12, atol=1e-13)
+
+
+def test_rod_solves_agree_compiled_and_pure():
+    """The simulated rig's rest solve and a loaded one, on each path: the same rod."""
+    from prb_estimator.core.rod import Fixture, Rod, TipMagnet, solve
+    rod = Rod(0.082, 3e8, 6.836e-13, linear_density=2e-3)
+    kw = dict(fixtures=[Fixture(0.04, [0.04, 0.002, -0.001], compliance=1e-3)],
+              magnet=TipMagnet(0.1, field=[0.0, 4e-3, 2e-3], gradient=np.zeros((3, 3)),
+                               offset=0.004), tip_mass=1e-3, steps=24)
+    sols = {}
+    for mode in (True, False):
+        with compiled.forced(mode):
+            sols[mode] = (solve(rod, tip_mass=1e-3, steps=24), solve(rod, **kw))
+    for a, b in zip(sols[True], sols[False]):
+        assert a.converged.all() and b.converged.all()
+        np.testing.assert_array_equal(a.iterations, b.iterations)
+        np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.unknowns, b.unknowns, rtol=1e-10, atol=1e-14)

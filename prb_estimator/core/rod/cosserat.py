@@ -44,6 +44,8 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
+from prb_estimator.core import compiled
+
 __all__ = ['Rod', 'PointLoad', 'Fixture', 'TipMagnet', 'RodSolution', 'solve', 'PAPER_ROD',
            'DEFAULT_STEPS']
 
@@ -301,7 +303,7 @@ class _Problem:
 
     def __init__(self, *, kinv, knots, steps_per_interval, jump_f, jump_m, fix_index, fix_H,
                  fix_target, fix_straight, tip_f, tip_m, fdist, mag_mu, mag_B, mag_G, mag_fn,
-                 weight, L, EI, lam=1.0, fix_c=None, mag_dir=None, mag_off=0.0):
+                 weight, L, EI, lam=1.0, fix_c=None, mag_dir=None, mag_off=0.0, kernel=None):
         self.kinv = kinv                      # (3,)
         self._kinv_col = np.asarray(kinv, dtype=float).reshape(3, 1)
         self.knots = knots                    # (P,) dimensionless breakpoints, 0 and 1 included
@@ -323,6 +325,7 @@ class _Problem:
         # body frame, unit
         self.mag_dir = np.array([1.0, 0.0, 0.0]) if mag_dir is None else mag_dir
         self.mag_off = mag_off                # magnet centre beyond the end, dimensionless
+        self.kernel = kernel                  # the compiled march (kernels.rod) or None
         self.B = tip_f.shape[0]
         self.K = len(fix_index)
         self.nu = 6 + 2 * self.K
@@ -353,6 +356,7 @@ class _Problem:
             fix_c=self.fix_c,
             mag_dir=self.mag_dir,
             mag_off=self.mag_off,
+            kernel=self.kernel,
         )
 
     # -- loads at the tip, possibly pose dependent ------------------------------------------
@@ -462,12 +466,23 @@ class _Problem:
         return out, tout
 
     # -- shooting ---------------------------------------------------------------------------
-    def shoot(self, x, tangent=True, store=False):
+    def march(self, x, tangent=True, store=False):
         """
-        Integrate from the base with unknowns x (B, nu).
+        Integrate the state (and its tangent) from the base with unknowns x (B, nu), RK4.
 
-        Returns residual (B, nu), Jacobian (B, nu, nu) or None, and a dict of outputs.
+        Returns (Y_end (B, 18), T_end (B, nu, 18) or None, fix_r (B, K, 3), fix_dr
+        (B, K, nu, 3) or None, nodes (B, N + 1, 18) or None): the state at the end, the
+        fixtures' points and their tangents, and with `store` the state at every node (the
+        proximal side at a knot). The compiled kernel (kernels.rod) when the problem was built
+        with it, else the numpy loop below.
         """
+        if self.kernel is not None:
+            Yb, Tb, fix_r, fix_dr, nodes = self.kernel.shoot(
+                np.ascontiguousarray(x, dtype=float), *self.kernel.arrays(self), float(self.lam),
+                np.ascontiguousarray(self.kinv, dtype=float),
+                np.ascontiguousarray(self.fdist, dtype=float), bool(tangent), bool(store))
+            return (Yb, Tb if tangent else None, fix_r, fix_dr if tangent else None,
+                    nodes if store else None)
         B, nu, lam = x.shape[0], self.nu, self.lam
         Y = np.zeros((_NY, B))
         Y[3] = Y[7] = Y[11] = 1.0
@@ -513,11 +528,20 @@ class _Problem:
                     T = T.copy()
                     T[12:15, 6 + 2 * k] -= H[:, 0:1]
                     T[12:15, 7 + 2 * k] -= H[:, 1:2]
-        Yb = Y.T
+        return (np.ascontiguousarray(Y.T), None if T is None else T.transpose(2, 1, 0), fix_r,
+                fix_dr, None if nodes is None else np.stack(nodes, axis=1))
+
+    def shoot(self, x, tangent=True, store=False):
+        """
+        Integrate from the base with unknowns x (B, nu).
+
+        Returns residual (B, nu), Jacobian (B, nu, nu) or None, and a dict of outputs.
+        """
+        B, nu, lam = x.shape[0], self.nu, self.lam
+        Yb, Tb, fix_r, fix_dr, nodes = self.march(x, tangent, store)
         r, D = Yb[:, 0:3], Yb[:, 3:12].reshape(B, 3, 3)
         dr = dD = Tn = Tm = None
-        if T is not None:
-            Tb = T.transpose(2, 1, 0)      # (B, nu, 18)
+        if Tb is not None:               # (B, nu, 18)
             dr, Tn, Tm = Tb[:, :, 0:3], Tb[:, :, 12:15], Tb[:, :, 15:18]
             dD = Tb[:, :, 3:12].reshape(B, nu, 3, 3)
         F, M, dF, dM = self.tip_wrench(r, D, dr, dD)
@@ -529,7 +553,7 @@ class _Problem:
             res[:, 6 + 2 * k: 8 + 2 * k] = (fix_r[:, k] @ self.fix_H[k] - tgt[:, k]
                                             + self.fix_c[k] * x[:, 6 + 2 * k: 8 + 2 * k])
         J = None
-        if T is not None:
+        if Tb is not None:
             J = np.empty((B, nu, nu))
             J[:, 0:3, :] = np.swapaxes(Tn - dF, 1, 2)
             J[:, 3:6, :] = np.swapaxes(Tm - dM, 1, 2)
@@ -538,7 +562,7 @@ class _Problem:
                 if self.fix_c[k]:
                     J[:, 6 + 2 * k, 6 + 2 * k] += self.fix_c[k]
                     J[:, 7 + 2 * k, 7 + 2 * k] += self.fix_c[k]
-        out = {'Y_end': np.ascontiguousarray(Yb), 'F': F, 'M': M, 'fix_r': fix_r, 'nodes': nodes}
+        out = {'Y_end': Yb, 'F': F, 'M': M, 'fix_r': fix_r, 'nodes': nodes}
         return res, J, out
 
     def load_measure(self):
@@ -802,8 +826,17 @@ def _build(rod: Rod, tip_force, tip_moment, point_loads, fixtures, distributed_f
                     tip_m=cM * _per_case(tip_moment, (3,), B, 'tip_moment'),
                     fdist=cq * qdist,
                     mag_mu=mag_mu, mag_B=mag_B, mag_G=mag_G, mag_fn=mag_fn, weight=weight,
-                    L=L, EI=EI, fix_c=np.array(fix_c), mag_dir=mag_dir, mag_off=mag_off)
+                    L=L, EI=EI, fix_c=np.array(fix_c), mag_dir=mag_dir, mag_off=mag_off,
+                    kernel=_march_kernel())
     return prob, order
+
+
+def _march_kernel():
+    """Return the compiled march's module when the compiled kernels are active, else None."""
+    if not compiled.active():
+        return None
+    from prb_estimator.core.kernels import rod as rod_kernel
+    return rod_kernel
 
 
 def _unknown_scale(prob: _Problem):
@@ -932,7 +965,7 @@ def solve(rod: Rod, tip_force=None, tip_moment=None, *, point_loads: Sequence[Po
                                        for i in range(len(prob.knots) - 1)]]) * L
     pos = rot = nf = nm = None
     if store_shape:
-        Ys = np.stack(out['nodes'], axis=1)  # (B, N+1, 18)
+        Ys = out['nodes']  # (B, N+1, 18)
         pos = Ys[:, :, 0:3] * L
         rot = Ys[:, :, 3:12].reshape(B, -1, 3, 3).transpose(0, 1, 3, 2).copy()
         nf = Ys[:, :, 12:15] * (EI / L ** 2)

@@ -7,6 +7,9 @@ Benchmark of the reference rod on the paper grid (7776 tip loads), run as
 Reports, all measured in this run:
 - wall time and cases/s of the batched shooting solver on the whole grid (median and p99 over
   repeats), Newton iterations, RK4 steps;
+- the compiled march (kernels.rod) against the pure numpy loop, like for like in this run: grid
+  cases solved one at a time (as the simulated rig solves), cold and warm-started from the same
+  solution, alternating between the paths; and the whole grid batched once on the pure path;
 - the convergence of the tip position with the step count: error against a 4x finer reference
   on a random subset of the grid (max and mean, mm), and the observed order;
 - a naive baseline: scipy.integrate.solve_ivp (RK45, tight tolerances) + scipy.optimize.root per
@@ -30,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import benchlib  # noqa: E402
+from prb_estimator.core import compiled  # noqa: E402
 from prb_estimator.core.rod import DEFAULT_STEPS, PAPER_ROD, Rod, solve  # noqa: E402
 from prb_estimator.core.rod.datasets import paper_grid  # noqa: E402
 
@@ -73,6 +77,8 @@ def main(argv=None) -> int:
     ap.add_argument('--repeats', type=int, default=3)
     ap.add_argument('--convergence-cases', type=int, default=500)
     ap.add_argument('--baseline-cases', type=int, default=12)
+    ap.add_argument('--single-cases', type=int, default=40,
+                    help='grid cases solved one at a time on each path (compiled vs pure)')
     ap.add_argument('--poisson-sweep', action='store_true',
                     help='also the Table 1 check for nu = 0.3 and 0.5 (torsion stiffness)')
     benchlib.add_json_argument(ap, 'bench_rod')
@@ -86,6 +92,7 @@ def main(argv=None) -> int:
     print(f'paper grid: {N} tip loads, L = {PAPER_ROD.length} m, EI = {PAPER_ROD.EI_y:.4e} N m^2, '
           f'GJ = {PAPER_ROD.GJ:.4e} N m^2 (nu = {PAPER_ROD.poisson})')
 
+    compiled.warm_up_checked()          # no figure includes the kernels' compilation
     # 1. the whole grid, batched
     grid_sol, grid_time = {}, {}
     for steps in args.steps:
@@ -111,6 +118,43 @@ def main(argv=None) -> int:
             f'Newton iterations {{n: cases}} '
             f'{dict((k, v) for k, v in enumerate(it.tolist()) if v)}'
         )
+
+    # 1b. compiled march vs the pure loop, like for like
+    out['kernels'] = kernels = {'compiled_available': compiled.available()}
+    if compiled.available():
+        rng1 = np.random.default_rng(1)
+        one = rng1.choice(N, size=min(args.single_cases, N), replace=False)
+        steps = DEFAULT_STEPS
+        warm = solve(PAPER_ROD, F[one], M[one], steps=steps, store_shape=False).unknowns
+        per = {True: {'cold': [], 'warm': []}, False: {'cold': [], 'warm': []}}
+        for j, i in enumerate(one):
+            for path in (True, False) if j % 2 == 0 else (False, True):
+                with compiled.forced(path):
+                    t0 = time.perf_counter()
+                    solve(PAPER_ROD, F[i], M[i], steps=steps)
+                    per[path]['cold'].append(time.perf_counter() - t0)
+                    # warm: 5 % more load from the grid load's solution (a step of a sequence)
+                    t0 = time.perf_counter()
+                    solve(PAPER_ROD, F[i] * 1.05, M[i] * 1.05, steps=steps,
+                          initial_guess=warm[j:j + 1])
+                    per[path]['warm'].append(time.perf_counter() - t0)
+        for kind in ('cold', 'warm'):
+            c_ms, p_ms = (float(np.median(per[p][kind])) * 1e3 for p in (True, False))
+            kernels[f'single_{kind}'] = {'cases': int(one.size), 'steps': steps,
+                                         'compiled_median_ms': c_ms, 'pure_median_ms': p_ms,
+                                         'ratio': p_ms / c_ms}
+            print(f'one case at a time, {kind} ({one.size} grid cases, {steps} RK4 steps): '
+                  f'compiled {c_ms:.2f} ms, pure {p_ms:.2f} ms median -> {p_ms / c_ms:.1f}x')
+        steps = min(args.steps)
+        with compiled.forced(False):
+            t0 = time.perf_counter()
+            sol = solve(PAPER_ROD, F, M, steps=steps, store_shape=False)
+            t_pure = time.perf_counter() - t0
+        kernels['grid_pure'] = {'steps': steps, 'seconds': t_pure, 'repeats': 1,
+                                'compiled_median_s': grid_time[steps],
+                                'ratio': t_pure / grid_time[steps]}
+        print(f'the grid batched on the pure path ({steps} RK4 steps, once): {t_pure:.1f} s vs '
+              f'compiled {grid_time[steps]:.1f} s -> {t_pure / grid_time[steps]:.1f}x')
 
     # 2. step convergence against a 4x finer reference on a subset
     rng = np.random.default_rng(0)

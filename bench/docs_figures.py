@@ -219,10 +219,22 @@ def _rod(r) -> list:
     g, b = r['grid'], r['baseline']
     grid = ', '.join(f'{v["median_s"]:.1f} s ({k} RK4 steps)' for k, v in g.items())
     speed = ' / '.join(x(v) for v in b['speedup_extrapolated'].values())
-    return [('reference rod, 7776-case paper grid',
+    rows = [('reference rod, 7776-case paper grid',
              f'{grid}; baseline {b["what"]}: {b["median_ms_per_case"]:.0f} ms per case timed on '
              f'{b["timed_cases"]} cases, **extrapolated** to the grid '
              f'({b["extrapolated_grid_s"]:.0f} s) → {speed} (extrapolated)')]
+    k = r.get('kernels', {})
+    if 'single_cold' in k:
+        c, w, g = k['single_cold'], k['single_warm'], k['grid_pure']
+        rows.append(('reference rod, one case at a time (as the simulated rig solves): compiled '
+                     'march vs the pure path in one run',
+                     f'cold **{c["compiled_median_ms"]:.2f} ms** vs {c["pure_median_ms"]:.1f} ms '
+                     f'({x(c["ratio"])}); warm-started **{w["compiled_median_ms"]:.2f} ms** vs '
+                     f'{w["pure_median_ms"]:.1f} ms ({x(w["ratio"])}), medians of {c["cases"]} '
+                     f'grid cases, {c["steps"]} RK4 steps; the whole grid batched, '
+                     f'{g["steps"]} steps: pure {g["seconds"]:.1f} s (once) vs compiled '
+                     f'{g["compiled_median_s"]:.1f} s ({x(g["ratio"])})'))
+    return rows
 
 
 def _fit(r) -> list:

@@ -4,9 +4,9 @@ The compiled estimate kernels' switch: numba-compiled kernels, or the pure numpy
 The live estimate's cost is the count of Python and numpy operations it touches, not its
 arithmetic (a 22-unknown Newton step is microseconds of compiled code). The kernels (equilibrium
 residual and Jacobian, the quasi-Newton and Gauss–Newton steps, the shape's frames, the messages'
-bytes) are therefore also compiled with numba, with fixed-shape float arrays in and out. The pure
-path stays: it is the reference the tests check the compiled one against, and what runs where
-numba is not installed.
+bytes, and the reference rod's RK4 march that the simulated rig solves) are therefore also
+compiled with numba, with fixed-shape float arrays in and out. The pure path stays: it is the
+reference the tests check the compiled one against, and what runs where numba is not installed.
 
 - ``PRB_ESTIMATOR_KERNELS=pure`` in the environment selects the pure path everywhere (the default,
   ``compiled``, falls back to pure when numba does not import);

@@ -15,6 +15,10 @@ Two frames of one stamp show one moment twice, so a frame whose stamp would not 
 last one's is not rendered: while a solve lasts longer than a camera period, the camera has no new
 state to show and its rate falls.
 
+The coil node repeats its currents at the field rate. The same currents again are no new state:
+they keep the arrival of the first (the rig has been at their equilibrium since then), and nothing
+is to be solved for them.
+
 Pure Python: sim_rig_node drives it (`camera_stamp: state`); the tests drive it by hand.
 """
 from __future__ import annotations
@@ -28,13 +32,22 @@ class FrameClock:
     def __init__(self, now_ns: int):
         self._lock = threading.Lock()
         self.arrival_ns = int(now_ns)        # the newest currents' arrival
+        self._currents = None                # the newest currents (a tuple of floats)
         self.state_ns = None                 # the arrival of the currents of the state shown
         self.last_frame_ns = 0               # the stamp of the last frame rendered
         self.held = 0                        # frames not rendered: nothing new to show
 
-    def command(self, arrival_ns: int) -> int:
-        """Note new currents, arrived at `arrival_ns`; return that arrival (the solve's key)."""
+    def command(self, currents, arrival_ns: int) -> int | None:
+        """
+        Note currents arrived at `arrival_ns`; return that arrival (the solve's key).
+
+        None when they equal the currents noted last: the same state, nothing to solve.
+        """
+        key = tuple(float(c) for c in currents)
         with self._lock:
+            if key == self._currents:
+                return None
+            self._currents = key
             self.arrival_ns = int(arrival_ns)
             return self.arrival_ns
 

@@ -10,7 +10,8 @@ The physics (:class:`prb_estimator.core.sim.rig.SimRig`: coil model → referenc
 and the magnetic tip) runs in a process of its own (:class:`prb_estimator.core.sim.rig_process.
 RigProcess`), stepped by a worker thread that always takes the newest currents: a solve holds
 its own interpreter, so the cameras, the emulated amplifiers and the publishers here never wait
-for it. `camera_stamp: state` stamps a frame with the moment of the state it shows
+for it. Only a change of the currents is solved; their repeats at the field rate are the state
+already had (a failed solve is not tried again until they change). `camera_stamp: state` stamps a frame with the moment of the state it shows
 (prb_estimator.core.sim.frame_clock), and holds the frames of a moment already shown.
 
 `realism` (prb_estimator.core.sim.realism): `ideal` simulates the nominal model itself ("model-form
@@ -210,13 +211,14 @@ class SimRigNode(Node):
         # physics in a process of its own, stepped by a worker that takes the newest currents
         self.solves, self.failures, self.last_error = 0, 0, ''
         self.rate = RateMeter(5.0)
-        self._applied, self._warm_started = None, None
+        self._warm_started = None
         self.physics = RigProcess(self.rig.cfg, self.coils)
         self.worker = LatestWorker(self._physics, 'sim_physics', self._physics_error)
         # the moments the states shown hold from (camera_stamp 'state')
         self.frame_clock = FrameClock(self._now_ns())
         # the rig at rest, before any command
-        self.worker.put((np.zeros(self.coils.n_coils), self.frame_clock.arrival_ns))
+        zero = np.zeros(self.coils.n_coils)
+        self.worker.put((zero, self.frame_clock.command(zero, self.frame_clock.arrival_ns)))
         # the cameras on a thread of their own: a solve in progress never holds up a frame
         self.cameras_worker = LatestWorker(lambda _: self.render(), 'sim_cameras',
                                            self._physics_error)
@@ -241,8 +243,9 @@ class SimRigNode(Node):
         if currents.shape != (self.coils.n_coils,) or not np.all(np.isfinite(currents)):
             self.last_error = f'coil_currents rejected: need {self.coils.n_coils} finite values'
             return
-        if self._applied is None or not np.array_equal(currents, self._applied):
-            self.worker.put((currents, self.frame_clock.command(self._now_ns())))
+        arrival_ns = self.frame_clock.command(currents, self._now_ns())
+        if arrival_ns is not None:          # new currents (a repeat is the state already had)
+            self.worker.put((currents, arrival_ns))
 
     def _now_ns(self) -> int:
         return int(self.get_clock().now().nanoseconds)
@@ -255,7 +258,6 @@ class SimRigNode(Node):
         except Exception:
             self.frame_clock.solved(arrival_ns)     # the last good state stays: shown from now
             raise
-        self._applied = currents
         if not truth.converged:
             self.failures += 1
             self.last_error = 'reference rod did not converge: truth kept from the last good state'

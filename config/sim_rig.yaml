@@ -18,7 +18,7 @@
     coil_config: ''   # coil layout YAML; '' = config/coils.yaml [read-only]
     camera_config: ''   # camera params file; '' = config/stereo_tracker.yaml [read-only]
     camera_rate: 15.0   # Hz; rendered camera frames per second [read-only]
-    camera_stamp: capture   # 'capture': each frame stamped when rendered, of the newest state solved (while the rig solves newer currents, the state before them); 'state': stamped with the moment the state it shows holds from (while newer currents are solved, their predecessor's arrival), and a frame that would show nothing new is not rendered (camera_frames_held): a slow solve lowers the cameras' rate, and never pairs an image with the field of another state [read-only]
+    camera_stamp: capture   # 'capture': each frame stamped when rendered, of the newest state solved (while the rig solves newer currents, the state before them); 'state': each frame stamped with the moment it was taken and of the state at that moment: a frame taken while the rig solves newer currents is rendered once they are solved (camera_frames_late), one taken during a longer solve is dropped (camera_frames_held); never an image paired with the field of another state [read-only]
     image_noise: 2.0   # camera noise, grey levels
     image_blur: 0.6   # px; camera blur
     sensor_rate: 100.0   # Hz; GSV-8 frames per second per sensor [read-only]

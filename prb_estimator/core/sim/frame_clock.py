@@ -1,19 +1,18 @@
 """
 The stamps of a simulated camera whose world is solved slower than it is shown.
 
-The rig is quasi-static: under the currents that arrived at t_a it is, once solved, at their
-equilibrium, and it was so from t_a on. Its solve takes wall time, during which the state shown is
-that of the currents before. A frame rendered at t_now then shows
+The rig is quasi-static: under the currents that arrived at t_a it is at their equilibrium from
+t_a on. Its solve takes wall time, so a camera's tick at t comes either
 
-- the newest currents' state, when they are solved: it holds now, stamped t_now;
-- while newer currents are being solved, the state of the ones before: it held from their
-  arrival t_a until the newer ones arrived. Stamped t_a, it pairs with the field of its own
-  moment (the field of those currents, stamped by their command at or before t_a); stamped t_now
-  it would pair with the field of another state.
+- when the newest currents are solved: the frame shows their state, which holds at t: stamped t;
+- or while they are being solved: the world at t is at their equilibrium, which is not known yet.
+  The tick's frame waits for that solve (it is pending) and is rendered once it is done, stamped
+  t, the moment it was taken (a late frame: rendered a solve's time after its stamp). Rendered at
+  once, it would show the state before with the stamp of the new currents' field.
 
-Two frames of one stamp show one moment twice, so a frame whose stamp would not be newer than the
-last one's is not rendered: while a solve lasts longer than a camera period, the camera has no new
-state to show and its rate falls.
+One tick waits at a time: a newer tick while one is pending replaces it, and a pending tick whose
+currents the rig never solves (newer ones overtook them) is dropped. Such a tick has no frame
+(`held`): while solves last longer than a camera period, the camera's rate falls.
 
 The coil node repeats its currents at the field rate. The same currents again are no new state:
 they keep the arrival of the first (the rig has been at their equilibrium since then), and nothing
@@ -35,7 +34,9 @@ class FrameClock:
         self._currents = None                # the newest currents (a tuple of floats)
         self.state_ns = None                 # the arrival of the currents of the state shown
         self.last_frame_ns = 0               # the stamp of the last frame rendered
-        self.held = 0                        # frames not rendered: nothing new to show
+        self._pending = None                 # (tick, the arrival of its currents): waiting
+        self.held = 0                        # ticks with no frame
+        self.late = 0                        # frames rendered once their currents were solved
 
     def command(self, currents, arrival_ns: int) -> int | None:
         """
@@ -51,17 +52,32 @@ class FrameClock:
             self.arrival_ns = int(arrival_ns)
             return self.arrival_ns
 
-    def solved(self, arrival_ns: int) -> None:
-        """Note that the state shown is now that of the currents that arrived at `arrival_ns`."""
+    def solved(self, arrival_ns: int) -> bool:
+        """
+        Note that the state shown is now that of the currents that arrived at `arrival_ns`.
+
+        Return whether a pending tick's frame can now be rendered (:meth:`frame` gives it).
+        """
         with self._lock:
             self.state_ns = int(arrival_ns)
+            if self._pending is not None and self._pending[1] < self.state_ns:
+                self._pending = None         # its currents were overtaken, never solved
+                self.held += 1
+            return self._pending is not None and self._pending[1] == self.state_ns
 
     def frame(self, now_ns: int) -> int | None:
-        """Return the stamp (ns) of a frame rendered at `now_ns`, None: not to be rendered."""
+        """Return the stamp (ns) of a frame to render at `now_ns`; None: none to render now."""
         with self._lock:
-            if self.state_ns is None:
+            if self._pending is not None and self._pending[1] == self.state_ns:
+                stamp, self._pending = self._pending[0], None
+                self.late += 1
+            elif self.state_ns is not None and self.arrival_ns == self.state_ns:
+                stamp = int(now_ns)
+            else:                            # the newest currents are being solved: wait
+                if self._pending is not None:
+                    self.held += 1
+                self._pending = (int(now_ns), self.arrival_ns)
                 return None
-            stamp = int(now_ns) if self.arrival_ns <= self.state_ns else self.state_ns
             if stamp <= self.last_frame_ns:
                 self.held += 1
                 return None

@@ -11,8 +11,9 @@ and the magnetic tip) runs in a process of its own (:class:`prb_estimator.core.s
 RigProcess`), stepped by a worker thread that always takes the newest currents: a solve holds
 its own interpreter, so the cameras, the emulated amplifiers and the publishers here never wait
 for it. Only a change of the currents is solved; their repeats at the field rate are the state
-already had (a failed solve is not tried again until they change). `camera_stamp: state` stamps a frame with the moment of the state it shows
-(prb_estimator.core.sim.frame_clock), and holds the frames of a moment already shown.
+already had (a failed solve is not tried again until they change). `camera_stamp: state` stamps a
+frame with the moment it was taken and shows the state of that moment: a tick while the rig
+solves new currents is rendered once they are solved (prb_estimator.core.sim.frame_clock).
 
 `realism` (prb_estimator.core.sim.realism): `ideal` simulates the nominal model itself ("model-form
 error only"); `lab` draws the truth from `realism_seed` within the `lab.*` uncertainties (E, |μ|
@@ -256,22 +257,31 @@ class SimRigNode(Node):
         try:
             truth, self._warm_started = self.physics.step(currents)
         except Exception:
-            self.frame_clock.solved(arrival_ns)     # the last good state stays: shown from now
+            self._shown(arrival_ns)                 # the last good state stays: shown from now
             raise
         if not truth.converged:
             self.failures += 1
             self.last_error = 'reference rod did not converge: truth kept from the last good state'
-            self.frame_clock.solved(arrival_ns)
+            self._shown(arrival_ns)
             return
         with self._truth_lock:      # state and its publication in one order (see render)
             # 'state': the truth holds from its currents' arrival (the quasi-static rig is at
             # that equilibrium from then on); 'capture': stamped once solved
             stamp_ns = arrival_ns if self.values['camera_stamp'] == 'state' else self._now_ns()
             self.truth, self.truth_stamp = truth, Time(nanoseconds=stamp_ns).to_msg()
-            self.frame_clock.solved(arrival_ns)
+            ready = self.frame_clock.solved(arrival_ns)
             self._publish_truth(truth, self.truth_stamp)
+        if ready:
+            self.cameras_worker.put(None)
         self.solves += 1
         self.rate.tick(time.monotonic())
+
+    def _shown(self, arrival_ns: int) -> None:
+        """Note the last good state shown; render the frame of a camera tick that waited."""
+        with self._truth_lock:
+            ready = self.frame_clock.solved(arrival_ns)
+        if ready:
+            self.cameras_worker.put(None)
 
     def _physics_error(self, exc: Exception) -> None:
         # outside the coil model or bad currents: keep the last truth
@@ -310,9 +320,10 @@ class SimRigNode(Node):
             if t is None:
                 return
             self._publish_truth(t, t_stamp)      # late subscribers see the truth too
-        # 'state': prb_estimator.core.sim.frame_clock; 'capture': now
-        stamp_ns = (self.frame_clock.frame(self._now_ns())
-                    if self.values['camera_stamp'] == 'state' else self._now_ns())
+            # 'state': prb_estimator.core.sim.frame_clock (with the truth: of the same state);
+            # 'capture': now
+            stamp_ns = (self.frame_clock.frame(self._now_ns())
+                        if self.values['camera_stamp'] == 'state' else self._now_ns())
         if stamp_ns is None:
             return
         stamp = Time(nanoseconds=stamp_ns).to_msg()
@@ -330,6 +341,7 @@ class SimRigNode(Node):
         st.add('physics_failures', self.failures)
         st.add('physics_rate_hz', self.rate.rate(time.monotonic()))
         st.add('camera_frames_held', self.frame_clock.held)
+        st.add('camera_frames_late', self.frame_clock.late)
         if self.truth is not None:
             st.add('last_solve_time_s', self.truth.solve_time)
         for k, emu in enumerate(self.emulators):

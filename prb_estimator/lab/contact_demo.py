@@ -45,8 +45,9 @@ SLOTS = 4
 # (`obstacle_field`). Below the layout's default 8 mT: without fixtures the free tube swings its
 # tip some 20 mm off the coils' centre, where 8 mT across it needs the coils' full 20 A
 FIELD = 0.006
-# s: a step's deadline (--max-wait): the rig's solve with obstacles can take a second or more on
-# two cores beside the lab graph, and the coil node's re-aim at the moved tip asks for another
+# s: a step's deadline (--max-wait): the rig's solve with obstacles can take tenths of a second on
+# two cores beside the lab graph, and each re-aim of the coil node at the moved tip asks for
+# another
 MAX_WAIT = 20.0
 # share of the steps over which the field rises at the start (and falls at the end), as in the
 # sequence the rig's layout is placed for (12 of 120)
@@ -63,8 +64,8 @@ DEFAULT_STEPS = 48
 # force command the free tube makes aiming at each pose an unstable fixed-point iteration
 # (prb_estimator.core.coils.aim), which swings the currents by amperes at the camera rate; and
 # stays once within 0.3 mm and 0.02 rad of it: every change of the currents has the rig solve
-# again, during which its cameras have no new state to show (`camera_stamp: state`): a tighter
-# deadband keeps the rig solving, and its cameras short of their rate, through most of a step
+# again, and a frame taken meanwhile waits for that solve (`camera_stamp: state`): a tighter
+# deadband keeps the rig solving, and its frames late, through more of a step
 COIL_PARAMS = {'tip_pose_gain': 0.3, 'tip_pose_deadband': 3e-4, 'tip_direction_deadband': 0.02}
 
 
@@ -72,9 +73,10 @@ def sim_params(opts) -> dict:
     """
     Return sim_rig_node's parameters of the scenario: rings placed from the seed.
 
-    Its frames stamped with the moment of the state they show (`camera_stamp: state`): the rig
-    solves the tube against the rings for up to a second, and a frame of the state before the
-    newest currents, stamped when rendered, pairs a shape with the field of another state.
+    Its frames stamped when taken and showing the state of that moment (`camera_stamp: state`):
+    the rig solves the tube against the rings after each change of the currents, and a frame of
+    the state before the newest currents, stamped when rendered, would pair a shape with the
+    field of another state.
     """
     return {'obstacles': 'rings', 'obstacle_seed': int(opts.seed), 'obstacle_field': FIELD,
             'obstacle_slots': SLOTS, 'camera_stamp': 'state'}

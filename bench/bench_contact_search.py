@@ -34,6 +34,11 @@ estimate has as many or more): a better explanation existed that the count's tes
 taken. Otherwise the estimate fits the shape as well as the truth does, or better, within what
 the test can tell apart: the frame is lost to the shape's information (or, where the estimate
 fits better, to the model's form error and the noise), not to the search.
+
+The frame's information on where its contacts are: the truth's contacts refined from the truth
+with their arc lengths free (the count and the starts given, nothing else; no unresolved
+contact's share), whose Gauss–Newton arc sigma (linearised at the truth) says how well one
+frame can place them at all: its median per contact count, beside the search's errors.
 """
 
 from __future__ import annotations
@@ -303,6 +308,29 @@ def evaluate(frame: dict, res) -> dict:
 LIMIT_GRID = np.arange(0.005, 0.0775, 0.0025)
 
 
+def truth_arc_sigma(informed: ContactSearchEstimator, meas, arcs) -> list | None:
+    """
+    Return the arc sigmas (m) of the truth's contacts refined from the truth, arcs free.
+
+    The frame's own information on where its contacts are: the Gauss–Newton covariance of the
+    count's fit started at the truth (the count and the starts known, nothing else). None when
+    that fit fails or the truth lies outside the search's range.
+    """
+    if not len(arcs):
+        return []
+    try:
+        res = informed.estimate(meas, known=[(float(s), 1.0) for s in arcs])
+    except (ValueError, RuntimeError):
+        return None
+    return [float(c.arc_length_sigma) for c in res.known]
+
+
+def _information(rows: list) -> dict:
+    """Return the median (mm) of the truth's arc sigmas over frames `rows` (None: none)."""
+    sig = [v for r in rows for v in (r.get('truth_arc_sigma') or [])]
+    return dict(truth_arc_sigma_median_mm=1e3 * float(np.median(sig)) if sig else None)
+
+
 def search_failure(record: dict, threshold: float) -> bool:
     """Tell whether a wrong frame's truth, held, beats its estimate by what the test takes."""
     if record['right_count'] or record.get('truth_chi2') is None:
@@ -350,6 +378,7 @@ def summarise(records: list, threshold: float) -> dict:
             lateral_component_error_mean_mN=(1e3 * float(np.mean(np.abs(
                 [v for x in m for v in x['lateral_error']]))) if m else None),
             seconds=benchlib.stats_ms([r['seconds'] for r in rows]),
+            **_information(rows),
             complete=_matched_errors([r for r in rows if not r['missed']
                                       and not r['false_alarms']]),
             incomplete=_matched_errors([r for r in rows if r['missed'] or r['false_alarms']]))
@@ -361,16 +390,18 @@ def table(summary: dict) -> str:
     def f(v, fmt):
         return '–' if v is None else format(v, fmt)
     lines = ['| contacts | frames | right number | right count | misses (excused) '
-             '| false alarms | arc error mm | force error mN | force in 2σ | arc in 2σ '
-             '| median ms |',
-             '|---|---|---|---|---|---|---|---|---|---|---|']
+             '| false alarms | arc error mm | the truth\'s arc σ mm '
+             '| force error mN | force in 2σ | arc in 2σ | median ms |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|']
     for k, v in summary.items():
         lines.append(
             f"| {k} | {v['frames']} "
             f"| {f(v['right_number'] and 100 * v['right_number'], '.0f')} % "
             f"| {f(v['right_count'] and 100 * v['right_count'], '.0f')} % "
             f"| {v['misses']} ({v['excused_misses']}) | {v['false_alarms']} "
-            f"| {f(v['arc_error_mean_mm'], '.2f')} | {f(v['force_error_mean_mN'], '.2f')} "
+            f"| {f(v['arc_error_mean_mm'], '.2f')} "
+            f"| {f(v.get('truth_arc_sigma_median_mm'), '.1f')} "
+            f"| {f(v['force_error_mean_mN'], '.2f')} "
             f"| {f(v['force_inside_2sigma'] and 100 * v['force_inside_2sigma'], '.0f')} % "
             f"| {f(v['arc_inside_2sigma'] and 100 * v['arc_inside_2sigma'], '.0f')} % "
             f"| {f(v['seconds']['median_ms'], '.0f')} |")
@@ -452,6 +483,10 @@ def main(argv=None) -> int:
     est = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=a.max_contacts,
                                  unresolved_force_sigma=a.unresolved_sigma, **chain)
     held = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=0, **chain)
+    # the truth's information: its contacts refined from the truth, arc lengths free (a prior
+    # of 1 m), the count known, no unresolved contact's share
+    informed = ContactSearchEstimator(nominal_config((), NAMED[a.prb]), max_contacts=0,
+                                      unresolved_force_sigma=0.0, **chain)
     t0 = time.perf_counter()
     records, skipped, drawn = [], [], []
     for k in range(a.frames):
@@ -474,6 +509,7 @@ def main(argv=None) -> int:
             r['truth_chi2'] = held.estimate(meas, known=list(frame['arcs'])).chi2
         except (ValueError, RuntimeError):          # outside the search's range: not compared
             r['truth_chi2'] = None
+        r['truth_arc_sigma'] = truth_arc_sigma(informed, meas, frame['arcs'])
         records.append(r)
         log(f"frame {k}: true {r['n_true']} at {np.round(1e3 * frame['arcs'], 1).tolist()} mm "
             f"{np.round(1e3 * np.linalg.norm(frame['forces'], axis=1), 1).tolist()} mN; found "

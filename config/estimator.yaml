@@ -44,6 +44,7 @@
       arc_shift_sigma: 0.001   # m; max_contacts: prior sigma of a common shift of the tracked points' arc lengths (where the tracked curve starts); 0 = none
       arc_length_rate: 0.002   # m/sqrt(s); max_contacts: process model: how fast a contact may slide (random walk)
       force_rate: 0.002   # N/sqrt(s); max_contacts: process model: how fast a contact force may change (random walk)
+      load_following: 1.0   # max_contacts: process model: a contact force follows the magnetic load: when the field and gradient change by a relative r between two tracked shapes, its process noise grows by (load_following r |F|)^2 per axis; 0 = the random walk alone
       gate: 3.0   # max_contacts: a detection belongs to a track within this many sigmas of its predicted arc length
       confirm_frames: 2   # max_contacts: consecutive tracked shapes a contact must be found in before its onset is reported
       release_frames: 2   # max_contacts: consecutive tracked shapes without it after which a contact is released

@@ -182,3 +182,18 @@ def test_a_misfit_shapes_contacts_enter_the_tracks_with_the_reduced_chi2():
                                np.sqrt(np.diag(honest.force_covariance)), rtol=0.3)
     fitting = f.update(meas(shape, np.random.default_rng(2)), DT).search
     assert fitting.fits and fitting.misfit_scale == 1.0
+
+
+def test_the_load_change_is_the_relative_change_of_field_and_gradient():
+    f = ContactFinder(nominal_config(()), 2)
+    L = f.search.config.rod.length
+    B, G = np.array([0.0, 0.006, 0.008]), 0.2 * np.eye(3) - np.diag([0.0, 0.0, 0.6])
+    m = Measurements(B, G, tracked_shape=np.zeros((5, 3)), shape_sigma=SIGMA)
+    assert f.load_change(m) == 0.0                      # the first shape: nothing to compare
+    assert f.load_change(m) == 0.0                      # the same field again
+    twice = Measurements(2 * B, 2 * G, tracked_shape=np.zeros((5, 3)), shape_sigma=SIGMA)
+    size = np.linalg.norm(B) + L * np.linalg.norm(G)
+    # doubled: |ΔB| + L |ΔG| is the old load's size, the new one twice it
+    assert f.load_change(twice) == pytest.approx(size / (2 * size))
+    f.reset()
+    assert f.load_change(m) == 0.0                      # a new session starts afresh

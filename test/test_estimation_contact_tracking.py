@@ -106,3 +106,29 @@ def test_bad_input_is_refused():
         tr.update([good], 0.5)
     with pytest.raises(ValueError, match='confirm_hits'):
         TrackerSettings(confirm_hits=0)
+
+
+def _after_a_load_step(seed: int, load_change: float):
+    """Return (|error| N, |error| / its stated σ) of a track 2 frames after its force jumps."""
+    rng = np.random.default_rng(seed)
+    tr = ContactTracker()
+    F0 = np.array([0.0, 0.016, -0.012])
+    for k in range(47):
+        F = F0 if k < 45 else 1.3 * F0                  # the load, and the force, up 30 %
+        res = tr.update([detect(rng, 0.040, F)], k * DT, load_change if k == 45 else 0.0)
+    t = res.tracks[0]
+    e = float(np.linalg.norm(t.force - F))
+    return e, e / float(np.sqrt(np.trace(t.force_covariance)))
+
+
+def test_a_force_follows_a_change_of_the_load_that_presses_it():
+    # the load up 30 % at frame 45: told so, the track takes the new force at once; not told,
+    # its random walk lags it with a covariance that does not cover the lag
+    told = np.array([_after_a_load_step(seed, 0.3) for seed in range(10)])
+    blind = np.array([_after_a_load_step(seed, 0.0) for seed in range(10)])
+    assert np.mean(told[:, 0]) < 0.8 * np.mean(blind[:, 0])      # measured 0.58
+    assert np.mean(told[:, 1]) < 1.5 < np.mean(blind[:, 1])      # measured 0.95 and 2.4
+    with pytest.raises(ValueError, match='load_change'):
+        ContactTracker().update([], 0.0, -0.1)
+    with pytest.raises(ValueError, match='load_following'):
+        TrackerSettings(load_following=-1.0)

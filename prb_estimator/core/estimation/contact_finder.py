@@ -11,8 +11,9 @@ drive the same way:
   scaled by the fit's reduced χ² when the shape fails its goodness-of-fit test,
   :attr:`~prb_estimator.core.estimation.contact_search.ContactSearchResult.misfit_scale`) and
   fed to the :class:`~prb_estimator.core.estimation.contact_tracking.ContactTracker` (the
-  process model: contacts persist, slide and change slowly at stated rates; onset after
-  `confirm_hits` frames, release after `release_misses`);
+  process model: contacts persist, slide and change slowly at stated rates, and their forces
+  follow the magnetic load's change between two shapes (:meth:`ContactFinder.load_change`);
+  onset after `confirm_hits` frames, release after `release_misses`);
 - every field (the field's rate, between shapes as well): the PRB equilibrium under that field
   with the held loads, i.e. the confirmed tracks' filtered forces at their filtered arc lengths
   and the known contacts' last forces (:meth:`ContactFinder.hold`), warm-started from the field
@@ -112,13 +113,34 @@ class ContactFinder:
         self._known_forces = np.zeros((len(self.known), 3))
         self._known_arcs = np.array([k.arc_length for k in self.known])
         self._theta = None
+        self._load = None               # (field, gradient) of the shape searched last
 
     def reset(self) -> None:
         """Forget every track and slot (a new session)."""
         self.tracker.reset()
         self.slots = [Slot(i + 1) for i in range(self.max_contacts)]
-        self.last, self._theta = None, None
+        self.last, self._theta, self._load = None, None, None
         self._known_forces = np.zeros((len(self.known), 3))
+
+    def load_change(self, meas: Measurements) -> float:
+        """
+        Return the magnetic load's relative change since the shape searched last (0: the first).
+
+        r = (|ΔB| + L |ΔG|) / max(|B| + L |G|) of the two shapes' fields and gradients, L the
+        tube's length (the gradient's field change along it): how much the loads that press the
+        tube on its contacts changed (Frobenius norm of G; 0 when there is no field).
+        """
+        B = np.asarray(meas.field, dtype=float)
+        G = np.asarray(meas.gradient, dtype=float)
+        last, self._load = self._load, (B, G)
+        if last is None:
+            return 0.0
+        L = float(self.search.config.rod.length)
+        size = max(np.linalg.norm(B) + L * np.linalg.norm(G),
+                   np.linalg.norm(last[0]) + L * np.linalg.norm(last[1]))
+        if not size > 0:
+            return 0.0
+        return float((np.linalg.norm(B - last[0]) + L * np.linalg.norm(G - last[1])) / size)
 
     # -- one tracked shape --------------------------------------------------------------------
     def _starts(self) -> list:
@@ -142,7 +164,7 @@ class ContactFinder:
         detections = [Detection(c.arc_length, max(c.arc_length_sigma * np.sqrt(k), MIN_ARC_SIGMA),
                                 c.force, c.force_covariance * k, c.point, c.evidence)
                       for c in res.contacts]
-        frame = self.tracker.update(detections, t)
+        frame = self.tracker.update(detections, t, self.load_change(meas))
         if res.known:
             self._known_forces = np.array([k.force for k in res.known])
             self._known_arcs = np.array([k.arc_length for k in res.known])

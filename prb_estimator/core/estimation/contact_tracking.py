@@ -9,7 +9,11 @@ prb_base) under a random-walk process model (contacts persist, slide and change 
 
     x_k = x_{k−1} + w_k,   w_k ~ N(0, Q Δt),   Q = diag(q_s², q_F² I₃)
 
-with the stated rates q_s (m/√s) and q_F (N/√s). A detection is associated with a track when its
+with the stated rates q_s (m/√s) and q_F (N/√s). A contact's force follows the load that presses
+the tube on it: when the magnetic load changes between two frames by a relative amount r (the
+caller's `load_change`, e.g. of the field and gradient), its force may change by about r |F| at
+once, so the force's process noise of that step grows by (a r |F|)² I₃ (a = `load_following`;
+0: the random walk alone). A detection is associated with a track when its
 arc length is within `gate` sigmas of the track's prediction (nearest first, one detection a
 track); its update is the Kalman update with the detection's covariance. A detection whose
 normalised innovation exceeds `reset_nis` (a contact that jumped: pressed harder at once, or
@@ -56,9 +60,10 @@ class TrackerSettings:
     reset_nis: float = 25.0                    # normalised innovation (4 dof) that restarts
     confirm_hits: int = 2                      # consecutive detections for an onset
     release_misses: int = 2                    # consecutive misses for a release
+    load_following: float = 1.0                # a: a force's change per relative load change
 
     def __post_init__(self):
-        for name in ('arc_length_rate', 'force_rate', 'gate', 'reset_nis'):
+        for name in ('arc_length_rate', 'force_rate', 'gate', 'reset_nis', 'load_following'):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f'{name} must be finite and ≥ 0, got {v}')
@@ -159,16 +164,26 @@ class ContactTracker:
         """Forget every track (the identities start again at 1)."""
         self.__init__(self.settings)
 
-    def _predict(self, dt: float) -> None:
+    def _predict(self, dt: float, load_change: float) -> None:
         st = self.settings
         q = np.diag([st.arc_length_rate ** 2] + [st.force_rate ** 2] * 3) * dt
+        follow = st.load_following * load_change
         for t in self.tracks:
             t.P = t.P + q
+            if follow:                              # the force follows the load's change
+                t.P[1:, 1:] += (follow * float(np.linalg.norm(t.x[1:]))) ** 2 * np.eye(3)
 
-    def update(self, detections, time: float) -> FrameResult:
-        """Take one frame's detections (a list of :class:`Detection`) at `time` (s)."""
+    def update(self, detections, time: float, load_change: float = 0.0) -> FrameResult:
+        """
+        Take one frame's detections (a list of :class:`Detection`) at `time` (s).
+
+        `load_change`: the relative change (≥ 0) of the load pressing the tube since the frame
+        before (the module docstring).
+        """
         if not math.isfinite(time):
             raise ValueError(f'time must be finite, got {time}')
+        if not (math.isfinite(load_change) and load_change >= 0):
+            raise ValueError(f'load_change must be finite and ≥ 0, got {load_change}')
         if self._time is not None and time < self._time:
             raise ValueError(f'time went back: {time} after {self._time}')
         for d in detections:
@@ -177,7 +192,7 @@ class ContactTracker:
         dt = 0.0 if self._time is None else time - self._time
         self._time = time
         self.frame += 1
-        self._predict(dt)
+        self._predict(dt, float(load_change))
         result = FrameResult(self.frame)
         free = list(range(len(detections)))
         pairs = []

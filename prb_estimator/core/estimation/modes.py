@@ -396,6 +396,7 @@ class ContactSearchMode(EstimationMode):
     # contact_search.* parameter → the tracker's or the search's setting
     TRACKER = {'contact_search.arc_length_rate': 'arc_length_rate',
                'contact_search.force_rate': 'force_rate',
+               'contact_search.load_following': 'load_following',
                'contact_search.gate': 'gate',
                'contact_search.confirm_frames': 'confirm_hits',
                'contact_search.release_frames': 'release_misses'}

@@ -107,6 +107,10 @@ PARAMS = [
           'contact may slide (random walk)', (0.0, 10.0), unit='m/sqrt(s)'),
     Param('contact_search.force_rate', 2e-3, 'max_contacts: process model: how fast a contact '
           'force may change (random walk)', (0.0, 100.0), unit='N/sqrt(s)'),
+    Param('contact_search.load_following', 1.0, 'max_contacts: process model: a contact force '
+          'follows the magnetic load: when the field and gradient change by a relative r '
+          'between two tracked shapes, its process noise grows by (load_following r |F|)^2 per '
+          'axis; 0 = the random walk alone', (0.0, 10.0)),
     Param('contact_search.gate', 3.0, 'max_contacts: a detection belongs to a track within this '
           'many sigmas of its predicted arc length', (0.5, 100.0)),
     Param('contact_search.confirm_frames', 2, 'max_contacts: consecutive tracked shapes a '

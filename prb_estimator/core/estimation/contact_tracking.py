@@ -13,12 +13,13 @@ with the stated rates q_s (m/√s) and q_F (N/√s). A contact's force follows t
 the tube on it: when the magnetic load changes between two frames by a relative amount r (the
 caller's `load_change`, e.g. of the field and gradient), its force may change by about r |F| at
 once, so the force's process noise of that step grows by (a r |F|)² I₃ (a = `load_following`;
-0: the random walk alone). A detection is associated with a track when its
-arc length is within `gate` sigmas of the track's prediction (nearest first, one detection a
-track); its update is the Kalman update with the detection's covariance. A detection whose
-normalised innovation exceeds `reset_nis` (a contact that jumped: pressed harder at once, or
-slid faster than the rate allows) restarts the track's state from the detection, keeping its
-identity.
+0: the random walk alone).
+
+A detection is associated with a track when its arc length is within `gate` sigmas of the
+track's prediction (nearest first, one detection a track); its update is the Kalman update with
+the detection's covariance. A detection whose normalised innovation exceeds `reset_nis` (a
+contact that jumped: pressed harder at once, or slid faster than the rate allows) restarts the
+track's state from the detection, keeping its identity.
 
 Onset and release: a detection no track takes starts a tentative track; it is confirmed (onset)
 once detected in `confirm_hits` consecutive frames; a confirmed track not detected for

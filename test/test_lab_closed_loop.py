@@ -25,7 +25,7 @@ pytestmark = pytest.mark.graph
 )
 def test_step_and_arc_through_the_pipeline(ros_domain_id, tmp_path, fixtures, realism):
     out = tmp_path / 'cl'
-    settle, period, turns = 8.0, 40.0, (0.15 if not fixtures else 0.1)
+    settle, period, turns = 12.0, 40.0, (0.15 if not fixtures else 0.1)
     fig = run(
         ClosedLoopOptions(
             out=out,

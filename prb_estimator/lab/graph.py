@@ -162,8 +162,7 @@ def closed_loop(pty_dir: str, prb_set: str, measurement: str, controller: dict, 
     config file.
     """
     nodes = sim_lab(pty_dir, prb_set, contacts=contacts, base_pose=base_pose,
-                    image_qos='sensor_data', estimator=measurement == 'estimator',
-                    force_sensors=False, sim=sim, coil=coil)
+                    estimator=measurement == 'estimator', force_sensors=False, sim=sim, coil=coil)
     nodes.append(NodeSpec('tip_controller_node',
                           params={'base_pose': list(base_pose),
                                   'contact_arc_lengths': [float(s) for s in contacts],

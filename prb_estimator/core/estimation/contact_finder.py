@@ -127,9 +127,10 @@ class ContactFinder:
         Return the magnetic load's relative change since the shape searched last (0: the first).
 
         Called once per searched shape (:meth:`update`): it notes this shape's field and gradient
-        as the last. r = (|ΔB| + L |ΔG|) / max(|B| + L |G|) of the two shapes' fields and gradients, L the
-        tube's length (the gradient's field change along it): how much the loads that press the
-        tube on its contacts changed (Frobenius norm of G; 0 when there is no field).
+        as the last. r = (|ΔB| + L |ΔG|) / max(|B| + L |G|) of the two shapes' fields and
+        gradients, L the tube's length (the gradient's field change along it): how much the loads
+        that press the tube on its contacts changed (Frobenius norm of G; 0 when there is no
+        field).
         """
         B = np.asarray(meas.field, dtype=float)
         G = np.asarray(meas.gradient, dtype=float)

@@ -38,7 +38,12 @@ fits better, to the model's form error and the noise), not to the search.
 The frame's information on where its contacts are: the truth's contacts refined from the truth
 with their arc lengths free (the count and the starts given, nothing else; no unresolved
 contact's share), whose Gauss–Newton arc sigma (linearised at the truth) says how well one
-frame can place them at all: its median per contact count, beside the search's errors.
+frame can place them at all: its median per contact count, beside the search's errors. And
+the reference rod's own fit (`--rod-fit`, the default for point loads): the truth's model, the
+count told, started at the truth, given the tracked points' true arc lengths, fitted to the
+frame's shape. Its arc and force errors on the truth contacts the search matched (the table,
+like for like) and over every truth contact (the JSON) are what the frame's likelihood alone
+tells; the search adds its priors (the force prior, the arc range, the count's choice).
 """
 
 from __future__ import annotations
@@ -203,7 +208,60 @@ def draw_frame(seed: int, k: int, points: int, cath: Catheter = Catheter()):
     shape = truth['shape']
     tracked = shape + rng.normal(0.0, SHAPE_SIGMA, shape.shape)
     return dict(index=k, arcs=arcs, forces=truth['forces'], field=B, gradient=G, shape=shape,
-                tracked=tracked, points=truth['points'])
+                tracked=tracked, points=truth['points'], magnitudes=mags, angles=phis,
+                catheter=cath)
+
+
+def rod_fit(frame: dict, points: int) -> dict | None:
+    """
+    Return the reference rod's own fit of the frame's tracked shape: what one frame tells at all.
+
+    The truth's model (its catheter, its contacts pushing normal to the deformed tube, the
+    field it feels) with the count told, started at the truth and given the tracked points'
+    true arc lengths; unknown only the contacts' arc lengths (5–77.5 mm, on the flexible tube)
+    and their two force components each. Least squares on the whitened points; the arc sigmas
+    are its Gauss–Newton covariance at the optimum. None for a frame with no contact or a failed
+    fit.
+    """
+    from scipy.optimize import least_squares
+    n = len(frame['arcs'])
+    if not n or 'magnitudes' not in frame:
+        return None
+    B, G, cath = frame['field'], frame['gradient'], frame['catheter']
+    warm = {}
+
+    def solved(p):
+        lam = p[n:].reshape(n, 2)
+        t = solve_truth(p[:n], np.linalg.norm(lam, axis=1), np.arctan2(lam[:, 1], lam[:, 0]),
+                        B, G, cath, points, guess=warm.get('solution'))
+        if t is not None:
+            warm['solution'] = t['solution']
+        return t
+
+    def residual(p):
+        t = solved(p)
+        if t is None:
+            raise RuntimeError('the rod did not solve')
+        return ((t['shape'] - frame['tracked']) / SHAPE_SIGMA).ravel()
+
+    lam0 = np.column_stack([frame['magnitudes'] * np.cos(frame['angles']),
+                            frame['magnitudes'] * np.sin(frame['angles'])]).ravel()
+    lo = np.concatenate([np.full(n, 0.005), np.full(2 * n, -0.2)])
+    last = min(0.0775, cath.rod().length - 1e-3)
+    hi = np.concatenate([np.full(n, last), np.full(2 * n, 0.2)])
+    try:
+        r = least_squares(residual, np.concatenate([frame['arcs'], lam0]), bounds=(lo, hi),
+                          x_scale=0.01, diff_step=1e-4)
+        cov = np.linalg.pinv(r.jac.T @ r.jac)
+        t = solved(r.x)
+    except (RuntimeError, ValueError, np.linalg.LinAlgError):
+        return None
+    if t is None:
+        return None
+    return dict(arcs=r.x[:n].tolist(), arc_errors=(r.x[:n] - frame['arcs']).tolist(),
+                arc_sigmas=np.sqrt(np.clip(np.diag(cov)[:n], 0.0, None)).tolist(),
+                force_errors=np.linalg.norm(t['forces'] - frame['forces'], axis=1).tolist(),
+                chi2=float(2.0 * r.cost))
 
 
 def obstacle_frame(seed: int, k: int, points: int):
@@ -274,8 +332,8 @@ def evaluate(frame: dict, res) -> dict:
             eN = N.T @ e
             sN = np.sqrt(np.clip(np.diag(N.T @ c.force_covariance @ N), 0.0, None))
             matches.append(dict(
-                arc_true=float(s), arc=c.arc_length, arc_error=c.arc_length - float(s),
-                arc_sigma=c.arc_length_sigma,
+                truth_index=j, arc_true=float(s), arc=c.arc_length,
+                arc_error=c.arc_length - float(s), arc_sigma=c.arc_length_sigma,
                 arc_inside_2sigma=bool(abs(c.arc_length - s) <= 2 * c.arc_length_sigma),
                 force_true=F.tolist(), force=c.force.tolist(),
                 force_error=float(np.linalg.norm(e)), lateral_error=eN.tolist(),
@@ -326,9 +384,31 @@ def truth_arc_sigma(informed: ContactSearchEstimator, meas, arcs) -> list | None
 
 
 def _information(rows: list) -> dict:
-    """Return the median (mm) of the truth's arc sigmas over frames `rows` (None: none)."""
+    """
+    Return what frames `rows` tell (mm, mN; None: none).
+
+    The median of the truth's arc sigmas; the rod's own fit's mean arc and force errors over
+    every truth contact and over those the search matched, its arc sigmas' median, and the
+    frames it was fitted to.
+    """
     sig = [v for r in rows for v in (r.get('truth_arc_sigma') or [])]
-    return dict(truth_arc_sigma_median_mm=1e3 * float(np.median(sig)) if sig else None)
+    fits = [r['rod_fit'] for r in rows if r.get('rod_fit')]
+    # like for like: the rod's errors on the truth contacts the search matched
+    same = [(r['rod_fit']['arc_errors'][m['truth_index']],
+             r['rod_fit']['force_errors'][m['truth_index']])
+            for r in rows if r.get('rod_fit') for m in r['matches']]
+
+    def mean(v, scale):
+        return scale * float(np.mean(np.abs(v))) if len(v) else None
+    return dict(truth_arc_sigma_median_mm=1e3 * float(np.median(sig)) if sig else None,
+                rod_fit_frames=len(fits),
+                rod_fit_arc_error_mean_mm=mean([v for f in fits for v in f['arc_errors']], 1e3),
+                rod_fit_force_error_mean_mN=mean([v for f in fits for v in f['force_errors']],
+                                                 1e3),
+                rod_fit_arc_sigma_median_mm=(1e3 * float(np.median(
+                    [v for f in fits for v in f['arc_sigmas']])) if fits else None),
+                rod_fit_matched_arc_error_mean_mm=mean([a for a, _ in same], 1e3),
+                rod_fit_matched_force_error_mean_mN=mean([f for _, f in same], 1e3))
 
 
 def search_failure(record: dict, threshold: float) -> bool:
@@ -391,8 +471,9 @@ def table(summary: dict) -> str:
         return '–' if v is None else format(v, fmt)
     lines = ['| contacts | frames | right number | right count | misses (excused) '
              '| false alarms | arc error mm | the truth\'s arc σ mm '
-             '| force error mN | force in 2σ | arc in 2σ | median ms |',
-             '|---|---|---|---|---|---|---|---|---|---|---|---|']
+             '| force error mN | force in 2σ | arc in 2σ | median ms '
+             '| the rod\'s own fit, the same contacts: arc / force error |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for k, v in summary.items():
         lines.append(
             f"| {k} | {v['frames']} "
@@ -404,7 +485,9 @@ def table(summary: dict) -> str:
             f"| {f(v['force_error_mean_mN'], '.2f')} "
             f"| {f(v['force_inside_2sigma'] and 100 * v['force_inside_2sigma'], '.0f')} % "
             f"| {f(v['arc_inside_2sigma'] and 100 * v['arc_inside_2sigma'], '.0f')} % "
-            f"| {f(v['seconds']['median_ms'], '.0f')} |")
+            f"| {f(v['seconds']['median_ms'], '.0f')} "
+            f"| {f(v.get('rod_fit_matched_arc_error_mean_mm'), '.2f')} mm / "
+            f"{f(v.get('rod_fit_matched_force_error_mean_mN'), '.2f')} mN |")
     return '\n'.join(lines)
 
 
@@ -435,6 +518,12 @@ def plot(records: list, threshold: float, path: Path, note: str = '') -> None:
                        label=f'{n} contact(s)')
         ax[2].errorbar([1e3 * np.linalg.norm(x['force_true']) for x in xs],
                        [1e3 * x['force_error'] for x in xs], fmt=mk, ms=4, label=f'{n} contact(s)')
+    rod = [(s_, e, n) for r in records if r.get('rod_fit')
+           for s_, e, n in zip(r['rod_fit']['arcs'], r['rod_fit']['arc_errors'],
+                               [r['n_true']] * r['n_true'])]
+    if rod:
+        ax[1].plot([1e3 * (s_ - e) for s_, e, _ in rod], [1e3 * e for _, e, _ in rod], 'x',
+                   color='0.5', ms=5, label='the rod\'s own fit, count told')
     ax[1].axhline(0, color='k', lw=0.8)
     ax[1].set_xlabel('true arc length, mm')
     ax[1].set_ylabel('arc length error ± 2σ, mm')
@@ -468,6 +557,9 @@ def main(argv=None) -> int:
                          'each frame\'s catheter and coil gains drawn from the lab realism '
                          'profile, unknown to the estimator (point loads only; writes '
                          f'{NAME}_lab.json/.png by default)')
+    ap.add_argument('--rod-fit', action=argparse.BooleanOptionalAction, default=True,
+                    help="fit each point-load frame with the reference rod itself, the count "
+                         "told (what one frame tells at all; about 1 s a frame)")
     ap.add_argument('--unresolved-sigma', type=float, default=0.01,
                     help='the estimator\'s unresolved_force_sigma (N)')
     benchlib.add_json_argument(ap, NAME)
@@ -510,6 +602,7 @@ def main(argv=None) -> int:
         except (ValueError, RuntimeError):          # outside the search's range: not compared
             r['truth_chi2'] = None
         r['truth_arc_sigma'] = truth_arc_sigma(informed, meas, frame['arcs'])
+        r['rod_fit'] = rod_fit(frame, a.points) if a.rod_fit else None
         records.append(r)
         log(f"frame {k}: true {r['n_true']} at {np.round(1e3 * frame['arcs'], 1).tolist()} mm "
             f"{np.round(1e3 * np.linalg.norm(frame['forces'], axis=1), 1).tolist()} mN; found "

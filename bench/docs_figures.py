@@ -435,8 +435,22 @@ def contact_search_table(results=RESULTS, name: str = 'contact_search') -> str:
             f'{r["max_contacts"]} contacts, Δχ² threshold {r["threshold"]:.1f}; detection limit '
             f'(median over the frames without a contact found): {limits}. '
             f'{_misfits(r["summary"]["all"])}{_search_failures(r["summary"]["all"])}'
-            f'{_complete_frames(r["summary"]["all"])}'
+            f'{_complete_frames(r["summary"]["all"])}{_rod_fit(r["summary"])}'
             f'Source: {source(name, doc["meta"])}.')
+
+
+def _rod_fit(summary: dict) -> str:
+    """Say what the reference rod's own fit of each frame, the count told, reaches (newer)."""
+    every, two = summary['all'], summary['2']
+    if not every.get('rod_fit_frames'):
+        return ''
+    return (f'The reference rod itself fitted to each frame with contacts (the truth\'s model, '
+            f'the count told, started at the truth; {every["rod_fit_frames"]} frames), over '
+            f'every truth contact: arc error {every["rod_fit_arc_error_mean_mm"]:.2f} mm, force '
+            f'error {every["rod_fit_force_error_mean_mN"]:.1f} mN (two contacts: '
+            f'{two["rod_fit_arc_error_mean_mm"]:.2f} mm, '
+            f'{two["rod_fit_force_error_mean_mN"]:.1f} mN; their arc sigma, median, '
+            f'{two["rod_fit_arc_sigma_median_mm"]:.1f} mm). ')
 
 
 def _misfits(row: dict) -> str:

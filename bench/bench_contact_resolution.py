@@ -18,7 +18,9 @@ nominal; point loads normal to the deformed tube), the field and gradient drawn 
     of the truth), beside the limit (a) predicts there.
 (c) Two contacts of 20 mN each, their midpoint at 45 mm, 10–40 mm apart (random directions):
     the fraction of frames with exactly the two found (each within 10 mm, nothing else), and
-    the arc-length error of those matched.
+    the arc-length error of those matched; beside it, the reference rod's own fit of every
+    frame, the count told and started at the truth (`--rod-fit`): the frame's information on
+    where two contacts are, free of the PRB chain and of the search.
 """
 
 from __future__ import annotations
@@ -115,31 +117,51 @@ def rates(est, fields, repeats, rng, limit_median) -> dict:
     return out
 
 
-def pairs(est, fields, repeats, rng) -> list:
-    """Return (c): two contacts of PAIR_FORCE: right-count fraction, arc error per spacing."""
+def pairs(est, fields, repeats, rng, rod_fits: bool = True) -> list:
+    """
+    Return (c): two contacts of PAIR_FORCE: right-count fraction, arc error per spacing.
+
+    With `rod_fits`, each frame is also fitted by the reference rod itself, the count told
+    (bench_contact_search.rod_fit): its arc error over both contacts of every frame.
+    """
     out = []
     for d in SPACINGS:
         arcs = np.array([PAIR_MID - 0.5 * d, PAIR_MID + 0.5 * d])
-        right, n, errors, counts = 0, 0, [], []
+        right, n, errors, counts, rod = 0, 0, [], [], []
         for B, G in fields:
-            truth = cs.solve_truth(arcs, [PAIR_FORCE] * 2, rng.uniform(0, 2 * math.pi, 2), B, G)
+            phis = rng.uniform(0, 2 * math.pi, 2)
+            truth = cs.solve_truth(arcs, [PAIR_FORCE] * 2, phis, B, G)
             if truth is None:
                 continue
             for _ in range(repeats):
-                res = measure(est, truth['shape'], B, G, SIGMA, rng)
+                noisy = truth['shape'] + rng.normal(0.0, SIGMA, truth['shape'].shape)
+                res = est.estimate(Measurements(B, G, tracked_shape=noisy, shape_sigma=SIGMA))
                 n += 1
                 counts.append(res.count)
                 found = res.arc_lengths
                 if res.count == 2 and np.all(np.abs(found - arcs) <= MATCH):
                     right += 1
                     errors += np.abs(found - arcs).tolist()
+                if rod_fits:
+                    fit = cs.rod_fit(dict(arcs=arcs, forces=truth['forces'], field=B, gradient=G,
+                                          tracked=noisy, magnitudes=np.full(2, PAIR_FORCE),
+                                          angles=phis, catheter=cs.Catheter()), len(noisy))
+                    if fit is not None:
+                        rod.append(fit)
+        rod_arc = [abs(v) for f in rod for v in f['arc_errors']]
         out.append(dict(spacing_mm=1e3 * d, frames=n, right_count=right / n if n else None,
                         counts=counts,
-                        arc_error_mean_mm=1e3 * float(np.mean(errors)) if errors else None))
+                        arc_error_mean_mm=1e3 * float(np.mean(errors)) if errors else None,
+                        rod_fit_frames=len(rod),
+                        rod_fit_arc_error_mean_mm=(1e3 * float(np.mean(rod_arc))
+                                                   if rod_arc else None),
+                        rod_fit_arc_sigma_median_mm=(1e3 * float(np.median(
+                            [v for f in rod for v in f['arc_sigmas']])) if rod else None)))
         r = out[-1]
-        e = r['arc_error_mean_mm']
+        e, g = r['arc_error_mean_mm'], r['rod_fit_arc_error_mean_mm']
         log(f'(c) {1e3 * d:g} mm apart: {100 * r["right_count"]:.0f} % two found, arc error '
-            f'{"–" if e is None else f"{e:.2f}"} mm; counts {counts}')
+            f'{"–" if e is None else f"{e:.2f}"} mm; counts {counts}; the rod\'s own fit '
+            f'{"–" if g is None else f"{g:.2f}"} mm')
     return out
 
 
@@ -154,10 +176,15 @@ def table(results: dict) -> str:
                 for x in lim.values()]
         lines.append(f'| {s} mm | ' + ' | '.join(f'{x:.2g} mN' for x in lims) + ' | '
                      + ' | '.join(f"{100 * r['found']:.0f} %" for r in v['rows']) + ' |')
-    lines += ['', '| spacing | two found | arc error mm |', '|---|---|---|']
+    lines += ['', '| spacing | two found | arc error mm | the rod\'s own fit, count told: '
+              'arc error / σ mm |', '|---|---|---|---|']
+
+    def mm(v):
+        return '–' if v is None else f'{v:.2f}'
     for r in results['pairs']:
-        e = '–' if r['arc_error_mean_mm'] is None else f"{r['arc_error_mean_mm']:.2f}"
-        lines.append(f"| {r['spacing_mm']:g} mm | {100 * r['right_count']:.0f} % | {e} |")
+        lines.append(f"| {r['spacing_mm']:g} mm | {100 * r['right_count']:.0f} % "
+                     f"| {mm(r['arc_error_mean_mm'])} | {mm(r.get('rod_fit_arc_error_mean_mm'))}"
+                     f" / {mm(r.get('rod_fit_arc_sigma_median_mm'))} |")
     return '\n'.join(lines)
 
 
@@ -200,6 +227,10 @@ def plot(results: dict, path: Path) -> None:
     e = [r['arc_error_mean_mm'] for r in results['pairs']]
     b.plot([x for x, y in zip(d, e) if y is not None], [y for y in e if y is not None], 's--',
            color='C3', label='arc error of those, mm')
+    g = [r.get('rod_fit_arc_error_mean_mm') for r in results['pairs']]
+    if any(y is not None for y in g):
+        b.plot([x for x, y in zip(d, g) if y is not None], [y for y in g if y is not None],
+               'x:', color='0.4', label='the rod\'s own fit, count told (every frame), mm')
     b.set_ylabel('mean arc-length error, mm', color='C3')
     a.set_title('(c) two contacts resolved vs spacing (0.1 mm noise)', fontsize=9)
     a.grid(alpha=0.3)
@@ -218,6 +249,8 @@ def main(argv=None) -> int:
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--fields', type=int, default=4)
     ap.add_argument('--repeats', type=int, default=3, help='noisy frames per field and case')
+    ap.add_argument('--rod-fit', action=argparse.BooleanOptionalAction, default=True,
+                    help="(c): fit each frame with the reference rod itself, the count told")
     benchlib.add_json_argument(ap, NAME)
     ap.add_argument('--plot', default=None,
                     help=f'where to draw the plot (default bench/results/{NAME}.png)')
@@ -231,7 +264,7 @@ def main(argv=None) -> int:
     t1 = time.perf_counter()
     rate = rates(est, fields, a.repeats, rng, np.array(lim[f'{1e3 * SIGMA:g}']['median']))
     t2 = time.perf_counter()
-    pair = pairs(est, fields, a.repeats, rng)
+    pair = pairs(est, fields, a.repeats, rng, a.rod_fit)
     t3 = time.perf_counter()
     results = dict(seed=a.seed, repeats=a.repeats, points=41, threshold=est.threshold,
                    fields=[dict(field=B.tolist(), gradient=G.tolist()) for B, G in fields],

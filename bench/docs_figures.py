@@ -507,9 +507,19 @@ def contact_resolution_table(results=RESULTS) -> str:
             f'{r["repeats"] * len(r["fields"])} frames a cell at {r["shape_sigma_mm"]:g} mm '
             'noise; '
             f'two found: two {r["pair_force_mN"]:g} mN contacts around {r["pair_mid_mm"]:g} mm, '
-            f'both within {r["match_mm"]:g} mm and nothing else. Seed {r["seed"]}, '
+            f'both within {r["match_mm"]:g} mm and nothing else'
+            f'{_pairs_rod_fit(r["pairs"])}. Seed {r["seed"]}, '
             f'{r["wall_seconds"]:.0f} s. Figure: `bench/results/contact_resolution.png`. '
             f'Source: {source("contact_resolution", doc["meta"])}.')
+
+
+def _pairs_rod_fit(rows: list) -> str:
+    """Say what the two-contact rows' rod fit is (benches that fitted it)."""
+    if not any(x.get('rod_fit_frames') for x in rows):
+        return ''
+    return ('; the rod\'s own fit: the reference rod itself, the count told and started at the '
+            'truth, fitted to every frame (its arc error over both contacts, and the median of '
+            'their Gauss–Newton arc sigmas)')
 
 
 def contact_live_table(results=RESULTS) -> str:

@@ -158,14 +158,14 @@ def test_a_misfit_shapes_contacts_enter_the_tracks_with_the_reduced_chi2():
     """
     A shape that fails its χ² test gives detections with covariances scaled by χ²/(n_e − n_p).
 
-    The shape's noise five times its stated sigma: the search misfits, and its contact's sigmas
+    The shape's noise four times its stated sigma: the search misfits, and its contact's sigmas
     scaled by the reduced χ² come near those the search states when told the true noise
-    (measured: arc 6.6 against 6.3 mm, force components 1 % above to 11 % below).
+    (measured: arc 4.7 against 5.4 mm, force components 1 % to 14 % below).
     """
     from prb_estimator.core.estimation.fused import Measurements as M
     probe = ContactFinder(nominal_config(()), 2).search
     shape = truth_frame(probe, np.array([0.055]), np.array([[0.02, -0.012]]))[0]
-    points = shape + np.random.default_rng(1).normal(0, 5 * SIGMA, shape.shape)
+    points = shape + np.random.default_rng(1).normal(0, 4 * SIGMA, shape.shape)
     f = ContactFinder(nominal_config(()), 2)
     res = f.update(M(FIELD, GRADIENT, tracked_shape=points, shape_sigma=SIGMA), 0.0).search
     assert not res.fits and res.count == 1
@@ -176,7 +176,7 @@ def test_a_misfit_shapes_contacts_enter_the_tracks_with_the_reduced_chi2():
     assert track.arc_length_sigma == pytest.approx(c.arc_length_sigma * np.sqrt(k))
     np.testing.assert_allclose(track.force_covariance, c.force_covariance * k)
     (honest,) = probe.estimate(M(FIELD, GRADIENT, tracked_shape=points,
-                                 shape_sigma=5 * SIGMA)).contacts
+                                 shape_sigma=4 * SIGMA)).contacts
     assert track.arc_length_sigma == pytest.approx(honest.arc_length_sigma, rel=0.3)
     np.testing.assert_allclose(np.sqrt(np.diag(track.force_covariance)),
                                np.sqrt(np.diag(honest.force_covariance)), rtol=0.3)

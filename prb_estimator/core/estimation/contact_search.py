@@ -38,7 +38,9 @@ a weak prior λ/σ_F (`force_prior_sigma`); the registration priors; a common sh
 tracked points' arc lengths (r(s_p + δ; Θ), ∂r/∂δ = x_l; prior `arc_shift_sigma`: where the
 tracked curve starts relative to the clamp is known only to the tracker's noise).
 Levenberg–Marquardt on χ² = |e|² with the reduced Jacobian, s kept in [margin, L_flex − margin]
-and ordered s_1 < s_2 < … at least `min_separation` apart (projection after each step).
+and ordered s_1 < s_2 < … at least `min_separation` apart (projection after each step); an arc
+length at an end of that range which the step would carry past it is held there for the step
+(an active bound), so the step and its convergence test are those of what can still move.
 
 Known contacts. A contact may be given (:class:`ContactPrior`): its arc length fixed (sigma 0:
 held by a prior of `HELD_ARC_SIGMA`) or with a prior (mean μ, sigma σ: a residual (s − μ)/σ);
@@ -619,10 +621,12 @@ class ContactSearchEstimator:
                 break
             H, g = J.T @ J, J.T @ e
             d = np.diag(H) + 1e-12 * max(float(np.max(np.diag(H))), 1e-300)
-            try:
-                gn = np.linalg.solve(H + 1e-12 * np.diag(d), -g)
-            except np.linalg.LinAlgError:
-                gn = np.linalg.lstsq(H, -g, rcond=None)[0]
+            free = np.ones(len(g), dtype=bool)
+            gn = self._step(H, g, d, 1e-12, free)
+            held = self._held_at_bounds(fit.s, gn[2 * K:3 * K])
+            if held.any():          # an arc length at its bound that the step pushes out of it
+                free[2 * K:3 * K] = ~held
+                gn = self._step(H, g, d, 1e-12, free)
             if -g @ gn < self.chi2_tol:             # GN-predicted χ² decrease (Newton decrement)
                 fit.converged = True
                 break
@@ -634,8 +638,7 @@ class ContactSearchEstimator:
                 fit.chi2_bound = fit.chi2 if fit.chi2 < settle else low
                 break                               # the test's outcome is known
             for _ in range(12):
-                step = np.linalg.solve(H + mu * np.diag(d), -g)
-                p = fit.p + step
+                p = fit.p + self._step(H, g, d, mu, free)
                 s1, lam1, mu1, wt1 = self._project(p[2 * K:3 * K], p[:2 * K].reshape(K, 2),
                                                    fit.mu, fit.wt)
                 f1 = self.evaluate(fr, lam1, s1, p[3 * K:], fit.theta, jacobian=False, mu=mu1,
@@ -653,6 +656,29 @@ class ContactSearchEstimator:
                 fit.converged = True
                 break
         return fit
+
+    @staticmethod
+    def _step(H, g, d, damping: float, free) -> np.ndarray:
+        """Return the damped Gauss–Newton step of the `free` unknowns (the others held: 0)."""
+        step = np.zeros(len(g))
+        A = (H + damping * np.diag(d))[np.ix_(free, free)]
+        try:
+            step[free] = np.linalg.solve(A, -g[free])
+        except np.linalg.LinAlgError:
+            step[free] = np.linalg.lstsq(A, -g[free], rcond=None)[0]
+        return step
+
+    def _held_at_bounds(self, s: np.ndarray, ds: np.ndarray) -> np.ndarray:
+        """
+        Tell which arc lengths sit at the search's range's end that the step `ds` would pass.
+
+        Such an arc length is held there for the step (an active bound): the projection would
+        undo its share of the step, so the step of the others is the one of them alone, and the
+        step's predicted decrease, the test of convergence, is that of what can still move.
+        """
+        lo, hi = self.bounds
+        tol = 1e-12 + 1e-9 * (hi - lo)
+        return ((s >= hi - tol) & (ds > 0.0)) | ((s <= lo + tol) & (ds < 0.0))
 
     # -- the scan and the detection limit --------------------------------------------------------
     def scan(self, fr: _Frame, fit: _Fit, grid=None, columns=None):

@@ -224,6 +224,33 @@ def test_rod_frames():
     assert sum(r['right_count'] for r in records) >= 4
 
 
+def test_a_load_held_at_the_distal_bound_is_said_not_reported():
+    """
+    Two contacts that a load at the tip end explains best: none reported, the held load said.
+
+    The bench's held-out frame (seed 1, frame 5: 36 mN at 31.2 mm, 20 mN at 68.6 mm): every fit
+    of one contact holds it at the distal bound, and two from there do not pass the count's test.
+    No contact is reported and the shape misfits; the load held at the bound is said, with the
+    fit it belongs to (measured: 13.6 mN beside one more, χ² 63 against the chosen 41 839).
+    """
+    import bench_contact_search as bench
+    est = ContactSearchEstimator(nominal_config(()), max_contacts=2)
+    frame = bench.draw_frame(1, 5, 41)
+    res = est.estimate(Measurements(frame['field'], frame['gradient'],
+                                    tracked_shape=frame['tracked'], shape_sigma=SIGMA))
+    assert res.count == 0 and not res.fits
+    held = res.distal_load
+    assert held['arc_length'] == pytest.approx(est.bounds[1], abs=1e-6)
+    assert 5e-3 < held['force'] < 40e-3 and 1 <= held['count'] <= 2
+    assert held['chi2'] < res.chi2_limit < res.chi2              # it fits; what is reported not
+    assert 'not reported' in res.distal_load_note
+    # a frame whose contact is found says none
+    frame = bench.draw_frame(0, 1, 41)
+    found = est.estimate(Measurements(frame['field'], frame['gradient'],
+                                      tracked_shape=frame['tracked'], shape_sigma=SIGMA))
+    assert found.count == 1 and found.distal_load is None and found.distal_load_note == ''
+
+
 def test_a_known_contact_and_one_found_beside_it():
     """A given contact (fixed, or with an arc-length prior) is fitted, not counted."""
     est = ContactSearchEstimator(nominal_config(()), max_contacts=1, force_prior_sigma=1e3,

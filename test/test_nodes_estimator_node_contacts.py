@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Path as PathMsg
 from rclpy.executors import SingleThreadedExecutor
@@ -168,4 +168,31 @@ def test_a_contact_of_unknown_location_is_found_live(estimator, rclpy_node, fram
     keys = ('contact_search_chi2', 'contact_search_chi2_limit')
     chi2, limit = (float(diag_value(statuses, k)) for k in keys)
     assert 0 < chi2 < limit and int(diag_value(statuses, 'contact_search_misfits')) == 0
+    assert diag_value(statuses, 'contact_search_distal_load_mN') == 'none'
     print(f'last search: χ² {chi2:.1f} against its limit {limit:.1f}')
+
+
+def test_a_load_held_at_the_distal_bound_is_said_in_the_status(estimator, rclpy_node):
+    """
+    A shape that a load at the tip end explains best: the misfit's WARN names the held load.
+
+    The contact search bench's held-out frame (seed 1, frame 5: 36 mN at 31.2 mm and 20 mN at
+    68.6 mm), each shape with fresh noise: a search either finds two contacts from the tracks or,
+    every fit holding one at the distal bound, none; then the status is WARN and says the load
+    held there, which is not reported as a contact (offline, with the same noise draws, two of
+    the first four searches: 12.8 and 13.7 mN).
+    """
+    import bench_contact_search as bench
+    node = rclpy_node
+    wait_for_kernels_warm(node, NS)
+    f = Feed(node, bench.draw_frame(1, 5, 41))
+    log = lambda: estimator.log_text(f'{NS}/estimator_node')[-3000:]    # noqa: E731
+
+    def said():
+        return next((s for m in reversed(f.got['diag']) for s in m.status
+                     if 'held at the distal bound' in s.message), None)
+    assert f.until(lambda: said() is not None), log()
+    status = said()
+    assert status.level == DiagnosticStatus.WARN and 'not reported' in status.message
+    load = float(diag_value([status], 'contact_search_distal_load_mN'))
+    assert 5.0 < load < 40.0, status.message

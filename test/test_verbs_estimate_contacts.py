@@ -81,6 +81,7 @@ def test_a_shape_the_model_does_not_fit_is_said(tmp_path, scenario, capsys):
     s.pop('_force')
     code, d = run(tmp_path, s, 'fits')
     assert code == 0 and d['shape_fits'] and d['chi2'] < d['chi2_limit']
+    assert d['distal_load'] is None                 # nothing held at the distal bound
     assert 'does not fit' not in capsys.readouterr().err
     # the same shape claimed twenty times more precise than it is: its χ² four hundred times
     # larger, above the limit; the estimate is written, and stderr says it is uncertain

@@ -393,7 +393,7 @@ def search_to_json(res, search) -> dict:
         'counts_tried': [{k: c[k] for k in ('count', 'chi2', 'delta_chi2', 'accepted')}
                          for c in res.criterion],
         'joint_positions': arr(res.joint_positions), 'chi2': float(res.chi2),
-        'chi2_limit': res.chi2_limit, 'shape_fits': res.fits,
+        'chi2_limit': res.chi2_limit, 'shape_fits': res.fits, 'distal_load': res.distal_load,
         'converged': bool(res.converged), 'solve_time_s': float(res.solve_time),
     }
 

@@ -43,7 +43,8 @@ def main(args) -> int:
             print(f'prb estimate: the tracked shape does not fit the model with the contacts '
                   f'found (χ² {res.chi2:.1f} > {res.chi2_limit:.1f}, the goodness-of-fit limit): '
                   'they are uncertain beyond their covariance (a contact not placed, the '
-                  "model's calibration, the shape's sigma?)", file=sys.stderr)
+                  f"model's calibration, the shape's sigma?){res.distal_load_note}",
+                  file=sys.stderr)
         return 0
     if api.scenario_is_fused(s):   # uncertain or unknown fixtures, tracked shape: fused MAP
         estimator, meas = api.scenario_fused(s)

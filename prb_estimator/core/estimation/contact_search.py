@@ -294,6 +294,37 @@ class ContactSearchResult:
         return misfit_scale(self.chi2, self.chi2_limit, self.dof)
 
     @property
+    def distal_load(self) -> dict | None:
+        """
+        Return the load at the distal bound that explains the shape but is not reported, or None.
+
+        The best fit that held a contact at the search's distal bound (not a candidate: the
+        model's error near the magnet looks like a load there), when its shape χ² is below the
+        chosen fit's by more than the count's threshold: dict(arc_length (m), force (N, its
+        lateral size), chi2, count: that fit's contacts, the held one with them). A real load at
+        the tip end, or the model's error: its size tells.
+        """
+        held = [c for c in self.criterion if c.get('distal_bound')
+                and c['chi2'] < self.chi2 - self.threshold]
+        if not held:
+            return None
+        best = min(held, key=lambda c: c['chi2'])
+        return dict(arc_length=best['distal_arc_length'], force=best['distal_force'],
+                    chi2=best['chi2'], count=best['count'])
+
+    @property
+    def distal_load_note(self) -> str:
+        """Say the unreported load at the distal bound (:attr:`distal_load`); '' if none."""
+        held = self.distal_load
+        if held is None:
+            return ''
+        n = held['count']
+        return (f'; a load of {held["force"] * 1e3:.1f} mN held at the distal bound '
+                f'({held["arc_length"] * 1e3:.1f} mm{f", beside {n - 1} more" if n > 1 else ""}) '
+                f'fits with χ² {held["chi2"]:.0f} and is not reported: a load at the tip end '
+                "and the model's error near the magnet look the same")
+
+    @property
     def arc_lengths(self) -> np.ndarray:
         return np.array([c.arc_length for c in self.contacts])
 
@@ -1024,9 +1055,12 @@ class ContactSearchEstimator:
                 # every fit with k contacts holds one at the distal bound, and it explains more
                 # than c: k + 1 is tried from the best of them (its χ² is below the unheld
                 # fits', so the test of contact k + 1 against it is conservative)
+                tip = int(np.argmax(np.where(guarded.found, guarded.s, -np.inf)))
                 criterion.append(dict(count=k, chi2=guarded.chi2_shape, objective=guarded.chi2,
                                       delta_chi2=float(ref.chi2 - guarded.chi2),
-                                      distal_bound=True, accepted=False))
+                                      distal_bound=True, accepted=False,
+                                      distal_arc_length=float(guarded.s[tip]),
+                                      distal_force=float(np.linalg.norm(guarded.lam[tip]))))
                 ref = guarded
                 continue
             delta = ref.chi2 - best.chi2

@@ -425,6 +425,9 @@ class EstimatorNode(Node):
                 fit = upd.search
                 st.add('contact_search_chi2', f'{fit.chi2:.1f}')
                 st.add('contact_search_chi2_limit', f'{fit.chi2_limit:.1f}')
+                held = fit.distal_load
+                st.add('contact_search_distal_load_mN',
+                       'none' if held is None else f'{held["force"] * 1e3:.2f}')
         state, info = self.kernels
         st.add('kernels', self.kernels_in_use)
         st.add('kernels_warm_s', f'{info:.3f}' if state == WARM else state)
@@ -442,7 +445,7 @@ class EstimatorNode(Node):
             st.merge_summary(WARN, f'the last tracked shape does not fit the model with the '
                              f'contacts found (χ² {upd.search.chi2:.0f} > '
                              f'{upd.search.chi2_limit:.0f}): they are uncertain beyond their '
-                             'covariance')
+                             f'covariance{upd.search.distal_load_note}')
         if ages['field'] == float('inf'):
             st.merge_summary(STALE if ok and state == WARM else WARN, 'no field received yet')
         elif ages['field'] > self.values['field_timeout']:

@@ -78,6 +78,14 @@ def test_a_repeat_refused_because_the_first_went_through_counts_as_made():
     assert c.sent == 2
 
 
+def test_a_refused_repeat_waits_for_a_state_answered_late():
+    # the first answer lost, the repeat refused (the node had made it), then the node too busy
+    # to answer its state at once, and still activating: the transition was made
+    c = FakeLifecycle([None, False], ['inactive', None, None, 'activating', 'active'])
+    c.transition('activate', timeout=5, attempt=0.05)
+    assert (c.sent, c.asked) == (2, 5)
+
+
 def test_a_refused_transition_raises_naming_the_node():
     c = FakeLifecycle([False], ['unconfigured'])
     with pytest.raises(RuntimeError, match=r'/fixture_1/k3d40_node: configure failed'):

@@ -286,6 +286,14 @@ class LifecycleClient:
         self.forget(st)
         return None
 
+    def _settled_state(self, deadline: float, attempt: float, wait=_answered) -> str | None:
+        """Return the node's state once it answers out of a transition; None at the deadline."""
+        while (left := deadline - time.monotonic()) > 0:
+            label = self._state(min(attempt, left), wait)
+            if label is not None and label not in self.TRANSITIONING:
+                return label
+        return None
+
     def transition(self, transition: str, timeout: float = 30.0, attempt: float = ANSWER_WAIT,
                    wait=_answered) -> None:
         """
@@ -302,8 +310,12 @@ class LifecycleClient:
             if send:
                 fut = self.change_state(transition)
                 if wait(fut, min(attempt, deadline - time.monotonic())):
-                    if fut.result().success or self._state(attempt, wait) == self.GOAL[transition]:
-                        return          # (refused as a repeat of a request whose answer was lost)
+                    # refused: a failure, or the repeat of a request whose answer was lost and
+                    # that the node made; its state tells, asked until the deadline (a loaded
+                    # node answers late)
+                    if fut.result().success or \
+                            self._settled_state(deadline, attempt, wait) == self.GOAL[transition]:
+                        return
                     raise RuntimeError(f'{self.fqn}: {transition} failed (see its log and '
                                        '/diagnostics)')
                 self.forget(fut)

@@ -25,10 +25,11 @@ def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp('demo') / 'run'
     # step 3: the conductor stalls past the coil watchdog but within max_wait (re-settled, marked);
     # step 6: it stalls beyond max_wait (dropped: not marked, counted in the report). max_wait is
-    # long enough for a slow machine's other steps to settle (a step waits for an estimate and a
-    # tracked shape of its settled state)
+    # long enough for the other steps to settle beside a CPU-bound process at the machine's slow
+    # moments (a step waits for an estimate and a tracked shape of its settled state; the first
+    # step's outputs came more than 10 s after it settled in one such run)
     return run_demo(
-        out, '10', 'ideal', '--max-wait', '10', '--stall', '3:0.7', '--stall', '6:10.5'
+        out, '10', 'ideal', '--max-wait', '20', '--stall', '3:0.7', '--stall', '6:20.5'
     )
 
 

@@ -23,10 +23,13 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def _interrupted_demo(out: Path, sig: int, domain: int, after: str):
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain))
+    # a step ends at its outputs' arrival; max_wait is only the deadline of a step that never
+    # gets them, sized for a tracker beside a CPU-bound process (the default 5 s dropped the first
+    # three steps in one such run)
     p = subprocess.Popen([sys.executable, '-u', '-m', 'prb_estimator.cli.main', 'demo', '--out',
-                          str(out), '--steps', '40', '--realism', 'ideal', '--domain-id',
-                          str(domain)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+                          str(out), '--steps', '40', '--realism', 'ideal', '--max-wait', '20',
+                          '--domain-id', str(domain)], cwd=ROOT, env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines = []
     deadline = time.monotonic() + 600
     for line in p.stdout:                   # the demo's progress: 'step 10/40'

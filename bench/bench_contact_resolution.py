@@ -71,9 +71,9 @@ def draw_fields(seed: int, n: int) -> list:
 
 
 def measure(est, shape, B, G, sigma, rng):
-    """Return the search's result on `shape` with N(0, sigma) noise."""
+    """Return (the search's result, the tracked shape): `shape` with N(0, sigma) noise."""
     noisy = shape + rng.normal(0.0, sigma, shape.shape)
-    return est.estimate(Measurements(B, G, tracked_shape=noisy, shape_sigma=sigma))
+    return est.estimate(Measurements(B, G, tracked_shape=noisy, shape_sigma=sigma)), noisy
 
 
 def limits(est, fields, rng) -> dict:
@@ -106,7 +106,7 @@ def rates(est, fields, repeats, rng, limit_median) -> dict:
                 if truth is None:
                     continue
                 for _ in range(repeats):
-                    res = measure(est, truth['shape'], B, G, SIGMA, rng)
+                    res, _ = measure(est, truth['shape'], B, G, SIGMA, rng)
                     n += 1
                     found += any(abs(c.arc_length - s) <= MATCH for c in res.contacts)
             row.append(dict(force_mN=1e3 * F, frames=n, found=found / n if n else None))
@@ -134,8 +134,7 @@ def pairs(est, fields, repeats, rng, rod_fits: bool = True) -> list:
             if truth is None:
                 continue
             for _ in range(repeats):
-                noisy = truth['shape'] + rng.normal(0.0, SIGMA, truth['shape'].shape)
-                res = est.estimate(Measurements(B, G, tracked_shape=noisy, shape_sigma=SIGMA))
+                res, noisy = measure(est, truth['shape'], B, G, SIGMA, rng)
                 n += 1
                 counts.append(res.count)
                 found = res.arc_lengths

@@ -691,8 +691,14 @@ class ContactSearchEstimator:
     @staticmethod
     def _step(H, g, d, damping: float, free) -> np.ndarray:
         """Return the damped Gauss–Newton step of the `free` unknowns (the others held: 0)."""
+        A = H + damping * np.diag(d)
+        if free.all():                  # the usual step: no copy of the system
+            try:
+                return np.linalg.solve(A, -g)
+            except np.linalg.LinAlgError:
+                return np.linalg.lstsq(A, -g, rcond=None)[0]
         step = np.zeros(len(g))
-        A = (H + damping * np.diag(d))[np.ix_(free, free)]
+        A = A[np.ix_(free, free)]
         try:
             step[free] = np.linalg.solve(A, -g[free])
         except np.linalg.LinAlgError:
